@@ -1,0 +1,1 @@
+"""The ``comanip`` command line: one console script with a subcommand per process or tool."""

@@ -1,0 +1,3 @@
+from comanip.cli import main
+
+raise SystemExit(main())

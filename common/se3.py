@@ -1,0 +1,137 @@
+"""Small SE(3)/SO(3) helpers on plain (4, 4) and (3, 3) numpy arrays, with input checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.errors import InvalidInputError
+
+Array = NDArray[np.float64]
+
+
+def check_se3(T: ArrayLike, what: str = "target", tol: float = 1e-6) -> Array:
+    """Return ``T`` as a float (4, 4) array, or raise naming what is wrong with it."""
+    M = np.asarray(T, dtype=float)
+    if M.shape != (4, 4):
+        raise InvalidInputError(f"{what} has shape {M.shape}; an SE(3) pose is a (4, 4) matrix")
+    if not np.all(np.isfinite(M)):
+        raise InvalidInputError(f"{what} contains NaN or inf: {M.tolist()}")
+    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+        raise InvalidInputError(f"{what} last row is {M[3].tolist()}; it must be [0, 0, 0, 1]")
+    R = M[:3, :3]
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    det = float(np.linalg.det(R))
+    if err > tol or abs(det - 1.0) > tol:
+        raise InvalidInputError(
+            f"{what} rotation is not in SO(3) (|R'R - I| = {err:.3g}, det = {det:.6g}); "
+            "it must be orthonormal with determinant +1"
+        )
+    return M
+
+
+def skew(v: ArrayLike) -> Array:
+    x, y, z = np.asarray(v, dtype=float)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def log3(R: Array) -> Array:
+    """Rotation vector (axis * angle) of R, robust near 0 and pi."""
+    cos = max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))
+    angle = math.acos(cos)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-6:
+        return 0.5 * w
+    if math.pi - angle < 1e-4:
+        # Near pi: axis from the largest diagonal term of (R + I) / 2.
+        B = (R + np.eye(3)) / 2.0
+        k = int(np.argmax(np.diag(B)))
+        axis = B[:, k] / math.sqrt(max(B[k, k], 1e-12))
+        if np.dot(axis, w) < 0:
+            axis = -axis
+        return axis * angle
+    return w * (angle / (2.0 * math.sin(angle)))
+
+
+def exp3(w: ArrayLike) -> Array:
+    w = np.asarray(w, dtype=float)
+    angle = float(np.linalg.norm(w))
+    K = skew(w)
+    if angle < 1e-9:
+        return np.eye(3) + K
+    return (
+        np.eye(3) + (math.sin(angle) / angle) * K + ((1 - math.cos(angle)) / angle**2) * (K @ K)
+    )
+
+
+def pose_error(T: Array, T_target: Array) -> Array:
+    """6-vector (position error, rotation error), both in world axes, that a step along the
+    world-aligned Jacobian reduces: ``[p_t - p, log3(R_t R')]``."""
+    e = np.empty(6)
+    e[:3] = T_target[:3, 3] - T[:3, 3]
+    e[3:] = log3(T_target[:3, :3] @ T[:3, :3].T)
+    return e
+
+
+def quat_to_matrix(q_wxyz: ArrayLike) -> Array:
+    q = np.asarray(q_wxyz, dtype=float)
+    n = float(np.linalg.norm(q))
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or n < 1e-9:
+        raise InvalidInputError(f"quaternion {q.tolist()} is not valid: give 4 finite numbers w,x,y,z")
+    w, x, y, z = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(R: Array) -> Array:
+    """Quaternion (w, x, y, z) with w >= 0."""
+    t = float(np.trace(R))
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-12)) * 2
+        q = np.empty(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def pose_from_xyzquat(values: ArrayLike) -> Array:
+    """(4, 4) pose from x, y, z [m], qw, qx, qy, qz."""
+    v = np.asarray(values, dtype=float)
+    if v.shape != (7,):
+        raise InvalidInputError(f"pose {v.tolist()} is not valid: give 7 numbers x,y,z,qw,qx,qy,qz")
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(v[3:])
+    T[:3, 3] = v[:3]
+    return T
+
+
+def pose_to_xyzquat(T: Array) -> Array:
+    return np.concatenate([T[:3, 3], matrix_to_quat(T[:3, :3])])
+
+
+def planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> Array:
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
