@@ -22,7 +22,9 @@ def register(sub: Any) -> None:
     for name in BENCHMARKS:
         mod = importlib.import_module(f"bench.{name}")
         bp = bsub.add_parser(name, help=(mod.__doc__ or "").strip().splitlines()[0])
-        bp.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+        bp.add_argument(
+            "--json", action="store_true", help="print one JSON object as the last line"
+        )
         mod.add_arguments(bp)
         bp.set_defaults(func=_runner(mod))
 

@@ -206,7 +206,14 @@ GEN3_LITE_JOINTS: tuple[tuple[str, str, str, tuple[float, ...], tuple[float, ...
     ("joint_3", "arm_link", "forearm_link", (0, 0.28, 0), (-3.1416, 0, 0), 2.61),
     ("joint_4", "forearm_link", "lower_wrist_link", (0, -0.14, 0.02), (1.5708, 0, 0), 2.60),
     ("joint_5", "lower_wrist_link", "upper_wrist_link", (0.0285, 0, 0.105), (0, 1.5708, 0), 2.53),
-    ("joint_6", "upper_wrist_link", "end_effector_link", (-0.105, 0, 0.0285), (0, -1.5708, 0), 2.60),
+    (
+        "joint_6",
+        "upper_wrist_link",
+        "end_effector_link",
+        (-0.105, 0, 0.0285),
+        (0, -1.5708, 0),
+        2.60,
+    ),
 )
 GEN3_LITE_TOOL = ((0.0, 0.0, 0.130), (0.0, 0.0, 1.5708))
 GEN3_LITE_EFFORT_NM = (10.0, 14.0, 10.0, 7.0, 7.0, 7.0)
@@ -228,9 +235,7 @@ PROXIMAL_LENGTH_M = 0.05
 DISTAL_LENGTH_M = 0.045
 
 
-def _capsule_between(
-    radius: float, a: tuple[float, ...], b: tuple[float, ...], name: str
-) -> Shape:
+def _capsule_between(radius: float, a: tuple[float, ...], b: tuple[float, ...], name: str) -> Shape:
     """A capsule from point a to point b (link frame), expressed with an origin and z-axis."""
     pa, pb = np.asarray(a, float), np.asarray(b, float)
     d = pb - pa
@@ -332,7 +337,9 @@ def _base_links_and_joints(
     return links, joints, sensor_frames
 
 
-def _arm_links_and_joints(mount: Mount, arm_velocity_rad_s: float) -> tuple[list[Link], list[Joint]]:
+def _arm_links_and_joints(
+    mount: Mount, arm_velocity_rad_s: float
+) -> tuple[list[Link], list[Joint]]:
     links: list[Link] = []
     joints: list[Joint] = [
         Joint("arm_mount", "fixed", "base_link", "arm_base_link", Origin(mount.xyz, mount.rpy))

@@ -116,7 +116,9 @@ def elbow_manipulator(l: float = 1.0, k: float = 0.8, m: float = 0.3) -> DHChain
     alpha = (90, 0, 0, -90, 90, 0) deg, d = 0. Link lengths in m."""
     for name, v in (("l", l), ("k", k), ("m", m)):
         if not (math.isfinite(v) and v > 0):
-            raise InvalidInputError(f"elbow link length {name} = {v} is not valid: use a length > 0 m")
+            raise InvalidInputError(
+                f"elbow link length {name} = {v} is not valid: use a length > 0 m"
+            )
     deg = math.pi / 180
     rows = (
         DHRow(0.0, 90 * deg, 0.0),

@@ -45,7 +45,14 @@ def _fmt(values: tuple[float, ...] | list[float] | np.ndarray) -> str:
 def rpy_to_quat(rpy: tuple[float, ...]) -> np.ndarray:
     """Quaternion (w, x, y, z) of the URDF rotation ``Rz(y) Ry(p) Rx(r)``."""
     r, p, y = (a / 2 for a in rpy)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
     return np.array(
         [
             cr * cp * cy + sr * sp * sy,
@@ -89,7 +96,9 @@ def _geom(shape: Shape, name: str, rgba: tuple[float, ...], base_part: bool) -> 
     else:
         attrs.update(contype="3", conaffinity="3")
     if shape.pad:
-        attrs.update(friction=_fmt(PAD_FRICTION), condim="4", solref="0.004 1", solimp="0.95 0.99 0.001")
+        attrs.update(
+            friction=_fmt(PAD_FRICTION), condim="4", solref="0.004 1", solimp="0.95 0.99 0.001"
+        )
     else:
         attrs.update(friction=_fmt(DEFAULT_FRICTION), condim="3")
     return ET.Element("geom", attrs)
@@ -150,7 +159,9 @@ def robot_mjcf(
             ET.SubElement(body, "site", name=f"{p}{link_name}", pos="0 0 0", size="0.01")
             out.sites.append(f"{p}{link_name}")
         for joint in children.get(link_name, []):
-            child = ET.SubElement(body, "body", name=f"{p}{joint.child}", **_pose_attrs(joint.origin))
+            child = ET.SubElement(
+                body, "body", name=f"{p}{joint.child}", **_pose_attrs(joint.origin)
+            )
             if joint.kind != "fixed":
                 jt = "hinge" if joint.kind == "revolute" else "slide"
                 attrs = {
@@ -218,7 +229,9 @@ def model_header(root: ET.Element, timestep_s: float = 0.002) -> ET.Element:
     return world
 
 
-def floor_geom(world: ET.Element, friction: float = FLOOR_FRICTION, half_size_m: float = 10.0) -> None:
+def floor_geom(
+    world: ET.Element, friction: float = FLOOR_FRICTION, half_size_m: float = 10.0
+) -> None:
     ET.SubElement(
         world, "geom", name="floor", type="plane", size=f"{half_size_m} {half_size_m} 0.1",
         material="grid", contype="1", conaffinity="1", friction=f"{friction} 0.005 0.0001",

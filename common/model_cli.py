@@ -25,7 +25,9 @@ def parse_floats(text: str, n: int | None, what: str) -> list[float]:
     try:
         values = [float(v) for v in text.split(",") if v.strip() != ""]
     except ValueError:
-        raise InvalidInputError(f"{what} {text!r} is not valid: give comma-separated numbers") from None
+        raise InvalidInputError(
+            f"{what} {text!r} is not valid: give comma-separated numbers"
+        ) from None
     if n is not None and len(values) != n:
         raise InvalidInputError(f"{what} {text!r} has {len(values)} numbers; it needs {n}")
     if not all(math.isfinite(v) for v in values):

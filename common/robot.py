@@ -149,7 +149,9 @@ class RobotModel:
 
     def within_limits(self, q: ArrayLike, tol: float = 0.0) -> bool:
         arr = self.check_q(q)
-        return bool(np.all(arr >= self.limits.lower - tol) and np.all(arr <= self.limits.upper + tol))
+        return bool(
+            np.all(arr >= self.limits.lower - tol) and np.all(arr <= self.limits.upper + tol)
+        )
 
     def clamp(self, q: Array) -> Array:
         return np.clip(q, self.limits.lower, self.limits.upper)
@@ -195,7 +197,10 @@ class RobotModel:
             "variant": self.description.variant,
             "base": self.base.kind,
             "nq": self.nq,
-            "mount": {"xyz": list(self.description.mount.xyz), "rpy": list(self.description.mount.rpy)},
+            "mount": {
+                "xyz": list(self.description.mount.xyz),
+                "rpy": list(self.description.mount.rpy),
+            },
             "joints": [
                 {
                     "name": n,

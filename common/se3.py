@@ -61,9 +61,7 @@ def exp3(w: ArrayLike) -> Array:
     K = skew(w)
     if angle < 1e-9:
         return np.eye(3) + K
-    return (
-        np.eye(3) + (math.sin(angle) / angle) * K + ((1 - math.cos(angle)) / angle**2) * (K @ K)
-    )
+    return np.eye(3) + (math.sin(angle) / angle) * K + ((1 - math.cos(angle)) / angle**2) * (K @ K)
 
 
 def pose_error(T: Array, T_target: Array) -> Array:
@@ -79,7 +77,9 @@ def quat_to_matrix(q_wxyz: ArrayLike) -> Array:
     q = np.asarray(q_wxyz, dtype=float)
     n = float(np.linalg.norm(q))
     if q.shape != (4,) or not np.all(np.isfinite(q)) or n < 1e-9:
-        raise InvalidInputError(f"quaternion {q.tolist()} is not valid: give 4 finite numbers w,x,y,z")
+        raise InvalidInputError(
+            f"quaternion {q.tolist()} is not valid: give 4 finite numbers w,x,y,z"
+        )
     w, x, y, z = q / n
     return np.array(
         [
@@ -95,7 +95,9 @@ def matrix_to_quat(R: Array) -> Array:
     t = float(np.trace(R))
     if t > 0:
         s = math.sqrt(t + 1.0) * 2
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+        q = np.array(
+            [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+        )
     else:
         i = int(np.argmax(np.diag(R)))
         j, k = (i + 1) % 3, (i + 2) % 3

@@ -1,0 +1,498 @@
+"""Every message that crosses the network: pydantic v2 models, encoded with msgpack.
+
+* Each message has ``schema`` (the version, :data:`SCHEMA_VERSION`) and ``stamp`` (sim time when a
+  simulator runs, wall time otherwise) [s], and its ``TYPE`` tag travels with it.
+* Arrays travel as raw little-endian bytes plus shape and dtype, never as lists.
+* Anything from the network goes through :func:`decode`, which checks size, type tag, schema,
+  shapes, finiteness (no NaN or inf anywhere) and value ranges, and raises
+  :class:`MessageError` with the reason. Receivers count and log rejects with
+  :class:`RejectCounter` and keep running.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Callable
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
+
+import msgpack
+import numpy as np
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    ValidationError,
+    ValidationInfo,
+    WithJsonSchema,
+)
+
+from common.errors import ComanipError
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
+MAX_ARRAY_ELEMENTS = 200_000
+
+log = logging.getLogger(__name__)
+
+
+class MessageError(ComanipError):
+    """A payload that is not a valid message. ``reason`` is a short machine-readable kind."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+# --- arrays -------------------------------------------------------------------------------
+
+_DTYPES = {"<f8": np.float64, "<f4": np.float32, "<i4": np.int32, "<i8": np.int64, "|b1": np.bool_}
+
+
+def _nd_validator(
+    dtype: str, ndim: int | None, max_elements: int
+) -> Callable[[Any, ValidationInfo], np.ndarray]:
+    target = np.dtype(_DTYPES[dtype])
+
+    def validate(v: Any, info: ValidationInfo) -> np.ndarray:
+        wire = bool(info.context and info.context.get("wire"))
+        if wire and not isinstance(v, dict):
+            raise ValueError(
+                f"array must travel as {{dtype, shape, data}} raw bytes, not {type(v).__name__}"
+            )
+        if isinstance(v, dict):
+            try:
+                src = np.dtype(_DTYPES[v["dtype"]])
+                shape = tuple(int(s) for s in v["shape"])
+                data = v["data"]
+            except (KeyError, TypeError, ValueError):
+                raise ValueError(
+                    f"array must be {{dtype, shape, data}} with dtype in {list(_DTYPES)}"
+                ) from None
+            if not isinstance(data, bytes | bytearray | memoryview):
+                raise ValueError("array data must be bytes")
+            if any(s < 0 for s in shape):
+                raise ValueError(f"array shape {shape} has a negative size")
+            n = math.prod(shape)
+            if n > max_elements:
+                raise ValueError(f"array of {n} elements exceeds the limit of {max_elements}")
+            if len(data) != n * src.itemsize:
+                raise ValueError(
+                    f"array data has {len(data)} bytes; shape {shape} needs {n * src.itemsize}"
+                )
+            arr = np.frombuffer(bytes(data), dtype=src).reshape(shape)
+        else:
+            arr = np.asarray(v)
+            if arr.size > max_elements:
+                raise ValueError(
+                    f"array of {arr.size} elements exceeds the limit of {max_elements}"
+                )
+        if arr.dtype.kind not in "fiub" or (target.kind != "b" and arr.dtype.kind == "b"):
+            raise ValueError(f"array dtype {arr.dtype} is not valid; expected {target}")
+        arr = arr.astype(target, copy=True)
+        if ndim is not None and arr.ndim != ndim:
+            raise ValueError(
+                f"array has {arr.ndim} dimensions (shape {arr.shape}); expected {ndim}"
+            )
+        if target.kind == "f" and not np.all(np.isfinite(arr)):
+            raise ValueError("array contains NaN or inf")
+        return arr
+
+    return validate
+
+
+def _nd_serialize(dtype: str) -> Callable[[np.ndarray], dict[str, Any]]:
+    def serialize(arr: np.ndarray) -> dict[str, Any]:
+        a = np.ascontiguousarray(arr, dtype=np.dtype(_DTYPES[dtype]).newbyteorder("<"))
+        return {"dtype": dtype, "shape": list(a.shape), "data": a.tobytes()}
+
+    return serialize
+
+
+def NDArray(
+    dtype: str = "<f8", ndim: int | None = None, max_elements: int = MAX_ARRAY_ELEMENTS
+) -> Any:
+    """An array field: validated from raw bytes (or an array-like), serialized to raw bytes."""
+    return Annotated[
+        np.ndarray,
+        BeforeValidator(_nd_validator(dtype, ndim, max_elements)),
+        PlainSerializer(_nd_serialize(dtype), when_used="always"),
+        WithJsonSchema({"type": "object", "description": f"array {dtype}"}),
+    ]
+
+
+F64 = NDArray("<f8")
+Vec = NDArray("<f8", 1)
+Mat = NDArray("<f8", 2)
+Tensor3 = NDArray("<f8", 3)
+Points32 = NDArray("<f4", 2)
+BoolVec = NDArray("|b1", 1)
+
+RobotId = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")]
+Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Short = Annotated[str, Field(max_length=512)]
+
+
+class Message(BaseModel):
+    """Base of every network message."""
+
+    model_config = ConfigDict(
+        extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False, populate_by_name=True
+    )
+    TYPE: ClassVar[str] = "message"
+
+    schema_: int = Field(default=SCHEMA_VERSION, alias="schema")
+    stamp: Stamp = 0.0
+
+
+def _check_len(arr: np.ndarray, allowed: tuple[int, ...], what: str) -> None:
+    if arr.shape[0] not in allowed:
+        raise ValueError(f"{what} has length {arr.shape[0]}; expected one of {allowed}")
+
+
+# --- simulator / driver interface ----------------------------------------------------------
+
+
+class Clock(Message):
+    TYPE: ClassVar[str] = "clock"
+    rate: Finite = 1.0  # achieved real-time factor over the last second
+    paused: bool = False
+
+
+class JointState(Message):
+    """What a robot driver reports, at 100 Hz: encoders and odometry."""
+
+    TYPE: ClassVar[str] = "joint_state"
+    robot_id: RobotId
+    q: Vec  # (nq,) base_x, base_y, base_yaw (odometry), arm joints
+    dq: Vec  # (nq,) world-frame base rates, arm joint rates
+    base_twist: Vec  # (3,) measured v_x, v_y, omega_z in the base frame
+    wheel_speeds: Vec  # (4,) or (2,) [rad/s]
+    arm_effort: Vec  # (6,) or (0,) [N m]
+    gripper_position_rad: Finite = 0.0
+    gripper_effort: Finite = 0.0  # driven finger effort [N m]
+
+
+class GripperCommand(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    mode: Literal["position", "force"] = "position"
+    # position: driven finger angle [rad] in [-0.09, 0.96] (0.96 closed).
+    # force: close with at most this effort [N m] on the driven finger, in (0, 2].
+    value: Finite = 0.0
+
+
+class Command(Message):
+    """A command to a robot driver. The driver stops the base and holds the arm when no command
+    has arrived for 0.25 s (the Dingo's ``cmd_vel_timeout``)."""
+
+    TYPE: ClassVar[str] = "command"
+    robot_id: RobotId
+    seq: int = Field(default=0, ge=0)
+    base_twist: Vec  # (3,) v_x, v_y, omega (omni) or (2,) v, omega (differential), base frame
+    arm_mode: Literal["velocity", "position", "hold"] = "velocity"
+    arm: Vec = Field(default_factory=lambda: np.zeros(0))  # (6,) [rad/s] or [rad], or (0,)
+    gripper: GripperCommand | None = None
+
+    def model_post_init(self, _ctx: Any) -> None:
+        _check_len(self.base_twist, (2, 3), "base_twist")
+        _check_len(self.arm, (0, 6), "arm")
+        if self.arm_mode != "hold" and self.arm.shape[0] == 0 and self.arm_mode == "position":
+            raise ValueError("arm_mode 'position' needs 6 joint targets")
+
+
+class Scan(Message):
+    """A lidar sweep: points in the sensor frame [m]."""
+
+    TYPE: ClassVar[str] = "scan"
+    robot_id: RobotId
+    frame: Short = "lidar_link"
+    points: Points32  # (N, 3)
+
+    def model_post_init(self, _ctx: Any) -> None:
+        if self.points.ndim != 2 or self.points.shape[1] != 3:
+            raise ValueError(f"points have shape {self.points.shape}; expected (N, 3)")
+
+
+class SnapshotRequest(Message):
+    TYPE: ClassVar[str] = "snapshot_request"
+    width: int = Field(default=640, ge=16, le=1920)
+    height: int = Field(default=480, ge=16, le=1080)
+    camera: Short = "overview"
+
+
+class SnapshotReply(Message):
+    TYPE: ClassVar[str] = "snapshot_reply"
+    ok: bool
+    reason: Short = ""
+    png: bytes = b""
+
+
+class ObjectTruth(BaseModel):
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
+    object_id: RobotId
+    pose: Vec  # (7,) x, y, z, qw, qx, qy, qz
+    size: Vec  # (3,) full lengths [m]
+
+
+class Truth(Message):
+    """Simulator ground truth (for ``--oracle`` and reports only)."""
+
+    TYPE: ClassVar[str] = "truth"
+    objects: list[ObjectTruth] = Field(default_factory=list, max_length=64)
+    robots: dict[str, list[float]] = Field(default_factory=dict)  # id -> [x, y, yaw]
+
+
+# --- agent ---------------------------------------------------------------------------------
+
+Mode = Literal["idle", "moving", "holding", "stopped", "fault"]
+
+
+class RobotState(Message):
+    TYPE: ClassVar[str] = "robot_state"
+    robot_id: RobotId
+    variant: Literal["arm", "sensors"]
+    mode: Mode
+    q: Vec
+    dq: Vec
+    base_twist: Vec
+    gripper_position_rad: Finite = 0.0
+    gripper_effort: Finite = 0.0
+    goal_id: Short = ""
+    goal_reached: bool = False
+    fault_reason: Short = ""
+    mpc_rate_hz: Finite = 0.0
+
+
+class Plan(Message):
+    """An agent's predicted trajectory, published on every replan. ``stamp`` is the time of the
+    first sample; ``times`` are absolute [s]."""
+
+    TYPE: ClassVar[str] = "plan"
+    robot_id: RobotId
+    plan_id: int = Field(ge=0)
+    goal_id: Short = ""
+    times: Vec  # (K,)
+    base: Mat  # (K, 3) x, y, yaw
+    ee: Mat  # (K, 7) x, y, z, qw, qx, qy, qz, or (0, 7) without an arm
+    sphere_centres: Tensor3  # (K, S, 3)
+    sphere_radii: Vec  # (S,)
+    eta_s: Finite = 0.0
+    progress: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    goal_reached: bool = False
+
+    def model_post_init(self, _ctx: Any) -> None:
+        k = self.times.shape[0]
+        if self.base.shape != (k, 3):
+            raise ValueError(f"base has shape {self.base.shape}; expected ({k}, 3)")
+        if self.ee.shape not in ((k, 7), (0, 7)):
+            raise ValueError(f"ee has shape {self.ee.shape}; expected ({k}, 7) or (0, 7)")
+        s = self.sphere_radii.shape[0]
+        if self.sphere_centres.shape != (k, s, 3):
+            raise ValueError(
+                f"sphere_centres has shape {self.sphere_centres.shape}; expected ({k}, {s}, 3)"
+            )
+        if k > 1 and np.any(np.diff(self.times) <= 0):
+            raise ValueError("plan times must increase")
+        if np.any(self.sphere_radii < 0):
+            raise ValueError("sphere radii must be >= 0")
+
+
+class ObjectDetection(Message):
+    """A box fitted to a robot's lidar points, in the world frame."""
+
+    TYPE: ClassVar[str] = "object_detection"
+    robot_id: RobotId
+    object_id: RobotId = "box"
+    position: Vec  # (3,) centre x, y, z [m]
+    yaw: Finite  # [rad], the box's long axis
+    size: Vec  # (3,) length, width, height [m]
+    covariance: Vec  # (4,) variances of x, y, z, yaw
+    quality: Annotated[float, Field(ge=0.0, le=1.0)]
+    n_points: int = Field(ge=0)
+
+
+GoalKind = Literal["base", "ee", "trajectory", "gripper", "hold", "stop"]
+
+
+class Goal(Message):
+    """A goal for one agent (the agent's goal queryable checks it and replies)."""
+
+    TYPE: ClassVar[str] = "goal"
+    goal_id: RobotId
+    kind: GoalKind
+    base_pose: Vec = Field(default_factory=lambda: np.zeros(0))  # (3,) x, y, yaw
+    ee_pose: Vec = Field(default_factory=lambda: np.zeros(0))  # (7,)
+    traj_times: Vec = Field(default_factory=lambda: np.zeros(0))  # (K,) absolute [s]
+    traj_poses: Mat = Field(default_factory=lambda: np.zeros((0, 7)))  # (K, 7)
+    gripper: GripperCommand | None = None
+    arrive_at: Finite = 0.0  # planned arrival time [s], 0 = as soon as possible
+    tolerance_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01
+    tolerance_rad: Annotated[float, Field(gt=0.0, le=3.2)] = 0.02
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+
+
+class GoalReply(Message):
+    TYPE: ClassVar[str] = "goal_reply"
+    goal_id: Short
+    accepted: bool
+    reason: Short = ""
+
+
+class BidRequest(Message):
+    """Candidate grasp poses (world frame) to bid on, with the object's box for clearance."""
+
+    TYPE: ClassVar[str] = "bid_request"
+    request_id: RobotId
+    poses: Mat  # (C, 7)
+    object_position: Vec = Field(default_factory=lambda: np.zeros(3))  # (3,)
+    object_yaw: Finite = 0.0
+    object_size: Vec = Field(default_factory=lambda: np.zeros(3))  # (3,)
+
+    def model_post_init(self, _ctx: Any) -> None:
+        if self.poses.ndim != 2 or self.poses.shape[1] != 7 or not 1 <= self.poses.shape[0] <= 64:
+            raise ValueError(f"poses have shape {self.poses.shape}; expected (C, 7), 1 <= C <= 64")
+
+
+class BidReply(Message):
+    TYPE: ClassVar[str] = "bid_reply"
+    request_id: Short
+    robot_id: RobotId
+    feasible: BoolVec  # (C,)
+    eta_s: Vec  # (C,) estimated time to reach [s], inf-free: infeasible entries are -1
+    q: Mat  # (C, nq) whole-body IK solutions
+    reasons: list[Short] = Field(default_factory=list, max_length=64)
+
+
+# --- codec ---------------------------------------------------------------------------------
+
+M = TypeVar("M", bound=Message)
+MESSAGE_TYPES: dict[str, type[Message]] = {}
+
+
+def register(cls: type[M]) -> type[M]:
+    """Make a message type known to :func:`decode_any` (every class here is registered)."""
+    MESSAGE_TYPES[cls.TYPE] = cls
+    return cls
+
+
+for _cls in (Clock, JointState, Command, Scan, SnapshotRequest, SnapshotReply, Truth, RobotState,
+             Plan, ObjectDetection, Goal, GoalReply, BidRequest, BidReply):  # fmt: skip
+    register(_cls)
+
+
+def encode(msg: Message) -> bytes:
+    body = msg.model_dump(by_alias=True)
+    body["type"] = msg.TYPE
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _unpack(payload: bytes | bytearray | memoryview, max_bytes: int) -> dict[str, Any]:
+    n = len(payload)
+    if n > max_bytes:
+        raise MessageError("too_large", f"payload of {n} bytes exceeds the limit of {max_bytes}")
+    try:
+        obj = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises several unrelated types on bad input
+        raise MessageError("not_msgpack", f"{type(exc).__name__}: {exc}"[:200]) from None
+    if not isinstance(obj, dict):
+        raise MessageError("not_a_map", f"payload decodes to {type(obj).__name__}, not a map")
+    return obj
+
+
+def _validate(cls: type[M], obj: dict[str, Any]) -> M:
+    tag = obj.pop("type", None)
+    if tag != cls.TYPE:
+        raise MessageError("wrong_type", f"type tag {tag!r}; expected {cls.TYPE!r}")
+    schema = obj.get("schema")
+    if schema != SCHEMA_VERSION:
+        raise MessageError("wrong_schema", f"schema {schema!r}; this build speaks {SCHEMA_VERSION}")
+    try:
+        return cls.model_validate(obj, context={"wire": True})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ()))
+        raise MessageError("invalid", f"{where}: {first.get('msg', '')}"[:300]) from None
+    except (ValueError, TypeError) as exc:
+        raise MessageError("invalid", str(exc)[:300]) from None
+
+
+def decode(
+    cls: type[M], payload: bytes | bytearray | memoryview, max_bytes: int = MAX_PAYLOAD_BYTES
+) -> M:
+    """Decode and validate a ``cls`` message, or raise :class:`MessageError`."""
+    return _validate(cls, _unpack(payload, max_bytes))
+
+
+def decode_any(
+    payload: bytes | bytearray | memoryview, max_bytes: int = MAX_PAYLOAD_BYTES
+) -> Message:
+    obj = _unpack(payload, max_bytes)
+    cls = MESSAGE_TYPES.get(str(obj.get("type")))
+    if cls is None:
+        raise MessageError("wrong_type", f"unknown type tag {obj.get('type')!r}")
+    return _validate(cls, obj)
+
+
+def check_stamp(msg: Message, now: float, max_age_s: float, max_future_s: float = 0.5) -> None:
+    """Reject a stale or future-stamped message (``now`` on the same clock)."""
+    if msg.stamp < now - max_age_s:
+        raise MessageError(
+            "stale", f"stamp {msg.stamp:.3f} is older than {max_age_s} s at {now:.3f}"
+        )
+    if msg.stamp > now + max_future_s:
+        raise MessageError(
+            "future", f"stamp {msg.stamp:.3f} is ahead of now {now:.3f} by > {max_future_s} s"
+        )
+
+
+class RejectCounter:
+    """Counts and logs rejected network input, per key and reason. Thread-safe.
+
+    Logging is rate-limited: the first ``log_first`` rejects of each (key, reason), then every
+    ``log_every``-th."""
+
+    def __init__(
+        self, logger: logging.Logger | None = None, log_first: int = 5, log_every: int = 100
+    ):
+        self.log = logger or log
+        self.counts: Counter[tuple[str, str]] = Counter()
+        self.accepted = 0
+        self._lock = threading.Lock()
+        self.log_first, self.log_every = log_first, log_every
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+    def reject(self, key: str, reason: str, detail: str = "") -> None:
+        with self._lock:
+            self.counts[(key, reason)] += 1
+            n = self.counts[(key, reason)]
+        if n <= self.log_first or n % self.log_every == 0:
+            self.log.warning("dropped message on %s (%s, #%d): %s", key, reason, n, detail)
+
+    def by_reason(self) -> dict[str, int]:
+        out: Counter[str] = Counter()
+        with self._lock:
+            for (_key, reason), n in self.counts.items():
+                out[reason] += n
+        return dict(out)
+
+    def decode(self, cls: type[M], key: str, payload: bytes | bytearray | memoryview,
+               max_bytes: int = MAX_PAYLOAD_BYTES) -> M | None:  # fmt: skip
+        """Decode, or count and log the reject and return None."""
+        try:
+            msg = decode(cls, payload, max_bytes)
+        except MessageError as exc:
+            self.reject(key, exc.reason, exc.detail)
+            return None
+        with self._lock:
+            self.accepted += 1
+        return msg

@@ -1,0 +1,129 @@
+"""The one helper that adds Zenoh's flags to a command and builds the ``zenoh.Config``.
+
+Flags as in zenoh-python's examples: ``-m/--mode``, ``-e/--connect``, ``-l/--listen``,
+``-c/--config`` (a Zenoh JSON5 file), ``--no-multicast-scouting``; plus comanip's ``--fleet``
+(the key-space prefix) and ``--lease-ms`` (how fast a silent link loss is noticed: Zenoh's default
+is 10 s). Tests and the demo run on loopback endpoints with multicast scouting off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+from dataclasses import dataclass, field
+from typing import Any
+
+from common.errors import InvalidInputError
+from common.keys import DEFAULT_FLEET, Keys, check_name
+
+MODES = ("peer", "client", "router")
+DEFAULT_LEASE_MS = 1000
+
+
+@dataclass
+class ZenohSettings:
+    """What the Zenoh flags say. ``to_config()`` builds the zenoh.Config."""
+
+    mode: str = "peer"
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=list)
+    config_file: str | None = None
+    multicast_scouting: bool = True
+    lease_ms: int = DEFAULT_LEASE_MS
+    fleet: str = DEFAULT_FLEET
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise InvalidInputError(
+                f"zenoh mode {self.mode!r} is not valid; use one of {list(MODES)}"
+            )
+        if not (100 <= int(self.lease_ms) <= 60_000):
+            raise InvalidInputError(f"lease {self.lease_ms} ms is not valid; use 100-60000 ms")
+        check_name(self.fleet, "fleet name")
+        for ep in [*self.connect, *self.listen]:
+            if "/" not in ep:
+                raise InvalidInputError(
+                    f"zenoh endpoint {ep!r} is not valid; write it as proto/address, e.g. "
+                    "tcp/127.0.0.1:7447"
+                )
+
+    @property
+    def keys(self) -> Keys:
+        return Keys(self.fleet)
+
+    def to_config(self) -> Any:
+        import zenoh  # transport only: imported here so pure modules can use ZenohSettings
+
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+        if not self.multicast_scouting:
+            conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+        for path, value in self.extra.items():
+            conf.insert_json5(path, json.dumps(value))
+        return conf
+
+    def to_args(self) -> list[str]:
+        """The same settings as command-line flags, for starting a child process."""
+        out = ["-m", self.mode, "--fleet", self.fleet, "--lease-ms", str(self.lease_ms)]
+        for ep in self.connect:
+            out += ["-e", ep]
+        for ep in self.listen:
+            out += ["-l", ep]
+        if self.config_file:
+            out += ["-c", self.config_file]
+        if not self.multicast_scouting:
+            out.append("--no-multicast-scouting")
+        return out
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("-m", "--mode", choices=MODES, default="peer", help="zenoh session mode")
+    g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")  # fmt: skip
+    g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable)")  # fmt: skip
+    g.add_argument("-c", "--config", default=None, metavar="FILE", help="a Zenoh JSON5 config file")
+    g.add_argument("--no-multicast-scouting", action="store_true",
+                   help="disable multicast scouting (loopback and tests)")  # fmt: skip
+    g.add_argument("--fleet", default=DEFAULT_FLEET, help="fleet name: the key-space prefix")
+    g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
+                   help="zenoh link lease [ms]: how fast a silent link loss is detected")  # fmt: skip
+
+
+def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    return ZenohSettings(
+        mode=args.mode,
+        connect=list(args.connect),
+        listen=list(args.listen),
+        config_file=args.config,
+        multicast_scouting=not args.no_multicast_scouting,
+        lease_ms=args.lease_ms,
+        fleet=args.fleet,
+    )
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now (for tests and the demo)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def loopback_pair(
+    port: int | None = None, fleet: str = DEFAULT_FLEET
+) -> tuple[ZenohSettings, ZenohSettings]:
+    """(listener, connector) settings on 127.0.0.1 with multicast off."""
+    port = port or free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    return (
+        ZenohSettings(listen=[ep], multicast_scouting=False, fleet=fleet),
+        ZenohSettings(connect=[ep], multicast_scouting=False, fleet=fleet),
+    )

@@ -1,0 +1,169 @@
+"""Message codec: round trips, raw-byte arrays, and rejection of bad payloads."""
+
+from __future__ import annotations
+
+import logging
+
+import msgpack
+import numpy as np
+import pytest
+
+from common.messages import (
+    SCHEMA_VERSION,
+    Command,
+    GripperCommand,
+    MessageError,
+    Plan,
+    RejectCounter,
+    RobotState,
+    Scan,
+    check_stamp,
+    decode,
+    decode_any,
+    encode,
+)
+
+
+def make_plan(k: int = 4, s: int = 2) -> Plan:
+    return Plan(
+        robot_id="d1", plan_id=3, stamp=1.5, times=np.linspace(1.5, 3.5, k), base=np.ones((k, 3)),
+        ee=np.zeros((k, 7)), sphere_centres=np.zeros((k, s, 3)), sphere_radii=np.full(s, 0.2),
+        eta_s=2.0, progress=0.5,
+    )  # fmt: skip
+
+
+def test_round_trip_and_raw_arrays():
+    plan = make_plan()
+    payload = encode(plan)
+    raw = msgpack.unpackb(payload)
+    assert raw["type"] == "plan" and raw["schema"] == SCHEMA_VERSION
+    assert isinstance(raw["times"]["data"], bytes) and raw["times"]["dtype"] == "<f8"
+    back = decode(Plan, payload)
+    np.testing.assert_array_equal(back.times, plan.times)
+    assert back.sphere_centres.shape == (4, 2, 3)
+    assert isinstance(decode_any(payload), Plan)
+
+
+def test_scan_points_are_float32():
+    scan = Scan(robot_id="d3", stamp=2.0, points=np.random.default_rng(0).normal(size=(100, 3)))
+    back = decode(Scan, encode(scan))
+    assert back.points.dtype == np.float32 and back.points.shape == (100, 3)
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"\xc1garbage", "not_msgpack"),
+        (msgpack.packb([1, 2, 3]), "not_a_map"),
+        (msgpack.packb({"type": "plan", "schema": 1}), "wrong_type"),
+        (msgpack.packb({"type": "command", "schema": 99, "robot_id": "d1"}), "wrong_schema"),
+        (
+            msgpack.packb(
+                {"type": "command", "schema": 1, "robot_id": "d1", "base_twist": [1, 2, 3]}
+            ),
+            "invalid",
+        ),
+        (
+            msgpack.packb(
+                {
+                    "type": "command",
+                    "schema": 1,
+                    "robot_id": "../x",
+                    "base_twist": {"dtype": "<f8", "shape": [3], "data": bytes(24)},
+                }
+            ),
+            "invalid",
+        ),
+        (
+            msgpack.packb(
+                {
+                    "type": "command",
+                    "schema": 1,
+                    "robot_id": "d1",
+                    "base_twist": {
+                        "dtype": "<f8",
+                        "shape": [3],
+                        "data": np.array([0, np.inf, 0]).tobytes(),
+                    },
+                }
+            ),
+            "invalid",
+        ),
+        (
+            msgpack.packb(
+                {
+                    "type": "command",
+                    "schema": 1,
+                    "robot_id": "d1",
+                    "stamp": float("nan"),
+                    "base_twist": {"dtype": "<f8", "shape": [3], "data": bytes(24)},
+                }
+            ),
+            "invalid",
+        ),
+        (
+            msgpack.packb(
+                {
+                    "type": "command",
+                    "schema": 1,
+                    "robot_id": "d1",
+                    "base_twist": {"dtype": "<f8", "shape": [10**9], "data": b""},
+                }
+            ),
+            "invalid",
+        ),
+        (
+            msgpack.packb(
+                {
+                    "type": "command",
+                    "schema": 1,
+                    "robot_id": "d1",
+                    "base_twist": {"dtype": "<f8", "shape": [5], "data": bytes(40)},
+                }
+            ),
+            "invalid",
+        ),
+    ],
+)
+def test_bad_payloads_are_rejected_with_a_reason(payload, reason):
+    with pytest.raises(MessageError) as info:
+        decode(Command, payload)
+    assert info.value.reason == reason
+
+
+def test_truncated_and_oversized():
+    payload = encode(make_plan(50, 10))
+    for cut in (1, len(payload) // 3, len(payload) - 1):
+        with pytest.raises(MessageError):
+            decode(Plan, payload[:cut])
+    with pytest.raises(MessageError) as info:
+        decode(Plan, payload, max_bytes=100)
+    assert info.value.reason == "too_large"
+
+
+def test_inconsistent_plan_shapes():
+    with pytest.raises(ValueError, match="sphere_centres"):
+        Plan(robot_id="d1", plan_id=0, times=np.arange(3.0), base=np.zeros((3, 3)), ee=np.zeros((0, 7)),
+             sphere_centres=np.zeros((2, 1, 3)), sphere_radii=np.ones(1))  # fmt: skip
+
+
+def test_stamps():
+    cmd = Command(robot_id="d1", stamp=10.0, base_twist=np.zeros(3), gripper=GripperCommand())
+    check_stamp(cmd, now=10.1, max_age_s=0.25)
+    with pytest.raises(MessageError, match="older"):
+        check_stamp(cmd, now=11.0, max_age_s=0.25)
+    with pytest.raises(MessageError, match="ahead"):
+        check_stamp(cmd, now=5.0, max_age_s=0.25)
+
+
+def test_reject_counter_counts_and_logs(caplog):
+    counter = RejectCounter(logging.getLogger("test"), log_first=2, log_every=10)
+    with caplog.at_level(logging.WARNING):
+        for _ in range(12):
+            assert counter.decode(RobotState, "k/state", b"junk") is None
+    assert counter.total == 12 and counter.by_reason() == {"not_msgpack": 12}
+    assert len([r for r in caplog.records if "k/state" in r.getMessage()]) == 3  # 1st, 2nd, 10th
+    good = RobotState(robot_id="d1", variant="arm", mode="idle", q=np.zeros(9), dq=np.zeros(9),
+                      base_twist=np.zeros(3))  # fmt: skip
+    assert counter.decode(RobotState, "k/state", encode(good)) is not None
+    assert counter.accepted == 1
