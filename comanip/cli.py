@@ -18,6 +18,8 @@ from common.errors import ComanipError
 
 COMMAND_MODULES: tuple[str, ...] = (
     "common.model_cli",
+    "agents.cli",
+    "comanip.demo",
     "bench.cli",
 )
 

@@ -285,6 +285,8 @@ class Plan(Message):
     eta_s: Finite = 0.0
     progress: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
     goal_reached: bool = False
+    # The peers' plans this plan accounts for: peer id -> plan id (-1: the peer's last state).
+    peer_plans: dict[RobotId, int] = Field(default_factory=dict, max_length=64)
 
     def model_post_init(self, _ctx: Any) -> None:
         k = self.times.shape[0]
@@ -369,6 +371,65 @@ class BidReply(Message):
     reasons: list[Short] = Field(default_factory=list, max_length=64)
 
 
+# --- coordinator and the user CLI ----------------------------------------------------------
+
+TaskOp = Literal["submit", "list", "show", "cancel"]
+TaskStatus = Literal["pending", "running", "held", "done", "failed", "cancelled"]
+
+
+class TaskSpec(BaseModel):
+    """A carry task as a user submits it."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
+    object_id: RobotId = "box1"
+    goal: Vec  # (3,) x, y, yaw of the object at the end [m, m, rad]
+    strategy: Literal["flat", "two-finger"] = "flat"
+    robots: list[RobotId] = Field(default_factory=list, max_length=32)  # empty: the coordinator picks
+
+    def model_post_init(self, _ctx: Any) -> None:
+        if self.goal.shape != (3,):
+            raise ValueError(f"goal has shape {self.goal.shape}; expected (3,) x, y, yaw")
+
+
+class TaskInfo(BaseModel):
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
+    task_id: RobotId
+    spec: TaskSpec
+    status: TaskStatus
+    phase: Short = ""
+    robots: list[RobotId] = Field(default_factory=list, max_length=32)
+    failure_reason: Short = ""
+    created: Finite = 0.0
+    updated: Finite = 0.0
+    history: list[dict[str, Any]] = Field(default_factory=list, max_length=1000)
+
+
+class TaskRequest(Message):
+    TYPE: ClassVar[str] = "task_request"
+    op: TaskOp
+    task: TaskSpec | None = None
+    task_id: Short = ""
+
+
+class TaskReply(Message):
+    TYPE: ClassVar[str] = "task_reply"
+    ok: bool
+    reason: Short = ""
+    tasks: list[TaskInfo] = Field(default_factory=list, max_length=1000)
+
+
+class TaskEvent(Message):
+    """A phase change, replan, assignment, hold, failure or progress report of one task."""
+
+    TYPE: ClassVar[str] = "task_event"
+    task_id: RobotId
+    kind: Literal["submitted", "assigned", "phase", "replan", "held", "resumed", "failed", "done",
+                  "cancelled", "progress"]  # fmt: skip
+    phase: Short = ""
+    detail: Short = ""
+    data: dict[str, float] = Field(default_factory=dict, max_length=64)
+
+
 # --- codec ---------------------------------------------------------------------------------
 
 M = TypeVar("M", bound=Message)
@@ -382,7 +443,8 @@ def register(cls: type[M]) -> type[M]:
 
 
 for _cls in (Clock, JointState, Command, Scan, SnapshotRequest, SnapshotReply, Truth, RobotState,
-             Plan, ObjectDetection, Goal, GoalReply, BidRequest, BidReply):  # fmt: skip
+             Plan, ObjectDetection, Goal, GoalReply, BidRequest, BidReply, TaskRequest, TaskReply,
+             TaskEvent):  # fmt: skip
     register(_cls)
 
 

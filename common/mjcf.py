@@ -12,8 +12,14 @@ Modelling choices, which the simulator relies on:
   is the base servo's force limit, mu * m * g, so a base can be pushed and can collide.
   Base geoms therefore do not collide with the floor; everything else does.
   Collision bits: floor ``contype=1 conaffinity=1``; base ``2/2``; all other geoms ``3/3``.
-* Arm joints are position servos limited to the Gen3 Lite's efforts; the gripper's driven finger
-  is a position servo, the other finger joints follow it by equality constraints (URDF mimic).
+* The base servo is three velocity actuators on a ``base_site`` at the base origin (site
+  transmission), so they act along the base frame's x, y and yaw: their controls are the body
+  twist (v_x, v_y, omega_z) directly.
+* Arm joints are servos as the Gen3 Lite's controller: a PD loop on position and velocity targets
+  (``<joint>_pos`` and ``<joint>_vel`` actuators) plus gravity compensation (``gravcomp`` on the
+  arm bodies, routed through the actuators), the sum clamped to the Gen3 Lite's effort limits by
+  the joint's ``actuatorfrcrange``. The gripper's driven finger is a position servo, the other
+  finger joints follow it by equality constraints (URDF mimic).
 * Pad geoms (the finger tips) get high friction and torsional friction (condim 4).
 """
 
@@ -31,8 +37,14 @@ GRAVITY_M_S2 = 9.81
 FLOOR_FRICTION = 0.8
 PAD_FRICTION = (1.5, 0.02, 0.0005)
 DEFAULT_FRICTION = (0.6, 0.005, 0.0001)
-ARM_KP = (120.0, 160.0, 120.0, 60.0, 60.0, 40.0)
-ARM_DAMPING = (6.0, 8.0, 6.0, 2.0, 2.0, 1.5)
+# Arm joint servos: stiffness [N m/rad] and velocity gain [N m s/rad] of the PD loop; a little
+# viscous joint damping [N m s/rad]; reflected rotor inertia [kg m^2].
+ARM_KP = (600.0, 800.0, 600.0, 200.0, 200.0, 100.0)
+ARM_KV = (30.0, 40.0, 25.0, 6.0, 6.0, 3.0)
+ARM_DAMPING = (0.5, 0.5, 0.5, 0.2, 0.2, 0.1)
+ARM_ARMATURE = 0.02
+# Yaw torque limit = traction force x this lever arm [m] (wheels about 0.35 m from the centre).
+BASE_YAW_TRACTION_ARM_M = 0.3
 BASE_KV_LINEAR = 2000.0
 BASE_KV_YAW = 300.0
 FINGER_KP = 8.0
@@ -140,11 +152,17 @@ def robot_mjcf(
             base, "joint", name=f"{p}{jname}", type=jtype, axis=axis, pos="0 0 0",
             damping="0", armature="0.01",
         )  # fmt: skip
-        kv = BASE_KV_LINEAR if jtype == "slide" else BASE_KV_YAW
-        limit = traction_n if jtype == "slide" else traction_n * 0.3
+    # The base servo acts in the base frame (site transmission), so a body-frame twist needs no
+    # per-step rotation: actuator velocities are (v_x, v_y, omega_z) of base_link.
+    ET.SubElement(base, "site", name=f"{p}base_site", pos="0 0 0", size="0.01")
+    for name, gear, kv, limit in (
+        ("base_vx", "1 0 0 0 0 0", BASE_KV_LINEAR, traction_n),
+        ("base_vy", "0 1 0 0 0 0", BASE_KV_LINEAR, traction_n),
+        ("base_wz", "0 0 0 0 0 1", BASE_KV_YAW, traction_n * BASE_YAW_TRACTION_ARM_M),
+    ):
         out.actuators.append(
-            ET.Element("velocity", name=f"{p}{jname}_vel", joint=f"{p}{jname}", kv=_fmt([kv]),
-                       forcerange=_fmt([-limit, limit]), forcelimited="true")
+            ET.Element("velocity", name=f"{p}{name}", site=f"{p}base_site", gear=gear,
+                       kv=_fmt([kv]), forcerange=_fmt([-limit, limit]), forcelimited="true")
         )  # fmt: skip
 
     def fill(body: ET.Element, link_name: str) -> None:
@@ -162,6 +180,8 @@ def robot_mjcf(
             child = ET.SubElement(
                 body, "body", name=f"{p}{joint.child}", **_pose_attrs(joint.origin)
             )
+            if joint.child not in base_parts:
+                child.set("gravcomp", "1")  # the arm controller compensates gravity
             if joint.kind != "fixed":
                 jt = "hinge" if joint.kind == "revolute" else "slide"
                 attrs = {
@@ -169,13 +189,19 @@ def robot_mjcf(
                     "range": _fmt([joint.lower, joint.upper]), "limited": "true",
                 }  # fmt: skip
                 if joint.group == "arm":
+                    # A joint servo as the Gen3 Lite's: PD on (position, velocity) targets plus
+                    # gravity compensation, the total clamped to the joint's effort limit.
                     idx = int(joint.name.split("_")[1]) - 1
-                    attrs.update(damping=_fmt([ARM_DAMPING[idx]]), armature="0.02",
-                                 frictionloss="0.05")  # fmt: skip
+                    attrs.update(damping=_fmt([ARM_DAMPING[idx]]), armature=_fmt([ARM_ARMATURE]),
+                                 frictionloss="0.05", actuatorgravcomp="true",
+                                 actuatorfrcrange=_fmt([-joint.effort, joint.effort]))  # fmt: skip
                     out.actuators.append(
                         ET.Element("position", name=f"{p}{joint.name}_pos", joint=f"{p}{joint.name}",
-                                   kp=_fmt([ARM_KP[idx]]), forcelimited="true",
-                                   forcerange=_fmt([-joint.effort, joint.effort]))
+                                   kp=_fmt([ARM_KP[idx]]))
+                    )  # fmt: skip
+                    out.actuators.append(
+                        ET.Element("velocity", name=f"{p}{joint.name}_vel", joint=f"{p}{joint.name}",
+                                   kv=_fmt([ARM_KV[idx]]))
                     )  # fmt: skip
                 else:
                     attrs.update(damping="0.05", armature="0.001")

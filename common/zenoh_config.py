@@ -1,9 +1,9 @@
 """The one helper that adds Zenoh's flags to a command and builds the ``zenoh.Config``.
 
 Flags as in zenoh-python's examples: ``-m/--mode``, ``-e/--connect``, ``-l/--listen``,
-``-c/--config`` (a Zenoh JSON5 file), ``--no-multicast-scouting``; plus comanip's ``--fleet``
-(the key-space prefix) and ``--lease-ms`` (how fast a silent link loss is noticed: Zenoh's default
-is 10 s). Tests and the demo run on loopback endpoints with multicast scouting off.
+``-c/--config`` (a Zenoh JSON5 file), ``--no-multicast-scouting``; plus comanip's
+``--fleet-name`` (the key-space prefix) and ``--lease-ms`` (how fast a silent link loss is
+noticed: Zenoh's default is 10 s). Tests and the demo run on loopback endpoints with multicast scouting off.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ class ZenohSettings:
 
     def to_args(self) -> list[str]:
         """The same settings as command-line flags, for starting a child process."""
-        out = ["-m", self.mode, "--fleet", self.fleet, "--lease-ms", str(self.lease_ms)]
+        out = ["-m", self.mode, "--fleet-name", self.fleet, "--lease-ms", str(self.lease_ms)]
         for ep in self.connect:
             out += ["-e", ep]
         for ep in self.listen:
@@ -93,7 +93,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("-c", "--config", default=None, metavar="FILE", help="a Zenoh JSON5 config file")
     g.add_argument("--no-multicast-scouting", action="store_true",
                    help="disable multicast scouting (loopback and tests)")  # fmt: skip
-    g.add_argument("--fleet", default=DEFAULT_FLEET, help="fleet name: the key-space prefix")
+    g.add_argument("--fleet-name", default=None,
+                   help=f"fleet name: the key-space prefix (default {DEFAULT_FLEET!r})")  # fmt: skip
     g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
                    help="zenoh link lease [ms]: how fast a silent link loss is detected")  # fmt: skip
 
@@ -106,7 +107,7 @@ def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
         config_file=args.config,
         multicast_scouting=not args.no_multicast_scouting,
         lease_ms=args.lease_ms,
-        fleet=args.fleet,
+        fleet=args.fleet_name or DEFAULT_FLEET,
     )
 
 

@@ -1,0 +1,104 @@
+"""Bids for candidate grasps (pure): is a pose reachable by whole-body IK within limits and clear
+of the object, and how long would it take to get there?
+
+The time estimate is what a coordinator needs to compare robots: base travel at a fraction of
+the velocity limit (with the acceleration ramps), the base turn, and the arm's largest joint
+motion at its joint speed, whichever is longest (base and arm move together).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.ik import BaseNearPoint, JointCentering, WeightedSum, solve_ik
+from common.robot import RobotModel
+from common.se3 import wrap_angle
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Bid:
+    feasible: bool
+    eta_s: float
+    q: Array
+    reason: str
+
+
+def travel_time_s(distance: float, v_max: float, a_max: float) -> float:
+    """Time to cover ``distance`` from rest to rest with a trapezoidal speed profile."""
+    d = abs(distance)
+    if d < 1e-9:
+        return 0.0
+    d_ramp = v_max * v_max / a_max
+    if d <= d_ramp:
+        return 2.0 * math.sqrt(d / a_max)
+    return 2.0 * v_max / a_max + (d - d_ramp) / v_max
+
+
+def estimate_time_s(robot: RobotModel, q_from: Array, q_to: Array, speed_fraction: float = 0.6) -> float:
+    """Estimated time from ``q_from`` to ``q_to`` [s] (speed_fraction of the limits)."""
+    base = robot.base
+    dist = float(np.linalg.norm(q_to[:2] - q_from[:2]))
+    t_lin = travel_time_s(dist, base.max_linear_m_s * speed_fraction, base.max_linear_accel_m_s2)
+    t_yaw = travel_time_s(wrap_angle(float(q_to[2] - q_from[2])), base.max_yaw_rate_rad_s * speed_fraction,
+                          base.max_yaw_accel_rad_s2)  # fmt: skip
+    t_arm = 0.0
+    if robot.nq > 3:
+        dq = np.abs(q_to[3:] - q_from[3:])
+        t_arm = float(np.max(dq / (robot.limits.velocity[3:] * speed_fraction)))
+    if base.kind == "differential" and dist > 0.05:
+        heading = math.atan2(q_to[1] - q_from[1], q_to[0] - q_from[0])
+        t_yaw += travel_time_s(wrap_angle(heading - float(q_from[2])), base.max_yaw_rate_rad_s * speed_fraction,
+                               base.max_yaw_accel_rad_s2)  # fmt: skip
+    return max(t_lin + 0.3 * t_yaw, t_yaw, t_arm)
+
+
+def box_distance(points: Array, centre: Array, yaw: float, size: Array) -> Array:
+    """Signed distance [m] from points (N, 3) to a yaw-rotated box (negative inside)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = points - centre
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+    q = np.abs(local) - np.asarray(size) / 2
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    inside = np.minimum(np.max(q, axis=1), 0.0)
+    return outside + inside
+
+
+def evaluate_bid(
+    robot: RobotModel,
+    q_now: Array,
+    target: Array,
+    spheres_fn: object,
+    object_centre: Array | None = None,
+    object_yaw: float = 0.0,
+    object_size: Array | None = None,
+    clearance_m: float = 0.0,
+    ignore_spheres: int = 0,
+) -> Bid:
+    """Bid on one grasp pose (4, 4) in the world frame.
+
+    ``spheres_fn(robot, q) -> (centres (S, 3), radii (S,))`` gives the robot's collision spheres;
+    the last ``ignore_spheres`` of them (the gripper, which must touch the object) are not checked
+    against the object.
+    """
+    if not robot.has_arm:
+        return Bid(False, -1.0, q_now.copy(), "robot has no arm")
+    # Approach from where the robot is: keep the base near its straight-line approach point.
+    cost = WeightedSum(((JointCentering(), 1.0), (BaseNearPoint((float(q_now[0]), float(q_now[1]))), 0.05)))
+    res = solve_ik(robot, target, q_now, "extended_jacobian", null_cost=cost)
+    if not res.converged:
+        return Bid(False, -1.0, res.q, f"unreachable: IK residual {res.position_error_m:.3f} m")
+    if not robot.within_limits(res.q, tol=1e-6):
+        return Bid(False, -1.0, res.q, "IK solution outside joint limits")
+    if object_centre is not None and object_size is not None:
+        centres, radii = spheres_fn(robot, res.q)  # type: ignore[operator]
+        n = len(radii) - ignore_spheres
+        d = box_distance(centres[:n], object_centre, object_yaw, object_size) - radii[:n]
+        if np.any(d < clearance_m):
+            return Bid(False, -1.0, res.q, f"collides with the object (clearance {float(np.min(d)):.3f} m)")
+    return Bid(True, estimate_time_s(robot, q_now, res.q), res.q, "")

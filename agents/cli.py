@@ -1,0 +1,45 @@
+"""``comanip agent --robot d1 [--fleet deploy/config/fleet.yaml]``: run one robot's agent."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from common.zenoh_config import add_zenoh_args, settings_from_args
+
+DEFAULT_FLEET_FILE = Path(__file__).resolve().parent.parent / "deploy" / "config" / "fleet.yaml"
+
+
+def _run(args: argparse.Namespace) -> int:
+    from agents.node import main
+    from agents.settings import load_fleet
+
+    fleet = load_fleet(args.fleet_file)
+    overrides: dict[str, Any] = {}
+    if args.base_speed_scale is not None:
+        overrides["base_speed_scale"] = args.base_speed_scale
+    if args.mpc_rate_hz is not None:
+        overrides["mpc_rate_hz"] = args.mpc_rate_hz
+    settings = fleet.settings_for(args.robot, **overrides)
+    if args.fleet_name is None:
+        args.fleet_name = fleet.fleet
+    zs = settings_from_args(args)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return main(settings, zs, stop)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("agent", help="run one robot's agent (driver, MPC, bids, watchdog)")
+    p.add_argument("--robot", required=True, help="robot id in the fleet file, e.g. d1")
+    p.add_argument("--fleet", dest="fleet_file", default=str(DEFAULT_FLEET_FILE), metavar="FILE",
+                   help="fleet YAML (robots, models, mounts, agent settings)")  # fmt: skip
+    p.add_argument("--base-speed-scale", type=float, default=None,
+                   help="scale the base speed limits (0, 1] (a fault flag for tests)")  # fmt: skip
+    p.add_argument("--mpc-rate-hz", type=float, default=None)
+    add_zenoh_args(p)
+    p.set_defaults(func=_run)

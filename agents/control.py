@@ -1,0 +1,128 @@
+"""The agent's controller: an :class:`ActiveGoal` and peers' plans in, a :class:`ControlPlan` out,
+by one step of the whole-body MPC (:mod:`agents.mpc`). Pure: no transport.
+
+Peers' published plans become time-indexed sphere obstacles (each peer sphere grown by the
+clearance to keep); a stale peer is a static set at its last state with a safety margin (the
+node decides which). Between MPC updates the node applies the MPC's affine policy at the driver
+rate through :meth:`ControlPlan.input_at`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.goals import ActiveGoal
+from agents.mpc import Mpc, MpcSettings, Policy, Reference, SampledPoses, SphereObstacles
+from agents.settings import AgentSettings
+from common.robot import RobotModel
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PeerObstacle:
+    robot_id: str
+    plan_id: int
+    times: Array  # (K,)
+    centres: Array  # (K, S, 3)
+    radii: Array  # (S,)
+
+
+@dataclass(frozen=True)
+class ControlPlan:
+    ok: bool
+    times: Array  # (N + 1,)
+    states: Array  # (N + 1, nq)
+    policy: Policy | None
+    eta_s: float
+    goal_reached: bool
+    iterations: int
+    solve_ms: float
+    base_scale: Array  # (nu,) input scale applied on top of the policy (a degraded base)
+
+    def input_at(self, t: float, q: Array) -> Array:
+        assert self.policy is not None
+        return self.policy.input(t, q) * self.base_scale
+
+
+class Controller:
+    def __init__(self, robot: RobotModel, settings: AgentSettings) -> None:
+        self.robot = robot
+        self.settings = settings
+        self.mpc = Mpc(
+            robot,
+            MpcSettings(
+                horizon_s=settings.horizon_s,
+                nodes=settings.horizon_nodes,
+                iterations_per_step=settings.mpc_iterations,
+                goal_position_tol_m=settings.goal_tolerance_m,
+                goal_orientation_tol_rad=settings.goal_tolerance_rad,
+            ),
+        )
+        nb = robot.base.twist_dim
+        scale = np.ones(self.mpc.nu)
+        scale[:nb] = settings.base_speed_scale
+        self.base_scale = scale
+
+    def reset(self) -> None:
+        self.mpc.reset()
+
+    def reference(self, goal: ActiveGoal, t: float) -> Reference:
+        ee = None
+        if goal.ee_times is not None and goal.ee_poses is not None:
+            ee = goal.ee_poses[0] if len(goal.ee_times) == 1 else SampledPoses(goal.ee_times, goal.ee_poses)
+        base = None
+        if goal.base_times is not None and goal.base_poses is not None:
+            # The MPC's base target is one pose; a timed base goal leads it along its profile.
+            base = goal.base_at(t + 0.5 * self.settings.horizon_s)
+        return Reference(ee_target=ee, base_target=base)
+
+    def obstacles(self, peers: list[PeerObstacle]) -> SphereObstacles:
+        sets = [
+            SphereObstacles(p.times, p.centres, p.radii + self.settings.peer_obstacle_clearance_m)
+            for p in peers
+            if p.radii.size
+        ]
+        return SphereObstacles.combine(sets)
+
+    def plan(self, t: float, q: Array, goal: ActiveGoal, peers: list[PeerObstacle]) -> ControlPlan:
+        sol = self.mpc.step(t, q, self.reference(goal, t), self.obstacles(peers))
+        ok = bool(np.all(np.isfinite(sol.inputs)) and np.all(np.isfinite(sol.states)))
+        return ControlPlan(
+            ok=ok,
+            times=sol.times,
+            states=sol.states,
+            policy=sol.policy,
+            eta_s=self.eta(goal, sol.times, sol.states, t),
+            goal_reached=sol.goal_reached,
+            iterations=sol.iterations,
+            solve_ms=sol.solve_ms,
+            base_scale=self.base_scale,
+        )
+
+    def eta(self, goal: ActiveGoal, times: Array, states: Array, t: float) -> float:
+        """Time to reach the goal [s]: the first predicted node within tolerance (not before the
+        goal's own end time); past the horizon, the rest at the speed the prediction shows."""
+        errs = np.array([self._error(goal, q) for q in states])
+        tol = goal.tolerance_m
+        inside = np.flatnonzero(errs <= tol)
+        end = max(goal.end_time - t, 0.0)
+        if inside.size:
+            return max(float(times[inside[0]] - t), end)
+        horizon = float(times[-1] - times[0])
+        progress_rate = (errs[0] - errs[-1]) / horizon if horizon > 0 else 0.0
+        if progress_rate <= 1e-4:
+            return max(horizon + errs[-1] / 0.1, end)
+        return max(horizon + errs[-1] / progress_rate, end)
+
+    def _error(self, goal: ActiveGoal, q: Array) -> float:
+        if goal.final_ee is not None:
+            return float(np.linalg.norm(self.robot.fk(q)[:3, 3] - goal.final_ee[:3, 3]))
+        if goal.final_base is not None:
+            b = goal.final_base
+            return float(math.hypot(q[0] - b[0], q[1] - b[1]))
+        return 0.0

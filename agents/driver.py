@@ -1,0 +1,175 @@
+"""The boundary to the hardware: an abstract :class:`Driver`, and :class:`SimDriver`, which speaks
+the simulator's robot interface (``sim/robot/<id>/{joint_state,cmd,scan}``) exactly as a real
+robot driver would be spoken to. The agent above runs unchanged on either.
+
+A hardware driver implements the same five methods: ``latest()``, ``wait_state()``, ``send()``,
+``stop()``, ``latest_scan()`` (and ``close()``).
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.keys import Keys
+from common.messages import Command, GripperCommand, JointState, RejectCounter, Scan, encode
+
+Array = NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DriverState:
+    """One reading of the robot. ``stamp`` is on the driver's clock (sim time in simulation);
+    ``received_wall_s`` is this process's monotonic clock when it arrived."""
+
+    stamp: float
+    received_wall_s: float
+    q: Array
+    dq: Array
+    base_twist: Array
+    gripper_position_rad: float
+    gripper_effort: float
+
+
+@dataclass(frozen=True)
+class DriverCommand:
+    base_twist: Array  # base frame: (v_x, v_y, omega) or (v, omega)
+    arm_velocity: Array  # (6,) [rad/s] or (0,)
+    gripper: GripperCommand | None = None
+    hold_arm: bool = False
+
+
+@dataclass(frozen=True)
+class ScanReading:
+    stamp: float
+    frame: str
+    points: NDArray[np.float32]
+
+
+class Driver(abc.ABC):
+    """What the agent needs from a robot."""
+
+    @abc.abstractmethod
+    def latest(self) -> DriverState | None:
+        """The newest reading, or None before the first one."""
+
+    @abc.abstractmethod
+    def wait_state(self, newer_than: float, timeout_s: float) -> DriverState | None:
+        """Block until a reading newer than ``newer_than`` (driver clock) arrives."""
+
+    @abc.abstractmethod
+    def send(self, command: DriverCommand, stamp: float) -> None:
+        """Send a motion command stamped on the driver clock."""
+
+    @abc.abstractmethod
+    def stop(self, stamp: float) -> None:
+        """Stop the base and hold the arm where it is."""
+
+    @abc.abstractmethod
+    def latest_scan(self) -> ScanReading | None:
+        """The newest lidar sweep, if the robot has a lidar."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the driver's resources."""
+
+
+class SimDriver(Driver):
+    """The simulator's robot interface over an open Zenoh session."""
+
+    def __init__(
+        self, session: Any, keys: Keys, robot_id: str, rejects: RejectCounter, twist_dim: int = 3
+    ) -> None:
+        self.robot_id = robot_id
+        self.twist_dim = twist_dim
+        self.keys = keys
+        self.rejects = rejects
+        self._cond = threading.Condition()
+        self._state: DriverState | None = None
+        self._scan: ScanReading | None = None
+        self._seq = 0
+        self._pub = session.declare_publisher(keys.sim_cmd(robot_id))
+        self._subs = [
+            session.declare_subscriber(keys.sim_joint_state(robot_id), self._on_state),
+            session.declare_subscriber(keys.sim_scan(robot_id), self._on_scan),
+        ]
+
+    def _on_state(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        msg = self.rejects.decode(JointState, key, sample.payload.to_bytes())
+        if msg is None:
+            return
+        if msg.robot_id != self.robot_id:
+            self.rejects.reject(key, "wrong_robot", f"joint_state for {msg.robot_id!r}")
+            return
+        st = DriverState(
+            stamp=msg.stamp,
+            received_wall_s=time.monotonic(),
+            q=msg.q,
+            dq=msg.dq,
+            base_twist=msg.base_twist,
+            gripper_position_rad=msg.gripper_position_rad,
+            gripper_effort=msg.gripper_effort,
+        )
+        with self._cond:
+            prev = self._state
+            # A restarted simulator starts its clock again: accept a jump back in time.
+            self._state = st
+            if prev is None or st.stamp != prev.stamp:
+                self._cond.notify_all()
+
+    def _on_scan(self, sample: Any) -> None:
+        msg = self.rejects.decode(Scan, str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        with self._cond:
+            self._scan = ScanReading(msg.stamp, msg.frame, msg.points)
+
+    def latest(self) -> DriverState | None:
+        with self._cond:
+            return self._state
+
+    def wait_state(self, newer_than: float, timeout_s: float) -> DriverState | None:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                st = self._state
+                if st is not None and (st.stamp > newer_than or st.stamp < newer_than - 1.0):
+                    return st
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+    def latest_scan(self) -> ScanReading | None:
+        with self._cond:
+            return self._scan
+
+    def send(self, command: DriverCommand, stamp: float) -> None:
+        self._seq += 1
+        arm = command.arm_velocity if command.arm_velocity.size else np.zeros(0)
+        msg = Command(
+            robot_id=self.robot_id,
+            stamp=max(stamp, 0.0),
+            seq=self._seq,
+            base_twist=command.base_twist,
+            arm_mode="hold" if command.hold_arm else "velocity",
+            arm=arm if not command.hold_arm else np.zeros(0),
+            gripper=command.gripper,
+        )
+        self._pub.put(encode(msg))
+
+    def stop(self, stamp: float) -> None:
+        self.send(DriverCommand(np.zeros(self.twist_dim), np.zeros(0), None, hold_arm=True), stamp)
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._pub.undeclare()

@@ -1,0 +1,224 @@
+"""Checking a goal and turning it into what the controller tracks (pure).
+
+A goal arrives as a :class:`common.messages.Goal`. :func:`check_goal` rejects what the robot
+cannot do, with a reason (malformed, out of limits, unreachable, no arm); an accepted goal becomes
+an :class:`ActiveGoal`: an end-effector reference over time and/or a base target, the gripper
+command to keep sending, and the tolerance for "goal reached".
+
+A goal with ``arrive_at`` in the future is time-parameterised: the reference moves from where
+the robot is to the target along a minimum-jerk profile that ends at ``arrive_at``, so robots
+told to arrive together do arrive together.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.ik import solve_ik
+from common.messages import Goal, GripperCommand
+from common.robot import RobotModel
+from common.se3 import exp3, log3, pose_from_xyzquat, pose_to_xyzquat, wrap_angle
+
+Array = NDArray[np.float64]
+
+GRIPPER_RANGE_RAD = (-0.09, 0.96)
+GRIPPER_MAX_EFFORT = 2.0
+ARENA_LIMIT_M = 100.0
+
+
+class GoalRejected(Exception):
+    """A goal the robot will not take; the message is the reason sent back."""
+
+
+@dataclass
+class ActiveGoal:
+    goal: Goal
+    kind: str
+    start_t: float
+    # End-effector reference: sample times (K,) and poses (K, 4, 4); constant after the last.
+    ee_times: Array | None = None
+    ee_poses: Array | None = None
+    # Base reference: times (K,) and poses (K, 3) (x, y, yaw).
+    base_times: Array | None = None
+    base_poses: Array | None = None
+    gripper: GripperCommand | None = None
+    tolerance_m: float = 0.01
+    tolerance_rad: float = 0.02
+    initial_error: float = 1.0
+    reached: bool = False
+    reached_at: float = -1.0
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def final_ee(self) -> Array | None:
+        return None if self.ee_poses is None else self.ee_poses[-1]
+
+    @property
+    def final_base(self) -> Array | None:
+        return None if self.base_poses is None else self.base_poses[-1]
+
+    @property
+    def end_time(self) -> float:
+        ends = [a[-1] for a in (self.ee_times, self.base_times) if a is not None]
+        return max(ends) if ends else self.start_t
+
+    def ee_at(self, t: float) -> Array | None:
+        if self.ee_times is None or self.ee_poses is None:
+            return None
+        return interpolate_pose(self.ee_times, self.ee_poses, t)
+
+    def base_at(self, t: float) -> Array | None:
+        if self.base_times is None or self.base_poses is None:
+            return None
+        return interpolate_base(self.base_times, self.base_poses, t)
+
+
+def min_jerk(s: Array) -> Array:
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s)
+
+
+def interpolate_pose(times: Array, poses: Array, t: float) -> Array:
+    if t <= times[0]:
+        return poses[0]
+    if t >= times[-1]:
+        return poses[-1]
+    i = int(np.searchsorted(times, t) - 1)
+    a = (t - times[i]) / (times[i + 1] - times[i])
+    T0, T1 = poses[i], poses[i + 1]
+    out = np.eye(4)
+    out[:3, 3] = (1 - a) * T0[:3, 3] + a * T1[:3, 3]
+    out[:3, :3] = T0[:3, :3] @ exp3(a * log3(T0[:3, :3].T @ T1[:3, :3]))
+    return out
+
+
+def interpolate_base(times: Array, poses: Array, t: float) -> Array:
+    if t <= times[0]:
+        return poses[0]
+    if t >= times[-1]:
+        return poses[-1]
+    i = int(np.searchsorted(times, t) - 1)
+    a = (t - times[i]) / (times[i + 1] - times[i])
+    p0, p1 = poses[i], poses[i + 1]
+    yaw = p0[2] + a * wrap_angle(float(p1[2] - p0[2]))
+    return np.array([(1 - a) * p0[0] + a * p1[0], (1 - a) * p0[1] + a * p1[1], yaw])
+
+
+def _profile(t0: float, t1: float, n: int) -> tuple[Array, Array]:
+    times = np.linspace(t0, t1, n)
+    return times, min_jerk((times - t0) / max(t1 - t0, 1e-9))
+
+
+def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check: bool = True) -> ActiveGoal:
+    """Validate ``goal`` for ``robot`` at configuration ``q_now`` and time ``now``."""
+    kind = goal.kind
+    needs_arm = kind in ("ee", "trajectory", "gripper")
+    if needs_arm and not robot.has_arm:
+        raise GoalRejected(f"{kind} goal rejected: {robot.name} has no arm")
+    if goal.arrive_at and goal.arrive_at < now - 0.5:
+        raise GoalRejected(f"arrive_at {goal.arrive_at:.2f} s is in the past (now {now:.2f} s)")
+    active = ActiveGoal(goal, kind, now, tolerance_m=goal.tolerance_m, tolerance_rad=goal.tolerance_rad)
+    if goal.gripper is not None:
+        active.gripper = _check_gripper(goal.gripper)
+    if kind == "base":
+        if goal.base_pose.shape != (3,):
+            raise GoalRejected(f"base goal needs base_pose (x, y, yaw), got shape {goal.base_pose.shape}")
+        if np.any(np.abs(goal.base_pose[:2]) > ARENA_LIMIT_M):
+            raise GoalRejected(f"base goal {goal.base_pose[:2].tolist()} is beyond {ARENA_LIMIT_M} m")
+        target = goal.base_pose.copy()
+        start = q_now[:3].copy()
+        target[2] = start[2] + wrap_angle(float(target[2] - start[2]))
+        if goal.arrive_at > now + 0.1:
+            times, s = _profile(now, goal.arrive_at, 21)
+            active.base_times = times
+            active.base_poses = start[None, :] + s[:, None] * (target - start)[None, :]
+        else:
+            active.base_times, active.base_poses = np.array([now]), target[None, :]
+        active.initial_error = float(np.linalg.norm(target[:2] - start[:2]) + 0.3 * abs(target[2] - start[2]))
+    elif kind == "ee":
+        if goal.ee_pose.shape != (7,):
+            raise GoalRejected(f"ee goal needs ee_pose (x, y, z, qw, qx, qy, qz), got shape {goal.ee_pose.shape}")
+        T = _pose(goal.ee_pose)
+        if ik_check:
+            _reachable(robot, T, q_now)
+        T_now = robot.fk(q_now)
+        if goal.arrive_at > now + 0.1:
+            times, s = _profile(now, goal.arrive_at, 21)
+            poses = np.stack([interpolate_pose(np.array([0.0, 1.0]), np.stack([T_now, T]), float(a)) for a in s])
+            active.ee_times, active.ee_poses = times, poses
+        else:
+            active.ee_times, active.ee_poses = np.array([now]), T[None]
+        active.initial_error = float(np.linalg.norm(T[:3, 3] - T_now[:3, 3]) + 0.2 * np.linalg.norm(log3(T[:3, :3] @ T_now[:3, :3].T)))
+    elif kind == "trajectory":
+        times, poses7 = goal.traj_times, goal.traj_poses
+        if times.ndim != 1 or len(times) < 2 or poses7.shape != (len(times), 7):
+            raise GoalRejected(
+                f"trajectory needs K >= 2 times and (K, 7) poses; got {times.shape} and {poses7.shape}"
+            )
+        if np.any(np.diff(times) <= 0):
+            raise GoalRejected("trajectory times must increase")
+        if times[-1] < now:
+            raise GoalRejected(f"trajectory ends at {times[-1]:.2f} s, before now ({now:.2f} s)")
+        if len(times) > 2000:
+            raise GoalRejected(f"trajectory has {len(times)} samples; at most 2000")
+        poses = np.stack([_pose(p) for p in poses7])
+        if ik_check:
+            _reachable(robot, poses[-1], q_now)
+        active.ee_times, active.ee_poses = times.copy(), poses
+        T_now = robot.fk(q_now)
+        active.initial_error = float(np.linalg.norm(poses[-1][:3, 3] - T_now[:3, 3]))
+    elif kind == "gripper":
+        if goal.gripper is None:
+            raise GoalRejected("gripper goal needs a gripper command (position or force)")
+    elif kind in ("hold", "stop"):
+        pass
+    else:  # pragma: no cover - Goal.kind is a Literal
+        raise GoalRejected(f"unknown goal kind {kind!r}")
+    active.initial_error = max(active.initial_error, 1e-6)
+    return active
+
+
+def _check_gripper(cmd: GripperCommand) -> GripperCommand:
+    lo, hi = GRIPPER_RANGE_RAD
+    if cmd.mode == "position" and not lo <= cmd.value <= hi:
+        raise GoalRejected(f"gripper position {cmd.value} rad is out of range [{lo}, {hi}]")
+    if cmd.mode == "force" and not 0.0 < cmd.value <= GRIPPER_MAX_EFFORT:
+        raise GoalRejected(f"gripper force {cmd.value} N m is out of range (0, {GRIPPER_MAX_EFFORT}]")
+    return cmd
+
+
+def _pose(p7: Array) -> Array:
+    n = float(np.linalg.norm(p7[3:]))
+    if not math.isfinite(n) or abs(n - 1.0) > 1e-3:
+        raise GoalRejected(f"pose quaternion {p7[3:].tolist()} is not a unit quaternion")
+    if np.any(np.abs(p7[:2]) > ARENA_LIMIT_M) or not -0.5 <= p7[2] <= 3.0:
+        raise GoalRejected(f"pose position {p7[:3].tolist()} is out of the workspace")
+    return pose_from_xyzquat(p7)
+
+
+def _reachable(robot: RobotModel, T: Array, q_now: Array) -> None:
+    res = solve_ik(robot, T, q_now, "dls")
+    if not res.converged:
+        raise GoalRejected(
+            f"unreachable: whole-body IK residual {res.position_error_m:.3f} m / "
+            f"{res.rotation_error_rad:.3f} rad"
+        )
+
+
+def goal_error(active: ActiveGoal, robot: RobotModel, q: Array, t: float) -> tuple[float, float]:
+    """(position error [m], rotation error [rad]) against the final target."""
+    if active.final_ee is not None:
+        T = robot.fk(q)
+        Tg = active.final_ee
+        return float(np.linalg.norm(Tg[:3, 3] - T[:3, 3])), float(np.linalg.norm(log3(Tg[:3, :3] @ T[:3, :3].T)))
+    if active.final_base is not None:
+        b = active.final_base
+        return float(np.linalg.norm(b[:2] - q[:2])), abs(wrap_angle(float(b[2] - q[2])))
+    return 0.0, 0.0
+
+
+__all__ = ["ActiveGoal", "GoalRejected", "check_goal", "goal_error", "pose_to_xyzquat"]

@@ -1,0 +1,434 @@
+"""Vectorised whole-body kinematics over the MPC horizon.
+
+The chain of every comanip robot is a planar base ``(x, y, yaw)`` followed (with an arm) by a fixed
+mount and six revolute joints about their local z axes with fixed origins, then a fixed tool
+frame. :class:`HorizonKinematics` (the model) reads those fixed transforms and the collision
+geometry once from the robot description; :meth:`HorizonKinematics.compute` evaluates, for B
+configurations at once (one per MPC node), the end-effector pose and Jacobian and the positions
+and Jacobians of the robot's collision spheres. The result is a :class:`KinematicsData` (the data)
+that every cost and constraint term of the node shares, computed once per node and iteration.
+
+Jacobians are (B, 6 or 3, nq) in world-aligned axes, linear rows first, as
+:meth:`common.robot.RobotModel.jacobian`. They are checked against Pinocchio in the tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.description import (
+    DISTAL_LENGTH_M,
+    FOOTPRINT_M,
+    PROXIMAL_LENGTH_M,
+    Origin,
+    RobotDescription,
+    Shape,
+)
+from common.errors import InvalidInputError
+from common.robot import RobotModel
+
+Array = NDArray[np.float64]
+
+# Height of the spheres that cover the base footprint for peers and obstacles [m].
+BASE_SPHERE_Z_M = 0.06
+# Top of the wheels: the footprint box used for self-collision spans 0 .. this height [m].
+WHEEL_TOP_M = 0.10
+
+
+@dataclass(frozen=True)
+class SphereSet:
+    """Collision spheres of a robot, each fixed in one kinematic frame.
+
+    Attributes:
+        names: one label per sphere (the link it covers).
+        frame: (S,) index of the frame the sphere rides on (0 base_link, 1 arm base, 1 + i the
+            child link of arm joint i, 8 the tool frame).
+        centre_local: (S, 3) centre in that frame [m].
+        radius_m: (S,) radii [m].
+        n_joints: (S,) how many arm joints move the sphere (0 for spheres on the base).
+    """
+
+    names: tuple[str, ...]
+    frame: NDArray[np.int64]
+    centre_local: Array
+    radius_m: Array
+    n_joints: NDArray[np.int64]
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    @cached_property
+    def mask(self) -> Array:
+        """(S, 6): 1 where arm joint j moves sphere s."""
+        return (np.arange(6)[None, :] < self.n_joints[:, None]).astype(float)
+
+
+@dataclass(frozen=True)
+class BaseBoxes:
+    """Axis-aligned boxes fixed in ``base_link`` (chassis with wheels, stand-off, lidar) that the
+    arm must keep clear of: centres (P, 3) and half extents (P, 3) [m]."""
+
+    names: tuple[str, ...]
+    centre: Array
+    half: Array
+
+
+@dataclass
+class KinematicsData:
+    """Kinematics of B configurations (one per node), shared by every term of a node.
+
+    Sphere Jacobians are not stored: a constraint asks :meth:`HorizonKinematics.sphere_jacobian`
+    for the few (node, sphere) entries near a bound, from the joint axes and origins kept here.
+    ``ee_J`` is ``None`` when computed without Jacobians.
+    """
+
+    q: Array  # (B, nq)
+    cos_yaw: Array  # (B,)
+    sin_yaw: Array  # (B,)
+    ee_p: Array  # (B, 3) world position of the end-effector frame [m]
+    ee_R: Array  # (B, 3, 3) world rotation of the end-effector frame
+    ee_J: Array | None  # (B, 6, nq) world-aligned, linear rows first
+    sphere_p: Array  # (B, S, 3) world sphere centres [m]
+    sphere_p_base: Array  # (B, S, 3) sphere centres in base_link [m]
+    joint_z: Array | None  # (B, 6, 3) arm joint axes in base_link (None without an arm)
+    joint_o: Array | None  # (B, 6, 3) arm joint origins in base_link [m]
+
+
+def _shape_endpoints(shape: Shape) -> tuple[Array, Array]:
+    """End points (link frame) of the axis of a capsule or cylinder."""
+    M = shape.origin.matrix()
+    half = 0.5 * shape.size[1]
+    axis = M[:3, 2]
+    return M[:3, 3] - half * axis, M[:3, 3] + half * axis
+
+
+def _spheres_along(a: Array, b: Array, radius: float) -> tuple[list[Array], float]:
+    """Spheres that cover a capsule of ``radius`` from a to b: spacing at most the radius, each
+    sphere grown so that the capsule's cylinder stays inside the union."""
+    length = float(np.linalg.norm(b - a))
+    n = max(2, math.ceil(length / radius) + 1)
+    spacing = length / (n - 1)
+    grown = math.sqrt(radius**2 + (spacing / 2.0) ** 2)
+    return [a + (b - a) * (i / (n - 1)) for i in range(n)], grown
+
+
+class HorizonKinematics:
+    """The kinematic model of one robot, vectorised over configurations.
+
+    Args:
+        robot: the Pinocchio-backed model (only its description and ``nq`` are read).
+    """
+
+    def __init__(self, robot: RobotModel) -> None:
+        self.robot = robot
+        self.nq = robot.nq
+        self.has_arm = robot.has_arm
+        desc = robot.description
+        self._chain: list[tuple[Array, Array]] = []  # fixed (R, p) before each arm joint
+        self._arm_joint_idx: list[int] = []
+        self._mount = (np.eye(3), np.zeros(3))
+        self._tool = (np.eye(3), np.zeros(3))
+        if self.has_arm:
+            self._read_chain(desc)
+        self.spheres = self._build_spheres(desc)
+        S = self.spheres.size
+        self._centres_h = np.vstack([self.spheres.centre_local.T, np.ones((1, S))])  # (4, S)
+        self.base_boxes = self._build_boxes(desc)
+
+    # --- model construction --------------------------------------------------------------
+    def _read_chain(self, desc: RobotDescription) -> None:
+        by_child = {j.child: j for j in desc.joints}
+        tool = desc.tool_frame or "tool_frame"
+        path = []
+        link = tool
+        while link != "base_link":
+            if link not in by_child:
+                raise InvalidInputError(f"frame {tool!r} of {desc.name} does not hang from base_link")
+            j = by_child[link]
+            path.append(j)
+            link = j.parent
+        path.reverse()
+        R_acc, p_acc = np.eye(3), np.zeros(3)
+        names = self.robot.joint_names
+        seen_joint = False
+        for j in path:
+            M = j.origin.matrix()
+            # Accumulate fixed transforms until the next movable joint.
+            p_acc = p_acc + R_acc @ M[:3, 3]
+            R_acc = R_acc @ M[:3, :3]
+            if j.kind == "fixed":
+                continue
+            if j.kind != "revolute" or tuple(float(a) for a in j.axis) != (0.0, 0.0, 1.0):
+                raise InvalidInputError(
+                    f"joint {j.name!r} is {j.kind} about {j.axis}; the horizon kinematics needs "
+                    "revolute arm joints about their local z axis"
+                )
+            if not seen_joint:
+                # The transform up to joint_1's origin splits into the mount (to arm_base_link)
+                # and joint_1's own origin.
+                mount_M = desc.joint("arm_mount").origin.matrix()
+                self._mount = (mount_M[:3, :3].copy(), mount_M[:3, 3].copy())
+                R_m, p_m = self._mount
+                self._chain.append((R_m.T @ R_acc, R_m.T @ (p_acc - p_m)))
+                seen_joint = True
+            else:
+                self._chain.append((R_acc, p_acc))
+            self._arm_joint_idx.append(names.index(j.name))
+            R_acc, p_acc = np.eye(3), np.zeros(3)
+        self._tool = (R_acc, p_acc)
+        if self._arm_joint_idx != list(range(3, 9)):
+            raise InvalidInputError(
+                f"arm joints sit at q indices {self._arm_joint_idx}; expected 3..8 after the base"
+            )
+
+    def _build_spheres(self, desc: RobotDescription) -> SphereSet:
+        names: list[str] = []
+        frames: list[int] = []
+        centres: list[Array] = []
+        radii: list[float] = []
+        n_joints: list[int] = []
+
+        def add(name: str, frame: int, c: ArrayLike, r: float, nj: int) -> None:
+            names.append(name)
+            frames.append(frame)
+            centres.append(np.asarray(c, dtype=float))
+            radii.append(float(r))
+            n_joints.append(nj)
+
+        # Base footprint: three spheres along x that cover the 0.69 x 0.52 m footprint.
+        half_l, half_w = FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2
+        seg = 2 * half_l / 3
+        r_base = math.hypot(seg / 2, half_w)
+        for i in (-1, 0, 1):
+            add("base_footprint", 0, (i * seg, 0.0, BASE_SPHERE_Z_M), r_base, 0)
+        lidar = desc.link("lidar_link")
+        lidar_xyz = np.asarray(desc.joint("lidar_joint").origin.xyz, dtype=float)
+        lid = lidar.shapes[0]
+        add("lidar", 0, lidar_xyz, math.hypot(lid.size[0], lid.size[1] / 2), 0)
+        if self.has_arm:
+            link_frame = {"arm_base_link": 1}
+            for i, j in enumerate(("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")):
+                link_frame[desc.joint(j).child] = 2 + i
+            for link_name, frame in link_frame.items():
+                link = desc.link(link_name)
+                for shape in link.shapes:
+                    if shape.kind != "capsule":
+                        continue
+                    a, b = _shape_endpoints(shape)
+                    pts, r = _spheres_along(a, b, shape.size[0])
+                    for p in pts:
+                        add(link_name, frame, p, r, max(0, frame - 1))
+            # Gripper body and open fingers, in end_effector_link (frame 7, after joint 6).
+            body = desc.link("end_effector_link").shapes[0]
+            bx, by, bz = body.size
+            add("gripper_body", 7, body.origin.xyz, 0.5 * math.sqrt(bx**2 + by**2 + bz**2), 6)
+            z0 = 0.070
+            z1 = z0 + PROXIMAL_LENGTH_M + DISTAL_LENGTH_M
+            add("gripper_fingers", 7, (0.0, 0.0, 0.5 * (z0 + z1)), 0.5 * (z1 - z0) + 0.01, 6)
+        return SphereSet(
+            tuple(names),
+            np.asarray(frames, dtype=np.int64),
+            np.asarray(centres, dtype=float),
+            np.asarray(radii, dtype=float),
+            np.asarray(n_joints, dtype=np.int64),
+        )
+
+    def _build_boxes(self, desc: RobotDescription) -> BaseBoxes:
+        names = ["footprint"]
+        centres = [np.array([0.0, 0.0, WHEEL_TOP_M / 2])]
+        halves = [np.array([FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2, WHEEL_TOP_M / 2])]
+        for link_name, joint_name in (("standoff_link", "standoff_joint"), ("lidar_link", "lidar_joint")):
+            try:
+                link = desc.link(link_name)
+                origin: Origin = desc.joint(joint_name).origin
+            except InvalidInputError:
+                continue
+            lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+            for shape in link.shapes:
+                c = np.asarray(origin.xyz, dtype=float) + np.asarray(shape.origin.xyz, dtype=float)
+                if shape.kind == "box":
+                    half = 0.5 * np.asarray(shape.size, dtype=float)
+                elif shape.kind == "cylinder":
+                    half = np.array([shape.size[0], shape.size[0], shape.size[1] / 2])
+                else:
+                    continue
+                lo, hi = np.minimum(lo, c - half), np.maximum(hi, c + half)
+            if np.all(np.isfinite(lo)):
+                # One box around the link's shapes (the lidar with its mast).
+                names.append(link_name)
+                centres.append((lo + hi) / 2)
+                halves.append((hi - lo) / 2)
+        return BaseBoxes(tuple(names), np.asarray(centres), np.asarray(halves))
+
+    # --- evaluation ----------------------------------------------------------------------
+    def arm_frames(self, theta: Array) -> tuple[Array, Array]:
+        """Rotations (B, 8, 3, 3) and origins (B, 8, 3) in base_link of the arm's frames:
+        arm base, the child link of each of the six joints, and the tool frame."""
+        B = theta.shape[0]
+        Rs = np.empty((B, 8, 3, 3))
+        ps = np.empty((B, 8, 3))
+        R_m, p_m = self._mount
+        R = np.broadcast_to(R_m, (B, 3, 3))
+        p = np.broadcast_to(p_m, (B, 3))
+        Rs[:, 0] = R
+        ps[:, 0] = p
+        c, s = np.cos(theta), np.sin(theta)
+        for i, (R_j, p_j) in enumerate(self._chain):
+            p = p + R @ p_j
+            R = R @ R_j
+            col0 = R[:, :, 0]
+            col1 = R[:, :, 1]
+            Rn = np.empty((B, 3, 3))
+            ci, si = c[:, i, None], s[:, i, None]
+            Rn[:, :, 0] = ci * col0 + si * col1
+            Rn[:, :, 1] = ci * col1 - si * col0
+            Rn[:, :, 2] = R[:, :, 2]
+            R = Rn
+            Rs[:, 1 + i] = R
+            ps[:, 1 + i] = p
+        R_t, p_t = self._tool
+        ps[:, 7] = p + R @ p_t
+        Rs[:, 7] = R @ R_t
+        return Rs, ps
+
+    def compute(self, q: ArrayLike, jacobians: bool = True) -> KinematicsData:
+        """Kinematics of configurations ``q`` (B, nq) (or one (nq,) configuration as B = 1);
+        ``jacobians`` adds the end-effector Jacobian."""
+        Q = np.atleast_2d(np.asarray(q, dtype=float))
+        B, nq = Q.shape
+        if nq != self.nq:
+            raise InvalidInputError(f"q has {nq} columns; {self.robot.name} has nq = {self.nq}")
+        c, s = np.cos(Q[:, 2]), np.sin(Q[:, 2])
+        sph = self.spheres
+        S = sph.size
+        joint_z = joint_o = None
+        if self.has_arm:
+            Rs, ps = self.arm_frames(Q[:, 3:9])
+            # Homogeneous transforms of the frames (B, 9 * 3, 4) times every sphere centre, then
+            # pick each sphere's own frame: one matrix product for all spheres.
+            T = np.zeros((B, 9, 3, 4))
+            T[:, 0, :, :3] = np.eye(3)
+            T[:, 1:, :, :3] = Rs
+            T[:, 1:, :, 3] = ps
+            allp = T.reshape(B, 27, 4) @ self._centres_h  # (B, 27, S)
+            p_base = np.ascontiguousarray(
+                np.swapaxes(allp.reshape(B, 9, 3, S)[:, sph.frame, :, np.arange(S)], 0, 1)
+            )  # (B, S, 3)
+            ee_R_b, ee_p_b = Rs[:, 7], ps[:, 7]
+            joint_z = Rs[:, 1:7, :, 2]
+            joint_o = ps[:, 1:7]
+        else:
+            p_base = np.broadcast_to(sph.centre_local, (B, S, 3)).copy()
+            ee_R_b = np.broadcast_to(np.eye(3), (B, 3, 3))
+            ee_p_b = np.zeros((B, 3))
+        cb, sb = c[:, None], s[:, None]
+        ee_R = np.empty((B, 3, 3))
+        ee_R[:, 0] = cb * ee_R_b[:, 0] - sb * ee_R_b[:, 1]
+        ee_R[:, 1] = sb * ee_R_b[:, 0] + cb * ee_R_b[:, 1]
+        ee_R[:, 2] = ee_R_b[:, 2]
+        r_ee = np.empty((B, 3))  # ee position relative to the base origin, world axes
+        r_ee[:, 0] = c * ee_p_b[:, 0] - s * ee_p_b[:, 1]
+        r_ee[:, 1] = s * ee_p_b[:, 0] + c * ee_p_b[:, 1]
+        r_ee[:, 2] = ee_p_b[:, 2]
+        ee_p = r_ee.copy()
+        ee_p[:, 0] += Q[:, 0]
+        ee_p[:, 1] += Q[:, 1]
+        sphere_p = np.empty((B, S, 3))
+        sphere_p[..., 0] = cb * p_base[..., 0] - sb * p_base[..., 1] + Q[:, 0, None]
+        sphere_p[..., 1] = sb * p_base[..., 0] + cb * p_base[..., 1] + Q[:, 1, None]
+        sphere_p[..., 2] = p_base[..., 2]
+        ee_J = None
+        if jacobians:
+            ee_J = np.zeros((B, 6, nq))
+            ee_J[:, 0, 0] = 1.0
+            ee_J[:, 1, 1] = 1.0
+            ee_J[:, 0, 2] = -r_ee[:, 1]
+            ee_J[:, 1, 2] = r_ee[:, 0]
+            ee_J[:, 5, 2] = 1.0
+            if joint_z is not None and joint_o is not None:
+                z = np.swapaxes(joint_z, 1, 2)  # (B, 3, 6)
+                o = np.swapaxes(joint_o, 1, 2)
+                Jl = _cross_cols(z, ee_p_b[:, :, None] - o)
+                _rotate_rows(ee_J[:, :3, 3:9], Jl, cb, sb)
+                _rotate_rows(ee_J[:, 3:, 3:9], z, cb, sb)
+        return KinematicsData(
+            q=Q,
+            cos_yaw=c,
+            sin_yaw=s,
+            ee_p=ee_p,
+            ee_R=ee_R,
+            ee_J=ee_J,
+            sphere_p=sphere_p,
+            sphere_p_base=p_base,
+            joint_z=joint_z,
+            joint_o=joint_o,
+        )
+
+    def sphere_jacobian(
+        self, data: KinematicsData, nodes: NDArray[np.int64], spheres: NDArray[np.int64], world: bool
+    ) -> Array:
+        """Jacobians (M, 3, nq) of the centres of ``spheres`` at ``nodes`` (M each).
+
+        ``world``: in world axes with respect to all of q; otherwise in base_link axes, where
+        only the arm joints move a sphere (the base columns are zero).
+        """
+        M = nodes.shape[0]
+        J = np.zeros((M, 3, self.nq))
+        c = data.cos_yaw[nodes]
+        s = data.sin_yaw[nodes]
+        if self.has_arm and data.joint_z is not None and data.joint_o is not None:
+            z = np.swapaxes(data.joint_z[nodes], 1, 2)  # (M, 3, 6)
+            o = np.swapaxes(data.joint_o[nodes], 1, 2)
+            p = data.sphere_p_base[nodes, spheres]  # (M, 3)
+            Ja = _cross_cols(z, p[:, :, None] - o) * self.spheres.mask[spheres][:, None, :]
+            if world:
+                _rotate_rows(J[:, :, 3:9], Ja, c[:, None], s[:, None])
+            else:
+                J[:, :, 3:9] = Ja
+        if world:
+            r = data.sphere_p[nodes, spheres, :2] - data.q[nodes, :2]
+            J[:, 0, 0] = 1.0
+            J[:, 1, 1] = 1.0
+            J[:, 0, 2] = -(r[:, 1])
+            J[:, 1, 2] = r[:, 0]
+        return J
+
+
+def _cross_cols(a: Array, b: Array) -> Array:
+    """Cross products of 3-vectors stored along axis -2 (..., 3, n)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
+    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
+    out[..., 0, :] = a1 * b2 - a2 * b1
+    out[..., 1, :] = a2 * b0 - a0 * b2
+    out[..., 2, :] = a0 * b1 - a1 * b0
+    return out
+
+
+def _rotate_rows(out: Array, v: Array, c: Array, s: Array) -> None:
+    """``out = Rz v`` for 3-vectors stored along axis -2, with c, s broadcast per batch."""
+    out[..., 0, :] = c * v[..., 0, :] - s * v[..., 1, :]
+    out[..., 1, :] = s * v[..., 0, :] + c * v[..., 1, :]
+    out[..., 2, :] = v[..., 2, :]
+
+
+_MODELS: dict[int, HorizonKinematics] = {}
+
+
+def robot_spheres(robot: RobotModel, q: ArrayLike) -> tuple[Array, Array]:
+    """Collision-sphere summary of one configuration: world centres (S, 3) [m] and radii (S,) [m],
+    covering the base footprint, the lidar mast and (with an arm) every arm link and the gripper.
+    An agent publishes these in its plan; peers treat them as moving obstacles."""
+    model = _MODELS.get(id(robot))
+    if model is None or model.robot is not robot:
+        model = HorizonKinematics(robot)
+        _MODELS[id(robot)] = model
+    qa = robot.check_q(q)
+    data = model.compute(qa, jacobians=False)
+    return data.sphere_p[0].copy(), model.spheres.radius_m.copy()

@@ -1,0 +1,290 @@
+"""The whole-body optimal control problem: one model per node, named weighted terms.
+
+:class:`OcpModel` (built once per robot and settings, does not change) holds the dynamics, the
+horizon kinematics and the named terms (``costs.add(name, term, weight)`` in Crocoddyl's words).
+:meth:`OcpModel.bind` fixes one MPC step's start time, initial state, reference and obstacles and
+returns a :class:`HorizonProblem`, whose methods evaluate the cost of a trajectory and its
+linear-quadratic approximation with the kinematics computed once per node and shared by every
+term. Node k (k = 0..N-1) has the running cost ``dt * L(x_k, u_k)``; node N the terminal cost.
+State constraints act on nodes 1..N (the initial state is fixed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from agents.mpc.constraints import (
+    ObstacleClearance,
+    RelaxedBarrier,
+    SelfCollision,
+    input_limits,
+    joint_limits,
+)
+from agents.mpc.costs import (
+    BasePoseTracking,
+    CostTerm,
+    EeTracking,
+    InputRegularization,
+    NodeContext,
+    PostureRegularization,
+)
+from agents.mpc.dynamics import KinematicDynamics
+from agents.mpc.kinematics import HorizonKinematics
+from agents.mpc.obstacles import SphereObstacles
+from agents.mpc.reference import Reference
+from agents.mpc.settings import MpcSettings
+from common.errors import InvalidInputError
+from common.model_cli import home_configuration
+from common.robot import RobotModel
+
+Array = NDArray[np.float64]
+NodeSet = Literal["all", "after_first"]
+
+
+@dataclass
+class CostItem:
+    """A named term with its running weight (times dt per node) and terminal weight."""
+
+    name: str
+    term: CostTerm
+    weight: float
+    terminal_weight: float = 0.0
+    nodes: NodeSet = "all"
+    active: bool = True
+
+
+@dataclass
+class CostStack:
+    """Named, weighted terms, evaluated in insertion order."""
+
+    items: dict[str, CostItem] = field(default_factory=dict)
+
+    def add(
+        self,
+        name: str,
+        term: CostTerm,
+        weight: float,
+        terminal_weight: float = 0.0,
+        nodes: NodeSet = "all",
+    ) -> CostItem:
+        if name in self.items:
+            raise InvalidInputError(f"a term named {name!r} exists; names are {list(self.items)}")
+        item = CostItem(name, term, float(weight), float(terminal_weight), nodes)
+        self.items[name] = item
+        return item
+
+    def __getitem__(self, name: str) -> CostItem:
+        try:
+            return self.items[name]
+        except KeyError:
+            raise InvalidInputError(f"no term {name!r}; terms are {list(self.items)}") from None
+
+    def active(self) -> list[CostItem]:
+        return [c for c in self.items.values() if c.active]
+
+
+class LqApproximation(NamedTuple):
+    """Dynamics Jacobians and the quadratic cost model along a trajectory (node-weighted)."""
+
+    A: Array  # (N, nx, nx)
+    B: Array  # (N, nx, nu)
+    lx: Array  # (N + 1, nx)
+    lxx: Array  # (N + 1, nx, nx)
+    lu: Array  # (N, nu)
+    luu: Array  # (N, nu, nu)
+    cost: float
+
+
+class OcpModel:
+    """The OCP of one robot: dynamics, horizon kinematics and the named terms."""
+
+    def __init__(self, robot: RobotModel, settings: MpcSettings) -> None:
+        self.robot = robot
+        self.settings = settings
+        self.N = settings.nodes
+        self.dt = settings.dt_s
+        self.dynamics = KinematicDynamics(robot)
+        self.kinematics = HorizonKinematics(robot)
+        self.nx, self.nu = self.dynamics.nx, self.dynamics.nu
+        s = settings
+        nb = self.dynamics.nb
+        r = np.full(self.nu, s.input_weight_arm)
+        r[: nb - 1] = s.input_weight_base_linear
+        r[nb - 1] = s.input_weight_base_yaw
+        self.costs = CostStack()
+        self.ee = EeTracking()
+        self.base = BasePoseTracking()
+        self.costs.add("ee_tracking", self.ee, 1.0, 1.0)
+        self.costs.add("base_tracking", self.base, 1.0, 1.0)
+        self.costs.add("input", InputRegularization(r), 1.0)
+        if robot.has_arm and s.posture_weight > 0.0:
+            w = np.zeros(self.nx)
+            w[3:] = s.posture_weight
+            self.costs.add("posture", PostureRegularization(home_configuration(robot), w), 1.0)
+        lim_b = RelaxedBarrier(s.limit_barrier.mu, s.limit_barrier.delta, s.limit_barrier.activation)
+        col_b = RelaxedBarrier(
+            s.collision_barrier.mu, s.collision_barrier.delta, s.collision_barrier.activation
+        )
+        lim = robot.limits
+        if s.use_joint_limits and np.any(np.isfinite(lim.lower)):
+            self.costs.add(
+                "joint_limits",
+                joint_limits(lim.lower, lim.upper, s.joint_limit_margin_rad, lim_b),
+                1.0,
+                nodes="after_first",
+            )
+        if s.use_input_limits:
+            self.costs.add("input_limits", input_limits(self.dynamics.u_max, lim_b), 1.0)
+        if s.use_self_collision and robot.has_arm:
+            self.self_collision = SelfCollision(self.kinematics, s.self_collision_margin_m, col_b)
+            self.costs.add("self_collision", self.self_collision, 1.0, nodes="after_first")
+        if s.use_obstacles:
+            self.costs.add(
+                "obstacles",
+                ObstacleClearance(self.kinematics, s.obstacle_margin_m, col_b),
+                1.0,
+                nodes="after_first",
+            )
+
+    def node_times(self, t0: float) -> Array:
+        return t0 + self.dt * np.arange(self.N + 1)
+
+    def bind(
+        self,
+        t0: float,
+        x0: ArrayLike,
+        reference: Reference,
+        obstacles: SphereObstacles | None = None,
+    ) -> HorizonProblem:
+        """The problem of one MPC step starting at ``t0`` [s] from ``x0``."""
+        x = self.robot.check_q(x0)
+        if reference.has_ee and not self.robot.has_arm:
+            raise InvalidInputError(
+                f"{self.robot.name} has no arm: give a base_target reference, not an ee_target"
+            )
+        times = self.node_times(float(t0))
+        w = reference.weights
+        self.ee.set_weights(w.ee_position, w.ee_orientation)
+        self.base.set_weights(w.base_position, w.base_yaw)
+        self.costs["ee_tracking"].active = reference.has_ee
+        self.costs["ee_tracking"].terminal_weight = w.terminal_factor
+        self.costs["base_tracking"].active = reference.base_target is not None
+        self.costs["base_tracking"].terminal_weight = w.terminal_factor
+        ee = reference.ee_at(times)
+        obs = obstacles if obstacles is not None else SphereObstacles.empty()
+        if "obstacles" in self.costs.items:
+            self.costs["obstacles"].active = obs.count > 0
+        return HorizonProblem(
+            model=self,
+            times=times,
+            x0=x,
+            ee_p_ref=None if ee is None else ee[0],
+            ee_R_ref=None if ee is None else ee[1],
+            base_ref=reference.base_at(times),
+            obstacle_c=obs.at(times),
+            obstacle_r=obs.radii,
+        )
+
+
+@dataclass
+class HorizonProblem:
+    """One MPC step's problem: the model bound to start time, initial state, references and
+    obstacles sampled at the node times."""
+
+    model: OcpModel
+    times: Array
+    x0: Array
+    ee_p_ref: Array | None
+    ee_R_ref: Array | None
+    base_ref: Array | None
+    obstacle_c: Array
+    obstacle_r: Array
+
+    def __post_init__(self) -> None:
+        N, dt = self.model.N, self.model.dt
+        self._running = np.full(N + 1, dt)
+        self._running[N] = 0.0
+        self._terminal = np.zeros(N + 1)
+        self._terminal[N] = 1.0
+        self._after_first = np.full(N + 1, dt)
+        self._after_first[0] = 0.0
+        self._input = np.full(N, dt)
+
+    @property
+    def N(self) -> int:
+        return self.model.N
+
+    def context(self, X: Array, U: Array, jacobians: bool) -> NodeContext:
+        kin = self.model.kinematics.compute(X, jacobians=jacobians)
+        return NodeContext(
+            times=self.times,
+            x=X,
+            u=U,
+            kin=kin,
+            ee_p_ref=self.ee_p_ref,
+            ee_R_ref=self.ee_R_ref,
+            base_ref=self.base_ref,
+            obstacle_c=self.obstacle_c,
+            obstacle_r=self.obstacle_r,
+        )
+
+    def node_weights(self, item: CostItem) -> Array:
+        if item.term.variable == "input":
+            return item.weight * self._input
+        if item.nodes == "after_first":
+            return item.weight * self._after_first
+        return item.weight * self._running + item.terminal_weight * self._terminal
+
+    def rollout(self, U: Array) -> Array:
+        """States (N + 1, nx) from x0 under inputs U (N, nu), without feedback."""
+        dyn, dt = self.model.dynamics, self.model.dt
+        X = np.empty((self.N + 1, self.model.nx))
+        X[0] = self.x0
+        x = self.x0
+        for k in range(self.N):
+            x = dyn.step(x, U[k], dt)
+            X[k + 1] = x
+        return X
+
+    def cost(self, X: Array, U: Array) -> float:
+        ctx = self.context(X, U, jacobians=False)
+        return self.cost_of(ctx)
+
+    def cost_of(self, ctx: NodeContext) -> float:
+        total = 0.0
+        for item in self.model.costs.active():
+            total += float(self.node_weights(item) @ item.term.value(ctx))
+        return total
+
+    def term_costs(self, X: Array, U: Array) -> dict[str, float]:
+        """The weighted cost of each active term."""
+        ctx = self.context(X, U, jacobians=False)
+        return {
+            c.name: float(self.node_weights(c) @ c.term.value(ctx)) for c in self.model.costs.active()
+        }
+
+    def approximate(self, X: Array, U: Array) -> LqApproximation:
+        """Dynamics Jacobians and the Gauss-Newton quadratic cost model around (X, U)."""
+        m = self.model
+        ctx = self.context(X, U, jacobians=True)
+        A, B = m.dynamics.linearize(X[:-1], U, m.dt)
+        lx = np.zeros((self.N + 1, m.nx))
+        lxx = np.zeros((self.N + 1, m.nx, m.nx))
+        lu = np.zeros((self.N, m.nu))
+        luu = np.zeros((self.N, m.nu, m.nu))
+        total = 0.0
+        for item in m.costs.active():
+            w = self.node_weights(item)
+            q = item.term.quadratic(ctx)
+            total += float(w @ q.value)
+            if item.term.variable == "input":
+                lu += w[:, None] * q.gradient
+                luu += w[:, None, None] * q.hessian
+            else:
+                lx += w[:, None] * q.gradient
+                lxx += w[:, None, None] * q.hessian
+        return LqApproximation(A, B, lx, lxx, lu, luu, total)

@@ -1,0 +1,223 @@
+"""Box detection from a lidar point cloud (pure: numpy only).
+
+Pipeline: points in the world frame -> drop the floor and everything above a height band ->
+drop points inside known robot footprints (self and peers, from their states) -> Euclidean
+clustering on a 2-D grid -> for each cluster, fit a box: yaw and extents from the minimum-area
+rectangle of the cluster's convex hull (rotating calipers), height from the top points.
+
+A lidar sees at most two faces of a box. The rectangle of the visible points is then smaller
+than the box, so each extent is corrected with the known prior size when one is given
+(``expected_size``); without a prior the visible extents are reported and the quality says so.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BoxFit:
+    position: Array  # (3,) centre [m], world
+    yaw: float  # [rad], of the long side, in (-pi/2, pi/2]
+    size: Array  # (3,) length >= width, height [m]
+    covariance: Array  # (4,) variances of x, y, z, yaw
+    quality: float  # 0..1
+    n_points: int
+
+
+@dataclass(frozen=True)
+class PerceptionSettings:
+    floor_z_m: float = 0.02
+    max_z_m: float = 1.0
+    cluster_cell_m: float = 0.05
+    min_points: int = 12
+    max_extent_m: float = 1.2
+    min_extent_m: float = 0.08
+    footprint_margin_m: float = 0.10
+
+
+def points_to_world(points_sensor: Array, T_world_sensor: Array) -> Array:
+    p = np.asarray(points_sensor, dtype=float)
+    return p @ T_world_sensor[:3, :3].T + T_world_sensor[:3, 3]
+
+
+def remove_footprints(
+    points: Array, robots_xyyaw: list[tuple[float, float, float]], half_lw: tuple[float, float], margin: float
+) -> Array:
+    """Drop points inside the (inflated) rectangular footprint of each robot."""
+    keep = np.ones(len(points), dtype=bool)
+    hl, hw = half_lw[0] + margin, half_lw[1] + margin
+    for x, y, yaw in robots_xyyaw:
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = points[:, 0] - x, points[:, 1] - y
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        keep &= ~((np.abs(lx) <= hl) & (np.abs(ly) <= hw))
+    return points[keep]
+
+
+def cluster_grid(points_xy: Array, cell: float) -> list[NDArray[np.int64]]:
+    """Connected components of occupied grid cells (8-neighbourhood); returns point indices."""
+    if len(points_xy) == 0:
+        return []
+    ij = np.floor(points_xy / cell).astype(np.int64)
+    cells: dict[tuple[int, int], list[int]] = {}
+    for idx, (i, j) in enumerate(map(tuple, ij)):
+        cells.setdefault((int(i), int(j)), []).append(idx)
+    seen: set[tuple[int, int]] = set()
+    clusters: list[NDArray[np.int64]] = []
+    for start in cells:
+        if start in seen:
+            continue
+        stack, members = [start], []
+        seen.add(start)
+        while stack:
+            ci, cj = stack.pop()
+            members.extend(cells[(ci, cj)])
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    nb = (ci + di, cj + dj)
+                    if nb in cells and nb not in seen:
+                        seen.add(nb)
+                        stack.append(nb)
+        clusters.append(np.asarray(members, dtype=np.int64))
+    return clusters
+
+
+def convex_hull(points: Array) -> Array:
+    """Andrew's monotone chain; (H, 2) counter-clockwise."""
+    pts = np.unique(points, axis=0)
+    if len(pts) < 3:
+        return pts
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+
+    def cross(o: Array, a: Array, b: Array) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    lower: list[Array] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    upper: list[Array] = []
+    for p in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _rectangle_at(points_xy: Array, angle: float) -> tuple[Array, Array, float, float]:
+    """Enclosing rectangle at ``angle``: (centre, extents, area, mean distance of the points
+    to the nearest side)."""
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, s], [-s, c]])  # world -> rectangle frame
+    local = points_xy @ R.T
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    d = np.minimum(np.minimum(local - lo, hi - local)[:, 0], np.minimum(local - lo, hi - local)[:, 1])
+    return ((lo + hi) / 2) @ R, hi - lo, float(np.prod(hi - lo)), float(np.mean(d))
+
+
+def min_area_rectangle(points_xy: Array, boundary_fit: bool = True) -> tuple[Array, float, Array]:
+    """(centre (2,), yaw of the first side, extents (2,)) of the enclosing rectangle.
+
+    Candidates are the minimum-area rectangles of the convex hull's edge directions (rotating
+    calipers). A lidar sees a box's faces as an L, and for an L the rectangle on the hull's
+    diagonal has the same area as the true one, so among candidates within 15 % of the minimum
+    area the one whose sides the points lie on wins (``boundary_fit``), refined to 0.1 deg."""
+    hull = convex_hull(points_xy)
+    if len(hull) < 3:
+        centre = points_xy.mean(axis=0)
+        return centre, 0.0, np.ptp(points_xy, axis=0)
+    edges = np.roll(hull, -1, axis=0) - hull
+    angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), math.pi / 2))
+    cands = [(a, *_rectangle_at(hull, float(a))) for a in angles]
+    best_area = min(c[3] for c in cands)
+    if not boundary_fit:
+        a, centre, ext, _, _ = min(cands, key=lambda c: c[3])
+        return centre, float(a), ext
+    pts = points_xy if len(points_xy) <= 2000 else points_xy[:: len(points_xy) // 2000 + 1]
+    near = [float(c[0]) for c in cands if c[3] <= 1.15 * best_area]
+    scored = [(_rectangle_at(pts, a)[3], a) for a in near]
+    _, a0 = min(scored)
+    fine = a0 + np.radians(np.arange(-3.0, 3.01, 0.1))
+    a_best = min(fine, key=lambda a: _rectangle_at(pts, float(a))[3])
+    centre, ext, _, _ = _rectangle_at(pts, float(a_best))
+    return centre, float(a_best), ext
+
+
+def fit_box(
+    cluster: Array,
+    expected_size: tuple[float, float, float] | None = None,
+    viewpoint_xy: tuple[float, float] | None = None,
+) -> BoxFit:
+    """Fit a yaw-only box to a cluster of world points (N, 3)."""
+    xy = cluster[:, :2]
+    centre, yaw, ext = min_area_rectangle(xy)
+    # Long side first, yaw of the long side wrapped to (-pi/2, pi/2].
+    if ext[1] > ext[0]:
+        ext = ext[::-1]
+        yaw += math.pi / 2
+    yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
+    top = float(np.percentile(cluster[:, 2], 98))
+    length, width = float(ext[0]), float(ext[1])
+    quality = min(1.0, len(cluster) / 200.0)
+    if expected_size is not None:
+        # The lidar sees the faces that look at it: the visible rectangle is anchored on the
+        # faces nearest the viewpoint. Grow it to the prior size away from the viewpoint.
+        L, W = max(expected_size[:2]), min(expected_size[:2])
+        c, s = math.cos(yaw), math.sin(yaw)
+        u, v = np.array([c, s]), np.array([-s, c])
+        shift = np.zeros(2)
+        if viewpoint_xy is not None:
+            to_view = np.asarray(viewpoint_xy) - centre
+            shift += -np.sign(to_view @ u) * max(L - length, 0.0) / 2 * u
+            shift += -np.sign(to_view @ v) * max(W - width, 0.0) / 2 * v
+        centre = centre + shift
+        coverage = min(1.0, (length / L + width / W) / 2)
+        quality *= coverage
+        length, width = max(length, L), max(width, W)
+        height = max(top, expected_size[2])
+    else:
+        height = top
+    var_xy = (0.01 + 0.05 * (1 - quality)) ** 2
+    var_yaw = (math.radians(1.0) + math.radians(10.0) * (1 - quality)) ** 2
+    return BoxFit(
+        position=np.array([centre[0], centre[1], height / 2]),
+        yaw=float(yaw),
+        size=np.array([length, width, height]),
+        covariance=np.array([var_xy, var_xy, (0.01 + 0.03 * (1 - quality)) ** 2, var_yaw]),
+        quality=float(quality),
+        n_points=len(cluster),
+    )
+
+
+def detect_boxes(
+    points_world: Array,
+    exclude_robots: list[tuple[float, float, float]],
+    robot_half_lw: tuple[float, float] = (0.345, 0.26),
+    settings: PerceptionSettings | None = None,
+    expected_size: tuple[float, float, float] | None = None,
+    viewpoint_xy: tuple[float, float] | None = None,
+) -> list[BoxFit]:
+    """Box candidates in a world-frame cloud, largest first."""
+    s = settings or PerceptionSettings()
+    p = np.asarray(points_world, dtype=float)
+    p = p[(p[:, 2] > s.floor_z_m) & (p[:, 2] < s.max_z_m)]
+    p = remove_footprints(p, exclude_robots, robot_half_lw, s.footprint_margin_m)
+    fits = []
+    for idx in cluster_grid(p[:, :2], s.cluster_cell_m):
+        if len(idx) < s.min_points:
+            continue
+        cl = p[idx]
+        span = np.ptp(cl[:, :2], axis=0)
+        if np.max(span) > s.max_extent_m or np.max(span) < s.min_extent_m:
+            continue
+        fits.append(fit_box(cl, expected_size, viewpoint_xy))
+    fits.sort(key=lambda f: -f.n_points)
+    return fits

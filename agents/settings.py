@@ -1,0 +1,104 @@
+"""The agent's settings: one typed model, units in the field names, loaded once.
+
+A fleet file (``deploy/config/fleet.yaml``) names each robot's model and mount and may override
+any agent setting for the whole fleet (``agent:``) or for one robot (``robots.<id>.agent:``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from common.description import ROBOT_NAMES, Mount
+from common.errors import InvalidInputError
+from common.keys import check_name
+
+
+class AgentSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    robot_id: str
+    robot_model: str = "dingo_gen3lite"
+    mount: Mount | None = None
+    arm_velocity_rad_s: float = Field(default=0.5, gt=0, le=1.6)
+    # Rates [Hz] on the driver clock (sim time in simulation).
+    mpc_rate_hz: float = Field(default=50.0, ge=5.0, le=500.0)
+    detection_rate_hz: float = Field(default=10.0, ge=0.5, le=50.0)
+    # MPC problem.
+    horizon_s: float = Field(default=2.0, gt=0.1, le=10.0)
+    horizon_nodes: int = Field(default=40, ge=5, le=200)
+    mpc_iterations: int = Field(default=1, ge=1, le=50)
+    plan_samples: int = Field(default=11, ge=2, le=100)
+    # Watchdog.
+    driver_timeout_s: float = Field(default=0.25, gt=0.0, le=5.0)
+    mpc_deadline_factor: float = Field(default=3.0, ge=1.0, le=20.0)
+    mpc_max_misses: int = Field(default=5, ge=1, le=100)
+    # Peers.
+    stale_plan_age_s: float = Field(default=0.5, gt=0.0, le=10.0)
+    peer_margin_m: float = Field(default=0.15, ge=0.0, le=1.0)
+    peer_obstacle_clearance_m: float = Field(default=0.10, ge=0.0, le=1.0)
+    # Goals.
+    goal_tolerance_m: float = Field(default=0.01, gt=0.0, le=0.5)
+    goal_tolerance_rad: float = Field(default=0.02, gt=0.0, le=1.0)
+    goal_settle_speed: float = Field(default=0.02, gt=0.0, le=1.0)
+    # Slows the base (a fault flag for tests, or a cautious setting): scales base speed limits.
+    base_speed_scale: float = Field(default=1.0, gt=0.0, le=1.0)
+    # Input limits for network input.
+    max_payload_bytes: int = Field(default=1_048_576, ge=1024)
+    max_queries_per_s: float = Field(default=200.0, gt=0.0)
+
+    def __init__(self, **data: Any) -> None:
+        super().__init__(**data)
+        check_name(self.robot_id)
+        if self.robot_model not in ROBOT_NAMES:
+            raise InvalidInputError(
+                f"robot model {self.robot_model!r} is not valid; use one of {list(ROBOT_NAMES)}"
+            )
+
+    @property
+    def has_arm(self) -> bool:
+        return not self.robot_model.startswith("dingo_sensors")
+
+
+class FleetRobot(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    model: str = "dingo_gen3lite"
+    mount: Mount | None = None
+    agent: dict[str, Any] = Field(default_factory=dict)
+
+
+class FleetConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    fleet: str = "default"
+    agent: dict[str, Any] = Field(default_factory=dict)
+    robots: dict[str, FleetRobot]
+
+    def settings_for(self, robot_id: str, **overrides: Any) -> AgentSettings:
+        if robot_id not in self.robots:
+            raise InvalidInputError(
+                f"robot {robot_id!r} is not in the fleet; robots are {sorted(self.robots)}"
+            )
+        r = self.robots[robot_id]
+        data: dict[str, Any] = {**self.agent, **r.agent, **overrides}
+        data.update(robot_id=robot_id, robot_model=r.model, mount=r.mount)
+        try:
+            return AgentSettings(**data)
+        except ValidationError as exc:
+            raise InvalidInputError(f"agent settings for {robot_id!r} are not valid: {exc}") from None
+
+
+def load_fleet(path: str | Path) -> FleetConfig:
+    p = Path(path)
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise InvalidInputError(f"cannot read fleet file {str(p)!r}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise InvalidInputError(f"fleet file {str(p)!r} is not valid YAML: {exc}") from None
+    try:
+        return FleetConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise InvalidInputError(f"fleet file {str(p)!r} is not valid: {exc}") from None

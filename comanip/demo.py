@@ -1,0 +1,318 @@
+"""``comanip demo``: the main job. A simulator, a coordinator and the four agents of the thesis
+fleet (d1, d2 with arms; d3, d4 sensors only) start as separate processes on loopback endpoints
+with multicast scouting off; the coordinator perceives the box, plans the grasp, negotiates and
+runs the carry to the goal; then everything shuts down. A report folder ``runs/<timestamp>/``
+holds metrics.json, plots and key frames.
+
+The demo process itself is the Zenoh router the others connect to (as clients, on
+127.0.0.1), and the observer that records what the report needs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+import yaml
+
+from comanip.scenario import OBJECT_ID, Scenario, random_scenario, world_for
+from common.errors import ComanipError, InvalidInputError
+from common.keys import Keys
+from common.messages import (
+    Clock,
+    Plan,
+    RejectCounter,
+    RobotState,
+    SnapshotReply,
+    SnapshotRequest,
+    TaskEvent,
+    TaskReply,
+    TaskRequest,
+    TaskSpec,
+    Truth,
+    decode,
+    encode,
+)
+from common.process import ManagedProcess, comanip_command, stop_all
+from common.zenoh_config import ZenohSettings, free_tcp_port
+
+log = logging.getLogger("comanip.demo")
+ROBOTS = ("d1", "d2", "d3", "d4")
+DEFAULT_TIMEOUT_S = 170.0
+
+
+@dataclass
+class Recorder:
+    """Everything the report needs, recorded from the network."""
+
+    t0_wall: float = field(default_factory=time.monotonic)
+    sim_time: float = 0.0
+    states: dict[str, list[tuple[float, list[float], str]]] = field(default_factory=dict)
+    box: list[tuple[float, list[float]]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    progress: list[dict[str, float]] = field(default_factory=list)
+    mpc_rates: dict[str, list[float]] = field(default_factory=dict)
+    mode: dict[str, str] = field(default_factory=dict)
+    phase: str = "starting"
+    status: str = "starting"
+    failure_reason: str = ""
+    task_id: str = ""
+    done: threading.Event = field(default_factory=threading.Event)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    last_state_t: dict[str, float] = field(default_factory=dict)
+
+
+class DemoObserver:
+    def __init__(self, session: Any, keys: Keys, rec: Recorder) -> None:
+        self.session, self.keys, self.rec = session, keys, rec
+        self.rejects = RejectCounter(log)
+        self.subs = [
+            session.declare_subscriber(keys.all_robots("state"), self._on_state),
+            session.declare_subscriber(keys.sim_truth, self._on_truth),
+            session.declare_subscriber(keys.sim_clock, self._on_clock),
+            session.declare_subscriber(keys.all_task_events, self._on_event),
+        ]
+
+    def _on_clock(self, sample: Any) -> None:
+        msg = self.rejects.decode(Clock, str(sample.key_expr), sample.payload.to_bytes())
+        if msg is not None:
+            self.rec.sim_time = msg.stamp
+
+    def _on_state(self, sample: Any) -> None:
+        msg = self.rejects.decode(RobotState, str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        with self.rec.lock:
+            self.rec.mode[msg.robot_id] = msg.mode + (f" ({msg.fault_reason})" if msg.fault_reason else "")
+            last = self.rec.last_state_t.get(msg.robot_id, -1.0)
+            if msg.stamp - last >= 0.05 or msg.stamp < last:
+                self.rec.last_state_t[msg.robot_id] = msg.stamp
+                self.rec.states.setdefault(msg.robot_id, []).append((msg.stamp, msg.q.tolist(), msg.mode))
+                if msg.variant == "arm" and msg.mode in ("moving", "holding"):
+                    self.rec.mpc_rates.setdefault(msg.robot_id, []).append(msg.mpc_rate_hz)
+
+    def _on_truth(self, sample: Any) -> None:
+        msg = self.rejects.decode(Truth, str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        for obj in msg.objects:
+            if obj.object_id == OBJECT_ID:
+                with self.rec.lock:
+                    self.rec.box.append((msg.stamp, obj.pose.tolist()))
+
+    def _on_event(self, sample: Any) -> None:
+        msg = self.rejects.decode(TaskEvent, str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
+            return
+        rec = self.rec
+        with rec.lock:
+            if msg.kind == "progress":
+                rec.progress.append({"t": msg.stamp, **msg.data})
+                return
+            rec.events.append({"t": msg.stamp, "kind": msg.kind, "phase": msg.phase, "detail": msg.detail, **msg.data})
+            if msg.phase:
+                rec.phase = msg.phase
+            if msg.kind in ("done", "failed", "cancelled"):
+                rec.status = msg.kind
+                rec.failure_reason = msg.detail if msg.kind != "done" else ""
+                rec.done.set()
+
+
+def _parse_triple(text: str | None, what: str) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InvalidInputError(f"{what} {text!r} is not valid: give three comma-separated numbers") from None
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise InvalidInputError(f"{what} {text!r} is not valid: give three finite numbers")
+    return (vals[0], vals[1], vals[2])
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    base = random_scenario(args.seed, args.strategy) if args.seed is not None else Scenario(strategy=args.strategy)
+    size = _parse_triple(args.box_size, "--box-size")
+    pose = _parse_triple(args.box_pose, "--box-pose")
+    goal = _parse_triple(args.goal, "--goal")
+    changed = any(v is not None for v in (size, pose, goal, args.box_mass))
+    s = Scenario(
+        box_size=size or base.box_size,
+        box_mass_kg=args.box_mass if args.box_mass is not None else base.box_mass_kg,
+        box_pose=pose or base.box_pose,
+        goal=goal or base.goal,
+        strategy=args.strategy,
+        seed=args.seed or 0,
+        starts={} if (changed and (pose or goal)) else base.starts,
+    )
+    return s.check()
+
+
+def _status_line(rec: Recorder) -> str:
+    with rec.lock:
+        robots = " ".join(f"{r}:{rec.mode.get(r, '-')}" for r in ROBOTS)
+        return f"[sim {rec.sim_time:6.1f} s | wall {time.monotonic() - rec.t0_wall:5.0f} s] phase {rec.phase:<10} {robots}"
+
+
+def run_demo(args: argparse.Namespace) -> dict[str, Any]:
+    scenario = scenario_from_args(args)
+    run_dir = Path(args.runs_dir) / time.strftime("%Y%m%d-%H%M%S")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "logs").mkdir(exist_ok=True)
+    world = world_for(scenario)
+    world_file = run_dir / "world.yaml"
+    world_file.write_text(world.to_yaml())
+    (run_dir / "scenario.json").write_text(json.dumps(scenario.__dict__, default=list, indent=2))
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = ZenohSettings(mode="router", listen=[endpoint], multicast_scouting=False)
+    client = ZenohSettings(mode="client", connect=[endpoint], multicast_scouting=False)
+    keys = client.keys
+    zargs = client.to_args()
+    rec = Recorder()
+    procs: list[ManagedProcess] = []
+    wall0 = time.monotonic()
+    result: dict[str, Any] = {"success": False, "failure_reason": "", "report_dir": str(run_dir)}
+    with zenoh.open(router.to_config()) as session:
+        observer = DemoObserver(session, keys, rec)
+        alive: set[str] = set()
+        alive_ev = threading.Condition()
+
+        def on_alive(sample: Any) -> None:
+            with alive_ev:
+                k = str(sample.key_expr)
+                (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(k)
+                alive_ev.notify_all()
+
+        liv = session.liveliness().declare_subscriber(f"{keys.root}/**", on_alive, history=True)
+        try:
+            rate = ["--rate", str(args.rate)]
+            sim_cmd = comanip_command("sim", "--world", str(world_file), *rate, *zargs)
+            if args.viewer:
+                sim_cmd.append("--viewer")
+            procs.append(ManagedProcess("sim", sim_cmd, run_dir / "logs" / "sim.log").start())
+            for rid in ROBOTS:
+                procs.append(ManagedProcess(f"agent-{rid}", comanip_command("agent", "--robot", rid, *zargs),
+                                            run_dir / "logs" / f"agent-{rid}.log").start())  # fmt: skip
+            coord_cmd = comanip_command("coordinator", "--db", str(run_dir / "tasks.db"), *zargs)
+            if args.oracle:
+                coord_cmd.append("--oracle")
+            procs.append(ManagedProcess("coordinator", coord_cmd, run_dir / "logs" / "coordinator.log").start())
+            want = {keys.robot_alive(r) for r in ROBOTS} | {keys.coordinator_alive, keys.sim_alive}
+            deadline = time.monotonic() + 60.0
+            with alive_ev:
+                while not want <= alive:
+                    dead = [p.name for p in procs if not p.alive()]
+                    if dead:
+                        raise ComanipError(f"{', '.join(dead)} exited during start-up; see {run_dir / 'logs'}")
+                    if time.monotonic() > deadline:
+                        raise ComanipError(f"start-up timed out; missing {sorted(want - alive)}")
+                    alive_ev.wait(0.5)
+            if not args.json:
+                print(f"comanip demo: fleet up in {time.monotonic() - wall0:.1f} s; report in {run_dir}", flush=True)
+            spec = TaskSpec(object_id=OBJECT_ID, goal=np.array(scenario.goal), strategy=scenario.strategy)  # type: ignore[arg-type]
+            reply = _query_tasks(session, keys, TaskRequest(op="submit", task=spec))
+            if not reply.ok or not reply.tasks:
+                raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
+            rec.task_id = reply.tasks[0].task_id
+            snap_phases: set[str] = set()
+            frames: list[Path] = []
+            deadline = time.monotonic() + args.timeout
+            while not rec.done.wait(0.5):
+                if not args.json:
+                    print("\r" + _status_line(rec), end="", flush=True)
+                if rec.phase not in snap_phases and rec.phase in ("approach", "grasp", "carry", "place", "retreat"):
+                    snap_phases.add(rec.phase)
+                    frames += _snapshot(session, keys, run_dir / f"frame_{len(frames):02d}_{rec.phase}.png")
+                dead = [p.name for p in procs if not p.alive()]
+                if dead:
+                    raise ComanipError(f"{', '.join(dead)} exited during the task; see {run_dir / 'logs'}")
+                if time.monotonic() > deadline:
+                    raise ComanipError(f"the task did not finish within {args.timeout:.0f} s of wall time")
+            if not args.json:
+                print("\r" + _status_line(rec), flush=True)
+            frames += _snapshot(session, keys, run_dir / f"frame_{len(frames):02d}_end.png")
+            result["success"] = rec.status == "done"
+            result["failure_reason"] = rec.failure_reason
+        except ComanipError as exc:
+            result["failure_reason"] = str(exc)
+        except KeyboardInterrupt:
+            result["failure_reason"] = "interrupted"
+        finally:
+            liv.undeclare()
+            for p in reversed(procs):
+                p.stop(timeout_s=8.0)
+            stop_all()
+            observer.subs.clear()
+    result["wall_s"] = round(time.monotonic() - wall0, 2)
+    from comanip.report import write_report
+
+    result.update(write_report(run_dir, scenario, rec, result))
+    return result
+
+
+def _query_tasks(session: Any, keys: Keys, req: TaskRequest, timeout_s: float = 30.0) -> TaskReply:
+    replies = session.get(keys.coordinator_tasks, payload=encode(req), timeout=timeout_s)
+    for r in replies:
+        if r.ok is not None:
+            return decode(TaskReply, r.ok.payload.to_bytes())
+    raise ComanipError("no reply from the coordinator's task queryable")
+
+
+def _snapshot(session: Any, keys: Keys, path: Path) -> list[Path]:
+    try:
+        for r in session.get(keys.sim_snapshot, payload=encode(SnapshotRequest(width=480, height=360)), timeout=10.0):
+            if r.ok is None:
+                continue
+            msg = decode(SnapshotReply, r.ok.payload.to_bytes())
+            if msg.ok and msg.png:
+                path.write_bytes(msg.png)
+                return [path]
+            log.info("no snapshot: %s", msg.reason)
+    except Exception as exc:  # a missing frame never fails the demo
+        log.info("snapshot failed: %s", exc)
+    return []
+
+
+def _run(args: argparse.Namespace) -> int:
+    result = run_demo(args)
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        print(yaml.safe_dump(result, sort_keys=True))
+    return 0 if result["success"] else 1
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--box-size", help="L,W,H [m] (L 0.30-0.70, W 0.25-0.50, H 0.15-0.40)")
+    p.add_argument("--box-mass", type=float, help="[kg], 0.6-2.0")
+    p.add_argument("--box-pose", help="X,Y,YAW of the box [m, m, rad]")
+    p.add_argument("--goal", help="X,Y,YAW where the box goes [m, m, rad]")
+    p.add_argument("--seed", type=int, default=None, help="draw the box and start poses at random")
+    p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
+    p.add_argument("--rate", default="1.0", help="sim pacing: real-time factor, or 'max'")
+    p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
+    p.add_argument("--oracle", action="store_true", help="coordinator uses sim ground truth, not perception")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.add_argument("--runs-dir", default="runs", help="where report folders go")
+    p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="wall-time limit [s]")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("demo", help="run the cooperative carry end to end and write a report")
+    add_demo_arguments(p)
+    p.set_defaults(func=_run)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(_run(argparse.ArgumentParser().parse_args()))

@@ -1,0 +1,175 @@
+"""The demo's report folder: ``metrics.json`` and plots (top-down paths, end-effector tracking
+error, inter-grasp distance), next to the key frames the simulator rendered."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.se3 import quat_to_matrix, wrap_angle
+
+FOOTPRINT_HALF_M = (0.345, 0.26)
+
+
+def _rect(x: float, y: float, yaw: float, half: tuple[float, float] = FOOTPRINT_HALF_M, n: int = 12) -> np.ndarray:
+    hl, hw = half
+    s = np.linspace(-1, 1, n)
+    edge = np.concatenate([
+        np.c_[s * hl, np.full(n, hw)], np.c_[s * hl, np.full(n, -hw)],
+        np.c_[np.full(n, hl), s * hw], np.c_[np.full(n, -hl), s * hw],
+    ])  # fmt: skip
+    c, si = math.cos(yaw), math.sin(yaw)
+    return edge @ np.array([[c, si], [-si, c]]) + [x, y]
+
+
+def _inside(p: np.ndarray, x: float, y: float, yaw: float, half: tuple[float, float]) -> bool:
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = p - [x, y]
+    lx, ly = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+    return bool(np.any((np.abs(lx) <= half[0]) & (np.abs(ly) <= half[1])))
+
+
+def footprint_distance(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
+    """Distance between two robot footprints [m] (0 when they overlap), from boundary samples."""
+    pa, pb = _rect(*a), _rect(*b)
+    if _inside(pa, *b, FOOTPRINT_HALF_M) or _inside(pb, *a, FOOTPRINT_HALF_M):
+        return 0.0
+    d = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2)
+    return float(d.min())
+
+
+def min_clearance(states: dict[str, list[tuple[float, list[float], str]]], arena_half_m: float = 3.0) -> float:
+    """Smallest robot-robot footprint distance and robot-wall distance over the run."""
+    ids = sorted(states)
+    best = math.inf
+    if not ids:
+        return best
+    t_grid = np.array([t for t, _, _ in states[ids[0]]])
+    series = {r: (np.array([t for t, _, _ in states[r]]), np.array([q[:3] for _, q, _ in states[r]])) for r in ids}
+    for t in t_grid[::2]:
+        poses = {}
+        for r in ids:
+            ts, qs = series[r]
+            if ts.size == 0:
+                continue
+            i = int(np.clip(np.searchsorted(ts, t), 0, ts.size - 1))
+            poses[r] = tuple(qs[i])
+        for i, a in enumerate(ids):
+            if a not in poses:
+                continue
+            pts = _rect(*poses[a])
+            best = min(best, float(arena_half_m - np.max(np.abs(pts))))
+            for b in ids[i + 1 :]:
+                if b in poses:
+                    best = min(best, footprint_distance(poses[a], poses[b]))
+    return best
+
+
+def _box_yaw(pose7: list[float]) -> float:
+    R = quat_to_matrix(pose7[3:7])
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str, Any]:
+    events = rec.events
+    t_start = next((e["t"] for e in events if e["kind"] in ("submitted", "assigned")), None)
+    t_end = next((e["t"] for e in events if e["kind"] in ("done", "failed", "cancelled")), None)
+    out: dict[str, Any] = {}
+    out["sim_duration_s"] = round(float(t_end - t_start), 2) if t_start is not None and t_end is not None else None
+    if rec.box:
+        final = rec.box[-1][1]
+        gx, gy, gyaw = scenario.goal
+        out["box_final_error_m"] = round(math.hypot(final[0] - gx, final[1] - gy), 4)
+        dyaw = wrap_angle(_box_yaw(final) - gyaw)
+        out["box_final_yaw_error_rad"] = round(abs(wrap_angle(2 * dyaw) / 2) if abs(abs(dyaw) - math.pi) < math.pi / 2 else abs(dyaw), 4)
+    else:
+        out["box_final_error_m"] = None
+        out["box_final_yaw_error_rad"] = None
+    carry = [p for p in rec.progress if "inter_grasp_m" in p]
+    if carry:
+        d = np.array([p["inter_grasp_m"] for p in carry])
+        out["max_grasp_stretch_m"] = round(float(np.max(np.abs(d - d[0]))), 4)
+    else:
+        out["max_grasp_stretch_m"] = None
+    mc = min_clearance(rec.states)
+    out["min_clearance_m"] = round(mc, 4) if math.isfinite(mc) else None
+    rates = [float(np.percentile(v[5:], 5)) for v in rec.mpc_rates.values() if len(v) > 10]
+    out["mpc_rate_hz_min"] = round(min(rates), 1) if rates else None
+    return out
+
+
+def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str, Any]:
+    metrics = compute_metrics(scenario, rec, result)
+    full = {**result, **metrics}
+    (run_dir / "metrics.json").write_text(json.dumps(full, indent=2, sort_keys=True))
+    (run_dir / "events.json").write_text(json.dumps(rec.events, indent=1))
+    try:
+        _plots(run_dir, scenario, rec)
+    except Exception as exc:  # plots are a nicety: a plotting problem never fails the run
+        (run_dir / "plots_error.txt").write_text(f"{type(exc).__name__}: {exc}\n")
+    return metrics
+
+
+def _plots(run_dir: Path, scenario: Any, rec: Any) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for rid, samples in sorted(rec.states.items()):
+        q = np.array([s[1][:3] for s in samples])
+        if len(q):
+            ax.plot(q[:, 0], q[:, 1], label=f"{rid} base")
+            ax.plot(*_rect(*q[0])[:, :2].T, ".", ms=1, color="grey")
+    if rec.box:
+        b = np.array([p for _, p in rec.box])
+        ax.plot(b[:, 0], b[:, 1], "k--", lw=2, label="box")
+    grasp_pts = [e for e in rec.events if e["kind"] == "assigned"]
+    for e in grasp_pts:
+        for k in [k for k in e if k.endswith("_grasp_x")]:
+            rid = k[: -len("_grasp_x")]
+            ax.plot(e[k], e.get(f"{rid}_grasp_y", 0.0), "r*", ms=12)
+    ax.plot(scenario.goal[0], scenario.goal[1], "gx", ms=14, label="goal")
+    ax.set_xlim(-3, 3)
+    ax.set_ylim(-3, 3)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("top-down: base paths, box path, grasp points")
+    fig.savefig(run_dir / "topdown.png", dpi=110)
+    plt.close(fig)
+
+    prog = rec.progress
+    if prog:
+        t = np.array([p["t"] for p in prog])
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        for key in sorted({k for p in prog for k in p if k.startswith("ee_error_m_")}):
+            ax.plot(t, [p.get(key, np.nan) for p in prog], label=key[len("ee_error_m_") :])
+        ax.set_xlabel("sim time [s]")
+        ax.set_ylabel("EE tracking error [m]")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(run_dir / "ee_tracking_error.png", dpi=110)
+        plt.close(fig)
+        carry = [p for p in prog if "inter_grasp_m" in p]
+        if carry:
+            fig, ax = plt.subplots(figsize=(7, 3.5))
+            ax.plot([p["t"] for p in carry], [p["inter_grasp_m"] for p in carry])
+            ax.set_xlabel("sim time [s]")
+            ax.set_ylabel("inter-grasp distance [m]")
+            ax.grid(True, alpha=0.3)
+            fig.tight_layout()
+            fig.savefig(run_dir / "inter_grasp_distance.png", dpi=110)
+            plt.close(fig)
+    frames = sorted(run_dir.glob("frame_*.png"))
+    if len(frames) >= 2:
+        from PIL import Image
+
+        imgs = [Image.open(f).convert("P") for f in frames]
+        imgs[0].save(run_dir / "keyframes.gif", save_all=True, append_images=imgs[1:], duration=900, loop=0)

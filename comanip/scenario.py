@@ -1,0 +1,125 @@
+"""Demo scenarios: the box, the goal and the robots' start poses, given or drawn from a seed.
+
+Ranges that every scenario stays in (a 6 x 6 m arena): box length 0.30-0.70 m, width
+0.25-0.50 m, height 0.15-0.40 m; mass 0.6-2.0 kg (always over one arm's 0.5 kg payload); any box
+yaw; goals at least 1 m from the start.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.errors import InvalidInputError
+from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
+
+ARENA_M = 6.0
+BOX_LENGTH_M = (0.30, 0.70)
+BOX_WIDTH_M = (0.25, 0.50)
+BOX_HEIGHT_M = (0.15, 0.40)
+BOX_MASS_KG = (0.6, 2.0)
+MIN_GOAL_DISTANCE_M = 1.0
+# Box centres stay this far inside the walls, so two robots fit round the box at either end.
+BOX_MARGIN_M = 1.3
+ROBOT_MARGIN_M = 0.45
+OBJECT_ID = "box1"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    box_size: tuple[float, float, float] = (0.5, 0.35, 0.25)
+    box_mass_kg: float = 1.2
+    box_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y, yaw
+    goal: tuple[float, float, float] = (1.2, 0.6, 0.5)
+    strategy: str = "flat"
+    seed: int = 0
+    starts: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+
+    def check(self) -> Scenario:
+        L, W, H = self.box_size
+        for name, v, (lo, hi) in (("length", L, BOX_LENGTH_M), ("width", W, BOX_WIDTH_M), ("height", H, BOX_HEIGHT_M)):
+            if not lo - 1e-9 <= v <= hi + 1e-9:
+                raise InvalidInputError(f"box {name} {v} m is not valid: use {lo}-{hi} m")
+        if W > L:
+            raise InvalidInputError(f"box width {W} m is longer than its length {L} m: give L >= W")
+        lo, hi = BOX_MASS_KG
+        if not lo <= self.box_mass_kg <= hi:
+            raise InvalidInputError(f"box mass {self.box_mass_kg} kg is not valid: use {lo}-{hi} kg")
+        lim = ARENA_M / 2 - BOX_MARGIN_M
+        for what, (x, y, _yaw) in (("box pose", self.box_pose), ("goal", self.goal)):
+            if abs(x) > lim or abs(y) > lim:
+                raise InvalidInputError(f"{what} ({x}, {y}) is not valid: keep |x|, |y| <= {lim:.1f} m in the 6 x 6 m arena")
+        d = math.hypot(self.goal[0] - self.box_pose[0], self.goal[1] - self.box_pose[1])
+        if d < MIN_GOAL_DISTANCE_M:
+            raise InvalidInputError(f"goal is {d:.2f} m from the box; it must be at least {MIN_GOAL_DISTANCE_M} m away")
+        if self.strategy not in ("flat", "two-finger"):
+            raise InvalidInputError(f"strategy {self.strategy!r} is not valid: use flat or two-finger")
+        return self
+
+
+def _standoff(box: tuple[float, float, float], size: tuple[float, float, float], angle: float, dist: float) -> tuple[float, float, float]:
+    """A start pose ``dist`` from the box centre in world direction ``angle``, facing the box."""
+    x = box[0] + dist * math.cos(angle)
+    y = box[1] + dist * math.sin(angle)
+    return (x, y, math.atan2(box[1] - y, box[0] - x))
+
+
+def default_starts(box_pose: tuple[float, float, float], goal: tuple[float, float, float],
+                   size: tuple[float, float, float], rng: np.random.Generator | None = None) -> dict[str, tuple[float, float, float]]:  # fmt: skip
+    """Start poses: d1 and d2 about 1.6-2.0 m from the box on either side of the box's long axis
+    (where the flat grasp's faces are), d3 and d4 watching from the diagonals away from the path
+    to the goal."""
+    jitter = (lambda s: float(rng.uniform(-s, s))) if rng is not None else (lambda s: 0.0)
+    yaw = box_pose[2]
+    to_goal = math.atan2(goal[1] - box_pose[1], goal[0] - box_pose[0])
+    starts = {
+        "d1": _standoff(box_pose, size, yaw + math.pi / 2 + jitter(0.5), 1.7 + jitter(0.2)),
+        "d2": _standoff(box_pose, size, yaw - math.pi / 2 + jitter(0.5), 1.7 + jitter(0.2)),
+        "d3": _standoff(box_pose, size, to_goal + math.pi * 0.75 + jitter(0.2), 2.0 + jitter(0.2)),
+        "d4": _standoff(box_pose, size, to_goal - math.pi * 0.75 + jitter(0.2), 2.0 + jitter(0.2)),
+    }
+    lim = ARENA_M / 2 - ROBOT_MARGIN_M
+    return {k: (float(np.clip(x, -lim, lim)), float(np.clip(y, -lim, lim)), th) for k, (x, y, th) in starts.items()}
+
+
+def random_scenario(seed: int, strategy: str = "flat") -> Scenario:
+    rng = np.random.default_rng(seed)
+    L = float(rng.uniform(*BOX_LENGTH_M))
+    W = float(rng.uniform(BOX_WIDTH_M[0], min(BOX_WIDTH_M[1], L)))
+    H = float(rng.uniform(*BOX_HEIGHT_M))
+    lim = ARENA_M / 2 - BOX_MARGIN_M
+    box = (float(rng.uniform(-lim, lim) * 0.5), float(rng.uniform(-lim, lim) * 0.5), float(rng.uniform(-math.pi, math.pi)))
+    for _ in range(1000):
+        goal = (float(rng.uniform(-lim, lim)), float(rng.uniform(-lim, lim)), float(rng.uniform(-math.pi, math.pi)))
+        d = math.hypot(goal[0] - box[0], goal[1] - box[1])
+        if MIN_GOAL_DISTANCE_M <= d <= 2.5:
+            break
+    size = (round(L, 3), round(W, 3), round(H, 3))
+    return Scenario(
+        box_size=size,
+        box_mass_kg=round(float(rng.uniform(*BOX_MASS_KG)), 3),
+        box_pose=box,
+        goal=goal,
+        strategy=strategy,
+        seed=seed,
+        starts=default_starts(box, goal, size, rng),
+    ).check()
+
+
+def world_for(s: Scenario) -> WorldConfig:
+    starts = s.starts or default_starts(s.box_pose, s.goal, s.box_size)
+    robots = [
+        RobotConfig(id=rid, variant="arm" if rid in ("d1", "d2") else "sensors",
+                    start=Pose2D(x=x, y=y, yaw=yaw))  # fmt: skip
+        for rid, (x, y, yaw) in sorted(starts.items())
+    ]
+    box = BoxConfig(
+        name=OBJECT_ID,
+        size=s.box_size,
+        mass_kg=s.box_mass_kg,
+        pose=BoxPose(x=s.box_pose[0], y=s.box_pose[1], yaw=s.box_pose[2]),
+        friction=0.6,
+    )
+    return WorldConfig(name=f"demo-{s.seed}", robots=robots, boxes=[box], seed=s.seed)

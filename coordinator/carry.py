@@ -1,0 +1,225 @@
+"""The carry: an object trajectory (lift, move, place), per-robot end-effector references
+``T_obj(tau) @ T_grasp``, and the time-scaling law that holds the object back to the slowest
+robot.
+
+    >>> from coordinator.carry import CarryLimits, plan_carry, ee_reference
+    >>> from coordinator.grasps import object_pose
+    >>> traj = plan_carry(object_pose((0, 0, 0.15), 0.0), goal_xy_yaw=(1.0, 0.5, 0.3))
+    >>> traj.duration_s > 0, traj.pose(traj.duration_s)[:3, 3].round(3).tolist()
+    (True, [1.0, 0.5, 0.15])
+
+Nominal time ``tau`` [s] runs from 0 to ``duration_s`` along the trajectory at the nominal
+speeds of :class:`CarryLimits`. The coordinator advances ``tau`` with :func:`advance_tau`:
+``dtau/dt`` is 1 while every robot tracks well, falls linearly to 0 as the worst tracking error
+grows from ``slow_error_m`` to ``stop_error_m``, and ``tau`` never runs more than ``max_lead_s``
+ahead of the slowest robot's reached reference time. So the object waits for the slowest robot
+and the grasp does not stretch.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.errors import InvalidInputError
+from common.se3 import check_se3, planar_pose, pose_to_xyzquat, wrap_angle
+
+Array = NDArray[np.float64]
+SEGMENTS = ("lift", "move", "place")
+
+
+@dataclass(frozen=True)
+class CarryLimits:
+    """Nominal carry motion: lift height [m], lift/place speed [m/s], carry speed [m/s] and yaw
+    rate [rad/s], shortest segment [s]."""
+
+    lift_height_m: float = 0.10
+    lift_speed_m_s: float = 0.05
+    carry_speed_m_s: float = 0.15
+    carry_yaw_rate_rad_s: float = 0.3
+    min_segment_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("lift_speed_m_s", "carry_speed_m_s", "carry_yaw_rate_rad_s", "min_segment_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InvalidInputError(f"{name} = {v} is not valid: it must be finite and > 0")
+        if not (math.isfinite(self.lift_height_m) and self.lift_height_m >= 0):
+            raise InvalidInputError(f"lift_height_m = {self.lift_height_m} is not valid: it must "
+                                    "be finite and >= 0")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TimeScaling:
+    """The law of :func:`advance_tau`."""
+
+    slow_error_m: float = 0.02
+    stop_error_m: float = 0.05
+    max_lead_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.slow_error_m < self.stop_error_m or not self.max_lead_s >= 0:
+            raise InvalidInputError(
+                f"time scaling {self} is not valid: need 0 <= slow_error_m < stop_error_m and "
+                "max_lead_s >= 0"
+            )
+
+
+def _quintic(u: float) -> float:
+    """Smooth 0 -> 1 with zero velocity and acceleration at both ends."""
+    u = min(1.0, max(0.0, u))
+    return u * u * u * (10 - 15 * u + 6 * u * u)
+
+
+@dataclass(frozen=True)
+class CarryTrajectory:
+    """Waypoints (x, y, z, yaw) of the object's centroid: start, lifted, lifted at goal, placed;
+    each segment takes ``durations_s[i]`` [s] with a quintic time scaling."""
+
+    waypoints: Array  # (4, 4): rows x, y, z, yaw
+    durations_s: tuple[float, float, float]
+
+    @property
+    def duration_s(self) -> float:
+        return float(sum(self.durations_s))
+
+    def segment(self, tau: float) -> tuple[str, float]:
+        """(segment name, fraction done in it) at nominal time ``tau`` [s]."""
+        t = min(max(tau, 0.0), self.duration_s)
+        for name, d in zip(SEGMENTS, self.durations_s, strict=True):
+            if t <= d or name == SEGMENTS[-1]:
+                return name, min(1.0, t / d)
+            t -= d
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def xyz_yaw(self, tau: float) -> Array:
+        name, u = self.segment(tau)
+        i = SEGMENTS.index(name)
+        a, b = self.waypoints[i], self.waypoints[i + 1]
+        s = _quintic(u)
+        out = a + s * (b - a)
+        out[3] = a[3] + s * wrap_angle(float(b[3] - a[3]))
+        return out
+
+    def pose(self, tau: float) -> Array:
+        """(4, 4) world pose of the object at nominal time ``tau`` [s]."""
+        x, y, z, yaw = self.xyz_yaw(tau)
+        return planar_pose(float(x), float(y), float(yaw), float(z))
+
+
+def plan_carry(T_world_obj: ArrayLike, goal_xy_yaw: ArrayLike, limits: CarryLimits | None = None,
+               place_z_m: float | None = None, carry_z_m: float | None = None) -> CarryTrajectory:  # fmt: skip
+    """Lift the object to ``carry_z_m`` (default: ``lift_height_m`` above the higher of its start
+    and place heights), carry it to ``goal_xy_yaw`` (x, y [m], yaw [rad]) and lower it to
+    ``place_z_m`` (default: its start height). Centroid heights [m]. A carry resumed in mid-air
+    passes the heights of the original plan."""
+    lim = limits or CarryLimits()
+    T = check_se3(T_world_obj, "object pose")
+    g = np.asarray(goal_xy_yaw, dtype=float)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise InvalidInputError(f"goal {np.asarray(goal_xy_yaw).tolist()} is not valid: give x, "
+                                "y [m], yaw [rad]")  # fmt: skip
+    x0, y0, z0 = (float(v) for v in T[:3, 3])
+    yaw0 = math.atan2(T[1, 0], T[0, 0])
+    zp = z0 if place_z_m is None else float(place_z_m)
+    z_up = max(z0, zp) + lim.lift_height_m if carry_z_m is None else float(carry_z_m)
+    if z_up < zp - 1e-9:
+        raise InvalidInputError(f"carry height {carry_z_m} m is below the place height "
+                                f"{zp:.3f} m; it must be at least that")  # fmt: skip
+    yaw_goal = yaw0 + wrap_angle(float(g[2]) - yaw0)
+    wps = np.array([[x0, y0, z0, yaw0], [x0, y0, z_up, yaw0], [g[0], g[1], z_up, yaw_goal],
+                    [g[0], g[1], zp, yaw_goal]])  # fmt: skip
+    lift_d = max(lim.min_segment_s, abs(z_up - z0) / lim.lift_speed_m_s)
+    dist = math.hypot(g[0] - x0, g[1] - y0)
+    move_d = max(lim.min_segment_s, 1.875 * dist / lim.carry_speed_m_s,
+                 1.875 * abs(yaw_goal - yaw0) / lim.carry_yaw_rate_rad_s)  # fmt: skip
+    place_d = max(lim.min_segment_s, (z_up - zp) / lim.lift_speed_m_s)
+    # 1.875 = peak speed of the quintic over its mean: the peak stays within the limit.
+    return CarryTrajectory(wps, (lift_d * 1.875, move_d, place_d * 1.875))
+
+
+# --- references ----------------------------------------------------------------------------
+
+
+def ee_reference(traj: CarryTrajectory, T_obj_grasp: ArrayLike, tau: float) -> Array:
+    """(4, 4) end-effector reference ``T_obj(tau) @ T_obj_grasp``."""
+    return traj.pose(tau) @ check_se3(T_obj_grasp, "grasp pose")
+
+
+def ee_reference_window(traj: CarryTrajectory, grasps: Mapping[str, ArrayLike], tau0: float,
+                        t0: float, rate: float, horizon_s: float = 2.0,
+                        dt_s: float = 0.1) -> tuple[Array, dict[str, Array]]:  # fmt: skip
+    """References for ``Goal(kind="trajectory")``: absolute times (K,) from ``t0`` over
+    ``horizon_s`` and, per robot, poses (K, 7) at ``tau = tau0 + rate * (t - t0)``."""
+    if not (dt_s > 0 and horizon_s > 0 and 0 <= rate <= 1):
+        raise InvalidInputError(f"window dt_s={dt_s}, horizon_s={horizon_s}, rate={rate} is not "
+                                "valid: need dt_s > 0, horizon_s > 0, 0 <= rate <= 1")  # fmt: skip
+    k = round(horizon_s / dt_s) + 1
+    times: Array = t0 + dt_s * np.arange(k, dtype=np.float64)
+    taus = np.minimum(tau0 + rate * (times - t0), traj.duration_s)
+    objs = [traj.pose(float(tau)) for tau in taus]
+    out: dict[str, Array] = {}
+    for rid, G in grasps.items():
+        Tg = check_se3(G, f"grasp pose of {rid}")
+        out[rid] = np.array([pose_to_xyzquat(T @ Tg) for T in objs], dtype=np.float64)
+    return times, out
+
+
+def advance_tau(tau: float, dt_s: float, traj: CarryTrajectory,
+                tracking_error_m: Mapping[str, float],
+                reached_tau: Mapping[str, float] | None = None,
+                law: TimeScaling | None = None) -> tuple[float, float]:  # fmt: skip
+    """One step of the time-scaling law: the new nominal time and the rate ``dtau/dt`` used.
+    ``tracking_error_m``: each robot's end-effector distance to its reference [m];
+    ``reached_tau``: the reference time each robot has reached [s] (from its Plan's progress)."""
+    lw = law or TimeScaling()
+    if not dt_s >= 0:
+        raise InvalidInputError(f"dt_s = {dt_s} is not valid: it must be >= 0")
+    worst = max(tracking_error_m.values(), default=0.0)
+    rate = (lw.stop_error_m - worst) / (lw.stop_error_m - lw.slow_error_m)
+    rate = min(1.0, max(0.0, rate))
+    new = tau + rate * dt_s
+    if reached_tau:
+        new = min(new, min(reached_tau.values()) + lw.max_lead_s)
+    new = min(max(new, tau), traj.duration_s)
+    return new, rate
+
+
+# --- grasp geometry during the carry -------------------------------------------------------
+
+
+def inter_grasp_distance(T_a: ArrayLike, T_b: ArrayLike) -> float:
+    """Distance between two end-effector positions [m]."""
+    return float(np.linalg.norm(np.asarray(T_a, float)[:3, 3] - np.asarray(T_b, float)[:3, 3]))
+
+
+def grasp_stretch_m(T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[str, ArrayLike]) -> float:
+    """The largest change of any inter-grasp distance from its nominal value in the grasp set
+    [m]: 0 for a rigid grasp, growing as the grasp stretches or squeezes."""
+    worst = 0.0
+    for a, b in itertools.combinations(sorted(T_obj_grasp), 2):
+        nominal = inter_grasp_distance(T_obj_grasp[a], T_obj_grasp[b])
+        measured = inter_grasp_distance(T_world_ee[a], T_world_ee[b])
+        worst = max(worst, abs(measured - nominal))
+    return worst
+
+
+def object_from_grasps(T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[str, ArrayLike]) -> Array:
+    """The object pose implied by the end effectors, ``T_ee @ inv(T_grasp)`` averaged (mean
+    position, circular-mean yaw, level): the box height confirmed from contact."""
+    if not T_obj_grasp:
+        raise InvalidInputError("object_from_grasps needs at least one grasp")
+    ps, yaws = [], []
+    for rid, G in T_obj_grasp.items():
+        T = check_se3(T_world_ee[rid], f"end-effector pose of {rid}") @ np.linalg.inv(
+            check_se3(G, f"grasp pose of {rid}"))  # fmt: skip
+        ps.append(T[:3, 3])
+        yaws.append(math.atan2(T[1, 0], T[0, 0]))
+    p = np.mean(ps, axis=0)
+    yaw = math.atan2(sum(math.sin(y) for y in yaws), sum(math.cos(y) for y in yaws))
+    return planar_pose(float(p[0]), float(p[1]), yaw, float(p[2]))

@@ -1,0 +1,285 @@
+"""Grasp planning for a box (thesis 2.3.1): candidate grasp sets in the object frame.
+
+    >>> from coordinator.grasps import plan_grasps, object_pose
+    >>> cands = plan_grasps((0.6, 0.4, 0.3), strategy="flat")   # l, w, h [m]
+    >>> len(cands), len(cands[0].grasps)                          # x-face pair, y-face pair
+    (2, 2)
+    >>> T_world_obj = object_pose((2.0, 1.0, 0.15), yaw=0.3)
+    >>> world = cands[0].in_world(T_world_obj)                   # (4, 4) tool poses in the world
+
+Frames.
+  * Object frame: origin at the box's centroid, x along the length l, y along the width w, z up
+    along the height h. ``size_lwh`` are full lengths [m].
+  * Tool frame (``tool_frame`` of :mod:`common.robot`): z is the approach, out of the gripper.
+    The two fingers sit at y = -/+ 0.0305 m of ``end_effector_link``, whose y axis is the tool's
+    x axis (tool_frame = end_effector_link * Rz(pi/2)), so the fingers close along **tool x**.
+    Every grasp here has tool z horizontal, pointing into the box, and tool y = object up, so the
+    fingers close horizontally, across a vertical edge or side by side on a face.
+
+Strategies.
+  * ``flat``: the centres of two opposite vertical faces; the approach is the face's inward
+    normal. The finger pads press on the face: the tool frame sits ``flat_contact_offset_m``
+    in front of it. Squeezing moves the tool a further ``squeeze_depth_m`` along the approach.
+  * ``two-finger``: two vertical corner edges on a line through the centroid (within
+    ``centroid_tolerance_m``); the gripper pinches the edge, approaching along the corner's
+    bisector (or along the line to the centroid, ``corner_approach="centroid"``), with the
+    edge ``pinch_depth_m`` inside the tool frame's origin. Squeezing closes the gripper.
+
+Both grasp at ``height_m`` above the box's bottom (default: mid-height), since the arms come
+from the side. A pre-grasp is the grasp backed off by ``pregrasp_offset_m`` against the approach.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal, get_args
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.errors import InvalidInputError
+from common.se3 import check_se3, planar_pose, pose_to_xyzquat
+
+Array = NDArray[np.float64]
+Strategy = Literal["flat", "two-finger"]
+STRATEGIES: tuple[str, ...] = get_args(Strategy)
+CornerApproach = Literal["bisector", "centroid"]
+
+#: Fingertip pad beyond tool_frame with the fingers straight: joints at z = 0.070 of
+#: end_effector_link, links 0.050 + 0.045 m, tool_frame at z = 0.130.
+FLAT_CONTACT_OFFSET_M = 0.035
+PINCH_DEPTH_M = 0.015
+PREGRASP_OFFSET_M = 0.10
+SQUEEZE_DEPTH_M = 0.01
+CENTROID_TOLERANCE_M = 0.01
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class GraspPose:
+    """One end effector's grasp, in the object frame.
+
+    ``T_obj_grasp``: tool_frame at contact (flat) or around the edge (two-finger), (4, 4).
+    ``T_obj_pregrasp``: the same, backed off against the approach, (4, 4).
+    ``contact_obj``: the contact point, the face centre or the point on the edge, (3,) [m].
+    ``approach_obj``: unit approach (tool z) in the object frame, (3,).
+    ``squeeze_depth_m``: how far the tool moves along the approach to squeeze (0: it closes the
+    gripper instead).
+    """
+
+    name: str
+    T_obj_grasp: Array
+    T_obj_pregrasp: Array
+    contact_obj: Array
+    approach_obj: Array
+    squeeze_depth_m: float = 0.0
+
+    @property
+    def T_obj_squeeze(self) -> Array:
+        """The grasp pushed ``squeeze_depth_m`` along the approach."""
+        T = self.T_obj_grasp.copy()
+        T[:3, 3] += self.squeeze_depth_m * self.approach_obj
+        return T
+
+
+@dataclass(frozen=True)
+class WorldGrasp:
+    """A :class:`GraspPose` in the world frame, for a given object pose."""
+
+    name: str
+    T_world_grasp: Array
+    T_world_pregrasp: Array
+    T_world_squeeze: Array
+    contact_world: Array
+
+
+@dataclass(frozen=True)
+class GraspCandidate:
+    """A set of grasps (one per robot) that together hold the box.
+
+    ``centroid_offset_m``: distance from the centroid to the line through the first two contact
+    points (0 for a box's opposite faces or diagonal edges)."""
+
+    strategy: Strategy
+    name: str
+    grasps: tuple[GraspPose, ...]
+    centroid_offset_m: float
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.grasps)
+
+    def in_world(self, T_world_obj: ArrayLike) -> list[WorldGrasp]:
+        T = check_se3(T_world_obj, "object pose")
+        return [
+            WorldGrasp(
+                g.name,
+                T @ g.T_obj_grasp,
+                T @ g.T_obj_pregrasp,
+                T @ g.T_obj_squeeze,
+                T[:3, :3] @ g.contact_obj + T[:3, 3],
+            )
+            for g in self.grasps
+        ]
+
+    def contact_distance_m(self) -> float:
+        """Distance between the first two contact points [m] (the nominal inter-grasp span)."""
+        return float(np.linalg.norm(self.grasps[0].contact_obj - self.grasps[1].contact_obj))
+
+
+def object_pose(position: ArrayLike, yaw: float) -> Array:
+    """(4, 4) world pose of a box's centroid from its position (3,) [m] and yaw [rad]."""
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(yaw):
+        raise InvalidInputError(f"object position {p.tolist()} / yaw {yaw} is not valid: give 3 "
+                                "finite numbers and a finite yaw")  # fmt: skip
+    return planar_pose(float(p[0]), float(p[1]), float(yaw), float(p[2]))
+
+
+def to_world(T_world_obj: ArrayLike, T_obj: ArrayLike) -> Array:
+    """Compose an object-frame pose with the object's world pose: ``T_world_obj @ T_obj``."""
+    return check_se3(T_world_obj, "object pose") @ check_se3(T_obj, "object-frame pose")
+
+
+def line_centroid_distance(p: ArrayLike, q: ArrayLike, centroid: ArrayLike = (0.0, 0.0, 0.0)) -> float:
+    """Distance [m] from ``centroid`` to the line through points ``p`` and ``q``."""
+    a, b, c = (np.asarray(v, dtype=float) for v in (p, q, centroid))
+    d = b - a
+    n = float(np.linalg.norm(d))
+    if n < 1e-12:
+        return float(np.linalg.norm(c - a))
+    return float(np.linalg.norm(np.cross(c - a, d)) / n)
+
+
+def tool_rotation(approach: ArrayLike) -> Array:
+    """Tool rotation with z = ``approach`` (horizontal), y = up, x = y cross z (finger closing)."""
+    z = np.asarray(approach, dtype=float)
+    z = z - UP * float(z @ UP)
+    n = float(np.linalg.norm(z))
+    if n < 1e-9:
+        raise InvalidInputError(f"approach {np.asarray(approach).tolist()} is vertical; "
+                                "grasps here approach horizontally")  # fmt: skip
+    z = z / n
+    x = np.cross(UP, z)
+    return np.column_stack([x, UP, z])
+
+
+def _pose(R: Array, p: Array) -> Array:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p
+    return T
+
+
+def _grasp(name: str, contact: Array, approach: Array, tool_offset_m: float,
+           pregrasp_offset_m: float, squeeze_depth_m: float) -> GraspPose:  # fmt: skip
+    """Tool origin at ``contact + tool_offset_m * approach`` (negative: in front of the contact)."""
+    R = tool_rotation(approach)
+    a = R[:, 2]
+    p = contact + tool_offset_m * a
+    return GraspPose(name, _pose(R, p), _pose(R, p - pregrasp_offset_m * a), contact.copy(), a,
+                     squeeze_depth_m)  # fmt: skip
+
+
+def check_size(size_lwh: ArrayLike) -> Array:
+    s = np.asarray(size_lwh, dtype=float)
+    if s.shape != (3,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
+        raise InvalidInputError(f"box size {np.asarray(size_lwh).tolist()} is not valid: give "
+                                "3 positive lengths l, w, h [m]")  # fmt: skip
+    return s
+
+
+def plan_grasps(
+    size_lwh: ArrayLike,
+    strategy: str = "flat",
+    *,
+    height_m: float | None = None,
+    pregrasp_offset_m: float = PREGRASP_OFFSET_M,
+    flat_contact_offset_m: float = FLAT_CONTACT_OFFSET_M,
+    squeeze_depth_m: float = SQUEEZE_DEPTH_M,
+    pinch_depth_m: float = PINCH_DEPTH_M,
+    centroid_tolerance_m: float = CENTROID_TOLERANCE_M,
+    corner_approach: CornerApproach = "bisector",
+) -> list[GraspCandidate]:
+    """Candidate grasp pairs for a box of size (l, w, h) [m], in the object frame.
+
+    ``flat`` gives the +x/-x face pair and the +y/-y face pair (longer span first);
+    ``two-finger`` gives the two pairs of diagonally opposite vertical edges. ``height_m`` is the
+    grasp height above the box's bottom (default h / 2).
+    """
+    s = check_size(size_lwh)
+    l, w, h = (float(v) for v in s)
+    if strategy not in STRATEGIES:
+        raise InvalidInputError(f"grasp strategy {strategy!r} is not known; use one of {STRATEGIES}")
+    hz = h / 2 if height_m is None else float(height_m)
+    if not 0.0 < hz < h:
+        raise InvalidInputError(f"grasp height {height_m} m is not valid: it must lie inside the "
+                                f"box, between 0 and its height {h} m")  # fmt: skip
+    for name, v in (("pregrasp_offset_m", pregrasp_offset_m), ("centroid_tolerance_m",
+                    centroid_tolerance_m), ("squeeze_depth_m", squeeze_depth_m)):  # fmt: skip
+        if not (math.isfinite(v) and v >= 0):
+            raise InvalidInputError(f"{name} = {v} is not valid: it must be finite and >= 0")
+    if corner_approach not in get_args(CornerApproach):
+        raise InvalidInputError(f"corner_approach {corner_approach!r} is not valid; use one of "
+                                f"{get_args(CornerApproach)}")  # fmt: skip
+    z = hz - h / 2  # object-frame height of the grasp
+    if strategy == "flat":
+        return _flat(l, w, z, pregrasp_offset_m, flat_contact_offset_m, squeeze_depth_m)
+    return _two_finger(l, w, z, pregrasp_offset_m, pinch_depth_m, centroid_tolerance_m,
+                       corner_approach)  # fmt: skip
+
+
+def _flat(l: float, w: float, z: float, pre: float, contact_offset: float,
+          squeeze: float) -> list[GraspCandidate]:  # fmt: skip
+    pairs = []
+    for axis, half, label in ((0, l / 2, "x"), (1, w / 2, "y")):
+        grasps = []
+        for sign in (1.0, -1.0):
+            n = np.zeros(3)
+            n[axis] = sign  # outward face normal
+            contact = n * half + np.array([0.0, 0.0, z])
+            tag = "+" if sign > 0 else "-"
+            grasps.append(_grasp(f"{tag}{label} face", contact, -n, -contact_offset, pre, squeeze))
+        pairs.append((2 * half, GraspCandidate("flat", f"{label} faces", tuple(grasps), 0.0)))
+    pairs.sort(key=lambda c: -c[0])
+    return [c for _span, c in pairs]
+
+
+def _two_finger(l: float, w: float, z: float, pre: float, pinch: float, tol: float,
+                corner_approach: CornerApproach) -> list[GraspCandidate]:  # fmt: skip
+    corners = [(sx, sy) for sx in (1.0, -1.0) for sy in (1.0, -1.0)]
+    points = {c: np.array([c[0] * l / 2, c[1] * w / 2, z]) for c in corners}
+    centroid_at_height = np.array([0.0, 0.0, z])
+    out = []
+    for a, b in itertools.combinations(corners, 2):
+        offset = line_centroid_distance(points[a], points[b], centroid_at_height)
+        if offset > tol:
+            continue  # adjacent corners: their line misses the centroid
+        grasps = []
+        for c in (a, b):
+            if corner_approach == "bisector":
+                approach = -np.array([c[0], c[1], 0.0]) / math.sqrt(2.0)
+            else:
+                approach = -points[c] * np.array([1.0, 1.0, 0.0])
+            name = f"{'+' if c[0] > 0 else '-'}x{'+' if c[1] > 0 else '-'}y edge"
+            grasps.append(_grasp(name, points[c], approach, pinch, pre, 0.0))
+        out.append(GraspCandidate("two-finger", f"{grasps[0].name} / {grasps[1].name}",
+                                  tuple(grasps), offset))  # fmt: skip
+    return out
+
+
+def bid_poses(candidates: Sequence[GraspCandidate], T_world_obj: ArrayLike,
+              which: Literal["grasp", "pregrasp"] = "pregrasp") -> tuple[Array, list[tuple[int, int]]]:  # fmt: skip
+    """The (C, 7) world poses (x, y, z, qw, qx, qy, qz) to put in a ``BidRequest``, and for each
+    row the (candidate index, grasp index) it stands for."""
+    rows: list[Array] = []
+    index: list[tuple[int, int]] = []
+    for ci, cand in enumerate(candidates):
+        for gi, g in enumerate(cand.in_world(T_world_obj)):
+            T = g.T_world_pregrasp if which == "pregrasp" else g.T_world_grasp
+            rows.append(pose_to_xyzquat(T))
+            index.append((ci, gi))
+    return (np.array(rows) if rows else np.zeros((0, 7))), index

@@ -1,0 +1,621 @@
+"""The phase machine of a cooperative carry, pure: observations in, goals and transitions out.
+
+    approach -> pre_grasp -> grasp (squeeze) -> lift -> carry -> place -> release -> retreat -> done
+    any active phase -> held (a robot lost or in fault) -> resumed (reassigned) or failed
+    any active phase -> failed (timeout, grasp lost), with a reason
+
+    >>> res = start_task(plan, now=0.0)                     # doctest: +SKIP
+    >>> send(res.goals)                                      # one Goal per robot
+    >>> res = step(plan, res.state, observations, config)    # every tick (e.g. 20 Hz)
+    >>> send(res.goals); publish(res.transitions)
+
+Each phase has a measured success criterion (:func:`evaluate`, a function of the
+:class:`Observations`), a timeout (:class:`PhaseConfig`) and a failure reason.
+
+| phase | goal sent on entry | success |
+|---|---|---|
+| approach | ee -> pre-grasp, ``arrive_at`` = the schedule | every ee within the coarse tolerance of its pre-grasp |
+| pre_grasp | ee -> pre-grasp, fine | every ee within the fine tolerance (all aligned together) |
+| grasp | ee -> grasp (flat: -> squeeze, pushing in); two-finger: then the gripper closes in force mode | flat: every ee at or past its face, laterally aligned; two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
+| lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
+| carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
+| place | trajectory | ``tau`` at the end and the box height at the place height |
+| release | two-finger: gripper opens; flat: ee backs off ``release_backoff_m`` | gripper open / ee backed off |
+| retreat | ee -> pre-grasp of the placed box | every ee within the coarse tolerance |
+
+While the box is held (lift, carry, place) the nominal time ``tau`` advances by the time-scaling
+law of :func:`coordinator.carry.advance_tau`, so the slowest robot holds the box back, and each
+step sends a fresh trajectory window. A grasp that stretches by more than ``max_stretch_m``, or a
+two-finger grip whose effort drops, fails the task ("grasp lost").
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.errors import InvalidInputError
+from common.messages import Goal, GripperCommand
+from common.se3 import check_se3, log3, planar_pose, pose_to_xyzquat, wrap_angle
+from coordinator.carry import (
+    CarryLimits,
+    CarryTrajectory,
+    TimeScaling,
+    advance_tau,
+    ee_reference_window,
+    grasp_stretch_m,
+    object_from_grasps,
+    plan_carry,
+)
+from coordinator.grasps import GraspPose, Strategy
+
+Array = NDArray[np.float64]
+
+
+class Phase(enum.StrEnum):
+    PENDING = "pending"
+    APPROACH = "approach"
+    PRE_GRASP = "pre_grasp"
+    GRASP = "grasp"
+    LIFT = "lift"
+    CARRY = "carry"
+    PLACE = "place"
+    RELEASE = "release"
+    RETREAT = "retreat"
+    DONE = "done"
+    FAILED = "failed"
+    HELD = "held"
+
+
+SEQUENCE: tuple[Phase, ...] = (Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP, Phase.LIFT,
+                               Phase.CARRY, Phase.PLACE, Phase.RELEASE, Phase.RETREAT)  # fmt: skip
+TERMINAL = frozenset({Phase.DONE, Phase.FAILED})
+#: Phases in which the robots hold the box.
+HOLDING = frozenset({Phase.GRASP, Phase.LIFT, Phase.CARRY, Phase.PLACE})
+#: Where a task resumes after a coordinator restart or a resolved hold: alignment needs a fresh
+#: synchronized approach; once the box is held, its phase is re-planned from where the box is.
+RESUME_PHASE: dict[Phase, Phase] = {
+    Phase.PENDING: Phase.PENDING, Phase.APPROACH: Phase.APPROACH,
+    Phase.PRE_GRASP: Phase.APPROACH, Phase.GRASP: Phase.GRASP, Phase.LIFT: Phase.LIFT,
+    Phase.CARRY: Phase.CARRY, Phase.PLACE: Phase.PLACE, Phase.RELEASE: Phase.RELEASE,
+    Phase.RETREAT: Phase.RETREAT, Phase.HELD: Phase.HELD, Phase.DONE: Phase.DONE,
+    Phase.FAILED: Phase.FAILED,
+}  # fmt: skip
+
+
+def parse_phase(name: str) -> Phase:
+    try:
+        return Phase(name)
+    except ValueError:
+        raise InvalidInputError(f"phase {name!r} is not known; phases are "
+                                f"{[p.value for p in Phase]}") from None  # fmt: skip
+
+
+def resume_phase(phase: Phase | str) -> Phase:
+    """The last safe phase to resume a task from, given the phase it was in."""
+    return RESUME_PHASE[parse_phase(str(phase))]
+
+
+def _default_timeouts() -> dict[Phase, float]:
+    return {Phase.APPROACH: 120.0, Phase.PRE_GRASP: 20.0, Phase.GRASP: 20.0, Phase.LIFT: 30.0,
+            Phase.CARRY: 240.0, Phase.PLACE: 30.0, Phase.RELEASE: 15.0, Phase.RETREAT: 30.0}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PhaseConfig:
+    """Tolerances [m, rad], efforts [N m], timeouts [s]. The approach's timeout counts from the
+    scheduled arrival, the others' from phase entry."""
+
+    timeouts_s: Mapping[Phase, float] = field(default_factory=_default_timeouts)
+    coarse_tolerance_m: float = 0.05
+    coarse_tolerance_rad: float = 0.15
+    fine_tolerance_m: float = 0.01
+    fine_tolerance_rad: float = 0.05
+    squeeze_effort_min: float = 0.3
+    grip_force: float = 1.0
+    gripper_closed_rad: float = 0.9
+    gripper_open_rad: float = 0.0
+    gripper_open_tolerance_rad: float = 0.05
+    release_backoff_m: float = 0.04
+    height_tolerance_m: float = 0.02
+    goal_tolerance_m: float = 0.05
+    goal_tolerance_rad: float = 0.1
+    max_stretch_m: float = 0.03
+    max_observation_age_s: float = 0.5
+    window_horizon_s: float = 2.0
+    window_dt_s: float = 0.1
+    carry_limits: CarryLimits = field(default_factory=CarryLimits)
+    time_scaling: TimeScaling = field(default_factory=TimeScaling)
+
+    def timeout_s(self, phase: Phase) -> float:
+        return float(self.timeouts_s.get(phase, math.inf))
+
+
+@dataclass(frozen=True)
+class CarryPlan:
+    """What a task is: ``robots[g]`` takes ``grasps[g]`` (object frame) of a box seen at
+    ``T_world_obj`` (4, 4), to carry to ``goal_xy_yaw`` (x, y [m], yaw [rad]); placed at the
+    centroid height it started at. ``carry_z_m``: the centroid's height in transit (default:
+    start + ``CarryLimits.lift_height_m``)."""
+
+    task_id: str
+    strategy: Strategy
+    robots: tuple[str, ...]
+    grasps: tuple[GraspPose, ...]
+    T_world_obj: Array
+    goal_xy_yaw: Array
+    carry_z_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.robots) != len(self.grasps) or len(set(self.robots)) != len(self.robots):
+            raise InvalidInputError(f"task {self.task_id!r}: robots {list(self.robots)} must be "
+                                    f"distinct, one per grasp ({len(self.grasps)} grasps)")  # fmt: skip
+        check_se3(self.T_world_obj, "object pose")
+
+    @property
+    def start_z_m(self) -> float:
+        return float(self.T_world_obj[2, 3])
+
+    def grasp_of(self, robot_id: str) -> GraspPose:
+        return self.grasps[self.robots.index(robot_id)]
+
+    def with_robot(self, lost: str, spare: str) -> CarryPlan:
+        """The same plan with ``spare`` taking ``lost``'s grasp."""
+        if lost not in self.robots:
+            raise InvalidInputError(f"robot {lost!r} is not in task {self.task_id!r} "
+                                    f"({list(self.robots)})")  # fmt: skip
+        return replace(self, robots=tuple(spare if r == lost else r for r in self.robots))
+
+
+@dataclass(frozen=True)
+class RobotObservation:
+    """What the coordinator knows of one robot: its ee pose (4, 4) in the world, gripper, mode
+    (RobotState's), and the reference time it has reached in the carry [s] (None: unknown)."""
+
+    robot_id: str
+    stamp: float
+    ee_pose: Array
+    gripper_position_rad: float = 0.0
+    gripper_effort: float = 0.0
+    mode: str = "moving"
+    fault_reason: str = ""
+    reached_tau: float | None = None
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Everything one step looks at. ``object_pose``: the fused box (4, 4) as of
+    ``object_stamp``, or None. ``lost``: robots whose liveliness token went away."""
+
+    now: float
+    robots: Mapping[str, RobotObservation]
+    object_pose: Array | None = None
+    object_stamp: float = -math.inf
+    lost: frozenset[str] = frozenset()
+
+
+@dataclass(frozen=True)
+class PhaseState:
+    """The dynamic state of a task. ``T_world_obj``: the box pose the grasps refer to (tracked
+    from perception until the box is held); ``arrive_at``: the synchronized arrival [s];
+    ``carry``/``tau``/``last_step_at``: the carry trajectory and its nominal time [s];
+    ``held_from``: the phase a hold interrupted; ``gripper_closing``: the grasp's second stage."""
+
+    phase: Phase
+    entered_at: float
+    T_world_obj: Array
+    arrive_at: float = 0.0
+    reason: str = ""
+    carry: CarryTrajectory | None = None
+    tau: float = 0.0
+    last_step_at: float = 0.0
+    held_from: Phase | None = None
+    gripper_closing: bool = False
+    goal_seq: int = 0
+
+
+@dataclass(frozen=True)
+class Transition:
+    task_id: str
+    from_phase: Phase
+    to_phase: Phase
+    stamp: float
+    reason: str
+
+    def as_dict(self) -> dict[str, object]:
+        return {"task_id": self.task_id, "from": self.from_phase.value, "to": self.to_phase.value,
+                "stamp": self.stamp, "reason": self.reason}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Criterion:
+    met: bool
+    detail: str
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """The new state, the goals to send now (robot id -> Goal; empty: nothing new), the
+    transitions taken, the criterion as evaluated, and metrics to log (``stretch_m``, ``tau``,
+    ``rate``)."""
+
+    state: PhaseState
+    goals: dict[str, Goal]
+    transitions: tuple[Transition, ...]
+    criterion: Criterion
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+# --- poses and errors ----------------------------------------------------------------------
+
+
+def _pose_error(T: Array, T_ref: Array) -> tuple[float, float]:
+    return (float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3])),
+            float(np.linalg.norm(log3(T_ref[:3, :3].T @ T[:3, :3]))))  # fmt: skip
+
+
+def _within(errs: Mapping[str, tuple[float, float]], tol_m: float, tol_rad: float,
+            what: str) -> Criterion:  # fmt: skip
+    bad = {r: e for r, e in errs.items() if e[0] > tol_m or e[1] > tol_rad}
+    worst = max(errs.values(), key=lambda e: e[0], default=(0.0, 0.0))
+    if bad:
+        r, e = next(iter(bad.items()))
+        return Criterion(False, f"{r} is {e[0]:.3f} m / {e[1]:.3f} rad from its {what} "
+                                f"(tolerance {tol_m} m / {tol_rad} rad)")  # fmt: skip
+    return Criterion(True, f"every ee within {tol_m} m / {tol_rad} rad of its {what} "
+                           f"(worst {worst[0]:.3f} m)")  # fmt: skip
+
+
+def _targets(plan: CarryPlan, T_world_obj: Array, which: str, cfg: PhaseConfig) -> dict[str, Array]:
+    out = {}
+    for rid, g in zip(plan.robots, plan.grasps, strict=True):
+        if which == "pregrasp":
+            T = g.T_obj_pregrasp
+        elif which == "grasp":
+            T = g.T_obj_squeeze if plan.strategy == "flat" else g.T_obj_grasp
+        elif which == "contact":
+            T = g.T_obj_grasp
+        else:  # release
+            T = g.T_obj_grasp.copy()
+            T[:3, 3] -= cfg.release_backoff_m * g.approach_obj
+        out[rid] = T_world_obj @ T
+    return out
+
+
+def _object_estimate(plan: CarryPlan, obs: Observations, cfg: PhaseConfig,
+                     fallback: Array | None = None) -> tuple[Array, str]:  # fmt: skip
+    """Box pose from fresh perception, else from the end effectors (contact), else
+    ``fallback`` when some robot is not observed."""
+    if obs.object_pose is not None and obs.now - obs.object_stamp <= cfg.max_observation_age_s:
+        return np.asarray(obs.object_pose, dtype=float), "perception"
+    if fallback is not None and any(r not in obs.robots for r in plan.robots):
+        return fallback, "plan"
+    ee = {r: obs.robots[r].ee_pose for r in plan.robots}
+    grasps = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+    return object_from_grasps(ee, grasps), "contact"
+
+
+def placed_pose(plan: CarryPlan) -> Array:
+    """(4, 4) pose of the box placed at the goal."""
+    x, y, yaw = (float(v) for v in plan.goal_xy_yaw)
+    return planar_pose(x, y, yaw, plan.start_z_m)
+
+
+# --- criteria ------------------------------------------------------------------------------
+
+
+def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseConfig) -> Criterion:
+    """The success criterion of ``state.phase`` on ``obs`` (every robot of the plan observed)."""
+    ph = state.phase
+    ee = {r: np.asarray(obs.robots[r].ee_pose, dtype=float) for r in plan.robots}
+    if ph in (Phase.APPROACH, Phase.RETREAT, Phase.PRE_GRASP):
+        tgt = _targets(plan, state.T_world_obj, "pregrasp", cfg)
+        errs = {r: _pose_error(ee[r], tgt[r]) for r in plan.robots}
+        if ph == Phase.PRE_GRASP:
+            return _within(errs, cfg.fine_tolerance_m, cfg.fine_tolerance_rad, "pre-grasp")
+        return _within(errs, cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad, "pre-grasp")
+    if ph == Phase.GRASP:
+        return _grasp_criterion(plan, state, obs, ee, cfg)
+    if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
+        return _carry_criterion(plan, state, obs, cfg)
+    if ph == Phase.RELEASE:
+        if plan.strategy == "two-finger":
+            limit = cfg.gripper_open_rad + cfg.gripper_open_tolerance_rad
+            closed = [r for r in plan.robots if obs.robots[r].gripper_position_rad > limit]
+            if closed:
+                pos = obs.robots[closed[0]].gripper_position_rad
+                return Criterion(False, f"{closed[0]} gripper at {pos:.2f} rad, not open (<= {limit:.2f})")
+            return Criterion(True, "every gripper open")
+        tgt = _targets(plan, state.T_world_obj, "release", cfg)
+        errs = {r: _pose_error(ee[r], tgt[r]) for r in plan.robots}
+        return _within(errs, cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad, "release pose")
+    return Criterion(ph == Phase.DONE, f"phase {ph.value} has no criterion")
+
+
+def _grasp_criterion(plan: CarryPlan, state: PhaseState, obs: Observations, ee: Mapping[str, Array],
+                     cfg: PhaseConfig) -> Criterion:  # fmt: skip
+    contact = _targets(plan, state.T_world_obj, "contact", cfg)
+    for rid in plan.robots:
+        g = plan.grasp_of(rid)
+        a = state.T_world_obj[:3, :3] @ g.approach_obj
+        d = ee[rid][:3, 3] - contact[rid][:3, 3]
+        along = float(d @ a)
+        lateral = float(np.linalg.norm(d - along * a))
+        rot = _pose_error(ee[rid], contact[rid])[1]
+        if lateral > cfg.fine_tolerance_m or rot > cfg.fine_tolerance_rad:
+            return Criterion(False, f"{rid} is {lateral:.3f} m / {rot:.3f} rad off its grasp "
+                                    f"(tolerance {cfg.fine_tolerance_m} m / {cfg.fine_tolerance_rad} rad)")  # fmt: skip
+        if along < -cfg.fine_tolerance_m:
+            return Criterion(False, f"{rid} is {-along:.3f} m short of its "
+                                    f"{'face' if plan.strategy == 'flat' else 'edge'}")  # fmt: skip
+        if plan.strategy == "flat" and along > g.squeeze_depth_m + cfg.fine_tolerance_m:
+            return Criterion(False, f"{rid} is {along:.3f} m past its face: the box moved or gave way")
+    if plan.strategy == "flat":
+        return Criterion(True, "every ee pressing on its face")
+    if not state.gripper_closing:
+        return Criterion(False, "every ee at its edge; closing the grippers")
+    for rid in plan.robots:
+        o = obs.robots[rid]
+        if o.gripper_position_rad >= cfg.gripper_closed_rad:
+            return Criterion(False, f"{rid} gripper closed to {o.gripper_position_rad:.2f} rad "
+                                    f">= {cfg.gripper_closed_rad}: nothing between the fingers")  # fmt: skip
+        if o.gripper_effort < cfg.squeeze_effort_min:
+            return Criterion(False, f"{rid} finger effort {o.gripper_effort:.2f} N m < "
+                                    f"{cfg.squeeze_effort_min}: squeeze not confirmed")  # fmt: skip
+    return Criterion(True, "every gripper squeezing its edge")
+
+
+def _segment_end(traj: CarryTrajectory, phase: Phase) -> float:
+    d = traj.durations_s
+    return {Phase.LIFT: d[0], Phase.CARRY: d[0] + d[1]}.get(phase, traj.duration_s)
+
+
+def _carry_criterion(plan: CarryPlan, state: PhaseState, obs: Observations,
+                     cfg: PhaseConfig) -> Criterion:  # fmt: skip
+    traj = state.carry
+    if traj is None:
+        return Criterion(False, "no carry trajectory")
+    end = _segment_end(traj, state.phase)
+    if state.tau < end - 1e-9:
+        return Criterion(False, f"tau {state.tau:.2f} s of {end:.2f} s")
+    T, source = _object_estimate(plan, obs, cfg)
+    target = traj.pose(end)
+    if state.phase == Phase.CARRY:
+        dxy = float(np.linalg.norm(T[:2, 3] - target[:2, 3]))
+        dyaw = abs(wrap_angle(math.atan2(T[1, 0], T[0, 0]) - math.atan2(target[1, 0], target[0, 0])))
+        ok = dxy <= cfg.goal_tolerance_m and dyaw <= cfg.goal_tolerance_rad
+        return Criterion(ok, f"box {dxy:.3f} m / {dyaw:.3f} rad from the goal ({source}; "
+                             f"tolerance {cfg.goal_tolerance_m} m / {cfg.goal_tolerance_rad} rad)")  # fmt: skip
+    dz = float(T[2, 3] - target[2, 3])
+    ok = abs(dz) <= cfg.height_tolerance_m
+    what = "lift" if state.phase == Phase.LIFT else "place"
+    return Criterion(ok, f"box height {T[2, 3]:.3f} m, {what} height {target[2, 3]:.3f} m "
+                         f"({source}; tolerance {cfg.height_tolerance_m} m)")  # fmt: skip
+
+
+# --- goals ---------------------------------------------------------------------------------
+
+
+def _goal_id(plan: CarryPlan, state: PhaseState, rid: str) -> str:
+    return f"{plan.task_id}-{state.phase.value}-{state.goal_seq}-{rid}"[:64]
+
+
+def _ee_goals(plan: CarryPlan, state: PhaseState, targets: Mapping[str, Array], tol_m: float,
+              tol_rad: float, arrive_at: float = 0.0,
+              gripper: GripperCommand | None = None) -> dict[str, Goal]:  # fmt: skip
+    return {
+        r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind="ee",
+                ee_pose=pose_to_xyzquat(targets[r]), arrive_at=arrive_at, tolerance_m=tol_m,
+                tolerance_rad=tol_rad, gripper=gripper)
+        for r in plan.robots
+    }  # fmt: skip
+
+
+def _hold_goals(plan: CarryPlan, state: PhaseState, robots: tuple[str, ...]) -> dict[str, Goal]:
+    return {r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind="hold")
+            for r in robots}  # fmt: skip
+
+
+def _trajectory_goals(plan: CarryPlan, state: PhaseState, now: float, rate: float,
+                      cfg: PhaseConfig) -> dict[str, Goal]:  # fmt: skip
+    assert state.carry is not None
+    grasps = {r: plan.grasp_of(r).T_obj_squeeze if plan.strategy == "flat"
+              else plan.grasp_of(r).T_obj_grasp for r in plan.robots}  # fmt: skip
+    times, poses = ee_reference_window(state.carry, grasps, state.tau, now, rate,
+                                       cfg.window_horizon_s, cfg.window_dt_s)  # fmt: skip
+    return {r: Goal(stamp=max(0.0, now), goal_id=_goal_id(plan, state, r), kind="trajectory",
+                    traj_times=times, traj_poses=poses[r], tolerance_m=cfg.coarse_tolerance_m,
+                    tolerance_rad=cfg.coarse_tolerance_rad)
+            for r in plan.robots}  # fmt: skip
+
+
+def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[str, Goal]:
+    """The goals to send when ``state.phase`` starts (or to re-send, e.g. after a restart)."""
+    ph = state.phase
+    if ph == Phase.APPROACH:
+        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "pregrasp", cfg),
+                         cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad, state.arrive_at)  # fmt: skip
+    if ph == Phase.PRE_GRASP:
+        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "pregrasp", cfg),
+                         cfg.fine_tolerance_m, cfg.fine_tolerance_rad)  # fmt: skip
+    if ph == Phase.GRASP:
+        grip = (GripperCommand(mode="force", value=cfg.grip_force)
+                if plan.strategy == "two-finger" and state.gripper_closing else None)  # fmt: skip
+        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "grasp", cfg),
+                         cfg.fine_tolerance_m, cfg.fine_tolerance_rad, gripper=grip)  # fmt: skip
+    if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
+        return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)
+    if ph == Phase.RELEASE:
+        if plan.strategy == "two-finger":
+            cmd = GripperCommand(mode="position", value=cfg.gripper_open_rad)
+            return {r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r),
+                            kind="gripper", gripper=cmd) for r in plan.robots}  # fmt: skip
+        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "release", cfg),
+                         cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad)  # fmt: skip
+    if ph == Phase.RETREAT:
+        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "pregrasp", cfg),
+                         cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad)  # fmt: skip
+    if ph in (Phase.HELD, Phase.FAILED):
+        return _hold_goals(plan, state, plan.robots)
+    return {}
+
+
+# --- transitions ---------------------------------------------------------------------------
+
+
+def _enter(plan: CarryPlan, state: PhaseState, phase: Phase, now: float, reason: str,
+           obs: Observations | None, cfg: PhaseConfig) -> StepResult:  # fmt: skip
+    new = replace(state, phase=phase, entered_at=now, reason=reason, last_step_at=now,
+                  goal_seq=state.goal_seq + 1, gripper_closing=False)  # fmt: skip
+    if phase == Phase.LIFT or (phase in (Phase.CARRY, Phase.PLACE) and state.carry is None):
+        T = _object_estimate(plan, obs, cfg, state.T_world_obj)[0] if obs is not None else state.T_world_obj
+        carry_z = plan.carry_z_m if plan.carry_z_m is not None else plan.start_z_m + cfg.carry_limits.lift_height_m
+        traj = plan_carry(T, plan.goal_xy_yaw, cfg.carry_limits, place_z_m=plan.start_z_m,
+                          carry_z_m=carry_z)  # fmt: skip
+        new = replace(new, carry=traj, tau=0.0, T_world_obj=T)
+    if phase == Phase.RELEASE and state.carry is not None:
+        x, y, z, yaw = state.carry.xyz_yaw(state.carry.duration_s)
+        new = replace(new, T_world_obj=planar_pose(float(x), float(y), float(yaw), float(z)))
+    if phase == Phase.HELD:
+        new = replace(new, held_from=state.phase)
+    tr = Transition(plan.task_id, state.phase, phase, now, reason)
+    return StepResult(new, entry_goals(plan, new, cfg), (tr,), Criterion(False, reason))
+
+
+def start_task(plan: CarryPlan, now: float, arrive_at: float, config: PhaseConfig | None = None) -> StepResult:
+    """Enter the approach, with ``arrive_at`` from the synchronized schedule."""
+    cfg = config or PhaseConfig()
+    pending = PhaseState(Phase.PENDING, now, np.asarray(plan.T_world_obj, dtype=float), arrive_at)
+    return _enter(plan, pending, Phase.APPROACH, now, f"assigned {list(plan.robots)}", None, cfg)
+
+
+def restore(plan: CarryPlan, phase: Phase | str, now: float, arrive_at: float,
+            obs: Observations | None = None, config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+    """Restart a task from the store: enter :func:`resume_phase` of its last recorded phase,
+    re-planned from ``obs`` (the box where it is now)."""
+    cfg = config or PhaseConfig()
+    target = resume_phase(phase)
+    T = np.asarray(plan.T_world_obj, dtype=float)
+    if target in (Phase.RELEASE, Phase.RETREAT):
+        T = placed_pose(plan)
+    elif obs is not None and target in HOLDING:
+        T = _object_estimate(plan, obs, cfg, T)[0]
+    base = PhaseState(Phase.PENDING, now, np.asarray(T, dtype=float), arrive_at)
+    if target in (Phase.PENDING, Phase.DONE, Phase.FAILED):
+        return StepResult(replace(base, phase=target), {}, (), Criterion(False, "nothing to resume"))
+    return _enter(plan, base, target, now, f"resumed from {parse_phase(str(phase)).value}", obs, cfg)
+
+
+def retime(plan: CarryPlan, state: PhaseState, arrive_at: float, now: float,
+           config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+    """A re-timed schedule: new approach goals with the new ``arrive_at`` (no-op past approach)."""
+    cfg = config or PhaseConfig()
+    if state.phase != Phase.APPROACH:
+        return StepResult(state, {}, (), Criterion(False, f"no re-time in {state.phase.value}"))
+    new = replace(state, arrive_at=arrive_at, goal_seq=state.goal_seq + 1)
+    return StepResult(new, entry_goals(plan, new, cfg), (), Criterion(False, "re-timed"))
+
+
+def hold(plan: CarryPlan, state: PhaseState, now: float, reason: str,
+         config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+    cfg = config or PhaseConfig()
+    if state.phase in TERMINAL or state.phase == Phase.HELD:
+        return StepResult(state, {}, (), Criterion(False, state.reason))
+    return _enter(plan, state, Phase.HELD, now, reason, None, cfg)
+
+
+def fail(plan: CarryPlan, state: PhaseState, now: float, reason: str,
+         config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+    cfg = config or PhaseConfig()
+    if state.phase in TERMINAL:
+        return StepResult(state, {}, (), Criterion(False, state.reason))
+    return _enter(plan, state, Phase.FAILED, now, reason, None, cfg)
+
+
+def resume_hold(plan: CarryPlan, state: PhaseState, now: float, arrive_at: float, reason: str,
+                config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+    """Leave a hold with ``plan`` (e.g. :meth:`CarryPlan.with_robot` for a spare). A hold that
+    interrupted the box being held cannot take a new robot mid-grasp: it goes back through the
+    approach only if nothing is held, else it resumes its phase with the same robots."""
+    cfg = config or PhaseConfig()
+    if state.phase != Phase.HELD or state.held_from is None:
+        raise InvalidInputError(f"task {plan.task_id!r} is in {state.phase.value}, not held")
+    target = resume_phase(state.held_from)
+    if target in HOLDING or target in (Phase.RELEASE, Phase.RETREAT):
+        pass  # same robots; the box was held: resume that phase
+    else:
+        target = Phase.APPROACH
+    new = replace(state, arrive_at=arrive_at)
+    return _enter(plan, new, target, now, reason, None, cfg)
+
+
+def step(plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None) -> StepResult:
+    """One tick: check robots, evaluate the phase's criterion, advance or time out."""
+    cfg = config or PhaseConfig()
+    now = obs.now
+    if state.phase in TERMINAL or state.phase in (Phase.HELD, Phase.PENDING):
+        return StepResult(state, {}, (), Criterion(state.phase == Phase.DONE, state.reason))
+    # Robots: lost, in fault, or unobserved -> hold.
+    for rid in plan.robots:
+        o = obs.robots.get(rid)
+        if rid in obs.lost:
+            return _enter(plan, state, Phase.HELD, now, f"robot {rid} lost", obs, cfg)
+        if o is not None and o.mode == "fault":
+            return _enter(plan, state, Phase.HELD, now,
+                          f"robot {rid} in fault: {o.fault_reason or 'no reason given'}", obs, cfg)  # fmt: skip
+        if o is None or now - o.stamp > cfg.max_observation_age_s:
+            age = "never seen" if o is None else f"last seen {now - o.stamp:.2f} s ago"
+            if now - state.entered_at > cfg.max_observation_age_s:
+                return _enter(plan, state, Phase.HELD, now, f"robot {rid} silent ({age})", obs, cfg)
+            return StepResult(state, {}, (), Criterion(False, f"waiting for {rid} ({age})"))
+    goals: dict[str, Goal] = {}
+    metrics: dict[str, float] = {}
+    if state.phase in (Phase.LIFT, Phase.CARRY, Phase.PLACE) and state.carry is not None:
+        ee = {r: obs.robots[r].ee_pose for r in plan.robots}
+        grasp_map = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+        stretch = grasp_stretch_m(ee, grasp_map)
+        metrics["stretch_m"] = stretch
+        if stretch > cfg.max_stretch_m:
+            return _enter(plan, state, Phase.FAILED, now, f"grasp lost: inter-grasp distance off by "
+                          f"{stretch:.3f} m > {cfg.max_stretch_m} m", obs, cfg)  # fmt: skip
+        if plan.strategy == "two-finger":
+            weak = [r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2]
+            if weak:
+                return _enter(plan, state, Phase.FAILED, now, f"grasp lost: {weak[0]} finger effort "
+                              f"{obs.robots[weak[0]].gripper_effort:.2f} N m", obs, cfg)  # fmt: skip
+        refs = {r: state.carry.pose(state.tau) @ (plan.grasp_of(r).T_obj_squeeze if plan.strategy == "flat"
+                                                   else plan.grasp_of(r).T_obj_grasp) for r in plan.robots}  # fmt: skip
+        errors = {r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots}
+        reached: dict[str, float] = {}
+        for r in plan.robots:
+            rt = obs.robots[r].reached_tau
+            if rt is not None:
+                reached[r] = rt
+        tau, rate = advance_tau(state.tau, max(0.0, now - state.last_step_at), state.carry, errors,
+                                reached or None, cfg.time_scaling)  # fmt: skip
+        state = replace(state, tau=tau, last_step_at=now, goal_seq=state.goal_seq + 1)
+        metrics.update(tau=tau, rate=rate)
+        goals = _trajectory_goals(plan, state, now, rate, cfg)
+    elif state.phase in (Phase.APPROACH, Phase.PRE_GRASP) and obs.object_pose is not None and \
+            now - obs.object_stamp <= cfg.max_observation_age_s:  # fmt: skip
+        state = replace(state, T_world_obj=np.asarray(obs.object_pose, dtype=float))
+    crit = evaluate(plan, state, obs, cfg)
+    if state.phase == Phase.GRASP and plan.strategy == "two-finger" and not state.gripper_closing \
+            and crit.detail.startswith("every ee at its edge"):  # fmt: skip
+        state = replace(state, gripper_closing=True, goal_seq=state.goal_seq + 1)
+        return StepResult(state, entry_goals(plan, state, cfg), (), crit, metrics)
+    if crit.met:
+        nxt = SEQUENCE[SEQUENCE.index(state.phase) + 1] if state.phase != Phase.RETREAT else Phase.DONE
+        res = _enter(plan, state, nxt, now, crit.detail, obs, cfg)
+        return replace(res, metrics=metrics)
+    start = max(state.entered_at, state.arrive_at) if state.phase == Phase.APPROACH else state.entered_at
+    timeout = cfg.timeout_s(state.phase)
+    if now - start > timeout:
+        return _enter(plan, state, Phase.FAILED, now, f"timeout in {state.phase.value} after "
+                      f"{now - state.entered_at:.1f} s (limit {timeout:.0f} s): {crit.detail}", obs, cfg)  # fmt: skip
+    return StepResult(state, goals, (), crit, metrics)

@@ -1,0 +1,75 @@
+"""Box fitting from synthetic lidar returns on the faces a sensor can see."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.perception import convex_hull, detect_boxes, min_area_rectangle
+
+
+def visible_faces(centre, yaw, size, viewpoint, n=400, rng=None, noise=0.005):
+    """Points on the vertical faces of a box whose outward normal faces the viewpoint, plus floor
+    points around it."""
+    rng = rng or np.random.default_rng(0)
+    L, W, H = size
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s], [s, c]])
+    pts = []
+    for normal, half_along, along_len in (((1, 0), (0, 1), W), ((-1, 0), (0, 1), W), ((0, 1), (1, 0), L), ((0, -1), (1, 0), L)):
+        nw = R @ np.array(normal, float)
+        face_c = np.asarray(centre[:2]) + R @ (np.array(normal, float) * np.array([L / 2, W / 2]))
+        if nw @ (np.asarray(viewpoint) - face_c) <= 0:
+            continue
+        t = rng.uniform(-along_len / 2, along_len / 2, n)
+        z = rng.uniform(0.0, H, n)
+        xy = face_c[None] + (t[:, None] * (R @ np.array(half_along, float))[None])
+        pts.append(np.c_[xy, z])
+    cloud = np.concatenate(pts)
+    cloud += rng.normal(0, noise, cloud.shape)
+    floor = np.c_[rng.uniform(-3, 3, (300, 2)), np.zeros(300)]
+    return np.concatenate([cloud, floor])
+
+
+def yaw_err(a, b):
+    d = (a - b + math.pi / 2) % math.pi - math.pi / 2
+    return abs(d)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.4, -1.0, 1.3])
+def test_two_visible_faces_give_pose_and_size(yaw):
+    size = (0.5, 0.35, 0.25)
+    centre = np.array([1.5, 0.4])
+    # A viewpoint off the diagonal sees two faces.
+    view = centre + 2.0 * np.array([math.cos(yaw + 0.8), math.sin(yaw + 0.8)])
+    cloud = visible_faces(centre, yaw, size, view, rng=np.random.default_rng(1))
+    fits = detect_boxes(cloud, exclude_robots=[(float(view[0]), float(view[1]), 0.0)], viewpoint_xy=tuple(view))
+    assert fits
+    f = fits[0]
+    assert np.linalg.norm(f.position[:2] - centre) < 0.03
+    assert yaw_err(f.yaw, yaw) < math.radians(3)
+    np.testing.assert_allclose(f.size, size, atol=0.03)
+
+
+def test_robots_are_not_boxes():
+    size = (0.5, 0.35, 0.25)
+    centre = np.array([0.0, 0.0])
+    view = np.array([2.0, 1.5])
+    cloud = visible_faces(centre, 0.2, size, view)
+    # A peer robot standing at (0, 1.5): its returns are removed by its footprint.
+    peer = visible_faces(np.array([0.0, 1.5]), 0.0, (0.69, 0.52, 0.3), view, rng=np.random.default_rng(4))
+    fits = detect_boxes(np.concatenate([cloud, peer]), exclude_robots=[(2.0, 1.5, 0.0), (0.0, 1.5, 0.0)])
+    assert len(fits) == 1 and np.linalg.norm(fits[0].position[:2] - centre) < 0.05
+
+
+def test_min_area_rectangle_of_rotated_square_points():
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-1, 1, (500, 2)) * [0.4, 0.1]
+    a = 0.7
+    R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    centre, yaw, ext = min_area_rectangle(pts @ R.T + [2.0, -1.0])
+    np.testing.assert_allclose(centre, [2.0, -1.0], atol=0.01)
+    assert sorted(ext) == pytest.approx(sorted([0.8, 0.2]), abs=0.02)
+    assert len(convex_hull(pts)) >= 4

@@ -1,0 +1,145 @@
+"""Grasp planning (thesis 2.3.1): pairs through the centroid, opposite faces, tool convention."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.errors import InvalidInputError
+from common.se3 import check_se3, pose_from_xyzquat
+from coordinator.grasps import (
+    FLAT_CONTACT_OFFSET_M,
+    bid_poses,
+    line_centroid_distance,
+    object_pose,
+    plan_grasps,
+)
+
+SIZES = [(0.6, 0.4, 0.3), (0.4, 0.4, 0.2), (0.3, 0.8, 0.35), (1.0, 0.25, 0.15)]
+
+
+@pytest.mark.parametrize("size", SIZES)
+@pytest.mark.parametrize("strategy", ["flat", "two-finger"])
+def test_every_pair_passes_through_the_centroid(size: tuple[float, float, float], strategy: str) -> None:
+    cands = plan_grasps(size, strategy)
+    assert len(cands) == 2
+    for c in cands:
+        a, b = (g.contact_obj for g in c.grasps)
+        assert line_centroid_distance(a, b, (0.0, 0.0, a[2])) < 1e-12
+        assert c.centroid_offset_m < 1e-12
+        np.testing.assert_allclose(a[:2], -b[:2], atol=1e-12)  # point-symmetric about the centroid
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_flat_grasps_are_centres_of_opposite_faces_with_normal_approach(size: tuple[float, float, float]) -> None:
+    l, w, h = size
+    half = np.array([l / 2, w / 2, h / 2])
+    faces = set()
+    for c in plan_grasps(size, "flat"):
+        (g1, g2) = c.grasps
+        axis = int(np.argmax(np.abs(g1.contact_obj[:2])))
+        faces.add(axis)
+        for g in (g1, g2):
+            # On the face, at its centre (the other horizontal coordinate 0, mid-height).
+            assert abs(abs(g.contact_obj[axis]) - half[axis]) < 1e-12
+            assert abs(g.contact_obj[1 - axis]) < 1e-12 and abs(g.contact_obj[2]) < 1e-12
+            normal_out = np.sign(g.contact_obj[axis]) * np.eye(3)[axis]
+            np.testing.assert_allclose(g.approach_obj, -normal_out, atol=1e-12)  # into the face
+            # The pads (tool z offset) touch the face; the pre-grasp backs off along -approach.
+            tool = g.T_obj_grasp[:3, 3]
+            np.testing.assert_allclose(tool + FLAT_CONTACT_OFFSET_M * g.approach_obj, g.contact_obj, atol=1e-12)
+            back = g.T_obj_grasp[:3, 3] - g.T_obj_pregrasp[:3, 3]
+            np.testing.assert_allclose(back, 0.10 * g.approach_obj, atol=1e-12)
+            assert g.squeeze_depth_m > 0
+        np.testing.assert_allclose(g1.approach_obj, -g2.approach_obj, atol=1e-12)  # opposite faces
+    assert faces == {0, 1}
+    spans = [c.contact_distance_m() for c in plan_grasps(size, "flat")]
+    assert spans[0] >= spans[1]
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_two_finger_pinches_diagonal_vertical_edges(size: tuple[float, float, float]) -> None:
+    l, w, _h = size
+    corners = []
+    for c in plan_grasps(size, "two-finger"):
+        for g in c.grasps:
+            p = g.contact_obj
+            assert abs(abs(p[0]) - l / 2) < 1e-12 and abs(abs(p[1]) - w / 2) < 1e-12
+            corners.append((np.sign(p[0]), np.sign(p[1])))
+            # Bisector approach, horizontal, pointing inwards; fingers close across the edge.
+            np.testing.assert_allclose(g.approach_obj, -np.array([*np.sign(p[:2]), 0.0]) / math.sqrt(2))
+            closing = g.T_obj_grasp[:3, 0]
+            assert abs(closing @ g.approach_obj) < 1e-12 and abs(closing[2]) < 1e-12
+        (a, b) = (g.contact_obj for g in c.grasps)
+        assert np.all(np.sign(a[:2]) == -np.sign(b[:2]))  # diagonally opposite
+    assert len(set(corners)) == 4
+
+
+def test_two_finger_centroid_approach_points_at_the_vertical_axis() -> None:
+    for c in plan_grasps((0.8, 0.3, 0.3), "two-finger", corner_approach="centroid"):
+        for g in c.grasps:
+            to_axis = -g.contact_obj * np.array([1, 1, 0])
+            np.testing.assert_allclose(g.approach_obj, to_axis / np.linalg.norm(to_axis), atol=1e-12)
+
+
+def test_centroid_tolerance_filters_pairs_off_the_centroid() -> None:
+    assert line_centroid_distance((1, 0, 0), (0, 1, 0)) == pytest.approx(math.sqrt(0.5))
+    # Negative tolerances are refused; a generous one still only admits the two diagonals
+    # (adjacent corners of a 0.6 x 0.4 box pass 0.2 m or 0.3 m from the centroid).
+    with pytest.raises(InvalidInputError, match="centroid_tolerance_m"):
+        plan_grasps((0.6, 0.4, 0.3), "two-finger", centroid_tolerance_m=-1.0)
+    assert len(plan_grasps((0.6, 0.4, 0.3), "two-finger", centroid_tolerance_m=0.19)) == 2
+    assert len(plan_grasps((0.6, 0.4, 0.3), "two-finger", centroid_tolerance_m=0.25)) == 4
+
+
+@pytest.mark.parametrize("strategy", ["flat", "two-finger"])
+def test_tool_frames_are_rigid_with_z_approach_and_y_up(strategy: str) -> None:
+    for c in plan_grasps((0.5, 0.35, 0.25), strategy, height_m=0.08):
+        for g in c.grasps:
+            for T in (g.T_obj_grasp, g.T_obj_pregrasp, g.T_obj_squeeze):
+                check_se3(T)
+            np.testing.assert_allclose(g.T_obj_grasp[:3, 2], g.approach_obj, atol=1e-12)
+            np.testing.assert_allclose(g.T_obj_grasp[:3, 1], [0, 0, 1], atol=1e-12)
+            assert g.contact_obj[2] == pytest.approx(0.08 - 0.125)
+
+
+def test_fingers_close_along_tool_x_on_the_robot_model() -> None:
+    """The documented convention, checked on the kinematic model: the fingers sit on tool x."""
+    from common.robot import load_robot
+
+    robot = load_robot()
+    q = robot.neutral()
+    q[3:] = [0.3, 0.5, 1.0, 0.2, 0.4, 0.7]
+    T_tool_inv = np.linalg.inv(robot.fk(q))
+    left = (T_tool_inv @ robot.fk(q, "left_finger_prox_link"))[:3, 3]
+    right = (T_tool_inv @ robot.fk(q, "right_finger_prox_link"))[:3, 3]
+    np.testing.assert_allclose(left - right, [0.061, 0.0, 0.0], atol=1e-6)
+
+
+def test_world_transform_keeps_the_pair_through_the_world_centroid() -> None:
+    T = object_pose((2.0, -1.0, 0.15), yaw=0.7)
+    for strategy in ("flat", "two-finger"):
+        for c in plan_grasps((0.6, 0.4, 0.3), strategy):
+            w = c.in_world(T)
+            a, b = w[0].contact_world, w[1].contact_world
+            assert line_centroid_distance(a, b, T[:3, 3]) < 1e-9
+            np.testing.assert_allclose(w[0].T_world_grasp, T @ c.grasps[0].T_obj_grasp)
+            poses, index = bid_poses([c], T)
+            assert poses.shape == (2, 7) and index == [(0, 0), (0, 1)]
+            np.testing.assert_allclose(pose_from_xyzquat(poses[1]), w[1].T_world_pregrasp, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"size_lwh": (0.5, -0.1, 0.3)}, "box size"),
+        ({"size_lwh": (0.5, 0.3)}, "box size"),
+        ({"size_lwh": (0.5, 0.3, 0.3), "strategy": "suction"}, "flat"),
+        ({"size_lwh": (0.5, 0.3, 0.3), "height_m": 0.4}, "grasp height"),
+    ],
+)
+def test_invalid_inputs_name_the_value(kwargs: dict[str, object], match: str) -> None:
+    with pytest.raises(InvalidInputError, match=match):
+        plan_grasps(**kwargs)  # type: ignore[arg-type]
