@@ -12,7 +12,7 @@ import importlib
 import json
 from typing import Any
 
-BENCHMARKS: tuple[str, ...] = ()
+BENCHMARKS: tuple[str, ...] = ("coordination",)
 
 
 def register(sub: Any) -> None:

@@ -18,7 +18,10 @@ from common.errors import ComanipError
 
 COMMAND_MODULES: tuple[str, ...] = (
     "common.model_cli",
+    "common.router_cli",
     "agents.cli",
+    "coordinator.cli",
+    "coordinator.task_cli",
     "comanip.demo",
     "bench.cli",
 )

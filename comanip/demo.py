@@ -30,7 +30,6 @@ from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
     Clock,
-    Plan,
     RejectCounter,
     RobotState,
     SnapshotReply,

@@ -373,8 +373,8 @@ class BidReply(Message):
 
 # --- coordinator and the user CLI ----------------------------------------------------------
 
-TaskOp = Literal["submit", "list", "show", "cancel"]
-TaskStatus = Literal["pending", "running", "held", "done", "failed", "cancelled"]
+TaskOp = Literal["submit", "list", "show", "cancel", "fleet"]
+TaskStatus = Literal["pending", "active", "held", "done", "failed", "cancelled"]
 
 
 class TaskSpec(BaseModel):
@@ -404,6 +404,18 @@ class TaskInfo(BaseModel):
     history: list[dict[str, Any]] = Field(default_factory=list, max_length=1000)
 
 
+class FleetEntry(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    robot_id: RobotId
+    alive: bool
+    variant: Short = ""
+    mode: Short = ""
+    fault_reason: Short = ""
+    base_pose: list[Finite] = Field(default_factory=list, max_length=3)
+    stamp: Finite = 0.0
+    task_id: Short = ""
+
+
 class TaskRequest(Message):
     TYPE: ClassVar[str] = "task_request"
     op: TaskOp
@@ -416,6 +428,7 @@ class TaskReply(Message):
     ok: bool
     reason: Short = ""
     tasks: list[TaskInfo] = Field(default_factory=list, max_length=1000)
+    fleet: list[FleetEntry] = Field(default_factory=list, max_length=256)
 
 
 class TaskEvent(Message):

@@ -39,8 +39,8 @@ PAD_FRICTION = (1.5, 0.02, 0.0005)
 DEFAULT_FRICTION = (0.6, 0.005, 0.0001)
 # Arm joint servos: stiffness [N m/rad] and velocity gain [N m s/rad] of the PD loop; a little
 # viscous joint damping [N m s/rad]; reflected rotor inertia [kg m^2].
-ARM_KP = (600.0, 800.0, 600.0, 200.0, 200.0, 100.0)
-ARM_KV = (30.0, 40.0, 25.0, 6.0, 6.0, 3.0)
+ARM_KP = (1200.0, 1600.0, 1200.0, 400.0, 400.0, 200.0)
+ARM_KV = (40.0, 60.0, 40.0, 8.0, 8.0, 4.0)
 ARM_DAMPING = (0.5, 0.5, 0.5, 0.2, 0.2, 0.1)
 ARM_ARMATURE = 0.02
 # Yaw torque limit = traction force x this lever arm [m] (wheels about 0.35 m from the centre).
@@ -239,7 +239,7 @@ def model_header(root: ET.Element, timestep_s: float = 0.002) -> ET.Element:
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     ET.SubElement(
         root, "option", timestep=_fmt([timestep_s]), integrator="implicitfast", cone="elliptic",
-        impratio="10", gravity=f"0 0 {-GRAVITY_M_S2}",
+        impratio="50", gravity=f"0 0 {-GRAVITY_M_S2}",
     )  # fmt: skip
     ET.SubElement(root, "size", memory="64M")
     visual = ET.SubElement(root, "visual")

@@ -612,7 +612,7 @@ def step(plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseCon
     if crit.met:
         nxt = SEQUENCE[SEQUENCE.index(state.phase) + 1] if state.phase != Phase.RETREAT else Phase.DONE
         res = _enter(plan, state, nxt, now, crit.detail, obs, cfg)
-        return replace(res, metrics=metrics)
+        return replace(res, criterion=crit, metrics=metrics)
     start = max(state.entered_at, state.arrive_at) if state.phase == Phase.APPROACH else state.entered_at
     timeout = cfg.timeout_s(state.phase)
     if now - start > timeout:

@@ -147,6 +147,7 @@ class TaskStore:
             self._db.execute("PRAGMA foreign_keys=ON")
             version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
             if version > SCHEMA_VERSION:
+                self._db.close()
                 raise StoreError(f"task store {self.path} has schema {version}; this build reads "
                                  f"up to {SCHEMA_VERSION}")  # fmt: skip
             with self._transaction() as cur:
@@ -155,6 +156,9 @@ class TaskStore:
                         cur.execute(stmt)
                 cur.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         except sqlite3.Error as exc:
+            db = getattr(self, "_db", None)
+            if db is not None:
+                db.close()
             raise StoreError(f"cannot open the task store {self.path}: {exc}") from None
 
     # --- plumbing -----------------------------------------------------------------------

@@ -186,6 +186,18 @@ def box_sdf(p: Array, centre: Array, half: Array) -> tuple[Array, Array]:
     return dist, grad
 
 
+def _box_distance(px: Array, py: Array, pz: Array, centre: Array, half: Array) -> Array:
+    """Signed distances (NB, M) from M points given by their coordinates (M,) each to NB boxes;
+    the same as :func:`box_sdf`, laid out with the long axis last."""
+    qx = np.abs(px - centre[:, 0:1]) - half[:, 0:1]
+    qy = np.abs(py - centre[:, 1:2]) - half[:, 1:2]
+    qz = np.abs(pz - centre[:, 2:3]) - half[:, 2:3]
+    qmax = np.maximum(np.maximum(qx, qy), qz)
+    ox, oy, oz = np.maximum(qx, 0.0), np.maximum(qy, 0.0), np.maximum(qz, 0.0)
+    outside = np.sqrt(ox * ox + oy * oy + oz * oz)
+    return np.where(qmax > 0.0, outside, qmax)
+
+
 def _unit(diff: Array) -> tuple[Array, Array]:
     """Norms (...,) of vectors (..., 3) and unit vectors (+z where the norm vanishes)."""
     dist = np.sqrt(np.sum(diff * diff, axis=-1))
@@ -197,9 +209,7 @@ def _unit(diff: Array) -> tuple[Array, Array]:
 _Z = np.array([0.0, 0.0, 1.0])
 
 
-def _scatter(
-    B: int, n: int, nodes: NDArray[np.int64], g: Array, H: Array
-) -> tuple[Array, Array]:
+def _scatter(B: int, n: int, nodes: NDArray[np.int64], g: Array, H: Array) -> tuple[Array, Array]:
     """Sum per-entry gradients (M, n) and Hessians (M, n, n) into their nodes (B, ...)."""
     grad = np.zeros((B, n))
     hess = np.zeros((B, n, n))
@@ -209,23 +219,26 @@ def _scatter(
     return grad, hess
 
 
-def _sphere_terms(
-    d1: Array, d2: Array, n: Array, J: Array
+def _entries_quadratic(
+    B: int, nodes: NDArray[np.int64], d1: Array, d2: Array, G: Array
 ) -> tuple[Array, Array]:
-    """Gradient (M, m) and Gauss-Newton Hessian (M, m, m) of ``sum_o p(h_o)`` for M spheres
-    whose constraints have gradients ``n_o' J``: with ``w = sum_o p' n`` and
-    ``W = sum_o p'' n n'`` they are ``w' J`` and ``J' W J``.
-
-    d1, d2: (M, O); n: (M, O, 3); J: (M, 3, m).
-    """
-    w = np.sum(d1[..., None] * n, axis=1)  # (M, 3)
-    W = np.swapaxes(n * d2[..., None], 1, 2) @ n  # (M, 3, 3)
-    g = (w[:, None, :] @ J)[:, 0]
-    H = np.swapaxes(J, 1, 2) @ (W @ J)
-    return g, H
+    """Node gradients and Gauss-Newton Hessians of ``sum p(h_m)`` over M entries with
+    constraint gradients G (M, n): ``p' G`` and ``p'' G G'``."""
+    n = G.shape[1]
+    g = d1[:, None] * G
+    H = G[:, :, None] * (d2[:, None] * G)[:, None, :]
+    return _scatter(B, n, nodes, g, H)
 
 
-class SelfCollision(BarrierTerm):
+class _ActiveBarrier(BarrierTerm):
+    """Shared machinery of the collision terms: the penalty and its derivatives are evaluated
+    only on the entries below the barrier's activation distance (the others are exactly zero)."""
+
+    def _node_sum(self, B: int, nodes: NDArray[np.int64], values: Array) -> Array:
+        return np.bincount(nodes, weights=values, minlength=B).astype(float)
+
+
+class SelfCollision(_ActiveBarrier):
     """Clearance of the arm from the base, in ``base_link`` (where it depends on the arm only):
 
     * arm spheres (upper arm onwards) against the base's boxes (footprint with wheels, stand-off
@@ -233,8 +246,7 @@ class SelfCollision(BarrierTerm):
     * upper-wrist and gripper spheres against the arm's base and shoulder spheres:
       ``|c_a - c_b| - r_a - r_b - margin >= 0``.
 
-    Jacobians are computed only for the (node, sphere) entries within the barrier's activation
-    distance; the others contribute nothing.
+    Only the entries within the barrier's activation distance get Jacobians.
     """
 
     def __init__(self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier) -> None:
@@ -253,62 +265,85 @@ class SelfCollision(BarrierTerm):
         )
         self.distal = np.flatnonzero(sph.n_joints >= 5)
         self.pair_radius = sph.radius_m[self.distal][:, None] + sph.radius_m[self.proximal][None, :]
-        self.size = len(self.arm) * len(boxes.names) + self.pair_radius.size
+        self.n_box = len(boxes.names)
+        self.size = len(self.arm) * self.n_box + self.pair_radius.size
 
-    def _parts(self, ctx: NodeContext) -> tuple[Array, Array, Array, Array]:
+    def _values(self, ctx: NodeContext) -> tuple[Array, Array]:
+        """Box constraints (B, A, boxes) and sphere-pair constraints (B, D, Pr)."""
         P = ctx.kin.sphere_p_base
-        d_box, g_box = box_sdf(P[:, self.arm, None, :], self.box_centre, self.box_half)
-        h_box = d_box - self.arm_radius[:, None] - self.margin  # (B, A, boxes)
+        B = P.shape[0]
+        A = len(self.arm)
+        Pa = P[:, self.arm]  # (B, A, 3)
+        d = _box_distance(
+            Pa[..., 0].ravel(), Pa[..., 1].ravel(), Pa[..., 2].ravel(), self.box_centre, self.box_half
+        )  # (boxes, B * A)
+        h_box = d.reshape(self.n_box, B, A).transpose(1, 2, 0) - self.arm_radius[:, None] - self.margin
         diff = P[:, self.distal, None, :] - P[:, None, self.proximal, :]
-        dist, n_pair = _unit(diff)
-        h_pair = dist - self.pair_radius - self.margin  # (B, D, Pr)
-        return h_box, g_box, h_pair, n_pair
+        dist = np.sqrt(np.sum(diff * diff, axis=-1))
+        h_pair = dist - self.pair_radius - self.margin
+        return h_box, h_pair
 
     def constraint(self, ctx: NodeContext, jacobian: bool) -> tuple[Array, Array | None]:
         """All constraint values (B, P) and, if asked, dense gradients (B, P, nq) (for checks;
         the solver uses :meth:`quadratic`)."""
-        h_box, g_box, h_pair, n_pair = self._parts(ctx)
+        h_box, h_pair = self._values(ctx)
         B = h_box.shape[0]
         h = np.concatenate([h_box.reshape(B, -1), h_pair.reshape(B, -1)], axis=1)
         if not jacobian:
             return h, None
+        b, a, k = (x.ravel() for x in np.indices(h_box.shape))
+        G_box = self._box_gradients(ctx, b, a, k)
+        b2, d2_, p2 = (x.ravel() for x in np.indices(h_pair.shape))
+        G_pair = self._pair_gradients(ctx, b2, d2_, p2)
+        nq = self.kinematics.nq
+        return h, np.concatenate([G_box.reshape(B, -1, nq), G_pair.reshape(B, -1, nq)], axis=1)
+
+    def _box_gradients(
+        self, ctx: NodeContext, b: NDArray[np.int64], a: NDArray[np.int64], k: NDArray[np.int64]
+    ) -> Array:
+        sph = self.arm[a]
+        p = ctx.kin.sphere_p_base[b, sph]
+        _, g = box_sdf(p, self.box_centre[k], self.box_half[k])  # (M, 3)
+        J = self.kinematics.sphere_jacobian(ctx.kin, b, sph, world=False)
+        return (g[:, None, :] @ J)[:, 0]
+
+    def _pair_gradients(
+        self, ctx: NodeContext, b: NDArray[np.int64], d: NDArray[np.int64], p: NDArray[np.int64]
+    ) -> Array:
         kin = self.kinematics
-        A, D, Pr = len(self.arm), len(self.distal), len(self.proximal)
-        b = np.repeat(np.arange(B), A)
-        Ja = kin.sphere_jacobian(ctx.kin, b, np.tile(self.arm, B), world=False).reshape(B, A, 3, -1)
-        dh_box = np.einsum("bakj,bakn->bajn", g_box, Ja).reshape(B, -1, kin.nq)
-        bd = np.repeat(np.arange(B), D)
-        bp = np.repeat(np.arange(B), Pr)
-        Jd = kin.sphere_jacobian(ctx.kin, bd, np.tile(self.distal, B), world=False).reshape(B, D, 3, -1)
-        Jp = kin.sphere_jacobian(ctx.kin, bp, np.tile(self.proximal, B), world=False).reshape(B, Pr, 3, -1)
-        dh_pair = np.einsum("bdpk,bdkn->bdpn", n_pair, Jd) - np.einsum("bdpk,bpkn->bdpn", n_pair, Jp)
-        return h, np.concatenate([dh_box, dh_pair.reshape(B, -1, kin.nq)], axis=1)
+        sa, sb = self.distal[d], self.proximal[p]
+        P = ctx.kin.sphere_p_base
+        _, n = _unit(P[b, sa] - P[b, sb])
+        Jd = kin.sphere_jacobian(ctx.kin, b, sa, world=False)
+        Jd -= kin.sphere_jacobian(ctx.kin, b, sb, world=False)
+        return (n[:, None, :] @ Jd)[:, 0]
 
     def value(self, ctx: NodeContext) -> Array:
-        h_box, _, h_pair, _ = self._parts(ctx)
-        return np.sum(self.barrier.value(h_box), axis=(1, 2)) + np.sum(
-            self.barrier.value(h_pair), axis=(1, 2)
-        )
+        h_box, h_pair = self._values(ctx)
+        B = h_box.shape[0]
+        a = self.barrier.activation
+        out = np.zeros(B)
+        for h in (h_box, h_pair):
+            idx = np.nonzero(h < a)
+            if idx[0].size:
+                out += self._node_sum(B, idx[0], self.barrier.value(h[idx]))
+        return out
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
-        h_box, g_box, h_pair, n_pair = self._parts(ctx)
-        kin = self.kinematics
+        h_box, h_pair = self._values(ctx)
         B, nx = ctx.x.shape
-        vb, d1b, d2b = self.barrier.derivatives(h_box)
-        vp, d1p, d2p = self.barrier.derivatives(h_pair)
-        bi, ai = np.nonzero(np.any(d2b > 0.0, axis=2))
-        J = kin.sphere_jacobian(ctx.kin, bi, self.arm[ai], world=False)
-        g1, H1 = _sphere_terms(d1b[bi, ai], d2b[bi, ai], g_box[bi, ai], J)
-        bj, dj, pj = np.nonzero(d2p > 0.0)
-        Jd = kin.sphere_jacobian(ctx.kin, bj, self.distal[dj], world=False)
-        Jd -= kin.sphere_jacobian(ctx.kin, bj, self.proximal[pj], world=False)
-        G = (n_pair[bj, dj, pj][:, None, :] @ Jd)[:, 0]  # (M2, nq)
-        g2 = d1p[bj, dj, pj][:, None] * G
-        H2 = G[:, :, None] * (d2p[bj, dj, pj][:, None] * G)[:, None, :]
-        grad, hess = _scatter(
-            B, nx, np.concatenate([bi, bj]), np.concatenate([g1, g2]), np.concatenate([H1, H2])
+        a = self.barrier.activation
+        b1, a1, k1 = np.nonzero(h_box < a)
+        b2, d2_, p2 = np.nonzero(h_pair < a)
+        v1, g1, s1 = self.barrier.derivatives(h_box[b1, a1, k1])
+        v2, g2, s2 = self.barrier.derivatives(h_pair[b2, d2_, p2])
+        G = np.concatenate(
+            [self._box_gradients(ctx, b1, a1, k1), self._pair_gradients(ctx, b2, d2_, p2)]
         )
-        return Quadratic(np.sum(vb, axis=(1, 2)) + np.sum(vp, axis=(1, 2)), grad, hess)
+        nodes = np.concatenate([b1, b2])
+        grad, hess = _entries_quadratic(B, nodes, np.concatenate([g1, g2]), np.concatenate([s1, s2]), G)
+        value = self._node_sum(B, nodes, np.concatenate([v1, v2]))
+        return Quadratic(value, grad, hess)
 
     def clearance(self, ctx: NodeContext) -> Array:
         """Smallest constraint value per node (B,) [m] (>= 0: every pair holds its margin)."""
@@ -316,7 +351,7 @@ class SelfCollision(BarrierTerm):
         return np.min(h, axis=1)
 
 
-class ObstacleClearance(BarrierTerm):
+class ObstacleClearance(_ActiveBarrier):
     """Clearance of every robot sphere from moving obstacle spheres sampled at the node times:
     ``|c_robot - c_obstacle(t_k)| - r_robot - r_obstacle - margin >= 0``."""
 
@@ -326,39 +361,49 @@ class ObstacleClearance(BarrierTerm):
         self.radius = kinematics.spheres.radius_m
         self.margin = margin_m
 
-    def _parts(self, ctx: NodeContext) -> tuple[Array, Array]:
-        diff = ctx.kin.sphere_p[:, :, None, :] - ctx.obstacle_c[:, None, :, :]  # (B, S, O, 3)
-        dist, n = _unit(diff)
-        h = dist - self.radius[:, None] - ctx.obstacle_r[None, :] - self.margin
-        return h, n
+    def _values(self, ctx: NodeContext) -> Array:
+        """Constraints (B, S, O), from |p - c|^2 = |p|^2 - 2 p.c + |c|^2 (one matrix product)."""
+        P = ctx.kin.sphere_p
+        C = ctx.obstacle_c
+        d2 = (
+            np.sum(P * P, axis=2)[:, :, None]
+            - 2.0 * (P @ np.swapaxes(C, 1, 2))
+            + np.sum(C * C, axis=2)[:, None, :]
+        )
+        dist = np.sqrt(np.maximum(d2, 0.0))
+        return dist - self.radius[:, None] - ctx.obstacle_r[None, :] - self.margin
+
+    def _gradients(
+        self, ctx: NodeContext, b: NDArray[np.int64], s: NDArray[np.int64], o: NDArray[np.int64]
+    ) -> Array:
+        _, n = _unit(ctx.kin.sphere_p[b, s] - ctx.obstacle_c[b, o])
+        J = self.kinematics.sphere_jacobian(ctx.kin, b, s, world=True)
+        return (n[:, None, :] @ J)[:, 0]
 
     def constraint(self, ctx: NodeContext, jacobian: bool) -> tuple[Array, Array | None]:
         B, nx = ctx.x.shape
         if ctx.obstacle_r.shape[0] == 0:
             return np.zeros((B, 0)), (np.zeros((B, 0, nx)) if jacobian else None)
-        h, n = self._parts(ctx)
+        h = self._values(ctx)
         if not jacobian:
             return h.reshape(B, -1), None
-        S = len(self.radius)
-        b = np.repeat(np.arange(B), S)
-        J = self.kinematics.sphere_jacobian(ctx.kin, b, np.tile(np.arange(S), B), world=True)
-        dh = np.einsum("bsok,bskn->bson", n, J.reshape(B, S, 3, nx))
-        return h.reshape(B, -1), dh.reshape(B, -1, nx)
+        b, s, o = (x.ravel() for x in np.indices(h.shape))
+        return h.reshape(B, -1), self._gradients(ctx, b, s, o).reshape(B, -1, nx)
 
     def value(self, ctx: NodeContext) -> Array:
+        B = ctx.x.shape[0]
         if ctx.obstacle_r.shape[0] == 0:
-            return np.zeros(ctx.x.shape[0])
-        h, _ = self._parts(ctx)
-        return np.sum(self.barrier.value(h), axis=(1, 2))
+            return np.zeros(B)
+        h = self._values(ctx)
+        idx = np.nonzero(h < self.barrier.activation)
+        return self._node_sum(B, idx[0], self.barrier.value(h[idx]))
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         B, nx = ctx.x.shape
         if ctx.obstacle_r.shape[0] == 0:
             return Quadratic(np.zeros(B), np.zeros((B, nx)), np.zeros((B, nx, nx)))
-        h, n = self._parts(ctx)
-        val, d1, d2 = self.barrier.derivatives(h)
-        bi, si = np.nonzero(np.any(d2 > 0.0, axis=2))
-        J = self.kinematics.sphere_jacobian(ctx.kin, bi, si, world=True)
-        g, H = _sphere_terms(d1[bi, si], d2[bi, si], n[bi, si], J)
-        grad, hess = _scatter(B, nx, bi, g, H)
-        return Quadratic(np.sum(val, axis=(1, 2)), grad, hess)
+        h = self._values(ctx)
+        b, s, o = np.nonzero(h < self.barrier.activation)
+        v, g1, g2 = self.barrier.derivatives(h[b, s, o])
+        grad, hess = _entries_quadratic(B, b, g1, g2, self._gradients(ctx, b, s, o))
+        return Quadratic(self._node_sum(B, b, v), grad, hess)

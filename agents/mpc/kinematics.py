@@ -136,6 +136,13 @@ class HorizonKinematics:
         self._tool = (np.eye(3), np.zeros(3))
         if self.has_arm:
             self._read_chain(desc)
+        # R_j Rz(t) = cos(t) Ca + sin(t) Cb + Cc for each joint's fixed rotation R_j.
+        Ca, Cb, Cc = (np.zeros((len(self._chain), 3, 3)) for _ in range(3))
+        for i, (R_j, _) in enumerate(self._chain):
+            Ca[i, :, 0], Ca[i, :, 1] = R_j[:, 0], R_j[:, 1]
+            Cb[i, :, 0], Cb[i, :, 1] = R_j[:, 1], -R_j[:, 0]
+            Cc[i, :, 2] = R_j[:, 2]
+        self._Ca, self._Cb, self._Cc = Ca, Cb, Cc
         self.spheres = self._build_spheres(desc)
         S = self.spheres.size
         self._centres_h = np.vstack([self.spheres.centre_local.T, np.ones((1, S))])  # (4, S)
@@ -274,22 +281,17 @@ class HorizonKinematics:
         Rs = np.empty((B, 8, 3, 3))
         ps = np.empty((B, 8, 3))
         R_m, p_m = self._mount
-        R = np.broadcast_to(R_m, (B, 3, 3))
-        p = np.broadcast_to(p_m, (B, 3))
-        Rs[:, 0] = R
-        ps[:, 0] = p
-        c, s = np.cos(theta), np.sin(theta)
-        for i, (R_j, p_j) in enumerate(self._chain):
-            p = p + R @ p_j
-            R = R @ R_j
-            col0 = R[:, :, 0]
-            col1 = R[:, :, 1]
-            Rn = np.empty((B, 3, 3))
-            ci, si = c[:, i, None], s[:, i, None]
-            Rn[:, :, 0] = ci * col0 + si * col1
-            Rn[:, :, 1] = ci * col1 - si * col0
-            Rn[:, :, 2] = R[:, :, 2]
-            R = Rn
+        Rs[:, 0] = R_m
+        ps[:, 0] = p_m
+        # Local rotation of joint i: R_j Rz(theta) = c Ca + s Cb + Cc, for all joints at once.
+        c = np.cos(theta)[:, :, None, None]
+        s = np.sin(theta)[:, :, None, None]
+        L = c * self._Ca + s * self._Cb + self._Cc  # (B, 6, 3, 3)
+        R = Rs[:, 0]
+        p = ps[:, 0]
+        for i in range(6):
+            p = p + R @ self._chain[i][1]
+            R = R @ L[:, i]
             Rs[:, 1 + i] = R
             ps[:, 1 + i] = p
         R_t, p_t = self._tool

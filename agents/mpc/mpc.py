@@ -62,8 +62,9 @@ class MpcSolution:
         times, states, inputs: the predicted trajectory (N + 1,), (N + 1, nq), (N, nu).
         cost: the cost of the predicted trajectory.
         converged: the expected decrease of another iteration is below the tolerance.
-        goal_reached: the termination state: the reference is met within tolerance with a
-            near-zero commanded velocity.
+        goal_reached: the termination state (thesis 1.3.3.3): the reference is met within
+            tolerance and the commanded task velocity (end-effector twist, or base rates for a
+            base-only reference) is near zero.
         iterations: SLQ iterations of this step.
         ee_position_error_m, ee_orientation_error_rad: the current end-effector error (NaN
             without an end-effector reference); base_position_error_m likewise for the base.
@@ -146,7 +147,7 @@ class Mpc:
         policy = Policy(problem.times, res.U, res.K, res.X, u_max)
         u0 = np.clip(res.U[0], -u_max, u_max)
         pe, oe, be = self._errors(problem.x0, reference, t)
-        goal = self._goal_reached(pe, oe, be, u0)
+        goal = self._goal_reached(pe, oe, be, self._task_speed(problem.x0, u0, reference))
         sol = MpcSolution(
             u0=u0,
             policy=policy,
@@ -170,9 +171,9 @@ class Mpc:
         if reference.has_ee:
             T_ref = reference.ee_pose_at(t)
             assert T_ref is not None
-            kin = self.model.kinematics.compute(q, jacobians=False)
-            pe = float(np.linalg.norm(kin.ee_p[0] - T_ref[:3, 3]))
-            oe = angle_between(kin.ee_R[0], T_ref[:3, :3])
+            T = self.robot.fk(q)
+            pe = float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3]))
+            oe = angle_between(T[:3, :3], T_ref[:3, :3])
         if reference.base_target is not None:
             b = np.asarray(reference.base_target, dtype=float)
             be = float(np.hypot(q[0] - b[0], q[1] - b[1]))
@@ -180,9 +181,18 @@ class Mpc:
             oe = yaw_err if not reference.has_ee else oe
         return pe, oe, be
 
-    def _goal_reached(self, pe: float, oe: float, be: float, u0: Array) -> bool:
+    def _task_speed(self, q: Array, u0: Array, reference: Reference) -> float:
+        """Largest component of the commanded task velocity [m/s, rad/s]: the end-effector
+        twist ``J(q) q_dot`` with an end-effector reference, else the base rates. Motion in the
+        null space of the task (posture settling) does not count."""
+        rates = self.model.dynamics.rates(q, u0)
+        if reference.has_ee:
+            return float(np.max(np.abs(self.robot.jacobian(q) @ rates)))
+        return float(np.max(np.abs(rates[:3])))
+
+    def _goal_reached(self, pe: float, oe: float, be: float, speed: float) -> bool:
         s = self.settings
-        ok = float(np.max(np.abs(u0))) <= s.goal_velocity_tol
+        ok = speed <= s.goal_velocity_tol
         if not math.isnan(pe):
             ok = ok and pe <= s.goal_position_tol_m and oe <= s.goal_orientation_tol_rad
         elif not math.isnan(be):

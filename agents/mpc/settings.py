@@ -39,7 +39,7 @@ class MpcSettings(BaseModel):
     input_weight_base_yaw: float = Field(0.5, gt=0.0, description="R on omega [s/rad^2]")
     input_weight_arm: float = Field(1.0, gt=0.0, description="R on arm joint rates [s/rad^2]")
     posture_weight: float = Field(
-        0.05, ge=0.0, description="arm posture regularisation towards the home posture [1/(rad^2 s)]"
+        0.2, ge=0.0, description="arm posture regularisation towards the home posture [1/(rad^2 s)]"
     )
     joint_limit_margin_rad: float = Field(0.02, ge=0.0)
     self_collision_margin_m: float = Field(0.02, ge=0.0)
@@ -58,7 +58,9 @@ class MpcSettings(BaseModel):
     # Goal-reached ("termination state"): tolerances met with near-zero commanded velocity.
     goal_position_tol_m: float = Field(0.01, gt=0.0)
     goal_orientation_tol_rad: float = Field(0.02, gt=0.0)
-    goal_velocity_tol: float = Field(0.01, gt=0.0, description="max |u0| component [m/s, rad/s]")
+    goal_velocity_tol: float = Field(
+        0.01, gt=0.0, description="max commanded task velocity component [m/s, rad/s]"
+    )
 
     @property
     def dt_s(self) -> float:

@@ -73,7 +73,6 @@ def test_optimal_against_brute_force_on_200_random_instances() -> None:
                 assert E[robots.index(rid), g] == team.eta_s[g] and np.isfinite(team.eta_s[g])
                 assert team.eta_s[g] >= 0
     assert n_feasible > 100 and n_multi > 40, (n_feasible, n_multi)
-    print(n_feasible, n_multi)
 
 
 def test_hungarian_matches_brute_force_minimum_sum() -> None:

@@ -1,0 +1,220 @@
+"""Coordination: exact makespan assignment against brute force and a greedy peer, same run.
+
+    comanip bench coordination --json
+
+Keys (one JSON object):
+  * ``assignment_optimal``: the exact assignment matches brute force (makespan and total) on every
+    random small instance (``assignment_instances`` of them, single and multi-box);
+  * ``assignment_ms_small`` / ``brute_force_ms_small``: median time per small instance [ms], and
+    ``brute_force_over_assignment_time``, their ratio;
+  * ``assignment_ms_32_robots``: median time [ms] for 16 boxes (2 grasps each) and 32 robots
+    (target <= 100), ``greedy_ms_32_robots`` for the greedy peer (each step takes the smallest
+    remaining ETA), and ``greedy_over_optimal_makespan`` (>= 1: how much later greedy finishes).
+
+More keys come from more sections: append a callable ``(args) -> dict`` to :data:`SECTIONS`
+(the live ``resync_ms_p50`` and ``arrival_spread_s`` need the running system).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from coordinator.assignment import (
+    Assignment,
+    GraspTask,
+    InfeasibleAssignmentError,
+    assign_brute_force,
+    assign_makespan,
+)
+
+ASSIGNMENT_TARGET_MS = 100.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--instances", type=int, default=200, help="small random instances (default 200)")
+    parser.add_argument("--repeats", type=int, default=20, help="timed repeats at scale (default 20)")
+    parser.add_argument("--boxes", type=int, default=16, help="boxes at scale (default 16)")
+    parser.add_argument("--robots", type=int, default=32, help="robots at scale (default 32)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+# --- instances -----------------------------------------------------------------------------
+
+
+def small_instance(rng: np.random.Generator, i: int) -> tuple[list[str], list[GraspTask]]:
+    """1-3 boxes, 1-2 candidates of 2-3 grasps, 2-6 robots, 20 % infeasible bids, integer ETAs
+    (ties) on every other instance."""
+    n_tasks = 1 if i % 3 == 0 else int(rng.integers(2, 4))
+    n_robots = int(rng.integers(2, 7))
+    tasks = []
+    for t in range(n_tasks):
+        cands = []
+        for _c in range(int(rng.integers(1, 3))):
+            k = 2 if n_tasks > 1 or i % 5 else int(rng.integers(2, 4))
+            if i % 2:
+                E = rng.integers(1, 6, size=(n_robots, k)).astype(float)
+            else:
+                E = rng.uniform(1.0, 30.0, size=(n_robots, k))
+            E[rng.random(E.shape) < 0.2] = np.inf
+            cands.append(E)
+        tasks.append(GraspTask(f"box{t}", tuple(cands)))
+    return [f"d{r}" for r in range(n_robots)], tasks
+
+
+def fleet_instance(rng: np.random.Generator, n_boxes: int, n_robots: int) -> tuple[list[str], list[GraspTask]]:
+    """Robots and boxes scattered over 30 x 30 m; ETA = distance to the grasp / 0.8 m/s + a
+    turn-and-reach cost; 5 % of bids infeasible."""
+    robots = rng.uniform(0, 30, size=(n_robots, 2))
+    tasks = []
+    for b in range(n_boxes):
+        centre = rng.uniform(0, 30, size=2)
+        yaw = rng.uniform(-np.pi, np.pi)
+        axis = np.array([np.cos(yaw), np.sin(yaw)]) * 0.5
+        grasps = np.stack([centre + axis, centre - axis])  # (2, 2)
+        d = np.linalg.norm(robots[:, None, :] - grasps[None, :, :], axis=2)
+        E = d / 0.8 + rng.uniform(2.0, 6.0, size=d.shape)
+        E[rng.random(E.shape) < 0.05] = np.inf
+        tasks.append(GraspTask(f"box{b}", (E,)))
+    return [f"r{i}" for i in range(n_robots)], tasks
+
+
+def greedy_assignment(robot_ids: Sequence[str], tasks: Sequence[GraspTask]) -> tuple[float, float]:
+    """The peer: repeatedly take the smallest remaining ETA over free robots and open grasps (first
+    candidate of each task). Returns (makespan, total); inf when it gets stuck."""
+    E = np.hstack([t.candidate_eta_s[0] for t in tasks]).astype(float)  # robots x slots
+    E = np.where(np.isfinite(E) & (E >= 0), E, np.inf)
+    picked: list[float] = []
+    for _ in range(E.shape[1]):
+        r, s = np.unravel_index(int(np.argmin(E)), E.shape)
+        if not np.isfinite(E[r, s]):
+            return np.inf, np.inf
+        picked.append(float(E[r, s]))
+        E[r, :] = np.inf
+        E[:, s] = np.inf
+    return max(picked), float(sum(picked))
+
+
+def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    out = fn()
+    return out, (time.perf_counter() - t0) * 1000.0
+
+
+def _solve(fn: Callable[[Sequence[str], Sequence[GraspTask]], Assignment], robots: Sequence[str],
+           tasks: Sequence[GraspTask]) -> Assignment | None:  # fmt: skip
+    try:
+        return fn(robots, tasks)
+    except InfeasibleAssignmentError:
+        return None
+
+
+# --- sections ------------------------------------------------------------------------------
+
+
+def optimality_section(args: argparse.Namespace) -> dict[str, Any]:
+    rng = np.random.default_rng(args.seed)
+    optimal = True
+    exact_ms, brute_ms = [], []
+    mismatches = 0
+    for i in range(args.instances):
+        robots, tasks = small_instance(rng, i)
+        exact, t_exact = _timed(lambda r=robots, t=tasks: _solve(assign_makespan, r, t))
+        brute, t_brute = _timed(lambda r=robots, t=tasks: _solve(assign_brute_force, r, t))
+        exact_ms.append(t_exact)
+        brute_ms.append(t_brute)
+        same = (exact is None) == (brute is None)
+        if same and exact is not None and brute is not None:
+            same = abs(exact.makespan_s - brute.makespan_s) <= 1e-9 and abs(exact.total_s - brute.total_s) <= 1e-9
+        if not same:
+            optimal = False
+            mismatches += 1
+    a, b = statistics.median(exact_ms), statistics.median(brute_ms)
+    return {
+        "assignment_optimal": optimal,
+        "assignment_instances": args.instances,
+        "assignment_mismatches": mismatches,
+        "assignment_ms_small": round(a, 4),
+        "brute_force_ms_small": round(b, 4),
+        "brute_force_over_assignment_time": round(b / a, 3) if a > 0 else None,
+    }
+
+
+def scale_section(args: argparse.Namespace) -> dict[str, Any]:
+    rng = np.random.default_rng(args.seed + 1)
+    exact_ms, greedy_ms, ratios = [], [], []
+    for _ in range(args.repeats):
+        robots, tasks = fleet_instance(rng, args.boxes, args.robots)
+        exact, t_exact = _timed(lambda r=robots, t=tasks: _solve(assign_makespan, r, t))
+        greedy, t_greedy = _timed(lambda r=robots, t=tasks: greedy_assignment(r, t))
+        exact_ms.append(t_exact)
+        greedy_ms.append(t_greedy)
+        if exact is not None and np.isfinite(greedy[0]):
+            ratios.append(greedy[0] / exact.makespan_s)
+    key = f"{args.boxes}_boxes_{args.robots}_robots"
+    med = statistics.median(exact_ms)
+    out: dict[str, Any] = {
+        f"assignment_ms_{args.robots}_robots": round(med, 3),
+        f"greedy_ms_{args.robots}_robots": round(statistics.median(greedy_ms), 3),
+        "greedy_over_optimal_makespan": round(statistics.median(ratios), 4) if ratios else None,
+        "assignment_scale": key,
+        "assignment_target_ms": ASSIGNMENT_TARGET_MS,
+    }
+    if args.robots == 32:
+        out["assignment_meets_target"] = med <= ASSIGNMENT_TARGET_MS
+    return out
+
+
+def medium_section(args: argparse.Namespace) -> dict[str, Any]:
+    """3 boxes (6 grasps) and 8 robots: 20160 injective maps, where brute force starts to hurt."""
+    rng = np.random.default_rng(args.seed + 2)
+    exact_ms, brute_ms, optimal = [], [], True
+    for _ in range(3):
+        robots, tasks = fleet_instance(rng, 3, 8)
+        exact, t_exact = _timed(lambda r=robots, t=tasks: _solve(assign_makespan, r, t))
+        brute, t_brute = _timed(lambda r=robots, t=tasks: _solve(assign_brute_force, r, t))
+        exact_ms.append(t_exact)
+        brute_ms.append(t_brute)
+        if (exact is None) != (brute is None) or (
+            exact is not None and brute is not None and abs(exact.makespan_s - brute.makespan_s) > 1e-9
+        ):
+            optimal = False
+    a, b = statistics.median(exact_ms), statistics.median(brute_ms)
+    return {
+        "assignment_ms_3_boxes_8_robots": round(a, 3),
+        "brute_force_ms_3_boxes_8_robots": round(b, 3),
+        "brute_force_over_assignment_time_3_boxes_8_robots": round(b / a, 1) if a > 0 else None,
+        "assignment_optimal": optimal and bool(args._optimal_so_far),
+    }
+
+
+#: Each section adds keys to the result; the live sections are added by the coordinator node.
+SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [
+    optimality_section, medium_section, scale_section,
+]  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Every section's keys in one dict. ``assignment_optimal`` is true only if every section
+    that checks against brute force agreed."""
+    result: dict[str, Any] = {}
+    for section in SECTIONS:
+        args._optimal_so_far = result.get("assignment_optimal", True)
+        result.update(section(args))
+    return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bench.coordination", description=__doc__)
+    add_arguments(parser)
+    print(run(parser.parse_args(argv)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

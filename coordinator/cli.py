@@ -1,0 +1,40 @@
+"""``comanip coordinator [--db PATH] [--oracle]``: run the coordinator."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from typing import Any
+
+from common.zenoh_config import add_zenoh_args, settings_from_args
+
+
+def _run(args: argparse.Namespace) -> int:
+    from agents.cli import DEFAULT_FLEET_FILE
+    from agents.settings import load_fleet
+    from coordinator.node import CoordinatorSettings, main
+
+    fleet = load_fleet(args.fleet_file or DEFAULT_FLEET_FILE)
+    mounts = {rid: r.mount.model_dump() for rid, r in fleet.robots.items() if r.mount is not None}
+    kwargs: dict[str, Any] = {"oracle": args.oracle, "mounts": mounts}
+    if args.db:
+        kwargs["db_path"] = args.db
+    settings = CoordinatorSettings(**kwargs)
+    if args.fleet_name is None:
+        args.fleet_name = fleet.fleet
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return main(settings, settings_from_args(args), stop)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("coordinator", help="run the coordinator (fleet, perception, tasks)")
+    p.add_argument("--db", help="SQLite task store (default: $XDG_DATA_HOME/comanip/tasks.db)")
+    p.add_argument("--oracle", action="store_true",
+                   help="use the simulator's ground truth of objects instead of perception")  # fmt: skip
+    p.add_argument("--fleet", dest="fleet_file", default=None, metavar="FILE",
+                   help="fleet YAML (robot models and mounts)")  # fmt: skip
+    add_zenoh_args(p)
+    p.set_defaults(func=_run)

@@ -1,0 +1,800 @@
+"""The coordinator process: fleet view, perception fusion, grasp planning, negotiation, phase
+sequencing, replanning, the SQLite task store and the task queryable. Transport lives here; the
+decisions are the pure cores of this package (grasps, assignment, schedule, carry, fusion,
+phases, store).
+
+One loop ticks at ``tick_hz`` on the sim clock (wall time when there is no simulator). Each
+unfinished task goes through: perceive (a fused box estimate, or ``--oracle`` ground truth) ->
+negotiate (bids from the capable robots, exact makespan assignment, synchronized schedule) ->
+run (the phase machine; goals to the agents; re-timing from their Plans; hold, reassign or fail
+when a robot is lost) -> finished. Every change is written to the store before it is published.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field
+
+from common.errors import ComanipError, InvalidInputError
+from common.keys import Keys
+from common.messages import (
+    BidReply,
+    BidRequest,
+    Clock,
+    FleetEntry,
+    Goal,
+    GoalReply,
+    ObjectDetection,
+    Plan,
+    RejectCounter,
+    RobotState,
+    TaskEvent,
+    TaskInfo,
+    TaskReply,
+    TaskRequest,
+    TaskSpec,
+    Truth,
+    decode,
+    encode,
+)
+from common.robot import RobotModel, load_robot
+from common.se3 import matrix_to_quat, planar_pose, pose_from_xyzquat
+from common.zenoh_config import ZenohSettings
+from coordinator import phases
+from coordinator.assignment import (
+    InfeasibleAssignmentError,
+    assign_makespan,
+    eta_from_bids,
+    grasp_task_from_eta,
+)
+from coordinator.carry import inter_grasp_distance
+from coordinator.fusion import FusedObject, NoDetectionError, fuse_detections
+from coordinator.grasps import GraspCandidate, bid_poses, plan_grasps
+from coordinator.phases import CarryPlan, Observations, Phase, PhaseConfig, RobotObservation
+from coordinator.schedule import ScheduleConfig, SyncSchedule, commit_schedule, replace_robot, update_from_plan
+from coordinator.store import TaskRecord, TaskStore, default_db_path
+
+log = logging.getLogger("comanip.coordinator")
+
+TERMINAL_STATUS = ("done", "failed", "cancelled")
+
+
+class CoordinatorSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    db_path: str = Field(default_factory=lambda: str(default_db_path()))
+    oracle: bool = False
+    tick_hz: float = Field(default=20.0, ge=1.0, le=200.0)
+    progress_hz: float = Field(default=5.0, ge=0.1, le=50.0)
+    bid_timeout_s: float = Field(default=15.0, gt=0.0)
+    goal_timeout_s: float = Field(default=5.0, gt=0.0)
+    perception_timeout_s: float = Field(default=30.0, gt=0.0)
+    perception_min_quality: float = Field(default=0.2, ge=0.0, le=1.0)
+    perception_settle_s: float = Field(default=1.0, ge=0.0)
+    detection_max_age_s: float = Field(default=1.0, gt=0.0)
+    association_radius_m: float = Field(default=0.4, gt=0.0)
+    lost_grace_s: float = Field(default=30.0, ge=0.0)
+    max_goal_rejections: int = Field(default=10, ge=1)
+    max_payload_bytes: int = Field(default=1_048_576, ge=1024)
+    mounts: dict[str, dict[str, Any]] = Field(default_factory=dict)
+
+
+@dataclass
+class RobotEntry:
+    robot_id: str
+    alive: bool = False
+    state: RobotState | None = None
+    plan: Plan | None = None
+    detections: dict[int, ObjectDetection] = field(default_factory=dict)
+    lost_at: float | None = None
+
+
+@dataclass
+class TrackedObject:
+    object_id: str
+    fused: FusedObject
+    first_seen: float
+
+
+@dataclass
+class TaskRunner:
+    record: TaskRecord
+    spec: TaskSpec
+    stage: str = "perceive"  # perceive -> negotiate -> run -> finished
+    stage_since: float = 0.0
+    plan: CarryPlan | None = None
+    state: phases.PhaseState | None = None
+    schedule: SyncSchedule | None = None
+    candidate: int = 0
+    size: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    last_goals: dict[str, Goal] = field(default_factory=dict)
+    rejections: int = 0
+    last_reject: str = ""
+    resume_phase: Phase | None = None
+    last_progress: float = -1e9
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+class Coordinator:
+    def __init__(self, settings: CoordinatorSettings, zenoh_settings: ZenohSettings) -> None:
+        self.s = settings
+        self.z = zenoh_settings
+        self.keys: Keys = zenoh_settings.keys
+        self.rejects = RejectCounter(log)
+        self.lock = threading.RLock()
+        self.robots: dict[str, RobotEntry] = {}
+        self.objects: dict[str, TrackedObject] = {}
+        self.truth: Truth | None = None
+        self.sim_time: float | None = None
+        self.sim_time_wall: float = 0.0
+        self.runners: dict[str, TaskRunner] = {}
+        self.models: dict[str, RobotModel] = {}
+        self.phase_cfg = PhaseConfig()
+        self.sched_cfg = ScheduleConfig()
+        self.stop_event = threading.Event()
+        self.started = threading.Event()
+        Path(self.s.db_path).parent.mkdir(parents=True, exist_ok=True)
+        self.store = TaskStore(self.s.db_path)
+
+    # --- time ------------------------------------------------------------------------------
+    def now(self) -> float:
+        """Sim time, extrapolated from the last clock message by the wall time since; wall time
+        when no simulator clock has been seen."""
+        with self.lock:
+            if self.sim_time is None:
+                return time.time()
+            return self.sim_time + min(time.monotonic() - self.sim_time_wall, 0.2)
+
+    # --- lifecycle -------------------------------------------------------------------------
+    def run(self, stop_event: threading.Event | None = None) -> int:
+        if stop_event is not None:
+            self.stop_event = stop_event
+        with zenoh.open(self.z.to_config()) as session:
+            self.session = session
+            self.pub_events: dict[str, Any] = {}
+            subs = [
+                session.liveliness().declare_subscriber(self.keys.all_robots("alive"), self._on_alive, history=True),
+                session.declare_subscriber(self.keys.all_robots("state"), self._on_state),
+                session.declare_subscriber(self.keys.all_robots("plan"), self._on_plan),
+                session.declare_subscriber(self.keys.all_robots("detections"), self._on_detection),
+                session.declare_subscriber(self.keys.sim_clock, self._on_clock),
+            ]
+            if self.s.oracle:
+                subs.append(session.declare_subscriber(self.keys.sim_truth, self._on_truth))
+            queryable = session.declare_queryable(self.keys.coordinator_tasks, self._on_tasks)
+            token = session.liveliness().declare_token(self.keys.coordinator_alive)
+            self._resume_from_store()
+            log.info("coordinator up on fleet %s (store %s, %s)", self.z.fleet, self.s.db_path,
+                     "oracle perception" if self.s.oracle else "fused perception")  # fmt: skip
+            self.started.set()
+            period = 1.0 / self.s.tick_hz
+            try:
+                while not self.stop_event.wait(period):
+                    try:
+                        self._tick()
+                    except Exception:  # a bug in one tick must not take the coordinator down
+                        log.exception("coordinator tick failed")
+            finally:
+                token.undeclare()
+                queryable.undeclare()
+                for s in subs:
+                    s.undeclare()
+                self.store.close()
+        log.info("coordinator stopped (rejected messages: %s)", self.rejects.by_reason())
+        return 0
+
+    def _resume_from_store(self) -> None:
+        for record, phase in self.store.resume_points():
+            try:
+                spec = TaskSpec.model_validate({**record.spec, "goal": np.asarray(record.spec["goal"], float)})
+            except Exception as exc:
+                log.error("task %s in the store has an unreadable spec (%s): failing it", record.task_id, exc)
+                self.store.record_phase(record.task_id, Phase.FAILED, self.now(), f"unreadable spec: {exc}")
+                continue
+            runner = TaskRunner(record, spec, stage_since=self.now())
+            runner.resume_phase = phase
+            data = record.data
+            if phase in phases.HOLDING or phase in (Phase.RELEASE, Phase.RETREAT):
+                try:
+                    runner.plan, runner.size, runner.candidate = self._plan_from_data(record.task_id, spec, data)
+                    runner.stage = "restore"
+                except Exception as exc:
+                    log.error("task %s: cannot rebuild its plan (%s): failing it", record.task_id, exc)
+                    self._finish(runner, "failed", f"cannot resume after a restart: {exc}")
+                    continue
+            log.info("resuming task %s from %s (%s)", record.task_id, phase.value, runner.stage)
+            self.runners[record.task_id] = runner
+
+    # --- network input ---------------------------------------------------------------------
+    def _robot(self, rid: str) -> RobotEntry:
+        e = self.robots.get(rid)
+        if e is None:
+            e = self.robots[rid] = RobotEntry(rid)
+        return e
+
+    def _on_alive(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        try:
+            rid = self.keys.robot_id_of(key)
+        except InvalidInputError:
+            self.rejects.reject(key, "bad_key", "liveliness key without a robot id")
+            return
+        with self.lock:
+            e = self._robot(rid)
+            e.alive = sample.kind == zenoh.SampleKind.PUT
+            e.lost_at = None if e.alive else self.now()
+        log.info("robot %s %s", rid, "joined" if e.alive else "lost (liveliness withdrawn)")
+
+    def _decode(self, cls: type[Any], sample: Any) -> Any:
+        key = str(sample.key_expr)
+        msg = self.rejects.decode(cls, key, sample.payload.to_bytes(), self.s.max_payload_bytes)
+        if msg is None:
+            return None
+        rid = getattr(msg, "robot_id", None)
+        if rid is not None:
+            try:
+                if self.keys.robot_id_of(key) != rid:
+                    self.rejects.reject(key, "wrong_robot", f"{cls.__name__} of {rid!r} on another robot's key")
+                    return None
+            except InvalidInputError:
+                self.rejects.reject(key, "bad_key", "not a robot key")
+                return None
+        return msg
+
+    def _on_state(self, sample: Any) -> None:
+        msg = self._decode(RobotState, sample)
+        if msg is not None:
+            with self.lock:
+                self._robot(msg.robot_id).state = msg
+
+    def _on_plan(self, sample: Any) -> None:
+        msg = self._decode(Plan, sample)
+        if msg is None:
+            return
+        with self.lock:
+            self._robot(msg.robot_id).plan = msg
+        self._on_plan_update(msg)
+
+    def _on_detection(self, sample: Any) -> None:
+        msg = self._decode(ObjectDetection, sample)
+        if msg is None:
+            return
+        with self.lock:
+            e = self._robot(msg.robot_id)
+            # A robot may see several boxes; keep its detections of the last sweep by position.
+            e.detections = {k: d for k, d in e.detections.items() if msg.stamp - d.stamp < 0.15}
+            e.detections[len(e.detections)] = msg
+
+    def _on_clock(self, sample: Any) -> None:
+        msg = self._decode(Clock, sample)
+        if msg is not None:
+            with self.lock:
+                if self.sim_time is not None and msg.stamp < self.sim_time - 1.0:
+                    log.warning("sim clock went back from %.2f to %.2f s: simulator restarted", self.sim_time, msg.stamp)
+                self.sim_time, self.sim_time_wall = msg.stamp, time.monotonic()
+
+    def _on_truth(self, sample: Any) -> None:
+        msg = self._decode(Truth, sample)
+        if msg is not None:
+            with self.lock:
+                self.truth = msg
+
+    # --- task queryable --------------------------------------------------------------------
+    def _reply(self, query: Any, reply: TaskReply) -> None:
+        query.reply(query.key_expr, encode(reply))
+
+    def _on_tasks(self, query: Any) -> None:
+        now = self.now()
+        payload = query.payload
+        if payload is None:
+            self.rejects.reject(self.keys.coordinator_tasks, "empty", "query without payload")
+            self._reply(query, TaskReply(ok=False, reason="empty request", stamp=now))
+            return
+        req = self.rejects.decode(TaskRequest, self.keys.coordinator_tasks, payload.to_bytes(), self.s.max_payload_bytes)
+        if req is None:
+            self._reply(query, TaskReply(ok=False, reason="malformed request", stamp=now))
+            return
+        try:
+            reply = self._handle(req, now)
+        except ComanipError as exc:
+            reply = TaskReply(ok=False, reason=str(exc)[:500], stamp=now)
+        self._reply(query, reply)
+
+    def _handle(self, req: TaskRequest, now: float) -> TaskReply:
+        if req.op == "submit":
+            if req.task is None:
+                return TaskReply(ok=False, reason="submit needs a task", stamp=now)
+            reason = self._check_spec(req.task)
+            if reason:
+                return TaskReply(ok=False, reason=reason, stamp=now)
+            spec_json = req.task.model_dump(mode="json")
+            spec_json["goal"] = req.task.goal.tolist()
+            record = self.store.create_task(spec_json, now)
+            runner = TaskRunner(record, req.task, stage_since=now)
+            with self.lock:
+                self.runners[record.task_id] = runner
+            self._event(record.task_id, "submitted", "pending", f"carry {req.task.object_id} to {req.task.goal.tolist()}")
+            return TaskReply(ok=True, tasks=[self._info(self.store.get(record.task_id))], stamp=now)
+        if req.op == "list":
+            return TaskReply(ok=True, tasks=[self._info(r, history=False) for r in self.store.list_tasks()], stamp=now)
+        if req.op == "fleet":
+            return TaskReply(ok=True, fleet=self._fleet(), stamp=now)
+        try:
+            record = self.store.get(req.task_id)
+        except ComanipError:
+            return TaskReply(ok=False, reason=f"unknown task {req.task_id!r}", stamp=now)
+        if req.op == "show":
+            return TaskReply(ok=True, tasks=[self._info(record)], stamp=now)
+        # cancel
+        if record.finished:
+            return TaskReply(ok=False, reason=f"task {req.task_id} is already {record.status}", stamp=now)
+        with self.lock:
+            runner = self.runners.get(req.task_id)
+        if runner is not None:
+            with runner.lock:
+                self._stop_robots(runner, "task cancelled")
+                self._finish(runner, "cancelled", "cancelled by the user")
+        else:
+            self.store.cancel(req.task_id, now)
+        return TaskReply(ok=True, tasks=[self._info(self.store.get(req.task_id))], stamp=now)
+
+    def _check_spec(self, spec: TaskSpec) -> str:
+        with self.lock:
+            entries = dict(self.robots)
+            busy = {r for run in self.runners.values() if run.plan is not None for r in run.plan.robots}
+        for rid in spec.robots:
+            e = entries.get(rid)
+            if e is None or not e.alive:
+                return f"unknown robot {rid!r}: alive robots are {sorted(k for k, v in entries.items() if v.alive)}"
+            if e.state is not None and e.state.variant != "arm":
+                return f"robot {rid!r} has no arm and cannot grasp"
+        capable = [r for r, e in entries.items() if e.alive and e.state is not None and e.state.variant == "arm"
+                   and (not spec.robots or r in spec.robots)]  # fmt: skip
+        free = [r for r in capable if r not in busy]
+        if len(free) < 2:
+            return (f"too few capable robots: a carry needs 2 free robots with arms, found {len(free)} "
+                    f"({sorted(free)}; busy: {sorted(busy)})")  # fmt: skip
+        if not self.s.oracle and spec.object_id not in self.objects and self.objects:
+            return f"unknown object {spec.object_id!r}: objects seen are {sorted(self.objects)}"
+        if self.s.oracle and self.truth is not None and spec.object_id not in [o.object_id for o in self.truth.objects]:
+            return f"unknown object {spec.object_id!r}: objects are {[o.object_id for o in self.truth.objects]}"
+        gx, gy, _ = (float(v) for v in spec.goal)
+        if max(abs(gx), abs(gy)) > 50.0:
+            return f"unreachable goal ({gx}, {gy}): beyond 50 m from the origin"
+        return ""
+
+    def _info(self, record: TaskRecord, history: bool = True) -> TaskInfo:
+        spec = TaskSpec.model_validate({**record.spec, "goal": np.asarray(record.spec.get("goal", [0, 0, 0]), float)})
+        hist = []
+        if history:
+            hist = [{"stamp": h.stamp, "phase": h.phase.value, "status": h.status, "reason": h.reason}
+                    for h in self.store.history(record.task_id)][-200:]  # fmt: skip
+        return TaskInfo(
+            task_id=record.task_id, spec=spec, status=record.status, phase=record.phase.value,
+            robots=list(record.data.get("robots", [])),
+            failure_reason=record.reason if record.status in ("failed", "cancelled") else "",
+            created=record.created_at, updated=record.updated_at, history=hist,
+        )  # fmt: skip
+
+    def _fleet(self) -> list[FleetEntry]:
+        out = []
+        with self.lock:
+            owners = {r: tid for tid, run in self.runners.items() if run.plan is not None for r in run.plan.robots}
+            for rid, e in sorted(self.robots.items()):
+                st = e.state
+                out.append(FleetEntry(
+                    robot_id=rid, alive=e.alive, variant=st.variant if st else "", mode=st.mode if st else "",
+                    fault_reason=st.fault_reason if st else "",
+                    base_pose=[float(v) for v in st.q[:3]] if st is not None else [], stamp=st.stamp if st else 0.0,
+                    task_id=owners.get(rid, ""),
+                ))  # fmt: skip
+        return out
+
+    # --- publishing ------------------------------------------------------------------------
+    def _event(self, task_id: str, kind: str, phase: str = "", detail: str = "", data: Mapping[str, float] | None = None) -> None:
+        pub = self.pub_events.get(task_id)
+        if pub is None:
+            pub = self.pub_events[task_id] = self.session.declare_publisher(self.keys.task_events(task_id))
+        msg = TaskEvent(task_id=task_id, kind=kind, phase=phase, detail=detail[:500],  # type: ignore[arg-type]
+                        data={k: float(v) for k, v in (data or {}).items() if math.isfinite(float(v))},
+                        stamp=max(self.now(), 0.0))  # fmt: skip
+        pub.put(encode(msg))
+        if kind not in ("progress",):
+            log.info("task %s: %s %s %s", task_id, kind, phase, detail)
+
+    def _send_goals(self, runner: TaskRunner, goals: Mapping[str, Goal]) -> None:
+        for rid, goal in goals.items():
+            runner.last_goals[rid] = goal
+            tid = runner.record.task_id
+
+            def on_reply(reply: Any, rid: str = rid, goal: Goal = goal, tid: str = tid) -> None:
+                if reply.ok is None:
+                    return
+                try:
+                    gr = decode(GoalReply, reply.ok.payload.to_bytes())
+                except Exception:
+                    self.rejects.reject(self.keys.robot_goal(rid), "bad_reply", "goal reply not valid")
+                    return
+                if not gr.accepted:
+                    runner.rejections += 1
+                    runner.last_reject = f"{rid} rejected {goal.kind} goal: {gr.reason}"
+                    log.warning("task %s: %s", tid, runner.last_reject)
+
+            self.session.get(self.keys.robot_goal(rid), handler=on_reply, payload=encode(goal),
+                             timeout=self.s.goal_timeout_s)  # fmt: skip
+
+    def _stop_robots(self, runner: TaskRunner, why: str) -> None:
+        if runner.plan is None:
+            return
+        now = max(self.now(), 0.0)
+        goals = {r: Goal(goal_id=f"{runner.record.task_id}-hold-{int(now * 1000)}", kind="hold", stamp=now) for r in runner.plan.robots}
+        self._send_goals(runner, goals)
+
+    # --- perception ------------------------------------------------------------------------
+    def _update_objects(self, now: float) -> None:
+        with self.lock:
+            dets = [d for e in self.robots.values() if e.alive for d in e.detections.values()
+                    if now - d.stamp <= self.s.detection_max_age_s]  # fmt: skip
+        groups: list[list[ObjectDetection]] = []
+        for d in sorted(dets, key=lambda d: -d.quality):
+            for g in groups:
+                if np.linalg.norm(g[0].position[:2] - d.position[:2]) < self.s.association_radius_m:
+                    if all(x.robot_id != d.robot_id for x in g):
+                        g.append(d)
+                    break
+            else:
+                groups.append([d])
+        for g in groups:
+            try:
+                fused = fuse_detections(g, now, object_id=g[0].object_id)
+            except NoDetectionError:
+                continue
+            match = None
+            for name, obj in self.objects.items():
+                if np.linalg.norm(obj.fused.position[:2] - fused.position[:2]) < self.s.association_radius_m:
+                    match = name
+                    break
+            # Objects carried by robots move: track by nearest position.
+            if match is None:
+                match = f"box{len(self.objects) + 1}"
+                self.objects[match] = TrackedObject(match, fused, now)
+                log.info("new object %s at %s size %s", match, np.round(fused.position, 3).tolist(), np.round(fused.size, 3).tolist())
+            else:
+                self.objects[match] = TrackedObject(match, fused, self.objects[match].first_seen)
+
+    def _object_estimate(self, object_id: str, now: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+        """(T_world_obj (4,4), size (3,), quality, stamp) or None."""
+        if self.s.oracle:
+            with self.lock:
+                truth = self.truth
+            if truth is None:
+                return None
+            for o in truth.objects:
+                if o.object_id == object_id:
+                    T = pose_from_xyzquat(o.pose)
+                    yaw = math.atan2(T[1, 0], T[0, 0])
+                    T = planar_pose(float(T[0, 3]), float(T[1, 3]), yaw, float(T[2, 3]))
+                    size = np.asarray(o.size, float)
+                    if size[1] > size[0]:
+                        size = size[[1, 0, 2]]
+                        T = planar_pose(float(T[0, 3]), float(T[1, 3]), yaw + math.pi / 2, float(T[2, 3]))
+                    return T, size, 1.0, truth.stamp
+            return None
+        obj = self.objects.get(object_id)
+        if obj is None:
+            return None
+        f = obj.fused
+        return f.pose(), np.asarray(f.size, float), float(f.quality), float(f.stamp)
+
+    # --- the loop --------------------------------------------------------------------------
+    def _tick(self) -> None:
+        now = self.now()
+        if not self.s.oracle:
+            self._update_objects(now)
+        with self.lock:
+            runners = [r for r in self.runners.values() if r.stage != "finished"]
+        for runner in runners:
+            with runner.lock:
+                if runner.stage == "finished":
+                    continue
+                try:
+                    self._advance(runner, now)
+                except ComanipError as exc:
+                    self._stop_robots(runner, str(exc))
+                    self._finish(runner, "failed", str(exc))
+
+    def _advance(self, runner: TaskRunner, now: float) -> None:
+        if runner.stage == "perceive":
+            est = self._object_estimate(runner.spec.object_id, now)
+            if est is not None and est[2] >= self.s.perception_min_quality and now - runner.stage_since >= self.s.perception_settle_s:
+                runner.stage, runner.stage_since = "negotiate", now
+                self._negotiate(runner, now, est)
+            elif now - runner.stage_since > self.s.perception_timeout_s:
+                seen = sorted(self.objects) if not self.s.oracle else "ground truth"
+                raise ComanipError(f"object {runner.spec.object_id!r} not perceived within "
+                                   f"{self.s.perception_timeout_s:.0f} s (objects: {seen})")  # fmt: skip
+            return
+        if runner.stage == "restore":
+            self._restore(runner, now)
+            return
+        if runner.stage != "run" or runner.plan is None or runner.state is None:
+            return
+        if runner.rejections >= self.s.max_goal_rejections:
+            raise ComanipError(f"agents keep rejecting goals: {runner.last_reject}")
+        obs = self._observations(runner, now)
+        if runner.state.phase == Phase.HELD:
+            self._handle_hold(runner, obs, now)
+            return
+        res = phases.step(runner.plan, runner.state, obs, self.phase_cfg)
+        self._apply(runner, res, now)
+        self._progress(runner, obs, res.metrics, now)
+
+    def _apply(self, runner: TaskRunner, res: phases.StepResult, now: float) -> None:
+        runner.state = res.state
+        tid = runner.record.task_id
+        for tr in res.transitions:
+            status_phase = tr.to_phase
+            self.store.record_phase(tid, status_phase, tr.stamp, tr.reason)
+            kind = {"held": "held", "failed": "failed", "done": "done"}.get(tr.to_phase.value, "phase")
+            if tr.from_phase == Phase.HELD and tr.to_phase not in (Phase.FAILED, Phase.DONE):
+                kind = "resumed"
+            self._event(tid, kind, tr.to_phase.value, tr.reason)
+            if tr.to_phase in (Phase.DONE, Phase.FAILED):
+                runner.stage = "finished"
+                with self.lock:
+                    self.runners.pop(tid, None)
+        if res.goals:
+            self._send_goals(runner, res.goals)
+
+    def _finish(self, runner: TaskRunner, status: str, reason: str) -> None:
+        tid = runner.record.task_id
+        if status == "cancelled":
+            self.store.cancel(tid, self.now(), reason)
+        else:
+            self.store.record_phase(tid, Phase.FAILED if status == "failed" else Phase.DONE, self.now(), reason)
+        runner.stage = "finished"
+        self._event(tid, status, status if status != "cancelled" else "", reason)
+        with self.lock:
+            self.runners.pop(tid, None)
+
+    def _observations(self, runner: TaskRunner, now: float) -> Observations:
+        assert runner.plan is not None
+        robs: dict[str, RobotObservation] = {}
+        lost: set[str] = set()
+        with self.lock:
+            entries = {r: self.robots.get(r) for r in runner.plan.robots}
+        for rid, e in entries.items():
+            if e is None or not e.alive:
+                lost.add(rid)
+                continue
+            st = e.state
+            if st is None:
+                continue
+            model = self._model(rid, st.variant)
+            if model is None or st.q.shape != (model.nq,):
+                continue
+            robs[rid] = RobotObservation(
+                robot_id=rid, stamp=st.stamp, ee_pose=model.fk(st.q), gripper_position_rad=st.gripper_position_rad,
+                gripper_effort=st.gripper_effort, mode=st.mode, fault_reason=st.fault_reason,
+                reached_tau=None,
+            )  # fmt: skip
+        est = self._object_estimate(runner.spec.object_id, now)
+        return Observations(
+            now=now, robots=robs, object_pose=est[0] if est else None,
+            object_stamp=est[3] if est else -math.inf, lost=frozenset(lost),
+        )  # fmt: skip
+
+    def _model(self, rid: str, variant: str) -> RobotModel | None:
+        if variant != "arm":
+            return None
+        if rid not in self.models:
+            self.models[rid] = load_robot("dingo_gen3lite", mount=self.s.mounts.get(rid))
+        return self.models[rid]
+
+    def _progress(self, runner: TaskRunner, obs: Observations, metrics: Mapping[str, float], now: float) -> None:
+        if now - runner.last_progress < 1.0 / self.s.progress_hz or runner.plan is None or runner.state is None:
+            return
+        runner.last_progress = now
+        data: dict[str, float] = {k: float(v) for k, v in metrics.items()}
+        for rid in runner.plan.robots:
+            o = obs.robots.get(rid)
+            g = runner.last_goals.get(rid)
+            if o is None or g is None:
+                continue
+            if g.kind == "trajectory" and g.traj_times.size:
+                i = int(np.clip(np.searchsorted(g.traj_times, now), 0, len(g.traj_times) - 1))
+                ref = g.traj_poses[i]
+                data[f"ee_error_m_{rid}"] = float(np.linalg.norm(o.ee_pose[:3, 3] - ref[:3]))
+            elif g.kind == "ee" and g.ee_pose.size:
+                data[f"ee_error_m_{rid}"] = float(np.linalg.norm(o.ee_pose[:3, 3] - g.ee_pose[:3]))
+        if runner.state.phase in phases.HOLDING and len(runner.plan.robots) >= 2:
+            a, b = runner.plan.robots[:2]
+            if a in obs.robots and b in obs.robots:
+                data["inter_grasp_m"] = inter_grasp_distance(obs.robots[a].ee_pose, obs.robots[b].ee_pose)
+        if obs.object_pose is not None:
+            data["object_x"], data["object_y"] = float(obs.object_pose[0, 3]), float(obs.object_pose[1, 3])
+        self._event(runner.record.task_id, "progress", runner.state.phase.value, "", data)
+
+    # --- negotiation -----------------------------------------------------------------------
+    def _capable(self, spec: TaskSpec, exclude: set[str]) -> list[str]:
+        with self.lock:
+            busy = {r for run in self.runners.values() if run.plan is not None for r in run.plan.robots}
+            return sorted(
+                r for r, e in self.robots.items()
+                if e.alive and e.state is not None and e.state.variant == "arm" and e.state.mode != "fault"
+                and r not in busy and r not in exclude and (not spec.robots or r in spec.robots)
+            )  # fmt: skip
+
+    def _bids(self, robot_ids: list[str], poses: np.ndarray, T_obj: np.ndarray, size: np.ndarray, req_id: str) -> dict[str, BidReply]:
+        yaw = math.atan2(T_obj[1, 0], T_obj[0, 0])
+        req = BidRequest(request_id=req_id, poses=poses, object_position=T_obj[:3, 3].copy(), object_yaw=yaw,
+                         object_size=size, stamp=max(self.now(), 0.0))  # fmt: skip
+        payload = encode(req)
+        replies: dict[str, BidReply] = {}
+        done = threading.Condition()
+
+        def collect(rid: str) -> Any:
+            def on_reply(reply: Any) -> None:
+                if reply.ok is None:
+                    return
+                try:
+                    msg = decode(BidReply, reply.ok.payload.to_bytes())
+                except Exception:
+                    self.rejects.reject(self.keys.robot_bid(rid), "bad_reply", "bid reply not valid")
+                    return
+                if msg.robot_id == rid and msg.request_id == req_id:
+                    with done:
+                        replies[rid] = msg
+                        done.notify_all()
+            return on_reply
+
+        for rid in robot_ids:
+            self.session.get(self.keys.robot_bid(rid), handler=collect(rid), payload=payload, timeout=self.s.bid_timeout_s)
+        deadline = time.monotonic() + self.s.bid_timeout_s
+        with done:
+            while len(replies) < len(robot_ids) and time.monotonic() < deadline:
+                done.wait(0.1)
+        return dict(replies)
+
+    def _negotiate(self, runner: TaskRunner, now: float, est: tuple[np.ndarray, np.ndarray, float, float],
+                   exclude: set[str] | None = None) -> None:  # fmt: skip
+        T_obj, size, quality, _ = est
+        spec, tid = runner.spec, runner.record.task_id
+        robots = self._capable(spec, exclude or set())
+        if len(robots) < 2:
+            raise ComanipError(f"too few capable robots: need 2 free arm robots, have {robots}")
+        candidates = plan_grasps(size, spec.strategy)
+        poses, index = bid_poses(candidates, T_obj, "pregrasp")
+        replies = self._bids(robots, poses, T_obj, size, f"{tid}-{int(now * 1000) % 10**9}")
+        E = eta_from_bids(robots, replies, len(poses))
+        try:
+            assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, index))
+        except InfeasibleAssignmentError as exc:
+            reasons = "; ".join(f"{r}: {', '.join(sorted(set(replies[r].reasons)) or ['ok'])}" for r in replies)
+            raise ComanipError(f"no feasible assignment ({exc}); bids: {reasons or 'none answered'}") from None
+        team = assignment.team(tid)
+        cand: GraspCandidate = candidates[team.candidate]
+        runner.candidate, runner.size = team.candidate, (float(size[0]), float(size[1]), float(size[2]))
+        runner.plan = CarryPlan(tid, spec.strategy, tuple(team.robots), tuple(cand.grasps), T_obj, np.asarray(spec.goal, float))  # type: ignore[arg-type]
+        runner.schedule, ev = commit_schedule(tid, dict(zip(team.robots, team.eta_s, strict=True)), now, self.sched_cfg)
+        self._save_plan(runner, now)
+        data: dict[str, float] = {"makespan_s": assignment.makespan_s, "arrive_at": runner.schedule.arrive_at,
+                                  "perception_quality": quality}  # fmt: skip
+        for rid, wg in zip(team.robots, cand.in_world(T_obj), strict=True):
+            data[f"{rid}_grasp_x"], data[f"{rid}_grasp_y"] = float(wg.contact_world[0]), float(wg.contact_world[1])
+        self._event(tid, "assigned", "approach", f"{cand.name}: " + ", ".join(
+            f"{r} -> {g.name} (ETA {e:.1f} s)" for r, g, e in zip(team.robots, cand.grasps, team.eta_s, strict=True)), data)  # fmt: skip
+        self._event(tid, "replan", "approach", ev.reason, {"arrive_at": ev.new_arrive_at, "revision": ev.revision})
+        res = phases.start_task(runner.plan, now, runner.schedule.arrive_at, self.phase_cfg)
+        runner.stage = "run"
+        self._apply(runner, res, now)
+
+    def _save_plan(self, runner: TaskRunner, now: float) -> None:
+        assert runner.plan is not None
+        data = {
+            "robots": list(runner.plan.robots), "candidate": runner.candidate, "size": list(runner.size),
+            "T_world_obj": np.asarray(runner.plan.T_world_obj).tolist(), "strategy": runner.plan.strategy,
+        }  # fmt: skip
+        runner.record = self.store.update_data(runner.record.task_id, data, now)
+
+    def _plan_from_data(self, tid: str, spec: TaskSpec, data: Mapping[str, Any]) -> tuple[CarryPlan, tuple[float, float, float], int]:
+        size = tuple(float(v) for v in data["size"])
+        cand = plan_grasps(np.array(size), str(data["strategy"]))[int(data["candidate"])]
+        plan = CarryPlan(tid, str(data["strategy"]), tuple(data["robots"]), tuple(cand.grasps),  # type: ignore[arg-type]
+                         np.asarray(data["T_world_obj"], float), np.asarray(spec.goal, float))  # fmt: skip
+        return plan, size, int(data["candidate"])  # type: ignore[return-value]
+
+    def _restore(self, runner: TaskRunner, now: float) -> None:
+        """A task resumed from the store once its robots are back in view."""
+        assert runner.plan is not None and runner.resume_phase is not None
+        obs = self._observations(runner, now)
+        if len(obs.robots) < len(runner.plan.robots):
+            if now - runner.stage_since > self.s.lost_grace_s:
+                missing = sorted(set(runner.plan.robots) - set(obs.robots))
+                raise ComanipError(f"cannot resume after a restart: robots {missing} not seen")
+            return
+        res = phases.restore(runner.plan, runner.resume_phase, now, now + 1.0, obs, self.phase_cfg)
+        runner.stage = "run"
+        self._apply(runner, res, now)
+
+    # --- replanning ------------------------------------------------------------------------
+    def _on_plan_update(self, plan: Plan) -> None:
+        with self.lock:
+            runners = [r for r in self.runners.values() if r.stage == "run" and r.plan is not None and plan.robot_id in r.plan.robots]
+        for runner in runners:
+            with runner.lock:
+                st = runner.state
+                if st is None or st.phase != Phase.APPROACH or runner.schedule is None or runner.plan is None:
+                    continue
+                goal = runner.last_goals.get(plan.robot_id)
+                if goal is None or plan.goal_id != goal.goal_id or plan.goal_reached:
+                    continue
+                now = self.now()
+                runner.schedule, ev = update_from_plan(runner.schedule, plan, now, self.sched_cfg)
+                if ev is None:
+                    continue
+                res = phases.retime(runner.plan, st, runner.schedule.arrive_at, now, self.phase_cfg)
+                self._event(runner.record.task_id, "replan", "approach", ev.reason,
+                            {"arrive_at": ev.new_arrive_at, "shift_s": ev.shift_s, "revision": ev.revision})  # fmt: skip
+                self._apply(runner, res, now)
+
+    def _handle_hold(self, runner: TaskRunner, obs: Observations, now: float) -> None:
+        assert runner.plan is not None and runner.state is not None
+        st = runner.state
+        held_from = st.held_from or Phase.APPROACH
+        bad = [r for r in runner.plan.robots if r in obs.lost or (r in obs.robots and obs.robots[r].mode == "fault")]
+        if not bad and len(obs.robots) == len(runner.plan.robots):
+            arrive = now + 2.0
+            res = phases.resume_hold(runner.plan, st, now, arrive, "robots back", self.phase_cfg)
+            self._apply(runner, res, now)
+            return
+        if held_from in phases.HOLDING or held_from in (Phase.RELEASE, Phase.RETREAT):
+            # The box is in the partners' hands: no new robot can take over mid-grasp. The
+            # partners hold; the lost robot has lost_grace_s to come back.
+            if now - st.entered_at > self.s.lost_grace_s:
+                self._apply(runner, phases.fail(runner.plan, st, now, f"robots {bad} did not come back within "
+                            f"{self.s.lost_grace_s:.0f} s while the box was held", self.phase_cfg), now)  # fmt: skip
+            return
+        # Before the grasp: reassign each bad robot to a spare, or fail.
+        lost = bad[0] if bad else next(r for r in runner.plan.robots if r not in obs.robots)
+        spares = self._capable(runner.spec, set(runner.plan.robots))
+        if not spares:
+            if now - st.entered_at > 3.0:
+                self._apply(runner, phases.fail(runner.plan, st, now, f"robot {lost} lost and no spare capable robot", self.phase_cfg), now)
+            return
+        grasp = runner.plan.grasp_of(lost)
+        T_obj = st.T_world_obj
+        pose = np.array([np.concatenate([(T_obj @ grasp.T_obj_pregrasp)[:3, 3], _quat(T_obj @ grasp.T_obj_pregrasp)])])
+        replies = self._bids(spares, pose, T_obj, np.array(runner.size), f"{runner.record.task_id}-spare")
+        best = min(((float(r.eta_s[0]), rid) for rid, r in replies.items() if bool(r.feasible[0])), default=None)
+        if best is None:
+            self._apply(runner, phases.fail(runner.plan, st, now, f"robot {lost} lost; no spare can reach its grasp", self.phase_cfg), now)
+            return
+        eta, spare = best
+        assert runner.schedule is not None
+        runner.schedule, ev = replace_robot(runner.schedule, lost, spare, eta, now, self.sched_cfg)
+        runner.plan = runner.plan.with_robot(lost, spare)
+        self._save_plan(runner, now)
+        self._event(runner.record.task_id, "replan", "held", ev.reason, {"arrive_at": ev.new_arrive_at})
+        res = phases.resume_hold(runner.plan, st, now, runner.schedule.arrive_at, f"{spare} replaces {lost}", self.phase_cfg)
+        self._apply(runner, res, now)
+
+
+def _quat(T: np.ndarray) -> np.ndarray:
+    return matrix_to_quat(T[:3, :3])
+
+
+def main(settings: CoordinatorSettings, zenoh_settings: ZenohSettings, stop_event: threading.Event | None = None) -> int:
+    return Coordinator(settings, zenoh_settings).run(stop_event)
+
+

@@ -1,0 +1,252 @@
+"""The user CLI: ``comanip task carry|list|show|cancel|watch`` and ``comanip fleet``. It talks to
+the coordinator over Zenoh queries (``coordinator/tasks``) and follows ``task/<id>/events``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from common.errors import ComanipError, InvalidInputError
+from common.keys import Keys
+from common.messages import (
+    MessageError,
+    TaskEvent,
+    TaskInfo,
+    TaskReply,
+    TaskRequest,
+    TaskSpec,
+    decode,
+    encode,
+)
+from common.zenoh_config import add_zenoh_args, settings_from_args
+
+TERMINAL = ("done", "failed", "cancelled")
+
+
+def query_tasks(session: Any, keys: Keys, req: TaskRequest, timeout_s: float = 20.0) -> TaskReply:
+    """One request to the coordinator's task queryable."""
+    for r in session.get(keys.coordinator_tasks, payload=encode(req), timeout=timeout_s):
+        if r.ok is None:
+            continue
+        try:
+            return decode(TaskReply, r.ok.payload.to_bytes())
+        except MessageError as exc:
+            raise ComanipError(f"the coordinator's reply is not valid: {exc}") from None
+    raise ComanipError(
+        "no coordinator answered on " + keys.coordinator_tasks + " (is `comanip coordinator` running "
+        "and reachable with these Zenoh flags?)"
+    )
+
+
+def _parse_goal(text: str) -> np.ndarray:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InvalidInputError(f"--to {text!r} is not valid: give x,y,yaw [m, m, rad]") from None
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise InvalidInputError(f"--to {text!r} is not valid: give three finite numbers x,y,yaw")
+    return np.array(vals)
+
+
+def _describe(t: TaskInfo) -> str:
+    g = t.spec.goal
+    line = (f"{t.task_id}  {t.status:<9} phase {t.phase or '-':<10} object {t.spec.object_id} -> "
+            f"({g[0]:.2f}, {g[1]:.2f}, {g[2]:.2f})  {t.spec.strategy}  robots {','.join(t.robots) or '-'}")  # fmt: skip
+    if t.failure_reason:
+        line += f"\n    reason: {t.failure_reason}"
+    return line
+
+
+def _open(args: argparse.Namespace) -> Any:
+    import zenoh
+
+    zs = settings_from_args(args)
+    return zenoh.open(zs.to_config()), zs.keys
+
+
+def _wait_for_coordinator(session: Any, keys: Keys, timeout_s: float) -> None:
+    """Zenoh needs a moment to learn of the queryable after the session opens: wait for the
+    coordinator's liveliness token."""
+    seen = threading.Event()
+    sub = session.liveliness().declare_subscriber(keys.coordinator_alive, lambda s: seen.set(), history=True)
+    try:
+        if not seen.wait(timeout_s):
+            raise ComanipError(f"no coordinator is alive on fleet {keys.fleet!r} (waited {timeout_s:.0f} s)")
+    finally:
+        sub.undeclare()
+
+
+def _cmd_carry(args: argparse.Namespace) -> int:
+    robots = [r for r in (args.robots or "").split(",") if r]
+    spec = TaskSpec(object_id=args.object, goal=_parse_goal(args.to), strategy=args.strategy, robots=robots)
+    session, keys = _open(args)
+    with session:
+        _wait_for_coordinator(session, keys, args.timeout)
+        reply = query_tasks(session, keys, TaskRequest(op="submit", task=spec), args.timeout)
+        if not reply.ok:
+            print(f"comanip task carry: rejected: {reply.reason}", file=sys.stderr)
+            return 2
+        task = reply.tasks[0]
+        print(json.dumps({"task_id": task.task_id, "status": task.status}) if args.json else f"submitted {task.task_id}")
+        if args.wait:
+            return _watch(session, keys, task.task_id, args)
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    session, keys = _open(args)
+    with session:
+        _wait_for_coordinator(session, keys, args.timeout)
+        reply = query_tasks(session, keys, TaskRequest(op="list"), args.timeout)
+    if args.json:
+        print(json.dumps([t.model_dump(mode="json") for t in reply.tasks]))
+    else:
+        for t in reply.tasks:
+            print(_describe(t))
+        if not reply.tasks:
+            print("no tasks")
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    session, keys = _open(args)
+    with session:
+        _wait_for_coordinator(session, keys, args.timeout)
+        reply = query_tasks(session, keys, TaskRequest(op="show", task_id=args.id), args.timeout)
+    if not reply.ok:
+        print(f"comanip task show: {reply.reason}", file=sys.stderr)
+        return 2
+    t = reply.tasks[0]
+    if args.json:
+        print(json.dumps(t.model_dump(mode="json")))
+    else:
+        print(_describe(t))
+        for h in t.history:
+            print(f"    {h.get('stamp', 0.0):8.2f} s  {h.get('phase', ''):<10} {h.get('reason', '')}")
+    return 0
+
+
+def _cmd_cancel(args: argparse.Namespace) -> int:
+    session, keys = _open(args)
+    with session:
+        _wait_for_coordinator(session, keys, args.timeout)
+        reply = query_tasks(session, keys, TaskRequest(op="cancel", task_id=args.id), args.timeout)
+    if not reply.ok:
+        print(f"comanip task cancel: {reply.reason}", file=sys.stderr)
+        return 2
+    print(f"cancelled {args.id}")
+    return 0
+
+
+def _watch(session: Any, keys: Keys, task_id: str, args: argparse.Namespace) -> int:
+    """Follow a task's events until it ends; a live progress line on a terminal."""
+    done = threading.Event()
+    state: dict[str, Any] = {"phase": "", "status": "", "reason": "", "t": 0.0, "data": {}}
+
+    def on_event(sample: Any) -> None:
+        try:
+            ev = decode(TaskEvent, sample.payload.to_bytes())
+        except MessageError:
+            return
+        state["t"] = ev.stamp
+        if ev.kind == "progress":
+            state["data"] = ev.data
+            return
+        if ev.phase:
+            state["phase"] = ev.phase
+        if not args.json:
+            print(f"\n{ev.stamp:8.2f} s  {ev.kind:<9} {ev.phase:<10} {ev.detail}", end="", flush=True)
+        if ev.kind in TERMINAL:
+            state["status"], state["reason"] = ev.kind, ev.detail
+            done.set()
+
+    sub = session.declare_subscriber(keys.task_events(task_id), on_event)
+    deadline = time.monotonic() + args.watch_timeout
+    try:
+        while not done.wait(1.0):
+            reply = query_tasks(session, keys, TaskRequest(op="show", task_id=task_id), args.timeout)
+            if not reply.ok:
+                print(f"comanip task watch: {reply.reason}", file=sys.stderr)
+                return 2
+            t = reply.tasks[0]
+            if t.status in TERMINAL:
+                state["status"], state["reason"], state["phase"] = t.status, t.failure_reason, t.phase
+                break
+            if sys.stdout.isatty() and not args.json:
+                extra = " ".join(f"{k}={v:.3f}" for k, v in sorted(state["data"].items())[:4])
+                print(f"\r[{state['t']:7.1f} s] {t.status} {t.phase:<10} {extra}", end="", flush=True)
+            if time.monotonic() > deadline:
+                print(f"\ncomanip task watch: task {task_id} still {t.status} after {args.watch_timeout:.0f} s", file=sys.stderr)
+                return 3
+    finally:
+        sub.undeclare()
+    ok = state["status"] == "done"
+    if args.json:
+        print(json.dumps({"task_id": task_id, "status": state["status"], "reason": state["reason"]}))
+    else:
+        print(f"\ntask {task_id}: {state['status']}" + (f" ({state['reason']})" if state["reason"] else ""))
+    return 0 if ok else 1
+
+
+def _cmd_watch(args: argparse.Namespace) -> int:
+    session, keys = _open(args)
+    with session:
+        _wait_for_coordinator(session, keys, args.timeout)
+        return _watch(session, keys, args.id, args)
+
+
+def _cmd_fleet(args: argparse.Namespace) -> int:
+    session, keys = _open(args)
+    with session:
+        _wait_for_coordinator(session, keys, args.timeout)
+        reply = query_tasks(session, keys, TaskRequest(op="fleet"), args.timeout)
+    if args.json:
+        print(json.dumps([f.model_dump(mode="json") for f in reply.fleet]))
+        return 0
+    print(f"{'robot':<8} {'alive':<6} {'variant':<8} {'mode':<9} {'x':>7} {'y':>7} {'yaw':>6}  task / fault")
+    for f in reply.fleet:
+        x, y, yaw = (f.base_pose + [math.nan] * 3)[:3]
+        print(f"{f.robot_id:<8} {('yes' if f.alive else 'no'):<6} {f.variant:<8} {f.mode:<9} {x:7.2f} {y:7.2f} {yaw:6.2f}  "
+              f"{f.task_id or f.fault_reason}")  # fmt: skip
+    return 0
+
+
+def register(sub: Any) -> None:
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--json", action="store_true")
+        p.add_argument("--timeout", type=float, default=20.0, help="query timeout [s]")
+        add_zenoh_args(p)
+
+    task = sub.add_parser("task", help="submit, list, show, cancel or watch tasks")
+    tsub = task.add_subparsers(dest="task_command", metavar="ACTION")
+    tsub.required = True
+    carry = tsub.add_parser("carry", help="carry an object to a pose with two or more robots")
+    carry.add_argument("--object", default="box1")
+    carry.add_argument("--to", required=True, help="x,y,yaw [m, m, rad]")
+    carry.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
+    carry.add_argument("--robots", help="comma-separated robot ids (default: the coordinator picks)")
+    carry.add_argument("--wait", action="store_true", help="watch the task until it ends")
+    carry.add_argument("--watch-timeout", type=float, default=600.0)
+    common(carry)
+    carry.set_defaults(func=_cmd_carry)
+    lst = tsub.add_parser("list", help="list tasks")
+    common(lst)
+    lst.set_defaults(func=_cmd_list)
+    for name, fn, helptext in (("show", _cmd_show, "show one task and its phase history"),
+                               ("cancel", _cmd_cancel, "cancel a task"),
+                               ("watch", _cmd_watch, "follow a task's phases until it ends")):  # fmt: skip
+        p = tsub.add_parser(name, help=helptext)
+        p.add_argument("id")
+        p.add_argument("--watch-timeout", type=float, default=600.0)
+        common(p)
+        p.set_defaults(func=fn)
+    fleet = sub.add_parser("fleet", help="print the fleet as the coordinator sees it")
+    common(fleet)
+    fleet.set_defaults(func=_cmd_fleet)

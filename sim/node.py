@@ -1,0 +1,258 @@
+"""The simulator's Zenoh node: a thin transport shell round :class:`~sim.world.SimWorld`.
+
+Keys (``common.keys.Keys``; rates are of sim time):
+
+* ``comanip/<fleet>/sim/robot/<id>/joint_state``: :class:`JointState`, ``joint_state_rate_hz``
+  (100 Hz);
+* ``comanip/<fleet>/sim/robot/<id>/scan``: :class:`Scan`, each lidar sweep (10 Hz);
+* ``comanip/<fleet>/sim/robot/<id>/cmd``: :class:`Command`, subscribed (one wildcard subscriber);
+* ``comanip/<fleet>/sim/clock``: :class:`Clock`, ``clock_rate_hz`` (100 Hz), ``rate`` the
+  achieved real-time factor;
+* ``comanip/<fleet>/sim/truth``: :class:`Truth`, ``truth_rate_hz`` (10 Hz), for reports and
+  explicit ``--oracle`` use only;
+* ``comanip/<fleet>/sim/snapshot``: queryable, :class:`SnapshotRequest` -> :class:`SnapshotReply`
+  (a PNG, or ``ok=False`` with the reason);
+* ``comanip/<fleet>/sim/alive``: liveliness token.
+
+A command that fails to decode, names another robot than its key, or does not fit the robot is
+counted in :attr:`SimNode.rejects`, logged and dropped; the loop keeps running. Rendering and
+stepping happen on the loop's thread only.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import struct
+import threading
+import time
+import zlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from common.errors import ComanipError, InvalidInputError
+from common.keys import Keys
+from common.messages import (
+    Clock,
+    Command,
+    RejectCounter,
+    SnapshotReply,
+    SnapshotRequest,
+    encode,
+)
+from sim.world import RenderUnavailableError, SimWorld
+
+log = logging.getLogger(__name__)
+
+
+def encode_png(rgb: np.ndarray) -> bytes:
+    """A PNG file of an (H, W, 3) uint8 image (no imaging library needed)."""
+    h, w, _ = rgb.shape
+    raw = b"".join(b"\x00" + rgb[i].tobytes() for i in range(h))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
+
+
+@dataclass
+class NodeStats:
+    """What the loop has done (for tests, the benchmark and the log)."""
+
+    steps: int = 0
+    joint_states: int = 0
+    scans: int = 0
+    clocks: int = 0
+    commands: int = 0
+    snapshots: int = 0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+
+    @property
+    def rtf(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
+
+
+class SimNode:
+    """Publishes a world's sensors and applies the commands that arrive.
+
+    Args:
+        world: the world to run.
+        session: an open ``zenoh.Session``.
+        keys: the fleet's key builder.
+        rate: real-time factor (1.0 = real time), or None for as fast as possible.
+    """
+
+    def __init__(self, world: SimWorld, session: Any, keys: Keys, rate: float | None = 1.0) -> None:
+        if rate is not None and not (0.01 <= rate <= 1000.0):
+            raise InvalidInputError(f"rate {rate} is not valid: use 0.01-1000 or 'max'")
+        self.world = world
+        self.session = session
+        self.keys = keys
+        self.rate = rate
+        self.rejects = RejectCounter(log)
+        self.stats = NodeStats()
+        self._inbox: dict[str, Command] = {}
+        self._lock = threading.Lock()
+        self._snapshots: queue.Queue[tuple[Any, SnapshotRequest]] = queue.Queue()
+        self._achieved_rate = 0.0
+        cfg = world.config
+        ids = world.robot_ids
+        self._pub_js = {r: session.declare_publisher(keys.sim_joint_state(r)) for r in ids}
+        self._pub_scan = {r: session.declare_publisher(keys.sim_scan(r)) for r in ids}
+        self._pub_clock = session.declare_publisher(keys.sim_clock)
+        self._pub_truth = session.declare_publisher(keys.sim_truth)
+        self._sub = session.declare_subscriber(f"{keys.root}/sim/robot/*/cmd", self._on_cmd)
+        self._queryable = session.declare_queryable(keys.sim_snapshot, self._on_snapshot)
+        self._token = session.liveliness().declare_token(keys.sim_alive)
+        dt = world.timestep_s
+        self._every_js = max(1, round(1.0 / (cfg.joint_state_rate_hz * dt)))
+        self._every_clock = max(1, round(1.0 / (cfg.clock_rate_hz * dt)))
+        self._every_truth = max(1, round(1.0 / (cfg.truth_rate_hz * dt)))
+        self._scan_seen = {r: world.scan_seq(r) for r in ids}
+
+    # --- network callbacks (zenoh threads) ----------------------------------------------
+    def _on_cmd(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        try:
+            robot_id = self.keys.robot_id_of(key)
+        except ComanipError as exc:
+            self.rejects.reject(key, "bad_key", str(exc))
+            return
+        if robot_id not in self.world.robot_ids:
+            self.rejects.reject(key, "unknown_robot", f"no robot {robot_id!r}; robots are {self.world.robot_ids}")
+            return
+        cmd = self.rejects.decode(Command, key, sample.payload.to_bytes())
+        if cmd is None:
+            return
+        try:
+            self.world.check_command(robot_id, cmd)
+        except ComanipError as exc:
+            self.rejects.reject(key, "does_not_fit", str(exc))
+            return
+        with self._lock:
+            self._inbox[robot_id] = cmd
+
+    def _on_snapshot(self, query: Any) -> None:
+        payload = query.payload
+        req: SnapshotRequest | None
+        if payload is None:
+            req = SnapshotRequest()
+        else:
+            req = self.rejects.decode(SnapshotRequest, self.keys.sim_snapshot, payload.to_bytes())
+        if req is None:
+            reply = SnapshotReply(ok=False, reason="invalid snapshot request")
+            query.reply(self.keys.sim_snapshot, encode(reply))
+            query.drop()
+            return
+        self._snapshots.put((query, req))
+
+    # --- the loop -----------------------------------------------------------------------
+    def run(self, stop: threading.Event, duration_s: float | None = None, viewer: Any = None) -> NodeStats:
+        """Step and publish until ``stop`` is set (or ``duration_s`` of sim time has passed)."""
+        w = self.world
+        k = w.control_every
+        dt = w.timestep_s
+        t_wall0 = time.perf_counter()
+        t_sim0 = w.time
+        window = (t_wall0, t_sim0)
+        next_view = t_wall0
+        while not stop.is_set():
+            if duration_s is not None and w.time - t_sim0 >= duration_s - 1e-9:
+                break
+            with self._lock:
+                inbox, self._inbox = self._inbox, {}
+            for rid, cmd in inbox.items():
+                w.set_command(rid, cmd)
+                self.stats.commands += 1
+            w.step(k)
+            self.stats.steps += k
+            self._publish(self.stats.steps)
+            self._serve_snapshots()
+            now = time.perf_counter()
+            if now - window[0] >= 1.0:
+                self._achieved_rate = (w.time - window[1]) / (now - window[0])
+                window = (now, w.time)
+            if viewer is not None and now >= next_view:
+                if not viewer.is_running():
+                    break
+                viewer.sync()
+                next_view = now + 1 / 30
+            if self.rate is not None:
+                ahead = (w.time - t_sim0) / self.rate - (now - t_wall0)
+                if ahead > 0:
+                    stop.wait(ahead)
+        self.stats.wall_s = time.perf_counter() - t_wall0
+        self.stats.sim_s = w.time - t_sim0
+        _ = dt
+        return self.stats
+
+    def _publish(self, steps: int) -> None:
+        w = self.world
+        if steps % self._every_js < w.control_every:
+            for rid, pub in self._pub_js.items():
+                pub.put(encode(w.joint_state(rid)))
+                self.stats.joint_states += 1
+        for rid, pub in self._pub_scan.items():
+            seq = w.scan_seq(rid)
+            if seq != self._scan_seen[rid]:
+                self._scan_seen[rid] = seq
+                pub.put(encode(w.scan(rid)))
+                self.stats.scans += 1
+        if steps % self._every_clock < w.control_every:
+            self._pub_clock.put(encode(Clock(stamp=w.time, rate=self._achieved_rate)))
+            self.stats.clocks += 1
+        if steps % self._every_truth < w.control_every:
+            self._pub_truth.put(encode(w.truth()))
+
+    def _serve_snapshots(self) -> None:
+        while True:
+            try:
+                query, req = self._snapshots.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                rgb = self.world.render(req.width, req.height, req.camera)
+                reply = SnapshotReply(stamp=self.world.time, ok=True, png=encode_png(rgb))
+            except (RenderUnavailableError, ComanipError) as exc:
+                reply = SnapshotReply(stamp=self.world.time, ok=False, reason=str(exc)[:500])
+            query.reply(self.keys.sim_snapshot, encode(reply))
+            query.drop()
+            self.stats.snapshots += 1
+
+    def close(self) -> None:
+        for obj in (self._sub, self._queryable, self._token):
+            obj.undeclare()
+        self.world.close_renderer()
+
+
+def run_node(world: SimWorld, conf: Any, keys: Keys, rate: float | None, stop: threading.Event,
+             duration_s: float | None = None, viewer: bool = False) -> NodeStats:  # fmt: skip
+    """Open a session with ``conf`` and run the node until ``stop`` (the CLI's and tests' entry)."""
+    import zenoh
+
+    with zenoh.open(conf) as session:
+        node = SimNode(world, session, keys, rate)
+        try:
+            if viewer:
+                view = _open_viewer(world)
+                with view:
+                    return node.run(stop, duration_s, view)
+            return node.run(stop, duration_s)
+        finally:
+            node.close()
+
+
+def _open_viewer(world: SimWorld) -> Any:
+    try:
+        import mujoco.viewer
+
+        return mujoco.viewer.launch_passive(world.model, world.data)
+    except Exception as exc:  # no display, no GLFW
+        raise ComanipError(
+            f"--viewer needs a display (DISPLAY) and GLFW: {type(exc).__name__}: {exc}"
+        ) from None

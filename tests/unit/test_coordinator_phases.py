@@ -1,0 +1,210 @@
+"""The phase machine: a full carry on synthetic observations, timeouts, holds, grasp loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.messages import Goal
+from common.se3 import pose_from_xyzquat
+from coordinator.grasps import object_pose, plan_grasps
+from coordinator.phases import (
+    SEQUENCE,
+    CarryPlan,
+    Observations,
+    Phase,
+    PhaseConfig,
+    RobotObservation,
+    StepResult,
+    fail,
+    hold,
+    restore,
+    resume_hold,
+    resume_phase,
+    retime,
+    start_task,
+    step,
+)
+
+CFG = PhaseConfig()
+ROBOTS = ("d1", "d2")
+
+
+def _plan(strategy: str = "flat") -> CarryPlan:
+    cand = plan_grasps((0.6, 0.4, 0.3), strategy)[0]
+    return CarryPlan("t1", strategy, ROBOTS, cand.grasps, object_pose((1.0, 0.0, 0.15), 0.0),  # type: ignore[arg-type]
+                     np.array([2.0, 1.0, 0.4]))  # fmt: skip
+
+
+class FakeRobots:
+    """Robots that reach every goal at once: ee goals exactly, trajectories at their first
+    sample; grippers close on the box (two-finger) with a measured effort."""
+
+    def __init__(self, plan: CarryPlan) -> None:
+        self.ee = {r: plan.T_world_obj @ plan.grasp_of(r).T_obj_pregrasp @ _offset(0.3) for r in plan.robots}
+        self.grip = dict.fromkeys(plan.robots, 0.0)
+        self.effort = dict.fromkeys(plan.robots, 0.0)
+        self.lag = dict.fromkeys(plan.robots, np.zeros(3))
+
+    def apply(self, goals: dict[str, Goal]) -> None:
+        for rid, g in goals.items():
+            if g.kind == "ee":
+                self.ee[rid] = pose_from_xyzquat(g.ee_pose)
+            elif g.kind == "trajectory":
+                self.ee[rid] = pose_from_xyzquat(g.traj_poses[0])
+                self.ee[rid][:3, 3] += self.lag[rid]
+            if g.gripper is not None:
+                closing = g.gripper.mode == "force"
+                self.grip[rid] = 0.5 if closing else 0.0
+                self.effort[rid] = 0.8 if closing else 0.0
+
+    def observe(self, now: float, **kw: object) -> Observations:
+        robots = {r: RobotObservation(r, now, self.ee[r], self.grip[r], self.effort[r]) for r in self.ee}
+        return Observations(now=now, robots=robots, **kw)  # type: ignore[arg-type]
+
+
+def _offset(dz: float) -> np.ndarray:
+    T = np.eye(4)
+    T[2, 3] = -dz
+    return T
+
+
+def _run(plan: CarryPlan, robots: FakeRobots, res: StepResult, until: float,
+         dt: float = 0.05) -> tuple[StepResult, list[Phase]]:  # fmt: skip
+    phases = [res.state.phase]
+    now = res.state.entered_at
+    robots.apply(res.goals)
+    while now < until and res.state.phase not in (Phase.DONE, Phase.FAILED, Phase.HELD):
+        now += dt
+        res = step(plan, res.state, robots.observe(now), CFG)
+        robots.apply(res.goals)
+        for tr in res.transitions:
+            phases.append(tr.to_phase)
+    return res, phases
+
+
+@pytest.mark.parametrize("strategy", ["flat", "two-finger"])
+def test_full_carry_runs_every_phase_in_order(strategy: str) -> None:
+    plan = _plan(strategy)
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    assert res.state.phase == Phase.APPROACH and set(res.goals) == set(ROBOTS)
+    assert all(g.arrive_at == 5.0 and g.kind == "ee" for g in res.goals.values())
+    res, phases = _run(plan, robots, res, until=600.0)
+    assert phases == [*SEQUENCE, Phase.DONE]
+    assert res.state.phase == Phase.DONE and res.criterion.met
+    # The box ended at the goal: the robots' final pre-grasps are around the placed box.
+    placed = object_pose((2.0, 1.0, 0.15), 0.4)
+    for r in ROBOTS:
+        np.testing.assert_allclose(robots.ee[r], placed @ plan.grasp_of(r).T_obj_pregrasp, atol=1e-6)
+
+
+def test_two_finger_grasp_needs_the_squeeze_confirmed() -> None:
+    plan = _plan("two-finger")
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    now = 0.0
+    while not (res.state.phase == Phase.GRASP and res.state.gripper_closing):
+        robots.apply(res.goals)
+        now += 0.05
+        res = step(plan, res.state, robots.observe(now), CFG)
+        assert now < 10.0
+    grip = res.goals["d1"].gripper
+    assert grip is not None and grip.mode == "force" and grip.value == CFG.grip_force
+    # The fingers closed on nothing (fully closed, no effort): the squeeze is not confirmed.
+    robots.apply(res.goals)
+    robots.grip["d1"], robots.effort["d1"] = 0.95, 0.0
+    crit = step(plan, res.state, robots.observe(now + 0.05), CFG).criterion
+    assert not crit.met and "nothing between the fingers" in crit.detail
+    robots.grip["d1"], robots.effort["d1"] = 0.5, 0.1
+    crit = step(plan, res.state, robots.observe(now + 0.05), CFG).criterion
+    assert not crit.met and "squeeze not confirmed" in crit.detail
+    robots.effort["d1"] = 0.8
+    res = step(plan, res.state, robots.observe(now + 0.05), CFG)
+    assert res.criterion.met and res.state.phase == Phase.LIFT
+
+
+def test_approach_waits_for_the_pose_and_times_out_after_the_scheduled_arrival() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)  # never moves: no goals applied
+    res = start_task(plan, now=0.0, arrive_at=10.0, config=CFG)
+    r = step(plan, res.state, robots.observe(50.0), CFG)
+    assert r.state.phase == Phase.APPROACH and "pre-grasp" in r.criterion.detail
+    r = step(plan, res.state, robots.observe(10.0 + CFG.timeout_s(Phase.APPROACH) + 1.0), CFG)
+    assert r.state.phase == Phase.FAILED and "timeout in approach" in r.state.reason
+    assert all(g.kind == "hold" for g in r.goals.values())
+
+
+def test_a_lost_robot_holds_the_task_then_a_spare_resumes_it() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    r = step(plan, res.state, robots.observe(1.0, lost=frozenset({"d2"})), CFG)
+    assert r.state.phase == Phase.HELD and "d2 lost" in r.state.reason
+    assert r.state.held_from == Phase.APPROACH and all(g.kind == "hold" for g in r.goals.values())
+    spare = plan.with_robot("d2", "d3")
+    back = resume_hold(spare, r.state, now=2.0, arrive_at=12.0, reason="d3 replaces d2", config=CFG)
+    assert back.state.phase == Phase.APPROACH and set(back.goals) == {"d1", "d3"}
+    assert back.goals["d3"].arrive_at == 12.0
+
+
+def test_fault_and_silence_hold_the_task() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    obs = robots.observe(1.0)
+    faulty = dict(obs.robots)
+    faulty["d1"] = RobotObservation("d1", 1.0, robots.ee["d1"], mode="fault", fault_reason="mpc failed")
+    r = step(plan, res.state, Observations(1.0, faulty), CFG)
+    assert r.state.phase == Phase.HELD and "mpc failed" in r.state.reason
+    silent = {"d1": robots.observe(2.0).robots["d1"]}
+    r = step(plan, res.state, Observations(2.0, silent), CFG)
+    assert r.state.phase == Phase.HELD and "d2 silent" in r.state.reason
+
+
+def test_a_stretching_grasp_fails_the_carry() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    res, phases = _run(plan, robots, res, until=20.0)
+    assert res.state.phase not in (Phase.FAILED, Phase.HELD)
+    while res.state.phase != Phase.CARRY:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    robots.lag["d2"] = np.array([0.05, 0.0, 0.0])
+    res, phases = _run(plan, robots, res, until=res.state.entered_at + 1.0)
+    assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
+
+
+def test_tau_waits_for_a_lagging_robot() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.LIFT:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    robots.lag["d1"] = np.array([0.0, 0.0, -0.035])  # across the span: no stretch, slower
+    tau0, t0 = res.state.tau, res.state.entered_at
+    res, _ = _run(plan, robots, res, until=t0 + 1.0)
+    assert 0 < res.state.tau - tau0 < 0.9  # slowed, not stopped
+    assert res.metrics["rate"] < 1.0
+
+
+def test_resume_points_retime_and_terminal_calls() -> None:
+    assert resume_phase("pre_grasp") == Phase.APPROACH and resume_phase(Phase.CARRY) == Phase.CARRY
+    plan = _plan()
+    robots = FakeRobots(plan)
+    mid_air = object_pose((1.5, 0.5, 0.25), 0.2)
+    r = restore(plan, "carry", now=100.0, arrive_at=0.0,
+                obs=robots.observe(100.0, object_pose=mid_air, object_stamp=100.0), config=CFG)  # fmt: skip
+    assert r.state.phase == Phase.CARRY and r.state.carry is not None
+    np.testing.assert_allclose(r.state.carry.waypoints[0, :3], [1.5, 0.5, 0.25])
+    assert r.state.carry.waypoints[1, 2] == pytest.approx(0.25)  # the original carry height
+    assert all(g.kind == "trajectory" for g in r.goals.values())
+    r = restore(plan, "pre_grasp", now=100.0, arrive_at=110.0, config=CFG)
+    assert r.state.phase == Phase.APPROACH and r.goals["d1"].arrive_at == 110.0
+    rt = retime(plan, r.state, 115.0, now=101.0, config=CFG)
+    assert rt.goals["d1"].arrive_at == 115.0 and rt.state.arrive_at == 115.0
+    h = hold(plan, r.state, 102.0, "operator")
+    assert h.state.phase == Phase.HELD
+    f = fail(plan, h.state, 103.0, "no spare robot")
+    assert f.state.phase == Phase.FAILED and f.transitions[0].as_dict()["from"] == "held"
+    assert step(plan, f.state, robots.observe(104.0), CFG).goals == {}
