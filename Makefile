@@ -1,10 +1,15 @@
-# comanip: every target builds what it needs from nothing on a fresh machine.
+# comanip: every target builds what it needs from nothing on a fresh Debian 12 machine.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+SYSDEPS_STAMP := .cache/sysdeps.stamp
+# Debian packages: offscreen rendering for the simulator's snapshots and key frames (OSMesa),
+# iproute2 for the multi-host tests in network namespaces.
+SYSDEPS := libosmesa6 libgl1 iproute2
+PYTEST_ARGS ?=
 
-.PHONY: venv test demo lint clean
+.PHONY: venv sysdeps test test-fast demo lint compose-test clean
 
 venv: $(STAMP)
 
@@ -14,11 +19,32 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev,report,bench]'
 	touch $(STAMP)
 
-test: venv
-	$(PY) -m pytest -q
+sysdeps: $(SYSDEPS_STAMP)
 
-demo: venv
-	$(VENV)/bin/comanip model
+$(SYSDEPS_STAMP):
+	@mkdir -p .cache
+	@missing=""; for p in $(SYSDEPS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
+	fi
+	touch $(SYSDEPS_STAMP)
+
+# The whole suite: unit, integration (real Zenoh, MuJoCo, processes) and e2e (the demo and
+# Docker compose, which installs and starts its own Docker engine).
+test: venv sysdeps
+	MUJOCO_GL=osmesa $(PY) -m pytest -q $(PYTEST_ARGS)
+
+# Everything but the Docker compose test, for a quick local loop.
+test-fast: venv sysdeps
+	MUJOCO_GL=osmesa $(PY) -m pytest -q -m "not compose" $(PYTEST_ARGS)
+
+demo: venv sysdeps
+	MUJOCO_GL=osmesa $(VENV)/bin/comanip demo $(DEMO_ARGS)
+
+compose-test: venv
+	bash deploy/compose_test.sh
 
 lint: venv
 	$(VENV)/bin/ruff check .
@@ -26,4 +52,4 @@ lint: venv
 	$(VENV)/bin/mypy
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache runs
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache runs .cache

@@ -61,6 +61,7 @@ class Controller:
                 iterations_per_step=settings.mpc_iterations,
                 goal_position_tol_m=settings.goal_tolerance_m,
                 goal_orientation_tol_rad=settings.goal_tolerance_rad,
+                posture_weight=settings.mpc_posture_weight,
             ),
         )
         nb = robot.base.twist_dim

@@ -437,7 +437,7 @@ class Agent:
             base_twist=st.base_twist, gripper_position_rad=st.gripper_position_rad,
             gripper_effort=st.gripper_effort, goal_id=goal.goal.goal_id if goal else "",
             goal_reached=bool(goal.reached) if goal else False, fault_reason=reason,
-            mpc_rate_hz=self.mpc_rate_hz, stamp=st.stamp,
+            mpc_rate_hz=self.mpc_rate_hz, rejected=self.rejects.total, stamp=st.stamp,
         )  # fmt: skip
         self.pub_state.put(encode(msg))
 

@@ -32,8 +32,10 @@ class AgentSettings(BaseModel):
     horizon_nodes: int = Field(default=40, ge=5, le=200)
     mpc_iterations: int = Field(default=1, ge=1, le=50)
     plan_samples: int = Field(default=11, ge=2, le=100)
-    # Watchdog.
-    driver_timeout_s: float = Field(default=0.25, gt=0.0, le=5.0)
+    # Posture regularisation trades end-effector accuracy for a comfortable arm: small.
+    mpc_posture_weight: float = Field(default=0.01, ge=0.0, le=10.0)
+    # Watchdog: below the Dingo's own 0.25 s command timeout, so the agent stops first.
+    driver_timeout_s: float = Field(default=0.2, gt=0.0, le=5.0)
     mpc_deadline_factor: float = Field(default=3.0, ge=1.0, le=20.0)
     mpc_max_misses: int = Field(default=5, ge=1, le=100)
     # Peers.

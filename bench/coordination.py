@@ -37,8 +37,12 @@ ASSIGNMENT_TARGET_MS = 100.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--instances", type=int, default=200, help="small random instances (default 200)")
-    parser.add_argument("--repeats", type=int, default=20, help="timed repeats at scale (default 20)")
+    parser.add_argument(
+        "--instances", type=int, default=200, help="small random instances (default 200)"
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=20, help="timed repeats at scale (default 20)"
+    )
     parser.add_argument("--boxes", type=int, default=16, help="boxes at scale (default 16)")
     parser.add_argument("--robots", type=int, default=32, help="robots at scale (default 32)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -67,7 +71,9 @@ def small_instance(rng: np.random.Generator, i: int) -> tuple[list[str], list[Gr
     return [f"d{r}" for r in range(n_robots)], tasks
 
 
-def fleet_instance(rng: np.random.Generator, n_boxes: int, n_robots: int) -> tuple[list[str], list[GraspTask]]:
+def fleet_instance(
+    rng: np.random.Generator, n_boxes: int, n_robots: int
+) -> tuple[list[str], list[GraspTask]]:
     """Robots and boxes scattered over 30 x 30 m; ETA = distance to the grasp / 0.8 m/s + a
     turn-and-reach cost; 5 % of bids infeasible."""
     robots = rng.uniform(0, 30, size=(n_robots, 2))
@@ -100,14 +106,18 @@ def greedy_assignment(robot_ids: Sequence[str], tasks: Sequence[GraspTask]) -> t
     return max(picked), float(sum(picked))
 
 
-def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
+def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
+    """``fn(*args)`` and its wall time [ms]."""
     t0 = time.perf_counter()
-    out = fn()
+    out = fn(*args)
     return out, (time.perf_counter() - t0) * 1000.0
 
 
-def _solve(fn: Callable[[Sequence[str], Sequence[GraspTask]], Assignment], robots: Sequence[str],
-           tasks: Sequence[GraspTask]) -> Assignment | None:  # fmt: skip
+def _solve(
+    fn: Callable[[Sequence[str], Sequence[GraspTask]], Assignment],
+    robots: Sequence[str],
+    tasks: Sequence[GraspTask],
+) -> Assignment | None:
     try:
         return fn(robots, tasks)
     except InfeasibleAssignmentError:
@@ -124,13 +134,16 @@ def optimality_section(args: argparse.Namespace) -> dict[str, Any]:
     mismatches = 0
     for i in range(args.instances):
         robots, tasks = small_instance(rng, i)
-        exact, t_exact = _timed(lambda r=robots, t=tasks: _solve(assign_makespan, r, t))
-        brute, t_brute = _timed(lambda r=robots, t=tasks: _solve(assign_brute_force, r, t))
+        exact, t_exact = _timed(_solve, assign_makespan, robots, tasks)
+        brute, t_brute = _timed(_solve, assign_brute_force, robots, tasks)
         exact_ms.append(t_exact)
         brute_ms.append(t_brute)
         same = (exact is None) == (brute is None)
         if same and exact is not None and brute is not None:
-            same = abs(exact.makespan_s - brute.makespan_s) <= 1e-9 and abs(exact.total_s - brute.total_s) <= 1e-9
+            same = (
+                abs(exact.makespan_s - brute.makespan_s) <= 1e-9
+                and abs(exact.total_s - brute.total_s) <= 1e-9
+            )
         if not same:
             optimal = False
             mismatches += 1
@@ -150,8 +163,8 @@ def scale_section(args: argparse.Namespace) -> dict[str, Any]:
     exact_ms, greedy_ms, ratios = [], [], []
     for _ in range(args.repeats):
         robots, tasks = fleet_instance(rng, args.boxes, args.robots)
-        exact, t_exact = _timed(lambda r=robots, t=tasks: _solve(assign_makespan, r, t))
-        greedy, t_greedy = _timed(lambda r=robots, t=tasks: greedy_assignment(r, t))
+        exact, t_exact = _timed(_solve, assign_makespan, robots, tasks)
+        greedy, t_greedy = _timed(greedy_assignment, robots, tasks)
         exact_ms.append(t_exact)
         greedy_ms.append(t_greedy)
         if exact is not None and np.isfinite(greedy[0]):
@@ -176,12 +189,14 @@ def medium_section(args: argparse.Namespace) -> dict[str, Any]:
     exact_ms, brute_ms, optimal = [], [], True
     for _ in range(3):
         robots, tasks = fleet_instance(rng, 3, 8)
-        exact, t_exact = _timed(lambda r=robots, t=tasks: _solve(assign_makespan, r, t))
-        brute, t_brute = _timed(lambda r=robots, t=tasks: _solve(assign_brute_force, r, t))
+        exact, t_exact = _timed(_solve, assign_makespan, robots, tasks)
+        brute, t_brute = _timed(_solve, assign_brute_force, robots, tasks)
         exact_ms.append(t_exact)
         brute_ms.append(t_brute)
         if (exact is None) != (brute is None) or (
-            exact is not None and brute is not None and abs(exact.makespan_s - brute.makespan_s) > 1e-9
+            exact is not None
+            and brute is not None
+            and abs(exact.makespan_s - brute.makespan_s) > 1e-9
         ):
             optimal = False
     a, b = statistics.median(exact_ms), statistics.median(brute_ms)
@@ -189,14 +204,16 @@ def medium_section(args: argparse.Namespace) -> dict[str, Any]:
         "assignment_ms_3_boxes_8_robots": round(a, 3),
         "brute_force_ms_3_boxes_8_robots": round(b, 3),
         "brute_force_over_assignment_time_3_boxes_8_robots": round(b / a, 1) if a > 0 else None,
-        "assignment_optimal": optimal and bool(args._optimal_so_far),
+        "assignment_optimal": optimal,
     }
 
 
 #: Each section adds keys to the result; the live sections are added by the coordinator node.
 SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [
-    optimality_section, medium_section, scale_section,
-]  # fmt: skip
+    optimality_section,
+    medium_section,
+    scale_section,
+]
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -204,8 +221,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     that checks against brute force agreed."""
     result: dict[str, Any] = {}
     for section in SECTIONS:
-        args._optimal_so_far = result.get("assignment_optimal", True)
-        result.update(section(args))
+        part = section(args)
+        if "assignment_optimal" in part and "assignment_optimal" in result:
+            part["assignment_optimal"] = bool(
+                part["assignment_optimal"] and result["assignment_optimal"]
+            )
+        result.update(part)
     return result
 
 

@@ -19,11 +19,13 @@ from common.errors import ComanipError
 COMMAND_MODULES: tuple[str, ...] = (
     "common.model_cli",
     "common.router_cli",
+    "common.security_cli",
     "agents.cli",
     "coordinator.cli",
     "coordinator.task_cli",
     "comanip.demo",
     "bench.cli",
+    "sim.cli",
 )
 
 

@@ -217,6 +217,14 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                     if time.monotonic() > deadline:
                         raise ComanipError(f"start-up timed out; missing {sorted(want - alive)}")
                     alive_ev.wait(0.5)
+            # The coordinator needs the robots' states before it can judge a task feasible.
+            while True:
+                fleet = _query_tasks(session, keys, TaskRequest(op="fleet")).fleet
+                if sum(1 for f in fleet if f.alive and f.variant and f.mode != "fault") >= len(ROBOTS):
+                    break
+                if time.monotonic() > deadline:
+                    raise ComanipError(f"the coordinator does not see the fleet: {[(f.robot_id, f.mode) for f in fleet]}")
+                time.sleep(0.2)
             if not args.json:
                 print(f"comanip demo: fleet up in {time.monotonic() - wall0:.1f} s; report in {run_dir}", flush=True)
             spec = TaskSpec(object_id=OBJECT_ID, goal=np.array(scenario.goal), strategy=scenario.strategy)  # type: ignore[arg-type]
@@ -227,9 +235,12 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             snap_phases: set[str] = set()
             frames: list[Path] = []
             deadline = time.monotonic() + args.timeout
+            tty = sys.stdout.isatty()
+            last_line = 0.0
             while not rec.done.wait(0.5):
-                if not args.json:
-                    print("\r" + _status_line(rec), end="", flush=True)
+                if not args.json and (tty or time.monotonic() - last_line >= 5.0):
+                    last_line = time.monotonic()
+                    print(("\r" if tty else "") + _status_line(rec), end="" if tty else "\n", flush=True)
                 if rec.phase not in snap_phases and rec.phase in ("approach", "grasp", "carry", "place", "retreat"):
                     snap_phases.add(rec.phase)
                     frames += _snapshot(session, keys, run_dir / f"frame_{len(frames):02d}_{rec.phase}.png")
@@ -239,7 +250,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 if time.monotonic() > deadline:
                     raise ComanipError(f"the task did not finish within {args.timeout:.0f} s of wall time")
             if not args.json:
-                print("\r" + _status_line(rec), flush=True)
+                print(("\r" if tty else "") + _status_line(rec), flush=True)
             frames += _snapshot(session, keys, run_dir / f"frame_{len(frames):02d}_end.png")
             result["success"] = rec.status == "done"
             result["failure_reason"] = rec.failure_reason

@@ -66,21 +66,41 @@ def _standoff(box: tuple[float, float, float], size: tuple[float, float, float],
     return (x, y, math.atan2(box[1] - y, box[0] - x))
 
 
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    t = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
 def default_starts(box_pose: tuple[float, float, float], goal: tuple[float, float, float],
                    size: tuple[float, float, float], rng: np.random.Generator | None = None) -> dict[str, tuple[float, float, float]]:  # fmt: skip
-    """Start poses: d1 and d2 about 1.6-2.0 m from the box on either side of the box's long axis
-    (where the flat grasp's faces are), d3 and d4 watching from the diagonals away from the path
-    to the goal."""
+    """Start poses: d1 and d2 about 1.6-1.9 m from the box on either side of its long axis (where
+    the flat grasp's faces are); d3 and d4, sensors only, watching the box from 1.8-2.4 m at the
+    places farthest from the other robots and from the carry path to the goal."""
     jitter = (lambda s: float(rng.uniform(-s, s))) if rng is not None else (lambda s: 0.0)
     yaw = box_pose[2]
-    to_goal = math.atan2(goal[1] - box_pose[1], goal[0] - box_pose[0])
-    starts = {
-        "d1": _standoff(box_pose, size, yaw + math.pi / 2 + jitter(0.5), 1.7 + jitter(0.2)),
-        "d2": _standoff(box_pose, size, yaw - math.pi / 2 + jitter(0.5), 1.7 + jitter(0.2)),
-        "d3": _standoff(box_pose, size, to_goal + math.pi * 0.75 + jitter(0.2), 2.0 + jitter(0.2)),
-        "d4": _standoff(box_pose, size, to_goal - math.pi * 0.75 + jitter(0.2), 2.0 + jitter(0.2)),
-    }
     lim = ARENA_M / 2 - ROBOT_MARGIN_M
+    starts = {
+        "d1": _standoff(box_pose, size, yaw + math.pi / 2 + jitter(0.4), 1.75 + jitter(0.15)),
+        "d2": _standoff(box_pose, size, yaw - math.pi / 2 + jitter(0.4), 1.75 + jitter(0.15)),
+    }
+    box_xy, goal_xy = np.array(box_pose[:2]), np.array(goal[:2])
+    for rid in ("d3", "d4"):
+        best: tuple[float, tuple[float, float, float]] | None = None
+        for k in range(72):
+            for dist in (1.8, 2.1, 2.4):
+                cand = _standoff(box_pose, size, 2 * math.pi * k / 72, dist)
+                p = np.array(cand[:2])
+                if np.max(np.abs(p)) > lim:
+                    continue
+                clearance = min(
+                    min(float(np.linalg.norm(p - np.array(o[:2]))) for o in starts.values()) - 0.9,
+                    _segment_distance(p, box_xy, goal_xy) - 1.2,
+                )
+                if best is None or clearance > best[0]:
+                    best = (clearance, cand)
+        assert best is not None
+        starts[rid] = best[1]
     return {k: (float(np.clip(x, -lim, lim)), float(np.clip(y, -lim, lim)), th) for k, (x, y, th) in starts.items()}
 
 

@@ -68,12 +68,17 @@ def _nd_validator(
         if isinstance(v, dict):
             try:
                 src = np.dtype(_DTYPES[v["dtype"]])
-                shape = tuple(int(s) for s in v["shape"])
-                data = v["data"]
+                raw_shape, data = v["shape"], v["data"]
             except (KeyError, TypeError, ValueError):
                 raise ValueError(
                     f"array must be {{dtype, shape, data}} with dtype in {list(_DTYPES)}"
                 ) from None
+            # A list of ints, exactly: "3" or [True] would iterate or convert to a shape.
+            if not isinstance(raw_shape, list | tuple) or any(
+                type(s) is not int for s in raw_shape
+            ):
+                raise ValueError(f"array shape {raw_shape!r} is not valid; give a list of ints")
+            shape = tuple(raw_shape)
             if not isinstance(data, bytes | bytearray | memoryview):
                 raise ValueError("array data must be bytes")
             if any(s < 0 for s in shape):
@@ -267,6 +272,7 @@ class RobotState(Message):
     goal_reached: bool = False
     fault_reason: Short = ""
     mpc_rate_hz: Finite = 0.0
+    rejected: int = Field(default=0, ge=0)  # network messages this agent has rejected so far
 
 
 class Plan(Message):
@@ -390,6 +396,11 @@ class TaskSpec(BaseModel):
         if self.goal.shape != (3,):
             raise ValueError(f"goal has shape {self.goal.shape}; expected (3,) x, y, yaw")
 
+    def as_json(self) -> dict[str, Any]:
+        """Plain JSON types (the goal as a list), for the store and for ``--json`` output."""
+        return {"object_id": self.object_id, "goal": [float(v) for v in self.goal],
+                "strategy": self.strategy, "robots": list(self.robots)}  # fmt: skip
+
 
 class TaskInfo(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
@@ -485,8 +496,19 @@ def _validate(cls: type[M], obj: dict[str, Any]) -> M:
     if tag != cls.TYPE:
         raise MessageError("wrong_type", f"type tag {tag!r}; expected {cls.TYPE!r}")
     schema = obj.get("schema")
-    if schema != SCHEMA_VERSION:
+    # An int, exactly: 1.0 and True compare equal to 1 but are not a schema version.
+    if type(schema) is not int or schema != SCHEMA_VERSION:
         raise MessageError("wrong_schema", f"schema {schema!r}; this build speaks {SCHEMA_VERSION}")
+    # No NaN or inf anywhere, free-form fields included (arrays are bytes, checked per field).
+    stack: list[tuple[str, Any]] = list(obj.items())
+    while stack:
+        where, v = stack.pop()
+        if isinstance(v, float) and not math.isfinite(v):
+            raise MessageError("invalid", f"{where}: NaN or inf is not a valid number")
+        if isinstance(v, dict):
+            stack.extend((where, x) for x in v.values())
+        elif isinstance(v, list):
+            stack.extend((where, x) for x in v)
     try:
         return cls.model_validate(obj, context={"wire": True})
     except ValidationError as exc:

@@ -62,9 +62,16 @@ AGENT_PREFIX = "agent-"
 
 # Every message kind Zenoh 1.x's ACL knows.
 ALL_MESSAGES = (
-    "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
-    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
-)  # fmt: skip
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
 READ_MESSAGES = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
 PUBLISH_MESSAGES = ("put", "delete")
 SERVE_MESSAGES = ("declare_queryable", "reply")
@@ -98,14 +105,25 @@ def parse_robots(text: str) -> list[str]:
 # --- access control --------------------------------------------------------------------------
 
 
-def _rule(rule_id: str, messages: Iterable[str], key_exprs: Iterable[str],
-          flows: Sequence[str] = ("ingress",), permission: str = "allow") -> dict[str, Any]:  # fmt: skip
-    return {"id": rule_id, "permission": permission, "flows": list(flows),
-            "messages": list(messages), "key_exprs": list(key_exprs)}  # fmt: skip
+def _rule(
+    rule_id: str,
+    messages: Iterable[str],
+    key_exprs: Iterable[str],
+    flows: Sequence[str] = ("ingress",),
+    permission: str = "allow",
+) -> dict[str, Any]:
+    return {
+        "id": rule_id,
+        "permission": permission,
+        "flows": list(flows),
+        "messages": list(messages),
+        "key_exprs": list(key_exprs),
+    }
 
 
-def build_acl(robots: Sequence[str], fleet: str = DEFAULT_FLEET,
-              transport: Transport = "tls") -> dict[str, Any]:  # fmt: skip
+def build_acl(
+    robots: Sequence[str], fleet: str = DEFAULT_FLEET, transport: Transport = "tls"
+) -> dict[str, Any]:
     """The router's ``access_control`` section (default deny) for ``robots`` of ``fleet``.
 
     Subjects are usernames; with ``transport="tls"`` also the certificate common name (both must
@@ -121,30 +139,52 @@ def build_acl(robots: Sequence[str], fleet: str = DEFAULT_FLEET,
         _rule("coordinator-alive", ["liveliness_token"], [k.coordinator_alive]),
         _rule("tasks-client", ["query"], [k.coordinator_tasks]),
         _rule("sim-query", ["query"], [k.sim_snapshot]),
-        _rule("sim-publish", [*PUBLISH_MESSAGES, *SERVE_MESSAGES, "liveliness_token"],
-              [f"{f}/sim/**"]),  # fmt: skip
+        _rule(
+            "sim-publish", [*PUBLISH_MESSAGES, *SERVE_MESSAGES, "liveliness_token"], [f"{f}/sim/**"]
+        ),
         _rule("sim-no-driver-cmd", ALL_MESSAGES[:2], [f"{f}/sim/robot/*/cmd"], permission="deny"),
     ]
     policies: list[dict[str, Any]] = [
-        {"id": "everyone", "rules": ["fleet-read", "fleet-receive"],
-         "subjects": identities(robots)},  # fmt: skip
-        {"id": "coordinator", "subjects": [COORDINATOR],
-         "rules": ["coordinator-goals", "coordinator-serve", "coordinator-publish",
-                   "coordinator-alive", "tasks-client", "sim-query"]},  # fmt: skip
+        {
+            "id": "everyone",
+            "rules": ["fleet-read", "fleet-receive"],
+            "subjects": identities(robots),
+        },
+        {
+            "id": "coordinator",
+            "subjects": [COORDINATOR],
+            "rules": [
+                "coordinator-goals",
+                "coordinator-serve",
+                "coordinator-publish",
+                "coordinator-alive",
+                "tasks-client",
+                "sim-query",
+            ],
+        },
         {"id": "operator", "subjects": [OPERATOR], "rules": ["tasks-client", "sim-query"]},
         {"id": "sim", "subjects": [SIM], "rules": ["sim-publish", "sim-no-driver-cmd"]},
     ]
     for r in robots:
         a = agent_identity(r)
         rules += [
-            _rule(f"{a}-publish", PUBLISH_MESSAGES,
-                  [k.robot_state(r), k.robot_plan(r), k.robot_detections(r), k.robot_cmd(r),
-                   k.sim_cmd(r)]),  # fmt: skip
+            _rule(
+                f"{a}-publish",
+                PUBLISH_MESSAGES,
+                [
+                    k.robot_state(r),
+                    k.robot_plan(r),
+                    k.robot_detections(r),
+                    k.robot_cmd(r),
+                    k.sim_cmd(r),
+                ],
+            ),
             _rule(f"{a}-serve", SERVE_MESSAGES, [k.robot_goal(r), k.robot_bid(r)]),
             _rule(f"{a}-alive", ["liveliness_token"], [k.robot_alive(r)]),
         ]
-        policies.append({"id": a, "subjects": [a],
-                         "rules": [f"{a}-publish", f"{a}-serve", f"{a}-alive"]})  # fmt: skip
+        policies.append(
+            {"id": a, "subjects": [a], "rules": [f"{a}-publish", f"{a}-serve", f"{a}-alive"]}
+        )
     subjects = []
     for name in identities(robots):
         s: dict[str, Any] = {"id": name, "usernames": [name]}
@@ -152,8 +192,13 @@ def build_acl(robots: Sequence[str], fleet: str = DEFAULT_FLEET,
             s["cert_common_names"] = [name]
             s["link_protocols"] = ["tls"]
         subjects.append(s)
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
-            "subjects": subjects, "policies": policies}  # fmt: skip
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
 # --- certificates (openssl CLI) --------------------------------------------------------------
@@ -180,15 +225,37 @@ def _ec_key_args() -> list[str]:
 
 def make_ca(cert: Path, key: Path, days: int = CERT_DAYS, cn: str = "comanip test CA") -> None:
     """A self-signed test CA (not for production: its key sits next to the certificates)."""
-    _run_openssl(["req", "-x509", *_ec_key_args(), "-keyout", str(key), "-out", str(cert),
-                  "-days", str(days), "-subj", f"/CN={cn}",
-                  "-addext", "basicConstraints=critical,CA:TRUE",
-                  "-addext", "keyUsage=critical,keyCertSign,cRLSign"])  # fmt: skip
+    _run_openssl(
+        [
+            "req",
+            "-x509",
+            *_ec_key_args(),
+            "-keyout",
+            str(key),
+            "-out",
+            str(cert),
+            "-days",
+            str(days),
+            "-subj",
+            f"/CN={cn}",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+            "-addext",
+            "keyUsage=critical,keyCertSign,cRLSign",
+        ]
+    )
     key.chmod(0o600)
 
 
-def make_cert(name: str, cert: Path, key: Path, ca_cert: Path, ca_key: Path,
-              sans: Sequence[str] = (), days: int = CERT_DAYS) -> None:  # fmt: skip
+def make_cert(
+    name: str,
+    cert: Path,
+    key: Path,
+    ca_cert: Path,
+    ca_key: Path,
+    sans: Sequence[str] = (),
+    days: int = CERT_DAYS,
+) -> None:
     """A certificate for identity ``name`` (CN = name), signed by the CA, usable as TLS server
     and client. ``sans`` are extra ``DNS:...`` / ``IP:...`` subject alternative names."""
     alt = ",".join([f"DNS:{name}", *sans])
@@ -200,11 +267,40 @@ def make_cert(name: str, cert: Path, key: Path, ca_cert: Path, ca_key: Path,
             "extendedKeyUsage=serverAuth,clientAuth\n"
             f"subjectAltName={alt}\n"
         )
-        _run_openssl(["req", "-new", *_ec_key_args(), "-keyout", str(key), "-out", str(csr),
-                      "-subj", f"/CN={name}"])  # fmt: skip
-        _run_openssl(["x509", "-req", "-in", str(csr), "-CA", str(ca_cert), "-CAkey", str(ca_key),
-                      "-set_serial", "0x" + secrets.token_hex(16), "-days", str(days),
-                      "-sha256", "-extfile", str(ext), "-out", str(cert)])  # fmt: skip
+        _run_openssl(
+            [
+                "req",
+                "-new",
+                *_ec_key_args(),
+                "-keyout",
+                str(key),
+                "-out",
+                str(csr),
+                "-subj",
+                f"/CN={name}",
+            ]
+        )
+        _run_openssl(
+            [
+                "x509",
+                "-req",
+                "-in",
+                str(csr),
+                "-CA",
+                str(ca_cert),
+                "-CAkey",
+                str(ca_key),
+                "-set_serial",
+                "0x" + secrets.token_hex(16),
+                "-days",
+                str(days),
+                "-sha256",
+                "-extfile",
+                str(ext),
+                "-out",
+                str(cert),
+            ]
+        )
     key.chmod(0o600)
 
 
@@ -370,8 +466,15 @@ def init_security(
             f"{existing[0]} already exists; pass --force to regenerate every secret in {root}"
         )
     root.mkdir(parents=True, exist_ok=True)
-    bundle = SecurityBundle(layout, transport, fleet, robots, router_listen, router_connect,
-                            {n: secrets.token_urlsafe(24) for n in names})  # fmt: skip
+    bundle = SecurityBundle(
+        layout,
+        transport,
+        fleet,
+        robots,
+        router_listen,
+        router_connect,
+        {n: secrets.token_urlsafe(24) for n in names},
+    )
     if transport == "tls":
         for d in ("ca", "certs", "keys"):
             (root / d).mkdir(exist_ok=True)
@@ -384,8 +487,10 @@ def init_security(
             make_cert(n, layout.cert(n), layout.key(n), layout.ca_cert, layout.ca_key, sans, days)
     _write_secret(layout.dictionary, "".join(f"{n}:{p}\n" for n, p in bundle.passwords.items()))
     layout.acl.write_text(
-        _json5(build_acl(robots, fleet, transport), f"access_control of fleet {fleet!r} "
-               "(a copy of the router's; for review)")  # fmt: skip
+        _json5(
+            build_acl(robots, fleet, transport),
+            f"access_control of fleet {fleet!r} (a copy of the router's; for review)",
+        )
     )
     for n in names:
         _write_secret(layout.config(n), _json5(process_config(bundle, n), f"Zenoh config of {n}"))
@@ -400,3 +505,64 @@ def _is_ip(host: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def read_config(path: str | Path) -> dict[str, Any]:
+    """A config written by :func:`init_security` back as a dict (its ``//`` header dropped)."""
+    p = Path(path)
+    try:
+        body = "\n".join(
+            ln for ln in p.read_text().splitlines() if not ln.lstrip().startswith("//")
+        )
+        obj = json.loads(body)
+    except (OSError, ValueError) as exc:
+        raise InvalidInputError(
+            f"{p} is not a config written by `comanip security init`: {exc}"
+        ) from None
+    if not isinstance(obj, dict):
+        raise InvalidInputError(f"{p} holds a {type(obj).__name__}, not a Zenoh config object")
+    return obj
+
+
+# --- committed examples ----------------------------------------------------------------------
+
+EXAMPLE_DIR = Path("/etc/comanip/secure")
+EXAMPLE_PASSWORD = "<generated by comanip security init>"
+
+
+def example_configs(robots: Sequence[str] = DEFAULT_ROBOTS) -> dict[str, str]:
+    """File name -> text of the committed examples (secrets replaced by a placeholder): the ACL,
+    the router's config and one agent's, as generated for ``robots`` of the default fleet with
+    the files mounted at ``/etc/comanip/secure`` and the router reachable as ``router``."""
+    layout = SecurityLayout(EXAMPLE_DIR, EXAMPLE_DIR)
+    bundle = SecurityBundle(
+        layout,
+        "tls",
+        DEFAULT_FLEET,
+        list(robots),
+        f"tls/0.0.0.0:{DEFAULT_PORT}",
+        f"tls/router:{DEFAULT_PORT}",
+        dict.fromkeys(identities(robots), EXAMPLE_PASSWORD),
+    )
+    agent = agent_identity(robots[0])
+    return {
+        "acl.example.json5": _json5(
+            build_acl(robots, DEFAULT_FLEET, "tls"), "access_control of the default fleet (example)"
+        ),
+        "router.example.json5": _json5(
+            process_config(bundle, ROUTER), "Zenoh config of router (example)"
+        ),
+        f"{agent}.example.json5": _json5(
+            process_config(bundle, agent), f"Zenoh config of {agent} (example)"
+        ),
+    }
+
+
+def write_examples(out: str | Path = DEFAULT_OUT) -> list[Path]:
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, text in example_configs().items():
+        (root / name).write_text(text)
+        written.append(root / name)
+    return written

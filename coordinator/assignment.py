@@ -19,14 +19,13 @@ Method. For one matrix of slots (rows) against robots (columns):
 
 With several tasks (boxes), every task's grasps become slots of one bipartite graph, so robots
 are partitioned into teams with one global optimum. When a task has several candidate grasp
-sets, every combination of one candidate per task is solved (pruned by a makespan lower bound);
-the number of combinations is capped by ``max_combinations``.
+sets, a branch and bound over the choice of one candidate per task finds the exact optimum
+(see :func:`assign_makespan`); the search is capped by ``max_nodes``.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -38,7 +37,8 @@ from common.messages import BidReply
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-MAX_COMBINATIONS = 4096
+#: Bipartite solves a candidate search may take (each about 5 ms at 32 robots x 32 slots).
+MAX_SEARCH_NODES = 2000
 #: Two objective values closer than this [s] are a tie.
 TIE_TOLERANCE_S = 1e-9
 
@@ -76,8 +76,9 @@ class Assignment:
         for t in self.teams:
             if t.task_id == task_id:
                 return t
-        raise InvalidInputError(f"task {task_id!r} is not in this assignment; it has "
-                                f"{[t.task_id for t in self.teams]}")  # fmt: skip
+        raise InvalidInputError(
+            f"task {task_id!r} is not in this assignment; it has {[t.task_id for t in self.teams]}"
+        )
 
 
 # --- single matrix -------------------------------------------------------------------------
@@ -133,13 +134,22 @@ def min_cost_assignment(cost: ArrayLike) -> IntArray:
     return cols
 
 
-def _saturating_matching(adj: NDArray[np.bool_]) -> IntArray | None:
-    """Kuhn's algorithm: a matching that covers every row of ``adj`` (n, m), or None."""
+def _saturating_matching(adj: NDArray[np.bool_], init: IntArray | None = None) -> IntArray | None:
+    """Kuhn's algorithm: a matching that covers every row of ``adj`` (n, m), or None. ``init``: a
+    matching to start from (its edges that ``adj`` no longer has are dropped)."""
     n, m = adj.shape
-    nbrs = [np.flatnonzero(adj[i]).tolist() for i in range(n)]
+    rows, cols = np.nonzero(adj)
+    split = np.searchsorted(rows, np.arange(1, n))
+    nbrs = [c.tolist() for c in np.split(cols, split)]
     match_col = [-1] * m  # row on each column
     match_row = [-1] * n
+    if init is not None:
+        for i, j in enumerate(init.tolist()):
+            if j >= 0 and adj[i, j] and match_col[j] < 0:
+                match_col[j], match_row[i] = i, j
     for i in range(n):  # greedy start
+        if match_row[i] >= 0:
+            continue
         for j in nbrs[i]:
             if match_col[j] < 0:
                 match_col[j], match_row[i] = i, j
@@ -176,13 +186,15 @@ def min_makespan_assignment(eta: ArrayLike) -> tuple[IntArray, float, float] | N
     values = np.unique(E[ok])
     lower = float(np.max(np.min(np.where(ok, E, np.inf), axis=1)))
     lo = int(np.searchsorted(values, lower))
-    hi = len(values) - 1
-    if _saturating_matching(ok) is None:
+    matching = _saturating_matching(ok)
+    if matching is None:
         return None
+    hi = int(np.searchsorted(values, float(np.max(E[np.arange(S), matching]))))
     while lo < hi:  # smallest index whose threshold admits a saturating matching
         mid = (lo + hi) // 2
-        if _saturating_matching(ok & (values[mid] >= E)) is not None:
-            hi = mid
+        found = _saturating_matching(ok & (values[mid] >= E), matching)
+        if found is not None:
+            hi, matching = mid, found
         else:
             lo = mid + 1
     threshold = float(values[lo])
@@ -229,73 +241,156 @@ def _better(a: tuple[float, float], b: tuple[float, float] | None) -> bool:
     return abs(a[0] - b[0]) <= TIE_TOLERANCE_S and a[1] < b[1] - TIE_TOLERANCE_S
 
 
-def _build(robot_ids: Sequence[str], tasks: Sequence[GraspTask], combo: Sequence[int],
-           mats: list[list[Array]], cols: Sequence[int]) -> Assignment:  # fmt: skip
+def _build(
+    robot_ids: Sequence[str],
+    tasks: Sequence[GraspTask],
+    combo: Sequence[int],
+    mats: list[list[Array]],
+    cols: Sequence[int],
+) -> Assignment:
     teams = []
     k = 0
     for t, c, ms in zip(tasks, combo, mats, strict=True):
         E = ms[c]
         idx = [int(cols[k + g]) for g in range(E.shape[1])]
-        teams.append(TeamAssignment(t.task_id, c, tuple(robot_ids[r] for r in idx),
-                                    tuple(float(E[r, g]) for g, r in enumerate(idx))))  # fmt: skip
+        teams.append(
+            TeamAssignment(
+                t.task_id,
+                c,
+                tuple(robot_ids[r] for r in idx),
+                tuple(float(E[r, g]) for g, r in enumerate(idx)),
+            )
+        )
         k += E.shape[1]
     etas = [e for tm in teams for e in tm.eta_s]
     return Assignment(tuple(teams), max(etas, default=0.0), float(sum(etas)))
 
 
-def _why_infeasible(robot_ids: Sequence[str], tasks: Sequence[GraspTask],
-                    mats: list[list[Array]]) -> str:  # fmt: skip
+def _why_infeasible(
+    robot_ids: Sequence[str], tasks: Sequence[GraspTask], mats: list[list[Array]]
+) -> str:
     need = sum(min(E.shape[1] for E in ms) for ms in mats)
     if need > len(robot_ids):
-        return (f"the tasks need at least {need} robots and only {len(robot_ids)} are "
-                f"available ({list(robot_ids)})")  # fmt: skip
+        return (
+            f"the tasks need at least {need} robots and only {len(robot_ids)} are "
+            f"available ({list(robot_ids)})"
+        )
     for t, ms in zip(tasks, mats, strict=True):
         if all(np.any(~np.isfinite(E).any(axis=0)) for E in ms):
             return f"task {t.task_id!r}: every candidate has a grasp that no robot can reach"
     return "no combination of candidates has enough distinct robots with feasible bids"
 
 
+def _relaxed(ms: list[Array]) -> Array:
+    """A lower-bound block for a task whose candidate is not chosen yet: grasp g of any
+    candidate costs at least the smallest ETA of grasp g over the candidates."""
+    k = min(E.shape[1] for E in ms)
+    return np.asarray(np.minimum.reduce([E[:, :k] for E in ms]), dtype=float)
+
+
+def _candidates_used(
+    mats: list[list[Array]], relaxed: list[Array], combo: Sequence[int | None], cols: IntArray
+) -> list[int]:
+    """For a relaxed solution, the candidate of each open task whose ETAs gave its matched
+    relaxed entries most often (ties: the smallest summed ETA)."""
+    out = []
+    k = 0
+    for t, c in enumerate(combo):
+        width = (relaxed[t] if c is None else mats[t][c]).shape[1]
+        if c is not None:
+            out.append(c)
+        else:
+            robots = [int(cols[k + g]) for g in range(width)]
+            out.append(
+                min(
+                    range(len(mats[t])),
+                    key=lambda ci, t=t, robots=robots: sum(
+                        float(mats[t][ci][r, g]) for g, r in enumerate(robots)
+                    ),
+                )
+            )
+        k += width
+    return out
+
+
 def assign_makespan(
     robot_ids: Sequence[str],
     tasks: GraspTask | Sequence[GraspTask],
     *,
-    max_combinations: int = MAX_COMBINATIONS,
+    max_nodes: int = MAX_SEARCH_NODES,
 ) -> Assignment:
     """The exact assignment of robots to the grasps of every task (one candidate per task) with the
     smallest makespan, ties broken by the smallest total ETA.
 
+    Tasks with one candidate need one bipartite solve. With several candidates, a depth-first
+    branch and bound chooses them: a node fixes the candidates of some tasks and bounds the rest
+    with :func:`_relaxed` blocks, whose optimum is a lexicographic lower bound of every
+    completion; a node whose bound is not better than the best complete assignment is pruned.
+
     Raises :class:`InfeasibleAssignmentError` when no assignment exists, and
-    :class:`InvalidInputError` when the candidate combinations exceed ``max_combinations``."""
+    :class:`InvalidInputError` when the search would visit more than ``max_nodes`` nodes (the
+    answer would then not be proven optimal)."""
     task_list = [tasks] if isinstance(tasks, GraspTask) else list(tasks)
     mats = _check_tasks(robot_ids, task_list)
-    n_combos = math.prod(len(ms) for ms in mats)
-    if n_combos > max_combinations:
-        raise InvalidInputError(
-            f"{n_combos} candidate combinations exceed max_combinations = {max_combinations}; "
-            "pass fewer candidates per task or raise the limit"
-        )
+    branch = [t for t, ms in enumerate(mats) if len(ms) > 1]
+    relaxed = [_relaxed(ms) for ms in mats]
     best: tuple[float, float] | None = None
-    best_assignment: Assignment | None = None
-    for combo in itertools.product(*(range(len(ms)) for ms in mats)):
-        blocks = [mats[t][c] for t, c in enumerate(combo)]
+    best_found: tuple[list[int], list[int]] | None = None
+    nodes = 0
+
+    def solve(combo: list[int | None]) -> tuple[IntArray, float, float] | None:
+        nonlocal nodes
+        nodes += 1
+        if nodes > max_nodes:
+            raise InvalidInputError(
+                f"the candidate search needs more than max_nodes = {max_nodes} nodes "
+                f"({len(branch)} tasks with several candidates); pass fewer candidates per task "
+                "or raise the limit"
+            )
+        blocks = [relaxed[t] if c is None else mats[t][c] for t, c in enumerate(combo)]
         E = np.hstack(blocks).T if blocks else np.zeros((0, len(robot_ids)))  # slots x robots
-        if E.shape[0] > E.shape[1]:
-            continue
-        if best is not None and E.shape[0] and float(np.max(np.min(E, axis=1))) > best[0] + TIE_TOLERANCE_S:
-            continue  # some slot's fastest robot is already later than the best makespan
-        solved = min_makespan_assignment(E)
+        return min_makespan_assignment(E)
+
+    def search(depth: int, combo: list[int | None]) -> None:
+        nonlocal best, best_found
+        solved = solve(combo)
         if solved is None:
-            continue
+            return
         cols, makespan, total = solved
-        if _better((makespan, total), best):
+        if not _better((makespan, total), best):
+            return  # no completion of this node beats the best one
+        if depth == len(branch):
             best = (makespan, total)
-            best_assignment = _build(robot_ids, task_list, combo, mats, cols.tolist())
-    if best_assignment is None:
-        raise InfeasibleAssignmentError(f"no feasible assignment: {_why_infeasible(robot_ids, task_list, mats)}")
-    return best_assignment
+            best_found = ([c or 0 for c in combo], cols.tolist())
+            return
+        t = branch[depth]
+        # Most promising candidate first: the one whose slowest grasp has the fastest robot.
+        order = sorted(range(len(mats[t])), key=lambda c: float(np.max(np.min(mats[t][c], axis=0))))
+        for c in order:
+            search(depth + 1, [c if i == t else x for i, x in enumerate(combo)])
+
+    root: list[int | None] = [None if t in branch else 0 for t in range(len(mats))]
+    if branch:
+        # An incumbent first: each task takes the candidate that its relaxed slots came from.
+        rooted = solve(root)
+        if rooted is not None:
+            guess = _candidates_used(mats, relaxed, root, rooted[0])
+            solved = solve(list(guess))
+            if solved is not None:
+                best = (solved[1], solved[2])
+                best_found = (guess, solved[0].tolist())
+    search(0, root)
+    if best_found is None:
+        raise InfeasibleAssignmentError(
+            f"no feasible assignment: {_why_infeasible(robot_ids, task_list, mats)}"
+        )
+    combo, cols = best_found
+    return _build(robot_ids, task_list, combo, mats, cols)
 
 
-def assign_brute_force(robot_ids: Sequence[str], tasks: GraspTask | Sequence[GraspTask]) -> Assignment:
+def assign_brute_force(
+    robot_ids: Sequence[str], tasks: GraspTask | Sequence[GraspTask]
+) -> Assignment:
     """Reference solver: every candidate combination and every injective slot-to-robot map.
     Exponential; for tests and the benchmark's peer on small instances only."""
     task_list = [tasks] if isinstance(tasks, GraspTask) else list(tasks)
@@ -314,7 +409,9 @@ def assign_brute_force(robot_ids: Sequence[str], tasks: GraspTask | Sequence[Gra
                 best = value
                 best_assignment = _build(robot_ids, task_list, combo, mats, perm)
     if best_assignment is None:
-        raise InfeasibleAssignmentError(f"no feasible assignment: {_why_infeasible(robot_ids, task_list, mats)}")
+        raise InfeasibleAssignmentError(
+            f"no feasible assignment: {_why_infeasible(robot_ids, task_list, mats)}"
+        )
     return best_assignment
 
 
@@ -338,13 +435,17 @@ def eta_from_bids(robot_ids: Sequence[str], replies: Mapping[str, BidReply], n_p
     return E
 
 
-def grasp_task_from_eta(task_id: str, eta: ArrayLike, index: Sequence[tuple[int, int]]) -> GraspTask:
+def grasp_task_from_eta(
+    task_id: str, eta: ArrayLike, index: Sequence[tuple[int, int]]
+) -> GraspTask:
     """Split an (R, C) ETA matrix whose columns are the (candidate, grasp) pairs of ``index`` (as
     :func:`coordinator.grasps.bid_poses` returns) into a :class:`GraspTask`."""
     E = np.asarray(eta, dtype=float)
     if E.ndim != 2 or E.shape[1] != len(index):
-        raise InvalidInputError(f"ETA has shape {E.shape}; expected (R, {len(index)}), one "
-                                "column per (candidate, grasp)")  # fmt: skip
+        raise InvalidInputError(
+            f"ETA has shape {E.shape}; expected (R, {len(index)}), one "
+            "column per (candidate, grasp)"
+        )
     n_cand = 1 + max((c for c, _g in index), default=-1)
     blocks: list[Array] = []
     for c in range(n_cand):

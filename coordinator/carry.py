@@ -50,8 +50,9 @@ class CarryLimits:
             if not (math.isfinite(v) and v > 0):
                 raise InvalidInputError(f"{name} = {v} is not valid: it must be finite and > 0")
         if not (math.isfinite(self.lift_height_m) and self.lift_height_m >= 0):
-            raise InvalidInputError(f"lift_height_m = {self.lift_height_m} is not valid: it must "
-                                    "be finite and >= 0")  # fmt: skip
+            raise InvalidInputError(
+                f"lift_height_m = {self.lift_height_m} is not valid: it must be finite and >= 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -112,8 +113,13 @@ class CarryTrajectory:
         return planar_pose(float(x), float(y), float(yaw), float(z))
 
 
-def plan_carry(T_world_obj: ArrayLike, goal_xy_yaw: ArrayLike, limits: CarryLimits | None = None,
-               place_z_m: float | None = None, carry_z_m: float | None = None) -> CarryTrajectory:  # fmt: skip
+def plan_carry(
+    T_world_obj: ArrayLike,
+    goal_xy_yaw: ArrayLike,
+    limits: CarryLimits | None = None,
+    place_z_m: float | None = None,
+    carry_z_m: float | None = None,
+) -> CarryTrajectory:
     """Lift the object to ``carry_z_m`` (default: ``lift_height_m`` above the higher of its start
     and place heights), carry it to ``goal_xy_yaw`` (x, y [m], yaw [rad]) and lower it to
     ``place_z_m`` (default: its start height). Centroid heights [m]. A carry resumed in mid-air
@@ -122,22 +128,34 @@ def plan_carry(T_world_obj: ArrayLike, goal_xy_yaw: ArrayLike, limits: CarryLimi
     T = check_se3(T_world_obj, "object pose")
     g = np.asarray(goal_xy_yaw, dtype=float)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
-        raise InvalidInputError(f"goal {np.asarray(goal_xy_yaw).tolist()} is not valid: give x, "
-                                "y [m], yaw [rad]")  # fmt: skip
+        raise InvalidInputError(
+            f"goal {np.asarray(goal_xy_yaw).tolist()} is not valid: give x, y [m], yaw [rad]"
+        )
     x0, y0, z0 = (float(v) for v in T[:3, 3])
     yaw0 = math.atan2(T[1, 0], T[0, 0])
     zp = z0 if place_z_m is None else float(place_z_m)
     z_up = max(z0, zp) + lim.lift_height_m if carry_z_m is None else float(carry_z_m)
     if z_up < zp - 1e-9:
-        raise InvalidInputError(f"carry height {carry_z_m} m is below the place height "
-                                f"{zp:.3f} m; it must be at least that")  # fmt: skip
+        raise InvalidInputError(
+            f"carry height {carry_z_m} m is below the place height "
+            f"{zp:.3f} m; it must be at least that"
+        )
     yaw_goal = yaw0 + wrap_angle(float(g[2]) - yaw0)
-    wps = np.array([[x0, y0, z0, yaw0], [x0, y0, z_up, yaw0], [g[0], g[1], z_up, yaw_goal],
-                    [g[0], g[1], zp, yaw_goal]])  # fmt: skip
+    wps = np.array(
+        [
+            [x0, y0, z0, yaw0],
+            [x0, y0, z_up, yaw0],
+            [g[0], g[1], z_up, yaw_goal],
+            [g[0], g[1], zp, yaw_goal],
+        ]
+    )
     lift_d = max(lim.min_segment_s, abs(z_up - z0) / lim.lift_speed_m_s)
     dist = math.hypot(g[0] - x0, g[1] - y0)
-    move_d = max(lim.min_segment_s, 1.875 * dist / lim.carry_speed_m_s,
-                 1.875 * abs(yaw_goal - yaw0) / lim.carry_yaw_rate_rad_s)  # fmt: skip
+    move_d = max(
+        lim.min_segment_s,
+        1.875 * dist / lim.carry_speed_m_s,
+        1.875 * abs(yaw_goal - yaw0) / lim.carry_yaw_rate_rad_s,
+    )
     place_d = max(lim.min_segment_s, (z_up - zp) / lim.lift_speed_m_s)
     # 1.875 = peak speed of the quintic over its mean: the peak stays within the limit.
     return CarryTrajectory(wps, (lift_d * 1.875, move_d, place_d * 1.875))
@@ -151,14 +169,22 @@ def ee_reference(traj: CarryTrajectory, T_obj_grasp: ArrayLike, tau: float) -> A
     return traj.pose(tau) @ check_se3(T_obj_grasp, "grasp pose")
 
 
-def ee_reference_window(traj: CarryTrajectory, grasps: Mapping[str, ArrayLike], tau0: float,
-                        t0: float, rate: float, horizon_s: float = 2.0,
-                        dt_s: float = 0.1) -> tuple[Array, dict[str, Array]]:  # fmt: skip
+def ee_reference_window(
+    traj: CarryTrajectory,
+    grasps: Mapping[str, ArrayLike],
+    tau0: float,
+    t0: float,
+    rate: float,
+    horizon_s: float = 2.0,
+    dt_s: float = 0.1,
+) -> tuple[Array, dict[str, Array]]:
     """References for ``Goal(kind="trajectory")``: absolute times (K,) from ``t0`` over
     ``horizon_s`` and, per robot, poses (K, 7) at ``tau = tau0 + rate * (t - t0)``."""
     if not (dt_s > 0 and horizon_s > 0 and 0 <= rate <= 1):
-        raise InvalidInputError(f"window dt_s={dt_s}, horizon_s={horizon_s}, rate={rate} is not "
-                                "valid: need dt_s > 0, horizon_s > 0, 0 <= rate <= 1")  # fmt: skip
+        raise InvalidInputError(
+            f"window dt_s={dt_s}, horizon_s={horizon_s}, rate={rate} is not "
+            "valid: need dt_s > 0, horizon_s > 0, 0 <= rate <= 1"
+        )
     k = round(horizon_s / dt_s) + 1
     times: Array = t0 + dt_s * np.arange(k, dtype=np.float64)
     taus = np.minimum(tau0 + rate * (times - t0), traj.duration_s)
@@ -170,10 +196,14 @@ def ee_reference_window(traj: CarryTrajectory, grasps: Mapping[str, ArrayLike], 
     return times, out
 
 
-def advance_tau(tau: float, dt_s: float, traj: CarryTrajectory,
-                tracking_error_m: Mapping[str, float],
-                reached_tau: Mapping[str, float] | None = None,
-                law: TimeScaling | None = None) -> tuple[float, float]:  # fmt: skip
+def advance_tau(
+    tau: float,
+    dt_s: float,
+    traj: CarryTrajectory,
+    tracking_error_m: Mapping[str, float],
+    reached_tau: Mapping[str, float] | None = None,
+    law: TimeScaling | None = None,
+) -> tuple[float, float]:
     """One step of the time-scaling law: the new nominal time and the rate ``dtau/dt`` used.
     ``tracking_error_m``: each robot's end-effector distance to its reference [m];
     ``reached_tau``: the reference time each robot has reached [s] (from its Plan's progress)."""
@@ -198,7 +228,9 @@ def inter_grasp_distance(T_a: ArrayLike, T_b: ArrayLike) -> float:
     return float(np.linalg.norm(np.asarray(T_a, float)[:3, 3] - np.asarray(T_b, float)[:3, 3]))
 
 
-def grasp_stretch_m(T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[str, ArrayLike]) -> float:
+def grasp_stretch_m(
+    T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[str, ArrayLike]
+) -> float:
     """The largest change of any inter-grasp distance from its nominal value in the grasp set
     [m]: 0 for a rigid grasp, growing as the grasp stretches or squeezes."""
     worst = 0.0
@@ -209,7 +241,9 @@ def grasp_stretch_m(T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[st
     return worst
 
 
-def object_from_grasps(T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[str, ArrayLike]) -> Array:
+def object_from_grasps(
+    T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[str, ArrayLike]
+) -> Array:
     """The object pose implied by the end effectors, ``T_ee @ inv(T_grasp)`` averaged (mean
     position, circular-mean yaw, level): the box height confirmed from contact."""
     if not T_obj_grasp:
@@ -217,7 +251,8 @@ def object_from_grasps(T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping
     ps, yaws = [], []
     for rid, G in T_obj_grasp.items():
         T = check_se3(T_world_ee[rid], f"end-effector pose of {rid}") @ np.linalg.inv(
-            check_se3(G, f"grasp pose of {rid}"))  # fmt: skip
+            check_se3(G, f"grasp pose of {rid}")
+        )
         ps.append(T[:3, 3])
         yaws.append(math.atan2(T[1, 0], T[0, 0]))
     p = np.mean(ps, axis=0)

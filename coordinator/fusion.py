@@ -58,8 +58,10 @@ class FusionConfig:
 
     def __post_init__(self) -> None:
         if not (self.max_age_s > 0 and self.outlier_chi2 > 0 and self.sigma_xy_ref_m > 0):
-            raise InvalidInputError(f"fusion config {self} is not valid: max_age_s, outlier_chi2 "
-                                    "and sigma_xy_ref_m must be > 0")  # fmt: skip
+            raise InvalidInputError(
+                f"fusion config {self} is not valid: max_age_s, outlier_chi2 "
+                "and sigma_xy_ref_m must be > 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -113,9 +115,12 @@ def _circular_median(angles: Sequence[float], period: float) -> float:
     return best
 
 
-def fuse_detections(detections: Sequence[ObjectDetection], now: float,
-                    config: FusionConfig | None = None,
-                    object_id: str | None = None) -> FusedObject:  # fmt: skip
+def fuse_detections(
+    detections: Sequence[ObjectDetection],
+    now: float,
+    config: FusionConfig | None = None,
+    object_id: str | None = None,
+) -> FusedObject:
     """Fuse the detections of one object (``object_id``, default: that of the first one)."""
     cfg = config or FusionConfig()
     if not detections:
@@ -135,8 +140,10 @@ def fuse_detections(detections: Sequence[ObjectDetection], now: float,
         else:
             usable.append(d)
     if not usable:
-        raise NoDetectionError(f"no usable detection of {oid!r}: "
-                               f"{'; '.join(f'{r}: {w}' for r, w in rejected) or 'none for it'}")  # fmt: skip
+        raise NoDetectionError(
+            f"no usable detection of {oid!r}: "
+            f"{'; '.join(f'{r}: {w}' for r, w in rejected) or 'none for it'}"
+        )
     canon = [_canonical(d) for d in usable]
     sizes = np.array([c[0] for c in canon])
     med_size = np.median(sizes, axis=0)
@@ -157,8 +164,11 @@ def fuse_detections(detections: Sequence[ObjectDetection], now: float,
         inlier[int(np.argmax([d.quality for d in usable]))] = True
     for i, d in enumerate(usable):
         if not inlier[i]:
-            why = (f"outlier: chi2 {chi2[i]:.1f} > {cfg.outlier_chi2}" if chi2[i] > cfg.outlier_chi2
-                   else f"size off by {size_err[i]:.3f} m > {cfg.size_tolerance_m} m")  # fmt: skip
+            why = (
+                f"outlier: chi2 {chi2[i]:.1f} > {cfg.outlier_chi2}"
+                if chi2[i] > cfg.outlier_chi2
+                else f"size off by {size_err[i]:.3f} m > {cfg.size_tolerance_m} m"
+            )
             rejected.append((d.robot_id, why))
 
     w = 1.0 / var[inlier]  # (n, 4)
@@ -173,17 +183,23 @@ def fuse_detections(detections: Sequence[ObjectDetection], now: float,
     quality = (float(inlier.sum()) / len(usable)) * (1.0 - float(np.prod(1.0 - qualities)))
     quality *= 1.0 / (1.0 + sigma_xy / cfg.sigma_xy_ref_m)
     return FusedObject(
-        object_id=oid, position=fused[:3].copy(), yaw=yaw, size=size, covariance=fused_var,
-        quality=min(1.0, max(0.0, quality)), yaw_period_rad=period,
+        object_id=oid,
+        position=fused[:3].copy(),
+        yaw=yaw,
+        size=size,
+        covariance=fused_var,
+        quality=min(1.0, max(0.0, quality)),
+        yaw_period_rad=period,
         robot_ids=tuple(d.robot_id for d, ok in zip(usable, inlier, strict=True) if ok),
         rejected=tuple(rejected),
         stamp=max(d.stamp for d, ok in zip(usable, inlier, strict=True) if ok),
         consistent=consistent,
-    )  # fmt: skip
+    )
 
 
-def fuse_by_object(detections: Sequence[ObjectDetection], now: float,
-                   config: FusionConfig | None = None) -> dict[str, FusedObject]:  # fmt: skip
+def fuse_by_object(
+    detections: Sequence[ObjectDetection], now: float, config: FusionConfig | None = None
+) -> dict[str, FusedObject]:
     """:func:`fuse_detections` for every object id with a usable detection."""
     out = {}
     for oid in sorted({d.object_id for d in detections}):

@@ -134,8 +134,10 @@ def object_pose(position: ArrayLike, yaw: float) -> Array:
     """(4, 4) world pose of a box's centroid from its position (3,) [m] and yaw [rad]."""
     p = np.asarray(position, dtype=float)
     if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(yaw):
-        raise InvalidInputError(f"object position {p.tolist()} / yaw {yaw} is not valid: give 3 "
-                                "finite numbers and a finite yaw")  # fmt: skip
+        raise InvalidInputError(
+            f"object position {p.tolist()} / yaw {yaw} is not valid: give 3 "
+            "finite numbers and a finite yaw"
+        )
     return planar_pose(float(p[0]), float(p[1]), float(yaw), float(p[2]))
 
 
@@ -144,7 +146,9 @@ def to_world(T_world_obj: ArrayLike, T_obj: ArrayLike) -> Array:
     return check_se3(T_world_obj, "object pose") @ check_se3(T_obj, "object-frame pose")
 
 
-def line_centroid_distance(p: ArrayLike, q: ArrayLike, centroid: ArrayLike = (0.0, 0.0, 0.0)) -> float:
+def line_centroid_distance(
+    p: ArrayLike, q: ArrayLike, centroid: ArrayLike = (0.0, 0.0, 0.0)
+) -> float:
     """Distance [m] from ``centroid`` to the line through points ``p`` and ``q``."""
     a, b, c = (np.asarray(v, dtype=float) for v in (p, q, centroid))
     d = b - a
@@ -160,8 +164,10 @@ def tool_rotation(approach: ArrayLike) -> Array:
     z = z - UP * float(z @ UP)
     n = float(np.linalg.norm(z))
     if n < 1e-9:
-        raise InvalidInputError(f"approach {np.asarray(approach).tolist()} is vertical; "
-                                "grasps here approach horizontally")  # fmt: skip
+        raise InvalidInputError(
+            f"approach {np.asarray(approach).tolist()} is vertical; "
+            "grasps here approach horizontally"
+        )
     z = z / n
     x = np.cross(UP, z)
     return np.column_stack([x, UP, z])
@@ -174,21 +180,30 @@ def _pose(R: Array, p: Array) -> Array:
     return T
 
 
-def _grasp(name: str, contact: Array, approach: Array, tool_offset_m: float,
-           pregrasp_offset_m: float, squeeze_depth_m: float) -> GraspPose:  # fmt: skip
+def _grasp(
+    name: str,
+    contact: Array,
+    approach: Array,
+    tool_offset_m: float,
+    pregrasp_offset_m: float,
+    squeeze_depth_m: float,
+) -> GraspPose:
     """Tool origin at ``contact + tool_offset_m * approach`` (negative: in front of the contact)."""
     R = tool_rotation(approach)
     a = R[:, 2]
     p = contact + tool_offset_m * a
-    return GraspPose(name, _pose(R, p), _pose(R, p - pregrasp_offset_m * a), contact.copy(), a,
-                     squeeze_depth_m)  # fmt: skip
+    return GraspPose(
+        name, _pose(R, p), _pose(R, p - pregrasp_offset_m * a), contact.copy(), a, squeeze_depth_m
+    )
 
 
 def check_size(size_lwh: ArrayLike) -> Array:
     s = np.asarray(size_lwh, dtype=float)
     if s.shape != (3,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
-        raise InvalidInputError(f"box size {np.asarray(size_lwh).tolist()} is not valid: give "
-                                "3 positive lengths l, w, h [m]")  # fmt: skip
+        raise InvalidInputError(
+            f"box size {np.asarray(size_lwh).tolist()} is not valid: give "
+            "3 positive lengths l, w, h [m]"
+        )
     return s
 
 
@@ -213,27 +228,38 @@ def plan_grasps(
     s = check_size(size_lwh)
     l, w, h = (float(v) for v in s)
     if strategy not in STRATEGIES:
-        raise InvalidInputError(f"grasp strategy {strategy!r} is not known; use one of {STRATEGIES}")
+        raise InvalidInputError(
+            f"grasp strategy {strategy!r} is not known; use one of {STRATEGIES}"
+        )
     hz = h / 2 if height_m is None else float(height_m)
     if not 0.0 < hz < h:
-        raise InvalidInputError(f"grasp height {height_m} m is not valid: it must lie inside the "
-                                f"box, between 0 and its height {h} m")  # fmt: skip
-    for name, v in (("pregrasp_offset_m", pregrasp_offset_m), ("centroid_tolerance_m",
-                    centroid_tolerance_m), ("squeeze_depth_m", squeeze_depth_m)):  # fmt: skip
+        raise InvalidInputError(
+            f"grasp height {height_m} m is not valid: it must lie inside the "
+            f"box, between 0 and its height {h} m"
+        )
+    for name, v in (
+        ("pregrasp_offset_m", pregrasp_offset_m),
+        ("centroid_tolerance_m", centroid_tolerance_m),
+        ("squeeze_depth_m", squeeze_depth_m),
+    ):
         if not (math.isfinite(v) and v >= 0):
             raise InvalidInputError(f"{name} = {v} is not valid: it must be finite and >= 0")
     if corner_approach not in get_args(CornerApproach):
-        raise InvalidInputError(f"corner_approach {corner_approach!r} is not valid; use one of "
-                                f"{get_args(CornerApproach)}")  # fmt: skip
+        raise InvalidInputError(
+            f"corner_approach {corner_approach!r} is not valid; use one of "
+            f"{get_args(CornerApproach)}"
+        )
     z = hz - h / 2  # object-frame height of the grasp
     if strategy == "flat":
         return _flat(l, w, z, pregrasp_offset_m, flat_contact_offset_m, squeeze_depth_m)
-    return _two_finger(l, w, z, pregrasp_offset_m, pinch_depth_m, centroid_tolerance_m,
-                       corner_approach)  # fmt: skip
+    return _two_finger(
+        l, w, z, pregrasp_offset_m, pinch_depth_m, centroid_tolerance_m, corner_approach
+    )
 
 
-def _flat(l: float, w: float, z: float, pre: float, contact_offset: float,
-          squeeze: float) -> list[GraspCandidate]:  # fmt: skip
+def _flat(
+    l: float, w: float, z: float, pre: float, contact_offset: float, squeeze: float
+) -> list[GraspCandidate]:
     pairs = []
     for axis, half, label in ((0, l / 2, "x"), (1, w / 2, "y")):
         grasps = []
@@ -248,8 +274,15 @@ def _flat(l: float, w: float, z: float, pre: float, contact_offset: float,
     return [c for _span, c in pairs]
 
 
-def _two_finger(l: float, w: float, z: float, pre: float, pinch: float, tol: float,
-                corner_approach: CornerApproach) -> list[GraspCandidate]:  # fmt: skip
+def _two_finger(
+    l: float,
+    w: float,
+    z: float,
+    pre: float,
+    pinch: float,
+    tol: float,
+    corner_approach: CornerApproach,
+) -> list[GraspCandidate]:
     corners = [(sx, sy) for sx in (1.0, -1.0) for sy in (1.0, -1.0)]
     points = {c: np.array([c[0] * l / 2, c[1] * w / 2, z]) for c in corners}
     centroid_at_height = np.array([0.0, 0.0, z])
@@ -266,13 +299,19 @@ def _two_finger(l: float, w: float, z: float, pre: float, pinch: float, tol: flo
                 approach = -points[c] * np.array([1.0, 1.0, 0.0])
             name = f"{'+' if c[0] > 0 else '-'}x{'+' if c[1] > 0 else '-'}y edge"
             grasps.append(_grasp(name, points[c], approach, pinch, pre, 0.0))
-        out.append(GraspCandidate("two-finger", f"{grasps[0].name} / {grasps[1].name}",
-                                  tuple(grasps), offset))  # fmt: skip
+        out.append(
+            GraspCandidate(
+                "two-finger", f"{grasps[0].name} / {grasps[1].name}", tuple(grasps), offset
+            )
+        )
     return out
 
 
-def bid_poses(candidates: Sequence[GraspCandidate], T_world_obj: ArrayLike,
-              which: Literal["grasp", "pregrasp"] = "pregrasp") -> tuple[Array, list[tuple[int, int]]]:  # fmt: skip
+def bid_poses(
+    candidates: Sequence[GraspCandidate],
+    T_world_obj: ArrayLike,
+    which: Literal["grasp", "pregrasp"] = "pregrasp",
+) -> tuple[Array, list[tuple[int, int]]]:
     """The (C, 7) world poses (x, y, z, qw, qx, qy, qz) to put in a ``BidRequest``, and for each
     row the (candidate index, grasp index) it stands for."""
     rows: list[Array] = []

@@ -122,6 +122,8 @@ class TaskRunner:
     last_reject: str = ""
     resume_phase: Phase | None = None
     last_progress: float = -1e9
+    # When each robot's end effector first came within the coarse tolerance of its pre-grasp.
+    arrivals: dict[str, float] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -308,6 +310,9 @@ class Coordinator:
             reply = self._handle(req, now)
         except ComanipError as exc:
             reply = TaskReply(ok=False, reason=str(exc)[:500], stamp=now)
+        except Exception as exc:  # a bug must not leave the caller without an answer
+            log.exception("task request %s failed", req.op)
+            reply = TaskReply(ok=False, reason=f"internal error: {type(exc).__name__}: {exc}"[:500], stamp=now)
         self._reply(query, reply)
 
     def _handle(self, req: TaskRequest, now: float) -> TaskReply:
@@ -317,8 +322,7 @@ class Coordinator:
             reason = self._check_spec(req.task)
             if reason:
                 return TaskReply(ok=False, reason=reason, stamp=now)
-            spec_json = req.task.model_dump(mode="json")
-            spec_json["goal"] = req.task.goal.tolist()
+            spec_json = req.task.as_json()
             record = self.store.create_task(spec_json, now)
             runner = TaskRunner(record, req.task, stage_since=now)
             with self.lock:
@@ -535,9 +539,19 @@ class Coordinator:
         if runner.state.phase == Phase.HELD:
             self._handle_hold(runner, obs, now)
             return
+        if runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP):
+            self._note_arrivals(runner, obs, now)
         res = phases.step(runner.plan, runner.state, obs, self.phase_cfg)
         self._apply(runner, res, now)
         self._progress(runner, obs, res.metrics, now)
+
+    def _note_arrivals(self, runner: TaskRunner, obs: Observations, now: float) -> None:
+        for rid, goal in runner.last_goals.items():
+            o = obs.robots.get(rid)
+            if rid in runner.arrivals or o is None or goal.kind != "ee" or goal.ee_pose.size != 7:
+                continue
+            if float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= self.phase_cfg.coarse_tolerance_m:
+                runner.arrivals[rid] = now
 
     def _apply(self, runner: TaskRunner, res: phases.StepResult, now: float) -> None:
         runner.state = res.state
@@ -548,7 +562,15 @@ class Coordinator:
             kind = {"held": "held", "failed": "failed", "done": "done"}.get(tr.to_phase.value, "phase")
             if tr.from_phase == Phase.HELD and tr.to_phase not in (Phase.FAILED, Phase.DONE):
                 kind = "resumed"
-            self._event(tid, kind, tr.to_phase.value, tr.reason)
+            data: dict[str, float] = {}
+            if tr.from_phase == Phase.APPROACH and runner.arrivals:
+                data = {f"arrival_{r}": t for r, t in runner.arrivals.items()}
+                if runner.plan is not None and all(r in runner.arrivals for r in runner.plan.robots):
+                    times = [runner.arrivals[r] for r in runner.plan.robots]
+                    data["arrival_spread_s"] = max(times) - min(times)
+            if tr.to_phase == Phase.APPROACH:
+                runner.arrivals.clear()
+            self._event(tid, kind, tr.to_phase.value, tr.reason, data)
             if tr.to_phase in (Phase.DONE, Phase.FAILED):
                 runner.stage = "finished"
                 with self.lock:
@@ -765,8 +787,16 @@ class Coordinator:
                 self._apply(runner, phases.fail(runner.plan, st, now, f"robots {bad} did not come back within "
                             f"{self.s.lost_grace_s:.0f} s while the box was held", self.phase_cfg), now)  # fmt: skip
             return
-        # Before the grasp: reassign each bad robot to a spare, or fail.
-        lost = bad[0] if bad else next(r for r in runner.plan.robots if r not in obs.robots)
+        # Before the grasp: a robot in fault may recover (its watchdog clears when the cause
+        # does): wait for it up to lost_grace_s. A robot whose liveliness is gone is replaced by
+        # a spare, or the task fails.
+        lost_ids = [r for r in runner.plan.robots if r in obs.lost or r not in obs.robots]
+        if not lost_ids:
+            if now - st.entered_at > self.s.lost_grace_s:
+                self._apply(runner, phases.fail(runner.plan, st, now, f"robots {bad} stayed in fault for "
+                            f"{self.s.lost_grace_s:.0f} s", self.phase_cfg), now)  # fmt: skip
+            return
+        lost = lost_ids[0]
         spares = self._capable(runner.spec, set(runner.plan.robots))
         if not spares:
             if now - st.entered_at > 3.0:

@@ -72,28 +72,44 @@ class Phase(enum.StrEnum):
     HELD = "held"
 
 
-SEQUENCE: tuple[Phase, ...] = (Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP, Phase.LIFT,
-                               Phase.CARRY, Phase.PLACE, Phase.RELEASE, Phase.RETREAT)  # fmt: skip
+SEQUENCE: tuple[Phase, ...] = (
+    Phase.APPROACH,
+    Phase.PRE_GRASP,
+    Phase.GRASP,
+    Phase.LIFT,
+    Phase.CARRY,
+    Phase.PLACE,
+    Phase.RELEASE,
+    Phase.RETREAT,
+)
 TERMINAL = frozenset({Phase.DONE, Phase.FAILED})
 #: Phases in which the robots hold the box.
 HOLDING = frozenset({Phase.GRASP, Phase.LIFT, Phase.CARRY, Phase.PLACE})
 #: Where a task resumes after a coordinator restart or a resolved hold: alignment needs a fresh
 #: synchronized approach; once the box is held, its phase is re-planned from where the box is.
 RESUME_PHASE: dict[Phase, Phase] = {
-    Phase.PENDING: Phase.PENDING, Phase.APPROACH: Phase.APPROACH,
-    Phase.PRE_GRASP: Phase.APPROACH, Phase.GRASP: Phase.GRASP, Phase.LIFT: Phase.LIFT,
-    Phase.CARRY: Phase.CARRY, Phase.PLACE: Phase.PLACE, Phase.RELEASE: Phase.RELEASE,
-    Phase.RETREAT: Phase.RETREAT, Phase.HELD: Phase.HELD, Phase.DONE: Phase.DONE,
+    Phase.PENDING: Phase.PENDING,
+    Phase.APPROACH: Phase.APPROACH,
+    Phase.PRE_GRASP: Phase.APPROACH,
+    Phase.GRASP: Phase.GRASP,
+    Phase.LIFT: Phase.LIFT,
+    Phase.CARRY: Phase.CARRY,
+    Phase.PLACE: Phase.PLACE,
+    Phase.RELEASE: Phase.RELEASE,
+    Phase.RETREAT: Phase.RETREAT,
+    Phase.HELD: Phase.HELD,
+    Phase.DONE: Phase.DONE,
     Phase.FAILED: Phase.FAILED,
-}  # fmt: skip
+}
 
 
 def parse_phase(name: str) -> Phase:
     try:
         return Phase(name)
     except ValueError:
-        raise InvalidInputError(f"phase {name!r} is not known; phases are "
-                                f"{[p.value for p in Phase]}") from None  # fmt: skip
+        raise InvalidInputError(
+            f"phase {name!r} is not known; phases are {[p.value for p in Phase]}"
+        ) from None
 
 
 def resume_phase(phase: Phase | str) -> Phase:
@@ -102,8 +118,16 @@ def resume_phase(phase: Phase | str) -> Phase:
 
 
 def _default_timeouts() -> dict[Phase, float]:
-    return {Phase.APPROACH: 120.0, Phase.PRE_GRASP: 20.0, Phase.GRASP: 20.0, Phase.LIFT: 30.0,
-            Phase.CARRY: 240.0, Phase.PLACE: 30.0, Phase.RELEASE: 15.0, Phase.RETREAT: 30.0}  # fmt: skip
+    return {
+        Phase.APPROACH: 120.0,
+        Phase.PRE_GRASP: 20.0,
+        Phase.GRASP: 20.0,
+        Phase.LIFT: 30.0,
+        Phase.CARRY: 240.0,
+        Phase.PLACE: 30.0,
+        Phase.RELEASE: 15.0,
+        Phase.RETREAT: 30.0,
+    }
 
 
 @dataclass(frozen=True)
@@ -153,8 +177,10 @@ class CarryPlan:
 
     def __post_init__(self) -> None:
         if len(self.robots) != len(self.grasps) or len(set(self.robots)) != len(self.robots):
-            raise InvalidInputError(f"task {self.task_id!r}: robots {list(self.robots)} must be "
-                                    f"distinct, one per grasp ({len(self.grasps)} grasps)")  # fmt: skip
+            raise InvalidInputError(
+                f"task {self.task_id!r}: robots {list(self.robots)} must be "
+                f"distinct, one per grasp ({len(self.grasps)} grasps)"
+            )
         check_se3(self.T_world_obj, "object pose")
 
     @property
@@ -167,8 +193,9 @@ class CarryPlan:
     def with_robot(self, lost: str, spare: str) -> CarryPlan:
         """The same plan with ``spare`` taking ``lost``'s grasp."""
         if lost not in self.robots:
-            raise InvalidInputError(f"robot {lost!r} is not in task {self.task_id!r} "
-                                    f"({list(self.robots)})")  # fmt: skip
+            raise InvalidInputError(
+                f"robot {lost!r} is not in task {self.task_id!r} ({list(self.robots)})"
+            )
         return replace(self, robots=tuple(spare if r == lost else r for r in self.robots))
 
 
@@ -228,8 +255,13 @@ class Transition:
     reason: str
 
     def as_dict(self) -> dict[str, object]:
-        return {"task_id": self.task_id, "from": self.from_phase.value, "to": self.to_phase.value,
-                "stamp": self.stamp, "reason": self.reason}  # fmt: skip
+        return {
+            "task_id": self.task_id,
+            "from": self.from_phase.value,
+            "to": self.to_phase.value,
+            "stamp": self.stamp,
+            "reason": self.reason,
+        }
 
 
 @dataclass(frozen=True)
@@ -255,20 +287,27 @@ class StepResult:
 
 
 def _pose_error(T: Array, T_ref: Array) -> tuple[float, float]:
-    return (float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3])),
-            float(np.linalg.norm(log3(T_ref[:3, :3].T @ T[:3, :3]))))  # fmt: skip
+    return (
+        float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3])),
+        float(np.linalg.norm(log3(T_ref[:3, :3].T @ T[:3, :3]))),
+    )
 
 
-def _within(errs: Mapping[str, tuple[float, float]], tol_m: float, tol_rad: float,
-            what: str) -> Criterion:  # fmt: skip
+def _within(
+    errs: Mapping[str, tuple[float, float]], tol_m: float, tol_rad: float, what: str
+) -> Criterion:
     bad = {r: e for r, e in errs.items() if e[0] > tol_m or e[1] > tol_rad}
     worst = max(errs.values(), key=lambda e: e[0], default=(0.0, 0.0))
     if bad:
         r, e = next(iter(bad.items()))
-        return Criterion(False, f"{r} is {e[0]:.3f} m / {e[1]:.3f} rad from its {what} "
-                                f"(tolerance {tol_m} m / {tol_rad} rad)")  # fmt: skip
-    return Criterion(True, f"every ee within {tol_m} m / {tol_rad} rad of its {what} "
-                           f"(worst {worst[0]:.3f} m)")  # fmt: skip
+        return Criterion(
+            False,
+            f"{r} is {e[0]:.3f} m / {e[1]:.3f} rad from its {what} "
+            f"(tolerance {tol_m} m / {tol_rad} rad)",
+        )
+    return Criterion(
+        True, f"every ee within {tol_m} m / {tol_rad} rad of its {what} (worst {worst[0]:.3f} m)"
+    )
 
 
 def _targets(plan: CarryPlan, T_world_obj: Array, which: str, cfg: PhaseConfig) -> dict[str, Array]:
@@ -287,8 +326,9 @@ def _targets(plan: CarryPlan, T_world_obj: Array, which: str, cfg: PhaseConfig) 
     return out
 
 
-def _object_estimate(plan: CarryPlan, obs: Observations, cfg: PhaseConfig,
-                     fallback: Array | None = None) -> tuple[Array, str]:  # fmt: skip
+def _object_estimate(
+    plan: CarryPlan, obs: Observations, cfg: PhaseConfig, fallback: Array | None = None
+) -> tuple[Array, str]:
     """Box pose from fresh perception, else from the end effectors (contact), else
     ``fallback`` when some robot is not observed."""
     if obs.object_pose is not None and obs.now - obs.object_stamp <= cfg.max_observation_age_s:
@@ -329,7 +369,9 @@ def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseCo
             closed = [r for r in plan.robots if obs.robots[r].gripper_position_rad > limit]
             if closed:
                 pos = obs.robots[closed[0]].gripper_position_rad
-                return Criterion(False, f"{closed[0]} gripper at {pos:.2f} rad, not open (<= {limit:.2f})")
+                return Criterion(
+                    False, f"{closed[0]} gripper at {pos:.2f} rad, not open (<= {limit:.2f})"
+                )
             return Criterion(True, "every gripper open")
         tgt = _targets(plan, state.T_world_obj, "release", cfg)
         errs = {r: _pose_error(ee[r], tgt[r]) for r in plan.robots}
@@ -337,8 +379,9 @@ def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseCo
     return Criterion(ph == Phase.DONE, f"phase {ph.value} has no criterion")
 
 
-def _grasp_criterion(plan: CarryPlan, state: PhaseState, obs: Observations, ee: Mapping[str, Array],
-                     cfg: PhaseConfig) -> Criterion:  # fmt: skip
+def _grasp_criterion(
+    plan: CarryPlan, state: PhaseState, obs: Observations, ee: Mapping[str, Array], cfg: PhaseConfig
+) -> Criterion:
     contact = _targets(plan, state.T_world_obj, "contact", cfg)
     for rid in plan.robots:
         g = plan.grasp_of(rid)
@@ -348,13 +391,21 @@ def _grasp_criterion(plan: CarryPlan, state: PhaseState, obs: Observations, ee: 
         lateral = float(np.linalg.norm(d - along * a))
         rot = _pose_error(ee[rid], contact[rid])[1]
         if lateral > cfg.fine_tolerance_m or rot > cfg.fine_tolerance_rad:
-            return Criterion(False, f"{rid} is {lateral:.3f} m / {rot:.3f} rad off its grasp "
-                                    f"(tolerance {cfg.fine_tolerance_m} m / {cfg.fine_tolerance_rad} rad)")  # fmt: skip
+            return Criterion(
+                False,
+                f"{rid} is {lateral:.3f} m / {rot:.3f} rad off its grasp "
+                f"(tolerance {cfg.fine_tolerance_m} m / {cfg.fine_tolerance_rad} rad)",
+            )
         if along < -cfg.fine_tolerance_m:
-            return Criterion(False, f"{rid} is {-along:.3f} m short of its "
-                                    f"{'face' if plan.strategy == 'flat' else 'edge'}")  # fmt: skip
+            return Criterion(
+                False,
+                f"{rid} is {-along:.3f} m short of its "
+                f"{'face' if plan.strategy == 'flat' else 'edge'}",
+            )
         if plan.strategy == "flat" and along > g.squeeze_depth_m + cfg.fine_tolerance_m:
-            return Criterion(False, f"{rid} is {along:.3f} m past its face: the box moved or gave way")
+            return Criterion(
+                False, f"{rid} is {along:.3f} m past its face: the box moved or gave way"
+            )
     if plan.strategy == "flat":
         return Criterion(True, "every ee pressing on its face")
     if not state.gripper_closing:
@@ -362,11 +413,17 @@ def _grasp_criterion(plan: CarryPlan, state: PhaseState, obs: Observations, ee: 
     for rid in plan.robots:
         o = obs.robots[rid]
         if o.gripper_position_rad >= cfg.gripper_closed_rad:
-            return Criterion(False, f"{rid} gripper closed to {o.gripper_position_rad:.2f} rad "
-                                    f">= {cfg.gripper_closed_rad}: nothing between the fingers")  # fmt: skip
+            return Criterion(
+                False,
+                f"{rid} gripper closed to {o.gripper_position_rad:.2f} rad "
+                f">= {cfg.gripper_closed_rad}: nothing between the fingers",
+            )
         if o.gripper_effort < cfg.squeeze_effort_min:
-            return Criterion(False, f"{rid} finger effort {o.gripper_effort:.2f} N m < "
-                                    f"{cfg.squeeze_effort_min}: squeeze not confirmed")  # fmt: skip
+            return Criterion(
+                False,
+                f"{rid} finger effort {o.gripper_effort:.2f} N m < "
+                f"{cfg.squeeze_effort_min}: squeeze not confirmed",
+            )
     return Criterion(True, "every gripper squeezing its edge")
 
 
@@ -375,8 +432,9 @@ def _segment_end(traj: CarryTrajectory, phase: Phase) -> float:
     return {Phase.LIFT: d[0], Phase.CARRY: d[0] + d[1]}.get(phase, traj.duration_s)
 
 
-def _carry_criterion(plan: CarryPlan, state: PhaseState, obs: Observations,
-                     cfg: PhaseConfig) -> Criterion:  # fmt: skip
+def _carry_criterion(
+    plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseConfig
+) -> Criterion:
     traj = state.carry
     if traj is None:
         return Criterion(False, "no carry trajectory")
@@ -387,15 +445,23 @@ def _carry_criterion(plan: CarryPlan, state: PhaseState, obs: Observations,
     target = traj.pose(end)
     if state.phase == Phase.CARRY:
         dxy = float(np.linalg.norm(T[:2, 3] - target[:2, 3]))
-        dyaw = abs(wrap_angle(math.atan2(T[1, 0], T[0, 0]) - math.atan2(target[1, 0], target[0, 0])))
+        dyaw = abs(
+            wrap_angle(math.atan2(T[1, 0], T[0, 0]) - math.atan2(target[1, 0], target[0, 0]))
+        )
         ok = dxy <= cfg.goal_tolerance_m and dyaw <= cfg.goal_tolerance_rad
-        return Criterion(ok, f"box {dxy:.3f} m / {dyaw:.3f} rad from the goal ({source}; "
-                             f"tolerance {cfg.goal_tolerance_m} m / {cfg.goal_tolerance_rad} rad)")  # fmt: skip
+        return Criterion(
+            ok,
+            f"box {dxy:.3f} m / {dyaw:.3f} rad from the goal ({source}; "
+            f"tolerance {cfg.goal_tolerance_m} m / {cfg.goal_tolerance_rad} rad)",
+        )
     dz = float(T[2, 3] - target[2, 3])
     ok = abs(dz) <= cfg.height_tolerance_m
     what = "lift" if state.phase == Phase.LIFT else "place"
-    return Criterion(ok, f"box height {T[2, 3]:.3f} m, {what} height {target[2, 3]:.3f} m "
-                         f"({source}; tolerance {cfg.height_tolerance_m} m)")  # fmt: skip
+    return Criterion(
+        ok,
+        f"box height {T[2, 3]:.3f} m, {what} height {target[2, 3]:.3f} m "
+        f"({source}; tolerance {cfg.height_tolerance_m} m)",
+    )
 
 
 # --- goals ---------------------------------------------------------------------------------
@@ -405,61 +471,127 @@ def _goal_id(plan: CarryPlan, state: PhaseState, rid: str) -> str:
     return f"{plan.task_id}-{state.phase.value}-{state.goal_seq}-{rid}"[:64]
 
 
-def _ee_goals(plan: CarryPlan, state: PhaseState, targets: Mapping[str, Array], tol_m: float,
-              tol_rad: float, arrive_at: float = 0.0,
-              gripper: GripperCommand | None = None) -> dict[str, Goal]:  # fmt: skip
+def _ee_goals(
+    plan: CarryPlan,
+    state: PhaseState,
+    targets: Mapping[str, Array],
+    tol_m: float,
+    tol_rad: float,
+    arrive_at: float = 0.0,
+    gripper: GripperCommand | None = None,
+) -> dict[str, Goal]:
     return {
-        r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind="ee",
-                ee_pose=pose_to_xyzquat(targets[r]), arrive_at=arrive_at, tolerance_m=tol_m,
-                tolerance_rad=tol_rad, gripper=gripper)
+        r: Goal(
+            stamp=max(0.0, state.entered_at),
+            goal_id=_goal_id(plan, state, r),
+            kind="ee",
+            ee_pose=pose_to_xyzquat(targets[r]),
+            arrive_at=arrive_at,
+            tolerance_m=tol_m,
+            tolerance_rad=tol_rad,
+            gripper=gripper,
+        )
         for r in plan.robots
-    }  # fmt: skip
+    }
 
 
 def _hold_goals(plan: CarryPlan, state: PhaseState, robots: tuple[str, ...]) -> dict[str, Goal]:
-    return {r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind="hold")
-            for r in robots}  # fmt: skip
+    return {
+        r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind="hold")
+        for r in robots
+    }
 
 
-def _trajectory_goals(plan: CarryPlan, state: PhaseState, now: float, rate: float,
-                      cfg: PhaseConfig) -> dict[str, Goal]:  # fmt: skip
+def _trajectory_goals(
+    plan: CarryPlan, state: PhaseState, now: float, rate: float, cfg: PhaseConfig
+) -> dict[str, Goal]:
     assert state.carry is not None
-    grasps = {r: plan.grasp_of(r).T_obj_squeeze if plan.strategy == "flat"
-              else plan.grasp_of(r).T_obj_grasp for r in plan.robots}  # fmt: skip
-    times, poses = ee_reference_window(state.carry, grasps, state.tau, now, rate,
-                                       cfg.window_horizon_s, cfg.window_dt_s)  # fmt: skip
-    return {r: Goal(stamp=max(0.0, now), goal_id=_goal_id(plan, state, r), kind="trajectory",
-                    traj_times=times, traj_poses=poses[r], tolerance_m=cfg.coarse_tolerance_m,
-                    tolerance_rad=cfg.coarse_tolerance_rad)
-            for r in plan.robots}  # fmt: skip
+    grasps = {
+        r: plan.grasp_of(r).T_obj_squeeze
+        if plan.strategy == "flat"
+        else plan.grasp_of(r).T_obj_grasp
+        for r in plan.robots
+    }
+    times, poses = ee_reference_window(
+        state.carry, grasps, state.tau, now, rate, cfg.window_horizon_s, cfg.window_dt_s
+    )
+    return {
+        r: Goal(
+            stamp=max(0.0, now),
+            goal_id=_goal_id(plan, state, r),
+            kind="trajectory",
+            traj_times=times,
+            traj_poses=poses[r],
+            tolerance_m=cfg.coarse_tolerance_m,
+            tolerance_rad=cfg.coarse_tolerance_rad,
+        )
+        for r in plan.robots
+    }
 
 
 def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[str, Goal]:
     """The goals to send when ``state.phase`` starts (or to re-send, e.g. after a restart)."""
     ph = state.phase
     if ph == Phase.APPROACH:
-        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "pregrasp", cfg),
-                         cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad, state.arrive_at)  # fmt: skip
+        return _ee_goals(
+            plan,
+            state,
+            _targets(plan, state.T_world_obj, "pregrasp", cfg),
+            cfg.coarse_tolerance_m,
+            cfg.coarse_tolerance_rad,
+            state.arrive_at,
+        )
     if ph == Phase.PRE_GRASP:
-        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "pregrasp", cfg),
-                         cfg.fine_tolerance_m, cfg.fine_tolerance_rad)  # fmt: skip
+        return _ee_goals(
+            plan,
+            state,
+            _targets(plan, state.T_world_obj, "pregrasp", cfg),
+            cfg.fine_tolerance_m,
+            cfg.fine_tolerance_rad,
+        )
     if ph == Phase.GRASP:
-        grip = (GripperCommand(mode="force", value=cfg.grip_force)
-                if plan.strategy == "two-finger" and state.gripper_closing else None)  # fmt: skip
-        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "grasp", cfg),
-                         cfg.fine_tolerance_m, cfg.fine_tolerance_rad, gripper=grip)  # fmt: skip
+        grip = (
+            GripperCommand(mode="force", value=cfg.grip_force)
+            if plan.strategy == "two-finger" and state.gripper_closing
+            else None
+        )
+        return _ee_goals(
+            plan,
+            state,
+            _targets(plan, state.T_world_obj, "grasp", cfg),
+            cfg.fine_tolerance_m,
+            cfg.fine_tolerance_rad,
+            gripper=grip,
+        )
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)
     if ph == Phase.RELEASE:
         if plan.strategy == "two-finger":
             cmd = GripperCommand(mode="position", value=cfg.gripper_open_rad)
-            return {r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r),
-                            kind="gripper", gripper=cmd) for r in plan.robots}  # fmt: skip
-        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "release", cfg),
-                         cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad)  # fmt: skip
+            return {
+                r: Goal(
+                    stamp=max(0.0, state.entered_at),
+                    goal_id=_goal_id(plan, state, r),
+                    kind="gripper",
+                    gripper=cmd,
+                )
+                for r in plan.robots
+            }
+        return _ee_goals(
+            plan,
+            state,
+            _targets(plan, state.T_world_obj, "release", cfg),
+            cfg.coarse_tolerance_m,
+            cfg.coarse_tolerance_rad,
+        )
     if ph == Phase.RETREAT:
-        return _ee_goals(plan, state, _targets(plan, state.T_world_obj, "pregrasp", cfg),
-                         cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad)  # fmt: skip
+        return _ee_goals(
+            plan,
+            state,
+            _targets(plan, state.T_world_obj, "pregrasp", cfg),
+            cfg.coarse_tolerance_m,
+            cfg.coarse_tolerance_rad,
+        )
     if ph in (Phase.HELD, Phase.FAILED):
         return _hold_goals(plan, state, plan.robots)
     return {}
@@ -468,15 +600,38 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
 # --- transitions ---------------------------------------------------------------------------
 
 
-def _enter(plan: CarryPlan, state: PhaseState, phase: Phase, now: float, reason: str,
-           obs: Observations | None, cfg: PhaseConfig) -> StepResult:  # fmt: skip
-    new = replace(state, phase=phase, entered_at=now, reason=reason, last_step_at=now,
-                  goal_seq=state.goal_seq + 1, gripper_closing=False)  # fmt: skip
+def _enter(
+    plan: CarryPlan,
+    state: PhaseState,
+    phase: Phase,
+    now: float,
+    reason: str,
+    obs: Observations | None,
+    cfg: PhaseConfig,
+) -> StepResult:
+    new = replace(
+        state,
+        phase=phase,
+        entered_at=now,
+        reason=reason,
+        last_step_at=now,
+        goal_seq=state.goal_seq + 1,
+        gripper_closing=False,
+    )
     if phase == Phase.LIFT or (phase in (Phase.CARRY, Phase.PLACE) and state.carry is None):
-        T = _object_estimate(plan, obs, cfg, state.T_world_obj)[0] if obs is not None else state.T_world_obj
-        carry_z = plan.carry_z_m if plan.carry_z_m is not None else plan.start_z_m + cfg.carry_limits.lift_height_m
-        traj = plan_carry(T, plan.goal_xy_yaw, cfg.carry_limits, place_z_m=plan.start_z_m,
-                          carry_z_m=carry_z)  # fmt: skip
+        T = (
+            _object_estimate(plan, obs, cfg, state.T_world_obj)[0]
+            if obs is not None
+            else state.T_world_obj
+        )
+        carry_z = (
+            plan.carry_z_m
+            if plan.carry_z_m is not None
+            else plan.start_z_m + cfg.carry_limits.lift_height_m
+        )
+        traj = plan_carry(
+            T, plan.goal_xy_yaw, cfg.carry_limits, place_z_m=plan.start_z_m, carry_z_m=carry_z
+        )
         new = replace(new, carry=traj, tau=0.0, T_world_obj=T)
     if phase == Phase.RELEASE and state.carry is not None:
         x, y, z, yaw = state.carry.xyz_yaw(state.carry.duration_s)
@@ -487,15 +642,23 @@ def _enter(plan: CarryPlan, state: PhaseState, phase: Phase, now: float, reason:
     return StepResult(new, entry_goals(plan, new, cfg), (tr,), Criterion(False, reason))
 
 
-def start_task(plan: CarryPlan, now: float, arrive_at: float, config: PhaseConfig | None = None) -> StepResult:
+def start_task(
+    plan: CarryPlan, now: float, arrive_at: float, config: PhaseConfig | None = None
+) -> StepResult:
     """Enter the approach, with ``arrive_at`` from the synchronized schedule."""
     cfg = config or PhaseConfig()
     pending = PhaseState(Phase.PENDING, now, np.asarray(plan.T_world_obj, dtype=float), arrive_at)
     return _enter(plan, pending, Phase.APPROACH, now, f"assigned {list(plan.robots)}", None, cfg)
 
 
-def restore(plan: CarryPlan, phase: Phase | str, now: float, arrive_at: float,
-            obs: Observations | None = None, config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+def restore(
+    plan: CarryPlan,
+    phase: Phase | str,
+    now: float,
+    arrive_at: float,
+    obs: Observations | None = None,
+    config: PhaseConfig | None = None,
+) -> StepResult:
     """Restart a task from the store: enter :func:`resume_phase` of its last recorded phase,
     re-planned from ``obs`` (the box where it is now)."""
     cfg = config or PhaseConfig()
@@ -507,12 +670,21 @@ def restore(plan: CarryPlan, phase: Phase | str, now: float, arrive_at: float,
         T = _object_estimate(plan, obs, cfg, T)[0]
     base = PhaseState(Phase.PENDING, now, np.asarray(T, dtype=float), arrive_at)
     if target in (Phase.PENDING, Phase.DONE, Phase.FAILED):
-        return StepResult(replace(base, phase=target), {}, (), Criterion(False, "nothing to resume"))
-    return _enter(plan, base, target, now, f"resumed from {parse_phase(str(phase)).value}", obs, cfg)
+        return StepResult(
+            replace(base, phase=target), {}, (), Criterion(False, "nothing to resume")
+        )
+    return _enter(
+        plan, base, target, now, f"resumed from {parse_phase(str(phase)).value}", obs, cfg
+    )
 
 
-def retime(plan: CarryPlan, state: PhaseState, arrive_at: float, now: float,
-           config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+def retime(
+    plan: CarryPlan,
+    state: PhaseState,
+    arrive_at: float,
+    now: float,
+    config: PhaseConfig | None = None,
+) -> StepResult:
     """A re-timed schedule: new approach goals with the new ``arrive_at`` (no-op past approach)."""
     cfg = config or PhaseConfig()
     if state.phase != Phase.APPROACH:
@@ -521,24 +693,32 @@ def retime(plan: CarryPlan, state: PhaseState, arrive_at: float, now: float,
     return StepResult(new, entry_goals(plan, new, cfg), (), Criterion(False, "re-timed"))
 
 
-def hold(plan: CarryPlan, state: PhaseState, now: float, reason: str,
-         config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+def hold(
+    plan: CarryPlan, state: PhaseState, now: float, reason: str, config: PhaseConfig | None = None
+) -> StepResult:
     cfg = config or PhaseConfig()
     if state.phase in TERMINAL or state.phase == Phase.HELD:
         return StepResult(state, {}, (), Criterion(False, state.reason))
     return _enter(plan, state, Phase.HELD, now, reason, None, cfg)
 
 
-def fail(plan: CarryPlan, state: PhaseState, now: float, reason: str,
-         config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+def fail(
+    plan: CarryPlan, state: PhaseState, now: float, reason: str, config: PhaseConfig | None = None
+) -> StepResult:
     cfg = config or PhaseConfig()
     if state.phase in TERMINAL:
         return StepResult(state, {}, (), Criterion(False, state.reason))
     return _enter(plan, state, Phase.FAILED, now, reason, None, cfg)
 
 
-def resume_hold(plan: CarryPlan, state: PhaseState, now: float, arrive_at: float, reason: str,
-                config: PhaseConfig | None = None) -> StepResult:  # fmt: skip
+def resume_hold(
+    plan: CarryPlan,
+    state: PhaseState,
+    now: float,
+    arrive_at: float,
+    reason: str,
+    config: PhaseConfig | None = None,
+) -> StepResult:
     """Leave a hold with ``plan`` (e.g. :meth:`CarryPlan.with_robot` for a spare). A hold that
     interrupted the box being held cannot take a new robot mid-grasp: it goes back through the
     approach only if nothing is held, else it resumes its phase with the same robots."""
@@ -554,7 +734,9 @@ def resume_hold(plan: CarryPlan, state: PhaseState, now: float, arrive_at: float
     return _enter(plan, new, target, now, reason, None, cfg)
 
 
-def step(plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None) -> StepResult:
+def step(
+    plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None
+) -> StepResult:
     """One tick: check robots, evaluate the phase's criterion, advance or time out."""
     cfg = config or PhaseConfig()
     now = obs.now
@@ -566,8 +748,15 @@ def step(plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseCon
         if rid in obs.lost:
             return _enter(plan, state, Phase.HELD, now, f"robot {rid} lost", obs, cfg)
         if o is not None and o.mode == "fault":
-            return _enter(plan, state, Phase.HELD, now,
-                          f"robot {rid} in fault: {o.fault_reason or 'no reason given'}", obs, cfg)  # fmt: skip
+            return _enter(
+                plan,
+                state,
+                Phase.HELD,
+                now,
+                f"robot {rid} in fault: {o.fault_reason or 'no reason given'}",
+                obs,
+                cfg,
+            )
         if o is None or now - o.stamp > cfg.max_observation_age_s:
             age = "never seen" if o is None else f"last seen {now - o.stamp:.2f} s ago"
             if now - state.entered_at > cfg.max_observation_age_s:
@@ -581,41 +770,96 @@ def step(plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseCon
         stretch = grasp_stretch_m(ee, grasp_map)
         metrics["stretch_m"] = stretch
         if stretch > cfg.max_stretch_m:
-            return _enter(plan, state, Phase.FAILED, now, f"grasp lost: inter-grasp distance off by "
-                          f"{stretch:.3f} m > {cfg.max_stretch_m} m", obs, cfg)  # fmt: skip
+            return _enter(
+                plan,
+                state,
+                Phase.FAILED,
+                now,
+                f"grasp lost: inter-grasp distance off by {stretch:.3f} m > {cfg.max_stretch_m} m",
+                obs,
+                cfg,
+            )
         if plan.strategy == "two-finger":
-            weak = [r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2]
+            weak = [
+                r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2
+            ]
             if weak:
-                return _enter(plan, state, Phase.FAILED, now, f"grasp lost: {weak[0]} finger effort "
-                              f"{obs.robots[weak[0]].gripper_effort:.2f} N m", obs, cfg)  # fmt: skip
-        refs = {r: state.carry.pose(state.tau) @ (plan.grasp_of(r).T_obj_squeeze if plan.strategy == "flat"
-                                                   else plan.grasp_of(r).T_obj_grasp) for r in plan.robots}  # fmt: skip
-        errors = {r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots}
+                return _enter(
+                    plan,
+                    state,
+                    Phase.FAILED,
+                    now,
+                    f"grasp lost: {weak[0]} finger effort "
+                    f"{obs.robots[weak[0]].gripper_effort:.2f} N m",
+                    obs,
+                    cfg,
+                )
+        refs = {
+            r: state.carry.pose(state.tau)
+            @ (
+                plan.grasp_of(r).T_obj_squeeze
+                if plan.strategy == "flat"
+                else plan.grasp_of(r).T_obj_grasp
+            )
+            for r in plan.robots
+        }
+        errors = {
+            r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots
+        }
         reached: dict[str, float] = {}
         for r in plan.robots:
             rt = obs.robots[r].reached_tau
             if rt is not None:
                 reached[r] = rt
-        tau, rate = advance_tau(state.tau, max(0.0, now - state.last_step_at), state.carry, errors,
-                                reached or None, cfg.time_scaling)  # fmt: skip
+        tau, rate = advance_tau(
+            state.tau,
+            max(0.0, now - state.last_step_at),
+            state.carry,
+            errors,
+            reached or None,
+            cfg.time_scaling,
+        )
         state = replace(state, tau=tau, last_step_at=now, goal_seq=state.goal_seq + 1)
         metrics.update(tau=tau, rate=rate)
         goals = _trajectory_goals(plan, state, now, rate, cfg)
-    elif state.phase in (Phase.APPROACH, Phase.PRE_GRASP) and obs.object_pose is not None and \
-            now - obs.object_stamp <= cfg.max_observation_age_s:  # fmt: skip
+    elif (
+        state.phase in (Phase.APPROACH, Phase.PRE_GRASP)
+        and obs.object_pose is not None
+        and now - obs.object_stamp <= cfg.max_observation_age_s
+    ):
         state = replace(state, T_world_obj=np.asarray(obs.object_pose, dtype=float))
     crit = evaluate(plan, state, obs, cfg)
-    if state.phase == Phase.GRASP and plan.strategy == "two-finger" and not state.gripper_closing \
-            and crit.detail.startswith("every ee at its edge"):  # fmt: skip
+    if (
+        state.phase == Phase.GRASP
+        and plan.strategy == "two-finger"
+        and not state.gripper_closing
+        and crit.detail.startswith("every ee at its edge")
+    ):
         state = replace(state, gripper_closing=True, goal_seq=state.goal_seq + 1)
         return StepResult(state, entry_goals(plan, state, cfg), (), crit, metrics)
     if crit.met:
-        nxt = SEQUENCE[SEQUENCE.index(state.phase) + 1] if state.phase != Phase.RETREAT else Phase.DONE
+        nxt = (
+            SEQUENCE[SEQUENCE.index(state.phase) + 1]
+            if state.phase != Phase.RETREAT
+            else Phase.DONE
+        )
         res = _enter(plan, state, nxt, now, crit.detail, obs, cfg)
         return replace(res, criterion=crit, metrics=metrics)
-    start = max(state.entered_at, state.arrive_at) if state.phase == Phase.APPROACH else state.entered_at
+    start = (
+        max(state.entered_at, state.arrive_at)
+        if state.phase == Phase.APPROACH
+        else state.entered_at
+    )
     timeout = cfg.timeout_s(state.phase)
     if now - start > timeout:
-        return _enter(plan, state, Phase.FAILED, now, f"timeout in {state.phase.value} after "
-                      f"{now - state.entered_at:.1f} s (limit {timeout:.0f} s): {crit.detail}", obs, cfg)  # fmt: skip
+        return _enter(
+            plan,
+            state,
+            Phase.FAILED,
+            now,
+            f"timeout in {state.phase.value} after "
+            f"{now - state.entered_at:.1f} s (limit {timeout:.0f} s): {crit.detail}",
+            obs,
+            cfg,
+        )
     return StepResult(state, goals, (), crit, metrics)

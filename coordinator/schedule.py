@@ -53,11 +53,14 @@ class ScheduleConfig:
             if not (math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"{name} = {v} is not valid: it must be finite and >= 0")
         if self.advance_threshold_s is not None and not self.advance_threshold_s > 0:
-            raise InvalidInputError(f"advance_threshold_s = {self.advance_threshold_s} is not "
-                                    "valid: give a positive number of seconds or None")  # fmt: skip
+            raise InvalidInputError(
+                f"advance_threshold_s = {self.advance_threshold_s} is not "
+                "valid: give a positive number of seconds or None"
+            )
         if not 0 < self.min_speed_scale <= 1:
-            raise InvalidInputError(f"min_speed_scale = {self.min_speed_scale} is not valid; it "
-                                    "must lie in (0, 1]")  # fmt: skip
+            raise InvalidInputError(
+                f"min_speed_scale = {self.min_speed_scale} is not valid; it must lie in (0, 1]"
+            )
 
 
 @dataclass(frozen=True)
@@ -109,8 +112,10 @@ class SyncSchedule:
         try:
             return table[robot_id]
         except KeyError:
-            raise UnknownNameError(f"robot {robot_id!r} is not in the schedule of task "
-                                   f"{self.task_id!r}; it has {list(self.robots)}") from None  # fmt: skip
+            raise UnknownNameError(
+                f"robot {robot_id!r} is not in the schedule of task "
+                f"{self.task_id!r}; it has {list(self.robots)}"
+            ) from None
 
 
 @dataclass(frozen=True)
@@ -132,42 +137,71 @@ class ScheduleEvent:
         return self.new_arrive_at - self.old_arrive_at
 
     def as_dict(self) -> dict[str, object]:
-        return {"kind": self.kind, "task_id": self.task_id, "revision": self.revision,
-                "stamp": self.stamp, "robot_id": self.robot_id,
-                "old_arrive_at": self.old_arrive_at, "new_arrive_at": self.new_arrive_at,
-                "shift_s": self.shift_s, "reason": self.reason}  # fmt: skip
+        return {
+            "kind": self.kind,
+            "task_id": self.task_id,
+            "revision": self.revision,
+            "stamp": self.stamp,
+            "robot_id": self.robot_id,
+            "old_arrive_at": self.old_arrive_at,
+            "new_arrive_at": self.new_arrive_at,
+            "shift_s": self.shift_s,
+            "reason": self.reason,
+        }
 
 
 def _check_eta(robot_id: str, eta_s: float) -> float:
     if not (math.isfinite(eta_s) and eta_s >= 0):
-        raise InvalidInputError(f"ETA {eta_s} s of robot {robot_id!r} is not valid: it must be "
-                                "finite and >= 0")  # fmt: skip
+        raise InvalidInputError(
+            f"ETA {eta_s} s of robot {robot_id!r} is not valid: it must be finite and >= 0"
+        )
     return float(eta_s)
 
 
-def commit_schedule(task_id: str, eta_s: Mapping[str, float], now: float,
-                    config: ScheduleConfig | None = None) -> tuple[SyncSchedule, ScheduleEvent]:  # fmt: skip
+def commit_schedule(
+    task_id: str, eta_s: Mapping[str, float], now: float, config: ScheduleConfig | None = None
+) -> tuple[SyncSchedule, ScheduleEvent]:
     """The first schedule of a team: ``arrive_at = now + max ETA + margin``."""
     cfg = config or ScheduleConfig()
     if not eta_s:
         raise InvalidInputError(f"task {task_id!r}: a schedule needs at least one robot's ETA")
     etas = {r: _check_eta(r, e) for r, e in eta_s.items()}
     arrive = now + max(etas.values()) + cfg.margin_s
-    sched = SyncSchedule(task_id, 0, arrive, {r: now + e for r, e in etas.items()}, etas,
-                         dict.fromkeys(etas, now), dict.fromkeys(etas, now))  # fmt: skip
+    sched = SyncSchedule(
+        task_id,
+        0,
+        arrive,
+        {r: now + e for r, e in etas.items()},
+        etas,
+        dict.fromkeys(etas, now),
+        dict.fromkeys(etas, now),
+    )
     worst = max(etas, key=lambda r: etas[r])
-    return sched, ScheduleEvent("committed", task_id, 0, now, "", arrive, arrive,
-                                f"slowest robot {worst} ETA {etas[worst]:.2f} s + margin "
-                                f"{cfg.margin_s:.2f} s")  # fmt: skip
+    return sched, ScheduleEvent(
+        "committed",
+        task_id,
+        0,
+        now,
+        "",
+        arrive,
+        arrive,
+        f"slowest robot {worst} ETA {etas[worst]:.2f} s + margin {cfg.margin_s:.2f} s",
+    )
 
 
 def _retime(sched: SyncSchedule, cfg: ScheduleConfig) -> float:
     return max(sched.predicted_arrival.values()) + cfg.margin_s
 
 
-def update_eta(sched: SyncSchedule, robot_id: str, eta_s: float, stamp: float, now: float,
-               config: ScheduleConfig | None = None,
-               plan_id: int | None = None) -> tuple[SyncSchedule, ScheduleEvent | None]:  # fmt: skip
+def update_eta(
+    sched: SyncSchedule,
+    robot_id: str,
+    eta_s: float,
+    stamp: float,
+    now: float,
+    config: ScheduleConfig | None = None,
+    plan_id: int | None = None,
+) -> tuple[SyncSchedule, ScheduleEvent | None]:
     """Take robot ``robot_id``'s new report (ETA ``eta_s`` [s] as of ``stamp``), and re-time the
     schedule if its predicted arrival slips past ``arrive_at + slip_threshold_s`` (or, with
     ``advance_threshold_s``, if every robot can now arrive that much sooner)."""
@@ -186,37 +220,59 @@ def update_eta(sched: SyncSchedule, robot_id: str, eta_s: float, stamp: float, n
     nominal, nominal_at = dict(sched.nominal_eta_s), dict(sched.nominal_at)
     if abs(predicted[robot_id] - sched.arrive_at) > cfg.on_time_tolerance_s:
         nominal[robot_id], nominal_at[robot_id] = eta, stamp
-    new = replace(sched, predicted_arrival=predicted, nominal_eta_s=nominal, nominal_at=nominal_at,
-                  reported_at={**sched.reported_at, robot_id: stamp}, plan_ids=plan_ids)  # fmt: skip
+    new = replace(
+        sched,
+        predicted_arrival=predicted,
+        nominal_eta_s=nominal,
+        nominal_at=nominal_at,
+        reported_at={**sched.reported_at, robot_id: stamp},
+        plan_ids=plan_ids,
+    )
     late = predicted[robot_id] - sched.arrive_at
     if late > cfg.slip_threshold_s:
         arrive = _retime(new, cfg)
-        why = (f"{robot_id} predicted {late:.2f} s late (threshold {cfg.slip_threshold_s:.2f} s)"
-               + (", path changed" if path_changed else ""))  # fmt: skip
+        why = f"{robot_id} predicted {late:.2f} s late (threshold {cfg.slip_threshold_s:.2f} s)" + (
+            ", path changed" if path_changed else ""
+        )
         return _event(new, "retimed", robot_id, arrive, now, why)
     if cfg.advance_threshold_s is not None:
         arrive = max(now, _retime(new, cfg))
         if arrive < sched.arrive_at - cfg.advance_threshold_s:
-            return _event(new, "advanced", robot_id, arrive, now,
-                          f"every robot can arrive {sched.arrive_at - arrive:.2f} s sooner")  # fmt: skip
+            return _event(
+                new,
+                "advanced",
+                robot_id,
+                arrive,
+                now,
+                f"every robot can arrive {sched.arrive_at - arrive:.2f} s sooner",
+            )
     return new, None
 
 
-def update_from_plan(sched: SyncSchedule, plan: Plan, now: float,
-                     config: ScheduleConfig | None = None) -> tuple[SyncSchedule, ScheduleEvent | None]:  # fmt: skip
+def update_from_plan(
+    sched: SyncSchedule, plan: Plan, now: float, config: ScheduleConfig | None = None
+) -> tuple[SyncSchedule, ScheduleEvent | None]:
     """:func:`update_eta` from an agent's Plan (its ``stamp``, ``eta_s`` and ``plan_id``)."""
     return update_eta(sched, plan.robot_id, plan.eta_s, plan.stamp, now, config, plan.plan_id)
 
 
-def _event(new: SyncSchedule, kind: EventKind, robot_id: str, arrive: float, now: float,
-           reason: str) -> tuple[SyncSchedule, ScheduleEvent]:  # fmt: skip
+def _event(
+    new: SyncSchedule, kind: EventKind, robot_id: str, arrive: float, now: float, reason: str
+) -> tuple[SyncSchedule, ScheduleEvent]:
     out = replace(new, revision=new.revision + 1, arrive_at=arrive)
-    return out, ScheduleEvent(kind, new.task_id, out.revision, now, robot_id, new.arrive_at, arrive,
-                              reason)  # fmt: skip
+    return out, ScheduleEvent(
+        kind, new.task_id, out.revision, now, robot_id, new.arrive_at, arrive, reason
+    )
 
 
-def replace_robot(sched: SyncSchedule, lost: str, spare: str, eta_s: float, now: float,
-                  config: ScheduleConfig | None = None) -> tuple[SyncSchedule, ScheduleEvent]:  # fmt: skip
+def replace_robot(
+    sched: SyncSchedule,
+    lost: str,
+    spare: str,
+    eta_s: float,
+    now: float,
+    config: ScheduleConfig | None = None,
+) -> tuple[SyncSchedule, ScheduleEvent]:
     """Swap a lost robot for a spare with full-speed ETA ``eta_s`` [s], and re-time so that the
     spare can make it (the schedule only moves later)."""
     cfg = config or ScheduleConfig()
@@ -228,10 +284,20 @@ def replace_robot(sched: SyncSchedule, lost: str, spare: str, eta_s: float, now:
     def swap(table: Mapping[str, float], value: float) -> dict[str, float]:
         return {**{r: v for r, v in table.items() if r != lost}, spare: value}
 
-    new = replace(sched, predicted_arrival=swap(sched.predicted_arrival, now + eta),
-                  nominal_eta_s=swap(sched.nominal_eta_s, eta),
-                  reported_at=swap(sched.reported_at, now), nominal_at=swap(sched.nominal_at, now),
-                  plan_ids={r: p for r, p in sched.plan_ids.items() if r != lost})  # fmt: skip
+    new = replace(
+        sched,
+        predicted_arrival=swap(sched.predicted_arrival, now + eta),
+        nominal_eta_s=swap(sched.nominal_eta_s, eta),
+        reported_at=swap(sched.reported_at, now),
+        nominal_at=swap(sched.nominal_at, now),
+        plan_ids={r: p for r, p in sched.plan_ids.items() if r != lost},
+    )
     arrive = max(sched.arrive_at, now + eta + cfg.margin_s)
-    return _event(new, "reassigned", spare, arrive, now, f"{lost} lost; {spare} replaces it "
-                  f"with ETA {eta:.2f} s")  # fmt: skip
+    return _event(
+        new,
+        "reassigned",
+        spare,
+        arrive,
+        now,
+        f"{lost} lost; {spare} replaces it with ETA {eta:.2f} s",
+    )

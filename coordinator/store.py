@@ -114,8 +114,10 @@ def _json(value: Mapping[str, Any] | None, what: str) -> str:
     try:
         return json.dumps(dict(value or {}), sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{what} is not JSON-serialisable ({exc}); give a mapping of "
-                                "strings, numbers, lists and mappings") from None  # fmt: skip
+        raise InvalidInputError(
+            f"{what} is not JSON-serialisable ({exc}); give a mapping of "
+            "strings, numbers, lists and mappings"
+        ) from None
 
 
 def _status_of(phase: Phase) -> Status:
@@ -134,22 +136,30 @@ class TaskStore:
     """Tasks in one SQLite file (``path``; default :func:`default_db_path`, ``":memory:"`` for a
     throw-away store). ``busy_timeout_s``: how long a write waits for another writer."""
 
-    def __init__(self, path: str | os.PathLike[str] | None = None, *, busy_timeout_s: float = 5.0) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str] | None = None, *, busy_timeout_s: float = 5.0
+    ) -> None:
         self.path = Path(path) if path is not None else default_db_path()
         self._lock = threading.RLock()
         try:
             if str(self.path) != ":memory:":
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._db = sqlite3.connect(str(self.path), timeout=busy_timeout_s,
-                                       isolation_level=None, check_same_thread=False)  # fmt: skip
+            self._db = sqlite3.connect(
+                str(self.path),
+                timeout=busy_timeout_s,
+                isolation_level=None,
+                check_same_thread=False,
+            )
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.execute("PRAGMA foreign_keys=ON")
             version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
             if version > SCHEMA_VERSION:
                 self._db.close()
-                raise StoreError(f"task store {self.path} has schema {version}; this build reads "
-                                 f"up to {SCHEMA_VERSION}")  # fmt: skip
+                raise StoreError(
+                    f"task store {self.path} has schema {version}; this build reads "
+                    f"up to {SCHEMA_VERSION}"
+                )
             with self._transaction() as cur:
                 for stmt in _SCHEMA.split(";"):
                     if stmt.strip():
@@ -188,39 +198,65 @@ class TaskStore:
                 cur.close()
 
     def _row(self, task_id: str) -> tuple[Any, ...]:
-        row = self._db.execute("SELECT task_id, spec, status, phase, reason, data, created_at, "
-                               "updated_at, revision FROM tasks WHERE task_id = ?",
-                               (task_id,)).fetchone()  # fmt: skip
+        row = self._db.execute(
+            "SELECT task_id, spec, status, phase, reason, data, created_at, "
+            "updated_at, revision FROM tasks WHERE task_id = ?",
+            (task_id,),
+        ).fetchone()
         if row is None:
-            raise UnknownNameError(f"unknown task {task_id!r}; known tasks are "
-                                   f"{[t.task_id for t in self.list_tasks()][:20]}")  # fmt: skip
+            raise UnknownNameError(
+                f"unknown task {task_id!r}; known tasks are "
+                f"{[t.task_id for t in self.list_tasks()][:20]}"
+            )
         return tuple(row)
 
     @staticmethod
     def _record(row: tuple[Any, ...]) -> TaskRecord:
         tid, spec, status, phase, reason, data, created, updated, rev = row
-        return TaskRecord(tid, json.loads(spec), status, Phase(phase), reason, json.loads(data),
-                          float(created), float(updated), int(rev))  # fmt: skip
+        return TaskRecord(
+            tid,
+            json.loads(spec),
+            status,
+            Phase(phase),
+            reason,
+            json.loads(data),
+            float(created),
+            float(updated),
+            int(rev),
+        )
 
     # --- tasks --------------------------------------------------------------------------
-    def create_task(self, spec: Mapping[str, Any], now: float, task_id: str | None = None) -> TaskRecord:
+    def create_task(
+        self, spec: Mapping[str, Any], now: float, task_id: str | None = None
+    ) -> TaskRecord:
         """Store a new task in phase ``pending``. ``task_id`` (a key-safe name) defaults to a
         fresh ``t-<12 hex>``."""
         tid = check_name(task_id or f"t-{uuid.uuid4().hex[:12]}", "task id")
         body = _json(spec, f"task {tid!r} spec")
         try:
             with self._transaction() as cur:
-                cur.execute("INSERT INTO tasks (task_id, spec, status, phase, reason, created_at, "
-                            "updated_at) VALUES (?, ?, 'pending', 'pending', 'submitted', ?, ?)",
-                            (tid, body, now, now))  # fmt: skip
-                cur.execute("INSERT INTO phase_history (task_id, phase, status, stamp, reason) "
-                            "VALUES (?, 'pending', 'pending', ?, 'submitted')", (tid, now))  # fmt: skip
+                cur.execute(
+                    "INSERT INTO tasks (task_id, spec, status, phase, reason, created_at, "
+                    "updated_at) VALUES (?, ?, 'pending', 'pending', 'submitted', ?, ?)",
+                    (tid, body, now, now),
+                )
+                cur.execute(
+                    "INSERT INTO phase_history (task_id, phase, status, stamp, reason) "
+                    "VALUES (?, 'pending', 'pending', ?, 'submitted')",
+                    (tid, now),
+                )
         except sqlite3.IntegrityError:
             raise InvalidInputError(f"task id {tid!r} already exists; choose another") from None
         return self.get(tid)
 
-    def record_phase(self, task_id: str, phase: Phase | str, stamp: float, reason: str = "",
-                     data: Mapping[str, Any] | None = None) -> TaskRecord:  # fmt: skip
+    def record_phase(
+        self,
+        task_id: str,
+        phase: Phase | str,
+        stamp: float,
+        reason: str = "",
+        data: Mapping[str, Any] | None = None,
+    ) -> TaskRecord:
         """Move a task to ``phase`` (history row and task row in one transaction). ``data``,
         if given, replaces the task's coordinator data (e.g. the assignment)."""
         ph = parse_phase(str(phase))
@@ -231,39 +267,60 @@ class TaskStore:
             if row is None:
                 raise UnknownNameError(f"unknown task {task_id!r}")
             if row[0] not in UNFINISHED:
-                raise InvalidInputError(f"task {task_id!r} is {row[0]}; a finished task takes no "
-                                        f"more phases (asked: {ph.value})")  # fmt: skip
-            cur.execute("INSERT INTO phase_history (task_id, phase, status, stamp, reason, data) "
-                        "VALUES (?, ?, ?, ?, ?, ?)", (task_id, ph.value, status, stamp, reason,
-                                                      body or "{}"))  # fmt: skip
-            cur.execute("UPDATE tasks SET phase = ?, status = ?, reason = ?, updated_at = ?, "
-                        "revision = revision + 1, data = COALESCE(?, data) WHERE task_id = ?",
-                        (ph.value, status, reason, stamp, body, task_id))  # fmt: skip
+                raise InvalidInputError(
+                    f"task {task_id!r} is {row[0]}; a finished task takes no "
+                    f"more phases (asked: {ph.value})"
+                )
+            cur.execute(
+                "INSERT INTO phase_history (task_id, phase, status, stamp, reason, data) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
+                (task_id, ph.value, status, stamp, reason, body or "{}"),
+            )
+            cur.execute(
+                "UPDATE tasks SET phase = ?, status = ?, reason = ?, updated_at = ?, "
+                "revision = revision + 1, data = COALESCE(?, data) WHERE task_id = ?",
+                (ph.value, status, reason, stamp, body, task_id),
+            )
         return self.get(task_id)
 
     def update_data(self, task_id: str, data: Mapping[str, Any], stamp: float) -> TaskRecord:
         """Replace the task's coordinator data without a phase change (e.g. a re-timed schedule)."""
         body = _json(data, f"task {task_id!r} data")
         with self._transaction() as cur:
-            n = cur.execute("UPDATE tasks SET data = ?, updated_at = ?, revision = revision + 1 "
-                            "WHERE task_id = ?", (body, stamp, task_id)).rowcount  # fmt: skip
+            n = cur.execute(
+                "UPDATE tasks SET data = ?, updated_at = ?, revision = revision + 1 "
+                "WHERE task_id = ?",
+                (body, stamp, task_id),
+            ).rowcount
             if n == 0:
                 raise UnknownNameError(f"unknown task {task_id!r}")
         return self.get(task_id)
 
-    def cancel(self, task_id: str, stamp: float, reason: str = "cancelled by the user") -> TaskRecord:
+    def cancel(
+        self, task_id: str, stamp: float, reason: str = "cancelled by the user"
+    ) -> TaskRecord:
         """Cancel an unfinished task (its phase stays as it was, the status becomes cancelled)."""
         with self._transaction() as cur:
-            row = cur.execute("SELECT status, phase FROM tasks WHERE task_id = ?", (task_id,)).fetchone()
+            row = cur.execute(
+                "SELECT status, phase FROM tasks WHERE task_id = ?", (task_id,)
+            ).fetchone()
             if row is None:
                 raise UnknownNameError(f"unknown task {task_id!r}")
             if row[0] not in UNFINISHED:
-                raise InvalidInputError(f"task {task_id!r} is already {row[0]}; only pending, "
-                                        "active or held tasks can be cancelled")  # fmt: skip
-            cur.execute("INSERT INTO phase_history (task_id, phase, status, stamp, reason) "
-                        "VALUES (?, ?, 'cancelled', ?, ?)", (task_id, row[1], stamp, reason))  # fmt: skip
-            cur.execute("UPDATE tasks SET status = 'cancelled', reason = ?, updated_at = ?, "
-                        "revision = revision + 1 WHERE task_id = ?", (reason, stamp, task_id))  # fmt: skip
+                raise InvalidInputError(
+                    f"task {task_id!r} is already {row[0]}; only pending, "
+                    "active or held tasks can be cancelled"
+                )
+            cur.execute(
+                "INSERT INTO phase_history (task_id, phase, status, stamp, reason) "
+                "VALUES (?, ?, 'cancelled', ?, ?)",
+                (task_id, row[1], stamp, reason),
+            )
+            cur.execute(
+                "UPDATE tasks SET status = 'cancelled', reason = ?, updated_at = ?, "
+                "revision = revision + 1 WHERE task_id = ?",
+                (reason, stamp, task_id),
+            )
         return self.get(task_id)
 
     def get(self, task_id: str) -> TaskRecord:
@@ -274,25 +331,32 @@ class TaskStore:
         """Every task (or those with ``status``), oldest first."""
         if status is not None and status not in STATUSES:
             raise InvalidInputError(f"status {status!r} is not valid; use one of {STATUSES}")
-        q = ("SELECT task_id, spec, status, phase, reason, data, created_at, updated_at, revision "
-             "FROM tasks")  # fmt: skip
+        q = (
+            "SELECT task_id, spec, status, phase, reason, data, created_at, updated_at, revision "
+            "FROM tasks"
+        )
         with self._lock:
             if status is None:
                 rows = self._db.execute(q + " ORDER BY created_at, task_id").fetchall()
             else:
-                rows = self._db.execute(q + " WHERE status = ? ORDER BY created_at, task_id",
-                                        (status,)).fetchall()  # fmt: skip
+                rows = self._db.execute(
+                    q + " WHERE status = ? ORDER BY created_at, task_id", (status,)
+                ).fetchall()
         return [self._record(tuple(r)) for r in rows]
 
     def history(self, task_id: str) -> list[PhaseRecord]:
         """The task's phase changes, in order."""
         with self._lock:
             self._row(task_id)
-            rows = self._db.execute("SELECT id, task_id, phase, status, stamp, reason, data FROM "
-                                    "phase_history WHERE task_id = ? ORDER BY id",
-                                    (task_id,)).fetchall()  # fmt: skip
-        return [PhaseRecord(int(i), t, Phase(p), s, float(st), r, json.loads(d))
-                for i, t, p, s, st, r, d in rows]  # fmt: skip
+            rows = self._db.execute(
+                "SELECT id, task_id, phase, status, stamp, reason, data FROM "
+                "phase_history WHERE task_id = ? ORDER BY id",
+                (task_id,),
+            ).fetchall()
+        return [
+            PhaseRecord(int(i), t, Phase(p), s, float(st), r, json.loads(d))
+            for i, t, p, s, st, r, d in rows
+        ]
 
     def unfinished(self) -> list[TaskRecord]:
         """Tasks that are pending, active or held, oldest first."""
@@ -305,4 +369,3 @@ class TaskStore:
     def integrity_ok(self) -> bool:
         with self._lock:
             return bool(self._db.execute("PRAGMA integrity_check").fetchone()[0] == "ok")
-

@@ -106,7 +106,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
         _wait_for_coordinator(session, keys, args.timeout)
         reply = query_tasks(session, keys, TaskRequest(op="list"), args.timeout)
     if args.json:
-        print(json.dumps([t.model_dump(mode="json") for t in reply.tasks]))
+        print(json.dumps([t.as_json() for t in reply.tasks]))
     else:
         for t in reply.tasks:
             print(_describe(t))
@@ -125,7 +125,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
         return 2
     t = reply.tasks[0]
     if args.json:
-        print(json.dumps(t.model_dump(mode="json")))
+        print(json.dumps(t.as_json()))
     else:
         print(_describe(t))
         for h in t.history:

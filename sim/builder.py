@@ -6,6 +6,9 @@ friction from the config), the arena walls, static obstacles, free boxes and cam
 
 * ``overview`` and ``top``: fixed cameras over the arena;
 * ``<id>/camera``: a forward-looking camera on each robot's base.
+
+The floor and the walls are in geom group :data:`sim.lidar.STATIC_GROUP` (the lidar intersects
+them analytically); renderers must show that group.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import mujoco
 from common.description import RobotDescription, build_description
 from common.errors import ComanipError
 from common.mjcf import RobotMjcf, attach_parts, floor_geom, model_header, robot_mjcf
+from sim.lidar import STATIC_GROUP
 from sim.world_config import WorldConfig, yaw_quat
 
 # Pairs of geoms (by name, without the robot prefix) that touch by construction in some
@@ -63,37 +67,62 @@ def world_mjcf(config: WorldConfig) -> tuple[str, dict[str, RobotDescription]]:
     world = model_header(root, timestep_s=config.timestep_s)
     hx, hy = config.arena.size_m[0] / 2, config.arena.size_m[1] / 2
     floor_geom(world, friction=config.floor_friction, half_size_m=max(hx, hy) + 2.0)
+    world.find("geom[@name='floor']").set("group", str(STATIC_GROUP))  # type: ignore[union-attr]
     _cameras(world, max(hx, hy))
     if config.arena.walls:
         _walls(world, hx, hy, config.arena.wall_height_m, config.arena.wall_thickness_m)
     for ob in config.obstacles:
         ET.SubElement(
-            world, "geom", name=f"obstacle/{ob.name}", type="box", size=_f([s / 2 for s in ob.size]),
-            pos=_f([ob.pose.x, ob.pose.y, ob.size[2] / 2]), quat=_f(yaw_quat(ob.pose.yaw)),
-            rgba=_f(ob.rgba), friction=f"{ob.friction} 0.005 0.0001", contype="3", conaffinity="3",
-        )  # fmt: skip
+            world,
+            "geom",
+            name=f"obstacle/{ob.name}",
+            type="box",
+            size=_f([s / 2 for s in ob.size]),
+            pos=_f([ob.pose.x, ob.pose.y, ob.size[2] / 2]),
+            quat=_f(yaw_quat(ob.pose.yaw)),
+            rgba=_f(ob.rgba),
+            friction=f"{ob.friction} 0.005 0.0001",
+            contype="3",
+            conaffinity="3",
+        )
     for box in config.boxes:
         body = ET.SubElement(
-            world, "body", name=f"box/{box.name}",
-            pos=_f([box.pose.x, box.pose.y, box.centre_z]), quat=_f(yaw_quat(box.pose.yaw)),
-        )  # fmt: skip
+            world,
+            "body",
+            name=f"box/{box.name}",
+            pos=_f([box.pose.x, box.pose.y, box.centre_z]),
+            quat=_f(yaw_quat(box.pose.yaw)),
+        )
         ET.SubElement(body, "freejoint", name=f"box/{box.name}")
         ET.SubElement(
-            body, "geom", name=f"box/{box.name}", type="box", size=_f([s / 2 for s in box.size]),
-            mass=_f([box.mass_kg]), rgba=_f(box.rgba), friction=f"{box.friction} 0.005 0.0001",
-            condim="4", contype="3", conaffinity="3",
-        )  # fmt: skip
+            body,
+            "geom",
+            name=f"box/{box.name}",
+            type="box",
+            size=_f([s / 2 for s in box.size]),
+            mass=_f([box.mass_kg]),
+            rgba=_f(box.rgba),
+            friction=f"{box.friction} 0.005 0.0001",
+            condim="4",
+            contype="3",
+            conaffinity="3",
+        )
     parts: list[RobotMjcf] = []
     descriptions: dict[str, RobotDescription] = {}
     for rc in config.robots:
-        desc = build_description(rc.model_name, mount=rc.mount,
-                                 arm_velocity_rad_s=rc.arm_velocity_rad_s)  # fmt: skip
+        desc = build_description(
+            rc.model_name, mount=rc.mount, arm_velocity_rad_s=rc.arm_velocity_rad_s
+        )
         p = prefix_of(rc.id)
         robot = robot_mjcf(desc, p)
         ET.SubElement(
-            robot.body, "camera", name=f"{p}camera", pos="0.1 0 0.6", xyaxes="0 -1 0 0.342 0 0.94",
+            robot.body,
+            "camera",
+            name=f"{p}camera",
+            pos="0.1 0 0.6",
+            xyaxes="0 -1 0 0.342 0 0.94",
             fovy="70",
-        )  # fmt: skip
+        )
         world.append(robot.body)
         parts.append(robot)
         descriptions[rc.id] = desc
@@ -116,11 +145,16 @@ def _cameras(world: ET.Element, half: float) -> None:
     h = half * 1.4
     n = math.hypot(d, h)
     ET.SubElement(
-        world, "camera", name="overview", pos=_f([0.0, -d, h]),
-        xyaxes=_f([1, 0, 0, 0, h / n, d / n]), fovy="60",
-    )  # fmt: skip
-    ET.SubElement(world, "camera", name="top", pos=_f([0.0, 0.0, half * 2.6]),
-                  xyaxes="1 0 0 0 1 0", fovy="60")  # fmt: skip
+        world,
+        "camera",
+        name="overview",
+        pos=_f([0.0, -d, h]),
+        xyaxes=_f([1, 0, 0, 0, h / n, d / n]),
+        fovy="60",
+    )
+    ET.SubElement(
+        world, "camera", name="top", pos=_f([0.0, 0.0, half * 2.6]), xyaxes="1 0 0 0 1 0", fovy="60"
+    )
 
 
 def _walls(world: ET.Element, hx: float, hy: float, height: float, thick: float) -> None:
@@ -131,9 +165,18 @@ def _walls(world: ET.Element, hx: float, hy: float, height: float, thick: float)
         ("wall/west", (-hx - thick / 2, 0.0, height / 2), (thick / 2, hy, height / 2)),
     ):
         ET.SubElement(
-            world, "geom", name=name, type="box", pos=_f(pos), size=_f(size),
-            rgba="0.55 0.57 0.6 1", friction="0.6 0.005 0.0001", contype="3", conaffinity="3",
-        )  # fmt: skip
+            world,
+            "geom",
+            name=name,
+            type="box",
+            pos=_f(pos),
+            size=_f(size),
+            rgba="0.55 0.57 0.6 1",
+            friction="0.6 0.005 0.0001",
+            contype="3",
+            conaffinity="3",
+            group=str(STATIC_GROUP),
+        )
 
 
 def build_world(config: WorldConfig) -> BuiltWorld:

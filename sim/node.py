@@ -56,7 +56,12 @@ def encode_png(rgb: np.ndarray) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
 
     header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(raw, 6))
+        + chunk(b"IEND", b"")
+    )
 
 
 @dataclass
@@ -124,7 +129,9 @@ class SimNode:
             self.rejects.reject(key, "bad_key", str(exc))
             return
         if robot_id not in self.world.robot_ids:
-            self.rejects.reject(key, "unknown_robot", f"no robot {robot_id!r}; robots are {self.world.robot_ids}")
+            self.rejects.reject(
+                key, "unknown_robot", f"no robot {robot_id!r}; robots are {self.world.robot_ids}"
+            )
             return
         cmd = self.rejects.decode(Command, key, sample.payload.to_bytes())
         if cmd is None:
@@ -152,11 +159,12 @@ class SimNode:
         self._snapshots.put((query, req))
 
     # --- the loop -----------------------------------------------------------------------
-    def run(self, stop: threading.Event, duration_s: float | None = None, viewer: Any = None) -> NodeStats:
+    def run(
+        self, stop: threading.Event, duration_s: float | None = None, viewer: Any = None
+    ) -> NodeStats:
         """Step and publish until ``stop`` is set (or ``duration_s`` of sim time has passed)."""
         w = self.world
         k = w.control_every
-        dt = w.timestep_s
         t_wall0 = time.perf_counter()
         t_sim0 = w.time
         window = (t_wall0, t_sim0)
@@ -188,7 +196,6 @@ class SimNode:
                     stop.wait(ahead)
         self.stats.wall_s = time.perf_counter() - t_wall0
         self.stats.sim_s = w.time - t_sim0
-        _ = dt
         return self.stats
 
     def _publish(self, steps: int) -> None:
@@ -230,8 +237,15 @@ class SimNode:
         self.world.close_renderer()
 
 
-def run_node(world: SimWorld, conf: Any, keys: Keys, rate: float | None, stop: threading.Event,
-             duration_s: float | None = None, viewer: bool = False) -> NodeStats:  # fmt: skip
+def run_node(
+    world: SimWorld,
+    conf: Any,
+    keys: Keys,
+    rate: float | None,
+    stop: threading.Event,
+    duration_s: float | None = None,
+    viewer: bool = False,
+) -> NodeStats:
     """Open a session with ``conf`` and run the node until ``stop`` (the CLI's and tests' entry)."""
     import zenoh
 

@@ -38,11 +38,15 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from common.description import GRIPPER_FINGER_RANGE_RAD, GRIPPER_FINGER_SPEED_RAD_S, RobotDescription
+from common.description import (
+    GRIPPER_FINGER_RANGE_RAD,
+    GRIPPER_FINGER_SPEED_RAD_S,
+    RobotDescription,
+)
 from common.errors import ComanipError, InvalidInputError, UnknownNameError
 from common.messages import Command, JointState, ObjectTruth, Scan, Truth
 from sim.builder import BuiltWorld, build_world
-from sim.lidar import Lidar
+from sim.lidar import Lidar, StaticPlanes
 from sim.world_config import RobotConfig, WorldConfig, load_world
 
 Array = NDArray[np.float64]
@@ -64,8 +68,13 @@ def _wrap(a: float) -> float:
 def _compose(pose: Array, delta: Array) -> Array:
     """Planar pose ``pose`` (x, y, yaw) moved by ``delta`` given in its own frame."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.array([pose[0] + c * delta[0] - s * delta[1],
-                     pose[1] + s * delta[0] + c * delta[1], pose[2] + delta[2]])  # fmt: skip
+    return np.array(
+        [
+            pose[0] + c * delta[0] - s * delta[1],
+            pose[1] + s * delta[0] + c * delta[1],
+            pose[2] + delta[2],
+        ]
+    )
 
 
 def _relative(a: Array, b: Array) -> Array:
@@ -133,6 +142,12 @@ class SimWorld:
         self._robots: dict[str, _Robot] = {}
         self._box_qadr: dict[str, int] = {}
         root_of = self._geom_robot_index()
+        arena = config.arena
+        self._static = StaticPlanes(
+            arena.size_m[0] / 2 if arena.walls else None,
+            arena.size_m[1] / 2 if arena.walls else None,
+            arena.wall_height_m,
+        )
         for k, rc in enumerate(config.robots):
             self._robots[rc.id] = self._index_robot(rc, k, root_of)
         for b in config.boxes:
@@ -175,7 +190,9 @@ class SimWorld:
         lidar = None
         if rc.lidar.enabled:
             site = int(m.site(p + "lidar_link").id)
-            lidar = Lidar(m, rc.lidar, site, root_of == k, rng, rc.noise.lidar_range_m)
+            lidar = Lidar(
+                m, rc.lidar, site, root_of == k, self._static, rng, rc.noise.lidar_range_m
+            )
         empty_i = np.zeros(0, dtype=np.int64)
         return _Robot(
             config=rc,
@@ -357,14 +374,25 @@ class SimWorld:
                 target = sat if base.kind == "omni" else np.array([sat[0], 0.0, sat[1]])
             else:
                 target = np.zeros(3)
-            step_lim = np.array([base.max_linear_accel_m_s2, base.max_linear_accel_m_s2,
-                                 base.max_yaw_accel_rad_s2]) * dt  # fmt: skip
+            step_lim = (
+                np.array(
+                    [
+                        base.max_linear_accel_m_s2,
+                        base.max_linear_accel_m_s2,
+                        base.max_yaw_accel_rad_s2,
+                    ]
+                )
+                * dt
+            )
             r.twist_ref = r.twist_ref + np.clip(target - r.twist_ref, -step_lim, step_lim)
             # The wheel loops are PI velocity controllers: the integral of the twist error holds
             # the base still against a steady push (up to the traction limit).
             true_twist = self._body_twist(r)
-            r.twist_int = np.clip(r.twist_int + (r.twist_ref - true_twist) * dt,
-                                  -BASE_INTEGRAL_LIMIT, BASE_INTEGRAL_LIMIT)  # fmt: skip
+            r.twist_int = np.clip(
+                r.twist_int + (r.twist_ref - true_twist) * dt,
+                -BASE_INTEGRAL_LIMIT,
+                BASE_INTEGRAL_LIMIT,
+            )
             d.ctrl[r.act_base] = r.twist_ref + BASE_KI_PER_S * r.twist_int
             if r.has_arm:
                 self._arm_tick(r, cmd if fresh else None, dt)
@@ -405,14 +433,17 @@ class SimWorld:
             effort = GRIPPER_MAX_EFFORT_NM if g.mode == "position" else g.value
             self.model.actuator_forcerange[r.act_grip] = (-effort, effort)
             step = GRIPPER_FINGER_SPEED_RAD_S * dt
-            r.grip_target = float(np.clip(r.grip_target + np.clip(goal - r.grip_target, -step, step),
-                                          lo_g, hi_g))  # fmt: skip
+            r.grip_target = float(
+                np.clip(r.grip_target + np.clip(goal - r.grip_target, -step, step), lo_g, hi_g)
+            )
         d.ctrl[r.act_grip] = r.grip_target
 
     def _take_scan(self, r: _Robot) -> None:
         assert r.lidar is not None
         points = r.lidar.cast(self.data)
-        r.scan = Scan(stamp=self.time, robot_id=r.config.id, frame="lidar_link", points=points)
+        r.scan = Scan.model_construct(
+            stamp=self.time, robot_id=r.config.id, frame="lidar_link", points=points
+        )
         r.scan_seq += 1
 
     # --- sensors ------------------------------------------------------------------------
@@ -428,9 +459,13 @@ class SimWorld:
         twist = np.array([c * rates[0] + s * rates[1], -s * rates[0] + c * rates[1], rates[2]])
         if nz.twist_m_s > 0:
             twist = twist + r.rng.normal(0.0, nz.twist_m_s, 3)
-        odom_yaw = float(r.odom[2])
+        # Odometry up to now: the last control tick's estimate plus the motion since then.
+        odom = _compose(r.odom, _relative(r.last_true, d.qpos[r.qadr_base].copy()))
+        odom_yaw = float(odom[2])
         co, so = math.cos(odom_yaw), math.sin(odom_yaw)
-        base_rates = np.array([co * twist[0] - so * twist[1], so * twist[0] + co * twist[1], twist[2]])
+        base_rates = np.array(
+            [co * twist[0] - so * twist[1], so * twist[0] + co * twist[1], twist[2]]
+        )
         base = r.desc.base
         twist_in = twist if base.kind == "omni" else np.array([twist[0], twist[2]])
         wheels = base.twist_to_wheels(twist_in)
@@ -447,10 +482,11 @@ class SimWorld:
         else:
             q_arm = dq_arm = effort = np.zeros(0)
             grip_q = grip_f = 0.0
-        return JointState(
+        # Built from the simulator's own arrays: no need to validate (receivers validate).
+        return JointState.model_construct(
             stamp=self.time,
             robot_id=robot_id,
-            q=np.concatenate([r.odom, q_arm]),
+            q=np.concatenate([odom, q_arm]),
             dq=np.concatenate([base_rates, dq_arm]),
             base_twist=twist_in,
             wheel_speeds=wheels,
@@ -550,7 +586,9 @@ class SimWorld:
         return total
 
     # --- rendering ----------------------------------------------------------------------
-    def render(self, width: int = 640, height: int = 480, camera: str = "overview") -> NDArray[np.uint8]:
+    def render(
+        self, width: int = 640, height: int = 480, camera: str = "overview"
+    ) -> NDArray[np.uint8]:
         """An RGB image ``(height, width, 3)`` from ``camera`` (``overview``, ``top`` or
         ``<id>/camera``). Needs an OpenGL backend: ``MUJOCO_GL=osmesa`` (Debian ``libosmesa6``)
         or ``egl``, set before mujoco is imported."""
@@ -574,7 +612,9 @@ class SimWorld:
                     "MUJOCO_GL=osmesa (or MUJOCO_GL=egl with a GPU) before starting the simulator"
                 ) from None
             self._renderer_size = (width, height)
-        self._renderer.update_scene(self.data, camera=camera)
+        option = mujoco.MjvOption()
+        option.geomgroup[:] = 1  # the floor and walls are in group 3
+        self._renderer.update_scene(self.data, camera=camera, scene_option=option)
         return np.asarray(self._renderer.render(), dtype=np.uint8).copy()
 
     def close_renderer(self) -> None:

@@ -208,7 +208,9 @@ class WorldConfig(_Model):
     @classmethod
     def _timestep(cls, v: float) -> float:
         if not (1e-4 <= v <= 0.005):
-            raise ValueError(f"timestep_s {v} is not valid: use [0.0001, 0.005] s (0.002 is 500 Hz)")
+            raise ValueError(
+                f"timestep_s {v} is not valid: use [0.0001, 0.005] s (0.002 is 500 Hz)"
+            )
         return v
 
     @model_validator(mode="after")
@@ -221,12 +223,16 @@ class WorldConfig(_Model):
                     f"{field} {rate} Hz is not valid: at most the physics rate {steps_per_s:g} Hz"
                 )
         names: dict[str, str] = {}
-        for kind, items in (("robot", [r.id for r in self.robots]),
-                            ("box", [b.name for b in self.boxes]),
-                            ("obstacle", [o.name for o in self.obstacles])):  # fmt: skip
+        for kind, items in (
+            ("robot", [r.id for r in self.robots]),
+            ("box", [b.name for b in self.boxes]),
+            ("obstacle", [o.name for o in self.obstacles]),
+        ):
             for n in items:
                 if n in names:
-                    raise ValueError(f"name {n!r} is used twice ({names[n]} and {kind}); names must be unique")
+                    raise ValueError(
+                        f"name {n!r} is used twice ({names[n]} and {kind}); names must be unique"
+                    )
                 names[n] = kind
         if self.arena.walls:
             hx, hy = self.arena.size_m[0] / 2, self.arena.size_m[1] / 2

@@ -331,7 +331,7 @@ class SelfCollision(_ActiveBarrier):
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         h_box, h_pair = self._values(ctx)
-        B, nx = ctx.x.shape
+        B = ctx.x.shape[0]
         a = self.barrier.activation
         b1, a1, k1 = np.nonzero(h_box < a)
         b2, d2_, p2 = np.nonzero(h_pair < a)

@@ -41,7 +41,7 @@ class NodeContext:
     u: Array  # (N, nu)
     kin: KinematicsData
     ee_p_ref: Array | None  # (N + 1, 3) [m]
-    ee_R_ref: Array | None  # (N + 1, 3, 3)
+    ee_rot_ref: Array | None  # (N + 1, 3, 3)
     base_ref: Array | None  # (N + 1, 3) x, y [m], yaw [rad]
     obstacle_c: Array  # (N + 1, O, 3) obstacle centres at the node times [m]
     obstacle_r: Array  # (O,) [m]
@@ -127,10 +127,10 @@ class EeTracking(CostTerm):
         self.w = np.array([position_weight] * 3 + [orientation_weight] * 3, dtype=float)
 
     def residual(self, ctx: NodeContext) -> tuple[Array, Array, Array]:
-        assert ctx.ee_p_ref is not None and ctx.ee_R_ref is not None
+        assert ctx.ee_p_ref is not None and ctx.ee_rot_ref is not None
         kin = ctx.kin
         ep = kin.ee_p - ctx.ee_p_ref
-        eo, E, s = orientation_error(kin.ee_R, ctx.ee_R_ref)
+        eo, E, s = orientation_error(kin.ee_rot, ctx.ee_rot_ref)
         return np.concatenate([ep, eo], axis=1), E, s
 
     def value(self, ctx: NodeContext) -> Array:
@@ -139,7 +139,7 @@ class EeTracking(CostTerm):
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         r, E, s = self.residual(ctx)
-        J = ctx.kin.ee_J
+        J = ctx.kin.ee_jac
         assert J is not None
         Jr = np.empty_like(J)
         Jr[:, :3] = J[:, :3]

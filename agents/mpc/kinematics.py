@@ -85,15 +85,15 @@ class KinematicsData:
 
     Sphere Jacobians are not stored: a constraint asks :meth:`HorizonKinematics.sphere_jacobian`
     for the few (node, sphere) entries near a bound, from the joint axes and origins kept here.
-    ``ee_J`` is ``None`` when computed without Jacobians.
+    ``ee_jac`` is ``None`` when computed without Jacobians.
     """
 
     q: Array  # (B, nq)
     cos_yaw: Array  # (B,)
     sin_yaw: Array  # (B,)
     ee_p: Array  # (B, 3) world position of the end-effector frame [m]
-    ee_R: Array  # (B, 3, 3) world rotation of the end-effector frame
-    ee_J: Array | None  # (B, 6, nq) world-aligned, linear rows first
+    ee_rot: Array  # (B, 3, 3) world rotation of the end-effector frame
+    ee_jac: Array | None  # (B, 6, nq) world-aligned, linear rows first
     sphere_p: Array  # (B, S, 3) world sphere centres [m]
     sphere_p_base: Array  # (B, S, 3) sphere centres in base_link [m]
     joint_z: Array | None  # (B, 6, 3) arm joint axes in base_link (None without an arm)
@@ -330,10 +330,10 @@ class HorizonKinematics:
             ee_R_b = np.broadcast_to(np.eye(3), (B, 3, 3))
             ee_p_b = np.zeros((B, 3))
         cb, sb = c[:, None], s[:, None]
-        ee_R = np.empty((B, 3, 3))
-        ee_R[:, 0] = cb * ee_R_b[:, 0] - sb * ee_R_b[:, 1]
-        ee_R[:, 1] = sb * ee_R_b[:, 0] + cb * ee_R_b[:, 1]
-        ee_R[:, 2] = ee_R_b[:, 2]
+        ee_rot = np.empty((B, 3, 3))
+        ee_rot[:, 0] = cb * ee_R_b[:, 0] - sb * ee_R_b[:, 1]
+        ee_rot[:, 1] = sb * ee_R_b[:, 0] + cb * ee_R_b[:, 1]
+        ee_rot[:, 2] = ee_R_b[:, 2]
         r_ee = np.empty((B, 3))  # ee position relative to the base origin, world axes
         r_ee[:, 0] = c * ee_p_b[:, 0] - s * ee_p_b[:, 1]
         r_ee[:, 1] = s * ee_p_b[:, 0] + c * ee_p_b[:, 1]
@@ -345,27 +345,27 @@ class HorizonKinematics:
         sphere_p[..., 0] = cb * p_base[..., 0] - sb * p_base[..., 1] + Q[:, 0, None]
         sphere_p[..., 1] = sb * p_base[..., 0] + cb * p_base[..., 1] + Q[:, 1, None]
         sphere_p[..., 2] = p_base[..., 2]
-        ee_J = None
+        ee_jac = None
         if jacobians:
-            ee_J = np.zeros((B, 6, nq))
-            ee_J[:, 0, 0] = 1.0
-            ee_J[:, 1, 1] = 1.0
-            ee_J[:, 0, 2] = -r_ee[:, 1]
-            ee_J[:, 1, 2] = r_ee[:, 0]
-            ee_J[:, 5, 2] = 1.0
+            ee_jac = np.zeros((B, 6, nq))
+            ee_jac[:, 0, 0] = 1.0
+            ee_jac[:, 1, 1] = 1.0
+            ee_jac[:, 0, 2] = -r_ee[:, 1]
+            ee_jac[:, 1, 2] = r_ee[:, 0]
+            ee_jac[:, 5, 2] = 1.0
             if joint_z is not None and joint_o is not None:
                 z = np.swapaxes(joint_z, 1, 2)  # (B, 3, 6)
                 o = np.swapaxes(joint_o, 1, 2)
                 Jl = _cross_cols(z, ee_p_b[:, :, None] - o)
-                _rotate_rows(ee_J[:, :3, 3:9], Jl, cb, sb)
-                _rotate_rows(ee_J[:, 3:, 3:9], z, cb, sb)
+                _rotate_rows(ee_jac[:, :3, 3:9], Jl, cb, sb)
+                _rotate_rows(ee_jac[:, 3:, 3:9], z, cb, sb)
         return KinematicsData(
             q=Q,
             cos_yaw=c,
             sin_yaw=s,
             ee_p=ee_p,
-            ee_R=ee_R,
-            ee_J=ee_J,
+            ee_rot=ee_rot,
+            ee_jac=ee_jac,
             sphere_p=sphere_p,
             sphere_p_base=p_base,
             joint_z=joint_z,

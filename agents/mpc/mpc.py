@@ -60,7 +60,8 @@ class MpcSolution:
         u0: the input to apply now (base twist, arm joint rates), clipped to the limits.
         policy: feedforward plus feedback gains over the horizon.
         times, states, inputs: the predicted trajectory (N + 1,), (N + 1, nq), (N, nu).
-        cost: the cost of the predicted trajectory.
+        cost: the cost of the predicted trajectory (for a warm real-time iteration without line
+            search, the quadratic model's prediction of it).
         converged: the expected decrease of another iteration is below the tolerance.
         goal_reached: the termination state (thesis 1.3.3.3): the reference is met within
             tolerance and the commanded task velocity (end-effector twist, or base rates for a
@@ -137,12 +138,14 @@ class Mpc:
             raise InvalidInputError(f"time t = {t} is not valid: give a finite time [s]")
         problem = self.model.bind(t, q, reference, obstacles)
         U0 = self._warm_start(t)
+        line_search = True
         if U0 is None:
             U0 = np.zeros((self.model.N, self.model.nu))
             iterations = self.settings.cold_iterations
         else:
             iterations = self.settings.iterations_per_step
-        res = self.solver.solve(problem, U0, iterations)
+            line_search = self.settings.rti_line_search
+        res = self.solver.solve(problem, U0, iterations, line_search=line_search)
         u_max = self.model.dynamics.u_max
         policy = Policy(problem.times, res.U, res.K, res.X, u_max)
         u0 = np.clip(res.U[0], -u_max, u_max)

@@ -183,7 +183,7 @@ class OcpModel:
             times=times,
             x0=x,
             ee_p_ref=None if ee is None else ee[0],
-            ee_R_ref=None if ee is None else ee[1],
+            ee_rot_ref=None if ee is None else ee[1],
             base_ref=reference.base_at(times),
             obstacle_c=obs.at(times),
             obstacle_r=obs.radii,
@@ -199,7 +199,7 @@ class HorizonProblem:
     times: Array
     x0: Array
     ee_p_ref: Array | None
-    ee_R_ref: Array | None
+    ee_rot_ref: Array | None
     base_ref: Array | None
     obstacle_c: Array
     obstacle_r: Array
@@ -226,7 +226,7 @@ class HorizonProblem:
             u=U,
             kin=kin,
             ee_p_ref=self.ee_p_ref,
-            ee_R_ref=self.ee_R_ref,
+            ee_rot_ref=self.ee_rot_ref,
             base_ref=self.base_ref,
             obstacle_c=self.obstacle_c,
             obstacle_r=self.obstacle_r,

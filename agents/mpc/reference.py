@@ -106,7 +106,7 @@ class Reference:
 
     ee_target: EeTarget | None = None
     base_target: ArrayLike | None = None
-    weights: TrackingWeights = TrackingWeights()
+    weights: TrackingWeights = field(default_factory=TrackingWeights)
 
     def __post_init__(self) -> None:
         if self.ee_target is None and self.base_target is None:

@@ -44,8 +44,8 @@ class MpcSettings(BaseModel):
     joint_limit_margin_rad: float = Field(0.02, ge=0.0)
     self_collision_margin_m: float = Field(0.02, ge=0.0)
     obstacle_margin_m: float = Field(0.03, ge=0.0)
-    limit_barrier: BarrierSettings = BarrierSettings(mu=0.02, delta=1e-2, activation=0.2)
-    collision_barrier: BarrierSettings = BarrierSettings(mu=0.02, delta=5e-3, activation=0.1)
+    limit_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=2e-3, activation=0.2)
+    collision_barrier: BarrierSettings = BarrierSettings(mu=0.5, delta=2e-3, activation=0.1)
     use_joint_limits: bool = True
     use_input_limits: bool = True
     use_self_collision: bool = True
@@ -53,6 +53,9 @@ class MpcSettings(BaseModel):
     # Levenberg-Marquardt regularisation of Quu in the Riccati pass.
     regularization_init: float = Field(1e-8, ge=0.0)
     regularization_max: float = Field(1e6, gt=0.0)
+    rti_line_search: bool = Field(
+        False, description="line-search warm real-time iterations (else take the full step)"
+    )
     line_search_min_step: float = Field(1.0 / 64.0, gt=0.0, le=1.0)
     armijo: float = Field(1e-4, ge=0.0, lt=1.0)
     # Goal-reached ("termination state"): tolerances met with near-zero commanded velocity.

@@ -54,6 +54,7 @@ class SlqResult:
     converged: bool
     expected_decrease: float
     regularization: float
+    cost_predicted: bool = False
 
 
 class SlqSolver:
@@ -149,9 +150,15 @@ class SlqSolver:
         U_init: Array,
         max_iterations: int,
         X_init: Array | None = None,
+        line_search: bool = True,
     ) -> SlqResult:
         """Iterate from ``U_init`` (rolled out from the problem's x0) up to ``max_iterations``
-        times, stopping early when the expected decrease falls below the tolerance."""
+        times, stopping early when the expected decrease falls below the tolerance.
+
+        Without ``line_search`` (the real-time iteration of a warm start) each iteration takes
+        the full step; the cost after the last step is then the quadratic model's prediction
+        (``cost_predicted``), which saves one cost evaluation per cycle.
+        """
         s = self.settings
         U = np.array(U_init, dtype=float)
         X = problem.rollout(U) if X_init is None else np.array(X_init, dtype=float)
@@ -162,6 +169,7 @@ class SlqSolver:
         gains: Array | None = None
         lq = problem.approximate(X, U)
         cost = lq.cost
+        predicted = False
         while iterations < max_iterations:
             iterations += 1
             back = self.backward(lq, reg)
@@ -174,6 +182,17 @@ class SlqSolver:
             if -expected < s.tolerance:
                 converged = True
                 break
+            if not line_search:
+                Xn, Un = self.forward(problem, X, U, gains, 1.0)
+                if np.all(np.isfinite(Xn)) and np.all(np.isfinite(Un)):
+                    X, U = Xn, Un
+                    cost = cost + 0.5 * expected
+                    predicted = True
+                    if iterations < max_iterations:
+                        lq = problem.approximate(X, U)
+                        cost = lq.cost
+                        predicted = False
+                    continue
             accepted = False
             for alpha in self.alphas:
                 Xn, Un = self.forward(problem, X, U, gains, alpha)
@@ -188,6 +207,7 @@ class SlqSolver:
                     break
                 continue
             X, U, cost = Xn, Un, cn
+            predicted = False
             reg = max(s.regularization_init, reg / 10.0) if alpha == 1.0 else reg
             if iterations < max_iterations:
                 lq = problem.approximate(X, U)
@@ -196,4 +216,4 @@ class SlqSolver:
         N, nu = U.shape
         nx = X.shape[1]
         K = np.zeros((N, nu, nx)) if gains is None else gains[:, :, :nx].copy()
-        return SlqResult(X, U, K, float(cost), iterations, converged, float(expected), reg)
+        return SlqResult(X, U, K, float(cost), iterations, converged, float(expected), reg, predicted)

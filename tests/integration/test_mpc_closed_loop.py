@@ -153,7 +153,7 @@ def test_self_collision_margin_holds_when_target_folds_arm_into_base(robot: Robo
     data = kin.compute(Q, jacobians=False)
     ctx = NodeContext(
         times=np.zeros(len(Q)), x=Q, u=np.zeros((len(Q), mpc.nu)), kin=data, ee_p_ref=None,
-        ee_R_ref=None, base_ref=None, obstacle_c=np.zeros((len(Q), 0, 3)), obstacle_r=np.zeros(0),
+        ee_rot_ref=None, base_ref=None, obstacle_c=np.zeros((len(Q), 0, 3)), obstacle_r=np.zeros(0),
     )  # fmt: skip
     ctx_min = float(np.min(term.clearance(ctx)))
     # clearance() is distance - radii - margin: >= 0 means the margin holds (1 mm slack for

@@ -135,16 +135,51 @@ def test_invalid_problems_are_rejected() -> None:
         assign_makespan(["d1", "d2"], GraspTask("box", (np.ones((3, 2)),)))
     with pytest.raises(InvalidInputError, match="repeat"):
         assign_makespan(["d1", "d1"], GraspTask("box", (np.ones((2, 2)),)))
-    many = [GraspTask(f"b{i}", (np.ones((30, 2)), np.ones((30, 2)))) for i in range(13)]
-    with pytest.raises(InvalidInputError, match="max_combinations"):
-        assign_makespan([f"r{i}" for i in range(30)], many)
+    rng = np.random.default_rng(5)
+    many = [
+        GraspTask(f"b{i}", (rng.uniform(1, 9, (30, 2)), rng.uniform(1, 9, (30, 2))))
+        for i in range(13)
+    ]
+    with pytest.raises(InvalidInputError, match="max_nodes"):
+        assign_makespan([f"r{i}" for i in range(30)], many, max_nodes=5)
+
+
+def test_branch_and_bound_chooses_candidates_exactly_at_fleet_scale() -> None:
+    """8 boxes with 2 candidates each (256 combinations) and 20 robots: the same optimum as
+    solving every combination."""
+    rng = np.random.default_rng(11)
+    robots = [f"r{i}" for i in range(20)]
+    tasks = [
+        GraspTask(f"b{i}", tuple(rng.uniform(5, 40, (20, 2)) for _ in range(2))) for i in range(8)
+    ]
+    a = assign_makespan(robots, tasks)
+    best = None
+    for combo in itertools.product(range(2), repeat=8):
+        E = np.hstack([t.candidate_eta_s[c] for t, c in zip(tasks, combo, strict=True)]).T
+        solved = min_makespan_assignment(E)
+        assert solved is not None
+        value = (solved[1], solved[2])
+        if best is None or value < best:
+            best = value
+    assert best is not None
+    assert a.makespan_s == pytest.approx(best[0]) and a.total_s == pytest.approx(best[1])
 
 
 def test_eta_from_bids_and_split_by_candidate() -> None:
-    rep = BidReply(request_id="q1", robot_id="d1", feasible=np.array([True, False, True, True]),
-                   eta_s=np.array([3.0, -1.0, 4.0, 5.0]), q=np.zeros((4, 9)))  # fmt: skip
-    short = BidReply(request_id="q1", robot_id="d2", feasible=np.array([True]),
-                     eta_s=np.array([1.0]), q=np.zeros((1, 9)))  # fmt: skip
+    rep = BidReply(
+        request_id="q1",
+        robot_id="d1",
+        feasible=np.array([True, False, True, True]),
+        eta_s=np.array([3.0, -1.0, 4.0, 5.0]),
+        q=np.zeros((4, 9)),
+    )
+    short = BidReply(
+        request_id="q1",
+        robot_id="d2",
+        feasible=np.array([True]),
+        eta_s=np.array([1.0]),
+        q=np.zeros((1, 9)),
+    )
     E = eta_from_bids(["d1", "d2", "d3"], {"d1": rep, "d2": short}, 4)
     np.testing.assert_array_equal(E[0], [3.0, INF, 4.0, 5.0])
     assert np.all(np.isinf(E[1:]))

@@ -22,7 +22,9 @@ from coordinator.carry import (
 )
 from coordinator.grasps import object_pose, plan_grasps
 
-LIM = CarryLimits(lift_height_m=0.1, lift_speed_m_s=0.05, carry_speed_m_s=0.2, carry_yaw_rate_rad_s=0.3)
+LIM = CarryLimits(
+    lift_height_m=0.1, lift_speed_m_s=0.05, carry_speed_m_s=0.2, carry_yaw_rate_rad_s=0.3
+)
 
 
 def _traj():  # type: ignore[no-untyped-def]
@@ -38,7 +40,11 @@ def test_lift_move_place_waypoints_and_segment_order() -> None:
     end = traj.pose(traj.duration_s)
     np.testing.assert_allclose(end[:3, 3], [2, 1, 0.15], atol=1e-12)
     assert math.atan2(end[1, 0], end[0, 0]) == pytest.approx(-0.5)
-    assert [traj.segment(t)[0] for t in (0.1, d[0] + 0.1, traj.duration_s)] == ["lift", "move", "place"]
+    assert [traj.segment(t)[0] for t in (0.1, d[0] + 0.1, traj.duration_s)] == [
+        "lift",
+        "move",
+        "place",
+    ]
 
 
 def test_speeds_stay_within_the_limits() -> None:
@@ -61,7 +67,9 @@ def test_ee_references_are_object_pose_times_grasp_and_never_stretch() -> None:
         np.testing.assert_allclose(refs["d1"], traj.pose(float(tau)) @ grasps["d1"])
         assert inter_grasp_distance(refs["d1"], refs["d2"]) == pytest.approx(nominal)
         assert grasp_stretch_m(refs, grasps) < 1e-9
-        np.testing.assert_allclose(object_from_grasps(refs, grasps), traj.pose(float(tau)), atol=1e-9)
+        np.testing.assert_allclose(
+            object_from_grasps(refs, grasps), traj.pose(float(tau)), atol=1e-9
+        )
     moved = dict(refs)
     moved["d2"] = refs["d2"].copy()
     moved["d2"][0, 3] += 0.02
@@ -71,10 +79,14 @@ def test_ee_references_are_object_pose_times_grasp_and_never_stretch() -> None:
 def test_reference_window_follows_the_rate() -> None:
     traj = _traj()
     G = plan_grasps((0.6, 0.4, 0.3), "flat")[0].grasps[0].T_obj_grasp
-    times, poses = ee_reference_window(traj, {"d1": G}, tau0=1.0, t0=50.0, rate=0.5, horizon_s=2.0, dt_s=0.5)
+    times, poses = ee_reference_window(
+        traj, {"d1": G}, tau0=1.0, t0=50.0, rate=0.5, horizon_s=2.0, dt_s=0.5
+    )
     np.testing.assert_allclose(times, [50.0, 50.5, 51.0, 51.5, 52.0])
     assert poses["d1"].shape == (5, 7)
-    np.testing.assert_allclose(pose_from_xyzquat(poses["d1"][-1]), ee_reference(traj, G, 2.0), atol=1e-9)
+    np.testing.assert_allclose(
+        pose_from_xyzquat(poses["d1"][-1]), ee_reference(traj, G, 2.0), atol=1e-9
+    )
     _, frozen = ee_reference_window(traj, {"d1": G}, tau0=1.0, t0=50.0, rate=0.0)
     np.testing.assert_allclose(frozen["d1"], np.repeat(frozen["d1"][:1], len(frozen["d1"]), axis=0))
     with pytest.raises(InvalidInputError, match="rate"):
@@ -104,7 +116,9 @@ def test_time_scaling_advances_only_as_fast_as_the_slowest_robot() -> None:
 def test_resumed_carry_keeps_the_original_heights_and_rejects_bad_goals() -> None:
     mid_air = object_pose((1.0, 0.5, 0.26), 0.0)
     traj = plan_carry(mid_air, (2.0, 1.0, 0.0), LIM, place_z_m=0.15, carry_z_m=0.25)
-    assert traj.waypoints[1, 2] == pytest.approx(0.25) and traj.waypoints[3, 2] == pytest.approx(0.15)
+    assert traj.waypoints[1, 2] == pytest.approx(0.25) and traj.waypoints[3, 2] == pytest.approx(
+        0.15
+    )
     with pytest.raises(InvalidInputError, match="goal"):
         plan_carry(mid_air, (1.0, float("nan"), 0.0))
     with pytest.raises(InvalidInputError, match="carry_speed_m_s"):

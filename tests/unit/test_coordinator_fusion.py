@@ -14,12 +14,28 @@ TRUTH_POS = np.array([2.0, -1.0, 0.15])
 TRUTH_SIZE = np.array([0.6, 0.4, 0.3])
 
 
-def det(robot: str, pos, yaw: float, size=TRUTH_SIZE, sigma=(0.02, 0.02, 0.01, 0.03),  # type: ignore[no-untyped-def]
-        stamp: float = 10.0, quality: float = 0.8, n_points: int = 200, obj: str = "box1") -> ObjectDetection:  # fmt: skip
-    return ObjectDetection(stamp=stamp, robot_id=robot, object_id=obj, position=np.asarray(pos, float),
-                           yaw=yaw, size=np.asarray(size, float),
-                           covariance=np.square(np.asarray(sigma, float)), quality=quality,
-                           n_points=n_points)  # fmt: skip
+def det(
+    robot: str,
+    pos,
+    yaw: float,
+    size=TRUTH_SIZE,
+    sigma=(0.02, 0.02, 0.01, 0.03),  # type: ignore[no-untyped-def]
+    stamp: float = 10.0,
+    quality: float = 0.8,
+    n_points: int = 200,
+    obj: str = "box1",
+) -> ObjectDetection:
+    return ObjectDetection(
+        stamp=stamp,
+        robot_id=robot,
+        object_id=obj,
+        position=np.asarray(pos, float),
+        yaw=yaw,
+        size=np.asarray(size, float),
+        covariance=np.square(np.asarray(sigma, float)),
+        quality=quality,
+        n_points=n_points,
+    )
 
 
 def _yaw_err(a: float, b: float, period: float = math.pi) -> float:
@@ -39,8 +55,15 @@ def test_fusion_is_more_accurate_than_any_single_robot() -> None:
             k = int(rng.integers(0, 2))
             swap = bool(rng.integers(0, 2))
             size = TRUTH_SIZE[[1, 0, 2]] if swap else TRUTH_SIZE
-            dets.append(det(f"d{r}", TRUTH_POS + noise[:3], yaw + noise[3] + k * math.pi + swap * math.pi / 2,
-                            size=size + rng.normal(0, 0.005, 3), sigma=sig))  # fmt: skip
+            dets.append(
+                det(
+                    f"d{r}",
+                    TRUTH_POS + noise[:3],
+                    yaw + noise[3] + k * math.pi + swap * math.pi / 2,
+                    size=size + rng.normal(0, 0.005, 3),
+                    sigma=sig,
+                )
+            )
         box = fuse_detections(dets, now=10.2)
         assert box.consistent and len(box.robot_ids) >= 3
         fused_err.append(np.linalg.norm(box.position[:2] - TRUTH_POS[:2]))
@@ -64,20 +87,26 @@ def test_yaw_is_fused_modulo_pi_across_the_wrap() -> None:
 
 def test_square_boxes_fuse_yaw_modulo_half_pi() -> None:
     sq = (0.4, 0.4, 0.3)
-    dets = [det("d1", TRUTH_POS, 0.3, size=sq), det("d2", TRUTH_POS, 0.3 + math.pi / 2 + 0.02, size=sq)]
+    dets = [
+        det("d1", TRUTH_POS, 0.3, size=sq),
+        det("d2", TRUTH_POS, 0.3 + math.pi / 2 + 0.02, size=sq),
+    ]
     box = fuse_detections(dets, now=10.0)
     assert box.yaw_period_rad == pytest.approx(math.pi / 2)
     assert box.yaw == pytest.approx(0.31, abs=1e-6) and box.consistent
 
 
 def test_outliers_stale_and_weak_detections_are_rejected_with_reasons() -> None:
-    dets = [det("d1", TRUTH_POS, 0.1), det("d2", TRUTH_POS + [0.01, 0, 0], 0.1),
-            det("d3", TRUTH_POS + [0.0, 0.01, 0], 0.12),
-            det("d4", TRUTH_POS + [1.0, 0.0, 0.0], 0.1),                 # 1 m off
-            det("d5", TRUTH_POS, 0.1, size=(1.2, 0.4, 0.3)),             # wrong size
-            det("d6", TRUTH_POS, 0.1, stamp=5.0),                        # stale
-            det("d7", TRUTH_POS, 0.1, n_points=3),                       # too few points
-            det("d8", TRUTH_POS, 0.1, quality=0.01)]  # fmt: skip
+    dets = [
+        det("d1", TRUTH_POS, 0.1),
+        det("d2", TRUTH_POS + np.array([0.01, 0, 0]), 0.1),
+        det("d3", TRUTH_POS + np.array([0.0, 0.01, 0]), 0.12),
+        det("d4", TRUTH_POS + np.array([1.0, 0.0, 0.0]), 0.1),  # 1 m off
+        det("d5", TRUTH_POS, 0.1, size=(1.2, 0.4, 0.3)),  # wrong size
+        det("d6", TRUTH_POS, 0.1, stamp=5.0),  # stale
+        det("d7", TRUTH_POS, 0.1, n_points=3),  # too few points
+        det("d8", TRUTH_POS, 0.1, quality=0.01),
+    ]
     box = fuse_detections(dets, now=10.2)
     assert set(box.robot_ids) == {"d1", "d2", "d3"}
     reasons = dict(box.rejected)
@@ -91,17 +120,30 @@ def test_quality_grows_with_agreeing_robots_and_drops_with_disagreement() -> Non
     one = fuse_detections([det("d1", TRUTH_POS, 0.1)], now=10.0)
     three = fuse_detections([det(f"d{i}", TRUTH_POS, 0.1) for i in range(3)], now=10.0)
     assert 0.0 < one.quality < three.quality <= 1.0
-    split = fuse_detections([det("d1", TRUTH_POS, 0.1, quality=0.9),
-                             det("d2", TRUTH_POS + [2.0, 0, 0], 0.1, quality=0.5)], now=10.0)  # fmt: skip
+    split = fuse_detections(
+        [
+            det("d1", TRUTH_POS, 0.1, quality=0.9),
+            det("d2", TRUTH_POS + np.array([2.0, 0, 0]), 0.1, quality=0.5),
+        ],
+        now=10.0,
+    )
     assert not split.consistent and split.robot_ids == ("d1",) and split.quality < one.quality
 
 
 def test_no_usable_detection_raises_and_objects_are_kept_apart() -> None:
     with pytest.raises(NoDetectionError, match="stale"):
-        fuse_detections([det("d1", TRUTH_POS, 0.0, stamp=1.0)], now=10.0, config=FusionConfig(max_age_s=1.0))
+        fuse_detections(
+            [det("d1", TRUTH_POS, 0.0, stamp=1.0)], now=10.0, config=FusionConfig(max_age_s=1.0)
+        )
     with pytest.raises(NoDetectionError):
         fuse_detections([], now=0.0)
-    both = fuse_by_object([det("d1", TRUTH_POS, 0.0), det("d1", [5, 5, 0.15], 0.0, obj="box2"),
-                           det("d2", [0, 0, 0.1], 0.0, obj="box3", stamp=0.0)], now=10.0)  # fmt: skip
+    both = fuse_by_object(
+        [
+            det("d1", TRUTH_POS, 0.0),
+            det("d1", [5, 5, 0.15], 0.0, obj="box2"),
+            det("d2", [0, 0, 0.1], 0.0, obj="box3", stamp=0.0),
+        ],
+        now=10.0,
+    )
     assert set(both) == {"box1", "box2"}
     np.testing.assert_allclose(both["box2"].pose()[:3, 3], [5, 5, 0.15])

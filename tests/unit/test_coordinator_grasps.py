@@ -22,7 +22,9 @@ SIZES = [(0.6, 0.4, 0.3), (0.4, 0.4, 0.2), (0.3, 0.8, 0.35), (1.0, 0.25, 0.15)]
 
 @pytest.mark.parametrize("size", SIZES)
 @pytest.mark.parametrize("strategy", ["flat", "two-finger"])
-def test_every_pair_passes_through_the_centroid(size: tuple[float, float, float], strategy: str) -> None:
+def test_every_pair_passes_through_the_centroid(
+    size: tuple[float, float, float], strategy: str
+) -> None:
     cands = plan_grasps(size, strategy)
     assert len(cands) == 2
     for c in cands:
@@ -33,7 +35,9 @@ def test_every_pair_passes_through_the_centroid(size: tuple[float, float, float]
 
 
 @pytest.mark.parametrize("size", SIZES)
-def test_flat_grasps_are_centres_of_opposite_faces_with_normal_approach(size: tuple[float, float, float]) -> None:
+def test_flat_grasps_are_centres_of_opposite_faces_with_normal_approach(
+    size: tuple[float, float, float],
+) -> None:
     l, w, h = size
     half = np.array([l / 2, w / 2, h / 2])
     faces = set()
@@ -49,7 +53,9 @@ def test_flat_grasps_are_centres_of_opposite_faces_with_normal_approach(size: tu
             np.testing.assert_allclose(g.approach_obj, -normal_out, atol=1e-12)  # into the face
             # The pads (tool z offset) touch the face; the pre-grasp backs off along -approach.
             tool = g.T_obj_grasp[:3, 3]
-            np.testing.assert_allclose(tool + FLAT_CONTACT_OFFSET_M * g.approach_obj, g.contact_obj, atol=1e-12)
+            np.testing.assert_allclose(
+                tool + FLAT_CONTACT_OFFSET_M * g.approach_obj, g.contact_obj, atol=1e-12
+            )
             back = g.T_obj_grasp[:3, 3] - g.T_obj_pregrasp[:3, 3]
             np.testing.assert_allclose(back, 0.10 * g.approach_obj, atol=1e-12)
             assert g.squeeze_depth_m > 0
@@ -69,7 +75,9 @@ def test_two_finger_pinches_diagonal_vertical_edges(size: tuple[float, float, fl
             assert abs(abs(p[0]) - l / 2) < 1e-12 and abs(abs(p[1]) - w / 2) < 1e-12
             corners.append((np.sign(p[0]), np.sign(p[1])))
             # Bisector approach, horizontal, pointing inwards; fingers close across the edge.
-            np.testing.assert_allclose(g.approach_obj, -np.array([*np.sign(p[:2]), 0.0]) / math.sqrt(2))
+            np.testing.assert_allclose(
+                g.approach_obj, -np.array([*np.sign(p[:2]), 0.0]) / math.sqrt(2)
+            )
             closing = g.T_obj_grasp[:3, 0]
             assert abs(closing @ g.approach_obj) < 1e-12 and abs(closing[2]) < 1e-12
         (a, b) = (g.contact_obj for g in c.grasps)
@@ -81,7 +89,9 @@ def test_two_finger_centroid_approach_points_at_the_vertical_axis() -> None:
     for c in plan_grasps((0.8, 0.3, 0.3), "two-finger", corner_approach="centroid"):
         for g in c.grasps:
             to_axis = -g.contact_obj * np.array([1, 1, 0])
-            np.testing.assert_allclose(g.approach_obj, to_axis / np.linalg.norm(to_axis), atol=1e-12)
+            np.testing.assert_allclose(
+                g.approach_obj, to_axis / np.linalg.norm(to_axis), atol=1e-12
+            )
 
 
 def test_centroid_tolerance_filters_pairs_off_the_centroid() -> None:
@@ -128,7 +138,9 @@ def test_world_transform_keeps_the_pair_through_the_world_centroid() -> None:
             np.testing.assert_allclose(w[0].T_world_grasp, T @ c.grasps[0].T_obj_grasp)
             poses, index = bid_poses([c], T)
             assert poses.shape == (2, 7) and index == [(0, 0), (0, 1)]
-            np.testing.assert_allclose(pose_from_xyzquat(poses[1]), w[1].T_world_pregrasp, atol=1e-9)
+            np.testing.assert_allclose(
+                pose_from_xyzquat(poses[1]), w[1].T_world_pregrasp, atol=1e-9
+            )
 
 
 @pytest.mark.parametrize(
@@ -143,3 +155,22 @@ def test_world_transform_keeps_the_pair_through_the_world_centroid() -> None:
 def test_invalid_inputs_name_the_value(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(InvalidInputError, match=match):
         plan_grasps(**kwargs)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("height", [0.15, 0.40])
+def test_grasps_of_low_and_tall_boxes_are_reachable_by_whole_body_ik(height: float) -> None:
+    from common.ik import solve_ik
+    from common.robot import load_robot
+
+    robot = load_robot()
+    T_obj = object_pose((0.0, 0.0, height / 2), 0.3)
+    for strategy in ("flat", "two-finger"):
+        cand = plan_grasps((0.6, 0.4, height), strategy)[0]
+        for g in cand.in_world(T_obj):
+            for T in (g.T_world_pregrasp, g.T_world_grasp):
+                a = T[:3, 2]
+                q0 = robot.neutral()
+                q0[:3] = [*(T[:2, 3] - 0.7 * a[:2]), math.atan2(a[1], a[0])]
+                q0[3:] = [0.0, 0.5, 1.5, 0.0, 1.0, 0.0]
+                res = solve_ik(robot, T, q0)
+                assert res.converged, (strategy, g.name, res.position_error_m)

@@ -32,8 +32,14 @@ ROBOTS = ("d1", "d2")
 
 def _plan(strategy: str = "flat") -> CarryPlan:
     cand = plan_grasps((0.6, 0.4, 0.3), strategy)[0]
-    return CarryPlan("t1", strategy, ROBOTS, cand.grasps, object_pose((1.0, 0.0, 0.15), 0.0),  # type: ignore[arg-type]
-                     np.array([2.0, 1.0, 0.4]))  # fmt: skip
+    return CarryPlan(
+        "t1",
+        strategy,
+        ROBOTS,
+        cand.grasps,
+        object_pose((1.0, 0.0, 0.15), 0.0),  # type: ignore[arg-type]
+        np.array([2.0, 1.0, 0.4]),
+    )
 
 
 class FakeRobots:
@@ -41,7 +47,10 @@ class FakeRobots:
     sample; grippers close on the box (two-finger) with a measured effort."""
 
     def __init__(self, plan: CarryPlan) -> None:
-        self.ee = {r: plan.T_world_obj @ plan.grasp_of(r).T_obj_pregrasp @ _offset(0.3) for r in plan.robots}
+        self.ee = {
+            r: plan.T_world_obj @ plan.grasp_of(r).T_obj_pregrasp @ _offset(0.3)
+            for r in plan.robots
+        }
         self.grip = dict.fromkeys(plan.robots, 0.0)
         self.effort = dict.fromkeys(plan.robots, 0.0)
         self.lag = dict.fromkeys(plan.robots, np.zeros(3))
@@ -59,7 +68,9 @@ class FakeRobots:
                 self.effort[rid] = 0.8 if closing else 0.0
 
     def observe(self, now: float, **kw: object) -> Observations:
-        robots = {r: RobotObservation(r, now, self.ee[r], self.grip[r], self.effort[r]) for r in self.ee}
+        robots = {
+            r: RobotObservation(r, now, self.ee[r], self.grip[r], self.effort[r]) for r in self.ee
+        }
         return Observations(now=now, robots=robots, **kw)  # type: ignore[arg-type]
 
 
@@ -69,8 +80,9 @@ def _offset(dz: float) -> np.ndarray:
     return T
 
 
-def _run(plan: CarryPlan, robots: FakeRobots, res: StepResult, until: float,
-         dt: float = 0.05) -> tuple[StepResult, list[Phase]]:  # fmt: skip
+def _run(
+    plan: CarryPlan, robots: FakeRobots, res: StepResult, until: float, dt: float = 0.05
+) -> tuple[StepResult, list[Phase]]:
     phases = [res.state.phase]
     now = res.state.entered_at
     robots.apply(res.goals)
@@ -96,7 +108,9 @@ def test_full_carry_runs_every_phase_in_order(strategy: str) -> None:
     # The box ended at the goal: the robots' final pre-grasps are around the placed box.
     placed = object_pose((2.0, 1.0, 0.15), 0.4)
     for r in ROBOTS:
-        np.testing.assert_allclose(robots.ee[r], placed @ plan.grasp_of(r).T_obj_pregrasp, atol=1e-6)
+        np.testing.assert_allclose(
+            robots.ee[r], placed @ plan.grasp_of(r).T_obj_pregrasp, atol=1e-6
+        )
 
 
 def test_two_finger_grasp_needs_the_squeeze_confirmed() -> None:
@@ -154,7 +168,9 @@ def test_fault_and_silence_hold_the_task() -> None:
     res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
     obs = robots.observe(1.0)
     faulty = dict(obs.robots)
-    faulty["d1"] = RobotObservation("d1", 1.0, robots.ee["d1"], mode="fault", fault_reason="mpc failed")
+    faulty["d1"] = RobotObservation(
+        "d1", 1.0, robots.ee["d1"], mode="fault", fault_reason="mpc failed"
+    )
     r = step(plan, res.state, Observations(1.0, faulty), CFG)
     assert r.state.phase == Phase.HELD and "mpc failed" in r.state.reason
     silent = {"d1": robots.observe(2.0).robots["d1"]}
@@ -166,12 +182,12 @@ def test_a_stretching_grasp_fails_the_carry() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    res, phases = _run(plan, robots, res, until=20.0)
+    res, _ = _run(plan, robots, res, until=20.0)
     assert res.state.phase not in (Phase.FAILED, Phase.HELD)
     while res.state.phase != Phase.CARRY:
         res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
     robots.lag["d2"] = np.array([0.05, 0.0, 0.0])
-    res, phases = _run(plan, robots, res, until=res.state.entered_at + 1.0)
+    res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
     assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
 
 
@@ -193,8 +209,14 @@ def test_resume_points_retime_and_terminal_calls() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     mid_air = object_pose((1.5, 0.5, 0.25), 0.2)
-    r = restore(plan, "carry", now=100.0, arrive_at=0.0,
-                obs=robots.observe(100.0, object_pose=mid_air, object_stamp=100.0), config=CFG)  # fmt: skip
+    r = restore(
+        plan,
+        "carry",
+        now=100.0,
+        arrive_at=0.0,
+        obs=robots.observe(100.0, object_pose=mid_air, object_stamp=100.0),
+        config=CFG,
+    )
     assert r.state.phase == Phase.CARRY and r.state.carry is not None
     np.testing.assert_allclose(r.state.carry.waypoints[0, :3], [1.5, 0.5, 0.25])
     assert r.state.carry.waypoints[1, 2] == pytest.approx(0.25)  # the original carry height

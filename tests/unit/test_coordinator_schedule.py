@@ -86,9 +86,17 @@ def test_update_from_plan_and_path_change_in_the_reason() -> None:
     s, _ = commit_schedule("t1", {"d1": 8.0, "d2": 5.0}, now=100.0, config=CFG)
 
     def plan(plan_id: int, eta: float, stamp: float) -> Plan:
-        return Plan(stamp=stamp, robot_id="d1", plan_id=plan_id, times=np.array([stamp]),
-                    base=np.zeros((1, 3)), ee=np.zeros((0, 7)), sphere_centres=np.zeros((1, 0, 3)),
-                    sphere_radii=np.zeros(0), eta_s=eta)  # fmt: skip
+        return Plan(
+            stamp=stamp,
+            robot_id="d1",
+            plan_id=plan_id,
+            times=np.array([stamp]),
+            base=np.zeros((1, 3)),
+            ee=np.zeros((0, 7)),
+            sphere_centres=np.zeros((1, 0, 3)),
+            sphere_radii=np.zeros(0),
+            eta_s=eta,
+        )
 
     s, ev = update_from_plan(s, plan(1, 7.0, 101.0), now=101.0, config=CFG)
     assert ev is None and s.plan_ids["d1"] == 1

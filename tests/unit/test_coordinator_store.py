@@ -40,7 +40,11 @@ def test_tasks_and_history_survive_close_and_reopen(tmp_path: Path) -> None:
         t1 = store.get("t1")
         assert t1.phase == Phase.PRE_GRASP and t1.status == "active" and t1.revision == 2
         assert t1.data == {"robots": ["d1", "d2"]} and t1.spec["to"] == [2.0, 1.0, 0.0]
-        assert [h.phase for h in store.history("t1")] == [Phase.PENDING, Phase.APPROACH, Phase.PRE_GRASP]
+        assert [h.phase for h in store.history("t1")] == [
+            Phase.PENDING,
+            Phase.APPROACH,
+            Phase.PRE_GRASP,
+        ]
         assert store.get("t2").finished
         # pre_grasp resumes from a fresh synchronized approach; done tasks are not resumed.
         assert [(t.task_id, p) for t, p in store.resume_points()] == [("t1", Phase.APPROACH)]
@@ -87,9 +91,14 @@ def _child(db: Path, body: str) -> subprocess.Popen[str]:
         from coordinator.store import TaskStore
         store = TaskStore({str(db)!r})
     """) + textwrap.dedent(body)
-    return subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(REPO)})  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-c", code],
+        cwd=REPO,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
 
 
 def test_a_process_killed_mid_transaction_loses_nothing_committed(tmp_path: Path) -> None:
@@ -98,7 +107,9 @@ def test_a_process_killed_mid_transaction_loses_nothing_committed(tmp_path: Path
         store.create_task({"object": "box1"}, now=0.0, task_id="t1")
         store.record_phase("t1", "lift", 1.0)
     # The child commits one phase, then starts another transaction and is killed inside it.
-    child = _child(db, """
+    child = _child(
+        db,
+        """
         store.record_phase("t1", "carry", 2.0, "lifted")
         cur = store._db.cursor()
         cur.execute("BEGIN IMMEDIATE")
@@ -106,7 +117,8 @@ def test_a_process_killed_mid_transaction_loses_nothing_committed(tmp_path: Path
         cur.execute("UPDATE tasks SET phase = 'place' WHERE task_id = 't1'")
         print("in-transaction", flush=True)
         sys.stdin.readline()
-    """)
+    """,
+    )
     assert child.stdout is not None
     assert child.stdout.readline().strip() == "in-transaction"
     child.send_signal(signal.SIGKILL)
@@ -123,12 +135,15 @@ def test_a_process_killed_mid_transaction_loses_nothing_committed(tmp_path: Path
 
 def test_a_process_killed_after_commit_keeps_the_change(tmp_path: Path) -> None:
     db = tmp_path / "tasks.db"
-    child = _child(db, """
+    child = _child(
+        db,
+        """
         store.create_task({"object": "box1"}, now=0.0, task_id="t1")
         store.record_phase("t1", "approach", 1.0)
         print("committed", flush=True)
         sys.stdin.readline()
-    """)
+    """,
+    )
     assert child.stdout is not None
     assert child.stdout.readline().strip() == "committed"
     child.send_signal(signal.SIGKILL)

@@ -1,0 +1,120 @@
+"""Simulator real-time factor: physics + sensors, and the full Zenoh interface, against plain mj_step.
+
+Three runs on the same world (``thesis.yaml`` by default: four robots, four lidars at 10 Hz):
+
+* ``rtf_peer_mj_step`` (the peer): bare ``mujoco.mj_step`` of the same model, no driver loop,
+  no sensors;
+* ``rtf_step_only``: :meth:`SimWorld.step` with the driver loop at 100 Hz, the lidars at their
+  rate and a :class:`JointState` per robot at 100 Hz, no network;
+* ``rtf_with_zenoh``: :class:`SimNode` at ``--rate max`` on a loopback Zenoh session, with a
+  second session subscribed to every joint state, scan and clock and decoding them.
+
+Real-time factor = sim seconds / wall seconds. The machine's load average is reported too: the
+figures are only comparable at similar load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+import time
+from typing import Any
+
+import mujoco
+
+from common.messages import JointState, Scan, decode
+from common.zenoh_config import loopback_pair
+from sim.world import SimWorld
+
+TARGET_STEP_ONLY = 20.0
+TARGET_WITH_ZENOH = 5.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--world", default="thesis", help="world YAML or name (default thesis)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="sim seconds per run")
+
+
+def _peer(world: SimWorld, seconds: float) -> float:
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = world.data.qpos
+    d.ctrl[:] = world.data.ctrl
+    n = round(seconds / world.timestep_s)
+    t0 = time.perf_counter()
+    mujoco.mj_step(m, d, n)
+    return seconds / (time.perf_counter() - t0)
+
+
+def _step_only(world: SimWorld, seconds: float) -> float:
+    js_every = max(1, round(1.0 / (world.config.joint_state_rate_hz * world.timestep_s)))
+    n = round(seconds / world.timestep_s) // js_every
+    t0 = time.perf_counter()
+    for _ in range(n):
+        world.step(js_every)
+        for rid in world.robot_ids:
+            world.joint_state(rid)
+    return n * js_every * world.timestep_s / (time.perf_counter() - t0)
+
+
+def _with_zenoh(world: SimWorld, seconds: float) -> tuple[float, dict[str, int]]:
+    import zenoh
+
+    from sim.node import SimNode
+
+    listen, connect = loopback_pair()
+    keys = listen.keys
+    got = {"joint_states": 0, "scans": 0}
+    lock = threading.Lock()
+
+    def on_js(sample: Any) -> None:
+        decode(JointState, sample.payload.to_bytes())
+        with lock:
+            got["joint_states"] += 1
+
+    def on_scan(sample: Any) -> None:
+        decode(Scan, sample.payload.to_bytes())
+        with lock:
+            got["scans"] += 1
+
+    with zenoh.open(listen.to_config()) as sim_session, zenoh.open(connect.to_config()) as client:
+        client.declare_subscriber(f"{keys.root}/sim/robot/*/joint_state", on_js)
+        client.declare_subscriber(f"{keys.root}/sim/robot/*/scan", on_scan)
+        node = SimNode(world, sim_session, keys, rate=None)
+        try:
+            stats = node.run(threading.Event(), duration_s=seconds)
+        finally:
+            node.close()
+    return stats.rtf, dict(
+        got, published_joint_states=stats.joint_states, published_scans=stats.scans
+    )
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    world = SimWorld.from_yaml(args.world)
+    world.step_for(0.5)  # settle
+    peer = _peer(world, args.seconds)
+    step_only = _step_only(world, args.seconds)
+    zenoh_rtf, counts = _with_zenoh(world, args.seconds / 2)
+    return {
+        "world": world.config.name,
+        "robots": len(world.robot_ids),
+        "lidars": sum(1 for r in world.config.robots if r.lidar.enabled),
+        "lidar_rays": world.lidar_rays,
+        "lidar_rate_hz": max((r.lidar.rate_hz for r in world.config.robots), default=0.0),
+        "physics_hz": 1.0 / world.timestep_s,
+        "peer": "plain mujoco.mj_step of the same model, no driver loop or sensors",
+        "rtf_peer_mj_step": round(peer, 2),
+        "rtf_step_only": round(step_only, 2),
+        "rtf_with_zenoh": round(zenoh_rtf, 2),
+        "ratio_step_only_to_peer": round(step_only / peer, 3),
+        "ratio_with_zenoh_to_peer": round(zenoh_rtf / peer, 3),
+        "target_rtf_step_only": TARGET_STEP_ONLY,
+        "target_rtf_with_zenoh": TARGET_WITH_ZENOH,
+        "meets_step_only_target": step_only >= TARGET_STEP_ONLY,
+        "meets_with_zenoh_target": zenoh_rtf >= TARGET_WITH_ZENOH,
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
+        **counts,
+    }

@@ -1,0 +1,124 @@
+"""A harness for tests and benchmarks: a Zenoh router in the test process on 127.0.0.1 (multicast off), real
+``comanip`` processes connected to it as clients, and an observer that records what they
+publish. Stopped with SIGINT through :class:`common.process.ManagedProcess`."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from common.keys import Keys
+from common.messages import Message, decode, decode_any, encode
+from common.process import ManagedProcess, comanip_command
+from common.zenoh_config import ZenohSettings, free_tcp_port
+
+
+class Fleet:
+    """Processes on one loopback router. Use as a context manager."""
+
+    def __init__(self, tmp: Path, fleet: str = "test") -> None:
+        self.tmp = tmp
+        port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.router = ZenohSettings(mode="router", listen=[self.endpoint], multicast_scouting=False, fleet=fleet)
+        self.client = ZenohSettings(mode="client", connect=[self.endpoint], multicast_scouting=False, fleet=fleet)
+        self.keys: Keys = self.client.keys
+        self.procs: dict[str, ManagedProcess] = {}
+        self.cond = threading.Condition()
+        self.samples: dict[str, list[tuple[float, Message]]] = defaultdict(list)
+        self.alive: set[str] = set()
+        self.session: Any = None
+
+    def __enter__(self) -> Fleet:
+        self.session = zenoh.open(self.router.to_config())
+        self._subs = [
+            self.session.declare_subscriber(f"{self.keys.root}/**", self._on_sample),
+            self.session.liveliness().declare_subscriber(f"{self.keys.root}/**", self._on_alive, history=True),
+        ]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in list(self.procs.values()):
+            p.stop(timeout_s=8.0)
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+    def _on_sample(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        try:
+            msg = decode_any(sample.payload.to_bytes())
+        except Exception:
+            return
+        with self.cond:
+            lst = self.samples[key]
+            lst.append((time.monotonic(), msg))
+            if len(lst) > 5000:
+                del lst[:1000]
+            self.cond.notify_all()
+
+    def _on_alive(self, sample: Any) -> None:
+        with self.cond:
+            k = str(sample.key_expr)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(k)
+            else:
+                self.alive.discard(k)
+            self.cond.notify_all()
+
+    def start(self, name: str, *args: str) -> ManagedProcess:
+        argv = comanip_command(*args, *self.client.to_args())
+        p = ManagedProcess(name, argv, self.tmp / f"{name}.log").start()
+        self.procs[name] = p
+        return p
+
+    def start_sim(self, world_file: Path, rate: str = "1.0", name: str = "sim") -> ManagedProcess:
+        return self.start(name, "sim", "--world", str(world_file), "--rate", rate)
+
+    def start_agent(self, robot: str, *extra: str) -> ManagedProcess:
+        return self.start(f"agent-{robot}", "agent", "--robot", robot, *extra)
+
+    def wait_alive(self, keys: set[str], timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while not keys <= self.alive:
+                dead = [f"{n}:\n{p.output()[-3000:]}" for n, p in self.procs.items() if not p.alive()]
+                assert not dead, "process exited:\n" + "\n".join(dead)
+                left = deadline - time.monotonic()
+                assert left > 0, f"not alive after {timeout_s} s: {sorted(keys - self.alive)}"
+                self.cond.wait(min(left, 0.5))
+
+    def wait_for(self, key: str, pred: Callable[[Message], bool], timeout_s: float, after: float = 0.0) -> tuple[float, Message]:
+        """The first message on ``key`` received after monotonic time ``after`` with ``pred``."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while True:
+                for t, m in self.samples.get(key, []):
+                    if t >= after and pred(m):
+                        return t, m
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    last = self.samples.get(key, [])[-1:]
+                    raise AssertionError(f"no matching message on {key} within {timeout_s} s; last: {last}")
+                self.cond.wait(min(left, 0.2))
+
+    def latest(self, key: str) -> Message | None:
+        with self.cond:
+            lst = self.samples.get(key, [])
+            return lst[-1][1] if lst else None
+
+    def query(self, key: str, msg: Message | bytes, cls: type[Message], timeout_s: float = 15.0) -> Message | None:
+        payload = msg if isinstance(msg, bytes) else encode(msg)
+        for r in self.session.get(key, payload=payload, timeout=timeout_s):
+            if r.ok is not None:
+                return decode(cls, r.ok.payload.to_bytes())
+        return None
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.session.put(key, payload)

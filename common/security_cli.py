@@ -1,0 +1,126 @@
+"""``comanip security``: generate Zenoh TLS certificates, passwords, ACL and configs.
+
+    comanip security init [--out deploy/config/secure] [--robots d1,d2,d3,d4] [--force]
+    comanip security examples [--out deploy/config/secure]
+
+``init`` writes a test CA, one certificate and one password per process identity, the router's
+user/password dictionary and access-control list, and one Zenoh JSON5 config per process.
+Run the router with ``comanip router -c <out>/router.json5`` and every other process as a
+client of it, e.g. ``comanip agent --robot d1 -m client -c <out>/agent-d1.json5``. See
+``deploy/config/secure/README.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from common.keys import DEFAULT_FLEET
+from common.security import (
+    CERT_DAYS,
+    DEFAULT_OUT,
+    DEFAULT_ROBOTS,
+    TRANSPORTS,
+    identities,
+    init_security,
+    parse_robots,
+    write_examples,
+)
+
+
+def _cmd_init(args: argparse.Namespace) -> int:
+    bundle = init_security(
+        args.out,
+        parse_robots(args.robots),
+        fleet=args.fleet_name,
+        transport=args.transport,
+        router_listen=args.router_listen,
+        router_connect=args.router_connect,
+        router_hosts=args.router_host,
+        config_dir=args.config_dir,
+        force=args.force,
+        days=args.days,
+    )
+    names = identities(bundle.robots)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "out": str(args.out),
+                    "transport": bundle.transport,
+                    "fleet": bundle.fleet,
+                    "router_connect": bundle.router_connect,
+                    "configs": {n: str(bundle.config(n)) for n in names},
+                }
+            )
+        )
+    else:
+        print(f"wrote {bundle.transport} configs for {', '.join(names)} to {args.out}")
+        print(f"  router: comanip router -c {bundle.config('router')}")
+        print(
+            f"  agent:  comanip agent --robot {bundle.robots[0]} -m client "
+            f"-c {bundle.agent_config(bundle.robots[0])}"
+        )
+    return 0
+
+
+def _cmd_examples(args: argparse.Namespace) -> int:
+    for p in write_examples(args.out):
+        print(f"wrote {p}")
+    return 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("security", help="TLS certificates, passwords and ACL for Zenoh")
+    ssub = p.add_subparsers(dest="security_command", metavar="ACTION")
+    ssub.required = True
+    init = ssub.add_parser("init", help="generate a test CA, certificates, passwords, configs")
+    init.add_argument(
+        "--out", default=DEFAULT_OUT, help=f"output directory (default {DEFAULT_OUT})"
+    )
+    init.add_argument(
+        "--robots",
+        default=",".join(DEFAULT_ROBOTS),
+        help="comma-separated robot ids, one agent identity each",
+    )
+    init.add_argument("--force", action="store_true", help="overwrite existing secrets")
+    init.add_argument("--fleet-name", default=DEFAULT_FLEET, help="fleet (key-space prefix)")
+    init.add_argument(
+        "--transport",
+        choices=TRANSPORTS,
+        default="tls",
+        help="tls (default): TLS + user/password + ACL; tcp: user/password + ACL",
+    )
+    init.add_argument(
+        "--router-listen",
+        default=None,
+        metavar="ENDPOINT",
+        help="the router's listen endpoint (default <transport>/0.0.0.0:7447)",
+    )
+    init.add_argument(
+        "--router-connect",
+        default=None,
+        metavar="ENDPOINT",
+        help="where the clients reach the router (default <transport>/localhost:7447)",
+    )
+    init.add_argument(
+        "--router-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="extra DNS name or IP for the router's certificate (repeatable)",
+    )
+    init.add_argument(
+        "--config-dir",
+        default=None,
+        metavar="DIR",
+        help="where the processes see --out (e.g. a container mount); paths in "
+        "the configs point there",
+    )
+    init.add_argument("--days", type=int, default=CERT_DAYS, help="certificate lifetime [days]")
+    init.add_argument("--json", action="store_true", help="print JSON")
+    init.set_defaults(func=_cmd_init)
+    ex = ssub.add_parser("examples", help="write the committed example configs (no secrets)")
+    ex.add_argument("--out", default=DEFAULT_OUT, help=f"output directory (default {DEFAULT_OUT})")
+    ex.set_defaults(func=_cmd_examples)

@@ -1,0 +1,127 @@
+# comanip in containers: a Zenoh router, the MuJoCo simulator, the coordinator and the four
+# agents of the thesis fleet (d1, d2 with arms; d3, d4 sensors only), on one Docker network.
+#
+#   cd deploy && docker-compose up -d        (the image: see Dockerfile; deploy/compose_test.sh)
+#   docker-compose run --rm cli task carry --object box1 --to 1.5,1.0,0.0 -e tcp/router:7447
+#   docker-compose down -v
+#
+# Every process reaches the others through the router (multicast scouting is off: Docker
+# networks do not carry multicast well). Config comes from ./config, mounted at /config.
+# On a real fleet, run only the agent on each robot: see the README, "Deploying".
+version: "2.4"
+
+x-comanip: &comanip
+  image: ${COMANIP_IMAGE:-comanip:latest}
+  build:
+    context: .
+    args:
+      BASE_IMAGE: ${BASE_IMAGE:-python:3.11-slim-bookworm}
+  init: true                 # docker-init as PID 1: forwards signals, reaps children
+  stop_signal: SIGINT        # every comanip process stops cleanly on SIGINT
+  stop_grace_period: 15s
+  volumes:
+    - ./config:/config:ro
+
+x-health: &health
+  interval: 5s
+  timeout: 10s
+  retries: 5
+  start_period: 60s
+
+services:
+  router:
+    <<: *comanip
+    command: [router, -l, "tcp/0.0.0.0:7447", --no-multicast-scouting]
+    healthcheck:
+      <<: *health
+      test: [CMD, comanip, health, --router, -e, "tcp/127.0.0.1:7447",
+             --no-multicast-scouting, --timeout-s, "5"]
+    # Publish the router to other hosts (robots on the LAN): uncomment.
+    # ports: ["7447:7447"]
+
+  sim:
+    <<: *comanip
+    command: [sim, --world, /config/worlds/thesis.yaml,
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    environment:
+      MUJOCO_GL: osmesa      # offscreen rendering on the CPU (Mesa OSMesa), no GPU
+    depends_on:
+      router: {condition: service_healthy}
+    healthcheck:
+      <<: *health
+      test: [CMD, comanip, health, --sim, -e, "tcp/router:7447",
+             --no-multicast-scouting, --timeout-s, "5"]
+
+  coordinator:
+    <<: *comanip
+    command: [coordinator, --db, /data/tasks.db,
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    volumes:
+      - ./config:/config:ro
+      - coordinator-data:/data   # the SQLite task store survives restarts
+    depends_on:
+      router: {condition: service_healthy}
+    healthcheck:
+      <<: *health
+      test: [CMD, comanip, health, --coordinator, -e, "tcp/router:7447",
+             --no-multicast-scouting, --timeout-s, "5"]
+
+  agent-d1:
+    <<: *comanip
+    command: [agent, --robot, d1, --fleet, /config/fleet.yaml,
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    depends_on:
+      router: {condition: service_healthy}
+      sim: {condition: service_started}
+    healthcheck:
+      <<: *health
+      test: [CMD, comanip, health, --robot, d1, -e, "tcp/router:7447",
+             --no-multicast-scouting, --timeout-s, "5"]
+
+  agent-d2:
+    <<: *comanip
+    command: [agent, --robot, d2, --fleet, /config/fleet.yaml,
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    depends_on:
+      router: {condition: service_healthy}
+      sim: {condition: service_started}
+    healthcheck:
+      <<: *health
+      test: [CMD, comanip, health, --robot, d2, -e, "tcp/router:7447",
+             --no-multicast-scouting, --timeout-s, "5"]
+
+  agent-d3:
+    <<: *comanip
+    command: [agent, --robot, d3, --fleet, /config/fleet.yaml,
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    depends_on:
+      router: {condition: service_healthy}
+      sim: {condition: service_started}
+    healthcheck:
+      <<: *health
+      test: [CMD, comanip, health, --robot, d3, -e, "tcp/router:7447",
+             --no-multicast-scouting, --timeout-s, "5"]
+
+  agent-d4:
+    <<: *comanip
+    command: [agent, --robot, d4, --fleet, /config/fleet.yaml,
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    depends_on:
+      router: {condition: service_healthy}
+      sim: {condition: service_started}
+    healthcheck:
+      <<: *health
+      test: [CMD, comanip, health, --robot, d4, -e, "tcp/router:7447",
+             --no-multicast-scouting, --timeout-s, "5"]
+
+  # The user CLI on the same network, started only on demand:
+  #   docker-compose run --rm cli fleet -e tcp/router:7447
+  cli:
+    <<: *comanip
+    profiles: [tools]
+    command: [--help]
+    depends_on:
+      router: {condition: service_healthy}
+
+volumes:
+  coordinator-data:

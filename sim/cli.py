@@ -1,0 +1,145 @@
+"""``comanip sim``: run the MuJoCo world over Zenoh, or take a snapshot of a running one.
+
+comanip sim --world deploy/config/worlds/thesis.yaml [--rate 1.0|5.0|max] [--viewer]
+comanip sim snapshot --out frame.png [--camera overview] [-e tcp/127.0.0.1:7447]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from common.errors import ComanipError, InvalidInputError
+from common.zenoh_config import ZenohSettings, add_zenoh_args, settings_from_args
+
+log = logging.getLogger(__name__)
+DEFAULT_WORLD = "deploy/config/worlds/thesis.yaml"
+
+
+def parse_rate(text: str) -> float | None:
+    """``max`` -> None (as fast as possible), else a real-time factor in [0.01, 1000]."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise InvalidInputError(
+            f"--rate {text!r} is not valid: give a number such as 1.0 or 'max'"
+        ) from None
+    if not (0.01 <= rate <= 1000.0):
+        raise InvalidInputError(f"--rate {text!r} is not valid: use 0.01-1000 or 'max'")
+    return rate
+
+
+def main(
+    world_path: str,
+    settings: ZenohSettings,
+    rate: float | None = 1.0,
+    viewer: bool = False,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+) -> int:
+    """Run the simulator until SIGINT/SIGTERM (or ``stop``, or ``duration_s`` of sim time)."""
+    from sim.node import run_node
+    from sim.world import SimWorld
+
+    world = SimWorld.from_yaml(world_path)
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    log.warning(
+        "sim: world %s, robots %s, rate %s",
+        world.config.name,
+        world.robot_ids,
+        "max" if rate is None else rate,
+    )
+    stats = run_node(world, settings.to_config(), settings.keys, rate, stop, duration_s, viewer)
+    log.warning(
+        "sim: stopped at t = %.2f s after %.1f s wall (rtf %.2f)",
+        world.time,
+        stats.wall_s,
+        stats.rtf,
+    )
+    return 0
+
+
+def snapshot(
+    out: str,
+    settings: ZenohSettings,
+    camera: str = "overview",
+    width: int = 640,
+    height: int = 480,
+    timeout_s: float = 10.0,
+) -> int:
+    """Ask a running simulator for a rendered frame and write it to ``out`` (PNG)."""
+    import zenoh
+
+    from common.messages import MessageError, SnapshotReply, SnapshotRequest, decode, encode
+
+    req = SnapshotRequest(width=width, height=height, camera=camera)
+    keys = settings.keys
+    deadline = time.monotonic() + timeout_s
+    with zenoh.open(settings.to_config()) as session:
+        while True:  # the simulator may still be connecting: retry until the deadline
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise ComanipError(
+                    f"no simulator answered on {keys.sim_snapshot} within {timeout_s} s; is "
+                    "`comanip sim` running and reachable with these zenoh flags?"
+                )
+            for reply in session.get(
+                keys.sim_snapshot, payload=encode(req), timeout=min(left, 5.0)
+            ):
+                if reply.ok is None:
+                    continue
+                try:
+                    msg = decode(SnapshotReply, reply.ok.payload.to_bytes())
+                except MessageError as exc:
+                    raise ComanipError(
+                        f"the simulator's snapshot reply is not valid: {exc}"
+                    ) from None
+                if not msg.ok:
+                    raise ComanipError(f"the simulator could not render: {msg.reason}")
+                Path(out).write_bytes(msg.png)
+                print(f"wrote {out} ({len(msg.png)} bytes, sim time {msg.stamp:.2f} s)")
+                return 0
+            time.sleep(0.2)  # pacing between retries, not synchronisation
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    return main(
+        args.world, settings_from_args(args), parse_rate(args.rate), args.viewer, args.duration
+    )
+
+
+def _cmd_snapshot(args: argparse.Namespace) -> int:
+    return snapshot(
+        args.out, settings_from_args(args), args.camera, args.width, args.height, args.timeout
+    )
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("sim", help="run the MuJoCo world over Zenoh (or take a snapshot)")
+    p.add_argument(
+        "--world", default=DEFAULT_WORLD, help="world YAML (or a name in deploy/config/worlds)"
+    )
+    p.add_argument("--rate", default="1.0", help="real-time factor (1.0, 5.0, ...) or 'max'")
+    p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this much sim time [s]")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_run)
+    ssub = p.add_subparsers(dest="sim_command", metavar="ACTION")
+    s = ssub.add_parser("snapshot", help="render the running simulator's scene to a PNG")
+    s.add_argument("--out", required=True, help="PNG file to write")
+    s.add_argument("--camera", default="overview", help="overview, top or <robot id>/camera")
+    s.add_argument("--width", type=int, default=640)
+    s.add_argument("--height", type=int, default=480)
+    s.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the simulator")
+    add_zenoh_args(s)
+    s.set_defaults(func=_cmd_snapshot)

@@ -1,0 +1,139 @@
+"""The cooperative carry end to end: a simulator, four agents and a coordinator as real
+processes on a loopback router (multicast off), the task submitted through the user CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from comanip.scenario import Scenario, world_for
+from common.harness import Fleet
+from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+ROBOTS = ("d1", "d2", "d3", "d4")
+SCENARIO = Scenario(box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5))
+
+
+def start_fleet(f: Fleet, tmp: Path, slow: dict[str, float] | None = None, oracle: bool = False) -> Path:
+    wf = tmp / "world.yaml"
+    wf.write_text(world_for(SCENARIO).to_yaml())
+    f.start_sim(wf)
+    for rid in ROBOTS:
+        extra = ["--base-speed-scale", str(slow[rid])] if slow and rid in slow else []
+        f.start_agent(rid, *extra)
+    start_coordinator(f, tmp, oracle)
+    f.wait_alive({f.keys.robot_alive(r) for r in ROBOTS} | {f.keys.sim_alive, f.keys.coordinator_alive}, 120)
+    deadline = time.monotonic() + 60
+    while True:
+        reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
+        assert isinstance(reply, TaskReply)
+        if sum(1 for e in reply.fleet if e.alive and e.variant and e.mode != "fault") == len(ROBOTS):
+            return wf
+        assert time.monotonic() < deadline, f"coordinator does not see the fleet: {reply.fleet}"
+        time.sleep(0.2)
+
+
+def start_coordinator(f: Fleet, tmp: Path, oracle: bool = False) -> None:
+    args = ["coordinator", "--db", str(tmp / "tasks.db")]
+    if oracle:
+        args.append("--oracle")
+    f.start("coordinator", *args)
+
+
+def submit(f: Fleet) -> str:
+    spec = TaskSpec(object_id="box1", goal=np.array(SCENARIO.goal), strategy="flat")
+    reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="submit", task=spec), TaskReply)
+    assert isinstance(reply, TaskReply) and reply.ok, reply
+    return reply.tasks[0].task_id
+
+
+def events(f: Fleet, task_id: str) -> list[TaskEvent]:
+    with f.cond:
+        return [m for _, m in f.samples.get(f.keys.task_events(task_id), []) if isinstance(m, TaskEvent)]
+
+
+def wait_event(f: Fleet, task_id: str, pred, timeout_s: float) -> TaskEvent:
+    _, ev = f.wait_for(f.keys.task_events(task_id), lambda m: isinstance(m, TaskEvent) and pred(m), timeout_s)
+    assert isinstance(ev, TaskEvent)
+    return ev
+
+
+def test_slowed_robot_is_retimed_and_both_arrive_together(tmp_path):
+    with Fleet(tmp_path) as f:
+        start_fleet(f, tmp_path, slow={"d1": 0.5})
+        tid = submit(f)
+        ev = wait_event(f, tid, lambda m: m.kind in ("failed",) or (m.kind == "phase" and m.phase == "pre_grasp"), 150)
+        assert ev.kind == "phase", ev.detail
+        assert "arrival_spread_s" in ev.data, ev.data
+        assert ev.data["arrival_spread_s"] <= 0.5
+        replans = [e for e in events(f, tid) if e.kind == "replan"]
+        assert any("late" in e.detail for e in replans), [e.detail for e in replans]
+
+
+def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
+    with Fleet(tmp_path) as f:
+        start_fleet(f, tmp_path)
+        tid = submit(f)
+        wait_event(f, tid, lambda m: m.kind == "assigned", 60)
+        time.sleep(1.0)
+        f.procs["agent-d1"].kill()
+        t_kill = time.monotonic()
+        held = wait_event(f, tid, lambda m: m.kind in ("held", "failed"), 20)
+        assert "d1" in held.detail
+        end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 30)
+        # The thesis fleet has no spare robot with an arm: the task fails, with the reason.
+        assert end.kind == "failed" and "d1" in end.detail and "spare" in end.detail
+        assert time.monotonic() - t_kill < 30
+        # Nothing hangs: the coordinator still answers and the partner holds.
+        reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="show", task_id=tid), TaskReply)
+        assert isinstance(reply, TaskReply) and reply.tasks[0].status == "failed"
+
+
+def test_full_carry_and_coordinator_restart_mid_carry(tmp_path):
+    with Fleet(tmp_path) as f:
+        start_fleet(f, tmp_path)
+        tid = submit(f)
+        wait_event(f, tid, lambda m: m.kind == "failed" or (m.kind == "phase" and m.phase == "carry"), 240)
+        assert not [e for e in events(f, tid) if e.kind == "failed"], [e.detail for e in events(f, tid)]
+        time.sleep(2.0)
+        f.procs["coordinator"].kill()
+        start_coordinator(f, tmp_path)
+        resumed = wait_event(f, tid, lambda m: m.kind == "phase" and "resumed" in m.detail, 60)
+        assert resumed.phase in ("carry", "place", "lift")
+        end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 240)
+        assert end.kind == "done", end.detail
+        reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="show", task_id=tid), TaskReply)
+        assert isinstance(reply, TaskReply) and reply.tasks[0].status == "done"
+        assert any(h["phase"] == "carry" for h in reply.tasks[0].history)
+
+
+def test_cli_rejects_what_cannot_be_done(tmp_path):
+    with Fleet(tmp_path) as f:
+        start_fleet(f, tmp_path)
+        base = [sys.executable, "-m", "comanip", "task", "carry", *f.client.to_args()]
+        for extra, needle in ((["--object", "box1", "--to", "1,1,0", "--robots", "d1,d9"], "unknown robot"),
+                              (["--object", "box1", "--to", "1,1,0", "--robots", "d1,d3"], "no arm"),
+                              (["--object", "box1", "--to", "90,1,0"], "unreachable goal")):  # fmt: skip
+            p = subprocess.run(base + extra, capture_output=True, text=True, timeout=60)
+            assert p.returncode != 0 and needle in p.stderr, (extra, p.stdout, p.stderr)
+
+
+def test_demo_default_scenario_meets_targets():
+    p = subprocess.run([sys.executable, "-m", "comanip", "demo", "--json"], capture_output=True, text=True, timeout=400)
+    result = json.loads(p.stdout.strip().splitlines()[-1])
+    assert p.returncode == 0 and result["success"], result
+    assert result["box_final_error_m"] <= 0.05
+    assert result["max_grasp_stretch_m"] <= 0.02
+    assert result["min_clearance_m"] >= 0.05
+    report = Path(result["report_dir"])
+    for name in ("metrics.json", "topdown.png", "ee_tracking_error.png", "inter_grasp_distance.png"):
+        assert (report / name).is_file(), name
+    assert json.loads((report / "metrics.json").read_text())["success"] is True

@@ -1,0 +1,216 @@
+"""The agent as a real process beside a real simulator process, over Zenoh on loopback with
+multicast off. Stopped with SIGINT."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from common.messages import (
+    BidReply,
+    BidRequest,
+    Goal,
+    GoalReply,
+    Plan,
+    RobotState,
+    Truth,
+    encode,
+)
+from common.robot import load_robot
+from common.se3 import pose_from_xyzquat, pose_to_xyzquat
+from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
+from common.harness import Fleet
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+BOX = BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.6, y=-1.6, yaw=0.35))
+
+
+def world() -> WorldConfig:
+    return WorldConfig(
+        name="agents",
+        robots=[
+            RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.5, y=-0.8, yaw=0.0)),
+            RobotConfig(id="d2", variant="arm", start=Pose2D(x=-1.5, y=0.8, yaw=0.0)),
+            RobotConfig(id="d3", variant="sensors", start=Pose2D(x=0.2, y=-2.2, yaw=0.0)),
+        ],
+        boxes=[BOX],
+    )
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("agents")
+    wf = tmp / "world.yaml"
+    wf.write_text(world().to_yaml())
+    with Fleet(tmp) as f:
+        f.world_file = wf
+        f.start_sim(wf)
+        for rid in ("d1", "d2", "d3"):
+            f.start_agent(rid)
+        f.wait_alive({f.keys.robot_alive(r) for r in ("d1", "d2", "d3")} | {f.keys.sim_alive}, timeout_s=90)
+        # Every agent has a driver state.
+        for rid in ("d1", "d2", "d3"):
+            f.wait_for(f.keys.robot_state(rid), lambda m: m.mode != "fault", 30)
+        yield f
+
+
+def state(f: Fleet, rid: str) -> RobotState:
+    m = f.latest(f.keys.robot_state(rid))
+    assert isinstance(m, RobotState)
+    return m
+
+
+def send_goal(f: Fleet, rid: str, goal: Goal) -> GoalReply:
+    reply = f.query(f.keys.robot_goal(rid), goal, GoalReply)
+    assert isinstance(reply, GoalReply)
+    return reply
+
+
+def test_ee_goal_1_5_m_away_reached_within_1_cm(fleet):
+    robot = load_robot()
+    st = state(fleet, "d1")
+    T0 = robot.fk(st.q)
+    T = T0.copy()
+    T[:3, 3] += [1.2, -0.8, -0.15]  # 1.45 m away
+    assert np.linalg.norm(T[:3, 3] - T0[:3, 3]) > 1.4
+    reply = send_goal(fleet, "d1", Goal(goal_id="reach1", kind="ee", ee_pose=pose_to_xyzquat(T), stamp=st.stamp))
+    assert reply.accepted, reply.reason
+    _, done = fleet.wait_for(fleet.keys.robot_state("d1"), lambda m: m.goal_id == "reach1" and m.goal_reached, 60)
+    err = np.linalg.norm(robot.fk(done.q)[:3, 3] - T[:3, 3])
+    assert err <= 0.01
+    plan = fleet.latest(fleet.keys.robot_plan("d1"))
+    assert isinstance(plan, Plan) and plan.goal_reached and plan.progress > 0.95
+
+
+def test_goal_rejections_have_reasons(fleet):
+    st = state(fleet, "d1")
+    far = pose_to_xyzquat(pose_from_xyzquat([0.0, 0.0, 2.8, 1, 0, 0, 0]))
+    r = send_goal(fleet, "d1", Goal(goal_id="high", kind="ee", ee_pose=far, stamp=st.stamp))
+    assert not r.accepted and "unreachable" in r.reason
+    r = send_goal(fleet, "d3", Goal(goal_id="noarm", kind="ee", ee_pose=far, stamp=st.stamp))
+    assert not r.accepted and "no arm" in r.reason
+    bad = Goal(goal_id="grip", kind="gripper", stamp=st.stamp)
+    assert not send_goal(fleet, "d1", bad).accepted
+    raw = msgpack.packb({"type": "goal", "schema": 1, "goal_id": "x", "kind": "teleport"})
+    reply = fleet.query(fleet.keys.robot_goal("d1"), raw, GoalReply)
+    assert isinstance(reply, GoalReply) and not reply.accepted and "malformed" in reply.reason
+
+
+def test_bid_reports_feasibility_and_eta(fleet):
+    robot = load_robot()
+    st = state(fleet, "d2")
+    near = robot.fk(st.q)
+    near[:3, 3] += [0.6, 0.0, -0.1]
+    far = near.copy()
+    far[:3, 3] += [1.5, 0.0, 0.0]
+    high = pose_from_xyzquat([0.0, 0.0, 2.9, 1, 0, 0, 0])
+    req = BidRequest(request_id="b1", poses=np.stack([pose_to_xyzquat(T) for T in (near, far, high)]),
+                     object_position=np.array([5.0, 5.0, 0.1]), object_size=np.array([0.3, 0.3, 0.2]))  # fmt: skip
+    reply = fleet.query(fleet.keys.robot_bid("d2"), req, BidReply, timeout_s=30)
+    assert isinstance(reply, BidReply)
+    assert reply.feasible.tolist() == [True, True, False]
+    assert 0 < reply.eta_s[0] < reply.eta_s[1]
+    assert "unreachable" in reply.reasons[2]
+
+
+def footprint_gap(a, b) -> float:
+    from comanip.report import footprint_distance
+
+    return footprint_distance(tuple(a[:3]), tuple(b[:3]))
+
+
+def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
+    s1, s2 = state(fleet, "d1"), state(fleet, "d2")
+    # Crossing paths: each heads for a point beyond the other's start, through the middle.
+    g1 = np.array([0.6, 0.9, 0.0])
+    g2 = np.array([0.6, -0.9, 0.0])
+    t0 = time.monotonic()
+    for rid, g, s in (("d1", g1, s1), ("d2", g2, s2)):
+        assert send_goal(fleet, rid, Goal(goal_id=f"cross-{rid}", kind="base", base_pose=g, stamp=s.stamp)).accepted
+    gaps = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        a, b = state(fleet, "d1"), state(fleet, "d2")
+        gaps.append(footprint_gap(a.q, b.q))
+        if a.goal_reached and b.goal_reached:
+            break
+        time.sleep(0.02)
+    assert state(fleet, "d1").goal_reached and state(fleet, "d2").goal_reached
+    assert min(gaps) >= 0.10, f"closest footprint gap {min(gaps):.3f} m"
+    # d2's plans list d1's plans as obstacles.
+    _, p2 = fleet.wait_for(fleet.keys.robot_plan("d2"), lambda m: "d1" in m.peer_plans, 5, after=t0)
+    assert p2.peer_plans["d1"] > 0
+
+
+def test_peer_plan_change_is_seen_within_two_cycles(fleet):
+    s1 = state(fleet, "d1")
+    t_send = time.monotonic()
+    goal = np.array([s1.q[0] - 0.8, s1.q[1], 0.0])
+    assert send_goal(fleet, "d1", Goal(goal_id="switch", kind="base", base_pose=goal, stamp=s1.stamp)).accepted
+    t_a, plan_a = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m: m.goal_id == "switch", 5, after=t_send)
+    # d2's plans after that: within two of d2's MPC cycles, one accounts for A's new plan.
+    seen = []
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and len(seen) < 2:
+        with fleet.cond:
+            seen = [m for t, m in fleet.samples[fleet.keys.robot_plan("d2")] if t > t_a]
+        time.sleep(0.01)
+    assert any(m.peer_plans.get("d1", -1) >= plan_a.plan_id for m in seen[:2]), [m.peer_plans for m in seen[:3]]
+
+
+def test_box_detection_matches_truth(fleet):
+    truth = fleet.wait_for(fleet.keys.sim_truth, lambda m: True, 10)[1]
+    assert isinstance(truth, Truth)
+    box = next(o for o in truth.objects if o.object_id == "box1")
+    T = pose_from_xyzquat(box.pose)
+    yaw_true = math.atan2(T[1, 0], T[0, 0])
+    _, det = fleet.wait_for(fleet.keys.robot_detections("d3"), lambda m: m.n_points > 50, 20)
+    assert np.linalg.norm(det.position[:2] - T[:2, 3]) <= 0.03
+    dyaw = (det.yaw - yaw_true + math.pi / 2) % math.pi - math.pi / 2
+    assert abs(dyaw) <= math.radians(3)
+    np.testing.assert_allclose(det.size, BOX.size, atol=0.03)
+
+
+def test_garbage_is_counted_and_the_agent_keeps_running(fleet):
+    before = state(fleet, "d2").rejected
+    rng = np.random.default_rng(0)
+    keys = [fleet.keys.sim_joint_state("d2"), fleet.keys.sim_scan("d2"), fleet.keys.robot_plan("d9"),
+            fleet.keys.robot_state("d9")]  # fmt: skip
+    nan_plan = encode(Plan(robot_id="d9", plan_id=1, times=np.zeros(1), base=np.zeros((1, 3)), ee=np.zeros((0, 7)),
+                           sphere_centres=np.zeros((1, 1, 3)), sphere_radii=np.ones(1)))  # fmt: skip
+    nan_plan = nan_plan.replace(np.ones(1).tobytes(), np.array([np.nan]).tobytes())
+    payloads = [rng.bytes(64), b"", msgpack.packb({"type": "plan", "schema": 1}), nan_plan, b"\x92" * 2_000_000]
+    sent = 0
+    for k in keys:
+        for p in payloads:
+            fleet.put(k, p)
+            sent += 1
+    for p in payloads:
+        for q in (fleet.keys.robot_goal("d2"), fleet.keys.robot_bid("d2")):
+            fleet.query(q, p, GoalReply, timeout_s=5) if q.endswith("goal") else list(fleet.session.get(q, payload=p, timeout=2))
+            sent += 1
+    t = time.monotonic()
+    _, st = fleet.wait_for(fleet.keys.robot_state("d2"), lambda m: m.rejected >= before + sent - 2, 10, after=t)
+    assert st.mode != "fault"
+    assert fleet.procs["agent-d2"].alive()
+
+
+def test_killing_the_sim_faults_every_agent_fast_and_restart_recovers(fleet):
+    sim = fleet.procs["sim"]
+    t_kill = time.monotonic()
+    sim.kill()
+    latencies = {}
+    for rid in ("d1", "d2", "d3"):
+        t, m = fleet.wait_for(fleet.keys.robot_state(rid), lambda m: m.mode == "fault", 5, after=t_kill)
+        latencies[rid] = t - t_kill
+        assert "driver" in m.fault_reason
+    assert max(latencies.values()) <= 0.25, latencies
+    t_restart = time.monotonic()
+    fleet.start_sim(fleet.world_file)
+    for rid in ("d1", "d2", "d3"):
+        fleet.wait_for(fleet.keys.robot_state(rid), lambda m: m.mode != "fault", 60, after=t_restart)

@@ -1,0 +1,74 @@
+"""The OCP: named terms, node weights, and the LQ approximation against finite differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.mpc import MpcSettings, Reference, SphereObstacles
+from agents.mpc.costs import InputRegularization
+from agents.mpc.problem import OcpModel
+from common.errors import InvalidInputError
+from common.model_cli import home_configuration
+from common.robot import load_robot
+from common.se3 import exp3
+
+ROBOT = load_robot("dingo_gen3lite")
+
+
+def _problem(nodes: int = 8):
+    model = OcpModel(ROBOT, MpcSettings(horizon_s=0.8, nodes=nodes))
+    q0 = home_configuration(ROBOT)
+    T = ROBOT.fk(q0)
+    T[:3, 3] += [0.5, 0.2, 0.1]
+    T[:3, :3] = exp3([0.1, 0.2, 0.3]) @ T[:3, :3]
+    obs = SphereObstacles(np.array([0.0, 1.0]), np.array([[[0.6, 0.0, 0.4]], [[0.6, 0.3, 0.4]]]),
+                          np.array([0.1]))  # fmt: skip
+    return model, model.bind(0.0, q0, Reference(ee_target=T, base_target=(0.3, 0.1, 0.2)), obs)
+
+
+def test_terms_are_named_and_sum_to_the_cost() -> None:
+    model, problem = _problem()
+    names = list(model.costs.items)
+    assert names[:3] == ["ee_tracking", "base_tracking", "input"]
+    assert {"joint_limits", "input_limits", "self_collision", "obstacles"} <= set(names)
+    rng = np.random.default_rng(0)
+    U = rng.normal(scale=0.3, size=(8, model.nu))
+    X = problem.rollout(U)
+    parts = problem.term_costs(X, U)
+    assert sum(parts.values()) == pytest.approx(problem.cost(X, U), rel=1e-12)
+    assert problem.approximate(X, U).cost == pytest.approx(problem.cost(X, U), rel=1e-12)
+    with pytest.raises(InvalidInputError, match="exists"):
+        model.costs.add("input", InputRegularization(np.ones(model.nu)), 1.0)
+
+
+def test_gradient_of_the_shooting_cost_matches_finite_differences() -> None:
+    # dJ/dU through the rollout, from the LQ approximation by an adjoint pass.
+    model, problem = _problem()
+    rng = np.random.default_rng(1)
+    U = rng.normal(scale=0.4, size=(8, model.nu))
+    X = problem.rollout(U)
+    lq = problem.approximate(X, U)
+    lam = lq.lx[-1]
+    grad = np.zeros_like(U)
+    for k in range(model.N - 1, -1, -1):
+        grad[k] = lq.lu[k] + lq.B[k].T @ lam
+        lam = lq.lx[k] + lq.A[k].T @ lam
+    eps = 1e-6
+    fd = np.zeros_like(U)
+    for k in range(model.N):
+        for i in range(model.nu):
+            d = np.zeros_like(U)
+            d[k, i] = eps
+            fd[k, i] = (
+                problem.cost(problem.rollout(U + d), U + d) - problem.cost(problem.rollout(U - d), U - d)
+            ) / (2 * eps)
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-5)
+
+
+def test_bind_rejects_ee_reference_without_arm() -> None:
+    model = OcpModel(load_robot("dingo_sensors"), MpcSettings())
+    with pytest.raises(InvalidInputError, match="no arm"):
+        model.bind(0.0, np.zeros(3), Reference(ee_target=np.eye(4)))
+    p = model.bind(0.0, np.zeros(3), Reference(base_target=(1.0, 0.0, 0.0)))
+    assert p.model.nu == 3
