@@ -7,6 +7,9 @@ Keys (one JSON object):
     random small instance (``assignment_instances`` of them, single and multi-box);
   * ``assignment_ms_small`` / ``brute_force_ms_small``: median time per small instance [ms], and
     ``brute_force_over_assignment_time``, their ratio;
+  * ``assignment_ms_3_boxes_8_robots`` against ``brute_force_ms_3_boxes_8_robots``;
+  * ``assignment_ms_8_boxes_2_candidates_16_robots``: the branch and bound over the candidate
+    choice, against solving all 256 combinations (``enumeration_ms_...``);
   * ``assignment_ms_32_robots``: median time [ms] for 16 boxes (2 grasps each) and 32 robots
     (target <= 100), ``greedy_ms_32_robots`` for the greedy peer (each step takes the smallest
     remaining ETA), and ``greedy_over_optimal_makespan`` (>= 1: how much later greedy finishes).
@@ -18,6 +21,7 @@ More keys come from more sections: append a callable ``(args) -> dict`` to :data
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -31,6 +35,7 @@ from coordinator.assignment import (
     InfeasibleAssignmentError,
     assign_brute_force,
     assign_makespan,
+    min_makespan_assignment,
 )
 
 ASSIGNMENT_TARGET_MS = 100.0
@@ -208,10 +213,53 @@ def medium_section(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def candidate_search_section(args: argparse.Namespace) -> dict[str, Any]:
+    """8 boxes with 2 candidate grasp pairs each (256 combinations) and 16 robots: the branch and
+    bound over candidates, against solving every combination."""
+    rng = np.random.default_rng(args.seed + 3)
+    exact_ms, enum_ms, optimal = [], [], True
+    for _ in range(3):
+        robots, tasks = fleet_instance(rng, 8, 16)
+        two = [
+            GraspTask(
+                t.task_id, (E := t.candidate_eta_s[0], E[:, ::-1] + rng.uniform(-1.5, 1.5, E.shape))
+            )
+            for t in tasks
+        ]
+        exact, t_exact = _timed(_solve, assign_makespan, robots, two)
+        best, t_enum = _timed(_enumerate_candidates, two)
+        exact_ms.append(t_exact)
+        enum_ms.append(t_enum)
+        if (exact is None) != (best is None):
+            optimal = False
+        elif exact is not None and best is not None:
+            optimal = optimal and abs(exact.makespan_s - best[0]) <= 1e-9
+            optimal = optimal and abs(exact.total_s - best[1]) <= 1e-6
+    a, b = statistics.median(exact_ms), statistics.median(enum_ms)
+    return {
+        "assignment_ms_8_boxes_2_candidates_16_robots": round(a, 2),
+        "enumeration_ms_8_boxes_2_candidates_16_robots": round(b, 2),
+        "enumeration_over_assignment_time_8_boxes": round(b / a, 2) if a > 0 else None,
+        "assignment_optimal": optimal,
+    }
+
+
+def _enumerate_candidates(tasks: Sequence[GraspTask]) -> tuple[float, float] | None:
+    """The peer for the candidate choice: solve every combination of one candidate per task."""
+    best: tuple[float, float] | None = None
+    for combo in itertools.product(*(range(len(t.candidate_eta_s)) for t in tasks)):
+        E = np.hstack([t.candidate_eta_s[c] for t, c in zip(tasks, combo, strict=True)]).T
+        solved = min_makespan_assignment(np.where(np.isfinite(E), E, np.inf))
+        if solved is not None and (best is None or (solved[1], solved[2]) < best):
+            best = (solved[1], solved[2])
+    return best
+
+
 #: Each section adds keys to the result; the live sections are added by the coordinator node.
 SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [
     optimality_section,
     medium_section,
+    candidate_search_section,
     scale_section,
 ]
 

@@ -291,8 +291,8 @@ def _relaxed(ms: list[Array]) -> Array:
 def _candidates_used(
     mats: list[list[Array]], relaxed: list[Array], combo: Sequence[int | None], cols: IntArray
 ) -> list[int]:
-    """For a relaxed solution, the candidate of each open task whose ETAs gave its matched
-    relaxed entries most often (ties: the smallest summed ETA)."""
+    """A guess from a relaxed solution: each open task takes the candidate whose ETAs for the
+    robots matched to its relaxed slots sum smallest (inf where infeasible)."""
     out = []
     k = 0
     for t, c in enumerate(combo):
@@ -301,14 +301,8 @@ def _candidates_used(
             out.append(c)
         else:
             robots = [int(cols[k + g]) for g in range(width)]
-            out.append(
-                min(
-                    range(len(mats[t])),
-                    key=lambda ci, t=t, robots=robots: sum(
-                        float(mats[t][ci][r, g]) for g, r in enumerate(robots)
-                    ),
-                )
-            )
+            sums = [sum(float(E[r, g]) for g, r in enumerate(robots)) for E in mats[t]]
+            out.append(int(np.argmin(sums)))
         k += width
     return out
 

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.mpc.costs import CostTerm, NodeContext, Quadratic, Variable
-from agents.mpc.kinematics import HorizonKinematics
+from agents.mpc.kinematics import HorizonKinematics, horizon_quadratic
 from common.errors import InvalidInputError
 
 Array = NDArray[np.float64]
@@ -331,18 +331,41 @@ class SelfCollision(_ActiveBarrier):
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         h_box, h_pair = self._values(ctx)
-        B = ctx.x.shape[0]
+        B, nx = ctx.x.shape
         a = self.barrier.activation
-        b1, a1, k1 = np.nonzero(h_box < a)
-        b2, d2_, p2 = np.nonzero(h_pair < a)
-        v1, g1, s1 = self.barrier.derivatives(h_box[b1, a1, k1])
-        v2, g2, s2 = self.barrier.derivatives(h_pair[b2, d2_, p2])
-        G = np.concatenate(
-            [self._box_gradients(ctx, b1, a1, k1), self._pair_gradients(ctx, b2, d2_, p2)]
-        )
-        nodes = np.concatenate([b1, b2])
-        grad, hess = _entries_quadratic(B, nodes, np.concatenate([g1, g2]), np.concatenate([s1, s2]), G)
-        value = self._node_sum(B, nodes, np.concatenate([v1, v2]))
+        value = np.zeros(B)
+        grad = np.zeros((B, nx))
+        hess = np.zeros((B, nx, nx))
+        kin = self.kinematics
+        # Arm spheres against base boxes: only spheres active somewhere on the horizon.
+        cols = np.flatnonzero(np.any(h_box < a, axis=(0, 2)))
+        if cols.size:
+            sph = self.arm[cols]
+            v, d1, d2 = self.barrier.derivatives(h_box[:, cols])  # (B, A', boxes)
+            p = ctx.kin.sphere_p_base[:, sph, None, :]  # (B, A', 1, 3)
+            _, g = box_sdf(p, self.box_centre, self.box_half)  # (B, A', boxes, 3)
+            w = np.swapaxes(np.sum(d1[..., None] * g, axis=2), 1, 2)  # (B, 3, A')
+            W = np.moveaxis(np.swapaxes(g * d2[..., None], 2, 3) @ g, 1, 3)  # (B, 3, 3, A')
+            J = kin.sphere_jacobians(ctx.kin, sph, world=False)
+            g1, H1 = horizon_quadratic(J, w, W)
+            value += np.sum(v, axis=(1, 2))
+            grad += g1
+            hess += H1
+        # Wrist and gripper spheres against the arm's base and shoulder.
+        if np.any(h_pair < a):
+            v, d1, d2 = self.barrier.derivatives(h_pair)  # (B, D, Pr)
+            P = ctx.kin.sphere_p_base
+            _, n = _unit(P[:, self.distal, None, :] - P[:, None, self.proximal, :])
+            Jd = np.swapaxes(kin.sphere_jacobians(ctx.kin, self.distal, world=False), 1, 3)
+            Jp = np.swapaxes(kin.sphere_jacobians(ctx.kin, self.proximal, world=False), 1, 3)
+            # (B, D, 3, nq) and (B, Pr, 3, nq): G = n' (J_a - J_b), (B, D, Pr, nq).
+            G = n[..., 0, None] * (Jd[:, :, None, 0] - Jp[:, None, :, 0])
+            G += n[..., 1, None] * (Jd[:, :, None, 1] - Jp[:, None, :, 1])
+            G += n[..., 2, None] * (Jd[:, :, None, 2] - Jp[:, None, :, 2])
+            Gr = G.reshape(B, -1, nx)
+            grad += (d1.reshape(B, 1, -1) @ Gr)[:, 0]
+            hess += np.swapaxes(Gr, 1, 2) @ (Gr * d2.reshape(B, -1, 1))
+            value += np.sum(v, axis=(1, 2))
         return Quadratic(value, grad, hess)
 
     def clearance(self, ctx: NodeContext) -> Array:
@@ -400,10 +423,18 @@ class ObstacleClearance(_ActiveBarrier):
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         B, nx = ctx.x.shape
+        zero = Quadratic(np.zeros(B), np.zeros((B, nx)), np.zeros((B, nx, nx)))
         if ctx.obstacle_r.shape[0] == 0:
-            return Quadratic(np.zeros(B), np.zeros((B, nx)), np.zeros((B, nx, nx)))
+            return zero
         h = self._values(ctx)
-        b, s, o = np.nonzero(h < self.barrier.activation)
-        v, g1, g2 = self.barrier.derivatives(h[b, s, o])
-        grad, hess = _entries_quadratic(B, b, g1, g2, self._gradients(ctx, b, s, o))
-        return Quadratic(self._node_sum(B, b, v), grad, hess)
+        cols = np.flatnonzero(np.any(h < self.barrier.activation, axis=(0, 2)))
+        if cols.size == 0:
+            return zero
+        v, d1, d2 = self.barrier.derivatives(h[:, cols])  # (B, S', O)
+        diff = ctx.kin.sphere_p[:, cols, None, :] - ctx.obstacle_c[:, None, :, :]
+        _, n = _unit(diff)  # (B, S', O, 3)
+        w = np.swapaxes(np.sum(d1[..., None] * n, axis=2), 1, 2)  # (B, 3, S')
+        W = np.moveaxis(np.swapaxes(n * d2[..., None], 2, 3) @ n, 1, 3)  # (B, 3, 3, S')
+        J = self.kinematics.sphere_jacobians(ctx.kin, cols, world=True)
+        grad, hess = horizon_quadratic(J, w, W)
+        return Quadratic(np.sum(v, axis=(1, 2)), grad, hess)
