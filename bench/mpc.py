@@ -56,19 +56,22 @@ def scenario(robot: RobotModel) -> tuple[np.ndarray, Reference, SphereObstacles]
     return q0, Reference(ee_target=T), SphereObstacles(times, centres, np.array([0.2, 0.25]))
 
 
-def _cycles(robot: RobotModel, settings: MpcSettings, n: int) -> list[float]:
+def _cycles(robot: RobotModel, settings: MpcSettings, n: int) -> tuple[list[float], list[float]]:
+    """Wall and CPU (process) time [ms] of n warm cycles."""
     q0, ref, obs = scenario(robot)
     mpc = Mpc(robot, settings)
     q = q0.copy()
     ms: list[float] = []
+    cpu: list[float] = []
     sol = mpc.step(0.0, q, ref, obs)  # cold start, not timed
     i = 0
     while len(ms) < n:
         t = i * PLANT_DT_S
         if i > 0 and i % REPLAN_EVERY == 0:
-            start = time.perf_counter()
+            start, cstart = time.perf_counter(), time.process_time()
             sol = mpc.step(t, q, ref, obs)
             ms.append((time.perf_counter() - start) * 1e3)
+            cpu.append((time.process_time() - cstart) * 1e3)
             if sol.goal_reached:
                 # Restart the run so that every timed cycle is a moving, constrained one.
                 q = q0.copy()
@@ -77,7 +80,7 @@ def _cycles(robot: RobotModel, settings: MpcSettings, n: int) -> list[float]:
                 i = 0
         q = q + PLANT_DT_S * mpc.rates(q, sol.policy.input(t, q))
         i += 1
-    return ms
+    return ms, cpu
 
 
 def _cold(robot: RobotModel, settings: MpcSettings, repeats: int) -> tuple[list[float], Any, Mpc]:
@@ -102,13 +105,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     robot = load_robot("dingo_gen3lite")
     settings = MpcSettings(horizon_s=2.0, nodes=40)
     cold_ms, cold_sol, mpc = _cold(robot, settings, max(1, args.cold_repeats))
-    cycle = _cycles(robot, settings, max(10, args.cycles))
+    cycle, cycle_cpu = _cycles(robot, settings, max(10, args.cycles))
     out: dict[str, Any] = {
         "nodes": settings.nodes,
         "horizon_s": settings.horizon_s,
         "moving_obstacles": 2,
         "cycle_ms_median": round(float(np.median(cycle)), 3),
         "cycle_ms_p99": round(float(np.percentile(cycle, 99)), 3),
+        "cycle_cpu_ms_median": round(float(np.median(cycle_cpu)), 3),
         "cold_solve_ms": round(float(np.median(cold_ms)), 2),
         "cold_iterations": int(cold_sol.iterations),
         "cold_converged": bool(cold_sol.converged),

@@ -15,10 +15,11 @@ Modelling choices, which the simulator relies on:
 * The base servo is three velocity actuators on a ``base_site`` at the base origin (site
   transmission), so they act along the base frame's x, y and yaw: their controls are the body
   twist (v_x, v_y, omega_z) directly.
-* Arm joints are servos as the Gen3 Lite's controller: a PD loop on position and velocity targets
-  (``<joint>_pos`` and ``<joint>_vel`` actuators) plus gravity compensation (``gravcomp`` on the
-  arm bodies, routed through the actuators), the sum clamped to the Gen3 Lite's effort limits by
-  the joint's ``actuatorfrcrange``. The gripper's driven finger is a position servo, the other
+* Arm joints are servos as the Gen3 Lite's controller: a PD loop (``<joint>_pos`` position
+  actuators with ``kp`` and ``kv``; a velocity reference enters as a lead on the position
+  control, ``ctrl = q_ref + kv / kp * dq_ref``) plus gravity compensation (``gravcomp`` on the arm
+  bodies, routed through the actuators), the sum clamped to the Gen3 Lite's effort limits by the
+  joint's ``actuatorfrcrange``. The gripper's driven finger is a position servo, the other
   finger joints follow it by equality constraints (URDF mimic).
 * Pad geoms (the finger tips) get high friction and torsional friction (condim 4).
 """
@@ -195,13 +196,11 @@ def robot_mjcf(
                     attrs.update(damping=_fmt([ARM_DAMPING[idx]]), armature=_fmt([ARM_ARMATURE]),
                                  frictionloss="0.05", actuatorgravcomp="true",
                                  actuatorfrcrange=_fmt([-joint.effort, joint.effort]))  # fmt: skip
+                    # tau = kp (ctrl - q) - kv dq: with ctrl = q_ref + (kv / kp) dq_ref this is
+                    # kp (q_ref - q) + kv (dq_ref - dq), one actuator per joint.
                     out.actuators.append(
                         ET.Element("position", name=f"{p}{joint.name}_pos", joint=f"{p}{joint.name}",
-                                   kp=_fmt([ARM_KP[idx]]))
-                    )  # fmt: skip
-                    out.actuators.append(
-                        ET.Element("velocity", name=f"{p}{joint.name}_vel", joint=f"{p}{joint.name}",
-                                   kv=_fmt([ARM_KV[idx]]))
+                                   kp=_fmt([ARM_KP[idx]]), kv=_fmt([ARM_KV[idx]]))
                     )  # fmt: skip
                 else:
                     attrs.update(damping="0.05", armature="0.001")

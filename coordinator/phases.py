@@ -217,12 +217,15 @@ class RobotObservation:
 @dataclass(frozen=True)
 class Observations:
     """Everything one step looks at. ``object_pose``: the fused box (4, 4) as of
-    ``object_stamp``, or None. ``lost``: robots whose liveliness token went away."""
+    ``object_stamp``, or None; its yaw is only known modulo ``object_yaw_period_rad`` (pi for a
+    box, pi / 2 for a square one: ``FusedObject.yaw_period_rad``) and is aligned to the task's
+    frame. ``lost``: robots whose liveliness token went away."""
 
     now: float
     robots: Mapping[str, RobotObservation]
     object_pose: Array | None = None
     object_stamp: float = -math.inf
+    object_yaw_period_rad: float = math.pi
     lost: frozenset[str] = frozenset()
 
 
@@ -326,15 +329,27 @@ def _targets(plan: CarryPlan, T_world_obj: Array, which: str, cfg: PhaseConfig) 
     return out
 
 
+def align_yaw(T: Array, T_ref: Array, period_rad: float = math.pi) -> Array:
+    """``T`` turned about its own z by the multiple of ``period_rad`` (the box's symmetry) that
+    brings its yaw closest to ``T_ref``'s: a perceived box keeps the grasps' frame."""
+    yaw = math.atan2(T[1, 0], T[0, 0])
+    yaw_ref = math.atan2(T_ref[1, 0], T_ref[0, 0])
+    k = round(wrap_angle(yaw_ref - yaw) / period_rad)
+    if k == 0:
+        return np.asarray(T, dtype=float)
+    return np.asarray(T, dtype=float) @ planar_pose(0.0, 0.0, k * period_rad)
+
+
 def _object_estimate(
-    plan: CarryPlan, obs: Observations, cfg: PhaseConfig, fallback: Array | None = None
+    plan: CarryPlan, obs: Observations, cfg: PhaseConfig, reference: Array
 ) -> tuple[Array, str]:
-    """Box pose from fresh perception, else from the end effectors (contact), else
-    ``fallback`` when some robot is not observed."""
+    """Box pose from fresh perception (yaw aligned to ``reference``), else from the end
+    effectors (contact), else ``reference`` when some robot is not observed."""
     if obs.object_pose is not None and obs.now - obs.object_stamp <= cfg.max_observation_age_s:
-        return np.asarray(obs.object_pose, dtype=float), "perception"
-    if fallback is not None and any(r not in obs.robots for r in plan.robots):
-        return fallback, "plan"
+        T = np.asarray(obs.object_pose, dtype=float)
+        return align_yaw(T, reference, obs.object_yaw_period_rad), "perception"
+    if any(r not in obs.robots for r in plan.robots):
+        return reference, "plan"
     ee = {r: obs.robots[r].ee_pose for r in plan.robots}
     grasps = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
     return object_from_grasps(ee, grasps), "contact"
@@ -441,8 +456,8 @@ def _carry_criterion(
     end = _segment_end(traj, state.phase)
     if state.tau < end - 1e-9:
         return Criterion(False, f"tau {state.tau:.2f} s of {end:.2f} s")
-    T, source = _object_estimate(plan, obs, cfg)
     target = traj.pose(end)
+    T, source = _object_estimate(plan, obs, cfg, target)
     if state.phase == Phase.CARRY:
         dxy = float(np.linalg.norm(T[:2, 3] - target[:2, 3]))
         dyaw = abs(
@@ -827,7 +842,10 @@ def step(
         and obs.object_pose is not None
         and now - obs.object_stamp <= cfg.max_observation_age_s
     ):
-        state = replace(state, T_world_obj=np.asarray(obs.object_pose, dtype=float))
+        seen = align_yaw(
+            np.asarray(obs.object_pose, dtype=float), state.T_world_obj, obs.object_yaw_period_rad
+        )
+        state = replace(state, T_world_obj=seen)
     crit = evaluate(plan, state, obs, cfg)
     if (
         state.phase == Phase.GRASP

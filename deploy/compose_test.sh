@@ -256,7 +256,8 @@ printf '*\n' >"$WH/.gitignore"
 rm -f "$WH"/comanip/*.whl
 log "comanip wheel"
 # A fixed timestamp: the same sources give the same wheel, so docker reuses its layer.
-SOURCE_DATE_EPOCH=315532800 "$PY" -m pip wheel --quiet --no-deps --wheel-dir "$WH/comanip" "$ROOT" >&2
+SOURCE_DATE_EPOCH=315532800 "$PY" -m pip wheel --no-deps --wheel-dir "$WH/comanip" "$ROOT" \
+    >"$CACHE/wheel.log" 2>&1 || { tail -n 40 "$CACHE/wheel.log" >&2; die "pip wheel failed (log: $CACHE/wheel.log)"; }
 app_wheel=$(ls "$WH"/comanip/comanip-*.whl)
 deps_key=$(sha256sum "$ROOT/pyproject.toml" | cut -c1-16)
 if [[ $(cat "$WH/deps/.key" 2>/dev/null || true) == "$deps_key" ]]; then
@@ -277,7 +278,7 @@ log "wheelhouse: $(find "$WH/deps" -name '*.whl' | wc -l) dependency wheels + $(
 
 stage "3b image (offline)"
 log "docker build --network $BUILD_NETWORK --build-arg BASE_IMAGE=$BASE_IMAGE -t $IMAGE"
-DOCKER_BUILDKIT=0 docker build --network "$BUILD_NETWORK" \
+DOCKER_BUILDKIT=0 docker build --force-rm --network "$BUILD_NETWORK" \
     --build-arg BASE_IMAGE="$BASE_IMAGE" -t "$IMAGE" -f "$DEPLOY/Dockerfile" "$DEPLOY" \
     >"$CACHE/build.log" 2>&1 || { tail -n 40 "$CACHE/build.log" >&2; die "docker build failed (log: $CACHE/build.log)"; }
 log "image $IMAGE built (log: $CACHE/build.log)"
@@ -355,7 +356,8 @@ else
     watch_rc=0
     out=$(timeout "$CARRY_TIMEOUT_S" docker-compose --project-name "$PROJECT" --project-directory "$DEPLOY" \
         -f "$DEPLOY/docker-compose.yml" -f "$CACHE/compose.test.yml" \
-        run --rm -T --no-deps cli task watch "$task_id" --json "${ZFLAGS[@]}") || watch_rc=$?
+        run --rm -T --no-deps cli task watch "$task_id" --json --watch-timeout "$CARRY_TIMEOUT_S" \
+        "${ZFLAGS[@]}") || watch_rc=$?
     ((watch_rc != 124)) || die "task $task_id did not end within ${CARRY_TIMEOUT_S} s"
     printf '%s\n' "$out" | tail -n 5 >&2
     ((watch_rc == 0)) || die "task $task_id did not succeed (task watch exit code $watch_rc)"

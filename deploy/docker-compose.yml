@@ -54,7 +54,7 @@ services:
 
   coordinator:
     <<: *comanip
-    command: [coordinator, --db, /data/tasks.db,
+    command: [coordinator, --db, /data/tasks.db, --fleet, /config/fleet.yaml,
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     volumes:
       - ./config:/config:ro

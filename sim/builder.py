@@ -119,7 +119,7 @@ def world_mjcf(config: WorldConfig) -> tuple[str, dict[str, RobotDescription]]:
             robot.body,
             "camera",
             name=f"{p}camera",
-            pos="0.1 0 0.6",
+            pos="0.36 0 0.3",
             xyaxes="0 -1 0 0.342 0 0.94",
             fovy="70",
         )

@@ -101,6 +101,8 @@ class Lidar:
         # Geoms that mj_multiRay must see: not static planes, not the sensor's own housing.
         geom_ok = (model.geom_group != STATIC_GROUP) & (model.geom_bodyid != self.body_id)
         self._cast_geoms = np.flatnonzero(geom_ok)
+        self._shadow = _shadow_model(model, self._cast_geoms)
+        self._shadow_data = mujoco.MjData(self._shadow)
         self._rbound = model.geom_rbound[self._cast_geoms].copy()
         self._geomgroup = np.ones(6, dtype=np.uint8)
         self._geomgroup[STATIC_GROUP] = 0
@@ -169,14 +171,17 @@ class Lidar:
         if cand.size:
             geomid = np.zeros(cand.size, dtype=np.int32)
             dyn = np.zeros(cand.size, dtype=np.float64)
+            shadow = self._shadow_data
+            shadow.geom_xpos[:] = data.geom_xpos[self._cast_geoms]
+            shadow.geom_xmat[:] = data.geom_xmat[self._cast_geoms]
             mujoco.mj_multiRay(
-                self.model,
-                data,
+                self._shadow,
+                shadow,
                 origin,
                 np.ascontiguousarray(vec[cand].ravel()),
-                self._geomgroup,
+                None,
                 True,
-                self.body_id,
+                -1,
                 geomid,
                 dyn,
                 None,
@@ -185,9 +190,23 @@ class Lidar:
             )
             hit = (geomid >= 0) & (dyn < dist[cand])
             dist[cand[hit]] = dyn[hit]
-            own[cand[hit]] = self.own_geoms[geomid[hit]]
+            own[cand[hit]] = self.own_geoms[self._cast_geoms[geomid[hit]]]
         ok = (dist >= self.config.min_range_m) & (dist <= self.config.max_range_m) & ~own
         d = dist[ok]
         if self.range_noise_m > 0:
             d = d + self.rng.normal(0.0, self.range_noise_m, size=d.shape)
         return (self.dirs[ok] * d[:, None]).astype(np.float32)
+
+
+def _shadow_model(model: mujoco.MjModel, geoms: NDArray[np.int64]) -> mujoco.MjModel:
+    """A model holding copies of ``geoms`` as static world geoms, in the same order.
+
+    ``mj_multiRay`` costs about twice less per ray in a flat model than in the world's tree of
+    bodies; before each scan the copies get the world's current geom poses."""
+    parts = []
+    for g in geoms.tolist():
+        kind = mujoco.mjtGeom(int(model.geom_type[g])).name.removeprefix("mjGEOM_").lower()
+        size = " ".join(f"{float(v):.10g}" for v in model.geom_size[g])
+        parts.append(f'<geom type="{kind}" size="{size}" contype="0" conaffinity="0"/>')
+    xml = f"<mujoco><worldbody>{''.join(parts)}</worldbody></mujoco>"
+    return mujoco.MjModel.from_xml_string(xml)

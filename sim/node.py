@@ -262,10 +262,23 @@ def run_node(
 
 
 def _open_viewer(world: SimWorld) -> Any:
+    import os
+    import sys
+
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        # MuJoCo's viewer ends the process if GLFW cannot start, so check first.
+        raise ComanipError(
+            "--viewer needs a display: DISPLAY (or WAYLAND_DISPLAY) is not set; run without "
+            "--viewer and use `comanip sim snapshot --out frame.png` for images"
+        )
     try:
         import mujoco.viewer
 
-        return mujoco.viewer.launch_passive(world.model, world.data)
+        view = mujoco.viewer.launch_passive(world.model, world.data)
+        view.opt.geomgroup[:] = 1  # the floor and walls are in group 3
+        return view
     except Exception as exc:  # no display, no GLFW
         raise ComanipError(
             f"--viewer needs a display (DISPLAY) and GLFW: {type(exc).__name__}: {exc}"

@@ -84,6 +84,12 @@ def _relative(a: Array, b: Array) -> Array:
     return np.array([c * dx + s * dy, -s * dx + c * dy, b[2] - a[2]])
 
 
+def _servo_lead(model: mujoco.MjModel, actuators: list[int]) -> Array:
+    """kv / kp [s] of position servos: the lead that turns a velocity reference into control."""
+    ids = np.array(actuators)
+    return -model.actuator_biasprm[ids, 2] / model.actuator_gainprm[ids, 0]
+
+
 @dataclass
 class _Robot:
     """Indices into the model and the driver state of one robot."""
@@ -96,7 +102,7 @@ class _Robot:
     qadr_arm: NDArray[np.int64]
     vadr_arm: NDArray[np.int64]
     act_arm_pos: NDArray[np.int64]
-    act_arm_vel: NDArray[np.int64]
+    arm_lead_s: Array
     arm_lower: Array
     arm_upper: Array
     arm_vel_limit: Array
@@ -203,7 +209,9 @@ class SimWorld:
             qadr_arm=np.array([qadr(j.name) for j in arm]) if has_arm else empty_i,
             vadr_arm=np.array([vadr(j.name) for j in arm]) if has_arm else empty_i,
             act_arm_pos=np.array([act(f"{j.name}_pos") for j in arm]) if has_arm else empty_i,
-            act_arm_vel=np.array([act(f"{j.name}_vel") for j in arm]) if has_arm else empty_i,
+            arm_lead_s=_servo_lead(m, [act(f"{j.name}_pos") for j in arm])
+            if has_arm
+            else np.zeros(0),
             arm_lower=np.array([j.lower for j in arm]),
             arm_upper=np.array([j.upper for j in arm]),
             arm_vel_limit=np.array([j.velocity for j in arm]),
@@ -238,7 +246,6 @@ class SimWorld:
                 d.qpos[r.qadr_arm] = q0
                 r.arm_target, r.arm_rate = q0.copy(), np.zeros(6)
                 d.ctrl[r.act_arm_pos] = q0
-                d.ctrl[r.act_arm_vel] = 0.0
                 r.grip_target = rc.gripper_start_rad
                 self._set_gripper_qpos(r, rc.gripper_start_rad)
                 d.ctrl[r.act_grip] = rc.gripper_start_rad
@@ -424,8 +431,7 @@ class SimWorld:
         new = np.clip(r.arm_target + rate * dt, r.arm_lower, r.arm_upper)
         r.arm_rate = (new - r.arm_target) / dt
         r.arm_target = new
-        d.ctrl[r.act_arm_pos] = new
-        d.ctrl[r.act_arm_vel] = r.arm_rate
+        d.ctrl[r.act_arm_pos] = new + r.arm_lead_s * r.arm_rate  # velocity reference as a lead
         g = cmd.gripper if cmd is not None else None
         lo_g, hi_g = GRIPPER_FINGER_RANGE_RAD
         if g is not None:
@@ -468,7 +474,7 @@ class SimWorld:
         )
         base = r.desc.base
         twist_in = twist if base.kind == "omni" else np.array([twist[0], twist[2]])
-        wheels = base.twist_to_wheels(twist_in)
+        wheels = base.H @ (twist[[2, 0, 1]] if base.kind == "omni" else twist_in)
         if r.has_arm:
             q_arm = d.qpos[r.qadr_arm].copy()
             dq_arm = d.qvel[r.vadr_arm].copy()

@@ -354,7 +354,9 @@ def extra_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     known = set(body) | {info.alias or n for n, info in cls.model_fields.items()} | set(
         cls.model_fields
     )  # fmt: skip
-    keys = st.text(min_size=1, max_size=16).filter(lambda k: k not in known)
+    keys = st.text(min_size=1, max_size=16).filter(lambda k: k not in known) | st.binary(
+        min_size=1, max_size=8
+    )
     return st.tuples(keys, _msgpack_values).map(
         lambda kv: FuzzCase("extra_field", _pack({**body, kv[0]: kv[1]}))
     )
@@ -459,13 +461,11 @@ def huge_arrays(cls: type[Message]) -> st.SearchStrategy[FuzzCase] | None:
 
 def oversized(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     """A payload just over the size limit (its content is otherwise valid)."""
-    body = valid_body(cls)
-    data = _pack(body)
-    return st.integers(1, 1024).map(
-        lambda extra: FuzzCase(
-            "oversized", data + b"\x00" * (MAX_PAYLOAD_BYTES - len(data) + extra)
-        )
-    )
+    data = _pack(valid_body(cls))
+    pad = MAX_PAYLOAD_BYTES - len(data)
+    # A few prebuilt ones: building 4 MiB for every example would dominate the run time.
+    cases = [FuzzCase("oversized", data + b"\x00" * (pad + extra)) for extra in (1, 1000)]
+    return st.sampled_from(cases)
 
 
 def malformed_payloads(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:

@@ -68,16 +68,21 @@ class RelaxedBarrier:
 
     def derivatives(self, h: Array) -> tuple[Array, Array, Array]:
         """Value, first and second derivative with respect to h."""
-        val, d1, d2 = self._raw(h)
         a = self.activation
         if math.isinf(a):
+            return self._raw(h)
+        on = h < a
+        val = np.zeros(h.shape)
+        d1 = np.zeros(h.shape)
+        d2 = np.zeros(h.shape)
+        if not on.any():
             return val, d1, d2
+        v_on, d1_on, d2_on = self._raw(h[on])
         mu = self.mu
         pa, da = -mu * math.log(a), -mu / a
-        on = h < a
-        val = np.where(on, val - pa - da * (h - a), 0.0)
-        d1 = np.where(on, d1 - da, 0.0)
-        d2 = np.where(on, d2, 0.0)
+        val[on] = v_on - pa - da * (h[on] - a)
+        d1[on] = d1_on - da
+        d2[on] = d2_on
         return val, d1, d2
 
 
@@ -184,6 +189,24 @@ def box_sdf(p: Array, centre: Array, half: Array) -> tuple[Array, Array]:
     onehot /= np.sum(onehot, axis=-1, keepdims=True)
     grad = np.where(outside[..., None], grad_out, onehot) * sgn
     return dist, grad
+
+
+def _box_sdf_gradient(p: Array, centre: Array, half: Array) -> Array:
+    """The gradient of :func:`box_sdf`, computed per component (faster for small inner axes)."""
+    d = [p[..., i] - centre[:, i] for i in range(3)]
+    q = [np.abs(d[i]) - half[:, i] for i in range(3)]
+    qmax = np.maximum(np.maximum(q[0], q[1]), q[2])
+    qp = [np.maximum(qi, 0.0) for qi in q]
+    norm = np.sqrt(qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2])
+    outside = qmax > 0.0
+    inv = 1.0 / np.maximum(norm, _MIN_NORM)
+    g = np.empty((*qmax.shape, 3))
+    # Inside: the normal of the nearest face (split evenly on ties, as box_sdf does).
+    ties = (q[0] == qmax).astype(float) + (q[1] == qmax) + (q[2] == qmax)
+    for i in range(3):
+        inside_i = (q[i] == qmax) / ties
+        g[..., i] = np.where(outside, qp[i] * inv, inside_i) * np.where(d[i] >= 0.0, 1.0, -1.0)
+    return g
 
 
 def _box_distance(px: Array, py: Array, pz: Array, centre: Array, half: Array) -> Array:
@@ -343,7 +366,7 @@ class SelfCollision(_ActiveBarrier):
             sph = self.arm[cols]
             v, d1, d2 = self.barrier.derivatives(h_box[:, cols])  # (B, A', boxes)
             p = ctx.kin.sphere_p_base[:, sph, None, :]  # (B, A', 1, 3)
-            _, g = box_sdf(p, self.box_centre, self.box_half)  # (B, A', boxes, 3)
+            g = _box_sdf_gradient(p, self.box_centre, self.box_half)  # (B, A', boxes, 3)
             w = np.swapaxes(np.sum(d1[..., None] * g, axis=2), 1, 2)  # (B, 3, A')
             W = np.moveaxis(np.swapaxes(g * d2[..., None], 2, 3) @ g, 1, 3)  # (B, 3, 3, A')
             J = kin.sphere_jacobians(ctx.kin, sph, world=False)

@@ -98,6 +98,27 @@ class KinematicDynamics:
         out[:, 3:] += dtc[:, None] * U[:, self.nb :]
         return out
 
+    def rollout(self, q0: Array, U: Array, dt: float) -> Array:
+        """States (N + 1, nx) from q0 under inputs U (N, nu), vectorised: the yaw is a cumulative
+        sum, and so are the rotated planar velocities."""
+        N = U.shape[0]
+        X = np.empty((N + 1, self.nx))
+        X[0] = q0
+        w = U[:, self.omega_index]
+        yaw = q0[2] + dt * np.concatenate([[0.0], np.cumsum(w)])
+        yaw_m = yaw[:-1] + 0.5 * dt * w
+        c, s = np.cos(yaw_m), np.sin(yaw_m)
+        if self.kind == "omni":
+            vx = c * U[:, 0] - s * U[:, 1]
+            vy = s * U[:, 0] + c * U[:, 1]
+        else:
+            vx, vy = c * U[:, 0], s * U[:, 0]
+        X[1:, 0] = q0[0] + dt * np.cumsum(vx)
+        X[1:, 1] = q0[1] + dt * np.cumsum(vy)
+        X[1:, 2] = yaw[1:]
+        X[1:, 3:] = q0[3:] + dt * np.cumsum(U[:, self.nb :], axis=0)
+        return X
+
     def linearize(self, Q: Array, U: Array, dt: float) -> tuple[Array, Array]:
         """Jacobians ``A`` (B, nx, nx) and ``B`` (B, nx, nu) of the discrete step."""
         n = Q.shape[0]

@@ -419,7 +419,12 @@ class HorizonKinematics:
             Zx[:, :, 0, 1], Zx[:, :, 0, 2] = -z[:, :, 2], z[:, :, 1]
             Zx[:, :, 1, 0], Zx[:, :, 1, 2] = z[:, :, 2], -z[:, :, 0]
             Zx[:, :, 2, 0], Zx[:, :, 2, 1] = -z[:, :, 1], z[:, :, 0]
-            zo = np.cross(z, data.joint_o).reshape(B, 18, 1)
+            o = data.joint_o
+            zo = np.empty((B, 6, 3))
+            zo[:, :, 0] = z[:, :, 1] * o[:, :, 2] - z[:, :, 2] * o[:, :, 1]
+            zo[:, :, 1] = z[:, :, 2] * o[:, :, 0] - z[:, :, 0] * o[:, :, 2]
+            zo[:, :, 2] = z[:, :, 0] * o[:, :, 1] - z[:, :, 1] * o[:, :, 0]
+            zo = zo.reshape(B, 18, 1)
             P = np.swapaxes(data.sphere_p_base[:, spheres], 1, 2)  # (B, 3, S')
             Ja = (Zx.reshape(B, 18, 3) @ P - zo).reshape(B, 6, 3, Sp)
             Ja *= self._mask_t[:, None, spheres]

@@ -140,7 +140,12 @@ class OcpModel:
         if s.use_input_limits:
             self.costs.add("input_limits", input_limits(self.dynamics.u_max, lim_b), 1.0)
         if s.use_self_collision and robot.has_arm:
-            self.self_collision = SelfCollision(self.kinematics, s.self_collision_margin_m, col_b)
+            sb = s.self_collision_barrier
+            self.self_collision = SelfCollision(
+                self.kinematics,
+                s.self_collision_margin_m,
+                RelaxedBarrier(sb.mu, sb.delta, sb.activation),
+            )
             self.costs.add("self_collision", self.self_collision, 1.0, nodes="after_first")
         if s.use_obstacles:
             self.costs.add(
@@ -241,14 +246,7 @@ class HorizonProblem:
 
     def rollout(self, U: Array) -> Array:
         """States (N + 1, nx) from x0 under inputs U (N, nu), without feedback."""
-        dyn, dt = self.model.dynamics, self.model.dt
-        X = np.empty((self.N + 1, self.model.nx))
-        X[0] = self.x0
-        x = self.x0
-        for k in range(self.N):
-            x = dyn.step(x, U[k], dt)
-            X[k + 1] = x
-        return X
+        return self.model.dynamics.rollout(self.x0, U, self.model.dt)
 
     def cost(self, X: Array, U: Array) -> float:
         ctx = self.context(X, U, jacobians=False)

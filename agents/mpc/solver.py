@@ -15,6 +15,7 @@ positive definite or a step fails.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,13 +135,28 @@ class SlqSolver:
         Xn[0] = x
         d = np.empty(nx + 1)
         d[nx] = alpha
-        step = dyn.step
+        dx = d[:nx]
+        wi, nb, half = dyn.omega_index, dyn.nb, 0.5 * dt
+        omni = dyn.kind == "omni"
+        cos, sin = math.cos, math.sin
         for k in range(N):
-            np.subtract(x, X[k], out=d[:nx])
+            np.subtract(x, X[k], out=dx)
             u = U[k] + gains[k] @ d
             Un[k] = u
-            x = step(x, u, dt)
-            Xn[k + 1] = x
+            ul = u[: nb].tolist()
+            ym = float(x[2]) + half * ul[wi]
+            c, s = cos(ym), sin(ym)
+            xn = Xn[k + 1]
+            if omni:
+                np.multiply(u, dt, out=xn)
+                xn[0] = dt * (c * ul[0] - s * ul[1])
+                xn[1] = dt * (s * ul[0] + c * ul[1])
+            else:
+                xn[2:] = dt * u[1:]
+                xn[0] = dt * c * ul[0]
+                xn[1] = dt * s * ul[0]
+            xn += x
+            x = xn
         return Xn, Un
 
     # --- iterations ----------------------------------------------------------------------

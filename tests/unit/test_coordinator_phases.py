@@ -16,6 +16,7 @@ from coordinator.phases import (
     PhaseConfig,
     RobotObservation,
     StepResult,
+    align_yaw,
     fail,
     hold,
     restore,
@@ -230,3 +231,15 @@ def test_resume_points_retime_and_terminal_calls() -> None:
     f = fail(plan, h.state, 103.0, "no spare robot")
     assert f.state.phase == Phase.FAILED and f.transitions[0].as_dict()["from"] == "held"
     assert step(plan, f.state, robots.observe(104.0), CFG).goals == {}
+
+
+def test_a_perceived_box_turned_by_its_symmetry_keeps_each_robot_on_its_grasp() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    # Perception reports the same box with yaw + pi (a box looks the same), moved by 2 cm.
+    seen = plan.T_world_obj @ object_pose((0.02, 0.0, 0.0), np.pi)
+    r = step(plan, res.state, robots.observe(1.0, object_pose=seen, object_stamp=1.0), CFG)
+    np.testing.assert_allclose(r.state.T_world_obj[:3, :3], plan.T_world_obj[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(r.state.T_world_obj[:3, 3], seen[:3, 3], atol=1e-9)
+    assert align_yaw(seen, plan.T_world_obj, np.pi / 2)[0, 0] == pytest.approx(1.0)

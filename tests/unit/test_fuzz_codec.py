@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections import Counter
 
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from common.messages import MESSAGE_TYPES, MessageError, check_stamp, decode, decode_any, encode
@@ -20,12 +20,12 @@ from tests.fuzz_payloads import (
 )
 
 N_MALFORMED = 1000
+BATCH = 20  # payloads per hypothesis example: the engine's overhead is per example
 CLASSES = sorted(MESSAGE_TYPES.values(), key=lambda c: c.TYPE)
 FUZZ = settings(
-    max_examples=N_MALFORMED,
+    max_examples=N_MALFORMED // BATCH,
     deadline=None,
     database=None,
-    phases=[Phase.explicit, Phase.generate, Phase.shrink],
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 
@@ -35,15 +35,16 @@ def test_malformed_payloads_are_rejected(cls):
     seen: Counter[str] = Counter()
 
     @FUZZ
-    @given(case=malformed_payloads(cls))
-    def run(case: FuzzCase) -> None:
-        seen[case.kind] += 1
-        for dec in (lambda p: decode(cls, p), decode_any):
-            try:
-                msg = dec(case.payload)
-            except MessageError:
-                continue
-            pytest.fail(f"{case.kind} payload accepted as {msg!r}: {case.payload[:200]!r}")
+    @given(cases=st.lists(malformed_payloads(cls), min_size=BATCH, max_size=BATCH))
+    def run(cases: list[FuzzCase]) -> None:
+        for case in cases:
+            seen[case.kind] += 1
+            for dec in (lambda p: decode(cls, p), decode_any):
+                try:
+                    msg = dec(case.payload)
+                except MessageError:
+                    continue
+                pytest.fail(f"{case.kind} payload accepted as {msg!r}: {case.payload[:200]!r}")
 
     run()
     assert sum(seen.values()) >= N_MALFORMED

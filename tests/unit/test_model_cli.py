@@ -41,4 +41,6 @@ def test_export_writes_loadable_files(tmp_path, capsys):
     urdf, mjcf = tmp_path / "r.urdf", tmp_path / "r.xml"
     assert main(["model", "export", "--urdf", str(urdf), "--mjcf", str(mjcf)]) == 0
     assert pin.buildModelFromUrdf(str(urdf)).nq == 13  # 9 + 4 finger joints in the full URDF
-    assert mujoco.MjModel.from_xml_path(str(mjcf)).nu == 10
+    m = mujoco.MjModel.from_xml_path(str(mjcf))
+    names = {m.actuator(i).name for i in range(m.nu)}
+    assert {f"joint_{i}_pos" for i in range(1, 7)} <= names and "gripper_pos" in names

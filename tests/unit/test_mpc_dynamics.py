@@ -65,3 +65,16 @@ def test_check_u_names_the_inputs() -> None:
     dyn = KinematicDynamics(load_robot("dingo_gen3lite_diff"))
     with pytest.raises(InvalidInputError, match="'v', 'omega'"):
         dyn.check_u(np.zeros(9))
+
+
+@pytest.mark.parametrize("name", ["dingo_gen3lite", "dingo_gen3lite_diff", "dingo_sensors"])
+def test_vectorised_rollout_matches_stepping(name: str) -> None:
+    robot = load_robot(name)
+    dyn = KinematicDynamics(robot)
+    rng = np.random.default_rng(2)
+    U = rng.normal(size=(25, dyn.nu))
+    q = rng.normal(size=robot.nq)
+    X = dyn.rollout(q, U, 0.05)
+    for k in range(25):
+        q = dyn.step(q, U[k], 0.05)
+        np.testing.assert_allclose(X[k + 1], q, atol=1e-12)

@@ -77,3 +77,18 @@ def test_iterations_decrease_the_cost_and_converge() -> None:
     assert res.converged
     assert res.cost <= costs[-1] + 1e-9
     assert -res.expected_decrease < settings.tolerance
+
+
+def test_forward_pass_follows_the_nonlinear_model() -> None:
+    settings, model, problem = _setup(nodes=12)
+    rng = np.random.default_rng(3)
+    U = rng.normal(scale=0.3, size=(model.N, model.nu))
+    X = problem.rollout(U)
+    gains = rng.normal(scale=0.1, size=(model.N, model.nu, model.nx + 1))
+    Xn, Un = SlqSolver(settings).forward(problem, X, U, gains, alpha=0.5)
+    # The states are the rollout of the inputs the policy produced...
+    np.testing.assert_allclose(Xn, problem.rollout(Un), atol=1e-12)
+    # ...and each input is u_bar + alpha k + K (x - x_bar).
+    for k in range(model.N):
+        expected = U[k] + 0.5 * gains[k, :, -1] + gains[k, :, :-1] @ (Xn[k] - X[k])
+        np.testing.assert_allclose(Un[k], expected, atol=1e-12)
