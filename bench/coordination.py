@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--boxes", type=int, default=16, help="boxes at scale (default 16)")
     parser.add_argument("--robots", type=int, default=32, help="robots at scale (default 32)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--no-live", dest="live", action="store_false",
+                        help="skip the live slowed-robot scenario (resync_ms_p50, arrival_spread_s)")
 
 
 # --- instances -----------------------------------------------------------------------------
@@ -262,6 +264,74 @@ SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [
     candidate_search_section,
     scale_section,
 ]
+
+
+def live_section(args: argparse.Namespace) -> dict[str, Any]:
+    """The slowed-robot scenario on the live system (simulator, four agents, coordinator as
+    processes): d1's base runs at half speed, the coordinator re-times the schedule from its
+    Plans, and both robots should still reach pre-grasp together.
+
+    ``resync_ms_p50``: from the coordinator receiving a slipping Plan to the re-timed goals
+    going out (the peer figure ``resync_observed_ms_p50`` is the same, seen by an observer on
+    the network: slipping Plan received -> replan event received). ``arrival_spread_s``: the
+    gap between the two robots' arrivals at pre-grasp."""
+    if not args.live:
+        return {}
+    import tempfile
+    from pathlib import Path
+
+    from comanip.scenario import Scenario, world_for
+    from common.harness import Fleet
+    from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
+
+    scenario = Scenario()
+    robots = ("d1", "d2", "d3", "d4")
+    tmp = Path(tempfile.mkdtemp(prefix="comanip-bench-coord-"))
+    wf = tmp / "world.yaml"
+    wf.write_text(world_for(scenario).to_yaml())
+    with Fleet(tmp, fleet="benchcoord") as f:
+        f.start_sim(wf)
+        for rid in robots:
+            f.start_agent(rid, *(["--base-speed-scale", "0.5"] if rid == "d1" else []))
+        f.start("coordinator", "coordinator", "--db", str(tmp / "tasks.db"))
+        f.wait_alive({f.keys.robot_alive(r) for r in robots} | {f.keys.coordinator_alive, f.keys.sim_alive}, 120)
+        deadline = time.monotonic() + 60
+        while True:
+            reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
+            if isinstance(reply, TaskReply) and sum(1 for e in reply.fleet if e.alive and e.variant) == len(robots):
+                break
+            if time.monotonic() > deadline:
+                return {"arrival_spread_s": None, "resync_ms_p50": None, "live_error": "fleet not seen"}
+            time.sleep(0.2)
+        spec = TaskSpec(object_id="box1", goal=np.array(scenario.goal))
+        reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="submit", task=spec), TaskReply)
+        assert isinstance(reply, TaskReply) and reply.ok, reply
+        tid = reply.tasks[0].task_id
+        key = f.keys.task_events(tid)
+        try:
+            _, ev = f.wait_for(key, lambda m: isinstance(m, TaskEvent) and (m.kind == "failed" or m.phase == "pre_grasp"), 200)
+        except AssertionError as exc:
+            return {"arrival_spread_s": None, "resync_ms_p50": None, "live_error": str(exc)[:200]}
+        with f.cond:
+            evs = list(f.samples[key])
+            plans = list(f.samples[f.keys.robot_plan("d1")])
+        replans = [(t, m) for t, m in evs if isinstance(m, TaskEvent) and m.kind == "replan" and "resync_ms" in m.data]
+        observed = []
+        for t, _m in replans:
+            before = [tp for tp, _p in plans if tp <= t]
+            if before:
+                observed.append((t - before[-1]) * 1e3)
+    spread = ev.data.get("arrival_spread_s") if isinstance(ev, TaskEvent) else None
+    return {
+        "arrival_spread_s": round(float(spread), 3) if spread is not None else None,
+        "resync_ms_p50": round(statistics.median(m.data["resync_ms"] for _, m in replans), 3) if replans else None,
+        "resync_observed_ms_p50": round(statistics.median(observed), 3) if observed else None,
+        "replans": len(replans),
+        "live_outcome": ev.kind if isinstance(ev, TaskEvent) else None,
+    }
+
+
+SECTIONS.append(live_section)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

@@ -751,6 +751,7 @@ class Coordinator:
 
     # --- replanning ------------------------------------------------------------------------
     def _on_plan_update(self, plan: Plan) -> None:
+        t_rx = time.perf_counter()
         with self.lock:
             runners = [r for r in self.runners.values() if r.stage == "run" and r.plan is not None and plan.robot_id in r.plan.robots]
         for runner in runners:
@@ -766,9 +767,11 @@ class Coordinator:
                 if ev is None:
                     continue
                 res = phases.retime(runner.plan, st, runner.schedule.arrive_at, now, self.phase_cfg)
-                self._event(runner.record.task_id, "replan", "approach", ev.reason,
-                            {"arrive_at": ev.new_arrive_at, "shift_s": ev.shift_s, "revision": ev.revision})  # fmt: skip
                 self._apply(runner, res, now)
+                # resync_ms: from receiving the slipping Plan to the re-timed goals being sent.
+                self._event(runner.record.task_id, "replan", "approach", ev.reason,
+                            {"arrive_at": ev.new_arrive_at, "shift_s": ev.shift_s, "revision": ev.revision,
+                             "resync_ms": (time.perf_counter() - t_rx) * 1e3})  # fmt: skip
 
     def _handle_hold(self, runner: TaskRunner, obs: Observations, now: float) -> None:
         assert runner.plan is not None and runner.state is not None

@@ -236,9 +236,15 @@ def _scatter(B: int, n: int, nodes: NDArray[np.int64], g: Array, H: Array) -> tu
     """Sum per-entry gradients (M, n) and Hessians (M, n, n) into their nodes (B, ...)."""
     grad = np.zeros((B, n))
     hess = np.zeros((B, n, n))
-    if nodes.size:
-        np.add.at(grad, nodes, g)
-        np.add.at(hess, nodes, H)
+    if nodes.size == 0:
+        return grad, hess
+    if np.any(nodes[1:] < nodes[:-1]):
+        order = np.argsort(nodes, kind="stable")
+        nodes, g, H = nodes[order], g[order], H[order]
+    starts = np.flatnonzero(np.r_[True, nodes[1:] != nodes[:-1]])
+    at = nodes[starts]
+    grad[at] = np.add.reduceat(g, starts, axis=0)
+    hess[at] = np.add.reduceat(H, starts, axis=0)
     return grad, hess
 
 
@@ -446,18 +452,12 @@ class ObstacleClearance(_ActiveBarrier):
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         B, nx = ctx.x.shape
-        zero = Quadratic(np.zeros(B), np.zeros((B, nx)), np.zeros((B, nx, nx)))
         if ctx.obstacle_r.shape[0] == 0:
-            return zero
+            return Quadratic(np.zeros(B), np.zeros((B, nx)), np.zeros((B, nx, nx)))
         h = self._values(ctx)
-        cols = np.flatnonzero(np.any(h < self.barrier.activation, axis=(0, 2)))
-        if cols.size == 0:
-            return zero
-        v, d1, d2 = self.barrier.derivatives(h[:, cols])  # (B, S', O)
-        diff = ctx.kin.sphere_p[:, cols, None, :] - ctx.obstacle_c[:, None, :, :]
-        _, n = _unit(diff)  # (B, S', O, 3)
-        w = np.swapaxes(np.sum(d1[..., None] * n, axis=2), 1, 2)  # (B, 3, S')
-        W = np.moveaxis(np.swapaxes(n * d2[..., None], 2, 3) @ n, 1, 3)  # (B, 3, 3, S')
-        J = self.kinematics.sphere_jacobians(ctx.kin, cols, world=True)
-        grad, hess = horizon_quadratic(J, w, W)
-        return Quadratic(np.sum(v, axis=(1, 2)), grad, hess)
+        # Only the (node, sphere, obstacle) entries within the activation distance: a sweeping
+        # obstacle is near a few spheres at each node.
+        b, s, o = np.nonzero(h < self.barrier.activation)
+        v, d1, d2 = self.barrier.derivatives(h[b, s, o])
+        grad, hess = _entries_quadratic(B, b, d1, d2, self._gradients(ctx, b, s, o))
+        return Quadratic(self._node_sum(B, b, v), grad, hess)

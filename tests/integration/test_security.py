@@ -154,8 +154,11 @@ def _stripped(fleet: Fleet, identity: str, *, password: bool, cert: bool) -> dic
 
 
 def test_session_without_credentials_is_refused(fleet: Fleet) -> None:
-    victim = Collector()
+    victim, goals = Collector(), Collector()
     fleet["coordinator"].declare_subscriber(K.all_robots("plan"), victim.on_sample)
+    goal_queryable = fleet["agent-d1"].declare_queryable(
+        K.robot_goal("d1"), lambda q: goals.add(q.key_expr, q.payload)
+    )
     attempts = {"no credentials": _stripped(fleet, "agent-d1", password=False, cert=False)}
     wrong = _stripped(fleet, "agent-d1", password=True, cert=True)
     wrong["transport"]["auth"]["usrpwd"]["password"] = "not-the-password"
@@ -182,7 +185,8 @@ def test_session_without_credentials_is_refused(fleet: Fleet) -> None:
     d1 = fleet["agent-d1"]
     assert _until_received(lambda: d1.put(K.robot_plan("d1"), b"probe"), victim, b"probe")
     assert not victim.wait_for(b"never", timeout=NOTHING_WAIT_S)
-    assert victim.forged() == []
+    assert victim.forged() == [] and goals.items == []
+    goal_queryable.undeclare()
 
 
 # --- authenticated, but not allowed ----------------------------------------------------------
