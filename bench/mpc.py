@@ -127,7 +127,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     problem = bound_problem(mpc, robot)
     U0 = np.zeros((settings.nodes, mpc.nu))
-    croc = [solve_fddp(problem, U0, settings.tolerance, 500) for _ in range(max(1, args.peer_repeats))]
+    croc = [
+        solve_fddp(problem, U0, settings.tolerance, 500) for _ in range(max(1, args.peer_repeats))
+    ]
     c_iter = float(np.median([c.iter_ms for c in croc]))
     out["crocoddyl_iter_ms_median"] = round(c_iter, 3)
     out["crocoddyl_iterations"] = croc[0].iterations

@@ -171,7 +171,9 @@ class CasadiOcp:
                 raise InvalidInputError(f"no CasADi version of term {item.name!r}")
         self.state_names = [n for n, _ in state_terms]
         self.input_names = [n for n, _ in input_terms]
-        f_state = ca.Function("state_terms", [x, pref, Rref, bref, oc], [ca.vertcat(*[e for _, e in state_terms])])
+        f_state = ca.Function(
+            "state_terms", [x, pref, Rref, bref, oc], [ca.vertcat(*[e for _, e in state_terms])]
+        )
         f_input = ca.Function("input_terms", [u], [ca.vertcat(*[e for _, e in input_terms])])
         # Dynamics: the midpoint-yaw step of agents.mpc.dynamics.
         w_idx = m.dynamics.omega_index
@@ -181,7 +183,9 @@ class CasadiOcp:
             vx, vy = c * u[0] - s * u[1], s * u[0] + c * u[1]
         else:
             vx, vy = c * u[0], s * u[0]
-        xn = ca.vertcat(x[0] + dt * vx, x[1] + dt * vy, x[2] + dt * u[w_idx], x[3:] + dt * u[m.dynamics.nb :])
+        xn = ca.vertcat(
+            x[0] + dt * vx, x[1] + dt * vy, x[2] + dt * u[w_idx], x[3:] + dt * u[m.dynamics.nb :]
+        )
         f_dyn = ca.Function("f", [x, u], [xn])
         # The NLP.
         X = ca.SX.sym("X", nx, N + 1)

@@ -64,7 +64,9 @@ class NodeActionModel(crocoddyl.ActionModelAbstract):  # type: ignore[misc]
         cost = sum(w * float(t.value(ctx)[0]) for t, w in self.state_items)
         if not terminal:
             cost += sum(w * float(t.value(ctx)[0]) for t, w in self.input_items)
-            data.xnext = m.dynamics.step(np.asarray(x, dtype=float), np.asarray(u, dtype=float), m.dt)
+            data.xnext = m.dynamics.step(
+                np.asarray(x, dtype=float), np.asarray(u, dtype=float), m.dt
+            )
         else:
             data.xnext = np.asarray(x, dtype=float).copy()
         data.cost = cost

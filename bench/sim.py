@@ -9,8 +9,10 @@ Three runs on the same world (``thesis.yaml`` by default: four robots, four lida
 * ``rtf_with_zenoh``: :class:`SimNode` at ``--rate max`` on a loopback Zenoh session, with a
   second session subscribed to every joint state, scan and clock and decoding them.
 
-Real-time factor = sim seconds / wall seconds. The machine's load average is reported too: the
-figures are only comparable at similar load.
+Real-time factor = sim seconds / wall seconds. Each run also reports ``*_cpu``: sim seconds per
+CPU second of this process (all its threads), which a loaded machine disturbs less; the load
+average is reported too. ``rtf_step_only_arm_lidars`` repeats the step-only run with the lidars
+of the arm robots only (d1, d2), the reading of "both lidars".
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import mujoco
 from common.messages import JointState, Scan, decode
 from common.zenoh_config import loopback_pair
 from sim.world import SimWorld
+from sim.world_config import LidarConfig, load_world
 
 TARGET_STEP_ONLY = 20.0
 TARGET_WITH_ZENOH = 5.0
@@ -36,29 +39,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="sim seconds per run")
 
 
-def _peer(world: SimWorld, seconds: float) -> float:
+def _peer(world: SimWorld, seconds: float) -> tuple[float, float]:
     m = world.model
     d = mujoco.MjData(m)
     d.qpos[:] = world.data.qpos
     d.ctrl[:] = world.data.ctrl
     n = round(seconds / world.timestep_s)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     mujoco.mj_step(m, d, n)
-    return seconds / (time.perf_counter() - t0)
+    return seconds / (time.perf_counter() - t0), seconds / (time.process_time() - c0)
 
 
-def _step_only(world: SimWorld, seconds: float) -> float:
+def _step_only(world: SimWorld, seconds: float) -> tuple[float, float]:
     js_every = max(1, round(1.0 / (world.config.joint_state_rate_hz * world.timestep_s)))
     n = round(seconds / world.timestep_s) // js_every
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n):
         world.step(js_every)
         for rid in world.robot_ids:
             world.joint_state(rid)
-    return n * js_every * world.timestep_s / (time.perf_counter() - t0)
+    sim_s = n * js_every * world.timestep_s
+    return sim_s / (time.perf_counter() - t0), sim_s / (time.process_time() - c0)
 
 
-def _with_zenoh(world: SimWorld, seconds: float) -> tuple[float, dict[str, int]]:
+def _with_zenoh(world: SimWorld, seconds: float) -> tuple[float, float, dict[str, int]]:
     import zenoh
 
     from sim.node import SimNode
@@ -82,21 +86,39 @@ def _with_zenoh(world: SimWorld, seconds: float) -> tuple[float, dict[str, int]]
         client.declare_subscriber(f"{keys.root}/sim/robot/*/joint_state", on_js)
         client.declare_subscriber(f"{keys.root}/sim/robot/*/scan", on_scan)
         node = SimNode(world, sim_session, keys, rate=None)
+        c0 = time.process_time()
         try:
             stats = node.run(threading.Event(), duration_s=seconds)
         finally:
             node.close()
-    return stats.rtf, dict(
-        got, published_joint_states=stats.joint_states, published_scans=stats.scans
+        cpu = stats.sim_s / (time.process_time() - c0)
+    return (
+        stats.rtf,
+        cpu,
+        dict(got, published_joint_states=stats.joint_states, published_scans=stats.scans),
     )
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    world = SimWorld.from_yaml(args.world)
+    config = load_world(args.world)
+    world = SimWorld(config)
     world.step_for(0.5)  # settle
-    peer = _peer(world, args.seconds)
-    step_only = _step_only(world, args.seconds)
-    zenoh_rtf, counts = _with_zenoh(world, args.seconds / 2)
+    peer, peer_cpu = _peer(world, args.seconds)
+    step_only, step_only_cpu = _step_only(world, args.seconds)
+    zenoh_rtf, zenoh_cpu, counts = _with_zenoh(world, args.seconds / 2)
+    arm_only = config.model_copy(
+        update={
+            "robots": [
+                r
+                if r.variant == "arm"
+                else r.model_copy(update={"lidar": LidarConfig(enabled=False)})
+                for r in config.robots
+            ]
+        }
+    )
+    two = SimWorld(arm_only)
+    two.step_for(0.5)
+    step_two, step_two_cpu = _step_only(two, args.seconds)
     return {
         "world": world.config.name,
         "robots": len(world.robot_ids),
@@ -108,6 +130,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "rtf_peer_mj_step": round(peer, 2),
         "rtf_step_only": round(step_only, 2),
         "rtf_with_zenoh": round(zenoh_rtf, 2),
+        "rtf_peer_mj_step_cpu": round(peer_cpu, 2),
+        "rtf_step_only_cpu": round(step_only_cpu, 2),
+        "rtf_with_zenoh_cpu": round(zenoh_cpu, 2),
+        "rtf_step_only_arm_lidars": round(step_two, 2),
+        "rtf_step_only_arm_lidars_cpu": round(step_two_cpu, 2),
+        "lidar_rays_arm_lidars": two.lidar_rays,
         "ratio_step_only_to_peer": round(step_only / peer, 3),
         "ratio_with_zenoh_to_peer": round(zenoh_rtf / peer, 3),
         "target_rtf_step_only": TARGET_STEP_ONLY,

@@ -22,6 +22,8 @@ Modelling choices, which the simulator relies on:
   joint's ``actuatorfrcrange``. The gripper's driven finger is a position servo, the other
   finger joints follow it by equality constraints (URDF mimic).
 * Pad geoms (the finger tips) get high friction and torsional friction (condim 4).
+* Friction: elliptic cones with ``impratio`` 50 (stiff friction against the normal force, so a
+  squeezed box creeps by well under a millimetre per second), implicitfast integration.
 """
 
 from __future__ import annotations

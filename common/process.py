@@ -43,6 +43,7 @@ class ManagedProcess:
         self.log_path = Path(log_path) if log_path else None
         self.env = {**os.environ, **(env or {})}
         self.env.setdefault("PYTHONUNBUFFERED", "1")
+        self.env.setdefault("COMANIP_LOG", "INFO")
         self.lines: deque[str] = deque(maxlen=keep_lines)
         self.proc: subprocess.Popen[str] | None = None
         self._reader: threading.Thread | None = None

@@ -15,6 +15,9 @@ within ``--timeout-s``: liveliness tokens (``--key``, ``--robot``, ``--sim``,
     comanip health --key comanip/default/robot/d1/alive -e tcp/router:7447
 
 It exits 1 and names what is missing otherwise, and 2 when it cannot open a session at all.
+
+``python -m common.router_cli health ...`` runs the same probe without importing the rest of
+comanip (no Pinocchio, no MuJoCo): cheap enough for a container health check every few seconds.
 """
 
 from __future__ import annotations
@@ -23,8 +26,10 @@ import argparse
 import json
 import logging
 import signal
+import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -242,3 +247,25 @@ def register(sub: Any) -> None:
     h.add_argument("--json", action="store_true", help="print one JSON object")
     add_zenoh_args(h)
     h.set_defaults(func=_cmd_health, mode="client")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m common.router_cli router|health ...``: these two commands alone."""
+    parser = argparse.ArgumentParser(prog="python -m common.router_cli")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    register(sub)
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return int(args.func(args))
+    except ComanipError as exc:
+        print(f"comanip {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -25,7 +25,8 @@ DEFAULT_LEASE_MS = 1000
 class ZenohSettings:
     """What the Zenoh flags say. ``to_config()`` builds the zenoh.Config."""
 
-    mode: str = "peer"
+    # None: the config file's mode if there is a file, else peer. An explicit -m always wins.
+    mode: str | None = None
     connect: list[str] = field(default_factory=list)
     listen: list[str] = field(default_factory=list)
     config_file: str | None = None
@@ -35,7 +36,7 @@ class ZenohSettings:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
+        if self.mode is not None and self.mode not in MODES:
             raise InvalidInputError(
                 f"zenoh mode {self.mode!r} is not valid; use one of {list(MODES)}"
             )
@@ -57,7 +58,8 @@ class ZenohSettings:
         import zenoh  # transport only: imported here so pure modules can use ZenohSettings
 
         conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.mode is not None or not self.config_file:
+            conf.insert_json5("mode", json.dumps(self.mode or "peer"))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
         if self.listen:
@@ -71,7 +73,9 @@ class ZenohSettings:
 
     def to_args(self) -> list[str]:
         """The same settings as command-line flags, for starting a child process."""
-        out = ["-m", self.mode, "--fleet-name", self.fleet, "--lease-ms", str(self.lease_ms)]
+        out = ["--fleet-name", self.fleet, "--lease-ms", str(self.lease_ms)]
+        if self.mode is not None:
+            out += ["-m", self.mode]
         for ep in self.connect:
             out += ["-e", ep]
         for ep in self.listen:
@@ -85,7 +89,8 @@ class ZenohSettings:
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("zenoh")
-    g.add_argument("-m", "--mode", choices=MODES, default="peer", help="zenoh session mode")
+    g.add_argument("-m", "--mode", choices=MODES, default=None,
+                   help="zenoh session mode (default: the -c file's, else peer)")  # fmt: skip
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")  # fmt: skip
     g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",

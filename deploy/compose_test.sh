@@ -327,46 +327,74 @@ done
 log "healthy: $SERVICES"
 
 # --- 5. a carry from the CLI (or the fleet check) ---------------------------------------------
-cli() { compose run --rm -T --no-deps cli "$@"; }
 ZFLAGS=(-e "$ROUTER_EP" --no-multicast-scouting)
+# The user CLI in a throwaway container on the stack's network (labelled, so teardown finds it).
+in_net() {
+    docker run --rm --network "${PROJECT}_default" --label "com.docker.compose.project=$PROJECT" \
+        "$IMAGE" "$@"
+}
+ROBOTS=()
+for s in $SERVICES; do [[ $s != agent-* ]] || ROBOTS+=("${s#agent-}"); done
+
+fleet_ready() {  # the coordinator sees every started robot alive, with a variant, not in fault
+    local out
+    out=$(in_net fleet --json --timeout 10 "${ZFLAGS[@]}" 2>&1) || { echo "$out"; return 1; }
+    printf '%s\n' "$out" | tail -n 1 | "$PY" -c '
+import json, sys
+want = set(sys.argv[1:])
+fleet = {f["robot_id"]: f for f in json.loads(sys.stdin.read())}
+bad = [r for r in sorted(want) if r not in fleet or not fleet[r]["alive"] or not fleet[r]["variant"]
+       or fleet[r]["mode"] == "fault"]
+print("not ready: " + ", ".join(f"{r} {fleet.get(r)}" for r in bad) if bad else "ready")
+sys.exit(1 if bad else 0)' "${ROBOTS[@]}"
+}
+
+if [[ " $SERVICES " == *" coordinator "* ]]; then
+    stage "5a coordinator sees fleet"
+    deadline=$((SECONDS + UP_TIMEOUT_S))
+    until report=$(fleet_ready); do
+        ((SECONDS < deadline)) || die "the coordinator does not see the fleet after ${UP_TIMEOUT_S} s: $report"
+        sleep 1
+    done
+    log "the coordinator sees ${ROBOTS[*]} alive and not in fault"
+fi
+
 if [[ $STEP5 == fleet ]]; then
     stage "5 fleet check"
     probe=(health --router --timeout-s 60 --json)
-    for s in $SERVICES; do
-        case $s in
-            agent-*) probe+=(--robot "${s#agent-}") ;;
-            sim) probe+=(--sim) ;;
-            coordinator) probe+=(--coordinator) ;;
-        esac
-    done
-    log "comanip ${probe[*]} ${ZFLAGS[*]}"
-    out=$(cli "${probe[@]}" "${ZFLAGS[@]}") || die "fleet check failed: $out"
-    log "fleet up: $out"
+    for r in "${ROBOTS[@]}"; do probe+=(--robot "$r"); done
+    [[ " $SERVICES " != *" sim "* ]] || probe+=(--sim)
+    [[ " $SERVICES " != *" coordinator "* ]] || probe+=(--coordinator)
+    log "docker-compose run cli ${probe[*]} ${ZFLAGS[*]}"
+    out=$(compose run --rm -T --no-deps cli "${probe[@]}" "${ZFLAGS[@]}") || die "fleet check failed: $out"
+    log "fleet up: $(printf '%s\n' "$out" | tail -n 1)"
 else
     stage "5 carry"
-    cli task --help >/dev/null 2>&1 ||
-        die "the image's comanip has no 'task' command yet: set COMPOSE_TEST_STEP5=fleet to check the stack without a carry"
-    log "comanip task carry --object $OBJECT --to $GOAL --json ${ZFLAGS[*]}"
-    out=$(cli task carry --object "$OBJECT" --to "$GOAL" --json "${ZFLAGS[@]}") ||
-        die "task carry was refused: $out"
+    [[ " $SERVICES " == *" coordinator "* && " $SERVICES " == *" sim "* ]] ||
+        die "a carry needs the sim and the coordinator in COMPOSE_TEST_SERVICES (or COMPOSE_TEST_STEP5=fleet)"
+    docker run --rm --network none "$IMAGE" task --help >/dev/null 2>&1 ||
+        die "the image's comanip has no 'task' command: set COMPOSE_TEST_STEP5=fleet to check the stack without a carry"
+    log "docker-compose run cli task carry --object $OBJECT --to $GOAL --json ${ZFLAGS[*]}"
+    out=$(compose run --rm -T --no-deps cli task carry --object "$OBJECT" --to "$GOAL" --json \
+        "${ZFLAGS[@]}") || die "task carry was refused: $out"
     task_id=$(printf '%s\n' "$out" | tail -n 1 | "$PY" -c \
         'import json, sys; d = json.loads(sys.stdin.read()); print(d.get("task_id") or d["id"])') ||
         die "task carry printed no task id in its last JSON line: $out"
-    log "task $task_id submitted; watching it (at most ${CARRY_TIMEOUT_S} s)"
+    log "task $task_id submitted; comanip task watch $task_id (at most ${CARRY_TIMEOUT_S} s)"
     watch_rc=0
-    out=$(timeout "$CARRY_TIMEOUT_S" docker-compose --project-name "$PROJECT" --project-directory "$DEPLOY" \
-        -f "$DEPLOY/docker-compose.yml" -f "$CACHE/compose.test.yml" \
-        run --rm -T --no-deps cli task watch "$task_id" --json --watch-timeout "$CARRY_TIMEOUT_S" \
-        "${ZFLAGS[@]}") || watch_rc=$?
-    ((watch_rc != 124)) || die "task $task_id did not end within ${CARRY_TIMEOUT_S} s"
+    out=$(timeout "$((CARRY_TIMEOUT_S + 60))" docker run --rm --network "${PROJECT}_default" \
+        --label "com.docker.compose.project=$PROJECT" "$IMAGE" \
+        task watch "$task_id" --json --watch-timeout "$CARRY_TIMEOUT_S" "${ZFLAGS[@]}") || watch_rc=$?
     printf '%s\n' "$out" | tail -n 5 >&2
-    ((watch_rc == 0)) || die "task $task_id did not succeed (task watch exit code $watch_rc)"
+    ((watch_rc != 124)) || die "task $task_id: task watch did not return within ${CARRY_TIMEOUT_S} s"
+    ((watch_rc == 0)) || die "task $task_id did not succeed (task watch exit code $watch_rc): $(printf '%s\n' "$out" | tail -n 1)"
     printf '%s\n' "$out" | tail -n 1 | "$PY" -c '
 import json, sys
 d = json.loads(sys.stdin.read())
 state = str(d.get("state", d.get("status", ""))).lower()
-ok = d.get("success", state in ("succeeded", "success", "done", "completed"))
-sys.exit(0 if ok else 1)' || die "task $task_id ended without success: $(printf '%s\n' "$out" | tail -n 1)"
+sys.exit(0 if d.get("success", state in ("done", "succeeded", "success")) else 1)' ||
+        die "task $task_id ended without success: $(printf '%s\n' "$out" | tail -n 1)"
+    in_net task show "$task_id" "${ZFLAGS[@]}" >&2 || true
     log "task $task_id succeeded"
 fi
 

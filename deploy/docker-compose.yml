@@ -22,8 +22,10 @@ x-comanip: &comanip
   volumes:
     - ./config:/config:ro
 
+# Health checks run `python -m common.router_cli health` (the `comanip health` probe without
+# the rest of comanip's imports: light enough to run every few seconds in every container).
 x-health: &health
-  interval: 5s
+  interval: 10s
   timeout: 10s
   retries: 5
   start_period: 60s
@@ -34,7 +36,7 @@ services:
     command: [router, -l, "tcp/0.0.0.0:7447", --no-multicast-scouting]
     healthcheck:
       <<: *health
-      test: [CMD, comanip, health, --router, -e, "tcp/127.0.0.1:7447",
+      test: [CMD, python, -m, common.router_cli, health, --router, -e, "tcp/127.0.0.1:7447",
              --no-multicast-scouting, --timeout-s, "5"]
     # Publish the router to other hosts (robots on the LAN): uncomment.
     # ports: ["7447:7447"]
@@ -49,7 +51,7 @@ services:
       router: {condition: service_healthy}
     healthcheck:
       <<: *health
-      test: [CMD, comanip, health, --sim, -e, "tcp/router:7447",
+      test: [CMD, python, -m, common.router_cli, health, --sim, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   coordinator:
@@ -63,7 +65,7 @@ services:
       router: {condition: service_healthy}
     healthcheck:
       <<: *health
-      test: [CMD, comanip, health, --coordinator, -e, "tcp/router:7447",
+      test: [CMD, python, -m, common.router_cli, health, --coordinator, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d1:
@@ -75,7 +77,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, comanip, health, --robot, d1, -e, "tcp/router:7447",
+      test: [CMD, python, -m, common.router_cli, health, --robot, d1, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d2:
@@ -87,7 +89,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, comanip, health, --robot, d2, -e, "tcp/router:7447",
+      test: [CMD, python, -m, common.router_cli, health, --robot, d2, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d3:
@@ -99,7 +101,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, comanip, health, --robot, d3, -e, "tcp/router:7447",
+      test: [CMD, python, -m, common.router_cli, health, --robot, d3, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d4:
@@ -111,7 +113,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, comanip, health, --robot, d4, -e, "tcp/router:7447",
+      test: [CMD, python, -m, common.router_cli, health, --robot, d4, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   # The user CLI on the same network, started only on demand:

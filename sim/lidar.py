@@ -6,8 +6,8 @@ frame [m] as float32 ``(N, 3)``. Returns from the robot's own body are removed (
 real driver applies), though its body still occludes what lies behind it; rays that find nothing
 within range give no point.
 
-Speed: ``mj_multiRay`` costs about a microsecond per ray in a four-robot world, whatever the ray
-hits. So the floor and the arena walls (geom group :data:`STATIC_GROUP`), which are planes, are
+Speed: ``mj_multiRay`` costs about 0.5 us per ray in a four-robot world and more for rays that
+pass near geoms. So the floor and the arena walls (geom group :data:`STATIC_GROUP`), which are planes, are
 intersected analytically for every ray, and ``mj_multiRay`` casts only the rays that can meet some
 other geom: those inside the angular window of a geom's bounding box (:meth:`Lidar.candidate_mask`).
 The result is the same as casting every ray against the whole model.
@@ -101,8 +101,6 @@ class Lidar:
         # Geoms that mj_multiRay must see: not static planes, not the sensor's own housing.
         geom_ok = (model.geom_group != STATIC_GROUP) & (model.geom_bodyid != self.body_id)
         self._cast_geoms = np.flatnonzero(geom_ok)
-        self._shadow = _shadow_model(model, self._cast_geoms)
-        self._shadow_data = mujoco.MjData(self._shadow)
         self._rbound = model.geom_rbound[self._cast_geoms].copy()
         self._geomgroup = np.ones(6, dtype=np.uint8)
         self._geomgroup[STATIC_GROUP] = 0
@@ -171,17 +169,14 @@ class Lidar:
         if cand.size:
             geomid = np.zeros(cand.size, dtype=np.int32)
             dyn = np.zeros(cand.size, dtype=np.float64)
-            shadow = self._shadow_data
-            shadow.geom_xpos[:] = data.geom_xpos[self._cast_geoms]
-            shadow.geom_xmat[:] = data.geom_xmat[self._cast_geoms]
             mujoco.mj_multiRay(
-                self._shadow,
-                shadow,
+                self.model,
+                data,
                 origin,
                 np.ascontiguousarray(vec[cand].ravel()),
-                None,
+                self._geomgroup,
                 True,
-                -1,
+                self.body_id,
                 geomid,
                 dyn,
                 None,
@@ -190,23 +185,9 @@ class Lidar:
             )
             hit = (geomid >= 0) & (dyn < dist[cand])
             dist[cand[hit]] = dyn[hit]
-            own[cand[hit]] = self.own_geoms[self._cast_geoms[geomid[hit]]]
+            own[cand[hit]] = self.own_geoms[geomid[hit]]
         ok = (dist >= self.config.min_range_m) & (dist <= self.config.max_range_m) & ~own
         d = dist[ok]
         if self.range_noise_m > 0:
             d = d + self.rng.normal(0.0, self.range_noise_m, size=d.shape)
         return (self.dirs[ok] * d[:, None]).astype(np.float32)
-
-
-def _shadow_model(model: mujoco.MjModel, geoms: NDArray[np.int64]) -> mujoco.MjModel:
-    """A model holding copies of ``geoms`` as static world geoms, in the same order.
-
-    ``mj_multiRay`` costs about twice less per ray in a flat model than in the world's tree of
-    bodies; before each scan the copies get the world's current geom poses."""
-    parts = []
-    for g in geoms.tolist():
-        kind = mujoco.mjtGeom(int(model.geom_type[g])).name.removeprefix("mjGEOM_").lower()
-        size = " ".join(f"{float(v):.10g}" for v in model.geom_size[g])
-        parts.append(f'<geom type="{kind}" size="{size}" contype="0" conaffinity="0"/>')
-    xml = f"<mujoco><worldbody>{''.join(parts)}</worldbody></mujoco>"
-    return mujoco.MjModel.from_xml_string(xml)

@@ -31,6 +31,7 @@ The driver loop runs at ``control_rate_hz`` of sim time (100 Hz by default), the
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -147,6 +148,7 @@ class SimWorld:
         self._renderer_size: tuple[int, int] = (0, 0)
         self._robots: dict[str, _Robot] = {}
         self._box_qadr: dict[str, int] = {}
+        self._forcerange0 = self.model.actuator_forcerange.copy()
         root_of = self._geom_robot_index()
         arena = config.arena
         self._static = StaticPlanes(
@@ -228,6 +230,7 @@ class SimWorld:
         postures, boxes where the config puts them, time 0."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        m.actuator_forcerange[:] = self._forcerange0  # undo force-mode gripper limits
         self._steps = 0
         for k, r in enumerate(self._robots.values()):
             rc = r.config
@@ -609,6 +612,13 @@ class SimWorld:
             )
         if self._renderer is None or self._renderer_size != (width, height):
             self.close_renderer()
+            backend = getattr(getattr(mujoco, "GLContext", None), "__module__", "")
+            if backend.endswith("glfw") and not os.environ.get("DISPLAY"):
+                raise RenderUnavailableError(
+                    "offscreen rendering is not available: mujoco was imported with its GLFW "
+                    "back end and there is no display. Install Debian libosmesa6 and set "
+                    "MUJOCO_GL=osmesa before mujoco is first imported"
+                )
             try:
                 self._renderer = mujoco.Renderer(m, height, width)
             except Exception as exc:  # GL back ends raise many unrelated types

@@ -1,8 +1,8 @@
 """Whole-body SLQ-MPC of a mobile manipulator (thesis 2.2.3, 3.3.9). Pure: no transport here.
 
-    >>> from agents.mpc import Mpc, MpcSettings, Reference, SphereObstacles
-    >>> mpc = Mpc(robot, MpcSettings(horizon_s=2.0, nodes=40))
-    >>> sol = mpc.step(t, q, Reference(ee_target=T), SphereObstacles.empty())
+>>> from agents.mpc import Mpc, MpcSettings, Reference, SphereObstacles
+>>> mpc = Mpc(robot, MpcSettings(horizon_s=2.0, nodes=40))
+>>> sol = mpc.step(t, q, Reference(ee_target=T), SphereObstacles.empty())
 """
 
 from agents.mpc.kinematics import HorizonKinematics, robot_spheres

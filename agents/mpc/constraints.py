@@ -148,15 +148,37 @@ class BoxLimits(BarrierTerm):
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         v = self._v(ctx)
-        val_l, d1_l, d2_l = self.barrier.derivatives(v - self.lower)
-        val_u, d1_u, d2_u = self.barrier.derivatives(self.upper - v)
         full = ctx.x if self.variable == "state" else ctx.u
         B, n = full.shape
+        h_l, h_u = v - self.lower, self.upper - v
+        if (
+            min(float(h_l.min(initial=np.inf)), float(h_u.min(initial=np.inf)))
+            >= self.barrier.activation
+        ):
+            return _zero_quadratic(B, n)
+        val_l, d1_l, d2_l = self.barrier.derivatives(h_l)
+        val_u, d1_u, d2_u = self.barrier.derivatives(h_u)
         grad = np.zeros((B, n))
         grad[:, self.index] = d1_l - d1_u
         hess = np.zeros((B, n, n))
         hess[:, self.index, self.index] = d2_l + d2_u
         return Quadratic(np.sum(val_l + val_u, axis=1), grad, hess)
+
+
+_ZEROS: dict[tuple[int, int], Quadratic] = {}
+
+
+def _zero_quadratic(B: int, n: int) -> Quadratic:
+    """A shared all-zero quadratic model (read-only by convention)."""
+    key = (B, n)
+    if key not in _ZEROS:
+        _ZEROS[key] = Quadratic(np.zeros(B), np.zeros((B, n)), np.zeros((B, n, n)))
+    return _ZEROS[key]
+
+
+def is_zero(q: Quadratic) -> bool:
+    """Whether q is the shared zero model (an inactive barrier)."""
+    return any(q is z for z in _ZEROS.values())
 
 
 def joint_limits(
@@ -278,7 +300,9 @@ class SelfCollision(_ActiveBarrier):
     Only the entries within the barrier's activation distance get Jacobians.
     """
 
-    def __init__(self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier) -> None:
+    def __init__(
+        self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier
+    ) -> None:
         super().__init__(barrier)
         self.kinematics = kinematics
         sph = kinematics.spheres
@@ -290,7 +314,8 @@ class SelfCollision(_ActiveBarrier):
         self.arm_radius = sph.radius_m[self.arm]
         names = sph.names
         self.proximal = np.array(
-            [i for i, n in enumerate(names) if n in ("arm_base_link", "shoulder_link")], dtype=np.int64
+            [i for i, n in enumerate(names) if n in ("arm_base_link", "shoulder_link")],
+            dtype=np.int64,
         )
         self.distal = np.flatnonzero(sph.n_joints >= 5)
         self.pair_radius = sph.radius_m[self.distal][:, None] + sph.radius_m[self.proximal][None, :]
@@ -304,9 +329,15 @@ class SelfCollision(_ActiveBarrier):
         A = len(self.arm)
         Pa = P[:, self.arm]  # (B, A, 3)
         d = _box_distance(
-            Pa[..., 0].ravel(), Pa[..., 1].ravel(), Pa[..., 2].ravel(), self.box_centre, self.box_half
+            Pa[..., 0].ravel(),
+            Pa[..., 1].ravel(),
+            Pa[..., 2].ravel(),
+            self.box_centre,
+            self.box_half,
         )  # (boxes, B * A)
-        h_box = d.reshape(self.n_box, B, A).transpose(1, 2, 0) - self.arm_radius[:, None] - self.margin
+        h_box = (
+            d.reshape(self.n_box, B, A).transpose(1, 2, 0) - self.arm_radius[:, None] - self.margin
+        )
         diff = P[:, self.distal, None, :] - P[:, None, self.proximal, :]
         dist = np.sqrt(np.sum(diff * diff, axis=-1))
         h_pair = dist - self.pair_radius - self.margin
@@ -407,7 +438,9 @@ class ObstacleClearance(_ActiveBarrier):
     """Clearance of every robot sphere from moving obstacle spheres sampled at the node times:
     ``|c_robot - c_obstacle(t_k)| - r_robot - r_obstacle - margin >= 0``."""
 
-    def __init__(self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier) -> None:
+    def __init__(
+        self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier
+    ) -> None:
         super().__init__(barrier)
         self.kinematics = kinematics
         self.radius = kinematics.spheres.radius_m
@@ -453,7 +486,7 @@ class ObstacleClearance(_ActiveBarrier):
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         B, nx = ctx.x.shape
         if ctx.obstacle_r.shape[0] == 0:
-            return Quadratic(np.zeros(B), np.zeros((B, nx)), np.zeros((B, nx, nx)))
+            return _zero_quadratic(B, nx)
         h = self._values(ctx)
         # Only the (node, sphere, obstacle) entries within the activation distance: a sweeping
         # obstacle is near a few spheres at each node.

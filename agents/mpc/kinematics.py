@@ -15,6 +15,7 @@ Jacobians are (B, 6 or 3, nq) in world-aligned axes, linear rows first, as
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -157,7 +158,9 @@ class HorizonKinematics:
         link = tool
         while link != "base_link":
             if link not in by_child:
-                raise InvalidInputError(f"frame {tool!r} of {desc.name} does not hang from base_link")
+                raise InvalidInputError(
+                    f"frame {tool!r} of {desc.name} does not hang from base_link"
+                )
             j = by_child[link]
             path.append(j)
             link = j.parent
@@ -221,7 +224,9 @@ class HorizonKinematics:
         add("lidar", 0, lidar_xyz, math.hypot(lid.size[0], lid.size[1] / 2), 0)
         if self.has_arm:
             link_frame = {"arm_base_link": 1}
-            for i, j in enumerate(("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")):
+            for i, j in enumerate(
+                ("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")
+            ):
                 link_frame[desc.joint(j).child] = 2 + i
             for link_name, frame in link_frame.items():
                 link = desc.link(link_name)
@@ -251,7 +256,10 @@ class HorizonKinematics:
         names = ["footprint"]
         centres = [np.array([0.0, 0.0, WHEEL_TOP_M / 2])]
         halves = [np.array([FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2, WHEEL_TOP_M / 2])]
-        for link_name, joint_name in (("standoff_link", "standoff_joint"), ("lidar_link", "lidar_joint")):
+        for link_name, joint_name in (
+            ("standoff_link", "standoff_joint"),
+            ("lidar_link", "lidar_joint"),
+        ):
             try:
                 link = desc.link(link_name)
                 origin: Origin = desc.joint(joint_name).origin
@@ -374,7 +382,11 @@ class HorizonKinematics:
         )
 
     def sphere_jacobian(
-        self, data: KinematicsData, nodes: NDArray[np.int64], spheres: NDArray[np.int64], world: bool
+        self,
+        data: KinematicsData,
+        nodes: NDArray[np.int64],
+        spheres: NDArray[np.int64],
+        world: bool,
     ) -> Array:
         """Jacobians (M, 3, nq) of the centres of ``spheres`` at ``nodes`` (M each).
 
@@ -402,8 +414,9 @@ class HorizonKinematics:
             J[:, 1, 2] = r[:, 0]
         return J
 
-
-    def sphere_jacobians(self, data: KinematicsData, spheres: NDArray[np.int64], world: bool) -> Array:
+    def sphere_jacobians(
+        self, data: KinematicsData, spheres: NDArray[np.int64], world: bool
+    ) -> Array:
         """Jacobians of the centres of ``spheres`` (S',) at every node, laid out (B, nq, 3, S')
         (column of q, component, sphere) so that the long axes stay last.
 
@@ -456,7 +469,11 @@ def horizon_quadratic(J: Array, w: Array, W: Array) -> tuple[Array, Array]:
     grad = (Jr @ w.reshape(B, 3 * S, 1))[:, :, 0]
     WJ = np.empty_like(J)
     for i in range(3):
-        WJ[:, :, i] = W[:, None, i, 0] * J[:, :, 0] + W[:, None, i, 1] * J[:, :, 1] + W[:, None, i, 2] * J[:, :, 2]
+        WJ[:, :, i] = (
+            W[:, None, i, 0] * J[:, :, 0]
+            + W[:, None, i, 1] * J[:, :, 1]
+            + W[:, None, i, 2] * J[:, :, 2]
+        )
     hess = Jr @ np.swapaxes(WJ.reshape(B, n, 3 * S), 1, 2)
     return grad, hess
 
@@ -479,17 +496,17 @@ def _rotate_rows(out: Array, v: Array, c: Array, s: Array) -> None:
     out[..., 2, :] = v[..., 2, :]
 
 
-_MODELS: dict[int, HorizonKinematics] = {}
+_MODELS: weakref.WeakKeyDictionary[RobotModel, HorizonKinematics] = weakref.WeakKeyDictionary()
 
 
 def robot_spheres(robot: RobotModel, q: ArrayLike) -> tuple[Array, Array]:
     """Collision-sphere summary of one configuration: world centres (S, 3) [m] and radii (S,) [m],
     covering the base footprint, the lidar mast and (with an arm) every arm link and the gripper.
     An agent publishes these in its plan; peers treat them as moving obstacles."""
-    model = _MODELS.get(id(robot))
-    if model is None or model.robot is not robot:
+    model = _MODELS.get(robot)
+    if model is None:
         model = HorizonKinematics(robot)
-        _MODELS[id(robot)] = model
+        _MODELS[robot] = model
     qa = robot.check_q(q)
     data = model.compute(qa, jacobians=False)
     return data.sphere_p[0].copy(), model.spheres.radius_m.copy()

@@ -1,7 +1,7 @@
 """Moving obstacles as time-indexed sphere sets: a peer robot's published plan becomes exactly one.
 
-    >>> obs = SphereObstacles(times=t, centres=c, radii=r)    # (K,), (K, S, 3), (S,)
-    >>> obs.at(node_times)                                     # (B, S, 3), linear in time
+>>> obs = SphereObstacles(times=t, centres=c, radii=r)    # (K,), (K, S, 3), (S,)
+>>> obs.at(node_times)                                     # (B, S, 3), linear in time
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ from agents.mpc.constraints import (
     RelaxedBarrier,
     SelfCollision,
     input_limits,
+    is_zero,
     joint_limits,
 )
 from agents.mpc.costs import (
@@ -125,7 +126,9 @@ class OcpModel:
             w = np.zeros(self.nx)
             w[3:] = s.posture_weight
             self.costs.add("posture", PostureRegularization(home_configuration(robot), w), 1.0)
-        lim_b = RelaxedBarrier(s.limit_barrier.mu, s.limit_barrier.delta, s.limit_barrier.activation)
+        lim_b = RelaxedBarrier(
+            s.limit_barrier.mu, s.limit_barrier.delta, s.limit_barrier.activation
+        )
         col_b = RelaxedBarrier(
             s.collision_barrier.mu, s.collision_barrier.delta, s.collision_barrier.activation
         )
@@ -262,7 +265,8 @@ class HorizonProblem:
         """The weighted cost of each active term."""
         ctx = self.context(X, U, jacobians=False)
         return {
-            c.name: float(self.node_weights(c) @ c.term.value(ctx)) for c in self.model.costs.active()
+            c.name: float(self.node_weights(c) @ c.term.value(ctx))
+            for c in self.model.costs.active()
         }
 
     def approximate(self, X: Array, U: Array) -> LqApproximation:
@@ -278,6 +282,8 @@ class HorizonProblem:
         for item in m.costs.active():
             w = self.node_weights(item)
             q = item.term.quadratic(ctx)
+            if is_zero(q):
+                continue
             total += float(w @ q.value)
             if item.term.variable == "input":
                 lu += w[:, None] * q.gradient

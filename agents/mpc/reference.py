@@ -1,9 +1,9 @@
 """What the MPC tracks: a time-varying end-effector pose T_ref(t), an optional base pose, weights.
 
-    >>> ref = Reference(ee_target=T)                                  # constant pose
-    >>> ref = Reference(ee_target=lambda t: T_obj(t) @ T_grasp)         # callable
-    >>> ref = Reference(ee_target=SampledPoses(times, poses))          # sampled trajectory
-    >>> ref = Reference(base_target=(1.0, 0.5, 0.3))                   # base only (no arm)
+>>> ref = Reference(ee_target=T)                                  # constant pose
+>>> ref = Reference(ee_target=lambda t: T_obj(t) @ T_grasp)         # callable
+>>> ref = Reference(ee_target=SampledPoses(times, poses))          # sampled trajectory
+>>> ref = Reference(base_target=(1.0, 0.5, 0.3))                   # base only (no arm)
 """
 
 from __future__ import annotations
@@ -30,7 +30,9 @@ class TrackingWeights(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     ee_position: float = Field(100.0, ge=0.0, description="running EE position weight [1/(m^2 s)]")
-    ee_orientation: float = Field(20.0, ge=0.0, description="running EE orientation weight [1/(rad^2 s)]")
+    ee_orientation: float = Field(
+        20.0, ge=0.0, description="running EE orientation weight [1/(rad^2 s)]"
+    )
     base_position: float = Field(20.0, ge=0.0, description="running base x, y weight [1/(m^2 s)]")
     base_yaw: float = Field(5.0, ge=0.0, description="running base yaw weight [1/(rad^2 s)]")
     terminal_factor: float = Field(
@@ -113,8 +115,10 @@ class Reference:
             raise InvalidInputError(
                 "a reference needs an ee_target (pose, SampledPoses or callable) or a base_target"
             )
-        if self.ee_target is not None and not callable(self.ee_target) and not isinstance(
-            self.ee_target, SampledPoses
+        if (
+            self.ee_target is not None
+            and not callable(self.ee_target)
+            and not isinstance(self.ee_target, SampledPoses)
         ):
             object.__setattr__(self, "ee_target", check_se3(self.ee_target, "ee_target"))
         if self.base_target is not None:
@@ -138,16 +142,22 @@ class Reference:
         if isinstance(target, SampledPoses):
             return target.sample(times)
         if callable(target):
-            poses = np.array([check_se3(target(float(t)), f"ee_target({float(t):.3f})") for t in times])
+            poses = np.array(
+                [check_se3(target(float(t)), f"ee_target({float(t):.3f})") for t in times]
+            )
             return poses[:, :3, 3].copy(), poses[:, :3, :3].copy()
         T = np.asarray(target)
         B = times.shape[0]
-        return np.broadcast_to(T[:3, 3], (B, 3)).copy(), np.broadcast_to(T[:3, :3], (B, 3, 3)).copy()
+        return np.broadcast_to(T[:3, 3], (B, 3)).copy(), np.broadcast_to(
+            T[:3, :3], (B, 3, 3)
+        ).copy()
 
     def base_at(self, times: Array) -> Array | None:
         if self.base_target is None:
             return None
-        return np.broadcast_to(np.asarray(self.base_target, dtype=float), (times.shape[0], 3)).copy()
+        return np.broadcast_to(
+            np.asarray(self.base_target, dtype=float), (times.shape[0], 3)
+        ).copy()
 
     def ee_pose_at(self, t: float) -> Array | None:
         """The (4, 4) end-effector target at one time."""

@@ -106,14 +106,15 @@ class SlqSolver:
         V[:nx, nx] = lq.lx[N]
         V[nx, :nx] = lq.lx[N]
         solve = _solve
-        for k in range(N - 1, -1, -1):
-            Q = Ft[k] @ (V @ F[k])
-            Q += L[k]
-            Quu = Q[n1:, n1:]
-            W = Q[n1:, :n1]
-            G = solve(Quu, W)
-            V = Q[:n1, :n1] - W.T @ G
-            gains[k] = G
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            for k in range(N - 1, -1, -1):
+                Q = Ft[k] @ (V @ F[k])
+                Q += L[k]
+                Quu = Q[n1:, n1:]
+                W = Q[n1:, :n1]
+                G = solve(Quu, W)
+                V = Q[:n1, :n1] - W.T @ G
+                gains[k] = G
         if not np.all(np.isfinite(gains)) or not np.isfinite(V[nx, nx]):
             return None
         gains *= -1.0
@@ -143,7 +144,7 @@ class SlqSolver:
             np.subtract(x, X[k], out=dx)
             u = U[k] + gains[k] @ d
             Un[k] = u
-            ul = u[: nb].tolist()
+            ul = u[:nb].tolist()
             ym = float(x[2]) + half * ul[wi]
             c, s = cos(ym), sin(ym)
             xn = Xn[k + 1]
@@ -232,4 +233,6 @@ class SlqSolver:
         N, nu = U.shape
         nx = X.shape[1]
         K = np.zeros((N, nu, nx)) if gains is None else gains[:, :, :nx].copy()
-        return SlqResult(X, U, K, float(cost), iterations, converged, float(expected), reg, predicted)
+        return SlqResult(
+            X, U, K, float(cost), iterations, converged, float(expected), reg, predicted
+        )

@@ -109,7 +109,9 @@ def test_obstacle_derivatives() -> None:
     term = ObstacleClearance(KIN, 0.03, RelaxedBarrier(mu=0.5, delta=2e-3, activation=0.3))
     rng = np.random.default_rng(6)
     X = home_configuration(ROBOT) + rng.normal(scale=0.3, size=(5, 9))
-    centres = np.stack([X[:, :3] * [1, 1, 0] + [0.4, 0.1, 0.5], X[:, :3] * [1, 1, 0] + [-0.2, 0.5, 0.2]], axis=1)
+    centres = np.stack(
+        [X[:, :3] * [1, 1, 0] + [0.4, 0.1, 0.5], X[:, :3] * [1, 1, 0] + [-0.2, 0.5, 0.2]], axis=1
+    )
     radii = np.array([0.15, 0.1])
 
     def ctx_of(Xq: np.ndarray) -> NodeContext:

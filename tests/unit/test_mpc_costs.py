@@ -46,7 +46,9 @@ def _states(B: int = 5, seed: int = 0) -> np.ndarray:
     return home_configuration(ROBOT) + rng.normal(scale=0.5, size=(B, ROBOT.nq))
 
 
-def _fd_gradient(term, X: np.ndarray, U: np.ndarray, variable: str, eps: float = 1e-6) -> np.ndarray:
+def _fd_gradient(
+    term, X: np.ndarray, U: np.ndarray, variable: str, eps: float = 1e-6
+) -> np.ndarray:
     base = X if variable == "state" else U
     grad = np.zeros_like(base)
     for i in range(base.shape[1]):

@@ -51,7 +51,9 @@ def test_policy_feedback_and_limits() -> None:
     pol = sol.policy
     assert np.all(np.abs(sol.inputs[2]) < pol.u_max), "the test needs an unsaturated node"
     np.testing.assert_allclose(pol.input(0.0, q0), sol.u0)
-    np.testing.assert_allclose(pol.input(0.12, sol.states[2]), np.clip(sol.inputs[2], -pol.u_max, pol.u_max))
+    np.testing.assert_allclose(
+        pol.input(0.12, sol.states[2]), np.clip(sol.inputs[2], -pol.u_max, pol.u_max)
+    )
     # A base that lags behind its plan gets a larger forward command.
     lagging = sol.states[2].copy()
     lagging[0] -= 0.05

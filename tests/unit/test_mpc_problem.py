@@ -61,7 +61,8 @@ def test_gradient_of_the_shooting_cost_matches_finite_differences() -> None:
             d = np.zeros_like(U)
             d[k, i] = eps
             fd[k, i] = (
-                problem.cost(problem.rollout(U + d), U + d) - problem.cost(problem.rollout(U - d), U - d)
+                problem.cost(problem.rollout(U + d), U + d)
+                - problem.cost(problem.rollout(U - d), U - d)
             ) / (2 * eps)
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-5)
 

@@ -376,3 +376,42 @@ def test_culled_lidar_equals_casting_every_ray_against_the_whole_model() -> None
         brute = lidar.dirs[ok] * dist[ok][:, None]
         assert fast.shape == brute.shape
         np.testing.assert_allclose(fast, brute, atol=1e-4)
+
+
+def test_a_base_driven_into_a_wall_is_stopped_by_it() -> None:
+    w = _world(
+        RobotConfig(id="d3", variant="sensors", start=Pose2D(x=2.0), lidar=NO_LIDAR), walls=True
+    )
+    _drive(w, "d3", (1.0, 0.0, 0.0), 3.0)
+    # The arena's inner face is at x = 3.0; the chassis reaches 0.345 m ahead of base_link.
+    assert w.base_pose("d3")[0] == pytest.approx(3.0 - 0.345, abs=0.01)
+    assert abs(w.base_twist("d3")[0]) < 0.05
+
+
+def test_png_encoder_writes_a_valid_image() -> None:
+    import struct
+    import zlib
+
+    from sim.node import encode_png
+
+    rgb = np.zeros((4, 5, 3), dtype=np.uint8)
+    rgb[1, 2] = (255, 10, 20)
+    png = encode_png(rgb)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    w, h = struct.unpack(">II", png[16:24])
+    assert (w, h) == (5, 4)
+    n = struct.unpack(">I", png[33:37])[0]
+    raw = zlib.decompress(png[41 : 41 + n])
+    rows = np.frombuffer(raw, dtype=np.uint8).reshape(4, 1 + 5 * 3)
+    np.testing.assert_array_equal(rows[:, 1:].reshape(4, 5, 3), rgb)
+
+
+def test_rate_flag() -> None:
+    from sim.cli import parse_rate
+
+    assert parse_rate("max") is None
+    assert parse_rate("5.0") == 5.0
+    with pytest.raises(InvalidInputError, match="'fast'"):
+        parse_rate("fast")
+    with pytest.raises(InvalidInputError, match=r"0\.01-1000"):
+        parse_rate("0")

@@ -85,3 +85,9 @@ def test_unknown_robot_and_box_names_list_the_known_ones() -> None:
         w.robot("d9")
     with pytest.raises(UnknownNameError, match="box"):
         w.box("crate")
+
+
+@pytest.mark.parametrize("name", [p.name for p in sorted(WORLDS_DIR.glob("*.yaml"))])
+def test_every_shipped_world_loads(name: str) -> None:
+    w = load_world(WORLDS_DIR / name)
+    assert w.robots and all(r.id for r in w.robots)
