@@ -33,10 +33,12 @@ from common.messages import (
     Goal,
     GoalReply,
     Message,
+    MessageError,
     ObjectDetection,
     Plan,
     RejectCounter,
     RobotState,
+    check_stamp,
     encode,
 )
 from common.robot import RobotModel, load_robot
@@ -309,12 +311,23 @@ class Agent:
                 p.plan = None
         log.info("peer %s %s", rid, "joined" if sample.kind == zenoh.SampleKind.PUT else "left")
 
+    def _fresh(self, key: str, msg: Message, max_age_s: float) -> bool:
+        """Reject (count and log) a stale or future-stamped message, on the driver clock."""
+        if self.last_state is None:
+            return True
+        try:
+            check_stamp(msg, self.last_state.stamp, max_age_s, max_future_s=1.0)
+        except MessageError as exc:
+            self.rejects.reject(key, exc.reason, exc.detail)
+            return False
+        return True
+
     def _on_peer_plan(self, sample: Any) -> None:
         key = str(sample.key_expr)
         if key == self.keys.robot_plan(self.s.robot_id):
             return
         msg = self.rejects.decode(Plan, key, sample.payload.to_bytes(), self.s.max_payload_bytes)
-        if msg is None:
+        if msg is None or not self._fresh(key, msg, self.s.stale_plan_age_s * 4):
             return
         if self.keys.robot_id_of(key) != msg.robot_id:
             self.rejects.reject(key, "wrong_robot", f"plan of {msg.robot_id!r} on another robot's key")
@@ -329,7 +342,7 @@ class Agent:
         if key == self.keys.robot_state(self.s.robot_id):
             return
         msg = self.rejects.decode(RobotState, key, sample.payload.to_bytes(), self.s.max_payload_bytes)
-        if msg is None:
+        if msg is None or not self._fresh(key, msg, 5.0):
             return
         if self.keys.robot_id_of(key) != msg.robot_id:
             self.rejects.reject(key, "wrong_robot", f"state of {msg.robot_id!r} on another robot's key")
@@ -361,6 +374,11 @@ class Agent:
         goal = self.rejects.decode(Goal, key, raw, self.s.max_payload_bytes)
         if goal is None:
             self._reply(query, GoalReply(goal_id="", accepted=False, reason="rejected: malformed goal", stamp=now))
+            return
+        if not self._fresh(key, goal, 5.0):
+            self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False,
+                                         reason=f"rejected: goal stamp {goal.stamp:.2f} s is stale or in the future (now {now:.2f} s)",
+                                         stamp=now))  # fmt: skip
             return
         st = self.last_state
         if st is None:

@@ -35,7 +35,7 @@ REPLAN_EVERY = 20
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cycles", type=int, default=400, help="warm MPC cycles to time")
     parser.add_argument("--cold-repeats", type=int, default=5, help="cold solves to time")
-    parser.add_argument("--peer-repeats", type=int, default=3, help="solves per peer")
+    parser.add_argument("--peer-repeats", type=int, default=2, help="solves per peer")
     parser.add_argument("--no-peers", action="store_true", help="skip Crocoddyl and CasADi")
 
 

@@ -440,6 +440,7 @@ class TaskReply(Message):
     reason: Short = ""
     tasks: list[TaskInfo] = Field(default_factory=list, max_length=1000)
     fleet: list[FleetEntry] = Field(default_factory=list, max_length=256)
+    rejected: int = Field(default=0, ge=0)  # network messages the coordinator has rejected
 
 
 class TaskEvent(Message):

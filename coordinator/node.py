@@ -34,6 +34,7 @@ from common.messages import (
     FleetEntry,
     Goal,
     GoalReply,
+    MessageError,
     ObjectDetection,
     Plan,
     RejectCounter,
@@ -44,6 +45,7 @@ from common.messages import (
     TaskRequest,
     TaskSpec,
     Truth,
+    check_stamp,
     decode,
     encode,
 )
@@ -61,7 +63,13 @@ from coordinator.carry import inter_grasp_distance
 from coordinator.fusion import FusedObject, NoDetectionError, fuse_detections
 from coordinator.grasps import GraspCandidate, bid_poses, plan_grasps
 from coordinator.phases import CarryPlan, Observations, Phase, PhaseConfig, RobotObservation
-from coordinator.schedule import ScheduleConfig, SyncSchedule, commit_schedule, replace_robot, update_from_plan
+from coordinator.schedule import (
+    ScheduleConfig,
+    SyncSchedule,
+    commit_schedule,
+    replace_robot,
+    update_from_plan,
+)
 from coordinator.store import TaskRecord, TaskStore, default_db_path
 
 log = logging.getLogger("comanip.coordinator")
@@ -242,6 +250,12 @@ class Coordinator:
         msg = self.rejects.decode(cls, key, sample.payload.to_bytes(), self.s.max_payload_bytes)
         if msg is None:
             return None
+        if self.sim_time is not None and not isinstance(msg, Clock):
+            try:
+                check_stamp(msg, self.now(), max_age_s=10.0, max_future_s=2.0)
+            except MessageError as exc:
+                self.rejects.reject(key, exc.reason, exc.detail)
+                return None
         rid = getattr(msg, "robot_id", None)
         if rid is not None:
             try:
@@ -332,7 +346,7 @@ class Coordinator:
         if req.op == "list":
             return TaskReply(ok=True, tasks=[self._info(r, history=False) for r in self.store.list_tasks()], stamp=now)
         if req.op == "fleet":
-            return TaskReply(ok=True, fleet=self._fleet(), stamp=now)
+            return TaskReply(ok=True, fleet=self._fleet(), rejected=self.rejects.total, stamp=now)
         try:
             record = self.store.get(req.task_id)
         except ComanipError:

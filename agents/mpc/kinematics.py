@@ -4,12 +4,15 @@ The chain of every comanip robot is a planar base ``(x, y, yaw)`` followed (with
 mount and six revolute joints about their local z axes with fixed origins, then a fixed tool
 frame. :class:`HorizonKinematics` (the model) reads those fixed transforms and the collision
 geometry once from the robot description; :meth:`HorizonKinematics.compute` evaluates, for B
-configurations at once (one per MPC node), the end-effector pose and Jacobian and the positions
-and Jacobians of the robot's collision spheres. The result is a :class:`KinematicsData` (the data)
-that every cost and constraint term of the node shares, computed once per node and iteration.
+configurations at once (one per MPC node), the end-effector pose and Jacobian, the arm's joint
+axes and origins, and the centres of the robot's collision spheres. The result is a
+:class:`KinematicsData` (the data) that every cost and constraint term of the node shares,
+computed once per node and iteration. Sphere Jacobians are built from it on demand, only for the
+spheres a constraint finds near its bound (:meth:`HorizonKinematics.sphere_jacobians`).
 
-Jacobians are (B, 6 or 3, nq) in world-aligned axes, linear rows first, as
-:meth:`common.robot.RobotModel.jacobian`. They are checked against Pinocchio in the tests.
+Jacobians are in world-aligned axes, linear rows first, as
+:meth:`common.robot.RobotModel.jacobian`. They are checked against Pinocchio (poses, EE
+Jacobian) and finite differences (sphere Jacobians) in the tests.
 """
 
 from __future__ import annotations

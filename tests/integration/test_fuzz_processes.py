@@ -1,0 +1,159 @@
+"""Malformed input against live processes: at least 1000 payloads on every key a process
+subscribes to and every queryable it serves (random bytes, truncated msgpack, wrong types and
+schemas, NaN and inf, huge arrays, oversized payloads, stale and future stamps). Each is
+rejected and counted; no process crashes or changes state."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+
+from common.harness import Fleet
+from common.messages import (
+    BidRequest,
+    Clock,
+    Command,
+    Goal,
+    JointState,
+    ObjectDetection,
+    Plan,
+    RobotState,
+    Scan,
+    SnapshotRequest,
+    TaskReply,
+    TaskRequest,
+)
+from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
+from tests.fuzz_payloads import malformed_payloads, stamped_payloads
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+N = 1000
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fuzz")
+    world = WorldConfig(
+        name="fuzz",
+        robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0)),
+                RobotConfig(id="d3", variant="sensors", start=Pose2D(x=1.0, y=-1.5))],  # fmt: skip
+        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))],
+    )
+    wf = tmp / "world.yaml"
+    wf.write_text(world.to_yaml())
+    with Fleet(tmp, fleet="fuzz") as f:
+        f.start_sim(wf)
+        f.start_agent("d1")
+        f.start("coordinator", "coordinator", "--db", str(tmp / "tasks.db"))
+        f.wait_alive({f.keys.robot_alive("d1"), f.keys.sim_alive, f.keys.coordinator_alive}, 90)
+        f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode == "idle", 30)
+        yield f
+
+
+def agent_state(f: Fleet) -> RobotState:
+    m = f.latest(f.keys.robot_state("d1"))
+    assert isinstance(m, RobotState)
+    return m
+
+
+def coordinator_rejected(f: Fleet) -> int:
+    r = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
+    assert isinstance(r, TaskReply)
+    return r.rejected
+
+
+def blast(f: Fleet, key: str, payloads: list[bytes], query: bool = False) -> None:
+    """Send every payload; queries go out without waiting (answers, if any, are ignored)."""
+    pending = threading.Semaphore(64)
+    for p in payloads:
+        if query:
+            pending.acquire()
+            f.session.get(key, payload=p, timeout=2.0, handler=lambda _r: None)
+            pending.release()
+        else:
+            f.put(key, p)
+
+
+def collect(strategy, n: int) -> list[bytes]:
+    out: list[bytes] = []
+
+    @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(case=strategy)
+    def draw(case) -> None:
+        out.append(case.payload if hasattr(case, "payload") else case[0])
+
+    draw()
+    return out
+
+
+TARGETS = [
+    # (name, key builder, message class, is a queryable)
+    ("sim cmd", lambda k: k.sim_cmd("d1"), Command, False),
+    ("sim snapshot", lambda k: k.sim_snapshot, SnapshotRequest, True),
+    ("agent driver state", lambda k: k.sim_joint_state("d1"), JointState, False),
+    ("agent scan", lambda k: k.sim_scan("d1"), Scan, False),
+    ("peer plan", lambda k: k.robot_plan("d7"), Plan, False),
+    ("peer state", lambda k: k.robot_state("d7"), RobotState, False),
+    ("detections", lambda k: k.robot_detections("d7"), ObjectDetection, False),
+    ("clock", lambda k: k.sim_clock, Clock, False),
+    ("agent goal", lambda k: k.robot_goal("d1"), Goal, True),
+    ("agent bid", lambda k: k.robot_bid("d1"), BidRequest, True),
+    ("tasks", lambda k: k.coordinator_tasks, TaskRequest, True),
+]
+
+
+@pytest.mark.parametrize(("name", "key_of", "cls", "is_query"), TARGETS, ids=[t[0] for t in TARGETS])
+def test_malformed_payloads_are_rejected_and_change_nothing(fleet, name, key_of, cls, is_query):
+    f = fleet
+    before = agent_state(f)
+    coord_before = coordinator_rejected(f)
+    tasks_before = f.query(f.keys.coordinator_tasks, TaskRequest(op="list"), TaskReply)
+    payloads = collect(malformed_payloads(cls), N)
+    assert len(payloads) >= N
+    t0 = time.monotonic()
+    blast(f, key_of(f.keys), payloads, query=is_query)
+    # Every process is alive, and the agent is where it was, idle, not in fault.
+    for proc in f.procs.values():
+        assert proc.alive(), f"{proc.name} died:\n{proc.output()[-2000:]}"
+    _, after = f.wait_for(f.keys.robot_state("d1"), lambda m: True, 10, after=time.monotonic())
+    assert after.mode == "idle" and after.goal_id == before.goal_id
+    np.testing.assert_allclose(after.q[:3], before.q[:3], atol=1e-3)
+    if name.startswith(("agent", "peer")):
+        # The agent counted them (queries may also be rate-limited: counted too).
+        f.wait_for(f.keys.robot_state("d1"), lambda m: m.rejected >= before.rejected + 0.9 * N, 30, after=t0)
+    if name in ("peer plan", "peer state", "detections", "clock", "tasks"):
+        deadline = time.monotonic() + 30
+        while coordinator_rejected(f) < coord_before + 0.9 * N:
+            assert time.monotonic() < deadline, f"coordinator counted {coordinator_rejected(f) - coord_before} of {N}"
+            time.sleep(0.5)
+    tasks_after = f.query(f.keys.coordinator_tasks, TaskRequest(op="list"), TaskReply)
+    assert [t.task_id for t in tasks_after.tasks] == [t.task_id for t in tasks_before.tasks]
+
+
+def test_stale_and_future_stamps_are_rejected(fleet):
+    f = fleet
+    now = agent_state(f).stamp
+    before = agent_state(f).rejected
+    goals = collect(stamped_payloads(Goal, now, max_age_s=6.0, max_future_s=1.5), 200)
+    plans = collect(stamped_payloads(Plan, now, max_age_s=10.0, max_future_s=1.5), 200)
+    blast(f, f.keys.robot_goal("d1"), goals, query=True)
+    blast(f, f.keys.robot_plan("d7"), plans)
+    _, st_ = f.wait_for(f.keys.robot_state("d1"), lambda m: m.rejected >= before + 380, 30)
+    assert st_.mode == "idle"
+    assert f.procs["agent-d1"].alive()
+
+
+def test_nothing_valid_was_lost(fleet):
+    """After all of it, a valid goal still works."""
+    f = fleet
+    s = agent_state(f)
+    from common.messages import GoalReply
+
+    reply = f.query(f.keys.robot_goal("d1"), Goal(goal_id="after", kind="base", base_pose=np.array([s.q[0] + 0.2, s.q[1], 0.0]),
+                                                  stamp=s.stamp), GoalReply)  # fmt: skip
+    assert isinstance(reply, GoalReply) and reply.accepted, reply
+    f.wait_for(f.keys.robot_state("d1"), lambda m: m.goal_id == "after" and m.goal_reached, 60)
