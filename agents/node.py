@@ -111,6 +111,7 @@ class Agent:
         self._peer_models: dict[str, RobotModel] = {}
         self.driver: Driver | None = None
         self.started = threading.Event()
+        self._reset_mpc = False
 
     def _load_model(self) -> RobotModel:
         return load_robot(self.s.robot_model, mount=self.s.mount, arm_velocity_rad_s=self.s.arm_velocity_rad_s)
@@ -178,6 +179,7 @@ class Agent:
                 log.warning("driver clock went back from %.2f to %.2f s: driver restarted", last_stamp, st.stamp)
                 with self.lock:
                     self.plan = None
+                    self._reset_mpc = True
                     if self.goal is not None:
                         self.goal = None
                         self.mode = "idle"
@@ -230,6 +232,9 @@ class Agent:
                     self._publish_plan(st, None, goal, obstacles)
                 continue
             t0 = time.perf_counter()
+            if self._reset_mpc:
+                self._reset_mpc = False
+                self.controller.reset()
             try:
                 plan = self.controller.plan(st.stamp, st.q, goal, obstacles)
             except Exception as exc:  # the MPC must never take the agent down
@@ -384,9 +389,17 @@ class Agent:
         if st is None:
             self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False, reason="no driver state yet", stamp=now))
             return
+        with self.lock:
+            prev = self.goal
+        # A trajectory that continues the current one (the carry sends a fresh window at the
+        # coordinator's rate) skips the IK reachability check: its end is next to the last end.
+        ik_check = True
+        if goal.kind == "trajectory" and prev is not None and prev.kind == "trajectory" and prev.final_ee is not None \
+                and goal.traj_poses.shape[0] > 0:  # fmt: skip
+            ik_check = float(np.linalg.norm(goal.traj_poses[-1, :3] - prev.final_ee[:3, 3])) > 0.3
         try:
             with self._query_lock:
-                active = check_goal(goal, self._query_robot, st.q, st.stamp)
+                active = check_goal(goal, self._query_robot, st.q, st.stamp, ik_check=ik_check)
         except GoalRejected as exc:
             self.rejects.reject(key, "goal_rejected", str(exc))
             self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False, reason=str(exc), stamp=now))
@@ -404,12 +417,12 @@ class Agent:
                     self.gripper = active.gripper
                 if goal.kind == "hold":
                     active.reached = True
+                # The current plan stays in force until the MPC has planned for the new goal
+                # (within one MPC period), warm-started from the last solution.
                 self.goal = active
-                self.plan = None
                 if self.mode != "fault":
                     self.mode = "holding" if active.reached else "moving"
-            self.controller.reset()
-        log.info("goal %s (%s) accepted", goal.goal_id, goal.kind)
+        log.debug("goal %s (%s) accepted", goal.goal_id, goal.kind)
         self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=True, stamp=now))
 
     def _on_bid(self, query: Any) -> None:
@@ -520,7 +533,7 @@ class Agent:
                 log.info("recovered from fault: %s", self.fault_reason)
                 self.fault_reason = ""
                 self.mode = "idle" if self.goal is None else ("holding" if self.goal.reached else "moving")
-                self.controller.reset()
+                self._reset_mpc = True  # the MPC thread cold-starts at its next cycle
 
     def _clear_fault_if_recovered(self) -> None:
         with self.lock:

@@ -1,0 +1,63 @@
+"""Demo scenarios and report metrics (pure)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+
+from comanip.report import compute_metrics, footprint_distance, min_clearance
+from comanip.scenario import BOX_HEIGHT_M, BOX_LENGTH_M, BOX_MASS_KG, BOX_WIDTH_M, Scenario, random_scenario, world_for
+from common.errors import InvalidInputError
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_random_scenarios_stay_in_range(seed):
+    s = random_scenario(seed)
+    L, W, H = s.box_size
+    assert BOX_LENGTH_M[0] <= L <= BOX_LENGTH_M[1] and BOX_WIDTH_M[0] <= W <= min(L, BOX_WIDTH_M[1])
+    assert BOX_HEIGHT_M[0] <= H <= BOX_HEIGHT_M[1]
+    assert BOX_MASS_KG[0] <= s.box_mass_kg <= BOX_MASS_KG[1] and s.box_mass_kg > 0.5
+    assert math.hypot(s.goal[0] - s.box_pose[0], s.goal[1] - s.box_pose[1]) >= 1.0
+    starts = s.starts
+    assert set(starts) == {"d1", "d2", "d3", "d4"}
+    for a, b in itertools.combinations(starts, 2):
+        assert footprint_distance(starts[a], starts[b]) > 0.3, (a, b)
+    w = world_for(s)
+    assert [r.id for r in w.robots] == ["d1", "d2", "d3", "d4"]
+    assert w.robots[0].variant == "arm" and w.robots[2].variant == "sensors"
+
+
+def test_bad_scenarios_are_named():
+    with pytest.raises(InvalidInputError, match="box length 0.9"):
+        Scenario(box_size=(0.9, 0.3, 0.2)).check()
+    with pytest.raises(InvalidInputError, match="mass 0.3"):
+        Scenario(box_mass_kg=0.3).check()
+    with pytest.raises(InvalidInputError, match="at least 1.0 m"):
+        Scenario(goal=(0.5, 0.0, 0.0)).check()
+
+
+def test_footprints_and_clearance():
+    assert footprint_distance((0, 0, 0), (0.69 + 0.2, 0, 0)) == pytest.approx(0.2, abs=0.01)
+    assert footprint_distance((0, 0, 0), (0.3, 0, 0)) == 0.0
+    states = {"a": [(0.0, [0.0, 0.0, 0.0], "idle")], "b": [(0.0, [1.0, 0.0, 0.0], "idle")]}
+    assert min_clearance(states) == pytest.approx(0.31, abs=0.01)
+
+
+class _Rec:
+    def __init__(self):
+        self.events = [{"t": 1.0, "kind": "submitted"}, {"t": 31.0, "kind": "done"}]
+        self.box = [(30.0, [1.19, 0.61, 0.125, math.cos(0.25), 0, 0, math.sin(0.25)])]
+        self.progress = [{"t": 10.0, "inter_grasp_m": 0.57}, {"t": 11.0, "inter_grasp_m": 0.585}]
+        self.states = {"d1": [(0.0, [0.0, 1.5, 0.0], "moving")], "d2": [(0.0, [0.0, -1.5, 0.0], "moving")]}
+        self.mpc_rates = {"d1": [60.0] * 20, "d2": [55.0] * 20}
+
+
+def test_metrics():
+    m = compute_metrics(Scenario(goal=(1.2, 0.6, 0.5)), _Rec(), {})
+    assert m["sim_duration_s"] == 30.0
+    assert m["box_final_error_m"] == pytest.approx(math.hypot(0.01, 0.01), abs=1e-4)
+    assert m["box_final_yaw_error_rad"] == pytest.approx(0.0, abs=1e-3)
+    assert m["max_grasp_stretch_m"] == pytest.approx(0.015, abs=1e-6)
+    assert m["mpc_rate_hz_min"] == 55.0
