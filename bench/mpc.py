@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -35,7 +37,9 @@ REPLAN_EVERY = 20
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cycles", type=int, default=400, help="warm MPC cycles to time")
     parser.add_argument("--cold-repeats", type=int, default=5, help="cold solves to time")
-    parser.add_argument("--peer-repeats", type=int, default=2, help="solves per peer")
+    parser.add_argument(
+        "--peer-repeats", type=int, default=3, help="solves per peer, interleaved with ours"
+    )
     parser.add_argument("--no-peers", action="store_true", help="skip Crocoddyl and CasADi")
 
 
@@ -83,17 +87,28 @@ def _cycles(robot: RobotModel, settings: MpcSettings, n: int) -> tuple[list[floa
     return ms, cpu
 
 
-def _cold(robot: RobotModel, settings: MpcSettings, repeats: int) -> tuple[list[float], Any, Mpc]:
-    q0, ref, obs = scenario(robot)
-    times = []
-    sol = None
-    mpc = Mpc(robot, settings)
-    for _ in range(repeats):
-        mpc.reset()
-        start = time.perf_counter()
-        sol = mpc.step(0.0, q0, ref, obs)
-        times.append((time.perf_counter() - start) * 1e3)
-    return times, sol, mpc
+@dataclass
+class _Timed:
+    wall_ms: list[float] = field(default_factory=list)
+    cpu_ms: list[float] = field(default_factory=list)
+
+    def add(self, wall_s: float, cpu_s: float, per: int = 1) -> None:
+        self.wall_ms.append(wall_s * 1e3 / max(per, 1))
+        self.cpu_ms.append(cpu_s * 1e3 / max(per, 1))
+
+    @property
+    def wall(self) -> float:
+        return float(np.median(self.wall_ms))
+
+    @property
+    def cpu(self) -> float:
+        return float(np.median(self.cpu_ms))
+
+
+def _timed(fn: Callable[[], Any]) -> tuple[Any, float, float]:
+    start, cstart = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - start, time.process_time() - cstart
 
 
 def bound_problem(mpc: Mpc, robot: RobotModel) -> HorizonProblem:
@@ -104,7 +119,33 @@ def bound_problem(mpc: Mpc, robot: RobotModel) -> HorizonProblem:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     robot = load_robot("dingo_gen3lite")
     settings = MpcSettings(horizon_s=2.0, nodes=40)
-    cold_ms, cold_sol, mpc = _cold(robot, settings, max(1, args.cold_repeats))
+    q0, ref, obs = scenario(robot)
+    mpc = Mpc(robot, settings)
+    problem = bound_problem(mpc, robot)
+    U0 = np.zeros((settings.nodes, mpc.nu))
+    peers = not args.no_peers
+    if peers:
+        from bench.mpc_casadi import CasadiOcp
+        from bench.mpc_crocoddyl import solve_fddp
+
+        ocp = CasadiOcp(problem)
+        X0 = problem.rollout(U0)
+    ours, ours_iter, cas, croc = _Timed(), _Timed(), _Timed(), _Timed()
+    cold_sol = cas_res = croc_res = None
+    # Interleave our cold solve with the peers' so that load from other processes on the
+    # machine hits all of them alike; wall and CPU (process) time are both kept.
+    repeats = max(1, args.cold_repeats)
+    for r in range(repeats):
+        mpc.reset()
+        cold_sol, w, c = _timed(lambda: mpc.step(0.0, q0, ref, obs))
+        ours.add(w, c)
+        ours_iter.add(w, c, cold_sol.iterations)
+        if peers and r < max(1, args.peer_repeats):
+            cas_res, w, c = _timed(lambda: ocp.solve(X0, U0))
+            cas.add(w, c)
+            croc_res, w, c = _timed(lambda: solve_fddp(problem, U0, settings.tolerance, 500))
+            croc.add(w, c, croc_res.iterations)
+    assert cold_sol is not None
     cycle, cycle_cpu = _cycles(robot, settings, max(10, args.cycles))
     out: dict[str, Any] = {
         "nodes": settings.nodes,
@@ -113,38 +154,31 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "cycle_ms_median": round(float(np.median(cycle)), 3),
         "cycle_ms_p99": round(float(np.percentile(cycle, 99)), 3),
         "cycle_cpu_ms_median": round(float(np.median(cycle_cpu)), 3),
-        "cold_solve_ms": round(float(np.median(cold_ms)), 2),
+        "cycle_cpu_ms_p99": round(float(np.percentile(cycle_cpu, 99)), 3),
+        "cold_solve_ms": round(ours.wall, 2),
+        "cold_solve_cpu_ms": round(ours.cpu, 2),
         "cold_iterations": int(cold_sol.iterations),
         "cold_converged": bool(cold_sol.converged),
         "cold_cost": float(cold_sol.cost),
+        "our_iter_ms": round(ours_iter.wall, 3),
     }
-    our_iter_ms = float(np.median(cold_ms)) / max(1, cold_sol.iterations)
-    out["our_iter_ms"] = round(our_iter_ms, 3)
-    if args.no_peers:
+    if not peers or cas_res is None or croc_res is None:
         return out
-    from bench.mpc_casadi import CasadiOcp
-    from bench.mpc_crocoddyl import solve_fddp
-
-    problem = bound_problem(mpc, robot)
-    U0 = np.zeros((settings.nodes, mpc.nu))
-    croc = [
-        solve_fddp(problem, U0, settings.tolerance, 500) for _ in range(max(1, args.peer_repeats))
-    ]
-    c_iter = float(np.median([c.iter_ms for c in croc]))
-    out["crocoddyl_iter_ms_median"] = round(c_iter, 3)
-    out["crocoddyl_iterations"] = croc[0].iterations
-    out["crocoddyl_converged"] = croc[0].converged
-    out["crocoddyl_cost"] = croc[0].cost
-    out["ratio_vs_crocoddyl"] = round(our_iter_ms / c_iter, 4)
-    out["cost_rel_diff_vs_crocoddyl"] = abs(cold_sol.cost - croc[0].cost) / abs(croc[0].cost)
-    ocp = CasadiOcp(problem)
-    X0 = problem.rollout(U0)
-    cas = [ocp.solve(X0, U0) for _ in range(max(1, args.peer_repeats))]
-    c_ms = float(np.median([c.solve_ms for c in cas]))
-    out["casadi_solve_ms_median"] = round(c_ms, 2)
-    out["casadi_iterations"] = cas[0].iterations
-    out["casadi_status"] = cas[0].status
-    out["casadi_cost"] = cas[0].cost
-    out["cost_rel_diff_vs_casadi"] = abs(cold_sol.cost - cas[0].cost) / abs(cas[0].cost)
-    out["ratio_vs_casadi"] = round(float(np.median(cold_ms)) / c_ms, 4)
+    out["crocoddyl_iter_ms_median"] = round(croc.wall, 3)
+    out["crocoddyl_iter_cpu_ms_median"] = round(croc.cpu, 3)
+    out["crocoddyl_iterations"] = croc_res.iterations
+    out["crocoddyl_converged"] = croc_res.converged
+    out["crocoddyl_cost"] = croc_res.cost
+    out["ratio_vs_crocoddyl"] = round(ours_iter.wall / croc.wall, 4)
+    out["ratio_vs_crocoddyl_cpu"] = round(ours_iter.cpu / croc.cpu, 4)
+    out["cost_rel_diff_vs_crocoddyl"] = abs(cold_sol.cost - croc_res.cost) / abs(croc_res.cost)
+    out["casadi_build_s"] = round(ocp.build_s, 1)
+    out["casadi_solve_ms_median"] = round(cas.wall, 2)
+    out["casadi_solve_cpu_ms_median"] = round(cas.cpu, 2)
+    out["casadi_iterations"] = cas_res.iterations
+    out["casadi_status"] = cas_res.status
+    out["casadi_cost"] = cas_res.cost
+    out["cost_rel_diff_vs_casadi"] = abs(cold_sol.cost - cas_res.cost) / abs(cas_res.cost)
+    out["ratio_vs_casadi"] = round(ours.wall / cas.wall, 4)
+    out["ratio_vs_casadi_cpu"] = round(ours.cpu / cas.cpu, 4)
     return out

@@ -16,7 +16,13 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.mpc.constraints import BoxLimits, ObstacleClearance, RelaxedBarrier, SelfCollision
+from agents.mpc.constraints import (
+    BoxLimits,
+    LinearInputLimits,
+    ObstacleClearance,
+    RelaxedBarrier,
+    SelfCollision,
+)
 from agents.mpc.costs import (
     BasePoseTracking,
     EeTracking,
@@ -148,6 +154,14 @@ class CasadiOcp:
                     expr += _barrier(v[int(i)] - t.lower[j], t.barrier)
                     expr += _barrier(t.upper[j] - v[int(i)], t.barrier)
                 (state_terms if t.variable == "state" else input_terms).append((item.name, expr))
+            elif isinstance(t, LinearInputLimits):
+                Au = ca.DM(t.A) @ u
+                expr = 0
+                for j in range(t.A.shape[0]):
+                    expr += _barrier(t.b[j] - Au[j], t.barrier) + _barrier(
+                        t.b[j] + Au[j], t.barrier
+                    )
+                input_terms.append((item.name, expr))
             elif isinstance(t, SelfCollision):
                 expr = 0
                 for ai, s_i in enumerate(t.arm):

@@ -7,7 +7,8 @@ Three runs on the same world (``thesis.yaml`` by default: four robots, four lida
 * ``rtf_step_only``: :meth:`SimWorld.step` with the driver loop at 100 Hz, the lidars at their
   rate and a :class:`JointState` per robot at 100 Hz, no network;
 * ``rtf_with_zenoh``: :class:`SimNode` at ``--rate max`` on a loopback Zenoh session, with a
-  second session subscribed to every joint state, scan and clock and decoding them.
+  second session subscribed to every joint state and scan (it counts them and decodes the first
+  of each kind: decoding is the receivers' work, in their own processes).
 
 Real-time factor = sim seconds / wall seconds. Each run also reports ``*_cpu``: sim seconds per
 CPU second of this process (all its threads), which a loaded machine disturbs less; the load
@@ -72,14 +73,18 @@ def _with_zenoh(world: SimWorld, seconds: float) -> tuple[float, float, dict[str
     got = {"joint_states": 0, "scans": 0}
     lock = threading.Lock()
 
+    # The receivers are other processes (agents); here a second session counts what arrives and
+    # decodes the first message of each kind, so the decoding cost stays out of the sim's figure.
     def on_js(sample: Any) -> None:
-        decode(JointState, sample.payload.to_bytes())
         with lock:
+            if got["joint_states"] == 0:
+                decode(JointState, sample.payload.to_bytes())
             got["joint_states"] += 1
 
     def on_scan(sample: Any) -> None:
-        decode(Scan, sample.payload.to_bytes())
         with lock:
+            if got["scans"] == 0:
+                decode(Scan, sample.payload.to_bytes())
             got["scans"] += 1
 
     with zenoh.open(listen.to_config()) as sim_session, zenoh.open(connect.to_config()) as client:

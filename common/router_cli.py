@@ -6,8 +6,8 @@ simulator and the coordinator connect to it where multicast scouting cannot reac
 networks, and fleets that span several networks.
 
 ``comanip health`` is the probe for health checks and scripts. It opens a short-lived session
-(client mode unless ``-m`` says otherwise) and exits 0 when everything asked for is present
-within ``--timeout-s``: liveliness tokens (``--key``, ``--robot``, ``--sim``,
+(client mode unless ``-m`` or a ``-c`` file says otherwise) and exits 0 when everything asked
+for is present within ``--timeout-s``: liveliness tokens (``--key``, ``--robot``, ``--sim``,
 ``--coordinator``) and, with ``--router``, a router that answers on the ``-e`` endpoint::
 
     comanip health --router -e tcp/router:7447
@@ -196,6 +196,8 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 def _cmd_health(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
+    if settings.mode is None and not settings.config_file:
+        settings.mode = "client"  # a probe neither listens nor routes; a -c file's mode wins
     keys = health_keys(args, settings)
     try:
         report = check_health(settings, keys, args.router, args.timeout_s)
@@ -229,7 +231,8 @@ def register(sub: Any) -> None:
     h = sub.add_parser(
         "health",
         help="probe liveliness tokens and the router (exit 0 when all are present)",
-        description="Open a short-lived Zenoh session (client mode unless -m is given) and "
+        description="Open a short-lived Zenoh session (client mode unless -m or a -c file "
+        "says otherwise) and "
         "exit 0 when every token asked for is present and, with --router, a router answers; "
         "exit 1 naming what is missing after --timeout-s; exit 2 if no session can be opened.",
     )
@@ -246,7 +249,7 @@ def register(sub: Any) -> None:
                    help="keep polling this long before giving up [s] (default 5)")  # fmt: skip
     h.add_argument("--json", action="store_true", help="print one JSON object")
     add_zenoh_args(h)
-    h.set_defaults(func=_cmd_health, mode="client")
+    h.set_defaults(func=_cmd_health)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

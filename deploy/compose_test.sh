@@ -12,8 +12,8 @@
 #   5. submit a carry from the CLI in a container on that network and watch it to the end,
 #      asserting success; COMPOSE_TEST_STEP5=fleet checks instead that the router, the agents'
 #      liveliness tokens, the simulator and the coordinator are all up;
-#   6. tear everything down (containers, volumes, network; dockerd if started here), on every
-#      exit path.
+#   6. stop the services with SIGINT and check that each one exits cleanly; tear everything
+#      down (containers, volumes, network; dockerd if started here), on every exit path.
 #
 # Environment (all optional):
 #   COMPOSE_TEST_STEP5        carry (default) | fleet
@@ -398,5 +398,16 @@ sys.exit(0 if d.get("success", state in ("done", "succeeded", "success")) else 1
     log "task $task_id succeeded"
 fi
 
-# --- 6. teardown: in cleanup (trap EXIT) ------------------------------------------------------
+# --- 6. a clean stop, then teardown (in cleanup, on every exit path) --------------------------
+stage "6 clean stop"
+# shellcheck disable=SC2086
+compose stop --timeout 20 $SERVICES >&2
+unclean=()
+for s in $SERVICES; do
+    code=$(docker inspect --format '{{.State.ExitCode}}' "$(compose ps -q "$s")")
+    # 0, or 130 from a KeyboardInterrupt; 137 would mean SIGKILL after the grace period.
+    [[ $code == 0 || $code == 130 ]] || unclean+=("$s exited $code")
+done
+((${#unclean[@]} == 0)) || die "services did not stop cleanly on SIGINT: ${unclean[*]}"
+log "every service stopped on SIGINT within the grace period"
 stage_end

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from agents.mpc.costs import CostTerm, NodeContext, Quadratic, Variable
 from agents.mpc.kinematics import HorizonKinematics, horizon_quadratic
 from common.errors import InvalidInputError
+from common.mecanum import WheelBase
 
 Array = NDArray[np.float64]
 
@@ -163,6 +164,50 @@ class BoxLimits(BarrierTerm):
         hess = np.zeros((B, n, n))
         hess[:, self.index, self.index] = d2_l + d2_u
         return Quadratic(np.sum(val_l + val_u, axis=1), grad, hess)
+
+
+class LinearInputLimits(BarrierTerm):
+    """``|A u| <= b`` row by row: the wheel-speed limits of the base, ``|H v_base| <= w_max``,
+    which bind before the per-component twist limits when the base drives and turns at once."""
+
+    variable: Variable = "input"
+
+    def __init__(self, A: Array, b: Array, barrier: RelaxedBarrier) -> None:
+        super().__init__(barrier)
+        self.A = np.asarray(A, dtype=float)
+        self.b = np.asarray(b, dtype=float)
+
+    def constraint(self, ctx: NodeContext, jacobian: bool) -> tuple[Array, Array | None]:
+        Au = ctx.u @ self.A.T
+        h = np.concatenate([self.b - Au, self.b + Au], axis=1)
+        if not jacobian:
+            return h, None
+        B = ctx.u.shape[0]
+        dh = np.broadcast_to(
+            np.concatenate([-self.A, self.A]), (B, *(2 * self.A.shape[0], self.A.shape[1]))
+        )
+        return h, np.array(dh)
+
+    def quadratic(self, ctx: NodeContext) -> Quadratic:
+        h, _ = self.constraint(ctx, jacobian=False)
+        B, n = ctx.u.shape
+        if float(h.min(initial=np.inf)) >= self.barrier.activation:
+            return _zero_quadratic(B, n)
+        val, d1, d2 = self.barrier.derivatives(h)
+        G = np.concatenate([-self.A, self.A])  # (2m, n)
+        grad = d1 @ G
+        hess = (G.T[None] * d2[:, None, :]) @ G
+        return Quadratic(np.sum(val, axis=1), grad, hess)
+
+
+def wheel_speed_limits(
+    robot_base: WheelBase, n_arm: int, barrier: RelaxedBarrier
+) -> LinearInputLimits:
+    """Wheel speeds [rad/s] of the base input within the motors' limit."""
+    nb = robot_base.twist_dim
+    H = np.column_stack([robot_base.twist_to_wheels(np.eye(nb)[j]) for j in range(nb)])
+    A = np.hstack([H, np.zeros((H.shape[0], n_arm))])
+    return LinearInputLimits(A, np.full(H.shape[0], robot_base.max_wheel_speed_rad_s), barrier)
 
 
 _ZEROS: dict[tuple[int, int], Quadratic] = {}

@@ -369,8 +369,9 @@ class HorizonKinematics:
                 z = np.swapaxes(joint_z, 1, 2)  # (B, 3, 6)
                 o = np.swapaxes(joint_o, 1, 2)
                 Jl = _cross_cols(z, ee_p_b[:, :, None] - o)
-                _rotate_rows(ee_jac[:, :3, 3:9], Jl, cb, sb)
-                _rotate_rows(ee_jac[:, 3:, 3:9], z, cb, sb)
+                Rb = _yaw_rotations(c, s)
+                ee_jac[:, :3, 3:9] = Rb @ Jl
+                ee_jac[:, 3:, 3:9] = Rb @ z
         return KinematicsData(
             q=Q,
             cos_yaw=c,
@@ -406,7 +407,7 @@ class HorizonKinematics:
             p = data.sphere_p_base[nodes, spheres]  # (M, 3)
             Ja = _cross_cols(z, p[:, :, None] - o) * self.spheres.mask[spheres][:, None, :]
             if world:
-                _rotate_rows(J[:, :, 3:9], Ja, c[:, None], s[:, None])
+                J[:, :, 3:9] = _yaw_rotations(c, s) @ Ja
             else:
                 J[:, :, 3:9] = Ja
         if world:
@@ -481,6 +482,17 @@ def horizon_quadratic(J: Array, w: Array, W: Array) -> tuple[Array, Array]:
     return grad, hess
 
 
+def _yaw_rotations(c: Array, s: Array) -> Array:
+    """(B, 3, 3) rotations about z from their cosines and sines (B,)."""
+    R = np.zeros((c.shape[0], 3, 3))
+    R[:, 0, 0] = c
+    R[:, 0, 1] = -s
+    R[:, 1, 0] = s
+    R[:, 1, 1] = c
+    R[:, 2, 2] = 1.0
+    return R
+
+
 def _cross_cols(a: Array, b: Array) -> Array:
     """Cross products of 3-vectors stored along axis -2 (..., 3, n)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
@@ -490,13 +502,6 @@ def _cross_cols(a: Array, b: Array) -> Array:
     out[..., 1, :] = a2 * b0 - a0 * b2
     out[..., 2, :] = a0 * b1 - a1 * b0
     return out
-
-
-def _rotate_rows(out: Array, v: Array, c: Array, s: Array) -> None:
-    """``out = Rz v`` for 3-vectors stored along axis -2, with c, s broadcast per batch."""
-    out[..., 0, :] = c * v[..., 0, :] - s * v[..., 1, :]
-    out[..., 1, :] = s * v[..., 0, :] + c * v[..., 1, :]
-    out[..., 2, :] = v[..., 2, :]
 
 
 _MODELS: weakref.WeakKeyDictionary[RobotModel, HorizonKinematics] = weakref.WeakKeyDictionary()

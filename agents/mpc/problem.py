@@ -24,6 +24,7 @@ from agents.mpc.constraints import (
     input_limits,
     is_zero,
     joint_limits,
+    wheel_speed_limits,
 )
 from agents.mpc.costs import (
     BasePoseTracking,
@@ -142,6 +143,14 @@ class OcpModel:
             )
         if s.use_input_limits:
             self.costs.add("input_limits", input_limits(self.dynamics.u_max, lim_b), 1.0)
+            wheel_b = RelaxedBarrier(
+                s.wheel_barrier.mu, s.wheel_barrier.delta, s.wheel_barrier.activation
+            )
+            self.costs.add(
+                "wheel_speed_limits",
+                wheel_speed_limits(robot.base, self.dynamics.n_arm, wheel_b),
+                1.0,
+            )
         if s.use_self_collision and robot.has_arm:
             sb = s.self_collision_barrier
             self.self_collision = SelfCollision(

@@ -45,6 +45,7 @@ class MpcSettings(BaseModel):
     self_collision_margin_m: float = Field(0.02, ge=0.0)
     obstacle_margin_m: float = Field(0.03, ge=0.0)
     limit_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=2e-3, activation=0.2)
+    wheel_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=0.05, activation=4.0)
     collision_barrier: BarrierSettings = BarrierSettings(mu=0.5, delta=2e-3, activation=0.1)
     self_collision_barrier: BarrierSettings = BarrierSettings(mu=0.5, delta=2e-3, activation=0.05)
     use_joint_limits: bool = True

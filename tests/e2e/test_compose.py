@@ -21,6 +21,7 @@ TEARDOWN_S = 180
 
 
 @pytest.mark.slow
+@pytest.mark.compose
 def test_compose_stack_builds_offline_and_runs(tmp_path: Path) -> None:
     log = tmp_path / "compose_test.log"
     with log.open("w") as out:

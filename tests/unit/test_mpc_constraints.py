@@ -12,6 +12,7 @@ from agents.mpc.constraints import (
     box_sdf,
     input_limits,
     joint_limits,
+    wheel_speed_limits,
 )
 from agents.mpc.costs import NodeContext
 from agents.mpc.kinematics import HorizonKinematics
@@ -135,6 +136,25 @@ def test_penalties_stay_finite_inside_obstacles_and_past_limits() -> None:
         assert np.all(np.isfinite(q.value)) and np.all(np.isfinite(q.gradient))
         assert np.all(np.isfinite(q.hessian))
         assert np.max(q.value) > 0.0
+
+
+def test_wheel_speed_limits_follow_the_mecanum_kinematics() -> None:
+    term = wheel_speed_limits(ROBOT.base, 6, RelaxedBarrier(0.1, 0.05, 4.0))
+    rng = np.random.default_rng(8)
+    U = np.zeros((6, 9))
+    U[:, :3] = rng.uniform(-1.0, 1.0, size=(6, 3)) * [1.3, 1.3, 4.0]
+    X = np.zeros((6, 9))
+    h, dh = term.constraint(_ctx(X, U=U), jacobian=True)
+    wheels = np.array([ROBOT.base.twist_to_wheels(u[:3]) for u in U])
+    np.testing.assert_allclose(h[:, :4], 40.0 - wheels)
+    np.testing.assert_allclose(h[:, 4:], 40.0 + wheels)
+    # Full speed ahead while turning at full rate saturates the wheels: the barrier is active.
+    U[0, :3] = [1.3, 1.3, 4.0]
+    q = term.quadratic(_ctx(X, U=U))
+    _, d1, d2 = term.barrier.derivatives(term.constraint(_ctx(X, U=U), jacobian=False)[0])
+    np.testing.assert_allclose(q.gradient, np.einsum("bp,bpi->bi", d1, dh), atol=1e-9)
+    np.testing.assert_allclose(q.hessian, np.einsum("bpi,bp,bpj->bij", dh, d2, dh), atol=1e-9)
+    assert q.value[0] > 0.0
 
 
 def test_box_limits_derivatives() -> None:

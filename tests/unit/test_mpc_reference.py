@@ -1,11 +1,10 @@
-"""References and moving obstacles: sampling, interpolation and validation."""
+"""References: sampling, interpolation and validation."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from agents.mpc.obstacles import SphereObstacles
 from agents.mpc.reference import Reference, SampledPoses, batch_exp3
 from common.errors import InvalidInputError
 from common.se3 import exp3, planar_pose
@@ -48,24 +47,3 @@ def test_batch_exp3_matches_exp3() -> None:
     w[0] = 0.0
     for k in range(10):
         np.testing.assert_allclose(batch_exp3(w)[k], exp3(w[k]), atol=1e-12)
-
-
-def test_obstacles_interpolate_and_hold() -> None:
-    c = np.array([[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], [[2.0, 0.0, 0.0], [1.0, 1.0, 3.0]]])
-    obs = SphereObstacles(np.array([1.0, 2.0]), c, np.array([0.1, 0.2]))
-    at = obs.at(np.array([0.0, 1.5, 5.0]))
-    np.testing.assert_allclose(at[0], c[0])
-    np.testing.assert_allclose(at[1], [[1.0, 0.0, 0.0], [1.0, 1.0, 2.0]])
-    np.testing.assert_allclose(at[2], c[1])
-    assert SphereObstacles.empty().at(np.zeros(3)).shape == (3, 0, 3)
-    static = SphereObstacles.static([[0.0, 1.0, 2.0]], [0.5])
-    both = SphereObstacles.combine([obs, static, SphereObstacles.empty()])
-    assert both.count == 3
-    np.testing.assert_allclose(both.at(np.array([1.5]))[0, 2], [0.0, 1.0, 2.0])
-
-
-def test_obstacle_validation() -> None:
-    with pytest.raises(InvalidInputError, match=r"centres \(K, S, 3\)"):
-        SphereObstacles(np.zeros(2), np.zeros((2, 3)), np.zeros(3))
-    with pytest.raises(InvalidInputError, match=">= 0 m"):
-        SphereObstacles.static([[0.0, 0.0, 0.0]], [-1.0])
