@@ -35,10 +35,16 @@ class BoxFit:
 class PerceptionSettings:
     floor_z_m: float = 0.02
     max_z_m: float = 1.0
-    cluster_cell_m: float = 0.05
+    # Lidar columns are 1 deg apart: 5 cm between returns at 3 m. Cells of 10 cm keep a face in
+    # one cluster out to about 5 m (and a wall in one cluster, too long to be a box).
+    cluster_cell_m: float = 0.10
+    max_range_m: float = 5.0
     min_points: int = 12
-    max_extent_m: float = 1.2
+    max_extent_m: float = 1.0
     min_extent_m: float = 0.08
+    max_height_m: float = 0.6
+    min_height_m: float = 0.08
+    single_face_width_m: float = 0.05
     footprint_margin_m: float = 0.10
 
 
@@ -209,6 +215,8 @@ def detect_boxes(
     s = settings or PerceptionSettings()
     p = np.asarray(points_world, dtype=float)
     p = p[(p[:, 2] > s.floor_z_m) & (p[:, 2] < s.max_z_m)]
+    if viewpoint_xy is not None:
+        p = p[np.linalg.norm(p[:, :2] - np.asarray(viewpoint_xy), axis=1) <= s.max_range_m]
     p = remove_footprints(p, exclude_robots, robot_half_lw, s.footprint_margin_m)
     fits = []
     for idx in cluster_grid(p[:, :2], s.cluster_cell_m):
@@ -218,6 +226,17 @@ def detect_boxes(
         span = np.ptp(cl[:, :2], axis=0)
         if np.max(span) > s.max_extent_m or np.max(span) < s.min_extent_m:
             continue
-        fits.append(fit_box(cl, expected_size, viewpoint_xy))
+        top = float(np.percentile(cl[:, 2], 98))
+        if not s.min_height_m <= top <= s.max_height_m:
+            continue
+        fit = fit_box(cl, expected_size, viewpoint_xy)
+        if fit.size[1] < s.single_face_width_m and expected_size is None:
+            # One face seen: its length and the height are measured, the depth is not. The
+            # centre lies somewhere behind the face: report it low quality, with a variance
+            # that covers half a box length, and let the coordinator's fusion of several
+            # robots' views pin it down.
+            fit = BoxFit(fit.position, fit.yaw, fit.size, fit.covariance + np.array([0.2**2, 0.2**2, 0.0, 0.0]),
+                         fit.quality * 0.25, fit.n_points)  # fmt: skip
+        fits.append(fit)
     fits.sort(key=lambda f: -f.n_points)
     return fits

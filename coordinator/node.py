@@ -482,7 +482,10 @@ class Coordinator:
                 if np.linalg.norm(obj.fused.position[:2] - fused.position[:2]) < self.s.association_radius_m:
                     match = name
                     break
-            # Objects carried by robots move: track by nearest position.
+            # Objects carried by robots move: track by nearest position. A new object needs a
+            # confident estimate (a wall fragment or a single face seen once is not one).
+            if match is None and fused.quality < self.s.perception_min_quality:
+                continue
             if match is None:
                 match = f"box{len(self.objects) + 1}"
                 self.objects[match] = TrackedObject(match, fused, now)

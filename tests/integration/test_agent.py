@@ -27,7 +27,7 @@ from common.harness import Fleet
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-BOX = BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.6, y=-1.6, yaw=0.35))
+BOX = BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.6, y=-1.6, yaw=1.0))
 
 
 def world() -> WorldConfig:
