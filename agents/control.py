@@ -22,6 +22,11 @@ from common.robot import RobotModel
 
 Array = NDArray[np.float64]
 
+# Speeds for the time-to-go estimate [m/s]: the rest of an untimed move past the horizon, and
+# catching up with a timed reference that runs ahead.
+NOMINAL_SPEED_M_S = 0.25
+CATCH_UP_SPEED_M_S = 0.15
+
 
 @dataclass(frozen=True)
 class PeerObstacle:
@@ -106,19 +111,30 @@ class Controller:
         )
 
     def eta(self, goal: ActiveGoal, times: Array, states: Array, t: float) -> float:
-        """Time to reach the goal [s]: the first predicted node within tolerance (not before the
-        goal's own end time); past the horizon, the rest at the speed the prediction shows."""
+        """Time to reach the goal [s].
+
+        A timed goal (``arrive_at``, or a trajectory) ends at its end time if the robot keeps up
+        with its reference; a lag behind the reference now adds the time to catch up at the
+        catch-up speed. An untimed goal: the first predicted node within tolerance, or past the
+        horizon the rest of the way at the nominal speed."""
+        to_end = goal.end_time - t
+        if to_end > 0.0:
+            ref = self._reference_error(goal, states[0], t)
+            return to_end + max(0.0, ref - goal.tolerance_m) / CATCH_UP_SPEED_M_S
         errs = np.array([self._error(goal, q) for q in states])
-        tol = goal.tolerance_m
-        inside = np.flatnonzero(errs <= tol)
-        end = max(goal.end_time - t, 0.0)
+        inside = np.flatnonzero(errs <= goal.tolerance_m)
         if inside.size:
-            return max(float(times[inside[0]] - t), end)
-        horizon = float(times[-1] - times[0])
-        progress_rate = (errs[0] - errs[-1]) / horizon if horizon > 0 else 0.0
-        if progress_rate <= 1e-4:
-            return max(horizon + errs[-1] / 0.1, end)
-        return max(horizon + errs[-1] / progress_rate, end)
+            return float(times[inside[0]] - t)
+        return float(times[-1] - t) + float(errs[-1]) / NOMINAL_SPEED_M_S
+
+    def _reference_error(self, goal: ActiveGoal, q: Array, t: float) -> float:
+        ee = goal.ee_at(t)
+        if ee is not None:
+            return float(np.linalg.norm(self.robot.fk(q)[:3, 3] - ee[:3, 3]))
+        b = goal.base_at(t)
+        if b is not None:
+            return float(math.hypot(q[0] - b[0], q[1] - b[1]))
+        return 0.0
 
     def _error(self, goal: ActiveGoal, q: Array) -> float:
         if goal.final_ee is not None:

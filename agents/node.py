@@ -242,14 +242,18 @@ class Agent:
                 self._set_fault(f"MPC failed: {type(exc).__name__}: {exc}"[:200], mpc=True)
                 continue
             dur = time.perf_counter() - t0
-            self._mpc_stamps.append(time.monotonic())
+            # On the driver clock (sim time in simulation): the rate of replans, and how far the
+            # clock ran on while this one was computed.
+            latest = self.driver.latest()
+            lag = (latest.stamp - st.stamp) if latest is not None else 0.0
+            self._mpc_stamps.append(st.stamp)
             if len(self._mpc_stamps) >= 2:
                 span = self._mpc_stamps[-1] - self._mpc_stamps[0]
                 self.mpc_rate_hz = (len(self._mpc_stamps) - 1) / span if span > 0 else 0.0
-            if dur > self.s.mpc_deadline_factor * period or not plan.ok:
+            if lag > self.s.mpc_deadline_factor * period or not plan.ok:
                 self.mpc_misses += 1
                 if self.mpc_misses >= self.s.mpc_max_misses:
-                    why = "no solution" if not plan.ok else f"{dur * 1e3:.0f} ms per cycle"
+                    why = "no solution" if not plan.ok else f"{dur * 1e3:.0f} ms per cycle, {lag * 1e3:.0f} ms of driver time"
                     self._set_fault(f"MPC missed its deadline {self.mpc_misses} times ({why})", mpc=True)
             else:
                 self.mpc_misses = 0
@@ -280,11 +284,11 @@ class Agent:
             if p.plan is not None and now - p.plan.stamp <= self.s.stale_plan_age_s and p.plan.times.size > 0:
                 out.append(PeerObstacle(p.robot_id, p.plan.plan_id, p.plan.times, p.plan.sphere_centres,
                                         p.plan.sphere_radii))  # fmt: skip
-            elif p.state is not None:
-                model = self._peer_model(p.state.variant)
-                if model is None or p.state.q.shape != (model.nq,):
+            elif (pst := p.state) is not None:
+                model = self._peer_model(pst.variant)
+                if model is None or pst.q.shape != (model.nq,):
                     continue
-                c, r = robot_spheres(model, p.state.q)
+                c, r = robot_spheres(model, pst.q)
                 out.append(PeerObstacle(p.robot_id, -1, np.array([now]), c[None], r + self.s.peer_margin_m))
         return out
 
@@ -505,8 +509,8 @@ class Agent:
         T_ws = self._control_robot.fk(st.q, "lidar_link")
         pw = points_to_world(points, T_ws)
         with self.lock:
-            others = [(float(p.state.q[0]), float(p.state.q[1]), float(p.state.q[2]))
-                      for p in self.peers.values() if p.alive and p.state is not None]  # fmt: skip
+            states = [p.state for p in self.peers.values() if p.alive]
+        others = [(float(s.q[0]), float(s.q[1]), float(s.q[2])) for s in states if s is not None]
         exclude = [(float(st.q[0]), float(st.q[1]), float(st.q[2])), *others]
         fits = detect_boxes(pw, exclude, viewpoint_xy=(float(T_ws[0, 3]), float(T_ws[1, 3])))
         for fit in fits[:4]:

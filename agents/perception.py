@@ -68,31 +68,34 @@ def remove_footprints(
 
 
 def cluster_grid(points_xy: Array, cell: float) -> list[NDArray[np.int64]]:
-    """Connected components of occupied grid cells (8-neighbourhood); returns point indices."""
+    """Connected components of occupied grid cells (8-neighbourhood); returns point indices.
+    Vectorised over points; the search runs over occupied cells only."""
     if len(points_xy) == 0:
         return []
     ij = np.floor(points_xy / cell).astype(np.int64)
-    cells: dict[tuple[int, int], list[int]] = {}
-    for idx, (i, j) in enumerate(map(tuple, ij)):
-        cells.setdefault((int(i), int(j)), []).append(idx)
-    seen: set[tuple[int, int]] = set()
-    clusters: list[NDArray[np.int64]] = []
-    for start in cells:
-        if start in seen:
+    cells, inverse = np.unique(ij, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    index = {(int(a), int(b)): k for k, (a, b) in enumerate(cells)}
+    label = np.full(len(cells), -1, dtype=np.int64)
+    n_labels = 0
+    for start, (a0, b0) in enumerate(cells):
+        if label[start] >= 0:
             continue
-        stack, members = [start], []
-        seen.add(start)
+        label[start] = n_labels
+        stack = [(int(a0), int(b0))]
         while stack:
             ci, cj = stack.pop()
-            members.extend(cells[(ci, cj)])
             for di in (-1, 0, 1):
                 for dj in (-1, 0, 1):
-                    nb = (ci + di, cj + dj)
-                    if nb in cells and nb not in seen:
-                        seen.add(nb)
-                        stack.append(nb)
-        clusters.append(np.asarray(members, dtype=np.int64))
-    return clusters
+                    k = index.get((ci + di, cj + dj))
+                    if k is not None and label[k] < 0:
+                        label[k] = n_labels
+                        stack.append((ci + di, cj + dj))
+        n_labels += 1
+    point_label = label[inverse]
+    order = np.argsort(point_label, kind="stable")
+    bounds = np.searchsorted(point_label[order], np.arange(n_labels + 1))
+    return [order[bounds[i] : bounds[i + 1]] for i in range(n_labels)]
 
 
 def convex_hull(points: Array) -> Array:

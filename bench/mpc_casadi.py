@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -149,21 +150,21 @@ class CasadiOcp:
                 input_terms.append((item.name, 0.5 * ca.dot(ca.DM(t.r), u * u)))
             elif isinstance(t, BoxLimits):
                 v = x if t.variable == "state" else u
-                expr = 0
-                for j, i in enumerate(t.index):
-                    expr += _barrier(v[int(i)] - t.lower[j], t.barrier)
-                    expr += _barrier(t.upper[j] - v[int(i)], t.barrier)
+                expr = ca.SX(0)
+                for j, col in enumerate(t.index.tolist()):
+                    expr += _barrier(v[col] - t.lower[j], t.barrier)
+                    expr += _barrier(t.upper[j] - v[col], t.barrier)
                 (state_terms if t.variable == "state" else input_terms).append((item.name, expr))
             elif isinstance(t, LinearInputLimits):
                 Au = ca.DM(t.A) @ u
-                expr = 0
+                expr = ca.SX(0)
                 for j in range(t.A.shape[0]):
                     expr += _barrier(t.b[j] - Au[j], t.barrier) + _barrier(
                         t.b[j] + Au[j], t.barrier
                     )
                 input_terms.append((item.name, expr))
             elif isinstance(t, SelfCollision):
-                expr = 0
+                expr = ca.SX(0)
                 for ai, s_i in enumerate(t.arm):
                     for k in range(t.n_box):
                         h = _box_sdf(base_c[int(s_i)], t.box_centre[k], t.box_half[k])
@@ -174,11 +175,11 @@ class CasadiOcp:
                         expr += _barrier(dist - t.pair_radius[di, pi] - t.margin, t.barrier)
                 state_terms.append((item.name, expr))
             elif isinstance(t, ObstacleClearance):
-                expr = 0
-                for s_i in range(kin.spheres.size):
+                expr = ca.SX(0)
+                for si in range(kin.spheres.size):
                     for o in range(n_obs):
-                        dist = ca.norm_2(world_c[s_i] - oc[:, o])
-                        h = dist - t.radius[s_i] - problem.obstacle_r[o] - t.margin
+                        dist = ca.norm_2(world_c[si] - oc[:, o])
+                        h = dist - float(t.radius[si]) - float(problem.obstacle_r[o]) - t.margin
                         expr += _barrier(h, t.barrier)
                 state_terms.append((item.name, expr))
             else:  # pragma: no cover - a new term needs its CasADi twin
@@ -205,7 +206,7 @@ class CasadiOcp:
         X = ca.SX.sym("X", nx, N + 1)
         U = ca.SX.sym("U", nu, N)
         weights = {c_.name: problem.node_weights(c_) for c_ in m.costs.active()}
-        J = 0
+        J = ca.SX(0)
         g = [X[:, 0] - ca.DM(problem.x0)]
         for k in range(N + 1):
             pk = problem.ee_p_ref[k] if problem.ee_p_ref is not None else np.zeros(3)
@@ -225,15 +226,15 @@ class CasadiOcp:
                         J += wk * ivals[i]
                 g.append(X[:, k + 1] - f_dyn(X[:, k], U[:, k]))
         self.nx, self.nu, self.N = nx, nu, N
-        w = ca.vertcat(ca.vec(X), ca.vec(U))
-        opts = {
+        decision = ca.vertcat(ca.vec(X), ca.vec(U))
+        opts: dict[str, Any] = {
             "ipopt.print_level": 0,
             "print_time": 0,
             "ipopt.tol": tolerance,
             "ipopt.max_iter": 1000,
             "ipopt.sb": "yes",
         }
-        self.solver = ca.nlpsol("ocp", "ipopt", {"x": w, "f": J, "g": ca.vertcat(*g)}, opts)
+        self.solver = ca.nlpsol("ocp", "ipopt", {"x": decision, "f": J, "g": ca.vertcat(*g)}, opts)
         self.n_g = int(sum(gi.shape[0] for gi in g))
         self.build_s = time.perf_counter() - start
 

@@ -23,7 +23,19 @@ from agents.mpc.problem import HorizonProblem
 Array = NDArray[np.float64]
 
 
-class NodeActionModel(crocoddyl.ActionModelAbstract):  # type: ignore[misc]
+@dataclass(frozen=True)
+class _NodeRefs:
+    """The references and obstacles of one node."""
+
+    times: Array
+    ee_p_ref: Array | None
+    ee_rot_ref: Array | None
+    base_ref: Array | None
+    obstacle_c: Array
+    obstacle_r: Array
+
+
+class NodeActionModel(crocoddyl.ActionModelAbstract):
     """Node k of the horizon (running if k < N, terminal if k == N)."""
 
     def __init__(self, problem: HorizonProblem, k: int) -> None:
@@ -42,7 +54,7 @@ class NodeActionModel(crocoddyl.ActionModelAbstract):  # type: ignore[misc]
         self.input_items = [(t, w) for t, w in self.input_items if w != 0.0]
         p = problem
         sl = slice(k, k + 1)
-        self._refs = dict(
+        self._refs = _NodeRefs(
             times=p.times[sl],
             ee_p_ref=None if p.ee_p_ref is None else p.ee_p_ref[sl],
             ee_rot_ref=None if p.ee_rot_ref is None else p.ee_rot_ref[sl],
@@ -55,7 +67,18 @@ class NodeActionModel(crocoddyl.ActionModelAbstract):  # type: ignore[misc]
         X = np.asarray(x, dtype=float)[None]
         U = np.zeros((1, self.problem.model.nu)) if u is None else np.asarray(u, dtype=float)[None]
         kin = self.problem.model.kinematics.compute(X, jacobians=jacobians)
-        return NodeContext(x=X, u=U, kin=kin, **self._refs)
+        r = self._refs
+        return NodeContext(
+            times=r.times,
+            x=X,
+            u=U,
+            kin=kin,
+            ee_p_ref=r.ee_p_ref,
+            ee_rot_ref=r.ee_rot_ref,
+            base_ref=r.base_ref,
+            obstacle_c=r.obstacle_c,
+            obstacle_r=r.obstacle_r,
+        )
 
     def calc(self, data: Any, x: Array, u: Array | None = None) -> None:
         m = self.problem.model

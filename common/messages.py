@@ -81,7 +81,7 @@ def _nd_validator(
             shape = tuple(raw_shape)
             if not isinstance(data, bytes | bytearray | memoryview):
                 raise ValueError("array data must be bytes")
-            if any(s < 0 for s in shape):
+            if shape and min(shape) < 0:
                 raise ValueError(f"array shape {shape} has a negative size")
             n = math.prod(shape)
             if n > max_elements:
@@ -90,7 +90,8 @@ def _nd_validator(
                 raise ValueError(
                     f"array data has {len(data)} bytes; shape {shape} needs {n * src.itemsize}"
                 )
-            arr = np.frombuffer(bytes(data), dtype=src).reshape(shape)
+            # One copy: frombuffer views the payload, astype below makes it a writable array.
+            arr = np.frombuffer(data, dtype=src).reshape(shape)
         else:
             arr = np.asarray(v)
             if arr.size > max_elements:
@@ -99,12 +100,12 @@ def _nd_validator(
                 )
         if arr.dtype.kind not in "fiub" or (target.kind != "b" and arr.dtype.kind == "b"):
             raise ValueError(f"array dtype {arr.dtype} is not valid; expected {target}")
-        arr = arr.astype(target, copy=True)
+        arr = arr.astype(target.newbyteorder("="), copy=True)
         if ndim is not None and arr.ndim != ndim:
             raise ValueError(
                 f"array has {arr.ndim} dimensions (shape {arr.shape}); expected {ndim}"
             )
-        if target.kind == "f" and not np.all(np.isfinite(arr)):
+        if target.kind == "f" and arr.size and not np.isfinite(arr).all():
             raise ValueError("array contains NaN or inf")
         return arr
 

@@ -149,7 +149,8 @@ class Coordinator:
         self.sim_time_wall: float = 0.0
         self.runners: dict[str, TaskRunner] = {}
         self.models: dict[str, RobotModel] = {}
-        self.phase_cfg = PhaseConfig()
+        # Robots publish their state at 100 Hz: a second of silence is a lost link, not jitter.
+        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0)
         self.sched_cfg = ScheduleConfig()
         self.stop_event = threading.Event()
         self.started = threading.Event()
@@ -431,7 +432,9 @@ class Coordinator:
             log.info("task %s: %s %s %s", task_id, kind, phase, detail)
 
     def _send_goals(self, runner: TaskRunner, goals: Mapping[str, Goal]) -> None:
+        stamp = max(self.now(), 0.0)
         for rid, goal in goals.items():
+            goal = goal.model_copy(update={"stamp": stamp})  # noqa: PLW2901 - sent now
             runner.last_goals[rid] = goal
             tid = runner.record.task_id
 
@@ -796,7 +799,7 @@ class Coordinator:
         held_from = st.held_from or Phase.APPROACH
         bad = [r for r in runner.plan.robots if r in obs.lost or (r in obs.robots and obs.robots[r].mode == "fault")]
         if not bad and len(obs.robots) == len(runner.plan.robots):
-            arrive = now + 2.0
+            arrive = max(runner.schedule.arrive_at, now + 1.0) if runner.schedule is not None else now + 2.0
             res = phases.resume_hold(runner.plan, st, now, arrive, "robots back", self.phase_cfg)
             self._apply(runner, res, now)
             return

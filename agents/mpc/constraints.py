@@ -67,6 +67,16 @@ class RelaxedBarrier:
     def value(self, h: Array) -> Array:
         return self.derivatives(h)[0]
 
+    def derivatives_active(self, h: Array) -> tuple[Array, Array, Array]:
+        """:meth:`derivatives` of values already known to lie below the activation distance."""
+        val, d1, d2 = self._raw(h)
+        a = self.activation
+        if math.isinf(a):
+            return val, d1, d2
+        mu = self.mu
+        pa, da = -mu * math.log(a), -mu / a
+        return val - pa - da * (h - a), d1 - da, d2
+
     def derivatives(self, h: Array) -> tuple[Array, Array, Array]:
         """Value, first and second derivative with respect to h."""
         a = self.activation
@@ -148,22 +158,18 @@ class BoxLimits(BarrierTerm):
         return h, dh
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
-        v = self._v(ctx)
         full = ctx.x if self.variable == "state" else ctx.u
         B, n = full.shape
-        h_l, h_u = v - self.lower, self.upper - v
-        if (
-            min(float(h_l.min(initial=np.inf)), float(h_u.min(initial=np.inf)))
-            >= self.barrier.activation
-        ):
+        h, _ = self.constraint(ctx, jacobian=False)  # (B, 2m): lower bounds, then upper
+        if float(h.min(initial=np.inf)) >= self.barrier.activation:
             return _zero_quadratic(B, n)
-        val_l, d1_l, d2_l = self.barrier.derivatives(h_l)
-        val_u, d1_u, d2_u = self.barrier.derivatives(h_u)
+        m = len(self.index)
+        val, d1, d2 = self.barrier.derivatives(h)
         grad = np.zeros((B, n))
-        grad[:, self.index] = d1_l - d1_u
-        hess = np.zeros((B, n, n))
-        hess[:, self.index, self.index] = d2_l + d2_u
-        return Quadratic(np.sum(val_l + val_u, axis=1), grad, hess)
+        grad[:, self.index] = d1[:, :m] - d1[:, m:]
+        hess = np.zeros((B, n * n))
+        hess[:, self.index * (n + 1)] = d2[:, :m] + d2[:, m:]
+        return Quadratic(np.sum(val, axis=1), grad, hess.reshape(B, n, n))
 
 
 class LinearInputLimits(BarrierTerm):
@@ -536,6 +542,6 @@ class ObstacleClearance(_ActiveBarrier):
         # Only the (node, sphere, obstacle) entries within the activation distance: a sweeping
         # obstacle is near a few spheres at each node.
         b, s, o = np.nonzero(h < self.barrier.activation)
-        v, d1, d2 = self.barrier.derivatives(h[b, s, o])
+        v, d1, d2 = self.barrier.derivatives_active(h[b, s, o])
         grad, hess = _entries_quadratic(B, b, d1, d2, self._gradients(ctx, b, s, o))
         return Quadratic(self._node_sum(B, b, v), grad, hess)

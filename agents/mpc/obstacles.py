@@ -61,7 +61,7 @@ class SphereObstacles:
     @classmethod
     def static(cls, centres: ArrayLike, radii: ArrayLike) -> SphereObstacles:
         c = np.asarray(centres, dtype=float).reshape(1, -1, 3)
-        return cls(np.zeros(1), c, radii)
+        return cls(np.zeros(1), c, np.asarray(radii, dtype=float))
 
     @classmethod
     def combine(cls, sets: list[SphereObstacles]) -> SphereObstacles:

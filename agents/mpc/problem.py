@@ -168,7 +168,7 @@ class OcpModel:
             )
 
     def node_times(self, t0: float) -> Array:
-        return t0 + self.dt * np.arange(self.N + 1)
+        return np.asarray(t0 + self.dt * np.arange(self.N + 1), dtype=np.float64)
 
     def bind(
         self,
@@ -250,11 +250,15 @@ class HorizonProblem:
         )
 
     def node_weights(self, item: CostItem) -> Array:
+        """Per-node weights of a term: weight x dt on running nodes (state constraints from node
+        1 on), terminal weight on the last node."""
         if item.term.variable == "input":
-            return item.weight * self._input
-        if item.nodes == "after_first":
-            return item.weight * self._after_first
-        return item.weight * self._running + item.terminal_weight * self._terminal
+            w = item.weight * self._input
+        elif item.nodes == "after_first":
+            w = item.weight * self._after_first
+        else:
+            w = item.weight * self._running + item.terminal_weight * self._terminal
+        return np.asarray(w, dtype=np.float64)
 
     def rollout(self, U: Array) -> Array:
         """States (N + 1, nx) from x0 under inputs U (N, nu), without feedback."""
@@ -289,10 +293,10 @@ class HorizonProblem:
         luu = np.zeros((self.N, m.nu, m.nu))
         total = 0.0
         for item in m.costs.active():
-            w = self.node_weights(item)
             q = item.term.quadratic(ctx)
             if is_zero(q):
                 continue
+            w = self.node_weights(item)
             total += float(w @ q.value)
             if item.term.variable == "input":
                 lu += w[:, None] * q.gradient

@@ -29,14 +29,20 @@ class TrackingWeights(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    ee_position: float = Field(100.0, ge=0.0, description="running EE position weight [1/(m^2 s)]")
-    ee_orientation: float = Field(
-        20.0, ge=0.0, description="running EE orientation weight [1/(rad^2 s)]"
+    ee_position: float = Field(
+        default=100.0, ge=0.0, description="running EE position weight [1/(m^2 s)]"
     )
-    base_position: float = Field(20.0, ge=0.0, description="running base x, y weight [1/(m^2 s)]")
-    base_yaw: float = Field(5.0, ge=0.0, description="running base yaw weight [1/(rad^2 s)]")
+    ee_orientation: float = Field(
+        default=20.0, ge=0.0, description="running EE orientation weight [1/(rad^2 s)]"
+    )
+    base_position: float = Field(
+        default=20.0, ge=0.0, description="running base x, y weight [1/(m^2 s)]"
+    )
+    base_yaw: float = Field(
+        default=5.0, ge=0.0, description="running base yaw weight [1/(rad^2 s)]"
+    )
     terminal_factor: float = Field(
-        4.0, ge=0.0, description="terminal weight = factor x running weight x 1 s"
+        default=4.0, ge=0.0, description="terminal weight = factor x running weight x 1 s"
     )
 
 
@@ -108,7 +114,7 @@ class Reference:
 
     ee_target: EeTarget | None = None
     base_target: ArrayLike | None = None
-    weights: TrackingWeights = field(default_factory=TrackingWeights)
+    weights: TrackingWeights = field(default_factory=lambda: TrackingWeights())
 
     def __post_init__(self) -> None:
         if self.ee_target is None and self.base_target is None:

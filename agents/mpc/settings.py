@@ -11,10 +11,12 @@ class BarrierSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    mu: float = Field(0.05, gt=0.0)
-    delta: float = Field(2e-3, gt=0.0)
+    mu: float = Field(default=0.05, gt=0.0)
+    delta: float = Field(default=2e-3, gt=0.0)
     activation: float = Field(
-        0.1, gt=0.0, description="the penalty is zero (and pushes nothing) beyond this distance"
+        default=0.1,
+        gt=0.0,
+        description="the penalty is zero (and pushes nothing) beyond this distance",
     )
 
 
@@ -29,21 +31,33 @@ class MpcSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    horizon_s: float = Field(2.0, gt=0.0, le=20.0, description="prediction horizon [s]")
-    nodes: int = Field(40, ge=2, le=400, description="shooting intervals over the horizon")
-    iterations_per_step: int = Field(1, ge=1, le=100, description="SLQ iterations per warm step")
-    cold_iterations: int = Field(60, ge=1, le=1000, description="SLQ iterations of a cold start")
-    tolerance: float = Field(1e-7, gt=0.0, description="stop when the expected decrease is below")
-    # Input cost 0.5 u' R u (eq. 3.7); the thesis uses R = I.
-    input_weight_base_linear: float = Field(1.0, gt=0.0, description="R on v_x, v_y [s/m^2]")
-    input_weight_base_yaw: float = Field(0.5, gt=0.0, description="R on omega [s/rad^2]")
-    input_weight_arm: float = Field(1.0, gt=0.0, description="R on arm joint rates [s/rad^2]")
-    posture_weight: float = Field(
-        0.2, ge=0.0, description="arm posture regularisation towards the home posture [1/(rad^2 s)]"
+    horizon_s: float = Field(default=2.0, gt=0.0, le=20.0, description="prediction horizon [s]")
+    nodes: int = Field(default=40, ge=2, le=400, description="shooting intervals over the horizon")
+    iterations_per_step: int = Field(
+        default=1, ge=1, le=100, description="SLQ iterations per warm step"
     )
-    joint_limit_margin_rad: float = Field(0.02, ge=0.0)
-    self_collision_margin_m: float = Field(0.02, ge=0.0)
-    obstacle_margin_m: float = Field(0.03, ge=0.0)
+    cold_iterations: int = Field(
+        default=60, ge=1, le=1000, description="SLQ iterations of a cold start"
+    )
+    tolerance: float = Field(
+        default=1e-7, gt=0.0, description="stop when the expected decrease is below"
+    )
+    # Input cost 0.5 u' R u (eq. 3.7); the thesis uses R = I.
+    input_weight_base_linear: float = Field(
+        default=1.0, gt=0.0, description="R on v_x, v_y [s/m^2]"
+    )
+    input_weight_base_yaw: float = Field(default=0.5, gt=0.0, description="R on omega [s/rad^2]")
+    input_weight_arm: float = Field(
+        default=1.0, gt=0.0, description="R on arm joint rates [s/rad^2]"
+    )
+    posture_weight: float = Field(
+        default=0.2,
+        ge=0.0,
+        description="arm posture regularisation towards the home posture [1/(rad^2 s)]",
+    )
+    joint_limit_margin_rad: float = Field(default=0.02, ge=0.0)
+    self_collision_margin_m: float = Field(default=0.02, ge=0.0)
+    obstacle_margin_m: float = Field(default=0.03, ge=0.0)
     limit_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=2e-3, activation=0.2)
     wheel_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=0.05, activation=4.0)
     collision_barrier: BarrierSettings = BarrierSettings(mu=0.5, delta=2e-3, activation=0.1)
@@ -53,18 +67,18 @@ class MpcSettings(BaseModel):
     use_self_collision: bool = True
     use_obstacles: bool = True
     # Levenberg-Marquardt regularisation of Quu in the Riccati pass.
-    regularization_init: float = Field(1e-8, ge=0.0)
-    regularization_max: float = Field(1e6, gt=0.0)
+    regularization_init: float = Field(default=1e-8, ge=0.0)
+    regularization_max: float = Field(default=1e6, gt=0.0)
     rti_line_search: bool = Field(
-        False, description="line-search warm real-time iterations (else take the full step)"
+        default=False, description="line-search warm real-time iterations (else take the full step)"
     )
-    line_search_min_step: float = Field(1.0 / 64.0, gt=0.0, le=1.0)
-    armijo: float = Field(1e-4, ge=0.0, lt=1.0)
+    line_search_min_step: float = Field(default=1.0 / 64.0, gt=0.0, le=1.0)
+    armijo: float = Field(default=1e-4, ge=0.0, lt=1.0)
     # Goal-reached ("termination state"): tolerances met with near-zero commanded velocity.
-    goal_position_tol_m: float = Field(0.01, gt=0.0)
-    goal_orientation_tol_rad: float = Field(0.02, gt=0.0)
+    goal_position_tol_m: float = Field(default=0.01, gt=0.0)
+    goal_orientation_tol_rad: float = Field(default=0.02, gt=0.0)
     goal_velocity_tol: float = Field(
-        0.01, gt=0.0, description="max commanded task velocity component [m/s, rad/s]"
+        default=0.01, gt=0.0, description="max commanded task velocity component [m/s, rad/s]"
     )
 
     @property

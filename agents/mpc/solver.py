@@ -30,13 +30,14 @@ try:  # The gufunc behind np.linalg.solve, without its Python-side checks (3x fa
     from numpy.linalg import _umath_linalg
 
     def _solve(a: Array, b: Array) -> Array:
-        return _umath_linalg.solve(a, b, signature="dd->d")  # type: ignore[no-any-return]
+        out: Array = _umath_linalg.solve(a, b, signature="dd->d")
+        return out
 
     _solve(np.eye(2), np.ones((2, 1)))
 except (ImportError, AttributeError, TypeError):  # pragma: no cover - other numpy builds
 
     def _solve(a: Array, b: Array) -> Array:
-        return np.linalg.solve(a, b)
+        return np.asarray(np.linalg.solve(a, b), dtype=np.float64)
 
 
 @dataclass

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
 from agents.mpc.constraints import (
+    BarrierTerm,
     ObstacleClearance,
     RelaxedBarrier,
     SelfCollision,
@@ -75,7 +78,9 @@ def test_box_sdf_gradient_matches_finite_differences() -> None:
     assert box_sdf(c[None], c, half)[0][0] == pytest.approx(-0.1)
 
 
-def _check_term(term, ctx_of, X: np.ndarray) -> None:
+def _check_term(
+    term: BarrierTerm, ctx_of: Callable[[np.ndarray], NodeContext], X: np.ndarray
+) -> None:
     """Dense constraint Jacobian vs finite differences, and the solver's (active-set) gradient
     and Gauss-Newton Hessian vs the dense ones."""
     ctx = ctx_of(X)

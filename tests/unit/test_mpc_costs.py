@@ -7,6 +7,7 @@ import pytest
 
 from agents.mpc.costs import (
     BasePoseTracking,
+    CostTerm,
     EeTracking,
     InputRegularization,
     NodeContext,
@@ -72,7 +73,7 @@ def _fd_gradient(
     ],
     ids=["ee", "base", "posture", "input"],
 )
-def test_gradient_matches_finite_differences(term) -> None:
+def test_gradient_matches_finite_differences(term: CostTerm) -> None:
     X = _states()
     U = np.random.default_rng(1).normal(size=(5, 9))
     q = term.quadratic(_ctx(X, U))

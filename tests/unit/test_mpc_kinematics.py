@@ -9,10 +9,10 @@ from agents.mpc.kinematics import HorizonKinematics, robot_spheres
 from common.description import ROBOT_NAMES
 from common.errors import InvalidInputError
 from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import RobotModel, load_robot
 
 
-def _random_q(robot, n: int, seed: int = 0) -> np.ndarray:
+def _random_q(robot: RobotModel, n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     lo = np.where(np.isfinite(robot.limits.lower), robot.limits.lower, -3.0)
     hi = np.where(np.isfinite(robot.limits.upper), robot.limits.upper, 3.0)
