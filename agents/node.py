@@ -9,6 +9,7 @@ callbacks (goals, bids, peers' plans and states, liveliness).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -43,7 +44,7 @@ from common.messages import (
 )
 from common.robot import RobotModel, load_robot
 from common.se3 import pose_from_xyzquat, pose_to_xyzquat
-from common.zenoh_config import ZenohSettings
+from common.zenoh_config import ZenohSettings, downsampling
 
 log = logging.getLogger("comanip.agent")
 
@@ -81,8 +82,12 @@ class RateLimiter:
 class Agent:
     def __init__(self, settings: AgentSettings, zenoh_settings: ZenohSettings) -> None:
         self.s = settings
-        self.z = zenoh_settings
         self.keys: Keys = zenoh_settings.keys
+        rates = {self.keys.robot_state(r): settings.peer_state_rate_hz for r in settings.fleet_robots if r != settings.robot_id}
+        if rates:
+            extra = {**zenoh_settings.extra, "downsampling": downsampling(rates)}
+            zenoh_settings = dataclasses.replace(zenoh_settings, extra=extra)
+        self.z = zenoh_settings
         self.robot: RobotModel = load_robot(
             settings.robot_model, mount=settings.mount, arm_velocity_rad_s=settings.arm_velocity_rad_s
         )

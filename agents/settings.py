@@ -48,6 +48,10 @@ class AgentSettings(BaseModel):
     goal_settle_speed: float = Field(default=0.02, gt=0.0, le=1.0)
     # Slows the base (a fault flag for tests, or a cautious setting): scales base speed limits.
     base_speed_scale: float = Field(default=1.0, gt=0.0, le=1.0)
+    # The other robots of the fleet, and the rate their states are taken at (Zenoh ingress
+    # downsampling, per robot): a stale-plan fallback and perception need no more.
+    fleet_robots: tuple[str, ...] = ()
+    peer_state_rate_hz: float = Field(default=10.0, gt=0.0, le=1000.0)
     # Input limits for network input.
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
     max_queries_per_s: float = Field(default=200.0, gt=0.0)
@@ -85,7 +89,7 @@ class FleetConfig(BaseModel):
             )
         r = self.robots[robot_id]
         data: dict[str, Any] = {**self.agent, **r.agent, **overrides}
-        data.update(robot_id=robot_id, robot_model=r.model, mount=r.mount)
+        data.update(robot_id=robot_id, robot_model=r.model, mount=r.mount, fleet_robots=tuple(sorted(self.robots)))
         try:
             return AgentSettings(**data)
         except ValidationError as exc:

@@ -87,6 +87,14 @@ class ZenohSettings:
         return out
 
 
+def downsampling(rates_hz: dict[str, float]) -> list[dict[str, Any]]:
+    """Zenoh ingress downsampling of puts, one rule (and one rate limiter) per key expression."""
+    if not rates_hz:
+        return []
+    return [{"messages": ["put"], "flows": ["ingress"],
+             "rules": [{"key_expr": k, "freq": float(f)} for k, f in sorted(rates_hz.items())]}]  # fmt: skip
+
+
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("zenoh")
     g.add_argument("-m", "--mode", choices=MODES, default=None,

@@ -17,7 +17,7 @@ def _run(args: argparse.Namespace) -> int:
 
     fleet = load_fleet(args.fleet_file or DEFAULT_FLEET_FILE)
     mounts = {rid: r.mount.model_dump() for rid, r in fleet.robots.items() if r.mount is not None}
-    kwargs: dict[str, Any] = {"oracle": args.oracle, "mounts": mounts}
+    kwargs: dict[str, Any] = {"oracle": args.oracle, "mounts": mounts, "fleet_robots": tuple(sorted(fleet.robots))}
     if args.db:
         kwargs["db_path"] = args.db
     settings = CoordinatorSettings(**kwargs)

@@ -12,6 +12,7 @@ when a robot is lost) -> finished. Every change is written to the store before i
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -51,7 +52,7 @@ from common.messages import (
 )
 from common.robot import RobotModel, load_robot
 from common.se3 import matrix_to_quat, planar_pose, pose_from_xyzquat
-from common.zenoh_config import ZenohSettings
+from common.zenoh_config import ZenohSettings, downsampling
 from coordinator import phases
 from coordinator.assignment import (
     InfeasibleAssignmentError,
@@ -95,6 +96,10 @@ class CoordinatorSettings(BaseModel):
     max_goal_rejections: int = Field(default=10, ge=1)
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
     mounts: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    # Robots' states are taken at this rate (Zenoh ingress downsampling, per robot of the fleet).
+    fleet_robots: tuple[str, ...] = ()
+    state_rate_hz: float = Field(default=25.0, gt=0.0, le=1000.0)
+    plan_rate_hz: float = Field(default=10.0, gt=0.0, le=1000.0)
 
 
 @dataclass
@@ -138,8 +143,12 @@ class TaskRunner:
 class Coordinator:
     def __init__(self, settings: CoordinatorSettings, zenoh_settings: ZenohSettings) -> None:
         self.s = settings
-        self.z = zenoh_settings
         self.keys: Keys = zenoh_settings.keys
+        rates = {self.keys.robot_state(r): settings.state_rate_hz for r in settings.fleet_robots}
+        rates.update({self.keys.robot_plan(r): settings.plan_rate_hz for r in settings.fleet_robots})
+        if rates:
+            zenoh_settings = dataclasses.replace(zenoh_settings, extra={**zenoh_settings.extra, "downsampling": downsampling(rates)})
+        self.z = zenoh_settings
         self.rejects = RejectCounter(log)
         self.lock = threading.RLock()
         self.robots: dict[str, RobotEntry] = {}

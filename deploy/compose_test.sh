@@ -167,9 +167,10 @@ if ((${#missing[@]})); then
     [[ $(id -u) == 0 ]] || die "need root to install ${missing[*]} (or install them first)"
     log "installing ${missing[*]} with apt"
     export DEBIAN_FRONTEND=noninteractive
-    apt-get update -qq
     # shellcheck disable=SC2046  # unique package names
-    apt-get install -y -qq --no-install-recommends $(printf '%s\n' "${missing[@]}" | sort -u) >&2
+    { apt-get update -qq && apt-get install -y -qq --no-install-recommends \
+        $(printf '%s\n' "${missing[@]}" | sort -u); } >"$CACHE/apt.log" 2>&1 ||
+        { tail -n 30 "$CACHE/apt.log" >&2; die "apt-get install ${missing[*]} failed (log: $CACHE/apt.log)"; }
 fi
 if docker info >/dev/null 2>&1; then
     log "dockerd is already running; it stays running"

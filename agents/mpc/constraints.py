@@ -498,16 +498,16 @@ class ObstacleClearance(_ActiveBarrier):
         self.margin = margin_m
 
     def _values(self, ctx: NodeContext) -> Array:
-        """Constraints (B, S, O), from |p - c|^2 = |p|^2 - 2 p.c + |c|^2 (one matrix product)."""
-        P = ctx.kin.sphere_p
-        C = ctx.obstacle_c
-        d2 = (
-            np.sum(P * P, axis=2)[:, :, None]
-            - 2.0 * (P @ np.swapaxes(C, 1, 2))
-            + np.sum(C * C, axis=2)[:, None, :]
-        )
-        dist = np.sqrt(np.maximum(d2, 0.0))
-        return dist - self.radius[:, None] - ctx.obstacle_r[None, :] - self.margin
+        """Constraints (B, S, O)."""
+        P, C = ctx.kin.sphere_p, ctx.obstacle_c
+        d = P[:, :, None, 0] - C[:, None, :, 0]
+        sq = d * d
+        for i in (1, 2):
+            d = P[:, :, None, i] - C[:, None, :, i]
+            sq += d * d
+        dist = np.sqrt(sq)
+        dist -= self.radius[:, None] + (ctx.obstacle_r + self.margin)[None, :]
+        return dist
 
     def _gradients(
         self, ctx: NodeContext, b: NDArray[np.int64], s: NDArray[np.int64], o: NDArray[np.int64]

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.mpc.obstacles import SphereObstacles
-from agents.mpc.problem import OcpModel
+from agents.mpc.problem import HorizonProblem, OcpModel
 from agents.mpc.reference import Reference, angle_between
 from agents.mpc.settings import MpcSettings
 from agents.mpc.solver import SlqSolver
@@ -149,8 +149,8 @@ class Mpc:
         u_max = self.model.dynamics.u_max
         policy = Policy(problem.times, res.U, res.K, res.X, u_max)
         u0 = np.clip(res.U[0], -u_max, u_max)
-        pe, oe, be = self._errors(problem.x0, reference, t)
-        goal = self._goal_reached(pe, oe, be, self._task_speed(problem.x0, u0, reference))
+        pe, oe, be = self._errors(problem, reference)
+        goal = self._goal_reached(pe, oe, be, self._task_speed(problem, u0, reference))
         sol = MpcSolution(
             u0=u0,
             policy=policy,
@@ -169,14 +169,16 @@ class Mpc:
         self._last = sol
         return sol
 
-    def _errors(self, q: Array, reference: Reference, t: float) -> tuple[float, float, float]:
+    def _errors(self, problem: HorizonProblem, reference: Reference) -> tuple[float, float, float]:
+        """End-effector position and orientation error and base position error at the start
+        (NaN where there is no such reference); with a base-only reference the orientation
+        error is the yaw error."""
+        q = problem.x0
         pe = oe = be = math.nan
-        if reference.has_ee:
-            T_ref = reference.ee_pose_at(t)
-            assert T_ref is not None
-            T = self.robot.fk(q)
-            pe = float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3]))
-            oe = angle_between(T[:3, :3], T_ref[:3, :3])
+        if problem.ee_p_ref is not None and problem.ee_rot_ref is not None:
+            p, R = self._ee_now(problem)
+            pe = float(np.linalg.norm(p - problem.ee_p_ref[0]))
+            oe = angle_between(R, problem.ee_rot_ref[0])
         if reference.base_target is not None:
             b = np.asarray(reference.base_target, dtype=float)
             be = float(np.hypot(q[0] - b[0], q[1] - b[1]))
@@ -184,13 +186,28 @@ class Mpc:
             oe = yaw_err if not reference.has_ee else oe
         return pe, oe, be
 
-    def _task_speed(self, q: Array, u0: Array, reference: Reference) -> float:
+    def _ee_now(self, problem: HorizonProblem) -> tuple[Array, Array]:
+        """End-effector pose at x0, from the kinematics the solver computed (node 0 is x0)."""
+        kin = problem.last_kinematics
+        if kin is not None:
+            return kin.ee_p[0], kin.ee_rot[0]
+        T = self.robot.fk(problem.x0)
+        return T[:3, 3], T[:3, :3]
+
+    def _task_speed(self, problem: HorizonProblem, u0: Array, reference: Reference) -> float:
         """Largest component of the commanded task velocity [m/s, rad/s]: the end-effector
         twist ``J(q) q_dot`` with an end-effector reference, else the base rates. Motion in the
         null space of the task (posture settling) does not count."""
+        q = problem.x0
         rates = self.model.dynamics.rates(q, u0)
         if reference.has_ee:
-            return float(np.max(np.abs(self.robot.jacobian(q) @ rates)))
+            kin = problem.last_kinematics
+            J = (
+                kin.ee_jac[0]
+                if kin is not None and kin.ee_jac is not None
+                else self.robot.jacobian(q)
+            )
+            return float(np.max(np.abs(J @ rates)))
         return float(np.max(np.abs(rates[:3])))
 
     def _goal_reached(self, pe: float, oe: float, be: float, speed: float) -> bool:

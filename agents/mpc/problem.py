@@ -35,7 +35,7 @@ from agents.mpc.costs import (
     PostureRegularization,
 )
 from agents.mpc.dynamics import KinematicDynamics
-from agents.mpc.kinematics import HorizonKinematics
+from agents.mpc.kinematics import HorizonKinematics, KinematicsData
 from agents.mpc.obstacles import SphereObstacles
 from agents.mpc.reference import Reference
 from agents.mpc.settings import MpcSettings
@@ -222,6 +222,8 @@ class HorizonProblem:
     obstacle_r: Array
 
     def __post_init__(self) -> None:
+        # The kinematics of the last linearisation (its node 0 is x0), for callers to reuse.
+        self.last_kinematics: KinematicsData | None = None
         N, dt = self.model.N, self.model.dt
         self._running = np.full(N + 1, dt)
         self._running[N] = 0.0
@@ -286,6 +288,7 @@ class HorizonProblem:
         """Dynamics Jacobians and the Gauss-Newton quadratic cost model around (X, U)."""
         m = self.model
         ctx = self.context(X, U, jacobians=True)
+        self.last_kinematics = ctx.kin
         A, B = m.dynamics.linearize(X[:-1], U, m.dt)
         lx = np.zeros((self.N + 1, m.nx))
         lxx = np.zeros((self.N + 1, m.nx, m.nx))

@@ -188,6 +188,7 @@ class SlqSolver:
         lq = problem.approximate(X, U)
         cost = lq.cost
         predicted = False
+        last_alpha = 1.0
         while iterations < max_iterations:
             iterations += 1
             back = self.backward(lq, reg)
@@ -212,7 +213,11 @@ class SlqSolver:
                         predicted = False
                     continue
             accepted = False
+            # Start the backtracking one step above the last accepted step: far from the optimum
+            # the Gauss-Newton model is optimistic for many iterations in a row.
             for alpha in self.alphas:
+                if alpha > 2.0 * last_alpha:
+                    continue
                 Xn, Un = self.forward(problem, X, U, gains, alpha)
                 cn = problem.cost(Xn, Un)
                 model_decrease = expected * (alpha - 0.5 * alpha * alpha)
@@ -220,11 +225,13 @@ class SlqSolver:
                     accepted = True
                     break
             if not accepted:
+                last_alpha = 1.0
                 reg = max(reg * 10.0, 1e-6)
                 if reg >= s.regularization_max:
                     break
                 continue
             X, U, cost = Xn, Un, cn
+            last_alpha = alpha
             predicted = False
             reg = max(s.regularization_init, reg / 10.0) if alpha == 1.0 else reg
             if iterations < max_iterations:
