@@ -33,6 +33,7 @@ from common.messages import (
     BidRequest,
     Goal,
     GoalReply,
+    GripperCommand,
     Message,
     MessageError,
     ObjectDetection,
@@ -101,7 +102,7 @@ class Agent:
         self.plan: ControlPlan | None = None
         self.plan_id = 0
         self.peers: dict[str, Peer] = {}
-        self.gripper = None
+        self.gripper: GripperCommand | None = None
         self.stop_event = threading.Event()
         self.mpc_rate_hz = 0.0
         self.mpc_misses = 0
@@ -132,7 +133,7 @@ class Agent:
             self.pub_state = session.declare_publisher(self.keys.robot_state(self.s.robot_id))
             self.pub_plan = session.declare_publisher(self.keys.robot_plan(self.s.robot_id))
             self.pub_det = session.declare_publisher(self.keys.robot_detections(self.s.robot_id))
-            entities = [
+            entities: list[Any] = [
                 session.declare_queryable(self.keys.robot_goal(self.s.robot_id), self._on_goal),
                 session.declare_queryable(self.keys.robot_bid(self.s.robot_id), self._on_bid),
                 session.declare_subscriber(self.keys.all_robots("plan"), self._on_peer_plan),
@@ -450,7 +451,10 @@ class Agent:
             try:
                 T = pose_from_xyzquat(p7)
             except Exception as exc:
-                feasible.append(False), etas.append(-1.0), qs.append(q_now), reasons.append(str(exc))
+                feasible.append(False)
+                etas.append(-1.0)
+                qs.append(q_now)
+                reasons.append(str(exc))
                 continue
             with self._query_lock:
                 bid = evaluate_bid(robot, q_now, T, robot_spheres, req.object_position, req.object_yaw,

@@ -57,7 +57,7 @@ class NullSpaceCost(Protocol):
     def gradient(self, robot: RobotModel, q: Array) -> Array: ...
 
 
-def _arm_mask(robot: RobotModel) -> Array:
+def _arm_mask(robot: RobotModel) -> NDArray[np.bool_]:
     lim = robot.limits
     return np.isfinite(lim.lower) & np.isfinite(lim.upper)
 
@@ -309,7 +309,7 @@ def _descend(
         )
         if pose_ok and not extended_step and not secondary:
             break
-        if pose_ok and extended_step and np.linalg.norm(xi) <= opts.tol_xi:
+        if pose_ok and extended_step and xi is not None and np.linalg.norm(xi) <= opts.tol_xi:
             break
         if pose_ok and secondary and np.linalg.norm(prob.xi(q)[0]) <= opts.tol_projected_gradient:
             break
@@ -399,7 +399,7 @@ def solve_ik(
         q2, e2, it2 = _descend(prob, q, extended_step=True, secondary=False,
                                budget=opts.max_iters - it)  # fmt: skip
         it += it2
-        if np.linalg.norm(prob.w * e2) <= max(np.linalg.norm(prob.w * e), opts.tol_m * opts.polish):
+        if float(np.linalg.norm(prob.w * e2)) <= max(float(np.linalg.norm(prob.w * e)), opts.tol_m * opts.polish):
             q, e = q2, e2
     pos_err = float(np.linalg.norm(e[:3]))
     rot_err = float(np.linalg.norm(e[3:]))

@@ -82,7 +82,8 @@ class WheelBase:
     @cached_property
     def F(self) -> NDArray[np.float64]:
         """Chassis twist from wheel speeds, ``pinv(H)``: (3, 4) for omni, (2, 2) for differential."""
-        return np.linalg.pinv(self.H)
+        F: NDArray[np.float64] = np.asarray(np.linalg.pinv(self.H), dtype=np.float64)
+        return F
 
     @cached_property
     def twist_limits(self) -> NDArray[np.float64]:
@@ -116,7 +117,7 @@ class WheelBase:
                 f"wheel speeds {u.tolist()!r} are not valid: a {self.kind} base has "
                 f"{self.n_wheels} finite wheel speeds [rad/s]"
             )
-        v = self.F @ u
+        v: NDArray[np.float64] = self.F @ u
         return v[_FROM_BOOK] if self.kind == "omni" else v
 
     def saturate(self, twist: ArrayLike) -> NDArray[np.float64]:

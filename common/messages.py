@@ -16,7 +16,7 @@ import math
 import threading
 from collections import Counter
 from collections.abc import Callable
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeAlias, TypeVar
 
 import msgpack
 import numpy as np
@@ -132,12 +132,23 @@ def NDArray(
     ]
 
 
-F64 = NDArray("<f8")
-Vec = NDArray("<f8", 1)
-Mat = NDArray("<f8", 2)
-Tensor3 = NDArray("<f8", 3)
-Points32 = NDArray("<f4", 2)
-BoolVec = NDArray("|b1", 1)
+def _nd(dtype: str, ndim: int | None) -> tuple[Any, ...]:
+    return (
+        BeforeValidator(_nd_validator(dtype, ndim, MAX_ARRAY_ELEMENTS)),
+        PlainSerializer(_nd_serialize(dtype), when_used="always"),
+        WithJsonSchema({"type": "object", "description": f"array {dtype}"}),
+    )
+
+
+_F64_1, _F64_2, _F64_3 = _nd("<f8", 1), _nd("<f8", 2), _nd("<f8", 3)
+_F32_2, _B1_1, _F64_N = _nd("<f4", 2), _nd("|b1", 1), _nd("<f8", None)
+# Explicit aliases, so that type checkers see numpy arrays.
+F64: TypeAlias = Annotated[np.ndarray, _F64_N[0], _F64_N[1], _F64_N[2]]
+Vec: TypeAlias = Annotated[np.ndarray, _F64_1[0], _F64_1[1], _F64_1[2]]
+Mat: TypeAlias = Annotated[np.ndarray, _F64_2[0], _F64_2[1], _F64_2[2]]
+Tensor3: TypeAlias = Annotated[np.ndarray, _F64_3[0], _F64_3[1], _F64_3[2]]
+Points32: TypeAlias = Annotated[np.ndarray, _F32_2[0], _F32_2[1], _F32_2[2]]
+BoolVec: TypeAlias = Annotated[np.ndarray, _B1_1[0], _B1_1[1], _B1_1[2]]
 
 RobotId = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")]
 Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -414,6 +425,11 @@ class TaskInfo(BaseModel):
     created: Finite = 0.0
     updated: Finite = 0.0
     history: list[dict[str, Any]] = Field(default_factory=list, max_length=1000)
+
+    def as_json(self) -> dict[str, Any]:
+        out = self.model_dump(exclude={"spec"})
+        out["spec"] = self.spec.as_json()
+        return out
 
 
 class FleetEntry(BaseModel):

@@ -180,9 +180,7 @@ def robot_mjcf(
             ET.SubElement(body, "site", name=f"{p}{link_name}", pos="0 0 0", size="0.01")
             out.sites.append(f"{p}{link_name}")
         for joint in children.get(link_name, []):
-            child = ET.SubElement(
-                body, "body", name=f"{p}{joint.child}", **_pose_attrs(joint.origin)
-            )
+            child = ET.SubElement(body, "body", {"name": f"{p}{joint.child}", **_pose_attrs(joint.origin)})
             if joint.child not in base_parts:
                 child.set("gravcomp", "1")  # the arm controller compensates gravity
             if joint.kind != "fixed":

@@ -43,7 +43,7 @@ def home_configuration(robot: RobotModel) -> np.ndarray:
 
 
 def _robot(args: argparse.Namespace) -> RobotModel:
-    mount = None
+    mount: dict[str, object] | None = None
     if getattr(args, "mount", None):
         v = parse_floats(args.mount, 6, "--mount")
         mount = {"xyz": v[:3], "rpy": v[3:]}

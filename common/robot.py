@@ -237,5 +237,5 @@ def load_robot(
             mount = Mount.model_validate(mount)
         except ValueError as exc:
             raise InvalidInputError(f"mount {mount!r} is not valid: {exc}") from None
-    kwargs = {} if arm_velocity_rad_s is None else {"arm_velocity_rad_s": arm_velocity_rad_s}
-    return RobotModel(build_description(name, mount=mount, **kwargs))  # type: ignore[arg-type]
+    kwargs: dict[str, float] = {} if arm_velocity_rad_s is None else {"arm_velocity_rad_s": arm_velocity_rad_s}
+    return RobotModel(build_description(name, mount=mount, **kwargs))

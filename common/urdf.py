@@ -28,7 +28,7 @@ def _geometry(parent: ET.Element, shape: Shape) -> list[tuple[Origin, ET.Element
         col = ET.SubElement(parent, "collision", name=shape.name or shape.kind)
         _origin(col, origin)
         g = ET.SubElement(col, "geometry")
-        out.append((origin, ET.SubElement(g, tag, **attrs)))
+        out.append((origin, ET.SubElement(g, tag, attrs)))
 
     if shape.kind == "box":
         geom(shape.origin, "box", size=_fmt(shape.size))

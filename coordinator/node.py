@@ -367,8 +367,9 @@ class Coordinator:
         if record.finished:
             return TaskReply(ok=False, reason=f"task {req.task_id} is already {record.status}", stamp=now)
         with self.lock:
-            runner = self.runners.get(req.task_id)
-        if runner is not None:
+            found = self.runners.get(req.task_id)
+        if found is not None:
+            runner = found
             with runner.lock:
                 self._stop_robots(runner, "task cancelled")
                 self._finish(runner, "cancelled", "cancelled by the user")
@@ -736,7 +737,7 @@ class Coordinator:
         team = assignment.team(tid)
         cand: GraspCandidate = candidates[team.candidate]
         runner.candidate, runner.size = team.candidate, (float(size[0]), float(size[1]), float(size[2]))
-        runner.plan = CarryPlan(tid, spec.strategy, tuple(team.robots), tuple(cand.grasps), T_obj, np.asarray(spec.goal, float))  # type: ignore[arg-type]
+        runner.plan = CarryPlan(tid, spec.strategy, tuple(team.robots), tuple(cand.grasps), T_obj, np.asarray(spec.goal, float))
         runner.schedule, ev = commit_schedule(tid, dict(zip(team.robots, team.eta_s, strict=True)), now, self.sched_cfg)
         self._save_plan(runner, now)
         data: dict[str, float] = {"makespan_s": assignment.makespan_s, "arrive_at": runner.schedule.arrive_at,

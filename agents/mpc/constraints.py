@@ -497,51 +497,83 @@ class ObstacleClearance(_ActiveBarrier):
         self.radius = kinematics.spheres.radius_m
         self.margin = margin_m
 
-    def _values(self, ctx: NodeContext) -> Array:
-        """Constraints (B, S, O)."""
-        P, C = ctx.kin.sphere_p, ctx.obstacle_c
+    def _near(self, ctx: NodeContext) -> NDArray[np.int64]:
+        """Obstacles that come within reach of the barrier at some node: closer than the
+        activation distance to the box around the robot's spheres. Far ones (most of a peer's
+        plan when it works elsewhere) are skipped before the sphere-by-sphere distances."""
+        P = ctx.kin.sphere_p
+        grow = float(np.max(self.radius, initial=0.0))
+        lo = P.min(axis=1) - grow  # (B, 3)
+        hi = P.max(axis=1) + grow
+        C = ctx.obstacle_c  # (B, O, 3)
+        gap = np.maximum(np.maximum(lo[:, None, :] - C, C - hi[:, None, :]), 0.0)
+        dist = np.sqrt(np.sum(gap * gap, axis=2))  # (B, O)
+        reach = ctx.obstacle_r + self.margin + self.barrier.activation
+        return np.flatnonzero(np.any(dist < reach[None, :], axis=0))
+
+    def _values(self, ctx: NodeContext, C: Array, r: Array) -> Array:
+        """Constraints (B, S, O) against obstacle centres C (B, O, 3) with radii r (O,)."""
+        P = ctx.kin.sphere_p
         d = P[:, :, None, 0] - C[:, None, :, 0]
         sq = d * d
         for i in (1, 2):
             d = P[:, :, None, i] - C[:, None, :, i]
             sq += d * d
         dist = np.sqrt(sq)
-        dist -= self.radius[:, None] + (ctx.obstacle_r + self.margin)[None, :]
+        dist -= self.radius[:, None] + (r + self.margin)[None, :]
         return dist
 
     def _gradients(
-        self, ctx: NodeContext, b: NDArray[np.int64], s: NDArray[np.int64], o: NDArray[np.int64]
+        self,
+        ctx: NodeContext,
+        C: Array,
+        b: NDArray[np.int64],
+        s: NDArray[np.int64],
+        o: NDArray[np.int64],
     ) -> Array:
-        _, n = _unit(ctx.kin.sphere_p[b, s] - ctx.obstacle_c[b, o])
+        _, n = _unit(ctx.kin.sphere_p[b, s] - C[b, o])
         J = self.kinematics.sphere_jacobian(ctx.kin, b, s, world=True)
         return (n[:, None, :] @ J)[:, 0]
 
     def constraint(self, ctx: NodeContext, jacobian: bool) -> tuple[Array, Array | None]:
+        """All constraint values (B, S * O) and, if asked, dense gradients (for checks)."""
         B, nx = ctx.x.shape
         if ctx.obstacle_r.shape[0] == 0:
             return np.zeros((B, 0)), (np.zeros((B, 0, nx)) if jacobian else None)
-        h = self._values(ctx)
+        C = ctx.obstacle_c
+        h = self._values(ctx, C, ctx.obstacle_r)
         if not jacobian:
             return h.reshape(B, -1), None
         b, s, o = (x.ravel() for x in np.indices(h.shape))
-        return h.reshape(B, -1), self._gradients(ctx, b, s, o).reshape(B, -1, nx)
+        return h.reshape(B, -1), self._gradients(ctx, C, b, s, o).reshape(B, -1, nx)
+
+    def _near_values(self, ctx: NodeContext) -> tuple[Array, Array] | None:
+        if ctx.obstacle_r.shape[0] == 0:
+            return None
+        near = self._near(ctx)
+        if near.size == 0:
+            return None
+        C = ctx.obstacle_c[:, near]
+        return self._values(ctx, C, ctx.obstacle_r[near]), C
 
     def value(self, ctx: NodeContext) -> Array:
         B = ctx.x.shape[0]
-        if ctx.obstacle_r.shape[0] == 0:
+        hv = self._near_values(ctx)
+        if hv is None:
             return np.zeros(B)
-        h = self._values(ctx)
+        h = hv[0]
         idx = np.nonzero(h < self.barrier.activation)
         return self._node_sum(B, idx[0], self.barrier.value(h[idx]))
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         B, nx = ctx.x.shape
-        if ctx.obstacle_r.shape[0] == 0:
+        hv = self._near_values(ctx)
+        if hv is None:
             return _zero_quadratic(B, nx)
-        h = self._values(ctx)
+        h, C = hv
         # Only the (node, sphere, obstacle) entries within the activation distance: a sweeping
         # obstacle is near a few spheres at each node.
         b, s, o = np.nonzero(h < self.barrier.activation)
         v, d1, d2 = self.barrier.derivatives_active(h[b, s, o])
-        grad, hess = _entries_quadratic(B, b, d1, d2, self._gradients(ctx, b, s, o))
+        grad, hess = _entries_quadratic(B, b, d1, d2, self._gradients(ctx, C, b, s, o))
         return Quadratic(self._node_sum(B, b, v), grad, hess)

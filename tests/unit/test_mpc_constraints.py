@@ -115,17 +115,23 @@ def test_obstacle_derivatives() -> None:
     term = ObstacleClearance(KIN, 0.03, RelaxedBarrier(mu=0.5, delta=2e-3, activation=0.3))
     rng = np.random.default_rng(6)
     X = home_configuration(ROBOT) + rng.normal(scale=0.3, size=(5, 9))
-    centres = np.stack(
-        [X[:, :3] * [1, 1, 0] + [0.4, 0.1, 0.5], X[:, :3] * [1, 1, 0] + [-0.2, 0.5, 0.2]], axis=1
-    )
-    radii = np.array([0.15, 0.1])
+    base = X[:, :3] * [1, 1, 0]
+    # Two obstacles at the robot, one 8 m away (skipped by the solver's pre-filter).
+    offsets = np.array([[0.4, 0.1, 0.5], [-0.2, 0.5, 0.2], [8.0, 0.0, 0.0]])
+    centres = base[:, None, :] + offsets[None, :, :]
+    radii = np.array([0.15, 0.1, 0.5])
 
     def ctx_of(Xq: np.ndarray) -> NodeContext:
         return _ctx(Xq, centres, radii)
 
     h, _ = term.constraint(ctx_of(X), jacobian=False)
     assert np.any(h < 0.0) and np.any(h > 0.3)
+    np.testing.assert_array_equal(term._near(ctx_of(X)), [0, 1])
     _check_term(term, ctx_of, X)
+    far = ctx_of(X)
+    far.obstacle_c = far.obstacle_c[:, 2:]
+    far.obstacle_r = far.obstacle_r[2:]
+    assert np.all(term.quadratic(far).hessian == 0.0) and np.all(term.value(far) == 0.0)
 
 
 def test_penalties_stay_finite_inside_obstacles_and_past_limits() -> None:
