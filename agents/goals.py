@@ -30,7 +30,7 @@ GRIPPER_MAX_EFFORT = 2.0
 ARENA_LIMIT_M = 100.0
 
 
-class GoalRejected(Exception):
+class GoalRejectedError(Exception):
     """A goal the robot will not take; the message is the reason sent back."""
 
 
@@ -118,17 +118,17 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
     kind = goal.kind
     needs_arm = kind in ("ee", "trajectory", "gripper")
     if needs_arm and not robot.has_arm:
-        raise GoalRejected(f"{kind} goal rejected: {robot.name} has no arm")
+        raise GoalRejectedError(f"{kind} goal rejected: {robot.name} has no arm")
     if goal.arrive_at and goal.arrive_at < now - 0.5:
-        raise GoalRejected(f"arrive_at {goal.arrive_at:.2f} s is in the past (now {now:.2f} s)")
+        raise GoalRejectedError(f"arrive_at {goal.arrive_at:.2f} s is in the past (now {now:.2f} s)")
     active = ActiveGoal(goal, kind, now, tolerance_m=goal.tolerance_m, tolerance_rad=goal.tolerance_rad)
     if goal.gripper is not None:
         active.gripper = _check_gripper(goal.gripper)
     if kind == "base":
         if goal.base_pose.shape != (3,):
-            raise GoalRejected(f"base goal needs base_pose (x, y, yaw), got shape {goal.base_pose.shape}")
+            raise GoalRejectedError(f"base goal needs base_pose (x, y, yaw), got shape {goal.base_pose.shape}")
         if np.any(np.abs(goal.base_pose[:2]) > ARENA_LIMIT_M):
-            raise GoalRejected(f"base goal {goal.base_pose[:2].tolist()} is beyond {ARENA_LIMIT_M} m")
+            raise GoalRejectedError(f"base goal {goal.base_pose[:2].tolist()} is beyond {ARENA_LIMIT_M} m")
         target = goal.base_pose.copy()
         start = q_now[:3].copy()
         target[2] = start[2] + wrap_angle(float(target[2] - start[2]))
@@ -141,7 +141,7 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         active.initial_error = float(np.linalg.norm(target[:2] - start[:2]) + 0.3 * abs(target[2] - start[2]))
     elif kind == "ee":
         if goal.ee_pose.shape != (7,):
-            raise GoalRejected(f"ee goal needs ee_pose (x, y, z, qw, qx, qy, qz), got shape {goal.ee_pose.shape}")
+            raise GoalRejectedError(f"ee goal needs ee_pose (x, y, z, qw, qx, qy, qz), got shape {goal.ee_pose.shape}")
         T = _pose(goal.ee_pose)
         if ik_check:
             _reachable(robot, T, q_now)
@@ -156,15 +156,15 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
     elif kind == "trajectory":
         times, poses7 = goal.traj_times, goal.traj_poses
         if times.ndim != 1 or len(times) < 2 or poses7.shape != (len(times), 7):
-            raise GoalRejected(
+            raise GoalRejectedError(
                 f"trajectory needs K >= 2 times and (K, 7) poses; got {times.shape} and {poses7.shape}"
             )
         if np.any(np.diff(times) <= 0):
-            raise GoalRejected("trajectory times must increase")
+            raise GoalRejectedError("trajectory times must increase")
         if times[-1] < now:
-            raise GoalRejected(f"trajectory ends at {times[-1]:.2f} s, before now ({now:.2f} s)")
+            raise GoalRejectedError(f"trajectory ends at {times[-1]:.2f} s, before now ({now:.2f} s)")
         if len(times) > 2000:
-            raise GoalRejected(f"trajectory has {len(times)} samples; at most 2000")
+            raise GoalRejectedError(f"trajectory has {len(times)} samples; at most 2000")
         poses = np.stack([_pose(p) for p in poses7])
         if ik_check:
             _reachable(robot, poses[-1], q_now)
@@ -173,11 +173,11 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         active.initial_error = float(np.linalg.norm(poses[-1][:3, 3] - T_now[:3, 3]))
     elif kind == "gripper":
         if goal.gripper is None:
-            raise GoalRejected("gripper goal needs a gripper command (position or force)")
+            raise GoalRejectedError("gripper goal needs a gripper command (position or force)")
     elif kind in ("hold", "stop"):
         pass
     else:  # pragma: no cover - Goal.kind is a Literal
-        raise GoalRejected(f"unknown goal kind {kind!r}")
+        raise GoalRejectedError(f"unknown goal kind {kind!r}")
     active.initial_error = max(active.initial_error, 1e-6)
     return active
 
@@ -185,25 +185,25 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
 def _check_gripper(cmd: GripperCommand) -> GripperCommand:
     lo, hi = GRIPPER_RANGE_RAD
     if cmd.mode == "position" and not lo <= cmd.value <= hi:
-        raise GoalRejected(f"gripper position {cmd.value} rad is out of range [{lo}, {hi}]")
+        raise GoalRejectedError(f"gripper position {cmd.value} rad is out of range [{lo}, {hi}]")
     if cmd.mode == "force" and not 0.0 < cmd.value <= GRIPPER_MAX_EFFORT:
-        raise GoalRejected(f"gripper force {cmd.value} N m is out of range (0, {GRIPPER_MAX_EFFORT}]")
+        raise GoalRejectedError(f"gripper force {cmd.value} N m is out of range (0, {GRIPPER_MAX_EFFORT}]")
     return cmd
 
 
 def _pose(p7: Array) -> Array:
     n = float(np.linalg.norm(p7[3:]))
     if not math.isfinite(n) or abs(n - 1.0) > 1e-3:
-        raise GoalRejected(f"pose quaternion {p7[3:].tolist()} is not a unit quaternion")
+        raise GoalRejectedError(f"pose quaternion {p7[3:].tolist()} is not a unit quaternion")
     if np.any(np.abs(p7[:2]) > ARENA_LIMIT_M) or not -0.5 <= p7[2] <= 3.0:
-        raise GoalRejected(f"pose position {p7[:3].tolist()} is out of the workspace")
+        raise GoalRejectedError(f"pose position {p7[:3].tolist()} is out of the workspace")
     return pose_from_xyzquat(p7)
 
 
 def _reachable(robot: RobotModel, T: Array, q_now: Array) -> None:
     res = solve_ik(robot, T, q_now, "dls")
     if not res.converged:
-        raise GoalRejected(
+        raise GoalRejectedError(
             f"unreachable: whole-body IK residual {res.position_error_m:.3f} m / "
             f"{res.rotation_error_rad:.3f} rad"
         )
@@ -221,4 +221,4 @@ def goal_error(active: ActiveGoal, robot: RobotModel, q: Array, t: float) -> tup
     return 0.0, 0.0
 
 
-__all__ = ["ActiveGoal", "GoalRejected", "check_goal", "goal_error", "pose_to_xyzquat"]
+__all__ = ["ActiveGoal", "GoalRejectedError", "check_goal", "goal_error", "pose_to_xyzquat"]

@@ -23,7 +23,7 @@ import zenoh
 from agents.bids import evaluate_bid
 from agents.control import Controller, ControlPlan, PeerObstacle
 from agents.driver import Driver, DriverCommand, DriverState, SimDriver
-from agents.goals import ActiveGoal, GoalRejected, check_goal, goal_error
+from agents.goals import ActiveGoal, GoalRejectedError, check_goal, goal_error
 from agents.mpc import robot_spheres
 from agents.perception import detect_boxes, points_to_world
 from agents.settings import AgentSettings
@@ -139,7 +139,7 @@ class Agent:
                 session.declare_subscriber(self.keys.all_robots("plan"), self._on_peer_plan),
                 session.declare_subscriber(self.keys.all_robots("state"), self._on_peer_state),
                 session.liveliness().declare_subscriber(self.keys.all_robots("alive"), self._on_alive,
-                                                        history=True),  # fmt: skip
+                                                        history=True),
             ]
             token = session.liveliness().declare_token(self.keys.robot_alive(self.s.robot_id))
             log.info("agent %s (%s) up on fleet %s", self.s.robot_id, self.robot.name, self.z.fleet)
@@ -410,7 +410,7 @@ class Agent:
         try:
             with self._query_lock:
                 active = check_goal(goal, self._query_robot, st.q, st.stamp, ik_check=ik_check)
-        except GoalRejected as exc:
+        except GoalRejectedError as exc:
             self.rejects.reject(key, "goal_rejected", str(exc))
             self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False, reason=str(exc), stamp=now))
             return

@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zenoh
 import yaml
+import zenoh
 
 from comanip.scenario import OBJECT_ID, Scenario, random_scenario, world_for
 from common.errors import ComanipError, InvalidInputError

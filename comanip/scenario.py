@@ -132,7 +132,7 @@ def world_for(s: Scenario) -> WorldConfig:
     starts = s.starts or default_starts(s.box_pose, s.goal, s.box_size)
     robots = [
         RobotConfig(id=rid, variant="arm" if rid in ("d1", "d2") else "sensors",
-                    start=Pose2D(x=x, y=y, yaw=yaw))  # fmt: skip
+                    start=Pose2D(x=x, y=y, yaw=yaw))
         for rid, (x, y, yaw) in sorted(starts.items())
     ]
     box = BoxConfig(

@@ -444,7 +444,7 @@ class Coordinator:
     def _send_goals(self, runner: TaskRunner, goals: Mapping[str, Goal]) -> None:
         stamp = max(self.now(), 0.0)
         for rid, goal in goals.items():
-            goal = goal.model_copy(update={"stamp": stamp})  # noqa: PLW2901 - sent now
+            goal = goal.model_copy(update={"stamp": stamp})
             runner.last_goals[rid] = goal
             tid = runner.record.task_id
 

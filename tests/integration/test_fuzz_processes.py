@@ -40,7 +40,7 @@ def fleet(tmp_path_factory):
     world = WorldConfig(
         name="fuzz",
         robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0)),
-                RobotConfig(id="d3", variant="sensors", start=Pose2D(x=1.0, y=-1.5))],  # fmt: skip
+                RobotConfig(id="d3", variant="sensors", start=Pose2D(x=1.0, y=-1.5))],
         boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))],
     )
     wf = tmp / "world.yaml"

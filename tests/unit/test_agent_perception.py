@@ -69,7 +69,7 @@ def test_min_area_rectangle_of_rotated_square_points():
     pts = rng.uniform(-1, 1, (500, 2)) * [0.4, 0.1]
     a = 0.7
     R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-    centre, yaw, ext = min_area_rectangle(pts @ R.T + [2.0, -1.0])
+    centre, _yaw, ext = min_area_rectangle(pts @ R.T + [2.0, -1.0])
     np.testing.assert_allclose(centre, [2.0, -1.0], atol=0.01)
     assert sorted(ext) == pytest.approx(sorted([0.8, 0.2]), abs=0.02)
     assert len(convex_hull(pts)) >= 4

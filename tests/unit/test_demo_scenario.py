@@ -8,7 +8,15 @@ import math
 import pytest
 
 from comanip.report import compute_metrics, footprint_distance, min_clearance
-from comanip.scenario import BOX_HEIGHT_M, BOX_LENGTH_M, BOX_MASS_KG, BOX_WIDTH_M, Scenario, random_scenario, world_for
+from comanip.scenario import (
+    BOX_HEIGHT_M,
+    BOX_LENGTH_M,
+    BOX_MASS_KG,
+    BOX_WIDTH_M,
+    Scenario,
+    random_scenario,
+    world_for,
+)
 from common.errors import InvalidInputError
 
 
@@ -30,11 +38,11 @@ def test_random_scenarios_stay_in_range(seed):
 
 
 def test_bad_scenarios_are_named():
-    with pytest.raises(InvalidInputError, match="box length 0.9"):
+    with pytest.raises(InvalidInputError, match=r"box length 0\.9"):
         Scenario(box_size=(0.9, 0.3, 0.2)).check()
-    with pytest.raises(InvalidInputError, match="mass 0.3"):
+    with pytest.raises(InvalidInputError, match=r"mass 0\.3"):
         Scenario(box_mass_kg=0.3).check()
-    with pytest.raises(InvalidInputError, match="at least 1.0 m"):
+    with pytest.raises(InvalidInputError, match=r"at least 1\.0 m"):
         Scenario(goal=(0.5, 0.0, 0.0)).check()
 
 
