@@ -85,20 +85,23 @@ def default_starts(box_pose: tuple[float, float, float], goal: tuple[float, floa
         "d2": _standoff(box_pose, size, yaw - math.pi / 2 + jitter(0.4), 1.75 + jitter(0.15)),
     }
     box_xy, goal_xy = np.array(box_pose[:2]), np.array(goal[:2])
+    # The sensors-only robots look at the box along its diagonals, where the lidar sees two
+    # faces (an L): that gives the box's pose and both horizontal sides in one sweep.
     for rid in ("d3", "d4"):
         best: tuple[float, tuple[float, float, float]] | None = None
-        for k in range(72):
-            for dist in (1.8, 2.1, 2.4):
-                cand = _standoff(box_pose, size, 2 * math.pi * k / 72, dist)
-                p = np.array(cand[:2])
-                if np.max(np.abs(p)) > lim:
-                    continue
-                clearance = min(
-                    min(float(np.linalg.norm(p - np.array(o[:2]))) for o in starts.values()) - 0.9,
-                    _segment_distance(p, box_xy, goal_xy) - 1.2,
-                )
-                if best is None or clearance > best[0]:
-                    best = (clearance, cand)
+        for k in range(4):
+            for offset in (0.0, -0.15, 0.15):
+                for dist in (1.8, 2.1, 2.4):
+                    cand = _standoff(box_pose, size, yaw + math.pi / 4 + k * math.pi / 2 + offset, dist)
+                    p = np.array(cand[:2])
+                    if np.max(np.abs(p)) > lim:
+                        continue
+                    clearance = min(
+                        min(float(np.linalg.norm(p - np.array(o[:2]))) for o in starts.values()) - 0.9,
+                        _segment_distance(p, box_xy, goal_xy) - 1.2,
+                    ) - 0.1 * abs(offset)
+                    if best is None or clearance > best[0]:
+                        best = (clearance, cand)
         assert best is not None
         starts[rid] = best[1]
     return {k: (float(np.clip(x, -lim, lim)), float(np.clip(y, -lim, lim)), th) for k, (x, y, th) in starts.items()}

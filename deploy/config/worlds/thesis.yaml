@@ -20,14 +20,14 @@ robots:
   - id: d2
     variant: arm
     start: {x: 1.6, y: 0.4, yaw: 3.14159265}
-  - id: d3
+  - id: d3                 # looks along the box's diagonal: its lidar sees two faces
     variant: sensors
-    start: {x: -0.3, y: -2.2, yaw: 1.5707963}
+    start: {x: -1.5, y: -1.5, yaw: 0.7853982}
   - id: d4
     variant: sensors
-    start: {x: 0.3, y: 2.2, yaw: -1.5707963}
+    start: {x: 1.5, y: 1.5, yaw: -2.3561945}
 boxes:
-  - name: box
+  - name: box1
     size: [0.5, 0.35, 0.25]
     mass_kg: 1.2
     pose: {x: 0.0, y: 0.0, yaw: 0.0}
