@@ -521,7 +521,7 @@ class Agent:
             states = [p.state for p in self.peers.values() if p.alive]
         others = [(float(s.q[0]), float(s.q[1]), float(s.q[2])) for s in states if s is not None]
         exclude = [(float(st.q[0]), float(st.q[1]), float(st.q[2])), *others]
-        fits = detect_boxes(pw, exclude, viewpoint_xy=(float(T_ws[0, 3]), float(T_ws[1, 3])))
+        fits = detect_boxes(pw, exclude, sensor_xyz=(float(T_ws[0, 3]), float(T_ws[1, 3]), float(T_ws[2, 3])))
         for fit in fits[:4]:
             det = ObjectDetection(robot_id=self.s.robot_id, object_id="box", position=fit.position, yaw=fit.yaw,
                                   size=fit.size, covariance=fit.covariance, quality=fit.quality,

@@ -5,9 +5,11 @@ drop points inside known robot footprints (self and peers, from their states) ->
 clustering on a 2-D grid -> for each cluster, fit a box: yaw and extents from the minimum-area
 rectangle of the cluster's convex hull (rotating calipers), height from the top points.
 
-A lidar sees at most two faces of a box. The rectangle of the visible points is then smaller
-than the box, so each extent is corrected with the known prior size when one is given
-(``expected_size``); without a prior the visible extents are reported and the quality says so.
+A lidar sees at most two faces of a box. Seen along a diagonal, the two faces (an L) give the
+pose and both horizontal sides; seen face-on, one face gives its length and the height but not
+the depth: such a detection is reported with low quality and a large position variance, and the
+coordinator's fusion of several robots' views decides. Extents and height are corrected for
+the lidar's sampling (see :func:`fit_box`).
 """
 
 from __future__ import annotations
@@ -44,8 +46,9 @@ class PerceptionSettings:
     min_extent_m: float = 0.08
     max_height_m: float = 0.6
     min_height_m: float = 0.08
-    single_face_width_m: float = 0.05
     footprint_margin_m: float = 0.10
+    # VLP-16: 16 beams over 30 deg.
+    vertical_step_deg: float = 2.0
 
 
 def points_to_world(points_sensor: Array, T_world_sensor: Array) -> Array:
@@ -160,47 +163,75 @@ def min_area_rectangle(points_xy: Array, boundary_fit: bool = True) -> tuple[Arr
     return centre, float(a_best), ext
 
 
+def _face_gap(local: Array, axis: int, side_lo: float, side_hi: float, tol: float) -> tuple[float, int]:
+    """Median spacing along ``axis`` of the points on the sides perpendicular to the other
+    axis (a visible face), and how many points lie on them."""
+    other = 1 - axis
+    on_face = (np.abs(local[:, other] - side_lo) < tol) | (np.abs(local[:, other] - side_hi) < tol)
+    # Each lidar column hits a face at several beam heights: one position per column.
+    coords = np.unique(np.round(local[on_face, axis], 3))
+    if coords.size < 3:
+        return 0.0, int(coords.size)
+    return float(np.median(np.diff(coords))), int(coords.size)
+
+
 def fit_box(
     cluster: Array,
-    expected_size: tuple[float, float, float] | None = None,
-    viewpoint_xy: tuple[float, float] | None = None,
+    sensor_xyz: tuple[float, float, float] | None = None,
+    vertical_step_deg: float = 2.0,
 ) -> BoxFit:
-    """Fit a yaw-only box to a cluster of world points (N, 3)."""
+    """Fit a yaw-only box to a cluster of world points (N, 3) seen by a lidar at ``sensor_xyz``.
+
+    The lidar samples a face at its column spacing, so the far end of a face is missed by half a
+    spacing on average: each extent gets half the face's median point spacing back (a whole
+    one when only that face is visible). The top is between the highest beam that hit and the
+    next beam up, which passed over: the estimate is halfway, ``vertical_step_deg`` being the
+    beam spacing."""
     xy = cluster[:, :2]
     centre, yaw, ext = min_area_rectangle(xy)
+    c0, s0 = math.cos(yaw), math.sin(yaw)
+    local = (xy - centre) @ np.array([[c0, -s0], [s0, c0]])
+    half = ext / 2
+    gaps = []
+    for axis in (0, 1):
+        gap, n_face = _face_gap(local, axis, -half[1 - axis], half[1 - axis], tol=0.02)
+        gaps.append((gap, n_face))
+    single = min(ext) < 0.05
+    ext = ext.copy()
+    axes = (np.array([c0, s0]), np.array([-s0, c0]))
+    for axis in (0, 1):
+        gap, n_face = gaps[axis]
+        if n_face < 3:
+            continue
+        grow = gap * (1.0 if single else 0.5)
+        ext[axis] += grow
+        if sensor_xyz is not None and not single:
+            # The corner nearest the sensor is seen; the far end grows, so the centre moves
+            # away from the sensor by half the growth.
+            toward = float(np.dot(np.asarray(sensor_xyz[:2]) - centre, axes[axis]))
+            centre = centre - math.copysign(grow / 2, toward) * axes[axis]
     # Long side first, yaw of the long side wrapped to (-pi/2, pi/2].
     if ext[1] > ext[0]:
         ext = ext[::-1]
         yaw += math.pi / 2
     yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
-    top = float(np.percentile(cluster[:, 2], 98))
+    top = float(np.max(cluster[:, 2]))
+    if sensor_xyz is not None:
+        top_pts = cluster[cluster[:, 2] >= top - 0.01]
+        rho = float(np.median(np.linalg.norm(top_pts[:, :2] - np.asarray(sensor_xyz[:2]), axis=1)))
+        phi = math.atan2(top - sensor_xyz[2], rho)
+        next_beam = sensor_xyz[2] + rho * math.tan(phi + math.radians(vertical_step_deg))
+        top = 0.5 * (top + next_beam)
     length, width = float(ext[0]), float(ext[1])
-    quality = min(1.0, len(cluster) / 200.0)
-    if expected_size is not None:
-        # The lidar sees the faces that look at it: the visible rectangle is anchored on the
-        # faces nearest the viewpoint. Grow it to the prior size away from the viewpoint.
-        L, W = max(expected_size[:2]), min(expected_size[:2])
-        c, s = math.cos(yaw), math.sin(yaw)
-        u, v = np.array([c, s]), np.array([-s, c])
-        shift = np.zeros(2)
-        if viewpoint_xy is not None:
-            to_view = np.asarray(viewpoint_xy) - centre
-            shift += -np.sign(to_view @ u) * max(L - length, 0.0) / 2 * u
-            shift += -np.sign(to_view @ v) * max(W - width, 0.0) / 2 * v
-        centre = centre + shift
-        coverage = min(1.0, (length / L + width / W) / 2)
-        quality *= coverage
-        length, width = max(length, L), max(width, W)
-        height = max(top, expected_size[2])
-    else:
-        height = top
-    var_xy = (0.01 + 0.05 * (1 - quality)) ** 2
-    var_yaw = (math.radians(1.0) + math.radians(10.0) * (1 - quality)) ** 2
+    max_gap = max((g for g, n in gaps if n >= 3), default=0.05)
+    quality = min(1.0, len(cluster) / 40.0) * (0.25 if single else 1.0)
+    sigma_xy = 0.005 + 0.5 * max_gap + (0.2 if single else 0.0)
+    sigma_yaw = math.atan2(0.005 + max_gap, max(length, 0.05))
     return BoxFit(
-        position=np.array([centre[0], centre[1], height / 2]),
+        position=np.array([centre[0], centre[1], top / 2]),
         yaw=float(yaw),
-        size=np.array([length, width, height]),
-        covariance=np.array([var_xy, var_xy, (0.01 + 0.03 * (1 - quality)) ** 2, var_yaw]),
+        size=np.array([length, width, top]),
+        covariance=np.array([sigma_xy**2, sigma_xy**2, (0.01 + 0.5 * max_gap) ** 2, sigma_yaw**2]),
         quality=float(quality),
         n_points=len(cluster),
     )
@@ -211,15 +242,14 @@ def detect_boxes(
     exclude_robots: list[tuple[float, float, float]],
     robot_half_lw: tuple[float, float] = (0.345, 0.26),
     settings: PerceptionSettings | None = None,
-    expected_size: tuple[float, float, float] | None = None,
-    viewpoint_xy: tuple[float, float] | None = None,
+    sensor_xyz: tuple[float, float, float] | None = None,
 ) -> list[BoxFit]:
-    """Box candidates in a world-frame cloud, largest first."""
+    """Box candidates in a world-frame cloud, most points first."""
     s = settings or PerceptionSettings()
     p = np.asarray(points_world, dtype=float)
     p = p[(p[:, 2] > s.floor_z_m) & (p[:, 2] < s.max_z_m)]
-    if viewpoint_xy is not None:
-        p = p[np.linalg.norm(p[:, :2] - np.asarray(viewpoint_xy), axis=1) <= s.max_range_m]
+    if sensor_xyz is not None:
+        p = p[np.linalg.norm(p[:, :2] - np.asarray(sensor_xyz[:2]), axis=1) <= s.max_range_m]
     p = remove_footprints(p, exclude_robots, robot_half_lw, s.footprint_margin_m)
     fits = []
     for idx in cluster_grid(p[:, :2], s.cluster_cell_m):
@@ -229,17 +259,9 @@ def detect_boxes(
         span = np.ptp(cl[:, :2], axis=0)
         if np.max(span) > s.max_extent_m or np.max(span) < s.min_extent_m:
             continue
-        top = float(np.percentile(cl[:, 2], 98))
+        top = float(np.max(cl[:, 2]))
         if not s.min_height_m <= top <= s.max_height_m:
             continue
-        fit = fit_box(cl, expected_size, viewpoint_xy)
-        if fit.size[1] < s.single_face_width_m and expected_size is None:
-            # One face seen: its length and the height are measured, the depth is not. The
-            # centre lies somewhere behind the face: report it low quality, with a variance
-            # that covers half a box length, and let the coordinator's fusion of several
-            # robots' views pin it down.
-            fit = BoxFit(fit.position, fit.yaw, fit.size, fit.covariance + np.array([0.2**2, 0.2**2, 0.0, 0.0]),
-                         fit.quality * 0.25, fit.n_points)  # fmt: skip
-        fits.append(fit)
+        fits.append(fit_box(cl, sensor_xyz, s.vertical_step_deg))
     fits.sort(key=lambda f: -f.n_points)
     return fits

@@ -112,26 +112,36 @@ def test_joint_limits_never_exceeded(robot: RobotModel) -> None:
     assert float(np.max(Q[:, 8])) > lim.upper[8] - 0.15
 
 
+def _worst_clearance(robot: RobotModel, run: Run, obs: SphereObstacles) -> float:
+    """Smallest distance [m] from the obstacle's centre to the robot's surface over the run."""
+    worst = np.inf
+    for t, q in zip(run.times[::5], run.q[::5], strict=True):
+        c, r = robot_spheres(robot, q)
+        d = np.linalg.norm(c - obs.at([t])[0, 0], axis=1) - r
+        worst = min(worst, float(np.min(d)))
+    return worst
+
+
 def test_moving_obstacle_crossing_the_path_keeps_clearance(robot: RobotModel) -> None:
     q0 = home_configuration(robot)
     T0 = robot.fk(q0)
     T = T0.copy()
     T[:3, 3] += [2.0, 0.0, 0.0]
     radius = 0.25
-    # A sphere (a peer's link) crossing the straight path at x = 1 m, going +y to -y at 0.5 m/s.
+    # A sphere (a peer's link) crossing the straight path at x = 1 m, going +y to -y at 0.5 m/s:
+    # it reaches the path as the robot does.
     times = np.array([0.0, 6.0])
-    centres = np.array([[[1.0, 1.2, 0.3]], [[1.0, -1.8, 0.3]]])
+    centres = np.array([[[1.0, 0.4, 0.3]], [[1.0, -2.6, 0.3]]])
     obs = SphereObstacles(times, centres, np.array([radius]))
-    run, _ = closed_loop(robot, q0, Reference(ee_target=T), duration_s=7.0, obstacles=obs,
-                         stop_at_goal=False)  # fmt: skip
-    worst = np.inf
-    for t, q in zip(run.times[::5], run.q[::5], strict=True):
-        c, r = robot_spheres(robot, q)
-        d = np.linalg.norm(c - obs.at([t])[0, 0], axis=1) - r
-        worst = min(worst, float(np.min(d)))
-    assert worst >= radius - 0.01
+    ref = Reference(ee_target=T)
+    run, _ = closed_loop(robot, q0, ref, duration_s=7.0, obstacles=obs, stop_at_goal=False)
+    assert _worst_clearance(robot, run, obs) >= radius - 0.01
     pe, _ = ee_errors(robot, run.q[-1], T)
-    assert pe <= 0.05, "the robot should get past the obstacle to its target"
+    assert pe <= 0.01, "the robot should get past the obstacle to its target"
+    # Control: without the obstacle term the same run drives into the sphere.
+    blind, _ = closed_loop(robot, q0, ref, duration_s=3.0, obstacles=obs,
+                           settings=MpcSettings(use_obstacles=False), stop_at_goal=False)  # fmt: skip
+    assert _worst_clearance(robot, blind, obs) < radius - 0.05
 
 
 def test_self_collision_margin_holds_when_target_folds_arm_into_base(robot: RobotModel) -> None:

@@ -45,7 +45,7 @@ def test_two_visible_faces_give_pose_and_size(yaw):
     # A viewpoint off the diagonal sees two faces.
     view = centre + 2.0 * np.array([math.cos(yaw + 0.8), math.sin(yaw + 0.8)])
     cloud = visible_faces(centre, yaw, size, view, rng=np.random.default_rng(1))
-    fits = detect_boxes(cloud, exclude_robots=[(float(view[0]), float(view[1]), 0.0)], viewpoint_xy=tuple(view))
+    fits = detect_boxes(cloud, exclude_robots=[(float(view[0]), float(view[1]), 0.0)])
     assert fits
     f = fits[0]
     assert np.linalg.norm(f.position[:2] - centre) < 0.03
