@@ -25,7 +25,7 @@ Array = NDArray[np.float64]
 # Speeds for the time-to-go estimate [m/s]: the rest of an untimed move past the horizon, and
 # catching up with a timed reference that runs ahead.
 NOMINAL_SPEED_M_S = 0.25
-CATCH_UP_SPEED_M_S = 0.15
+CATCH_UP_SPEED_M_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -120,7 +120,8 @@ class Controller:
         to_end = goal.end_time - t
         if to_end > 0.0:
             ref = self._reference_error(goal, states[0], t)
-            return to_end + max(0.0, ref - goal.tolerance_m) / CATCH_UP_SPEED_M_S
+            # A few centimetres of lag behind a moving reference is tracking, not slipping.
+            return to_end + max(0.0, ref - max(3 * goal.tolerance_m, 0.05)) / CATCH_UP_SPEED_M_S
         errs = np.array([self._error(goal, q) for q in states])
         inside = np.flatnonzero(errs <= goal.tolerance_m)
         if inside.size:

@@ -519,9 +519,20 @@ class Agent:
         pw = points_to_world(points, T_ws)
         with self.lock:
             states = [p.state for p in self.peers.values() if p.alive]
-        others = [(float(s.q[0]), float(s.q[1]), float(s.q[2])) for s in states if s is not None]
-        exclude = [(float(st.q[0]), float(st.q[1]), float(st.q[2])), *others]
-        fits = detect_boxes(pw, exclude, sensor_xyz=(float(T_ws[0, 3]), float(T_ws[1, 3]), float(T_ws[2, 3])))
+        others = [s for s in states if s is not None]
+        exclude = [(float(st.q[0]), float(st.q[1]), float(st.q[2]))] + [(float(s.q[0]), float(s.q[1]), float(s.q[2])) for s in others]
+        # Peers' arms reach beyond their footprints (and hold the box when carrying): their
+        # collision spheres are not boxes either.
+        centres, radii = [], []
+        for o in others:
+            model = self._peer_model(o.variant)
+            if model is not None and model.has_arm and o.q.shape == (model.nq,):
+                c, r = robot_spheres(model, o.q)
+                centres.append(c)
+                radii.append(r)
+        spheres = (np.concatenate(centres), np.concatenate(radii)) if centres else None
+        fits = detect_boxes(pw, exclude, sensor_xyz=(float(T_ws[0, 3]), float(T_ws[1, 3]), float(T_ws[2, 3])),
+                            exclude_spheres=spheres)  # fmt: skip
         for fit in fits[:4]:
             det = ObjectDetection(robot_id=self.s.robot_id, object_id="box", position=fit.position, yaw=fit.yaw,
                                   size=fit.size, covariance=fit.covariance, quality=fit.quality,

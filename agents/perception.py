@@ -47,6 +47,7 @@ class PerceptionSettings:
     max_height_m: float = 0.6
     min_height_m: float = 0.08
     footprint_margin_m: float = 0.10
+    sphere_margin_m: float = 0.06
     # VLP-16: 16 beams over 30 deg.
     vertical_step_deg: float = 2.0
 
@@ -68,6 +69,15 @@ def remove_footprints(
         lx, ly = c * dx + s * dy, -s * dx + c * dy
         keep &= ~((np.abs(lx) <= hl) & (np.abs(ly) <= hw))
     return points[keep]
+
+
+def remove_spheres(points: Array, centres: Array, radii: Array, margin: float) -> Array:
+    """Drop points inside any of the spheres (grown by ``margin``): a peer's arm and body."""
+    if len(points) == 0 or len(radii) == 0:
+        return points
+    d2 = np.sum((points[:, None, :] - centres[None, :, :]) ** 2, axis=2)
+    inside = np.any(d2 <= (radii[None, :] + margin) ** 2, axis=1)
+    return points[~inside]
 
 
 def cluster_grid(points_xy: Array, cell: float) -> list[NDArray[np.int64]]:
@@ -243,14 +253,18 @@ def detect_boxes(
     robot_half_lw: tuple[float, float] = (0.345, 0.26),
     settings: PerceptionSettings | None = None,
     sensor_xyz: tuple[float, float, float] | None = None,
+    exclude_spheres: tuple[Array, Array] | None = None,
 ) -> list[BoxFit]:
-    """Box candidates in a world-frame cloud, most points first."""
+    """Box candidates in a world-frame cloud, most points first. ``exclude_spheres``
+    (centres (S, 3), radii (S,)): robots' collision spheres whose points are not boxes."""
     s = settings or PerceptionSettings()
     p = np.asarray(points_world, dtype=float)
     p = p[(p[:, 2] > s.floor_z_m) & (p[:, 2] < s.max_z_m)]
     if sensor_xyz is not None:
         p = p[np.linalg.norm(p[:, :2] - np.asarray(sensor_xyz[:2]), axis=1) <= s.max_range_m]
     p = remove_footprints(p, exclude_robots, robot_half_lw, s.footprint_margin_m)
+    if exclude_spheres is not None:
+        p = remove_spheres(p, exclude_spheres[0], exclude_spheres[1], s.sphere_margin_m)
     fits = []
     for idx in cluster_grid(p[:, :2], s.cluster_cell_m):
         if len(idx) < s.min_points:

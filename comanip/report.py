@@ -107,6 +107,7 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
     full = {**result, **metrics}
     (run_dir / "metrics.json").write_text(json.dumps(full, indent=2, sort_keys=True))
     (run_dir / "events.json").write_text(json.dumps(rec.events, indent=1))
+    (run_dir / "progress.json").write_text(json.dumps(rec.progress))
     try:
         _plots(run_dir, scenario, rec)
     except Exception as exc:  # plots are a nicety: a plotting problem never fails the run

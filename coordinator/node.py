@@ -92,6 +92,7 @@ class CoordinatorSettings(BaseModel):
     perception_settle_s: float = Field(default=1.0, ge=0.0)
     detection_max_age_s: float = Field(default=1.0, gt=0.0)
     association_radius_m: float = Field(default=0.4, gt=0.0)
+    approach_max_correction_m: float = Field(default=0.05, gt=0.0)
     lost_grace_s: float = Field(default=30.0, ge=0.0)
     max_goal_rejections: int = Field(default=10, ge=1)
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
@@ -160,7 +161,7 @@ class Coordinator:
         self.models: dict[str, RobotModel] = {}
         # Robots publish their state at 100 Hz: a second of silence is a lost link, not jitter.
         self.phase_cfg = PhaseConfig(max_observation_age_s=1.0)
-        self.sched_cfg = ScheduleConfig()
+        self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
         self.stop_event = threading.Event()
         self.started = threading.Event()
         Path(self.s.db_path).parent.mkdir(parents=True, exist_ok=True)
@@ -641,6 +642,12 @@ class Coordinator:
                 reached_tau=None,
             )  # fmt: skip
         est = self._object_estimate(runner.spec.object_id, now)
+        if est is not None and runner.state is not None and runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP):
+            # Before the grasp the box stands still: take small corrections from confident
+            # estimates, not jumps (a robot's arm near the box can pull a view off it).
+            moved = float(np.linalg.norm(est[0][:2, 3] - runner.state.T_world_obj[:2, 3]))
+            if est[2] < self.s.perception_min_quality or moved > self.s.approach_max_correction_m:
+                est = None
         return Observations(
             now=now, robots=robs, object_pose=est[0] if est else None,
             object_stamp=est[3] if est else -math.inf, lost=frozenset(lost),
