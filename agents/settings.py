@@ -36,8 +36,8 @@ class AgentSettings(BaseModel):
     mpc_posture_weight: float = Field(default=0.01, ge=0.0, le=10.0)
     # Watchdog: below the Dingo's own 0.25 s command timeout, so the agent stops first.
     driver_timeout_s: float = Field(default=0.2, gt=0.0, le=5.0)
-    mpc_deadline_factor: float = Field(default=3.0, ge=1.0, le=20.0)
-    mpc_max_misses: int = Field(default=5, ge=1, le=100)
+    mpc_deadline_factor: float = Field(default=5.0, ge=1.0, le=50.0)
+    mpc_max_misses: int = Field(default=8, ge=1, le=100)
     # Peers.
     stale_plan_age_s: float = Field(default=0.5, gt=0.0, le=10.0)
     peer_margin_m: float = Field(default=0.15, ge=0.0, le=1.0)
