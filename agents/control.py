@@ -28,6 +28,24 @@ NOMINAL_SPEED_M_S = 0.25
 CATCH_UP_SPEED_M_S = 0.3
 
 
+def box_spheres(row: Array, max_radius_m: float = 0.15) -> tuple[Array, Array]:
+    """Spheres inside a yaw-rotated box (x, y, z, yaw, length, width, height) whose union
+    touches every face: radius r = min(width, height) / 2 (at most ``max_radius_m``), centres
+    on a grid r apart, r in from the faces. The corners and edges are rounded off by r."""
+    x, y, z, yaw, L, W, H = (float(v) for v in row)
+    r = max(min(W, H, 2 * max_radius_m) / 2, 0.02)
+    axes = []
+    for half in (L / 2, W / 2, H / 2):
+        span = max(half - r, 0.0)
+        n = max(1, math.ceil(2 * span / r) + 1) if span > 1e-9 else 1
+        axes.append(np.linspace(-span, span, n))
+    gx, gy, gz = np.meshgrid(*axes, indexing="ij")
+    local = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
+    c, s = math.cos(yaw), math.sin(yaw)
+    world = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1], z + local[:, 2]], axis=1)
+    return world, np.full(len(world), r)
+
+
 @dataclass(frozen=True)
 class PeerObstacle:
     robot_id: str
@@ -87,16 +105,21 @@ class Controller:
             base = goal.base_at(t + 0.5 * self.settings.horizon_s)
         return Reference(ee_target=ee, base_target=base)
 
-    def obstacles(self, peers: list[PeerObstacle]) -> SphereObstacles:
+    def obstacles(self, peers: list[PeerObstacle], boxes: Array | None = None) -> SphereObstacles:
         sets = [
             SphereObstacles(p.times, p.centres, p.radii + self.settings.peer_obstacle_clearance_m)
             for p in peers
             if p.radii.size
         ]
+        if boxes is not None:
+            for row in boxes:
+                c, r = box_spheres(row)
+                sets.append(SphereObstacles.static(c, r))
         return SphereObstacles.combine(sets)
 
     def plan(self, t: float, q: Array, goal: ActiveGoal, peers: list[PeerObstacle]) -> ControlPlan:
-        sol = self.mpc.step(t, q, self.reference(goal, t), self.obstacles(peers))
+        boxes = goal.goal.avoid_boxes if goal.goal.avoid_boxes.shape[0] else None
+        sol = self.mpc.step(t, q, self.reference(goal, t), self.obstacles(peers, boxes))
         ok = bool(np.all(np.isfinite(sol.inputs)) and np.all(np.isfinite(sol.states)))
         return ControlPlan(
             ok=ok,

@@ -355,6 +355,15 @@ class Goal(Message):
     tolerance_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01
     tolerance_rad: Annotated[float, Field(gt=0.0, le=3.2)] = 0.02
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+    # Objects to keep clear of while getting there: rows (x, y, z, yaw, length, width, height),
+    # e.g. the box a robot approaches but must not push.
+    avoid_boxes: Mat = Field(default_factory=lambda: np.zeros((0, 7)))
+
+    def model_post_init(self, _ctx: Any) -> None:
+        if self.avoid_boxes.ndim != 2 or self.avoid_boxes.shape[1] != 7 or self.avoid_boxes.shape[0] > 16:
+            raise ValueError(f"avoid_boxes has shape {self.avoid_boxes.shape}; expected (B, 7), B <= 16")
+        if self.avoid_boxes.shape[0] and np.any(self.avoid_boxes[:, 4:] <= 0):
+            raise ValueError("avoid_boxes sizes must be > 0")
 
 
 class GoalReply(Message):

@@ -76,6 +76,7 @@ from coordinator.store import TaskRecord, TaskStore, default_db_path
 log = logging.getLogger("comanip.coordinator")
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
+AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.RETREAT, Phase.HELD})
 
 
 class CoordinatorSettings(BaseModel):
