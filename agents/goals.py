@@ -146,12 +146,18 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         if ik_check:
             _reachable(robot, T, q_now)
         T_now = robot.fk(q_now)
+        base = _optional_base(goal, q_now)
         if goal.arrive_at > now + 0.1:
             times, s = _profile(now, goal.arrive_at, 21)
             poses = np.stack([interpolate_pose(np.array([0.0, 1.0]), np.stack([T_now, T]), float(a)) for a in s])
             active.ee_times, active.ee_poses = times, poses
+            if base is not None:
+                active.base_times = times
+                active.base_poses = q_now[None, :3] + s[:, None] * (base - q_now[:3])[None, :]
         else:
             active.ee_times, active.ee_poses = np.array([now]), T[None]
+            if base is not None:
+                active.base_times, active.base_poses = np.array([now]), base[None, :]
         active.initial_error = float(np.linalg.norm(T[:3, 3] - T_now[:3, 3]) + 0.2 * np.linalg.norm(log3(T[:3, :3] @ T_now[:3, :3].T)))
     elif kind == "trajectory":
         times, poses7 = goal.traj_times, goal.traj_poses
@@ -180,6 +186,18 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         raise GoalRejectedError(f"unknown goal kind {kind!r}")
     active.initial_error = max(active.initial_error, 1e-6)
     return active
+
+
+def _optional_base(goal: Goal, q_now: Array) -> Array | None:
+    """An end-effector goal may also say where the base should be (e.g. the whole-body IK
+    solution the robot bid with): the MPC then tracks both."""
+    if goal.base_pose.shape == (0,):
+        return None
+    if goal.base_pose.shape != (3,) or np.any(np.abs(goal.base_pose[:2]) > ARENA_LIMIT_M):
+        raise GoalRejectedError(f"base_pose {goal.base_pose.tolist()} is not valid: give x, y, yaw within {ARENA_LIMIT_M} m")
+    b = goal.base_pose.copy()
+    b[2] = q_now[2] + wrap_angle(float(b[2] - q_now[2]))
+    return b
 
 
 def _check_gripper(cmd: GripperCommand) -> GripperCommand:

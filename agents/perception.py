@@ -22,6 +22,8 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
+LIFTED_BOTTOM_M = 0.05
+
 
 @dataclass(frozen=True)
 class BoxFit:
@@ -232,15 +234,20 @@ def fit_box(
         phi = math.atan2(top - sensor_xyz[2], rho)
         next_beam = sensor_xyz[2] + rho * math.tan(phi + math.radians(vertical_step_deg))
         top = 0.5 * (top + next_beam)
+    # A lifted box shows its bottom edge above the floor; one on the floor does not (the
+    # floor filter cuts its lowest returns).
+    bottom = float(np.min(cluster[:, 2]))
+    bottom = bottom if bottom > LIFTED_BOTTOM_M else 0.0
+    height = max(top - bottom, 0.01)
     length, width = float(ext[0]), float(ext[1])
     max_gap = max((g for g, n in gaps if n >= 3), default=0.05)
     quality = min(1.0, len(cluster) / 40.0) * (0.25 if single else 1.0)
     sigma_xy = 0.005 + 0.5 * max_gap + (0.2 if single else 0.0)
     sigma_yaw = math.atan2(0.005 + max_gap, max(length, 0.05))
     return BoxFit(
-        position=np.array([centre[0], centre[1], top / 2]),
+        position=np.array([centre[0], centre[1], bottom + height / 2]),
         yaw=float(yaw),
-        size=np.array([length, width, top]),
+        size=np.array([length, width, height]),
         covariance=np.array([sigma_xy**2, sigma_xy**2, (0.01 + 0.5 * max_gap) ** 2, sigma_yaw**2]),
         quality=float(quality),
         n_points=len(cluster),

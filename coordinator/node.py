@@ -76,7 +76,8 @@ from coordinator.store import TaskRecord, TaskStore, default_db_path
 log = logging.getLogger("comanip.coordinator")
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
-AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.RETREAT, Phase.HELD})
+AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
+BASE_TARGET_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP})
 
 
 class CoordinatorSettings(BaseModel):
@@ -139,6 +140,8 @@ class TaskRunner:
     last_progress: float = -1e9
     # When each robot's end effector first came within the coarse tolerance of its pre-grasp.
     arrivals: dict[str, float] = field(default_factory=dict)
+    # Where each robot's base goes for its grasp: the whole-body IK solution it bid with.
+    base_targets: dict[str, list[float]] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -161,7 +164,7 @@ class Coordinator:
         self.runners: dict[str, TaskRunner] = {}
         self.models: dict[str, RobotModel] = {}
         # Robots publish their state at 100 Hz: a second of silence is a lost link, not jitter.
-        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0)
+        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0, fine_tolerance_m=0.015)
         self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
         self.stop_event = threading.Event()
         self.started = threading.Event()
@@ -445,8 +448,21 @@ class Coordinator:
 
     def _send_goals(self, runner: TaskRunner, goals: Mapping[str, Goal]) -> None:
         stamp = max(self.now(), 0.0)
+        update: dict[str, Any] = {"stamp": stamp}
+        st = runner.state
+        if st is not None and st.phase in AVOID_BOX_PHASES and runner.size[0] > 0:
+            # Getting to and away from the box: the agents' MPCs keep their bodies and arms off
+            # it (the grasp itself and the held phases touch it on purpose).
+            T = st.T_world_obj
+            yaw = math.atan2(T[1, 0], T[0, 0])
+            update["avoid_boxes"] = np.array([[T[0, 3], T[1, 3], T[2, 3], yaw, *runner.size]])
         for rid, goal in goals.items():
-            goal = goal.model_copy(update={"stamp": stamp})
+            extra = dict(update)
+            if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and rid in runner.base_targets:
+                # The base goes where the robot's own bid put it, clear of the box; the arm does
+                # the last centimetres.
+                extra["base_pose"] = np.array(runner.base_targets[rid])
+            goal = goal.model_copy(update=extra)
             runner.last_goals[rid] = goal
             tid = runner.record.task_id
 
@@ -643,6 +659,10 @@ class Coordinator:
                 reached_tau=None,
             )  # fmt: skip
         est = self._object_estimate(runner.spec.object_id, now)
+        if est is not None and runner.state is not None and runner.state.phase in (Phase.LIFT, Phase.PLACE) and not self.s.oracle:
+            # A 16-beam lidar places a box's top and bottom edges only to a beam spacing (7 cm
+            # at 2 m): the height of a held box comes from the grippers holding it (contact).
+            est = None
         if est is not None and runner.state is not None and runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP):
             # Before the grasp the box stands still: take small corrections from confident
             # estimates, not jumps (a robot's arm near the box can pull a view off it).
@@ -744,6 +764,9 @@ class Coordinator:
             raise ComanipError(f"no feasible assignment ({exc}); bids: {reasons or 'none answered'}") from None
         team = assignment.team(tid)
         cand: GraspCandidate = candidates[team.candidate]
+        for g, rid in enumerate(team.robots):
+            col = index.index((team.candidate, g))
+            runner.base_targets[rid] = [float(v) for v in replies[rid].q[col][:3]]
         runner.candidate, runner.size = team.candidate, (float(size[0]), float(size[1]), float(size[2]))
         runner.plan = CarryPlan(tid, spec.strategy, tuple(team.robots), tuple(cand.grasps), T_obj, np.asarray(spec.goal, float))
         runner.schedule, ev = commit_schedule(tid, dict(zip(team.robots, team.eta_s, strict=True)), now, self.sched_cfg)
@@ -764,6 +787,7 @@ class Coordinator:
         data = {
             "robots": list(runner.plan.robots), "candidate": runner.candidate, "size": list(runner.size),
             "T_world_obj": np.asarray(runner.plan.T_world_obj).tolist(), "strategy": runner.plan.strategy,
+            "base_targets": runner.base_targets,
         }  # fmt: skip
         runner.record = self.store.update_data(runner.record.task_id, data, now)
 
