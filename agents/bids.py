@@ -20,6 +20,10 @@ from common.se3 import wrap_angle
 
 Array = NDArray[np.float64]
 
+# Base centre behind a grasp pose along its approach [m]: the arm (mounted 0.16 m forward) reaches
+# the pose low in front of the chassis, and the base's collision spheres stay off the object.
+BASE_STANDOFF_M = 0.65
+
 
 @dataclass(frozen=True)
 class Bid:
@@ -55,7 +59,10 @@ def estimate_time_s(robot: RobotModel, q_from: Array, q_to: Array, speed_fractio
         heading = math.atan2(q_to[1] - q_from[1], q_to[0] - q_from[0])
         t_yaw += travel_time_s(wrap_angle(heading - float(q_from[2])), base.max_yaw_rate_rad_s * speed_fraction,
                                base.max_yaw_accel_rad_s2)  # fmt: skip
-    return max(t_lin + 0.3 * t_yaw, t_yaw, t_arm)
+    # Base and arm move together, but not fully in parallel (the arm settles as the base
+    # arrives): the longer of the two plus half the shorter.
+    t_base = max(t_lin + 0.3 * t_yaw, t_yaw)
+    return max(t_base, t_arm) + 0.5 * min(t_base, t_arm)
 
 
 def box_distance(points: Array, centre: Array, yaw: float, size: Array) -> Array:
@@ -88,9 +95,23 @@ def evaluate_bid(
     """
     if not robot.has_arm:
         return Bid(False, -1.0, q_now.copy(), "robot has no arm")
-    # Approach from where the robot is: keep the base near its straight-line approach point.
-    cost = WeightedSum(((JointCentering(), 1.0), (BaseNearPoint((float(q_now[0]), float(q_now[1]))), 0.05)))
-    res = solve_ik(robot, target, q_now, "extended_jacobian", null_cost=cost)
+    # Put the base behind the grasp along the approach (tool z), facing it, at a standoff
+    # that leaves the arm room in front of the chassis; the arm does the rest.
+    approach = target[:3, 2].copy()
+    approach[2] = 0.0
+    n = float(np.linalg.norm(approach))
+    if n > 1e-6:
+        approach /= n
+        bx, by = target[0, 3] - BASE_STANDOFF_M * approach[0], target[1, 3] - BASE_STANDOFF_M * approach[1]
+        yaw = math.atan2(approach[1], approach[0])
+        base_cost = BaseNearPoint((float(bx), float(by)), yaw, yaw_weight=1.0)
+    else:
+        base_cost = BaseNearPoint((float(q_now[0]), float(q_now[1])))
+    cost = WeightedSum(((JointCentering(), 0.2), (base_cost, 1.0)))
+    q_start = q_now.copy()
+    if n > 1e-6:
+        q_start[:3] = (bx, by, q_now[2] + wrap_angle(yaw - float(q_now[2])))
+    res = solve_ik(robot, target, q_start, "extended_jacobian", null_cost=cost)
     if not res.converged:
         return Bid(False, -1.0, res.q, f"unreachable: IK residual {res.position_error_m:.3f} m")
     if not robot.within_limits(res.q, tol=1e-6):

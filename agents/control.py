@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.goals import ActiveGoal
-from agents.mpc import Mpc, MpcSettings, Policy, Reference, SampledPoses, SphereObstacles
+from agents.mpc import Mpc, MpcSettings, Policy, Reference, SampledPoses, SphereObstacles, TrackingWeights
 from agents.settings import AgentSettings
 from common.robot import RobotModel
 
@@ -26,6 +26,7 @@ Array = NDArray[np.float64]
 # catching up with a timed reference that runs ahead.
 NOMINAL_SPEED_M_S = 0.25
 CATCH_UP_SPEED_M_S = 0.3
+SOFT_BASE_WEIGHTS = TrackingWeights(base_position=2.0, base_yaw=0.5)
 
 
 def box_spheres(row: Array, max_radius_m: float = 0.15) -> tuple[Array, Array]:
@@ -101,8 +102,14 @@ class Controller:
             ee = goal.ee_poses[0] if len(goal.ee_times) == 1 else SampledPoses(goal.ee_times, goal.ee_poses)
         base = None
         if goal.base_times is not None and goal.base_poses is not None:
-            # The MPC's base target is one pose; a timed base goal leads it along its profile.
-            base = goal.base_at(t + 0.5 * self.settings.horizon_s)
+            # The MPC's base target is one pose. A timed base goal leads it along its profile;
+            # a base that follows a carried box takes its pose a little ahead.
+            lead = 0.2 if goal.kind == "trajectory" else 0.5 * self.settings.horizon_s
+            base = goal.base_at(t + lead)
+        if ee is not None and base is not None:
+            # With an end-effector target, the base target is a preference that keeps the base
+            # clear of what the arm works on, not a constraint on the arm.
+            return Reference(ee_target=ee, base_target=base, weights=SOFT_BASE_WEIGHTS)
         return Reference(ee_target=ee, base_target=base)
 
     def obstacles(self, peers: list[PeerObstacle], boxes: Array | None = None) -> SphereObstacles:

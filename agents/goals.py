@@ -175,6 +175,12 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         if ik_check:
             _reachable(robot, poses[-1], q_now)
         active.ee_times, active.ee_poses = times.copy(), poses
+        if goal.traj_base.shape[0]:
+            if goal.traj_base.shape != (len(times), 3):
+                raise GoalRejectedError(f"traj_base has shape {goal.traj_base.shape}; expected ({len(times)}, 3)")
+            base = goal.traj_base.copy()
+            base[:, 2] = q_now[2] + np.unwrap(base[:, 2] - base[0, 2]) + wrap_angle(float(base[0, 2] - q_now[2]))
+            active.base_times, active.base_poses = times.copy(), base
         T_now = robot.fk(q_now)
         active.initial_error = float(np.linalg.norm(poses[-1][:3, 3] - T_now[:3, 3]))
     elif kind == "gripper":

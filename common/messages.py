@@ -350,6 +350,7 @@ class Goal(Message):
     ee_pose: Vec = Field(default_factory=lambda: np.zeros(0))  # (7,)
     traj_times: Vec = Field(default_factory=lambda: np.zeros(0))  # (K,) absolute [s]
     traj_poses: Mat = Field(default_factory=lambda: np.zeros((0, 7)))  # (K, 7)
+    traj_base: Mat = Field(default_factory=lambda: np.zeros((0, 3)))  # (K, 3) x, y, yaw, or (0, 3)
     gripper: GripperCommand | None = None
     arrive_at: Finite = 0.0  # planned arrival time [s], 0 = as soon as possible
     tolerance_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01

@@ -60,7 +60,7 @@ from coordinator.assignment import (
     eta_from_bids,
     grasp_task_from_eta,
 )
-from coordinator.carry import inter_grasp_distance
+from coordinator.carry import CarryLimits, inter_grasp_distance
 from coordinator.fusion import FusedObject, NoDetectionError, fuse_detections
 from coordinator.grasps import GraspCandidate, bid_poses, plan_grasps
 from coordinator.phases import CarryPlan, Observations, Phase, PhaseConfig, RobotObservation
@@ -142,6 +142,8 @@ class TaskRunner:
     arrivals: dict[str, float] = field(default_factory=dict)
     # Where each robot's base goes for its grasp: the whole-body IK solution it bid with.
     base_targets: dict[str, list[float]] = field(default_factory=dict)
+    # Each base's pose in the box frame when the box was taken (the carry keeps it).
+    base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -164,7 +166,10 @@ class Coordinator:
         self.runners: dict[str, TaskRunner] = {}
         self.models: dict[str, RobotModel] = {}
         # Robots publish their state at 100 Hz: a second of silence is a lost link, not jitter.
-        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0, fine_tolerance_m=0.015)
+        # The carry turns the box slowly: the robots orbit it, their bases moving about 0.8 m
+        # from its centre.
+        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0, fine_tolerance_m=0.015, max_stretch_m=0.04,
+                                     carry_limits=CarryLimits(carry_yaw_rate_rad_s=0.12, carry_speed_m_s=0.12))  # fmt: skip
         self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
         self.stop_event = threading.Event()
         self.started = threading.Event()
@@ -462,6 +467,10 @@ class Coordinator:
                 # The base goes where the robot's own bid put it, clear of the box; the arm does
                 # the last centimetres.
                 extra["base_pose"] = np.array(runner.base_targets[rid])
+            if goal.kind == "trajectory" and goal.traj_poses.shape[0] and runner.plan is not None:
+                base = self._carried_base(runner, rid, goal)
+                if base is not None:
+                    extra["traj_base"] = base
             goal = goal.model_copy(update=extra)
             runner.last_goals[rid] = goal
             tid = runner.record.task_id
@@ -481,6 +490,29 @@ class Coordinator:
 
             self.session.get(self.keys.robot_goal(rid), handler=on_reply, payload=encode(goal),
                              timeout=self.s.goal_timeout_s)  # fmt: skip
+
+    def _carried_base(self, runner: TaskRunner, rid: str, goal: Goal) -> np.ndarray | None:
+        """While the box is carried, each base keeps the pose relative to the box it had when
+        the carry began: (K, 3) base poses for the goal's samples."""
+        assert runner.plan is not None
+        G = runner.plan.grasp_of(rid).T_obj_grasp
+        G_inv = np.linalg.inv(G)
+        if rid not in runner.base_in_obj:
+            with self.lock:
+                e = self.robots.get(rid)
+                st_msg = e.state if e is not None else None
+            model = self._model(rid, "arm")
+            if st_msg is None or model is None:
+                return None
+            T_obj = model.fk(st_msg.q) @ G_inv
+            T_base = planar_pose(float(st_msg.q[0]), float(st_msg.q[1]), float(st_msg.q[2]))
+            runner.base_in_obj[rid] = np.linalg.inv(T_obj) @ T_base
+        rel = runner.base_in_obj[rid]
+        out = np.empty((goal.traj_poses.shape[0], 3))
+        for k, p7 in enumerate(goal.traj_poses):
+            T_base = pose_from_xyzquat(p7) @ G_inv @ rel
+            out[k] = (T_base[0, 3], T_base[1, 3], math.atan2(T_base[1, 0], T_base[0, 0]))
+        return out
 
     def _stop_robots(self, runner: TaskRunner, why: str) -> None:
         if runner.plan is None:
