@@ -22,7 +22,7 @@ Array = NDArray[np.float64]
 
 # Base centre behind a grasp pose along its approach [m]: the arm (mounted 0.16 m forward) reaches
 # the pose low in front of the chassis, and the base's collision spheres stay off the object.
-BASE_STANDOFF_M = 0.65
+BASE_STANDOFF_M = 0.55
 
 
 @dataclass(frozen=True)

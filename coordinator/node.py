@@ -95,6 +95,7 @@ class CoordinatorSettings(BaseModel):
     detection_max_age_s: float = Field(default=1.0, gt=0.0)
     association_radius_m: float = Field(default=0.4, gt=0.0)
     approach_max_correction_m: float = Field(default=0.05, gt=0.0)
+    squeeze_dwell_s: float = Field(default=2.0, ge=0.0)
     lost_grace_s: float = Field(default=30.0, ge=0.0)
     max_goal_rejections: int = Field(default=10, ge=1)
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
@@ -168,7 +169,7 @@ class Coordinator:
         # Robots publish their state at 100 Hz: a second of silence is a lost link, not jitter.
         # The carry turns the box slowly: the robots orbit it, their bases moving about 0.8 m
         # from its centre.
-        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0, fine_tolerance_m=0.015, max_stretch_m=0.04,
+        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0, fine_tolerance_m=0.015, max_stretch_m=0.04, height_tolerance_m=0.03,
                                      carry_limits=CarryLimits(carry_yaw_rate_rad_s=0.12, carry_speed_m_s=0.12))  # fmt: skip
         self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
         self.stop_event = threading.Event()
@@ -621,6 +622,10 @@ class Coordinator:
             return
         if runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP):
             self._note_arrivals(runner, obs, now)
+        if runner.state.phase == Phase.GRASP and now - runner.state.entered_at < self.s.squeeze_dwell_s:
+            # Let the squeeze build up before anything is asked of it.
+            self._progress(runner, obs, {}, now)
+            return
         res = phases.step(runner.plan, runner.state, obs, self.phase_cfg)
         self._apply(runner, res, now)
         self._progress(runner, obs, res.metrics, now)
