@@ -27,7 +27,7 @@ def test_thesis_world_is_the_thesis_fleet() -> None:
         ("d4", "sensors"),
     ]
     assert all(r.lidar.enabled and r.lidar.beams == 16 and r.lidar.columns == 360 for r in w.robots)
-    box = w.box("box")
+    box = w.box("box1")
     assert box.size == (0.5, 0.35, 0.25) and box.mass_kg == 1.2 and box.centre_z == 0.125
     assert w.arena.walls and w.arena.size_m == (6.0, 6.0)
     assert w.timestep_s == 0.002 and w.command_timeout_s == 0.25
