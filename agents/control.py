@@ -113,11 +113,15 @@ class Controller:
         return Reference(ee_target=ee, base_target=base)
 
     def obstacles(self, peers: list[PeerObstacle], boxes: Array | None = None) -> SphereObstacles:
+        # Right of way breaks the symmetry of two robots avoiding each other head-on: a robot
+        # keeps the extra ``peer_yield_m`` from every peer with a smaller id than its own.
+        own = self.settings.robot_id
         sets = [
-            SphereObstacles(p.times, p.centres, p.radii + self.settings.peer_obstacle_clearance_m)
+            SphereObstacles(p.times, p.centres, p.radii + self.settings.peer_obstacle_clearance_m
+                            + (self.settings.peer_yield_m if p.robot_id < own else 0.0))
             for p in peers
             if p.radii.size
-        ]
+        ]  # fmt: skip
         if boxes is not None:
             for row in boxes:
                 c, r = box_spheres(row)

@@ -42,6 +42,7 @@ class AgentSettings(BaseModel):
     stale_plan_age_s: float = Field(default=0.5, gt=0.0, le=10.0)
     peer_margin_m: float = Field(default=0.15, ge=0.0, le=1.0)
     peer_obstacle_clearance_m: float = Field(default=0.10, ge=0.0, le=1.0)
+    peer_yield_m: float = Field(default=0.10, ge=0.0, le=1.0)
     # Goals.
     goal_tolerance_m: float = Field(default=0.01, gt=0.0, le=0.5)
     goal_tolerance_rad: float = Field(default=0.02, gt=0.0, le=1.0)

@@ -58,6 +58,11 @@ BASE_KI_PER_S = 8.0
 BASE_INTEGRAL_LIMIT = np.array([0.05, 0.05, 0.05])
 
 
+
+# Largest joint following error of a velocity command [rad]: with the arm servos' stiffness
+# (1200-1600 N m/rad on the big joints) about 7-10 N m, under the Gen3 Lite's effort limits.
+ARM_MAX_FOLLOWING_ERROR_RAD = 0.006
+
 class RenderUnavailableError(ComanipError):
     """Offscreen rendering is not available on this machine; the message says what to install."""
 
@@ -432,6 +437,12 @@ class SimWorld:
         else:  # position: move the targets to the goal at the velocity limits
             rate = np.clip((cmd.arm - r.arm_target) / dt, -vmax, vmax)
         new = np.clip(r.arm_target + rate * dt, r.arm_lower, r.arm_upper)
+        if cmd is not None and cmd.arm_mode == "velocity":
+            # A velocity-commanded joint keeps a bounded following error: pushing on something
+            # it cannot move (a squeezed box) holds a steady torque instead of winding up to
+            # the effort limit.
+            q = d.qpos[r.qadr_arm]
+            new = np.clip(new, q - ARM_MAX_FOLLOWING_ERROR_RAD, q + ARM_MAX_FOLLOWING_ERROR_RAD)
         r.arm_rate = (new - r.arm_target) / dt
         r.arm_target = new
         d.ctrl[r.act_arm_pos] = new + r.arm_lead_s * r.arm_rate  # velocity reference as a lead

@@ -153,7 +153,16 @@ def test_nothing_valid_was_lost(fleet):
     s = agent_state(f)
     from common.messages import GoalReply
 
-    reply = f.query(f.keys.robot_goal("d1"), Goal(goal_id="after", kind="base", base_pose=np.array([s.q[0] + 0.2, s.q[1], 0.0]),
-                                                  stamp=s.stamp), GoalReply)  # fmt: skip
-    assert isinstance(reply, GoalReply) and reply.accepted, reply
+    # The blasts above filled the goal queryable's rate limit (a one-second window): a valid
+    # goal goes through once the window has passed.
+    deadline = time.monotonic() + 10.0
+    while True:
+        s = agent_state(f)
+        reply = f.query(f.keys.robot_goal("d1"), Goal(goal_id="after", kind="base", base_pose=np.array([s.q[0] + 0.2, s.q[1], 0.0]),
+                                                      stamp=s.stamp), GoalReply)  # fmt: skip
+        assert isinstance(reply, GoalReply)
+        if reply.accepted or "rate-limited" not in reply.reason or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert reply.accepted, reply
     f.wait_for(f.keys.robot_state("d1"), lambda m: m.goal_id == "after" and m.goal_reached, 60)
