@@ -10,6 +10,7 @@ rate through :meth:`ControlPlan.input_at`.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,7 @@ Array = NDArray[np.float64]
 NOMINAL_SPEED_M_S = 0.25
 CATCH_UP_SPEED_M_S = 0.3
 SOFT_BASE_WEIGHTS = TrackingWeights(base_position=2.0, base_yaw=0.5)
+PROGRESS_WINDOW_S = 1.5
 
 
 def box_spheres(row: Array, max_radius_m: float = 0.15) -> tuple[Array, Array]:
@@ -92,6 +94,7 @@ class Controller:
         scale = np.ones(self.mpc.nu)
         scale[:nb] = settings.base_speed_scale
         self.base_scale = scale
+        self._progress: dict[int, deque[tuple[float, float]]] = {}
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -155,12 +158,31 @@ class Controller:
         if to_end > 0.0:
             ref = self._reference_error(goal, states[0], t)
             # A few centimetres of lag behind a moving reference is tracking, not slipping.
-            return to_end + max(0.0, ref - max(3 * goal.tolerance_m, 0.05)) / CATCH_UP_SPEED_M_S
+            lag = max(0.0, ref - max(3 * goal.tolerance_m, 0.05))
+            if lag <= 0.0:
+                return to_end
+            # Lagging: the rest of the way at the speed the robot has actually been closing
+            # in on its target (a degraded robot does not know it is slow; its progress does).
+            remaining = self._error(goal, states[0])
+            speed = self._progress_speed(goal, remaining, t)
+            return max(to_end + lag / CATCH_UP_SPEED_M_S, remaining / max(speed, 0.02))
         errs = np.array([self._error(goal, q) for q in states])
         inside = np.flatnonzero(errs <= goal.tolerance_m)
         if inside.size:
             return float(times[inside[0]] - t)
         return float(times[-1] - t) + float(errs[-1]) / NOMINAL_SPEED_M_S
+
+    def _progress_speed(self, goal: ActiveGoal, remaining: float, t: float) -> float:
+        """How fast the distance to the goal has shrunk over the last second or so [m/s]."""
+        h = self._progress.setdefault(id(goal), deque(maxlen=200))
+        h.append((t, remaining))
+        while len(h) > 2 and t - h[0][0] > PROGRESS_WINDOW_S:
+            h.popleft()
+        if len(self._progress) > 8:
+            for k in list(self._progress)[:-4]:
+                del self._progress[k]
+        t0, r0 = h[0]
+        return (r0 - remaining) / (t - t0) if t - t0 > 0.3 else CATCH_UP_SPEED_M_S
 
     def _reference_error(self, goal: ActiveGoal, q: Array, t: float) -> float:
         ee = goal.ee_at(t)

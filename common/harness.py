@@ -121,4 +121,6 @@ class Fleet:
         return None
 
     def put(self, key: str, payload: bytes) -> None:
-        self.session.put(key, payload)
+        # Block rather than drop when the link is congested: a test that sends a burst wants
+        # every message to arrive.
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)

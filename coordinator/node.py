@@ -648,13 +648,13 @@ class Coordinator:
             if tr.from_phase == Phase.HELD and tr.to_phase not in (Phase.FAILED, Phase.DONE):
                 kind = "resumed"
             data: dict[str, float] = {}
-            if tr.from_phase == Phase.APPROACH and runner.arrivals:
-                data = {f"arrival_{r}": t for r, t in runner.arrivals.items()}
-                if runner.plan is not None and all(r in runner.arrivals for r in runner.plan.robots):
-                    times = [runner.arrivals[r] for r in runner.plan.robots]
-                    data["arrival_spread_s"] = max(times) - min(times)
-            if tr.to_phase == Phase.APPROACH:
-                runner.arrivals.clear()
+            if tr.from_phase == Phase.APPROACH and tr.to_phase == Phase.PRE_GRASP and runner.plan is not None:
+                # A robot that got within tolerance only at this tick arrived now.
+                for r in runner.plan.robots:
+                    runner.arrivals.setdefault(r, tr.stamp)
+                times = [runner.arrivals[r] for r in runner.plan.robots]
+                data = {f"arrival_{r}": runner.arrivals[r] for r in runner.plan.robots}
+                data["arrival_spread_s"] = max(times) - min(times)
             self._event(tid, kind, tr.to_phase.value, tr.reason, data)
             if tr.to_phase in (Phase.DONE, Phase.FAILED):
                 runner.stage = "finished"

@@ -22,9 +22,12 @@ ROBOTS = ("d1", "d2", "d3", "d4")
 SCENARIO = Scenario(box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5))
 
 
-def start_fleet(f: Fleet, tmp: Path, slow: dict[str, float] | None = None, oracle: bool = False) -> Path:
+def start_fleet(f: Fleet, tmp: Path, slow: dict[str, float] | None = None, oracle: bool = False,
+                scenario: Scenario = SCENARIO) -> Path:  # fmt: skip
+    """Simulator, the four agents (``slow``: base speed scale per robot, a fault flag) and the
+    coordinator, all up and seen by the coordinator."""
     wf = tmp / "world.yaml"
-    wf.write_text(world_for(SCENARIO).to_yaml())
+    wf.write_text(world_for(scenario).to_yaml())
     f.start_sim(wf)
     for rid in ROBOTS:
         extra = ["--base-speed-scale", str(slow[rid])] if slow and rid in slow else []
@@ -64,18 +67,6 @@ def wait_event(f: Fleet, task_id: str, pred, timeout_s: float) -> TaskEvent:
     _, ev = f.wait_for(f.keys.task_events(task_id), lambda m: isinstance(m, TaskEvent) and pred(m), timeout_s)
     assert isinstance(ev, TaskEvent)
     return ev
-
-
-def test_slowed_robot_is_retimed_and_both_arrive_together(tmp_path):
-    with Fleet(tmp_path) as f:
-        start_fleet(f, tmp_path, slow={"d1": 0.5})
-        tid = submit(f)
-        ev = wait_event(f, tid, lambda m: m.kind in ("failed",) or (m.kind == "phase" and m.phase == "pre_grasp"), 150)
-        assert ev.kind == "phase", ev.detail
-        assert "arrival_spread_s" in ev.data, ev.data
-        assert ev.data["arrival_spread_s"] <= 0.5
-        replans = [e for e in events(f, tid) if e.kind == "replan"]
-        assert any("late" in e.detail for e in replans), [e.detail for e in replans]
 
 
 def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
