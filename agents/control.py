@@ -29,6 +29,8 @@ NOMINAL_SPEED_M_S = 0.25
 CATCH_UP_SPEED_M_S = 0.3
 SOFT_BASE_WEIGHTS = TrackingWeights(base_position=2.0, base_yaw=0.5)
 PROGRESS_WINDOW_S = 1.5
+# robot_spheres() lists the base footprint's three spheres first.
+BASE_SPHERES = 3
 
 
 def box_spheres(row: Array, max_radius_m: float = 0.15) -> tuple[Array, Array]:
@@ -118,13 +120,18 @@ class Controller:
     def obstacles(self, peers: list[PeerObstacle], boxes: Array | None = None) -> SphereObstacles:
         # Right of way breaks the symmetry of two robots avoiding each other head-on: a robot
         # keeps the extra ``peer_yield_m`` from every peer with a smaller id than its own.
+        # The bases, which move fastest and carry the most momentum, are kept the extra
+        # ``peer_base_clearance_m`` apart (the first BASE_SPHERES of a robot's spheres).
         own = self.settings.robot_id
-        sets = [
-            SphereObstacles(p.times, p.centres, p.radii + self.settings.peer_obstacle_clearance_m
-                            + (self.settings.peer_yield_m if p.robot_id < own else 0.0))
-            for p in peers
-            if p.radii.size
-        ]  # fmt: skip
+        sets = []
+        for p in peers:
+            if not p.radii.size:
+                continue
+            extra = np.full(p.radii.size, self.settings.peer_obstacle_clearance_m)
+            extra[: min(BASE_SPHERES, p.radii.size)] += self.settings.peer_base_clearance_m
+            if p.robot_id < own:
+                extra += self.settings.peer_yield_m
+            sets.append(SphereObstacles(p.times, p.centres, p.radii + extra))
         if boxes is not None:
             for row in boxes:
                 c, r = box_spheres(row)

@@ -43,6 +43,7 @@ class AgentSettings(BaseModel):
     peer_margin_m: float = Field(default=0.15, ge=0.0, le=1.0)
     peer_obstacle_clearance_m: float = Field(default=0.10, ge=0.0, le=1.0)
     peer_yield_m: float = Field(default=0.10, ge=0.0, le=1.0)
+    peer_base_clearance_m: float = Field(default=0.0, ge=0.0, le=1.0)
     # Goals.
     goal_tolerance_m: float = Field(default=0.01, gt=0.0, le=0.5)
     goal_tolerance_rad: float = Field(default=0.02, gt=0.0, le=1.0)

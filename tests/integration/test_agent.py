@@ -130,8 +130,12 @@ def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
     g1 = np.array([0.6, 0.9, 0.0])
     g2 = np.array([0.6, -0.9, 0.0])
     t0 = time.monotonic()
+    # d2 sets off a moment after d1, so that they meet mid-crossing rather than at its centre.
     for rid, g, s in (("d1", g1, s1), ("d2", g2, s2)):
         assert send_goal(fleet, rid, Goal(goal_id=f"cross-{rid}", kind="base", base_pose=g, stamp=s.stamp)).accepted
+        if rid == "d1":
+            fleet.wait_for(fleet.keys.robot_state("d1"), lambda m: float(np.linalg.norm(m.q[:2] - s1.q[:2])) > 0.3, 20)
+            s2 = state(fleet, "d2")
     gaps = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
