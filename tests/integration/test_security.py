@@ -262,14 +262,14 @@ def test_allowed_flows(fleet: Fleet) -> None:
     token.undeclare()
 
 
-def test_tls_setup_has_only_tls_endpoints(fleet: Fleet) -> None:
-    if fleet.bundle.transport != "tls":
-        pytest.skip("plain setup")
+def test_each_setup_allows_only_its_own_link_protocol(fleet: Fleet) -> None:
+    """TLS setup: every endpoint is tls/ and only tls links are allowed; plain setup: tcp."""
+    proto = fleet.bundle.transport
     for ident in ("router", *IDENTITIES):
         conf = fleet.config(ident)
         eps = conf["connect"]["endpoints"] + conf["listen"]["endpoints"]
-        assert eps and all(ep.startswith("tls/") for ep in eps), ident
-        assert conf["transport"]["link"]["protocols"] == ["tls"]
+        assert eps and all(ep.startswith(f"{proto}/") for ep in eps), ident
+        assert conf["transport"]["link"]["protocols"] == [proto]
     acl = fleet.config("router")["access_control"]
     assert acl["enabled"] and acl["default_permission"] == "deny"
 
