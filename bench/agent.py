@@ -43,7 +43,7 @@ def _world() -> WorldConfig:
             RobotConfig(id="d2", variant="arm", start=Pose2D(x=-1.2, y=0.9)),
             RobotConfig(id="d3", variant="sensors", start=Pose2D(x=0.3, y=-2.0)),
         ],
-        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=-1.5, yaw=0.3))],
+        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=-1.5, yaw=1.0))],
     )
 
 
