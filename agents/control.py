@@ -17,7 +17,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.goals import ActiveGoal
-from agents.mpc import Mpc, MpcSettings, Policy, Reference, SampledPoses, SphereObstacles, TrackingWeights
+from agents.mpc import (
+    Mpc,
+    MpcSettings,
+    Policy,
+    Reference,
+    SampledPoses,
+    SphereObstacles,
+    TrackingWeights,
+)
 from agents.settings import AgentSettings
 from common.robot import RobotModel
 

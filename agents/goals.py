@@ -82,13 +82,20 @@ def min_jerk(s: Array) -> Array:
     return s**3 * (10 - 15 * s + 6 * s * s)
 
 
-def interpolate_pose(times: Array, poses: Array, t: float) -> Array:
-    if t <= times[0]:
-        return poses[0]
-    if t >= times[-1]:
-        return poses[-1]
+def _segment(times: Array, t: float) -> tuple[int, float] | None:
+    """(i, a): ``t`` lies a fraction ``a`` of the way from ``times[i]`` to ``times[i + 1]``;
+    None outside the samples."""
+    if t <= times[0] or t >= times[-1]:
+        return None
     i = int(np.searchsorted(times, t) - 1)
-    a = (t - times[i]) / (times[i + 1] - times[i])
+    return i, float((t - times[i]) / (times[i + 1] - times[i]))
+
+
+def interpolate_pose(times: Array, poses: Array, t: float) -> Array:
+    seg = _segment(times, t)
+    if seg is None:
+        return poses[0] if t <= times[0] else poses[-1]
+    i, a = seg
     T0, T1 = poses[i], poses[i + 1]
     out = np.eye(4)
     out[:3, 3] = (1 - a) * T0[:3, 3] + a * T1[:3, 3]
@@ -97,12 +104,10 @@ def interpolate_pose(times: Array, poses: Array, t: float) -> Array:
 
 
 def interpolate_base(times: Array, poses: Array, t: float) -> Array:
-    if t <= times[0]:
-        return poses[0]
-    if t >= times[-1]:
-        return poses[-1]
-    i = int(np.searchsorted(times, t) - 1)
-    a = (t - times[i]) / (times[i + 1] - times[i])
+    seg = _segment(times, t)
+    if seg is None:
+        return poses[0] if t <= times[0] else poses[-1]
+    i, a = seg
     p0, p1 = poses[i], poses[i + 1]
     yaw = p0[2] + a * wrap_angle(float(p1[2] - p0[2]))
     return np.array([(1 - a) * p0[0] + a * p1[0], (1 - a) * p0[1] + a * p1[1], yaw])

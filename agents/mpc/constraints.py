@@ -17,6 +17,7 @@ and clearance from moving obstacles given as time-indexed spheres.
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,9 +104,9 @@ class BarrierTerm(CostTerm):
     def __init__(self, barrier: RelaxedBarrier) -> None:
         self.barrier = barrier
 
+    @abstractmethod
     def constraint(self, ctx: NodeContext, jacobian: bool) -> tuple[Array, Array | None]:
         """Constraint values (B, P) and, if asked, their gradients (B, P, n)."""
-        raise NotImplementedError
 
     def value(self, ctx: NodeContext) -> Array:
         h, _ = self.constraint(ctx, jacobian=False)
