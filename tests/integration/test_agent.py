@@ -83,8 +83,9 @@ def test_ee_goal_1_5_m_away_reached_within_1_cm(fleet):
     _, done = fleet.wait_for(fleet.keys.robot_state("d1"), lambda m: m.goal_id == "reach1" and m.goal_reached, 60)
     err = np.linalg.norm(robot.fk(done.q)[:3, 3] - T[:3, 3])
     assert err <= 0.01
-    plan = fleet.latest(fleet.keys.robot_plan("d1"))
-    assert isinstance(plan, Plan) and plan.goal_reached and plan.progress > 0.95
+    # The plan of the cycle that detected it says so too (it may follow the state by a cycle).
+    _, plan = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m: m.goal_id == "reach1" and m.goal_reached, 5)
+    assert isinstance(plan, Plan) and plan.progress > 0.95
 
 
 def test_goal_rejections_have_reasons(fleet):
