@@ -68,7 +68,10 @@ def _open(args: argparse.Namespace) -> Any:
     import zenoh
 
     zs = settings_from_args(args)
-    return zenoh.open(zs.to_config()), zs.keys
+    try:
+        return zenoh.open(zs.to_config()), zs.keys
+    except zenoh.ZError as exc:
+        raise ComanipError(f"cannot open a Zenoh session with {zs.to_args()}: {exc}") from None
 
 
 def _wait_for_coordinator(session: Any, keys: Keys, timeout_s: float) -> None:
@@ -100,11 +103,16 @@ def _cmd_carry(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_list(args: argparse.Namespace) -> int:
+def _request(args: argparse.Namespace, req: TaskRequest) -> TaskReply:
+    """One request to the coordinator, in a session of its own."""
     session, keys = _open(args)
     with session:
         _wait_for_coordinator(session, keys, args.timeout)
-        reply = query_tasks(session, keys, TaskRequest(op="list"), args.timeout)
+        return query_tasks(session, keys, req, args.timeout)
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    reply = _request(args, TaskRequest(op="list"))
     if args.json:
         print(json.dumps([t.as_json() for t in reply.tasks]))
     else:
@@ -116,10 +124,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    session, keys = _open(args)
-    with session:
-        _wait_for_coordinator(session, keys, args.timeout)
-        reply = query_tasks(session, keys, TaskRequest(op="show", task_id=args.id), args.timeout)
+    reply = _request(args, TaskRequest(op="show", task_id=args.id))
     if not reply.ok:
         print(f"comanip task show: {reply.reason}", file=sys.stderr)
         return 2
@@ -134,10 +139,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_cancel(args: argparse.Namespace) -> int:
-    session, keys = _open(args)
-    with session:
-        _wait_for_coordinator(session, keys, args.timeout)
-        reply = query_tasks(session, keys, TaskRequest(op="cancel", task_id=args.id), args.timeout)
+    reply = _request(args, TaskRequest(op="cancel", task_id=args.id))
     if not reply.ok:
         print(f"comanip task cancel: {reply.reason}", file=sys.stderr)
         return 2
@@ -203,10 +205,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
 
 
 def _cmd_fleet(args: argparse.Namespace) -> int:
-    session, keys = _open(args)
-    with session:
-        _wait_for_coordinator(session, keys, args.timeout)
-        reply = query_tasks(session, keys, TaskRequest(op="fleet"), args.timeout)
+    reply = _request(args, TaskRequest(op="fleet"))
     if args.json:
         print(json.dumps([f.model_dump(mode="json") for f in reply.fleet]))
         return 0
