@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -66,16 +67,30 @@ def coordinator_rejected(f: Fleet) -> int:
     return r.rejected
 
 
-def blast(f: Fleet, key: str, payloads: list[bytes], query: bool = False) -> None:
-    """Send every payload; queries go out without waiting (answers, if any, are ignored)."""
+def blast(f: Fleet, key: str, payloads: list[bytes], query: bool = False,
+          counted: Callable[[], int] | None = None, chunk: int = 100) -> None:  # fmt: skip
+    """Send every payload; queries go out without waiting (answers, if any, are ignored).
+
+    The payloads go out in chunks. With ``counted`` (the receiver's reject count so far), each
+    chunk waits until the receiver has caught up, so the test measures rejection, not how much
+    a slow CI machine's transport queues hold (a flooded link is closed by Zenoh after 5 s of
+    back-pressure, and the messages in flight are lost with it)."""
     pending = threading.Semaphore(64)
-    for p in payloads:
-        if query:
-            pending.acquire()
-            f.session.get(key, payload=p, timeout=2.0, handler=lambda _r: None)
-            pending.release()
-        else:
-            f.put(key, p)
+    start = counted() if counted else 0
+    for i in range(0, len(payloads), chunk):
+        for p in payloads[i : i + chunk]:
+            if query:
+                pending.acquire()
+                f.session.get(key, payload=p, timeout=2.0, handler=lambda _r: None)
+                pending.release()
+            else:
+                f.put(key, p)
+        sent = min(i + chunk, len(payloads))
+        deadline = time.monotonic() + 10.0
+        while counted is not None and counted() - start < 0.9 * sent and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if counted is None:
+            time.sleep(0.02)
 
 
 def collect(strategy, n: int) -> list[bytes]:
@@ -115,7 +130,8 @@ def test_malformed_payloads_are_rejected_and_change_nothing(fleet, name, key_of,
     payloads = collect(malformed_payloads(cls), N)
     assert len(payloads) >= N
     t0 = time.monotonic()
-    blast(f, key_of(f.keys), payloads, query=is_query)
+    counted = (lambda: agent_state(f).rejected) if name.startswith(("agent", "peer")) else None
+    blast(f, key_of(f.keys), payloads, query=is_query, counted=counted)
     # Every process is alive, and the agent is where it was, idle, not in fault.
     for proc in f.procs.values():
         assert proc.alive(), f"{proc.name} died:\n{proc.output()[-2000:]}"
