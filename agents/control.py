@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.driver import DriverCommand
 from agents.goals import ActiveGoal
 from agents.mpc import (
     Mpc,
@@ -27,6 +28,7 @@ from agents.mpc import (
     TrackingWeights,
 )
 from agents.settings import AgentSettings
+from common.messages import GripperCommand
 from common.robot import RobotModel
 
 Array = NDArray[np.float64]
@@ -37,6 +39,9 @@ NOMINAL_SPEED_M_S = 0.25
 CATCH_UP_SPEED_M_S = 0.3
 SOFT_BASE_WEIGHTS = TrackingWeights(base_position=2.0, base_yaw=0.5)
 PROGRESS_WINDOW_S = 1.5
+# Pressing on a face, the end effector may sit this far from its reference along the tool z
+# axis [m] without the MPC pulling it back (a lost contact is caught beyond it).
+CONTACT_SLACK_M = 0.03
 # robot_spheres() lists the base footprint's three spheres first.
 BASE_SPHERES = 3
 
@@ -104,15 +109,55 @@ class Controller:
         scale = np.ones(self.mpc.nu)
         scale[:nb] = settings.base_speed_scale
         self.base_scale = scale
+        self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
         self._progress: dict[int, deque[tuple[float, float]]] = {}
 
     def reset(self) -> None:
         self.mpc.reset()
 
-    def reference(self, goal: ActiveGoal, t: float) -> Reference:
+    def _press_along_tool_z(self, goal: ActiveGoal, t: float, q: Array) -> Array:
+        """Hybrid force / position: along the tool z axis the force rules, so the reference
+        moves to where the end effector is (within ``CONTACT_SLACK_M``) and the MPC does not
+        pull the pads back off the face they press on. The other directions track as usual."""
+        assert goal.ee_poses is not None
+        ref = goal.ee_at(t)
+        assert ref is not None
+        z = ref[:3, 2]
+        off = float(np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -CONTACT_SLACK_M, CONTACT_SLACK_M))
+        poses = goal.ee_poses.copy()
+        poses[:, :3, 3] += off * poses[:, :3, 2]
+        return poses
+
+    def contact_command(
+        self, q: Array, u: Array, force_n: float, gripper: GripperCommand | None
+    ) -> DriverCommand:
+        """The command that presses the end effector along its tool z axis with ``force_n``
+        while following the MPC's input ``u``: the base as usual; the arm through joint position
+        targets ``contact_lead_s`` ahead (a stiffness about the MPC's motion, so pressing on a
+        box does not wind a velocity servo up to its effort limit), plus the feed-forward joint
+        torques J' F that push with the force."""
+        robot, s = self.robot, self.settings
+        nb = robot.base.twist_dim
+        T = robot.fk(q)
+        J = robot.jacobian(q)
+        F = force_n * T[:3, 2]
+        tau = J[:3, 3:].T @ F
+        limit = s.contact_effort_fraction * self.arm_effort_nm
+        worst = float(np.max(np.abs(tau) / limit))
+        if worst > 1.0:
+            tau = tau / worst  # the same direction, within every joint's limit
+        lo = robot.limits.lower[3:] + 1e-3
+        hi = robot.limits.upper[3:] - 1e-3
+        target = np.clip(q[3:] + u[nb:] * s.contact_lead_s, lo, hi)
+        return DriverCommand(u[:nb], u[nb:], gripper, arm_position=target, arm_torque=tau)
+
+    def reference(self, goal: ActiveGoal, t: float, q: Array | None = None) -> Reference:
         ee = None
         if goal.ee_times is not None and goal.ee_poses is not None:
-            ee = goal.ee_poses[0] if len(goal.ee_times) == 1 else SampledPoses(goal.ee_times, goal.ee_poses)
+            poses = goal.ee_poses
+            if goal.goal.ee_force_n > 0.0 and q is not None:
+                poses = self._press_along_tool_z(goal, t, q)
+            ee = poses[0] if len(goal.ee_times) == 1 else SampledPoses(goal.ee_times, poses)
         base = None
         if goal.base_times is not None and goal.base_poses is not None:
             # The MPC's base target is one pose. A timed base goal leads it along its profile;
@@ -148,7 +193,7 @@ class Controller:
 
     def plan(self, t: float, q: Array, goal: ActiveGoal, peers: list[PeerObstacle]) -> ControlPlan:
         boxes = goal.goal.avoid_boxes if goal.goal.avoid_boxes.shape[0] else None
-        sol = self.mpc.step(t, q, self.reference(goal, t), self.obstacles(peers, boxes))
+        sol = self.mpc.step(t, q, self.reference(goal, t, q), self.obstacles(peers, boxes))
         ok = bool(np.all(np.isfinite(sol.inputs)) and np.all(np.isfinite(sol.states)))
         return ControlPlan(
             ok=ok,

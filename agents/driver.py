@@ -41,10 +41,15 @@ class DriverState:
 
 @dataclass(frozen=True)
 class DriverCommand:
+    """``arm_position`` (6,) [rad], when given, commands joint position targets instead of
+    ``arm_velocity``; ``arm_torque`` (6,) [N m] is a feed-forward torque on top of the servos'."""
+
     base_twist: Array  # base frame: (v_x, v_y, omega) or (v, omega)
     arm_velocity: Array  # (6,) [rad/s] or (0,)
     gripper: GripperCommand | None = None
     hold_arm: bool = False
+    arm_position: Array | None = None
+    arm_torque: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -155,13 +160,18 @@ class SimDriver(Driver):
     def send(self, command: DriverCommand, stamp: float) -> None:
         self._seq += 1
         arm = command.arm_velocity if command.arm_velocity.size else np.zeros(0)
+        mode = "hold" if command.hold_arm else "velocity"
+        if command.arm_position is not None and not command.hold_arm:
+            mode, arm = "position", command.arm_position
+        torque = command.arm_torque if command.arm_torque is not None and not command.hold_arm else None
         msg = Command(
             robot_id=self.robot_id,
             stamp=max(stamp, 0.0),
             seq=self._seq,
             base_twist=command.base_twist,
-            arm_mode="hold" if command.hold_arm else "velocity",
+            arm_mode=mode,
             arm=arm if not command.hold_arm else np.zeros(0),
+            arm_torque=torque if torque is not None else np.zeros(0),
             gripper=command.gripper,
         )
         self._pub.put(encode(msg))

@@ -124,6 +124,10 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
     needs_arm = kind in ("ee", "trajectory", "gripper")
     if needs_arm and not robot.has_arm:
         raise GoalRejectedError(f"{kind} goal rejected: {robot.name} has no arm")
+    if goal.ee_force_n > 0.0 and kind not in ("ee", "trajectory"):
+        raise GoalRejectedError(
+            f"ee_force_n {goal.ee_force_n} N needs an ee or trajectory goal, not {kind!r}"
+        )
     if goal.arrive_at and goal.arrive_at < now - 0.5:
         raise GoalRejectedError(f"arrive_at {goal.arrive_at:.2f} s is in the past (now {now:.2f} s)")
     active = ActiveGoal(goal, kind, now, tolerance_m=goal.tolerance_m, tolerance_rad=goal.tolerance_rad)

@@ -212,6 +212,8 @@ class Agent:
             return hold
         u = plan.input_at(st.stamp, st.q)
         nb = self.robot.base.twist_dim
+        if self.robot.has_arm and goal.goal.ee_force_n > 0.0:
+            return self.controller.contact_command(st.q, u, goal.goal.ee_force_n, gripper)
         return DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
 
     # --- MPC loop --------------------------------------------------------------------------

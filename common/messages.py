@@ -214,11 +214,15 @@ class Command(Message):
     base_twist: Vec  # (3,) v_x, v_y, omega (omni) or (2,) v, omega (differential), base frame
     arm_mode: Literal["velocity", "position", "hold"] = "velocity"
     arm: Vec = Field(default_factory=lambda: np.zeros(0))  # (6,) [rad/s] or [rad], or (0,)
+    # (6,) feed-forward joint torques [N m] on top of the servos' (within the effort limits),
+    # e.g. J' F to press on something with a force F; or (0,).
+    arm_torque: Vec = Field(default_factory=lambda: np.zeros(0))
     gripper: GripperCommand | None = None
 
     def model_post_init(self, _ctx: Any) -> None:
         _check_len(self.base_twist, (2, 3), "base_twist")
         _check_len(self.arm, (0, 6), "arm")
+        _check_len(self.arm_torque, (0, 6), "arm_torque")
         if self.arm_mode != "hold" and self.arm.shape[0] == 0 and self.arm_mode == "position":
             raise ValueError("arm_mode 'position' needs 6 joint targets")
 
@@ -337,6 +341,10 @@ class ObjectDetection(Message):
     n_points: int = Field(ge=0)
 
 
+#: The largest push a goal may ask of an end effector [N] (a Gen3 Lite's continuous payload is
+#: 0.5 kg; a squeeze of a few tens of newtons is within its joints' effort limits).
+MAX_EE_FORCE_N = 40.0
+
 GoalKind = Literal["base", "ee", "trajectory", "gripper", "hold", "stop"]
 
 
@@ -356,6 +364,9 @@ class Goal(Message):
     tolerance_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01
     tolerance_rad: Annotated[float, Field(gt=0.0, le=3.2)] = 0.02
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+    # Press along the tool's z axis with this force [N] while tracking (a squeeze on a box face):
+    # the agent holds the arm compliantly on the ee reference and adds J' F.
+    ee_force_n: Annotated[float, Field(ge=0.0, le=MAX_EE_FORCE_N)] = 0.0
     # Objects to keep clear of while getting there: rows (x, y, z, yaw, length, width, height),
     # e.g. the box a robot approaches but must not push.
     avoid_boxes: Mat = Field(default_factory=lambda: np.zeros((0, 7)))

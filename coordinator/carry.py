@@ -228,14 +228,30 @@ def inter_grasp_distance(T_a: ArrayLike, T_b: ArrayLike) -> float:
     return float(np.linalg.norm(np.asarray(T_a, float)[:3, 3] - np.asarray(T_b, float)[:3, 3]))
 
 
+def grasp_distances(T_world_ee: Mapping[str, ArrayLike]) -> dict[str, float]:
+    """Every inter-grasp distance [m], keyed ``"a|b"`` (robot ids in sorted order)."""
+    return {
+        f"{a}|{b}": inter_grasp_distance(T_world_ee[a], T_world_ee[b])
+        for a, b in itertools.combinations(sorted(T_world_ee), 2)
+    }
+
+
 def grasp_stretch_m(
-    T_world_ee: Mapping[str, ArrayLike], T_obj_grasp: Mapping[str, ArrayLike]
+    T_world_ee: Mapping[str, ArrayLike],
+    T_obj_grasp: Mapping[str, ArrayLike],
+    baseline: Mapping[str, float] | None = None,
 ) -> float:
-    """The largest change of any inter-grasp distance from its nominal value in the grasp set
-    [m]: 0 for a rigid grasp, growing as the grasp stretches or squeezes."""
+    """The largest change of any inter-grasp distance [m]: 0 for a rigid grasp, growing as the
+    grasp stretches or squeezes. Against ``baseline`` (the distances measured when the grasp
+    closed, :func:`grasp_distances`) if given, else against the grasp set's nominal values
+    (the tool frames sit where the pads touch, before any squeeze)."""
     worst = 0.0
     for a, b in itertools.combinations(sorted(T_obj_grasp), 2):
-        nominal = inter_grasp_distance(T_obj_grasp[a], T_obj_grasp[b])
+        key = f"{a}|{b}"
+        if baseline is not None and key in baseline:
+            nominal = float(baseline[key])
+        else:
+            nominal = inter_grasp_distance(T_obj_grasp[a], T_obj_grasp[b])
         measured = inter_grasp_distance(T_world_ee[a], T_world_ee[b])
         worst = max(worst, abs(measured - nominal))
     return worst

@@ -16,7 +16,7 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 |---|---|---|
 | approach | ee -> pre-grasp, ``arrive_at`` = the schedule | every ee within the coarse tolerance of its pre-grasp |
 | pre_grasp | ee -> pre-grasp, fine | every ee within the fine tolerance (all aligned together) |
-| grasp | ee -> grasp (flat: -> squeeze, pushing in); two-finger: then the gripper closes in force mode | flat: every ee at or past its face, laterally aligned; two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
+| grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: then the gripper closes in force mode | flat: every ee at or past its face, laterally aligned; two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
 | lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
 | carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
 | place | trajectory | ``tau`` at the end and the box height at the place height |
@@ -48,6 +48,7 @@ from coordinator.carry import (
     TimeScaling,
     advance_tau,
     ee_reference_window,
+    grasp_distances,
     grasp_stretch_m,
     object_from_grasps,
     plan_carry,
@@ -85,6 +86,8 @@ SEQUENCE: tuple[Phase, ...] = (
 TERMINAL = frozenset({Phase.DONE, Phase.FAILED})
 #: Phases in which the robots hold the box.
 HOLDING = frozenset({Phase.GRASP, Phase.LIFT, Phase.CARRY, Phase.PLACE})
+#: Phases that move the held box along the carry trajectory.
+CARRYING = frozenset({Phase.LIFT, Phase.CARRY, Phase.PLACE})
 #: Where a task resumes after a coordinator restart or a resolved hold: alignment needs a fresh
 #: synchronized approach; once the box is held, its phase is re-planned from where the box is.
 RESUME_PHASE: dict[Phase, Phase] = {
@@ -140,7 +143,10 @@ class PhaseConfig:
     coarse_tolerance_rad: float = 0.15
     fine_tolerance_m: float = 0.01
     fine_tolerance_rad: float = 0.05
+    contact_tolerance_rad: float = 0.15
     squeeze_effort_min: float = 0.3
+    #: The force each end effector presses on its face with in a flat grasp [N].
+    squeeze_force_n: float = 15.0
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0
@@ -247,6 +253,7 @@ class PhaseState:
     held_from: Phase | None = None
     gripper_closing: bool = False
     goal_seq: int = 0
+    grip_distances: Mapping[str, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -319,7 +326,8 @@ def _targets(plan: CarryPlan, T_world_obj: Array, which: str, cfg: PhaseConfig) 
         if which == "pregrasp":
             T = g.T_obj_pregrasp
         elif which == "grasp":
-            T = g.T_obj_squeeze if plan.strategy == "flat" else g.T_obj_grasp
+            # Flat: the pads on the face; the squeeze is a force (the goals' ee_force_n).
+            T = g.T_obj_grasp
         elif which == "contact":
             T = g.T_obj_grasp
         else:  # release
@@ -405,11 +413,14 @@ def _grasp_criterion(
         along = float(d @ a)
         lateral = float(np.linalg.norm(d - along * a))
         rot = _pose_error(ee[rid], contact[rid])[1]
-        if lateral > cfg.fine_tolerance_m or rot > cfg.fine_tolerance_rad:
+        # Pressing on a face, the contact torque tilts the wrist a little; the face, not the
+        # wrist, keeps the pads flat on it.
+        tol_rad = cfg.contact_tolerance_rad if plan.strategy == "flat" else cfg.fine_tolerance_rad
+        if lateral > cfg.fine_tolerance_m or rot > tol_rad:
             return Criterion(
                 False,
                 f"{rid} is {lateral:.3f} m / {rot:.3f} rad off its grasp "
-                f"(tolerance {cfg.fine_tolerance_m} m / {cfg.fine_tolerance_rad} rad)",
+                f"(tolerance {cfg.fine_tolerance_m} m / {tol_rad} rad)",
             )
         if along < -cfg.fine_tolerance_m:
             return Criterion(
@@ -494,6 +505,7 @@ def _ee_goals(
     tol_rad: float,
     arrive_at: float = 0.0,
     gripper: GripperCommand | None = None,
+    force_n: float = 0.0,
 ) -> dict[str, Goal]:
     return {
         r: Goal(
@@ -505,6 +517,7 @@ def _ee_goals(
             tolerance_m=tol_m,
             tolerance_rad=tol_rad,
             gripper=gripper,
+            ee_force_n=force_n,
         )
         for r in plan.robots
     }
@@ -521,12 +534,7 @@ def _trajectory_goals(
     plan: CarryPlan, state: PhaseState, now: float, rate: float, cfg: PhaseConfig
 ) -> dict[str, Goal]:
     assert state.carry is not None
-    grasps = {
-        r: plan.grasp_of(r).T_obj_squeeze
-        if plan.strategy == "flat"
-        else plan.grasp_of(r).T_obj_grasp
-        for r in plan.robots
-    }
+    grasps = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
     times, poses = ee_reference_window(
         state.carry, grasps, state.tau, now, rate, cfg.window_horizon_s, cfg.window_dt_s
     )
@@ -539,9 +547,15 @@ def _trajectory_goals(
             traj_poses=poses[r],
             tolerance_m=cfg.coarse_tolerance_m,
             tolerance_rad=cfg.coarse_tolerance_rad,
+            ee_force_n=_squeeze_force(plan, cfg),
         )
         for r in plan.robots
     }
+
+
+def _squeeze_force(plan: CarryPlan, cfg: PhaseConfig) -> float:
+    """What each end effector presses on the box with while holding it [N]."""
+    return cfg.squeeze_force_n if plan.strategy == "flat" else 0.0
 
 
 def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[str, Goal]:
@@ -577,6 +591,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_m,
             cfg.fine_tolerance_rad,
             gripper=grip,
+            force_n=_squeeze_force(plan, cfg),
         )
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)
@@ -632,6 +647,7 @@ def _enter(
         last_step_at=now,
         goal_seq=state.goal_seq + 1,
         gripper_closing=False,
+        grip_distances=state.grip_distances if phase in CARRYING or phase == Phase.HELD else None,
     )
     if phase == Phase.LIFT or (phase in (Phase.CARRY, Phase.PLACE) and state.carry is None):
         T = (
@@ -782,7 +798,11 @@ def step(
     if state.phase in (Phase.LIFT, Phase.CARRY, Phase.PLACE) and state.carry is not None:
         ee = {r: obs.robots[r].ee_pose for r in plan.robots}
         grasp_map = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
-        stretch = grasp_stretch_m(ee, grasp_map)
+        if state.grip_distances is None:
+            # The grasp as it closed is the baseline: the pads' squeeze and the fingers' pinch
+            # settle wherever the box's real faces are, a few millimetres from nominal.
+            state = replace(state, grip_distances=grasp_distances(ee))
+        stretch = grasp_stretch_m(ee, grasp_map, state.grip_distances)
         metrics["stretch_m"] = stretch
         if stretch > cfg.max_stretch_m:
             return _enter(
@@ -809,15 +829,7 @@ def step(
                     obs,
                     cfg,
                 )
-        refs = {
-            r: state.carry.pose(state.tau)
-            @ (
-                plan.grasp_of(r).T_obj_squeeze
-                if plan.strategy == "flat"
-                else plan.grasp_of(r).T_obj_grasp
-            )
-            for r in plan.robots
-        }
+        refs = {r: state.carry.pose(state.tau) @ plan.grasp_of(r).T_obj_grasp for r in plan.robots}
         errors = {
             r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots
         }

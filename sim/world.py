@@ -59,9 +59,6 @@ BASE_INTEGRAL_LIMIT = np.array([0.05, 0.05, 0.05])
 
 
 
-# Largest joint following error of a velocity command [rad]: with the arm servos' stiffness
-# (1200-1600 N m/rad on the big joints) about 7-10 N m, under the Gen3 Lite's effort limits.
-ARM_MAX_FOLLOWING_ERROR_RAD = 0.006
 
 class RenderUnavailableError(ComanipError):
     """Offscreen rendering is not available on this machine; the message says what to install."""
@@ -96,6 +93,16 @@ def _servo_lead(model: mujoco.MjModel, actuators: list[int]) -> Array:
     return -model.actuator_biasprm[ids, 2] / model.actuator_gainprm[ids, 0]
 
 
+def _servo_reach(model: mujoco.MjModel, actuators: list[int]) -> Array:
+    """Effort limit / kp [rad] of position servos: the largest following error that still adds
+    torque. A velocity-commanded joint's target stays within it of the joint, so pushing on
+    something it cannot move (a squeezed box) holds a steady torque at the effort limit instead
+    of winding the target up far ahead (a jump when the load goes away)."""
+    ids = np.array(actuators)
+    joints = model.actuator_trnid[ids, 0]
+    return model.jnt_actfrcrange[joints, 1] / model.actuator_gainprm[ids, 0]
+
+
 @dataclass
 class _Robot:
     """Indices into the model and the driver state of one robot."""
@@ -109,6 +116,8 @@ class _Robot:
     vadr_arm: NDArray[np.int64]
     act_arm_pos: NDArray[np.int64]
     arm_lead_s: Array
+    arm_reach_rad: Array
+    arm_kp: Array
     arm_lower: Array
     arm_upper: Array
     arm_vel_limit: Array
@@ -123,6 +132,8 @@ class _Robot:
     twist_ref: Array = field(default_factory=lambda: np.zeros(3))
     twist_int: Array = field(default_factory=lambda: np.zeros(3))
     arm_target: Array = field(default_factory=lambda: np.zeros(0))
+    # The servo target offset [rad] of the feed-forward torque (torque / kp); a hold keeps it.
+    arm_ff_rad: Array = field(default_factory=lambda: np.zeros(6))
     arm_rate: Array = field(default_factory=lambda: np.zeros(0))
     grip_target: float = 0.0
     odom: Array = field(default_factory=lambda: np.zeros(3))
@@ -219,6 +230,12 @@ class SimWorld:
             arm_lead_s=_servo_lead(m, [act(f"{j.name}_pos") for j in arm])
             if has_arm
             else np.zeros(0),
+            arm_reach_rad=_servo_reach(m, [act(f"{j.name}_pos") for j in arm])
+            if has_arm
+            else np.zeros(0),
+            arm_kp=m.actuator_gainprm[[act(f"{j.name}_pos") for j in arm], 0].copy()
+            if has_arm
+            else np.zeros(0),
             arm_lower=np.array([j.lower for j in arm]),
             arm_upper=np.array([j.upper for j in arm]),
             arm_vel_limit=np.array([j.velocity for j in arm]),
@@ -252,7 +269,7 @@ class SimWorld:
             if r.has_arm:
                 q0 = np.clip(np.array(rc.arm_start), r.arm_lower, r.arm_upper)
                 d.qpos[r.qadr_arm] = q0
-                r.arm_target, r.arm_rate = q0.copy(), np.zeros(6)
+                r.arm_target, r.arm_rate, r.arm_ff_rad = q0.copy(), np.zeros(6), np.zeros(6)
                 d.ctrl[r.act_arm_pos] = q0
                 r.grip_target = rc.gripper_start_rad
                 self._set_gripper_qpos(r, rc.gripper_start_rad)
@@ -317,11 +334,18 @@ class SimWorld:
                 f"{robot_id} takes {dim}"
             )
         if not r.has_arm:
-            if cmd.arm.size or cmd.gripper is not None:
+            if cmd.arm.size or cmd.arm_torque.size or cmd.gripper is not None:
                 raise InvalidInputError(
-                    f"robot {robot_id} has no arm: send arm = [] and gripper = None"
+                    f"robot {robot_id} has no arm: send arm = [], arm_torque = [] and gripper = None"
                 )
             return
+        if cmd.arm_torque.size:
+            limit = r.arm_reach_rad * r.arm_kp
+            if np.any(np.abs(cmd.arm_torque) > limit + 1e-9):
+                raise InvalidInputError(
+                    f"arm_torque {np.round(cmd.arm_torque, 3).tolist()} N m exceeds the joints' "
+                    f"effort limits {np.round(limit, 3).tolist()} N m"
+                )
         if cmd.arm_mode in ("velocity", "position") and cmd.arm.size not in (0, 6):
             raise InvalidInputError(f"arm has {cmd.arm.size} values; the Gen3 Lite takes 6")
         if cmd.arm_mode == "position" and cmd.arm.size == 6:
@@ -438,14 +462,15 @@ class SimWorld:
             rate = np.clip((cmd.arm - r.arm_target) / dt, -vmax, vmax)
         new = np.clip(r.arm_target + rate * dt, r.arm_lower, r.arm_upper)
         if cmd is not None and cmd.arm_mode == "velocity":
-            # A velocity-commanded joint keeps a bounded following error: pushing on something
-            # it cannot move (a squeezed box) holds a steady torque instead of winding up to
-            # the effort limit.
+            # A velocity-commanded joint keeps a bounded following error (_servo_reach).
             q = d.qpos[r.qadr_arm]
-            new = np.clip(new, q - ARM_MAX_FOLLOWING_ERROR_RAD, q + ARM_MAX_FOLLOWING_ERROR_RAD)
+            new = np.clip(new, q - r.arm_reach_rad, q + r.arm_reach_rad)
         r.arm_rate = (new - r.arm_target) / dt
         r.arm_target = new
-        d.ctrl[r.act_arm_pos] = new + r.arm_lead_s * r.arm_rate  # velocity reference as a lead
+        if cmd is not None and cmd.arm_mode != "hold":
+            r.arm_ff_rad = cmd.arm_torque / r.arm_kp if cmd.arm_torque.size else np.zeros(6)
+        # The velocity reference enters as a lead; a feed-forward torque as a target offset.
+        d.ctrl[r.act_arm_pos] = new + r.arm_lead_s * r.arm_rate + r.arm_ff_rad
         g = cmd.gripper if cmd is not None else None
         lo_g, hi_g = GRIPPER_FINGER_RANGE_RAD
         if g is not None:

@@ -15,6 +15,7 @@ from coordinator.carry import (
     advance_tau,
     ee_reference,
     ee_reference_window,
+    grasp_distances,
     grasp_stretch_m,
     inter_grasp_distance,
     object_from_grasps,
@@ -123,3 +124,18 @@ def test_resumed_carry_keeps_the_original_heights_and_rejects_bad_goals() -> Non
         plan_carry(mid_air, (1.0, float("nan"), 0.0))
     with pytest.raises(InvalidInputError, match="carry_speed_m_s"):
         CarryLimits(carry_speed_m_s=0.0)
+
+
+def test_stretch_counts_from_the_grasp_as_it_closed() -> None:
+    T_obj = object_pose([0.0, 0.0, 0.125], 0.0)
+    grasps = {f"d{i + 1}": g.T_obj_grasp for i, g in enumerate(plan_grasps((0.5, 0.35, 0.25), "flat")[0].grasps)}
+    ee = {r: T_obj @ G for r, G in grasps.items()}
+    # The pads settled 6 mm inside nominal on each side: 12 mm off nominal, 0 off the baseline.
+    for r, T in ee.items():
+        T[:3, 3] += 0.006 * T[:3, 2]
+    base = grasp_distances(ee)
+    assert list(base) == ["d1|d2"]
+    assert grasp_stretch_m(ee, grasps) == pytest.approx(0.012)
+    assert grasp_stretch_m(ee, grasps, base) == pytest.approx(0.0, abs=1e-12)
+    ee["d2"][:3, 3] -= 0.02 * ee["d2"][:3, 2]  # d2's pads slide 2 cm back off the face
+    assert grasp_stretch_m(ee, grasps, base) == pytest.approx(0.02)

@@ -415,3 +415,36 @@ def test_rate_flag() -> None:
         parse_rate("fast")
     with pytest.raises(InvalidInputError, match=r"0\.01-1000"):
         parse_rate("0")
+
+
+def test_a_feed_forward_arm_torque_adds_to_the_servo_and_is_bounded() -> None:
+    w = _world(RobotConfig(id="d1", lidar=NO_LIDAR))
+    q0 = w.arm_q("d1")
+    tau = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5])
+
+    def hold(torque: np.ndarray, seconds: float) -> None:
+        for _ in range(round(seconds / 0.02)):
+            w.set_command(
+                "d1",
+                Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
+                        arm_torque=torque),  # fmt: skip
+            )
+            w.step_for(0.02)
+
+    hold(np.zeros(6), 1.0)
+    rest = w.arm_q("d1")
+    hold(tau, 2.0)
+    # A free joint settles where the servo's spring balances the push: tau / kp (kp 200 on j6).
+    moved = w.arm_q("d1") - rest
+    assert moved[5] == pytest.approx(0.5 / 200.0, rel=0.15)
+    assert np.all(np.abs(moved[:5]) < 5e-4)
+    # A hold keeps the push (a squeezed box stays squeezed when the commands stop).
+    w.set_command("d1", Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="hold"))
+    w.step_for(0.5)
+    assert w.arm_q("d1")[5] - rest[5] == pytest.approx(0.5 / 200.0, rel=0.15)
+    with pytest.raises(InvalidInputError, match="arm_torque"):
+        w.set_command(
+            "d1",
+            Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
+                    arm_torque=np.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0])),  # fmt: skip
+        )

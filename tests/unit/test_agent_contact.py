@@ -1,0 +1,92 @@
+"""Pressing on a face: the agent's hybrid force / position command (pure, real Pinocchio model)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.control import CONTACT_SLACK_M, Controller
+from agents.goals import GoalRejectedError, check_goal
+from agents.settings import AgentSettings
+from common.messages import Goal
+from common.model_cli import home_configuration
+from common.robot import load_robot
+from common.se3 import pose_to_xyzquat
+
+ROBOT = load_robot()
+SETTINGS = AgentSettings(robot_id="d1")
+
+
+@pytest.fixture(scope="module")
+def controller() -> Controller:
+    return Controller(ROBOT, SETTINGS)
+
+
+def _press_goal(q: np.ndarray, force_n: float, offset_m: float = 0.0):
+    """An ee goal at the current tool pose moved ``offset_m`` along the tool z axis."""
+    T = ROBOT.fk(q)
+    T[:3, 3] += offset_m * T[:3, 2]
+    goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=force_n)
+    return check_goal(goal, ROBOT, q, 0.0, ik_check=False), T
+
+
+def test_the_push_is_j_transpose_f_along_the_tool_axis(controller: Controller) -> None:
+    q = home_configuration(ROBOT)
+    u = np.zeros(ROBOT.nv)
+    cmd = controller.contact_command(q, u, 5.0, None)
+    J = ROBOT.jacobian(q)
+    expected = J[:3, 3:].T @ (5.0 * ROBOT.fk(q)[:3, 2])
+    assert cmd.arm_torque is not None and cmd.arm_position is not None
+    np.testing.assert_allclose(cmd.arm_torque, expected, atol=1e-9)
+    # With no motion asked for, the joints are told to stay where they are.
+    np.testing.assert_allclose(cmd.arm_position, q[3:], atol=1e-12)
+
+
+def test_a_push_beyond_the_effort_limits_is_scaled_down_not_bent(controller: Controller) -> None:
+    q = home_configuration(ROBOT)
+    cmd = controller.contact_command(q, np.zeros(ROBOT.nv), 150.0, None)
+    assert cmd.arm_torque is not None
+    limit = SETTINGS.contact_effort_fraction * np.array([10.0, 14.0, 10.0, 7.0, 7.0, 7.0])
+    assert np.all(np.abs(cmd.arm_torque) <= limit + 1e-9)
+    assert np.max(np.abs(cmd.arm_torque) / limit) == pytest.approx(1.0)
+    full = ROBOT.jacobian(q)[:3, 3:].T @ (150.0 * ROBOT.fk(q)[:3, 2])
+    cos = full @ cmd.arm_torque / np.linalg.norm(full) / np.linalg.norm(cmd.arm_torque)
+    assert cos == pytest.approx(1.0)
+
+
+def test_motion_enters_as_position_targets_ahead_of_the_joints(controller: Controller) -> None:
+    q = home_configuration(ROBOT)
+    u = np.zeros(ROBOT.nv)
+    u[:3] = [0.1, 0.0, 0.0]
+    u[3:] = [0.2, -0.1, 0.0, 0.0, 0.3, 0.0]
+    cmd = controller.contact_command(q, u, 5.0, None)
+    np.testing.assert_allclose(cmd.base_twist, u[:3])
+    np.testing.assert_allclose(cmd.arm_position, q[3:] + u[3:] * SETTINGS.contact_lead_s)
+
+
+@pytest.mark.parametrize("pressed_in", [0.004, -0.01, 0.2])
+def test_the_reference_follows_the_pads_along_the_tool_axis_only(controller, pressed_in) -> None:
+    q = home_configuration(ROBOT)
+    # The reference lies ``pressed_in`` behind where the tool is, along the tool z axis, and
+    # 2 cm to the side: the MPC keeps the sideways error and gives up the one along z.
+    T_now = ROBOT.fk(q)
+    active, T_ref = _press_goal(q, 10.0, -pressed_in)
+    side = T_now[:3, 0] * 0.02
+    assert active.ee_poses is not None
+    active.ee_poses[:, :3, 3] += side
+    ref = controller.reference(active, 0.0, q).ee_target
+    assert isinstance(ref, np.ndarray)
+    shift = ref[:3, 3] - (T_ref[:3, 3] + side)
+    along = min(pressed_in, CONTACT_SLACK_M)
+    np.testing.assert_allclose(shift, along * T_now[:3, 2], atol=1e-9)
+    # Without a force, the reference is the goal's.
+    plain, _ = _press_goal(q, 0.0, -pressed_in)
+    np.testing.assert_allclose(controller.reference(plain, 0.0, q).ee_target, plain.ee_poses[0])
+
+
+def test_a_push_needs_an_end_effector_goal() -> None:
+    q = home_configuration(ROBOT)
+    with pytest.raises(GoalRejectedError, match="ee_force_n"):
+        check_goal(Goal(stamp=0.0, goal_id="g", kind="hold", ee_force_n=5.0), ROBOT, q, 0.0)
+    with pytest.raises(ValueError):
+        Goal(stamp=0.0, goal_id="g", kind="ee", ee_force_n=500.0)
