@@ -42,6 +42,11 @@ PROGRESS_WINDOW_S = 1.5
 # Pressing on a face, the end effector may sit this far from its reference along the tool z
 # axis [m] without the MPC pulling it back (a lost contact is caught beyond it).
 CONTACT_SLACK_M = 0.03
+# A press engages once the pads are this close to the face's reference, along and across the
+# tool axis [m], and ramps its force up over this time [s], so a robot neither pushes with its
+# pads still off target (friction would then hold them there) nor kicks the box.
+CONTACT_ENGAGE_M = 0.012
+CONTACT_RAMP_S = 0.5
 # robot_spheres() lists the base footprint's three spheres first.
 BASE_SPHERES = 3
 
@@ -109,6 +114,8 @@ class Controller:
         scale = np.ones(self.mpc.nu)
         scale[:nb] = settings.base_speed_scale
         self.base_scale = scale
+        self._contact_target: Array | None = None
+        self._engaged_at: float | None = None
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
         self._progress: dict[int, deque[tuple[float, float]]] = {}
 
@@ -129,33 +136,76 @@ class Controller:
         return poses
 
     def contact_command(
-        self, q: Array, u: Array, force_n: float, gripper: GripperCommand | None
+        self, q: Array, u: Array, goal: ActiveGoal, t: float, gripper: GripperCommand | None, dt: float
     ) -> DriverCommand:
-        """The command that presses the end effector along its tool z axis with ``force_n``
-        while following the MPC's input ``u``: the base as usual; the arm through joint position
-        targets ``contact_lead_s`` ahead (a stiffness about the MPC's motion, so pressing on a
-        box does not wind a velocity servo up to its effort limit), plus the feed-forward joint
-        torques J' F that push with the force."""
+        """The command for a goal that presses (``ee_force_n``): a plain velocity command until
+        the pads are in front of the face and within ``CONTACT_ENGAGE_M`` of it, then
+        :meth:`press` with the force ramped up over ``CONTACT_RAMP_S`` (latched for the goal)."""
+        nb = self.robot.base.twist_dim
+        if self._engaged_at is None:
+            ref = goal.ee_at(t)
+            if ref is not None:
+                e = self.robot.fk(q)[:3, 3] - ref[:3, 3]
+                z = ref[:3, 2]
+                along = float(e @ z)
+                lateral = float(np.linalg.norm(e - along * z))
+                if lateral <= CONTACT_ENGAGE_M and along >= -CONTACT_ENGAGE_M:
+                    self._engaged_at = t
+        if self._engaged_at is None:
+            return DriverCommand(u[:nb], u[nb:], gripper)
+        ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
+        return self.press(q, u, ramp * goal.goal.ee_force_n, gripper, dt)
+
+    @property
+    def pressing(self) -> bool:
+        return self._engaged_at is not None
+
+    def press(
+        self, q: Array, u: Array, force_n: float, gripper: GripperCommand | None, dt: float
+    ) -> DriverCommand:
+        """Hybrid force / position control of the arm: press the end effector along its tool z
+        axis with ``force_n`` and follow the MPC's input ``u`` in every other direction.
+
+        The arm takes joint position targets that integrate the MPC's joint rates (stiff
+        tracking, as a velocity servo would), except along the force axis: there the targets
+        stay level with the joints, and the feed-forward torques J' F push. So a face that
+        stops the pads neither winds the servos up nor takes the squeeze away, and a base that
+        moves under the arm is followed. ``dt``: the time since the last command [s]."""
         robot, s = self.robot, self.settings
         nb = robot.base.twist_dim
+        qa = q[3:]
         T = robot.fk(q)
         J = robot.jacobian(q)
-        F = force_n * T[:3, 2]
-        tau = J[:3, 3:].T @ F
+        Jl = J[:3, 3:]
+        z = T[:3, 2]
+        tau = Jl.T @ (force_n * z)
         limit = s.contact_effort_fraction * self.arm_effort_nm
         worst = float(np.max(np.abs(tau) / limit))
         if worst > 1.0:
             tau = tau / worst  # the same direction, within every joint's limit
+        prev = self._contact_target if self._contact_target is not None else qa
+        dq = prev - qa + u[nb:] * max(dt, 0.0)
+        w = tau / max(float(np.linalg.norm(tau)), 1e-12)  # J'z, normalised: along the force
+        w_ee = float(z @ (Jl @ w))
+        if abs(w_ee) > 1e-9:
+            dq -= w * (float(z @ (Jl @ dq)) / w_ee)
+        dq = np.clip(dq, -s.contact_max_lead_rad, s.contact_max_lead_rad)
         lo = robot.limits.lower[3:] + 1e-3
         hi = robot.limits.upper[3:] - 1e-3
-        target = np.clip(q[3:] + u[nb:] * s.contact_lead_s, lo, hi)
+        target = np.clip(qa + dq, lo, hi)
+        self._contact_target = target
         return DriverCommand(u[:nb], u[nb:], gripper, arm_position=target, arm_torque=tau)
+
+    def end_contact(self) -> None:
+        """Forget the contact (the next press engages afresh, from the joints)."""
+        self._contact_target = None
+        self._engaged_at = None
 
     def reference(self, goal: ActiveGoal, t: float, q: Array | None = None) -> Reference:
         ee = None
         if goal.ee_times is not None and goal.ee_poses is not None:
             poses = goal.ee_poses
-            if goal.goal.ee_force_n > 0.0 and q is not None:
+            if goal.goal.ee_force_n > 0.0 and q is not None and self.pressing:
                 poses = self._press_along_tool_z(goal, t, q)
             ee = poses[0] if len(goal.ee_times) == 1 else SampledPoses(goal.ee_times, poses)
         base = None

@@ -80,6 +80,9 @@ class RateLimiter:
             return True
 
 
+GOAL_MAX_FUTURE_S = 3.0
+
+
 class Agent:
     def __init__(self, settings: AgentSettings, zenoh_settings: ZenohSettings) -> None:
         self.s = settings
@@ -107,6 +110,7 @@ class Agent:
         self.mpc_rate_hz = 0.0
         self.mpc_misses = 0
         self.mpc_fault = ""
+        self._last_command_stamp: float | None = None
         self.last_state: DriverState | None = None
         self.query_limiter = RateLimiter(settings.max_queries_per_s)
         self._mpc_stamps: deque[float] = deque(maxlen=100)
@@ -206,14 +210,19 @@ class Agent:
             goal, plan, mode = self.goal, self.plan, self.mode
             gripper = goal.gripper if goal is not None else self.gripper
         hold = DriverCommand(zero_base, np.zeros(0), gripper, hold_arm=True)
-        if mode == "fault" or goal is None or goal.kind in ("hold", "stop", "gripper"):
-            return hold
-        if plan is None or not plan.ok:
+        if mode == "fault" or goal is None or goal.kind in ("hold", "stop", "gripper") or plan is None or not plan.ok:
+            # A hold keeps the servos' targets, a squeeze included; a new press starts afresh.
+            self._last_command_stamp = None
+            self.controller.end_contact()
             return hold
         u = plan.input_at(st.stamp, st.q)
         nb = self.robot.base.twist_dim
         if self.robot.has_arm and goal.goal.ee_force_n > 0.0:
-            return self.controller.contact_command(st.q, u, goal.goal.ee_force_n, gripper)
+            dt = st.stamp - self._last_command_stamp if self._last_command_stamp is not None else 0.0
+            self._last_command_stamp = st.stamp
+            return self.controller.contact_command(st.q, u, goal, st.stamp, gripper, min(dt, 0.1))
+        self._last_command_stamp = None
+        self.controller.end_contact()
         return DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
 
     # --- MPC loop --------------------------------------------------------------------------
@@ -328,12 +337,12 @@ class Agent:
                 p.plan = None
         log.info("peer %s %s", rid, "joined" if sample.kind == zenoh.SampleKind.PUT else "left")
 
-    def _fresh(self, key: str, msg: Message, max_age_s: float) -> bool:
+    def _fresh(self, key: str, msg: Message, max_age_s: float, max_future_s: float = 1.0) -> bool:
         """Reject (count and log) a stale or future-stamped message, on the driver clock."""
         if self.last_state is None:
             return True
         try:
-            check_stamp(msg, self.last_state.stamp, max_age_s, max_future_s=1.0)
+            check_stamp(msg, self.last_state.stamp, max_age_s, max_future_s=max_future_s)
         except MessageError as exc:
             self.rejects.reject(key, exc.reason, exc.detail)
             return False
@@ -392,7 +401,9 @@ class Agent:
         if goal is None:
             self._reply(query, GoalReply(goal_id="", accepted=False, reason="rejected: malformed goal", stamp=now))
             return
-        if not self._fresh(key, goal, 5.0):
+        # A goal a little ahead of this robot's clock is from a coordinator whose clock runs
+        # ahead of this agent's view (a loaded machine, a late state): not a reason to refuse.
+        if not self._fresh(key, goal, 5.0, max_future_s=GOAL_MAX_FUTURE_S):
             self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False,
                                          reason=f"rejected: goal stamp {goal.stamp:.2f} s is stale or in the future (now {now:.2f} s)",
                                          stamp=now))  # fmt: skip

@@ -35,10 +35,9 @@ class AgentSettings(BaseModel):
     # Posture regularisation trades end-effector accuracy for a comfortable arm: small.
     mpc_posture_weight: float = Field(default=0.01, ge=0.0, le=10.0)
     # Pressing on something (a goal's ee_force_n): the arm follows the MPC through joint position
-    # targets this far ahead of the joints [s] (a stiffness, not an integrator, so a blocked
-    # motion does not wind up), and adds J' F. The feed-forward stays within this fraction of
-    # every joint's effort limit.
-    contact_lead_s: float = Field(default=0.05, gt=0.0, le=1.0)
+    # targets at most this far from the joints [rad], level with them along the force axis,
+    # and adds J' F, within this fraction of every joint's effort limit.
+    contact_max_lead_rad: float = Field(default=0.01, gt=0.0, le=0.2)
     contact_effort_fraction: float = Field(default=0.6, gt=0.0, le=1.0)
     # Watchdog: below the Dingo's own 0.25 s command timeout, so the agent stops first.
     driver_timeout_s: float = Field(default=0.2, gt=0.0, le=5.0)

@@ -146,7 +146,7 @@ class PhaseConfig:
     contact_tolerance_rad: float = 0.15
     squeeze_effort_min: float = 0.3
     #: The force each end effector presses on its face with in a flat grasp [N].
-    squeeze_force_n: float = 15.0
+    squeeze_force_n: float = 25.0
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0

@@ -156,7 +156,7 @@ def test_stale_and_future_stamps_are_rejected(fleet):
     f = fleet
     now = agent_state(f).stamp
     before = agent_state(f).rejected
-    goals = collect(stamped_payloads(Goal, now, max_age_s=6.0, max_future_s=1.5), 200)
+    goals = collect(stamped_payloads(Goal, now, max_age_s=6.0, max_future_s=3.5), 200)
     plans = collect(stamped_payloads(Plan, now, max_age_s=10.0, max_future_s=1.5), 200)
     blast(f, f.keys.robot_goal("d1"), goals, query=True)
     blast(f, f.keys.robot_plan("d7"), plans)

@@ -33,7 +33,7 @@ def _press_goal(q: np.ndarray, force_n: float, offset_m: float = 0.0):
 def test_the_push_is_j_transpose_f_along_the_tool_axis(controller: Controller) -> None:
     q = home_configuration(ROBOT)
     u = np.zeros(ROBOT.nv)
-    cmd = controller.contact_command(q, u, 5.0, None)
+    cmd = controller.press(q, u, 5.0, None, 0.01)
     J = ROBOT.jacobian(q)
     expected = J[:3, 3:].T @ (5.0 * ROBOT.fk(q)[:3, 2])
     assert cmd.arm_torque is not None and cmd.arm_position is not None
@@ -44,7 +44,7 @@ def test_the_push_is_j_transpose_f_along_the_tool_axis(controller: Controller) -
 
 def test_a_push_beyond_the_effort_limits_is_scaled_down_not_bent(controller: Controller) -> None:
     q = home_configuration(ROBOT)
-    cmd = controller.contact_command(q, np.zeros(ROBOT.nv), 150.0, None)
+    cmd = controller.press(q, np.zeros(ROBOT.nv), 150.0, None, 0.01)
     assert cmd.arm_torque is not None
     limit = SETTINGS.contact_effort_fraction * np.array([10.0, 14.0, 10.0, 7.0, 7.0, 7.0])
     assert np.all(np.abs(cmd.arm_torque) <= limit + 1e-9)
@@ -54,14 +54,32 @@ def test_a_push_beyond_the_effort_limits_is_scaled_down_not_bent(controller: Con
     assert cos == pytest.approx(1.0)
 
 
-def test_motion_enters_as_position_targets_ahead_of_the_joints(controller: Controller) -> None:
+def test_motion_is_integrated_except_along_the_force_axis(controller: Controller) -> None:
     q = home_configuration(ROBOT)
     u = np.zeros(ROBOT.nv)
     u[:3] = [0.1, 0.0, 0.0]
-    u[3:] = [0.2, -0.1, 0.0, 0.0, 0.3, 0.0]
-    cmd = controller.contact_command(q, u, 5.0, None)
-    np.testing.assert_allclose(cmd.base_twist, u[:3])
-    np.testing.assert_allclose(cmd.arm_position, q[3:] + u[3:] * SETTINGS.contact_lead_s)
+    u[3:] = [0.2, -0.1, 0.05, 0.0, 0.3, 0.0]
+    controller.end_contact()
+    Jl = ROBOT.jacobian(q)[:3, 3:]
+    z = ROBOT.fk(q)[:3, 2]
+    targets = []
+    for _ in range(3):  # the joints do not move: something holds the arm
+        cmd = controller.press(q, u, 5.0, None, 0.01)
+        np.testing.assert_allclose(cmd.base_twist, u[:3])
+        targets.append(cmd.arm_position - q[3:])
+    free = u[3:] * 0.01
+    for k, d in enumerate(targets, start=1):
+        # The targets lead the joints as the MPC's rates integrate...
+        assert float(np.linalg.norm(d)) > 0.8 * k * float(np.linalg.norm(free - (z @ Jl @ free) * (Jl.T @ z) / np.sum((Jl.T @ z) ** 2)))
+        # ... but never along the force axis, where only J' F pushes.
+        assert abs(float(z @ (Jl @ d))) < 1e-9
+    # Bounded: a blocked motion does not wind the targets up.
+    for _ in range(500):
+        cmd = controller.press(q, u, 5.0, None, 0.01)
+    assert np.max(np.abs(cmd.arm_position - q[3:])) <= SETTINGS.contact_max_lead_rad + 1e-12
+    controller.end_contact()
+    cmd = controller.press(q, np.zeros(ROBOT.nv), 5.0, None, 0.01)
+    np.testing.assert_allclose(cmd.arm_position, q[3:], atol=1e-12)
 
 
 @pytest.mark.parametrize("pressed_in", [0.004, -0.01, 0.2])
@@ -71,6 +89,9 @@ def test_the_reference_follows_the_pads_along_the_tool_axis_only(controller, pre
     # 2 cm to the side: the MPC keeps the sideways error and gives up the one along z.
     T_now = ROBOT.fk(q)
     active, T_ref = _press_goal(q, 10.0, -pressed_in)
+    controller.end_contact()
+    controller.contact_command(q, np.zeros(ROBOT.nv), _press_goal(q, 10.0)[0], 0.0, None, 0.01)
+    assert controller.pressing
     side = T_now[:3, 0] * 0.02
     assert active.ee_poses is not None
     active.ee_poses[:, :3, 3] += side
@@ -90,3 +111,24 @@ def test_a_push_needs_an_end_effector_goal() -> None:
         check_goal(Goal(stamp=0.0, goal_id="g", kind="hold", ee_force_n=5.0), ROBOT, q, 0.0)
     with pytest.raises(ValueError):
         Goal(stamp=0.0, goal_id="g", kind="ee", ee_force_n=500.0)
+
+
+def test_a_press_engages_only_in_front_of_the_face_and_ramps_up(controller: Controller) -> None:
+    q = home_configuration(ROBOT)
+    u = np.zeros(ROBOT.nv)
+    controller.end_contact()
+    far, _ = _press_goal(q, 10.0, 0.05)  # the face 5 cm ahead: move there first
+    cmd = controller.contact_command(q, u, far, 0.0, None, 0.01)
+    assert not controller.pressing and cmd.arm_torque is None and cmd.arm_position is None
+    near, _ = _press_goal(q, 10.0, 0.008)
+    half = controller.contact_command(q, u, near, 1.0, None, 0.01)
+    assert controller.pressing
+    later = controller.contact_command(q, u, near, 1.25, None, 0.01)
+    full = controller.contact_command(q, u, near, 3.0, None, 0.01)
+    assert half.arm_torque is not None and later.arm_torque is not None and full.arm_torque is not None
+    assert np.linalg.norm(half.arm_torque) == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(later.arm_torque, 0.5 * full.arm_torque, rtol=1e-6)
+    # Latched: once pressing, a target that moves on (the lift) keeps the press.
+    assert controller.contact_command(q, u, far, 3.1, None, 0.01).arm_torque is not None
+    controller.end_contact()
+    assert not controller.pressing
