@@ -46,6 +46,8 @@ CONTACT_SLACK_M = 0.03
 # tool axis [m], and ramps its force up over this time [s], so a robot neither pushes with its
 # pads still off target (friction would then hold them there) nor kicks the box.
 CONTACT_ENGAGE_M = 0.012
+# ... and this close across it [m]: once pressing, friction holds the pads where they are.
+CONTACT_ENGAGE_LATERAL_M = 0.006
 CONTACT_RAMP_S = 0.5
 # robot_spheres() lists the base footprint's three spheres first.
 BASE_SPHERES = 3
@@ -149,7 +151,7 @@ class Controller:
                 z = ref[:3, 2]
                 along = float(e @ z)
                 lateral = float(np.linalg.norm(e - along * z))
-                if lateral <= CONTACT_ENGAGE_M and along >= -CONTACT_ENGAGE_M:
+                if lateral <= CONTACT_ENGAGE_LATERAL_M and along >= -CONTACT_ENGAGE_M:
                     self._engaged_at = t
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)

@@ -601,6 +601,9 @@ class Coordinator:
     def _advance(self, runner: TaskRunner, now: float) -> None:
         if runner.stage == "perceive":
             est = self._object_estimate(runner.spec.object_id, now)
+            ready = len(self._capable(runner.spec, set())) >= 2
+            if not ready and now - runner.stage_since <= self.s.perception_timeout_s:
+                return  # a robot in a passing fault (a late driver state): wait for it
             if est is not None and est[2] >= self.s.perception_min_quality and now - runner.stage_since >= self.s.perception_settle_s:
                 runner.stage, runner.stage_since = "negotiate", now
                 self._negotiate(runner, now, est)

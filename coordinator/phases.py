@@ -144,6 +144,7 @@ class PhaseConfig:
     fine_tolerance_m: float = 0.01
     fine_tolerance_rad: float = 0.05
     contact_tolerance_rad: float = 0.15
+    contact_tolerance_m: float = 0.03
     squeeze_effort_min: float = 0.3
     #: The force each end effector presses on its face with in a flat grasp [N].
     squeeze_force_n: float = 25.0
@@ -415,12 +416,16 @@ def _grasp_criterion(
         rot = _pose_error(ee[rid], contact[rid])[1]
         # Pressing on a face, the contact torque tilts the wrist a little; the face, not the
         # wrist, keeps the pads flat on it.
-        tol_rad = cfg.contact_tolerance_rad if plan.strategy == "flat" else cfg.fine_tolerance_rad
-        if lateral > cfg.fine_tolerance_m or rot > tol_rad:
+        # The same for where on the face the pads sit: a few centimetres off its centre hold
+        # just as well (friction keeps them from sliding there once they press).
+        flat = plan.strategy == "flat"
+        tol_rad = cfg.contact_tolerance_rad if flat else cfg.fine_tolerance_rad
+        tol_m = cfg.contact_tolerance_m if flat else cfg.fine_tolerance_m
+        if lateral > tol_m or rot > tol_rad:
             return Criterion(
                 False,
                 f"{rid} is {lateral:.3f} m / {rot:.3f} rad off its grasp "
-                f"(tolerance {cfg.fine_tolerance_m} m / {tol_rad} rad)",
+                f"(tolerance {tol_m} m / {tol_rad} rad)",
             )
         if along < -cfg.fine_tolerance_m:
             return Criterion(
@@ -649,7 +654,14 @@ def _enter(
         gripper_closing=False,
         grip_distances=state.grip_distances if phase in CARRYING or phase == Phase.HELD else None,
     )
-    if phase == Phase.LIFT or (phase in (Phase.CARRY, Phase.PLACE) and state.carry is None):
+    if phase == Phase.LIFT and state.phase == Phase.GRASP and obs is not None:
+        # The grasp as it closed is the stretch baseline: the pads settle wherever the box's
+        # real faces are, a few millimetres from nominal.
+        if all(r in obs.robots for r in plan.robots):
+            new = replace(new, grip_distances=grasp_distances({r: obs.robots[r].ee_pose for r in plan.robots}))
+    # A new carry trajectory when the lift starts from the grasp, or when there is none (a
+    # restart); a hold that interrupted the carry resumes along the same one, where it was.
+    if (phase == Phase.LIFT and state.phase != Phase.HELD) or (phase in CARRYING and state.carry is None):
         T = (
             _object_estimate(plan, obs, cfg, state.T_world_obj)[0]
             if obs is not None
@@ -799,8 +811,7 @@ def step(
         ee = {r: obs.robots[r].ee_pose for r in plan.robots}
         grasp_map = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
         if state.grip_distances is None:
-            # The grasp as it closed is the baseline: the pads' squeeze and the fingers' pinch
-            # settle wherever the box's real faces are, a few millimetres from nominal.
+            # Resumed without a baseline (a coordinator restart): the grasp as it is now.
             state = replace(state, grip_distances=grasp_distances(ee))
         stretch = grasp_stretch_m(ee, grasp_map, state.grip_distances)
         metrics["stretch_m"] = stretch

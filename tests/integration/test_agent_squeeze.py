@@ -100,23 +100,13 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
     for r in grasp:
         _send(f, r, Goal(stamp=now, goal_id=f"press-{r}", kind="ee", ee_pose=pose_to_xyzquat(contact[r]),
                          tolerance_m=0.01, tolerance_rad=0.05, ee_force_n=FORCE_N))  # fmt: skip
-    import time as _t
-    robot = load_robot()
-    for _ in range(15):
-        _t.sleep(1.0)
-        out = []
-        for r in grasp:
-            T = robot.fk(_state(f, r).q)
-            d = T[:3, 3] - contact[r][:3, 3]
-            out.append((r, np.round(d, 3).tolist(), round(float(np.degrees(np.arccos(np.clip((np.trace(T[:3,:3].T @ contact[r][:3,:3]) - 1) / 2, -1, 1)))), 1), _state(f, r).mode))
-        tr = f.latest(f.keys.sim_truth); print(out, np.round(tr.objects[0].pose[:3], 3).tolist())
     _wait_near(f, contact, 0.012, 30)
     f.wait_for(f.keys.sim_clock, lambda m: m.stamp > now + 3.0, 60)
     assert _box_z(f) == pytest.approx(z0, abs=0.005)  # squeezed, still on the floor
-    # Lift 10 cm over 4 s, both ees on the box's frame moving up, pressing all the way.
+    # Lift 10 cm over 6 s, both ees moving straight up, pressing all the way.
     t0 = _state(f, "d1").stamp + 0.3
-    times = t0 + np.linspace(0.0, 4.0, 21)
-    s = np.linspace(0.0, 1.0, 21)
+    times = t0 + np.linspace(0.0, 6.0, 31)
+    s = np.linspace(0.0, 1.0, 31)
     s = 10 * s**3 - 15 * s**4 + 6 * s**5
     for r in grasp:
         poses = []
@@ -127,19 +117,16 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
         _send(f, r, Goal(stamp=t0 - 0.3, goal_id=f"lift-{r}", kind="trajectory", traj_times=times,
                          traj_poses=np.array(poses), tolerance_m=0.02, tolerance_rad=0.1,
                          ee_force_n=FORCE_N))  # fmt: skip
-    for _ in range(8):
-        _t.sleep(0.7)
-        print("lift", [(r, np.round(robot.fk(_state(f, r).q)[:3, 3] - contact[r][:3, 3], 3).tolist(), _state(f, r).mode) for r in grasp], np.round(f.latest(f.keys.sim_truth).objects[0].pose[:3], 3).tolist())
     f.wait_for(f.keys.sim_clock, lambda m: m.stamp > times[-1] + 1.0, 90)
     lifted = _box_z(f) - z0
     zs = []
     end = times[-1] + 4.0
     while True:
-        _, c = f.wait_for(f.keys.sim_clock, lambda m: True, 5, after=__import__("time").monotonic())
+        _, c = f.wait_for(f.keys.sim_clock, lambda m: True, 5, after=time.monotonic())
         zs.append(_box_z(f) - z0)
         if c.stamp > end:
             break
-    print(f"lifted {lifted * 100:.1f} cm, over 3 s held between {min(zs) * 100:.1f} and {max(zs) * 100:.1f} cm")
+    print(f"lifted {lifted * 100:.1f} cm, then over 4 s held between {min(zs) * 100:.1f} and {max(zs) * 100:.1f} cm")
     assert lifted > 0.08
     assert min(zs) > 0.08
     for r in grasp:

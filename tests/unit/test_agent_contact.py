@@ -120,7 +120,7 @@ def test_a_press_engages_only_in_front_of_the_face_and_ramps_up(controller: Cont
     far, _ = _press_goal(q, 10.0, 0.05)  # the face 5 cm ahead: move there first
     cmd = controller.contact_command(q, u, far, 0.0, None, 0.01)
     assert not controller.pressing and cmd.arm_torque is None and cmd.arm_position is None
-    near, _ = _press_goal(q, 10.0, 0.008)
+    near, _ = _press_goal(q, 10.0, 0.005)
     half = controller.contact_command(q, u, near, 1.0, None, 0.01)
     assert controller.pressing
     later = controller.contact_command(q, u, near, 1.25, None, 0.01)

@@ -243,3 +243,21 @@ def test_a_perceived_box_turned_by_its_symmetry_keeps_each_robot_on_its_grasp() 
     np.testing.assert_allclose(r.state.T_world_obj[:3, :3], plan.T_world_obj[:3, :3], atol=1e-9)
     np.testing.assert_allclose(r.state.T_world_obj[:3, 3], seen[:3, 3], atol=1e-9)
     assert align_yaw(seen, plan.T_world_obj, np.pi / 2)[0, 0] == pytest.approx(1.0)
+
+
+def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.LIFT:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    assert res.goals["d1"].ee_force_n == CFG.squeeze_force_n  # pressing on the faces
+    res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
+    carry, tau = res.state.carry, res.state.tau
+    assert res.state.phase == Phase.LIFT and tau > 0.5
+    h = hold(plan, res.state, res.state.last_step_at + 0.1, "d1 in fault")
+    back = resume_hold(plan, h.state, now=h.state.entered_at + 2.0, arrive_at=0.0, reason="robots back", config=CFG)
+    # The box is where the lift left it: no new lift from the floor, no jump of the references.
+    assert back.state.phase == Phase.LIFT and back.state.carry is carry and back.state.tau == tau
+    assert back.state.grip_distances == res.state.grip_distances is not None
+    np.testing.assert_allclose(back.goals["d1"].traj_poses[0], res.goals["d1"].traj_poses[0], atol=0.01)
