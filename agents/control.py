@@ -28,7 +28,7 @@ from agents.mpc import (
     TrackingWeights,
 )
 from agents.settings import AgentSettings
-from common.messages import GripperCommand
+from common.messages import MAX_EE_FORCE_N, GripperCommand
 from common.robot import RobotModel
 
 Array = NDArray[np.float64]
@@ -47,7 +47,7 @@ CONTACT_SLACK_M = 0.03
 # pads still off target (friction would then hold them there) nor kicks the box.
 CONTACT_ENGAGE_M = 0.012
 # ... and this close across it [m]: once pressing, friction holds the pads where they are.
-CONTACT_ENGAGE_LATERAL_M = 0.006
+CONTACT_ENGAGE_LATERAL_M = 0.015
 CONTACT_RAMP_S = 0.5
 # robot_spheres() lists the base footprint's three spheres first.
 BASE_SPHERES = 3
@@ -118,6 +118,7 @@ class Controller:
         self.base_scale = scale
         self._contact_target: Array | None = None
         self._engaged_at: float | None = None
+        self.press_force_n = 0.0
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
         self._progress: dict[int, deque[tuple[float, float]]] = {}
 
@@ -156,7 +157,8 @@ class Controller:
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
-        return self.press(q, u, ramp * goal.goal.ee_force_n, gripper, dt)
+        self.press_force_n = min(ramp * goal.goal.ee_force_n, MAX_EE_FORCE_N)
+        return self.press(q, u, self.press_force_n, gripper, dt)
 
     @property
     def pressing(self) -> bool:
@@ -202,6 +204,7 @@ class Controller:
         """Forget the contact (the next press engages afresh, from the joints)."""
         self._contact_target = None
         self._engaged_at = None
+        self.press_force_n = 0.0
 
     def reference(self, goal: ActiveGoal, t: float, q: Array | None = None) -> Reference:
         ee = None

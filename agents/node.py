@@ -493,7 +493,7 @@ class Agent:
             robot_id=self.s.robot_id, variant=self.variant, mode=mode, q=st.q, dq=st.dq,  # type: ignore[arg-type]
             base_twist=st.base_twist, gripper_position_rad=st.gripper_position_rad,
             gripper_effort=st.gripper_effort, goal_id=goal.goal.goal_id if goal else "",
-            goal_reached=bool(goal.reached) if goal else False, fault_reason=reason,
+            ee_force_n=self.controller.press_force_n, goal_reached=bool(goal.reached) if goal else False, fault_reason=reason,
             mpc_rate_hz=self.mpc_rate_hz, rejected=self.rejects.total, stamp=st.stamp,
         )  # fmt: skip
         self.pub_state.put(encode(msg))

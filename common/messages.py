@@ -284,6 +284,8 @@ class RobotState(Message):
     base_twist: Vec
     gripper_position_rad: Finite = 0.0
     gripper_effort: Finite = 0.0
+    # The force the end effector presses with now [N] (a goal's ee_force_n, once engaged).
+    ee_force_n: Annotated[float, Field(ge=0.0, le=MAX_EE_FORCE_N)] = 0.0
     goal_id: Short = ""
     goal_reached: bool = False
     fault_reason: Short = ""

@@ -177,9 +177,11 @@ def ee_reference_window(
     rate: float,
     horizon_s: float = 2.0,
     dt_s: float = 0.1,
+    tau_max: float | None = None,
 ) -> tuple[Array, dict[str, Array]]:
     """References for ``Goal(kind="trajectory")``: absolute times (K,) from ``t0`` over
-    ``horizon_s`` and, per robot, poses (K, 7) at ``tau = tau0 + rate * (t - t0)``."""
+    ``horizon_s`` and, per robot, poses (K, 7) at ``tau = tau0 + rate * (t - t0)``, held at
+    ``tau_max`` (default: the trajectory's end)."""
     if not (dt_s > 0 and horizon_s > 0 and 0 <= rate <= 1):
         raise InvalidInputError(
             f"window dt_s={dt_s}, horizon_s={horizon_s}, rate={rate} is not "
@@ -187,7 +189,8 @@ def ee_reference_window(
         )
     k = round(horizon_s / dt_s) + 1
     times: Array = t0 + dt_s * np.arange(k, dtype=np.float64)
-    taus = np.minimum(tau0 + rate * (times - t0), traj.duration_s)
+    end = traj.duration_s if tau_max is None else min(float(tau_max), traj.duration_s)
+    taus = np.minimum(tau0 + rate * (times - t0), end)
     objs = [traj.pose(float(tau)) for tau in taus]
     out: dict[str, Array] = {}
     for rid, G in grasps.items():

@@ -695,7 +695,7 @@ class Coordinator:
                 continue
             robs[rid] = RobotObservation(
                 robot_id=rid, stamp=st.stamp, ee_pose=model.fk(st.q), gripper_position_rad=st.gripper_position_rad,
-                gripper_effort=st.gripper_effort, mode=st.mode, fault_reason=st.fault_reason,
+                gripper_effort=st.gripper_effort, mode=st.mode, fault_reason=st.fault_reason, ee_force_n=st.ee_force_n,
                 reached_tau=None,
             )  # fmt: skip
         est = self._object_estimate(runner.spec.object_id, now)
@@ -743,6 +743,7 @@ class Coordinator:
                 data["inter_grasp_m"] = inter_grasp_distance(obs.robots[a].ee_pose, obs.robots[b].ee_pose)
         if obs.object_pose is not None:
             data["object_x"], data["object_y"] = float(obs.object_pose[0, 3]), float(obs.object_pose[1, 3])
+            data["object_z"] = float(obs.object_pose[2, 3])
         self._event(runner.record.task_id, "progress", runner.state.phase.value, "", data)
 
     # --- negotiation -----------------------------------------------------------------------

@@ -219,6 +219,7 @@ class RobotObservation:
     mode: str = "moving"
     fault_reason: str = ""
     reached_tau: float | None = None
+    ee_force_n: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -438,6 +439,14 @@ def _grasp_criterion(
                 False, f"{rid} is {along:.3f} m past its face: the box moved or gave way"
             )
     if plan.strategy == "flat":
+        for rid in plan.robots:
+            pressing = obs.robots[rid].ee_force_n
+            if pressing < 0.9 * cfg.squeeze_force_n:
+                return Criterion(
+                    False,
+                    f"{rid} presses with {pressing:.1f} N of {cfg.squeeze_force_n:.0f} N: "
+                    "squeeze not confirmed",
+                )
         return Criterion(True, "every ee pressing on its face")
     if not state.gripper_closing:
         return Criterion(False, "every ee at its edge; closing the grippers")
@@ -541,7 +550,14 @@ def _trajectory_goals(
     assert state.carry is not None
     grasps = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
     times, poses = ee_reference_window(
-        state.carry, grasps, state.tau, now, rate, cfg.window_horizon_s, cfg.window_dt_s
+        state.carry,
+        grasps,
+        state.tau,
+        now,
+        rate,
+        cfg.window_horizon_s,
+        cfg.window_dt_s,
+        tau_max=_segment_end(state.carry, state.phase),
     )
     return {
         r: Goal(
@@ -654,11 +670,15 @@ def _enter(
         gripper_closing=False,
         grip_distances=state.grip_distances if phase in CARRYING or phase == Phase.HELD else None,
     )
-    if phase == Phase.LIFT and state.phase == Phase.GRASP and obs is not None:
+    if (
+        phase == Phase.LIFT
+        and state.phase == Phase.GRASP
+        and obs is not None
+        and all(r in obs.robots for r in plan.robots)
+    ):
         # The grasp as it closed is the stretch baseline: the pads settle wherever the box's
         # real faces are, a few millimetres from nominal.
-        if all(r in obs.robots for r in plan.robots):
-            new = replace(new, grip_distances=grasp_distances({r: obs.robots[r].ee_pose for r in plan.robots}))
+        new = replace(new, grip_distances=grasp_distances({r: obs.robots[r].ee_pose for r in plan.robots}))
     # A new carry trajectory when the lift starts from the grasp, or when there is none (a
     # restart); a hold that interrupted the carry resumes along the same one, where it was.
     if (phase == Phase.LIFT and state.phase != Phase.HELD) or (phase in CARRYING and state.carry is None):
@@ -857,6 +877,9 @@ def step(
             reached or None,
             cfg.time_scaling,
         )
+        # The reference waits at the end of its phase's segment until the phase's criterion
+        # is met (the box confirmed at its lift height before the carry goes anywhere).
+        tau = min(tau, _segment_end(state.carry, state.phase))
         state = replace(state, tau=tau, last_step_at=now, goal_seq=state.goal_seq + 1)
         metrics.update(tau=tau, rate=rate)
         goals = _trajectory_goals(plan, state, now, rate, cfg)

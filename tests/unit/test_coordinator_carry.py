@@ -131,7 +131,7 @@ def test_stretch_counts_from_the_grasp_as_it_closed() -> None:
     grasps = {f"d{i + 1}": g.T_obj_grasp for i, g in enumerate(plan_grasps((0.5, 0.35, 0.25), "flat")[0].grasps)}
     ee = {r: T_obj @ G for r, G in grasps.items()}
     # The pads settled 6 mm inside nominal on each side: 12 mm off nominal, 0 off the baseline.
-    for r, T in ee.items():
+    for T in ee.values():
         T[:3, 3] += 0.006 * T[:3, 2]
     base = grasp_distances(ee)
     assert list(base) == ["d1|d2"]

@@ -55,9 +55,11 @@ class FakeRobots:
         self.grip = dict.fromkeys(plan.robots, 0.0)
         self.effort = dict.fromkeys(plan.robots, 0.0)
         self.lag = dict.fromkeys(plan.robots, np.zeros(3))
+        self.force = dict.fromkeys(plan.robots, 0.0)
 
     def apply(self, goals: dict[str, Goal]) -> None:
         for rid, g in goals.items():
+            self.force[rid] = g.ee_force_n  # the agents press as soon as asked
             if g.kind == "ee":
                 self.ee[rid] = pose_from_xyzquat(g.ee_pose)
             elif g.kind == "trajectory":
@@ -70,7 +72,8 @@ class FakeRobots:
 
     def observe(self, now: float, **kw: object) -> Observations:
         robots = {
-            r: RobotObservation(r, now, self.ee[r], self.grip[r], self.effort[r]) for r in self.ee
+            r: RobotObservation(r, now, self.ee[r], self.grip[r], self.effort[r], ee_force_n=self.force[r])
+            for r in self.ee
         }
         return Observations(now=now, robots=robots, **kw)  # type: ignore[arg-type]
 
@@ -261,3 +264,19 @@ def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
     assert back.state.phase == Phase.LIFT and back.state.carry is carry and back.state.tau == tau
     assert back.state.grip_distances == res.state.grip_distances is not None
     np.testing.assert_allclose(back.goals["d1"].traj_poses[0], res.goals["d1"].traj_poses[0], atol=0.01)
+
+
+def test_a_flat_grasp_waits_until_every_robot_presses_with_the_squeeze_force() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.GRASP:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    robots.apply(res.goals)
+    robots.force["d2"] = 0.3 * CFG.squeeze_force_n  # d2's pads touch but it does not press yet
+    now = res.state.entered_at + 0.5
+    r = step(plan, res.state, robots.observe(now), CFG)
+    assert r.state.phase == Phase.GRASP and "d2 presses with" in r.criterion.detail
+    robots.force["d2"] = CFG.squeeze_force_n
+    r = step(plan, r.state, robots.observe(now + 0.1), CFG)
+    assert r.state.phase == Phase.LIFT

@@ -426,8 +426,10 @@ def test_a_feed_forward_arm_torque_adds_to_the_servo_and_is_bounded() -> None:
         for _ in range(round(seconds / 0.02)):
             w.set_command(
                 "d1",
-                Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
-                        arm_torque=torque),  # fmt: skip
+                Command(
+                    robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
+                    arm_torque=torque,
+                ),
             )
             w.step_for(0.02)
 
@@ -445,6 +447,8 @@ def test_a_feed_forward_arm_torque_adds_to_the_servo_and_is_bounded() -> None:
     with pytest.raises(InvalidInputError, match="arm_torque"):
         w.set_command(
             "d1",
-            Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
-                    arm_torque=np.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0])),  # fmt: skip
+            Command(
+                robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
+                arm_torque=np.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0]),
+            ),
         )
