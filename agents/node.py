@@ -210,10 +210,12 @@ class Agent:
             goal, plan, mode = self.goal, self.plan, self.mode
             gripper = goal.gripper if goal is not None else self.gripper
         hold = DriverCommand(zero_base, np.zeros(0), gripper, hold_arm=True)
+        if goal is None or (goal.kind not in ("hold", "stop") and goal.goal.ee_force_n == 0.0):
+            self.controller.end_contact()  # no longer asked to press: the next press starts afresh
         if mode == "fault" or goal is None or goal.kind in ("hold", "stop", "gripper") or plan is None or not plan.ok:
-            # A hold keeps the servos' targets, a squeeze included; a new press starts afresh.
+            # A hold keeps the servos' targets, a squeeze included, and stays engaged: a box
+            # held through a fault or a coordinator's hold is still held afterwards.
             self._last_command_stamp = None
-            self.controller.end_contact()
             return hold
         u = plan.input_at(st.stamp, st.q)
         nb = self.robot.base.twist_dim
@@ -222,7 +224,6 @@ class Agent:
             self._last_command_stamp = st.stamp
             return self.controller.contact_command(st.q, u, goal, st.stamp, gripper, min(dt, 0.1))
         self._last_command_stamp = None
-        self.controller.end_contact()
         return DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
 
     # --- MPC loop --------------------------------------------------------------------------
