@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.mpc import kernels
 from agents.mpc.costs import CostTerm, NodeContext, Quadratic, Variable
 from agents.mpc.kinematics import HorizonKinematics, horizon_quadratic
 from common.errors import InvalidInputError
@@ -55,46 +56,19 @@ class RelaxedBarrier:
                 "not valid: need mu > 0, delta > 0 and activation > delta"
             )
 
-    def _raw(self, h: Array) -> tuple[Array, Array, Array]:
-        mu, d = self.mu, self.delta
-        inner = h > d
-        safe = np.where(inner, h, 1.0)
-        z = (h - 2.0 * d) / d
-        val = np.where(inner, -mu * np.log(safe), mu * (0.5 * z * z - 0.5 - math.log(d)))
-        d1 = np.where(inner, -mu / safe, mu * z / d)
-        d2 = np.where(inner, mu / (safe * safe), mu / (d * d))
-        return val, d1, d2
-
     def value(self, h: Array) -> Array:
         return self.derivatives(h)[0]
 
     def derivatives_active(self, h: Array) -> tuple[Array, Array, Array]:
         """:meth:`derivatives` of values already known to lie below the activation distance."""
-        val, d1, d2 = self._raw(h)
-        a = self.activation
-        if math.isinf(a):
-            return val, d1, d2
-        mu = self.mu
-        pa, da = -mu * math.log(a), -mu / a
-        return val - pa - da * (h - a), d1 - da, d2
+        return self.derivatives(h)
 
     def derivatives(self, h: Array) -> tuple[Array, Array, Array]:
-        """Value, first and second derivative with respect to h."""
-        a = self.activation
-        if math.isinf(a):
-            return self._raw(h)
-        on = h < a
-        val = np.zeros(h.shape)
-        d1 = np.zeros(h.shape)
-        d2 = np.zeros(h.shape)
-        if not on.any():
-            return val, d1, d2
-        v_on, d1_on, d2_on = self._raw(h[on])
-        mu = self.mu
-        pa, da = -mu * math.log(a), -mu / a
-        val[on] = v_on - pa - da * (h[on] - a)
-        d1[on] = d1_on - da
-        d2[on] = d2_on
+        """Value, first and second derivative with respect to h (zero from the activation
+        distance on)."""
+        hc = np.ascontiguousarray(h, dtype=np.float64)
+        val, d1, d2 = np.empty_like(hc), np.empty_like(hc), np.empty_like(hc)
+        kernels.barrier(hc, self.mu, self.delta, self.activation, val, d1, d2)
         return val, d1, d2
 
 
@@ -306,33 +280,6 @@ def _unit(diff: Array) -> tuple[Array, Array]:
 _Z = np.array([0.0, 0.0, 1.0])
 
 
-def _scatter(B: int, n: int, nodes: NDArray[np.int64], g: Array, H: Array) -> tuple[Array, Array]:
-    """Sum per-entry gradients (M, n) and Hessians (M, n, n) into their nodes (B, ...)."""
-    grad = np.zeros((B, n))
-    hess = np.zeros((B, n, n))
-    if nodes.size == 0:
-        return grad, hess
-    if np.any(nodes[1:] < nodes[:-1]):
-        order = np.argsort(nodes, kind="stable")
-        nodes, g, H = nodes[order], g[order], H[order]
-    starts = np.flatnonzero(np.r_[True, nodes[1:] != nodes[:-1]])
-    at = nodes[starts]
-    grad[at] = np.add.reduceat(g, starts, axis=0)
-    hess[at] = np.add.reduceat(H, starts, axis=0)
-    return grad, hess
-
-
-def _entries_quadratic(
-    B: int, nodes: NDArray[np.int64], d1: Array, d2: Array, G: Array
-) -> tuple[Array, Array]:
-    """Node gradients and Gauss-Newton Hessians of ``sum p(h_m)`` over M entries with
-    constraint gradients G (M, n): ``p' G`` and ``p'' G G'``."""
-    n = G.shape[1]
-    g = d1[:, None] * G
-    H = G[:, :, None] * (d2[:, None] * G)[:, None, :]
-    return _scatter(B, n, nodes, g, H)
-
-
 class _ActiveBarrier(BarrierTerm):
     """Shared machinery of the collision terms: the penalty and its derivatives are evaluated
     only on the entries below the barrier's activation distance (the others are exactly zero)."""
@@ -486,9 +433,15 @@ class SelfCollision(_ActiveBarrier):
         return np.min(h, axis=1)
 
 
-class ObstacleClearance(_ActiveBarrier):
+class ObstacleClearance(BarrierTerm):
     """Clearance of every robot sphere from moving obstacle spheres sampled at the node times:
-    ``|c_robot - c_obstacle(t_k)| - r_robot - r_obstacle - margin >= 0``."""
+    ``|c_robot - c_obstacle(t_k)| - r_robot - r_obstacle - margin >= 0``.
+
+    The solver's path (:meth:`value`, :meth:`quadratic`) is one compiled loop over every (node,
+    sphere, obstacle) that keeps only the entries within the activation distance
+    (:func:`agents.mpc.kernels.sphere_clearance_quadratic`); :meth:`constraint` gives the dense
+    values and gradients, for checks.
+    """
 
     def __init__(
         self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier
@@ -497,20 +450,6 @@ class ObstacleClearance(_ActiveBarrier):
         self.kinematics = kinematics
         self.radius = kinematics.spheres.radius_m
         self.margin = margin_m
-
-    def _near(self, ctx: NodeContext) -> NDArray[np.int64]:
-        """Obstacles that come within reach of the barrier at some node: closer than the
-        activation distance to the box around the robot's spheres. Far ones (most of a peer's
-        plan when it works elsewhere) are skipped before the sphere-by-sphere distances."""
-        P = ctx.kin.sphere_p
-        grow = float(np.max(self.radius, initial=0.0))
-        lo = P.min(axis=1) - grow  # (B, 3)
-        hi = P.max(axis=1) + grow
-        C = ctx.obstacle_c  # (B, O, 3)
-        gap = np.maximum(np.maximum(lo[:, None, :] - C, C - hi[:, None, :]), 0.0)
-        dist = np.sqrt(np.sum(gap * gap, axis=2))  # (B, O)
-        reach = ctx.obstacle_r + self.margin + self.barrier.activation
-        return np.flatnonzero(np.any(dist < reach[None, :], axis=0))
 
     def _values(self, ctx: NodeContext, C: Array, r: Array) -> Array:
         """Constraints (B, S, O) against obstacle centres C (B, O, 3) with radii r (O,)."""
@@ -548,33 +487,43 @@ class ObstacleClearance(_ActiveBarrier):
         b, s, o = (x.ravel() for x in np.indices(h.shape))
         return h.reshape(B, -1), self._gradients(ctx, C, b, s, o).reshape(B, -1, nx)
 
-    def _near_values(self, ctx: NodeContext) -> tuple[Array, Array] | None:
+    def _evaluate(self, ctx: NodeContext, quadratic: bool) -> Quadratic | None:
+        """Per-node penalty and, with ``quadratic``, its gradient and Gauss-Newton Hessian, from
+        the compiled loop over every (node, sphere, obstacle); None without obstacles."""
         if ctx.obstacle_r.shape[0] == 0:
             return None
-        near = self._near(ctx)
-        if near.size == 0:
-            return None
-        C = ctx.obstacle_c[:, near]
-        return self._values(ctx, C, ctx.obstacle_r[near]), C
+        kin = ctx.kin
+        B, nx = ctx.x.shape
+        value = np.empty(B)
+        grad = np.empty((B, nx)) if quadratic else np.empty((0, nx))
+        hess = np.empty((B, nx, nx)) if quadratic else np.empty((0, nx, nx))
+        no_arm = np.empty((0, 6, 3))
+        b = self.barrier
+        kernels.sphere_clearance_quadratic(
+            np.ascontiguousarray(ctx.x),
+            kin.sphere_p,
+            kin.sphere_p_base,
+            no_arm if kin.joint_z is None else kin.joint_z,
+            no_arm if kin.joint_o is None else kin.joint_o,
+            self.kinematics.spheres.n_joints,
+            self.radius,
+            np.ascontiguousarray(ctx.obstacle_c, dtype=np.float64),
+            np.ascontiguousarray(ctx.obstacle_r, dtype=np.float64),
+            float(self.margin),
+            b.mu,
+            b.delta,
+            b.activation,
+            quadratic,
+            value,
+            grad,
+            hess,
+        )
+        return Quadratic(value, grad, hess)
 
     def value(self, ctx: NodeContext) -> Array:
-        B = ctx.x.shape[0]
-        hv = self._near_values(ctx)
-        if hv is None:
-            return np.zeros(B)
-        h = hv[0]
-        idx = np.nonzero(h < self.barrier.activation)
-        return self._node_sum(B, idx[0], self.barrier.value(h[idx]))
+        q = self._evaluate(ctx, quadratic=False)
+        return np.zeros(ctx.x.shape[0]) if q is None else q.value
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
-        B, nx = ctx.x.shape
-        hv = self._near_values(ctx)
-        if hv is None:
-            return _zero_quadratic(B, nx)
-        h, C = hv
-        # Only the (node, sphere, obstacle) entries within the activation distance: a sweeping
-        # obstacle is near a few spheres at each node.
-        b, s, o = np.nonzero(h < self.barrier.activation)
-        v, d1, d2 = self.barrier.derivatives_active(h[b, s, o])
-        grad, hess = _entries_quadratic(B, b, d1, d2, self._gradients(ctx, C, b, s, o))
-        return Quadratic(self._node_sum(B, b, v), grad, hess)
+        q = self._evaluate(ctx, quadratic=True)
+        return _zero_quadratic(*ctx.x.shape) if q is None else q

@@ -25,6 +25,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.mpc import kernels
 from common.description import (
     DISTAL_LENGTH_M,
     FOOTPRINT_M,
@@ -147,6 +148,9 @@ class HorizonKinematics:
             Cb[i, :, 0], Cb[i, :, 1] = R_j[:, 1], -R_j[:, 0]
             Cc[i, :, 2] = R_j[:, 2]
         self._Ca, self._Cb, self._Cc = Ca, Cb, Cc
+        # The same chain as contiguous arrays for the compiled kernel.
+        self._R_joint = np.ascontiguousarray([R for R, _ in self._chain], dtype=float)
+        self._p_joint = np.ascontiguousarray([p for _, p in self._chain], dtype=float)
         self.spheres = self._build_spheres(desc)
         S = self.spheres.size
         self._mask_t = np.ascontiguousarray(self.spheres.mask.T)  # (6, S)
@@ -318,41 +322,17 @@ class HorizonKinematics:
         B, nq = Q.shape
         if nq != self.nq:
             raise InvalidInputError(f"q has {nq} columns; {self.robot.name} has nq = {self.nq}")
+        if self.has_arm:
+            return self._compute_arm(Q, jacobians)
         c, s = np.cos(Q[:, 2]), np.sin(Q[:, 2])
         sph = self.spheres
         S = sph.size
-        joint_z = joint_o = None
-        if self.has_arm:
-            Rs, ps = self.arm_frames(Q[:, 3:9])
-            # Homogeneous transforms of the frames (B, 9 * 3, 4) times every sphere centre, then
-            # pick each sphere's own frame: one matrix product for all spheres.
-            T = np.zeros((B, 9, 3, 4))
-            T[:, 0, :, :3] = np.eye(3)
-            T[:, 1:, :, :3] = Rs
-            T[:, 1:, :, 3] = ps
-            allp = T.reshape(B, 27, 4) @ self._centres_h  # (B, 27, S)
-            p_base = np.ascontiguousarray(
-                np.swapaxes(allp.reshape(B, 9, 3, S)[:, sph.frame, :, np.arange(S)], 0, 1)
-            )  # (B, S, 3)
-            ee_R_b, ee_p_b = Rs[:, 7], ps[:, 7]
-            joint_z = Rs[:, 1:7, :, 2]
-            joint_o = ps[:, 1:7]
-        else:
-            p_base = np.broadcast_to(sph.centre_local, (B, S, 3)).copy()
-            ee_R_b = np.broadcast_to(np.eye(3), (B, 3, 3))
-            ee_p_b = np.zeros((B, 3))
+        # No arm: every sphere rides on base_link; the EE frame is the base frame.
+        p_base = np.broadcast_to(sph.centre_local, (B, S, 3)).copy()
+        ee_rot = _yaw_rotations(c, s)
+        ee_p = np.zeros((B, 3))
+        ee_p[:, :2] = Q[:, :2]
         cb, sb = c[:, None], s[:, None]
-        ee_rot = np.empty((B, 3, 3))
-        ee_rot[:, 0] = cb * ee_R_b[:, 0] - sb * ee_R_b[:, 1]
-        ee_rot[:, 1] = sb * ee_R_b[:, 0] + cb * ee_R_b[:, 1]
-        ee_rot[:, 2] = ee_R_b[:, 2]
-        r_ee = np.empty((B, 3))  # ee position relative to the base origin, world axes
-        r_ee[:, 0] = c * ee_p_b[:, 0] - s * ee_p_b[:, 1]
-        r_ee[:, 1] = s * ee_p_b[:, 0] + c * ee_p_b[:, 1]
-        r_ee[:, 2] = ee_p_b[:, 2]
-        ee_p = r_ee.copy()
-        ee_p[:, 0] += Q[:, 0]
-        ee_p[:, 1] += Q[:, 1]
         sphere_p = np.empty((B, S, 3))
         sphere_p[..., 0] = cb * p_base[..., 0] - sb * p_base[..., 1] + Q[:, 0, None]
         sphere_p[..., 1] = sb * p_base[..., 0] + cb * p_base[..., 1] + Q[:, 1, None]
@@ -362,16 +342,7 @@ class HorizonKinematics:
             ee_jac = np.zeros((B, 6, nq))
             ee_jac[:, 0, 0] = 1.0
             ee_jac[:, 1, 1] = 1.0
-            ee_jac[:, 0, 2] = -r_ee[:, 1]
-            ee_jac[:, 1, 2] = r_ee[:, 0]
             ee_jac[:, 5, 2] = 1.0
-            if joint_z is not None and joint_o is not None:
-                z = np.swapaxes(joint_z, 1, 2)  # (B, 3, 6)
-                o = np.swapaxes(joint_o, 1, 2)
-                Jl = _cross_cols(z, ee_p_b[:, :, None] - o)
-                Rb = _yaw_rotations(c, s)
-                ee_jac[:, :3, 3:9] = Rb @ Jl
-                ee_jac[:, 3:, 3:9] = Rb @ z
         return KinematicsData(
             q=Q,
             cos_yaw=c,
@@ -381,6 +352,51 @@ class HorizonKinematics:
             ee_jac=ee_jac,
             sphere_p=sphere_p,
             sphere_p_base=p_base,
+            joint_z=None,
+            joint_o=None,
+        )
+
+    def _compute_arm(self, Q: Array, jacobians: bool) -> KinematicsData:
+        """:meth:`compute` with an arm: one compiled pass over the nodes
+        (:func:`agents.mpc.kernels.arm_kinematics`)."""
+        B, nq = Q.shape
+        Q = np.ascontiguousarray(Q)
+        S = self.spheres.size
+        ee_p = np.empty((B, 3))
+        ee_rot = np.empty((B, 3, 3))
+        ee_jac = np.empty((B, 6, nq)) if jacobians else np.empty((0, 6, nq))
+        sphere_p = np.empty((B, S, 3))
+        sphere_p_base = np.empty((B, S, 3))
+        joint_z = np.empty((B, 6, 3))
+        joint_o = np.empty((B, 6, 3))
+        kernels.arm_kinematics(
+            Q,
+            self._mount[0],
+            self._mount[1],
+            self._R_joint,
+            self._p_joint,
+            self._tool[0],
+            self._tool[1],
+            self.spheres.frame,
+            self.spheres.centre_local,
+            jacobians,
+            ee_p,
+            ee_rot,
+            ee_jac,
+            sphere_p,
+            sphere_p_base,
+            joint_z,
+            joint_o,
+        )
+        return KinematicsData(
+            q=Q,
+            cos_yaw=np.cos(Q[:, 2]),
+            sin_yaw=np.sin(Q[:, 2]),
+            ee_p=ee_p,
+            ee_rot=ee_rot,
+            ee_jac=ee_jac if jacobians else None,
+            sphere_p=sphere_p,
+            sphere_p_base=sphere_p_base,
             joint_z=joint_z,
             joint_o=joint_o,
         )

@@ -1,11 +1,12 @@
 """SLQ / iLQR: Gauss-Newton quadratic model, Riccati backward pass, line-searched forward rollout.
 
-The backward pass runs on the augmented state ``z = (dx, 1)`` so that one (nx+1)-square value
-matrix carries the value Hessian, gradient and expected decrease together, and each node costs a
-handful of small matrix products and one (nu x nu) solve::
+The backward pass is the Riccati recursion on the Gauss-Newton model, node by node::
 
-    Q = F' V F + L,   F = [[A, 0, B], [0, 1, 0]],   L = [[lxx, lx, 0], [lx', 0, lu'], [0, lu, luu]]
-    [K | k] = -Quu^-1 [Qux | Qu],   V = Q_zz + [Qux | Qu]' [K | k]
+    Q = l + F' V F   (F the dynamics Jacobians [A B]),   [K | k] = -Quu^-1 [Qux | Qu],
+    Vxx = Qxx + Qux' K,   vx = Qx + Qux' k,   dV = sum Qu' k  (the expected full-step decrease)
+
+It and the forward rollout are the two sequential loops of an iteration; they are compiled
+(:mod:`agents.mpc.kernels`), everything else is vectorised over the horizon.
 
 The policy is ``u = u_bar + alpha k + K (x - x_bar)``; the forward pass rolls it out on the
 nonlinear model and backtracks ``alpha`` (Armijo on the expected decrease
@@ -15,29 +16,16 @@ positive definite or a step fails.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.mpc.kernels import riccati, rollout_policy
 from agents.mpc.problem import HorizonProblem, LqApproximation
 from agents.mpc.settings import MpcSettings
 
 Array = NDArray[np.float64]
-
-try:  # The gufunc behind np.linalg.solve, without its Python-side checks (3x faster at 9x9).
-    from numpy.linalg import _umath_linalg
-
-    def _solve(a: Array, b: Array) -> Array:
-        out: Array = _umath_linalg.solve(a, b, signature="dd->d")
-        return out
-
-    _solve(np.eye(2), np.ones((2, 1)))
-except (ImportError, AttributeError, TypeError):  # pragma: no cover - other numpy builds
-
-    def _solve(a: Array, b: Array) -> Array:
-        return np.asarray(np.linalg.solve(a, b), dtype=np.float64)
 
 
 @dataclass
@@ -73,56 +61,17 @@ class SlqSolver:
         self.alphas = tuple(alphas)
 
     # --- backward pass -------------------------------------------------------------------
-    @staticmethod
-    def _augmented(lq: LqApproximation, reg: float) -> tuple[Array, Array]:
-        """Stacked F (N, nx+1, nx+1+nu) and L (N, nx+1+nu, nx+1+nu) of every node."""
-        N, nx, nu = lq.B.shape
-        n1 = nx + 1
-        F = np.zeros((N, n1, n1 + nu))
-        F[:, :nx, :nx] = lq.A
-        F[:, :nx, n1:] = lq.B
-        F[:, nx, nx] = 1.0
-        L = np.zeros((N, n1 + nu, n1 + nu))
-        L[:, :nx, :nx] = lq.lxx[:N]
-        L[:, :nx, nx] = lq.lx[:N]
-        L[:, nx, :nx] = lq.lx[:N]
-        L[:, nx, n1:] = lq.lu
-        L[:, n1:, nx] = lq.lu
-        L[:, n1:, n1:] = lq.luu
-        if reg > 0.0:
-            idx = n1 + np.arange(nu)
-            L[:, idx, idx] += reg
-        return F, L
-
     def backward(self, lq: LqApproximation, reg: float) -> tuple[Array, float] | None:
         """Gains (N, nu, nx + 1) ``[K | k]`` and the expected full-step decrease (<= 0), or None
-        if a Quu was not positive definite."""
+        if a Quu was not positive definite (see :func:`agents.mpc.kernels.riccati`)."""
         N, nx, nu = lq.B.shape
-        n1 = nx + 1
-        F, L = self._augmented(lq, reg)
-        Ft = np.ascontiguousarray(np.swapaxes(F, 1, 2))
-        gains = np.empty((N, nu, n1))
-        V = np.zeros((n1, n1))
-        V[:nx, :nx] = lq.lxx[N]
-        V[:nx, nx] = lq.lx[N]
-        V[nx, :nx] = lq.lx[N]
-        solve = _solve
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            for k in range(N - 1, -1, -1):
-                Q = Ft[k] @ (V @ F[k])
-                Q += L[k]
-                Quu = Q[n1:, n1:]
-                W = Q[n1:, :n1]
-                G = solve(Quu, W)
-                V = Q[:n1, :n1] - W.T @ G
-                gains[k] = G
-        if not np.all(np.isfinite(gains)) or not np.isfinite(V[nx, nx]):
+        gains = np.empty((N, nu, nx + 1))
+        ok, expected = riccati(lq.A, lq.B, lq.lx, lq.lxx, lq.lu, lq.luu, float(reg), gains)
+        if not ok:
             return None
-        gains *= -1.0
-        expected = float(V[nx, nx])  # = sum k' Qu = -sum Qu' Quu^-1 Qu
         if expected > 1e-12 * max(1.0, abs(expected)) + 1e-14:
-            return None  # Quu indefinite somewhere: the model does not decrease
-        return gains, expected
+            return None  # the model does not decrease
+        return gains, float(expected)
 
     # --- forward pass --------------------------------------------------------------------
     def forward(
@@ -130,35 +79,12 @@ class SlqSolver:
     ) -> tuple[Array, Array]:
         """Roll the policy ``u = U + alpha k + K (x - X)`` out on the nonlinear model."""
         m = problem.model
-        dyn, dt, N, nx = m.dynamics, m.dt, m.N, m.nx
+        dyn = m.dynamics
         Xn = np.empty_like(X)
         Un = np.empty_like(U)
-        x = problem.x0.copy()
-        Xn[0] = x
-        d = np.empty(nx + 1)
-        d[nx] = alpha
-        dx = d[:nx]
-        wi, nb, half = dyn.omega_index, dyn.nb, 0.5 * dt
-        omni = dyn.kind == "omni"
-        cos, sin = math.cos, math.sin
-        for k in range(N):
-            np.subtract(x, X[k], out=dx)
-            u = U[k] + gains[k] @ d
-            Un[k] = u
-            ul = u[:nb].tolist()
-            ym = float(x[2]) + half * ul[wi]
-            c, s = cos(ym), sin(ym)
-            xn = Xn[k + 1]
-            if omni:
-                np.multiply(u, dt, out=xn)
-                xn[0] = dt * (c * ul[0] - s * ul[1])
-                xn[1] = dt * (s * ul[0] + c * ul[1])
-            else:
-                xn[2:] = dt * u[1:]
-                xn[0] = dt * c * ul[0]
-                xn[1] = dt * s * ul[0]
-            xn += x
-            x = xn
+        rollout_policy(
+            problem.x0, X, U, gains, float(alpha), float(m.dt), dyn.kind == "omni", dyn.nb, Xn, Un
+        )
         return Xn, Un
 
     # --- iterations ----------------------------------------------------------------------

@@ -116,7 +116,7 @@ def test_obstacle_derivatives() -> None:
     rng = np.random.default_rng(6)
     X = home_configuration(ROBOT) + rng.normal(scale=0.3, size=(5, 9))
     base = X[:, :3] * [1, 1, 0]
-    # Two obstacles at the robot, one 8 m away (skipped by the solver's pre-filter).
+    # Two obstacles at the robot, one 8 m away (beyond every activation distance).
     offsets = np.array([[0.4, 0.1, 0.5], [-0.2, 0.5, 0.2], [8.0, 0.0, 0.0]])
     centres = base[:, None, :] + offsets[None, :, :]
     radii = np.array([0.15, 0.1, 0.5])
@@ -126,7 +126,6 @@ def test_obstacle_derivatives() -> None:
 
     h, _ = term.constraint(ctx_of(X), jacobian=False)
     assert np.any(h < 0.0) and np.any(h > 0.3)
-    np.testing.assert_array_equal(term._near(ctx_of(X)), [0, 1])
     _check_term(term, ctx_of, X)
     far = ctx_of(X)
     far.obstacle_c = far.obstacle_c[:, 2:]
