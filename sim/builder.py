@@ -157,6 +157,12 @@ def _cameras(world: ET.Element, half: float) -> None:
     )
 
 
+# Longest piece of an arena wall [m]. A wall is built from boxes this long or shorter: MuJoCo's
+# collision pass tests a pair of geoms in detail when their bounding spheres overlap, and a
+# wall-long box's sphere would hold the whole arena.
+WALL_SEGMENT_M = 0.75
+
+
 def _walls(world: ET.Element, hx: float, hy: float, height: float, thick: float) -> None:
     for name, pos, size in (
         ("wall/north", (0.0, hy + thick / 2, height / 2), (hx + thick, thick / 2, height / 2)),
@@ -164,19 +170,27 @@ def _walls(world: ET.Element, hx: float, hy: float, height: float, thick: float)
         ("wall/east", (hx + thick / 2, 0.0, height / 2), (thick / 2, hy, height / 2)),
         ("wall/west", (-hx - thick / 2, 0.0, height / 2), (thick / 2, hy, height / 2)),
     ):
-        ET.SubElement(
-            world,
-            "geom",
-            name=name,
-            type="box",
-            pos=_f(pos),
-            size=_f(size),
-            rgba="0.55 0.57 0.6 1",
-            friction="0.6 0.005 0.0001",
-            contype="3",
-            conaffinity="3",
-            group=str(STATIC_GROUP),
-        )
+        axis = 0 if size[0] > size[1] else 1
+        n = max(1, math.ceil(2 * size[axis] / WALL_SEGMENT_M))
+        half = size[axis] / n
+        for i in range(n):
+            centre = list(pos)
+            centre[axis] = pos[axis] - size[axis] + (2 * i + 1) * half
+            seg = list(size)
+            seg[axis] = half
+            ET.SubElement(
+                world,
+                "geom",
+                name=f"{name}/{i}",
+                type="box",
+                pos=_f(centre),
+                size=_f(seg),
+                rgba="0.55 0.57 0.6 1",
+                friction="0.6 0.005 0.0001",
+                contype="3",
+                conaffinity="3",
+                group=str(STATIC_GROUP),
+            )
 
 
 def build_world(config: WorldConfig) -> BuiltWorld:

@@ -11,11 +11,18 @@ pass near geoms. So the floor and the arena walls (geom group :data:`STATIC_GROU
 intersected analytically for every ray, and ``mj_multiRay`` casts only the rays that can meet some
 other geom: those inside the angular window of a geom's bounding box (:meth:`Lidar.candidate_mask`).
 The result is the same as casting every ray against the whole model.
+
+The parts of the robot that are rigid with the sensor (chassis, wheels, stand-off, arm base)
+occlude the same rays at the same distances in every pose, so those distances are found once
+(:meth:`Lidar.self_occlusion`, with ``mju_rayGeom``) and the windows of those geoms are not
+cast again: a self-occluded ray is cast only when some other geom comes near enough to stand
+in front of the robot's own body.
 """
 
 from __future__ import annotations
 
 import mujoco
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -23,7 +30,6 @@ from sim.world_config import LidarConfig
 
 # Geom group of the floor and the arena walls: planes, intersected analytically.
 STATIC_GROUP = 3
-_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
 
 
 def ray_grid(config: LidarConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -53,17 +59,134 @@ class StaticPlanes:
         self, origin: NDArray[np.float64], vec: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """Distance along each world-frame unit ray to the nearest static plane (inf: none)."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dz = vec[:, 2]
-            t = np.where(dz < -1e-12, -origin[2] / dz, np.inf)
-            if self.half_x is not None and self.half_y is not None:
-                for axis, half in ((0, self.half_x), (1, self.half_y)):
-                    d = vec[:, axis]
-                    for sign in (1.0, -1.0):
-                        tw = (sign * half - origin[axis]) / d
-                        ok = (tw > 0) & (origin[2] + tw * dz <= self.height)
-                        t = np.where(ok & (tw < t), tw, t)
-        return t
+        walls = self.half_x is not None and self.half_y is not None
+        out = np.empty(vec.shape[0])
+        _static_distances(
+            np.ascontiguousarray(origin, dtype=np.float64),
+            np.ascontiguousarray(vec, dtype=np.float64),
+            walls,
+            float(self.half_x or 0.0),
+            float(self.half_y or 0.0),
+            float(self.height),
+            out,
+        )
+        return out
+
+
+@numba.njit(cache=True)
+def _static_distances(
+    origin: NDArray[np.float64],
+    vec: NDArray[np.float64],
+    walls: bool,
+    half_x: float,
+    half_y: float,
+    height: float,
+    out: NDArray[np.float64],
+) -> None:
+    """:meth:`StaticPlanes.intersect`, ray by ray."""
+    half = (half_x, half_y)
+    for i in range(vec.shape[0]):
+        dz = vec[i, 2]
+        t = -origin[2] / dz if dz < -1e-12 else np.inf
+        if walls:
+            for axis in range(2):
+                d = vec[i, axis]
+                if d == 0.0:
+                    continue
+                for sign in (1.0, -1.0):
+                    tw = (sign * half[axis] - origin[axis]) / d
+                    if tw > 0 and origin[2] + tw * dz <= height and tw < t:
+                        t = tw
+        out[i] = t
+
+
+@numba.njit(cache=True)
+def _paint_windows(
+    xpos: NDArray[np.float64],
+    xmat: NDArray[np.float64],
+    aabb: NDArray[np.float64],
+    rbound: NDArray[np.float64],
+    origin: NDArray[np.float64],
+    R: NDArray[np.float64],
+    elevation: NDArray[np.float64],
+    n_cols: int,
+    max_range: float,
+    self_reach: float,
+    occluded: NDArray[np.bool_],
+    mask: NDArray[np.bool_],
+) -> None:
+    """Mark in ``mask`` (beams * columns,) the rays inside each geom's angular window (see
+    :meth:`Lidar.candidate_mask`); a geom that cannot come nearer than ``self_reach`` skips the
+    ``occluded`` rays."""
+    nb = elevation.shape[0]
+    col_step = 2 * np.pi / n_cols
+    margin_el = 0.05
+    if nb > 1:
+        margin_el = 0.0
+        for i in range(nb - 1):
+            margin_el = max(margin_el, elevation[i + 1] - elevation[i])
+    rel = np.empty((8, 3))
+    for g in range(xpos.shape[0]):
+        # Corners of the geom's bounding box in the sensor frame: R' (world - origin).
+        for k in range(8):
+            sx = 1.0 if k & 4 else -1.0
+            sy = 1.0 if k & 2 else -1.0
+            sz = 1.0 if k & 1 else -1.0
+            lx = aabb[g, 0] + aabb[g, 3] * sx
+            ly = aabb[g, 1] + aabb[g, 4] * sy
+            lz = aabb[g, 2] + aabb[g, 5] * sz
+            w0 = xpos[g, 0] + xmat[g, 0] * lx + xmat[g, 1] * ly + xmat[g, 2] * lz - origin[0]
+            w1 = xpos[g, 1] + xmat[g, 3] * lx + xmat[g, 4] * ly + xmat[g, 5] * lz - origin[1]
+            w2 = xpos[g, 2] + xmat[g, 6] * lx + xmat[g, 7] * ly + xmat[g, 8] * lz - origin[2]
+            for j in range(3):
+                rel[k, j] = w0 * R[0, j] + w1 * R[1, j] + w2 * R[2, j]
+        c0 = xpos[g, 0] - origin[0]
+        c1 = xpos[g, 1] - origin[1]
+        c2 = xpos[g, 2] - origin[2]
+        cx = c0 * R[0, 0] + c1 * R[1, 0] + c2 * R[2, 0]
+        cy = c0 * R[0, 1] + c1 * R[1, 1] + c2 * R[2, 1]
+        az_c = np.arctan2(cy, cx)
+        d_lo, d_hi = np.inf, -np.inf
+        e_lo, e_hi = np.inf, -np.inf
+        nearest = np.inf
+        for k in range(8):
+            az = np.arctan2(rel[k, 1], rel[k, 0])
+            delta = (az - az_c + np.pi) % (2 * np.pi) - np.pi
+            d_lo = min(d_lo, delta)
+            d_hi = max(d_hi, delta)
+            horiz = np.sqrt(rel[k, 0] ** 2 + rel[k, 1] ** 2)
+            el = np.arctan2(rel[k, 2], horiz)
+            e_lo = min(e_lo, el)
+            e_hi = max(e_hi, el)
+            nearest = min(nearest, np.sqrt(horiz**2 + rel[k, 2] ** 2))
+        if nearest > max_range:
+            continue
+        az_lo = az_c + d_lo - col_step
+        az_hi = az_c + d_hi + col_step
+        el_lo = e_lo - margin_el
+        el_hi = e_hi + margin_el
+        if d_hi - d_lo > 0.75 * np.pi:
+            # A box round the sensor's vertical: every azimuth, every elevation on its side.
+            az_lo, az_hi = -np.pi, np.pi
+            if el_lo <= 0:
+                el_lo = -np.pi / 2
+            if el_hi >= 0:
+                el_hi = np.pi / 2
+        b_lo = np.searchsorted(elevation, el_lo, side="left")
+        b_hi = np.searchsorted(elevation, el_hi, side="right")
+        if b_hi <= b_lo:
+            continue
+        c_lo = int(np.floor(az_lo / col_step))
+        c_hi = int(np.ceil(az_hi / col_step)) + 1  # exclusive
+        if c_hi - c_lo >= n_cols:
+            c_lo, c_hi = 0, n_cols
+        dist = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2) - rbound[g]
+        front = dist < self_reach
+        for b in range(b_lo, b_hi):
+            for c in range(c_lo, c_hi):
+                i = b * n_cols + c % n_cols
+                if front or not occluded[i]:
+                    mask[i] = True
 
 
 class Lidar:
@@ -100,63 +223,78 @@ class Lidar:
         self.range_noise_m = range_noise_m
         # Geoms that mj_multiRay must see: not static planes, not the sensor's own housing.
         geom_ok = (model.geom_group != STATIC_GROUP) & (model.geom_bodyid != self.body_id)
-        self._cast_geoms = np.flatnonzero(geom_ok)
-        self._rbound = model.geom_rbound[self._cast_geoms].copy()
+        # Geoms rigid with the sensor (same weld body): their occlusion is fixed in its frame.
+        weld = model.body_weldid[model.geom_bodyid]
+        rigid = geom_ok & (weld == model.body_weldid[self.body_id])
+        self._rigid_geoms = np.flatnonzero(rigid)
+        self._cast_geoms = np.flatnonzero(geom_ok & ~rigid)
+        self._self_dist: NDArray[np.float64] | None = None  # per ray, inf: not occluded
+        self._self_reach = 0.0  # the farthest self-occluded distance [m]
+        self._occluded = np.zeros(self.n_rays, dtype=bool)  # rays with a finite _self_dist
         self._geomgroup = np.ones(6, dtype=np.uint8)
         self._geomgroup[STATIC_GROUP] = 0
-        self._col_step = 2 * np.pi / config.columns
 
     def candidate_mask(
-        self, data: mujoco.MjData, origin: NDArray[np.float64], R: NDArray[np.float64]
+        self,
+        data: mujoco.MjData,
+        origin: NDArray[np.float64],
+        R: NDArray[np.float64],
+        geoms: NDArray[np.int64] | None = None,
     ) -> NDArray[np.bool_]:
-        """(beams, columns) mask of the rays that can meet a geom: for each geom, the angular
-        window of its bounding box's corners as seen from the sensor, one ray spacing wider."""
-        g = self._cast_geoms
-        xpos = data.geom_xpos[g]
-        xmat = data.geom_xmat[g].reshape(-1, 3, 3)
-        aabb = self.model.geom_aabb[g]
-        local = aabb[:, None, :3] + aabb[:, None, 3:] * _CORNERS[None]  # (G, 8, 3) geom frame
-        world = xpos[:, None, :] + np.einsum("gij,gkj->gki", xmat, local)
-        rel = (world - origin) @ R  # sensor frame, (G, 8, 3)
-        centre = (xpos - origin) @ R
-        az_c = np.arctan2(centre[:, 1], centre[:, 0])
-        az = np.arctan2(rel[..., 1], rel[..., 0])
-        delta = (az - az_c[:, None] + np.pi) % (2 * np.pi) - np.pi
-        horiz = np.linalg.norm(rel[..., :2], axis=-1)
-        el = np.arctan2(rel[..., 2], horiz)
-        margin_az = self._col_step
-        margin_el = float(np.max(np.diff(self.elevation))) if self.elevation.size > 1 else 0.05
-        az_lo = az_c + delta.min(axis=1) - margin_az
-        az_hi = az_c + delta.max(axis=1) + margin_az
-        el_lo = el.min(axis=1) - margin_el
-        el_hi = el.max(axis=1) + margin_el
-        # A box round the sensor's vertical (its corners spread over more than a half turn):
-        # every azimuth, and every elevation on its side.
-        wide = (delta.max(axis=1) - delta.min(axis=1)) > 0.75 * np.pi
-        az_lo[wide], az_hi[wide] = -np.pi, np.pi
-        el_lo[wide] = np.where(el_lo[wide] > 0, el_lo[wide], -np.pi / 2)
-        el_hi[wide] = np.where(el_hi[wide] < 0, el_hi[wide], np.pi / 2)
-        near = np.min(np.linalg.norm(rel, axis=-1), axis=1) <= self.config.max_range_m
+        """(beams, columns) mask of the rays that can meet one of ``geoms`` (default: every geom
+        that is cast): for each geom, the angular window of its bounding box's corners as seen
+        from the sensor, one ray spacing wider. Geoms that cannot reach in front of the robot's
+        own body only mark the rays it does not occlude."""
+        g = self._cast_geoms if geoms is None else geoms
         nb, n = self.elevation.size, self.azimuth.size
-        b_lo = np.searchsorted(self.elevation, el_lo, side="left")
-        b_hi = np.searchsorted(self.elevation, el_hi, side="right")
-        c_lo = np.floor(az_lo / self._col_step).astype(np.int64)
-        c_hi = np.ceil(az_hi / self._col_step).astype(np.int64) + 1  # exclusive
-        keep = near & (b_hi > b_lo)
-        b_lo, b_hi, c_lo, c_hi = b_lo[keep], b_hi[keep], c_lo[keep], c_hi[keep]
-        width = c_hi - c_lo
-        full = width >= n
-        c_lo = np.where(full, 0, c_lo % n)
-        c_hi = np.where(full, n, c_lo + width)
-        # Rectangles [b_lo, b_hi) x [c_lo, c_hi) on a grid unrolled twice in azimuth (for the
-        # wrap), painted with a 2-D difference array.
-        diff = np.zeros((nb + 1, 2 * n + 1), dtype=np.int32)
-        np.add.at(diff, (b_lo, c_lo), 1)
-        np.add.at(diff, (b_lo, c_hi), -1)
-        np.add.at(diff, (b_hi, c_lo), -1)
-        np.add.at(diff, (b_hi, c_hi), 1)
-        painted = np.cumsum(np.cumsum(diff, axis=0), axis=1)[:nb, : 2 * n] > 0
-        return painted[:, :n] | painted[:, n:]
+        mask = np.zeros(nb * n, dtype=bool)
+        occluded = self._occluded if geoms is None else np.zeros(nb * n, dtype=bool)
+        _paint_windows(
+            data.geom_xpos[g],
+            data.geom_xmat[g],
+            self.model.geom_aabb[g],
+            self.model.geom_rbound[g],
+            np.ascontiguousarray(origin, dtype=np.float64),
+            np.ascontiguousarray(R, dtype=np.float64),
+            self.elevation,
+            n,
+            float(self.config.max_range_m),
+            self._self_reach,
+            occluded,
+            mask,
+        )
+        return mask.reshape(nb, n)
+
+    def self_occlusion(self, data: mujoco.MjData) -> NDArray[np.float64]:
+        """Distance [m] along each ray to the nearest geom rigid with the sensor (inf: none),
+        computed on the first call: it is the same in every pose."""
+        if self._self_dist is not None:
+            return self._self_dist
+        out = np.full(self.n_rays, np.inf)
+        R = data.site_xmat[self.site_id].reshape(3, 3).copy()
+        origin = data.site_xpos[self.site_id].copy()
+        vec = self.dirs @ R.T
+        m = self.model
+        rgba_ok = m.geom_rgba[:, 3] > 0  # mj_ray skips fully transparent geoms
+        for g in self._rigid_geoms:
+            if not rgba_ok[g]:
+                continue
+            rays = np.flatnonzero(
+                self.candidate_mask(data, origin, R, np.array([g], dtype=np.int64)).ravel()
+            )
+            pos = data.geom_xpos[g].copy()
+            mat = data.geom_xmat[g].copy()
+            size = m.geom_size[g].copy()
+            kind = int(m.geom_type[g])
+            for i in rays:
+                t = mujoco.mju_rayGeom(pos, mat, size, origin, vec[i], kind)
+                if 0.0 <= t < out[i]:
+                    out[i] = t
+        self._self_dist = out
+        self._occluded = np.isfinite(out)
+        finite = out[self._occluded]
+        self._self_reach = float(finite.max()) if finite.size else 0.0
+        return out
 
     def cast(self, data: mujoco.MjData) -> NDArray[np.float32]:
         """Cast every ray at the current state; hit points in the sensor frame, ``(N, 3)``."""
@@ -164,8 +302,10 @@ class Lidar:
         origin = data.site_xpos[self.site_id].copy()
         vec = self.dirs @ R.T
         dist = self.static.intersect(origin, vec)
+        selfd = self.self_occlusion(data)
+        own = selfd < dist
+        dist = np.where(own, selfd, dist)
         cand = np.flatnonzero(self.candidate_mask(data, origin, R).ravel())
-        own = np.zeros(self.n_rays, dtype=bool)
         if cand.size:
             geomid = np.zeros(cand.size, dtype=np.int32)
             dyn = np.zeros(cand.size, dtype=np.float64)
@@ -183,7 +323,10 @@ class Lidar:
                 int(cand.size),
                 self.config.max_range_m,
             )
-            hit = (geomid >= 0) & (dyn < dist[cand])
+            # Anything nearer than the static planes or the robot's own body replaces them (a
+            # geom level with the own body wins the tie, as in a cast against every geom).
+            d0 = dist[cand]
+            hit = (geomid >= 0) & ((dyn < d0) | (own[cand] & (dyn <= d0)))
             dist[cand[hit]] = dyn[hit]
             own[cand[hit]] = self.own_geoms[geomid[hit]]
         ok = (dist >= self.config.min_range_m) & (dist <= self.config.max_range_m) & ~own

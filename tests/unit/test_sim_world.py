@@ -342,40 +342,51 @@ def test_render_gives_an_image_or_says_what_is_missing() -> None:
 def test_culled_lidar_equals_casting_every_ray_against_the_whole_model() -> None:
     w = SimWorld.from_yaml("thesis")
     rng = np.random.default_rng(3)
-    for rid in w.robot_ids:  # move everything about so that windows wrap and overlap
-        w.data.qpos[w._robots[rid].qadr_base] = [
-            rng.uniform(-2, 2),
-            rng.uniform(-2, 2),
-            rng.uniform(-3, 3),
-        ]
-    mujoco.mj_forward(w.model, w.data)
-    for rid in w.robot_ids:
-        lidar = w._robots[rid].lidar
-        assert lidar is not None
-        fast = lidar.cast(w.data).astype(float)
-        R = w.data.site_xmat[lidar.site_id].reshape(3, 3)
-        vec = np.ascontiguousarray((lidar.dirs @ R.T).ravel())
-        geomid = np.zeros(lidar.n_rays, dtype=np.int32)
-        dist = np.zeros(lidar.n_rays)
-        mujoco.mj_multiRay(
-            w.model,
-            w.data,
-            w.data.site_xpos[lidar.site_id].copy(),
-            vec,
-            None,
-            True,
-            lidar.body_id,
-            geomid,
-            dist,
-            None,
-            lidar.n_rays,
-            100.0,
-        )
-        ok = (geomid >= 0) & (dist >= lidar.config.min_range_m)
-        ok[ok] = ~lidar.own_geoms[geomid[ok]]
-        brute = lidar.dirs[ok] * dist[ok][:, None]
-        assert fast.shape == brute.shape
-        np.testing.assert_allclose(fast, brute, atol=1e-4)
+    # Several poses: the self-occlusion found in the first one serves the others, and robots
+    # come close enough to stand in front of each other's bodies.
+    for trial in range(4):
+        spread = 2.0 if trial < 2 else 0.6
+        for rid in w.robot_ids:  # move everything about so that windows wrap and overlap
+            r = w._robots[rid]
+            w.data.qpos[r.qadr_base] = [
+                rng.uniform(-spread, spread),
+                rng.uniform(-spread, spread),
+                rng.uniform(-3, 3),
+            ]
+            if r.has_arm:
+                w.data.qpos[r.qadr_arm] += rng.normal(scale=0.6, size=6)
+        mujoco.mj_forward(w.model, w.data)
+        for rid in w.robot_ids:
+            _check_lidar_against_brute_force(w, rid)
+
+
+def _check_lidar_against_brute_force(w: SimWorld, rid: str) -> None:
+    lidar = w._robots[rid].lidar
+    assert lidar is not None
+    fast = lidar.cast(w.data).astype(float)
+    R = w.data.site_xmat[lidar.site_id].reshape(3, 3)
+    vec = np.ascontiguousarray((lidar.dirs @ R.T).ravel())
+    geomid = np.zeros(lidar.n_rays, dtype=np.int32)
+    dist = np.zeros(lidar.n_rays)
+    mujoco.mj_multiRay(
+        w.model,
+        w.data,
+        w.data.site_xpos[lidar.site_id].copy(),
+        vec,
+        None,
+        True,
+        lidar.body_id,
+        geomid,
+        dist,
+        None,
+        lidar.n_rays,
+        100.0,
+    )
+    ok = (geomid >= 0) & (dist >= lidar.config.min_range_m)
+    ok[ok] = ~lidar.own_geoms[geomid[ok]]
+    brute = lidar.dirs[ok] * dist[ok][:, None]
+    assert fast.shape == brute.shape
+    np.testing.assert_allclose(fast, brute, atol=1e-4)
 
 
 def test_a_base_driven_into_a_wall_is_stopped_by_it() -> None:
