@@ -45,7 +45,7 @@ from common.description import (
     RobotDescription,
 )
 from common.errors import ComanipError, InvalidInputError, UnknownNameError
-from common.messages import Command, JointState, ObjectTruth, Scan, Truth
+from common.messages import SCHEMA_VERSION, Command, JointState, ObjectTruth, Scan, Truth
 from sim.builder import BuiltWorld, build_world
 from sim.lidar import Lidar, StaticPlanes
 from sim.world_config import RobotConfig, WorldConfig, load_world
@@ -55,7 +55,8 @@ GRIPPER_MAX_EFFORT_NM = 2.0
 # Integral gain [1/s] of the base's wheel velocity loops and the limit of the integrated twist
 # error [m, m, rad] (anti-windup).
 BASE_KI_PER_S = 8.0
-BASE_INTEGRAL_LIMIT = np.array([0.05, 0.05, 0.05])
+BASE_INTEGRAL_LIMIT_M = 0.05  # [m] on v_x, v_y, [rad] on omega
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 
@@ -64,27 +65,14 @@ class RenderUnavailableError(ComanipError):
     """Offscreen rendering is not available on this machine; the message says what to install."""
 
 
+def _clip(a: Array, lo: Array | float, hi: Array | float) -> Array:
+    """``np.clip`` for ``lo <= hi`` as two ufunc calls (np.clip's dispatch costs more than the
+    work on the driver loop's 3- and 6-vectors)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-def _compose(pose: Array, delta: Array) -> Array:
-    """Planar pose ``pose`` (x, y, yaw) moved by ``delta`` given in its own frame."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.array(
-        [
-            pose[0] + c * delta[0] - s * delta[1],
-            pose[1] + s * delta[0] + c * delta[1],
-            pose[2] + delta[2],
-        ]
-    )
-
-
-def _relative(a: Array, b: Array) -> Array:
-    """``b`` in the frame of ``a`` (both planar poses)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, b[2] - a[2]])
 
 
 def _servo_lead(model: mujoco.MjModel, actuators: list[int]) -> Array:
@@ -129,15 +117,17 @@ class _Robot:
     rng: np.random.Generator
     cmd: Command | None = None
     cmd_time: float = -math.inf
-    twist_ref: Array = field(default_factory=lambda: np.zeros(3))
-    twist_int: Array = field(default_factory=lambda: np.zeros(3))
+    cmd_target: tuple[float, ...] = (0.0, 0.0, 0.0)  # cmd's twist saturated by the base
+    accel_step: tuple[float, ...] = (0.0, 0.0, 0.0)  # velocity change per tick [m/s, rad/s]
+    twist_ref: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    twist_int: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     arm_target: Array = field(default_factory=lambda: np.zeros(0))
     # The servo target offset [rad] of the feed-forward torque (torque / kp); a hold keeps it.
     arm_ff_rad: Array = field(default_factory=lambda: np.zeros(6))
     arm_rate: Array = field(default_factory=lambda: np.zeros(0))
     grip_target: float = 0.0
-    odom: Array = field(default_factory=lambda: np.zeros(3))
-    last_true: Array = field(default_factory=lambda: np.zeros(3))
+    odom: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y, yaw
+    last_true: tuple[float, float, float] = (0.0, 0.0, 0.0)
     scan: Scan | None = None
     scan_seq: int = 0
     next_scan_time: float = 0.0
@@ -259,9 +249,16 @@ class SimWorld:
             start = np.array([rc.start.x, rc.start.y, rc.start.yaw])
             d.qpos[r.qadr_base] = start
             r.cmd, r.cmd_time = None, -math.inf
-            r.twist_ref = np.zeros(3)
-            r.twist_int = np.zeros(3)
-            r.odom, r.last_true = start.copy(), start.copy()
+            r.cmd_target = _ZERO3
+            b, dt = r.desc.base, self.control_dt_s
+            r.accel_step = (
+                dt * b.max_linear_accel_m_s2,
+                dt * b.max_linear_accel_m_s2,
+                dt * b.max_yaw_accel_rad_s2,
+            )
+            r.twist_ref = [0.0, 0.0, 0.0]
+            r.twist_int = [0.0, 0.0, 0.0]
+            r.odom = r.last_true = (rc.start.x, rc.start.y, rc.start.yaw)
             r.scan, r.scan_seq = None, 0
             # Stagger the lidars' phases so that their work spreads over the control ticks.
             period = 1.0 / rc.lidar.rate_hz
@@ -373,6 +370,10 @@ class SimWorld:
         self.check_command(robot_id, cmd)
         r = self._robots[robot_id]
         r.cmd, r.cmd_time = cmd, self.time
+        # The base's saturation of this command (H/F), once per command rather than per tick.
+        base = r.desc.base
+        sat = base.saturate(cmd.base_twist).tolist()
+        r.cmd_target = tuple(sat) if base.kind == "omni" else (sat[0], 0.0, sat[1])
         if r.has_arm and cmd.arm_mode == "velocity" and cmd.arm.size == 0:
             r.arm_rate = np.zeros(6)
 
@@ -406,45 +407,44 @@ class SimWorld:
         for r in self._robots.values():
             cmd = r.cmd
             fresh = cmd is not None and now - r.cmd_time <= timeout
-            base = r.desc.base
-            # Base: saturate through H/F, then ramp per axis at the acceleration limits.
-            if fresh and cmd is not None:
-                sat = base.saturate(cmd.base_twist)
-                target = sat if base.kind == "omni" else np.array([sat[0], 0.0, sat[1]])
-            else:
-                target = np.zeros(3)
-            step_lim = (
-                np.array(
-                    [
-                        base.max_linear_accel_m_s2,
-                        base.max_linear_accel_m_s2,
-                        base.max_yaw_accel_rad_s2,
-                    ]
-                )
-                * dt
-            )
-            r.twist_ref = r.twist_ref + np.clip(target - r.twist_ref, -step_lim, step_lim)
-            # The wheel loops are PI velocity controllers: the integral of the twist error holds
-            # the base still against a steady push (up to the traction limit).
-            true_twist = self._body_twist(r)
-            r.twist_int = np.clip(
-                r.twist_int + (r.twist_ref - true_twist) * dt,
-                -BASE_INTEGRAL_LIMIT,
-                BASE_INTEGRAL_LIMIT,
-            )
-            d.ctrl[r.act_base] = r.twist_ref + BASE_KI_PER_S * r.twist_int
+            # Base: the command saturated through H/F (at set_command), ramped per axis at the
+            # acceleration limits. The wheel loops are PI velocity controllers: the integral of
+            # the twist error holds the base still against a steady push (up to the traction
+            # limit). Scalar maths: these are 3-vectors.
+            target = r.cmd_target if fresh else _ZERO3
+            x, y, yaw = d.qpos[r.qadr_base].tolist()
+            vx, vy, wz = d.qvel[r.vadr_base].tolist()
+            c, s = math.cos(yaw), math.sin(yaw)
+            true_twist = (c * vx + s * vy, -s * vx + c * vy, wz)
+            ctrl = [0.0, 0.0, 0.0]
+            for i in range(3):
+                lim = r.accel_step[i]
+                ref = r.twist_ref[i] + min(max(target[i] - r.twist_ref[i], -lim), lim)
+                r.twist_ref[i] = ref
+                acc = r.twist_int[i] + (ref - true_twist[i]) * dt
+                acc = min(max(acc, -BASE_INTEGRAL_LIMIT_M), BASE_INTEGRAL_LIMIT_M)
+                r.twist_int[i] = acc
+                ctrl[i] = ref + BASE_KI_PER_S * acc
+            d.ctrl[r.act_base] = ctrl
             if r.has_arm:
                 self._arm_tick(r, cmd if fresh else None, dt)
             # Odometry: the true increment in the base frame, with noise on it.
-            true = d.qpos[r.qadr_base].copy()
-            delta = _relative(r.last_true, true)
+            lx, ly, lyaw = r.last_true
+            cl, sl = math.cos(lyaw), math.sin(lyaw)
+            dx, dy = x - lx, y - ly
+            delta = [cl * dx + sl * dy, -sl * dx + cl * dy, yaw - lyaw]
             nz = r.config.noise
             if nz.odom_linear_frac > 0 or nz.odom_yaw_frac > 0:
                 lin = math.hypot(delta[0], delta[1])
-                delta[:2] += r.rng.normal(0.0, nz.odom_linear_frac * lin + 1e-12, 2)
-                delta[2] += r.rng.normal(0.0, nz.odom_yaw_frac * abs(delta[2]) + 1e-12)
-            r.odom = _compose(r.odom, delta)
-            r.last_true = true
+                ex, ey = r.rng.normal(0.0, nz.odom_linear_frac * lin + 1e-12, 2).tolist()
+                delta[0] += ex
+                delta[1] += ey
+                delta[2] += float(r.rng.normal(0.0, nz.odom_yaw_frac * abs(delta[2]) + 1e-12))
+            ox, oy, oyaw = r.odom
+            co, so = math.cos(oyaw), math.sin(oyaw)
+            r.odom = (ox + co * delta[0] - so * delta[1], oy + so * delta[0] + co * delta[1],
+                      oyaw + delta[2])  # fmt: skip
+            r.last_true = (x, y, yaw)
             if r.lidar is not None and now + 1e-9 >= r.next_scan_time:
                 self._take_scan(r)
                 r.next_scan_time += 1.0 / r.config.lidar.rate_hz
@@ -457,14 +457,14 @@ class SimWorld:
         if cmd is None or cmd.arm_mode == "hold" or cmd.arm.size == 0:
             rate = np.zeros(6)
         elif cmd.arm_mode == "velocity":
-            rate = np.clip(cmd.arm, -vmax, vmax)
+            rate = _clip(cmd.arm, -vmax, vmax)
         else:  # position: move the targets to the goal at the velocity limits
-            rate = np.clip((cmd.arm - r.arm_target) / dt, -vmax, vmax)
-        new = np.clip(r.arm_target + rate * dt, r.arm_lower, r.arm_upper)
+            rate = _clip((cmd.arm - r.arm_target) / dt, -vmax, vmax)
+        new = _clip(r.arm_target + rate * dt, r.arm_lower, r.arm_upper)
         if cmd is not None and cmd.arm_mode == "velocity":
             # A velocity-commanded joint keeps a bounded following error (_servo_reach).
             q = d.qpos[r.qadr_arm]
-            new = np.clip(new, q - r.arm_reach_rad, q + r.arm_reach_rad)
+            new = _clip(new, q - r.arm_reach_rad, q + r.arm_reach_rad)
         r.arm_rate = (new - r.arm_target) / dt
         r.arm_target = new
         if cmd is not None and cmd.arm_mode != "hold":
@@ -478,8 +478,8 @@ class SimWorld:
             effort = GRIPPER_MAX_EFFORT_NM if g.mode == "position" else g.value
             self.model.actuator_forcerange[r.act_grip] = (-effort, effort)
             step = GRIPPER_FINGER_SPEED_RAD_S * dt
-            r.grip_target = float(
-                np.clip(r.grip_target + np.clip(goal - r.grip_target, -step, step), lo_g, hi_g)
+            r.grip_target = min(
+                max(r.grip_target + min(max(goal - r.grip_target, -step), step), lo_g), hi_g
             )
         d.ctrl[r.act_grip] = r.grip_target
 
@@ -498,41 +498,54 @@ class SimWorld:
         ``base_twist`` the measured body twist, ``arm_effort`` the joint torques [N m]."""
         r, d = self._robot(robot_id), self.data
         nz = r.config.noise
-        yaw = float(d.qpos[r.qadr_base[2]])
-        rates = d.qvel[r.vadr_base].copy()
+        x, y, yaw = d.qpos[r.qadr_base].tolist()
+        vx, vy, wz = d.qvel[r.vadr_base].tolist()
         c, s = math.cos(yaw), math.sin(yaw)
-        twist = np.array([c * rates[0] + s * rates[1], -s * rates[0] + c * rates[1], rates[2]])
+        tx, ty, tw = c * vx + s * vy, -s * vx + c * vy, wz
         if nz.twist_m_s > 0:
-            twist = twist + r.rng.normal(0.0, nz.twist_m_s, 3)
+            ex, ey, ew = r.rng.normal(0.0, nz.twist_m_s, 3).tolist()
+            tx, ty, tw = tx + ex, ty + ey, tw + ew
         # Odometry up to now: the last control tick's estimate plus the motion since then.
-        odom = _compose(r.odom, _relative(r.last_true, d.qpos[r.qadr_base].copy()))
-        odom_yaw = float(odom[2])
-        co, so = math.cos(odom_yaw), math.sin(odom_yaw)
-        base_rates = np.array(
-            [co * twist[0] - so * twist[1], so * twist[0] + co * twist[1], twist[2]]
-        )
+        lx, ly, lyaw = r.last_true
+        cl, sl = math.cos(lyaw), math.sin(lyaw)
+        dx, dy = x - lx, y - ly
+        rx, ry, ryaw = cl * dx + sl * dy, -sl * dx + cl * dy, yaw - lyaw
+        ox, oy, oyaw = r.odom
+        co, so = math.cos(oyaw), math.sin(oyaw)
+        odom = [ox + co * rx - so * ry, oy + so * rx + co * ry, oyaw + ryaw]
+        co, so = math.cos(odom[2]), math.sin(odom[2])
+        base_rates = [co * tx - so * ty, so * tx + co * ty, tw]
         base = r.desc.base
-        twist_in = twist if base.kind == "omni" else np.array([twist[0], twist[2]])
-        wheels = base.H @ (twist[[2, 0, 1]] if base.kind == "omni" else twist_in)
+        if base.kind == "omni":
+            twist_in = np.array([tx, ty, tw])
+            wheels = base.H @ np.array([tw, tx, ty])
+        else:
+            twist_in = np.array([tx, tw])
+            wheels = base.H @ twist_in
         if r.has_arm:
-            q_arm = d.qpos[r.qadr_arm].copy()
-            dq_arm = d.qvel[r.vadr_arm].copy()
+            q_arm = d.qpos[r.qadr_arm]
+            dq_arm = d.qvel[r.vadr_arm]
             if nz.encoder_rad > 0:
-                q_arm += r.rng.normal(0.0, nz.encoder_rad, 6)
+                q_arm = q_arm + r.rng.normal(0.0, nz.encoder_rad, 6)
             if nz.encoder_velocity_rad_s > 0:
-                dq_arm += r.rng.normal(0.0, nz.encoder_velocity_rad_s, 6)
-            effort = d.qfrc_actuator[r.vadr_arm].copy()
+                dq_arm = dq_arm + r.rng.normal(0.0, nz.encoder_velocity_rad_s, 6)
+            effort = d.qfrc_actuator[r.vadr_arm]
             grip_q = float(d.qpos[r.qadr_grip])
             grip_f = float(d.actuator_force[r.act_grip])
+            q = np.concatenate([odom, q_arm])
+            dq = np.concatenate([base_rates, dq_arm])
         else:
-            q_arm = dq_arm = effort = np.zeros(0)
+            effort = np.zeros(0)
             grip_q = grip_f = 0.0
+            q = np.array(odom)
+            dq = np.array(base_rates)
         # Built from the simulator's own arrays: no need to validate (receivers validate).
         return JointState.model_construct(
-            stamp=self.time,
+            schema_=SCHEMA_VERSION,
+            stamp=float(d.time),
             robot_id=robot_id,
-            q=np.concatenate([odom, q_arm]),
-            dq=np.concatenate([base_rates, dq_arm]),
+            q=q,
+            dq=dq,
             base_twist=twist_in,
             wheel_speeds=wheels,
             arm_effort=effort,
