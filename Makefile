@@ -9,7 +9,7 @@ SYSDEPS_STAMP := .cache/sysdeps.stamp
 SYSDEPS := libosmesa6 libgl1 iproute2
 PYTEST_ARGS ?=
 
-.PHONY: venv sysdeps test test-fast demo lint compose-test clean
+.PHONY: venv sysdeps kernels test test-fast demo lint compose-test clean
 
 venv: $(STAMP)
 
@@ -20,6 +20,12 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 sysdeps: $(SYSDEPS_STAMP)
+
+# The MPC's and the lidar's compiled loops (numba), compiled into its on-disk cache before any
+# process needs them: seconds once, then a cache load.
+KERNELS := from agents.mpc.kernels import compile_kernels as a; from sim.lidar import compile_kernels as b; a(); b()
+kernels: venv
+	$(PY) -c "$(KERNELS)"
 
 $(SYSDEPS_STAMP):
 	@mkdir -p .cache
@@ -33,14 +39,14 @@ $(SYSDEPS_STAMP):
 
 # The whole suite: unit, integration (real Zenoh, MuJoCo, processes) and e2e (the demo and
 # Docker compose, which installs and starts its own Docker engine).
-test: venv sysdeps
+test: venv sysdeps kernels
 	MUJOCO_GL=osmesa $(PY) -m pytest -q $(PYTEST_ARGS)
 
 # Everything but the Docker compose test, for a quick local loop.
-test-fast: venv sysdeps
+test-fast: venv sysdeps kernels
 	MUJOCO_GL=osmesa $(PY) -m pytest -q -m "not compose" $(PYTEST_ARGS)
 
-demo: venv sysdeps
+demo: venv sysdeps kernels
 	MUJOCO_GL=osmesa $(VENV)/bin/comanip demo $(DEMO_ARGS)
 
 compose-test: venv

@@ -55,7 +55,8 @@ RUN set -eu; \
     pip install --no-index --no-cache-dir --no-deps /tmp/wheelhouse/comanip/comanip-*.whl; \
     pip check; \
     rm -rf /tmp/wheelhouse; \
-    comanip --help >/dev/null
+    comanip --help >/dev/null; \
+    python3 -c "from agents.mpc.kernels import compile_kernels as a; from sim.lidar import compile_kernels as b; a(); b()"
 
 # Config baked in as a default; compose mounts deploy/config over it so edits need no rebuild.
 COPY config/ /config/

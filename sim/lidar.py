@@ -73,7 +73,7 @@ class StaticPlanes:
         return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _static_distances(
     origin: NDArray[np.float64],
     vec: NDArray[np.float64],
@@ -100,7 +100,7 @@ def _static_distances(
         out[i] = t
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _paint_windows(
     xpos: NDArray[np.float64],
     xmat: NDArray[np.float64],
@@ -210,6 +210,7 @@ class Lidar:
         rng: np.random.Generator,
         range_noise_m: float = 0.0,
     ) -> None:
+        compile_kernels()
         self.model = model
         self.config = config
         self.site_id = site_id
@@ -334,3 +335,20 @@ class Lidar:
         if self.range_noise_m > 0:
             d = d + self.rng.normal(0.0, self.range_noise_m, size=d.shape)
         return (self.dirs[ok] * d[:, None]).astype(np.float32)
+
+
+_compiled = False
+
+
+def compile_kernels() -> None:
+    """Compile the lidar's kernels (or load them from numba's cache) once per process, before
+    the simulator's loop runs."""
+    global _compiled
+    if _compiled:
+        return
+    _compiled = True
+    out = np.empty(1)
+    _static_distances(np.zeros(3), np.ones((1, 3)), True, 1.0, 1.0, 1.0, out)
+    _paint_windows(np.zeros((1, 3)), np.eye(3).reshape(1, 9), np.ones((1, 6)), np.ones(1),
+                   np.zeros(3), np.eye(3), np.zeros(2), 4, 10.0, 0.0, np.zeros(8, dtype=bool),
+                   np.zeros(8, dtype=bool))  # fmt: skip

@@ -67,9 +67,10 @@ class RelaxedBarrier:
         """Value, first and second derivative with respect to h (zero from the activation
         distance on)."""
         hc = np.ascontiguousarray(h, dtype=np.float64)
-        val, d1, d2 = np.empty_like(hc), np.empty_like(hc), np.empty_like(hc)
-        kernels.barrier(hc, self.mu, self.delta, self.activation, val, d1, d2)
-        return val, d1, d2
+        flat = hc.reshape(-1)
+        val, d1, d2 = np.empty_like(flat), np.empty_like(flat), np.empty_like(flat)
+        kernels.barrier(flat, self.mu, self.delta, self.activation, val, d1, d2)
+        return val.reshape(hc.shape), d1.reshape(hc.shape), d2.reshape(hc.shape)
 
 
 class BarrierTerm(CostTerm):

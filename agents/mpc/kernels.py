@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def riccati(
     A: Array,
     B: Array,
@@ -153,7 +153,7 @@ def riccati(
     return math.isfinite(dV), dV
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def rollout_policy(
     x0: Array,
     X: Array,
@@ -197,7 +197,7 @@ def rollout_policy(
             Xn[k + 1, i] = Xn[k, i] + dt * Un[k, nb + i - 3]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def arm_kinematics(
     Q: Array,
     R_mount: Array,
@@ -319,7 +319,7 @@ def arm_kinematics(
             J[5, 3 + i] = zz
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _barrier1(h: float, mu: float, delta: float, activation: float) -> tuple[float, float, float]:
     """Relaxed log barrier of one value (see :class:`agents.mpc.constraints.RelaxedBarrier`)."""
     if h >= activation:
@@ -340,21 +340,17 @@ def _barrier1(h: float, mu: float, delta: float, activation: float) -> tuple[flo
     return val, d1, d2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def barrier(
     h: Array, mu: float, delta: float, activation: float, val: Array, d1: Array, d2: Array
 ) -> None:
-    """Value and first and second derivatives of the barrier at every entry of ``h`` (any
-    shape, C-contiguous; the outputs have its shape)."""
-    hf = h.ravel()
-    vf = val.ravel()
-    f1 = d1.ravel()
-    f2 = d2.ravel()
-    for i in range(hf.shape[0]):
-        vf[i], f1[i], f2[i] = _barrier1(hf[i], mu, delta, activation)
+    """Value and first and second derivatives of the barrier at every entry of ``h`` (1-D; the
+    outputs have its length)."""
+    for i in range(h.shape[0]):
+        val[i], d1[i], d2[i] = _barrier1(h[i], mu, delta, activation)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def sphere_clearance_quadratic(
     q: Array,
     sphere_p: Array,
@@ -437,3 +433,39 @@ def sphere_clearance_quadratic(
                     w = p2 * gi
                     for j in range(nq):
                         hess[b, i, j] += w * g[j]
+
+
+_compiled = False
+
+
+def compile_kernels() -> None:
+    """Compile every kernel (or load it from numba's on-disk cache) now, on tiny inputs of the
+    types the MPC passes, once per process: the horizon kinematics call this when they are
+    built, before any control thread runs, so that no cycle waits for the compiler (which holds
+    the interpreter for seconds)."""
+    global _compiled
+    if _compiled:
+        return
+    _compiled = True
+    f, i = np.float64, np.int64
+    N, nx, nu = 1, 9, 9
+    A = np.zeros((N, nx, nx))
+    B = np.zeros((N, nx, nu))
+    eye = np.eye(nu)[None]
+    riccati(A, B, np.zeros((N + 1, nx)), np.zeros((N + 1, nx, nx)), np.zeros((N, nu)), eye, 0.0,
+            np.zeros((N, nu, nx + 1)))  # fmt: skip
+    rollout_policy(np.zeros(nx), np.zeros((N + 1, nx)), np.zeros((N, nu)),
+                   np.zeros((N, nu, nx + 1)), 1.0, 0.1, True, 3, np.zeros((N + 1, nx)),
+                   np.zeros((N, nu)))  # fmt: skip
+    S = 1
+    arm_kinematics(np.zeros((1, 9)), np.eye(3), np.zeros(3), np.zeros((6, 3, 3)),
+                   np.zeros((6, 3)), np.eye(3), np.zeros(3), np.zeros(S, dtype=i),
+                   np.zeros((S, 3)), True, np.zeros((1, 3)), np.zeros((1, 3, 3)),
+                   np.zeros((1, 6, 9)), np.zeros((1, S, 3)), np.zeros((1, S, 3)),
+                   np.zeros((1, 6, 3)), np.zeros((1, 6, 3)))  # fmt: skip
+    h = np.ones(1, dtype=f)
+    barrier(h, 0.1, 1e-3, 1.0, np.empty(1), np.empty(1), np.empty(1))
+    sphere_clearance_quadratic(np.zeros((1, nx)), np.zeros((1, S, 3)), np.zeros((1, S, 3)),
+                               np.zeros((1, 6, 3)), np.zeros((1, 6, 3)), np.zeros(S, dtype=i),
+                               np.zeros(S), np.ones((1, 1, 3)), np.zeros(1), 0.0, 0.1, 1e-3, 1.0,
+                               True, np.empty(1), np.empty((1, nx)), np.empty((1, nx, nx)))  # fmt: skip

@@ -131,6 +131,7 @@ class HorizonKinematics:
     """
 
     def __init__(self, robot: RobotModel) -> None:
+        kernels.compile_kernels()  # now, not in the first control cycle
         self.robot = robot
         self.nq = robot.nq
         self.has_arm = robot.has_arm
