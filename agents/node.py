@@ -3,7 +3,8 @@ awareness, goal and bid queryables, perception, watchdog. Transport sits here; t
 (:mod:`agents.control` over :mod:`agents.mpc`), goals, bids and perception are pure.
 
 Threads: the control loop (driver rate: state in, command out, RobotState published, watchdog),
-the MPC loop (``mpc_rate_hz`` on the driver clock, publishes a Plan per replan), and Zenoh's
+the MPC loop (``mpc_rate_hz`` on the driver clock, publishes a Plan per replan), the perception
+loop (box detection from each new lidar sweep, at most ``detection_rate_hz``), and Zenoh's
 callbacks (goals, bids, peers' plans and states, liveliness).
 """
 
@@ -24,7 +25,7 @@ from agents.bids import evaluate_bid
 from agents.control import Controller, ControlPlan, PeerObstacle
 from agents.driver import Driver, DriverCommand, DriverState, SimDriver
 from agents.goals import ActiveGoal, GoalRejectedError, check_goal, goal_error
-from agents.mpc import robot_spheres
+from agents.mpc import horizon_kinematics, robot_spheres
 from agents.perception import detect_boxes, points_to_world
 from agents.settings import AgentSettings
 from common.keys import Keys
@@ -44,7 +45,7 @@ from common.messages import (
     encode,
 )
 from common.robot import RobotModel, load_robot
-from common.se3 import pose_from_xyzquat, pose_to_xyzquat
+from common.se3 import matrix_to_quat, pose_from_xyzquat
 from common.zenoh_config import ZenohSettings, downsampling
 
 log = logging.getLogger("comanip.agent")
@@ -122,6 +123,10 @@ class Agent:
         self.driver: Driver | None = None
         self.started = threading.Event()
         self._reset_mpc = False
+        # The control loop hands each new lidar sweep (with the state it came with) to the
+        # perception thread: detection never delays a command.
+        self._scan_ready = threading.Event()
+        self._scan_job: tuple[DriverState, np.ndarray] | None = None
 
     def _load_model(self) -> RobotModel:
         return load_robot(self.s.robot_model, mount=self.s.mount, arm_velocity_rad_s=self.s.arm_velocity_rad_s)
@@ -149,12 +154,17 @@ class Agent:
             log.info("agent %s (%s) up on fleet %s", self.s.robot_id, self.robot.name, self.z.fleet)
             mpc_thread = threading.Thread(target=self._mpc_loop, name="mpc", daemon=True)
             mpc_thread.start()
+            perception_thread = threading.Thread(target=self._perception_loop, name="perception",
+                                                 daemon=True)  # fmt: skip
+            perception_thread.start()
             self.started.set()
             try:
                 self._control_loop()
             finally:
                 self.stop_event.set()
+                self._scan_ready.set()
                 mpc_thread.join(timeout=2.0)
+                perception_thread.join(timeout=2.0)
                 st = self.driver.latest()
                 # Stop the robot first, then withdraw the token.
                 for _ in range(3):
@@ -202,7 +212,24 @@ class Agent:
                 scan = self.driver.latest_scan()
                 if scan is not None and abs(scan.stamp - st.stamp) < 0.5:
                     last_detection = st.stamp
-                    self._detect(st, scan.points)
+                    with self.lock:
+                        self._scan_job = (st, scan.points)
+                    self._scan_ready.set()
+
+    def _perception_loop(self) -> None:
+        """Detect boxes in the sweeps the control loop hands over (the latest one wins)."""
+        while not self.stop_event.is_set():
+            if not self._scan_ready.wait(timeout=0.5):
+                continue
+            self._scan_ready.clear()
+            with self.lock:
+                job, self._scan_job = self._scan_job, None
+            if job is None:
+                continue
+            try:
+                self._detect(*job)
+            except Exception:  # perception must never take the agent down
+                log.exception("box detection failed")
 
     def _command(self, st: DriverState) -> DriverCommand:
         zero_base = np.zeros(self.robot.base.twist_dim)
@@ -238,7 +265,10 @@ class Agent:
                 if st is not None and st.stamp < next_t - 1.0:
                     next_t = st.stamp  # clock reset
                 continue
-            next_t = st.stamp + period
+            # Keep to the period's grid (driver states come every driver period, so "one period
+            # after this state" would add up to a driver period of slack per cycle); when
+            # behind by more than a period, start the grid again from now.
+            next_t = next_t + period if st.stamp - next_t < period else st.stamp + period
             with self.lock:
                 goal, mode = self.goal, self.mode
             if mode == "fault" and not self.mpc_fault:
@@ -507,10 +537,13 @@ class Agent:
             times, states = plan.times[idx], plan.states[idx]
         else:
             times, states = np.array([st.stamp, st.stamp + self.s.horizon_s]), np.stack([st.q, st.q])
-        spheres = [robot_spheres(self.robot, q) for q in states]
-        centres = np.stack([c for c, _ in spheres])
-        radii = spheres[0][1]
-        ee = np.stack([pose_to_xyzquat(self.robot.fk(q)) for q in states]) if self.robot.has_arm else np.zeros((0, 7))
+        # Spheres and end-effector poses of every sample in one pass of the horizon kinematics.
+        kin_model = horizon_kinematics(self.robot)
+        kin = kin_model.compute(states, jacobians=False)
+        centres = kin.sphere_p
+        radii = kin_model.spheres.radius_m.copy()
+        ee = (np.concatenate([kin.ee_p, np.stack([matrix_to_quat(R) for R in kin.ee_rot])], axis=1)
+              if self.robot.has_arm else np.zeros((0, 7)))  # fmt: skip
         eta, progress = 0.0, 1.0
         if goal is not None and goal.kind not in ("hold", "stop", "gripper"):
             err_m, err_rad = goal_error(goal, self.robot, st.q, st.stamp)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 from collections import Counter
 from collections.abc import Callable
@@ -540,6 +541,9 @@ def _validate(cls: type[M], obj: dict[str, Any]) -> M:
     # An int, exactly: 1.0 and True compare equal to 1 but are not a schema version.
     if type(schema) is not int or schema != SCHEMA_VERSION:
         raise MessageError("wrong_schema", f"schema {schema!r}; this build speaks {SCHEMA_VERSION}")
+    fast = _validate_fast(cls, obj)
+    if fast is not None:
+        return fast
     # No NaN or inf anywhere, free-form fields included (arrays are bytes, checked per field).
     stack: list[tuple[str, Any]] = list(obj.items())
     while stack:
@@ -558,6 +562,178 @@ def _validate(cls: type[M], obj: dict[str, Any]) -> M:
         raise MessageError("invalid", f"{where}: {first.get('msg', '')}"[:300]) from None
     except (ValueError, TypeError) as exc:
         raise MessageError("invalid", str(exc)[:300]) from None
+
+
+# --- fast path for the hot message types --------------------------------------------------
+#
+# Plans, robot states and joint states arrive at tens to hundreds of hertz per peer. For them
+# :func:`_validate` first tries a direct check of the canonical wire form, the one
+# :func:`encode` writes: every key a field of the message, every value of its field's exact
+# type (float, int, str, bool, arrays as {dtype, shape, data} of the field's dtype), within the
+# field's constraints, arrays finite and of the field's rank, then the message's own checks
+# (``model_post_init``). Anything else -- a missing or unknown key, an int where a float
+# belongs, any value out of range -- goes to the full pydantic validation, which accepts or
+# rejects it exactly as before. So the fast path accepts a subset of what pydantic accepts, and
+# builds the same message.
+
+_Check = Callable[[Any], Any]  # returns the field's value, or raises _NotCanonicalError
+
+
+class _NotCanonicalError(Exception):
+    pass
+
+
+def _float(lo: float = -math.inf, hi: float = math.inf) -> _Check:
+    def check(v: Any) -> float:
+        if type(v) is not float or not (lo <= v <= hi) or not math.isfinite(v):
+            raise _NotCanonicalError
+        return v
+
+    return check
+
+
+def _int(lo: int) -> _Check:
+    def check(v: Any) -> int:
+        if type(v) is not int or v < lo:
+            raise _NotCanonicalError
+        return v
+
+    return check
+
+
+def _bool(v: Any) -> bool:
+    if type(v) is not bool:
+        raise _NotCanonicalError
+    return v
+
+
+_ROBOT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
+
+
+def _robot_id(v: Any) -> str:
+    if type(v) is not str or _ROBOT_ID.fullmatch(v) is None:
+        raise _NotCanonicalError
+    return v
+
+
+def _short(v: Any) -> str:
+    if type(v) is not str or len(v) > 512:
+        raise _NotCanonicalError
+    return v
+
+
+def _literal(*values: str) -> _Check:
+    allowed = frozenset(values)
+
+    def check(v: Any) -> str:
+        if type(v) is not str or v not in allowed:
+            raise _NotCanonicalError
+        return v
+
+    return check
+
+
+def _f64(ndim: int) -> _Check:
+    itemsize = 8
+
+    def check(v: Any) -> np.ndarray:
+        if type(v) is not dict or len(v) != 3 or v.get("dtype") != "<f8":
+            raise _NotCanonicalError
+        shape, data = v.get("shape"), v.get("data")
+        if type(shape) is not list or len(shape) != ndim or type(data) is not bytes:
+            raise _NotCanonicalError
+        n = 1
+        for k in shape:
+            if type(k) is not int or k < 0:
+                raise _NotCanonicalError
+            n *= k
+        if n > MAX_ARRAY_ELEMENTS or len(data) != n * itemsize:
+            raise _NotCanonicalError
+        arr = np.frombuffer(data, dtype="<f8").astype(np.float64).reshape(shape)
+        if n and not np.isfinite(arr).all():
+            raise _NotCanonicalError
+        return arr
+
+    return check
+
+
+def _peer_plans(v: Any) -> dict[str, int]:
+    if type(v) is not dict or len(v) > 64:
+        raise _NotCanonicalError
+    for k, x in v.items():
+        _robot_id(k)
+        if type(x) is not int:
+            raise _NotCanonicalError
+    return v
+
+
+_STAMP = _float(0.0)
+_FINITE = _float()
+_VEC, _MAT, _TENSOR3 = _f64(1), _f64(2), _f64(3)
+
+# Per type: wire key -> (field name, check), and the keys that must be there.
+_FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset[str]]] = {
+    Plan: (
+        {
+            "schema": ("schema_", _int(0)), "stamp": ("stamp", _STAMP),
+            "robot_id": ("robot_id", _robot_id), "plan_id": ("plan_id", _int(0)),
+            "goal_id": ("goal_id", _short), "times": ("times", _VEC), "base": ("base", _MAT),
+            "ee": ("ee", _MAT), "sphere_centres": ("sphere_centres", _TENSOR3),
+            "sphere_radii": ("sphere_radii", _VEC), "eta_s": ("eta_s", _FINITE),
+            "progress": ("progress", _float(0.0, 1.0)), "goal_reached": ("goal_reached", _bool),
+            "peer_plans": ("peer_plans", _peer_plans),
+        },
+        frozenset({"robot_id", "plan_id", "times", "base", "ee", "sphere_centres",
+                   "sphere_radii"}),
+    ),
+    RobotState: (
+        {
+            "schema": ("schema_", _int(0)), "stamp": ("stamp", _STAMP),
+            "robot_id": ("robot_id", _robot_id), "variant": ("variant", _literal("arm", "sensors")),
+            "mode": ("mode", _literal("idle", "moving", "holding", "stopped", "fault")),
+            "q": ("q", _VEC), "dq": ("dq", _VEC), "base_twist": ("base_twist", _VEC),
+            "gripper_position_rad": ("gripper_position_rad", _FINITE),
+            "gripper_effort": ("gripper_effort", _FINITE), "goal_id": ("goal_id", _short),
+            "goal_reached": ("goal_reached", _bool), "fault_reason": ("fault_reason", _short),
+            "mpc_rate_hz": ("mpc_rate_hz", _FINITE), "rejected": ("rejected", _int(0)),
+        },
+        frozenset({"robot_id", "variant", "mode", "q", "dq", "base_twist"}),
+    ),
+    JointState: (
+        {
+            "schema": ("schema_", _int(0)), "stamp": ("stamp", _STAMP),
+            "robot_id": ("robot_id", _robot_id), "q": ("q", _VEC), "dq": ("dq", _VEC),
+            "base_twist": ("base_twist", _VEC), "wheel_speeds": ("wheel_speeds", _VEC),
+            "arm_effort": ("arm_effort", _VEC),
+            "gripper_position_rad": ("gripper_position_rad", _FINITE),
+            "gripper_effort": ("gripper_effort", _FINITE),
+        },
+        frozenset({"robot_id", "q", "dq", "base_twist", "wheel_speeds", "arm_effort"}),
+    ),
+}  # fmt: skip
+
+
+def _validate_fast(cls: type[M], obj: dict[str, Any]) -> M | None:
+    """``cls`` from its canonical wire form, or None (then the full validation decides)."""
+    spec = _FAST_FIELDS.get(cls)
+    if spec is None:
+        return None
+    fields, required = spec
+    values: dict[str, Any] = {}
+    try:
+        for key, v in obj.items():
+            entry = fields.get(key)
+            if entry is None:
+                return None
+            values[entry[0]] = entry[1](v)
+    except _NotCanonicalError:
+        return None
+    if not required.issubset(obj):
+        return None
+    try:
+        return cls.model_construct(**values)  # runs model_post_init, the message's own checks
+    except (ValueError, TypeError, IndexError):
+        return None
 
 
 def decode(

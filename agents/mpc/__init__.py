@@ -5,7 +5,7 @@
 >>> sol = mpc.step(t, q, Reference(ee_target=T), SphereObstacles.empty())
 """
 
-from agents.mpc.kinematics import HorizonKinematics, robot_spheres
+from agents.mpc.kinematics import HorizonKinematics, horizon_kinematics, robot_spheres
 from agents.mpc.mpc import Mpc, MpcSolution, Policy
 from agents.mpc.obstacles import SphereObstacles
 from agents.mpc.reference import Reference, SampledPoses, TrackingWeights
@@ -22,5 +22,6 @@ __all__ = [
     "SampledPoses",
     "SphereObstacles",
     "TrackingWeights",
+    "horizon_kinematics",
     "robot_spheres",
 ]

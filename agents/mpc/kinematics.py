@@ -524,14 +524,20 @@ def _cross_cols(a: Array, b: Array) -> Array:
 _MODELS: weakref.WeakKeyDictionary[RobotModel, HorizonKinematics] = weakref.WeakKeyDictionary()
 
 
-def robot_spheres(robot: RobotModel, q: ArrayLike) -> tuple[Array, Array]:
-    """Collision-sphere summary of one configuration: world centres (S, 3) [m] and radii (S,) [m],
-    covering the base footprint, the lidar mast and (with an arm) every arm link and the gripper.
-    An agent publishes these in its plan; peers treat them as moving obstacles."""
+def horizon_kinematics(robot: RobotModel) -> HorizonKinematics:
+    """The (shared, stateless) :class:`HorizonKinematics` of ``robot``, built on first use."""
     model = _MODELS.get(robot)
     if model is None:
         model = HorizonKinematics(robot)
         _MODELS[robot] = model
+    return model
+
+
+def robot_spheres(robot: RobotModel, q: ArrayLike) -> tuple[Array, Array]:
+    """Collision-sphere summary of one configuration: world centres (S, 3) [m] and radii (S,) [m],
+    covering the base footprint, the lidar mast and (with an arm) every arm link and the gripper.
+    An agent publishes these in its plan; peers treat them as moving obstacles."""
+    model = horizon_kinematics(robot)
     qa = robot.check_q(q)
     data = model.compute(qa, jacobians=False)
     return data.sphere_p[0].copy(), model.spheres.radius_m.copy()

@@ -12,16 +12,19 @@ from common.messages import (
     SCHEMA_VERSION,
     Command,
     GripperCommand,
+    JointState,
     MessageError,
     Plan,
     RejectCounter,
     RobotState,
     Scan,
+    _validate_fast,
     check_stamp,
     decode,
     decode_any,
     encode,
 )
+from tests.fuzz_payloads import valid_body
 
 
 def make_plan(k: int = 4, s: int = 2) -> Plan:
@@ -167,3 +170,33 @@ def test_reject_counter_counts_and_logs(caplog):
                       base_twist=np.zeros(3))  # fmt: skip
     assert counter.decode(RobotState, "k/state", encode(good)) is not None
     assert counter.accepted == 1
+
+
+@pytest.mark.parametrize("cls", [Plan, RobotState, JointState], ids=lambda c: c.TYPE)
+def test_fast_path_builds_what_the_full_validation_builds(cls) -> None:
+    body = valid_body(cls)
+    body.pop("type")
+    fast = _validate_fast(cls, dict(body))
+    assert fast is not None, "the canonical wire form takes the fast path"
+    full = cls.model_validate(body, context={"wire": True})
+    assert type(fast) is cls and encode(fast) == encode(full)
+    for name, value in full.__dict__.items():
+        if isinstance(value, np.ndarray):
+            got = getattr(fast, name)
+            assert got.dtype == value.dtype and got.flags.writeable and got.flags.c_contiguous
+            np.testing.assert_array_equal(got, value)
+
+
+def test_non_canonical_forms_leave_the_fast_path_and_decide_as_before() -> None:
+    body = valid_body(Plan)
+    body["stamp"] = 2  # an int where a float belongs: pydantic accepts it
+    back = decode(Plan, msgpack.packb(body, use_bin_type=True))
+    assert back.stamp == 2.0
+    body = valid_body(Plan)
+    body["eta_s"] = float("nan")
+    with pytest.raises(MessageError):
+        decode(Plan, msgpack.packb(body, use_bin_type=True))
+    body = valid_body(Plan)
+    body["times"] = dict(body["times"], shape=[body["times"]["shape"][0], 1])
+    with pytest.raises(MessageError):
+        decode(Plan, msgpack.packb(body, use_bin_type=True))
