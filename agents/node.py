@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import sys
 import threading
 import time
 from collections import deque
@@ -50,6 +51,7 @@ from common.zenoh_config import ZenohSettings, downsampling
 
 log = logging.getLogger("comanip.agent")
 
+AGENT_SWITCH_INTERVAL_S = 0.001
 GRIPPER_SPHERES = 3  # the last spheres of robot_spheres cover the gripper (may touch objects)
 
 
@@ -135,6 +137,10 @@ class Agent:
     def run(self, stop_event: threading.Event | None = None) -> int:
         if stop_event is not None:
             self.stop_event = stop_event
+        # The control, MPC and perception threads share the interpreter: a thread that waited
+        # (for the network, a state) gets it back within 1 ms rather than Python's default 5 ms
+        # switch interval while another one computes.
+        sys.setswitchinterval(AGENT_SWITCH_INTERVAL_S)
         with zenoh.open(self.z.to_config()) as session:
             self.session = session
             self.driver = SimDriver(session, self.keys, self.s.robot_id, self.rejects,

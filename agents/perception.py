@@ -77,8 +77,10 @@ def remove_spheres(points: Array, centres: Array, radii: Array, margin: float) -
     """Drop points inside any of the spheres (grown by ``margin``): a peer's arm and body."""
     if len(points) == 0 or len(radii) == 0:
         return points
-    d2 = np.sum((points[:, None, :] - centres[None, :, :]) ** 2, axis=2)
-    inside = np.any(d2 <= (radii[None, :] + margin) ** 2, axis=1)
+    # |p - c|^2 = |p|^2 - 2 p.c + |c|^2: one matrix product for all point-sphere pairs.
+    c = np.asarray(centres, dtype=float)
+    d2 = np.sum(points * points, axis=1)[:, None] - 2.0 * (points @ c.T) + np.sum(c * c, axis=1)
+    inside = np.any(d2 <= (np.asarray(radii) + margin) ** 2, axis=1)
     return points[~inside]
 
 
@@ -136,15 +138,26 @@ def convex_hull(points: Array) -> Array:
     return np.array(lower[:-1] + upper[:-1])
 
 
+def _rectangles_at(points_xy: Array, angles: Array) -> tuple[Array, Array, Array, Array]:
+    """Enclosing rectangles at each of ``angles`` (A,): centres (A, 2), extents (A, 2), areas
+    (A,) and the mean distance of the points to the nearest side (A,), all angles at once."""
+    c, s = np.cos(angles), np.sin(angles)
+    R = np.empty((angles.shape[0], 2, 2))  # world -> rectangle frame
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, s, -s, c
+    local = points_xy[None] @ np.swapaxes(R, 1, 2)  # (A, N, 2)
+    lo, hi = local.min(axis=1), local.max(axis=1)
+    near_side = np.minimum(local - lo[:, None], hi[:, None] - local)
+    d = np.minimum(near_side[..., 0], near_side[..., 1])
+    ext = hi - lo
+    centre = (((lo + hi) / 2)[:, None, :] @ R)[:, 0]
+    return centre, ext, np.prod(ext, axis=1), np.mean(d, axis=1)
+
+
 def _rectangle_at(points_xy: Array, angle: float) -> tuple[Array, Array, float, float]:
     """Enclosing rectangle at ``angle``: (centre, extents, area, mean distance of the points
     to the nearest side)."""
-    c, s = math.cos(angle), math.sin(angle)
-    R = np.array([[c, s], [-s, c]])  # world -> rectangle frame
-    local = points_xy @ R.T
-    lo, hi = local.min(axis=0), local.max(axis=0)
-    d = np.minimum(np.minimum(local - lo, hi - local)[:, 0], np.minimum(local - lo, hi - local)[:, 1])
-    return ((lo + hi) / 2) @ R, hi - lo, float(np.prod(hi - lo)), float(np.mean(d))
+    centre, ext, area, d = _rectangles_at(points_xy, np.array([angle], dtype=float))
+    return centre[0], ext[0], float(area[0]), float(d[0])
 
 
 def min_area_rectangle(points_xy: Array, boundary_fit: bool = True) -> tuple[Array, float, Array]:
@@ -160,19 +173,20 @@ def min_area_rectangle(points_xy: Array, boundary_fit: bool = True) -> tuple[Arr
         return centre, 0.0, np.ptp(points_xy, axis=0)
     edges = np.roll(hull, -1, axis=0) - hull
     angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), math.pi / 2))
-    cands = [(a, *_rectangle_at(hull, float(a))) for a in angles]
-    best_area = min(c[3] for c in cands)
+    centres, exts, areas, _ = _rectangles_at(hull, angles)
+    best_area = float(np.min(areas))
     if not boundary_fit:
-        a, centre, ext, _, _ = min(cands, key=lambda c: c[3])
-        return centre, float(a), ext
+        k = int(np.argmin(areas))
+        return centres[k], float(angles[k]), exts[k]
     pts = points_xy if len(points_xy) <= 2000 else points_xy[:: len(points_xy) // 2000 + 1]
-    near = [float(c[0]) for c in cands if c[3] <= 1.15 * best_area]
-    scored = [(_rectangle_at(pts, a)[3], a) for a in near]
-    _, a0 = min(scored)
+    near = angles[areas <= 1.15 * best_area]
+    # The first of equal scores, as min() over (score, angle) pairs would take the smallest angle.
+    scores = _rectangles_at(pts, near)[3]
+    a0 = float(near[np.flatnonzero(scores == scores.min())].min())
     fine = a0 + np.radians(np.arange(-3.0, 3.01, 0.1))
-    a_best = min(fine, key=lambda a: _rectangle_at(pts, float(a))[3])
-    centre, ext, _, _ = _rectangle_at(pts, float(a_best))
-    return centre, float(a_best), ext
+    a_best = float(fine[int(np.argmin(_rectangles_at(pts, fine)[3]))])
+    centre, ext, _, _ = _rectangle_at(pts, a_best)
+    return centre, a_best, ext
 
 
 def _face_gap(local: Array, axis: int, side_lo: float, side_hi: float, tol: float) -> tuple[float, int]:

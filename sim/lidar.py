@@ -73,7 +73,7 @@ class StaticPlanes:
         return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _static_distances(
     origin: NDArray[np.float64],
     vec: NDArray[np.float64],
@@ -100,7 +100,7 @@ def _static_distances(
         out[i] = t
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _paint_windows(
     xpos: NDArray[np.float64],
     xmat: NDArray[np.float64],

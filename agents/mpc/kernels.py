@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def riccati(
     A: Array,
     B: Array,
@@ -153,7 +153,7 @@ def riccati(
     return math.isfinite(dV), dV
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def rollout_policy(
     x0: Array,
     X: Array,
@@ -197,7 +197,7 @@ def rollout_policy(
             Xn[k + 1, i] = Xn[k, i] + dt * Un[k, nb + i - 3]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def arm_kinematics(
     Q: Array,
     R_mount: Array,
@@ -319,7 +319,7 @@ def arm_kinematics(
             J[5, 3 + i] = zz
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, inline="always")
 def _barrier1(h: float, mu: float, delta: float, activation: float) -> tuple[float, float, float]:
     """Relaxed log barrier of one value (see :class:`agents.mpc.constraints.RelaxedBarrier`)."""
     if h >= activation:
@@ -340,7 +340,7 @@ def _barrier1(h: float, mu: float, delta: float, activation: float) -> tuple[flo
     return val, d1, d2
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def barrier(
     h: Array, mu: float, delta: float, activation: float, val: Array, d1: Array, d2: Array
 ) -> None:
@@ -350,7 +350,7 @@ def barrier(
         val[i], d1[i], d2[i] = _barrier1(h[i], mu, delta, activation)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def sphere_clearance_quadratic(
     q: Array,
     sphere_p: Array,
