@@ -17,7 +17,7 @@ import re
 import threading
 from collections import Counter
 from collections.abc import Callable
-from typing import Annotated, Any, ClassVar, Literal, TypeAlias, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeAlias, TypeVar, get_args, get_origin
 
 import msgpack
 import numpy as np
@@ -515,9 +515,55 @@ for _cls in (Clock, JointState, Command, Scan, SnapshotRequest, SnapshotReply, T
 
 
 def encode(msg: Message) -> bytes:
-    body = msg.model_dump(by_alias=True)
+    fields = _flat_fields(type(msg))
+    if fields is None:
+        body = msg.model_dump(by_alias=True)
+    else:
+        # The same map model_dump builds, without its machinery: the hot types are flat.
+        values = msg.__dict__
+        body = {
+            alias: (values[name] if ser is None else ser(values[name]))
+            for name, alias, ser in fields
+        }
     body["type"] = msg.TYPE
     return msgpack.packb(body, use_bin_type=True)
+
+
+_FLAT: dict[type[BaseModel], list[tuple[str, str, Callable[[Any], Any] | None]] | None] = {}
+_PLAIN = (str, int, float, bool, bytes)
+
+
+def _plain(ann: Any) -> bool:
+    """Whether model_dump writes values of type ``ann`` as they are: str, int, float, bool,
+    bytes, a Literal of those, or a dict of them."""
+    origin = get_origin(ann)
+    if origin is Annotated:
+        return _plain(get_args(ann)[0])
+    if origin is Literal:
+        return True
+    if origin is dict:
+        return all(_plain(a) for a in get_args(ann))
+    return ann in _PLAIN
+
+
+def _flat_fields(
+    cls: type[BaseModel],
+) -> list[tuple[str, str, Callable[[Any], Any] | None]] | None:
+    """(name, wire key, array serializer or None) of each field of a message type whose fields
+    are all arrays or plain values (what :func:`encode` can write without ``model_dump``), or
+    None for the other types (nested models, lists, optionals)."""
+    if cls in _FLAT:
+        return _FLAT[cls]
+    out: list[tuple[str, str, Callable[[Any], Any] | None]] | None = []
+    for name, info in cls.model_fields.items():
+        ser = next((m.func for m in info.metadata if isinstance(m, PlainSerializer)), None)
+        if ser is None and not _plain(info.annotation):
+            out = None
+            break
+        assert out is not None
+        out.append((name, info.alias or name, ser))
+    _FLAT[cls] = out
+    return out
 
 
 def _unpack(payload: bytes | bytearray | memoryview, max_bytes: int) -> dict[str, Any]:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from common.messages import (
+    MESSAGE_TYPES,
     SCHEMA_VERSION,
     Command,
     GripperCommand,
@@ -24,7 +25,7 @@ from common.messages import (
     decode_any,
     encode,
 )
-from tests.fuzz_payloads import valid_body
+from tests.fuzz_payloads import valid_body, valid_message
 
 
 def make_plan(k: int = 4, s: int = 2) -> Plan:
@@ -200,3 +201,11 @@ def test_non_canonical_forms_leave_the_fast_path_and_decide_as_before() -> None:
     body["times"] = dict(body["times"], shape=[body["times"]["shape"][0], 1])
     with pytest.raises(MessageError):
         decode(Plan, msgpack.packb(body, use_bin_type=True))
+
+
+@pytest.mark.parametrize("cls", sorted(MESSAGE_TYPES.values(), key=lambda c: c.TYPE), ids=lambda c: c.TYPE)
+def test_encode_writes_what_model_dump_writes(cls) -> None:
+    msg = valid_message(cls)
+    body = msg.model_dump(by_alias=True)
+    body["type"] = msg.TYPE
+    assert encode(msg) == msgpack.packb(body, use_bin_type=True)
