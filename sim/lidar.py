@@ -161,8 +161,11 @@ def _paint_windows(
             nearest = min(nearest, np.sqrt(horiz**2 + rel[k, 2] ** 2))
         if nearest > max_range:
             continue
-        az_lo = az_c + d_lo - col_step
-        az_hi = az_c + d_hi + col_step
+        # The azimuth range of a box is that of its corners (the sensor is outside it, else
+        # the box is "wide" below): only the columns inside it. Elevation keeps a beam of
+        # margin (an edge can rise above its corners).
+        az_lo = az_c + d_lo - 1e-9
+        az_hi = az_c + d_hi + 1e-9
         el_lo = e_lo - margin_el
         el_hi = e_hi + margin_el
         if d_hi - d_lo > 0.75 * np.pi:
@@ -176,8 +179,8 @@ def _paint_windows(
         b_hi = np.searchsorted(elevation, el_hi, side="right")
         if b_hi <= b_lo:
             continue
-        c_lo = int(np.floor(az_lo / col_step))
-        c_hi = int(np.ceil(az_hi / col_step)) + 1  # exclusive
+        c_lo = int(np.ceil(az_lo / col_step))
+        c_hi = int(np.floor(az_hi / col_step)) + 1  # exclusive
         if c_hi - c_lo >= n_cols:
             c_lo, c_hi = 0, n_cols
         dist = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2) - rbound[g]
