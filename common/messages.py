@@ -514,6 +514,22 @@ for _cls in (Clock, JointState, Command, Scan, SnapshotRequest, SnapshotReply, T
     register(_cls)
 
 
+def construct_trusted(cls: type[M], **values: Any) -> M:
+    """A message from values this process made itself, unvalidated (receivers validate), like
+    ``cls.model_construct``; with every field given it skips model_construct's per-field
+    default handling (a third of the cost of the simulator's 400 joint states a second)."""
+    if values.keys() != cls.model_fields.keys():
+        return cls.model_construct(**values)
+    msg = cls.__new__(cls)
+    object.__setattr__(msg, "__dict__", values)
+    object.__setattr__(msg, "__pydantic_fields_set__", set(values))
+    object.__setattr__(msg, "__pydantic_extra__", None)
+    object.__setattr__(msg, "__pydantic_private__", None)
+    if cls.__pydantic_post_init__:
+        msg.model_post_init(None)
+    return msg
+
+
 def encode(msg: Message) -> bytes:
     fields = _flat_fields(type(msg))
     if fields is None:

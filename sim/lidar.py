@@ -304,20 +304,24 @@ class Lidar:
         """Cast every ray at the current state; hit points in the sensor frame, ``(N, 3)``."""
         R = data.site_xmat[self.site_id].reshape(3, 3).copy()
         origin = data.site_xpos[self.site_id].copy()
-        vec = self.dirs @ R.T
-        dist = self.static.intersect(origin, vec)
         selfd = self.self_occlusion(data)
-        own = selfd < dist
-        dist = np.where(own, selfd, dist)
+        n = self.n_rays
+        vec = np.empty((n, 3))
+        dist = np.empty(n)
+        own = np.empty(n, dtype=bool)
+        st = self.static
+        walls = st.half_x is not None and st.half_y is not None
+        _prepare_rays(self.dirs, R, origin, walls, float(st.half_x or 0.0),
+                      float(st.half_y or 0.0), float(st.height), selfd, vec, dist, own)  # fmt: skip
         cand = np.flatnonzero(self.candidate_mask(data, origin, R).ravel())
+        geomid = np.zeros(cand.size, dtype=np.int32)
+        dyn = np.zeros(cand.size, dtype=np.float64)
         if cand.size:
-            geomid = np.zeros(cand.size, dtype=np.int32)
-            dyn = np.zeros(cand.size, dtype=np.float64)
             mujoco.mj_multiRay(
                 self.model,
                 data,
                 origin,
-                np.ascontiguousarray(vec[cand].ravel()),
+                vec[cand].ravel(),
                 self._geomgroup,
                 True,
                 self.body_id,
@@ -327,18 +331,79 @@ class Lidar:
                 int(cand.size),
                 self.config.max_range_m,
             )
-            # Anything nearer than the static planes or the robot's own body replaces them (a
-            # geom level with the own body wins the tie, as in a cast against every geom).
-            d0 = dist[cand]
-            hit = (geomid >= 0) & ((dyn < d0) | (own[cand] & (dyn <= d0)))
-            dist[cand[hit]] = dyn[hit]
-            own[cand[hit]] = self.own_geoms[geomid[hit]]
-        ok = (dist >= self.config.min_range_m) & (dist <= self.config.max_range_m) & ~own
-        d = dist[ok]
+        keep = np.empty(n, dtype=np.int64)
+        keep_dist = np.empty(n)
+        k = _merge_hits(cand, geomid, dyn, self.own_geoms, dist, own,
+                        float(self.config.min_range_m), float(self.config.max_range_m), keep,
+                        keep_dist)  # fmt: skip
+        d = keep_dist[:k]
         if self.range_noise_m > 0:
             d = d + self.rng.normal(0.0, self.range_noise_m, size=d.shape)
-        return (self.dirs[ok] * d[:, None]).astype(np.float32)
+        return (self.dirs[keep[:k]] * d[:, None]).astype(np.float32)
 
+@numba.njit(cache=True)
+def _prepare_rays(
+    dirs: NDArray[np.float64],
+    R: NDArray[np.float64],
+    origin: NDArray[np.float64],
+    walls: bool,
+    half_x: float,
+    half_y: float,
+    height: float,
+    self_dist: NDArray[np.float64],
+    vec: NDArray[np.float64],
+    dist: NDArray[np.float64],
+    own: NDArray[np.bool_],
+) -> None:
+    """World directions ``vec`` (N, 3) of the sensor-frame ``dirs``, the distance to the static
+    planes and, where the robot's own rigid body is nearer (``self_dist``), that distance with
+    ``own`` set."""
+    n = dirs.shape[0]
+    for i in range(n):
+        for r in range(3):
+            vec[i, r] = R[r, 0] * dirs[i, 0] + R[r, 1] * dirs[i, 1] + R[r, 2] * dirs[i, 2]
+    _static_distances(origin, vec, walls, half_x, half_y, height, dist)
+    for i in range(n):
+        if self_dist[i] < dist[i]:
+            dist[i] = self_dist[i]
+            own[i] = True
+        else:
+            own[i] = False
+
+
+@numba.njit(cache=True)
+def _merge_hits(
+    cand: NDArray[np.int64],
+    geomid: NDArray[np.int32],
+    dyn: NDArray[np.float64],
+    own_geoms: NDArray[np.bool_],
+    dist: NDArray[np.float64],
+    own: NDArray[np.bool_],
+    min_range: float,
+    max_range: float,
+    keep: NDArray[np.int64],
+    keep_dist: NDArray[np.float64],
+) -> int:
+    """Merge the cast rays' hits into ``dist``/``own`` (anything nearer than the static planes
+    or the robot's own body replaces them; a geom level with the own body wins the tie, as in a
+    cast against every geom), then list the rays that return a point (in range, not the robot's
+    own body) in ``keep``/``keep_dist``; returns how many."""
+    for j in range(cand.shape[0]):
+        g = geomid[j]
+        if g < 0:
+            continue
+        i = cand[j]
+        if dyn[j] < dist[i] or (own[i] and dyn[j] <= dist[i]):
+            dist[i] = dyn[j]
+            own[i] = own_geoms[g]
+    n = 0
+    for i in range(dist.shape[0]):
+        d = dist[i]
+        if d >= min_range and d <= max_range and not own[i]:
+            keep[n] = i
+            keep_dist[n] = d
+            n += 1
+    return n
 
 _compiled = False
 
@@ -352,6 +417,11 @@ def compile_kernels() -> None:
     _compiled = True
     out = np.empty(1)
     _static_distances(np.zeros(3), np.ones((1, 3)), True, 1.0, 1.0, 1.0, out)
+    _prepare_rays(np.ones((1, 3)), np.eye(3), np.zeros(3), True, 1.0, 1.0, 1.0,
+                  np.full(1, np.inf), np.empty((1, 3)), np.empty(1), np.empty(1, dtype=bool))
+    _merge_hits(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int32), np.ones(1),
+                np.zeros(1, dtype=bool), np.ones(1), np.zeros(1, dtype=bool), 0.1, 10.0,
+                np.empty(1, dtype=np.int64), np.empty(1))
     _paint_windows(np.zeros((1, 3)), np.eye(3).reshape(1, 9), np.ones((1, 6)), np.ones(1),
                    np.zeros(3), np.eye(3), np.zeros(2), 4, 10.0, 0.0, np.zeros(8, dtype=bool),
                    np.zeros(8, dtype=bool))  # fmt: skip

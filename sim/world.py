@@ -45,7 +45,15 @@ from common.description import (
     RobotDescription,
 )
 from common.errors import ComanipError, InvalidInputError, UnknownNameError
-from common.messages import SCHEMA_VERSION, Command, JointState, ObjectTruth, Scan, Truth
+from common.messages import (
+    SCHEMA_VERSION,
+    Command,
+    JointState,
+    ObjectTruth,
+    Scan,
+    Truth,
+    construct_trusted,
+)
 from sim.builder import BuiltWorld, build_world
 from sim.lidar import Lidar, StaticPlanes
 from sim.world_config import RobotConfig, WorldConfig, load_world
@@ -540,7 +548,8 @@ class SimWorld:
             q = np.array(odom)
             dq = np.array(base_rates)
         # Built from the simulator's own arrays: no need to validate (receivers validate).
-        return JointState.model_construct(
+        return construct_trusted(
+            JointState,
             schema_=SCHEMA_VERSION,
             stamp=float(d.time),
             robot_id=robot_id,

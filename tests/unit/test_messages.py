@@ -209,3 +209,15 @@ def test_encode_writes_what_model_dump_writes(cls) -> None:
     body = msg.model_dump(by_alias=True)
     body["type"] = msg.TYPE
     assert encode(msg) == msgpack.packb(body, use_bin_type=True)
+
+
+def test_construct_trusted_builds_what_model_construct_builds() -> None:
+    from common.messages import construct_trusted
+
+    msg = valid_message(JointState)
+    values = dict(msg.__dict__)
+    fast = construct_trusted(JointState, **values)
+    assert type(fast) is JointState and encode(fast) == encode(msg)
+    assert fast.model_fields_set == JointState.model_construct(**values).model_fields_set
+    partial = {k: v for k, v in values.items() if k != "gripper_effort"}
+    assert construct_trusted(JointState, **partial).gripper_effort == 0.0  # model_construct's default
