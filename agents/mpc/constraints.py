@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from agents.mpc import kernels
 from agents.mpc.costs import CostTerm, NodeContext, Quadratic, Variable
-from agents.mpc.kinematics import HorizonKinematics, horizon_quadratic
+from agents.mpc.kinematics import HorizonKinematics
 from common.errors import InvalidInputError
 from common.mecanum import WheelBase
 
@@ -240,24 +240,6 @@ def box_sdf(p: Array, centre: Array, half: Array) -> tuple[Array, Array]:
     return dist, grad
 
 
-def _box_sdf_gradient(p: Array, centre: Array, half: Array) -> Array:
-    """The gradient of :func:`box_sdf`, computed per component (faster for small inner axes)."""
-    d = [p[..., i] - centre[:, i] for i in range(3)]
-    q = [np.abs(d[i]) - half[:, i] for i in range(3)]
-    qmax = np.maximum(np.maximum(q[0], q[1]), q[2])
-    qp = [np.maximum(qi, 0.0) for qi in q]
-    norm = np.sqrt(qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2])
-    outside = qmax > 0.0
-    inv = 1.0 / np.maximum(norm, _MIN_NORM)
-    g = np.empty((*qmax.shape, 3))
-    # Inside: the normal of the nearest face (split evenly on ties, as box_sdf does).
-    ties = (q[0] == qmax).astype(float) + (q[1] == qmax) + (q[2] == qmax)
-    for i in range(3):
-        inside_i = (q[i] == qmax) / ties
-        g[..., i] = np.where(outside, qp[i] * inv, inside_i) * np.where(d[i] >= 0.0, 1.0, -1.0)
-    return g
-
-
 def _box_distance(px: Array, py: Array, pz: Array, centre: Array, half: Array) -> Array:
     """Signed distances (NB, M) from M points given by their coordinates (M,) each to NB boxes;
     the same as :func:`box_sdf`, laid out with the long axis last."""
@@ -281,15 +263,7 @@ def _unit(diff: Array) -> tuple[Array, Array]:
 _Z = np.array([0.0, 0.0, 1.0])
 
 
-class _ActiveBarrier(BarrierTerm):
-    """Shared machinery of the collision terms: the penalty and its derivatives are evaluated
-    only on the entries below the barrier's activation distance (the others are exactly zero)."""
-
-    def _node_sum(self, B: int, nodes: NDArray[np.int64], values: Array) -> Array:
-        return np.bincount(nodes, weights=values, minlength=B).astype(float)
-
-
-class SelfCollision(_ActiveBarrier):
+class SelfCollision(BarrierTerm):
     """Clearance of the arm from the base, in ``base_link`` (where it depends on the arm only):
 
     * arm spheres (upper arm onwards) against the base's boxes (footprint with wheels, stand-off
@@ -297,7 +271,10 @@ class SelfCollision(_ActiveBarrier):
     * upper-wrist and gripper spheres against the arm's base and shoulder spheres:
       ``|c_a - c_b| - r_a - r_b - margin >= 0``.
 
-    Only the entries within the barrier's activation distance get Jacobians.
+    The solver's path (:meth:`value`, :meth:`quadratic`) is one compiled loop over every pair
+    that keeps only the entries within the barrier's activation distance
+    (:func:`agents.mpc.kernels.self_collision_quadratic`); :meth:`constraint` gives the dense
+    values and gradients, for checks.
     """
 
     def __init__(
@@ -378,55 +355,43 @@ class SelfCollision(_ActiveBarrier):
         Jd -= kin.sphere_jacobian(ctx.kin, b, sb, world=False)
         return (n[:, None, :] @ Jd)[:, 0]
 
+    def _evaluate(self, ctx: NodeContext, quadratic: bool) -> Quadratic:
+        """Per-node penalty and, with ``quadratic``, its gradient and Gauss-Newton Hessian, from
+        the compiled loop over every pair (:func:`agents.mpc.kernels.self_collision_quadratic`)."""
+        kin = ctx.kin
+        B, nx = ctx.x.shape
+        value = np.empty(B)
+        grad = np.empty((B, nx)) if quadratic else np.empty((0, nx))
+        hess = np.empty((B, nx, nx)) if quadratic else np.empty((0, nx, nx))
+        assert kin.joint_z is not None and kin.joint_o is not None
+        b = self.barrier
+        kernels.self_collision_quadratic(
+            kin.sphere_p_base,
+            kin.joint_z,
+            kin.joint_o,
+            self.kinematics.spheres.n_joints,
+            self.kinematics.spheres.radius_m,
+            self.arm,
+            self.box_centre,
+            self.box_half,
+            self.distal,
+            self.proximal,
+            float(self.margin),
+            b.mu,
+            b.delta,
+            b.activation,
+            quadratic,
+            value,
+            grad,
+            hess,
+        )
+        return Quadratic(value, grad, hess)
+
     def value(self, ctx: NodeContext) -> Array:
-        h_box, h_pair = self._values(ctx)
-        B = h_box.shape[0]
-        a = self.barrier.activation
-        out = np.zeros(B)
-        for h in (h_box, h_pair):
-            idx = np.nonzero(h < a)
-            if idx[0].size:
-                out += self._node_sum(B, idx[0], self.barrier.value(h[idx]))
-        return out
+        return self._evaluate(ctx, quadratic=False).value
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
-        h_box, h_pair = self._values(ctx)
-        B, nx = ctx.x.shape
-        a = self.barrier.activation
-        value = np.zeros(B)
-        grad = np.zeros((B, nx))
-        hess = np.zeros((B, nx, nx))
-        kin = self.kinematics
-        # Arm spheres against base boxes: only spheres active somewhere on the horizon.
-        cols = np.flatnonzero(np.any(h_box < a, axis=(0, 2)))
-        if cols.size:
-            sph = self.arm[cols]
-            v, d1, d2 = self.barrier.derivatives(h_box[:, cols])  # (B, A', boxes)
-            p = ctx.kin.sphere_p_base[:, sph, None, :]  # (B, A', 1, 3)
-            g = _box_sdf_gradient(p, self.box_centre, self.box_half)  # (B, A', boxes, 3)
-            w = np.swapaxes(np.sum(d1[..., None] * g, axis=2), 1, 2)  # (B, 3, A')
-            W = np.moveaxis(np.swapaxes(g * d2[..., None], 2, 3) @ g, 1, 3)  # (B, 3, 3, A')
-            J = kin.sphere_jacobians(ctx.kin, sph, world=False)
-            g1, H1 = horizon_quadratic(J, w, W)
-            value += np.sum(v, axis=(1, 2))
-            grad += g1
-            hess += H1
-        # Wrist and gripper spheres against the arm's base and shoulder.
-        if np.any(h_pair < a):
-            v, d1, d2 = self.barrier.derivatives(h_pair)  # (B, D, Pr)
-            P = ctx.kin.sphere_p_base
-            _, n = _unit(P[:, self.distal, None, :] - P[:, None, self.proximal, :])
-            Jd = np.swapaxes(kin.sphere_jacobians(ctx.kin, self.distal, world=False), 1, 3)
-            Jp = np.swapaxes(kin.sphere_jacobians(ctx.kin, self.proximal, world=False), 1, 3)
-            # (B, D, 3, nq) and (B, Pr, 3, nq): G = n' (J_a - J_b), (B, D, Pr, nq).
-            G = n[..., 0, None] * (Jd[:, :, None, 0] - Jp[:, None, :, 0])
-            G += n[..., 1, None] * (Jd[:, :, None, 1] - Jp[:, None, :, 1])
-            G += n[..., 2, None] * (Jd[:, :, None, 2] - Jp[:, None, :, 2])
-            Gr = G.reshape(B, -1, nx)
-            grad += (d1.reshape(B, 1, -1) @ Gr)[:, 0]
-            hess += np.swapaxes(Gr, 1, 2) @ (Gr * d2.reshape(B, -1, 1))
-            value += np.sum(v, axis=(1, 2))
-        return Quadratic(value, grad, hess)
+        return self._evaluate(ctx, quadratic=True)
 
     def clearance(self, ctx: NodeContext) -> Array:
         """Smallest constraint value per node (B,) [m] (>= 0: every pair holds its margin)."""

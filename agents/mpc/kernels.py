@@ -21,7 +21,9 @@ compiled with numba (cached on disk after the first compilation):
 * :func:`barrier`, the relaxed log barrier of :mod:`agents.mpc.constraints` element-wise;
 * :func:`sphere_clearance_quadratic`, the moving-obstacle clearance: every (node, robot sphere,
   obstacle) triple, the barrier of the active ones, its gradient ``n' J_sphere`` and
-  Gauss-Newton Hessian accumulated per node.
+  Gauss-Newton Hessian accumulated per node;
+* :func:`self_collision_quadratic`, the self-collision clearance likewise (arm spheres against
+  the base's boxes, wrist and gripper against the arm's base).
 """
 
 from __future__ import annotations
@@ -435,6 +437,143 @@ def sphere_clearance_quadratic(
                         hess[b, i, j] += w * g[j]
 
 
+@numba.njit(cache=True, inline="always")
+def _arm_row(
+    joint_z: Array,
+    joint_o: Array,
+    b: int,
+    p: Array,
+    n: Array,
+    n_joints: int,
+    sign: float,
+    g: Array,
+) -> None:
+    """``g[3 + j] += sign * n . (z_j x (p - o_j))`` for the arm joints that move a point ``p``
+    (base_link axes) at node ``b``."""
+    for j in range(n_joints):
+        zx, zy, zz = joint_z[b, j, 0], joint_z[b, j, 1], joint_z[b, j, 2]
+        ex = p[0] - joint_o[b, j, 0]
+        ey = p[1] - joint_o[b, j, 1]
+        ez = p[2] - joint_o[b, j, 2]
+        g[3 + j] += sign * (
+            n[0] * (zy * ez - zz * ey) + n[1] * (zz * ex - zx * ez) + n[2] * (zx * ey - zy * ex)
+        )
+
+
+@numba.njit(cache=True, inline="always")
+def _accumulate(b: int, v: float, p1: float, p2: float, g: Array, quadratic: bool,
+                value: Array, grad: Array, hess: Array) -> None:  # fmt: skip
+    value[b] += v
+    if not quadratic:
+        return
+    nq = g.shape[0]
+    for i in range(nq):
+        gi = g[i]
+        if gi == 0.0:
+            continue
+        grad[b, i] += p1 * gi
+        w = p2 * gi
+        for j in range(nq):
+            hess[b, i, j] += w * g[j]
+
+
+@numba.njit(cache=True)
+def self_collision_quadratic(
+    sphere_p_base: Array,
+    joint_z: Array,
+    joint_o: Array,
+    n_joints: NDArray[np.int64],
+    radius: Array,
+    arm: NDArray[np.int64],
+    box_centre: Array,
+    box_half: Array,
+    distal: NDArray[np.int64],
+    proximal: NDArray[np.int64],
+    margin: float,
+    mu: float,
+    delta: float,
+    activation: float,
+    quadratic: bool,
+    value: Array,
+    grad: Array,
+    hess: Array,
+) -> None:
+    """The self-collision barrier of :class:`agents.mpc.constraints.SelfCollision` summed per
+    node: arm spheres against the base's boxes (``sdf - r - margin``) and distal against
+    proximal spheres (``|c_a - c_b| - r_a - r_b - margin``), with ``quadratic`` its gradient and
+    Gauss-Newton Hessian (zeroed here) with respect to q; everything in base_link, where only
+    the arm joints move the spheres."""
+    B = sphere_p_base.shape[0]
+    nq = grad.shape[1] if quadratic else 9
+    g = np.zeros(nq)
+    n = np.empty(3)
+    p = np.empty(3)
+    value[:] = 0.0
+    if quadratic:
+        grad[:] = 0.0
+        hess[:] = 0.0
+    for b in range(B):
+        for ai in range(arm.shape[0]):
+            s = arm[ai]
+            for r in range(3):
+                p[r] = sphere_p_base[b, s, r]
+            for k in range(box_centre.shape[0]):
+                qmax = -np.inf
+                out2 = 0.0
+                for r in range(3):
+                    qr = abs(p[r] - box_centre[k, r]) - box_half[k, r]
+                    qmax = max(qmax, qr)
+                    if qr > 0.0:
+                        out2 += qr * qr
+                outside = qmax > 0.0
+                norm = math.sqrt(out2)
+                h = (norm if outside else qmax) - radius[s] - margin
+                if h >= activation:
+                    continue
+                v, p1, p2 = _barrier1(h, mu, delta, activation)
+                if quadratic:
+                    # The gradient of the box's signed distance: along the nearest point
+                    # outside, the nearest face's normal inside (split evenly on ties).
+                    ties = 0.0
+                    for r in range(3):
+                        if abs(p[r] - box_centre[k, r]) - box_half[k, r] == qmax:
+                            ties += 1.0
+                    inv = 1.0 / max(norm, 1e-9)
+                    for r in range(3):
+                        d = p[r] - box_centre[k, r]
+                        qr = abs(d) - box_half[k, r]
+                        gr = max(qr, 0.0) * inv if outside else (1.0 if qr == qmax else 0.0) / ties
+                        n[r] = gr if d >= 0.0 else -gr
+                    g[:] = 0.0
+                    _arm_row(joint_z, joint_o, b, p, n, n_joints[s], 1.0, g)
+                _accumulate(b, v, p1, p2, g, quadratic, value, grad, hess)
+        for di in range(distal.shape[0]):
+            sa = distal[di]
+            for pi in range(proximal.shape[0]):
+                sb = proximal[pi]
+                dx = sphere_p_base[b, sa, 0] - sphere_p_base[b, sb, 0]
+                dy = sphere_p_base[b, sa, 1] - sphere_p_base[b, sb, 1]
+                dz = sphere_p_base[b, sa, 2] - sphere_p_base[b, sb, 2]
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                h = dist - radius[sa] - radius[sb] - margin
+                if h >= activation:
+                    continue
+                v, p1, p2 = _barrier1(h, mu, delta, activation)
+                if quadratic:
+                    if dist > 1e-9:
+                        n[0], n[1], n[2] = dx / dist, dy / dist, dz / dist
+                    else:
+                        n[0], n[1], n[2] = 0.0, 0.0, 1.0
+                    g[:] = 0.0
+                    for r in range(3):
+                        p[r] = sphere_p_base[b, sa, r]
+                    _arm_row(joint_z, joint_o, b, p, n, n_joints[sa], 1.0, g)
+                    for r in range(3):
+                        p[r] = sphere_p_base[b, sb, r]
+                    _arm_row(joint_z, joint_o, b, p, n, n_joints[sb], -1.0, g)
+                _accumulate(b, v, p1, p2, g, quadratic, value, grad, hess)
+
+
 _compiled = False
 
 
@@ -469,3 +608,8 @@ def compile_kernels() -> None:
                                np.zeros((1, 6, 3)), np.zeros((1, 6, 3)), np.zeros(S, dtype=i),
                                np.zeros(S), np.ones((1, 1, 3)), np.zeros(1), 0.0, 0.1, 1e-3, 1.0,
                                True, np.empty(1), np.empty((1, nx)), np.empty((1, nx, nx)))  # fmt: skip
+    one = np.zeros(1, dtype=i)
+    self_collision_quadratic(np.zeros((1, S, 3)), np.zeros((1, 6, 3)), np.zeros((1, 6, 3)),
+                             np.zeros(S, dtype=i), np.zeros(S), one, np.zeros((1, 3)),
+                             np.ones((1, 3)), one, one, 0.0, 0.1, 1e-3, 1.0, True, np.empty(1),
+                             np.empty((1, nx)), np.empty((1, nx, nx)))  # fmt: skip

@@ -8,7 +8,8 @@ configurations at once (one per MPC node), the end-effector pose and Jacobian, t
 axes and origins, and the centres of the robot's collision spheres. The result is a
 :class:`KinematicsData` (the data) that every cost and constraint term of the node shares,
 computed once per node and iteration. Sphere Jacobians are built from it on demand, only for the
-spheres a constraint finds near its bound (:meth:`HorizonKinematics.sphere_jacobians`).
+(node, sphere) entries a constraint finds near its bound (:meth:`HorizonKinematics.sphere_jacobian`
+for checks, the compiled barrier kernels on the solver's path).
 
 Jacobians are in world-aligned axes, linear rows first, as
 :meth:`common.robot.RobotModel.jacobian`. They are checked against Pinocchio (poses, EE
@@ -153,9 +154,6 @@ class HorizonKinematics:
         self._R_joint = np.ascontiguousarray([R for R, _ in self._chain], dtype=float)
         self._p_joint = np.ascontiguousarray([p for _, p in self._chain], dtype=float)
         self.spheres = self._build_spheres(desc)
-        S = self.spheres.size
-        self._mask_t = np.ascontiguousarray(self.spheres.mask.T)  # (6, S)
-        self._centres_h = np.vstack([self.spheres.centre_local.T, np.ones((1, S))])  # (4, S)
         self.base_boxes = self._build_boxes(desc)
 
     # --- model construction --------------------------------------------------------------
@@ -434,69 +432,6 @@ class HorizonKinematics:
             J[:, 0, 2] = -(r[:, 1])
             J[:, 1, 2] = r[:, 0]
         return J
-
-    def sphere_jacobians(
-        self, data: KinematicsData, spheres: NDArray[np.int64], world: bool
-    ) -> Array:
-        """Jacobians of the centres of ``spheres`` (S',) at every node, laid out (B, nq, 3, S')
-        (column of q, component, sphere) so that the long axes stay last.
-
-        Uses ``z_j x (p - o_j) = [z_j]x p - z_j x o_j``: one matrix product per node for all
-        joints and spheres. ``world`` as in :meth:`sphere_jacobian`.
-        """
-        B = data.q.shape[0]
-        Sp = spheres.shape[0]
-        J = np.zeros((B, self.nq, 3, Sp))
-        if self.has_arm and data.joint_z is not None and data.joint_o is not None:
-            z = data.joint_z  # (B, 6, 3)
-            Zx = np.zeros((B, 6, 3, 3))
-            Zx[:, :, 0, 1], Zx[:, :, 0, 2] = -z[:, :, 2], z[:, :, 1]
-            Zx[:, :, 1, 0], Zx[:, :, 1, 2] = z[:, :, 2], -z[:, :, 0]
-            Zx[:, :, 2, 0], Zx[:, :, 2, 1] = -z[:, :, 1], z[:, :, 0]
-            o = data.joint_o
-            zo = np.empty((B, 6, 3))
-            zo[:, :, 0] = z[:, :, 1] * o[:, :, 2] - z[:, :, 2] * o[:, :, 1]
-            zo[:, :, 1] = z[:, :, 2] * o[:, :, 0] - z[:, :, 0] * o[:, :, 2]
-            zo[:, :, 2] = z[:, :, 0] * o[:, :, 1] - z[:, :, 1] * o[:, :, 0]
-            zo = zo.reshape(B, 18, 1)
-            P = np.swapaxes(data.sphere_p_base[:, spheres], 1, 2)  # (B, 3, S')
-            Ja = (Zx.reshape(B, 18, 3) @ P - zo).reshape(B, 6, 3, Sp)
-            Ja *= self._mask_t[:, None, spheres]
-            if world:
-                c = data.cos_yaw[:, None, None]
-                s = data.sin_yaw[:, None, None]
-                J[:, 3:, 0] = c * Ja[:, :, 0] - s * Ja[:, :, 1]
-                J[:, 3:, 1] = s * Ja[:, :, 0] + c * Ja[:, :, 1]
-                J[:, 3:, 2] = Ja[:, :, 2]
-            else:
-                J[:, 3:] = Ja
-        if world:
-            r = data.sphere_p[:, spheres, :2] - data.q[:, None, :2]  # (B, S', 2)
-            J[:, 0, 0] = 1.0
-            J[:, 1, 1] = 1.0
-            J[:, 2, 0] = -r[:, :, 1]
-            J[:, 2, 1] = r[:, :, 0]
-        return J
-
-
-def horizon_quadratic(J: Array, w: Array, W: Array) -> tuple[Array, Array]:
-    """Per-node gradient (B, n) and Hessian (B, n, n) of sphere terms whose first-order part is
-    ``w' J_s`` and second-order part ``J_s' W_s J_s``, summed over spheres.
-
-    J: (B, n, 3, S) from :meth:`HorizonKinematics.sphere_jacobians`; w: (B, 3, S); W: (B, 3, 3, S).
-    """
-    B, n, _, S = J.shape
-    Jr = J.reshape(B, n, 3 * S)
-    grad = (Jr @ w.reshape(B, 3 * S, 1))[:, :, 0]
-    WJ = np.empty_like(J)
-    for i in range(3):
-        WJ[:, :, i] = (
-            W[:, None, i, 0] * J[:, :, 0]
-            + W[:, None, i, 1] * J[:, :, 1]
-            + W[:, None, i, 2] * J[:, :, 2]
-        )
-    hess = Jr @ np.swapaxes(WJ.reshape(B, n, 3 * S), 1, 2)
-    return grad, hess
 
 
 def _yaw_rotations(c: Array, s: Array) -> Array:
