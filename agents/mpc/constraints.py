@@ -252,6 +252,14 @@ def _box_distance(px: Array, py: Array, pz: Array, centre: Array, half: Array) -
     return np.where(qmax > 0.0, outside, qmax)
 
 
+def _kernel_outputs(B: int, nx: int, quadratic: bool) -> Quadratic:
+    """Output buffers of a compiled barrier kernel (gradient and Hessian empty without
+    ``quadratic``)."""
+    if quadratic:
+        return Quadratic(np.empty(B), np.empty((B, nx)), np.empty((B, nx, nx)))
+    return Quadratic(np.empty(B), np.empty((0, nx)), np.empty((0, nx, nx)))
+
+
 def _unit(diff: Array) -> tuple[Array, Array]:
     """Norms (...,) of vectors (..., 3) and unit vectors (+z where the norm vanishes)."""
     dist = np.sqrt(np.sum(diff * diff, axis=-1))
@@ -359,10 +367,7 @@ class SelfCollision(BarrierTerm):
         """Per-node penalty and, with ``quadratic``, its gradient and Gauss-Newton Hessian, from
         the compiled loop over every pair (:func:`agents.mpc.kernels.self_collision_quadratic`)."""
         kin = ctx.kin
-        B, nx = ctx.x.shape
-        value = np.empty(B)
-        grad = np.empty((B, nx)) if quadratic else np.empty((0, nx))
-        hess = np.empty((B, nx, nx)) if quadratic else np.empty((0, nx, nx))
+        value, grad, hess = _kernel_outputs(*ctx.x.shape, quadratic)
         assert kin.joint_z is not None and kin.joint_o is not None
         b = self.barrier
         kernels.self_collision_quadratic(
@@ -459,10 +464,7 @@ class ObstacleClearance(BarrierTerm):
         if ctx.obstacle_r.shape[0] == 0:
             return None
         kin = ctx.kin
-        B, nx = ctx.x.shape
-        value = np.empty(B)
-        grad = np.empty((B, nx)) if quadratic else np.empty((0, nx))
-        hess = np.empty((B, nx, nx)) if quadratic else np.empty((0, nx, nx))
+        value, grad, hess = _kernel_outputs(*ctx.x.shape, quadratic)
         no_arm = np.empty((0, 6, 3))
         b = self.barrier
         kernels.sphere_clearance_quadratic(

@@ -352,91 +352,6 @@ def barrier(
         val[i], d1[i], d2[i] = _barrier1(h[i], mu, delta, activation)
 
 
-@numba.njit(cache=True)
-def sphere_clearance_quadratic(
-    q: Array,
-    sphere_p: Array,
-    sphere_p_base: Array,
-    joint_z: Array,
-    joint_o: Array,
-    n_joints: NDArray[np.int64],
-    radius: Array,
-    centres: Array,
-    obstacle_radius: Array,
-    margin: float,
-    mu: float,
-    delta: float,
-    activation: float,
-    quadratic: bool,
-    value: Array,
-    grad: Array,
-    hess: Array,
-) -> None:
-    """Barrier of ``|p_s - c_o| - r_s - r_o - margin >= 0`` over every node b, robot sphere s
-    (world centres ``sphere_p`` (B, S, 3)) and obstacle o (centres ``centres`` (B, O, 3)), summed
-    per node into ``value`` (B,), and with ``quadratic`` its gradient (B, nq) and Gauss-Newton
-    Hessian (B, nq, nq) with respect to q (zeroed here). ``joint_z``/``joint_o`` (B, 6, 3) may
-    have no rows (a robot without an arm)."""
-    B, S, _ = sphere_p.shape
-    O = centres.shape[1]
-    nq = q.shape[1]
-    arm = joint_z.shape[0] > 0
-    g = np.empty(nq)
-    value[:] = 0.0
-    if quadratic:
-        grad[:] = 0.0
-        hess[:] = 0.0
-    for b in range(B):
-        cy = math.cos(q[b, 2])
-        sy = math.sin(q[b, 2])
-        for s in range(S):
-            for o in range(O):
-                dx = sphere_p[b, s, 0] - centres[b, o, 0]
-                dy = sphere_p[b, s, 1] - centres[b, o, 1]
-                dz = sphere_p[b, s, 2] - centres[b, o, 2]
-                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-                h = dist - radius[s] - obstacle_radius[o] - margin
-                if h >= activation:
-                    continue
-                v, p1, p2 = _barrier1(h, mu, delta, activation)
-                value[b] += v
-                if not quadratic:
-                    continue
-                if dist > 1e-9:
-                    nx_, ny_, nz_ = dx / dist, dy / dist, dz / dist
-                else:
-                    nx_, ny_, nz_ = 0.0, 0.0, 1.0
-                g[:] = 0.0
-                g[0] = nx_
-                g[1] = ny_
-                rx = sphere_p[b, s, 0] - q[b, 0]
-                ry = sphere_p[b, s, 1] - q[b, 1]
-                g[2] = -nx_ * ry + ny_ * rx
-                if arm:
-                    # n in base_link axes, then n . (z_j x (p - o_j)) for the joints that move s.
-                    bx = cy * nx_ + sy * ny_
-                    by = -sy * nx_ + cy * ny_
-                    bz = nz_
-                    for j in range(n_joints[s]):
-                        zx, zy, zz = joint_z[b, j, 0], joint_z[b, j, 1], joint_z[b, j, 2]
-                        ex = sphere_p_base[b, s, 0] - joint_o[b, j, 0]
-                        ey = sphere_p_base[b, s, 1] - joint_o[b, j, 1]
-                        ez = sphere_p_base[b, s, 2] - joint_o[b, j, 2]
-                        g[3 + j] = (
-                            bx * (zy * ez - zz * ey)
-                            + by * (zz * ex - zx * ez)
-                            + bz * (zx * ey - zy * ex)
-                        )
-                for i in range(nq):
-                    gi = g[i]
-                    if gi == 0.0:
-                        continue
-                    grad[b, i] += p1 * gi
-                    w = p2 * gi
-                    for j in range(nq):
-                        hess[b, i, j] += w * g[j]
-
-
 @numba.njit(cache=True, inline="always")
 def _arm_row(
     joint_z: Array,
@@ -475,6 +390,75 @@ def _accumulate(b: int, v: float, p1: float, p2: float, g: Array, quadratic: boo
         w = p2 * gi
         for j in range(nq):
             hess[b, i, j] += w * g[j]
+
+
+@numba.njit(cache=True)
+def sphere_clearance_quadratic(
+    q: Array,
+    sphere_p: Array,
+    sphere_p_base: Array,
+    joint_z: Array,
+    joint_o: Array,
+    n_joints: NDArray[np.int64],
+    radius: Array,
+    centres: Array,
+    obstacle_radius: Array,
+    margin: float,
+    mu: float,
+    delta: float,
+    activation: float,
+    quadratic: bool,
+    value: Array,
+    grad: Array,
+    hess: Array,
+) -> None:
+    """Barrier of ``|p_s - c_o| - r_s - r_o - margin >= 0`` over every node b, robot sphere s
+    (world centres ``sphere_p`` (B, S, 3)) and obstacle o (centres ``centres`` (B, O, 3)), summed
+    per node into ``value`` (B,), and with ``quadratic`` its gradient (B, nq) and Gauss-Newton
+    Hessian (B, nq, nq) with respect to q (zeroed here). ``joint_z``/``joint_o`` (B, 6, 3) may
+    have no rows (a robot without an arm)."""
+    B, S, _ = sphere_p.shape
+    O = centres.shape[1]
+    nq = q.shape[1]
+    arm = joint_z.shape[0] > 0
+    g = np.zeros(nq)
+    nb = np.empty(3)
+    value[:] = 0.0
+    if quadratic:
+        grad[:] = 0.0
+        hess[:] = 0.0
+    for b in range(B):
+        cy = math.cos(q[b, 2])
+        sy = math.sin(q[b, 2])
+        for s in range(S):
+            for o in range(O):
+                dx = sphere_p[b, s, 0] - centres[b, o, 0]
+                dy = sphere_p[b, s, 1] - centres[b, o, 1]
+                dz = sphere_p[b, s, 2] - centres[b, o, 2]
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                h = dist - radius[s] - obstacle_radius[o] - margin
+                if h >= activation:
+                    continue
+                v, p1, p2 = _barrier1(h, mu, delta, activation)
+                if quadratic:
+                    if dist > 1e-9:
+                        nx_, ny_, nz_ = dx / dist, dy / dist, dz / dist
+                    else:
+                        nx_, ny_, nz_ = 0.0, 0.0, 1.0
+                    g[:] = 0.0
+                    g[0] = nx_
+                    g[1] = ny_
+                    rx = sphere_p[b, s, 0] - q[b, 0]
+                    ry = sphere_p[b, s, 1] - q[b, 1]
+                    g[2] = -nx_ * ry + ny_ * rx
+                    if arm:
+                        # n in base_link axes, then n . (z_j x (p - o_j)) for the joints that
+                        # move s.
+                        nb[0] = cy * nx_ + sy * ny_
+                        nb[1] = -sy * nx_ + cy * ny_
+                        nb[2] = nz_
+                        _arm_row(joint_z, joint_o, b, sphere_p_base[b, s], nb, n_joints[s], 1.0, g)
+                _accumulate(b, v, p1, p2, g, quadratic, value, grad, hess)
 
 
 @numba.njit(cache=True)
