@@ -221,3 +221,12 @@ def test_construct_trusted_builds_what_model_construct_builds() -> None:
     assert fast.model_fields_set == JointState.model_construct(**values).model_fields_set
     partial = {k: v for k, v in values.items() if k != "gripper_effort"}
     assert construct_trusted(JointState, **partial).gripper_effort == 0.0  # model_construct's default
+
+
+def test_fast_path_knows_every_field_of_its_types() -> None:
+    from common.messages import _FAST_FIELDS
+
+    for cls, (fields, required) in _FAST_FIELDS.items():
+        wire = {info.alias or name: name for name, info in cls.model_fields.items()}
+        assert {k: v[0] for k, v in fields.items()} == wire, f"{cls.__name__}: add new fields"
+        assert required == {k for k, info in cls.model_fields.items() if info.is_required()}
