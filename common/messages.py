@@ -17,7 +17,17 @@ import re
 import threading
 from collections import Counter
 from collections.abc import Callable
-from typing import Annotated, Any, ClassVar, Literal, TypeAlias, TypeVar, get_args, get_origin
+from typing import (
+    Annotated,
+    Any,
+    ClassVar,
+    Literal,
+    TypeAlias,
+    TypeVar,
+    cast,
+    get_args,
+    get_origin,
+)
 
 import msgpack
 import numpy as np
@@ -572,7 +582,11 @@ def _flat_fields(
         return _FLAT[cls]
     out: list[tuple[str, str, Callable[[Any], Any] | None]] | None = []
     for name, info in cls.model_fields.items():
-        ser = next((m.func for m in info.metadata if isinstance(m, PlainSerializer)), None)
+        # Our array serializers take the value only (see _nd_serialize).
+        ser = cast(
+            "Callable[[Any], Any] | None",
+            next((m.func for m in info.metadata if isinstance(m, PlainSerializer)), None),
+        )
         if ser is None and not _plain(info.annotation):
             out = None
             break
