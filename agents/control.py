@@ -9,6 +9,7 @@ rate through :meth:`ControlPlan.input_at`.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from agents.settings import AgentSettings
 from common.messages import MAX_EE_FORCE_N, GripperCommand
 from common.robot import RobotModel
 
+log = logging.getLogger("comanip.agent")
 Array = NDArray[np.float64]
 
 # Speeds for the time-to-go estimate [m/s]: the rest of an untimed move past the horizon, and
@@ -119,6 +121,7 @@ class Controller:
         self._contact_target: Array | None = None
         self._engaged_at: float | None = None
         self.press_force_n = 0.0
+        self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
         self._progress: dict[int, deque[tuple[float, float]]] = {}
 
@@ -154,6 +157,8 @@ class Controller:
                 lateral = float(np.linalg.norm(e - along * z))
                 if lateral <= CONTACT_ENGAGE_LATERAL_M and along >= -CONTACT_ENGAGE_M:
                     self._engaged_at = t
+                    log.info("pressing with %.1f N at %.2f s (%.3f m along, %.3f m across the face's reference)",
+                             goal.goal.ee_force_n, t, along, lateral)  # fmt: skip
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
@@ -187,6 +192,9 @@ class Controller:
         worst = float(np.max(np.abs(tau) / limit))
         if worst > 1.0:
             tau = tau / worst  # the same direction, within every joint's limit
+            if not self._scaled_logged:
+                self._scaled_logged = True
+                log.warning("press of %.1f N exceeds the joints' effort share: pressing with %.1f N", force_n, force_n / worst)
         prev = self._contact_target if self._contact_target is not None else qa
         dq = prev - qa + u[nb:] * max(dt, 0.0)
         w = tau / max(float(np.linalg.norm(tau)), 1e-12)  # J'z, normalised: along the force
