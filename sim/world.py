@@ -560,6 +560,7 @@ class SimWorld:
             arm_effort=effort,
             gripper_position_rad=grip_q,
             gripper_effort=grip_f,
+            command_fresh=self.command_fresh(robot_id),
         )
 
     def scan(self, robot_id: str) -> Scan:
