@@ -205,8 +205,10 @@ class JointState(Message):
     arm_effort: Vec  # (6,) or (0,) [N m]
     gripper_position_rad: Finite = 0.0
     gripper_effort: Finite = 0.0  # driven finger effort [N m]
-    # False once the driver's command timeout (the Dingo's cmd_vel_timeout) has stopped the robot.
+    # False once the driver's command timeout (the Dingo's cmd_vel_timeout) has stopped the
+    # robot; the age of its last command [s] (0 before the first).
     command_fresh: bool = True
+    command_age_s: Finite = 0.0
 
 
 class GripperCommand(BaseModel):

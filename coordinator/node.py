@@ -905,8 +905,11 @@ class Coordinator:
         lost = lost_ids[0]
         spares = self._capable(runner.spec, set(runner.plan.robots))
         if not spares:
-            if now - st.entered_at > 3.0:
-                self._apply(runner, phases.fail(runner.plan, st, now, f"robot {lost} lost and no spare capable robot", self.phase_cfg), now)
+            # Nobody can take over: the partners hold and the lost robot has lost_grace_s to
+            # come back (a partition heals, a crashed agent is restarted), as when the box is held.
+            if now - st.entered_at > self.s.lost_grace_s:
+                self._apply(runner, phases.fail(runner.plan, st, now, f"robot {lost} lost and no spare capable robot; it did not "
+                            f"come back within {self.s.lost_grace_s:.0f} s", self.phase_cfg), now)  # fmt: skip
             return
         grasp = runner.plan.grasp_of(lost)
         T_obj = st.T_world_obj

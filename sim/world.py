@@ -21,8 +21,8 @@ The driver loop runs at ``control_rate_hz`` of sim time (100 Hz by default), the
 * **Gripper.** ``position``: the driven finger's target moves to the value at 0.6 rad/s, at
   most 2 N m. ``force``: the target closes at 0.6 rad/s with the effort capped at the value, so
   the fingers stop on the object and squeeze it with that effort.
-* **Timeout.** A robot whose last command is older than ``command_timeout_s`` of sim time
-  (0.25 s) gets a zero twist (the base ramps down at its deceleration limit) and its arm holds
+* **Timeout.** A robot whose last command would be older than ``command_timeout_s`` of sim
+  time (0.25 s) at the next control tick gets a zero twist (the base ramps down at its deceleration limit) and its arm holds
   its current targets, as the Dingo's ``cmd_vel_timeout`` does.
 * **Sensors.** Encoders and odometry (optionally noisy: odometry integrates noisy increments,
   so it drifts), and a lidar per robot (:mod:`sim.lidar`) at ``rate_hz`` of sim time.
@@ -387,7 +387,13 @@ class SimWorld:
 
     def command_fresh(self, robot_id: str) -> bool:
         r = self._robot(robot_id)
-        return r.cmd is not None and self.time - r.cmd_time <= self.config.command_timeout_s
+        return r.cmd is not None and self._fresh(self.time - r.cmd_time)
+
+    def _fresh(self, age_s: float) -> bool:
+        """Whether a command ``age_s`` old still drives the robot. The driver checks at its
+        control ticks, so a command expires at the last tick before it would be older than the
+        timeout: the robot stops within ``command_timeout_s`` of its last command, not a tick later."""
+        return age_s <= self.config.command_timeout_s - self.control_dt_s + 1e-9
 
     # --- stepping -----------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
@@ -411,10 +417,9 @@ class SimWorld:
     def _control_tick(self) -> None:
         d, dt = self.data, self.control_dt_s
         now = self.time
-        timeout = self.config.command_timeout_s
         for r in self._robots.values():
             cmd = r.cmd
-            fresh = cmd is not None and now - r.cmd_time <= timeout
+            fresh = cmd is not None and self._fresh(now - r.cmd_time)
             # Base: the command saturated through H/F (at set_command), ramped per axis at the
             # acceleration limits. The wheel loops are PI velocity controllers: the integral of
             # the twist error holds the base still against a steady push (up to the traction
@@ -561,6 +566,7 @@ class SimWorld:
             gripper_position_rad=grip_q,
             gripper_effort=grip_f,
             command_fresh=self.command_fresh(robot_id),
+            command_age_s=self.time - r.cmd_time if r.cmd is not None else 0.0,
         )
 
     def scan(self, robot_id: str) -> Scan:

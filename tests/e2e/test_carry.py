@@ -79,10 +79,11 @@ def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
         t_kill = time.monotonic()
         held = wait_event(f, tid, lambda m: m.kind in ("held", "failed") and "d1" in m.detail, 20, after=t_kill)
         assert "lost" in held.detail or "silent" in held.detail, held.detail
-        end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 30, after=t_kill)
-        # The thesis fleet has no spare robot with an arm: the task fails, with the reason.
+        # The thesis fleet has no spare robot with an arm: the partner holds while d1 has the
+        # coordinator's grace period (30 s) to come back; it does not, so the task fails, with the reason.
+        end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 45, after=t_kill)
         assert end.kind == "failed" and "d1" in end.detail and "spare" in end.detail
-        assert time.monotonic() - t_kill < 30
+        assert time.monotonic() - t_kill < 45
         # Nothing hangs: the coordinator still answers and the partner holds.
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="show", task_id=tid), TaskReply)
         assert isinstance(reply, TaskReply) and reply.tasks[0].status == "failed"

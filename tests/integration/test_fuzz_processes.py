@@ -29,7 +29,7 @@ from common.messages import (
     TaskRequest,
 )
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
-from tests.fuzz_payloads import malformed_payloads, stamped_payloads
+from bench.fuzz_payloads import malformed_payloads, stamped_payloads
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 N = 1000

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from common.messages import MESSAGE_TYPES, MessageError, check_stamp, decode, decode_any, encode
-from tests.fuzz_payloads import (
+from bench.fuzz_payloads import (
     FuzzCase,
     kinds,
     malformed_payloads,

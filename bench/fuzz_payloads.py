@@ -176,7 +176,7 @@ def valid_message(cls: type[Message]) -> Message:
     if make is None:
         raise KeyError(
             f"no valid example of message type {cls.TYPE!r}; add one to _EXAMPLES in "
-            "tests/fuzz_payloads.py"
+            "bench/fuzz_payloads.py"
         )
     msg = make()
     if not isinstance(msg, cls):

@@ -1,0 +1,599 @@
+"""Fault matrix: partitions, crashes, restarts and a lossy link across hosts in network namespaces, plus malformed and unauthorized input.
+
+The fleet runs as it would on several hosts: the simulator, the coordinator, every agent and
+an observer (:mod:`bench.fault_probe`) each in a network namespace of its own on a private
+bridge (:class:`common.netns.NetLab`), all Zenoh peers with multicast scouting on among them
+(only on that bridge) and a 1 s lease. Faults are injected when the task reaches the named
+phase (``approach``: approach or pre-grasp; ``carry``: lift or carry, the box held):
+
+* ``partition-3s`` / ``partition-15s``: one robot's link down, then up;
+* ``kill-agent``: SIGKILL one agent, restarted 3 s later (as a supervisor would);
+* ``restart-coordinator``: SIGKILL the coordinator, restarted 2 s later on the same store;
+* ``restart-sim``: SIGKILL the simulator, restarted 2 s later;
+* ``netem``: 100 ms ± 50 ms delay and 10 % loss on one robot's link for 20 s (``tc netem``, or
+  the NFQUEUE delay line on a kernel without ``sch_netem``).
+
+What is measured (nothing is assumed):
+
+* stop latency: from the fault to the cut-off robot's driver stopping it (its command timeout,
+  seen in the driver's joint state), in sim time; for a simulator crash, from the crash to each
+  agent's watchdog reporting ``fault``, in wall time;
+* detect latency: from the fault to the coordinator's ``held`` (or ``failed``) event naming the
+  robot; the partner's hold: to its agent taking the coordinator's hold goal;
+* recovery: after healing, the robot's liveliness back, its agent out of fault, and the task
+  resumed, re-planned, finished, or ended with a reason (a fault is ``unrecovered`` otherwise);
+* the store: every submitted task is still in SQLite; crashes: a process that exited without
+  being told to.
+
+``malformed_*`` and ``unauthorized_*`` come from the same payload generators and security setup
+as the fuzz and security tests (:mod:`bench.fault_input`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from comanip.scenario import OBJECT_ID, Scenario, world_for
+from common.keys import Keys
+from common.netns import NetLab
+from common.process import ManagedProcess, comanip_command
+
+log = logging.getLogger("comanip.bench.faults")
+
+FAULTS = ("partition-3s", "partition-15s", "kill-agent", "restart-coordinator", "restart-sim", "netem")
+PHASE_GROUPS: dict[str, tuple[str, ...]] = {
+    "approach": ("approach", "pre_grasp"),
+    "carry": ("lift", "carry"),
+}
+ZENOH_PORT = 7447
+LEASE_MS = 1000
+SCENARIO = Scenario(box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5))
+END_KINDS = ("done", "failed", "cancelled")
+
+
+@dataclass
+class FaultResult:
+    fault: str
+    phase_wanted: str
+    robot: str = ""
+    injected: bool = False
+    phase_at_injection: str = ""
+    task_id: str = ""
+    stop_latency_s: float | None = None  # sim time (driver timeout) or wall time (agent watchdog)
+    standstill_s: float | None = None  # until the robot stood still (base and arm), sim time
+    detect_latency_s: float | None = None
+    partner_hold_s: float | None = None
+    rejoin_s: float | None = None  # from healing to the robot being back and out of fault
+    outcome: str = ""  # resumed | replanned | running | done | failed: <reason> | ...
+    recovered: bool = False
+    crashed: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+class Line(dict[str, Any]):
+    pass
+
+
+class FaultLab:
+    """The fleet in namespaces, the observer and the injection primitives. A context manager:
+    every process and namespace is gone after it, whatever happened."""
+
+    def __init__(self, workdir: Path, robots: Sequence[str] = ("d1", "d2", "d3", "d4"), oracle: bool = False,
+                 netem: str = "auto", fleet: str | None = None, scenario: Scenario = SCENARIO) -> None:  # fmt: skip
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.robots = tuple(robots)
+        self.arms = tuple(r for r in self.robots if r in ("d1", "d2"))
+        self.oracle = oracle
+        self.fleet = fleet or f"f{os.getpid()}x{int(time.time() * 1000) % 10**6}"
+        self.keys = Keys(self.fleet)
+        self.scenario = scenario
+        self.net = NetLab(netem=netem)
+        self.procs: dict[str, ManagedProcess] = {}
+        self.expected_down: set[str] = set()
+        self.crashes: list[str] = []
+        self.lines: list[Line] = []
+        self.cond = threading.Condition()
+        self.probe: subprocess.Popen[str] | None = None
+        self._req_id = 0
+        self.submitted: list[str] = []
+        self.db = self.workdir / "tasks.db"
+        self.world = self.workdir / "world.yaml"
+
+    # --- lifecycle ----------------------------------------------------------------------
+    def __enter__(self) -> FaultLab:
+        self.net.__enter__()
+        try:
+            self._start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _start(self) -> None:
+        self.world.write_text(world_for(self.scenario).to_yaml())
+        for name in ("obs", "sim", "coord", *self.robots):
+            self.net.add_host(name)
+        self._start_probe()
+        self.start_process("sim")
+        for r in self.robots:
+            self.start_process(r)
+        self.start_process("coord")
+        want = {self.keys.sim_alive, self.keys.coordinator_alive} | {self.keys.robot_alive(r) for r in self.robots}
+        self.wait_alive(want, 150.0)
+        deadline = time.monotonic() + 90.0
+        while True:
+            rep = self.request("fleet")
+            ready = {f["robot_id"] for f in rep.get("fleet", []) if f["alive"] and f["variant"] and f["mode"] != "fault"}
+            if set(self.robots) <= ready:
+                return
+            if time.monotonic() > deadline:
+                raise AssertionError(f"the coordinator does not see the fleet: {rep}")
+            self.check_crashes()
+            time.sleep(0.5)
+
+    def close(self) -> None:
+        for p in list(self.procs.values()):
+            p.stop(timeout_s=8.0)
+        if self.probe is not None and self.probe.poll() is None:
+            try:
+                assert self.probe.stdin is not None
+                self.probe.stdin.write('{"op": "quit"}\n')
+                self.probe.stdin.flush()
+                self.probe.wait(timeout=5)
+            except Exception:
+                self.probe.kill()
+                self.probe.wait(timeout=5)
+            self._probe_err.close()
+        self.net.close()
+
+    def zenoh_args(self, host: str) -> list[str]:
+        ip = self.net.hosts[host].ip
+        return ["--fleet-name", self.fleet, "--lease-ms", str(LEASE_MS), "-l", f"tcp/{ip}:{ZENOH_PORT}"]
+
+    def start_process(self, name: str) -> ManagedProcess:
+        """(Re)start ``sim``, ``coord`` or an agent ``dN`` in its namespace."""
+        if name == "sim":
+            args = ["sim", "--world", str(self.world), "--rate", "1.0"]
+        elif name == "coord":
+            args = ["coordinator", "--db", str(self.db), *(["--oracle"] if self.oracle else [])]
+        else:
+            args = ["agent", "--robot", name]
+        argv = self.net.hosts[name].exec_argv(comanip_command(*args, *self.zenoh_args(name)))
+        p = ManagedProcess(name, argv, self.workdir / f"{name}.log", env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")})
+        self.procs[name] = p.start()
+        self.expected_down.discard(name)
+        return p
+
+    def kill(self, name: str) -> None:
+        self.expected_down.add(name)
+        self.procs[name].kill()
+
+    def check_crashes(self) -> list[str]:
+        """Processes that exited without being killed or stopped (each reported once)."""
+        new = []
+        for name, p in self.procs.items():
+            if name not in self.expected_down and not p.alive() and name not in self.crashes:
+                self.crashes.append(name)
+                new.append(name)
+                log.error("%s exited on its own (rc %s):\n%s", name, p.returncode, p.output()[-2000:])
+        return new
+
+    # --- the observer -------------------------------------------------------------------
+    def _start_probe(self) -> None:
+        argv = self.net.hosts["obs"].exec_argv([sys.executable, "-m", "bench.fault_probe", *self.zenoh_args("obs")])
+        self._probe_err = (self.workdir / "probe.err").open("w")
+        self.probe = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._probe_err,
+                                      text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+        threading.Thread(target=self._read_probe, daemon=True).start()
+        self.wait_line(lambda ln: ln["k"] == "ready", 30.0)
+
+    def _read_probe(self) -> None:
+        assert self.probe is not None and self.probe.stdout is not None
+        with (self.workdir / "probe.jsonl").open("w") as f:
+            for raw in self.probe.stdout:
+                f.write(raw)
+                try:
+                    obj = Line(json.loads(raw))
+                except json.JSONDecodeError:
+                    continue
+                with self.cond:
+                    self.lines.append(obj)
+                    self.cond.notify_all()
+
+    def _send(self, req: dict[str, Any]) -> int:
+        assert self.probe is not None and self.probe.stdin is not None
+        with self.cond:
+            self._req_id += 1
+            req["id"] = self._req_id
+        self.probe.stdin.write(json.dumps(req) + "\n")
+        self.probe.stdin.flush()
+        return req["id"]
+
+    def request(self, op: str, timeout_s: float = 15.0, **kw: Any) -> Line:
+        rid = self._send({"op": op, "timeout": timeout_s, **kw})
+        return self.wait_line(lambda ln: ln["k"] == "reply" and ln["id"] == rid, timeout_s + 5.0)
+
+    def mark(self, label: str) -> Line:
+        rid = self._send({"op": "mark", "label": label})
+        return self.wait_line(lambda ln: ln["k"] == "mark" and ln["id"] == rid, 10.0)
+
+    def wait_line(self, pred: Callable[[Line], bool], timeout_s: float, after: float = 0.0) -> Line:
+        found = self.find_line(pred, timeout_s, after)
+        if found is None:
+            raise AssertionError(f"observer: no matching line within {timeout_s:.0f} s")
+        return found
+
+    def find_line(self, pred: Callable[[Line], bool], timeout_s: float, after: float = 0.0) -> Line | None:
+        """The first observer line at or after monotonic ``after`` with ``pred``, waiting up to
+        ``timeout_s``; None if there is none by then."""
+        deadline = time.monotonic() + timeout_s
+        start = 0
+        with self.cond:
+            while True:
+                for i in range(start, len(self.lines)):
+                    ln = self.lines[i]
+                    if ln["t"] >= after and pred(ln):
+                        return ln
+                start = len(self.lines)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self.cond.wait(min(left, 0.2))
+
+    def wait_alive(self, keys: set[str], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self.cond:
+                up: set[str] = set()
+                for ln in self.lines:
+                    if ln["k"] == "alive":
+                        (up.add if ln["up"] else up.discard)(ln["key"])
+            if keys <= up:
+                return
+            if self.check_crashes():
+                raise AssertionError(f"process exited during start-up: {self.crashes}; logs in {self.workdir}")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"not alive after {timeout_s:.0f} s: {sorted(keys - up)}; logs in {self.workdir}")
+            time.sleep(0.3)
+
+    # --- tasks --------------------------------------------------------------------------
+    def submit(self) -> str:
+        robots = list(self.arms) if self.oracle else []
+        rep = self.request("submit", object=OBJECT_ID, goal=list(self.scenario.goal), robots=robots, timeout_s=30.0)
+        if not rep.get("ok") or not rep.get("tasks"):
+            raise AssertionError(f"the coordinator rejected the task: {rep}")
+        tid = rep["tasks"][0]["task_id"]
+        self.submitted.append(tid)
+        return tid
+
+    def task_phase(self, tid: str) -> tuple[str, str]:
+        """(kind, phase) of the task's latest non-progress event seen by the observer."""
+        with self.cond:
+            for ln in reversed(self.lines):
+                if ln["k"] == "event" and ln["task"] == tid and ln["kind"] != "progress":
+                    return ln["kind"], ln["phase"]
+        return "", ""
+
+    def stored_tasks(self) -> dict[str, str]:
+        """task id -> status, read from the coordinator's SQLite store."""
+        if not self.db.exists():
+            return {}
+        con = sqlite3.connect(f"file:{self.db}?mode=ro", uri=True, timeout=10)
+        try:
+            return {tid: status for tid, status in con.execute("SELECT task_id, status FROM tasks")}
+        finally:
+            con.close()
+
+    def tasks_lost(self) -> int:
+        stored = self.stored_tasks()
+        return sum(1 for t in self.submitted if t not in stored)
+
+
+# --- the matrix ---------------------------------------------------------------------------
+def _wait_phase(lab: FaultLab, tid: str, group: str, timeout_s: float) -> tuple[str, str]:
+    """Wait until the task is in one of the group's phases; returns (state, phase): state is
+    ``ok``, ``ended`` (the task finished first) or ``timeout``."""
+    want = PHASE_GROUPS[group]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        kind, phase = lab.task_phase(tid)
+        if kind in END_KINDS:
+            return "ended", phase or kind
+        if phase in want and kind != "held":
+            return "ok", phase
+        time.sleep(0.1)
+    return "timeout", lab.task_phase(tid)[1]
+
+
+def _stop_latency(lab: FaultLab, robot: str, mark: Line, res: FaultResult) -> None:
+    """The cut-off robot's driver stop (its command timeout), in sim time: the age of the last
+    command that reached the driver when the driver stopped the robot. The fault came at or after
+    that command, so this bounds the time from the fault to the stop from above."""
+    sim0 = mark["js"].get(robot)
+    stop = lab.find_line(lambda ln: ln["k"] == "js" and ln["r"] == robot and not ln["fresh"], 5.0, after=mark["t"])
+    if stop is None or sim0 is None:
+        res.notes.append(f"{robot}: no driver stop seen within 5 s of the fault")
+        return
+    res.stop_latency_s = round(stop["age"], 4)
+    res.notes.append(f"driver stop {stop['s'] - sim0:.3f} s of sim time after the observer's view at the fault")
+    still = lab.find_line(lambda ln: ln["k"] == "js" and ln["r"] == robot and ln["still"], 5.0, after=mark["t"])
+    if still is not None:
+        res.standstill_s = round(max(still["s"] - sim0, 0.0), 4)
+
+
+def _detect(lab: FaultLab, tid: str, robot: str, partners: Sequence[str], mark: Line, res: FaultResult) -> None:
+    ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed")
+                       and robot in ln["detail"], 10.0, after=mark["t"])  # fmt: skip
+    if ev is None:
+        res.notes.append(f"the coordinator did not hold or fail the task within 10 s of losing {robot}")
+        return
+    res.detect_latency_s = round(ev["t"] - mark["t"], 3)
+    if ev["kind"] == "held":
+        for p in partners:
+            h = lab.find_line(lambda ln, p=p: ln["k"] == "state" and ln["r"] == p and "-held-" in ln["goal"], 5.0, after=mark["t"])
+            if h is None:
+                res.notes.append(f"partner {p} did not take a hold goal")
+            else:
+                res.partner_hold_s = max(res.partner_hold_s or 0.0, round(h["t"] - mark["t"], 3))
+
+
+def _rejoin(lab: FaultLab, robot: str, t_heal: float, res: FaultResult, timeout_s: float = 30.0) -> bool:
+    key = lab.keys.robot_alive(robot)
+    up = lab.find_line(lambda ln: ln["k"] == "alive" and ln["key"] == key and ln["up"], timeout_s, after=t_heal)
+    if up is None:
+        res.notes.append(f"{robot} did not rejoin (liveliness) within {timeout_s:.0f} s of healing")
+        return False
+    ok = lab.find_line(lambda ln: ln["k"] == "state" and ln["r"] == robot and ln["mode"] != "fault", timeout_s, after=t_heal)
+    if ok is None:
+        res.notes.append(f"{robot} stayed in fault after rejoining")
+        return False
+    res.rejoin_s = round(max(up["t"], ok["t"]) - t_heal, 3)
+    return True
+
+
+def _outcome(lab: FaultLab, tid: str, t_heal: float, res: FaultResult, timeout_s: float = 40.0) -> None:
+    """What the task did after the fault healed."""
+    ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in
+                       ("resumed", "replan", "assigned", "phase", *END_KINDS), timeout_s, after=t_heal)  # fmt: skip
+    if ev is None:
+        kind, phase = lab.task_phase(tid)
+        if kind in END_KINDS:
+            ended = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in END_KINDS, 0.0)
+            detail = ended["detail"] if ended else ""
+            res.outcome = "done" if kind == "done" else f"{kind} before healing: {detail}"
+            res.recovered = kind == "done"
+        elif kind and kind != "held":
+            # Nothing needed resuming (the fault never held it): it goes on where it was.
+            res.outcome, res.recovered = f"running ({phase})", True
+        else:
+            res.outcome = f"still {kind or 'unknown'} {phase} {timeout_s:.0f} s after healing"
+        return
+    kind = ev["kind"]
+    if kind in ("failed", "cancelled"):
+        res.outcome = f"failed: {ev['detail']}"
+        res.recovered = bool(ev["detail"])
+    elif kind == "done":
+        res.outcome, res.recovered = "done", True
+    elif kind in ("replan", "assigned"):
+        res.outcome, res.recovered = "replanned", True
+    else:
+        res.outcome, res.recovered = ("resumed" if kind == "resumed" else f"running ({ev['phase']})"), True
+
+
+def inject(lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeout_s: float = 240.0) -> FaultResult:
+    """Wait for the task to reach ``group`` (submitting one if none is running), inject
+    ``fault``, measure, heal, and judge recovery."""
+    res = FaultResult(fault, group, robot)
+    partners = [r for r in lab.arms if r != robot]
+    tid = lab.submitted[-1] if lab.submitted else ""
+    if not tid or lab.task_phase(tid)[0] in END_KINDS:
+        tid = lab.submit()
+    res.task_id = tid
+    state, phase = _wait_phase(lab, tid, group, phase_timeout_s)
+    res.phase_at_injection = phase
+    if state != "ok":
+        res.notes.append(f"phase {group} not reached ({state}; task at {phase!r}): not injected")
+        return res
+    res.injected = True
+    t0 = time.monotonic()
+    if fault.startswith("partition"):
+        hold_s = float(fault.split("-")[1].rstrip("s"))
+        lab.net.link_down(robot)
+        mark = _mark(lab, f"{fault} {robot}", t0)
+        time.sleep(max(0.0, t0 + hold_s - time.monotonic()))
+        lab.net.link_up(robot)
+        t_heal = time.monotonic()
+        # What happened during the fault is in the observer's record already.
+        _stop_latency(lab, robot, mark, res)
+        _detect(lab, tid, robot, partners, mark, res)
+        rejoined = _rejoin(lab, robot, t_heal, res)
+        _outcome(lab, tid, t_heal, res)
+        res.recovered = res.recovered and rejoined
+    elif fault == "kill-agent":
+        lab.kill(robot)
+        mark = _mark(lab, f"{fault} {robot}", t0)
+        time.sleep(max(0.0, t0 + 3.0 - time.monotonic()))
+        lab.start_process(robot)
+        t_heal = time.monotonic()
+        _stop_latency(lab, robot, mark, res)
+        _detect(lab, tid, robot, partners, mark, res)
+        rejoined = _rejoin(lab, robot, t_heal, res, timeout_s=90.0)
+        _outcome(lab, tid, t_heal, res, timeout_s=60.0)
+        res.recovered = res.recovered and rejoined
+    elif fault == "restart-coordinator":
+        res.robot = "coord"
+        lab.kill("coord")
+        mark = _mark(lab, fault, t0)
+        time.sleep(2.0)
+        lab.start_process("coord")
+        t_heal = time.monotonic()
+        back = lab.find_line(lambda ln: ln["k"] == "alive" and ln["key"] == lab.keys.coordinator_alive and ln["up"], 60.0, after=t_heal)
+        if back is None:
+            res.notes.append("the coordinator did not come back within 60 s")
+        else:
+            res.rejoin_s = round(back["t"] - t_heal, 3)
+            shown = lab.request("show", task_id=tid)
+            if not shown.get("ok"):
+                res.notes.append(f"the restarted coordinator does not know task {tid}: {shown.get('reason')}")
+            _outcome(lab, tid, t_heal, res, timeout_s=60.0)
+            res.recovered = res.recovered and bool(shown.get("ok"))
+    elif fault == "restart-sim":
+        res.robot = "sim"
+        lab.kill("sim")
+        mark = _mark(lab, fault, t0)
+        lat = []
+        for r in lab.robots:
+            f = lab.find_line(lambda ln, r=r: ln["k"] == "state" and ln["r"] == r and ln["mode"] == "fault", 5.0, after=mark["t"])
+            if f is None:
+                res.notes.append(f"agent {r} did not report fault within 5 s of the simulator's crash")
+            else:
+                lat.append(f["t"] - mark["t"])
+        if lat:
+            res.stop_latency_s = round(max(lat), 4)
+        ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed"), 10.0, after=mark["t"])
+        if ev is not None:
+            res.detect_latency_s = round(ev["t"] - mark["t"], 3)
+        else:
+            res.notes.append("the coordinator did not hold the task when every robot faulted")
+        time.sleep(max(0.0, mark["t"] + 2.0 - time.monotonic()))
+        lab.start_process("sim")
+        t_heal = time.monotonic()
+        ok = all(_rejoin_mode(lab, r, t_heal, res) for r in lab.robots)
+        _outcome(lab, tid, t_heal, res, timeout_s=60.0)
+        res.recovered = res.recovered and ok
+    elif fault == "netem":
+        imp = lab.net.impair(robot, 100.0, 50.0, 0.10)
+        mark = _mark(lab, f"{fault} {robot}", t0)
+        res.notes.append(f"netem backend: {imp.backend}")
+        end = mark["t"] + 20.0
+        stop = lab.find_line(lambda ln: ln["k"] == "js" and ln["r"] == robot and not ln["fresh"], 20.0, after=mark["t"])
+        if stop is not None:
+            res.notes.append(f"{robot}'s driver stopped it under netem at +{stop['t'] - mark['t']:.2f} s (stale commands)")
+        time.sleep(max(0.0, end - time.monotonic()))
+        imp.clear()
+        lab.net.impairments.remove(imp)
+        t_heal = time.monotonic()
+        ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", *END_KINDS),
+                           0.0, after=mark["t"])  # fmt: skip
+        if ev is not None:
+            res.notes.append(f"under netem: {ev['kind']} {ev['detail']}")
+        _outcome(lab, tid, t_heal, res, timeout_s=30.0)
+    else:
+        raise ValueError(f"fault {fault!r} is not valid: use one of {FAULTS}")
+    res.crashed = lab.check_crashes()
+    if res.crashed:
+        res.recovered = False
+    return res
+
+
+def _mark(lab: FaultLab, label: str, t_fault: float) -> Line:
+    """The observer's view right after the fault was injected (its latest sim time and driver
+    stamps: a conservative reference, as they lag the true sim time); ``t`` is when the
+    injection started, on the monotonic clock."""
+    m = lab.mark(label)
+    m["t_mark"], m["t"] = m["t"], t_fault
+    return m
+
+
+def _rejoin_mode(lab: FaultLab, robot: str, t_heal: float, res: FaultResult) -> bool:
+    ok = lab.find_line(lambda ln: ln["k"] == "state" and ln["r"] == robot and ln["mode"] != "fault", 60.0, after=t_heal)
+    if ok is None:
+        res.notes.append(f"{robot} stayed in fault after the simulator came back")
+        return False
+    res.rejoin_s = max(res.rejoin_s or 0.0, round(ok["t"] - t_heal, 3))
+    return True
+
+
+def run_matrix(workdir: Path, faults: Sequence[str], groups: Sequence[str], robots: Sequence[str], oracle: bool,
+               robot: str = "d1", netem: str = "auto", fresh_lab_per_fault: bool = True,
+               on_result: Callable[[FaultResult], None] | None = None) -> tuple[list[FaultResult], dict[str, int]]:  # fmt: skip
+    """Every fault at every phase group. Returns the results and the lab-wide counts
+    (``tasks_lost``, ``process_crashes``)."""
+    results: list[FaultResult] = []
+    counts = {"tasks_lost": 0, "process_crashes": 0, "tasks_submitted": 0}
+    plan = [(g, f) for g in groups for f in faults]
+    chunks = [[p] for p in plan] if fresh_lab_per_fault else [plan]
+    for n, chunk in enumerate(chunks):
+        with FaultLab(workdir / f"lab{n:02d}", robots=robots, oracle=oracle, netem=netem) as lab:
+            for group, fault in chunk:
+                res = inject(lab, fault, group, robot)
+                results.append(res)
+                if on_result:
+                    on_result(res)
+            counts["tasks_lost"] += lab.tasks_lost()
+            counts["tasks_submitted"] += len(lab.submitted)
+            lab.check_crashes()
+            counts["process_crashes"] += len(lab.crashes)
+    return results, counts
+
+
+def summarize(results: Sequence[FaultResult], counts: dict[str, int], input_counts: dict[str, int]) -> dict[str, Any]:
+    injected = [r for r in results if r.injected]
+    stops = [r.stop_latency_s for r in injected if r.stop_latency_s is not None]
+    detects = [r.detect_latency_s for r in injected if r.detect_latency_s is not None]
+    return {
+        "faults_injected": len(injected),
+        "faults_not_reached": len(results) - len(injected),
+        "unrecovered": sum(1 for r in injected if not r.recovered),
+        "tasks_lost": counts["tasks_lost"],
+        "process_crashes": counts["process_crashes"],
+        "max_stop_latency_s": max(stops) if stops else None,
+        "max_detect_latency_s": max(detects) if detects else None,
+        **input_counts,
+        "results": [asdict(r) for r in results],
+    }
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--faults", default=",".join(FAULTS), help=f"comma-separated, of {', '.join(FAULTS)}")
+    p.add_argument("--phases", default="approach,carry", help="comma-separated, of approach, carry")
+    p.add_argument("--robot", default="d1", help="the robot that is partitioned, killed or impaired")
+    p.add_argument("--oracle", action="store_true", help="ground-truth perception, agents d1 and d2 only (lighter)")
+    p.add_argument("--netem", choices=("auto", "netem", "nfqueue"), default="auto", help="link impairment backend")
+    p.add_argument("--one-lab", action="store_true", help="inject every fault into one fleet, one after another")
+    p.add_argument("--malformed", type=int, default=1000, help="malformed payloads to send (0: skip)")
+    p.add_argument("--workdir", default=None, help="logs and stores (default: runs/faults-<time>)")
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    faults = [f for f in args.faults.split(",") if f]
+    groups = [g for g in args.phases.split(",") if g]
+    for f in faults:
+        if f not in FAULTS:
+            raise SystemExit(f"fault {f!r} is not valid: use {', '.join(FAULTS)}")
+    for g in groups:
+        if g not in PHASE_GROUPS:
+            raise SystemExit(f"phase {g!r} is not valid: use {', '.join(PHASE_GROUPS)}")
+    workdir = Path(args.workdir or f"runs/faults-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    robots = ("d1", "d2") if args.oracle else ("d1", "d2", "d3", "d4")
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+    def progress(r: FaultResult) -> None:
+        print(f"# {r.phase_wanted:<8} {r.fault:<20} injected={r.injected} at={r.phase_at_injection} stop={r.stop_latency_s} "
+              f"detect={r.detect_latency_s} rejoin={r.rejoin_s} -> {r.outcome} {'; '.join(r.notes)}", file=sys.stderr, flush=True)  # fmt: skip
+
+    results, counts = run_matrix(workdir, faults, groups, robots, args.oracle, args.robot, args.netem,
+                                 fresh_lab_per_fault=not args.one_lab, on_result=progress)  # fmt: skip
+    from bench.fault_input import input_hardening
+
+    input_counts = input_hardening(workdir / "input", args.malformed)
+    out = summarize(results, counts, input_counts)
+    out["workdir"] = str(workdir)
+    (workdir / "faults.json").write_text(json.dumps(out, indent=2, default=str))
+    return out
