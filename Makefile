@@ -5,8 +5,9 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 SYSDEPS_STAMP := .cache/sysdeps.stamp
 # Debian packages: offscreen rendering for the simulator's snapshots and key frames (OSMesa),
-# iproute2 for the multi-host tests in network namespaces.
-SYSDEPS := libosmesa6 libgl1 iproute2
+# iproute2 (ip, tc) and iptables for the fault tests across network namespaces (iptables feeds
+# the NFQUEUE delay line on kernels without sch_netem).
+SYSDEPS := libosmesa6 libgl1 iproute2 iptables
 PYTEST_ARGS ?=
 
 .PHONY: venv sysdeps kernels test test-fast demo lint compose-test clean

@@ -12,7 +12,7 @@ import importlib
 import json
 from typing import Any
 
-BENCHMARKS: tuple[str, ...] = ("coordination", "sim", "mpc", "agent", "scenarios")
+BENCHMARKS: tuple[str, ...] = ("coordination", "sim", "mpc", "agent", "scenarios", "faults")
 
 
 def register(sub: Any) -> None:

@@ -16,8 +16,10 @@ phase (``approach``: approach or pre-grasp; ``carry``: lift or carry, the box he
 What is measured (nothing is assumed):
 
 * stop latency: from the fault to the cut-off robot's driver stopping it (its command timeout,
-  seen in the driver's joint state), in sim time; for a simulator crash, from the crash to each
-  agent's watchdog reporting ``fault``, in wall time;
+  seen in the driver's joint state): the age of the last command that reached the driver when
+  it stopped the robot, in sim time (an upper bound: the fault came after that command);
+* watchdog latency (simulator crash, no driver left): from the crash until every agent has
+  reported ``fault``, in wall time as the observer receives it;
 * detect latency: from the fault to the coordinator's ``held`` (or ``failed``) event naming the
   robot; the partner's hold: to its agent taking the coordinator's hold goal;
 * recovery: after healing, the robot's liveliness back, its agent out of fault, and the task
@@ -56,6 +58,8 @@ FAULTS = ("partition-3s", "partition-15s", "kill-agent", "restart-coordinator", 
 PHASE_GROUPS: dict[str, tuple[str, ...]] = {
     "approach": ("approach", "pre_grasp"),
     "carry": ("lift", "carry"),
+    # The box in the robots' hands, squeezed or lifted (reached sooner and more reliably than carry).
+    "held": ("grasp", "lift", "carry", "place"),
 }
 ZENOH_PORT = 7447
 LEASE_MS = 1000
@@ -71,7 +75,8 @@ class FaultResult:
     injected: bool = False
     phase_at_injection: str = ""
     task_id: str = ""
-    stop_latency_s: float | None = None  # sim time (driver timeout) or wall time (agent watchdog)
+    stop_latency_s: float | None = None  # the cut-off robot's driver stop, sim time
+    watchdog_s: float | None = None  # simulator crash: until every agent reported fault, wall time
     standstill_s: float | None = None  # until the robot stood still (base and arm), sim time
     detect_latency_s: float | None = None
     partner_hold_s: float | None = None
@@ -465,7 +470,7 @@ def inject(lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeo
             else:
                 lat.append(f["t"] - mark["t"])
         if lat:
-            res.stop_latency_s = round(max(lat), 4)
+            res.watchdog_s = round(max(lat), 4)
         ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed"), 10.0, after=mark["t"])
         if ev is not None:
             res.detect_latency_s = round(ev["t"] - mark["t"], 3)
@@ -547,6 +552,7 @@ def summarize(results: Sequence[FaultResult], counts: dict[str, int], input_coun
     injected = [r for r in results if r.injected]
     stops = [r.stop_latency_s for r in injected if r.stop_latency_s is not None]
     detects = [r.detect_latency_s for r in injected if r.detect_latency_s is not None]
+    dogs = [r.watchdog_s for r in injected if r.watchdog_s is not None]
     return {
         "faults_injected": len(injected),
         "faults_not_reached": len(results) - len(injected),
@@ -555,6 +561,7 @@ def summarize(results: Sequence[FaultResult], counts: dict[str, int], input_coun
         "process_crashes": counts["process_crashes"],
         "max_stop_latency_s": max(stops) if stops else None,
         "max_detect_latency_s": max(detects) if detects else None,
+        "max_watchdog_latency_s": max(dogs) if dogs else None,
         **input_counts,
         "results": [asdict(r) for r in results],
     }
@@ -562,7 +569,7 @@ def summarize(results: Sequence[FaultResult], counts: dict[str, int], input_coun
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--faults", default=",".join(FAULTS), help=f"comma-separated, of {', '.join(FAULTS)}")
-    p.add_argument("--phases", default="approach,carry", help="comma-separated, of approach, carry")
+    p.add_argument("--phases", default="approach,carry", help=f"comma-separated, of {', '.join(PHASE_GROUPS)}")
     p.add_argument("--robot", default="d1", help="the robot that is partitioned, killed or impaired")
     p.add_argument("--oracle", action="store_true", help="ground-truth perception, agents d1 and d2 only (lighter)")
     p.add_argument("--netem", choices=("auto", "netem", "nfqueue"), default="auto", help="link impairment backend")
