@@ -102,7 +102,9 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
             lock, acc = threading.Lock(), [0]
             pending = threading.Semaphore(32)
 
-            def on_reply(reply: Any, cls: type = cls, lock: threading.Lock = lock, acc: list[int] = acc) -> None:
+            def on_reply(
+                reply: Any, cls: type = cls, lock: threading.Lock = lock, acc: list[int] = acc
+            ) -> None:
                 if reply.ok is not None and _accepted_reply(cls, reply.ok.payload.to_bytes()):
                     with lock:
                         acc[0] += 1
@@ -124,7 +126,9 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
                 for p in payloads[i : i + 50]:
                     f.put(key, p)
                 deadline = time.monotonic() + 10.0
-                while counter() - start < min(i + 50, len(payloads)) and time.monotonic() < deadline:
+                while (
+                    counter() - start < min(i + 50, len(payloads)) and time.monotonic() < deadline
+                ):
                     time.sleep(0.05)
             sent += len(payloads)
             accepted += max(0, len(payloads) - (counter() - start))
@@ -161,11 +165,15 @@ def unauthorized(workdir: Path) -> dict[str, int]:
                            router_listen=ep, router_connect=ep)  # fmt: skip
 
     def settings_of(ident: str, mode: str = "client") -> Any:
-        return ZenohSettings(mode=mode, config_file=str(bundle.config(ident)), multicast_scouting=False, fleet=fleet).to_config()
+        return ZenohSettings(
+            mode=mode, config_file=str(bundle.config(ident)), multicast_scouting=False, fleet=fleet
+        ).to_config()
 
     sent = accepted = 0
     with zenoh.open(settings_of("router", "router")):
-        coord, sim, d1, d2 = (zenoh.open(settings_of(i)) for i in ("coordinator", "sim", "agent-d1", "agent-d2"))
+        coord, sim, d1, d2 = (
+            zenoh.open(settings_of(i)) for i in ("coordinator", "sim", "agent-d1", "agent-d2")
+        )
         try:
             plans, driver, goals = _Victim(), _Victim(), _Victim()
             coord.declare_subscriber(k.all_robots("plan"), plans.on)
@@ -177,7 +185,9 @@ def unauthorized(workdir: Path) -> dict[str, int]:
                 if plans.saw(b"legit", 0.1):
                     break
             else:
-                raise AssertionError("the coordinator never saw d1's own plan: the secure setup does not work")
+                raise AssertionError(
+                    "the coordinator never saw d1's own plan: the secure setup does not work"
+                )
             # Without credentials, or with a wrong password.
             base = read_config(bundle.config("agent-d1"))
             none = copy.deepcopy(base)

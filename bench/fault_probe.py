@@ -78,9 +78,17 @@ class Probe:
         arm = float(np.max(np.abs(js.dq[3:]))) if js.dq.size > 3 else 0.0
         still = v < STILL_LINEAR_M_S and w < STILL_YAW_RAD_S and arm < STILL_ARM_RAD_S
         self.js_stamp[js.robot_id] = js.stamp
-        self.sim_time = max(self.sim_time, js.stamp) if js.stamp >= self.sim_time - 1.0 else js.stamp
+        self.sim_time = (
+            max(self.sim_time, js.stamp) if js.stamp >= self.sim_time - 1.0 else js.stamp
+        )
         last = self.js_last.get(js.robot_id)
-        if last is None or last[0] != js.command_fresh or last[1] != still or js.stamp - last[2] >= 0.5 or js.stamp < last[2]:
+        if (
+            last is None
+            or last[0] != js.command_fresh
+            or last[1] != still
+            or js.stamp - last[2] >= 0.5
+            or js.stamp < last[2]
+        ):
             self.js_last[js.robot_id] = (js.command_fresh, still, js.stamp)
             self.emit(k="js", r=js.robot_id, s=js.stamp, fresh=js.command_fresh, age=round(js.command_age_s, 4),
                       still=still, v=round(v, 4))  # fmt: skip
@@ -95,7 +103,14 @@ class Probe:
         last = self.state_last.get(st.robot_id)
         if last is None or last[0] != cur or now - last[1] >= 1.0:
             self.state_last[st.robot_id] = (cur, now)
-            self.emit(k="state", r=st.robot_id, s=st.stamp, mode=st.mode, goal=st.goal_id, fault=st.fault_reason)
+            self.emit(
+                k="state",
+                r=st.robot_id,
+                s=st.stamp,
+                mode=st.mode,
+                goal=st.goal_id,
+                fault=st.fault_reason,
+            )
 
     def on_event(self, sample: Any) -> None:
         try:
@@ -107,7 +122,9 @@ class Probe:
             if now - self.progress_last.get(ev.task_id, 0.0) < 1.0:
                 return
             self.progress_last[ev.task_id] = now
-        self.emit(k="event", task=ev.task_id, s=ev.stamp, kind=ev.kind, phase=ev.phase, detail=ev.detail)
+        self.emit(
+            k="event", task=ev.task_id, s=ev.stamp, kind=ev.kind, phase=ev.phase, detail=ev.detail
+        )
 
     def on_alive(self, sample: Any) -> None:
         self.emit(k="alive", key=str(sample.key_expr), up=sample.kind == zenoh.SampleKind.PUT)
@@ -116,7 +133,13 @@ class Probe:
         rid = req.get("id", 0)
         op = req.get("op")
         if op == "mark":
-            self.emit(k="mark", id=rid, label=req.get("label", ""), sim=self.sim_time, js=dict(self.js_stamp))
+            self.emit(
+                k="mark",
+                id=rid,
+                label=req.get("label", ""),
+                sim=self.sim_time,
+                js=dict(self.js_stamp),
+            )
             return
         try:
             if op == "submit":
@@ -129,7 +152,11 @@ class Probe:
                 msg = TaskRequest(op="show", task_id=req["task_id"])
             else:
                 raise ValueError(f"unknown op {op!r}")
-            for r in self.session.get(self.keys.coordinator_tasks, payload=encode(msg), timeout=float(req.get("timeout", 10.0))):
+            for r in self.session.get(
+                self.keys.coordinator_tasks,
+                payload=encode(msg),
+                timeout=float(req.get("timeout", 10.0)),
+            ):
                 if r.ok is not None:
                     rep = decode(TaskReply, r.ok.payload.to_bytes())
                     self.emit(k="reply", id=rid, ok=rep.ok, reason=rep.reason,
@@ -144,7 +171,9 @@ class Probe:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.fault_probe", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m bench.fault_probe", description=__doc__.splitlines()[0]
+    )
     add_zenoh_args(p)
     z = settings_from_args(p.parse_args(argv))
     keys = z.keys
@@ -154,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
             session.declare_subscriber(f"{keys.root}/sim/robot/*/joint_state", probe.on_js),
             session.declare_subscriber(keys.all_robots("state"), probe.on_state),
             session.declare_subscriber(keys.all_task_events, probe.on_event),
-            session.liveliness().declare_subscriber(f"{keys.root}/**", probe.on_alive, history=True),
+            session.liveliness().declare_subscriber(
+                f"{keys.root}/**", probe.on_alive, history=True
+            ),
         ]
         probe.emit(k="ready")
         for line in sys.stdin:

@@ -54,7 +54,14 @@ from common.process import ManagedProcess, comanip_command
 
 log = logging.getLogger("comanip.bench.faults")
 
-FAULTS = ("partition-3s", "partition-15s", "kill-agent", "restart-coordinator", "restart-sim", "netem")
+FAULTS = (
+    "partition-3s",
+    "partition-15s",
+    "kill-agent",
+    "restart-coordinator",
+    "restart-sim",
+    "netem",
+)
 PHASE_GROUPS: dict[str, tuple[str, ...]] = {
     "approach": ("approach", "pre_grasp"),
     "carry": ("lift", "carry"),
@@ -63,7 +70,9 @@ PHASE_GROUPS: dict[str, tuple[str, ...]] = {
 }
 ZENOH_PORT = 7447
 LEASE_MS = 1000
-SCENARIO = Scenario(box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5))
+SCENARIO = Scenario(
+    box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5)
+)
 END_KINDS = ("done", "failed", "cancelled")
 
 
@@ -139,12 +148,18 @@ class FaultLab:
         for r in self.robots:
             self.start_process(r)
         self.start_process("coord")
-        want = {self.keys.sim_alive, self.keys.coordinator_alive} | {self.keys.robot_alive(r) for r in self.robots}
+        want = {self.keys.sim_alive, self.keys.coordinator_alive} | {
+            self.keys.robot_alive(r) for r in self.robots
+        }
         self.wait_alive(want, 150.0)
         deadline = time.monotonic() + 90.0
         while True:
             rep = self.request("fleet")
-            ready = {f["robot_id"] for f in rep.get("fleet", []) if f["alive"] and f["variant"] and f["mode"] != "fault"}
+            ready = {
+                f["robot_id"]
+                for f in rep.get("fleet", [])
+                if f["alive"] and f["variant"] and f["mode"] != "fault"
+            }
             if set(self.robots) <= ready:
                 return
             if time.monotonic() > deadline:
@@ -169,7 +184,14 @@ class FaultLab:
 
     def zenoh_args(self, host: str) -> list[str]:
         ip = self.net.hosts[host].ip
-        return ["--fleet-name", self.fleet, "--lease-ms", str(LEASE_MS), "-l", f"tcp/{ip}:{ZENOH_PORT}"]
+        return [
+            "--fleet-name",
+            self.fleet,
+            "--lease-ms",
+            str(LEASE_MS),
+            "-l",
+            f"tcp/{ip}:{ZENOH_PORT}",
+        ]
 
     def start_process(self, name: str) -> ManagedProcess:
         """(Re)start ``sim``, ``coord`` or an agent ``dN`` in its namespace."""
@@ -180,7 +202,12 @@ class FaultLab:
         else:
             args = ["agent", "--robot", name]
         argv = self.net.hosts[name].exec_argv(comanip_command(*args, *self.zenoh_args(name)))
-        p = ManagedProcess(name, argv, self.workdir / f"{name}.log", env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")})
+        p = ManagedProcess(
+            name,
+            argv,
+            self.workdir / f"{name}.log",
+            env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")},
+        )
         self.procs[name] = p.start()
         self.expected_down.discard(name)
         return p
@@ -196,12 +223,16 @@ class FaultLab:
             if name not in self.expected_down and not p.alive() and name not in self.crashes:
                 self.crashes.append(name)
                 new.append(name)
-                log.error("%s exited on its own (rc %s):\n%s", name, p.returncode, p.output()[-2000:])
+                log.error(
+                    "%s exited on its own (rc %s):\n%s", name, p.returncode, p.output()[-2000:]
+                )
         return new
 
     # --- the observer -------------------------------------------------------------------
     def _start_probe(self) -> None:
-        argv = self.net.hosts["obs"].exec_argv([sys.executable, "-m", "bench.fault_probe", *self.zenoh_args("obs")])
+        argv = self.net.hosts["obs"].exec_argv(
+            [sys.executable, "-m", "bench.fault_probe", *self.zenoh_args("obs")]
+        )
         self._probe_err = (self.workdir / "probe.err").open("w")
         self.probe = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._probe_err,
                                       text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
@@ -244,7 +275,9 @@ class FaultLab:
             raise AssertionError(f"observer: no matching line within {timeout_s:.0f} s")
         return found
 
-    def find_line(self, pred: Callable[[Line], bool], timeout_s: float, after: float = 0.0) -> Line | None:
+    def find_line(
+        self, pred: Callable[[Line], bool], timeout_s: float, after: float = 0.0
+    ) -> Line | None:
         """The first observer line at or after monotonic ``after`` with ``pred``, waiting up to
         ``timeout_s``; None if there is none by then."""
         deadline = time.monotonic() + timeout_s
@@ -272,15 +305,21 @@ class FaultLab:
             if keys <= up:
                 return
             if self.check_crashes():
-                raise AssertionError(f"process exited during start-up: {self.crashes}; logs in {self.workdir}")
+                raise AssertionError(
+                    f"process exited during start-up: {self.crashes}; logs in {self.workdir}"
+                )
             if time.monotonic() > deadline:
-                raise AssertionError(f"not alive after {timeout_s:.0f} s: {sorted(keys - up)}; logs in {self.workdir}")
+                raise AssertionError(
+                    f"not alive after {timeout_s:.0f} s: {sorted(keys - up)}; logs in {self.workdir}"
+                )
             time.sleep(0.3)
 
     # --- tasks --------------------------------------------------------------------------
     def submit(self) -> str:
         robots = list(self.arms) if self.oracle else []
-        rep = self.request("submit", object=OBJECT_ID, goal=list(self.scenario.goal), robots=robots, timeout_s=30.0)
+        rep = self.request(
+            "submit", object=OBJECT_ID, goal=list(self.scenario.goal), robots=robots, timeout_s=30.0
+        )
         if not rep.get("ok") or not rep.get("tasks"):
             raise AssertionError(f"the coordinator rejected the task: {rep}")
         tid = rep["tasks"][0]["task_id"]
@@ -331,40 +370,62 @@ def _stop_latency(lab: FaultLab, robot: str, mark: Line, res: FaultResult) -> No
     command that reached the driver when the driver stopped the robot. The fault came at or after
     that command, so this bounds the time from the fault to the stop from above."""
     sim0 = mark["js"].get(robot)
-    stop = lab.find_line(lambda ln: ln["k"] == "js" and ln["r"] == robot and not ln["fresh"], 5.0, after=mark["t"])
+    stop = lab.find_line(
+        lambda ln: ln["k"] == "js" and ln["r"] == robot and not ln["fresh"], 5.0, after=mark["t"]
+    )
     if stop is None or sim0 is None:
         res.notes.append(f"{robot}: no driver stop seen within 5 s of the fault")
         return
     res.stop_latency_s = round(stop["age"], 4)
-    res.notes.append(f"driver stop {stop['s'] - sim0:.3f} s of sim time after the observer's view at the fault")
-    still = lab.find_line(lambda ln: ln["k"] == "js" and ln["r"] == robot and ln["still"], 5.0, after=mark["t"])
+    res.notes.append(
+        f"driver stop {stop['s'] - sim0:.3f} s of sim time after the observer's view at the fault"
+    )
+    still = lab.find_line(
+        lambda ln: ln["k"] == "js" and ln["r"] == robot and ln["still"], 5.0, after=mark["t"]
+    )
     if still is not None:
         res.standstill_s = round(max(still["s"] - sim0, 0.0), 4)
 
 
-def _detect(lab: FaultLab, tid: str, robot: str, partners: Sequence[str], mark: Line, res: FaultResult) -> None:
+def _detect(
+    lab: FaultLab, tid: str, robot: str, partners: Sequence[str], mark: Line, res: FaultResult
+) -> None:
     ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed")
                        and robot in ln["detail"], 10.0, after=mark["t"])  # fmt: skip
     if ev is None:
-        res.notes.append(f"the coordinator did not hold or fail the task within 10 s of losing {robot}")
+        res.notes.append(
+            f"the coordinator did not hold or fail the task within 10 s of losing {robot}"
+        )
         return
     res.detect_latency_s = round(ev["t"] - mark["t"], 3)
     if ev["kind"] == "held":
         for p in partners:
-            h = lab.find_line(lambda ln, p=p: ln["k"] == "state" and ln["r"] == p and "-held-" in ln["goal"], 5.0, after=mark["t"])
+            h = lab.find_line(
+                lambda ln, p=p: ln["k"] == "state" and ln["r"] == p and "-held-" in ln["goal"],
+                5.0,
+                after=mark["t"],
+            )
             if h is None:
                 res.notes.append(f"partner {p} did not take a hold goal")
             else:
                 res.partner_hold_s = max(res.partner_hold_s or 0.0, round(h["t"] - mark["t"], 3))
 
 
-def _rejoin(lab: FaultLab, robot: str, t_heal: float, res: FaultResult, timeout_s: float = 30.0) -> bool:
+def _rejoin(
+    lab: FaultLab, robot: str, t_heal: float, res: FaultResult, timeout_s: float = 30.0
+) -> bool:
     key = lab.keys.robot_alive(robot)
-    up = lab.find_line(lambda ln: ln["k"] == "alive" and ln["key"] == key and ln["up"], timeout_s, after=t_heal)
+    up = lab.find_line(
+        lambda ln: ln["k"] == "alive" and ln["key"] == key and ln["up"], timeout_s, after=t_heal
+    )
     if up is None:
         res.notes.append(f"{robot} did not rejoin (liveliness) within {timeout_s:.0f} s of healing")
         return False
-    ok = lab.find_line(lambda ln: ln["k"] == "state" and ln["r"] == robot and ln["mode"] != "fault", timeout_s, after=t_heal)
+    ok = lab.find_line(
+        lambda ln: ln["k"] == "state" and ln["r"] == robot and ln["mode"] != "fault",
+        timeout_s,
+        after=t_heal,
+    )
     if ok is None:
         res.notes.append(f"{robot} stayed in fault after rejoining")
         return False
@@ -372,14 +433,18 @@ def _rejoin(lab: FaultLab, robot: str, t_heal: float, res: FaultResult, timeout_
     return True
 
 
-def _outcome(lab: FaultLab, tid: str, t_heal: float, res: FaultResult, timeout_s: float = 40.0) -> None:
+def _outcome(
+    lab: FaultLab, tid: str, t_heal: float, res: FaultResult, timeout_s: float = 40.0
+) -> None:
     """What the task did after the fault healed."""
     ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in
                        ("resumed", "replan", "assigned", "phase", *END_KINDS), timeout_s, after=t_heal)  # fmt: skip
     if ev is None:
         kind, phase = lab.task_phase(tid)
         if kind in END_KINDS:
-            ended = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in END_KINDS, 0.0)
+            ended = lab.find_line(
+                lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in END_KINDS, 0.0
+            )
             detail = ended["detail"] if ended else ""
             res.outcome = "done" if kind == "done" else f"{kind} before healing: {detail}"
             res.recovered = kind == "done"
@@ -398,10 +463,15 @@ def _outcome(lab: FaultLab, tid: str, t_heal: float, res: FaultResult, timeout_s
     elif kind in ("replan", "assigned"):
         res.outcome, res.recovered = "replanned", True
     else:
-        res.outcome, res.recovered = ("resumed" if kind == "resumed" else f"running ({ev['phase']})"), True
+        res.outcome, res.recovered = (
+            ("resumed" if kind == "resumed" else f"running ({ev['phase']})"),
+            True,
+        )
 
 
-def inject(lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeout_s: float = 240.0) -> FaultResult:
+def inject(
+    lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeout_s: float = 240.0
+) -> FaultResult:
     """Wait for the task to reach ``group`` (submitting one if none is running), inject
     ``fault``, measure, heal, and judge recovery."""
     res = FaultResult(fault, group, robot)
@@ -448,14 +518,20 @@ def inject(lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeo
         time.sleep(2.0)
         lab.start_process("coord")
         t_heal = time.monotonic()
-        back = lab.find_line(lambda ln: ln["k"] == "alive" and ln["key"] == lab.keys.coordinator_alive and ln["up"], 60.0, after=t_heal)
+        back = lab.find_line(
+            lambda ln: ln["k"] == "alive" and ln["key"] == lab.keys.coordinator_alive and ln["up"],
+            60.0,
+            after=t_heal,
+        )
         if back is None:
             res.notes.append("the coordinator did not come back within 60 s")
         else:
             res.rejoin_s = round(back["t"] - t_heal, 3)
             shown = lab.request("show", task_id=tid)
             if not shown.get("ok"):
-                res.notes.append(f"the restarted coordinator does not know task {tid}: {shown.get('reason')}")
+                res.notes.append(
+                    f"the restarted coordinator does not know task {tid}: {shown.get('reason')}"
+                )
             _outcome(lab, tid, t_heal, res, timeout_s=60.0)
             res.recovered = res.recovered and bool(shown.get("ok"))
     elif fault == "restart-sim":
@@ -464,14 +540,26 @@ def inject(lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeo
         mark = _mark(lab, fault, t0)
         lat = []
         for r in lab.robots:
-            f = lab.find_line(lambda ln, r=r: ln["k"] == "state" and ln["r"] == r and ln["mode"] == "fault", 5.0, after=mark["t"])
+            f = lab.find_line(
+                lambda ln, r=r: ln["k"] == "state" and ln["r"] == r and ln["mode"] == "fault",
+                5.0,
+                after=mark["t"],
+            )
             if f is None:
-                res.notes.append(f"agent {r} did not report fault within 5 s of the simulator's crash")
+                res.notes.append(
+                    f"agent {r} did not report fault within 5 s of the simulator's crash"
+                )
             else:
                 lat.append(f["t"] - mark["t"])
         if lat:
             res.watchdog_s = round(max(lat), 4)
-        ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed"), 10.0, after=mark["t"])
+        ev = lab.find_line(
+            lambda ln: (
+                ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed")
+            ),
+            10.0,
+            after=mark["t"],
+        )
         if ev is not None:
             res.detect_latency_s = round(ev["t"] - mark["t"], 3)
         else:
@@ -487,9 +575,15 @@ def inject(lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeo
         mark = _mark(lab, f"{fault} {robot}", t0)
         res.notes.append(f"netem backend: {imp.backend}")
         end = mark["t"] + 20.0
-        stop = lab.find_line(lambda ln: ln["k"] == "js" and ln["r"] == robot and not ln["fresh"], 20.0, after=mark["t"])
+        stop = lab.find_line(
+            lambda ln: ln["k"] == "js" and ln["r"] == robot and not ln["fresh"],
+            20.0,
+            after=mark["t"],
+        )
         if stop is not None:
-            res.notes.append(f"{robot}'s driver stopped it under netem at +{stop['t'] - mark['t']:.2f} s (stale commands)")
+            res.notes.append(
+                f"{robot}'s driver stopped it under netem at +{stop['t'] - mark['t']:.2f} s (stale commands)"
+            )
         time.sleep(max(0.0, end - time.monotonic()))
         imp.clear()
         lab.net.impairments.remove(imp)
@@ -517,7 +611,11 @@ def _mark(lab: FaultLab, label: str, t_fault: float) -> Line:
 
 
 def _rejoin_mode(lab: FaultLab, robot: str, t_heal: float, res: FaultResult) -> bool:
-    ok = lab.find_line(lambda ln: ln["k"] == "state" and ln["r"] == robot and ln["mode"] != "fault", 60.0, after=t_heal)
+    ok = lab.find_line(
+        lambda ln: ln["k"] == "state" and ln["r"] == robot and ln["mode"] != "fault",
+        60.0,
+        after=t_heal,
+    )
     if ok is None:
         res.notes.append(f"{robot} stayed in fault after the simulator came back")
         return False
@@ -548,7 +646,9 @@ def run_matrix(workdir: Path, faults: Sequence[str], groups: Sequence[str], robo
     return results, counts
 
 
-def summarize(results: Sequence[FaultResult], counts: dict[str, int], input_counts: dict[str, int]) -> dict[str, Any]:
+def summarize(
+    results: Sequence[FaultResult], counts: dict[str, int], input_counts: dict[str, int]
+) -> dict[str, Any]:
     injected = [r for r in results if r.injected]
     stops = [r.stop_latency_s for r in injected if r.stop_latency_s is not None]
     detects = [r.detect_latency_s for r in injected if r.detect_latency_s is not None]
@@ -568,13 +668,34 @@ def summarize(results: Sequence[FaultResult], counts: dict[str, int], input_coun
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--faults", default=",".join(FAULTS), help=f"comma-separated, of {', '.join(FAULTS)}")
-    p.add_argument("--phases", default="approach,carry", help=f"comma-separated, of {', '.join(PHASE_GROUPS)}")
-    p.add_argument("--robot", default="d1", help="the robot that is partitioned, killed or impaired")
-    p.add_argument("--oracle", action="store_true", help="ground-truth perception, agents d1 and d2 only (lighter)")
-    p.add_argument("--netem", choices=("auto", "netem", "nfqueue"), default="auto", help="link impairment backend")
-    p.add_argument("--one-lab", action="store_true", help="inject every fault into one fleet, one after another")
-    p.add_argument("--malformed", type=int, default=1000, help="malformed payloads to send (0: skip)")
+    p.add_argument(
+        "--faults", default=",".join(FAULTS), help=f"comma-separated, of {', '.join(FAULTS)}"
+    )
+    p.add_argument(
+        "--phases", default="approach,carry", help=f"comma-separated, of {', '.join(PHASE_GROUPS)}"
+    )
+    p.add_argument(
+        "--robot", default="d1", help="the robot that is partitioned, killed or impaired"
+    )
+    p.add_argument(
+        "--oracle",
+        action="store_true",
+        help="ground-truth perception, agents d1 and d2 only (lighter)",
+    )
+    p.add_argument(
+        "--netem",
+        choices=("auto", "netem", "nfqueue"),
+        default="auto",
+        help="link impairment backend",
+    )
+    p.add_argument(
+        "--one-lab",
+        action="store_true",
+        help="inject every fault into one fleet, one after another",
+    )
+    p.add_argument(
+        "--malformed", type=int, default=1000, help="malformed payloads to send (0: skip)"
+    )
     p.add_argument("--workdir", default=None, help="logs and stores (default: runs/faults-<time>)")
 
 

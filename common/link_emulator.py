@@ -44,9 +44,14 @@ def _attr(kind: int, payload: bytes) -> bytes:
     return a + b"\0" * (-len(a) % 4)
 
 
-def _message(msg_type: int, queue: int, attrs: bytes, seq: int, flags: int = NLM_F_REQUEST) -> bytes:
+def _message(
+    msg_type: int, queue: int, attrs: bytes, seq: int, flags: int = NLM_F_REQUEST
+) -> bytes:
     body = struct.pack("=BBH", socket.AF_UNSPEC, 0, socket.htons(queue)) + attrs
-    return struct.pack("=IHHII", 16 + len(body), (NFNL_SUBSYS_QUEUE << 8) | msg_type, flags, seq, 0) + body
+    return (
+        struct.pack("=IHHII", 16 + len(body), (NFNL_SUBSYS_QUEUE << 8) | msg_type, flags, seq, 0)
+        + body
+    )
 
 
 def _packet_ids(data: bytes) -> list[int]:
@@ -75,7 +80,9 @@ def _packet_ids(data: bytes) -> list[int]:
 
 
 class DelayLine:
-    def __init__(self, queue: int, delay_ms: float, jitter_ms: float, loss: float, seed: int) -> None:
+    def __init__(
+        self, queue: int, delay_ms: float, jitter_ms: float, loss: float, seed: int
+    ) -> None:
         self.queue = queue
         self.delay_s, self.jitter_s, self.loss = delay_ms / 1e3, jitter_ms / 1e3, loss
         self.rng = random.Random(seed)
@@ -107,7 +114,9 @@ class DelayLine:
         _packet_ids(self.sock.recv(65536))
 
     def _verdict(self, packet_id: int, verdict: int) -> None:
-        self._send(NFQNL_MSG_VERDICT, _attr(NFQA_VERDICT_HDR, struct.pack("!II", verdict, packet_id)))
+        self._send(
+            NFQNL_MSG_VERDICT, _attr(NFQA_VERDICT_HDR, struct.pack("!II", verdict, packet_id))
+        )
 
     def receive(self) -> None:
         self.sock.settimeout(0.2)
@@ -165,7 +174,9 @@ class DelayLine:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m common.link_emulator", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m common.link_emulator", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--queue", type=int, default=7, help="NFQUEUE number (0-65535)")
     p.add_argument("--delay-ms", type=float, required=True)
     p.add_argument("--jitter-ms", type=float, default=0.0)

@@ -50,17 +50,23 @@ class NetLabError(ComanipError):
 def _run(argv: Sequence[str], check: bool = True) -> subprocess.CompletedProcess[str]:
     p = subprocess.run(list(argv), capture_output=True, text=True, timeout=30)
     if check and p.returncode != 0:
-        raise NetLabError(f"{' '.join(argv)} failed (exit {p.returncode}): {p.stderr.strip() or p.stdout.strip()}")
+        raise NetLabError(
+            f"{' '.join(argv)} failed (exit {p.returncode}): {p.stderr.strip() or p.stdout.strip()}"
+        )
     return p
 
 
 def check_prerequisites() -> None:
     """Raise :class:`NetLabError` naming what is missing: root, ``ip`` (iproute2), ``iptables``."""
     if os.geteuid() != 0:
-        raise NetLabError("network-namespace fault tests need root (ip netns, iptables); run them as root")
+        raise NetLabError(
+            "network-namespace fault tests need root (ip netns, iptables); run them as root"
+        )
     for tool, pkg in (("ip", "iproute2"), ("tc", "iproute2"), ("iptables", "iptables")):
         if shutil.which(tool) is None:
-            raise NetLabError(f"{tool!r} not found: install the Debian package {pkg} (make sysdeps does)")
+            raise NetLabError(
+                f"{tool!r} not found: install the Debian package {pkg} (make sysdeps does)"
+            )
 
 
 def list_namespaces() -> list[str]:
@@ -113,12 +119,17 @@ class Impairment:
     jitter_ms: float
     loss: float
     proc: subprocess.Popen[bytes] | None = None
-    _ports: list[tuple[str, str]] = field(default_factory=list)  # (namespace, device) with a netem qdisc
+    _ports: list[tuple[str, str]] = field(
+        default_factory=list
+    )  # (namespace, device) with a netem qdisc
 
     def clear(self) -> None:
         if self.backend == "netem":
             for ns, dev in self._ports:
-                _run(["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", dev, "root"], check=False)
+                _run(
+                    ["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", dev, "root"],
+                    check=False,
+                )
         else:
             _run(self.host.exec_argv(["iptables", "-F"]), check=False)
             if self.proc is not None and self.proc.poll() is None:
@@ -136,7 +147,9 @@ class NetLab:
 
     def __init__(self, subnet: str = "10.77.0", netem: str = "auto") -> None:
         if not re.fullmatch(r"10\.\d{1,3}\.\d{1,3}", subnet):
-            raise NetLabError(f"subnet {subnet!r} is not valid: give the first three octets of a 10.x.y.0/24 network")
+            raise NetLabError(
+                f"subnet {subnet!r} is not valid: give the first three octets of a 10.x.y.0/24 network"
+            )
         if netem not in ("auto", "netem", "nfqueue"):
             raise NetLabError(f"netem backend {netem!r} is not valid: use auto, netem or nfqueue")
         self.subnet = subnet
@@ -181,14 +194,32 @@ class NetLab:
     # --- hosts --------------------------------------------------------------------------
     def add_host(self, name: str) -> Host:
         if not re.fullmatch(r"[a-z0-9]{1,12}", name) or name in self.hosts or name == "sw":
-            raise NetLabError(f"host name {name!r} is not valid: 1-12 lower-case letters or digits, unique, not 'sw'")
+            raise NetLabError(
+                f"host name {name!r} is not valid: 1-12 lower-case letters or digits, unique, not 'sw'"
+            )
         idx = len(self.hosts) + 1
         if idx > 250:
             raise NetLabError("a lab has at most 250 hosts")
         host = Host(name, f"{self.prefix}-{name}", f"{self.subnet}.{idx}", f"p{idx}")
         self.hosts[name] = host
         _run(["ip", "netns", "add", host.ns])
-        _run(["ip", "link", "add", IFNAME, "netns", host.ns, "type", "veth", "peer", "name", host.port, "netns", self.switch])
+        _run(
+            [
+                "ip",
+                "link",
+                "add",
+                IFNAME,
+                "netns",
+                host.ns,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                host.port,
+                "netns",
+                self.switch,
+            ]
+        )
         _run(["ip", "-n", self.switch, "link", "set", host.port, "master", "br0"])
         _run(["ip", "-n", self.switch, "link", "set", host.port, "up"])
         _run(["ip", "-n", host.ns, "addr", "add", f"{host.ip}/24", "dev", IFNAME])
@@ -214,10 +245,14 @@ class NetLab:
     @property
     def netem_backend(self) -> str:
         if self._netem is None:
-            self._netem = netem_available() if self._netem_choice == "auto" else self._netem_choice == "netem"
+            self._netem = (
+                netem_available() if self._netem_choice == "auto" else self._netem_choice == "netem"
+            )
         return "netem" if self._netem else "nfqueue"
 
-    def impair(self, name: str, delay_ms: float, jitter_ms: float, loss: float, seed: int = 0) -> Impairment:
+    def impair(
+        self, name: str, delay_ms: float, jitter_ms: float, loss: float, seed: int = 0
+    ) -> Impairment:
         """Delay (uniform in ``delay_ms ± jitter_ms``) and lose (probability ``loss``) every packet
         on ``name``'s link, in both directions."""
         if not (0 <= jitter_ms <= delay_ms <= 10_000 and 0.0 <= loss < 1.0):
@@ -226,7 +261,14 @@ class NetLab:
         host = self.hosts[name]
         imp = Impairment(host, self.netem_backend, delay_ms, jitter_ms, loss)
         if imp.backend == "netem":
-            spec = ["netem", "delay", f"{delay_ms}ms", f"{jitter_ms}ms", "loss", f"{loss * 100:.3f}%"]
+            spec = [
+                "netem",
+                "delay",
+                f"{delay_ms}ms",
+                f"{jitter_ms}ms",
+                "loss",
+                f"{loss * 100:.3f}%",
+            ]
             for ns, dev in ((host.ns, IFNAME), (self.switch, host.port)):
                 _run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root", *spec])
                 imp._ports.append((ns, dev))
@@ -243,6 +285,20 @@ class NetLab:
                 rest = imp.proc.communicate(timeout=5)[0].decode()
                 raise NetLabError(f"link emulator did not start on {name}: {first} {rest}")
             for chain, flag in (("OUTPUT", "-o"), ("INPUT", "-i")):
-                _run(host.exec_argv(["iptables", "-A", chain, flag, IFNAME, "-j", "NFQUEUE", "--queue-num", queue]))
+                _run(
+                    host.exec_argv(
+                        [
+                            "iptables",
+                            "-A",
+                            chain,
+                            flag,
+                            IFNAME,
+                            "-j",
+                            "NFQUEUE",
+                            "--queue-num",
+                            queue,
+                        ]
+                    )
+                )
         self.impairments.append(imp)
         return imp

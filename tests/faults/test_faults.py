@@ -51,11 +51,19 @@ def test_the_lab_is_private_and_removed_even_on_failure(tmp_path):
     assert stale in remove_stale_labs() and stale not in list_namespaces()
     with pytest.raises(RuntimeError), NetLab() as net:
         a, b = net.add_host("a"), net.add_host("b")
-        addrs = subprocess.run(a.exec_argv(["ip", "-4", "-o", "addr"]), capture_output=True, text=True, check=True).stdout
+        addrs = subprocess.run(
+            a.exec_argv(["ip", "-4", "-o", "addr"]), capture_output=True, text=True, check=True
+        ).stdout
         assert f"{a.ip}/24" in addrs and a.ip.startswith("10.77.0.")
-        routes = subprocess.run(a.exec_argv(["ip", "route"]), capture_output=True, text=True, check=True).stdout
+        routes = subprocess.run(
+            a.exec_argv(["ip", "route"]), capture_output=True, text=True, check=True
+        ).stdout
         assert "default" not in routes, routes  # nothing can leave the lab
-        ping = [*b.exec_argv(["python3", "-c", f"import socket; socket.create_connection(('{a.ip}', 9), 1)"])]
+        ping = [
+            *b.exec_argv(
+                ["python3", "-c", f"import socket; socket.create_connection(('{a.ip}', 9), 1)"]
+            )
+        ]
         net.link_down("b")
         down = subprocess.run(ping, capture_output=True, text=True)
         assert "unreachable" in down.stderr, down.stderr
