@@ -624,7 +624,7 @@ def _rejoin_mode(lab: FaultLab, robot: str, t_heal: float, res: FaultResult) -> 
 
 
 def run_matrix(workdir: Path, faults: Sequence[str], groups: Sequence[str], robots: Sequence[str], oracle: bool,
-               robot: str = "d1", netem: str = "auto", fresh_lab_per_fault: bool = True,
+               robot: str = "d1", netem: str = "auto", fresh_lab_per_fault: bool = True, phase_timeout_s: float = 240.0,
                on_result: Callable[[FaultResult], None] | None = None) -> tuple[list[FaultResult], dict[str, int]]:  # fmt: skip
     """Every fault at every phase group. Returns the results and the lab-wide counts
     (``tasks_lost``, ``process_crashes``)."""
@@ -635,7 +635,7 @@ def run_matrix(workdir: Path, faults: Sequence[str], groups: Sequence[str], robo
     for n, chunk in enumerate(chunks):
         with FaultLab(workdir / f"lab{n:02d}", robots=robots, oracle=oracle, netem=netem) as lab:
             for group, fault in chunk:
-                res = inject(lab, fault, group, robot)
+                res = inject(lab, fault, group, robot, phase_timeout_s)
                 results.append(res)
                 if on_result:
                     on_result(res)
@@ -688,6 +688,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="link impairment backend",
     )
+    p.add_argument("--phase-timeout", type=float, default=240.0, help="wait this long for the phase [s]")
     p.add_argument(
         "--one-lab",
         action="store_true",
@@ -717,7 +718,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
               f"detect={r.detect_latency_s} rejoin={r.rejoin_s} -> {r.outcome} {'; '.join(r.notes)}", file=sys.stderr, flush=True)  # fmt: skip
 
     results, counts = run_matrix(workdir, faults, groups, robots, args.oracle, args.robot, args.netem,
-                                 fresh_lab_per_fault=not args.one_lab, on_result=progress)  # fmt: skip
+                                 fresh_lab_per_fault=not args.one_lab, phase_timeout_s=args.phase_timeout, on_result=progress)  # fmt: skip
     from bench.fault_input import input_hardening
 
     input_counts = input_hardening(workdir / "input", args.malformed)
