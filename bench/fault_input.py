@@ -19,13 +19,14 @@ import copy
 import json
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import zenoh
-from hypothesis import HealthCheck, given, settings
 
-from bench.fuzz_payloads import malformed_payloads
+from bench.fuzz_payloads import draw_payloads, malformed_payloads
 from common.harness import Fleet
 from common.keys import Keys
 from common.messages import (
@@ -45,16 +46,25 @@ from common.zenoh_config import ZenohSettings, free_tcp_port
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
 
 
-def _collect(cls: type, n: int) -> list[bytes]:
-    out: list[bytes] = []
-
-    @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
-    @given(case=malformed_payloads(cls))
-    def draw(case: Any) -> None:
-        out.append(case.payload)
-
-    draw()
-    return out[:n]
+@contextmanager
+def input_fleet(workdir: Path, fleet: str) -> Iterator[Fleet]:
+    """A simulator, agent d1 and a coordinator on a loopback router, d1 idle."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    world = WorldConfig(
+        name="fuzz",
+        robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0)),
+                RobotConfig(id="d3", variant="sensors", start=Pose2D(x=1.0, y=-1.5))],
+        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))],
+    )  # fmt: skip
+    wf = workdir / "world.yaml"
+    wf.write_text(world.to_yaml())
+    with Fleet(workdir, fleet=fleet) as f:
+        f.start_sim(wf)
+        f.start_agent("d1")
+        f.start("coordinator", "coordinator", "--db", str(workdir / "tasks.db"))
+        f.wait_alive({f.keys.robot_alive("d1"), f.keys.sim_alive, f.keys.coordinator_alive}, 90)
+        f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode == "idle", 30)
+        yield f
 
 
 def _accepted_reply(cls: type, raw: bytes) -> bool:
@@ -74,19 +84,8 @@ def _accepted_reply(cls: type, raw: bytes) -> bool:
 def malformed(workdir: Path, n: int) -> dict[str, int]:
     if n <= 0:
         return {"malformed_sent": 0, "malformed_accepted": 0}
-    workdir.mkdir(parents=True, exist_ok=True)
-    world = WorldConfig(name="faults-input",
-                        robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0))],
-                        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))])  # fmt: skip
-    wf = workdir / "world.yaml"
-    wf.write_text(world.to_yaml())
     sent = accepted = 0
-    with Fleet(workdir, fleet="faultsin") as f:
-        f.start_sim(wf)
-        f.start_agent("d1")
-        f.start("coordinator", "coordinator", "--db", str(workdir / "tasks.db"))
-        f.wait_alive({f.keys.robot_alive("d1"), f.keys.sim_alive, f.keys.coordinator_alive}, 90)
-        f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode == "idle", 30)
+    with input_fleet(workdir, "faultsin") as f:
         per = max(1, n // 5)
 
         def agent_rejected() -> int:
@@ -109,7 +108,7 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
                     with lock:
                         acc[0] += 1
 
-            for p in _collect(cls, per):
+            for p in draw_payloads(malformed_payloads(cls), per):
                 pending.acquire()
                 f.session.get(key, payload=p, timeout=2.0, handler=on_reply)
                 pending.release()
@@ -120,7 +119,7 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
         # coordinator. Sent in chunks, each waiting for the receivers' counters to catch up.
         for key, cls, counter in ((f.keys.robot_plan("d7"), Plan, agent_rejected),
                                   (f.keys.robot_detections("d7"), ObjectDetection, coord_rejected)):  # fmt: skip
-            payloads = _collect(cls, per)
+            payloads = draw_payloads(malformed_payloads(cls), per)
             start = counter()
             for i in range(0, len(payloads), 50):
                 for p in payloads[i : i + 50]:

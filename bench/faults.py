@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from comanip.scenario import OBJECT_ID, Scenario, world_for
+from common.errors import ComanipError
 from common.keys import Keys
 from common.netns import NetLab
 from common.process import ManagedProcess, comanip_command
@@ -315,13 +316,31 @@ class FaultLab:
             time.sleep(0.3)
 
     # --- tasks --------------------------------------------------------------------------
+    def wait_fleet_ready(self, timeout_s: float = 60.0) -> bool:
+        """Until the coordinator sees every robot alive and out of fault (after a fault healed)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            rep = self.request("fleet")
+            ready = {
+                f["robot_id"]
+                for f in rep.get("fleet", [])
+                if f["alive"] and f["variant"] and f["mode"] != "fault"
+            }
+            if set(self.robots) <= ready:
+                return True
+            time.sleep(0.5)
+        return False
+
     def submit(self) -> str:
+        """Submit the scenario's carry; raises ComanipError with the coordinator's reason."""
+        if not self.wait_fleet_ready():
+            log.warning("submitting with part of the fleet not ready")
         robots = list(self.arms) if self.oracle else []
         rep = self.request(
             "submit", object=OBJECT_ID, goal=list(self.scenario.goal), robots=robots, timeout_s=30.0
         )
         if not rep.get("ok") or not rep.get("tasks"):
-            raise AssertionError(f"the coordinator rejected the task: {rep}")
+            raise ComanipError(f"the coordinator rejected the task: {rep.get('reason')}")
         tid = rep["tasks"][0]["task_id"]
         self.submitted.append(tid)
         return tid
@@ -478,7 +497,11 @@ def inject(
     partners = [r for r in lab.arms if r != robot]
     tid = lab.submitted[-1] if lab.submitted else ""
     if not tid or lab.task_phase(tid)[0] in END_KINDS:
-        tid = lab.submit()
+        try:
+            tid = lab.submit()
+        except ComanipError as exc:
+            res.notes.append(f"{exc}: not injected")
+            return res
     res.task_id = tid
     state, phase = _wait_phase(lab, tid, group, phase_timeout_s)
     res.phase_at_injection = phase
@@ -688,7 +711,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="link impairment backend",
     )
-    p.add_argument("--phase-timeout", type=float, default=240.0, help="wait this long for the phase [s]")
+    p.add_argument(
+        "--phase-timeout", type=float, default=240.0, help="wait this long for the phase [s]"
+    )
     p.add_argument(
         "--one-lab",
         action="store_true",

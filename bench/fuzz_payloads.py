@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from common import messages as m
@@ -500,3 +501,16 @@ def stamped_payloads(
     future = st.floats(now + max_future_s + 1e-3, now + 1e9, allow_nan=False)
     stamps = future if now - max_age_s - 1e-3 < 0 else stale | future
     return stamps.map(lambda s: (_pack({**body, "stamp": s}), s))
+
+
+def draw_payloads(strategy: st.SearchStrategy[Any], n: int) -> list[bytes]:
+    """``n`` payloads drawn from ``strategy`` (of :class:`FuzzCase` or ``(payload, stamp)``), outside a test."""
+    out: list[bytes] = []
+
+    @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(case=strategy)
+    def draw(case: Any) -> None:
+        out.append(case.payload if hasattr(case, "payload") else case[0])
+
+    draw()
+    return out

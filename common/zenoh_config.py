@@ -19,6 +19,7 @@ from common.keys import DEFAULT_FLEET, Keys, check_name
 
 MODES = ("peer", "client", "router")
 DEFAULT_LEASE_MS = 1000
+MULTICAST_OPEN_TIMEOUT_MS = 2000
 
 
 @dataclass
@@ -66,6 +67,13 @@ class ZenohSettings:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         if not self.multicast_scouting:
             conf.insert_json5("scouting/multicast/enabled", "false")
+        elif not self.config_file:
+            # Peers that find each other by multicast connect as soon as either hears the other
+            # (Zenoh's default lets only the greater id connect, on its own scouting period of up
+            # to 8 s), and give up on an unreachable locator in 2 s rather than 10: a robot back
+            # from a partition rejoins the whole mesh in a second or two.
+            conf.insert_json5("scouting/multicast/autoconnect_strategy", json.dumps({"peer": {"to_peer": "always", "to_router": "always"}}))
+            conf.insert_json5("transport/unicast/open_timeout", str(MULTICAST_OPEN_TIMEOUT_MS))
         conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
         for path, value in self.extra.items():
             conf.insert_json5(path, json.dumps(value))

@@ -11,8 +11,9 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
 
+from bench.fault_input import input_fleet
+from bench.fuzz_payloads import draw_payloads, malformed_payloads, stamped_payloads
 from common.harness import Fleet
 from common.messages import (
     BidRequest,
@@ -28,8 +29,6 @@ from common.messages import (
     TaskReply,
     TaskRequest,
 )
-from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
-from bench.fuzz_payloads import malformed_payloads, stamped_payloads
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 N = 1000
@@ -37,21 +36,7 @@ N = 1000
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fuzz")
-    world = WorldConfig(
-        name="fuzz",
-        robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0)),
-                RobotConfig(id="d3", variant="sensors", start=Pose2D(x=1.0, y=-1.5))],
-        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))],
-    )
-    wf = tmp / "world.yaml"
-    wf.write_text(world.to_yaml())
-    with Fleet(tmp, fleet="fuzz") as f:
-        f.start_sim(wf)
-        f.start_agent("d1")
-        f.start("coordinator", "coordinator", "--db", str(tmp / "tasks.db"))
-        f.wait_alive({f.keys.robot_alive("d1"), f.keys.sim_alive, f.keys.coordinator_alive}, 90)
-        f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode == "idle", 30)
+    with input_fleet(tmp_path_factory.mktemp("fuzz"), fleet="fuzz") as f:
         yield f
 
 
@@ -93,18 +78,6 @@ def blast(f: Fleet, key: str, payloads: list[bytes], query: bool = False,
             time.sleep(0.02)
 
 
-def collect(strategy, n: int) -> list[bytes]:
-    out: list[bytes] = []
-
-    @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
-    @given(case=strategy)
-    def draw(case) -> None:
-        out.append(case.payload if hasattr(case, "payload") else case[0])
-
-    draw()
-    return out
-
-
 TARGETS = [
     # (name, key builder, message class, is a queryable)
     ("sim cmd", lambda k: k.sim_cmd("d1"), Command, False),
@@ -127,7 +100,7 @@ def test_malformed_payloads_are_rejected_and_change_nothing(fleet, name, key_of,
     before = agent_state(f)
     coord_before = coordinator_rejected(f)
     tasks_before = f.query(f.keys.coordinator_tasks, TaskRequest(op="list"), TaskReply)
-    payloads = collect(malformed_payloads(cls), N)
+    payloads = draw_payloads(malformed_payloads(cls), N)
     assert len(payloads) >= N
     t0 = time.monotonic()
     counted = (lambda: agent_state(f).rejected) if name.startswith(("agent", "peer")) else None
@@ -156,8 +129,8 @@ def test_stale_and_future_stamps_are_rejected(fleet):
     f = fleet
     now = agent_state(f).stamp
     before = agent_state(f).rejected
-    goals = collect(stamped_payloads(Goal, now, max_age_s=6.0, max_future_s=3.5), 200)
-    plans = collect(stamped_payloads(Plan, now, max_age_s=10.0, max_future_s=1.5), 200)
+    goals = draw_payloads(stamped_payloads(Goal, now, max_age_s=6.0, max_future_s=3.5), 200)
+    plans = draw_payloads(stamped_payloads(Plan, now, max_age_s=10.0, max_future_s=1.5), 200)
     blast(f, f.keys.robot_goal("d1"), goals, query=True)
     blast(f, f.keys.robot_plan("d7"), plans)
     _, st_ = f.wait_for(f.keys.robot_state("d1"), lambda m: m.rejected >= before + 380, 30)

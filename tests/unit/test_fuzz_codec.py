@@ -10,7 +10,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from common.messages import MESSAGE_TYPES, MessageError, check_stamp, decode, decode_any, encode
 from bench.fuzz_payloads import (
     FuzzCase,
     kinds,
@@ -18,6 +17,7 @@ from bench.fuzz_payloads import (
     stamped_payloads,
     valid_message,
 )
+from common.messages import MESSAGE_TYPES, MessageError, check_stamp, decode, decode_any, encode
 
 N_MALFORMED = 1000
 BATCH = 20  # payloads per hypothesis example: the engine's overhead is per example
