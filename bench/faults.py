@@ -75,6 +75,7 @@ SCENARIO = Scenario(
     box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5)
 )
 END_KINDS = ("done", "failed", "cancelled")
+SUBMIT_ATTEMPTS = 3  # tasks tried per fault when one ends before the phase is reached
 
 
 @dataclass
@@ -496,14 +497,22 @@ def inject(
     res = FaultResult(fault, group, robot)
     partners = [r for r in lab.arms if r != robot]
     tid = lab.submitted[-1] if lab.submitted else ""
-    if not tid or lab.task_phase(tid)[0] in END_KINDS:
-        try:
-            tid = lab.submit()
-        except ComanipError as exc:
-            res.notes.append(f"{exc}: not injected")
-            return res
-    res.task_id = tid
-    state, phase = _wait_phase(lab, tid, group, phase_timeout_s)
+    deadline = time.monotonic() + phase_timeout_s
+    state, phase = "timeout", ""
+    for _attempt in range(SUBMIT_ATTEMPTS):
+        if not tid or lab.task_phase(tid)[0] in END_KINDS:
+            try:
+                tid = lab.submit()
+            except ComanipError as exc:
+                res.notes.append(f"{exc}")
+                tid = ""
+                continue
+        res.task_id = tid
+        state, phase = _wait_phase(lab, tid, group, max(0.0, deadline - time.monotonic()))
+        if state != "ended":
+            break
+        # The task ended before the phase came, without any fault of ours: try a new one.
+        res.notes.append(f"task {tid} ended at {phase!r} before {group}")
     res.phase_at_injection = phase
     if state != "ok":
         res.notes.append(f"phase {group} not reached ({state}; task at {phase!r}): not injected")

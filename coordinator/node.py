@@ -626,7 +626,12 @@ class Coordinator:
         if runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP):
             self._note_arrivals(runner, obs, now)
         if runner.state.phase == Phase.GRASP and now - runner.state.entered_at < self.s.squeeze_dwell_s:
-            # Let the squeeze build up before anything is asked of it.
+            # Let the squeeze build up before anything is asked of it; a robot lost meanwhile
+            # still holds the task at once.
+            res = phases.check_robots(runner.plan, runner.state, obs, self.phase_cfg)
+            if res is not None and res.transitions:
+                self._apply(runner, res, now)
+                return
             self._progress(runner, obs, {}, now)
             return
         res = phases.step(runner.plan, runner.state, obs, self.phase_cfg)

@@ -797,15 +797,13 @@ def resume_hold(
     return _enter(plan, new, target, now, reason, None, cfg)
 
 
-def step(
+def check_robots(
     plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None
-) -> StepResult:
-    """One tick: check robots, evaluate the phase's criterion, advance or time out."""
+) -> StepResult | None:
+    """The task held if one of its robots is lost, in fault, or unobserved for longer than
+    ``max_observation_age_s`` (a step that waits for it before that); None if all are well."""
     cfg = config or PhaseConfig()
     now = obs.now
-    if state.phase in TERMINAL or state.phase in (Phase.HELD, Phase.PENDING):
-        return StepResult(state, {}, (), Criterion(state.phase == Phase.DONE, state.reason))
-    # Robots: lost, in fault, or unobserved -> hold.
     for rid in plan.robots:
         o = obs.robots.get(rid)
         if rid in obs.lost:
@@ -825,6 +823,20 @@ def step(
             if now - state.entered_at > cfg.max_observation_age_s:
                 return _enter(plan, state, Phase.HELD, now, f"robot {rid} silent ({age})", obs, cfg)
             return StepResult(state, {}, (), Criterion(False, f"waiting for {rid} ({age})"))
+    return None
+
+
+def step(
+    plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None
+) -> StepResult:
+    """One tick: check robots, evaluate the phase's criterion, advance or time out."""
+    cfg = config or PhaseConfig()
+    now = obs.now
+    if state.phase in TERMINAL or state.phase in (Phase.HELD, Phase.PENDING):
+        return StepResult(state, {}, (), Criterion(state.phase == Phase.DONE, state.reason))
+    waiting = check_robots(plan, state, obs, cfg)
+    if waiting is not None:
+        return waiting
     goals: dict[str, Goal] = {}
     metrics: dict[str, float] = {}
     if state.phase in (Phase.LIFT, Phase.CARRY, Phase.PLACE) and state.carry is not None:

@@ -17,6 +17,7 @@ from coordinator.phases import (
     RobotObservation,
     StepResult,
     align_yaw,
+    check_robots,
     fail,
     hold,
     restore,
@@ -180,6 +181,16 @@ def test_fault_and_silence_hold_the_task() -> None:
     silent = {"d1": robots.observe(2.0).robots["d1"]}
     r = step(plan, res.state, Observations(2.0, silent), CFG)
     assert r.state.phase == Phase.HELD and "d2 silent" in r.state.reason
+
+
+def test_check_robots_alone_holds_for_a_lost_robot_and_passes_a_well_fleet() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    assert check_robots(plan, res.state, robots.observe(1.0), CFG) is None
+    r = check_robots(plan, res.state, robots.observe(1.0, lost=frozenset({"d1"})), CFG)
+    assert r is not None and r.state.phase == Phase.HELD and "d1 lost" in r.state.reason
+    assert [t.to_phase for t in r.transitions] == [Phase.HELD]
 
 
 def test_a_stretching_grasp_fails_the_carry() -> None:
