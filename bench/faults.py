@@ -120,6 +120,7 @@ class FaultLab:
         self.procs: dict[str, ManagedProcess] = {}
         self.expected_down: set[str] = set()
         self.crashes: list[str] = []
+        self.unclean: list[str] = []  # processes that did not exit 0 when stopped with SIGINT
         self.lines: list[Line] = []
         self.cond = threading.Condition()
         self.probe: subprocess.Popen[str] | None = None
@@ -170,8 +171,11 @@ class FaultLab:
             time.sleep(0.5)
 
     def close(self) -> None:
-        for p in list(self.procs.values()):
-            p.stop(timeout_s=8.0)
+        for name, p in list(self.procs.items()):
+            running = p.alive()
+            rc = p.stop(timeout_s=8.0)
+            if running and rc != 0:
+                self.unclean.append(f"{name} (exit {rc})")
         if self.probe is not None and self.probe.poll() is None:
             try:
                 assert self.probe.stdin is not None
@@ -661,7 +665,7 @@ def run_matrix(workdir: Path, faults: Sequence[str], groups: Sequence[str], robo
     """Every fault at every phase group. Returns the results and the lab-wide counts
     (``tasks_lost``, ``process_crashes``)."""
     results: list[FaultResult] = []
-    counts = {"tasks_lost": 0, "process_crashes": 0, "tasks_submitted": 0}
+    counts = {"tasks_lost": 0, "process_crashes": 0, "tasks_submitted": 0, "unclean_exits": 0}
     plan = [(g, f) for g in groups for f in faults]
     chunks = [[p] for p in plan] if fresh_lab_per_fault else [plan]
     for n, chunk in enumerate(chunks):
@@ -675,6 +679,9 @@ def run_matrix(workdir: Path, faults: Sequence[str], groups: Sequence[str], robo
             counts["tasks_submitted"] += len(lab.submitted)
             lab.check_crashes()
             counts["process_crashes"] += len(lab.crashes)
+        counts["unclean_exits"] += len(lab.unclean)
+        if lab.unclean:
+            log.warning("unclean exits: %s", lab.unclean)
     return results, counts
 
 
@@ -691,6 +698,8 @@ def summarize(
         "unrecovered": sum(1 for r in injected if not r.recovered),
         "tasks_lost": counts["tasks_lost"],
         "process_crashes": counts["process_crashes"],
+        "unclean_exits": counts["unclean_exits"],
+        "tasks_submitted": counts["tasks_submitted"],
         "max_stop_latency_s": max(stops) if stops else None,
         "max_detect_latency_s": max(detects) if detects else None,
         "max_watchdog_latency_s": max(dogs) if dogs else None,

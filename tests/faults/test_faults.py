@@ -30,6 +30,7 @@ def lab(tmp_path):
     with FaultLab(tmp_path, robots=("d1", "d2"), oracle=True) as lab:
         yield lab
     assert not lab.net.namespaces(), "namespaces left behind"
+    assert not lab.unclean, f"processes that did not exit cleanly on SIGINT: {lab.unclean}"
 
 
 def assert_safe(lab: FaultLab, res: FaultResult, stop: bool = True, detect: bool = True) -> None:
@@ -90,7 +91,8 @@ def test_agent_killed_and_restarted_during_approach(lab):
 def test_coordinator_killed_and_restarted_during_approach(lab):
     res = inject(lab, "restart-coordinator", "approach")
     assert_safe(lab, res, stop=False, detect=False)
-    assert lab.stored_tasks() == {lab.submitted[0]: "active"} or res.outcome.startswith("done")
+    # The restarted coordinator read the task back from SQLite and carries on with it.
+    assert lab.stored_tasks()[res.task_id] in ("active", "done"), lab.stored_tasks()
 
 
 def test_simulator_killed_and_restarted_during_approach(lab):
