@@ -458,9 +458,15 @@ def _rejoin(
 
 
 def _outcome(
-    lab: FaultLab, tid: str, t_heal: float, res: FaultResult, timeout_s: float = 40.0
+    lab: FaultLab,
+    tid: str,
+    t_heal: float,
+    res: FaultResult,
+    timeout_s: float = 40.0,
+    fail_ok: bool = False,
 ) -> None:
-    """What the task did after the fault healed."""
+    """What the task did after the fault healed. It recovered if it resumed, was re-planned or
+    finished; with ``fail_ok`` (a degraded link) also if it stopped with a reason."""
     ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in
                        ("resumed", "replan", "assigned", "phase", *END_KINDS), timeout_s, after=t_heal)  # fmt: skip
     if ev is None:
@@ -471,7 +477,7 @@ def _outcome(
             )
             detail = ended["detail"] if ended else ""
             res.outcome = "done" if kind == "done" else f"{kind} before healing: {detail}"
-            res.recovered = kind == "done"
+            res.recovered = kind == "done" or (fail_ok and bool(detail))
         elif kind and kind != "held":
             # Nothing needed resuming (the fault never held it): it goes on where it was.
             res.outcome, res.recovered = f"running ({phase})", True
@@ -481,7 +487,7 @@ def _outcome(
     kind = ev["kind"]
     if kind in ("failed", "cancelled"):
         res.outcome = f"failed: {ev['detail']}"
-        res.recovered = bool(ev["detail"])
+        res.recovered = fail_ok and bool(ev["detail"])
     elif kind == "done":
         res.outcome, res.recovered = "done", True
     elif kind in ("replan", "assigned"):
@@ -628,7 +634,7 @@ def inject(
                            0.0, after=mark["t"])  # fmt: skip
         if ev is not None:
             res.notes.append(f"under netem: {ev['kind']} {ev['detail']}")
-        _outcome(lab, tid, t_heal, res, timeout_s=30.0)
+        _outcome(lab, tid, t_heal, res, timeout_s=30.0, fail_ok=True)
     else:
         raise ValueError(f"fault {fault!r} is not valid: use one of {FAULTS}")
     res.crashed = lab.check_crashes()
