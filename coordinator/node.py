@@ -599,6 +599,10 @@ class Coordinator:
                     self._finish(runner, "failed", str(exc))
 
     def _advance(self, runner: TaskRunner, now: float) -> None:
+        if now < runner.stage_since:
+            # The clock went back: a restarted simulator, or a restarted coordinator that took
+            # its tasks up on wall time before the sim clock came. The stage's timer starts again.
+            runner.stage_since = now
         if runner.stage == "perceive":
             est = self._object_estimate(runner.spec.object_id, now)
             ready = len(self._capable(runner.spec, set())) >= 2
