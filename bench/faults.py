@@ -478,8 +478,17 @@ def _outcome(
             detail = ended["detail"] if ended else ""
             res.outcome = "done" if kind == "done" else f"{kind} before healing: {detail}"
             res.recovered = kind == "done" or (fail_ok and bool(detail))
-        elif kind and kind != "held":
-            # Nothing needed resuming (the fault never held it): it goes on where it was.
+        elif (
+            kind
+            and kind != "held"
+            and lab.find_line(
+                lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] == "progress",
+                0.0,
+                after=t_heal,
+            )
+        ):
+            # Nothing needed resuming (the fault never held it) and the coordinator is still
+            # stepping it (its progress reports): it goes on where it was.
             res.outcome, res.recovered = f"running ({phase})", True
         else:
             res.outcome = f"still {kind or 'unknown'} {phase} {timeout_s:.0f} s after healing"
