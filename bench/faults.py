@@ -470,28 +470,40 @@ def _outcome(
     ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in
                        ("resumed", "replan", "assigned", "phase", *END_KINDS), timeout_s, after=t_heal)  # fmt: skip
     if ev is None:
-        kind, phase = lab.task_phase(tid)
-        if kind in END_KINDS:
-            ended = lab.find_line(
-                lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in END_KINDS, 0.0
-            )
-            detail = ended["detail"] if ended else ""
-            res.outcome = "done" if kind == "done" else f"{kind} before healing: {detail}"
-            res.recovered = kind == "done" or (fail_ok and bool(detail))
-        elif (
-            kind
-            and kind != "held"
-            and lab.find_line(
-                lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] == "progress",
-                0.0,
-                after=t_heal,
-            )
-        ):
-            # Nothing needed resuming (the fault never held it) and the coordinator is still
-            # stepping it (its progress reports): it goes on where it was.
+        # No event since healing reached the observer (a peer mesh that re-forms after a
+        # partition can drop a few): ask the coordinator, whose answer comes from its store.
+        shown = lab.request("show", task_id=tid)
+        tasks = shown.get("tasks") or [{}]
+        status, phase, reason = (
+            tasks[0].get("status", ""),
+            tasks[0].get("phase", ""),
+            tasks[0].get("failure_reason", ""),
+        )
+        res.notes.append(
+            f"the coordinator reports the task {status or 'unknown'} at {phase!r} {reason}".rstrip()
+        )
+        progressing = lab.find_line(
+            lambda ln: (
+                ln["k"] == "event"
+                and ln["task"] == tid
+                and ln["kind"] == "progress"
+                and ln["phase"] != "held"
+            ),
+            0.0,
+            after=t_heal,
+        )
+        if status == "done":
+            res.outcome, res.recovered = "done", True
+        elif status in ("failed", "cancelled"):
+            res.outcome = f"failed: {reason}"
+            res.recovered = fail_ok and bool(reason)
+        elif status == "active" and phase not in ("held", "") and progressing:
+            # Stepped on since healing (its progress reports): resumed, or never held.
             res.outcome, res.recovered = f"running ({phase})", True
         else:
-            res.outcome = f"still {kind or 'unknown'} {phase} {timeout_s:.0f} s after healing"
+            res.outcome = (
+                f"still {status or 'unknown'} at {phase!r} {timeout_s:.0f} s after healing"
+            )
         return
     kind = ev["kind"]
     if kind in ("failed", "cancelled"):
