@@ -155,20 +155,8 @@ class FaultLab:
             self.keys.robot_alive(r) for r in self.robots
         }
         self.wait_alive(want, 150.0)
-        deadline = time.monotonic() + 90.0
-        while True:
-            rep = self.request("fleet")
-            ready = {
-                f["robot_id"]
-                for f in rep.get("fleet", [])
-                if f["alive"] and f["variant"] and f["mode"] != "fault"
-            }
-            if set(self.robots) <= ready:
-                return
-            if time.monotonic() > deadline:
-                raise AssertionError(f"the coordinator does not see the fleet: {rep}")
-            self.check_crashes()
-            time.sleep(0.5)
+        if not self.wait_fleet_ready(90.0):
+            raise AssertionError(f"the coordinator does not see the fleet; logs in {self.workdir}")
 
     def close(self) -> None:
         for name, p in list(self.procs.items()):
@@ -333,6 +321,8 @@ class FaultLab:
             }
             if set(self.robots) <= ready:
                 return True
+            if self.check_crashes():
+                return False
             time.sleep(0.5)
         return False
 
