@@ -158,6 +158,10 @@ class PhaseConfig:
     goal_tolerance_rad: float = 0.1
     max_stretch_m: float = 0.03
     max_observation_age_s: float = 0.5
+    #: While the box is lifted, carried or placed, a robot unheard for this long holds the task:
+    #: its partner must not go on moving the box alone, and a stretch measured against its last,
+    #: stale pose is no evidence of a lost grasp.
+    held_box_observation_age_s: float = 0.3
     window_horizon_s: float = 2.0
     window_dt_s: float = 0.1
     carry_limits: CarryLimits = field(default_factory=CarryLimits)
@@ -801,7 +805,8 @@ def check_robots(
     plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None
 ) -> StepResult | None:
     """The task held if one of its robots is lost, in fault, or unobserved for longer than
-    ``max_observation_age_s`` (a step that waits for it before that); None if all are well."""
+    ``max_observation_age_s`` (``held_box_observation_age_s`` with the box off the floor; a
+    step that waits for it before that); None if all are well."""
     cfg = config or PhaseConfig()
     now = obs.now
     for rid in plan.robots:
@@ -818,9 +823,14 @@ def check_robots(
                 obs,
                 cfg,
             )
-        if o is None or now - o.stamp > cfg.max_observation_age_s:
+        limit = (
+            min(cfg.held_box_observation_age_s, cfg.max_observation_age_s)
+            if state.phase in (Phase.LIFT, Phase.CARRY, Phase.PLACE)
+            else cfg.max_observation_age_s
+        )
+        if o is None or now - o.stamp > limit:
             age = "never seen" if o is None else f"last seen {now - o.stamp:.2f} s ago"
-            if now - state.entered_at > cfg.max_observation_age_s:
+            if now - state.entered_at > limit:
                 return _enter(plan, state, Phase.HELD, now, f"robot {rid} silent ({age})", obs, cfg)
             return StepResult(state, {}, (), Criterion(False, f"waiting for {rid} ({age})"))
     return None

@@ -206,6 +206,26 @@ def test_a_stretching_grasp_fails_the_carry() -> None:
     assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
 
 
+def test_a_robot_unheard_with_the_box_lifted_holds_rather_than_fails() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.LIFT:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    t = res.state.entered_at + 0.5
+    obs = robots.observe(t)
+    # d1 was last heard 0.35 s ago, where it stood; d2 has moved on: a stale "stretch".
+    stale = dict(obs.robots)
+    stale["d1"] = RobotObservation("d1", t - 0.35, robots.ee["d1"] @ _offset(-0.06))
+    r = step(plan, res.state, Observations(t, stale), CFG)
+    assert r.state.phase == Phase.HELD and "d1 silent" in r.state.reason, r.state.reason
+    # Before the grasp the same silence is within the tolerance.
+    approach = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    early = dict(robots.observe(2.0).robots)
+    early["d1"] = RobotObservation("d1", 2.0 - 0.35, robots.ee["d1"])
+    assert step(plan, approach.state, Observations(2.0, early), CFG).state.phase == Phase.APPROACH
+
+
 def test_tau_waits_for_a_lagging_robot() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
