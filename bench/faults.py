@@ -177,8 +177,12 @@ class FaultLab:
         self.net.close()
 
     def zenoh_args(self, host: str) -> list[str]:
+        """Peers with multicast scouting, each listening on its lab address. An agent also
+        names its driver's endpoint (the simulator's), as a robot's agent knows its own driver:
+        Zenoh redials a named endpoint after a partition, where a peer mesh found by scouting
+        alone can take tens of seconds to re-form every pair."""
         ip = self.net.hosts[host].ip
-        return [
+        args = [
             "--fleet-name",
             self.fleet,
             "--lease-ms",
@@ -186,6 +190,9 @@ class FaultLab:
             "-l",
             f"tcp/{ip}:{ZENOH_PORT}",
         ]
+        if host in self.robots:
+            args += ["-e", f"tcp/{self.net.hosts['sim'].ip}:{ZENOH_PORT}"]
+        return args
 
     def start_process(self, name: str) -> ManagedProcess:
         """(Re)start ``sim``, ``coord`` or an agent ``dN`` in its namespace."""
@@ -384,6 +391,16 @@ def _stop_latency(lab: FaultLab, robot: str, mark: Line, res: FaultResult) -> No
     command that reached the driver when the driver stopped the robot. The fault came at or after
     that command, so this bounds the time from the fault to the stop from above."""
     sim0 = mark["js"].get(robot)
+    with lab.cond:
+        before = [
+            ln for ln in lab.lines if ln["k"] == "js" and ln["r"] == robot and ln["t"] < mark["t"]
+        ]
+    if before and not before[-1]["fresh"]:
+        # No command was driving it when the fault came (an idle or starved agent): the driver
+        # had stopped it already.
+        res.stop_latency_s = 0.0
+        res.notes.append(f"{robot} was already stopped by its driver at the fault")
+        return
     stop = lab.find_line(
         lambda ln: ln["k"] == "js" and ln["r"] == robot and not ln["fresh"], 5.0, after=mark["t"]
     )
@@ -406,6 +423,13 @@ def _detect(
 ) -> None:
     ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed")
                        and robot in ln["detail"], 10.0, after=mark["t"])  # fmt: skip
+    first = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed"),
+                          0.0, after=mark["t"])  # fmt: skip
+    if first is not None and (ev is None or first["t"] < ev["t"]) and robot not in first["detail"]:
+        # The task was held already, for another reason (a partner's fault), before the lost
+        # robot was named: the partners were in their hold from then on.
+        res.notes.append(f"held first for another reason: {first['detail']}")
+        ev = first
     if ev is None:
         res.notes.append(
             f"the coordinator did not hold or fail the task within 10 s of losing {robot}"
