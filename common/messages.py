@@ -789,6 +789,7 @@ _FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset
             "arm_effort": ("arm_effort", _VEC),
             "gripper_position_rad": ("gripper_position_rad", _FINITE),
             "gripper_effort": ("gripper_effort", _FINITE),
+            "command_fresh": ("command_fresh", _bool), "command_age_s": ("command_age_s", _FINITE),
         },
         frozenset({"robot_id", "q", "dq", "base_twist", "wheel_speeds", "arm_effort"}),
     ),

@@ -8,6 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from bench.fuzz_payloads import valid_body, valid_message
 from common.messages import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
@@ -25,7 +26,6 @@ from common.messages import (
     decode_any,
     encode,
 )
-from tests.fuzz_payloads import valid_body, valid_message
 
 
 def make_plan(k: int = 4, s: int = 2) -> Plan:
