@@ -30,7 +30,9 @@ class AgentSettings(BaseModel):
     # MPC problem.
     horizon_s: float = Field(default=2.0, gt=0.1, le=10.0)
     horizon_nodes: int = Field(default=40, ge=5, le=200)
-    mpc_iterations: int = Field(default=1, ge=1, le=50)
+    # SLQ iterations per cycle: two cost about 3 ms of the 20 ms period and keep a solution
+    # that changes homotopy (a peer crossing the path) converged where one lags.
+    mpc_iterations: int = Field(default=2, ge=1, le=50)
     plan_samples: int = Field(default=11, ge=2, le=100)
     # Posture regularisation trades end-effector accuracy for a comfortable arm: small.
     mpc_posture_weight: float = Field(default=0.01, ge=0.0, le=10.0)

@@ -94,6 +94,16 @@ class Fleet:
                 assert left > 0, f"not alive after {timeout_s} s: {sorted(keys - self.alive)}"
                 self.cond.wait(min(left, 0.5))
 
+    def wait_gone(self, keys: set[str], timeout_s: float = 30.0) -> None:
+        """Until every liveliness token in ``keys`` is withdrawn (a killed process's token goes
+        when its session closes, a moment after the kill)."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while keys & self.alive:
+                left = deadline - time.monotonic()
+                assert left > 0, f"still alive after {timeout_s} s: {sorted(keys & self.alive)}"
+                self.cond.wait(min(left, 0.2))
+
     def wait_for(self, key: str, pred: Callable[[Message], bool], timeout_s: float, after: float = 0.0) -> tuple[float, Message]:
         """The first message on ``key`` received after monotonic time ``after`` with ``pred``."""
         deadline = time.monotonic() + timeout_s

@@ -96,6 +96,8 @@ def test_coordinator_killed_and_restarted_resumes_the_task(tmp_path):
         wait_event(f, tid, lambda m: m.kind == "assigned", 60)
         time.sleep(2.0)
         f.procs["coordinator"].kill()
+        # The old coordinator's token goes with its session; only then is "alive" the new one.
+        f.wait_gone({f.keys.coordinator_alive})
         start_coordinator(f, tmp_path)
         f.wait_alive({f.keys.coordinator_alive}, 60)
         # The store had the task: the new coordinator answers for it and takes it up again.

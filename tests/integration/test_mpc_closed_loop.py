@@ -13,6 +13,7 @@ import pytest
 
 from agents.mpc import Mpc, MpcSettings, Reference, SphereObstacles, TrackingWeights, robot_spheres
 from agents.mpc.kinematics import HorizonKinematics
+from agents.settings import AgentSettings
 from common.model_cli import home_configuration
 from common.robot import RobotModel, load_robot
 from common.se3 import exp3, log3
@@ -134,7 +135,10 @@ def test_moving_obstacle_crossing_the_path_keeps_clearance(robot: RobotModel) ->
     centres = np.array([[[1.0, 0.4, 0.3]], [[1.0, -2.6, 0.3]]])
     obs = SphereObstacles(times, centres, np.array([radius]))
     ref = Reference(ee_target=T)
-    run, _ = closed_loop(robot, q0, ref, duration_s=7.0, obstacles=obs, stop_at_goal=False)
+    # The agent's configuration of the MPC (iterations per cycle, posture weight).
+    agent = AgentSettings(robot_id="d1")
+    settings = MpcSettings(iterations_per_step=agent.mpc_iterations, posture_weight=agent.mpc_posture_weight)
+    run, _ = closed_loop(robot, q0, ref, duration_s=7.0, obstacles=obs, settings=settings, stop_at_goal=False)
     assert _worst_clearance(robot, run, obs) >= radius - 0.01
     pe, _ = ee_errors(robot, run.q[-1], T)
     assert pe <= 0.01, "the robot should get past the obstacle to its target"
