@@ -20,8 +20,9 @@ from common.se3 import wrap_angle
 
 Array = NDArray[np.float64]
 
-# Base centre behind a grasp pose along its approach [m]: the arm (mounted 0.16 m forward) reaches
-# the pose low in front of the chassis, and the base's collision spheres stay off the object.
+# Base centre behind a (pre-)grasp pose along its approach [m]: the arm (mounted 0.16 m forward)
+# reaches the pose low in front of the chassis, and the base's collision spheres stay off the
+# object.
 BASE_STANDOFF_M = 0.55
 
 
@@ -107,7 +108,8 @@ def evaluate_bid(
         base_cost = BaseNearPoint((float(bx), float(by)), yaw, yaw_weight=1.0)
     else:
         base_cost = BaseNearPoint((float(q_now[0]), float(q_now[1])))
-    cost = WeightedSum(((JointCentering(), 0.2), (base_cost, 1.0)))
+    # The base where it is put: joint centering would pull it back and stretch the arm out.
+    cost = WeightedSum(((JointCentering(), 0.2), (base_cost, 10.0)))
     q_start = q_now.copy()
     if n > 1e-6:
         q_start[:3] = (bx, by, q_now[2] + wrap_angle(yaw - float(q_now[2])))

@@ -30,6 +30,7 @@ from agents.mpc import (
 )
 from agents.settings import AgentSettings
 from common.messages import MAX_EE_FORCE_N, GripperCommand
+from common.mjcf import ARM_KP
 from common.robot import RobotModel
 
 log = logging.getLogger("comanip.agent")
@@ -73,6 +74,19 @@ def box_spheres(row: Array, max_radius_m: float = 0.15) -> tuple[Array, Array]:
     return world, np.full(len(world), r)
 
 
+def press_scale(tau: Array, gravity: Array, limit: Array) -> float:
+    """The largest s in [0, 1] with ``|gravity + s tau| <= limit`` at every joint: how much of
+    a press ``tau`` the joints can add to holding the arm up (0 when gravity alone is past a
+    limit in the press's direction)."""
+    s = 1.0
+    for t, g, lim in zip(tau, gravity, limit, strict=True):
+        if t > 1e-12:
+            s = min(s, (lim - g) / t)
+        elif t < -1e-12:
+            s = min(s, (-lim - g) / t)
+    return max(0.0, s)
+
+
 @dataclass(frozen=True)
 class PeerObstacle:
     robot_id: str
@@ -100,7 +114,9 @@ class ControlPlan:
 
 
 class Controller:
-    def __init__(self, robot: RobotModel, settings: AgentSettings) -> None:
+    def __init__(self, robot: RobotModel, settings: AgentSettings, arm_stiffness: Array | None = None) -> None:
+        """``arm_stiffness``: the arm servos' position gains [N m/rad] (the hybrid force control
+        keeps them out of the pressing direction); the description's servos by default."""
         self.robot = robot
         self.settings = settings
         self.mpc = Mpc(
@@ -123,6 +139,7 @@ class Controller:
         self.press_force_n = 0.0
         self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
+        self.arm_stiffness = np.asarray(ARM_KP if arm_stiffness is None else arm_stiffness, dtype=float)
         self._progress: dict[int, deque[tuple[float, float]]] = {}
 
     def reset(self) -> None:
@@ -162,8 +179,7 @@ class Controller:
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
-        self.press_force_n = min(ramp * goal.goal.ee_force_n, MAX_EE_FORCE_N)
-        return self.press(q, u, self.press_force_n, gripper, dt)
+        return self.press(q, u, min(ramp * goal.goal.ee_force_n, MAX_EE_FORCE_N), gripper, dt)
 
     @property
     def pressing(self) -> bool:
@@ -188,20 +204,35 @@ class Controller:
         Jl = J[:3, 3:]
         z = T[:3, 2]
         tau = Jl.T @ (force_n * z)
-        limit = s.contact_effort_fraction * self.arm_effort_nm
-        worst = float(np.max(np.abs(tau) / limit))
-        if worst > 1.0:
-            tau = tau / worst  # the same direction, within every joint's limit
+        scale = press_scale(tau, robot.gravity_torques(q)[3:], s.contact_effort_fraction * self.arm_effort_nm)
+        if scale < 1.0:
+            tau = tau * scale  # the same direction, within every joint's limit
             if not self._scaled_logged:
                 self._scaled_logged = True
-                log.warning("press of %.1f N exceeds the joints' effort share: pressing with %.1f N", force_n, force_n / worst)
+                log.warning("press of %.1f N and the arm's weight exceed the joints' effort share: pressing with %.1f N",
+                            force_n, force_n * scale)  # fmt: skip
+        self.press_force_n = force_n * scale
         prev = self._contact_target if self._contact_target is not None else qa
         dq = prev - qa + u[nb:] * max(dt, 0.0)
-        w = tau / max(float(np.linalg.norm(tau)), 1e-12)  # J'z, normalised: along the force
-        w_ee = float(z @ (Jl @ w))
-        if abs(w_ee) > 1e-9:
-            dq -= w * (float(z @ (Jl @ dq)) / w_ee)
-        dq = np.clip(dq, -s.contact_max_lead_rad, s.contact_max_lead_rad)
+        # The servos turn a target offset dq into torques K dq, and those into a wrench at the
+        # end effector. Its force along z is v . K dq with v = J^-1 (z, 0), the joint motion
+        # that translates the tool along z alone. Taking K v out of dq leaves that force to
+        # the feed-forward press alone (stiff servos would otherwise add or take tens of
+        # newtons for a milliradian).
+        try:
+            v = np.linalg.solve(J[:, 3:], np.r_[z, 0.0, 0.0, 0.0])
+        except np.linalg.LinAlgError:
+            v = Jl.T @ z
+        kv = self.arm_stiffness * v
+        kk = float(kv @ kv)
+        if kk > 1e-12:
+            dq -= kv * (float(kv @ dq) / kk)
+        # Scaled, not clipped joint by joint: clipping would turn dq off the plane it was
+        # projected into, and its component along the force would pull the pads off the face
+        # (or push them in) through the servos' stiffness, against the press.
+        lead = float(np.max(np.abs(dq)))
+        if lead > s.contact_max_lead_rad:
+            dq *= s.contact_max_lead_rad / lead
         lo = robot.limits.lower[3:] + 1e-3
         hi = robot.limits.upper[3:] - 1e-3
         target = np.clip(qa + dq, lo, hi)

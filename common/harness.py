@@ -33,6 +33,7 @@ class Fleet:
         self.cond = threading.Condition()
         self.samples: dict[str, list[tuple[float, Message]]] = defaultdict(list)
         self.alive: set[str] = set()
+        self.max_samples = 5000  # per key; the oldest fifth goes when a key has more
         self.session: Any = None
 
     def __enter__(self) -> Fleet:
@@ -59,8 +60,8 @@ class Fleet:
         with self.cond:
             lst = self.samples[key]
             lst.append((time.monotonic(), msg))
-            if len(lst) > 5000:
-                del lst[:1000]
+            if len(lst) > self.max_samples:
+                del lst[: self.max_samples // 5]
             self.cond.notify_all()
 
     def _on_alive(self, sample: Any) -> None:

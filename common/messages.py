@@ -274,6 +274,9 @@ class ObjectTruth(BaseModel):
     object_id: RobotId
     pose: Vec  # (7,) x, y, z, qw, qx, qy, qz
     size: Vec  # (3,) full lengths [m]
+    # Normal contact force on the box from each robot that touches it [N]: the squeeze as the
+    # physics has it, against what the agents report (``RobotState.ee_force_n``).
+    contact_forces_n: dict[RobotId, float] = Field(default_factory=dict, max_length=64)
 
 
 class Truth(Message):

@@ -173,6 +173,12 @@ class RobotModel:
             pin.computeFrameJacobian(self.model, self.data, arr, fid, pin.LOCAL_WORLD_ALIGNED)
         )
 
+    def gravity_torques(self, q: ArrayLike) -> Array:
+        """(nv,) generalized gravity torques at ``q`` [N m]: what the joints must hold against
+        the links' weight (zero for the planar base joints)."""
+        arr = self.check_q(q)
+        return np.array(pin.computeGeneralizedGravity(self.model, self.data, arr))
+
     def fk_and_jacobian(self, q: ArrayLike, frames: list[str]) -> list[tuple[Array, Array]]:
         """Poses and Jacobians of several frames from one kinematics pass."""
         arr = self.check_q(q)

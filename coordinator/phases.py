@@ -146,8 +146,13 @@ class PhaseConfig:
     contact_tolerance_rad: float = 0.15
     contact_tolerance_m: float = 0.03
     squeeze_effort_min: float = 0.3
-    #: The force each end effector presses on its face with in a flat grasp [N].
-    squeeze_force_n: float = 25.0
+    #: The force each end effector is asked to press on its face with in a flat grasp [N]...
+    squeeze_force_n: float = 20.0
+    #: ... and the least it must report (an agent presses with what its joints can add to
+    #: holding the arm up; a Gen3 Lite reaching a face centre 0.13 m above the floor has about
+    #: 9 N left on its shoulder): two pads of friction 1.5 (rubber on cardboard; the
+    #: simulator's pads) with 8 N hold 2.4 kg, more than the heaviest box the demo draws.
+    squeeze_min_force_n: float = 8.0
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0
@@ -355,18 +360,29 @@ def align_yaw(T: Array, T_ref: Array, period_rad: float = math.pi) -> Array:
 
 
 def _object_estimate(
-    plan: CarryPlan, obs: Observations, cfg: PhaseConfig, reference: Array
+    plan: CarryPlan, obs: Observations, cfg: PhaseConfig, reference: Array, in_hand: bool = False
 ) -> tuple[Array, str]:
     """Box pose from fresh perception (yaw aligned to ``reference``), else from the end
-    effectors (contact), else ``reference`` when some robot is not observed."""
+    effectors (contact), else ``reference`` when some robot is not observed.
+
+    ``in_hand``: the robots hold the box, so contact comes first. Their arms and bases then
+    hide much of it from the lidars, and a fit of what is left can be off by centimetres or
+    turned; the end effectors put it exactly where the grasps are."""
+    observed = all(r in obs.robots for r in plan.robots)
+    if in_hand and observed:
+        return _from_contact(plan, obs), "contact"
     if obs.object_pose is not None and obs.now - obs.object_stamp <= cfg.max_observation_age_s:
         T = np.asarray(obs.object_pose, dtype=float)
         return align_yaw(T, reference, obs.object_yaw_period_rad), "perception"
-    if any(r not in obs.robots for r in plan.robots):
+    if not observed:
         return reference, "plan"
+    return _from_contact(plan, obs), "contact"
+
+
+def _from_contact(plan: CarryPlan, obs: Observations) -> Array:
     ee = {r: obs.robots[r].ee_pose for r in plan.robots}
     grasps = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
-    return object_from_grasps(ee, grasps), "contact"
+    return object_from_grasps(ee, grasps)
 
 
 def placed_pose(plan: CarryPlan) -> Array:
@@ -445,13 +461,14 @@ def _grasp_criterion(
     if plan.strategy == "flat":
         for rid in plan.robots:
             pressing = obs.robots[rid].ee_force_n
-            if pressing < 0.9 * cfg.squeeze_force_n:
+            if pressing < cfg.squeeze_min_force_n:
                 return Criterion(
                     False,
-                    f"{rid} presses with {pressing:.1f} N of {cfg.squeeze_force_n:.0f} N: "
-                    "squeeze not confirmed",
+                    f"{rid} presses with {pressing:.1f} N of at least "
+                    f"{cfg.squeeze_min_force_n:.0f} N: squeeze not confirmed",
                 )
-        return Criterion(True, "every ee pressing on its face")
+        forces = ", ".join(f"{r} {obs.robots[r].ee_force_n:.1f} N" for r in plan.robots)
+        return Criterion(True, f"every ee pressing on its face ({forces})")
     if not state.gripper_closing:
         return Criterion(False, "every ee at its edge; closing the grippers")
     for rid in plan.robots:
@@ -687,7 +704,7 @@ def _enter(
     # restart); a hold that interrupted the carry resumes along the same one, where it was.
     if (phase == Phase.LIFT and state.phase != Phase.HELD) or (phase in CARRYING and state.carry is None):
         T = (
-            _object_estimate(plan, obs, cfg, state.T_world_obj)[0]
+            _object_estimate(plan, obs, cfg, state.T_world_obj, in_hand=True)[0]
             if obs is not None
             else state.T_world_obj
         )
@@ -734,7 +751,7 @@ def restore(
     if target in (Phase.RELEASE, Phase.RETREAT):
         T = placed_pose(plan)
     elif obs is not None and target in HOLDING:
-        T = _object_estimate(plan, obs, cfg, T)[0]
+        T = _object_estimate(plan, obs, cfg, T, in_hand=target in CARRYING)[0]
     base = PhaseState(Phase.PENDING, now, np.asarray(T, dtype=float), arrive_at)
     if target in (Phase.PENDING, Phase.DONE, Phase.FAILED):
         return StepResult(

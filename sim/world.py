@@ -637,11 +637,33 @@ class SimWorld:
 
     def truth(self) -> Truth:
         objects = [
-            ObjectTruth(object_id=b.name, pose=self.box_pose(b.name), size=np.array(b.size))
+            ObjectTruth(
+                object_id=b.name,
+                pose=self.box_pose(b.name),
+                size=np.array(b.size),
+                contact_forces_n=self._box_contacts(b.name),
+            )
             for b in self.config.boxes
         ]
         robots = {rid: self.base_pose(rid).tolist() for rid in self._robots}
         return Truth(stamp=self.time, objects=objects, robots=robots)
+
+    def _box_contacts(self, box: str) -> dict[str, float]:
+        """Normal force on box ``box`` from each robot that touches it [N]."""
+        m, d = self.model, self.data
+        gb = int(m.geom(f"box/{box}").id)
+        out: dict[str, float] = {}
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            other = c.geom2 if c.geom1 == gb else c.geom1 if c.geom2 == gb else -1
+            if other < 0:
+                continue
+            rid = m.geom(int(other)).name.split("/", 1)[0]
+            if rid in self._robots:
+                mujoco.mj_contactForce(m, d, i, f6)
+                out[rid] = out.get(rid, 0.0) + float(f6[0])
+        return out
 
     def contact_force(self, geom_a: str, geom_b_prefix: str) -> float:
         """Sum of normal contact forces [N] between geom ``geom_a`` and geoms whose names start

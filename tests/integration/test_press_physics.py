@@ -22,7 +22,7 @@ pytestmark = pytest.mark.integration
 
 SIZE = (0.5, 0.35, 0.25)
 MASS_KG = 1.2
-FORCE_N = 25.0
+FORCE_N = 20.0  # the coordinator's squeeze
 LIFT_M = 0.10
 DT = 0.01
 OPEN = GripperCommand(mode="position", value=0.0)
@@ -41,8 +41,8 @@ def test_two_arms_press_lift_and_hold_the_box_with_the_agents_press_law() -> Non
     robot = load_robot()
     world = SimWorld(WorldConfig(
         name="press",
-        robots=[RobotConfig(id="d1", start=Pose2D(x=-0.95), lidar=LidarConfig(enabled=False)),
-                RobotConfig(id="d2", start=Pose2D(x=0.95, yaw=np.pi), lidar=LidarConfig(enabled=False))],
+        robots=[RobotConfig(id="d1", start=Pose2D(x=-0.78), lidar=LidarConfig(enabled=False)),
+                RobotConfig(id="d2", start=Pose2D(x=0.78, yaw=np.pi), lidar=LidarConfig(enabled=False))],
         boxes=[BoxConfig(name="box", size=SIZE, mass_kg=MASS_KG)],
     ))  # fmt: skip
     world.step_for(0.5)
@@ -80,6 +80,10 @@ def test_two_arms_press_lift_and_hold_the_box_with_the_agents_press_law() -> Non
     assert world.box_pose("box")[2] == pytest.approx(z0, abs=1e-3)
     run(lambda r, t: contact[r], 1.0, FORCE_N)
     squeeze = [world.contact_force("box/box", f"{r}/") for r in grasp]
+    reported = [ctl[r].press_force_n for r in grasp]
+    # The ground truth publishes the same squeeze, per robot (for reports and diagnostics).
+    truth = world.truth().objects[0].contact_forces_n
+    assert sorted(truth) == sorted(grasp) and [truth[r] for r in grasp] == pytest.approx(squeeze)
     run(lifted_ref, 5.0, FORCE_N)
     lifted = world.box_pose("box")[2] - z0
     held = [world.contact_force("box/box", f"{r}/") for r in grasp]
@@ -92,9 +96,12 @@ def test_two_arms_press_lift_and_hold_the_box_with_the_agents_press_law() -> Non
     for _ in range(30):  # hold 3 s
         run(lambda r, t: lifted_ref(r, 10.0), 0.1, FORCE_N)
         slip = max(slip, *(float(np.linalg.norm(box_in_tool(r) - start[r])) for r in grasp))
-    print(f"squeeze {np.round(squeeze, 1)} N, lifted {lifted * 100:.1f} cm with {np.round(held, 1)} N, "
+    print(f"squeeze {np.round(squeeze, 1)} N (reported {np.round(reported, 1)} N), lifted {lifted * 100:.1f} cm with {np.round(held, 1)} N, "
           f"slip over 3 s {slip * 1000:.2f} mm")  # fmt: skip
-    assert min(squeeze) > 0.8 * FORCE_N  # the pads press with the force asked for
+    # The bases stand where the bids put them (0.5 m behind the grasp): the joints have the
+    # effort for the whole press, and the pads press with the force the agent reports.
+    assert min(reported) == pytest.approx(FORCE_N)
+    assert squeeze == pytest.approx(reported, rel=0.15)
     # Lifting, the pads still press hard enough to hold the box by friction (pads 1.5) with a
     # margin of two.
     assert min(held) > 2.0 * (MASS_KG * 9.81 / 2) / 1.5

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.control import CONTACT_SLACK_M, Controller
+from agents.control import CONTACT_SLACK_M, Controller, press_scale
 from agents.goals import GoalRejectedError, check_goal
 from agents.settings import AgentSettings
 from common.messages import Goal
@@ -60,19 +60,23 @@ def test_motion_is_integrated_except_along_the_force_axis(controller: Controller
     u[:3] = [0.1, 0.0, 0.0]
     u[3:] = [0.2, -0.1, 0.05, 0.0, 0.3, 0.0]
     controller.end_contact()
-    Jl = ROBOT.jacobian(q)[:3, 3:]
+    J = ROBOT.jacobian(q)[:, 3:]
     z = ROBOT.fk(q)[:3, 2]
+    # The servos' stiffness K turns a target offset d into the end-effector wrench
+    # J^-T K d; its force along z is v . K d, v the joint motion translating the tool along z.
+    Kv = controller.arm_stiffness * np.linalg.solve(J, np.r_[z, 0.0, 0.0, 0.0])
     targets = []
     for _ in range(3):  # the joints do not move: something holds the arm
         cmd = controller.press(q, u, 5.0, None, 0.01)
         np.testing.assert_allclose(cmd.base_twist, u[:3])
         targets.append(cmd.arm_position - q[3:])
     free = u[3:] * 0.01
+    free_rest = free - Kv * (Kv @ free) / (Kv @ Kv)
     for k, d in enumerate(targets, start=1):
         # The targets lead the joints as the MPC's rates integrate...
-        assert float(np.linalg.norm(d)) > 0.8 * k * float(np.linalg.norm(free - (z @ Jl @ free) * (Jl.T @ z) / np.sum((Jl.T @ z) ** 2)))
-        # ... but never along the force axis, where only J' F pushes.
-        assert abs(float(z @ (Jl @ d))) < 1e-9
+        np.testing.assert_allclose(d, k * free_rest, atol=1e-12)
+        # ... but the servos never push along the force axis, where only J' F pushes.
+        assert abs(float(Kv @ d)) < 1e-9 * float(np.linalg.norm(Kv))
     # Bounded: a blocked motion does not wind the targets up.
     for _ in range(500):
         cmd = controller.press(q, u, 5.0, None, 0.01)
@@ -132,3 +136,31 @@ def test_a_press_engages_only_in_front_of_the_face_and_ramps_up(controller: Cont
     assert controller.contact_command(q, u, far, 3.1, None, 0.01).arm_torque is not None
     controller.end_contact()
     assert not controller.pressing
+
+
+def test_the_press_fits_in_what_the_arm_weight_leaves_of_each_joint() -> None:
+    limit = np.array([8.0, 11.2, 8.0])
+    # Joint 2 holds 9.2 N m of arm: 2 N m are left for the press's 4 N m there, half of it.
+    assert press_scale(np.array([1.0, 4.0, -2.0]), np.array([0.0, 9.2, 1.0]), limit) == pytest.approx(0.5)
+    # A press against gravity gains room up to the opposite limit.
+    assert press_scale(np.array([0.0, -4.0, 0.0]), np.array([0.0, 9.2, 0.0]), limit) == 1.0
+    # Gravity alone past a limit in the press's direction: no press at all, never a negative one.
+    assert press_scale(np.array([0.0, 1.0, 0.0]), np.array([0.0, 12.0, 0.0]), limit) == 0.0
+
+
+def test_an_arm_stretched_to_a_low_face_reports_the_force_it_can_press_with(controller: Controller) -> None:
+    from common.ik import solve_ik
+
+    # A face 0.13 m above the floor, 0.75 m in front of the base: the shoulder holds the
+    # stretched arm's weight and has no room for a 20 N press.
+    q0 = home_configuration(ROBOT)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    T[:3, 3] = [0.75, 0.0, 0.13]
+    q = solve_ik(ROBOT, T, q0, "extended_jacobian").q
+    q[:3] = q0[:3]
+    controller.end_contact()
+    cmd = controller.press(q, np.zeros(ROBOT.nv), 20.0, None, 0.01)
+    assert 0.0 <= controller.press_force_n < 20.0
+    total = ROBOT.gravity_torques(q)[3:] + cmd.arm_torque
+    assert np.all(np.abs(total) <= SETTINGS.contact_effort_fraction * controller.arm_effort_nm + 1e-9)

@@ -244,16 +244,22 @@ def test_resume_points_retime_and_terminal_calls() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     mid_air = object_pose((1.5, 0.5, 0.25), 0.2)
+    # The robots hold the box in mid-air; perception, its view blocked by them, is 5 cm off
+    # and turned: the carry resumes from where the end effectors hold it.
+    for rid in plan.robots:
+        robots.ee[rid] = mid_air @ plan.grasp_of(rid).T_obj_grasp
+    seen = mid_air @ object_pose((0.05, 0.0, 0.0), 0.3)
     r = restore(
         plan,
         "carry",
         now=100.0,
         arrive_at=0.0,
-        obs=robots.observe(100.0, object_pose=mid_air, object_stamp=100.0),
+        obs=robots.observe(100.0, object_pose=seen, object_stamp=100.0),
         config=CFG,
     )
     assert r.state.phase == Phase.CARRY and r.state.carry is not None
-    np.testing.assert_allclose(r.state.carry.waypoints[0, :3], [1.5, 0.5, 0.25])
+    np.testing.assert_allclose(r.state.carry.waypoints[0, :3], [1.5, 0.5, 0.25], atol=1e-9)
+    assert r.state.carry.waypoints[0, 3] == pytest.approx(0.2)
     assert r.state.carry.waypoints[1, 2] == pytest.approx(0.25)  # the original carry height
     assert all(g.kind == "trajectory" for g in r.goals.values())
     r = restore(plan, "pre_grasp", now=100.0, arrive_at=110.0, config=CFG)
@@ -308,6 +314,30 @@ def test_a_flat_grasp_waits_until_every_robot_presses_with_the_squeeze_force() -
     now = res.state.entered_at + 0.5
     r = step(plan, res.state, robots.observe(now), CFG)
     assert r.state.phase == Phase.GRASP and "d2 presses with" in r.criterion.detail
-    robots.force["d2"] = CFG.squeeze_force_n
+    # An arm that can add only part of the asked force to holding itself up reports that
+    # part: enough to hold the box is enough to lift.
+    robots.force["d2"] = CFG.squeeze_min_force_n + 0.5
+    assert robots.force["d2"] < CFG.squeeze_force_n
     r = step(plan, r.state, robots.observe(now + 0.1), CFG)
     assert r.state.phase == Phase.LIFT
+
+
+def test_the_lift_starts_from_where_the_end_effectors_hold_the_box() -> None:
+    # The demo's failure: at the lift the lidars see the box half hidden by the robots that
+    # grip it, and a fit 6 cm off and turned by 90 degrees put the lift's references (and the
+    # bases' targets) on the wrong faces. The pads are on the box: their poses place it.
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.GRASP:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    robots.apply(res.goals)
+    held = {r: robots.ee[r].copy() for r in plan.robots}
+    wrong = plan.T_world_obj @ object_pose((0.06, 0.0, -0.01), np.pi / 2)
+    now = res.state.entered_at + 0.5
+    r = step(plan, res.state, robots.observe(now, object_pose=wrong, object_stamp=now), CFG)
+    assert r.state.phase == Phase.LIFT and r.state.carry is not None
+    for rid in plan.robots:
+        first = pose_from_xyzquat(r.goals[rid].traj_poses[0])
+        np.testing.assert_allclose(first[:3, 3], held[rid][:3, 3], atol=1e-6)
+        np.testing.assert_allclose(first[:3, :3], held[rid][:3, :3], atol=1e-6)
