@@ -41,10 +41,11 @@ Array = NDArray[np.float64]
 NOMINAL_SPEED_M_S = 0.25
 CATCH_UP_SPEED_M_S = 0.3
 SOFT_BASE_WEIGHTS = TrackingWeights(base_position=2.0, base_yaw=0.5)
+HELD_BASE_WEIGHTS = TrackingWeights(base_position=10.0, base_yaw=2.0)
 PROGRESS_WINDOW_S = 1.5
 # Pressing on a face, the end effector may sit this far from its reference along the tool z
 # axis [m] without the MPC pulling it back (a lost contact is caught beyond it).
-CONTACT_SLACK_M = 0.03
+CONTACT_SLACK_M = 0.01
 # A press engages once the pads are this close to the face's reference, along and across the
 # tool axis [m], and ramps its force up over this time [s], so a robot neither pushes with its
 # pads still off target (friction would then hold them there) nor kicks the box.
@@ -260,8 +261,12 @@ class Controller:
             base = goal.base_at(t + lead)
         if ee is not None and base is not None:
             # With an end-effector target, the base target is a preference that keeps the base
-            # clear of what the arm works on, not a constraint on the arm.
-            return Reference(ee_target=ee, base_target=base, weights=SOFT_BASE_WEIGHTS)
+            # clear of what the arm works on, not a constraint on the arm. Holding something
+            # (a trajectory that presses), the base keeps its place under the held object
+            # more firmly: a base that drifts back stretches the arm, and the shoulder that
+            # holds the stretched arm up has less left for the squeeze.
+            held = goal.kind == "trajectory" and goal.goal.ee_force_n > 0.0
+            return Reference(ee_target=ee, base_target=base, weights=HELD_BASE_WEIGHTS if held else SOFT_BASE_WEIGHTS)
         return Reference(ee_target=ee, base_target=base)
 
     def obstacles(self, peers: list[PeerObstacle], boxes: Array | None = None) -> SphereObstacles:

@@ -86,9 +86,12 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
         out["box_final_error_m"] = round(math.hypot(final[0] - gx, final[1] - gy), 4)
         dyaw = wrap_angle(_box_yaw(final) - gyaw)
         out["box_final_yaw_error_rad"] = round(abs(wrap_angle(2 * dyaw) / 2) if abs(abs(dyaw) - math.pi) < math.pi / 2 else abs(dyaw), 4)
+        z = [p[2] for _, p in rec.box]
+        out["box_max_lift_m"] = round(max(z) - z[0], 4)
     else:
         out["box_final_error_m"] = None
         out["box_final_yaw_error_rad"] = None
+        out["box_max_lift_m"] = None
     carry = [p for p in rec.progress if "inter_grasp_m" in p]
     if carry:
         d = np.array([p["inter_grasp_m"] for p in carry])
@@ -102,8 +105,21 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
     return out
 
 
+# A carry lifts the box (the coordinator lifts it 0.10 m): a task that ends "done" with the box
+# never this far off the floor pushed or dragged it there, which is no success.
+MIN_LIFT_M = 0.05
+
+
 def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str, Any]:
     metrics = compute_metrics(scenario, rec, result)
+    lift = metrics.get("box_max_lift_m")
+    if result.get("success") and (lift is None or lift < MIN_LIFT_M):
+        metrics["success"] = False
+        seen = "never observed" if lift is None else f"at most {lift * 100:.1f} cm above its start"
+        metrics["failure_reason"] = (
+            f"the task finished but the box was never lifted ({seen}, the simulator's ground truth; "
+            f"a carry lifts it at least {MIN_LIFT_M * 100:.0f} cm): it was pushed or dragged"
+        )
     full = {**result, **metrics}
     (run_dir / "metrics.json").write_text(json.dumps(full, indent=2, sort_keys=True))
     (run_dir / "events.json").write_text(json.dumps(rec.events, indent=1))

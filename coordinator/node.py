@@ -76,6 +76,8 @@ from coordinator.store import TaskRecord, TaskStore, default_db_path
 log = logging.getLogger("comanip.coordinator")
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
+# A robot whose last state is older than this [s] counts as silent when goals go out.
+SILENT_SEND_S = 0.3
 AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
 BASE_TARGET_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP})
 
@@ -462,7 +464,14 @@ class Coordinator:
             T = st.T_world_obj
             yaw = math.atan2(T[1, 0], T[0, 0])
             update["avoid_boxes"] = np.array([[T[0, 3], T[1, 3], T[2, 3], yaw, *runner.size]])
-        for rid, goal in goals.items():
+        # A robot unheard for a moment may sit behind a dead link, where a blocking send waits
+        # for the link's lease: its partners' goals (a hold, above all) go first, and its own
+        # is dropped rather than queued if the link is congested.
+        with self.lock:
+            heard = {rid: (e.state.stamp if e is not None and e.state is not None else -math.inf)
+                     for rid in goals for e in [self.robots.get(rid)]}  # fmt: skip
+        silent = {rid for rid, t in heard.items() if stamp - t > SILENT_SEND_S}
+        for rid, goal in sorted(goals.items(), key=lambda kv: kv[0] in silent):
             extra = dict(update)
             if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and rid in runner.base_targets:
                 # The base goes where the robot's own bid put it, clear of the box; the arm does
@@ -489,8 +498,9 @@ class Coordinator:
                     runner.last_reject = f"{rid} rejected {goal.kind} goal: {gr.reason}"
                     log.warning("task %s: %s", tid, runner.last_reject)
 
+            congestion = zenoh.CongestionControl.DROP if rid in silent else zenoh.CongestionControl.BLOCK
             self.session.get(self.keys.robot_goal(rid), handler=on_reply, payload=encode(goal),
-                             timeout=self.s.goal_timeout_s)  # fmt: skip
+                             timeout=self.s.goal_timeout_s, congestion_control=congestion, express=True)  # fmt: skip
 
     def _carried_base(self, runner: TaskRunner, rid: str, goal: Goal) -> np.ndarray | None:
         """While the box is carried, each base keeps the pose relative to the box it had when

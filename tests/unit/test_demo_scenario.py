@@ -69,3 +69,17 @@ def test_metrics():
     assert m["box_final_yaw_error_rad"] == pytest.approx(0.0, abs=1e-3)
     assert m["max_grasp_stretch_m"] == pytest.approx(0.015, abs=1e-6)
     assert m["mpc_rate_hz_min"] == 55.0
+
+
+def test_a_done_task_that_never_lifted_the_box_is_no_success(tmp_path):
+    from comanip.report import MIN_LIFT_M, write_report
+
+    dragged = _Rec()
+    dragged.box = [(t, [0.1 * t, 0.05 * t, 0.125, 1.0, 0.0, 0.0, 0.0]) for t in range(13)]
+    m = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), dragged, {"success": True, "failure_reason": ""})
+    assert m["box_max_lift_m"] == 0.0 and m["success"] is False
+    assert "never lifted" in m["failure_reason"] and "dragged" in m["failure_reason"]
+    carried = _Rec()
+    carried.box = [(0.0, [0.0, 0.0, 0.125, 1, 0, 0, 0]), (5.0, [0.5, 0.2, 0.225, 1, 0, 0, 0]), (9.0, [1.19, 0.61, 0.125, 1, 0, 0, 0])]
+    m = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), carried, {"success": True, "failure_reason": ""})
+    assert m["box_max_lift_m"] == pytest.approx(0.1) and m["box_max_lift_m"] >= MIN_LIFT_M and "success" not in m
