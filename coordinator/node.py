@@ -76,8 +76,6 @@ from coordinator.store import TaskRecord, TaskStore, default_db_path
 log = logging.getLogger("comanip.coordinator")
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
-# A robot whose last state is older than this [s] counts as silent when goals go out.
-SILENT_SEND_S = 0.3
 AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
 BASE_TARGET_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP})
 
@@ -106,6 +104,53 @@ class CoordinatorSettings(BaseModel):
     fleet_robots: tuple[str, ...] = ()
     state_rate_hz: float = Field(default=25.0, gt=0.0, le=1000.0)
     plan_rate_hz: float = Field(default=10.0, gt=0.0, le=1000.0)
+
+
+class GoalSender:
+    """Sends each robot's goals from a thread of its own, the newest goal only.
+
+    A send can block: Zenoh queues a query on a congested link, and a link that went down
+    silently stays congested until its lease runs out. On the coordinator's tick that would
+    stall every task (the partners' holds too) for as long; here only that robot's own goals
+    wait, and a goal that is still waiting when a newer one comes is replaced by it."""
+
+    def __init__(self, send: Any) -> None:
+        self._send = send  # send(key, payload, handler) -> None
+        self._cond = threading.Condition()
+        self._pending: dict[str, tuple[str, bytes, Any]] = {}
+        self._threads: dict[str, threading.Thread] = {}
+        self._stopped = False
+
+    def send(self, rid: str, key: str, payload: bytes, handler: Any) -> None:
+        with self._cond:
+            if self._stopped:
+                return
+            self._pending[rid] = (key, payload, handler)
+            if rid not in self._threads:
+                t = threading.Thread(target=self._loop, args=(rid,), name=f"goals-{rid}", daemon=True)
+                self._threads[rid] = t
+                t.start()
+            self._cond.notify_all()
+
+    def _loop(self, rid: str) -> None:
+        while True:
+            with self._cond:
+                while rid not in self._pending and not self._stopped:
+                    self._cond.wait()
+                if self._stopped:
+                    return
+                key, payload, handler = self._pending.pop(rid)
+            try:
+                self._send(key, payload, handler)
+            except Exception:  # a session closing under a send; the next goal tries again
+                log.exception("sending a goal to %s failed", rid)
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()
+        for t in self._threads.values():
+            t.join(timeout_s)
 
 
 @dataclass
@@ -176,6 +221,7 @@ class Coordinator:
         self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
         self.stop_event = threading.Event()
         self.started = threading.Event()
+        self.goal_sender = GoalSender(self._get_goal)
         Path(self.s.db_path).parent.mkdir(parents=True, exist_ok=True)
         self.store = TaskStore(self.s.db_path)
 
@@ -218,6 +264,7 @@ class Coordinator:
                     except Exception:  # a bug in one tick must not take the coordinator down
                         log.exception("coordinator tick failed")
             finally:
+                self.goal_sender.stop()
                 token.undeclare()
                 queryable.undeclare()
                 for s in subs:
@@ -454,6 +501,9 @@ class Coordinator:
         if kind not in ("progress",):
             log.info("task %s: %s %s %s", task_id, kind, phase, detail)
 
+    def _get_goal(self, key: str, payload: bytes, handler: Any) -> None:
+        self.session.get(key, handler=handler, payload=payload, timeout=self.s.goal_timeout_s)
+
     def _send_goals(self, runner: TaskRunner, goals: Mapping[str, Goal]) -> None:
         stamp = max(self.now(), 0.0)
         update: dict[str, Any] = {"stamp": stamp}
@@ -464,14 +514,7 @@ class Coordinator:
             T = st.T_world_obj
             yaw = math.atan2(T[1, 0], T[0, 0])
             update["avoid_boxes"] = np.array([[T[0, 3], T[1, 3], T[2, 3], yaw, *runner.size]])
-        # A robot unheard for a moment may sit behind a dead link, where a blocking send waits
-        # for the link's lease: its partners' goals (a hold, above all) go first, and its own
-        # is dropped rather than queued if the link is congested.
-        with self.lock:
-            heard = {rid: (e.state.stamp if e is not None and e.state is not None else -math.inf)
-                     for rid in goals for e in [self.robots.get(rid)]}  # fmt: skip
-        silent = {rid for rid, t in heard.items() if stamp - t > SILENT_SEND_S}
-        for rid, goal in sorted(goals.items(), key=lambda kv: kv[0] in silent):
+        for rid, goal in goals.items():
             extra = dict(update)
             if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and rid in runner.base_targets:
                 # The base goes where the robot's own bid put it, clear of the box; the arm does
@@ -498,9 +541,7 @@ class Coordinator:
                     runner.last_reject = f"{rid} rejected {goal.kind} goal: {gr.reason}"
                     log.warning("task %s: %s", tid, runner.last_reject)
 
-            congestion = zenoh.CongestionControl.DROP if rid in silent else zenoh.CongestionControl.BLOCK
-            self.session.get(self.keys.robot_goal(rid), handler=on_reply, payload=encode(goal),
-                             timeout=self.s.goal_timeout_s, congestion_control=congestion, express=True)  # fmt: skip
+            self.goal_sender.send(rid, self.keys.robot_goal(rid), encode(goal), on_reply)
 
     def _carried_base(self, runner: TaskRunner, rid: str, goal: Goal) -> np.ndarray | None:
         """While the box is carried, each base keeps the pose relative to the box it had when
