@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--boxes", type=int, default=16, help="boxes at scale (default 16)")
     parser.add_argument("--robots", type=int, default=32, help="robots at scale (default 32)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--slow-scale", type=float, default=0.5,
+                        help="the slowed robot's base speed scale in the live scenario (default 0.5)")
     parser.add_argument("--no-live", dest="live", action="store_false",
                         help="skip the live slowed-robot scenario (resync_ms_p50, arrival_spread_s)")
 
@@ -292,7 +294,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
     with Fleet(tmp, fleet="benchcoord") as f:
         f.start_sim(wf)
         for rid in robots:
-            f.start_agent(rid, *(["--base-speed-scale", "0.5"] if rid == "d1" else []))
+            f.start_agent(rid, *(["--base-speed-scale", str(args.slow_scale)] if rid == "d1" else []))
         f.start("coordinator", "coordinator", "--db", str(tmp / "tasks.db"))
         f.wait_alive({f.keys.robot_alive(r) for r in robots} | {f.keys.coordinator_alive, f.keys.sim_alive}, 120)
         deadline = time.monotonic() + 60
