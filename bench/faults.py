@@ -435,7 +435,11 @@ def _detect(
             f"the coordinator did not hold or fail the task within 10 s of losing {robot}"
         )
         return
-    res.detect_latency_s = round(ev["t"] - mark["t"], 3)
+    # On the sim clock: when the coordinator held (its event's stamp) and when the partner took
+    # its hold (its state's stamp), against the sim time at the fault. The observer's receive
+    # times can lag by the whole fault: its link to the coordinator may run through the peer
+    # that was cut off, and what it gets then arrives when the link heals.
+    res.detect_latency_s = round(_since_fault(ev, mark), 3)
     if ev["kind"] == "held":
         for p in partners:
             h = lab.find_line(
@@ -446,7 +450,7 @@ def _detect(
             if h is None:
                 res.notes.append(f"partner {p} did not take a hold goal")
             else:
-                res.partner_hold_s = max(res.partner_hold_s or 0.0, round(h["t"] - mark["t"], 3))
+                res.partner_hold_s = max(res.partner_hold_s or 0.0, round(_since_fault(h, mark), 3))
 
 
 def _rejoin(
@@ -676,6 +680,15 @@ def inject(
     if res.crashed:
         res.recovered = False
     return res
+
+
+def _since_fault(line: Line, mark: Line) -> float:
+    """Time from the fault to ``line`` [s]: on the sim clock when both carry it (``s``: the
+    sender's stamp; ``sim``: the observer's sim time at the fault, which lags, so the figure is
+    conservative), else by the observer's receive times."""
+    if isinstance(line.get("s"), (int, float)) and isinstance(mark.get("sim"), (int, float)):
+        return max(0.0, float(line["s"]) - float(mark["sim"]))
+    return float(line["t"]) - float(mark["t"])
 
 
 def _mark(lab: FaultLab, label: str, t_fault: float) -> Line:
