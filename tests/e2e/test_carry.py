@@ -75,8 +75,9 @@ def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
         tid = submit(f)
         wait_event(f, tid, lambda m: m.kind == "assigned", 60)
         time.sleep(1.0)
-        f.procs["agent-d1"].kill()
+        # The time first: the coordinator may hold the task before kill() has reaped the process.
         t_kill = time.monotonic()
+        f.procs["agent-d1"].kill()
         held = wait_event(f, tid, lambda m: m.kind in ("held", "failed") and "d1" in m.detail, 20, after=t_kill)
         assert "lost" in held.detail or "silent" in held.detail, held.detail
         # The thesis fleet has no spare robot with an arm: the partner holds while d1 has the
