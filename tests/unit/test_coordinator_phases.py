@@ -303,13 +303,19 @@ def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
     np.testing.assert_allclose(back.goals["d1"].traj_poses[0], res.goals["d1"].traj_poses[0], atol=0.01)
 
 
-def test_a_flat_grasp_waits_until_every_robot_presses_with_the_squeeze_force() -> None:
+def _pressing_on_the_faces() -> tuple[CarryPlan, FakeRobots, StepResult]:
+    """A flat-grasp task run up to its grasp, the robots' pads on the faces."""
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     while res.state.phase != Phase.GRASP:
         res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
     robots.apply(res.goals)
+    return plan, robots, res
+
+
+def test_a_flat_grasp_waits_until_every_robot_presses_with_the_squeeze_force() -> None:
+    plan, robots, res = _pressing_on_the_faces()
     robots.force["d2"] = 0.3 * CFG.squeeze_force_n  # d2's pads touch but it does not press yet
     now = res.state.entered_at + 0.5
     r = step(plan, res.state, robots.observe(now), CFG)
@@ -326,12 +332,7 @@ def test_the_lift_starts_from_where_the_end_effectors_hold_the_box() -> None:
     # The demo's failure: at the lift the lidars see the box half hidden by the robots that
     # grip it, and a fit 6 cm off and turned by 90 degrees put the lift's references (and the
     # bases' targets) on the wrong faces. The pads are on the box: their poses place it.
-    plan = _plan()
-    robots = FakeRobots(plan)
-    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.GRASP:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
-    robots.apply(res.goals)
+    plan, robots, res = _pressing_on_the_faces()
     held = {r: robots.ee[r].copy() for r in plan.robots}
     wrong = plan.T_world_obj @ object_pose((0.06, 0.0, -0.01), np.pi / 2)
     now = res.state.entered_at + 0.5
