@@ -183,6 +183,8 @@ class TaskRunner:
     size: tuple[float, float, float] = (0.0, 0.0, 0.0)
     last_goals: dict[str, Goal] = field(default_factory=dict)
     rejections: int = 0
+    #: What holds the task (``_hold_cause``) as last reported; None when it is not held.
+    hold_cause: str | None = None
     last_reject: str = ""
     resume_phase: Phase | None = None
     last_progress: float = -1e9
@@ -710,6 +712,8 @@ class Coordinator:
             kind = {"held": "held", "failed": "failed", "done": "done"}.get(tr.to_phase.value, "phase")
             if tr.from_phase == Phase.HELD and tr.to_phase not in (Phase.FAILED, Phase.DONE):
                 kind = "resumed"
+            if tr.from_phase == Phase.HELD:
+                runner.hold_cause = None
             data: dict[str, float] = {}
             if tr.from_phase == Phase.APPROACH and tr.to_phase == Phase.PRE_GRASP and runner.plan is not None:
                 # A robot that got within tolerance only at this tick arrived now.
@@ -941,6 +945,13 @@ class Coordinator:
         st = runner.state
         held_from = st.held_from or Phase.APPROACH
         bad = [r for r in runner.plan.robots if r in obs.lost or (r in obs.robots and obs.robots[r].mode == "fault")]
+        cause = _hold_cause(runner.plan.robots, obs)
+        if cause and cause != runner.hold_cause:
+            # The cause of a hold can change under it (a robot in a passing fault is then
+            # killed): say so, or the operator keeps reading the first reason.
+            if runner.hold_cause is not None:
+                self._event(runner.record.task_id, "held", Phase.HELD.value, f"{cause} (was: {runner.hold_cause})")
+            runner.hold_cause = cause
         if not bad and len(obs.robots) == len(runner.plan.robots):
             arrive = max(runner.schedule.arrive_at, now + 1.0) if runner.schedule is not None else now + 2.0
             res = phases.resume_hold(runner.plan, st, now, arrive, "robots back", self.phase_cfg)
@@ -987,6 +998,19 @@ class Coordinator:
         self._event(runner.record.task_id, "replan", "held", ev.reason, {"arrive_at": ev.new_arrive_at})
         res = phases.resume_hold(runner.plan, st, now, runner.schedule.arrive_at, f"{spare} replaces {lost}", self.phase_cfg)
         self._apply(runner, res, now)
+
+
+def _hold_cause(robots: tuple[str, ...], obs: Observations) -> str:
+    """Why the robots of a held task are not all well: lost ones (liveliness gone or not in
+    view) and those in fault, with their reason; "" if none is."""
+    parts = []
+    for r in robots:
+        o = obs.robots.get(r)
+        if r in obs.lost or o is None:
+            parts.append(f"robot {r} lost")
+        elif o.mode == "fault":
+            parts.append(f"robot {r} in fault: {o.fault_reason or 'no reason given'}")
+    return "; ".join(parts)
 
 
 def _quat(T: np.ndarray) -> np.ndarray:

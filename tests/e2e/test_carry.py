@@ -78,8 +78,10 @@ def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
         # The time first: the coordinator may hold the task before kill() has reaped the process.
         t_kill = time.monotonic()
         f.procs["agent-d1"].kill()
-        held = wait_event(f, tid, lambda m: m.kind in ("held", "failed") and "d1" in m.detail, 20, after=t_kill)
-        assert "lost" in held.detail or "silent" in held.detail, held.detail
+        # d1 may have been held for a passing fault just before (a late driver state on a
+        # loaded machine): the coordinator then reports the hold's new cause.
+        held = wait_event(f, tid, lambda m: m.kind in ("held", "failed") and ("robot d1 lost" in m.detail or "robot d1 silent" in m.detail), 20, after=t_kill)
+        assert held.kind == "held", held.detail
         # The thesis fleet has no spare robot with an arm: the partner holds while d1 has the
         # coordinator's grace period (30 s) to come back; it does not, so the task fails, with the reason.
         end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 45, after=t_kill)
