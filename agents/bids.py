@@ -14,16 +14,22 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.mpc.kinematics import horizon_kinematics
+from agents.posture import BaseClearance
 from common.ik import BaseNearPoint, JointCentering, WeightedSum, solve_ik
 from common.robot import RobotModel
 from common.se3 import wrap_angle
 
 Array = NDArray[np.float64]
 
-# Base centre behind a (pre-)grasp pose along its approach [m]: the arm (mounted 0.16 m forward)
-# reaches the pose low in front of the chassis, and the base's collision spheres stay off the
-# object.
-BASE_STANDOFF_M = 0.55
+# Base centre behind a (pre-)grasp pose along its approach [m], tried nearest first: the arm
+# (mounted 0.16 m forward) reaches the pose low in front of the chassis, and the base's
+# collision spheres stay off the object. The nearer the base, the less the shoulder holds of the
+# arm's own weight and the load (a low face centre reached from 0.66 m leaves the Gen3 Lite's
+# shoulder ~90 % of its 14 N m; from 0.54 m, ~70 %), but the wrist then comes down over the
+# chassis' front edge: the nearest stance whose arm stays BID_SELF_CLEARANCE_M off the base wins.
+BASE_STANDOFFS_M = (0.50, 0.55, 0.60, 0.65, 0.70)
+BID_SELF_CLEARANCE_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -96,23 +102,59 @@ def evaluate_bid(
     """
     if not robot.has_arm:
         return Bid(False, -1.0, q_now.copy(), "robot has no arm")
-    # Put the base behind the grasp along the approach (tool z), facing it, at a standoff
-    # that leaves the arm room in front of the chassis; the arm does the rest.
     approach = target[:3, 2].copy()
     approach[2] = 0.0
     n = float(np.linalg.norm(approach))
-    if n > 1e-6:
-        approach /= n
-        bx, by = target[0, 3] - BASE_STANDOFF_M * approach[0], target[1, 3] - BASE_STANDOFF_M * approach[1]
-        yaw = math.atan2(approach[1], approach[0])
-        base_cost = BaseNearPoint((float(bx), float(by)), yaw, yaw_weight=1.0)
-    else:
+    if n <= 1e-6:
+        # A vertical approach: no stance to choose, the base starts where it is.
         base_cost = BaseNearPoint((float(q_now[0]), float(q_now[1])))
+        return _bid_at(robot, q_now, target, q_now.copy(), base_cost, spheres_fn, object_centre,
+                       object_yaw, object_size, clearance_m, ignore_spheres)  # fmt: skip
+    approach /= n
+    yaw = math.atan2(approach[1], approach[0])
+    fallback: Bid | None = None
+    best_clearance = -math.inf
+    for standoff in BASE_STANDOFFS_M:
+        # Put the base behind the grasp along the approach (tool z), facing it; the arm does the rest.
+        bx, by = target[0, 3] - standoff * approach[0], target[1, 3] - standoff * approach[1]
+        base_cost = BaseNearPoint((float(bx), float(by)), yaw, yaw_weight=1.0)
+        q_start = q_now.copy()
+        q_start[:3] = (bx, by, q_now[2] + wrap_angle(yaw - float(q_now[2])))
+        bid = _bid_at(robot, q_now, target, q_start, base_cost, spheres_fn, object_centre,
+                      object_yaw, object_size, clearance_m, ignore_spheres)  # fmt: skip
+        if not bid.feasible:
+            fallback = fallback or bid
+            continue
+        own = float(np.min(base_clearance(robot, bid.q)))
+        if own >= BID_SELF_CLEARANCE_M:
+            return bid
+        if own > best_clearance:
+            best_clearance, fallback = own, bid
+    assert fallback is not None
+    return fallback
+
+
+def base_clearance(robot: RobotModel, q: Array) -> Array:
+    """Clearances [m] of the arm's spheres from the robot's own base boxes (chassis, wheels,
+    column, lidar), as the MPC's self-collision term sees them (without its margin)."""
+    return BaseClearance(horizon_kinematics(robot)).distances(q)
+
+
+def _bid_at(
+    robot: RobotModel,
+    q_now: Array,
+    target: Array,
+    q_start: Array,
+    base_cost: BaseNearPoint,
+    spheres_fn: object,
+    object_centre: Array | None,
+    object_yaw: float,
+    object_size: Array | None,
+    clearance_m: float,
+    ignore_spheres: int,
+) -> Bid:
     # The base where it is put: joint centering would pull it back and stretch the arm out.
     cost = WeightedSum(((JointCentering(), 0.2), (base_cost, 10.0)))
-    q_start = q_now.copy()
-    if n > 1e-6:
-        q_start[:3] = (bx, by, q_now[2] + wrap_angle(yaw - float(q_now[2])))
     res = solve_ik(robot, target, q_start, "extended_jacobian", null_cost=cost)
     if not res.converged:
         return Bid(False, -1.0, res.q, f"unreachable: IK residual {res.position_error_m:.3f} m")

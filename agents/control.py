@@ -265,7 +265,7 @@ class Controller:
             # (a trajectory that presses), the base keeps its place under the held object
             # more firmly: a base that drifts back stretches the arm, and the shoulder that
             # holds the stretched arm up has less left for the squeeze.
-            held = goal.kind == "trajectory" and goal.goal.ee_force_n > 0.0
+            held = goal.goal.ee_force_n > 0.0
             return Reference(ee_target=ee, base_target=base, weights=HELD_BASE_WEIGHTS if held else SOFT_BASE_WEIGHTS)
         return Reference(ee_target=ee, base_target=base)
 

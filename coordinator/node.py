@@ -190,7 +190,8 @@ class TaskRunner:
     last_progress: float = -1e9
     # When each robot's end effector first came within the coarse tolerance of its pre-grasp.
     arrivals: dict[str, float] = field(default_factory=dict)
-    # Where each robot's base goes for its grasp: the whole-body IK solution it bid with.
+    # Where each robot's base stands for its pre-grasp: the whole-body IK solution it bid with
+    # (its stance to its tool, kept through the grasp and the carry: Coordinator._stance).
     base_targets: dict[str, list[float]] = field(default_factory=dict)
     # Each base's pose in the box frame when the box was taken (the carry keeps it).
     base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
@@ -289,6 +290,8 @@ class Coordinator:
             if phase in phases.HOLDING or phase in (Phase.RELEASE, Phase.RETREAT):
                 try:
                     runner.plan, runner.size, runner.candidate = self._plan_from_data(record.task_id, spec, data)
+                    runner.base_targets = {str(r): [float(v) for v in b] for r, b in dict(data.get("base_targets") or {}).items()
+                                           if len(b) == 3 and r in runner.plan.robots}  # fmt: skip
                     runner.stage = "restore"
                 except Exception as exc:
                     log.error("task %s: cannot rebuild its plan (%s): failing it", record.task_id, exc)
@@ -518,10 +521,12 @@ class Coordinator:
             update["avoid_boxes"] = np.array([[T[0, 3], T[1, 3], T[2, 3], yaw, *runner.size]])
         for rid, goal in goals.items():
             extra = dict(update)
-            if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and rid in runner.base_targets:
-                # The base goes where the robot's own bid put it, clear of the box; the arm does
-                # the last centimetres.
-                extra["base_pose"] = np.array(runner.base_targets[rid])
+            if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and goal.ee_pose.size == 7:
+                # The base stands where the robot's own bid put it for its pre-grasp, clear of
+                # the box and of its own arm, and comes along as the arm reaches in to grasp.
+                base = self._stance(runner, rid, pose_from_xyzquat(goal.ee_pose))
+                if base is not None:
+                    extra["base_pose"] = base
             if goal.kind == "trajectory" and goal.traj_poses.shape[0] and runner.plan is not None:
                 base = self._carried_base(runner, rid, goal)
                 if base is not None:
@@ -545,10 +550,27 @@ class Coordinator:
 
             self.goal_sender.send(rid, self.keys.robot_goal(rid), encode(goal), on_reply)
 
+    def _stance(self, runner: TaskRunner, rid: str, T_tool: np.ndarray) -> np.ndarray | None:
+        """The base pose (x, y, yaw) that stands to the tool pose ``T_tool`` (4, 4) as the
+        robot's bid stood to its pre-grasp: the bid chose that stance so that the arm holds
+        its load with effort to spare and clear of its own base. None without a bid."""
+        if runner.plan is None or rid not in runner.base_targets or rid not in runner.plan.robots:
+            return None
+        T_pre = runner.plan.T_world_obj @ runner.plan.grasp_of(rid).T_obj_pregrasp
+        b = runner.base_targets[rid]
+        T = T_tool @ np.linalg.solve(T_pre, planar_pose(float(b[0]), float(b[1]), float(b[2])))
+        return np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])])
+
     def _carried_base(self, runner: TaskRunner, rid: str, goal: Goal) -> np.ndarray | None:
-        """While the box is carried, each base keeps the pose relative to the box it had when
-        the carry began: (K, 3) base poses for the goal's samples."""
+        """While the box is carried, each base keeps its bid's stance to its end effector's
+        reference (:meth:`_stance`), or, without one (a task restored from the store), the pose
+        relative to the box it had when the carry began: (K, 3) base poses for the goal's
+        samples."""
         assert runner.plan is not None
+        if rid in runner.base_targets:
+            stances = [self._stance(runner, rid, pose_from_xyzquat(p7)) for p7 in goal.traj_poses]
+            if all(b is not None for b in stances):
+                return np.array(stances)
         G = runner.plan.grasp_of(rid).T_obj_grasp
         G_inv = np.linalg.inv(G)
         if rid not in runner.base_in_obj:
@@ -801,7 +823,8 @@ class Coordinator:
                 data[f"ee_error_m_{rid}"] = float(np.linalg.norm(o.ee_pose[:3, 3] - ref[:3]))
             elif g.kind == "ee" and g.ee_pose.size:
                 data[f"ee_error_m_{rid}"] = float(np.linalg.norm(o.ee_pose[:3, 3] - g.ee_pose[:3]))
-        if runner.state.phase in phases.HOLDING and len(runner.plan.robots) >= 2:
+        if runner.state.phase in phases.CARRYING and len(runner.plan.robots) >= 2:
+            # While the box is off the floor (the squeeze before it closes the grasp in).
             a, b = runner.plan.robots[:2]
             if a in obs.robots and b in obs.robots:
                 data["inter_grasp_m"] = inter_grasp_distance(obs.robots[a].ee_pose, obs.robots[b].ee_pose)

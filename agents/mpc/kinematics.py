@@ -42,8 +42,6 @@ Array = NDArray[np.float64]
 
 # Height of the spheres that cover the base footprint for peers and obstacles [m].
 BASE_SPHERE_Z_M = 0.06
-# Top of the wheels: the footprint box used for self-collision spans 0 .. this height [m].
-WHEEL_TOP_M = 0.10
 
 
 @dataclass(frozen=True)
@@ -104,6 +102,19 @@ class KinematicsData:
     sphere_p_base: Array  # (B, S, 3) sphere centres in base_link [m]
     joint_z: Array | None  # (B, 6, 3) arm joint axes in base_link (None without an arm)
     joint_o: Array | None  # (B, 6, 3) arm joint origins in base_link [m]
+
+
+def _shape_aabb(shape: Shape, parent: Array) -> tuple[Array, Array] | None:
+    """Centre and half extents (3,) of the axis-aligned box around a box or cylinder shape,
+    in the frame that ``parent`` (4, 4) maps the shape's link frame to; None for other kinds."""
+    if shape.kind == "box":
+        half = 0.5 * np.asarray(shape.size, dtype=float)
+    elif shape.kind == "cylinder":
+        half = np.array([shape.size[0], shape.size[0], shape.size[1] / 2])
+    else:
+        return None
+    T = parent @ shape.origin.matrix()
+    return T[:3, 3].copy(), np.abs(T[:3, :3]) @ half
 
 
 def _shape_endpoints(shape: Shape) -> tuple[Array, Array]:
@@ -259,9 +270,19 @@ class HorizonKinematics:
         )
 
     def _build_boxes(self, desc: RobotDescription) -> BaseBoxes:
-        names = ["footprint"]
-        centres = [np.array([0.0, 0.0, WHEEL_TOP_M / 2])]
-        halves = [np.array([FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2, WHEEL_TOP_M / 2])]
+        """Axis-aligned boxes in base_link around the base's collision shapes: each of
+        base_link's own (the chassis below the accessory plate and each wheel, so the wrist may
+        pass over the low chassis between the wheels), and one around each mounted link (the
+        stand-off column; the lidar with its mast)."""
+        names: list[str] = []
+        centres: list[Array] = []
+        halves: list[Array] = []
+        for shape in desc.link("base_link").shapes:
+            box = _shape_aabb(shape, np.eye(4))
+            if box is not None:
+                names.append(shape.name or f"base_{len(names)}")
+                centres.append(box[0])
+                halves.append(box[1])
         for link_name, joint_name in (
             ("standoff_link", "standoff_joint"),
             ("lidar_link", "lidar_joint"),
@@ -273,14 +294,9 @@ class HorizonKinematics:
                 continue
             lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
             for shape in link.shapes:
-                c = np.asarray(origin.xyz, dtype=float) + np.asarray(shape.origin.xyz, dtype=float)
-                if shape.kind == "box":
-                    half = 0.5 * np.asarray(shape.size, dtype=float)
-                elif shape.kind == "cylinder":
-                    half = np.array([shape.size[0], shape.size[0], shape.size[1] / 2])
-                else:
-                    continue
-                lo, hi = np.minimum(lo, c - half), np.maximum(hi, c + half)
+                box = _shape_aabb(shape, origin.matrix())
+                if box is not None:
+                    lo, hi = np.minimum(lo, box[0] - box[1]), np.maximum(hi, box[0] + box[1])
             if np.all(np.isfinite(lo)):
                 # One box around the link's shapes (the lidar with its mast).
                 names.append(link_name)

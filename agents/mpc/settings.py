@@ -56,12 +56,12 @@ class MpcSettings(BaseModel):
         description="arm posture regularisation towards the home posture [1/(rad^2 s)]",
     )
     joint_limit_margin_rad: float = Field(default=0.02, ge=0.0)
-    self_collision_margin_m: float = Field(default=0.02, ge=0.0)
+    self_collision_margin_m: float = Field(default=0.005, ge=0.0)
     obstacle_margin_m: float = Field(default=0.05, ge=0.0)
     limit_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=2e-3, activation=0.2)
     wheel_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=0.05, activation=4.0)
     collision_barrier: BarrierSettings = BarrierSettings(mu=1.0, delta=2e-3, activation=0.04)
-    self_collision_barrier: BarrierSettings = BarrierSettings(mu=0.5, delta=2e-3, activation=0.05)
+    self_collision_barrier: BarrierSettings = BarrierSettings(mu=0.5, delta=2e-3, activation=0.03)
     use_joint_limits: bool = True
     use_input_limits: bool = True
     use_self_collision: bool = True

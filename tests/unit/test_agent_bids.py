@@ -1,0 +1,70 @@
+"""Where a bid puts the base for a grasp that will hold a load (real Pinocchio model, pure)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.bids import BASE_STANDOFFS_M, BID_SELF_CLEARANCE_M, _bid_at, base_clearance, evaluate_bid
+from agents.mpc.kinematics import horizon_kinematics, robot_spheres
+from agents.posture import LoadedEffort
+from common.description import CHASSIS_TOP_M
+from common.ik import BaseNearPoint
+from common.model_cli import home_configuration
+from common.robot import load_robot
+from common.se3 import planar_pose
+from coordinator.grasps import plan_grasps
+
+GRIPPER_SPHERES = 4
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot()
+
+
+def _pregrasp(size):
+    T_obj = planar_pose(0.0, 0.0, 0.0, size[2] / 2)
+    faces = next(c for c in plan_grasps(size, "flat") if c.name == "x faces").grasps
+    g = next(g for g in faces if g.approach_obj[0] > 0)
+    return T_obj @ g.T_obj_pregrasp
+
+
+def test_the_base_boxes_are_the_descriptions_chassis_and_wheels(robot):
+    boxes = horizon_kinematics(robot).base_boxes
+    chassis = boxes.names.index("chassis")
+    # The low chassis between the wheels, not one box up to the wheel tops: the wrist may pass
+    # over its front edge.
+    assert boxes.centre[chassis][2] + boxes.half[chassis][2] == pytest.approx(CHASSIS_TOP_M)
+    assert sum(n.startswith("wheel_") for n in boxes.names) == 4
+    assert "standoff_link" in boxes.names and "lidar_link" in boxes.names
+
+
+# The largest loaded effort share at the chosen stance: a face centre 7.5 cm above the floor
+# (the lowest box) is reached from behind the wheels and leaves the shoulder little.
+@pytest.mark.parametrize(("height", "most"), [(0.15, 0.95), (0.25, 0.8), (0.40, 0.8)])
+def test_the_bid_stands_near_enough_for_the_shoulder_and_clear_of_its_own_base(robot, height, most):
+    size = np.array([0.5, 0.35, height])
+    T = _pregrasp(size)
+    q_now = home_configuration(robot)
+    q_now[:3] = (-1.6, 0.3, 0.2)
+    bid = evaluate_bid(robot, q_now, T, robot_spheres, np.array([0.0, 0.0, height / 2]), 0.0, size,
+                       ignore_spheres=GRIPPER_SPHERES)  # fmt: skip
+    assert bid.feasible, bid.reason
+    assert float(np.min(base_clearance(robot, bid.q))) >= BID_SELF_CLEARANCE_M
+    # Holding its share: a 10 N squeeze and half a 1.2 kg box. From the farthest stance the
+    # shoulder would hold more of it.
+    load = LoadedEffort(press_n=10.0, weight_n=1.2 * 9.81 / 2)
+    far = BASE_STANDOFFS_M[-1]
+    q_far = q_now.copy()
+    q_far[:3] = (T[0, 3] - far, 0.0, 0.0)
+    bid_far = _bid_at(robot, q_now, T, q_far, BaseNearPoint((T[0, 3] - far, 0.0), 0.0, yaw_weight=1.0),
+                      robot_spheres, None, 0.0, None, 0.0, GRIPPER_SPHERES)  # fmt: skip
+    assert bid_far.feasible
+    assert load.ratio(robot, bid.q) < load.ratio(robot, bid_far.q)
+    print(f"loaded effort {load.ratio(robot, bid.q):.2f} (from {far} m: {load.ratio(robot, bid_far.q):.2f})")
+    assert load.ratio(robot, bid.q) <= most
+    # The base faces the face it will grasp.
+    assert abs(math.remainder(float(bid.q[2]), 2 * math.pi)) < 0.1
