@@ -43,7 +43,7 @@ class AgentSettings(BaseModel):
     contact_max_lead_rad: float = Field(default=0.01, gt=0.0, le=0.2)
     contact_effort_fraction: float = Field(default=0.75, gt=0.0, le=1.0)
     # Watchdog: below the Dingo's own 0.25 s command timeout, so the agent stops first.
-    driver_timeout_s: float = Field(default=0.25, gt=0.0, le=5.0)
+    driver_timeout_s: float = Field(default=0.2, gt=0.0, le=5.0)
     mpc_deadline_factor: float = Field(default=5.0, ge=1.0, le=50.0)
     mpc_max_misses: int = Field(default=8, ge=1, le=100)
     # Peers.

@@ -3,7 +3,7 @@
 fleet: default
 agent:            # settings for every agent (see agents/settings.py, units in the names)
   mpc_rate_hz: 50
-  driver_timeout_s: 0.25
+  driver_timeout_s: 0.2
 robots:
   d1:
     model: dingo_gen3lite
