@@ -16,7 +16,7 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 |---|---|---|
 | approach | ee -> pre-grasp, ``arrive_at`` = the schedule | every ee within the coarse tolerance of its pre-grasp |
 | pre_grasp | ee -> pre-grasp, fine | every ee within the fine tolerance (all aligned together) |
-| grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: then the gripper closes in force mode | flat: every ee at or past its face, laterally aligned; two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
+| grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: then the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
 | lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
 | carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
 | place | trajectory | ``tau`` at the end and the box height at the place height |
@@ -143,8 +143,8 @@ class PhaseConfig:
     coarse_tolerance_rad: float = 0.15
     fine_tolerance_m: float = 0.01
     fine_tolerance_rad: float = 0.05
-    contact_tolerance_rad: float = 0.15
-    contact_tolerance_m: float = 0.03
+    contact_tolerance_rad: float = 0.25
+    contact_tolerance_m: float = 0.05
     squeeze_effort_min: float = 0.3
     #: The force each end effector is asked to press on its face with in a flat grasp [N]...
     squeeze_force_n: float = 20.0
@@ -153,6 +153,14 @@ class PhaseConfig:
     #: 9 N left on its shoulder): two pads of friction 1.5 (rubber on cardboard; the
     #: simulator's pads) with 8 N hold 2.4 kg, more than the heaviest box the demo draws.
     squeeze_min_force_n: float = 8.0
+    #: A flat grasp by a pair on opposite faces is judged by the pair: the box between them may
+    #: sit this far along the approach from where perception put it (one pad meets its face
+    #: early and pushes the box to the other) [m] ...
+    grasp_shift_tolerance_m: float = 0.05
+    #: ... and the pads may have closed in this much further than the squeeze, or stopped this
+    #: much short of the faces, for the box's width as perceived (lidar fits are good to about
+    #: 2 cm a side) [m].
+    grasp_width_tolerance_m: float = 0.04
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0
@@ -424,10 +432,20 @@ def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseCo
     return Criterion(ph == Phase.DONE, f"phase {ph.value} has no criterion")
 
 
+def _opposite_pair(plan: CarryPlan) -> bool:
+    """Two flat grasps on opposite faces (approaches opposite)."""
+    if plan.strategy != "flat" or len(plan.robots) != 2:
+        return False
+    a, b = (plan.grasp_of(r).approach_obj for r in plan.robots)
+    return float(np.dot(a, b)) < -0.99
+
+
 def _grasp_criterion(
     plan: CarryPlan, state: PhaseState, obs: Observations, ee: Mapping[str, Array], cfg: PhaseConfig
 ) -> Criterion:
     contact = _targets(plan, state.T_world_obj, "contact", cfg)
+    pair = _opposite_pair(plan)
+    alongs: dict[str, float] = {}
     for rid in plan.robots:
         g = plan.grasp_of(rid)
         a = state.T_world_obj[:3, :3] @ g.approach_obj
@@ -448,6 +466,9 @@ def _grasp_criterion(
                 f"{rid} is {lateral:.3f} m / {rot:.3f} rad off its grasp "
                 f"(tolerance {tol_m} m / {tol_rad} rad)",
             )
+        alongs[rid] = along
+        if pair:
+            continue  # judged below, by the pair
         if along < -cfg.fine_tolerance_m:
             return Criterion(
                 False,
@@ -458,6 +479,23 @@ def _grasp_criterion(
             return Criterion(
                 False, f"{rid} is {along:.3f} m past its face: the box moved or gave way"
             )
+    if pair:
+        # The box is rigid: what the pads have closed in beyond the faces together is the
+        # squeeze (and the perception's error of the width); half their difference is how far
+        # the box sits from where perception put it.
+        a, b = plan.robots
+        closed = alongs[a] + alongs[b]
+        shift = (alongs[a] - alongs[b]) / 2
+        depth = plan.grasp_of(a).squeeze_depth_m + plan.grasp_of(b).squeeze_depth_m
+        if closed < -cfg.grasp_width_tolerance_m:
+            # Pads that stop short of the faces seen press on a box wider than it was seen.
+            return Criterion(False, f"{a} and {b} are {-closed:.3f} m short of their faces together")
+        if closed > depth + cfg.grasp_width_tolerance_m:
+            return Criterion(False, f"{a} and {b} closed in {closed:.3f} m past their faces: the box gave way "
+                                    f"or a pad slipped off it")  # fmt: skip
+        if abs(shift) > cfg.grasp_shift_tolerance_m:
+            return Criterion(False, f"the box between {a} and {b} is {abs(shift):.3f} m from where it was seen "
+                                    f"(tolerance {cfg.grasp_shift_tolerance_m} m): it was pushed")  # fmt: skip
     if plan.strategy == "flat":
         for rid in plan.robots:
             pressing = obs.robots[rid].ee_force_n

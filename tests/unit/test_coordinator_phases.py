@@ -342,3 +342,41 @@ def test_the_lift_starts_from_where_the_end_effectors_hold_the_box() -> None:
         first = pose_from_xyzquat(r.goals[rid].traj_poses[0])
         np.testing.assert_allclose(first[:3, 3], held[rid][:3, 3], atol=1e-6)
         np.testing.assert_allclose(first[:3, :3], held[rid][:3, :3], atol=1e-6)
+
+
+def _along(plan: CarryPlan, rid: str, d: float) -> np.ndarray:
+    """rid's end effector moved d [m] along its approach."""
+    a = plan.T_world_obj[:3, :3] @ plan.grasp_of(rid).approach_obj
+    return a * d
+
+
+def test_a_flat_pair_is_judged_together_where_the_box_was_pushed_between_them() -> None:
+    # The demo's failure (seed 3): perception put the box 1.6 cm off and 2 cm too wide; d1 met
+    # its face 3.5 cm early and pushed the box onto d2's pads. Both press on the box, which sits
+    # 3.5 cm from where it was seen: that is a grasp.
+    plan, robots, res = _pressing_on_the_faces()
+    d1, d2 = plan.robots
+    for rid, d in ((d1, -0.035), (d2, 0.035)):
+        robots.ee[rid][:3, 3] += _along(plan, rid, d)
+    now = res.state.entered_at + 0.5
+    r = step(plan, res.state, robots.observe(now), CFG)
+    assert r.state.phase == Phase.LIFT, r.criterion.detail
+
+
+@pytest.mark.parametrize(("d1_d", "d2_d", "needle"), [
+    (-0.015, -0.015, None),  # a box 3 cm wider than seen: pressed on, a grasp
+    (-0.03, -0.03, "short of their faces together"),
+    (0.04, 0.04, "the box gave way"),
+    (-0.07, 0.07, "it was pushed"),
+])  # fmt: skip
+def test_a_flat_pair_that_is_not_on_the_box_does_not_lift(d1_d: float, d2_d: float, needle: str | None) -> None:
+    plan, robots, res = _pressing_on_the_faces()
+    d1, d2 = plan.robots
+    for rid, d in ((d1, d1_d), (d2, d2_d)):
+        robots.ee[rid][:3, 3] += _along(plan, rid, d)
+    now = res.state.entered_at + 0.5
+    r = step(plan, res.state, robots.observe(now), CFG)
+    if needle is None:
+        assert r.state.phase == Phase.LIFT, r.criterion.detail
+    else:
+        assert r.state.phase == Phase.GRASP and needle in r.criterion.detail, r.criterion.detail
