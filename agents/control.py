@@ -167,7 +167,9 @@ class Controller:
         :meth:`press` with the force ramped up over ``CONTACT_RAMP_S`` (latched for the goal)."""
         nb = self.robot.base.twist_dim
         if self._engaged_at is None:
-            ref = goal.ee_at(t)
+            # An ee goal on a timed profile presses once the pads are at its end, the face,
+            # not at the profile's moving point on the way there.
+            ref = goal.final_ee if goal.kind == "ee" else goal.ee_at(t)
             if ref is not None:
                 e = self.robot.fk(q)[:3, 3] - ref[:3, 3]
                 z = ref[:3, 2]

@@ -161,6 +161,8 @@ class PhaseConfig:
     #: much short of the faces, for the box's width as perceived (lidar fits are good to about
     #: 2 cm a side) [m].
     grasp_width_tolerance_m: float = 0.04
+    #: From the pre-grasp to the faces in a flat grasp [s] (the pre-grasp offset, 0.1 m).
+    grasp_motion_s: float = 2.0
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0
@@ -273,6 +275,8 @@ class PhaseState:
     gripper_closing: bool = False
     goal_seq: int = 0
     grip_distances: Mapping[str, float] | None = None
+    #: The squeeze every robot holds the box with from the lift on [N] (0: ``squeeze_force_n``).
+    squeeze_n: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -627,15 +631,18 @@ def _trajectory_goals(
             traj_poses=poses[r],
             tolerance_m=cfg.coarse_tolerance_m,
             tolerance_rad=cfg.coarse_tolerance_rad,
-            ee_force_n=_squeeze_force(plan, cfg),
+            ee_force_n=_squeeze_force(plan, cfg, state),
         )
         for r in plan.robots
     }
 
 
-def _squeeze_force(plan: CarryPlan, cfg: PhaseConfig) -> float:
-    """What each end effector presses on the box with while holding it [N]."""
-    return cfg.squeeze_force_n if plan.strategy == "flat" else 0.0
+def _squeeze_force(plan: CarryPlan, cfg: PhaseConfig, state: PhaseState | None = None) -> float:
+    """What each end effector presses on the box with [N]: the squeeze asked in the grasp, and
+    from the lift on the one every robot settled at (``PhaseState.squeeze_n``)."""
+    if plan.strategy != "flat":
+        return 0.0
+    return state.squeeze_n if state is not None and state.squeeze_n > 0.0 else cfg.squeeze_force_n
 
 
 def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[str, Goal]:
@@ -664,12 +671,17 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             if plan.strategy == "two-finger" and state.gripper_closing
             else None
         )
+        # Flat: the pads reach their faces together, on one timed profile, and press from then
+        # on: a robot at its face early would push the box alone (away from its partner, or
+        # off its pads).
+        arrive = state.entered_at + cfg.grasp_motion_s if plan.strategy == "flat" else 0.0
         return _ee_goals(
             plan,
             state,
             _targets(plan, state.T_world_obj, "grasp", cfg),
             cfg.fine_tolerance_m,
             cfg.fine_tolerance_rad,
+            arrive,
             gripper=grip,
             force_n=_squeeze_force(plan, cfg),
         )
@@ -738,6 +750,12 @@ def _enter(
         # The grasp as it closed is the stretch baseline: the pads settle wherever the box's
         # real faces are, a few millimetres from nominal.
         new = replace(new, grip_distances=grasp_distances({r: obs.robots[r].ee_pose for r in plan.robots}))
+        if plan.strategy == "flat":
+            # Pads pressing with unequal forces push the box towards the weaker one, and it
+            # gives way: from the lift on, every robot presses with what the weakest one
+            # reported (each arm adds to holding itself up only what its joints have left).
+            weakest = min(obs.robots[r].ee_force_n for r in plan.robots)
+            new = replace(new, squeeze_n=float(np.clip(weakest, cfg.squeeze_min_force_n, cfg.squeeze_force_n)))
     # A new carry trajectory when the lift starts from the grasp, or when there is none (a
     # restart); a hold that interrupted the carry resumes along the same one, where it was.
     if (phase == Phase.LIFT and state.phase != Phase.HELD) or (phase in CARRYING and state.carry is None):

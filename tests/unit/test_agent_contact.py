@@ -138,6 +138,32 @@ def test_a_press_engages_only_in_front_of_the_face_and_ramps_up(controller: Cont
     assert not controller.pressing
 
 
+def test_a_timed_press_engages_at_the_end_of_its_profile_not_on_the_way(controller: Controller) -> None:
+    # The grasp's goals bring both pads to their faces on one timed profile: the profile's
+    # point at t is where the pads are, but the face is at its end.
+    q = home_configuration(ROBOT)
+    u = np.zeros(ROBOT.nv)
+
+    def timed(offset_m: float):
+        T = ROBOT.fk(q)
+        T[:3, 3] += offset_m * T[:3, 2]
+        goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=10.0, arrive_at=2.0)
+        active = check_goal(goal, ROBOT, q, 0.0, ik_check=False)
+        assert active.ee_times is not None and len(active.ee_times) > 1
+        return active
+
+    far = timed(0.05)
+    controller.end_contact()
+    # On the way: the profile's point is within a millimetre of the pads, the face 5 cm on.
+    on_the_way = far.ee_at(0.05)
+    assert on_the_way is not None and np.linalg.norm(on_the_way[:3, 3] - ROBOT.fk(q)[:3, 3]) < 1e-3
+    controller.contact_command(q, u, far, 0.05, None, 0.01)
+    assert not controller.pressing
+    controller.contact_command(q, u, timed(0.005), 0.05, None, 0.01)
+    assert controller.pressing
+    controller.end_contact()
+
+
 def test_the_press_fits_in_what_the_arm_weight_leaves_of_each_joint() -> None:
     limit = np.array([8.0, 11.2, 8.0])
     # Joint 2 holds 9.2 N m of arm: 2 N m are left for the press's 4 N m there, half of it.
