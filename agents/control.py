@@ -177,8 +177,12 @@ class Controller:
                 lateral = float(np.linalg.norm(e - along * z))
                 if lateral <= CONTACT_ENGAGE_LATERAL_M and along >= -CONTACT_ENGAGE_M:
                     self._engaged_at = t
-                    log.info("pressing with %.1f N at %.2f s (%.3f m along, %.3f m across the face's reference)",
-                             goal.goal.ee_force_n, t, along, lateral)  # fmt: skip
+                    share = np.abs(self.robot.gravity_torques(q)[3:]) / self.arm_effort_nm
+                    reach = float(np.hypot(*(ref[:2, 3] - q[:2])))
+                    log.info("pressing with %.1f N at %.2f s (%.3f m along, %.3f m across the face's reference; "
+                             "base %.3f m from it; the arm's weight takes %.0f %% of joint %d's effort)",
+                             goal.goal.ee_force_n, t, along, lateral, reach, 100 * float(np.max(share)),
+                             int(np.argmax(share)) + 1)  # fmt: skip
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))

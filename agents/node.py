@@ -465,9 +465,10 @@ class Agent:
             self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False, reason=str(exc), stamp=now))
             return
         if log.isEnabledFor(logging.DEBUG):
-            log.debug("goal %s (%s) at %.2f s: trajectory %s .. %s, base %s .. %s", goal.goal_id, goal.kind, st.stamp,
-                     goal.traj_poses[:1, :3].round(3).tolist(), goal.traj_poses[-1:, :3].round(3).tolist(),
-                     goal.traj_base[:1].round(3).tolist(), goal.traj_base[-1:].round(3).tolist())
+            log.debug("goal %s (%s) at %.2f s: ee %s base %s; trajectory %s .. %s, base %s .. %s; force %.1f N",
+                      goal.goal_id, goal.kind, st.stamp, goal.ee_pose[:3].round(3).tolist(), goal.base_pose.round(3).tolist(),
+                      goal.traj_poses[:1, :3].round(3).tolist(), goal.traj_poses[-1:, :3].round(3).tolist(),
+                      goal.traj_base[:1].round(3).tolist(), goal.traj_base[-1:].round(3).tolist(), goal.ee_force_n)  # fmt: skip
         with self.lock:
             if goal.kind == "stop":
                 self.goal, self.mode, self.plan = active, "stopped", None

@@ -74,6 +74,16 @@ def _box_yaw(pose7: list[float]) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
+def _every(samples: list[tuple[float, list[float], str]], period_s: float) -> list[dict[str, object]]:
+    out: list[dict[str, object]] = []
+    last = -math.inf
+    for t, q, mode in samples:
+        if t - last >= period_s:
+            out.append({"t": round(t, 3), "q": [round(v, 4) for v in q], "mode": mode})
+            last = t
+    return out
+
+
 def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str, Any]:
     events = rec.events
     t_start = next((e["t"] for e in events if e["kind"] in ("submitted", "assigned")), None)
@@ -124,6 +134,12 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
     (run_dir / "metrics.json").write_text(json.dumps(full, indent=2, sort_keys=True))
     (run_dir / "events.json").write_text(json.dumps(rec.events, indent=1))
     (run_dir / "progress.json").write_text(json.dumps(rec.progress))
+    # Each robot's configuration and mode at 10 Hz of sim time: where the bases stood, how the arms held.
+    # The box's true pose (the simulator's ground truth, x y z qw qx qy qz) likewise.
+    (run_dir / "states.json").write_text(json.dumps({
+        "robots": {rid: _every(states, 0.1) for rid, states in rec.states.items()},
+        "box": _every([(t, pose, "") for t, pose in rec.box], 0.1),
+    }))  # fmt: skip
     try:
         _plots(run_dir, scenario, rec)
     except Exception as exc:  # plots are a nicety: a plotting problem never fails the run

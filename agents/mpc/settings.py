@@ -61,7 +61,7 @@ class MpcSettings(BaseModel):
     limit_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=2e-3, activation=0.2)
     wheel_barrier: BarrierSettings = BarrierSettings(mu=0.1, delta=0.05, activation=4.0)
     collision_barrier: BarrierSettings = BarrierSettings(mu=1.0, delta=2e-3, activation=0.04)
-    self_collision_barrier: BarrierSettings = BarrierSettings(mu=0.5, delta=2e-3, activation=0.03)
+    self_collision_barrier: BarrierSettings = BarrierSettings(mu=0.05, delta=2e-3, activation=0.015)
     use_joint_limits: bool = True
     use_input_limits: bool = True
     use_self_collision: bool = True

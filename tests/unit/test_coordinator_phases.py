@@ -291,7 +291,8 @@ def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     while res.state.phase != Phase.LIFT:
         res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
-    assert res.goals["d1"].ee_force_n == CFG.squeeze_force_n  # pressing on the faces
+    # Pressing on the faces, with the squeeze the robots settled at.
+    assert res.goals["d1"].ee_force_n == res.state.squeeze_n == CFG.squeeze_force_n
     res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
     carry, tau = res.state.carry, res.state.tau
     assert res.state.phase == Phase.LIFT and tau > 0.5
