@@ -487,18 +487,18 @@ def _grasp_criterion(
         # The box is rigid: what the pads have closed in beyond the faces together is the
         # squeeze (and the perception's error of the width); half their difference is how far
         # the box sits from where perception put it.
-        a, b = plan.robots
-        closed = alongs[a] + alongs[b]
-        shift = (alongs[a] - alongs[b]) / 2
-        depth = plan.grasp_of(a).squeeze_depth_m + plan.grasp_of(b).squeeze_depth_m
+        ra, rb = plan.robots
+        closed = alongs[ra] + alongs[rb]
+        shift = (alongs[ra] - alongs[rb]) / 2
+        depth = plan.grasp_of(ra).squeeze_depth_m + plan.grasp_of(rb).squeeze_depth_m
         if closed < -cfg.grasp_width_tolerance_m:
             # Pads that stop short of the faces seen press on a box wider than it was seen.
-            return Criterion(False, f"{a} and {b} are {-closed:.3f} m short of their faces together")
+            return Criterion(False, f"{ra} and {rb} are {-closed:.3f} m short of their faces together")
         if closed > depth + cfg.grasp_width_tolerance_m:
-            return Criterion(False, f"{a} and {b} closed in {closed:.3f} m past their faces: the box gave way "
+            return Criterion(False, f"{ra} and {rb} closed in {closed:.3f} m past their faces: the box gave way "
                                     f"or a pad slipped off it")  # fmt: skip
         if abs(shift) > cfg.grasp_shift_tolerance_m:
-            return Criterion(False, f"the box between {a} and {b} is {abs(shift):.3f} m from where it was seen "
+            return Criterion(False, f"the box between {ra} and {rb} is {abs(shift):.3f} m from where it was seen "
                                     f"(tolerance {cfg.grasp_shift_tolerance_m} m): it was pushed")  # fmt: skip
     if plan.strategy == "flat":
         for rid in plan.robots:

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from agents.bids import BASE_STANDOFFS_M, BID_SELF_CLEARANCE_M, _bid_at, base_clearance, evaluate_bid
+from agents.bids import (
+    BASE_STANDOFFS_M,
+    BID_SELF_CLEARANCE_M,
+    _bid_at,
+    base_clearance,
+    evaluate_bid,
+)
 from agents.mpc.kinematics import horizon_kinematics, robot_spheres
 from agents.posture import LoadedEffort
 from common.description import CHASSIS_TOP_M

@@ -387,7 +387,7 @@ def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> No
     # The demo's failure (seed 1003): d1 pressed with 8.1 N, d2 with 20 N; the net 12 N pushed
     # the box into d1 and the grasp gave way as the lift began.
     plan, robots, res = _pressing_on_the_faces()
-    d1, d2 = plan.robots
+    d1 = plan.robots[0]
     robots.force[d1] = CFG.squeeze_min_force_n + 0.1
     now = res.state.entered_at + 0.5
     r = step(plan, res.state, robots.observe(now), CFG)
@@ -402,7 +402,7 @@ def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> No
 def test_a_flat_grasp_brings_both_pads_to_their_faces_on_one_timed_profile() -> None:
     # The demo's failure (seed 1003): d2 reached its face 1.5 s before d1 and, pressing alone
     # with 20 N, pushed the box 10 cm; the grasp gave way as the lift began.
-    plan, _, res = _pressing_on_the_faces()
+    _, _, res = _pressing_on_the_faces()
     assert res.state.phase == Phase.GRASP
     arrive = {g.arrive_at for g in res.goals.values()}
     assert arrive == {res.state.entered_at + CFG.grasp_motion_s}
