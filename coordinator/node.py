@@ -76,6 +76,8 @@ from coordinator.store import TaskRecord, TaskStore, default_db_path
 log = logging.getLogger("comanip.coordinator")
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
+# How often a robot that is lost but heard from is asked for its liveliness token [s].
+LIVELINESS_RECHECK_S = 1.0
 AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
 BASE_TARGET_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP})
 
@@ -161,6 +163,8 @@ class RobotEntry:
     plan: Plan | None = None
     detections: dict[int, ObjectDetection] = field(default_factory=dict)
     lost_at: float | None = None
+    # When a robot lost but still heard from was last asked for its liveliness token [s, wall].
+    recheck_at: float = -math.inf
 
 
 @dataclass
@@ -344,9 +348,23 @@ class Coordinator:
 
     def _on_state(self, sample: Any) -> None:
         msg = self._decode(RobotState, sample)
-        if msg is not None:
-            with self.lock:
-                self._robot(msg.robot_id).state = msg
+        if msg is None:
+            return
+        with self.lock:
+            e = self._robot(msg.robot_id)
+            e.state = msg
+            recheck = not e.alive and msg.mode != "stopped" and time.monotonic() - e.recheck_at >= LIVELINESS_RECHECK_S
+            if recheck:
+                e.recheck_at = time.monotonic()
+        if recheck:
+            # A robot withdrawn (its link went down) that publishes again: its token is back too,
+            # but a peer mesh that re-forms after a partition can drop the liveliness put. Ask.
+            self.session.liveliness().get(self.keys.robot_alive(msg.robot_id), handler=self._on_alive_reply,
+                                          timeout=LIVELINESS_RECHECK_S)  # fmt: skip
+
+    def _on_alive_reply(self, reply: Any) -> None:
+        if reply.ok is not None:
+            self._on_alive(reply.ok)
 
     def _on_plan(self, sample: Any) -> None:
         msg = self._decode(Plan, sample)
