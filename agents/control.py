@@ -275,21 +275,30 @@ class Controller:
             return Reference(ee_target=ee, base_target=base, weights=HELD_BASE_WEIGHTS if held else SOFT_BASE_WEIGHTS)
         return Reference(ee_target=ee, base_target=base)
 
-    def obstacles(self, peers: list[PeerObstacle], boxes: Array | None = None) -> SphereObstacles:
+    def obstacles(
+        self, peers: list[PeerObstacle], boxes: Array | None = None, partners: frozenset[str] = frozenset()
+    ) -> SphereObstacles:
         # Right of way breaks the symmetry of two robots avoiding each other head-on: a robot
         # keeps the extra ``peer_yield_m`` from every peer with a smaller id than its own.
         # The bases, which move fastest and carry the most momentum, are kept the extra
         # ``peer_base_clearance_m`` apart (the first BASE_SPHERES of a robot's spheres).
+        # A partner on the same object (``partners``): its arm reaches the box from the other
+        # side, as near as the box makes it; only its base is kept clear of, without yielding.
         own = self.settings.robot_id
         sets = []
         for p in peers:
             if not p.radii.size:
                 continue
-            extra = np.full(p.radii.size, self.settings.peer_obstacle_clearance_m)
-            extra[: min(BASE_SPHERES, p.radii.size)] += self.settings.peer_base_clearance_m
-            if p.robot_id < own:
+            centres, radii = p.centres, p.radii
+            partner = p.robot_id in partners
+            if partner:
+                n = min(BASE_SPHERES, radii.size)
+                centres, radii = centres[:, :n], radii[:n]
+            extra = np.full(radii.size, self.settings.peer_obstacle_clearance_m)
+            extra[: min(BASE_SPHERES, radii.size)] += self.settings.peer_base_clearance_m
+            if p.robot_id < own and not partner:
                 extra += self.settings.peer_yield_m
-            sets.append(SphereObstacles(p.times, p.centres, p.radii + extra))
+            sets.append(SphereObstacles(p.times, centres, radii + extra))
         if boxes is not None:
             for row in boxes:
                 c, r = box_spheres(row)
@@ -298,7 +307,7 @@ class Controller:
 
     def plan(self, t: float, q: Array, goal: ActiveGoal, peers: list[PeerObstacle]) -> ControlPlan:
         boxes = goal.goal.avoid_boxes if goal.goal.avoid_boxes.shape[0] else None
-        sol = self.mpc.step(t, q, self.reference(goal, t, q), self.obstacles(peers, boxes))
+        sol = self.mpc.step(t, q, self.reference(goal, t, q), self.obstacles(peers, boxes, frozenset(goal.goal.partners)))
         ok = bool(np.all(np.isfinite(sol.inputs)) and np.all(np.isfinite(sol.states)))
         return ControlPlan(
             ok=ok,

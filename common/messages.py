@@ -390,6 +390,10 @@ class Goal(Message):
     # Objects to keep clear of while getting there: rows (x, y, z, yaw, length, width, height),
     # e.g. the box a robot approaches but must not push.
     avoid_boxes: Mat = Field(default_factory=lambda: np.zeros((0, 7)))
+    # The robots this one works with on one object (holding a box together): their arms may come
+    # as near its own as the object between them makes them; the agent keeps clear of their
+    # bases only.
+    partners: list[RobotId] = Field(default_factory=list, max_length=8)
 
     def model_post_init(self, _ctx: Any) -> None:
         if self.avoid_boxes.ndim != 2 or self.avoid_boxes.shape[1] != 7 or self.avoid_boxes.shape[0] > 16:

@@ -76,6 +76,9 @@ from coordinator.store import TaskRecord, TaskStore, default_db_path
 log = logging.getLogger("comanip.coordinator")
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
+# Phases in which the robots of a task reach the box from opposite sides, their arms nearer
+# each other than two robots passing are kept (a narrow box puts the grippers 0.3 m apart).
+PARTNER_PHASES = frozenset({Phase.GRASP, Phase.LIFT, Phase.CARRY, Phase.PLACE, Phase.RELEASE})
 # How often a robot that is lost but heard from is asked for its liveliness token [s].
 LIVELINESS_RECHECK_S = 1.0
 AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
@@ -537,8 +540,13 @@ class Coordinator:
             T = st.T_world_obj
             yaw = math.atan2(T[1, 0], T[0, 0])
             update["avoid_boxes"] = np.array([[T[0, 3], T[1, 3], T[2, 3], yaw, *runner.size]])
+        holding = st is not None and runner.plan is not None and (
+            st.phase in PARTNER_PHASES or (st.phase == Phase.HELD and st.held_from in PARTNER_PHASES))
         for rid, goal in goals.items():
             extra = dict(update)
+            if holding and runner.plan is not None:
+                # At the box together: each keeps clear of the other's base, not of its arm.
+                extra["partners"] = [r for r in runner.plan.robots if r != rid]
             if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and goal.ee_pose.size == 7:
                 # The base stands where the robot's own bid put it for its pre-grasp, clear of
                 # the box and of its own arm, and comes along as the arm reaches in to grasp.

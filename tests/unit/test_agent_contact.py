@@ -190,3 +190,22 @@ def test_an_arm_stretched_to_a_low_face_reports_the_force_it_can_press_with(cont
     assert 0.0 <= controller.press_force_n < 20.0
     total = ROBOT.gravity_torques(q)[3:] + cmd.arm_torque
     assert np.all(np.abs(total) <= SETTINGS.contact_effort_fraction * controller.arm_effort_nm + 1e-9)
+
+
+def test_a_partner_on_the_same_box_is_kept_clear_of_by_its_base_only(controller: Controller) -> None:
+    # A narrow box puts two grippers 0.3 m apart: kept as far apart as two passing robots, the
+    # second never reached its face (it stopped 4 cm short, yielding to the first).
+    from agents.control import BASE_SPHERES, PeerObstacle
+    from agents.mpc.kinematics import robot_spheres
+
+    q = home_configuration(ROBOT)
+    c, r = robot_spheres(ROBOT, q)
+    peer = PeerObstacle("a0", 1, np.array([0.0]), c[None], r)  # a smaller id: yielded to
+    assert peer.robot_id < SETTINGS.robot_id
+    other = controller.obstacles([peer])
+    partner = controller.obstacles([peer], partners=frozenset({"a0"}))
+    assert other.count == r.size and partner.count == BASE_SPHERES
+    # The base spheres without the yield, with the base clearance.
+    s = SETTINGS
+    np.testing.assert_allclose(partner.radii, r[:BASE_SPHERES] + s.peer_obstacle_clearance_m + s.peer_base_clearance_m)
+    assert np.all(other.radii[:BASE_SPHERES] > partner.radii)
