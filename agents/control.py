@@ -53,6 +53,7 @@ CONTACT_ENGAGE_M = 0.012
 # ... and this close across it [m]: once pressing, friction holds the pads where they are.
 CONTACT_ENGAGE_LATERAL_M = 0.015
 CONTACT_RAMP_S = 0.5
+GRAVITY_M_S2 = 9.81
 # robot_spheres() lists the base footprint's three spheres first.
 BASE_SPHERES = 3
 
@@ -141,6 +142,7 @@ class Controller:
         self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
         self.arm_stiffness = np.asarray(ARM_KP if arm_stiffness is None else arm_stiffness, dtype=float)
+        self.payload_n = robot.payload_kg * GRAVITY_M_S2
         self._progress: dict[int, deque[tuple[float, float]]] = {}
 
     def reset(self) -> None:
@@ -211,12 +213,18 @@ class Controller:
         Jl = J[:3, 3:]
         z = T[:3, 2]
         tau = Jl.T @ (force_n * z)
-        scale = press_scale(tau, robot.gravity_torques(q)[3:], s.contact_effort_fraction * self.arm_effort_nm)
+        # What the joints hold besides the press: the arm's own weight and the load it is rated
+        # for hanging from the tool (the share of the box it will lift; pressed to the limit
+        # before the lift, the shoulder would have nothing left for the box's weight and the
+        # pads would slide up its faces).
+        held = robot.gravity_torques(q)[3:] + Jl.T @ np.array([0.0, 0.0, self.payload_n])
+        scale = press_scale(tau, held, s.contact_effort_fraction * self.arm_effort_nm)
         if scale < 1.0:
             tau = tau * scale  # the same direction, within every joint's limit
             if not self._scaled_logged:
                 self._scaled_logged = True
-                log.warning("press of %.1f N and the arm's weight exceed the joints' effort share: pressing with %.1f N",
+                log.warning("press of %.1f N, the arm's weight and its payload exceed the joints' effort share: "
+                            "pressing with %.1f N",
                             force_n, force_n * scale)  # fmt: skip
         self.press_force_n = force_n * scale
         prev = self._contact_target if self._contact_target is not None else qa

@@ -47,8 +47,11 @@ def test_a_push_beyond_the_effort_limits_is_scaled_down_not_bent(controller: Con
     cmd = controller.press(q, np.zeros(ROBOT.nv), 150.0, None, 0.01)
     assert cmd.arm_torque is not None
     limit = SETTINGS.contact_effort_fraction * np.array([10.0, 14.0, 10.0, 7.0, 7.0, 7.0])
-    assert np.all(np.abs(cmd.arm_torque) <= limit + 1e-9)
-    assert np.max(np.abs(cmd.arm_torque) / limit) == pytest.approx(1.0)
+    # Beside the arm's weight and its rated payload hanging from the tool, up to the limit.
+    Jl = ROBOT.jacobian(q)[:3, 3:]
+    held = ROBOT.gravity_torques(q)[3:] + Jl.T @ np.array([0.0, 0.0, ROBOT.payload_kg * 9.81])
+    assert np.all(np.abs(held + cmd.arm_torque) <= limit + 1e-9)
+    assert np.max(np.abs(held + cmd.arm_torque) / limit) == pytest.approx(1.0)
     full = ROBOT.jacobian(q)[:3, 3:].T @ (150.0 * ROBOT.fk(q)[:3, 2])
     cos = full @ cmd.arm_torque / np.linalg.norm(full) / np.linalg.norm(cmd.arm_torque)
     assert cos == pytest.approx(1.0)
