@@ -38,10 +38,10 @@ class AgentSettings(BaseModel):
     mpc_posture_weight: float = Field(default=0.01, ge=0.0, le=10.0)
     # Pressing on something (a goal's ee_force_n): the arm follows the MPC through joint position
     # targets at most this far from the joints [rad], level with them along the force axis,
-    # and adds J' F; the press and the arm's own weight together within this fraction of every
-    # joint's effort limit (the rest for the motion and the payload).
+    # and adds J' F; the press, the arm's own weight and its rated payload hanging from the tool
+    # together within this fraction of every joint's effort limit (the rest for the motion).
     contact_max_lead_rad: float = Field(default=0.01, gt=0.0, le=0.2)
-    contact_effort_fraction: float = Field(default=0.75, gt=0.0, le=1.0)
+    contact_effort_fraction: float = Field(default=0.9, gt=0.0, le=1.0)
     # Watchdog: below the Dingo's own 0.25 s command timeout, so the agent stops first.
     driver_timeout_s: float = Field(default=0.2, gt=0.0, le=5.0)
     mpc_deadline_factor: float = Field(default=5.0, ge=1.0, le=50.0)

@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
 from collections import Counter
 from typing import Any
 
 import numpy as np
+
+# One demo's wall-time limit [s].
+DEMO_TIMEOUT_S = 400.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,10 +35,24 @@ def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "comanip", "demo", "--seed", str(seed), "--strategy", strategy, "--rate", rate, "--json"]
     if oracle:
         cmd.append("--oracle")
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
-    lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith("{")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=DEMO_TIMEOUT_S)
+    except BaseException as exc:
+        # Stopped (Ctrl-C, SIGTERM) or out of time: the demo stops its own processes on SIGINT;
+        # a SIGKILL would leave its simulator, agents and coordinator running.
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=30.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        if not isinstance(exc, subprocess.TimeoutExpired):
+            raise
+        return {"success": False, "failure_reason": f"demo did not finish within {DEMO_TIMEOUT_S:.0f} s"}
+    lines = [ln for ln in out.strip().splitlines() if ln.startswith("{")]
     if not lines:
-        return {"success": False, "failure_reason": f"demo printed no result (exit {proc.returncode}): {proc.stderr[-300:]}"}
+        return {"success": False, "failure_reason": f"demo printed no result (exit {proc.returncode}): {err[-300:]}"}
     return json.loads(lines[-1])
 
 

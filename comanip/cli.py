@@ -12,7 +12,9 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from common.errors import ComanipError
@@ -44,6 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -51,6 +57,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     base = getattr(logging, os.environ.get("COMANIP_LOG", "WARNING").upper(), logging.WARNING)
     level = base - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # SIGTERM (kill, a supervisor, docker stop) stops a command as Ctrl-C does, and SIGINT does
+    # even when it was ignored at start (a shell's background job): its clean-up runs, so a
+    # demo or a benchmark stopped that way leaves none of its processes behind.
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return int(args.func(args) or 0)
     except ComanipError as exc:

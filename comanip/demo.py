@@ -14,6 +14,7 @@ import argparse
 import json
 import logging
 import math
+import signal
 import sys
 import threading
 import time
@@ -260,6 +261,9 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             result["failure_reason"] = "interrupted"
         finally:
             liv.undeclare()
+            # Every process told at once, then each waited for: they stop side by side.
+            for p in procs:
+                p.signal(signal.SIGINT)
             for p in reversed(procs):
                 p.stop(timeout_s=8.0)
             stop_all()

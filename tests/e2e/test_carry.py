@@ -4,6 +4,7 @@ processes on a loopback router (multicast off), the task submitted through the u
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -143,3 +144,25 @@ def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     assert result["min_clearance_m"] is not None and result["min_clearance_m"] >= 0.05
     left = subprocess.run(["pgrep", "-f", f"{report}/world.yaml"], capture_output=True, text=True)
     assert left.stdout.strip() == "", f"processes left behind: {left.stdout}"
+
+
+def test_a_demo_stopped_by_sigterm_or_sigint_leaves_nothing_behind(tmp_path):
+    # Killed with SIGTERM, a benchmark once SIGKILLed its demo and left a whole fleet running
+    # (the demo, started as a shell's background job, had SIGINT ignored).
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        runs = tmp_path / sig.name
+        proc = subprocess.Popen([sys.executable, "-m", "comanip", "demo", "--json", "--runs-dir", str(runs)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # fmt: skip
+        deadline = time.monotonic() + 60
+        while not list(runs.glob("*/logs/coordinator.log")) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        time.sleep(3.0)  # the fleet starting up
+        world = next(runs.glob("*/world.yaml"))
+        assert subprocess.run(["pgrep", "-f", str(world)], capture_output=True, text=True).stdout.strip()
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode != 0
+        assert json.loads(out.strip().splitlines()[-1])["failure_reason"] == "interrupted"
+        left = subprocess.run(["pgrep", "-f", str(world)], capture_output=True, text=True)
+        assert left.stdout.strip() == "", f"processes left behind after {sig.name}: {left.stdout}"
