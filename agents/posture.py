@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.mpc.constraints import _box_distance
 from agents.mpc.kinematics import HorizonKinematics
 from common.robot import RobotModel
 
@@ -63,10 +64,8 @@ class BaseClearance:
         kin = self.kinematics
         P = kin.compute(q[None], jacobians=False).sphere_p_base[0, self._arm]  # (A, 3)
         boxes = kin.base_boxes
-        d = np.abs(P[:, None, :] - boxes.centre[None]) - boxes.half[None]
-        outside = np.linalg.norm(np.maximum(d, 0.0), axis=2)
-        inside = np.minimum(np.max(d, axis=2), 0.0)
-        return np.asarray(outside + inside - kin.spheres.radius_m[self._arm][:, None])
+        d = _box_distance(P[:, 0], P[:, 1], P[:, 2], boxes.centre, boxes.half)  # (boxes, A)
+        return np.asarray(d.T - kin.spheres.radius_m[self._arm][:, None])
 
 
 __all__ = ["BaseClearance", "LoadedEffort"]
