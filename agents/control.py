@@ -252,7 +252,11 @@ class Controller:
         hi = robot.limits.upper[3:] - 1e-3
         target = np.clip(qa + dq, lo, hi)
         self._contact_target = target
-        return DriverCommand(u[:nb], u[nb:], gripper, arm_position=target, arm_torque=tau)
+        # The driver re-levels the targets with the joints along kv at its own rate: the
+        # joints read here are a command's latency old, and stiff servos turn a millimetre of
+        # that along the press into newtons (the squeeze swung between 5 and 23 N).
+        return DriverCommand(u[:nb], u[nb:], gripper, arm_position=target, arm_torque=tau,
+                             arm_compliance=kv if kk > 1e-12 else None)
 
     def end_contact(self) -> None:
         """Forget the contact (the next press engages afresh, from the joints)."""

@@ -42,7 +42,9 @@ class DriverState:
 @dataclass(frozen=True)
 class DriverCommand:
     """``arm_position`` (6,) [rad], when given, commands joint position targets instead of
-    ``arm_velocity``; ``arm_torque`` (6,) [N m] is a feed-forward torque on top of the servos'."""
+    ``arm_velocity``; ``arm_torque`` (6,) [N m] is a feed-forward torque on top of the servos';
+    ``arm_compliance`` (6,), with ``arm_position``: the joint-space direction the servos follow
+    the joints along (:class:`common.messages.Command`)."""
 
     base_twist: Array  # base frame: (v_x, v_y, omega) or (v, omega)
     arm_velocity: Array  # (6,) [rad/s] or (0,)
@@ -50,6 +52,7 @@ class DriverCommand:
     hold_arm: bool = False
     arm_position: Array | None = None
     arm_torque: Array | None = None
+    arm_compliance: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -172,6 +175,8 @@ class SimDriver(Driver):
             arm_mode=mode,
             arm=arm if not command.hold_arm else np.zeros(0),
             arm_torque=torque if torque is not None else np.zeros(0),
+            arm_compliance=command.arm_compliance if mode == "position" and command.arm_compliance is not None
+            else np.zeros(0),
             gripper=command.gripper,
         )
         self._pub.put(encode(msg))

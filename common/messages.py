@@ -232,14 +232,23 @@ class Command(Message):
     # (6,) feed-forward joint torques [N m] on top of the servos' (within the effort limits),
     # e.g. J' F to press on something with a force F; or (0,).
     arm_torque: Vec = Field(default_factory=lambda: np.zeros(0))
+    # (6,) with position targets: a joint-space direction c along which the servos follow the
+    # joints, so they add no force along it: at its own rate the driver keeps the targets'
+    # offset from the measured joints orthogonal to c (c = K v, with K the servos' stiffness and
+    # v the joint motion along a pressing axis, leaves the press on that axis to arm_torque
+    # alone, however stale the joint reading the targets were computed from); or (0,).
+    arm_compliance: Vec = Field(default_factory=lambda: np.zeros(0))
     gripper: GripperCommand | None = None
 
     def model_post_init(self, _ctx: Any) -> None:
         _check_len(self.base_twist, (2, 3), "base_twist")
         _check_len(self.arm, (0, 6), "arm")
         _check_len(self.arm_torque, (0, 6), "arm_torque")
+        _check_len(self.arm_compliance, (0, 6), "arm_compliance")
         if self.arm_mode != "hold" and self.arm.shape[0] == 0 and self.arm_mode == "position":
             raise ValueError("arm_mode 'position' needs 6 joint targets")
+        if self.arm_compliance.shape[0] and self.arm_mode != "position":
+            raise ValueError(f"arm_compliance needs arm_mode 'position', not {self.arm_mode!r}")
 
 
 class Scan(Message):

@@ -339,9 +339,10 @@ class SimWorld:
                 f"{robot_id} takes {dim}"
             )
         if not r.has_arm:
-            if cmd.arm.size or cmd.arm_torque.size or cmd.gripper is not None:
+            if cmd.arm.size or cmd.arm_torque.size or cmd.arm_compliance.size or cmd.gripper is not None:
                 raise InvalidInputError(
-                    f"robot {robot_id} has no arm: send arm = [], arm_torque = [] and gripper = None"
+                    f"robot {robot_id} has no arm: send arm = [], arm_torque = [], arm_compliance = [] "
+                    "and gripper = None"
                 )
             return
         if cmd.arm_torque.size:
@@ -478,6 +479,15 @@ class SimWorld:
             # A velocity-commanded joint keeps a bounded following error (_servo_reach).
             q = d.qpos[r.qadr_arm]
             new = _clip(new, q - r.arm_reach_rad, q + r.arm_reach_rad)
+        c = cmd.arm_compliance if cmd is not None and cmd.arm_mode == "position" else None
+        if c is not None and c.size and float(c @ c) > 1e-12:
+            # Compliant along c: the targets' offset from the joints as they are now is kept
+            # orthogonal to it, so the servos add no force along it (the press is the
+            # feed-forward torque's). The targets then move with the joints along c, and so
+            # does the velocity lead: the servos' damping does not brake the pads either.
+            q = d.qpos[r.qadr_arm]
+            off = new - q
+            new = _clip(q + off - c * (float(c @ off) / float(c @ c)), r.arm_lower, r.arm_upper)
         r.arm_rate = (new - r.arm_target) / dt
         r.arm_target = new
         if cmd is not None and cmd.arm_mode != "hold":
