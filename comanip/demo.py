@@ -59,6 +59,10 @@ class Recorder:
     sim_time: float = 0.0
     states: dict[str, list[tuple[float, list[float], str]]] = field(default_factory=dict)
     box: list[tuple[float, list[float]]] = field(default_factory=list)
+    # The squeeze as the physics has it (each robot's normal force on the box [N]) beside the
+    # force each agent reports pressing with, per truth message.
+    box_forces: list[tuple[float, dict[str, float]]] = field(default_factory=list)
+    reported_force_n: dict[str, float] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
     progress: list[dict[str, float]] = field(default_factory=list)
     mpc_rates: dict[str, list[float]] = field(default_factory=dict)
@@ -94,6 +98,7 @@ class DemoObserver:
             return
         with self.rec.lock:
             self.rec.mode[msg.robot_id] = msg.mode + (f" ({msg.fault_reason})" if msg.fault_reason else "")
+            self.rec.reported_force_n[msg.robot_id] = msg.ee_force_n
             last = self.rec.last_state_t.get(msg.robot_id, -1.0)
             if msg.stamp - last >= 0.05 or msg.stamp < last:
                 self.rec.last_state_t[msg.robot_id] = msg.stamp
@@ -109,6 +114,9 @@ class DemoObserver:
             if obj.object_id == OBJECT_ID:
                 with self.rec.lock:
                     self.rec.box.append((msg.stamp, obj.pose.tolist()))
+                    forces = {f"truth_{r}": f for r, f in obj.contact_forces_n.items()}
+                    forces.update({f"reported_{r}": f for r, f in self.rec.reported_force_n.items() if f > 0.0})
+                    self.rec.box_forces.append((msg.stamp, forces))
 
     def _on_event(self, sample: Any) -> None:
         msg = self.rejects.decode(TaskEvent, str(sample.key_expr), sample.payload.to_bytes())

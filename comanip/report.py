@@ -135,10 +135,16 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
     (run_dir / "events.json").write_text(json.dumps(rec.events, indent=1))
     (run_dir / "progress.json").write_text(json.dumps(rec.progress))
     # Each robot's configuration and mode at 10 Hz of sim time: where the bases stood, how the arms held.
-    # The box's true pose (the simulator's ground truth, x y z qw qx qy qz) likewise.
+    # The box's true pose (the simulator's ground truth, x y z qw qx qy qz) likewise, and the
+    # squeeze: each robot's normal force on the box in the physics beside the one it reports.
+    forces: list[dict[str, object]] = []
+    for t, f in getattr(rec, "box_forces", []):
+        if not forces or t - float(forces[-1]["t"]) >= 0.1:  # type: ignore[arg-type]
+            forces.append({"t": round(t, 3), **{k: round(v, 2) for k, v in f.items()}})
     (run_dir / "states.json").write_text(json.dumps({
         "robots": {rid: _every(states, 0.1) for rid, states in rec.states.items()},
         "box": _every([(t, pose, "") for t, pose in rec.box], 0.1),
+        "box_forces": forces,
     }))  # fmt: skip
     try:
         _plots(run_dir, scenario, rec)

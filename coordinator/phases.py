@@ -545,7 +545,9 @@ def _carry_criterion(
     if state.tau < end - 1e-9:
         return Criterion(False, f"tau {state.tau:.2f} s of {end:.2f} s")
     target = traj.pose(end)
-    T, source = _object_estimate(plan, obs, cfg, target)
+    # Held between the robots, the box is where their end effectors hold it: the lidars see
+    # what the robots leave of it, and a fit of that jumps by decimetres between sweeps.
+    T, source = _object_estimate(plan, obs, cfg, target, in_hand=True)
     if state.phase == Phase.CARRY:
         dxy = float(np.linalg.norm(T[:2, 3] - target[:2, 3]))
         dyaw = abs(

@@ -407,3 +407,21 @@ def test_a_flat_grasp_brings_both_pads_to_their_faces_on_one_timed_profile() -> 
     arrive = {g.arrive_at for g in res.goals.values()}
     assert arrive == {res.state.entered_at + CFG.grasp_motion_s}
     assert all(g.ee_force_n > 0 for g in res.goals.values())
+
+
+def test_the_carry_ends_where_the_end_effectors_hold_the_box_not_where_a_lidar_fit_jumps() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.CARRY:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    # The robots holding the box hide most of it: the fused fit is 0.3 m off and stays fresh.
+    off = object_pose((1.3, 0.2, 0.15), 0.0)
+    now = res.state.entered_at
+    robots.apply(res.goals)
+    while res.state.phase == Phase.CARRY and now < res.state.entered_at + 120.0:
+        now += 0.05
+        res = step(plan, res.state, robots.observe(now, object_pose=off, object_stamp=now), CFG)
+        robots.apply(res.goals)
+    assert res.state.phase == Phase.PLACE, res.criterion.detail
+    assert "(contact;" in res.state.reason
