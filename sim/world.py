@@ -64,6 +64,12 @@ GRIPPER_MAX_EFFORT_NM = 2.0
 # error [m, m, rad] (anti-windup).
 BASE_KI_PER_S = 8.0
 BASE_INTEGRAL_LIMIT_M = 0.05  # [m] on v_x, v_y, [rad] on omega
+# How far the joints may move along a command's compliant direction (Command.arm_compliance)
+# from its targets before the servos pull them back [rad] (2-3 cm of tool travel on the Gen3
+# Lite's long joints).
+ARM_COMPLIANCE_RANGE_RAD = 0.08
+# The share of the servos' damping cancelled along a pressing command's compliant direction.
+COMPLIANT_LEAD_FRACTION = 0.8
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
@@ -132,6 +138,9 @@ class _Robot:
     arm_target: Array = field(default_factory=lambda: np.zeros(0))
     # The servo target offset [rad] of the feed-forward torque (torque / kp); a hold keeps it.
     arm_ff_rad: Array = field(default_factory=lambda: np.zeros(6))
+    # The compliant direction of the last position command (Command.arm_compliance), kept
+    # through a hold as the feed-forward torque is: a held press stays a press.
+    arm_compliance: Array | None = None
     arm_rate: Array = field(default_factory=lambda: np.zeros(0))
     grip_target: float = 0.0
     odom: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y, yaw
@@ -275,6 +284,7 @@ class SimWorld:
                 q0 = np.clip(np.array(rc.arm_start), r.arm_lower, r.arm_upper)
                 d.qpos[r.qadr_arm] = q0
                 r.arm_target, r.arm_rate, r.arm_ff_rad = q0.copy(), np.zeros(6), np.zeros(6)
+                r.arm_compliance = None
                 d.ctrl[r.act_arm_pos] = q0
                 r.grip_target = rc.gripper_start_rad
                 self._set_gripper_qpos(r, rc.gripper_start_rad)
@@ -479,21 +489,37 @@ class SimWorld:
             # A velocity-commanded joint keeps a bounded following error (_servo_reach).
             q = d.qpos[r.qadr_arm]
             new = _clip(new, q - r.arm_reach_rad, q + r.arm_reach_rad)
-        c = cmd.arm_compliance if cmd is not None and cmd.arm_mode == "position" else None
-        if c is not None and c.size and float(c @ c) > 1e-12:
-            # Compliant along c: the targets' offset from the joints as they are now is kept
-            # orthogonal to it, so the servos add no force along it (the press is the
-            # feed-forward torque's). The targets then move with the joints along c, and so
-            # does the velocity lead: the servos' damping does not brake the pads either.
-            q = d.qpos[r.qadr_arm]
-            off = new - q
-            new = _clip(q + off - c * (float(c @ off) / float(c @ c)), r.arm_lower, r.arm_upper)
+        if cmd is not None and cmd.arm_mode != "hold":
+            c = cmd.arm_compliance if cmd.arm_mode == "position" else None
+            r.arm_compliance = c.copy() if c is not None and c.size and float(c @ c) > 1e-12 else None
         r.arm_rate = (new - r.arm_target) / dt
         r.arm_target = new
+        servo = new
+        c = r.arm_compliance
+        if c is not None:
+            # Compliant along c: the servos' offset from the joints as they are now is kept
+            # orthogonal to it, so they add no force along it (the press is the feed-forward
+            # torque's), through a hold and a command timeout too (frozen targets would turn the
+            # drift of a stopping base into tens of newtons on the box, or none). Within
+            # ARM_COMPLIANCE_RANGE_RAD of the commanded targets: a press that loses its face is
+            # caught there by the servos rather than flung to a joint limit.
+            q = d.qpos[r.qadr_arm]
+            u = c / math.sqrt(float(c @ c))
+            along = float(u @ (new - q))
+            take = min(max(along, -ARM_COMPLIANCE_RANGE_RAD), ARM_COMPLIANCE_RANGE_RAD)
+            servo = _clip(new - take * u, r.arm_lower, r.arm_upper)
+            if cmd is not None and cmd.arm_mode == "position":
+                # Pressing, the velocity lead along c is most of the joints' own rate: the
+                # servos' damping barely brakes the pads, and the targets' jumps along c (a
+                # reading's latency varies) do not kick them. Held, it is the targets' (none):
+                # the damping catches whatever moves.
+                rate = r.arm_rate
+                lead_c = COMPLIANT_LEAD_FRACTION * float(u @ d.qvel[r.vadr_arm])
+                r.arm_rate = rate + (lead_c - float(u @ rate)) * u
         if cmd is not None and cmd.arm_mode != "hold":
             r.arm_ff_rad = cmd.arm_torque / r.arm_kp if cmd.arm_torque.size else np.zeros(6)
         # The velocity reference enters as a lead; a feed-forward torque as a target offset.
-        d.ctrl[r.act_arm_pos] = new + r.arm_lead_s * r.arm_rate + r.arm_ff_rad
+        d.ctrl[r.act_arm_pos] = servo + r.arm_lead_s * r.arm_rate + r.arm_ff_rad
         g = cmd.gripper if cmd is not None else None
         lo_g, hi_g = GRIPPER_FINGER_RANGE_RAD
         if g is not None:

@@ -8,7 +8,7 @@ import pytest
 
 from common.errors import InvalidInputError
 from common.messages import Command
-from sim.world import SimWorld
+from sim.world import ARM_COMPLIANCE_RANGE_RAD, SimWorld
 from sim.world_config import LidarConfig, RobotConfig, WorldConfig
 
 JOINT = 2  # the elbow: index into the six arm joints
@@ -70,3 +70,24 @@ def test_a_robot_without_an_arm_rejects_a_compliant_direction() -> None:
     cmd = Command(robot_id="d3", base_twist=np.zeros(3)).model_copy(update={"arm_compliance": np.ones(6)})
     with pytest.raises(InvalidInputError, match="arm_compliance = \\[\\]"):
         world.set_command("d3", cmd)
+
+
+def test_a_hold_stays_compliant_and_compliance_ends_a_range_off_the_targets() -> None:
+    c = np.zeros(6)
+    c[JOINT] = 1.0
+    world = _world()
+    # A press: targets level with the joints, compliant along the elbow; then a hold.
+    q0 = world.q("d1")[3:].copy()
+    world.set_command("d1", Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
+                                    arm_compliance=c))  # fmt: skip
+    world.step_for(0.01)
+    world.set_command("d1", Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="hold"))
+    world.step_for(0.01)
+    # Pushed along c within the range, the held elbow gives way; far beyond it, it pulls back.
+    elbow = int(world.model.joint(f"d1/joint_{JOINT + 1}").qposadr[0])
+    world.data.qpos[elbow] += 0.03
+    world.step_for(0.3)
+    assert world.q("d1")[3 + JOINT] - q0[JOINT] == pytest.approx(0.03, abs=0.01)
+    world.data.qpos[elbow] += 0.3
+    world.step_for(2.0)
+    assert world.q("d1")[3 + JOINT] - q0[JOINT] == pytest.approx(ARM_COMPLIANCE_RANGE_RAD, abs=0.03)
