@@ -1,25 +1,30 @@
-"""A VLP-16-like spinning lidar cast with ``mj_multiRay``.
+"""A VLP-16-like spinning lidar, cast ray by ray against the world's geoms.
 
 The ray pattern is fixed in the sensor frame: ``beams`` elevations evenly over the vertical field
 of view, ``columns`` azimuths over 360 degrees. A scan returns the hit points in the sensor
 frame [m] as float32 ``(N, 3)``. Returns from the robot's own body are removed (the self-filter a
 real driver applies), though its body still occludes what lies behind it; rays that find nothing
-within range give no point.
+within range give no point. The result is that of ``mj_ray`` cast along every ray against the
+whole model (``tests/integration/test_sim_lidar.py`` checks it against that reference).
 
-Speed: ``mj_multiRay`` costs about 0.5 us per ray in a four-robot world and more for rays that
-pass near geoms. So the floor and the arena walls (geom group :data:`STATIC_GROUP`), which are planes, are
-intersected analytically for every ray, and ``mj_multiRay`` casts only the rays that can meet some
-other geom: those inside the angular window of a geom's bounding box (:meth:`Lidar.candidate_mask`).
-The result is the same as casting every ray against the whole model.
+Speed (a scan is 5760 rays, four lidars at 10 Hz; ``mj_multiRay`` costs about 4 us per ray in
+the thesis world, more than the physics):
 
-The parts of the robot that are rigid with the sensor (chassis, wheels, stand-off, arm base)
-occlude the same rays at the same distances in every pose, so those distances are found once
-(:meth:`Lidar.self_occlusion`, with ``mju_rayGeom``) and the windows of those geoms are not
-cast again: a self-occluded ray is cast only when some other geom comes near enough to stand
-in front of the robot's own body.
+* The floor and the arena walls (geom group :data:`STATIC_GROUP`), which are planes, are
+  intersected analytically for every ray.
+* Every other geom is intersected only with the rays inside the angular window of its bounding
+  box as seen from the sensor (:func:`_window`), with MuJoCo's own ray-primitive formulas
+  compiled here (:func:`_ray_geom`); a geom beyond the range is skipped. Geoms of other types
+  (meshes, height fields) are cast with ``mj_multiRay`` over the rays of their windows.
+* The parts of the robot that are rigid with the sensor (chassis, wheels, stand-off, arm base)
+  occlude the same rays at the same distances in every pose, so those distances are found once
+  (:meth:`Lidar.self_occlusion`) and the windows of other geoms skip the rays they occlude
+  unless the geom can come nearer than they do.
 """
 
 from __future__ import annotations
+
+import math
 
 import mujoco
 import numba
@@ -30,6 +35,9 @@ from sim.world_config import LidarConfig
 
 # Geom group of the floor and the arena walls: planes, intersected analytically.
 STATIC_GROUP = 3
+# mjtGeom types that _ray_geom intersects: plane, sphere, capsule, ellipsoid, cylinder, box.
+COMPILED_TYPES = (0, 2, 3, 4, 5, 6)
+_MINVAL = 1e-15  # mjMINVAL
 
 
 def ray_grid(config: LidarConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -84,112 +92,416 @@ def _static_distances(
     out: NDArray[np.float64],
 ) -> None:
     """:meth:`StaticPlanes.intersect`, ray by ray."""
-    half = (half_x, half_y)
+    inside = abs(origin[0]) < half_x and abs(origin[1]) < half_y
     for i in range(vec.shape[0]):
-        dz = vec[i, 2]
-        t = -origin[2] / dz if dz < -1e-12 else np.inf
-        if walls:
-            for axis in range(2):
-                d = vec[i, axis]
-                if d == 0.0:
-                    continue
-                for sign in (1.0, -1.0):
-                    tw = (sign * half[axis] - origin[axis]) / d
-                    if tw > 0 and origin[2] + tw * dz <= height and tw < t:
-                        t = tw
-        out[i] = t
+        out[i] = _static_distance(origin, vec[i, 0], vec[i, 1], vec[i, 2], walls, half_x,
+                                  half_y, height, inside)  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _static_distance(
+    origin: NDArray[np.float64], vx: float, vy: float, vz: float, walls: bool, half_x: float,
+    half_y: float, height: float, inside: bool,
+) -> float:  # fmt: skip
+    """Distance along the world-frame unit ray ``v`` from ``origin`` to the floor or the inner
+    face of a wall (inf: none). ``inside``: the origin is inside the walls, so a ray can only meet
+    the wall it heads for on each axis."""
+    t = -origin[2] / vz if vz < -1e-12 else np.inf
+    if not walls:
+        return t
+    for axis in range(2):
+        d = vx if axis == 0 else vy
+        half = half_x if axis == 0 else half_y
+        if d == 0.0:
+            continue
+        for sign in (1.0, -1.0):
+            if inside and (sign > 0) != (d > 0):
+                continue
+            tw = (sign * half - origin[axis]) / d
+            if tw > 0 and origin[2] + tw * vz <= height and tw < t:
+                t = tw
+    return t
+
+
+# --- MuJoCo's ray-primitive intersections (engine_ray.c): the ray p + x v, x >= 0, in scalars;
+# -1: no hit. The same formulas in the same order, so the same distances.
+@numba.njit(cache=True, inline="always")
+def _ray_quad(a: float, b: float, c: float) -> tuple[float, float, float]:
+    """The smaller non-negative root of a x^2 + 2 b x + c = 0 (-1: none), and both roots (-1
+    and -1 when there are none)."""
+    det = b * b - a * c
+    if det < _MINVAL:
+        return -1.0, -1.0, -1.0
+    det = math.sqrt(det)
+    x0 = (-b - det) / a
+    x1 = (-b + det) / a
+    return (x0 if x0 >= 0 else x1 if x1 >= 0 else -1.0), x0, x1
+
+
+@numba.njit(cache=True, inline="always")
+def _ray_sphere(
+    pos: NDArray[np.float64], r2: float, p: tuple[float, float, float],
+    v: tuple[float, float, float],
+) -> float:  # fmt: skip
+    d0, d1, d2 = p[0] - pos[0], p[1] - pos[1], p[2] - pos[2]
+    a = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    b = v[0] * d0 + v[1] * d1 + v[2] * d2
+    c = d0 * d0 + d1 * d1 + d2 * d2 - r2
+    return _ray_quad(a, b, c)[0]
+
+
+@numba.njit(cache=True, inline="always")
+def _to_local(
+    pos: NDArray[np.float64], mat: NDArray[np.float64], p: tuple[float, float, float],
+    v: tuple[float, float, float],
+) -> tuple[float, float, float, float, float, float]:  # fmt: skip
+    """The ray in the geom's frame: ``mat' (p - pos)`` and ``mat' v``."""
+    d0, d1, d2 = p[0] - pos[0], p[1] - pos[1], p[2] - pos[2]
+    return (
+        mat[0] * d0 + mat[3] * d1 + mat[6] * d2,
+        mat[1] * d0 + mat[4] * d1 + mat[7] * d2,
+        mat[2] * d0 + mat[5] * d1 + mat[8] * d2,
+        mat[0] * v[0] + mat[3] * v[1] + mat[6] * v[2],
+        mat[1] * v[0] + mat[4] * v[1] + mat[7] * v[2],
+        mat[2] * v[0] + mat[5] * v[1] + mat[8] * v[2],
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _box_faces(
+    x: float, lp: float, lv: float, s: float, pa: float, va: float, sa: float, pb: float,
+    vb: float, sb: float,
+) -> float:  # fmt: skip
+    """``x`` updated with the box's two faces normal to one axis (``lp``, ``lv``, half size
+    ``s``; the other two axes ``a`` and ``b``)."""
+    if abs(lv) > _MINVAL:
+        for side in (-1.0, 1.0):
+            sol = (side * s - lp) / lv
+            inside = sol >= 0 and abs(pa + sol * va) <= sa and abs(pb + sol * vb) <= sb
+            if inside and (x < 0 or sol < x):
+                x = sol
+    return x
 
 
 @numba.njit(cache=True)
-def _paint_windows(
+def _ray_geom(
+    kind: int, pos: NDArray[np.float64], mat: NDArray[np.float64], size: NDArray[np.float64],
+    p: tuple[float, float, float], v: tuple[float, float, float],
+) -> float:  # fmt: skip
+    """``mju_rayGeom``: distance along ``v`` from ``p`` to a primitive geom of mjtGeom type
+    ``kind`` at ``pos`` with rotation ``mat`` (row-major, 9) and ``size``; -1 for none."""
+    if kind == 2:  # sphere
+        return _ray_sphere(pos, size[0] * size[0], p, v)
+    if kind == 6:  # box
+        if _ray_sphere(pos, size[0] ** 2 + size[1] ** 2 + size[2] ** 2, p, v) < 0:
+            return -1.0
+        l0, l1, l2, v0, v1, v2 = _to_local(pos, mat, p, v)
+        x = _box_faces(-1.0, l0, v0, size[0], l1, v1, size[1], l2, v2, size[2])
+        x = _box_faces(x, l1, v1, size[1], l0, v0, size[0], l2, v2, size[2])
+        return _box_faces(x, l2, v2, size[2], l0, v0, size[0], l1, v1, size[1])
+    if kind == 5 or kind == 3:  # cylinder, capsule: flat ends (cylinder), round side, caps
+        r2 = size[0] ** 2 + size[1] ** 2 if kind == 5 else (size[0] + size[1]) ** 2
+        if _ray_sphere(pos, r2, p, v) < 0:
+            return -1.0
+        l0, l1, l2, v0, v1, v2 = _to_local(pos, mat, p, v)
+        x = -1.0
+        if kind == 5 and abs(v2) > _MINVAL:
+            for side in (-1.0, 1.0):
+                sol = (side * size[1] - l2) / v2
+                if sol >= 0:
+                    p0 = l0 + sol * v0
+                    p1 = l1 + sol * v1
+                    if p0 * p0 + p1 * p1 <= size[0] * size[0] and (x < 0 or sol < x):
+                        x = sol
+        a = v0 * v0 + v1 * v1
+        b = v0 * l0 + v1 * l1
+        c = l0 * l0 + l1 * l1 - size[0] * size[0]
+        sol = _ray_quad(a, b, c)[0]
+        if sol >= 0 and abs(l2 + sol * v2) <= size[1] and (x < 0 or sol < x):
+            x = sol
+        if kind == 3:
+            a = v0 * v0 + v1 * v1 + v2 * v2
+            for side in (1.0, -1.0):  # top cap, bottom cap
+                dz = l2 - side * size[1]
+                b = v0 * l0 + v1 * l1 + v2 * dz
+                c = l0 * l0 + l1 * l1 + dz * dz - size[0] * size[0]
+                _, x0, x1 = _ray_quad(a, b, c)
+                for xx in (x0, x1):
+                    if xx >= 0 and side * (l2 + xx * v2) >= size[1] and (x < 0 or xx < x):
+                        x = xx
+        return x
+    if kind == 4:  # ellipsoid
+        l0, l1, l2, v0, v1, v2 = _to_local(pos, mat, p, v)
+        s0, s1, s2 = 1 / (size[0] * size[0]), 1 / (size[1] * size[1]), 1 / (size[2] * size[2])
+        a = s0 * v0 * v0 + s1 * v1 * v1 + s2 * v2 * v2
+        b = s0 * v0 * l0 + s1 * v1 * l1 + s2 * v2 * l2
+        c = s0 * l0 * l0 + s1 * l1 * l1 + s2 * l2 * l2 - 1
+        return _ray_quad(a, b, c)[0]
+    if kind == 0:  # plane: its front face, within the rendered rectangle
+        l0, l1, l2, v0, v1, v2 = _to_local(pos, mat, p, v)
+        if v2 > -_MINVAL:
+            return -1.0
+        x = -l2 / v2
+        if x < 0:
+            return -1.0
+        p0 = l0 + x * v0
+        p1 = l1 + x * v1
+        if (size[0] <= 0 or abs(p0) <= size[0]) and (size[1] <= 0 or abs(p1) <= size[1]):
+            return x
+    return -1.0
+
+
+# --- which rays can meet which geom ----------------------------------------------------------
+@numba.njit(cache=True, inline="always")
+def _pseudo_angle(y: float, x: float) -> float:
+    """A stand-in for ``atan2(y, x)`` in (-2, 2], increasing with it (0 at the origin)."""
+    n = abs(x) + abs(y)
+    if n == 0:
+        return 0.0
+    q = y / n
+    if x >= 0:
+        return q
+    return 2 - q if y >= 0 else -2 - q
+
+
+@numba.njit(cache=True)
+def _elevation_margin(elevation: NDArray[np.float64]) -> float:
+    """One beam spacing [rad] (0.05 for a single beam): a box's edge can rise above its corners."""
+    margin = 0.05 if elevation.shape[0] == 1 else 0.0
+    for i in range(elevation.shape[0] - 1):
+        margin = max(margin, elevation[i + 1] - elevation[i])
+    return margin
+
+
+@numba.njit(cache=True)
+def _window(
     xpos: NDArray[np.float64],
     xmat: NDArray[np.float64],
     aabb: NDArray[np.float64],
-    rbound: NDArray[np.float64],
     origin: NDArray[np.float64],
     R: NDArray[np.float64],
     elevation: NDArray[np.float64],
     n_cols: int,
     max_range: float,
-    self_reach: float,
-    occluded: NDArray[np.bool_],
+    margin_el: float,
+) -> tuple[int, int, int, int]:
+    """The rays that can meet a geom (at ``xpos``/``xmat``, bounding box ``aabb`` in its frame):
+    beams ``[b_lo, b_hi)`` (empty when the geom is out of view or beyond ``max_range``) and
+    columns ``[c_lo, c_hi)``, taken modulo ``n_cols``. The window is the angular range of the
+    box's corners seen from the sensor (at ``origin``, rotation ``R``), a beam spacing taller."""
+    c0, c1, c2 = xpos[0] - origin[0], xpos[1] - origin[1], xpos[2] - origin[2]
+    cx = c0 * R[0, 0] + c1 * R[1, 0] + c2 * R[2, 0]
+    cy = c0 * R[0, 1] + c1 * R[1, 1] + c2 * R[2, 1]
+    az_c = math.atan2(cy, cx)
+    hc = math.sqrt(cx * cx + cy * cy)
+    ux, uy = (cx / hc, cy / hc) if hc > 0 else (1.0, 0.0)
+    # The corners' extreme azimuths (about the centre's, in (-pi, pi]) and elevations, found with
+    # monotone stand-ins for the angles; atan2 only for the four extremes.
+    p_lo, p_hi, s_lo, s_hi = np.inf, -np.inf, np.inf, -np.inf
+    a_lo = a_hi = (1.0, 0.0)
+    e_lo_c = e_hi_c = (0.0, 1.0)
+    nearest2 = np.inf
+    for k in range(8):
+        lx = aabb[0] + (aabb[3] if k & 4 else -aabb[3])
+        ly = aabb[1] + (aabb[4] if k & 2 else -aabb[4])
+        lz = aabb[2] + (aabb[5] if k & 1 else -aabb[5])
+        w0 = xpos[0] + xmat[0] * lx + xmat[1] * ly + xmat[2] * lz - origin[0]
+        w1 = xpos[1] + xmat[3] * lx + xmat[4] * ly + xmat[5] * lz - origin[1]
+        w2 = xpos[2] + xmat[6] * lx + xmat[7] * ly + xmat[8] * lz - origin[2]
+        rx = w0 * R[0, 0] + w1 * R[1, 0] + w2 * R[2, 0]
+        ry = w0 * R[0, 1] + w1 * R[1, 1] + w2 * R[2, 1]
+        rz = w0 * R[0, 2] + w1 * R[1, 2] + w2 * R[2, 2]
+        u = rx * ux + ry * uy
+        v = ry * ux - rx * uy + 0.0  # no -0.0: atan2 and the stand-in agree on the sign
+        p = _pseudo_angle(v, u)
+        if p < p_lo:
+            p_lo, a_lo = p, (v, u)
+        if p > p_hi:
+            p_hi, a_hi = p, (v, u)
+        h2 = rx * rx + ry * ry
+        horiz = math.sqrt(h2)
+        sl = rz / horiz if horiz > 0 else (np.inf if rz > 0 else -np.inf if rz < 0 else 0.0)
+        if sl < s_lo:
+            s_lo, e_lo_c = sl, (rz, horiz)
+        if sl > s_hi:
+            s_hi, e_hi_c = sl, (rz, horiz)
+        nearest2 = min(nearest2, h2 + rz * rz)
+    nearest = math.sqrt(nearest2)
+    d_lo, d_hi = math.atan2(a_lo[0], a_lo[1]), math.atan2(a_hi[0], a_hi[1])
+    e_lo, e_hi = math.atan2(e_lo_c[0], e_lo_c[1]), math.atan2(e_hi_c[0], e_hi_c[1])
+    if nearest > max_range:
+        return 0, 0, 0, 0
+    # The azimuth range of a box is that of its corners (the sensor is outside it, else the
+    # box is "wide" below): only the columns inside it.
+    az_lo = az_c + d_lo - 1e-9
+    az_hi = az_c + d_hi + 1e-9
+    el_lo = e_lo - margin_el
+    el_hi = e_hi + margin_el
+    if d_hi - d_lo > 0.75 * np.pi:
+        # A box round the sensor's vertical: every azimuth, every elevation on its side.
+        az_lo, az_hi = -np.pi, np.pi
+        if el_lo <= 0:
+            el_lo = -np.pi / 2
+        if el_hi >= 0:
+            el_hi = np.pi / 2
+    b_lo = np.searchsorted(elevation, el_lo, side="left")
+    b_hi = np.searchsorted(elevation, el_hi, side="right")
+    col_step = 2 * np.pi / n_cols
+    c_lo = int(np.ceil(az_lo / col_step))
+    c_hi = int(np.floor(az_hi / col_step)) + 1  # exclusive
+    if c_hi - c_lo >= n_cols:
+        c_lo, c_hi = 0, n_cols
+    return b_lo, b_hi, c_lo, c_hi
+
+
+@numba.njit(cache=True)
+def _paint_windows(
+    geoms: NDArray[np.int64],
+    geom_xpos: NDArray[np.float64],
+    geom_xmat: NDArray[np.float64],
+    geom_aabb: NDArray[np.float64],
+    origin: NDArray[np.float64],
+    R: NDArray[np.float64],
+    elevation: NDArray[np.float64],
+    n_cols: int,
+    max_range: float,
     mask: NDArray[np.bool_],
 ) -> None:
-    """Mark in ``mask`` (beams * columns,) the rays inside each geom's angular window (see
-    :meth:`Lidar.candidate_mask`); a geom that cannot come nearer than ``self_reach`` skips the
-    ``occluded`` rays."""
-    nb = elevation.shape[0]
-    col_step = 2 * np.pi / n_cols
-    margin_el = 0.05
-    if nb > 1:
-        margin_el = 0.0
-        for i in range(nb - 1):
-            margin_el = max(margin_el, elevation[i + 1] - elevation[i])
-    rel = np.empty((8, 3))
-    for g in range(xpos.shape[0]):
-        # Corners of the geom's bounding box in the sensor frame: R' (world - origin).
-        for k in range(8):
-            sx = 1.0 if k & 4 else -1.0
-            sy = 1.0 if k & 2 else -1.0
-            sz = 1.0 if k & 1 else -1.0
-            lx = aabb[g, 0] + aabb[g, 3] * sx
-            ly = aabb[g, 1] + aabb[g, 4] * sy
-            lz = aabb[g, 2] + aabb[g, 5] * sz
-            w0 = xpos[g, 0] + xmat[g, 0] * lx + xmat[g, 1] * ly + xmat[g, 2] * lz - origin[0]
-            w1 = xpos[g, 1] + xmat[g, 3] * lx + xmat[g, 4] * ly + xmat[g, 5] * lz - origin[1]
-            w2 = xpos[g, 2] + xmat[g, 6] * lx + xmat[g, 7] * ly + xmat[g, 8] * lz - origin[2]
-            for j in range(3):
-                rel[k, j] = w0 * R[0, j] + w1 * R[1, j] + w2 * R[2, j]
-        c0 = xpos[g, 0] - origin[0]
-        c1 = xpos[g, 1] - origin[1]
-        c2 = xpos[g, 2] - origin[2]
-        cx = c0 * R[0, 0] + c1 * R[1, 0] + c2 * R[2, 0]
-        cy = c0 * R[0, 1] + c1 * R[1, 1] + c2 * R[2, 1]
-        az_c = np.arctan2(cy, cx)
-        d_lo, d_hi = np.inf, -np.inf
-        e_lo, e_hi = np.inf, -np.inf
-        nearest = np.inf
-        for k in range(8):
-            az = np.arctan2(rel[k, 1], rel[k, 0])
-            delta = (az - az_c + np.pi) % (2 * np.pi) - np.pi
-            d_lo = min(d_lo, delta)
-            d_hi = max(d_hi, delta)
-            horiz = np.sqrt(rel[k, 0] ** 2 + rel[k, 1] ** 2)
-            el = np.arctan2(rel[k, 2], horiz)
-            e_lo = min(e_lo, el)
-            e_hi = max(e_hi, el)
-            nearest = min(nearest, np.sqrt(horiz**2 + rel[k, 2] ** 2))
-        if nearest > max_range:
-            continue
-        # The azimuth range of a box is that of its corners (the sensor is outside it, else
-        # the box is "wide" below): only the columns inside it. Elevation keeps a beam of
-        # margin (an edge can rise above its corners).
-        az_lo = az_c + d_lo - 1e-9
-        az_hi = az_c + d_hi + 1e-9
-        el_lo = e_lo - margin_el
-        el_hi = e_hi + margin_el
-        if d_hi - d_lo > 0.75 * np.pi:
-            # A box round the sensor's vertical: every azimuth, every elevation on its side.
-            az_lo, az_hi = -np.pi, np.pi
-            if el_lo <= 0:
-                el_lo = -np.pi / 2
-            if el_hi >= 0:
-                el_hi = np.pi / 2
-        b_lo = np.searchsorted(elevation, el_lo, side="left")
-        b_hi = np.searchsorted(elevation, el_hi, side="right")
+    """Mark in ``mask`` (beams * columns,) the rays inside the window of each of ``geoms``."""
+    margin_el = _elevation_margin(elevation)
+    for g in geoms:
+        b_lo, b_hi, c_lo, c_hi = _window(geom_xpos[g], geom_xmat[g], geom_aabb[g], origin, R,
+                                         elevation, n_cols, max_range, margin_el)  # fmt: skip
+        for b in range(b_lo, b_hi):
+            for c in range(c_lo, c_hi):
+                mask[b * n_cols + c % n_cols] = True
+
+
+@numba.njit(cache=True)
+def _cast_geoms(
+    geoms: NDArray[np.int64],
+    geom_type: NDArray[np.int32],
+    geom_size: NDArray[np.float64],
+    geom_aabb: NDArray[np.float64],
+    geom_rbound: NDArray[np.float64],
+    geom_xpos: NDArray[np.float64],
+    geom_xmat: NDArray[np.float64],
+    own_geoms: NDArray[np.bool_],
+    origin: NDArray[np.float64],
+    R: NDArray[np.float64],
+    dirs: NDArray[np.float64],
+    elevation: NDArray[np.float64],
+    max_range: float,
+    self_reach: float,
+    occluded: NDArray[np.bool_],
+    dist: NDArray[np.float64],
+    own: NDArray[np.bool_],
+) -> None:
+    """The nearest hit on ``geoms`` (primitives, in increasing index order as ``mj_ray`` takes
+    them) along each ray ``dirs`` (sensor frame, beam-major): ``dist`` [m] (inf: none) and
+    ``own`` (the geom is in ``own_geoms``). A geom is intersected with the rays of its window
+    only, and one that cannot come nearer than ``self_reach`` skips the ``occluded`` rays."""
+    dist[:] = np.inf
+    own[:] = False
+    n_cols = dirs.shape[0] // elevation.shape[0]
+    margin_el = _elevation_margin(elevation)
+    p = (origin[0], origin[1], origin[2])
+    for g in geoms:
+        pos, mat, size, kind = geom_xpos[g], geom_xmat[g], geom_size[g], geom_type[g]
+        b_lo, b_hi, c_lo, c_hi = _window(pos, mat, geom_aabb[g], origin, R, elevation, n_cols,
+                                         max_range, margin_el)  # fmt: skip
         if b_hi <= b_lo:
             continue
-        c_lo = int(np.ceil(az_lo / col_step))
-        c_hi = int(np.floor(az_hi / col_step)) + 1  # exclusive
-        if c_hi - c_lo >= n_cols:
-            c_lo, c_hi = 0, n_cols
-        dist = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2) - rbound[g]
-        front = dist < self_reach
+        c0, c1, c2 = pos[0] - origin[0], pos[1] - origin[1], pos[2] - origin[2]
+        front = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2) - geom_rbound[g] < self_reach
         for b in range(b_lo, b_hi):
             for c in range(c_lo, c_hi):
                 i = b * n_cols + c % n_cols
-                if front or not occluded[i]:
-                    mask[i] = True
+                if occluded[i] and not front:
+                    continue
+                t = _ray_geom(kind, pos, mat, size, p, _rotate(R, dirs, i))
+                if t >= 0 and t < dist[i]:
+                    dist[i] = t
+                    own[i] = own_geoms[g]
+
+
+@numba.njit(cache=True, inline="always")
+def _rotate(
+    R: NDArray[np.float64], dirs: NDArray[np.float64], i: int
+) -> tuple[float, float, float]:
+    """Ray ``i`` of ``dirs`` in the world frame: ``R dirs[i]``."""
+    d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+    return (
+        R[0, 0] * d0 + R[0, 1] * d1 + R[0, 2] * d2,
+        R[1, 0] * d0 + R[1, 1] * d1 + R[1, 2] * d2,
+        R[2, 0] * d0 + R[2, 1] * d1 + R[2, 2] * d2,
+    )
+
+
+@numba.njit(cache=True)
+def _resolve_rays(
+    dirs: NDArray[np.float64],
+    R: NDArray[np.float64],
+    origin: NDArray[np.float64],
+    walls: bool,
+    half_x: float,
+    half_y: float,
+    height: float,
+    self_dist: NDArray[np.float64],
+    dyn: NDArray[np.float64],
+    dyn_own: NDArray[np.bool_],
+    min_range: float,
+    max_range: float,
+    keep: NDArray[np.int64],
+    keep_dist: NDArray[np.float64],
+    points: NDArray[np.float32],
+) -> int:
+    """The nearest of the static planes, the robot's own rigid body (``self_dist``) and the cast
+    geoms' hits (``dyn``, ``dyn_own``) along each ray; a cast geom level with the own body wins
+    the tie, as in a cast against every geom. Lists the rays that return a point (in range, not
+    the robot's own body) in ``keep``/``keep_dist`` and, if ``points`` has a row per ray, their
+    points; returns how many."""
+    inside = abs(origin[0]) < half_x and abs(origin[1]) < half_y
+    write = points.shape[0] == dirs.shape[0]
+    n = 0
+    for i in range(dirs.shape[0]):
+        v = _rotate(R, dirs, i)
+        t = _static_distance(origin, v[0], v[1], v[2], walls, half_x, half_y, height, inside)
+        own = False
+        if self_dist[i] < t:
+            t = self_dist[i]
+            own = True
+        if dyn[i] < t or (own and dyn[i] <= t):
+            t = dyn[i]
+            own = dyn_own[i]
+        if t >= min_range and t <= max_range and not own:
+            keep[n] = i
+            keep_dist[n] = t
+            if write:
+                for k in range(3):
+                    points[n, k] = dirs[i, k] * t
+            n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def _points(
+    dirs: NDArray[np.float64], keep: NDArray[np.int64], dist: NDArray[np.float64], n: int
+) -> NDArray[np.float32]:
+    """The first ``n`` kept rays' points ``dirs[keep] * dist`` as float32 ``(n, 3)``."""
+    out = np.empty((n, 3), dtype=np.float32)
+    for j in range(n):
+        i, d = keep[j], dist[j]
+        for k in range(3):
+            out[j, k] = dirs[i, k] * d
+    return out
+
+
+def _visible(model: mujoco.MjModel) -> NDArray[np.bool_]:
+    """Geoms that ``mj_ray`` sees: not fully transparent (by their rgba, or their material's)."""
+    matid = model.geom_matid
+    alpha = np.where(matid < 0, model.geom_rgba[:, 3], model.mat_rgba[np.maximum(matid, 0), 3])
+    return alpha != 0
 
 
 class Lidar:
@@ -225,18 +537,32 @@ class Lidar:
         self.n_rays = self.dirs.shape[0]
         self.rng = rng
         self.range_noise_m = range_noise_m
-        # Geoms that mj_multiRay must see: not static planes, not the sensor's own housing.
-        geom_ok = (model.geom_group != STATIC_GROUP) & (model.geom_bodyid != self.body_id)
-        # Geoms rigid with the sensor (same weld body): their occlusion is fixed in its frame.
+        # Geoms a ray can hit: visible, not static planes, not the sensor's own housing.
+        geom_ok = (
+            _visible(model)
+            & (model.geom_group != STATIC_GROUP)
+            & (model.geom_bodyid != self.body_id)
+        )
+        compiled = np.isin(model.geom_type, COMPILED_TYPES)
+        # Primitives rigid with the sensor (same weld body): their occlusion is fixed in its frame.
         weld = model.body_weldid[model.geom_bodyid]
-        rigid = geom_ok & (weld == model.body_weldid[self.body_id])
+        rigid = geom_ok & compiled & (weld == model.body_weldid[self.body_id])
         self._rigid_geoms = np.flatnonzero(rigid)
-        self._cast_geoms = np.flatnonzero(geom_ok & ~rigid)
+        self._cast_geoms = np.flatnonzero(geom_ok & ~rigid & compiled)
+        self._mujoco_geoms = np.flatnonzero(geom_ok & ~rigid & ~compiled)  # cast by mj_multiRay
+        self._geom_type = model.geom_type.astype(np.int32)
         self._self_dist: NDArray[np.float64] | None = None  # per ray, inf: not occluded
         self._self_reach = 0.0  # the farthest self-occluded distance [m]
         self._occluded = np.zeros(self.n_rays, dtype=bool)  # rays with a finite _self_dist
         self._geomgroup = np.ones(6, dtype=np.uint8)
         self._geomgroup[STATIC_GROUP] = 0
+        # Working buffers of a cast, per ray.
+        n = self.n_rays
+        self._dyn = np.empty(n)  # distance to the nearest cast geom [m]
+        self._dyn_own = np.empty(n, dtype=bool)  # that geom is the robot's own
+        self._keep = np.empty(n, dtype=np.int64)
+        self._keep_dist = np.empty(n)
+        self._points = np.empty((n if range_noise_m == 0 else 0, 3), dtype=np.float32)
 
     def candidate_mask(
         self,
@@ -247,53 +573,41 @@ class Lidar:
     ) -> NDArray[np.bool_]:
         """(beams, columns) mask of the rays that can meet one of ``geoms`` (default: every geom
         that is cast): for each geom, the angular window of its bounding box's corners as seen
-        from the sensor, one ray spacing wider. Geoms that cannot reach in front of the robot's
-        own body only mark the rays it does not occlude."""
-        g = self._cast_geoms if geoms is None else geoms
+        from the sensor, a beam spacing taller."""
+        g = np.concatenate([self._cast_geoms, self._mujoco_geoms]) if geoms is None else geoms
         nb, n = self.elevation.size, self.azimuth.size
         mask = np.zeros(nb * n, dtype=bool)
-        occluded = self._occluded if geoms is None else np.zeros(nb * n, dtype=bool)
-        _paint_windows(
-            data.geom_xpos[g],
-            data.geom_xmat[g],
-            self.model.geom_aabb[g],
-            self.model.geom_rbound[g],
-            np.ascontiguousarray(origin, dtype=np.float64),
-            np.ascontiguousarray(R, dtype=np.float64),
-            self.elevation,
-            n,
-            float(self.config.max_range_m),
-            self._self_reach,
-            occluded,
-            mask,
-        )
+        _paint_windows(np.asarray(g, dtype=np.int64), data.geom_xpos, data.geom_xmat,
+                       self.model.geom_aabb, np.ascontiguousarray(origin, dtype=np.float64),
+                       np.ascontiguousarray(R, dtype=np.float64), self.elevation, n,
+                       float(self.config.max_range_m), mask)  # fmt: skip
         return mask.reshape(nb, n)
+
+    def _cast(
+        self,
+        data: mujoco.MjData,
+        geoms: NDArray[np.int64],
+        origin: NDArray[np.float64],
+        R: NDArray[np.float64],
+        self_reach: float,
+    ) -> None:
+        """The nearest hits on ``geoms`` (primitives) into ``_dyn``/``_dyn_own``."""
+        m = self.model
+        _cast_geoms(geoms, self._geom_type, m.geom_size, m.geom_aabb, m.geom_rbound,
+                    data.geom_xpos, data.geom_xmat, self.own_geoms, origin, R, self.dirs,
+                    self.elevation, float(self.config.max_range_m), self_reach,
+                    self._occluded, self._dyn, self._dyn_own)  # fmt: skip
 
     def self_occlusion(self, data: mujoco.MjData) -> NDArray[np.float64]:
         """Distance [m] along each ray to the nearest geom rigid with the sensor (inf: none),
         computed on the first call: it is the same in every pose."""
         if self._self_dist is not None:
             return self._self_dist
-        out = np.full(self.n_rays, np.inf)
-        R = data.site_xmat[self.site_id].reshape(3, 3).copy()
-        origin = data.site_xpos[self.site_id].copy()
-        vec = self.dirs @ R.T
-        m = self.model
-        rgba_ok = m.geom_rgba[:, 3] > 0  # mj_ray skips fully transparent geoms
-        for g in self._rigid_geoms:
-            if not rgba_ok[g]:
-                continue
-            rays = np.flatnonzero(
-                self.candidate_mask(data, origin, R, np.array([g], dtype=np.int64)).ravel()
-            )
-            pos = data.geom_xpos[g].copy()
-            mat = data.geom_xmat[g].copy()
-            size = m.geom_size[g].copy()
-            kind = int(m.geom_type[g])
-            for i in rays:
-                t = mujoco.mju_rayGeom(pos, mat, size, origin, vec[i], kind)
-                if 0.0 <= t < out[i]:
-                    out[i] = t
+        R = data.site_xmat[self.site_id].reshape(3, 3)
+        origin = data.site_xpos[self.site_id]
+        self._occluded[:] = False
+        self._cast(data, self._rigid_geoms, origin, R, np.inf)
+        out = self._dyn.copy()
         self._self_dist = out
         self._occluded = np.isfinite(out)
         finite = out[self._occluded]
@@ -302,108 +616,41 @@ class Lidar:
 
     def cast(self, data: mujoco.MjData) -> NDArray[np.float32]:
         """Cast every ray at the current state; hit points in the sensor frame, ``(N, 3)``."""
-        R = data.site_xmat[self.site_id].reshape(3, 3).copy()
-        origin = data.site_xpos[self.site_id].copy()
+        R = data.site_xmat[self.site_id].reshape(3, 3)
+        origin = data.site_xpos[self.site_id]
         selfd = self.self_occlusion(data)
-        n = self.n_rays
-        vec = np.empty((n, 3))
-        dist = np.empty(n)
-        own = np.empty(n, dtype=bool)
+        self._cast(data, self._cast_geoms, origin, R, self._self_reach)
+        if self._mujoco_geoms.size:
+            self._cast_with_mujoco(data, origin, R)
         st = self.static
         walls = st.half_x is not None and st.half_y is not None
-        _prepare_rays(self.dirs, R, origin, walls, float(st.half_x or 0.0),
-                      float(st.half_y or 0.0), float(st.height), selfd, vec, dist, own)  # fmt: skip
-        cand = np.flatnonzero(self.candidate_mask(data, origin, R).ravel())
-        geomid = np.zeros(cand.size, dtype=np.int32)
-        dyn = np.zeros(cand.size, dtype=np.float64)
-        if cand.size:
-            mujoco.mj_multiRay(
-                self.model,
-                data,
-                origin,
-                vec[cand].ravel(),
-                self._geomgroup,
-                True,
-                self.body_id,
-                geomid,
-                dyn,
-                None,
-                int(cand.size),
-                self.config.max_range_m,
-            )
-        keep = np.empty(n, dtype=np.int64)
-        keep_dist = np.empty(n)
-        k = _merge_hits(cand, geomid, dyn, self.own_geoms, dist, own,
-                        float(self.config.min_range_m), float(self.config.max_range_m), keep,
-                        keep_dist)  # fmt: skip
-        d = keep_dist[:k]
-        if self.range_noise_m > 0:
-            d = d + self.rng.normal(0.0, self.range_noise_m, size=d.shape)
-        return (self.dirs[keep[:k]] * d[:, None]).astype(np.float32)
+        k = _resolve_rays(self.dirs, R, origin, walls, float(st.half_x or 0.0),
+                          float(st.half_y or 0.0), float(st.height), selfd, self._dyn,
+                          self._dyn_own, float(self.config.min_range_m),
+                          float(self.config.max_range_m), self._keep, self._keep_dist,
+                          self._points)  # fmt: skip
+        if self.range_noise_m == 0:
+            return self._points[:k].copy()
+        self._keep_dist[:k] += self.rng.normal(0.0, self.range_noise_m, size=k)
+        return _points(self.dirs, self._keep, self._keep_dist, k)
 
-@numba.njit(cache=True)
-def _prepare_rays(
-    dirs: NDArray[np.float64],
-    R: NDArray[np.float64],
-    origin: NDArray[np.float64],
-    walls: bool,
-    half_x: float,
-    half_y: float,
-    height: float,
-    self_dist: NDArray[np.float64],
-    vec: NDArray[np.float64],
-    dist: NDArray[np.float64],
-    own: NDArray[np.bool_],
-) -> None:
-    """World directions ``vec`` (N, 3) of the sensor-frame ``dirs``, the distance to the static
-    planes and, where the robot's own rigid body is nearer (``self_dist``), that distance with
-    ``own`` set."""
-    n = dirs.shape[0]
-    for i in range(n):
-        for r in range(3):
-            vec[i, r] = R[r, 0] * dirs[i, 0] + R[r, 1] * dirs[i, 1] + R[r, 2] * dirs[i, 2]
-    _static_distances(origin, vec, walls, half_x, half_y, height, dist)
-    for i in range(n):
-        if self_dist[i] < dist[i]:
-            dist[i] = self_dist[i]
-            own[i] = True
-        else:
-            own[i] = False
+    def _cast_with_mujoco(
+        self, data: mujoco.MjData, origin: NDArray[np.float64], R: NDArray[np.float64]
+    ) -> None:
+        """Cast the rays in the windows of the geoms that :func:`_ray_geom` does not intersect
+        (meshes, height fields) with ``mj_multiRay``, against every geom, into ``_dyn``."""
+        cand = np.flatnonzero(self.candidate_mask(data, origin, R, self._mujoco_geoms).ravel())
+        if not cand.size:
+            return
+        geomid = np.empty(cand.size, dtype=np.int32)
+        dist = np.empty(cand.size)
+        vec = np.ascontiguousarray(self.dirs[cand] @ R.T).ravel()
+        mujoco.mj_multiRay(self.model, data, origin, vec, self._geomgroup, True, self.body_id,
+                           geomid, dist, None, int(cand.size), self.config.max_range_m)  # fmt: skip
+        better = (geomid >= 0) & (dist < self._dyn[cand])
+        self._dyn[cand[better]] = dist[better]
+        self._dyn_own[cand[better]] = self.own_geoms[geomid[better]]
 
-
-@numba.njit(cache=True)
-def _merge_hits(
-    cand: NDArray[np.int64],
-    geomid: NDArray[np.int32],
-    dyn: NDArray[np.float64],
-    own_geoms: NDArray[np.bool_],
-    dist: NDArray[np.float64],
-    own: NDArray[np.bool_],
-    min_range: float,
-    max_range: float,
-    keep: NDArray[np.int64],
-    keep_dist: NDArray[np.float64],
-) -> int:
-    """Merge the cast rays' hits into ``dist``/``own`` (anything nearer than the static planes
-    or the robot's own body replaces them; a geom level with the own body wins the tie, as in a
-    cast against every geom), then list the rays that return a point (in range, not the robot's
-    own body) in ``keep``/``keep_dist``; returns how many."""
-    for j in range(cand.shape[0]):
-        g = geomid[j]
-        if g < 0:
-            continue
-        i = cand[j]
-        if dyn[j] < dist[i] or (own[i] and dyn[j] <= dist[i]):
-            dist[i] = dyn[j]
-            own[i] = own_geoms[g]
-    n = 0
-    for i in range(dist.shape[0]):
-        d = dist[i]
-        if d >= min_range and d <= max_range and not own[i]:
-            keep[n] = i
-            keep_dist[n] = d
-            n += 1
-    return n
 
 _compiled = False
 
@@ -415,13 +662,15 @@ def compile_kernels() -> None:
     if _compiled:
         return
     _compiled = True
-    out = np.empty(1)
-    _static_distances(np.zeros(3), np.ones((1, 3)), True, 1.0, 1.0, 1.0, out)
-    _prepare_rays(np.ones((1, 3)), np.eye(3), np.zeros(3), True, 1.0, 1.0, 1.0,
-                  np.full(1, np.inf), np.empty((1, 3)), np.empty(1), np.empty(1, dtype=bool))
-    _merge_hits(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int32), np.ones(1),
-                np.zeros(1, dtype=bool), np.ones(1), np.zeros(1, dtype=bool), 0.1, 10.0,
-                np.empty(1, dtype=np.int64), np.empty(1))
-    _paint_windows(np.zeros((1, 3)), np.eye(3).reshape(1, 9), np.ones((1, 6)), np.ones(1),
-                   np.zeros(3), np.eye(3), np.zeros(2), 4, 10.0, 0.0, np.zeros(8, dtype=bool),
-                   np.zeros(8, dtype=bool))  # fmt: skip
+    one, no = np.zeros(1, dtype=np.int64), np.zeros(8, dtype=bool)
+    xpos, xmat, aabb = np.zeros((1, 3)), np.eye(3).reshape(1, 9), np.ones((1, 6))
+    dirs, R, origin = np.ones((8, 3)), np.eye(3), np.zeros(3)
+    _static_distances(origin, dirs, True, 1.0, 1.0, 1.0, np.empty(8))
+    _paint_windows(one, xpos, xmat, aabb, origin, R, np.zeros(2), 4, 10.0, no.copy())
+    _cast_geoms(one, np.full(1, 6, dtype=np.int32), np.ones((1, 3)), aabb, np.ones(1), xpos,
+                xmat, np.zeros(1, dtype=bool), origin, R, dirs, np.zeros(2), 10.0, 0.0, no,
+                np.empty(8), no.copy())  # fmt: skip
+    _resolve_rays(dirs, R, origin, True, 1.0, 1.0, 1.0, np.full(8, np.inf), np.full(8, np.inf),
+                  no, 0.1, 10.0, np.empty(8, dtype=np.int64), np.empty(8),
+                  np.empty((8, 3), dtype=np.float32))  # fmt: skip
+    _points(dirs, one, np.ones(1), 1)

@@ -75,7 +75,7 @@ class NoiseConfig(_Model):
 
 class LidarConfig(_Model):
     """A VLP-16-like spinning lidar: ``beams`` rows over ``vertical_fov_deg``, ``columns`` over
-    360 degrees, cast with ``mj_multiRay`` at ``rate_hz`` of sim time."""
+    360 degrees, cast against the world (:mod:`sim.lidar`) at ``rate_hz`` of sim time."""
 
     enabled: bool = True
     beams: int = Field(default=16, ge=1, le=128)

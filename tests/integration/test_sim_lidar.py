@@ -1,0 +1,86 @@
+"""The lidar's fast cast (:mod:`sim.lidar`) against a plain reference: every ray cast with
+``mj_ray`` against the whole model (floor and walls included), on the thesis world in poses
+that put robots, arms and the box near and in front of each other's sensors."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from sim.lidar import Lidar
+from sim.world import SimWorld
+from sim.world_config import load_world
+
+pytestmark = pytest.mark.integration
+
+
+def _reference(lidar: Lidar, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """Hit points in the sensor frame, ray by ray with ``mj_ray`` over every geom group: the
+    nearest hit counts, a hit on the robot's own body gives no point (but occludes), and so does
+    a distance outside [min_range, max_range]."""
+    R = data.site_xmat[lidar.site_id].reshape(3, 3)
+    origin = data.site_xpos[lidar.site_id].copy()
+    geomid = np.zeros(1, dtype=np.int32)
+    lo, hi = lidar.config.min_range_m, lidar.config.max_range_m
+    points = []
+    for d_sensor in lidar.dirs:
+        vec = R @ d_sensor
+        dist = mujoco.mj_ray(model, data, origin, vec, None, 1, lidar.body_id, geomid)
+        if geomid[0] < 0 or lidar.own_geoms[geomid[0]] or not lo <= dist <= hi:
+            continue
+        points.append(d_sensor * dist)
+    return np.array(points, dtype=np.float32).reshape(-1, 3)
+
+
+def _scatter(world: SimWorld, rng: np.random.Generator, spacing_m: float) -> None:
+    """Robots at random poses at least ``spacing_m`` apart in the arena, arms at random joint
+    angles, the box at a random pose (possibly lifted and tilted); kinematics only."""
+    m, d = world.model, world.data
+    half = world.config.arena.size_m[0] / 2 - 0.5
+    placed: list[np.ndarray] = []
+    for rid in world.robot_ids:
+        r = world._robot(rid)
+        while True:
+            xy = rng.uniform(-half, half, 2)
+            if all(np.linalg.norm(xy - p) >= spacing_m for p in placed):
+                break
+        placed.append(xy)
+        d.qpos[r.qadr_base] = [xy[0], xy[1], rng.uniform(-math.pi, math.pi)]
+        if r.has_arm:
+            d.qpos[r.qadr_arm] = rng.uniform(np.maximum(r.arm_lower, -2.5),
+                                             np.minimum(r.arm_upper, 2.5))  # fmt: skip
+    box = world.box_names[0]
+    quat = rng.normal(size=4) if rng.random() < 0.5 else np.array([1.0, 0.0, 0.0, rng.normal()])
+    xy = rng.uniform(-1.0, 1.0, 2)
+    world.set_box_pose(box, np.concatenate([xy, [rng.uniform(0.125, 0.8)], quat / np.linalg.norm(quat)]))
+    mujoco.mj_kinematics(m, d)
+
+
+def _assert_same(world: SimWorld) -> None:
+    for rid in world.robot_ids:
+        lidar = world._robot(rid).lidar
+        assert lidar is not None
+        fast = lidar.cast(world.data)
+        ref = _reference(lidar, world.model, world.data)
+        assert fast.dtype == np.float32
+        assert fast.shape == ref.shape, f"{rid}: {fast.shape[0]} points, reference {ref.shape[0]}"
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-5, err_msg=rid)
+
+
+def test_lidar_matches_mj_ray_at_the_thesis_start() -> None:
+    world = SimWorld(load_world("thesis"))
+    _assert_same(world)
+    world.step_for(0.5)
+    _assert_same(world)
+
+
+@pytest.mark.parametrize("spacing_m", [0.9, 1.6])
+def test_lidar_matches_mj_ray_with_robots_arms_and_box_scattered(spacing_m: float) -> None:
+    world = SimWorld(load_world("thesis"))
+    rng = np.random.default_rng(7 if spacing_m < 1 else 11)
+    for _ in range(6):
+        _scatter(world, rng, spacing_m)
+        _assert_same(world)
