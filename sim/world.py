@@ -54,6 +54,7 @@ from common.messages import (
     Truth,
     construct_trusted,
 )
+from sim import driver
 from sim.builder import BuiltWorld, build_world
 from sim.lidar import Lidar, StaticPlanes
 from sim.world_config import RobotConfig, WorldConfig, load_world
@@ -67,16 +68,8 @@ BASE_INTEGRAL_LIMIT_M = 0.05  # [m] on v_x, v_y, [rad] on omega
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
-
-
 class RenderUnavailableError(ComanipError):
     """Offscreen rendering is not available on this machine; the message says what to install."""
-
-
-def _clip(a: Array, lo: Array | float, hi: Array | float) -> Array:
-    """``np.clip`` for ``lo <= hi`` as two ufunc calls (np.clip's dispatch costs more than the
-    work on the driver loop's 3- and 6-vectors)."""
-    return np.minimum(np.maximum(a, lo), hi)
 
 
 def _wrap(a: float) -> float:
@@ -125,10 +118,12 @@ class _Robot:
     rng: np.random.Generator
     cmd: Command | None = None
     cmd_time: float = -math.inf
-    cmd_target: tuple[float, ...] = (0.0, 0.0, 0.0)  # cmd's twist saturated by the base
-    accel_step: tuple[float, ...] = (0.0, 0.0, 0.0)  # velocity change per tick [m/s, rad/s]
-    twist_ref: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    twist_int: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    cmd_target: tuple[float, float, float] = (0.0, 0.0, 0.0)  # cmd's twist saturated by the base
+    cmd_arm: Array = field(default_factory=lambda: np.zeros(0))  # cmd.arm, contiguous float64
+    cmd_ff_rad: Array = field(default_factory=lambda: np.zeros(6))  # cmd's torque / kp
+    accel_step: tuple[float, float, float] = (0.0, 0.0, 0.0)  # velocity change per tick
+    twist_ref: Array = field(default_factory=lambda: np.zeros(3))
+    twist_int: Array = field(default_factory=lambda: np.zeros(3))
     arm_target: Array = field(default_factory=lambda: np.zeros(0))
     # The servo target offset [rad] of the feed-forward torque (torque / kp); a hold keeps it.
     arm_ff_rad: Array = field(default_factory=lambda: np.zeros(6))
@@ -150,6 +145,7 @@ class SimWorld:
     steps it (the node serialises access)."""
 
     def __init__(self, config: WorldConfig) -> None:
+        driver.compile_kernels()
         self.config = config
         self.built: BuiltWorld = build_world(config)
         self.model: mujoco.MjModel = self.built.model
@@ -264,8 +260,8 @@ class SimWorld:
                 dt * b.max_linear_accel_m_s2,
                 dt * b.max_yaw_accel_rad_s2,
             )
-            r.twist_ref = [0.0, 0.0, 0.0]
-            r.twist_int = [0.0, 0.0, 0.0]
+            r.twist_ref = np.zeros(3)
+            r.twist_int = np.zeros(3)
             r.odom = r.last_true = (rc.start.x, rc.start.y, rc.start.yaw)
             r.scan, r.scan_seq = None, 0
             # Stagger the lidars' phases so that their work spreads over the control ticks.
@@ -381,7 +377,11 @@ class SimWorld:
         # The base's saturation of this command (H/F), once per command rather than per tick.
         base = r.desc.base
         sat = base.saturate(cmd.base_twist).tolist()
-        r.cmd_target = tuple(sat) if base.kind == "omni" else (sat[0], 0.0, sat[1])
+        r.cmd_target = (sat[0], sat[1], sat[2]) if base.kind == "omni" else (sat[0], 0.0, sat[1])
+        if r.has_arm:
+            r.cmd_arm = np.ascontiguousarray(cmd.arm, dtype=np.float64)
+            torque = cmd.arm_torque
+            r.cmd_ff_rad = torque / r.arm_kp if torque.size else np.zeros(6)
         if r.has_arm and cmd.arm_mode == "velocity" and cmd.arm.size == 0:
             r.arm_rate = np.zeros(6)
 
@@ -417,46 +417,29 @@ class SimWorld:
     def _control_tick(self) -> None:
         d, dt = self.data, self.control_dt_s
         now = self.time
+        qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
         for r in self._robots.values():
             cmd = r.cmd
             fresh = cmd is not None and self._fresh(now - r.cmd_time)
             # Base: the command saturated through H/F (at set_command), ramped per axis at the
             # acceleration limits. The wheel loops are PI velocity controllers: the integral of
             # the twist error holds the base still against a steady push (up to the traction
-            # limit). Scalar maths: these are 3-vectors.
-            target = r.cmd_target if fresh else _ZERO3
-            x, y, yaw = d.qpos[r.qadr_base].tolist()
-            vx, vy, wz = d.qvel[r.vadr_base].tolist()
-            c, s = math.cos(yaw), math.sin(yaw)
-            true_twist = (c * vx + s * vy, -s * vx + c * vy, wz)
-            ctrl = [0.0, 0.0, 0.0]
-            for i in range(3):
-                lim = r.accel_step[i]
-                ref = r.twist_ref[i] + min(max(target[i] - r.twist_ref[i], -lim), lim)
-                r.twist_ref[i] = ref
-                acc = r.twist_int[i] + (ref - true_twist[i]) * dt
-                acc = min(max(acc, -BASE_INTEGRAL_LIMIT_M), BASE_INTEGRAL_LIMIT_M)
-                r.twist_int[i] = acc
-                ctrl[i] = ref + BASE_KI_PER_S * acc
-            d.ctrl[r.act_base] = ctrl
+            # limit).
+            x, y, yaw = driver.base_control(qpos, qvel, r.qadr_base, r.vadr_base,
+                                            r.cmd_target if fresh else _ZERO3, r.accel_step,
+                                            r.twist_ref, r.twist_int, dt, BASE_KI_PER_S,
+                                            BASE_INTEGRAL_LIMIT_M, ctrl, r.act_base)  # fmt: skip
             if r.has_arm:
                 self._arm_tick(r, cmd if fresh else None, dt)
             # Odometry: the true increment in the base frame, with noise on it.
-            lx, ly, lyaw = r.last_true
-            cl, sl = math.cos(lyaw), math.sin(lyaw)
-            dx, dy = x - lx, y - ly
-            delta = [cl * dx + sl * dy, -sl * dx + cl * dy, yaw - lyaw]
+            delta = driver.increment(r.last_true, x, y, yaw)
             nz = r.config.noise
             if nz.odom_linear_frac > 0 or nz.odom_yaw_frac > 0:
                 lin = math.hypot(delta[0], delta[1])
                 ex, ey = r.rng.normal(0.0, nz.odom_linear_frac * lin + 1e-12, 2).tolist()
-                delta[0] += ex
-                delta[1] += ey
-                delta[2] += float(r.rng.normal(0.0, nz.odom_yaw_frac * abs(delta[2]) + 1e-12))
-            ox, oy, oyaw = r.odom
-            co, so = math.cos(oyaw), math.sin(oyaw)
-            r.odom = (ox + co * delta[0] - so * delta[1], oy + so * delta[0] + co * delta[1],
-                      oyaw + delta[2])  # fmt: skip
+                ew = float(r.rng.normal(0.0, nz.odom_yaw_frac * abs(delta[2]) + 1e-12))
+                delta = (delta[0] + ex, delta[1] + ey, delta[2] + ew)
+            r.odom = driver.compose(r.odom, delta)
             r.last_true = (x, y, yaw)
             if r.lidar is not None and now + 1e-9 >= r.next_scan_time:
                 self._take_scan(r)
@@ -466,24 +449,21 @@ class SimWorld:
 
     def _arm_tick(self, r: _Robot, cmd: Command | None, dt: float) -> None:
         d = self.data
-        vmax = r.arm_vel_limit
         if cmd is None or cmd.arm_mode == "hold" or cmd.arm.size == 0:
-            rate = np.zeros(6)
+            mode = driver.ARM_HOLD
         elif cmd.arm_mode == "velocity":
-            rate = _clip(cmd.arm, -vmax, vmax)
+            mode = driver.ARM_VELOCITY
         else:  # position: move the targets to the goal at the velocity limits
-            rate = _clip((cmd.arm - r.arm_target) / dt, -vmax, vmax)
-        new = _clip(r.arm_target + rate * dt, r.arm_lower, r.arm_upper)
-        if cmd is not None and cmd.arm_mode == "velocity":
-            # A velocity-commanded joint keeps a bounded following error (_servo_reach).
-            q = d.qpos[r.qadr_arm]
-            new = _clip(new, q - r.arm_reach_rad, q + r.arm_reach_rad)
-        r.arm_rate = (new - r.arm_target) / dt
-        r.arm_target = new
+            mode = driver.ARM_POSITION
         if cmd is not None and cmd.arm_mode != "hold":
-            r.arm_ff_rad = cmd.arm_torque / r.arm_kp if cmd.arm_torque.size else np.zeros(6)
-        # The velocity reference enters as a lead; a feed-forward torque as a target offset.
-        d.ctrl[r.act_arm_pos] = new + r.arm_lead_s * r.arm_rate + r.arm_ff_rad
+            r.arm_ff_rad = r.cmd_ff_rad
+        # A velocity-commanded joint keeps a bounded following error (_servo_reach). The
+        # velocity reference enters as a lead; a feed-forward torque as a target offset.
+        r.arm_target, r.arm_rate = driver.arm_targets(
+            mode, cmd is not None and cmd.arm_mode == "velocity", r.cmd_arm, r.arm_target,
+            r.arm_lower, r.arm_upper, r.arm_vel_limit, d.qpos, r.qadr_arm, r.arm_reach_rad,
+            r.arm_lead_s, r.arm_ff_rad, dt, d.ctrl, r.act_arm_pos,
+        )  # fmt: skip
         g = cmd.gripper if cmd is not None else None
         lo_g, hi_g = GRIPPER_FINGER_RANGE_RAD
         if g is not None:
@@ -511,47 +491,24 @@ class SimWorld:
         ``base_twist`` the measured body twist, ``arm_effort`` the joint torques [N m]."""
         r, d = self._robot(robot_id), self.data
         nz = r.config.noise
-        x, y, yaw = d.qpos[r.qadr_base].tolist()
-        vx, vy, wz = d.qvel[r.vadr_base].tolist()
-        c, s = math.cos(yaw), math.sin(yaw)
-        tx, ty, tw = c * vx + s * vy, -s * vx + c * vy, wz
+        noise = _ZERO3
         if nz.twist_m_s > 0:
             ex, ey, ew = r.rng.normal(0.0, nz.twist_m_s, 3).tolist()
-            tx, ty, tw = tx + ex, ty + ey, tw + ew
+            noise = (ex, ey, ew)
         # Odometry up to now: the last control tick's estimate plus the motion since then.
-        lx, ly, lyaw = r.last_true
-        cl, sl = math.cos(lyaw), math.sin(lyaw)
-        dx, dy = x - lx, y - ly
-        rx, ry, ryaw = cl * dx + sl * dy, -sl * dx + cl * dy, yaw - lyaw
-        ox, oy, oyaw = r.odom
-        co, so = math.cos(oyaw), math.sin(oyaw)
-        odom = [ox + co * rx - so * ry, oy + so * rx + co * ry, oyaw + ryaw]
-        co, so = math.cos(odom[2]), math.sin(odom[2])
-        base_rates = [co * tx - so * ty, so * tx + co * ty, tw]
         base = r.desc.base
-        if base.kind == "omni":
-            twist_in = np.array([tx, ty, tw])
-            wheels = base.H @ np.array([tw, tx, ty])
-        else:
-            twist_in = np.array([tx, tw])
-            wheels = base.H @ twist_in
+        q, dq, twist_in, wheels, effort = driver.joint_arrays(
+            d.qpos, d.qvel, d.qfrc_actuator, r.qadr_base, r.vadr_base, r.qadr_arm, r.vadr_arm,
+            r.odom, r.last_true, noise, base.H, base.kind == "omni",
+        )  # fmt: skip
+        grip_q = grip_f = 0.0
         if r.has_arm:
-            q_arm = d.qpos[r.qadr_arm]
-            dq_arm = d.qvel[r.vadr_arm]
             if nz.encoder_rad > 0:
-                q_arm = q_arm + r.rng.normal(0.0, nz.encoder_rad, 6)
+                q[3:] += r.rng.normal(0.0, nz.encoder_rad, 6)
             if nz.encoder_velocity_rad_s > 0:
-                dq_arm = dq_arm + r.rng.normal(0.0, nz.encoder_velocity_rad_s, 6)
-            effort = d.qfrc_actuator[r.vadr_arm]
+                dq[3:] += r.rng.normal(0.0, nz.encoder_velocity_rad_s, 6)
             grip_q = float(d.qpos[r.qadr_grip])
             grip_f = float(d.actuator_force[r.act_grip])
-            q = np.concatenate([odom, q_arm])
-            dq = np.concatenate([base_rates, dq_arm])
-        else:
-            effort = np.zeros(0)
-            grip_q = grip_f = 0.0
-            q = np.array(odom)
-            dq = np.array(base_rates)
         # Built from the simulator's own arrays: no need to validate (receivers validate).
         return construct_trusted(
             JointState,
@@ -565,8 +522,8 @@ class SimWorld:
             arm_effort=effort,
             gripper_position_rad=grip_q,
             gripper_effort=grip_f,
-            command_fresh=self.command_fresh(robot_id),
-            command_age_s=self.time - r.cmd_time if r.cmd is not None else 0.0,
+            command_fresh=r.cmd is not None and self._fresh(d.time - r.cmd_time),
+            command_age_s=d.time - r.cmd_time if r.cmd is not None else 0.0,
         )
 
     def scan(self, robot_id: str) -> Scan:
