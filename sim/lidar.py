@@ -81,7 +81,7 @@ class StaticPlanes:
         return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _static_distances(
     origin: NDArray[np.float64],
     vec: NDArray[np.float64],
@@ -98,7 +98,7 @@ def _static_distances(
                                   half_y, height, inside)  # fmt: skip
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _static_distance(
     origin: NDArray[np.float64], vx: float, vy: float, vz: float, walls: bool, half_x: float,
     half_y: float, height: float, inside: bool,
@@ -125,7 +125,7 @@ def _static_distance(
 
 # --- MuJoCo's ray-primitive intersections (engine_ray.c): the ray p + x v, x >= 0, in scalars;
 # -1: no hit. The same formulas in the same order, so the same distances.
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _ray_quad(a: float, b: float, c: float) -> tuple[float, float, float]:
     """The smaller non-negative root of a x^2 + 2 b x + c = 0 (-1: none), and both roots (-1
     and -1 when there are none)."""
@@ -138,7 +138,7 @@ def _ray_quad(a: float, b: float, c: float) -> tuple[float, float, float]:
     return (x0 if x0 >= 0 else x1 if x1 >= 0 else -1.0), x0, x1
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _ray_sphere(
     pos: NDArray[np.float64], r2: float, p: tuple[float, float, float],
     v: tuple[float, float, float],
@@ -150,7 +150,7 @@ def _ray_sphere(
     return _ray_quad(a, b, c)[0]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _to_local(
     pos: NDArray[np.float64], mat: NDArray[np.float64], p: tuple[float, float, float],
     v: tuple[float, float, float],
@@ -167,7 +167,7 @@ def _to_local(
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _box_faces(
     x: float, lp: float, lv: float, s: float, pa: float, va: float, sa: float, pb: float,
     vb: float, sb: float,
@@ -183,7 +183,7 @@ def _box_faces(
     return x
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _ray_geom(
     kind: int, pos: NDArray[np.float64], mat: NDArray[np.float64], size: NDArray[np.float64],
     p: tuple[float, float, float], v: tuple[float, float, float],
@@ -252,7 +252,7 @@ def _ray_geom(
 
 
 # --- which rays can meet which geom ----------------------------------------------------------
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _pseudo_angle(y: float, x: float) -> float:
     """A stand-in for ``atan2(y, x)`` in (-2, 2], increasing with it (0 at the origin)."""
     n = abs(x) + abs(y)
@@ -264,7 +264,7 @@ def _pseudo_angle(y: float, x: float) -> float:
     return 2 - q if y >= 0 else -2 - q
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _elevation_margin(elevation: NDArray[np.float64]) -> float:
     """One beam spacing [rad] (0.05 for a single beam): a box's edge can rise above its corners."""
     margin = 0.05 if elevation.shape[0] == 1 else 0.0
@@ -273,7 +273,7 @@ def _elevation_margin(elevation: NDArray[np.float64]) -> float:
     return margin
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _window(
     xpos: NDArray[np.float64],
     xmat: NDArray[np.float64],
@@ -354,7 +354,7 @@ def _window(
     return b_lo, b_hi, c_lo, c_hi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _paint_windows(
     geoms: NDArray[np.int64],
     geom_xpos: NDArray[np.float64],
@@ -377,7 +377,7 @@ def _paint_windows(
                 mask[b * n_cols + c % n_cols] = True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _cast_geoms(
     geoms: NDArray[np.int64],
     geom_type: NDArray[np.int32],
@@ -425,7 +425,7 @@ def _cast_geoms(
                     own[i] = own_geoms[g]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _rotate(
     R: NDArray[np.float64], dirs: NDArray[np.float64], i: int
 ) -> tuple[float, float, float]:
@@ -438,9 +438,9 @@ def _rotate(
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _resolve_rays(
-    dirs: NDArray[np.float64],
+    dirs_t: NDArray[np.float64],
     R: NDArray[np.float64],
     origin: NDArray[np.float64],
     walls: bool,
@@ -452,39 +452,63 @@ def _resolve_rays(
     dyn_own: NDArray[np.bool_],
     min_range: float,
     max_range: float,
+    dist: NDArray[np.float64],
+    ok: NDArray[np.bool_],
     keep: NDArray[np.int64],
     keep_dist: NDArray[np.float64],
     points: NDArray[np.float32],
 ) -> int:
     """The nearest of the static planes, the robot's own rigid body (``self_dist``) and the cast
-    geoms' hits (``dyn``, ``dyn_own``) along each ray; a cast geom level with the own body wins
+    geoms' hits (``dyn``, ``dyn_own``) along each ray (``dirs_t``: the sensor-frame directions,
+    (3, N); ``R``: the sensor's rotation, row-major 9); a cast geom level with the own body wins
     the tie, as in a cast against every geom. Lists the rays that return a point (in range, not
     the robot's own body) in ``keep``/``keep_dist`` and, if ``points`` has a row per ray, their
-    points; returns how many."""
-    inside = abs(origin[0]) < half_x and abs(origin[1]) < half_y
-    write = points.shape[0] == dirs.shape[0]
-    n = 0
-    for i in range(dirs.shape[0]):
-        v = _rotate(R, dirs, i)
-        t = _static_distance(origin, v[0], v[1], v[2], walls, half_x, half_y, height, inside)
-        own = False
-        if self_dist[i] < t:
-            t = self_dist[i]
-            own = True
-        if dyn[i] < t or (own and dyn[i] <= t):
-            t = dyn[i]
-            own = dyn_own[i]
-        if t >= min_range and t <= max_range and not own:
-            keep[n] = i
-            keep_dist[n] = t
+    points; returns how many. ``dist``/``ok`` are per-ray scratch."""
+    n = dirs_t.shape[1]
+    dx, dy, dz = dirs_t[0], dirs_t[1], dirs_t[2]
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    if not walls:
+        half_x = half_y = np.inf  # no wall is ever met
+    inside = abs(ox) < half_x and abs(oy) < half_y
+    for i in range(n):  # branch-free, so that it runs in SIMD lanes
+        d0, d1, d2 = dx[i], dy[i], dz[i]
+        vx = R[0] * d0 + R[1] * d1 + R[2] * d2
+        vy = R[3] * d0 + R[4] * d1 + R[5] * d2
+        vz = R[6] * d0 + R[7] * d1 + R[8] * d2
+        tf = -oz / vz
+        t = tf if vz < -1e-12 else np.inf
+        if inside:  # from inside, a ray can only meet the wall it heads for on each axis
+            tw = ((half_x if vx > 0 else -half_x) - ox) / vx
+            t = tw if (vx != 0.0) & (tw > 0) & (oz + tw * vz <= height) & (tw < t) else t
+            tw = ((half_y if vy > 0 else -half_y) - oy) / vy
+            t = tw if (vy != 0.0) & (tw > 0) & (oz + tw * vz <= height) & (tw < t) else t
+        else:
+            t = _static_distance(origin, vx, vy, vz, walls, half_x, half_y, height, False)
+        s = self_dist[i]
+        own = s < t
+        t = s if own else t
+        y, y_own = dyn[i], dyn_own[i]
+        take = (y < t) | (own & (y <= t))
+        t = y if take else t
+        own = y_own if take else own
+        dist[i] = t
+        ok[i] = (t >= min_range) & (t <= max_range) & (not own)
+    write = points.shape[0] == n
+    k = 0
+    for i in range(n):
+        if ok[i]:
+            t = dist[i]
+            keep[k] = i
+            keep_dist[k] = t
             if write:
-                for k in range(3):
-                    points[n, k] = dirs[i, k] * t
-            n += 1
-    return n
+                points[k, 0] = dx[i] * t
+                points[k, 1] = dy[i] * t
+                points[k, 2] = dz[i] * t
+            k += 1
+    return k
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _points(
     dirs: NDArray[np.float64], keep: NDArray[np.int64], dist: NDArray[np.float64], n: int
 ) -> NDArray[np.float32]:
@@ -560,6 +584,9 @@ class Lidar:
         n = self.n_rays
         self._dyn = np.empty(n)  # distance to the nearest cast geom [m]
         self._dyn_own = np.empty(n, dtype=bool)  # that geom is the robot's own
+        self._dirs_t = np.ascontiguousarray(self.dirs.T)
+        self._dist = np.empty(n)
+        self._ok = np.empty(n, dtype=bool)
         self._keep = np.empty(n, dtype=np.int64)
         self._keep_dist = np.empty(n)
         self._points = np.empty((n if range_noise_m == 0 else 0, 3), dtype=np.float32)
@@ -624,11 +651,11 @@ class Lidar:
             self._cast_with_mujoco(data, origin, R)
         st = self.static
         walls = st.half_x is not None and st.half_y is not None
-        k = _resolve_rays(self.dirs, R, origin, walls, float(st.half_x or 0.0),
-                          float(st.half_y or 0.0), float(st.height), selfd, self._dyn,
-                          self._dyn_own, float(self.config.min_range_m),
-                          float(self.config.max_range_m), self._keep, self._keep_dist,
-                          self._points)  # fmt: skip
+        k = _resolve_rays(self._dirs_t, data.site_xmat[self.site_id], origin, walls,
+                          float(st.half_x or 0.0), float(st.half_y or 0.0), float(st.height),
+                          selfd, self._dyn, self._dyn_own, float(self.config.min_range_m),
+                          float(self.config.max_range_m), self._dist, self._ok, self._keep,
+                          self._keep_dist, self._points)  # fmt: skip
         if self.range_noise_m == 0:
             return self._points[:k].copy()
         self._keep_dist[:k] += self.rng.normal(0.0, self.range_noise_m, size=k)
@@ -670,7 +697,7 @@ def compile_kernels() -> None:
     _cast_geoms(one, np.full(1, 6, dtype=np.int32), np.ones((1, 3)), aabb, np.ones(1), xpos,
                 xmat, np.zeros(1, dtype=bool), origin, R, dirs, np.zeros(2), 10.0, 0.0, no,
                 np.empty(8), no.copy())  # fmt: skip
-    _resolve_rays(dirs, R, origin, True, 1.0, 1.0, 1.0, np.full(8, np.inf), np.full(8, np.inf),
-                  no, 0.1, 10.0, np.empty(8, dtype=np.int64), np.empty(8),
-                  np.empty((8, 3), dtype=np.float32))  # fmt: skip
+    _resolve_rays(np.ones((3, 8)), np.eye(3).ravel(), origin, True, 1.0, 1.0, 1.0,
+                  np.full(8, np.inf), np.full(8, np.inf), no, 0.1, 10.0, np.empty(8), no.copy(),
+                  np.empty(8, dtype=np.int64), np.empty(8), np.empty((8, 3), dtype=np.float32))  # fmt: skip
     _points(dirs, one, np.ones(1), 1)
