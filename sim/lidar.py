@@ -49,11 +49,24 @@ def ray_grid(config: LidarConfig) -> tuple[NDArray[np.float64], NDArray[np.float
     return elevation, azimuth
 
 
+def ray_tables(config: LidarConfig) -> NDArray[np.float64]:
+    """``(4, max(beams, columns))``: cos and sin of the elevations, cos and sin of the azimuths
+    (each row padded with zeros); ray ``(b, c)`` points along
+    ``(cos_el[b] cos_az[c], cos_el[b] sin_az[c], sin_el[b])``."""
+    elevation, azimuth = ray_grid(config)
+    out = np.zeros((4, max(elevation.size, azimuth.size)))
+    for row, values in enumerate((np.cos(elevation), np.sin(elevation), np.cos(azimuth),
+                                  np.sin(azimuth))):  # fmt: skip
+        out[row, : values.size] = values
+    return out
+
+
 def ray_directions(config: LidarConfig) -> NDArray[np.float64]:
     """Unit ray directions in the sensor frame, ``(beams * columns, 3)``, beam-major."""
-    elevation, azimuth = ray_grid(config)
-    E, A = np.meshgrid(elevation, azimuth, indexing="ij")
-    dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
+    nb, nc = config.beams, config.columns
+    ce, se, ca, sa = ray_tables(config)
+    dirs = np.stack([ce[:nb, None] * ca[:nc], ce[:nb, None] * sa[:nc],
+                     np.broadcast_to(se[:nb, None], (nb, nc))], axis=-1)  # fmt: skip
     return dirs.reshape(-1, 3)
 
 
@@ -440,7 +453,9 @@ def _rotate(
 
 @numba.njit(cache=True, error_model="numpy")
 def _resolve_rays(
-    dirs_t: NDArray[np.float64],
+    tables: NDArray[np.float64],
+    n_beams: int,
+    n_cols: int,
     R: NDArray[np.float64],
     origin: NDArray[np.float64],
     walls: bool,
@@ -454,70 +469,70 @@ def _resolve_rays(
     max_range: float,
     dist: NDArray[np.float64],
     ok: NDArray[np.bool_],
-    keep: NDArray[np.int64],
-    keep_dist: NDArray[np.float64],
-    points: NDArray[np.float32],
 ) -> int:
     """The nearest of the static planes, the robot's own rigid body (``self_dist``) and the cast
-    geoms' hits (``dyn``, ``dyn_own``) along each ray (``dirs_t``: the sensor-frame directions,
-    (3, N); ``R``: the sensor's rotation, row-major 9); a cast geom level with the own body wins
-    the tie, as in a cast against every geom. Lists the rays that return a point (in range, not
-    the robot's own body) in ``keep``/``keep_dist`` and, if ``points`` has a row per ray, their
-    points; returns how many. ``dist``/``ok`` are per-ray scratch."""
-    n = dirs_t.shape[1]
-    dx, dy, dz = dirs_t[0], dirs_t[1], dirs_t[2]
+    geoms' hits (``dyn``, ``dyn_own``) along each ray (``tables``: :func:`ray_tables`; ``R``: the
+    sensor's rotation, row-major 9), into ``dist``; a cast geom level with the own body wins the
+    tie, as in a cast against every geom. ``ok``: the ray returns a point (in range, not the
+    robot's own body). Returns how many do."""
     ox, oy, oz = origin[0], origin[1], origin[2]
     if not walls:
         half_x = half_y = np.inf  # no wall is ever met
     inside = abs(ox) < half_x and abs(oy) < half_y
-    for i in range(n):  # branch-free, so that it runs in SIMD lanes
-        d0, d1, d2 = dx[i], dy[i], dz[i]
-        vx = R[0] * d0 + R[1] * d1 + R[2] * d2
-        vy = R[3] * d0 + R[4] * d1 + R[5] * d2
-        vz = R[6] * d0 + R[7] * d1 + R[8] * d2
-        tf = -oz / vz
-        t = tf if vz < -1e-12 else np.inf
-        if inside:  # from inside, a ray can only meet the wall it heads for on each axis
-            tw = ((half_x if vx > 0 else -half_x) - ox) / vx
-            t = tw if (vx != 0.0) & (tw > 0) & (oz + tw * vz <= height) & (tw < t) else t
-            tw = ((half_y if vy > 0 else -half_y) - oy) / vy
-            t = tw if (vy != 0.0) & (tw > 0) & (oz + tw * vz <= height) & (tw < t) else t
-        else:
-            t = _static_distance(origin, vx, vy, vz, walls, half_x, half_y, height, False)
-        s = self_dist[i]
-        own = s < t
-        t = s if own else t
-        y, y_own = dyn[i], dyn_own[i]
-        take = (y < t) | (own & (y <= t))
-        t = y if take else t
-        own = y_own if take else own
-        dist[i] = t
-        ok[i] = (t >= min_range) & (t <= max_range) & (not own)
-    write = points.shape[0] == n
     k = 0
-    for i in range(n):
-        if ok[i]:
-            t = dist[i]
-            keep[k] = i
-            keep_dist[k] = t
-            if write:
-                points[k, 0] = dx[i] * t
-                points[k, 1] = dy[i] * t
-                points[k, 2] = dz[i] * t
-            k += 1
+    for b in range(n_beams):
+        ce, se = tables[0, b], tables[1, b]
+        for c in range(n_cols):  # branch-free, so that it runs in SIMD lanes
+            i = b * n_cols + c
+            d0, d1, d2 = ce * tables[2, c], ce * tables[3, c], se
+            vx = R[0] * d0 + R[1] * d1 + R[2] * d2
+            vy = R[3] * d0 + R[4] * d1 + R[5] * d2
+            vz = R[6] * d0 + R[7] * d1 + R[8] * d2
+            tf = -oz / vz
+            t = tf if vz < -1e-12 else np.inf
+            if inside:  # from inside, a ray can only meet the wall it heads for on each axis
+                tw = ((half_x if vx > 0 else -half_x) - ox) / vx
+                t = tw if (vx != 0.0) & (tw > 0) & (oz + tw * vz <= height) & (tw < t) else t
+                tw = ((half_y if vy > 0 else -half_y) - oy) / vy
+                t = tw if (vy != 0.0) & (tw > 0) & (oz + tw * vz <= height) & (tw < t) else t
+            else:
+                t = _static_distance(origin, vx, vy, vz, walls, half_x, half_y, height, False)
+            s = self_dist[i]
+            own = s < t
+            t = s if own else t
+            y, y_own = dyn[i], dyn_own[i]
+            take = (y < t) | (own & (y <= t))
+            t = y if take else t
+            own = y_own if take else own
+            dist[i] = t
+            good = (t >= min_range) & (t <= max_range) & (not own)
+            ok[i] = good
+            k += good
     return k
 
 
 @numba.njit(cache=True, error_model="numpy")
 def _points(
-    dirs: NDArray[np.float64], keep: NDArray[np.int64], dist: NDArray[np.float64], n: int
+    tables: NDArray[np.float64],
+    n_beams: int,
+    n_cols: int,
+    dist: NDArray[np.float64],
+    ok: NDArray[np.bool_],
+    k: int,
 ) -> NDArray[np.float32]:
-    """The first ``n`` kept rays' points ``dirs[keep] * dist`` as float32 ``(n, 3)``."""
-    out = np.empty((n, 3), dtype=np.float32)
-    for j in range(n):
-        i, d = keep[j], dist[j]
-        for k in range(3):
-            out[j, k] = dirs[i, k] * d
+    """The points of the ``k`` rays marked ``ok``, at ``dist``, in ray order: float32 ``(k, 3)``."""
+    out = np.empty((k, 3), dtype=np.float32)
+    j = 0
+    for b in range(n_beams):
+        ce, se = tables[0, b], tables[1, b]
+        for c in range(n_cols):
+            i = b * n_cols + c
+            if ok[i]:
+                t = dist[i]
+                out[j, 0] = ce * tables[2, c] * t
+                out[j, 1] = ce * tables[3, c] * t
+                out[j, 2] = se * t
+                j += 1
     return out
 
 
@@ -584,12 +599,9 @@ class Lidar:
         n = self.n_rays
         self._dyn = np.empty(n)  # distance to the nearest cast geom [m]
         self._dyn_own = np.empty(n, dtype=bool)  # that geom is the robot's own
-        self._dirs_t = np.ascontiguousarray(self.dirs.T)
-        self._dist = np.empty(n)
-        self._ok = np.empty(n, dtype=bool)
-        self._keep = np.empty(n, dtype=np.int64)
-        self._keep_dist = np.empty(n)
-        self._points = np.empty((n if range_noise_m == 0 else 0, 3), dtype=np.float32)
+        self._tables = ray_tables(config)
+        self._dist = np.empty(n)  # distance along each ray [m]
+        self._ok = np.empty(n, dtype=bool)  # the ray returns a point
 
     def candidate_mask(
         self,
@@ -651,15 +663,14 @@ class Lidar:
             self._cast_with_mujoco(data, origin, R)
         st = self.static
         walls = st.half_x is not None and st.half_y is not None
-        k = _resolve_rays(self._dirs_t, data.site_xmat[self.site_id], origin, walls,
+        nb, nc = self.elevation.size, self.azimuth.size
+        k = _resolve_rays(self._tables, nb, nc, data.site_xmat[self.site_id], origin, walls,
                           float(st.half_x or 0.0), float(st.half_y or 0.0), float(st.height),
                           selfd, self._dyn, self._dyn_own, float(self.config.min_range_m),
-                          float(self.config.max_range_m), self._dist, self._ok, self._keep,
-                          self._keep_dist, self._points)  # fmt: skip
-        if self.range_noise_m == 0:
-            return self._points[:k].copy()
-        self._keep_dist[:k] += self.rng.normal(0.0, self.range_noise_m, size=k)
-        return _points(self.dirs, self._keep, self._keep_dist, k)
+                          float(self.config.max_range_m), self._dist, self._ok)  # fmt: skip
+        if self.range_noise_m > 0:
+            self._dist[self._ok] += self.rng.normal(0.0, self.range_noise_m, size=k)
+        return _points(self._tables, nb, nc, self._dist, self._ok, k)
 
     def _cast_with_mujoco(
         self, data: mujoco.MjData, origin: NDArray[np.float64], R: NDArray[np.float64]
@@ -697,7 +708,7 @@ def compile_kernels() -> None:
     _cast_geoms(one, np.full(1, 6, dtype=np.int32), np.ones((1, 3)), aabb, np.ones(1), xpos,
                 xmat, np.zeros(1, dtype=bool), origin, R, dirs, np.zeros(2), 10.0, 0.0, no,
                 np.empty(8), no.copy())  # fmt: skip
-    _resolve_rays(np.ones((3, 8)), np.eye(3).ravel(), origin, True, 1.0, 1.0, 1.0,
-                  np.full(8, np.inf), np.full(8, np.inf), no, 0.1, 10.0, np.empty(8), no.copy(),
-                  np.empty(8, dtype=np.int64), np.empty(8), np.empty((8, 3), dtype=np.float32))  # fmt: skip
-    _points(dirs, one, np.ones(1), 1)
+    tables, dist, ok = np.ones((4, 4)), np.empty(8), no.copy()
+    k = _resolve_rays(tables, 2, 4, np.eye(3).ravel(), origin, True, 1.0, 1.0, 1.0,
+                      np.full(8, np.inf), np.full(8, np.inf), no, 0.1, 10.0, dist, ok)  # fmt: skip
+    _points(tables, 2, 4, dist, ok, k)
