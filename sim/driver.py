@@ -41,7 +41,7 @@ def compose(pose: Pose, delta: Pose) -> Pose:
 
 
 @numba.njit(cache=True)
-def base_control(
+def base_tick(
     qpos: NDArray[np.float64],
     qvel: NDArray[np.float64],
     qadr: NDArray[np.int64],
@@ -55,11 +55,17 @@ def base_control(
     integral_limit: float,
     ctrl: NDArray[np.float64],
     act: NDArray[np.int64],
-) -> Pose:
-    """One tick of a base's velocity loops: the reference twist ``twist_ref`` ramps towards
-    ``target`` by at most ``accel_step`` per axis; PI on the twist error (integral
+    odom: Pose,
+    last_true: Pose,
+    odom_noise: tuple[float, float],
+    odom_z: Pose,
+) -> tuple[Pose, Pose]:
+    """One control tick of a base. Its velocity loops: the reference twist ``twist_ref`` ramps
+    towards ``target`` by at most ``accel_step`` per axis; PI on the twist error (integral
     ``twist_int``, clamped to ``integral_limit``) gives the velocity servos' controls, written to
-    ``ctrl[act]``. Returns the base's true pose."""
+    ``ctrl[act]``. Its odometry: ``odom`` moved by the true motion since ``last_true``, with
+    noise ``odom_z`` (standard normal draws) scaled by ``odom_noise`` (fractions of the linear
+    and the yaw increment). Returns the new odometry and the true pose."""
     x, y, yaw = qpos[qadr[0]], qpos[qadr[1]], qpos[qadr[2]]
     vx, vy, wz = qvel[vadr[0]], qvel[vadr[1]], qvel[vadr[2]]
     c, s = math.cos(yaw), math.sin(yaw)
@@ -72,7 +78,12 @@ def base_control(
         acc = min(max(acc, -integral_limit), integral_limit)
         twist_int[i] = acc
         ctrl[act[i]] = ref + ki_per_s * acc
-    return x, y, yaw
+    delta = increment(last_true, x, y, yaw)
+    if odom_noise[0] > 0 or odom_noise[1] > 0:
+        lin = odom_noise[0] * math.hypot(delta[0], delta[1]) + 1e-12
+        ang = odom_noise[1] * abs(delta[2]) + 1e-12
+        delta = (delta[0] + lin * odom_z[0], delta[1] + lin * odom_z[1], delta[2] + ang * odom_z[2])
+    return compose(odom, delta), (x, y, yaw)
 
 
 @numba.njit(cache=True)
@@ -117,6 +128,17 @@ def arm_targets(
     return new, rate
 
 
+def joint_layout(n_arm: int, omni: bool) -> tuple[slice, slice, slice, slice, slice]:
+    """Where :func:`joint_arrays` puts ``q``, ``dq``, the body twist, the wheel speeds and the
+    arm's joint torques in its output."""
+    out, start = [], 0
+    for n in (3 + n_arm, 3 + n_arm, 3 if omni else 2, 4 if omni else 2, n_arm):
+        out.append(slice(start, start + n))
+        start += n
+    q, dq, twist, wheels, effort = out
+    return q, dq, twist, wheels, effort
+
+
 @numba.njit(cache=True)
 def joint_arrays(
     qpos: NDArray[np.float64],
@@ -131,11 +153,12 @@ def joint_arrays(
     twist_noise: Pose,
     H: NDArray[np.float64],
     omni: bool,
-) -> tuple[NDArray[np.float64], ...]:
-    """The arrays of a joint-state report: ``q`` (odometry pose up to now, arm joints), ``dq``
-    (world-frame base rates, arm joint rates), the measured body twist (plus ``twist_noise``),
-    the wheel speeds ``H`` gives for it and the arm's joint torques. ``odom`` is the estimate at
-    the last tick, when the base was at ``last_true``."""
+) -> NDArray[np.float64]:
+    """The arrays of a joint-state report, one after the other as :func:`joint_layout` says:
+    ``q`` (odometry pose up to now, arm joints), ``dq`` (world-frame base rates, arm joint
+    rates), the measured body twist (plus ``twist_noise``), the wheel speeds ``H`` gives for it
+    and the arm's joint torques. ``odom`` is the estimate at the last tick, when the base was at
+    ``last_true``."""
     x, y, yaw = qpos[qadr_base[0]], qpos[qadr_base[1]], qpos[qadr_base[2]]
     vx, vy, wz = qvel[vadr_base[0]], qvel[vadr_base[1]], qvel[vadr_base[2]]
     c, s = math.cos(yaw), math.sin(yaw)
@@ -143,24 +166,28 @@ def joint_arrays(
     ty = -s * vx + c * vy + twist_noise[1]
     tw = wz + twist_noise[2]
     na = qadr_arm.shape[0]
-    q, dq, effort = np.empty(3 + na), np.empty(3 + na), np.empty(na)
-    q[0], q[1], q[2] = compose(odom, increment(last_true, x, y, yaw))
-    co, so = math.cos(q[2]), math.sin(q[2])
-    dq[0], dq[1], dq[2] = co * tx - so * ty, so * tx + co * ty, tw
-    for j in range(na):
-        q[3 + j] = qpos[qadr_arm[j]]
-        dq[3 + j] = qvel[vadr_arm[j]]
-        effort[j] = qfrc_actuator[vadr_arm[j]]
-    wheels = np.empty(H.shape[0])
+    n = 3 + na
+    out = np.empty(2 * n + (3 if omni else 2) + H.shape[0] + na)
+    out[0], out[1], out[2] = compose(odom, increment(last_true, x, y, yaw))
+    co, so = math.cos(out[2]), math.sin(out[2])
+    out[n], out[n + 1], out[n + 2] = co * tx - so * ty, so * tx + co * ty, tw
+    k = 2 * n
     if omni:  # H acts on (omega, v_x, v_y)
-        twist = np.array([tx, ty, tw])
+        out[k], out[k + 1], out[k + 2] = tx, ty, tw
+        k += 3
         for i in range(H.shape[0]):
-            wheels[i] = H[i, 0] * tw + H[i, 1] * tx + H[i, 2] * ty
+            out[k + i] = H[i, 0] * tw + H[i, 1] * tx + H[i, 2] * ty
     else:  # H acts on (v, omega)
-        twist = np.array([tx, tw])
+        out[k], out[k + 1] = tx, tw
+        k += 2
         for i in range(H.shape[0]):
-            wheels[i] = H[i, 0] * tx + H[i, 1] * tw
-    return q, dq, twist, wheels, effort
+            out[k + i] = H[i, 0] * tx + H[i, 1] * tw
+    k += H.shape[0]
+    for j in range(na):
+        out[3 + j] = qpos[qadr_arm[j]]
+        out[n + 3 + j] = qvel[vadr_arm[j]]
+        out[k + j] = qfrc_actuator[vadr_arm[j]]
+    return out
 
 
 _compiled = False
@@ -176,7 +203,8 @@ def compile_kernels() -> None:
     zero = (0.0, 0.0, 0.0)
     q, i3, i6 = np.zeros(10), np.arange(3), np.arange(3, 9)
     compose(zero, increment(zero, 0.0, 0.0, 0.0))
-    base_control(q, q, i3, i3, zero, zero, np.zeros(3), np.zeros(3), 0.01, 1.0, 1.0, q, i3)
+    base_tick(q, q, i3, i3, zero, zero, np.zeros(3), np.zeros(3), 0.01, 1.0, 1.0, q, i3, zero, zero,
+              (0.0, 0.0), zero)  # fmt: skip
     arm_targets(ARM_HOLD, False, np.zeros(0), np.zeros(6), q[:6], q[:6], q[:6], q, i6, q[:6],
                 q[:6], q[:6], 0.01, q, i6)  # fmt: skip
     for H, omni in ((np.ones((4, 3)), True), (np.ones((2, 2)), False)):

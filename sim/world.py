@@ -115,6 +115,7 @@ class _Robot:
     vadr_grip: int
     tool_site: int
     lidar: Lidar | None
+    joint_layout: tuple[slice, slice, slice, slice, slice]  # of driver.joint_arrays
     rng: np.random.Generator
     cmd: Command | None = None
     cmd_time: float = -math.inf
@@ -238,6 +239,7 @@ class SimWorld:
             vadr_grip=vadr("right_finger_bottom_joint") if has_arm else -1,
             tool_site=int(m.site(p + "tool_frame").id) if has_arm else -1,
             lidar=lidar,
+            joint_layout=driver.joint_layout(6 if has_arm else 0, desc.base.kind == "omni"),
             rng=rng,
         )
 
@@ -424,23 +426,22 @@ class SimWorld:
             # Base: the command saturated through H/F (at set_command), ramped per axis at the
             # acceleration limits. The wheel loops are PI velocity controllers: the integral of
             # the twist error holds the base still against a steady push (up to the traction
-            # limit).
-            x, y, yaw = driver.base_control(qpos, qvel, r.qadr_base, r.vadr_base,
-                                            r.cmd_target if fresh else _ZERO3, r.accel_step,
-                                            r.twist_ref, r.twist_int, dt, BASE_KI_PER_S,
-                                            BASE_INTEGRAL_LIMIT_M, ctrl, r.act_base)  # fmt: skip
+            # limit). Odometry: the true increment in the base frame, with noise on it (drawn
+            # as rng.normal draws it: its scale times a standard normal).
+            nz = r.config.noise
+            odom_noise = (nz.odom_linear_frac, nz.odom_yaw_frac)
+            z = _ZERO3
+            if odom_noise[0] > 0 or odom_noise[1] > 0:
+                z0, z1, z2 = r.rng.standard_normal(3).tolist()
+                z = (z0, z1, z2)
+            r.odom, r.last_true = driver.base_tick(qpos, qvel, r.qadr_base, r.vadr_base,
+                                                   r.cmd_target if fresh else _ZERO3,
+                                                   r.accel_step, r.twist_ref, r.twist_int, dt,
+                                                   BASE_KI_PER_S, BASE_INTEGRAL_LIMIT_M, ctrl,
+                                                   r.act_base, r.odom, r.last_true, odom_noise,
+                                                   z)  # fmt: skip
             if r.has_arm:
                 self._arm_tick(r, cmd if fresh else None, dt)
-            # Odometry: the true increment in the base frame, with noise on it.
-            delta = driver.increment(r.last_true, x, y, yaw)
-            nz = r.config.noise
-            if nz.odom_linear_frac > 0 or nz.odom_yaw_frac > 0:
-                lin = math.hypot(delta[0], delta[1])
-                ex, ey = r.rng.normal(0.0, nz.odom_linear_frac * lin + 1e-12, 2).tolist()
-                ew = float(r.rng.normal(0.0, nz.odom_yaw_frac * abs(delta[2]) + 1e-12))
-                delta = (delta[0] + ex, delta[1] + ey, delta[2] + ew)
-            r.odom = driver.compose(r.odom, delta)
-            r.last_true = (x, y, yaw)
             if r.lidar is not None and now + 1e-9 >= r.next_scan_time:
                 self._take_scan(r)
                 r.next_scan_time += 1.0 / r.config.lidar.rate_hz
@@ -497,10 +498,12 @@ class SimWorld:
             noise = (ex, ey, ew)
         # Odometry up to now: the last control tick's estimate plus the motion since then.
         base = r.desc.base
-        q, dq, twist_in, wheels, effort = driver.joint_arrays(
+        out = driver.joint_arrays(
             d.qpos, d.qvel, d.qfrc_actuator, r.qadr_base, r.vadr_base, r.qadr_arm, r.vadr_arm,
             r.odom, r.last_true, noise, base.H, base.kind == "omni",
         )  # fmt: skip
+        s_q, s_dq, s_twist, s_wheels, s_effort = r.joint_layout
+        q, dq, effort = out[s_q], out[s_dq], out[s_effort]
         grip_q = grip_f = 0.0
         if r.has_arm:
             if nz.encoder_rad > 0:
@@ -517,8 +520,8 @@ class SimWorld:
             robot_id=robot_id,
             q=q,
             dq=dq,
-            base_twist=twist_in,
-            wheel_speeds=wheels,
+            base_twist=out[s_twist],
+            wheel_speeds=out[s_wheels],
             arm_effort=effort,
             gripper_position_rad=grip_q,
             gripper_effort=grip_f,
