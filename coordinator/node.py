@@ -821,9 +821,13 @@ class Coordinator:
             moved = float(np.linalg.norm(est[0][:2, 3] - runner.state.T_world_obj[:2, 3]))
             if est[2] < self.s.perception_min_quality or moved > self.s.approach_max_correction_m:
                 est = None
+        with self.lock:
+            heard = max([self.sim_time if self.sim_time is not None else -math.inf]
+                        + [e.state.stamp for e in self.robots.values() if e.state is not None])  # fmt: skip
         return Observations(
             now=now, robots=robs, object_pose=est[0] if est else None,
             object_stamp=est[3] if est else -math.inf, lost=frozenset(lost),
+            heard_s=heard if math.isfinite(heard) else None,
         )  # fmt: skip
 
     def _model(self, rid: str, variant: str) -> RobotModel | None:

@@ -246,7 +246,10 @@ class Observations:
     """Everything one step looks at. ``object_pose``: the fused box (4, 4) as of
     ``object_stamp``, or None; its yaw is only known modulo ``object_yaw_period_rad`` (pi for a
     box, pi / 2 for a square one: ``FusedObject.yaw_period_rad``) and is aligned to the task's
-    frame. ``lost``: robots whose liveliness token went away."""
+    frame. ``lost``: robots whose liveliness token went away. ``heard_s``: the newest sim time
+    the observer has heard from anyone (the clock, any robot's state), if it knows: a robot is
+    silent when it lags that, not the observer's own clock (an observer starved of the CPU
+    hears everyone late, and its clock runs on)."""
 
     now: float
     robots: Mapping[str, RobotObservation]
@@ -254,6 +257,7 @@ class Observations:
     object_stamp: float = -math.inf
     object_yaw_period_rad: float = math.pi
     lost: frozenset[str] = frozenset()
+    heard_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -884,6 +888,7 @@ def check_robots(
     step that waits for it before that); None if all are well."""
     cfg = config or PhaseConfig()
     now = obs.now
+    heard = now if obs.heard_s is None else min(now, obs.heard_s)
     for rid in plan.robots:
         o = obs.robots.get(rid)
         if rid in obs.lost:
@@ -903,8 +908,8 @@ def check_robots(
             if state.phase in (Phase.LIFT, Phase.CARRY, Phase.PLACE)
             else cfg.max_observation_age_s
         )
-        if o is None or now - o.stamp > limit:
-            age = "never seen" if o is None else f"last seen {now - o.stamp:.2f} s ago"
+        if o is None or heard - o.stamp > limit:
+            age = "never seen" if o is None else f"{heard - o.stamp:.2f} s behind the newest news"
             if now - state.entered_at > limit:
                 return _enter(plan, state, Phase.HELD, now, f"robot {rid} silent ({age})", obs, cfg)
             return StepResult(state, {}, (), Criterion(False, f"waiting for {rid} ({age})"))

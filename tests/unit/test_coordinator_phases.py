@@ -425,3 +425,22 @@ def test_the_carry_ends_where_the_end_effectors_hold_the_box_not_where_a_lidar_f
         robots.apply(res.goals)
     assert res.state.phase == Phase.PLACE, res.criterion.detail
     assert "(contact;" in res.state.reason
+
+
+def test_silence_is_judged_against_the_newest_news_not_a_starved_observers_clock() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.LIFT:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    t = res.state.entered_at + 0.5
+    # The coordinator was itself starved: its clock ran 0.5 s past everything it has heard,
+    # and both robots were heard until then.
+    heard = robots.observe(t - 0.5)
+    r = step(plan, res.state, Observations(t, heard.robots, heard_s=t - 0.5), CFG)
+    assert r.state.phase == Phase.LIFT, r.state.reason
+    # One robot lagging the news by as much is silent.
+    lagging = dict(heard.robots)
+    lagging["d1"] = RobotObservation("d1", t - 1.0, robots.ee["d1"])
+    r = step(plan, res.state, Observations(t, lagging, heard_s=t - 0.5), CFG)
+    assert r.state.phase == Phase.HELD and "d1 silent" in r.state.reason, r.state.reason
