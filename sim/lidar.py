@@ -38,6 +38,8 @@ STATIC_GROUP = 3
 # mjtGeom types that _ray_geom intersects: plane, sphere, capsule, ellipsoid, cylinder, box.
 COMPILED_TYPES = (0, 2, 3, 4, 5, 6)
 _MINVAL = 1e-15  # mjMINVAL
+# A geom whose bounding sphere covers at most this many rays is cast over the sphere's window.
+_SMALL_WINDOW = 24
 
 
 def ray_grid(config: LidarConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -291,6 +293,7 @@ def _window(
     xpos: NDArray[np.float64],
     xmat: NDArray[np.float64],
     aabb: NDArray[np.float64],
+    rbound: float,
     origin: NDArray[np.float64],
     R: NDArray[np.float64],
     elevation: NDArray[np.float64],
@@ -298,15 +301,36 @@ def _window(
     max_range: float,
     margin_el: float,
 ) -> tuple[int, int, int, int]:
-    """The rays that can meet a geom (at ``xpos``/``xmat``, bounding box ``aabb`` in its frame):
-    beams ``[b_lo, b_hi)`` (empty when the geom is out of view or beyond ``max_range``) and
-    columns ``[c_lo, c_hi)``, taken modulo ``n_cols``. The window is the angular range of the
-    box's corners seen from the sensor (at ``origin``, rotation ``R``), a beam spacing taller."""
+    """The rays that can meet a geom (at ``xpos``/``xmat``, bounding box ``aabb`` in its frame,
+    bounding sphere ``rbound``): beams ``[b_lo, b_hi)`` (empty when the geom is out of view or
+    beyond ``max_range``) and columns ``[c_lo, c_hi)``, taken modulo ``n_cols``, seen from the
+    sensor at ``origin`` with rotation ``R``. The window is the angular range of the bounding
+    sphere, which is exact and cheap and does for a small geom; else its intersection with that
+    of the box's corners, a beam spacing taller."""
     c0, c1, c2 = xpos[0] - origin[0], xpos[1] - origin[1], xpos[2] - origin[2]
     cx = c0 * R[0, 0] + c1 * R[1, 0] + c2 * R[2, 0]
     cy = c0 * R[0, 1] + c1 * R[1, 1] + c2 * R[2, 1]
+    cz = c0 * R[0, 2] + c1 * R[1, 2] + c2 * R[2, 2]
     az_c = math.atan2(cy, cx)
     hc = math.sqrt(cx * cx + cy * cy)
+    col_step = 2 * np.pi / n_cols
+    # The sphere's: its azimuths are those of its horizontal disc, its elevations within its
+    # cone's half angle of the centre's (for a sensor outside the disc's vertical cylinder).
+    half_az = np.pi
+    sb_lo, sb_hi = 0, elevation.shape[0]
+    if 0 < rbound < hc:
+        dist_c = math.sqrt(hc * hc + cz * cz)
+        if dist_c - rbound > max_range:
+            return 0, 0, 0, 0
+        half_az = math.asin(rbound / hc) + 1e-9
+        el_c = math.atan2(cz, hc)
+        half_el = math.asin(rbound / dist_c) + 1e-9
+        sb_lo = np.searchsorted(elevation, el_c - half_el, side="left")
+        sb_hi = np.searchsorted(elevation, el_c + half_el, side="right")
+        c_lo = int(np.ceil((az_c - half_az) / col_step))
+        c_hi = int(np.floor((az_c + half_az) / col_step)) + 1
+        if (sb_hi - sb_lo) * (c_hi - c_lo) <= _SMALL_WINDOW:
+            return sb_lo, sb_hi, c_lo, c_hi
     ux, uy = (cx / hc, cy / hc) if hc > 0 else (1.0, 0.0)
     # The corners' extreme azimuths (about the centre's, in (-pi, pi]) and elevations, found with
     # monotone stand-ins for the angles; atan2 only for the four extremes.
@@ -345,21 +369,20 @@ def _window(
     if nearest > max_range:
         return 0, 0, 0, 0
     # The azimuth range of a box is that of its corners (the sensor is outside it, else the
-    # box is "wide" below): only the columns inside it.
-    az_lo = az_c + d_lo - 1e-9
-    az_hi = az_c + d_hi + 1e-9
+    # box is "wide" below): only the columns inside it, and inside the sphere's.
+    az_lo = az_c + max(d_lo - 1e-9, -half_az)
+    az_hi = az_c + min(d_hi + 1e-9, half_az)
     el_lo = e_lo - margin_el
     el_hi = e_hi + margin_el
     if d_hi - d_lo > 0.75 * np.pi:
         # A box round the sensor's vertical: every azimuth, every elevation on its side.
-        az_lo, az_hi = -np.pi, np.pi
+        az_lo, az_hi = az_c - half_az, az_c + half_az
         if el_lo <= 0:
             el_lo = -np.pi / 2
         if el_hi >= 0:
             el_hi = np.pi / 2
-    b_lo = np.searchsorted(elevation, el_lo, side="left")
-    b_hi = np.searchsorted(elevation, el_hi, side="right")
-    col_step = 2 * np.pi / n_cols
+    b_lo = max(np.searchsorted(elevation, el_lo, side="left"), sb_lo)
+    b_hi = min(np.searchsorted(elevation, el_hi, side="right"), sb_hi)
     c_lo = int(np.ceil(az_lo / col_step))
     c_hi = int(np.floor(az_hi / col_step)) + 1  # exclusive
     if c_hi - c_lo >= n_cols:
@@ -373,6 +396,7 @@ def _paint_windows(
     geom_xpos: NDArray[np.float64],
     geom_xmat: NDArray[np.float64],
     geom_aabb: NDArray[np.float64],
+    geom_rbound: NDArray[np.float64],
     origin: NDArray[np.float64],
     R: NDArray[np.float64],
     elevation: NDArray[np.float64],
@@ -383,7 +407,8 @@ def _paint_windows(
     """Mark in ``mask`` (beams * columns,) the rays inside the window of each of ``geoms``."""
     margin_el = _elevation_margin(elevation)
     for g in geoms:
-        b_lo, b_hi, c_lo, c_hi = _window(geom_xpos[g], geom_xmat[g], geom_aabb[g], origin, R,
+        b_lo, b_hi, c_lo, c_hi = _window(geom_xpos[g], geom_xmat[g], geom_aabb[g],
+                                         geom_rbound[g], origin, R,
                                          elevation, n_cols, max_range, margin_el)  # fmt: skip
         for b in range(b_lo, b_hi):
             for c in range(c_lo, c_hi):
@@ -421,7 +446,8 @@ def _cast_geoms(
     p = (origin[0], origin[1], origin[2])
     for g in geoms:
         pos, mat, size, kind = geom_xpos[g], geom_xmat[g], geom_size[g], geom_type[g]
-        b_lo, b_hi, c_lo, c_hi = _window(pos, mat, geom_aabb[g], origin, R, elevation, n_cols,
+        b_lo, b_hi, c_lo, c_hi = _window(pos, mat, geom_aabb[g], geom_rbound[g], origin, R,
+                                         elevation, n_cols,
                                          max_range, margin_el)  # fmt: skip
         if b_hi <= b_lo:
             continue
@@ -617,7 +643,8 @@ class Lidar:
         nb, n = self.elevation.size, self.azimuth.size
         mask = np.zeros(nb * n, dtype=bool)
         _paint_windows(np.asarray(g, dtype=np.int64), data.geom_xpos, data.geom_xmat,
-                       self.model.geom_aabb, np.ascontiguousarray(origin, dtype=np.float64),
+                       self.model.geom_aabb, self.model.geom_rbound,
+                       np.ascontiguousarray(origin, dtype=np.float64),
                        np.ascontiguousarray(R, dtype=np.float64), self.elevation, n,
                        float(self.config.max_range_m), mask)  # fmt: skip
         return mask.reshape(nb, n)
@@ -704,7 +731,7 @@ def compile_kernels() -> None:
     xpos, xmat, aabb = np.zeros((1, 3)), np.eye(3).reshape(1, 9), np.ones((1, 6))
     dirs, R, origin = np.ones((8, 3)), np.eye(3), np.zeros(3)
     _static_distances(origin, dirs, True, 1.0, 1.0, 1.0, np.empty(8))
-    _paint_windows(one, xpos, xmat, aabb, origin, R, np.zeros(2), 4, 10.0, no.copy())
+    _paint_windows(one, xpos, xmat, aabb, np.ones(1), origin, R, np.zeros(2), 4, 10.0, no.copy())
     _cast_geoms(one, np.full(1, 6, dtype=np.int32), np.ones((1, 3)), aabb, np.ones(1), xpos,
                 xmat, np.zeros(1, dtype=bool), origin, R, dirs, np.zeros(2), 10.0, 0.0, no,
                 np.empty(8), no.copy())  # fmt: skip
