@@ -55,7 +55,9 @@ def _scatter(world: SimWorld, rng: np.random.Generator, spacing_m: float) -> Non
     box = world.box_names[0]
     quat = rng.normal(size=4) if rng.random() < 0.5 else np.array([1.0, 0.0, 0.0, rng.normal()])
     xy = rng.uniform(-1.0, 1.0, 2)
-    world.set_box_pose(box, np.concatenate([xy, [rng.uniform(0.125, 0.8)], quat / np.linalg.norm(quat)]))
+    world.set_box_pose(
+        box, np.concatenate([xy, [rng.uniform(0.125, 0.8)], quat / np.linalg.norm(quat)])
+    )
     mujoco.mj_kinematics(m, d)
 
 
