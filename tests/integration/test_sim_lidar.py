@@ -12,7 +12,7 @@ import pytest
 
 from sim.lidar import Lidar
 from sim.world import SimWorld
-from sim.world_config import load_world
+from sim.world_config import ObstacleConfig, Pose2D, load_world
 
 pytestmark = pytest.mark.integration
 
@@ -85,4 +85,20 @@ def test_lidar_matches_mj_ray_with_robots_arms_and_box_scattered(spacing_m: floa
     rng = np.random.default_rng(7 if spacing_m < 1 else 11)
     for _ in range(6):
         _scatter(world, rng, spacing_m)
+        _assert_same(world)
+
+
+def test_lidar_matches_mj_ray_among_static_obstacles() -> None:
+    # Static obstacles on the world body, and one that is fully transparent (mj_ray does not
+    # see it, so neither may the lidar).
+    obstacles = [
+        ObstacleConfig(name="pillar", size=(0.2, 0.2, 0.6), pose=Pose2D(x=1.0, y=-1.2)),
+        ObstacleConfig(name="block", size=(0.5, 0.3, 0.15), pose=Pose2D(x=-1.1, y=1.3, yaw=0.4)),
+        ObstacleConfig(name="glass", size=(0.4, 0.05, 0.4), pose=Pose2D(y=-2.0), rgba=(1, 1, 1, 0)),
+    ]
+    world = SimWorld(load_world("thesis").model_copy(update={"obstacles": obstacles}))
+    _assert_same(world)
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        _scatter(world, rng, 0.9)
         _assert_same(world)
