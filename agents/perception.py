@@ -85,34 +85,49 @@ def remove_spheres(points: Array, centres: Array, radii: Array, margin: float) -
 
 
 def cluster_grid(points_xy: Array, cell: float) -> list[NDArray[np.int64]]:
-    """Connected components of occupied grid cells (8-neighbourhood); returns point indices.
-    Vectorised over points; the search runs over occupied cells only."""
+    """Connected components of occupied grid cells (8-neighbourhood); returns point indices,
+    components in the order of their first cell (row-major), points in index order.
+
+    Vectorised: on the dense grid over the points' bounding box, every occupied cell takes the
+    smallest label among itself and its neighbours, and labels jump to their label's label
+    (pointer jumping), until nothing changes: a few passes of array operations rather than a
+    search cell by cell in Python (a lidar sweep with the arena's walls in it is thousands of
+    cells)."""
     if len(points_xy) == 0:
         return []
     ij = np.floor(points_xy / cell).astype(np.int64)
-    cells, inverse = np.unique(ij, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    index = {(int(a), int(b)): k for k, (a, b) in enumerate(cells)}
-    label = np.full(len(cells), -1, dtype=np.int64)
-    n_labels = 0
-    for start, (a0, b0) in enumerate(cells):
-        if label[start] >= 0:
-            continue
-        label[start] = n_labels
-        stack = [(int(a0), int(b0))]
-        while stack:
-            ci, cj = stack.pop()
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    k = index.get((ci + di, cj + dj))
-                    if k is not None and label[k] < 0:
-                        label[k] = n_labels
-                        stack.append((ci + di, cj + dj))
-        n_labels += 1
-    point_label = label[inverse]
+    ij -= ij.min(axis=0)
+    H, W = (int(v) + 1 for v in ij.max(axis=0))
+    point_cell = ij[:, 0] * W + ij[:, 1]
+    none = H * W
+    occ = np.zeros(none, dtype=bool)
+    occ[point_cell] = True
+    occupied = np.flatnonzero(occ)
+    lab = np.where(occ, np.arange(none), none)
+    pad = np.full((H + 2, W + 2), none, dtype=np.int64)
+    while True:
+        pad[1:-1, 1:-1] = lab.reshape(H, W)
+        m = lab.reshape(H, W).copy()
+        for di in (0, 1, 2):
+            for dj in (0, 1, 2):
+                if di != 1 or dj != 1:
+                    np.minimum(m, pad[di : di + H, dj : dj + W], out=m)
+        new = m.ravel()
+        new[~occ] = none
+        # Pointer jumping: a label is an occupied cell's index, so its label is a label too.
+        while True:
+            jumped = new[new[occupied]]
+            if np.array_equal(jumped, new[occupied]):
+                break
+            new[occupied] = jumped
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    roots, point_label = np.unique(lab[point_cell], return_inverse=True)
+    point_label = point_label.reshape(-1)
     order = np.argsort(point_label, kind="stable")
-    bounds = np.searchsorted(point_label[order], np.arange(n_labels + 1))
-    return [order[bounds[i] : bounds[i + 1]] for i in range(n_labels)]
+    bounds = np.searchsorted(point_label[order], np.arange(len(roots) + 1))
+    return [order[bounds[i] : bounds[i + 1]] for i in range(len(roots))]
 
 
 def convex_hull(points: Array) -> Array:
