@@ -77,8 +77,13 @@ class Recorder:
 
 
 class DemoObserver:
-    def __init__(self, session: Any, keys: Keys, rec: Recorder) -> None:
+    def __init__(self, session: Any, keys: Keys, rec: Recorder, state_period_s: float = 0.0) -> None:
+        """``state_period_s``: wall time between the robot states decoded per robot (the report
+        keeps them at 20 Hz of sim time; decoding all four robots' 100 Hz took a tenth of a
+        core from the processes the demo runs)."""
         self.session, self.keys, self.rec = session, keys, rec
+        self.state_period_s = state_period_s
+        self._state_wall: dict[str, float] = {}
         self.rejects = RejectCounter(log)
         self.subs = [
             session.declare_subscriber(keys.all_robots("state"), self._on_state),
@@ -93,7 +98,13 @@ class DemoObserver:
             self.rec.sim_time = msg.stamp
 
     def _on_state(self, sample: Any) -> None:
-        msg = self.rejects.decode(RobotState, str(sample.key_expr), sample.payload.to_bytes())
+        key = str(sample.key_expr)
+        if self.state_period_s > 0.0:
+            now = time.monotonic()
+            if now - self._state_wall.get(key, -math.inf) < self.state_period_s:
+                return
+            self._state_wall[key] = now
+        msg = self.rejects.decode(RobotState, key, sample.payload.to_bytes())
         if msg is None:
             return
         with self.rec.lock:
@@ -192,7 +203,12 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     wall0 = time.monotonic()
     result: dict[str, Any] = {"success": False, "failure_reason": "", "report_dir": str(run_dir)}
     with zenoh.open(router.to_config()) as session:
-        observer = DemoObserver(session, keys, rec)
+        # Robot states at 25 Hz of sim time (none skipped at --rate max).
+        try:
+            period = 0.04 / float(args.rate) if float(args.rate) > 0 else 0.0
+        except ValueError:  # 'max' (or a value the simulator will refuse with its reason)
+            period = 0.0
+        observer = DemoObserver(session, keys, rec, state_period_s=period)
         alive: set[str] = set()
         alive_ev = threading.Condition()
 
