@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.driver import DriverCommand
-from agents.goals import ActiveGoal
+from agents.goals import MIN_JERK_PEAK_RATIO, ActiveGoal
 from agents.mpc import (
     Mpc,
     MpcSettings,
@@ -348,10 +348,13 @@ class Controller:
             if lag <= 0.0:
                 return to_end
             # Lagging: the rest of the way at the speed the robot has actually been closing
-            # in on its target (a degraded robot does not know it is slow; its progress does).
+            # in on its target (a degraded robot does not know it is slow; its progress does),
+            # on the min-jerk profile a re-timed goal will give it, whose peak is that speed: a
+            # schedule re-timed to the mean speed asks for more than the robot has at the
+            # profile's middle, and slips again, re-time after re-time.
             remaining = self._error(goal, states[0])
             speed = self._progress_speed(goal, remaining, t)
-            return max(to_end + lag / CATCH_UP_SPEED_M_S, remaining / max(speed, 0.02))
+            return max(to_end + lag / CATCH_UP_SPEED_M_S, MIN_JERK_PEAK_RATIO * remaining / max(speed, 0.02))
         errs = np.array([self._error(goal, q) for q in states])
         inside = np.flatnonzero(errs <= goal.tolerance_m)
         if inside.size:

@@ -77,6 +77,10 @@ class ActiveGoal:
         return interpolate_base(self.base_times, self.base_poses, t)
 
 
+# A min-jerk profile's peak speed over its mean speed (at s = 1/2: 30 s^2 (1 - s)^2 = 15 / 8).
+MIN_JERK_PEAK_RATIO = 1.875
+
+
 def min_jerk(s: Array) -> Array:
     s = np.clip(s, 0.0, 1.0)
     return s**3 * (10 - 15 * s + 6 * s * s)

@@ -311,7 +311,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         tid = reply.tasks[0].task_id
         key = f.keys.task_events(tid)
         try:
-            _, ev = f.wait_for(key, lambda m: isinstance(m, TaskEvent) and (m.kind == "failed" or m.phase == "pre_grasp"), 200)
+            _, ev = f.wait_for(key, lambda m: isinstance(m, TaskEvent) and m.kind in ("failed", "arrived"), 200)
         except AssertionError as exc:
             return {"arrival_spread_s": None, "resync_ms_p50": None, "live_error": str(exc)[:200]}
         with f.cond:

@@ -520,7 +520,7 @@ class TaskEvent(Message):
     TYPE: ClassVar[str] = "task_event"
     task_id: RobotId
     kind: Literal["submitted", "assigned", "phase", "replan", "held", "resumed", "failed", "done",
-                  "cancelled", "progress"]  # fmt: skip
+                  "cancelled", "progress", "arrived"]  # fmt: skip
     phase: Short = ""
     detail: Short = ""
     data: dict[str, float] = Field(default_factory=dict, max_length=64)

@@ -195,8 +195,9 @@ class TaskRunner:
     last_reject: str = ""
     resume_phase: Phase | None = None
     last_progress: float = -1e9
-    # When each robot's end effector first came within the coarse tolerance of its pre-grasp.
+    # When each robot's end effector first came within the fine tolerance of its pre-grasp.
     arrivals: dict[str, float] = field(default_factory=dict)
+    arrivals_reported: bool = False
     # Where each robot's base stands for its pre-grasp: the whole-body IK solution it bid with
     # (its stance to its tool, kept through the grasp and the carry: Coordinator._stance).
     base_targets: dict[str, list[float]] = field(default_factory=dict)
@@ -743,13 +744,31 @@ class Coordinator:
         self._apply(runner, res, now)
         self._progress(runner, obs, res.metrics, now)
 
-    def _note_arrivals(self, runner: TaskRunner, obs: Observations, now: float) -> None:
+    def _note_arrivals(self, runner: TaskRunner, obs: Observations | None, now: float, at_grasp: bool = False) -> None:
+        """A robot arrives at its pre-grasp when its end effector first comes within the fine
+        tolerance of it (the pre-grasp phase's own criterion; the coarse one says little, a
+        min-jerk profile's tail is that close seconds before its end). Once every robot has, the
+        arrivals and their spread go out in an "arrived" event; robots that the grasp starts
+        without (the pre-grasp criterion saw them there at its tick) arrive at ``now``."""
+        if runner.plan is None or runner.arrivals_reported:
+            return
+        tol = self.phase_cfg.fine_tolerance_m
         for rid, goal in runner.last_goals.items():
-            o = obs.robots.get(rid)
+            o = obs.robots.get(rid) if obs is not None else None
             if rid in runner.arrivals or o is None or goal.kind != "ee" or goal.ee_pose.size != 7:
                 continue
-            if float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= self.phase_cfg.coarse_tolerance_m:
-                runner.arrivals[rid] = now
+            if float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= tol:
+                runner.arrivals[rid] = o.stamp
+        if at_grasp:
+            for rid in runner.plan.robots:
+                runner.arrivals.setdefault(rid, now)
+        if all(r in runner.arrivals for r in runner.plan.robots):
+            runner.arrivals_reported = True
+            times = [runner.arrivals[r] for r in runner.plan.robots]
+            data = {f"arrival_{r}": runner.arrivals[r] for r in runner.plan.robots}
+            data["arrival_spread_s"] = max(times) - min(times)
+            self._event(runner.record.task_id, "arrived", runner.state.phase.value if runner.state else "",
+                        "every robot at its pre-grasp", data)  # fmt: skip
 
     def _apply(self, runner: TaskRunner, res: phases.StepResult, now: float) -> None:
         runner.state = res.state
@@ -762,15 +781,9 @@ class Coordinator:
                 kind = "resumed"
             if tr.from_phase == Phase.HELD:
                 runner.hold_cause = None
-            data: dict[str, float] = {}
-            if tr.from_phase == Phase.APPROACH and tr.to_phase == Phase.PRE_GRASP and runner.plan is not None:
-                # A robot that got within tolerance only at this tick arrived now.
-                for r in runner.plan.robots:
-                    runner.arrivals.setdefault(r, tr.stamp)
-                times = [runner.arrivals[r] for r in runner.plan.robots]
-                data = {f"arrival_{r}": runner.arrivals[r] for r in runner.plan.robots}
-                data["arrival_spread_s"] = max(times) - min(times)
-            self._event(tid, kind, tr.to_phase.value, tr.reason, data)
+            if tr.from_phase == Phase.PRE_GRASP and tr.to_phase == Phase.GRASP:
+                self._note_arrivals(runner, None, tr.stamp, at_grasp=True)
+            self._event(tid, kind, tr.to_phase.value, tr.reason, {})
             if tr.to_phase in (Phase.DONE, Phase.FAILED):
                 runner.stage = "finished"
                 with self.lock:
