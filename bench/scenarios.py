@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed0", type=int, default=1000)
     p.add_argument("--peer-n", type=int, default=5, help="scenarios also run with --oracle (0: none)")
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
-    p.add_argument("--rate", default="1.0")
+    p.add_argument("--rate", default="auto", help="the demos' --rate (default auto)")
 
 
 def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:

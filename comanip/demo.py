@@ -14,6 +14,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -49,6 +50,22 @@ from common.zenoh_config import ZenohSettings, free_tcp_port
 log = logging.getLogger("comanip.demo")
 ROBOTS = ("d1", "d2", "d3", "d4")
 DEFAULT_TIMEOUT_S = 170.0
+# The simulated fleet shares one machine's cores, where each robot would have its own computer:
+# the simulator, four agents and the coordinator need about this many cores at real time (the
+# MPCs run at 50 Hz, states at 100 Hz, four lidars and their detections at 10 Hz, all of it on
+# the sim clock). With fewer, ``--rate auto`` slows the sim clock in proportion, so every process
+# keeps the time it would have on the robot: at real time on a 2-core machine the MPC rates fell
+# to 3 Hz and the robots' states arrived late enough to hold the task again and again.
+FLEET_CORES = 3.0
+
+
+def resolve_rate(text: str) -> str:
+    """``auto``: real time with FLEET_CORES cores or more, else slowed to cores / FLEET_CORES
+    (0.67 on two); any other value goes to the simulator as given (it checks it)."""
+    if text != "auto":
+        return text
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return f"{min(1.0, cores / FLEET_CORES):.2f}"
 
 
 @dataclass
@@ -205,7 +222,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     with zenoh.open(router.to_config()) as session:
         # Robot states at 25 Hz of sim time (none skipped at --rate max).
         try:
-            period = 0.04 / float(args.rate) if float(args.rate) > 0 else 0.0
+            period = 0.04 / float(resolve_rate(str(args.rate))) if float(resolve_rate(str(args.rate))) > 0 else 0.0
         except ValueError:  # 'max' (or a value the simulator will refuse with its reason)
             period = 0.0
         observer = DemoObserver(session, keys, rec, state_period_s=period)
@@ -220,7 +237,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
 
         liv = session.liveliness().declare_subscriber(f"{keys.root}/**", on_alive, history=True)
         try:
-            rate = ["--rate", str(args.rate)]
+            rate = ["--rate", resolve_rate(str(args.rate))]
             sim_cmd = comanip_command("sim", "--world", str(world_file), *rate, *zargs)
             if args.viewer:
                 sim_cmd.append("--viewer")
@@ -293,6 +310,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             stop_all()
             observer.subs.clear()
     result["wall_s"] = round(time.monotonic() - wall0, 2)
+    result["sim_rate"] = resolve_rate(str(args.rate))
     from comanip.report import write_report
 
     result.update(write_report(run_dir, scenario, rec, result))
@@ -338,7 +356,9 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--goal", help="X,Y,YAW where the box goes [m, m, rad]")
     p.add_argument("--seed", type=int, default=None, help="draw the box and start poses at random")
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
-    p.add_argument("--rate", default="1.0", help="sim pacing: real-time factor, or 'max'")
+    p.add_argument("--rate", default="auto",
+                   help="sim pacing: a real-time factor, 'max', or 'auto' (real time with 3 cores or more, "
+                        "else slowed to cores / 3: the fleet shares this machine)")  # fmt: skip
     p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
     p.add_argument("--oracle", action="store_true", help="coordinator uses sim ground truth, not perception")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
