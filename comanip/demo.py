@@ -34,8 +34,6 @@ from common.messages import (
     Clock,
     RejectCounter,
     RobotState,
-    SnapshotReply,
-    SnapshotRequest,
     TaskEvent,
     TaskReply,
     TaskRequest,
@@ -274,8 +272,6 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             if not reply.ok or not reply.tasks:
                 raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
             rec.task_id = reply.tasks[0].task_id
-            snap_phases: set[str] = set()
-            frames: list[Path] = []
             deadline = time.monotonic() + args.timeout
             tty = sys.stdout.isatty()
             last_line = 0.0
@@ -283,9 +279,6 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 if not args.json and (tty or time.monotonic() - last_line >= 5.0):
                     last_line = time.monotonic()
                     print(("\r" if tty else "") + _status_line(rec), end="" if tty else "\n", flush=True)
-                if rec.phase not in snap_phases and rec.phase in ("approach", "grasp", "carry", "place", "retreat"):
-                    snap_phases.add(rec.phase)
-                    frames += _snapshot(session, keys, run_dir / f"frame_{len(frames):02d}_{rec.phase}.png")
                 dead = [p.name for p in procs if not p.alive()]
                 if dead:
                     raise ComanipError(f"{', '.join(dead)} exited during the task; see {run_dir / 'logs'}")
@@ -293,7 +286,6 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                     raise ComanipError(f"the task did not finish within {args.timeout:.0f} s of wall time")
             if not args.json:
                 print(("\r" if tty else "") + _status_line(rec), flush=True)
-            frames += _snapshot(session, keys, run_dir / f"frame_{len(frames):02d}_end.png")
             result["success"] = rec.status == "done"
             result["failure_reason"] = rec.failure_reason
         except ComanipError as exc:
@@ -323,21 +315,6 @@ def _query_tasks(session: Any, keys: Keys, req: TaskRequest, timeout_s: float = 
         if r.ok is not None:
             return decode(TaskReply, r.ok.payload.to_bytes())
     raise ComanipError("no reply from the coordinator's task queryable")
-
-
-def _snapshot(session: Any, keys: Keys, path: Path) -> list[Path]:
-    try:
-        for r in session.get(keys.sim_snapshot, payload=encode(SnapshotRequest(width=480, height=360)), timeout=10.0):
-            if r.ok is None:
-                continue
-            msg = decode(SnapshotReply, r.ok.payload.to_bytes())
-            if msg.ok and msg.png:
-                path.write_bytes(msg.png)
-                return [path]
-            log.info("no snapshot: %s", msg.reason)
-    except Exception as exc:  # a missing frame never fails the demo
-        log.info("snapshot failed: %s", exc)
-    return []
 
 
 def _run(args: argparse.Namespace) -> int:

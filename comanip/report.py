@@ -147,10 +147,69 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
         "box_forces": forces,
     }))  # fmt: skip
     try:
+        render_key_frames(run_dir, rec)
+    except Exception as exc:  # frames are a nicety too: no renderer never fails the run
+        (run_dir / "frames_error.txt").write_text(f"{type(exc).__name__}: {exc}\n")
+    try:
         _plots(run_dir, scenario, rec)
     except Exception as exc:  # plots are a nicety: a plotting problem never fails the run
         (run_dir / "plots_error.txt").write_text(f"{type(exc).__name__}: {exc}\n")
     return metrics
+
+
+KEY_PHASES = ("approach", "grasp", "carry", "place", "retreat")
+
+
+def _at(samples: list[tuple[float, list[float], str]] | list[tuple[float, list[float]]], t: float) -> list[float] | None:
+    """The last sample at or before ``t`` (else the first), by its time."""
+    if not samples:
+        return None
+    best = samples[0]
+    for s in samples:
+        if s[0] > t:
+            break
+        best = s
+    return list(best[1])
+
+
+def render_key_frames(run_dir: Path, rec: Any, width: int = 480, height: int = 360) -> list[Path]:
+    """Key frames of the run, replayed after it in the simulator's model of ``world.yaml`` from
+    the recording (each robot's configuration and the box's true pose at the start of each key
+    phase and at the end), rendered offscreen: ``frame_NN_<phase>.png``. Rendering in the live
+    simulator held its loop for a tenth of a second and more (the first frame, with its GL
+    context, longer) right at the phase changes, where the agents' watchdogs then fired."""
+    from PIL import Image
+
+    from comanip.scenario import OBJECT_ID
+    from sim.world import SimWorld
+    from sim.world_config import load_world
+
+    marks: list[tuple[str, float]] = []
+    for e in rec.events:
+        if e.get("kind") == "phase" and e.get("phase") in KEY_PHASES and all(e["phase"] != m for m, _ in marks):
+            marks.append((str(e["phase"]), float(e["t"])))
+    ends = [s[-1][0] for s in rec.states.values() if s] + ([rec.box[-1][0]] if rec.box else [])
+    if ends:
+        marks.append(("end", max(ends)))
+    if not marks:
+        return []
+    world = SimWorld(load_world(run_dir / "world.yaml"))
+    out: list[Path] = []
+    try:
+        for i, (name, t) in enumerate(marks):
+            for rid, samples in rec.states.items():
+                q = _at(samples, t)
+                if q is not None and rid in world.robot_ids:
+                    world.set_configuration(rid, np.asarray(q))
+            pose = _at(rec.box, t)
+            if pose is not None and OBJECT_ID in world.box_names:
+                world.set_box_pose(OBJECT_ID, np.asarray(pose))
+            path = run_dir / f"frame_{i:02d}_{name}.png"
+            Image.fromarray(world.render(width, height)).save(path)
+            out.append(path)
+    finally:
+        world.close_renderer()
+    return out
 
 
 def _plots(run_dir: Path, scenario: Any, rec: Any) -> None:

@@ -634,6 +634,21 @@ class SimWorld:
         self.data.qvel[dof : dof + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)
 
+    def set_configuration(self, robot_id: str, q: Array) -> None:
+        """Put robot ``robot_id`` at whole-body configuration ``q`` (x, y, yaw, then the arm's
+        joints), at rest: replays of a recorded run (a report's key frames) and tests."""
+        r = self._robot(robot_id)
+        q = np.asarray(q, dtype=float)
+        n = len(r.qadr_base) + len(r.qadr_arm)
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            raise InvalidInputError(f"configuration of {robot_id} has shape {q.shape}; it takes {n} finite values")
+        self.data.qpos[r.qadr_base] = q[:3]
+        self.data.qvel[r.vadr_base] = 0.0
+        if r.has_arm:
+            self.data.qpos[r.qadr_arm] = q[3:]
+            self.data.qvel[r.vadr_arm] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
     def truth(self) -> Truth:
         objects = [
             ObjectTruth(
