@@ -47,7 +47,19 @@ from common.zenoh_config import ZenohSettings, free_tcp_port
 
 log = logging.getLogger("comanip.demo")
 ROBOTS = ("d1", "d2", "d3", "d4")
+# The wall-time limit of a task at real time [s]; a slowed sim clock (--rate below 1) gets the
+# same sim time: 20 s of start-up plus 150 s of sim time at the rate.
 DEFAULT_TIMEOUT_S = 170.0
+
+
+def task_timeout_s(rate: str, given: float | None) -> float:
+    if given is not None:
+        return given
+    try:
+        r = float(rate)
+    except ValueError:  # 'max'
+        return DEFAULT_TIMEOUT_S
+    return 20.0 + 150.0 / min(max(r, 0.01), 1.0)
 # The simulated fleet shares one machine's cores, where each robot would have its own computer:
 # the simulator, four agents and the coordinator need about this many cores at real time (the
 # MPCs run at 50 Hz, states at 100 Hz, four lidars and their detections at 10 Hz, all of it on
@@ -272,7 +284,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             if not reply.ok or not reply.tasks:
                 raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
             rec.task_id = reply.tasks[0].task_id
-            deadline = time.monotonic() + args.timeout
+            timeout = task_timeout_s(resolve_rate(str(args.rate)), args.timeout)
+            deadline = time.monotonic() + timeout
             tty = sys.stdout.isatty()
             last_line = 0.0
             while not rec.done.wait(0.5):
@@ -283,7 +296,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 if dead:
                     raise ComanipError(f"{', '.join(dead)} exited during the task; see {run_dir / 'logs'}")
                 if time.monotonic() > deadline:
-                    raise ComanipError(f"the task did not finish within {args.timeout:.0f} s of wall time")
+                    raise ComanipError(f"the task did not finish within {timeout:.0f} s of wall time")
             if not args.json:
                 print(("\r" if tty else "") + _status_line(rec), flush=True)
             result["success"] = rec.status == "done"
@@ -340,7 +353,8 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--oracle", action="store_true", help="coordinator uses sim ground truth, not perception")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.add_argument("--runs-dir", default="runs", help="where report folders go")
-    p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="wall-time limit [s]")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="wall-time limit of the task [s] (default: 170 s at real time, 20 s + 150 s / rate slowed)")
 
 
 def register(sub: Any) -> None:
