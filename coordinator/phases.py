@@ -169,6 +169,13 @@ class PhaseConfig:
     gripper_open_tolerance_rad: float = 0.05
     release_backoff_m: float = 0.04
     height_tolerance_m: float = 0.02
+    #: Placing, the box is down when every end effector stands this far above its lowering
+    #: reference [m] for ``touchdown_s`` [s]: the floor stopped the box. Pads that slipped up the
+    #: box's faces in the carry hold it higher than the grasp says, and the reference goes on
+    #: below where the box can go. Still descending (by ``touchdown_still_m``), they are not down.
+    touchdown_m: float = 0.025
+    touchdown_s: float = 2.0
+    touchdown_still_m: float = 0.005
     goal_tolerance_m: float = 0.05
     goal_tolerance_rad: float = 0.1
     max_stretch_m: float = 0.03
@@ -281,6 +288,10 @@ class PhaseState:
     grip_distances: Mapping[str, float] | None = None
     #: The squeeze every robot holds the box with from the lift on [N] (0: ``squeeze_force_n``).
     squeeze_n: float = 0.0
+    #: Placing: since when every end effector has stood above its lowering reference, which
+    #: they no longer follow down (the box rests on the floor), or None; and their heights then.
+    touchdown_since: float | None = None
+    touchdown_z: Mapping[str, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -546,6 +557,15 @@ def _carry_criterion(
     if traj is None:
         return Criterion(False, "no carry trajectory")
     end = _segment_end(traj, state.phase)
+    if state.phase == Phase.PLACE and state.touchdown_since is not None:
+        held_up = obs.now - state.touchdown_since
+        if held_up >= cfg.touchdown_s:
+            return Criterion(
+                True,
+                f"box down: every end effector {cfg.touchdown_m} m or more above its lowering "
+                f"reference for {held_up:.1f} s (the floor stopped it: the pads hold it higher "
+                "than the grasp says)",
+            )
     if state.tau < end - 1e-9:
         return Criterion(False, f"tau {state.tau:.2f} s of {end:.2f} s")
     target = traj.pose(end)
@@ -781,7 +801,11 @@ def _enter(
         new = replace(new, carry=traj, tau=0.0, T_world_obj=T)
     if phase == Phase.RELEASE and state.carry is not None:
         x, y, z, yaw = state.carry.xyz_yaw(state.carry.duration_s)
-        new = replace(new, T_world_obj=planar_pose(float(x), float(y), float(yaw), float(z)))
+        if state.touchdown_since is not None and obs is not None and all(r in obs.robots for r in plan.robots):
+            # Put down early (the floor stopped it): the box is where the pads hold it.
+            new = replace(new, T_world_obj=_from_contact(plan, obs))
+        else:
+            new = replace(new, T_world_obj=planar_pose(float(x), float(y), float(yaw), float(z)))
     if phase == Phase.HELD:
         new = replace(new, held_from=state.phase)
     tr = Transition(plan.task_id, state.phase, phase, now, reason)
@@ -982,6 +1006,16 @@ def step(
         # The reference waits at the end of its phase's segment until the phase's criterion
         # is met (the box confirmed at its lift height before the carry goes anywhere).
         tau = min(tau, _segment_end(state.carry, state.phase))
+        if state.phase == Phase.PLACE:
+            z = {r: float(np.asarray(ee[r])[2, 3]) for r in plan.robots}
+            above = min(z[r] - float(refs[r][2, 3]) for r in plan.robots)
+            since, z0 = state.touchdown_since, state.touchdown_z
+            if above < cfg.touchdown_m:
+                since, z0 = None, None
+            elif since is None or z0 is None or any(z0[r] - z[r] > cfg.touchdown_still_m for r in plan.robots):
+                since, z0 = now, z  # above the reference, and (again) standing still from now
+            state = replace(state, touchdown_since=since, touchdown_z=z0)
+            metrics["touchdown_above_m"] = above
         state = replace(state, tau=tau, last_step_at=now, goal_seq=state.goal_seq + 1)
         metrics.update(tau=tau, rate=rate)
         goals = _trajectory_goals(plan, state, now, rate, cfg)

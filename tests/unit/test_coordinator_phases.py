@@ -444,3 +444,27 @@ def test_silence_is_judged_against_the_newest_news_not_a_starved_observers_clock
     lagging["d1"] = RobotObservation("d1", t - 1.0, robots.ee["d1"])
     r = step(plan, res.state, Observations(t, lagging, heard_s=t - 0.5), CFG)
     assert r.state.phase == Phase.HELD and "d1 silent" in r.state.reason, r.state.reason
+
+
+def test_a_box_the_floor_stops_above_the_place_height_is_down() -> None:
+    """Pads that slipped up the box's faces in the carry hold it higher than the grasp says:
+    lowering it, the end effectors stop 5 cm above their references (the floor stopped the box)
+    and stay there; that is the box down, not a place that waits for its timeout."""
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.PLACE:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    floor = {r: float(robots.ee[r][2, 3]) - 0.05 for r in plan.robots}
+    now = res.state.entered_at
+    robots.apply(res.goals)
+    while res.state.phase == Phase.PLACE and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0:
+        now += 0.05
+        for r in plan.robots:
+            robots.ee[r][2, 3] = max(float(robots.ee[r][2, 3]), floor[r])
+        res = step(plan, res.state, robots.observe(now), CFG)
+        robots.apply(res.goals)
+    assert res.state.phase == Phase.RELEASE, res.criterion.detail
+    assert "box down" in res.state.reason
+    # The release starts from where the pads hold the box, not from the nominal place pose.
+    assert res.state.T_world_obj[2, 3] == pytest.approx(plan.start_z_m + 0.05, abs=0.01)
