@@ -4,6 +4,7 @@ publish. Stopped with SIGINT through :class:`common.process.ManagedProcess`."""
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from collections import defaultdict
@@ -35,8 +36,15 @@ class Fleet:
         self.alive: set[str] = set()
         self.max_samples = 5000  # per key; the oldest fifth goes when a key has more
         self.session: Any = None
+        # Samples are decoded off Zenoh's threads: this process is the router, and a callback
+        # that decodes (a scan is thousands of points) under a GIL the test's own thread holds
+        # stalls the links it routes; the agents then went seconds without a driver state.
+        self._inbox: queue.SimpleQueue[tuple[str, float, bytes] | None] = queue.SimpleQueue()
+        self._decoder: threading.Thread | None = None
 
     def __enter__(self) -> Fleet:
+        self._decoder = threading.Thread(target=self._decode_loop, name="fleet-decoder", daemon=True)
+        self._decoder.start()
         self.session = zenoh.open(self.router.to_config())
         self._subs = [
             self.session.declare_subscriber(f"{self.keys.root}/**", self._on_sample),
@@ -50,19 +58,29 @@ class Fleet:
         for s in self._subs:
             s.undeclare()
         self.session.close()
+        self._inbox.put(None)
+        if self._decoder is not None:
+            self._decoder.join(timeout=5.0)
 
     def _on_sample(self, sample: Any) -> None:
-        key = str(sample.key_expr)
-        try:
-            msg = decode_any(sample.payload.to_bytes())
-        except Exception:
-            return
-        with self.cond:
-            lst = self.samples[key]
-            lst.append((time.monotonic(), msg))
-            if len(lst) > self.max_samples:
-                del lst[: self.max_samples // 5]
-            self.cond.notify_all()
+        self._inbox.put((str(sample.key_expr), time.monotonic(), sample.payload.to_bytes()))
+
+    def _decode_loop(self) -> None:
+        while True:
+            item = self._inbox.get()
+            if item is None:
+                return
+            key, t, raw = item
+            try:
+                msg = decode_any(raw)
+            except Exception:
+                continue
+            with self.cond:
+                lst = self.samples[key]
+                lst.append((t, msg))
+                if len(lst) > self.max_samples:
+                    del lst[: self.max_samples // 5]
+                self.cond.notify_all()
 
     def _on_alive(self, sample: Any) -> None:
         with self.cond:
