@@ -228,11 +228,12 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     rec = Recorder()
     procs: list[ManagedProcess] = []
     wall0 = time.monotonic()
+    sim_rate = resolve_rate(str(args.rate))
     result: dict[str, Any] = {"success": False, "failure_reason": "", "report_dir": str(run_dir)}
     with zenoh.open(router.to_config()) as session:
         # Robot states at 25 Hz of sim time (none skipped at --rate max).
         try:
-            period = 0.04 / float(resolve_rate(str(args.rate))) if float(resolve_rate(str(args.rate))) > 0 else 0.0
+            period = 0.04 / float(sim_rate) if float(sim_rate) > 0 else 0.0
         except ValueError:  # 'max' (or a value the simulator will refuse with its reason)
             period = 0.0
         observer = DemoObserver(session, keys, rec, state_period_s=period)
@@ -247,7 +248,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
 
         liv = session.liveliness().declare_subscriber(f"{keys.root}/**", on_alive, history=True)
         try:
-            rate = ["--rate", resolve_rate(str(args.rate))]
+            rate = ["--rate", sim_rate]
             sim_cmd = comanip_command("sim", "--world", str(world_file), *rate, *zargs)
             if args.viewer:
                 sim_cmd.append("--viewer")
@@ -284,7 +285,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             if not reply.ok or not reply.tasks:
                 raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
             rec.task_id = reply.tasks[0].task_id
-            timeout = task_timeout_s(resolve_rate(str(args.rate)), args.timeout)
+            timeout = task_timeout_s(sim_rate, args.timeout)
             deadline = time.monotonic() + timeout
             tty = sys.stdout.isatty()
             last_line = 0.0
@@ -315,7 +316,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             stop_all()
             observer.subs.clear()
     result["wall_s"] = round(time.monotonic() - wall0, 2)
-    result["sim_rate"] = resolve_rate(str(args.rate))
+    result["sim_rate"] = sim_rate
     from comanip.report import write_report
 
     result.update(write_report(run_dir, scenario, rec, result))

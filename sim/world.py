@@ -478,11 +478,12 @@ class SimWorld:
         )  # fmt: skip
         if cmd is not None and cmd.arm_mode != "hold":
             c = cmd.arm_compliance if cmd.arm_mode == "position" else None
-            r.arm_compliance = c.copy() if c is not None and c.size and float(c @ c) > 1e-12 else None
+            # Kept as a unit vector: normalised once a command, not every tick.
+            r.arm_compliance = c / math.sqrt(float(c @ c)) if c is not None and c.size and float(c @ c) > 1e-12 else None
         new = r.arm_target
         servo = new
-        c = r.arm_compliance
-        if c is not None:
+        u = r.arm_compliance
+        if u is not None:
             # Compliant along c: the servos' offset from the joints as they are now is kept
             # orthogonal to it, so they add no force along it (the press is the feed-forward
             # torque's), through a hold and a command timeout too (frozen targets would turn the
@@ -490,7 +491,6 @@ class SimWorld:
             # ARM_COMPLIANCE_RANGE_RAD of the commanded targets: a press that loses its face is
             # caught there by the servos rather than flung to a joint limit.
             q = d.qpos[r.qadr_arm]
-            u = c / math.sqrt(float(c @ c))
             along = float(u @ (new - q))
             take = min(max(along, -ARM_COMPLIANCE_RANGE_RAD), ARM_COMPLIANCE_RANGE_RAD)
             servo = np.minimum(np.maximum(new - take * u, r.arm_lower), r.arm_upper)
