@@ -24,7 +24,7 @@ sysdeps: $(SYSDEPS_STAMP)
 
 # The MPC's and the lidar's compiled loops (numba), compiled into its on-disk cache before any
 # process needs them: seconds once, then a cache load.
-KERNELS := from agents.mpc.kernels import compile_kernels as a; from sim.lidar import compile_kernels as b; from sim.driver import compile_kernels as c; a(); b(); c()
+KERNELS := from agents.mpc.kernels import compile_kernels as a; from sim.lidar import compile_kernels as b; from sim.driver import compile_kernels as c; from agents.perception_kernels import compile_kernels as d; a(); b(); c(); d()
 kernels: venv
 	$(PY) -c "$(KERNELS)"
 

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from common.ik import solve_ik
 from common.messages import Goal, GripperCommand
 from common.robot import RobotModel
-from common.se3 import exp3, log3, pose_from_xyzquat, pose_to_xyzquat, wrap_angle
+from common.se3 import exp3, log3, pose_from_xyzquat, pose_to_xyzquat, poses_from_xyzquat, wrap_angle
 
 Array = NDArray[np.float64]
 
@@ -184,7 +184,7 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
             raise GoalRejectedError(f"trajectory ends at {times[-1]:.2f} s, before now ({now:.2f} s)")
         if len(times) > 2000:
             raise GoalRejectedError(f"trajectory has {len(times)} samples; at most 2000")
-        poses = np.stack([_pose(p) for p in poses7])
+        poses = _poses(poses7)
         if ik_check:
             _reachable(robot, poses[-1], q_now)
         active.ee_times, active.ee_poses = times.copy(), poses
@@ -235,6 +235,18 @@ def _pose(p7: Array) -> Array:
     if np.any(np.abs(p7[:2]) > ARENA_LIMIT_M) or not -0.5 <= p7[2] <= 3.0:
         raise GoalRejectedError(f"pose position {p7[:3].tolist()} is out of the workspace")
     return pose_from_xyzquat(p7)
+
+
+def _poses(p7: Array) -> Array:
+    """:func:`_pose` of every row of (K, 7), at once."""
+    n = np.linalg.norm(p7[:, 3:], axis=1)
+    bad = np.flatnonzero(~np.isfinite(n) | (np.abs(n - 1.0) > 1e-3))
+    if bad.size:
+        raise GoalRejectedError(f"pose quaternion {p7[bad[0], 3:].tolist()} is not a unit quaternion")
+    out = np.flatnonzero(np.any(np.abs(p7[:, :2]) > ARENA_LIMIT_M, axis=1) | ~((p7[:, 2] >= -0.5) & (p7[:, 2] <= 3.0)))
+    if out.size:
+        raise GoalRejectedError(f"pose position {p7[out[0], :3].tolist()} is out of the workspace")
+    return poses_from_xyzquat(p7)
 
 
 def _reachable(robot: RobotModel, T: Array, q_now: Array) -> None:

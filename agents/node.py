@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from agents import perception_kernels
 from agents.bids import evaluate_bid
 from agents.control import Controller, ControlPlan, PeerObstacle
 from agents.driver import Driver, DriverCommand, DriverState, SimDriver
@@ -52,6 +53,11 @@ from common.zenoh_config import ZenohSettings, downsampling
 log = logging.getLogger("comanip.agent")
 
 AGENT_SWITCH_INTERVAL_S = 0.001
+CONTROL_WAIT_S = 0.02  # the control loop's wait for a driver state (it runs at least this often)
+# A control loop that last ran longer ago than this was starved of the CPU, not waiting for the
+# driver: it gives the driver's queued states STALL_GRACE_S to arrive before its watchdog judges.
+STALLED_LOOP_S = 0.1
+STALL_GRACE_S = 0.03
 GRIPPER_SPHERES = 3  # the last spheres of robot_spheres cover the gripper (may touch objects)
 
 
@@ -121,6 +127,7 @@ class Agent:
         self._query_robot = self._load_model()
         self._query_lock = threading.Lock()
         self._control_robot = self._load_model()
+        perception_kernels.compile_kernels()  # now, not at the first sweep
         self._peer_models: dict[str, RobotModel] = {}
         self.driver: Driver | None = None
         self.started = threading.Event()
@@ -188,10 +195,20 @@ class Agent:
         assert self.driver is not None
         last_stamp = -1.0
         last_detection = -1e9
+        loop_wall = time.monotonic()
         while not self.stop_event.is_set():
-            st = self.driver.wait_state(last_stamp, timeout_s=0.02)
+            st = self.driver.wait_state(last_stamp, timeout_s=CONTROL_WAIT_S)
             now_wall = time.monotonic()
+            stalled, loop_wall = now_wall - loop_wall > STALLED_LOOP_S, now_wall
             latest = self.driver.latest()
+            if stalled and (latest is None or now_wall - latest.received_wall_s > self.s.driver_timeout_s):
+                # This loop did not run for a while (the agent's process got no CPU): the driver's
+                # states of that time may be waiting in the network layer, behind this thread.
+                # Give them the time of one more wait before calling the driver silent; a
+                # driver that really went quiet is faulted that much later, and only here.
+                st = self.driver.wait_state(last_stamp, timeout_s=STALL_GRACE_S) or st
+                now_wall = loop_wall = time.monotonic()
+                latest = self.driver.latest()
             if latest is None or now_wall - latest.received_wall_s > self.s.driver_timeout_s:
                 self._set_fault("no fresh state from the driver for "
                                 f"{self.s.driver_timeout_s:.2f} s")  # fmt: skip

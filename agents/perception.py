@@ -1,4 +1,4 @@
-"""Box detection from a lidar point cloud (pure: numpy only).
+"""Box detection from a lidar point cloud (pure: numpy, and numba for the inner loops).
 
 Pipeline: points in the world frame -> drop the floor and everything above a height band ->
 drop points inside known robot footprints (self and peers, from their states) -> Euclidean
@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from agents.perception_kernels import grid_components, monotone_chain, rectangles_at
 
 Array = NDArray[np.float64]
 
@@ -86,86 +88,30 @@ def remove_spheres(points: Array, centres: Array, radii: Array, margin: float) -
 
 def cluster_grid(points_xy: Array, cell: float) -> list[NDArray[np.int64]]:
     """Connected components of occupied grid cells (8-neighbourhood); returns point indices,
-    components in the order of their first cell (row-major), points in index order.
-
-    Vectorised: on the dense grid over the points' bounding box, every occupied cell takes the
-    smallest label among itself and its neighbours, and labels jump to their label's label
-    (pointer jumping), until nothing changes: a few passes of array operations rather than a
-    search cell by cell in Python (a lidar sweep with the arena's walls in it is thousands of
-    cells)."""
+    components in the order of their first cell (row-major), points in index order (a flood
+    fill over the dense grid of the points' bounding box, compiled:
+    :func:`agents.perception_kernels.grid_components`)."""
     if len(points_xy) == 0:
         return []
-    ij = np.floor(points_xy / cell).astype(np.int64)
-    ij -= ij.min(axis=0)
-    H, W = (int(v) + 1 for v in ij.max(axis=0))
-    point_cell = ij[:, 0] * W + ij[:, 1]
-    none = H * W
-    occ = np.zeros(none, dtype=bool)
-    occ[point_cell] = True
-    occupied = np.flatnonzero(occ)
-    lab = np.where(occ, np.arange(none), none)
-    pad = np.full((H + 2, W + 2), none, dtype=np.int64)
-    while True:
-        pad[1:-1, 1:-1] = lab.reshape(H, W)
-        m = lab.reshape(H, W).copy()
-        for di in (0, 1, 2):
-            for dj in (0, 1, 2):
-                if di != 1 or dj != 1:
-                    np.minimum(m, pad[di : di + H, dj : dj + W], out=m)
-        new = m.ravel()
-        new[~occ] = none
-        # Pointer jumping: a label is an occupied cell's index, so its label is a label too.
-        while True:
-            jumped = new[new[occupied]]
-            if np.array_equal(jumped, new[occupied]):
-                break
-            new[occupied] = jumped
-        if np.array_equal(new, lab):
-            break
-        lab = new
-    roots, point_label = np.unique(lab[point_cell], return_inverse=True)
-    point_label = point_label.reshape(-1)
-    order = np.argsort(point_label, kind="stable")
-    bounds = np.searchsorted(point_label[order], np.arange(len(roots) + 1))
-    return [order[bounds[i] : bounds[i + 1]] for i in range(len(roots))]
+    order, bounds = grid_components(np.ascontiguousarray(points_xy, dtype=np.float64), float(cell))
+    return [order[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
 
 
 def convex_hull(points: Array) -> Array:
-    """Andrew's monotone chain; (H, 2) counter-clockwise."""
-    pts = np.unique(points, axis=0)
+    """Andrew's monotone chain; (H, 2) counter-clockwise (compiled:
+    :func:`agents.perception_kernels.monotone_chain`)."""
+    pts = np.unique(np.asarray(points, dtype=np.float64), axis=0)  # sorted by x, then y
     if len(pts) < 3:
         return pts
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
-
-    def cross(o: Array, a: Array, b: Array) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    lower: list[Array] = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    upper: list[Array] = []
-    for p in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
+    return monotone_chain(np.ascontiguousarray(pts))
 
 
 def _rectangles_at(points_xy: Array, angles: Array) -> tuple[Array, Array, Array, Array]:
     """Enclosing rectangles at each of ``angles`` (A,): centres (A, 2), extents (A, 2), areas
-    (A,) and the mean distance of the points to the nearest side (A,), all angles at once."""
-    c, s = np.cos(angles), np.sin(angles)
-    R = np.empty((angles.shape[0], 2, 2))  # world -> rectangle frame
-    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, s, -s, c
-    local = points_xy[None] @ np.swapaxes(R, 1, 2)  # (A, N, 2)
-    lo, hi = local.min(axis=1), local.max(axis=1)
-    near_side = np.minimum(local - lo[:, None], hi[:, None] - local)
-    d = np.minimum(near_side[..., 0], near_side[..., 1])
-    ext = hi - lo
-    centre = (((lo + hi) / 2)[:, None, :] @ R)[:, 0]
-    return centre, ext, np.prod(ext, axis=1), np.mean(d, axis=1)
+    (A,) and the mean distance of the points to the nearest side (A,), all angles at once
+    (compiled: :func:`agents.perception_kernels.rectangles_at`)."""
+    return rectangles_at(np.ascontiguousarray(points_xy, dtype=np.float64),
+                         np.ascontiguousarray(angles, dtype=np.float64))  # fmt: skip
 
 
 def _rectangle_at(points_xy: Array, angle: float) -> tuple[Array, Array, float, float]:

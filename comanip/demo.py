@@ -65,13 +65,16 @@ def task_timeout_s(rate: str, given: float | None) -> float:
 # MPCs run at 50 Hz, states at 100 Hz, four lidars and their detections at 10 Hz, all of it on
 # the sim clock). With fewer, ``--rate auto`` slows the sim clock in proportion, so every process
 # keeps the time it would have on the robot: at real time on a 2-core machine the MPC rates fell
-# to 3 Hz and the robots' states arrived late enough to hold the task again and again.
-FLEET_CORES = 3.0
+# to 3 Hz and the robots' states arrived late enough to hold the task again and again. The
+# processes' CPU summed to about 190 % of the two cores at 0.67 (cores / 3), and the agents still
+# went 100 ms and more without a state 90-98 times a minute (20 holds a carry); at 0.5 that fell
+# to 50-72 and the carry held twice. Four cores' worth leaves the scheduler that headroom.
+FLEET_CORES = 4.0
 
 
 def resolve_rate(text: str) -> str:
     """``auto``: real time with FLEET_CORES cores or more, else slowed to cores / FLEET_CORES
-    (0.67 on two); any other value goes to the simulator as given (it checks it)."""
+    (0.5 on two); any other value goes to the simulator as given (it checks it)."""
     if text != "auto":
         return text
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from common.se3 import quat_to_matrix, wrap_angle
+from coordinator.phases import PhaseConfig
 
 FOOTPRINT_HALF_M = (0.345, 0.26)
 
@@ -129,6 +130,17 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
         metrics["failure_reason"] = (
             f"the task finished but the box was never lifted ({seen}, the simulator's ground truth; "
             f"a carry lifts it at least {MIN_LIFT_M * 100:.0f} cm): it was pushed or dragged"
+        )
+    err = metrics.get("box_final_error_m")
+    tol = PhaseConfig().coarse_tolerance_m
+    if result.get("success") and metrics.get("success", True) and err is not None and err > tol:
+        # The coordinator judges the place by what its robots sense (the end effectors holding
+        # the box, perception): a box that slid down through the pads and was dragged along the
+        # floor to near the goal fooled it. The ground truth has the last word.
+        metrics["success"] = False
+        metrics["failure_reason"] = (
+            f"the task finished but the box is {err:.3f} m from its goal (the simulator's ground truth; "
+            f"the place tolerance is {tol:.2f} m)"
         )
     full = {**result, **metrics}
     (run_dir / "metrics.json").write_text(json.dumps(full, indent=2, sort_keys=True))

@@ -122,6 +122,28 @@ def pose_from_xyzquat(values: ArrayLike) -> Array:
     return T
 
 
+def poses_from_xyzquat(values: ArrayLike) -> Array:
+    """(K, 4, 4) poses from (K, 7) rows x, y, z [m], qw, qx, qy, qz (each quaternion
+    normalised), as :func:`pose_from_xyzquat` row by row."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 2 or v.shape[1] != 7:
+        raise InvalidInputError(f"poses have shape {v.shape}; give (K, 7) rows x,y,z,qw,qx,qy,qz")
+    n = np.linalg.norm(v[:, 3:], axis=1)
+    bad = np.flatnonzero(~np.all(np.isfinite(v[:, 3:]), axis=1) | ~(n >= 1e-9))
+    if bad.size:
+        raise InvalidInputError(
+            f"quaternion {v[bad[0], 3:].tolist()} (row {int(bad[0])}) is not valid: give 4 finite numbers w,x,y,z"
+        )
+    w, x, y, z = (v[:, 3:] / n[:, None]).T
+    T = np.zeros((v.shape[0], 4, 4))
+    T[:, 0, 0], T[:, 0, 1], T[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    T[:, 1, 0], T[:, 1, 1], T[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    T[:, 2, 0], T[:, 2, 1], T[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    T[:, :3, 3] = v[:, :3]
+    T[:, 3, 3] = 1.0
+    return T
+
+
 def pose_to_xyzquat(T: Array) -> Array:
     return np.concatenate([T[:3, 3], matrix_to_quat(T[:3, :3])])
 

@@ -26,6 +26,7 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.description import FOOTPRINT_M
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
@@ -51,7 +52,7 @@ from common.messages import (
     encode,
 )
 from common.robot import RobotModel, load_robot
-from common.se3 import matrix_to_quat, planar_pose, pose_from_xyzquat
+from common.se3 import matrix_to_quat, planar_pose, pose_from_xyzquat, poses_from_xyzquat
 from common.zenoh_config import ZenohSettings, downsampling
 from coordinator import phases
 from coordinator.assignment import (
@@ -74,6 +75,9 @@ from coordinator.schedule import (
 from coordinator.store import TaskRecord, TaskStore, default_db_path
 
 log = logging.getLogger("comanip.coordinator")
+
+# A detection centred within this of a robot's footprint is that robot, not a box [m].
+ROBOT_MARGIN_M = 0.05
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
 # Phases in which the robots of a task reach the box from opposite sides, their arms nearer
@@ -175,6 +179,19 @@ class TrackedObject:
     object_id: str
     fused: FusedObject
     first_seen: float
+
+
+def on_robot(xy: np.ndarray, bases: list[np.ndarray], margin_m: float = ROBOT_MARGIN_M) -> bool:
+    """Whether the point ``xy`` lies on a robot's footprint (grown by ``margin_m``), the robots
+    standing at ``bases`` (x, y, yaw). A box's centre is at least half its width off every base
+    it stands beside."""
+    hl, hw = FOOTPRINT_M[0] / 2 + margin_m, FOOTPRINT_M[1] / 2 + margin_m
+    for b in bases:
+        c, s = math.cos(float(b[2])), math.sin(float(b[2]))
+        dx, dy = float(xy[0] - b[0]), float(xy[1] - b[1])
+        if abs(c * dx + s * dy) <= hl and abs(-s * dx + c * dy) <= hw:
+            return True
+    return False
 
 
 @dataclass
@@ -581,12 +598,19 @@ class Coordinator:
         """The base pose (x, y, yaw) that stands to the tool pose ``T_tool`` (4, 4) as the
         robot's bid stood to its pre-grasp: the bid chose that stance so that the arm holds
         its load with effort to spare and clear of its own base. None without a bid."""
+        M = self._stance_offset(runner, rid)
+        if M is None:
+            return None
+        T = T_tool @ M
+        return np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])])
+
+    def _stance_offset(self, runner: TaskRunner, rid: str) -> np.ndarray | None:
+        """The bid's base pose in its pre-grasp's frame (4, 4): T_tool times it is the stance."""
         if runner.plan is None or rid not in runner.base_targets or rid not in runner.plan.robots:
             return None
         T_pre = runner.plan.T_world_obj @ runner.plan.grasp_of(rid).T_obj_pregrasp
         b = runner.base_targets[rid]
-        T = T_tool @ np.linalg.solve(T_pre, planar_pose(float(b[0]), float(b[1]), float(b[2])))
-        return np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])])
+        return np.linalg.solve(T_pre, planar_pose(float(b[0]), float(b[1]), float(b[2])))
 
     def _carried_base(self, runner: TaskRunner, rid: str, goal: Goal) -> np.ndarray | None:
         """While the box is carried, each base keeps its bid's stance to its end effector's
@@ -594,10 +618,10 @@ class Coordinator:
         relative to the box it had when the carry began: (K, 3) base poses for the goal's
         samples."""
         assert runner.plan is not None
-        if rid in runner.base_targets:
-            stances = [self._stance(runner, rid, pose_from_xyzquat(p7)) for p7 in goal.traj_poses]
-            if all(b is not None for b in stances):
-                return np.array(stances)
+        M = self._stance_offset(runner, rid)
+        if M is not None:
+            T = poses_from_xyzquat(goal.traj_poses) @ M
+            return np.stack([T[:, 0, 3], T[:, 1, 3], np.arctan2(T[:, 1, 0], T[:, 0, 0])], axis=1)
         G = runner.plan.grasp_of(rid).T_obj_grasp
         G_inv = np.linalg.inv(G)
         if rid not in runner.base_in_obj:
@@ -611,11 +635,8 @@ class Coordinator:
             T_base = planar_pose(float(st_msg.q[0]), float(st_msg.q[1]), float(st_msg.q[2]))
             runner.base_in_obj[rid] = np.linalg.inv(T_obj) @ T_base
         rel = runner.base_in_obj[rid]
-        out = np.empty((goal.traj_poses.shape[0], 3))
-        for k, p7 in enumerate(goal.traj_poses):
-            T_base = pose_from_xyzquat(p7) @ G_inv @ rel
-            out[k] = (T_base[0, 3], T_base[1, 3], math.atan2(T_base[1, 0], T_base[0, 0]))
-        return out
+        T_base = poses_from_xyzquat(goal.traj_poses) @ (G_inv @ rel)
+        return np.stack([T_base[:, 0, 3], T_base[:, 1, 3], np.arctan2(T_base[:, 1, 0], T_base[:, 0, 0])], axis=1)
 
     def _stop_robots(self, runner: TaskRunner, why: str) -> None:
         if runner.plan is None:
@@ -629,6 +650,11 @@ class Coordinator:
         with self.lock:
             dets = [d for e in self.robots.values() if e.alive for d in e.detections.values()
                     if now - d.stamp <= self.s.detection_max_age_s]  # fmt: skip
+            bases = [e.state.q[:3] for e in self.robots.values() if e.alive and e.state is not None]
+        # A robot that its observer did not know of yet (an agent's first sweeps, before the
+        # peer's state came) is no box: its body fits as one, and the first such fit would take
+        # a box's name. The fleet's robots all report where they stand.
+        dets = [d for d in dets if not on_robot(d.position[:2], bases)]
         groups: list[list[ObjectDetection]] = []
         for d in sorted(dets, key=lambda d: -d.quality):
             for g in groups:

@@ -56,7 +56,7 @@ RUN set -eu; \
     pip check; \
     rm -rf /tmp/wheelhouse; \
     comanip --help >/dev/null; \
-    python3 -c "from agents.mpc.kernels import compile_kernels as a; from sim.lidar import compile_kernels as b; from sim.driver import compile_kernels as c; a(); b(); c()"
+    python3 -c "from agents.mpc.kernels import compile_kernels as a; from sim.lidar import compile_kernels as b; from sim.driver import compile_kernels as c; from agents.perception_kernels import compile_kernels as d; a(); b(); c(); d()"
 
 # Config baked in as a default; compose mounts deploy/config over it so edits need no rebuild.
 COPY config/ /config/

@@ -23,7 +23,7 @@ Pose = tuple[float, float, float]
 ARM_HOLD, ARM_VELOCITY, ARM_POSITION = 0, 1, 2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def increment(last: Pose, x: float, y: float, yaw: float) -> Pose:
     """The motion from pose ``last`` to ``(x, y, yaw)``, in the base frame at ``last``."""
     lx, ly, lyaw = last
@@ -32,7 +32,7 @@ def increment(last: Pose, x: float, y: float, yaw: float) -> Pose:
     return cl * dx + sl * dy, -sl * dx + cl * dy, yaw - lyaw
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def compose(pose: Pose, delta: Pose) -> Pose:
     """``pose`` moved by ``delta`` (in its base frame): odometry's integration step."""
     ox, oy, oyaw = pose
@@ -40,7 +40,7 @@ def compose(pose: Pose, delta: Pose) -> Pose:
     return ox + co * delta[0] - so * delta[1], oy + so * delta[0] + co * delta[1], oyaw + delta[2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def base_tick(
     qpos: NDArray[np.float64],
     qvel: NDArray[np.float64],
@@ -86,7 +86,7 @@ def base_tick(
     return compose(odom, delta), (x, y, yaw)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def arm_targets(
     mode: int,
     clamp: bool,
@@ -139,7 +139,7 @@ def joint_layout(n_arm: int, omni: bool) -> tuple[slice, slice, slice, slice, sl
     return q, dq, twist, wheels, effort
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def joint_arrays(
     qpos: NDArray[np.float64],
     qvel: NDArray[np.float64],

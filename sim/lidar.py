@@ -96,7 +96,7 @@ class StaticPlanes:
         return out
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _static_distances(
     origin: NDArray[np.float64],
     vec: NDArray[np.float64],
@@ -113,7 +113,7 @@ def _static_distances(
                                   half_y, height, inside)  # fmt: skip
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _static_distance(
     origin: NDArray[np.float64], vx: float, vy: float, vz: float, walls: bool, half_x: float,
     half_y: float, height: float, inside: bool,
@@ -140,7 +140,7 @@ def _static_distance(
 
 # --- MuJoCo's ray-primitive intersections (engine_ray.c): the ray p + x v, x >= 0, in scalars;
 # -1: no hit. The same formulas in the same order, so the same distances.
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _ray_quad(a: float, b: float, c: float) -> tuple[float, float, float]:
     """The smaller non-negative root of a x^2 + 2 b x + c = 0 (-1: none), and both roots (-1
     and -1 when there are none)."""
@@ -153,7 +153,7 @@ def _ray_quad(a: float, b: float, c: float) -> tuple[float, float, float]:
     return (x0 if x0 >= 0 else x1 if x1 >= 0 else -1.0), x0, x1
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _ray_sphere(
     pos: NDArray[np.float64], r2: float, p: tuple[float, float, float],
     v: tuple[float, float, float],
@@ -165,7 +165,7 @@ def _ray_sphere(
     return _ray_quad(a, b, c)[0]
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _to_local(
     pos: NDArray[np.float64], mat: NDArray[np.float64], p: tuple[float, float, float],
     v: tuple[float, float, float],
@@ -182,7 +182,7 @@ def _to_local(
     )
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _box_faces(
     x: float, lp: float, lv: float, s: float, pa: float, va: float, sa: float, pb: float,
     vb: float, sb: float,
@@ -198,7 +198,7 @@ def _box_faces(
     return x
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _ray_geom(
     kind: int, pos: NDArray[np.float64], mat: NDArray[np.float64], size: NDArray[np.float64],
     p: tuple[float, float, float], v: tuple[float, float, float],
@@ -267,7 +267,7 @@ def _ray_geom(
 
 
 # --- which rays can meet which geom ----------------------------------------------------------
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _pseudo_angle(y: float, x: float) -> float:
     """A stand-in for ``atan2(y, x)`` in (-2, 2], increasing with it (0 at the origin)."""
     n = abs(x) + abs(y)
@@ -279,7 +279,7 @@ def _pseudo_angle(y: float, x: float) -> float:
     return 2 - q if y >= 0 else -2 - q
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _elevation_margin(elevation: NDArray[np.float64]) -> float:
     """One beam spacing [rad] (0.05 for a single beam): a box's edge can rise above its corners."""
     margin = 0.05 if elevation.shape[0] == 1 else 0.0
@@ -288,7 +288,7 @@ def _elevation_margin(elevation: NDArray[np.float64]) -> float:
     return margin
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _window(
     xpos: NDArray[np.float64],
     xmat: NDArray[np.float64],
@@ -390,7 +390,7 @@ def _window(
     return b_lo, b_hi, c_lo, c_hi
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _paint_windows(
     geoms: NDArray[np.int64],
     geom_xpos: NDArray[np.float64],
@@ -415,7 +415,7 @@ def _paint_windows(
                 mask[b * n_cols + c % n_cols] = True
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _cast_geoms(
     geoms: NDArray[np.int64],
     geom_type: NDArray[np.int32],
@@ -464,7 +464,7 @@ def _cast_geoms(
                     own[i] = own_geoms[g]
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _rotate(
     R: NDArray[np.float64], dirs: NDArray[np.float64], i: int
 ) -> tuple[float, float, float]:
@@ -477,7 +477,7 @@ def _rotate(
     )
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _resolve_rays(
     tables: NDArray[np.float64],
     n_beams: int,
@@ -537,7 +537,7 @@ def _resolve_rays(
     return k
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _points(
     tables: NDArray[np.float64],
     n_beams: int,

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def riccati(
     A: Array,
     B: Array,
@@ -155,7 +155,7 @@ def riccati(
     return math.isfinite(dV), dV
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def rollout_policy(
     x0: Array,
     X: Array,
@@ -199,7 +199,7 @@ def rollout_policy(
             Xn[k + 1, i] = Xn[k, i] + dt * Un[k, nb + i - 3]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def arm_kinematics(
     Q: Array,
     R_mount: Array,
@@ -321,7 +321,7 @@ def arm_kinematics(
             J[5, 3 + i] = zz
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _barrier1(h: float, mu: float, delta: float, activation: float) -> tuple[float, float, float]:
     """Relaxed log barrier of one value (see :class:`agents.mpc.constraints.RelaxedBarrier`)."""
     if h >= activation:
@@ -342,7 +342,7 @@ def _barrier1(h: float, mu: float, delta: float, activation: float) -> tuple[flo
     return val, d1, d2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def barrier(
     h: Array, mu: float, delta: float, activation: float, val: Array, d1: Array, d2: Array
 ) -> None:
@@ -352,7 +352,7 @@ def barrier(
         val[i], d1[i], d2[i] = _barrier1(h[i], mu, delta, activation)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _arm_row(
     joint_z: Array,
     joint_o: Array,
@@ -375,7 +375,7 @@ def _arm_row(
         )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _accumulate(b: int, v: float, p1: float, p2: float, g: Array, quadratic: bool,
                 value: Array, grad: Array, hess: Array) -> None:  # fmt: skip
     value[b] += v
@@ -392,7 +392,7 @@ def _accumulate(b: int, v: float, p1: float, p2: float, g: Array, quadratic: boo
             hess[b, i, j] += w * g[j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def sphere_clearance_quadratic(
     q: Array,
     sphere_p: Array,
@@ -461,7 +461,7 @@ def sphere_clearance_quadratic(
                 _accumulate(b, v, p1, p2, g, quadratic, value, grad, hess)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def self_collision_quadratic(
     sphere_p_base: Array,
     joint_z: Array,

@@ -147,3 +147,19 @@ def test_no_usable_detection_raises_and_objects_are_kept_apart() -> None:
     )
     assert set(both) == {"box1", "box2"}
     np.testing.assert_allclose(both["box2"].pose()[:3, 3], [5, 5, 0.15])
+
+
+def test_a_detection_on_a_robots_footprint_is_that_robot():
+    """An agent's first sweeps, before it knew a peer, fit the peer's body as a box (seed 1001:
+    "box1" was robot d4, and the carry went for it); the coordinator knows where every robot
+    stands and drops such fits."""
+    from coordinator.node import on_robot
+
+    d4 = np.array([-0.165, 1.552, -1.243])
+    assert on_robot(np.array([-0.307, 1.415]), [d4])
+    # A box beside a robot: its centre is half its width or more off the footprint.
+    beside = d4[:2] + 0.26 * np.array([math.cos(d4[2] + math.pi / 2), math.sin(d4[2] + math.pi / 2)]) * 1.6
+    assert not on_robot(beside, [d4])
+    assert not on_robot(np.array([0.6, -0.7]), [d4, np.array([0.6, -1.3, math.pi / 2])])
+    assert on_robot(np.array([0.6, -0.95]), [np.array([0.6, -1.3, math.pi / 2])])  # along its long side
+    assert not on_robot(np.array([0.0, 0.0]), [])

@@ -83,3 +83,17 @@ def test_a_done_task_that_never_lifted_the_box_is_no_success(tmp_path):
     carried.box = [(0.0, [0.0, 0.0, 0.125, 1, 0, 0, 0]), (5.0, [0.5, 0.2, 0.225, 1, 0, 0, 0]), (9.0, [1.19, 0.61, 0.125, 1, 0, 0, 0])]
     m = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), carried, {"success": True, "failure_reason": ""})
     assert m["box_max_lift_m"] == pytest.approx(0.1) and m["box_max_lift_m"] >= MIN_LIFT_M and "success" not in m
+
+
+def test_a_done_task_with_the_box_off_its_goal_is_no_success(tmp_path):
+    """Lifted, then slid through the pads and dragged along the floor to 9 cm short of its goal:
+    the coordinator finished the task, the ground truth says the box is not there."""
+    from comanip.report import write_report
+
+    short = _Rec()
+    short.box = [(0.0, [0.0, 0.0, 0.125, 1, 0, 0, 0]), (5.0, [0.3, 0.1, 0.21, 1, 0, 0, 0]), (9.0, [1.12, 0.54, 0.125, 1, 0, 0, 0])]
+    m = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), short, {"success": True, "failure_reason": ""})
+    assert m["success"] is False and m["box_final_error_m"] == pytest.approx(0.1, abs=1e-3)
+    assert "0.100 m from its goal" in m["failure_reason"] and "ground truth" in m["failure_reason"]
+    failed = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), short, {"success": False, "failure_reason": "grasp lost"})
+    assert "success" not in failed and "failure_reason" not in failed  # the task's own reason stands
