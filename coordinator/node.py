@@ -568,7 +568,13 @@ class Coordinator:
             if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and goal.ee_pose.size == 7:
                 # The base stands where the robot's own bid put it for its pre-grasp, clear of
                 # the box and of its own arm, and comes along as the arm reaches in to grasp.
-                base = self._stance(runner, rid, pose_from_xyzquat(goal.ee_pose))
+                tool = pose_from_xyzquat(goal.ee_pose)
+                if st.phase == Phase.APPROACH:
+                    # Short of the pre-grasp the base already stands where it will for it: the
+                    # last, synchronized stretch to the pre-grasp is the arm's alone, as quick
+                    # for a robot whose base is slow as for its partners.
+                    tool = st.T_world_obj @ runner.plan.grasp_of(rid).T_obj_pregrasp
+                base = self._stance(runner, rid, tool)
                 if base is not None:
                     extra["base_pose"] = base
             if goal.kind == "trajectory" and goal.traj_poses.shape[0] and runner.plan is not None:
@@ -755,7 +761,7 @@ class Coordinator:
         if runner.state.phase == Phase.HELD:
             self._handle_hold(runner, obs, now)
             return
-        if runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP):
+        if runner.state.phase == Phase.PRE_GRASP:  # the approach ends short of the pre-grasps
             self._note_arrivals(runner, obs, now)
         if runner.state.phase == Phase.GRASP and now - runner.state.entered_at < self.s.squeeze_dwell_s:
             # Let the squeeze build up before anything is asked of it; a robot lost meanwhile
@@ -772,10 +778,12 @@ class Coordinator:
 
     def _note_arrivals(self, runner: TaskRunner, obs: Observations | None, now: float, at_grasp: bool = False) -> None:
         """A robot arrives at its pre-grasp when its end effector first comes within the fine
-        tolerance of it (the pre-grasp phase's own criterion; the coarse one says little, a
-        min-jerk profile's tail is that close seconds before its end). Once every robot has, the
-        arrivals and their spread go out in an "arrived" event; robots that the grasp starts
-        without (the pre-grasp criterion saw them there at its tick) arrive at ``now``."""
+        tolerance of it (the pre-grasp phase's own criterion; the coarse one says little), and
+        not before the end of the timed profile that takes every robot there together
+        (``Goal.arrive_at``): a robot on time is that close in the profile's tail, still moving,
+        so only lateness spreads the arrivals. Once every robot has arrived, the arrivals and
+        their spread go out in an "arrived" event; robots that the grasp starts without (the
+        pre-grasp criterion saw them there at its tick) arrive at ``now``."""
         if runner.plan is None or runner.arrivals_reported:
             return
         tol = self.phase_cfg.fine_tolerance_m
@@ -783,7 +791,7 @@ class Coordinator:
             o = obs.robots.get(rid) if obs is not None else None
             if rid in runner.arrivals or o is None or goal.kind != "ee" or goal.ee_pose.size != 7:
                 continue
-            if float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= tol:
+            if o.stamp >= goal.arrive_at and float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= tol:
                 runner.arrivals[rid] = o.stamp
         if at_grasp:
             for rid in runner.plan.robots:
@@ -793,6 +801,9 @@ class Coordinator:
             times = [runner.arrivals[r] for r in runner.plan.robots]
             data = {f"arrival_{r}": runner.arrivals[r] for r in runner.plan.robots}
             data["arrival_spread_s"] = max(times) - min(times)
+            scheduled = [g.arrive_at for r, g in runner.last_goals.items() if r in runner.plan.robots and g.kind == "ee"]
+            if scheduled:
+                data["arrive_at"] = max(scheduled)
             self._event(runner.record.task_id, "arrived", runner.state.phase.value if runner.state else "",
                         "every robot at its pre-grasp", data)  # fmt: skip
 

@@ -14,8 +14,8 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 
 | phase | goal sent on entry | success |
 |---|---|---|
-| approach | ee -> pre-grasp, ``arrive_at`` = the schedule | every ee within the coarse tolerance of its pre-grasp |
-| pre_grasp | ee -> pre-grasp, fine | every ee within the fine tolerance (all aligned together) |
+| approach | ee -> staging (``staging_offset_m`` short of the pre-grasp), ``arrive_at`` = the schedule | every ee within the coarse tolerance of its staging pose |
+| pre_grasp | ee -> pre-grasp, fine, every robot on one timed profile (``staging_motion_s``) | every ee within the fine tolerance (all aligned together) |
 | grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: then the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
 | lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
 | carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
@@ -163,6 +163,17 @@ class PhaseConfig:
     grasp_width_tolerance_m: float = 0.04
     #: From the pre-grasp to the faces in a flat grasp [s] (the pre-grasp offset, 0.1 m).
     grasp_motion_s: float = 2.0
+    #: The approach ends this far short of each pre-grasp, along the approach [m], where every
+    #: robot waits for the last one; the pre-grasp phase then brings them all the rest of the
+    #: way on one timed profile of ``staging_motion_s`` [s] from the same start, so they arrive
+    #: together however late one came (a robot re-timed to wait had crept within tolerance of
+    #: its pre-grasp seconds before a slowed partner).
+    staging_offset_m: float = 0.04
+    staging_motion_s: float = 1.5
+    #: Within this of its staging pose [m] a robot has arrived there (tighter than the coarse
+    #: tolerance: a robot still 5 cm out is still moving its base, and that slow part of the
+    #: motion would fall into the synchronized stretch).
+    staging_tolerance_m: float = 0.015
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0
@@ -363,6 +374,9 @@ def _targets(plan: CarryPlan, T_world_obj: Array, which: str, cfg: PhaseConfig) 
     for rid, g in zip(plan.robots, plan.grasps, strict=True):
         if which == "pregrasp":
             T = g.T_obj_pregrasp
+        elif which == "staging":
+            T = g.T_obj_pregrasp.copy()
+            T[:3, 3] -= cfg.staging_offset_m * g.approach_obj
         elif which == "grasp":
             # Flat: the pads on the face; the squeeze is a force (the goals' ee_force_n).
             T = g.T_obj_grasp
@@ -426,10 +440,12 @@ def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseCo
     ph = state.phase
     ee = {r: np.asarray(obs.robots[r].ee_pose, dtype=float) for r in plan.robots}
     if ph in (Phase.APPROACH, Phase.RETREAT, Phase.PRE_GRASP):
-        tgt = _targets(plan, state.T_world_obj, "pregrasp", cfg)
+        tgt = _targets(plan, state.T_world_obj, "staging" if ph == Phase.APPROACH else "pregrasp", cfg)
         errs = {r: _pose_error(ee[r], tgt[r]) for r in plan.robots}
         if ph == Phase.PRE_GRASP:
             return _within(errs, cfg.fine_tolerance_m, cfg.fine_tolerance_rad, "pre-grasp")
+        if ph == Phase.APPROACH:
+            return _within(errs, cfg.staging_tolerance_m, cfg.coarse_tolerance_rad, "staging pose")
         return _within(errs, cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad, "pre-grasp")
     if ph == Phase.GRASP:
         return _grasp_criterion(plan, state, obs, ee, cfg)
@@ -678,18 +694,20 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
         return _ee_goals(
             plan,
             state,
-            _targets(plan, state.T_world_obj, "pregrasp", cfg),
+            _targets(plan, state.T_world_obj, "staging", cfg),
             cfg.coarse_tolerance_m,
             cfg.coarse_tolerance_rad,
             state.arrive_at,
         )
     if ph == Phase.PRE_GRASP:
+        # Every robot from its staging pose to its pre-grasp on one profile: together.
         return _ee_goals(
             plan,
             state,
             _targets(plan, state.T_world_obj, "pregrasp", cfg),
             cfg.fine_tolerance_m,
             cfg.fine_tolerance_rad,
+            state.entered_at + cfg.staging_motion_s,
         )
     if ph == Phase.GRASP:
         grip = (

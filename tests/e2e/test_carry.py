@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from comanip.demo import resolve_rate
 from comanip.scenario import Scenario, world_for
 from common.harness import Fleet
 from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
@@ -24,12 +25,12 @@ SCENARIO = Scenario(box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 
 
 
 def start_fleet(f: Fleet, tmp: Path, slow: dict[str, float] | None = None, oracle: bool = False,
-                scenario: Scenario = SCENARIO) -> Path:  # fmt: skip
+                scenario: Scenario = SCENARIO, rate: str = "1.0") -> Path:  # fmt: skip
     """Simulator, the four agents (``slow``: base speed scale per robot, a fault flag) and the
     coordinator, all up and seen by the coordinator."""
     wf = tmp / "world.yaml"
     wf.write_text(world_for(scenario).to_yaml())
-    f.start_sim(wf)
+    f.start_sim(wf, rate=rate)
     for rid in ROBOTS:
         extra = ["--base-speed-scale", str(slow[rid])] if slow and rid in slow else []
         f.start_agent(rid, *extra)
@@ -91,6 +92,24 @@ def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
         # Nothing hangs: the coordinator still answers and the partner holds.
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="show", task_id=tid), TaskReply)
         assert isinstance(reply, TaskReply) and reply.tasks[0].status == "failed"
+
+
+def test_a_slowed_robot_is_waited_for_and_both_reach_pre_grasp_together(tmp_path):
+    """d1's base runs at 0.15 of its speed (a fault flag its MPC does not know of): the partners
+    wait short of their pre-grasps for the last one (re-timed if its Plans show it slipping),
+    go the rest of the way on one timed profile, and arrive within 0.5 s of each other."""
+    with Fleet(tmp_path) as f:
+        # At the demo's sim rate for this machine: timing is what is measured.
+        rate = resolve_rate("auto")
+        start_fleet(f, tmp_path, slow={"d1": 0.15}, rate=rate)
+        tid = submit(f)
+        wait_event(f, tid, lambda m: m.kind == "assigned", 60 / float(rate))
+        arrived = wait_event(f, tid, lambda m: m.kind in ("arrived", "failed"), 240 / float(rate))
+        assert arrived.kind == "arrived", arrived.detail
+        assert arrived.data["arrival_spread_s"] <= 0.5, arrived.data
+        # The synchronized stretch: every robot waited at its staging pose for the others.
+        staged = [e for e in events(f, tid) if e.kind == "phase" and e.phase == "pre_grasp"]
+        assert staged and "staging pose" in staged[0].detail, [e.detail for e in events(f, tid)]
 
 
 def test_coordinator_killed_and_restarted_resumes_the_task(tmp_path):

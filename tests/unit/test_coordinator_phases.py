@@ -148,7 +148,7 @@ def test_approach_waits_for_the_pose_and_times_out_after_the_scheduled_arrival()
     robots = FakeRobots(plan)  # never moves: no goals applied
     res = start_task(plan, now=0.0, arrive_at=10.0, config=CFG)
     r = step(plan, res.state, robots.observe(50.0), CFG)
-    assert r.state.phase == Phase.APPROACH and "pre-grasp" in r.criterion.detail
+    assert r.state.phase == Phase.APPROACH and "staging pose" in r.criterion.detail
     r = step(plan, res.state, robots.observe(10.0 + CFG.timeout_s(Phase.APPROACH) + 1.0), CFG)
     assert r.state.phase == Phase.FAILED and "timeout in approach" in r.state.reason
     assert all(g.kind == "hold" for g in r.goals.values())
@@ -468,3 +468,32 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down() -> None:
     assert "box down" in res.state.reason
     # The release starts from where the pads hold the box, not from the nominal place pose.
     assert res.state.T_world_obj[2, 3] == pytest.approx(plan.start_z_m + 0.05, abs=0.01)
+
+
+def test_the_approach_ends_short_of_the_pre_grasps_and_all_go_the_rest_together() -> None:
+    """A robot re-timed to wait crept within tolerance of its pre-grasp seconds before a slowed
+    partner came: the approach now ends ``staging_offset_m`` short of every pre-grasp (the
+    partners wait there for the last one), and the pre-grasp phase takes them all the rest of
+    the way on one timed profile from the same start."""
+    plan = _plan("flat")
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    for r in ROBOTS:
+        g = plan.grasp_of(r)
+        pre = plan.T_world_obj @ g.T_obj_pregrasp
+        staged = pose_from_xyzquat(res.goals[r].ee_pose)
+        # Backed off along the approach, same orientation.
+        np.testing.assert_allclose(pre[:3, 3] - staged[:3, 3], CFG.staging_offset_m * (plan.T_world_obj[:3, :3] @ g.approach_obj), atol=1e-9)
+        np.testing.assert_allclose(staged[:3, :3], pre[:3, :3], atol=1e-9)
+    # d1 stands at its pre-grasp already (early, and past the staging): not an approach done.
+    robots.ee["d1"] = plan.T_world_obj @ plan.grasp_of("d1").T_obj_pregrasp
+    r = step(plan, res.state, robots.observe(3.0), CFG)
+    assert r.state.phase == Phase.APPROACH
+    # Both at staging: the pre-grasp phase starts, every robot's goal on the same profile.
+    robots.apply(res.goals)
+    r = step(plan, res.state, robots.observe(6.0), CFG)
+    assert r.state.phase == Phase.PRE_GRASP
+    arrivals = {g.arrive_at for g in r.goals.values()}
+    assert arrivals == {6.0 + CFG.staging_motion_s}
+    for rid, g in r.goals.items():
+        np.testing.assert_allclose(pose_from_xyzquat(g.ee_pose), plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp, atol=1e-9)
