@@ -51,8 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--boxes", type=int, default=16, help="boxes at scale (default 16)")
     parser.add_argument("--robots", type=int, default=32, help="robots at scale (default 32)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--slow-scale", type=float, default=0.5,
-                        help="the slowed robot's base speed scale in the live scenario (default 0.5)")
+    # 0.15: at half speed the slowed robot still makes the schedule (its margin absorbs it), no
+    # re-time happens and resync_ms_p50 has nothing to measure.
+    parser.add_argument("--slow-scale", type=float, default=0.15,
+                        help="the slowed robot's base speed scale in the live scenario (default 0.15)")
     parser.add_argument("--no-live", dest="live", action="store_false",
                         help="skip the live slowed-robot scenario (resync_ms_p50, arrival_spread_s)")
 
