@@ -21,7 +21,14 @@ from numpy.typing import NDArray
 from common.ik import solve_ik
 from common.messages import Goal, GripperCommand
 from common.robot import RobotModel
-from common.se3 import exp3, log3, pose_from_xyzquat, pose_to_xyzquat, poses_from_xyzquat, wrap_angle
+from common.se3 import (
+    exp3,
+    log3,
+    pose_from_xyzquat,
+    pose_to_xyzquat,
+    poses_from_xyzquat,
+    wrap_angle,
+)
 
 Array = NDArray[np.float64]
 

@@ -53,7 +53,7 @@ def test_rectangles_match_the_reference_on_random_clouds():
         n = int(rng.integers(1, 400))
         pts = rng.normal(size=(n, 2)) * rng.uniform(0.05, 2.0, 2) + rng.uniform(-3, 3, 2)
         angles = rng.uniform(-math.pi, math.pi, int(rng.integers(1, 70)))
-        for got, want in zip(rectangles_at(pts, angles), _reference_rectangles(pts, angles)):
+        for got, want in zip(rectangles_at(pts, angles), _reference_rectangles(pts, angles), strict=True):
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
@@ -79,7 +79,7 @@ def test_components_match_a_cell_by_cell_search(seed):
 
 def test_components_of_an_l_shaped_wall_and_a_separate_point():
     wall = [(0.05 + 0.1 * k, 0.05) for k in range(10)] + [(0.05, 0.15 + 0.1 * k) for k in range(5)]
-    pts = np.array(wall + [(2.0, 2.0)])
+    pts = np.array([*wall, (2.0, 2.0)])
     groups = cluster_grid(pts, 0.1)
     assert [len(g) for g in groups] == [15, 1] and groups[1].tolist() == [15]
     assert cluster_grid(np.zeros((0, 2)), 0.1) == []
