@@ -55,9 +55,10 @@ log = logging.getLogger("comanip.agent")
 AGENT_SWITCH_INTERVAL_S = 0.001
 CONTROL_WAIT_S = 0.02  # the control loop's wait for a driver state (it runs at least this often)
 # A control loop that last ran longer ago than this was starved of the CPU, not waiting for the
-# driver: it gives the driver's queued states STALL_GRACE_S to arrive before its watchdog judges.
+# driver: it gives the driver's queued states STALL_GRACE_S to arrive before its watchdog judges
+# (10 ms: the network thread needs the interpreter for a moment; the watchdog keeps its 0.25 s).
 STALLED_LOOP_S = 0.1
-STALL_GRACE_S = 0.03
+STALL_GRACE_S = 0.01
 GRIPPER_SPHERES = 3  # the last spheres of robot_spheres cover the gripper (may touch objects)
 
 

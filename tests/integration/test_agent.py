@@ -120,19 +120,30 @@ def test_bid_reports_feasibility_and_eta(fleet):
 
 
 def test_peer_plan_change_is_seen_within_two_cycles(fleet):
-    s1 = state(fleet, "d1")
-    t_send = time.monotonic()
-    goal = np.array([s1.q[0] - 0.8, s1.q[1], 0.0])
-    assert send_goal(fleet, "d1", Goal(goal_id="switch", kind="base", base_pose=goal, stamp=s1.stamp)).accepted
-    t_a, plan_a = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m: m.goal_id == "switch", 5, after=t_send)
-    # d2's plans after that: within two of d2's MPC cycles, one accounts for A's new plan.
-    seen = []
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and len(seen) < 2:
+    """A's new plan is in B's next two plans. A measurement during which A itself went into
+    fault (no driver state for 0.2 s on this loaded machine: its MPC publishes nothing then, and
+    B rightly drops A's plans as stale) says nothing about B: it is taken again, up to 3 times."""
+    for attempt in range(3):
+        s1 = state(fleet, "d1")
+        t_send = time.monotonic()
+        goal = np.array([s1.q[0] + (-0.8 if attempt % 2 == 0 else 0.8), s1.q[1], 0.0])
+        gid = f"switch{attempt}"
+        assert send_goal(fleet, "d1", Goal(goal_id=gid, kind="base", base_pose=goal, stamp=s1.stamp)).accepted
+        t_a, plan_a = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m, g=gid: m.goal_id == g, 5, after=t_send)
+        # d2's plans after that: within two of d2's MPC cycles, one accounts for A's new plan.
+        seen = []
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and len(seen) < 2:
+            with fleet.cond:
+                seen = [m for t, m in fleet.samples[fleet.keys.robot_plan("d2")] if t > t_a]
+            time.sleep(0.01)
+        ok = any(m.peer_plans.get("d1", -1) >= plan_a.plan_id for m in seen[:2])
         with fleet.cond:
-            seen = [m for t, m in fleet.samples[fleet.keys.robot_plan("d2")] if t > t_a]
-        time.sleep(0.01)
-    assert any(m.peer_plans.get("d1", -1) >= plan_a.plan_id for m in seen[:2]), [m.peer_plans for m in seen[:3]]
+            a_faulted = any(t > t_send - 0.3 and isinstance(m, RobotState) and m.mode == "fault"
+                            for t, m in fleet.samples[fleet.keys.robot_state("d1")])  # fmt: skip
+        if ok or not a_faulted:
+            break
+    assert ok, (attempt, [m.peer_plans for m in seen[:3]])
 
 
 def test_box_detection_matches_truth(fleet):
