@@ -78,6 +78,8 @@ log = logging.getLogger("comanip.coordinator")
 
 # A detection centred within this of a robot's footprint is that robot, not a box [m].
 ROBOT_MARGIN_M = 0.05
+# Bids that no robot answered are asked again this many times before the task fails.
+MAX_BID_RETRIES = 2
 
 TERMINAL_STATUS = ("done", "failed", "cancelled")
 # Phases in which the robots of a task reach the box from opposite sides, their arms nearer
@@ -200,6 +202,7 @@ class TaskRunner:
     spec: TaskSpec
     stage: str = "perceive"  # perceive -> negotiate -> run -> finished
     stage_since: float = 0.0
+    bid_retries: int = 0  # negotiations that no robot answered
     plan: CarryPlan | None = None
     state: phases.PhaseState | None = None
     schedule: SyncSchedule | None = None
@@ -964,6 +967,14 @@ class Coordinator:
         candidates = plan_grasps(size, spec.strategy)
         poses, index = bid_poses(candidates, T_obj, "pregrasp")
         replies = self._bids(robots, poses, T_obj, size, f"{tid}-{int(now * 1000) % 10**9}")
+        if not replies and runner.stage == "negotiate" and runner.bid_retries < MAX_BID_RETRIES:
+            # Nobody answered at all: no evidence that the grasps are out of reach (agents just
+            # started, a loaded machine). Ask again from the next tick, within the perception's
+            # time limit; the task fails when that runs out.
+            log.warning("task %s: no robot answered the bids within %.0f s; asking again", tid, self.s.bid_timeout_s)
+            runner.stage = "perceive"
+            runner.bid_retries += 1
+            return
         E = eta_from_bids(robots, replies, len(poses))
         try:
             assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, index))
