@@ -236,16 +236,12 @@ def _check_gripper(cmd: GripperCommand) -> GripperCommand:
 
 
 def _pose(p7: Array) -> Array:
-    n = float(np.linalg.norm(p7[3:]))
-    if not math.isfinite(n) or abs(n - 1.0) > 1e-3:
-        raise GoalRejectedError(f"pose quaternion {p7[3:].tolist()} is not a unit quaternion")
-    if np.any(np.abs(p7[:2]) > ARENA_LIMIT_M) or not -0.5 <= p7[2] <= 3.0:
-        raise GoalRejectedError(f"pose position {p7[:3].tolist()} is out of the workspace")
-    return pose_from_xyzquat(p7)
+    return _poses(p7[None])[0]
 
 
 def _poses(p7: Array) -> Array:
-    """:func:`_pose` of every row of (K, 7), at once."""
+    """(K, 4, 4) poses of (K, 7) rows x, y, z, qw, qx, qy, qz, each checked: a unit quaternion,
+    a position inside the workspace."""
     n = np.linalg.norm(p7[:, 3:], axis=1)
     bad = np.flatnonzero(~np.isfinite(n) | (np.abs(n - 1.0) > 1e-3))
     if bad.size:

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.perception_kernels import grid_components, monotone_chain, rectangles_at
+from common.description import on_footprints
 
 Array = NDArray[np.float64]
 
@@ -65,14 +66,7 @@ def remove_footprints(
     points: Array, robots_xyyaw: list[tuple[float, float, float]], half_lw: tuple[float, float], margin: float
 ) -> Array:
     """Drop points inside the (inflated) rectangular footprint of each robot."""
-    keep = np.ones(len(points), dtype=bool)
-    hl, hw = half_lw[0] + margin, half_lw[1] + margin
-    for x, y, yaw in robots_xyyaw:
-        c, s = math.cos(yaw), math.sin(yaw)
-        dx, dy = points[:, 0] - x, points[:, 1] - y
-        lx, ly = c * dx + s * dy, -s * dx + c * dy
-        keep &= ~((np.abs(lx) <= hl) & (np.abs(ly) <= hw))
-    return points[keep]
+    return points[~on_footprints(points, robots_xyyaw, margin, half_lw)]
 
 
 def remove_spheres(points: Array, centres: Array, radii: Array, margin: float) -> Array:

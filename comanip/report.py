@@ -132,7 +132,7 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
             f"a carry lifts it at least {MIN_LIFT_M * 100:.0f} cm): it was pushed or dragged"
         )
     err = metrics.get("box_final_error_m")
-    tol = PhaseConfig().coarse_tolerance_m
+    tol = PhaseConfig().goal_tolerance_m
     if result.get("success") and metrics.get("success", True) and err is not None and err > tol:
         # The coordinator judges the place by what its robots sense (the end effectors holding
         # the box, perception): a box that slid down through the pads and was dragged along the

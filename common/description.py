@@ -199,6 +199,25 @@ CHASSIS_MASS_KG = 14.0
 WHEEL_MASS_KG = 0.4
 FOOTPRINT_M = (0.69, 0.52)
 
+
+def on_footprints(
+    points_xy: np.ndarray,
+    bases: list[tuple[float, float, float]] | list[np.ndarray],
+    margin_m: float,
+    half_lw: tuple[float, float] = (FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2),
+) -> np.ndarray:
+    """(N,) whether each of ``points_xy`` (N, >= 2) lies on the rectangular footprint (half
+    length and width ``half_lw``, grown by ``margin_m``) of a robot standing at one of ``bases``
+    (x, y, yaw each)."""
+    on = np.zeros(len(points_xy), dtype=bool)
+    hl, hw = half_lw[0] + margin_m, half_lw[1] + margin_m
+    for b in bases:
+        x, y, yaw = (float(v) for v in b[:3])
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = points_xy[:, 0] - x, points_xy[:, 1] - y
+        on |= (np.abs(c * dx + s * dy) <= hl) & (np.abs(-s * dx + c * dy) <= hw)
+    return on
+
 # --- Gen3 Lite joint table (robots.md): name, parent, child, xyz, rpy, limit -----------------
 GEN3_LITE_JOINTS: tuple[tuple[str, str, str, tuple[float, ...], tuple[float, ...], float], ...] = (
     ("joint_1", "arm_base_link", "shoulder_link", (0, 0, 0.12825), (0, 0, 0), 2.68),

@@ -80,14 +80,17 @@ def quat_to_matrix(q_wxyz: ArrayLike) -> Array:
         raise InvalidInputError(
             f"quaternion {q.tolist()} is not valid: give 4 finite numbers w,x,y,z"
         )
-    w, x, y, z = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return _unit_quats_to_matrices((q / n)[None])[0]
+
+
+def _unit_quats_to_matrices(q: Array) -> Array:
+    """(K, 3, 3) rotations of unit quaternions (K, 4) w, x, y, z."""
+    w, x, y, z = q.T
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return R
 
 
 def matrix_to_quat(R: Array) -> Array:
@@ -134,11 +137,8 @@ def poses_from_xyzquat(values: ArrayLike) -> Array:
         raise InvalidInputError(
             f"quaternion {v[bad[0], 3:].tolist()} (row {int(bad[0])}) is not valid: give 4 finite numbers w,x,y,z"
         )
-    w, x, y, z = (v[:, 3:] / n[:, None]).T
     T = np.zeros((v.shape[0], 4, 4))
-    T[:, 0, 0], T[:, 0, 1], T[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    T[:, 1, 0], T[:, 1, 1], T[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    T[:, 2, 0], T[:, 2, 1], T[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    T[:, :3, :3] = _unit_quats_to_matrices(v[:, 3:] / n[:, None])
     T[:, :3, 3] = v[:, :3]
     T[:, 3, 3] = 1.0
     return T

@@ -26,7 +26,7 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from common.description import FOOTPRINT_M
+from common.description import on_footprints
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
@@ -187,13 +187,7 @@ def on_robot(xy: np.ndarray, bases: list[np.ndarray], margin_m: float = ROBOT_MA
     """Whether the point ``xy`` lies on a robot's footprint (grown by ``margin_m``), the robots
     standing at ``bases`` (x, y, yaw). A box's centre is at least half its width off every base
     it stands beside."""
-    hl, hw = FOOTPRINT_M[0] / 2 + margin_m, FOOTPRINT_M[1] / 2 + margin_m
-    for b in bases:
-        c, s = math.cos(float(b[2])), math.sin(float(b[2]))
-        dx, dy = float(xy[0] - b[0]), float(xy[1] - b[1])
-        if abs(c * dx + s * dy) <= hl and abs(-s * dx + c * dy) <= hw:
-            return True
-    return False
+    return bool(on_footprints(np.asarray(xy, dtype=float)[None, :2], bases, margin_m)[0])
 
 
 @dataclass
@@ -969,8 +963,8 @@ class Coordinator:
         replies = self._bids(robots, poses, T_obj, size, f"{tid}-{int(now * 1000) % 10**9}")
         if not replies and runner.stage == "negotiate" and runner.bid_retries < MAX_BID_RETRIES:
             # Nobody answered at all: no evidence that the grasps are out of reach (agents just
-            # started, a loaded machine). Ask again from the next tick, within the perception's
-            # time limit; the task fails when that runs out.
+            # started, a loaded machine). Ask again from the next tick, MAX_BID_RETRIES times;
+            # then the task fails as infeasible.
             log.warning("task %s: no robot answered the bids within %.0f s; asking again", tid, self.s.bid_timeout_s)
             runner.stage = "perceive"
             runner.bid_retries += 1
