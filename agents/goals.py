@@ -12,7 +12,6 @@ told to arrive together do arrive together.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +23,6 @@ from common.robot import RobotModel
 from common.se3 import (
     exp3,
     log3,
-    pose_from_xyzquat,
     pose_to_xyzquat,
     poses_from_xyzquat,
     wrap_angle,
