@@ -192,6 +192,18 @@ class FaultLab:
         ]
         if host in self.robots:
             args += ["-e", f"tcp/{self.net.hosts['sim'].ip}:{ZENOH_PORT}"]
+        elif host == "obs":
+            # The observer is the measuring instrument: it names every host, so that what it
+            # records after a partition heals is when the robot is reachable again, not when
+            # scouting happens to re-form the observer's own pair (a fresh-clone CI run once
+            # had the coordinator see d1 back and resume the task while the observer still had
+            # no link to d1 30 s after healing).
+            args += [
+                a
+                for h, spec in self.net.hosts.items()
+                if h != "obs"
+                for a in ("-e", f"tcp/{spec.ip}:{ZENOH_PORT}")
+            ]
         return args
 
     def start_process(self, name: str) -> ManagedProcess:

@@ -134,8 +134,18 @@ class Fleet:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     last = self.samples.get(key, [])[-1:]
-                    raise AssertionError(f"no matching message on {key} within {timeout_s} s; last: {last}")
+                    raise AssertionError(
+                        f"no matching message on {key} within {timeout_s} s; last: {last}"
+                        f"{self._diagnosis()}"
+                    )
                 self.cond.wait(min(left, 0.2))
+
+    def _diagnosis(self) -> str:
+        """What a timed-out wait should say besides its key: processes that exited (with the
+        end of their logs) and how far this observer's decoding is behind."""
+        dead = [f"\n{n} exited (rc {p.returncode}):\n{p.output()[-2000:]}"
+                for n, p in self.procs.items() if not p.alive()]  # fmt: skip
+        return f"; {self._inbox.qsize()} samples queued for decoding{''.join(dead)}"
 
     def latest(self, key: str) -> Message | None:
         with self.cond:

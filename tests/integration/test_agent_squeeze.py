@@ -55,10 +55,17 @@ def _state(f: Fleet, rid: str) -> RobotState:
 
 
 def _box(f: Fleet) -> np.ndarray:
-    """The box's true position now (x, y, z) [m]."""
-    t = f.wait_for(f.keys.sim_truth, lambda m: True, 5, after=time.monotonic())[1]
+    return _box_pose(f)[:3]
+
+
+def _box_pose(f: Fleet) -> np.ndarray:
+    """The box's true pose (x, y, z [m], quaternion w, x, y, z) at or after the last sim time seen. Sim time, not
+    this process's clock: on a loaded machine the observer's decoding can lag by seconds."""
+    c = f.latest(f.keys.sim_clock)
+    t0 = c.stamp if c is not None else 0.0
+    t = f.wait_for(f.keys.sim_truth, lambda m: m.stamp >= t0, 15)[1]
     assert isinstance(t, Truth)
-    return np.asarray(t.objects[0].pose[:3], dtype=float)
+    return np.asarray(t.objects[0].pose, dtype=float)
 
 
 def _box_z(f: Fleet) -> float:
@@ -80,9 +87,7 @@ def _wait_near(f: Fleet, targets: dict[str, np.ndarray], tol_m: float, timeout_s
 
 def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
     f = fleet
-    tr = f.wait_for(f.keys.sim_truth, lambda m: True, 5, after=time.monotonic())[1]
-    assert isinstance(tr, Truth)
-    p7 = tr.objects[0].pose
+    p7 = _box_pose(f)
     z0 = float(p7[2])
     T_obj = planar_pose(float(p7[0]), float(p7[1]), 2.0 * float(np.arctan2(p7[6], p7[3])), z0)
     x_faces = next(c for c in plan_grasps(SIZE, "flat") if c.name == "x faces")
@@ -122,7 +127,7 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
     zs = []
     end = times[-1] + 4.0
     while True:
-        _, c = f.wait_for(f.keys.sim_clock, lambda m: True, 5, after=time.monotonic())
+        _, c = f.wait_for(f.keys.sim_clock, lambda m: True, 15, after=time.monotonic())
         zs.append(_box_z(f) - z0)
         if c.stamp > end:
             break
