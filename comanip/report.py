@@ -263,7 +263,10 @@ def _plots(run_dir: Path, scenario: Any, rec: Any) -> None:
         ax.set_xlabel("sim time [s]")
         ax.set_ylabel("EE tracking error [m]")
         ax.grid(True, alpha=0.3)
-        ax.legend()
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
+        else:
+            ax.set_title("no end-effector goal was tracked")
         fig.tight_layout()
         fig.savefig(run_dir / "ee_tracking_error.png", dpi=110)
         plt.close(fig)

@@ -180,11 +180,15 @@ class PhaseConfig:
     gripper_open_tolerance_rad: float = 0.05
     release_backoff_m: float = 0.04
     height_tolerance_m: float = 0.02
-    #: Placing, the box is down when every end effector stands this far above its lowering
-    #: reference [m] for ``touchdown_s`` [s]: the floor stopped the box. Pads that slipped up the
-    #: box's faces in the carry hold it higher than the grasp says, and the reference goes on
-    #: below where the box can go. Still descending (by ``touchdown_still_m``), they are not down.
+    #: Placing, the box is down when an end effector stands this far above its lowering
+    #: reference [m], none is more than ``touchdown_below_m`` below its own, and none descends
+    #: (by ``touchdown_still_m``) for ``touchdown_s`` [s]: the floor stopped the box. Pads that
+    #: slipped up the box's faces in the carry hold it higher than the grasp says, and the
+    #: reference goes on below where the box can go; one robot's pads may have slipped and the
+    #: other's not (seed 1001: 5 cm and 1 cm; the time scaling then held the reference for the
+    #: lagging robot and the place waited for its timeout).
     touchdown_m: float = 0.025
+    touchdown_below_m: float = 0.01
     touchdown_s: float = 2.0
     touchdown_still_m: float = 0.005
     goal_tolerance_m: float = 0.05
@@ -299,8 +303,9 @@ class PhaseState:
     grip_distances: Mapping[str, float] | None = None
     #: The squeeze every robot holds the box with from the lift on [N] (0: ``squeeze_force_n``).
     squeeze_n: float = 0.0
-    #: Placing: since when every end effector has stood above its lowering reference, which
-    #: they no longer follow down (the box rests on the floor), or None; and their heights then.
+    #: Placing: since when the end effectors have stood still with one of them above its
+    #: lowering reference and none below its own (the box rests on the floor; see
+    #: ``PhaseConfig.touchdown_m``), or None; and their heights then.
     touchdown_since: float | None = None
     touchdown_z: Mapping[str, float] | None = None
 
@@ -578,9 +583,9 @@ def _carry_criterion(
         if held_up >= cfg.touchdown_s:
             return Criterion(
                 True,
-                f"box down: every end effector {cfg.touchdown_m} m or more above its lowering "
-                f"reference for {held_up:.1f} s (the floor stopped it: the pads hold it higher "
-                "than the grasp says)",
+                f"box down: an end effector {cfg.touchdown_m} m or more above its lowering "
+                f"reference, none below its own, all still for {held_up:.1f} s (the floor "
+                "stopped it: the pads hold it higher than the grasp says)",
             )
     if state.tau < end - 1e-9:
         return Criterion(False, f"tau {state.tau:.2f} s of {end:.2f} s")
@@ -1026,14 +1031,16 @@ def step(
         tau = min(tau, _segment_end(state.carry, state.phase))
         if state.phase == Phase.PLACE:
             z = {r: float(np.asarray(ee[r])[2, 3]) for r in plan.robots}
-            above = min(z[r] - float(refs[r][2, 3]) for r in plan.robots)
+            above_each = [z[r] - float(refs[r][2, 3]) for r in plan.robots]
+            above, lowest = max(above_each), min(above_each)
             since, z0 = state.touchdown_since, state.touchdown_z
-            if above < cfg.touchdown_m:
+            if above < cfg.touchdown_m or lowest < -cfg.touchdown_below_m:
                 since, z0 = None, None
             elif since is None or z0 is None or any(z0[r] - z[r] > cfg.touchdown_still_m for r in plan.robots):
                 since, z0 = now, z  # above the reference, and (again) standing still from now
             state = replace(state, touchdown_since=since, touchdown_z=z0)
             metrics["touchdown_above_m"] = above
+            metrics["touchdown_lowest_m"] = lowest
         state = replace(state, tau=tau, last_step_at=now, goal_seq=state.goal_seq + 1)
         metrics.update(tau=tau, rate=rate)
         goals = _trajectory_goals(plan, state, now, rate, cfg)

@@ -446,16 +446,18 @@ def test_silence_is_judged_against_the_newest_news_not_a_starved_observers_clock
     assert r.state.phase == Phase.HELD and "d1 silent" in r.state.reason, r.state.reason
 
 
-def test_a_box_the_floor_stops_above_the_place_height_is_down() -> None:
+@pytest.mark.parametrize("slipped_m", [(0.05, 0.05), (0.05, 0.01)])
+def test_a_box_the_floor_stops_above_the_place_height_is_down(slipped_m: tuple[float, float]) -> None:
     """Pads that slipped up the box's faces in the carry hold it higher than the grasp says:
-    lowering it, the end effectors stop 5 cm above their references (the floor stopped the box)
-    and stay there; that is the box down, not a place that waits for its timeout."""
+    lowering it, the end effectors stop above their references (the floor stopped the box) and
+    stay there; that is the box down, not a place that waits for its timeout. One robot's pads
+    may have slipped 5 cm and the other's 1 cm (seed 1001)."""
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     while res.state.phase != Phase.PLACE:
         res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
-    floor = {r: float(robots.ee[r][2, 3]) - 0.05 for r in plan.robots}
+    floor = {r: float(robots.ee[r][2, 3]) - 0.1 + up for r, up in zip(plan.robots, slipped_m, strict=True)}
     now = res.state.entered_at
     robots.apply(res.goals)
     while res.state.phase == Phase.PLACE and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0:
@@ -467,7 +469,31 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down() -> None:
     assert res.state.phase == Phase.RELEASE, res.criterion.detail
     assert "box down" in res.state.reason
     # The release starts from where the pads hold the box, not from the nominal place pose.
-    assert res.state.T_world_obj[2, 3] == pytest.approx(plan.start_z_m + 0.05, abs=0.01)
+    assert res.state.T_world_obj[2, 3] == pytest.approx(plan.start_z_m + sum(slipped_m) / 2, abs=0.01)
+
+
+def test_a_box_still_lowered_by_one_robot_is_not_down() -> None:
+    """One end effector held up (its pads slipped) while the other goes on below its own
+    reference is no touchdown: the box is still coming down (or tilting) on that side."""
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.PLACE:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    a, b = plan.robots
+    stop_a = float(robots.ee[a][2, 3]) - 0.05
+    now = res.state.entered_at
+    robots.apply(res.goals)
+    while res.state.phase == Phase.PLACE and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0:
+        now += 0.05
+        robots.ee[a][2, 3] = max(float(robots.ee[a][2, 3]), stop_a)
+        res = step(plan, res.state, robots.observe(now), CFG)
+        robots.apply(res.goals)
+        # b sinks 2 cm below its reference and stays there (after FakeRobots put it on it).
+        ref_b = pose_from_xyzquat(res.goals[b].traj_poses[0]) if b in res.goals and res.goals[b].traj_poses.size else None
+        if ref_b is not None:
+            robots.ee[b][2, 3] = float(ref_b[2, 3]) - 0.02
+    assert not (res.state.phase == Phase.RELEASE and "box down" in res.state.reason), res.state.reason
 
 
 def test_the_approach_ends_short_of_the_pre_grasps_and_all_go_the_rest_together() -> None:
