@@ -47,6 +47,24 @@ from sim.world import RenderUnavailableError, SimWorld
 log = logging.getLogger(__name__)
 
 
+# A paced simulator that fell behind its schedule (the machine starved it) runs at most this
+# far behind [s of wall time]: the rest it drops instead of running faster than its rate to make
+# up for it. The robots' drivers and control loops keep the rate, not a burst of sim time they
+# cannot follow, in which every arm runs on its last command (in a contact log of a lift both
+# carriers' pads left the box's faces at once, for 10-20 ms, several times a second).
+PACING_MAX_LAG_S = 0.02
+
+
+def pace(sim_elapsed_s: float, wall_elapsed_s: float, rate: float, max_lag_s: float = PACING_MAX_LAG_S) -> tuple[float, float]:
+    """How long to wait before the next step [s], and how much of the wall clock's lead to drop
+    from the schedule [s], for a simulator paced at ``rate`` that has run ``sim_elapsed_s`` of
+    sim time in ``wall_elapsed_s`` since its schedule began."""
+    ahead = sim_elapsed_s / rate - wall_elapsed_s
+    if ahead >= 0.0:
+        return ahead, 0.0
+    return 0.0, max(0.0, -ahead - max_lag_s)
+
+
 def encode_png(rgb: np.ndarray) -> bytes:
     """A PNG file of an (H, W, 3) uint8 image (no imaging library needed)."""
     h, w, _ = rgb.shape
@@ -76,6 +94,8 @@ class NodeStats:
     snapshots: int = 0
     wall_s: float = 0.0
     sim_s: float = 0.0
+    #: Wall time the paced loop fell behind its schedule and dropped (``pace``) [s].
+    paced_drops_s: float = 0.0
 
     @property
     def rtf(self) -> float:
@@ -165,7 +185,7 @@ class SimNode:
         """Step and publish until ``stop`` is set (or ``duration_s`` of sim time has passed)."""
         w = self.world
         k = w.control_every
-        t_wall0 = time.perf_counter()
+        t_wall0 = t_start = time.perf_counter()
         t_sim0 = w.time
         window = (t_wall0, t_sim0)
         next_view = t_wall0
@@ -191,10 +211,13 @@ class SimNode:
                 viewer.sync()
                 next_view = now + 1 / 30
             if self.rate is not None:
-                ahead = (w.time - t_sim0) / self.rate - (now - t_wall0)
-                if ahead > 0:
-                    stop.wait(ahead)
-        self.stats.wall_s = time.perf_counter() - t_wall0
+                wait, drop = pace(w.time - t_sim0, now - t_wall0, self.rate)
+                t_wall0 += drop
+                if drop > 0.0:
+                    self.stats.paced_drops_s += drop
+                if wait > 0:
+                    stop.wait(wait)
+        self.stats.wall_s = time.perf_counter() - t_start
         self.stats.sim_s = w.time - t_sim0
         return self.stats
 

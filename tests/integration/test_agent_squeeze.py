@@ -39,7 +39,10 @@ def fleet(tmp_path_factory):
     wf = tmp / "world.yaml"
     wf.write_text(world.to_yaml())
     with Fleet(tmp, fleet="squeeze") as f:
-        f.start_sim(wf)
+        # Half real time: at 1.0 the simulator, two agents and this process's router overrun the
+        # two cores of the machine this runs on, and the agents go without states (the demo's
+        # `--rate auto` is 0.5 here for the same reason).
+        f.start_sim(wf, rate="0.5")
         for rid in ("d1", "d2"):
             f.start_agent(rid)
         f.wait_alive({f.keys.robot_alive("d1"), f.keys.robot_alive("d2"), f.keys.sim_alive}, 90)
@@ -66,6 +69,16 @@ def _box_pose(f: Fleet) -> np.ndarray:
     t = f.wait_for(f.keys.sim_truth, lambda m: m.stamp >= t0, 15)[1]
     assert isinstance(t, Truth)
     return np.asarray(t.objects[0].pose, dtype=float)
+
+
+def _logs(f: Fleet) -> str:
+    """The agents' and the simulator's last log lines, for a failure to say what they did."""
+    out = []
+    for name in ("agent-d1", "agent-d2", "sim"):
+        path = f.tmp / f"{name}.log"
+        lines = path.read_text(errors="replace").splitlines()[-25:] if path.exists() else []
+        out.append(f"--- {name}:\n" + "\n".join(lines))
+    return "\n".join(out)
 
 
 def _box_z(f: Fleet) -> float:
@@ -132,7 +145,7 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
         if c.stamp > end:
             break
     print(f"lifted {lifted * 100:.1f} cm, then over 4 s held between {min(zs) * 100:.1f} and {max(zs) * 100:.1f} cm")
-    assert lifted > 0.08
-    assert min(zs) > 0.08
+    assert lifted > 0.08, _logs(f)
+    assert min(zs) > 0.08, _logs(f)
     for r in grasp:
         assert _state(f, r).mode != "fault"
