@@ -213,8 +213,7 @@ class SimNode:
             if self.rate is not None:
                 wait, drop = pace(w.time - t_sim0, now - t_wall0, self.rate)
                 t_wall0 += drop
-                if drop > 0.0:
-                    self.stats.paced_drops_s += drop
+                self.stats.paced_drops_s += drop
                 if wait > 0:
                     stop.wait(wait)
         self.stats.wall_s = time.perf_counter() - t_start

@@ -489,10 +489,8 @@ def test_a_box_still_lowered_by_one_robot_is_not_down() -> None:
         robots.ee[a][2, 3] = max(float(robots.ee[a][2, 3]), stop_a)
         res = step(plan, res.state, robots.observe(now), CFG)
         robots.apply(res.goals)
-        # b sinks 2 cm below its reference and stays there (after FakeRobots put it on it).
-        ref_b = pose_from_xyzquat(res.goals[b].traj_poses[0]) if b in res.goals and res.goals[b].traj_poses.size else None
-        if ref_b is not None:
-            robots.ee[b][2, 3] = float(ref_b[2, 3]) - 0.02
+        if b in res.goals:
+            robots.ee[b][2, 3] -= 0.02  # b goes on 2 cm below the reference it was just put on
     assert not (res.state.phase == Phase.RELEASE and "box down" in res.state.reason), res.state.reason
 
 
