@@ -29,6 +29,7 @@ from agents.driver import Driver, DriverCommand, DriverState, SimDriver
 from agents.goals import ActiveGoal, GoalRejectedError, check_goal, goal_error
 from agents.mpc import horizon_kinematics, robot_spheres
 from agents.perception import detect_boxes, points_to_world
+from agents.safety import Neighbour, filter_base_twist
 from agents.settings import AgentSettings
 from common.keys import Keys
 from common.messages import (
@@ -60,6 +61,10 @@ CONTROL_WAIT_S = 0.02  # the control loop's wait for a driver state (it runs at 
 STALLED_LOOP_S = 0.1
 STALL_GRACE_S = 0.01
 GRIPPER_SPHERES = 3  # the last spheres of robot_spheres cover the gripper (may touch objects)
+
+
+# A peer's last state is moved on by its own rates for at most this long [s] (its age).
+PEER_EXTRAPOLATE_S = 0.2
 
 
 @dataclass
@@ -115,6 +120,8 @@ class Agent:
         self.plan: ControlPlan | None = None
         self.plan_id = 0
         self.peers: dict[str, Peer] = {}
+        self.safety_interventions = 0
+        self._safety_logged = -1e9
         self.gripper: GripperCommand | None = None
         self.stop_event = threading.Event()
         self.mpc_rate_hz = 0.0
@@ -273,9 +280,40 @@ class Agent:
         if self.robot.has_arm and goal.goal.ee_force_n > 0.0:
             dt = st.stamp - self._last_command_stamp if self._last_command_stamp is not None else 0.0
             self._last_command_stamp = st.stamp
-            return self.controller.contact_command(st.q, u, goal, st.stamp, gripper, min(dt, 0.1))
+            return self._keep_clear(st, self.controller.contact_command(st.q, u, goal, st.stamp, gripper, min(dt, 0.1)))
         self._last_command_stamp = None
-        return DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
+        return self._keep_clear(st, DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper))
+
+    def _keep_clear(self, st: DriverState, cmd: DriverCommand) -> DriverCommand:
+        """The base command through the safety filter (:mod:`agents.safety`): every peer's
+        footprint, where its last state puts it now (extrapolated at most PEER_EXTRAPOLATE_S),
+        stays ``safety_clearance_m`` away. A peer that went silent is still physically there."""
+        if self.s.safety_clearance_m <= 0.0:
+            return cmd
+        with self.lock:
+            states = [p.state for p in self.peers.values() if p.state is not None]
+        near = []
+        for ps in states:
+            if ps.q.shape[0] < 3 or ps.dq.shape[0] < 3:
+                continue
+            ahead = float(np.clip(st.stamp - ps.stamp, 0.0, PEER_EXTRAPOLATE_S))
+            pose = ps.q[:3] + ps.dq[:3] * ahead
+            near.append(Neighbour((float(pose[0]), float(pose[1]), float(pose[2]))))
+        if not near:
+            return cmd
+        kind = "omni" if self.robot.base.kind == "omni" else "diff"
+        res = filter_base_twist(st.q[:3], cmd.base_twist, near, self.s.safety_clearance_m,
+                                self.s.safety_rate_per_s, kind)  # fmt: skip
+        if not res.active:
+            return cmd
+        self.safety_interventions += 1
+        if st.stamp - self._safety_logged >= 2.0:
+            self._safety_logged = st.stamp
+            log.info("safety filter: a peer's footprint %.3f m away (keeping %.2f m); base command %s -> %s "
+                     "(%d interventions)", res.min_gap_m, self.s.safety_clearance_m,
+                     np.round(cmd.base_twist, 3).tolist(), np.round(res.twist, 3).tolist(),
+                     self.safety_interventions)  # fmt: skip
+        return dataclasses.replace(cmd, base_twist=res.twist)
 
     # --- MPC loop --------------------------------------------------------------------------
     def _mpc_loop(self) -> None:

@@ -52,6 +52,10 @@ class AgentSettings(BaseModel):
     peer_obstacle_clearance_m: float = Field(default=0.10, ge=0.0, le=1.0)
     peer_yield_m: float = Field(default=0.10, ge=0.0, le=1.0)
     peer_base_clearance_m: float = Field(default=0.0, ge=0.0, le=1.0)
+    # Safety filter on every base command (agents/safety.py): the footprint gap to every peer
+    # kept at least this [m] (0: off), closing at most at this rate per metre of gap [1/s].
+    safety_clearance_m: float = Field(default=0.12, ge=0.0, le=1.0)
+    safety_rate_per_s: float = Field(default=2.0, gt=0.0, le=20.0)
     # Goals.
     goal_tolerance_m: float = Field(default=0.01, gt=0.0, le=0.5)
     goal_tolerance_rad: float = Field(default=0.02, gt=0.0, le=1.0)

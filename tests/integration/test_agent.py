@@ -119,6 +119,40 @@ def test_bid_reports_feasibility_and_eta(fleet):
     assert "unreachable" in reply.reasons[2]
 
 
+def footprint_gap(a, b) -> float:
+    from comanip.report import footprint_distance
+
+    return footprint_distance(tuple(a[:3]), tuple(b[:3]))
+
+
+def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
+    s1, s2 = state(fleet, "d1"), state(fleet, "d2")
+    # Crossing paths: each heads for a point beyond the other's start, through the middle.
+    g1 = np.array([0.6, 0.9, 0.0])
+    g2 = np.array([0.6, -0.9, 0.0])
+    t0 = time.monotonic()
+    # d2 sets off a moment after d1, so that they meet mid-crossing rather than at its centre.
+    for rid, g, s in (("d1", g1, s1), ("d2", g2, s2)):
+        assert send_goal(fleet, rid, Goal(goal_id=f"cross-{rid}", kind="base", base_pose=g, stamp=s.stamp)).accepted
+        fleet.wait_for(fleet.keys.robot_state(rid), lambda m, g=f"cross-{rid}": m.goal_id == g and not m.goal_reached, 10)
+        if rid == "d1":
+            fleet.wait_for(fleet.keys.robot_state("d1"), lambda m: float(np.linalg.norm(m.q[:2] - s1.q[:2])) > 0.3, 20)
+            s2 = state(fleet, "d2")
+    gaps = []
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        a, b = state(fleet, "d1"), state(fleet, "d2")
+        gaps.append(footprint_gap(a.q, b.q))
+        if a.goal_reached and b.goal_reached:
+            break
+        time.sleep(0.02)
+    assert state(fleet, "d1").goal_reached and state(fleet, "d2").goal_reached
+    assert min(gaps) >= 0.10, f"closest footprint gap {min(gaps):.3f} m"
+    # d2's plans list d1's plans as obstacles.
+    _, p2 = fleet.wait_for(fleet.keys.robot_plan("d2"), lambda m: "d1" in m.peer_plans, 5, after=t0)
+    assert p2.peer_plans["d1"] > 0
+
+
 def test_peer_plan_change_is_seen_within_two_cycles(fleet):
     """A's new plan is in B's next two plans. A measurement during which A itself went into
     fault (no driver state for 0.2 s on this loaded machine: its MPC publishes nothing then, and

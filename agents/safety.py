@@ -1,0 +1,211 @@
+"""Base safety filter: the footprints of two robots stay apart whatever the MPC commands (pure).
+
+The MPC keeps peers' collision spheres at a distance through soft barrier terms, at its own
+rate and with the latency of their Plans; on a loaded machine a cycle can come late, and two
+bases crossing each other's paths came within centimetres. This filter runs at the driver rate
+on every base command. For each peer it takes the nearest points of the two rectangular
+footprints (gap ``d``, unit normal ``n`` from the peer's point to this robot's) and keeps the
+command in the half-plane of a control barrier function with shared responsibility::
+
+    n . v_own(p_own)  >=  -(rate_per_s / 2) (d - clearance_m)
+
+so that, with both robots filtering, ``d' >= -rate_per_s (d - clearance_m)``: the gap never
+closes below ``clearance_m`` and opens again if it is below. ``v_own(p)`` is the world velocity
+of the footprint point ``p`` under the commanded body twist. The command is the closest twist to
+the MPC's (a weighted least-squares projection onto the half-planes, Hildreth's method) and is
+unchanged when every peer is clear.
+
+Units: m, rad, s. A pose is ``(x, y, yaw)`` in the world; a twist ``(v_x, v_y, omega)`` (omni) or
+``(v, omega)`` (differential) in the base frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from common.description import FOOTPRINT_M
+from common.errors import InvalidInputError
+
+Array = NDArray[np.float64]
+
+FOOTPRINT_HALF_M = (FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2)
+# The rotation rate counts as the motion of a point this far from the base centre [m] in the
+# projection (a corner of the Dingo-O footprint is 0.43 m out).
+ROTATION_LEVER_M = 0.43
+# Peers farther than this beyond the clearance are not looked at [m] (at 0.5 m/s and a rate of
+# 2/s the barrier binds within 0.5 m of the clearance).
+ACTIVE_RANGE_M = 1.0
+_ITERATIONS = 30
+# Vertex-edge pairs this much farther than the gap are constrained too [m].
+PAIR_BAND_M = 0.10
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """A peer's footprint: its pose now (extrapolated to this robot's state stamp) and half
+    extents [m]."""
+
+    pose: tuple[float, float, float]
+    half_m: tuple[float, float] = FOOTPRINT_HALF_M
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    twist: Array
+    min_gap_m: float  # nearest footprint gap to any peer [m] (inf: none)
+    active: bool  # the command was changed
+
+
+def footprint_corners(pose: ArrayLike, half_m: tuple[float, float] = FOOTPRINT_HALF_M) -> Array:
+    """(4, 2) corners of a footprint, counter-clockwise."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=float)[:3])
+    hl, hw = half_m
+    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return local @ np.array([[c, s], [-s, c]]) + (x, y)
+
+
+def _inside(p: Array, poly: Array) -> bool:
+    """Whether ``p`` lies in the convex counter-clockwise polygon ``poly``."""
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) < 0.0:
+            return False
+    return True
+
+
+def _vertices_to_edges(p: Array, poly: Array) -> tuple[Array, Array]:
+    """Distances (V, E) from each vertex of ``p`` to each edge of ``poly`` and the nearest
+    points (V, E, 2) on the edges."""
+    a = poly
+    ab = np.roll(poly, -1, axis=0) - a  # (E, 2)
+    rel = p[:, None, :] - a[None, :, :]  # (V, E, 2)
+    t = np.clip((rel * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    q = a[None] + t[..., None] * ab[None]
+    return np.hypot(*np.moveaxis(p[:, None, :] - q, -1, 0)), q
+
+
+def _vertex_edge_pairs(a: Array, b: Array) -> list[tuple[float, Array, Array]]:
+    """(distance, point on a, point on b) from every vertex of each polygon to its nearest point
+    on every edge of the other."""
+    out = []
+    d_ab, q_ab = _vertices_to_edges(a, b)
+    d_ba, q_ba = _vertices_to_edges(b, a)
+    for (i, j), d in np.ndenumerate(d_ab):
+        out.append((float(d), a[i], q_ab[i, j]))
+    for (i, j), d in np.ndenumerate(d_ba):
+        out.append((float(d), q_ba[i, j], b[i]))
+    return out
+
+
+def _overlap(a: Array, b: Array) -> bool:
+    return any(_inside(p, b) for p in a) or any(_inside(p, a) for p in b)
+
+
+def nearest_points(a: Array, b: Array) -> tuple[float, Array, Array]:
+    """Gap [m] between two convex counter-clockwise polygons (0 when they overlap) and the
+    nearest points on each (for overlapping ones: their centroids)."""
+    if _overlap(a, b):
+        return 0.0, a.mean(axis=0), b.mean(axis=0)
+    return min(_vertex_edge_pairs(a, b), key=lambda t: t[0])
+
+
+def filter_base_twist(
+    pose: ArrayLike,
+    twist: ArrayLike,
+    peers: list[Neighbour],
+    clearance_m: float,
+    rate_per_s: float,
+    kind: str = "omni",
+    half_m: tuple[float, float] = FOOTPRINT_HALF_M,
+) -> FilterResult:
+    """The body twist nearest ``twist`` that keeps every peer's footprint clear (see the module
+    docstring). ``pose``: this robot's pose; ``kind``: ``omni`` or ``diff``."""
+    if kind not in ("omni", "diff"):
+        raise InvalidInputError(f"base kind {kind!r} is not valid: use omni or diff")
+    if not (math.isfinite(clearance_m) and clearance_m >= 0):
+        raise InvalidInputError(f"clearance_m = {clearance_m} is not valid: give a finite value >= 0")
+    if not (math.isfinite(rate_per_s) and rate_per_s > 0):
+        raise InvalidInputError(f"rate_per_s = {rate_per_s} is not valid: give a finite value > 0")
+    p = np.asarray(pose, dtype=float)[:3]
+    u0 = np.asarray(twist, dtype=float).copy()
+    nu = 3 if kind == "omni" else 2
+    if u0.shape != (nu,) or not np.all(np.isfinite(u0)) or not np.all(np.isfinite(p)):
+        raise InvalidInputError(f"pose {p.tolist()} / twist {u0.tolist()} are not valid for a {kind} base")
+    own = footprint_corners(p, half_m)
+    c, si = math.cos(float(p[2])), math.sin(float(p[2]))
+    rows: list[Array] = []
+    bounds: list[Array] = []
+    min_gap = math.inf
+    for nb in peers:
+        if math.hypot(nb.pose[0] - p[0], nb.pose[1] - p[1]) > ACTIVE_RANGE_M + clearance_m + 2 * math.hypot(*half_m):
+            continue
+        other = footprint_corners(nb.pose, nb.half_m)
+        if _overlap(own, other):  # away from the peer's centre
+            gap = 0.0
+            d = np.zeros(1)
+            pa = own.mean(axis=0)[None]
+            normal = (p[:2] - np.asarray(nb.pose[:2], dtype=float))[None]
+        else:
+            d_ab, q_ab = _vertices_to_edges(own, other)
+            d_ba, q_ba = _vertices_to_edges(other, own)
+            d = np.concatenate([d_ab.ravel(), d_ba.ravel()])
+            pa = np.concatenate([np.repeat(own, len(other), axis=0), q_ba.reshape(-1, 2)])
+            pb = np.concatenate([q_ab.reshape(-1, 2), np.repeat(other, len(own), axis=0)])
+            gap = float(d.min())
+            keep = d <= gap + PAIR_BAND_M
+            d, pa, normal = d[keep], pa[keep], (pa - pb)[keep]
+        min_gap = min(min_gap, gap)
+        if gap > clearance_m + ACTIVE_RANGE_M:
+            continue
+        norm = np.hypot(normal[:, 0], normal[:, 1])
+        ok = norm > 1e-9
+        if not np.any(ok):
+            continue
+        n = normal[ok] / norm[ok, None]
+        r = pa[ok] - p[:2]
+        spin = n[:, 1] * r[:, 0] - n[:, 0] * r[:, 1]  # n . (omega x r) per unit omega
+        along_x = n[:, 0] * c + n[:, 1] * si  # n . (R e_x)
+        if kind == "omni":
+            rows.append(np.column_stack([along_x, -n[:, 0] * si + n[:, 1] * c, spin]))
+        else:
+            rows.append(np.column_stack([along_x, spin]))
+        bounds.append(-0.5 * rate_per_s * (d[ok] - clearance_m))
+    if not rows:
+        return FilterResult(u0, min_gap, False)
+    A, b = np.concatenate(rows), np.concatenate(bounds)
+    if np.all(A @ u0 >= b - 1e-12):
+        return FilterResult(u0, min_gap, False)
+    return FilterResult(_project(u0, A, b), min_gap, True)
+
+
+def _project(u0: Array, A: Array, b: Array) -> Array:
+    """``argmin (u - u0)' W (u - u0)`` subject to ``A u >= b``, W weighting the rotation by
+    ROTATION_LEVER_M: Hildreth's dual coordinate ascent on the few rows, in plain floats."""
+    nu = u0.size
+    w_inv = [1.0] * (nu - 1) + [1.0 / ROTATION_LEVER_M**2]
+    rows = A.tolist()
+    bs = b.tolist()
+    u = u0.tolist()
+    g = [sum(w * a * a for w, a in zip(w_inv, row, strict=True)) for row in rows]
+    lam = [0.0] * len(rows)
+    for _ in range(_ITERATIONS):
+        moved = 0.0
+        for i, row in enumerate(rows):
+            if g[i] <= 1e-12:
+                continue
+            au = sum(a * x for a, x in zip(row, u, strict=True))
+            new = max(0.0, lam[i] + (bs[i] - au) / g[i])
+            dl = new - lam[i]
+            if dl != 0.0:
+                lam[i] = new
+                for k in range(nu):
+                    u[k] += w_inv[k] * row[k] * dl
+                moved = max(moved, abs(dl))
+        if moved < 1e-10:
+            break
+    return np.array(u)
