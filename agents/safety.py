@@ -36,9 +36,6 @@ FOOTPRINT_HALF_M = (FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2)
 # The rotation rate counts as the motion of a point this far from the base centre [m] in the
 # projection (a corner of the Dingo-O footprint is 0.43 m out).
 ROTATION_LEVER_M = 0.43
-# Peers farther than this beyond the clearance are not looked at [m] (at 0.5 m/s and a rate of
-# 2/s the barrier binds within 0.5 m of the clearance).
-ACTIVE_RANGE_M = 1.0
 _ITERATIONS = 30
 # Vertex-edge pairs this much farther than the gap are constrained too [m].
 PAIR_BAND_M = 0.10
@@ -56,7 +53,7 @@ class Neighbour:
 @dataclass(frozen=True)
 class FilterResult:
     twist: Array
-    min_gap_m: float  # nearest footprint gap to any peer [m] (inf: none)
+    min_gap_m: float  # nearest footprint gap to any peer looked at [m] (inf: none near)
     active: bool  # the command was changed
 
 
@@ -136,14 +133,23 @@ def filter_base_twist(
     nu = 3 if kind == "omni" else 2
     if u0.shape != (nu,) or not np.all(np.isfinite(u0)) or not np.all(np.isfinite(p)):
         raise InvalidInputError(f"pose {p.tolist()} / twist {u0.tolist()} are not valid for a {kind} base")
+    # The barrier can bind only where the allowed closing speed, (rate / 2) (gap - clearance),
+    # is below the fastest a footprint point moves under this twist: a peer whose centre is
+    # farther than that (plus both footprints' circumradii) is skipped without geometry.
+    lin = math.hypot(float(u0[0]), float(u0[1])) if kind == "omni" else abs(float(u0[0]))
+    point_speed = lin + abs(float(u0[-1])) * math.hypot(*half_m)
+    reach = clearance_m + 2.0 * point_speed / rate_per_s + 1e-3
+    peers = [nb for nb in peers
+             if math.hypot(nb.pose[0] - p[0], nb.pose[1] - p[1])
+             - math.hypot(*half_m) - math.hypot(*nb.half_m) < reach]  # fmt: skip
+    if not peers:
+        return FilterResult(u0, math.inf, False)
     own = footprint_corners(p, half_m)
     c, si = math.cos(float(p[2])), math.sin(float(p[2]))
     rows: list[Array] = []
     bounds: list[Array] = []
     min_gap = math.inf
     for nb in peers:
-        if math.hypot(nb.pose[0] - p[0], nb.pose[1] - p[1]) > ACTIVE_RANGE_M + clearance_m + 2 * math.hypot(*half_m):
-            continue
         other = footprint_corners(nb.pose, nb.half_m)
         if _overlap(own, other):  # away from the peer's centre
             gap = 0.0
@@ -160,7 +166,7 @@ def filter_base_twist(
             keep = d <= gap + PAIR_BAND_M
             d, pa, normal = d[keep], pa[keep], (pa - pb)[keep]
         min_gap = min(min_gap, gap)
-        if gap > clearance_m + ACTIVE_RANGE_M:
+        if gap >= reach:
             continue
         norm = np.hypot(normal[:, 0], normal[:, 1])
         ok = norm > 1e-9
