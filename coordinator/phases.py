@@ -174,6 +174,13 @@ class PhaseConfig:
     #: tolerance: a robot still 5 cm out is still moving its base, and that slow part of the
     #: motion would fall into the synchronized stretch).
     staging_tolerance_m: float = 0.015
+    #: During the approach a perceived box this far from the one the goals were made for [m,
+    #: rad] moves the goals (re-sent): the staging criterion and the goals stay on one box. In
+    #: the pre-grasp the box is not moved any more: the arms at its faces pull the lidars'
+    #: views off it (seed 1016: a 2.5 cm drift after every robot had reached its pre-grasp,
+    #: which the criterion then measured against and the goals never followed).
+    approach_correction_m: float = 0.01
+    approach_correction_rad: float = 0.02
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0
@@ -1045,14 +1052,17 @@ def step(
         metrics.update(tau=tau, rate=rate)
         goals = _trajectory_goals(plan, state, now, rate, cfg)
     elif (
-        state.phase in (Phase.APPROACH, Phase.PRE_GRASP)
+        state.phase == Phase.APPROACH
         and obs.object_pose is not None
         and now - obs.object_stamp <= cfg.max_observation_age_s
     ):
         seen = align_yaw(
             np.asarray(obs.object_pose, dtype=float), state.T_world_obj, obs.object_yaw_period_rad
         )
-        state = replace(state, T_world_obj=seen)
+        dp, dr = _pose_error(seen, state.T_world_obj)
+        if dp > cfg.approach_correction_m or dr > cfg.approach_correction_rad:
+            state = replace(state, T_world_obj=seen, goal_seq=state.goal_seq + 1)
+            goals = entry_goals(plan, state, cfg)
     crit = evaluate(plan, state, obs, cfg)
     if (
         state.phase == Phase.GRASP

@@ -285,6 +285,43 @@ def test_a_perceived_box_turned_by_its_symmetry_keeps_each_robot_on_its_grasp() 
     assert align_yaw(seen, plan.T_world_obj, np.pi / 2)[0, 0] == pytest.approx(1.0)
 
 
+def test_an_approach_correction_moves_the_goals_and_a_small_one_does_not() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    small = plan.T_world_obj @ object_pose((0.005, 0.0, 0.0), 0.0)
+    r = step(plan, res.state, robots.observe(1.0, object_pose=small, object_stamp=1.0), CFG)
+    assert r.goals == {}
+    np.testing.assert_allclose(r.state.T_world_obj, plan.T_world_obj)
+    moved = plan.T_world_obj @ object_pose((0.03, 0.0, 0.0), 0.0)
+    r = step(plan, r.state, robots.observe(1.1, object_pose=moved, object_stamp=1.1), CFG)
+    # The goals follow the box the criterion now measures against, on the same schedule.
+    assert set(r.goals) == set(ROBOTS) and r.state.goal_seq == res.state.goal_seq + 1
+    for rid, g in r.goals.items():
+        shift = pose_from_xyzquat(g.ee_pose)[:3, 3] - pose_from_xyzquat(res.goals[rid].ee_pose)[:3, 3]
+        np.testing.assert_allclose(shift, moved[:3, 3] - plan.T_world_obj[:3, 3], atol=1e-9)
+        assert g.arrive_at == res.goals[rid].arrive_at
+    np.testing.assert_allclose(r.state.T_world_obj, moved)
+
+
+def test_a_perceived_drift_in_the_pre_grasp_does_not_move_the_pre_grasps() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    now = 0.0
+    while res.state.phase != Phase.PRE_GRASP:
+        robots.apply(res.goals)
+        now += 0.05
+        res = step(plan, res.state, robots.observe(now), CFG)
+    robots.apply(res.goals)  # every robot at its pre-grasp
+    # The arms at the faces pull the lidars' view 2.5 cm off the box (seed 1016).
+    drift = res.state.T_world_obj @ object_pose((0.0, 0.025, 0.0), 0.0)
+    now = max(now, res.state.entered_at + CFG.staging_motion_s) + 0.05
+    r = step(plan, res.state, robots.observe(now, object_pose=drift, object_stamp=now), CFG)
+    assert r.state.phase == Phase.GRASP, r.criterion.detail
+    np.testing.assert_allclose(r.state.T_world_obj, res.state.T_world_obj)
+
+
 def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
