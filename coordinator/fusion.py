@@ -50,6 +50,9 @@ class FusionConfig:
     min_quality: float = 0.05
     min_points: int = 10
     square_tolerance_m: float = 0.02
+    #: A detection whose length and width differ by less than this [m] has no long axis of
+    #: its own (see :func:`fuse_detections`).
+    ambiguous_axes_m: float = 0.05
     size_tolerance_m: float = 0.10
     outlier_chi2: float = 16.0  # about 3 sigma over 4 degrees of freedom
     reference_sigma: tuple[float, float, float, float] = (0.02, 0.02, 0.02, 0.05)  # m, m, m, rad
@@ -146,14 +149,26 @@ def fuse_detections(
         )
     canon = [_canonical(d) for d in usable]
     sizes = np.array([c[0] for c in canon])
-    med_size = np.median(sizes, axis=0)
+    raw_yaws = [c[1] for c in canon]
+    # A detection whose two sides came out (nearly) equal cannot tell its long axis from its
+    # short one: the long axis comes from the others, and it takes whichever of its two axes
+    # lies nearer (seed 1010: a 0.34 x 0.30 box seen as 0.31 x 0.31 turned by 90 degrees, an
+    # "outlier" that halved the fused quality below the coordinator's threshold).
+    ambiguous = np.abs(sizes[:, 0] - sizes[:, 1]) < cfg.ambiguous_axes_m
+    decided = ~ambiguous if np.any(~ambiguous) else np.ones(len(usable), dtype=bool)
+    med_size = np.median(sizes[decided], axis=0)
     period = math.pi / 2 if abs(med_size[0] - med_size[1]) < cfg.square_tolerance_m else math.pi
-    ref_yaw = _circular_median([c[1] for c in canon], period)
+    ref_yaw = _circular_median([raw_yaws[i] for i in np.flatnonzero(decided)], period)
+    for i in np.flatnonzero(~decided):
+        turned = raw_yaws[i] + math.pi / 2
+        if abs(_wrap_to(turned, ref_yaw, period) - ref_yaw) < abs(_wrap_to(raw_yaws[i], ref_yaw, period) - ref_yaw):
+            raw_yaws[i] = turned
+            sizes[i, [0, 1]] = sizes[i, [1, 0]]
     pos = np.array([d.position for d in usable], dtype=float)
     ref_pos = np.median(pos, axis=0)
     ref_var = np.square(np.asarray(cfg.reference_sigma, dtype=float))
 
-    yaws = np.array([_wrap_to(c[1], ref_yaw, period) for c in canon])
+    yaws = np.array([_wrap_to(y, ref_yaw, period) for y in raw_yaws])
     var = np.maximum(np.array([c[2] for c in canon]), cfg.min_variance)
     resid = np.column_stack([pos - ref_pos, yaws - ref_yaw])
     chi2 = np.sum(resid**2 / (var + ref_var), axis=1)

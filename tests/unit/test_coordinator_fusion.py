@@ -96,6 +96,24 @@ def test_square_boxes_fuse_yaw_modulo_half_pi() -> None:
     assert box.yaw == pytest.approx(0.31, abs=1e-6) and box.consistent
 
 
+def test_a_view_that_cannot_tell_the_long_axis_takes_it_from_the_others() -> None:
+    # Seed 1010: a 0.34 x 0.30 box; one robot sees both sides, another sees them as 0.31 x 0.31
+    # and puts its "long" axis on the short one (its yaw 90 degrees off).
+    size = (0.34, 0.30, 0.38)
+    sig = (0.04, 0.04, 0.05, 0.2)
+    good = det("d3", TRUTH_POS, 1.547, size=(0.36, 0.30, 0.4), sigma=sig, quality=1.0)
+    square = det("d4", TRUTH_POS + np.array([0.01, 0.02, 0.0]), 1.547 + math.pi / 2, size=(0.31, 0.31, 0.37), sigma=sig, quality=1.0)
+    box = fuse_detections([good, square], now=10.0)
+    assert box.robot_ids == ("d3", "d4") and box.consistent
+    assert box.yaw_period_rad == pytest.approx(math.pi)
+    assert _yaw_err(box.yaw, 1.547) < 0.05
+    assert box.size[0] > box.size[1]
+    # Both count: the quality is that of two agreeing views, not of one of two.
+    alone = fuse_detections([good], now=10.0)
+    assert box.quality > alone.quality
+    assert np.all(np.abs(box.size[:2] - np.array(size[:2])) < 0.03)
+
+
 def test_outliers_stale_and_weak_detections_are_rejected_with_reasons() -> None:
     dets = [
         det("d1", TRUTH_POS, 0.1),
