@@ -53,6 +53,14 @@ CONTACT_ENGAGE_M = 0.012
 # ... and this close across it [m]: once pressing, friction holds the pads where they are.
 CONTACT_ENGAGE_LATERAL_M = 0.015
 CONTACT_RAMP_S = 0.5
+# A face nearer than its reference stops the pads short of it: pads aligned across the tool
+# axis, within this of the reference along it [m], standing still (slower than
+# CONTACT_STILL_M_S along the axis) for CONTACT_STILL_S after the goal's profile has ended are
+# on the face, and press (seed 1016: a box estimate 1.3 cm too wide on one side stopped the
+# pads 13 mm short and the press never engaged).
+CONTACT_REACH_M = 0.05
+CONTACT_STILL_M_S = 0.01
+CONTACT_STILL_S = 0.3
 GRAVITY_M_S2 = 9.81
 # robot_spheres() lists the base footprint's three spheres first.
 BASE_SPHERES = 3
@@ -138,6 +146,8 @@ class Controller:
         self.base_scale = scale
         self._contact_target: Array | None = None
         self._engaged_at: float | None = None
+        self._still_since: float | None = None
+        self._last_along: tuple[float, float] | None = None  # (t, along) of the last command
         self.press_force_n = 0.0
         self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
@@ -177,7 +187,8 @@ class Controller:
                 z = ref[:3, 2]
                 along = float(e @ z)
                 lateral = float(np.linalg.norm(e - along * z))
-                if lateral <= CONTACT_ENGAGE_LATERAL_M and along >= -CONTACT_ENGAGE_M:
+                blocked = self._blocked(t, along, lateral, goal)
+                if lateral <= CONTACT_ENGAGE_LATERAL_M and (along >= -CONTACT_ENGAGE_M or blocked):
                     self._engaged_at = t
                     share = np.abs(self.robot.gravity_torques(q)[3:]) / self.arm_effort_nm
                     reach = float(np.hypot(*(ref[:2, 3] - q[:2])))
@@ -189,6 +200,19 @@ class Controller:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
         return self.press(q, u, min(ramp * goal.goal.ee_force_n, MAX_EE_FORCE_N), gripper, dt)
+
+    def _blocked(self, t: float, along: float, lateral: float, goal: ActiveGoal) -> bool:
+        """Whether the pads stand still short of the face's reference, at its end (see
+        CONTACT_REACH_M)."""
+        last, self._last_along = self._last_along, (t, along)
+        speed = abs(along - last[1]) / (t - last[0]) if last is not None and t > last[0] else math.inf
+        if (lateral > CONTACT_ENGAGE_LATERAL_M or along < -CONTACT_REACH_M or t < goal.end_time
+                or speed > CONTACT_STILL_M_S):  # fmt: skip
+            self._still_since = None
+            return False
+        if self._still_since is None:
+            self._still_since = t
+        return t - self._still_since >= CONTACT_STILL_S
 
     @property
     def pressing(self) -> bool:
@@ -262,6 +286,8 @@ class Controller:
         """Forget the contact (the next press engages afresh, from the joints)."""
         self._contact_target = None
         self._engaged_at = None
+        self._still_since = None
+        self._last_along = None
         self.press_force_n = 0.0
 
     def reference(self, goal: ActiveGoal, t: float, q: Array | None = None) -> Reference:

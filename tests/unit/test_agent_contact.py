@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.control import CONTACT_SLACK_M, Controller, press_scale
+from agents.control import (
+    CONTACT_REACH_M,
+    CONTACT_SLACK_M,
+    CONTACT_STILL_S,
+    Controller,
+    press_scale,
+)
 from agents.goals import GoalRejectedError, check_goal
 from agents.settings import AgentSettings
 from common.messages import Goal
@@ -164,6 +170,34 @@ def test_a_timed_press_engages_at_the_end_of_its_profile_not_on_the_way(controll
     assert not controller.pressing
     controller.contact_command(q, u, timed(0.005), 0.05, None, 0.01)
     assert controller.pressing
+    controller.end_contact()
+
+
+def test_pads_stopped_short_by_a_nearer_face_press_once_the_profile_has_ended(controller: Controller) -> None:
+    # The face is nearer than the box estimate put it: the pads stop on it short of their
+    # reference (seed 1016: 13 mm short, beyond the 12 mm at which a press engages).
+    q = home_configuration(ROBOT)
+    u = np.zeros(ROBOT.nv)
+
+    def timed(offset_m: float):
+        T = ROBOT.fk(q)
+        T[:3, 3] += offset_m * T[:3, 2]
+        goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=10.0, arrive_at=2.0)
+        return check_goal(goal, ROBOT, q, 0.0, ik_check=False)
+
+    def still(goal, t0: float, t1: float) -> bool:
+        for t in np.arange(t0, t1, 0.01):
+            controller.contact_command(q, u, goal, float(t), None, 0.01)
+        return controller.pressing
+
+    controller.end_contact()
+    short = timed(0.02)
+    assert not still(short, 1.5, 1.99), "before the profile's end the pads are still on their way"
+    assert not still(short, 2.0, 2.0 + CONTACT_STILL_S - 0.02)
+    assert still(short, 2.0 + CONTACT_STILL_S - 0.02, 2.0 + CONTACT_STILL_S + 0.03)
+    controller.end_contact()
+    # Standing still farther off than a face could be mistaken for: no press.
+    assert not still(timed(CONTACT_REACH_M + 0.01), 2.0, 3.0)
     controller.end_contact()
 
 
