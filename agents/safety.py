@@ -86,21 +86,19 @@ def _vertices_to_edges(p: Array, poly: Array) -> tuple[Array, Array]:
     return np.hypot(*np.moveaxis(p[:, None, :] - q, -1, 0)), q
 
 
-def _vertex_edge_pairs(a: Array, b: Array) -> list[tuple[float, Array, Array]]:
-    """(distance, point on a, point on b) from every vertex of each polygon to its nearest point
-    on every edge of the other."""
-    out = []
-    d_ab, q_ab = _vertices_to_edges(a, b)
-    d_ba, q_ba = _vertices_to_edges(b, a)
-    for (i, j), d in np.ndenumerate(d_ab):
-        out.append((float(d), a[i], q_ab[i, j]))
-    for (i, j), d in np.ndenumerate(d_ba):
-        out.append((float(d), q_ba[i, j], b[i]))
-    return out
-
-
 def _overlap(a: Array, b: Array) -> bool:
     return any(_inside(p, b) for p in a) or any(_inside(p, a) for p in b)
+
+
+def _vertex_edge_pairs(a: Array, b: Array) -> tuple[Array, Array, Array]:
+    """From every vertex of each polygon to its nearest point on every edge of the other: the
+    distances (P,), the points on ``a`` (P, 2) and the points on ``b`` (P, 2)."""
+    d_ab, q_ab = _vertices_to_edges(a, b)
+    d_ba, q_ba = _vertices_to_edges(b, a)
+    d = np.concatenate([d_ab.ravel(), d_ba.ravel()])
+    pa = np.concatenate([np.repeat(a, len(b), axis=0), q_ba.reshape(-1, 2)])
+    pb = np.concatenate([q_ab.reshape(-1, 2), np.repeat(b, len(a), axis=0)])
+    return d, pa, pb
 
 
 def nearest_points(a: Array, b: Array) -> tuple[float, Array, Array]:
@@ -108,7 +106,9 @@ def nearest_points(a: Array, b: Array) -> tuple[float, Array, Array]:
     nearest points on each (for overlapping ones: their centroids)."""
     if _overlap(a, b):
         return 0.0, a.mean(axis=0), b.mean(axis=0)
-    return min(_vertex_edge_pairs(a, b), key=lambda t: t[0])
+    d, pa, pb = _vertex_edge_pairs(a, b)
+    i = int(np.argmin(d))
+    return float(d[i]), pa[i], pb[i]
 
 
 def filter_base_twist(
@@ -157,11 +157,7 @@ def filter_base_twist(
             pa = own.mean(axis=0)[None]
             normal = (p[:2] - np.asarray(nb.pose[:2], dtype=float))[None]
         else:
-            d_ab, q_ab = _vertices_to_edges(own, other)
-            d_ba, q_ba = _vertices_to_edges(other, own)
-            d = np.concatenate([d_ab.ravel(), d_ba.ravel()])
-            pa = np.concatenate([np.repeat(own, len(other), axis=0), q_ba.reshape(-1, 2)])
-            pb = np.concatenate([q_ab.reshape(-1, 2), np.repeat(other, len(own), axis=0)])
+            d, pa, pb = _vertex_edge_pairs(own, other)
             gap = float(d.min())
             keep = d <= gap + PAIR_BAND_M
             d, pa, normal = d[keep], pa[keep], (pa - pb)[keep]

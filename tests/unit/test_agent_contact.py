@@ -36,6 +36,15 @@ def _press_goal(q: np.ndarray, force_n: float, offset_m: float = 0.0):
     return check_goal(goal, ROBOT, q, 0.0, ik_check=False), T
 
 
+def _timed_goal(q: np.ndarray, offset_m: float, arrive_at: float = 2.0):
+    """A pressing ee goal ``offset_m`` ahead along the tool z axis, on a timed profile that
+    ends at ``arrive_at`` [s]."""
+    T = ROBOT.fk(q)
+    T[:3, 3] += offset_m * T[:3, 2]
+    goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=10.0, arrive_at=arrive_at)
+    return check_goal(goal, ROBOT, q, 0.0, ik_check=False)
+
+
 def test_the_push_is_j_transpose_f_along_the_tool_axis(controller: Controller) -> None:
     q = home_configuration(ROBOT)
     u = np.zeros(ROBOT.nv)
@@ -152,23 +161,17 @@ def test_a_timed_press_engages_at_the_end_of_its_profile_not_on_the_way(controll
     # point at t is where the pads are, but the face is at its end.
     q = home_configuration(ROBOT)
     u = np.zeros(ROBOT.nv)
-
-    def timed(offset_m: float):
-        T = ROBOT.fk(q)
-        T[:3, 3] += offset_m * T[:3, 2]
-        goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=10.0, arrive_at=2.0)
-        active = check_goal(goal, ROBOT, q, 0.0, ik_check=False)
-        assert active.ee_times is not None and len(active.ee_times) > 1
-        return active
-
-    far = timed(0.05)
+    far = _timed_goal(q, 0.05)
+    assert far.ee_times is not None and len(far.ee_times) > 1
     controller.end_contact()
     # On the way: the profile's point is within a millimetre of the pads, the face 5 cm on.
     on_the_way = far.ee_at(0.05)
     assert on_the_way is not None and np.linalg.norm(on_the_way[:3, 3] - ROBOT.fk(q)[:3, 3]) < 1e-3
     controller.contact_command(q, u, far, 0.05, None, 0.01)
     assert not controller.pressing
-    controller.contact_command(q, u, timed(0.005), 0.05, None, 0.01)
+    near = _timed_goal(q, 0.005)
+    assert near.ee_times is not None and len(near.ee_times) > 1
+    controller.contact_command(q, u, near, 0.05, None, 0.01)
     assert controller.pressing
     controller.end_contact()
 
@@ -179,25 +182,19 @@ def test_pads_stopped_short_by_a_nearer_face_press_once_the_profile_has_ended(co
     q = home_configuration(ROBOT)
     u = np.zeros(ROBOT.nv)
 
-    def timed(offset_m: float):
-        T = ROBOT.fk(q)
-        T[:3, 3] += offset_m * T[:3, 2]
-        goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=10.0, arrive_at=2.0)
-        return check_goal(goal, ROBOT, q, 0.0, ik_check=False)
-
     def still(goal, t0: float, t1: float) -> bool:
         for t in np.arange(t0, t1, 0.01):
             controller.contact_command(q, u, goal, float(t), None, 0.01)
         return controller.pressing
 
     controller.end_contact()
-    short = timed(0.02)
+    short = _timed_goal(q, 0.02)
     assert not still(short, 1.5, 1.99), "before the profile's end the pads are still on their way"
     assert not still(short, 2.0, 2.0 + CONTACT_STILL_S - 0.02)
     assert still(short, 2.0 + CONTACT_STILL_S - 0.02, 2.0 + CONTACT_STILL_S + 0.03)
     controller.end_contact()
     # Standing still farther off than a face could be mistaken for: no press.
-    assert not still(timed(CONTACT_REACH_M + 0.01), 2.0, 3.0)
+    assert not still(_timed_goal(q, CONTACT_REACH_M + 0.01), 2.0, 3.0)
     controller.end_contact()
 
 
