@@ -27,12 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from common.description import FOOTPRINT_M
 from common.errors import InvalidInputError
+from common.footprint import FOOTPRINT_HALF_M, footprint_corners, overlaps, vertex_edge_pairs
 
 Array = NDArray[np.float64]
 
-FOOTPRINT_HALF_M = (FOOTPRINT_M[0] / 2, FOOTPRINT_M[1] / 2)
 # The rotation rate counts as the motion of a point this far from the base centre [m] in the
 # projection (a corner of the Dingo-O footprint is 0.43 m out).
 ROTATION_LEVER_M = 0.43
@@ -57,60 +56,6 @@ class FilterResult:
     active: bool  # the command was changed
 
 
-def footprint_corners(pose: ArrayLike, half_m: tuple[float, float] = FOOTPRINT_HALF_M) -> Array:
-    """(4, 2) corners of a footprint, counter-clockwise."""
-    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=float)[:3])
-    hl, hw = half_m
-    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-    c, s = math.cos(yaw), math.sin(yaw)
-    return local @ np.array([[c, s], [-s, c]]) + (x, y)
-
-
-def _inside(p: Array, poly: Array) -> bool:
-    """Whether ``p`` lies in the convex counter-clockwise polygon ``poly``."""
-    for i in range(len(poly)):
-        a, b = poly[i], poly[(i + 1) % len(poly)]
-        if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) < 0.0:
-            return False
-    return True
-
-
-def _vertices_to_edges(p: Array, poly: Array) -> tuple[Array, Array]:
-    """Distances (V, E) from each vertex of ``p`` to each edge of ``poly`` and the nearest
-    points (V, E, 2) on the edges."""
-    a = poly
-    ab = np.roll(poly, -1, axis=0) - a  # (E, 2)
-    rel = p[:, None, :] - a[None, :, :]  # (V, E, 2)
-    t = np.clip((rel * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    q = a[None] + t[..., None] * ab[None]
-    return np.hypot(*np.moveaxis(p[:, None, :] - q, -1, 0)), q
-
-
-def _overlap(a: Array, b: Array) -> bool:
-    return any(_inside(p, b) for p in a) or any(_inside(p, a) for p in b)
-
-
-def _vertex_edge_pairs(a: Array, b: Array) -> tuple[Array, Array, Array]:
-    """From every vertex of each polygon to its nearest point on every edge of the other: the
-    distances (P,), the points on ``a`` (P, 2) and the points on ``b`` (P, 2)."""
-    d_ab, q_ab = _vertices_to_edges(a, b)
-    d_ba, q_ba = _vertices_to_edges(b, a)
-    d = np.concatenate([d_ab.ravel(), d_ba.ravel()])
-    pa = np.concatenate([np.repeat(a, len(b), axis=0), q_ba.reshape(-1, 2)])
-    pb = np.concatenate([q_ab.reshape(-1, 2), np.repeat(b, len(a), axis=0)])
-    return d, pa, pb
-
-
-def nearest_points(a: Array, b: Array) -> tuple[float, Array, Array]:
-    """Gap [m] between two convex counter-clockwise polygons (0 when they overlap) and the
-    nearest points on each (for overlapping ones: their centroids)."""
-    if _overlap(a, b):
-        return 0.0, a.mean(axis=0), b.mean(axis=0)
-    d, pa, pb = _vertex_edge_pairs(a, b)
-    i = int(np.argmin(d))
-    return float(d[i]), pa[i], pb[i]
-
-
 def filter_base_twist(
     pose: ArrayLike,
     twist: ArrayLike,
@@ -125,14 +70,18 @@ def filter_base_twist(
     if kind not in ("omni", "diff"):
         raise InvalidInputError(f"base kind {kind!r} is not valid: use omni or diff")
     if not (math.isfinite(clearance_m) and clearance_m >= 0):
-        raise InvalidInputError(f"clearance_m = {clearance_m} is not valid: give a finite value >= 0")
+        raise InvalidInputError(
+            f"clearance_m = {clearance_m} is not valid: give a finite value >= 0"
+        )
     if not (math.isfinite(rate_per_s) and rate_per_s > 0):
         raise InvalidInputError(f"rate_per_s = {rate_per_s} is not valid: give a finite value > 0")
     p = np.asarray(pose, dtype=float)[:3]
     u0 = np.asarray(twist, dtype=float).copy()
     nu = 3 if kind == "omni" else 2
     if u0.shape != (nu,) or not np.all(np.isfinite(u0)) or not np.all(np.isfinite(p)):
-        raise InvalidInputError(f"pose {p.tolist()} / twist {u0.tolist()} are not valid for a {kind} base")
+        raise InvalidInputError(
+            f"pose {p.tolist()} / twist {u0.tolist()} are not valid for a {kind} base"
+        )
     # The barrier can bind only where the allowed closing speed, (rate / 2) (gap - clearance),
     # is below the fastest a footprint point moves under this twist: a peer whose centre is
     # farther than that (plus both footprints' circumradii) is skipped without geometry.
@@ -151,13 +100,13 @@ def filter_base_twist(
     min_gap = math.inf
     for nb in peers:
         other = footprint_corners(nb.pose, nb.half_m)
-        if _overlap(own, other):  # away from the peer's centre
+        if overlaps(own, other):  # away from the peer's centre
             gap = 0.0
             d = np.zeros(1)
             pa = own.mean(axis=0)[None]
             normal = (p[:2] - np.asarray(nb.pose[:2], dtype=float))[None]
         else:
-            d, pa, pb = _vertex_edge_pairs(own, other)
+            d, pa, pb = vertex_edge_pairs(own, other)
             gap = float(d.min())
             keep = d <= gap + PAIR_BAND_M
             d, pa, normal = d[keep], pa[keep], (pa - pb)[keep]

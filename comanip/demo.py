@@ -14,7 +14,6 @@ import argparse
 import json
 import logging
 import math
-import os
 import signal
 import sys
 import threading
@@ -44,6 +43,7 @@ from common.messages import (
 )
 from common.process import ManagedProcess, comanip_command, stop_all
 from common.zenoh_config import ZenohSettings, free_tcp_port
+from sim.cli import auto_rate
 
 log = logging.getLogger("comanip.demo")
 ROBOTS = ("d1", "d2", "d3", "d4")
@@ -60,25 +60,11 @@ def task_timeout_s(rate: str, given: float | None) -> float:
     except ValueError:  # 'max'
         return DEFAULT_TIMEOUT_S
     return 20.0 + 150.0 / min(max(r, 0.01), 1.0)
-# The simulated fleet shares one machine's cores, where each robot would have its own computer:
-# the simulator, four agents and the coordinator need about this many cores at real time (the
-# MPCs run at 50 Hz, states at 100 Hz, four lidars and their detections at 10 Hz, all of it on
-# the sim clock). With fewer, ``--rate auto`` slows the sim clock in proportion, so every process
-# keeps the time it would have on the robot: at real time on a 2-core machine the MPC rates fell
-# to 3 Hz and the robots' states arrived late enough to hold the task again and again. The
-# processes' CPU summed to about 190 % of the two cores at 0.67 (cores / 3), and the agents still
-# went 100 ms and more without a state 90-98 times a minute (20 holds a carry); at 0.5 that fell
-# to 50-72 and the carry held twice. Four cores' worth leaves the scheduler that headroom.
-FLEET_CORES = 4.0
-
-
 def resolve_rate(text: str) -> str:
-    """``auto``: real time with FLEET_CORES cores or more, else slowed to cores / FLEET_CORES
-    (0.5 on two); any other value goes to the simulator as given (it checks it)."""
-    if text != "auto":
-        return text
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return f"{min(1.0, cores / FLEET_CORES):.2f}"
+    """``auto``: the simulator's :func:`sim.cli.auto_rate` (real time with 4 cores or more, else
+    slowed in proportion: 0.5 on two), as the text given to ``comanip sim --rate``; any other
+    value goes to the simulator as given (it checks it)."""
+    return f"{auto_rate():.2f}" if text == "auto" else text
 
 
 @dataclass
@@ -351,8 +337,8 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="draw the box and start poses at random")
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
     p.add_argument("--rate", default="auto",
-                   help="sim pacing: a real-time factor, 'max', or 'auto' (real time with 3 cores or more, "
-                        "else slowed to cores / 3: the fleet shares this machine)")  # fmt: skip
+                   help="sim pacing: a real-time factor, 'max', or 'auto' (real time with 4 cores or more, "
+                        "else slowed to cores / 4: the fleet shares this machine)")  # fmt: skip
     p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
     p.add_argument("--oracle", action="store_true", help="coordinator uses sim ground truth, not perception")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")

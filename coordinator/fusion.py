@@ -7,6 +7,9 @@
 Steps:
   1. Drop detections older than ``max_age_s``, below ``min_quality`` or with fewer than
      ``min_points`` points (each with a reason in ``rejected``).
+  1b. A face view (one side of the box seen, its width under ``face_view_max_m``) locates the
+     face, not the centroid behind it, and measures one side only: while any detection sees
+     more than a face, face views are dropped (reason "face view").
   2. Canonicalise: length >= width (swapping l and w turns the yaw by pi/2); the yaw is then
      defined modulo pi (a box's symmetry), or modulo pi/2 when l and w agree within
      ``square_tolerance_m``, since then the two axes cannot be told apart.
@@ -53,6 +56,8 @@ class FusionConfig:
     #: A detection whose length and width differ by less than this [m] has no long axis of
     #: its own (see :func:`fuse_detections`).
     ambiguous_axes_m: float = 0.05
+    #: A detection narrower than this [m] saw one face of the box (see step 1b).
+    face_view_max_m: float = 0.05
     size_tolerance_m: float = 0.10
     outlier_chi2: float = 16.0  # about 3 sigma over 4 degrees of freedom
     reference_sigma: tuple[float, float, float, float] = (0.02, 0.02, 0.02, 0.05)  # m, m, m, rad
@@ -147,6 +152,16 @@ def fuse_detections(
             f"no usable detection of {oid!r}: "
             f"{'; '.join(f'{r}: {w}' for r, w in rejected) or 'none for it'}"
         )
+    # Face views (the thesis world: d1 and d2 face the box's ends and see one 0.35 m face each,
+    # centred 0.25 m off the centroid, turned 90 degrees from the box's long axis; with two full
+    # views from d3 and d4 they made the yaw's median ambiguous and d3 an "outlier").
+    face = [min(float(d.size[0]), float(d.size[1])) < cfg.face_view_max_m for d in usable]
+    if not all(face):
+        for d, f in zip(usable, face, strict=True):
+            if f:
+                rejected.append((d.robot_id, f"face view: {min(float(d.size[0]), float(d.size[1])):.3f} m wide "
+                                             f"< {cfg.face_view_max_m} m, while others see more of the box"))  # fmt: skip
+        usable = [d for d, f in zip(usable, face, strict=True) if not f]
     canon = [_canonical(d) for d in usable]
     sizes = np.array([c[0] for c in canon])
     raw_yaws = [c[1] for c in canon]

@@ -13,6 +13,7 @@ when a robot is lost) -> finished. Every change is written to the store before i
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 import math
 import threading
@@ -28,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from common.description import on_footprints
 from common.errors import ComanipError, InvalidInputError
+from common.footprint import footprint_gap_m
 from common.keys import Keys
 from common.messages import (
     BidReply,
@@ -107,6 +109,12 @@ class CoordinatorSettings(BaseModel):
     association_radius_m: float = Field(default=0.4, gt=0.0)
     approach_max_correction_m: float = Field(default=0.05, gt=0.0)
     squeeze_dwell_s: float = Field(default=2.0, ge=0.0)
+    # Perception names no new object until every robot of ``fleet_robots`` has sent its state
+    # (a robot's body fits as a box), or for this long after start-up [s, wall].
+    fleet_wait_s: float = Field(default=20.0, ge=0.0)
+    # A carry's robots must end at least this far [m] from every robot outside the team (the
+    # footprints' gap at their stances round the goal box), or the task fails at once.
+    goal_clearance_m: float = Field(default=0.10, ge=0.0)
     lost_grace_s: float = Field(default=30.0, ge=0.0)
     max_goal_rejections: int = Field(default=10, ge=1)
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
@@ -233,6 +241,7 @@ class Coordinator:
         self.lock = threading.RLock()
         self.robots: dict[str, RobotEntry] = {}
         self.objects: dict[str, TrackedObject] = {}
+        self.up_wall = time.monotonic()
         self.truth: Truth | None = None
         self.sim_time: float | None = None
         self.sim_time_wall: float = 0.0
@@ -658,6 +667,18 @@ class Coordinator:
         # peer's state came) is no box: its body fits as one, and the first such fit would take
         # a box's name. The fleet's robots all report where they stand.
         dets = [d for d in dets if not on_robot(d.position[:2], bases)]
+        # Nor an object taken before a robot's state came (in Docker compose the coordinator
+        # was up first and named d4's and d1's bodies box1 and box2; `carry box1` drove to d4).
+        with self.lock:
+            in_use = {r.spec.object_id for r in self.runners.values() if r.stage != "finished"}
+        for name in [n for n, o in self.objects.items() if n not in in_use and on_robot(o.fused.position[:2], bases)]:
+            log.info("object %s at %s is a robot's body: dropped", name, np.round(self.objects[name].fused.position, 3).tolist())
+            del self.objects[name]
+        # New objects wait until every robot of the fleet has said where it stands (for at most
+        # ``fleet_wait_s``: a robot that never comes does not hold perception up for good).
+        with self.lock:
+            unplaced = [r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None]
+        may_add = not unplaced or time.monotonic() - self.up_wall > self.s.fleet_wait_s
         groups: list[list[ObjectDetection]] = []
         for d in sorted(dets, key=lambda d: -d.quality):
             for g in groups:
@@ -679,10 +700,10 @@ class Coordinator:
                     break
             # Objects carried by robots move: track by nearest position. A new object needs a
             # confident estimate (a wall fragment or a single face seen once is not one).
-            if match is None and fused.quality < self.s.perception_min_quality:
+            if match is None and (fused.quality < self.s.perception_min_quality or not may_add):
                 continue
             if match is None:
-                match = f"box{len(self.objects) + 1}"
+                match = next(f"box{k}" for k in itertools.count(1) if f"box{k}" not in self.objects)
                 self.objects[match] = TrackedObject(match, fused, now)
                 log.info("new object %s at %s size %s", match, np.round(fused.position, 3).tolist(), np.round(fused.size, 3).tolist())
             else:
@@ -711,6 +732,21 @@ class Coordinator:
             return None
         f = obj.fused
         return f.pose(), np.asarray(f.size, float), float(f.quality), float(f.stamp)
+
+    def _perception_summary(self, object_id: str, now: float) -> str:
+        """Why an object is not (yet) perceived well enough: its fused estimate's quality, age,
+        the robots behind it and the detections fusion dropped, and the robots that see it."""
+        if self.s.oracle:
+            return "ground truth: no such object" if self._object_estimate(object_id, now) is None else "ground truth"
+        obj = self.objects.get(object_id)
+        if obj is None:
+            return f"objects: {sorted(self.objects)}"
+        f = obj.fused
+        dropped = "; ".join(f"{r}: {why}" for r, why in f.rejected) or "none"
+        with self.lock:
+            capable = sorted(r for r, e in self.robots.items() if e.alive and e.state is not None and e.state.mode != "fault")
+        return (f"fused quality {f.quality:.2f} of at least {self.s.perception_min_quality}, {f.age_s(now):.1f} s old, "
+                f"from {', '.join(f.robot_ids) or 'no robot'}; dropped: {dropped}; robots up: {capable}")
 
     # --- the loop --------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -743,9 +779,8 @@ class Coordinator:
                 runner.stage, runner.stage_since = "negotiate", now
                 self._negotiate(runner, now, est)
             elif now - runner.stage_since > self.s.perception_timeout_s:
-                seen = sorted(self.objects) if not self.s.oracle else "ground truth"
                 raise ComanipError(f"object {runner.spec.object_id!r} not perceived within "
-                                   f"{self.s.perception_timeout_s:.0f} s (objects: {seen})")  # fmt: skip
+                                   f"{self.s.perception_timeout_s:.0f} s ({self._perception_summary(runner.spec.object_id, now)})")  # fmt: skip
             return
         if runner.stage == "restore":
             self._restore(runner, now)
@@ -980,6 +1015,7 @@ class Coordinator:
         for g, rid in enumerate(team.robots):
             col = index.index((team.candidate, g))
             runner.base_targets[rid] = [float(v) for v in replies[rid].q[col][:3]]
+        self._check_goal_clear(spec, team.robots, T_obj, size, runner.base_targets)
         runner.candidate, runner.size = team.candidate, (float(size[0]), float(size[1]), float(size[2]))
         runner.plan = CarryPlan(tid, spec.strategy, tuple(team.robots), tuple(cand.grasps), T_obj, np.asarray(spec.goal, float))
         runner.schedule, ev = commit_schedule(tid, dict(zip(team.robots, team.eta_s, strict=True)), now, self.sched_cfg)
@@ -994,6 +1030,32 @@ class Coordinator:
         res = phases.start_task(runner.plan, now, runner.schedule.arrive_at, self.phase_cfg)
         runner.stage = "run"
         self._apply(runner, res, now)
+
+    def _check_goal_clear(self, spec: TaskSpec, team: tuple[str, ...] | list[str], T_obj: np.ndarray,
+                          size: np.ndarray, base_targets: Mapping[str, list[float]]) -> None:  # fmt: skip
+        """Fail a carry that would end with its box or its robots on a robot outside the team (a
+        sensors robot parked by the goal): the carriers would push against it until the carry's
+        timeout."""
+        x, y, yaw = (float(v) for v in spec.goal)
+        G = planar_pose(x, y, yaw, float(T_obj[2, 3])) @ np.linalg.inv(T_obj)
+        with self.lock:
+            others = {r: e.state for r, e in self.robots.items() if r not in team and e.alive and e.state is not None}
+        ends: list[tuple[str, tuple[float, float, float], tuple[float, float] | None]] = [
+            ("the box", (x, y, yaw), (float(size[0]) / 2, float(size[1]) / 2))]
+        for rid in team:
+            bx, by, byaw = base_targets[rid]
+            end = G @ planar_pose(bx, by, byaw, 0.0)
+            ends.append((rid, (float(end[0, 3]), float(end[1, 3]), math.atan2(end[1, 0], end[0, 0])), None))
+        for who, pose, half in ends:
+            for other, st in others.items():
+                gap = footprint_gap_m(pose, st.q[:3], half) if half else footprint_gap_m(pose, st.q[:3])
+                if gap < self.s.goal_clearance_m:
+                    raise InvalidInputError(
+                        f"goal {[round(float(v), 3) for v in spec.goal]} is not clear: {who} would end the carry at "
+                        f"({pose[0]:.2f}, {pose[1]:.2f}), {gap:.2f} m from {other} ({st.variant}, {st.mode}) "
+                        f"at ({st.q[0]:.2f}, {st.q[1]:.2f}), under the {self.s.goal_clearance_m} m needed: "
+                        f"choose a goal clear of {other} or move it away"
+                    )
 
     def _save_plan(self, runner: TaskRunner, now: float) -> None:
         assert runner.plan is not None

@@ -20,6 +20,7 @@
 #   COMPOSE_TEST_SERVICES     services to start (default: all of them), e.g. "router agent-d1"
 #   COMPOSE_TEST_OBJECT, COMPOSE_TEST_GOAL      the carry: object name and goal x,y,yaw
 #   COMPOSE_TEST_UP_TIMEOUT_S (300)  COMPOSE_TEST_CARRY_TIMEOUT_S (900)
+#   COMANIP_SIM_RATE (auto)   the sim's real-time factor (auto: cores / 4 below 4 cores)
 #   COMPOSE_TEST_BUILD_NETWORK  network of `docker build` (default none: proves it is offline)
 #   COMPOSE_TEST_KEEP=1       leave the stack running at the end (for debugging; dockerd too)
 #   COMANIP_CACHE_DIR (.cache/compose)  COMANIP_BASE_IMAGE (comanip-base:bookworm)
@@ -38,7 +39,7 @@ STEP5=${COMPOSE_TEST_STEP5:-carry}
 ALL_SERVICES="router sim coordinator agent-d1 agent-d2 agent-d3 agent-d4"
 SERVICES=${COMPOSE_TEST_SERVICES:-$ALL_SERVICES}
 OBJECT=${COMPOSE_TEST_OBJECT:-box1}
-GOAL=${COMPOSE_TEST_GOAL:-1.5,1.0,0.0}
+GOAL=${COMPOSE_TEST_GOAL:-1.2,-1.0,0.0}
 UP_TIMEOUT_S=${COMPOSE_TEST_UP_TIMEOUT_S:-300}
 CARRY_TIMEOUT_S=${COMPOSE_TEST_CARRY_TIMEOUT_S:-900}
 BUILD_NETWORK=${COMPOSE_TEST_BUILD_NETWORK:-none}
@@ -396,7 +397,35 @@ state = str(d.get("state", d.get("status", ""))).lower()
 sys.exit(0 if d.get("success", state in ("done", "succeeded", "success")) else 1)' ||
         die "task $task_id ended without success: $(printf '%s\n' "$out" | tail -n 1)"
     in_net task show "$task_id" "${ZFLAGS[@]}" >&2 || true
-    log "task $task_id succeeded"
+    # The coordinator's word, then the physics': the simulator's ground truth puts the box at
+    # the goal (it started 1.6 m away), standing on the floor.
+    truth=$(timeout 60 docker run --rm --network "${PROJECT}_default" --label "com.docker.compose.project=$PROJECT" \
+        --entrypoint python "$IMAGE" -c '
+import os, sys, threading, zenoh
+from common.keys import Keys
+from common.messages import Truth, decode
+conf = zenoh.Config()
+conf.insert_json5("mode", "\"client\"")
+conf.insert_json5("connect/endpoints", "[\"" + sys.argv[1] + "\"]")
+conf.insert_json5("scouting/multicast/enabled", "false")
+got, ev = [], threading.Event()
+def on(sample):
+    got.append(decode(Truth, sample.payload.to_bytes())); ev.set()
+s = zenoh.open(conf)
+sub = s.declare_subscriber(Keys().sim_truth, on)
+ok = ev.wait(20)
+box = [o for o in got[-1].objects if o.object_id == sys.argv[2]] if ok else []
+print(" ".join(f"{v:.3f}" for v in box[0].pose[:3]) if box else "none", flush=True)
+os._exit(0)' "$ROUTER_EP" "$OBJECT" 2>&1 | tail -n 1) || die "no ground truth from the simulator: $truth"
+    "$PY" - "$truth" "$GOAL" <<'PYEOF' || die "task $task_id succeeded but the box is not at the goal: truth $truth, goal $GOAL"
+import math, sys
+x, y, z = (float(v) for v in sys.argv[1].split())
+gx, gy = (float(v) for v in sys.argv[2].split(",")[:2])
+err = math.hypot(x - gx, y - gy)
+print(f"box at ({x:.3f}, {y:.3f}, {z:.3f}), {err:.3f} m from the goal", file=sys.stderr)
+sys.exit(0 if err <= 0.05 else 1)
+PYEOF
+    log "task $task_id succeeded: box1 at $truth (ground truth), goal $GOAL"
 fi
 
 # --- 6. a clean stop, then teardown (in cleanup, on every exit path) --------------------------

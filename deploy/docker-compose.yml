@@ -2,7 +2,7 @@
 # agents of the thesis fleet (d1, d2 with arms; d3, d4 sensors only), on one Docker network.
 #
 #   cd deploy && docker-compose up -d        (the image: see Dockerfile; deploy/compose_test.sh)
-#   docker-compose run --rm cli task carry --object box1 --to 1.5,1.0,0.0 -e tcp/router:7447
+#   docker-compose run --rm cli task carry --object box1 --to 1.2,-1.0,0.0 -e tcp/router:7447
 #   docker-compose down -v
 #
 # Every process reaches the others through the router (multicast scouting is off: Docker
@@ -21,6 +21,8 @@ x-comanip: &comanip
   stop_grace_period: 15s
   volumes:
     - ./config:/config:ro
+  environment: &env
+    COMANIP_LOG: ${COMANIP_LOG:-INFO}   # phases, goals, faults in `docker-compose logs`
 
 # Health checks run `python -m common.router_cli health` (the `comanip health` probe without
 # the rest of comanip's imports: light enough to run every few seconds in every container).
@@ -43,9 +45,13 @@ services:
 
   sim:
     <<: *comanip
-    command: [sim, --world, /config/worlds/thesis.yaml,
+    # The sim clock's real-time factor: `auto` is real time on 4 cores or more and slowed in
+    # proportion on fewer (0.5 on two: the whole fleet shares this host's cores, where each
+    # robot would have its own computer). COMANIP_SIM_RATE=1.0 forces real time.
+    command: [sim, --world, /config/worlds/thesis.yaml, --rate, "${COMANIP_SIM_RATE:-auto}",
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     environment:
+      <<: *env
       MUJOCO_GL: osmesa      # offscreen rendering on the CPU (Mesa OSMesa), no GPU
     depends_on:
       router: {condition: service_healthy}

@@ -1,6 +1,6 @@
 """``comanip sim``: run the MuJoCo world over Zenoh, or take a snapshot of a running one.
 
-comanip sim --world deploy/config/worlds/thesis.yaml [--rate 1.0|5.0|max] [--viewer]
+comanip sim --world deploy/config/worlds/thesis.yaml [--rate 1.0|5.0|auto|max] [--viewer]
 comanip sim snapshot --out frame.png [--camera overview] [-e tcp/127.0.0.1:7447]
 """
 
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import threading
 import time
@@ -21,18 +22,43 @@ log = logging.getLogger(__name__)
 DEFAULT_WORLD = "deploy/config/worlds/thesis.yaml"
 
 
+# The simulated fleet shares one machine's cores, where each robot would have its own computer:
+# the simulator, four agents and the coordinator need about this many cores at real time (the
+# MPCs run at 50 Hz, states at 100 Hz, four lidars and their detections at 10 Hz, all of it on
+# the sim clock). With fewer, ``--rate auto`` slows the sim clock in proportion, so every process
+# keeps the time it would have on the robot: at real time on a 2-core machine the MPC rates fell
+# to 3 Hz and the robots' states arrived late enough to hold the task again and again (in Docker
+# compose a carry was still in its approach after 260 s). The processes' CPU summed to about
+# 190 % of the two cores at 0.67 (cores / 3), and the agents still went 100 ms and more without a
+# state 90-98 times a minute (20 holds a carry); at 0.5 that fell to 50-72 and the carry held
+# twice. Four cores' worth leaves the scheduler that headroom.
+FLEET_CORES = 4.0
+
+
+def auto_rate(cores: int | None = None) -> float:
+    """The real-time factor ``--rate auto`` runs at: 1.0 with FLEET_CORES cores or more, else
+    cores / FLEET_CORES (0.5 on two). ``cores``: this process's usable cores by default."""
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return round(min(1.0, cores / FLEET_CORES), 2)
+
+
 def parse_rate(text: str) -> float | None:
-    """``max`` -> None (as fast as possible), else a real-time factor in [0.01, 1000]."""
-    if text.strip().lower() == "max":
+    """``max`` -> None (as fast as possible), ``auto`` -> :func:`auto_rate`, else a real-time
+    factor in [0.01, 1000]."""
+    word = text.strip().lower()
+    if word == "max":
         return None
+    if word == "auto":
+        return auto_rate()
     try:
         rate = float(text)
     except ValueError:
         raise InvalidInputError(
-            f"--rate {text!r} is not valid: give a number such as 1.0 or 'max'"
+            f"--rate {text!r} is not valid: give a number such as 1.0, 'auto' or 'max'"
         ) from None
     if not (0.01 <= rate <= 1000.0):
-        raise InvalidInputError(f"--rate {text!r} is not valid: use 0.01-1000 or 'max'")
+        raise InvalidInputError(f"--rate {text!r} is not valid: use 0.01-1000, 'auto' or 'max'")
     return rate
 
 
@@ -131,7 +157,8 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--world", default=DEFAULT_WORLD, help="world YAML (or a name in deploy/config/worlds)"
     )
-    p.add_argument("--rate", default="1.0", help="real-time factor (1.0, 5.0, ...) or 'max'")
+    p.add_argument("--rate", default="1.0", help="real-time factor (1.0, 5.0, ...), 'auto' (slowed on a machine of fewer than 4 cores: "
+                   "cores / 4) or 'max'")
     p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
     p.add_argument("--duration", type=float, default=None, help="stop after this much sim time [s]")
     add_zenoh_args(p)

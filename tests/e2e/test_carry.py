@@ -142,6 +142,17 @@ def test_cli_rejects_what_cannot_be_done(tmp_path):
                               (["--object", "box1", "--to", "90,1,0"], "unreachable goal")):  # fmt: skip
             p = subprocess.run(base + extra, capture_output=True, text=True, timeout=60)
             assert p.returncode != 0 and needle in p.stderr, (extra, p.stdout, p.stderr)
+        # A goal on a robot outside the team (d4, parked): the box would end on it. The task
+        # fails as soon as its team is known, with the reason, instead of pushing into d4.
+        reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
+        assert isinstance(reply, TaskReply)
+        d4 = next(e for e in reply.fleet if e.robot_id == "d4")
+        spec = TaskSpec(object_id="box1", goal=np.array([d4.base_pose[0], d4.base_pose[1], 0.0]), strategy="flat")
+        sub = f.query(f.keys.coordinator_tasks, TaskRequest(op="submit", task=spec), TaskReply)
+        assert isinstance(sub, TaskReply) and sub.ok, sub
+        tid = sub.tasks[0].task_id
+        end = wait_event(f, tid, lambda m: m.kind in ("failed", "assigned", "done"), 90)
+        assert end.kind == "failed" and "not clear" in end.detail and "d4" in end.detail, end.detail
 
 
 def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from agents.safety import Neighbour, filter_base_twist, footprint_corners, nearest_points
+from agents.safety import Neighbour, filter_base_twist
 from comanip.report import footprint_distance
 from common.errors import InvalidInputError
+from common.footprint import footprint_corners, nearest_points
 
 
 def test_nearest_points_match_a_dense_boundary_sampling() -> None:

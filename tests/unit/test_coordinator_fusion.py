@@ -181,3 +181,23 @@ def test_a_detection_on_a_robots_footprint_is_that_robot():
     assert not on_robot(np.array([0.6, -0.7]), [d4, np.array([0.6, -1.3, math.pi / 2])])
     assert on_robot(np.array([0.6, -0.95]), [np.array([0.6, -1.3, math.pi / 2])])  # along its long side
     assert not on_robot(np.array([0.0, 0.0]), [])
+
+
+def test_face_views_give_way_to_views_of_the_whole_box() -> None:
+    # The thesis world: a 0.5 x 0.35 box at yaw 0; d1 and d2 face its ends and each sees one
+    # 0.35 m face (a line 0.25 m off the centroid, its long side across the box's), while d3 and
+    # d4 see two faces each from the diagonals. Measured detections of that scene:
+    sig_face = (0.22, 0.22, 0.03, 0.1)
+    sig_full = (0.03, 0.03, 0.03, 0.12)
+    face_1 = det("d1", (-0.25, -0.012, 0.122), -math.pi / 2, size=(0.356, 0.001, 0.244), sigma=sig_face, quality=0.25, n_points=48)
+    face_2 = det("d2", (0.25, 0.012, 0.122), math.pi / 2, size=(0.356, 0.001, 0.244), sigma=sig_face, quality=0.25, n_points=48)
+    full_3 = det("d3", (-0.014, 0.005, 0.141), 0.0, size=(0.471, 0.36, 0.283), sigma=sig_full, quality=1.0, n_points=53)
+    full_4 = det("d4", (0.014, -0.005, 0.141), 0.0, size=(0.471, 0.36, 0.283), sigma=sig_full, quality=1.0, n_points=53)
+    box = fuse_detections([face_1, face_2, full_3, full_4], now=10.0)
+    assert box.robot_ids == ("d3", "d4") and box.consistent
+    assert {r for r, why in box.rejected if why.startswith("face view")} == {"d1", "d2"}
+    assert np.linalg.norm(box.position[:2]) < 0.01 and _yaw_err(box.yaw, 0.0) < 0.01
+    assert box.quality >= 0.2  # the coordinator's threshold: it was 0.08 with the faces in
+    # Face views alone are still all there is to go on.
+    only = fuse_detections([face_1, face_2], now=10.0)
+    assert set(only.robot_ids) <= {"d1", "d2"} and not any(why.startswith("face view") for _, why in only.rejected)
