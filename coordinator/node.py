@@ -110,7 +110,7 @@ class CoordinatorSettings(BaseModel):
     approach_max_correction_m: float = Field(default=0.05, gt=0.0)
     squeeze_dwell_s: float = Field(default=2.0, ge=0.0)
     # Perception names no new object until every robot of ``fleet_robots`` has sent its state
-    # (a robot's body fits as a box), or for this long after start-up [s, wall].
+    # (a robot's body fits as a box), or for this long after the first detection [s, wall].
     fleet_wait_s: float = Field(default=20.0, ge=0.0)
     # A carry's robots must end at least this far [m] from every robot outside the team (the
     # footprints' gap at their stances round the goal box), or the task fails at once.
@@ -241,7 +241,7 @@ class Coordinator:
         self.lock = threading.RLock()
         self.robots: dict[str, RobotEntry] = {}
         self.objects: dict[str, TrackedObject] = {}
-        self.up_wall = time.monotonic()
+        self.unplaced_since: float | None = None  # [s, wall]
         self.truth: Truth | None = None
         self.sim_time: float | None = None
         self.sim_time_wall: float = 0.0
@@ -675,10 +675,16 @@ class Coordinator:
             log.info("object %s at %s is a robot's body: dropped", name, np.round(self.objects[name].fused.position, 3).tolist())
             del self.objects[name]
         # New objects wait until every robot of the fleet has said where it stands (for at most
-        # ``fleet_wait_s``: a robot that never comes does not hold perception up for good).
+        # ``fleet_wait_s`` from the first detection: a robot that never comes does not hold
+        # perception up for good).
         with self.lock:
             unplaced = [r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None]
-        may_add = not unplaced or time.monotonic() - self.up_wall > self.s.fleet_wait_s
+        if not unplaced:
+            self.unplaced_since = None
+        elif dets and self.unplaced_since is None:
+            self.unplaced_since = time.monotonic()
+            log.info("robots %s have not sent their states yet: no new object for up to %.0f s", unplaced, self.s.fleet_wait_s)
+        may_add = self.unplaced_since is None or time.monotonic() - self.unplaced_since > self.s.fleet_wait_s
         groups: list[list[ObjectDetection]] = []
         for d in sorted(dets, key=lambda d: -d.quality):
             for g in groups:
