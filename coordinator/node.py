@@ -112,6 +112,9 @@ class CoordinatorSettings(BaseModel):
     # Perception names no new object until every robot of ``fleet_robots`` has sent its state
     # (a robot's body fits as a box), or for this long after the first detection [s, wall].
     fleet_wait_s: float = Field(default=20.0, ge=0.0)
+    # Nor one longer than this [m]: no box two Gen3 Lites carry, but a wall's corner seen as an
+    # L (1.0 m long fragments at the arena's corners were named box1 before the box, seed 1012).
+    object_max_length_m: float = Field(default=0.85, gt=0.0)
     # A carry's robots must end at least this far [m] from every robot outside the team (the
     # footprints' gap at their stances round the goal box), or the task fails at once.
     goal_clearance_m: float = Field(default=0.10, ge=0.0)
@@ -706,7 +709,8 @@ class Coordinator:
                     break
             # Objects carried by robots move: track by nearest position. A new object needs a
             # confident estimate (a wall fragment or a single face seen once is not one).
-            if match is None and (fused.quality < self.s.perception_min_quality or not may_add):
+            if match is None and (fused.quality < self.s.perception_min_quality or not may_add
+                                  or float(fused.size[0]) > self.s.object_max_length_m):  # fmt: skip
                 continue
             if match is None:
                 match = next(f"box{k}" for k in itertools.count(1) if f"box{k}" not in self.objects)

@@ -66,3 +66,16 @@ def test_an_object_that_turns_out_to_be_a_robot_is_dropped_and_its_name_freed(tm
     c._update_objects(1.2)
     assert len(c.objects) == 2 and len(set(c.objects)) == 2
     assert all(n.startswith("box") for n in c.objects)
+
+
+def test_a_wall_corner_seen_as_an_l_is_no_object(tmp_path) -> None:
+    # Seed 1012: two robots' lidars saw the arena's corner as a 1.02 x 0.14 x 0.47 m "box"
+    # before the box itself, and it took the name box1.
+    c = _coordinator(tmp_path, fleet_wait_s=0.0)
+    for rid in ROBOTS:
+        c.robots[rid] = RobotEntry(rid, alive=True, state=_state(rid, 1.0))
+    c.robots["d3"].detections = {0: _det("d3", (2.49, -2.93, 0.32), (1.02, 0.14, 0.47), 1.0),
+                                 1: _det("d3", BOX, (0.47, 0.36, 0.28), 1.0)}  # fmt: skip
+    c._update_objects(1.0)
+    assert sorted(c.objects) == ["box1"]
+    assert np.linalg.norm(c.objects["box1"].fused.position[:2]) < 0.01
