@@ -155,13 +155,13 @@ def fuse_detections(
     # Face views (the thesis world: d1 and d2 face the box's ends and see one 0.35 m face each,
     # centred 0.25 m off the centroid, turned 90 degrees from the box's long axis; with two full
     # views from d3 and d4 they made the yaw's median ambiguous and d3 an "outlier").
-    face = [min(float(d.size[0]), float(d.size[1])) < cfg.face_view_max_m for d in usable]
-    if not all(face):
-        for d, f in zip(usable, face, strict=True):
-            if f:
-                rejected.append((d.robot_id, f"face view: {min(float(d.size[0]), float(d.size[1])):.3f} m wide "
-                                             f"< {cfg.face_view_max_m} m, while others see more of the box"))  # fmt: skip
-        usable = [d for d, f in zip(usable, face, strict=True) if not f]
+    widths = [min(float(d.size[0]), float(d.size[1])) for d in usable]
+    if max(widths) >= cfg.face_view_max_m:
+        for d, w in zip(usable, widths, strict=True):
+            if w < cfg.face_view_max_m:
+                rejected.append((d.robot_id, f"face view: {w:.3f} m wide < {cfg.face_view_max_m} m, "
+                                             "while others see more of the box"))  # fmt: skip
+        usable = [d for d, w in zip(usable, widths, strict=True) if w >= cfg.face_view_max_m]
     canon = [_canonical(d) for d in usable]
     sizes = np.array([c[0] for c in canon])
     raw_yaws = [c[1] for c in canon]

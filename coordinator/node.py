@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from common.description import on_footprints
 from common.errors import ComanipError, InvalidInputError
-from common.footprint import footprint_gap_m
+from common.footprint import FOOTPRINT_HALF_M, footprint_gap_m
 from common.keys import Keys
 from common.messages import (
     BidReply,
@@ -666,22 +666,20 @@ class Coordinator:
             dets = [d for e in self.robots.values() if e.alive for d in e.detections.values()
                     if now - d.stamp <= self.s.detection_max_age_s]  # fmt: skip
             bases = [e.state.q[:3] for e in self.robots.values() if e.alive and e.state is not None]
+            in_use = {r.spec.object_id for r in self.runners.values() if r.stage != "finished"}
+            unplaced = [r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None]
         # A robot that its observer did not know of yet (an agent's first sweeps, before the
         # peer's state came) is no box: its body fits as one, and the first such fit would take
         # a box's name. The fleet's robots all report where they stand.
         dets = [d for d in dets if not on_robot(d.position[:2], bases)]
         # Nor an object taken before a robot's state came (in Docker compose the coordinator
         # was up first and named d4's and d1's bodies box1 and box2; `carry box1` drove to d4).
-        with self.lock:
-            in_use = {r.spec.object_id for r in self.runners.values() if r.stage != "finished"}
         for name in [n for n, o in self.objects.items() if n not in in_use and on_robot(o.fused.position[:2], bases)]:
             log.info("object %s at %s is a robot's body: dropped", name, np.round(self.objects[name].fused.position, 3).tolist())
             del self.objects[name]
         # New objects wait until every robot of the fleet has said where it stands (for at most
         # ``fleet_wait_s`` from the first detection: a robot that never comes does not hold
         # perception up for good).
-        with self.lock:
-            unplaced = [r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None]
         if not unplaced:
             self.unplaced_since = None
         elif dets and self.unplaced_since is None:
@@ -1050,15 +1048,15 @@ class Coordinator:
         G = planar_pose(x, y, yaw, float(T_obj[2, 3])) @ np.linalg.inv(T_obj)
         with self.lock:
             others = {r: e.state for r, e in self.robots.items() if r not in team and e.alive and e.state is not None}
-        ends: list[tuple[str, tuple[float, float, float], tuple[float, float] | None]] = [
+        ends: list[tuple[str, tuple[float, float, float], tuple[float, float]]] = [
             ("the box", (x, y, yaw), (float(size[0]) / 2, float(size[1]) / 2))]
         for rid in team:
             bx, by, byaw = base_targets[rid]
             end = G @ planar_pose(bx, by, byaw, 0.0)
-            ends.append((rid, (float(end[0, 3]), float(end[1, 3]), math.atan2(end[1, 0], end[0, 0])), None))
+            ends.append((rid, (float(end[0, 3]), float(end[1, 3]), math.atan2(end[1, 0], end[0, 0])), FOOTPRINT_HALF_M))
         for who, pose, half in ends:
             for other, st in others.items():
-                gap = footprint_gap_m(pose, st.q[:3], half) if half else footprint_gap_m(pose, st.q[:3])
+                gap = footprint_gap_m(pose, st.q[:3], half)
                 if gap < self.s.goal_clearance_m:
                     raise InvalidInputError(
                         f"goal {[round(float(v), 3) for v in spec.goal]} is not clear: {who} would end the carry at "

@@ -397,8 +397,8 @@ state = str(d.get("state", d.get("status", ""))).lower()
 sys.exit(0 if d.get("success", state in ("done", "succeeded", "success")) else 1)' ||
         die "task $task_id ended without success: $(printf '%s\n' "$out" | tail -n 1)"
     in_net task show "$task_id" "${ZFLAGS[@]}" >&2 || true
-    # The coordinator's word, then the physics': the simulator's ground truth puts the box at
-    # the goal (it started 1.6 m away), standing on the floor.
+    # The coordinator's word, then the physics': the simulator's ground truth puts the box
+    # within 5 cm of the goal (it started 1.6 m away).
     truth=$(timeout 60 docker run --rm --network "${PROJECT}_default" --label "com.docker.compose.project=$PROJECT" \
         --entrypoint python "$IMAGE" -c '
 import os, sys, threading, zenoh
@@ -425,7 +425,7 @@ err = math.hypot(x - gx, y - gy)
 print(f"box at ({x:.3f}, {y:.3f}, {z:.3f}), {err:.3f} m from the goal", file=sys.stderr)
 sys.exit(0 if err <= 0.05 else 1)
 PYEOF
-    log "task $task_id succeeded: box1 at $truth (ground truth), goal $GOAL"
+    log "task $task_id succeeded: $OBJECT at $truth (ground truth), goal $GOAL"
 fi
 
 # --- 6. a clean stop, then teardown (in cleanup, on every exit path) --------------------------
