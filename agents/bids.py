@@ -28,7 +28,7 @@ Array = NDArray[np.float64]
 # arm's own weight and the load (a low face centre reached from 0.66 m leaves the Gen3 Lite's
 # shoulder ~90 % of its 14 N m; from 0.54 m, ~70 %), but the wrist then comes down over the
 # chassis' front edge: the nearest stance whose arm stays BID_SELF_CLEARANCE_M off the base wins.
-BASE_STANDOFFS_M = (0.50, 0.525, 0.55, 0.575, 0.60, 0.625, 0.65, 0.70)
+BASE_STANDOFFS_M = (0.45, 0.475, 0.50, 0.525, 0.55, 0.575, 0.60, 0.625, 0.65, 0.70)
 BID_SELF_CLEARANCE_M = 0.01
 
 

@@ -25,8 +25,11 @@ Strategies.
     bisector (or along the line to the centroid, ``corner_approach="centroid"``), with the
     edge ``pinch_depth_m`` inside the tool frame's origin. Squeezing closes the gripper.
 
-Both grasp at ``height_m`` above the box's bottom (default: mid-height), since the arms come
-from the side. A pre-grasp is the grasp backed off by ``pregrasp_offset_m`` against the approach.
+Both grasp at ``height_m`` above the box's bottom, since the arms come from the side. By default
+that is mid-height, raised on a low box to ``GRASP_MIN_HEIGHT_M`` (at most ``GRASP_TOP_MARGIN_M``
+under its top): see :func:`default_grasp_height`. A pre-grasp is the grasp backed off by
+``pregrasp_offset_m`` against the approach (by default ``FLAT_PREGRASP_OFFSET_M`` for the pads
+on a face, ``PREGRASP_OFFSET_M`` for fingers open around an edge).
 """
 
 from __future__ import annotations
@@ -53,6 +56,19 @@ CornerApproach = Literal["bisector", "centroid"]
 FLAT_CONTACT_OFFSET_M = 0.035
 PINCH_DEPTH_M = 0.015
 PREGRASP_OFFSET_M = 0.10
+#: A flat pad needs no room to open around anything: it stops this far in front of its face
+#: (perception is good to about 2 cm a side). The nearer the pre-grasp, the nearer the base can
+#: stand without the wrist, backed off over the chassis, touching its own column.
+FLAT_PREGRASP_OFFSET_M = 0.05
+#: The lowest default grasp height [m]: a Gen3 Lite on the Dingo's column reaching a face
+#: centre lower than this brings its gripper down to the chassis plate (0.069 m) when the base
+#: stands near, and from farther back its shoulder has too little effort left to lift a 2 kg
+#: box (seeds 1004, 1009: a 0.185 m box grasped at 0.09 m from 0.65 m behind; the shoulder
+#: saturated and the lift stalled) ...
+GRASP_MIN_HEIGHT_M = 0.13
+#: ... and the least room left between the grasp and the box's top [m] (the pads reach about
+#: 0.015 m above the grasp point; the rest is the perceived height's error).
+GRASP_TOP_MARGIN_M = 0.04
 SQUEEZE_DEPTH_M = 0.01
 CENTROID_TOLERANCE_M = 0.01
 UP = np.array([0.0, 0.0, 1.0])
@@ -207,12 +223,19 @@ def check_size(size_lwh: ArrayLike) -> Array:
     return s
 
 
+def default_grasp_height(h: float) -> float:
+    """The grasp height [m] above the bottom of a box ``h`` tall: mid-height, or
+    ``GRASP_MIN_HEIGHT_M`` when that is higher, but never within ``GRASP_TOP_MARGIN_M`` of the
+    top."""
+    return max(h / 2, min(GRASP_MIN_HEIGHT_M, h - GRASP_TOP_MARGIN_M))
+
+
 def plan_grasps(
     size_lwh: ArrayLike,
     strategy: str = "flat",
     *,
     height_m: float | None = None,
-    pregrasp_offset_m: float = PREGRASP_OFFSET_M,
+    pregrasp_offset_m: float | None = None,
     flat_contact_offset_m: float = FLAT_CONTACT_OFFSET_M,
     squeeze_depth_m: float = SQUEEZE_DEPTH_M,
     pinch_depth_m: float = PINCH_DEPTH_M,
@@ -223,7 +246,9 @@ def plan_grasps(
 
     ``flat`` gives the +x/-x face pair and the +y/-y face pair (longer span first);
     ``two-finger`` gives the two pairs of diagonally opposite vertical edges. ``height_m`` is the
-    grasp height above the box's bottom (default h / 2).
+    grasp height above the box's bottom (default: :func:`default_grasp_height`);
+    ``pregrasp_offset_m`` the pre-grasp's back-off (default: ``FLAT_PREGRASP_OFFSET_M`` for
+    ``flat``, ``PREGRASP_OFFSET_M`` for ``two-finger``).
     """
     s = check_size(size_lwh)
     l, w, h = (float(v) for v in s)
@@ -231,7 +256,9 @@ def plan_grasps(
         raise InvalidInputError(
             f"grasp strategy {strategy!r} is not known; use one of {STRATEGIES}"
         )
-    hz = h / 2 if height_m is None else float(height_m)
+    hz = default_grasp_height(h) if height_m is None else float(height_m)
+    if pregrasp_offset_m is None:
+        pregrasp_offset_m = FLAT_PREGRASP_OFFSET_M if strategy == "flat" else PREGRASP_OFFSET_M
     if not 0.0 < hz < h:
         raise InvalidInputError(
             f"grasp height {height_m} m is not valid: it must lie inside the "

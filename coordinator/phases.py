@@ -161,7 +161,7 @@ class PhaseConfig:
     #: much short of the faces, for the box's width as perceived (lidar fits are good to about
     #: 2 cm a side) [m].
     grasp_width_tolerance_m: float = 0.04
-    #: From the pre-grasp to the faces in a flat grasp [s] (the pre-grasp offset, 0.1 m).
+    #: From the pre-grasp to the faces in a flat grasp [s] (the pre-grasp offset, 0.05 m).
     grasp_motion_s: float = 2.0
     #: The approach ends this far short of each pre-grasp, along the approach [m], where every
     #: robot waits for the last one; the pre-grasp phase then brings them all the rest of the

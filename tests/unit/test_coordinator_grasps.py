@@ -11,7 +11,12 @@ from common.errors import InvalidInputError
 from common.se3 import check_se3, pose_from_xyzquat
 from coordinator.grasps import (
     FLAT_CONTACT_OFFSET_M,
+    FLAT_PREGRASP_OFFSET_M,
+    GRASP_MIN_HEIGHT_M,
+    GRASP_TOP_MARGIN_M,
+    PREGRASP_OFFSET_M,
     bid_poses,
+    default_grasp_height,
     line_centroid_distance,
     object_pose,
     plan_grasps,
@@ -46,9 +51,11 @@ def test_flat_grasps_are_centres_of_opposite_faces_with_normal_approach(
         axis = int(np.argmax(np.abs(g1.contact_obj[:2])))
         faces.add(axis)
         for g in (g1, g2):
-            # On the face, at its centre (the other horizontal coordinate 0, mid-height).
+            # On the face, centred along it (the other horizontal coordinate 0), at the default
+            # grasp height (mid-height, or raised on a low box).
             assert abs(abs(g.contact_obj[axis]) - half[axis]) < 1e-12
-            assert abs(g.contact_obj[1 - axis]) < 1e-12 and abs(g.contact_obj[2]) < 1e-12
+            assert abs(g.contact_obj[1 - axis]) < 1e-12
+            assert g.contact_obj[2] == pytest.approx(default_grasp_height(h) - h / 2, abs=1e-12)
             normal_out = np.sign(g.contact_obj[axis]) * np.eye(3)[axis]
             np.testing.assert_allclose(g.approach_obj, -normal_out, atol=1e-12)  # into the face
             # The pads (tool z offset) touch the face; the pre-grasp backs off along -approach.
@@ -57,7 +64,7 @@ def test_flat_grasps_are_centres_of_opposite_faces_with_normal_approach(
                 tool + FLAT_CONTACT_OFFSET_M * g.approach_obj, g.contact_obj, atol=1e-12
             )
             back = g.T_obj_grasp[:3, 3] - g.T_obj_pregrasp[:3, 3]
-            np.testing.assert_allclose(back, 0.10 * g.approach_obj, atol=1e-12)
+            np.testing.assert_allclose(back, FLAT_PREGRASP_OFFSET_M * g.approach_obj, atol=1e-12)
             assert g.squeeze_depth_m > 0
         np.testing.assert_allclose(g1.approach_obj, -g2.approach_obj, atol=1e-12)  # opposite faces
     assert faces == {0, 1}
@@ -102,6 +109,36 @@ def test_centroid_tolerance_filters_pairs_off_the_centroid() -> None:
         plan_grasps((0.6, 0.4, 0.3), "two-finger", centroid_tolerance_m=-1.0)
     assert len(plan_grasps((0.6, 0.4, 0.3), "two-finger", centroid_tolerance_m=0.19)) == 2
     assert len(plan_grasps((0.6, 0.4, 0.3), "two-finger", centroid_tolerance_m=0.25)) == 4
+
+
+@pytest.mark.parametrize(
+    ("h", "expected"),
+    [
+        (0.40, 0.20),  # mid-height
+        (0.26, 0.13),  # mid-height is the lowest default
+        (0.185, GRASP_MIN_HEIGHT_M),  # raised from 0.0925 (seeds 1004, 1009)
+        (0.15, 0.15 - GRASP_TOP_MARGIN_M),  # raised, but kept under the top
+        (0.06, 0.03),  # too low to raise: mid-height
+    ],
+)
+def test_low_boxes_are_grasped_above_mid_height_and_under_the_top(h: float, expected: float) -> None:
+    assert default_grasp_height(h) == pytest.approx(expected)
+    for strategy in ("flat", "two-finger"):
+        for c in plan_grasps((0.5, 0.35, h), strategy):
+            for g in c.grasps:
+                assert g.contact_obj[2] + h / 2 == pytest.approx(expected)
+
+
+def test_pre_grasp_offset_depends_on_the_strategy() -> None:
+    """Flat pads stop nearer their face than fingers open around an edge; either can be set."""
+    for strategy, offset in (("flat", FLAT_PREGRASP_OFFSET_M), ("two-finger", PREGRASP_OFFSET_M)):
+        for given in (None, 0.07):
+            for c in plan_grasps((0.5, 0.35, 0.3), strategy, pregrasp_offset_m=given):
+                for g in c.grasps:
+                    back = float(np.linalg.norm(g.T_obj_grasp[:3, 3] - g.T_obj_pregrasp[:3, 3]))
+                    assert back == pytest.approx(offset if given is None else given)
+    with pytest.raises(InvalidInputError, match="pregrasp_offset_m"):
+        plan_grasps((0.5, 0.35, 0.3), "flat", pregrasp_offset_m=-0.01)
 
 
 @pytest.mark.parametrize("strategy", ["flat", "two-finger"])
