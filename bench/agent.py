@@ -80,17 +80,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         f.wait_alive({f.keys.robot_alive(r) for r in ("d1", "d2", "d3")} | {f.keys.sim_alive}, 120)
         for rid in ("d1", "d2"):
             f.wait_for(f.keys.robot_state(rid), lambda m: m.mode != "fault", 60)
+        # d2 holds a base goal so that it keeps replanning; it has taken it on (published a
+        # Plan for it) before the first switch, so that no reaction includes d2's own new goal
+        # (the first one did: 89-209 ms, against 10-20 ms for the rest).
+        st2 = f.latest(f.keys.robot_state("d2"))
+        assert isinstance(st2, RobotState)
+        t_hold = time.monotonic()
+        f.query(f.keys.robot_goal("d2"), Goal(goal_id="hold-d2", kind="base", base_pose=np.array([-1.0, 0.9, 0.0]),
+                                               stamp=st2.stamp), GoalReply)  # fmt: skip
+        f.wait_for(f.keys.robot_plan("d2"), lambda m: isinstance(m, Plan) and m.goal_id == "hold-d2", 10, after=t_hold)
+        time.sleep(0.5)
         reactions: list[float] = []
         t_rates = time.monotonic()
         for k in range(args.switches):
             st1 = f.latest(f.keys.robot_state("d1"))
-            st2 = f.latest(f.keys.robot_state("d2"))
-            assert isinstance(st1, RobotState) and isinstance(st2, RobotState)
-            # d1 shuttles along x; d2 holds a base goal so that it keeps replanning.
+            assert isinstance(st1, RobotState)
+            # d1 shuttles along x.
             gx = -1.2 + (0.4 if k % 2 == 0 else 0.0)
-            if k == 0:
-                f.query(f.keys.robot_goal("d2"), Goal(goal_id="hold-d2", kind="base", base_pose=np.array([-1.0, 0.9, 0.0]),
-                                                       stamp=st2.stamp), GoalReply)  # fmt: skip
             gid = f"switch-{k}"
             t_send = time.monotonic()
             f.query(f.keys.robot_goal("d1"), Goal(goal_id=gid, kind="base", base_pose=np.array([gx, -0.9, 0.0]),
