@@ -3,7 +3,8 @@ awareness, goal and bid queryables, perception, watchdog. Transport sits here; t
 (:mod:`agents.control` over :mod:`agents.mpc`), goals, bids and perception are pure.
 
 Threads: the control loop (driver rate: state in, command out, RobotState published, watchdog),
-the MPC loop (``mpc_rate_hz`` on the driver clock, publishes a Plan per replan), the perception
+the MPC loop (``mpc_rate_hz`` on the driver clock, and at once when a peer's Plan is for a new
+goal; publishes a Plan per replan), the perception
 loop (box detection from each new lidar sweep, at most ``detection_rate_hz``), and Zenoh's
 callbacks (goals, bids, peers' plans and states, liveliness).
 """
