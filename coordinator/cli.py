@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import signal
 import threading
 from typing import Any
 
 from common.zenoh_config import add_zenoh_args, settings_from_args
+
+#: Seconds after SIGINT / SIGTERM before the threads' stacks are written to stderr.
+STOP_TRACE_AFTER_S = 8.0
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -24,8 +28,15 @@ def _run(args: argparse.Namespace) -> int:
     if args.fleet_name is None:
         args.fleet_name = fleet.fleet
     stop = threading.Event()
+
+    def _stop(*_: Any) -> None:
+        stop.set()
+        # A stop that takes longer than this has hung somewhere (once in the compose test the
+        # coordinator was killed after its 15 s grace): every thread's stack goes to the log.
+        faulthandler.dump_traceback_later(STOP_TRACE_AFTER_S, exit=False)
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, _stop)
     return main(settings, settings_from_args(args), stop)
 
 
