@@ -153,8 +153,22 @@ def wrap(a: Array) -> Array:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def yaw_reference_near(yaw_ref: Array, yaw0: float) -> Array:
+    """The yaw references of a horizon made continuous from node to node and put on the branch
+    (a multiple of 2 pi away) nearest the start yaw ``yaw0`` [rad]: the turn the cost asks for is
+    the shorter one, and smooth."""
+    y = np.unwrap(np.asarray(yaw_ref, dtype=float))
+    return y + (yaw0 + wrap(np.array([y[0] - yaw0]))[0] - y[0])
+
+
 class BasePoseTracking(CostTerm):
-    """Base pose tracking ``0.5 (w_xy |xy - xy_ref|^2 + w_yaw wrap(yaw - yaw_ref)^2)``."""
+    """Base pose tracking ``0.5 (w_xy |xy - xy_ref|^2 + w_yaw (yaw - yaw_ref)^2)``.
+
+    The yaw residual is not wrapped: a wrapped one is not smooth at pi, and an SLQ warm-started
+    across that point settled on a plan that turned the long way round and, shifted cycle after
+    cycle, never began to (a robot stood 0.43 rad off its goal for a minute). The problem puts
+    the yaw reference on the branch nearest the start state instead
+    (:func:`yaw_reference_near`)."""
 
     def __init__(self, position_weight: float = 1.0, yaw_weight: float = 1.0) -> None:
         self.set_weights(position_weight, yaw_weight)
@@ -164,9 +178,7 @@ class BasePoseTracking(CostTerm):
 
     def _residual(self, ctx: NodeContext) -> Array:
         assert ctx.base_ref is not None
-        r = ctx.x[:, :3] - ctx.base_ref
-        r[:, 2] = wrap(r[:, 2])
-        return r
+        return ctx.x[:, :3] - ctx.base_ref
 
     def value(self, ctx: NodeContext) -> Array:
         r = self._residual(ctx)

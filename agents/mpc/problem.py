@@ -33,6 +33,7 @@ from agents.mpc.costs import (
     InputRegularization,
     NodeContext,
     PostureRegularization,
+    yaw_reference_near,
 )
 from agents.mpc.dynamics import KinematicDynamics
 from agents.mpc.kinematics import HorizonKinematics, KinematicsData
@@ -192,6 +193,9 @@ class OcpModel:
         self.costs["base_tracking"].active = reference.base_target is not None
         self.costs["base_tracking"].terminal_weight = w.terminal_factor
         ee = reference.ee_at(times)
+        base_ref = reference.base_at(times)
+        if base_ref is not None:
+            base_ref[:, 2] = yaw_reference_near(base_ref[:, 2], float(x[2]))
         obs = obstacles if obstacles is not None else SphereObstacles.empty()
         if "obstacles" in self.costs.items:
             self.costs["obstacles"].active = obs.count > 0
@@ -201,7 +205,7 @@ class OcpModel:
             x0=x,
             ee_p_ref=None if ee is None else ee[0],
             ee_rot_ref=None if ee is None else ee[1],
-            base_ref=reference.base_at(times),
+            base_ref=base_ref,
             obstacle_c=obs.at(times),
             obstacle_r=obs.radii,
         )

@@ -146,11 +146,20 @@ def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
         if a.goal_reached and b.goal_reached:
             break
         time.sleep(0.02)
-    assert state(fleet, "d1").goal_reached and state(fleet, "d2").goal_reached
+    t_done = time.monotonic()
+    for rid, g in (("d1", g1), ("d2", g2)):
+        st = state(fleet, rid)
+        assert st.goal_reached, (
+            f"{rid} not at its goal {g.tolist()}: base {np.round(st.q[:3], 4).tolist()}, "
+            f"|dq| {float(np.linalg.norm(st.dq)):.4f}, dq {np.round(st.dq, 3).tolist()}, mode {st.mode}"
+        )
     assert min(gaps) >= 0.10, f"closest footprint gap {min(gaps):.3f} m"
-    # d2's plans list d1's plans as obstacles.
-    _, p2 = fleet.wait_for(fleet.keys.robot_plan("d2"), lambda m: "d1" in m.peer_plans, 5, after=t0)
-    assert p2.peer_plans["d1"] > 0
+    # d2's plans during the crossing took d1's plans as obstacles (-1: d1's last state, as when
+    # d1's plan was stale); from a second in, once d1 has planned for its goal.
+    with fleet.cond:
+        used = [m.peer_plans.get("d1", -2) for t, m in fleet.samples[fleet.keys.robot_plan("d2")]
+                if t0 + 1.0 < t < t_done]  # fmt: skip
+    assert used and sum(u >= 0 for u in used) >= 0.8 * len(used), f"d1's plan ids in d2's plans: {used[:20]}"
 
 
 def test_peer_plan_change_is_seen_within_two_cycles(fleet):

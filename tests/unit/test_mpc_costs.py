@@ -15,6 +15,7 @@ from agents.mpc.costs import (
     orientation_error,
     orientation_error_jacobian,
     wrap,
+    yaw_reference_near,
 )
 from agents.mpc.kinematics import HorizonKinematics
 from common.model_cli import home_configuration
@@ -124,12 +125,24 @@ def test_orientation_error_is_the_quaternion_vector_part() -> None:
             np.testing.assert_allclose(G[:, i], (ep[0] - em[0]) / (2 * eps), atol=1e-6)
 
 
-def test_base_tracking_wraps_yaw() -> None:
+def test_base_yaw_reference_is_put_on_the_branch_nearest_the_start() -> None:
     assert wrap(np.array([3 * np.pi / 2]))[0] == pytest.approx(-np.pi / 2)
+    # 0.2 rad apart across the wrap, not 2 pi - 0.2; and continuous along the horizon.
+    ref = yaw_reference_near(np.array([-np.pi + 0.1, -np.pi + 0.05, np.pi - 0.05]), np.pi - 0.1)
+    np.testing.assert_allclose(ref, [np.pi + 0.1, np.pi + 0.05, np.pi - 0.05])
+    # A start three turns round keeps its turns: the reference follows it.
+    ref = yaw_reference_near(np.array([0.0]), -7.1)
+    assert ref[0] == pytest.approx(-2 * np.pi)
+
+
+def test_base_tracking_yaw_is_smooth_through_pi() -> None:
+    """No jump in the cost or its gradient where the yaw error passes pi (a wrapped residual
+    has one, and an SLQ warm-started across it turned the long way round, or not at all)."""
     term = BasePoseTracking(1.0, 1.0)
-    X = np.zeros((1, 9))
-    X[0, 2] = np.pi - 0.1
-    ctx = _ctx(X, np.zeros((1, 9)))
-    ctx.base_ref = np.array([[0.0, 0.0, -np.pi + 0.1]])
-    # 0.2 rad apart across the wrap, not 2 pi - 0.2.
-    assert term.value(ctx)[0] == pytest.approx(0.5 * 0.2**2)
+    X = np.zeros((2, 9))
+    X[:, 2] = [np.pi - 1e-3, np.pi + 1e-3]
+    ctx = _ctx(X, np.zeros((2, 9)))
+    ctx.base_ref = np.zeros((2, 3))
+    q = term.quadratic(ctx)
+    assert q.value[1] - q.value[0] == pytest.approx(np.pi * 2e-3, rel=1e-3)
+    assert q.gradient[:, 2] == pytest.approx(X[:, 2])
