@@ -3,7 +3,8 @@ awareness, goal and bid queryables, perception, watchdog. Transport sits here; t
 (:mod:`agents.control` over :mod:`agents.mpc`), goals, bids and perception are pure.
 
 Threads: the control loop (driver rate: state in, command out, RobotState published, watchdog),
-the MPC loop (``mpc_rate_hz`` on the driver clock, publishes a Plan per replan), the perception
+the MPC loop (``mpc_rate_hz`` on the driver clock, and at once when a peer's Plan is for a new
+goal; publishes a Plan per replan), the perception
 loop (box detection from each new lidar sweep, at most ``detection_rate_hz``), and Zenoh's
 callbacks (goals, bids, peers' plans and states, liveliness).
 """
@@ -140,6 +141,8 @@ class Agent:
         self.driver: Driver | None = None
         self.started = threading.Event()
         self._reset_mpc = False
+        # Set by a peer's Plan for a new goal: the MPC loop replans at the next driver state.
+        self._peer_changed = threading.Event()
         # The control loop hands each new lidar sweep (with the state it came with) to the
         # perception thread: detection never delays a command.
         self._scan_ready = threading.Event()
@@ -320,24 +323,34 @@ class Agent:
         assert self.driver is not None
         period = 1.0 / self.s.mpc_rate_hz
         next_t = -1.0
+        seen = -1.0
         idle_publish = 0.0
         while not self.stop_event.is_set():
-            st = self.driver.wait_state(next_t - 1e-6 if next_t > 0 else -1.0, timeout_s=0.05)
-            if st is None or st.stamp < next_t - 1e-6:
-                if st is not None and st.stamp < next_t - 1.0:
-                    next_t = st.stamp  # clock reset
+            # Every driver state wakes the loop: a cycle runs on the period's grid, or at once
+            # when a peer's plan has changed (a new goal), so that this robot's next Plan
+            # accounts for it a driver period later rather than up to an MPC period later.
+            st = self.driver.wait_state(seen, timeout_s=0.05)
+            if st is None:
                 continue
+            seen = st.stamp
+            if st.stamp < next_t - 1.0:
+                next_t = st.stamp  # clock reset
+            woken = self._peer_changed.is_set()
+            if st.stamp < next_t - 1e-6 and not woken:
+                continue
+            self._peer_changed.clear()
             # Keep to the period's grid (driver states come every driver period, so "one period
             # after this state" would add up to a driver period of slack per cycle); when
-            # behind by more than a period, start the grid again from now.
-            next_t = next_t + period if st.stamp - next_t < period else st.stamp + period
+            # behind by more than a period, or off the grid for a peer, start it again from now.
+            on_grid = not woken and st.stamp - next_t < period
+            next_t = next_t + period if on_grid else st.stamp + period
             with self.lock:
                 goal, mode = self.goal, self.mode
             if mode == "fault" and not self.mpc_fault:
                 continue
             obstacles = self._peer_obstacles(st.stamp)
             if goal is None or goal.kind in ("hold", "stop", "gripper"):
-                if st.stamp - idle_publish >= 0.1:
+                if st.stamp - idle_publish >= 0.1 or woken:
                     idle_publish = st.stamp
                     self._publish_plan(st, None, goal, obstacles)
                 continue
@@ -453,8 +466,11 @@ class Agent:
             return
         with self.lock:
             p = self._peer(msg.robot_id)
+            changed = p.plan is None or p.plan.goal_id != msg.goal_id
             p.plan = msg
             p.plan_rx_stamp = self.last_state.stamp if self.last_state else 0.0
+        if changed:
+            self._peer_changed.set()
 
     def _on_peer_state(self, sample: Any) -> None:
         key = str(sample.key_expr)
