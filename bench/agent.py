@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="comanip-bench-agent-"))
     wf = tmp / "world.yaml"
     wf.write_text(_world().to_yaml())
-    with Fleet(tmp, fleet="bench") as f:
+    # Only what is measured: the robots' states, plans and detections, and the ground truth.
+    with Fleet(tmp, fleet="bench", observe=("robot/*/state", "robot/*/plan", "robot/*/detections", "sim/truth")) as f:
         f.start_sim(wf)
         for rid in ("d1", "d2", "d3"):
             f.start_agent(rid)

@@ -23,8 +23,13 @@ from common.zenoh_config import ZenohSettings, free_tcp_port
 class Fleet:
     """Processes on one loopback router. Use as a context manager."""
 
-    def __init__(self, tmp: Path, fleet: str = "test") -> None:
+    def __init__(self, tmp: Path, fleet: str = "test", observe: tuple[str, ...] = ("**",)) -> None:
+        """``observe``: the key expressions, under the fleet's root, whose samples this observer
+        records (everything by default). A benchmark names only what it measures: this process
+        is also the router, and decoding every joint state, command and lidar sweep took 30 %
+        of one of the machine's two cores from the agents it measures."""
         self.tmp = tmp
+        self.observe = observe
         port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.router = ZenohSettings(mode="router", listen=[self.endpoint], multicast_scouting=False, fleet=fleet)
@@ -46,10 +51,10 @@ class Fleet:
         self._decoder = threading.Thread(target=self._decode_loop, name="fleet-decoder", daemon=True)
         self._decoder.start()
         self.session = zenoh.open(self.router.to_config())
-        self._subs = [
-            self.session.declare_subscriber(f"{self.keys.root}/**", self._on_sample),
-            self.session.liveliness().declare_subscriber(f"{self.keys.root}/**", self._on_alive, history=True),
-        ]
+        self._subs = [self.session.declare_subscriber(f"{self.keys.root}/{e}", self._on_sample) for e in self.observe]
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(f"{self.keys.root}/**", self._on_alive, history=True)
+        )
         return self
 
     def __exit__(self, *exc: object) -> None:
