@@ -23,7 +23,11 @@ Modelling choices, which the simulator relies on:
   finger joints follow it by equality constraints (URDF mimic).
 * Pad geoms (the finger tips) get high friction and torsional friction (condim 4).
 * Friction: elliptic cones with ``impratio`` 50 (stiff friction against the normal force, so a
-  squeezed box creeps by well under a millimetre per second), implicitfast integration.
+  squeezed box creeps by well under a millimetre per second), and the noslip post-solve
+  (``noslip_iterations`` 5): the soft contacts otherwise let a box squeezed between two pads
+  turn about the line through them, well inside the friction cone, by degrees over a carry
+  (seeds 1000 and 1013 turned 13-16° and landed on an edge); with it 2°, at about 10-20 % of
+  the simulator's speed (``comanip bench sim``). Implicitfast integration.
 """
 
 from __future__ import annotations
@@ -238,7 +242,7 @@ def model_header(root: ET.Element, timestep_s: float = 0.002) -> ET.Element:
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     ET.SubElement(
         root, "option", timestep=_fmt([timestep_s]), integrator="implicitfast", cone="elliptic",
-        impratio="50", gravity=f"0 0 {-GRAVITY_M_S2}",
+        impratio="50", noslip_iterations="5", gravity=f"0 0 {-GRAVITY_M_S2}",
     )  # fmt: skip
     ET.SubElement(root, "size", memory="64M")
     visual = ET.SubElement(root, "visual")

@@ -26,8 +26,9 @@ Strategies.
     edge ``pinch_depth_m`` inside the tool frame's origin. Squeezing closes the gripper.
 
 Both grasp at ``height_m`` above the box's bottom, since the arms come from the side. By default
-that is mid-height, raised on a low box to ``GRASP_MIN_HEIGHT_M`` (at most ``GRASP_TOP_MARGIN_M``
-under its top): see :func:`default_grasp_height`. A pre-grasp is the grasp backed off by
+that is ``GRASP_HEIGHT_FRACTION`` of the box's height, above its centre of mass, and at least
+``GRASP_MIN_HEIGHT_M``, but never within ``GRASP_TOP_MARGIN_M`` of its top: see
+:func:`default_grasp_height`. A pre-grasp is the grasp backed off by
 ``pregrasp_offset_m`` against the approach (by default ``FLAT_PREGRASP_OFFSET_M`` for the pads
 on a face, ``PREGRASP_OFFSET_M`` for fingers open around an edge).
 """
@@ -69,6 +70,13 @@ GRASP_MIN_HEIGHT_M = 0.13
 #: ... and the least room left between the grasp and the box's top [m] (the pads reach about
 #: 0.015 m above the grasp point; the rest is the perceived height's error).
 GRASP_TOP_MARGIN_M = 0.04
+#: The default grasp height as a fraction of the box's height. Held at mid-height the box hangs
+#: from a line through its centre of mass, and the few millimetres the perceived centroid is off
+#: across that line turn it about the line in the pads: seeds 1000 and 1013 turned 13-16° in
+#: the carry, and a box set down on one edge lands off its goal or leaves the pads' estimate of
+#: it 3.4 cm high. From a line a quarter of its height above the centre of mass, the same 8 mm
+#: turns it atan(8 / (h / 4)): 6° for a 0.32 m box.
+GRASP_HEIGHT_FRACTION = 0.75
 SQUEEZE_DEPTH_M = 0.01
 CENTROID_TOLERANCE_M = 0.01
 UP = np.array([0.0, 0.0, 1.0])
@@ -224,10 +232,10 @@ def check_size(size_lwh: ArrayLike) -> Array:
 
 
 def default_grasp_height(h: float) -> float:
-    """The grasp height [m] above the bottom of a box ``h`` tall: mid-height, or
-    ``GRASP_MIN_HEIGHT_M`` when that is higher, but never within ``GRASP_TOP_MARGIN_M`` of the
-    top."""
-    return max(h / 2, min(GRASP_MIN_HEIGHT_M, h - GRASP_TOP_MARGIN_M))
+    """The grasp height [m] above the bottom of a box ``h`` tall: ``GRASP_HEIGHT_FRACTION`` of
+    it, or ``GRASP_MIN_HEIGHT_M`` when that is higher, but never within ``GRASP_TOP_MARGIN_M`` of
+    the top, nor below mid-height."""
+    return max(h / 2, min(max(GRASP_HEIGHT_FRACTION * h, GRASP_MIN_HEIGHT_M), h - GRASP_TOP_MARGIN_M))
 
 
 def plan_grasps(

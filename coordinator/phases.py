@@ -193,8 +193,11 @@ class PhaseConfig:
     #: slipped up the box's faces in the carry hold it higher than the grasp says, and the
     #: reference goes on below where the box can go; one robot's pads may have slipped and the
     #: other's not (seed 1001: 5 cm and 1 cm; the time scaling then held the reference for the
-    #: lagging robot and the place waited for its timeout).
-    touchdown_m: float = 0.025
+    #: lagging robot and the place waited for its timeout). The agents' progress holds the
+    #: reference at most ``TimeScaling.max_lead_s`` ahead of them, which near the end of the
+    #: lowering is under 2 cm of height: at 0.025 m a box whose pads had slipped 3.4 cm was
+    #: never seen down (seed 1000: both ees still 1.5-2 cm above references that went no lower).
+    touchdown_m: float = 0.01
     touchdown_below_m: float = 0.01
     touchdown_s: float = 2.0
     touchdown_still_m: float = 0.005

@@ -12,7 +12,6 @@ from common.se3 import check_se3, pose_from_xyzquat
 from coordinator.grasps import (
     FLAT_CONTACT_OFFSET_M,
     FLAT_PREGRASP_OFFSET_M,
-    GRASP_MIN_HEIGHT_M,
     GRASP_TOP_MARGIN_M,
     PREGRASP_OFFSET_M,
     bid_poses,
@@ -114,14 +113,14 @@ def test_centroid_tolerance_filters_pairs_off_the_centroid() -> None:
 @pytest.mark.parametrize(
     ("h", "expected"),
     [
-        (0.40, 0.20),  # mid-height
-        (0.26, 0.13),  # mid-height is the lowest default
-        (0.185, GRASP_MIN_HEIGHT_M),  # raised from 0.0925 (seeds 1004, 1009)
-        (0.15, 0.15 - GRASP_TOP_MARGIN_M),  # raised, but kept under the top
+        (0.40, 0.30),  # three quarters up: 0.1 m above the centre of mass
+        (0.318, 0.2385),  # seed 1013, which turned 16° in the pads held at mid-height
+        (0.185, 0.75 * 0.185),  # three quarters up, which is above GRASP_MIN_HEIGHT_M
+        (0.15, 0.15 - GRASP_TOP_MARGIN_M),  # GRASP_MIN_HEIGHT_M would be within the top margin
         (0.06, 0.03),  # too low to raise: mid-height
     ],
 )
-def test_low_boxes_are_grasped_above_mid_height_and_under_the_top(h: float, expected: float) -> None:
+def test_boxes_are_grasped_above_their_centre_of_mass_and_under_the_top(h: float, expected: float) -> None:
     assert default_grasp_height(h) == pytest.approx(expected)
     for strategy in ("flat", "two-finger"):
         for c in plan_grasps((0.5, 0.35, h), strategy):
@@ -171,7 +170,9 @@ def test_world_transform_keeps_the_pair_through_the_world_centroid() -> None:
         for c in plan_grasps((0.6, 0.4, 0.3), strategy):
             w = c.in_world(T)
             a, b = w[0].contact_world, w[1].contact_world
-            assert line_centroid_distance(a, b, T[:3, 3]) < 1e-9
+            # Through the centroid seen from above, at the grasp height (above the centre of mass).
+            at_height = T[:3, 3] + T[:3, 2] * (default_grasp_height(0.3) - 0.15)
+            assert line_centroid_distance(a, b, at_height) < 1e-9
             np.testing.assert_allclose(w[0].T_world_grasp, T @ c.grasps[0].T_obj_grasp)
             poses, index = bid_poses([c], T)
             assert poses.shape == (2, 7) and index == [(0, 0), (0, 1)]

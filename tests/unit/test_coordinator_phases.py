@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -507,6 +509,38 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down(slipped_m: tuple[f
     assert "box down" in res.state.reason
     # The release starts from where the pads hold the box, not from the nominal place pose.
     assert res.state.T_world_obj[2, 3] == pytest.approx(plan.start_z_m + sum(slipped_m) / 2, abs=0.01)
+
+
+def test_a_box_down_is_seen_when_the_robots_progress_holds_the_reference_back() -> None:
+    """The agents report the reference time they have reached; the time scaling leads it by at
+    most ``max_lead_s``, which near the end of the lowering is less than ``touchdown_m`` of
+    height. A box whose pads slipped 3.4 cm (seed 1000: both ees stood still 1.5-2 cm above
+    references that went no lower) is down all the same, not a place that times out."""
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    while res.state.phase != Phase.PLACE:
+        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    traj = res.state.carry
+    assert traj is not None
+    place_z = traj.xyz_yaw(traj.duration_s)[2]
+    floor = {r: float(robots.ee[r][2, 3]) - (float(traj.xyz_yaw(res.state.tau)[2]) - place_z) + 0.034 for r in plan.robots}
+    reached = dict.fromkeys(plan.robots, res.state.tau)
+    now = res.state.entered_at
+    robots.apply(res.goals)
+    while res.state.phase == Phase.PLACE and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0:
+        now += 0.05
+        for r in plan.robots:
+            if float(robots.ee[r][2, 3]) < floor[r]:
+                robots.ee[r][2, 3] = floor[r]
+            else:
+                reached[r] = res.state.tau
+        obs = robots.observe(now)
+        obs = Observations(now=now, robots={r: replace(o, reached_tau=reached[r]) for r, o in obs.robots.items()})
+        res = step(plan, res.state, obs, CFG)
+        robots.apply(res.goals)
+    assert res.state.phase == Phase.RELEASE, res.criterion.detail
+    assert "box down" in res.state.reason
 
 
 def test_a_box_still_lowered_by_one_robot_is_not_down() -> None:
