@@ -74,8 +74,11 @@ GRASP_TOP_MARGIN_M = 0.04
 #: from a line through its centre of mass, and the few millimetres the perceived centroid is off
 #: across that line turn it about the line in the pads: seeds 1000 and 1013 turned 13-16° in
 #: the carry, and a box set down on one edge lands off its goal or leaves the pads' estimate of
-#: it 3.4 cm high. From a line a quarter of its height above the centre of mass, the same 8 mm
-#: turns it atan(8 / (h / 4)): 6° for a 0.32 m box.
+#: it 3.4 cm high. Most of that turn was the simulator's soft-contact creep, which the noslip
+#: post-solve removes (:mod:`common.mjcf`; seed 1013 still turned 11° grasped this high without
+#: it, 2.3° with it). What is left is gravity's: from a line a quarter of its height above the
+#: centre of mass, an 8 mm offset turns a box at most atan(8 / (h / 4)), 6° for a 0.32 m box,
+#: and a box hung from above its centre of mass swings back rather than over.
 GRASP_HEIGHT_FRACTION = 0.75
 SQUEEZE_DEPTH_M = 0.01
 CENTROID_TOLERANCE_M = 0.01
