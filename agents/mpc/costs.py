@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.mpc.kinematics import KinematicsData
+from common.se3 import wrap_angle
 
 Array = NDArray[np.float64]
 
@@ -158,7 +159,7 @@ def yaw_reference_near(yaw_ref: Array, yaw0: float) -> Array:
     (a multiple of 2 pi away) nearest the start yaw ``yaw0`` [rad]: the turn the cost asks for is
     the shorter one, and smooth."""
     y = np.unwrap(np.asarray(yaw_ref, dtype=float))
-    return y + (yaw0 + wrap(np.array([y[0] - yaw0]))[0] - y[0])
+    return y + (yaw0 + wrap_angle(float(y[0] - yaw0)) - y[0])
 
 
 class BasePoseTracking(CostTerm):

@@ -73,3 +73,17 @@ def test_bind_rejects_ee_reference_without_arm() -> None:
         model.bind(0.0, np.zeros(3), Reference(ee_target=np.eye(4)))
     p = model.bind(0.0, np.zeros(3), Reference(base_target=(1.0, 0.0, 0.0)))
     assert p.model.nu == 3
+
+
+def test_base_yaw_is_tracked_across_the_wrap_the_short_way() -> None:
+    """A start at pi - 0.1 and a target at -pi + 0.1 are 0.2 rad apart, not 2 pi - 0.2: the
+    problem puts the reference on the start's branch (the residual itself is not wrapped)."""
+    model = OcpModel(ROBOT, MpcSettings(horizon_s=0.8, nodes=8))
+    q0 = home_configuration(ROBOT)
+    q0[:3] = [0.0, 0.0, np.pi - 0.1]
+    p = model.bind(0.0, q0, Reference(base_target=(0.0, 0.0, -np.pi + 0.1)))
+    assert p.base_ref is not None
+    np.testing.assert_allclose(p.base_ref[:, 2], np.pi + 0.1)
+    X = np.repeat(q0[None], model.N + 1, axis=0)
+    ctx = p.context(X, np.zeros((model.N, model.nu)), jacobians=False)
+    assert model.base.value(ctx)[0] == pytest.approx(0.5 * model.base.w[2] * 0.2**2)
