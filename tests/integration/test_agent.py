@@ -174,11 +174,14 @@ def test_peer_plan_change_is_seen_within_two_cycles(fleet):
         assert send_goal(fleet, "d1", Goal(goal_id=gid, kind="base", base_pose=goal, stamp=s1.stamp)).accepted
         t_a, plan_a = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m, g=gid: m.goal_id == g, 5, after=t_send)
         # d2's plans after that: within two of d2's MPC cycles, one accounts for A's new plan.
+        # A plan d2 began from a state older than A's plan (stamps on the one sim clock) was
+        # under way before A's plan existed, however late it reaches this observer.
         seen = []
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and len(seen) < 2:
             with fleet.cond:
-                seen = [m for t, m in fleet.samples[fleet.keys.robot_plan("d2")] if t > t_a]
+                seen = [m for t, m in fleet.samples[fleet.keys.robot_plan("d2")]
+                        if t > t_a and m.stamp >= plan_a.stamp]  # fmt: skip
             time.sleep(0.01)
         ok = any(m.peer_plans.get("d1", -1) >= plan_a.plan_id for m in seen[:2])
         with fleet.cond:
