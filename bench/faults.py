@@ -178,9 +178,13 @@ class FaultLab:
 
     def zenoh_args(self, host: str) -> list[str]:
         """Peers with multicast scouting, each listening on its lab address. An agent also
-        names its driver's endpoint (the simulator's), as a robot's agent knows its own driver:
-        Zenoh redials a named endpoint after a partition, where a peer mesh found by scouting
-        alone can take tens of seconds to re-form every pair."""
+        names its driver's endpoint (the simulator's) and the coordinator's, as a robot's agent
+        knows its own driver and the fleet's coordinator; the coordinator names the simulator
+        (its clock). Zenoh redials a named endpoint after a partition, where a peer mesh found by
+        scouting alone can take tens of seconds to re-form every pair (a fresh-clone CI run had
+        the coordinator still without d1 30 s after a 3 s partition healed, while the observer,
+        which names every host, saw d1 back and out of fault: the task failed as "did not come
+        back")."""
         ip = self.net.hosts[host].ip
         args = [
             "--fleet-name",
@@ -191,6 +195,9 @@ class FaultLab:
             f"tcp/{ip}:{ZENOH_PORT}",
         ]
         if host in self.robots:
+            args += ["-e", f"tcp/{self.net.hosts['sim'].ip}:{ZENOH_PORT}"]
+            args += ["-e", f"tcp/{self.net.hosts['coord'].ip}:{ZENOH_PORT}"]
+        elif host == "coord":
             args += ["-e", f"tcp/{self.net.hosts['sim'].ip}:{ZENOH_PORT}"]
         elif host == "obs":
             # The observer is the measuring instrument: it names every host, so that what it

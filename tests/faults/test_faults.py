@@ -33,15 +33,24 @@ def lab(tmp_path):
     assert not lab.unclean, f"processes that did not exit cleanly on SIGINT: {lab.unclean}"
 
 
+def why(lab: FaultLab, res: FaultResult) -> str:
+    """The whole result and the coordinator's last word on the robots and the task: a failure
+    in a fresh-clone CI run leaves nothing else behind."""
+    log = lab.workdir / "coord.log"
+    lines = log.read_text(errors="replace").splitlines() if log.exists() else []
+    said = [ln for ln in lines if " INFO " in ln or " WARNING " in ln or " ERROR " in ln]
+    return "\n".join([str(res), "the coordinator's log, its last 25 lines of INFO or worse:", *said[-25:]])
+
+
 def assert_safe(lab: FaultLab, res: FaultResult, stop: bool = True, detect: bool = True) -> None:
-    assert res.injected, res.notes
+    assert res.injected, why(lab, res)
     if stop:
-        assert res.stop_latency_s is not None and res.stop_latency_s <= STOP_S, res
+        assert res.stop_latency_s is not None and res.stop_latency_s <= STOP_S, why(lab, res)
     if detect:
-        assert res.detect_latency_s is not None and res.detect_latency_s <= DETECT_S, res
+        assert res.detect_latency_s is not None and res.detect_latency_s <= DETECT_S, why(lab, res)
         # The partner got its hold goal from the coordinator (right after the hold).
-        assert res.partner_hold_s is not None and res.partner_hold_s <= DETECT_S + 0.5, res
-    assert res.recovered, res
+        assert res.partner_hold_s is not None and res.partner_hold_s <= DETECT_S + 0.5, why(lab, res)
+    assert res.recovered, why(lab, res)
     assert not res.crashed and not lab.crashes, lab.crashes
     assert lab.tasks_lost() == 0, (lab.submitted, lab.stored_tasks())
 
@@ -81,7 +90,7 @@ def test_partition_3s_during_approach(lab):
 def test_partition_15s_during_approach(lab):
     res = inject(lab, "partition-15s", "approach", "d2")
     assert_safe(lab, res)
-    assert res.outcome == "resumed", res
+    assert res.outcome == "resumed", why(lab, res)
 
 
 def test_agent_killed_and_restarted_during_approach(lab):
@@ -98,7 +107,7 @@ def test_coordinator_killed_and_restarted_during_approach(lab):
 def test_simulator_killed_and_restarted_during_approach(lab):
     res = inject(lab, "restart-sim", "approach")
     # Every agent's watchdog reports the lost driver (0.2 s, plus the observer's receipt).
-    assert res.watchdog_s is not None and res.watchdog_s <= STOP_S + 0.25, res
+    assert res.watchdog_s is not None and res.watchdog_s <= STOP_S + 0.25, why(lab, res)
     assert_safe(lab, res, stop=False, detect=False)
 
 
@@ -110,5 +119,5 @@ def test_lossy_delayed_link_during_approach(lab):
 
 def test_partition_with_the_box_in_hand(lab):
     res = inject(lab, "partition-3s", "held", "d1", phase_timeout_s=180.0)
-    assert res.phase_at_injection in ("grasp", "lift", "carry", "place"), res
+    assert res.phase_at_injection in ("grasp", "lift", "carry", "place"), why(lab, res)
     assert_safe(lab, res)
