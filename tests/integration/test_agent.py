@@ -47,7 +47,9 @@ def fleet(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("agents")
     wf = tmp / "world.yaml"
     wf.write_text(world().to_yaml())
-    with Fleet(tmp) as f:
+    # This process is also the router: it decodes only what the tests read (every joint state
+    # and lidar sweep, decoded under the GIL the routing callbacks need, delayed what it routes).
+    with Fleet(tmp, observe=("robot/*/state", "robot/*/plan", "robot/*/detections", "sim/truth")) as f:
         f.world_file = wf
         f.start_sim(wf)
         for rid in ("d1", "d2", "d3"):
@@ -163,9 +165,10 @@ def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
 
 
 def test_peer_plan_change_is_seen_within_two_cycles(fleet):
-    """A's new plan is in B's next two plans. A measurement during which A itself went into
-    fault (no driver state for 0.2 s on this loaded machine: its MPC publishes nothing then, and
-    B rightly drops A's plans as stale) says nothing about B: it is taken again, up to 3 times."""
+    """A's new plan is in one of the first two plans B begins after A published it. A
+    measurement during which A itself went into fault (no driver state for 0.2 s on this loaded
+    machine: its MPC publishes nothing then, and B rightly drops A's plans as stale) says
+    nothing about B: it is taken again, up to 3 times."""
     for attempt in range(3):
         s1 = state(fleet, "d1")
         t_send = time.monotonic()
@@ -173,23 +176,33 @@ def test_peer_plan_change_is_seen_within_two_cycles(fleet):
         gid = f"switch{attempt}"
         assert send_goal(fleet, "d1", Goal(goal_id=gid, kind="base", base_pose=goal, stamp=s1.stamp)).accepted
         t_a, plan_a = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m, g=gid: m.goal_id == g, 5, after=t_send)
-        # d2's plans after that: within two of d2's MPC cycles, one accounts for A's new plan.
-        # A plan d2 began from a state older than A's plan (stamps on the one sim clock) was
-        # under way before A's plan existed, however late it reaches this observer.
-        seen = []
+        # When A published it, on the one sim clock: the stamp of A's last state before it (A's
+        # states and plans leave on one session, in order; a plan is stamped with the state its
+        # cycle began from, which can be far older). B's plans are then taken by what they began
+        # from, not by when they reach this observer (its receive order across publishers is
+        # not theirs): of B's first two plans begun at or after A's publication, one must list
+        # A's plan (the first can be under way when it arrives).
+        with fleet.cond:
+            before = [m.stamp for t, m in fleet.samples[fleet.keys.robot_state("d1")] if t <= t_a]
+        s_pub = max([plan_a.stamp, *before[-1:]])
+        seen: list[Plan] = []
         deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and len(seen) < 2:
+        while time.monotonic() < deadline and len(seen) < 4:
             with fleet.cond:
-                seen = [m for t, m in fleet.samples[fleet.keys.robot_plan("d2")]
-                        if t > t_a and m.stamp >= plan_a.stamp]  # fmt: skip
+                seen = sorted((m for _, m in fleet.samples[fleet.keys.robot_plan("d2")] if m.stamp >= s_pub),
+                              key=lambda m: m.plan_id)  # fmt: skip
             time.sleep(0.01)
         ok = any(m.peer_plans.get("d1", -1) >= plan_a.plan_id for m in seen[:2])
+        # For a failure: A's plan id, its publication after its stamp [ms of sim time]; each of
+        # B's plans as (begun after A's publication [ms], B's plan id, the plan of A it lists).
+        told = (attempt, plan_a.plan_id, round((s_pub - plan_a.stamp) * 1e3, 1),
+                [(round((m.stamp - s_pub) * 1e3, 1), m.plan_id, m.peer_plans.get("d1", -1)) for m in seen])  # fmt: skip
         with fleet.cond:
             a_faulted = any(t > t_send - 0.3 and isinstance(m, RobotState) and m.mode == "fault"
                             for t, m in fleet.samples[fleet.keys.robot_state("d1")])  # fmt: skip
         if ok or not a_faulted:
             break
-    assert ok, (attempt, [m.peer_plans for m in seen[:3]])
+    assert ok, told
 
 
 def test_box_detection_matches_truth(fleet):
