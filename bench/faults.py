@@ -75,6 +75,7 @@ SCENARIO = Scenario(
     box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5)
 )
 END_KINDS = ("done", "failed", "cancelled")
+ZENOH_LOG = "zenoh=warn,zenoh::net::runtime=info,zenoh_transport::unicast::universal=debug,zenoh_transport::unicast::manager=debug"
 SUBMIT_ATTEMPTS = 3  # tasks tried per fault when one ends before the phase is reached
 
 
@@ -178,13 +179,13 @@ class FaultLab:
 
     def zenoh_args(self, host: str) -> list[str]:
         """Peers with multicast scouting, each listening on its lab address. An agent also
-        names its driver's endpoint (the simulator's) and the coordinator's, as a robot's agent
-        knows its own driver and the fleet's coordinator; the coordinator names the simulator
-        (its clock). Zenoh redials a named endpoint after a partition, where a peer mesh found by
-        scouting alone can take tens of seconds to re-form every pair (a fresh-clone CI run had
-        the coordinator still without d1 30 s after a 3 s partition healed, while the observer,
-        which names every host, saw d1 back and out of fault: the task failed as "did not come
-        back")."""
+        names its driver's endpoint (the simulator's), as a robot's agent knows its own driver:
+        Zenoh redials a named endpoint after a partition, where a peer mesh found by scouting
+        alone can take tens of seconds to re-form every pair. (Agents naming the coordinator
+        too did not help: a fresh-clone CI run failed with it as without, the coordinator never
+        seeing the robot again; an agent redials a named endpoint the moment a link expires,
+        while its session with that peer can still be open, and the new link then merges into
+        the old session, as in eclipse-zenoh/zenoh#2806.)"""
         ip = self.net.hosts[host].ip
         args = [
             "--fleet-name",
@@ -195,9 +196,6 @@ class FaultLab:
             f"tcp/{ip}:{ZENOH_PORT}",
         ]
         if host in self.robots:
-            args += ["-e", f"tcp/{self.net.hosts['sim'].ip}:{ZENOH_PORT}"]
-            args += ["-e", f"tcp/{self.net.hosts['coord'].ip}:{ZENOH_PORT}"]
-        elif host == "coord":
             args += ["-e", f"tcp/{self.net.hosts['sim'].ip}:{ZENOH_PORT}"]
         elif host == "obs":
             # The observer is the measuring instrument: it names every host, so that what it
@@ -226,7 +224,13 @@ class FaultLab:
             name,
             argv,
             self.workdir / f"{name}.log",
-            env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")},
+            env={
+                "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa"),
+                # Zenoh's record of every link and session opened, expired and closed, in each
+                # process's log: what a partition did to the mesh (a few hundred kB a test).
+                "RUST_LOG": os.environ.get("RUST_LOG", ZENOH_LOG),
+                "NO_COLOR": "1",
+            },
         )
         self.procs[name] = p.start()
         self.expected_down.discard(name)

@@ -57,6 +57,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     base = getattr(logging, os.environ.get("COMANIP_LOG", "WARNING").upper(), logging.WARNING)
     level = base - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if os.environ.get("RUST_LOG"):
+        # Zenoh's own log (links opened and closed, scouting), e.g. RUST_LOG=zenoh=info, on stderr.
+        import zenoh
+
+        zenoh.try_init_log_from_env()
     # SIGTERM (kill, a supervisor, docker stop) stops a command as Ctrl-C does, and SIGINT does
     # even when it was ignored at start (a shell's background job): its clean-up runs, so a
     # demo or a benchmark stopped that way leaves none of its processes behind.

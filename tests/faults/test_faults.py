@@ -33,13 +33,23 @@ def lab(tmp_path):
     assert not lab.unclean, f"processes that did not exit cleanly on SIGINT: {lab.unclean}"
 
 
+ZENOH_EVENTS = ("Using ZID", "New transport opened", "New transport link", "Closing transport", "expired after")
+
+
 def why(lab: FaultLab, res: FaultResult) -> str:
-    """The whole result and the coordinator's last word on the robots and the task: a failure
-    in a fresh-clone CI run leaves nothing else behind."""
-    log = lab.workdir / "coord.log"
-    lines = log.read_text(errors="replace").splitlines() if log.exists() else []
-    said = [ln for ln in lines if " INFO " in ln or " WARNING " in ln or " ERROR " in ln]
-    return "\n".join([str(res), "the coordinator's log, its last 25 lines of INFO or worse:", *said[-25:]])
+    """The whole result, the coordinator's last word on the robots and the task, and what
+    Zenoh did to the sessions of the coordinator and the robot at fault: a failure in a
+    fresh-clone CI run leaves nothing else behind."""
+    out = [str(res)]
+    for name in ("coord", res.robot):
+        log = lab.workdir / f"{name}.log"
+        lines = log.read_text(errors="replace").splitlines() if log.exists() else []
+        if name == "coord":
+            said = [ln for ln in lines if " INFO " in ln or " WARNING " in ln or " ERROR " in ln]
+            out += ["the coordinator's log, its last 25 lines of INFO or worse:", *said[-25:]]
+        zenoh = [ln[:220] for ln in lines if any(e in ln for e in ZENOH_EVENTS)]
+        out += [f"{name}'s Zenoh sessions, the last 16 events:", *zenoh[-16:]]
+    return "\n".join(out)
 
 
 def assert_safe(lab: FaultLab, res: FaultResult, stop: bool = True, detect: bool = True) -> None:
