@@ -89,6 +89,11 @@ TERMINAL_STATUS = ("done", "failed", "cancelled")
 PARTNER_PHASES = frozenset({Phase.GRASP, Phase.LIFT, Phase.CARRY, Phase.PLACE, Phase.RELEASE})
 # How often a robot that is lost but heard from is asked for its liveliness token [s].
 LIVELINESS_RECHECK_S = 1.0
+# A robot whose states arrive for this long while its liveliness stays withdrawn, and asking for
+# its token finds nothing, has a split Zenoh session with this coordinator: its data reaches us
+# but ours (goals) cannot reach it. Reopening this coordinator's session heals it [s, wall].
+SPLIT_SESSION_S = 5.0
+SPLIT_REOPEN_MIN_INTERVAL_S = 20.0
 AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
 BASE_TARGET_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP})
 
@@ -185,6 +190,9 @@ class RobotEntry:
     lost_at: float | None = None
     # When a robot lost but still heard from was last asked for its liveliness token [s, wall].
     recheck_at: float = -math.inf
+    # Since when states arrive although its liveliness is withdrawn, and the last one [s, wall].
+    heard_lost_since: float | None = None
+    state_rx: float = -math.inf
 
 
 @dataclass
@@ -259,6 +267,8 @@ class Coordinator:
         self.stop_event = threading.Event()
         self.started = threading.Event()
         self.goal_sender = GoalSender(self._get_goal)
+        self.reopened_at = -math.inf  # when the session was last reopened [s, wall]
+        self.session_reopens = 0
         Path(self.s.db_path).parent.mkdir(parents=True, exist_ok=True)
         self.store = TaskStore(self.s.db_path)
 
@@ -275,38 +285,25 @@ class Coordinator:
     def run(self, stop_event: threading.Event | None = None) -> int:
         if stop_event is not None:
             self.stop_event = stop_event
-        with zenoh.open(self.z.to_config()) as session:
-            self.session = session
-            self.pub_events: dict[str, Any] = {}
-            subs = [
-                session.liveliness().declare_subscriber(self.keys.all_robots("alive"), self._on_alive, history=True),
-                session.declare_subscriber(self.keys.all_robots("state"), self._on_state),
-                session.declare_subscriber(self.keys.all_robots("plan"), self._on_plan),
-                session.declare_subscriber(self.keys.all_robots("detections"), self._on_detection),
-                session.declare_subscriber(self.keys.sim_clock, self._on_clock),
-            ]
-            if self.s.oracle:
-                subs.append(session.declare_subscriber(self.keys.sim_truth, self._on_truth))
-            queryable = session.declare_queryable(self.keys.coordinator_tasks, self._on_tasks)
-            token = session.liveliness().declare_token(self.keys.coordinator_alive)
+        entities = self._open_session()
+        try:
             self._resume_from_store()
             log.info("coordinator up on fleet %s (store %s, %s)", self.z.fleet, self.s.db_path,
                      "oracle perception" if self.s.oracle else "fused perception")  # fmt: skip
             self.started.set()
             period = 1.0 / self.s.tick_hz
-            try:
-                while not self.stop_event.wait(period):
-                    try:
-                        self._tick()
-                    except Exception:  # a bug in one tick must not take the coordinator down
-                        log.exception("coordinator tick failed")
-            finally:
-                self.goal_sender.stop()
-                token.undeclare()
-                queryable.undeclare()
-                for s in subs:
-                    s.undeclare()
-                self.store.close()
+            while not self.stop_event.wait(period):
+                try:
+                    split = self._split_robot()
+                    if split is not None:
+                        entities = self._reopen_session(entities, split)
+                    self._tick()
+                except Exception:  # a bug in one tick must not take the coordinator down
+                    log.exception("coordinator tick failed")
+        finally:
+            self.goal_sender.stop()
+            self._close_session(entities)
+            self.store.close()
         log.info("coordinator stopped (rejected messages: %s)", self.rejects.by_reason())
         return 0
 
@@ -341,6 +338,68 @@ class Coordinator:
             e = self.robots[rid] = RobotEntry(rid)
         return e
 
+    def _open_session(self) -> list[Any]:
+        """Open the Zenoh session and declare everything on it; returns what to undeclare."""
+        session = zenoh.open(self.z.to_config())
+        self.session = session
+        self.pub_events: dict[str, Any] = {}
+        entities: list[Any] = [
+            session.liveliness().declare_subscriber(self.keys.all_robots("alive"), self._on_alive, history=True),
+            session.declare_subscriber(self.keys.all_robots("state"), self._on_state),
+            session.declare_subscriber(self.keys.all_robots("plan"), self._on_plan),
+            session.declare_subscriber(self.keys.all_robots("detections"), self._on_detection),
+            session.declare_subscriber(self.keys.sim_clock, self._on_clock),
+        ]
+        if self.s.oracle:
+            entities.append(session.declare_subscriber(self.keys.sim_truth, self._on_truth))
+        entities.append(session.declare_queryable(self.keys.coordinator_tasks, self._on_tasks))
+        entities.append(session.liveliness().declare_token(self.keys.coordinator_alive))
+        return entities
+
+    def _close_session(self, entities: list[Any]) -> None:
+        session = self.session
+        for e in reversed(entities):  # the token first: peers see this coordinator leave
+            try:
+                e.undeclare()
+            except Exception as exc:  # a session Zenoh has closed already
+                log.debug("undeclare failed: %s", exc)
+        for pub in list(self.pub_events.values()):
+            try:
+                pub.undeclare()
+            except Exception as exc:
+                log.debug("undeclare failed: %s", exc)
+        session.close()
+
+    def _split_robot(self) -> str | None:
+        """A robot heard from for SPLIT_SESSION_S with its liveliness withdrawn (and not found
+        when asked for), if it is time to act on it."""
+        now = time.monotonic()
+        if now - self.reopened_at < SPLIT_REOPEN_MIN_INTERVAL_S:
+            return None
+        with self.lock:
+            for rid, e in self.robots.items():
+                if (not e.alive and e.lost_at is not None and e.heard_lost_since is not None
+                        and now - e.heard_lost_since >= SPLIT_SESSION_S and now - e.state_rx <= 0.5):  # fmt: skip
+                    return rid
+        return None
+
+    def _reopen_session(self, entities: list[Any], rid: str) -> list[Any]:
+        """Close this coordinator's Zenoh session and open a new one (a new Zenoh id): every
+        peer's session with the old one ends, the split one included, and each forms a fresh one
+        with the new, declarations and all. Tasks, robots and objects are kept; a held task
+        resumes when the robot's token comes back."""
+        self.session_reopens += 1
+        log.warning("robot %s has published for %.0f s with its liveliness withdrawn, and asking for its "
+                    "token finds nothing: its Zenoh session with this coordinator is split (its data "
+                    "reaches us, our goals cannot reach it; eclipse-zenoh/zenoh#2806). Reopening this "
+                    "coordinator's session (%d so far)", rid, SPLIT_SESSION_S, self.session_reopens)  # fmt: skip
+        self.reopened_at = time.monotonic()
+        with self.lock:
+            for e in self.robots.values():
+                e.heard_lost_since = None
+        self._close_session(entities)
+        return self._open_session()
+
     def _on_alive(self, sample: Any) -> None:
         key = str(sample.key_expr)
         try:
@@ -352,6 +411,7 @@ class Coordinator:
             e = self._robot(rid)
             e.alive = sample.kind == zenoh.SampleKind.PUT
             e.lost_at = None if e.alive else self.now()
+            e.heard_lost_since = None
         log.info("robot %s %s", rid, "joined" if e.alive else "lost (liveliness withdrawn)")
 
     def _decode(self, cls: type[Any], sample: Any) -> Any:
@@ -383,9 +443,16 @@ class Coordinator:
         with self.lock:
             e = self._robot(msg.robot_id)
             e.state = msg
-            recheck = not e.alive and msg.mode != "stopped" and time.monotonic() - e.recheck_at >= LIVELINESS_RECHECK_S
+            e.state_rx = time.monotonic()
+            heard_lost = not e.alive and msg.mode != "stopped"
+            first = heard_lost and e.heard_lost_since is None and e.lost_at is not None
+            if first:
+                e.heard_lost_since = e.state_rx
+            recheck = heard_lost and e.state_rx - e.recheck_at >= LIVELINESS_RECHECK_S
             if recheck:
-                e.recheck_at = time.monotonic()
+                e.recheck_at = e.state_rx
+        if first:
+            log.info("robot %s publishes again with its liveliness withdrawn: asking for its token", msg.robot_id)
         if recheck:
             # A robot withdrawn (its link went down) that publishes again: its token is back too,
             # but a peer mesh that re-forms after a partition can drop the liveliness put. Ask.
@@ -544,13 +611,17 @@ class Coordinator:
 
     # --- publishing ------------------------------------------------------------------------
     def _event(self, task_id: str, kind: str, phase: str = "", detail: str = "", data: Mapping[str, float] | None = None) -> None:
-        pub = self.pub_events.get(task_id)
-        if pub is None:
-            pub = self.pub_events[task_id] = self.session.declare_publisher(self.keys.task_events(task_id))
         msg = TaskEvent(task_id=task_id, kind=kind, phase=phase, detail=detail[:500],  # type: ignore[arg-type]
                         data={k: float(v) for k, v in (data or {}).items() if math.isfinite(float(v))},
                         stamp=max(self.now(), 0.0))  # fmt: skip
-        pub.put(encode(msg))
+        pubs = self.pub_events
+        pub = pubs.get(task_id)
+        try:
+            if pub is None:
+                pub = pubs[task_id] = self.session.declare_publisher(self.keys.task_events(task_id))
+            pub.put(encode(msg))
+        except Exception as exc:  # the session reopened under it: the store has the event
+            log.warning("task %s: event %s not published: %s", task_id, kind, exc)
         if kind not in ("progress",):
             log.info("task %s: %s %s %s", task_id, kind, phase, detail)
 
