@@ -269,6 +269,7 @@ class Coordinator:
         self.goal_sender = GoalSender(self._get_goal)
         self.reopened_at = -math.inf  # when the session was last reopened [s, wall]
         self.session_reopens = 0
+        self.session_lost = False  # a reopen failed: run() stops and exits 1
         Path(self.s.db_path).parent.mkdir(parents=True, exist_ok=True)
         self.store = TaskStore(self.s.db_path)
 
@@ -305,7 +306,7 @@ class Coordinator:
             self._close_session(entities)
             self.store.close()
         log.info("coordinator stopped (rejected messages: %s)", self.rejects.by_reason())
-        return 0
+        return 1 if self.session_lost else 0
 
     def _resume_from_store(self) -> None:
         for record, phase in self.store.resume_points():
@@ -368,7 +369,10 @@ class Coordinator:
                 pub.undeclare()
             except Exception as exc:
                 log.debug("undeclare failed: %s", exc)
-        session.close()
+        try:
+            session.close()
+        except Exception as exc:  # closed already (a reopen that failed)
+            log.debug("close failed: %s", exc)
 
     def _split_robot(self) -> str | None:
         """A robot heard from for SPLIT_SESSION_S with its liveliness withdrawn (and not found
@@ -398,7 +402,18 @@ class Coordinator:
             for e in self.robots.values():
                 e.heard_lost_since = None
         self._close_session(entities)
-        return self._open_session()
+        for _attempt in range(10):
+            try:
+                return self._open_session()
+            except Exception:
+                log.exception("reopening the Zenoh session failed; trying again in 0.5 s")
+                time.sleep(0.5)
+        # No session: nothing this process can do. Its tasks are in the store; a supervisor's
+        # restart resumes them.
+        log.error("cannot reopen the Zenoh session: stopping")
+        self.session_lost = True
+        self.stop_event.set()
+        return []
 
     def _on_alive(self, sample: Any) -> None:
         key = str(sample.key_expr)
