@@ -89,9 +89,9 @@ TERMINAL_STATUS = ("done", "failed", "cancelled")
 PARTNER_PHASES = frozenset({Phase.GRASP, Phase.LIFT, Phase.CARRY, Phase.PLACE, Phase.RELEASE})
 # How often a robot that is lost but heard from is asked for its liveliness token [s].
 LIVELINESS_RECHECK_S = 1.0
-# A robot whose states arrive for this long while its liveliness stays withdrawn, and asking for
-# its token finds nothing, has a split Zenoh session with this coordinator: its data reaches us
-# but ours (goals) cannot reach it. Reopening this coordinator's session heals it [s, wall].
+# A robot lost for this long (its states arriving or not) may have a split Zenoh session with
+# this coordinator: a reconnect that joined its stale session leaves one side without the
+# other's declarations. Reopening this coordinator's session (a new Zenoh id) heals it [s, wall].
 SPLIT_SESSION_S = 5.0
 SPLIT_REOPEN_MIN_INTERVAL_S = 20.0
 AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
@@ -193,6 +193,8 @@ class RobotEntry:
     # Since when states arrive although its liveliness is withdrawn, and the last one [s, wall].
     heard_lost_since: float | None = None
     state_rx: float = -math.inf
+    lost_mono: float = math.inf  # when its liveliness was withdrawn [s, wall]
+    reopened_for: float | None = None  # the loss (lost_at) the session was reopened for
 
 
 @dataclass
@@ -375,15 +377,22 @@ class Coordinator:
             log.debug("close failed: %s", exc)
 
     def _split_robot(self) -> str | None:
-        """A robot heard from for SPLIT_SESSION_S with its liveliness withdrawn (and not found
-        when asked for), if it is time to act on it."""
+        """A robot whose session with this coordinator may be split, if it is time to act on
+        it: heard from for SPLIT_SESSION_S with its liveliness withdrawn (and not found when
+        asked for), or lost for that long at all (a split can carry nothing either way: a CI
+        run had the coordinator's new link to the robot join the robot's stale session, and
+        neither side heard from the other again, while the robot was back for everyone else).
+        Once per loss of a robot."""
         now = time.monotonic()
         if now - self.reopened_at < SPLIT_REOPEN_MIN_INTERVAL_S:
             return None
         with self.lock:
             for rid, e in self.robots.items():
-                if (not e.alive and e.lost_at is not None and e.heard_lost_since is not None
-                        and now - e.heard_lost_since >= SPLIT_SESSION_S and now - e.state_rx <= 0.5):  # fmt: skip
+                if e.alive or e.lost_at is None or e.reopened_for == e.lost_at:
+                    continue
+                heard = e.heard_lost_since is not None and now - e.heard_lost_since >= SPLIT_SESSION_S and now - e.state_rx <= 0.5
+                if heard or now - e.lost_mono >= SPLIT_SESSION_S:
+                    e.reopened_for = e.lost_at
                     return rid
         return None
 
@@ -393,10 +402,9 @@ class Coordinator:
         with the new, declarations and all. Tasks, robots and objects are kept; a held task
         resumes when the robot's token comes back."""
         self.session_reopens += 1
-        log.warning("robot %s has published for %.0f s with its liveliness withdrawn, and asking for its "
-                    "token finds nothing: its Zenoh session with this coordinator is split (its data "
-                    "reaches us, our goals cannot reach it; eclipse-zenoh/zenoh#2806). Reopening this "
-                    "coordinator's session (%d so far)", rid, SPLIT_SESSION_S, self.session_reopens)  # fmt: skip
+        log.warning("robot %s has been lost for %.0f s: its Zenoh session with this coordinator may be "
+                    "split (a reconnect joined into a stale session, eclipse-zenoh/zenoh#2806). Reopening "
+                    "this coordinator's session (%d so far)", rid, SPLIT_SESSION_S, self.session_reopens)  # fmt: skip
         self.reopened_at = time.monotonic()
         with self.lock:
             for e in self.robots.values():
@@ -426,6 +434,7 @@ class Coordinator:
             e = self._robot(rid)
             e.alive = sample.kind == zenoh.SampleKind.PUT
             e.lost_at = None if e.alive else self.now()
+            e.lost_mono = math.inf if e.alive else time.monotonic()
             e.heard_lost_since = None
         log.info("robot %s %s", rid, "joined" if e.alive else "lost (liveliness withdrawn)")
 
