@@ -190,9 +190,8 @@ class RobotEntry:
     lost_at: float | None = None
     # When a robot lost but still heard from was last asked for its liveliness token [s, wall].
     recheck_at: float = -math.inf
-    # Since when states arrive although its liveliness is withdrawn, and the last one [s, wall].
+    # Since when states arrive although its liveliness is withdrawn [s, wall] (said once a loss).
     heard_lost_since: float | None = None
-    state_rx: float = -math.inf
     lost_mono: float = math.inf  # when its liveliness was withdrawn [s, wall]
     reopened_for: float | None = None  # the loss (lost_at) the session was reopened for
 
@@ -378,8 +377,7 @@ class Coordinator:
 
     def _split_robot(self) -> str | None:
         """A robot whose session with this coordinator may be split, if it is time to act on
-        it: heard from for SPLIT_SESSION_S with its liveliness withdrawn (and not found when
-        asked for), or lost for that long at all (a split can carry nothing either way: a CI
+        it: lost for SPLIT_SESSION_S, heard from meanwhile or not (a split can carry nothing either way: a CI
         run had the coordinator's new link to the robot join the robot's stale session, and
         neither side heard from the other again, while the robot was back for everyone else).
         Once per loss of a robot."""
@@ -390,8 +388,7 @@ class Coordinator:
             for rid, e in self.robots.items():
                 if e.alive or e.lost_at is None or e.reopened_for == e.lost_at:
                     continue
-                heard = e.heard_lost_since is not None and now - e.heard_lost_since >= SPLIT_SESSION_S and now - e.state_rx <= 0.5
-                if heard or now - e.lost_mono >= SPLIT_SESSION_S:
+                if now - e.lost_mono >= SPLIT_SESSION_S:
                     e.reopened_for = e.lost_at
                     return rid
         return None
@@ -467,14 +464,14 @@ class Coordinator:
         with self.lock:
             e = self._robot(msg.robot_id)
             e.state = msg
-            e.state_rx = time.monotonic()
+            rx = time.monotonic()
             heard_lost = not e.alive and msg.mode != "stopped"
             first = heard_lost and e.heard_lost_since is None and e.lost_at is not None
             if first:
-                e.heard_lost_since = e.state_rx
-            recheck = heard_lost and e.state_rx - e.recheck_at >= LIVELINESS_RECHECK_S
+                e.heard_lost_since = rx
+            recheck = heard_lost and rx - e.recheck_at >= LIVELINESS_RECHECK_S
             if recheck:
-                e.recheck_at = e.state_rx
+                e.recheck_at = rx
         if first:
             log.info("robot %s publishes again with its liveliness withdrawn: asking for its token", msg.robot_id)
         if recheck:
