@@ -51,21 +51,29 @@ def travel_time_s(distance: float, v_max: float, a_max: float) -> float:
     return 2.0 * v_max / a_max + (d - d_ramp) / v_max
 
 
-def estimate_time_s(robot: RobotModel, q_from: Array, q_to: Array, speed_fraction: float = 0.6) -> float:
+def estimate_time_s(
+    robot: RobotModel, q_from: Array, q_to: Array, speed_fraction: float = 0.6
+) -> float:
     """Estimated time from ``q_from`` to ``q_to`` [s] (speed_fraction of the limits)."""
     base = robot.base
     dist = float(np.linalg.norm(q_to[:2] - q_from[:2]))
     t_lin = travel_time_s(dist, base.max_linear_m_s * speed_fraction, base.max_linear_accel_m_s2)
-    t_yaw = travel_time_s(wrap_angle(float(q_to[2] - q_from[2])), base.max_yaw_rate_rad_s * speed_fraction,
-                          base.max_yaw_accel_rad_s2)  # fmt: skip
+    t_yaw = travel_time_s(
+        wrap_angle(float(q_to[2] - q_from[2])),
+        base.max_yaw_rate_rad_s * speed_fraction,
+        base.max_yaw_accel_rad_s2,
+    )
     t_arm = 0.0
     if robot.nq > 3:
         dq = np.abs(q_to[3:] - q_from[3:])
         t_arm = float(np.max(dq / (robot.limits.velocity[3:] * speed_fraction)))
     if base.kind == "differential" and dist > 0.05:
         heading = math.atan2(q_to[1] - q_from[1], q_to[0] - q_from[0])
-        t_yaw += travel_time_s(wrap_angle(heading - float(q_from[2])), base.max_yaw_rate_rad_s * speed_fraction,
-                               base.max_yaw_accel_rad_s2)  # fmt: skip
+        t_yaw += travel_time_s(
+            wrap_angle(heading - float(q_from[2])),
+            base.max_yaw_rate_rad_s * speed_fraction,
+            base.max_yaw_accel_rad_s2,
+        )
     # Base and arm move together, but not fully in parallel (the arm settles as the base
     # arrives): the longer of the two plus half the shorter.
     t_base = max(t_lin + 0.3 * t_yaw, t_yaw)
@@ -108,8 +116,19 @@ def evaluate_bid(
     if n <= 1e-6:
         # A vertical approach: no stance to choose, the base starts where it is.
         base_cost = BaseNearPoint((float(q_now[0]), float(q_now[1])))
-        return _bid_at(robot, q_now, target, q_now.copy(), base_cost, spheres_fn, object_centre,
-                       object_yaw, object_size, clearance_m, ignore_spheres)  # fmt: skip
+        return _bid_at(
+            robot,
+            q_now,
+            target,
+            q_now.copy(),
+            base_cost,
+            spheres_fn,
+            object_centre,
+            object_yaw,
+            object_size,
+            clearance_m,
+            ignore_spheres,
+        )
     approach /= n
     yaw = math.atan2(approach[1], approach[0])
     fallback: Bid | None = None
@@ -120,8 +139,19 @@ def evaluate_bid(
         base_cost = BaseNearPoint((float(bx), float(by)), yaw, yaw_weight=1.0)
         q_start = q_now.copy()
         q_start[:3] = (bx, by, q_now[2] + wrap_angle(yaw - float(q_now[2])))
-        bid = _bid_at(robot, q_now, target, q_start, base_cost, spheres_fn, object_centre,
-                      object_yaw, object_size, clearance_m, ignore_spheres)  # fmt: skip
+        bid = _bid_at(
+            robot,
+            q_now,
+            target,
+            q_start,
+            base_cost,
+            spheres_fn,
+            object_centre,
+            object_yaw,
+            object_size,
+            clearance_m,
+            ignore_spheres,
+        )
         if not bid.feasible:
             fallback = fallback or bid
             continue
@@ -165,5 +195,7 @@ def _bid_at(
         n = len(radii) - ignore_spheres
         d = box_distance(centres[:n], object_centre, object_yaw, object_size) - radii[:n]
         if np.any(d < clearance_m):
-            return Bid(False, -1.0, res.q, f"collides with the object (clearance {float(np.min(d)):.3f} m)")
+            return Bid(
+                False, -1.0, res.q, f"collides with the object (clearance {float(np.min(d)):.3f} m)"
+            )
     return Bid(True, estimate_time_s(robot, q_now, res.q), res.q, "")

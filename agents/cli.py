@@ -36,10 +36,19 @@ def _run(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     p = sub.add_parser("agent", help="run one robot's agent (driver, MPC, bids, watchdog)")
     p.add_argument("--robot", required=True, help="robot id in the fleet file, e.g. d1")
-    p.add_argument("--fleet", dest="fleet_file", default=str(DEFAULT_FLEET_FILE), metavar="FILE",
-                   help="fleet YAML (robots, models, mounts, agent settings)")  # fmt: skip
-    p.add_argument("--base-speed-scale", type=float, default=None,
-                   help="scale the base speed limits (0, 1] (a fault flag for tests)")  # fmt: skip
+    p.add_argument(
+        "--fleet",
+        dest="fleet_file",
+        default=str(DEFAULT_FLEET_FILE),
+        metavar="FILE",
+        help="fleet YAML (robots, models, mounts, agent settings)",
+    )
+    p.add_argument(
+        "--base-speed-scale",
+        type=float,
+        default=None,
+        help="scale the base speed limits (0, 1] (a fault flag for tests)",
+    )
     p.add_argument("--mpc-rate-hz", type=float, default=None)
     add_zenoh_args(p)
     p.set_defaults(func=_run)

@@ -80,7 +80,14 @@ def box_spheres(row: Array, max_radius_m: float = 0.15) -> tuple[Array, Array]:
     gx, gy, gz = np.meshgrid(*axes, indexing="ij")
     local = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
     c, s = math.cos(yaw), math.sin(yaw)
-    world = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1], z + local[:, 2]], axis=1)
+    world = np.stack(
+        [
+            x + c * local[:, 0] - s * local[:, 1],
+            y + s * local[:, 0] + c * local[:, 1],
+            z + local[:, 2],
+        ],
+        axis=1,
+    )
     return world, np.full(len(world), r)
 
 
@@ -124,7 +131,9 @@ class ControlPlan:
 
 
 class Controller:
-    def __init__(self, robot: RobotModel, settings: AgentSettings, arm_stiffness: Array | None = None) -> None:
+    def __init__(
+        self, robot: RobotModel, settings: AgentSettings, arm_stiffness: Array | None = None
+    ) -> None:
         """``arm_stiffness``: the arm servos' position gains [N m/rad] (the hybrid force control
         keeps them out of the pressing direction); the description's servos by default."""
         self.robot = robot
@@ -151,7 +160,9 @@ class Controller:
         self.press_force_n = 0.0
         self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
-        self.arm_stiffness = np.asarray(ARM_KP if arm_stiffness is None else arm_stiffness, dtype=float)
+        self.arm_stiffness = np.asarray(
+            ARM_KP if arm_stiffness is None else arm_stiffness, dtype=float
+        )
         self.payload_n = robot.payload_kg * GRAVITY_M_S2
         self._progress: dict[int, deque[tuple[float, float]]] = {}
 
@@ -166,13 +177,21 @@ class Controller:
         ref = goal.ee_at(t)
         assert ref is not None
         z = ref[:3, 2]
-        off = float(np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -CONTACT_SLACK_M, CONTACT_SLACK_M))
+        off = float(
+            np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -CONTACT_SLACK_M, CONTACT_SLACK_M)
+        )
         poses = goal.ee_poses.copy()
         poses[:, :3, 3] += off * poses[:, :3, 2]
         return poses
 
     def contact_command(
-        self, q: Array, u: Array, goal: ActiveGoal, t: float, gripper: GripperCommand | None, dt: float
+        self,
+        q: Array,
+        u: Array,
+        goal: ActiveGoal,
+        t: float,
+        gripper: GripperCommand | None,
+        dt: float,
     ) -> DriverCommand:
         """The command for a goal that presses (``ee_force_n``): a plain velocity command until
         the pads are in front of the face and within ``CONTACT_ENGAGE_M`` of it, then
@@ -192,10 +211,17 @@ class Controller:
                     self._engaged_at = t
                     share = np.abs(self.robot.gravity_torques(q)[3:]) / self.arm_effort_nm
                     reach = float(np.hypot(*(ref[:2, 3] - q[:2])))
-                    log.info("pressing with %.1f N at %.2f s (%.3f m along, %.3f m across the face's reference; "
-                             "base %.3f m from it; the arm's weight takes %.0f %% of joint %d's effort)",
-                             goal.goal.ee_force_n, t, along, lateral, reach, 100 * float(np.max(share)),
-                             int(np.argmax(share)) + 1)  # fmt: skip
+                    log.info(
+                        "pressing with %.1f N at %.2f s (%.3f m along, %.3f m across the face's reference; "
+                        "base %.3f m from it; the arm's weight takes %.0f %% of joint %d's effort)",
+                        goal.goal.ee_force_n,
+                        t,
+                        along,
+                        lateral,
+                        reach,
+                        100 * float(np.max(share)),
+                        int(np.argmax(share)) + 1,
+                    )
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
@@ -205,9 +231,15 @@ class Controller:
         """Whether the pads stand still short of the face's reference, at its end (see
         CONTACT_REACH_M)."""
         last, self._last_along = self._last_along, (t, along)
-        speed = abs(along - last[1]) / (t - last[0]) if last is not None and t > last[0] else math.inf
-        if (lateral > CONTACT_ENGAGE_LATERAL_M or along < -CONTACT_REACH_M or t < goal.end_time
-                or speed > CONTACT_STILL_M_S):  # fmt: skip
+        speed = (
+            abs(along - last[1]) / (t - last[0]) if last is not None and t > last[0] else math.inf
+        )
+        if (
+            lateral > CONTACT_ENGAGE_LATERAL_M
+            or along < -CONTACT_REACH_M
+            or t < goal.end_time
+            or speed > CONTACT_STILL_M_S
+        ):
             self._still_since = None
             return False
         if self._still_since is None:
@@ -247,9 +279,12 @@ class Controller:
             tau = tau * scale  # the same direction, within every joint's limit
             if not self._scaled_logged:
                 self._scaled_logged = True
-                log.warning("press of %.1f N, the arm's weight and its payload exceed the joints' effort share: "
-                            "pressing with %.1f N",
-                            force_n, force_n * scale)  # fmt: skip
+                log.warning(
+                    "press of %.1f N, the arm's weight and its payload exceed the joints' effort share: "
+                    "pressing with %.1f N",
+                    force_n,
+                    force_n * scale,
+                )
         self.press_force_n = force_n * scale
         prev = self._contact_target if self._contact_target is not None else qa
         dq = prev - qa + u[nb:] * max(dt, 0.0)
@@ -279,8 +314,14 @@ class Controller:
         # The driver re-levels the targets with the joints along kv at its own rate: the
         # joints read here are a command's latency old, and stiff servos turn a millimetre of
         # that along the press into newtons (the squeeze swung between 5 and 23 N).
-        return DriverCommand(u[:nb], u[nb:], gripper, arm_position=target, arm_torque=tau,
-                             arm_compliance=kv if kk > 1e-12 else None)
+        return DriverCommand(
+            u[:nb],
+            u[nb:],
+            gripper,
+            arm_position=target,
+            arm_torque=tau,
+            arm_compliance=kv if kk > 1e-12 else None,
+        )
 
     def end_contact(self) -> None:
         """Forget the contact (the next press engages afresh, from the joints)."""
@@ -310,11 +351,18 @@ class Controller:
             # more firmly: a base that drifts back stretches the arm, and the shoulder that
             # holds the stretched arm up has less left for the squeeze.
             held = goal.goal.ee_force_n > 0.0
-            return Reference(ee_target=ee, base_target=base, weights=HELD_BASE_WEIGHTS if held else SOFT_BASE_WEIGHTS)
+            return Reference(
+                ee_target=ee,
+                base_target=base,
+                weights=HELD_BASE_WEIGHTS if held else SOFT_BASE_WEIGHTS,
+            )
         return Reference(ee_target=ee, base_target=base)
 
     def obstacles(
-        self, peers: list[PeerObstacle], boxes: Array | None = None, partners: frozenset[str] = frozenset()
+        self,
+        peers: list[PeerObstacle],
+        boxes: Array | None = None,
+        partners: frozenset[str] = frozenset(),
     ) -> SphereObstacles:
         # Right of way breaks the symmetry of two robots avoiding each other head-on: a robot
         # keeps the extra ``peer_yield_m`` from every peer with a smaller id than its own.
@@ -345,7 +393,12 @@ class Controller:
 
     def plan(self, t: float, q: Array, goal: ActiveGoal, peers: list[PeerObstacle]) -> ControlPlan:
         boxes = goal.goal.avoid_boxes if goal.goal.avoid_boxes.shape[0] else None
-        sol = self.mpc.step(t, q, self.reference(goal, t, q), self.obstacles(peers, boxes, frozenset(goal.goal.partners)))
+        sol = self.mpc.step(
+            t,
+            q,
+            self.reference(goal, t, q),
+            self.obstacles(peers, boxes, frozenset(goal.goal.partners)),
+        )
         ok = bool(np.all(np.isfinite(sol.inputs)) and np.all(np.isfinite(sol.states)))
         return ControlPlan(
             ok=ok,
@@ -380,7 +433,10 @@ class Controller:
             # profile's middle, and slips again, re-time after re-time.
             remaining = self._error(goal, states[0])
             speed = self._progress_speed(goal, remaining, t)
-            return max(to_end + lag / CATCH_UP_SPEED_M_S, MIN_JERK_PEAK_RATIO * remaining / max(speed, 0.02))
+            return max(
+                to_end + lag / CATCH_UP_SPEED_M_S,
+                MIN_JERK_PEAK_RATIO * remaining / max(speed, 0.02),
+            )
         errs = np.array([self._error(goal, q) for q in states])
         inside = np.flatnonzero(errs <= goal.tolerance_m)
         if inside.size:

@@ -166,7 +166,9 @@ class SimDriver(Driver):
         mode = "hold" if command.hold_arm else "velocity"
         if command.arm_position is not None and not command.hold_arm:
             mode, arm = "position", command.arm_position
-        torque = command.arm_torque if command.arm_torque is not None and not command.hold_arm else None
+        torque = (
+            command.arm_torque if command.arm_torque is not None and not command.hold_arm else None
+        )
         msg = Command(
             robot_id=self.robot_id,
             stamp=max(stamp, 0.0),
@@ -175,7 +177,8 @@ class SimDriver(Driver):
             arm_mode=mode,
             arm=arm if not command.hold_arm else np.zeros(0),
             arm_torque=torque if torque is not None else np.zeros(0),
-            arm_compliance=command.arm_compliance if mode == "position" and command.arm_compliance is not None
+            arm_compliance=command.arm_compliance
+            if mode == "position" and command.arm_compliance is not None
             else np.zeros(0),
             gripper=command.gripper,
         )

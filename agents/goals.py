@@ -127,7 +127,9 @@ def _profile(t0: float, t1: float, n: int) -> tuple[Array, Array]:
     return times, min_jerk((times - t0) / max(t1 - t0, 1e-9))
 
 
-def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check: bool = True) -> ActiveGoal:
+def check_goal(
+    goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check: bool = True
+) -> ActiveGoal:
     """Validate ``goal`` for ``robot`` at configuration ``q_now`` and time ``now``."""
     kind = goal.kind
     needs_arm = kind in ("ee", "trajectory", "gripper")
@@ -138,15 +140,23 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
             f"ee_force_n {goal.ee_force_n} N needs an ee or trajectory goal, not {kind!r}"
         )
     if goal.arrive_at and goal.arrive_at < now - 0.5:
-        raise GoalRejectedError(f"arrive_at {goal.arrive_at:.2f} s is in the past (now {now:.2f} s)")
-    active = ActiveGoal(goal, kind, now, tolerance_m=goal.tolerance_m, tolerance_rad=goal.tolerance_rad)
+        raise GoalRejectedError(
+            f"arrive_at {goal.arrive_at:.2f} s is in the past (now {now:.2f} s)"
+        )
+    active = ActiveGoal(
+        goal, kind, now, tolerance_m=goal.tolerance_m, tolerance_rad=goal.tolerance_rad
+    )
     if goal.gripper is not None:
         active.gripper = _check_gripper(goal.gripper)
     if kind == "base":
         if goal.base_pose.shape != (3,):
-            raise GoalRejectedError(f"base goal needs base_pose (x, y, yaw), got shape {goal.base_pose.shape}")
+            raise GoalRejectedError(
+                f"base goal needs base_pose (x, y, yaw), got shape {goal.base_pose.shape}"
+            )
         if np.any(np.abs(goal.base_pose[:2]) > ARENA_LIMIT_M):
-            raise GoalRejectedError(f"base goal {goal.base_pose[:2].tolist()} is beyond {ARENA_LIMIT_M} m")
+            raise GoalRejectedError(
+                f"base goal {goal.base_pose[:2].tolist()} is beyond {ARENA_LIMIT_M} m"
+            )
         target = goal.base_pose.copy()
         start = q_now[:3].copy()
         target[2] = start[2] + wrap_angle(float(target[2] - start[2]))
@@ -156,10 +166,14 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
             active.base_poses = start[None, :] + s[:, None] * (target - start)[None, :]
         else:
             active.base_times, active.base_poses = np.array([now]), target[None, :]
-        active.initial_error = float(np.linalg.norm(target[:2] - start[:2]) + 0.3 * abs(target[2] - start[2]))
+        active.initial_error = float(
+            np.linalg.norm(target[:2] - start[:2]) + 0.3 * abs(target[2] - start[2])
+        )
     elif kind == "ee":
         if goal.ee_pose.shape != (7,):
-            raise GoalRejectedError(f"ee goal needs ee_pose (x, y, z, qw, qx, qy, qz), got shape {goal.ee_pose.shape}")
+            raise GoalRejectedError(
+                f"ee goal needs ee_pose (x, y, z, qw, qx, qy, qz), got shape {goal.ee_pose.shape}"
+            )
         T = _pose(goal.ee_pose)
         if ik_check:
             _reachable(robot, T, q_now)
@@ -167,7 +181,9 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         base = _optional_base(goal, q_now)
         if goal.arrive_at > now + 0.1:
             times, s = _profile(now, goal.arrive_at, 21)
-            poses = np.stack([interpolate_pose(np.array([0.0, 1.0]), np.stack([T_now, T]), float(a)) for a in s])
+            poses = np.stack(
+                [interpolate_pose(np.array([0.0, 1.0]), np.stack([T_now, T]), float(a)) for a in s]
+            )
             active.ee_times, active.ee_poses = times, poses
             if base is not None:
                 active.base_times = times
@@ -176,7 +192,10 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
             active.ee_times, active.ee_poses = np.array([now]), T[None]
             if base is not None:
                 active.base_times, active.base_poses = np.array([now]), base[None, :]
-        active.initial_error = float(np.linalg.norm(T[:3, 3] - T_now[:3, 3]) + 0.2 * np.linalg.norm(log3(T[:3, :3] @ T_now[:3, :3].T)))
+        active.initial_error = float(
+            np.linalg.norm(T[:3, 3] - T_now[:3, 3])
+            + 0.2 * np.linalg.norm(log3(T[:3, :3] @ T_now[:3, :3].T))
+        )
     elif kind == "trajectory":
         times, poses7 = goal.traj_times, goal.traj_poses
         if times.ndim != 1 or len(times) < 2 or poses7.shape != (len(times), 7):
@@ -186,7 +205,9 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         if np.any(np.diff(times) <= 0):
             raise GoalRejectedError("trajectory times must increase")
         if times[-1] < now:
-            raise GoalRejectedError(f"trajectory ends at {times[-1]:.2f} s, before now ({now:.2f} s)")
+            raise GoalRejectedError(
+                f"trajectory ends at {times[-1]:.2f} s, before now ({now:.2f} s)"
+            )
         if len(times) > 2000:
             raise GoalRejectedError(f"trajectory has {len(times)} samples; at most 2000")
         poses = _poses(poses7)
@@ -195,9 +216,15 @@ def check_goal(goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check
         active.ee_times, active.ee_poses = times.copy(), poses
         if goal.traj_base.shape[0]:
             if goal.traj_base.shape != (len(times), 3):
-                raise GoalRejectedError(f"traj_base has shape {goal.traj_base.shape}; expected ({len(times)}, 3)")
+                raise GoalRejectedError(
+                    f"traj_base has shape {goal.traj_base.shape}; expected ({len(times)}, 3)"
+                )
             base = goal.traj_base.copy()
-            base[:, 2] = q_now[2] + np.unwrap(base[:, 2] - base[0, 2]) + wrap_angle(float(base[0, 2] - q_now[2]))
+            base[:, 2] = (
+                q_now[2]
+                + np.unwrap(base[:, 2] - base[0, 2])
+                + wrap_angle(float(base[0, 2] - q_now[2]))
+            )
             active.base_times, active.base_poses = times.copy(), base
         T_now = robot.fk(q_now)
         active.initial_error = float(np.linalg.norm(poses[-1][:3, 3] - T_now[:3, 3]))
@@ -218,7 +245,9 @@ def _optional_base(goal: Goal, q_now: Array) -> Array | None:
     if goal.base_pose.shape == (0,):
         return None
     if goal.base_pose.shape != (3,) or np.any(np.abs(goal.base_pose[:2]) > ARENA_LIMIT_M):
-        raise GoalRejectedError(f"base_pose {goal.base_pose.tolist()} is not valid: give x, y, yaw within {ARENA_LIMIT_M} m")
+        raise GoalRejectedError(
+            f"base_pose {goal.base_pose.tolist()} is not valid: give x, y, yaw within {ARENA_LIMIT_M} m"
+        )
     b = goal.base_pose.copy()
     b[2] = q_now[2] + wrap_angle(float(b[2] - q_now[2]))
     return b
@@ -229,7 +258,9 @@ def _check_gripper(cmd: GripperCommand) -> GripperCommand:
     if cmd.mode == "position" and not lo <= cmd.value <= hi:
         raise GoalRejectedError(f"gripper position {cmd.value} rad is out of range [{lo}, {hi}]")
     if cmd.mode == "force" and not 0.0 < cmd.value <= GRIPPER_MAX_EFFORT:
-        raise GoalRejectedError(f"gripper force {cmd.value} N m is out of range (0, {GRIPPER_MAX_EFFORT}]")
+        raise GoalRejectedError(
+            f"gripper force {cmd.value} N m is out of range (0, {GRIPPER_MAX_EFFORT}]"
+        )
     return cmd
 
 
@@ -243,8 +274,13 @@ def _poses(p7: Array) -> Array:
     n = np.linalg.norm(p7[:, 3:], axis=1)
     bad = np.flatnonzero(~np.isfinite(n) | (np.abs(n - 1.0) > 1e-3))
     if bad.size:
-        raise GoalRejectedError(f"pose quaternion {p7[bad[0], 3:].tolist()} is not a unit quaternion")
-    out = np.flatnonzero(np.any(np.abs(p7[:, :2]) > ARENA_LIMIT_M, axis=1) | ~((p7[:, 2] >= -0.5) & (p7[:, 2] <= 3.0)))
+        raise GoalRejectedError(
+            f"pose quaternion {p7[bad[0], 3:].tolist()} is not a unit quaternion"
+        )
+    out = np.flatnonzero(
+        np.any(np.abs(p7[:, :2]) > ARENA_LIMIT_M, axis=1)
+        | ~((p7[:, 2] >= -0.5) & (p7[:, 2] <= 3.0))
+    )
     if out.size:
         raise GoalRejectedError(f"pose position {p7[out[0], :3].tolist()} is out of the workspace")
     return poses_from_xyzquat(p7)
@@ -264,7 +300,9 @@ def goal_error(active: ActiveGoal, robot: RobotModel, q: Array, t: float) -> tup
     if active.final_ee is not None:
         T = robot.fk(q)
         Tg = active.final_ee
-        return float(np.linalg.norm(Tg[:3, 3] - T[:3, 3])), float(np.linalg.norm(log3(Tg[:3, :3] @ T[:3, :3].T)))
+        return float(np.linalg.norm(Tg[:3, 3] - T[:3, 3])), float(
+            np.linalg.norm(log3(Tg[:3, :3] @ T[:3, :3].T))
+        )
     if active.final_base is not None:
         b = active.final_base
         return float(np.linalg.norm(b[:2] - q[:2])), abs(wrap_angle(float(b[2] - q[2])))

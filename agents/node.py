@@ -103,13 +103,19 @@ class Agent:
     def __init__(self, settings: AgentSettings, zenoh_settings: ZenohSettings) -> None:
         self.s = settings
         self.keys: Keys = zenoh_settings.keys
-        rates = {self.keys.robot_state(r): settings.peer_state_rate_hz for r in settings.fleet_robots if r != settings.robot_id}
+        rates = {
+            self.keys.robot_state(r): settings.peer_state_rate_hz
+            for r in settings.fleet_robots
+            if r != settings.robot_id
+        }
         if rates:
             extra = {**zenoh_settings.extra, "downsampling": downsampling(rates)}
             zenoh_settings = dataclasses.replace(zenoh_settings, extra=extra)
         self.z = zenoh_settings
         self.robot: RobotModel = load_robot(
-            settings.robot_model, mount=settings.mount, arm_velocity_rad_s=settings.arm_velocity_rad_s
+            settings.robot_model,
+            mount=settings.mount,
+            arm_velocity_rad_s=settings.arm_velocity_rad_s,
         )
         self.variant = "arm" if self.robot.has_arm else "sensors"
         self.rejects = RejectCounter(log)
@@ -149,7 +155,9 @@ class Agent:
         self._scan_job: tuple[DriverState, np.ndarray] | None = None
 
     def _load_model(self) -> RobotModel:
-        return load_robot(self.s.robot_model, mount=self.s.mount, arm_velocity_rad_s=self.s.arm_velocity_rad_s)
+        return load_robot(
+            self.s.robot_model, mount=self.s.mount, arm_velocity_rad_s=self.s.arm_velocity_rad_s
+        )
 
     # --- lifecycle ------------------------------------------------------------------------
     def run(self, stop_event: threading.Event | None = None) -> int:
@@ -161,8 +169,13 @@ class Agent:
         sys.setswitchinterval(AGENT_SWITCH_INTERVAL_S)
         with zenoh.open(self.z.to_config()) as session:
             self.session = session
-            self.driver = SimDriver(session, self.keys, self.s.robot_id, self.rejects,
-                                    twist_dim=self.robot.base.twist_dim)  # fmt: skip
+            self.driver = SimDriver(
+                session,
+                self.keys,
+                self.s.robot_id,
+                self.rejects,
+                twist_dim=self.robot.base.twist_dim,
+            )
             self.pub_state = session.declare_publisher(self.keys.robot_state(self.s.robot_id))
             self.pub_plan = session.declare_publisher(self.keys.robot_plan(self.s.robot_id))
             self.pub_det = session.declare_publisher(self.keys.robot_detections(self.s.robot_id))
@@ -171,15 +184,17 @@ class Agent:
                 session.declare_queryable(self.keys.robot_bid(self.s.robot_id), self._on_bid),
                 session.declare_subscriber(self.keys.all_robots("plan"), self._on_peer_plan),
                 session.declare_subscriber(self.keys.all_robots("state"), self._on_peer_state),
-                session.liveliness().declare_subscriber(self.keys.all_robots("alive"), self._on_alive,
-                                                        history=True),
+                session.liveliness().declare_subscriber(
+                    self.keys.all_robots("alive"), self._on_alive, history=True
+                ),
             ]
             token = session.liveliness().declare_token(self.keys.robot_alive(self.s.robot_id))
             log.info("agent %s (%s) up on fleet %s", self.s.robot_id, self.robot.name, self.z.fleet)
             mpc_thread = threading.Thread(target=self._mpc_loop, name="mpc", daemon=True)
             mpc_thread.start()
-            perception_thread = threading.Thread(target=self._perception_loop, name="perception",
-                                                 daemon=True)  # fmt: skip
+            perception_thread = threading.Thread(
+                target=self._perception_loop, name="perception", daemon=True
+            )
             perception_thread.start()
             self.started.set()
             try:
@@ -198,7 +213,9 @@ class Agent:
                 for e in entities:
                     e.undeclare()
                 self.driver.close()
-        log.info("agent %s stopped (rejected messages: %s)", self.s.robot_id, self.rejects.by_reason())
+        log.info(
+            "agent %s stopped (rejected messages: %s)", self.s.robot_id, self.rejects.by_reason()
+        )
         return 0
 
     # --- control loop ----------------------------------------------------------------------
@@ -212,7 +229,9 @@ class Agent:
             now_wall = time.monotonic()
             stalled, loop_wall = now_wall - loop_wall > STALLED_LOOP_S, now_wall
             latest = self.driver.latest()
-            if stalled and (latest is None or now_wall - latest.received_wall_s > self.s.driver_timeout_s):
+            if stalled and (
+                latest is None or now_wall - latest.received_wall_s > self.s.driver_timeout_s
+            ):
                 # This loop did not run for a while (the agent's process got no CPU): the driver's
                 # states of that time may be waiting in the network layer, behind this thread.
                 # Give them the time of one more wait before calling the driver silent; a
@@ -221,8 +240,9 @@ class Agent:
                 now_wall = loop_wall = time.monotonic()
                 latest = self.driver.latest()
             if latest is None or now_wall - latest.received_wall_s > self.s.driver_timeout_s:
-                self._set_fault("no fresh state from the driver for "
-                                f"{self.s.driver_timeout_s:.2f} s")  # fmt: skip
+                self._set_fault(
+                    f"no fresh state from the driver for {self.s.driver_timeout_s:.2f} s"
+                )
                 self.driver.stop(latest.stamp if latest else 0.0)
                 if latest is not None and st is None:
                     self._publish_state(latest)
@@ -230,7 +250,11 @@ class Agent:
             if st is None or st.stamp == last_stamp:
                 continue
             if st.stamp < last_stamp - 1.0:
-                log.warning("driver clock went back from %.2f to %.2f s: driver restarted", last_stamp, st.stamp)
+                log.warning(
+                    "driver clock went back from %.2f to %.2f s: driver restarted",
+                    last_stamp,
+                    st.stamp,
+                )
                 with self.lock:
                     self.plan = None
                     self._reset_mpc = True
@@ -273,7 +297,13 @@ class Agent:
         hold = DriverCommand(zero_base, np.zeros(0), gripper, hold_arm=True)
         if goal is None or (goal.kind not in ("hold", "stop") and goal.goal.ee_force_n == 0.0):
             self.controller.end_contact()  # no longer asked to press: the next press starts afresh
-        if mode == "fault" or goal is None or goal.kind in ("hold", "stop", "gripper") or plan is None or not plan.ok:
+        if (
+            mode == "fault"
+            or goal is None
+            or goal.kind in ("hold", "stop", "gripper")
+            or plan is None
+            or not plan.ok
+        ):
             # A hold keeps the servos' targets, a squeeze included, and stays engaged: a box
             # held through a fault or a coordinator's hold is still held afterwards.
             self._last_command_stamp = None
@@ -281,11 +311,17 @@ class Agent:
         u = plan.input_at(st.stamp, st.q)
         nb = self.robot.base.twist_dim
         if self.robot.has_arm and goal.goal.ee_force_n > 0.0:
-            dt = st.stamp - self._last_command_stamp if self._last_command_stamp is not None else 0.0
+            dt = (
+                st.stamp - self._last_command_stamp if self._last_command_stamp is not None else 0.0
+            )
             self._last_command_stamp = st.stamp
-            return self._keep_clear(st, self.controller.contact_command(st.q, u, goal, st.stamp, gripper, min(dt, 0.1)))
+            return self._keep_clear(
+                st, self.controller.contact_command(st.q, u, goal, st.stamp, gripper, min(dt, 0.1))
+            )
         self._last_command_stamp = None
-        return self._keep_clear(st, DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper))
+        return self._keep_clear(
+            st, DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
+        )
 
     def _keep_clear(self, st: DriverState, cmd: DriverCommand) -> DriverCommand:
         """The base command through the safety filter (:mod:`agents.safety`): every peer's
@@ -305,17 +341,28 @@ class Agent:
         if not near:
             return cmd
         kind = "omni" if self.robot.base.kind == "omni" else "diff"
-        res = filter_base_twist(st.q[:3], cmd.base_twist, near, self.s.safety_clearance_m,
-                                self.s.safety_rate_per_s, kind)  # fmt: skip
+        res = filter_base_twist(
+            st.q[:3],
+            cmd.base_twist,
+            near,
+            self.s.safety_clearance_m,
+            self.s.safety_rate_per_s,
+            kind,
+        )
         if not res.active:
             return cmd
         self.safety_interventions += 1
         if st.stamp - self._safety_logged >= 2.0:
             self._safety_logged = st.stamp
-            log.info("safety filter: a peer's footprint %.3f m away (keeping %.2f m); base command %s -> %s "
-                     "(%d interventions)", res.min_gap_m, self.s.safety_clearance_m,
-                     np.round(cmd.base_twist, 3).tolist(), np.round(res.twist, 3).tolist(),
-                     self.safety_interventions)  # fmt: skip
+            log.info(
+                "safety filter: a peer's footprint %.3f m away (keeping %.2f m); base command %s -> %s "
+                "(%d interventions)",
+                res.min_gap_m,
+                self.s.safety_clearance_m,
+                np.round(cmd.base_twist, 3).tolist(),
+                np.round(res.twist, 3).tolist(),
+                self.safety_interventions,
+            )
         return dataclasses.replace(cmd, base_twist=res.twist)
 
     # --- MPC loop --------------------------------------------------------------------------
@@ -376,8 +423,14 @@ class Agent:
             if lag > self.s.mpc_deadline_factor * period or not plan.ok:
                 self.mpc_misses += 1
                 if self.mpc_misses >= self.s.mpc_max_misses:
-                    why = "no solution" if not plan.ok else f"{dur * 1e3:.0f} ms per cycle, {lag * 1e3:.0f} ms of driver time"
-                    self._set_fault(f"MPC missed its deadline {self.mpc_misses} times ({why})", mpc=True)
+                    why = (
+                        "no solution"
+                        if not plan.ok
+                        else f"{dur * 1e3:.0f} ms per cycle, {lag * 1e3:.0f} ms of driver time"
+                    )
+                    self._set_fault(
+                        f"MPC missed its deadline {self.mpc_misses} times ({why})", mpc=True
+                    )
             else:
                 self.mpc_misses = 0
                 if self.mpc_fault:
@@ -387,8 +440,12 @@ class Agent:
                     self.plan = plan
                     err_m, err_rad = goal_error(goal, self.robot, st.q, st.stamp)
                     speed = float(np.linalg.norm(st.dq))
-                    done = (err_m <= goal.tolerance_m and err_rad <= goal.tolerance_rad
-                            and speed <= self.s.goal_settle_speed and st.stamp >= goal.end_time)  # fmt: skip
+                    done = (
+                        err_m <= goal.tolerance_m
+                        and err_rad <= goal.tolerance_rad
+                        and speed <= self.s.goal_settle_speed
+                        and st.stamp >= goal.end_time
+                    )
                     if done and not goal.reached:
                         goal.reached, goal.reached_at = True, st.stamp
                         log.info("goal %s reached at %.2f s", goal.goal.goal_id, st.stamp)
@@ -404,15 +461,28 @@ class Agent:
         for p in peers:
             if not p.alive:
                 continue
-            if p.plan is not None and now - p.plan.stamp <= self.s.stale_plan_age_s and p.plan.times.size > 0:
-                out.append(PeerObstacle(p.robot_id, p.plan.plan_id, p.plan.times, p.plan.sphere_centres,
-                                        p.plan.sphere_radii))  # fmt: skip
+            if (
+                p.plan is not None
+                and now - p.plan.stamp <= self.s.stale_plan_age_s
+                and p.plan.times.size > 0
+            ):
+                out.append(
+                    PeerObstacle(
+                        p.robot_id,
+                        p.plan.plan_id,
+                        p.plan.times,
+                        p.plan.sphere_centres,
+                        p.plan.sphere_radii,
+                    )
+                )
             elif (pst := p.state) is not None:
                 model = self._peer_model(pst.variant)
                 if model is None or pst.q.shape != (model.nq,):
                     continue
                 c, r = robot_spheres(model, pst.q)
-                out.append(PeerObstacle(p.robot_id, -1, np.array([now]), c[None], r + self.s.peer_margin_m))
+                out.append(
+                    PeerObstacle(p.robot_id, -1, np.array([now]), c[None], r + self.s.peer_margin_m)
+                )
         return out
 
     def _peer_model(self, variant: str) -> RobotModel | None:
@@ -462,7 +532,9 @@ class Agent:
         if msg is None or not self._fresh(key, msg, self.s.stale_plan_age_s * 4):
             return
         if self.keys.robot_id_of(key) != msg.robot_id:
-            self.rejects.reject(key, "wrong_robot", f"plan of {msg.robot_id!r} on another robot's key")
+            self.rejects.reject(
+                key, "wrong_robot", f"plan of {msg.robot_id!r} on another robot's key"
+            )
             return
         with self.lock:
             p = self._peer(msg.robot_id)
@@ -476,11 +548,15 @@ class Agent:
         key = str(sample.key_expr)
         if key == self.keys.robot_state(self.s.robot_id):
             return
-        msg = self.rejects.decode(RobotState, key, sample.payload.to_bytes(), self.s.max_payload_bytes)
+        msg = self.rejects.decode(
+            RobotState, key, sample.payload.to_bytes(), self.s.max_payload_bytes
+        )
         if msg is None or not self._fresh(key, msg, 5.0):
             return
         if self.keys.robot_id_of(key) != msg.robot_id:
-            self.rejects.reject(key, "wrong_robot", f"state of {msg.robot_id!r} on another robot's key")
+            self.rejects.reject(
+                key, "wrong_robot", f"state of {msg.robot_id!r} on another robot's key"
+            )
             return
         with self.lock:
             self._peer(msg.robot_id).state = msg
@@ -491,7 +567,9 @@ class Agent:
 
     def _query_payload(self, query: Any, key: str) -> bytes | None:
         if not self.query_limiter.allow():
-            self.rejects.reject(key, "rate_limited", f"more than {self.s.max_queries_per_s} queries/s")
+            self.rejects.reject(
+                key, "rate_limited", f"more than {self.s.max_queries_per_s} queries/s"
+            )
             return None
         payload = query.payload
         if payload is None:
@@ -504,43 +582,78 @@ class Agent:
         raw = self._query_payload(query, key)
         now = self.last_state.stamp if self.last_state else 0.0
         if raw is None:
-            self._reply(query, GoalReply(goal_id="", accepted=False, reason="rejected: empty or rate-limited", stamp=now))
+            self._reply(
+                query,
+                GoalReply(
+                    goal_id="", accepted=False, reason="rejected: empty or rate-limited", stamp=now
+                ),
+            )
             return
         goal = self.rejects.decode(Goal, key, raw, self.s.max_payload_bytes)
         if goal is None:
-            self._reply(query, GoalReply(goal_id="", accepted=False, reason="rejected: malformed goal", stamp=now))
+            self._reply(
+                query,
+                GoalReply(goal_id="", accepted=False, reason="rejected: malformed goal", stamp=now),
+            )
             return
         # A goal a little ahead of this robot's clock is from a coordinator whose clock runs
         # ahead of this agent's view (a loaded machine, a late state): not a reason to refuse.
         if not self._fresh(key, goal, 5.0, max_future_s=GOAL_MAX_FUTURE_S):
-            self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False,
-                                         reason=f"rejected: goal stamp {goal.stamp:.2f} s is stale or in the future (now {now:.2f} s)",
-                                         stamp=now))  # fmt: skip
+            self._reply(
+                query,
+                GoalReply(
+                    goal_id=goal.goal_id,
+                    accepted=False,
+                    reason=f"rejected: goal stamp {goal.stamp:.2f} s is stale or in the future (now {now:.2f} s)",
+                    stamp=now,
+                ),
+            )
             return
         st = self.last_state
         if st is None:
-            self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False, reason="no driver state yet", stamp=now))
+            self._reply(
+                query,
+                GoalReply(
+                    goal_id=goal.goal_id, accepted=False, reason="no driver state yet", stamp=now
+                ),
+            )
             return
         with self.lock:
             prev = self.goal
         # A trajectory that continues the current one (the carry sends a fresh window at the
         # coordinator's rate) skips the IK reachability check: its end is next to the last end.
         ik_check = True
-        if goal.kind == "trajectory" and prev is not None and prev.kind == "trajectory" and prev.final_ee is not None \
-                and goal.traj_poses.shape[0] > 0:  # fmt: skip
+        if (
+            goal.kind == "trajectory"
+            and prev is not None
+            and prev.kind == "trajectory"
+            and prev.final_ee is not None
+            and goal.traj_poses.shape[0] > 0
+        ):
             ik_check = float(np.linalg.norm(goal.traj_poses[-1, :3] - prev.final_ee[:3, 3])) > 0.3
         try:
             with self._query_lock:
                 active = check_goal(goal, self._query_robot, st.q, st.stamp, ik_check=ik_check)
         except GoalRejectedError as exc:
             self.rejects.reject(key, "goal_rejected", str(exc))
-            self._reply(query, GoalReply(goal_id=goal.goal_id, accepted=False, reason=str(exc), stamp=now))
+            self._reply(
+                query, GoalReply(goal_id=goal.goal_id, accepted=False, reason=str(exc), stamp=now)
+            )
             return
         if log.isEnabledFor(logging.DEBUG):
-            log.debug("goal %s (%s) at %.2f s: ee %s base %s; trajectory %s .. %s, base %s .. %s; force %.1f N",
-                      goal.goal_id, goal.kind, st.stamp, goal.ee_pose[:3].round(3).tolist(), goal.base_pose.round(3).tolist(),
-                      goal.traj_poses[:1, :3].round(3).tolist(), goal.traj_poses[-1:, :3].round(3).tolist(),
-                      goal.traj_base[:1].round(3).tolist(), goal.traj_base[-1:].round(3).tolist(), goal.ee_force_n)  # fmt: skip
+            log.debug(
+                "goal %s (%s) at %.2f s: ee %s base %s; trajectory %s .. %s, base %s .. %s; force %.1f N",
+                goal.goal_id,
+                goal.kind,
+                st.stamp,
+                goal.ee_pose[:3].round(3).tolist(),
+                goal.base_pose.round(3).tolist(),
+                goal.traj_poses[:1, :3].round(3).tolist(),
+                goal.traj_poses[-1:, :3].round(3).tolist(),
+                goal.traj_base[:1].round(3).tolist(),
+                goal.traj_base[-1:].round(3).tolist(),
+                goal.ee_force_n,
+            )
         with self.lock:
             if goal.kind == "stop":
                 self.goal, self.mode, self.plan = active, "stopped", None
@@ -584,15 +697,30 @@ class Agent:
                 reasons.append(str(exc))
                 continue
             with self._query_lock:
-                bid = evaluate_bid(robot, q_now, T, robot_spheres, req.object_position, req.object_yaw,
-                                   req.object_size, clearance_m=0.0, ignore_spheres=GRIPPER_SPHERES)  # fmt: skip
+                bid = evaluate_bid(
+                    robot,
+                    q_now,
+                    T,
+                    robot_spheres,
+                    req.object_position,
+                    req.object_yaw,
+                    req.object_size,
+                    clearance_m=0.0,
+                    ignore_spheres=GRIPPER_SPHERES,
+                )
             feasible.append(bid.feasible)
             etas.append(bid.eta_s)
             qs.append(bid.q)
             reasons.append(bid.reason)
-        reply = BidReply(request_id=req.request_id, robot_id=self.s.robot_id, feasible=np.array(feasible),
-                         eta_s=np.array(etas), q=np.array(qs), reasons=reasons,
-                         stamp=st.stamp if st else 0.0)  # fmt: skip
+        reply = BidReply(
+            request_id=req.request_id,
+            robot_id=self.s.robot_id,
+            feasible=np.array(feasible),
+            eta_s=np.array(etas),
+            q=np.array(qs),
+            reasons=reasons,
+            stamp=st.stamp if st else 0.0,
+        )
         self._reply(query, reply)
 
     # --- publishing ------------------------------------------------------------------------
@@ -604,29 +732,50 @@ class Agent:
             goal = self.goal
             reason = self.fault_reason
         msg = RobotState(
-            robot_id=self.s.robot_id, variant=self.variant, mode=mode, q=st.q, dq=st.dq,  # type: ignore[arg-type]
-            base_twist=st.base_twist, gripper_position_rad=st.gripper_position_rad,
-            gripper_effort=st.gripper_effort, goal_id=goal.goal.goal_id if goal else "",
-            ee_force_n=self.controller.press_force_n, goal_reached=bool(goal.reached) if goal else False, fault_reason=reason,
-            mpc_rate_hz=self.mpc_rate_hz, rejected=self.rejects.total, stamp=st.stamp,
-        )  # fmt: skip
+            robot_id=self.s.robot_id,
+            variant=self.variant,
+            mode=mode,
+            q=st.q,
+            dq=st.dq,  # type: ignore[arg-type]
+            base_twist=st.base_twist,
+            gripper_position_rad=st.gripper_position_rad,
+            gripper_effort=st.gripper_effort,
+            goal_id=goal.goal.goal_id if goal else "",
+            ee_force_n=self.controller.press_force_n,
+            goal_reached=bool(goal.reached) if goal else False,
+            fault_reason=reason,
+            mpc_rate_hz=self.mpc_rate_hz,
+            rejected=self.rejects.total,
+            stamp=st.stamp,
+        )
         self.pub_state.put(encode(msg))
 
-    def _publish_plan(self, st: DriverState, plan: ControlPlan | None, goal: ActiveGoal | None,
-                      obstacles: list[PeerObstacle]) -> None:  # fmt: skip
+    def _publish_plan(
+        self,
+        st: DriverState,
+        plan: ControlPlan | None,
+        goal: ActiveGoal | None,
+        obstacles: list[PeerObstacle],
+    ) -> None:
         n = self.s.plan_samples
         if plan is not None and plan.ok:
             idx = np.unique(np.linspace(0, len(plan.times) - 1, n).round().astype(int))
             times, states = plan.times[idx], plan.states[idx]
         else:
-            times, states = np.array([st.stamp, st.stamp + self.s.horizon_s]), np.stack([st.q, st.q])
+            times, states = (
+                np.array([st.stamp, st.stamp + self.s.horizon_s]),
+                np.stack([st.q, st.q]),
+            )
         # Spheres and end-effector poses of every sample in one pass of the horizon kinematics.
         kin_model = horizon_kinematics(self.robot)
         kin = kin_model.compute(states, jacobians=False)
         centres = kin.sphere_p
         radii = kin_model.spheres.radius_m.copy()
-        ee = (np.concatenate([kin.ee_p, np.stack([matrix_to_quat(R) for R in kin.ee_rot])], axis=1)
-              if self.robot.has_arm else np.zeros((0, 7)))  # fmt: skip
+        ee = (
+            np.concatenate([kin.ee_p, np.stack([matrix_to_quat(R) for R in kin.ee_rot])], axis=1)
+            if self.robot.has_arm
+            else np.zeros((0, 7))
+        )
         eta, progress = 0.0, 1.0
         if goal is not None and goal.kind not in ("hold", "stop", "gripper"):
             err_m, err_rad = goal_error(goal, self.robot, st.q, st.stamp)
@@ -635,11 +784,20 @@ class Agent:
             eta = 0.0 if goal.reached else (plan.eta_s if plan is not None else -1.0)
         self.plan_id += 1
         msg = Plan(
-            robot_id=self.s.robot_id, plan_id=self.plan_id, goal_id=goal.goal.goal_id if goal else "",
-            times=times, base=states[:, :3], ee=ee, sphere_centres=centres, sphere_radii=radii,
-            eta_s=float(max(eta, 0.0)), progress=progress, goal_reached=bool(goal.reached) if goal else False,
-            peer_plans={o.robot_id: o.plan_id for o in obstacles}, stamp=st.stamp,
-        )  # fmt: skip
+            robot_id=self.s.robot_id,
+            plan_id=self.plan_id,
+            goal_id=goal.goal.goal_id if goal else "",
+            times=times,
+            base=states[:, :3],
+            ee=ee,
+            sphere_centres=centres,
+            sphere_radii=radii,
+            eta_s=float(max(eta, 0.0)),
+            progress=progress,
+            goal_reached=bool(goal.reached) if goal else False,
+            peer_plans={o.robot_id: o.plan_id for o in obstacles},
+            stamp=st.stamp,
+        )
         self.pub_plan.put(encode(msg))
 
     def _detect(self, st: DriverState, points: np.ndarray) -> None:
@@ -650,7 +808,9 @@ class Agent:
         with self.lock:
             states = [p.state for p in self.peers.values() if p.alive]
         others = [s for s in states if s is not None]
-        exclude = [(float(st.q[0]), float(st.q[1]), float(st.q[2]))] + [(float(s.q[0]), float(s.q[1]), float(s.q[2])) for s in others]
+        exclude = [(float(st.q[0]), float(st.q[1]), float(st.q[2]))] + [
+            (float(s.q[0]), float(s.q[1]), float(s.q[2])) for s in others
+        ]
         # Peers' arms reach beyond their footprints (and hold the box when carrying): their
         # collision spheres are not boxes either.
         centres, radii = [], []
@@ -661,12 +821,24 @@ class Agent:
                 centres.append(c)
                 radii.append(r)
         spheres = (np.concatenate(centres), np.concatenate(radii)) if centres else None
-        fits = detect_boxes(pw, exclude, sensor_xyz=(float(T_ws[0, 3]), float(T_ws[1, 3]), float(T_ws[2, 3])),
-                            exclude_spheres=spheres)  # fmt: skip
+        fits = detect_boxes(
+            pw,
+            exclude,
+            sensor_xyz=(float(T_ws[0, 3]), float(T_ws[1, 3]), float(T_ws[2, 3])),
+            exclude_spheres=spheres,
+        )
         for fit in fits[:4]:
-            det = ObjectDetection(robot_id=self.s.robot_id, object_id="box", position=fit.position, yaw=fit.yaw,
-                                  size=fit.size, covariance=fit.covariance, quality=fit.quality,
-                                  n_points=fit.n_points, stamp=st.stamp)  # fmt: skip
+            det = ObjectDetection(
+                robot_id=self.s.robot_id,
+                object_id="box",
+                position=fit.position,
+                yaw=fit.yaw,
+                size=fit.size,
+                covariance=fit.covariance,
+                quality=fit.quality,
+                n_points=fit.n_points,
+                stamp=st.stamp,
+            )
             self.pub_det.put(encode(det))
 
     # --- faults ----------------------------------------------------------------------------
@@ -686,7 +858,9 @@ class Agent:
             if self.mode == "fault" and not self.mpc_fault:
                 log.info("recovered from fault: %s", self.fault_reason)
                 self.fault_reason = ""
-                self.mode = "idle" if self.goal is None else ("holding" if self.goal.reached else "moving")
+                self.mode = (
+                    "idle" if self.goal is None else ("holding" if self.goal.reached else "moving")
+                )
                 self._reset_mpc = True  # the MPC thread cold-starts at its next cycle
 
     def _clear_fault_if_recovered(self) -> None:
@@ -696,8 +870,10 @@ class Agent:
             self._clear_fault()
 
 
-def main(settings: AgentSettings, zenoh_settings: ZenohSettings, stop_event: threading.Event | None = None) -> int:
+def main(
+    settings: AgentSettings,
+    zenoh_settings: ZenohSettings,
+    stop_event: threading.Event | None = None,
+) -> int:
     """Run one agent until SIGINT/SIGTERM (or ``stop_event``)."""
     return Agent(settings, zenoh_settings).run(stop_event)
-
-

@@ -63,7 +63,10 @@ def points_to_world(points_sensor: Array, T_world_sensor: Array) -> Array:
 
 
 def remove_footprints(
-    points: Array, robots_xyyaw: list[tuple[float, float, float]], half_lw: tuple[float, float], margin: float
+    points: Array,
+    robots_xyyaw: list[tuple[float, float, float]],
+    half_lw: tuple[float, float],
+    margin: float,
 ) -> Array:
     """Drop points inside the (inflated) rectangular footprint of each robot."""
     return points[~on_footprints(points, robots_xyyaw, margin, half_lw)]
@@ -104,8 +107,10 @@ def _rectangles_at(points_xy: Array, angles: Array) -> tuple[Array, Array, Array
     """Enclosing rectangles at each of ``angles`` (A,): centres (A, 2), extents (A, 2), areas
     (A,) and the mean distance of the points to the nearest side (A,), all angles at once
     (compiled: :func:`agents.perception_kernels.rectangles_at`)."""
-    return rectangles_at(np.ascontiguousarray(points_xy, dtype=np.float64),
-                         np.ascontiguousarray(angles, dtype=np.float64))  # fmt: skip
+    return rectangles_at(
+        np.ascontiguousarray(points_xy, dtype=np.float64),
+        np.ascontiguousarray(angles, dtype=np.float64),
+    )
 
 
 def _rectangle_at(points_xy: Array, angle: float) -> tuple[Array, Array, float, float]:
@@ -144,7 +149,9 @@ def min_area_rectangle(points_xy: Array, boundary_fit: bool = True) -> tuple[Arr
     return centre, a_best, ext
 
 
-def _face_gap(local: Array, axis: int, side_lo: float, side_hi: float, tol: float) -> tuple[float, int]:
+def _face_gap(
+    local: Array, axis: int, side_lo: float, side_hi: float, tol: float
+) -> tuple[float, int]:
     """Median spacing along ``axis`` of the points on the sides perpendicular to the other
     axis (a visible face), and how many points lie on them."""
     other = 1 - axis

@@ -19,9 +19,9 @@ _compiled = False
 
 
 @numba.njit(cache=True, nogil=True)
-def rectangles_at(points: NDArray[np.float64], angles: NDArray[np.float64]) -> tuple[
-    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
-]:
+def rectangles_at(
+    points: NDArray[np.float64], angles: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Enclosing rectangles of ``points`` (N, 2) at each of ``angles`` (A,): centres (A, 2),
     extents (A, 2), areas (A,) and the mean distance of the points to the nearest side (A,)."""
     A, N = angles.shape[0], points.shape[0]
@@ -52,7 +52,9 @@ def rectangles_at(points: NDArray[np.float64], angles: NDArray[np.float64]) -> t
 
 
 @numba.njit(cache=True, nogil=True)
-def grid_components(points_xy: NDArray[np.float64], cell: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def grid_components(
+    points_xy: NDArray[np.float64], cell: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Connected components of the occupied cells of a grid of ``cell`` [m] (8-neighbourhood).
     Returns (order, bounds): the point indices grouped by component, components in the
     row-major order of their first cell and points in index order within each, and the (C+1,)
@@ -61,8 +63,8 @@ def grid_components(points_xy: NDArray[np.float64], cell: float) -> tuple[NDArra
     ci = np.empty(n, np.int64)
     cj = np.empty(n, np.int64)
     for k in range(n):
-        ci[k] = int(math.floor(points_xy[k, 0] / cell))
-        cj[k] = int(math.floor(points_xy[k, 1] / cell))
+        ci[k] = math.floor(points_xy[k, 0] / cell)
+        cj[k] = math.floor(points_xy[k, 1] / cell)
     i0, j0 = ci.min(), cj.min()
     H, W = ci.max() - i0 + 1, cj.max() - j0 + 1
     point_cell = (ci - i0) * W + (cj - j0)
@@ -119,10 +121,14 @@ def monotone_chain(pts: NDArray[np.float64]) -> NDArray[np.float64]:
             i = m if sweep == 0 else n - 2 - m
             if i < 0:
                 break
-            while k >= floor and (
-                (hull[k - 1, 0] - hull[k - 2, 0]) * (pts[i, 1] - hull[k - 2, 1])
-                - (hull[k - 1, 1] - hull[k - 2, 1]) * (pts[i, 0] - hull[k - 2, 0])
-            ) <= 0.0:
+            while (
+                k >= floor
+                and (
+                    (hull[k - 1, 0] - hull[k - 2, 0]) * (pts[i, 1] - hull[k - 2, 1])
+                    - (hull[k - 1, 1] - hull[k - 2, 1]) * (pts[i, 0] - hull[k - 2, 0])
+                )
+                <= 0.0
+            ):
                 k -= 1
             hull[k, 0], hull[k, 1] = pts[i, 0], pts[i, 1]
             k += 1

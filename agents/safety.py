@@ -88,9 +88,14 @@ def filter_base_twist(
     lin = math.hypot(float(u0[0]), float(u0[1])) if kind == "omni" else abs(float(u0[0]))
     point_speed = lin + abs(float(u0[-1])) * math.hypot(*half_m)
     reach = clearance_m + 2.0 * point_speed / rate_per_s + 1e-3
-    peers = [nb for nb in peers
-             if math.hypot(nb.pose[0] - p[0], nb.pose[1] - p[1])
-             - math.hypot(*half_m) - math.hypot(*nb.half_m) < reach]  # fmt: skip
+    peers = [
+        nb
+        for nb in peers
+        if math.hypot(nb.pose[0] - p[0], nb.pose[1] - p[1])
+        - math.hypot(*half_m)
+        - math.hypot(*nb.half_m)
+        < reach
+    ]
     if not peers:
         return FilterResult(u0, math.inf, False)
     own = footprint_corners(p, half_m)

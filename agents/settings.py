@@ -103,11 +103,18 @@ class FleetConfig(BaseModel):
             )
         r = self.robots[robot_id]
         data: dict[str, Any] = {**self.agent, **r.agent, **overrides}
-        data.update(robot_id=robot_id, robot_model=r.model, mount=r.mount, fleet_robots=tuple(sorted(self.robots)))
+        data.update(
+            robot_id=robot_id,
+            robot_model=r.model,
+            mount=r.mount,
+            fleet_robots=tuple(sorted(self.robots)),
+        )
         try:
             return AgentSettings(**data)
         except ValidationError as exc:
-            raise InvalidInputError(f"agent settings for {robot_id!r} are not valid: {exc}") from None
+            raise InvalidInputError(
+                f"agent settings for {robot_id!r} are not valid: {exc}"
+            ) from None
 
 
 def load_fleet(path: str | Path) -> FleetConfig:

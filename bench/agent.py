@@ -43,7 +43,14 @@ def _world() -> WorldConfig:
             RobotConfig(id="d2", variant="arm", start=Pose2D(x=-1.2, y=0.9)),
             RobotConfig(id="d3", variant="sensors", start=Pose2D(x=0.3, y=-2.0)),
         ],
-        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=-1.5, yaw=1.0))],
+        boxes=[
+            BoxConfig(
+                name="box1",
+                size=(0.5, 0.35, 0.25),
+                mass_kg=1.2,
+                pose=BoxPose(x=1.5, y=-1.5, yaw=1.0),
+            )
+        ],
     )
 
 
@@ -51,7 +58,9 @@ def _rtt(fleet: Fleet, n: int) -> list[float]:
     echo = zenoh.open(fleet.client.to_config())
     got = threading.Event()
     base = f"{fleet.keys.root}/bench/rtt"
-    sub_echo = echo.declare_subscriber(f"{base}/ping", lambda s: echo.put(f"{base}/pong", s.payload.to_bytes()))
+    sub_echo = echo.declare_subscriber(
+        f"{base}/ping", lambda s: echo.put(f"{base}/pong", s.payload.to_bytes())
+    )
     sub = fleet.session.declare_subscriber(f"{base}/pong", lambda s: got.set())
     out = []
     try:
@@ -74,7 +83,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     wf = tmp / "world.yaml"
     wf.write_text(_world().to_yaml())
     # Only what is measured: the robots' states, plans and detections, and the ground truth.
-    with Fleet(tmp, fleet="bench", observe=("robot/*/state", "robot/*/plan", "robot/*/detections", "sim/truth")) as f:
+    with Fleet(
+        tmp,
+        fleet="bench",
+        observe=("robot/*/state", "robot/*/plan", "robot/*/detections", "sim/truth"),
+    ) as f:
         f.start_sim(wf)
         for rid in ("d1", "d2", "d3"):
             f.start_agent(rid)
@@ -87,9 +100,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         st2 = f.latest(f.keys.robot_state("d2"))
         assert isinstance(st2, RobotState)
         t_hold = time.monotonic()
-        f.query(f.keys.robot_goal("d2"), Goal(goal_id="hold-d2", kind="base", base_pose=np.array([-1.0, 0.9, 0.0]),
-                                               stamp=st2.stamp), GoalReply)  # fmt: skip
-        f.wait_for(f.keys.robot_plan("d2"), lambda m: isinstance(m, Plan) and m.goal_id == "hold-d2", 10, after=t_hold)
+        f.query(
+            f.keys.robot_goal("d2"),
+            Goal(
+                goal_id="hold-d2",
+                kind="base",
+                base_pose=np.array([-1.0, 0.9, 0.0]),
+                stamp=st2.stamp,
+            ),
+            GoalReply,
+        )
+        f.wait_for(
+            f.keys.robot_plan("d2"),
+            lambda m: isinstance(m, Plan) and m.goal_id == "hold-d2",
+            10,
+            after=t_hold,
+        )
         time.sleep(0.5)
         reactions: list[float] = []
         t_rates = time.monotonic()
@@ -100,17 +126,34 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             gx = -1.2 + (0.4 if k % 2 == 0 else 0.0)
             gid = f"switch-{k}"
             t_send = time.monotonic()
-            f.query(f.keys.robot_goal("d1"), Goal(goal_id=gid, kind="base", base_pose=np.array([gx, -0.9, 0.0]),
-                                                   stamp=st1.stamp), GoalReply)  # fmt: skip
-            t_a, plan_a = f.wait_for(f.keys.robot_plan("d1"), lambda m, g=gid: isinstance(m, Plan) and m.goal_id == g, 10, after=t_send)
+            f.query(
+                f.keys.robot_goal("d1"),
+                Goal(
+                    goal_id=gid, kind="base", base_pose=np.array([gx, -0.9, 0.0]), stamp=st1.stamp
+                ),
+                GoalReply,
+            )
+            t_a, plan_a = f.wait_for(
+                f.keys.robot_plan("d1"),
+                lambda m, g=gid: isinstance(m, Plan) and m.goal_id == g,
+                10,
+                after=t_send,
+            )
             pid = plan_a.plan_id  # type: ignore[attr-defined]
-            t_b, _ = f.wait_for(f.keys.robot_plan("d2"), lambda m, p=pid: m.peer_plans.get("d1", -1) >= p, 10, after=t_a)  # type: ignore[attr-defined]
+            t_b, _ = f.wait_for(
+                f.keys.robot_plan("d2"),
+                lambda m, p=pid: m.peer_plans.get("d1", -1) >= p,
+                10,
+                after=t_a,
+            )  # type: ignore[attr-defined]
             reactions.append((t_b - t_a) * 1e3)
             time.sleep(0.3)
         span = time.monotonic() - t_rates
         with f.cond:
             n_states = sum(1 for t, _ in f.samples[f.keys.robot_state("d1")] if t >= t_rates)
-        rates = [m.mpc_rate_hz for _, m in f.samples[f.keys.robot_state("d1")] if _ >= t_rates + 2.0]  # type: ignore[attr-defined]
+        rates = [
+            m.mpc_rate_hz for _, m in f.samples[f.keys.robot_state("d1")] if _ >= t_rates + 2.0
+        ]  # type: ignore[attr-defined]
         rtt = _rtt(f, args.rtt_samples)
         truth = f.wait_for(f.keys.sim_truth, lambda m: True, 10)[1]
         assert isinstance(truth, Truth)

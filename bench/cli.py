@@ -19,7 +19,9 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "bench",
         help="run a benchmark (prints ratios against a named peer)",
-        description="Benchmarks: " + ", ".join(BENCHMARKS) + ". `comanip bench NAME --help` for options.",
+        description="Benchmarks: "
+        + ", ".join(BENCHMARKS)
+        + ". `comanip bench NAME --help` for options.",
     )
     p.add_argument("bench_name", metavar="NAME", choices=BENCHMARKS)
     p.add_argument("bench_args", nargs=argparse.REMAINDER, help="options of the benchmark")
@@ -29,8 +31,10 @@ def register(sub: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     """Import the benchmark only when it runs (its peers may be heavy), then parse its options."""
     mod = importlib.import_module(f"bench.{args.bench_name}")
-    bp = argparse.ArgumentParser(prog=f"comanip bench {args.bench_name}",
-                                 description=(mod.__doc__ or "").strip().splitlines()[0])  # fmt: skip
+    bp = argparse.ArgumentParser(
+        prog=f"comanip bench {args.bench_name}",
+        description=(mod.__doc__ or "").strip().splitlines()[0],
+    )
     bp.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     mod.add_arguments(bp)
     bargs = bp.parse_args(args.bench_args)

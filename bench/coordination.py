@@ -53,10 +53,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     # 0.15: at half speed the slowed robot still makes the schedule (its margin absorbs it), no
     # re-time happens and resync_ms_p50 has nothing to measure.
-    parser.add_argument("--slow-scale", type=float, default=0.15,
-                        help="the slowed robot's base speed scale in the live scenario (default 0.15)")
-    parser.add_argument("--no-live", dest="live", action="store_false",
-                        help="skip the live slowed-robot scenario (resync_ms_p50, arrival_spread_s)")
+    parser.add_argument(
+        "--slow-scale",
+        type=float,
+        default=0.15,
+        help="the slowed robot's base speed scale in the live scenario (default 0.15)",
+    )
+    parser.add_argument(
+        "--no-live",
+        dest="live",
+        action="store_false",
+        help="skip the live slowed-robot scenario (resync_ms_p50, arrival_spread_s)",
+    )
 
 
 # --- instances -----------------------------------------------------------------------------
@@ -296,16 +304,27 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
     with Fleet(tmp, fleet="benchcoord") as f:
         f.start_sim(wf)
         for rid in robots:
-            f.start_agent(rid, *(["--base-speed-scale", str(args.slow_scale)] if rid == "d1" else []))
+            f.start_agent(
+                rid, *(["--base-speed-scale", str(args.slow_scale)] if rid == "d1" else [])
+            )
         f.start("coordinator", "coordinator", "--db", str(tmp / "tasks.db"))
-        f.wait_alive({f.keys.robot_alive(r) for r in robots} | {f.keys.coordinator_alive, f.keys.sim_alive}, 120)
+        f.wait_alive(
+            {f.keys.robot_alive(r) for r in robots} | {f.keys.coordinator_alive, f.keys.sim_alive},
+            120,
+        )
         deadline = time.monotonic() + 60
         while True:
             reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
-            if isinstance(reply, TaskReply) and sum(1 for e in reply.fleet if e.alive and e.variant) == len(robots):
+            if isinstance(reply, TaskReply) and sum(
+                1 for e in reply.fleet if e.alive and e.variant
+            ) == len(robots):
                 break
             if time.monotonic() > deadline:
-                return {"arrival_spread_s": None, "resync_ms_p50": None, "live_error": "fleet not seen"}
+                return {
+                    "arrival_spread_s": None,
+                    "resync_ms_p50": None,
+                    "live_error": "fleet not seen",
+                }
             time.sleep(0.2)
         spec = TaskSpec(object_id="box1", goal=np.array(scenario.goal))
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="submit", task=spec), TaskReply)
@@ -313,13 +332,19 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         tid = reply.tasks[0].task_id
         key = f.keys.task_events(tid)
         try:
-            _, ev = f.wait_for(key, lambda m: isinstance(m, TaskEvent) and m.kind in ("failed", "arrived"), 200)
+            _, ev = f.wait_for(
+                key, lambda m: isinstance(m, TaskEvent) and m.kind in ("failed", "arrived"), 200
+            )
         except AssertionError as exc:
             return {"arrival_spread_s": None, "resync_ms_p50": None, "live_error": str(exc)[:200]}
         with f.cond:
             evs = list(f.samples[key])
             plans = list(f.samples[f.keys.robot_plan("d1")])
-        replans = [(t, m) for t, m in evs if isinstance(m, TaskEvent) and m.kind == "replan" and "resync_ms" in m.data]
+        replans = [
+            (t, m)
+            for t, m in evs
+            if isinstance(m, TaskEvent) and m.kind == "replan" and "resync_ms" in m.data
+        ]
         observed = []
         for t, _m in replans:
             before = [tp for tp, _p in plans if tp <= t]
@@ -328,7 +353,9 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
     spread = ev.data.get("arrival_spread_s") if isinstance(ev, TaskEvent) else None
     return {
         "arrival_spread_s": round(float(spread), 3) if spread is not None else None,
-        "resync_ms_p50": round(statistics.median(m.data["resync_ms"] for _, m in replans), 3) if replans else None,
+        "resync_ms_p50": round(statistics.median(m.data["resync_ms"] for _, m in replans), 3)
+        if replans
+        else None,
         "resync_observed_ms_p50": round(statistics.median(observed), 3) if observed else None,
         "replans": len(replans),
         "live_outcome": ev.kind if isinstance(ev, TaskEvent) else None,

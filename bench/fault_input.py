@@ -52,10 +52,14 @@ def input_fleet(workdir: Path, fleet: str) -> Iterator[Fleet]:
     workdir.mkdir(parents=True, exist_ok=True)
     world = WorldConfig(
         name="fuzz",
-        robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0)),
-                RobotConfig(id="d3", variant="sensors", start=Pose2D(x=1.0, y=-1.5))],
-        boxes=[BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))],
-    )  # fmt: skip
+        robots=[
+            RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0)),
+            RobotConfig(id="d3", variant="sensors", start=Pose2D(x=1.0, y=-1.5)),
+        ],
+        boxes=[
+            BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))
+        ],
+    )
     wf = workdir / "world.yaml"
     wf.write_text(world.to_yaml())
     with Fleet(workdir, fleet=fleet) as f:
@@ -96,8 +100,11 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
             r = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
             return r.rejected if isinstance(r, TaskReply) else 0
 
-        for key, cls in ((f.keys.robot_goal("d1"), Goal), (f.keys.robot_bid("d1"), BidRequest),
-                         (f.keys.coordinator_tasks, TaskRequest)):  # fmt: skip
+        for key, cls in (
+            (f.keys.robot_goal("d1"), Goal),
+            (f.keys.robot_bid("d1"), BidRequest),
+            (f.keys.coordinator_tasks, TaskRequest),
+        ):
             lock, acc = threading.Lock(), [0]
             pending = threading.Semaphore(32)
 
@@ -117,8 +124,10 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
             accepted += acc[0]
         # Published payloads: a peer plan goes to the agent and the coordinator, a detection to the
         # coordinator. Sent in chunks, each waiting for the receivers' counters to catch up.
-        for key, cls, counter in ((f.keys.robot_plan("d7"), Plan, agent_rejected),
-                                  (f.keys.robot_detections("d7"), ObjectDetection, coord_rejected)):  # fmt: skip
+        for key, cls, counter in (
+            (f.keys.robot_plan("d7"), Plan, agent_rejected),
+            (f.keys.robot_detections("d7"), ObjectDetection, coord_rejected),
+        ):
             payloads = draw_payloads(malformed_payloads(cls), per)
             start = counter()
             for i in range(0, len(payloads), 50):
@@ -160,8 +169,14 @@ def unauthorized(workdir: Path) -> dict[str, int]:
     fleet = "faultsec"
     k = Keys(fleet)
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    bundle = init_security(workdir / "secure", ["d1", "d2"], fleet=fleet, transport="tcp",
-                           router_listen=ep, router_connect=ep)  # fmt: skip
+    bundle = init_security(
+        workdir / "secure",
+        ["d1", "d2"],
+        fleet=fleet,
+        transport="tcp",
+        router_listen=ep,
+        router_connect=ep,
+    )
 
     def settings_of(ident: str, mode: str = "client") -> Any:
         return ZenohSettings(

@@ -90,8 +90,15 @@ class Probe:
             or js.stamp < last[2]
         ):
             self.js_last[js.robot_id] = (js.command_fresh, still, js.stamp)
-            self.emit(k="js", r=js.robot_id, s=js.stamp, fresh=js.command_fresh, age=round(js.command_age_s, 4),
-                      still=still, v=round(v, 4))  # fmt: skip
+            self.emit(
+                k="js",
+                r=js.robot_id,
+                s=js.stamp,
+                fresh=js.command_fresh,
+                age=round(js.command_age_s, 4),
+                still=still,
+                v=round(v, 4),
+            )
 
     def on_state(self, sample: Any) -> None:
         try:
@@ -143,8 +150,12 @@ class Probe:
             return
         try:
             if op == "submit":
-                spec = TaskSpec(object_id=req.get("object", "box1"), goal=np.array(req["goal"], float),
-                                strategy=req.get("strategy", "flat"), robots=req.get("robots", []))  # fmt: skip
+                spec = TaskSpec(
+                    object_id=req.get("object", "box1"),
+                    goal=np.array(req["goal"], float),
+                    strategy=req.get("strategy", "flat"),
+                    robots=req.get("robots", []),
+                )
                 msg = TaskRequest(op="submit", task=spec)
             elif op in ("list", "fleet"):
                 msg = TaskRequest(op=op)
@@ -159,11 +170,30 @@ class Probe:
             ):
                 if r.ok is not None:
                     rep = decode(TaskReply, r.ok.payload.to_bytes())
-                    self.emit(k="reply", id=rid, ok=rep.ok, reason=rep.reason,
-                              tasks=[{"task_id": t.task_id, "status": t.status, "phase": t.phase,
-                                      "failure_reason": t.failure_reason} for t in rep.tasks],
-                              fleet=[{"robot_id": f.robot_id, "alive": f.alive, "mode": f.mode,
-                                      "variant": f.variant} for f in rep.fleet])  # fmt: skip
+                    self.emit(
+                        k="reply",
+                        id=rid,
+                        ok=rep.ok,
+                        reason=rep.reason,
+                        tasks=[
+                            {
+                                "task_id": t.task_id,
+                                "status": t.status,
+                                "phase": t.phase,
+                                "failure_reason": t.failure_reason,
+                            }
+                            for t in rep.tasks
+                        ],
+                        fleet=[
+                            {
+                                "robot_id": f.robot_id,
+                                "alive": f.alive,
+                                "mode": f.mode,
+                                "variant": f.variant,
+                            }
+                            for f in rep.fleet
+                        ],
+                    )
                     return
             self.emit(k="reply", id=rid, ok=False, reason="no reply from the coordinator")
         except Exception as exc:

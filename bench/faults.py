@@ -107,8 +107,15 @@ class FaultLab:
     """The fleet in namespaces, the observer and the injection primitives. A context manager:
     every process and namespace is gone after it, whatever happened."""
 
-    def __init__(self, workdir: Path, robots: Sequence[str] = ("d1", "d2", "d3", "d4"), oracle: bool = False,
-                 netem: str = "auto", fleet: str | None = None, scenario: Scenario = SCENARIO) -> None:  # fmt: skip
+    def __init__(
+        self,
+        workdir: Path,
+        robots: Sequence[str] = ("d1", "d2", "d3", "d4"),
+        oracle: bool = False,
+        netem: str = "auto",
+        fleet: str | None = None,
+        scenario: Scenario = SCENARIO,
+    ) -> None:
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.robots = tuple(robots)
@@ -258,8 +265,14 @@ class FaultLab:
             [sys.executable, "-m", "bench.fault_probe", *self.zenoh_args("obs")]
         )
         self._probe_err = (self.workdir / "probe.err").open("w")
-        self.probe = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._probe_err,
-                                      text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+        self.probe = subprocess.Popen(
+            argv,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._probe_err,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         threading.Thread(target=self._read_probe, daemon=True).start()
         self.wait_line(lambda ln: ln["k"] == "ready", 30.0)
 
@@ -444,10 +457,21 @@ def _stop_latency(lab: FaultLab, robot: str, mark: Line, res: FaultResult) -> No
 def _detect(
     lab: FaultLab, tid: str, robot: str, partners: Sequence[str], mark: Line, res: FaultResult
 ) -> None:
-    ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed")
-                       and robot in ln["detail"], 10.0, after=mark["t"])  # fmt: skip
-    first = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed"),
-                          0.0, after=mark["t"])  # fmt: skip
+    ev = lab.find_line(
+        lambda ln: (
+            ln["k"] == "event"
+            and ln["task"] == tid
+            and ln["kind"] in ("held", "failed")
+            and robot in ln["detail"]
+        ),
+        10.0,
+        after=mark["t"],
+    )
+    first = lab.find_line(
+        lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed"),
+        0.0,
+        after=mark["t"],
+    )
     if first is not None and (ev is None or first["t"] < ev["t"]) and robot not in first["detail"]:
         # The task was held already, for another reason (a partner's fault), before the lost
         # robot was named: the partners were in their hold from then on.
@@ -508,8 +532,15 @@ def _outcome(
 ) -> None:
     """What the task did after the fault healed. It recovered if it resumed, was re-planned or
     finished; with ``fail_ok`` (a degraded link) also if it stopped with a reason."""
-    ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in
-                       ("resumed", "replan", "assigned", "phase", *END_KINDS), timeout_s, after=t_heal)  # fmt: skip
+    ev = lab.find_line(
+        lambda ln: (
+            ln["k"] == "event"
+            and ln["task"] == tid
+            and ln["kind"] in ("resumed", "replan", "assigned", "phase", *END_KINDS)
+        ),
+        timeout_s,
+        after=t_heal,
+    )
     if ev is None:
         # No event since healing reached the observer (a peer mesh that re-forms after a
         # partition can drop a few): ask the coordinator, whose answer comes from its store.
@@ -692,8 +723,13 @@ def inject(
         imp.clear()
         lab.net.impairments.remove(imp)
         t_heal = time.monotonic()
-        ev = lab.find_line(lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", *END_KINDS),
-                           0.0, after=mark["t"])  # fmt: skip
+        ev = lab.find_line(
+            lambda ln: (
+                ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", *END_KINDS)
+            ),
+            0.0,
+            after=mark["t"],
+        )
         if ev is not None:
             res.notes.append(f"under netem: {ev['kind']} {ev['detail']}")
         _outcome(lab, tid, t_heal, res, timeout_s=30.0, fail_ok=True)
@@ -736,9 +772,18 @@ def _rejoin_mode(lab: FaultLab, robot: str, t_heal: float, res: FaultResult) -> 
     return True
 
 
-def run_matrix(workdir: Path, faults: Sequence[str], groups: Sequence[str], robots: Sequence[str], oracle: bool,
-               robot: str = "d1", netem: str = "auto", fresh_lab_per_fault: bool = True, phase_timeout_s: float = 240.0,
-               on_result: Callable[[FaultResult], None] | None = None) -> tuple[list[FaultResult], dict[str, int]]:  # fmt: skip
+def run_matrix(
+    workdir: Path,
+    faults: Sequence[str],
+    groups: Sequence[str],
+    robots: Sequence[str],
+    oracle: bool,
+    robot: str = "d1",
+    netem: str = "auto",
+    fresh_lab_per_fault: bool = True,
+    phase_timeout_s: float = 240.0,
+    on_result: Callable[[FaultResult], None] | None = None,
+) -> tuple[list[FaultResult], dict[str, int]]:
     """Every fault at every phase group. Returns the results and the lab-wide counts
     (``tasks_lost``, ``process_crashes``)."""
     results: list[FaultResult] = []
@@ -834,11 +879,25 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     os.environ.setdefault("MUJOCO_GL", "osmesa")
 
     def progress(r: FaultResult) -> None:
-        print(f"# {r.phase_wanted:<8} {r.fault:<20} injected={r.injected} at={r.phase_at_injection} stop={r.stop_latency_s} "
-              f"detect={r.detect_latency_s} rejoin={r.rejoin_s} -> {r.outcome} {'; '.join(r.notes)}", file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"# {r.phase_wanted:<8} {r.fault:<20} injected={r.injected} at={r.phase_at_injection} stop={r.stop_latency_s} "
+            f"detect={r.detect_latency_s} rejoin={r.rejoin_s} -> {r.outcome} {'; '.join(r.notes)}",
+            file=sys.stderr,
+            flush=True,
+        )
 
-    results, counts = run_matrix(workdir, faults, groups, robots, args.oracle, args.robot, args.netem,
-                                 fresh_lab_per_fault=not args.one_lab, phase_timeout_s=args.phase_timeout, on_result=progress)  # fmt: skip
+    results, counts = run_matrix(
+        workdir,
+        faults,
+        groups,
+        robots,
+        args.oracle,
+        args.robot,
+        args.netem,
+        fresh_lab_per_fault=not args.one_lab,
+        phase_timeout_s=args.phase_timeout,
+        on_result=progress,
+    )
     from bench.fault_input import input_hardening
 
     input_counts = input_hardening(workdir / "input", args.malformed)

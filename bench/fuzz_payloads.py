@@ -258,9 +258,14 @@ def random_bytes() -> st.SearchStrategy[FuzzCase]:
     return st.binary(max_size=512).map(lambda b: FuzzCase("random_bytes", b))
 
 
-_scalars = st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(
-    max_size=20
-) | st.binary(max_size=20)  # fmt: skip
+_scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=20)
+    | st.binary(max_size=20)
+)
 _msgpack_values = st.recursive(
     _scalars,
     lambda inner: (
@@ -287,7 +292,10 @@ def trailing(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
 
 
 _BAD_ARRAYS = [
-    [0.1, 0.2, 0.3], "array", 3, b"\x00" * 24,
+    [0.1, 0.2, 0.3],
+    "array",
+    3,
+    b"\x00" * 24,
     {"dtype": "<f8", "shape": [3]},
     {"dtype": "<c16", "shape": [1], "data": b"\x00" * 16},
     {"dtype": None, "shape": [1], "data": b"\x00" * 8},
@@ -296,7 +304,7 @@ _BAD_ARRAYS = [
     {"dtype": "<f8", "shape": [True, True, True], "data": b"\x00" * 8},
     {"dtype": "<f8", "shape": [3], "data": "not bytes"},
     {"dtype": "<f8", "shape": {"a": 1}, "data": b"\x00" * 8},
-]  # fmt: skip
+]
 
 
 def _wrong_values(value: Any, none_ok: bool) -> st.SearchStrategy[Any]:
@@ -352,9 +360,11 @@ def missing_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase] | None:
 
 def extra_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     body = valid_body(cls)
-    known = set(body) | {info.alias or n for n, info in cls.model_fields.items()} | set(
-        cls.model_fields
-    )  # fmt: skip
+    known = (
+        set(body)
+        | {info.alias or n for n, info in cls.model_fields.items()}
+        | set(cls.model_fields)
+    )
     keys = st.text(min_size=1, max_size=16).filter(lambda k: k not in known) | st.binary(
         min_size=1, max_size=8
     )
@@ -366,9 +376,11 @@ def extra_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
 def wrong_schemas(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     body = valid_body(cls)
     absent = object()
-    values = st.integers(-(2**63), 2**64 - 1).filter(lambda v: v != SCHEMA_VERSION) | st.sampled_from(
+    values = st.integers(-(2**63), 2**64 - 1).filter(
+        lambda v: v != SCHEMA_VERSION
+    ) | st.sampled_from(
         [str(SCHEMA_VERSION), float(SCHEMA_VERSION), True, None, [SCHEMA_VERSION], absent]
-    )  # fmt: skip
+    )
 
     def build(v: Any) -> FuzzCase:
         out = dict(body)
@@ -471,8 +483,17 @@ def oversized(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
 
 def malformed_payloads(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     """Every kind of malformed payload for ``cls``; each must be rejected by ``decode``."""
-    parts = [random_bytes(), random_msgpack(), truncated(cls), trailing(cls), wrong_types(cls),
-             extra_fields(cls), wrong_schemas(cls), wrong_type_tags(cls), non_finite(cls)]  # fmt: skip
+    parts = [
+        random_bytes(),
+        random_msgpack(),
+        truncated(cls),
+        trailing(cls),
+        wrong_types(cls),
+        extra_fields(cls),
+        wrong_schemas(cls),
+        wrong_type_tags(cls),
+        non_finite(cls),
+    ]
     for optional in (missing_fields(cls), huge_arrays(cls)):
         if optional is not None:
             parts.append(optional)
@@ -481,8 +502,18 @@ def malformed_payloads(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
 
 def kinds(cls: type[Message]) -> set[str]:
     """The mutation kinds :func:`malformed_payloads` can produce for ``cls``."""
-    out = {"random_bytes", "random_msgpack", "truncated", "trailing", "wrong_type", "extra_field",
-           "wrong_schema", "wrong_type_tag", "non_finite", "oversized"}  # fmt: skip
+    out = {
+        "random_bytes",
+        "random_msgpack",
+        "truncated",
+        "trailing",
+        "wrong_type",
+        "extra_field",
+        "wrong_schema",
+        "wrong_type_tag",
+        "non_finite",
+        "oversized",
+    }
     if missing_fields(cls) is not None:
         out.add("missing_field")
     if huge_arrays(cls) is not None:

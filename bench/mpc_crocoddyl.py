@@ -45,11 +45,18 @@ class NodeActionModel(crocoddyl.ActionModelAbstract):
         self.k = k
         self.terminal = k == m.N
         items = m.costs.active()
-        self.state_items = [(c.term, float(problem.node_weights(c)[k])) for c in items
-                            if c.term.variable == "state"]  # fmt: skip
-        self.input_items = [] if self.terminal else [
-            (c.term, float(problem.node_weights(c)[k])) for c in items if c.term.variable == "input"
-        ]  # fmt: skip
+        self.state_items = [
+            (c.term, float(problem.node_weights(c)[k])) for c in items if c.term.variable == "state"
+        ]
+        self.input_items = (
+            []
+            if self.terminal
+            else [
+                (c.term, float(problem.node_weights(c)[k]))
+                for c in items
+                if c.term.variable == "input"
+            ]
+        )
         self.state_items = [(t, w) for t, w in self.state_items if w != 0.0]
         self.input_items = [(t, w) for t, w in self.input_items if w != 0.0]
         p = problem

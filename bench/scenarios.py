@@ -26,13 +26,27 @@ DEMO_TIMEOUT_S = 400.0
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n", type=int, default=20, help="number of random scenarios")
     p.add_argument("--seed0", type=int, default=1000)
-    p.add_argument("--peer-n", type=int, default=5, help="scenarios also run with --oracle (0: none)")
+    p.add_argument(
+        "--peer-n", type=int, default=5, help="scenarios also run with --oracle (0: none)"
+    )
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
     p.add_argument("--rate", default="auto", help="the demos' --rate (default auto)")
 
 
 def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "comanip", "demo", "--seed", str(seed), "--strategy", strategy, "--rate", rate, "--json"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "comanip",
+        "demo",
+        "--seed",
+        str(seed),
+        "--strategy",
+        strategy,
+        "--rate",
+        rate,
+        "--json",
+    ]
     if oracle:
         cmd.append("--oracle")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -49,21 +63,31 @@ def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:
             out, err = proc.communicate()
         if not isinstance(exc, subprocess.TimeoutExpired):
             raise
-        return {"success": False, "failure_reason": f"demo did not finish within {DEMO_TIMEOUT_S:.0f} s"}
+        return {
+            "success": False,
+            "failure_reason": f"demo did not finish within {DEMO_TIMEOUT_S:.0f} s",
+        }
     lines = [ln for ln in out.strip().splitlines() if ln.startswith("{")]
     if not lines:
-        return {"success": False, "failure_reason": f"demo printed no result (exit {proc.returncode}): {err[-300:]}"}
+        return {
+            "success": False,
+            "failure_reason": f"demo printed no result (exit {proc.returncode}): {err[-300:]}",
+        }
     return json.loads(lines[-1])
 
 
 def _summary(results: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in results if r.get("success")]
     durations = [r["sim_duration_s"] for r in ok if r.get("sim_duration_s") is not None]
-    reasons = Counter(str(r.get("failure_reason", ""))[:80] for r in results if not r.get("success"))
+    reasons = Counter(
+        str(r.get("failure_reason", ""))[:80] for r in results if not r.get("success")
+    )
     return {
         "success_rate": round(len(ok) / len(results), 3) if results else 0.0,
         "median_sim_duration_s": round(float(np.median(durations)), 2) if durations else None,
-        "median_wall_s": round(float(np.median([r.get("wall_s", 0.0) for r in results])), 1) if results else None,
+        "median_wall_s": round(float(np.median([r.get("wall_s", 0.0) for r in results])), 1)
+        if results
+        else None,
         "failures": dict(reasons),
     }
 

@@ -93,9 +93,7 @@ def _slow_tail(xs: list[float]) -> float:
     return float(np.percentile(xs, 1))
 
 
-def _interleaved(
-    world: SimWorld, seconds: float, segment: float
-) -> dict[str, list[float]]:
+def _interleaved(world: SimWorld, seconds: float, segment: float) -> dict[str, list[float]]:
     """Peer and step-only segments one after the other, so the same machine load falls on
     both."""
     n, seg = _segments(seconds, segment)

@@ -60,6 +60,8 @@ def task_timeout_s(rate: str, given: float | None) -> float:
     except ValueError:  # 'max'
         return DEFAULT_TIMEOUT_S
     return 20.0 + 150.0 / min(max(r, 0.01), 1.0)
+
+
 def resolve_rate(text: str) -> str:
     """``auto``: the simulator's :func:`sim.cli.auto_rate` (real time with 4 cores or more, else
     slowed in proportion: 0.5 on two), as the text given to ``comanip sim --rate``; any other
@@ -93,7 +95,9 @@ class Recorder:
 
 
 class DemoObserver:
-    def __init__(self, session: Any, keys: Keys, rec: Recorder, state_period_s: float = 0.0) -> None:
+    def __init__(
+        self, session: Any, keys: Keys, rec: Recorder, state_period_s: float = 0.0
+    ) -> None:
         """``state_period_s``: wall time between the robot states decoded per robot (the report
         keeps them at 20 Hz of sim time; decoding all four robots' 100 Hz took a tenth of a
         core from the processes the demo runs)."""
@@ -124,12 +128,16 @@ class DemoObserver:
         if msg is None:
             return
         with self.rec.lock:
-            self.rec.mode[msg.robot_id] = msg.mode + (f" ({msg.fault_reason})" if msg.fault_reason else "")
+            self.rec.mode[msg.robot_id] = msg.mode + (
+                f" ({msg.fault_reason})" if msg.fault_reason else ""
+            )
             self.rec.reported_force_n[msg.robot_id] = msg.ee_force_n
             last = self.rec.last_state_t.get(msg.robot_id, -1.0)
             if msg.stamp - last >= 0.05 or msg.stamp < last:
                 self.rec.last_state_t[msg.robot_id] = msg.stamp
-                self.rec.states.setdefault(msg.robot_id, []).append((msg.stamp, msg.q.tolist(), msg.mode))
+                self.rec.states.setdefault(msg.robot_id, []).append(
+                    (msg.stamp, msg.q.tolist(), msg.mode)
+                )
                 if msg.variant == "arm" and msg.mode in ("moving", "holding"):
                     self.rec.mpc_rates.setdefault(msg.robot_id, []).append(msg.mpc_rate_hz)
 
@@ -142,7 +150,13 @@ class DemoObserver:
                 with self.rec.lock:
                     self.rec.box.append((msg.stamp, obj.pose.tolist()))
                     forces = {f"truth_{r}": f for r, f in obj.contact_forces_n.items()}
-                    forces.update({f"reported_{r}": f for r, f in self.rec.reported_force_n.items() if f > 0.0})
+                    forces.update(
+                        {
+                            f"reported_{r}": f
+                            for r, f in self.rec.reported_force_n.items()
+                            if f > 0.0
+                        }
+                    )
                     self.rec.box_forces.append((msg.stamp, forces))
 
     def _on_event(self, sample: Any) -> None:
@@ -154,7 +168,15 @@ class DemoObserver:
             if msg.kind == "progress":
                 rec.progress.append({"t": msg.stamp, **msg.data})
                 return
-            rec.events.append({"t": msg.stamp, "kind": msg.kind, "phase": msg.phase, "detail": msg.detail, **msg.data})
+            rec.events.append(
+                {
+                    "t": msg.stamp,
+                    "kind": msg.kind,
+                    "phase": msg.phase,
+                    "detail": msg.detail,
+                    **msg.data,
+                }
+            )
             if msg.phase:
                 rec.phase = msg.phase
             if msg.kind in ("done", "failed", "cancelled"):
@@ -169,14 +191,20 @@ def _parse_triple(text: str | None, what: str) -> tuple[float, float, float] | N
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
-        raise InvalidInputError(f"{what} {text!r} is not valid: give three comma-separated numbers") from None
+        raise InvalidInputError(
+            f"{what} {text!r} is not valid: give three comma-separated numbers"
+        ) from None
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise InvalidInputError(f"{what} {text!r} is not valid: give three finite numbers")
     return (vals[0], vals[1], vals[2])
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    base = random_scenario(args.seed, args.strategy) if args.seed is not None else Scenario(strategy=args.strategy)
+    base = (
+        random_scenario(args.seed, args.strategy)
+        if args.seed is not None
+        else Scenario(strategy=args.strategy)
+    )
     size = _parse_triple(args.box_size, "--box-size")
     pose = _parse_triple(args.box_pose, "--box-pose")
     goal = _parse_triple(args.goal, "--goal")
@@ -243,33 +271,53 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 sim_cmd.append("--viewer")
             procs.append(ManagedProcess("sim", sim_cmd, run_dir / "logs" / "sim.log").start())
             for rid in ROBOTS:
-                procs.append(ManagedProcess(f"agent-{rid}", comanip_command("agent", "--robot", rid, *zargs),
-                                            run_dir / "logs" / f"agent-{rid}.log").start())  # fmt: skip
+                procs.append(
+                    ManagedProcess(
+                        f"agent-{rid}",
+                        comanip_command("agent", "--robot", rid, *zargs),
+                        run_dir / "logs" / f"agent-{rid}.log",
+                    ).start()
+                )
             coord_cmd = comanip_command("coordinator", "--db", str(run_dir / "tasks.db"), *zargs)
             if args.oracle:
                 coord_cmd.append("--oracle")
-            procs.append(ManagedProcess("coordinator", coord_cmd, run_dir / "logs" / "coordinator.log").start())
+            procs.append(
+                ManagedProcess(
+                    "coordinator", coord_cmd, run_dir / "logs" / "coordinator.log"
+                ).start()
+            )
             want = {keys.robot_alive(r) for r in ROBOTS} | {keys.coordinator_alive, keys.sim_alive}
             deadline = time.monotonic() + 60.0
             with alive_ev:
                 while not want <= alive:
                     dead = [p.name for p in procs if not p.alive()]
                     if dead:
-                        raise ComanipError(f"{', '.join(dead)} exited during start-up; see {run_dir / 'logs'}")
+                        raise ComanipError(
+                            f"{', '.join(dead)} exited during start-up; see {run_dir / 'logs'}"
+                        )
                     if time.monotonic() > deadline:
                         raise ComanipError(f"start-up timed out; missing {sorted(want - alive)}")
                     alive_ev.wait(0.5)
             # The coordinator needs the robots' states before it can judge a task feasible.
             while True:
                 fleet = _query_tasks(session, keys, TaskRequest(op="fleet")).fleet
-                if sum(1 for f in fleet if f.alive and f.variant and f.mode != "fault") >= len(ROBOTS):
+                if sum(1 for f in fleet if f.alive and f.variant and f.mode != "fault") >= len(
+                    ROBOTS
+                ):
                     break
                 if time.monotonic() > deadline:
-                    raise ComanipError(f"the coordinator does not see the fleet: {[(f.robot_id, f.mode) for f in fleet]}")
+                    raise ComanipError(
+                        f"the coordinator does not see the fleet: {[(f.robot_id, f.mode) for f in fleet]}"
+                    )
                 time.sleep(0.2)
             if not args.json:
-                print(f"comanip demo: fleet up in {time.monotonic() - wall0:.1f} s; report in {run_dir}", flush=True)
-            spec = TaskSpec(object_id=OBJECT_ID, goal=np.array(scenario.goal), strategy=scenario.strategy)  # type: ignore[arg-type]
+                print(
+                    f"comanip demo: fleet up in {time.monotonic() - wall0:.1f} s; report in {run_dir}",
+                    flush=True,
+                )
+            spec = TaskSpec(
+                object_id=OBJECT_ID, goal=np.array(scenario.goal), strategy=scenario.strategy
+            )  # type: ignore[arg-type]
             reply = _query_tasks(session, keys, TaskRequest(op="submit", task=spec))
             if not reply.ok or not reply.tasks:
                 raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
@@ -281,12 +329,20 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             while not rec.done.wait(0.5):
                 if not args.json and (tty or time.monotonic() - last_line >= 5.0):
                     last_line = time.monotonic()
-                    print(("\r" if tty else "") + _status_line(rec), end="" if tty else "\n", flush=True)
+                    print(
+                        ("\r" if tty else "") + _status_line(rec),
+                        end="" if tty else "\n",
+                        flush=True,
+                    )
                 dead = [p.name for p in procs if not p.alive()]
                 if dead:
-                    raise ComanipError(f"{', '.join(dead)} exited during the task; see {run_dir / 'logs'}")
+                    raise ComanipError(
+                        f"{', '.join(dead)} exited during the task; see {run_dir / 'logs'}"
+                    )
                 if time.monotonic() > deadline:
-                    raise ComanipError(f"the task did not finish within {timeout:.0f} s of wall time")
+                    raise ComanipError(
+                        f"the task did not finish within {timeout:.0f} s of wall time"
+                    )
             if not args.json:
                 print(("\r" if tty else "") + _status_line(rec), flush=True)
             result["success"] = rec.status == "done"
@@ -336,15 +392,24 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--goal", help="X,Y,YAW where the box goes [m, m, rad]")
     p.add_argument("--seed", type=int, default=None, help="draw the box and start poses at random")
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
-    p.add_argument("--rate", default="auto",
-                   help="sim pacing: a real-time factor, 'max', or 'auto' (real time with 4 cores or more, "
-                        "else slowed to cores / 4: the fleet shares this machine)")  # fmt: skip
+    p.add_argument(
+        "--rate",
+        default="auto",
+        help="sim pacing: a real-time factor, 'max', or 'auto' (real time with 4 cores or more, "
+        "else slowed to cores / 4: the fleet shares this machine)",
+    )
     p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
-    p.add_argument("--oracle", action="store_true", help="coordinator uses sim ground truth, not perception")
+    p.add_argument(
+        "--oracle", action="store_true", help="coordinator uses sim ground truth, not perception"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.add_argument("--runs-dir", default="runs", help="where report folders go")
-    p.add_argument("--timeout", type=float, default=None,
-                   help="wall-time limit of the task [s] (default: 170 s at real time, 20 s + 150 s / rate slowed)")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="wall-time limit of the task [s] (default: 170 s at real time, 20 s + 150 s / rate slowed)",
+    )
 
 
 def register(sub: Any) -> None:

@@ -16,13 +16,19 @@ from coordinator.phases import PhaseConfig
 FOOTPRINT_HALF_M = (0.345, 0.26)
 
 
-def _rect(x: float, y: float, yaw: float, half: tuple[float, float] = FOOTPRINT_HALF_M, n: int = 12) -> np.ndarray:
+def _rect(
+    x: float, y: float, yaw: float, half: tuple[float, float] = FOOTPRINT_HALF_M, n: int = 12
+) -> np.ndarray:
     hl, hw = half
     s = np.linspace(-1, 1, n)
-    edge = np.concatenate([
-        np.c_[s * hl, np.full(n, hw)], np.c_[s * hl, np.full(n, -hw)],
-        np.c_[np.full(n, hl), s * hw], np.c_[np.full(n, -hl), s * hw],
-    ])  # fmt: skip
+    edge = np.concatenate(
+        [
+            np.c_[s * hl, np.full(n, hw)],
+            np.c_[s * hl, np.full(n, -hw)],
+            np.c_[np.full(n, hl), s * hw],
+            np.c_[np.full(n, -hl), s * hw],
+        ]
+    )
     c, si = math.cos(yaw), math.sin(yaw)
     return edge @ np.array([[c, si], [-si, c]]) + [x, y]
 
@@ -43,14 +49,19 @@ def footprint_distance(a: tuple[float, float, float], b: tuple[float, float, flo
     return float(d.min())
 
 
-def min_clearance(states: dict[str, list[tuple[float, list[float], str]]], arena_half_m: float = 3.0) -> float:
+def min_clearance(
+    states: dict[str, list[tuple[float, list[float], str]]], arena_half_m: float = 3.0
+) -> float:
     """Smallest robot-robot footprint distance and robot-wall distance over the run."""
     ids = sorted(states)
     best = math.inf
     if not ids:
         return best
     t_grid = np.array([t for t, _, _ in states[ids[0]]])
-    series = {r: (np.array([t for t, _, _ in states[r]]), np.array([q[:3] for _, q, _ in states[r]])) for r in ids}
+    series = {
+        r: (np.array([t for t, _, _ in states[r]]), np.array([q[:3] for _, q, _ in states[r]]))
+        for r in ids
+    }
     for t in t_grid[::2]:
         poses = {}
         for r in ids:
@@ -75,7 +86,9 @@ def _box_yaw(pose7: list[float]) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
-def _every(samples: list[tuple[float, list[float], str]], period_s: float) -> list[dict[str, object]]:
+def _every(
+    samples: list[tuple[float, list[float], str]], period_s: float
+) -> list[dict[str, object]]:
     out: list[dict[str, object]] = []
     last = -math.inf
     for t, q, mode in samples:
@@ -90,13 +103,18 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
     t_start = next((e["t"] for e in events if e["kind"] in ("submitted", "assigned")), None)
     t_end = next((e["t"] for e in events if e["kind"] in ("done", "failed", "cancelled")), None)
     out: dict[str, Any] = {}
-    out["sim_duration_s"] = round(float(t_end - t_start), 2) if t_start is not None and t_end is not None else None
+    out["sim_duration_s"] = (
+        round(float(t_end - t_start), 2) if t_start is not None and t_end is not None else None
+    )
     if rec.box:
         final = rec.box[-1][1]
         gx, gy, gyaw = scenario.goal
         out["box_final_error_m"] = round(math.hypot(final[0] - gx, final[1] - gy), 4)
         dyaw = wrap_angle(_box_yaw(final) - gyaw)
-        out["box_final_yaw_error_rad"] = round(abs(wrap_angle(2 * dyaw) / 2) if abs(abs(dyaw) - math.pi) < math.pi / 2 else abs(dyaw), 4)
+        out["box_final_yaw_error_rad"] = round(
+            abs(wrap_angle(2 * dyaw) / 2) if abs(abs(dyaw) - math.pi) < math.pi / 2 else abs(dyaw),
+            4,
+        )
         z = [p[2] for _, p in rec.box]
         out["box_max_lift_m"] = round(max(z) - z[0], 4)
     else:
@@ -153,11 +171,15 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
     for t, f in getattr(rec, "box_forces", []):
         if not forces or t - float(forces[-1]["t"]) >= 0.1:  # type: ignore[arg-type]
             forces.append({"t": round(t, 3), **{k: round(v, 2) for k, v in f.items()}})
-    (run_dir / "states.json").write_text(json.dumps({
-        "robots": {rid: _every(states, 0.1) for rid, states in rec.states.items()},
-        "box": _every([(t, pose, "") for t, pose in rec.box], 0.1),
-        "box_forces": forces,
-    }))  # fmt: skip
+    (run_dir / "states.json").write_text(
+        json.dumps(
+            {
+                "robots": {rid: _every(states, 0.1) for rid, states in rec.states.items()},
+                "box": _every([(t, pose, "") for t, pose in rec.box], 0.1),
+                "box_forces": forces,
+            }
+        )
+    )
     try:
         render_key_frames(run_dir, rec)
     except Exception as exc:  # frames are a nicety too: no renderer never fails the run
@@ -172,7 +194,9 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
 KEY_PHASES = ("approach", "grasp", "carry", "place", "retreat")
 
 
-def _at(samples: list[tuple[float, list[float], str]] | list[tuple[float, list[float]]], t: float) -> list[float] | None:
+def _at(
+    samples: list[tuple[float, list[float], str]] | list[tuple[float, list[float]]], t: float
+) -> list[float] | None:
     """The last sample at or before ``t`` (else the first), by its time."""
     if not samples:
         return None
@@ -198,7 +222,11 @@ def render_key_frames(run_dir: Path, rec: Any, width: int = 480, height: int = 3
 
     marks: list[tuple[str, float]] = []
     for e in rec.events:
-        if e.get("kind") == "phase" and e.get("phase") in KEY_PHASES and all(e["phase"] != m for m, _ in marks):
+        if (
+            e.get("kind") == "phase"
+            and e.get("phase") in KEY_PHASES
+            and all(e["phase"] != m for m, _ in marks)
+        ):
             marks.append((str(e["phase"]), float(e["t"])))
     ends = [s[-1][0] for s in rec.states.values() if s] + ([rec.box[-1][0]] if rec.box else [])
     if ends:
@@ -285,4 +313,6 @@ def _plots(run_dir: Path, scenario: Any, rec: Any) -> None:
         from PIL import Image
 
         imgs = [Image.open(f).convert("P") for f in frames]
-        imgs[0].save(run_dir / "keyframes.gif", save_all=True, append_images=imgs[1:], duration=900, loop=0)
+        imgs[0].save(
+            run_dir / "keyframes.gif", save_all=True, append_images=imgs[1:], duration=900, loop=0
+        )

@@ -39,27 +39,41 @@ class Scenario:
 
     def check(self) -> Scenario:
         L, W, H = self.box_size
-        for name, v, (lo, hi) in (("length", L, BOX_LENGTH_M), ("width", W, BOX_WIDTH_M), ("height", H, BOX_HEIGHT_M)):
+        for name, v, (lo, hi) in (
+            ("length", L, BOX_LENGTH_M),
+            ("width", W, BOX_WIDTH_M),
+            ("height", H, BOX_HEIGHT_M),
+        ):
             if not lo - 1e-9 <= v <= hi + 1e-9:
                 raise InvalidInputError(f"box {name} {v} m is not valid: use {lo}-{hi} m")
         if W > L:
             raise InvalidInputError(f"box width {W} m is longer than its length {L} m: give L >= W")
         lo, hi = BOX_MASS_KG
         if not lo <= self.box_mass_kg <= hi:
-            raise InvalidInputError(f"box mass {self.box_mass_kg} kg is not valid: use {lo}-{hi} kg")
+            raise InvalidInputError(
+                f"box mass {self.box_mass_kg} kg is not valid: use {lo}-{hi} kg"
+            )
         lim = ARENA_M / 2 - BOX_MARGIN_M
         for what, (x, y, _yaw) in (("box pose", self.box_pose), ("goal", self.goal)):
             if abs(x) > lim or abs(y) > lim:
-                raise InvalidInputError(f"{what} ({x}, {y}) is not valid: keep |x|, |y| <= {lim:.1f} m in the 6 x 6 m arena")
+                raise InvalidInputError(
+                    f"{what} ({x}, {y}) is not valid: keep |x|, |y| <= {lim:.1f} m in the 6 x 6 m arena"
+                )
         d = math.hypot(self.goal[0] - self.box_pose[0], self.goal[1] - self.box_pose[1])
         if d < MIN_GOAL_DISTANCE_M:
-            raise InvalidInputError(f"goal is {d:.2f} m from the box; it must be at least {MIN_GOAL_DISTANCE_M} m away")
+            raise InvalidInputError(
+                f"goal is {d:.2f} m from the box; it must be at least {MIN_GOAL_DISTANCE_M} m away"
+            )
         if self.strategy not in ("flat", "two-finger"):
-            raise InvalidInputError(f"strategy {self.strategy!r} is not valid: use flat or two-finger")
+            raise InvalidInputError(
+                f"strategy {self.strategy!r} is not valid: use flat or two-finger"
+            )
         return self
 
 
-def _standoff(box: tuple[float, float, float], size: tuple[float, float, float], angle: float, dist: float) -> tuple[float, float, float]:
+def _standoff(
+    box: tuple[float, float, float], size: tuple[float, float, float], angle: float, dist: float
+) -> tuple[float, float, float]:
     """A start pose ``dist`` from the box centre in world direction ``angle``, facing the box."""
     x = box[0] + dist * math.cos(angle)
     y = box[1] + dist * math.sin(angle)
@@ -72,8 +86,12 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(p - (a + t * ab)))
 
 
-def default_starts(box_pose: tuple[float, float, float], goal: tuple[float, float, float],
-                   size: tuple[float, float, float], rng: np.random.Generator | None = None) -> dict[str, tuple[float, float, float]]:  # fmt: skip
+def default_starts(
+    box_pose: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    size: tuple[float, float, float],
+    rng: np.random.Generator | None = None,
+) -> dict[str, tuple[float, float, float]]:
     """Start poses: d1 and d2 about 1.6-1.9 m from the box on either side of its long axis (where
     the flat grasp's faces are); d3 and d4, sensors only, watching the box from 1.8-2.4 m at the
     places farthest from the other robots and from the carry path to the goal."""
@@ -92,19 +110,25 @@ def default_starts(box_pose: tuple[float, float, float], goal: tuple[float, floa
         for k in range(4):
             for offset in (0.0, -0.15, 0.15):
                 for dist in (1.8, 2.1, 2.4):
-                    cand = _standoff(box_pose, size, yaw + math.pi / 4 + k * math.pi / 2 + offset, dist)
+                    cand = _standoff(
+                        box_pose, size, yaw + math.pi / 4 + k * math.pi / 2 + offset, dist
+                    )
                     p = np.array(cand[:2])
                     if np.max(np.abs(p)) > lim:
                         continue
                     clearance = min(
-                        min(float(np.linalg.norm(p - np.array(o[:2]))) for o in starts.values()) - 0.9,
+                        min(float(np.linalg.norm(p - np.array(o[:2]))) for o in starts.values())
+                        - 0.9,
                         _segment_distance(p, box_xy, goal_xy) - 1.2,
                     ) - 0.1 * abs(offset)
                     if best is None or clearance > best[0]:
                         best = (clearance, cand)
         assert best is not None
         starts[rid] = best[1]
-    return {k: (float(np.clip(x, -lim, lim)), float(np.clip(y, -lim, lim)), th) for k, (x, y, th) in starts.items()}
+    return {
+        k: (float(np.clip(x, -lim, lim)), float(np.clip(y, -lim, lim)), th)
+        for k, (x, y, th) in starts.items()
+    }
 
 
 def random_scenario(seed: int, strategy: str = "flat") -> Scenario:
@@ -113,9 +137,17 @@ def random_scenario(seed: int, strategy: str = "flat") -> Scenario:
     W = float(rng.uniform(BOX_WIDTH_M[0], min(BOX_WIDTH_M[1], L)))
     H = float(rng.uniform(*BOX_HEIGHT_M))
     lim = ARENA_M / 2 - BOX_MARGIN_M
-    box = (float(rng.uniform(-lim, lim) * 0.5), float(rng.uniform(-lim, lim) * 0.5), float(rng.uniform(-math.pi, math.pi)))
+    box = (
+        float(rng.uniform(-lim, lim) * 0.5),
+        float(rng.uniform(-lim, lim) * 0.5),
+        float(rng.uniform(-math.pi, math.pi)),
+    )
     for _ in range(1000):
-        goal = (float(rng.uniform(-lim, lim)), float(rng.uniform(-lim, lim)), float(rng.uniform(-math.pi, math.pi)))
+        goal = (
+            float(rng.uniform(-lim, lim)),
+            float(rng.uniform(-lim, lim)),
+            float(rng.uniform(-math.pi, math.pi)),
+        )
         d = math.hypot(goal[0] - box[0], goal[1] - box[1])
         if MIN_GOAL_DISTANCE_M <= d <= 2.5:
             break
@@ -134,8 +166,11 @@ def random_scenario(seed: int, strategy: str = "flat") -> Scenario:
 def world_for(s: Scenario) -> WorldConfig:
     starts = s.starts or default_starts(s.box_pose, s.goal, s.box_size)
     robots = [
-        RobotConfig(id=rid, variant="arm" if rid in ("d1", "d2") else "sensors",
-                    start=Pose2D(x=x, y=y, yaw=yaw))
+        RobotConfig(
+            id=rid,
+            variant="arm" if rid in ("d1", "d2") else "sensors",
+            start=Pose2D(x=x, y=y, yaw=yaw),
+        )
         for rid, (x, y, yaw) in sorted(starts.items())
     ]
     box = BoxConfig(

@@ -218,6 +218,7 @@ def on_footprints(
         on |= (np.abs(c * dx + s * dy) <= hl) & (np.abs(-s * dx + c * dy) <= hw)
     return on
 
+
 # --- Gen3 Lite joint table (robots.md): name, parent, child, xyz, rpy, limit -----------------
 GEN3_LITE_JOINTS: tuple[tuple[str, str, str, tuple[float, ...], tuple[float, ...], float], ...] = (
     ("joint_1", "arm_base_link", "shoulder_link", (0, 0, 0.12825), (0, 0, 0), 2.68),
@@ -283,13 +284,43 @@ def _base_links_and_joints(
     inf_m, inf_yaw = BASE_RANGE_M, BASE_YAW_RANGE_RAD
     links = [Link("world"), Link("base_x_link"), Link("base_y_link")]
     joints = [
-        Joint("base_x", "prismatic", "world", "base_x_link", axis=(1, 0, 0), lower=-inf_m,
-              upper=inf_m, velocity=base.max_linear_m_s, effort=200.0, group="base"),
-        Joint("base_y", "prismatic", "base_x_link", "base_y_link", axis=(0, 1, 0), lower=-inf_m,
-              upper=inf_m, velocity=base.max_linear_m_s, effort=200.0, group="base"),
-        Joint("base_yaw", "revolute", "base_y_link", "base_link", axis=(0, 0, 1), lower=-inf_yaw,
-              upper=inf_yaw, velocity=base.max_yaw_rate_rad_s, effort=100.0, group="base"),
-    ]  # fmt: skip
+        Joint(
+            "base_x",
+            "prismatic",
+            "world",
+            "base_x_link",
+            axis=(1, 0, 0),
+            lower=-inf_m,
+            upper=inf_m,
+            velocity=base.max_linear_m_s,
+            effort=200.0,
+            group="base",
+        ),
+        Joint(
+            "base_y",
+            "prismatic",
+            "base_x_link",
+            "base_y_link",
+            axis=(0, 1, 0),
+            lower=-inf_m,
+            upper=inf_m,
+            velocity=base.max_linear_m_s,
+            effort=200.0,
+            group="base",
+        ),
+        Joint(
+            "base_yaw",
+            "revolute",
+            "base_y_link",
+            "base_link",
+            axis=(0, 0, 1),
+            lower=-inf_yaw,
+            upper=inf_yaw,
+            velocity=base.max_yaw_rate_rad_s,
+            effort=100.0,
+            group="base",
+        ),
+    ]
     chassis_h = CHASSIS_TOP_M - 0.025
     chassis_size = (FOOTPRINT_M[0], FOOTPRINT_M[1] - 2 * base.wheel_width_m - 0.02, chassis_h)
     shapes = [
@@ -304,9 +335,13 @@ def _base_links_and_joints(
     names = ["fl", "fr", "rr", "rl"] if base.kind == "omni" else ["left", "right"]
     for (wx, wy), nm in zip(wheel_xy, names, strict=True):
         shapes.append(
-            Shape("cylinder", (base.wheel_radius_m, base.wheel_width_m),
-                  Origin((wx, wy, base.wheel_radius_m), (math.pi / 2, 0, 0)), name=f"wheel_{nm}")
-        )  # fmt: skip
+            Shape(
+                "cylinder",
+                (base.wheel_radius_m, base.wheel_width_m),
+                Origin((wx, wy, base.wheel_radius_m), (math.pi / 2, 0, 0)),
+                name=f"wheel_{nm}",
+            )
+        )
     total_mass = CHASSIS_MASS_KG + base.n_wheels * WHEEL_MASS_KG
     links.append(
         Link(
@@ -331,9 +366,15 @@ def _base_links_and_joints(
                 )
             )
             joints.append(
-                Joint("standoff_joint", "fixed", "base_link", "standoff_link",
-                      Origin((mount.xyz[0], mount.xyz[1], CHASSIS_TOP_M + col_h / 2)), group="base")
-            )  # fmt: skip
+                Joint(
+                    "standoff_joint",
+                    "fixed",
+                    "base_link",
+                    "standoff_link",
+                    Origin((mount.xyz[0], mount.xyz[1], CHASSIS_TOP_M + col_h / 2)),
+                    group="base",
+                )
+            )
         lidar_xyz = (-0.25, 0.0, 0.30)
     else:
         lidar_xyz = (0.0, 0.0, 0.15)
@@ -367,62 +408,131 @@ def _arm_links_and_joints(
         cap = _capsule_between(radius, a, b, name=name)
         com = cap.origin.xyz
         links.append(
-            Link(name, Inertial(mass, com, _cylinder_inertia(mass, radius, cap.size[1] + radius)),
-                 (cap,), rgba=(0.75, 0.75, 0.78, 1.0))
-        )  # fmt: skip
+            Link(
+                name,
+                Inertial(mass, com, _cylinder_inertia(mass, radius, cap.size[1] + radius)),
+                (cap,),
+                rgba=(0.75, 0.75, 0.78, 1.0),
+            )
+        )
     for (name, parent, child, xyz, rpy, lim), effort in zip(
         GEN3_LITE_JOINTS, GEN3_LITE_EFFORT_NM, strict=True
     ):
         joints.append(
-            Joint(name, "revolute", parent, child, Origin(xyz, rpy), lower=-lim, upper=lim,  # type: ignore[arg-type]
-                  velocity=arm_velocity_rad_s, effort=effort)
-        )  # fmt: skip
+            Joint(
+                name,
+                "revolute",
+                parent,
+                child,
+                Origin(xyz, rpy),
+                lower=-lim,
+                upper=lim,  # type: ignore[arg-type]
+                velocity=arm_velocity_rad_s,
+                effort=effort,
+            )
+        )
     # Gripper base: fixed to end_effector_link with no offset. Its body reaches z = 0.07, where
     # the two proximal finger joints sit at y = -/+ 0.0305. The fingers close about the x axis
     # towards the tool axis; each distal link carries a friction pad at its tip, whose outer face
     # (normal +z of the tool) is what presses on a box face in a flat grasp.
     grip_body = Shape("box", (0.07, 0.09, 0.07), Origin((0, 0, 0.035)), name="gripper_body")
     links.append(
-        Link("end_effector_link", Inertial(GRIPPER_MASS_KG, (0, 0, 0.035),
-             _box_inertia(GRIPPER_MASS_KG, (0.07, 0.09, 0.07))), (grip_body,),
-             rgba=(0.2, 0.2, 0.2, 1.0))
-    )  # fmt: skip
+        Link(
+            "end_effector_link",
+            Inertial(
+                GRIPPER_MASS_KG, (0, 0, 0.035), _box_inertia(GRIPPER_MASS_KG, (0.07, 0.09, 0.07))
+            ),
+            (grip_body,),
+            rgba=(0.2, 0.2, 0.2, 1.0),
+        )
+    )
     finger_mass = 0.02
     lo, hi = GRIPPER_FINGER_RANGE_RAD
     for side, y, sign in (("right", -0.0305, 1.0), ("left", 0.0305, -1.0)):
         prox, dist = f"{side}_finger_prox_link", f"{side}_finger_dist_link"
         links.append(
-            Link(prox, Inertial(finger_mass, (0, 0, PROXIMAL_LENGTH_M / 2),
-                 _box_inertia(finger_mass, (0.02, 0.012, PROXIMAL_LENGTH_M))),
-                 (Shape("box", (0.022, 0.012, PROXIMAL_LENGTH_M),
-                        Origin((0, 0, PROXIMAL_LENGTH_M / 2)), name=f"{side}_prox"),),
-                 rgba=(0.15, 0.15, 0.15, 1.0))
-        )  # fmt: skip
-        pad = Shape("box", (0.03, 0.014, 0.012),
-                    Origin((0, 0, DISTAL_LENGTH_M - 0.006)), name=f"{side}_pad", pad=True)  # fmt: skip
+            Link(
+                prox,
+                Inertial(
+                    finger_mass,
+                    (0, 0, PROXIMAL_LENGTH_M / 2),
+                    _box_inertia(finger_mass, (0.02, 0.012, PROXIMAL_LENGTH_M)),
+                ),
+                (
+                    Shape(
+                        "box",
+                        (0.022, 0.012, PROXIMAL_LENGTH_M),
+                        Origin((0, 0, PROXIMAL_LENGTH_M / 2)),
+                        name=f"{side}_prox",
+                    ),
+                ),
+                rgba=(0.15, 0.15, 0.15, 1.0),
+            )
+        )
+        pad = Shape(
+            "box",
+            (0.03, 0.014, 0.012),
+            Origin((0, 0, DISTAL_LENGTH_M - 0.006)),
+            name=f"{side}_pad",
+            pad=True,
+        )
         links.append(
-            Link(dist, Inertial(finger_mass, (0, 0, DISTAL_LENGTH_M / 2),
-                 _box_inertia(finger_mass, (0.02, 0.012, DISTAL_LENGTH_M))),
-                 (Shape("box", (0.02, 0.010, DISTAL_LENGTH_M - 0.012),
-                        Origin((0, 0, (DISTAL_LENGTH_M - 0.012) / 2)), name=f"{side}_dist"), pad),
-                 rgba=(0.1, 0.1, 0.1, 1.0))
-        )  # fmt: skip
+            Link(
+                dist,
+                Inertial(
+                    finger_mass,
+                    (0, 0, DISTAL_LENGTH_M / 2),
+                    _box_inertia(finger_mass, (0.02, 0.012, DISTAL_LENGTH_M)),
+                ),
+                (
+                    Shape(
+                        "box",
+                        (0.02, 0.010, DISTAL_LENGTH_M - 0.012),
+                        Origin((0, 0, (DISTAL_LENGTH_M - 0.012) / 2)),
+                        name=f"{side}_dist",
+                    ),
+                    pad,
+                ),
+                rgba=(0.1, 0.1, 0.1, 1.0),
+            )
+        )
         driven = side == "right"
         # Positive angle closes: the right finger (y < 0) turns about +x towards +y.
         # robots.md gives the left finger multiplier -1.0 on a shared axis; the mirrored axis here
         # makes it +1.0.
         mimic_b = None if driven else Mimic("right_finger_bottom_joint", 1.0, 0.0)
         joints.append(
-            Joint(f"{side}_finger_bottom_joint", "revolute", "end_effector_link", prox,
-                  Origin((0.0, y, 0.070)), axis=(sign * -1.0, 0.0, 0.0), lower=lo, upper=hi,
-                  velocity=GRIPPER_FINGER_SPEED_RAD_S, effort=2.0, mimic=mimic_b, group="gripper")
-        )  # fmt: skip
+            Joint(
+                f"{side}_finger_bottom_joint",
+                "revolute",
+                "end_effector_link",
+                prox,
+                Origin((0.0, y, 0.070)),
+                axis=(sign * -1.0, 0.0, 0.0),
+                lower=lo,
+                upper=hi,
+                velocity=GRIPPER_FINGER_SPEED_RAD_S,
+                effort=2.0,
+                mimic=mimic_b,
+                group="gripper",
+            )
+        )
         joints.append(
-            Joint(f"{side}_finger_tip_joint", "revolute", prox, dist,
-                  Origin((0.0, 0.0, PROXIMAL_LENGTH_M)), axis=(sign * -1.0, 0.0, 0.0),
-                  lower=-1.05, upper=0.2, velocity=GRIPPER_FINGER_SPEED_RAD_S, effort=1.0,
-                  mimic=Mimic("right_finger_bottom_joint", -0.676, 0.149), group="gripper")
-        )  # fmt: skip
+            Joint(
+                f"{side}_finger_tip_joint",
+                "revolute",
+                prox,
+                dist,
+                Origin((0.0, 0.0, PROXIMAL_LENGTH_M)),
+                axis=(sign * -1.0, 0.0, 0.0),
+                lower=-1.05,
+                upper=0.2,
+                velocity=GRIPPER_FINGER_SPEED_RAD_S,
+                effort=1.0,
+                mimic=Mimic("right_finger_bottom_joint", -0.676, 0.149),
+                group="gripper",
+            )
+        )
     links.append(Link("tool_frame"))
     joints.append(
         Joint("tool_joint", "fixed", "end_effector_link", "tool_frame", Origin(*GEN3_LITE_TOOL))

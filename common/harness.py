@@ -32,8 +32,12 @@ class Fleet:
         self.observe = observe
         port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.router = ZenohSettings(mode="router", listen=[self.endpoint], multicast_scouting=False, fleet=fleet)
-        self.client = ZenohSettings(mode="client", connect=[self.endpoint], multicast_scouting=False, fleet=fleet)
+        self.router = ZenohSettings(
+            mode="router", listen=[self.endpoint], multicast_scouting=False, fleet=fleet
+        )
+        self.client = ZenohSettings(
+            mode="client", connect=[self.endpoint], multicast_scouting=False, fleet=fleet
+        )
         self.keys: Keys = self.client.keys
         self.procs: dict[str, ManagedProcess] = {}
         self.cond = threading.Condition()
@@ -48,12 +52,19 @@ class Fleet:
         self._decoder: threading.Thread | None = None
 
     def __enter__(self) -> Fleet:
-        self._decoder = threading.Thread(target=self._decode_loop, name="fleet-decoder", daemon=True)
+        self._decoder = threading.Thread(
+            target=self._decode_loop, name="fleet-decoder", daemon=True
+        )
         self._decoder.start()
         self.session = zenoh.open(self.router.to_config())
-        self._subs = [self.session.declare_subscriber(f"{self.keys.root}/{e}", self._on_sample) for e in self.observe]
+        self._subs = [
+            self.session.declare_subscriber(f"{self.keys.root}/{e}", self._on_sample)
+            for e in self.observe
+        ]
         self._subs.append(
-            self.session.liveliness().declare_subscriber(f"{self.keys.root}/**", self._on_alive, history=True)
+            self.session.liveliness().declare_subscriber(
+                f"{self.keys.root}/**", self._on_alive, history=True
+            )
         )
         return self
 
@@ -112,7 +123,9 @@ class Fleet:
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while not keys <= self.alive:
-                dead = [f"{n}:\n{p.output()[-3000:]}" for n, p in self.procs.items() if not p.alive()]
+                dead = [
+                    f"{n}:\n{p.output()[-3000:]}" for n, p in self.procs.items() if not p.alive()
+                ]
                 assert not dead, "process exited:\n" + "\n".join(dead)
                 left = deadline - time.monotonic()
                 assert left > 0, f"not alive after {timeout_s} s: {sorted(keys - self.alive)}"
@@ -128,7 +141,9 @@ class Fleet:
                 assert left > 0, f"still alive after {timeout_s} s: {sorted(keys & self.alive)}"
                 self.cond.wait(min(left, 0.2))
 
-    def wait_for(self, key: str, pred: Callable[[Message], bool], timeout_s: float, after: float = 0.0) -> tuple[float, Message]:
+    def wait_for(
+        self, key: str, pred: Callable[[Message], bool], timeout_s: float, after: float = 0.0
+    ) -> tuple[float, Message]:
         """The first message on ``key`` received after monotonic time ``after`` with ``pred``."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
@@ -148,8 +163,11 @@ class Fleet:
     def _diagnosis(self) -> str:
         """What a timed-out wait should say besides its key: processes that exited (with the
         end of their logs) and how far this observer's decoding is behind."""
-        dead = [f"\n{n} exited (rc {p.returncode}):\n{p.output()[-2000:]}"
-                for n, p in self.procs.items() if not p.alive()]  # fmt: skip
+        dead = [
+            f"\n{n} exited (rc {p.returncode}):\n{p.output()[-2000:]}"
+            for n, p in self.procs.items()
+            if not p.alive()
+        ]
         return f"; {self._inbox.qsize()} samples queued for decoding{''.join(dead)}"
 
     def latest(self, key: str) -> Message | None:
@@ -157,7 +175,9 @@ class Fleet:
             lst = self.samples.get(key, [])
             return lst[-1][1] if lst else None
 
-    def query(self, key: str, msg: Message | bytes, cls: type[Message], timeout_s: float = 15.0) -> Message | None:
+    def query(
+        self, key: str, msg: Message | bytes, cls: type[Message], timeout_s: float = 15.0
+    ) -> Message | None:
         payload = msg if isinstance(msg, bytes) else encode(msg)
         for r in self.session.get(key, payload=payload, timeout=timeout_s):
             if r.ok is not None:

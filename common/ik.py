@@ -390,16 +390,20 @@ def solve_ik(
         q_r = q_start.copy()
         mask = _arm_mask(robot)
         q_r[mask] = rng.uniform(robot.limits.lower[mask], robot.limits.upper[mask]) * 0.7
-        q_r2, e_r, it_r = _descend(prob, q_r, extended_step=False, secondary=extended,
-                                   budget=opts.max_iters - it)  # fmt: skip
+        q_r2, e_r, it_r = _descend(
+            prob, q_r, extended_step=False, secondary=extended, budget=opts.max_iters - it
+        )
         it += it_r
         if np.linalg.norm(prob.w * e_r) < np.linalg.norm(prob.w * e):
             q, e = q_r2, e_r
     if extended:
-        q2, e2, it2 = _descend(prob, q, extended_step=True, secondary=False,
-                               budget=opts.max_iters - it)  # fmt: skip
+        q2, e2, it2 = _descend(
+            prob, q, extended_step=True, secondary=False, budget=opts.max_iters - it
+        )
         it += it2
-        if float(np.linalg.norm(prob.w * e2)) <= max(float(np.linalg.norm(prob.w * e)), opts.tol_m * opts.polish):
+        if float(np.linalg.norm(prob.w * e2)) <= max(
+            float(np.linalg.norm(prob.w * e)), opts.tol_m * opts.polish
+        ):
             q, e = q2, e2
     pos_err = float(np.linalg.norm(e[:3]))
     rot_err = float(np.linalg.norm(e[3:]))

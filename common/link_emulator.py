@@ -105,8 +105,11 @@ class DelayLine:
         self.sock.send(_message(msg_type, self.queue, attrs, self.seq, flags))
 
     def bind(self) -> None:
-        self._send(NFQNL_MSG_CONFIG, _attr(NFQA_CFG_CMD, struct.pack("!BxH", NFQNL_CFG_CMD_BIND, socket.AF_INET)),
-                   NLM_F_REQUEST | NLM_F_ACK)  # fmt: skip
+        self._send(
+            NFQNL_MSG_CONFIG,
+            _attr(NFQA_CFG_CMD, struct.pack("!BxH", NFQNL_CFG_CMD_BIND, socket.AF_INET)),
+            NLM_F_REQUEST | NLM_F_ACK,
+        )
         _packet_ids(self.sock.recv(65536))  # the ack (raises on an error)
         params = _attr(NFQA_CFG_PARAMS, struct.pack("!IB", 0, NFQNL_COPY_META))
         params += _attr(NFQA_CFG_QUEUE_MAXLEN, struct.pack("!I", QUEUE_MAXLEN))

@@ -405,8 +405,14 @@ class Goal(Message):
     partners: list[RobotId] = Field(default_factory=list, max_length=8)
 
     def model_post_init(self, _ctx: Any) -> None:
-        if self.avoid_boxes.ndim != 2 or self.avoid_boxes.shape[1] != 7 or self.avoid_boxes.shape[0] > 16:
-            raise ValueError(f"avoid_boxes has shape {self.avoid_boxes.shape}; expected (B, 7), B <= 16")
+        if (
+            self.avoid_boxes.ndim != 2
+            or self.avoid_boxes.shape[1] != 7
+            or self.avoid_boxes.shape[0] > 16
+        ):
+            raise ValueError(
+                f"avoid_boxes has shape {self.avoid_boxes.shape}; expected (B, 7), B <= 16"
+            )
         if self.avoid_boxes.shape[0] and np.any(self.avoid_boxes[:, 4:] <= 0):
             raise ValueError("avoid_boxes sizes must be > 0")
 
@@ -456,7 +462,9 @@ class TaskSpec(BaseModel):
     object_id: RobotId = "box1"
     goal: Vec  # (3,) x, y, yaw of the object at the end [m, m, rad]
     strategy: Literal["flat", "two-finger"] = "flat"
-    robots: list[RobotId] = Field(default_factory=list, max_length=32)  # empty: the coordinator picks
+    robots: list[RobotId] = Field(
+        default_factory=list, max_length=32
+    )  # empty: the coordinator picks
 
     def model_post_init(self, _ctx: Any) -> None:
         if self.goal.shape != (3,):
@@ -464,8 +472,12 @@ class TaskSpec(BaseModel):
 
     def as_json(self) -> dict[str, Any]:
         """Plain JSON types (the goal as a list), for the store and for ``--json`` output."""
-        return {"object_id": self.object_id, "goal": [float(v) for v in self.goal],
-                "strategy": self.strategy, "robots": list(self.robots)}  # fmt: skip
+        return {
+            "object_id": self.object_id,
+            "goal": [float(v) for v in self.goal],
+            "strategy": self.strategy,
+            "robots": list(self.robots),
+        }
 
 
 class TaskInfo(BaseModel):
@@ -519,8 +531,19 @@ class TaskEvent(Message):
 
     TYPE: ClassVar[str] = "task_event"
     task_id: RobotId
-    kind: Literal["submitted", "assigned", "phase", "replan", "held", "resumed", "failed", "done",
-                  "cancelled", "progress", "arrived"]  # fmt: skip
+    kind: Literal[
+        "submitted",
+        "assigned",
+        "phase",
+        "replan",
+        "held",
+        "resumed",
+        "failed",
+        "done",
+        "cancelled",
+        "progress",
+        "arrived",
+    ]
     phase: Short = ""
     detail: Short = ""
     data: dict[str, float] = Field(default_factory=dict, max_length=64)
@@ -538,9 +561,25 @@ def register(cls: type[M]) -> type[M]:
     return cls
 
 
-for _cls in (Clock, JointState, Command, Scan, SnapshotRequest, SnapshotReply, Truth, RobotState,
-             Plan, ObjectDetection, Goal, GoalReply, BidRequest, BidReply, TaskRequest, TaskReply,
-             TaskEvent):  # fmt: skip
+for _cls in (
+    Clock,
+    JointState,
+    Command,
+    Scan,
+    SnapshotRequest,
+    SnapshotReply,
+    Truth,
+    RobotState,
+    Plan,
+    ObjectDetection,
+    Goal,
+    GoalReply,
+    BidRequest,
+    BidReply,
+    TaskRequest,
+    TaskReply,
+    TaskEvent,
+):
     register(_cls)
 
 
@@ -771,45 +810,62 @@ _VEC, _MAT, _TENSOR3 = _f64(1), _f64(2), _f64(3)
 _FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset[str]]] = {
     Plan: (
         {
-            "schema": ("schema_", _int(0)), "stamp": ("stamp", _STAMP),
-            "robot_id": ("robot_id", _robot_id), "plan_id": ("plan_id", _int(0)),
-            "goal_id": ("goal_id", _short), "times": ("times", _VEC), "base": ("base", _MAT),
-            "ee": ("ee", _MAT), "sphere_centres": ("sphere_centres", _TENSOR3),
-            "sphere_radii": ("sphere_radii", _VEC), "eta_s": ("eta_s", _FINITE),
-            "progress": ("progress", _float(0.0, 1.0)), "goal_reached": ("goal_reached", _bool),
+            "schema": ("schema_", _int(0)),
+            "stamp": ("stamp", _STAMP),
+            "robot_id": ("robot_id", _robot_id),
+            "plan_id": ("plan_id", _int(0)),
+            "goal_id": ("goal_id", _short),
+            "times": ("times", _VEC),
+            "base": ("base", _MAT),
+            "ee": ("ee", _MAT),
+            "sphere_centres": ("sphere_centres", _TENSOR3),
+            "sphere_radii": ("sphere_radii", _VEC),
+            "eta_s": ("eta_s", _FINITE),
+            "progress": ("progress", _float(0.0, 1.0)),
+            "goal_reached": ("goal_reached", _bool),
             "peer_plans": ("peer_plans", _peer_plans),
         },
-        frozenset({"robot_id", "plan_id", "times", "base", "ee", "sphere_centres",
-                   "sphere_radii"}),
+        frozenset({"robot_id", "plan_id", "times", "base", "ee", "sphere_centres", "sphere_radii"}),
     ),
     RobotState: (
         {
-            "schema": ("schema_", _int(0)), "stamp": ("stamp", _STAMP),
-            "robot_id": ("robot_id", _robot_id), "variant": ("variant", _literal("arm", "sensors")),
+            "schema": ("schema_", _int(0)),
+            "stamp": ("stamp", _STAMP),
+            "robot_id": ("robot_id", _robot_id),
+            "variant": ("variant", _literal("arm", "sensors")),
             "mode": ("mode", _literal("idle", "moving", "holding", "stopped", "fault")),
-            "q": ("q", _VEC), "dq": ("dq", _VEC), "base_twist": ("base_twist", _VEC),
+            "q": ("q", _VEC),
+            "dq": ("dq", _VEC),
+            "base_twist": ("base_twist", _VEC),
             "gripper_position_rad": ("gripper_position_rad", _FINITE),
             "gripper_effort": ("gripper_effort", _FINITE),
             "ee_force_n": ("ee_force_n", _float(0.0, MAX_EE_FORCE_N)),
             "goal_id": ("goal_id", _short),
-            "goal_reached": ("goal_reached", _bool), "fault_reason": ("fault_reason", _short),
-            "mpc_rate_hz": ("mpc_rate_hz", _FINITE), "rejected": ("rejected", _int(0)),
+            "goal_reached": ("goal_reached", _bool),
+            "fault_reason": ("fault_reason", _short),
+            "mpc_rate_hz": ("mpc_rate_hz", _FINITE),
+            "rejected": ("rejected", _int(0)),
         },
         frozenset({"robot_id", "variant", "mode", "q", "dq", "base_twist"}),
     ),
     JointState: (
         {
-            "schema": ("schema_", _int(0)), "stamp": ("stamp", _STAMP),
-            "robot_id": ("robot_id", _robot_id), "q": ("q", _VEC), "dq": ("dq", _VEC),
-            "base_twist": ("base_twist", _VEC), "wheel_speeds": ("wheel_speeds", _VEC),
+            "schema": ("schema_", _int(0)),
+            "stamp": ("stamp", _STAMP),
+            "robot_id": ("robot_id", _robot_id),
+            "q": ("q", _VEC),
+            "dq": ("dq", _VEC),
+            "base_twist": ("base_twist", _VEC),
+            "wheel_speeds": ("wheel_speeds", _VEC),
             "arm_effort": ("arm_effort", _VEC),
             "gripper_position_rad": ("gripper_position_rad", _FINITE),
             "gripper_effort": ("gripper_effort", _FINITE),
-            "command_fresh": ("command_fresh", _bool), "command_age_s": ("command_age_s", _FINITE),
+            "command_fresh": ("command_fresh", _bool),
+            "command_age_s": ("command_age_s", _FINITE),
         },
         frozenset({"robot_id", "q", "dq", "base_twist", "wheel_speeds", "arm_effort"}),
     ),
-}  # fmt: skip
+}
 
 
 def _validate_fast(cls: type[M], obj: dict[str, Any]) -> M | None:
@@ -898,8 +954,13 @@ class RejectCounter:
                 out[reason] += n
         return dict(out)
 
-    def decode(self, cls: type[M], key: str, payload: bytes | bytearray | memoryview,
-               max_bytes: int = MAX_PAYLOAD_BYTES) -> M | None:  # fmt: skip
+    def decode(
+        self,
+        cls: type[M],
+        key: str,
+        payload: bytes | bytearray | memoryview,
+        max_bytes: int = MAX_PAYLOAD_BYTES,
+    ) -> M | None:
         """Decode, or count and log the reject and return None."""
         try:
             msg = decode(cls, payload, max_bytes)

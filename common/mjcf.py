@@ -156,9 +156,15 @@ def robot_mjcf(
         ("base_yaw", "hinge", "0 0 1"),
     ):
         ET.SubElement(
-            base, "joint", name=f"{p}{jname}", type=jtype, axis=axis, pos="0 0 0",
-            damping="0", armature="0.01",
-        )  # fmt: skip
+            base,
+            "joint",
+            name=f"{p}{jname}",
+            type=jtype,
+            axis=axis,
+            pos="0 0 0",
+            damping="0",
+            armature="0.01",
+        )
     # The base servo acts in the base frame (site transmission), so a body-frame twist needs no
     # per-step rotation: actuator velocities are (v_x, v_y, omega_z) of base_link.
     ET.SubElement(base, "site", name=f"{p}base_site", pos="0 0 0", size="0.01")
@@ -168,9 +174,16 @@ def robot_mjcf(
         ("base_wz", "0 0 0 0 0 1", BASE_KV_YAW, traction_n * BASE_YAW_TRACTION_ARM_M),
     ):
         out.actuators.append(
-            ET.Element("velocity", name=f"{p}{name}", site=f"{p}base_site", gear=gear,
-                       kv=_fmt([kv]), forcerange=_fmt([-limit, limit]), forcelimited="true")
-        )  # fmt: skip
+            ET.Element(
+                "velocity",
+                name=f"{p}{name}",
+                site=f"{p}base_site",
+                gear=gear,
+                kv=_fmt([kv]),
+                forcerange=_fmt([-limit, limit]),
+                forcelimited="true",
+            )
+        )
 
     def fill(body: ET.Element, link_name: str) -> None:
         link = links[link_name]
@@ -184,45 +197,69 @@ def robot_mjcf(
             ET.SubElement(body, "site", name=f"{p}{link_name}", pos="0 0 0", size="0.01")
             out.sites.append(f"{p}{link_name}")
         for joint in children.get(link_name, []):
-            child = ET.SubElement(body, "body", {"name": f"{p}{joint.child}", **_pose_attrs(joint.origin)})
+            child = ET.SubElement(
+                body, "body", {"name": f"{p}{joint.child}", **_pose_attrs(joint.origin)}
+            )
             if joint.child not in base_parts:
                 child.set("gravcomp", "1")  # the arm controller compensates gravity
             if joint.kind != "fixed":
                 jt = "hinge" if joint.kind == "revolute" else "slide"
                 attrs = {
-                    "name": f"{p}{joint.name}", "type": jt, "axis": _fmt(joint.axis),
-                    "range": _fmt([joint.lower, joint.upper]), "limited": "true",
-                }  # fmt: skip
+                    "name": f"{p}{joint.name}",
+                    "type": jt,
+                    "axis": _fmt(joint.axis),
+                    "range": _fmt([joint.lower, joint.upper]),
+                    "limited": "true",
+                }
                 if joint.group == "arm":
                     # A joint servo as the Gen3 Lite's: PD on (position, velocity) targets plus
                     # gravity compensation, the total clamped to the joint's effort limit.
                     idx = int(joint.name.split("_")[1]) - 1
-                    attrs.update(damping=_fmt([ARM_DAMPING[idx]]), armature=_fmt([ARM_ARMATURE]),
-                                 frictionloss="0.05", actuatorgravcomp="true",
-                                 actuatorfrcrange=_fmt([-joint.effort, joint.effort]))  # fmt: skip
+                    attrs.update(
+                        damping=_fmt([ARM_DAMPING[idx]]),
+                        armature=_fmt([ARM_ARMATURE]),
+                        frictionloss="0.05",
+                        actuatorgravcomp="true",
+                        actuatorfrcrange=_fmt([-joint.effort, joint.effort]),
+                    )
                     # tau = kp (ctrl - q) - kv dq: with ctrl = q_ref + (kv / kp) dq_ref this is
                     # kp (q_ref - q) + kv (dq_ref - dq), one actuator per joint.
                     out.actuators.append(
-                        ET.Element("position", name=f"{p}{joint.name}_pos", joint=f"{p}{joint.name}",
-                                   kp=_fmt([ARM_KP[idx]]), kv=_fmt([ARM_KV[idx]]))
-                    )  # fmt: skip
+                        ET.Element(
+                            "position",
+                            name=f"{p}{joint.name}_pos",
+                            joint=f"{p}{joint.name}",
+                            kp=_fmt([ARM_KP[idx]]),
+                            kv=_fmt([ARM_KV[idx]]),
+                        )
+                    )
                 else:
                     attrs.update(damping="0.05", armature="0.001")
                     if joint.mimic is None:
                         out.actuators.append(
-                            ET.Element("position", name=f"{p}gripper_pos", joint=f"{p}{joint.name}",
-                                       kp=_fmt([FINGER_KP]), forcelimited="true",
-                                       forcerange=_fmt([-joint.effort, joint.effort]),
-                                       ctrlrange=_fmt([joint.lower, joint.upper]), ctrllimited="true")
-                        )  # fmt: skip
+                            ET.Element(
+                                "position",
+                                name=f"{p}gripper_pos",
+                                joint=f"{p}{joint.name}",
+                                kp=_fmt([FINGER_KP]),
+                                forcelimited="true",
+                                forcerange=_fmt([-joint.effort, joint.effort]),
+                                ctrlrange=_fmt([joint.lower, joint.upper]),
+                                ctrllimited="true",
+                            )
+                        )
                     else:
                         m = joint.mimic
                         out.equalities.append(
-                            ET.Element("joint", name=f"{p}{joint.name}_mimic",
-                                       joint1=f"{p}{joint.name}", joint2=f"{p}{m.joint}",
-                                       polycoef=_fmt([m.offset, m.multiplier, 0, 0, 0]),
-                                       solref="0.005 1")
-                        )  # fmt: skip
+                            ET.Element(
+                                "joint",
+                                name=f"{p}{joint.name}_mimic",
+                                joint1=f"{p}{joint.name}",
+                                joint2=f"{p}{m.joint}",
+                                polycoef=_fmt([m.offset, m.multiplier, 0, 0, 0]),
+                                solref="0.005 1",
+                            )
+                        )
                 ET.SubElement(child, "joint", attrs)
             fill(child, joint.child)
 
@@ -241,17 +278,30 @@ def model_header(root: ET.Element, timestep_s: float = 0.002) -> ET.Element:
     """Compiler and option settings shared by every comanip world; returns the worldbody."""
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     ET.SubElement(
-        root, "option", timestep=_fmt([timestep_s]), integrator="implicitfast", cone="elliptic",
-        impratio="50", noslip_iterations="5", gravity=f"0 0 {-GRAVITY_M_S2}",
-    )  # fmt: skip
+        root,
+        "option",
+        timestep=_fmt([timestep_s]),
+        integrator="implicitfast",
+        cone="elliptic",
+        impratio="50",
+        noslip_iterations="5",
+        gravity=f"0 0 {-GRAVITY_M_S2}",
+    )
     ET.SubElement(root, "size", memory="64M")
     visual = ET.SubElement(root, "visual")
     ET.SubElement(visual, "global", offwidth="1280", offheight="960")
     asset = ET.SubElement(root, "asset")
     ET.SubElement(
-        asset, "texture", name="grid", type="2d", builtin="checker", rgb1=".25 .28 .32",
-        rgb2=".35 .38 .42", width="512", height="512",
-    )  # fmt: skip
+        asset,
+        "texture",
+        name="grid",
+        type="2d",
+        builtin="checker",
+        rgb1=".25 .28 .32",
+        rgb2=".35 .38 .42",
+        width="512",
+        height="512",
+    )
     ET.SubElement(asset, "material", name="grid", texture="grid", texrepeat="6 6", reflectance=".1")
     world = ET.SubElement(root, "worldbody")
     ET.SubElement(world, "light", name="sun", pos="0 0 6", dir="0 0 -1", directional="true")
@@ -262,10 +312,17 @@ def floor_geom(
     world: ET.Element, friction: float = FLOOR_FRICTION, half_size_m: float = 10.0
 ) -> None:
     ET.SubElement(
-        world, "geom", name="floor", type="plane", size=f"{half_size_m} {half_size_m} 0.1",
-        material="grid", contype="1", conaffinity="1", friction=f"{friction} 0.005 0.0001",
+        world,
+        "geom",
+        name="floor",
+        type="plane",
+        size=f"{half_size_m} {half_size_m} 0.1",
+        material="grid",
+        contype="1",
+        conaffinity="1",
+        friction=f"{friction} 0.005 0.0001",
         condim="3",
-    )  # fmt: skip
+    )
 
 
 def to_mjcf(desc: RobotDescription, prefix: str = "") -> str:

@@ -81,8 +81,13 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     q = parse_floats(args.q, robot.nq, "--q") if args.q else home_configuration(robot).tolist()
     T = robot.fk(q, args.frame)
     pose = pose_to_xyzquat(T)
-    payload = {"frame": args.frame or robot.ee_frame, "q": q, "xyz": pose[:3].tolist(),
-               "quat_wxyz": pose[3:].tolist(), "matrix": T.tolist()}  # fmt: skip
+    payload = {
+        "frame": args.frame or robot.ee_frame,
+        "q": q,
+        "xyz": pose[:3].tolist(),
+        "quat_wxyz": pose[3:].tolist(),
+        "matrix": T.tolist(),
+    }
     text = (
         f"{payload['frame']}: xyz {np.round(pose[:3], 5).tolist()} "
         f"quat(w,x,y,z) {np.round(pose[3:], 5).tolist()}\n{np.array2string(T, precision=5)}"

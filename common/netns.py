@@ -91,8 +91,27 @@ def netem_available() -> bool:
     try:
         _run(["ip", "netns", "add", ns])
         _run(["ip", "-n", ns, "link", "add", "name", "va", "type", "veth", "peer", "name", "vb"])
-        return _run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", "va", "root", "netem", "delay", "1ms"],
-                    check=False).returncode == 0  # fmt: skip
+        return (
+            _run(
+                [
+                    "ip",
+                    "netns",
+                    "exec",
+                    ns,
+                    "tc",
+                    "qdisc",
+                    "add",
+                    "dev",
+                    "va",
+                    "root",
+                    "netem",
+                    "delay",
+                    "1ms",
+                ],
+                check=False,
+            ).returncode
+            == 0
+        )
     finally:
         _run(["ip", "netns", "del", ns], check=False)
 
@@ -256,8 +275,10 @@ class NetLab:
         """Delay (uniform in ``delay_ms ± jitter_ms``) and lose (probability ``loss``) every packet
         on ``name``'s link, in both directions."""
         if not (0 <= jitter_ms <= delay_ms <= 10_000 and 0.0 <= loss < 1.0):
-            raise NetLabError(f"impairment delay {delay_ms} ms ± {jitter_ms} ms, loss {loss} is not valid: "
-                              "use 0 <= jitter <= delay <= 10000 ms and 0 <= loss < 1")  # fmt: skip
+            raise NetLabError(
+                f"impairment delay {delay_ms} ms ± {jitter_ms} ms, loss {loss} is not valid: "
+                "use 0 <= jitter <= delay <= 10000 ms and 0 <= loss < 1"
+            )
         host = self.hosts[name]
         imp = Impairment(host, self.netem_backend, delay_ms, jitter_ms, loss)
         if imp.backend == "netem":
@@ -274,10 +295,27 @@ class NetLab:
                 imp._ports.append((ns, dev))
         else:
             queue = "7"
-            argv = [sys.executable, "-m", "common.link_emulator", "--queue", queue, "--delay-ms", str(delay_ms),
-                    "--jitter-ms", str(jitter_ms), "--loss", str(loss), "--seed", str(seed)]  # fmt: skip
-            imp.proc = subprocess.Popen(host.exec_argv(argv), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                        env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+            argv = [
+                sys.executable,
+                "-m",
+                "common.link_emulator",
+                "--queue",
+                queue,
+                "--delay-ms",
+                str(delay_ms),
+                "--jitter-ms",
+                str(jitter_ms),
+                "--loss",
+                str(loss),
+                "--seed",
+                str(seed),
+            ]
+            imp.proc = subprocess.Popen(
+                host.exec_argv(argv),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
             assert imp.proc.stdout is not None
             first = imp.proc.stdout.readline().decode().strip()
             if first != "bound":

@@ -243,5 +243,7 @@ def load_robot(
             mount = Mount.model_validate(mount)
         except ValueError as exc:
             raise InvalidInputError(f"mount {mount!r} is not valid: {exc}") from None
-    kwargs: dict[str, float] = {} if arm_velocity_rad_s is None else {"arm_velocity_rad_s": arm_velocity_rad_s}
+    kwargs: dict[str, float] = (
+        {} if arm_velocity_rad_s is None else {"arm_velocity_rad_s": arm_velocity_rad_s}
+    )
     return RobotModel(build_description(name, mount=mount, **kwargs))

@@ -236,17 +236,33 @@ def register(sub: Any) -> None:
         "exit 0 when every token asked for is present and, with --router, a router answers; "
         "exit 1 naming what is missing after --timeout-s; exit 2 if no session can be opened.",
     )
-    h.add_argument("--key", action="append", default=[], metavar="KEY",
-                   help="a liveliness key that must be present (repeatable)")  # fmt: skip
-    h.add_argument("--robot", action="append", default=[], metavar="ID",
-                   help="robot whose agent token must be present (repeatable)")  # fmt: skip
+    h.add_argument(
+        "--key",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="a liveliness key that must be present (repeatable)",
+    )
+    h.add_argument(
+        "--robot",
+        action="append",
+        default=[],
+        metavar="ID",
+        help="robot whose agent token must be present (repeatable)",
+    )
     h.add_argument("--sim", action="store_true", help="the simulator's token must be present")
-    h.add_argument("--coordinator", action="store_true",
-                   help="the coordinator's token must be present")  # fmt: skip
-    h.add_argument("--router", action="store_true",
-                   help="a Zenoh router must answer on the connect endpoint")  # fmt: skip
-    h.add_argument("--timeout-s", type=float, default=5.0,
-                   help="keep polling this long before giving up [s] (default 5)")  # fmt: skip
+    h.add_argument(
+        "--coordinator", action="store_true", help="the coordinator's token must be present"
+    )
+    h.add_argument(
+        "--router", action="store_true", help="a Zenoh router must answer on the connect endpoint"
+    )
+    h.add_argument(
+        "--timeout-s",
+        type=float,
+        default=5.0,
+        help="keep polling this long before giving up [s] (default 5)",
+    )
     h.add_argument("--json", action="store_true", help="print one JSON object")
     add_zenoh_args(h)
     h.set_defaults(func=_cmd_health)

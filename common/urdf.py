@@ -57,9 +57,15 @@ def to_urdf(desc: RobotDescription) -> str:
             ET.SubElement(inertial, "mass", value=_fmt([link.inertial.mass_kg]))
             ixx, iyy, izz = link.inertial.inertia_diag
             ET.SubElement(
-                inertial, "inertia", ixx=_fmt([ixx]), ixy="0", ixz="0", iyy=_fmt([iyy]), iyz="0",
+                inertial,
+                "inertia",
+                ixx=_fmt([ixx]),
+                ixy="0",
+                ixz="0",
+                iyy=_fmt([iyy]),
+                iyz="0",
                 izz=_fmt([izz]),
-            )  # fmt: skip
+            )
         for shape in link.shapes:
             _geometry(el, shape)
     for joint in desc.joints:
@@ -71,14 +77,21 @@ def to_urdf(desc: RobotDescription) -> str:
             axis = np.asarray(joint.axis, float)
             ET.SubElement(el, "axis", xyz=_fmt(list(axis / np.linalg.norm(axis))))
             ET.SubElement(
-                el, "limit", lower=_fmt([joint.lower]), upper=_fmt([joint.upper]),
-                velocity=_fmt([joint.velocity]), effort=_fmt([joint.effort]),
-            )  # fmt: skip
+                el,
+                "limit",
+                lower=_fmt([joint.lower]),
+                upper=_fmt([joint.upper]),
+                velocity=_fmt([joint.velocity]),
+                effort=_fmt([joint.effort]),
+            )
             if joint.mimic is not None:
                 ET.SubElement(
-                    el, "mimic", joint=joint.mimic.joint, multiplier=_fmt([joint.mimic.multiplier]),
+                    el,
+                    "mimic",
+                    joint=joint.mimic.joint,
+                    multiplier=_fmt([joint.mimic.multiplier]),
                     offset=_fmt([joint.mimic.offset]),
-                )  # fmt: skip
+                )
     ET.indent(robot)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
 

@@ -72,7 +72,10 @@ class ZenohSettings:
             # (Zenoh's default lets only the greater id connect, on its own scouting period of up
             # to 8 s), and give up on an unreachable locator in 2 s rather than 10: a robot back
             # from a partition rejoins the whole mesh in a second or two.
-            conf.insert_json5("scouting/multicast/autoconnect_strategy", json.dumps({"peer": {"to_peer": "always", "to_router": "always"}}))
+            conf.insert_json5(
+                "scouting/multicast/autoconnect_strategy",
+                json.dumps({"peer": {"to_peer": "always", "to_router": "always"}}),
+            )
             conf.insert_json5("transport/unicast/open_timeout", str(MULTICAST_OPEN_TIMEOUT_MS))
         conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
         for path, value in self.extra.items():
@@ -99,25 +102,57 @@ def downsampling(rates_hz: dict[str, float]) -> list[dict[str, Any]]:
     """Zenoh ingress downsampling of puts, one rule (and one rate limiter) per key expression."""
     if not rates_hz:
         return []
-    return [{"messages": ["put"], "flows": ["ingress"],
-             "rules": [{"key_expr": k, "freq": float(f)} for k, f in sorted(rates_hz.items())]}]  # fmt: skip
+    return [
+        {
+            "messages": ["put"],
+            "flows": ["ingress"],
+            "rules": [{"key_expr": k, "freq": float(f)} for k, f in sorted(rates_hz.items())],
+        }
+    ]
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("zenoh")
-    g.add_argument("-m", "--mode", choices=MODES, default=None,
-                   help="zenoh session mode (default: the -c file's, else peer)")  # fmt: skip
-    g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")  # fmt: skip
-    g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable)")  # fmt: skip
+    g.add_argument(
+        "-m",
+        "--mode",
+        choices=MODES,
+        default=None,
+        help="zenoh session mode (default: the -c file's, else peer)",
+    )
+    g.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable)",
+    )
     g.add_argument("-c", "--config", default=None, metavar="FILE", help="a Zenoh JSON5 config file")
-    g.add_argument("--no-multicast-scouting", action="store_true",
-                   help="disable multicast scouting (loopback and tests)")  # fmt: skip
-    g.add_argument("--fleet-name", default=None,
-                   help=f"fleet name: the key-space prefix (default {DEFAULT_FLEET!r})")  # fmt: skip
-    g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
-                   help="zenoh link lease [ms]: how fast a silent link loss is detected")  # fmt: skip
+    g.add_argument(
+        "--no-multicast-scouting",
+        action="store_true",
+        help="disable multicast scouting (loopback and tests)",
+    )
+    g.add_argument(
+        "--fleet-name",
+        default=None,
+        help=f"fleet name: the key-space prefix (default {DEFAULT_FLEET!r})",
+    )
+    g.add_argument(
+        "--lease-ms",
+        type=int,
+        default=DEFAULT_LEASE_MS,
+        help="zenoh link lease [ms]: how fast a silent link loss is detected",
+    )
 
 
 def settings_from_args(args: argparse.Namespace) -> ZenohSettings:

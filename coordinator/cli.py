@@ -21,7 +21,11 @@ def _run(args: argparse.Namespace) -> int:
 
     fleet = load_fleet(args.fleet_file or DEFAULT_FLEET_FILE)
     mounts = {rid: r.mount.model_dump() for rid, r in fleet.robots.items() if r.mount is not None}
-    kwargs: dict[str, Any] = {"oracle": args.oracle, "mounts": mounts, "fleet_robots": tuple(sorted(fleet.robots))}
+    kwargs: dict[str, Any] = {
+        "oracle": args.oracle,
+        "mounts": mounts,
+        "fleet_robots": tuple(sorted(fleet.robots)),
+    }
     if args.db:
         kwargs["db_path"] = args.db
     settings = CoordinatorSettings(**kwargs)
@@ -43,9 +47,17 @@ def _run(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     p = sub.add_parser("coordinator", help="run the coordinator (fleet, perception, tasks)")
     p.add_argument("--db", help="SQLite task store (default: $XDG_DATA_HOME/comanip/tasks.db)")
-    p.add_argument("--oracle", action="store_true",
-                   help="use the simulator's ground truth of objects instead of perception")  # fmt: skip
-    p.add_argument("--fleet", dest="fleet_file", default=None, metavar="FILE",
-                   help="fleet YAML (robot models and mounts)")  # fmt: skip
+    p.add_argument(
+        "--oracle",
+        action="store_true",
+        help="use the simulator's ground truth of objects instead of perception",
+    )
+    p.add_argument(
+        "--fleet",
+        dest="fleet_file",
+        default=None,
+        metavar="FILE",
+        help="fleet YAML (robot models and mounts)",
+    )
     add_zenoh_args(p)
     p.set_defaults(func=_run)

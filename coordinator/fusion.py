@@ -159,8 +159,13 @@ def fuse_detections(
     if max(widths) >= cfg.face_view_max_m:
         for d, w in zip(usable, widths, strict=True):
             if w < cfg.face_view_max_m:
-                rejected.append((d.robot_id, f"face view: {w:.3f} m wide < {cfg.face_view_max_m} m, "
-                                             "while others see more of the box"))  # fmt: skip
+                rejected.append(
+                    (
+                        d.robot_id,
+                        f"face view: {w:.3f} m wide < {cfg.face_view_max_m} m, "
+                        "while others see more of the box",
+                    )
+                )
         usable = [d for d, w in zip(usable, widths, strict=True) if w >= cfg.face_view_max_m]
     canon = [_canonical(d) for d in usable]
     sizes = np.array([c[0] for c in canon])
@@ -176,7 +181,9 @@ def fuse_detections(
     ref_yaw = _circular_median([raw_yaws[i] for i in np.flatnonzero(decided)], period)
     for i in np.flatnonzero(~decided):
         turned = raw_yaws[i] + math.pi / 2
-        if abs(_wrap_to(turned, ref_yaw, period) - ref_yaw) < abs(_wrap_to(raw_yaws[i], ref_yaw, period) - ref_yaw):
+        if abs(_wrap_to(turned, ref_yaw, period) - ref_yaw) < abs(
+            _wrap_to(raw_yaws[i], ref_yaw, period) - ref_yaw
+        ):
             raw_yaws[i] = turned
             sizes[i, [0, 1]] = sizes[i, [1, 0]]
     pos = np.array([d.position for d in usable], dtype=float)

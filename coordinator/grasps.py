@@ -238,7 +238,9 @@ def default_grasp_height(h: float) -> float:
     """The grasp height [m] above the bottom of a box ``h`` tall: ``GRASP_HEIGHT_FRACTION`` of
     it, or ``GRASP_MIN_HEIGHT_M`` when that is higher, but never within ``GRASP_TOP_MARGIN_M`` of
     the top, nor below mid-height."""
-    return max(h / 2, min(max(GRASP_HEIGHT_FRACTION * h, GRASP_MIN_HEIGHT_M), h - GRASP_TOP_MARGIN_M))
+    return max(
+        h / 2, min(max(GRASP_HEIGHT_FRACTION * h, GRASP_MIN_HEIGHT_M), h - GRASP_TOP_MARGIN_M)
+    )
 
 
 def plan_grasps(

@@ -154,7 +154,9 @@ class GoalSender:
                 return
             self._pending[rid] = (key, payload, handler)
             if rid not in self._threads:
-                t = threading.Thread(target=self._loop, args=(rid,), name=f"goals-{rid}", daemon=True)
+                t = threading.Thread(
+                    target=self._loop, args=(rid,), name=f"goals-{rid}", daemon=True
+                )
                 self._threads[rid] = t
                 t.start()
             self._cond.notify_all()
@@ -245,9 +247,13 @@ class Coordinator:
         self.s = settings
         self.keys: Keys = zenoh_settings.keys
         rates = {self.keys.robot_state(r): settings.state_rate_hz for r in settings.fleet_robots}
-        rates.update({self.keys.robot_plan(r): settings.plan_rate_hz for r in settings.fleet_robots})
+        rates.update(
+            {self.keys.robot_plan(r): settings.plan_rate_hz for r in settings.fleet_robots}
+        )
         if rates:
-            zenoh_settings = dataclasses.replace(zenoh_settings, extra={**zenoh_settings.extra, "downsampling": downsampling(rates)})
+            zenoh_settings = dataclasses.replace(
+                zenoh_settings, extra={**zenoh_settings.extra, "downsampling": downsampling(rates)}
+            )
         self.z = zenoh_settings
         self.rejects = RejectCounter(log)
         self.lock = threading.RLock()
@@ -262,8 +268,13 @@ class Coordinator:
         # Robots publish their state at 100 Hz: a second of silence is a lost link, not jitter.
         # The carry turns the box slowly: the robots orbit it, their bases moving about 0.8 m
         # from its centre.
-        self.phase_cfg = PhaseConfig(max_observation_age_s=1.0, fine_tolerance_m=0.015, max_stretch_m=0.04, height_tolerance_m=0.03,
-                                     carry_limits=CarryLimits(carry_yaw_rate_rad_s=0.12, carry_speed_m_s=0.12))  # fmt: skip
+        self.phase_cfg = PhaseConfig(
+            max_observation_age_s=1.0,
+            fine_tolerance_m=0.015,
+            max_stretch_m=0.04,
+            height_tolerance_m=0.03,
+            carry_limits=CarryLimits(carry_yaw_rate_rad_s=0.12, carry_speed_m_s=0.12),
+        )
         self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
         self.stop_event = threading.Event()
         self.started = threading.Event()
@@ -290,8 +301,12 @@ class Coordinator:
         entities = self._open_session()
         try:
             self._resume_from_store()
-            log.info("coordinator up on fleet %s (store %s, %s)", self.z.fleet, self.s.db_path,
-                     "oracle perception" if self.s.oracle else "fused perception")  # fmt: skip
+            log.info(
+                "coordinator up on fleet %s (store %s, %s)",
+                self.z.fleet,
+                self.s.db_path,
+                "oracle perception" if self.s.oracle else "fused perception",
+            )
             self.started.set()
             period = 1.0 / self.s.tick_hz
             while not self.stop_event.wait(period):
@@ -312,22 +327,37 @@ class Coordinator:
     def _resume_from_store(self) -> None:
         for record, phase in self.store.resume_points():
             try:
-                spec = TaskSpec.model_validate({**record.spec, "goal": np.asarray(record.spec["goal"], float)})
+                spec = TaskSpec.model_validate(
+                    {**record.spec, "goal": np.asarray(record.spec["goal"], float)}
+                )
             except Exception as exc:
-                log.error("task %s in the store has an unreadable spec (%s): failing it", record.task_id, exc)
-                self.store.record_phase(record.task_id, Phase.FAILED, self.now(), f"unreadable spec: {exc}")
+                log.error(
+                    "task %s in the store has an unreadable spec (%s): failing it",
+                    record.task_id,
+                    exc,
+                )
+                self.store.record_phase(
+                    record.task_id, Phase.FAILED, self.now(), f"unreadable spec: {exc}"
+                )
                 continue
             runner = TaskRunner(record, spec, stage_since=self.now())
             runner.resume_phase = phase
             data = record.data
             if phase in phases.HOLDING or phase in (Phase.RELEASE, Phase.RETREAT):
                 try:
-                    runner.plan, runner.size, runner.candidate = self._plan_from_data(record.task_id, spec, data)
-                    runner.base_targets = {str(r): [float(v) for v in b] for r, b in dict(data.get("base_targets") or {}).items()
-                                           if len(b) == 3 and r in runner.plan.robots}  # fmt: skip
+                    runner.plan, runner.size, runner.candidate = self._plan_from_data(
+                        record.task_id, spec, data
+                    )
+                    runner.base_targets = {
+                        str(r): [float(v) for v in b]
+                        for r, b in dict(data.get("base_targets") or {}).items()
+                        if len(b) == 3 and r in runner.plan.robots
+                    }
                     runner.stage = "restore"
                 except Exception as exc:
-                    log.error("task %s: cannot rebuild its plan (%s): failing it", record.task_id, exc)
+                    log.error(
+                        "task %s: cannot rebuild its plan (%s): failing it", record.task_id, exc
+                    )
                     self._finish(runner, "failed", f"cannot resume after a restart: {exc}")
                     continue
             log.info("resuming task %s from %s (%s)", record.task_id, phase.value, runner.stage)
@@ -346,7 +376,9 @@ class Coordinator:
         self.session = session
         self.pub_events: dict[str, Any] = {}
         entities: list[Any] = [
-            session.liveliness().declare_subscriber(self.keys.all_robots("alive"), self._on_alive, history=True),
+            session.liveliness().declare_subscriber(
+                self.keys.all_robots("alive"), self._on_alive, history=True
+            ),
             session.declare_subscriber(self.keys.all_robots("state"), self._on_state),
             session.declare_subscriber(self.keys.all_robots("plan"), self._on_plan),
             session.declare_subscriber(self.keys.all_robots("detections"), self._on_detection),
@@ -399,9 +431,14 @@ class Coordinator:
         with the new, declarations and all. Tasks, robots and objects are kept; a held task
         resumes when the robot's token comes back."""
         self.session_reopens += 1
-        log.warning("robot %s has been lost for %.0f s: its Zenoh session with this coordinator may be "
-                    "split (a reconnect joined into a stale session, eclipse-zenoh/zenoh#2806). Reopening "
-                    "this coordinator's session (%d so far)", rid, SPLIT_SESSION_S, self.session_reopens)  # fmt: skip
+        log.warning(
+            "robot %s has been lost for %.0f s: its Zenoh session with this coordinator may be "
+            "split (a reconnect joined into a stale session, eclipse-zenoh/zenoh#2806). Reopening "
+            "this coordinator's session (%d so far)",
+            rid,
+            SPLIT_SESSION_S,
+            self.session_reopens,
+        )
         self.reopened_at = time.monotonic()
         with self.lock:
             for e in self.robots.values():
@@ -450,7 +487,9 @@ class Coordinator:
         if rid is not None:
             try:
                 if self.keys.robot_id_of(key) != rid:
-                    self.rejects.reject(key, "wrong_robot", f"{cls.__name__} of {rid!r} on another robot's key")
+                    self.rejects.reject(
+                        key, "wrong_robot", f"{cls.__name__} of {rid!r} on another robot's key"
+                    )
                     return None
             except InvalidInputError:
                 self.rejects.reject(key, "bad_key", "not a robot key")
@@ -473,12 +512,18 @@ class Coordinator:
             if recheck:
                 e.recheck_at = rx
         if first:
-            log.info("robot %s publishes again with its liveliness withdrawn: asking for its token", msg.robot_id)
+            log.info(
+                "robot %s publishes again with its liveliness withdrawn: asking for its token",
+                msg.robot_id,
+            )
         if recheck:
             # A robot withdrawn (its link went down) that publishes again: its token is back too,
             # but a peer mesh that re-forms after a partition can drop the liveliness put. Ask.
-            self.session.liveliness().get(self.keys.robot_alive(msg.robot_id), handler=self._on_alive_reply,
-                                          timeout=LIVELINESS_RECHECK_S)  # fmt: skip
+            self.session.liveliness().get(
+                self.keys.robot_alive(msg.robot_id),
+                handler=self._on_alive_reply,
+                timeout=LIVELINESS_RECHECK_S,
+            )
 
     def _on_alive_reply(self, reply: Any) -> None:
         if reply.ok is not None:
@@ -507,7 +552,11 @@ class Coordinator:
         if msg is not None:
             with self.lock:
                 if self.sim_time is not None and msg.stamp < self.sim_time - 1.0:
-                    log.warning("sim clock went back from %.2f to %.2f s: simulator restarted", self.sim_time, msg.stamp)
+                    log.warning(
+                        "sim clock went back from %.2f to %.2f s: simulator restarted",
+                        self.sim_time,
+                        msg.stamp,
+                    )
                 self.sim_time, self.sim_time_wall = msg.stamp, time.monotonic()
 
     def _on_truth(self, sample: Any) -> None:
@@ -527,7 +576,9 @@ class Coordinator:
             self.rejects.reject(self.keys.coordinator_tasks, "empty", "query without payload")
             self._reply(query, TaskReply(ok=False, reason="empty request", stamp=now))
             return
-        req = self.rejects.decode(TaskRequest, self.keys.coordinator_tasks, payload.to_bytes(), self.s.max_payload_bytes)
+        req = self.rejects.decode(
+            TaskRequest, self.keys.coordinator_tasks, payload.to_bytes(), self.s.max_payload_bytes
+        )
         if req is None:
             self._reply(query, TaskReply(ok=False, reason="malformed request", stamp=now))
             return
@@ -537,7 +588,9 @@ class Coordinator:
             reply = TaskReply(ok=False, reason=str(exc)[:500], stamp=now)
         except Exception as exc:  # a bug must not leave the caller without an answer
             log.exception("task request %s failed", req.op)
-            reply = TaskReply(ok=False, reason=f"internal error: {type(exc).__name__}: {exc}"[:500], stamp=now)
+            reply = TaskReply(
+                ok=False, reason=f"internal error: {type(exc).__name__}: {exc}"[:500], stamp=now
+            )
         self._reply(query, reply)
 
     def _handle(self, req: TaskRequest, now: float) -> TaskReply:
@@ -552,10 +605,19 @@ class Coordinator:
             runner = TaskRunner(record, req.task, stage_since=now)
             with self.lock:
                 self.runners[record.task_id] = runner
-            self._event(record.task_id, "submitted", "pending", f"carry {req.task.object_id} to {req.task.goal.tolist()}")
+            self._event(
+                record.task_id,
+                "submitted",
+                "pending",
+                f"carry {req.task.object_id} to {req.task.goal.tolist()}",
+            )
             return TaskReply(ok=True, tasks=[self._info(self.store.get(record.task_id))], stamp=now)
         if req.op == "list":
-            return TaskReply(ok=True, tasks=[self._info(r, history=False) for r in self.store.list_tasks()], stamp=now)
+            return TaskReply(
+                ok=True,
+                tasks=[self._info(r, history=False) for r in self.store.list_tasks()],
+                stamp=now,
+            )
         if req.op == "fleet":
             return TaskReply(ok=True, fleet=self._fleet(), rejected=self.rejects.total, stamp=now)
         try:
@@ -566,7 +628,9 @@ class Coordinator:
             return TaskReply(ok=True, tasks=[self._info(record)], stamp=now)
         # cancel
         if record.finished:
-            return TaskReply(ok=False, reason=f"task {req.task_id} is already {record.status}", stamp=now)
+            return TaskReply(
+                ok=False, reason=f"task {req.task_id} is already {record.status}", stamp=now
+            )
         with self.lock:
             found = self.runners.get(req.task_id)
         if found is not None:
@@ -581,22 +645,36 @@ class Coordinator:
     def _check_spec(self, spec: TaskSpec) -> str:
         with self.lock:
             entries = dict(self.robots)
-            busy = {r for run in self.runners.values() if run.plan is not None for r in run.plan.robots}
+            busy = {
+                r for run in self.runners.values() if run.plan is not None for r in run.plan.robots
+            }
         for rid in spec.robots:
             e = entries.get(rid)
             if e is None or not e.alive:
                 return f"unknown robot {rid!r}: alive robots are {sorted(k for k, v in entries.items() if v.alive)}"
             if e.state is not None and e.state.variant != "arm":
                 return f"robot {rid!r} has no arm and cannot grasp"
-        capable = [r for r, e in entries.items() if e.alive and e.state is not None and e.state.variant == "arm"
-                   and (not spec.robots or r in spec.robots)]  # fmt: skip
+        capable = [
+            r
+            for r, e in entries.items()
+            if e.alive
+            and e.state is not None
+            and e.state.variant == "arm"
+            and (not spec.robots or r in spec.robots)
+        ]
         free = [r for r in capable if r not in busy]
         if len(free) < 2:
-            return (f"too few capable robots: a carry needs 2 free robots with arms, found {len(free)} "
-                    f"({sorted(free)}; busy: {sorted(busy)})")  # fmt: skip
+            return (
+                f"too few capable robots: a carry needs 2 free robots with arms, found {len(free)} "
+                f"({sorted(free)}; busy: {sorted(busy)})"
+            )
         if not self.s.oracle and spec.object_id not in self.objects and self.objects:
             return f"unknown object {spec.object_id!r}: objects seen are {sorted(self.objects)}"
-        if self.s.oracle and self.truth is not None and spec.object_id not in [o.object_id for o in self.truth.objects]:
+        if (
+            self.s.oracle
+            and self.truth is not None
+            and spec.object_id not in [o.object_id for o in self.truth.objects]
+        ):
             return f"unknown object {spec.object_id!r}: objects are {[o.object_id for o in self.truth.objects]}"
         gx, gy, _ = (float(v) for v in spec.goal)
         if max(abs(gx), abs(gy)) > 50.0:
@@ -604,37 +682,69 @@ class Coordinator:
         return ""
 
     def _info(self, record: TaskRecord, history: bool = True) -> TaskInfo:
-        spec = TaskSpec.model_validate({**record.spec, "goal": np.asarray(record.spec.get("goal", [0, 0, 0]), float)})
+        spec = TaskSpec.model_validate(
+            {**record.spec, "goal": np.asarray(record.spec.get("goal", [0, 0, 0]), float)}
+        )
         hist = []
         if history:
-            hist = [{"stamp": h.stamp, "phase": h.phase.value, "status": h.status, "reason": h.reason}
-                    for h in self.store.history(record.task_id)][-200:]  # fmt: skip
+            hist = [
+                {"stamp": h.stamp, "phase": h.phase.value, "status": h.status, "reason": h.reason}
+                for h in self.store.history(record.task_id)
+            ][-200:]
         return TaskInfo(
-            task_id=record.task_id, spec=spec, status=record.status, phase=record.phase.value,
+            task_id=record.task_id,
+            spec=spec,
+            status=record.status,
+            phase=record.phase.value,
             robots=list(record.data.get("robots", [])),
             failure_reason=record.reason if record.status in ("failed", "cancelled") else "",
-            created=record.created_at, updated=record.updated_at, history=hist,
-        )  # fmt: skip
+            created=record.created_at,
+            updated=record.updated_at,
+            history=hist,
+        )
 
     def _fleet(self) -> list[FleetEntry]:
         out = []
         with self.lock:
-            owners = {r: tid for tid, run in self.runners.items() if run.plan is not None for r in run.plan.robots}
+            owners = {
+                r: tid
+                for tid, run in self.runners.items()
+                if run.plan is not None
+                for r in run.plan.robots
+            }
             for rid, e in sorted(self.robots.items()):
                 st = e.state
-                out.append(FleetEntry(
-                    robot_id=rid, alive=e.alive, variant=st.variant if st else "", mode=st.mode if st else "",
-                    fault_reason=st.fault_reason if st else "",
-                    base_pose=[float(v) for v in st.q[:3]] if st is not None else [], stamp=st.stamp if st else 0.0,
-                    task_id=owners.get(rid, ""),
-                ))  # fmt: skip
+                out.append(
+                    FleetEntry(
+                        robot_id=rid,
+                        alive=e.alive,
+                        variant=st.variant if st else "",
+                        mode=st.mode if st else "",
+                        fault_reason=st.fault_reason if st else "",
+                        base_pose=[float(v) for v in st.q[:3]] if st is not None else [],
+                        stamp=st.stamp if st else 0.0,
+                        task_id=owners.get(rid, ""),
+                    )
+                )
         return out
 
     # --- publishing ------------------------------------------------------------------------
-    def _event(self, task_id: str, kind: str, phase: str = "", detail: str = "", data: Mapping[str, float] | None = None) -> None:
-        msg = TaskEvent(task_id=task_id, kind=kind, phase=phase, detail=detail[:500],  # type: ignore[arg-type]
-                        data={k: float(v) for k, v in (data or {}).items() if math.isfinite(float(v))},
-                        stamp=max(self.now(), 0.0))  # fmt: skip
+    def _event(
+        self,
+        task_id: str,
+        kind: str,
+        phase: str = "",
+        detail: str = "",
+        data: Mapping[str, float] | None = None,
+    ) -> None:
+        msg = TaskEvent(
+            task_id=task_id,
+            kind=kind,
+            phase=phase,
+            detail=detail[:500],  # type: ignore[arg-type]
+            data={k: float(v) for k, v in (data or {}).items() if math.isfinite(float(v))},
+            stamp=max(self.now(), 0.0),
+        )
         pubs = self.pub_events
         pub = pubs.get(task_id)
         try:
@@ -659,14 +769,25 @@ class Coordinator:
             T = st.T_world_obj
             yaw = math.atan2(T[1, 0], T[0, 0])
             update["avoid_boxes"] = np.array([[T[0, 3], T[1, 3], T[2, 3], yaw, *runner.size]])
-        holding = st is not None and runner.plan is not None and (
-            st.phase in PARTNER_PHASES or (st.phase == Phase.HELD and st.held_from in PARTNER_PHASES))
+        holding = (
+            st is not None
+            and runner.plan is not None
+            and (
+                st.phase in PARTNER_PHASES
+                or (st.phase == Phase.HELD and st.held_from in PARTNER_PHASES)
+            )
+        )
         for rid, goal in goals.items():
             extra = dict(update)
             if holding and runner.plan is not None:
                 # At the box together: each keeps clear of the other's base, not of its arm.
                 extra["partners"] = [r for r in runner.plan.robots if r != rid]
-            if st is not None and st.phase in BASE_TARGET_PHASES and goal.kind == "ee" and goal.ee_pose.size == 7:
+            if (
+                st is not None
+                and st.phase in BASE_TARGET_PHASES
+                and goal.kind == "ee"
+                and goal.ee_pose.size == 7
+            ):
                 # The base stands where the robot's own bid put it for its pre-grasp, clear of
                 # the box and of its own arm, and comes along as the arm reaches in to grasp.
                 tool = pose_from_xyzquat(goal.ee_pose)
@@ -692,7 +813,9 @@ class Coordinator:
                 try:
                     gr = decode(GoalReply, reply.ok.payload.to_bytes())
                 except Exception:
-                    self.rejects.reject(self.keys.robot_goal(rid), "bad_reply", "goal reply not valid")
+                    self.rejects.reject(
+                        self.keys.robot_goal(rid), "bad_reply", "goal reply not valid"
+                    )
                     return
                 if not gr.accepted:
                     runner.rejections += 1
@@ -743,31 +866,55 @@ class Coordinator:
             runner.base_in_obj[rid] = np.linalg.inv(T_obj) @ T_base
         rel = runner.base_in_obj[rid]
         T_base = poses_from_xyzquat(goal.traj_poses) @ (G_inv @ rel)
-        return np.stack([T_base[:, 0, 3], T_base[:, 1, 3], np.arctan2(T_base[:, 1, 0], T_base[:, 0, 0])], axis=1)
+        return np.stack(
+            [T_base[:, 0, 3], T_base[:, 1, 3], np.arctan2(T_base[:, 1, 0], T_base[:, 0, 0])], axis=1
+        )
 
     def _stop_robots(self, runner: TaskRunner, why: str) -> None:
         if runner.plan is None:
             return
         now = max(self.now(), 0.0)
-        goals = {r: Goal(goal_id=f"{runner.record.task_id}-hold-{int(now * 1000)}", kind="hold", stamp=now) for r in runner.plan.robots}
+        goals = {
+            r: Goal(
+                goal_id=f"{runner.record.task_id}-hold-{int(now * 1000)}", kind="hold", stamp=now
+            )
+            for r in runner.plan.robots
+        }
         self._send_goals(runner, goals)
 
     # --- perception ------------------------------------------------------------------------
     def _update_objects(self, now: float) -> None:
         with self.lock:
-            dets = [d for e in self.robots.values() if e.alive for d in e.detections.values()
-                    if now - d.stamp <= self.s.detection_max_age_s]  # fmt: skip
+            dets = [
+                d
+                for e in self.robots.values()
+                if e.alive
+                for d in e.detections.values()
+                if now - d.stamp <= self.s.detection_max_age_s
+            ]
             bases = [e.state.q[:3] for e in self.robots.values() if e.alive and e.state is not None]
             in_use = {r.spec.object_id for r in self.runners.values() if r.stage != "finished"}
-            unplaced = [r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None]
+            unplaced = [
+                r
+                for r in self.s.fleet_robots
+                if r not in self.robots or self.robots[r].state is None
+            ]
         # A robot that its observer did not know of yet (an agent's first sweeps, before the
         # peer's state came) is no box: its body fits as one, and the first such fit would take
         # a box's name. The fleet's robots all report where they stand.
         dets = [d for d in dets if not on_robot(d.position[:2], bases)]
         # Nor an object taken before a robot's state came (in Docker compose the coordinator
         # was up first and named d4's and d1's bodies box1 and box2; `carry box1` drove to d4).
-        for name in [n for n, o in self.objects.items() if n not in in_use and on_robot(o.fused.position[:2], bases)]:
-            log.info("object %s at %s is a robot's body: dropped", name, np.round(self.objects[name].fused.position, 3).tolist())
+        for name in [
+            n
+            for n, o in self.objects.items()
+            if n not in in_use and on_robot(o.fused.position[:2], bases)
+        ]:
+            log.info(
+                "object %s at %s is a robot's body: dropped",
+                name,
+                np.round(self.objects[name].fused.position, 3).tolist(),
+            )
             del self.objects[name]
         # New objects wait until every robot of the fleet has said where it stands (for at most
         # ``fleet_wait_s`` from the first detection: a robot that never comes does not hold
@@ -776,8 +923,15 @@ class Coordinator:
             self.unplaced_since = None
         elif dets and self.unplaced_since is None:
             self.unplaced_since = time.monotonic()
-            log.info("robots %s have not sent their states yet: no new object for up to %.0f s", unplaced, self.s.fleet_wait_s)
-        may_add = self.unplaced_since is None or time.monotonic() - self.unplaced_since > self.s.fleet_wait_s
+            log.info(
+                "robots %s have not sent their states yet: no new object for up to %.0f s",
+                unplaced,
+                self.s.fleet_wait_s,
+            )
+        may_add = (
+            self.unplaced_since is None
+            or time.monotonic() - self.unplaced_since > self.s.fleet_wait_s
+        )
         groups: list[list[ObjectDetection]] = []
         for d in sorted(dets, key=lambda d: -d.quality):
             for g in groups:
@@ -794,22 +948,35 @@ class Coordinator:
                 continue
             match = None
             for name, obj in self.objects.items():
-                if np.linalg.norm(obj.fused.position[:2] - fused.position[:2]) < self.s.association_radius_m:
+                if (
+                    np.linalg.norm(obj.fused.position[:2] - fused.position[:2])
+                    < self.s.association_radius_m
+                ):
                     match = name
                     break
             # Objects carried by robots move: track by nearest position. A new object needs a
             # confident estimate (a wall fragment or a single face seen once is not one).
-            if match is None and (fused.quality < self.s.perception_min_quality or not may_add
-                                  or float(fused.size[0]) > self.s.object_max_length_m):  # fmt: skip
+            if match is None and (
+                fused.quality < self.s.perception_min_quality
+                or not may_add
+                or float(fused.size[0]) > self.s.object_max_length_m
+            ):
                 continue
             if match is None:
                 match = next(f"box{k}" for k in itertools.count(1) if f"box{k}" not in self.objects)
                 self.objects[match] = TrackedObject(match, fused, now)
-                log.info("new object %s at %s size %s", match, np.round(fused.position, 3).tolist(), np.round(fused.size, 3).tolist())
+                log.info(
+                    "new object %s at %s size %s",
+                    match,
+                    np.round(fused.position, 3).tolist(),
+                    np.round(fused.size, 3).tolist(),
+                )
             else:
                 self.objects[match] = TrackedObject(match, fused, self.objects[match].first_seen)
 
-    def _object_estimate(self, object_id: str, now: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    def _object_estimate(
+        self, object_id: str, now: float
+    ) -> tuple[np.ndarray, np.ndarray, float, float] | None:
         """(T_world_obj (4,4), size (3,), quality, stamp) or None."""
         if self.s.oracle:
             with self.lock:
@@ -824,7 +991,9 @@ class Coordinator:
                     size = np.asarray(o.size, float)
                     if size[1] > size[0]:
                         size = size[[1, 0, 2]]
-                        T = planar_pose(float(T[0, 3]), float(T[1, 3]), yaw + math.pi / 2, float(T[2, 3]))
+                        T = planar_pose(
+                            float(T[0, 3]), float(T[1, 3]), yaw + math.pi / 2, float(T[2, 3])
+                        )
                     return T, size, 1.0, truth.stamp
             return None
         obj = self.objects.get(object_id)
@@ -837,16 +1006,26 @@ class Coordinator:
         """Why an object is not (yet) perceived well enough: its fused estimate's quality, age,
         the robots behind it and the detections fusion dropped, and the robots that see it."""
         if self.s.oracle:
-            return "ground truth: no such object" if self._object_estimate(object_id, now) is None else "ground truth"
+            return (
+                "ground truth: no such object"
+                if self._object_estimate(object_id, now) is None
+                else "ground truth"
+            )
         obj = self.objects.get(object_id)
         if obj is None:
             return f"objects: {sorted(self.objects)}"
         f = obj.fused
         dropped = "; ".join(f"{r}: {why}" for r, why in f.rejected) or "none"
         with self.lock:
-            capable = sorted(r for r, e in self.robots.items() if e.alive and e.state is not None and e.state.mode != "fault")
-        return (f"fused quality {f.quality:.2f} of at least {self.s.perception_min_quality}, {f.age_s(now):.1f} s old, "
-                f"from {', '.join(f.robot_ids) or 'no robot'}; dropped: {dropped}; robots up: {capable}")
+            capable = sorted(
+                r
+                for r, e in self.robots.items()
+                if e.alive and e.state is not None and e.state.mode != "fault"
+            )
+        return (
+            f"fused quality {f.quality:.2f} of at least {self.s.perception_min_quality}, {f.age_s(now):.1f} s old, "
+            f"from {', '.join(f.robot_ids) or 'no robot'}; dropped: {dropped}; robots up: {capable}"
+        )
 
     # --- the loop --------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -875,12 +1054,18 @@ class Coordinator:
             ready = len(self._capable(runner.spec, set())) >= 2
             if not ready and now - runner.stage_since <= self.s.perception_timeout_s:
                 return  # a robot in a passing fault (a late driver state): wait for it
-            if est is not None and est[2] >= self.s.perception_min_quality and now - runner.stage_since >= self.s.perception_settle_s:
+            if (
+                est is not None
+                and est[2] >= self.s.perception_min_quality
+                and now - runner.stage_since >= self.s.perception_settle_s
+            ):
                 runner.stage, runner.stage_since = "negotiate", now
                 self._negotiate(runner, now, est)
             elif now - runner.stage_since > self.s.perception_timeout_s:
-                raise ComanipError(f"object {runner.spec.object_id!r} not perceived within "
-                                   f"{self.s.perception_timeout_s:.0f} s ({self._perception_summary(runner.spec.object_id, now)})")  # fmt: skip
+                raise ComanipError(
+                    f"object {runner.spec.object_id!r} not perceived within "
+                    f"{self.s.perception_timeout_s:.0f} s ({self._perception_summary(runner.spec.object_id, now)})"
+                )
             return
         if runner.stage == "restore":
             self._restore(runner, now)
@@ -895,7 +1080,10 @@ class Coordinator:
             return
         if runner.state.phase == Phase.PRE_GRASP:  # the approach ends short of the pre-grasps
             self._note_arrivals(runner, obs, now)
-        if runner.state.phase == Phase.GRASP and now - runner.state.entered_at < self.s.squeeze_dwell_s:
+        if (
+            runner.state.phase == Phase.GRASP
+            and now - runner.state.entered_at < self.s.squeeze_dwell_s
+        ):
             # Let the squeeze build up before anything is asked of it; a robot lost meanwhile
             # still holds the task at once.
             res = phases.check_robots(runner.plan, runner.state, obs, self.phase_cfg)
@@ -908,7 +1096,9 @@ class Coordinator:
         self._apply(runner, res, now)
         self._progress(runner, obs, res.metrics, now)
 
-    def _note_arrivals(self, runner: TaskRunner, obs: Observations | None, now: float, at_grasp: bool = False) -> None:
+    def _note_arrivals(
+        self, runner: TaskRunner, obs: Observations | None, now: float, at_grasp: bool = False
+    ) -> None:
         """A robot arrives at its pre-grasp when its end effector first comes within the fine
         tolerance of it (the pre-grasp phase's own criterion; the coarse one says little), and
         not before the end of the timed profile that takes every robot there together
@@ -923,7 +1113,10 @@ class Coordinator:
             o = obs.robots.get(rid) if obs is not None else None
             if rid in runner.arrivals or o is None or goal.kind != "ee" or goal.ee_pose.size != 7:
                 continue
-            if o.stamp >= goal.arrive_at and float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= tol:
+            if (
+                o.stamp >= goal.arrive_at
+                and float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= tol
+            ):
                 runner.arrivals[rid] = o.stamp
         if at_grasp:
             for rid in runner.plan.robots:
@@ -933,11 +1126,20 @@ class Coordinator:
             times = [runner.arrivals[r] for r in runner.plan.robots]
             data = {f"arrival_{r}": runner.arrivals[r] for r in runner.plan.robots}
             data["arrival_spread_s"] = max(times) - min(times)
-            scheduled = [g.arrive_at for r, g in runner.last_goals.items() if r in runner.plan.robots and g.kind == "ee"]
+            scheduled = [
+                g.arrive_at
+                for r, g in runner.last_goals.items()
+                if r in runner.plan.robots and g.kind == "ee"
+            ]
             if scheduled:
                 data["arrive_at"] = max(scheduled)
-            self._event(runner.record.task_id, "arrived", runner.state.phase.value if runner.state else "",
-                        "every robot at its pre-grasp", data)  # fmt: skip
+            self._event(
+                runner.record.task_id,
+                "arrived",
+                runner.state.phase.value if runner.state else "",
+                "every robot at its pre-grasp",
+                data,
+            )
 
     def _apply(self, runner: TaskRunner, res: phases.StepResult, now: float) -> None:
         runner.state = res.state
@@ -945,7 +1147,9 @@ class Coordinator:
         for tr in res.transitions:
             status_phase = tr.to_phase
             self.store.record_phase(tid, status_phase, tr.stamp, tr.reason)
-            kind = {"held": "held", "failed": "failed", "done": "done"}.get(tr.to_phase.value, "phase")
+            kind = {"held": "held", "failed": "failed", "done": "done"}.get(
+                tr.to_phase.value, "phase"
+            )
             if tr.from_phase == Phase.HELD and tr.to_phase not in (Phase.FAILED, Phase.DONE):
                 kind = "resumed"
             if tr.from_phase == Phase.HELD:
@@ -965,7 +1169,9 @@ class Coordinator:
         if status == "cancelled":
             self.store.cancel(tid, self.now(), reason)
         else:
-            self.store.record_phase(tid, Phase.FAILED if status == "failed" else Phase.DONE, self.now(), reason)
+            self.store.record_phase(
+                tid, Phase.FAILED if status == "failed" else Phase.DONE, self.now(), reason
+            )
         runner.stage = "finished"
         self._event(tid, status, status if status != "cancelled" else "", reason)
         with self.lock:
@@ -988,29 +1194,49 @@ class Coordinator:
             if model is None or st.q.shape != (model.nq,):
                 continue
             robs[rid] = RobotObservation(
-                robot_id=rid, stamp=st.stamp, ee_pose=model.fk(st.q), gripper_position_rad=st.gripper_position_rad,
-                gripper_effort=st.gripper_effort, mode=st.mode, fault_reason=st.fault_reason, ee_force_n=st.ee_force_n,
+                robot_id=rid,
+                stamp=st.stamp,
+                ee_pose=model.fk(st.q),
+                gripper_position_rad=st.gripper_position_rad,
+                gripper_effort=st.gripper_effort,
+                mode=st.mode,
+                fault_reason=st.fault_reason,
+                ee_force_n=st.ee_force_n,
                 reached_tau=None,
-            )  # fmt: skip
+            )
         est = self._object_estimate(runner.spec.object_id, now)
-        if est is not None and runner.state is not None and runner.state.phase in (Phase.LIFT, Phase.PLACE) and not self.s.oracle:
+        if (
+            est is not None
+            and runner.state is not None
+            and runner.state.phase in (Phase.LIFT, Phase.PLACE)
+            and not self.s.oracle
+        ):
             # A 16-beam lidar places a box's top and bottom edges only to a beam spacing (7 cm
             # at 2 m): the height of a held box comes from the grippers holding it (contact).
             est = None
-        if est is not None and runner.state is not None and runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP):
+        if (
+            est is not None
+            and runner.state is not None
+            and runner.state.phase in (Phase.APPROACH, Phase.PRE_GRASP)
+        ):
             # Before the grasp the box stands still: take small corrections from confident
             # estimates, not jumps (a robot's arm near the box can pull a view off it).
             moved = float(np.linalg.norm(est[0][:2, 3] - runner.state.T_world_obj[:2, 3]))
             if est[2] < self.s.perception_min_quality or moved > self.s.approach_max_correction_m:
                 est = None
         with self.lock:
-            heard = max([self.sim_time if self.sim_time is not None else -math.inf]
-                        + [e.state.stamp for e in self.robots.values() if e.state is not None])  # fmt: skip
+            heard = max(
+                [self.sim_time if self.sim_time is not None else -math.inf]
+                + [e.state.stamp for e in self.robots.values() if e.state is not None]
+            )
         return Observations(
-            now=now, robots=robs, object_pose=est[0] if est else None,
-            object_stamp=est[3] if est else -math.inf, lost=frozenset(lost),
+            now=now,
+            robots=robs,
+            object_pose=est[0] if est else None,
+            object_stamp=est[3] if est else -math.inf,
+            lost=frozenset(lost),
             heard_s=heard if math.isfinite(heard) else None,
-        )  # fmt: skip
+        )
 
     def _model(self, rid: str, variant: str) -> RobotModel | None:
         if variant != "arm":
@@ -1019,8 +1245,14 @@ class Coordinator:
             self.models[rid] = load_robot("dingo_gen3lite", mount=self.s.mounts.get(rid))
         return self.models[rid]
 
-    def _progress(self, runner: TaskRunner, obs: Observations, metrics: Mapping[str, float], now: float) -> None:
-        if now - runner.last_progress < 1.0 / self.s.progress_hz or runner.plan is None or runner.state is None:
+    def _progress(
+        self, runner: TaskRunner, obs: Observations, metrics: Mapping[str, float], now: float
+    ) -> None:
+        if (
+            now - runner.last_progress < 1.0 / self.s.progress_hz
+            or runner.plan is None
+            or runner.state is None
+        ):
             return
         runner.last_progress = now
         data: dict[str, float] = {k: float(v) for k, v in metrics.items()}
@@ -1039,26 +1271,52 @@ class Coordinator:
             # While the box is off the floor (the squeeze before it closes the grasp in).
             a, b = runner.plan.robots[:2]
             if a in obs.robots and b in obs.robots:
-                data["inter_grasp_m"] = inter_grasp_distance(obs.robots[a].ee_pose, obs.robots[b].ee_pose)
+                data["inter_grasp_m"] = inter_grasp_distance(
+                    obs.robots[a].ee_pose, obs.robots[b].ee_pose
+                )
         if obs.object_pose is not None:
-            data["object_x"], data["object_y"] = float(obs.object_pose[0, 3]), float(obs.object_pose[1, 3])
+            data["object_x"], data["object_y"] = (
+                float(obs.object_pose[0, 3]),
+                float(obs.object_pose[1, 3]),
+            )
             data["object_z"] = float(obs.object_pose[2, 3])
         self._event(runner.record.task_id, "progress", runner.state.phase.value, "", data)
 
     # --- negotiation -----------------------------------------------------------------------
     def _capable(self, spec: TaskSpec, exclude: set[str]) -> list[str]:
         with self.lock:
-            busy = {r for run in self.runners.values() if run.plan is not None for r in run.plan.robots}
+            busy = {
+                r for run in self.runners.values() if run.plan is not None for r in run.plan.robots
+            }
             return sorted(
-                r for r, e in self.robots.items()
-                if e.alive and e.state is not None and e.state.variant == "arm" and e.state.mode != "fault"
-                and r not in busy and r not in exclude and (not spec.robots or r in spec.robots)
-            )  # fmt: skip
+                r
+                for r, e in self.robots.items()
+                if e.alive
+                and e.state is not None
+                and e.state.variant == "arm"
+                and e.state.mode != "fault"
+                and r not in busy
+                and r not in exclude
+                and (not spec.robots or r in spec.robots)
+            )
 
-    def _bids(self, robot_ids: list[str], poses: np.ndarray, T_obj: np.ndarray, size: np.ndarray, req_id: str) -> dict[str, BidReply]:
+    def _bids(
+        self,
+        robot_ids: list[str],
+        poses: np.ndarray,
+        T_obj: np.ndarray,
+        size: np.ndarray,
+        req_id: str,
+    ) -> dict[str, BidReply]:
         yaw = math.atan2(T_obj[1, 0], T_obj[0, 0])
-        req = BidRequest(request_id=req_id, poses=poses, object_position=T_obj[:3, 3].copy(), object_yaw=yaw,
-                         object_size=size, stamp=max(self.now(), 0.0))  # fmt: skip
+        req = BidRequest(
+            request_id=req_id,
+            poses=poses,
+            object_position=T_obj[:3, 3].copy(),
+            object_yaw=yaw,
+            object_size=size,
+            stamp=max(self.now(), 0.0),
+        )
         payload = encode(req)
         replies: dict[str, BidReply] = {}
         done = threading.Condition()
@@ -1070,24 +1328,37 @@ class Coordinator:
                 try:
                     msg = decode(BidReply, reply.ok.payload.to_bytes())
                 except Exception:
-                    self.rejects.reject(self.keys.robot_bid(rid), "bad_reply", "bid reply not valid")
+                    self.rejects.reject(
+                        self.keys.robot_bid(rid), "bad_reply", "bid reply not valid"
+                    )
                     return
                 if msg.robot_id == rid and msg.request_id == req_id:
                     with done:
                         replies[rid] = msg
                         done.notify_all()
+
             return on_reply
 
         for rid in robot_ids:
-            self.session.get(self.keys.robot_bid(rid), handler=collect(rid), payload=payload, timeout=self.s.bid_timeout_s)
+            self.session.get(
+                self.keys.robot_bid(rid),
+                handler=collect(rid),
+                payload=payload,
+                timeout=self.s.bid_timeout_s,
+            )
         deadline = time.monotonic() + self.s.bid_timeout_s
         with done:
             while len(replies) < len(robot_ids) and time.monotonic() < deadline:
                 done.wait(0.1)
         return dict(replies)
 
-    def _negotiate(self, runner: TaskRunner, now: float, est: tuple[np.ndarray, np.ndarray, float, float],
-                   exclude: set[str] | None = None) -> None:  # fmt: skip
+    def _negotiate(
+        self,
+        runner: TaskRunner,
+        now: float,
+        est: tuple[np.ndarray, np.ndarray, float, float],
+        exclude: set[str] | None = None,
+    ) -> None:
         T_obj, size, quality, _ = est
         spec, tid = runner.spec, runner.record.task_id
         robots = self._capable(spec, exclude or set())
@@ -1100,7 +1371,11 @@ class Coordinator:
             # Nobody answered at all: no evidence that the grasps are out of reach (agents just
             # started, a loaded machine). Ask again from the next tick, MAX_BID_RETRIES times;
             # then the task fails as infeasible.
-            log.warning("task %s: no robot answered the bids within %.0f s; asking again", tid, self.s.bid_timeout_s)
+            log.warning(
+                "task %s: no robot answered the bids within %.0f s; asking again",
+                tid,
+                self.s.bid_timeout_s,
+            )
             runner.stage = "perceive"
             runner.bid_retries += 1
             return
@@ -1108,44 +1383,98 @@ class Coordinator:
         try:
             assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, index))
         except InfeasibleAssignmentError as exc:
-            reasons = "; ".join(f"{r}: {', '.join(sorted(set(replies[r].reasons)) or ['ok'])}" for r in replies)
-            raise ComanipError(f"no feasible assignment ({exc}); bids: {reasons or 'none answered'}") from None
+            reasons = "; ".join(
+                f"{r}: {', '.join(sorted(set(replies[r].reasons)) or ['ok'])}" for r in replies
+            )
+            raise ComanipError(
+                f"no feasible assignment ({exc}); bids: {reasons or 'none answered'}"
+            ) from None
         team = assignment.team(tid)
         cand: GraspCandidate = candidates[team.candidate]
         for g, rid in enumerate(team.robots):
             col = index.index((team.candidate, g))
             runner.base_targets[rid] = [float(v) for v in replies[rid].q[col][:3]]
         self._check_goal_clear(spec, team.robots, T_obj, size, runner.base_targets)
-        runner.candidate, runner.size = team.candidate, (float(size[0]), float(size[1]), float(size[2]))
-        runner.plan = CarryPlan(tid, spec.strategy, tuple(team.robots), tuple(cand.grasps), T_obj, np.asarray(spec.goal, float))
-        runner.schedule, ev = commit_schedule(tid, dict(zip(team.robots, team.eta_s, strict=True)), now, self.sched_cfg)
+        runner.candidate, runner.size = (
+            team.candidate,
+            (float(size[0]), float(size[1]), float(size[2])),
+        )
+        runner.plan = CarryPlan(
+            tid,
+            spec.strategy,
+            tuple(team.robots),
+            tuple(cand.grasps),
+            T_obj,
+            np.asarray(spec.goal, float),
+        )
+        runner.schedule, ev = commit_schedule(
+            tid, dict(zip(team.robots, team.eta_s, strict=True)), now, self.sched_cfg
+        )
         self._save_plan(runner, now)
-        data: dict[str, float] = {"makespan_s": assignment.makespan_s, "arrive_at": runner.schedule.arrive_at,
-                                  "perception_quality": quality}  # fmt: skip
+        data: dict[str, float] = {
+            "makespan_s": assignment.makespan_s,
+            "arrive_at": runner.schedule.arrive_at,
+            "perception_quality": quality,
+        }
         for rid, wg in zip(team.robots, cand.in_world(T_obj), strict=True):
-            data[f"{rid}_grasp_x"], data[f"{rid}_grasp_y"] = float(wg.contact_world[0]), float(wg.contact_world[1])
-        self._event(tid, "assigned", "approach", f"{cand.name}: " + ", ".join(
-            f"{r} -> {g.name} (ETA {e:.1f} s)" for r, g, e in zip(team.robots, cand.grasps, team.eta_s, strict=True)), data)  # fmt: skip
-        self._event(tid, "replan", "approach", ev.reason, {"arrive_at": ev.new_arrive_at, "revision": ev.revision})
+            data[f"{rid}_grasp_x"], data[f"{rid}_grasp_y"] = (
+                float(wg.contact_world[0]),
+                float(wg.contact_world[1]),
+            )
+        self._event(
+            tid,
+            "assigned",
+            "approach",
+            f"{cand.name}: "
+            + ", ".join(
+                f"{r} -> {g.name} (ETA {e:.1f} s)"
+                for r, g, e in zip(team.robots, cand.grasps, team.eta_s, strict=True)
+            ),
+            data,
+        )
+        self._event(
+            tid,
+            "replan",
+            "approach",
+            ev.reason,
+            {"arrive_at": ev.new_arrive_at, "revision": ev.revision},
+        )
         res = phases.start_task(runner.plan, now, runner.schedule.arrive_at, self.phase_cfg)
         runner.stage = "run"
         self._apply(runner, res, now)
 
-    def _check_goal_clear(self, spec: TaskSpec, team: tuple[str, ...] | list[str], T_obj: np.ndarray,
-                          size: np.ndarray, base_targets: Mapping[str, list[float]]) -> None:  # fmt: skip
+    def _check_goal_clear(
+        self,
+        spec: TaskSpec,
+        team: tuple[str, ...] | list[str],
+        T_obj: np.ndarray,
+        size: np.ndarray,
+        base_targets: Mapping[str, list[float]],
+    ) -> None:
         """Fail a carry that would end with its box or its robots on a robot outside the team (a
         sensors robot parked by the goal): the carriers would push against it until the carry's
         timeout."""
         x, y, yaw = (float(v) for v in spec.goal)
         G = planar_pose(x, y, yaw, float(T_obj[2, 3])) @ np.linalg.inv(T_obj)
         with self.lock:
-            others = {r: e.state for r, e in self.robots.items() if r not in team and e.alive and e.state is not None}
+            others = {
+                r: e.state
+                for r, e in self.robots.items()
+                if r not in team and e.alive and e.state is not None
+            }
         ends: list[tuple[str, tuple[float, float, float], tuple[float, float]]] = [
-            ("the box", (x, y, yaw), (float(size[0]) / 2, float(size[1]) / 2))]
+            ("the box", (x, y, yaw), (float(size[0]) / 2, float(size[1]) / 2))
+        ]
         for rid in team:
             bx, by, byaw = base_targets[rid]
             end = G @ planar_pose(bx, by, byaw, 0.0)
-            ends.append((rid, (float(end[0, 3]), float(end[1, 3]), math.atan2(end[1, 0], end[0, 0])), FOOTPRINT_HALF_M))
+            ends.append(
+                (
+                    rid,
+                    (float(end[0, 3]), float(end[1, 3]), math.atan2(end[1, 0], end[0, 0])),
+                    FOOTPRINT_HALF_M,
+                )
+            )
         for who, pose, half in ends:
             for other, st in others.items():
                 gap = footprint_gap_m(pose, st.q[:3], half)
@@ -1160,17 +1489,28 @@ class Coordinator:
     def _save_plan(self, runner: TaskRunner, now: float) -> None:
         assert runner.plan is not None
         data = {
-            "robots": list(runner.plan.robots), "candidate": runner.candidate, "size": list(runner.size),
-            "T_world_obj": np.asarray(runner.plan.T_world_obj).tolist(), "strategy": runner.plan.strategy,
+            "robots": list(runner.plan.robots),
+            "candidate": runner.candidate,
+            "size": list(runner.size),
+            "T_world_obj": np.asarray(runner.plan.T_world_obj).tolist(),
+            "strategy": runner.plan.strategy,
             "base_targets": runner.base_targets,
-        }  # fmt: skip
+        }
         runner.record = self.store.update_data(runner.record.task_id, data, now)
 
-    def _plan_from_data(self, tid: str, spec: TaskSpec, data: Mapping[str, Any]) -> tuple[CarryPlan, tuple[float, float, float], int]:
+    def _plan_from_data(
+        self, tid: str, spec: TaskSpec, data: Mapping[str, Any]
+    ) -> tuple[CarryPlan, tuple[float, float, float], int]:
         size = tuple(float(v) for v in data["size"])
         cand = plan_grasps(np.array(size), str(data["strategy"]))[int(data["candidate"])]
-        plan = CarryPlan(tid, str(data["strategy"]), tuple(data["robots"]), tuple(cand.grasps),  # type: ignore[arg-type]
-                         np.asarray(data["T_world_obj"], float), np.asarray(spec.goal, float))  # fmt: skip
+        plan = CarryPlan(
+            tid,
+            str(data["strategy"]),
+            tuple(data["robots"]),
+            tuple(cand.grasps),  # type: ignore[arg-type]
+            np.asarray(data["T_world_obj"], float),
+            np.asarray(spec.goal, float),
+        )
         return plan, size, int(data["candidate"])  # type: ignore[return-value]
 
     def _restore(self, runner: TaskRunner, now: float) -> None:
@@ -1190,11 +1530,20 @@ class Coordinator:
     def _on_plan_update(self, plan: Plan) -> None:
         t_rx = time.perf_counter()
         with self.lock:
-            runners = [r for r in self.runners.values() if r.stage == "run" and r.plan is not None and plan.robot_id in r.plan.robots]
+            runners = [
+                r
+                for r in self.runners.values()
+                if r.stage == "run" and r.plan is not None and plan.robot_id in r.plan.robots
+            ]
         for runner in runners:
             with runner.lock:
                 st = runner.state
-                if st is None or st.phase != Phase.APPROACH or runner.schedule is None or runner.plan is None:
+                if (
+                    st is None
+                    or st.phase != Phase.APPROACH
+                    or runner.schedule is None
+                    or runner.plan is None
+                ):
                     continue
                 goal = runner.last_goals.get(plan.robot_id)
                 if goal is None or plan.goal_id != goal.goal_id or plan.goal_reached:
@@ -1206,24 +1555,46 @@ class Coordinator:
                 res = phases.retime(runner.plan, st, runner.schedule.arrive_at, now, self.phase_cfg)
                 self._apply(runner, res, now)
                 # resync_ms: from receiving the slipping Plan to the re-timed goals being sent.
-                self._event(runner.record.task_id, "replan", "approach", ev.reason,
-                            {"arrive_at": ev.new_arrive_at, "shift_s": ev.shift_s, "revision": ev.revision,
-                             "resync_ms": (time.perf_counter() - t_rx) * 1e3})  # fmt: skip
+                self._event(
+                    runner.record.task_id,
+                    "replan",
+                    "approach",
+                    ev.reason,
+                    {
+                        "arrive_at": ev.new_arrive_at,
+                        "shift_s": ev.shift_s,
+                        "revision": ev.revision,
+                        "resync_ms": (time.perf_counter() - t_rx) * 1e3,
+                    },
+                )
 
     def _handle_hold(self, runner: TaskRunner, obs: Observations, now: float) -> None:
         assert runner.plan is not None and runner.state is not None
         st = runner.state
         held_from = st.held_from or Phase.APPROACH
-        bad = [r for r in runner.plan.robots if r in obs.lost or (r in obs.robots and obs.robots[r].mode == "fault")]
+        bad = [
+            r
+            for r in runner.plan.robots
+            if r in obs.lost or (r in obs.robots and obs.robots[r].mode == "fault")
+        ]
         cause = _hold_cause(runner.plan.robots, obs)
         if cause and cause != runner.hold_cause:
             # The cause of a hold can change under it (a robot in a passing fault is then
             # killed): say so, or the operator keeps reading the first reason.
             if runner.hold_cause is not None:
-                self._event(runner.record.task_id, "held", Phase.HELD.value, f"{cause} (was: {runner.hold_cause})")
+                self._event(
+                    runner.record.task_id,
+                    "held",
+                    Phase.HELD.value,
+                    f"{cause} (was: {runner.hold_cause})",
+                )
             runner.hold_cause = cause
         if not bad and len(obs.robots) == len(runner.plan.robots):
-            arrive = max(runner.schedule.arrive_at, now + 1.0) if runner.schedule is not None else now + 2.0
+            arrive = (
+                max(runner.schedule.arrive_at, now + 1.0)
+                if runner.schedule is not None
+                else now + 2.0
+            )
             res = phases.resume_hold(runner.plan, st, now, arrive, "robots back", self.phase_cfg)
             self._apply(runner, res, now)
             return
@@ -1231,8 +1602,18 @@ class Coordinator:
             # The box is in the partners' hands: no new robot can take over mid-grasp. The
             # partners hold; the lost robot has lost_grace_s to come back.
             if now - st.entered_at > self.s.lost_grace_s:
-                self._apply(runner, phases.fail(runner.plan, st, now, f"robots {bad} did not come back within "
-                            f"{self.s.lost_grace_s:.0f} s while the box was held", self.phase_cfg), now)  # fmt: skip
+                self._apply(
+                    runner,
+                    phases.fail(
+                        runner.plan,
+                        st,
+                        now,
+                        f"robots {bad} did not come back within "
+                        f"{self.s.lost_grace_s:.0f} s while the box was held",
+                        self.phase_cfg,
+                    ),
+                    now,
+                )
             return
         # Before the grasp: a robot in fault may recover (its watchdog clears when the cause
         # does): wait for it up to lost_grace_s. A robot whose liveliness is gone is replaced by
@@ -1240,8 +1621,17 @@ class Coordinator:
         lost_ids = [r for r in runner.plan.robots if r in obs.lost or r not in obs.robots]
         if not lost_ids:
             if now - st.entered_at > self.s.lost_grace_s:
-                self._apply(runner, phases.fail(runner.plan, st, now, f"robots {bad} stayed in fault for "
-                            f"{self.s.lost_grace_s:.0f} s", self.phase_cfg), now)  # fmt: skip
+                self._apply(
+                    runner,
+                    phases.fail(
+                        runner.plan,
+                        st,
+                        now,
+                        f"robots {bad} stayed in fault for {self.s.lost_grace_s:.0f} s",
+                        self.phase_cfg,
+                    ),
+                    now,
+                )
             return
         lost = lost_ids[0]
         spares = self._capable(runner.spec, set(runner.plan.robots))
@@ -1249,24 +1639,64 @@ class Coordinator:
             # Nobody can take over: the partners hold and the lost robot has lost_grace_s to
             # come back (a partition heals, a crashed agent is restarted), as when the box is held.
             if now - st.entered_at > self.s.lost_grace_s:
-                self._apply(runner, phases.fail(runner.plan, st, now, f"robot {lost} lost and no spare capable robot; it did not "
-                            f"come back within {self.s.lost_grace_s:.0f} s", self.phase_cfg), now)  # fmt: skip
+                self._apply(
+                    runner,
+                    phases.fail(
+                        runner.plan,
+                        st,
+                        now,
+                        f"robot {lost} lost and no spare capable robot; it did not "
+                        f"come back within {self.s.lost_grace_s:.0f} s",
+                        self.phase_cfg,
+                    ),
+                    now,
+                )
             return
         grasp = runner.plan.grasp_of(lost)
         T_obj = st.T_world_obj
-        pose = np.array([np.concatenate([(T_obj @ grasp.T_obj_pregrasp)[:3, 3], _quat(T_obj @ grasp.T_obj_pregrasp)])])
-        replies = self._bids(spares, pose, T_obj, np.array(runner.size), f"{runner.record.task_id}-spare")
-        best = min(((float(r.eta_s[0]), rid) for rid, r in replies.items() if bool(r.feasible[0])), default=None)
+        pose = np.array(
+            [
+                np.concatenate(
+                    [(T_obj @ grasp.T_obj_pregrasp)[:3, 3], _quat(T_obj @ grasp.T_obj_pregrasp)]
+                )
+            ]
+        )
+        replies = self._bids(
+            spares, pose, T_obj, np.array(runner.size), f"{runner.record.task_id}-spare"
+        )
+        best = min(
+            ((float(r.eta_s[0]), rid) for rid, r in replies.items() if bool(r.feasible[0])),
+            default=None,
+        )
         if best is None:
-            self._apply(runner, phases.fail(runner.plan, st, now, f"robot {lost} lost; no spare can reach its grasp", self.phase_cfg), now)
+            self._apply(
+                runner,
+                phases.fail(
+                    runner.plan,
+                    st,
+                    now,
+                    f"robot {lost} lost; no spare can reach its grasp",
+                    self.phase_cfg,
+                ),
+                now,
+            )
             return
         eta, spare = best
         assert runner.schedule is not None
         runner.schedule, ev = replace_robot(runner.schedule, lost, spare, eta, now, self.sched_cfg)
         runner.plan = runner.plan.with_robot(lost, spare)
         self._save_plan(runner, now)
-        self._event(runner.record.task_id, "replan", "held", ev.reason, {"arrive_at": ev.new_arrive_at})
-        res = phases.resume_hold(runner.plan, st, now, runner.schedule.arrive_at, f"{spare} replaces {lost}", self.phase_cfg)
+        self._event(
+            runner.record.task_id, "replan", "held", ev.reason, {"arrive_at": ev.new_arrive_at}
+        )
+        res = phases.resume_hold(
+            runner.plan,
+            st,
+            now,
+            runner.schedule.arrive_at,
+            f"{spare} replaces {lost}",
+            self.phase_cfg,
+        )
         self._apply(runner, res, now)
 
 
@@ -1287,7 +1717,9 @@ def _quat(T: np.ndarray) -> np.ndarray:
     return matrix_to_quat(T[:3, :3])
 
 
-def main(settings: CoordinatorSettings, zenoh_settings: ZenohSettings, stop_event: threading.Event | None = None) -> int:
+def main(
+    settings: CoordinatorSettings,
+    zenoh_settings: ZenohSettings,
+    stop_event: threading.Event | None = None,
+) -> int:
     return Coordinator(settings, zenoh_settings).run(stop_event)
-
-

@@ -455,7 +455,9 @@ def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseCo
     ph = state.phase
     ee = {r: np.asarray(obs.robots[r].ee_pose, dtype=float) for r in plan.robots}
     if ph in (Phase.APPROACH, Phase.RETREAT, Phase.PRE_GRASP):
-        tgt = _targets(plan, state.T_world_obj, "staging" if ph == Phase.APPROACH else "pregrasp", cfg)
+        tgt = _targets(
+            plan, state.T_world_obj, "staging" if ph == Phase.APPROACH else "pregrasp", cfg
+        )
         errs = {r: _pose_error(ee[r], tgt[r]) for r in plan.robots}
         if ph == Phase.PRE_GRASP:
             return _within(errs, cfg.fine_tolerance_m, cfg.fine_tolerance_rad, "pre-grasp")
@@ -539,13 +541,21 @@ def _grasp_criterion(
         depth = plan.grasp_of(ra).squeeze_depth_m + plan.grasp_of(rb).squeeze_depth_m
         if closed < -cfg.grasp_width_tolerance_m:
             # Pads that stop short of the faces seen press on a box wider than it was seen.
-            return Criterion(False, f"{ra} and {rb} are {-closed:.3f} m short of their faces together")
+            return Criterion(
+                False, f"{ra} and {rb} are {-closed:.3f} m short of their faces together"
+            )
         if closed > depth + cfg.grasp_width_tolerance_m:
-            return Criterion(False, f"{ra} and {rb} closed in {closed:.3f} m past their faces: the box gave way "
-                                    f"or a pad slipped off it")  # fmt: skip
+            return Criterion(
+                False,
+                f"{ra} and {rb} closed in {closed:.3f} m past their faces: the box gave way "
+                f"or a pad slipped off it",
+            )
         if abs(shift) > cfg.grasp_shift_tolerance_m:
-            return Criterion(False, f"the box between {ra} and {rb} is {abs(shift):.3f} m from where it was seen "
-                                    f"(tolerance {cfg.grasp_shift_tolerance_m} m): it was pushed")  # fmt: skip
+            return Criterion(
+                False,
+                f"the box between {ra} and {rb} is {abs(shift):.3f} m from where it was seen "
+                f"(tolerance {cfg.grasp_shift_tolerance_m} m): it was pushed",
+            )
     if plan.strategy == "flat":
         for rid in plan.robots:
             pressing = obs.robots[rid].ee_force_n
@@ -808,16 +818,22 @@ def _enter(
     ):
         # The grasp as it closed is the stretch baseline: the pads settle wherever the box's
         # real faces are, a few millimetres from nominal.
-        new = replace(new, grip_distances=grasp_distances({r: obs.robots[r].ee_pose for r in plan.robots}))
+        new = replace(
+            new, grip_distances=grasp_distances({r: obs.robots[r].ee_pose for r in plan.robots})
+        )
         if plan.strategy == "flat":
             # Pads pressing with unequal forces push the box towards the weaker one, and it
             # gives way: from the lift on, every robot presses with what the weakest one
             # reported (each arm adds to holding itself up only what its joints have left).
             weakest = min(obs.robots[r].ee_force_n for r in plan.robots)
-            new = replace(new, squeeze_n=float(np.clip(weakest, cfg.squeeze_min_force_n, cfg.squeeze_force_n)))
+            new = replace(
+                new, squeeze_n=float(np.clip(weakest, cfg.squeeze_min_force_n, cfg.squeeze_force_n))
+            )
     # A new carry trajectory when the lift starts from the grasp, or when there is none (a
     # restart); a hold that interrupted the carry resumes along the same one, where it was.
-    if (phase == Phase.LIFT and state.phase != Phase.HELD) or (phase in CARRYING and state.carry is None):
+    if (phase == Phase.LIFT and state.phase != Phase.HELD) or (
+        phase in CARRYING and state.carry is None
+    ):
         T = (
             _object_estimate(plan, obs, cfg, state.T_world_obj, in_hand=True)[0]
             if obs is not None
@@ -834,7 +850,11 @@ def _enter(
         new = replace(new, carry=traj, tau=0.0, T_world_obj=T)
     if phase == Phase.RELEASE and state.carry is not None:
         x, y, z, yaw = state.carry.xyz_yaw(state.carry.duration_s)
-        if state.touchdown_since is not None and obs is not None and all(r in obs.robots for r in plan.robots):
+        if (
+            state.touchdown_since is not None
+            and obs is not None
+            and all(r in obs.robots for r in plan.robots)
+        ):
             # Put down early (the floor stopped it): the box is where the pads hold it.
             new = replace(new, T_world_obj=_from_contact(plan, obs))
         else:
@@ -1046,7 +1066,11 @@ def step(
             since, z0 = state.touchdown_since, state.touchdown_z
             if above < cfg.touchdown_m or lowest < -cfg.touchdown_below_m:
                 since, z0 = None, None
-            elif since is None or z0 is None or any(z0[r] - z[r] > cfg.touchdown_still_m for r in plan.robots):
+            elif (
+                since is None
+                or z0 is None
+                or any(z0[r] - z[r] > cfg.touchdown_still_m for r in plan.robots)
+            ):
                 since, z0 = now, z  # above the reference, and (again) standing still from now
             state = replace(state, touchdown_since=since, touchdown_z=z0)
             metrics["touchdown_above_m"] = above

@@ -40,7 +40,9 @@ def query_tasks(session: Any, keys: Keys, req: TaskRequest, timeout_s: float = 2
         except MessageError as exc:
             raise ComanipError(f"the coordinator's reply is not valid: {exc}") from None
     raise ComanipError(
-        "no coordinator answered on " + keys.coordinator_tasks + " (is `comanip coordinator` running "
+        "no coordinator answered on "
+        + keys.coordinator_tasks
+        + " (is `comanip coordinator` running "
         "and reachable with these Zenoh flags?)"
     )
 
@@ -57,8 +59,10 @@ def _parse_goal(text: str) -> np.ndarray:
 
 def _describe(t: TaskInfo) -> str:
     g = t.spec.goal
-    line = (f"{t.task_id}  {t.status:<9} phase {t.phase or '-':<10} object {t.spec.object_id} -> "
-            f"({g[0]:.2f}, {g[1]:.2f}, {g[2]:.2f})  {t.spec.strategy}  robots {','.join(t.robots) or '-'}")  # fmt: skip
+    line = (
+        f"{t.task_id}  {t.status:<9} phase {t.phase or '-':<10} object {t.spec.object_id} -> "
+        f"({g[0]:.2f}, {g[1]:.2f}, {g[2]:.2f})  {t.spec.strategy}  robots {','.join(t.robots) or '-'}"
+    )
     if t.failure_reason:
         line += f"\n    reason: {t.failure_reason}"
     return line
@@ -78,17 +82,23 @@ def _wait_for_coordinator(session: Any, keys: Keys, timeout_s: float) -> None:
     """Zenoh needs a moment to learn of the queryable after the session opens: wait for the
     coordinator's liveliness token."""
     seen = threading.Event()
-    sub = session.liveliness().declare_subscriber(keys.coordinator_alive, lambda s: seen.set(), history=True)
+    sub = session.liveliness().declare_subscriber(
+        keys.coordinator_alive, lambda s: seen.set(), history=True
+    )
     try:
         if not seen.wait(timeout_s):
-            raise ComanipError(f"no coordinator is alive on fleet {keys.fleet!r} (waited {timeout_s:.0f} s)")
+            raise ComanipError(
+                f"no coordinator is alive on fleet {keys.fleet!r} (waited {timeout_s:.0f} s)"
+            )
     finally:
         sub.undeclare()
 
 
 def _cmd_carry(args: argparse.Namespace) -> int:
     robots = [r for r in (args.robots or "").split(",") if r]
-    spec = TaskSpec(object_id=args.object, goal=_parse_goal(args.to), strategy=args.strategy, robots=robots)
+    spec = TaskSpec(
+        object_id=args.object, goal=_parse_goal(args.to), strategy=args.strategy, robots=robots
+    )
     session, keys = _open(args)
     with session:
         _wait_for_coordinator(session, keys, args.timeout)
@@ -97,7 +107,11 @@ def _cmd_carry(args: argparse.Namespace) -> int:
             print(f"comanip task carry: rejected: {reply.reason}", file=sys.stderr)
             return 2
         task = reply.tasks[0]
-        print(json.dumps({"task_id": task.task_id, "status": task.status}) if args.json else f"submitted {task.task_id}")
+        print(
+            json.dumps({"task_id": task.task_id, "status": task.status})
+            if args.json
+            else f"submitted {task.task_id}"
+        )
         if args.wait:
             return _watch(session, keys, task.task_id, args)
     return 0
@@ -134,7 +148,9 @@ def _cmd_show(args: argparse.Namespace) -> int:
     else:
         print(_describe(t))
         for h in t.history:
-            print(f"    {h.get('stamp', 0.0):8.2f} s  {h.get('phase', ''):<10} {h.get('reason', '')}")
+            print(
+                f"    {h.get('stamp', 0.0):8.2f} s  {h.get('phase', ''):<10} {h.get('reason', '')}"
+            )
     return 0
 
 
@@ -164,7 +180,9 @@ def _watch(session: Any, keys: Keys, task_id: str, args: argparse.Namespace) -> 
         if ev.phase:
             state["phase"] = ev.phase
         if not args.json:
-            print(f"\n{ev.stamp:8.2f} s  {ev.kind:<9} {ev.phase:<10} {ev.detail}", end="", flush=True)
+            print(
+                f"\n{ev.stamp:8.2f} s  {ev.kind:<9} {ev.phase:<10} {ev.detail}", end="", flush=True
+            )
         if ev.kind in TERMINAL:
             state["status"], state["reason"] = ev.kind, ev.detail
             done.set()
@@ -173,27 +191,43 @@ def _watch(session: Any, keys: Keys, task_id: str, args: argparse.Namespace) -> 
     deadline = time.monotonic() + args.watch_timeout
     try:
         while not done.wait(1.0):
-            reply = query_tasks(session, keys, TaskRequest(op="show", task_id=task_id), args.timeout)
+            reply = query_tasks(
+                session, keys, TaskRequest(op="show", task_id=task_id), args.timeout
+            )
             if not reply.ok:
                 print(f"comanip task watch: {reply.reason}", file=sys.stderr)
                 return 2
             t = reply.tasks[0]
             if t.status in TERMINAL:
-                state["status"], state["reason"], state["phase"] = t.status, t.failure_reason, t.phase
+                state["status"], state["reason"], state["phase"] = (
+                    t.status,
+                    t.failure_reason,
+                    t.phase,
+                )
                 break
             if sys.stdout.isatty() and not args.json:
                 extra = " ".join(f"{k}={v:.3f}" for k, v in sorted(state["data"].items())[:4])
-                print(f"\r[{state['t']:7.1f} s] {t.status} {t.phase:<10} {extra}", end="", flush=True)
+                print(
+                    f"\r[{state['t']:7.1f} s] {t.status} {t.phase:<10} {extra}", end="", flush=True
+                )
             if time.monotonic() > deadline:
-                print(f"\ncomanip task watch: task {task_id} still {t.status} after {args.watch_timeout:.0f} s", file=sys.stderr)
+                print(
+                    f"\ncomanip task watch: task {task_id} still {t.status} after {args.watch_timeout:.0f} s",
+                    file=sys.stderr,
+                )
                 return 3
     finally:
         sub.undeclare()
     ok = state["status"] == "done"
     if args.json:
-        print(json.dumps({"task_id": task_id, "status": state["status"], "reason": state["reason"]}))
+        print(
+            json.dumps({"task_id": task_id, "status": state["status"], "reason": state["reason"]})
+        )
     else:
-        print(f"\ntask {task_id}: {state['status']}" + (f" ({state['reason']})" if state["reason"] else ""))
+        print(
+            f"\ntask {task_id}: {state['status']}"
+            + (f" ({state['reason']})" if state["reason"] else "")
+        )
     return 0 if ok else 1
 
 
@@ -209,11 +243,15 @@ def _cmd_fleet(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps([f.model_dump(mode="json") for f in reply.fleet]))
         return 0
-    print(f"{'robot':<8} {'alive':<6} {'variant':<8} {'mode':<9} {'x':>7} {'y':>7} {'yaw':>6}  task / fault")
+    print(
+        f"{'robot':<8} {'alive':<6} {'variant':<8} {'mode':<9} {'x':>7} {'y':>7} {'yaw':>6}  task / fault"
+    )
     for f in reply.fleet:
         x, y, yaw = (f.base_pose + [math.nan] * 3)[:3]
-        print(f"{f.robot_id:<8} {('yes' if f.alive else 'no'):<6} {f.variant:<8} {f.mode:<9} {x:7.2f} {y:7.2f} {yaw:6.2f}  "
-              f"{f.task_id or f.fault_reason}")  # fmt: skip
+        print(
+            f"{f.robot_id:<8} {('yes' if f.alive else 'no'):<6} {f.variant:<8} {f.mode:<9} {x:7.2f} {y:7.2f} {yaw:6.2f}  "
+            f"{f.task_id or f.fault_reason}"
+        )
     return 0
 
 
@@ -230,7 +268,9 @@ def register(sub: Any) -> None:
     carry.add_argument("--object", default="box1")
     carry.add_argument("--to", required=True, help="x,y,yaw [m, m, rad]")
     carry.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
-    carry.add_argument("--robots", help="comma-separated robot ids (default: the coordinator picks)")
+    carry.add_argument(
+        "--robots", help="comma-separated robot ids (default: the coordinator picks)"
+    )
     carry.add_argument("--wait", action="store_true", help="watch the task until it ends")
     carry.add_argument("--watch-timeout", type=float, default=600.0)
     common(carry)
@@ -238,9 +278,11 @@ def register(sub: Any) -> None:
     lst = tsub.add_parser("list", help="list tasks")
     common(lst)
     lst.set_defaults(func=_cmd_list)
-    for name, fn, helptext in (("show", _cmd_show, "show one task and its phase history"),
-                               ("cancel", _cmd_cancel, "cancel a task"),
-                               ("watch", _cmd_watch, "follow a task's phases until it ends")):  # fmt: skip
+    for name, fn, helptext in (
+        ("show", _cmd_show, "show one task and its phase history"),
+        ("cancel", _cmd_cancel, "cancel a task"),
+        ("watch", _cmd_watch, "follow a task's phases until it ends"),
+    ):
         p = tsub.add_parser(name, help=helptext)
         p.add_argument("id")
         p.add_argument("--watch-timeout", type=float, default=600.0)

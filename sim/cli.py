@@ -39,7 +39,11 @@ def auto_rate(cores: int | None = None) -> float:
     """The real-time factor ``--rate auto`` runs at: 1.0 with FLEET_CORES cores or more, else
     cores / FLEET_CORES (0.5 on two). ``cores``: this process's usable cores by default."""
     if cores is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        cores = (
+            len(os.sched_getaffinity(0))
+            if hasattr(os, "sched_getaffinity")
+            else (os.cpu_count() or 1)
+        )
     return round(min(1.0, cores / FLEET_CORES), 2)
 
 
@@ -157,8 +161,12 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--world", default=DEFAULT_WORLD, help="world YAML (or a name in deploy/config/worlds)"
     )
-    p.add_argument("--rate", default="1.0", help="real-time factor (1.0, 5.0, ...), 'auto' (slowed on a machine of fewer than 4 cores: "
-                   "cores / 4) or 'max'")
+    p.add_argument(
+        "--rate",
+        default="1.0",
+        help="real-time factor (1.0, 5.0, ...), 'auto' (slowed on a machine of fewer than 4 cores: "
+        "cores / 4) or 'max'",
+    )
     p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
     p.add_argument("--duration", type=float, default=None, help="stop after this much sim time [s]")
     add_zenoh_args(p)

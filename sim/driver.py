@@ -203,9 +203,41 @@ def compile_kernels() -> None:
     zero = (0.0, 0.0, 0.0)
     q, i3, i6 = np.zeros(10), np.arange(3), np.arange(3, 9)
     compose(zero, increment(zero, 0.0, 0.0, 0.0))
-    base_tick(q, q, i3, i3, zero, zero, np.zeros(3), np.zeros(3), 0.01, 1.0, 1.0, q, i3, zero, zero,
-              (0.0, 0.0), zero)  # fmt: skip
-    arm_targets(ARM_HOLD, False, np.zeros(0), np.zeros(6), q[:6], q[:6], q[:6], q, i6, q[:6],
-                q[:6], q[:6], 0.01, q, i6)  # fmt: skip
+    base_tick(
+        q,
+        q,
+        i3,
+        i3,
+        zero,
+        zero,
+        np.zeros(3),
+        np.zeros(3),
+        0.01,
+        1.0,
+        1.0,
+        q,
+        i3,
+        zero,
+        zero,
+        (0.0, 0.0),
+        zero,
+    )
+    arm_targets(
+        ARM_HOLD,
+        False,
+        np.zeros(0),
+        np.zeros(6),
+        q[:6],
+        q[:6],
+        q[:6],
+        q,
+        i6,
+        q[:6],
+        q[:6],
+        q[:6],
+        0.01,
+        q,
+        i6,
+    )
     for H, omni in ((np.ones((4, 3)), True), (np.ones((2, 2)), False)):
         joint_arrays(q, q, q, i3, i3, i6, i6, zero, zero, zero, H, omni)

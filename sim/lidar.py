@@ -57,8 +57,9 @@ def ray_tables(config: LidarConfig) -> NDArray[np.float64]:
     ``(cos_el[b] cos_az[c], cos_el[b] sin_az[c], sin_el[b])``."""
     elevation, azimuth = ray_grid(config)
     out = np.zeros((4, max(elevation.size, azimuth.size)))
-    for row, values in enumerate((np.cos(elevation), np.sin(elevation), np.cos(azimuth),
-                                  np.sin(azimuth))):  # fmt: skip
+    for row, values in enumerate(
+        (np.cos(elevation), np.sin(elevation), np.cos(azimuth), np.sin(azimuth))
+    ):
         out[row, : values.size] = values
     return out
 
@@ -67,8 +68,14 @@ def ray_directions(config: LidarConfig) -> NDArray[np.float64]:
     """Unit ray directions in the sensor frame, ``(beams * columns, 3)``, beam-major."""
     nb, nc = config.beams, config.columns
     ce, se, ca, sa = ray_tables(config)
-    dirs = np.stack([ce[:nb, None] * ca[:nc], ce[:nb, None] * sa[:nc],
-                     np.broadcast_to(se[:nb, None], (nb, nc))], axis=-1)  # fmt: skip
+    dirs = np.stack(
+        [
+            ce[:nb, None] * ca[:nc],
+            ce[:nb, None] * sa[:nc],
+            np.broadcast_to(se[:nb, None], (nb, nc)),
+        ],
+        axis=-1,
+    )
     return dirs.reshape(-1, 3)
 
 
@@ -109,15 +116,23 @@ def _static_distances(
     """:meth:`StaticPlanes.intersect`, ray by ray."""
     inside = abs(origin[0]) < half_x and abs(origin[1]) < half_y
     for i in range(vec.shape[0]):
-        out[i] = _static_distance(origin, vec[i, 0], vec[i, 1], vec[i, 2], walls, half_x,
-                                  half_y, height, inside)  # fmt: skip
+        out[i] = _static_distance(
+            origin, vec[i, 0], vec[i, 1], vec[i, 2], walls, half_x, half_y, height, inside
+        )
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _static_distance(
-    origin: NDArray[np.float64], vx: float, vy: float, vz: float, walls: bool, half_x: float,
-    half_y: float, height: float, inside: bool,
-) -> float:  # fmt: skip
+    origin: NDArray[np.float64],
+    vx: float,
+    vy: float,
+    vz: float,
+    walls: bool,
+    half_x: float,
+    half_y: float,
+    height: float,
+    inside: bool,
+) -> float:
     """Distance along the world-frame unit ray ``v`` from ``origin`` to the floor or the inner
     face of a wall (inf: none). ``inside``: the origin is inside the walls, so a ray can only meet
     the wall it heads for on each axis."""
@@ -155,9 +170,11 @@ def _ray_quad(a: float, b: float, c: float) -> tuple[float, float, float]:
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _ray_sphere(
-    pos: NDArray[np.float64], r2: float, p: tuple[float, float, float],
+    pos: NDArray[np.float64],
+    r2: float,
+    p: tuple[float, float, float],
     v: tuple[float, float, float],
-) -> float:  # fmt: skip
+) -> float:
     d0, d1, d2 = p[0] - pos[0], p[1] - pos[1], p[2] - pos[2]
     a = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
     b = v[0] * d0 + v[1] * d1 + v[2] * d2
@@ -167,9 +184,11 @@ def _ray_sphere(
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _to_local(
-    pos: NDArray[np.float64], mat: NDArray[np.float64], p: tuple[float, float, float],
+    pos: NDArray[np.float64],
+    mat: NDArray[np.float64],
+    p: tuple[float, float, float],
     v: tuple[float, float, float],
-) -> tuple[float, float, float, float, float, float]:  # fmt: skip
+) -> tuple[float, float, float, float, float, float]:
     """The ray in the geom's frame: ``mat' (p - pos)`` and ``mat' v``."""
     d0, d1, d2 = p[0] - pos[0], p[1] - pos[1], p[2] - pos[2]
     return (
@@ -184,9 +203,17 @@ def _to_local(
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _box_faces(
-    x: float, lp: float, lv: float, s: float, pa: float, va: float, sa: float, pb: float,
-    vb: float, sb: float,
-) -> float:  # fmt: skip
+    x: float,
+    lp: float,
+    lv: float,
+    s: float,
+    pa: float,
+    va: float,
+    sa: float,
+    pb: float,
+    vb: float,
+    sb: float,
+) -> float:
     """``x`` updated with the box's two faces normal to one axis (``lp``, ``lv``, half size
     ``s``; the other two axes ``a`` and ``b``)."""
     if abs(lv) > _MINVAL:
@@ -200,9 +227,13 @@ def _box_faces(
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _ray_geom(
-    kind: int, pos: NDArray[np.float64], mat: NDArray[np.float64], size: NDArray[np.float64],
-    p: tuple[float, float, float], v: tuple[float, float, float],
-) -> float:  # fmt: skip
+    kind: int,
+    pos: NDArray[np.float64],
+    mat: NDArray[np.float64],
+    size: NDArray[np.float64],
+    p: tuple[float, float, float],
+    v: tuple[float, float, float],
+) -> float:
     """``mju_rayGeom``: distance along ``v`` from ``p`` to a primitive geom of mjtGeom type
     ``kind`` at ``pos`` with rotation ``mat`` (row-major, 9) and ``size``; -1 for none."""
     if kind == 2:  # sphere
@@ -407,9 +438,18 @@ def _paint_windows(
     """Mark in ``mask`` (beams * columns,) the rays inside the window of each of ``geoms``."""
     margin_el = _elevation_margin(elevation)
     for g in geoms:
-        b_lo, b_hi, c_lo, c_hi = _window(geom_xpos[g], geom_xmat[g], geom_aabb[g],
-                                         geom_rbound[g], origin, R,
-                                         elevation, n_cols, max_range, margin_el)  # fmt: skip
+        b_lo, b_hi, c_lo, c_hi = _window(
+            geom_xpos[g],
+            geom_xmat[g],
+            geom_aabb[g],
+            geom_rbound[g],
+            origin,
+            R,
+            elevation,
+            n_cols,
+            max_range,
+            margin_el,
+        )
         for b in range(b_lo, b_hi):
             for c in range(c_lo, c_hi):
                 mask[b * n_cols + c % n_cols] = True
@@ -446,9 +486,18 @@ def _cast_geoms(
     p = (origin[0], origin[1], origin[2])
     for g in geoms:
         pos, mat, size, kind = geom_xpos[g], geom_xmat[g], geom_size[g], geom_type[g]
-        b_lo, b_hi, c_lo, c_hi = _window(pos, mat, geom_aabb[g], geom_rbound[g], origin, R,
-                                         elevation, n_cols,
-                                         max_range, margin_el)  # fmt: skip
+        b_lo, b_hi, c_lo, c_hi = _window(
+            pos,
+            mat,
+            geom_aabb[g],
+            geom_rbound[g],
+            origin,
+            R,
+            elevation,
+            n_cols,
+            max_range,
+            margin_el,
+        )
         if b_hi <= b_lo:
             continue
         c0, c1, c2 = pos[0] - origin[0], pos[1] - origin[1], pos[2] - origin[2]
@@ -642,11 +691,19 @@ class Lidar:
         g = np.concatenate([self._cast_geoms, self._mujoco_geoms]) if geoms is None else geoms
         nb, n = self.elevation.size, self.azimuth.size
         mask = np.zeros(nb * n, dtype=bool)
-        _paint_windows(np.asarray(g, dtype=np.int64), data.geom_xpos, data.geom_xmat,
-                       self.model.geom_aabb, self.model.geom_rbound,
-                       np.ascontiguousarray(origin, dtype=np.float64),
-                       np.ascontiguousarray(R, dtype=np.float64), self.elevation, n,
-                       float(self.config.max_range_m), mask)  # fmt: skip
+        _paint_windows(
+            np.asarray(g, dtype=np.int64),
+            data.geom_xpos,
+            data.geom_xmat,
+            self.model.geom_aabb,
+            self.model.geom_rbound,
+            np.ascontiguousarray(origin, dtype=np.float64),
+            np.ascontiguousarray(R, dtype=np.float64),
+            self.elevation,
+            n,
+            float(self.config.max_range_m),
+            mask,
+        )
         return mask.reshape(nb, n)
 
     def _cast(
@@ -659,10 +716,25 @@ class Lidar:
     ) -> None:
         """The nearest hits on ``geoms`` (primitives) into ``_dyn``/``_dyn_own``."""
         m = self.model
-        _cast_geoms(geoms, self._geom_type, m.geom_size, m.geom_aabb, m.geom_rbound,
-                    data.geom_xpos, data.geom_xmat, self.own_geoms, origin, R, self.dirs,
-                    self.elevation, float(self.config.max_range_m), self_reach,
-                    self._occluded, self._dyn, self._dyn_own)  # fmt: skip
+        _cast_geoms(
+            geoms,
+            self._geom_type,
+            m.geom_size,
+            m.geom_aabb,
+            m.geom_rbound,
+            data.geom_xpos,
+            data.geom_xmat,
+            self.own_geoms,
+            origin,
+            R,
+            self.dirs,
+            self.elevation,
+            float(self.config.max_range_m),
+            self_reach,
+            self._occluded,
+            self._dyn,
+            self._dyn_own,
+        )
 
     def self_occlusion(self, data: mujoco.MjData) -> NDArray[np.float64]:
         """Distance [m] along each ray to the nearest geom rigid with the sensor (inf: none),
@@ -691,10 +763,24 @@ class Lidar:
         st = self.static
         walls = st.half_x is not None and st.half_y is not None
         nb, nc = self.elevation.size, self.azimuth.size
-        k = _resolve_rays(self._tables, nb, nc, data.site_xmat[self.site_id], origin, walls,
-                          float(st.half_x or 0.0), float(st.half_y or 0.0), float(st.height),
-                          selfd, self._dyn, self._dyn_own, float(self.config.min_range_m),
-                          float(self.config.max_range_m), self._dist, self._ok)  # fmt: skip
+        k = _resolve_rays(
+            self._tables,
+            nb,
+            nc,
+            data.site_xmat[self.site_id],
+            origin,
+            walls,
+            float(st.half_x or 0.0),
+            float(st.half_y or 0.0),
+            float(st.height),
+            selfd,
+            self._dyn,
+            self._dyn_own,
+            float(self.config.min_range_m),
+            float(self.config.max_range_m),
+            self._dist,
+            self._ok,
+        )
         if self.range_noise_m > 0:
             self._dist[self._ok] += self.rng.normal(0.0, self.range_noise_m, size=k)
         return _points(self._tables, nb, nc, self._dist, self._ok, k)
@@ -710,8 +796,20 @@ class Lidar:
         geomid = np.empty(cand.size, dtype=np.int32)
         dist = np.empty(cand.size)
         vec = np.ascontiguousarray(self.dirs[cand] @ R.T).ravel()
-        mujoco.mj_multiRay(self.model, data, origin, vec, self._geomgroup, True, self.body_id,
-                           geomid, dist, None, int(cand.size), self.config.max_range_m)  # fmt: skip
+        mujoco.mj_multiRay(
+            self.model,
+            data,
+            origin,
+            vec,
+            self._geomgroup,
+            True,
+            self.body_id,
+            geomid,
+            dist,
+            None,
+            int(cand.size),
+            self.config.max_range_m,
+        )
         better = (geomid >= 0) & (dist < self._dyn[cand])
         self._dyn[cand[better]] = dist[better]
         self._dyn_own[cand[better]] = self.own_geoms[geomid[better]]
@@ -732,10 +830,42 @@ def compile_kernels() -> None:
     dirs, R, origin = np.ones((8, 3)), np.eye(3), np.zeros(3)
     _static_distances(origin, dirs, True, 1.0, 1.0, 1.0, np.empty(8))
     _paint_windows(one, xpos, xmat, aabb, np.ones(1), origin, R, np.zeros(2), 4, 10.0, no.copy())
-    _cast_geoms(one, np.full(1, 6, dtype=np.int32), np.ones((1, 3)), aabb, np.ones(1), xpos,
-                xmat, np.zeros(1, dtype=bool), origin, R, dirs, np.zeros(2), 10.0, 0.0, no,
-                np.empty(8), no.copy())  # fmt: skip
+    _cast_geoms(
+        one,
+        np.full(1, 6, dtype=np.int32),
+        np.ones((1, 3)),
+        aabb,
+        np.ones(1),
+        xpos,
+        xmat,
+        np.zeros(1, dtype=bool),
+        origin,
+        R,
+        dirs,
+        np.zeros(2),
+        10.0,
+        0.0,
+        no,
+        np.empty(8),
+        no.copy(),
+    )
     tables, dist, ok = np.ones((4, 4)), np.empty(8), no.copy()
-    k = _resolve_rays(tables, 2, 4, np.eye(3).ravel(), origin, True, 1.0, 1.0, 1.0,
-                      np.full(8, np.inf), np.full(8, np.inf), no, 0.1, 10.0, dist, ok)  # fmt: skip
+    k = _resolve_rays(
+        tables,
+        2,
+        4,
+        np.eye(3).ravel(),
+        origin,
+        True,
+        1.0,
+        1.0,
+        1.0,
+        np.full(8, np.inf),
+        np.full(8, np.inf),
+        no,
+        0.1,
+        10.0,
+        dist,
+        ok,
+    )
     _points(tables, 2, 4, dist, ok, k)

@@ -55,7 +55,9 @@ log = logging.getLogger(__name__)
 PACING_MAX_LAG_S = 0.02
 
 
-def pace(sim_elapsed_s: float, wall_elapsed_s: float, rate: float, max_lag_s: float = PACING_MAX_LAG_S) -> tuple[float, float]:
+def pace(
+    sim_elapsed_s: float, wall_elapsed_s: float, rate: float, max_lag_s: float = PACING_MAX_LAG_S
+) -> tuple[float, float]:
     """How long to wait before the next step [s], and how much of the wall clock's lead to drop
     from the schedule [s], for a simulator paced at ``rate`` that has run ``sim_elapsed_s`` of
     sim time in ``wall_elapsed_s`` since its schedule began."""

@@ -347,7 +347,12 @@ class SimWorld:
                 f"{robot_id} takes {dim}"
             )
         if not r.has_arm:
-            if cmd.arm.size or cmd.arm_torque.size or cmd.arm_compliance.size or cmd.gripper is not None:
+            if (
+                cmd.arm.size
+                or cmd.arm_torque.size
+                or cmd.arm_compliance.size
+                or cmd.gripper is not None
+            ):
                 raise InvalidInputError(
                     f"robot {robot_id} has no arm: send arm = [], arm_torque = [], arm_compliance = [] "
                     "and gripper = None"
@@ -445,12 +450,25 @@ class SimWorld:
             if odom_noise[0] > 0 or odom_noise[1] > 0:
                 z0, z1, z2 = r.rng.standard_normal(3).tolist()
                 z = (z0, z1, z2)
-            r.odom, r.last_true = driver.base_tick(qpos, qvel, r.qadr_base, r.vadr_base,
-                                                   r.cmd_target if fresh else _ZERO3,
-                                                   r.accel_step, r.twist_ref, r.twist_int, dt,
-                                                   BASE_KI_PER_S, BASE_INTEGRAL_LIMIT_M, ctrl,
-                                                   r.act_base, r.odom, r.last_true, odom_noise,
-                                                   z)  # fmt: skip
+            r.odom, r.last_true = driver.base_tick(
+                qpos,
+                qvel,
+                r.qadr_base,
+                r.vadr_base,
+                r.cmd_target if fresh else _ZERO3,
+                r.accel_step,
+                r.twist_ref,
+                r.twist_int,
+                dt,
+                BASE_KI_PER_S,
+                BASE_INTEGRAL_LIMIT_M,
+                ctrl,
+                r.act_base,
+                r.odom,
+                r.last_true,
+                odom_noise,
+                z,
+            )
             if r.has_arm:
                 self._arm_tick(r, cmd if fresh else None, dt)
             if r.lidar is not None and now + 1e-9 >= r.next_scan_time:
@@ -472,14 +490,30 @@ class SimWorld:
         # A velocity-commanded joint keeps a bounded following error (_servo_reach). The
         # velocity reference enters as a lead; a feed-forward torque as a target offset.
         r.arm_target, r.arm_rate = driver.arm_targets(
-            mode, cmd is not None and cmd.arm_mode == "velocity", r.cmd_arm, r.arm_target,
-            r.arm_lower, r.arm_upper, r.arm_vel_limit, d.qpos, r.qadr_arm, r.arm_reach_rad,
-            r.arm_lead_s, r.arm_ff_rad, dt, d.ctrl, r.act_arm_pos,
-        )  # fmt: skip
+            mode,
+            cmd is not None and cmd.arm_mode == "velocity",
+            r.cmd_arm,
+            r.arm_target,
+            r.arm_lower,
+            r.arm_upper,
+            r.arm_vel_limit,
+            d.qpos,
+            r.qadr_arm,
+            r.arm_reach_rad,
+            r.arm_lead_s,
+            r.arm_ff_rad,
+            dt,
+            d.ctrl,
+            r.act_arm_pos,
+        )
         if cmd is not None and cmd.arm_mode != "hold":
             c = cmd.arm_compliance if cmd.arm_mode == "position" else None
             # Kept as a unit vector: normalised once a command, not every tick.
-            r.arm_compliance = c / math.sqrt(float(c @ c)) if c is not None and c.size and float(c @ c) > 1e-12 else None
+            r.arm_compliance = (
+                c / math.sqrt(float(c @ c))
+                if c is not None and c.size and float(c @ c) > 1e-12
+                else None
+            )
         new = r.arm_target
         servo = new
         u = r.arm_compliance
@@ -538,9 +572,19 @@ class SimWorld:
         # Odometry up to now: the last control tick's estimate plus the motion since then.
         base = r.desc.base
         out = driver.joint_arrays(
-            d.qpos, d.qvel, d.qfrc_actuator, r.qadr_base, r.vadr_base, r.qadr_arm, r.vadr_arm,
-            r.odom, r.last_true, noise, base.H, base.kind == "omni",
-        )  # fmt: skip
+            d.qpos,
+            d.qvel,
+            d.qfrc_actuator,
+            r.qadr_base,
+            r.vadr_base,
+            r.qadr_arm,
+            r.vadr_arm,
+            r.odom,
+            r.last_true,
+            noise,
+            base.H,
+            base.kind == "omni",
+        )
         s_q, s_dq, s_twist, s_wheels, s_effort = r.joint_layout
         q, dq, effort = out[s_q], out[s_dq], out[s_effort]
         grip_q = grip_f = 0.0
@@ -641,7 +685,9 @@ class SimWorld:
         q = np.asarray(q, dtype=float)
         n = len(r.qadr_base) + len(r.qadr_arm)
         if q.shape != (n,) or not np.all(np.isfinite(q)):
-            raise InvalidInputError(f"configuration of {robot_id} has shape {q.shape}; it takes {n} finite values")
+            raise InvalidInputError(
+                f"configuration of {robot_id} has shape {q.shape}; it takes {n} finite values"
+            )
         self.data.qpos[r.qadr_base] = q[:3]
         self.data.qvel[r.vadr_base] = 0.0
         if r.has_arm:

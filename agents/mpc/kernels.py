@@ -376,8 +376,17 @@ def _arm_row(
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _accumulate(b: int, v: float, p1: float, p2: float, g: Array, quadratic: bool,
-                value: Array, grad: Array, hess: Array) -> None:  # fmt: skip
+def _accumulate(
+    b: int,
+    v: float,
+    p1: float,
+    p2: float,
+    g: Array,
+    quadratic: bool,
+    value: Array,
+    grad: Array,
+    hess: Array,
+) -> None:
     value[b] += v
     if not quadratic:
         return
@@ -575,25 +584,87 @@ def compile_kernels() -> None:
     A = np.zeros((N, nx, nx))
     B = np.zeros((N, nx, nu))
     eye = np.eye(nu)[None]
-    riccati(A, B, np.zeros((N + 1, nx)), np.zeros((N + 1, nx, nx)), np.zeros((N, nu)), eye, 0.0,
-            np.zeros((N, nu, nx + 1)))  # fmt: skip
-    rollout_policy(np.zeros(nx), np.zeros((N + 1, nx)), np.zeros((N, nu)),
-                   np.zeros((N, nu, nx + 1)), 1.0, 0.1, True, 3, np.zeros((N + 1, nx)),
-                   np.zeros((N, nu)))  # fmt: skip
+    riccati(
+        A,
+        B,
+        np.zeros((N + 1, nx)),
+        np.zeros((N + 1, nx, nx)),
+        np.zeros((N, nu)),
+        eye,
+        0.0,
+        np.zeros((N, nu, nx + 1)),
+    )
+    rollout_policy(
+        np.zeros(nx),
+        np.zeros((N + 1, nx)),
+        np.zeros((N, nu)),
+        np.zeros((N, nu, nx + 1)),
+        1.0,
+        0.1,
+        True,
+        3,
+        np.zeros((N + 1, nx)),
+        np.zeros((N, nu)),
+    )
     S = 1
-    arm_kinematics(np.zeros((1, 9)), np.eye(3), np.zeros(3), np.zeros((6, 3, 3)),
-                   np.zeros((6, 3)), np.eye(3), np.zeros(3), np.zeros(S, dtype=i),
-                   np.zeros((S, 3)), True, np.zeros((1, 3)), np.zeros((1, 3, 3)),
-                   np.zeros((1, 6, 9)), np.zeros((1, S, 3)), np.zeros((1, S, 3)),
-                   np.zeros((1, 6, 3)), np.zeros((1, 6, 3)))  # fmt: skip
+    arm_kinematics(
+        np.zeros((1, 9)),
+        np.eye(3),
+        np.zeros(3),
+        np.zeros((6, 3, 3)),
+        np.zeros((6, 3)),
+        np.eye(3),
+        np.zeros(3),
+        np.zeros(S, dtype=i),
+        np.zeros((S, 3)),
+        True,
+        np.zeros((1, 3)),
+        np.zeros((1, 3, 3)),
+        np.zeros((1, 6, 9)),
+        np.zeros((1, S, 3)),
+        np.zeros((1, S, 3)),
+        np.zeros((1, 6, 3)),
+        np.zeros((1, 6, 3)),
+    )
     h = np.ones(1, dtype=f)
     barrier(h, 0.1, 1e-3, 1.0, np.empty(1), np.empty(1), np.empty(1))
-    sphere_clearance_quadratic(np.zeros((1, nx)), np.zeros((1, S, 3)), np.zeros((1, S, 3)),
-                               np.zeros((1, 6, 3)), np.zeros((1, 6, 3)), np.zeros(S, dtype=i),
-                               np.zeros(S), np.ones((1, 1, 3)), np.zeros(1), 0.0, 0.1, 1e-3, 1.0,
-                               True, np.empty(1), np.empty((1, nx)), np.empty((1, nx, nx)))  # fmt: skip
+    sphere_clearance_quadratic(
+        np.zeros((1, nx)),
+        np.zeros((1, S, 3)),
+        np.zeros((1, S, 3)),
+        np.zeros((1, 6, 3)),
+        np.zeros((1, 6, 3)),
+        np.zeros(S, dtype=i),
+        np.zeros(S),
+        np.ones((1, 1, 3)),
+        np.zeros(1),
+        0.0,
+        0.1,
+        1e-3,
+        1.0,
+        True,
+        np.empty(1),
+        np.empty((1, nx)),
+        np.empty((1, nx, nx)),
+    )
     one = np.zeros(1, dtype=i)
-    self_collision_quadratic(np.zeros((1, S, 3)), np.zeros((1, 6, 3)), np.zeros((1, 6, 3)),
-                             np.zeros(S, dtype=i), np.zeros(S), one, np.zeros((1, 3)),
-                             np.ones((1, 3)), one, one, 0.0, 0.1, 1e-3, 1.0, True, np.empty(1),
-                             np.empty((1, nx)), np.empty((1, nx, nx)))  # fmt: skip
+    self_collision_quadratic(
+        np.zeros((1, S, 3)),
+        np.zeros((1, 6, 3)),
+        np.zeros((1, 6, 3)),
+        np.zeros(S, dtype=i),
+        np.zeros(S),
+        one,
+        np.zeros((1, 3)),
+        np.ones((1, 3)),
+        one,
+        one,
+        0.0,
+        0.1,
+        1e-3,
+        1.0,
+        True,
+        np.empty(1),
+        np.empty((1, nx)),
+        np.empty((1, nx, nx)),
+    )

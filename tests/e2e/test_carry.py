@@ -21,11 +21,19 @@ from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 ROBOTS = ("d1", "d2", "d3", "d4")
-SCENARIO = Scenario(box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5))
+SCENARIO = Scenario(
+    box_size=(0.5, 0.35, 0.25), box_mass_kg=1.2, box_pose=(0.0, 0.0, 0.0), goal=(1.2, 0.6, 0.5)
+)
 
 
-def start_fleet(f: Fleet, tmp: Path, slow: dict[str, float] | None = None, oracle: bool = False,
-                scenario: Scenario = SCENARIO, rate: str = "1.0") -> Path:  # fmt: skip
+def start_fleet(
+    f: Fleet,
+    tmp: Path,
+    slow: dict[str, float] | None = None,
+    oracle: bool = False,
+    scenario: Scenario = SCENARIO,
+    rate: str = "1.0",
+) -> Path:
     """Simulator, the four agents (``slow``: base speed scale per robot, a fault flag) and the
     coordinator, all up and seen by the coordinator."""
     wf = tmp / "world.yaml"
@@ -35,12 +43,16 @@ def start_fleet(f: Fleet, tmp: Path, slow: dict[str, float] | None = None, oracl
         extra = ["--base-speed-scale", str(slow[rid])] if slow and rid in slow else []
         f.start_agent(rid, *extra)
     start_coordinator(f, tmp, oracle)
-    f.wait_alive({f.keys.robot_alive(r) for r in ROBOTS} | {f.keys.sim_alive, f.keys.coordinator_alive}, 120)
+    f.wait_alive(
+        {f.keys.robot_alive(r) for r in ROBOTS} | {f.keys.sim_alive, f.keys.coordinator_alive}, 120
+    )
     deadline = time.monotonic() + 60
     while True:
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
         assert isinstance(reply, TaskReply)
-        if sum(1 for e in reply.fleet if e.alive and e.variant and e.mode != "fault") == len(ROBOTS):
+        if sum(1 for e in reply.fleet if e.alive and e.variant and e.mode != "fault") == len(
+            ROBOTS
+        ):
             return wf
         assert time.monotonic() < deadline, f"coordinator does not see the fleet: {reply.fleet}"
         time.sleep(0.2)
@@ -62,11 +74,18 @@ def submit(f: Fleet) -> str:
 
 def events(f: Fleet, task_id: str) -> list[TaskEvent]:
     with f.cond:
-        return [m for _, m in f.samples.get(f.keys.task_events(task_id), []) if isinstance(m, TaskEvent)]
+        return [
+            m for _, m in f.samples.get(f.keys.task_events(task_id), []) if isinstance(m, TaskEvent)
+        ]
 
 
 def wait_event(f: Fleet, task_id: str, pred, timeout_s: float, after: float = 0.0) -> TaskEvent:
-    _, ev = f.wait_for(f.keys.task_events(task_id), lambda m: isinstance(m, TaskEvent) and pred(m), timeout_s, after=after)
+    _, ev = f.wait_for(
+        f.keys.task_events(task_id),
+        lambda m: isinstance(m, TaskEvent) and pred(m),
+        timeout_s,
+        after=after,
+    )
     assert isinstance(ev, TaskEvent)
     return ev
 
@@ -82,7 +101,16 @@ def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
         f.procs["agent-d1"].kill()
         # d1 may have been held for a passing fault just before (a late driver state on a
         # loaded machine): the coordinator then reports the hold's new cause.
-        held = wait_event(f, tid, lambda m: m.kind in ("held", "failed") and ("robot d1 lost" in m.detail or "robot d1 silent" in m.detail), 20, after=t_kill)
+        held = wait_event(
+            f,
+            tid,
+            lambda m: (
+                m.kind in ("held", "failed")
+                and ("robot d1 lost" in m.detail or "robot d1 silent" in m.detail)
+            ),
+            20,
+            after=t_kill,
+        )
         assert held.kind == "held", held.detail
         # The thesis fleet has no spare robot with an arm: the partner holds while d1 has the
         # coordinator's grace period (30 s) to come back; it does not, so the task fails, with the reason.
@@ -127,7 +155,14 @@ def test_coordinator_killed_and_restarted_resumes_the_task(tmp_path):
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="show", task_id=tid), TaskReply)
         assert isinstance(reply, TaskReply) and reply.ok and reply.tasks[0].task_id == tid
         assert any(h["phase"] == "approach" for h in reply.tasks[0].history)
-        ev = wait_event(f, tid, lambda m: m.kind in ("failed", "assigned") or (m.kind == "phase" and m.phase == "pre_grasp"), 150)
+        ev = wait_event(
+            f,
+            tid,
+            lambda m: (
+                m.kind in ("failed", "assigned") or (m.kind == "phase" and m.phase == "pre_grasp")
+            ),
+            150,
+        )
         assert ev.kind != "failed", ev.detail
         listed = f.query(f.keys.coordinator_tasks, TaskRequest(op="list"), TaskReply)
         assert isinstance(listed, TaskReply) and [t.task_id for t in listed.tasks] == [tid]
@@ -137,9 +172,11 @@ def test_cli_rejects_what_cannot_be_done(tmp_path):
     with Fleet(tmp_path) as f:
         start_fleet(f, tmp_path)
         base = [sys.executable, "-m", "comanip", "task", "carry", *f.client.to_args()]
-        for extra, needle in ((["--object", "box1", "--to", "1,1,0", "--robots", "d1,d9"], "unknown robot"),
-                              (["--object", "box1", "--to", "1,1,0", "--robots", "d1,d3"], "no arm"),
-                              (["--object", "box1", "--to", "90,1,0"], "unreachable goal")):  # fmt: skip
+        for extra, needle in (
+            (["--object", "box1", "--to", "1,1,0", "--robots", "d1,d9"], "unknown robot"),
+            (["--object", "box1", "--to", "1,1,0", "--robots", "d1,d3"], "no arm"),
+            (["--object", "box1", "--to", "90,1,0"], "unreachable goal"),
+        ):
             p = subprocess.run(base + extra, capture_output=True, text=True, timeout=60)
             assert p.returncode != 0 and needle in p.stderr, (extra, p.stdout, p.stderr)
         # A goal on a robot outside the team (d4, parked): the box would end on it. The task
@@ -147,7 +184,11 @@ def test_cli_rejects_what_cannot_be_done(tmp_path):
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
         assert isinstance(reply, TaskReply)
         d4 = next(e for e in reply.fleet if e.robot_id == "d4")
-        spec = TaskSpec(object_id="box1", goal=np.array([d4.base_pose[0], d4.base_pose[1], 0.0]), strategy="flat")
+        spec = TaskSpec(
+            object_id="box1",
+            goal=np.array([d4.base_pose[0], d4.base_pose[1], 0.0]),
+            strategy="flat",
+        )
         sub = f.query(f.keys.coordinator_tasks, TaskRequest(op="submit", task=spec), TaskReply)
         assert isinstance(sub, TaskReply) and sub.ok, sub
         tid = sub.tasks[0].task_id
@@ -156,10 +197,25 @@ def test_cli_rejects_what_cannot_be_done(tmp_path):
 
 
 def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
-    p = subprocess.run([sys.executable, "-m", "comanip", "demo", "--json"], capture_output=True, text=True, timeout=400)
+    p = subprocess.run(
+        [sys.executable, "-m", "comanip", "demo", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     result = json.loads(p.stdout.strip().splitlines()[-1])
-    for key in ("success", "failure_reason", "sim_duration_s", "wall_s", "box_final_error_m", "box_final_yaw_error_rad",
-                "max_grasp_stretch_m", "min_clearance_m", "mpc_rate_hz_min", "report_dir"):  # fmt: skip
+    for key in (
+        "success",
+        "failure_reason",
+        "sim_duration_s",
+        "wall_s",
+        "box_final_error_m",
+        "box_final_yaw_error_rad",
+        "max_grasp_stretch_m",
+        "min_clearance_m",
+        "mpc_rate_hz_min",
+        "report_dir",
+    ):
         assert key in result, key
     assert (p.returncode == 0) == bool(result["success"])
     assert result["success"] or result["failure_reason"]
@@ -181,15 +237,21 @@ def test_a_demo_stopped_by_sigterm_or_sigint_leaves_nothing_behind(tmp_path):
     # (the demo, started as a shell's background job, had SIGINT ignored).
     for sig in (signal.SIGTERM, signal.SIGINT):
         runs = tmp_path / sig.name
-        proc = subprocess.Popen([sys.executable, "-m", "comanip", "demo", "--json", "--runs-dir", str(runs)],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # fmt: skip
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "comanip", "demo", "--json", "--runs-dir", str(runs)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+        )
         deadline = time.monotonic() + 60
         while not list(runs.glob("*/logs/coordinator.log")) and time.monotonic() < deadline:
             time.sleep(0.5)
         time.sleep(3.0)  # the fleet starting up
         world = next(runs.glob("*/world.yaml"))
-        assert subprocess.run(["pgrep", "-f", str(world)], capture_output=True, text=True).stdout.strip()
+        assert subprocess.run(
+            ["pgrep", "-f", str(world)], capture_output=True, text=True
+        ).stdout.strip()
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=60)
         assert proc.returncode != 0

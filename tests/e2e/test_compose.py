@@ -50,8 +50,15 @@ def test_health_probe_sees_the_router_and_an_agent_token_on_loopback() -> None:
             "agent-d1", comanip_command("agent", "--robot", "d1", "-m", "client", *flags)
         )
         with agent:
-            present = probe("--robot", "d1", "--key", "comanip/default/robot/d1/alive", *flags,
-                            "--timeout-s", "60")  # fmt: skip
+            present = probe(
+                "--robot",
+                "d1",
+                "--key",
+                "comanip/default/robot/d1/alive",
+                *flags,
+                "--timeout-s",
+                "60",
+            )
             assert present.returncode == 0, (present, agent.output())
         assert agent.returncode in (0, 130), agent.output()
         gone = probe("--robot", "d1", *flags, "--timeout-s", "1")

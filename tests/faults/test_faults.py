@@ -33,7 +33,13 @@ def lab(tmp_path):
     assert not lab.unclean, f"processes that did not exit cleanly on SIGINT: {lab.unclean}"
 
 
-ZENOH_EVENTS = ("Using ZID", "New transport opened", "New transport link", "Closing transport", "expired after")
+ZENOH_EVENTS = (
+    "Using ZID",
+    "New transport opened",
+    "New transport link",
+    "Closing transport",
+    "expired after",
+)
 
 
 def why(lab: FaultLab, res: FaultResult) -> str:
@@ -59,7 +65,9 @@ def assert_safe(lab: FaultLab, res: FaultResult, stop: bool = True, detect: bool
     if detect:
         assert res.detect_latency_s is not None and res.detect_latency_s <= DETECT_S, why(lab, res)
         # The partner got its hold goal from the coordinator (right after the hold).
-        assert res.partner_hold_s is not None and res.partner_hold_s <= DETECT_S + 0.5, why(lab, res)
+        assert res.partner_hold_s is not None and res.partner_hold_s <= DETECT_S + 0.5, why(
+            lab, res
+        )
     assert res.recovered, why(lab, res)
     assert not res.crashed and not lab.crashes, lab.crashes
     assert lab.tasks_lost() == 0, (lab.submitted, lab.stored_tasks())

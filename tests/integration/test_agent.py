@@ -27,7 +27,9 @@ from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfi
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-BOX = BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.6, y=-1.6, yaw=1.0))
+BOX = BoxConfig(
+    name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.6, y=-1.6, yaw=1.0)
+)
 
 
 def world() -> WorldConfig:
@@ -49,12 +51,16 @@ def fleet(tmp_path_factory):
     wf.write_text(world().to_yaml())
     # This process is also the router: it decodes only what the tests read (every joint state
     # and lidar sweep, decoded under the GIL the routing callbacks need, delayed what it routes).
-    with Fleet(tmp, observe=("robot/*/state", "robot/*/plan", "robot/*/detections", "sim/truth")) as f:
+    with Fleet(
+        tmp, observe=("robot/*/state", "robot/*/plan", "robot/*/detections", "sim/truth")
+    ) as f:
         f.world_file = wf
         f.start_sim(wf)
         for rid in ("d1", "d2", "d3"):
             f.start_agent(rid)
-        f.wait_alive({f.keys.robot_alive(r) for r in ("d1", "d2", "d3")} | {f.keys.sim_alive}, timeout_s=90)
+        f.wait_alive(
+            {f.keys.robot_alive(r) for r in ("d1", "d2", "d3")} | {f.keys.sim_alive}, timeout_s=90
+        )
         # Every agent has a driver state.
         for rid in ("d1", "d2", "d3"):
             f.wait_for(f.keys.robot_state(rid), lambda m: m.mode != "fault", 30)
@@ -80,13 +86,19 @@ def test_ee_goal_1_5_m_away_reached_within_1_cm(fleet):
     T = T0.copy()
     T[:3, 3] += [1.2, -0.8, -0.15]  # 1.45 m away
     assert np.linalg.norm(T[:3, 3] - T0[:3, 3]) > 1.4
-    reply = send_goal(fleet, "d1", Goal(goal_id="reach1", kind="ee", ee_pose=pose_to_xyzquat(T), stamp=st.stamp))
+    reply = send_goal(
+        fleet, "d1", Goal(goal_id="reach1", kind="ee", ee_pose=pose_to_xyzquat(T), stamp=st.stamp)
+    )
     assert reply.accepted, reply.reason
-    _, done = fleet.wait_for(fleet.keys.robot_state("d1"), lambda m: m.goal_id == "reach1" and m.goal_reached, 60)
+    _, done = fleet.wait_for(
+        fleet.keys.robot_state("d1"), lambda m: m.goal_id == "reach1" and m.goal_reached, 60
+    )
     err = np.linalg.norm(robot.fk(done.q)[:3, 3] - T[:3, 3])
     assert err <= 0.01
     # The plan of the cycle that detected it says so too (it may follow the state by a cycle).
-    _, plan = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m: m.goal_id == "reach1" and m.goal_reached, 5)
+    _, plan = fleet.wait_for(
+        fleet.keys.robot_plan("d1"), lambda m: m.goal_id == "reach1" and m.goal_reached, 5
+    )
     assert isinstance(plan, Plan) and plan.progress > 0.95
 
 
@@ -112,8 +124,12 @@ def test_bid_reports_feasibility_and_eta(fleet):
     far = near.copy()
     far[:3, 3] += [1.5, 0.0, 0.0]
     high = pose_from_xyzquat([0.0, 0.0, 2.9, 1, 0, 0, 0])
-    req = BidRequest(request_id="b1", poses=np.stack([pose_to_xyzquat(T) for T in (near, far, high)]),
-                     object_position=np.array([5.0, 5.0, 0.1]), object_size=np.array([0.3, 0.3, 0.2]))  # fmt: skip
+    req = BidRequest(
+        request_id="b1",
+        poses=np.stack([pose_to_xyzquat(T) for T in (near, far, high)]),
+        object_position=np.array([5.0, 5.0, 0.1]),
+        object_size=np.array([0.3, 0.3, 0.2]),
+    )
     reply = fleet.query(fleet.keys.robot_bid("d2"), req, BidReply, timeout_s=30)
     assert isinstance(reply, BidReply)
     assert reply.feasible.tolist() == [True, True, False]
@@ -135,10 +151,20 @@ def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
     t0 = time.monotonic()
     # d2 sets off a moment after d1, so that they meet mid-crossing rather than at its centre.
     for rid, g, s in (("d1", g1, s1), ("d2", g2, s2)):
-        assert send_goal(fleet, rid, Goal(goal_id=f"cross-{rid}", kind="base", base_pose=g, stamp=s.stamp)).accepted
-        fleet.wait_for(fleet.keys.robot_state(rid), lambda m, g=f"cross-{rid}": m.goal_id == g and not m.goal_reached, 10)
+        assert send_goal(
+            fleet, rid, Goal(goal_id=f"cross-{rid}", kind="base", base_pose=g, stamp=s.stamp)
+        ).accepted
+        fleet.wait_for(
+            fleet.keys.robot_state(rid),
+            lambda m, g=f"cross-{rid}": m.goal_id == g and not m.goal_reached,
+            10,
+        )
         if rid == "d1":
-            fleet.wait_for(fleet.keys.robot_state("d1"), lambda m: float(np.linalg.norm(m.q[:2] - s1.q[:2])) > 0.3, 20)
+            fleet.wait_for(
+                fleet.keys.robot_state("d1"),
+                lambda m: float(np.linalg.norm(m.q[:2] - s1.q[:2])) > 0.3,
+                20,
+            )
             s2 = state(fleet, "d2")
     gaps = []
     deadline = time.monotonic() + 90
@@ -159,9 +185,14 @@ def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
     # d2's plans during the crossing took d1's plans as obstacles (-1: d1's last state, as when
     # d1's plan was stale); from a second in, once d1 has planned for its goal.
     with fleet.cond:
-        used = [m.peer_plans.get("d1", -2) for t, m in fleet.samples[fleet.keys.robot_plan("d2")]
-                if t0 + 1.0 < t < t_done]  # fmt: skip
-    assert used and sum(u >= 0 for u in used) >= 0.8 * len(used), f"d1's plan ids in d2's plans: {used[:20]}"
+        used = [
+            m.peer_plans.get("d1", -2)
+            for t, m in fleet.samples[fleet.keys.robot_plan("d2")]
+            if t0 + 1.0 < t < t_done
+        ]
+    assert used and sum(u >= 0 for u in used) >= 0.8 * len(used), (
+        f"d1's plan ids in d2's plans: {used[:20]}"
+    )
 
 
 def test_peer_plan_change_is_seen_within_two_cycles(fleet):
@@ -174,8 +205,12 @@ def test_peer_plan_change_is_seen_within_two_cycles(fleet):
         t_send = time.monotonic()
         goal = np.array([s1.q[0] + (-0.8 if attempt % 2 == 0 else 0.8), s1.q[1], 0.0])
         gid = f"switch{attempt}"
-        assert send_goal(fleet, "d1", Goal(goal_id=gid, kind="base", base_pose=goal, stamp=s1.stamp)).accepted
-        t_a, plan_a = fleet.wait_for(fleet.keys.robot_plan("d1"), lambda m, g=gid: m.goal_id == g, 5, after=t_send)
+        assert send_goal(
+            fleet, "d1", Goal(goal_id=gid, kind="base", base_pose=goal, stamp=s1.stamp)
+        ).accepted
+        t_a, plan_a = fleet.wait_for(
+            fleet.keys.robot_plan("d1"), lambda m, g=gid: m.goal_id == g, 5, after=t_send
+        )
         # When A published it, on the one sim clock: the stamp of A's last state before it (A's
         # states and plans leave on one session, in order; a plan is stamped with the state its
         # cycle began from, which can be far older). B's plans are then taken by what they began
@@ -189,17 +224,28 @@ def test_peer_plan_change_is_seen_within_two_cycles(fleet):
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and len(seen) < 4:
             with fleet.cond:
-                seen = sorted((m for _, m in fleet.samples[fleet.keys.robot_plan("d2")] if m.stamp >= s_pub),
-                              key=lambda m: m.plan_id)  # fmt: skip
+                seen = sorted(
+                    (m for _, m in fleet.samples[fleet.keys.robot_plan("d2")] if m.stamp >= s_pub),
+                    key=lambda m: m.plan_id,
+                )
             time.sleep(0.01)
         ok = any(m.peer_plans.get("d1", -1) >= plan_a.plan_id for m in seen[:2])
         # For a failure: A's plan id, its publication after its stamp [ms of sim time]; each of
         # B's plans as (begun after A's publication [ms], B's plan id, the plan of A it lists).
-        told = (attempt, plan_a.plan_id, round((s_pub - plan_a.stamp) * 1e3, 1),
-                [(round((m.stamp - s_pub) * 1e3, 1), m.plan_id, m.peer_plans.get("d1", -1)) for m in seen])  # fmt: skip
+        told = (
+            attempt,
+            plan_a.plan_id,
+            round((s_pub - plan_a.stamp) * 1e3, 1),
+            [
+                (round((m.stamp - s_pub) * 1e3, 1), m.plan_id, m.peer_plans.get("d1", -1))
+                for m in seen
+            ],
+        )
         with fleet.cond:
-            a_faulted = any(t > t_send - 0.3 and isinstance(m, RobotState) and m.mode == "fault"
-                            for t, m in fleet.samples[fleet.keys.robot_state("d1")])  # fmt: skip
+            a_faulted = any(
+                t > t_send - 0.3 and isinstance(m, RobotState) and m.mode == "fault"
+                for t, m in fleet.samples[fleet.keys.robot_state("d1")]
+            )
         if ok or not a_faulted:
             break
     assert ok, told
@@ -221,12 +267,31 @@ def test_box_detection_matches_truth(fleet):
 def test_garbage_is_counted_and_the_agent_keeps_running(fleet):
     before = state(fleet, "d2").rejected
     rng = np.random.default_rng(0)
-    keys = [fleet.keys.sim_joint_state("d2"), fleet.keys.sim_scan("d2"), fleet.keys.robot_plan("d9"),
-            fleet.keys.robot_state("d9")]  # fmt: skip
-    nan_plan = encode(Plan(robot_id="d9", plan_id=1, times=np.zeros(1), base=np.zeros((1, 3)), ee=np.zeros((0, 7)),
-                           sphere_centres=np.zeros((1, 1, 3)), sphere_radii=np.ones(1)))  # fmt: skip
+    keys = [
+        fleet.keys.sim_joint_state("d2"),
+        fleet.keys.sim_scan("d2"),
+        fleet.keys.robot_plan("d9"),
+        fleet.keys.robot_state("d9"),
+    ]
+    nan_plan = encode(
+        Plan(
+            robot_id="d9",
+            plan_id=1,
+            times=np.zeros(1),
+            base=np.zeros((1, 3)),
+            ee=np.zeros((0, 7)),
+            sphere_centres=np.zeros((1, 1, 3)),
+            sphere_radii=np.ones(1),
+        )
+    )
     nan_plan = nan_plan.replace(np.ones(1).tobytes(), np.array([np.nan]).tobytes())
-    payloads = [rng.bytes(64), b"", msgpack.packb({"type": "plan", "schema": 1}), nan_plan, b"\x92" * 2_000_000]
+    payloads = [
+        rng.bytes(64),
+        b"",
+        msgpack.packb({"type": "plan", "schema": 1}),
+        nan_plan,
+        b"\x92" * 2_000_000,
+    ]
     sent = 0
     for k in keys:
         for p in payloads:
@@ -234,10 +299,14 @@ def test_garbage_is_counted_and_the_agent_keeps_running(fleet):
             sent += 1
     for p in payloads:
         for q in (fleet.keys.robot_goal("d2"), fleet.keys.robot_bid("d2")):
-            fleet.query(q, p, GoalReply, timeout_s=5) if q.endswith("goal") else list(fleet.session.get(q, payload=p, timeout=2))
+            fleet.query(q, p, GoalReply, timeout_s=5) if q.endswith("goal") else list(
+                fleet.session.get(q, payload=p, timeout=2)
+            )
             sent += 1
     t = time.monotonic()
-    _, st = fleet.wait_for(fleet.keys.robot_state("d2"), lambda m: m.rejected >= before + sent - 2, 10, after=t)
+    _, st = fleet.wait_for(
+        fleet.keys.robot_state("d2"), lambda m: m.rejected >= before + sent - 2, 10, after=t
+    )
     assert st.mode != "fault"
     assert fleet.procs["agent-d2"].alive()
 
@@ -248,11 +317,15 @@ def test_killing_the_sim_faults_every_agent_fast_and_restart_recovers(fleet):
     sim.kill()
     latencies = {}
     for rid in ("d1", "d2", "d3"):
-        t, m = fleet.wait_for(fleet.keys.robot_state(rid), lambda m: m.mode == "fault", 5, after=t_kill)
+        t, m = fleet.wait_for(
+            fleet.keys.robot_state(rid), lambda m: m.mode == "fault", 5, after=t_kill
+        )
         latencies[rid] = t - t_kill
         assert "driver" in m.fault_reason
     assert max(latencies.values()) <= 0.25, latencies
     t_restart = time.monotonic()
     fleet.start_sim(fleet.world_file)
     for rid in ("d1", "d2", "d3"):
-        fleet.wait_for(fleet.keys.robot_state(rid), lambda m: m.mode != "fault", 60, after=t_restart)
+        fleet.wait_for(
+            fleet.keys.robot_state(rid), lambda m: m.mode != "fault", 60, after=t_restart
+        )

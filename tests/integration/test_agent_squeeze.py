@@ -93,9 +93,11 @@ def _send(f: Fleet, rid: str, goal: Goal) -> None:
 def _wait_near(f: Fleet, targets: dict[str, np.ndarray], tol_m: float, timeout_s: float) -> None:
     robot = load_robot()
     for rid, T in targets.items():
-        f.wait_for(f.keys.robot_state(rid),
-                   lambda m, T=T: float(np.linalg.norm(robot.fk(m.q)[:3, 3] - T[:3, 3])) < tol_m,
-                   timeout_s)  # fmt: skip
+        f.wait_for(
+            f.keys.robot_state(rid),
+            lambda m, T=T: float(np.linalg.norm(robot.fk(m.q)[:3, 3] - T[:3, 3])) < tol_m,
+            timeout_s,
+        )
 
 
 def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
@@ -105,19 +107,42 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
     T_obj = planar_pose(float(p7[0]), float(p7[1]), 2.0 * float(np.arctan2(p7[6], p7[3])), z0)
     x_faces = next(c for c in plan_grasps(SIZE, "flat") if c.name == "x faces")
     # d1 stands at -x, so it takes the -x face (approach +x).
-    grasp = {"d1": next(g for g in x_faces.grasps if g.approach_obj[0] > 0),
-             "d2": next(g for g in x_faces.grasps if g.approach_obj[0] < 0)}  # fmt: skip
+    grasp = {
+        "d1": next(g for g in x_faces.grasps if g.approach_obj[0] > 0),
+        "d2": next(g for g in x_faces.grasps if g.approach_obj[0] < 0),
+    }
     pre = {r: T_obj @ g.T_obj_pregrasp for r, g in grasp.items()}
     contact = {r: T_obj @ g.T_obj_grasp for r, g in grasp.items()}
     now = _state(f, "d1").stamp
     for r in grasp:
-        _send(f, r, Goal(stamp=now, goal_id=f"pre-{r}", kind="ee", ee_pose=pose_to_xyzquat(pre[r]),
-                         tolerance_m=0.01, tolerance_rad=0.05))  # fmt: skip
+        _send(
+            f,
+            r,
+            Goal(
+                stamp=now,
+                goal_id=f"pre-{r}",
+                kind="ee",
+                ee_pose=pose_to_xyzquat(pre[r]),
+                tolerance_m=0.01,
+                tolerance_rad=0.05,
+            ),
+        )
     _wait_near(f, pre, 0.015, 60)
     now = _state(f, "d1").stamp
     for r in grasp:
-        _send(f, r, Goal(stamp=now, goal_id=f"press-{r}", kind="ee", ee_pose=pose_to_xyzquat(contact[r]),
-                         tolerance_m=0.01, tolerance_rad=0.05, ee_force_n=FORCE_N))  # fmt: skip
+        _send(
+            f,
+            r,
+            Goal(
+                stamp=now,
+                goal_id=f"press-{r}",
+                kind="ee",
+                ee_pose=pose_to_xyzquat(contact[r]),
+                tolerance_m=0.01,
+                tolerance_rad=0.05,
+                ee_force_n=FORCE_N,
+            ),
+        )
     _wait_near(f, contact, 0.012, 30)
     f.wait_for(f.keys.sim_clock, lambda m: m.stamp > now + 3.0, 60)
     assert _box_z(f) == pytest.approx(z0, abs=0.005)  # squeezed, still on the floor
@@ -132,9 +157,20 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
             T = contact[r].copy()
             T[2, 3] += LIFT_M * sk
             poses.append(pose_to_xyzquat(T))
-        _send(f, r, Goal(stamp=t0 - 0.3, goal_id=f"lift-{r}", kind="trajectory", traj_times=times,
-                         traj_poses=np.array(poses), tolerance_m=0.02, tolerance_rad=0.1,
-                         ee_force_n=FORCE_N))  # fmt: skip
+        _send(
+            f,
+            r,
+            Goal(
+                stamp=t0 - 0.3,
+                goal_id=f"lift-{r}",
+                kind="trajectory",
+                traj_times=times,
+                traj_poses=np.array(poses),
+                tolerance_m=0.02,
+                tolerance_rad=0.1,
+                ee_force_n=FORCE_N,
+            ),
+        )
     f.wait_for(f.keys.sim_clock, lambda m: m.stamp > times[-1] + 1.0, 90)
     lifted = _box_z(f) - z0
     zs = []
@@ -144,7 +180,9 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
         zs.append(_box_z(f) - z0)
         if c.stamp > end:
             break
-    print(f"lifted {lifted * 100:.1f} cm, then over 4 s held between {min(zs) * 100:.1f} and {max(zs) * 100:.1f} cm")
+    print(
+        f"lifted {lifted * 100:.1f} cm, then over 4 s held between {min(zs) * 100:.1f} and {max(zs) * 100:.1f} cm"
+    )
     assert lifted > 0.08, _logs(f)
     assert min(zs) > 0.08, _logs(f)
     for r in grasp:

@@ -34,7 +34,9 @@ def _wait_log(path, text: str, timeout_s: float, after: int = 0) -> int:
     raise AssertionError(f"{text!r} not in {path} within {timeout_s} s:\n{_log(path)[-3000:]}")
 
 
-def test_a_robot_heard_with_its_liveliness_withdrawn_makes_the_coordinator_reopen_its_session(tmp_path):
+def test_a_robot_heard_with_its_liveliness_withdrawn_makes_the_coordinator_reopen_its_session(
+    tmp_path,
+):
     with Fleet(tmp_path, observe=()) as f:
         coord = f.start("coord", "coordinator", "--db", str(tmp_path / "tasks.db"))
         log = tmp_path / "coord.log"
@@ -50,8 +52,19 @@ def test_a_robot_heard_with_its_liveliness_withdrawn_makes_the_coordinator_reope
 
         def publish() -> None:
             while not stop.wait(0.02):
-                pub.put(encode(RobotState(robot_id="d1", variant="arm", mode="holding", q=np.zeros(9),
-                                          dq=np.zeros(9), base_twist=np.zeros(3), stamp=time.time())))  # fmt: skip
+                pub.put(
+                    encode(
+                        RobotState(
+                            robot_id="d1",
+                            variant="arm",
+                            mode="holding",
+                            q=np.zeros(9),
+                            dq=np.zeros(9),
+                            base_twist=np.zeros(3),
+                            stamp=time.time(),
+                        )
+                    )
+                )
 
         try:
             token = robot.liveliness().declare_token(f.keys.robot_alive("d1"))
@@ -67,7 +80,10 @@ def test_a_robot_heard_with_its_liveliness_withdrawn_makes_the_coordinator_reope
             assert t_reopen - t_pub >= 4.5, "reopened before the split was established"
             # Its token went and came back: a new session, seen by every peer.
             deadline = time.monotonic() + 10
-            while not (any(not up for t, up in seen if t >= t_pub) and any(up for t, up in seen if t >= t_pub)):
+            while not (
+                any(not up for t, up in seen if t >= t_pub)
+                and any(up for t, up in seen if t >= t_pub)
+            ):
                 assert time.monotonic() < deadline, seen
                 time.sleep(0.05)
             # The new session serves requests and sees the robot when its token is back.

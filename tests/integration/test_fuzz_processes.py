@@ -52,8 +52,14 @@ def coordinator_rejected(f: Fleet) -> int:
     return r.rejected
 
 
-def blast(f: Fleet, key: str, payloads: list[bytes], query: bool = False,
-          counted: Callable[[], int] | None = None, chunk: int = 100) -> None:  # fmt: skip
+def blast(
+    f: Fleet,
+    key: str,
+    payloads: list[bytes],
+    query: bool = False,
+    counted: Callable[[], int] | None = None,
+    chunk: int = 100,
+) -> None:
     """Send every payload; queries go out without waiting (answers, if any, are ignored).
 
     The payloads go out in chunks. With ``counted`` (the receiver's reject count so far), each
@@ -72,7 +78,9 @@ def blast(f: Fleet, key: str, payloads: list[bytes], query: bool = False,
                 f.put(key, p)
         sent = min(i + chunk, len(payloads))
         deadline = time.monotonic() + 10.0
-        while counted is not None and counted() - start < 0.9 * sent and time.monotonic() < deadline:
+        while (
+            counted is not None and counted() - start < 0.9 * sent and time.monotonic() < deadline
+        ):
             time.sleep(0.02)
         if counted is None:
             time.sleep(0.02)
@@ -94,7 +102,9 @@ TARGETS = [
 ]
 
 
-@pytest.mark.parametrize(("name", "key_of", "cls", "is_query"), TARGETS, ids=[t[0] for t in TARGETS])
+@pytest.mark.parametrize(
+    ("name", "key_of", "cls", "is_query"), TARGETS, ids=[t[0] for t in TARGETS]
+)
 def test_malformed_payloads_are_rejected_and_change_nothing(fleet, name, key_of, cls, is_query):
     f = fleet
     before = agent_state(f)
@@ -110,16 +120,25 @@ def test_malformed_payloads_are_rejected_and_change_nothing(fleet, name, key_of,
         assert proc.alive(), f"{proc.name} died:\n{proc.output()[-2000:]}"
     # Flooding the driver's own topic can hold real states back past the watchdog for a moment:
     # the agent must be back to idle, where it was, without having moved.
-    _, after = f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode == "idle", 10, after=time.monotonic())
+    _, after = f.wait_for(
+        f.keys.robot_state("d1"), lambda m: m.mode == "idle", 10, after=time.monotonic()
+    )
     assert after.mode == "idle" and after.goal_id == before.goal_id
     np.testing.assert_allclose(after.q[:3], before.q[:3], atol=1e-3)
     if name.startswith(("agent", "peer")):
         # The agent counted them (queries may also be rate-limited: counted too).
-        f.wait_for(f.keys.robot_state("d1"), lambda m: m.rejected >= before.rejected + 0.9 * N, 30, after=t0)
+        f.wait_for(
+            f.keys.robot_state("d1"),
+            lambda m: m.rejected >= before.rejected + 0.9 * N,
+            30,
+            after=t0,
+        )
     if name in ("peer plan", "peer state", "detections", "clock", "tasks"):
         deadline = time.monotonic() + 30
         while coordinator_rejected(f) < coord_before + 0.9 * N:
-            assert time.monotonic() < deadline, f"coordinator counted {coordinator_rejected(f) - coord_before} of {N}"
+            assert time.monotonic() < deadline, (
+                f"coordinator counted {coordinator_rejected(f) - coord_before} of {N}"
+            )
             time.sleep(0.5)
     tasks_after = f.query(f.keys.coordinator_tasks, TaskRequest(op="list"), TaskReply)
     assert [t.task_id for t in tasks_after.tasks] == [t.task_id for t in tasks_before.tasks]
@@ -149,8 +168,16 @@ def test_nothing_valid_was_lost(fleet):
     deadline = time.monotonic() + 10.0
     while True:
         s = agent_state(f)
-        reply = f.query(f.keys.robot_goal("d1"), Goal(goal_id="after", kind="base", base_pose=np.array([s.q[0] + 0.2, s.q[1], 0.0]),
-                                                      stamp=s.stamp), GoalReply)  # fmt: skip
+        reply = f.query(
+            f.keys.robot_goal("d1"),
+            Goal(
+                goal_id="after",
+                kind="base",
+                base_pose=np.array([s.q[0] + 0.2, s.q[1], 0.0]),
+                stamp=s.stamp,
+            ),
+            GoalReply,
+        )
         assert isinstance(reply, GoalReply)
         if reply.accepted or "rate-limited" not in reply.reason or time.monotonic() > deadline:
             break

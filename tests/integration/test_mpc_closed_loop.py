@@ -137,14 +137,25 @@ def test_moving_obstacle_crossing_the_path_keeps_clearance(robot: RobotModel) ->
     ref = Reference(ee_target=T)
     # The agent's configuration of the MPC (iterations per cycle, posture weight).
     agent = AgentSettings(robot_id="d1")
-    settings = MpcSettings(iterations_per_step=agent.mpc_iterations, posture_weight=agent.mpc_posture_weight)
-    run, _ = closed_loop(robot, q0, ref, duration_s=7.0, obstacles=obs, settings=settings, stop_at_goal=False)
+    settings = MpcSettings(
+        iterations_per_step=agent.mpc_iterations, posture_weight=agent.mpc_posture_weight
+    )
+    run, _ = closed_loop(
+        robot, q0, ref, duration_s=7.0, obstacles=obs, settings=settings, stop_at_goal=False
+    )
     assert _worst_clearance(robot, run, obs) >= radius - 0.01
     pe, _ = ee_errors(robot, run.q[-1], T)
     assert pe <= 0.01, "the robot should get past the obstacle to its target"
     # Control: without the obstacle term the same run drives into the sphere.
-    blind, _ = closed_loop(robot, q0, ref, duration_s=3.0, obstacles=obs,
-                           settings=MpcSettings(use_obstacles=False), stop_at_goal=False)  # fmt: skip
+    blind, _ = closed_loop(
+        robot,
+        q0,
+        ref,
+        duration_s=3.0,
+        obstacles=obs,
+        settings=MpcSettings(use_obstacles=False),
+        stop_at_goal=False,
+    )
     assert _worst_clearance(robot, blind, obs) < radius - 0.05
 
 
@@ -166,9 +177,16 @@ def test_self_collision_margin_holds_when_target_folds_arm_into_base(robot: Robo
     Q = run.Q[::5]
     data = kin.compute(Q, jacobians=False)
     ctx = NodeContext(
-        times=np.zeros(len(Q)), x=Q, u=np.zeros((len(Q), mpc.nu)), kin=data, ee_p_ref=None,
-        ee_rot_ref=None, base_ref=None, obstacle_c=np.zeros((len(Q), 0, 3)), obstacle_r=np.zeros(0),
-    )  # fmt: skip
+        times=np.zeros(len(Q)),
+        x=Q,
+        u=np.zeros((len(Q), mpc.nu)),
+        kin=data,
+        ee_p_ref=None,
+        ee_rot_ref=None,
+        base_ref=None,
+        obstacle_c=np.zeros((len(Q), 0, 3)),
+        obstacle_r=np.zeros(0),
+    )
     ctx_min = float(np.min(term.clearance(ctx)))
     # clearance() is distance - radii - margin: >= 0 means the margin holds (1 mm slack for
     # the relaxed barrier).

@@ -39,18 +39,26 @@ def _rate(robot, q: np.ndarray, T_ref: np.ndarray, gain: float = 3.0) -> np.ndar
 
 def test_two_arms_press_lift_and_hold_the_box_with_the_agents_press_law() -> None:
     robot = load_robot()
-    world = SimWorld(WorldConfig(
-        name="press",
-        robots=[RobotConfig(id="d1", start=Pose2D(x=-0.78), lidar=LidarConfig(enabled=False)),
-                RobotConfig(id="d2", start=Pose2D(x=0.78, yaw=np.pi), lidar=LidarConfig(enabled=False))],
-        boxes=[BoxConfig(name="box", size=SIZE, mass_kg=MASS_KG)],
-    ))  # fmt: skip
+    world = SimWorld(
+        WorldConfig(
+            name="press",
+            robots=[
+                RobotConfig(id="d1", start=Pose2D(x=-0.78), lidar=LidarConfig(enabled=False)),
+                RobotConfig(
+                    id="d2", start=Pose2D(x=0.78, yaw=np.pi), lidar=LidarConfig(enabled=False)
+                ),
+            ],
+            boxes=[BoxConfig(name="box", size=SIZE, mass_kg=MASS_KG)],
+        )
+    )
     world.step_for(0.5)
     x, y, z0 = world.box_pose("box")[:3]
     T_obj = planar_pose(float(x), float(y), 0.0, float(z0))
     faces = next(c for c in plan_grasps(SIZE, "flat") if c.name == "x faces").grasps
-    grasp = {"d1": next(g for g in faces if g.approach_obj[0] > 0),
-             "d2": next(g for g in faces if g.approach_obj[0] < 0)}  # fmt: skip
+    grasp = {
+        "d1": next(g for g in faces if g.approach_obj[0] > 0),
+        "d2": next(g for g in faces if g.approach_obj[0] < 0),
+    }
     ctl = {r: Controller(robot, AgentSettings(robot_id=r)) for r in grasp}
     pre = {r: T_obj @ g.T_obj_pregrasp for r, g in grasp.items()}
     contact = {r: T_obj @ g.T_obj_grasp for r, g in grasp.items()}
@@ -68,8 +76,14 @@ def test_two_arms_press_lift_and_hold_the_box_with_the_agents_press_law() -> Non
                 u = _rate(robot, q, ref(r, i * DT))
                 if force:
                     c = ctl[r].press(q, u, force, OPEN, DT)
-                    cmd = Command(robot_id=r, base_twist=np.zeros(3), arm_mode="position",
-                                  arm=c.arm_position, arm_torque=c.arm_torque, gripper=OPEN)  # fmt: skip
+                    cmd = Command(
+                        robot_id=r,
+                        base_twist=np.zeros(3),
+                        arm_mode="position",
+                        arm=c.arm_position,
+                        arm_torque=c.arm_torque,
+                        gripper=OPEN,
+                    )
                 else:
                     cmd = Command(robot_id=r, base_twist=np.zeros(3), arm=u[3:], gripper=OPEN)
                 world.set_command(r, cmd)
@@ -96,8 +110,10 @@ def test_two_arms_press_lift_and_hold_the_box_with_the_agents_press_law() -> Non
     for _ in range(30):  # hold 3 s
         run(lambda r, t: lifted_ref(r, 10.0), 0.1, FORCE_N)
         slip = max(slip, *(float(np.linalg.norm(box_in_tool(r) - start[r])) for r in grasp))
-    print(f"squeeze {np.round(squeeze, 1)} N (reported {np.round(reported, 1)} N), lifted {lifted * 100:.1f} cm with {np.round(held, 1)} N, "
-          f"slip over 3 s {slip * 1000:.2f} mm")  # fmt: skip
+    print(
+        f"squeeze {np.round(squeeze, 1)} N (reported {np.round(reported, 1)} N), lifted {lifted * 100:.1f} cm with {np.round(held, 1)} N, "
+        f"slip over 3 s {slip * 1000:.2f} mm"
+    )
     # The bases stand 0.5 m behind the grasp: beside the arm's weight and its rated payload the
     # joints have the effort for most of the press, and the pads press with the force the
     # agent reports.

@@ -50,8 +50,9 @@ def _scatter(world: SimWorld, rng: np.random.Generator, spacing_m: float) -> Non
         placed.append(xy)
         d.qpos[r.qadr_base] = [xy[0], xy[1], rng.uniform(-math.pi, math.pi)]
         if r.has_arm:
-            d.qpos[r.qadr_arm] = rng.uniform(np.maximum(r.arm_lower, -2.5),
-                                             np.minimum(r.arm_upper, 2.5))  # fmt: skip
+            d.qpos[r.qadr_arm] = rng.uniform(
+                np.maximum(r.arm_lower, -2.5), np.minimum(r.arm_upper, 2.5)
+            )
     box = world.box_names[0]
     quat = rng.normal(size=4) if rng.random() < 0.5 else np.array([1.0, 0.0, 0.0, rng.normal()])
     xy = rng.uniform(-1.0, 1.0, 2)

@@ -56,8 +56,16 @@ def test_the_bid_stands_near_enough_for_the_shoulder_and_clear_of_its_own_base(r
     T = _pregrasp(size)
     q_now = home_configuration(robot)
     q_now[:3] = (-1.6, 0.3, 0.2)
-    bid = evaluate_bid(robot, q_now, T, robot_spheres, np.array([0.0, 0.0, height / 2]), 0.0, size,
-                       ignore_spheres=GRIPPER_SPHERES)  # fmt: skip
+    bid = evaluate_bid(
+        robot,
+        q_now,
+        T,
+        robot_spheres,
+        np.array([0.0, 0.0, height / 2]),
+        0.0,
+        size,
+        ignore_spheres=GRIPPER_SPHERES,
+    )
     assert bid.feasible, bid.reason
     assert float(np.min(base_clearance(robot, bid.q))) >= BID_SELF_CLEARANCE_M
     # Holding its share: a 10 N squeeze and half a 1.2 kg box. From the farthest stance the
@@ -66,11 +74,24 @@ def test_the_bid_stands_near_enough_for_the_shoulder_and_clear_of_its_own_base(r
     far = BASE_STANDOFFS_M[-1]
     q_far = q_now.copy()
     q_far[:3] = (T[0, 3] - far, 0.0, 0.0)
-    bid_far = _bid_at(robot, q_now, T, q_far, BaseNearPoint((T[0, 3] - far, 0.0), 0.0, yaw_weight=1.0),
-                      robot_spheres, None, 0.0, None, 0.0, GRIPPER_SPHERES)  # fmt: skip
+    bid_far = _bid_at(
+        robot,
+        q_now,
+        T,
+        q_far,
+        BaseNearPoint((T[0, 3] - far, 0.0), 0.0, yaw_weight=1.0),
+        robot_spheres,
+        None,
+        0.0,
+        None,
+        0.0,
+        GRIPPER_SPHERES,
+    )
     assert bid_far.feasible
     assert load.ratio(robot, bid.q) < load.ratio(robot, bid_far.q)
-    print(f"loaded effort {load.ratio(robot, bid.q):.2f} (from {far} m: {load.ratio(robot, bid_far.q):.2f})")
+    print(
+        f"loaded effort {load.ratio(robot, bid.q):.2f} (from {far} m: {load.ratio(robot, bid_far.q):.2f})"
+    )
     assert load.ratio(robot, bid.q) <= most
     # The base faces the face it will grasp.
     assert abs(math.remainder(float(bid.q[2]), 2 * math.pi)) < 0.1

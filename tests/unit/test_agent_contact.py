@@ -41,7 +41,14 @@ def _timed_goal(q: np.ndarray, offset_m: float, arrive_at: float = 2.0):
     ends at ``arrive_at`` [s]."""
     T = ROBOT.fk(q)
     T[:3, 3] += offset_m * T[:3, 2]
-    goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=10.0, arrive_at=arrive_at)
+    goal = Goal(
+        stamp=0.0,
+        goal_id="g",
+        kind="ee",
+        ee_pose=pose_to_xyzquat(T),
+        ee_force_n=10.0,
+        arrive_at=arrive_at,
+    )
     return check_goal(goal, ROBOT, q, 0.0, ik_check=False)
 
 
@@ -147,7 +154,9 @@ def test_a_press_engages_only_in_front_of_the_face_and_ramps_up(controller: Cont
     assert controller.pressing
     later = controller.contact_command(q, u, near, 1.25, None, 0.01)
     full = controller.contact_command(q, u, near, 3.0, None, 0.01)
-    assert half.arm_torque is not None and later.arm_torque is not None and full.arm_torque is not None
+    assert (
+        half.arm_torque is not None and later.arm_torque is not None and full.arm_torque is not None
+    )
     assert np.linalg.norm(half.arm_torque) == pytest.approx(0.0, abs=1e-12)
     np.testing.assert_allclose(later.arm_torque, 0.5 * full.arm_torque, rtol=1e-6)
     # Latched: once pressing, a target that moves on (the lift) keeps the press.
@@ -156,7 +165,9 @@ def test_a_press_engages_only_in_front_of_the_face_and_ramps_up(controller: Cont
     assert not controller.pressing
 
 
-def test_a_timed_press_engages_at_the_end_of_its_profile_not_on_the_way(controller: Controller) -> None:
+def test_a_timed_press_engages_at_the_end_of_its_profile_not_on_the_way(
+    controller: Controller,
+) -> None:
     # The grasp's goals bring both pads to their faces on one timed profile: the profile's
     # point at t is where the pads are, but the face is at its end.
     q = home_configuration(ROBOT)
@@ -176,7 +187,9 @@ def test_a_timed_press_engages_at_the_end_of_its_profile_not_on_the_way(controll
     controller.end_contact()
 
 
-def test_pads_stopped_short_by_a_nearer_face_press_once_the_profile_has_ended(controller: Controller) -> None:
+def test_pads_stopped_short_by_a_nearer_face_press_once_the_profile_has_ended(
+    controller: Controller,
+) -> None:
     # The face is nearer than the box estimate put it: the pads stop on it short of their
     # reference (seed 1016: 13 mm short, beyond the 12 mm at which a press engages).
     q = home_configuration(ROBOT)
@@ -201,14 +214,18 @@ def test_pads_stopped_short_by_a_nearer_face_press_once_the_profile_has_ended(co
 def test_the_press_fits_in_what_the_arm_weight_leaves_of_each_joint() -> None:
     limit = np.array([8.0, 11.2, 8.0])
     # Joint 2 holds 9.2 N m of arm: 2 N m are left for the press's 4 N m there, half of it.
-    assert press_scale(np.array([1.0, 4.0, -2.0]), np.array([0.0, 9.2, 1.0]), limit) == pytest.approx(0.5)
+    assert press_scale(
+        np.array([1.0, 4.0, -2.0]), np.array([0.0, 9.2, 1.0]), limit
+    ) == pytest.approx(0.5)
     # A press against gravity gains room up to the opposite limit.
     assert press_scale(np.array([0.0, -4.0, 0.0]), np.array([0.0, 9.2, 0.0]), limit) == 1.0
     # Gravity alone past a limit in the press's direction: no press at all, never a negative one.
     assert press_scale(np.array([0.0, 1.0, 0.0]), np.array([0.0, 12.0, 0.0]), limit) == 0.0
 
 
-def test_an_arm_stretched_to_a_low_face_reports_the_force_it_can_press_with(controller: Controller) -> None:
+def test_an_arm_stretched_to_a_low_face_reports_the_force_it_can_press_with(
+    controller: Controller,
+) -> None:
     from common.ik import solve_ik
 
     # A face 0.13 m above the floor, 0.75 m in front of the base: the shoulder holds the
@@ -223,10 +240,14 @@ def test_an_arm_stretched_to_a_low_face_reports_the_force_it_can_press_with(cont
     cmd = controller.press(q, np.zeros(ROBOT.nv), 20.0, None, 0.01)
     assert 0.0 <= controller.press_force_n < 20.0
     total = ROBOT.gravity_torques(q)[3:] + cmd.arm_torque
-    assert np.all(np.abs(total) <= SETTINGS.contact_effort_fraction * controller.arm_effort_nm + 1e-9)
+    assert np.all(
+        np.abs(total) <= SETTINGS.contact_effort_fraction * controller.arm_effort_nm + 1e-9
+    )
 
 
-def test_a_partner_on_the_same_box_is_kept_clear_of_by_its_base_only(controller: Controller) -> None:
+def test_a_partner_on_the_same_box_is_kept_clear_of_by_its_base_only(
+    controller: Controller,
+) -> None:
     # A narrow box puts two grippers 0.3 m apart: kept as far apart as two passing robots, the
     # second never reached its face (it stopped 4 cm short, yielding to the first).
     from agents.control import BASE_SPHERES, PeerObstacle
@@ -241,5 +262,7 @@ def test_a_partner_on_the_same_box_is_kept_clear_of_by_its_base_only(controller:
     assert other.count == r.size and partner.count == BASE_SPHERES
     # The base spheres without the yield, with the base clearance.
     s = SETTINGS
-    np.testing.assert_allclose(partner.radii, r[:BASE_SPHERES] + s.peer_obstacle_clearance_m + s.peer_base_clearance_m)
+    np.testing.assert_allclose(
+        partner.radii, r[:BASE_SPHERES] + s.peer_obstacle_clearance_m + s.peer_base_clearance_m
+    )
     assert np.all(other.radii[:BASE_SPHERES] > partner.radii)

@@ -18,7 +18,12 @@ def visible_faces(centre, yaw, size, viewpoint, n=400, rng=None, noise=0.005):
     c, s = math.cos(yaw), math.sin(yaw)
     R = np.array([[c, -s], [s, c]])
     pts = []
-    for normal, half_along, along_len in (((1, 0), (0, 1), W), ((-1, 0), (0, 1), W), ((0, 1), (1, 0), L), ((0, -1), (1, 0), L)):
+    for normal, half_along, along_len in (
+        ((1, 0), (0, 1), W),
+        ((-1, 0), (0, 1), W),
+        ((0, 1), (1, 0), L),
+        ((0, -1), (1, 0), L),
+    ):
         nw = R @ np.array(normal, float)
         face_c = np.asarray(centre[:2]) + R @ (np.array(normal, float) * np.array([L / 2, W / 2]))
         if nw @ (np.asarray(viewpoint) - face_c) <= 0:
@@ -59,8 +64,12 @@ def test_robots_are_not_boxes():
     view = np.array([2.0, 1.5])
     cloud = visible_faces(centre, 0.2, size, view)
     # A peer robot standing at (0, 1.5): its returns are removed by its footprint.
-    peer = visible_faces(np.array([0.0, 1.5]), 0.0, (0.69, 0.52, 0.3), view, rng=np.random.default_rng(4))
-    fits = detect_boxes(np.concatenate([cloud, peer]), exclude_robots=[(2.0, 1.5, 0.0), (0.0, 1.5, 0.0)])
+    peer = visible_faces(
+        np.array([0.0, 1.5]), 0.0, (0.69, 0.52, 0.3), view, rng=np.random.default_rng(4)
+    )
+    fits = detect_boxes(
+        np.concatenate([cloud, peer]), exclude_robots=[(2.0, 1.5, 0.0), (0.0, 1.5, 0.0)]
+    )
     assert len(fits) == 1 and np.linalg.norm(fits[0].position[:2] - centre) < 0.05
 
 

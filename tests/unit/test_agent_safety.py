@@ -93,7 +93,11 @@ def test_differential_base_is_filtered_in_its_own_twist() -> None:
 
 @pytest.mark.parametrize(
     ("kwargs", "needle"),
-    [({"kind": "tank"}, "tank"), ({"clearance_m": -0.1}, "clearance_m"), ({"rate_per_s": 0.0}, "rate_per_s")],
+    [
+        ({"kind": "tank"}, "tank"),
+        ({"clearance_m": -0.1}, "clearance_m"),
+        ({"rate_per_s": 0.0}, "rate_per_s"),
+    ],
 )
 def test_bad_settings_are_named(kwargs: dict, needle: str) -> None:
     args = {"clearance_m": 0.12, "rate_per_s": 2.0, "kind": "omni", **kwargs}

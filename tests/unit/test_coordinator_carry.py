@@ -128,7 +128,10 @@ def test_resumed_carry_keeps_the_original_heights_and_rejects_bad_goals() -> Non
 
 def test_stretch_counts_from_the_grasp_as_it_closed() -> None:
     T_obj = object_pose([0.0, 0.0, 0.125], 0.0)
-    grasps = {f"d{i + 1}": g.T_obj_grasp for i, g in enumerate(plan_grasps((0.5, 0.35, 0.25), "flat")[0].grasps)}
+    grasps = {
+        f"d{i + 1}": g.T_obj_grasp
+        for i, g in enumerate(plan_grasps((0.5, 0.35, 0.25), "flat")[0].grasps)
+    }
     ee = {r: T_obj @ G for r, G in grasps.items()}
     # The pads settled 6 mm inside nominal on each side: 12 mm off nominal, 0 off the baseline.
     for T in ee.values():

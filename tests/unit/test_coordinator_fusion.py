@@ -102,7 +102,14 @@ def test_a_view_that_cannot_tell_the_long_axis_takes_it_from_the_others() -> Non
     size = (0.34, 0.30, 0.38)
     sig = (0.04, 0.04, 0.05, 0.2)
     good = det("d3", TRUTH_POS, 1.547, size=(0.36, 0.30, 0.4), sigma=sig, quality=1.0)
-    square = det("d4", TRUTH_POS + np.array([0.01, 0.02, 0.0]), 1.547 + math.pi / 2, size=(0.31, 0.31, 0.37), sigma=sig, quality=1.0)
+    square = det(
+        "d4",
+        TRUTH_POS + np.array([0.01, 0.02, 0.0]),
+        1.547 + math.pi / 2,
+        size=(0.31, 0.31, 0.37),
+        sigma=sig,
+        quality=1.0,
+    )
     box = fuse_detections([good, square], now=10.0)
     assert box.robot_ids == ("d3", "d4") and box.consistent
     assert box.yaw_period_rad == pytest.approx(math.pi)
@@ -176,10 +183,15 @@ def test_a_detection_on_a_robots_footprint_is_that_robot():
     d4 = np.array([-0.165, 1.552, -1.243])
     assert on_robot(np.array([-0.307, 1.415]), [d4])
     # A box beside a robot: its centre is half its width or more off the footprint.
-    beside = d4[:2] + 0.26 * np.array([math.cos(d4[2] + math.pi / 2), math.sin(d4[2] + math.pi / 2)]) * 1.6
+    beside = (
+        d4[:2]
+        + 0.26 * np.array([math.cos(d4[2] + math.pi / 2), math.sin(d4[2] + math.pi / 2)]) * 1.6
+    )
     assert not on_robot(beside, [d4])
     assert not on_robot(np.array([0.6, -0.7]), [d4, np.array([0.6, -1.3, math.pi / 2])])
-    assert on_robot(np.array([0.6, -0.95]), [np.array([0.6, -1.3, math.pi / 2])])  # along its long side
+    assert on_robot(
+        np.array([0.6, -0.95]), [np.array([0.6, -1.3, math.pi / 2])]
+    )  # along its long side
     assert not on_robot(np.array([0.0, 0.0]), [])
 
 
@@ -189,10 +201,42 @@ def test_face_views_give_way_to_views_of_the_whole_box() -> None:
     # d4 see two faces each from the diagonals. Measured detections of that scene:
     sig_face = (0.22, 0.22, 0.03, 0.1)
     sig_full = (0.03, 0.03, 0.03, 0.12)
-    face_1 = det("d1", (-0.25, -0.012, 0.122), -math.pi / 2, size=(0.356, 0.001, 0.244), sigma=sig_face, quality=0.25, n_points=48)
-    face_2 = det("d2", (0.25, 0.012, 0.122), math.pi / 2, size=(0.356, 0.001, 0.244), sigma=sig_face, quality=0.25, n_points=48)
-    full_3 = det("d3", (-0.014, 0.005, 0.141), 0.0, size=(0.471, 0.36, 0.283), sigma=sig_full, quality=1.0, n_points=53)
-    full_4 = det("d4", (0.014, -0.005, 0.141), 0.0, size=(0.471, 0.36, 0.283), sigma=sig_full, quality=1.0, n_points=53)
+    face_1 = det(
+        "d1",
+        (-0.25, -0.012, 0.122),
+        -math.pi / 2,
+        size=(0.356, 0.001, 0.244),
+        sigma=sig_face,
+        quality=0.25,
+        n_points=48,
+    )
+    face_2 = det(
+        "d2",
+        (0.25, 0.012, 0.122),
+        math.pi / 2,
+        size=(0.356, 0.001, 0.244),
+        sigma=sig_face,
+        quality=0.25,
+        n_points=48,
+    )
+    full_3 = det(
+        "d3",
+        (-0.014, 0.005, 0.141),
+        0.0,
+        size=(0.471, 0.36, 0.283),
+        sigma=sig_full,
+        quality=1.0,
+        n_points=53,
+    )
+    full_4 = det(
+        "d4",
+        (0.014, -0.005, 0.141),
+        0.0,
+        size=(0.471, 0.36, 0.283),
+        sigma=sig_full,
+        quality=1.0,
+        n_points=53,
+    )
     box = fuse_detections([face_1, face_2, full_3, full_4], now=10.0)
     assert box.robot_ids == ("d3", "d4") and box.consistent
     assert {r for r, why in box.rejected if why.startswith("face view")} == {"d1", "d2"}
@@ -200,4 +244,6 @@ def test_face_views_give_way_to_views_of_the_whole_box() -> None:
     assert box.quality >= 0.2  # the coordinator's threshold: it was 0.08 with the faces in
     # Face views alone are still all there is to go on.
     only = fuse_detections([face_1, face_2], now=10.0)
-    assert set(only.robot_ids) <= {"d1", "d2"} and not any(why.startswith("face view") for _, why in only.rejected)
+    assert set(only.robot_ids) <= {"d1", "d2"} and not any(
+        why.startswith("face view") for _, why in only.rejected
+    )

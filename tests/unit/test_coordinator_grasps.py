@@ -120,7 +120,9 @@ def test_centroid_tolerance_filters_pairs_off_the_centroid() -> None:
         (0.06, 0.03),  # too low to raise: mid-height
     ],
 )
-def test_boxes_are_grasped_above_their_centre_of_mass_and_under_the_top(h: float, expected: float) -> None:
+def test_boxes_are_grasped_above_their_centre_of_mass_and_under_the_top(
+    h: float, expected: float
+) -> None:
     assert default_grasp_height(h) == pytest.approx(expected)
     for strategy in ("flat", "two-finger"):
         for c in plan_grasps((0.5, 0.35, h), strategy):

@@ -8,7 +8,12 @@ from common.messages import ObjectDetection, RobotState
 from common.zenoh_config import ZenohSettings
 from coordinator.node import Coordinator, CoordinatorSettings, RobotEntry
 
-ROBOTS = {"d1": (-1.6, -0.4, 0.0), "d2": (1.6, 0.4, np.pi), "d3": (-1.5, -1.5, 0.785), "d4": (1.5, 1.5, -2.356)}
+ROBOTS = {
+    "d1": (-1.6, -0.4, 0.0),
+    "d2": (1.6, 0.4, np.pi),
+    "d3": (-1.5, -1.5, 0.785),
+    "d4": (1.5, 1.5, -2.356),
+}
 BOX = (0.0, 0.0, 0.141)
 
 
@@ -18,16 +23,35 @@ def _state(rid: str, stamp: float) -> RobotState:
     n = 9 if variant == "arm" else 3
     q = np.zeros(n)
     q[:3] = (x, y, yaw)
-    return RobotState(stamp=stamp, robot_id=rid, variant=variant, mode="idle", q=q, dq=np.zeros(n), base_twist=np.zeros(3))
+    return RobotState(
+        stamp=stamp,
+        robot_id=rid,
+        variant=variant,
+        mode="idle",
+        q=q,
+        dq=np.zeros(n),
+        base_twist=np.zeros(3),
+    )
 
 
 def _det(rid: str, xyz, size, stamp: float, quality: float = 1.0) -> ObjectDetection:
-    return ObjectDetection(stamp=stamp, robot_id=rid, object_id="box", position=np.asarray(xyz, float), yaw=0.0,
-                           size=np.asarray(size, float), covariance=np.full(4, 1e-3), quality=quality, n_points=50)  # fmt: skip
+    return ObjectDetection(
+        stamp=stamp,
+        robot_id=rid,
+        object_id="box",
+        position=np.asarray(xyz, float),
+        yaw=0.0,
+        size=np.asarray(size, float),
+        covariance=np.full(4, 1e-3),
+        quality=quality,
+        n_points=50,
+    )
 
 
 def _coordinator(tmp_path, fleet_wait_s: float) -> Coordinator:
-    s = CoordinatorSettings(db_path=str(tmp_path / "tasks.db"), fleet_robots=tuple(ROBOTS), fleet_wait_s=fleet_wait_s)
+    s = CoordinatorSettings(
+        db_path=str(tmp_path / "tasks.db"), fleet_robots=tuple(ROBOTS), fleet_wait_s=fleet_wait_s
+    )
     return Coordinator(s, ZenohSettings(mode="peer", multicast_scouting=False))
 
 
@@ -38,8 +62,14 @@ def _sweep(c: Coordinator, t: float, placed: set[str]) -> None:
         e = c.robots.setdefault(rid, RobotEntry(rid, alive=True))
         if rid in placed:
             e.state = _state(rid, t)
-    c.robots["d3"].detections = {0: _det("d3", BOX, (0.47, 0.36, 0.28), t), 1: _det("d3", (1.5, 1.5, 0.09), (0.67, 0.47, 0.18), t)}
-    c.robots["d4"].detections = {0: _det("d4", BOX, (0.47, 0.36, 0.28), t), 1: _det("d4", (-1.5, -1.5, 0.09), (0.67, 0.47, 0.18), t)}
+    c.robots["d3"].detections = {
+        0: _det("d3", BOX, (0.47, 0.36, 0.28), t),
+        1: _det("d3", (1.5, 1.5, 0.09), (0.67, 0.47, 0.18), t),
+    }
+    c.robots["d4"].detections = {
+        0: _det("d4", BOX, (0.47, 0.36, 0.28), t),
+        1: _det("d4", (-1.5, -1.5, 0.09), (0.67, 0.47, 0.18), t),
+    }
     c._update_objects(t)
 
 
@@ -74,8 +104,10 @@ def test_a_wall_corner_seen_as_an_l_is_no_object(tmp_path) -> None:
     c = _coordinator(tmp_path, fleet_wait_s=0.0)
     for rid in ROBOTS:
         c.robots[rid] = RobotEntry(rid, alive=True, state=_state(rid, 1.0))
-    c.robots["d3"].detections = {0: _det("d3", (2.49, -2.93, 0.32), (1.02, 0.14, 0.47), 1.0),
-                                 1: _det("d3", BOX, (0.47, 0.36, 0.28), 1.0)}  # fmt: skip
+    c.robots["d3"].detections = {
+        0: _det("d3", (2.49, -2.93, 0.32), (1.02, 0.14, 0.47), 1.0),
+        1: _det("d3", BOX, (0.47, 0.36, 0.28), 1.0),
+    }
     c._update_objects(1.0)
     assert sorted(c.objects) == ["box1"]
     assert np.linalg.norm(c.objects["box1"].fused.position[:2]) < 0.01

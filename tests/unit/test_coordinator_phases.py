@@ -75,7 +75,9 @@ class FakeRobots:
 
     def observe(self, now: float, **kw: object) -> Observations:
         robots = {
-            r: RobotObservation(r, now, self.ee[r], self.grip[r], self.effort[r], ee_force_n=self.force[r])
+            r: RobotObservation(
+                r, now, self.ee[r], self.grip[r], self.effort[r], ee_force_n=self.force[r]
+            )
             for r in self.ee
         }
         return Observations(now=now, robots=robots, **kw)  # type: ignore[arg-type]
@@ -300,7 +302,9 @@ def test_an_approach_correction_moves_the_goals_and_a_small_one_does_not() -> No
     # The goals follow the box the criterion now measures against, on the same schedule.
     assert set(r.goals) == set(ROBOTS) and r.state.goal_seq == res.state.goal_seq + 1
     for rid, g in r.goals.items():
-        shift = pose_from_xyzquat(g.ee_pose)[:3, 3] - pose_from_xyzquat(res.goals[rid].ee_pose)[:3, 3]
+        shift = (
+            pose_from_xyzquat(g.ee_pose)[:3, 3] - pose_from_xyzquat(res.goals[rid].ee_pose)[:3, 3]
+        )
         np.testing.assert_allclose(shift, moved[:3, 3] - plan.T_world_obj[:3, 3], atol=1e-9)
         assert g.arrive_at == res.goals[rid].arrive_at
     np.testing.assert_allclose(r.state.T_world_obj, moved)
@@ -336,11 +340,15 @@ def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
     carry, tau = res.state.carry, res.state.tau
     assert res.state.phase == Phase.LIFT and tau > 0.5
     h = hold(plan, res.state, res.state.last_step_at + 0.1, "d1 in fault")
-    back = resume_hold(plan, h.state, now=h.state.entered_at + 2.0, arrive_at=0.0, reason="robots back", config=CFG)
+    back = resume_hold(
+        plan, h.state, now=h.state.entered_at + 2.0, arrive_at=0.0, reason="robots back", config=CFG
+    )
     # The box is where the lift left it: no new lift from the floor, no jump of the references.
     assert back.state.phase == Phase.LIFT and back.state.carry is carry and back.state.tau == tau
     assert back.state.grip_distances == res.state.grip_distances is not None
-    np.testing.assert_allclose(back.goals["d1"].traj_poses[0], res.goals["d1"].traj_poses[0], atol=0.01)
+    np.testing.assert_allclose(
+        back.goals["d1"].traj_poses[0], res.goals["d1"].traj_poses[0], atol=0.01
+    )
 
 
 def _pressing_on_the_faces() -> tuple[CarryPlan, FakeRobots, StepResult]:
@@ -403,13 +411,18 @@ def test_a_flat_pair_is_judged_together_where_the_box_was_pushed_between_them() 
     assert r.state.phase == Phase.LIFT, r.criterion.detail
 
 
-@pytest.mark.parametrize(("d1_d", "d2_d", "needle"), [
-    (-0.015, -0.015, None),  # a box 3 cm wider than seen: pressed on, a grasp
-    (-0.03, -0.03, "short of their faces together"),
-    (0.04, 0.04, "the box gave way"),
-    (-0.07, 0.07, "it was pushed"),
-])  # fmt: skip
-def test_a_flat_pair_that_is_not_on_the_box_does_not_lift(d1_d: float, d2_d: float, needle: str | None) -> None:
+@pytest.mark.parametrize(
+    ("d1_d", "d2_d", "needle"),
+    [
+        (-0.015, -0.015, None),  # a box 3 cm wider than seen: pressed on, a grasp
+        (-0.03, -0.03, "short of their faces together"),
+        (0.04, 0.04, "the box gave way"),
+        (-0.07, 0.07, "it was pushed"),
+    ],
+)
+def test_a_flat_pair_that_is_not_on_the_box_does_not_lift(
+    d1_d: float, d2_d: float, needle: str | None
+) -> None:
     plan, robots, res = _pressing_on_the_faces()
     d1, d2 = plan.robots
     for rid, d in ((d1, d1_d), (d2, d2_d)):
@@ -431,7 +444,9 @@ def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> No
     now = res.state.entered_at + 0.5
     r = step(plan, res.state, robots.observe(now), CFG)
     assert r.state.phase == Phase.LIFT
-    assert [g.ee_force_n for g in r.goals.values()] == pytest.approx([CFG.squeeze_min_force_n + 0.1] * 2)
+    assert [g.ee_force_n for g in r.goals.values()] == pytest.approx(
+        [CFG.squeeze_min_force_n + 0.1] * 2
+    )
     # ... and on through the carry.
     robots.apply(r.goals)
     r2, _ = _run(plan, robots, r, until=now + 30.0)
@@ -486,7 +501,9 @@ def test_silence_is_judged_against_the_newest_news_not_a_starved_observers_clock
 
 
 @pytest.mark.parametrize("slipped_m", [(0.05, 0.05), (0.05, 0.01)])
-def test_a_box_the_floor_stops_above_the_place_height_is_down(slipped_m: tuple[float, float]) -> None:
+def test_a_box_the_floor_stops_above_the_place_height_is_down(
+    slipped_m: tuple[float, float],
+) -> None:
     """Pads that slipped up the box's faces in the carry hold it higher than the grasp says:
     lowering it, the end effectors stop above their references (the floor stopped the box) and
     stay there; that is the box down, not a place that waits for its timeout. One robot's pads
@@ -496,10 +513,16 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down(slipped_m: tuple[f
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     while res.state.phase != Phase.PLACE:
         res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
-    floor = {r: float(robots.ee[r][2, 3]) - 0.1 + up for r, up in zip(plan.robots, slipped_m, strict=True)}
+    floor = {
+        r: float(robots.ee[r][2, 3]) - 0.1 + up
+        for r, up in zip(plan.robots, slipped_m, strict=True)
+    }
     now = res.state.entered_at
     robots.apply(res.goals)
-    while res.state.phase == Phase.PLACE and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0:
+    while (
+        res.state.phase == Phase.PLACE
+        and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0
+    ):
         now += 0.05
         for r in plan.robots:
             robots.ee[r][2, 3] = max(float(robots.ee[r][2, 3]), floor[r])
@@ -508,7 +531,9 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down(slipped_m: tuple[f
     assert res.state.phase == Phase.RELEASE, res.criterion.detail
     assert "box down" in res.state.reason
     # The release starts from where the pads hold the box, not from the nominal place pose.
-    assert res.state.T_world_obj[2, 3] == pytest.approx(plan.start_z_m + sum(slipped_m) / 2, abs=0.01)
+    assert res.state.T_world_obj[2, 3] == pytest.approx(
+        plan.start_z_m + sum(slipped_m) / 2, abs=0.01
+    )
 
 
 def test_a_box_down_is_seen_when_the_robots_progress_holds_the_reference_back() -> None:
@@ -524,11 +549,17 @@ def test_a_box_down_is_seen_when_the_robots_progress_holds_the_reference_back() 
     traj = res.state.carry
     assert traj is not None
     place_z = traj.xyz_yaw(traj.duration_s)[2]
-    floor = {r: float(robots.ee[r][2, 3]) - (float(traj.xyz_yaw(res.state.tau)[2]) - place_z) + 0.034 for r in plan.robots}
+    floor = {
+        r: float(robots.ee[r][2, 3]) - (float(traj.xyz_yaw(res.state.tau)[2]) - place_z) + 0.034
+        for r in plan.robots
+    }
     reached = dict.fromkeys(plan.robots, res.state.tau)
     now = res.state.entered_at
     robots.apply(res.goals)
-    while res.state.phase == Phase.PLACE and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0:
+    while (
+        res.state.phase == Phase.PLACE
+        and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0
+    ):
         now += 0.05
         for r in plan.robots:
             if float(robots.ee[r][2, 3]) < floor[r]:
@@ -536,7 +567,9 @@ def test_a_box_down_is_seen_when_the_robots_progress_holds_the_reference_back() 
             else:
                 reached[r] = res.state.tau
         obs = robots.observe(now)
-        obs = Observations(now=now, robots={r: replace(o, reached_tau=reached[r]) for r, o in obs.robots.items()})
+        obs = Observations(
+            now=now, robots={r: replace(o, reached_tau=reached[r]) for r, o in obs.robots.items()}
+        )
         res = step(plan, res.state, obs, CFG)
         robots.apply(res.goals)
     assert res.state.phase == Phase.RELEASE, res.criterion.detail
@@ -555,14 +588,19 @@ def test_a_box_still_lowered_by_one_robot_is_not_down() -> None:
     stop_a = float(robots.ee[a][2, 3]) - 0.05
     now = res.state.entered_at
     robots.apply(res.goals)
-    while res.state.phase == Phase.PLACE and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0:
+    while (
+        res.state.phase == Phase.PLACE
+        and now < res.state.entered_at + CFG.timeout_s(Phase.PLACE) - 1.0
+    ):
         now += 0.05
         robots.ee[a][2, 3] = max(float(robots.ee[a][2, 3]), stop_a)
         res = step(plan, res.state, robots.observe(now), CFG)
         robots.apply(res.goals)
         if b in res.goals:
             robots.ee[b][2, 3] -= 0.02  # b goes on 2 cm below the reference it was just put on
-    assert not (res.state.phase == Phase.RELEASE and "box down" in res.state.reason), res.state.reason
+    assert not (res.state.phase == Phase.RELEASE and "box down" in res.state.reason), (
+        res.state.reason
+    )
 
 
 def test_the_approach_ends_short_of_the_pre_grasps_and_all_go_the_rest_together() -> None:
@@ -578,7 +616,11 @@ def test_the_approach_ends_short_of_the_pre_grasps_and_all_go_the_rest_together(
         pre = plan.T_world_obj @ g.T_obj_pregrasp
         staged = pose_from_xyzquat(res.goals[r].ee_pose)
         # Backed off along the approach, same orientation.
-        np.testing.assert_allclose(pre[:3, 3] - staged[:3, 3], CFG.staging_offset_m * (plan.T_world_obj[:3, :3] @ g.approach_obj), atol=1e-9)
+        np.testing.assert_allclose(
+            pre[:3, 3] - staged[:3, 3],
+            CFG.staging_offset_m * (plan.T_world_obj[:3, :3] @ g.approach_obj),
+            atol=1e-9,
+        )
         np.testing.assert_allclose(staged[:3, :3], pre[:3, :3], atol=1e-9)
     # d1 stands at its pre-grasp already (early, and past the staging): not an approach done.
     robots.ee["d1"] = plan.T_world_obj @ plan.grasp_of("d1").T_obj_pregrasp
@@ -591,4 +633,8 @@ def test_the_approach_ends_short_of_the_pre_grasps_and_all_go_the_rest_together(
     arrivals = {g.arrive_at for g in r.goals.values()}
     assert arrivals == {6.0 + CFG.staging_motion_s}
     for rid, g in r.goals.items():
-        np.testing.assert_allclose(pose_from_xyzquat(g.ee_pose), plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp, atol=1e-9)
+        np.testing.assert_allclose(
+            pose_from_xyzquat(g.ee_pose),
+            plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp,
+            atol=1e-9,
+        )

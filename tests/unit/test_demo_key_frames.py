@@ -31,8 +31,11 @@ def _recording(world_file: Path) -> Recorder:
     p1 = list(p0)
     p1[2] += 0.10
     rec.box = [(0.0, p0), (20.0, p1)]
-    rec.events = [{"t": 0.5, "kind": "phase", "phase": "approach"}, {"t": 20.0, "kind": "phase", "phase": "carry"},
-                  {"t": 20.5, "kind": "phase", "phase": "carry"}]  # fmt: skip
+    rec.events = [
+        {"t": 0.5, "kind": "phase", "phase": "approach"},
+        {"t": 20.0, "kind": "phase", "phase": "carry"},
+        {"t": 20.5, "kind": "phase", "phase": "carry"},
+    ]
     return rec
 
 
@@ -43,7 +46,11 @@ def test_key_frames_replay_the_recording_at_each_key_phase_and_the_end(tmp_path)
         frames = render_key_frames(tmp_path, rec, width=160, height=120)
     except RenderUnavailableError as exc:
         pytest.fail(f"offscreen rendering is part of the report: {exc}")
-    assert [f.name for f in frames] == ["frame_00_approach.png", "frame_01_carry.png", "frame_02_end.png"]
+    assert [f.name for f in frames] == [
+        "frame_00_approach.png",
+        "frame_01_carry.png",
+        "frame_02_end.png",
+    ]
     from PIL import Image
 
     imgs = [np.asarray(Image.open(f).convert("RGB"), dtype=int) for f in frames]

@@ -58,7 +58,10 @@ class _Rec:
         self.events = [{"t": 1.0, "kind": "submitted"}, {"t": 31.0, "kind": "done"}]
         self.box = [(30.0, [1.19, 0.61, 0.125, math.cos(0.25), 0, 0, math.sin(0.25)])]
         self.progress = [{"t": 10.0, "inter_grasp_m": 0.57}, {"t": 11.0, "inter_grasp_m": 0.585}]
-        self.states = {"d1": [(0.0, [0.0, 1.5, 0.0], "moving")], "d2": [(0.0, [0.0, -1.5, 0.0], "moving")]}
+        self.states = {
+            "d1": [(0.0, [0.0, 1.5, 0.0], "moving")],
+            "d2": [(0.0, [0.0, -1.5, 0.0], "moving")],
+        }
         self.mpc_rates = {"d1": [60.0] * 20, "d2": [55.0] * 20}
 
 
@@ -76,13 +79,25 @@ def test_a_done_task_that_never_lifted_the_box_is_no_success(tmp_path):
 
     dragged = _Rec()
     dragged.box = [(t, [0.1 * t, 0.05 * t, 0.125, 1.0, 0.0, 0.0, 0.0]) for t in range(13)]
-    m = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), dragged, {"success": True, "failure_reason": ""})
+    m = write_report(
+        tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), dragged, {"success": True, "failure_reason": ""}
+    )
     assert m["box_max_lift_m"] == 0.0 and m["success"] is False
     assert "never lifted" in m["failure_reason"] and "dragged" in m["failure_reason"]
     carried = _Rec()
-    carried.box = [(0.0, [0.0, 0.0, 0.125, 1, 0, 0, 0]), (5.0, [0.5, 0.2, 0.225, 1, 0, 0, 0]), (9.0, [1.19, 0.61, 0.125, 1, 0, 0, 0])]
-    m = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), carried, {"success": True, "failure_reason": ""})
-    assert m["box_max_lift_m"] == pytest.approx(0.1) and m["box_max_lift_m"] >= MIN_LIFT_M and "success" not in m
+    carried.box = [
+        (0.0, [0.0, 0.0, 0.125, 1, 0, 0, 0]),
+        (5.0, [0.5, 0.2, 0.225, 1, 0, 0, 0]),
+        (9.0, [1.19, 0.61, 0.125, 1, 0, 0, 0]),
+    ]
+    m = write_report(
+        tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), carried, {"success": True, "failure_reason": ""}
+    )
+    assert (
+        m["box_max_lift_m"] == pytest.approx(0.1)
+        and m["box_max_lift_m"] >= MIN_LIFT_M
+        and "success" not in m
+    )
 
 
 def test_a_done_task_with_the_box_off_its_goal_is_no_success(tmp_path):
@@ -91,9 +106,22 @@ def test_a_done_task_with_the_box_off_its_goal_is_no_success(tmp_path):
     from comanip.report import write_report
 
     short = _Rec()
-    short.box = [(0.0, [0.0, 0.0, 0.125, 1, 0, 0, 0]), (5.0, [0.3, 0.1, 0.21, 1, 0, 0, 0]), (9.0, [1.12, 0.54, 0.125, 1, 0, 0, 0])]
-    m = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), short, {"success": True, "failure_reason": ""})
+    short.box = [
+        (0.0, [0.0, 0.0, 0.125, 1, 0, 0, 0]),
+        (5.0, [0.3, 0.1, 0.21, 1, 0, 0, 0]),
+        (9.0, [1.12, 0.54, 0.125, 1, 0, 0, 0]),
+    ]
+    m = write_report(
+        tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), short, {"success": True, "failure_reason": ""}
+    )
     assert m["success"] is False and m["box_final_error_m"] == pytest.approx(0.1, abs=1e-3)
     assert "0.100 m from its goal" in m["failure_reason"] and "ground truth" in m["failure_reason"]
-    failed = write_report(tmp_path, Scenario(goal=(1.2, 0.6, 0.5)), short, {"success": False, "failure_reason": "grasp lost"})
-    assert "success" not in failed and "failure_reason" not in failed  # the task's own reason stands
+    failed = write_report(
+        tmp_path,
+        Scenario(goal=(1.2, 0.6, 0.5)),
+        short,
+        {"success": False, "failure_reason": "grasp lost"},
+    )
+    assert (
+        "success" not in failed and "failure_reason" not in failed
+    )  # the task's own reason stands

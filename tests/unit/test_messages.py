@@ -30,10 +30,17 @@ from common.messages import (
 
 def make_plan(k: int = 4, s: int = 2) -> Plan:
     return Plan(
-        robot_id="d1", plan_id=3, stamp=1.5, times=np.linspace(1.5, 3.5, k), base=np.ones((k, 3)),
-        ee=np.zeros((k, 7)), sphere_centres=np.zeros((k, s, 3)), sphere_radii=np.full(s, 0.2),
-        eta_s=2.0, progress=0.5,
-    )  # fmt: skip
+        robot_id="d1",
+        plan_id=3,
+        stamp=1.5,
+        times=np.linspace(1.5, 3.5, k),
+        base=np.ones((k, 3)),
+        ee=np.zeros((k, 7)),
+        sphere_centres=np.zeros((k, s, 3)),
+        sphere_radii=np.full(s, 0.2),
+        eta_s=2.0,
+        progress=0.5,
+    )
 
 
 def test_round_trip_and_raw_arrays():
@@ -147,8 +154,15 @@ def test_truncated_and_oversized():
 
 def test_inconsistent_plan_shapes():
     with pytest.raises(ValueError, match="sphere_centres"):
-        Plan(robot_id="d1", plan_id=0, times=np.arange(3.0), base=np.zeros((3, 3)), ee=np.zeros((0, 7)),
-             sphere_centres=np.zeros((2, 1, 3)), sphere_radii=np.ones(1))  # fmt: skip
+        Plan(
+            robot_id="d1",
+            plan_id=0,
+            times=np.arange(3.0),
+            base=np.zeros((3, 3)),
+            ee=np.zeros((0, 7)),
+            sphere_centres=np.zeros((2, 1, 3)),
+            sphere_radii=np.ones(1),
+        )
 
 
 def test_stamps():
@@ -167,8 +181,14 @@ def test_reject_counter_counts_and_logs(caplog):
             assert counter.decode(RobotState, "k/state", b"junk") is None
     assert counter.total == 12 and counter.by_reason() == {"not_msgpack": 12}
     assert len([r for r in caplog.records if "k/state" in r.getMessage()]) == 3  # 1st, 2nd, 10th
-    good = RobotState(robot_id="d1", variant="arm", mode="idle", q=np.zeros(9), dq=np.zeros(9),
-                      base_twist=np.zeros(3))  # fmt: skip
+    good = RobotState(
+        robot_id="d1",
+        variant="arm",
+        mode="idle",
+        q=np.zeros(9),
+        dq=np.zeros(9),
+        base_twist=np.zeros(3),
+    )
     assert counter.decode(RobotState, "k/state", encode(good)) is not None
     assert counter.accepted == 1
 
@@ -203,7 +223,9 @@ def test_non_canonical_forms_leave_the_fast_path_and_decide_as_before() -> None:
         decode(Plan, msgpack.packb(body, use_bin_type=True))
 
 
-@pytest.mark.parametrize("cls", sorted(MESSAGE_TYPES.values(), key=lambda c: c.TYPE), ids=lambda c: c.TYPE)
+@pytest.mark.parametrize(
+    "cls", sorted(MESSAGE_TYPES.values(), key=lambda c: c.TYPE), ids=lambda c: c.TYPE
+)
 def test_encode_writes_what_model_dump_writes(cls) -> None:
     msg = valid_message(cls)
     body = msg.model_dump(by_alias=True)
@@ -220,7 +242,9 @@ def test_construct_trusted_builds_what_model_construct_builds() -> None:
     assert type(fast) is JointState and encode(fast) == encode(msg)
     assert fast.model_fields_set == JointState.model_construct(**values).model_fields_set
     partial = {k: v for k, v in values.items() if k != "gripper_effort"}
-    assert construct_trusted(JointState, **partial).gripper_effort == 0.0  # model_construct's default
+    assert (
+        construct_trusted(JointState, **partial).gripper_effort == 0.0
+    )  # model_construct's default
 
 
 def test_fast_path_knows_every_field_of_its_types() -> None:

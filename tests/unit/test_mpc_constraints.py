@@ -27,16 +27,26 @@ ROBOT = load_robot("dingo_gen3lite")
 KIN = HorizonKinematics(ROBOT)
 
 
-def _ctx(X: np.ndarray, obstacles: np.ndarray | None = None, radii: np.ndarray | None = None,
-         U: np.ndarray | None = None) -> NodeContext:  # fmt: skip
+def _ctx(
+    X: np.ndarray,
+    obstacles: np.ndarray | None = None,
+    radii: np.ndarray | None = None,
+    U: np.ndarray | None = None,
+) -> NodeContext:
     B = X.shape[0]
     oc = np.zeros((B, 0, 3)) if obstacles is None else obstacles
     orad = np.zeros(0) if radii is None else radii
     return NodeContext(
-        times=np.arange(B) * 0.05, x=X, u=np.zeros((B, 9)) if U is None else U,
-        kin=KIN.compute(X), ee_p_ref=None, ee_rot_ref=None, base_ref=None,
-        obstacle_c=oc, obstacle_r=orad,
-    )  # fmt: skip
+        times=np.arange(B) * 0.05,
+        x=X,
+        u=np.zeros((B, 9)) if U is None else U,
+        kin=KIN.compute(X),
+        ee_p_ref=None,
+        ee_rot_ref=None,
+        base_ref=None,
+        obstacle_c=oc,
+        obstacle_r=orad,
+    )
 
 
 @pytest.mark.parametrize("activation", [np.inf, 0.3])
@@ -182,8 +192,9 @@ def test_box_limits_derivatives() -> None:
     for i in range(9):
         d = np.zeros_like(U)
         d[:, i] = eps
-        np.testing.assert_allclose(q.gradient[:, i], (value(U + d) - value(U - d)) / (2 * eps),
-                                   rtol=1e-5, atol=1e-5)  # fmt: skip
+        np.testing.assert_allclose(
+            q.gradient[:, i], (value(U + d) - value(U - d)) / (2 * eps), rtol=1e-5, atol=1e-5
+        )
     h, dh = term.constraint(_ctx(X, U=U), jacobian=True)
     _, _, d2 = term.barrier.derivatives(h)
     np.testing.assert_allclose(q.hessian, np.einsum("bpi,bp,bpj->bij", dh, d2, dh), atol=1e-9)

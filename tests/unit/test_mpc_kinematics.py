@@ -39,8 +39,16 @@ def test_arm_frames_match_pinocchio_link_frames() -> None:
     Q = _random_q(robot, 4, seed=3)
     Q[:, :3] = 0.0  # base at the origin: base_link frames are world frames
     Rs, ps = kin.arm_frames(Q[:, 3:])
-    links = ["arm_base_link", "shoulder_link", "arm_link", "forearm_link", "lower_wrist_link",
-             "upper_wrist_link", "end_effector_link", "tool_frame"]  # fmt: skip
+    links = [
+        "arm_base_link",
+        "shoulder_link",
+        "arm_link",
+        "forearm_link",
+        "lower_wrist_link",
+        "upper_wrist_link",
+        "end_effector_link",
+        "tool_frame",
+    ]
     for b in range(len(Q)):
         for i, link in enumerate(links):
             T = robot.fk(Q[b], link)

@@ -22,8 +22,9 @@ def _problem(nodes: int = 8):
     T = ROBOT.fk(q0)
     T[:3, 3] += [0.5, 0.2, 0.1]
     T[:3, :3] = exp3([0.1, 0.2, 0.3]) @ T[:3, :3]
-    obs = SphereObstacles(np.array([0.0, 1.0]), np.array([[[0.6, 0.0, 0.4]], [[0.6, 0.3, 0.4]]]),
-                          np.array([0.1]))  # fmt: skip
+    obs = SphereObstacles(
+        np.array([0.0, 1.0]), np.array([[[0.6, 0.0, 0.4]], [[0.6, 0.3, 0.4]]]), np.array([0.1])
+    )
     return model, model.bind(0.0, q0, Reference(ee_target=T, base_target=(0.3, 0.1, 0.2)), obs)
 
 

@@ -20,7 +20,12 @@ def _reference_rectangles(points: np.ndarray, angles: np.ndarray):
     near = np.minimum(local - lo[:, None], hi[:, None] - local)
     ext = hi - lo
     centre = (((lo + hi) / 2)[:, None, :] @ R)[:, 0]
-    return centre, ext, np.prod(ext, axis=1), np.mean(np.minimum(near[..., 0], near[..., 1]), axis=1)
+    return (
+        centre,
+        ext,
+        np.prod(ext, axis=1),
+        np.mean(np.minimum(near[..., 0], near[..., 1]), axis=1),
+    )
 
 
 def _reference_components(points_xy: np.ndarray, cell: float) -> list[list[int]]:
@@ -53,7 +58,9 @@ def test_rectangles_match_the_reference_on_random_clouds():
         n = int(rng.integers(1, 400))
         pts = rng.normal(size=(n, 2)) * rng.uniform(0.05, 2.0, 2) + rng.uniform(-3, 3, 2)
         angles = rng.uniform(-math.pi, math.pi, int(rng.integers(1, 70)))
-        for got, want in zip(rectangles_at(pts, angles), _reference_rectangles(pts, angles), strict=True):
+        for got, want in zip(
+            rectangles_at(pts, angles), _reference_rectangles(pts, angles), strict=True
+        ):
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
@@ -69,8 +76,11 @@ def test_an_axis_aligned_rectangle():
 @pytest.mark.parametrize("seed", range(40))
 def test_components_match_a_cell_by_cell_search(seed):
     rng = np.random.default_rng(seed)
-    blobs = [rng.normal(size=(int(rng.integers(1, 60)), 2)) * rng.uniform(0.02, 0.4) + rng.uniform(-3, 3, 2)
-             for _ in range(int(rng.integers(1, 8)))]  # fmt: skip
+    blobs = [
+        rng.normal(size=(int(rng.integers(1, 60)), 2)) * rng.uniform(0.02, 0.4)
+        + rng.uniform(-3, 3, 2)
+        for _ in range(int(rng.integers(1, 8)))
+    ]
     pts = np.concatenate(blobs)[rng.permutation(sum(len(b) for b in blobs))]
     got = [g.tolist() for g in cluster_grid(pts, 0.1)]
     assert got == _reference_components(pts, 0.1)
@@ -112,7 +122,9 @@ def test_hull_matches_the_reference_on_random_clouds():
     rng = np.random.default_rng(5)
     for _ in range(200):
         n = int(rng.integers(1, 300))
-        pts = np.round(rng.normal(size=(n, 2)) * rng.uniform(0.05, 1.0, 2), int(rng.integers(1, 4)))  # duplicates, collinear runs
+        pts = np.round(
+            rng.normal(size=(n, 2)) * rng.uniform(0.05, 1.0, 2), int(rng.integers(1, 4))
+        )  # duplicates, collinear runs
         np.testing.assert_array_equal(convex_hull(pts), _reference_hull(pts))
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [0.5, 0.0]], dtype=float)
     np.testing.assert_array_equal(convex_hull(square), [[0, 0], [1, 0], [1, 1], [0, 1]])

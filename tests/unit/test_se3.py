@@ -12,7 +12,10 @@ def test_poses_from_xyzquat_is_the_row_by_row_pose():
     from common.se3 import pose_from_xyzquat, poses_from_xyzquat
 
     rng = np.random.default_rng(2)
-    rows = np.concatenate([rng.uniform(-3, 3, (50, 3)), rng.normal(size=(50, 4)) * rng.uniform(0.5, 2.0, (50, 1))], axis=1)
+    rows = np.concatenate(
+        [rng.uniform(-3, 3, (50, 3)), rng.normal(size=(50, 4)) * rng.uniform(0.5, 2.0, (50, 1))],
+        axis=1,
+    )
     T = poses_from_xyzquat(rows)
     assert T.shape == (50, 4, 4)
     for k in range(50):

@@ -27,8 +27,12 @@ def _hold_with_offset(world: SimWorld, offset_rad: float, compliance: np.ndarray
     target[JOINT] += offset_rad
     extra = {} if compliance is None else {"arm_compliance": compliance}
     for _ in range(100):
-        world.set_command("d1", Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position",
-                                        arm=target, **extra))  # fmt: skip
+        world.set_command(
+            "d1",
+            Command(
+                robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=target, **extra
+            ),
+        )
         world.step_for(0.01)
     return float(world.q("d1")[3 + JOINT] - q0[JOINT])
 
@@ -50,8 +54,16 @@ def test_motion_across_the_compliant_direction_is_still_tracked() -> None:
     target = q0.copy()
     target[0] += 0.1  # the base joint, orthogonal to c
     for _ in range(150):
-        world.set_command("d1", Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position",
-                                        arm=target, arm_compliance=c))  # fmt: skip
+        world.set_command(
+            "d1",
+            Command(
+                robot_id="d1",
+                base_twist=np.zeros(3),
+                arm_mode="position",
+                arm=target,
+                arm_compliance=c,
+            ),
+        )
         world.step_for(0.01)
     assert world.q("d1")[3] - q0[0] == pytest.approx(0.1, abs=0.01)
 
@@ -60,14 +72,25 @@ def test_a_compliant_direction_needs_position_targets() -> None:
     with pytest.raises(ValueError, match="arm_compliance needs arm_mode 'position'"):
         Command(robot_id="d1", base_twist=np.zeros(3), arm=np.zeros(6), arm_compliance=np.ones(6))
     with pytest.raises(ValueError, match="arm_compliance"):
-        Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=np.zeros(6),
-                arm_compliance=np.ones(3))  # fmt: skip
+        Command(
+            robot_id="d1",
+            base_twist=np.zeros(3),
+            arm_mode="position",
+            arm=np.zeros(6),
+            arm_compliance=np.ones(3),
+        )
 
 
 def test_a_robot_without_an_arm_rejects_a_compliant_direction() -> None:
-    world = SimWorld(WorldConfig(robots=[RobotConfig(id="d3", variant="sensors", lidar=LidarConfig(enabled=False))]))
+    world = SimWorld(
+        WorldConfig(
+            robots=[RobotConfig(id="d3", variant="sensors", lidar=LidarConfig(enabled=False))]
+        )
+    )
     # (model_copy does not validate: a command as a careless driver client might build it)
-    cmd = Command(robot_id="d3", base_twist=np.zeros(3)).model_copy(update={"arm_compliance": np.ones(6)})
+    cmd = Command(robot_id="d3", base_twist=np.zeros(3)).model_copy(
+        update={"arm_compliance": np.ones(6)}
+    )
     with pytest.raises(InvalidInputError, match="arm_compliance = \\[\\]"):
         world.set_command("d3", cmd)
 
@@ -78,8 +101,12 @@ def test_a_hold_stays_compliant_and_compliance_ends_a_range_off_the_targets() ->
     world = _world()
     # A press: targets level with the joints, compliant along the elbow; then a hold.
     q0 = world.q("d1")[3:].copy()
-    world.set_command("d1", Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
-                                    arm_compliance=c))  # fmt: skip
+    world.set_command(
+        "d1",
+        Command(
+            robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0, arm_compliance=c
+        ),
+    )
     world.step_for(0.01)
     world.set_command("d1", Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="hold"))
     world.step_for(0.01)

@@ -438,7 +438,10 @@ def test_a_feed_forward_arm_torque_adds_to_the_servo_and_is_bounded() -> None:
             w.set_command(
                 "d1",
                 Command(
-                    robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
+                    robot_id="d1",
+                    base_twist=np.zeros(3),
+                    arm_mode="position",
+                    arm=q0,
                     arm_torque=torque,
                 ),
             )
@@ -459,7 +462,10 @@ def test_a_feed_forward_arm_torque_adds_to_the_servo_and_is_bounded() -> None:
         w.set_command(
             "d1",
             Command(
-                robot_id="d1", base_twist=np.zeros(3), arm_mode="position", arm=q0,
+                robot_id="d1",
+                base_twist=np.zeros(3),
+                arm_mode="position",
+                arm=q0,
                 arm_torque=np.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0]),
             ),
         )
