@@ -17,6 +17,7 @@ import re
 import threading
 from collections import Counter
 from collections.abc import Callable
+from enum import StrEnum
 from typing import (
     Annotated,
     Any,
@@ -298,14 +299,32 @@ class Truth(Message):
 
 # --- agent ---------------------------------------------------------------------------------
 
-Mode = Literal["idle", "moving", "holding", "stopped", "fault"]
+
+class RobotMode(StrEnum):
+    """What an agent is doing (``RobotState.mode``); on the wire, its value as a string."""
+
+    IDLE = "idle"
+    MOVING = "moving"
+    HOLDING = "holding"
+    STOPPED = "stopped"
+    FAULT = "fault"
+
+
+class Variant(StrEnum):
+    """A robot's build: a base with the arm, or the sensor-only base."""
+
+    ARM = "arm"
+    SENSORS = "sensors"
+
+
+Mode = RobotMode
 
 
 class RobotState(Message):
     TYPE: ClassVar[str] = "robot_state"
     robot_id: RobotId
-    variant: Literal["arm", "sensors"]
-    mode: Mode
+    variant: Variant
+    mode: RobotMode
     q: Vec
     dq: Vec
     base_twist: Vec
@@ -374,7 +393,16 @@ class ObjectDetection(Message):
 #: 0.5 kg; a squeeze of a few tens of newtons is within its joints' effort limits).
 MAX_EE_FORCE_N = 40.0
 
-GoalKind = Literal["base", "ee", "trajectory", "gripper", "hold", "stop"]
+
+class GoalKind(StrEnum):
+    """What a Goal asks of an agent."""
+
+    BASE = "base"
+    EE = "ee"
+    TRAJECTORY = "trajectory"
+    GRIPPER = "gripper"
+    HOLD = "hold"
+    STOP = "stop"
 
 
 class Goal(Message):
@@ -451,8 +479,42 @@ class BidReply(Message):
 
 # --- coordinator and the user CLI ----------------------------------------------------------
 
-TaskOp = Literal["submit", "list", "show", "cancel", "fleet"]
-TaskStatus = Literal["pending", "active", "held", "done", "failed", "cancelled"]
+
+class TaskOp(StrEnum):
+    SUBMIT = "submit"
+    LIST = "list"
+    SHOW = "show"
+    CANCEL = "cancel"
+    FLEET = "fleet"
+
+
+class TaskStatus(StrEnum):
+    PENDING = "pending"
+    ACTIVE = "active"
+    HELD = "held"
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+    @property
+    def terminal(self) -> bool:
+        return self in (TaskStatus.DONE, TaskStatus.FAILED, TaskStatus.CANCELLED)
+
+
+class EventKind(StrEnum):
+    """The kind of a TaskEvent."""
+
+    SUBMITTED = "submitted"
+    ASSIGNED = "assigned"
+    PHASE = "phase"
+    REPLAN = "replan"
+    HELD = "held"
+    RESUMED = "resumed"
+    FAILED = "failed"
+    DONE = "done"
+    CANCELLED = "cancelled"
+    PROGRESS = "progress"
+    ARRIVED = "arrived"
 
 
 class TaskSpec(BaseModel):
@@ -531,19 +593,7 @@ class TaskEvent(Message):
 
     TYPE: ClassVar[str] = "task_event"
     task_id: RobotId
-    kind: Literal[
-        "submitted",
-        "assigned",
-        "phase",
-        "replan",
-        "held",
-        "resumed",
-        "failed",
-        "done",
-        "cancelled",
-        "progress",
-        "arrived",
-    ]
+    kind: EventKind
     phase: Short = ""
     detail: Short = ""
     data: dict[str, float] = Field(default_factory=dict, max_length=64)
@@ -626,6 +676,8 @@ def _plain(ann: Any) -> bool:
         return _plain(get_args(ann)[0])
     if origin is Literal:
         return True
+    if isinstance(ann, type) and issubclass(ann, StrEnum):
+        return True  # msgpack writes a str subclass as a string
     if origin is dict:
         return all(_plain(a) for a in get_args(ann))
     return ann in _PLAIN
@@ -757,13 +809,14 @@ def _short(v: Any) -> str:
     return v
 
 
-def _literal(*values: str) -> _Check:
-    allowed = frozenset(values)
+def _enum(cls: type[StrEnum]) -> _Check:
+    members = {m.value: m for m in cls}
 
-    def check(v: Any) -> str:
-        if type(v) is not str or v not in allowed:
+    def check(v: Any) -> StrEnum:
+        m = members.get(v) if type(v) is str else None
+        if m is None:
             raise _NotCanonicalError
-        return v
+        return m
 
     return check
 
@@ -832,8 +885,8 @@ _FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset
             "schema": ("schema_", _int(0)),
             "stamp": ("stamp", _STAMP),
             "robot_id": ("robot_id", _robot_id),
-            "variant": ("variant", _literal("arm", "sensors")),
-            "mode": ("mode", _literal("idle", "moving", "holding", "stopped", "fault")),
+            "variant": ("variant", _enum(Variant)),
+            "mode": ("mode", _enum(RobotMode)),
             "q": ("q", _VEC),
             "dq": ("dq", _VEC),
             "base_twist": ("base_twist", _VEC),
