@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common.harness import Fleet
 from common.messages import Goal, GoalReply, Plan, RobotState, Truth
 from common.se3 import pose_from_xyzquat
+from lab.loopback import Fleet
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
 
 

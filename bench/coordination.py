@@ -293,8 +293,8 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
     from pathlib import Path
 
     from comanip.scenario import Scenario, world_for
-    from common.harness import Fleet
     from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
+    from lab.loopback import Fleet
 
     scenario = Scenario()
     robots = ("d1", "d2", "d3", "d4")

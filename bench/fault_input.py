@@ -27,7 +27,6 @@ from typing import Any
 import zenoh
 
 from bench.fuzz_payloads import draw_payloads, malformed_payloads
-from common.harness import Fleet
 from common.keys import Keys
 from common.messages import (
     BidReply,
@@ -43,6 +42,7 @@ from common.messages import (
 )
 from common.security import init_security, read_config
 from common.zenoh_config import ZenohSettings, free_tcp_port
+from lab.loopback import Fleet
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
 
 

@@ -26,8 +26,7 @@ import numpy as np
 
 from agents.mpc import Mpc, MpcSettings, Reference, SphereObstacles
 from agents.mpc.problem import HorizonProblem
-from common.model_cli import home_configuration
-from common.robot import RobotModel, load_robot
+from common.robot import RobotModel, home_configuration, load_robot
 from common.se3 import exp3
 
 PLANT_DT_S = 1e-3

@@ -20,9 +20,9 @@ from collections.abc import Sequence
 from common.errors import ComanipError
 
 COMMAND_MODULES: tuple[str, ...] = (
-    "common.model_cli",
-    "common.router_cli",
-    "common.security_cli",
+    "comanip.model_cli",
+    "comanip.router_cli",
+    "comanip.security_cli",
     "agents.cli",
     "coordinator.cli",
     "coordinator.task_cli",

@@ -34,6 +34,10 @@ from common.urdf import to_urdf
 
 Array = NDArray[np.float64]
 
+#: A ready posture of the Gen3 Lite, the arm bent forward over the base [rad]: the arm's start in
+#: a world that names none, and the IK start by default.
+HOME_ARM_RAD = (0.0, 0.4, 2.2, 0.0, 0.9, 0.0)
+
 
 @dataclass(frozen=True)
 class Limits:
@@ -247,3 +251,11 @@ def load_robot(
         {} if arm_velocity_rad_s is None else {"arm_velocity_rad_s": arm_velocity_rad_s}
     )
     return RobotModel(build_description(name, mount=mount, **kwargs))
+
+
+def home_configuration(robot: RobotModel) -> Array:
+    """The robot's neutral configuration with the arm (if it has one) at :data:`HOME_ARM_RAD`."""
+    q = robot.neutral()
+    if robot.has_arm:
+        q[3:9] = HOME_ARM_RAD
+    return q

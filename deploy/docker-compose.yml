@@ -24,7 +24,7 @@ x-comanip: &comanip
   environment: &env
     COMANIP_LOG: ${COMANIP_LOG:-INFO}   # phases, goals, faults in `docker-compose logs`
 
-# Health checks run `python -m common.router_cli health` (the `comanip health` probe without
+# Health checks run `python -m comanip.router_cli health` (the `comanip health` probe without
 # the rest of comanip's imports: light enough to run every few seconds in every container).
 x-health: &health
   interval: 10s
@@ -38,7 +38,7 @@ services:
     command: [router, -l, "tcp/0.0.0.0:7447", --no-multicast-scouting]
     healthcheck:
       <<: *health
-      test: [CMD, python, -m, common.router_cli, health, --router, -e, "tcp/127.0.0.1:7447",
+      test: [CMD, python, -m, comanip.router_cli, health, --router, -e, "tcp/127.0.0.1:7447",
              --no-multicast-scouting, --timeout-s, "5"]
     # Publish the router to other hosts (robots on the LAN): uncomment.
     # ports: ["7447:7447"]
@@ -57,7 +57,7 @@ services:
       router: {condition: service_healthy}
     healthcheck:
       <<: *health
-      test: [CMD, python, -m, common.router_cli, health, --sim, -e, "tcp/router:7447",
+      test: [CMD, python, -m, comanip.router_cli, health, --sim, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   coordinator:
@@ -71,7 +71,7 @@ services:
       router: {condition: service_healthy}
     healthcheck:
       <<: *health
-      test: [CMD, python, -m, common.router_cli, health, --coordinator, -e, "tcp/router:7447",
+      test: [CMD, python, -m, comanip.router_cli, health, --coordinator, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d1:
@@ -83,7 +83,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, python, -m, common.router_cli, health, --robot, d1, -e, "tcp/router:7447",
+      test: [CMD, python, -m, comanip.router_cli, health, --robot, d1, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d2:
@@ -95,7 +95,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, python, -m, common.router_cli, health, --robot, d2, -e, "tcp/router:7447",
+      test: [CMD, python, -m, comanip.router_cli, health, --robot, d2, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d3:
@@ -107,7 +107,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, python, -m, common.router_cli, health, --robot, d3, -e, "tcp/router:7447",
+      test: [CMD, python, -m, comanip.router_cli, health, --robot, d3, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   agent-d4:
@@ -119,7 +119,7 @@ services:
       sim: {condition: service_started}
     healthcheck:
       <<: *health
-      test: [CMD, python, -m, common.router_cli, health, --robot, d4, -e, "tcp/router:7447",
+      test: [CMD, python, -m, comanip.router_cli, health, --robot, d4, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
 
   # The user CLI on the same network, started only on demand:

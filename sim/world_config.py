@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from common.description import GEN3_LITE_VELOCITY_RAD_S, Mount
 from common.errors import ComanipError, UnknownNameError
-from common.model_cli import HOME_ARM_RAD
+from common.robot import HOME_ARM_RAD
 
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")]
 Finite = Annotated[float, Field(allow_inf_nan=False)]

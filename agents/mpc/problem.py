@@ -41,8 +41,7 @@ from agents.mpc.obstacles import SphereObstacles
 from agents.mpc.reference import Reference
 from agents.mpc.settings import MpcSettings
 from common.errors import InvalidInputError
-from common.model_cli import home_configuration
-from common.robot import RobotModel
+from common.robot import RobotModel, home_configuration
 
 Array = NDArray[np.float64]
 NodeSet = Literal["all", "after_first"]

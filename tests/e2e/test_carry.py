@@ -15,8 +15,8 @@ import pytest
 
 from comanip.demo import resolve_rate
 from comanip.scenario import Scenario, world_for
-from common.harness import Fleet
 from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
+from lab.loopback import Fleet
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

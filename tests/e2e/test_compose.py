@@ -25,8 +25,8 @@ TEARDOWN_S = 180
 
 
 def probe(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
-    """The compose health checks' command: ``python -m common.router_cli health ...``."""
-    argv = [sys.executable, "-m", "common.router_cli", "health", *args]
+    """The compose health checks' command: ``python -m comanip.router_cli health ...``."""
+    argv = [sys.executable, "-m", "comanip.router_cli", "health", *args]
     return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
 
 

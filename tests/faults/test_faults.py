@@ -16,8 +16,8 @@ import subprocess
 
 import pytest
 
-from bench.faults import FaultLab, FaultResult, inject
-from common.netns import NetLab, list_namespaces, remove_stale_labs
+from lab.faults import FaultLab, FaultResult, inject
+from lab.netns import NetLab, list_namespaces, remove_stale_labs
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.faults]
 

@@ -10,7 +10,6 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.harness import Fleet
 from common.messages import (
     BidReply,
     BidRequest,
@@ -23,6 +22,7 @@ from common.messages import (
 )
 from common.robot import load_robot
 from common.se3 import pose_from_xyzquat, pose_to_xyzquat
+from lab.loopback import Fleet
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

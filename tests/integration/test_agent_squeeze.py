@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from common.harness import Fleet
 from common.messages import Goal, GoalReply, RobotState, Truth
 from common.robot import load_robot
 from common.se3 import planar_pose, pose_to_xyzquat
 from coordinator.grasps import plan_grasps
+from lab.loopback import Fleet
 from sim.world_config import BoxConfig, Pose2D, RobotConfig, WorldConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

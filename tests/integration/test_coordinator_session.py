@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from common.harness import Fleet
 from common.messages import RobotState, TaskReply, TaskRequest, encode
+from lab.loopback import Fleet
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -14,7 +14,6 @@ import pytest
 
 from bench.fault_input import input_fleet
 from bench.fuzz_payloads import draw_payloads, malformed_payloads, stamped_payloads
-from common.harness import Fleet
 from common.messages import (
     BidRequest,
     Clock,
@@ -29,6 +28,7 @@ from common.messages import (
     TaskReply,
     TaskRequest,
 )
+from lab.loopback import Fleet
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 N = 1000

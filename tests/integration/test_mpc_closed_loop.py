@@ -14,8 +14,7 @@ import pytest
 from agents.mpc import Mpc, MpcSettings, Reference, SphereObstacles, TrackingWeights, robot_spheres
 from agents.mpc.kinematics import HorizonKinematics
 from agents.settings import AgentSettings
-from common.model_cli import home_configuration
-from common.robot import RobotModel, load_robot
+from common.robot import RobotModel, home_configuration, load_robot
 from common.se3 import exp3, log3
 
 pytestmark = pytest.mark.slow

@@ -18,8 +18,7 @@ from agents.mpc.kinematics import horizon_kinematics, robot_spheres
 from agents.posture import LoadedEffort
 from common.description import CHASSIS_TOP_M
 from common.ik import BaseNearPoint
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 from common.se3 import planar_pose
 from coordinator.grasps import plan_grasps
 

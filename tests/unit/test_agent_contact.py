@@ -15,8 +15,7 @@ from agents.control import (
 from agents.goals import GoalRejectedError, check_goal
 from agents.settings import AgentSettings
 from common.messages import Goal
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 from common.se3 import pose_to_xyzquat
 
 ROBOT = load_robot()

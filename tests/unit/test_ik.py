@@ -17,8 +17,7 @@ from common.ik import (
     follow_path,
     solve_ik,
 )
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 
 
 @pytest.fixture(scope="module")

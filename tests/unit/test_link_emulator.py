@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from common.link_emulator import (
+from lab.link_emulator import (
     NFNL_SUBSYS_QUEUE,
     NFQA_PACKET_HDR,
     NFQA_VERDICT_HDR,

@@ -20,8 +20,7 @@ from agents.mpc.constraints import (
 from agents.mpc.costs import NodeContext
 from agents.mpc.kinematics import HorizonKinematics
 from common.errors import InvalidInputError
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 
 ROBOT = load_robot("dingo_gen3lite")
 KIN = HorizonKinematics(ROBOT)

@@ -18,8 +18,7 @@ from agents.mpc.costs import (
     yaw_reference_near,
 )
 from agents.mpc.kinematics import HorizonKinematics
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 from common.se3 import exp3, log3
 
 ROBOT = load_robot("dingo_gen3lite")

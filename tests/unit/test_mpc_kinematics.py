@@ -8,8 +8,7 @@ import pytest
 from agents.mpc.kinematics import HorizonKinematics, robot_spheres
 from common.description import ROBOT_NAMES
 from common.errors import InvalidInputError
-from common.model_cli import home_configuration
-from common.robot import RobotModel, load_robot
+from common.robot import RobotModel, home_configuration, load_robot
 
 
 def _random_q(robot: RobotModel, n: int, seed: int = 0) -> np.ndarray:

@@ -9,8 +9,7 @@ import pytest
 
 from agents.mpc import Mpc, MpcSettings, Reference, SphereObstacles
 from common.errors import InvalidInputError
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 
 ROBOT = load_robot("dingo_gen3lite")
 

@@ -9,8 +9,7 @@ from agents.mpc import MpcSettings, Reference, SphereObstacles
 from agents.mpc.costs import InputRegularization
 from agents.mpc.problem import OcpModel
 from common.errors import InvalidInputError
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 from common.se3 import exp3
 
 ROBOT = load_robot("dingo_gen3lite")

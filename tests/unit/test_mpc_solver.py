@@ -9,8 +9,7 @@ import numpy as np
 from agents.mpc import MpcSettings, Reference
 from agents.mpc.problem import OcpModel
 from agents.mpc.solver import SlqSolver
-from common.model_cli import home_configuration
-from common.robot import load_robot
+from common.robot import home_configuration, load_robot
 
 ROBOT = load_robot("dingo_gen3lite")
 

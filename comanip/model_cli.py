@@ -13,11 +13,8 @@ import numpy as np
 from common.description import ROBOT_NAMES
 from common.errors import InvalidInputError
 from common.ik import METHODS, solve_ik
-from common.robot import RobotModel, load_robot
+from common.robot import RobotModel, home_configuration, load_robot
 from common.se3 import pose_from_xyzquat, pose_to_xyzquat
-
-# A ready posture of the Gen3 Lite (arm bent forward over the base), the IK start by default.
-HOME_ARM_RAD = (0.0, 0.4, 2.2, 0.0, 0.9, 0.0)
 
 
 def parse_floats(text: str, n: int | None, what: str) -> list[float]:
@@ -33,13 +30,6 @@ def parse_floats(text: str, n: int | None, what: str) -> list[float]:
     if not all(math.isfinite(v) for v in values):
         raise InvalidInputError(f"{what} {text!r} contains NaN or inf")
     return values
-
-
-def home_configuration(robot: RobotModel) -> np.ndarray:
-    q = robot.neutral()
-    if robot.has_arm:
-        q[3:9] = HOME_ARM_RAD
-    return q
 
 
 def _robot(args: argparse.Namespace) -> RobotModel:

@@ -16,7 +16,7 @@ for is present within ``--timeout-s``: liveliness tokens (``--key``, ``--robot``
 
 It exits 1 and names what is missing otherwise, and 2 when it cannot open a session at all.
 
-``python -m common.router_cli health ...`` runs the same probe without importing the rest of
+``python -m comanip.router_cli health ...`` runs the same probe without importing the rest of
 comanip (no Pinocchio, no MuJoCo): cheap enough for a container health check every few seconds.
 """
 
@@ -269,8 +269,8 @@ def register(sub: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m common.router_cli router|health ...``: these two commands alone."""
-    parser = argparse.ArgumentParser(prog="python -m common.router_cli")
+    """``python -m comanip.router_cli router|health ...``: these two commands alone."""
+    parser = argparse.ArgumentParser(prog="python -m comanip.router_cli")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     register(sub)

@@ -6,9 +6,9 @@ default) after it arrived. Like netem with jitter, packets may be reordered. It 
 kernel's nfnetlink_queue protocol directly over a netlink socket (no C library needed), in
 metadata-only copy mode, so no packet bytes cross into user space.
 
-Run inside the namespace of the link (see :meth:`common.netns.NetLab.impair`):
+Run inside the namespace of the link (see :meth:`lab.netns.NetLab.impair`):
 
-    python -m common.link_emulator --queue 7 --delay-ms 100 --jitter-ms 50 --loss 0.1
+    python -m lab.link_emulator --queue 7 --delay-ms 100 --jitter-ms 50 --loss 0.1
 
 It prints ``bound`` once the queue is bound, and its counts when it stops (SIGTERM or SIGINT).
 """
@@ -178,7 +178,7 @@ class DelayLine:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m common.link_emulator", description=__doc__.splitlines()[0]
+        prog="python -m lab.link_emulator", description=__doc__.splitlines()[0]
     )
     p.add_argument("--queue", type=int, default=7, help="NFQUEUE number (0-65535)")
     p.add_argument("--delay-ms", type=float, required=True)

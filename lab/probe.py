@@ -18,7 +18,7 @@ Lines (``k``):
 * ``reply``: the coordinator's answer to a ``{"op": "submit"|"list"|"show"|"fleet", "id": N, ...}``
   request on stdin (``ok``, ``reason``, ``tasks``, ``fleet``), or ``ok: false`` without an answer.
 
-Run inside the observer's namespace: ``python -m bench.fault_probe -l tcp/10.77.0.9:7447``.
+Run inside the observer's namespace: ``python -m lab.probe -l tcp/10.77.0.9:7447``.
 """
 
 from __future__ import annotations
@@ -201,9 +201,7 @@ class Probe:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m bench.fault_probe", description=__doc__.splitlines()[0]
-    )
+    p = argparse.ArgumentParser(prog="python -m lab.probe", description=__doc__.splitlines()[0])
     add_zenoh_args(p)
     z = settings_from_args(p.parse_args(argv))
     keys = z.keys

@@ -12,7 +12,7 @@ Faults:
   ``eth0`` goes down; a down link is a partition of that host from all others).
 * :meth:`NetLab.impair`: delay, jitter and loss on one host's link, both directions. With the
   kernel's ``sch_netem`` this is ``tc qdisc ... netem``; a kernel built without it (such as this
-  project's development machine) gets the same behaviour from :mod:`common.link_emulator`, a
+  project's development machine) gets the same behaviour from :mod:`lab.link_emulator`, a
   user-space NFQUEUE delay line (iptables ``NFQUEUE`` is in every stock kernel). The backend in
   use is :attr:`Impairment.backend`.
 
@@ -298,7 +298,7 @@ class NetLab:
             argv = [
                 sys.executable,
                 "-m",
-                "common.link_emulator",
+                "lab.link_emulator",
                 "--queue",
                 queue,
                 "--delay-ms",
