@@ -126,7 +126,7 @@ class CasadiOcp:
         ee_p, ee_rot, base_c, world_c = _kinematics(kin, x)
         state_terms: list[tuple[str, ca.SX]] = []
         input_terms: list[tuple[str, ca.SX]] = []
-        for item in m.costs.active():
+        for item in problem.costs:
             t = item.term
             if isinstance(t, EeTracking):
                 ep = ee_p - pref
@@ -205,7 +205,7 @@ class CasadiOcp:
         # The NLP.
         X = ca.SX.sym("X", nx, N + 1)
         U = ca.SX.sym("U", nu, N)
-        weights = {c_.name: problem.node_weights(c_) for c_ in m.costs.active()}
+        weights = {c_.name: c_.node_weights for c_ in problem.costs}
         J = ca.SX(0)
         g = [X[:, 0] - ca.DM(problem.x0)]
         for k in range(N + 1):

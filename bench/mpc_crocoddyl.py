@@ -44,18 +44,14 @@ class NodeActionModel(crocoddyl.ActionModelAbstract):
         self.problem = problem
         self.k = k
         self.terminal = k == m.N
-        items = m.costs.active()
+        items = problem.costs
         self.state_items = [
-            (c.term, float(problem.node_weights(c)[k])) for c in items if c.term.variable == "state"
+            (c.term, float(c.node_weights[k])) for c in items if c.term.variable == "state"
         ]
         self.input_items = (
             []
             if self.terminal
-            else [
-                (c.term, float(problem.node_weights(c)[k]))
-                for c in items
-                if c.term.variable == "input"
-            ]
+            else [(c.term, float(c.node_weights[k])) for c in items if c.term.variable == "input"]
         )
         self.state_items = [(t, w) for t, w in self.state_items if w != 0.0]
         self.input_items = [(t, w) for t, w in self.input_items if w != 0.0]

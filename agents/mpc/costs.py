@@ -122,9 +122,6 @@ class EeTracking(CostTerm):
     """
 
     def __init__(self, position_weight: float = 1.0, orientation_weight: float = 1.0) -> None:
-        self.set_weights(position_weight, orientation_weight)
-
-    def set_weights(self, position_weight: float, orientation_weight: float) -> None:
         self.w = np.array([position_weight] * 3 + [orientation_weight] * 3, dtype=float)
 
     def residual(self, ctx: NodeContext) -> tuple[Array, Array, Array]:
@@ -166,15 +163,11 @@ class BasePoseTracking(CostTerm):
     """Base pose tracking ``0.5 (w_xy |xy - xy_ref|^2 + w_yaw (yaw - yaw_ref)^2)``.
 
     The yaw residual is not wrapped: a wrapped one is not smooth at pi, and an SLQ warm-started
-    across that point settled on a plan that turned the long way round and, shifted cycle after
-    cycle, never began to (a robot stood 0.43 rad off its goal for a minute). The problem puts
-    the yaw reference on the branch nearest the start state instead
-    (:func:`yaw_reference_near`)."""
+    across that point can settle on a plan that turns the long way round and, shifted cycle
+    after cycle, never begins to turn. The problem puts the yaw reference on the branch nearest
+    the start state instead (:func:`yaw_reference_near`)."""
 
     def __init__(self, position_weight: float = 1.0, yaw_weight: float = 1.0) -> None:
-        self.set_weights(position_weight, yaw_weight)
-
-    def set_weights(self, position_weight: float, yaw_weight: float) -> None:
         self.w = np.array([position_weight, position_weight, yaw_weight], dtype=float)
 
     def _residual(self, ctx: NodeContext) -> Array:

@@ -3,10 +3,14 @@
 :class:`OcpModel` (built once per robot and settings, does not change) holds the dynamics, the
 horizon kinematics and the named terms (``costs.add(name, term, weight)`` in Crocoddyl's words).
 :meth:`OcpModel.bind` fixes one MPC step's start time, initial state, reference and obstacles and
-returns a :class:`HorizonProblem`, whose methods evaluate the cost of a trajectory and its
-linear-quadratic approximation with the kinematics computed once per node and shared by every
-term. Node k (k = 0..N-1) has the running cost ``dt * L(x_k, u_k)``; node N the terminal cost.
-State constraints act on nodes 1..N (the initial state is fixed).
+returns a :class:`HorizonProblem`, which holds what belongs to that step alone: the references
+sampled at the node times, the terms that apply (no tracking term without its target, no
+clearance term without obstacles) and their per-node weights, with the tracking weights of the
+reference. Binding leaves the model as it was, so one model serves any number of problems. The
+problem's methods evaluate the cost of a trajectory and its linear-quadratic approximation with
+the kinematics computed once per node and shared by every term. Node k (k = 0..N-1) has the
+running cost ``dt * L(x_k, u_k)``; node N the terminal cost. State constraints act on nodes 1..N
+(the initial state is fixed).
 """
 
 from __future__ import annotations
@@ -47,16 +51,16 @@ Array = NDArray[np.float64]
 NodeSet = Literal["all", "after_first"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class CostItem:
-    """A named term with its running weight (times dt per node) and terminal weight."""
+    """A named term of the model with its running weight (times dt per node), terminal weight
+    and the nodes it acts on."""
 
     name: str
     term: CostTerm
     weight: float
     terminal_weight: float = 0.0
     nodes: NodeSet = "all"
-    active: bool = True
 
 
 @dataclass
@@ -85,8 +89,15 @@ class CostStack:
         except KeyError:
             raise InvalidInputError(f"no term {name!r}; terms are {list(self.items)}") from None
 
-    def active(self) -> list[CostItem]:
-        return [c for c in self.items.values() if c.active]
+
+@dataclass(frozen=True)
+class BoundCost:
+    """A term of one bound problem with its per-node weights: (N + 1,) for a state term, (N,)
+    for an input term."""
+
+    name: str
+    term: CostTerm
+    node_weights: Array
 
 
 class LqApproximation(NamedTuple):
@@ -117,11 +128,24 @@ class OcpModel:
         r = np.full(self.nu, s.input_weight_arm)
         r[: nb - 1] = s.input_weight_base_linear
         r[nb - 1] = s.input_weight_base_yaw
+        # Node weights: dt on the running nodes, 1 on the terminal node; state constraints act
+        # from node 1 on (x0 is fixed).
+        N, dt = self.N, self.dt
+        self._running = np.full(N + 1, dt)
+        self._running[N] = 0.0
+        self._terminal = np.zeros(N + 1)
+        self._terminal[N] = 1.0
+        self._after_first = np.full(N + 1, dt)
+        self._after_first[0] = 0.0
+        self._input = np.full(N, dt)
+        for a in (self._running, self._terminal, self._after_first, self._input):
+            a.setflags(write=False)
         self.costs = CostStack()
-        self.ee = EeTracking()
-        self.base = BasePoseTracking()
-        self.costs.add("ee_tracking", self.ee, 1.0, 1.0)
-        self.costs.add("base_tracking", self.base, 1.0, 1.0)
+        # The tracking terms' residual weights and terminal weight come with each reference
+        # (bind); the model's entries name them and hold their place in the evaluation order.
+        self._ee_tracking = self.costs.add("ee_tracking", EeTracking(), 1.0, 1.0)
+        self._base_tracking = self.costs.add("base_tracking", BasePoseTracking(), 1.0, 1.0)
+        self._obstacles: CostItem | None = None
         self.costs.add("input", InputRegularization(r), 1.0)
         if robot.has_arm and s.posture_weight > 0.0:
             w = np.zeros(self.nx)
@@ -160,7 +184,7 @@ class OcpModel:
             )
             self.costs.add("self_collision", self.self_collision, 1.0, nodes="after_first")
         if s.use_obstacles:
-            self.costs.add(
+            self._obstacles = self.costs.add(
                 "obstacles",
                 ObstacleClearance(self.kinematics, s.obstacle_margin_m, col_b),
                 1.0,
@@ -184,20 +208,11 @@ class OcpModel:
                 f"{self.robot.name} has no arm: give a base_target reference, not an ee_target"
             )
         times = self.node_times(float(t0))
-        w = reference.weights
-        self.ee.set_weights(w.ee_position, w.ee_orientation)
-        self.base.set_weights(w.base_position, w.base_yaw)
-        self.costs["ee_tracking"].active = reference.has_ee
-        self.costs["ee_tracking"].terminal_weight = w.terminal_factor
-        self.costs["base_tracking"].active = reference.base_target is not None
-        self.costs["base_tracking"].terminal_weight = w.terminal_factor
         ee = reference.ee_at(times)
         base_ref = reference.base_at(times)
         if base_ref is not None:
             base_ref[:, 2] = yaw_reference_near(base_ref[:, 2], float(x[2]))
         obs = obstacles if obstacles is not None else SphereObstacles.empty()
-        if "obstacles" in self.costs.items:
-            self.costs["obstacles"].active = obs.count > 0
         return HorizonProblem(
             model=self,
             times=times,
@@ -207,13 +222,50 @@ class OcpModel:
             base_ref=base_ref,
             obstacle_c=obs.at(times),
             obstacle_r=obs.radii,
+            costs=self._bound_costs(reference, obs),
         )
+
+    def _bound_costs(
+        self, reference: Reference, obstacles: SphereObstacles
+    ) -> tuple[BoundCost, ...]:
+        """The terms of one problem in the model's order: a tracking term only with its target
+        (weighted as the reference asks), the obstacle term only with obstacles."""
+        w = reference.weights
+        bound: list[BoundCost] = []
+        for item in self.costs.items.values():
+            term, terminal_weight = item.term, item.terminal_weight
+            if item is self._ee_tracking:
+                if not reference.has_ee:
+                    continue
+                term = EeTracking(w.ee_position, w.ee_orientation)
+                terminal_weight = w.terminal_factor
+            elif item is self._base_tracking:
+                if reference.base_target is None:
+                    continue
+                term = BasePoseTracking(w.base_position, w.base_yaw)
+                terminal_weight = w.terminal_factor
+            elif item is self._obstacles and obstacles.count == 0:
+                continue
+            bound.append(BoundCost(item.name, term, self.node_weights(item, terminal_weight)))
+        return tuple(bound)
+
+    def node_weights(self, item: CostItem, terminal_weight: float | None = None) -> Array:
+        """Per-node weights of a term: weight x dt on running nodes (state constraints from node
+        1 on), the terminal weight (the item's unless given) on the last node."""
+        tw = item.terminal_weight if terminal_weight is None else terminal_weight
+        if item.term.variable == "input":
+            w = item.weight * self._input
+        elif item.nodes == "after_first":
+            w = item.weight * self._after_first
+        else:
+            w = item.weight * self._running + tw * self._terminal
+        return np.asarray(w, dtype=np.float64)
 
 
 @dataclass
 class HorizonProblem:
     """One MPC step's problem: the model bound to start time, initial state, references and
-    obstacles sampled at the node times."""
+    obstacles sampled at the node times, and the terms that apply with their node weights."""
 
     model: OcpModel
     times: Array
@@ -223,22 +275,24 @@ class HorizonProblem:
     base_ref: Array | None
     obstacle_c: Array
     obstacle_r: Array
+    costs: tuple[BoundCost, ...]
 
     def __post_init__(self) -> None:
         # The kinematics of the last linearisation (its node 0 is x0), for callers to reuse.
         self.last_kinematics: KinematicsData | None = None
-        N, dt = self.model.N, self.model.dt
-        self._running = np.full(N + 1, dt)
-        self._running[N] = 0.0
-        self._terminal = np.zeros(N + 1)
-        self._terminal[N] = 1.0
-        self._after_first = np.full(N + 1, dt)
-        self._after_first[0] = 0.0
-        self._input = np.full(N, dt)
 
     @property
     def N(self) -> int:
         return self.model.N
+
+    def cost_term(self, name: str) -> BoundCost:
+        """The bound term named ``name``."""
+        for c in self.costs:
+            if c.name == name:
+                return c
+        raise InvalidInputError(
+            f"no term {name!r} in this problem; its terms are {[c.name for c in self.costs]}"
+        )
 
     def context(self, X: Array, U: Array, jacobians: bool) -> NodeContext:
         kin = self.model.kinematics.compute(X, jacobians=jacobians)
@@ -254,17 +308,6 @@ class HorizonProblem:
             obstacle_r=self.obstacle_r,
         )
 
-    def node_weights(self, item: CostItem) -> Array:
-        """Per-node weights of a term: weight x dt on running nodes (state constraints from node
-        1 on), terminal weight on the last node."""
-        if item.term.variable == "input":
-            w = item.weight * self._input
-        elif item.nodes == "after_first":
-            w = item.weight * self._after_first
-        else:
-            w = item.weight * self._running + item.terminal_weight * self._terminal
-        return np.asarray(w, dtype=np.float64)
-
     def rollout(self, U: Array) -> Array:
         """States (N + 1, nx) from x0 under inputs U (N, nu), without feedback."""
         return self.model.dynamics.rollout(self.x0, U, self.model.dt)
@@ -275,17 +318,14 @@ class HorizonProblem:
 
     def cost_of(self, ctx: NodeContext) -> float:
         total = 0.0
-        for item in self.model.costs.active():
-            total += float(self.node_weights(item) @ item.term.value(ctx))
+        for c in self.costs:
+            total += float(c.node_weights @ c.term.value(ctx))
         return total
 
     def term_costs(self, X: Array, U: Array) -> dict[str, float]:
-        """The weighted cost of each active term."""
+        """The weighted cost of each term of the problem."""
         ctx = self.context(X, U, jacobians=False)
-        return {
-            c.name: float(self.node_weights(c) @ c.term.value(ctx))
-            for c in self.model.costs.active()
-        }
+        return {c.name: float(c.node_weights @ c.term.value(ctx)) for c in self.costs}
 
     def approximate(self, X: Array, U: Array) -> LqApproximation:
         """Dynamics Jacobians and the Gauss-Newton quadratic cost model around (X, U)."""
@@ -298,13 +338,13 @@ class HorizonProblem:
         lu = np.zeros((self.N, m.nu))
         luu = np.zeros((self.N, m.nu, m.nu))
         total = 0.0
-        for item in m.costs.active():
-            q = item.term.quadratic(ctx)
+        for c in self.costs:
+            q = c.term.quadratic(ctx)
             if is_zero(q):
                 continue
-            w = self.node_weights(item)
+            w = c.node_weights
             total += float(w @ q.value)
-            if item.term.variable == "input":
+            if c.term.variable == "input":
                 lu += w[:, None] * q.gradient
                 luu += w[:, None, None] * q.hessian
             else:

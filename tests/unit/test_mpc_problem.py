@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.mpc import MpcSettings, Reference, SphereObstacles
-from agents.mpc.costs import InputRegularization
+from agents.mpc import MpcSettings, Reference, SphereObstacles, TrackingWeights
+from agents.mpc.costs import BasePoseTracking, EeTracking, InputRegularization
 from agents.mpc.problem import OcpModel
 from common.errors import InvalidInputError
 from common.robot import home_configuration, load_robot
@@ -86,4 +86,61 @@ def test_base_yaw_is_tracked_across_the_wrap_the_short_way() -> None:
     np.testing.assert_allclose(p.base_ref[:, 2], np.pi + 0.1)
     X = np.repeat(q0[None], model.N + 1, axis=0)
     ctx = p.context(X, np.zeros((model.N, model.nu)), jacobians=False)
-    assert model.base.value(ctx)[0] == pytest.approx(0.5 * model.base.w[2] * 0.2**2)
+    base = p.cost_term("base_tracking").term
+    assert isinstance(base, BasePoseTracking)
+    assert base.value(ctx)[0] == pytest.approx(0.5 * base.w[2] * 0.2**2)
+
+
+def _model_state(model: OcpModel) -> list[tuple[object, ...]]:
+    """Everything binding could change on a model: its items and every array of their terms."""
+    state: list[tuple[object, ...]] = []
+    for item in model.costs.items.values():
+        arrays = {k: v.copy() for k, v in vars(item.term).items() if isinstance(v, np.ndarray)}
+        state.append((item, id(item.term), arrays))
+    return state
+
+
+def test_one_model_binds_problems_that_do_not_share_weights_or_terms() -> None:
+    model = OcpModel(ROBOT, MpcSettings(horizon_s=0.8, nodes=8))
+    before = _model_state(model)
+    q0 = home_configuration(ROBOT)
+    T = ROBOT.fk(q0)
+    T[:3, 3] += [0.5, 0.2, 0.1]
+    obs = SphereObstacles.static([[0.6, 0.0, 0.4]], [0.1])
+    heavy = TrackingWeights(ee_position=400.0, ee_orientation=50.0, terminal_factor=8.0)
+    p1 = model.bind(0.0, q0, Reference(ee_target=T, weights=heavy), obs)
+    rng = np.random.default_rng(3)
+    U = rng.normal(scale=0.3, size=(8, model.nu))
+    X = p1.rollout(U)
+    cost1 = p1.cost(X, U)
+    lq1 = p1.approximate(X, U)
+    light = TrackingWeights(base_position=2.0, base_yaw=1.0, terminal_factor=0.5)
+    p2 = model.bind(0.0, q0, Reference(base_target=(0.3, 0.1, 0.2), weights=light))
+    # The second binding changes neither the first problem nor the model.
+    assert p1.cost(X, U) == cost1
+    np.testing.assert_array_equal(p1.approximate(X, U).lxx, lq1.lxx)
+    after = _model_state(model)
+    assert [(i, t) for i, t, _ in after] == [(i, t) for i, t, _ in before]
+    for (_, _, a0), (_, _, a1) in zip(before, after, strict=True):
+        assert a0.keys() == a1.keys()
+        for k in a0:
+            np.testing.assert_array_equal(a0[k], a1[k])
+    # Each problem has its own terms, weights and terminal weights.
+    names1 = [c.name for c in p1.costs]
+    names2 = [c.name for c in p2.costs]
+    assert "ee_tracking" in names1 and "base_tracking" not in names1 and "obstacles" in names1
+    assert "base_tracking" in names2 and "ee_tracking" not in names2
+    assert "obstacles" not in names2
+    ee = p1.cost_term("ee_tracking")
+    assert isinstance(ee.term, EeTracking)
+    np.testing.assert_array_equal(ee.term.w, [400.0] * 3 + [50.0] * 3)
+    assert ee.node_weights[-1] == 8.0 and ee.node_weights[0] == pytest.approx(0.1)
+    base = p2.cost_term("base_tracking")
+    assert isinstance(base.term, BasePoseTracking)
+    np.testing.assert_array_equal(base.term.w, [2.0, 2.0, 1.0])
+    assert base.node_weights[-1] == 0.5
+    # Binding the first reference again gives the first problem's cost.
+    p3 = model.bind(0.0, q0, Reference(ee_target=T, weights=heavy), obs)
+    assert p3.cost(X, U) == cost1
+    with pytest.raises(InvalidInputError, match="no term 'obstacles'"):
+        p2.cost_term("obstacles")
