@@ -489,11 +489,11 @@ def _detect(
     res.detect_latency_s = round(_since_fault(ev, mark), 3)
     if ev["kind"] == "held":
         for p in partners:
-            h = lab.find_line(
-                lambda ln, p=p: ln["k"] == "state" and ln["r"] == p and "-held-" in ln["goal"],
-                5.0,
-                after=mark["t"],
-            )
+
+            def took_hold(ln: Line, p: str = p) -> bool:
+                return ln["k"] == "state" and ln["r"] == p and "-held-" in ln["goal"]
+
+            h = lab.find_line(took_hold, 5.0, after=mark["t"])
             if h is None:
                 res.notes.append(f"partner {p} did not take a hold goal")
             else:
@@ -675,11 +675,11 @@ def inject(
         mark = _mark(lab, fault, t0)
         lat = []
         for r in lab.robots:
-            f = lab.find_line(
-                lambda ln, r=r: ln["k"] == "state" and ln["r"] == r and ln["mode"] == "fault",
-                5.0,
-                after=mark["t"],
-            )
+
+            def reports_fault(ln: Line, r: str = r) -> bool:
+                return ln["k"] == "state" and ln["r"] == r and ln["mode"] == "fault"
+
+            f = lab.find_line(reports_fault, 5.0, after=mark["t"])
             if f is None:
                 res.notes.append(
                     f"agent {r} did not report fault within 5 s of the simulator's crash"

@@ -37,6 +37,7 @@ from common.messages import (
     JointState,
     RobotState,
     TaskEvent,
+    TaskOp,
     TaskReply,
     TaskRequest,
     TaskSpec,
@@ -156,11 +157,11 @@ class Probe:
                     strategy=req.get("strategy", "flat"),
                     robots=req.get("robots", []),
                 )
-                msg = TaskRequest(op="submit", task=spec)
+                msg = TaskRequest(op=TaskOp.SUBMIT, task=spec)
             elif op in ("list", "fleet"):
-                msg = TaskRequest(op=op)
+                msg = TaskRequest(op=TaskOp(op))
             elif op == "show":
-                msg = TaskRequest(op="show", task_id=req["task_id"])
+                msg = TaskRequest(op=TaskOp.SHOW, task_id=req["task_id"])
             else:
                 raise ValueError(f"unknown op {op!r}")
             for r in self.session.get(
