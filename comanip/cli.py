@@ -29,6 +29,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "comanip.demo",
     "bench.cli",
     "sim.cli",
+    "comanip.schema",
 )
 
 
