@@ -35,12 +35,13 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from common.errors import InvalidInputError
-from common.messages import Goal, GripperCommand
+from common.messages import Goal, GoalKind, GripperCommand, RobotMode
 from common.se3 import check_se3, log3, planar_pose, pose_to_xyzquat, wrap_angle
 from coordinator.carry import (
     CarryLimits,
@@ -267,7 +268,7 @@ class RobotObservation:
     ee_pose: Array
     gripper_position_rad: float = 0.0
     gripper_effort: float = 0.0
-    mode: str = "moving"
+    mode: RobotMode | str = RobotMode.MOVING
     fault_reason: str = ""
     reached_tau: float | None = None
     ee_force_n: float = 0.0
@@ -340,8 +341,13 @@ class Transition:
 
 @dataclass(frozen=True)
 class Criterion:
+    """Whether a phase's criterion is met, and a human-readable ``detail`` of why (for events
+    and logs; no branch reads it). ``close_grippers``: a two-finger grasp has every end
+    effector at its edge, and the grippers close next."""
+
     met: bool
     detail: str
+    close_grippers: bool = False
 
 
 @dataclass(frozen=True)
@@ -384,7 +390,13 @@ def _within(
     )
 
 
-def _targets(plan: CarryPlan, T_world_obj: Array, which: str, cfg: PhaseConfig) -> dict[str, Array]:
+#: The end-effector targets of a plan's grasps (:func:`_targets`).
+Target = Literal["pregrasp", "staging", "grasp", "contact", "release"]
+
+
+def _targets(
+    plan: CarryPlan, T_world_obj: Array, which: Target, cfg: PhaseConfig
+) -> dict[str, Array]:
     out = {}
     for rid, g in zip(plan.robots, plan.grasps, strict=True):
         if which == "pregrasp":
@@ -568,7 +580,7 @@ def _grasp_criterion(
         forces = ", ".join(f"{r} {obs.robots[r].ee_force_n:.1f} N" for r in plan.robots)
         return Criterion(True, f"every ee pressing on its face ({forces})")
     if not state.gripper_closing:
-        return Criterion(False, "every ee at its edge; closing the grippers")
+        return Criterion(False, "every ee at its edge; closing the grippers", close_grippers=True)
     for rid in plan.robots:
         o = obs.robots[rid]
         if o.gripper_position_rad >= cfg.gripper_closed_rad:
@@ -655,7 +667,7 @@ def _ee_goals(
         r: Goal(
             stamp=max(0.0, state.entered_at),
             goal_id=_goal_id(plan, state, r),
-            kind="ee",
+            kind=GoalKind.EE,
             ee_pose=pose_to_xyzquat(targets[r]),
             arrive_at=arrive_at,
             tolerance_m=tol_m,
@@ -669,7 +681,9 @@ def _ee_goals(
 
 def _hold_goals(plan: CarryPlan, state: PhaseState, robots: tuple[str, ...]) -> dict[str, Goal]:
     return {
-        r: Goal(stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind="hold")
+        r: Goal(
+            stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind=GoalKind.HOLD
+        )
         for r in robots
     }
 
@@ -693,7 +707,7 @@ def _trajectory_goals(
         r: Goal(
             stamp=max(0.0, now),
             goal_id=_goal_id(plan, state, r),
-            kind="trajectory",
+            kind=GoalKind.TRAJECTORY,
             traj_times=times,
             traj_poses=poses[r],
             tolerance_m=cfg.coarse_tolerance_m,
@@ -763,7 +777,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
                 r: Goal(
                     stamp=max(0.0, state.entered_at),
                     goal_id=_goal_id(plan, state, r),
-                    kind="gripper",
+                    kind=GoalKind.GRIPPER,
                     gripper=cmd,
                 )
                 for r in plan.robots
@@ -970,7 +984,7 @@ def check_robots(
         o = obs.robots.get(rid)
         if rid in obs.lost:
             return _enter(plan, state, Phase.HELD, now, f"robot {rid} lost", obs, cfg)
-        if o is not None and o.mode == "fault":
+        if o is not None and o.mode == RobotMode.FAULT:
             return _enter(
                 plan,
                 state,
@@ -1095,7 +1109,7 @@ def step(
         state.phase == Phase.GRASP
         and plan.strategy == "two-finger"
         and not state.gripper_closing
-        and crit.detail.startswith("every ee at its edge")
+        and crit.close_grippers
     ):
         state = replace(state, gripper_closing=True, goal_seq=state.goal_seq + 1)
         return StepResult(state, entry_goals(plan, state, cfg), (), crit, metrics)
