@@ -67,6 +67,8 @@ def test_health_probe_sees_the_router_and_an_agent_token_on_loopback() -> None:
 
 @pytest.mark.slow
 @pytest.mark.compose
+# Past the test's own limit and the script's teardown: that limit fires first and tears down.
+@pytest.mark.timeout(TIMEOUT_S + TEARDOWN_S + 120)
 def test_compose_stack_builds_offline_and_runs(tmp_path: Path) -> None:
     log = tmp_path / "compose_test.log"
     with log.open("w") as out:
@@ -78,17 +80,20 @@ def test_compose_stack_builds_offline_and_runs(tmp_path: Path) -> None:
             stdout=out,
             stderr=subprocess.STDOUT,
         )
+        rc: int | None = None
         try:
             rc = proc.wait(timeout=TIMEOUT_S)
         except subprocess.TimeoutExpired:
-            # SIGTERM: the script's trap tears the stack (and a dockerd it started) down.
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=TEARDOWN_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            rc = None
+            pass
+        finally:
+            if proc.poll() is None:  # timed out, or the test was interrupted
+                # SIGTERM: the script's trap tears the stack (and a dockerd it started) down.
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=TEARDOWN_S)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
     text = log.read_text(errors="replace")
     tail = "\n".join(text.splitlines()[-80:])
     assert rc is not None, f"{SCRIPT.name} did not finish in {TIMEOUT_S} s; its last lines:\n{tail}"

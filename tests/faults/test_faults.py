@@ -19,7 +19,14 @@ import pytest
 from lab.faults import FaultLab, FaultResult, inject
 from lab.netns import NetLab, list_namespaces, remove_stale_labs
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.faults]
+# The timeout is above the sum of a fault's own bounded waits (the lab up, the phase reached:
+# 240 s at most, then rejoin and outcome), so that a slow run fails with their diagnosis.
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.slow,
+    pytest.mark.faults,
+    pytest.mark.timeout(600),
+]
 
 STOP_S = 0.25
 DETECT_S = 2.0
