@@ -95,8 +95,8 @@ def _sections(text: str) -> dict[str, str]:
 
 
 def _section_for(sections: dict[str, str], name: str) -> str:
-    found = [body for heading, body in sections.items() if f"`{name}`" in heading]
-    assert found, f"docs/wire.md has no '### ... `{name}` ...' section"
+    found = [body for heading, body in sections.items() if heading.startswith(f"`{name}`")]
+    assert found, f"docs/wire.md has no '### `{name}` ...' section"
     return found[0]
 
 
