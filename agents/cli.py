@@ -1,4 +1,4 @@
-"""``comanip agent --robot d1 [--fleet deploy/config/fleet.yaml]``: run one robot's agent."""
+"""``comanip agent --robot d1 [--fleet FILE.yaml]``: run one robot's agent."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from typing import Any
 
 from common.zenoh_config import add_zenoh_args, settings_from_args
 
-DEFAULT_FLEET_FILE = Path(__file__).resolve().parent.parent / "deploy" / "config" / "fleet.yaml"
+#: The thesis fleet (d1..d4), shipped with the package: the fleet file when none is given.
+DEFAULT_FLEET_FILE = Path(__file__).resolve().parent / "fleet.yaml"
 
 
 def _run(args: argparse.Namespace) -> int:

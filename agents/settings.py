@@ -1,7 +1,8 @@
 """The agent's settings: one typed model, units in the field names, loaded once.
 
-A fleet file (``deploy/config/fleet.yaml``) names each robot's model and mount and may override
-any agent setting for the whole fleet (``agent:``) or for one robot (``robots.<id>.agent:``).
+A fleet file (the packaged ``agents/fleet.yaml`` by default) names each robot's model and mount
+and may override any agent setting for the whole fleet (``agent:``) or for one robot
+(``robots.<id>.agent:``).
 """
 
 from __future__ import annotations

@@ -58,8 +58,8 @@ RUN set -eu; \
     comanip --help >/dev/null; \
     python3 -c "from agents.mpc.kernels import compile_kernels as a; from sim.lidar import compile_kernels as b; from sim.driver import compile_kernels as c; from agents.perception_kernels import compile_kernels as d; a(); b(); c(); d()"
 
-# Config baked in as a default; compose mounts deploy/config over it so edits need no rebuild.
-COPY config/ /config/
+# The worlds and the fleet file the services load by default ship inside the comanip wheel;
+# compose mounts deploy/config at /config for a deployment's own.
 RUN set -eu; \
     useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin comanip; \
     mkdir -p /data; \

@@ -6,7 +6,10 @@
 #   docker-compose down -v
 #
 # Every process reaches the others through the router (multicast scouting is off: Docker
-# networks do not carry multicast well). Config comes from ./config, mounted at /config.
+# networks do not carry multicast well). The world (thesis) and the fleet file are the ones the
+# comanip package ships (sim/worlds/, agents/fleet.yaml); ./config is mounted at /config for a
+# deployment's own (e.g. `--world /config/site.yaml`, `--fleet /config/fleet.yaml`, the secure/
+# configs).
 # On a real fleet, run only the agent on each robot: see the README, "Deploying".
 version: "2.4"
 
@@ -48,7 +51,7 @@ services:
     # The sim clock's real-time factor: `auto` is real time on 4 cores or more and slowed in
     # proportion on fewer (0.5 on two: the whole fleet shares this host's cores, where each
     # robot would have its own computer). COMANIP_SIM_RATE=1.0 forces real time.
-    command: [sim, --world, /config/worlds/thesis.yaml, --rate, "${COMANIP_SIM_RATE:-auto}",
+    command: [sim, --world, thesis, --rate, "${COMANIP_SIM_RATE:-auto}",
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     environment:
       <<: *env
@@ -62,7 +65,7 @@ services:
 
   coordinator:
     <<: *comanip
-    command: [coordinator, --db, /data/tasks.db, --fleet, /config/fleet.yaml,
+    command: [coordinator, --db, /data/tasks.db,
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     volumes:
       - ./config:/config:ro
@@ -76,7 +79,7 @@ services:
 
   agent-d1:
     <<: *comanip
-    command: [agent, --robot, d1, --fleet, /config/fleet.yaml,
+    command: [agent, --robot, d1,
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     depends_on:
       router: {condition: service_healthy}
@@ -88,7 +91,7 @@ services:
 
   agent-d2:
     <<: *comanip
-    command: [agent, --robot, d2, --fleet, /config/fleet.yaml,
+    command: [agent, --robot, d2,
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     depends_on:
       router: {condition: service_healthy}
@@ -100,7 +103,7 @@ services:
 
   agent-d3:
     <<: *comanip
-    command: [agent, --robot, d3, --fleet, /config/fleet.yaml,
+    command: [agent, --robot, d3,
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     depends_on:
       router: {condition: service_healthy}
@@ -112,7 +115,7 @@ services:
 
   agent-d4:
     <<: *comanip
-    command: [agent, --robot, d4, --fleet, /config/fleet.yaml,
+    command: [agent, --robot, d4,
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     depends_on:
       router: {condition: service_healthy}

@@ -1,6 +1,6 @@
 """``comanip sim``: run the MuJoCo world over Zenoh, or take a snapshot of a running one.
 
-comanip sim --world deploy/config/worlds/thesis.yaml [--rate 1.0|5.0|auto|max] [--viewer]
+comanip sim --world thesis|FILE.yaml [--rate 1.0|5.0|auto|max] [--viewer]
 comanip sim snapshot --out frame.png [--camera overview] [-e tcp/127.0.0.1:7447]
 """
 
@@ -19,7 +19,7 @@ from common.errors import ComanipError, InvalidInputError
 from common.zenoh_config import ZenohSettings, add_zenoh_args, settings_from_args
 
 log = logging.getLogger(__name__)
-DEFAULT_WORLD = "deploy/config/worlds/thesis.yaml"
+DEFAULT_WORLD = "thesis"
 
 
 # The simulated fleet shares one machine's cores, where each robot would have its own computer:
@@ -159,7 +159,9 @@ def _cmd_snapshot(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     p = sub.add_parser("sim", help="run the MuJoCo world over Zenoh (or take a snapshot)")
     p.add_argument(
-        "--world", default=DEFAULT_WORLD, help="world YAML (or a name in deploy/config/worlds)"
+        "--world",
+        default=DEFAULT_WORLD,
+        help="world YAML, or the name of a world the package ships (thesis, grasp)",
     )
     p.add_argument(
         "--rate",

@@ -1,7 +1,7 @@
 """The typed world config: robots, boxes, floor, arena walls and obstacles.
 
-A world is loaded once from YAML (``deploy/config/worlds/*.yaml``) with :func:`load_world`, or
-built in Python (the demo makes random worlds)::
+A world is loaded once from YAML with :func:`load_world` (a file, or the name of one of the
+worlds the package ships in ``sim/worlds/``), or built in Python (the demo makes random worlds)::
 
     WorldConfig(
         robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0))],
@@ -30,7 +30,8 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 
-WORLDS_DIR = Path(__file__).resolve().parent.parent / "deploy" / "config" / "worlds"
+#: The worlds that ship with the package (package data), found by a bare name.
+WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
 
 
 class WorldConfigError(ComanipError, ValueError):
@@ -304,8 +305,8 @@ def available_worlds(directory: Path = WORLDS_DIR) -> list[str]:
 
 
 def load_world(path: str | Path) -> WorldConfig:
-    """Load and validate a world YAML. A bare name (``thesis`` or ``thesis.yaml``) is looked up
-    in ``deploy/config/worlds``."""
+    """Load and validate a world YAML. A bare name (``thesis`` or ``thesis.yaml``) that is not a
+    file in the current directory is looked up in :data:`WORLDS_DIR`."""
     p = Path(path)
     if not p.exists() and not p.is_absolute() and p.parent == Path("."):
         candidate = WORLDS_DIR / (p.name if p.suffix else f"{p.name}.yaml")

@@ -31,7 +31,7 @@ def test_thesis_world_is_the_thesis_fleet() -> None:
     assert box.size == (0.5, 0.35, 0.25) and box.mass_kg == 1.2 and box.centre_z == 0.125
     assert w.arena.walls and w.arena.size_m == (6.0, 6.0)
     assert w.timestep_s == 0.002 and w.command_timeout_s == 0.25
-    assert load_world("thesis") == w  # a bare name is looked up in deploy/config/worlds
+    assert load_world("thesis") == w  # a bare name is looked up in the packaged worlds
 
 
 def test_world_built_in_python_round_trips_through_yaml(tmp_path: Path) -> None:
