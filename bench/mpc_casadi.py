@@ -62,18 +62,19 @@ def _kinematics(kin: HorizonKinematics, q: ca.SX) -> tuple[ca.SX, ca.SX, list[ca
     frames_R: list[ca.SX] = [ca.SX.eye(3)]
     frames_p: list[ca.SX] = [ca.SX.zeros(3)]
     if kin.has_arm:
-        R = ca.SX(kin._mount[0])
-        p = ca.SX(kin._mount[1])
+        ch = kin.chain
+        R = ca.SX(ch.mount_rot)
+        p = ca.SX(ch.mount_p)
         frames_R.append(R)
         frames_p.append(p)
-        for i, (R_j, p_j) in enumerate(kin._chain):
+        for i, (R_j, p_j) in enumerate(zip(ch.joint_rot, ch.joint_p, strict=True)):
             p = p + R @ ca.DM(p_j)
             c, s = ca.cos(q[3 + i]), ca.sin(q[3 + i])
             Rz = ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
             R = R @ ca.DM(R_j) @ Rz
             frames_R.append(R)
             frames_p.append(p)
-        R_t, p_t = kin._tool
+        R_t, p_t = ch.tool_rot, ch.tool_p
         ee_pb = p + R @ ca.DM(p_t)
         ee_Rb = R @ ca.DM(R_t)
     else:

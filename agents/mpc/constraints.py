@@ -31,9 +31,6 @@ from common.mecanum import WheelBase
 
 Array = NDArray[np.float64]
 
-# Below this distance between two sphere centres the contact normal is taken along +z.
-_MIN_NORM = 1e-9
-
 
 @dataclass(frozen=True)
 class RelaxedBarrier:
@@ -222,27 +219,9 @@ def input_limits(u_max: Array, barrier: RelaxedBarrier) -> BoxLimits:
     return BoxLimits("input", idx, -u_max, u_max, 0.0, barrier)
 
 
-def box_sdf(p: Array, centre: Array, half: Array) -> tuple[Array, Array]:
-    """Signed distance (..., ) from points p (..., 3) to axis-aligned boxes, and its gradient
-    with respect to p (..., 3). Negative inside."""
-    d = p - centre
-    sgn = np.where(d >= 0.0, 1.0, -1.0)
-    q = np.abs(d) - half
-    qpos = np.maximum(q, 0.0)
-    out_norm = np.sqrt(np.sum(qpos * qpos, axis=-1))
-    qmax = np.max(q, axis=-1)
-    outside = qmax > 0.0
-    dist = np.where(outside, out_norm, qmax)
-    grad_out = qpos / np.maximum(out_norm, _MIN_NORM)[..., None]
-    onehot = (q == qmax[..., None]).astype(float)
-    onehot /= np.sum(onehot, axis=-1, keepdims=True)
-    grad = np.where(outside[..., None], grad_out, onehot) * sgn
-    return dist, grad
-
-
 def _box_distance(px: Array, py: Array, pz: Array, centre: Array, half: Array) -> Array:
-    """Signed distances (NB, M) from M points given by their coordinates (M,) each to NB boxes;
-    the same as :func:`box_sdf`, laid out with the long axis last."""
+    """Signed distances (NB, M) from M points given by their coordinates (M,) each to NB
+    axis-aligned boxes with centres (NB, 3) and half extents (NB, 3) [m]; negative inside."""
     qx = np.abs(px - centre[:, 0:1]) - half[:, 0:1]
     qy = np.abs(py - centre[:, 1:2]) - half[:, 1:2]
     qz = np.abs(pz - centre[:, 2:3]) - half[:, 2:3]
@@ -260,18 +239,7 @@ def _kernel_outputs(B: int, nx: int, quadratic: bool) -> Quadratic:
     return Quadratic(np.empty(B), np.empty((0, nx)), np.empty((0, nx, nx)))
 
 
-def _unit(diff: Array) -> tuple[Array, Array]:
-    """Norms (...,) of vectors (..., 3) and unit vectors (+z where the norm vanishes)."""
-    dist = np.sqrt(np.sum(diff * diff, axis=-1))
-    safe = dist > _MIN_NORM
-    n = np.where(safe[..., None], diff / np.where(safe, dist, 1.0)[..., None], _Z)
-    return dist, n
-
-
-_Z = np.array([0.0, 0.0, 1.0])
-
-
-class SelfCollision(BarrierTerm):
+class SelfCollision(CostTerm):
     """Clearance of the arm from the base, in ``base_link`` (where it depends on the arm only):
 
     * arm spheres (upper arm onwards) against the base's boxes (footprint with wheels, stand-off
@@ -279,16 +247,16 @@ class SelfCollision(BarrierTerm):
     * upper-wrist and gripper spheres against the arm's base and shoulder spheres:
       ``|c_a - c_b| - r_a - r_b - margin >= 0``.
 
-    The solver's path (:meth:`value`, :meth:`quadratic`) is one compiled loop over every pair
-    that keeps only the entries within the barrier's activation distance
-    (:func:`agents.mpc.kernels.self_collision_quadratic`); :meth:`constraint` gives the dense
-    values and gradients, for checks.
+    The penalty (:meth:`value`, :meth:`quadratic`) is one compiled loop over every pair that
+    keeps only the entries within the barrier's activation distance
+    (:func:`agents.mpc.kernels.self_collision_quadratic`); :meth:`constraint_values` gives every
+    constraint value, for checks.
     """
 
     def __init__(
         self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier
     ) -> None:
-        super().__init__(barrier)
+        self.barrier = barrier
         self.kinematics = kinematics
         sph = kinematics.spheres
         boxes = kinematics.base_boxes
@@ -328,46 +296,19 @@ class SelfCollision(BarrierTerm):
         h_pair = dist - self.pair_radius - self.margin
         return h_box, h_pair
 
-    def constraint(self, ctx: NodeContext, jacobian: bool) -> tuple[Array, Array | None]:
-        """All constraint values (B, P) and, if asked, dense gradients (B, P, nq) (for checks;
-        the solver uses :meth:`quadratic`)."""
+    def constraint_values(self, ctx: NodeContext) -> Array:
+        """Every constraint value (B, P) [m]: the box constraints (arm sphere-major), then the
+        sphere pairs (distal-major)."""
         h_box, h_pair = self._values(ctx)
         B = h_box.shape[0]
-        h = np.concatenate([h_box.reshape(B, -1), h_pair.reshape(B, -1)], axis=1)
-        if not jacobian:
-            return h, None
-        b, a, k = (x.ravel() for x in np.indices(h_box.shape))
-        G_box = self._box_gradients(ctx, b, a, k)
-        b2, d2_, p2 = (x.ravel() for x in np.indices(h_pair.shape))
-        G_pair = self._pair_gradients(ctx, b2, d2_, p2)
-        nq = self.kinematics.nq
-        return h, np.concatenate([G_box.reshape(B, -1, nq), G_pair.reshape(B, -1, nq)], axis=1)
-
-    def _box_gradients(
-        self, ctx: NodeContext, b: NDArray[np.int64], a: NDArray[np.int64], k: NDArray[np.int64]
-    ) -> Array:
-        sph = self.arm[a]
-        p = ctx.kin.sphere_p_base[b, sph]
-        _, g = box_sdf(p, self.box_centre[k], self.box_half[k])  # (M, 3)
-        J = self.kinematics.sphere_jacobian(ctx.kin, b, sph, world=False)
-        return (g[:, None, :] @ J)[:, 0]
-
-    def _pair_gradients(
-        self, ctx: NodeContext, b: NDArray[np.int64], d: NDArray[np.int64], p: NDArray[np.int64]
-    ) -> Array:
-        kin = self.kinematics
-        sa, sb = self.distal[d], self.proximal[p]
-        P = ctx.kin.sphere_p_base
-        _, n = _unit(P[b, sa] - P[b, sb])
-        Jd = kin.sphere_jacobian(ctx.kin, b, sa, world=False)
-        Jd -= kin.sphere_jacobian(ctx.kin, b, sb, world=False)
-        return (n[:, None, :] @ Jd)[:, 0]
+        return np.concatenate([h_box.reshape(B, -1), h_pair.reshape(B, -1)], axis=1)
 
     def _evaluate(self, ctx: NodeContext, quadratic: bool) -> Quadratic:
         """Per-node penalty and, with ``quadratic``, its gradient and Gauss-Newton Hessian, from
         the compiled loop over every pair (:func:`agents.mpc.kernels.self_collision_quadratic`)."""
         kin = ctx.kin
-        value, grad, hess = _kernel_outputs(*ctx.x.shape, quadratic)
+        B, nx = ctx.x.shape
+        value, grad, hess = _kernel_outputs(B, nx, quadratic)
         assert kin.joint_z is not None and kin.joint_o is not None
         b = self.barrier
         kernels.self_collision_quadratic(
@@ -400,24 +341,23 @@ class SelfCollision(BarrierTerm):
 
     def clearance(self, ctx: NodeContext) -> Array:
         """Smallest constraint value per node (B,) [m] (>= 0: every pair holds its margin)."""
-        h, _ = self.constraint(ctx, jacobian=False)
-        return np.min(h, axis=1)
+        return np.min(self.constraint_values(ctx), axis=1)
 
 
-class ObstacleClearance(BarrierTerm):
+class ObstacleClearance(CostTerm):
     """Clearance of every robot sphere from moving obstacle spheres sampled at the node times:
     ``|c_robot - c_obstacle(t_k)| - r_robot - r_obstacle - margin >= 0``.
 
-    The solver's path (:meth:`value`, :meth:`quadratic`) is one compiled loop over every (node,
-    sphere, obstacle) that keeps only the entries within the activation distance
-    (:func:`agents.mpc.kernels.sphere_clearance_quadratic`); :meth:`constraint` gives the dense
-    values and gradients, for checks.
+    The penalty (:meth:`value`, :meth:`quadratic`) is one compiled loop over every (node, sphere,
+    obstacle) that keeps only the entries within the activation distance
+    (:func:`agents.mpc.kernels.sphere_clearance_quadratic`); :meth:`constraint_values` gives every
+    constraint value, for checks.
     """
 
     def __init__(
         self, kinematics: HorizonKinematics, margin_m: float, barrier: RelaxedBarrier
     ) -> None:
-        super().__init__(barrier)
+        self.barrier = barrier
         self.kinematics = kinematics
         self.radius = kinematics.spheres.radius_m
         self.margin = margin_m
@@ -434,29 +374,12 @@ class ObstacleClearance(BarrierTerm):
         dist -= self.radius[:, None] + (r + self.margin)[None, :]
         return dist
 
-    def _gradients(
-        self,
-        ctx: NodeContext,
-        C: Array,
-        b: NDArray[np.int64],
-        s: NDArray[np.int64],
-        o: NDArray[np.int64],
-    ) -> Array:
-        _, n = _unit(ctx.kin.sphere_p[b, s] - C[b, o])
-        J = self.kinematics.sphere_jacobian(ctx.kin, b, s, world=True)
-        return (n[:, None, :] @ J)[:, 0]
-
-    def constraint(self, ctx: NodeContext, jacobian: bool) -> tuple[Array, Array | None]:
-        """All constraint values (B, S * O) and, if asked, dense gradients (for checks)."""
-        B, nx = ctx.x.shape
+    def constraint_values(self, ctx: NodeContext) -> Array:
+        """Every constraint value (B, S * O) [m], sphere-major."""
+        B = ctx.x.shape[0]
         if ctx.obstacle_r.shape[0] == 0:
-            return np.zeros((B, 0)), (np.zeros((B, 0, nx)) if jacobian else None)
-        C = ctx.obstacle_c
-        h = self._values(ctx, C, ctx.obstacle_r)
-        if not jacobian:
-            return h.reshape(B, -1), None
-        b, s, o = (x.ravel() for x in np.indices(h.shape))
-        return h.reshape(B, -1), self._gradients(ctx, C, b, s, o).reshape(B, -1, nx)
+            return np.zeros((B, 0))
+        return self._values(ctx, ctx.obstacle_c, ctx.obstacle_r).reshape(B, -1)
 
     def _evaluate(self, ctx: NodeContext, quadratic: bool) -> Quadratic | None:
         """Per-node penalty and, with ``quadratic``, its gradient and Gauss-Newton Hessian, from
@@ -464,7 +387,8 @@ class ObstacleClearance(BarrierTerm):
         if ctx.obstacle_r.shape[0] == 0:
             return None
         kin = ctx.kin
-        value, grad, hess = _kernel_outputs(*ctx.x.shape, quadratic)
+        B, nx = ctx.x.shape
+        value, grad, hess = _kernel_outputs(B, nx, quadratic)
         no_arm = np.empty((0, 6, 3))
         b = self.barrier
         kernels.sphere_clearance_quadratic(
@@ -494,4 +418,5 @@ class ObstacleClearance(BarrierTerm):
 
     def quadratic(self, ctx: NodeContext) -> Quadratic:
         q = self._evaluate(ctx, quadratic=True)
-        return _zero_quadratic(*ctx.x.shape) if q is None else q
+        B, nx = ctx.x.shape
+        return _zero_quadratic(B, nx) if q is None else q

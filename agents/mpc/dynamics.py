@@ -11,7 +11,8 @@ the middle of the step (a second-order exact integration of the unicycle / plana
     q+ = q + dt * G(yaw_m) u
 
 :class:`KinematicDynamics` evaluates the step and its Jacobians ``A = dq+/dq`` and
-``B = dq+/du`` for all nodes of the horizon at once.
+``B = dq+/du`` for all nodes of the horizon at once; the step itself is the compiled rollout of
+:mod:`agents.mpc.kernels`.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.mpc import kernels
 from common.errors import InvalidInputError
 from common.robot import RobotModel
 
@@ -68,55 +70,28 @@ class KinematicDynamics:
         return out
 
     def step(self, q: Array, u: Array, dt: float) -> Array:
-        """One discrete step of a single state (fast scalar path used by the rollout)."""
-        yaw_m = q[2] + 0.5 * dt * u[self.omega_index]
-        c, s = math.cos(yaw_m), math.sin(yaw_m)
-        out = q.copy()
-        if self.kind == "omni":
-            out[0] += dt * (c * u[0] - s * u[1])
-            out[1] += dt * (s * u[0] + c * u[1])
-        else:
-            out[0] += dt * c * u[0]
-            out[1] += dt * s * u[0]
-        out[2] += dt * u[self.omega_index]
-        out[3:] += dt * u[self.nb :]
-        return out
-
-    def step_batch(self, Q: Array, U: Array, dt: float | Array) -> Array:
-        """Discrete steps of B states (B, nx) under inputs (B, nu)."""
-        dtc = np.broadcast_to(np.asarray(dt, dtype=float), (Q.shape[0],))
-        yaw_m = Q[:, 2] + 0.5 * dtc * U[:, self.omega_index]
-        c, s = np.cos(yaw_m), np.sin(yaw_m)
-        out = Q.copy()
-        if self.kind == "omni":
-            out[:, 0] += dtc * (c * U[:, 0] - s * U[:, 1])
-            out[:, 1] += dtc * (s * U[:, 0] + c * U[:, 1])
-        else:
-            out[:, 0] += dtc * c * U[:, 0]
-            out[:, 1] += dtc * s * U[:, 0]
-        out[:, 2] += dtc * U[:, self.omega_index]
-        out[:, 3:] += dtc[:, None] * U[:, self.nb :]
-        return out
+        """One discrete step of a single state q (nx,) under input u (nu,) over ``dt`` [s]."""
+        return self.rollout(q, np.asarray(u, dtype=float)[None], dt)[1]
 
     def rollout(self, q0: Array, U: Array, dt: float) -> Array:
-        """States (N + 1, nx) from q0 under inputs U (N, nu), vectorised: the yaw is a cumulative
-        sum, and so are the rotated planar velocities."""
+        """States (N + 1, nx) from q0 under inputs U (N, nu), each held for ``dt`` [s]: the
+        compiled policy rollout (:func:`agents.mpc.kernels.rollout_policy`) with zero gains."""
         N = U.shape[0]
+        U = np.ascontiguousarray(U, dtype=np.float64)
         X = np.empty((N + 1, self.nx))
-        X[0] = q0
-        w = U[:, self.omega_index]
-        yaw = q0[2] + dt * np.concatenate([[0.0], np.cumsum(w)])
-        yaw_m = yaw[:-1] + 0.5 * dt * w
-        c, s = np.cos(yaw_m), np.sin(yaw_m)
-        if self.kind == "omni":
-            vx = c * U[:, 0] - s * U[:, 1]
-            vy = s * U[:, 0] + c * U[:, 1]
-        else:
-            vx, vy = c * U[:, 0], s * U[:, 0]
-        X[1:, 0] = q0[0] + dt * np.cumsum(vx)
-        X[1:, 1] = q0[1] + dt * np.cumsum(vy)
-        X[1:, 2] = yaw[1:]
-        X[1:, 3:] = q0[3:] + dt * np.cumsum(U[:, self.nb :], axis=0)
+        Un = np.empty_like(U)
+        kernels.rollout_policy(
+            np.ascontiguousarray(q0, dtype=np.float64),
+            np.zeros((N + 1, self.nx)),
+            U,
+            np.zeros((N, self.nu, self.nx + 1)),
+            0.0,
+            float(dt),
+            self.kind == "omni",
+            self.nb,
+            X,
+            Un,
+        )
         return X
 
     def linearize(self, Q: Array, U: Array, dt: float) -> tuple[Array, Array]:

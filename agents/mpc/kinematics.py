@@ -7,9 +7,8 @@ geometry once from the robot description; :meth:`HorizonKinematics.compute` eval
 configurations at once (one per MPC node), the end-effector pose and Jacobian, the arm's joint
 axes and origins, and the centres of the robot's collision spheres. The result is a
 :class:`KinematicsData` (the data) that every cost and constraint term of the node shares,
-computed once per node and iteration. Sphere Jacobians are built from it on demand, only for the
-(node, sphere) entries a constraint finds near its bound (:meth:`HorizonKinematics.sphere_jacobian`
-for checks, the compiled barrier kernels on the solver's path).
+computed once per node and iteration. The compiled barrier kernels build the sphere Jacobian rows
+from it, only for the (node, sphere) entries a constraint finds near its bound.
 
 Jacobians are in world-aligned axes, linear rows first, as
 :meth:`common.robot.RobotModel.jacobian`. They are checked against Pinocchio (poses, EE
@@ -21,7 +20,6 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -67,11 +65,6 @@ class SphereSet:
     def size(self) -> int:
         return len(self.names)
 
-    @cached_property
-    def mask(self) -> Array:
-        """(S, 6): 1 where arm joint j moves sphere s."""
-        return (np.arange(6)[None, :] < self.n_joints[:, None]).astype(float)
-
 
 @dataclass(frozen=True)
 class BaseBoxes:
@@ -83,13 +76,34 @@ class BaseBoxes:
     half: Array
 
 
+@dataclass(frozen=True)
+class ArmChain:
+    """The fixed transforms of an arm of six revolute joints about their local z axes.
+
+    Attributes:
+        mount_rot, mount_p: the arm base in base_link, (3, 3) and (3,) [m].
+        joint_rot, joint_p: (6, 3, 3) and (6, 3) [m], the fixed transform from the parent frame of
+            joint i to its frame before the rotation about z (joint 1's parent is the arm base).
+        tool_rot, tool_p: the tool frame in the child frame of joint 6.
+
+    Without an arm the mount and tool are identities and there are no joints.
+    """
+
+    mount_rot: Array
+    mount_p: Array
+    joint_rot: Array
+    joint_p: Array
+    tool_rot: Array
+    tool_p: Array
+
+
 @dataclass
 class KinematicsData:
     """Kinematics of B configurations (one per node), shared by every term of a node.
 
-    Sphere Jacobians are not stored: a constraint asks :meth:`HorizonKinematics.sphere_jacobian`
-    for the few (node, sphere) entries near a bound, from the joint axes and origins kept here.
-    ``ee_jac`` is ``None`` when computed without Jacobians.
+    Sphere Jacobians are not stored: a constraint builds them for the few (node, sphere) entries
+    near a bound from the joint axes and origins kept here. ``ee_jac`` is ``None`` when computed
+    without Jacobians.
     """
 
     q: Array  # (B, nq)
@@ -154,16 +168,17 @@ class HorizonKinematics:
         self._tool = (np.eye(3), np.zeros(3))
         if self.has_arm:
             self._read_chain(desc)
-        # R_j Rz(t) = cos(t) Ca + sin(t) Cb + Cc for each joint's fixed rotation R_j.
-        Ca, Cb, Cc = (np.zeros((len(self._chain), 3, 3)) for _ in range(3))
-        for i, (R_j, _) in enumerate(self._chain):
-            Ca[i, :, 0], Ca[i, :, 1] = R_j[:, 0], R_j[:, 1]
-            Cb[i, :, 0], Cb[i, :, 1] = R_j[:, 1], -R_j[:, 0]
-            Cc[i, :, 2] = R_j[:, 2]
-        self._Ca, self._Cb, self._Cc = Ca, Cb, Cc
-        # The same chain as contiguous arrays for the compiled kernel.
-        self._R_joint = np.ascontiguousarray([R for R, _ in self._chain], dtype=float)
-        self._p_joint = np.ascontiguousarray([p for _, p in self._chain], dtype=float)
+        n = len(self._chain)
+        self.chain = ArmChain(
+            mount_rot=self._mount[0],
+            mount_p=self._mount[1],
+            joint_rot=np.ascontiguousarray([R for R, _ in self._chain], dtype=float).reshape(
+                n, 3, 3
+            ),
+            joint_p=np.ascontiguousarray([p for _, p in self._chain], dtype=float).reshape(n, 3),
+            tool_rot=self._tool[0],
+            tool_p=self._tool[1],
+        )
         self.spheres = self._build_spheres(desc)
         self.base_boxes = self._build_boxes(desc)
 
@@ -305,31 +320,6 @@ class HorizonKinematics:
         return BaseBoxes(tuple(names), np.asarray(centres), np.asarray(halves))
 
     # --- evaluation ----------------------------------------------------------------------
-    def arm_frames(self, theta: Array) -> tuple[Array, Array]:
-        """Rotations (B, 8, 3, 3) and origins (B, 8, 3) in base_link of the arm's frames:
-        arm base, the child link of each of the six joints, and the tool frame."""
-        B = theta.shape[0]
-        Rs = np.empty((B, 8, 3, 3))
-        ps = np.empty((B, 8, 3))
-        R_m, p_m = self._mount
-        Rs[:, 0] = R_m
-        ps[:, 0] = p_m
-        # Local rotation of joint i: R_j Rz(theta) = c Ca + s Cb + Cc, for all joints at once.
-        c = np.cos(theta)[:, :, None, None]
-        s = np.sin(theta)[:, :, None, None]
-        L = c * self._Ca + s * self._Cb + self._Cc  # (B, 6, 3, 3)
-        R = Rs[:, 0]
-        p = ps[:, 0]
-        for i in range(6):
-            p = p + R @ self._chain[i][1]
-            R = R @ L[:, i]
-            Rs[:, 1 + i] = R
-            ps[:, 1 + i] = p
-        R_t, p_t = self._tool
-        ps[:, 7] = p + R @ p_t
-        Rs[:, 7] = R @ R_t
-        return Rs, ps
-
     def compute(self, q: ArrayLike, jacobians: bool = True) -> KinematicsData:
         """Kinematics of configurations ``q`` (B, nq) (or one (nq,) configuration as B = 1);
         ``jacobians`` adds the end-effector Jacobian."""
@@ -384,14 +374,15 @@ class HorizonKinematics:
         sphere_p_base = np.empty((B, S, 3))
         joint_z = np.empty((B, 6, 3))
         joint_o = np.empty((B, 6, 3))
+        ch = self.chain
         kernels.arm_kinematics(
             Q,
-            self._mount[0],
-            self._mount[1],
-            self._R_joint,
-            self._p_joint,
-            self._tool[0],
-            self._tool[1],
+            ch.mount_rot,
+            ch.mount_p,
+            ch.joint_rot,
+            ch.joint_p,
+            ch.tool_rot,
+            ch.tool_p,
             self.spheres.frame,
             self.spheres.centre_local,
             jacobians,
@@ -416,39 +407,6 @@ class HorizonKinematics:
             joint_o=joint_o,
         )
 
-    def sphere_jacobian(
-        self,
-        data: KinematicsData,
-        nodes: NDArray[np.int64],
-        spheres: NDArray[np.int64],
-        world: bool,
-    ) -> Array:
-        """Jacobians (M, 3, nq) of the centres of ``spheres`` at ``nodes`` (M each).
-
-        ``world``: in world axes with respect to all of q; otherwise in base_link axes, where
-        only the arm joints move a sphere (the base columns are zero).
-        """
-        M = nodes.shape[0]
-        J = np.zeros((M, 3, self.nq))
-        c = data.cos_yaw[nodes]
-        s = data.sin_yaw[nodes]
-        if self.has_arm and data.joint_z is not None and data.joint_o is not None:
-            z = np.swapaxes(data.joint_z[nodes], 1, 2)  # (M, 3, 6)
-            o = np.swapaxes(data.joint_o[nodes], 1, 2)
-            p = data.sphere_p_base[nodes, spheres]  # (M, 3)
-            Ja = _cross_cols(z, p[:, :, None] - o) * self.spheres.mask[spheres][:, None, :]
-            if world:
-                J[:, :, 3:9] = _yaw_rotations(c, s) @ Ja
-            else:
-                J[:, :, 3:9] = Ja
-        if world:
-            r = data.sphere_p[nodes, spheres, :2] - data.q[nodes, :2]
-            J[:, 0, 0] = 1.0
-            J[:, 1, 1] = 1.0
-            J[:, 0, 2] = -(r[:, 1])
-            J[:, 1, 2] = r[:, 0]
-        return J
-
 
 def _yaw_rotations(c: Array, s: Array) -> Array:
     """(B, 3, 3) rotations about z from their cosines and sines (B,)."""
@@ -459,17 +417,6 @@ def _yaw_rotations(c: Array, s: Array) -> Array:
     R[:, 1, 1] = c
     R[:, 2, 2] = 1.0
     return R
-
-
-def _cross_cols(a: Array, b: Array) -> Array:
-    """Cross products of 3-vectors stored along axis -2 (..., 3, n)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
-    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
-    out[..., 0, :] = a1 * b2 - a2 * b1
-    out[..., 1, :] = a2 * b0 - a0 * b2
-    out[..., 2, :] = a0 * b1 - a1 * b0
-    return out
 
 
 _MODELS: weakref.WeakKeyDictionary[RobotModel, HorizonKinematics] = weakref.WeakKeyDictionary()

@@ -8,11 +8,9 @@ import numpy as np
 import pytest
 
 from agents.mpc.constraints import (
-    BarrierTerm,
     ObstacleClearance,
     RelaxedBarrier,
     SelfCollision,
-    box_sdf,
     input_limits,
     joint_limits,
     wheel_speed_limits,
@@ -21,6 +19,7 @@ from agents.mpc.costs import NodeContext
 from agents.mpc.kinematics import HorizonKinematics
 from common.errors import InvalidInputError
 from common.robot import home_configuration, load_robot
+from tests.unit.mpc_oracles import box_sdf, obstacle_constraint, self_collision_constraint
 
 ROBOT = load_robot("dingo_gen3lite")
 KIN = HorizonKinematics(ROBOT)
@@ -87,19 +86,26 @@ def test_box_sdf_gradient_matches_finite_differences() -> None:
     assert box_sdf(c[None], c, half)[0][0] == pytest.approx(-0.1)
 
 
+Constraint = Callable[[NodeContext, bool], tuple[np.ndarray, np.ndarray | None]]
+
+
 def _check_term(
-    term: BarrierTerm, ctx_of: Callable[[np.ndarray], NodeContext], X: np.ndarray
+    term: SelfCollision | ObstacleClearance,
+    constraint: Constraint,
+    ctx_of: Callable[[np.ndarray], NodeContext],
+    X: np.ndarray,
 ) -> None:
-    """Dense constraint Jacobian vs finite differences, and the solver's (active-set) gradient
-    and Gauss-Newton Hessian vs the dense ones."""
+    """The oracle's dense constraint Jacobian vs finite differences, and the compiled penalty,
+    gradient and Gauss-Newton Hessian vs the oracle's dense ones."""
     ctx = ctx_of(X)
-    h, dh = term.constraint(ctx, jacobian=True)
+    h, dh = constraint(ctx, True)
+    assert dh is not None
     eps = 1e-7
     for i in range(X.shape[1]):
         d = np.zeros_like(X)
         d[:, i] = eps
-        hp, _ = term.constraint(ctx_of(X + d), jacobian=False)
-        hm, _ = term.constraint(ctx_of(X - d), jacobian=False)
+        hp, _ = constraint(ctx_of(X + d), False)
+        hm, _ = constraint(ctx_of(X - d), False)
         np.testing.assert_allclose(dh[:, :, i], (hp - hm) / (2 * eps), atol=2e-5)
     q = term.quadratic(ctx)
     val, d1, d2 = term.barrier.derivatives(h)
@@ -115,9 +121,13 @@ def test_self_collision_derivatives() -> None:
     rng = np.random.default_rng(5)
     X = home_configuration(ROBOT) + rng.normal(scale=0.8, size=(6, 9))
     X[:, 4] = rng.uniform(1.0, 2.0, size=6)  # shoulder down: arm close to the base
-    h, _ = term.constraint(_ctx(X), jacobian=False)
+    h = term.constraint_values(_ctx(X))
     assert np.any(h < 0.15), "some pairs must be active for the test to mean anything"
-    _check_term(term, _ctx, X)
+
+    def constraint(ctx: NodeContext, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        return self_collision_constraint(term, ctx, jacobian)
+
+    _check_term(term, constraint, _ctx, X)
 
 
 def test_obstacle_derivatives() -> None:
@@ -133,9 +143,13 @@ def test_obstacle_derivatives() -> None:
     def ctx_of(Xq: np.ndarray) -> NodeContext:
         return _ctx(Xq, centres, radii)
 
-    h, _ = term.constraint(ctx_of(X), jacobian=False)
+    h = term.constraint_values(ctx_of(X))
     assert np.any(h < 0.0) and np.any(h > 0.3)
-    _check_term(term, ctx_of, X)
+
+    def constraint(ctx: NodeContext, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        return obstacle_constraint(term, ctx, jacobian)
+
+    _check_term(term, constraint, ctx_of, X)
     far = ctx_of(X)
     far.obstacle_c = far.obstacle_c[:, 2:]
     far.obstacle_r = far.obstacle_r[2:]

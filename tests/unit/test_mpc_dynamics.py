@@ -8,6 +8,7 @@ import pytest
 from agents.mpc.dynamics import KinematicDynamics
 from common.errors import InvalidInputError
 from common.robot import load_robot
+from tests.unit import mpc_oracles as oracle
 
 
 @pytest.mark.parametrize("name", ["dingo_gen3lite", "dingo_gen3lite_diff", "dingo_sensors"])
@@ -36,15 +37,19 @@ def test_linearization_matches_finite_differences(name: str) -> None:
     for i in range(robot.nq):
         d = np.zeros_like(Q)
         d[:, i] = eps
-        fd = (dyn.step_batch(Q + d, U, dt) - dyn.step_batch(Q - d, U, dt)) / (2 * eps)
+        fd = (oracle.step_batch(dyn, Q + d, U, dt) - oracle.step_batch(dyn, Q - d, U, dt)) / (
+            2 * eps
+        )
         np.testing.assert_allclose(A[:, :, i], fd, atol=1e-8)
     for i in range(dyn.nu):
         d = np.zeros_like(U)
         d[:, i] = eps
-        fd = (dyn.step_batch(Q, U + d, dt) - dyn.step_batch(Q, U - d, dt)) / (2 * eps)
+        fd = (oracle.step_batch(dyn, Q, U + d, dt) - oracle.step_batch(dyn, Q, U - d, dt)) / (
+            2 * eps
+        )
         np.testing.assert_allclose(B[:, :, i], fd, atol=1e-8)
     for k in range(4):
-        np.testing.assert_allclose(dyn.step(Q[k], U[k], dt), dyn.step_batch(Q, U, dt)[k])
+        np.testing.assert_allclose(dyn.step(Q[k], U[k], dt), oracle.step_batch(dyn, Q, U, dt)[k])
 
 
 def test_midpoint_step_is_exact_for_a_constant_turn() -> None:
@@ -68,7 +73,7 @@ def test_check_u_names_the_inputs() -> None:
 
 
 @pytest.mark.parametrize("name", ["dingo_gen3lite", "dingo_gen3lite_diff", "dingo_sensors"])
-def test_vectorised_rollout_matches_stepping(name: str) -> None:
+def test_compiled_rollout_matches_stepping(name: str) -> None:
     robot = load_robot(name)
     dyn = KinematicDynamics(robot)
     rng = np.random.default_rng(2)
@@ -76,5 +81,5 @@ def test_vectorised_rollout_matches_stepping(name: str) -> None:
     q = rng.normal(size=robot.nq)
     X = dyn.rollout(q, U, 0.05)
     for k in range(25):
-        q = dyn.step(q, U[k], 0.05)
+        q = oracle.step(dyn, q, U[k], 0.05)
         np.testing.assert_allclose(X[k + 1], q, atol=1e-12)

@@ -9,6 +9,7 @@ from agents.mpc.kinematics import HorizonKinematics, robot_spheres
 from common.description import ROBOT_NAMES
 from common.errors import InvalidInputError
 from common.robot import RobotModel, home_configuration, load_robot
+from tests.unit.mpc_oracles import arm_frames, sphere_jacobian
 
 
 def _random_q(robot: RobotModel, n: int, seed: int = 0) -> np.ndarray:
@@ -37,7 +38,7 @@ def test_arm_frames_match_pinocchio_link_frames() -> None:
     kin = HorizonKinematics(robot)
     Q = _random_q(robot, 4, seed=3)
     Q[:, :3] = 0.0  # base at the origin: base_link frames are world frames
-    Rs, ps = kin.arm_frames(Q[:, 3:])
+    Rs, ps = arm_frames(kin, Q[:, 3:])
     links = [
         "arm_base_link",
         "shoulder_link",
@@ -53,6 +54,14 @@ def test_arm_frames_match_pinocchio_link_frames() -> None:
             T = robot.fk(Q[b], link)
             np.testing.assert_allclose(ps[b, i], T[:3, 3], atol=1e-12)
             np.testing.assert_allclose(Rs[b, i], T[:3, :3], atol=1e-12)
+    # The compiled kinematics: joint axes and origins are the z axes and origins of the joints'
+    # child frames; the end-effector frame is the tool frame.
+    data = kin.compute(Q)
+    assert data.joint_z is not None and data.joint_o is not None
+    np.testing.assert_allclose(data.joint_z, Rs[:, 1:7, :, 2], atol=1e-12)
+    np.testing.assert_allclose(data.joint_o, ps[:, 1:7], atol=1e-12)
+    np.testing.assert_allclose(data.ee_p, ps[:, 7], atol=1e-12)
+    np.testing.assert_allclose(data.ee_rot, Rs[:, 7], atol=1e-12)
 
 
 @pytest.mark.parametrize("world", [True, False])
@@ -64,7 +73,7 @@ def test_sphere_jacobians_match_finite_differences(world: bool) -> None:
     S = kin.spheres.size
     nodes = np.repeat(np.arange(3), S)
     spheres = np.tile(np.arange(S), 3)
-    J = kin.sphere_jacobian(data, nodes, spheres, world=world).reshape(3, S, 3, robot.nq)
+    J = sphere_jacobian(kin, data, nodes, spheres, world=world).reshape(3, S, 3, robot.nq)
     eps = 1e-7
     for i in range(robot.nq):
         dq = np.zeros(robot.nq)
