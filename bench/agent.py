@@ -18,16 +18,37 @@ import math
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from common.messages import Goal, GoalReply, Plan, RobotState, Truth
+from common.messages import (
+    Goal,
+    GoalKind,
+    GoalReply,
+    Message,
+    ObjectDetection,
+    Plan,
+    RobotMode,
+    RobotState,
+    Truth,
+)
 from common.se3 import pose_from_xyzquat
 from lab.loopback import Fleet
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
+
+
+def _plan_for_goal(goal_id: str) -> Callable[[Message], bool]:
+    """Whether a message is a Plan for ``goal_id``."""
+    return lambda m: isinstance(m, Plan) and m.goal_id == goal_id
+
+
+def _plan_listing(peer: str, plan_id: int) -> Callable[[Message], bool]:
+    """Whether a message is a Plan that lists ``peer``'s plan ``plan_id`` or a later one."""
+    return lambda m: isinstance(m, Plan) and m.peer_plans.get(peer, -1) >= plan_id
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -93,7 +114,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f.start_agent(rid)
         f.wait_alive({f.keys.robot_alive(r) for r in ("d1", "d2", "d3")} | {f.keys.sim_alive}, 120)
         for rid in ("d1", "d2"):
-            f.wait_for(f.keys.robot_state(rid), lambda m: m.mode != "fault", 60)
+            f.wait_for(
+                f.keys.robot_state(rid),
+                lambda m: isinstance(m, RobotState) and m.mode != RobotMode.FAULT,
+                60,
+            )
         # d2 holds a base goal so that it keeps replanning; it has taken it on (published a
         # Plan for it) before the first switch, so that no reaction includes d2's own new goal
         # (the first one did: 89-209 ms, against 10-20 ms for the rest).
@@ -104,7 +129,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f.keys.robot_goal("d2"),
             Goal(
                 goal_id="hold-d2",
-                kind="base",
+                kind=GoalKind.BASE,
                 base_pose=np.array([-1.0, 0.9, 0.0]),
                 stamp=st2.stamp,
             ),
@@ -112,7 +137,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
         f.wait_for(
             f.keys.robot_plan("d2"),
-            lambda m: isinstance(m, Plan) and m.goal_id == "hold-d2",
+            _plan_for_goal("hold-d2"),
             10,
             after=t_hold,
         )
@@ -129,38 +154,48 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f.query(
                 f.keys.robot_goal("d1"),
                 Goal(
-                    goal_id=gid, kind="base", base_pose=np.array([gx, -0.9, 0.0]), stamp=st1.stamp
+                    goal_id=gid,
+                    kind=GoalKind.BASE,
+                    base_pose=np.array([gx, -0.9, 0.0]),
+                    stamp=st1.stamp,
                 ),
                 GoalReply,
             )
             t_a, plan_a = f.wait_for(
                 f.keys.robot_plan("d1"),
-                lambda m, g=gid: isinstance(m, Plan) and m.goal_id == g,
+                _plan_for_goal(gid),
                 10,
                 after=t_send,
             )
-            pid = plan_a.plan_id  # type: ignore[attr-defined]
+            assert isinstance(plan_a, Plan)
             t_b, _ = f.wait_for(
                 f.keys.robot_plan("d2"),
-                lambda m, p=pid: m.peer_plans.get("d1", -1) >= p,
+                _plan_listing("d1", plan_a.plan_id),
                 10,
                 after=t_a,
-            )  # type: ignore[attr-defined]
+            )
             reactions.append((t_b - t_a) * 1e3)
             time.sleep(0.3)
         span = time.monotonic() - t_rates
         with f.cond:
             n_states = sum(1 for t, _ in f.samples[f.keys.robot_state("d1")] if t >= t_rates)
         rates = [
-            m.mpc_rate_hz for _, m in f.samples[f.keys.robot_state("d1")] if _ >= t_rates + 2.0
-        ]  # type: ignore[attr-defined]
+            m.mpc_rate_hz
+            for t, m in f.samples[f.keys.robot_state("d1")]
+            if t >= t_rates + 2.0 and isinstance(m, RobotState)
+        ]
         rtt = _rtt(f, args.rtt_samples)
         truth = f.wait_for(f.keys.sim_truth, lambda m: True, 10)[1]
         assert isinstance(truth, Truth)
         box = next(o for o in truth.objects if o.object_id == "box1")
-        det = f.wait_for(f.keys.robot_detections("d3"), lambda m: m.n_points > 30, 20)[1]
+        det = f.wait_for(
+            f.keys.robot_detections("d3"),
+            lambda m: isinstance(m, ObjectDetection) and m.n_points > 30,
+            20,
+        )[1]
+        assert isinstance(det, ObjectDetection)
         T = pose_from_xyzquat(box.pose)
-        det_err = float(np.linalg.norm(det.position[:2] - T[:2, 3]))  # type: ignore[attr-defined]
+        det_err = float(np.linalg.norm(det.position[:2] - T[:2, 3]))
     r = np.array(reactions)
     rtt_p50 = float(np.median(rtt)) if rtt else math.nan
     return {

@@ -293,7 +293,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
     from pathlib import Path
 
     from comanip.scenario import Scenario, world_for
-    from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
+    from common.messages import TaskEvent, TaskOp, TaskReply, TaskRequest, TaskSpec
     from lab.loopback import Fleet
 
     scenario = Scenario()
@@ -314,7 +314,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         )
         deadline = time.monotonic() + 60
         while True:
-            reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
+            reply = f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.FLEET), TaskReply)
             if isinstance(reply, TaskReply) and sum(
                 1 for e in reply.fleet if e.alive and e.variant
             ) == len(robots):
@@ -327,7 +327,9 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
                 }
             time.sleep(0.2)
         spec = TaskSpec(object_id="box1", goal=np.array(scenario.goal))
-        reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="submit", task=spec), TaskReply)
+        reply = f.query(
+            f.keys.coordinator_tasks, TaskRequest(op=TaskOp.SUBMIT, task=spec), TaskReply
+        )
         assert isinstance(reply, TaskReply) and reply.ok, reply
         tid = reply.tasks[0].task_id
         key = f.keys.task_events(tid)

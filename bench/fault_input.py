@@ -19,7 +19,7 @@ import copy
 import json
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -33,9 +33,12 @@ from common.messages import (
     BidRequest,
     Goal,
     GoalReply,
+    Message,
     ObjectDetection,
     Plan,
+    RobotMode,
     RobotState,
+    TaskOp,
     TaskReply,
     TaskRequest,
     decode,
@@ -67,7 +70,11 @@ def input_fleet(workdir: Path, fleet: str) -> Iterator[Fleet]:
         f.start_agent("d1")
         f.start("coordinator", "coordinator", "--db", str(workdir / "tasks.db"))
         f.wait_alive({f.keys.robot_alive("d1"), f.keys.sim_alive, f.keys.coordinator_alive}, 90)
-        f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode == "idle", 30)
+        f.wait_for(
+            f.keys.robot_state("d1"),
+            lambda m: isinstance(m, RobotState) and m.mode == RobotMode.IDLE,
+            30,
+        )
         yield f
 
 
@@ -97,7 +104,7 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
             return m.rejected if isinstance(m, RobotState) else 0
 
         def coord_rejected() -> int:
-            r = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
+            r = f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.FLEET), TaskReply)
             return r.rejected if isinstance(r, TaskReply) else 0
 
         for key, cls in (
@@ -124,11 +131,12 @@ def malformed(workdir: Path, n: int) -> dict[str, int]:
             accepted += acc[0]
         # Published payloads: a peer plan goes to the agent and the coordinator, a detection to the
         # coordinator. Sent in chunks, each waiting for the receivers' counters to catch up.
-        for key, cls, counter in (
+        published: tuple[tuple[str, type[Message], Callable[[], int]], ...] = (
             (f.keys.robot_plan("d7"), Plan, agent_rejected),
             (f.keys.robot_detections("d7"), ObjectDetection, coord_rejected),
-        ):
-            payloads = draw_payloads(malformed_payloads(cls), per)
+        )
+        for key, pub_cls, counter in published:
+            payloads = draw_payloads(malformed_payloads(pub_cls), per)
             start = counter()
             for i in range(0, len(payloads), 50):
                 for p in payloads[i : i + 50]:

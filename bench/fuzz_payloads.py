@@ -78,14 +78,18 @@ _EXAMPLES: dict[str, Callable[[], Message]] = {
     "snapshot_reply": lambda: m.SnapshotReply(stamp=1.0, ok=True, png=b"\x89PNG\r\n"),
     "truth": lambda: m.Truth(
         stamp=1.0,
-        objects=[m.ObjectTruth(object_id="box", pose=[0, 0, 0.2, 1, 0, 0, 0], size=_z(3))],
+        objects=[
+            m.ObjectTruth(
+                object_id="box", pose=np.array([0.0, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0]), size=_z(3)
+            )
+        ],
         robots={"d1": [0.0, 1.0, 0.5]},
     ),
     "robot_state": lambda: m.RobotState(
         stamp=3.0,
         robot_id="d1",
-        variant="arm",
-        mode="moving",
+        variant=m.Variant.ARM,
+        mode=m.RobotMode.MOVING,
         q=_z(9),
         dq=_z(9),
         base_twist=_z(3),
@@ -120,7 +124,7 @@ _EXAMPLES: dict[str, Callable[[], Message]] = {
     "goal": lambda: m.Goal(
         stamp=3.0,
         goal_id="g1",
-        kind="trajectory",
+        kind=m.GoalKind.TRAJECTORY,
         base_pose=_z(3),
         ee_pose=_z(7),
         traj_times=np.array([4.0, 5.0]),
@@ -146,7 +150,9 @@ _EXAMPLES: dict[str, Callable[[], Message]] = {
         reasons=["", "unreachable"],
     ),
     "task_request": lambda: m.TaskRequest(
-        stamp=1.0, op="submit", task=m.TaskSpec(goal=np.array([1.0, 2.0, 0.5]), robots=["d1"])
+        stamp=1.0,
+        op=m.TaskOp.SUBMIT,
+        task=m.TaskSpec(goal=np.array([1.0, 2.0, 0.5]), robots=["d1"]),
     ),
     "task_reply": lambda: m.TaskReply(
         stamp=1.0,
@@ -155,7 +161,7 @@ _EXAMPLES: dict[str, Callable[[], Message]] = {
             m.TaskInfo(
                 task_id="t1",
                 spec=m.TaskSpec(goal=_z(3)),
-                status="active",
+                status=m.TaskStatus.ACTIVE,
                 phase="lift",
                 robots=["d1", "d2"],
                 created=1.0,
@@ -166,7 +172,7 @@ _EXAMPLES: dict[str, Callable[[], Message]] = {
         fleet=[m.FleetEntry(robot_id="d1", alive=True, base_pose=[0.0, 0.0, 0.1], stamp=2.0)],
     ),
     "task_event": lambda: m.TaskEvent(
-        stamp=2.0, task_id="t1", kind="progress", phase="carry", data={"progress": 0.5}
+        stamp=2.0, task_id="t1", kind=m.EventKind.PROGRESS, phase="carry", data={"progress": 0.5}
     ),
 }
 
@@ -423,7 +429,8 @@ def non_finite(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     @st.composite
     def build(draw: st.DrawFn) -> FuzzCase:
         bad = draw(_NON_FINITE)
-        if arrays and draw(st.booleans()):
+        in_array = draw(st.booleans()) if arrays else False
+        if in_array:
             path = draw(st.sampled_from(arrays))
             node: Any = body
             for p in path:

@@ -34,6 +34,7 @@ from common.messages import (
     RejectCounter,
     RobotState,
     TaskEvent,
+    TaskOp,
     TaskReply,
     TaskRequest,
     TaskSpec,
@@ -300,7 +301,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                     alive_ev.wait(0.5)
             # The coordinator needs the robots' states before it can judge a task feasible.
             while True:
-                fleet = _query_tasks(session, keys, TaskRequest(op="fleet")).fleet
+                fleet = _query_tasks(session, keys, TaskRequest(op=TaskOp.FLEET)).fleet
                 if sum(1 for f in fleet if f.alive and f.variant and f.mode != "fault") >= len(
                     ROBOTS
                 ):
@@ -317,8 +318,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 )
             spec = TaskSpec(
                 object_id=OBJECT_ID, goal=np.array(scenario.goal), strategy=scenario.strategy
-            )  # type: ignore[arg-type]
-            reply = _query_tasks(session, keys, TaskRequest(op="submit", task=spec))
+            )
+            reply = _query_tasks(session, keys, TaskRequest(op=TaskOp.SUBMIT, task=spec))
             if not reply.ok or not reply.tasks:
                 raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
             rec.task_id = reply.tasks[0].task_id

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.errors import InvalidInputError
+from common.messages import GraspStrategy
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
 
 ARENA_M = 6.0
@@ -33,7 +34,7 @@ class Scenario:
     box_mass_kg: float = 1.2
     box_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y, yaw
     goal: tuple[float, float, float] = (1.2, 0.6, 0.5)
-    strategy: str = "flat"
+    strategy: GraspStrategy = "flat"
     seed: int = 0
     starts: dict[str, tuple[float, float, float]] = field(default_factory=dict)
 
@@ -131,7 +132,7 @@ def default_starts(
     }
 
 
-def random_scenario(seed: int, strategy: str = "flat") -> Scenario:
+def random_scenario(seed: int, strategy: GraspStrategy = "flat") -> Scenario:
     rng = np.random.default_rng(seed)
     L = float(rng.uniform(*BOX_LENGTH_M))
     W = float(rng.uniform(BOX_WIDTH_M[0], min(BOX_WIDTH_M[1], L)))

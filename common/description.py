@@ -220,7 +220,8 @@ def on_footprints(
 
 
 # --- Gen3 Lite joint table (robots.md): name, parent, child, xyz, rpy, limit -----------------
-GEN3_LITE_JOINTS: tuple[tuple[str, str, str, tuple[float, ...], tuple[float, ...], float], ...] = (
+_Vec3 = tuple[float, float, float]
+GEN3_LITE_JOINTS: tuple[tuple[str, str, str, _Vec3, _Vec3, float], ...] = (
     ("joint_1", "arm_base_link", "shoulder_link", (0, 0, 0.12825), (0, 0, 0), 2.68),
     ("joint_2", "shoulder_link", "arm_link", (0, -0.03, 0.115), (1.5708, 0, 0), 2.61),
     ("joint_3", "arm_link", "forearm_link", (0, 0.28, 0), (-3.1416, 0, 0), 2.61),
@@ -426,7 +427,7 @@ def _arm_links_and_joints(
                 child,
                 Origin(xyz, rpy),
                 lower=-lim,
-                upper=lim,  # type: ignore[arg-type]
+                upper=lim,
                 velocity=arm_velocity_rad_s,
                 effort=effort,
             )

@@ -517,13 +517,17 @@ class EventKind(StrEnum):
     ARRIVED = "arrived"
 
 
+# How the robots hold the box: flat palms on two opposite faces, or two-finger grasps.
+GraspStrategy: TypeAlias = Literal["flat", "two-finger"]
+
+
 class TaskSpec(BaseModel):
     """A carry task as a user submits it."""
 
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
     object_id: RobotId = "box1"
     goal: Vec  # (3,) x, y, yaw of the object at the end [m, m, rad]
-    strategy: Literal["flat", "two-finger"] = "flat"
+    strategy: GraspStrategy = "flat"
     robots: list[RobotId] = Field(
         default_factory=list, max_length=32
     )  # empty: the coordinator picks

@@ -356,8 +356,8 @@ def _window(
         half_az = math.asin(rbound / hc) + 1e-9
         el_c = math.atan2(cz, hc)
         half_el = math.asin(rbound / dist_c) + 1e-9
-        sb_lo = np.searchsorted(elevation, el_c - half_el, side="left")
-        sb_hi = np.searchsorted(elevation, el_c + half_el, side="right")
+        sb_lo = int(np.searchsorted(elevation, el_c - half_el, side="left"))
+        sb_hi = int(np.searchsorted(elevation, el_c + half_el, side="right"))
         c_lo = int(np.ceil((az_c - half_az) / col_step))
         c_hi = int(np.floor((az_c + half_az) / col_step)) + 1
         if (sb_hi - sb_lo) * (c_hi - c_lo) <= _SMALL_WINDOW:
@@ -412,8 +412,8 @@ def _window(
             el_lo = -np.pi / 2
         if el_hi >= 0:
             el_hi = np.pi / 2
-    b_lo = max(np.searchsorted(elevation, el_lo, side="left"), sb_lo)
-    b_hi = min(np.searchsorted(elevation, el_hi, side="right"), sb_hi)
+    b_lo = max(int(np.searchsorted(elevation, el_lo, side="left")), sb_lo)
+    b_hi = min(int(np.searchsorted(elevation, el_hi, side="right")), sb_hi)
     c_lo = int(np.ceil(az_lo / col_step))
     c_hi = int(np.floor(az_hi / col_step)) + 1  # exclusive
     if c_hi - c_lo >= n_cols:
