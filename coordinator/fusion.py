@@ -179,13 +179,13 @@ def fuse_detections(
     med_size = np.median(sizes[decided], axis=0)
     period = math.pi / 2 if abs(med_size[0] - med_size[1]) < cfg.square_tolerance_m else math.pi
     ref_yaw = _circular_median([raw_yaws[i] for i in np.flatnonzero(decided)], period)
-    for i in np.flatnonzero(~decided):
-        turned = raw_yaws[i] + math.pi / 2
+    for j in np.flatnonzero(~decided):
+        turned = raw_yaws[j] + math.pi / 2
         if abs(_wrap_to(turned, ref_yaw, period) - ref_yaw) < abs(
-            _wrap_to(raw_yaws[i], ref_yaw, period) - ref_yaw
+            _wrap_to(raw_yaws[j], ref_yaw, period) - ref_yaw
         ):
-            raw_yaws[i] = turned
-            sizes[i, [0, 1]] = sizes[i, [1, 0]]
+            raw_yaws[j] = turned
+            sizes[j, [0, 1]] = sizes[j, [1, 0]]
     pos = np.array([d.position for d in usable], dtype=float)
     ref_pos = np.median(pos, axis=0)
     ref_var = np.square(np.asarray(cfg.reference_sigma, dtype=float))

@@ -1021,6 +1021,7 @@ def step(
     goals: dict[str, Goal] = {}
     metrics: dict[str, float] = {}
     if state.phase in (Phase.LIFT, Phase.CARRY, Phase.PLACE) and state.carry is not None:
+        carry = state.carry
         ee = {r: obs.robots[r].ee_pose for r in plan.robots}
         grasp_map = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
         if state.grip_distances is None:
@@ -1053,7 +1054,7 @@ def step(
                     obs,
                     cfg,
                 )
-        refs = {r: state.carry.pose(state.tau) @ plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+        refs = {r: carry.pose(state.tau) @ plan.grasp_of(r).T_obj_grasp for r in plan.robots}
         errors = {
             r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots
         }
@@ -1065,14 +1066,14 @@ def step(
         tau, rate = advance_tau(
             state.tau,
             max(0.0, now - state.last_step_at),
-            state.carry,
+            carry,
             errors,
             reached or None,
             cfg.time_scaling,
         )
         # The reference waits at the end of its phase's segment until the phase's criterion
         # is met (the box confirmed at its lift height before the carry goes anywhere).
-        tau = min(tau, _segment_end(state.carry, state.phase))
+        tau = min(tau, _segment_end(carry, state.phase))
         if state.phase == Phase.PLACE:
             z = {r: float(np.asarray(ee[r])[2, 3]) for r in plan.robots}
             above_each = [z[r] - float(refs[r][2, 3]) for r in plan.robots]

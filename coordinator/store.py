@@ -30,7 +30,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal, Protocol, get_args
 
 from common.errors import ComanipError, InvalidInputError, UnknownNameError
 from common.keys import check_name
@@ -130,6 +130,35 @@ def _status_of(phase: Phase) -> Status:
     if phase == Phase.PENDING:
         return "pending"
     return "active"
+
+
+class TaskStoreLike(Protocol):
+    """What the task supervisor writes through and reads: :class:`TaskStore`, or a stand-in."""
+
+    def create_task(
+        self, spec: Mapping[str, Any], now: float, task_id: str | None = None
+    ) -> TaskRecord: ...
+
+    def record_phase(
+        self,
+        task_id: str,
+        phase: Phase | str,
+        stamp: float,
+        reason: str = "",
+        data: Mapping[str, Any] | None = None,
+    ) -> TaskRecord: ...
+
+    def update_data(self, task_id: str, data: Mapping[str, Any], stamp: float) -> TaskRecord: ...
+
+    def cancel(self, task_id: str, stamp: float, reason: str = ...) -> TaskRecord: ...
+
+    def get(self, task_id: str) -> TaskRecord: ...
+
+    def list_tasks(self, status: Status | None = None) -> list[TaskRecord]: ...
+
+    def history(self, task_id: str) -> list[PhaseRecord]: ...
+
+    def resume_points(self) -> list[tuple[TaskRecord, Phase]]: ...
 
 
 class TaskStore:

@@ -19,6 +19,7 @@ from common.messages import (
     MessageError,
     TaskEvent,
     TaskInfo,
+    TaskOp,
     TaskReply,
     TaskRequest,
     TaskSpec,
@@ -102,7 +103,7 @@ def _cmd_carry(args: argparse.Namespace) -> int:
     session, keys = _open(args)
     with session:
         _wait_for_coordinator(session, keys, args.timeout)
-        reply = query_tasks(session, keys, TaskRequest(op="submit", task=spec), args.timeout)
+        reply = query_tasks(session, keys, TaskRequest(op=TaskOp.SUBMIT, task=spec), args.timeout)
         if not reply.ok:
             print(f"comanip task carry: rejected: {reply.reason}", file=sys.stderr)
             return 2
@@ -126,7 +127,7 @@ def _request(args: argparse.Namespace, req: TaskRequest) -> TaskReply:
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    reply = _request(args, TaskRequest(op="list"))
+    reply = _request(args, TaskRequest(op=TaskOp.LIST))
     if args.json:
         print(json.dumps([t.as_json() for t in reply.tasks]))
     else:
@@ -138,7 +139,7 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    reply = _request(args, TaskRequest(op="show", task_id=args.id))
+    reply = _request(args, TaskRequest(op=TaskOp.SHOW, task_id=args.id))
     if not reply.ok:
         print(f"comanip task show: {reply.reason}", file=sys.stderr)
         return 2
@@ -155,7 +156,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_cancel(args: argparse.Namespace) -> int:
-    reply = _request(args, TaskRequest(op="cancel", task_id=args.id))
+    reply = _request(args, TaskRequest(op=TaskOp.CANCEL, task_id=args.id))
     if not reply.ok:
         print(f"comanip task cancel: {reply.reason}", file=sys.stderr)
         return 2
@@ -192,7 +193,7 @@ def _watch(session: Any, keys: Keys, task_id: str, args: argparse.Namespace) -> 
     try:
         while not done.wait(1.0):
             reply = query_tasks(
-                session, keys, TaskRequest(op="show", task_id=task_id), args.timeout
+                session, keys, TaskRequest(op=TaskOp.SHOW, task_id=task_id), args.timeout
             )
             if not reply.ok:
                 print(f"comanip task watch: {reply.reason}", file=sys.stderr)
@@ -239,7 +240,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
 
 
 def _cmd_fleet(args: argparse.Namespace) -> int:
-    reply = _request(args, TaskRequest(op="fleet"))
+    reply = _request(args, TaskRequest(op=TaskOp.FLEET))
     if args.json:
         print(json.dumps([f.model_dump(mode="json") for f in reply.fleet]))
         return 0

@@ -178,7 +178,7 @@ def test_a_detection_on_a_robots_footprint_is_that_robot():
     """An agent's first sweeps, before it knew a peer, fit the peer's body as a box (seed 1001:
     "box1" was robot d4, and the carry went for it); the coordinator knows where every robot
     stands and drops such fits."""
-    from coordinator.node import on_robot
+    from coordinator.objects import on_robot
 
     d4 = np.array([-0.165, 1.552, -1.243])
     assert on_robot(np.array([-0.307, 1.415]), [d4])

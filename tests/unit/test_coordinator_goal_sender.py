@@ -6,7 +6,7 @@ from __future__ import annotations
 import threading
 import time
 
-from coordinator.node import GoalSender
+from coordinator.goal_sender import GoalSender
 
 
 def test_a_blocked_robot_does_not_hold_up_its_partners_and_only_its_newest_goal_waits() -> None:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from coordinator.node import _hold_cause
 from coordinator.phases import Observations, RobotObservation
+from coordinator.supervisor import hold_cause
 
 
 def _obs(lost=frozenset(), **modes):
@@ -20,16 +20,16 @@ def _obs(lost=frozenset(), **modes):
 
 def test_a_fault_then_a_loss_are_told_apart():
     assert (
-        _hold_cause(("d1", "d2"), _obs(d1="fault", d2="holding"))
+        hold_cause(("d1", "d2"), _obs(d1="fault", d2="holding"))
         == "robot d1 in fault: late driver state"
     )
-    assert _hold_cause(("d1", "d2"), _obs({"d1"}, d1="fault", d2="holding")) == "robot d1 lost"
+    assert hold_cause(("d1", "d2"), _obs({"d1"}, d1="fault", d2="holding")) == "robot d1 lost"
     # Out of view counts as lost; robots of other tasks are not looked at.
     assert (
-        _hold_cause(("d1", "d2"), _obs(d2="fault", d3="fault"))
+        hold_cause(("d1", "d2"), _obs(d2="fault", d3="fault"))
         == "robot d1 lost; robot d2 in fault: late driver state"
     )
 
 
 def test_all_well_is_no_cause():
-    assert _hold_cause(("d1", "d2"), _obs(d1="moving", d2="holding")) == ""
+    assert hold_cause(("d1", "d2"), _obs(d1="moving", d2="holding")) == ""

@@ -1,12 +1,12 @@
-"""The coordinator's object tracking: robots' bodies are never boxes, even before their states."""
+"""Object tracking: robots' bodies are never boxes, even before their states."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from common.messages import ObjectDetection, RobotState
-from common.zenoh_config import ZenohSettings
-from coordinator.node import Coordinator, CoordinatorSettings, RobotEntry
+from coordinator.objects import ObjectTracker
+from coordinator.settings import CoordinatorSettings
 
 ROBOTS = {
     "d1": (-1.6, -0.4, 0.0),
@@ -48,33 +48,45 @@ def _det(rid: str, xyz, size, stamp: float, quality: float = 1.0) -> ObjectDetec
     )
 
 
-def _coordinator(tmp_path, fleet_wait_s: float) -> Coordinator:
-    s = CoordinatorSettings(
-        db_path=str(tmp_path / "tasks.db"), fleet_robots=tuple(ROBOTS), fleet_wait_s=fleet_wait_s
+def _tracker(fleet_wait_s: float) -> ObjectTracker:
+    s = CoordinatorSettings(fleet_robots=tuple(ROBOTS), fleet_wait_s=fleet_wait_s)
+    return ObjectTracker(
+        association_radius_m=s.association_radius_m,
+        min_quality=s.perception_min_quality,
+        fleet_wait_s=s.fleet_wait_s,
+        max_length_m=s.object_max_length_m,
     )
-    return Coordinator(s, ZenohSettings(mode="peer", multicast_scouting=False))
 
 
-def _sweep(c: Coordinator, t: float, placed: set[str]) -> None:
-    """d3 sees the box and d4's body, d4 sees the box and d3's body; ``placed``: robots whose
-    states the coordinator has."""
-    for rid in ROBOTS:
-        e = c.robots.setdefault(rid, RobotEntry(rid, alive=True))
-        if rid in placed:
-            e.state = _state(rid, t)
-    c.robots["d3"].detections = {
-        0: _det("d3", BOX, (0.47, 0.36, 0.28), t),
-        1: _det("d3", (1.5, 1.5, 0.09), (0.67, 0.47, 0.18), t),
+def _update(
+    c: ObjectTracker, t: float, placed: set[str], dets: dict[str, list[ObjectDetection]]
+) -> None:
+    """What the supervisor feeds the tracker: every robot alive, ``placed``: robots whose
+    states the coordinator has; ``dets``: each robot's detections of its latest sweep."""
+    bases = [_state(r, t).q[:3] for r in ROBOTS if r in placed]
+    unplaced = [r for r in ROBOTS if r not in placed]
+    fresh = [d for ds in dets.values() for d in ds]
+    c.update(fresh, bases, set(), unplaced, now=t, wall_s=t)
+
+
+def _sweep(c: ObjectTracker, t: float, placed: set[str]) -> dict[str, list[ObjectDetection]]:
+    """d3 sees the box and d4's body, d4 sees the box and d3's body."""
+    dets = {
+        "d3": [
+            _det("d3", BOX, (0.47, 0.36, 0.28), t),
+            _det("d3", (1.5, 1.5, 0.09), (0.67, 0.47, 0.18), t),
+        ],
+        "d4": [
+            _det("d4", BOX, (0.47, 0.36, 0.28), t),
+            _det("d4", (-1.5, -1.5, 0.09), (0.67, 0.47, 0.18), t),
+        ],
     }
-    c.robots["d4"].detections = {
-        0: _det("d4", BOX, (0.47, 0.36, 0.28), t),
-        1: _det("d4", (-1.5, -1.5, 0.09), (0.67, 0.47, 0.18), t),
-    }
-    c._update_objects(t)
+    _update(c, t, placed, dets)
+    return dets
 
 
-def test_no_object_is_named_before_every_robot_has_said_where_it_stands(tmp_path) -> None:
-    c = _coordinator(tmp_path, fleet_wait_s=60.0)
+def test_no_object_is_named_before_every_robot_has_said_where_it_stands() -> None:
+    c = _tracker(fleet_wait_s=60.0)
     _sweep(c, 1.0, placed={"d1", "d2"})  # d3's and d4's states not in yet
     assert c.objects == {}
     _sweep(c, 1.1, placed=set(ROBOTS))
@@ -82,32 +94,32 @@ def test_no_object_is_named_before_every_robot_has_said_where_it_stands(tmp_path
     assert np.linalg.norm(c.objects["box1"].fused.position[:2]) < 0.01
 
 
-def test_an_object_that_turns_out_to_be_a_robot_is_dropped_and_its_name_freed(tmp_path) -> None:
-    c = _coordinator(tmp_path, fleet_wait_s=0.0)  # no wait: the old behaviour's race
+def test_an_object_that_turns_out_to_be_a_robot_is_dropped_and_its_name_freed() -> None:
+    c = _tracker(fleet_wait_s=0.0)  # no wait: a coordinator up before the robots' states
     _sweep(c, 1.0, placed={"d1", "d2"})
     assert len(c.objects) == 3  # the box and both sensors robots' bodies
-    _sweep(c, 1.1, placed=set(ROBOTS))
+    dets = _sweep(c, 1.1, placed=set(ROBOTS))
     assert len(c.objects) == 1
     (obj,) = c.objects.values()
     assert np.linalg.norm(obj.fused.position[:2]) < 0.01
     # A new object takes the lowest free name.
-    c.robots["d3"].detections[2] = _det("d3", (0.0, 1.5, 0.1), (0.4, 0.3, 0.2), 1.2)
-    c.robots["d4"].detections[2] = _det("d4", (0.0, 1.5, 0.1), (0.4, 0.3, 0.2), 1.2)
-    c._update_objects(1.2)
+    dets["d3"].append(_det("d3", (0.0, 1.5, 0.1), (0.4, 0.3, 0.2), 1.2))
+    dets["d4"].append(_det("d4", (0.0, 1.5, 0.1), (0.4, 0.3, 0.2), 1.2))
+    _update(c, 1.2, set(ROBOTS), dets)
     assert len(c.objects) == 2 and len(set(c.objects)) == 2
     assert all(n.startswith("box") for n in c.objects)
 
 
-def test_a_wall_corner_seen_as_an_l_is_no_object(tmp_path) -> None:
-    # Seed 1012: two robots' lidars saw the arena's corner as a 1.02 x 0.14 x 0.47 m "box"
-    # before the box itself, and it took the name box1.
-    c = _coordinator(tmp_path, fleet_wait_s=0.0)
-    for rid in ROBOTS:
-        c.robots[rid] = RobotEntry(rid, alive=True, state=_state(rid, 1.0))
-    c.robots["d3"].detections = {
-        0: _det("d3", (2.49, -2.93, 0.32), (1.02, 0.14, 0.47), 1.0),
-        1: _det("d3", BOX, (0.47, 0.36, 0.28), 1.0),
+def test_a_wall_corner_seen_as_an_l_is_no_object() -> None:
+    # A lidar sees the arena's corner as a 1.02 x 0.14 x 0.47 m "box", which must not take the
+    # name box1 before the box itself.
+    c = _tracker(fleet_wait_s=0.0)
+    dets = {
+        "d3": [
+            _det("d3", (2.49, -2.93, 0.32), (1.02, 0.14, 0.47), 1.0),
+            _det("d3", BOX, (0.47, 0.36, 0.28), 1.0),
+        ]
     }
-    c._update_objects(1.0)
+    _update(c, 1.0, set(ROBOTS), dets)
     assert sorted(c.objects) == ["box1"]
     assert np.linalg.norm(c.objects["box1"].fused.position[:2]) < 0.01

@@ -1,0 +1,44 @@
+"""The coordinator's settings: one typed model, loaded once."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from coordinator.store import default_db_path
+
+
+class CoordinatorSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    db_path: str = Field(default_factory=lambda: str(default_db_path()))
+    oracle: bool = False
+    tick_hz: float = Field(default=20.0, ge=1.0, le=200.0)
+    progress_hz: float = Field(default=5.0, ge=0.1, le=50.0)
+    bid_timeout_s: float = Field(default=15.0, gt=0.0)
+    goal_timeout_s: float = Field(default=5.0, gt=0.0)
+    perception_timeout_s: float = Field(default=30.0, gt=0.0)
+    perception_min_quality: float = Field(default=0.2, ge=0.0, le=1.0)
+    perception_settle_s: float = Field(default=1.0, ge=0.0)
+    detection_max_age_s: float = Field(default=1.0, gt=0.0)
+    association_radius_m: float = Field(default=0.4, gt=0.0)
+    approach_max_correction_m: float = Field(default=0.05, gt=0.0)
+    squeeze_dwell_s: float = Field(default=2.0, ge=0.0)
+    # Perception names no new object until every robot of ``fleet_robots`` has sent its state
+    # (a robot's body fits as a box), or for this long after the first detection [s, wall].
+    fleet_wait_s: float = Field(default=20.0, ge=0.0)
+    # Nor one longer than this [m]: no box two Gen3 Lites carry, but a wall's corner seen as an
+    # L (a lidar sees the arena's corners as fragments about 1 m long).
+    object_max_length_m: float = Field(default=0.85, gt=0.0)
+    # A carry's robots must end at least this far [m] from every robot outside the team (the
+    # footprints' gap at their stances round the goal box), or the task fails at once.
+    goal_clearance_m: float = Field(default=0.10, ge=0.0)
+    lost_grace_s: float = Field(default=30.0, ge=0.0)
+    max_goal_rejections: int = Field(default=10, ge=1)
+    max_payload_bytes: int = Field(default=1_048_576, ge=1024)
+    mounts: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    # Robots' states are taken at this rate (Zenoh ingress downsampling, per robot of the fleet).
+    fleet_robots: tuple[str, ...] = ()
+    state_rate_hz: float = Field(default=25.0, gt=0.0, le=1000.0)
+    plan_rate_hz: float = Field(default=10.0, gt=0.0, le=1000.0)

@@ -1,0 +1,122 @@
+"""Stance geometry: where each robot's base stands for the tool poses of a carry, and whether a
+carry's end leaves room to the robots outside its team. Pure functions of the plan, the bids'
+base poses and the robots' states."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from common.errors import InvalidInputError
+from common.footprint import FOOTPRINT_HALF_M, footprint_gap_m
+from common.messages import Goal, RobotState
+from common.se3 import planar_pose, poses_from_xyzquat
+from coordinator.phases import CarryPlan
+
+
+class ForwardKinematics(Protocol):
+    """What the coordinator needs of a robot model (:class:`common.robot.RobotModel`): its
+    number of joint coordinates and the end effector's pose (4, 4) at ``q``."""
+
+    nq: int
+
+    def fk(self, q: ArrayLike) -> np.ndarray: ...
+
+
+def _planar(T: np.ndarray) -> np.ndarray:
+    """(x, y, yaw) of pose(s) ``T`` (4, 4) or (K, 4, 4)."""
+    return np.stack([T[..., 0, 3], T[..., 1, 3], np.arctan2(T[..., 1, 0], T[..., 0, 0])], axis=-1)
+
+
+def stance_offset(
+    plan: CarryPlan, base_targets: Mapping[str, Sequence[float]], rid: str
+) -> np.ndarray | None:
+    """The bid's base pose in its pre-grasp's frame (4, 4): T_tool times it is the stance.
+    None without a bid for ``rid``."""
+    if rid not in base_targets or rid not in plan.robots:
+        return None
+    T_pre = plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
+    b = base_targets[rid]
+    return np.linalg.solve(T_pre, planar_pose(float(b[0]), float(b[1]), float(b[2])))
+
+
+def stance(
+    plan: CarryPlan, base_targets: Mapping[str, Sequence[float]], rid: str, T_tool: np.ndarray
+) -> np.ndarray | None:
+    """The base pose (x, y, yaw) that stands to the tool pose ``T_tool`` (4, 4) as the
+    robot's bid stood to its pre-grasp: the bid chose that stance so that the arm holds
+    its load with effort to spare and clear of its own base. None without a bid."""
+    M = stance_offset(plan, base_targets, rid)
+    if M is None:
+        return None
+    return _planar(T_tool @ M)
+
+
+def carried_base(
+    plan: CarryPlan,
+    base_targets: Mapping[str, Sequence[float]],
+    base_in_obj: dict[str, np.ndarray],
+    rid: str,
+    goal: Goal,
+    state: RobotState | None,
+    model: ForwardKinematics | None,
+) -> np.ndarray | None:
+    """While the box is carried, each base keeps its bid's stance to its end effector's
+    reference (:func:`stance`), or, without one (a task restored from the store), the pose
+    relative to the box it had when the carry began (kept in ``base_in_obj``, taken from
+    ``state`` the first time): (K, 3) base poses for the goal's samples."""
+    M = stance_offset(plan, base_targets, rid)
+    if M is not None:
+        return _planar(poses_from_xyzquat(goal.traj_poses) @ M)
+    G_inv = np.linalg.inv(plan.grasp_of(rid).T_obj_grasp)
+    if rid not in base_in_obj:
+        if state is None or model is None:
+            return None
+        T_obj = model.fk(state.q) @ G_inv
+        T_base = planar_pose(float(state.q[0]), float(state.q[1]), float(state.q[2]))
+        base_in_obj[rid] = np.linalg.inv(T_obj) @ T_base
+    return _planar(poses_from_xyzquat(goal.traj_poses) @ (G_inv @ base_in_obj[rid]))
+
+
+def check_goal_clear(
+    goal: np.ndarray,
+    team: Sequence[str],
+    T_obj: np.ndarray,
+    size: np.ndarray,
+    base_targets: Mapping[str, Sequence[float]],
+    others: Mapping[str, RobotState],
+    clearance_m: float,
+) -> None:
+    """Raise InvalidInputError for a carry that would end with its box or its robots within
+    ``clearance_m`` [m] of a robot outside the team (``others``: a sensors robot parked by the
+    goal): the carriers would push against it until the carry's timeout. ``goal``: the box's
+    end pose (x, y, yaw); ``base_targets``: the team's bases at their pre-grasps."""
+    x, y, yaw = (float(v) for v in goal)
+    G = planar_pose(x, y, yaw, float(T_obj[2, 3])) @ np.linalg.inv(T_obj)
+    ends: list[tuple[str, tuple[float, float, float], tuple[float, float]]] = [
+        ("the box", (x, y, yaw), (float(size[0]) / 2, float(size[1]) / 2))
+    ]
+    for rid in team:
+        bx, by, byaw = base_targets[rid]
+        end = G @ planar_pose(bx, by, byaw, 0.0)
+        ends.append(
+            (
+                rid,
+                (float(end[0, 3]), float(end[1, 3]), math.atan2(end[1, 0], end[0, 0])),
+                FOOTPRINT_HALF_M,
+            )
+        )
+    for who, pose, half in ends:
+        for other, st in others.items():
+            gap = footprint_gap_m(pose, st.q[:3], half)
+            if gap < clearance_m:
+                raise InvalidInputError(
+                    f"goal {[round(float(v), 3) for v in goal]} is not clear: {who} would end "
+                    f"the carry at ({pose[0]:.2f}, {pose[1]:.2f}), {gap:.2f} m from {other} "
+                    f"({st.variant}, {st.mode}) at ({st.q[0]:.2f}, {st.q[1]:.2f}), under the "
+                    f"{clearance_m} m needed: choose a goal clear of {other} or move it away"
+                )

@@ -1,0 +1,1223 @@
+"""The task supervisor: the coordinator's decisions, with no transport and no threads.
+
+It takes typed events (a robot's state, plan, liveliness and detections, bid replies, goal
+replies, task requests) and returns typed :class:`Actions` (goals to send, bids to ask for,
+events to publish). Time comes only from the arguments. It writes every change to its task
+store (a :class:`~coordinator.store.TaskStoreLike`) before the actions that publish it leave.
+
+Each unfinished task goes through its :class:`TaskStage`: perceive (a fused box estimate, or
+``--oracle`` ground truth) -> negotiate (bids from the capable robots, exact makespan
+assignment, synchronized schedule) -> run (the phase machine; goals to the agents; re-timing
+from their Plans; hold, reassign or fail when a robot is lost) -> finished. A task resumed from
+the store after a restart goes through restore (waiting for its robots) into run.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, cast, get_args
+
+import numpy as np
+
+from common.errors import ComanipError, InvalidInputError
+from common.messages import (
+    BidReply,
+    BidRequest,
+    EventKind,
+    FleetEntry,
+    Goal,
+    GoalKind,
+    GoalReply,
+    ObjectDetection,
+    Plan,
+    RobotMode,
+    RobotState,
+    TaskEvent,
+    TaskInfo,
+    TaskOp,
+    TaskReply,
+    TaskRequest,
+    TaskSpec,
+    TaskStatus,
+    Truth,
+    Variant,
+)
+from common.robot import load_robot
+from common.se3 import matrix_to_quat, pose_from_xyzquat
+from coordinator import phases
+from coordinator.assignment import (
+    InfeasibleAssignmentError,
+    assign_makespan,
+    eta_from_bids,
+    grasp_task_from_eta,
+)
+from coordinator.carry import CarryLimits, inter_grasp_distance
+from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
+from coordinator.objects import ObjectEstimate, ObjectTracker, estimate_from_truth
+from coordinator.phases import CarryPlan, Observations, Phase, PhaseConfig, RobotObservation
+from coordinator.schedule import (
+    ScheduleConfig,
+    SyncSchedule,
+    commit_schedule,
+    replace_robot,
+    update_from_plan,
+)
+from coordinator.settings import CoordinatorSettings
+from coordinator.stance import ForwardKinematics, carried_base, check_goal_clear, stance
+from coordinator.store import TaskRecord, TaskStoreLike
+
+log = logging.getLogger("comanip.coordinator")
+
+# Bids that no robot answered are asked again this many times before the task fails.
+MAX_BID_RETRIES = 2
+# A robot's detections within this of its newest one are of the same lidar sweep [s].
+SWEEP_S = 0.15
+# Phases in which the robots of a task reach the box from opposite sides, their arms nearer
+# each other than two robots passing are kept (a narrow box puts the grippers 0.3 m apart).
+PARTNER_PHASES = frozenset({Phase.GRASP, Phase.LIFT, Phase.CARRY, Phase.PLACE, Phase.RELEASE})
+AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
+BASE_TARGET_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP})
+# Phases from which a held task waits for its own robots: the box is in their hands.
+KEEP_TEAM_PHASES = phases.HOLDING | {Phase.RELEASE, Phase.RETREAT}
+
+
+class TaskStage(enum.StrEnum):
+    """Where a task is in the supervisor's hands (the phase machine runs in RUN)."""
+
+    PERCEIVE = "perceive"
+    NEGOTIATE = "negotiate"
+    RESTORE = "restore"
+    RUN = "run"
+    FINISHED = "finished"
+
+
+class BidPurpose(enum.Enum):
+    """What a bid request is for: a task's team, or a spare for a lost robot."""
+
+    TEAM = enum.auto()
+    SPARE = enum.auto()
+
+
+# --- actions -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SendGoal:
+    task_id: str
+    robot_id: str
+    goal: Goal
+
+
+@dataclass(frozen=True)
+class RequestBids:
+    """Ask each of ``robot_ids`` for its bid on ``request``; the replies that come within the
+    bid timeout go back through :meth:`TaskSupervisor.on_bids` with ``request.request_id``."""
+
+    robot_ids: tuple[str, ...]
+    request: BidRequest
+
+
+@dataclass(frozen=True)
+class PublishEvent:
+    """``event`` on its task's key. ``resync``: the node adds ``resync_ms``, the time from
+    receiving the Plan that caused it to its goals being sent."""
+
+    event: TaskEvent
+    resync: bool = False
+
+
+@dataclass
+class Actions:
+    goals: list[SendGoal] = field(default_factory=list)
+    bids: list[RequestBids] = field(default_factory=list)
+    events: list[PublishEvent] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return bool(self.goals or self.bids or self.events)
+
+
+# --- state ---------------------------------------------------------------------------------
+
+
+@dataclass
+class RobotView:
+    """What the coordinator knows of one robot."""
+
+    robot_id: str
+    alive: bool = False
+    state: RobotState | None = None
+    plan: Plan | None = None
+    #: The detections of its latest lidar sweep, in the order they came.
+    detections: list[ObjectDetection] = field(default_factory=list)
+    lost_at: float | None = None  # when its liveliness was withdrawn [s]
+
+
+@dataclass
+class PendingBids:
+    request_id: str
+    purpose: BidPurpose
+    robots: tuple[str, ...]
+    asked_at: float  # [s]
+    estimate: ObjectEstimate | None = None
+    candidates: list[GraspCandidate] = field(default_factory=list)
+    index: list[tuple[int, int]] = field(default_factory=list)
+    lost: str = ""  # the robot a spare replaces
+
+
+@dataclass
+class TaskRunner:
+    record: TaskRecord
+    spec: TaskSpec
+    stage: TaskStage = TaskStage.PERCEIVE
+    stage_since: float = 0.0
+    bid_retries: int = 0  # negotiations that no robot answered
+    pending: PendingBids | None = None
+    plan: CarryPlan | None = None
+    state: phases.PhaseState | None = None
+    schedule: SyncSchedule | None = None
+    candidate: int = 0
+    size: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    last_goals: dict[str, Goal] = field(default_factory=dict)
+    rejections: int = 0
+    #: What holds the task (:func:`hold_cause`) as last reported; None when it is not held.
+    hold_cause: str | None = None
+    last_reject: str = ""
+    resume_phase: Phase | None = None
+    last_progress: float = -1e9
+    # When each robot's end effector first came within the fine tolerance of its pre-grasp.
+    arrivals: dict[str, float] = field(default_factory=dict)
+    arrivals_reported: bool = False
+    # Where each robot's base stands for its pre-grasp: the whole-body IK solution it bid with
+    # (its stance to its tool, kept through the grasp and the carry: coordinator.stance).
+    base_targets: dict[str, list[float]] = field(default_factory=dict)
+    # Each base's pose in the box frame when the box was taken (the carry keeps it).
+    base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def task_id(self) -> str:
+        return self.record.task_id
+
+
+def hold_cause(robots: tuple[str, ...], obs: Observations) -> str:
+    """Why the robots of a held task are not all well: lost ones (liveliness gone or not in
+    view) and those in fault, with their reason; "" if none is."""
+    parts = []
+    for r in robots:
+        o = obs.robots.get(r)
+        if r in obs.lost or o is None:
+            parts.append(f"robot {r} lost")
+        elif o.mode == RobotMode.FAULT:
+            parts.append(f"robot {r} in fault: {o.fault_reason or 'no reason given'}")
+    return "; ".join(parts)
+
+
+def default_phase_config() -> PhaseConfig:
+    """The coordinator's phase configuration. Robots publish their state at 100 Hz: a second of
+    silence is a lost link, not jitter. The carry turns the box slowly: the robots orbit it,
+    their bases moving about 0.8 m from its centre."""
+    return PhaseConfig(
+        max_observation_age_s=1.0,
+        fine_tolerance_m=0.015,
+        max_stretch_m=0.04,
+        height_tolerance_m=0.03,
+        carry_limits=CarryLimits(carry_yaw_rate_rad_s=0.12, carry_speed_m_s=0.12),
+    )
+
+
+class TaskSupervisor:
+    """The coordinator's tasks, fleet view and objects; see the module's docstring."""
+
+    def __init__(
+        self,
+        settings: CoordinatorSettings,
+        store: TaskStoreLike,
+        models: Mapping[str, ForwardKinematics] | None = None,
+    ) -> None:
+        """``models``: the arm robots' kinematics by robot id; those not given are loaded
+        (``dingo_gen3lite`` with the robot's mount from ``settings.mounts``)."""
+        self.s = settings
+        self.store = store
+        self.robots: dict[str, RobotView] = {}
+        self.runners: dict[str, TaskRunner] = {}
+        self.models: dict[str, ForwardKinematics] = dict(models or {})
+        self.tracker = ObjectTracker(
+            association_radius_m=settings.association_radius_m,
+            min_quality=settings.perception_min_quality,
+            fleet_wait_s=settings.fleet_wait_s,
+            max_length_m=settings.object_max_length_m,
+        )
+        self.truth: Truth | None = None
+        self.sim_time: float | None = None
+        self.phase_cfg = default_phase_config()
+        self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
+        self._bid_seq = 0
+
+    # --- events from the network -----------------------------------------------------------
+    def _robot(self, rid: str) -> RobotView:
+        e = self.robots.get(rid)
+        if e is None:
+            e = self.robots[rid] = RobotView(rid)
+        return e
+
+    def on_liveliness(self, rid: str, alive: bool, now: float) -> Actions:
+        e = self._robot(rid)
+        e.alive = alive
+        e.lost_at = None if alive else now
+        return Actions()
+
+    def on_state(self, state: RobotState, now: float) -> Actions:
+        self._robot(state.robot_id).state = state
+        return Actions()
+
+    def on_detections(self, detection: ObjectDetection, now: float) -> Actions:
+        """A robot may see several boxes: keep each of its detections of the latest sweep."""
+        e = self._robot(detection.robot_id)
+        e.detections = [d for d in e.detections if detection.stamp - d.stamp < SWEEP_S]
+        e.detections.append(detection)
+        return Actions()
+
+    def on_clock(self, stamp: float) -> None:
+        self.sim_time = stamp
+
+    def on_truth(self, truth: Truth) -> None:
+        self.truth = truth
+
+    def on_plan(self, plan: Plan, now: float) -> Actions:
+        """A robot's new Plan: re-time its task's approach when its ETA slips."""
+        self._robot(plan.robot_id).plan = plan
+        out = Actions()
+        for runner in list(self.runners.values()):
+            st = runner.state
+            if (
+                runner.stage != TaskStage.RUN
+                or runner.plan is None
+                or plan.robot_id not in runner.plan.robots
+                or st is None
+                or st.phase != Phase.APPROACH
+                or runner.schedule is None
+            ):
+                continue
+            goal = runner.last_goals.get(plan.robot_id)
+            if goal is None or plan.goal_id != goal.goal_id or plan.goal_reached:
+                continue
+            runner.schedule, ev = update_from_plan(runner.schedule, plan, now, self.sched_cfg)
+            if ev is None:
+                continue
+            res = phases.retime(runner.plan, st, runner.schedule.arrive_at, now, self.phase_cfg)
+            self._apply(out, runner, res, now)
+            data = {"arrive_at": ev.new_arrive_at, "shift_s": ev.shift_s, "revision": ev.revision}
+            self._event(out, runner, EventKind.REPLAN, now, "approach", ev.reason, data, True)
+        return out
+
+    def on_goal_reply(self, task_id: str, rid: str, goal: Goal, reply: GoalReply) -> Actions:
+        runner = self.runners.get(task_id)
+        if runner is not None and not reply.accepted:
+            runner.rejections += 1
+            runner.last_reject = f"{rid} rejected {goal.kind} goal: {reply.reason}"
+            log.warning("task %s: %s", task_id, runner.last_reject)
+        return Actions()
+
+    def on_bids(self, request_id: str, replies: Mapping[str, BidReply], now: float) -> Actions:
+        """The bids that came for ``request_id`` (robot id -> reply) within the timeout."""
+        out = Actions()
+        runner = next(
+            (
+                r
+                for r in self.runners.values()
+                if r.pending is not None and r.pending.request_id == request_id
+            ),
+            None,
+        )
+        if runner is None or runner.pending is None:
+            return out  # the task finished, or stopped waiting for them
+        pending, runner.pending = runner.pending, None
+        try:
+            if pending.purpose == BidPurpose.TEAM:
+                self._assign(out, runner, pending, dict(replies), now)
+            else:
+                self._replace(out, runner, pending, dict(replies), now)
+        except ComanipError as exc:
+            self._abort(out, runner, str(exc), now)
+        return out
+
+    # --- task requests ---------------------------------------------------------------------
+    def on_task_request(
+        self, req: TaskRequest, now: float, rejected: int = 0
+    ) -> tuple[TaskReply, Actions]:
+        """Answer a user's request (``rejected``: the network messages the node has dropped,
+        for the fleet view)."""
+        out = Actions()
+        if req.op == TaskOp.SUBMIT:
+            if req.task is None:
+                return TaskReply(ok=False, reason="submit needs a task", stamp=now), out
+            reason = self._check_spec(req.task)
+            if reason:
+                return TaskReply(ok=False, reason=reason, stamp=now), out
+            record = self.store.create_task(req.task.as_json(), now)
+            runner = TaskRunner(record, req.task, stage_since=now)
+            self.runners[record.task_id] = runner
+            self._event(
+                out,
+                runner,
+                EventKind.SUBMITTED,
+                now,
+                TaskStatus.PENDING.value,
+                f"carry {req.task.object_id} to {req.task.goal.tolist()}",
+            )
+            info = self._info(self.store.get(record.task_id))
+            return TaskReply(ok=True, tasks=[info], stamp=now), out
+        if req.op == TaskOp.LIST:
+            tasks = [self._info(r, history=False) for r in self.store.list_tasks()]
+            return TaskReply(ok=True, tasks=tasks, stamp=now), out
+        if req.op == TaskOp.FLEET:
+            return TaskReply(ok=True, fleet=self.fleet(), rejected=rejected, stamp=now), out
+        try:
+            record = self.store.get(req.task_id)
+        except ComanipError:
+            return TaskReply(ok=False, reason=f"unknown task {req.task_id!r}", stamp=now), out
+        if req.op == TaskOp.SHOW:
+            return TaskReply(ok=True, tasks=[self._info(record)], stamp=now), out
+        # cancel
+        if record.finished:
+            reason = f"task {req.task_id} is already {record.status}"
+            return TaskReply(ok=False, reason=reason, stamp=now), out
+        found = self.runners.get(req.task_id)
+        if found is not None:
+            self._stop_robots(out, found, now)
+            self._finish(out, found, TaskStatus.CANCELLED, "cancelled by the user", now)
+        else:
+            self.store.cancel(req.task_id, now)
+        return TaskReply(ok=True, tasks=[self._info(self.store.get(req.task_id))], stamp=now), out
+
+    def _busy(self) -> set[str]:
+        """Robots in a task's team, or asked to bid for one."""
+        busy = {r for run in self.runners.values() if run.plan is not None for r in run.plan.robots}
+        busy.update(r for run in self.runners.values() if run.pending for r in run.pending.robots)
+        return busy
+
+    def _check_spec(self, spec: TaskSpec) -> str:
+        entries, busy = self.robots, self._busy()
+        for rid in spec.robots:
+            e = entries.get(rid)
+            if e is None or not e.alive:
+                alive = sorted(k for k, v in entries.items() if v.alive)
+                return f"unknown robot {rid!r}: alive robots are {alive}"
+            if e.state is not None and e.state.variant != Variant.ARM:
+                return f"robot {rid!r} has no arm and cannot grasp"
+        capable = [
+            r
+            for r, e in entries.items()
+            if e.alive
+            and e.state is not None
+            and e.state.variant == Variant.ARM
+            and (not spec.robots or r in spec.robots)
+        ]
+        free = [r for r in capable if r not in busy]
+        if len(free) < 2:
+            return (
+                f"too few capable robots: a carry needs 2 free robots with arms, found {len(free)} "
+                f"({sorted(free)}; busy: {sorted(busy)})"
+            )
+        objects = self.tracker.objects
+        if not self.s.oracle and spec.object_id not in objects and objects:
+            return f"unknown object {spec.object_id!r}: objects seen are {sorted(objects)}"
+        if self.s.oracle and self.truth is not None:
+            names = [o.object_id for o in self.truth.objects]
+            if spec.object_id not in names:
+                return f"unknown object {spec.object_id!r}: objects are {names}"
+        gx, gy, _ = (float(v) for v in spec.goal)
+        if max(abs(gx), abs(gy)) > 50.0:
+            return f"unreachable goal ({gx}, {gy}): beyond 50 m from the origin"
+        return ""
+
+    def _info(self, record: TaskRecord, history: bool = True) -> TaskInfo:
+        spec = TaskSpec.model_validate(
+            {**record.spec, "goal": np.asarray(record.spec.get("goal", [0, 0, 0]), float)}
+        )
+        hist = []
+        if history:
+            hist = [
+                {"stamp": h.stamp, "phase": h.phase.value, "status": h.status, "reason": h.reason}
+                for h in self.store.history(record.task_id)
+            ][-200:]
+        return TaskInfo(
+            task_id=record.task_id,
+            spec=spec,
+            status=TaskStatus(record.status),
+            phase=record.phase.value,
+            robots=list(record.data.get("robots", [])),
+            failure_reason=record.reason
+            if record.status in (TaskStatus.FAILED, TaskStatus.CANCELLED)
+            else "",
+            created=record.created_at,
+            updated=record.updated_at,
+            history=hist,
+        )
+
+    def fleet(self) -> list[FleetEntry]:
+        owners = {
+            r: tid
+            for tid, run in self.runners.items()
+            if run.plan is not None
+            for r in run.plan.robots
+        }
+        out = []
+        for rid, e in sorted(self.robots.items()):
+            st = e.state
+            out.append(
+                FleetEntry(
+                    robot_id=rid,
+                    alive=e.alive,
+                    variant=st.variant if st else "",
+                    mode=st.mode if st else "",
+                    fault_reason=st.fault_reason if st else "",
+                    base_pose=[float(v) for v in st.q[:3]] if st is not None else [],
+                    stamp=st.stamp if st else 0.0,
+                    task_id=owners.get(rid, ""),
+                )
+            )
+        return out
+
+    # --- restore ---------------------------------------------------------------------------
+    def resume(self, now: float) -> Actions:
+        """Take up the store's unfinished tasks (at start-up)."""
+        out = Actions()
+        for record, phase in self.store.resume_points():
+            try:
+                spec = TaskSpec.model_validate(
+                    {**record.spec, "goal": np.asarray(record.spec["goal"], float)}
+                )
+            except Exception as exc:
+                log.error(
+                    "task %s in the store has an unreadable spec (%s): failing it",
+                    record.task_id,
+                    exc,
+                )
+                self.store.record_phase(
+                    record.task_id, Phase.FAILED, now, f"unreadable spec: {exc}"
+                )
+                continue
+            runner = TaskRunner(record, spec, stage_since=now, resume_phase=phase)
+            if phase in KEEP_TEAM_PHASES:
+                try:
+                    self._restore_plan(runner)
+                except Exception as exc:
+                    log.error(
+                        "task %s: cannot rebuild its plan (%s): failing it", record.task_id, exc
+                    )
+                    reason = f"cannot resume after a restart: {exc}"
+                    self._finish(out, runner, TaskStatus.FAILED, reason, now)
+                    continue
+            log.info("resuming task %s from %s (%s)", record.task_id, phase.value, runner.stage)
+            self.runners[record.task_id] = runner
+        return out
+
+    def _restore_plan(self, runner: TaskRunner) -> None:
+        """The plan, box size, candidate and bid stances of a task, from its stored data."""
+        data = runner.record.data
+        size = tuple(float(v) for v in data["size"])
+        if data["strategy"] not in get_args(Strategy):
+            raise InvalidInputError(
+                f"stored strategy {data['strategy']!r} is not one of {get_args(Strategy)}"
+            )
+        strategy = cast(Strategy, data["strategy"])
+        candidate = int(data["candidate"])
+        cand = plan_grasps(np.array(size), strategy)[candidate]
+        robots = tuple(str(r) for r in data["robots"])
+        runner.plan = CarryPlan(
+            runner.task_id,
+            strategy,
+            robots,
+            tuple(cand.grasps),
+            np.asarray(data["T_world_obj"], float),
+            np.asarray(runner.spec.goal, float),
+        )
+        runner.size = (size[0], size[1], size[2])
+        runner.candidate = candidate
+        runner.base_targets = {
+            str(r): [float(v) for v in b]
+            for r, b in dict(data.get("base_targets") or {}).items()
+            if len(b) == 3 and r in robots
+        }
+        runner.stage = TaskStage.RESTORE
+
+    def _save_plan(self, runner: TaskRunner, now: float) -> None:
+        assert runner.plan is not None
+        data = {
+            "robots": list(runner.plan.robots),
+            "candidate": runner.candidate,
+            "size": list(runner.size),
+            "T_world_obj": np.asarray(runner.plan.T_world_obj).tolist(),
+            "strategy": runner.plan.strategy,
+            "base_targets": runner.base_targets,
+        }
+        runner.record = self.store.update_data(runner.task_id, data, now)
+
+    # --- the tick --------------------------------------------------------------------------
+    def tick(self, now: float, wall_s: float) -> Actions:
+        """Advance every unfinished task to ``now`` [s] (``wall_s``: wall time [s], for
+        perception's wait for the fleet)."""
+        out = Actions()
+        if not self.s.oracle:
+            self._update_objects(now, wall_s)
+        for runner in [r for r in self.runners.values() if r.stage != TaskStage.FINISHED]:
+            try:
+                self._advance(out, runner, now)
+            except ComanipError as exc:
+                self._abort(out, runner, str(exc), now)
+        return out
+
+    def _abort(self, out: Actions, runner: TaskRunner, reason: str, now: float) -> None:
+        self._stop_robots(out, runner, now)
+        self._finish(out, runner, TaskStatus.FAILED, reason, now)
+
+    def _update_objects(self, now: float, wall_s: float) -> None:
+        alive = [e for e in self.robots.values() if e.alive]
+        dets = [
+            d for e in alive for d in e.detections if now - d.stamp <= self.s.detection_max_age_s
+        ]
+        bases = [e.state.q[:3] for e in alive if e.state is not None]
+        in_use = {r.spec.object_id for r in self.runners.values() if r.stage != TaskStage.FINISHED}
+        unplaced = [
+            r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None
+        ]
+        self.tracker.update(dets, bases, in_use, unplaced, now, wall_s)
+
+    def object_estimate(self, object_id: str) -> ObjectEstimate | None:
+        if self.s.oracle:
+            return estimate_from_truth(self.truth, object_id)
+        return self.tracker.estimate(object_id)
+
+    def _perception_summary(self, object_id: str, now: float) -> str:
+        if self.s.oracle:
+            found = self.object_estimate(object_id) is not None
+            return "ground truth" if found else "ground truth: no such object"
+        up = sorted(
+            r
+            for r, e in self.robots.items()
+            if e.alive and e.state is not None and e.state.mode != RobotMode.FAULT
+        )
+        return self.tracker.summary(object_id, now, up)
+
+    def _advance(self, out: Actions, runner: TaskRunner, now: float) -> None:
+        if now < runner.stage_since:
+            # The clock went back: a restarted simulator, or a restarted coordinator that took
+            # its tasks up on wall time before the sim clock came. The stage's timer starts again.
+            runner.stage_since = now
+        if runner.stage == TaskStage.PERCEIVE:
+            self._perceive(out, runner, now)
+            return
+        if runner.stage == TaskStage.RESTORE:
+            self._restore(out, runner, now)
+            return
+        if runner.stage != TaskStage.RUN or runner.plan is None or runner.state is None:
+            return  # negotiating: waiting for the bids
+        if runner.rejections >= self.s.max_goal_rejections:
+            raise ComanipError(f"agents keep rejecting goals: {runner.last_reject}")
+        obs = self._observations(runner, now)
+        st = runner.state
+        if st.phase == Phase.HELD:
+            self._handle_hold(out, runner, obs, now)
+            return
+        if st.phase == Phase.PRE_GRASP:  # the approach ends short of the pre-grasps
+            self._note_arrivals(out, runner, obs, now)
+        if st.phase == Phase.GRASP and now - st.entered_at < self.s.squeeze_dwell_s:
+            # Let the squeeze build up before anything is asked of it; a robot lost meanwhile
+            # still holds the task at once.
+            res = phases.check_robots(runner.plan, st, obs, self.phase_cfg)
+            if res is not None and res.transitions:
+                self._apply(out, runner, res, now)
+                return
+            self._progress(out, runner, obs, {}, now)
+            return
+        res = phases.step(runner.plan, st, obs, self.phase_cfg)
+        self._apply(out, runner, res, now)
+        self._progress(out, runner, obs, res.metrics, now)
+
+    def _perceive(self, out: Actions, runner: TaskRunner, now: float) -> None:
+        est = self.object_estimate(runner.spec.object_id)
+        ready = len(self._capable(runner.spec, set())) >= 2
+        if not ready and now - runner.stage_since <= self.s.perception_timeout_s:
+            return  # a robot in a passing fault (a late driver state): wait for it
+        if (
+            est is not None
+            and est.quality >= self.s.perception_min_quality
+            and now - runner.stage_since >= self.s.perception_settle_s
+        ):
+            runner.stage, runner.stage_since = TaskStage.NEGOTIATE, now
+            self._ask_team_bids(out, runner, now, est)
+        elif now - runner.stage_since > self.s.perception_timeout_s:
+            summary = self._perception_summary(runner.spec.object_id, now)
+            raise ComanipError(
+                f"object {runner.spec.object_id!r} not perceived within "
+                f"{self.s.perception_timeout_s:.0f} s ({summary})"
+            )
+
+    def _capable(self, spec: TaskSpec, exclude: set[str]) -> list[str]:
+        busy = self._busy()
+        return sorted(
+            r
+            for r, e in self.robots.items()
+            if e.alive
+            and e.state is not None
+            and e.state.variant == Variant.ARM
+            and e.state.mode != RobotMode.FAULT
+            and r not in busy
+            and r not in exclude
+            and (not spec.robots or r in spec.robots)
+        )
+
+    def _observations(self, runner: TaskRunner, now: float) -> Observations:
+        assert runner.plan is not None
+        robs: dict[str, RobotObservation] = {}
+        lost: set[str] = set()
+        for rid in runner.plan.robots:
+            e = self.robots.get(rid)
+            if e is None or not e.alive:
+                lost.add(rid)
+                continue
+            st = e.state
+            if st is None:
+                continue
+            model = self._model(rid, st.variant)
+            if model is None or st.q.shape != (model.nq,):
+                continue
+            robs[rid] = RobotObservation(
+                robot_id=rid,
+                stamp=st.stamp,
+                ee_pose=model.fk(st.q),
+                gripper_position_rad=st.gripper_position_rad,
+                gripper_effort=st.gripper_effort,
+                mode=st.mode,
+                fault_reason=st.fault_reason,
+                ee_force_n=st.ee_force_n,
+                reached_tau=None,
+            )
+        est = self.object_estimate(runner.spec.object_id)
+        phase = runner.state.phase if runner.state is not None else None
+        if est is not None and phase in (Phase.LIFT, Phase.PLACE) and not self.s.oracle:
+            # A 16-beam lidar places a box's top and bottom edges only to a beam spacing (7 cm
+            # at 2 m): the height of a held box comes from the grippers holding it (contact).
+            est = None
+        if (
+            est is not None
+            and runner.state is not None
+            and phase in (Phase.APPROACH, Phase.PRE_GRASP)
+        ):
+            # Before the grasp the box stands still: take small corrections from confident
+            # estimates, not jumps (a robot's arm near the box can pull a view off it).
+            moved = float(np.linalg.norm(est[0][:2, 3] - runner.state.T_world_obj[:2, 3]))
+            if (
+                est.quality < self.s.perception_min_quality
+                or moved > self.s.approach_max_correction_m
+            ):
+                est = None
+        heard = max(
+            [self.sim_time if self.sim_time is not None else -math.inf]
+            + [e.state.stamp for e in self.robots.values() if e.state is not None]
+        )
+        return Observations(
+            now=now,
+            robots=robs,
+            object_pose=est.T_world_obj if est else None,
+            object_stamp=est.stamp if est else -math.inf,
+            lost=frozenset(lost),
+            heard_s=heard if math.isfinite(heard) else None,
+        )
+
+    def _model(self, rid: str, variant: str) -> ForwardKinematics | None:
+        if variant != Variant.ARM:
+            return None
+        if rid not in self.models:
+            self.models[rid] = load_robot("dingo_gen3lite", mount=self.s.mounts.get(rid))
+        return self.models[rid]
+
+    # --- negotiation -----------------------------------------------------------------------
+    def _ask_bids(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        pending: PendingBids,
+        poses: np.ndarray,
+        T_obj: np.ndarray,
+        size: np.ndarray,
+    ) -> None:
+        """Ask ``pending.robots`` for their bids on ``poses`` (C, 7) at the box ``T_obj``
+        (4, 4) of ``size`` (3,) [m]; the runner waits for them."""
+        runner.pending = pending
+        req = BidRequest(
+            request_id=pending.request_id,
+            poses=poses,
+            object_position=T_obj[:3, 3].copy(),
+            object_yaw=math.atan2(T_obj[1, 0], T_obj[0, 0]),
+            object_size=size,
+            stamp=max(pending.asked_at, 0.0),
+        )
+        out.bids.append(RequestBids(pending.robots, req))
+
+    def _ask_team_bids(
+        self, out: Actions, runner: TaskRunner, now: float, est: ObjectEstimate
+    ) -> None:
+        robots = self._capable(runner.spec, set())
+        if len(robots) < 2:
+            raise ComanipError(f"too few capable robots: need 2 free arm robots, have {robots}")
+        candidates = plan_grasps(est.size, runner.spec.strategy)
+        poses, index = bid_poses(candidates, est.T_world_obj, "pregrasp")
+        req_id = f"{runner.task_id}-{int(now * 1000) % 10**9}"
+        pending = PendingBids(
+            req_id, BidPurpose.TEAM, tuple(robots), now, est, list(candidates), list(index)
+        )
+        self._ask_bids(out, runner, pending, poses, est.T_world_obj, est.size)
+
+    def _assign(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        pending: PendingBids,
+        replies: dict[str, BidReply],
+        now: float,
+    ) -> None:
+        """Assign the team from its bids and start the phase machine. The schedule starts when
+        the bids were asked for (``pending.asked_at``), as the robots' ETAs do."""
+        assert pending.estimate is not None
+        t0 = pending.asked_at
+        T_obj, size, quality, _ = pending.estimate
+        spec, tid, robots = runner.spec, runner.task_id, list(pending.robots)
+        if not replies and runner.bid_retries < MAX_BID_RETRIES:
+            # Nobody answered at all: no evidence that the grasps are out of reach (agents just
+            # started, a loaded machine). Ask again from the next tick, MAX_BID_RETRIES times;
+            # then the task fails as infeasible.
+            log.warning(
+                "task %s: no robot answered the bids within %.0f s; asking again",
+                tid,
+                self.s.bid_timeout_s,
+            )
+            runner.stage = TaskStage.PERCEIVE
+            runner.bid_retries += 1
+            return
+        E = eta_from_bids(robots, replies, len(pending.index))
+        try:
+            assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, pending.index))
+        except InfeasibleAssignmentError as exc:
+            reasons = "; ".join(
+                f"{r}: {', '.join(sorted(set(replies[r].reasons)) or ['ok'])}" for r in replies
+            )
+            raise ComanipError(
+                f"no feasible assignment ({exc}); bids: {reasons or 'none answered'}"
+            ) from None
+        team = assignment.team(tid)
+        cand = pending.candidates[team.candidate]
+        for g, rid in enumerate(team.robots):
+            col = pending.index.index((team.candidate, g))
+            runner.base_targets[rid] = [float(v) for v in replies[rid].q[col][:3]]
+        others = {
+            r: e.state
+            for r, e in self.robots.items()
+            if r not in team.robots and e.alive and e.state is not None
+        }
+        check_goal_clear(
+            spec.goal,
+            team.robots,
+            T_obj,
+            size,
+            runner.base_targets,
+            others,
+            self.s.goal_clearance_m,
+        )
+        runner.candidate = team.candidate
+        runner.size = (float(size[0]), float(size[1]), float(size[2]))
+        runner.plan = CarryPlan(
+            tid,
+            spec.strategy,
+            tuple(team.robots),
+            tuple(cand.grasps),
+            T_obj,
+            np.asarray(spec.goal, float),
+        )
+        etas = dict(zip(team.robots, team.eta_s, strict=True))
+        runner.schedule, ev = commit_schedule(tid, etas, t0, self.sched_cfg)
+        self._save_plan(runner, t0)
+        data: dict[str, float] = {
+            "makespan_s": assignment.makespan_s,
+            "arrive_at": runner.schedule.arrive_at,
+            "perception_quality": quality,
+        }
+        for rid, wg in zip(team.robots, cand.in_world(T_obj), strict=True):
+            data[f"{rid}_grasp_x"] = float(wg.contact_world[0])
+            data[f"{rid}_grasp_y"] = float(wg.contact_world[1])
+        detail = f"{cand.name}: " + ", ".join(
+            f"{r} -> {g.name} (ETA {e:.1f} s)"
+            for r, g, e in zip(team.robots, cand.grasps, team.eta_s, strict=True)
+        )
+        self._event(out, runner, EventKind.ASSIGNED, now, "approach", detail, data)
+        data = {"arrive_at": ev.new_arrive_at, "revision": ev.revision}
+        self._event(out, runner, EventKind.REPLAN, now, "approach", ev.reason, data)
+        res = phases.start_task(runner.plan, t0, runner.schedule.arrive_at, self.phase_cfg)
+        runner.stage = TaskStage.RUN
+        self._apply(out, runner, res, now)
+
+    def _restore(self, out: Actions, runner: TaskRunner, now: float) -> None:
+        """A task resumed from the store once its robots are back in view."""
+        assert runner.plan is not None and runner.resume_phase is not None
+        obs = self._observations(runner, now)
+        if len(obs.robots) < len(runner.plan.robots):
+            if now - runner.stage_since > self.s.lost_grace_s:
+                missing = sorted(set(runner.plan.robots) - set(obs.robots))
+                raise ComanipError(f"cannot resume after a restart: robots {missing} not seen")
+            return
+        res = phases.restore(runner.plan, runner.resume_phase, now, now + 1.0, obs, self.phase_cfg)
+        runner.stage = TaskStage.RUN
+        self._apply(out, runner, res, now)
+
+    # --- holds -----------------------------------------------------------------------------
+    def _handle_hold(self, out: Actions, runner: TaskRunner, obs: Observations, now: float) -> None:
+        """A held task: resume it when its robots are well, or (before the grasp) replace a
+        lost robot by a spare; fail it when nobody comes back within ``lost_grace_s``."""
+        assert runner.plan is not None and runner.state is not None
+        st = runner.state
+        held_from = st.held_from or Phase.APPROACH
+        bad = [
+            r
+            for r in runner.plan.robots
+            if r in obs.lost or (r in obs.robots and obs.robots[r].mode == RobotMode.FAULT)
+        ]
+        cause = hold_cause(runner.plan.robots, obs)
+        if cause and cause != runner.hold_cause:
+            # The cause of a hold can change under it (a robot in a passing fault is then
+            # killed): say so, or the operator keeps reading the first reason.
+            if runner.hold_cause is not None:
+                detail = f"{cause} (was: {runner.hold_cause})"
+                self._event(out, runner, EventKind.HELD, now, Phase.HELD.value, detail)
+            runner.hold_cause = cause
+        if not bad and len(obs.robots) == len(runner.plan.robots):
+            runner.pending = None  # a spare's bids are not needed any more
+            arrive = (
+                max(runner.schedule.arrive_at, now + 1.0)
+                if runner.schedule is not None
+                else now + 2.0
+            )
+            res = phases.resume_hold(runner.plan, st, now, arrive, "robots back", self.phase_cfg)
+            self._apply(out, runner, res, now)
+            return
+        expired = now - st.entered_at > self.s.lost_grace_s
+        if held_from in KEEP_TEAM_PHASES:
+            # The box is in the partners' hands: no new robot can take over mid-grasp. The
+            # partners hold; the lost robot has lost_grace_s to come back.
+            if expired:
+                self._fail(
+                    out,
+                    runner,
+                    f"robots {bad} did not come back within "
+                    f"{self.s.lost_grace_s:.0f} s while the box was held",
+                    now,
+                )
+            return
+        # Before the grasp: a robot in fault may recover (its watchdog clears when the cause
+        # does): wait for it up to lost_grace_s. A robot whose liveliness is gone is replaced by
+        # a spare, or the task fails.
+        lost_ids = [r for r in runner.plan.robots if r in obs.lost or r not in obs.robots]
+        if not lost_ids:
+            if expired:
+                why = f"robots {bad} stayed in fault for {self.s.lost_grace_s:.0f} s"
+                self._fail(out, runner, why, now)
+            return
+        if runner.pending is not None:
+            return  # the spares' bids are on their way
+        lost = lost_ids[0]
+        spares = self._capable(runner.spec, set(runner.plan.robots))
+        if not spares:
+            # Nobody can take over: the partners hold and the lost robot has lost_grace_s to
+            # come back (a partition heals, a crashed agent is restarted), as when the box is held.
+            if expired:
+                self._fail(
+                    out,
+                    runner,
+                    f"robot {lost} lost and no spare capable robot; it did not "
+                    f"come back within {self.s.lost_grace_s:.0f} s",
+                    now,
+                )
+            return
+        T_pre = st.T_world_obj @ runner.plan.grasp_of(lost).T_obj_pregrasp
+        pose = np.concatenate([T_pre[:3, 3], matrix_to_quat(T_pre[:3, :3])])[None, :]
+        self._bid_seq += 1
+        req_id = f"{runner.task_id}-spare-{self._bid_seq}"
+        pending = PendingBids(req_id, BidPurpose.SPARE, tuple(spares), now, lost=lost)
+        self._ask_bids(out, runner, pending, pose, st.T_world_obj, np.array(runner.size))
+
+    def _replace(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        pending: PendingBids,
+        replies: dict[str, BidReply],
+        now: float,
+    ) -> None:
+        """The spares' bids for a lost robot's grasp: the quickest feasible one replaces it."""
+        st = runner.state
+        if (
+            runner.stage != TaskStage.RUN
+            or runner.plan is None
+            or st is None
+            or st.phase != Phase.HELD
+            or pending.lost not in runner.plan.robots
+        ):
+            return
+        best = min(
+            ((float(r.eta_s[0]), rid) for rid, r in replies.items() if bool(r.feasible[0])),
+            default=None,
+        )
+        lost = pending.lost
+        if best is None:
+            self._fail(out, runner, f"robot {lost} lost; no spare can reach its grasp", now)
+            return
+        eta, spare = best
+        assert runner.schedule is not None
+        t0 = pending.asked_at  # the spare's ETA runs from its bid
+        runner.schedule, ev = replace_robot(runner.schedule, lost, spare, eta, t0, self.sched_cfg)
+        runner.plan = runner.plan.with_robot(lost, spare)
+        self._save_plan(runner, t0)
+        data = {"arrive_at": ev.new_arrive_at}
+        self._event(out, runner, EventKind.REPLAN, now, "held", ev.reason, data)
+        why = f"{spare} replaces {lost}"
+        res = phases.resume_hold(
+            runner.plan, st, t0, runner.schedule.arrive_at, why, self.phase_cfg
+        )
+        self._apply(out, runner, res, now)
+
+    def _fail(self, out: Actions, runner: TaskRunner, reason: str, now: float) -> None:
+        assert runner.plan is not None and runner.state is not None
+        res = phases.fail(runner.plan, runner.state, now, reason, self.phase_cfg)
+        self._apply(out, runner, res, now)
+
+    # --- results ---------------------------------------------------------------------------
+    def _apply(self, out: Actions, runner: TaskRunner, res: phases.StepResult, now: float) -> None:
+        """Take a phase step's result: store and publish its transitions, send its goals."""
+        runner.state = res.state
+        kinds = {
+            Phase.HELD: EventKind.HELD,
+            Phase.FAILED: EventKind.FAILED,
+            Phase.DONE: EventKind.DONE,
+        }
+        for tr in res.transitions:
+            self.store.record_phase(runner.task_id, tr.to_phase, tr.stamp, tr.reason)
+            kind = kinds.get(tr.to_phase, EventKind.PHASE)
+            if tr.from_phase == Phase.HELD:
+                runner.hold_cause = None
+                if tr.to_phase not in phases.TERMINAL:
+                    kind = EventKind.RESUMED
+            if tr.from_phase == Phase.PRE_GRASP and tr.to_phase == Phase.GRASP:
+                self._note_arrivals(out, runner, None, tr.stamp, at_grasp=True)
+            self._event(out, runner, kind, now, tr.to_phase.value, tr.reason, {})
+            if tr.to_phase in phases.TERMINAL:
+                runner.stage = TaskStage.FINISHED
+                self.runners.pop(runner.task_id, None)
+        if res.goals:
+            self._send_goals(out, runner, res.goals, now)
+
+    def _finish(
+        self, out: Actions, runner: TaskRunner, status: TaskStatus, reason: str, now: float
+    ) -> None:
+        tid = runner.task_id
+        if status == TaskStatus.CANCELLED:
+            self.store.cancel(tid, now, reason)
+        else:
+            end = Phase.FAILED if status == TaskStatus.FAILED else Phase.DONE
+            self.store.record_phase(tid, end, now, reason)
+        runner.stage = TaskStage.FINISHED
+        runner.pending = None
+        kind = EventKind(status.value)
+        phase = status.value if status != TaskStatus.CANCELLED else ""
+        self._event(out, runner, kind, now, phase, reason)
+        self.runners.pop(tid, None)
+
+    def _stop_robots(self, out: Actions, runner: TaskRunner, now: float) -> None:
+        if runner.plan is None:
+            return
+        stamp = max(now, 0.0)
+        goal_id = f"{runner.task_id}-hold-{int(stamp * 1000)}"
+        goals = {
+            r: Goal(goal_id=goal_id, kind=GoalKind.HOLD, stamp=stamp) for r in runner.plan.robots
+        }
+        self._send_goals(out, runner, goals, now)
+
+    def _event(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        kind: EventKind,
+        now: float,
+        phase: str = "",
+        detail: str = "",
+        data: Mapping[str, float] | None = None,
+        resync: bool = False,
+    ) -> None:
+        msg = TaskEvent(
+            task_id=runner.task_id,
+            kind=kind,
+            phase=phase,
+            detail=detail[:500],
+            data={k: float(v) for k, v in (data or {}).items() if math.isfinite(float(v))},
+            stamp=max(now, 0.0),
+        )
+        out.events.append(PublishEvent(msg, resync))
+
+    def _send_goals(
+        self, out: Actions, runner: TaskRunner, goals: Mapping[str, Goal], now: float
+    ) -> None:
+        """Each goal with what the agents need beside the phase's reference: the box to keep
+        clear of, the partners at the box, and where the base stands."""
+        update: dict[str, Any] = {"stamp": max(now, 0.0)}
+        st, plan = runner.state, runner.plan
+        if st is not None and st.phase in AVOID_BOX_PHASES and runner.size[0] > 0:
+            # Getting to and away from the box: the agents' MPCs keep their bodies and arms off
+            # it (the grasp itself and the held phases touch it on purpose).
+            T = st.T_world_obj
+            yaw = math.atan2(T[1, 0], T[0, 0])
+            update["avoid_boxes"] = np.array([[T[0, 3], T[1, 3], T[2, 3], yaw, *runner.size]])
+        holding = (
+            st is not None
+            and plan is not None
+            and (
+                st.phase in PARTNER_PHASES
+                or (st.phase == Phase.HELD and st.held_from in PARTNER_PHASES)
+            )
+        )
+        for rid, goal in goals.items():
+            extra = dict(update)
+            if holding and plan is not None:
+                # At the box together: each keeps clear of the other's base, not of its arm.
+                extra["partners"] = [r for r in plan.robots if r != rid]
+            if plan is not None and st is not None:
+                extra.update(self._base_extra(runner, plan, st, rid, goal))
+            goal = goal.model_copy(update=extra)
+            runner.last_goals[rid] = goal
+            out.goals.append(SendGoal(runner.task_id, rid, goal))
+
+    def _base_extra(
+        self, runner: TaskRunner, plan: CarryPlan, st: phases.PhaseState, rid: str, goal: Goal
+    ) -> dict[str, Any]:
+        """Where the base stands for ``goal``: ``base_pose`` for the tool goals up to the grasp,
+        ``traj_base`` along a carry's trajectory."""
+        if st.phase in BASE_TARGET_PHASES and goal.kind == GoalKind.EE and goal.ee_pose.size == 7:
+            # The base stands where the robot's own bid put it for its pre-grasp, clear of
+            # the box and of its own arm, and comes along as the arm reaches in to grasp.
+            tool = pose_from_xyzquat(goal.ee_pose)
+            if st.phase == Phase.APPROACH:
+                # Short of the pre-grasp the base already stands where it will for it: the
+                # last, synchronized stretch to the pre-grasp is the arm's alone, as quick
+                # for a robot whose base is slow as for its partners.
+                tool = st.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
+            base = stance(plan, runner.base_targets, rid, tool)
+            if base is not None:
+                return {"base_pose": base}
+        if goal.kind == GoalKind.TRAJECTORY and goal.traj_poses.shape[0]:
+            e = self.robots.get(rid)
+            state = e.state if e is not None else None
+            base = carried_base(
+                plan,
+                runner.base_targets,
+                runner.base_in_obj,
+                rid,
+                goal,
+                state,
+                self._model(rid, Variant.ARM),
+            )
+            if base is not None:
+                return {"traj_base": base}
+        return {}
+
+    def _note_arrivals(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        obs: Observations | None,
+        now: float,
+        at_grasp: bool = False,
+    ) -> None:
+        """A robot arrives at its pre-grasp when its end effector first comes within the fine
+        tolerance of it (the pre-grasp phase's own criterion; the coarse one says little), and
+        not before the end of the timed profile that takes every robot there together
+        (``Goal.arrive_at``): a robot on time is that close in the profile's tail, still moving,
+        so only lateness spreads the arrivals. Once every robot has arrived, the arrivals and
+        their spread go out in an "arrived" event; robots that the grasp starts without (the
+        pre-grasp criterion saw them there at its tick) arrive at ``now``."""
+        if runner.plan is None or runner.arrivals_reported:
+            return
+        tol = self.phase_cfg.fine_tolerance_m
+        for rid, goal in runner.last_goals.items():
+            o = obs.robots.get(rid) if obs is not None else None
+            if (
+                rid in runner.arrivals
+                or o is None
+                or goal.kind != GoalKind.EE
+                or goal.ee_pose.size != 7
+            ):
+                continue
+            if (
+                o.stamp >= goal.arrive_at
+                and float(np.linalg.norm(o.ee_pose[:3, 3] - goal.ee_pose[:3])) <= tol
+            ):
+                runner.arrivals[rid] = o.stamp
+        if at_grasp:
+            for rid in runner.plan.robots:
+                runner.arrivals.setdefault(rid, now)
+        if all(r in runner.arrivals for r in runner.plan.robots):
+            runner.arrivals_reported = True
+            times = [runner.arrivals[r] for r in runner.plan.robots]
+            data = {f"arrival_{r}": runner.arrivals[r] for r in runner.plan.robots}
+            data["arrival_spread_s"] = max(times) - min(times)
+            scheduled = [
+                g.arrive_at
+                for r, g in runner.last_goals.items()
+                if r in runner.plan.robots and g.kind == GoalKind.EE
+            ]
+            if scheduled:
+                data["arrive_at"] = max(scheduled)
+            phase = runner.state.phase.value if runner.state else ""
+            detail = "every robot at its pre-grasp"
+            self._event(out, runner, EventKind.ARRIVED, now, phase, detail, data)
+
+    def _progress(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        obs: Observations,
+        metrics: Mapping[str, float],
+        now: float,
+    ) -> None:
+        if (
+            now - runner.last_progress < 1.0 / self.s.progress_hz
+            or runner.plan is None
+            or runner.state is None
+        ):
+            return
+        runner.last_progress = now
+        data: dict[str, float] = {k: float(v) for k, v in metrics.items()}
+        for rid in runner.plan.robots:
+            o = obs.robots.get(rid)
+            g = runner.last_goals.get(rid)
+            if o is None or g is None:
+                continue
+            if g.kind == GoalKind.TRAJECTORY and g.traj_times.size:
+                i = int(np.clip(np.searchsorted(g.traj_times, now), 0, len(g.traj_times) - 1))
+                ref = g.traj_poses[i]
+                data[f"ee_error_m_{rid}"] = float(np.linalg.norm(o.ee_pose[:3, 3] - ref[:3]))
+            elif g.kind == GoalKind.EE and g.ee_pose.size:
+                data[f"ee_error_m_{rid}"] = float(np.linalg.norm(o.ee_pose[:3, 3] - g.ee_pose[:3]))
+        if runner.state.phase in phases.CARRYING and len(runner.plan.robots) >= 2:
+            # While the box is off the floor (the squeeze before it closes the grasp in).
+            a, b = runner.plan.robots[:2]
+            if a in obs.robots and b in obs.robots:
+                data["inter_grasp_m"] = inter_grasp_distance(
+                    obs.robots[a].ee_pose, obs.robots[b].ee_pose
+                )
+        if obs.object_pose is not None:
+            data["object_x"] = float(obs.object_pose[0, 3])
+            data["object_y"] = float(obs.object_pose[1, 3])
+            data["object_z"] = float(obs.object_pose[2, 3])
+        phase = runner.state.phase.value
+        self._event(out, runner, EventKind.PROGRESS, now, phase, "", data)

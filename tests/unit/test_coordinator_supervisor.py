@@ -1,0 +1,473 @@
+"""The task supervisor on fake time, without Zenoh or threads: fake robots answer its goals and
+bids at once, and a real task store on a temporary file records what it does. A whole carry, a
+hold while the box is held, a reassignment to a spare robot, a restore after a restart, and the
+detection bookkeeping."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.messages import (
+    BidReply,
+    BidRequest,
+    EventKind,
+    Goal,
+    GoalKind,
+    GoalReply,
+    ObjectDetection,
+    ObjectTruth,
+    RobotMode,
+    RobotState,
+    TaskEvent,
+    TaskOp,
+    TaskRequest,
+    TaskSpec,
+    TaskStatus,
+    Truth,
+)
+from common.se3 import exp3, log3, planar_pose, pose_from_xyzquat, pose_to_xyzquat
+from coordinator.phases import Phase
+from coordinator.settings import CoordinatorSettings
+from coordinator.store import TaskStore
+from coordinator.supervisor import Actions, TaskStage, TaskSupervisor
+
+BOX_XYZ = (1.0, 0.0, 0.15)
+BOX_SIZE = (0.6, 0.4, 0.3)
+GOAL = (2.0, 1.0, 0.4)
+# Where the robots stand, and how long each says it needs to its grasp [s]: d3 is the slowest,
+# so d1 and d2 are the team and d3 is the spare.
+ROBOTS = {
+    "d1": ((0.0, -1.0, 0.0), 3.0),
+    "d2": ((2.0, 1.0, math.pi), 3.5),
+    "d3": ((-2.0, -2.0, 0.0), 8.0),
+}
+DT = 0.05
+
+
+class FakeArm:
+    """Kinematics whose joint coordinates are the end effector's pose: q = (base x, y, yaw,
+    ee position (3), ee rotation vector (3))."""
+
+    nq = 9
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = exp3(np.asarray(q[6:9], float))
+        T[:3, 3] = q[3:6]
+        return T
+
+
+class FakeFleet:
+    """Robots that reach every goal at once (ee goals exactly, trajectories at their first
+    sample), press as hard as asked, close their grippers on the box, accept every goal and bid
+    on every grasp as feasible."""
+
+    def __init__(self, sup: TaskSupervisor) -> None:
+        self.sup = sup
+        self.now = 0.0
+        self.base = {r: np.array(b, float) for r, (b, _) in ROBOTS.items()}
+        self.ee = {r: planar_pose(b[0], b[1], b[2], 0.6) for r, (b, _) in ROBOTS.items()}
+        self.force = dict.fromkeys(ROBOTS, 0.0)
+        self.grip = dict.fromkeys(ROBOTS, 0.0)
+        self.effort = dict.fromkeys(ROBOTS, 0.0)
+        self.alive = set(ROBOTS)
+        self.events: list[TaskEvent] = []
+        self.goals: list[tuple[str, Goal]] = []
+        self.bid_requests: list[tuple[tuple[str, ...], BidRequest]] = []
+        self.answer_bids = True
+        self.sup.on_truth(
+            Truth(
+                objects=[
+                    ObjectTruth(
+                        object_id="box1",
+                        pose=np.array([*BOX_XYZ, 1.0, 0.0, 0.0, 0.0]),
+                        size=np.array(BOX_SIZE),
+                    )
+                ],
+                stamp=0.0,
+            )
+        )
+        for r in ROBOTS:
+            self.handle(sup.on_liveliness(r, True, 0.0))
+        self.publish()
+
+    # --- what the robots do --------------------------------------------------------------
+    def handle(self, actions: Actions) -> None:
+        self.events += [e.event for e in actions.events]
+        for g in actions.goals:
+            if g.robot_id not in self.alive:
+                continue
+            self.goals.append((g.robot_id, g.goal))
+            self._apply(g.robot_id, g.goal)
+            reply = GoalReply(goal_id=g.goal.goal_id, accepted=True, stamp=self.now)
+            self.handle(self.sup.on_goal_reply(g.task_id, g.robot_id, g.goal, reply))
+        for b in actions.bids:
+            self.bid_requests.append((b.robot_ids, b.request))
+            replies = {
+                r: self._bid(r, b.request)
+                for r in b.robot_ids
+                if r in self.alive and self.answer_bids
+            }
+            self.handle(self.sup.on_bids(b.request.request_id, replies, self.now))
+
+    def _apply(self, rid: str, g: Goal) -> None:
+        self.force[rid] = g.ee_force_n
+        if g.kind == GoalKind.EE:
+            self.ee[rid] = pose_from_xyzquat(g.ee_pose)
+        elif g.kind == GoalKind.TRAJECTORY:
+            self.ee[rid] = pose_from_xyzquat(g.traj_poses[0])
+        if g.base_pose.size == 3:
+            self.base[rid] = np.array(g.base_pose, float)
+        if g.gripper is not None:
+            closing = g.gripper.mode == "force"
+            self.grip[rid] = 0.5 if closing else 0.0
+            self.effort[rid] = 0.8 if closing else 0.0
+
+    def _bid(self, rid: str, req: BidRequest) -> BidReply:
+        n = req.poses.shape[0]
+        q = np.zeros((n, 9))
+        for i, p in enumerate(req.poses):
+            # The base stands 0.6 m out from the pre-grasp, facing the box.
+            out = p[:2] - req.object_position[:2]
+            out = out / max(float(np.linalg.norm(out)), 1e-9)
+            xy = p[:2] + 0.6 * out
+            q[i, :3] = (xy[0], xy[1], math.atan2(-out[1], -out[0]))
+            q[i, 3:] = self._q(pose_from_xyzquat(p))[3:]
+        return BidReply(
+            request_id=req.request_id,
+            robot_id=rid,
+            feasible=np.ones(n, bool),
+            eta_s=np.full(n, ROBOTS[rid][1]),
+            q=q,
+            stamp=self.now,
+        )
+
+    def _q(self, T_ee: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+        q = np.zeros(9)
+        q[:3] = base if base is not None else 0.0
+        q[3:6] = T_ee[:3, 3]
+        q[6:9] = log3(T_ee[:3, :3])
+        return q
+
+    def publish(self) -> None:
+        for r in sorted(self.alive):
+            state = RobotState(
+                robot_id=r,
+                variant="arm",
+                mode=RobotMode.HOLDING if self.force[r] or self.effort[r] else RobotMode.MOVING,
+                q=self._q(self.ee[r], self.base[r]),
+                dq=np.zeros(9),
+                base_twist=np.zeros(3),
+                gripper_position_rad=self.grip[r],
+                gripper_effort=self.effort[r],
+                ee_force_n=self.force[r],
+                stamp=self.now,
+            )
+            self.handle(self.sup.on_state(state, self.now))
+
+    # --- time ----------------------------------------------------------------------------
+    def run(self, until: float, stop: object = None) -> None:
+        """Tick every DT until ``until`` [s] or ``stop()``."""
+        while self.now < until - 1e-9:
+            if callable(stop) and stop():
+                return
+            self.now += DT
+            self.sup.on_clock(self.now)
+            self.publish()
+            self.handle(self.sup.tick(self.now, self.now))
+
+    def lose(self, rid: str) -> None:
+        self.alive.discard(rid)
+        self.handle(self.sup.on_liveliness(rid, False, self.now))
+
+    def back(self, rid: str) -> None:
+        self.alive.add(rid)
+        self.handle(self.sup.on_liveliness(rid, True, self.now))
+
+    # --- what the tests read -------------------------------------------------------------
+    def kinds(self) -> list[EventKind]:
+        return [e.kind for e in self.events if e.kind != EventKind.PROGRESS]
+
+    def phase_of(self, task_id: str) -> Phase | None:
+        run = self.sup.runners.get(task_id)
+        return run.state.phase if run is not None and run.state is not None else None
+
+
+def _settings(tmp_path: Path, **kw: object) -> CoordinatorSettings:
+    return CoordinatorSettings(
+        db_path=str(tmp_path / "tasks.db"), oracle=True, fleet_robots=tuple(ROBOTS), **kw
+    )
+
+
+def _supervisor(settings: CoordinatorSettings, store: TaskStore) -> TaskSupervisor:
+    return TaskSupervisor(settings, store, models=dict.fromkeys(ROBOTS, FakeArm()))
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    with TaskStore(tmp_path / "tasks.db") as s:
+        yield s
+
+
+def _submit(fleet: FakeFleet, robots: tuple[str, ...] = ()) -> str:
+    req = TaskRequest(
+        op=TaskOp.SUBMIT,
+        task=TaskSpec(object_id="box1", goal=np.array(GOAL), robots=list(robots)),
+        stamp=fleet.now,
+    )
+    reply, actions = fleet.sup.on_task_request(req, fleet.now)
+    assert reply.ok, reply.reason
+    fleet.handle(actions)
+    return reply.tasks[0].task_id
+
+
+def _status(store: TaskStore, tid: str) -> str:
+    return store.get(tid).status
+
+
+def test_a_whole_carry_goes_through_every_stage_and_phase_to_done(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    assert sup.runners[tid].stage == TaskStage.PERCEIVE
+    fleet.run(600.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+    # The team is the quickest pair; the spare was asked and not taken.
+    (asked, _req), *_ = fleet.bid_requests
+    assert set(asked) == set(ROBOTS)
+    assert store.get(tid).data["robots"] == ["d1", "d2"]
+    assert {r for r, _ in fleet.goals} == {"d1", "d2"}
+    kinds = fleet.kinds()
+    assert kinds[:3] == [EventKind.SUBMITTED, EventKind.ASSIGNED, EventKind.REPLAN]
+    assert EventKind.ARRIVED in kinds and kinds[-1] == EventKind.DONE
+    phases = [e.phase for e in fleet.events if e.kind == EventKind.PHASE]
+    assert phases == [
+        "approach",
+        "pre_grasp",
+        "grasp",
+        "lift",
+        "carry",
+        "place",
+        "release",
+        "retreat",
+    ]
+    # Every phase went to the store before its event; the history has them all.
+    hist = [h.phase for h in store.history(tid)]
+    assert hist[0] == Phase.PENDING and hist[-1] == Phase.DONE
+    # The bases stood at the bids' stances up to the grasp, and went along in the carry.
+    assert any(g.base_pose.size == 3 for _, g in fleet.goals if g.kind == GoalKind.EE)
+    assert any(g.traj_base.shape[0] for _, g in fleet.goals if g.kind == GoalKind.TRAJECTORY)
+    assert any(g.partners for _, g in fleet.goals)
+    # The box ended at the goal.
+    placed = planar_pose(GOAL[0], GOAL[1], GOAL[2], BOX_XYZ[2])
+    plan_robots = ("d1", "d2")
+    mid = np.mean([fleet.ee[r][:2, 3] for r in plan_robots], axis=0)
+    assert np.linalg.norm(mid - placed[:2, 3]) < 0.05
+
+
+def test_a_robot_lost_with_the_box_in_hand_holds_the_task_until_it_comes_back(
+    tmp_path, store
+) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.CARRY)
+    assert fleet.phase_of(tid) == Phase.CARRY
+    fleet.lose("d2")
+    fleet.run(fleet.now + 1.0)
+    assert fleet.phase_of(tid) == Phase.HELD and _status(store, tid) == TaskStatus.HELD
+    held = [e for e in fleet.events if e.kind == EventKind.HELD]
+    assert held and "robot d2 lost" in held[-1].detail
+    # The partner holds still: its last goal is a hold. No spare is asked mid-grasp.
+    assert [g.kind for r, g in fleet.goals if r == "d1"][-1] == GoalKind.HOLD
+    assert len(fleet.bid_requests) == 1
+    fleet.run(fleet.now + 5.0)
+    assert fleet.phase_of(tid) == Phase.HELD
+    fleet.back("d2")
+    fleet.run(600.0, stop=lambda: tid not in sup.runners)
+    assert EventKind.RESUMED in fleet.kinds()
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
+def test_a_hold_fails_the_task_when_the_robot_stays_away(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path, lost_grace_s=5.0), store)
+    fleet = FakeFleet(sup)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.LIFT)
+    fleet.lose("d1")
+    fleet.run(fleet.now + 10.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.FAILED
+    assert "did not come back within 5 s while the box was held" in store.get(tid).reason
+    assert fleet.kinds()[-1] == EventKind.FAILED
+
+
+def test_a_robot_lost_before_the_grasp_is_replaced_by_the_spare(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.APPROACH)
+    fleet.lose("d2")
+    fleet.run(fleet.now + 1.0)
+    # The spare was asked to bid on d2's pre-grasp and took it over.
+    spare_bids = [(asked, req) for asked, req in fleet.bid_requests if "spare" in req.request_id]
+    assert [asked for asked, _ in spare_bids] == [("d3",)]
+    assert spare_bids[0][1].poses.shape == (1, 7)
+    assert store.get(tid).data["robots"] == ["d1", "d3"]
+    assert sup.runners[tid].plan is not None and sup.runners[tid].plan.robots == ("d1", "d3")
+    resumed = [e for e in fleet.events if e.kind == EventKind.RESUMED]
+    assert resumed and "d3 replaces d2" in resumed[-1].detail
+    fleet.run(600.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+    assert any(r == "d3" and g.kind == GoalKind.TRAJECTORY for r, g in fleet.goals)
+
+
+def test_no_spare_that_answers_fails_the_task(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.APPROACH)
+    fleet.answer_bids = False
+    fleet.lose("d2")
+    fleet.run(fleet.now + 1.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.FAILED
+    assert "no spare can reach its grasp" in store.get(tid).reason
+
+
+def test_a_restarted_supervisor_restores_a_carry_from_the_store(tmp_path, store) -> None:
+    settings = _settings(tmp_path)
+    sup = _supervisor(settings, store)
+    fleet = FakeFleet(sup)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.CARRY)
+    fleet.run(fleet.now + 2.0)
+    assert fleet.phase_of(tid) == Phase.CARRY
+    # The coordinator restarts: a new supervisor on the same store, the robots where they are.
+    sup2 = _supervisor(settings, store)
+    fleet.sup = sup2
+    fleet.events.clear()
+    fleet.handle(sup2.resume(fleet.now))
+    assert sup2.runners[tid].stage == TaskStage.RESTORE
+    assert sup2.runners[tid].plan is not None and sup2.runners[tid].plan.robots == ("d1", "d2")
+    for r in ROBOTS:
+        fleet.handle(sup2.on_liveliness(r, True, fleet.now))
+    fleet.run(fleet.now + 0.2)
+    assert sup2.runners[tid].stage == TaskStage.RUN
+    assert store.history(tid)[-1].reason == "resumed from carry"
+    assert fleet.phase_of(tid) == Phase.CARRY
+    fleet.run(600.0, stop=lambda: tid not in sup2.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
+def test_a_restored_task_whose_robots_never_come_fails(tmp_path, store) -> None:
+    settings = _settings(tmp_path, lost_grace_s=3.0)
+    sup = _supervisor(settings, store)
+    fleet = FakeFleet(sup)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.LIFT)
+    sup2 = _supervisor(settings, store)
+    fleet.sup = sup2
+    fleet.alive.clear()
+    fleet.handle(sup2.resume(fleet.now))
+    fleet.run(fleet.now + 5.0, stop=lambda: tid not in sup2.runners)
+    assert _status(store, tid) == TaskStatus.FAILED
+    assert "robots ['d1', 'd2'] not seen" in store.get(tid).reason
+
+
+def test_bids_nobody_answers_are_asked_again_then_fail_the_task(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    fleet.answer_bids = False
+    tid = _submit(fleet)
+    fleet.run(60.0, stop=lambda: tid not in sup.runners)
+    assert len(fleet.bid_requests) == 3  # the first and MAX_BID_RETRIES more
+    assert _status(store, tid) == TaskStatus.FAILED
+    assert "no feasible assignment" in store.get(tid).reason
+
+
+def test_a_cancel_holds_the_robots_and_finishes_the_task(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.PRE_GRASP)
+    reply, actions = sup.on_task_request(
+        TaskRequest(op=TaskOp.CANCEL, task_id=tid, stamp=fleet.now), fleet.now
+    )
+    fleet.handle(actions)
+    assert reply.ok and reply.tasks[0].status == TaskStatus.CANCELLED
+    assert tid not in sup.runners
+    assert {g.kind for _, g in fleet.goals[-2:]} == {GoalKind.HOLD}
+    assert fleet.kinds()[-1] == EventKind.CANCELLED
+
+
+def test_a_submit_needs_two_free_arm_robots(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    fleet.run(0.2)
+    _submit(fleet, robots=("d1", "d2"))
+    req = TaskRequest(
+        op=TaskOp.SUBMIT, task=TaskSpec(goal=np.array(GOAL), robots=["d1", "d3"]), stamp=1.0
+    )
+    fleet.run(1.5)  # d1 and d2 are the first task's
+    reply, _ = sup.on_task_request(req, fleet.now)
+    assert not reply.ok and "too few capable robots" in reply.reason
+
+
+def _det(rid: str, x: float, stamp: float) -> ObjectDetection:
+    return ObjectDetection(
+        stamp=stamp,
+        robot_id=rid,
+        position=np.array([x, 0.0, 0.15]),
+        yaw=0.0,
+        size=np.array([0.5, 0.3, 0.3]),
+        covariance=np.full(4, 1e-3),
+        quality=1.0,
+        n_points=40,
+    )
+
+
+def test_a_fresh_detection_of_one_box_never_overwrites_another_boxs(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    a0, b = _det("d1", 1.0, 1.0), _det("d1", 3.0, 1.1)
+    sup.on_detections(a0, 1.1)
+    sup.on_detections(b, 1.1)
+    # The next sweep's view of box a: the old one of a is out of the sweep window, b's is not.
+    a1 = _det("d1", 1.0, 1.2)
+    sup.on_detections(a1, 1.2)
+    assert sup.robots["d1"].detections == [b, a1]
+    # Another robot's detections are its own.
+    sup.on_detections(_det("d2", 1.0, 1.2), 1.2)
+    assert sup.robots["d1"].detections == [b, a1]
+    assert len(sup.robots["d2"].detections) == 1
+
+
+def test_fused_perception_names_the_box_from_the_robots_detections(tmp_path, store) -> None:
+    sup = _supervisor(
+        CoordinatorSettings(db_path=str(tmp_path / "t.db"), fleet_robots=("d1", "d2")), store
+    )
+    for r in ("d1", "d2"):
+        sup.on_liveliness(r, True, 0.0)
+        q = np.zeros(9)
+        q[:3] = ROBOTS[r][0]
+        sup.on_state(
+            RobotState(
+                robot_id=r,
+                variant="arm",
+                mode="idle",
+                q=q,
+                dq=np.zeros(9),
+                base_twist=np.zeros(3),
+                stamp=1.0,
+            ),
+            1.0,
+        )
+        sup.on_detections(_det(r, 1.0, 1.0), 1.0)
+    sup.tick(1.05, 1.05)
+    assert sorted(sup.tracker.objects) == ["box1"]
+    est = sup.object_estimate("box1")
+    assert est is not None and abs(est.T_world_obj[0, 3] - 1.0) < 0.01
+    np.testing.assert_allclose(pose_to_xyzquat(est.T_world_obj)[:3], [1.0, 0.0, 0.15], atol=0.01)
