@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import re
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 
 from comanip.cli import main
 from comanip.schema import all_schemas, summary
+from common.keys import Keys
 from common.messages import MESSAGE_TYPES, SCHEMA_VERSION, Plan, decode_any, encode
 
 WIRE_MD = Path(__file__).resolve().parents[2] / "docs" / "wire.md"
@@ -127,3 +129,25 @@ def test_wire_md_lists_the_envelope_and_every_enum_value() -> None:
         for name, sub in schema.get("$defs", {}).items():
             missing.extend(f"{name}.{v}" for v in sub.get("enum", []) if f"`{v}`" not in text)
     assert not missing, f"docs/wire.md does not list these enum values: {missing}"
+
+
+def test_wire_md_lists_every_key() -> None:
+    """Every key ``common.keys.Keys`` builds (wildcards and helpers aside) is in docs/wire.md."""
+    text = WIRE_MD.read_text()
+    keys = Keys("default")
+    helpers = {"fleet", "root", "robot", "sim_robot", "all_robots", "all_task_events"}
+    missing: list[str] = []
+    for name, member in inspect.getmembers(Keys):
+        if name.startswith("_") or name in helpers or name == "robot_id_of":
+            continue
+        if isinstance(member, property):
+            key = getattr(keys, name)
+        elif name.startswith("task_"):
+            key = getattr(keys, name)("TASKID")
+        else:
+            key = getattr(keys, name)("ROBOTID")
+        rel = key.removeprefix(f"{keys.root}/").replace("ROBOTID", "<id>")
+        rel = rel.replace("TASKID", "<task_id>")
+        if f"`{rel}`" not in text:
+            missing.append(f"{name}: {rel}")
+    assert not missing, f"docs/wire.md does not list these keys: {missing}"
