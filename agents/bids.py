@@ -9,18 +9,24 @@ motion at its joint speed, whichever is longest (base and arm move together).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.mpc.kinematics import horizon_kinematics
+from agents.mpc.kinematics import horizon_kinematics, robot_spheres
 from agents.posture import BaseClearance
 from common.ik import BaseNearPoint, JointCentering, WeightedSum, solve_ik
+from common.messages import BidReply, BidRequest
 from common.robot import RobotModel
-from common.se3 import wrap_angle
+from common.se3 import pose_from_xyzquat, wrap_angle
 
 Array = NDArray[np.float64]
+# A robot's collision spheres at q: centres (S, 3) and radii (S,) [m].
+SpheresFn = Callable[[RobotModel, Array], tuple[Array, Array]]
+# The last spheres of robot_spheres cover the gripper, which must touch the object.
+GRIPPER_SPHERES = 3
 
 # Base centre behind a (pre-)grasp pose along its approach [m], tried nearest first: the arm
 # (mounted 0.16 m forward) reaches the pose low in front of the chassis, and the base's
@@ -95,7 +101,7 @@ def evaluate_bid(
     robot: RobotModel,
     q_now: Array,
     target: Array,
-    spheres_fn: object,
+    spheres_fn: SpheresFn,
     object_centre: Array | None = None,
     object_yaw: float = 0.0,
     object_size: Array | None = None,
@@ -176,7 +182,7 @@ def _bid_at(
     target: Array,
     q_start: Array,
     base_cost: BaseNearPoint,
-    spheres_fn: object,
+    spheres_fn: SpheresFn,
     object_centre: Array | None,
     object_yaw: float,
     object_size: Array | None,
@@ -191,7 +197,7 @@ def _bid_at(
     if not robot.within_limits(res.q, tol=1e-6):
         return Bid(False, -1.0, res.q, "IK solution outside joint limits")
     if object_centre is not None and object_size is not None:
-        centres, radii = spheres_fn(robot, res.q)  # type: ignore[operator]
+        centres, radii = spheres_fn(robot, res.q)
         n = len(radii) - ignore_spheres
         d = box_distance(centres[:n], object_centre, object_yaw, object_size) - radii[:n]
         if np.any(d < clearance_m):
@@ -199,3 +205,36 @@ def _bid_at(
                 False, -1.0, res.q, f"collides with the object (clearance {float(np.min(d)):.3f} m)"
             )
     return Bid(True, estimate_time_s(robot, q_now, res.q), res.q, "")
+
+
+def bid_for_pose(robot: RobotModel, q_now: Array, pose: Array, request: BidRequest) -> Bid:
+    """The bid on one of a request's poses (x, y, z, qw, qx, qy, qz), clear of its object except
+    for the gripper."""
+    try:
+        target = pose_from_xyzquat(pose)
+    except Exception as exc:  # a malformed pose is an infeasible bid, with the reason
+        return Bid(False, -1.0, q_now, str(exc))
+    return evaluate_bid(
+        robot,
+        q_now,
+        target,
+        robot_spheres,
+        request.object_position,
+        request.object_yaw,
+        request.object_size,
+        clearance_m=0.0,
+        ignore_spheres=GRIPPER_SPHERES,
+    )
+
+
+def bid_reply(request: BidRequest, robot_id: str, bids: list[Bid], stamp: float) -> BidReply:
+    """The reply to ``request``: one bid per pose, in order."""
+    return BidReply(
+        request_id=request.request_id,
+        robot_id=robot_id,
+        feasible=np.array([b.feasible for b in bids]),
+        eta_s=np.array([b.eta_s for b in bids]),
+        q=np.array([b.q for b in bids]),
+        reasons=[b.reason for b in bids],
+        stamp=stamp,
+    )

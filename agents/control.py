@@ -13,6 +13,7 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,7 +30,7 @@ from agents.mpc import (
     TrackingWeights,
 )
 from agents.settings import AgentSettings
-from common.messages import MAX_EE_FORCE_N, GripperCommand
+from common.messages import MAX_EE_FORCE_N, GoalKind, GripperCommand
 from common.mjcf import ARM_KP
 from common.robot import RobotModel
 
@@ -53,11 +54,10 @@ CONTACT_ENGAGE_M = 0.012
 # ... and this close across it [m]: once pressing, friction holds the pads where they are.
 CONTACT_ENGAGE_LATERAL_M = 0.015
 CONTACT_RAMP_S = 0.5
-# A face nearer than its reference stops the pads short of it: pads aligned across the tool
-# axis, within this of the reference along it [m], standing still (slower than
-# CONTACT_STILL_M_S along the axis) for CONTACT_STILL_S after the goal's profile has ended are
-# on the face, and press (seed 1016: a box estimate 1.3 cm too wide on one side stopped the
-# pads 13 mm short and the press never engaged).
+# A face nearer than its reference stops the pads short of it (a box estimate a centimetre or
+# so too wide on one side): pads aligned across the tool axis, within this of the reference
+# along it [m], standing still (slower than CONTACT_STILL_M_S along the axis) for
+# CONTACT_STILL_S after the goal's profile has ended are on the face, and press.
 CONTACT_REACH_M = 0.05
 CONTACT_STILL_M_S = 0.01
 CONTACT_STILL_S = 0.3
@@ -120,7 +120,6 @@ class ControlPlan:
     states: Array  # (N + 1, nq)
     policy: Policy | None
     eta_s: float
-    goal_reached: bool
     iterations: int
     solve_ms: float
     base_scale: Array  # (nu,) input scale applied on top of the policy (a degraded base)
@@ -128,6 +127,26 @@ class ControlPlan:
     def input_at(self, t: float, q: Array) -> Array:
         assert self.policy is not None
         return self.policy.input(t, q) * self.base_scale
+
+
+class Drive(Enum):
+    """How the control loop drives the robot."""
+
+    HOLD = "hold"  # base still, arm servos on their targets (a squeeze on a held box included)
+    TRACK = "track"  # the plan's policy
+    PRESS = "press"  # the plan's policy, with the hybrid force control of a pressing goal
+
+
+@dataclass(frozen=True)
+class DriveDecision:
+    """What the command to the driver is, as decided by the supervisor."""
+
+    drive: Drive
+    gripper: GripperCommand | None
+    goal: ActiveGoal | None = None  # the goal tracked (TRACK, PRESS)
+    plan: ControlPlan | None = None  # the plan tracked (TRACK, PRESS)
+    end_contact: bool = False  # no longer asked to press: the next press engages afresh
+    dt_s: float = 0.0  # since the last pressing command (PRESS) [s]
 
 
 class Controller:
@@ -169,6 +188,19 @@ class Controller:
     def reset(self) -> None:
         self.mpc.reset()
 
+    def command(self, decision: DriveDecision, t: float, q: Array) -> DriverCommand:
+        """The driver command for ``decision`` at time ``t`` [s] in configuration ``q``."""
+        if decision.end_contact:
+            self.end_contact()
+        nb = self.robot.base.twist_dim
+        goal, plan, gripper = decision.goal, decision.plan, decision.gripper
+        if decision.drive is Drive.HOLD or goal is None or plan is None:
+            return DriverCommand(np.zeros(nb), np.zeros(0), gripper, hold_arm=True)
+        u = plan.input_at(t, q)
+        if decision.drive is Drive.PRESS:
+            return self.contact_command(q, u, goal, t, gripper, decision.dt_s)
+        return DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
+
     def _press_along_tool_z(self, goal: ActiveGoal, t: float, q: Array) -> Array:
         """Hybrid force / position: along the tool z axis the force rules, so the reference
         moves to where the end effector is (within ``CONTACT_SLACK_M``) and the MPC does not
@@ -200,7 +232,7 @@ class Controller:
         if self._engaged_at is None:
             # An ee goal on a timed profile presses once the pads are at its end, the face,
             # not at the profile's moving point on the way there.
-            ref = goal.final_ee if goal.kind == "ee" else goal.ee_at(t)
+            ref = goal.final_ee if goal.kind == GoalKind.EE else goal.ee_at(t)
             if ref is not None:
                 e = self.robot.fk(q)[:3, 3] - ref[:3, 3]
                 z = ref[:3, 2]
@@ -313,7 +345,7 @@ class Controller:
         self._contact_target = target
         # The driver re-levels the targets with the joints along kv at its own rate: the
         # joints read here are a command's latency old, and stiff servos turn a millimetre of
-        # that along the press into newtons (the squeeze swung between 5 and 23 N).
+        # that along the press into tens of newtons.
         return DriverCommand(
             u[:nb],
             u[nb:],
@@ -342,7 +374,7 @@ class Controller:
         if goal.base_times is not None and goal.base_poses is not None:
             # The MPC's base target is one pose. A timed base goal leads it along its profile;
             # a base that follows a carried box takes its pose a little ahead.
-            lead = 0.2 if goal.kind == "trajectory" else 0.5 * self.settings.horizon_s
+            lead = 0.2 if goal.kind == GoalKind.TRAJECTORY else 0.5 * self.settings.horizon_s
             base = goal.base_at(t + lead)
         if ee is not None and base is not None:
             # With an end-effector target, the base target is a preference that keeps the base
@@ -406,7 +438,6 @@ class Controller:
             states=sol.states,
             policy=sol.policy,
             eta_s=self.eta(goal, sol.times, sol.states, t),
-            goal_reached=sol.goal_reached,
             iterations=sol.iterations,
             solve_ms=sol.solve_ms,
             base_scale=self.base_scale,

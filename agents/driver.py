@@ -13,7 +13,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +22,7 @@ from common.keys import Keys
 from common.messages import Command, GripperCommand, JointState, RejectCounter, Scan, encode
 
 Array = NDArray[np.float64]
+ArmMode = Literal["velocity", "position", "hold"]  # Command.arm_mode
 log = logging.getLogger(__name__)
 
 
@@ -163,7 +164,7 @@ class SimDriver(Driver):
     def send(self, command: DriverCommand, stamp: float) -> None:
         self._seq += 1
         arm = command.arm_velocity if command.arm_velocity.size else np.zeros(0)
-        mode = "hold" if command.hold_arm else "velocity"
+        mode: ArmMode = "hold" if command.hold_arm else "velocity"
         if command.arm_position is not None and not command.hold_arm:
             mode, arm = "position", command.arm_position
         torque = (

@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from common.errors import ComanipError
 from common.ik import solve_ik
-from common.messages import Goal, GripperCommand
+from common.messages import Goal, GoalKind, GripperCommand
 from common.robot import RobotModel
 from common.se3 import (
     exp3,
@@ -35,14 +36,14 @@ GRIPPER_MAX_EFFORT = 2.0
 ARENA_LIMIT_M = 100.0
 
 
-class GoalRejectedError(Exception):
+class GoalRejectedError(ComanipError):
     """A goal the robot will not take; the message is the reason sent back."""
 
 
 @dataclass
 class ActiveGoal:
     goal: Goal
-    kind: str
+    kind: GoalKind
     start_t: float
     # End-effector reference: sample times (K,) and poses (K, 4, 4); constant after the last.
     ee_times: Array | None = None
@@ -132,12 +133,12 @@ def check_goal(
 ) -> ActiveGoal:
     """Validate ``goal`` for ``robot`` at configuration ``q_now`` and time ``now``."""
     kind = goal.kind
-    needs_arm = kind in ("ee", "trajectory", "gripper")
+    needs_arm = kind in (GoalKind.EE, GoalKind.TRAJECTORY, GoalKind.GRIPPER)
     if needs_arm and not robot.has_arm:
         raise GoalRejectedError(f"{kind} goal rejected: {robot.name} has no arm")
-    if goal.ee_force_n > 0.0 and kind not in ("ee", "trajectory"):
+    if goal.ee_force_n > 0.0 and kind not in (GoalKind.EE, GoalKind.TRAJECTORY):
         raise GoalRejectedError(
-            f"ee_force_n {goal.ee_force_n} N needs an ee or trajectory goal, not {kind!r}"
+            f"ee_force_n {goal.ee_force_n} N needs an ee or trajectory goal, not {kind.value!r}"
         )
     if goal.arrive_at and goal.arrive_at < now - 0.5:
         raise GoalRejectedError(
@@ -148,7 +149,7 @@ def check_goal(
     )
     if goal.gripper is not None:
         active.gripper = _check_gripper(goal.gripper)
-    if kind == "base":
+    if kind == GoalKind.BASE:
         if goal.base_pose.shape != (3,):
             raise GoalRejectedError(
                 f"base goal needs base_pose (x, y, yaw), got shape {goal.base_pose.shape}"
@@ -169,7 +170,7 @@ def check_goal(
         active.initial_error = float(
             np.linalg.norm(target[:2] - start[:2]) + 0.3 * abs(target[2] - start[2])
         )
-    elif kind == "ee":
+    elif kind == GoalKind.EE:
         if goal.ee_pose.shape != (7,):
             raise GoalRejectedError(
                 f"ee goal needs ee_pose (x, y, z, qw, qx, qy, qz), got shape {goal.ee_pose.shape}"
@@ -196,7 +197,7 @@ def check_goal(
             np.linalg.norm(T[:3, 3] - T_now[:3, 3])
             + 0.2 * np.linalg.norm(log3(T[:3, :3] @ T_now[:3, :3].T))
         )
-    elif kind == "trajectory":
+    elif kind == GoalKind.TRAJECTORY:
         times, poses7 = goal.traj_times, goal.traj_poses
         if times.ndim != 1 or len(times) < 2 or poses7.shape != (len(times), 7):
             raise GoalRejectedError(
@@ -228,12 +229,12 @@ def check_goal(
             active.base_times, active.base_poses = times.copy(), base
         T_now = robot.fk(q_now)
         active.initial_error = float(np.linalg.norm(poses[-1][:3, 3] - T_now[:3, 3]))
-    elif kind == "gripper":
+    elif kind == GoalKind.GRIPPER:
         if goal.gripper is None:
             raise GoalRejectedError("gripper goal needs a gripper command (position or force)")
-    elif kind in ("hold", "stop"):
+    elif kind in (GoalKind.HOLD, GoalKind.STOP):
         pass
-    else:  # pragma: no cover - Goal.kind is a Literal
+    else:  # pragma: no cover - Goal.kind is a GoalKind
         raise GoalRejectedError(f"unknown goal kind {kind!r}")
     active.initial_error = max(active.initial_error, 1e-6)
     return active
@@ -309,4 +310,56 @@ def goal_error(active: ActiveGoal, robot: RobotModel, q: Array, t: float) -> tup
     return 0.0, 0.0
 
 
-__all__ = ["ActiveGoal", "GoalRejectedError", "check_goal", "goal_error", "pose_to_xyzquat"]
+@dataclass(frozen=True)
+class Tolerance:
+    """When a goal counts as reached: within ``position_m`` [m] and ``rotation_rad`` [rad] of
+    its target and slower than ``speed`` (in the unit of the speed it is given)."""
+
+    position_m: float
+    rotation_rad: float
+    speed: float
+
+    def met(self, position_error_m: float, rotation_error_rad: float, speed: float) -> bool:
+        """The goal-reached rule, the termination state of thesis 1.3.3.3: on the target within
+        tolerance, and at rest. Every "reached" in the agent and its MPC is this test."""
+        return (
+            position_error_m <= self.position_m
+            and rotation_error_rad <= self.rotation_rad
+            and speed <= self.speed
+        )
+
+
+def goal_reached(
+    active: ActiveGoal, robot: RobotModel, q: Array, dq: Array, t: float, settle_speed: float
+) -> bool:
+    """Whether the robot at ``q`` moving at ``dq`` has reached ``active`` at time ``t`` [s]: its
+    reference has ended, and it is settled on the final target (``settle_speed``: the largest
+    joint-rate norm that counts as at rest)."""
+    if t < active.end_time:
+        return False
+    err_m, err_rad = goal_error(active, robot, q, t)
+    tolerance = Tolerance(active.tolerance_m, active.tolerance_rad, settle_speed)
+    return tolerance.met(err_m, err_rad, float(np.linalg.norm(dq)))
+
+
+def describe_goal(goal: Goal) -> str:
+    """One line on what a goal asks for (for the debug log)."""
+    return (
+        f"goal {goal.goal_id} ({goal.kind.value}): ee {goal.ee_pose[:3].round(3).tolist()} "
+        f"base {goal.base_pose.round(3).tolist()}; trajectory "
+        f"{goal.traj_poses[:1, :3].round(3).tolist()} .. {goal.traj_poses[-1:, :3].round(3).tolist()}, "
+        f"base {goal.traj_base[:1].round(3).tolist()} .. {goal.traj_base[-1:].round(3).tolist()}; "
+        f"force {goal.ee_force_n:.1f} N"
+    )
+
+
+__all__ = [
+    "ActiveGoal",
+    "GoalRejectedError",
+    "Tolerance",
+    "check_goal",
+    "describe_goal",
+    "goal_error",
+    "goal_reached",
+    "pose_to_xyzquat",
+]

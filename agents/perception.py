@@ -22,10 +22,12 @@ from numpy.typing import NDArray
 
 from agents.perception_kernels import grid_components, monotone_chain, rectangles_at
 from common.description import on_footprints
+from common.messages import ObjectDetection
 
 Array = NDArray[np.float64]
 
 LIFTED_BOTTOM_M = 0.05
+MAX_DETECTIONS = 4  # box detections reported per sweep, most points first
 
 
 @dataclass(frozen=True)
@@ -262,3 +264,40 @@ def detect_boxes(
         fits.append(fit_box(cl, sensor_xyz, s.vertical_step_deg))
     fits.sort(key=lambda f: -f.n_points)
     return fits
+
+
+def sweep_detections(
+    robot_id: str,
+    stamp: float,
+    points_sensor: Array,
+    T_world_sensor: Array,
+    robot_poses: list[tuple[float, float, float]],
+    exclude_spheres: tuple[Array, Array] | None = None,
+) -> list[ObjectDetection]:
+    """The boxes in one lidar sweep taken at ``stamp`` [s] from the sensor pose
+    ``T_world_sensor``, as this robot's ObjectDetections. ``robot_poses``: the bases (x, y, yaw)
+    of every robot, this one's included, whose footprints are not boxes; ``exclude_spheres``:
+    the collision spheres of the robots' arms."""
+    if len(points_sensor) == 0:
+        return []
+    T = T_world_sensor
+    fits = detect_boxes(
+        points_to_world(points_sensor, T),
+        robot_poses,
+        sensor_xyz=(float(T[0, 3]), float(T[1, 3]), float(T[2, 3])),
+        exclude_spheres=exclude_spheres,
+    )
+    return [
+        ObjectDetection(
+            robot_id=robot_id,
+            object_id="box",
+            position=fit.position,
+            yaw=fit.yaw,
+            size=fit.size,
+            covariance=fit.covariance,
+            quality=fit.quality,
+            n_points=fit.n_points,
+            stamp=stamp,
+        )
+        for fit in fits[:MAX_DETECTIONS]
+    ]

@@ -2,7 +2,7 @@
 
 The MPC keeps peers' collision spheres at a distance through soft barrier terms, at its own
 rate and with the latency of their Plans; on a loaded machine a cycle can come late, and two
-bases crossing each other's paths came within centimetres. This filter runs at the driver rate
+bases crossing each other's paths can come within centimetres. This filter runs at the driver rate
 on every base command. For each peer it takes the nearest points of the two rectangular
 footprints (gap ``d``, unit normal ``n`` from the peer's point to this robot's) and keeps the
 command in the half-plane of a control barrier function with shared responsibility::
@@ -21,16 +21,20 @@ Units: m, rad, s. A pose is ``(x, y, yaw)`` in the world; a twist ``(v_x, v_y, o
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.driver import DriverCommand
 from common.errors import InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M, footprint_corners, overlaps, vertex_edge_pairs
 
 Array = NDArray[np.float64]
+log = logging.getLogger("comanip.agent")
 
 # The rotation rate counts as the motion of a point this far from the base centre [m] in the
 # projection (a corner of the Dingo-O footprint is 0.43 m out).
@@ -38,6 +42,8 @@ ROTATION_LEVER_M = 0.43
 _ITERATIONS = 30
 # Vertex-edge pairs this much farther than the gap are constrained too [m].
 PAIR_BAND_M = 0.10
+# The filter's interventions are logged at most this often [s of driver time].
+LOG_INTERVAL_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -137,6 +143,44 @@ def filter_base_twist(
     if np.all(A @ u0 >= b - 1e-12):
         return FilterResult(u0, min_gap, False)
     return FilterResult(_project(u0, A, b), min_gap, True)
+
+
+class SafetyFilter:
+    """:func:`filter_base_twist` on every base command the agent sends (off with a clearance of
+    0), its interventions counted and logged at most every ``LOG_INTERVAL_S``."""
+
+    def __init__(self, clearance_m: float, rate_per_s: float, kind: str = "omni") -> None:
+        self.clearance_m = clearance_m
+        self.rate_per_s = rate_per_s
+        self.kind = kind
+        self.interventions = 0
+        self._logged_at = -math.inf
+
+    def apply(
+        self, cmd: DriverCommand, pose: ArrayLike, peers: list[Neighbour], t: float
+    ) -> DriverCommand:
+        """``cmd`` with its base twist filtered against ``peers``, for this robot at ``pose`` at
+        time ``t`` [s]."""
+        if self.clearance_m <= 0.0 or not peers:
+            return cmd
+        res = filter_base_twist(
+            pose, cmd.base_twist, peers, self.clearance_m, self.rate_per_s, self.kind
+        )
+        if not res.active:
+            return cmd
+        self.interventions += 1
+        if t - self._logged_at >= LOG_INTERVAL_S:
+            self._logged_at = t
+            log.info(
+                "safety filter: a peer's footprint %.3f m away (keeping %.2f m); base command "
+                "%s -> %s (%d interventions)",
+                res.min_gap_m,
+                self.clearance_m,
+                np.round(cmd.base_twist, 3).tolist(),
+                np.round(res.twist, 3).tolist(),
+                self.interventions,
+            )
+        return dataclasses.replace(cmd, base_twist=res.twist)
 
 
 def _project(u0: Array, A: Array, b: Array) -> Array:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.goals import Tolerance
 from agents.mpc.obstacles import SphereObstacles
 from agents.mpc.problem import HorizonProblem, OcpModel
 from agents.mpc.reference import Reference, angle_between
@@ -211,10 +212,15 @@ class Mpc:
         return float(np.max(np.abs(rates[:3])))
 
     def _goal_reached(self, pe: float, oe: float, be: float, speed: float) -> bool:
+        """The agent's goal-reached rule (:meth:`agents.goals.Tolerance.met`) on the errors at
+        the start (the end-effector's, else the base's; none: at rest is enough) and the task
+        speed."""
         s = self.settings
-        ok = speed <= s.goal_velocity_tol
+        tolerance = Tolerance(
+            s.goal_position_tol_m, s.goal_orientation_tol_rad, s.goal_velocity_tol
+        )
         if not math.isnan(pe):
-            ok = ok and pe <= s.goal_position_tol_m and oe <= s.goal_orientation_tol_rad
-        elif not math.isnan(be):
-            ok = ok and be <= s.goal_position_tol_m and oe <= s.goal_orientation_tol_rad
-        return bool(ok)
+            return tolerance.met(pe, oe, speed)
+        if not math.isnan(be):
+            return tolerance.met(be, oe, speed)
+        return tolerance.met(0.0, 0.0, speed)
