@@ -25,6 +25,7 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -35,6 +36,7 @@ from common.footprint import FOOTPRINT_HALF_M, footprint_corners, overlaps, vert
 
 Array = NDArray[np.float64]
 log = logging.getLogger("comanip.agent")
+FilterKind = Literal["omni", "diff"]  # a base that moves sideways, or one that cannot
 
 # The rotation rate counts as the motion of a point this far from the base centre [m] in the
 # projection (a corner of the Dingo-O footprint is 0.43 m out).
@@ -68,7 +70,7 @@ def filter_base_twist(
     peers: list[Neighbour],
     clearance_m: float,
     rate_per_s: float,
-    kind: str = "omni",
+    kind: FilterKind = "omni",
     half_m: tuple[float, float] = FOOTPRINT_HALF_M,
 ) -> FilterResult:
     """The body twist nearest ``twist`` that keeps every peer's footprint clear (see the module
@@ -149,7 +151,7 @@ class SafetyFilter:
     """:func:`filter_base_twist` on every base command the agent sends (off with a clearance of
     0), its interventions counted and logged at most every ``LOG_INTERVAL_S``."""
 
-    def __init__(self, clearance_m: float, rate_per_s: float, kind: str = "omni") -> None:
+    def __init__(self, clearance_m: float, rate_per_s: float, kind: FilterKind = "omni") -> None:
         self.clearance_m = clearance_m
         self.rate_per_s = rate_per_s
         self.kind = kind
