@@ -35,8 +35,8 @@ def _run(args: argparse.Namespace) -> int:
 
     def _stop(*_: Any) -> None:
         stop.set()
-        # A stop that takes longer than this has hung somewhere (once in the compose test the
-        # coordinator was killed after its 15 s grace): every thread's stack goes to the log.
+        # A stop that takes longer than this has hung somewhere (a container's stop grace is
+        # 15 s): every thread's stack goes to the log before the process is killed.
         faulthandler.dump_traceback_later(STOP_TRACE_AFTER_S, exit=False)
 
     for sig in (signal.SIGINT, signal.SIGTERM):

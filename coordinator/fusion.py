@@ -172,8 +172,8 @@ def fuse_detections(
     raw_yaws = [c[1] for c in canon]
     # A detection whose two sides came out (nearly) equal cannot tell its long axis from its
     # short one: the long axis comes from the others, and it takes whichever of its two axes
-    # lies nearer (seed 1010: a 0.34 x 0.30 box seen as 0.31 x 0.31 turned by 90 degrees, an
-    # "outlier" that halved the fused quality below the coordinator's threshold).
+    # lies nearer (a 0.34 x 0.30 box seen as 0.31 x 0.31 turned by 90 degrees would be an
+    # "outlier" that halves the fused quality, below the coordinator's threshold).
     ambiguous = np.abs(sizes[:, 0] - sizes[:, 1]) < cfg.ambiguous_axes_m
     decided = ~ambiguous if np.any(~ambiguous) else np.ones(len(usable), dtype=bool)
     med_size = np.median(sizes[decided], axis=0)

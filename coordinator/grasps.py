@@ -64,19 +64,19 @@ FLAT_PREGRASP_OFFSET_M = 0.05
 #: The lowest default grasp height [m]: a Gen3 Lite on the Dingo's column reaching a face
 #: centre lower than this brings its gripper down to the chassis plate (0.069 m) when the base
 #: stands near, and from farther back its shoulder has too little effort left to lift a 2 kg
-#: box (seeds 1004, 1009: a 0.185 m box grasped at 0.09 m from 0.65 m behind; the shoulder
-#: saturated and the lift stalled) ...
+#: box (a 0.185 m box grasped at 0.09 m from 0.65 m behind saturates the shoulder and the
+#: lift stalls) ...
 GRASP_MIN_HEIGHT_M = 0.13
 #: ... and the least room left between the grasp and the box's top [m] (the pads reach about
 #: 0.015 m above the grasp point; the rest is the perceived height's error).
 GRASP_TOP_MARGIN_M = 0.04
 #: The default grasp height as a fraction of the box's height. Held at mid-height the box hangs
 #: from a line through its centre of mass, and the few millimetres the perceived centroid is off
-#: across that line turn it about the line in the pads: seeds 1000 and 1013 turned 13-16° in
-#: the carry, and a box set down on one edge lands off its goal or leaves the pads' estimate of
-#: it 3.4 cm high. Most of that turn was the simulator's soft-contact creep, which the noslip
-#: post-solve removes (:mod:`common.mjcf`; seed 1013 still turned 11° grasped this high without
-#: it, 2.3° with it). What is left is gravity's: from a line a quarter of its height above the
+#: across that line turn it about the line in the pads (13-16° in a carry), and a box set down
+#: on one edge lands off its goal or leaves the pads' estimate of it 3.4 cm high. Most of that
+#: turn is the simulator's soft-contact creep, which the noslip post-solve removes
+#: (:mod:`common.mjcf`: 11° grasped this high without it, 2.3° with it). What is left is
+#: gravity's: from a line a quarter of its height above the
 #: centre of mass, an 8 mm offset turns a box at most atan(8 / (h / 4)), 6° for a 0.32 m box,
 #: and a box hung from above its centre of mass swings back rather than over.
 GRASP_HEIGHT_FRACTION = 0.75

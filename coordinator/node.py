@@ -129,7 +129,8 @@ class Coordinator:
     def _open_session(self) -> list[Any]:
         """Open the Zenoh session and declare everything on it; returns what to undeclare."""
         session = zenoh.open(self.z.to_config())
-        self.session = session
+        with self.lock:
+            self.session, self.pub_events = session, {}
         entities: list[Any] = [
             session.liveliness().declare_subscriber(
                 self.keys.all_robots("alive"), self._on_alive, history=True

@@ -178,8 +178,8 @@ class PhaseConfig:
     #: During the approach a perceived box this far from the one the goals were made for [m,
     #: rad] moves the goals (re-sent): the staging criterion and the goals stay on one box. In
     #: the pre-grasp the box is not moved any more: the arms at its faces pull the lidars'
-    #: views off it (seed 1016: a 2.5 cm drift after every robot had reached its pre-grasp,
-    #: which the criterion then measured against and the goals never followed).
+    #: views off it (by a few centimetres after every robot has reached its pre-grasp, which
+    #: the criterion would then measure against and the goals never follow).
     approach_correction_m: float = 0.01
     approach_correction_rad: float = 0.02
     grip_force: float = 1.0
@@ -193,11 +193,11 @@ class PhaseConfig:
     #: (by ``touchdown_still_m``) for ``touchdown_s`` [s]: the floor stopped the box. Pads that
     #: slipped up the box's faces in the carry hold it higher than the grasp says, and the
     #: reference goes on below where the box can go; one robot's pads may have slipped and the
-    #: other's not (seed 1001: 5 cm and 1 cm; the time scaling then held the reference for the
-    #: lagging robot and the place waited for its timeout). The agents' progress holds the
-    #: reference at most ``TimeScaling.max_lead_s`` ahead of them, which near the end of the
-    #: lowering is under 2 cm of height: at 0.025 m a box whose pads had slipped 3.4 cm was
-    #: never seen down (seed 1000: both ees still 1.5-2 cm above references that went no lower).
+    #: other's not (5 cm and 1 cm: the time scaling then holds the reference for the lagging
+    #: robot, and a place that waited for both would wait for its timeout). The agents' progress
+    #: holds the reference at most ``TimeScaling.max_lead_s`` ahead of them, which near the end
+    #: of the lowering is under 2 cm of height: at 0.025 m a box whose pads slipped 3.4 cm is
+    #: never seen down (both ees stay 1.5-2 cm above references that go no lower).
     touchdown_m: float = 0.01
     touchdown_below_m: float = 0.01
     touchdown_s: float = 2.0

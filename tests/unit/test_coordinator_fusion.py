@@ -97,8 +97,8 @@ def test_square_boxes_fuse_yaw_modulo_half_pi() -> None:
 
 
 def test_a_view_that_cannot_tell_the_long_axis_takes_it_from_the_others() -> None:
-    # Seed 1010: a 0.34 x 0.30 box; one robot sees both sides, another sees them as 0.31 x 0.31
-    # and puts its "long" axis on the short one (its yaw 90 degrees off).
+    # A 0.34 x 0.30 box: one robot sees both sides, another sees them as 0.31 x 0.31 and puts
+    # its "long" axis on the short one (its yaw 90 degrees off).
     size = (0.34, 0.30, 0.38)
     sig = (0.04, 0.04, 0.05, 0.2)
     good = det("d3", TRUTH_POS, 1.547, size=(0.36, 0.30, 0.4), sigma=sig, quality=1.0)
@@ -175,8 +175,8 @@ def test_no_usable_detection_raises_and_objects_are_kept_apart() -> None:
 
 
 def test_a_detection_on_a_robots_footprint_is_that_robot():
-    """An agent's first sweeps, before it knew a peer, fit the peer's body as a box (seed 1001:
-    "box1" was robot d4, and the carry went for it); the coordinator knows where every robot
+    """An agent's first sweeps, before it knows a peer, fit the peer's body as a box ("box1"
+    would be robot d4, and the carry would go for it); the coordinator knows where every robot
     stands and drops such fits."""
     from coordinator.objects import on_robot
 

@@ -114,7 +114,7 @@ def test_centroid_tolerance_filters_pairs_off_the_centroid() -> None:
     ("h", "expected"),
     [
         (0.40, 0.30),  # three quarters up: 0.1 m above the centre of mass
-        (0.318, 0.2385),  # seed 1013, which turned 16° in the pads held at mid-height
+        (0.318, 0.2385),  # a box that turns 16° in the pads held at mid-height
         (0.185, 0.75 * 0.185),  # three quarters up, which is above GRASP_MIN_HEIGHT_M
         (0.15, 0.15 - GRASP_TOP_MARGIN_M),  # GRASP_MIN_HEIGHT_M would be within the top margin
         (0.06, 0.03),  # too low to raise: mid-height

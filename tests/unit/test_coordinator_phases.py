@@ -320,7 +320,7 @@ def test_a_perceived_drift_in_the_pre_grasp_does_not_move_the_pre_grasps() -> No
         now += 0.05
         res = step(plan, res.state, robots.observe(now), CFG)
     robots.apply(res.goals)  # every robot at its pre-grasp
-    # The arms at the faces pull the lidars' view 2.5 cm off the box (seed 1016).
+    # The arms at the faces pull the lidars' view 2.5 cm off the box.
     drift = res.state.T_world_obj @ object_pose((0.0, 0.025, 0.0), 0.0)
     now = max(now, res.state.entered_at + CFG.staging_motion_s) + 0.05
     r = step(plan, res.state, robots.observe(now, object_pose=drift, object_stamp=now), CFG)
@@ -377,9 +377,9 @@ def test_a_flat_grasp_waits_until_every_robot_presses_with_the_squeeze_force() -
 
 
 def test_the_lift_starts_from_where_the_end_effectors_hold_the_box() -> None:
-    # The demo's failure: at the lift the lidars see the box half hidden by the robots that
-    # grip it, and a fit 6 cm off and turned by 90 degrees put the lift's references (and the
-    # bases' targets) on the wrong faces. The pads are on the box: their poses place it.
+    # At the lift the lidars see the box half hidden by the robots that grip it, and a fit 6 cm
+    # off and turned by 90 degrees would put the lift's references (and the bases' targets) on
+    # the wrong faces. The pads are on the box: their poses place it.
     plan, robots, res = _pressing_on_the_faces()
     held = {r: robots.ee[r].copy() for r in plan.robots}
     wrong = plan.T_world_obj @ object_pose((0.06, 0.0, -0.01), np.pi / 2)
@@ -399,8 +399,8 @@ def _along(plan: CarryPlan, rid: str, d: float) -> np.ndarray:
 
 
 def test_a_flat_pair_is_judged_together_where_the_box_was_pushed_between_them() -> None:
-    # The demo's failure (seed 3): perception put the box 1.6 cm off and 2 cm too wide; d1 met
-    # its face 3.5 cm early and pushed the box onto d2's pads. Both press on the box, which sits
+    # Perception puts the box 1.6 cm off and 2 cm too wide; d1 meets its face 3.5 cm early and
+    # pushes the box onto d2's pads. Both press on the box, which sits
     # 3.5 cm from where it was seen: that is a grasp.
     plan, robots, res = _pressing_on_the_faces()
     d1, d2 = plan.robots
@@ -436,8 +436,8 @@ def test_a_flat_pair_that_is_not_on_the_box_does_not_lift(
 
 
 def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> None:
-    # The demo's failure (seed 1003): d1 pressed with 8.1 N, d2 with 20 N; the net 12 N pushed
-    # the box into d1 and the grasp gave way as the lift began.
+    # d1 presses with 8.1 N, d2 with 20 N: the net 12 N would push the box into d1 and the
+    # grasp would give way as the lift begins.
     plan, robots, res = _pressing_on_the_faces()
     d1 = plan.robots[0]
     robots.force[d1] = CFG.squeeze_min_force_n + 0.1
@@ -454,8 +454,8 @@ def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> No
 
 
 def test_a_flat_grasp_brings_both_pads_to_their_faces_on_one_timed_profile() -> None:
-    # The demo's failure (seed 1003): d2 reached its face 1.5 s before d1 and, pressing alone
-    # with 20 N, pushed the box 10 cm; the grasp gave way as the lift began.
+    # A robot that reaches its face 1.5 s before its partner and presses alone with 20 N pushes
+    # the box 10 cm, and the grasp gives way as the lift begins.
     _, _, res = _pressing_on_the_faces()
     assert res.state.phase == Phase.GRASP
     arrive = {g.arrive_at for g in res.goals.values()}
@@ -507,7 +507,7 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down(
     """Pads that slipped up the box's faces in the carry hold it higher than the grasp says:
     lowering it, the end effectors stop above their references (the floor stopped the box) and
     stay there; that is the box down, not a place that waits for its timeout. One robot's pads
-    may have slipped 5 cm and the other's 1 cm (seed 1001)."""
+    may have slipped 5 cm and the other's 1 cm."""
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
@@ -539,8 +539,8 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down(
 def test_a_box_down_is_seen_when_the_robots_progress_holds_the_reference_back() -> None:
     """The agents report the reference time they have reached; the time scaling leads it by at
     most ``max_lead_s``, which near the end of the lowering is less than ``touchdown_m`` of
-    height. A box whose pads slipped 3.4 cm (seed 1000: both ees stood still 1.5-2 cm above
-    references that went no lower) is down all the same, not a place that times out."""
+    height. A box whose pads slipped 3.4 cm (both ees standing still 1.5-2 cm above references
+    that go no lower) is down all the same, not a place that times out."""
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
