@@ -1,8 +1,8 @@
 """``comanip bench faults``: the fault matrix and its JSON summary.
 
 Every fault of :data:`lab.faults.FAULTS` at every phase group, each in a fresh
-:class:`lab.faults.FaultLab` (the fleet across network namespaces; see :mod:`lab.faults` for
-what each fault does and what is measured), then the malformed and unauthorized input from the
+:class:`lab.faults.FaultLab` (``--one-lab``: all in one), the fleet across network namespaces
+(:mod:`lab.faults` says what each fault does and what is measured), then the malformed and unauthorized input from the
 same payload generators and security setup as the fuzz and security tests
 (:mod:`bench.fault_input`). Writes ``faults.json`` to the work directory and returns the summary.
 """
