@@ -24,6 +24,7 @@ from common.robot import load_robot
 from common.se3 import pose_from_xyzquat, pose_to_xyzquat
 from lab.loopback import Fleet
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
+from tests.until import poll_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -167,13 +168,14 @@ def test_crossing_base_goals_keep_clearance_and_plans_react(fleet):
             )
             s2 = state(fleet, "d2")
     gaps = []
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
+
+    def crossed() -> bool:
         a, b = state(fleet, "d1"), state(fleet, "d2")
         gaps.append(footprint_gap(a.q, b.q))
-        if a.goal_reached and b.goal_reached:
-            break
-        time.sleep(0.02)
+        return a.goal_reached and b.goal_reached
+
+    # The gap is sampled at up to 50 Hz on the way (poll_s), the states arrive at 100 Hz.
+    poll_until(crossed, 90, poll_s=0.02)
     t_done = time.monotonic()
     for rid, g in (("d1", g1), ("d2", g2)):
         st = state(fleet, rid)
@@ -221,14 +223,17 @@ def test_peer_plan_change_is_seen_within_two_cycles(fleet):
             before = [m.stamp for t, m in fleet.samples[fleet.keys.robot_state("d1")] if t <= t_a]
         s_pub = max([plan_a.stamp, *before[-1:]])
         seen: list[Plan] = []
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and len(seen) < 4:
+
+        def four_seen(s_pub: float = s_pub) -> bool:
+            nonlocal seen
             with fleet.cond:
                 seen = sorted(
                     (m for _, m in fleet.samples[fleet.keys.robot_plan("d2")] if m.stamp >= s_pub),
                     key=lambda m: m.plan_id,
                 )
-            time.sleep(0.01)
+            return len(seen) >= 4
+
+        poll_until(four_seen, 5)
         ok = any(m.peer_plans.get("d1", -1) >= plan_a.plan_id for m in seen[:2])
         # For a failure: A's plan id, its publication after its stamp [ms of sim time]; each of
         # B's plans as (begun after A's publication [ms], B's plan id, the plan of A it lists).

@@ -15,6 +15,7 @@ from common.se3 import planar_pose, pose_to_xyzquat
 from coordinator.grasps import plan_grasps
 from lab.loopback import Fleet
 from sim.world_config import BoxConfig, Pose2D, RobotConfig, WorldConfig
+from tests.until import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -175,11 +176,15 @@ def test_two_agents_squeeze_lift_and_hold_the_box_by_force(fleet):
     lifted = _box_z(f) - z0
     zs = []
     end = times[-1] + 4.0
-    while True:
+
+    def held_until_end() -> bool:
+        """The box's height at the next sim clock tick, and whether the hold is over."""
         _, c = f.wait_for(f.keys.sim_clock, lambda m: True, 15, after=time.monotonic())
         zs.append(_box_z(f) - z0)
-        if c.stamp > end:
-            break
+        return c.stamp > end
+
+    # 4 s of sim time at half real time; every poll waits for the next tick.
+    wait_until(held_until_end, 60, f"the sim clock past {end:.1f} s", poll_s=0.0)
     print(
         f"lifted {lifted * 100:.1f} cm, then over 4 s held between {min(zs) * 100:.1f} and {max(zs) * 100:.1f} cm"
     )

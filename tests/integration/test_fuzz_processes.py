@@ -29,6 +29,7 @@ from common.messages import (
     TaskRequest,
 )
 from lab.loopback import Fleet
+from tests.until import poll_until, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 N = 1000
@@ -77,13 +78,12 @@ def blast(
             else:
                 f.put(key, p)
         sent = min(i + chunk, len(payloads))
-        deadline = time.monotonic() + 10.0
-        while (
-            counted is not None and counted() - start < 0.9 * sent and time.monotonic() < deadline
-        ):
-            time.sleep(0.02)
-        if counted is None:
-            time.sleep(0.02)
+        if counted is not None:
+            # Best effort: a receiver still behind after 10 s gets the next chunk all the same
+            # (the test's own assertions then say what it counted).
+            poll_until(lambda sent=sent: counted() - start >= 0.9 * sent, 10.0, poll_s=0.02)
+        else:
+            time.sleep(0.02)  # pacing the fuzzer: this receiver's count cannot be seen here
 
 
 TARGETS = [
@@ -134,12 +134,13 @@ def test_malformed_payloads_are_rejected_and_change_nothing(fleet, name, key_of,
             after=t0,
         )
     if name in ("peer plan", "peer state", "detections", "clock", "tasks"):
-        deadline = time.monotonic() + 30
-        while coordinator_rejected(f) < coord_before + 0.9 * N:
-            assert time.monotonic() < deadline, (
-                f"coordinator counted {coordinator_rejected(f) - coord_before} of {N}"
-            )
-            time.sleep(0.5)
+        wait_until(
+            lambda: coordinator_rejected(f) >= coord_before + 0.9 * N,
+            30,
+            f"the coordinator to count 90 % of {N} rejects",
+            poll_s=0.5,
+            show=lambda: f"coordinator counted {coordinator_rejected(f) - coord_before} of {N}",
+        )
     tasks_after = f.query(f.keys.coordinator_tasks, TaskRequest(op="list"), TaskReply)
     assert [t.task_id for t in tasks_after.tasks] == [t.task_id for t in tasks_before.tasks]
 
@@ -160,13 +161,13 @@ def test_stale_and_future_stamps_are_rejected(fleet):
 def test_nothing_valid_was_lost(fleet):
     """After all of it, a valid goal still works."""
     f = fleet
-    s = agent_state(f)
     from common.messages import GoalReply
 
     # The blasts above filled the goal queryable's rate limit (a one-second window): a valid
     # goal goes through once the window has passed.
-    deadline = time.monotonic() + 10.0
-    while True:
+    replies: list[GoalReply] = []
+
+    def answered() -> bool:
         s = agent_state(f)
         reply = f.query(
             f.keys.robot_goal("d1"),
@@ -179,8 +180,10 @@ def test_nothing_valid_was_lost(fleet):
             GoalReply,
         )
         assert isinstance(reply, GoalReply)
-        if reply.accepted or "rate-limited" not in reply.reason or time.monotonic() > deadline:
-            break
-        time.sleep(0.5)
+        replies.append(reply)
+        return reply.accepted or "rate-limited" not in reply.reason
+
+    poll_until(answered, 10.0, poll_s=0.5)
+    reply = replies[-1]
     assert reply.accepted, reply
     f.wait_for(f.keys.robot_state("d1"), lambda m: m.goal_id == "after" and m.goal_reached, 60)

@@ -43,10 +43,12 @@ def _scatter(world: SimWorld, rng: np.random.Generator, spacing_m: float) -> Non
     placed: list[np.ndarray] = []
     for rid in world.robot_ids:
         r = world._robot(rid)
-        while True:
+        for _ in range(10_000):
             xy = rng.uniform(-half, half, 2)
             if all(np.linalg.norm(xy - p) >= spacing_m for p in placed):
                 break
+        else:
+            raise AssertionError(f"no place for {rid} {spacing_m} m from the others: {placed}")
         placed.append(xy)
         d.qpos[r.qadr_base] = [xy[0], xy[1], rng.uniform(-math.pi, math.pi)]
         if r.has_arm:

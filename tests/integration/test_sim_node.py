@@ -7,8 +7,7 @@ import signal
 import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -21,18 +20,10 @@ from common.zenoh_config import ZenohSettings, loopback_pair
 from sim.node import NodeStats, SimNode
 from sim.world import SimWorld
 from sim.world_config import ArenaConfig, BoxConfig, LidarConfig, Pose2D, RobotConfig, WorldConfig
+from tests.until import wait_until
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 15.0, what: str = "condition") -> None:
-    ev = threading.Event()
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        ev.wait(0.01)
 
 
 def small_world() -> WorldConfig:
@@ -104,18 +95,18 @@ def test_a_command_round_trips_into_motion(sim: tuple[RunningNode, ZenohSettings
             ),
         )
         pub = session.declare_publisher(keys.sim_cmd("d3"))
-        wait_for(lambda: "d3" in latest, what="d3's joint_state")
+        wait_until(lambda: "d3" in latest, 15, "d3's joint_state")
         x0 = latest["d3"].q[0]
 
         def moving() -> bool:
             pub.put(encode(Command(robot_id="d3", base_twist=np.array([0.6, 0.0, 0.0]))))
             return latest["d3"].base_twist[0] > 0.5
 
-        wait_for(moving, what="d3 moving at 0.5 m/s")
+        wait_until(moving, 15, "d3 moving at 0.5 m/s")
         assert latest["d3"].q[0] > x0
-        wait_for(lambda: got["scan"] > 0 and got["clock"] > 0, what="scan and clock")
+        wait_until(lambda: got["scan"] > 0 and got["clock"] > 0, 15, "scan and clock")
         # No more commands: the 0.25 s timeout stops the base.
-        wait_for(lambda: abs(latest["d3"].base_twist[0]) < 0.01, what="the timeout to stop d3")
+        wait_until(lambda: abs(latest["d3"].base_twist[0]) < 0.01, 15, "the timeout to stop d3")
     assert running.node.stats.commands > 0
 
 
@@ -129,7 +120,7 @@ def test_malformed_commands_are_counted_and_dropped(sim: tuple[RunningNode, Zeno
             lambda s: stamps.append(decode(JointState, s.payload.to_bytes()).stamp),
         )
         pub = session.declare_publisher(keys.sim_cmd("d1"))
-        wait_for(lambda: len(stamps) > 0, what="d1's joint_state")
+        wait_until(lambda: len(stamps) > 0, 15, "d1's joint_state")
         bad = [
             b"\xc1 not msgpack",
             encode(Command(robot_id="d3", base_twist=np.zeros(3))),  # another robot's command
@@ -145,13 +136,13 @@ def test_malformed_commands_are_counted_and_dropped(sim: tuple[RunningNode, Zeno
         session.put(
             keys.sim_cmd("nobody"), encode(Command(robot_id="nobody", base_twist=np.zeros(3)))
         )
-        wait_for(lambda: running.node.rejects.total >= 5, what="5 rejects")
+        wait_until(lambda: running.node.rejects.total >= 5, 15, "5 rejects")
         reasons = running.node.rejects.by_reason()
         assert reasons.get("not_msgpack") == 1
         assert reasons.get("does_not_fit") == 3
         assert reasons.get("unknown_robot") == 1
         n = len(stamps)
-        wait_for(lambda: len(stamps) > n + 10, what="joint states after the rejects")
+        wait_until(lambda: len(stamps) > n + 10, 15, "joint states after the rejects")
     assert running.thread.is_alive()
     assert running.node.stats.commands == 0
 
