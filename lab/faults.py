@@ -188,11 +188,10 @@ class FaultLab:
         """Peers with multicast scouting, each listening on its lab address. An agent also
         names its driver's endpoint (the simulator's), as a robot's agent knows its own driver:
         Zenoh redials a named endpoint after a partition, where a peer mesh found by scouting
-        alone can take tens of seconds to re-form every pair. (Agents naming the coordinator
-        too did not help: a fresh-clone CI run failed with it as without, the coordinator never
-        seeing the robot again; an agent redials a named endpoint the moment a link expires,
-        while its session with that peer can still be open, and the new link then merges into
-        the old session, as in eclipse-zenoh/zenoh#2806.)"""
+        alone can take tens of seconds to re-form every pair. Agents do not name the
+        coordinator: a named endpoint is redialled the moment a link expires, while the session
+        with that peer can still be open, and the new link can then merge into the old session
+        (eclipse-zenoh/zenoh#2806)."""
         ip = self.net.hosts[host].ip
         args = [
             "--fleet-name",
@@ -207,9 +206,8 @@ class FaultLab:
         elif host == "obs":
             # The observer is the measuring instrument: it names every host, so that what it
             # records after a partition heals is when the robot is reachable again, not when
-            # scouting happens to re-form the observer's own pair (a fresh-clone CI run once
-            # had the coordinator see d1 back and resume the task while the observer still had
-            # no link to d1 30 s after healing).
+            # scouting happens to re-form the observer's own pair, which can lag the
+            # coordinator's by tens of seconds.
             args += [
                 a
                 for h, spec in self.net.hosts.items()

@@ -26,8 +26,8 @@ class Fleet:
     def __init__(self, tmp: Path, fleet: str = "test", observe: tuple[str, ...] = ("**",)) -> None:
         """``observe``: the key expressions, under the fleet's root, whose samples this observer
         records (everything by default). A benchmark names only what it measures: this process
-        is also the router, and decoding every joint state, command and lidar sweep took 30 %
-        of one of the machine's two cores from the agents it measures."""
+        is also the router, and decoding every joint state, command and lidar sweep costs a
+        large share of a core that the agents it measures need."""
         self.tmp = tmp
         self.observe = observe
         port = free_tcp_port()
@@ -47,7 +47,7 @@ class Fleet:
         self.session: Any = None
         # Samples are decoded off Zenoh's threads: this process is the router, and a callback
         # that decodes (a scan is thousands of points) under a GIL the test's own thread holds
-        # stalls the links it routes; the agents then went seconds without a driver state.
+        # stalls the links it routes, and the agents go without driver states.
         self._inbox: queue.SimpleQueue[tuple[str, float, bytes] | None] = queue.SimpleQueue()
         self._decoder: threading.Thread | None = None
 
