@@ -33,23 +33,24 @@ def test_linearization_matches_finite_differences(name: str) -> None:
     U = rng.normal(size=(4, dyn.nu))
     dt = 0.05
     A, B = dyn.linearize(Q, U, dt)
+
+    def step(Qs: np.ndarray, Us: np.ndarray) -> np.ndarray:
+        return oracle.step_batch(dyn, Qs, Us, dt)
+
     eps = 1e-7
     for i in range(robot.nq):
         d = np.zeros_like(Q)
         d[:, i] = eps
-        fd = (oracle.step_batch(dyn, Q + d, U, dt) - oracle.step_batch(dyn, Q - d, U, dt)) / (
-            2 * eps
-        )
+        fd = (step(Q + d, U) - step(Q - d, U)) / (2 * eps)
         np.testing.assert_allclose(A[:, :, i], fd, atol=1e-8)
     for i in range(dyn.nu):
         d = np.zeros_like(U)
         d[:, i] = eps
-        fd = (oracle.step_batch(dyn, Q, U + d, dt) - oracle.step_batch(dyn, Q, U - d, dt)) / (
-            2 * eps
-        )
+        fd = (step(Q, U + d) - step(Q, U - d)) / (2 * eps)
         np.testing.assert_allclose(B[:, :, i], fd, atol=1e-8)
+    # The compiled step is the oracle's.
     for k in range(4):
-        np.testing.assert_allclose(dyn.step(Q[k], U[k], dt), oracle.step_batch(dyn, Q, U, dt)[k])
+        np.testing.assert_allclose(dyn.step(Q[k], U[k], dt), step(Q, U)[k])
 
 
 def test_midpoint_step_is_exact_for_a_constant_turn() -> None:
