@@ -3,22 +3,32 @@ processes on a loopback router (multicast off), the task submitted through the u
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from comanip.demo import resolve_rate
+from comanip.report import MIN_LIFT_M
 from comanip.scenario import Scenario, world_for
 from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
+from coordinator.phases import PhaseConfig
 from lab.loopback import Fleet
+from tests.until import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# The demo test's timeout [s]: about 110 s on a loaded two-core machine, but above its own
+# bounds (the demo's task limit, 320 s of wall time at --rate auto, 0.5 there; 400 s for the
+# whole run, then 60 s to stop), so that they fail first and say why.
+DEMO_TIMEOUT_S = 600
 
 ROBOTS = ("d1", "d2", "d3", "d4")
 SCENARIO = Scenario(
@@ -46,16 +56,23 @@ def start_fleet(
     f.wait_alive(
         {f.keys.robot_alive(r) for r in ROBOTS} | {f.keys.sim_alive, f.keys.coordinator_alive}, 120
     )
-    deadline = time.monotonic() + 60
-    while True:
+    replies: list[TaskReply] = []
+
+    def sees_the_fleet() -> bool:
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="fleet"), TaskReply)
         assert isinstance(reply, TaskReply)
-        if sum(1 for e in reply.fleet if e.alive and e.variant and e.mode != "fault") == len(
-            ROBOTS
-        ):
-            return wf
-        assert time.monotonic() < deadline, f"coordinator does not see the fleet: {reply.fleet}"
-        time.sleep(0.2)
+        replies.append(reply)
+        up = sum(1 for e in reply.fleet if e.alive and e.variant and e.mode != "fault")
+        return up == len(ROBOTS)
+
+    wait_until(
+        sees_the_fleet,
+        60,
+        "the coordinator to see the fleet",
+        poll_s=0.2,
+        show=lambda: replies[-1].fleet,
+    )
+    return wf
 
 
 def start_coordinator(f: Fleet, tmp: Path, oracle: bool = False) -> None:
@@ -90,12 +107,24 @@ def wait_event(f: Fleet, task_id: str, pred, timeout_s: float, after: float = 0.
     return ev
 
 
+def wait_under_way(f: Fleet, rid: str, after: float, timeout_s: float = 30.0) -> None:
+    """Until ``rid`` moves on a goal it got after monotonic time ``after`` (its approach)."""
+    f.wait_for(
+        f.keys.robot_state(rid),
+        lambda m: m.mode == "moving" and bool(m.goal_id) and not m.goal_reached,
+        timeout_s,
+        after=after,
+    )
+
+
 def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
     with Fleet(tmp_path) as f:
         start_fleet(f, tmp_path)
         tid = submit(f)
-        wait_event(f, tid, lambda m: m.kind == "assigned", 60)
-        time.sleep(1.0)
+        t_assigned, _ = f.wait_for(
+            f.keys.task_events(tid), lambda m: isinstance(m, TaskEvent) and m.kind == "assigned", 60
+        )
+        wait_under_way(f, "d1", t_assigned)
         # The time first: the coordinator may hold the task before kill() has reaped the process.
         t_kill = time.monotonic()
         f.procs["agent-d1"].kill()
@@ -144,8 +173,10 @@ def test_coordinator_killed_and_restarted_resumes_the_task(tmp_path):
     with Fleet(tmp_path) as f:
         start_fleet(f, tmp_path)
         tid = submit(f)
-        wait_event(f, tid, lambda m: m.kind == "assigned", 60)
-        time.sleep(2.0)
+        t_assigned, _ = f.wait_for(
+            f.keys.task_events(tid), lambda m: isinstance(m, TaskEvent) and m.kind == "assigned", 60
+        )
+        wait_under_way(f, "d1", t_assigned)
         f.procs["coordinator"].kill()
         # The old coordinator's token goes with its session; only then is "alive" the new one.
         f.wait_gone({f.keys.coordinator_alive})
@@ -196,14 +227,29 @@ def test_cli_rejects_what_cannot_be_done(tmp_path):
         assert end.kind == "failed" and "not clear" in end.detail and "d4" in end.detail, end.detail
 
 
+@contextlib.contextmanager
+def demo(*args: str, **popen: Any) -> Iterator[subprocess.Popen[str]]:
+    """``comanip demo <args>`` as a child process, told to stop with SIGTERM on the way out if it
+    still runs (a test that failed or timed out): the demo then stops its fleet. A SIGKILL
+    would leave the fleet running, its processes in sessions of their own."""
+    proc = subprocess.Popen([sys.executable, "-m", "comanip", "demo", *args], text=True, **popen)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+
+
+@pytest.mark.timeout(DEMO_TIMEOUT_S)
 def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
-    p = subprocess.run(
-        [sys.executable, "-m", "comanip", "demo", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=400,
-    )
-    result = json.loads(p.stdout.strip().splitlines()[-1])
+    with demo("--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE) as p:
+        stdout, stderr = p.communicate(timeout=400)
+    result = json.loads(stdout.strip().splitlines()[-1])
     for key in (
         "success",
         "failure_reason",
@@ -218,7 +264,14 @@ def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     ):
         assert key in result, key
     assert (p.returncode == 0) == bool(result["success"])
-    assert result["success"] or result["failure_reason"]
+    # The default carry succeeds, with the box placed within the coordinator's tolerances (the
+    # simulator's ground truth), lifted on the way and the grasp held.
+    assert result["success"], (result["failure_reason"], stderr[-3000:])
+    cfg = PhaseConfig()
+    assert result["box_final_error_m"] <= cfg.goal_tolerance_m, result
+    assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
+    assert result["box_max_lift_m"] >= MIN_LIFT_M, result
+    assert result["max_grasp_stretch_m"] <= cfg.max_stretch_m, result
     report = Path(result["report_dir"])
     for name in ("metrics.json", "events.json", "progress.json", "topdown.png", "world.yaml"):
         assert (report / name).is_file(), name
@@ -232,28 +285,38 @@ def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     assert left.stdout.strip() == "", f"processes left behind: {left.stdout}"
 
 
+def wait_fleet_up(runs: Path, timeout_s: float = 90.0) -> None:
+    """Until the coordinator of the demo writing under ``runs`` has seen every robot join."""
+
+    def up() -> bool:
+        logs = list(runs.glob("*/logs/coordinator.log"))
+        text = logs[0].read_text(errors="replace") if logs else ""
+        return all(f"robot {r} joined" in text for r in ROBOTS)
+
+    wait_until(up, timeout_s, f"the demo's fleet up (its coordinator's log in {runs})", poll_s=0.2)
+
+
 def test_a_demo_stopped_by_sigterm_or_sigint_leaves_nothing_behind(tmp_path):
     # Killed with SIGTERM, a benchmark once SIGKILLed its demo and left a whole fleet running
     # (the demo, started as a shell's background job, had SIGINT ignored).
     for sig in (signal.SIGTERM, signal.SIGINT):
         runs = tmp_path / sig.name
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "comanip", "demo", "--json", "--runs-dir", str(runs)],
+        with demo(
+            "--json",
+            "--runs-dir",
+            str(runs),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
-            text=True,
             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
-        )
-        deadline = time.monotonic() + 60
-        while not list(runs.glob("*/logs/coordinator.log")) and time.monotonic() < deadline:
-            time.sleep(0.5)
-        time.sleep(3.0)  # the fleet starting up
-        world = next(runs.glob("*/world.yaml"))
-        assert subprocess.run(
-            ["pgrep", "-f", str(world)], capture_output=True, text=True
-        ).stdout.strip()
-        proc.send_signal(sig)
-        out, _ = proc.communicate(timeout=60)
+        ) as proc:
+            # The whole fleet up: the coordinator has seen every robot join.
+            wait_fleet_up(runs)
+            world = next(runs.glob("*/world.yaml"))
+            assert subprocess.run(
+                ["pgrep", "-f", str(world)], capture_output=True, text=True
+            ).stdout.strip()
+            proc.send_signal(sig)
+            out, _ = proc.communicate(timeout=60)
         assert proc.returncode != 0
         assert json.loads(out.strip().splitlines()[-1])["failure_reason"] == "interrupted"
         left = subprocess.run(["pgrep", "-f", str(world)], capture_output=True, text=True)
