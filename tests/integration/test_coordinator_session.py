@@ -15,6 +15,7 @@ import zenoh
 
 from common.messages import RobotState, TaskReply, TaskRequest, encode
 from lab.loopback import Fleet
+from tests.until import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -25,13 +26,16 @@ def _log(path) -> str:
 
 def _wait_log(path, text: str, timeout_s: float, after: int = 0) -> int:
     """The position of ``text`` in the log after ``after`` characters, waiting for it."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        i = _log(path).find(text, after)
-        if i >= 0:
-            return i
-        time.sleep(0.05)
-    raise AssertionError(f"{text!r} not in {path} within {timeout_s} s:\n{_log(path)[-3000:]}")
+    return (
+        wait_until(
+            lambda: _log(path).find(text, after) + 1,
+            timeout_s,
+            repr(text),
+            poll_s=0.05,
+            show=lambda: f"{path}:\n{_log(path)[-3000:]}",
+        )
+        - 1
+    )
 
 
 def test_a_robot_heard_with_its_liveliness_withdrawn_makes_the_coordinator_reopen_its_session(
@@ -79,13 +83,16 @@ def test_a_robot_heard_with_its_liveliness_withdrawn_makes_the_coordinator_reope
             t_reopen = time.monotonic()
             assert t_reopen - t_pub >= 4.5, "reopened before the split was established"
             # Its token went and came back: a new session, seen by every peer.
-            deadline = time.monotonic() + 10
-            while not (
-                any(not up for t, up in seen if t >= t_pub)
-                and any(up for t, up in seen if t >= t_pub)
-            ):
-                assert time.monotonic() < deadline, seen
-                time.sleep(0.05)
+            wait_until(
+                lambda: (
+                    any(not up for t, up in seen if t >= t_pub)
+                    and any(up for t, up in seen if t >= t_pub)
+                ),
+                10,
+                "the coordinator's token to go and come back",
+                poll_s=0.05,
+                show=lambda: seen,
+            )
             # The new session serves requests and sees the robot when its token is back.
             reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="list"), TaskReply)
             assert isinstance(reply, TaskReply) and reply.ok, reply
@@ -93,7 +100,7 @@ def test_a_robot_heard_with_its_liveliness_withdrawn_makes_the_coordinator_reope
             f.wait_alive({f.keys.robot_alive("d1")}, 10)
             _wait_log(log, "robot d1 joined", 10, after=reopened)
             # Once is enough: the robot is alive, nothing more to heal.
-            time.sleep(6.0)
+            time.sleep(6.0)  # longer than the 5 s split threshold: shows no second reopen
             assert _log(log).count("Reopening this coordinator's session") == 1
             assert coord.alive()
         finally:

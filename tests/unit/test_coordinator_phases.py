@@ -29,6 +29,7 @@ from coordinator.phases import (
     start_task,
     step,
 )
+from tests.until import run_until
 
 CFG = PhaseConfig()
 ROBOTS = ("d1", "d2")
@@ -104,6 +105,19 @@ def _run(
     return res, phases
 
 
+def _run_to(plan: CarryPlan, robots: FakeRobots, res: StepResult, phase: Phase) -> StepResult:
+    """Step in 0.1 s windows until the task is in ``phase``; a task stuck short of it (held,
+    failed) fails the test with its phase and reason instead of looping."""
+    return run_until(
+        lambda r: _run(plan, robots, r, until=r.state.entered_at + 0.1)[0],
+        res,
+        lambda r: r.state.phase == phase,
+        max_steps=2000,
+        what=phase.value,
+        show=lambda r: (r.state.phase, r.criterion.detail),
+    )
+
+
 @pytest.mark.parametrize("strategy", ["flat", "two-finger"])
 def test_full_carry_runs_every_phase_in_order(strategy: str) -> None:
     plan = _plan(strategy)
@@ -131,7 +145,7 @@ def test_two_finger_grasp_needs_the_squeeze_confirmed() -> None:
         robots.apply(res.goals)
         now += 0.05
         res = step(plan, res.state, robots.observe(now), CFG)
-        assert now < 10.0
+        assert now < 10.0, f"grippers not closing; last {res.state.phase}: {res.criterion.detail}"
     grip = res.goals["d1"].gripper
     assert grip is not None and grip.mode == "force" and grip.value == CFG.grip_force
     # The fingers closed on nothing (fully closed, no effort): the squeeze is not confirmed.
@@ -203,8 +217,7 @@ def test_a_stretching_grasp_fails_the_carry() -> None:
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     res, _ = _run(plan, robots, res, until=20.0)
     assert res.state.phase not in (Phase.FAILED, Phase.HELD)
-    while res.state.phase != Phase.CARRY:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.CARRY)
     robots.lag["d2"] = np.array([0.05, 0.0, 0.0])
     res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
     assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
@@ -214,8 +227,7 @@ def test_a_robot_unheard_with_the_box_lifted_holds_rather_than_fails() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.LIFT:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.LIFT)
     t = res.state.entered_at + 0.5
     obs = robots.observe(t)
     # d1 was last heard 0.35 s ago, where it stood; d2 has moved on: a stale "stretch".
@@ -234,8 +246,7 @@ def test_tau_waits_for_a_lagging_robot() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.LIFT:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.LIFT)
     robots.lag["d1"] = np.array([0.0, 0.0, -0.035])  # across the span: no stretch, slower
     tau0, t0 = res.state.tau, res.state.entered_at
     res, _ = _run(plan, robots, res, until=t0 + 1.0)
@@ -319,6 +330,7 @@ def test_a_perceived_drift_in_the_pre_grasp_does_not_move_the_pre_grasps() -> No
         robots.apply(res.goals)
         now += 0.05
         res = step(plan, res.state, robots.observe(now), CFG)
+        assert now < 60.0, f"pre-grasp not reached; last {res.state.phase}: {res.criterion.detail}"
     robots.apply(res.goals)  # every robot at its pre-grasp
     # The arms at the faces pull the lidars' view 2.5 cm off the box.
     drift = res.state.T_world_obj @ object_pose((0.0, 0.025, 0.0), 0.0)
@@ -332,8 +344,7 @@ def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.LIFT:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.LIFT)
     # Pressing on the faces, with the squeeze the robots settled at.
     assert res.goals["d1"].ee_force_n == res.state.squeeze_n == CFG.squeeze_force_n
     res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
@@ -356,8 +367,7 @@ def _pressing_on_the_faces() -> tuple[CarryPlan, FakeRobots, StepResult]:
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.GRASP:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.GRASP)
     robots.apply(res.goals)
     return plan, robots, res
 
@@ -467,8 +477,7 @@ def test_the_carry_ends_where_the_end_effectors_hold_the_box_not_where_a_lidar_f
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.CARRY:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.CARRY)
     # The robots holding the box hide most of it: the fused fit is 0.3 m off and stays fresh.
     off = object_pose((1.3, 0.2, 0.15), 0.0)
     now = res.state.entered_at
@@ -485,8 +494,7 @@ def test_silence_is_judged_against_the_newest_news_not_a_starved_observers_clock
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.LIFT:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.LIFT)
     t = res.state.entered_at + 0.5
     # The coordinator was itself starved: its clock ran 0.5 s past everything it has heard,
     # and both robots were heard until then.
@@ -511,8 +519,7 @@ def test_a_box_the_floor_stops_above_the_place_height_is_down(
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.PLACE:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.PLACE)
     floor = {
         r: float(robots.ee[r][2, 3]) - 0.1 + up
         for r, up in zip(plan.robots, slipped_m, strict=True)
@@ -544,8 +551,7 @@ def test_a_box_down_is_seen_when_the_robots_progress_holds_the_reference_back() 
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.PLACE:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.PLACE)
     traj = res.state.carry
     assert traj is not None
     place_z = traj.xyz_yaw(traj.duration_s)[2]
@@ -582,8 +588,7 @@ def test_a_box_still_lowered_by_one_robot_is_not_down() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    while res.state.phase != Phase.PLACE:
-        res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.1)
+    res = _run_to(plan, robots, res, Phase.PLACE)
     a, b = plan.robots
     stop_a = float(robots.ee[a][2, 3]) - 0.05
     now = res.state.entered_at
