@@ -150,10 +150,8 @@ class RobotView:
     robot_id: str
     alive: bool = False
     state: RobotState | None = None
-    plan: Plan | None = None
     #: The detections of its latest lidar sweep, in the order they came.
     detections: list[ObjectDetection] = field(default_factory=list)
-    lost_at: float | None = None  # when its liveliness was withdrawn [s]
 
 
 @dataclass
@@ -266,7 +264,6 @@ class TaskSupervisor:
     def on_liveliness(self, rid: str, alive: bool, now: float) -> Actions:
         e = self._robot(rid)
         e.alive = alive
-        e.lost_at = None if alive else now
         return Actions()
 
     def on_state(self, state: RobotState, now: float) -> Actions:
@@ -288,7 +285,6 @@ class TaskSupervisor:
 
     def on_plan(self, plan: Plan, now: float) -> Actions:
         """A robot's new Plan: re-time its task's approach when its ETA slips."""
-        self._robot(plan.robot_id).plan = plan
         out = Actions()
         for runner in list(self.runners.values()):
             st = runner.state
