@@ -236,6 +236,7 @@ class AgentSupervisor:
             self.goal, self.plan = None, None
             self._clear_fault(Fault.MPC)
             self.mpc_misses = 0
+            self._mpc_stamps.clear()  # the rate is measured on the new clock
             self._cold_start = True
         self.state = st
         self._clear_fault(Fault.DRIVER)
