@@ -352,9 +352,13 @@ def test_a_driver_clock_that_goes_back_drops_goal_plan_and_faults() -> None:
     assert sup.mode is RobotMode.IDLE and sup.goal is None and sup.plan is None
     assert sup.fault_reason == "" and sup.mpc_misses == 0
     assert sup.now == 0.2
-    # Goals are judged on the new clock, and the MPC starts cold.
-    assert isinstance(offer(sup, base_goal(0.2)), ActiveGoal)
+    # Goals are judged on the new clock, and the MPC starts cold, its rate measured afresh.
+    again = offer(sup, base_goal(0.2))
+    assert isinstance(again, ActiveGoal)
     assert sup.mpc_job().cold_start
+    for t in (0.2, 0.2 + PERIOD_S):
+        sup.on_plan(again, plan(t), state(t), 0.0, 0.002)
+    assert sup.mpc_rate_hz == pytest.approx(SETTINGS.mpc_rate_hz)
 
 
 def test_the_mpc_grid_keeps_its_period_and_runs_at_once_when_woken() -> None:
