@@ -190,7 +190,7 @@ def test_pads_stopped_short_by_a_nearer_face_press_once_the_profile_has_ended(
     controller: Controller,
 ) -> None:
     # The face is nearer than the box estimate put it: the pads stop on it short of their
-    # reference (seed 1016: 13 mm short, beyond the 12 mm at which a press engages).
+    # reference (13 mm short, beyond the 12 mm at which a press engages).
     q = home_configuration(ROBOT)
     u = np.zeros(ROBOT.nv)
 
