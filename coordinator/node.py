@@ -27,6 +27,7 @@ from common.keys import Keys
 from common.messages import (
     BidReply,
     Clock,
+    EventKind,
     GoalReply,
     MessageError,
     ObjectDetection,
@@ -336,7 +337,7 @@ class Coordinator:
                 pub.put(encode(msg))
             except Exception as exc:  # the session reopened under it: the store has the event
                 log.warning("task %s: event %s not published: %s", tid, msg.kind, exc)
-            if msg.kind != "progress":
+            if msg.kind != EventKind.PROGRESS:
                 log.info("task %s: %s %s %s", tid, msg.kind, msg.phase, msg.detail)
         for b in actions.bids:
             threading.Thread(target=self._collect_bids, args=(b,), name="bids", daemon=True).start()
