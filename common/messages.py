@@ -192,6 +192,10 @@ class Clock(Message):
     TYPE: ClassVar[str] = "clock"
     rate: Finite = 1.0  # achieved real-time factor over the last second
     paused: bool = False
+    # Sim time a paced simulator has dropped since it started [s]: behind its schedule by more
+    # than it may lag, it moves the schedule on instead of catching up (``sim.node.pace``), so
+    # the sim clock ran this much less than wall time x rate.
+    dropped_s: Finite = 0.0
 
 
 class JointState(Message):

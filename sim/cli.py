@@ -91,12 +91,13 @@ def main(
     )
     stats = run_node(world, settings.to_config(), settings.keys, rate, stop, duration_s, viewer)
     log.warning(
-        "sim: stopped at t = %.2f s after %.1f s wall (rtf %.2f; %.1f s of wall time behind the "
-        "pace dropped, not caught up)",
+        "sim: stopped at t = %.2f s after %.1f s wall (rtf %.2f; %.3f s of wall time behind the "
+        "pace dropped, not caught up: %.3f s of sim time)",
         world.time,
         stats.wall_s,
         stats.rtf,
         stats.paced_drops_s,
+        stats.sim_dropped_s,
     )
     return 0
 

@@ -7,7 +7,7 @@ Keys (``common.keys.Keys``; rates are of sim time):
 * ``comanip/<fleet>/sim/robot/<id>/scan``: :class:`Scan`, each lidar sweep (10 Hz);
 * ``comanip/<fleet>/sim/robot/<id>/cmd``: :class:`Command`, subscribed (one wildcard subscriber);
 * ``comanip/<fleet>/sim/clock``: :class:`Clock`, ``clock_rate_hz`` (100 Hz), ``rate`` the
-  achieved real-time factor;
+  achieved real-time factor, ``dropped_s`` the sim time the paced loop has dropped so far;
 * ``comanip/<fleet>/sim/truth``: :class:`Truth`, ``truth_rate_hz`` (10 Hz), for reports and
   explicit ``--oracle`` use only;
 * ``comanip/<fleet>/sim/snapshot``: queryable, :class:`SnapshotRequest` -> :class:`SnapshotReply`
@@ -98,6 +98,9 @@ class NodeStats:
     sim_s: float = 0.0
     #: Wall time the paced loop fell behind its schedule and dropped (``pace``) [s].
     paced_drops_s: float = 0.0
+    #: The sim time that cost: ``paced_drops_s`` x rate, what the sim clock ran short of wall
+    #: time x rate [s] (``Clock.dropped_s``).
+    sim_dropped_s: float = 0.0
 
     @property
     def rtf(self) -> float:
@@ -216,6 +219,7 @@ class SimNode:
                 wait, drop = pace(w.time - t_sim0, now - t_wall0, self.rate)
                 t_wall0 += drop
                 self.stats.paced_drops_s += drop
+                self.stats.sim_dropped_s += drop * self.rate
                 if wait > 0:
                     stop.wait(wait)
         self.stats.wall_s = time.perf_counter() - t_start
@@ -235,7 +239,10 @@ class SimNode:
                 pub.put(encode(w.scan(rid)))
                 self.stats.scans += 1
         if steps % self._every_clock < w.control_every:
-            self._pub_clock.put(encode(Clock(stamp=w.time, rate=self._achieved_rate)))
+            clock = Clock(
+                stamp=w.time, rate=self._achieved_rate, dropped_s=self.stats.sim_dropped_s
+            )
+            self._pub_clock.put(encode(clock))
             self.stats.clocks += 1
         if steps % self._every_truth < w.control_every:
             self._pub_truth.put(encode(w.truth()))
