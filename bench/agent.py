@@ -84,6 +84,11 @@ def grid_slots_missed(stamps: list[float], period_s: float) -> int:
     return int(sum(max(0, round(g / period_s) - 1) for g in gaps))
 
 
+def _max_gap_ms(times: list[float]) -> float:
+    """The longest interval between consecutive ``times`` [s], in ms."""
+    return float(np.diff(np.sort(times)).max() * 1e3) if len(times) >= 2 else 0.0
+
+
 def _p5(xs: list[float]) -> float:
     return float(np.percentile(xs, 5)) if xs else 0.0
 
@@ -254,6 +259,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         sim_rtf = (last_clock.stamp - first_clock.stamp) / (last_t - first_t)
         rate_wall = windowed_rates_hz([t for t, _ in plans.values()])
         rate_sim = windowed_rates_hz([stamp for _, stamp in plans.values()])
+        gap_wall = _max_gap_ms([t for t, _ in plans.values()])
+        gap_sim = _max_gap_ms([stamp for _, stamp in plans.values()])
         missed = grid_slots_missed([stamp for _, stamp in plans.values()], 1.0 / TARGET_MPC_RATE_HZ)
         rtt = _rtt(f, args.rtt_samples)
         truth = f.wait_for(f.keys.sim_truth, lambda m: True, 10)[1]
@@ -284,6 +291,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "mpc_rate_hz_sim_min": round(min(rate_sim), 1) if rate_sim else 0.0,
         "mpc_plans": len(plans),
         "mpc_grid_slots_missed": missed,
+        "mpc_plan_gap_ms_max_wall": round(gap_wall, 1),
+        "mpc_plan_gap_ms_max_sim": round(gap_sim, 1),
         "mpc_rate_span_wall_s": round(span, 2),
         "mpc_rate_hz_reported": round(float(np.median(rates)) if rates else 0.0, 1),
         "sim_time_dropped_s": round(sim_dropped, 3),
