@@ -15,7 +15,8 @@ Keys (one JSON object):
     remaining ETA), and ``greedy_over_optimal_makespan`` (>= 1: how much later greedy finishes).
 
 More keys come from more sections: append a callable ``(args) -> dict`` to :data:`SECTIONS`
-(the live ``resync_ms_p50`` and ``arrival_spread_s`` need the running system).
+(the live ``resync_ms_p50`` and ``arrival_spread_s`` need the running system: see
+:func:`live_section`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ from coordinator.assignment import (
 )
 
 ASSIGNMENT_TARGET_MS = 100.0
+ARRIVAL_SPREAD_TARGET_S = 0.5
+RESYNC_TARGET_MS = 50.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -125,6 +128,58 @@ def greedy_assignment(robot_ids: Sequence[str], tasks: Sequence[GraspTask]) -> t
     return max(picked), float(sum(picked))
 
 
+# --- an independent exact check at scale ---------------------------------------------------
+
+
+def _kuhn_matches_all(allowed: np.ndarray) -> bool:
+    """Whether every slot (row) of the boolean (S, R) matrix gets a robot (column) of its own:
+    Kuhn's augmenting paths, written apart from :mod:`coordinator.assignment`."""
+    S, R = allowed.shape
+    owner = [-1] * R  # robot -> slot
+    adj = [np.flatnonzero(allowed[s]).tolist() for s in range(S)]
+
+    def augment(s: int, seen: list[bool]) -> bool:
+        for r in adj[s]:
+            if not seen[r]:
+                seen[r] = True
+                if owner[r] < 0 or augment(owner[r], seen):
+                    owner[r] = s
+                    return True
+        return False
+
+    return all(augment(s, [False] * R) for s in range(S))
+
+
+def exact_bottleneck_s(robot_ids: Sequence[str], tasks: Sequence[GraspTask]) -> float:
+    """The least makespan [s] over injective robot -> slot maps (each task's first candidate):
+    the smallest ETA threshold under which every slot can get a robot of its own (a search
+    over the sorted ETAs, each tried by :func:`_kuhn_matches_all`). inf when none exists."""
+    del robot_ids
+    E = np.hstack([t.candidate_eta_s[0] for t in tasks]).astype(float).T  # slots x robots
+    ok = np.isfinite(E) & (E >= 0)
+    values = np.unique(E[ok])
+    if values.size == 0 or not _kuhn_matches_all(ok):
+        return float(np.inf)
+    lo, hi = 0, values.size - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if _kuhn_matches_all(ok & (values[mid] >= E)):
+            hi = mid
+        else:
+            lo = mid + 1
+    return float(values[lo])
+
+
+def makespan_lower_bound_s(tasks: Sequence[GraspTask]) -> float:
+    """A bound no assignment beats [s]: every slot needs its nearest robot at the least, and the
+    S slots need S distinct robots, so the S-th smallest of the robots' best ETAs."""
+    E = np.hstack([t.candidate_eta_s[0] for t in tasks]).astype(float).T  # slots x robots
+    E = np.where(np.isfinite(E) & (E >= 0), E, np.inf)
+    per_slot = float(np.max(np.min(E, axis=1)))
+    per_robot = np.sort(np.min(E, axis=0))
+    return max(per_slot, float(per_robot[E.shape[0] - 1]))
+
+
 def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     """``fn(*args)`` and its wall time [ms]."""
     t0 = time.perf_counter()
@@ -179,7 +234,7 @@ def optimality_section(args: argparse.Namespace) -> dict[str, Any]:
 
 def scale_section(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(args.seed + 1)
-    exact_ms, greedy_ms, ratios = [], [], []
+    exact_ms, greedy_ms, ratios, gaps, bound_gaps = [], [], [], [], []
     for _ in range(args.repeats):
         robots, tasks = fleet_instance(rng, args.boxes, args.robots)
         exact, t_exact = _timed(_solve, assign_makespan, robots, tasks)
@@ -188,12 +243,22 @@ def scale_section(args: argparse.Namespace) -> dict[str, Any]:
         greedy_ms.append(t_greedy)
         if exact is not None and np.isfinite(greedy[0]):
             ratios.append(greedy[0] / exact.makespan_s)
+        if exact is not None:
+            best = exact_bottleneck_s(robots, tasks)
+            gaps.append(exact.makespan_s / best - 1.0)
+            bound_gaps.append(exact.makespan_s / makespan_lower_bound_s(tasks) - 1.0)
     key = f"{args.boxes}_boxes_{args.robots}_robots"
     med = statistics.median(exact_ms)
     out: dict[str, Any] = {
         f"assignment_ms_{args.robots}_robots": round(med, 3),
         f"greedy_ms_{args.robots}_robots": round(statistics.median(greedy_ms), 3),
         "greedy_over_optimal_makespan": round(statistics.median(ratios), 4) if ratios else None,
+        # Against an exact solver written apart (threshold search over augmenting-path
+        # matchings): the largest relative excess of assign_makespan's makespan, 0 = optimal on
+        # every repeat; and the excess over a simple lower bound (how tight that bound is).
+        f"optimality_gap_{args.robots}_robots": round(max(gaps), 6) if gaps else None,
+        f"lower_bound_gap_{args.robots}_robots": round(max(bound_gaps), 4) if bound_gaps else None,
+        f"optimality_checked_{args.robots}_robots": len(gaps),
         "assignment_scale": key,
         "assignment_target_ms": ASSIGNMENT_TARGET_MS,
     }
@@ -278,30 +343,147 @@ SECTIONS: list[Callable[[argparse.Namespace], dict[str, Any]]] = [
 ]
 
 
-def live_section(args: argparse.Namespace) -> dict[str, Any]:
-    """The slowed-robot scenario on the live system (simulator, four agents, coordinator as
-    processes): d1's base runs at half speed, the coordinator re-times the schedule from its
-    Plans, and both robots should still reach pre-grasp together.
+#: A tool has arrived at its pre-grasp once it is this close to it by the simulator's truth [m].
+ARRIVAL_TOLERANCE_M = 0.015
+#: How long to keep watching the truth after the coordinator's "arrived" event for a robot that
+#: has not yet arrived by it [s].
+ARRIVAL_GRACE_S = 15.0
 
-    ``resync_ms_p50``: from the coordinator receiving a slipping Plan to the re-timed goals
-    going out (the peer figure ``resync_observed_ms_p50`` is the same, seen by an observer on
-    the network: slipping Plan received -> replan event received). ``arrival_spread_s``: the
-    gap between the two robots' arrivals at pre-grasp."""
+
+def _interp_base(truth: Sequence[tuple[float, np.ndarray]], t: float) -> np.ndarray:
+    """The true base pose (x, y, yaw) at sim time ``t``, between the Truth samples around it."""
+    ts = np.array([s for s, _ in truth])
+    poses = np.array([p for _, p in truth])
+    yaw = np.unwrap(poses[:, 2])
+    return np.array(
+        [np.interp(t, ts, poses[:, 0]), np.interp(t, ts, poses[:, 1]), np.interp(t, ts, yaw)]
+    )
+
+
+def true_arrivals(
+    models: dict[str, Any],
+    targets: dict[str, np.ndarray],
+    truth: dict[str, list[tuple[float, np.ndarray]]],
+    joints: dict[str, list[tuple[float, np.ndarray]]],
+    tol_m: float = ARRIVAL_TOLERANCE_M,
+) -> dict[str, float]:
+    """Per robot, the first sim time [s] at which its tool (the model's FK of the true base pose,
+    interpolated from the simulator's Truth, with the arm joints of its JointState) comes within
+    ``tol_m`` of its pre-grasp position ``targets[rid]`` (3,). Robots that never do are left out."""
+    out: dict[str, float] = {}
+    for rid, target in targets.items():
+        tr = truth.get(rid, [])
+        if len(tr) < 2:
+            continue
+        for t, q in joints.get(rid, []):
+            if t < tr[0][0] or t > tr[-1][0]:
+                continue
+            qt = np.asarray(q, dtype=float).copy()
+            qt[:3] = _interp_base(tr, t)
+            p = models[rid].fk(qt)[:3, 3]
+            if float(np.linalg.norm(p - target)) <= tol_m:
+                out[rid] = t
+                break
+    return out
+
+
+def network_resync_ms(
+    replans: Sequence[tuple[float, dict[str, Any]]],
+    plans: Sequence[float],
+    goals: Sequence[tuple[float, str, Any]],
+    partners: Sequence[str],
+) -> list[float]:
+    """For each re-time that a Plan caused (``replans``: receive time and event data), the time
+    [ms] from the slowed robot's last Plan before the re-timed goals (``plans``: receive times)
+    to the last partner's re-timed goal arriving (``goals``: receive time, robot, Goal). A
+    re-timed goal is one whose ``arrive_at`` is the event's; all times at one observer."""
+    out = []
+    for _t_ev, data in replans:
+        arrive = data.get("arrive_at")
+        if arrive is None:
+            continue
+        matched = [(t, r) for t, r, g in goals if abs(float(g.arrive_at) - float(arrive)) < 1e-9]
+        if not matched or not {r for _, r in matched} >= set(partners):
+            continue
+        first = min(t for t, _ in matched)
+        last_partner = max(min(t for t, r in matched if r == p) for p in partners)
+        before = [tp for tp in plans if tp <= first]
+        if before:
+            out.append((last_partner - before[-1]) * 1e3)
+    return out
+
+
+def live_section(args: argparse.Namespace) -> dict[str, Any]:
+    """The slowed-robot scenario on the live system (simulator at real time, four agents and the
+    coordinator as processes on a loopback router): d1's base runs at ``--slow-scale`` of its
+    speed, the coordinator re-times the approach from d1's Plans, and d1 and d2 should still
+    reach their pre-grasps together.
+
+    Measured at the network and from the simulator's ground truth, by an observer in the router
+    process that records d1's Plans, the task's events, the simulator's Truth (10 Hz) and joint
+    states (100 Hz) of d1 and d2, and the goals (a queryable on every robot's goal key: a Zenoh
+    query reaches every matching queryable; this one never replies, the agents' do):
+
+    * ``arrival_spread_s``: the gap [s, sim time] between the two tools first coming within
+      ``arrival_tolerance_m`` of the pre-grasp the coordinator last sent each (its pre_grasp
+      goal), by the model's FK of the true base pose and the arm joints; ``arrival_spread_coordinator_s``
+      is the coordinator's own figure (its "arrived" event: a robot it has not noted is given
+      the event's time, so 0.0 can be an artefact);
+    * ``resync_ms_p50``: from d1's Plan reaching the observer to the partners' re-timed goals
+      (those with the re-time's ``arrive_at``) reaching it, the median over re-times; the Plan is
+      the last one from d1 before the first re-timed goal (d1 publishes one per replan, so a
+      re-time slower than a plan period would be under-counted by up to that period:
+      ``plan_period_ms_p50``); ``resync_compute_ms_p50`` is the coordinator timing itself,
+      from receiving that Plan to sending the goals."""
     if not args.live:
         return {}
     import tempfile
+    import threading
     from pathlib import Path
 
     from comanip.scenario import Scenario, world_for
-    from common.messages import TaskEvent, TaskOp, TaskReply, TaskRequest, TaskSpec
+    from common.messages import (
+        Goal,
+        JointState,
+        TaskEvent,
+        TaskOp,
+        TaskReply,
+        TaskRequest,
+        TaskSpec,
+        Truth,
+        decode,
+    )
+    from common.robot import load_robot
     from lab.loopback import Fleet
 
     scenario = Scenario()
     robots = ("d1", "d2", "d3", "d4")
+    world = world_for(scenario)
     tmp = Path(tempfile.mkdtemp(prefix="comanip-bench-coord-"))
     wf = tmp / "world.yaml"
-    wf.write_text(world_for(scenario).to_yaml())
-    with Fleet(tmp, fleet="benchcoord") as f:
+    wf.write_text(world.to_yaml())
+    conditions = {
+        "live_slowed_robot": "d1",
+        "live_slow_scale": args.slow_scale,
+        "live_sim_rate": 1.0,
+        "arrival_tolerance_m": ARRIVAL_TOLERANCE_M,
+    }
+    observe = ("robot/d1/plan", "task/*/events", "sim/truth", "sim/robot/*/joint_state")
+    goals: list[tuple[float, str, Goal]] = []
+    goals_lock = threading.Lock()
+    with Fleet(tmp, fleet="benchcoord", observe=observe) as f:
+        f.max_samples = 10**7  # the whole run: the first arrival can be minutes before the last
+
+        def on_goal(query: Any) -> None:  # records, never replies
+            t = time.monotonic()
+            try:
+                g = decode(Goal, query.payload.to_bytes())
+            except Exception:
+                return
+            with goals_lock:
+                goals.append((t, f.keys.robot_id_of(str(query.key_expr)), g))
+
+        goal_obs = f.session.declare_queryable(f.keys.all_robots("goal"), on_goal)
         f.start_sim(wf)
         for rid in robots:
             f.start_agent(
@@ -321,6 +503,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
                 break
             if time.monotonic() > deadline:
                 return {
+                    **conditions,
                     "arrival_spread_s": None,
                     "resync_ms_p50": None,
                     "live_error": "fleet not seen",
@@ -338,29 +521,99 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
                 key, lambda m: isinstance(m, TaskEvent) and m.kind in ("failed", "arrived"), 200
             )
         except AssertionError as exc:
-            return {"arrival_spread_s": None, "resync_ms_p50": None, "live_error": str(exc)[:200]}
+            return {
+                **conditions,
+                "arrival_spread_s": None,
+                "resync_ms_p50": None,
+                "live_error": str(exc)[:200],
+            }
+
+        def pre_grasps() -> dict[str, np.ndarray]:
+            with goals_lock:
+                return {
+                    r: np.asarray(g.ee_pose[:3], dtype=float)
+                    for _, r, g in goals
+                    if "-pre_grasp-" in g.goal_id and g.ee_pose.size == 7
+                }
+
+        def recorded() -> tuple[dict[str, Any], dict[str, Any]]:
+            with f.cond:
+                tr = [m for _, m in f.samples[f.keys.sim_truth] if isinstance(m, Truth)]
+                js = {
+                    r: [
+                        (m.stamp, m.q)
+                        for _, m in f.samples[f.keys.sim_joint_state(r)]
+                        if isinstance(m, JointState)
+                    ]
+                    for r in ("d1", "d2")
+                }
+            truth = {
+                r: [(m.stamp, np.asarray(m.robots[r], dtype=float)) for m in tr if r in m.robots]
+                for r in ("d1", "d2")
+            }
+            return truth, js
+
+        models = {
+            r.id: load_robot("dingo_gen3lite", mount=r.mount)
+            for r in world.robots
+            if r.id in ("d1", "d2")
+        }
+        arrivals: dict[str, float] = {}
+        watch_until = time.monotonic() + (
+            ARRIVAL_GRACE_S if isinstance(ev, TaskEvent) and ev.kind == "arrived" else 0.0
+        )
+        while True:
+            targets = pre_grasps()
+            truth, js = recorded()
+            arrivals = true_arrivals(models, targets, truth, js)
+            if (targets and set(arrivals) >= set(targets)) or time.monotonic() >= watch_until:
+                break
+            time.sleep(1.0)
+        goal_obs.undeclare()
         with f.cond:
             evs = list(f.samples[key])
-            plans = list(f.samples[f.keys.robot_plan("d1")])
-        replans = [
-            (t, m)
-            for t, m in evs
-            if isinstance(m, TaskEvent) and m.kind == "replan" and "resync_ms" in m.data
-        ]
-        observed = []
-        for t, _m in replans:
-            before = [tp for tp, _p in plans if tp <= t]
-            if before:
-                observed.append((t - before[-1]) * 1e3)
-    spread = ev.data.get("arrival_spread_s") if isinstance(ev, TaskEvent) else None
+            plans = [t for t, _ in f.samples[f.keys.robot_plan("d1")]]
+        with goals_lock:
+            seen_goals = list(goals)
+    replans = [
+        (t, m.data)
+        for t, m in evs
+        if isinstance(m, TaskEvent) and m.kind == "replan" and "resync_ms" in m.data
+    ]
+    partners = sorted({r for _, r, g in seen_goals if r != "d1" and g.goal_id.startswith(tid)})
+    resync = network_resync_ms(replans, plans, seen_goals, partners)
+    targets = pre_grasps()
+    spread = (
+        max(arrivals.values()) - min(arrivals.values())
+        if len(arrivals) >= 2 and set(arrivals) >= set(targets)
+        else None
+    )
+    coord = ev.data.get("arrival_spread_s") if isinstance(ev, TaskEvent) else None
+    periods = np.diff(plans) * 1e3 if len(plans) > 1 else np.zeros(0)
     return {
+        **conditions,
         "arrival_spread_s": round(float(spread), 3) if spread is not None else None,
-        "resync_ms_p50": round(statistics.median(m.data["resync_ms"] for _, m in replans), 3)
+        "arrival_robots": sorted(targets),
+        "arrival_missing": sorted(set(targets) - set(arrivals)),
+        # Sim times [s]: each robot's true arrival, and the arrival the schedule set.
+        **{f"arrival_{r}_s": round(t, 3) for r, t in sorted(arrivals.items())},
+        "arrival_scheduled_s": round(float(ev.data["arrive_at"]), 3)
+        if isinstance(ev, TaskEvent) and "arrive_at" in ev.data
+        else None,
+        "arrival_spread_coordinator_s": round(float(coord), 3) if coord is not None else None,
+        "resync_ms_p50": round(statistics.median(resync), 3) if resync else None,
+        "resync_partners": partners,
+        "resync_measured": len(resync),
+        "resync_compute_ms_p50": round(
+            statistics.median(float(d["resync_ms"]) for _, d in replans), 3
+        )
         if replans
         else None,
-        "resync_observed_ms_p50": round(statistics.median(observed), 3) if observed else None,
+        "plan_period_ms_p50": round(float(np.median(periods)), 2) if periods.size else None,
         "replans": len(replans),
         "live_outcome": ev.kind if isinstance(ev, TaskEvent) else None,
+        "arrival_target_s": ARRIVAL_SPREAD_TARGET_S,
+        "resync_target_ms": RESYNC_TARGET_MS,
     }
 
 
