@@ -193,11 +193,20 @@ def valid_message(cls: type[Message]) -> Message:
     return msg
 
 
-def valid_body(cls: type[Message]) -> dict[str, Any]:
-    """The msgpack map of a valid ``cls`` message, as it travels (with its ``type`` tag)."""
-    out = msgpack.unpackb(m.encode(valid_message(cls)), raw=False)
+def valid_body(cls: type[Message], base: Message | None = None) -> dict[str, Any]:
+    """The msgpack map of a valid ``cls`` message (``base``, else :func:`valid_message`), as it
+    travels (with its ``type`` tag)."""
+    out = msgpack.unpackb(m.encode(_base(cls, base)), raw=False)
     assert isinstance(out, dict)
     return out
+
+
+def _base(cls: type[Message], base: Message | None) -> Message:
+    if base is None:
+        return valid_message(cls)
+    if not isinstance(base, cls):
+        raise TypeError(f"base is a {type(base).__name__}, not the {cls.__name__} to mutate")
+    return base
 
 
 def _pack(obj: Any) -> bytes:
@@ -287,13 +296,13 @@ def random_msgpack() -> st.SearchStrategy[FuzzCase]:
     return _msgpack_values.map(lambda v: FuzzCase("random_msgpack", _pack(v)))
 
 
-def truncated(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
-    data = m.encode(valid_message(cls))
+def truncated(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
+    data = m.encode(_base(cls, base))
     return st.integers(0, len(data) - 1).map(lambda n: FuzzCase("truncated", data[:n]))
 
 
-def trailing(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
-    data = m.encode(valid_message(cls))
+def trailing(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
+    data = m.encode(_base(cls, base))
     return st.binary(min_size=1, max_size=32).map(lambda b: FuzzCase("trailing", data + b))
 
 
@@ -337,8 +346,8 @@ def _wrong_values(value: Any, none_ok: bool) -> st.SearchStrategy[Any]:
     return st.sampled_from(pool)
 
 
-def wrong_types(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
-    body = valid_body(cls)
+def wrong_types(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
+    body = valid_body(cls, base)
     names = sorted(k for k in body if k not in ("type", "schema"))
 
     @st.composite
@@ -350,8 +359,10 @@ def wrong_types(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     return build()
 
 
-def missing_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase] | None:
-    body = valid_body(cls)
+def missing_fields(
+    cls: type[Message], base: Message | None = None
+) -> st.SearchStrategy[FuzzCase] | None:
+    body = valid_body(cls, base)
     required = [info.alias or name for name, info in cls.model_fields.items() if info.is_required()]
     if not required:
         return None
@@ -364,8 +375,8 @@ def missing_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase] | None:
     return st.sampled_from(required).map(drop)
 
 
-def extra_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
-    body = valid_body(cls)
+def extra_fields(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
+    body = valid_body(cls, base)
     known = (
         set(body)
         | {info.alias or n for n, info in cls.model_fields.items()}
@@ -379,8 +390,8 @@ def extra_fields(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     )
 
 
-def wrong_schemas(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
-    body = valid_body(cls)
+def wrong_schemas(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
+    body = valid_body(cls, base)
     absent = object()
     values = st.integers(-(2**63), 2**64 - 1).filter(
         lambda v: v != SCHEMA_VERSION
@@ -399,8 +410,8 @@ def wrong_schemas(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     return values.map(build)
 
 
-def wrong_type_tags(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
-    body = valid_body(cls)
+def wrong_type_tags(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
+    body = valid_body(cls, base)
     absent = object()
     others = sorted(t for t in m.MESSAGE_TYPES if t != cls.TYPE)
     values = st.sampled_from(
@@ -421,9 +432,9 @@ def wrong_type_tags(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
 _NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf, -math.nan])
 
 
-def non_finite(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
+def non_finite(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
     """NaN or ±inf in one float of the body (anywhere), or in one element of a float array."""
-    body = valid_body(cls)
+    body = valid_body(cls, base)
     floats, arrays = _float_paths(body), _array_paths(body, float_only=True)
 
     @st.composite
@@ -447,10 +458,12 @@ def non_finite(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
     return build()
 
 
-def huge_arrays(cls: type[Message]) -> st.SearchStrategy[FuzzCase] | None:
+def huge_arrays(
+    cls: type[Message], base: Message | None = None
+) -> st.SearchStrategy[FuzzCase] | None:
     """An array that declares far more elements than allowed, or whose data does not fit its
     shape (too long, too short), or has a negative size."""
-    body = valid_body(cls)
+    body = valid_body(cls, base)
     arrays = _array_paths(body)
     if not arrays:
         return None
@@ -479,53 +492,48 @@ def huge_arrays(cls: type[Message]) -> st.SearchStrategy[FuzzCase] | None:
     return build()
 
 
-def oversized(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
+def oversized(cls: type[Message], base: Message | None = None) -> st.SearchStrategy[FuzzCase]:
     """A payload just over the size limit (its content is otherwise valid)."""
-    data = _pack(valid_body(cls))
+    data = _pack(valid_body(cls, base))
     pad = MAX_PAYLOAD_BYTES - len(data)
     # A few prebuilt ones: building 4 MiB for every example would dominate the run time.
     cases = [FuzzCase("oversized", data + b"\x00" * (pad + extra)) for extra in (1, 1000)]
     return st.sampled_from(cases)
 
 
-def malformed_payloads(cls: type[Message]) -> st.SearchStrategy[FuzzCase]:
-    """Every kind of malformed payload for ``cls``; each must be rejected by ``decode``."""
-    parts = [
-        random_bytes(),
-        random_msgpack(),
-        truncated(cls),
-        trailing(cls),
-        wrong_types(cls),
-        extra_fields(cls),
-        wrong_schemas(cls),
-        wrong_type_tags(cls),
-        non_finite(cls),
-    ]
-    for optional in (missing_fields(cls), huge_arrays(cls)):
-        if optional is not None:
-            parts.append(optional)
-    return st.one_of(*parts, oversized(cls))
-
-
-def kinds(cls: type[Message]) -> set[str]:
-    """The mutation kinds :func:`malformed_payloads` can produce for ``cls``."""
-    out = {
-        "random_bytes",
-        "random_msgpack",
-        "truncated",
-        "trailing",
-        "wrong_type",
-        "extra_field",
-        "wrong_schema",
-        "wrong_type_tag",
-        "non_finite",
-        "oversized",
+def strategies_by_kind(
+    cls: type[Message], base: Message | None = None
+) -> dict[str, st.SearchStrategy[FuzzCase]]:
+    """One strategy per mutation kind for ``cls``, each mutating ``base`` (a valid message of
+    ``cls``; :func:`valid_message` without it) where the kind starts from a valid message."""
+    out: dict[str, st.SearchStrategy[FuzzCase] | None] = {
+        "random_bytes": random_bytes(),
+        "random_msgpack": random_msgpack(),
+        "truncated": truncated(cls, base),
+        "trailing": trailing(cls, base),
+        "wrong_type": wrong_types(cls, base),
+        "missing_field": missing_fields(cls, base),
+        "extra_field": extra_fields(cls, base),
+        "wrong_schema": wrong_schemas(cls, base),
+        "wrong_type_tag": wrong_type_tags(cls, base),
+        "non_finite": non_finite(cls, base),
+        "huge_array": huge_arrays(cls, base),
+        "oversized": oversized(cls, base),
     }
-    if missing_fields(cls) is not None:
-        out.add("missing_field")
-    if huge_arrays(cls) is not None:
-        out.add("huge_array")
-    return out
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def malformed_payloads(
+    cls: type[Message], base: Message | None = None
+) -> st.SearchStrategy[FuzzCase]:
+    """Every kind of malformed payload for ``cls`` (mutations of ``base`` where a kind starts
+    from a valid message); each must be rejected by ``decode``."""
+    return st.one_of(*strategies_by_kind(cls, base).values())
+
+
+def kinds(cls: type[Message], base: Message | None = None) -> set[str]:
+    """The mutation kinds :func:`malformed_payloads` can produce for ``cls``."""
+    return set(strategies_by_kind(cls, base))
 
 
 def stamped_payloads(
