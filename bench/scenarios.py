@@ -5,6 +5,10 @@ pose, goal and start poses), each a full set of processes, and reports the succe
 median sim duration and the failure reasons. The named peer is the same scenarios run with the
 simulator's ground truth instead of perception (``--oracle``), on the first ``--peer-n`` seeds:
 the gap between the two is what perception costs.
+
+A demo that runs past ``--timeout-s`` is stopped and counts as a failure, at the limit in
+``median_wall_s`` (``timed_out`` says how many); ``failed_seeds`` lists each failed seed with its
+reason. The seeds, the limit and the options are in the output.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from collections import Counter
 from typing import Any
 
@@ -25,7 +30,18 @@ DEMO_TIMEOUT_S = 400.0
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n", type=int, default=20, help="number of random scenarios")
-    p.add_argument("--seed0", type=int, default=1000)
+    p.add_argument(
+        "--seed0",
+        type=int,
+        default=1000,
+        help="first seed; the demos run seeds seed0 .. seed0 + n - 1 (default 1000)",
+    )
+    p.add_argument(
+        "--timeout-s",
+        type=float,
+        default=DEMO_TIMEOUT_S,
+        help=f"one demo's wall-time limit [s]; a demo past it fails (default {DEMO_TIMEOUT_S:.0f})",
+    )
     p.add_argument(
         "--peer-n", type=int, default=5, help="scenarios also run with --oracle (0: none)"
     )
@@ -33,7 +49,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", default="auto", help="the demos' --rate (default auto)")
 
 
-def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:
+def _demo(
+    seed: int, strategy: str, rate: str, oracle: bool, timeout_s: float = DEMO_TIMEOUT_S
+) -> dict[str, Any]:
+    """One demo's JSON result, with its ``seed``; ``timed_out`` and ``wall_s`` (the limit) when
+    it ran out of time, the bench's own wall time when the demo did not say."""
+    t0 = time.monotonic()
+    out = _run_demo(seed, strategy, rate, oracle, timeout_s)
+    out.setdefault("wall_s", round(time.monotonic() - t0, 1))
+    return {"seed": seed, **out}
+
+
+def _run_demo(
+    seed: int, strategy: str, rate: str, oracle: bool, timeout_s: float
+) -> dict[str, Any]:
     cmd = [
         sys.executable,
         "-m",
@@ -51,7 +80,7 @@ def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:
         cmd.append("--oracle")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        out, err = proc.communicate(timeout=DEMO_TIMEOUT_S)
+        out, err = proc.communicate(timeout=timeout_s)
     except BaseException as exc:
         # Stopped (Ctrl-C, SIGTERM) or out of time: the demo stops its own processes on SIGINT;
         # a SIGKILL would leave its simulator, agents and coordinator running.
@@ -65,7 +94,9 @@ def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:
             raise
         return {
             "success": False,
-            "failure_reason": f"demo did not finish within {DEMO_TIMEOUT_S:.0f} s",
+            "timed_out": True,
+            "wall_s": timeout_s,
+            "failure_reason": f"demo did not finish within {timeout_s:.0f} s",
         }
     lines = [ln for ln in out.strip().splitlines() if ln.startswith("{")]
     if not lines:
@@ -76,31 +107,53 @@ def _demo(seed: int, strategy: str, rate: str, oracle: bool) -> dict[str, Any]:
     return json.loads(lines[-1])
 
 
-def _summary(results: list[dict[str, Any]]) -> dict[str, Any]:
+def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) -> dict[str, Any]:
+    """The figures of a list of demo results (pure). A demo that timed out counts at the limit
+    ``timeout_s`` in ``median_wall_s`` (its own ``wall_s`` if it has one, else the limit), never
+    as 0; ``timed_out`` counts them; ``failed_seeds`` is every failure, in order, as
+    ``{"seed", "reason"}``."""
     ok = [r for r in results if r.get("success")]
     durations = [r["sim_duration_s"] for r in ok if r.get("sim_duration_s") is not None]
-    reasons = Counter(
-        str(r.get("failure_reason", ""))[:80] for r in results if not r.get("success")
-    )
+    failed = [r for r in results if not r.get("success")]
+    reasons = Counter(str(r.get("failure_reason", ""))[:80] for r in failed)
+    walls = [
+        max(float(r.get("wall_s") or 0.0), timeout_s) if r.get("timed_out") else r.get("wall_s")
+        for r in results
+    ]
+    known = [float(w) for w in walls if w is not None]
     return {
         "success_rate": round(len(ok) / len(results), 3) if results else 0.0,
         "median_sim_duration_s": round(float(np.median(durations)), 2) if durations else None,
-        "median_wall_s": round(float(np.median([r.get("wall_s", 0.0) for r in results])), 1)
-        if results
-        else None,
+        "median_wall_s": round(float(np.median(known)), 1) if known else None,
+        "max_wall_s": round(max(known), 1) if known else None,
+        "timed_out": sum(1 for r in results if r.get("timed_out")),
         "failures": dict(reasons),
+        "failed_seeds": [
+            {"seed": r.get("seed"), "reason": str(r.get("failure_reason", ""))[:200]}
+            for r in failed
+        ],
     }
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     seeds = list(range(args.seed0, args.seed0 + args.n))
-    ours = [_demo(s, args.strategy, args.rate, oracle=False) for s in seeds]
-    out = {"n": len(ours), **_summary(ours)}
+    limit = args.timeout_s
+    ours = [_demo(s, args.strategy, args.rate, False, limit) for s in seeds]
+    out: dict[str, Any] = {
+        "n": len(ours),
+        "seeds": seeds,
+        "strategy": args.strategy,
+        "rate": args.rate,
+        "demo_timeout_s": limit,
+        **summarize(ours, limit),
+    }
     if args.peer_n > 0:
-        peer = [_demo(s, args.strategy, args.rate, oracle=True) for s in seeds[: args.peer_n]]
-        ps = _summary(peer)
+        peer = [_demo(s, args.strategy, args.rate, True, limit) for s in seeds[: args.peer_n]]
+        ps = summarize(peer, limit)
+        out["oracle_n"] = len(peer)
         out["oracle_success_rate"] = ps["success_rate"]
         out["oracle_median_sim_duration_s"] = ps["median_sim_duration_s"]
-        ours_first = _summary(ours[: args.peer_n])
-        out["success_rate_same_seeds"] = ours_first["success_rate"]
+        out["oracle_timed_out"] = ps["timed_out"]
+        out["oracle_failed_seeds"] = ps["failed_seeds"]
+        out["success_rate_same_seeds"] = summarize(ours[: args.peer_n], limit)["success_rate"]
     return out

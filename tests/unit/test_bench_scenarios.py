@@ -1,0 +1,41 @@
+"""bench.scenarios' summary: a timed-out demo counts at the limit, and every failed seed is named."""
+
+from __future__ import annotations
+
+from bench.scenarios import summarize
+
+
+def test_a_timeout_counts_at_the_limit_in_the_median_wall_time():
+    results = [
+        {"seed": 1, "success": True, "sim_duration_s": 50.0, "wall_s": 100.0},
+        {"seed": 2, "success": True, "sim_duration_s": 60.0, "wall_s": 120.0},
+        {"seed": 3, "success": False, "timed_out": True, "failure_reason": "demo did not finish"},
+    ]
+    out = summarize(results, timeout_s=400.0)
+    assert out["median_wall_s"] == 120.0  # not (0 + 100 + 120) / ...: the timeout is 400 s
+    assert out["max_wall_s"] == 400.0
+    assert out["timed_out"] == 1
+    assert out["success_rate"] == round(2 / 3, 3)
+    assert out["median_sim_duration_s"] == 55.0
+
+
+def test_every_failed_seed_is_listed_with_its_reason():
+    results = [
+        {"seed": 10, "success": False, "failure_reason": "grasp lost", "wall_s": 90.0},
+        {"seed": 11, "success": True, "sim_duration_s": 40.0, "wall_s": 80.0},
+        {"seed": 12, "success": False, "timed_out": True, "wall_s": 400.0, "failure_reason": "t/o"},
+    ]
+    out = summarize(results, timeout_s=400.0)
+    assert out["failed_seeds"] == [
+        {"seed": 10, "reason": "grasp lost"},
+        {"seed": 12, "reason": "t/o"},
+    ]
+    assert out["failures"] == {"grasp lost": 1, "t/o": 1}
+    assert out["timed_out"] == 1
+    assert out["median_wall_s"] == 90.0
+
+
+def test_no_results():
+    out = summarize([], timeout_s=400.0)
+    assert out["success_rate"] == 0.0
+    assert out["median_wall_s"] is None and out["timed_out"] == 0 and out["failed_seeds"] == []
