@@ -12,7 +12,13 @@ Keys (one JSON object):
     choice, against solving all 256 combinations (``enumeration_ms_...``);
   * ``assignment_ms_32_robots``: median time [ms] for 16 boxes (2 grasps each) and 32 robots
     (target <= 100), ``greedy_ms_32_robots`` for the greedy peer (each step takes the smallest
-    remaining ETA), and ``greedy_over_optimal_makespan`` (>= 1: how much later greedy finishes).
+    remaining ETA), and ``greedy_over_optimal_makespan`` (>= 1: how much later greedy finishes);
+    ``optimality_gap_32_robots``: the largest relative excess of its makespan over an exact
+    bottleneck solver written apart (0 = optimal on every repeat), ``lower_bound_gap_32_robots``
+    over a simple lower bound;
+  * live (:func:`live_section`): ``arrival_spread_s`` by the simulator's ground truth and
+    ``resync_ms_p50`` at the network (targets 0.5 s and 50 ms), beside the coordinator's own
+    ``arrival_spread_coordinator_s`` and ``resync_compute_ms_p50``, with the conditions.
 
 More keys come from more sections: append a callable ``(args) -> dict`` to :data:`SECTIONS`
 (the live ``resync_ms_p50`` and ``arrival_spread_s`` need the running system: see
