@@ -1,10 +1,17 @@
-"""Crocoddyl peer of ``comanip bench mpc``: the identical OCP as Python action models, FDDP.
+"""Crocoddyl peer of ``comanip bench mpc`` (``crocoddyl_python_models``): the identical OCP as
+Python action models, solved by FDDP.
 
 Each node of a bound :class:`~agents.mpc.problem.HorizonProblem` becomes one
-``crocoddyl.ActionModelAbstract`` subclass written in Python (crocoddyl 3.2.1's C++
-Pinocchio-based models misbehave beside pin 4.1.0; a Python model avoids them). A node evaluates
-the very same dynamics, cost and barrier terms as our solver, on that node alone, with the same
-node weights, references and obstacle positions, so both solvers minimise the same function.
+``crocoddyl.ActionModelAbstract`` subclass written in Python. A node evaluates the very same
+dynamics, cost and barrier terms as our solver, on that node alone, with the same node weights,
+references and obstacle positions, so both solvers minimise the same function.
+
+This is not Crocoddyl at its best: most of its time is these Python callbacks. Its compiled C++
+models do not express this OCP (a kinematic mobile base with the midpoint-yaw step plus arm
+joint rates as inputs, and relaxed log barriers with an activation distance); that needs a
+custom C++ action model built against Crocoddyl (with pin 4.0.0: crocoddyl 3.2.1's C++
+Pinocchio-based models misbehave beside pin 4.1.0). :func:`solve_fddp` times the solve alone,
+not the building of the models.
 """
 
 from __future__ import annotations
@@ -132,6 +139,7 @@ class CrocoddylResult:
     solve_ms: float
     iter_ms: float
     converged: bool
+    solve_cpu_ms: float
     X: Array
     U: Array
 
@@ -149,9 +157,10 @@ def solve_fddp(
     X_init = problem.rollout(U_init)
     xs = [x.copy() for x in X_init]
     us = [u.copy() for u in U_init]
-    start = time.perf_counter()
+    start, cstart = time.perf_counter(), time.process_time()
     converged = bool(solver.solve(xs, us, max_iterations, True))
     ms = (time.perf_counter() - start) * 1e3
+    cpu_ms = (time.process_time() - cstart) * 1e3
     iterations = max(int(solver.iter), 1)
     return CrocoddylResult(
         cost=float(solver.cost),
@@ -159,6 +168,7 @@ def solve_fddp(
         solve_ms=ms,
         iter_ms=ms / iterations,
         converged=converged,
+        solve_cpu_ms=cpu_ms,
         X=np.array(solver.xs),
         U=np.array(solver.us),
     )
