@@ -36,8 +36,10 @@ def run_matrix(
     fresh_lab_per_fault: bool = True,
     phase_timeout_s: float = 240.0,
     on_result: Callable[[FaultResult], None] | None = None,
+    until_end_s: float = 240.0,
 ) -> tuple[list[FaultResult], dict[str, int]]:
-    """Every fault at every phase group. Returns the results and the lab-wide counts
+    """Every fault at every phase group, each judged by whether its task then completes
+    (``until_end_s`` after healing at most). Returns the results and the lab-wide counts
     (``tasks_lost``, ``process_crashes``)."""
     results: list[FaultResult] = []
     counts = {"tasks_lost": 0, "process_crashes": 0, "tasks_submitted": 0, "unclean_exits": 0}
@@ -46,7 +48,7 @@ def run_matrix(
     for n, chunk in enumerate(chunks):
         with FaultLab(workdir / f"lab{n:02d}", robots=robots, oracle=oracle, netem=netem) as lab:
             for group, fault in chunk:
-                res = inject(lab, fault, group, robot, phase_timeout_s)
+                res = inject(lab, fault, group, robot, phase_timeout_s, until_end_s=until_end_s)
                 results.append(res)
                 if on_result:
                     on_result(res)
@@ -70,7 +72,15 @@ def summarize(
     return {
         "faults_injected": len(injected),
         "faults_not_reached": len(results) - len(injected),
+        "faults_not_reached_which": [
+            f"{r.fault} at {r.phase_wanted}" for r in results if not r.injected
+        ],
         "unrecovered": sum(1 for r in injected if not r.recovered),
+        # The former criterion (the task resumed, was re-planned or ended after healing) beside
+        # today's (it completed): how many resumed and still did not complete.
+        "unresumed": sum(1 for r in injected if not r.resumed),
+        "resumed_not_completed": sum(1 for r in injected if r.resumed and not r.recovered),
+        "tasks_done_box_at_goal": sum(1 for r in injected if r.end == "done" and r.recovered),
         "tasks_lost": counts["tasks_lost"],
         "process_crashes": counts["process_crashes"],
         "unclean_exits": counts["unclean_exits"],
@@ -113,6 +123,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="inject every fault into one fleet, one after another",
     )
     p.add_argument(
+        "--until-end",
+        type=float,
+        default=240.0,
+        help="after healing, wait this long for the task to end [s]: recovery is its completion",
+    )
+    p.add_argument(
         "--malformed", type=int, default=1000, help="malformed payloads to send (0: skip)"
     )
     p.add_argument("--workdir", default=None, help="logs and stores (default: runs/faults-<time>)")
@@ -134,7 +150,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     def progress(r: FaultResult) -> None:
         print(
             f"# {r.phase_wanted:<8} {r.fault:<20} injected={r.injected} at={r.phase_at_injection} stop={r.stop_latency_s} "
-            f"detect={r.detect_latency_s} rejoin={r.rejoin_s} -> {r.outcome} {'; '.join(r.notes)}",
+            f"detect={r.detect_latency_s} rejoin={r.rejoin_s} -> {r.outcome} end={r.end!r} "
+            f"box_err={r.box_error_m} recovered={r.recovered} {'; '.join(r.notes)}",
             file=sys.stderr,
             flush=True,
         )
@@ -150,11 +167,26 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         fresh_lab_per_fault=not args.one_lab,
         phase_timeout_s=args.phase_timeout,
         on_result=progress,
+        until_end_s=args.until_end,
     )
     from bench.fault_input import input_hardening
 
     input_counts = input_hardening(workdir / "input", args.malformed)
     out = summarize(results, counts, input_counts)
+    out["conditions"] = {
+        "robots": list(robots),
+        "perception": "ground truth" if args.oracle else "fused (lidar)",
+        "robot_at_fault": args.robot,
+        "phases": groups,
+        "fresh_lab_per_fault": not args.one_lab,
+        "netem_backend": args.netem,
+        "recovery": (
+            "the task ends done with the box at its goal by the simulator's ground truth "
+            "(coordinator place tolerances), within --until-end "
+            f"{args.until_end:.0f} s of healing; for netem also failed with a reason while every "
+            "robot stands still. A resumed task that does not end is unrecovered."
+        ),
+    }
     out["workdir"] = str(workdir)
     (workdir / "faults.json").write_text(json.dumps(out, indent=2, default=str))
     return out

@@ -25,6 +25,9 @@ What is measured (nothing is assumed), in a :class:`FaultResult`:
   robot; the partner's hold: to its agent taking the coordinator's hold goal;
 * recovery: after healing, the robot's liveliness back, its agent out of fault, and the task
   resumed, re-planned, finished, or ended with a reason (a fault is ``unrecovered`` otherwise);
+  with ``until_end_s`` (``comanip bench faults``), only a task that then completes: ``done`` with
+  the box at its goal by the simulator's ground truth (within the coordinator's place
+  tolerances), or, on a degraded link, failed with a reason while every robot stands still;
 * the store: every submitted task is still in SQLite; crashes: a process that exited without
   being told to.
 
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import sqlite3
 import subprocess
@@ -51,6 +55,7 @@ from comanip.scenario import OBJECT_ID, Scenario, world_for
 from common.errors import ComanipError
 from common.keys import Keys
 from common.process import ManagedProcess, comanip_command
+from coordinator.phases import PhaseConfig
 from lab.netns import NetLab
 
 log = logging.getLogger("comanip.lab.faults")
@@ -95,6 +100,17 @@ class FaultResult:
     rejoin_s: float | None = None  # from healing to the robot being back and out of fault
     outcome: str = ""  # resumed | replanned | running | done | failed: <reason> | ...
     recovered: bool = False
+    # With ``inject(..., until_end_s=...)``: ``resumed`` keeps the judgement above (the task went
+    # on after healing), and ``recovered`` becomes whether the task then completed: ``end`` is
+    # what it came to (``done``, ``failed: <reason>``, or ``not ended``), ``box_error_m`` the
+    # box's distance from its goal by ground truth, ``robots_stopped`` whether every robot stood
+    # still after a failure.
+    resumed: bool | None = None
+    end: str = ""
+    end_s: float | None = None  # from healing to the end, wall time
+    box_error_m: float | None = None
+    box_yaw_error_rad: float | None = None
+    robots_stopped: bool | None = None
     crashed: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
@@ -591,10 +607,16 @@ def _outcome(
 
 
 def inject(
-    lab: FaultLab, fault: str, group: str, robot: str = "d1", phase_timeout_s: float = 240.0
+    lab: FaultLab,
+    fault: str,
+    group: str,
+    robot: str = "d1",
+    phase_timeout_s: float = 240.0,
+    until_end_s: float | None = None,
 ) -> FaultResult:
     """Wait for the task to reach ``group`` (submitting one if none is running), inject
-    ``fault``, measure, heal, and judge recovery."""
+    ``fault``, measure, heal, and judge recovery. With ``until_end_s``, wait that long after
+    healing for the task to end, and judge recovery by its completion (:func:`_completion`)."""
     res = FaultResult(fault, group, robot)
     partners = [r for r in lab.arms if r != robot]
     tid = lab.submitted[-1] if lab.submitted else ""
@@ -733,10 +755,90 @@ def inject(
         _outcome(lab, tid, t_heal, res, timeout_s=30.0, fail_ok=True)
     else:
         raise ValueError(f"fault {fault!r} is not valid: use one of {FAULTS}")
+    if until_end_s is not None:
+        _completion(lab, tid, t0, t_heal, res, until_end_s, fail_ok=fault == "netem")
     res.crashed = lab.check_crashes()
     if res.crashed:
         res.recovered = False
     return res
+
+
+def _completion(
+    lab: FaultLab,
+    tid: str,
+    t_fault: float,
+    t_heal: float,
+    res: FaultResult,
+    timeout_s: float,
+    fail_ok: bool,
+) -> None:
+    """Recovery as completion: ``resumed`` keeps the judgement after healing, ``recovered``
+    becomes whether the task then ended ``done`` with the box at its goal by the simulator's
+    ground truth (within the coordinator's place tolerances, the box at rest a second after the
+    end), or, with ``fail_ok``, failed with a reason while every robot stands still. A task that
+    resumed but has not ended ``timeout_s`` after healing is not recovered. An end during the
+    fault (a failure under a degraded link) counts as well."""
+    res.resumed = res.recovered
+    res.recovered = False
+    ev = lab.find_line(
+        lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in END_KINDS,
+        max(0.0, t_heal + timeout_s - time.monotonic()),
+        after=t_fault,
+    )
+    if ev is None:
+        # Ended but the event was lost on a re-forming mesh: the coordinator's store has it.
+        tasks = lab.request("show", task_id=tid).get("tasks") or [{}]
+        status, reason = tasks[0].get("status", ""), tasks[0].get("failure_reason", "")
+        if status not in END_KINDS:
+            res.end = f"not ended {timeout_s:.0f} s after healing (status {status or 'unknown'})"
+            return
+        kind, detail, t_end = status, reason or "", time.monotonic()
+    else:
+        kind, detail, t_end = ev["kind"], ev["detail"], ev["t"]
+    res.end_s = round(t_end - t_heal, 3)  # negative: it ended during the fault
+    if kind == "done":
+        res.end = "done"
+        truth = lab.find_line(
+            lambda ln: ln["k"] == "truth" and OBJECT_ID in ln["objects"], 10.0, after=t_end + 1.0
+        )
+        if truth is None:
+            res.notes.append("no ground truth of the box after the task was done")
+            return
+        x, y, _z, yaw = truth["objects"][OBJECT_ID]
+        gx, gy, gyaw = lab.scenario.goal
+        res.box_error_m = round(math.hypot(x - gx, y - gy), 4)
+        # The box is symmetric under a half turn: the yaw error is taken modulo pi.
+        dyaw = (yaw - gyaw + math.pi / 2) % math.pi - math.pi / 2
+        res.box_yaw_error_rad = round(abs(dyaw), 4)
+        tol = PhaseConfig()
+        res.recovered = (
+            res.box_error_m <= tol.goal_tolerance_m
+            and res.box_yaw_error_rad <= tol.goal_tolerance_rad
+        )
+        if not res.recovered:
+            res.notes.append(
+                f"done, but the box is {res.box_error_m:.3f} m / {res.box_yaw_error_rad:.3f} rad "
+                f"from its goal by ground truth (tolerance {tol.goal_tolerance_m} m / "
+                f"{tol.goal_tolerance_rad} rad)"
+            )
+        return
+    res.end = f"{kind}: {detail}"
+    # Every robot stands still: each one's last driver state, 2 s after the end, says so.
+    stopped = True
+    for r in lab.robots:
+
+        def stands(ln: Line, r: str = r) -> bool:
+            return ln["k"] == "js" and ln["r"] == r and bool(ln["still"])
+
+        still = lab.find_line(stands, 10.0, after=t_end)
+        time.sleep(max(0.0, t_end + 2.0 - time.monotonic()))
+        with lab.cond:
+            last = [ln for ln in lab.lines if ln["k"] == "js" and ln["r"] == r]
+        if still is None or not last or not last[-1]["still"]:
+            stopped = False
+            res.notes.append(f"{r} was still moving after the task {kind}")
+    res.robots_stopped = stopped
+    res.recovered = fail_ok and bool(detail) and stopped
 
 
 def _since_fault(line: Line, mark: Line) -> float:

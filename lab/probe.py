@@ -12,6 +12,8 @@ Lines (``k``):
 * ``state``: an agent's RobotState on a change of mode, goal or fault, else once a second: ``r``,
   ``mode``, ``goal``, ``fault``.
 * ``alive``: a liveliness token appeared or went: ``key``, ``up``.
+* ``truth``: the simulator's ground truth, once a second of sim time: ``s``, ``objects`` (each
+  object's ``[x, y, z, yaw]``).
 * ``event``: a task event (``progress`` at most once a second): ``task``, ``kind``, ``phase``, ``detail``.
 * ``mark``: an answer to ``{"op": "mark", "label": ...}`` on stdin, with the latest sim time
   ``sim`` and each robot's latest driver stamp ``js``.
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import threading
 import time
@@ -41,6 +44,7 @@ from common.messages import (
     TaskReply,
     TaskRequest,
     TaskSpec,
+    Truth,
     decode,
     encode,
 )
@@ -60,6 +64,7 @@ class Probe:
         self.state_last: dict[str, tuple[tuple[str, str, str], float]] = {}
         self.progress_last: dict[str, float] = {}
         self.sim_time = 0.0
+        self.truth_last = -1.0
 
     def emit(self, **obj: Any) -> None:
         obj["t"] = time.monotonic()
@@ -119,6 +124,21 @@ class Probe:
                 goal=st.goal_id,
                 fault=st.fault_reason,
             )
+
+    def on_truth(self, sample: Any) -> None:
+        try:
+            tr = decode(Truth, sample.payload.to_bytes())
+        except Exception:
+            return
+        if 0.0 <= tr.stamp - self.truth_last < 1.0:
+            return
+        self.truth_last = tr.stamp
+        objects = {}
+        for o in tr.objects:
+            x, y, z, qw, qx, qy, qz = (float(v) for v in o.pose[:7])
+            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            objects[o.object_id] = [round(x, 4), round(y, 4), round(z, 4), round(yaw, 4)]
+        self.emit(k="truth", s=tr.stamp, objects=objects)
 
     def on_event(self, sample: Any) -> None:
         try:
@@ -212,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             session.declare_subscriber(f"{keys.root}/sim/robot/*/joint_state", probe.on_js),
             session.declare_subscriber(keys.all_robots("state"), probe.on_state),
             session.declare_subscriber(keys.all_task_events, probe.on_event),
+            session.declare_subscriber(keys.sim_truth, probe.on_truth),
             session.liveliness().declare_subscriber(
                 f"{keys.root}/**", probe.on_alive, history=True
             ),
