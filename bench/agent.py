@@ -283,7 +283,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "mpc_rate_statistic": (
             f"d1's Plans (one per replan) counted in {WINDOW_S:g} s windows sliding by "
             f"{WINDOW_STEP_S:g} s, 5th percentile; wall: the observer's receive time, sim: "
-            "the plan's stamp; the loop runs on a 20 ms grid of the sim clock"
+            "the plan's stamp (a count: 1 Hz resolution); the loop runs on a 20 ms grid of "
+            "the sim clock"
         ),
         "mpc_rate_windows_wall": len(rate_wall),
         "mpc_rate_windows_sim": len(rate_sim),
