@@ -48,6 +48,8 @@ from coordinator.assignment import (
 ASSIGNMENT_TARGET_MS = 100.0
 ARRIVAL_SPREAD_TARGET_S = 0.5
 RESYNC_TARGET_MS = 50.0
+#: The coordinator's slip threshold (``coordinator.supervisor``: ``ScheduleConfig(slip_threshold_s=1.0)``) [s].
+RESYNC_SLIP_THRESHOLD_S = 1.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -395,28 +397,56 @@ def true_arrivals(
 
 def network_resync_ms(
     replans: Sequence[tuple[float, dict[str, Any]]],
-    plans: Sequence[float],
+    plans: Sequence[tuple[float, str, Any]],
     goals: Sequence[tuple[float, str, Any]],
-    partners: Sequence[str],
-) -> list[float]:
-    """For each re-time that a Plan caused (``replans``: receive time and event data), the time
-    [ms] from the slowed robot's last Plan before the re-timed goals (``plans``: receive times)
-    to the last partner's re-timed goal arriving (``goals``: receive time, robot, Goal). A
-    re-timed goal is one whose ``arrive_at`` is the event's; all times at one observer."""
-    out = []
+    robots: Sequence[str],
+    slip_threshold_s: float,
+) -> tuple[list[float], list[float]]:
+    """For each re-time that a Plan caused (``replans``: receive time and event data with
+    ``arrive_at`` and ``shift_s``), the times [ms] to the partners' re-timed goals arriving
+    (``goals``: receive time, robot, Goal; re-timed: its ``arrive_at`` is the event's; the last
+    partner's counts) from
+
+    * the first Plan of one of the task's ``robots`` (``plans``: receive time, robot, Plan)
+      since the previous re-time that predicts it later than the old arrival by more than
+      ``slip_threshold_s`` (the first that says it slips, whether or not the coordinator's
+      intake of plans took it); that robot is the slipping one, the others its partners;
+    * that robot's last Plan before the first re-timed goal (at or after the one that caused
+      it: a bound from below).
+
+    All times at one observer."""
+    first_slip, last_plan = [], []
+    since = -np.inf
     for _t_ev, data in replans:
-        arrive = data.get("arrive_at")
-        if arrive is None:
+        arrive, shift = data.get("arrive_at"), data.get("shift_s")
+        if arrive is None or shift is None:
             continue
         matched = [(t, r) for t, r, g in goals if abs(float(g.arrive_at) - float(arrive)) < 1e-9]
-        if not matched or not {r for _, r in matched} >= set(partners):
+        if not matched:
             continue
         first = min(t for t, _ in matched)
+        old = float(arrive) - float(shift)
+        slipping = [
+            (tp, r)
+            for tp, r, m in plans
+            if since < tp <= first
+            and r in robots
+            and not m.goal_reached
+            and m.stamp + m.eta_s - old > slip_threshold_s
+        ]
+        since = max(t for t, _ in matched)
+        if not slipping:
+            continue
+        t_slip, slow = slipping[0]
+        partners = [r for r in robots if r != slow]
+        if not partners or not {r for _, r in matched} >= set(partners):
+            continue
         last_partner = max(min(t for t, r in matched if r == p) for p in partners)
-        before = [tp for tp in plans if tp <= first]
+        first_slip.append((last_partner - t_slip) * 1e3)
+        before = [tp for tp, r, _ in plans if r == slow and tp <= first]
         if before:
-            out.append((last_partner - before[-1]) * 1e3)
-    return out
+            last_plan.append((last_partner - before[-1]) * 1e3)
+    return first_slip, last_plan
 
 
 def live_section(args: argparse.Namespace) -> dict[str, Any]:
@@ -435,12 +465,13 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
       goal), by the model's FK of the true base pose and the arm joints; ``arrival_spread_coordinator_s``
       is the coordinator's own figure (its "arrived" event: a robot it has not noted is given
       the event's time, so 0.0 can be an artefact);
-    * ``resync_ms_p50``: from d1's Plan reaching the observer to the partners' re-timed goals
-      (those with the re-time's ``arrive_at``) reaching it, the median over re-times; the Plan is
-      the last one from d1 before the first re-timed goal (d1 publishes one per replan, so a
-      re-time slower than a plan period would be under-counted by up to that period:
-      ``plan_period_ms_p50``); ``resync_compute_ms_p50`` is the coordinator timing itself,
-      from receiving that Plan to sending the goals."""
+    * ``resync_ms_p50``: from the first Plan of a task robot (the slowed d1, or a partner
+      whose path changed) that predicts it late past the slip threshold (``resync_slip_threshold_s``, the coordinator's) reaching the observer, to the
+      partners' re-timed goals (those with the re-time's ``arrive_at``) reaching it, the
+      median over re-times: the coordinator's 10 Hz intake of plans included;
+      ``resync_last_plan_ms_p50`` from that robot's last Plan before the first re-timed goal (a
+      bound from below; ``plan_period_ms_p50`` is how often d1 publishes); ``resync_compute_ms_p50``
+      is the coordinator timing itself, from receiving that Plan to sending the goals."""
     if not args.live:
         return {}
     import tempfile
@@ -451,6 +482,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
     from common.messages import (
         Goal,
         JointState,
+        Plan,
         TaskEvent,
         TaskOp,
         TaskReply,
@@ -474,7 +506,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         "live_sim_rate": 1.0,
         "arrival_tolerance_m": ARRIVAL_TOLERANCE_M,
     }
-    observe = ("robot/d1/plan", "task/*/events", "sim/truth", "sim/robot/*/joint_state")
+    observe = ("robot/*/plan", "task/*/events", "sim/truth", "sim/robot/*/joint_state")
     goals: list[tuple[float, str, Goal]] = []
     goals_lock = threading.Lock()
     with Fleet(tmp, fleet="benchcoord", observe=observe) as f:
@@ -578,7 +610,14 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         goal_obs.undeclare()
         with f.cond:
             evs = list(f.samples[key])
-            plans = [t for t, _ in f.samples[f.keys.robot_plan("d1")]]
+            plans = [
+                (t, r, m)
+                for r in ("d1", "d2")
+                for t, m in f.samples[f.keys.robot_plan(r)]
+                if isinstance(m, Plan)
+            ]
+            plans.sort(key=lambda p: p[0])
+            d1_plans = [t for t, r, _ in plans if r == "d1"]
         with goals_lock:
             seen_goals = list(goals)
     replans = [
@@ -586,8 +625,10 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         for t, m in evs
         if isinstance(m, TaskEvent) and m.kind == "replan" and "resync_ms" in m.data
     ]
-    partners = sorted({r for _, r, g in seen_goals if r != "d1" and g.goal_id.startswith(tid)})
-    resync = network_resync_ms(replans, plans, seen_goals, partners)
+    # The coordinator's own threshold (coordinator.supervisor's ScheduleConfig).
+    slip_s = RESYNC_SLIP_THRESHOLD_S
+    task_robots = sorted({r for _, r, g in seen_goals if g.goal_id.startswith(tid)})
+    resync, resync_last = network_resync_ms(replans, plans, seen_goals, task_robots, slip_s)
     targets = pre_grasps()
     spread = (
         max(arrivals.values()) - min(arrivals.values())
@@ -595,7 +636,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         else None
     )
     coord = ev.data.get("arrival_spread_s") if isinstance(ev, TaskEvent) else None
-    periods = np.diff(plans) * 1e3 if len(plans) > 1 else np.zeros(0)
+    periods = np.diff(d1_plans) * 1e3 if len(d1_plans) > 1 else np.zeros(0)
     return {
         **conditions,
         "arrival_spread_s": round(float(spread), 3) if spread is not None else None,
@@ -608,7 +649,11 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         else None,
         "arrival_spread_coordinator_s": round(float(coord), 3) if coord is not None else None,
         "resync_ms_p50": round(statistics.median(resync), 3) if resync else None,
-        "resync_partners": partners,
+        "resync_last_plan_ms_p50": round(statistics.median(resync_last), 3)
+        if resync_last
+        else None,
+        "resync_slip_threshold_s": slip_s,
+        "resync_robots": task_robots,
         "resync_measured": len(resync),
         "resync_compute_ms_p50": round(
             statistics.median(float(d["resync_ms"]) for _, d in replans), 3

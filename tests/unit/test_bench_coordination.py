@@ -68,17 +68,26 @@ def test_true_arrivals_use_the_interpolated_true_base_and_the_arm_joints():
     assert true_arrivals({"d1": _Line()}, far, truth, joints) == {}
 
 
-def test_network_resync_runs_from_the_last_plan_to_the_last_partner_goal():
+def test_network_resync_runs_from_the_first_slipping_plan_to_the_last_partner_goal():
     g = lambda a: SimpleNamespace(arrive_at=a)  # noqa: E731
-    plans = [10.00, 10.02, 10.04, 10.06]
+    # Old arrival 5.0, slip threshold 0.5: a plan predicting 5.4 is on time, 5.6 slips.
+    plan = lambda pred: SimpleNamespace(stamp=1.0, eta_s=pred - 1.0, goal_reached=False)  # noqa: E731
+    plans = [
+        (10.00, "d1", plan(5.4)),
+        (10.01, "d2", plan(5.0)),
+        (10.02, "d1", plan(5.6)),
+        (10.04, "d1", plan(5.7)),
+        (10.06, "d1", plan(5.8)),
+    ]
     goals = [
         (9.0, "d2", g(5.0)),  # the schedule before
         (10.045, "d1", g(7.5)),
         (10.047, "d2", g(7.5)),
         (10.050, "d3", g(7.5)),
     ]
-    replans = [(10.051, {"arrive_at": 7.5, "resync_ms": 1.0})]
-    ms = network_resync_ms(replans, plans, goals, ["d2", "d3"])
-    assert len(ms) == 1 and abs(ms[0] - 10.0) < 1e-6  # 10.040 -> 10.050
+    replans = [(10.051, {"arrive_at": 7.5, "shift_s": 2.5, "resync_ms": 1.0})]
+    first, last = network_resync_ms(replans, plans, goals, ["d1", "d2", "d3"], 0.5)
+    assert len(first) == 1 and abs(first[0] - 30.0) < 1e-6  # 10.020 -> 10.050
+    assert len(last) == 1 and abs(last[0] - 10.0) < 1e-6  # 10.040 -> 10.050
     # A partner whose re-timed goal never came: nothing measured.
-    assert network_resync_ms(replans, plans, goals[:3], ["d2", "d3"]) == []
+    assert network_resync_ms(replans, plans, goals[:3], ["d1", "d2", "d3"], 0.5) == ([], [])
