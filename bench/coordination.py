@@ -44,12 +44,11 @@ from coordinator.assignment import (
     assign_makespan,
     min_makespan_assignment,
 )
+from coordinator.supervisor import SCHEDULE
 
 ASSIGNMENT_TARGET_MS = 100.0
 ARRIVAL_SPREAD_TARGET_S = 0.5
 RESYNC_TARGET_MS = 50.0
-#: The coordinator's slip threshold (``coordinator.supervisor``: ``ScheduleConfig(slip_threshold_s=1.0)``) [s].
-RESYNC_SLIP_THRESHOLD_S = 1.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -625,8 +624,7 @@ def live_section(args: argparse.Namespace) -> dict[str, Any]:
         for t, m in evs
         if isinstance(m, TaskEvent) and m.kind == "replan" and "resync_ms" in m.data
     ]
-    # The coordinator's own threshold (coordinator.supervisor's ScheduleConfig).
-    slip_s = RESYNC_SLIP_THRESHOLD_S
+    slip_s = SCHEDULE.slip_threshold_s  # the coordinator's own threshold
     task_robots = sorted({r for _, r, g in seen_goals if g.goal_id.startswith(tid)})
     resync, resync_last = network_resync_ms(replans, plans, seen_goals, task_robots, slip_s)
     targets = pre_grasps()

@@ -70,6 +70,9 @@ from coordinator.settings import CoordinatorSettings
 from coordinator.stance import ForwardKinematics, carried_base, check_goal_clear, stance
 from coordinator.store import TaskRecord, TaskStoreLike
 
+#: The synchronized schedule's settings: a robot predicted over 1 s late re-times its team.
+SCHEDULE = ScheduleConfig(slip_threshold_s=1.0)
+
 log = logging.getLogger("comanip.coordinator")
 
 # Bids that no robot answered are asked again this many times before the task fails.
@@ -251,7 +254,7 @@ class TaskSupervisor:
         self.truth: Truth | None = None
         self.sim_time: float | None = None
         self.phase_cfg = default_phase_config()
-        self.sched_cfg = ScheduleConfig(slip_threshold_s=1.0)
+        self.sched_cfg = SCHEDULE
         self._bid_seq = 0
 
     # --- events from the network -----------------------------------------------------------
