@@ -45,7 +45,7 @@ from pydantic import (
 
 from common.errors import ComanipError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: Clock.dropped_s
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_ARRAY_ELEMENTS = 200_000
 

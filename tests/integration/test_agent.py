@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from common.messages import (
+    SCHEMA_VERSION,
     BidReply,
     BidRequest,
     Goal,
@@ -112,7 +113,9 @@ def test_goal_rejections_have_reasons(fleet):
     assert not r.accepted and "no arm" in r.reason
     bad = Goal(goal_id="grip", kind="gripper", stamp=st.stamp)
     assert not send_goal(fleet, "d1", bad).accepted
-    raw = msgpack.packb({"type": "goal", "schema": 1, "goal_id": "x", "kind": "teleport"})
+    raw = msgpack.packb(
+        {"type": "goal", "schema": SCHEMA_VERSION, "goal_id": "x", "kind": "teleport"}
+    )
     reply = fleet.query(fleet.keys.robot_goal("d1"), raw, GoalReply)
     assert isinstance(reply, GoalReply) and not reply.accepted and "malformed" in reply.reason
 
@@ -293,7 +296,7 @@ def test_garbage_is_counted_and_the_agent_keeps_running(fleet):
     payloads = [
         rng.bytes(64),
         b"",
-        msgpack.packb({"type": "plan", "schema": 1}),
+        msgpack.packb({"type": "plan", "schema": SCHEMA_VERSION}),
         nan_plan,
         b"\x92" * 2_000_000,
     ]

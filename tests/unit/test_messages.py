@@ -66,11 +66,16 @@ def test_scan_points_are_float32():
     [
         (b"\xc1garbage", "not_msgpack"),
         (msgpack.packb([1, 2, 3]), "not_a_map"),
-        (msgpack.packb({"type": "plan", "schema": 1}), "wrong_type"),
+        (msgpack.packb({"type": "plan", "schema": SCHEMA_VERSION}), "wrong_type"),
         (msgpack.packb({"type": "command", "schema": 99, "robot_id": "d1"}), "wrong_schema"),
         (
             msgpack.packb(
-                {"type": "command", "schema": 1, "robot_id": "d1", "base_twist": [1, 2, 3]}
+                {
+                    "type": "command",
+                    "schema": SCHEMA_VERSION,
+                    "robot_id": "d1",
+                    "base_twist": [1, 2, 3],
+                }
             ),
             "invalid",
         ),
@@ -78,7 +83,7 @@ def test_scan_points_are_float32():
             msgpack.packb(
                 {
                     "type": "command",
-                    "schema": 1,
+                    "schema": SCHEMA_VERSION,
                     "robot_id": "../x",
                     "base_twist": {"dtype": "<f8", "shape": [3], "data": bytes(24)},
                 }
@@ -89,7 +94,7 @@ def test_scan_points_are_float32():
             msgpack.packb(
                 {
                     "type": "command",
-                    "schema": 1,
+                    "schema": SCHEMA_VERSION,
                     "robot_id": "d1",
                     "base_twist": {
                         "dtype": "<f8",
@@ -104,7 +109,7 @@ def test_scan_points_are_float32():
             msgpack.packb(
                 {
                     "type": "command",
-                    "schema": 1,
+                    "schema": SCHEMA_VERSION,
                     "robot_id": "d1",
                     "stamp": float("nan"),
                     "base_twist": {"dtype": "<f8", "shape": [3], "data": bytes(24)},
@@ -116,7 +121,7 @@ def test_scan_points_are_float32():
             msgpack.packb(
                 {
                     "type": "command",
-                    "schema": 1,
+                    "schema": SCHEMA_VERSION,
                     "robot_id": "d1",
                     "base_twist": {"dtype": "<f8", "shape": [10**9], "data": b""},
                 }
@@ -127,7 +132,7 @@ def test_scan_points_are_float32():
             msgpack.packb(
                 {
                     "type": "command",
-                    "schema": 1,
+                    "schema": SCHEMA_VERSION,
                     "robot_id": "d1",
                     "base_twist": {"dtype": "<f8", "shape": [5], "data": bytes(40)},
                 }
