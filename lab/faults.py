@@ -81,6 +81,7 @@ SCENARIO = Scenario(
 )
 END_KINDS = ("done", "failed", "cancelled")
 ZENOH_LOG = "zenoh=warn,zenoh::net::runtime=info,zenoh_transport::unicast::universal=debug,zenoh_transport::unicast::manager=debug"
+BURST_S = 0.2  # lines the observer receives this close together came in one burst
 SUBMIT_ATTEMPTS = 3  # tasks tried per fault when one ends before the phase is reached
 
 
@@ -468,19 +469,35 @@ def _stop_latency(lab: FaultLab, robot: str, mark: Line, res: FaultResult) -> No
         res.standstill_s = round(max(still["s"] - sim0, 0.0), 4)
 
 
+def _earliest_stamped(lab: FaultLab, first: Line, pred: Callable[[Line], bool]) -> Line:
+    """Of the lines with ``pred`` received with ``first`` (within BURST_S of it), the one with
+    the earliest sender stamp: after a stall the observer gets what a sender's old and new Zenoh
+    sessions sent in one burst, in no particular order, and latencies are judged on stamps."""
+    # The rest of the burst may still be on its way from the observer's pipe.
+    time.sleep(max(0.0, float(first["t"]) + BURST_S - time.monotonic()))
+    with lab.cond:
+        burst = [
+            ln
+            for ln in lab.lines
+            if first["t"] <= ln["t"] <= first["t"] + BURST_S and pred(ln) and "s" in ln
+        ]
+    return min(burst, key=lambda ln: float(ln["s"]), default=first)
+
+
 def _detect(
     lab: FaultLab, tid: str, robot: str, partners: Sequence[str], mark: Line, res: FaultResult
 ) -> None:
-    ev = lab.find_line(
-        lambda ln: (
+    def names_robot(ln: Line) -> bool:
+        return (
             ln["k"] == "event"
             and ln["task"] == tid
             and ln["kind"] in ("held", "failed")
             and robot in ln["detail"]
-        ),
-        10.0,
-        after=mark["t"],
-    )
+        )
+
+    ev = lab.find_line(names_robot, 10.0, after=mark["t"])
+    if ev is not None:
+        ev = _earliest_stamped(lab, ev, names_robot)
     first = lab.find_line(
         lambda ln: ln["k"] == "event" and ln["task"] == tid and ln["kind"] in ("held", "failed"),
         0.0,
