@@ -10,7 +10,7 @@ SYSDEPS_STAMP := .cache/sysdeps.stamp
 SYSDEPS := libosmesa6 libgl1 iproute2 iptables
 PYTEST_ARGS ?=
 
-.PHONY: venv sysdeps kernels test test-fast demo lint compose-test clean
+.PHONY: venv sysdeps kernels test test-fast demo lint compose-test clean bench-croc
 
 venv: $(STAMP)
 
@@ -49,6 +49,11 @@ test-fast: venv sysdeps kernels
 
 demo: venv sysdeps kernels
 	MUJOCO_GL=osmesa $(VENV)/bin/comanip demo $(DEMO_ARGS)
+
+# The compiled Crocoddyl peer of `comanip bench mpc` (bench/mpc_crocoddyl_cpp.py) against our SLQ
+# on the bench's sampled problems; it makes .venv-croc and compiles its driver on first use.
+bench-croc: venv kernels
+	$(PY) -m bench.mpc_crocoddyl_cpp $(BENCH_CROC_ARGS)
 
 compose-test: venv
 	bash deploy/compose_test.sh
