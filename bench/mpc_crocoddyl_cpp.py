@@ -257,17 +257,44 @@ def robot_arrays(problem: HorizonProblem) -> dict[str, ArrayLike]:
     }
 
 
-def problem_arrays(problem: HorizonProblem, U0: Array, prefix: str) -> dict[str, ArrayLike]:
+def check_trajectories(
+    problem: HorizonProblem, U0: Array, random: int, seed: int = 0
+) -> list[tuple[Array, Array]]:
+    """Where the compiled model is compared with ours: the warm start (the rollout of ``U0``)
+    and ``random`` perturbed trajectories: inputs with noise of half their limits, and states,
+    not rolled out, with noise of 0.3 m and rad on the base and 1 rad on the arm joints, which
+    moves every constraint (self-collision too) into and out of its barrier's activation
+    distance."""
+    rng = np.random.default_rng(seed)
+    u_max = problem.model.dynamics.u_max
+    scale = np.full(problem.model.nx, 1.0)
+    scale[:3] = 0.3
+    out = [(problem.rollout(U0), U0)]
+    for _ in range(random):
+        U = U0 + 0.5 * u_max * rng.standard_normal(U0.shape)
+        X = problem.rollout(U) + scale * rng.standard_normal((U0.shape[0] + 1, scale.size))
+        out.append((X, U))
+    return out
+
+
+def problem_arrays(
+    problem: HorizonProblem, U0: Array, prefix: str, checks: list[tuple[Array, Array]]
+) -> dict[str, ArrayLike]:
     """One bound problem as named arrays under ``prefix``: start state, warm start (inputs and
-    their rollout) and every term with its parameters and node weights. A term of a type the
-    compiled model does not implement raises :class:`CompiledPeerError`."""
+    their rollout), every term with its parameters and node weights, and the trajectories to
+    evaluate the models at for :func:`check_sameness`. A term of a type the compiled model does
+    not implement raises :class:`CompiledPeerError`."""
     U0 = np.asarray(U0, dtype=np.float64)
     out: dict[str, ArrayLike] = {
         f"{prefix}x0": problem.x0,
         f"{prefix}U0": U0,
         f"{prefix}X0": problem.rollout(U0),
         f"{prefix}terms": len(problem.costs),
+        f"{prefix}checks": len(checks),
     }
+    for n, (X, U) in enumerate(checks):
+        out[f"{prefix}check{n}/X"] = X
+        out[f"{prefix}check{n}/U"] = U
     for j, c in enumerate(problem.costs):
         t = f"{prefix}t{j}/"
         term = c.term
@@ -332,34 +359,41 @@ def _rel(a: Array, b: Array) -> float:
     return float(np.linalg.norm(a - b) / max(float(np.linalg.norm(b)), 1e-9))
 
 
-def check_sameness(problem: HorizonProblem, U0: Array, warm: dict[str, Array]) -> float:
-    """Compare the compiled model at the warm start with our LQ approximation there; raise
+def check_sameness(
+    problem: HorizonProblem, X: Array, U: Array, theirs: dict[str, Array], where: str
+) -> float:
+    """Compare the compiled model's cost and LQ model at ``(X, U)`` with our
+    :meth:`~agents.mpc.problem.HorizonProblem.approximate` there; raise
     :class:`CompiledPeerError` on any relative difference above :data:`SAMENESS_RTOL`, return
     the cost's relative difference."""
-    X0 = problem.rollout(U0)
-    ours = problem.approximate(X0, U0)
-    cost_rel = abs(float(warm["cost"][0]) - ours.cost) / max(abs(ours.cost), 1e-12)
+    ours = problem.approximate(X, U)
+    cost = float(theirs["cost"][0])
+    cost_rel = abs(cost - ours.cost) / max(abs(ours.cost), 1e-12)
     diffs = {"cost": cost_rel}
     for name in ("lx", "lxx", "lu", "luu", "A", "B"):
-        diffs[name] = _rel(warm[name], getattr(ours, name))
+        diffs[name] = _rel(theirs[name], getattr(ours, name))
     bad = {k: v for k, v in diffs.items() if not v <= SAMENESS_RTOL}
     if bad:
         raise CompiledPeerError(
-            f"the compiled model differs from ours at the warm start (relative, limit "
-            f"{SAMENESS_RTOL:g}): {bad}; cost {float(warm['cost'][0])!r} against ours {ours.cost!r}"
+            f"the compiled model differs from ours at {where} (relative, limit "
+            f"{SAMENESS_RTOL:g}): {bad}; cost {cost!r} against ours {ours.cost!r}"
         )
     return cost_rel
 
 
 # --- solving ---------------------------------------------------------------------------------
 def solve_compiled(
-    problems: list[tuple[HorizonProblem, Array]], tolerance: float, max_iterations: int
+    problems: list[tuple[HorizonProblem, Array]],
+    tolerance: float,
+    max_iterations: int,
+    random_checks: int = 2,
 ) -> list[CompiledResult]:
     """Solve each ``(problem, U_init)`` with Crocoddyl's C++ ``SolverFDDP`` over the compiled
     models, from the rollout of ``U_init``, with ``th_stop = tolerance``, up to
     ``max_iterations``. Builds the environment and the driver on first use; raises
-    :class:`CompiledPeerError` if that fails or if a compiled model does not match ours at its
-    warm start."""
+    :class:`CompiledPeerError` if that fails or if a compiled model does not match ours at the
+    warm start or at ``random_checks`` perturbed trajectories per problem
+    (:func:`check_trajectories`)."""
     if not problems:
         return []
     driver = ensure_driver()
@@ -369,20 +403,27 @@ def solve_compiled(
         "meta/max_iterations": max_iterations,
     }
     arrays.update(robot_arrays(problems[0][0]))
+    checks: list[list[tuple[Array, Array]]] = []
     for i, (problem, U0) in enumerate(problems):
         if problem.model is not problems[0][0].model:
             raise CompiledPeerError("every problem of one call must come from the same OcpModel")
-        arrays.update(problem_arrays(problem, U0, f"p{i}/"))
+        U = np.asarray(U0, dtype=np.float64)
+        checks.append(check_trajectories(problem, U, random_checks, seed=i))
+        arrays.update(problem_arrays(problem, U, f"p{i}/", checks[-1]))
     with tempfile.TemporaryDirectory(prefix="croc_mpc_") as tmp:
         src, dst = Path(tmp) / "problems.bin", Path(tmp) / "results.bin"
         write_arrays(src, arrays)
         _run([str(driver), str(src), str(dst)], f"{DRIVER_NAME} on {len(problems)} problems")
         res = read_arrays(dst)
     out: list[CompiledResult] = []
-    for i, (problem, U0) in enumerate(problems):
+    for i, (problem, _) in enumerate(problems):
         p = f"p{i}/"
-        warm = {k[len(p) + 5 :]: v for k, v in res.items() if k.startswith(p + "warm/")}
-        rel = check_sameness(problem, np.asarray(U0, dtype=np.float64), warm)
+        rel = []
+        for c, (X, U) in enumerate(checks[i]):
+            q = f"{p}check{c}/"
+            theirs = {k[len(q) :]: v for k, v in res.items() if k.startswith(q)}
+            where = f"problem {i}'s " + ("warm start" if c == 0 else f"perturbed trajectory {c}")
+            rel.append(check_sameness(problem, X, U, theirs, where))
         wall, cpu, iters, converged, cost = (float(v) for v in res[p + "stats"])
         iterations = int(iters)
         out.append(
@@ -395,7 +436,7 @@ def solve_compiled(
                 solve_cpu_ms=cpu,
                 X=res[p + "X"],
                 U=res[p + "U"],
-                warm_cost_rel_diff=rel,
+                warm_cost_rel_diff=rel[0],
             )
         )
     return out

@@ -5,13 +5,14 @@
 //
 // PROBLEMS (named arrays, see named_arrays.hpp; written by bench/mpc_crocoddyl_cpp.py):
 //   meta/count, meta/tolerance, meta/max_iterations, robot/..., p<i>/x0, p<i>/X0, p<i>/U0,
-//   p<i>/terms, p<i>/t<j>/...
+//   p<i>/terms, p<i>/t<j>/..., p<i>/checks, p<i>/check<c>/{X,U}
 // RESULTS, per problem i:
 //   p<i>/stats   [solve wall ms, solve CPU ms, iterations, converged, cost]
 //   p<i>/X, p<i>/U                 the solver's trajectory
-//   p<i>/warm/{cost,lx,lxx,lu,luu,A,B}  the model at the warm start, for the sameness check
+//   p<i>/check<c>/{cost,lx,lxx,lu,luu,A,B}  the models at each check trajectory (the warm start
+//                                  and perturbed ones), for the sameness check
 //
-// Only the solve() call is timed: building the models and the check are outside the clocks.
+// Only the solve() call is timed: building the models and the checks are outside the clocks.
 #include <chrono>
 #include <ctime>
 #include <exception>
@@ -61,9 +62,18 @@ std::shared_ptr<crocoddyl::ShootingProblem> make_problem(
   return problem;
 }
 
-void warm_check(const std::string& p, crocoddyl::ShootingProblem& problem,
-                const std::vector<Eigen::VectorXd>& xs, const std::vector<Eigen::VectorXd>& us,
-                const cb::RobotGeometry& g, cb::NamedArrays& out) {
+std::vector<Eigen::VectorXd> rows(const cb::NamedArray& a, int n, int width) {
+  std::vector<Eigen::VectorXd> out;
+  for (int k = 0; k < n; ++k) {
+    out.push_back(Eigen::Map<const Eigen::VectorXd>(a.data.data() + k * width, width));
+  }
+  return out;
+}
+
+// The cost and LQ model of every node at (xs, us), written under p.
+void check_at(const std::string& p, crocoddyl::ShootingProblem& problem,
+              const std::vector<Eigen::VectorXd>& xs, const std::vector<Eigen::VectorXd>& us,
+              const cb::RobotGeometry& g, cb::NamedArrays& out) {
   const double cost = problem.calc(xs, us);
   problem.calcDiff(xs, us);
   const std::size_t N = static_cast<std::size_t>(g.N), nx = static_cast<std::size_t>(g.nx),
@@ -81,13 +91,13 @@ void warm_check(const std::string& p, crocoddyl::ShootingProblem& problem,
   const auto& dT = problem.get_terminalData();
   lx.insert(lx.end(), dT->Lx.data(), dT->Lx.data() + nx);
   append_rows(lxx, dT->Lxx);
-  out.put(p + "warm/cost", {1}, {cost});
-  out.put(p + "warm/lx", {N + 1, nx}, lx);
-  out.put(p + "warm/lxx", {N + 1, nx, nx}, lxx);
-  out.put(p + "warm/lu", {N, nu}, lu);
-  out.put(p + "warm/luu", {N, nu, nu}, luu);
-  out.put(p + "warm/A", {N, nx, nx}, A);
-  out.put(p + "warm/B", {N, nx, nu}, B);
+  out.put(p + "cost", {1}, {cost});
+  out.put(p + "lx", {N + 1, nx}, lx);
+  out.put(p + "lxx", {N + 1, nx, nx}, lxx);
+  out.put(p + "lu", {N, nu}, lu);
+  out.put(p + "luu", {N, nu, nu}, luu);
+  out.put(p + "A", {N, nx, nx}, A);
+  out.put(p + "B", {N, nx, nu}, B);
 }
 
 }  // namespace
@@ -107,15 +117,16 @@ int main(int argc, char** argv) {
     for (int i = 0; i < count; ++i) {
       const std::string p = "p" + std::to_string(i) + "/";
       auto spec = std::make_shared<const cb::HorizonSpec>(cb::HorizonSpec::read(in, p, *robot));
-      std::vector<Eigen::VectorXd> xs, us;
-      const cb::NamedArray& X0 = in.get(p + "X0");
-      for (int k = 0; k <= robot->N; ++k) {
-        xs.push_back(Eigen::Map<const Eigen::VectorXd>(X0.data.data() + k * robot->nx, robot->nx));
-      }
-      for (int k = 0; k < robot->N; ++k) us.push_back(spec->U0.row(k).transpose());
+      const std::vector<Eigen::VectorXd> xs = rows(in.get(p + "X0"), robot->N + 1, robot->nx);
+      const std::vector<Eigen::VectorXd> us = rows(in.get(p + "U0"), robot->N, robot->nu);
 
       auto check = make_problem(robot, spec);
-      warm_check(p, *check, xs, us, *robot, out);
+      const int checks = static_cast<int>(in.scalar(p + "checks"));
+      for (int c = 0; c < checks; ++c) {
+        const std::string q = p + "check" + std::to_string(c) + "/";
+        check_at(q, *check, rows(in.get(q + "X"), robot->N + 1, robot->nx),
+                 rows(in.get(q + "U"), robot->N, robot->nu), *robot, out);
+      }
 
       auto problem = make_problem(robot, spec);
       crocoddyl::SolverFDDP solver(problem);

@@ -472,17 +472,14 @@ enum TermKind {
   kObstacleClearance = 8,
 };
 
-// One bound problem: start state, warm start and its terms (in the problem's order).
+// One bound problem: start state and its terms (in the problem's order).
 struct HorizonSpec {
   VectorXd x0;
-  MatrixXdRow U0;  // (N, nu)
   std::vector<std::shared_ptr<const Term>> terms;
 
   static HorizonSpec read(const NamedArrays& f, const std::string& p, const RobotGeometry& g) {
     HorizonSpec h;
     h.x0 = vecx(f.get(p + "x0"));
-    const NamedArray& U = f.get(p + "U0");
-    h.U0 = Eigen::Map<const MatrixXdRow>(U.data.data(), g.N, g.nu);
     const int count = static_cast<int>(f.scalar(p + "terms"));
     for (int j = 0; j < count; ++j) {
       const std::string t = p + "t" + std::to_string(j) + "/";
