@@ -453,6 +453,7 @@ def measure(cycles: int, peer_cycles: int, python_peer: bool = True) -> dict[str
     judged by our cost function."""
     from agents.mpc import Mpc
     from bench.mpc import (
+        BARRIER_TERMS,
         MAX_ITERATIONS,
         _our_cost,
         deployed_settings,
@@ -478,7 +479,13 @@ def measure(cycles: int, peer_cycles: int, python_peer: bool = True) -> dict[str
     comp_cost = [_our_cost(p, r.U) for (p, _), r in zip(problems, compiled, strict=True)]
     out: dict[str, Any] = {
         "peer_cycles": len(problems),
+        "peer_cycles_binding": {
+            k: round(sum(k in c.binding for c in sampled) / len(sampled), 4) for k in BARRIER_TERMS
+        },
         "build_s": round(build_s, 1),
+        "ours_deployed_iter_cpu_ms_median": round(
+            _median([c.cpu_ms / max(c.iterations, 1) for c in timed]), 4
+        ),
         "ours_iter_cpu_ms_median": round(_median([o.iter_cpu_ms for o in ours]), 4),
         "ours_iter_ms_median": round(_median([o.iter_ms for o in ours]), 4),
         "ours_iterations_median": _median([float(o.iterations) for o in ours]),

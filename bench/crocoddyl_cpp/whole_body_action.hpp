@@ -247,11 +247,14 @@ class EeTracking : public Term {
     G.diagonal().array() += tr;
     G /= s;
     G += a * a.transpose() / (2.0 * s * s * s);
-    Matrix6Xd Jr(6, e.robot.nx);
+    // Fixed sizes (nx = 9, RobotGeometry::read): small products without heap or GEMM.
+    Eigen::Matrix<double, 6, 9> Jr;
     Jr.topRows<3>() = e.kin.ee_jac.topRows<3>();
     Jr.bottomRows<3>().noalias() = G * e.kin.ee_jac.bottomRows<3>();
+    const Eigen::Matrix<double, 6, 9> WJ = w.asDiagonal() * Jr;
+    const Eigen::Matrix<double, 9, 9> H = Jr.transpose().lazyProduct(WJ);
     e.Lx.noalias() += nw * Jr.transpose() * wr;
-    e.Lxx.noalias() += nw * Jr.transpose() * w.asDiagonal() * Jr;
+    e.Lxx += nw * H;
   }
 };
 
@@ -289,11 +292,16 @@ class Posture : public Term {
   VectorXd nominal, w;
 
   void add(const NodeEval& e, double nw) const override {
-    const VectorXd r = e.x - nominal;
-    e.cost += nw * 0.5 * r.dot(w.cwiseProduct(r));
-    if (!e.derivatives) return;
-    e.Lx += nw * w.cwiseProduct(r);
-    e.Lxx.diagonal() += nw * w;
+    double v = 0.0;
+    for (Eigen::Index i = 0; i < e.x.size(); ++i) {
+      const double r = e.x[i] - nominal[i];
+      v += w[i] * r * r;
+      if (e.derivatives) {
+        e.Lx[i] += nw * w[i] * r;
+        e.Lxx(i, i) += nw * w[i];
+      }
+    }
+    e.cost += nw * 0.5 * v;
   }
 };
 
@@ -329,11 +337,11 @@ class LinearInputLimits : public Term {
   Barrier barrier;
 
   void add(const NodeEval& e, double nw) const override {
-    const VectorXd Au = A * e.u;
     for (Eigen::Index i = 0; i < A.rows(); ++i) {
+      const double Au = A.row(i).dot(e.u);
       double v0, a0, b0, v1, a1, b1;
-      barrier.eval(b[i] - Au[i], v0, a0, b0);  // row -A_i
-      barrier.eval(b[i] + Au[i], v1, a1, b1);  // row +A_i
+      barrier.eval(b[i] - Au, v0, a0, b0);  // row -A_i
+      barrier.eval(b[i] + Au, v1, a1, b1);  // row +A_i
       e.cost += nw * (v0 + v1);
       if (!e.derivatives) continue;
       e.Lu += nw * (a1 - a0) * A.row(i).transpose();
