@@ -24,6 +24,10 @@ def _run(args: argparse.Namespace) -> int:
         overrides["base_speed_scale"] = args.base_speed_scale
     if args.mpc_rate_hz is not None:
         overrides["mpc_rate_hz"] = args.mpc_rate_hz
+    if args.site_map is not None:
+        overrides["site_map"] = (
+            None if args.site_map == "none" else str(Path(args.site_map).resolve())
+        )
     settings = fleet.settings_for(args.robot, **overrides)
     if args.fleet_name is None:
         args.fleet_name = fleet.fleet
@@ -51,5 +55,13 @@ def register(sub: Any) -> None:
         help="scale the base speed limits (0, 1] (a fault flag for tests)",
     )
     p.add_argument("--mpc-rate-hz", type=float, default=None)
+    p.add_argument(
+        "--map",
+        dest="site_map",
+        default=None,
+        metavar="FILE",
+        help="the site map (map_server YAML) to localize on, instead of the fleet file's; "
+        "'none': use the driver's odometry as the pose",
+    )
     add_zenoh_args(p)
     p.set_defaults(func=_run)

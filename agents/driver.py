@@ -38,6 +38,9 @@ class DriverState:
     base_twist: Array
     gripper_position_rad: float
     gripper_effort: float
+    # (3, 3) covariance of the base pose q[:3] (x, y, yaw) when it is an estimate; None for raw
+    # odometry, whose error has no bound.
+    pose_covariance: Array | None = None
 
 
 @dataclass(frozen=True)

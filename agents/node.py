@@ -28,6 +28,8 @@ from agents.bids import bid_for_pose, bid_reply
 from agents.control import Controller, ControlPlan, Drive, DriveDecision, PeerObstacle
 from agents.driver import Driver, DriverCommand, DriverState, SimDriver
 from agents.goals import ActiveGoal
+from agents.localization import LocalizationSettings, Localizer, MapMatcher
+from agents.localized_driver import LocalizedDriver
 from agents.peers import PeerModels, PeerTable, neighbours, peer_obstacles, perception_exclusions
 from agents.perception import sweep_detections
 from agents.rate_limit import RateLimiter
@@ -51,6 +53,7 @@ from common.messages import (
     encode,
 )
 from common.robot import RobotModel, load_robot
+from common.site_map import load_site_map
 from common.zenoh_config import ZenohSettings, downsampling
 
 log = logging.getLogger("comanip.agent")
@@ -112,7 +115,17 @@ class Agent:
         # perception thread: detection never delays a command.
         self._scan_ready = threading.Event()
         self.driver: Driver | None = None
+        # Localization on the site map, when the site has one (a bad map fails here, at start).
+        self.localizer: Localizer | None = None
+        if settings.site_map is not None:
+            loc = LocalizationSettings()
+            self.localizer = Localizer(MapMatcher(load_site_map(settings.site_map), loc), loc)
         perception_kernels.compile_kernels()  # now, not at the first sweep
+
+    def _T_base_lidar(self) -> np.ndarray:
+        """The lidar's pose on the base (fixed: the base's joints at zero place the base frame
+        at the world's origin)."""
+        return self._perception_robot.fk(np.zeros(self.robot.nq), "lidar_link")
 
     def _load_model(self) -> RobotModel:
         return load_robot(
@@ -129,9 +142,12 @@ class Agent:
         sys.setswitchinterval(AGENT_SWITCH_INTERVAL_S)
         rid = self.s.robot_id
         with zenoh.open(self.z.to_config()) as session:
-            self.driver = SimDriver(
+            driver: Driver = SimDriver(
                 session, self.keys, rid, self.rejects, twist_dim=self.robot.base.twist_dim
             )
+            if self.localizer is not None:
+                driver = LocalizedDriver(driver, self.localizer, self._T_base_lidar())
+            self.driver = driver
             self.pub_state = session.declare_publisher(self.keys.robot_state(rid))
             self.pub_plan = session.declare_publisher(self.keys.robot_plan(rid))
             self.pub_det = session.declare_publisher(self.keys.robot_detections(rid))
@@ -203,6 +219,8 @@ class Agent:
             last_stamp = st.stamp
             with self.lock:
                 self.sup.on_driver_state(st)
+                if isinstance(self.driver, LocalizedDriver):
+                    self.sup.on_localization(self.driver.fault)
                 decision = self.sup.drive(st.stamp)
             self.driver.send(self._command(st, decision), st.stamp)
             self._publish_state(st)

@@ -45,6 +45,9 @@ def robot_state(
         fault_reason=status.fault_reason,
         mpc_rate_hz=status.mpc_rate_hz,
         rejected=rejected,
+        pose_covariance=st.pose_covariance.ravel()
+        if st.pose_covariance is not None
+        else np.zeros(0),
         stamp=st.stamp,
     )
 

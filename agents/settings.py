@@ -67,6 +67,9 @@ class AgentSettings(BaseModel):
     # downsampling, per robot): a stale-plan fallback and perception need no more.
     fleet_robots: tuple[str, ...] = ()
     peer_state_rate_hz: float = Field(default=10.0, gt=0.0, le=1000.0)
+    # The site map (map_server YAML) the base localizes against; None: the base pose is the
+    # driver's odometry, which drifts.
+    site_map: str | None = None
     # Input limits for network input.
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
     max_queries_per_s: float = Field(default=200.0, gt=0.0)
@@ -94,6 +97,8 @@ class FleetRobot(BaseModel):
 class FleetConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     fleet: str = "default"
+    # The site's map (map_server YAML), relative to the fleet file: every robot localizes on it.
+    site_map: str | None = None
     agent: dict[str, Any] = Field(default_factory=dict)
     robots: dict[str, FleetRobot]
 
@@ -103,7 +108,7 @@ class FleetConfig(BaseModel):
                 f"robot {robot_id!r} is not in the fleet; robots are {sorted(self.robots)}"
             )
         r = self.robots[robot_id]
-        data: dict[str, Any] = {**self.agent, **r.agent, **overrides}
+        data: dict[str, Any] = {"site_map": self.site_map, **self.agent, **r.agent, **overrides}
         data.update(
             robot_id=robot_id,
             robot_model=r.model,
@@ -127,6 +132,9 @@ def load_fleet(path: str | Path) -> FleetConfig:
     except yaml.YAMLError as exc:
         raise InvalidInputError(f"fleet file {str(p)!r} is not valid YAML: {exc}") from None
     try:
-        return FleetConfig.model_validate(raw)
+        fleet = FleetConfig.model_validate(raw)
     except ValidationError as exc:
         raise InvalidInputError(f"fleet file {str(p)!r} is not valid: {exc}") from None
+    if fleet.site_map is not None:
+        fleet = fleet.model_copy(update={"site_map": str((p.parent / fleet.site_map).resolve())})
+    return fleet

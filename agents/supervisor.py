@@ -69,6 +69,7 @@ class Fault(Enum):
 
     DRIVER = "driver"  # no fresh driver state within driver_timeout_s
     MPC = "mpc"  # the MPC failed, or missed its deadline mpc_max_misses times in a row
+    LOCALIZATION = "localization"  # the base pose estimate is lost (agents.localization)
 
 
 class MpcStep(Enum):
@@ -242,6 +243,14 @@ class AgentSupervisor:
         self._clear_fault(Fault.DRIVER)
         return restarted
 
+    def on_localization(self, fault: str) -> None:
+        """The localizer's verdict with each driver state: a reason puts the robot in FAULT
+        (it does not move on a pose it cannot trust); none clears it."""
+        if fault:
+            self._set_fault(Fault.LOCALIZATION, fault)
+        else:
+            self._clear_fault(Fault.LOCALIZATION)
+
     def drive(self, t: float) -> DriveDecision:
         """How the control loop drives the robot at time ``t`` [s]: hold (in FAULT, without a
         goal or a plan, or for a goal the MPC does not plan for), or track the plan, pressing
@@ -324,7 +333,9 @@ class AgentSupervisor:
 
     # --- MPC -----------------------------------------------------------------------------
     def mpc_job(self) -> MpcJob:
-        if Fault.DRIVER in self._faults and Fault.MPC not in self._faults:
+        if (
+            Fault.DRIVER in self._faults or Fault.LOCALIZATION in self._faults
+        ) and Fault.MPC not in self._faults:
             return MpcJob(MpcStep.SKIP, self.goal)
         goal = self.goal
         if goal is None or goal.kind not in PLANNED_KINDS:

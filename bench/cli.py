@@ -26,7 +26,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-BENCHMARKS: tuple[str, ...] = ("coordination", "sim", "mpc", "agent", "scenarios", "faults")
+BENCHMARKS: tuple[str, ...] = (
+    "coordination",
+    "sim",
+    "mpc",
+    "agent",
+    "scenarios",
+    "faults",
+    "localization",
+)
 
 #: The packages a bench measures against, whose versions its result file records.
 PEER_PACKAGES: dict[str, tuple[str, ...]] = {

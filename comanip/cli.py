@@ -21,6 +21,7 @@ from common.errors import ComanipError
 
 COMMAND_MODULES: tuple[str, ...] = (
     "comanip.model_cli",
+    "comanip.map_cli",
     "comanip.router_cli",
     "comanip.security_cli",
     "agents.cli",

@@ -45,7 +45,7 @@ from pydantic import (
 
 from common.errors import ComanipError
 
-SCHEMA_VERSION = 2  # 2: Clock.dropped_s
+SCHEMA_VERSION = 3  # 2: Clock.dropped_s; 3: RobotState.pose_covariance
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_ARRAY_ELEMENTS = 200_000
 
@@ -341,6 +341,15 @@ class RobotState(Message):
     fault_reason: Short = ""
     mpc_rate_hz: Finite = 0.0
     rejected: int = Field(default=0, ge=0)  # network messages this agent has rejected so far
+    # (9,) row-major covariance of q[:3] (x, y, yaw) when it is a localized estimate; (0,) when
+    # it is raw odometry.
+    pose_covariance: Vec = Field(default_factory=lambda: np.zeros(0))
+
+    def model_post_init(self, _ctx: Any) -> None:
+        if self.pose_covariance.shape not in ((0,), (9,)):
+            raise ValueError(
+                f"pose_covariance has shape {self.pose_covariance.shape}; expected (9,) or (0,)"
+            )
 
 
 class Plan(Message):
@@ -906,6 +915,7 @@ _FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset
             "fault_reason": ("fault_reason", _short),
             "mpc_rate_hz": ("mpc_rate_hz", _FINITE),
             "rejected": ("rejected", _int(0)),
+            "pose_covariance": ("pose_covariance", _VEC),
         },
         frozenset({"robot_id", "variant", "mode", "q", "dq", "base_twist"}),
     ),

@@ -131,6 +131,7 @@ class _Robot:
     accel_step: tuple[float, float, float] = (0.0, 0.0, 0.0)  # velocity change per tick
     twist_ref: Array = field(default_factory=lambda: np.zeros(3))
     twist_int: Array = field(default_factory=lambda: np.zeros(3))
+    slip: Array = field(default_factory=lambda: np.zeros(3))  # odometry slip state (unit normal)
     arm_target: Array = field(default_factory=lambda: np.zeros(0))
     # The servo target offset [rad] of the feed-forward torque (torque / kp); a hold keeps it.
     arm_ff_rad: Array = field(default_factory=lambda: np.zeros(6))
@@ -274,6 +275,10 @@ class SimWorld:
             r.twist_ref = np.zeros(3)
             r.twist_int = np.zeros(3)
             r.odom = r.last_true = (rc.start.x, rc.start.y, rc.start.yaw)
+            # The slip starts in its stationary distribution: the base has been driven before.
+            nz = rc.noise
+            slipping = nz.odom_linear_frac > 0 or nz.odom_yaw_frac > 0
+            r.slip = r.rng.standard_normal(3) if slipping else np.zeros(3)
             r.scan, r.scan_seq = None, 0
             # Stagger the lidars' phases so that their work spreads over the control ticks.
             period = 1.0 / rc.lidar.rate_hz
@@ -448,7 +453,10 @@ class SimWorld:
             odom_noise = (nz.odom_linear_frac, nz.odom_yaw_frac)
             z = _ZERO3
             if odom_noise[0] > 0 or odom_noise[1] > 0:
-                z0, z1, z2 = r.rng.standard_normal(3).tolist()
+                # The slip: a unit-variance Ornstein-Uhlenbeck process per axis.
+                a = math.exp(-dt / nz.odom_slip_time_s)
+                r.slip = r.slip * a + math.sqrt(1.0 - a * a) * r.rng.standard_normal(3)
+                z0, z1, z2 = r.slip.tolist()
                 z = (z0, z1, z2)
             r.odom, r.last_true = driver.base_tick(
                 qpos,
@@ -593,6 +601,8 @@ class SimWorld:
                 q[3:] += r.rng.normal(0.0, nz.encoder_rad, 6)
             if nz.encoder_velocity_rad_s > 0:
                 dq[3:] += r.rng.normal(0.0, nz.encoder_velocity_rad_s, 6)
+            if nz.arm_effort_n_m > 0:
+                effort += r.rng.normal(0.0, nz.arm_effort_n_m, effort.shape[0])
             grip_q = float(d.qpos[r.qadr_grip])
             grip_f = float(d.actuator_force[r.act_grip])
         # Built from the simulator's own arrays: no need to validate (receivers validate).

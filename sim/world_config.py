@@ -61,17 +61,46 @@ class BoxPose(_Model):
 
 
 class NoiseConfig(_Model):
-    """Gaussian sensor noise (standard deviations); all zero gives exact readings.
+    """Sensor noise (standard deviations), by default at datasheet-like figures for the thesis
+    robots; :meth:`ideal` gives exact readings.
 
-    ``odom_linear_frac`` / ``odom_yaw_frac`` scale the noise of each odometry increment with its
-    size (wheel slip and encoder quantisation), so odometry drifts as a real base's does."""
+    * ``lidar_range_m``: a VLP-16's range accuracy (about 3 cm).
+    * ``encoder_rad``: a Gen3 Lite joint encoder; ``arm_effort_n_m``: its joint torque estimate
+      (the press force is estimated from it).
+    * ``odom_linear_frac`` / ``odom_yaw_frac``: wheel odometry's error as a fraction of each
+      linear and yaw increment (mecanum slip). The slip wanders slowly (an Ornstein-Uhlenbeck
+      process with correlation time ``odom_slip_time_s``), so odometry drifts by about that
+      fraction of the distance driven, as a real base's does, not by a white noise that
+      averages out.
+    * ``twist_m_s``: the measured body twist; ``encoder_velocity_rad_s``: joint rates.
 
-    encoder_rad: NonNegative = 0.0
+    Every draw comes from the robot's generator, seeded by the world's ``seed``."""
+
+    encoder_rad: NonNegative = 0.002
     encoder_velocity_rad_s: NonNegative = 0.0
-    odom_linear_frac: NonNegative = 0.0
-    odom_yaw_frac: NonNegative = 0.0
+    arm_effort_n_m: NonNegative = 0.15
+    odom_linear_frac: NonNegative = 0.03
+    odom_yaw_frac: NonNegative = 0.03
+    odom_slip_time_s: Positive = 20.0
     twist_m_s: NonNegative = 0.0
-    lidar_range_m: NonNegative = 0.0
+    lidar_range_m: NonNegative = 0.03
+
+    @classmethod
+    def ideal(cls) -> NoiseConfig:
+        """Exact sensors (``--ideal-sensors``): every noise zero."""
+        return cls(
+            encoder_rad=0.0,
+            encoder_velocity_rad_s=0.0,
+            arm_effort_n_m=0.0,
+            odom_linear_frac=0.0,
+            odom_yaw_frac=0.0,
+            twist_m_s=0.0,
+            lidar_range_m=0.0,
+        )
+
+    @property
+    def exact(self) -> bool:
+        return self == NoiseConfig.ideal()
 
 
 class LidarConfig(_Model):
@@ -250,6 +279,11 @@ class WorldConfig(_Model):
                         f"(|x| <= {hx:g}, |y| <= {hy:g} m)"
                     )
         return self
+
+    def with_ideal_sensors(self) -> WorldConfig:
+        """This world with exact sensors on every robot (``--ideal-sensors``)."""
+        robots = [r.model_copy(update={"noise": NoiseConfig.ideal()}) for r in self.robots]
+        return self.model_copy(update={"robots": robots})
 
     def robot(self, robot_id: str) -> RobotConfig:
         for r in self.robots:

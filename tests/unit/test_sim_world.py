@@ -22,6 +22,7 @@ from sim.world_config import (
     Pose2D,
     RobotConfig,
     WorldConfig,
+    load_world,
 )
 
 NO_LIDAR = LidarConfig(enabled=False)
@@ -201,7 +202,13 @@ def test_lidar_reports_a_box_face_at_its_true_distance() -> None:
     # Robot at the origin facing +y; the box's near face is 1.75 m ahead of the lidar.
     lidar = LidarConfig()
     w = _world(
-        RobotConfig(id="d3", variant="sensors", start=Pose2D(yaw=math.pi / 2), lidar=lidar),
+        RobotConfig(
+            id="d3",
+            variant="sensors",
+            start=Pose2D(yaw=math.pi / 2),
+            lidar=lidar,
+            noise=NoiseConfig.ideal(),
+        ),
         boxes=(
             BoxConfig(
                 name="box", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(y=1.75 + 0.175)
@@ -293,7 +300,9 @@ def test_joint_state_noise_and_odometry_drift() -> None:
     js = w.joint_state("d1")
     drift = np.linalg.norm(js.q[:2] - w.base_pose("d1")[:2])
     assert 1e-4 < drift < 0.2
-    exact = _world(RobotConfig(id="d1", start=Pose2D(x=-1.0), lidar=NO_LIDAR))
+    exact = _world(
+        RobotConfig(id="d1", start=Pose2D(x=-1.0), lidar=NO_LIDAR, noise=NoiseConfig.ideal())
+    )
     _drive(exact, "d1", (0.5, 0.0, 0.3), 2.0)
     np.testing.assert_allclose(exact.joint_state("d1").q[:3], exact.base_pose("d1"), atol=1e-9)
 
@@ -340,7 +349,8 @@ def test_render_gives_an_image_or_says_what_is_missing() -> None:
 
 
 def test_culled_lidar_equals_casting_every_ray_against_the_whole_model() -> None:
-    w = SimWorld.from_yaml("thesis")
+    # Exact ranges: the culled cast is compared ray by ray with the brute-force one.
+    w = SimWorld(load_world("thesis").with_ideal_sensors())
     rng = np.random.default_rng(3)
     # Several poses: the self-occlusion found in the first one serves the others, and robots
     # come close enough to stand in front of each other's bodies.

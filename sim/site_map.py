@@ -1,0 +1,57 @@
+"""The site map of a simulated world (``comanip map export``): its arena walls and static
+obstacles rasterised into a :class:`common.site_map.SiteMap`, what a survey of the site would
+give. Free boxes and robots move, so they are not on it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.errors import InvalidInputError
+from common.site_map import Cell, SiteMap
+from sim.world_config import WorldConfig
+
+DEFAULT_RESOLUTION_M = 0.02
+MARGIN_CELLS = 3  # unknown cells round the outside of the walls
+
+
+def _inside_box(
+    x: np.ndarray, y: np.ndarray, centre: tuple[float, float], half: tuple[float, float], yaw: float
+) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = x - centre[0], y - centre[1]
+    u, v = c * dx + s * dy, -s * dx + c * dy
+    return (np.abs(u) <= half[0]) & (np.abs(v) <= half[1])
+
+
+def world_site_map(config: WorldConfig, resolution_m: float = DEFAULT_RESOLUTION_M) -> SiteMap:
+    """The world's static geometry as an occupancy grid: walls and obstacles occupied, the
+    arena's inside free, the outside of the walls unknown (a lidar never sees it)."""
+    if not (0.005 <= resolution_m <= 0.2):
+        raise InvalidInputError(f"map resolution {resolution_m} m is not valid; use [0.005, 0.2]")
+    hx, hy = config.arena.size_m[0] / 2, config.arena.size_m[1] / 2
+    t = config.arena.wall_thickness_m if config.arena.walls else 0.0
+    ext_x, ext_y = hx + t + MARGIN_CELLS * resolution_m, hy + t + MARGIN_CELLS * resolution_m
+    for ob in config.obstacles:
+        r = math.hypot(ob.size[0], ob.size[1]) / 2
+        ext_x = max(ext_x, abs(ob.pose.x) + r + MARGIN_CELLS * resolution_m)
+        ext_y = max(ext_y, abs(ob.pose.y) + r + MARGIN_CELLS * resolution_m)
+    nx, ny = math.ceil(2 * ext_x / resolution_m), math.ceil(2 * ext_y / resolution_m)
+    origin = (-nx * resolution_m / 2, -ny * resolution_m / 2, 0.0)
+    xs = origin[0] + (np.arange(nx) + 0.5) * resolution_m
+    ys = origin[1] + (np.arange(ny) + 0.5) * resolution_m
+    X, Y = np.meshgrid(xs, ys)  # rows: y, columns: x
+    inside = (np.abs(X) < hx) & (np.abs(Y) < hy)
+    cells = np.where(inside if config.arena.walls else True, Cell.FREE, Cell.UNKNOWN).astype(
+        np.int8
+    )
+    if config.arena.walls:
+        walls = (np.abs(X) < hx + t) & (np.abs(Y) < hy + t) & ~inside
+        cells[walls] = Cell.OCCUPIED
+    for ob in config.obstacles:
+        occ = _inside_box(
+            X, Y, (ob.pose.x, ob.pose.y), (ob.size[0] / 2, ob.size[1] / 2), ob.pose.yaw
+        )
+        cells[occ] = Cell.OCCUPIED
+    return SiteMap(cells, resolution_m, origin, source=f"world {config.name!r}")
