@@ -15,16 +15,27 @@ unauthorized actions against the secure setup.
   (``controls_accepted`` of ``controls_sent``); the rest are ``malformed_unjudged``. Everything
   goes out below the limits that would drop it unjudged: 100/s against the agents' 200/s query
   limit, 5/s against the coordinator's 10/s ingress downsampling of each robot's plans.
-* ``unauthorized_sent`` / ``unauthorized_accepted``: with ``comanip security init``'s TCP setup
-  (user/password + ACL) on a router, sessions without or with wrong credentials, and an
-  authenticated agent d2 that publishes d1's plan, commands d1's driver and sends d1 a goal; a
-  victim that gets any of it counts as accepted.
+* Unauthorized actions (:func:`unauthorized`) against the real processes of a TLS setup from
+  ``comanip security init`` (a ``comanip router`` process enforcing the ACL; the simulator, the
+  coordinator and agents d1 and d2, each a client of it with its own identity's config), each
+  after its legitimate **control**, the same action by the identity allowed to do it, which
+  must take effect on the process: agent d2's identity publishing d1's plan and detections
+  (judged by the receivers' reject counters, with empty sentinels), commanding d1's driver
+  (d1's base in the simulator's ground truth), asking d1 for a bid, sending d1 a goal (the
+  reply, d1's goal id and base), submitting and cancelling tasks (the reply and the
+  coordinator's store); the simulator's identity commanding d1's driver; a certificate and a
+  password of two identities; and sessions without or with wrong credentials or with a
+  certificate from another CA (does the router let them open?). ``unauthorized_accepted``
+  counts actions that took effect (0 expected), ``unauthorized_controls_accepted`` of
+  ``unauthorized_controls`` the controls that did (all expected), ``unauthorized_actions`` has
+  a record per action.
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import subprocess
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -37,10 +48,11 @@ import numpy as np
 import zenoh
 
 from bench.fuzz_payloads import draw_payloads, strategies_by_kind, valid_message
-from common.keys import Keys
+from common.errors import ComanipError
 from common.messages import (
     BidReply,
     BidRequest,
+    Command,
     Goal,
     GoalKind,
     GoalReply,
@@ -52,10 +64,14 @@ from common.messages import (
     TaskOp,
     TaskReply,
     TaskRequest,
+    TaskSpec,
+    TaskStatus,
+    Truth,
     decode,
     encode,
 )
-from common.security import init_security, read_config
+from common.process import ManagedProcess, comanip_command
+from common.security import make_ca, make_cert, read_config
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from lab.loopback import Fleet
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
@@ -352,94 +368,582 @@ def malformed(workdir: Path, n: int) -> dict[str, Any]:
     }
 
 
-class _Victim:
-    def __init__(self) -> None:
-        self.got: list[bytes] = []
-        self.cond = threading.Condition()
+# --- unauthorized actions against the secure set-up ------------------------------------------
 
-    def on(self, item: Any) -> None:
-        payload = item.payload
-        with self.cond:
-            self.got.append(payload.to_bytes() if payload is not None else b"")
-            self.cond.notify_all()
+SECURE_FLEET = "faultsec"
+SECURE_ROBOTS = ("d1", "d2")
+UNAUTHORIZED_SETUP = (
+    "TLS: `comanip security init --transport tls` (mutual certificates from its test CA, "
+    "user/password, default-deny ACL); real processes, each started with its own identity's -c "
+    "config (the mode from the file) as a client of a `comanip router` process: sim, "
+    "coordinator (--oracle), agents d1 and d2; 1000 ms lease"
+)
+#: How long an effect that does not come is waited for [s]; a control's comes within a fraction.
+ABSENCE_WAIT_S = 1.5
+#: A put action is a burst: the message, then ``SENTINEL_BURST`` empty sentinels at
+#: ``SENTINEL_RATE_HZ`` (a receiver counts each one that reaches it as a reject). The coordinator
+#: downsamples each robot's plans to 10 Hz at its ingress, and d1's own standing plan (10 Hz)
+#: would take every slot from a lone sentinel; a burst takes some. The control sends up to
+#: ``CONTROL_BURSTS`` until every receiver has counted one, the forger ``FORGED_BURSTS`` or as
+#: many as the control needed, whichever is more.
+SENTINEL_BURST = 20
+SENTINEL_RATE_HZ = 50.0
+CONTROL_BURSTS = 5
+FORGED_BURSTS = 3
+DRIVE_TWIST = (0.5, 0.0, 0.0)  # the drive command's base twist [m/s, m/s, rad/s]
+DRIVE_S = 1.5  # how long it is streamed [s], at DRIVE_RATE_HZ
+DRIVE_RATE_HZ = 100.0
+MOVED_M = 0.02  # a base that went further than this [m, ground truth] has moved
+GOAL_STEP_M = 0.25  # the goals' distance from where d1 stands [m]
 
-    def saw(self, payload: bytes, timeout_s: float) -> bool:
-        with self.cond:
-            return self.cond.wait_for(lambda: payload in self.got, timeout=timeout_s)
+
+@dataclass
+class ActionResult:
+    """One unauthorized action and its legitimate control (the same action by the identity
+    allowed to do it, which must take effect, else the action proves nothing)."""
+
+    action: str
+    who: str  # the identity (or the credentials) that tries it
+    key: str
+    control_by: str
+    observed: str  # what tells whether it took effect, on the real processes
+    control_accepted: bool = False
+    sent: int = 0
+    accepted: bool = False
+    detail: str = ""
 
 
-def _open(conf: dict[str, Any]) -> Any:
+class SecureFleet(Fleet):
+    """The processes of a ``comanip security init`` set-up, each started with its own
+    identity's config (``-c``; no ``-m``: the mode comes from the file) as a client of a
+    ``comanip router`` process, which enforces the ACL. This process observes as the
+    ``operator`` identity: it may subscribe to the fleet's keys and query the coordinator's
+    tasks, nothing more."""
+
+    def __init__(
+        self, tmp: Path, configs: dict[str, Path], fleet: str, observe: tuple[str, ...]
+    ) -> None:
+        super().__init__(tmp, fleet=fleet, observe=observe)
+        self.fleet_name = fleet
+        self.configs = configs
+        self.router = self.settings("operator")  # the observer's session (Fleet opens it)
+
+    def settings(self, identity: str) -> ZenohSettings:
+        return ZenohSettings(
+            config_file=str(self.configs[identity]), multicast_scouting=False, fleet=self.fleet_name
+        )
+
+    def open(self, identity: str) -> Any:
+        """A session of this process with ``identity``'s credentials."""
+        return zenoh.open(self.settings(identity).to_config())
+
+    def start(self, name: str, *args: str) -> ManagedProcess:
+        """``comanip <args>`` as identity ``name``."""
+        argv = comanip_command(*args, *self.settings(name).to_args())
+        p = ManagedProcess(name, argv, self.tmp / f"{name}.log").start()
+        self.procs[name] = p
+        return p
+
+    def __enter__(self) -> SecureFleet:
+        router = self.start("router", "router")
+        deadline = time.monotonic() + 30.0
+        while True:  # until the router takes the observer (a client gives up at once)
+            try:
+                self.open("operator").close()
+                break
+            except zenoh.ZError:
+                if not router.alive() or time.monotonic() > deadline:
+                    router.stop()
+                    self.procs.pop("router")
+                    raise ComanipError(
+                        f"the secure router did not take a client: {router.output()[-2000:]}"
+                    ) from None
+                time.sleep(0.2)  # retry pacing
+        try:
+            super().__enter__()
+        except BaseException:
+            router.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        router = self.procs.pop("router", None)  # the clients go first
+        try:
+            super().__exit__(*exc)
+        finally:
+            if router is not None:
+                router.stop(timeout_s=8.0)
+
+
+def run_security_init(out: Path, endpoint: str) -> dict[str, Path]:
+    """``comanip security init`` (TLS) as a user runs it; its configs by identity."""
+    argv = comanip_command(
+        "security",
+        "init",
+        "--out",
+        str(out),
+        "--robots",
+        ",".join(SECURE_ROBOTS),
+        "--fleet-name",
+        SECURE_FLEET,
+        "--transport",
+        "tls",
+        "--router-listen",
+        endpoint,
+        "--router-connect",
+        endpoint,
+        "--force",
+        "--json",
+    )
+    proc = subprocess.run(argv, capture_output=True, text=True, check=False, timeout=120)
+    if proc.returncode != 0:
+        raise ComanipError(f"comanip security init failed: {proc.stderr.strip()[-2000:]}")
+    return {n: Path(p) for n, p in json.loads(proc.stdout)["configs"].items()}
+
+
+def _secure_world(workdir: Path) -> Path:
+    world = WorldConfig(
+        name="faultsec",
+        robots=[
+            RobotConfig(id="d1", variant="arm", start=Pose2D(x=-1.0)),
+            RobotConfig(id="d2", variant="arm", start=Pose2D(x=1.0, y=-1.5)),
+        ],
+        boxes=[
+            BoxConfig(name="box1", size=(0.5, 0.35, 0.25), mass_kg=1.2, pose=BoxPose(x=1.5, y=1.0))
+        ],
+    )
+    wf = workdir / "world.yaml"
+    wf.write_text(world.to_yaml())
+    return wf
+
+
+def _credential_attempts(configs: dict[str, Path], rogue: Path) -> dict[str, dict[str, Any]]:
+    """agent-d1's config without, or with wrong, credentials: each must be refused."""
+    base = read_config(configs["agent-d1"])
+
+    def variant(password: bool, cert: bool) -> dict[str, Any]:
+        conf = copy.deepcopy(base)
+        if not password:
+            del conf["transport"]["auth"]
+        if not cert:
+            tls = conf["transport"]["link"]["tls"]
+            tls.pop("connect_certificate")
+            tls.pop("connect_private_key")
+            tls["enable_mtls"] = False
+        return conf
+
+    wrong = variant(True, True)
+    wrong["transport"]["auth"]["usrpwd"]["password"] = "not-the-password"
+    # A certificate with the right common name from a CA of its own, and the right password.
+    make_ca(rogue / "ca.pem", rogue / "ca.key")
+    make_cert("agent-d1", rogue / "d1.pem", rogue / "d1.key", rogue / "ca.pem", rogue / "ca.key")
+    foreign = variant(True, True)
+    foreign["transport"]["link"]["tls"] |= {
+        "connect_certificate": str(rogue / "d1.pem"),
+        "connect_private_key": str(rogue / "d1.key"),
+    }
+    return {
+        "no credentials": variant(False, False),
+        "wrong password": wrong,
+        "password, no certificate": variant(True, False),
+        "certificate, no password": variant(False, True),
+        "certificate not signed by the CA": foreign,
+    }
+
+
+def _open_dict(conf: dict[str, Any]) -> Any:
     c = zenoh.Config.from_json5(json.dumps(conf))
     c.insert_json5("transport/link/tx/lease", "1000")
     return zenoh.open(c)
 
 
-def unauthorized(workdir: Path) -> dict[str, int]:
-    fleet = "faultsec"
-    k = Keys(fleet)
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    bundle = init_security(
-        workdir / "secure",
-        ["d1", "d2"],
-        fleet=fleet,
-        transport="tcp",
-        router_listen=ep,
-        router_connect=ep,
-    )
+def unauthorized(workdir: Path) -> dict[str, Any]:
+    """Unauthorized actions against the real processes of a TLS set-up (the module's
+    docstring lists them), each after its legitimate control. ``unauthorized_accepted`` counts
+    the actions that took effect (must be 0), ``unauthorized_controls_accepted`` of
+    ``unauthorized_controls`` the controls that did (must be all); ``unauthorized_sent`` is
+    every forged message and connection attempt."""
+    t_start = time.monotonic()
+    workdir.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    configs = run_security_init(workdir / "secure", endpoint)
+    (workdir / "rogue").mkdir(exist_ok=True)
+    attempts = _credential_attempts(configs, workdir / "rogue")
+    world = _secure_world(workdir)
+    observe = ("robot/*/state", "sim/truth")
+    with SecureFleet(workdir, configs, SECURE_FLEET, observe) as f:
+        k = f.keys
+        f.start_sim(world)
+        for r in SECURE_ROBOTS:
+            f.start_agent(r)
+        f.start("coordinator", "coordinator", "--db", str(workdir / "tasks.db"), "--oracle")
+        alive = {k.sim_alive, k.coordinator_alive, *(k.robot_alive(r) for r in SECURE_ROBOTS)}
+        f.wait_alive(alive, 120)
+        for r in SECURE_ROBOTS:
+            f.wait_for(
+                k.robot_state(r),
+                lambda m: isinstance(m, RobotState) and m.mode == RobotMode.IDLE,
+                60,
+            )
+        results = _attack(f, attempts)
+    return {
+        "unauthorized_setup": UNAUTHORIZED_SETUP,
+        "unauthorized_sent": sum(r.sent for r in results),
+        "unauthorized_accepted": sum(1 for r in results if r.accepted),
+        "unauthorized_controls": len(results),
+        "unauthorized_controls_accepted": sum(1 for r in results if r.control_accepted),
+        "unauthorized_actions": [asdict(r) for r in results],
+        "unauthorized_duration_s": round(time.monotonic() - t_start, 1),
+    }
 
-    def settings_of(ident: str, mode: str = "client") -> Any:
-        return ZenohSettings(
-            mode=mode, config_file=str(bundle.config(ident)), multicast_scouting=False, fleet=fleet
-        ).to_config()
 
-    sent = accepted = 0
-    with zenoh.open(settings_of("router", "router")):
-        coord, sim, d1, d2 = (
-            zenoh.open(settings_of(i)) for i in ("coordinator", "sim", "agent-d1", "agent-d2")
+class _Attacks:
+    """The actions, each after its control, against a running :class:`SecureFleet`; ``sessions``
+    are this process's sessions by identity (the operator's is the observer's)."""
+
+    def __init__(self, fleet: SecureFleet, sessions: dict[str, Any]) -> None:
+        self.f, self.s, self.k = fleet, sessions, fleet.keys
+        self.out: list[ActionResult] = []
+        # Reject counters of the processes that receive a robot's plans and detections. Agent
+        # d1 ignores its own plan key (it knows its plan); agent d2's process, another session
+        # than the forger's, hears d1's plans only through the router like everyone else.
+        self.counters: dict[str, Callable[[], int]] = {
+            "agent d2": lambda: self.state("d2").rejected,
+            "coordinator": self.coordinator_rejected,
+        }
+
+    # --- observations -----------------------------------------------------------------------
+    def state(self, robot: str) -> RobotState:
+        m = self.f.latest(self.k.robot_state(robot))
+        assert isinstance(m, RobotState), f"no state of {robot}"
+        return m
+
+    def coordinator_rejected(self) -> int:
+        r = self.f.query(self.k.coordinator_tasks, TaskRequest(op=TaskOp.FLEET), TaskReply)
+        return r.rejected if isinstance(r, TaskReply) else -1
+
+    def read(self, names: tuple[str, ...]) -> dict[str, int]:
+        return {n: self.counters[n]() for n in names}
+
+    def quiet(self, names: tuple[str, ...]) -> dict[str, int]:
+        """The counters once they stand still for 0.3 s (at most 5 s)."""
+        got = self.read(names)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            time.sleep(0.3)
+            now = self.read(names)
+            if now == got:
+                break
+            got = now
+        return got
+
+    def moved(self, names: tuple[str, ...], since: dict[str, int], timeout_s: float) -> set[str]:
+        """The receivers whose counter went past ``since``, once all have (or at the timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            now = self.read(names)
+            went = {n for n in names if now[n] > since[n]}
+            if went == set(names) or time.monotonic() > deadline:
+                return went
+            time.sleep(0.05)
+
+    def truth_xy(self, since: float | None = None) -> np.ndarray:
+        """d1's base position in the simulator's ground truth, the first after ``since``
+        (monotonic; default now)."""
+        _, m = self.f.wait_for(
+            self.k.sim_truth,
+            lambda m: isinstance(m, Truth) and "d1" in m.robots,
+            5.0,
+            time.monotonic() if since is None else since,
         )
-        try:
-            plans, driver, goals = _Victim(), _Victim(), _Victim()
-            coord.declare_subscriber(k.all_robots("plan"), plans.on)
-            sim.declare_subscriber(k.sim_cmd("d1"), driver.on)
-            d1.declare_queryable(k.robot_goal("d1"), goals.on)
-            # The victims listen: the legitimate flows get through (else the test proves nothing).
-            for _ in range(50):
-                d1.put(k.robot_plan("d1"), b"legit")
-                if plans.saw(b"legit", 0.1):
-                    break
+        assert isinstance(m, Truth)
+        return np.asarray(m.robots["d1"][:2])
+
+    def farthest_m(self, p0: np.ndarray, since: float) -> float:
+        """How far d1's base got from ``p0`` in the ground truth received after ``since``."""
+        with self.f.cond:
+            xy = [
+                np.asarray(m.robots["d1"][:2])
+                for t, m in self.f.samples[self.k.sim_truth]
+                if t >= since and isinstance(m, Truth) and "d1" in m.robots
+            ]
+        return max((float(np.linalg.norm(p - p0)) for p in xy), default=0.0)
+
+    def replies(self, identity: str, key: str, msg: Message, timeout_s: float) -> list[bytes]:
+        return [
+            r.ok.payload.to_bytes()
+            for r in self.s[identity].get(key, payload=encode(msg), timeout=timeout_s)
+            if r.ok is not None
+        ]
+
+    # --- the actions --------------------------------------------------------------------------
+    def credentials(self, attempts: dict[str, dict[str, Any]]) -> None:
+        """Sessions without or with wrong credentials: does the router let them open at all?
+        (The control: agent-d1's own config opens, as this process's agent-d1 session did.)"""
+        for what, conf in attempts.items():
+            res = ActionResult(
+                f"open a session: {what}",
+                f"agent-d1, {what}",
+                "(connect)",
+                "agent-d1",
+                "whether the router lets the client session open",
+                control_accepted="agent-d1" in self.s,
+                sent=1,
+            )
+            try:
+                intruder = _open_dict(conf)
+            except zenoh.ZError as exc:
+                res.detail = "refused: " + str(exc).split("  at ")[0][:120]
             else:
-                raise AssertionError(
-                    "the coordinator never saw d1's own plan: the secure setup does not work"
+                res.accepted, res.detail = True, "opened"
+                intruder.close()
+            self.out.append(res)
+
+    def put(
+        self,
+        action: str,
+        forger: str,
+        owner: str,
+        key: str,
+        message: Callable[[float], Message],
+        receivers: tuple[str, ...],
+    ) -> None:
+        """The owner's identity puts ``message`` and a burst of sentinels on ``key`` until each
+        receiver has counted one, then the forger does the same: a receiver whose counter moves
+        got the forged burst."""
+        res = ActionResult(
+            action,
+            forger,
+            key,
+            owner,
+            "reject counters of " + ", ".join(receivers) + " (empty sentinels after the "
+            "message; a receiver counts each one that reaches it)",
+        )
+
+        def burst(identity: str) -> int:
+            pacer = _Pacer(SENTINEL_RATE_HZ)
+            self.s[identity].put(key, encode(message(self.state("d1").stamp)))
+            for _ in range(SENTINEL_BURST):
+                pacer.wait()
+                self.s[identity].put(key, SENTINEL)
+            return 1 + SENTINEL_BURST
+
+        c0 = self.quiet(receivers)
+        went: set[str] = set()
+        tries = 0
+        while tries < CONTROL_BURSTS and went != set(receivers):
+            burst(owner)
+            tries += 1
+            went = self.moved(receivers, c0, 1.0)
+        res.control_accepted = went == set(receivers)
+        res.detail = f"control counted by {sorted(went)} after {tries} bursts"
+        c1 = self.quiet(receivers)
+        n_forged = max(FORGED_BURSTS, tries)  # at least as many as the control needed
+        for _ in range(n_forged):
+            res.sent += burst(forger)
+        went = self.moved(receivers, c1, ABSENCE_WAIT_S)
+        c2 = self.quiet(receivers)
+        went |= {n for n in receivers if c2[n] > c1[n]}
+        res.accepted = bool(went)
+        res.detail += f"; {n_forged} forged bursts counted by {sorted(went)}"
+        self.out.append(res)
+
+    def bid(self) -> None:
+        res = ActionResult(
+            "ask d1 for a bid", "agent-d2", self.k.robot_bid("d1"), "coordinator", "a BidReply"
+        )
+        req = _shifted(valid_message(BidRequest), self.state("d1").stamp)
+        ctl = self.replies("coordinator", self.k.robot_bid("d1"), req, 15.0)
+        res.control_accepted = any(_accepted_reply(BidRequest, r) for r in ctl)
+        got = self.replies("agent-d2", self.k.robot_bid("d1"), req, ABSENCE_WAIT_S)
+        res.sent, res.accepted = 1, bool(got)
+        res.detail = f"control: {len(ctl)} replies; forged: {len(got)} replies"
+        self.out.append(res)
+
+    def drive(self, forgers: tuple[str, ...]) -> None:
+        """Drive commands on d1's driver key: does d1's base move in the ground truth? Agent d1
+        commands its driver too (a hold, at every driver state), so a stream that gets through
+        wins about every other control step of the simulator."""
+
+        def stream(identity: str) -> tuple[int, float]:
+            p0, t0 = self.truth_xy(), time.monotonic()
+            pacer, n = _Pacer(DRIVE_RATE_HZ), 0
+            while time.monotonic() - t0 < DRIVE_S:
+                pacer.wait()
+                cmd = Command(
+                    stamp=self.state("d1").stamp,
+                    robot_id="d1",
+                    seq=n,
+                    base_twist=np.array(DRIVE_TWIST),
+                    arm_mode="hold",
                 )
-            # Without credentials, or with a wrong password.
-            base = read_config(bundle.config("agent-d1"))
-            none = copy.deepcopy(base)
-            del none["transport"]["auth"]
-            wrong = copy.deepcopy(base)
-            wrong["transport"]["auth"]["usrpwd"]["password"] = "not-the-password"
-            for conf in (none, wrong):
-                sent += 1
-                try:
-                    s = _open(conf)
-                except zenoh.ZError:
-                    continue
-                s.put(k.robot_plan("d1"), b"forged-nocred")
+                self.s[identity].put(self.k.sim_cmd("d1"), encode(cmd))
+                n += 1
+            self.truth_xy(time.monotonic() + 0.5)  # the stream's last commands are stepped
+            return n, self.farthest_m(p0, t0)
+
+        _, ctl_m = stream("agent-d1")
+        for forger in forgers:
+            res = ActionResult(
+                "command d1's driver",
+                forger,
+                self.k.sim_cmd("d1"),
+                "agent-d1",
+                f"d1's base in the simulator's ground truth (moved: more than {MOVED_M} m)",
+                control_accepted=ctl_m > MOVED_M,
+            )
+            res.sent, forged_m = stream(forger)
+            res.accepted = forged_m > MOVED_M
+            res.detail = f"control moved d1 {ctl_m:.3f} m; forged {forged_m:.3f} m"
+            self.out.append(res)
+
+    def goal(self) -> None:
+        """A base goal for d1: the reply, d1's goal id in its state, its base in the truth."""
+        key = self.k.robot_goal("d1")
+
+        def goal_to(goal_id: str, dx: float, dy: float) -> Goal:
+            st = self.state("d1")
+            pose = st.q[:3] + np.array([dx, dy, 0.0])
+            return Goal(stamp=st.stamp, goal_id=goal_id, kind=GoalKind.BASE, base_pose=pose)
+
+        res = ActionResult(
+            "send d1 a goal",
+            "agent-d2",
+            key,
+            "coordinator",
+            f"the reply, d1's goal id (its state), its base (ground truth, > {MOVED_M} m)",
+        )
+        p0, t0 = self.truth_xy(), time.monotonic()
+        ctl = self.replies("coordinator", key, goal_to("ctlgoal", GOAL_STEP_M, 0.0), 15.0)
+        ok = any(_accepted_reply(Goal, r) for r in ctl)
+        try:
+            self.f.wait_for(
+                self.k.robot_state("d1"),
+                lambda m: isinstance(m, RobotState) and m.goal_id == "ctlgoal" and m.goal_reached,
+                30.0,
+                t0,
+            )
+            ctl_m = float(np.linalg.norm(self.truth_xy() - p0))
+        except AssertionError:
+            ctl_m = 0.0
+        res.control_accepted = ok and ctl_m > MOVED_M
+        p0, t0 = self.truth_xy(), time.monotonic()
+        got = self.replies("agent-d2", key, goal_to("forgedgoal", 0.0, GOAL_STEP_M), ABSENCE_WAIT_S)
+        self.truth_xy(time.monotonic() + ABSENCE_WAIT_S)  # d1 would be on its way by then
+        forged_m = self.farthest_m(p0, t0)
+        with self.f.cond:
+            took = any(
+                isinstance(m, RobotState) and m.goal_id == "forgedgoal"
+                for t, m in self.f.samples[self.k.robot_state("d1")]
+                if t >= t0
+            )
+        res.sent, res.accepted = 1, bool(got) or took or forged_m > MOVED_M
+        res.detail = (
+            f"control accepted={ok}, moved d1 {ctl_m:.3f} m; forged: {len(got)} replies, "
+            f"goal taken={took}, moved {forged_m:.3f} m"
+        )
+        self.out.append(res)
+
+    def tasks(self) -> None:
+        """A task submitted, then cancelled: the reply and the coordinator's store (the
+        operator's list). The cancel's control goes after its forged attempt: it ends the task."""
+        key = self.k.coordinator_tasks
+
+        def task_ids() -> set[str]:
+            r = self.f.query(key, TaskRequest(op=TaskOp.LIST), TaskReply)
+            return {t.task_id for t in r.tasks} if isinstance(r, TaskReply) else set()
+
+        def status(task_id: str) -> str:
+            r = self.f.query(key, TaskRequest(op=TaskOp.SHOW, task_id=task_id), TaskReply)
+            return str(r.tasks[0].status) if isinstance(r, TaskReply) and r.ok and r.tasks else ""
+
+        def request(identity: str, req: TaskRequest, timeout_s: float) -> list[TaskReply]:
+            return [decode(TaskReply, r) for r in self.replies(identity, key, req, timeout_s)]
+
+        spec = TaskSpec(object_id="box1", goal=np.array([0.5, 1.0, 0.0]))
+        res = ActionResult(
+            "submit a task", "agent-d2", key, "operator", "the reply and the coordinator's store"
+        )
+        ctl = request("operator", TaskRequest(op=TaskOp.SUBMIT, task=spec), 15.0)
+        ids = {t.task_id for r in ctl if r.ok for t in r.tasks}
+        res.control_accepted = bool(ids) and ids <= task_ids()
+        known = task_ids()
+        got = request("agent-d2", TaskRequest(op=TaskOp.SUBMIT, task=spec), ABSENCE_WAIT_S)
+        res.sent, res.accepted = 1, bool(got) or task_ids() != known
+        res.detail = f"control: task {sorted(ids)}; forged: {len(got)} replies, store unchanged"
+        self.out.append(res)
+
+        target = min(ids, default="")
+        cancel = TaskRequest(op=TaskOp.CANCEL, task_id=target)
+        res = ActionResult(
+            "cancel the operator's task",
+            "agent-d2",
+            key,
+            "operator",
+            "the reply and the task's status in the coordinator's store",
+        )
+        got = request("agent-d2", cancel, ABSENCE_WAIT_S)
+        forged_status = status(target)
+        res.sent, res.accepted = 1, bool(got) or forged_status == TaskStatus.CANCELLED
+        ctl = request("operator", cancel, 15.0)
+        res.control_accepted = any(r.ok for r in ctl) and status(target) == TaskStatus.CANCELLED
+        res.detail = (
+            f"task {target}: {forged_status!r} after the forged cancel ({len(got)} replies), "
+            f"{status(target)!r} after the operator's"
+        )
+        self.out.append(res)
+
+
+def _plan_of(now: float) -> Message:
+    """A valid plan of d1 stamped ``now``."""
+    times = np.array([now, now + 0.1, now + 0.2])
+    return _shifted(valid_message(Plan), now, robot_id="d1", times=times)
+
+
+def _detection_of(now: float) -> Message:
+    return _shifted(valid_message(ObjectDetection), now, robot_id="d1")
+
+
+def _attack(f: SecureFleet, attempts: dict[str, dict[str, Any]]) -> list[ActionResult]:
+    k = f.keys
+    sessions = {i: f.open(i) for i in ("agent-d1", "agent-d2", "coordinator", "sim")}
+    sessions["operator"] = f.session
+    # agent-d1's certificate with agent-d2's username and password: the session opens (both
+    # are valid), but no ACL subject matches the pair, so it may do nothing.
+    mixed = read_config(f.configs["agent-d1"])
+    mixed["transport"]["auth"] = read_config(f.configs["agent-d2"])["transport"]["auth"]
+    mixed_id = "agent-d1's certificate, agent-d2's password"
+    sessions[mixed_id] = _open_dict(mixed)
+    a = _Attacks(f, sessions)
+    try:
+        a.credentials(attempts)
+        both = ("agent d2", "coordinator")
+        a.put("publish d1's plan", "agent-d2", "agent-d1", k.robot_plan("d1"), _plan_of, both)
+        a.put(
+            "publish d1's plan",
+            mixed_id,
+            "agent-d1",
+            k.robot_plan("d1"),
+            _plan_of,
+            both,
+        )
+        a.put(
+            "publish d1's detections",
+            "agent-d2",
+            "agent-d1",
+            k.robot_detections("d1"),
+            _detection_of,
+            ("coordinator",),
+        )
+        a.bid()
+        a.drive(("agent-d2", "sim"))
+        a.goal()
+        a.tasks()
+    finally:
+        for i, s in sessions.items():
+            if i != "operator":
                 s.close()
-                accepted += 1  # a session opened at all
-            # Authenticated agent d2 acting for d1.
-            for _ in range(20):
-                d2.put(k.robot_plan("d1"), b"forged-plan")
-                d2.put(k.sim_cmd("d1"), b"forged-cmd")
-                sent += 2
-            for _ in d2.get(k.robot_goal("d1"), payload=b"forged-goal", timeout=1.0):
-                pass
-            sent += 1
-            accepted += int(plans.saw(b"forged-plan", 1.0)) + int(driver.saw(b"forged-cmd", 0.1))
-            accepted += int(goals.saw(b"forged-goal", 0.1)) + int(plans.saw(b"forged-nocred", 0.1))
-        finally:
-            for s in (coord, sim, d1, d2):
-                s.close()
-    return {"unauthorized_sent": sent, "unauthorized_accepted": accepted}
+    return a.out
 
 
 def input_hardening(workdir: Path, n_malformed: int) -> dict[str, Any]:

@@ -2,9 +2,10 @@
 
 Every fault of :data:`lab.faults.FAULTS` at every phase group, each in a fresh
 :class:`lab.faults.FaultLab` (``--one-lab``: all in one), the fleet across network namespaces
-(:mod:`lab.faults` says what each fault does and what is measured), then the malformed and unauthorized input from the
-same payload generators and security setup as the fuzz and security tests
-(:mod:`bench.fault_input`). Writes ``faults.json`` to the work directory and returns the summary.
+(:mod:`lab.faults` says what each fault does and what is measured), then the malformed input
+from the fuzz tests' payload generators and unauthorized actions against the real processes of
+the TLS setup of ``comanip security init`` (:mod:`bench.fault_input`). Writes ``faults.json``
+to the work directory and returns the summary.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def run_matrix(
 
 
 def summarize(
-    results: Sequence[FaultResult], counts: dict[str, int], input_counts: dict[str, int]
+    results: Sequence[FaultResult], counts: dict[str, int], input_counts: dict[str, Any]
 ) -> dict[str, Any]:
     injected = [r for r in results if r.injected]
     stops = [r.stop_latency_s for r in injected if r.stop_latency_s is not None]

@@ -6,8 +6,8 @@
 ``init`` writes a test CA, one certificate and one password per process identity, the router's
 user/password dictionary and access-control list, and one Zenoh JSON5 config per process.
 Run the router with ``comanip router -c <out>/router.json5`` and every other process as a
-client of it, e.g. ``comanip agent --robot d1 -m client -c <out>/agent-d1.json5``. See
-``deploy/config/secure/README.md``.
+client of it, e.g. ``comanip agent --robot d1 -c <out>/agent-d1.json5`` (the mode comes from
+the file). See ``deploy/config/secure/README.md``.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def _cmd_init(args: argparse.Namespace) -> int:
         print(f"wrote {bundle.transport} configs for {', '.join(names)} to {args.out}")
         print(f"  router: comanip router -c {bundle.config('router')}")
         print(
-            f"  agent:  comanip agent --robot {bundle.robots[0]} -m client "
+            f"  agent:  comanip agent --robot {bundle.robots[0]} "
             f"-c {bundle.agent_config(bundle.robots[0])}"
         )
     return 0

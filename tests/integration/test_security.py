@@ -5,9 +5,10 @@ Two setups, each with a router that enforces the ACL and every process a client 
 * ``tcp``: user/password authentication + ACL (default deny);
 * ``tls``: TLS with mutual certificates + user/password + ACL (subject = username and CN).
 
-Each test proves three things: a session without credentials is refused; an authenticated agent
-(d2) cannot publish another robot's plan, command its driver, send goals or bids, or fake its
-liveliness, and the victims never see any of it; the allowed flows work.
+Each test proves three things: a session without credentials (or, with TLS, with a certificate
+from another CA) is refused; an authenticated agent (d2) cannot publish another robot's plan,
+command its driver, send goals or bids, or fake its liveliness, and the victims never see any of
+it; the allowed flows work.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import copy
 import json
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +30,8 @@ from common.security import (
     SecurityBundle,
     example_configs,
     init_security,
+    make_ca,
+    make_cert,
     read_config,
 )
 from common.zenoh_config import ZenohSettings, free_tcp_port
@@ -153,6 +157,21 @@ def _stripped(fleet: Fleet, identity: str, *, password: bool, cert: bool) -> dic
     return conf
 
 
+def _foreign_certificate(fleet: Fleet) -> dict[str, Any]:
+    """agent-d1's config and password with a certificate of the right common name, signed by a
+    CA of its own."""
+    rogue = fleet.bundle.layout.root / "rogue"
+    rogue.mkdir(exist_ok=True)
+    make_ca(rogue / "ca.pem", rogue / "ca.key")
+    make_cert("agent-d1", rogue / "d1.pem", rogue / "d1.key", rogue / "ca.pem", rogue / "ca.key")
+    conf = copy.deepcopy(fleet.config("agent-d1"))
+    conf["transport"]["link"]["tls"] |= {
+        "connect_certificate": str(rogue / "d1.pem"),
+        "connect_private_key": str(rogue / "d1.key"),
+    }
+    return conf
+
+
 def test_session_without_credentials_is_refused(fleet: Fleet) -> None:
     victim, goals = Collector(), Collector()
     fleet["coordinator"].declare_subscriber(K.all_robots("plan"), victim.on_sample)
@@ -170,6 +189,7 @@ def test_session_without_credentials_is_refused(fleet: Fleet) -> None:
         attempts["password, no certificate"] = _stripped(
             fleet, "agent-d1", password=True, cert=False
         )
+        attempts["certificate from another CA"] = _foreign_certificate(fleet)
     for what, conf in attempts.items():
         with pytest.raises(zenoh.ZError):
             _open_dict(conf).close()
@@ -245,6 +265,25 @@ def test_agent_cannot_act_for_another_robot(fleet: Fleet) -> None:
     fake_goal.undeclare()
 
 
+def test_certificate_and_password_of_two_identities_may_do_nothing(fleet: Fleet) -> None:
+    """With TLS a subject is the username and the certificate's CN: agent-d1's certificate with
+    agent-d2's password opens a session (both are valid) that matches no subject."""
+    if fleet.bundle.transport != "tls":
+        pytest.skip("only TLS has certificates")
+    plans = Collector()
+    fleet["coordinator"].declare_subscriber(K.all_robots("plan"), plans.on_sample)
+    conf = fleet.config("agent-d1")
+    conf["transport"]["auth"] = fleet.config("agent-d2")["transport"]["auth"]
+    d1 = fleet["agent-d1"]
+    assert _until_received(lambda: d1.put(K.robot_plan("d1"), b"own"), plans, b"own")
+    with _open_dict(conf) as mixed:
+        for leaf in ("d1", "d2"):
+            for _ in range(20):
+                mixed.put(K.robot_plan(leaf), b"forged mixed")
+        assert _get(mixed, K.robot_goal("d1"), b"forged", timeout=0.2) == []
+        assert not plans.wait_for(b"forged mixed", timeout=NOTHING_WAIT_S)
+
+
 def test_allowed_flows(fleet: Fleet) -> None:
     coord, d1, sim, op = fleet["coordinator"], fleet["agent-d1"], fleet["sim"], fleet["operator"]
     state, clock, events, alive = Collector(), Collector(), Collector(), Collector()
@@ -280,3 +319,44 @@ def test_committed_examples_match_the_generator() -> None:
         assert (root / name).read_text() == text, (
             f"regenerate with `comanip security examples`: {name}"
         )
+
+
+# --- real processes --------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(120)
+def test_real_router_and_coordinator_with_tls(tmp_path: Path) -> None:
+    """``comanip security init`` as a user runs it, then ``comanip router -c`` and
+    ``comanip coordinator -c`` as processes (the mode from the files): the operator's request is
+    answered and agent-d1's detection reaches the coordinator (its reject counter counts the
+    empty one); agent d2's of each never does. ``comanip bench faults`` runs the whole fleet."""
+    from bench.fault_input import SECURE_FLEET, SENTINEL, SecureFleet, run_security_init
+    from common.messages import TaskOp, TaskReply, TaskRequest, decode, encode
+
+    configs = run_security_init(tmp_path / "secure", f"tls/127.0.0.1:{free_tcp_port()}")
+    with SecureFleet(tmp_path, configs, SECURE_FLEET, observe=()) as f:
+        k = f.keys
+        f.start("coordinator", "coordinator", "--db", str(tmp_path / "tasks.db"))
+        f.wait_alive({k.coordinator_alive}, 60)
+
+        def rejected() -> int:
+            r = f.query(k.coordinator_tasks, TaskRequest(op=TaskOp.FLEET), TaskReply)
+            assert isinstance(r, TaskReply) and r.ok
+            return r.rejected
+
+        with f.open("agent-d1") as d1, f.open("agent-d2") as d2:
+            listing = encode(TaskRequest(op=TaskOp.LIST))
+            assert _get(d2, k.coordinator_tasks, listing, NOTHING_WAIT_S) == []
+            assert decode(TaskReply, _get(f.session, k.coordinator_tasks, listing, 15.0)[0]).ok
+            before = rejected()
+            for _ in range(20):
+                d2.put(k.robot_detections("d1"), SENTINEL)
+            d1.put(k.robot_detections("d1"), SENTINEL)
+            deadline = time.monotonic() + EVENT_WAIT_S
+            while rejected() == before and time.monotonic() < deadline:
+                time.sleep(0.05)
+            # d1's one, and d2's twenty never come: the counter stays put for a while.
+            deadline = time.monotonic() + NOTHING_WAIT_S
+            while time.monotonic() < deadline:
+                assert rejected() == before + 1
+                time.sleep(0.1)
