@@ -27,9 +27,10 @@ from agents import perception_kernels
 from agents.bids import bid_for_pose, bid_reply
 from agents.control import Controller, ControlPlan, Drive, DriveDecision, PeerObstacle
 from agents.driver import Driver, DriverCommand, DriverState, SimDriver
+from agents.estimating_driver import EstimatingDriver
 from agents.goals import ActiveGoal
+from agents.joint_filter import JointFilter, JointFilterSettings
 from agents.localization import LocalizationSettings, Localizer, MapMatcher
-from agents.localized_driver import LocalizedDriver
 from agents.peers import PeerModels, PeerTable, neighbours, peer_obstacles, perception_exclusions
 from agents.perception import sweep_detections
 from agents.rate_limit import RateLimiter
@@ -145,8 +146,13 @@ class Agent:
             driver: Driver = SimDriver(
                 session, self.keys, rid, self.rejects, twist_dim=self.robot.base.twist_dim
             )
-            if self.localizer is not None:
-                driver = LocalizedDriver(driver, self.localizer, self._T_base_lidar())
+            joints = (
+                JointFilter(self.robot.nq - 3, JointFilterSettings())
+                if self.robot.has_arm and self.s.filter_joints
+                else None
+            )
+            if self.localizer is not None or joints is not None:
+                driver = EstimatingDriver(driver, self.localizer, joints, self._T_base_lidar())
             self.driver = driver
             self.pub_state = session.declare_publisher(self.keys.robot_state(rid))
             self.pub_plan = session.declare_publisher(self.keys.robot_plan(rid))
@@ -219,7 +225,7 @@ class Agent:
             last_stamp = st.stamp
             with self.lock:
                 self.sup.on_driver_state(st)
-                if isinstance(self.driver, LocalizedDriver):
+                if isinstance(self.driver, EstimatingDriver):
                     self.sup.on_localization(self.driver.fault)
                 decision = self.sup.drive(st.stamp)
             self.driver.send(self._command(st, decision), st.stamp)
@@ -264,7 +270,7 @@ class Agent:
         own = (float(st.q[0]), float(st.q[1]), float(st.q[2]))
         T_ws = self._perception_robot.fk(st.q, "lidar_link")
         for det in sweep_detections(
-            self.s.robot_id, st.stamp, points, T_ws, [own, *poses], spheres
+            self.s.robot_id, st.stamp, points, T_ws, [own, *poses], spheres, st.pose_covariance
         ):
             self.pub_det.put(encode(det))
 

@@ -273,11 +273,14 @@ def sweep_detections(
     T_world_sensor: Array,
     robot_poses: list[tuple[float, float, float]],
     exclude_spheres: tuple[Array, Array] | None = None,
+    pose_covariance: Array | None = None,
 ) -> list[ObjectDetection]:
     """The boxes in one lidar sweep taken at ``stamp`` [s] from the sensor pose
     ``T_world_sensor``, as this robot's ObjectDetections. ``robot_poses``: the bases (x, y, yaw)
     of every robot, this one's included, whose footprints are not boxes; ``exclude_spheres``:
-    the collision spheres of the robots' arms."""
+    the collision spheres of the robots' arms; ``pose_covariance`` (3, 3): the uncertainty of
+    this robot's own base pose (x, y, yaw), which every detection inherits
+    (:func:`with_pose_uncertainty`)."""
     if len(points_sensor) == 0:
         return []
     T = T_world_sensor
@@ -294,10 +297,34 @@ def sweep_detections(
             position=fit.position,
             yaw=fit.yaw,
             size=fit.size,
-            covariance=fit.covariance,
+            covariance=with_pose_uncertainty(
+                fit.covariance, fit.position, robot_poses[0], pose_covariance
+            ),
             quality=fit.quality,
             n_points=fit.n_points,
             stamp=stamp,
         )
         for fit in fits[:MAX_DETECTIONS]
     ]
+
+
+def with_pose_uncertainty(
+    covariance: Array,
+    position: Array,
+    base: tuple[float, float, float],
+    pose_covariance: Array | None,
+) -> Array:
+    """A detection's variances (x, y, z, yaw) with the observing base's pose uncertainty added,
+    to first order: a box seen at ``r`` from the base moves by ``r`` times a yaw error across
+    the line of sight, and with the base's translation error."""
+    if pose_covariance is None:
+        return covariance
+    P = np.asarray(pose_covariance, dtype=np.float64).reshape(3, 3)
+    dx, dy = float(position[0]) - base[0], float(position[1]) - base[1]
+    J = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx]])  # d(box xy) / d(base x, y, yaw)
+    S = J @ P @ J.T
+    out = np.array(covariance, dtype=np.float64)
+    out[0] += S[0, 0]
+    out[1] += S[1, 1]
+    out[3] += P[2, 2]
+    return out

@@ -70,6 +70,8 @@ class AgentSettings(BaseModel):
     # The site map (map_server YAML) the base localizes against; None: the base pose is the
     # driver's odometry, which drifts.
     site_map: str | None = None
+    # Filter the arm's encoders (agents.joint_filter) before anything uses them.
+    filter_joints: bool = True
     # Input limits for network input.
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
     max_queries_per_s: float = Field(default=200.0, gt=0.0)
@@ -99,6 +101,8 @@ class FleetConfig(BaseModel):
     fleet: str = "default"
     # The site's map (map_server YAML), relative to the fleet file: every robot localizes on it.
     site_map: str | None = None
+    # Filter the arm's encoders (agents.joint_filter) before anything uses them.
+    filter_joints: bool = True
     agent: dict[str, Any] = Field(default_factory=dict)
     robots: dict[str, FleetRobot]
 

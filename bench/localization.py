@@ -4,7 +4,7 @@ Two arm robots (d1, d2) of the thesis world drive a course (circles, a sideways 
 in place; :func:`course_twist`) for ``--seconds`` of sim time in MuJoCo with the world's sensor
 noise (datasheet figures by default, ``--ideal-sensors`` for exact ones). Each robot's
 :class:`~agents.localization.Localizer` takes its odometry at the joint-state rate and its lidar
-sweeps at 10 Hz, exactly as the agent's :class:`~agents.localized_driver.LocalizedDriver` feeds
+sweeps at 10 Hz, exactly as the agent's :class:`~agents.estimating_driver.EstimatingDriver` feeds
 it, against the site map exported from the world (``comanip map export``). The simulator's
 ground truth is the reference.
 

@@ -6,6 +6,10 @@ median sim duration and the failure reasons. The named peer is the same scenario
 simulator's ground truth instead of perception (``--oracle``), on the first ``--peer-n`` seeds:
 the gap between the two is what perception costs.
 
+The demos run with the world's sensor noise (datasheet figures) and every agent localizing on
+the site map; ``ideal_*`` are the same figures with exact sensors (``--ideal-sensors``) on the
+first ``--ideal-n`` seeds, so the cost of real sensing shows beside them.
+
 A demo that runs past ``--timeout-s`` is stopped and counts as a failure, at the limit in
 ``median_wall_s`` (``timed_out`` says how many); ``failed_seeds`` lists each failed seed with its
 reason. The seeds, the limit and the options are in the output.
@@ -45,23 +49,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--peer-n", type=int, default=5, help="scenarios also run with --oracle (0: none)"
     )
+    p.add_argument(
+        "--ideal-n", type=int, default=5, help="scenarios also run with --ideal-sensors (0: none)"
+    )
+    p.add_argument(
+        "--ideal-sensors",
+        action="store_true",
+        help="run the main scenarios with exact sensors too (no noise anywhere)",
+    )
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
     p.add_argument("--rate", default="auto", help="the demos' --rate (default auto)")
 
 
 def _demo(
-    seed: int, strategy: str, rate: str, oracle: bool, timeout_s: float = DEMO_TIMEOUT_S
+    seed: int,
+    strategy: str,
+    rate: str,
+    oracle: bool,
+    timeout_s: float = DEMO_TIMEOUT_S,
+    ideal: bool = False,
 ) -> dict[str, Any]:
     """One demo's JSON result, with its ``seed``; ``timed_out`` and ``wall_s`` (the limit) when
     it ran out of time, the bench's own wall time when the demo did not say."""
     t0 = time.monotonic()
-    out = _run_demo(seed, strategy, rate, oracle, timeout_s)
+    out = _run_demo(seed, strategy, rate, oracle, timeout_s, ideal)
     out.setdefault("wall_s", round(time.monotonic() - t0, 1))
     return {"seed": seed, **out}
 
 
 def _run_demo(
-    seed: int, strategy: str, rate: str, oracle: bool, timeout_s: float
+    seed: int, strategy: str, rate: str, oracle: bool, timeout_s: float, ideal: bool = False
 ) -> dict[str, Any]:
     cmd = [
         sys.executable,
@@ -78,6 +95,8 @@ def _run_demo(
     ]
     if oracle:
         cmd.append("--oracle")
+    if ideal:
+        cmd.append("--ideal-sensors")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         out, err = proc.communicate(timeout=timeout_s)
@@ -121,12 +140,26 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
         for r in results
     ]
     known = [float(w) for w in walls if w is not None]
+    loc = [
+        float(r["localization_error_m_max"])
+        for r in results
+        if r.get("localization_error_m_max") is not None
+    ]
+    stretch = [
+        float(r["max_grasp_stretch_m"]) for r in ok if r.get("max_grasp_stretch_m") is not None
+    ]
+    errors = [float(r["box_final_error_m"]) for r in ok if r.get("box_final_error_m") is not None]
     return {
         "success_rate": round(len(ok) / len(results), 3) if results else 0.0,
         "median_sim_duration_s": round(float(np.median(durations)), 2) if durations else None,
         "median_wall_s": round(float(np.median(known)), 1) if known else None,
         "max_wall_s": round(max(known), 1) if known else None,
         "timed_out": sum(1 for r in results if r.get("timed_out")),
+        "localization_error_m_max": round(max(loc), 4) if loc else None,
+        "localization_error_m_median": round(float(np.median(loc)), 4) if loc else None,
+        "max_grasp_stretch_m": round(max(stretch), 4) if stretch else None,
+        "box_final_error_m_median": round(float(np.median(errors)), 4) if errors else None,
+        "box_final_error_m_max": round(max(errors), 4) if errors else None,
         "failures": dict(reasons),
         "failed_seeds": [
             {"seed": r.get("seed"), "reason": str(r.get("failure_reason", ""))[:200]}
@@ -138,15 +171,27 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     seeds = list(range(args.seed0, args.seed0 + args.n))
     limit = args.timeout_s
-    ours = [_demo(s, args.strategy, args.rate, False, limit) for s in seeds]
+    ideal = bool(args.ideal_sensors)
+    ours = [_demo(s, args.strategy, args.rate, False, limit, ideal) for s in seeds]
     out: dict[str, Any] = {
         "n": len(ours),
         "seeds": seeds,
         "strategy": args.strategy,
         "rate": args.rate,
+        "sensors": "ideal" if ideal else "noisy (datasheet figures), localizing on the site map",
         "demo_timeout_s": limit,
         **summarize(ours, limit),
     }
+    if args.ideal_n > 0 and not ideal:
+        exact = [
+            _demo(s, args.strategy, args.rate, False, limit, True) for s in seeds[: args.ideal_n]
+        ]
+        es = summarize(exact, limit)
+        out["ideal_n"] = len(exact)
+        out.update({f"ideal_{k}": v for k, v in es.items() if k != "failures"})
+        out["success_rate_same_seeds_as_ideal"] = summarize(ours[: args.ideal_n], limit)[
+            "success_rate"
+        ]
     if args.peer_n > 0:
         peer = [_demo(s, args.strategy, args.rate, True, limit) for s in seeds[: args.peer_n]]
         ps = summarize(peer, limit)

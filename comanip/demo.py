@@ -45,6 +45,7 @@ from common.messages import (
 from common.process import ManagedProcess, comanip_command, stop_all
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from sim.cli import auto_rate
+from sim.site_map import agent_map_args
 
 log = logging.getLogger("comanip.demo")
 ROBOTS = ("d1", "d2", "d3", "d4")
@@ -78,6 +79,8 @@ class Recorder:
     sim_time: float = 0.0
     states: dict[str, list[tuple[float, list[float], str]]] = field(default_factory=dict)
     box: list[tuple[float, list[float]]] = field(default_factory=list)
+    # Each robot's true base pose (the simulator's ground truth, x y yaw), per truth message.
+    robot_truth: dict[str, list[tuple[float, list[float]]]] = field(default_factory=dict)
     # The squeeze as the physics has it (each robot's normal force on the box [N]) beside the
     # force each agent reports pressing with, per truth message.
     box_forces: list[tuple[float, dict[str, float]]] = field(default_factory=list)
@@ -146,6 +149,9 @@ class DemoObserver:
         msg = self.rejects.decode(Truth, str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
+        with self.rec.lock:
+            for rid, pose in msg.robots.items():
+                self.rec.robot_truth.setdefault(rid, []).append((msg.stamp, list(pose)))
         for obj in msg.objects:
             if obj.object_id == OBJECT_ID:
                 with self.rec.lock:
@@ -234,8 +240,12 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "logs").mkdir(exist_ok=True)
     world = world_for(scenario)
+    if args.ideal_sensors:
+        world = world.with_ideal_sensors()
     world_file = run_dir / "world.yaml"
     world_file.write_text(world.to_yaml())
+    # The site map the agents localize on: the survey of this world's walls and fixed objects.
+    map_args = agent_map_args(world, run_dir / "site")
     (run_dir / "scenario.json").write_text(json.dumps(scenario.__dict__, default=list, indent=2))
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -275,7 +285,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 procs.append(
                     ManagedProcess(
                         f"agent-{rid}",
-                        comanip_command("agent", "--robot", rid, *zargs),
+                        comanip_command("agent", "--robot", rid, *map_args, *zargs),
                         run_dir / "logs" / f"agent-{rid}.log",
                     ).start()
                 )
@@ -400,6 +410,11 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
         "else slowed to cores / 4: the fleet shares this machine)",
     )
     p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
+    p.add_argument(
+        "--ideal-sensors",
+        action="store_true",
+        help="exact sensors: no lidar, encoder, effort or odometry noise (for comparison)",
+    )
     p.add_argument(
         "--oracle", action="store_true", help="coordinator uses sim ground truth, not perception"
     )

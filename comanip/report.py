@@ -131,6 +131,33 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
     out["min_clearance_m"] = round(mc, 4) if math.isfinite(mc) else None
     rates = [float(np.percentile(v[5:], 5)) for v in rec.mpc_rates.values() if len(v) > 10]
     out["mpc_rate_hz_min"] = round(min(rates), 1) if rates else None
+    loc = localization_errors(rec.states, getattr(rec, "robot_truth", {}))
+    out["localization_error_m_max"] = round(max(loc.values()), 4) if loc else None
+    out["localization_error_m_by_robot"] = {r: round(e, 4) for r, e in sorted(loc.items())}
+    return out
+
+
+def localization_errors(
+    states: dict[str, list[tuple[float, list[float], str]]],
+    truth: dict[str, list[tuple[float, list[float]]]],
+) -> dict[str, float]:
+    """Per robot, the largest distance between the base position it reported (its estimate)
+    and the simulator's ground truth at the same sim time (interpolated between truth samples,
+    so that a report between two of them is not charged with the motion in between)."""
+    out: dict[str, float] = {}
+    for rid, samples in states.items():
+        tr = truth.get(rid)
+        if not tr or len(tr) < 2 or not samples:
+            continue
+        tt = np.array([t for t, _ in tr])
+        xy = np.array([p[:2] for _, p in tr])
+        worst = 0.0
+        for t, q, _mode in samples:
+            if not (tt[0] <= t <= tt[-1]):
+                continue
+            x, y = np.interp(t, tt, xy[:, 0]), np.interp(t, tt, xy[:, 1])
+            worst = max(worst, math.hypot(q[0] - x, q[1] - y))
+        out[rid] = worst
     return out
 
 

@@ -57,6 +57,7 @@ from common.keys import Keys
 from common.process import ManagedProcess, comanip_command
 from coordinator.phases import PhaseConfig
 from lab.netns import NetLab
+from sim.site_map import agent_map_args
 
 log = logging.getLogger("comanip.lab.faults")
 
@@ -153,6 +154,7 @@ class FaultLab:
         self.submitted: list[str] = []
         self.db = self.workdir / "tasks.db"
         self.world = self.workdir / "world.yaml"
+        self.map_args: list[str] = []
 
     # --- lifecycle ----------------------------------------------------------------------
     def __enter__(self) -> FaultLab:
@@ -168,7 +170,9 @@ class FaultLab:
         self.close()
 
     def _start(self) -> None:
-        self.world.write_text(world_for(self.scenario).to_yaml())
+        world = world_for(self.scenario)
+        self.world.write_text(world.to_yaml())
+        self.map_args = agent_map_args(world, self.workdir / "site")
         for name in ("obs", "sim", "coord", *self.robots):
             self.net.add_host(name)
         self._start_probe()
@@ -240,7 +244,7 @@ class FaultLab:
         elif name == "coord":
             args = ["coordinator", "--db", str(self.db), *(["--oracle"] if self.oracle else [])]
         else:
-            args = ["agent", "--robot", name]
+            args = ["agent", "--robot", name, *self.map_args]
         argv = self.net.hosts[name].exec_argv(comanip_command(*args, *self.zenoh_args(name)))
         p = ManagedProcess(
             name,

@@ -18,6 +18,8 @@ from common.keys import Keys
 from common.messages import Message, decode, decode_any, encode
 from common.process import ManagedProcess, comanip_command
 from common.zenoh_config import ZenohSettings, free_tcp_port
+from sim.site_map import agent_map_args
+from sim.world_config import load_world
 
 
 class Fleet:
@@ -50,6 +52,7 @@ class Fleet:
         # stalls the links it routes, and the agents go without driver states.
         self._inbox: queue.SimpleQueue[tuple[str, float, bytes] | None] = queue.SimpleQueue()
         self._decoder: threading.Thread | None = None
+        self._map_args: list[str] | None = None
 
     def __enter__(self) -> Fleet:
         self._decoder = threading.Thread(
@@ -114,10 +117,15 @@ class Fleet:
         return p
 
     def start_sim(self, world_file: Path, rate: str = "1.0", name: str = "sim") -> ManagedProcess:
+        # The agents started after it localize on this world's site map.
+        self._map_args = agent_map_args(load_world(world_file), self.tmp / "site")
         return self.start(name, "sim", "--world", str(world_file), "--rate", rate)
 
     def start_agent(self, robot: str, *extra: str) -> ManagedProcess:
-        return self.start(f"agent-{robot}", "agent", "--robot", robot, *extra)
+        """An agent; on the site map of the world :meth:`start_sim` started, unless ``extra``
+        names a ``--map``."""
+        maps = self._map_args if self._map_args is not None and "--map" not in extra else []
+        return self.start(f"agent-{robot}", "agent", "--robot", robot, *maps, *extra)
 
     def wait_alive(self, keys: set[str], timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s

@@ -5,11 +5,12 @@ give. Free boxes and robots move, so they are not on it."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
 from common.errors import InvalidInputError
-from common.site_map import Cell, SiteMap
+from common.site_map import Cell, SiteMap, save_site_map
 from sim.world_config import WorldConfig
 
 DEFAULT_RESOLUTION_M = 0.02
@@ -55,3 +56,12 @@ def world_site_map(config: WorldConfig, resolution_m: float = DEFAULT_RESOLUTION
         )
         cells[occ] = Cell.OCCUPIED
     return SiteMap(cells, resolution_m, origin, source=f"world {config.name!r}")
+
+
+def agent_map_args(config: WorldConfig, out_dir: Path) -> list[str]:
+    """``comanip agent`` flags for a fleet in ``config``'s world: ``--map`` with the world's site
+    map (written to ``out_dir/map.yaml``) where it has walls or fixed objects to localize on,
+    else ``--map none`` (the agents keep odometry: an open floor offers nothing to match)."""
+    if not config.arena.walls and not config.obstacles:
+        return ["--map", "none"]
+    return ["--map", str(save_site_map(world_site_map(config), out_dir / "map.yaml"))]

@@ -82,3 +82,17 @@ def test_min_area_rectangle_of_rotated_square_points():
     np.testing.assert_allclose(centre, [2.0, -1.0], atol=0.01)
     assert sorted(ext) == pytest.approx(sorted([0.8, 0.2]), abs=0.02)
     assert len(convex_hull(pts)) >= 4
+
+
+def test_a_detection_inherits_the_observer_s_pose_uncertainty() -> None:
+    from agents.perception import with_pose_uncertainty
+
+    cov = np.array([1e-4, 1e-4, 1e-4, 1e-3])
+    box = np.array([2.0, 0.0, 0.1])  # 2 m ahead of a base at the origin
+    assert with_pose_uncertainty(cov, box, (0.0, 0.0, 0.0), None) is cov
+    P = np.diag([0.01**2, 0.02**2, 0.005**2])
+    out = with_pose_uncertainty(cov, box, (0.0, 0.0, 0.0), P)
+    # Along the line of sight the base's x error; across it the y error and 2 m of yaw error.
+    assert out[0] == pytest.approx(1e-4 + 0.01**2)
+    assert out[1] == pytest.approx(1e-4 + 0.02**2 + (2.0 * 0.005) ** 2)
+    assert out[2] == cov[2] and out[3] == pytest.approx(1e-3 + 0.005**2)
