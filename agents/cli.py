@@ -17,6 +17,7 @@ DEFAULT_FLEET_FILE = Path(__file__).resolve().parent / "fleet.yaml"
 def _run(args: argparse.Namespace) -> int:
     from agents.node import main
     from agents.settings import load_fleet
+    from comanip.model_cli import parse_floats
 
     fleet = load_fleet(args.fleet_file)
     overrides: dict[str, Any] = {}
@@ -24,6 +25,8 @@ def _run(args: argparse.Namespace) -> int:
         overrides["base_speed_scale"] = args.base_speed_scale
     if args.mpc_rate_hz is not None:
         overrides["mpc_rate_hz"] = args.mpc_rate_hz
+    if args.initial_pose is not None:
+        overrides["initial_pose"] = tuple(parse_floats(args.initial_pose, 3, "--initial-pose"))
     if args.site_map is not None:
         overrides["site_map"] = (
             None if args.site_map == "none" else str(Path(args.site_map).resolve())
@@ -62,6 +65,12 @@ def register(sub: Any) -> None:
         metavar="FILE",
         help="the site map (map_server YAML) to localize on, instead of the fleet file's; "
         "'none': use the driver's odometry as the pose",
+    )
+    p.add_argument(
+        "--initial-pose",
+        default=None,
+        metavar="X,Y,YAW",
+        help="where the robot starts on the site map [m, m, rad] (default: its first odometry)",
     )
     add_zenoh_args(p)
     p.set_defaults(func=_run)

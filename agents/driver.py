@@ -12,6 +12,7 @@ import abc
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -92,6 +93,11 @@ class Driver(abc.ABC):
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the driver's resources."""
 
+    def on_every_state(self, listener: Callable[[DriverState], None]) -> bool:
+        """Call ``listener`` with every reading as it arrives (an estimator that must see each
+        one, not only the latest a loop asks for); False if this driver cannot."""
+        return False
+
 
 class SimDriver(Driver):
     """The simulator's robot interface over an open Zenoh session."""
@@ -107,6 +113,7 @@ class SimDriver(Driver):
         self._state: DriverState | None = None
         self._scan: ScanReading | None = None
         self._seq = 0
+        self._listeners: list[Callable[[DriverState], None]] = []
         self._pub = session.declare_publisher(keys.sim_cmd(robot_id))
         self._subs = [
             session.declare_subscriber(keys.sim_joint_state(robot_id), self._on_state),
@@ -136,6 +143,12 @@ class SimDriver(Driver):
             self._state = st
             if prev is None or st.stamp != prev.stamp:
                 self._cond.notify_all()
+        for listener in self._listeners:
+            listener(st)
+
+    def on_every_state(self, listener: Callable[[DriverState], None]) -> bool:
+        self._listeners.append(listener)
+        return True
 
     def _on_scan(self, sample: Any) -> None:
         msg = self.rejects.decode(Scan, str(sample.key_expr), sample.payload.to_bytes())

@@ -55,6 +55,10 @@ class EstimatingDriver(Driver):
         self._matched_stamp = -math.inf
         self.match_cpu_s: list[float] = []  # per matched sweep
         self._thread: threading.Thread | None = None
+        # Odometry from every reading (a sweep is placed by the reading nearest its time), where
+        # the driver offers them; else from the readings the loops ask for.
+        if localizer is not None:
+            inner.on_every_state(self._on_reading)
         if localizer is not None:
             self._thread = threading.Thread(
                 target=self._scan_loop, name="localization", daemon=True
@@ -67,6 +71,11 @@ class EstimatingDriver(Driver):
             return ""
         with self._lock:
             return self.localizer.fault
+
+    def _on_reading(self, st: DriverState) -> None:
+        assert self.localizer is not None
+        with self._lock:
+            self.localizer.on_odometry(st.stamp, (float(st.q[0]), float(st.q[1]), float(st.q[2])))
 
     def _estimate(self, st: DriverState | None) -> DriverState | None:
         if st is None:

@@ -36,6 +36,7 @@ from common.site_map import SiteMap
 Array = NDArray[np.float64]
 Pose = tuple[float, float, float]
 
+RESTART_JUMP_S = 1.0  # a driver clock that goes back more than this restarted
 CHI2_3DOF_999 = 16.27  # a match whose innovation is less likely than 1 in 1000 is an outlier
 
 
@@ -84,8 +85,14 @@ class LocalizationSettings:
     min_inlier_fraction: float = 0.35
     max_rmse_m: float = 0.06
     # A match's covariance never below this (the map's own resolution and the model's limits).
-    min_sigma_m: float = 0.004
-    min_sigma_rad: float = 0.002
+    min_sigma_m: float = 0.008
+    min_sigma_rad: float = 0.004
+    # Matches the gate rejects this many times in a row while agreeing with each other (and
+    # good by every other measure) move the estimate to them: the filter, not the map, was
+    # wrong (a base pushed, or slipping beyond its model).
+    relocalize_after: int = 5
+    relocalize_agree_m: float = 0.03
+    relocalize_agree_rad: float = 0.03
     # The estimate is lost past these (1 sigma) or after this many sweeps in a row that fail.
     max_sigma_m: float = 0.10
     max_sigma_rad: float = 0.06
@@ -243,15 +250,22 @@ class Localizer:
 
     HISTORY = 200  # odometry samples kept to find the one a sweep was taken at (2 s at 100 Hz)
 
-    def __init__(self, matcher: MapMatcher, settings: LocalizationSettings) -> None:
+    def __init__(
+        self, matcher: MapMatcher, settings: LocalizationSettings, initial_pose: Pose | None = None
+    ) -> None:
+        """``initial_pose``: where the robot starts in the site frame; None: where its first
+        odometry reading says (a driver whose odometry starts at the robot's site pose, as the
+        simulator's does)."""
         self.matcher = matcher
         self.s = settings
+        self.initial_pose = initial_pose
         self._ekf = _PoseEkf()
         self._ref: OdometrySample | None = None  # odometry at the posterior
         self._history: deque[OdometrySample] = deque(maxlen=self.HISTORY)
         self._path_m = self._turn_rad = 0.0
         self.failed_in_row = 0
-        self.matches = self.rejected = 0
+        self.matches = self.rejected = self.relocalized = 0
+        self._outliers: deque[tuple[OdometrySample, Pose]] = deque(maxlen=16)
         self.last_match: Match | None = None
         self.fault = ""
 
@@ -260,8 +274,10 @@ class Localizer:
         return self._ref is not None
 
     def on_odometry(self, stamp: float, odom: Pose) -> None:
-        """Every driver state's odometry pose. The first one starts the estimate there, with the
-        initial uncertainty (the robot's start pose is known to the accuracy the settings give)."""
+        """Every driver state's odometry pose. The first one starts the estimate at the initial
+        pose (or there), with the initial uncertainty the settings give."""
+        if self._history and stamp < self._history[-1].stamp - RESTART_JUMP_S:
+            self.restart()  # the driver's clock went back: a restarted driver or simulator
         if self._history:
             last = self._history[-1]
             if stamp <= last.stamp:
@@ -273,16 +289,46 @@ class Localizer:
         self._history.append(sample)
         if self._ref is None:
             self._ref = sample
-            self._ekf.x = np.array(odom, dtype=np.float64).reshape(3, 1)
+            start = self.initial_pose if self.initial_pose is not None else odom
+            self._ekf.x = np.array(start, dtype=np.float64).reshape(3, 1)
             self._ekf.P = np.diag(
                 [self.s.initial_sigma_m**2] * 2 + [self.s.initial_sigma_rad**2]
             ).astype(np.float64)
 
+    def restart(self) -> None:
+        """Forget the estimate: the next odometry reading starts it afresh (at the initial pose,
+        or there), as at start."""
+        self._ekf = _PoseEkf()
+        self._ref = None
+        self._history.clear()
+        self._outliers.clear()
+        self._path_m = self._turn_rad = 0.0
+        self.failed_in_row = 0
+        self.fault = ""
+
     def _odometry_at(self, stamp: float) -> OdometrySample | None:
-        if not self._history:
+        """Odometry at ``stamp``, interpolated between the readings either side of it (a base
+        at 0.5 m/s moves 5 mm between two 100 Hz readings); None outside the history."""
+        h = self._history
+        if not h or stamp < h[0].stamp - 0.02 or stamp > h[-1].stamp + 0.05:
             return None
-        best = min(self._history, key=lambda o: abs(o.stamp - stamp))
-        return best if abs(best.stamp - stamp) <= 0.05 else None
+        after = next((o for o in h if o.stamp >= stamp), None)
+        if after is None:
+            return h[-1]
+        before = next((o for o in reversed(h) if o.stamp <= stamp), None)
+        if before is None or after.stamp - before.stamp <= 1e-9:
+            return after
+        if after.stamp - before.stamp > 0.2:
+            return min((before, after), key=lambda o: abs(o.stamp - stamp))
+        a = (stamp - before.stamp) / (after.stamp - before.stamp)
+        d = between(before.pose, after.pose)
+        pose = compose(before.pose, (a * d[0], a * d[1], a * d[2]))
+        return OdometrySample(
+            stamp,
+            pose,
+            before.path_m + a * (after.path_m - before.path_m),
+            before.turn_rad + a * (after.turn_rad - before.turn_rad),
+        )
 
     def _carry(self, ref: OdometrySample, x: Array, to: OdometrySample) -> Pose:
         return compose((float(x[0]), float(x[1]), float(x[2])), between(ref.pose, to.pose))
@@ -352,7 +398,10 @@ class Localizer:
             d2 = float((y.T @ np.linalg.solve(S, y)).item())
             if d2 > CHI2_3DOF_999:
                 m = dataclasses.replace(m, failure=MatchFailure.OUTLIER)
+                if self._relocalize(m):
+                    m = dataclasses.replace(m, failure=None)
             else:
+                self._outliers.clear()
                 self._ekf.update(
                     z, lambda _x: np.eye(3), lambda x: x, R=m.covariance, residual=_residual
                 )
@@ -360,6 +409,30 @@ class Localizer:
         self.last_match = m
         self._judge(m)
         return m
+
+    def _relocalize(self, m: Match) -> bool:
+        """Whether a run of gate-rejected matches that agree with each other (carried to now by
+        odometry) has grown long enough to restart the filter at the latest one."""
+        assert self._ref is not None
+        self._outliers.append((self._ref, m.pose))
+        runs = list(self._outliers)[-self.s.relocalize_after :]
+        if len(runs) < self.s.relocalize_after:
+            return False
+        last_ref, last = runs[-1]
+        for ref, pose in runs[:-1]:
+            carried = compose(pose, between(ref.pose, last_ref.pose))
+            if (
+                math.hypot(carried[0] - last[0], carried[1] - last[1]) > self.s.relocalize_agree_m
+                or abs(wrap(carried[2] - last[2])) > self.s.relocalize_agree_rad
+            ):
+                return False
+        self._ekf.x = np.array(last, dtype=np.float64).reshape(3, 1)
+        self._ekf.P = m.covariance + np.diag(
+            [self.s.relocalize_agree_m**2] * 2 + [self.s.relocalize_agree_rad**2]
+        )
+        self._outliers.clear()
+        self.relocalized += 1
+        return True
 
     def _judge(self, m: Match) -> None:
         if m.ok:

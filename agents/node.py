@@ -120,7 +120,9 @@ class Agent:
         self.localizer: Localizer | None = None
         if settings.site_map is not None:
             loc = LocalizationSettings()
-            self.localizer = Localizer(MapMatcher(load_site_map(settings.site_map), loc), loc)
+            self.localizer = Localizer(
+                MapMatcher(load_site_map(settings.site_map), loc), loc, settings.initial_pose
+            )
         perception_kernels.compile_kernels()  # now, not at the first sweep
 
     def _T_base_lidar(self) -> np.ndarray:

@@ -165,6 +165,40 @@ def _face_gap(
     return float(np.median(np.diff(coords))), int(coords.size)
 
 
+# Range noise spreads a face's points across it: the enclosing rectangle's side lies at their
+# extreme, a couple of sigmas out. A side with a face on it moves to the median of the points
+# within this band of it [m] (a VLP-16's 3 cm sigma, three times over).
+FACE_BAND_M = 0.09
+FACE_MIN_POINTS = 5
+
+
+def _faces_at_their_median(
+    centre: Array, ext: Array, local: Array, cs: tuple[float, float]
+) -> tuple[Array, Array, Array]:
+    """The rectangle with each side that carries a visible face moved inward to that face's
+    median (exact points change nothing); the points in the new rectangle's frame."""
+    lo, hi = -ext / 2, ext / 2
+    lo, hi = lo.copy(), hi.copy()
+    for axis in (0, 1):
+        coord = local[:, axis]
+        for side, bound in ((lo, lo[axis]), (hi, hi[axis])):
+            m = bound
+            for _ in range(3):  # the band re-centred on the face's median
+                sel = np.abs(coord - m) < FACE_BAND_M
+                if sel.sum() < max(FACE_MIN_POINTS, 0.15 * len(coord)):
+                    break
+                m = float(np.median(coord[sel]))
+            else:
+                if lo[axis] <= m <= hi[axis]:
+                    side[axis] = m
+    if np.any(hi - lo < 0.01):
+        return centre, ext, local
+    mid = (lo + hi) / 2
+    c0, s0 = cs
+    new_centre = centre + mid[0] * np.array([c0, s0]) + mid[1] * np.array([-s0, c0])
+    return new_centre, hi - lo, local - mid
+
+
 def fit_box(
     cluster: Array,
     sensor_xyz: tuple[float, float, float] | None = None,
@@ -181,6 +215,7 @@ def fit_box(
     centre, yaw, ext = min_area_rectangle(xy)
     c0, s0 = math.cos(yaw), math.sin(yaw)
     local = (xy - centre) @ np.array([[c0, -s0], [s0, c0]])
+    centre, ext, local = _faces_at_their_median(centre, ext, local, (c0, s0))
     half = ext / 2
     gaps = []
     for axis in (0, 1):

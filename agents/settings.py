@@ -70,6 +70,9 @@ class AgentSettings(BaseModel):
     # The site map (map_server YAML) the base localizes against; None: the base pose is the
     # driver's odometry, which drifts.
     site_map: str | None = None
+    # Where the robot starts in the site frame (x, y, yaw) [m, m, rad]; None: where the driver's
+    # first odometry reading says (the simulator's odometry starts at the robot's site pose).
+    initial_pose: tuple[float, float, float] | None = None
     # Filter the arm's encoders (agents.joint_filter) before anything uses them.
     filter_joints: bool = True
     # Input limits for network input.
@@ -101,6 +104,9 @@ class FleetConfig(BaseModel):
     fleet: str = "default"
     # The site's map (map_server YAML), relative to the fleet file: every robot localizes on it.
     site_map: str | None = None
+    # Where the robot starts in the site frame (x, y, yaw) [m, m, rad]; None: where the driver's
+    # first odometry reading says (the simulator's odometry starts at the robot's site pose).
+    initial_pose: tuple[float, float, float] | None = None
     # Filter the arm's encoders (agents.joint_filter) before anything uses them.
     filter_joints: bool = True
     agent: dict[str, Any] = Field(default_factory=dict)

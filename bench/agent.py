@@ -106,6 +106,9 @@ def _plan_listing(peer: str, plan_id: int) -> Callable[[Message], bool]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--switches", type=int, default=30, help="goal switches for the reaction time")
     p.add_argument("--rtt-samples", type=int, default=200)
+    p.add_argument(
+        "--ideal-sensors", action="store_true", help="exact sensors (no lidar or encoder noise)"
+    )
 
 
 def _world() -> WorldConfig:
@@ -154,7 +157,8 @@ def _rtt(fleet: Fleet, n: int) -> list[float]:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="comanip-bench-agent-"))
     wf = tmp / "world.yaml"
-    wf.write_text(_world().to_yaml())
+    world = _world().with_ideal_sensors() if getattr(args, "ideal_sensors", False) else _world()
+    wf.write_text(world.to_yaml())
     # Only what is measured: the robots' states, plans and detections, and the ground truth.
     with Fleet(
         tmp,

@@ -9,9 +9,13 @@ does. Decision variables are all states and inputs; the dynamics are equality co
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import subprocess
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import casadi as ca
@@ -91,8 +95,8 @@ def _kinematics(kin: HorizonKinematics, q: ca.SX) -> tuple[ca.SX, ca.SX, list[ca
     return pb + Rb @ ee_pb, Rb @ ee_Rb, base_c, world_c
 
 
-def _box_sdf(p: ca.SX, centre: Array, half: Array) -> ca.SX:
-    q = ca.fabs(p - ca.DM(centre)) - ca.DM(half)
+def _box_sdf(p: ca.SX, centre: ca.SX, half: ca.SX) -> ca.SX:
+    q = ca.fabs(p - centre) - half
     qmax = ca.fmax(ca.fmax(q[0], q[1]), q[2])
     qp = ca.fmax(q, 0.0)
     outside = ca.sqrt(ca.fmax(ca.sumsqr(qp), 1e-18))
@@ -116,69 +120,150 @@ class CasadiResult:
 CasadiSolver = Literal["ipopt", "fatrop"]
 
 
+Sym = Any  # ca.SX or ca.MX: the node wiring below works on either
+
+
+def _sx_function(name: str, shapes: list[tuple[int, int]], body: Any) -> ca.Function:
+    """An SX Function of fresh symbols of ``shapes`` whose output is ``body(*symbols)``."""
+    args = [ca.SX.sym(f"a{i}", *shape) for i, shape in enumerate(shapes)]
+    return ca.Function(name, args, [body(*args)])
+
+
+def _kinematics_function(kin: HorizonKinematics, nx: int) -> ca.Function:
+    """x -> EE position and rotation (world), sphere centres (3, S) in base_link and world."""
+    q = ca.SX.sym("q", nx)
+    ee_p, ee_rot, base_c, world_c = _kinematics(kin, q)
+    return ca.Function("kinematics", [q], [ee_p, ee_rot, ca.horzcat(*base_c), ca.horzcat(*world_c)])
+
+
+def _pairs(n_a: int, n_b: int) -> tuple[list[int], list[int]]:
+    """Index lists of every (a, b) pair, a major."""
+    return [a for a in range(n_a) for _ in range(n_b)], [b for _ in range(n_a) for b in range(n_b)]
+
+
+def _mapped_sum(f: ca.Function, *columns: Sym) -> Sym:
+    """The sum of ``f`` over the columns of its arguments (one call per column), 0 for none."""
+    n = int(columns[-1].shape[1])
+    return ca.sum2(f.map(n)(*columns)) if n else 0.0
+
+
 def _node_terms(
-    problem: HorizonProblem, x: ca.SX, u: ca.SX, pref: ca.SX, Rref: ca.SX, bref: ca.SX, oc: ca.SX
-) -> tuple[list[tuple[str, ca.SX]], list[tuple[str, ca.SX]]]:
-    """The problem's state terms of x and input terms of u, named, unweighted."""
+    problem: HorizonProblem, x: Sym, u: Sym, pref: Sym, Rref: Sym, bref: Sym, oc: Sym
+) -> tuple[list[tuple[str, Sym]], list[tuple[str, Sym]]]:
+    """The problem's state terms of x and input terms of u, named, unweighted.
+
+    Every nonlinear piece is a small SX Function (the kinematics, one term, one barrier pair
+    mapped over all pairs), so the same wiring gives inlined SX expressions for SX arguments
+    and, for MX arguments, a graph of calls whose generated C (and its derivatives') is a set
+    of small functions instead of one straight-line function per stage.
+    """
     m = problem.model
     kin = m.kinematics
+    nx, nu = m.nx, m.nu
     n_obs = problem.obstacle_r.shape[0]
-    ee_p, ee_rot, base_c, world_c = _kinematics(kin, x)
-    state_terms: list[tuple[str, ca.SX]] = []
-    input_terms: list[tuple[str, ca.SX]] = []
+    ee_p, ee_rot, base_c, world_c = _kinematics_function(kin, nx)(x)
+    state_terms: list[tuple[str, Sym]] = []
+    input_terms: list[tuple[str, Sym]] = []
     for item in problem.costs:
         t = item.term
         if isinstance(t, EeTracking):
-            ep = ee_p - pref
-            E = ee_rot @ Rref.T
-            a = ca.vertcat(E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1])
-            s = ca.sqrt(ca.fmax(1.0 + ca.trace(E), 1e-12))
-            eo = a / s
             w = t.w
-            expr = 0.5 * (w[0] * ca.sumsqr(ep) + w[3] * ca.sumsqr(eo))
-            state_terms.append((item.name, expr))
+
+            def ee(p: ca.SX, R: ca.SX, p_ref: ca.SX, R_ref: ca.SX, w: Array = w) -> ca.SX:
+                E = R @ R_ref.T
+                a = ca.vertcat(E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1])
+                eo = a / ca.sqrt(ca.fmax(1.0 + ca.trace(E), 1e-12))
+                return 0.5 * (w[0] * ca.sumsqr(p - p_ref) + w[3] * ca.sumsqr(eo))
+
+            f = _sx_function(item.name, [(3, 1), (3, 3), (3, 1), (3, 3)], ee)
+            state_terms.append((item.name, f(ee_p, ee_rot, pref, Rref)))
         elif isinstance(t, BasePoseTracking):
-            r = x[:3] - bref
-            yaw = ca.atan2(ca.sin(r[2]), ca.cos(r[2]))
             w = t.w
-            expr = 0.5 * (w[0] * (r[0] ** 2 + r[1] ** 2) + w[2] * yaw**2)
-            state_terms.append((item.name, expr))
+
+            def base(q: ca.SX, ref: ca.SX, w: Array = w) -> ca.SX:
+                r = q[:3] - ref
+                yaw = ca.atan2(ca.sin(r[2]), ca.cos(r[2]))
+                return 0.5 * (w[0] * (r[0] ** 2 + r[1] ** 2) + w[2] * yaw**2)
+
+            f = _sx_function(item.name, [(nx, 1), (3, 1)], base)
+            state_terms.append((item.name, f(x, bref)))
         elif isinstance(t, PostureRegularization):
-            r = x - ca.DM(t.nominal)
-            state_terms.append((item.name, 0.5 * ca.dot(ca.DM(t.w), r * r)))
+            nominal, wp = ca.DM(t.nominal), ca.DM(t.w)
+            f = _sx_function(
+                item.name, [(nx, 1)], lambda q, n=nominal, wp=wp: 0.5 * ca.dot(wp, (q - n) ** 2)
+            )
+            state_terms.append((item.name, f(x)))
         elif isinstance(t, InputRegularization):
-            input_terms.append((item.name, 0.5 * ca.dot(ca.DM(t.r), u * u)))
+            r_u = ca.DM(t.r)
+            f = _sx_function(item.name, [(nu, 1)], lambda v, r=r_u: 0.5 * ca.dot(r, v * v))
+            input_terms.append((item.name, f(u)))
         elif isinstance(t, BoxLimits):
-            v = x if t.variable == "state" else u
-            expr = ca.SX(0)
-            for j, col in enumerate(t.index.tolist()):
-                expr += _barrier(v[col] - t.lower[j], t.barrier)
-                expr += _barrier(t.upper[j] - v[col], t.barrier)
-            (state_terms if t.variable == "state" else input_terms).append((item.name, expr))
+            n_v = nx if t.variable == "state" else nu
+
+            def box(v: ca.SX, t: BoxLimits = t) -> ca.SX:
+                expr = ca.SX(0)
+                for j, col in enumerate(t.index.tolist()):
+                    expr += _barrier(v[col] - t.lower[j], t.barrier)
+                    expr += _barrier(t.upper[j] - v[col], t.barrier)
+                return expr
+
+            f = _sx_function(item.name, [(n_v, 1)], box)
+            if t.variable == "state":
+                state_terms.append((item.name, f(x)))
+            else:
+                input_terms.append((item.name, f(u)))
         elif isinstance(t, LinearInputLimits):
-            Au = ca.DM(t.A) @ u
-            expr = ca.SX(0)
-            for j in range(t.A.shape[0]):
-                expr += _barrier(t.b[j] - Au[j], t.barrier) + _barrier(t.b[j] + Au[j], t.barrier)
-            input_terms.append((item.name, expr))
+
+            def linear(v: ca.SX, t: LinearInputLimits = t) -> ca.SX:
+                Av = ca.DM(t.A) @ v
+                expr = ca.SX(0)
+                for j in range(t.A.shape[0]):
+                    expr += _barrier(t.b[j] - Av[j], t.barrier) + _barrier(
+                        t.b[j] + Av[j], t.barrier
+                    )
+                return expr
+
+            f = _sx_function(item.name, [(nu, 1)], linear)
+            input_terms.append((item.name, f(u)))
         elif isinstance(t, SelfCollision):
-            expr = ca.SX(0)
-            for ai, s_i in enumerate(t.arm):
-                for k in range(t.n_box):
-                    h = _box_sdf(base_c[int(s_i)], t.box_centre[k], t.box_half[k])
-                    expr += _barrier(h - t.arm_radius[ai] - t.margin, t.barrier)
-            for di, sa in enumerate(t.distal):
-                for pi, sb in enumerate(t.proximal):
-                    dist = ca.norm_2(base_c[int(sa)] - base_c[int(sb)])
-                    expr += _barrier(dist - t.pair_radius[di, pi] - t.margin, t.barrier)
-            state_terms.append((item.name, expr))
+            b = t.barrier
+            box_pair = _sx_function(
+                f"{item.name}_box",
+                [(3, 1), (3, 1), (3, 1), (1, 1)],
+                lambda c, centre, half, r, b=b: _barrier(_box_sdf(c, centre, half) - r, b),
+            )
+            ia, ik = _pairs(len(t.arm), t.n_box)
+            arm = [int(t.arm[i]) for i in ia]
+            boxes = _mapped_sum(
+                box_pair,
+                base_c[:, arm],
+                ca.DM(t.box_centre[ik].T),
+                ca.DM(t.box_half[ik].T),
+                ca.DM((t.arm_radius[ia] + t.margin)[None, :]),
+            )
+            sphere_pair = _sx_function(
+                f"{item.name}_pair",
+                [(3, 1), (3, 1), (1, 1)],
+                lambda a, c, r, b=b: _barrier(ca.norm_2(a - c) - r, b),
+            )
+            di, pi = _pairs(len(t.distal), len(t.proximal))
+            spheres = _mapped_sum(
+                sphere_pair,
+                base_c[:, [int(t.distal[i]) for i in di]],
+                base_c[:, [int(t.proximal[i]) for i in pi]],
+                ca.DM((t.pair_radius[di, pi] + t.margin)[None, :]),
+            )
+            state_terms.append((item.name, boxes + spheres))
         elif isinstance(t, ObstacleClearance):
-            expr = ca.SX(0)
-            for si in range(kin.spheres.size):
-                for o in range(n_obs):
-                    dist = ca.norm_2(world_c[si] - oc[:, o])
-                    h = dist - float(t.radius[si]) - float(problem.obstacle_r[o]) - t.margin
-                    expr += _barrier(h, t.barrier)
+            b = t.barrier
+            clearance = _sx_function(
+                item.name,
+                [(3, 1), (3, 1), (1, 1)],
+                lambda c, o, r, b=b: _barrier(ca.norm_2(c - o) - r, b),
+            )
+            si, oi = _pairs(kin.spheres.size, n_obs)
+            radius = np.asarray(t.radius)[si] + problem.obstacle_r[oi] + t.margin
+            expr = _mapped_sum(clearance, world_c[:, si], oc[:, oi], ca.DM(radius[None, :]))
             state_terms.append((item.name, expr))
         else:  # pragma: no cover - a new term needs its CasADi twin
             raise InvalidInputError(f"no CasADi version of term {item.name!r}")
@@ -201,6 +286,101 @@ def _step(problem: HorizonProblem, x: ca.SX, u: ca.SX) -> ca.SX:
     )
 
 
+def _stage_functions(
+    problem: HorizonProblem, sym: type[ca.SX] | type[ca.MX], n_obs: int
+) -> tuple[ca.Function, ca.Function, list[str], list[str]]:
+    """The node functions ``stage(x, u, p, w) -> (l, x_next)`` and ``terminal(x, p, w) -> l``.
+
+    ``p`` is the node's parameters (EE position, EE rotation column-major, base pose, obstacle
+    centres (3, O) column-major), ``w`` the node's weights of the state terms then the input
+    terms (the terminal: the state terms'). Only x and u are differentiable: the NLP needs no
+    derivative in parameters or weights. Also returns the state and input term names.
+    """
+    m = problem.model
+    x, u = sym.sym("x", m.nx), sym.sym("u", m.nu)
+    p = sym.sym("p", 15 + 3 * n_obs)
+    state_terms, input_terms = _node_terms(
+        problem, x, u, p[0:3], ca.reshape(p[3:12], 3, 3), p[12:15], ca.reshape(p[15:], 3, n_obs)
+    )
+    ns, ni = len(state_terms), len(input_terms)
+    state = ca.vertcat(*[e for _, e in state_terms])
+    inputs = ca.vertcat(*[e for _, e in input_terms])
+    w, w_terminal = sym.sym("w", ns + ni), sym.sym("w", ns)
+    l_stage = ca.dot(w[:ns], state) + ca.dot(w[ns:], inputs)
+    stage = ca.Function(
+        "stage",
+        [x, u, p, w],
+        [l_stage, _step(problem, x, u)],
+        ["x", "u", "p", "w"],
+        ["l", "x_next"],
+        {"is_diff_in": [True, True, False, False]},
+    )
+    terminal = ca.Function(
+        "terminal",
+        [x, p, w_terminal],
+        [ca.dot(w_terminal, state)],
+        ["x", "p", "w"],
+        ["l"],
+        {"is_diff_in": [True, False, False]},
+    )
+    return stage, terminal, [n for n, _ in state_terms], [n for n, _ in input_terms]
+
+
+#: Where compiled node functions are kept, by the hash of their C source.
+CACHE_DIR = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "comanip" / "casadi"
+#: The C compiler's flags for the node functions.
+CC_FLAGS: tuple[str, ...] = ("-O2", "-shared", "-fPIC")
+
+
+@dataclass(frozen=True)
+class CompiledFunctions:
+    """Node functions loaded from a shared library: the functions, the library, the seconds
+    spent generating C and compiling it (0 when the library was cached), and its C size."""
+
+    functions: list[ca.Function]
+    library: Path
+    generate_s: float
+    compile_s: float
+    source_bytes: int
+
+
+def compile_functions(
+    functions: list[ca.Function], cache_dir: Path = CACHE_DIR
+) -> CompiledFunctions:
+    """Each function with its Jacobian and the Jacobian's Jacobian (what the NLP's gradient,
+    constraint Jacobian and exact Hessian call), as C compiled by gcc once, cached under
+    ``cache_dir`` by the hash of the source, loaded with ``casadi.external``."""
+    start = time.perf_counter()
+    cg = ca.CodeGenerator("comanip_ocp", {"with_header": False})
+    for f in functions:
+        jac = f.jacobian()
+        cg.add(f)
+        cg.add(jac)
+        cg.add(jac.jacobian())
+    source = cg.dump()
+    generate_s = time.perf_counter() - start
+    key = hashlib.sha256((source + " ".join(CC_FLAGS)).encode()).hexdigest()[:16]
+    library = cache_dir / f"comanip_ocp_{key}.so"
+    compile_s = 0.0
+    if not library.exists():
+        start = time.perf_counter()
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        c_file = cache_dir / f"comanip_ocp_{key}.c"
+        c_file.write_text(source)
+        partial = library.with_suffix(f".{os.getpid()}.tmp")
+        done = subprocess.run(
+            ["gcc", *CC_FLAGS, str(c_file), "-o", str(partial)], capture_output=True, text=True
+        )
+        if done.returncode != 0:
+            raise InvalidInputError(f"gcc failed on {c_file}: {done.stderr[-2000:]}")
+        os.replace(partial, library)
+        compile_s = time.perf_counter() - start
+    loaded = [
+        ca.external(f.name(), str(library), {"is_diff_in": f.is_diff_in()}) for f in functions
+    ]
+    return CompiledFunctions(loaded, library, generate_s, compile_s, len(source))
+
+
 class CasadiOcp:
     """The horizon OCP as a parametric multiple-shooting NLP, built once, solved per cycle.
 
@@ -210,7 +390,13 @@ class CasadiOcp:
     state, the references and the obstacle centres at the node times are parameters, so one
     build serves every cycle whose problem has the template's terms and node weights. The
     barriers are the relaxed log barriers of our cost (no hard inequalities), so both solvers
-    minimise the function our SLQ solver does. ``jit`` compiles the NLP's functions with gcc.
+    minimise the function our SLQ solver does.
+
+    The NLP is N calls of one stage function (cost and dynamics of a node, given its
+    parameters and weights) and one of the terminal function. ``compiled`` makes those two
+    functions, with their first and second derivatives, C compiled by gcc
+    (:func:`compile_functions`) and the NLP an MX graph of their calls; otherwise the NLP is
+    the expanded SX expression, evaluated by CasADi's virtual machine.
     """
 
     def __init__(
@@ -218,7 +404,8 @@ class CasadiOcp:
         problem: HorizonProblem,
         solver: CasadiSolver = "ipopt",
         tolerance: float = 1e-8,
-        jit: bool = False,
+        compiled: bool = True,
+        cache_dir: Path = CACHE_DIR,
     ) -> None:
         start = time.perf_counter()
         m = problem.model
@@ -226,60 +413,38 @@ class CasadiOcp:
         self.solver_name = solver
         N, nx, nu = m.N, m.nx, m.nu
         self.n_obs = int(problem.obstacle_r.shape[0])
-        x = ca.SX.sym("x", nx)
-        u = ca.SX.sym("u", nu)
-        pref = ca.SX.sym("pref", 3)
-        Rref = ca.SX.sym("Rref", 3, 3)
-        bref = ca.SX.sym("bref", 3)
-        oc = ca.SX.sym("oc", 3, max(self.n_obs, 1))
-        state_terms, input_terms = _node_terms(problem, x, u, pref, Rref, bref, oc)
-        self.state_names = [n for n, _ in state_terms]
-        self.input_names = [n for n, _ in input_terms]
-        f_state = ca.Function(
-            "state_terms", [x, pref, Rref, bref, oc], [ca.vertcat(*[e for _, e in state_terms])]
-        )
-        f_input = ca.Function("input_terms", [u], [ca.vertcat(*[e for _, e in input_terms])])
-        f_dyn = ca.Function("f", [x, u], [_step(problem, x, u)])
+        n_o = max(self.n_obs, 1)
+        sym: type[ca.SX] | type[ca.MX] = ca.MX if compiled else ca.SX
+        stage, terminal, self.state_names, self.input_names = _stage_functions(problem, sym, n_o)
+        self.compiled: CompiledFunctions | None = None
+        if compiled:
+            self.compiled = compile_functions([stage, terminal], cache_dir)
+            stage, terminal = self.compiled.functions
         self.weights = {c.name: np.asarray(c.node_weights).copy() for c in problem.costs}
         # Parameters: x0, then per node the EE position and rotation, base pose, obstacles.
-        self.n_node_p = 3 + 9 + 3 + 3 * max(self.n_obs, 1)
-        P = ca.SX.sym("p", nx + (N + 1) * self.n_node_p)
-        Xs = [ca.SX.sym(f"x{k}", nx) for k in range(N + 1)]
-        Us = [ca.SX.sym(f"u{k}", nu) for k in range(N)]
-        J = ca.SX(0)
+        self.n_node_p = 3 + 9 + 3 + 3 * n_o
+        P = sym.sym("p", nx + (N + 1) * self.n_node_p)
+        Xs = [sym.sym(f"x{k}", nx) for k in range(N + 1)]
+        Us = [sym.sym(f"u{k}", nu) for k in range(N)]
+        J = 0.0
         g = [Xs[0] - P[:nx]]
-        w: list[ca.SX] = []
+        w: list[Any] = []
         for k in range(N + 1):
-            o = nx + k * self.n_node_p
-            pk = P[o : o + 3]
-            Rk = ca.reshape(P[o + 3 : o + 12], 3, 3)
-            bk = P[o + 12 : o + 15]
-            ok = ca.reshape(P[o + 15 : o + self.n_node_p], 3, max(self.n_obs, 1))
-            vals = f_state(Xs[k], pk, Rk, bk, ok)
-            for i, name in enumerate(self.state_names):
-                wk = float(self.weights[name][k])
-                if wk != 0.0:
-                    J += wk * vals[i]
+            pk = P[nx + k * self.n_node_p : nx + (k + 1) * self.n_node_p]
             w.append(Xs[k])
             if k < N:
-                ivals = f_input(Us[k])
-                for i, name in enumerate(self.input_names):
-                    wk = float(self.weights[name][k])
-                    if wk != 0.0:
-                        J += wk * ivals[i]
+                wk = [self.weights[n][k] for n in self.state_names + self.input_names]
+                l_k, x_next = stage(Xs[k], Us[k], pk, ca.DM(wk))
+                J += l_k
                 w.append(Us[k])
-                g.append(Xs[k + 1] - f_dyn(Xs[k], Us[k]))
+                g.append(Xs[k + 1] - x_next)
+            else:
+                J += terminal(Xs[k], pk, ca.DM([self.weights[n][k] for n in self.state_names]))
         self.nx, self.nu, self.N = nx, nu, N
         G = ca.vertcat(*g)
         self.n_g = int(G.shape[0])
         nlp = {"x": ca.vertcat(*w), "f": J, "g": G, "p": P}
         opts: dict[str, Any] = {"print_time": 0}
-        if jit:
-            opts.update(
-                jit=True,
-                compiler="shell",
-                jit_options={"compiler": "gcc", "flags": ["-O1"], "verbose": False},
-            )
         if solver == "ipopt":
             opts.update(
                 {
@@ -293,11 +458,11 @@ class CasadiOcp:
             opts.update(
                 structure_detection="auto",
                 equality=[True] * self.n_g,
-                expand=True,
                 fatrop={"print_level": 0, "tol": tolerance, "max_iter": 1000},
             )
         else:
             raise InvalidInputError(f"solver {solver!r} is not valid; use 'ipopt' or 'fatrop'")
+        opts["expand"] = not compiled
         self.tolerance = tolerance
         self.solver = ca.nlpsol(f"ocp_{solver}", solver, nlp, opts)
         self.build_s = time.perf_counter() - start

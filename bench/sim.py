@@ -59,6 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", default="thesis", help="world YAML or name (default thesis)")
     parser.add_argument("--seconds", type=float, default=10.0, help="sim seconds per run")
     parser.add_argument(
+        "--ideal-sensors", action="store_true", help="exact sensors (no lidar or encoder noise)"
+    )
+    parser.add_argument(
         "--segment", type=float, default=0.5, help="sim seconds per timed segment (default 0.5)"
     )
     parser.add_argument(
@@ -256,6 +259,8 @@ def _measure(
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     config = load_world(args.world)
+    if getattr(args, "ideal_sensors", False):
+        config = config.with_ideal_sensors()
     segment = getattr(args, "segment", 0.5)
     vlp16_columns = getattr(args, "vlp16_columns", VLP16_COLUMNS)
     base = _measure(config, args.seconds, segment)
@@ -269,6 +274,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "lidars": sum(1 for r in config.robots if r.lidar.enabled),
         "lidar_rate_hz": max((r.lidar.rate_hz for r in config.robots), default=0.0),
         "physics_hz": 1.0 / two.timestep_s,
+        "sensor_noise": config.robots[0].noise.model_dump(),
         "peer": "plain mujoco.mj_step of the same model, no driver loop or sensors",
         "joint_states_in_step_only": "encoded as for the network (msgpack), not sent",
         "segments": n,

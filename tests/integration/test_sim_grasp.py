@@ -76,7 +76,9 @@ def test_two_arms_squeeze_lift_and_hold_the_thesis_box() -> None:
         ],
         boxes=[BoxConfig(name="box", size=BOX, mass_kg=1.2)],
     )
-    world = SimWorld(config)
+    # The physics of the grasp alone, scripted from the encoders: exact ones (the agents, which
+    # filter noisy ones, carry the box in tests/e2e).
+    world = SimWorld(config.with_ideal_sensors())
     robot = load_robot()
     sides = {"d1": -1, "d2": 1}
     q_arm = {rid: np.array(READY_ARM_RAD) for rid in sides}

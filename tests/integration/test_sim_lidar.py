@@ -76,7 +76,7 @@ def _assert_same(world: SimWorld) -> None:
 
 
 def test_lidar_matches_mj_ray_at_the_thesis_start() -> None:
-    world = SimWorld(load_world("thesis"))
+    world = SimWorld(load_world("thesis").with_ideal_sensors())  # ray by ray against mj_ray
     _assert_same(world)
     world.step_for(0.5)
     _assert_same(world)
@@ -84,7 +84,7 @@ def test_lidar_matches_mj_ray_at_the_thesis_start() -> None:
 
 @pytest.mark.parametrize("spacing_m", [0.9, 1.6])
 def test_lidar_matches_mj_ray_with_robots_arms_and_box_scattered(spacing_m: float) -> None:
-    world = SimWorld(load_world("thesis"))
+    world = SimWorld(load_world("thesis").with_ideal_sensors())  # ray by ray against mj_ray
     rng = np.random.default_rng(7 if spacing_m < 1 else 11)
     for _ in range(6):
         _scatter(world, rng, spacing_m)
@@ -99,7 +99,9 @@ def test_lidar_matches_mj_ray_among_static_obstacles() -> None:
         ObstacleConfig(name="block", size=(0.5, 0.3, 0.15), pose=Pose2D(x=-1.1, y=1.3, yaw=0.4)),
         ObstacleConfig(name="glass", size=(0.4, 0.05, 0.4), pose=Pose2D(y=-2.0), rgba=(1, 1, 1, 0)),
     ]
-    world = SimWorld(load_world("thesis").model_copy(update={"obstacles": obstacles}))
+    world = SimWorld(
+        load_world("thesis").with_ideal_sensors().model_copy(update={"obstacles": obstacles})
+    )
     _assert_same(world)
     rng = np.random.default_rng(5)
     for _ in range(4):

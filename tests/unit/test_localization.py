@@ -139,3 +139,47 @@ def test_a_match_far_from_the_prediction_is_an_outlier(matcher: MapMatcher) -> N
         m = loc.on_scan(k * 0.1, sweep((0.2, 0.0, 0.0), rng))
         assert m is not None
     assert loc.last_match is not None and loc.last_match.failure is MatchFailure.OUTLIER
+
+
+def test_an_initial_pose_places_an_odometry_frame_that_starts_elsewhere(
+    matcher: MapMatcher,
+) -> None:
+    rng = np.random.default_rng(2)
+    true = (1.0, -0.5, 0.4)
+    # The robot's odometry starts at zero, as a real base's does.
+    loc = Localizer(matcher, SETTINGS, initial_pose=(1.02, -0.48, 0.41))
+    for k in range(5):
+        loc.on_odometry(k * 0.1, (0.0, 0.0, 0.0))
+        loc.on_scan(k * 0.1, sweep(true, rng))
+    e = loc.estimate((0.0, 0.0, 0.0))
+    assert math.hypot(e[0] - true[0], e[1] - true[1]) < 0.005 and not loc.fault
+
+
+def test_matches_that_keep_agreeing_against_the_filter_relocalize_it(matcher: MapMatcher) -> None:
+    rng = np.random.default_rng(4)
+    loc = Localizer(matcher, SETTINGS)
+    loc.on_odometry(0.0, (0.0, 0.0, 0.0))
+    loc.on_scan(0.0, sweep((0.0, 0.0, 0.0), rng))
+    n = SETTINGS.relocalize_after
+    for k in range(1, n + 1):
+        loc.on_odometry(k * 0.1, (0.0, 0.0, 0.0))
+        loc.on_scan(k * 0.1, sweep((0.2, 0.0, 0.0), rng))
+    # The pushed robot is where the map says, and the filter goes on from there.
+    assert loc.relocalized == 1 and loc.last_match is not None and loc.last_match.ok
+    e = loc.estimate((0.0, 0.0, 0.0))
+    assert abs(e[0] - 0.2) < 0.01 and abs(e[1]) < 0.01 and not loc.fault
+
+
+def test_a_driver_clock_that_goes_back_restarts_the_estimate(matcher: MapMatcher) -> None:
+    rng = np.random.default_rng(6)
+    loc = Localizer(matcher, SETTINGS)
+    for k in range(30):
+        loc.on_odometry(10.0 + k * 0.1, (0.0, 0.0, 0.0))
+        loc.on_scan(10.0 + k * 0.1, sweep((0.0, 0.0, 0.0), rng))
+    # A restarted simulator: time 0 again and the robot back at its start, elsewhere.
+    start = (-1.0, 1.0, 0.2)
+    loc.on_odometry(0.0, start)
+    loc.on_scan(0.0, sweep(start, rng))
+    e = loc.estimate(start)
+    assert math.hypot(e[0] - start[0], e[1] - start[1]) < 0.01
+    assert loc.last_match is not None and loc.last_match.ok and not loc.fault
