@@ -170,6 +170,7 @@ def _face_gap(
 # within this band of it [m] (a VLP-16's 3 cm sigma, three times over).
 FACE_BAND_M = 0.09
 FACE_MIN_POINTS = 5
+FACE_SPAN = 0.6  # of the side's length, for the points near a side to be a face on it
 
 
 def _faces_at_their_median(
@@ -185,7 +186,12 @@ def _faces_at_their_median(
             m = bound
             for _ in range(3):  # the band re-centred on the face's median
                 sel = np.abs(coord - m) < FACE_BAND_M
-                if sel.sum() < max(FACE_MIN_POINTS, 0.15 * len(coord)):
+                # A face spans its side; the end of the face perpendicular to it (all that
+                # bounds an unseen side) does not.
+                spans = sel.sum() >= FACE_MIN_POINTS and float(
+                    np.ptp(local[sel, 1 - axis])
+                ) >= FACE_SPAN * (hi[1 - axis] - lo[1 - axis])
+                if not spans:
                     break
                 m = float(np.median(coord[sel]))
             else:
