@@ -70,10 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-peers", action="store_true", help="skip FATROP, IPOPT, Crocoddyl")
     parser.add_argument(
-        "--jit",
+        "--interpreted",
         action="store_true",
-        help="compile FATROP's and IPOPT's NLP functions with gcc (the whole-horizon Hessian "
-        "is a 230 MB C file: gcc takes more than 7 min and 9 GB)",
+        help="evaluate FATROP's and IPOPT's NLP as expanded SX in CasADi's virtual machine "
+        "instead of calls of the compiled (C, gcc) stage and terminal functions",
     )
 
 
@@ -289,9 +289,12 @@ def _peers(
 
     q0, ref, obs = scenario(robot)
     model = Mpc(robot, settings).model
-    jit = bool(args.jit)
+    compiled = not args.interpreted
     template = model.bind(0.0, q0, ref, obs)
-    nlps = {name: CasadiOcp(template, name, NLP_TOLERANCE, jit=jit) for name in ("fatrop", "ipopt")}
+    nlps = {
+        name: CasadiOcp(template, name, NLP_TOLERANCE, compiled=compiled)
+        for name in ("fatrop", "ipopt")
+    }
     sampled = sample_cycles(cycles, max(1, args.peer_cycles))
     ours: list[PeerSolve] = []
     peers: dict[str, list[PeerSolve]] = {"fatrop": [], "ipopt": [], "crocoddyl_python_models": []}
@@ -326,11 +329,17 @@ def _peers(
         "peers": {
             "fatrop": (
                 "CasADi nlpsol('fatrop'): stage-wise structure detected ('auto'), exact Hessian, "
-                f"SX functions {'compiled (jit, gcc -O1)' if jit else 'expanded, interpreted (no jit)'}, "
-                f"tol {NLP_TOLERANCE:g}; multiple shooting, barriers as our cost terms"
+                + (
+                    "NLP of calls of one stage and one terminal function (cost, dynamics and "
+                    "their first and second derivatives) compiled to C by gcc -O2, "
+                    if compiled
+                    else "SX functions expanded, interpreted by CasADi's virtual machine, "
+                )
+                + f"tol {NLP_TOLERANCE:g}; multiple shooting, barriers as our cost terms"
             ),
             "ipopt": (
-                "CasADi nlpsol('ipopt') on the same NLP (MUMPS, exact Hessian), "
+                "CasADi nlpsol('ipopt') on the same NLP (MUMPS, exact Hessian, "
+                f"{'compiled stage functions' if compiled else 'interpreted SX'}), "
                 f"tol {NLP_TOLERANCE:g}; the generic sparse NLP reference"
             ),
             "crocoddyl_python_models": (

@@ -5,6 +5,13 @@ The kinematics, costs and relaxed barriers of :mod:`agents.mpc` are written agai
 symbols from the same model constants (fixed joint transforms, spheres, boxes, weights), so that
 both solvers (exact Hessian by automatic differentiation) minimise the function our SLQ solver
 does. Decision variables are all states and inputs; the dynamics are equality constraints.
+
+By default the NLP is built from calls of one stage function and one terminal function whose
+C (with their derivatives) gcc compiles once into a library cached under :data:`CACHE_DIR`;
+the generated code of a whole-horizon NLP would be hundreds of MB that gcc cannot compile in
+useful time, and even one stage's derivatives as a single SX function take gcc minutes, so a
+stage is a graph of small SX functions (kinematics, each term, one barrier pair mapped over all
+pairs).
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ from agents.mpc.costs import (
 )
 from agents.mpc.kinematics import HorizonKinematics
 from agents.mpc.problem import HorizonProblem
-from common.errors import InvalidInputError
+from common.errors import ComanipError, InvalidInputError
 
 Array = NDArray[np.float64]
 
@@ -270,7 +277,7 @@ def _node_terms(
     return state_terms, input_terms
 
 
-def _step(problem: HorizonProblem, x: ca.SX, u: ca.SX) -> ca.SX:
+def _step(problem: HorizonProblem, x: Sym, u: Sym) -> Sym:
     """The midpoint-yaw step of :mod:`agents.mpc.dynamics`."""
     m = problem.model
     dt = m.dt
@@ -287,7 +294,7 @@ def _step(problem: HorizonProblem, x: ca.SX, u: ca.SX) -> ca.SX:
 
 
 def _stage_functions(
-    problem: HorizonProblem, sym: type[ca.SX] | type[ca.MX], n_obs: int
+    problem: HorizonProblem, sym: Any, n_obs: int
 ) -> tuple[ca.Function, ca.Function, list[str], list[str]]:
     """The node functions ``stage(x, u, p, w) -> (l, x_next)`` and ``terminal(x, p, w) -> l``.
 
@@ -347,16 +354,17 @@ class CompiledFunctions:
 def compile_functions(
     functions: list[ca.Function], cache_dir: Path = CACHE_DIR
 ) -> CompiledFunctions:
-    """Each function with its Jacobian and the Jacobian's Jacobian (what the NLP's gradient,
-    constraint Jacobian and exact Hessian call), as C compiled by gcc once, cached under
-    ``cache_dir`` by the hash of the source, loaded with ``casadi.external``."""
+    """Each function with the derivatives the NLP's functions call, as C compiled by gcc
+    once, cached under ``cache_dir`` by the hash of the source, loaded with
+    ``casadi.external`` (which finds a derivative by its name, ``jac_<f>``, ``adj1_<f>``):
+    the Jacobian (constraint Jacobian, cost gradient), the reverse derivative (the gradient of
+    the Lagrangian) and its Jacobian (the Lagrangian's Hessian block of a stage)."""
     start = time.perf_counter()
     cg = ca.CodeGenerator("comanip_ocp", {"with_header": False})
     for f in functions:
-        jac = f.jacobian()
-        cg.add(f)
-        cg.add(jac)
-        cg.add(jac.jacobian())
+        adj = f.reverse(1)
+        for d in (f, f.jacobian(), adj, adj.jacobian()):
+            cg.add(d)
     source = cg.dump()
     generate_s = time.perf_counter() - start
     key = hashlib.sha256((source + " ".join(CC_FLAGS)).encode()).hexdigest()[:16]
@@ -372,7 +380,7 @@ def compile_functions(
             ["gcc", *CC_FLAGS, str(c_file), "-o", str(partial)], capture_output=True, text=True
         )
         if done.returncode != 0:
-            raise InvalidInputError(f"gcc failed on {c_file}: {done.stderr[-2000:]}")
+            raise ComanipError(f"gcc failed on {c_file}: {done.stderr[-2000:]}")
         os.replace(partial, library)
         compile_s = time.perf_counter() - start
     loaded = [
@@ -414,7 +422,7 @@ class CasadiOcp:
         N, nx, nu = m.N, m.nx, m.nu
         self.n_obs = int(problem.obstacle_r.shape[0])
         n_o = max(self.n_obs, 1)
-        sym: type[ca.SX] | type[ca.MX] = ca.MX if compiled else ca.SX
+        sym: Any = ca.MX if compiled else ca.SX  # the symbol type: SX or MX
         stage, terminal, self.state_names, self.input_names = _stage_functions(problem, sym, n_o)
         self.compiled: CompiledFunctions | None = None
         if compiled:
@@ -426,7 +434,7 @@ class CasadiOcp:
         P = sym.sym("p", nx + (N + 1) * self.n_node_p)
         Xs = [sym.sym(f"x{k}", nx) for k in range(N + 1)]
         Us = [sym.sym(f"u{k}", nu) for k in range(N)]
-        J = 0.0
+        J: Any = 0.0
         g = [Xs[0] - P[:nx]]
         w: list[Any] = []
         for k in range(N + 1):

@@ -65,7 +65,7 @@ def test_casadi_nlp_minimises_our_cost(robot: RobotModel, solver: str) -> None:
     mpc = Mpc(robot, s)
     problem = mpc.model.bind(0.0, q0, ref, obs)
     ours = solve_ours(problem, s, np.zeros((s.nodes, mpc.nu)))
-    ocp = CasadiOcp(problem, solver)  # type: ignore[arg-type]
+    ocp = CasadiOcp(problem, solver, compiled=False)  # type: ignore[arg-type]
     X, U = problem.rollout(np.zeros((s.nodes, mpc.nu))), np.zeros((s.nodes, mpc.nu))
     w = ocp.pack(X, U)
     X2, U2 = ocp.unpack(w)
