@@ -75,6 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="evaluate FATROP's and IPOPT's NLP as expanded SX in CasADi's virtual machine "
         "instead of calls of the compiled (C, gcc) stage and terminal functions",
     )
+    parser.add_argument(
+        "--no-compiled-crocoddyl",
+        action="store_true",
+        help="skip Crocoddyl's C++ peer (its first run builds .venv-croc with pin 4.0.0 and "
+        "compiles the driver, about a minute)",
+    )
 
 
 def deployed_settings(robot: RobotModel) -> MpcSettings:
@@ -298,6 +304,9 @@ def _peers(
     sampled = sample_cycles(cycles, max(1, args.peer_cycles))
     ours: list[PeerSolve] = []
     peers: dict[str, list[PeerSolve]] = {"fatrop": [], "ipopt": [], "crocoddyl_python_models": []}
+    with_cpp = not getattr(args, "no_compiled_crocoddyl", False)
+    if with_cpp:
+        peers = {"crocoddyl": [], **peers}
     # Per cycle, every solver in turn: load from other processes falls on all of them alike.
     for c in sampled:
         problem = model.bind(c.t, c.q, ref, obs)
@@ -317,6 +326,25 @@ def _peers(
                 fr.solve_ms, fr.iterations, fr.converged, _our_cost(problem, fr.U), fr.solve_cpu_ms
             )
         )
+    croc_check = None
+    if with_cpp:
+        from bench.mpc_crocoddyl_cpp import solve_compiled
+
+        # One driver process solves the sampled problems back to back (only solve() timed);
+        # it first checks its model's cost and derivatives against ours on each problem.
+        problems = [(model.bind(c.t, c.q, ref, obs), c.warm_inputs) for c in sampled]
+        results = solve_compiled(problems, settings.tolerance, MAX_ITERATIONS)
+        for (problem, _), cr in zip(problems, results, strict=True):
+            peers["crocoddyl"].append(
+                PeerSolve(
+                    cr.solve_ms,
+                    cr.iterations,
+                    cr.converged,
+                    _our_cost(problem, cr.U),
+                    cr.solve_cpu_ms,
+                )
+            )
+        croc_check = max(cr.warm_cost_rel_diff for cr in results)
     out: dict[str, Any] = {
         "peer_cycles": len(sampled),
         "peer_cycles_binding": {
@@ -342,13 +370,21 @@ def _peers(
                 f"{'compiled stage functions' if compiled else 'interpreted SX'}), "
                 f"tol {NLP_TOLERANCE:g}; the generic sparse NLP reference"
             ),
+            "crocoddyl": (
+                "Crocoddyl 3.2.1's C++ SolverFDDP (one thread) over a custom C++ action model "
+                "of the same OCP (bench/crocoddyl_cpp: our midpoint-yaw base, arm chain, every "
+                "cost and relaxed barrier, analytic Gauss-Newton derivatives), pin 4.0.0 in "
+                f".venv-croc, g++ -O2; th_stop {settings.tolerance:g}, from our rollout of the "
+                "same warm start; its cost and derivatives checked against ours on every "
+                "problem; Crocoddyl at its best"
+            ),
             "crocoddyl_python_models": (
                 "Crocoddyl FDDP over Python action models calling our cost and dynamics code "
-                f"(th_stop {settings.tolerance:g}): NOT Crocoddyl at its best (its time is "
-                "mostly the Python callbacks); its C++ models cannot express this OCP "
-                "(kinematic base + arm, relaxed log barriers) without a custom C++ model"
+                f"(th_stop {settings.tolerance:g}): not Crocoddyl at its best (its time is "
+                "mostly the Python callbacks); kept beside the C++ peer to show what they cost"
             ),
         },
+        "crocoddyl_model_check_rel_diff_max": croc_check,
         "nlp_build_s": {name: round(n.build_s, 1) for name, n in nlps.items()},
         "fatrop_stages": int(nlps["fatrop"].solver.stats().get("N", -1)),
     }

@@ -205,6 +205,7 @@ class PhaseConfig:
     goal_tolerance_m: float = 0.05
     goal_tolerance_rad: float = 0.1
     max_stretch_m: float = 0.03
+    stretch_sigmas: float = 3.0
     max_observation_age_s: float = 0.5
     #: While the box is lifted, carried or placed, a robot unheard for this long holds the task:
     #: its partner must not go on moving the box alone, and a stretch measured against its last,
@@ -272,6 +273,18 @@ class RobotObservation:
     fault_reason: str = ""
     reached_tau: float | None = None
     ee_force_n: float = 0.0
+    # 1 sigma of the ee's site position from the robot's localization (its pose covariance
+    # carried out to the tool); 0 for an exact pose.
+    position_sigma_m: float = 0.0
+
+
+def stretch_limit_m(cfg: PhaseConfig, robots: list[RobotObservation]) -> float:
+    """How far the inter-grasp distance may drift before the grasp counts as lost: the
+    configured limit plus ``stretch_sigmas`` of the robots' relative localization uncertainty
+    (two estimates that disagree by centimetres move the distance computed from them, not the
+    pads on the box)."""
+    rel = math.sqrt(sum(r.position_sigma_m**2 for r in robots))
+    return cfg.max_stretch_m + cfg.stretch_sigmas * rel
 
 
 @dataclass(frozen=True)
@@ -1029,13 +1042,15 @@ def step(
             state = replace(state, grip_distances=grasp_distances(ee))
         stretch = grasp_stretch_m(ee, grasp_map, state.grip_distances)
         metrics["stretch_m"] = stretch
-        if stretch > cfg.max_stretch_m:
+        limit = stretch_limit_m(cfg, [obs.robots[r] for r in plan.robots])
+        if stretch > limit:
             return _enter(
                 plan,
                 state,
                 Phase.FAILED,
                 now,
-                f"grasp lost: inter-grasp distance off by {stretch:.3f} m > {cfg.max_stretch_m} m",
+                f"grasp lost: inter-grasp distance off by {stretch:.3f} m > {limit:.3f} m "
+                f"({cfg.max_stretch_m} m and {cfg.stretch_sigmas:g} sigma of localization)",
                 obs,
                 cfg,
             )

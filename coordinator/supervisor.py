@@ -143,6 +143,19 @@ class Actions:
         return bool(self.goals or self.bids or self.events)
 
 
+def ee_position_sigma_m(state: RobotState, model: ForwardKinematics) -> float:
+    """1 sigma of the robot's ee site position from its pose covariance (none: 0): the base's
+    translation and its yaw error times the ee's reach from the base."""
+    P = state.pose_covariance
+    if P.shape != (9,):
+        return 0.0
+    cov = P.reshape(3, 3)
+    ee = model.fk(state.q)[:2, 3]
+    reach = float(np.hypot(*(ee - state.q[:2])))
+    var = max(float(cov[0, 0]), float(cov[1, 1])) + reach**2 * max(float(cov[2, 2]), 0.0)
+    return math.sqrt(max(var, 0.0))
+
+
 # --- state ---------------------------------------------------------------------------------
 
 
@@ -695,6 +708,7 @@ class TaskSupervisor:
                 fault_reason=st.fault_reason,
                 ee_force_n=st.ee_force_n,
                 reached_tau=None,
+                position_sigma_m=ee_position_sigma_m(st, model),
             )
         est = self.object_estimate(runner.spec.object_id)
         phase = runner.state.phase if runner.state is not None else None

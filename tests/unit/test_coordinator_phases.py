@@ -643,3 +643,16 @@ def test_the_approach_ends_short_of_the_pre_grasps_and_all_go_the_rest_together(
             plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp,
             atol=1e-9,
         )
+
+
+def test_the_stretch_limit_widens_with_the_robots_localization_uncertainty() -> None:
+    from coordinator.phases import PhaseConfig, RobotObservation, stretch_limit_m
+
+    cfg = PhaseConfig(max_stretch_m=0.04)
+    exact = [RobotObservation("d1", 0.0, np.eye(4)), RobotObservation("d2", 0.0, np.eye(4))]
+    assert stretch_limit_m(cfg, exact) == pytest.approx(0.04)
+    sure = [
+        RobotObservation("d1", 0.0, np.eye(4), position_sigma_m=0.006),
+        RobotObservation("d2", 0.0, np.eye(4), position_sigma_m=0.008),
+    ]
+    assert stretch_limit_m(cfg, sure) == pytest.approx(0.04 + 3 * 0.01)
