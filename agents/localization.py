@@ -86,7 +86,7 @@ class LocalizationSettings:
     max_rmse_m: float = 0.06
     # A match's covariance never below this (the map's own resolution and the model's limits).
     min_sigma_m: float = 0.008
-    min_sigma_rad: float = 0.004
+    min_sigma_rad: float = 0.002
     # Matches the gate rejects this many times in a row while agreeing with each other (and
     # good by every other measure) move the estimate to them: the filter, not the map, was
     # wrong (a base pushed, or slipping beyond its model).
