@@ -1106,6 +1106,10 @@ class TaskSupervisor:
                 extra["partners"] = [r for r in plan.robots if r != rid]
             if plan is not None and st is not None:
                 extra.update(self._base_extra(runner, plan, st, rid, goal))
+            if 0.0 < goal.arrive_at < now:
+                # A goal sent again after its synchronized arrival has passed (the box's
+                # estimate moved the targets): as soon as possible, not at a time gone by.
+                extra["arrive_at"] = 0.0
             goal = goal.model_copy(update=extra)
             runner.last_goals[rid] = goal
             out.goals.append(SendGoal(runner.task_id, rid, goal))

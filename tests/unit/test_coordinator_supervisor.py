@@ -263,6 +263,8 @@ def test_a_whole_carry_goes_through_every_stage_and_phase_to_done(tmp_path, stor
     assert any(g.base_pose.size == 3 for _, g in fleet.goals if g.kind == GoalKind.EE)
     assert any(g.traj_base.shape[0] for _, g in fleet.goals if g.kind == GoalKind.TRAJECTORY)
     assert any(g.partners for _, g in fleet.goals)
+    # No goal asks a robot to arrive at a time already gone when it is sent.
+    assert all(g.arrive_at == 0.0 or g.arrive_at >= g.stamp for _, g in fleet.goals)
     # The box ended at the goal.
     placed = planar_pose(GOAL[0], GOAL[1], GOAL[2], BOX_XYZ[2])
     plan_robots = ("d1", "d2")
