@@ -2,6 +2,9 @@
 # Lite arm and a VLP-16-like lidar; d3 and d4 carry sensors only. A cardboard box of
 # 0.5 x 0.35 x 0.25 m and 1.2 kg (heavier than one Gen3 Lite's 0.5 kg payload) stands in a
 # 6 x 6 m walled arena. Units: m, rad, kg, s, Hz.
+# Every robot's sensors are noisy at datasheet-like figures unless its `noise:` says otherwise
+# (sim/world_config.py NoiseConfig: lidar range 0.03 m, encoders 0.002 rad, joint efforts
+# 0.15 N m, odometry 3 % of each increment); `--ideal-sensors` zeroes them all.
 name: thesis
 timestep_s: 0.002          # physics at 500 Hz
 control_rate_hz: 100.0     # driver control loop (base ramp, arm targets, gripper)
