@@ -177,9 +177,16 @@ def _faces_at_their_median(
     centre: Array, ext: Array, local: Array, cs: tuple[float, float]
 ) -> tuple[Array, Array, Array]:
     """The rectangle with each side that carries a visible face moved inward to that face's
-    median (exact points change nothing); the points in the new rectangle's frame."""
-    lo, hi = -ext / 2, ext / 2
-    lo, hi = lo.copy(), hi.copy()
+    median (exact points change nothing); the points in the new rectangle's frame. A cluster
+    whose points all lie within the noise band of one line is a single face seen: no
+    thickness across it, as an exact sweep would give."""
+    lo, hi = (-ext / 2).copy(), (ext / 2).copy()
+    for axis in (0, 1):
+        coord = local[:, axis]
+        m = float(np.median(coord))
+        if float(np.percentile(np.abs(coord - m), 95)) < FACE_BAND_M:
+            lo[axis] = hi[axis] = m
+            return _recentred(centre, lo, hi, local, cs)
     for axis in (0, 1):
         coord = local[:, axis]
         for side, bound in ((lo, lo[axis]), (hi, hi[axis])):
@@ -190,7 +197,7 @@ def _faces_at_their_median(
                 # bounds an unseen side) does not.
                 spans = sel.sum() >= FACE_MIN_POINTS and float(
                     np.ptp(local[sel, 1 - axis])
-                ) >= FACE_SPAN * (hi[1 - axis] - lo[1 - axis])
+                ) >= FACE_SPAN * float(ext[1 - axis])
                 if not spans:
                     break
                 m = float(np.median(coord[sel]))
@@ -199,6 +206,12 @@ def _faces_at_their_median(
                     side[axis] = m
     if np.any(hi - lo < 0.01):
         return centre, ext, local
+    return _recentred(centre, lo, hi, local, cs)
+
+
+def _recentred(
+    centre: Array, lo: Array, hi: Array, local: Array, cs: tuple[float, float]
+) -> tuple[Array, Array, Array]:
     mid = (lo + hi) / 2
     c0, s0 = cs
     new_centre = centre + mid[0] * np.array([c0, s0]) + mid[1] * np.array([-s0, c0])

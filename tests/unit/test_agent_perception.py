@@ -96,3 +96,21 @@ def test_a_detection_inherits_the_observer_s_pose_uncertainty() -> None:
     assert out[0] == pytest.approx(1e-4 + 0.01**2)
     assert out[1] == pytest.approx(1e-4 + 0.02**2 + (2.0 * 0.005) ** 2)
     assert out[2] == cov[2] and out[3] == pytest.approx(1e-3 + 0.005**2)
+
+
+def test_one_face_seen_through_range_noise_is_a_face_not_a_thin_box() -> None:
+    from agents.perception import fit_box
+
+    rng = np.random.default_rng(1)
+    sensor = np.array([-2.0, 0.0, 0.4])
+    n = 400
+    face = np.c_[np.full(n, -0.25), rng.uniform(-0.175, 0.175, n), rng.uniform(0.0, 0.25, n)]
+    d = face - sensor
+    r = np.linalg.norm(d, axis=1, keepdims=True)
+    noisy = sensor + d * (1 + rng.normal(0, 0.03, (n, 1)) / r)  # a VLP-16's 3 cm in range
+    fit = fit_box(noisy, sensor_xyz=tuple(sensor))
+    # The face's length, no thickness (the noise spreads it over 10 cm), and the low quality
+    # and wide covariance of a single face.
+    assert fit.size[0] == pytest.approx(0.35, abs=0.03) and fit.size[1] < 0.01
+    assert fit.quality <= 0.25 and fit.covariance[0] > 0.1**2
+    assert fit.position[0] == pytest.approx(-0.25, abs=0.02)
