@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+import zenoh
 from numpy.typing import NDArray
 
 from common.keys import Keys
@@ -114,7 +115,10 @@ class SimDriver(Driver):
         self._scan: ScanReading | None = None
         self._seq = 0
         self._listeners: list[Callable[[DriverState], None]] = []
-        self._pub = session.declare_publisher(keys.sim_cmd(robot_id))
+        # Commands go ahead of bulk data on every link (the driver stops without them).
+        self._pub = session.declare_publisher(
+            keys.sim_cmd(robot_id), priority=zenoh.Priority.REAL_TIME, express=True
+        )
         self._subs = [
             session.declare_subscriber(keys.sim_joint_state(robot_id), self._on_state),
             session.declare_subscriber(keys.sim_scan(robot_id), self._on_scan),

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
@@ -132,9 +133,18 @@ class SimNode:
         self._achieved_rate = 0.0
         cfg = world.config
         ids = world.robot_ids
-        self._pub_js = {r: session.declare_publisher(keys.sim_joint_state(r)) for r in ids}
-        self._pub_scan = {r: session.declare_publisher(keys.sim_scan(r)) for r in ids}
-        self._pub_clock = session.declare_publisher(keys.sim_clock)
+        # Best effort, as sensor data are, but on separate priorities: a lidar sweep is hundreds
+        # of kilobytes and must never queue the 100 Hz joint states (the agents' watchdogs)
+        # or the clock behind it.
+        urgent = {"priority": zenoh.Priority.REAL_TIME, "express": True}
+        self._pub_js = {
+            r: session.declare_publisher(keys.sim_joint_state(r), **urgent) for r in ids
+        }
+        self._pub_scan = {
+            r: session.declare_publisher(keys.sim_scan(r), priority=zenoh.Priority.DATA_LOW)
+            for r in ids
+        }
+        self._pub_clock = session.declare_publisher(keys.sim_clock, **urgent)
         self._pub_truth = session.declare_publisher(keys.sim_truth)
         self._sub = session.declare_subscriber(f"{keys.root}/sim/robot/*/cmd", self._on_cmd)
         self._queryable = session.declare_queryable(keys.sim_snapshot, self._on_snapshot)
