@@ -93,6 +93,10 @@ class LocalizationSettings:
     relocalize_after: int = 5
     relocalize_agree_m: float = 0.03
     relocalize_agree_rad: float = 0.03
+    # Added to the covariance the agent reports (bench localization: errors of 5 mm median,
+    # 11 mm p95 against ground truth, yaw 4 mrad p95).
+    report_sigma_m: float = 0.006
+    report_sigma_rad: float = 0.003
     # The estimate is lost past these (1 sigma) or after this many sweeps in a row that fail.
     max_sigma_m: float = 0.10
     max_sigma_rad: float = 0.06
@@ -352,12 +356,15 @@ class Localizer:
         )
 
     def covariance(self) -> Array:
-        """The estimate's covariance (x, y, yaw) now: the posterior's plus the drift since."""
+        """The estimate's covariance (x, y, yaw) now: the posterior's plus the drift since,
+        plus the floor of errors the filter cannot see (the matches' errors are correlated
+        from sweep to sweep, the same walls seen from nearly the same place, so the posterior
+        alone shrinks below the error measured against ground truth)."""
         P = np.array(self._ekf.P, dtype=np.float64)
         if self._ref is not None and self._history:
             lin, yaw = self._drift_variance(self._ref, self._history[-1])
             P = P + np.diag([lin, lin, yaw])
-        return P
+        return P + np.diag([self.s.report_sigma_m**2] * 2 + [self.s.report_sigma_rad**2])
 
     def on_scan(self, stamp: float, points_base: NDArray[np.floating]) -> Match | None:
         """A sweep (points in the base frame) taken at ``stamp``: predict to it, match it, update.

@@ -564,12 +564,19 @@ def _grasp_criterion(
         closed = alongs[ra] + alongs[rb]
         shift = (alongs[ra] - alongs[rb]) / 2
         depth = plan.grasp_of(ra).squeeze_depth_m + plan.grasp_of(rb).squeeze_depth_m
-        if closed < -cfg.grasp_width_tolerance_m:
+        # The pads' positions come from two localized estimates: their disagreement along the
+        # grasp line adds to perception's error of the width.
+        width_tol = cfg.grasp_width_tolerance_m + cfg.stretch_sigmas * math.sqrt(
+            obs.robots[ra].position_sigma_m ** 2 + obs.robots[rb].position_sigma_m ** 2
+        )
+        if closed < -width_tol:
             # Pads that stop short of the faces seen press on a box wider than it was seen.
             return Criterion(
-                False, f"{ra} and {rb} are {-closed:.3f} m short of their faces together"
+                False,
+                f"{ra} and {rb} are {-closed:.3f} m short of their faces together "
+                f"(tolerance {width_tol:.3f} m)",
             )
-        if closed > depth + cfg.grasp_width_tolerance_m:
+        if closed > depth + width_tol:
             return Criterion(
                 False,
                 f"{ra} and {rb} closed in {closed:.3f} m past their faces: the box gave way "
