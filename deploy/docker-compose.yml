@@ -51,7 +51,9 @@ services:
     # The sim clock's real-time factor: `auto` is real time on 4 cores or more and slowed in
     # proportion on fewer (0.5 on two: the whole fleet shares this host's cores, where each
     # robot would have its own computer). COMANIP_SIM_RATE=1.0 forces real time.
+    # COMANIP_SENSORS: `world` (the world's datasheet sensor noise, the default) or `ideal`.
     command: [sim, --world, thesis, --rate, "${COMANIP_SIM_RATE:-auto}",
+              --sensors, "${COMANIP_SENSORS:-world}",
               -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
     environment:
       <<: *env

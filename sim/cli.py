@@ -73,12 +73,17 @@ def main(
     viewer: bool = False,
     duration_s: float | None = None,
     stop: threading.Event | None = None,
+    sensors: str = "world",
 ) -> int:
-    """Run the simulator until SIGINT/SIGTERM (or ``stop``, or ``duration_s`` of sim time)."""
+    """Run the simulator until SIGINT/SIGTERM (or ``stop``, or ``duration_s`` of sim time).
+    ``sensors``: ``world`` (the world file's noise, datasheet figures by default) or ``ideal``
+    (exact sensors)."""
     from sim.node import run_node
     from sim.world import SimWorld
+    from sim.world_config import load_world
 
-    world = SimWorld.from_yaml(world_path)
+    config = load_world(world_path)
+    world = SimWorld(config.with_ideal_sensors() if sensors == "ideal" else config)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -147,7 +152,12 @@ def snapshot(
 
 def _cmd_run(args: argparse.Namespace) -> int:
     return main(
-        args.world, settings_from_args(args), parse_rate(args.rate), args.viewer, args.duration
+        args.world,
+        settings_from_args(args),
+        parse_rate(args.rate),
+        args.viewer,
+        args.duration,
+        sensors=args.sensors,
     )
 
 
@@ -172,6 +182,13 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--viewer", action="store_true", help="open the MuJoCo viewer (needs a display)")
     p.add_argument("--duration", type=float, default=None, help="stop after this much sim time [s]")
+    p.add_argument(
+        "--sensors",
+        choices=("world", "ideal"),
+        default="world",
+        help="'world': the world's sensor noise (datasheet figures unless it says otherwise); "
+        "'ideal': exact sensors",
+    )
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_run)
     ssub = p.add_subparsers(dest="sim_command", metavar="ACTION")
