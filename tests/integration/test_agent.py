@@ -266,10 +266,12 @@ def test_box_detection_matches_truth(fleet):
     T = pose_from_xyzquat(box.pose)
     yaw_true = math.atan2(T[1, 0], T[0, 0])
     _, det = fleet.wait_for(fleet.keys.robot_detections("d3"), lambda m: m.n_points > 50, 20)
-    assert np.linalg.norm(det.position[:2] - T[:2, 3]) <= 0.03
+    # One view through a VLP-16's 3 cm of range noise (the world's): the far sides are unseen
+    # and the near ones scatter, so a few centimetres off, and a few degrees.
+    assert np.linalg.norm(det.position[:2] - T[:2, 3]) <= 0.06
     dyaw = (det.yaw - yaw_true + math.pi / 2) % math.pi - math.pi / 2
-    assert abs(dyaw) <= math.radians(3)
-    np.testing.assert_allclose(det.size, BOX.size, atol=0.03)
+    assert abs(dyaw) <= math.radians(5)
+    np.testing.assert_allclose(det.size, BOX.size, atol=0.05)
 
 
 def test_garbage_is_counted_and_the_agent_keeps_running(fleet):

@@ -36,12 +36,13 @@ def test_bench_sim_reports_its_figures_and_conditions() -> None:
         assert 0.02 <= out[f"ratio_with_zenoh_to_peer{suffix}"] <= 1.2
         # The Zenoh run is SECONDS / 2 of sim time: a joint state per robot at 100 Hz and a sweep
         # per lidar at 10 Hz, received on loopback. Sensor puts are best effort (Zenoh drops under
-        # congestion rather than stall the physics): the joint states, on the real-time
-        # priority, lose at most one in ten on a loaded machine; the sweeps, bulk data on a low
-        # priority behind them, at most half.
+        # congestion rather than stall the physics), and the receiver here shares the
+        # interpreter with the simulator's loop: on a loaded machine the joint states, on the
+        # real-time priority, lose at most a quarter; the sweeps, bulk data on a low priority
+        # behind them, at most half.
         zenoh_s = SECONDS / 2
         assert out[f"published_joint_states{suffix}"] == pytest.approx(4 * 100 * zenoh_s, abs=4)
         assert out[f"published_scans{suffix}"] == pytest.approx(4 * 10 * zenoh_s, abs=4)
-        for kind, lost in (("joint_states", 0.1), ("scans", 0.5)):
+        for kind, lost in (("joint_states", 0.25), ("scans", 0.5)):
             published = out[f"published_{kind}{suffix}"]
             assert out[f"{kind}{suffix}"] >= published - max(1, lost * published)
