@@ -164,6 +164,9 @@ class PhaseConfig:
     grasp_width_tolerance_m: float = 0.04
     #: From the pre-grasp to the faces in a flat grasp [s] (the pre-grasp offset, 0.05 m).
     grasp_motion_s: float = 2.0
+    #: ... and after it, the time within which every press has settled (the agents ramp over
+    #: 0.5 s from contact) [s].
+    squeeze_settle_s: float = 1.5
     #: The approach ends this far short of each pre-grasp, along the approach [m], where every
     #: robot waits for the last one; the pre-grasp phase then brings them all the rest of the
     #: way on one timed profile of ``staging_motion_s`` [s] from the same start, so they arrive
@@ -589,9 +592,16 @@ def _grasp_criterion(
                 f"(tolerance {cfg.grasp_shift_tolerance_m} m): it was pushed",
             )
     if plan.strategy == "flat":
+        # An agent ramps its press up over half a second once its pads touch: the squeeze is
+        # confirmed at the force asked, or, for an arm whose joints allow less, at what it
+        # presses with once the ramp is long over. (The lift takes the weakest one as the
+        # squeeze every robot holds the box with: taken mid-ramp it was too weak to hold.)
+        settled = obs.now - state.entered_at >= cfg.grasp_motion_s + cfg.squeeze_settle_s
         for rid in plan.robots:
             pressing = obs.robots[rid].ee_force_n
-            if pressing < cfg.squeeze_min_force_n:
+            if pressing < cfg.squeeze_min_force_n or (
+                pressing < 0.95 * cfg.squeeze_force_n and not settled
+            ):
                 return Criterion(
                     False,
                     f"{rid} presses with {pressing:.1f} N of at least "

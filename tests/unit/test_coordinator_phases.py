@@ -378,11 +378,15 @@ def test_a_flat_grasp_waits_until_every_robot_presses_with_the_squeeze_force() -
     now = res.state.entered_at + 0.5
     r = step(plan, res.state, robots.observe(now), CFG)
     assert r.state.phase == Phase.GRASP and "d2 presses with" in r.criterion.detail
-    # An arm that can add only part of the asked force to holding itself up reports that
-    # part: enough to hold the box is enough to lift.
+    # A press below the asked force may still be ramping up: the grasp waits for it ...
     robots.force["d2"] = CFG.squeeze_min_force_n + 0.5
     assert robots.force["d2"] < CFG.squeeze_force_n
     r = step(plan, r.state, robots.observe(now + 0.1), CFG)
+    assert r.state.phase == Phase.GRASP
+    # ... until every press has long settled: an arm that can add only part of the asked force
+    # to holding itself up reports that part, and enough to hold the box is enough to lift.
+    settled = res.state.entered_at + CFG.grasp_motion_s + CFG.squeeze_settle_s
+    r = step(plan, r.state, robots.observe(settled), CFG)
     assert r.state.phase == Phase.LIFT
 
 
@@ -451,7 +455,7 @@ def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> No
     plan, robots, res = _pressing_on_the_faces()
     d1 = plan.robots[0]
     robots.force[d1] = CFG.squeeze_min_force_n + 0.1
-    now = res.state.entered_at + 0.5
+    now = res.state.entered_at + CFG.grasp_motion_s + CFG.squeeze_settle_s
     r = step(plan, res.state, robots.observe(now), CFG)
     assert r.state.phase == Phase.LIFT
     assert [g.ee_force_n for g in r.goals.values()] == pytest.approx(
