@@ -265,11 +265,10 @@ def test_agent_cannot_act_for_another_robot(fleet: Fleet) -> None:
     fake_goal.undeclare()
 
 
+@pytest.mark.parametrize("fleet", ["tls"], indirect=True)  # only TLS has certificates
 def test_certificate_and_password_of_two_identities_may_do_nothing(fleet: Fleet) -> None:
     """With TLS a subject is the username and the certificate's CN: agent-d1's certificate with
     agent-d2's password opens a session (both are valid) that matches no subject."""
-    if fleet.bundle.transport != "tls":
-        pytest.skip("only TLS has certificates")
     plans = Collector()
     fleet["coordinator"].declare_subscriber(K.all_robots("plan"), plans.on_sample)
     conf = fleet.config("agent-d1")

@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import pytest
 
 from bench.mpc_casadi import compile_functions
-
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 
 def _tiny_stage() -> ca.Function:
