@@ -31,6 +31,7 @@ import small_gicp
 from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import NDArray
 
+from common.se3 import wrap_angle
 from common.site_map import SiteMap
 
 Array = NDArray[np.float64]
@@ -40,21 +41,17 @@ RESTART_JUMP_S = 1.0  # a driver clock that goes back more than this restarted
 CHI2_3DOF_999 = 16.27  # a match whose innovation is less likely than 1 in 1000 is an outlier
 
 
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def compose(a: Pose, b: Pose) -> Pose:
     """``a`` then ``b`` in ``a``'s frame (SE(2))."""
     c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2]))
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2]))
 
 
 def between(a: Pose, b: Pose) -> Pose:
     """``b`` in ``a``'s frame: ``compose(a, between(a, b)) == b``."""
     c, s = math.cos(a[2]), math.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
-    return (c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2]))
+    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2]))
 
 
 @dataclass(frozen=True)
@@ -245,7 +242,7 @@ class _PoseEkf(ExtendedKalmanFilter):
 
 def _residual(a: Array, b: Array) -> Array:
     d = np.array(a - b, dtype=np.float64)
-    d[2] = wrap(float(d.ravel()[2]))
+    d[2] = wrap_angle(float(d.ravel()[2]))
     return d
 
 
@@ -412,7 +409,7 @@ class Localizer:
                 self._ekf.update(
                     z, lambda _x: np.eye(3), lambda x: x, R=m.covariance, residual=_residual
                 )
-                self._ekf.x[2, 0] = wrap(float(self._ekf.x[2, 0]))
+                self._ekf.x[2, 0] = wrap_angle(float(self._ekf.x[2, 0]))
         self.last_match = m
         self._judge(m)
         return m
@@ -430,7 +427,7 @@ class Localizer:
             carried = compose(pose, between(ref.pose, last_ref.pose))
             if (
                 math.hypot(carried[0] - last[0], carried[1] - last[1]) > self.s.relocalize_agree_m
-                or abs(wrap(carried[2] - last[2])) > self.s.relocalize_agree_rad
+                or abs(wrap_angle(carried[2] - last[2])) > self.s.relocalize_agree_rad
             ):
                 return False
         self._ekf.x = np.array(last, dtype=np.float64).reshape(3, 1)

@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from agents.localization import LocalizationSettings, Localizer, MapMatcher, wrap
+from agents.localization import LocalizationSettings, Localizer, MapMatcher
 from common.messages import Command
 from common.robot import load_robot
+from common.se3 import wrap_angle
 from common.site_map import load_site_map, save_site_map
 from sim.site_map import world_site_map
 from sim.world import SimWorld
@@ -126,7 +127,7 @@ def run_course(
             est[rid] = e
             if k * dt >= 1.0:  # after the first sweeps
                 tr.errors.append(math.hypot(e[0] - truth[0], e[1] - truth[1]))
-                tr.yaw_errors.append(abs(wrap(e[2] - float(truth[2]))))
+                tr.yaw_errors.append(abs(wrap_angle(e[2] - float(truth[2]))))
                 tr.odom_errors.append(math.hypot(odom[0] - truth[0], odom[1] - truth[1]))
         if len(robots) >= 2 and k * dt >= 1.0:
             a, b = robots[0], robots[1]

@@ -15,8 +15,8 @@ from agents.localization import (
     MatchFailure,
     between,
     compose,
-    wrap,
 )
+from common.se3 import wrap_angle
 from sim.site_map import world_site_map
 from sim.world_config import load_world
 
@@ -51,7 +51,9 @@ def sweep(
 def test_se2_compose_and_between_are_inverse() -> None:
     a, b = (1.0, -2.0, 3.0), (0.3, 0.4, -2.9)
     c = compose(a, between(a, b))
-    assert c[:2] == pytest.approx(b[:2]) and wrap(c[2] - b[2]) == pytest.approx(0.0, abs=1e-12)
+    assert c[:2] == pytest.approx(b[:2]) and wrap_angle(c[2] - b[2]) == pytest.approx(
+        0.0, abs=1e-12
+    )
 
 
 @pytest.mark.parametrize(
@@ -66,7 +68,7 @@ def test_a_sweep_matches_from_an_offset_guess(
     m = matcher.match(matcher.select(sweep(true, rng)), guess)
     assert m.ok, m.failure
     assert math.hypot(m.pose[0] - true[0], m.pose[1] - true[1]) < 0.005
-    assert abs(wrap(m.pose[2] - true[2])) < 0.003
+    assert abs(wrap_angle(m.pose[2] - true[2])) < 0.003
     # The covariance is a proper one and says millimetres, not metres.
     assert np.all(np.linalg.eigvalsh(m.covariance) > 0)
     assert math.sqrt(m.covariance[0, 0]) < 0.02
