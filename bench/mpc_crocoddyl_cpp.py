@@ -61,6 +61,7 @@ from agents.mpc.costs import (
     PostureRegularization,
 )
 from agents.mpc.problem import HorizonProblem
+from bench.mpc_crocoddyl import CrocoddylResult
 from common.errors import ComanipError
 
 Array = NDArray[np.float64]
@@ -83,20 +84,12 @@ class CompiledPeerError(ComanipError):
 
 
 @dataclass(frozen=True)
-class CompiledResult:
-    """One solve by the compiled peer (fields as :class:`bench.mpc_crocoddyl.CrocoddylResult`):
-    Crocoddyl's cost, iterations, wall and process CPU time of the ``solve()`` call [ms], and the
-    trajectory. ``warm_cost_rel_diff`` is the relative difference of the compiled model's cost
-    from ours at the warm start."""
+class CompiledResult(CrocoddylResult):
+    """One solve by the compiled peer (the Python peer's fields: Crocoddyl's cost, iterations,
+    wall and process CPU time of the ``solve()`` call [ms], the trajectory), and
+    ``warm_cost_rel_diff``, the relative difference of the compiled model's cost from ours at
+    the warm start."""
 
-    cost: float
-    iterations: int
-    solve_ms: float
-    iter_ms: float
-    converged: bool
-    solve_cpu_ms: float
-    X: Array
-    U: Array
     warm_cost_rel_diff: float
 
 
