@@ -123,3 +123,72 @@ def test_a_wall_corner_seen_as_an_l_is_no_object() -> None:
     _update(c, 1.0, set(ROBOTS), dets)
     assert sorted(c.objects) == ["box1"]
     assert np.linalg.norm(c.objects["box1"].fused.position[:2]) < 0.01
+
+
+def _noisy_views(rng, stamp: float, centre, yaw: float, sigma_m: float, sigma_yaw: float):
+    """One sweep's detections by two robots, each off the truth by its own noise (variances
+    as the agents report them)."""
+    out = []
+    for rid in ("d3", "d4"):
+        xyz = np.asarray(centre, float) + np.r_[rng.normal(0.0, sigma_m, 2), 0.0]
+        d = _det(rid, xyz, (0.5, 0.35, 0.25), stamp)
+        out.append(
+            d.model_copy(
+                update={
+                    "yaw": yaw + float(rng.normal(0.0, sigma_yaw)),
+                    "covariance": np.array([sigma_m**2, sigma_m**2, 1e-4, sigma_yaw**2]),
+                }
+            )
+        )
+    return out
+
+
+def test_a_box_at_rest_is_filtered_over_sweeps_and_followed_when_pushed() -> None:
+    """Views noisy by 1.5 cm / 0.03 rad a sweep: the filtered box settles to a few millimetres
+    and moves by less than the goals' 1 cm re-send threshold from sweep to sweep; a box pushed
+    20 cm away is followed within a few sweeps, not left behind as the old estimate."""
+    rng = np.random.default_rng(7)
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    truth = np.array(BOX)
+    steps, errs = [], []
+    prev = None
+    for k in range(40):
+        t = 1.0 + 0.1 * k
+        for _ in range(3):  # the coordinator ticks faster than sweeps come: same views again
+            tr.update(_noisy_views(rng, t, truth, 0.1, 0.015, 0.03), bases, set(), [], t, t)
+        est = tr.estimate("box1")
+        assert est is not None
+        xy = est.T_world_obj[:2, 3]
+        if k >= 20:
+            errs.append(float(np.linalg.norm(xy - truth[:2])))
+            steps.append(float(np.linalg.norm(xy - prev)))
+        prev = xy.copy()
+    assert max(errs) < 0.008, errs
+    assert max(steps) < 0.005, steps
+    yaw = float(np.arctan2(est.T_world_obj[1, 0], est.T_world_obj[0, 0]))
+    assert abs(yaw - 0.1) < 0.02
+    pushed = truth + np.array([-0.2, 0.0, 0.0])
+    for k in range(6):
+        t = 5.0 + 0.1 * k
+        tr.update(_noisy_views(rng, t, pushed, 0.1, 0.015, 0.03), bases, set(), [], t, t)
+    est = tr.estimate("box1")
+    assert est is not None and sorted(tr.objects) == ["box1"]
+    assert np.linalg.norm(est.T_world_obj[:2, 3] - pushed[:2]) < 0.03
+
+
+def test_a_held_box_follows_the_latest_views() -> None:
+    rng = np.random.default_rng(8)
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    for k in range(10):
+        t = 1.0 + 0.1 * k
+        tr.update(_noisy_views(rng, t, BOX, 0.0, 0.01, 0.02), bases, set(), [], t, t)
+    for k in range(5):  # carried at 0.3 m/s
+        t = 2.0 + 0.1 * k
+        centre = np.array(BOX) + np.array([0.03 * (k + 1), 0.0, 0.1])
+        views = _noisy_views(rng, t, centre, 0.0, 0.0, 0.0)
+        tr.update(views, bases, {"box1"}, [], t, t, moving={"box1"})
+        est = tr.estimate("box1")
+        assert est is not None
+        assert np.allclose(est.T_world_obj[:3, 3], centre, atol=1e-9)
