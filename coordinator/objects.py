@@ -53,15 +53,19 @@ GATE_CHI2 = 16.0
 MOVED_AFTER = 3
 
 
+# A box whose sides differ by less than this [m] has no long axis a view can tell (range noise
+# moves each side by a couple of centimetres): its yaw is known modulo 90 degrees.
+SQUARE_SIDES_M = 0.06
+
+
 class StaticFilter:
-    """A box at rest: (x, y, z, yaw) estimated from successive fused estimates."""
+    """A box at rest: (x, y, z, yaw) estimated from successive fused estimates. The sizes are
+    kept along the filter's own axes; a view of a near-square box whose long axis came out
+    turned by 90 degrees is that box seen with its sides swapped, not a turned box."""
 
     def __init__(self, fused: FusedObject) -> None:
         self.kf = KalmanFilter(dim_x=4, dim_z=4)
         self.kf.H = np.eye(4)
-        self.size = np.asarray(fused.size, dtype=float).copy()
-        self.updates = 0
-        self.outliers = 0
         self._reset(fused)
 
     def _measurement(self, fused: FusedObject) -> tuple[np.ndarray, np.ndarray]:
@@ -79,6 +83,22 @@ class StaticFilter:
         self.stamp = fused.stamp
         self.last = fused
 
+    @property
+    def square(self) -> bool:
+        return abs(float(self.size[0] - self.size[1])) < SQUARE_SIDES_M
+
+    def _aligned(self, fused: FusedObject, z: np.ndarray) -> np.ndarray:
+        """The measurement's yaw brought next to the filter's (modulo the box's symmetry) and
+        its sizes along the filter's axes."""
+        size = np.asarray(fused.size, dtype=float).copy()
+        x_yaw = float(self.kf.x[3])
+        d = (z[3] - x_yaw + math.pi / 2) % math.pi - math.pi / 2
+        if self.square and abs(d) > math.pi / 4:
+            d -= math.copysign(math.pi / 2, d)
+            size[[0, 1]] = size[[1, 0]]
+        z[3] = x_yaw + d
+        return size
+
     def update(self, fused: FusedObject) -> None:
         """Fold in a fused estimate newer than the last one (the same views fused again on the
         next tick are not a new measurement)."""
@@ -87,8 +107,7 @@ class StaticFilter:
         dt = fused.stamp - self.stamp
         self.kf.predict(Q=np.diag(np.square(STATIC_WALK)) * dt)
         z, R = self._measurement(fused)
-        period = fused.yaw_period_rad
-        z[3] = float(self.kf.x[3]) + (z[3] - float(self.kf.x[3]) + period / 2) % period - period / 2
+        size = self._aligned(fused, z)
         S = self.kf.P + R
         r = z - self.kf.x
         idx = [0, 1, 3]
@@ -102,20 +121,27 @@ class StaticFilter:
         self.kf.update(z, R=R)
         self.updates += 1
         w = max(1.0 / self.updates, 0.05)
-        self.size = (1.0 - w) * self.size + w * np.asarray(fused.size, dtype=float)
+        self.size = (1.0 - w) * self.size + w * size
         self.stamp = fused.stamp
         self.last = fused
 
     def estimate(self) -> FusedObject:
+        """The filtered box in the filter's own frame, its yaw modulo pi: the grasps of a task
+        are faces of that frame, and a near-square box turned by 90 degrees as its averaged
+        sides cross would send each robot to another face. A box that is not near-square has
+        its long side first, as fusion gives it."""
         x = np.asarray(self.kf.x, dtype=float).reshape(4)
-        period = self.last.yaw_period_rad
-        yaw = (float(x[3]) + period / 2) % period - period / 2
+        yaw, size = float(x[3]), self.size.copy()
+        if not self.square and size[1] > size[0]:
+            size[[0, 1]] = size[[1, 0]]
+            yaw += math.pi / 2
         return replace(
             self.last,
             position=x[:3].copy(),
-            yaw=yaw,
-            size=self.size.copy(),
+            yaw=(yaw + math.pi / 2) % math.pi - math.pi / 2,
+            size=size,
             covariance=np.diag(self.kf.P).copy(),
+            yaw_period_rad=math.pi / 2 if self.square else math.pi,
             stamp=self.stamp,
         )
 

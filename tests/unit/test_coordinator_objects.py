@@ -192,3 +192,30 @@ def test_a_held_box_follows_the_latest_views() -> None:
         est = tr.estimate("box1")
         assert est is not None
         assert np.allclose(est.T_world_obj[:3, 3], centre, atol=1e-9)
+
+
+def test_a_near_square_box_keeps_its_frame_when_views_swap_its_sides() -> None:
+    """A 0.333 x 0.327 m box: each view's long axis is whichever side noise made longer, so
+    views come turned by 90 degrees with their sides swapped. The tracked box keeps one frame
+    (the faces a task's grasps refer to), within a few hundredths of a radian modulo pi."""
+    rng = np.random.default_rng(11)
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    true_yaw = 1.2
+    yaws = []
+    for k in range(40):
+        t = 1.0 + 0.1 * k
+        views = []
+        for d in _noisy_views(rng, t, BOX, true_yaw, 0.01, 0.03):
+            if rng.random() < 0.5:  # this view saw the other side as the longer one
+                d = d.model_copy(update={"yaw": d.yaw + np.pi / 2})
+            views.append(d.model_copy(update={"size": np.array([0.333, 0.327, 0.22])}))
+        tr.update(views, bases, set(), [], t, t)
+        est = tr.estimate("box1")
+        assert est is not None and sorted(tr.objects) == ["box1"]
+        yaws.append(float(np.arctan2(est.T_world_obj[1, 0], est.T_world_obj[0, 0])))
+    settled = np.array(yaws[10:])
+    steps = np.abs((np.diff(settled) + np.pi / 2) % np.pi - np.pi / 2)
+    assert steps.max() < 0.03, np.round(settled, 3)
+    err = (settled - true_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    assert np.abs(err).max() < 0.03
