@@ -16,6 +16,7 @@ the lidar's sampling (see :func:`fit_box`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +64,9 @@ class PerceptionSettings:
     sphere_margin_m: float = 0.06
     # VLP-16: 16 beams over 30 deg.
     vertical_step_deg: float = 2.0
+    # A return this near a mapped wall is the wall [m]: three sigmas of range noise, and the
+    # localization's error, from a map cell's centre.
+    static_margin_m: float = 0.12
 
 
 def points_to_world(points_sensor: Array, T_world_sensor: Array) -> Array:
@@ -292,12 +296,17 @@ def detect_boxes(
     settings: PerceptionSettings | None = None,
     sensor_xyz: tuple[float, float, float] | None = None,
     exclude_spheres: tuple[Array, Array] | None = None,
+    static_distance: Callable[[Array], Array] | None = None,
 ) -> list[BoxFit]:
     """Box candidates in a world-frame cloud, most points first. ``exclude_spheres``
-    (centres (S, 3), radii (S,)): robots' collision spheres whose points are not boxes."""
+    (centres (S, 3), radii (S,)): robots' collision spheres whose points are not boxes;
+    ``static_distance``: the distance [m] of site points (N, 2) from what the site map has
+    standing (walls, fixed furniture), whose returns within ``static_margin_m`` are not boxes."""
     s = settings or PerceptionSettings()
     p = np.asarray(points_world, dtype=float)
     p = p[(p[:, 2] > s.floor_z_m) & (p[:, 2] < s.max_z_m)]
+    if static_distance is not None and len(p):
+        p = p[static_distance(p[:, :2]) > s.static_margin_m]
     if sensor_xyz is not None:
         p = p[np.linalg.norm(p[:, :2] - np.asarray(sensor_xyz[:2]), axis=1) <= s.max_range_m]
     p = remove_footprints(p, exclude_robots, robot_half_lw, s.footprint_margin_m)
@@ -327,13 +336,14 @@ def sweep_detections(
     robot_poses: list[tuple[float, float, float]],
     exclude_spheres: tuple[Array, Array] | None = None,
     pose_covariance: Array | None = None,
+    static_distance: Callable[[Array], Array] | None = None,
 ) -> list[ObjectDetection]:
     """The boxes in one lidar sweep taken at ``stamp`` [s] from the sensor pose
     ``T_world_sensor``, as this robot's ObjectDetections. ``robot_poses``: the bases (x, y, yaw)
     of every robot, this one's included, whose footprints are not boxes; ``exclude_spheres``:
     the collision spheres of the robots' arms; ``pose_covariance`` (3, 3): the uncertainty of
     this robot's own base pose (x, y, yaw), which every detection inherits
-    (:func:`with_pose_uncertainty`)."""
+    (:func:`with_pose_uncertainty`); ``static_distance``: see :func:`detect_boxes`."""
     if len(points_sensor) == 0:
         return []
     T = T_world_sensor
@@ -342,6 +352,7 @@ def sweep_detections(
         robot_poses,
         sensor_xyz=(float(T[0, 3]), float(T[1, 3]), float(T[2, 3])),
         exclude_spheres=exclude_spheres,
+        static_distance=static_distance,
     )
     return [
         ObjectDetection(
