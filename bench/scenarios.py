@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import secrets
 import signal
 import subprocess
 import sys
@@ -32,13 +33,41 @@ import numpy as np
 DEMO_TIMEOUT_S = 400.0
 
 
+# `--seed0 random` draws the first seed from here (far from the development seeds 1000-1019).
+RANDOM_SEED0_RANGE = (100_000, 2**31 - 10_000)
+
+
+def parse_seed0(text: str) -> int | None:
+    """``--seed0``: a non-negative integer, or ``random`` (None: draw one when the bench runs)."""
+    if text.strip().lower() == "random":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"seed0 {text!r} is not valid: give a non-negative integer or 'random'"
+        ) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(
+            f"seed0 {value} is not valid: give a non-negative integer or 'random'"
+        )
+    return value
+
+
+def draw_seed0() -> int:
+    """A first seed from the operating system's entropy: a range nobody has tuned for."""
+    lo, hi = RANDOM_SEED0_RANGE
+    return lo + secrets.randbelow(hi - lo)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n", type=int, default=20, help="number of random scenarios")
     p.add_argument(
         "--seed0",
-        type=int,
+        type=parse_seed0,
         default=1000,
-        help="first seed; the demos run seeds seed0 .. seed0 + n - 1 (default 1000)",
+        help="first seed; the demos run seeds seed0 .. seed0 + n - 1 (default 1000); 'random' "
+        "draws a fresh range (printed at the start and in the output)",
     )
     p.add_argument(
         "--timeout-s",
@@ -169,13 +198,18 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    seeds = list(range(args.seed0, args.seed0 + args.n))
+    drawn = args.seed0 is None
+    seed0 = draw_seed0() if drawn else int(args.seed0)
+    seeds = list(range(seed0, seed0 + args.n))
+    if drawn:
+        print(f"seeds {seeds[0]}..{seeds[-1]}, drawn at random", file=sys.stderr, flush=True)
     limit = args.timeout_s
     ideal = bool(args.ideal_sensors)
     ours = [_demo(s, args.strategy, args.rate, False, limit, ideal) for s in seeds]
     out: dict[str, Any] = {
         "n": len(ours),
         "seeds": seeds,
+        "seed0_drawn": drawn,
         "strategy": args.strategy,
         "rate": args.rate,
         "sensors": "ideal" if ideal else "noisy (datasheet figures), localizing on the site map",

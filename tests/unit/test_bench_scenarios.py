@@ -39,3 +39,23 @@ def test_no_results():
     out = summarize([], timeout_s=400.0)
     assert out["success_rate"] == 0.0
     assert out["median_wall_s"] is None and out["timed_out"] == 0 and out["failed_seeds"] == []
+
+
+def test_seed0_takes_an_integer_or_random_and_refuses_the_rest():
+    import argparse
+
+    import pytest
+
+    from bench.scenarios import RANDOM_SEED0_RANGE, add_arguments, draw_seed0
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert p.parse_args([]).seed0 == 1000
+    assert p.parse_args(["--seed0", "2024"]).seed0 == 2024
+    assert p.parse_args(["--seed0", "random"]).seed0 is None
+    for bad in ("-3", "many", "1.5"):
+        with pytest.raises(SystemExit):
+            p.parse_args(["--seed0", bad])
+    drawn = {draw_seed0() for _ in range(20)}
+    assert len(drawn) > 1  # fresh each time
+    assert all(RANDOM_SEED0_RANGE[0] <= s < RANDOM_SEED0_RANGE[1] for s in drawn)
