@@ -41,15 +41,10 @@ def parse_seed0(text: str) -> int | None:
     """``--seed0``: a non-negative integer, or ``random`` (None: draw one when the bench runs)."""
     if text.strip().lower() == "random":
         return None
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"seed0 {text!r} is not valid: give a non-negative integer or 'random'"
-        ) from None
+    value = int(text) if text.strip().isdigit() else -1
     if value < 0:
         raise argparse.ArgumentTypeError(
-            f"seed0 {value} is not valid: give a non-negative integer or 'random'"
+            f"seed0 {text!r} is not valid: give a non-negative integer or 'random'"
         )
     return value
 
@@ -199,7 +194,7 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     drawn = args.seed0 is None
-    seed0 = draw_seed0() if drawn else int(args.seed0)
+    seed0 = draw_seed0() if drawn else args.seed0
     seeds = list(range(seed0, seed0 + args.n))
     if drawn:
         print(f"seeds {seeds[0]}..{seeds[-1]}, drawn at random", file=sys.stderr, flush=True)

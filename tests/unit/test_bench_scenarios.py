@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from bench.scenarios import summarize
+import argparse
+
+import pytest
+
+from bench.scenarios import RANDOM_SEED0_RANGE, add_arguments, draw_seed0, summarize
 
 
 def test_a_timeout_counts_at_the_limit_in_the_median_wall_time():
@@ -42,12 +46,6 @@ def test_no_results():
 
 
 def test_seed0_takes_an_integer_or_random_and_refuses_the_rest():
-    import argparse
-
-    import pytest
-
-    from bench.scenarios import RANDOM_SEED0_RANGE, add_arguments, draw_seed0
-
     p = argparse.ArgumentParser()
     add_arguments(p)
     assert p.parse_args([]).seed0 == 1000
