@@ -26,6 +26,7 @@ from agents.mpc.settings import MpcSettings
 from agents.mpc.solver import SlqSolver
 from common.errors import InvalidInputError
 from common.robot import RobotModel
+from common.se3 import wrap_angle
 
 Array = NDArray[np.float64]
 
@@ -33,7 +34,8 @@ Array = NDArray[np.float64]
 @dataclass(frozen=True)
 class Policy:
     """Affine policy over the horizon: ``u = u_ff(t) + K(t) (q - q_nom(t))``, zero-order hold per
-    node, clipped to the input limits. Past the horizon it holds the last node."""
+    node, clipped to the input limits. Past the horizon it holds the last node. The yaw
+    deviation is wrapped: an estimate that crosses pi is 2 pi from a nominal that did not."""
 
     times: Array  # (N + 1,) node times [s]
     u_ff: Array  # (N, nu)
@@ -49,6 +51,7 @@ class Policy:
         """The input [m/s, rad/s] to apply at time ``t`` [s] in configuration ``q``."""
         k = self.node(t)
         dq = np.asarray(q, dtype=float) - self.q_nom[k]
+        dq[2] = wrap_angle(float(dq[2]))
         u = self.u_ff[k] + self.K[k] @ dq
         return np.clip(u, -self.u_max, self.u_max)
 

@@ -105,3 +105,21 @@ def test_step_rejects_bad_inputs() -> None:
         mpc.step(float("nan"), np.zeros(9), Reference(ee_target=np.eye(4)))
     with pytest.raises(InvalidInputError, match="input"):
         mpc.rates(np.zeros(9), np.zeros(3))
+
+
+def test_policy_feedback_is_continuous_across_pi() -> None:
+    # A plan solved just below pi, the estimate just past it (reported as -pi + e): the
+    # feedback sees the small turn, not a 2 pi error that would spin the base.
+    mpc = Mpc(ROBOT, MpcSettings(horizon_s=1.0, nodes=20))
+    q0 = home_configuration(ROBOT)
+    q0[2] = math.pi - 0.002
+    T = ROBOT.fk(q0)
+    T[:3, 3] += [-0.15, 0.05, 0.0]
+    sol = mpc.step(0.0, q0, Reference(ee_target=T))
+    pol = sol.policy
+    past = q0.copy()
+    past[2] = math.pi + 0.003
+    wrapped = past.copy()
+    wrapped[2] = -math.pi + 0.003
+    np.testing.assert_allclose(pol.input(0.01, wrapped), pol.input(0.01, past), atol=1e-9)
+    assert abs(pol.input(0.01, wrapped)[2]) < 0.5 * pol.u_max[2]
