@@ -7,7 +7,8 @@ command to keep sending, and the tolerance for "goal reached".
 
 A goal with ``arrive_at`` in the future is time-parameterised: the reference moves from where
 the robot is to the target along a minimum-jerk profile that ends at ``arrive_at``, so robots
-told to arrive together do arrive together.
+told to arrive together do arrive together. A goal that corrects the target of the one in force
+(same kind, same ``arrive_at``, no press) continues its profile: same start, same clock, new end.
 """
 
 from __future__ import annotations
@@ -128,10 +129,45 @@ def _profile(t0: float, t1: float, n: int) -> tuple[Array, Array]:
     return times, min_jerk((times - t0) / max(t1 - t0, 1e-9))
 
 
+# Two goals whose arrive_at agree within this [s] are on one schedule.
+SAME_SCHEDULE_S = 1e-3
+
+
+def continued_profile(goal: Goal, previous: ActiveGoal | None, now: float) -> ActiveGoal | None:
+    """``previous`` if ``goal`` only moves its target: the coordinator re-sends its goals as
+    the perceived box settles, and a profile restarted from where the robot is at each one
+    would stand still (a min-jerk profile starts at rest) until arrive_at crushed the whole
+    motion into its last second."""
+    if (
+        previous is None
+        or previous.kind != goal.kind
+        or goal.kind not in (GoalKind.EE, GoalKind.BASE)
+        or goal.ee_force_n > 0.0
+        or previous.goal.ee_force_n > 0.0
+        or not goal.arrive_at > now + 0.1
+        or abs(goal.arrive_at - previous.goal.arrive_at) > SAME_SCHEDULE_S
+        or now >= previous.end_time
+    ):
+        return None
+    times = previous.ee_times if goal.kind == GoalKind.EE else previous.base_times
+    if times is None or len(times) < 2:
+        return None
+    if goal.kind == GoalKind.EE and (previous.base_poses is None) != (goal.base_pose.shape == (0,)):
+        return None  # one tracks a base pose and the other not: a different goal
+    return previous
+
+
 def check_goal(
-    goal: Goal, robot: RobotModel, q_now: Array, now: float, ik_check: bool = True
+    goal: Goal,
+    robot: RobotModel,
+    q_now: Array,
+    now: float,
+    ik_check: bool = True,
+    previous: ActiveGoal | None = None,
 ) -> ActiveGoal:
-    """Validate ``goal`` for ``robot`` at configuration ``q_now`` and time ``now``."""
+    """Validate ``goal`` for ``robot`` at configuration ``q_now`` and time ``now``;
+    ``previous``: the goal in force, whose profile a correction of its target continues
+    (:func:`continued_profile`)."""
     kind = goal.kind
     needs_arm = kind in (GoalKind.EE, GoalKind.TRAJECTORY, GoalKind.GRIPPER)
     if needs_arm and not robot.has_arm:
@@ -161,7 +197,14 @@ def check_goal(
         target = goal.base_pose.copy()
         start = q_now[:3].copy()
         target[2] = start[2] + wrap_angle(float(target[2] - start[2]))
-        if goal.arrive_at > now + 0.1:
+        if (cont := continued_profile(goal, previous, now)) is not None:
+            assert cont.base_times is not None and cont.base_poses is not None
+            base0 = cont.base_poses[0]
+            target[2] = base0[2] + wrap_angle(float(target[2] - base0[2]))
+            times, s = _profile(float(cont.base_times[0]), goal.arrive_at, 21)
+            active.base_times = times
+            active.base_poses = base0[None, :] + s[:, None] * (target - base0)[None, :]
+        elif goal.arrive_at > now + 0.1:
             times, s = _profile(now, goal.arrive_at, 21)
             active.base_times = times
             active.base_poses = start[None, :] + s[:, None] * (target - start)[None, :]
@@ -180,7 +223,21 @@ def check_goal(
             _reachable(robot, T, q_now)
         T_now = robot.fk(q_now)
         base = _optional_base(goal, q_now)
-        if goal.arrive_at > now + 0.1:
+        if (cont := continued_profile(goal, previous, now)) is not None:
+            assert cont.ee_times is not None and cont.ee_poses is not None
+            times, s = _profile(float(cont.ee_times[0]), goal.arrive_at, 21)
+            T0 = cont.ee_poses[0]
+            active.ee_times = times
+            active.ee_poses = np.stack(
+                [interpolate_pose(np.array([0.0, 1.0]), np.stack([T0, T]), float(a)) for a in s]
+            )
+            if base is not None:
+                assert cont.base_poses is not None
+                base0 = cont.base_poses[0]
+                base[2] = base0[2] + wrap_angle(float(base[2] - base0[2]))
+                active.base_times = times
+                active.base_poses = base0[None, :] + s[:, None] * (base - base0)[None, :]
+        elif goal.arrive_at > now + 0.1:
             times, s = _profile(now, goal.arrive_at, 21)
             poses = np.stack(
                 [interpolate_pose(np.array([0.0, 1.0]), np.stack([T_now, T]), float(a)) for a in s]
@@ -358,6 +415,7 @@ __all__ = [
     "GoalRejectedError",
     "Tolerance",
     "check_goal",
+    "continued_profile",
     "describe_goal",
     "goal_error",
     "goal_reached",

@@ -54,7 +54,7 @@ from common.messages import (
     encode,
 )
 from common.robot import RobotModel, load_robot
-from common.site_map import load_site_map
+from common.site_map import SiteMap, load_site_map
 from common.zenoh_config import ZenohSettings, downsampling
 
 log = logging.getLogger("comanip.agent")
@@ -118,11 +118,11 @@ class Agent:
         self.driver: Driver | None = None
         # Localization on the site map, when the site has one (a bad map fails here, at start).
         self.localizer: Localizer | None = None
+        self.site_map: SiteMap | None = None
         if settings.site_map is not None:
             loc = LocalizationSettings()
-            self.localizer = Localizer(
-                MapMatcher(load_site_map(settings.site_map), loc), loc, settings.initial_pose
-            )
+            self.site_map = load_site_map(settings.site_map)
+            self.localizer = Localizer(MapMatcher(self.site_map, loc), loc, settings.initial_pose)
         perception_kernels.compile_kernels()  # now, not at the first sweep
 
     def _T_base_lidar(self) -> np.ndarray:
@@ -271,8 +271,16 @@ class Agent:
         poses, spheres = perception_exclusions(peers, self._perception_models)
         own = (float(st.q[0]), float(st.q[1]), float(st.q[2]))
         T_ws = self._perception_robot.fk(st.q, "lidar_link")
+        walls = self.site_map.distance_to_occupied if self.site_map is not None else None
         for det in sweep_detections(
-            self.s.robot_id, st.stamp, points, T_ws, [own, *poses], spheres, st.pose_covariance
+            self.s.robot_id,
+            st.stamp,
+            points,
+            T_ws,
+            [own, *poses],
+            spheres,
+            st.pose_covariance,
+            static_distance=walls,
         ):
             self.pub_det.put(encode(det))
 

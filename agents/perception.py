@@ -2,8 +2,9 @@
 
 Pipeline: points in the world frame -> drop the floor and everything above a height band ->
 drop points inside known robot footprints (self and peers, from their states) -> Euclidean
-clustering on a 2-D grid -> for each cluster, fit a box: yaw and extents from the minimum-area
-rectangle of the cluster's convex hull (rotating calipers), height from the top points.
+clustering on a 2-D grid -> for each cluster, fit a box: yaw from an L-shape fit (the variance
+criterion over every orientation), the sides at the faces' medians, height from the top
+points.
 
 A lidar sees at most two faces of a box. Seen along a diagonal, the two faces (an L) give the
 pose and both horizontal sides; seen face-on, one face gives its length and the height but not
@@ -15,12 +16,18 @@ the lidar's sampling (see :func:`fit_box`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.perception_kernels import grid_components, monotone_chain, rectangles_at
+from agents.perception_kernels import (
+    grid_components,
+    l_shape_variance,
+    monotone_chain,
+    rectangles_at,
+)
 from common.description import on_footprints
 from common.messages import ObjectDetection
 
@@ -57,6 +64,9 @@ class PerceptionSettings:
     sphere_margin_m: float = 0.06
     # VLP-16: 16 beams over 30 deg.
     vertical_step_deg: float = 2.0
+    # A return this near a mapped wall is the wall [m]: three sigmas of range noise, and the
+    # localization's error, from a map cell's centre.
+    static_margin_m: float = 0.12
 
 
 def points_to_world(points_sensor: Array, T_world_sensor: Array) -> Array:
@@ -122,31 +132,24 @@ def _rectangle_at(points_xy: Array, angle: float) -> tuple[Array, Array, float, 
     return centre[0], ext[0], float(area[0]), float(d[0])
 
 
-def min_area_rectangle(points_xy: Array, boundary_fit: bool = True) -> tuple[Array, float, Array]:
-    """(centre (2,), yaw of the first side, extents (2,)) of the enclosing rectangle.
+def min_area_rectangle(points_xy: Array) -> tuple[Array, float, Array]:
+    """(centre (2,), yaw of the first side, extents (2,)) of the enclosing rectangle whose
+    orientation best fits the points as a box's visible faces (an L, or one face).
 
-    Candidates are the minimum-area rectangles of the convex hull's edge directions (rotating
-    calipers). A lidar sees a box's faces as an L, and for an L the rectangle on the hull's
-    diagonal has the same area as the true one, so among candidates within 15 % of the minimum
-    area the one whose sides the points lie on wins (``boundary_fit``), refined to 0.1 deg."""
-    hull = convex_hull(points_xy)
-    if len(hull) < 3:
-        centre = points_xy.mean(axis=0)
-        return centre, 0.0, np.ptp(points_xy, axis=0)
-    edges = np.roll(hull, -1, axis=0) - hull
-    angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), math.pi / 2))
-    centres, exts, areas, _ = _rectangles_at(hull, angles)
-    best_area = float(np.min(areas))
-    if not boundary_fit:
-        k = int(np.argmin(areas))
-        return centres[k], float(angles[k]), exts[k]
-    pts = points_xy if len(points_xy) <= 2000 else points_xy[:: len(points_xy) // 2000 + 1]
-    near = angles[areas <= 1.15 * best_area]
-    # The first of equal scores, as min() over (score, angle) pairs would take the smallest angle.
-    scores = _rectangles_at(pts, near)[3]
-    a0 = float(near[np.flatnonzero(scores == scores.min())].min())
-    fine = a0 + np.radians(np.arange(-3.0, 3.01, 0.1))
-    a_best = float(fine[int(np.argmin(_rectangles_at(pts, fine)[3]))])
+    The orientation minimises the L-shape variance criterion
+    (:func:`agents.perception_kernels.l_shape_variance`) over a 1 deg grid of [0, 90) deg,
+    refined to 0.1 deg. The minimum-area rectangle of the hull, the usual choice, follows the
+    hull's extreme points, which range noise of a few centimetres turns by tens of degrees on a
+    box seen at 2 m; the variance of the points about their faces does not shift with it."""
+    pts = np.ascontiguousarray(points_xy, dtype=np.float64)
+    if len(pts) < 3:
+        return pts.mean(axis=0), 0.0, np.ptp(pts, axis=0)
+    if len(pts) > 2000:
+        pts = np.ascontiguousarray(pts[:: len(pts) // 2000 + 1])
+    coarse = np.radians(np.arange(0.0, 90.0, 1.0))
+    a0 = float(coarse[int(np.argmin(l_shape_variance(pts, coarse)))])
+    fine = a0 + np.radians(np.arange(-1.0, 1.01, 0.1))
+    a_best = float(fine[int(np.argmin(l_shape_variance(pts, fine)))])
     centre, ext, _, _ = _rectangle_at(pts, a_best)
     return centre, a_best, ext
 
@@ -293,12 +296,17 @@ def detect_boxes(
     settings: PerceptionSettings | None = None,
     sensor_xyz: tuple[float, float, float] | None = None,
     exclude_spheres: tuple[Array, Array] | None = None,
+    static_distance: Callable[[Array], Array] | None = None,
 ) -> list[BoxFit]:
     """Box candidates in a world-frame cloud, most points first. ``exclude_spheres``
-    (centres (S, 3), radii (S,)): robots' collision spheres whose points are not boxes."""
+    (centres (S, 3), radii (S,)): robots' collision spheres whose points are not boxes;
+    ``static_distance``: the distance [m] of site points (N, 2) from what the site map has
+    standing (walls, fixed furniture), whose returns within ``static_margin_m`` are not boxes."""
     s = settings or PerceptionSettings()
     p = np.asarray(points_world, dtype=float)
     p = p[(p[:, 2] > s.floor_z_m) & (p[:, 2] < s.max_z_m)]
+    if static_distance is not None and len(p):
+        p = p[static_distance(p[:, :2]) > s.static_margin_m]
     if sensor_xyz is not None:
         p = p[np.linalg.norm(p[:, :2] - np.asarray(sensor_xyz[:2]), axis=1) <= s.max_range_m]
     p = remove_footprints(p, exclude_robots, robot_half_lw, s.footprint_margin_m)
@@ -328,13 +336,14 @@ def sweep_detections(
     robot_poses: list[tuple[float, float, float]],
     exclude_spheres: tuple[Array, Array] | None = None,
     pose_covariance: Array | None = None,
+    static_distance: Callable[[Array], Array] | None = None,
 ) -> list[ObjectDetection]:
     """The boxes in one lidar sweep taken at ``stamp`` [s] from the sensor pose
     ``T_world_sensor``, as this robot's ObjectDetections. ``robot_poses``: the bases (x, y, yaw)
     of every robot, this one's included, whose footprints are not boxes; ``exclude_spheres``:
     the collision spheres of the robots' arms; ``pose_covariance`` (3, 3): the uncertainty of
     this robot's own base pose (x, y, yaw), which every detection inherits
-    (:func:`with_pose_uncertainty`)."""
+    (:func:`with_pose_uncertainty`); ``static_distance``: see :func:`detect_boxes`."""
     if len(points_sensor) == 0:
         return []
     T = T_world_sensor
@@ -343,6 +352,7 @@ def sweep_detections(
         robot_poses,
         sensor_xyz=(float(T[0, 3]), float(T[1, 3]), float(T[2, 3])),
         exclude_spheres=exclude_spheres,
+        static_distance=static_distance,
     )
     return [
         ObjectDetection(

@@ -52,6 +52,58 @@ def rectangles_at(
 
 
 @numba.njit(cache=True, nogil=True)
+def l_shape_variance(
+    points: NDArray[np.float64], angles: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The variance criterion of L-shape fitting (Zhang et al., "Efficient L-shape fitting for
+    vehicle detection using laser scanners", IV 2017) of ``points`` (N, 2) at each of
+    ``angles`` (A,): per axis, the side of the enclosing rectangle the points lie nearer to as
+    a whole is the visible face; each point belongs to the face it is nearer; the score is the
+    sum of the two faces' variances of distance (lower is better). Noise across a face adds to
+    every angle alike; a turned rectangle spreads the points over its side."""
+    A, N = angles.shape[0], points.shape[0]
+    out = np.empty(A)
+    lx = np.empty(N)
+    ly = np.empty(N)
+    for a in range(A):
+        c, s = math.cos(angles[a]), math.sin(angles[a])
+        lo_x = lo_y = math.inf
+        hi_x = hi_y = -math.inf
+        for i in range(N):
+            lx[i] = c * points[i, 0] + s * points[i, 1]
+            ly[i] = -s * points[i, 0] + c * points[i, 1]
+            lo_x, hi_x = min(lo_x, lx[i]), max(hi_x, lx[i])
+            lo_y, hi_y = min(lo_y, ly[i]), max(hi_y, ly[i])
+        sx_lo = sx_hi = sy_lo = sy_hi = 0.0
+        for i in range(N):
+            sx_lo += (lx[i] - lo_x) ** 2
+            sx_hi += (hi_x - lx[i]) ** 2
+            sy_lo += (ly[i] - lo_y) ** 2
+            sy_hi += (hi_y - ly[i]) ** 2
+        bx = lo_x if sx_lo < sx_hi else hi_x
+        by = lo_y if sy_lo < sy_hi else hi_y
+        n1 = n2 = 0
+        m1 = m2 = q1 = q2 = 0.0
+        for i in range(N):
+            d1, d2 = abs(lx[i] - bx), abs(ly[i] - by)
+            if d1 < d2:
+                n1 += 1
+                m1 += d1
+                q1 += d1 * d1
+            else:
+                n2 += 1
+                m2 += d2
+                q2 += d2 * d2
+        v = 0.0
+        if n1:
+            v += q1 / n1 - (m1 / n1) ** 2
+        if n2:
+            v += q2 / n2 - (m2 / n2) ** 2
+        out[a] = v
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def grid_components(
     points_xy: NDArray[np.float64], cell: float
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -143,5 +195,6 @@ def compile_kernels() -> None:
     _compiled = True
     pts = np.array([[0.0, 0.0], [0.3, 0.0], [0.3, 0.2], [0.0, 0.2]])
     rectangles_at(pts, np.array([0.0, 0.5]))
+    l_shape_variance(pts, np.array([0.0, 0.5]))
     grid_components(pts, 0.1)
     monotone_chain(pts[np.lexsort((pts[:, 1], pts[:, 0]))])

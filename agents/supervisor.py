@@ -103,10 +103,13 @@ class GoalCheck:
     q: Array
     now: float
     ik_check: bool
+    previous: ActiveGoal | None = None  # the goal in force when this one came
 
     def run(self, robot: RobotModel) -> ActiveGoal | GoalRejected:
         try:
-            return check_goal(self.goal, robot, self.q, self.now, ik_check=self.ik_check)
+            return check_goal(
+                self.goal, robot, self.q, self.now, ik_check=self.ik_check, previous=self.previous
+            )
         except GoalRejectedError as exc:
             return GoalRejected(str(exc), "goal_rejected", str(exc))
 
@@ -307,7 +310,7 @@ class AgentSupervisor:
         ):
             gap = float(np.linalg.norm(goal.traj_poses[-1, :3] - prev.final_ee[:3, 3]))
             ik_check = gap > CONTINUATION_M
-        return GoalCheck(goal, st.q, st.stamp, ik_check)
+        return GoalCheck(goal, st.q, st.stamp, ik_check, prev)
 
     def accept_goal(self, active: ActiveGoal) -> None:
         """Put a checked goal in force. A stop drops the plan (and an MPC fault with it: there

@@ -17,12 +17,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 from numpy.typing import NDArray
+from scipy.ndimage import distance_transform_edt
 
 from common.errors import ComanipError
 
@@ -88,6 +90,31 @@ class SiteMap:
 
     def occupied_fraction(self) -> float:
         return float(np.mean(self.cells == Cell.OCCUPIED))
+
+    @cached_property
+    def _distance_field(self) -> NDArray[np.float64]:
+        """Per cell, the distance [m] from its centre to the nearest occupied cell's centre
+        (0 on occupied cells; infinite everywhere on a map without any)."""
+        occupied = self.cells == Cell.OCCUPIED
+        if not occupied.any():
+            return np.full(occupied.shape, np.inf)
+        return np.asarray(distance_transform_edt(~occupied), dtype=np.float64) * self.resolution_m
+
+    def distance_to_occupied(self, xy: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Distance [m] from each site point ``xy`` (N, 2) to the nearest occupied cell, to the
+        cell: the distance from the centre of the cell the point lies in (infinite outside the
+        map, where nothing is known to stand)."""
+        p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        ox, oy, oyaw = self.origin
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        dx, dy = p[:, 0] - ox, p[:, 1] - oy
+        col = np.floor((c * dx + s * dy) / self.resolution_m).astype(np.int64)
+        row = np.floor((-s * dx + c * dy) / self.resolution_m).astype(np.int64)
+        rows, cols = self.shape
+        inside = (row >= 0) & (row < rows) & (col >= 0) & (col < cols)
+        out = np.full(len(p), np.inf)
+        out[inside] = self._distance_field[row[inside], col[inside]]
+        return out
 
 
 def _field(doc: dict[str, Any], name: str, source: str, valid: str) -> Any:

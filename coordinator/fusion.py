@@ -10,11 +10,12 @@ Steps:
   1b. A face view (one side of the box seen, its width under ``face_view_max_m``) locates the
      face, not the centroid behind it, and measures one side only: while any detection sees
      more than a face, face views are dropped (reason "face view").
-  2. Canonicalise: length >= width (swapping l and w turns the yaw by pi/2); the yaw is then
-     defined modulo pi (a box's symmetry), or modulo pi/2 when l and w agree within
-     ``square_tolerance_m``, since then the two axes cannot be told apart.
-  3. A robust reference: the median position and the circular median of the yaw (modulo the
-     symmetry period).
+  2. Canonicalise: length >= width (swapping l and w turns the yaw by pi/2).
+  3. A robust reference: the median position, and the view whose yaw the others fit best, each
+     other view read either as it came or turned by 90 degrees with its sides swapped,
+     whichever fits the reference's yaw and sides better (``size_sigma_m`` weighs the sides);
+     a box's yaw is modulo pi, and the fused yaw modulo pi/2 when the aligned sides agree
+     within ``square_tolerance_m``.
   4. Outlier rejection: a detection whose normalised squared distance to the reference, over x,
      y, z and yaw with its own variances plus ``reference_sigma``, exceeds ``outlier_chi2``, or
      whose size differs by more than ``size_tolerance_m``, is rejected. If every detection is an
@@ -53,9 +54,9 @@ class FusionConfig:
     min_quality: float = 0.05
     min_points: int = 10
     square_tolerance_m: float = 0.02
-    #: A detection whose length and width differ by less than this [m] has no long axis of
-    #: its own (see :func:`fuse_detections`).
-    ambiguous_axes_m: float = 0.05
+    #: How well a view measures a horizontal side [m]: weighs sizes against yaw when a view is
+    #: read with its axes as they came or turned (see :func:`fuse_detections`).
+    size_sigma_m: float = 0.04
     #: A detection narrower than this [m] saw one face of the box (see step 1b).
     face_view_max_m: float = 0.05
     size_tolerance_m: float = 0.10
@@ -113,14 +114,40 @@ def _wrap_to(angle: float, ref: float, period: float) -> float:
     return ref + (angle - ref + period / 2) % period - period / 2
 
 
-def _circular_median(angles: Sequence[float], period: float) -> float:
-    """The angle among ``angles`` that minimises the summed distance modulo ``period``."""
-    best, best_cost = angles[0], math.inf
-    for a in angles:
-        cost = sum(abs(_wrap_to(b, a, period) - a) for b in angles)
-        if cost < best_cost:
-            best, best_cost = a, cost
-    return best
+def _reading_costs(
+    yaws: Sequence[float], sizes: Array, yaw_var: Array, j: int, cfg: FusionConfig
+) -> tuple[Array, Array]:
+    """Each view's cost against view ``j`` as the reference, read as it came (``costs[:, 0]``)
+    and turned by 90 degrees with its sides swapped (``costs[:, 1]``): the squared yaw
+    difference modulo pi over the views' variances plus the squared differences of the
+    horizontal sides over ``size_sigma_m``; and which reading is the cheaper."""
+    n = len(yaws)
+    costs = np.empty((n, 2))
+    for i in range(n):
+        for h in (0, 1):
+            y = yaws[i] + h * math.pi / 2
+            dy = _wrap_to(y, yaws[j], math.pi) - yaws[j]
+            side = sizes[i, [1, 0]] if h else sizes[i, :2]
+            costs[i, h] = dy**2 / (yaw_var[i] + yaw_var[j] + cfg.reference_sigma[3] ** 2) + float(
+                np.sum(np.square(side - sizes[j, :2]))
+            ) / (cfg.size_sigma_m**2)
+    return costs, np.argmin(costs, axis=1).astype(bool)
+
+
+def _reference_yaw(
+    yaws: Sequence[float], sizes: Array, yaw_var: Array, cfg: FusionConfig
+) -> tuple[float, Array]:
+    """The reference yaw: the view that the others fit best (each in its cheaper reading, the
+    cost capped at the outlier threshold so that an outlier does not choose), and for every
+    view whether it is read turned. Ties go to the earlier view."""
+    best: tuple[float, int, Array] | None = None
+    for j in range(len(yaws)):
+        costs, turned = _reading_costs(yaws, sizes, yaw_var, j, cfg)
+        total = float(np.sum(np.minimum(np.min(costs, axis=1), cfg.outlier_chi2)))
+        if best is None or total < best[0] - 1e-12:
+            best = (total, j, turned)
+    assert best is not None
+    return float(yaws[best[1]]), best[2]
 
 
 def fuse_detections(
@@ -170,28 +197,23 @@ def fuse_detections(
     canon = [_canonical(d) for d in usable]
     sizes = np.array([c[0] for c in canon])
     raw_yaws = [c[1] for c in canon]
-    # A detection whose two sides came out (nearly) equal cannot tell its long axis from its
-    # short one: the long axis comes from the others, and it takes whichever of its two axes
-    # lies nearer (a 0.34 x 0.30 box seen as 0.31 x 0.31 turned by 90 degrees would be an
-    # "outlier" that halves the fused quality, below the coordinator's threshold).
-    ambiguous = np.abs(sizes[:, 0] - sizes[:, 1]) < cfg.ambiguous_axes_m
-    decided = ~ambiguous if np.any(~ambiguous) else np.ones(len(usable), dtype=bool)
-    med_size = np.median(sizes[decided], axis=0)
+    var = np.maximum(np.array([c[2] for c in canon]), cfg.min_variance)
+    # Which of a view's two horizontal axes is the box's long one is a hypothesis like any
+    # other: each view is read as it came and turned by 90 degrees with its sides swapped, and
+    # takes the reading that fits the reference best in yaw and in size together. A box with
+    # near-equal sides is then ambiguous modulo 90 degrees by its own measurements, whatever
+    # one view's sides came out as; an elongated one is not, its sizes tell.
+    ref_yaw, turned = _reference_yaw(raw_yaws, sizes, var[:, 3], cfg)
+    for j in np.flatnonzero(turned):
+        raw_yaws[j] += math.pi / 2
+        sizes[j, [0, 1]] = sizes[j, [1, 0]]
+    med_size = np.median(sizes, axis=0)
     period = math.pi / 2 if abs(med_size[0] - med_size[1]) < cfg.square_tolerance_m else math.pi
-    ref_yaw = _circular_median([raw_yaws[i] for i in np.flatnonzero(decided)], period)
-    for j in np.flatnonzero(~decided):
-        turned = raw_yaws[j] + math.pi / 2
-        if abs(_wrap_to(turned, ref_yaw, period) - ref_yaw) < abs(
-            _wrap_to(raw_yaws[j], ref_yaw, period) - ref_yaw
-        ):
-            raw_yaws[j] = turned
-            sizes[j, [0, 1]] = sizes[j, [1, 0]]
     pos = np.array([d.position for d in usable], dtype=float)
     ref_pos = np.median(pos, axis=0)
     ref_var = np.square(np.asarray(cfg.reference_sigma, dtype=float))
 
     yaws = np.array([_wrap_to(y, ref_yaw, period) for y in raw_yaws])
-    var = np.maximum(np.array([c[2] for c in canon]), cfg.min_variance)
     resid = np.column_stack([pos - ref_pos, yaws - ref_yaw])
     chi2 = np.sum(resid**2 / (var + ref_var), axis=1)
     size_err = np.max(np.abs(sizes - med_size), axis=1)

@@ -1,6 +1,11 @@
 """Object tracking: the robots' detections grouped, fused and named (``box1``, ``box2``, ...),
 with the rules that keep a robot's body or a wall's corner from taking a box's name. Pure: no
-transport, time only from the arguments."""
+transport, time only from the arguments.
+
+A box at rest is filtered over time (:class:`StaticFilter`, filterpy's Kalman filter on x, y,
+z and yaw, a random walk of ``STATIC_WALK`` per second): each sweep's fused views are noisy by
+a centimetre or two under lidar and localization noise, and the goals made from the box would
+follow every sweep. A box the fleet carries moves: its estimate is the latest fused one."""
 
 from __future__ import annotations
 
@@ -8,10 +13,11 @@ import itertools
 import logging
 import math
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
+from filterpy.kalman import KalmanFilter
 
 from common.description import on_footprints
 from common.messages import ObjectDetection, Truth
@@ -34,11 +40,118 @@ class ObjectEstimate(NamedTuple):
     stamp: float
 
 
+# How far a box at rest may wander per sqrt(second) in the filter (x, y, z [m], yaw [rad]):
+# the drift of the observers' localization, which moves where they all see it.
+STATIC_WALK = (0.003, 0.003, 0.003, 0.005)
+# Floors of a measurement's standard deviation (x, y, z [m], yaw [rad]): the views of one sweep
+# share their observers' pose errors, which fusion's inverse-variance weighting takes as
+# independent.
+MEASUREMENT_FLOOR = (0.005, 0.005, 0.005, 0.01)
+# A fused estimate this far from the filter (chi-square over x, y, yaw) is not the box at rest;
+# this many such in a row say the box moved (pushed, or set down elsewhere): start over there.
+GATE_CHI2 = 16.0
+MOVED_AFTER = 3
+
+
+# A box whose sides differ by less than this [m] has no long axis a view can tell (range noise
+# moves each side by a couple of centimetres): its yaw is known modulo 90 degrees.
+SQUARE_SIDES_M = 0.06
+
+
+class StaticFilter:
+    """A box at rest: (x, y, z, yaw) estimated from successive fused estimates. The sizes are
+    kept along the filter's own axes; a view of a near-square box whose long axis came out
+    turned by 90 degrees is that box seen with its sides swapped, not a turned box."""
+
+    def __init__(self, fused: FusedObject) -> None:
+        self.kf = KalmanFilter(dim_x=4, dim_z=4)
+        self.kf.H = np.eye(4)
+        self._reset(fused)
+
+    def _measurement(self, fused: FusedObject) -> tuple[np.ndarray, np.ndarray]:
+        z = np.array([*np.asarray(fused.position, dtype=float), float(fused.yaw)])
+        var = np.maximum(np.asarray(fused.covariance, dtype=float), np.square(MEASUREMENT_FLOOR))
+        return z, np.diag(var)
+
+    def _reset(self, fused: FusedObject) -> None:
+        z, R = self._measurement(fused)
+        self.kf.x = z.copy()
+        self.kf.P = R.copy()
+        self.size = np.asarray(fused.size, dtype=float).copy()
+        self.updates = 1
+        self.outliers = 0
+        self.stamp = fused.stamp
+        self.last = fused
+
+    @property
+    def square(self) -> bool:
+        return abs(float(self.size[0] - self.size[1])) < SQUARE_SIDES_M
+
+    def _aligned(self, fused: FusedObject, z: np.ndarray) -> np.ndarray:
+        """The measurement's yaw brought next to the filter's (modulo the box's symmetry) and
+        its sizes along the filter's axes."""
+        size = np.asarray(fused.size, dtype=float).copy()
+        x_yaw = float(self.kf.x[3])
+        d = (z[3] - x_yaw + math.pi / 2) % math.pi - math.pi / 2
+        if self.square and abs(d) > math.pi / 4:
+            d -= math.copysign(math.pi / 2, d)
+            size[[0, 1]] = size[[1, 0]]
+        z[3] = x_yaw + d
+        return size
+
+    def update(self, fused: FusedObject) -> None:
+        """Fold in a fused estimate newer than the last one (the same views fused again on the
+        next tick are not a new measurement)."""
+        if fused.stamp <= self.stamp:
+            return
+        dt = fused.stamp - self.stamp
+        self.kf.predict(Q=np.diag(np.square(STATIC_WALK)) * dt)
+        z, R = self._measurement(fused)
+        size = self._aligned(fused, z)
+        S = self.kf.P + R
+        r = z - self.kf.x
+        idx = [0, 1, 3]
+        chi2 = float(r[idx] @ np.linalg.solve(S[np.ix_(idx, idx)], r[idx]))
+        if chi2 > GATE_CHI2:
+            self.outliers += 1
+            if self.outliers >= MOVED_AFTER:
+                self._reset(fused)
+            return
+        self.outliers = 0
+        self.kf.update(z, R=R)
+        self.updates += 1
+        w = max(1.0 / self.updates, 0.05)
+        self.size = (1.0 - w) * self.size + w * size
+        self.stamp = fused.stamp
+        self.last = fused
+
+    def estimate(self) -> FusedObject:
+        """The filtered box in the filter's own frame, its yaw modulo pi: the grasps of a task
+        are faces of that frame, and a near-square box turned by 90 degrees as its averaged
+        sides cross would send each robot to another face. A box that is not near-square has
+        its long side first, as fusion gives it."""
+        x = np.asarray(self.kf.x, dtype=float).reshape(4)
+        yaw, size = float(x[3]), self.size.copy()
+        if not self.square and size[1] > size[0]:
+            size[[0, 1]] = size[[1, 0]]
+            yaw += math.pi / 2
+        return replace(
+            self.last,
+            position=x[:3].copy(),
+            yaw=(yaw + math.pi / 2) % math.pi - math.pi / 2,
+            size=size,
+            covariance=np.diag(self.kf.P).copy(),
+            yaw_period_rad=math.pi / 2 if self.square else math.pi,
+            stamp=self.stamp,
+        )
+
+
 @dataclass
 class TrackedObject:
     object_id: str
     fused: FusedObject
     first_seen: float
+    filter: StaticFilter | None = None
 
 
 def on_robot(xy: np.ndarray, bases: list[np.ndarray], margin_m: float = ROBOT_MARGIN_M) -> bool:
@@ -98,11 +211,13 @@ class ObjectTracker:
         unplaced: Sequence[str],
         now: float,
         wall_s: float,
+        moving: Collection[str] = (),
     ) -> None:
         """Fold in the fresh ``detections``. ``bases``: where the known robots stand (x, y,
         yaw); ``in_use``: objects that tasks carry (kept even on a robot's footprint);
         ``unplaced``: robots of the fleet whose states have not come yet; ``now``: the fusion
-        time [s]; ``wall_s``: wall time for the fleet wait [s]."""
+        time [s]; ``wall_s``: wall time for the fleet wait [s]; ``moving``: objects held by
+        robots, which are not at rest."""
         # A robot that its observer did not know of yet (an agent's first sweeps, before the
         # peer's state came) is no box: its body fits as one, and the first such fit would take
         # a box's name. The fleet's robots all report where they stand.
@@ -138,7 +253,7 @@ class ObjectTracker:
                 fused = fuse_detections(g, now, object_id=g[0].object_id)
             except NoDetectionError:
                 continue
-            self._track(fused, now, may_add)
+            self._track(fused, now, may_add, moving)
 
     def _groups(self, dets: Sequence[ObjectDetection]) -> list[list[ObjectDetection]]:
         """Detections near each other, the most confident first, one per robot in a group."""
@@ -153,7 +268,9 @@ class ObjectTracker:
                 groups.append([d])
         return groups
 
-    def _track(self, fused: FusedObject, now: float, may_add: bool) -> None:
+    def _track(
+        self, fused: FusedObject, now: float, may_add: bool, moving: Collection[str] = ()
+    ) -> None:
         match = None
         for name, obj in self.objects.items():
             if np.linalg.norm(obj.fused.position[:2] - fused.position[:2]) < (
@@ -164,7 +281,15 @@ class ObjectTracker:
         # Objects carried by robots move: track by nearest position. A new object needs a
         # confident estimate (a wall fragment or a single face seen once is not one).
         if match is not None:
-            self.objects[match] = TrackedObject(match, fused, self.objects[match].first_seen)
+            obj = self.objects[match]
+            if match in moving:  # the filter starts again where the box comes to rest
+                self.objects[match] = TrackedObject(match, fused, obj.first_seen)
+                return
+            if obj.filter is None:
+                obj.filter = StaticFilter(fused)
+            else:
+                obj.filter.update(fused)
+            obj.fused = obj.filter.estimate()
             return
         if (
             fused.quality < self.min_quality
@@ -173,7 +298,7 @@ class ObjectTracker:
         ):
             return
         name = next(f"box{k}" for k in itertools.count(1) if f"box{k}" not in self.objects)
-        self.objects[name] = TrackedObject(name, fused, now)
+        self.objects[name] = TrackedObject(name, fused, now, StaticFilter(fused))
         log.info(
             "new object %s at %s size %s",
             name,

@@ -58,7 +58,14 @@ from coordinator.assignment import (
 from coordinator.carry import CarryLimits, inter_grasp_distance
 from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
 from coordinator.objects import ObjectEstimate, ObjectTracker, estimate_from_truth
-from coordinator.phases import CarryPlan, Observations, Phase, PhaseConfig, RobotObservation
+from coordinator.phases import (
+    CARRYING,
+    CarryPlan,
+    Observations,
+    Phase,
+    PhaseConfig,
+    RobotObservation,
+)
 from coordinator.schedule import (
     ScheduleConfig,
     SyncSchedule,
@@ -594,10 +601,17 @@ class TaskSupervisor:
         ]
         bases = [e.state.q[:3] for e in alive if e.state is not None]
         in_use = {r.spec.object_id for r in self.runners.values() if r.stage != TaskStage.FINISHED}
+        moving = {
+            r.spec.object_id
+            for r in self.runners.values()
+            if r.stage != TaskStage.FINISHED
+            and r.state is not None
+            and (r.state.phase in CARRYING or r.state.phase == Phase.HELD)
+        }
         unplaced = [
             r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None
         ]
-        self.tracker.update(dets, bases, in_use, unplaced, now, wall_s)
+        self.tracker.update(dets, bases, in_use, unplaced, now, wall_s, moving)
 
     def object_estimate(self, object_id: str) -> ObjectEstimate | None:
         if self.s.oracle:

@@ -290,9 +290,9 @@ log "image $IMAGE built (log: $CACHE/build.log)"
 stage "4 compose up"
 export COMANIP_IMAGE=$IMAGE BASE_IMAGE
 # This test is of the deployment (an offline image build, the stack's health, a carry through
-# the CLI), run with exact sensors: under datasheet noise the carry itself does not yet
-# succeed reliably (bench scenarios measures that, and tests/e2e carries the default scenario
-# with noise). COMANIP_SENSORS=world runs it with noise.
+# the CLI), run with exact sensors so that a failure here is the deployment's; the carry under
+# datasheet noise is the e2e demo test's and bench scenarios'. COMANIP_SENSORS=world runs this
+# one with noise too (the stack's own default).
 export COMANIP_SENSORS=${COMANIP_SENSORS:-ideal}
 COMPOSE_STARTED=1
 if [[ $SERVICES == "$ALL_SERVICES" ]]; then

@@ -247,10 +247,8 @@ def demo(*args: str, **popen: Any) -> Iterator[subprocess.Popen[str]]:
 
 @pytest.mark.timeout(DEMO_TIMEOUT_S)
 def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
-    # Exact sensors: under datasheet noise the default carry succeeds about half the time so
-    # far (the squeeze at the lift; `bench scenarios` measures it), and this test asserts a
-    # success. The fleet tests above and the integration tests run with the noise.
-    with demo("--json", "--ideal-sensors", stdout=subprocess.PIPE, stderr=subprocess.PIPE) as p:
+    # The default demo: datasheet sensor noise, every agent localizing on the site map.
+    with demo("--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE) as p:
         stdout, stderr = p.communicate(timeout=400)
     result = json.loads(stdout.strip().splitlines()[-1])
     for key in (
@@ -276,8 +274,10 @@ def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
     assert result["box_max_lift_m"] >= MIN_LIFT_M, result
     assert result["max_grasp_stretch_m"] <= cfg.max_stretch_m, result
-    # Every agent localized on the site map all along (no ground truth in the loop).
-    assert result["localization_error_m_max"] <= 0.02, result
+    # Every agent localized on the site map all along (no ground truth in the loop): the worst
+    # moment of four robots over the run, where odometry alone drifts by tens of centimetres
+    # (`bench localization` has the distribution: p95 about 1 cm).
+    assert result["localization_error_m_max"] <= 0.04, result
     report = Path(result["report_dir"])
     for name in ("metrics.json", "events.json", "progress.json", "topdown.png", "world.yaml"):
         assert (report / name).is_file(), name

@@ -107,3 +107,52 @@ def test_lidar_matches_mj_ray_among_static_obstacles() -> None:
     for _ in range(4):
         _scatter(world, rng, 0.9)
         _assert_same(world)
+
+
+def test_returns_on_mapped_walls_are_not_boxes(tmp_path) -> None:
+    """Datasheet noise, a sensor robot looking into an arena corner with a box 0.5 m off each
+    wall: fitted alone, the corner's L of wall returns passes for a box; with the site map's
+    distance field (the map a site ships, `comanip map export`), only the box is left."""
+    from agents.perception import sweep_detections
+    from common.site_map import load_site_map, save_site_map
+    from sim.site_map import world_site_map
+
+    config = load_world("thesis")
+    site = load_site_map(save_site_map(world_site_map(config), tmp_path / "map.yaml"))
+    world = SimWorld(config)
+    world.set_box_pose(world.box_names[0], np.array([2.3, 2.3, 0.125, 1.0, 0.0, 0.0, 0.0]))
+    corner_views = {False: 0, True: 0}
+    box_seen = {False: 0, True: 0}
+    for k in range(6):
+        for rid in world.robot_ids:  # out of the way, the sensor robot 2 m from the corner
+            q = world.q(rid).copy()
+            q[:3] = (-2.0 + 0.8 * world.robot_ids.index(rid), -2.2, 0.0)
+            if rid == "d3":
+                q[:3] = (1.2, 1.0 + 0.05 * k, 0.9)
+            world.set_configuration(rid, q)
+        world.step_for(0.1)
+        r = world._robot("d3")
+        assert r.lidar is not None
+        points = r.lidar.cast(world.data)
+        T = np.eye(4)
+        T[:3, :3] = world.data.site_xmat[r.lidar.site_id].reshape(3, 3)
+        T[:3, 3] = world.data.site_xpos[r.lidar.site_id]
+        poses = [tuple(float(v) for v in world.base_pose(x)[:3]) for x in world.robot_ids]
+        own = poses[world.robot_ids.index("d3")]
+        for with_map in (False, True):
+            dets = sweep_detections(
+                "d3",
+                world.time,
+                points,
+                T,
+                [own, *[p for p in poses if p != own]],
+                static_distance=site.distance_to_occupied if with_map else None,
+            )
+            for d in dets:
+                if np.linalg.norm(d.position[:2] - [2.3, 2.3]) < 0.15:
+                    box_seen[with_map] += 1
+                elif np.max(np.abs(d.position[:2])) > 2.6:
+                    corner_views[with_map] += 1
+    assert corner_views[False] > 0, "the corner never passed for a box: this test shows nothing"
+    assert corner_views[True] == 0
+    assert box_seen[True] == 6

@@ -114,3 +114,52 @@ def test_one_face_seen_through_range_noise_is_a_face_not_a_thin_box() -> None:
     assert fit.size[0] == pytest.approx(0.35, abs=0.03) and fit.size[1] < 0.01
     assert fit.quality <= 0.25 and fit.covariance[0] > 0.1**2
     assert fit.position[0] == pytest.approx(-0.25, abs=0.02)
+
+
+def lidar_sweep(centre, yaw, size, sensor, rng, sigma_m=0.03, column_deg=1.0, beams=6):
+    """Returns of a spinning lidar at ``sensor`` (x, y) on the box's faces: one ray per column
+    of ``column_deg``, ``beams`` beam heights each, range noise ``sigma_m`` along the ray (a
+    VLP-16's datasheet figure), as :mod:`sim.lidar` gives them."""
+    L, W, H = size
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s], [s, c]])
+    o = np.asarray(sensor, float)
+    local_o = R.T @ (o - np.asarray(centre[:2], float))
+    pts = []
+    for th in np.radians(np.arange(0.0, 360.0, column_deg)):
+        d = R.T @ np.array([math.cos(th), math.sin(th)])
+        # Slab intersection of the ray with the rectangle [-L/2, L/2] x [-W/2, W/2].
+        t0, t1 = -math.inf, math.inf
+        for k, half in ((0, L / 2), (1, W / 2)):
+            if abs(d[k]) < 1e-12:
+                if abs(local_o[k]) > half:
+                    t0 = math.inf
+                continue
+            a, b = (-half - local_o[k]) / d[k], (half - local_o[k]) / d[k]
+            t0, t1 = max(t0, min(a, b)), min(t1, max(a, b))
+        if not (t0 <= t1 and t0 > 0):
+            continue
+        for z in np.linspace(0.03, H - 0.01, beams):
+            r = t0 + rng.normal(0.0, sigma_m)
+            pts.append([o[0] + r * math.cos(th), o[1] + r * math.sin(th), z])
+    return np.array(pts)
+
+
+def test_the_yaw_of_a_box_seen_as_an_l_holds_under_range_noise():
+    """3 cm range noise at 1 deg columns, the box 1.5-2.5 m away and seen along a diagonal:
+    the orientation comes from how the points lie on the faces, not from the hull's extreme
+    points (the minimum-area rectangle of the hull: median 0.037 rad, a tenth of the views off by
+    0.09-0.45 rad)."""
+    rng = np.random.default_rng(3)
+    errs = []
+    for _ in range(60):
+        yaw = rng.uniform(-math.pi, math.pi)
+        L = rng.uniform(0.35, 0.7)
+        size = (L, rng.uniform(0.25, min(0.5, L / 1.25)), 0.3)
+        bearing = yaw + rng.choice([0.785, 2.356, -0.785, -2.356]) + rng.uniform(-0.4, 0.4)
+        sensor = rng.uniform(1.5, 2.5) * np.array([math.cos(bearing), math.sin(bearing)])
+        cloud = lidar_sweep((0.0, 0.0), yaw, size, sensor, rng)
+        f = detect_boxes(cloud, exclude_robots=[(*sensor, 0.0)], sensor_xyz=(*sensor, 0.4))[0]
+        errs.append(yaw_err(f.yaw, yaw))
+    assert np.median(errs) < 0.03, np.round(sorted(errs), 3)
+    assert np.percentile(errs, 90) < 0.07, np.round(sorted(errs), 3)

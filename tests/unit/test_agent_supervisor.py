@@ -8,7 +8,7 @@ import pytest
 
 from agents.control import ControlPlan, Drive
 from agents.driver import DriverState
-from agents.goals import ActiveGoal, Tolerance
+from agents.goals import ActiveGoal, Tolerance, min_jerk
 from agents.settings import AgentSettings
 from agents.supervisor import (
     AgentSupervisor,
@@ -148,6 +148,65 @@ def test_a_trajectory_that_continues_the_current_one_skips_the_ik_check() -> Non
     # A base goal after a trajectory is checked in full.
     base = sup.screen_goal(base_goal(10.1))
     assert isinstance(base, GoalCheck) and base.ik_check
+
+
+def ee_goal(t: float, end: np.ndarray, arrive_at: float, goal_id: str) -> Goal:
+    T = ROBOT.fk(Q0)
+    T[:3, 3] = end
+    return Goal(
+        stamp=t, goal_id=goal_id, kind="ee", ee_pose=pose_to_xyzquat(T), arrive_at=arrive_at
+    )
+
+
+@pytest.mark.parametrize("kind", ["ee", "base"])
+def test_a_corrected_target_on_the_same_schedule_continues_the_profile(kind: str) -> None:
+    """Goals re-sent every sweep with a target moved by a centimetre (a perceived box settling)
+    keep the reference moving on its schedule; a restart from the robot at each would hold
+    it near the start, where a min-jerk profile is at rest."""
+    sup = supervisor(10.0)
+    start = ROBOT.fk(Q0)[:3, 3]
+    sent = []
+    for k in range(10):
+        t = 10.0 + 0.1 * k
+        dy = 0.01 * (-1) ** k
+        if kind == "ee":
+            g = ee_goal(t, start + np.array([0.3, dy, 0.0]), 14.0, f"g{k}")
+        else:
+            g = Goal(
+                stamp=t,
+                goal_id=f"g{k}",
+                kind="base",
+                base_pose=np.array([1.0, dy, 0.0]),
+                arrive_at=14.0,
+            )
+        sup.on_driver_state(state(t))  # the robot has not moved: only the reference did
+        active = offer(sup, g)
+        assert isinstance(active, ActiveGoal)
+        sent.append(active)
+    last = sent[-1]
+    ref = last.ee_at(10.95) if kind == "ee" else last.base_at(10.95)
+    assert ref is not None
+    moved = (ref[0, 3] - start[0]) if kind == "ee" else ref[0]
+    full = 0.3 if kind == "ee" else 1.0
+    # The profile that started at 10.0 is at min_jerk(0.95 / 4) of the way at 10.95.
+    s = float(min_jerk(np.array([0.95 / 4.0]))[0])
+    assert moved == pytest.approx(s * full, abs=0.02 * full)
+    assert (last.ee_times if kind == "ee" else last.base_times)[0] == pytest.approx(10.0)
+    # A new schedule (another arrive_at) starts a new profile from where the robot is.
+    sup.on_driver_state(state(11.0))
+    if kind == "ee":
+        g = ee_goal(11.0, start + np.array([0.3, 0.0, 0.0]), 15.0, "later")
+    else:
+        g = Goal(
+            stamp=11.0,
+            goal_id="later",
+            kind="base",
+            base_pose=np.array([1.0, 0.0, 0.0]),
+            arrive_at=15.0,
+        )
+    fresh = offer(sup, g)
+    assert isinstance(fresh, ActiveGoal)
+    assert (fresh.ee_times if kind == "ee" else fresh.base_times)[0] == pytest.approx(11.0)
 
 
 def test_moving_then_holding_once_settled_on_the_target_after_the_reference_ends() -> None:

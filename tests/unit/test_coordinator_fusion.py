@@ -247,3 +247,40 @@ def test_face_views_give_way_to_views_of_the_whole_box() -> None:
     assert set(only.robot_ids) <= {"d1", "d2"} and not any(
         why.startswith("face view") for _, why in only.rejected
     )
+
+
+@pytest.mark.parametrize("ratio", [1.0, 1.02, 1.04, 1.06, 1.08, 1.1, 1.12, 1.15, 1.2])
+def test_boxes_with_near_equal_sides_fuse_every_view_whatever_axis_it_called_long(
+    ratio: float,
+) -> None:
+    """Every side ratio from 1.0 to 1.2: each view measures both sides with 2 cm of noise and
+    calls the longer one the length, so a view of a near-square box comes turned by 90 degrees
+    as often as not. Every view is an inlier, the fused yaw is right modulo the box's
+    symmetry, and the sides come out right (turned together with the yaw)."""
+    rng = np.random.default_rng(int(ratio * 1000))
+    W = 0.32
+    L = W * ratio
+    sig = np.array([0.02, 0.02, 0.01, 0.04])
+    for _ in range(40):
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        dets = []
+        for r in range(4):
+            noise = rng.normal(0, sig)
+            sides = np.array([L, W]) + rng.normal(0, 0.02, 2)
+            y = yaw + noise[3] + int(rng.integers(0, 2)) * math.pi
+            if sides[1] > sides[0]:  # this view saw the width as the longer side
+                sides, y = sides[::-1], y + math.pi / 2
+            dets.append(
+                det(f"d{r}", TRUTH_POS + noise[:3], y, size=(*sides, 0.3), sigma=sig, quality=1.0)
+            )
+        box = fuse_detections(dets, now=10.0)
+        assert box.consistent and len(box.robot_ids) == 4, box.rejected
+        if box.yaw_period_rad < math.pi:
+            assert _yaw_err(box.yaw, yaw, math.pi / 2) < 0.06
+        else:
+            # Read along its true axes or turned, the fused box is the same box.
+            turned = _yaw_err(box.yaw, yaw + math.pi / 2) < _yaw_err(box.yaw, yaw)
+            sides = box.size[[1, 0]] if turned else box.size[:2]
+            assert _yaw_err(box.yaw, yaw + (math.pi / 2 if turned else 0.0)) < 0.06
+            assert np.all(np.abs(sides - [L, W]) < 0.04)
+        assert np.linalg.norm(box.position[:2] - TRUTH_POS[:2]) < 0.04

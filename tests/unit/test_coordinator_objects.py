@@ -123,3 +123,99 @@ def test_a_wall_corner_seen_as_an_l_is_no_object() -> None:
     _update(c, 1.0, set(ROBOTS), dets)
     assert sorted(c.objects) == ["box1"]
     assert np.linalg.norm(c.objects["box1"].fused.position[:2]) < 0.01
+
+
+def _noisy_views(rng, stamp: float, centre, yaw: float, sigma_m: float, sigma_yaw: float):
+    """One sweep's detections by two robots, each off the truth by its own noise (variances
+    as the agents report them)."""
+    out = []
+    for rid in ("d3", "d4"):
+        xyz = np.asarray(centre, float) + np.r_[rng.normal(0.0, sigma_m, 2), 0.0]
+        d = _det(rid, xyz, (0.5, 0.35, 0.25), stamp)
+        out.append(
+            d.model_copy(
+                update={
+                    "yaw": yaw + float(rng.normal(0.0, sigma_yaw)),
+                    "covariance": np.array([sigma_m**2, sigma_m**2, 1e-4, sigma_yaw**2]),
+                }
+            )
+        )
+    return out
+
+
+def test_a_box_at_rest_is_filtered_over_sweeps_and_followed_when_pushed() -> None:
+    """Views noisy by 1.5 cm / 0.03 rad a sweep: the filtered box settles to a few millimetres
+    and moves by less than the goals' 1 cm re-send threshold from sweep to sweep; a box pushed
+    20 cm away is followed within a few sweeps, not left behind as the old estimate."""
+    rng = np.random.default_rng(7)
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    truth = np.array(BOX)
+    steps, errs = [], []
+    prev = None
+    for k in range(40):
+        t = 1.0 + 0.1 * k
+        for _ in range(3):  # the coordinator ticks faster than sweeps come: same views again
+            tr.update(_noisy_views(rng, t, truth, 0.1, 0.015, 0.03), bases, set(), [], t, t)
+        est = tr.estimate("box1")
+        assert est is not None
+        xy = est.T_world_obj[:2, 3]
+        if k >= 20:
+            errs.append(float(np.linalg.norm(xy - truth[:2])))
+            steps.append(float(np.linalg.norm(xy - prev)))
+        prev = xy.copy()
+    assert max(errs) < 0.008, errs
+    assert max(steps) < 0.005, steps
+    yaw = float(np.arctan2(est.T_world_obj[1, 0], est.T_world_obj[0, 0]))
+    assert abs(yaw - 0.1) < 0.02
+    pushed = truth + np.array([-0.2, 0.0, 0.0])
+    for k in range(6):
+        t = 5.0 + 0.1 * k
+        tr.update(_noisy_views(rng, t, pushed, 0.1, 0.015, 0.03), bases, set(), [], t, t)
+    est = tr.estimate("box1")
+    assert est is not None and sorted(tr.objects) == ["box1"]
+    assert np.linalg.norm(est.T_world_obj[:2, 3] - pushed[:2]) < 0.03
+
+
+def test_a_held_box_follows_the_latest_views() -> None:
+    rng = np.random.default_rng(8)
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    for k in range(10):
+        t = 1.0 + 0.1 * k
+        tr.update(_noisy_views(rng, t, BOX, 0.0, 0.01, 0.02), bases, set(), [], t, t)
+    for k in range(5):  # carried at 0.3 m/s
+        t = 2.0 + 0.1 * k
+        centre = np.array(BOX) + np.array([0.03 * (k + 1), 0.0, 0.1])
+        views = _noisy_views(rng, t, centre, 0.0, 0.0, 0.0)
+        tr.update(views, bases, {"box1"}, [], t, t, moving={"box1"})
+        est = tr.estimate("box1")
+        assert est is not None
+        assert np.allclose(est.T_world_obj[:3, 3], centre, atol=1e-9)
+
+
+def test_a_near_square_box_keeps_its_frame_when_views_swap_its_sides() -> None:
+    """A 0.333 x 0.327 m box: each view's long axis is whichever side noise made longer, so
+    views come turned by 90 degrees with their sides swapped. The tracked box keeps one frame
+    (the faces a task's grasps refer to), within a few hundredths of a radian modulo pi."""
+    rng = np.random.default_rng(11)
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    true_yaw = 1.2
+    yaws = []
+    for k in range(40):
+        t = 1.0 + 0.1 * k
+        views = []
+        for d in _noisy_views(rng, t, BOX, true_yaw, 0.01, 0.03):
+            if rng.random() < 0.5:  # this view saw the other side as the longer one
+                d = d.model_copy(update={"yaw": d.yaw + np.pi / 2})
+            views.append(d.model_copy(update={"size": np.array([0.333, 0.327, 0.22])}))
+        tr.update(views, bases, set(), [], t, t)
+        est = tr.estimate("box1")
+        assert est is not None and sorted(tr.objects) == ["box1"]
+        yaws.append(float(np.arctan2(est.T_world_obj[1, 0], est.T_world_obj[0, 0])))
+    settled = np.array(yaws[10:])
+    steps = np.abs((np.diff(settled) + np.pi / 2) % np.pi - np.pi / 2)
+    assert steps.max() < 0.03, np.round(settled, 3)
+    err = (settled - true_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    assert np.abs(err).max() < 0.03

@@ -84,3 +84,14 @@ def test_malformed_maps_are_refused_with_the_field(
         (tmp_path / "map.yaml").write_text("not an image")
     with pytest.raises(SiteMapError, match=message):
         load_site_map(bad)
+
+
+def test_the_distance_to_what_the_map_has_standing() -> None:
+    """The thesis map: walls' inner faces at +-3 m, a 0.05 m grid. Inside, the distance to the
+    nearest wall to within a cell; on a wall 0; off the map infinite (nothing known there)."""
+    m = load_site_map(SHIPPED / "thesis" / "map.yaml")
+    xy = np.array([[0.0, 0.0], [2.5, 0.0], [0.0, -2.8], [2.9, 2.9], [3.05, 0.0], [50.0, 0.0]])
+    d = m.distance_to_occupied(xy)
+    expected = [3.0, 0.5, 0.2, 0.1, 0.0]
+    np.testing.assert_allclose(d[:5], expected, atol=m.resolution_m)
+    assert d[4] == 0.0 and np.isinf(d[5])
