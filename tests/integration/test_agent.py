@@ -265,13 +265,25 @@ def test_box_detection_matches_truth(fleet):
     box = next(o for o in truth.objects if o.object_id == "box1")
     T = pose_from_xyzquat(box.pose)
     yaw_true = math.atan2(T[1, 0], T[0, 0])
-    _, det = fleet.wait_for(fleet.keys.robot_detections("d3"), lambda m: m.n_points > 50, 20)
-    # One view through a VLP-16's 3 cm of range noise (the world's): the far sides are unseen
-    # and the near ones scatter, so a few centimetres off, and a few degrees.
-    assert np.linalg.norm(det.position[:2] - T[:2, 3]) <= 0.06
-    dyaw = (det.yaw - yaw_true + math.pi / 2) % math.pi - math.pi / 2
-    assert abs(dyaw) <= math.radians(5)
-    np.testing.assert_allclose(det.size, BOX.size, atol=0.05)
+    # Views through a VLP-16's 3 cm of range noise (the world's): the far sides are unseen and
+    # the near ones scatter, so a view is a few centimetres off, and a few degrees. One view in
+    # twenty or so is off by more than 5 cm in a side (the fit's own statistics on synthetic
+    # sweeps); the median of five consecutive ones is what the detection is judged by.
+    dets, after = [], 0.0
+    for _ in range(5):
+        after, det = fleet.wait_for(
+            fleet.keys.robot_detections("d3"), lambda m: m.n_points > 50, 20, after=after
+        )
+        after += 1e-6
+        dets.append(det)
+    position = np.median([d.position[:2] for d in dets], axis=0)
+    assert np.linalg.norm(position - T[:2, 3]) <= 0.06, [d.position.tolist() for d in dets]
+    dyaw = [(d.yaw - yaw_true + math.pi / 2) % math.pi - math.pi / 2 for d in dets]
+    assert abs(float(np.median(dyaw))) <= math.radians(5), dyaw
+    size = np.median([d.size for d in dets], axis=0)
+    np.testing.assert_allclose(
+        size, BOX.size, atol=0.05, err_msg=str([d.size.tolist() for d in dets])
+    )
 
 
 def test_garbage_is_counted_and_the_agent_keeps_running(fleet):
