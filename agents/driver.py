@@ -43,6 +43,8 @@ class DriverState:
     # (3, 3) covariance of the base pose q[:3] (x, y, yaw) when it is an estimate; None for raw
     # odometry, whose error has no bound.
     pose_covariance: Array | None = None
+    # (6,) the arm's joint efforts [N m] when the driver reports them.
+    arm_effort: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -140,6 +142,7 @@ class SimDriver(Driver):
             base_twist=msg.base_twist,
             gripper_position_rad=msg.gripper_position_rad,
             gripper_effort=msg.gripper_effort,
+            arm_effort=msg.arm_effort if msg.arm_effort.size else None,
         )
         with self._cond:
             prev = self._state

@@ -38,6 +38,7 @@ from agents.reports import plan_message, robot_state
 from agents.safety import SafetyFilter
 from agents.settings import AgentSettings
 from agents.supervisor import AgentSupervisor, GoalCheck, GoalRejected, MpcGrid, MpcStep
+from agents.tool_load import ToolLoad
 from common.keys import Keys
 from common.messages import (
     BidRequest,
@@ -90,6 +91,8 @@ class Agent:
         self.robot = self._load_model()
         self._query_robot = self._load_model()
         self._perception_robot = self._load_model()
+        # The control loop's, for the tool's measured load at every driver state.
+        self.tool_load = ToolLoad(self._load_model()) if self.robot.has_arm else None
         self.variant = Variant.ARM if self.robot.has_arm else Variant.SENSORS
         self.rejects = RejectCounter(log)
         self.controller = Controller(self.robot, settings)
@@ -225,6 +228,8 @@ class Agent:
             if st is None or st.stamp == last_stamp:
                 continue
             last_stamp = st.stamp
+            if self.tool_load is not None and st.arm_effort is not None:
+                self.tool_load.update(st.stamp, st.q, st.arm_effort)
             with self.lock:
                 self.sup.on_driver_state(st)
                 if isinstance(self.driver, EstimatingDriver):
@@ -460,7 +465,17 @@ class Agent:
         with self.lock:
             status = self.sup.status()
         force, rejected = self.controller.press_force_n, self.rejects.total
-        msg = robot_state(self.s.robot_id, self.variant, status, st, force, rejected, mode)
+        load = self.tool_load.wrench if self.tool_load is not None else None
+        msg = robot_state(
+            self.s.robot_id,
+            self.variant,
+            status,
+            st,
+            force,
+            rejected,
+            mode,
+            ee_load_n=None if load is None else load[:3],
+        )
         self.pub_state.put(encode(msg))
 
     def _publish_plan(

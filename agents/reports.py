@@ -28,8 +28,10 @@ def robot_state(
     ee_force_n: float,
     rejected: int,
     mode: RobotMode | None = None,
+    ee_load_n: np.ndarray | None = None,
 ) -> RobotState:
-    """The RobotState at driver state ``st``; ``mode`` overrides the supervisor's."""
+    """The RobotState at driver state ``st``; ``mode`` overrides the supervisor's;
+    ``ee_load_n``: the measured tool force (:mod:`agents.tool_load`)."""
     return RobotState(
         robot_id=robot_id,
         variant=variant,
@@ -48,6 +50,7 @@ def robot_state(
         pose_covariance=st.pose_covariance.ravel()
         if st.pose_covariance is not None
         else np.zeros(0),
+        ee_load_n=np.zeros(0) if ee_load_n is None else ee_load_n,
         stamp=st.stamp,
     )
 

@@ -81,6 +81,7 @@ class Recorder:
     box: list[tuple[float, list[float]]] = field(default_factory=list)
     # Each robot's true base pose (the simulator's ground truth, x y yaw), per truth message.
     robot_truth: dict[str, list[tuple[float, list[float]]]] = field(default_factory=dict)
+    measured_load_n: dict[str, list[float]] = field(default_factory=dict)
     # The squeeze as the physics has it (each robot's normal force on the box [N]) beside the
     # force each agent reports pressing with, per truth message.
     box_forces: list[tuple[float, dict[str, float]]] = field(default_factory=list)
@@ -136,6 +137,8 @@ class DemoObserver:
                 f" ({msg.fault_reason})" if msg.fault_reason else ""
             )
             self.rec.reported_force_n[msg.robot_id] = msg.ee_force_n
+            if msg.ee_load_n.size == 3:
+                self.rec.measured_load_n[msg.robot_id] = msg.ee_load_n.tolist()
             last = self.rec.last_state_t.get(msg.robot_id, -1.0)
             if msg.stamp - last >= 0.05 or msg.stamp < last:
                 self.rec.last_state_t[msg.robot_id] = msg.stamp
@@ -164,6 +167,11 @@ class DemoObserver:
                             if f > 0.0
                         }
                     )
+                    # What each arm's joints measure: the horizontal push (the squeeze on a
+                    # face) and the weight it holds up.
+                    for r, (fx, fy, fz) in self.rec.measured_load_n.items():
+                        forces[f"measured_{r}"] = math.hypot(fx, fy)
+                        forces[f"lifting_{r}"] = fz
                     self.rec.box_forces.append((msg.stamp, forces))
 
     def _on_event(self, sample: Any) -> None:

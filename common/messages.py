@@ -45,7 +45,7 @@ from pydantic import (
 
 from common.errors import ComanipError
 
-SCHEMA_VERSION = 3  # 2: Clock.dropped_s; 3: RobotState.pose_covariance
+SCHEMA_VERSION = 4  # 2: Clock.dropped_s; 3: RobotState.pose_covariance; 4: RobotState.ee_load_n
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_ARRAY_ELEMENTS = 200_000
 
@@ -344,12 +344,18 @@ class RobotState(Message):
     # (9,) row-major covariance of q[:3] (x, y, yaw) when it is a localized estimate; (0,) when
     # it is raw odometry.
     pose_covariance: Vec = Field(default_factory=lambda: np.zeros(0))
+    # (3,) the force the tool exerts on what it touches [N], world axes, measured from the arm's
+    # joint efforts (agents.tool_load); (0,) without an arm or efforts. Its -z is the weight of
+    # what it holds up, its component along the tool's z axis the squeeze.
+    ee_load_n: Vec = Field(default_factory=lambda: np.zeros(0))
 
     def model_post_init(self, _ctx: Any) -> None:
         if self.pose_covariance.shape not in ((0,), (9,)):
             raise ValueError(
                 f"pose_covariance has shape {self.pose_covariance.shape}; expected (9,) or (0,)"
             )
+        if self.ee_load_n.shape not in ((0,), (3,)):
+            raise ValueError(f"ee_load_n has shape {self.ee_load_n.shape}; expected (3,) or (0,)")
 
 
 class Plan(Message):
@@ -916,6 +922,7 @@ _FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset
             "mpc_rate_hz": ("mpc_rate_hz", _FINITE),
             "rejected": ("rejected", _int(0)),
             "pose_covariance": ("pose_covariance", _VEC),
+            "ee_load_n": ("ee_load_n", _VEC),
         },
         frozenset({"robot_id", "variant", "mode", "q", "dq", "base_twist"}),
     ),

@@ -259,3 +259,24 @@ def test_fast_path_knows_every_field_of_its_types() -> None:
         wire = {info.alias or name: name for name, info in cls.model_fields.items()}
         assert {k: v[0] for k, v in fields.items()} == wire, f"{cls.__name__}: add new fields"
         assert required == {k for k, info in cls.model_fields.items() if info.is_required()}
+
+
+def test_a_robot_state_load_of_the_wrong_shape_is_refused() -> None:
+    body = dict(
+        robot_id="d1",
+        variant="arm",
+        mode="idle",
+        q=np.zeros(9),
+        dq=np.zeros(9),
+        base_twist=np.zeros(3),
+    )
+    assert RobotState(**body, ee_load_n=np.array([0.0, 1.0, -5.0])).ee_load_n.shape == (3,)
+    assert RobotState(**body).ee_load_n.shape == (0,)
+    with pytest.raises(ValueError, match=r"ee_load_n has shape \(2,\)"):
+        RobotState(**body, ee_load_n=np.zeros(2))
+    # On the wire too: a four-vector (taken from a q of four) is refused by name.
+    four = msgpack.unpackb(encode(RobotState(**{**body, "q": np.zeros(4)})))["q"]
+    wire = msgpack.unpackb(encode(RobotState(**body)))
+    wire["ee_load_n"] = four
+    with pytest.raises(MessageError, match="ee_load_n"):
+        decode(RobotState, msgpack.packb(wire, use_bin_type=True))
