@@ -172,6 +172,11 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
     stretch = [
         float(r["max_grasp_stretch_m"]) for r in ok if r.get("max_grasp_stretch_m") is not None
     ]
+    seen_stretch = [
+        float(r["max_grasp_stretch_estimated_m"])
+        for r in ok
+        if r.get("max_grasp_stretch_estimated_m") is not None
+    ]
     errors = [float(r["box_final_error_m"]) for r in ok if r.get("box_final_error_m") is not None]
     return {
         "success_rate": round(len(ok) / len(results), 3) if results else 0.0,
@@ -182,6 +187,7 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
         "localization_error_m_max": round(max(loc), 4) if loc else None,
         "localization_error_m_median": round(float(np.median(loc)), 4) if loc else None,
         "max_grasp_stretch_m": round(max(stretch), 4) if stretch else None,
+        "max_grasp_stretch_estimated_m": round(max(seen_stretch), 4) if seen_stretch else None,
         "box_final_error_m_median": round(float(np.median(errors)), 4) if errors else None,
         "box_final_error_m_max": round(max(errors), 4) if errors else None,
         "failures": dict(reasons),

@@ -3,15 +3,22 @@ error, inter-grasp distance), next to the key frames the simulator rendered."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from agents.cli import DEFAULT_FLEET_FILE
+from agents.settings import load_fleet
+from common.robot import RobotModel, load_robot
 from common.se3 import quat_to_matrix, wrap_angle
 from coordinator.phases import PhaseConfig
+
+Array = NDArray[np.float64]
 
 FOOTPRINT_HALF_M = (0.345, 0.26)
 
@@ -122,11 +129,18 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
         out["box_final_yaw_error_rad"] = None
         out["box_max_lift_m"] = None
     carry = [p for p in rec.progress if "inter_grasp_m" in p]
+    out["max_grasp_stretch_m"] = None
+    out["max_grasp_stretch_estimated_m"] = None
     if carry:
         d = np.array([p["inter_grasp_m"] for p in carry])
-        out["max_grasp_stretch_m"] = round(float(np.max(np.abs(d - d[0]))), 4)
-    else:
-        out["max_grasp_stretch_m"] = None
+        out["max_grasp_stretch_estimated_m"] = round(float(np.max(np.abs(d - d[0]))), 4)
+        true = true_grasp_stretch(
+            rec.states, getattr(rec, "robot_truth", {}), carry[0]["t"], carry[-1]["t"]
+        )
+        # Without the simulator's truth (an older record) the coordinator's view is all there is.
+        out["max_grasp_stretch_m"] = (
+            round(true, 4) if true is not None else out["max_grasp_stretch_estimated_m"]
+        )
     mc = min_clearance(rec.states)
     out["min_clearance_m"] = round(mc, 4) if math.isfinite(mc) else None
     rates = [float(np.percentile(v[5:], 5)) for v in rec.mpc_rates.values() if len(v) > 10]
@@ -159,6 +173,58 @@ def localization_errors(
             worst = max(worst, math.hypot(q[0] - x, q[1] - y))
         out[rid] = worst
     return out
+
+
+def _fleet_models() -> dict[str, RobotModel]:
+    fleet = load_fleet(DEFAULT_FLEET_FILE)
+    return {
+        rid: load_robot(r.model, mount=r.mount)
+        for rid, r in fleet.robots.items()
+        if load_robot(r.model).has_arm
+    }
+
+
+def true_grasp_stretch(
+    states: dict[str, list[tuple[float, list[float], str]]],
+    truth: dict[str, list[tuple[float, list[float]]]],
+    t0: float,
+    t1: float,
+    models: dict[str, RobotModel] | None = None,
+) -> float | None:
+    """The largest change over [t0, t1] of the true distance between the carriers' tool frames
+    [m]: each arm robot's tool from the simulator's pose of its base and the arm joints it
+    reports (its filtered encoders). What the box feels; the coordinator's own measure
+    (``inter_grasp_m``) adds both robots' localization errors to it. None without two arm
+    robots that have truth over the window."""
+    models = _fleet_models() if models is None else models
+    tools: dict[str, tuple[Array, Array]] = {}
+    for rid, model in models.items():
+        tr, reps = truth.get(rid), [s for s in states.get(rid, []) if t0 <= s[0] <= t1]
+        if not tr or len(tr) < 2 or not reps or len(reps[0][1]) != model.nq:
+            continue
+        tt = np.array([t for t, _ in tr])
+        base = np.array([p[:3] for _, p in tr], dtype=float)
+        base[:, 2] = np.unwrap(base[:, 2])
+        ts = np.array([t for t, _, _ in reps])
+        pts = []
+        for t, q, _mode in reps:
+            qt = np.array(q, dtype=float)
+            qt[:3] = [np.interp(t, tt, base[:, i]) for i in range(3)]
+            pts.append(model.fk(qt)[:3, 3])
+        tools[rid] = (ts, np.array(pts))
+    if len(tools) < 2:
+        return None
+    ids = sorted(tools)
+    ref_t = tools[ids[0]][0]
+    worst = 0.0
+    for a, b in itertools.combinations(ids, 2):
+        ta, pa = tools[a]
+        tb, pb = tools[b]
+        at = np.array([np.interp(ref_t, ta, pa[:, i]) for i in range(3)]).T
+        bt = np.array([np.interp(ref_t, tb, pb[:, i]) for i in range(3)]).T
+        d = np.linalg.norm(at - bt, axis=1)
+        worst = max(worst, float(np.max(np.abs(d - d[0]))))
+    return worst
 
 
 # A carry lifts the box (the coordinator lifts it 0.10 m): a task that ends "done" with the box
@@ -203,6 +269,11 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
             {
                 "robots": {rid: _every(states, 0.1) for rid, states in rec.states.items()},
                 "box": _every([(t, pose, "") for t, pose in rec.box], 0.1),
+                # The simulator's true base poses (x, y, yaw) beside the estimates above.
+                "robots_truth": {
+                    rid: _every([(t, pose, "") for t, pose in tr], 0.1)
+                    for rid, tr in getattr(rec, "robot_truth", {}).items()
+                },
                 "box_forces": forces,
             }
         )

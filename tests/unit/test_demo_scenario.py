@@ -5,9 +5,10 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 
-from comanip.report import compute_metrics, footprint_distance, min_clearance
+from comanip.report import compute_metrics, footprint_distance, min_clearance, true_grasp_stretch
 from comanip.scenario import (
     BOX_HEIGHT_M,
     BOX_LENGTH_M,
@@ -18,6 +19,7 @@ from comanip.scenario import (
     world_for,
 )
 from common.errors import InvalidInputError
+from common.robot import home_configuration, load_robot
 
 
 @pytest.mark.parametrize("seed", range(40))
@@ -125,3 +127,33 @@ def test_a_done_task_with_the_box_off_its_goal_is_no_success(tmp_path):
     assert (
         "success" not in failed and "failure_reason" not in failed
     )  # the task's own reason stands
+
+
+def test_the_true_stretch_takes_the_simulators_bases_and_the_reported_arms():
+    robot = load_robot("dingo_gen3lite")
+    arm = list(home_configuration(robot)[3:])
+    times = [10.0 + 0.1 * k for k in range(11)]
+    # The two robots face each other 1.2 m apart and drive together along +y (a rigid grasp).
+    truth = {
+        "d1": [(t, [-0.6, 0.05 * k, 0.0]) for k, t in enumerate(times)],
+        "d2": [(t, [0.6, 0.05 * k, math.pi]) for k, t in enumerate(times)],
+    }
+    # Their estimates disagree by up to 3 cm along the grasp line: a stretch only on paper.
+    states = {
+        "d1": [(t, [-0.6 - 0.003 * k, 0.05 * k, 0.0, *arm], "moving") for k, t in enumerate(times)],
+        "d2": [(t, [0.6, 0.05 * k, math.pi, *arm], "moving") for k, t in enumerate(times)],
+    }
+    models = {"d1": robot, "d2": robot}
+    assert true_grasp_stretch(states, truth, 10.0, 11.0, models) == pytest.approx(0.0, abs=1e-9)
+    # A true base that backs off 2 cm pulls its tool 2 cm off the other's.
+    truth["d2"] = [(t, [0.6 + 0.002 * k, 0.05 * k, math.pi]) for k, t in enumerate(times)]
+
+    def tool(base):
+        return robot.fk(np.array([*base, *arm]))[:3, 3]
+
+    d0 = np.linalg.norm(tool([-0.6, 0.0, 0.0]) - tool([0.6, 0.0, math.pi]))
+    d1 = np.linalg.norm(tool([-0.6, 0.5, 0.0]) - tool([0.62, 0.5, math.pi]))
+    assert d1 - d0 > 0.01
+    assert true_grasp_stretch(states, truth, 10.0, 11.0, models) == pytest.approx(d1 - d0)
+    # Only one robot with truth: nothing to compare.
+    assert true_grasp_stretch(states, {"d1": truth["d1"]}, 10.0, 11.0, models) is None
