@@ -17,8 +17,8 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 | approach | ee -> staging (``staging_offset_m`` short of the pre-grasp), ``arrive_at`` = the schedule | every ee within the coarse tolerance of its staging pose |
 | pre_grasp | ee -> pre-grasp, fine, every robot on one timed profile (``staging_motion_s``) | every ee within the fine tolerance (all aligned together) |
 | grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: then the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
-| lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
-| carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
+| lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact); where the arms measure their loads, the pads hold its weight up without sliding (:mod:`coordinator.grip`) |
+| carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw); a slip (the grip's friction in use past its limit, or the weight gone) fails it |
 | place | trajectory | ``tau`` at the end and the box height at the place height |
 | release | two-finger: gripper opens; flat: ee backs off ``release_backoff_m`` | gripper open / ee backed off |
 | retreat | ee -> pre-grasp of the placed box | every ee within the coarse tolerance |
@@ -55,6 +55,7 @@ from coordinator.carry import (
     plan_carry,
 )
 from coordinator.grasps import GraspPose, Strategy
+from coordinator.grip import GripReading, GripSettings, grip_reading, squeeze_for
 
 Array = NDArray[np.float64]
 
@@ -218,6 +219,8 @@ class PhaseConfig:
     window_dt_s: float = 0.1
     carry_limits: CarryLimits = field(default_factory=CarryLimits)
     time_scaling: TimeScaling = field(default_factory=TimeScaling)
+    #: A flat grasp's grip by the arms' measured loads (coordinator.grip).
+    grip: GripSettings = field(default_factory=GripSettings)
 
     def timeout_s(self, phase: Phase) -> float:
         return float(self.timeouts_s.get(phase, math.inf))
@@ -279,6 +282,9 @@ class RobotObservation:
     # 1 sigma of the ee's site position from the robot's localization (its pose covariance
     # carried out to the tool); 0 for an exact pose.
     position_sigma_m: float = 0.0
+    # (3,) the force its tool exerts [N], world axes, measured from its joints (RobotState's
+    # ee_load_n); None when it does not measure it.
+    ee_load_n: Array | None = None
 
 
 def stretch_limit_m(cfg: PhaseConfig, robots: list[RobotObservation]) -> float:
@@ -335,6 +341,10 @@ class PhaseState:
     #: ``PhaseConfig.touchdown_m``), or None; and their heights then.
     touchdown_since: float | None = None
     touchdown_z: Mapping[str, float] | None = None
+    #: The weight the carriers held up as the lift ended [N] (0: not measured), and since when
+    #: the grip has looked like a slip (None: it does not).
+    held_weight_n: float = 0.0
+    slip_since: float | None = None
 
 
 @dataclass(frozen=True)
@@ -461,6 +471,36 @@ def _object_estimate(
     if not observed:
         return reference, "plan"
     return _from_contact(plan, obs), "contact"
+
+
+def _grip(plan: CarryPlan, obs: Observations, cfg: PhaseConfig) -> GripReading | None:
+    """A flat grasp's grip from the carriers' measured loads (None: two-finger, or a carrier
+    that does not measure its load)."""
+    if plan.strategy != "flat" or not all(r in obs.robots for r in plan.robots):
+        return None
+    return grip_reading(
+        {r: obs.robots[r].ee_load_n for r in plan.robots},
+        {r: np.asarray(obs.robots[r].ee_pose, dtype=float) for r in plan.robots},
+        cfg.grip,
+    )
+
+
+def _slip(grip: GripReading, state: PhaseState, cfg: PhaseConfig) -> str | None:
+    """Why the held box is slipping, or None: the pads hold it by sliding friction, or the
+    weight they held at the lift has gone (the box rests on something: it slid down)."""
+    squeeze = ", ".join(f"{r} {f:.1f} N" for r, f in grip.squeeze_n.items())
+    if grip.friction_use > cfg.grip.slip_use:
+        return (
+            f"grasp slipping: the pads hold up {grip.weight_n:.1f} N with squeezes of {squeeze}, "
+            f"{grip.friction_use:.2f} of friction {cfg.grip.pad_friction} (sliding beyond "
+            f"{cfg.grip.slip_use})"
+        )
+    if state.held_weight_n > 0.0 and grip.weight_n < cfg.grip.weight_lost * state.held_weight_n:
+        return (
+            f"grasp slipped: the pads hold up {grip.weight_n:.1f} N of the {state.held_weight_n:.1f} N "
+            "they lifted: the box rests on something"
+        )
+    return None
 
 
 def _from_contact(plan: CarryPlan, obs: Observations) -> Array:
@@ -668,6 +708,22 @@ def _carry_criterion(
         )
     dz = float(T[2, 3] - target[2, 3])
     ok = abs(dz) <= cfg.height_tolerance_m
+    grip = _grip(plan, obs, cfg) if state.phase == Phase.LIFT else None
+    if ok and grip is not None:
+        # The pads at the lift height say where the pads are; the weight they hold up says
+        # whether the box came with them.
+        if grip.weight_n < cfg.grip.held_min_n:
+            return Criterion(
+                False,
+                f"box not held up: the pads at the lift height hold up {grip.weight_n:.1f} N "
+                f"(a box off the floor weighs at least {cfg.grip.held_min_n:.0f} N)",
+            )
+        if grip.friction_use > cfg.grip.slip_use:
+            return Criterion(
+                False,
+                f"box sliding in the pads: {grip.weight_n:.1f} N held up with "
+                f"{grip.friction_use:.2f} of friction {cfg.grip.pad_friction}",
+            )
     what = "lift" if state.phase == Phase.LIFT else "place"
     return Criterion(
         ok,
@@ -903,6 +959,9 @@ def _enter(
             new = replace(new, T_world_obj=_from_contact(plan, obs))
         else:
             new = replace(new, T_world_obj=planar_pose(float(x), float(y), float(yaw), float(z)))
+    if phase == Phase.CARRY and state.phase == Phase.LIFT and obs is not None:
+        grip = _grip(plan, obs, cfg)
+        new = replace(new, held_weight_n=grip.weight_n if grip is not None else 0.0)
     if phase == Phase.HELD:
         new = replace(new, held_from=state.phase)
     tr = Transition(plan.task_id, state.phase, phase, now, reason)
@@ -1071,6 +1130,26 @@ def step(
                 obs,
                 cfg,
             )
+        grip = _grip(plan, obs, cfg)
+        if grip is not None:
+            metrics["held_weight_n"] = grip.weight_n
+            metrics["friction_use"] = min(grip.friction_use, 10.0)
+            if state.phase in (Phase.LIFT, Phase.CARRY):
+                # The squeeze follows the weight: never less than the friction margin needs.
+                need = min(
+                    squeeze_for(grip.weight_n, len(plan.robots), cfg.grip), cfg.grip.max_squeeze_n
+                )
+                if need > _squeeze_force(plan, cfg, state) + 0.5:
+                    state = replace(state, squeeze_n=need)
+            if state.phase == Phase.CARRY:
+                slip = _slip(grip, state, cfg)
+                if slip is None:
+                    state = replace(state, slip_since=None)
+                else:
+                    slip_from = now if state.slip_since is None else state.slip_since
+                    if now - slip_from >= cfg.grip.slip_s:
+                        return _enter(plan, state, Phase.FAILED, now, slip, obs, cfg)
+                    state = replace(state, slip_since=slip_from)
         if plan.strategy == "two-finger":
             weak = [
                 r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2

@@ -723,6 +723,7 @@ class TaskSupervisor:
                 ee_force_n=st.ee_force_n,
                 reached_tau=None,
                 position_sigma_m=ee_position_sigma_m(st, model),
+                ee_load_n=st.ee_load_n if st.ee_load_n.size == 3 else None,
             )
         est = self.object_estimate(runner.spec.object_id)
         phase = runner.state.phase if runner.state is not None else None
