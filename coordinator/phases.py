@@ -221,6 +221,13 @@ class PhaseConfig:
     time_scaling: TimeScaling = field(default_factory=TimeScaling)
     #: A flat grasp's grip by the arms' measured loads (coordinator.grip).
     grip: GripSettings = field(default_factory=GripSettings)
+    #: A box that slips is set down and grasped again at most this many times; each regrasp
+    #: asks ``regrasp_squeeze_step`` more of the squeeze (a share of ``squeeze_force_n``).
+    max_regrasps: int = 2
+    regrasp_squeeze_step: float = 0.25
+    #: At the end of the lift, a grip that does not hold the box up (coordinator.grip) for
+    #: this long [s] is a slip too.
+    lift_grip_s: float = 2.0
 
     def timeout_s(self, phase: Phase) -> float:
         return float(self.timeouts_s.get(phase, math.inf))
@@ -345,6 +352,10 @@ class PhaseState:
     #: the grip has looked like a slip (None: it does not).
     held_weight_n: float = 0.0
     slip_since: float | None = None
+    #: How many times the box has been set down to be grasped again, and whether the place,
+    #: release and retreat under way are such a set-down (then the grasp follows, not done).
+    regrasps: int = 0
+    regrasp: bool = False
 
 
 @dataclass(frozen=True)
@@ -501,6 +512,62 @@ def _slip(grip: GripReading, state: PhaseState, cfg: PhaseConfig) -> str | None:
             "they lifted: the box rests on something"
         )
     return None
+
+
+def _weak_lift(grip: GripReading, cfg: PhaseConfig) -> str | None:
+    """Why the pads at the lift height do not hold the box up, or None."""
+    if grip.weight_n < cfg.grip.held_min_n:
+        return (
+            f"box not held up: the pads at the lift height hold up {grip.weight_n:.1f} N "
+            f"(a box off the floor weighs at least {cfg.grip.held_min_n:.0f} N)"
+        )
+    if grip.friction_use > cfg.grip.slip_use:
+        return (
+            f"box sliding in the pads: {grip.weight_n:.1f} N held up with "
+            f"{grip.friction_use:.2f} of friction {cfg.grip.pad_friction}"
+        )
+    return None
+
+
+def _regrasp(
+    plan: CarryPlan,
+    state: PhaseState,
+    now: float,
+    reason: str,
+    obs: Observations | None,
+    cfg: PhaseConfig,
+) -> StepResult:
+    """A slipping box: set it down where it is, let go, and grasp it again with more squeeze;
+    after ``max_regrasps`` of them, the task fails with the slip's reason."""
+    if state.regrasps >= cfg.max_regrasps:
+        return _enter(
+            plan,
+            state,
+            Phase.FAILED,
+            now,
+            f"{reason} (grasped again {state.regrasps} times already)"
+            if state.regrasps
+            else reason,
+            obs,
+            cfg,
+        )
+    n = state.regrasps + 1
+    new = replace(state, regrasps=n, regrasp=True)
+    return _enter(
+        plan,
+        new,
+        Phase.PLACE,
+        now,
+        f"setting the box down to grasp it again ({n} of {cfg.max_regrasps}): {reason}",
+        obs,
+        cfg,
+    )
+
+
+def _grasp_squeeze(cfg: PhaseConfig, state: PhaseState) -> float:
+    """The squeeze a grasp asks for [N]: more after each regrasp."""
+    step = 1.0 + cfg.regrasp_squeeze_step * state.regrasps
+    return min(cfg.squeeze_force_n * step, max(cfg.grip.max_squeeze_n, cfg.squeeze_force_n))
 
 
 def _from_contact(plan: CarryPlan, obs: Observations) -> Array:
@@ -712,18 +779,9 @@ def _carry_criterion(
     if ok and grip is not None:
         # The pads at the lift height say where the pads are; the weight they hold up says
         # whether the box came with them.
-        if grip.weight_n < cfg.grip.held_min_n:
-            return Criterion(
-                False,
-                f"box not held up: the pads at the lift height hold up {grip.weight_n:.1f} N "
-                f"(a box off the floor weighs at least {cfg.grip.held_min_n:.0f} N)",
-            )
-        if grip.friction_use > cfg.grip.slip_use:
-            return Criterion(
-                False,
-                f"box sliding in the pads: {grip.weight_n:.1f} N held up with "
-                f"{grip.friction_use:.2f} of friction {cfg.grip.pad_friction}",
-            )
+        weak = _weak_lift(grip, cfg)
+        if weak is not None:
+            return Criterion(False, weak)
     what = "lift" if state.phase == Phase.LIFT else "place"
     return Criterion(
         ok,
@@ -809,7 +867,9 @@ def _squeeze_force(plan: CarryPlan, cfg: PhaseConfig, state: PhaseState | None =
     from the lift on the one every robot settled at (``PhaseState.squeeze_n``)."""
     if plan.strategy != "flat":
         return 0.0
-    return state.squeeze_n if state is not None and state.squeeze_n > 0.0 else cfg.squeeze_force_n
+    if state is not None and state.squeeze_n > 0.0:
+        return state.squeeze_n
+    return _grasp_squeeze(cfg, state) if state is not None else cfg.squeeze_force_n
 
 
 def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[str, Goal]:
@@ -852,7 +912,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_rad,
             arrive,
             gripper=grip,
-            force_n=_squeeze_force(plan, cfg),
+            force_n=_squeeze_force(plan, cfg, replace(state, squeeze_n=0.0)),
         )
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)
@@ -909,6 +969,9 @@ def _enter(
         goal_seq=state.goal_seq + 1,
         gripper_closing=False,
         grip_distances=state.grip_distances if phase in CARRYING or phase == Phase.HELD else None,
+        touchdown_since=None,
+        touchdown_z=None,
+        slip_since=None,
     )
     if (
         phase == Phase.LIFT
@@ -927,7 +990,10 @@ def _enter(
             # reported (each arm adds to holding itself up only what its joints have left).
             weakest = min(obs.robots[r].ee_force_n for r in plan.robots)
             new = replace(
-                new, squeeze_n=float(np.clip(weakest, cfg.squeeze_min_force_n, cfg.squeeze_force_n))
+                new,
+                squeeze_n=float(
+                    np.clip(weakest, cfg.squeeze_min_force_n, _grasp_squeeze(cfg, state))
+                ),
             )
     # A new carry trajectory when the lift starts from the grasp, or when there is none (a
     # restart); a hold that interrupted the carry resumes along the same one, where it was.
@@ -959,6 +1025,25 @@ def _enter(
             new = replace(new, T_world_obj=_from_contact(plan, obs))
         else:
             new = replace(new, T_world_obj=planar_pose(float(x), float(y), float(yaw), float(z)))
+    if phase == Phase.PLACE and state.regrasp and state.phase in (Phase.LIFT, Phase.CARRY):
+        # Set down where it is: straight down from where the pads hold it.
+        T = (
+            _object_estimate(plan, obs, cfg, state.T_world_obj, in_hand=True)[0]
+            if obs is not None
+            else state.carry.pose(state.tau)
+            if state.carry is not None
+            else state.T_world_obj
+        )
+        x, y, z = (float(v) for v in T[:3, 3])
+        yaw = math.atan2(T[1, 0], T[0, 0])
+        down = plan_carry(
+            T,
+            (x, y, yaw),
+            cfg.carry_limits,
+            place_z_m=plan.start_z_m,
+            carry_z_m=max(z, plan.start_z_m),
+        )
+        new = replace(new, carry=down, tau=down.durations_s[0] + down.durations_s[1])
     if phase == Phase.CARRY and state.phase == Phase.LIFT and obs is not None:
         grip = _grip(plan, obs, cfg)
         new = replace(new, held_weight_n=grip.weight_n if grip is not None else 0.0)
@@ -1148,8 +1233,17 @@ def step(
                 else:
                     slip_from = now if state.slip_since is None else state.slip_since
                     if now - slip_from >= cfg.grip.slip_s:
-                        return _enter(plan, state, Phase.FAILED, now, slip, obs, cfg)
+                        return _regrasp(plan, state, now, slip, obs, cfg)
                     state = replace(state, slip_since=slip_from)
+            elif state.phase == Phase.LIFT and state.tau >= _segment_end(carry, Phase.LIFT) - 1e-9:
+                trouble = _weak_lift(grip, cfg)
+                if trouble is None:
+                    state = replace(state, slip_since=None)
+                else:
+                    weak_from = now if state.slip_since is None else state.slip_since
+                    if now - weak_from >= cfg.lift_grip_s:
+                        return _regrasp(plan, state, now, trouble, obs, cfg)
+                    state = replace(state, slip_since=weak_from)
         if plan.strategy == "two-finger":
             weak = [
                 r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2
@@ -1226,11 +1320,13 @@ def step(
         state = replace(state, gripper_closing=True, goal_seq=state.goal_seq + 1)
         return StepResult(state, entry_goals(plan, state, cfg), (), crit, metrics)
     if crit.met:
-        nxt = (
-            SEQUENCE[SEQUENCE.index(state.phase) + 1]
-            if state.phase != Phase.RETREAT
-            else Phase.DONE
-        )
+        if state.phase != Phase.RETREAT:
+            nxt = SEQUENCE[SEQUENCE.index(state.phase) + 1]
+        elif state.regrasp:
+            # Set down and let go: grasp it again, from the pre-grasps around where it stands.
+            nxt, state = Phase.PRE_GRASP, replace(state, regrasp=False, squeeze_n=0.0)
+        else:
+            nxt = Phase.DONE
         res = _enter(plan, state, nxt, now, crit.detail, obs, cfg)
         return replace(res, criterion=crit, metrics=metrics)
     start = (

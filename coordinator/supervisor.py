@@ -1247,6 +1247,7 @@ class TaskSupervisor:
                 data["inter_grasp_m"] = inter_grasp_distance(
                     obs.robots[a].ee_pose, obs.robots[b].ee_pose
                 )
+        data["regrasps"] = float(runner.state.regrasps)
         if obs.object_pose is not None:
             data["object_x"] = float(obs.object_pose[0, 3])
             data["object_y"] = float(obs.object_pose[1, 3])

@@ -113,15 +113,25 @@ def test_a_held_box_of_every_mass_is_carried_with_a_squeeze_that_follows_its_wei
     assert res.state.held_weight_n == pytest.approx(mass_kg * G)
 
 
-def test_a_box_the_pads_cannot_hold_is_never_confirmed_lifted() -> None:
+def _phases_until_end(plan: CarryPlan, robots: LoadedRobots, res, until: float = 900.0):
+    res, phases = _run(plan, robots, res, until=until)
+    return res, phases
+
+
+def test_a_box_the_pads_cannot_hold_is_set_down_regrasped_twice_then_failed() -> None:
     plan = _plan()
     # Pads of friction 0.85 (at or above the least the grip plans with, as every pad's must
     # be): even at the most squeeze, 30 N each, a 6 kg box slides in them.
     robots = LoadedRobots(plan, 6.0, 0.85)
     res = _to_lift(plan, robots)
-    res, _ = _run(plan, robots, res, until=res.state.entered_at + 40.0)
+    res, phases = _phases_until_end(plan, robots, res)
     assert res.state.phase == Phase.FAILED
-    assert "timeout in lift" in res.state.reason and "sliding in the pads" in res.state.reason
+    assert "box sliding in the pads" in res.state.reason
+    assert "grasped again 2 times already" in res.state.reason
+    assert res.state.regrasps == 2
+    # Each regrasp set the box down, let go, backed off and grasped it again.
+    again = [Phase.PLACE, Phase.RELEASE, Phase.RETREAT, Phase.PRE_GRASP, Phase.GRASP, Phase.LIFT]
+    assert phases == [Phase.LIFT, *again, *again, Phase.FAILED]
 
 
 def test_pads_that_rose_without_the_box_are_no_lift() -> None:
@@ -130,12 +140,16 @@ def test_pads_that_rose_without_the_box_are_no_lift() -> None:
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     res = _run_to(plan, robots, res, Phase.LIFT)
     robots.lifted, robots.weight_scale = True, 0.1  # the box stayed on the floor
-    res, _ = _run(plan, robots, res, until=res.state.entered_at + 40.0)
+    r = step(plan, res.state, robots.observe(res.state.entered_at + 0.05), CFG)
+    res, _ = _phases_until_end(plan, robots, res)
     assert res.state.phase == Phase.FAILED and "box not held up" in res.state.reason
+    assert r.state.phase == Phase.LIFT
 
 
 @pytest.mark.parametrize("how", ["slides", "lands"])
-def test_a_slip_in_the_carry_fails_it_with_the_reason_and_a_blip_does_not(how: str) -> None:
+def test_a_slip_in_the_carry_sets_the_box_down_and_grasps_it_again_and_a_blip_does_not(
+    how: str,
+) -> None:
     plan = _plan()
     robots = LoadedRobots(plan, 1.5, 0.9)
     res = _to_lift(plan, robots)
@@ -170,9 +184,28 @@ def test_a_slip_in_the_carry_fails_it_with_the_reason_and_a_blip_does_not(how: s
     assert res.state.phase == Phase.CARRY and res.state.slip_since is None
     slip()
     run(1.0)
-    assert res.state.phase == Phase.FAILED
+    assert res.state.phase == Phase.PLACE and res.state.regrasps == 1
     word = "slipping" if how == "slides" else "slipped"
-    assert f"grasp {word}" in res.state.reason, res.state.reason
+    assert f"grasp {word}" in res.state.reason and "grasp it again (1 of 2)" in res.state.reason
+    # Set down straight where it is, from where the pads hold it.
+    down = res.state.carry
+    assert down is not None
+    np.testing.assert_allclose(down.pose(0.0)[:2, 3], down.pose(down.duration_s)[:2, 3])
+    assert down.pose(down.duration_s)[2, 3] == pytest.approx(plan.start_z_m)
+    # The new grasp holds: the box goes to the goal, pressed harder.
+    unslip()
+    res, phases = _phases_until_end(plan, robots, res)
+    assert res.state.phase == Phase.DONE, res.state.reason
+    assert phases[:7] == [
+        Phase.PLACE,
+        Phase.RELEASE,
+        Phase.RETREAT,
+        Phase.PRE_GRASP,
+        Phase.GRASP,
+        Phase.LIFT,
+        Phase.CARRY,
+    ]
+    assert res.state.regrasps == 1
 
 
 def test_robots_that_do_not_measure_their_load_are_judged_as_before() -> None:
