@@ -54,12 +54,6 @@ CONTACT_ENGAGE_M = 0.012
 # ... and this close across it [m]: once pressing, friction holds the pads where they are.
 CONTACT_ENGAGE_LATERAL_M = 0.015
 CONTACT_RAMP_S = 0.5
-# The press is closed on the squeeze the joints measure (agents.tool_load): the feed-forward
-# force is trimmed by the integral of the error at this rate [1/s], by at most this share of the
-# force asked. The feed-forward alone lands within several newtons of it (the servos' and the
-# model's errors), and two carriers off by that much squeeze the box unequally.
-PRESS_TRIM_RATE_PER_S = 2.0
-PRESS_TRIM_MAX = 0.5
 # A face nearer than its reference stops the pads short of it (a box estimate a centimetre or
 # so too wide on one side): pads aligned across the tool axis, within this of the reference
 # along it [m], standing still (slower than CONTACT_STILL_M_S along the axis) for
@@ -183,10 +177,6 @@ class Controller:
         self._still_since: float | None = None
         self._last_along: tuple[float, float] | None = None  # (t, along) of the last command
         self.press_force_n = 0.0
-        # The force the tool exerts, measured (world axes, set by the node at each driver
-        # state; None: not measured), and the press's trim on it [N].
-        self.measured_tool_force_n: Array | None = None
-        self._press_trim_n = 0.0
         self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
         self.arm_stiffness = np.asarray(
@@ -310,16 +300,6 @@ class Controller:
         J = robot.jacobian(q)
         Jl = J[:3, 3:]
         z = T[:3, 2]
-        asked = force_n
-        if self.measured_tool_force_n is not None and force_n > 0.0:
-            err = force_n - float(np.asarray(self.measured_tool_force_n) @ z)
-            limit = PRESS_TRIM_MAX * force_n
-            self._press_trim_n = float(
-                np.clip(
-                    self._press_trim_n + PRESS_TRIM_RATE_PER_S * err * max(dt, 0.0), -limit, limit
-                )
-            )
-            force_n = force_n + self._press_trim_n
         tau = Jl.T @ (force_n * z)
         # What the joints hold besides the press: the arm's own weight and the load it is rated
         # for hanging from the tool (the share of the box it will lift; pressed to the limit
@@ -337,7 +317,7 @@ class Controller:
                     force_n,
                     force_n * scale,
                 )
-        self.press_force_n = asked * scale
+        self.press_force_n = force_n * scale
         prev = self._contact_target if self._contact_target is not None else qa
         dq = prev - qa + u[nb:] * max(dt, 0.0)
         # The servos turn a target offset dq into torques K dq, and those into a wrench at the
@@ -382,7 +362,6 @@ class Controller:
         self._still_since = None
         self._last_along = None
         self.press_force_n = 0.0
-        self._press_trim_n = 0.0
 
     def reference(self, goal: ActiveGoal, t: float, q: Array | None = None) -> Reference:
         ee = None

@@ -230,7 +230,6 @@ class Agent:
             last_stamp = st.stamp
             if self.tool_load is not None and st.arm_effort is not None:
                 self.tool_load.update(st.stamp, st.q, st.arm_effort)
-                self.controller.measured_tool_force_n = self.tool_load.force_n
             with self.lock:
                 self.sup.on_driver_state(st)
                 if isinstance(self.driver, EstimatingDriver):

@@ -128,23 +128,19 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
         out["box_final_error_m"] = None
         out["box_final_yaw_error_rad"] = None
         out["box_max_lift_m"] = None
+    carry = [p for p in rec.progress if "inter_grasp_m" in p]
     out["max_grasp_stretch_m"] = None
     out["max_grasp_stretch_estimated_m"] = None
-    seen: list[float] = []
-    true: list[float] = []
-    for hold in _holds(rec.progress):
-        d = np.array([p["inter_grasp_m"] for p in hold])
-        seen.append(float(np.max(np.abs(d - d[0]))))
-        t = true_grasp_stretch(
-            rec.states, getattr(rec, "robot_truth", {}), hold[0]["t"], hold[-1]["t"]
+    if carry:
+        d = np.array([p["inter_grasp_m"] for p in carry])
+        out["max_grasp_stretch_estimated_m"] = round(float(np.max(np.abs(d - d[0]))), 4)
+        true = true_grasp_stretch(
+            rec.states, getattr(rec, "robot_truth", {}), carry[0]["t"], carry[-1]["t"]
         )
-        if t is not None:
-            true.append(t)
-    if seen:
-        out["max_grasp_stretch_estimated_m"] = round(max(seen), 4)
         # Without the simulator's truth (an older record) the coordinator's view is all there is.
-        out["max_grasp_stretch_m"] = round(max(true), 4) if true else round(max(seen), 4)
-    out["regrasps"] = int(max((p.get("regrasps", 0.0) for p in rec.progress), default=0.0))
+        out["max_grasp_stretch_m"] = (
+            round(true, 4) if true is not None else out["max_grasp_stretch_estimated_m"]
+        )
     mc = min_clearance(rec.states)
     out["min_clearance_m"] = round(mc, 4) if math.isfinite(mc) else None
     rates = [float(np.percentile(v[5:], 5)) for v in rec.mpc_rates.values() if len(v) > 10]
@@ -177,22 +173,6 @@ def localization_errors(
             worst = max(worst, math.hypot(q[0] - x, q[1] - y))
         out[rid] = worst
     return out
-
-
-def _holds(progress: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
-    """The progress of each time the box was held off the floor (``inter_grasp_m`` reported;
-    a regrasp lets go in between): each stretch counts from its own grasp."""
-    holds: list[list[dict[str, Any]]] = []
-    current: list[dict[str, Any]] = []
-    for p in progress:
-        if "inter_grasp_m" in p:
-            current.append(p)
-        elif current:
-            holds.append(current)
-            current = []
-    if current:
-        holds.append(current)
-    return holds
 
 
 def _fleet_models() -> dict[str, RobotModel]:

@@ -17,8 +17,8 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 | approach | ee -> staging (``staging_offset_m`` short of the pre-grasp), ``arrive_at`` = the schedule | every ee within the coarse tolerance of its staging pose |
 | pre_grasp | ee -> pre-grasp, fine, every robot on one timed profile (``staging_motion_s``) | every ee within the fine tolerance (all aligned together) |
 | grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: then the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
-| lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact); where the arms measure their loads, the pads hold its weight up without sliding (:mod:`coordinator.grip`) |
-| carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw); a slip (the grip's friction in use past its limit, or the weight gone) fails it |
+| lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
+| carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
 | place | trajectory | ``tau`` at the end and the box height at the place height |
 | release | two-finger: gripper opens; flat: ee backs off ``release_backoff_m`` | gripper open / ee backed off |
 | retreat | ee -> pre-grasp of the placed box | every ee within the coarse tolerance |
@@ -55,7 +55,6 @@ from coordinator.carry import (
     plan_carry,
 )
 from coordinator.grasps import GraspPose, Strategy
-from coordinator.grip import GripReading, GripSettings, grip_reading, squeeze_for
 
 Array = NDArray[np.float64]
 
@@ -219,15 +218,6 @@ class PhaseConfig:
     window_dt_s: float = 0.1
     carry_limits: CarryLimits = field(default_factory=CarryLimits)
     time_scaling: TimeScaling = field(default_factory=TimeScaling)
-    #: A flat grasp's grip by the arms' measured loads (coordinator.grip).
-    grip: GripSettings = field(default_factory=GripSettings)
-    #: A box that slips is set down and grasped again at most this many times; each regrasp
-    #: asks ``regrasp_squeeze_step`` more of the squeeze (a share of ``squeeze_force_n``).
-    max_regrasps: int = 2
-    regrasp_squeeze_step: float = 0.25
-    #: At the end of the lift, a grip that does not hold the box up (coordinator.grip) for
-    #: this long [s] is a slip too.
-    lift_grip_s: float = 2.0
 
     def timeout_s(self, phase: Phase) -> float:
         return float(self.timeouts_s.get(phase, math.inf))
@@ -289,9 +279,6 @@ class RobotObservation:
     # 1 sigma of the ee's site position from the robot's localization (its pose covariance
     # carried out to the tool); 0 for an exact pose.
     position_sigma_m: float = 0.0
-    # (3,) the force its tool exerts [N], world axes, measured from its joints (RobotState's
-    # ee_load_n); None when it does not measure it.
-    ee_load_n: Array | None = None
 
 
 def stretch_limit_m(cfg: PhaseConfig, robots: list[RobotObservation]) -> float:
@@ -348,14 +335,6 @@ class PhaseState:
     #: ``PhaseConfig.touchdown_m``), or None; and their heights then.
     touchdown_since: float | None = None
     touchdown_z: Mapping[str, float] | None = None
-    #: The weight the carriers held up as the lift ended [N] (0: not measured), and since when
-    #: the grip has looked like a slip (None: it does not).
-    held_weight_n: float = 0.0
-    slip_since: float | None = None
-    #: How many times the box has been set down to be grasped again, and whether the place,
-    #: release and retreat under way are such a set-down (then the grasp follows, not done).
-    regrasps: int = 0
-    regrasp: bool = False
 
 
 @dataclass(frozen=True)
@@ -482,92 +461,6 @@ def _object_estimate(
     if not observed:
         return reference, "plan"
     return _from_contact(plan, obs), "contact"
-
-
-def _grip(plan: CarryPlan, obs: Observations, cfg: PhaseConfig) -> GripReading | None:
-    """A flat grasp's grip from the carriers' measured loads (None: two-finger, or a carrier
-    that does not measure its load)."""
-    if plan.strategy != "flat" or not all(r in obs.robots for r in plan.robots):
-        return None
-    return grip_reading(
-        {r: obs.robots[r].ee_load_n for r in plan.robots},
-        {r: np.asarray(obs.robots[r].ee_pose, dtype=float) for r in plan.robots},
-        cfg.grip,
-    )
-
-
-def _slip(grip: GripReading, state: PhaseState, cfg: PhaseConfig) -> str | None:
-    """Why the held box is slipping, or None: the pads hold it by sliding friction, or the
-    weight they held at the lift has gone (the box rests on something: it slid down)."""
-    squeeze = ", ".join(f"{r} {f:.1f} N" for r, f in grip.squeeze_n.items())
-    if grip.friction_use > cfg.grip.slip_use:
-        return (
-            f"grasp slipping: the pads hold up {grip.weight_n:.1f} N with squeezes of {squeeze}, "
-            f"{grip.friction_use:.2f} of friction {cfg.grip.pad_friction} (sliding beyond "
-            f"{cfg.grip.slip_use})"
-        )
-    if state.held_weight_n > 0.0 and grip.weight_n < cfg.grip.weight_lost * state.held_weight_n:
-        return (
-            f"grasp slipped: the pads hold up {grip.weight_n:.1f} N of the {state.held_weight_n:.1f} N "
-            "they lifted: the box rests on something"
-        )
-    return None
-
-
-def _weak_lift(grip: GripReading, cfg: PhaseConfig) -> str | None:
-    """Why the pads at the lift height do not hold the box up, or None."""
-    if grip.weight_n < cfg.grip.held_min_n:
-        return (
-            f"box not held up: the pads at the lift height hold up {grip.weight_n:.1f} N "
-            f"(a box off the floor weighs at least {cfg.grip.held_min_n:.0f} N)"
-        )
-    if grip.friction_use > cfg.grip.slip_use:
-        return (
-            f"box sliding in the pads: {grip.weight_n:.1f} N held up with "
-            f"{grip.friction_use:.2f} of friction {cfg.grip.pad_friction}"
-        )
-    return None
-
-
-def _regrasp(
-    plan: CarryPlan,
-    state: PhaseState,
-    now: float,
-    reason: str,
-    obs: Observations | None,
-    cfg: PhaseConfig,
-) -> StepResult:
-    """A slipping box: set it down where it is, let go, and grasp it again with more squeeze;
-    after ``max_regrasps`` of them, the task fails with the slip's reason."""
-    if state.regrasps >= cfg.max_regrasps:
-        return _enter(
-            plan,
-            state,
-            Phase.FAILED,
-            now,
-            f"{reason} (grasped again {state.regrasps} times already)"
-            if state.regrasps
-            else reason,
-            obs,
-            cfg,
-        )
-    n = state.regrasps + 1
-    new = replace(state, regrasps=n, regrasp=True)
-    return _enter(
-        plan,
-        new,
-        Phase.PLACE,
-        now,
-        f"setting the box down to grasp it again ({n} of {cfg.max_regrasps}): {reason}",
-        obs,
-        cfg,
-    )
-
-
-def _grasp_squeeze(cfg: PhaseConfig, state: PhaseState) -> float:
-    """The squeeze a grasp asks for [N]: more after each regrasp."""
-    step = 1.0 + cfg.regrasp_squeeze_step * state.regrasps
-    return min(cfg.squeeze_force_n * step, max(cfg.grip.max_squeeze_n, cfg.squeeze_force_n))
 
 
 def _from_contact(plan: CarryPlan, obs: Observations) -> Array:
@@ -775,13 +668,6 @@ def _carry_criterion(
         )
     dz = float(T[2, 3] - target[2, 3])
     ok = abs(dz) <= cfg.height_tolerance_m
-    grip = _grip(plan, obs, cfg) if state.phase == Phase.LIFT else None
-    if ok and grip is not None:
-        # The pads at the lift height say where the pads are; the weight they hold up says
-        # whether the box came with them.
-        weak = _weak_lift(grip, cfg)
-        if weak is not None:
-            return Criterion(False, weak)
     what = "lift" if state.phase == Phase.LIFT else "place"
     return Criterion(
         ok,
@@ -867,9 +753,7 @@ def _squeeze_force(plan: CarryPlan, cfg: PhaseConfig, state: PhaseState | None =
     from the lift on the one every robot settled at (``PhaseState.squeeze_n``)."""
     if plan.strategy != "flat":
         return 0.0
-    if state is not None and state.squeeze_n > 0.0:
-        return state.squeeze_n
-    return _grasp_squeeze(cfg, state) if state is not None else cfg.squeeze_force_n
+    return state.squeeze_n if state is not None and state.squeeze_n > 0.0 else cfg.squeeze_force_n
 
 
 def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[str, Goal]:
@@ -912,7 +796,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_rad,
             arrive,
             gripper=grip,
-            force_n=_squeeze_force(plan, cfg, replace(state, squeeze_n=0.0)),
+            force_n=_squeeze_force(plan, cfg),
         )
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)
@@ -969,9 +853,6 @@ def _enter(
         goal_seq=state.goal_seq + 1,
         gripper_closing=False,
         grip_distances=state.grip_distances if phase in CARRYING or phase == Phase.HELD else None,
-        touchdown_since=None,
-        touchdown_z=None,
-        slip_since=None,
     )
     if (
         phase == Phase.LIFT
@@ -990,10 +871,7 @@ def _enter(
             # reported (each arm adds to holding itself up only what its joints have left).
             weakest = min(obs.robots[r].ee_force_n for r in plan.robots)
             new = replace(
-                new,
-                squeeze_n=float(
-                    np.clip(weakest, cfg.squeeze_min_force_n, _grasp_squeeze(cfg, state))
-                ),
+                new, squeeze_n=float(np.clip(weakest, cfg.squeeze_min_force_n, cfg.squeeze_force_n))
             )
     # A new carry trajectory when the lift starts from the grasp, or when there is none (a
     # restart); a hold that interrupted the carry resumes along the same one, where it was.
@@ -1025,28 +903,6 @@ def _enter(
             new = replace(new, T_world_obj=_from_contact(plan, obs))
         else:
             new = replace(new, T_world_obj=planar_pose(float(x), float(y), float(yaw), float(z)))
-    if phase == Phase.PLACE and state.regrasp and state.phase in (Phase.LIFT, Phase.CARRY):
-        # Set down where it is: straight down from where the pads hold it.
-        T = (
-            _object_estimate(plan, obs, cfg, state.T_world_obj, in_hand=True)[0]
-            if obs is not None
-            else state.carry.pose(state.tau)
-            if state.carry is not None
-            else state.T_world_obj
-        )
-        x, y, z = (float(v) for v in T[:3, 3])
-        yaw = math.atan2(T[1, 0], T[0, 0])
-        down = plan_carry(
-            T,
-            (x, y, yaw),
-            cfg.carry_limits,
-            place_z_m=plan.start_z_m,
-            carry_z_m=max(z, plan.start_z_m),
-        )
-        new = replace(new, carry=down, tau=down.durations_s[0] + down.durations_s[1])
-    if phase == Phase.CARRY and state.phase == Phase.LIFT and obs is not None:
-        grip = _grip(plan, obs, cfg)
-        new = replace(new, held_weight_n=grip.weight_n if grip is not None else 0.0)
     if phase == Phase.HELD:
         new = replace(new, held_from=state.phase)
     tr = Transition(plan.task_id, state.phase, phase, now, reason)
@@ -1215,35 +1071,6 @@ def step(
                 obs,
                 cfg,
             )
-        grip = _grip(plan, obs, cfg)
-        if grip is not None:
-            metrics["held_weight_n"] = grip.weight_n
-            metrics["friction_use"] = min(grip.friction_use, 10.0)
-            if state.phase in (Phase.LIFT, Phase.CARRY):
-                # The squeeze follows the weight: never less than the friction margin needs.
-                need = min(
-                    squeeze_for(grip.weight_n, len(plan.robots), cfg.grip), cfg.grip.max_squeeze_n
-                )
-                if need > _squeeze_force(plan, cfg, state) + 0.5:
-                    state = replace(state, squeeze_n=need)
-            if state.phase == Phase.CARRY:
-                slip = _slip(grip, state, cfg)
-                if slip is None:
-                    state = replace(state, slip_since=None)
-                else:
-                    slip_from = now if state.slip_since is None else state.slip_since
-                    if now - slip_from >= cfg.grip.slip_s:
-                        return _regrasp(plan, state, now, slip, obs, cfg)
-                    state = replace(state, slip_since=slip_from)
-            elif state.phase == Phase.LIFT and state.tau >= _segment_end(carry, Phase.LIFT) - 1e-9:
-                trouble = _weak_lift(grip, cfg)
-                if trouble is None:
-                    state = replace(state, slip_since=None)
-                else:
-                    weak_from = now if state.slip_since is None else state.slip_since
-                    if now - weak_from >= cfg.lift_grip_s:
-                        return _regrasp(plan, state, now, trouble, obs, cfg)
-                    state = replace(state, slip_since=weak_from)
         if plan.strategy == "two-finger":
             weak = [
                 r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2
@@ -1320,13 +1147,11 @@ def step(
         state = replace(state, gripper_closing=True, goal_seq=state.goal_seq + 1)
         return StepResult(state, entry_goals(plan, state, cfg), (), crit, metrics)
     if crit.met:
-        if state.phase != Phase.RETREAT:
-            nxt = SEQUENCE[SEQUENCE.index(state.phase) + 1]
-        elif state.regrasp:
-            # Set down and let go: grasp it again, from the pre-grasps around where it stands.
-            nxt, state = Phase.PRE_GRASP, replace(state, regrasp=False, squeeze_n=0.0)
-        else:
-            nxt = Phase.DONE
+        nxt = (
+            SEQUENCE[SEQUENCE.index(state.phase) + 1]
+            if state.phase != Phase.RETREAT
+            else Phase.DONE
+        )
         res = _enter(plan, state, nxt, now, crit.detail, obs, cfg)
         return replace(res, criterion=crit, metrics=metrics)
     start = (

@@ -723,7 +723,6 @@ class TaskSupervisor:
                 ee_force_n=st.ee_force_n,
                 reached_tau=None,
                 position_sigma_m=ee_position_sigma_m(st, model),
-                ee_load_n=st.ee_load_n if st.ee_load_n.size == 3 else None,
             )
         est = self.object_estimate(runner.spec.object_id)
         phase = runner.state.phase if runner.state is not None else None
@@ -1247,7 +1246,6 @@ class TaskSupervisor:
                 data["inter_grasp_m"] = inter_grasp_distance(
                     obs.robots[a].ee_pose, obs.robots[b].ee_pose
                 )
-        data["regrasps"] = float(runner.state.regrasps)
         if obs.object_pose is not None:
             data["object_x"] = float(obs.object_pose[0, 3])
             data["object_y"] = float(obs.object_pose[1, 3])

@@ -265,33 +265,3 @@ def test_a_partner_on_the_same_box_is_kept_clear_of_by_its_base_only(
         partner.radii, r[:BASE_SPHERES] + s.peer_obstacle_clearance_m + s.peer_base_clearance_m
     )
     assert np.all(other.radii[:BASE_SPHERES] > partner.radii)
-
-
-def test_the_press_closes_on_the_measured_squeeze_within_its_trim() -> None:
-    ctl = Controller(ROBOT, SETTINGS)
-    q = home_configuration(ROBOT)
-    z = ROBOT.fk(q)[:3, 2]
-    Jl = ROBOT.jacobian(q)[:3, 3:]
-
-    def pushed(cmd) -> float:  # the force along z the feed-forward torques ask for
-        return float(np.linalg.lstsq(Jl.T, cmd.arm_torque, rcond=None)[0] @ z)
-
-    # The box feels 14 N of the 20 asked: the feed-forward rises until it feels 20.
-    ctl.measured_tool_force_n = 14.0 * z
-    first = pushed(ctl.press(q, np.zeros(ROBOT.nv), 20.0, None, 0.01))
-    for _ in range(50):
-        cmd = ctl.press(q, np.zeros(ROBOT.nv), 20.0, None, 0.01)
-    assert 20.0 < first < pushed(cmd) <= 30.0 + 1e-6
-    assert ctl.press_force_n == pytest.approx(20.0), "it reports the squeeze asked"
-    # However long the error lasts, the trim stays within half the force asked.
-    for _ in range(2000):
-        cmd = ctl.press(q, np.zeros(ROBOT.nv), 20.0, None, 0.01)
-    assert pushed(cmd) == pytest.approx(30.0)
-    # Feeling more than asked, it backs off; a new contact starts from no trim.
-    ctl.measured_tool_force_n = 26.0 * z
-    for _ in range(200):
-        cmd = ctl.press(q, np.zeros(ROBOT.nv), 20.0, None, 0.01)
-    assert pushed(cmd) < 25.0
-    ctl.end_contact()
-    ctl.measured_tool_force_n = None
-    assert pushed(ctl.press(q, np.zeros(ROBOT.nv), 20.0, None, 0.01)) == pytest.approx(20.0)

@@ -74,23 +74,6 @@ def test_metrics():
     assert m["box_final_yaw_error_rad"] == pytest.approx(0.0, abs=1e-3)
     assert m["max_grasp_stretch_m"] == pytest.approx(0.015, abs=1e-6)
     assert m["mpc_rate_hz_min"] == 55.0
-    assert m["regrasps"] == 0
-
-
-def test_each_hold_of_the_box_stretches_from_its_own_grasp():
-    rec = _Rec()
-    # Held, let go for a regrasp (no inter-grasp distance while the pads are off), held again
-    # 3 cm closer together: the second hold counts from its own grasp, not from the first.
-    rec.progress = [
-        {"t": 10.0, "inter_grasp_m": 0.57, "regrasps": 0.0},
-        {"t": 11.0, "inter_grasp_m": 0.575, "regrasps": 1.0},
-        {"t": 12.0, "regrasps": 1.0},
-        {"t": 15.0, "inter_grasp_m": 0.54, "regrasps": 1.0},
-        {"t": 16.0, "inter_grasp_m": 0.548, "regrasps": 1.0},
-    ]
-    m = compute_metrics(Scenario(goal=(1.2, 0.6, 0.5)), rec, {})
-    assert m["max_grasp_stretch_estimated_m"] == pytest.approx(0.008)
-    assert m["regrasps"] == 1
 
 
 def test_a_done_task_that_never_lifted_the_box_is_no_success(tmp_path):
