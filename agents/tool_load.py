@@ -63,9 +63,6 @@ class ToolLoad:
         self._w: Array | None = None
         self._stamp = -math.inf
 
-    def reset(self) -> None:
-        self._w, self._stamp = None, -math.inf
-
     def update(self, stamp: float, q: ArrayLike, effort: ArrayLike) -> Array:
         """Fold in one reading; the filtered wrench (6,)."""
         w = tool_wrench(self.robot, q, effort, self.s.damping)

@@ -176,12 +176,17 @@ def localization_errors(
 
 
 def _fleet_models() -> dict[str, RobotModel]:
-    fleet = load_fleet(DEFAULT_FLEET_FILE)
-    return {
+    """The demo fleet's arm robots' models (the packaged fleet file's models and mounts)."""
+    models = {
         rid: load_robot(r.model, mount=r.mount)
-        for rid, r in fleet.robots.items()
-        if load_robot(r.model).has_arm
+        for rid, r in load_fleet(DEFAULT_FLEET_FILE).robots.items()
     }
+    return {rid: m for rid, m in models.items() if m.has_arm}
+
+
+def _interp_rows(t: Array, ts: Array, rows: Array) -> Array:
+    """Each column of ``rows`` (sampled at ``ts``) interpolated at ``t``."""
+    return np.column_stack([np.interp(t, ts, rows[:, i]) for i in range(rows.shape[1])])
 
 
 def true_grasp_stretch(
@@ -206,23 +211,16 @@ def true_grasp_stretch(
         base = np.array([p[:3] for _, p in tr], dtype=float)
         base[:, 2] = np.unwrap(base[:, 2])
         ts = np.array([t for t, _, _ in reps])
-        pts = []
-        for t, q, _mode in reps:
-            qt = np.array(q, dtype=float)
-            qt[:3] = [np.interp(t, tt, base[:, i]) for i in range(3)]
-            pts.append(model.fk(qt)[:3, 3])
-        tools[rid] = (ts, np.array(pts))
+        qs = np.array([q for _, q, _ in reps], dtype=float)
+        qs[:, :3] = _interp_rows(ts, tt, base)
+        tools[rid] = (ts, np.array([model.fk(q)[:3, 3] for q in qs]))
     if len(tools) < 2:
         return None
     ids = sorted(tools)
     ref_t = tools[ids[0]][0]
     worst = 0.0
     for a, b in itertools.combinations(ids, 2):
-        ta, pa = tools[a]
-        tb, pb = tools[b]
-        at = np.array([np.interp(ref_t, ta, pa[:, i]) for i in range(3)]).T
-        bt = np.array([np.interp(ref_t, tb, pb[:, i]) for i in range(3)]).T
-        d = np.linalg.norm(at - bt, axis=1)
+        d = np.linalg.norm(_interp_rows(ref_t, *tools[a]) - _interp_rows(ref_t, *tools[b]), axis=1)
         worst = max(worst, float(np.max(np.abs(d - d[0]))))
     return worst
 

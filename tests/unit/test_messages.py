@@ -179,6 +179,14 @@ def test_stamps():
         check_stamp(cmd, now=5.0, max_age_s=0.25)
 
 
+def _idle_arm_state(**fields: object) -> RobotState:
+    body: dict[str, object] = dict(
+        robot_id="d1", variant="arm", mode="idle", q=np.zeros(9), dq=np.zeros(9)
+    )
+    body["base_twist"] = np.zeros(3)
+    return RobotState(**{**body, **fields})
+
+
 def test_reject_counter_counts_and_logs(caplog):
     counter = RejectCounter(logging.getLogger("test"), log_first=2, log_every=10)
     with caplog.at_level(logging.WARNING):
@@ -186,14 +194,7 @@ def test_reject_counter_counts_and_logs(caplog):
             assert counter.decode(RobotState, "k/state", b"junk") is None
     assert counter.total == 12 and counter.by_reason() == {"not_msgpack": 12}
     assert len([r for r in caplog.records if "k/state" in r.getMessage()]) == 3  # 1st, 2nd, 10th
-    good = RobotState(
-        robot_id="d1",
-        variant="arm",
-        mode="idle",
-        q=np.zeros(9),
-        dq=np.zeros(9),
-        base_twist=np.zeros(3),
-    )
+    good = _idle_arm_state()
     assert counter.decode(RobotState, "k/state", encode(good)) is not None
     assert counter.accepted == 1
 
@@ -262,21 +263,13 @@ def test_fast_path_knows_every_field_of_its_types() -> None:
 
 
 def test_a_robot_state_load_of_the_wrong_shape_is_refused() -> None:
-    body = dict(
-        robot_id="d1",
-        variant="arm",
-        mode="idle",
-        q=np.zeros(9),
-        dq=np.zeros(9),
-        base_twist=np.zeros(3),
-    )
-    assert RobotState(**body, ee_load_n=np.array([0.0, 1.0, -5.0])).ee_load_n.shape == (3,)
-    assert RobotState(**body).ee_load_n.shape == (0,)
+    assert _idle_arm_state(ee_load_n=np.array([0.0, 1.0, -5.0])).ee_load_n.shape == (3,)
+    assert _idle_arm_state().ee_load_n.shape == (0,)
     with pytest.raises(ValueError, match=r"ee_load_n has shape \(2,\)"):
-        RobotState(**body, ee_load_n=np.zeros(2))
+        _idle_arm_state(ee_load_n=np.zeros(2))
     # On the wire too: a four-vector (taken from a q of four) is refused by name.
-    four = msgpack.unpackb(encode(RobotState(**{**body, "q": np.zeros(4)})))["q"]
-    wire = msgpack.unpackb(encode(RobotState(**body)))
+    four = msgpack.unpackb(encode(_idle_arm_state(q=np.zeros(4))))["q"]
+    wire = msgpack.unpackb(encode(_idle_arm_state()))
     wire["ee_load_n"] = four
     with pytest.raises(MessageError, match="ee_load_n"):
         decode(RobotState, msgpack.packb(wire, use_bin_type=True))
