@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import Any
 
 log = logging.getLogger("comanip.coordinator")
@@ -51,8 +52,11 @@ class GoalSender:
                 log.exception("sending a goal to %s failed", rid)
 
     def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop every robot's thread, waiting ``timeout_s`` in all (a send blocked on a
+        congested link is left to the process's exit)."""
         with self._cond:
             self._stopped = True
             self._cond.notify_all()
+        deadline = time.monotonic() + timeout_s
         for t in self._threads.values():
-            t.join(timeout_s)
+            t.join(max(deadline - time.monotonic(), 0.0))

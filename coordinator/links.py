@@ -6,7 +6,9 @@ A robot lost for ``SPLIT_SESSION_S``, its states arriving or not, may have a spl
 this coordinator: a reconnect that joined its stale session leaves one side without the other's
 declarations (eclipse-zenoh/zenoh#2806), so a split can carry nothing either way. Reopening this
 coordinator's session (a new Zenoh id) heals it; once per loss of a robot, and not more often
-than ``SPLIT_REOPEN_MIN_INTERVAL_S``.
+than ``SPLIT_REOPEN_MIN_INTERVAL_S``. A robot whose last state before its token went was
+``stopped`` shut down (an agent stops its robot and says so before it withdraws its token): no
+split, nothing to heal.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ class _Link:
     heard_lost_since: float | None = None  # since when states come while it is lost [s, wall]
     recheck_at: float = -math.inf  # when its token was last asked for [s, wall]
     reopened_for: float | None = None  # the loss (lost_since) the session was reopened for
+    stopped: bool = False  # its last state's mode was stopped
+    left: bool = False  # it was stopped when its token went: a shutdown, not a split
 
 
 @dataclass(frozen=True)
@@ -50,11 +54,13 @@ class LinkWatch:
         e = self._link(rid)
         e.alive = alive
         e.lost_since = None if alive else wall_s
+        e.left = not alive and e.stopped
         e.heard_lost_since = None
 
     def on_state(self, rid: str, stopped: bool, wall_s: float) -> HeardWhileLost:
         """A state of ``rid`` came (``stopped``: its mode is stopped, a robot shutting down)."""
         e = self._link(rid)
+        e.stopped = stopped
         heard_lost = not e.alive and not stopped
         first = heard_lost and e.heard_lost_since is None and e.lost_since is not None
         if first:
@@ -70,7 +76,7 @@ class LinkWatch:
         if wall_s - self.reopened_at < SPLIT_REOPEN_MIN_INTERVAL_S:
             return None
         for rid, e in self._links.items():
-            if e.alive or e.lost_since is None or e.reopened_for == e.lost_since:
+            if e.alive or e.left or e.lost_since is None or e.reopened_for == e.lost_since:
                 continue
             if wall_s - e.lost_since >= SPLIT_SESSION_S:
                 e.reopened_for = e.lost_since

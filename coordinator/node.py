@@ -51,6 +51,9 @@ from coordinator.supervisor import Actions, RequestBids, SendGoal, TaskSuperviso
 
 log = logging.getLogger("comanip.coordinator")
 
+# How long a reopen or a shutdown waits for the old Zenoh session to close [s, wall].
+CLOSE_WAIT_S = 2.0
+
 __all__ = ["Coordinator", "CoordinatorSettings", "GoalSender", "main"]
 
 
@@ -116,6 +119,7 @@ class Coordinator:
                 except Exception:  # a bug in one tick must not take the coordinator down
                     log.exception("coordinator tick failed")
         finally:
+            self.stop_event.set()
             self.goal_sender.stop()
             self._close_session(entities)
             self.store.close()
@@ -148,19 +152,34 @@ class Coordinator:
         return entities
 
     def _close_session(self, entities: list[Any]) -> None:
+        """Undeclare everything and close the session, waiting at most ``CLOSE_WAIT_S``.
+        Zenoh's close can block for its own 10 s timeout (a lossy or half-dead link,
+        eclipse-zenoh/zenoh#2675); it runs on a thread of its own so that neither a reopen nor a
+        shutdown on SIGINT waits for it longer than that."""
         session = self.session
         with self.lock:
             pubs, self.pub_events = list(self.pub_events.values()), {}
-        # The token first: peers see this coordinator leave.
-        for e in [*reversed(entities), *pubs]:
+
+        def close() -> None:
+            # The token first: peers see this coordinator leave.
+            for e in [*reversed(entities), *pubs]:
+                try:
+                    e.undeclare()
+                except Exception as exc:  # a session Zenoh has closed already
+                    log.debug("undeclare failed: %s", exc)
             try:
-                e.undeclare()
-            except Exception as exc:  # a session Zenoh has closed already
-                log.debug("undeclare failed: %s", exc)
-        try:
-            session.close()
-        except Exception as exc:  # closed already (a reopen that failed)
-            log.debug("close failed: %s", exc)
+                session.close()
+            except Exception as exc:  # closed already (a reopen that failed), or timed out
+                log.debug("close failed: %s", exc)
+
+        closer = threading.Thread(target=close, name="zenoh-close", daemon=True)
+        closer.start()
+        closer.join(CLOSE_WAIT_S)
+        if closer.is_alive():
+            log.warning(
+                "the Zenoh session did not close within %.1f s; going on without waiting for it",
+                CLOSE_WAIT_S,
+            )
 
     def _reopen_session(self, entities: list[Any], rid: str) -> list[Any]:
         """Close this coordinator's Zenoh session and open a new one (a new Zenoh id): every
@@ -184,7 +203,8 @@ class Coordinator:
                 return self._open_session()
             except Exception:
                 log.exception("reopening the Zenoh session failed; trying again in 0.5 s")
-                time.sleep(0.5)
+                if self.stop_event.wait(0.5):
+                    return []
         # No session: nothing this process can do. Its tasks are in the store; a supervisor's
         # restart resumes them.
         log.error("cannot reopen the Zenoh session: stopping")

@@ -49,3 +49,17 @@ def test_states_from_a_lost_robot_ask_for_its_token_once_a_second() -> None:
     assert w.on_state("d1", stopped=False, wall_s=1.1 + LIVELINESS_RECHECK_S).ask
     # A robot that stops on its way down is not heard while lost.
     assert not w.on_state("d1", stopped=True, wall_s=10.0).ask
+
+
+def test_a_robot_that_shut_down_is_no_split() -> None:
+    w = LinkWatch()
+    w.on_liveliness("d1", True, 0.0)
+    w.on_state("d1", stopped=False, wall_s=1.0)
+    w.on_state("d1", stopped=True, wall_s=2.0)  # its agent stops the robot, then leaves
+    w.on_liveliness("d1", False, 2.01)
+    assert w.split_robot(2.01 + 10 * SPLIT_SESSION_S) is None
+    # Back and moving, then lost without a word: that loss may be a split.
+    w.on_liveliness("d1", True, 100.0)
+    w.on_state("d1", stopped=False, wall_s=100.1)
+    w.on_liveliness("d1", False, 101.0)
+    assert w.split_robot(101.0 + SPLIT_SESSION_S) == "d1"
