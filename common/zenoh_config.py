@@ -2,8 +2,9 @@
 
 Flags as in zenoh-python's examples: ``-m/--mode``, ``-e/--connect``, ``-l/--listen``,
 ``-c/--config`` (a Zenoh JSON5 file), ``--no-multicast-scouting``; plus comanip's
-``--fleet-name`` (the key-space prefix) and ``--lease-ms`` (how fast a silent link loss is
-noticed: Zenoh's default is 10 s). Tests and the demo run on loopback endpoints with multicast scouting off.
+``--fleet-name`` (the key-space prefix), ``--lease-ms`` (how fast a silent link loss is
+noticed: Zenoh's default is 10 s) and ``--no-shared-memory`` (Zenoh's shared-memory transport
+between processes of one machine off). Tests and the demo run on loopback endpoints with multicast scouting off.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class ZenohSettings:
     listen: list[str] = field(default_factory=list)
     config_file: str | None = None
     multicast_scouting: bool = True
+    # Zenoh's shared-memory transport between sessions on one machine (its default: on).
+    shared_memory: bool = True
     lease_ms: int = DEFAULT_LEASE_MS
     fleet: str = DEFAULT_FLEET
     extra: dict[str, Any] = field(default_factory=dict)
@@ -78,6 +81,8 @@ class ZenohSettings:
             )
             conf.insert_json5("transport/unicast/open_timeout", str(MULTICAST_OPEN_TIMEOUT_MS))
         conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+        if not self.shared_memory:
+            conf.insert_json5("transport/shared_memory/enabled", "false")
         for path, value in self.extra.items():
             conf.insert_json5(path, json.dumps(value))
         return conf
@@ -95,6 +100,8 @@ class ZenohSettings:
             out += ["-c", self.config_file]
         if not self.multicast_scouting:
             out.append("--no-multicast-scouting")
+        if not self.shared_memory:
+            out.append("--no-shared-memory")
         return out
 
 
@@ -153,6 +160,12 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_LEASE_MS,
         help="zenoh link lease [ms]: how fast a silent link loss is detected",
     )
+    g.add_argument(
+        "--no-shared-memory",
+        action="store_true",
+        help="disable zenoh's shared-memory transport between processes of one machine (for "
+        "processes that stand for separate machines, as in network namespaces)",
+    )
 
 
 def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
@@ -162,6 +175,7 @@ def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
         listen=list(args.listen),
         config_file=args.config,
         multicast_scouting=not args.no_multicast_scouting,
+        shared_memory=not args.no_shared_memory,
         lease_ms=args.lease_ms,
         fleet=args.fleet_name or DEFAULT_FLEET,
     )

@@ -219,6 +219,10 @@ class FaultLab:
             self.fleet,
             "--lease-ms",
             str(LEASE_MS),
+            # The namespaces stand for separate machines, which share no memory. Zenoh's
+            # shared-memory transport between them stalled a peer's reception for about 10 s
+            # each time another peer was cut off.
+            "--no-shared-memory",
             "-l",
             f"tcp/{ip}:{ZENOH_PORT}",
         ]
