@@ -34,6 +34,7 @@ BENCHMARKS: tuple[str, ...] = (
     "scenarios",
     "faults",
     "localization",
+    "view",
 )
 
 #: The packages a bench measures against, whose versions its result file records.

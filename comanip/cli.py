@@ -28,6 +28,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "coordinator.cli",
     "coordinator.task_cli",
     "comanip.demo",
+    "comanip.view",
     "bench.cli",
     "sim.cli",
     "comanip.schema",

@@ -81,11 +81,6 @@ class Recorder:
     box: list[tuple[float, list[float]]] = field(default_factory=list)
     # Each robot's true base pose (the simulator's ground truth, x y yaw), per truth message.
     robot_truth: dict[str, list[tuple[float, list[float]]]] = field(default_factory=dict)
-    measured_load_n: dict[str, list[float]] = field(default_factory=dict)
-    # The squeeze as the physics has it (each robot's normal force on the box [N]) beside the
-    # force each agent reports pressing with, per truth message.
-    box_forces: list[tuple[float, dict[str, float]]] = field(default_factory=list)
-    reported_force_n: dict[str, float] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
     progress: list[dict[str, float]] = field(default_factory=list)
     mpc_rates: dict[str, list[float]] = field(default_factory=dict)
@@ -136,9 +131,6 @@ class DemoObserver:
             self.rec.mode[msg.robot_id] = msg.mode + (
                 f" ({msg.fault_reason})" if msg.fault_reason else ""
             )
-            self.rec.reported_force_n[msg.robot_id] = msg.ee_force_n
-            if msg.ee_load_n.size == 3:
-                self.rec.measured_load_n[msg.robot_id] = msg.ee_load_n.tolist()
             last = self.rec.last_state_t.get(msg.robot_id, -1.0)
             if msg.stamp - last >= 0.05 or msg.stamp < last:
                 self.rec.last_state_t[msg.robot_id] = msg.stamp
@@ -159,20 +151,6 @@ class DemoObserver:
             if obj.object_id == OBJECT_ID:
                 with self.rec.lock:
                     self.rec.box.append((msg.stamp, obj.pose.tolist()))
-                    forces = {f"truth_{r}": f for r, f in obj.contact_forces_n.items()}
-                    forces.update(
-                        {
-                            f"reported_{r}": f
-                            for r, f in self.rec.reported_force_n.items()
-                            if f > 0.0
-                        }
-                    )
-                    # What each arm's joints measure: the horizontal push (the squeeze on a
-                    # face) and the weight it holds up.
-                    for r, (fx, fy, fz) in self.rec.measured_load_n.items():
-                        forces[f"measured_{r}"] = math.hypot(fx, fy)
-                        forces[f"lifting_{r}"] = fz
-                    self.rec.box_forces.append((msg.stamp, forces))
 
     def _on_event(self, sample: Any) -> None:
         msg = self.rejects.decode(TaskEvent, str(sample.key_expr), sample.payload.to_bytes())
@@ -305,7 +283,21 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                     "coordinator", coord_cmd, run_dir / "logs" / "coordinator.log"
                 ).start()
             )
-            want = {keys.robot_alive(r) for r in ROBOTS} | {keys.coordinator_alive, keys.sim_alive}
+            # The run's complete record, in the channels `comanip view` serves (Foxglove opens it).
+            procs.append(
+                ManagedProcess(
+                    "record",
+                    comanip_command(
+                        "record", "--out", str(run_dir / "run.mcap"), *map_args, *zargs
+                    ),
+                    run_dir / "logs" / "record.log",
+                ).start()
+            )
+            want = {keys.robot_alive(r) for r in ROBOTS} | {
+                keys.coordinator_alive,
+                keys.sim_alive,
+                keys.view_alive("record"),
+            }
             deadline = time.monotonic() + 60.0
             with alive_ev:
                 while not want <= alive:

@@ -93,18 +93,6 @@ def _box_yaw(pose7: list[float]) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
-def _every(
-    samples: list[tuple[float, list[float], str]], period_s: float
-) -> list[dict[str, object]]:
-    out: list[dict[str, object]] = []
-    last = -math.inf
-    for t, q, mode in samples:
-        if t - last >= period_s:
-            out.append({"t": round(t, 3), "q": [round(v, 4) for v in q], "mode": mode})
-            last = t
-    return out
-
-
 def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str, Any]:
     events = rec.events
     t_start = next((e["t"] for e in events if e["kind"] in ("submitted", "assigned")), None)
@@ -255,27 +243,8 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
     (run_dir / "metrics.json").write_text(json.dumps(full, indent=2, sort_keys=True))
     (run_dir / "events.json").write_text(json.dumps(rec.events, indent=1))
     (run_dir / "progress.json").write_text(json.dumps(rec.progress))
-    # Each robot's configuration and mode at 10 Hz of sim time: where the bases stood, how the arms held.
-    # The box's true pose (the simulator's ground truth, x y z qw qx qy qz) likewise, and the
-    # squeeze: each robot's normal force on the box in the physics beside the one it reports.
-    forces: list[dict[str, object]] = []
-    for t, f in getattr(rec, "box_forces", []):
-        if not forces or t - float(forces[-1]["t"]) >= 0.1:  # type: ignore[arg-type]
-            forces.append({"t": round(t, 3), **{k: round(v, 2) for k, v in f.items()}})
-    (run_dir / "states.json").write_text(
-        json.dumps(
-            {
-                "robots": {rid: _every(states, 0.1) for rid, states in rec.states.items()},
-                "box": _every([(t, pose, "") for t, pose in rec.box], 0.1),
-                # The simulator's true base poses (x, y, yaw) beside the estimates above.
-                "robots_truth": {
-                    rid: _every([(t, pose, "") for t, pose in tr], 0.1)
-                    for rid, tr in getattr(rec, "robot_truth", {}).items()
-                },
-                "box_forces": forces,
-            }
-        )
-    )
+    # The run's complete record (states, plans, detections, the truth with its contact forces)
+    # is run.mcap, written by the demo's `comanip record`.
     try:
         render_key_frames(run_dir, rec)
     except Exception as exc:  # frames are a nicety too: no renderer never fails the run

@@ -116,6 +116,11 @@ class Keys:
     def all_task_events(self) -> str:
         return f"{self.root}/task/*/events"
 
+    # --- views and recorders -----------------------------------------------------------------
+    def view_alive(self, name: str) -> str:
+        """Liveliness token of a ``comanip view`` or ``comanip record`` process."""
+        return f"{self.root}/view/{check_name(name, 'view name')}/alive"
+
     # --- parsing ----------------------------------------------------------------------------
     def robot_id_of(self, key: str) -> str:
         """The robot id in a ``.../robot/<id>/...`` key of this fleet."""

@@ -139,6 +139,7 @@ def build_acl(
         _rule("coordinator-alive", ["liveliness_token"], [k.coordinator_alive]),
         _rule("tasks-client", ["query"], [k.coordinator_tasks]),
         _rule("sim-query", ["query"], [k.sim_snapshot]),
+        _rule("view-alive", ["liveliness_token"], [f"{f}/view/*/alive"]),
         _rule(
             "sim-publish", [*PUBLISH_MESSAGES, *SERVE_MESSAGES, "liveliness_token"], [f"{f}/sim/**"]
         ),
@@ -162,7 +163,12 @@ def build_acl(
                 "sim-query",
             ],
         },
-        {"id": "operator", "subjects": [OPERATOR], "rules": ["tasks-client", "sim-query"]},
+        # The operator's tools: the CLI, and `comanip view` / `record` (their tokens).
+        {
+            "id": "operator",
+            "subjects": [OPERATOR],
+            "rules": ["tasks-client", "sim-query", "view-alive"],
+        },
         {"id": "sim", "subjects": [SIM], "rules": ["sim-publish", "sim-no-driver-cmd"]},
     ]
     for r in robots:

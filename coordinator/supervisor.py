@@ -386,6 +386,7 @@ class TaskSupervisor:
                 now,
                 TaskStatus.PENDING.value,
                 f"carry {req.task.object_id} to {req.task.goal.tolist()}",
+                dict(zip(("goal_x", "goal_y", "goal_yaw"), map(float, req.task.goal), strict=True)),
             )
             info = self._info(self.store.get(record.task_id))
             return TaskReply(ok=True, tasks=[info], stamp=now), out

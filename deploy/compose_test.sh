@@ -37,7 +37,7 @@ BASE_IMAGE=${COMANIP_BASE_IMAGE:-comanip-base:bookworm}
 IMAGE=${COMANIP_IMAGE:-comanip:compose-test}
 PROJECT=${COMPOSE_PROJECT_NAME:-comanip-test}
 STEP5=${COMPOSE_TEST_STEP5:-carry}
-ALL_SERVICES="router sim coordinator agent-d1 agent-d2 agent-d3 agent-d4"
+ALL_SERVICES="router sim coordinator agent-d1 agent-d2 agent-d3 agent-d4 view"
 SERVICES=${COMPOSE_TEST_SERVICES:-$ALL_SERVICES}
 OBJECT=${COMPOSE_TEST_OBJECT:-box1}
 GOAL=${COMPOSE_TEST_GOAL:-1.2,-1.0,0.0}
@@ -294,6 +294,10 @@ export COMANIP_IMAGE=$IMAGE BASE_IMAGE
 # datasheet noise is the e2e demo test's and bench scenarios'. COMANIP_SENSORS=world runs this
 # one with noise too (the stack's own default).
 export COMANIP_SENSORS=${COMANIP_SENSORS:-ideal}
+# The view's port on this host's loopback: a free one, so the test never collides with a view
+# a user runs.
+COMANIP_VIEW_PORT=${COMANIP_VIEW_PORT:-$("$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')}
+export COMANIP_VIEW_PORT
 COMPOSE_STARTED=1
 if [[ $SERVICES == "$ALL_SERVICES" ]]; then
     # shellcheck disable=SC2086  # service names are single words
@@ -432,6 +436,26 @@ print(f"box at ({x:.3f}, {y:.3f}, {z:.3f}), {err:.3f} m from the goal", file=sys
 sys.exit(0 if err <= 0.05 else 1)
 PYEOF
     log "task $task_id succeeded: $OBJECT at $truth (ground truth), goal $GOAL"
+fi
+
+if [[ " $SERVICES " == *" view "* ]]; then
+    stage "5b view"
+    # A Foxglove-protocol client on this host, through the published port: every robot's base
+    # on /tf, and the scene.
+    (cd "$ROOT" && "$PY" - "$COMANIP_VIEW_PORT" "${ROBOTS[@]}" <<'PYEOF') || die "the view does not show the fleet on port $COMANIP_VIEW_PORT"
+import sys
+from lab.foxglove_client import FoxgloveClient
+port, robots = sys.argv[1], sys.argv[2:]
+want = {f"{r}/base_link" for r in robots}
+with FoxgloveClient(f"ws://127.0.0.1:{port}") as c:
+    c.subscribe("/tf", "/scene")
+    def seen() -> set[str]:
+        return {t["child_frame_id"] for _, m in c.received("/tf") for t in m.get("transforms", [])}
+    c.wait(lambda: want <= seen(), 30, f"frames {sorted(want)} on /tf")
+    c.wait(lambda: len(c.received("/scene")) > 0, 30, "a scene update")
+print(f"view: {sorted(want)} on /tf", file=sys.stderr)
+PYEOF
+    log "the view serves every robot on ws://127.0.0.1:$COMANIP_VIEW_PORT"
 fi
 
 # --- 6. a clean stop, then teardown (in cleanup, on every exit path) --------------------------

@@ -1,5 +1,6 @@
-# comanip in containers: a Zenoh router, the MuJoCo simulator, the coordinator and the four
-# agents of the thesis fleet (d1, d2 with arms; d3, d4 sensors only), on one Docker network.
+# comanip in containers: a Zenoh router, the MuJoCo simulator, the coordinator, the four
+# agents of the thesis fleet (d1, d2 with arms; d3, d4 sensors only) and the Foxglove view, on
+# one Docker network.
 #
 #   cd deploy && docker-compose up -d        (the image: see Dockerfile; deploy/compose_test.sh)
 #   docker-compose run --rm cli task carry --object box1 --to 1.2,-1.0,0.0 -e tcp/router:7447
@@ -126,6 +127,21 @@ services:
       <<: *health
       test: [CMD, python, -m, comanip.router_cli, health, --robot, d4, -e, "tcp/router:7447",
              --no-multicast-scouting, --timeout-s, "5"]
+
+  # The fleet live in Foxglove: open ws://localhost:8765 (the layout deploy/foxglove/comanip.json
+  # shows the 3D scene, the press forces, the task table and the event log). It runs with the
+  # operator's identity in a secure deployment (-c /config/secure/operator.json5).
+  view:
+    <<: *comanip
+    command: [view, --host, 0.0.0.0, --port, "8765",
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    ports: ["127.0.0.1:${COMANIP_VIEW_PORT:-8765}:8765"]
+    depends_on:
+      router: {condition: service_healthy}
+    healthcheck:
+      <<: *health
+      test: [CMD, python, -m, comanip.router_cli, health, --key, comanip/default/view/view/alive,
+             -e, "tcp/router:7447", --no-multicast-scouting, --timeout-s, "5"]
 
   # The user CLI on the same network, started only on demand:
   #   docker-compose run --rm cli fleet -e tcp/router:7447

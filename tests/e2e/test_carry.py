@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from comanip.demo import resolve_rate
 from comanip.report import MIN_LIFT_M
@@ -287,8 +289,56 @@ def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     assert any(e["kind"] == "phase" and e["phase"] == "approach" for e in events)
     assert result["mpc_rate_hz_min"] is not None and result["mpc_rate_hz_min"] > 0
     assert result["min_clearance_m"] is not None and result["min_clearance_m"] >= 0.05
+    check_run_mcap(report / "run.mcap", result["sim_duration_s"])
     left = subprocess.run(["pgrep", "-f", f"{report}/world.yaml"], capture_output=True, text=True)
     assert left.stdout.strip() == "", f"processes left behind: {left.stdout}"
+
+
+def check_run_mcap(path: Path, sim_duration_s: float) -> None:
+    """The run's MCAP, read with the ``mcap`` reader and its protobuf decoder: every channel
+    with Foxglove's schema, the whole run in sim time, and the task's end in its log."""
+    with path.open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        want = {"/tf", "/scene", "/events", "/tasks", "/map", "/truth"} | {
+            f"/robots/{r}/state" for r in ROBOTS
+        }
+        assert want <= set(topics), sorted(topics)
+        for topic, schema in (
+            ("/tf", "foxglove.FrameTransforms"),
+            ("/scene", "foxglove.SceneUpdate"),
+            ("/events", "foxglove.Log"),
+            ("/map", "foxglove.Grid"),
+        ):
+            assert summary.schemas[topics[topic].schema_id].name == schema
+        counts = {
+            summary.channels[c].topic: n
+            for c, n in summary.statistics.channel_message_counts.items()
+        }
+        times = [m.log_time for _s, _c, m in reader.iter_messages(topics=["/tf"])]
+        span_s = (max(times) - min(times)) / 1e9
+        # Log times are sim time: the recording spans the run, at several scenes a second.
+        assert span_s >= 0.9 * sim_duration_s, (span_s, sim_duration_s)
+        assert counts["/tf"] >= 5 * span_s, counts
+        lines = [p.message for _s, _c, _m, p in reader.iter_decoded_messages(topics=["/events"])]
+        assert any(line.startswith("done") for line in lines), lines[-5:]
+        boxes = {
+            e.id
+            for _s, _c, _m, p in reader.iter_decoded_messages(topics=["/scene"])
+            for e in p.entities
+            if e.id.startswith("truth/")
+        }
+        assert boxes, "the simulator's box is in the scene"
+        # The physics' squeeze on the box, per robot, while it was held.
+        squeezes = [
+            f
+            for _s, _c, m in reader.iter_messages(topics=["/truth"])
+            for o in json.loads(m.data)["objects"]
+            for f in o["contact_forces_n"].values()
+        ]
+        assert max(squeezes, default=0.0) > 5.0, "contact forces in the record"
 
 
 def wait_fleet_up(runs: Path, timeout_s: float = 90.0) -> None:

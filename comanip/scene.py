@@ -1,0 +1,507 @@
+"""The fleet as Foxglove sees it: comanip's messages turned into Foxglove's own schemas
+(``FrameTransforms``, ``SceneUpdate``, ``Log``) and plain series for its Plot panel.
+
+A pure core: messages in, Foxglove message objects and dicts out, no transport. ``comanip view``
+and ``comanip record`` feed it from Zenoh and log what it builds to a WebSocket server or an
+MCAP file (``comanip/view.py``).
+
+Frames: ``site`` is the root; ``<id>/base_link`` is a robot's base where its localization puts it,
+``<id>/base_link_true`` where the simulator has it (only when a simulator publishes its truth),
+``<id>/tool`` its tool frame under its base.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CubePrimitive,
+    FrameTransform,
+    FrameTransforms,
+    Grid,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    PackedElementField,
+    PackedElementFieldNumericType,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector2,
+    Vector3,
+)
+
+from common.footprint import FOOTPRINT_M
+from common.messages import (
+    EventKind,
+    ObjectDetection,
+    Plan,
+    RobotMode,
+    RobotState,
+    TaskEvent,
+    TaskStatus,
+    Truth,
+)
+from common.robot import RobotModel
+from common.se3 import matrix_to_quat, planar_pose, pose_from_xyzquat
+from common.site_map import SiteMap
+
+SITE_FRAME = "site"
+# The arm's links from its base to its tool, drawn as one line through their origins.
+ARM_CHAIN = (
+    "arm_base_link",
+    "shoulder_link",
+    "arm_link",
+    "forearm_link",
+    "lower_wrist_link",
+    "upper_wrist_link",
+    "end_effector_link",
+    "tool_frame",
+)
+BASE_HEIGHT_M = 0.18  # the drawn chassis' height (Dingo-O body, robots.md)
+# Each plan is drawn with at most this many points: Foxglove draws a line of 100 as well as 1000.
+PLAN_POINTS = 50
+
+MODE_COLOURS: dict[str, tuple[float, float, float]] = {
+    RobotMode.IDLE: (0.55, 0.55, 0.6),
+    RobotMode.MOVING: (0.2, 0.5, 0.9),
+    RobotMode.HOLDING: (0.95, 0.6, 0.1),
+    RobotMode.FAULT: (0.9, 0.1, 0.1),
+}
+EVENT_LEVELS: dict[str, LogLevel] = {
+    EventKind.FAILED: LogLevel.Error,
+    EventKind.HELD: LogLevel.Warning,
+    EventKind.CANCELLED: LogLevel.Warning,
+}
+
+
+def stamp(t: float) -> Timestamp:
+    """A Foxglove timestamp of ``t`` seconds (sim or wall time, as the messages carry)."""
+    t = max(0.0, float(t))
+    sec = math.floor(t)
+    return Timestamp(sec, min(999_999_999, round((t - sec) * 1e9)))
+
+
+def _colour(rgb: tuple[float, float, float], a: float = 1.0) -> Color:
+    return Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
+
+
+def _parts(T: np.ndarray) -> tuple[Vector3, Quaternion]:
+    """The translation and rotation of a (4, 4) transform, as Foxglove has them."""
+    w, x, y, z = matrix_to_quat(T[:3, :3])
+    p = T[:3, 3]
+    return (
+        Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        Quaternion(x=float(x), y=float(y), z=float(z), w=float(w)),
+    )
+
+
+def _pose(T: np.ndarray) -> Pose:
+    position, orientation = _parts(T)
+    return Pose(position=position, orientation=orientation)
+
+
+def _transform(t: float, parent: str, child: str, T: np.ndarray) -> FrameTransform:
+    translation, rotation = _parts(T)
+    return FrameTransform(
+        timestamp=stamp(t),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=translation,
+        rotation=rotation,
+    )
+
+
+def _planar(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
+    return planar_pose(float(x), float(y), float(yaw), z=float(z))
+
+
+def base_frame(robot_id: str, true: bool = False) -> str:
+    return f"{robot_id}/base_link" + ("_true" if true else "")
+
+
+def tool_frame(robot_id: str) -> str:
+    return f"{robot_id}/tool"
+
+
+@dataclass
+class TaskView:
+    """What the view knows of one task, from its events."""
+
+    task_id: str
+    status: TaskStatus = TaskStatus.PENDING
+    phase: str = ""
+    detail: str = ""
+    robots: list[str] = field(default_factory=list)
+    goal: tuple[float, float, float] | None = None  # x, y, yaw of the object at the end
+    grasps: dict[str, tuple[float, float]] = field(default_factory=dict)  # robot -> contact x, y
+    object_position: tuple[float, float, float] | None = None
+    inter_grasp_m: float | None = None
+    stamp: float = 0.0
+
+
+class FleetScene:
+    """The latest of every robot's state and plan, every detection, the simulator's truth and
+    each task's events, and the Foxglove messages that show them."""
+
+    def __init__(self, models: dict[str, RobotModel], site_map: SiteMap | None = None) -> None:
+        """``models``: each robot's kinematic model by id (a robot of no known model is drawn
+        as a base without an arm); ``site_map``: the site's occupancy map, the walls and fixed
+        objects the robots localize on."""
+        self.models = models
+        self.site_map = site_map
+        self.states: dict[str, RobotState] = {}
+        self.plans: dict[str, Plan] = {}
+        self.detections: dict[tuple[str, str], ObjectDetection] = {}
+        self.truth: Truth | None = None
+        self.tasks: dict[str, TaskView] = {}
+        self._tool: dict[str, np.ndarray] = {}  # robot id -> tool pose in its base frame
+        self._arm_points: dict[str, list[Point3]] = {}
+
+    # --- input --------------------------------------------------------------------------
+    def on_state(self, msg: RobotState) -> None:
+        self.states[msg.robot_id] = msg
+        model = self.models.get(msg.robot_id)
+        if model is None or not model.has_arm or msg.q.shape != (model.nq,):
+            self._tool.pop(msg.robot_id, None)
+            self._arm_points.pop(msg.robot_id, None)
+            return
+        # Poses in the base frame: the arm as the joints have it, wherever the base is.
+        q = msg.q.copy()
+        q[:3] = 0.0
+        frames = [f for f in ARM_CHAIN if f in model.frames]
+        poses = [T for T, _ in model.fk_and_jacobian(q, frames)]
+        self._tool[msg.robot_id] = model.fk(q)
+        self._arm_points[msg.robot_id] = [
+            Point3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])) for T in poses
+        ]
+
+    def on_plan(self, msg: Plan) -> None:
+        self.plans[msg.robot_id] = msg
+
+    def on_detection(self, msg: ObjectDetection) -> None:
+        self.detections[(msg.robot_id, msg.object_id)] = msg
+
+    def on_truth(self, msg: Truth) -> None:
+        self.truth = msg
+
+    def on_event(self, msg: TaskEvent) -> Log | None:
+        """Update the task's view; returns the event as a Log line (none for progress)."""
+        task = self.tasks.setdefault(msg.task_id, TaskView(msg.task_id))
+        task.stamp = msg.stamp
+        if msg.phase:
+            task.phase = msg.phase
+        if msg.kind == EventKind.PROGRESS:
+            d = msg.data
+            if {"object_x", "object_y", "object_z"} <= d.keys():
+                task.object_position = (d["object_x"], d["object_y"], d["object_z"])
+            if "inter_grasp_m" in d:
+                task.inter_grasp_m = d["inter_grasp_m"]
+            return None
+        d = msg.data
+        if msg.kind == EventKind.SUBMITTED and {"goal_x", "goal_y", "goal_yaw"} <= d.keys():
+            task.goal = (d["goal_x"], d["goal_y"], d["goal_yaw"])
+        if msg.kind == EventKind.ASSIGNED:
+            task.grasps = {
+                k.removesuffix("_grasp_x"): (v, d.get(k.removesuffix("_x") + "_y", 0.0))
+                for k, v in d.items()
+                if k.endswith("_grasp_x")
+            }
+            task.robots = sorted(task.grasps)
+        task.status = _STATUS_AFTER.get(msg.kind, task.status)
+        task.detail = msg.detail
+        return Log(
+            timestamp=stamp(msg.stamp),
+            level=EVENT_LEVELS.get(msg.kind, LogLevel.Info),
+            message=f"{msg.kind} {msg.phase} {msg.detail}".strip(),
+            name=msg.task_id,
+        )
+
+    # --- output -------------------------------------------------------------------------
+    def transforms(self, t: float) -> FrameTransforms:
+        out = []
+        for rid, st in sorted(self.states.items()):
+            out.append(_transform(t, SITE_FRAME, base_frame(rid), _planar(*st.q[:3])))
+            tool = self._tool.get(rid)
+            if tool is not None:
+                out.append(_transform(t, base_frame(rid), tool_frame(rid), tool))
+        if self.truth is not None:
+            for rid, (x, y, yaw) in sorted(self.truth.robots.items()):
+                out.append(
+                    _transform(t, SITE_FRAME, base_frame(rid, true=True), _planar(x, y, yaw))
+                )
+        return FrameTransforms(transforms=out)
+
+    def scene(self, t: float) -> SceneUpdate:
+        ts = stamp(t)
+        entities: list[SceneEntity | None] = [
+            self._robot(ts, rid, st) for rid, st in sorted(self.states.items())
+        ]
+        entities += [self._plan(ts, p) for _, p in sorted(self.plans.items()) if p.times.size]
+        entities += [self._detection(ts, d) for _, d in sorted(self.detections.items())]
+        if self.truth is not None:
+            entities += self._truth(ts, self.truth)
+        entities += [self._task(ts, task) for task in self.tasks.values()]
+        return SceneUpdate(entities=[e for e in entities if e is not None])
+
+    def map_grid(self, t: float) -> Grid | None:
+        """The site map as a Foxglove grid (``/map``): nav2's occupancy values (0 free, 100
+        occupied, -1 unknown) as int8 cells, rows along the map's y from its origin."""
+        m = self.site_map
+        if m is None:
+            return None
+        _rows, cols = m.shape
+        ox, oy, oyaw = m.origin
+        return Grid(
+            timestamp=stamp(t),
+            frame_id=SITE_FRAME,
+            pose=_pose(_planar(ox, oy, oyaw)),
+            column_count=cols,
+            cell_size=Vector2(x=m.resolution_m, y=m.resolution_m),
+            row_stride=cols,
+            cell_stride=1,
+            fields=[
+                PackedElementField(
+                    name="occupancy", offset=0, type=PackedElementFieldNumericType.Int8
+                )
+            ],
+            data=np.ascontiguousarray(m.cells, dtype=np.int8).tobytes(),
+        )
+
+    def robot_series(self, rid: str) -> dict[str, Any]:
+        """One robot's numbers for a Plot panel (``/robots/<id>/state``)."""
+        st = self.states[rid]
+        cov = st.pose_covariance
+        out: dict[str, Any] = {
+            "stamp": st.stamp,
+            "mode": str(st.mode),
+            "fault_reason": st.fault_reason,
+            "goal_id": st.goal_id,
+            "goal_reached": st.goal_reached,
+            "x": float(st.q[0]),
+            "y": float(st.q[1]),
+            "yaw": float(st.q[2]),
+            "press_force_n": st.ee_force_n,
+            "mpc_rate_hz": st.mpc_rate_hz,
+            "gripper_position_rad": st.gripper_position_rad,
+            # The 1-sigma position uncertainty of the localization [m] (0 when not localized).
+            "position_sigma_m": float(math.sqrt(max(0.0, cov[0] + cov[4])))
+            if cov.size == 9
+            else 0.0,
+        }
+        if st.ee_load_n.size == 3:
+            out["measured_push_n"] = float(math.hypot(st.ee_load_n[0], st.ee_load_n[1]))
+            out["measured_lift_n"] = float(st.ee_load_n[2])
+        if self.truth is not None and rid in self.truth.robots:
+            x, y, _yaw = self.truth.robots[rid]
+            out["localization_error_m"] = float(math.hypot(st.q[0] - x, st.q[1] - y))
+        return out
+
+    def truth_series(self) -> dict[str, Any]:
+        """The simulator's ground truth (``/truth``): each object's pose and the normal force
+        each robot's contact puts on it [N], and each robot's true base pose."""
+        truth = self.truth
+        if truth is None:
+            return {}
+        objects = []
+        for obj in truth.objects:
+            T = pose_from_xyzquat(obj.pose)
+            objects.append(
+                {
+                    "object_id": obj.object_id,
+                    "x": float(T[0, 3]),
+                    "y": float(T[1, 3]),
+                    "z": float(T[2, 3]),
+                    "yaw": float(math.atan2(T[1, 0], T[0, 0])),
+                    "contact_forces_n": {r: float(v) for r, v in obj.contact_forces_n.items()},
+                }
+            )
+        robots = {r: [float(v) for v in pose] for r, pose in truth.robots.items()}
+        return {"stamp": truth.stamp, "objects": objects, "robots": robots}
+
+    def task_table(self) -> dict[str, Any]:
+        """Every task the view has seen (``/tasks``), for a table panel."""
+        return {
+            "tasks": [
+                {
+                    "task_id": t.task_id,
+                    "status": str(t.status),
+                    "phase": t.phase,
+                    "robots": ",".join(t.robots),
+                    "detail": t.detail,
+                    "inter_grasp_m": t.inter_grasp_m,
+                    "stamp": t.stamp,
+                }
+                for t in sorted(self.tasks.values(), key=lambda v: v.task_id)
+            ]
+        }
+
+    # --- entities -----------------------------------------------------------------------
+    def _robot(self, ts: Timestamp, rid: str, st: RobotState) -> SceneEntity:
+        rgb = MODE_COLOURS.get(st.mode, MODE_COLOURS[RobotMode.IDLE])
+        body = np.eye(4)
+        body[2, 3] = BASE_HEIGHT_M / 2
+        lines = []
+        points = self._arm_points.get(rid)
+        if points:
+            lines.append(
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    thickness=0.05,
+                    points=points,
+                    color=_colour((0.15, 0.15, 0.15)),
+                )
+            )
+        label = np.eye(4)
+        label[2, 3] = 0.9
+        text = f"{rid} {st.mode}" + (f": {st.fault_reason}" if st.fault_reason else "")
+        return SceneEntity(
+            timestamp=ts,
+            frame_id=base_frame(rid),
+            id=f"robot/{rid}",
+            cubes=[
+                CubePrimitive(
+                    pose=_pose(body),
+                    size=Vector3(x=FOOTPRINT_M[0], y=FOOTPRINT_M[1], z=BASE_HEIGHT_M),
+                    color=_colour(rgb, 0.8),
+                )
+            ],
+            lines=lines,
+            texts=[
+                TextPrimitive(
+                    pose=_pose(label),
+                    billboard=True,
+                    font_size=14.0,
+                    scale_invariant=True,
+                    color=_colour((1.0, 1.0, 1.0)),
+                    text=text,
+                )
+            ],
+        )
+
+    def _plan(self, ts: Timestamp, plan: Plan) -> SceneEntity:
+        idx = np.unique(np.linspace(0, len(plan.times) - 1, PLAN_POINTS).round().astype(int))
+        base = [Point3(x=float(b[0]), y=float(b[1]), z=0.02) for b in plan.base[idx]]
+        lines = [LinePrimitive(thickness=0.02, points=base, color=_colour((0.2, 0.5, 0.9), 0.9))]
+        if plan.ee.shape[0] == len(plan.times):
+            tool = [Point3(x=float(e[0]), y=float(e[1]), z=float(e[2])) for e in plan.ee[idx]]
+            lines.append(
+                LinePrimitive(thickness=0.015, points=tool, color=_colour((0.9, 0.4, 0.9), 0.9))
+            )
+        return SceneEntity(
+            timestamp=ts, frame_id=SITE_FRAME, id=f"plan/{plan.robot_id}", lines=lines
+        )
+
+    def _detection(self, ts: Timestamp, d: ObjectDetection) -> SceneEntity:
+        T = _planar(d.position[0], d.position[1], d.yaw, z=d.position[2])
+        sigma = np.sqrt(np.maximum(d.covariance[:3], 0.0))
+        # The box as this robot's lidar fits it, and its 2-sigma position ellipsoid.
+        return SceneEntity(
+            timestamp=ts,
+            frame_id=SITE_FRAME,
+            id=f"detection/{d.robot_id}/{d.object_id}",
+            cubes=[
+                CubePrimitive(
+                    pose=_pose(T),
+                    size=Vector3(x=float(d.size[0]), y=float(d.size[1]), z=float(d.size[2])),
+                    color=_colour((0.3, 0.7, 1.0), 0.15 + 0.35 * d.quality),
+                )
+            ],
+            spheres=[
+                SpherePrimitive(
+                    pose=_pose(T),
+                    size=Vector3(
+                        x=float(4 * sigma[0]), y=float(4 * sigma[1]), z=float(4 * sigma[2])
+                    ),
+                    color=_colour((1.0, 1.0, 0.2), 0.5),
+                )
+            ],
+        )
+
+    def _truth(self, ts: Timestamp, truth: Truth) -> list[SceneEntity]:
+        out = []
+        for obj in truth.objects:
+            T = pose_from_xyzquat(obj.pose)
+            out.append(
+                SceneEntity(
+                    timestamp=ts,
+                    frame_id=SITE_FRAME,
+                    id=f"truth/{obj.object_id}",
+                    cubes=[
+                        CubePrimitive(
+                            pose=_pose(T),
+                            size=Vector3(
+                                x=float(obj.size[0]), y=float(obj.size[1]), z=float(obj.size[2])
+                            ),
+                            color=_colour((0.2, 0.85, 0.3), 0.35),
+                        )
+                    ],
+                )
+            )
+        return out
+
+    def _task(self, ts: Timestamp, task: TaskView) -> SceneEntity | None:
+        """An open task's goal (an arrow along the object's final yaw), its grasp points and
+        the coordinator's estimate of where the object is."""
+        if task.status not in (TaskStatus.PENDING, TaskStatus.ACTIVE, TaskStatus.HELD):
+            return None
+        z = task.object_position[2] if task.object_position is not None else 0.15
+        arrows, spheres = [], []
+        if task.goal is not None:
+            gx, gy, gyaw = task.goal
+            arrows.append(
+                ArrowPrimitive(
+                    pose=_pose(_planar(gx, gy, gyaw, z=0.02)),
+                    shaft_length=0.3,
+                    shaft_diameter=0.03,
+                    head_length=0.1,
+                    head_diameter=0.08,
+                    color=_colour((0.2, 0.85, 0.3), 0.9),
+                )
+            )
+        for gx, gy in task.grasps.values():
+            spheres.append(
+                SpherePrimitive(
+                    pose=_pose(_planar(gx, gy, 0.0, z=z)),
+                    size=Vector3(x=0.05, y=0.05, z=0.05),
+                    color=_colour((0.9, 0.2, 0.9), 0.9),
+                )
+            )
+        if task.object_position is not None:
+            spheres.append(
+                SpherePrimitive(
+                    pose=_pose(_planar(*task.object_position[:2], 0.0, z=z)),
+                    size=Vector3(x=0.06, y=0.06, z=0.06),
+                    color=_colour((1.0, 0.3, 0.1), 0.9),
+                )
+            )
+        return SceneEntity(
+            timestamp=ts,
+            frame_id=SITE_FRAME,
+            id=f"task/{task.task_id}",
+            arrows=arrows,
+            spheres=spheres,
+        )
+
+
+_STATUS_AFTER: dict[EventKind, TaskStatus] = {
+    EventKind.SUBMITTED: TaskStatus.PENDING,
+    EventKind.ASSIGNED: TaskStatus.ACTIVE,
+    EventKind.PHASE: TaskStatus.ACTIVE,
+    EventKind.RESUMED: TaskStatus.ACTIVE,
+    EventKind.HELD: TaskStatus.HELD,
+    EventKind.DONE: TaskStatus.DONE,
+    EventKind.FAILED: TaskStatus.FAILED,
+    EventKind.CANCELLED: TaskStatus.CANCELLED,
+}

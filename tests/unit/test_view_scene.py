@@ -1,0 +1,272 @@
+"""The fleet as Foxglove sees it (comanip/scene.py), read back through protobuf's own decoder,
+and the operator services' request checks (comanip/view.py)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from comanip.scene import PLAN_POINTS, FleetScene
+from comanip.view import cancel_request, carry_request
+from common.errors import InvalidInputError
+from common.messages import (
+    ObjectDetection,
+    ObjectTruth,
+    Plan,
+    RobotState,
+    TaskEvent,
+    TaskOp,
+    Truth,
+)
+from common.robot import home_configuration, load_robot
+from common.site_map import SiteMap
+from lab.foxglove_decode import decode_sdk
+
+ARM = load_robot()
+SENSORS = load_robot("dingo_sensors")
+
+
+def state(rid: str, x: float, y: float, yaw: float, mode: str = "moving") -> RobotState:
+    model = ARM if rid == "d1" else SENSORS
+    q = home_configuration(model)
+    q[:3] = (x, y, yaw)
+    return RobotState(
+        stamp=3.0,
+        robot_id=rid,
+        variant="arm" if model.has_arm else "sensors",
+        mode=mode,
+        q=q,
+        dq=np.zeros(model.nq),
+        base_twist=np.zeros(3),
+        ee_force_n=12.5,
+        pose_covariance=np.diag([1e-4, 4e-4, 1e-5]).ravel(),
+    )
+
+
+def scene() -> FleetScene:
+    return FleetScene({"d1": ARM, "d3": SENSORS})
+
+
+def by_child(tf: dict) -> dict[str, dict]:
+    return {t["child_frame_id"]: t for t in tf["transforms"]}
+
+
+def yaw_of(q: dict) -> float:
+    return 2.0 * math.atan2(q["z"], q["w"])
+
+
+def test_transforms_put_each_base_where_its_state_says_and_the_tool_under_it():
+    s = scene()
+    s.on_state(state("d1", 1.0, 2.0, 0.5))
+    s.on_state(state("d3", -1.0, 0.0, -2.0))
+    s.on_truth(Truth(stamp=3.0, robots={"d1": [1.01, 2.0, 0.5]}))
+    tf = by_child(decode_sdk(s.transforms(3.0)))
+    assert set(tf) == {"d1/base_link", "d1/tool", "d3/base_link", "d1/base_link_true"}
+    b = tf["d1/base_link"]
+    assert b["parent_frame_id"] == "site"
+    assert (b["translation"]["x"], b["translation"]["y"]) == pytest.approx((1.0, 2.0))
+    assert yaw_of(b["rotation"]) == pytest.approx(0.5)
+    assert yaw_of(tf["d3/base_link"]["rotation"]) == pytest.approx(-2.0)
+    assert tf["d1/base_link_true"]["translation"]["x"] == pytest.approx(1.01)
+    # The tool in the base frame: where the arm's kinematics put it for a base at the origin.
+    q = state("d1", 0.0, 0.0, 0.0).q
+    T = ARM.fk(q)
+    tool = tf["d1/tool"]
+    assert tool["parent_frame_id"] == "d1/base_link"
+    got = [tool["translation"][k] for k in "xyz"]
+    assert got == pytest.approx(T[:3, 3].tolist(), abs=1e-9)
+    # The timestamp is the time given, to the nanosecond.
+    assert b["timestamp"] == "1970-01-01T00:00:03Z"
+
+
+def test_scene_has_robots_plans_detections_truth_and_the_task():
+    s = scene()
+    s.on_state(state("d1", 1.0, 2.0, 0.5))
+    s.on_state(state("d3", 0.0, 0.0, 0.0, mode="fault"))
+    K = 200
+    base = np.column_stack([np.linspace(0, 2, K), np.zeros(K), np.zeros(K)])
+    ee = np.column_stack([np.linspace(0, 2, K), np.zeros(K), np.full(K, 0.5), np.ones(K)])
+    ee = np.column_stack([ee, np.zeros((K, 3))])
+    s.on_plan(
+        Plan(
+            robot_id="d1",
+            plan_id=1,
+            times=np.linspace(3, 5, K),
+            base=base,
+            ee=ee,
+            sphere_centres=np.zeros((K, 1, 3)),
+            sphere_radii=np.array([0.2]),
+            stamp=3.0,
+        )
+    )
+    s.on_detection(
+        ObjectDetection(
+            stamp=3.0,
+            robot_id="d3",
+            object_id="box1",
+            position=np.array([2.0, 1.0, 0.125]),
+            yaw=0.3,
+            size=np.array([0.5, 0.35, 0.25]),
+            covariance=np.array([1e-4, 1e-4, 1e-4, 1e-3]),
+            quality=0.8,
+            n_points=120,
+        )
+    )
+    s.on_truth(
+        Truth(
+            stamp=3.0,
+            objects=[
+                ObjectTruth(
+                    object_id="box1",
+                    pose=np.array([2.0, 1.01, 0.125, 1.0, 0, 0, 0]),
+                    size=np.array([0.5, 0.35, 0.25]),
+                )
+            ],
+        )
+    )
+    goal = {"goal_x": 1.0, "goal_y": -1.0, "goal_yaw": 0.0}
+    assert s.on_event(TaskEvent(stamp=1.0, task_id="t1", kind="submitted", data=goal))
+    grasps = {"d1_grasp_x": 1.75, "d1_grasp_y": 1.0, "d2_grasp_x": 2.25, "d2_grasp_y": 1.0}
+    s.on_event(TaskEvent(stamp=2.0, task_id="t1", kind="assigned", phase="approach", data=grasps))
+    progress = {"object_x": 2.0, "object_y": 1.0, "object_z": 0.125, "inter_grasp_m": 0.5}
+    assert s.on_event(TaskEvent(stamp=3.0, task_id="t1", kind="progress", data=progress)) is None
+    ents = {e["id"]: e for e in decode_sdk(s.scene(3.0))["entities"]}
+    assert set(ents) == {
+        "robot/d1",
+        "robot/d3",
+        "plan/d1",
+        "detection/d3/box1",
+        "truth/box1",
+        "task/t1",
+    }
+    robot = ents["robot/d1"]
+    assert robot["frame_id"] == "d1/base_link"
+    assert len(robot["lines"][0]["points"]) == 8  # the arm's links, base to tool
+    assert "fault" in ents["robot/d3"]["texts"][0]["text"]
+    # A fault is drawn red, a moving robot blue.
+    assert ents["robot/d3"]["cubes"][0]["color"]["r"] > 0.8
+    assert ents["robot/d1"]["cubes"][0]["color"]["b"] > 0.8
+    base_line, tool_line = ents["plan/d1"]["lines"]
+    assert len(base_line["points"]) == PLAN_POINTS
+    assert base_line["points"][-1]["x"] == pytest.approx(2.0)
+    assert tool_line["points"][0]["z"] == pytest.approx(0.5)
+    det = ents["detection/d3/box1"]
+    assert det["cubes"][0]["size"] == pytest.approx({"x": 0.5, "y": 0.35, "z": 0.25})
+    assert det["spheres"][0]["size"]["x"] == pytest.approx(0.04)  # 2 sigma each way
+    assert ents["truth/box1"]["cubes"][0]["pose"]["position"]["y"] == pytest.approx(1.01)
+    task = ents["task/t1"]
+    assert task["arrows"][0]["pose"]["position"]["y"] == pytest.approx(-1.0)
+    xs = sorted(sp["pose"]["position"]["x"] for sp in task["spheres"])
+    assert xs == pytest.approx([1.75, 2.0, 2.25])  # the grasps and the estimate between them
+    table = s.task_table()["tasks"]
+    assert table[0]["robots"] == "d1,d2" and table[0]["status"] == "active"
+    assert table[0]["inter_grasp_m"] == 0.5
+    # A finished task leaves the scene; its end is an error line when it failed.
+    line = s.on_event(TaskEvent(stamp=4.0, task_id="t1", kind="failed", detail="box not held"))
+    assert line is not None
+    logged = decode_sdk(line)
+    assert logged["level"] == "ERROR" and "box not held" in logged["message"]
+    ids = {e["id"] for e in decode_sdk(s.scene(4.0))["entities"]}
+    assert "task/t1" not in ids
+
+
+def test_robot_series_has_what_a_plot_shows():
+    s = scene()
+    s.on_state(state("d1", 1.0, 2.0, 0.5))
+    s.on_truth(Truth(stamp=3.0, robots={"d1": [1.03, 2.04, 0.5]}))
+    row = s.robot_series("d1")
+    assert row["press_force_n"] == 12.5
+    assert row["position_sigma_m"] == pytest.approx(math.sqrt(5e-4))
+    assert row["localization_error_m"] == pytest.approx(0.05)
+
+
+def test_carry_requests_are_checked_field_by_field():
+    req = carry_request({"object": "box1", "x": 1.0, "y": -1, "yaw": 0.5})
+    assert req.op == TaskOp.SUBMIT and req.task is not None
+    assert req.task.goal.tolist() == [1.0, -1.0, 0.5] and req.task.strategy == "flat"
+    assert (
+        carry_request(
+            {"object": "box1", "x": 1, "y": 0, "yaw": 0, "strategy": "two-finger"}
+        ).task.strategy
+        == "two-finger"
+    )  # type: ignore[union-attr]
+    bad = [
+        ({"x": 1, "y": 0, "yaw": 0}, "'object' is missing"),
+        ({"object": "", "x": 1, "y": 0, "yaw": 0}, "'object'"),
+        ({"object": "box1", "x": "1", "y": 0, "yaw": 0}, "'x'"),
+        ({"object": "box1", "x": 1, "y": float("nan"), "yaw": 0}, "'y'"),
+        ({"object": "box1", "x": 1, "y": 0, "yaw": True}, "'yaw'"),
+        ({"object": "box1", "x": 1, "y": 0, "yaw": 0, "strategy": "weld"}, "'strategy'"),
+        ({"object": "box1", "x": 1, "y": 0, "yaw": 0, "speed": 2}, "['speed']"),
+        ({"object": "bad key/*", "x": 1, "y": 0, "yaw": 0}, "not valid"),
+    ]
+    for body, named in bad:
+        with pytest.raises(InvalidInputError, match=None) as exc:
+            carry_request(body)
+        assert named in str(exc.value), (body, str(exc.value))
+    assert cancel_request({"task_id": "t3"}).task_id == "t3"
+    with pytest.raises(InvalidInputError, match="'task_id'"):
+        cancel_request({})
+
+
+def test_the_shipped_layout_is_the_generators_for_the_packaged_fleet():
+    from agents.cli import DEFAULT_FLEET_FILE
+    from agents.settings import load_fleet
+    from comanip.layout import layout_json
+
+    shipped = (Path(__file__).resolve().parents[2] / "deploy/foxglove/comanip.json").read_text()
+    robots = sorted(load_fleet(DEFAULT_FLEET_FILE).robots)
+    assert shipped == layout_json(robots), (
+        "regenerate: comanip view --write-layout deploy/foxglove/comanip.json"
+    )
+    # Every topic it plots is one the view publishes.
+    layout = json.loads(shipped)
+    text = json.dumps(layout)
+    for r in robots:
+        assert f"/robots/{r}/state.press_force_n" in text
+    assert '"/tasks.tasks"' in text and '"/events"' in text
+
+
+def test_truth_series_has_the_physics_contact_forces():
+    s = scene()
+    assert s.truth_series() == {}
+    s.on_truth(
+        Truth(
+            stamp=5.0,
+            objects=[
+                ObjectTruth(
+                    object_id="box1",
+                    pose=np.array([1.0, 0.5, 0.3, math.cos(0.25), 0, 0, math.sin(0.25)]),
+                    size=np.array([0.5, 0.35, 0.25]),
+                    contact_forces_n={"d1": 18.5, "d2": 21.0},
+                )
+            ],
+            robots={"d1": [0.2, 0.5, 0.0]},
+        )
+    )
+    row = s.truth_series()
+    (box,) = row["objects"]
+    assert box["contact_forces_n"] == {"d1": 18.5, "d2": 21.0}
+    assert (box["z"], box["yaw"]) == pytest.approx((0.3, 0.5))
+    assert row["robots"]["d1"] == [0.2, 0.5, 0.0]
+
+
+def test_the_site_map_is_a_grid_of_its_cells_at_its_origin():
+    cells = np.zeros((4, 6), dtype=np.int8)
+    cells[0, :] = 100  # the bottom row: a wall
+    cells[3, 5] = -1
+    site = SiteMap(cells=cells, resolution_m=0.05, origin=(-3.0, -2.0, 0.0))
+    assert FleetScene({}).map_grid(0.0) is None
+    grid = decode_sdk(FleetScene({}, site).map_grid(1.0))
+    assert grid["frame_id"] == "site" and grid["column_count"] == 6
+    assert grid["row_stride"] == 6 and grid["cell_stride"] == 1
+    assert grid["cell_size"] == pytest.approx({"x": 0.05, "y": 0.05})
+    assert (grid["pose"]["position"]["x"], grid["pose"]["position"]["y"]) == (-3.0, -2.0)
+    assert grid["fields"][0]["name"] == "occupancy" and grid["fields"][0]["type"] == "INT8"
+    data = np.frombuffer(base64.b64decode(grid["data"]), dtype=np.int8).reshape(4, 6)
+    assert (data == cells).all()
