@@ -34,6 +34,8 @@ from foxglove.messages import (
     Pose,
     Quaternion,
     SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
     SceneUpdate,
     SpherePrimitive,
     TextPrimitive,
@@ -54,7 +56,7 @@ from common.messages import (
     Truth,
 )
 from common.robot import RobotModel
-from common.se3 import matrix_to_quat, planar_pose, pose_from_xyzquat
+from common.se3 import matrix_to_quat, pose_from_xyzquat
 from common.site_map import SiteMap
 
 SITE_FRAME = "site"
@@ -70,6 +72,8 @@ ARM_CHAIN = (
     "tool_frame",
 )
 BASE_HEIGHT_M = 0.18  # the drawn chassis' height (Dingo-O body, robots.md)
+# How long a finished task's entity is deleted in every scene [s]: a client that saw it sees it go.
+DELETE_FOR_S = 5.0
 # Each plan is drawn with at most this many points: Foxglove draws a line of 100 as well as 1000.
 PLAN_POINTS = 50
 
@@ -123,8 +127,27 @@ def _transform(t: float, parent: str, child: str, T: np.ndarray) -> FrameTransfo
     )
 
 
-def _planar(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
-    return planar_pose(float(x), float(y), float(yaw), z=float(z))
+def _planar_transform(
+    t: float, parent: str, child: str, x: float, y: float, yaw: float
+) -> FrameTransform:
+    """A base's transform, its rotation about z straight from the yaw."""
+    h = 0.5 * float(yaw)
+    return FrameTransform(
+        timestamp=stamp(t),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=Vector3(x=float(x), y=float(y), z=0.0),
+        rotation=Quaternion(x=0.0, y=0.0, z=math.sin(h), w=math.cos(h)),
+    )
+
+
+def _planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> Pose:
+    """A pose at (x, y, z) turned by ``yaw`` about z."""
+    h = 0.5 * float(yaw)
+    return Pose(
+        position=Vector3(x=float(x), y=float(y), z=float(z)),
+        orientation=Quaternion(x=0.0, y=0.0, z=math.sin(h), w=math.cos(h)),
+    )
 
 
 def base_frame(robot_id: str, true: bool = False) -> str:
@@ -168,33 +191,43 @@ class FleetScene:
         self.tasks: dict[str, TaskView] = {}
         self._tool: dict[str, np.ndarray] = {}  # robot id -> tool pose in its base frame
         self._arm_points: dict[str, list[Point3]] = {}
+        # Each entity built once, when what it shows arrives (the scene repeats the rest).
+        self._entities: dict[str, SceneEntity] = {}
 
     # --- input --------------------------------------------------------------------------
     def on_state(self, msg: RobotState) -> None:
-        self.states[msg.robot_id] = msg
-        model = self.models.get(msg.robot_id)
+        rid = msg.robot_id
+        self.states[rid] = msg
+        model = self.models.get(rid)
         if model is None or not model.has_arm or msg.q.shape != (model.nq,):
-            self._tool.pop(msg.robot_id, None)
-            self._arm_points.pop(msg.robot_id, None)
-            return
-        # Poses in the base frame: the arm as the joints have it, wherever the base is.
-        q = msg.q.copy()
-        q[:3] = 0.0
-        frames = [f for f in ARM_CHAIN if f in model.frames]
-        poses = [T for T, _ in model.fk_and_jacobian(q, frames)]
-        self._tool[msg.robot_id] = model.fk(q)
-        self._arm_points[msg.robot_id] = [
-            Point3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])) for T in poses
-        ]
+            self._tool.pop(rid, None)
+            self._arm_points.pop(rid, None)
+        else:
+            # Poses in the base frame: the arm as the joints have it, wherever the base is.
+            q = msg.q.copy()
+            q[:3] = 0.0
+            frames = [f for f in ARM_CHAIN if f in model.frames]
+            poses = model.frame_poses(q, [*frames, model.ee_frame])
+            self._tool[rid] = poses[-1]
+            self._arm_points[rid] = [
+                Point3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])) for T in poses[:-1]
+            ]
+        self._entities[f"robot/{rid}"] = self._robot(stamp(msg.stamp), rid, msg)
 
     def on_plan(self, msg: Plan) -> None:
         self.plans[msg.robot_id] = msg
+        if msg.times.size:
+            self._entities[f"plan/{msg.robot_id}"] = self._plan(stamp(msg.stamp), msg)
 
     def on_detection(self, msg: ObjectDetection) -> None:
         self.detections[(msg.robot_id, msg.object_id)] = msg
+        entity = self._detection(stamp(msg.stamp), msg)
+        self._entities[f"detection/{msg.robot_id}/{msg.object_id}"] = entity
 
     def on_truth(self, msg: Truth) -> None:
         self.truth = msg
+        for object_id, entity in self._truth(stamp(msg.stamp), msg):
+            self._entities[f"truth/{object_id}"] = entity
 
     def on_event(self, msg: TaskEvent) -> Log | None:
         """Update the task's view; returns the event as a Log line (none for progress)."""
@@ -208,6 +241,7 @@ class FleetScene:
                 task.object_position = (d["object_x"], d["object_y"], d["object_z"])
             if "inter_grasp_m" in d:
                 task.inter_grasp_m = d["inter_grasp_m"]
+            self._update_task(task)
             return None
         d = msg.data
         if msg.kind == EventKind.SUBMITTED and {"goal_x", "goal_y", "goal_yaw"} <= d.keys():
@@ -221,6 +255,7 @@ class FleetScene:
             task.robots = sorted(task.grasps)
         task.status = _STATUS_AFTER.get(msg.kind, task.status)
         task.detail = msg.detail
+        self._update_task(task)
         return Log(
             timestamp=stamp(msg.stamp),
             level=EVENT_LEVELS.get(msg.kind, LogLevel.Info),
@@ -228,32 +263,48 @@ class FleetScene:
             name=msg.task_id,
         )
 
+    def _update_task(self, task: TaskView) -> None:
+        entity = self._task(stamp(task.stamp), task)
+        key = f"task/{task.task_id}"
+        if entity is None:
+            self._entities.pop(key, None)
+        else:
+            self._entities[key] = entity
+
     # --- output -------------------------------------------------------------------------
     def transforms(self, t: float) -> FrameTransforms:
         out = []
         for rid, st in sorted(self.states.items()):
-            out.append(_transform(t, SITE_FRAME, base_frame(rid), _planar(*st.q[:3])))
+            x, y, yaw = st.q[:3]
+            out.append(_planar_transform(t, SITE_FRAME, base_frame(rid), x, y, yaw))
             tool = self._tool.get(rid)
             if tool is not None:
                 out.append(_transform(t, base_frame(rid), tool_frame(rid), tool))
         if self.truth is not None:
             for rid, (x, y, yaw) in sorted(self.truth.robots.items()):
-                out.append(
-                    _transform(t, SITE_FRAME, base_frame(rid, true=True), _planar(x, y, yaw))
-                )
+                out.append(_planar_transform(t, SITE_FRAME, base_frame(rid, true=True), x, y, yaw))
         return FrameTransforms(transforms=out)
 
     def scene(self, t: float) -> SceneUpdate:
-        ts = stamp(t)
-        entities: list[SceneEntity | None] = [
-            self._robot(ts, rid, st) for rid, st in sorted(self.states.items())
+        """Every entity, each as of the message it shows: a client that joins, or a recording
+        opened at any point, has the whole scene in one update."""
+        # A finished task's entity is deleted for a few seconds after, then forgotten.
+        deleted = [
+            k
+            for k, task in self.tasks.items()
+            if task.status.terminal and t - task.stamp <= DELETE_FOR_S
         ]
-        entities += [self._plan(ts, p) for _, p in sorted(self.plans.items()) if p.times.size]
-        entities += [self._detection(ts, d) for _, d in sorted(self.detections.items())]
-        if self.truth is not None:
-            entities += self._truth(ts, self.truth)
-        entities += [self._task(ts, task) for task in self.tasks.values()]
-        return SceneUpdate(entities=[e for e in entities if e is not None])
+        return SceneUpdate(
+            entities=[e for _, e in sorted(self._entities.items())],
+            deletions=[
+                SceneEntityDeletion(
+                    timestamp=stamp(t),
+                    type=SceneEntityDeletionType.MatchingId,
+                    id=f"task/{k}",
+                )
+                for k in sorted(deleted)
+            ],
+        )
 
     def map_grid(self, t: float) -> Grid | None:
         """The site map as a Foxglove grid (``/map``): nav2's occupancy values (0 free, 100
@@ -266,7 +317,7 @@ class FleetScene:
         return Grid(
             timestamp=stamp(t),
             frame_id=SITE_FRAME,
-            pose=_pose(_planar(ox, oy, oyaw)),
+            pose=_planar_pose(ox, oy, oyaw),
             column_count=cols,
             cell_size=Vector2(x=m.resolution_m, y=m.resolution_m),
             row_stride=cols,
@@ -350,8 +401,6 @@ class FleetScene:
     # --- entities -----------------------------------------------------------------------
     def _robot(self, ts: Timestamp, rid: str, st: RobotState) -> SceneEntity:
         rgb = MODE_COLOURS.get(st.mode, MODE_COLOURS[RobotMode.IDLE])
-        body = np.eye(4)
-        body[2, 3] = BASE_HEIGHT_M / 2
         lines = []
         points = self._arm_points.get(rid)
         if points:
@@ -363,16 +412,16 @@ class FleetScene:
                     color=_colour((0.15, 0.15, 0.15)),
                 )
             )
-        label = np.eye(4)
-        label[2, 3] = 0.9
         text = f"{rid} {st.mode}" + (f": {st.fault_reason}" if st.fault_reason else "")
         return SceneEntity(
             timestamp=ts,
             frame_id=base_frame(rid),
             id=f"robot/{rid}",
+            # Drawn where its frame is now: the entity is built once per state, /tf runs on.
+            frame_locked=True,
             cubes=[
                 CubePrimitive(
-                    pose=_pose(body),
+                    pose=_planar_pose(0.0, 0.0, 0.0, z=BASE_HEIGHT_M / 2),
                     size=Vector3(x=FOOTPRINT_M[0], y=FOOTPRINT_M[1], z=BASE_HEIGHT_M),
                     color=_colour(rgb, 0.8),
                 )
@@ -380,7 +429,7 @@ class FleetScene:
             lines=lines,
             texts=[
                 TextPrimitive(
-                    pose=_pose(label),
+                    pose=_planar_pose(0.0, 0.0, 0.0, z=0.9),
                     billboard=True,
                     font_size=14.0,
                     scale_invariant=True,
@@ -404,7 +453,7 @@ class FleetScene:
         )
 
     def _detection(self, ts: Timestamp, d: ObjectDetection) -> SceneEntity:
-        T = _planar(d.position[0], d.position[1], d.yaw, z=d.position[2])
+        pose = _planar_pose(d.position[0], d.position[1], d.yaw, z=d.position[2])
         sigma = np.sqrt(np.maximum(d.covariance[:3], 0.0))
         # The box as this robot's lidar fits it, and its 2-sigma position ellipsoid.
         return SceneEntity(
@@ -413,14 +462,14 @@ class FleetScene:
             id=f"detection/{d.robot_id}/{d.object_id}",
             cubes=[
                 CubePrimitive(
-                    pose=_pose(T),
+                    pose=pose,
                     size=Vector3(x=float(d.size[0]), y=float(d.size[1]), z=float(d.size[2])),
                     color=_colour((0.3, 0.7, 1.0), 0.15 + 0.35 * d.quality),
                 )
             ],
             spheres=[
                 SpherePrimitive(
-                    pose=_pose(T),
+                    pose=pose,
                     size=Vector3(
                         x=float(4 * sigma[0]), y=float(4 * sigma[1]), z=float(4 * sigma[2])
                     ),
@@ -429,24 +478,30 @@ class FleetScene:
             ],
         )
 
-    def _truth(self, ts: Timestamp, truth: Truth) -> list[SceneEntity]:
+    def _truth(self, ts: Timestamp, truth: Truth) -> list[tuple[str, SceneEntity]]:
         out = []
         for obj in truth.objects:
-            T = pose_from_xyzquat(obj.pose)
+            x, y, z, qw, qx, qy, qz = (float(v) for v in obj.pose)
+            pose = Pose(
+                position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)
+            )
             out.append(
-                SceneEntity(
-                    timestamp=ts,
-                    frame_id=SITE_FRAME,
-                    id=f"truth/{obj.object_id}",
-                    cubes=[
-                        CubePrimitive(
-                            pose=_pose(T),
-                            size=Vector3(
-                                x=float(obj.size[0]), y=float(obj.size[1]), z=float(obj.size[2])
-                            ),
-                            color=_colour((0.2, 0.85, 0.3), 0.35),
-                        )
-                    ],
+                (
+                    obj.object_id,
+                    SceneEntity(
+                        timestamp=ts,
+                        frame_id=SITE_FRAME,
+                        id=f"truth/{obj.object_id}",
+                        cubes=[
+                            CubePrimitive(
+                                pose=pose,
+                                size=Vector3(
+                                    x=float(obj.size[0]), y=float(obj.size[1]), z=float(obj.size[2])
+                                ),
+                                color=_colour((0.2, 0.85, 0.3), 0.35),
+                            )
+                        ],
+                    ),
                 )
             )
         return out
@@ -462,7 +517,7 @@ class FleetScene:
             gx, gy, gyaw = task.goal
             arrows.append(
                 ArrowPrimitive(
-                    pose=_pose(_planar(gx, gy, gyaw, z=0.02)),
+                    pose=_planar_pose(gx, gy, gyaw, z=0.02),
                     shaft_length=0.3,
                     shaft_diameter=0.03,
                     head_length=0.1,
@@ -473,7 +528,7 @@ class FleetScene:
         for gx, gy in task.grasps.values():
             spheres.append(
                 SpherePrimitive(
-                    pose=_pose(_planar(gx, gy, 0.0, z=z)),
+                    pose=_planar_pose(gx, gy, 0.0, z=z),
                     size=Vector3(x=0.05, y=0.05, z=0.05),
                     color=_colour((0.9, 0.2, 0.9), 0.9),
                 )
@@ -481,7 +536,7 @@ class FleetScene:
         if task.object_position is not None:
             spheres.append(
                 SpherePrimitive(
-                    pose=_pose(_planar(*task.object_position[:2], 0.0, z=z)),
+                    pose=_planar_pose(*task.object_position[:2], 0.0, z=z),
                     size=Vector3(x=0.06, y=0.06, z=0.06),
                     color=_colour((1.0, 0.3, 0.1), 0.9),
                 )

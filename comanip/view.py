@@ -57,6 +57,15 @@ DEFAULT_SCENE_HZ = 30.0
 STRATEGIES = ("flat", "two-finger")
 # The static map goes out again this often [s of wall time]: a client that joins later gets it.
 MAP_PERIOD_S = 2.0
+# A robot's plan is drawn at most this often [s of wall time]: it changes little between the
+# MPC's 50 replans a second, and decoding each would be most of the view's work.
+PLAN_PERIOD_S = 0.2
+# The rate of the numeric series (/robots/<id>/state, /truth) [Hz of the fleet's clock].
+SERIES_HZ = 10.0
+# Samples each frequent key expression keeps between two ticks (the newest; older ones go).
+RING_CAPACITY = 64
+# The ticker's fastest rate [Hz of wall time], whatever the sim clock's rate.
+MAX_TICK_HZ = 100.0
 
 ROBOT_SERIES_SCHEMA: dict[str, Any] = {
     "type": "object",
@@ -119,63 +128,63 @@ REPLY_SCHEMA: dict[str, Any] = {
 
 @dataclass
 class Inbox:
-    """The latest payload of each key (and every task event), as Zenoh's callbacks left them."""
+    """What arrived since the last tick: the latest payload of each key and every task event."""
 
     latest: dict[str, tuple[type[Any], bytes]] = field(default_factory=dict)
     events: list[tuple[str, bytes]] = field(default_factory=list)
     clock: bytes | None = None
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def take(
-        self,
-    ) -> tuple[dict[str, tuple[type[Any], bytes]], list[tuple[str, bytes]], bytes | None]:
-        with self.lock:
-            out = self.latest, self.events, self.clock
-            self.latest, self.events, self.clock = {}, [], None
-        return out
 
 
 class FleetTap:
-    """The view's Zenoh subscriptions; each callback only stores the payload."""
+    """The view's Zenoh subscriptions. The frequent keys (100 Hz states, 50 Hz plans) fill ring
+    buffers on Zenoh's side, drained once a tick, so no Python runs per sample; task events,
+    each of which counts, go to a callback."""
 
     def __init__(self, session: Any, keys: Keys, truth: bool = True) -> None:
-        self.inbox = Inbox()
-        self.subs = [
-            session.declare_subscriber(keys.all_robots("state"), self._keeper(RobotState)),
-            session.declare_subscriber(keys.all_robots("plan"), self._keeper(Plan)),
-            session.declare_subscriber(
-                keys.all_robots("detections"), self._keeper(ObjectDetection)
-            ),
-            session.declare_subscriber(keys.all_task_events, self._on_event),
-            session.declare_subscriber(keys.sim_clock, self._on_clock),
+        import zenoh
+
+        kinds: list[tuple[str, type[Any]]] = [
+            (keys.all_robots("state"), RobotState),
+            (keys.all_robots("plan"), Plan),
+            (keys.all_robots("detections"), ObjectDetection),
+            (keys.sim_clock, Clock),
         ]
         if truth:
-            self.subs.append(session.declare_subscriber(keys.sim_truth, self._keeper(Truth)))
-
-    def _keeper(self, cls: type[Any]) -> Any:
-        inbox = self.inbox
-
-        def keep(sample: Any) -> None:
-            raw = sample.payload.to_bytes()
-            with inbox.lock:
-                inbox.latest[str(sample.key_expr)] = (cls, raw)
-
-        return keep
+            kinds.append((keys.sim_truth, Truth))
+        self.rings = [
+            (session.declare_subscriber(k, zenoh.handlers.RingChannel(RING_CAPACITY)), cls)
+            for k, cls in kinds
+        ]
+        self._events: list[tuple[str, bytes]] = []
+        self._lock = threading.Lock()
+        self.events_sub = session.declare_subscriber(keys.all_task_events, self._on_event)
 
     def _on_event(self, sample: Any) -> None:
         raw = sample.payload.to_bytes()
-        with self.inbox.lock:
-            self.inbox.events.append((str(sample.key_expr), raw))
+        with self._lock:
+            self._events.append((str(sample.key_expr), raw))
 
-    def _on_clock(self, sample: Any) -> None:
-        raw = sample.payload.to_bytes()
-        with self.inbox.lock:
-            self.inbox.clock = raw
+    def take(self) -> Inbox:
+        latest: dict[str, tuple[type[Any], Any]] = {}
+        for sub, cls in self.rings:
+            while (sample := sub.try_recv()) is not None:
+                latest[str(sample.key_expr)] = (cls, sample)
+        with self._lock:
+            events, self._events = self._events, []
+        clock = None
+        out: dict[str, tuple[type[Any], bytes]] = {}
+        for key, (cls, sample) in latest.items():
+            if cls is Clock:
+                clock = sample.payload.to_bytes()
+            else:
+                out[key] = (cls, sample.payload.to_bytes())
+        return Inbox(out, events, clock)
 
     def close(self) -> None:
-        for s in self.subs:
-            s.undeclare()
-        self.subs.clear()
+        for sub, _ in self.rings:
+            sub.undeclare()
+        self.rings.clear()
+        self.events_sub.undeclare()
 
 
 class SceneLogger:
@@ -194,6 +203,11 @@ class SceneLogger:
         self.map_ch = GridChannel("/map", context=context) if scene.site_map is not None else None
         self.map_logged = -math.inf  # wall time of the last /map
         self.sim_time: float | None = None
+        self.sim_rate = 1.0  # the sim clock's achieved real-time factor (1 without a simulator)
+        # Plans wait here until they are due (PLAN_PERIOD_S apart per robot).
+        self.pending: dict[str, tuple[type[Any], bytes]] = {}
+        self.decoded_at: dict[str, float] = {}
+        self.series_t = -math.inf  # fleet time of the last series rows
         self.ticks = 0
 
     def now(self) -> float:
@@ -203,7 +217,18 @@ class SceneLogger:
 
     def tick(self, inbox: Inbox) -> bool:
         """One scene update from what arrived since the last; False when nothing did."""
-        latest, events, clock = inbox.take()
+        latest, events, clock = inbox.latest, inbox.events, inbox.clock
+        self.pending.update(latest)
+        wall = time.monotonic()
+        latest = {}
+        for key in list(self.pending):
+            if (
+                self.pending[key][0] is Plan
+                and wall - self.decoded_at.get(key, -math.inf) < PLAN_PERIOD_S
+            ):
+                continue
+            latest[key] = self.pending.pop(key)
+            self.decoded_at[key] = wall
         # The newest stamp of this tick: the sim clock's (10 Hz) or a robot state's (100 Hz,
         # stamped on the same clock), so that scenes a tick apart are a tick apart in time.
         stamps = []
@@ -211,11 +236,11 @@ class SceneLogger:
             c = self.rejects.decode(Clock, "sim/clock", clock)
             if c is not None:
                 stamps.append(c.stamp)
+                self.sim_rate = c.rate if c.rate > 0 else self.sim_rate
         if not latest and not events:
             if stamps:
                 self.sim_time = stamps[0]
             return False
-        robots: set[str] = set()
         truth = False
         for key, (cls, raw) in latest.items():
             msg = self.rejects.decode(cls, key, raw)
@@ -224,7 +249,6 @@ class SceneLogger:
             try:
                 if isinstance(msg, RobotState):
                     self.scene.on_state(msg)
-                    robots.add(msg.robot_id)
                     stamps.append(msg.stamp)
                 elif isinstance(msg, Plan):
                     self.scene.on_plan(msg)
@@ -256,14 +280,18 @@ class SceneLogger:
                 self.map_logged = time.monotonic()
         self.tf.log(self.scene.transforms(t), log_time=log_ns)
         self.scene_ch.log(self.scene.scene(t), log_time=log_ns)
-        for rid in sorted(robots):
+        # The numeric series at SERIES_HZ of the fleet's clock: a plot needs no more.
+        series_due = t - self.series_t >= 1.0 / SERIES_HZ or t < self.series_t
+        if series_due:
+            self.series_t = t
+        for rid in sorted(self.scene.states) if series_due else ():
             ch = self.robot_ch.get(rid)
             if ch is None:
                 ch = self.robot_ch[rid] = Channel(
                     f"/robots/{rid}/state", schema=ROBOT_SERIES_SCHEMA, context=self.context
                 )
             ch.log(self.scene.robot_series(rid), log_time=log_ns)
-        if truth:
+        if truth and series_due:
             if self.truth_ch is None:
                 self.truth_ch = Channel("/truth", schema=TRUTH_SCHEMA, context=self.context)
             self.truth_ch.log(self.scene.truth_series(), log_time=log_ns)
@@ -451,12 +479,13 @@ def run(args: argparse.Namespace, serve: bool) -> int:
             print(f"comanip record: recording {zs.keys.root} to {out}", flush=True)
         # Present once it serves or records (a compose health check waits for it).
         token = session.liveliness().declare_token(alive_key)
-        period = 1.0 / args.scene_hz
         deadline = time.monotonic() + args.duration if args.duration else math.inf
         next_tick = time.monotonic()
         while time.monotonic() < deadline:
-            next_tick += period
-            if scene_logger.tick(tap.inbox) and server is not None:
+            # --scene-hz scenes per second of the fleet's clock: a sim at half speed is shown
+            # at half the wall rate, and a recording has the same scenes per sim second.
+            next_tick += 1.0 / min(MAX_TICK_HZ, args.scene_hz * scene_logger.sim_rate)
+            if scene_logger.tick(tap.take()) and server is not None:
                 server.broadcast_time(int(scene_logger.now() * 1e9))
             delay = next_tick - time.monotonic()
             if delay > 0:
@@ -497,7 +526,8 @@ def _common_args(p: argparse.ArgumentParser) -> None:
         "--scene-hz",
         type=float,
         default=DEFAULT_SCENE_HZ,
-        help=f"scene and transform updates per second of wall time (default {DEFAULT_SCENE_HZ:g})",
+        help="scene and transform updates per second of the fleet's clock (sim time when a "
+        f"simulator runs; default {DEFAULT_SCENE_HZ:g})",
     )
     p.add_argument(
         "--duration", type=float, default=0.0, help="stop after this many seconds (default: never)"

@@ -195,6 +195,14 @@ class RobotModel:
             out.append((np.array(self.data.oMf[fid].homogeneous), np.array(J)))
         return out
 
+    def frame_poses(self, q: ArrayLike, frames: list[str]) -> list[Array]:
+        """(4, 4) poses of several frames in the world from one kinematics pass."""
+        arr = self.check_q(q)
+        ids = [self.frame_id(f) for f in frames]
+        pin.forwardKinematics(self.model, self.data, arr)
+        pin.updateFramePlacements(self.model, self.data)
+        return [np.array(self.data.oMf[fid].homogeneous) for fid in ids]
+
     def base_pose(self, q: ArrayLike) -> Array:
         """(x, y, yaw) of base_link."""
         return self.check_q(q)[:3].copy()
