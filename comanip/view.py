@@ -11,6 +11,7 @@ the scene rate, so a robot's 100 Hz state costs what the view shows of it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -495,6 +496,10 @@ def run(args: argparse.Namespace, serve: bool) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        # What arrived since the last tick, the end of a run among it (a demo stops every
+        # process as soon as its task is done).
+        with contextlib.suppress(KeyboardInterrupt):
+            scene_logger.tick(tap.take())
         if token is not None:
             token.undeclare()
         tap.close()
