@@ -440,14 +440,16 @@ fi
 
 if [[ " $SERVICES " == *" view "* ]]; then
     stage "5b view"
-    # A Foxglove-protocol client on this host, through the published port: every robot's base
-    # on /tf, and the scene.
-    (cd "$ROOT" && "$PY" - "$COMANIP_VIEW_PORT" "${ROBOTS[@]}" <<'PYEOF') || die "the view does not show the fleet on port $COMANIP_VIEW_PORT"
+    # A Foxglove-protocol client on this host, at the view container's address on the stack's
+    # network (internal here, so the published port is not forwarded): every robot's base on
+    # /tf, and the scene.
+    view_ip=$(docker inspect --format '{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}' "$(compose ps -q view)")
+    (cd "$ROOT" && "$PY" - "$view_ip" "${ROBOTS[@]}" <<'PYEOF') || die "the view at $view_ip:8765 does not show the fleet"
 import sys
 from lab.foxglove_client import FoxgloveClient
-port, robots = sys.argv[1], sys.argv[2:]
+host, robots = sys.argv[1], sys.argv[2:]
 want = {f"{r}/base_link" for r in robots}
-with FoxgloveClient(f"ws://127.0.0.1:{port}") as c:
+with FoxgloveClient(f"ws://{host}:8765") as c:
     c.subscribe("/tf", "/scene")
     def seen() -> set[str]:
         return {t["child_frame_id"] for _, m in c.received("/tf") for t in m.get("transforms", [])}
@@ -455,7 +457,7 @@ with FoxgloveClient(f"ws://127.0.0.1:{port}") as c:
     c.wait(lambda: len(c.received("/scene")) > 0, 30, "a scene update")
 print(f"view: {sorted(want)} on /tf", file=sys.stderr)
 PYEOF
-    log "the view serves every robot on ws://127.0.0.1:$COMANIP_VIEW_PORT"
+    log "the view serves every robot on ws://$view_ip:8765"
 fi
 
 # --- 6. a clean stop, then teardown (in cleanup, on every exit path) --------------------------
