@@ -462,15 +462,20 @@ def run(args: argparse.Namespace, serve: bool) -> int:
             out.parent.mkdir(parents=True, exist_ok=True)
             writer = foxglove.open_mcap(out, context=context)
         if serve:
-            server = foxglove.start_server(
-                name=f"comanip {zs.keys.root}",
-                host=args.host,
-                port=args.port,
-                capabilities=[Capability.Time, Capability.Services],
-                supported_encodings=["json"],
-                services=operator_services(session, zs.keys),
-                context=context,
-            )
+            try:
+                server = foxglove.start_server(
+                    name=f"comanip {zs.keys.root}",
+                    host=args.host,
+                    port=args.port,
+                    capabilities=[Capability.Time, Capability.Services],
+                    supported_encodings=["json"],
+                    services=operator_services(session, zs.keys),
+                    context=context,
+                )
+            except (RuntimeError, OSError, ValueError) as exc:
+                raise ComanipError(
+                    f"cannot serve on {args.host}:{args.port} (--host/--port): {exc}"
+                ) from None
             print(
                 f"comanip view: serving {zs.keys.root} on ws://{args.host}:{server.port}"
                 + (f", recording to {out}" if out else ""),

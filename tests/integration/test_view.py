@@ -6,6 +6,9 @@ recording is read back with the ``mcap`` reader and its protobuf decoder."""
 from __future__ import annotations
 
 import math
+import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -185,3 +188,33 @@ def test_view_and_record_follow_the_fleet(tmp_path):
                 if t.child_frame_id == "d3/base_link":
                     xs.append(t.translation.x)
         assert max(xs) - min(xs) > 0.9  # the drive is in the recording
+
+
+def test_bad_arguments_are_refused_naming_them(tmp_path):
+    existing = tmp_path / "old.mcap"
+    existing.write_bytes(b"keep me")
+    port = free_tcp_port()
+    z = ["--no-multicast-scouting"]
+    cases = [
+        (["record", "--out", str(existing), *z], f"{existing} exists"),
+        (["record", "--out", str(tmp_path / "a.mcap"), "--scene-hz", "0", *z], "--scene-hz 0"),
+        (["view", "--port", "70000", *z], "--port 70000"),
+        (["view", "--name", "bad/name", *z], "view name"),
+    ]
+    for argv, named in cases:
+        p = subprocess.run(
+            [sys.executable, "-m", "comanip", *argv], capture_output=True, text=True, timeout=60
+        )
+        assert p.returncode == 2 and named in p.stderr, (argv, p.returncode, p.stderr[-500:])
+    assert existing.read_bytes() == b"keep me"
+    # A port another process holds: the view says which and stops.
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+        s.listen()
+        p = subprocess.run(
+            [sys.executable, "-m", "comanip", "view", "--port", str(port), *z],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert p.returncode == 2 and f"cannot serve on 127.0.0.1:{port}" in p.stderr, p.stderr[-500:]
