@@ -300,6 +300,25 @@ def test_allowed_flows(fleet: Fleet) -> None:
     token.undeclare()
 
 
+def test_only_the_operator_declares_a_view_token(fleet: Fleet) -> None:
+    """``comanip view`` and ``comanip record`` run with the operator's identity: its token
+    ``view/<name>/alive`` crosses the router; an agent's does not."""
+    alive = Collector()
+    sub = (
+        fleet["coordinator"]
+        .liveliness()
+        .declare_subscriber(f"{K.root}/view/*/alive", alive.on_sample)
+    )
+    forged = fleet["agent-d1"].liveliness().declare_token(K.view_alive("forged"))
+    token = fleet["operator"].liveliness().declare_token(K.view_alive("view"))
+    assert alive.wait_for(b"", timeout=EVENT_WAIT_S)
+    time.sleep(NOTHING_WAIT_S)
+    assert [k for k, _ in alive.items] == [K.view_alive("view")]
+    token.undeclare()
+    forged.undeclare()
+    sub.undeclare()
+
+
 def test_each_setup_allows_only_its_own_link_protocol(fleet: Fleet) -> None:
     """TLS setup: every endpoint is tls/ and only tls links are allowed; plain setup: tcp."""
     proto = fleet.bundle.transport
