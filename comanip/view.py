@@ -65,6 +65,8 @@ PLAN_PERIOD_S = 0.2
 SERIES_HZ = 10.0
 # Samples each frequent key expression keeps between two ticks (the newest; older ones go).
 RING_CAPACITY = 64
+# How long a stopped view or recorder still takes in what arrives [s of wall time].
+STOP_LINGER_S = 0.5
 # The ticker's fastest rate [Hz of wall time], whatever the sim clock's rate.
 MAX_TICK_HZ = 100.0
 
@@ -501,9 +503,10 @@ def run(args: argparse.Namespace, serve: bool) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        # What arrived since the last tick, the end of a run among it (a demo stops every
-        # process as soon as its task is done).
+        # What is still on its way, then one last tick: a demo stops every process as soon as
+        # its own session has the task's end, which may not have reached this one yet.
         with contextlib.suppress(KeyboardInterrupt):
+            time.sleep(STOP_LINGER_S)
             scene_logger.tick(tap.take())
         if token is not None:
             token.undeclare()
