@@ -44,6 +44,7 @@ from foxglove.messages import (
     Vector3,
 )
 
+from common.description import GEN3_LITE_JOINTS
 from common.footprint import FOOTPRINT_M
 from common.messages import (
     EventKind,
@@ -60,17 +61,9 @@ from common.se3 import matrix_to_quat, pose_from_xyzquat
 from common.site_map import SiteMap
 
 SITE_FRAME = "site"
-# The arm's links from its base to its tool, drawn as one line through their origins.
-ARM_CHAIN = (
-    "arm_base_link",
-    "shoulder_link",
-    "arm_link",
-    "forearm_link",
-    "lower_wrist_link",
-    "upper_wrist_link",
-    "end_effector_link",
-    "tool_frame",
-)
+# The arm's links from its base to its last joint (the joint table's), drawn with the tool as one
+# line through their origins.
+ARM_CHAIN = (GEN3_LITE_JOINTS[0][1], *(child for _, _, child, *_ in GEN3_LITE_JOINTS))
 BASE_HEIGHT_M = 0.18  # the drawn chassis' height (Dingo-O body, robots.md)
 # How long a finished task's entity is deleted in every scene [s]: a client that saw it sees it go.
 DELETE_FOR_S = 5.0
@@ -210,7 +203,7 @@ class FleetScene:
             poses = model.frame_poses(q, [*frames, model.ee_frame])
             self._tool[rid] = poses[-1]
             self._arm_points[rid] = [
-                Point3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])) for T in poses[:-1]
+                Point3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])) for T in poses
             ]
         self._entities[f"robot/{rid}"] = self._robot(stamp(msg.stamp), rid, msg)
 

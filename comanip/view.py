@@ -211,7 +211,6 @@ class SceneLogger:
         self.pending: dict[str, tuple[type[Any], bytes]] = {}
         self.decoded_at: dict[str, float] = {}
         self.series_t = -math.inf  # fleet time of the last series rows
-        self.ticks = 0
 
     def now(self) -> float:
         """The fleet's time: the sim clock when a simulator publishes one, else the robots'
@@ -298,7 +297,6 @@ class SceneLogger:
             if self.truth_ch is None:
                 self.truth_ch = Channel("/truth", schema=TRUTH_SCHEMA, context=self.context)
             self.truth_ch.log(self.scene.truth_series(), log_time=log_ns)
-        self.ticks += 1
         return True
 
 

@@ -39,7 +39,7 @@ def test_bench_sim_reports_its_figures_and_conditions() -> None:
         # congestion rather than stall the physics), and the receiver here shares the
         # interpreter with the simulator's loop at its full speed: what it loses measures the CPU
         # it got, not the transport (a third of the joint states with two busy loops on two
-        # cores, and in a CI run). At most half of either kind.
+        # cores). At most half of either kind.
         zenoh_s = SECONDS / 2
         assert out[f"published_joint_states{suffix}"] == pytest.approx(4 * 100 * zenoh_s, abs=4)
         assert out[f"published_scans{suffix}"] == pytest.approx(4 * 10 * zenoh_s, abs=4)
