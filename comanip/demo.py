@@ -49,6 +49,8 @@ from sim.site_map import agent_map_args
 
 log = logging.getLogger("comanip.demo")
 ROBOTS = ("d1", "d2", "d3", "d4")
+# Wall time the run goes on after its task ended, for the recording to have the end [s].
+RECORD_TAIL_S = 1.0
 # The wall-time limit of a task at real time [s]; a slowed sim clock (--rate below 1) gets the
 # same sim time: 20 s of start-up plus 150 s of sim time at the rate.
 DEFAULT_TIMEOUT_S = 170.0
@@ -354,6 +356,9 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                     raise ComanipError(
                         f"the task did not finish within {timeout:.0f} s of wall time"
                     )
+            # The recorder takes the task's end in with its own session, in its next tick, and
+            # a process told to stop drops what its tick had under way: give it a second.
+            time.sleep(RECORD_TAIL_S)
             if not args.json:
                 print(("\r" if tty else "") + _status_line(rec), flush=True)
             result["success"] = rec.status == "done"
