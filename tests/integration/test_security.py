@@ -304,13 +304,15 @@ def test_only_the_operator_declares_a_view_token(fleet: Fleet) -> None:
     """``comanip view`` and ``comanip record`` run with the operator's identity: its token
     ``view/<name>/alive`` crosses the router; an agent's does not."""
     alive = Collector()
+    forged = fleet["agent-d1"].liveliness().declare_token(K.view_alive("forged"))
+    token = fleet["operator"].liveliness().declare_token(K.view_alive("view"))
+    # With history, the subscriber gets the tokens whether they reached the router before or
+    # after its interest did.
     sub = (
         fleet["coordinator"]
         .liveliness()
-        .declare_subscriber(f"{K.root}/view/*/alive", alive.on_sample)
+        .declare_subscriber(f"{K.root}/view/*/alive", alive.on_sample, history=True)
     )
-    forged = fleet["agent-d1"].liveliness().declare_token(K.view_alive("forged"))
-    token = fleet["operator"].liveliness().declare_token(K.view_alive("view"))
     assert alive.wait_for(b"", timeout=EVENT_WAIT_S)
     time.sleep(NOTHING_WAIT_S)
     assert [k for k, _ in alive.items] == [K.view_alive("view")]
