@@ -110,6 +110,9 @@ class Agent:
         self._mpc_models, self._perception_models = PeerModels(), PeerModels()
         self._query_lock = threading.Lock()
         self.query_limiter = RateLimiter(settings.max_queries_per_s)
+        # A limit of their own, so that observers asking for plans never crowd out goals.
+        self.plan_query_limiter = RateLimiter(settings.max_plan_queries_per_s)
+        self._plan_payload: bytes | None = None  # the latest plan as published
         self.plan_id = 0
         self.stop_event = threading.Event()
         self.started = threading.Event()
@@ -165,6 +168,9 @@ class Agent:
             entities: list[Any] = [
                 session.declare_queryable(self.keys.robot_goal(rid), self._on_goal),
                 session.declare_queryable(self.keys.robot_bid(rid), self._on_bid),
+                # Observers (a view, a recorder) ask for the latest plan at their own rate
+                # rather than take in all 50 a second.
+                session.declare_queryable(self.keys.robot_plan(rid), self._on_plan_query),
                 session.declare_subscriber(self.keys.all_robots("plan"), self._on_peer_plan),
                 session.declare_subscriber(self.keys.all_robots("state"), self._on_peer_state),
                 session.liveliness().declare_subscriber(
@@ -410,6 +416,18 @@ class Agent:
             return None
         return payload.to_bytes()
 
+    def _on_plan_query(self, query: Any) -> None:
+        """The latest plan, as published (nothing before the first)."""
+        key = self.keys.robot_plan(self.s.robot_id)
+        if not self.plan_query_limiter.allow():
+            self.rejects.reject(
+                key, "rate_limited", f"more than {self.s.max_plan_queries_per_s} plan queries/s"
+            )
+            return
+        payload = self._plan_payload
+        if payload is not None:
+            query.reply(key, payload)
+
     def _on_goal(self, query: Any) -> None:
         key = self.keys.robot_goal(self.s.robot_id)
         now = self.sup.now or 0.0
@@ -487,7 +505,9 @@ class Agent:
     ) -> None:
         self.plan_id += 1  # the MPC thread's alone
         msg = plan_message(self.robot, self.s, self.plan_id, st, plan, goal, obstacles)
-        self.pub_plan.put(encode(msg))
+        payload = encode(msg)
+        self.pub_plan.put(payload)
+        self._plan_payload = payload
 
 
 def main(

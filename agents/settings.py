@@ -78,6 +78,8 @@ class AgentSettings(BaseModel):
     # Input limits for network input.
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
     max_queries_per_s: float = Field(default=200.0, gt=0.0)
+    # Queries for the latest plan (observers: a view asks 5 times a second).
+    max_plan_queries_per_s: float = Field(default=100.0, gt=0.0)
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)

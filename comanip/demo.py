@@ -356,8 +356,8 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                     raise ComanipError(
                         f"the task did not finish within {timeout:.0f} s of wall time"
                     )
-            # The recorder takes the task's end in with its own session, in its next tick, and
-            # a process told to stop drops what its tick had under way: give it a second.
+            # The recorder takes the task's end in with its own session, in a later tick: the
+            # recording has the end and a second of what follows.
             time.sleep(RECORD_TAIL_S)
             if not args.json:
                 print(("\r" if tty else "") + _status_line(rec), flush=True)

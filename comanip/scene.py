@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from foxglove.messages import (
     ArrowPrimitive,
     Color,
@@ -57,7 +58,7 @@ from common.messages import (
     Truth,
 )
 from common.robot import RobotModel
-from common.se3 import matrix_to_quat, pose_from_xyzquat
+from common.se3 import pose_from_xyzquat
 from common.site_map import SiteMap
 
 SITE_FRAME = "site"
@@ -67,6 +68,9 @@ ARM_CHAIN = (GEN3_LITE_JOINTS[0][1], *(child for _, _, child, *_ in GEN3_LITE_JO
 BASE_HEIGHT_M = 0.18  # the drawn chassis' height (Dingo-O body, robots.md)
 # How long a finished task's entity is deleted in every scene [s]: a client that saw it sees it go.
 DELETE_FOR_S = 5.0
+# Arm joints that moved less than this since the arm was last drawn keep that drawing [rad]: a
+# millimetre at the tool of a 0.6 m arm.
+ARM_DRAW_TOL_RAD = 1e-3
 # Each plan is drawn with at most this many points: Foxglove draws a line of 100 as well as 1000.
 PLAN_POINTS = 50
 
@@ -96,21 +100,18 @@ def _colour(rgb: tuple[float, float, float], a: float = 1.0) -> Color:
 
 def _parts(T: np.ndarray) -> tuple[Vector3, Quaternion]:
     """The translation and rotation of a (4, 4) transform, as Foxglove has them."""
-    w, x, y, z = matrix_to_quat(T[:3, :3])
+    q = pin.Quaternion(np.ascontiguousarray(T[:3, :3]))
     p = T[:3, 3]
     return (
         Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-        Quaternion(x=float(x), y=float(y), z=float(z), w=float(w)),
+        Quaternion(x=q.x, y=q.y, z=q.z, w=q.w),
     )
 
 
-def _pose(T: np.ndarray) -> Pose:
-    position, orientation = _parts(T)
-    return Pose(position=position, orientation=orientation)
-
-
-def _transform(t: float, parent: str, child: str, T: np.ndarray) -> FrameTransform:
-    translation, rotation = _parts(T)
+def _transform(
+    t: float, parent: str, child: str, parts: tuple[Vector3, Quaternion]
+) -> FrameTransform:
+    translation, rotation = parts
     return FrameTransform(
         timestamp=stamp(t),
         parent_frame_id=parent,
@@ -182,8 +183,12 @@ class FleetScene:
         self.detections: dict[tuple[str, str], ObjectDetection] = {}
         self.truth: Truth | None = None
         self.tasks: dict[str, TaskView] = {}
-        self._tool: dict[str, np.ndarray] = {}  # robot id -> tool pose in its base frame
+        # Robot id -> the tool's pose in its base frame, the arm's drawn points, and the arm
+        # joints they were computed from.
+        self._tool: dict[str, tuple[Vector3, Quaternion]] = {}
         self._arm_points: dict[str, list[Point3]] = {}
+        self._arm_q: dict[str, np.ndarray] = {}
+        self._drawn: dict[str, tuple[str, str]] = {}  # robot id -> mode, fault of its entity
         # Each entity built once, when what it shows arrives (the scene repeats the rest).
         self._entities: dict[str, SceneEntity] = {}
 
@@ -192,20 +197,37 @@ class FleetScene:
         rid = msg.robot_id
         self.states[rid] = msg
         model = self.models.get(rid)
+        moved = False
         if model is None or not model.has_arm or msg.q.shape != (model.nq,):
-            self._tool.pop(rid, None)
+            moved = self._tool.pop(rid, None) is not None
             self._arm_points.pop(rid, None)
+            self._arm_q.pop(rid, None)
         else:
-            # Poses in the base frame: the arm as the joints have it, wherever the base is.
-            q = msg.q.copy()
-            q[:3] = 0.0
-            frames = [f for f in ARM_CHAIN if f in model.frames]
-            poses = model.frame_poses(q, [*frames, model.ee_frame])
-            self._tool[rid] = poses[-1]
-            self._arm_points[rid] = [
-                Point3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])) for T in poses
-            ]
-        self._entities[f"robot/{rid}"] = self._robot(stamp(msg.stamp), rid, msg)
+            last = self._arm_q.get(rid)
+            if last is None or float(np.max(np.abs(msg.q[3:] - last))) >= ARM_DRAW_TOL_RAD:
+                # Poses in the base frame: the arm as the joints have it, wherever the base is.
+                q = msg.q.copy()
+                q[:3] = 0.0
+                frames = [f for f in ARM_CHAIN if f in model.frames]
+                poses = model.frame_poses(q, [*frames, model.ee_frame])
+                self._tool[rid] = _parts(poses[-1])
+                self._arm_points[rid] = [
+                    Point3(x=x, y=y, z=z) for x, y, z in (T[:3, 3].tolist() for T in poses)
+                ]
+                self._arm_q[rid] = msg.q[3:].copy()
+                moved = True
+        # Both entities follow the base frame on /tf: the body changes only with the mode, the
+        # arm only when it moves.
+        drawn = (str(msg.mode), msg.fault_reason)
+        if self._drawn.get(rid) != drawn:
+            self._entities[f"robot/{rid}"] = self._robot(stamp(msg.stamp), rid, msg)
+            self._drawn[rid] = drawn
+        if moved:
+            points = self._arm_points.get(rid)
+            if points:
+                self._entities[f"arm/{rid}"] = self._arm(stamp(msg.stamp), rid, points)
+            else:
+                self._entities.pop(f"arm/{rid}", None)
 
     def on_plan(self, msg: Plan) -> None:
         self.plans[msg.robot_id] = msg
@@ -394,23 +416,12 @@ class FleetScene:
     # --- entities -----------------------------------------------------------------------
     def _robot(self, ts: Timestamp, rid: str, st: RobotState) -> SceneEntity:
         rgb = MODE_COLOURS.get(st.mode, MODE_COLOURS[RobotMode.IDLE])
-        lines = []
-        points = self._arm_points.get(rid)
-        if points:
-            lines.append(
-                LinePrimitive(
-                    type=LinePrimitiveLineType.LineStrip,
-                    thickness=0.05,
-                    points=points,
-                    color=_colour((0.15, 0.15, 0.15)),
-                )
-            )
         text = f"{rid} {st.mode}" + (f": {st.fault_reason}" if st.fault_reason else "")
         return SceneEntity(
             timestamp=ts,
             frame_id=base_frame(rid),
             id=f"robot/{rid}",
-            # Drawn where its frame is now: the entity is built once per state, /tf runs on.
+            # Drawn where its frame is now: the entity is built once per mode, /tf runs on.
             frame_locked=True,
             cubes=[
                 CubePrimitive(
@@ -419,7 +430,6 @@ class FleetScene:
                     color=_colour(rgb, 0.8),
                 )
             ],
-            lines=lines,
             texts=[
                 TextPrimitive(
                     pose=_planar_pose(0.0, 0.0, 0.0, z=0.9),
@@ -432,12 +442,29 @@ class FleetScene:
             ],
         )
 
+    def _arm(self, ts: Timestamp, rid: str, points: list[Point3]) -> SceneEntity:
+        """The arm as one line through its links' origins, base to tool, in the base frame."""
+        return SceneEntity(
+            timestamp=ts,
+            frame_id=base_frame(rid),
+            id=f"arm/{rid}",
+            frame_locked=True,
+            lines=[
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    thickness=0.05,
+                    points=points,
+                    color=_colour((0.15, 0.15, 0.15)),
+                )
+            ],
+        )
+
     def _plan(self, ts: Timestamp, plan: Plan) -> SceneEntity:
         idx = np.unique(np.linspace(0, len(plan.times) - 1, PLAN_POINTS).round().astype(int))
-        base = [Point3(x=float(b[0]), y=float(b[1]), z=0.02) for b in plan.base[idx]]
+        base = [Point3(x=x, y=y, z=0.02) for x, y in plan.base[idx, :2].tolist()]
         lines = [LinePrimitive(thickness=0.02, points=base, color=_colour((0.2, 0.5, 0.9), 0.9))]
         if plan.ee.shape[0] == len(plan.times):
-            tool = [Point3(x=float(e[0]), y=float(e[1]), z=float(e[2])) for e in plan.ee[idx]]
+            tool = [Point3(x=x, y=y, z=z) for x, y, z in plan.ee[idx, :3].tolist()]
             lines.append(
                 LinePrimitive(thickness=0.015, points=tool, color=_colour((0.9, 0.4, 0.9), 0.9))
             )

@@ -15,8 +15,10 @@ import contextlib
 import json
 import logging
 import math
+import signal
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,12 +60,15 @@ DEFAULT_SCENE_HZ = 30.0
 STRATEGIES = ("flat", "two-finger")
 # The static map goes out again this often [s of wall time]: a client that joins later gets it.
 MAP_PERIOD_S = 2.0
-# A robot's plan is drawn at most this often [s of wall time]: it changes little between the
-# MPC's 50 replans a second, and decoding each would be most of the view's work.
-PLAN_PERIOD_S = 0.2
+# Plans and detections are drawn this often [s of the fleet's clock]: a plan changes little
+# between the MPC's 50 replans a second, and taking in each would be most of the view's work.
+SLOW_PERIOD_S = 0.2
+# An agent that has not answered by then is asked again at the next period [s].
+PLAN_QUERY_TIMEOUT_S = 1.0
 # The rate of the numeric series (/robots/<id>/state, /truth) [Hz of the fleet's clock].
 SERIES_HZ = 10.0
-# Samples each frequent key expression keeps between two ticks (the newest; older ones go).
+# Detections each robot's key keeps between two ticks (the newest; older ones go): one per
+# object it sees.
 RING_CAPACITY = 64
 # How long a stopped view or recorder still takes in what arrives [s of wall time].
 STOP_LINGER_S = 0.5
@@ -139,27 +144,33 @@ class Inbox:
 
 
 class FleetTap:
-    """The view's Zenoh subscriptions. The frequent keys (100 Hz states, 50 Hz plans) fill ring
-    buffers on Zenoh's side, drained once a tick, so no Python runs per sample; task events,
-    each of which counts, go to a callback."""
+    """The view's Zenoh inputs for the fleet's ``robots``. The frequent keys (each robot's
+    100 Hz states, the sim clock) keep their newest sample in a ring buffer of one on Zenoh's
+    side, taken once a tick, so no Python runs per sample. Plans, 50 a second per robot, are
+    asked of the agents (each answers a get on its plan key with its latest) and detections
+    taken from their ring only every ``SLOW_PERIOD_S``; task events, each of which counts, go
+    to a callback."""
 
-    def __init__(self, session: Any, keys: Keys, truth: bool = True) -> None:
+    def __init__(self, session: Any, keys: Keys, robots: Iterable[str], truth: bool = True) -> None:
         import zenoh
 
-        kinds: list[tuple[str, type[Any]]] = [
-            (keys.all_robots("state"), RobotState),
-            (keys.all_robots("plan"), Plan),
-            (keys.all_robots("detections"), ObjectDetection),
-            (keys.sim_clock, Clock),
+        self.session, self.plan_key = session, keys.all_robots("plan")
+        kinds: list[tuple[str, type[Any], int]] = [
+            *((keys.robot_state(r), RobotState, 1) for r in robots),
+            (keys.all_robots("detections"), ObjectDetection, RING_CAPACITY),
+            (keys.sim_clock, Clock, 1),
         ]
         if truth:
-            kinds.append((keys.sim_truth, Truth))
+            kinds.append((keys.sim_truth, Truth, 1))
         self.rings = [
-            (session.declare_subscriber(k, zenoh.handlers.RingChannel(RING_CAPACITY)), cls)
-            for k, cls in kinds
+            (session.declare_subscriber(k, zenoh.handlers.RingChannel(n)), cls)
+            for k, cls, n in kinds
         ]
+        self.slow = {ObjectDetection}
         self._events: list[tuple[str, bytes]] = []
+        self._plans: dict[str, bytes] = {}
         self._lock = threading.Lock()
+        self._slow_at = -math.inf  # wall time plans and detections were last taken
         self.events_sub = session.declare_subscriber(keys.all_task_events, self._on_event)
 
     def _on_event(self, sample: Any) -> None:
@@ -167,15 +178,45 @@ class FleetTap:
         with self._lock:
             self._events.append((str(sample.key_expr), raw))
 
-    def take(self) -> Inbox:
+    def _on_plan(self, reply: Any) -> None:
+        sample = reply.ok
+        if sample is None:  # an error reply: nothing to draw
+            return
+        raw = sample.payload.to_bytes()
+        with self._lock:
+            self._plans[str(sample.key_expr)] = raw
+
+    def _ask_plans(self) -> None:
+        import zenoh
+
+        self.session.get(
+            self.plan_key,
+            handler=self._on_plan,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=PLAN_QUERY_TIMEOUT_S,
+        )
+
+    def take(self, slow_period_s: float = 0.0) -> Inbox:
+        """What arrived since the last take; plans (asked for now, to arrive by a later take)
+        and detections only when ``slow_period_s`` [s of wall time] has passed since they were
+        last taken."""
+        now = time.monotonic()
+        slow = now - self._slow_at >= slow_period_s
+        if slow:
+            self._slow_at = now
+            self._ask_plans()
         latest: dict[str, tuple[type[Any], Any]] = {}
         for sub, cls in self.rings:
+            if cls in self.slow and not slow:
+                continue
             while (sample := sub.try_recv()) is not None:
                 latest[str(sample.key_expr)] = (cls, sample)
         with self._lock:
             events, self._events = self._events, []
+            plans, self._plans = self._plans, {}
         clock = None
-        out: dict[str, tuple[type[Any], bytes]] = {}
+        out: dict[str, tuple[type[Any], bytes]] = {k: (Plan, raw) for k, raw in plans.items()}
         for key, (cls, sample) in latest.items():
             if cls is Clock:
                 clock = sample.payload.to_bytes()
@@ -207,9 +248,6 @@ class SceneLogger:
         self.map_logged = -math.inf  # wall time of the last /map
         self.sim_time: float | None = None
         self.sim_rate = 1.0  # the sim clock's achieved real-time factor (1 without a simulator)
-        # Plans wait here until they are due (PLAN_PERIOD_S apart per robot).
-        self.pending: dict[str, tuple[type[Any], bytes]] = {}
-        self.decoded_at: dict[str, float] = {}
         self.series_t = -math.inf  # fleet time of the last series rows
 
     def now(self) -> float:
@@ -220,17 +258,6 @@ class SceneLogger:
     def tick(self, inbox: Inbox) -> bool:
         """One scene update from what arrived since the last; False when nothing did."""
         latest, events, clock = inbox.latest, inbox.events, inbox.clock
-        self.pending.update(latest)
-        wall = time.monotonic()
-        latest = {}
-        for key in list(self.pending):
-            if (
-                self.pending[key][0] is Plan
-                and wall - self.decoded_at.get(key, -math.inf) < PLAN_PERIOD_S
-            ):
-                continue
-            latest[key] = self.pending.pop(key)
-            self.decoded_at[key] = wall
         # The newest stamp of this tick: the sim clock's (10 Hz) or a robot state's (100 Hz,
         # stamped on the same clock), so that scenes a tick apart are a tick apart in time.
         stamps = []
@@ -453,9 +480,15 @@ def run(args: argparse.Namespace, serve: bool) -> int:
         session = zenoh.open(zs.to_config())
     except zenoh.ZError as exc:
         raise ComanipError(f"cannot open a Zenoh session with {zs.to_args()}: {exc}") from None
+    # SIGINT and SIGTERM end the loop between two ticks: a tick cut short would lose the task
+    # events it had taken.
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
     context = Context()
     scene_logger = SceneLogger(context, FleetScene(models, site_map))
-    tap = FleetTap(session, zs.keys, truth=not args.no_truth)
+    tap = FleetTap(session, zs.keys, sorted(models), truth=not args.no_truth)
     server = writer = token = None
     try:
         if out is not None:
@@ -487,15 +520,16 @@ def run(args: argparse.Namespace, serve: bool) -> int:
         token = session.liveliness().declare_token(alive_key)
         deadline = time.monotonic() + args.duration if args.duration else math.inf
         next_tick = time.monotonic()
-        while time.monotonic() < deadline:
+        while not stop.is_set() and time.monotonic() < deadline:
             # --scene-hz scenes per second of the fleet's clock: a sim at half speed is shown
             # at half the wall rate, and a recording has the same scenes per sim second.
             next_tick += 1.0 / min(MAX_TICK_HZ, args.scene_hz * scene_logger.sim_rate)
-            if scene_logger.tick(tap.take()) and server is not None:
+            inbox = tap.take(SLOW_PERIOD_S / scene_logger.sim_rate)
+            if scene_logger.tick(inbox) and server is not None:
                 server.broadcast_time(int(scene_logger.now() * 1e9))
             delay = next_tick - time.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                stop.wait(delay)
             else:  # behind: skip the ticks missed rather than bunch them
                 next_tick = time.monotonic()
     except KeyboardInterrupt:

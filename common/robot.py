@@ -200,8 +200,11 @@ class RobotModel:
         arr = self.check_q(q)
         ids = [self.frame_id(f) for f in frames]
         pin.forwardKinematics(self.model, self.data, arr)
-        pin.updateFramePlacements(self.model, self.data)
-        return [np.array(self.data.oMf[fid].homogeneous) for fid in ids]
+        # Only the frames asked for (a third of the cost of placing all of them).
+        return [
+            np.array(pin.updateFramePlacement(self.model, self.data, fid).homogeneous)
+            for fid in ids
+        ]
 
     def base_pose(self, q: ArrayLike) -> Array:
         """(x, y, yaw) of base_link."""

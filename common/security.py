@@ -19,9 +19,10 @@ its password and its private key.
 What the ACL allows (F = ``comanip/<fleet>``; everything else is denied):
 
 * every identity: declare subscribers, liveliness subscribers and liveliness queries on
-  ``F/**``, and receive (egress) data, replies, queries and tokens on ``F/**``;
+  ``F/**``, query the robots' latest plans ``F/robot/*/plan``, and receive (egress) data,
+  replies, queries and tokens on ``F/**``;
 * ``agent-<id>``: put ``F/robot/<id>/{state,plan,detections,cmd}`` and the driver command
-  ``F/sim/robot/<id>/cmd``; serve (queryable + reply) ``F/robot/<id>/{goal,bid}``; the
+  ``F/sim/robot/<id>/cmd``; serve (queryable + reply) ``F/robot/<id>/{goal,bid,plan}``; the
   liveliness token ``F/robot/<id>/alive``;
 * ``coordinator``: query ``F/robot/*/{goal,bid}`` (the only one that may send goals and ask for
   bids); serve ``F/coordinator/tasks``; put ``F/coordinator/**`` and ``F/task/**``; the token
@@ -133,6 +134,7 @@ def build_acl(
     rules: list[dict[str, Any]] = [
         _rule("fleet-read", READ_MESSAGES, [f"{f}/**"]),
         _rule("fleet-receive", ALL_MESSAGES, [f"{f}/**"], flows=("egress",)),
+        _rule("fleet-latest-plans", ["query"], [k.all_robots("plan")]),
         _rule("coordinator-goals", ["query"], [k.all_robots("goal"), k.all_robots("bid")]),
         _rule("coordinator-serve", SERVE_MESSAGES, [k.coordinator_tasks]),
         _rule("coordinator-publish", PUBLISH_MESSAGES, [f"{f}/coordinator/**", f"{f}/task/**"]),
@@ -148,7 +150,7 @@ def build_acl(
     policies: list[dict[str, Any]] = [
         {
             "id": "everyone",
-            "rules": ["fleet-read", "fleet-receive"],
+            "rules": ["fleet-read", "fleet-receive", "fleet-latest-plans"],
             "subjects": identities(robots),
         },
         {
@@ -185,7 +187,7 @@ def build_acl(
                     k.sim_cmd(r),
                 ],
             ),
-            _rule(f"{a}-serve", SERVE_MESSAGES, [k.robot_goal(r), k.robot_bid(r)]),
+            _rule(f"{a}-serve", SERVE_MESSAGES, [k.robot_goal(r), k.robot_bid(r), k.robot_plan(r)]),
             _rule(f"{a}-alive", ["liveliness_token"], [k.robot_alive(r)]),
         ]
         policies.append(

@@ -9,6 +9,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from common.messages import (
     SCHEMA_VERSION,
@@ -257,6 +258,28 @@ def test_peer_plan_change_is_seen_within_two_cycles(fleet):
         if ok or not a_faulted:
             break
     assert ok, told
+
+
+def test_a_plan_query_gets_the_latest_plan(fleet):
+    """``robot/<id>/plan`` answers a get with the plan the agent published last (what a view
+    asks for instead of taking in every replan); one get on ``robot/*/plan`` reaches every
+    agent."""
+    t_ask = time.monotonic()
+    with fleet.cond:
+        before = max(m.plan_id for _, m in fleet.samples[fleet.keys.robot_plan("d1")])
+    plan = fleet.query(fleet.keys.robot_plan("d1"), b"", Plan)
+    assert isinstance(plan, Plan) and plan.robot_id == "d1"
+    assert plan.plan_id >= before  # not an old one
+    # The published plan with that id is the one answered.
+    _, published = fleet.wait_for(
+        fleet.keys.robot_plan("d1"), lambda m: m.plan_id == plan.plan_id, 5, after=t_ask - 5
+    )
+    assert np.array_equal(published.base, plan.base) and published.stamp == plan.stamp
+    replies = list(
+        fleet.session.get(fleet.keys.all_robots("plan"), target=zenoh.QueryTarget.ALL, timeout=10.0)
+    )
+    got = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+    assert got == {fleet.keys.robot_plan(r) for r in ("d1", "d2", "d3")}
 
 
 def test_box_detection_matches_truth(fleet):

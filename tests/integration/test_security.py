@@ -300,6 +300,30 @@ def test_allowed_flows(fleet: Fleet) -> None:
     token.undeclare()
 
 
+def test_observers_ask_each_agent_for_its_own_plan(fleet: Fleet) -> None:
+    """The operator's tools (a view) ask ``robot/*/plan`` for the latest plans: d1's own
+    queryable answers; d2 serving d1's plan key is never asked."""
+
+    def serve(answer: bytes) -> Any:
+        # The reply on the plan's own key (an agent may reply only on its keys, not on the
+        # query's wildcard).
+        return lambda query: query.reply(K.robot_plan("d1"), answer)
+
+    own = fleet["agent-d1"].declare_queryable(K.robot_plan("d1"), serve(b"d1-plan"))
+    fake = fleet["agent-d2"].declare_queryable(K.robot_plan("d1"), serve(b"forged plan"))
+    op = fleet["operator"]
+    got: list[bytes] = []
+    for _ in range(50):  # until d1's queryable is known at the router
+        got = _get(op, K.all_robots("plan"), b"", timeout=0.5)
+        if got:
+            break
+    assert got == [b"d1-plan"]
+    for _ in range(5):
+        assert _get(op, K.all_robots("plan"), b"", timeout=0.5) == [b"d1-plan"]
+    fake.undeclare()
+    own.undeclare()
+
+
 def test_only_the_operator_declares_a_view_token(fleet: Fleet) -> None:
     """``comanip view`` and ``comanip record`` run with the operator's identity: its token
     ``view/<name>/alive`` crosses the router; an agent's does not."""

@@ -95,7 +95,7 @@ def test_view_and_record_follow_the_fleet(tmp_path):
             early.wait(lambda: len(early.received("/tf")) >= 3, 20, "three /tf messages")
 
         # Garbage on the keys it reads is counted, logged and dropped; the view goes on.
-        for key in (f.keys.robot_state("d9"), f.keys.robot_plan("d1"), f.keys.sim_truth):
+        for key in (f.keys.robot_state("d4"), f.keys.robot_detections("d9"), f.keys.sim_truth):
             f.put(key, b"\x93not msgpack")
         assert poll_until(lambda: "dropped message on" in view.output(), 10)
 

@@ -82,6 +82,20 @@ def test_fk_matches_independent_product(robot):
         np.testing.assert_allclose(robot.fk(q), independent_fk(q), atol=1e-9)
 
 
+def test_frame_poses_are_the_full_pass_poses(robot):
+    """The frames asked for, placed one by one, are where a pass over every frame puts them."""
+    rng = np.random.default_rng(3)
+    lo, hi = robot.limits.lower.copy(), robot.limits.upper.copy()
+    lo[:3], hi[:3] = -2.0, 2.0
+    frames = [*[f for f in robot.frames if f != "universe"][::3], robot.ee_frame]
+    for _ in range(5):
+        q = rng.uniform(np.maximum(lo, -3.0), np.minimum(hi, 3.0))
+        poses = robot.frame_poses(q, frames)
+        full = robot.fk_and_jacobian(q, frames)
+        for name, T, (T_full, _) in zip(frames, poses, full, strict=True):
+            np.testing.assert_allclose(T, T_full, atol=1e-12, err_msg=name)
+
+
 def test_arm_points_up_at_zero(robot):
     T = robot.fk(np.zeros(9))
     assert T[2, 3] > 1.1  # mount 0.2 + about 1.0 of arm

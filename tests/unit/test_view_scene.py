@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from comanip.scene import PLAN_POINTS, FleetScene
+from comanip.scene import ARM_DRAW_TOL_RAD, PLAN_POINTS, FleetScene
 from comanip.view import cancel_request, carry_request
 from common.errors import InvalidInputError
 from common.messages import (
@@ -138,15 +138,15 @@ def test_scene_has_robots_plans_detections_truth_and_the_task():
     ents = {e["id"]: e for e in decode_sdk(s.scene(3.0))["entities"]}
     assert set(ents) == {
         "robot/d1",
+        "arm/d1",
         "robot/d3",
         "plan/d1",
         "detection/d3/box1",
         "truth/box1",
         "task/t1",
     }
-    robot = ents["robot/d1"]
-    assert robot["frame_id"] == "d1/base_link"
-    assert len(robot["lines"][0]["points"]) == 8  # the arm's links, base to tool
+    assert ents["robot/d1"]["frame_id"] == ents["arm/d1"]["frame_id"] == "d1/base_link"
+    assert len(ents["arm/d1"]["lines"][0]["points"]) == 8  # the arm's links, base to tool
     assert "fault" in ents["robot/d3"]["texts"][0]["text"]
     # A fault is drawn red, a moving robot blue.
     assert ents["robot/d3"]["cubes"][0]["color"]["r"] > 0.8
@@ -173,6 +173,28 @@ def test_scene_has_robots_plans_detections_truth_and_the_task():
     assert logged["level"] == "ERROR" and "box not held" in logged["message"]
     ids = {e["id"] for e in decode_sdk(s.scene(4.0))["entities"]}
     assert "task/t1" not in ids
+
+
+def test_the_arm_is_redrawn_when_a_joint_moves_a_milliradian():
+    """Below ARM_DRAW_TOL_RAD of every joint since the last drawing the arm and its tool frame
+    stay as drawn; at it, both follow the joints."""
+    s = scene()
+    st = state("d1", 0.0, 0.0, 0.0)
+    s.on_state(st)
+
+    def tool() -> dict:
+        return by_child(decode_sdk(s.transforms(3.0)))["d1/tool"]["rotation"]
+
+    def arm() -> list[dict]:
+        ents = {e["id"]: e for e in decode_sdk(s.scene(3.0))["entities"]}
+        return ents["arm/d1"]["lines"][0]["points"]
+
+    tool0, points0 = tool(), arm()
+    for dq, redrawn in ((0.5 * ARM_DRAW_TOL_RAD, False), (ARM_DRAW_TOL_RAD, True)):
+        moved = st.model_copy(update={"q": st.q.copy()})
+        moved.q[3] += dq  # the first arm joint
+        s.on_state(moved)
+        assert (tool() != tool0) == redrawn and (arm() != points0) == redrawn
 
 
 def test_robot_series_has_what_a_plot_shows():
