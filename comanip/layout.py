@@ -34,6 +34,7 @@ def build_layout(robots: Sequence[str]) -> fl.Layout:
             layers={"grid": fl.BaseRendererGridLayerSettings()},
             topics={
                 "/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+                "/map/obstacles": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
                 # The site map: occupied cells dark, free ones light (nav2's 0..100).
                 "/map": fl.BaseRendererGridTopicSettings(
                     visible=True,

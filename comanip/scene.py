@@ -59,7 +59,7 @@ from common.messages import (
 )
 from common.robot import RobotModel
 from common.se3 import pose_from_xyzquat
-from common.site_map import SiteMap
+from common.site_map import Cell, SiteMap
 
 SITE_FRAME = "site"
 # The arm's links from its base to its last joint (the joint table's), drawn with the tool as one
@@ -71,6 +71,8 @@ DELETE_FOR_S = 5.0
 # Arm joints that moved less than this since the arm was last drawn keep that drawing [rad]: a
 # millimetre at the tool of a 0.6 m arm.
 ARM_DRAW_TOL_RAD = 1e-3
+# The site map's occupied cells are drawn this tall [m] (a map has no heights).
+OBSTACLE_HEIGHT_M = 0.4
 # Each plan is drawn with at most this many points: Foxglove draws a line of 100 as well as 1000.
 PLAN_POINTS = 50
 
@@ -144,6 +146,26 @@ def _planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> Pose:
     )
 
 
+def occupied_rectangles(occupied: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Rectangles ``(row0, row1, col0, col1)`` (ends exclusive) that cover the True cells of
+    ``occupied`` exactly, without overlap: each row's runs, a run grown upward while the next
+    row has the same run."""
+    out: list[tuple[int, int, int, int]] = []
+    open_: dict[tuple[int, int], int] = {}  # (col0, col1) -> first row of the rectangle
+    rows = occupied.shape[0]
+    for i in range(rows + 1):
+        runs: set[tuple[int, int]] = set()
+        if i < rows:
+            row = np.concatenate(([False], occupied[i], [False])).astype(np.int8)
+            edges = np.flatnonzero(np.diff(row))
+            runs = {(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)}
+        for run in [r for r in open_ if r not in runs]:
+            out.append((open_.pop(run), i, *run))
+        for run in runs:
+            open_.setdefault(run, i)
+    return sorted(out)
+
+
 def base_frame(robot_id: str, true: bool = False) -> str:
     return f"{robot_id}/base_link" + ("_true" if true else "")
 
@@ -178,6 +200,7 @@ class FleetScene:
         objects the robots localize on."""
         self.models = models
         self.site_map = site_map
+        self._obstacles: list[CubePrimitive] | None = None  # built on first use
         self.states: dict[str, RobotState] = {}
         self.plans: dict[str, Plan] = {}
         self.detections: dict[tuple[str, str], ObjectDetection] = {}
@@ -320,6 +343,35 @@ class FleetScene:
                 for k in sorted(deleted)
             ],
         )
+
+    def map_obstacles(self, t: float) -> SceneUpdate | None:
+        """The site map's occupied cells as blocks (``/map/obstacles``): walls, shelves and
+        pillars in the 3D scene, merged into rectangles. A map has no heights: each is drawn
+        ``OBSTACLE_HEIGHT_M`` tall."""
+        m = self.site_map
+        if m is None:
+            return None
+        if self._obstacles is None:
+            _, _, yaw = m.origin
+            cubes = []
+            for i0, i1, j0, j1 in occupied_rectangles(m.cells == Cell.OCCUPIED):
+                ((cx, cy),) = m.to_site(np.array([[(i0 + i1) / 2, (j0 + j1) / 2]]))
+                cubes.append(
+                    CubePrimitive(
+                        pose=_planar_pose(cx, cy, yaw, z=OBSTACLE_HEIGHT_M / 2),
+                        size=Vector3(
+                            x=(j1 - j0) * m.resolution_m,
+                            y=(i1 - i0) * m.resolution_m,
+                            z=OBSTACLE_HEIGHT_M,
+                        ),
+                        color=_colour((0.35, 0.35, 0.4), 0.7),
+                    )
+                )
+            self._obstacles = cubes
+        entity = SceneEntity(
+            timestamp=stamp(t), frame_id=SITE_FRAME, id="map/obstacles", cubes=self._obstacles
+        )
+        return SceneUpdate(entities=[entity])
 
     def map_grid(self, t: float) -> Grid | None:
         """The site map as a Foxglove grid (``/map``): nav2's occupancy values (0 free, 100

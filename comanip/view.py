@@ -244,7 +244,10 @@ class SceneLogger:
         self.tasks = Channel("/tasks", schema=TASKS_SCHEMA, context=context)
         self.truth_ch: Channel | None = None
         self.robot_ch: dict[str, Channel] = {}
-        self.map_ch = GridChannel("/map", context=context) if scene.site_map is not None else None
+        self.map_ch = self.obstacles_ch = None
+        if scene.site_map is not None:
+            self.map_ch = GridChannel("/map", context=context)
+            self.obstacles_ch = SceneUpdateChannel("/map/obstacles", context=context)
         self.map_logged = -math.inf  # wall time of the last /map
         self.sim_time: float | None = None
         self.sim_rate = 1.0  # the sim clock's achieved real-time factor (1 without a simulator)
@@ -303,9 +306,10 @@ class SceneLogger:
         if events:
             self.tasks.log(self.scene.task_table(), log_time=log_ns)
         if self.map_ch is not None and time.monotonic() - self.map_logged >= MAP_PERIOD_S:
-            grid = self.scene.map_grid(t)
-            if grid is not None:
+            grid, obstacles = self.scene.map_grid(t), self.scene.map_obstacles(t)
+            if grid is not None and obstacles is not None and self.obstacles_ch is not None:
                 self.map_ch.log(grid, log_time=log_ns)
+                self.obstacles_ch.log(obstacles, log_time=log_ns)
                 self.map_logged = time.monotonic()
         self.tf.log(self.scene.transforms(t), log_time=log_ns)
         self.scene_ch.log(self.scene.scene(t), log_time=log_ns)

@@ -302,7 +302,7 @@ def check_run_mcap(path: Path, sim_duration_s: float) -> None:
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         topics = {ch.topic: ch for ch in summary.channels.values()}
-        want = {"/tf", "/scene", "/events", "/tasks", "/map", "/truth"} | {
+        want = {"/tf", "/scene", "/events", "/tasks", "/map", "/map/obstacles", "/truth"} | {
             f"/robots/{r}/state" for r in ROBOTS
         }
         assert want <= set(topics), sorted(topics)
@@ -311,6 +311,7 @@ def check_run_mcap(path: Path, sim_duration_s: float) -> None:
             ("/scene", "foxglove.SceneUpdate"),
             ("/events", "foxglove.Log"),
             ("/map", "foxglove.Grid"),
+            ("/map/obstacles", "foxglove.SceneUpdate"),
         ):
             assert summary.schemas[topics[topic].schema_id].name == schema
         counts = {

@@ -33,6 +33,7 @@ CHANNELS = {
     "/scene": "foxglove.SceneUpdate",
     "/events": "foxglove.Log",
     "/map": "foxglove.Grid",
+    "/map/obstacles": "foxglove.SceneUpdate",
     "/truth": "",
     "/tasks": "",
     "/robots/d1/state": "",

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from comanip.scene import ARM_DRAW_TOL_RAD, PLAN_POINTS, FleetScene
+from comanip.scene import ARM_DRAW_TOL_RAD, PLAN_POINTS, FleetScene, occupied_rectangles
 from comanip.view import cancel_request, carry_request
 from common.errors import InvalidInputError
 from common.messages import (
@@ -292,3 +292,46 @@ def test_the_site_map_is_a_grid_of_its_cells_at_its_origin():
     assert grid["fields"][0]["name"] == "occupancy" and grid["fields"][0]["type"] == "INT8"
     data = np.frombuffer(base64.b64decode(grid["data"]), dtype=np.int8).reshape(4, 6)
     assert (data == cells).all()
+
+
+def test_occupied_cells_are_covered_by_rectangles_exactly_once():
+    rng = np.random.default_rng(5)
+    for density in (0.0, 0.1, 0.5, 0.9, 1.0):
+        occ = rng.random((23, 17)) < density
+        cover = np.zeros(occ.shape, dtype=int)
+        for i0, i1, j0, j1 in occupied_rectangles(occ):
+            assert 0 <= i0 < i1 <= occ.shape[0] and 0 <= j0 < j1 <= occ.shape[1]
+            cover[i0:i1, j0:j1] += 1
+        assert (cover == occ).all(), density
+    walls = np.zeros((40, 60), dtype=bool)
+    walls[[0, -1], :] = walls[:, [0, -1]] = True
+    walls[10:20, 25:30] = True  # a pillar
+    assert len(occupied_rectangles(walls)) == 5  # two long walls, two short ones, the pillar
+
+
+def test_map_obstacles_are_blocks_where_the_map_is_occupied():
+    """``/map/obstacles``: each block sits on the map's occupied cells, in the site frame of the
+    map's origin (turned by its yaw), and together they cover the occupied area."""
+    cells = np.zeros((20, 30), dtype=np.int8)
+    cells[5:9, 10:20] = 100  # a shelf, 0.5 x 0.2 m
+    cells[15, 3] = 100
+    yaw = 0.5
+    site = SiteMap(cells=cells, resolution_m=0.05, origin=(1.0, -2.0, yaw))
+    assert FleetScene({}).map_obstacles(0.0) is None
+    (entity,) = decode_sdk(FleetScene({}, site).map_obstacles(1.0))["entities"]
+    assert entity["frame_id"] == "site" and entity["id"] == "map/obstacles"
+    cubes = sorted(entity["cubes"], key=lambda c: -c["size"]["x"])
+    assert len(cubes) == 2
+    area = sum(c["size"]["x"] * c["size"]["y"] for c in cubes)
+    assert area == pytest.approx((cells == 100).sum() * 0.05**2)
+    shelf = cubes[0]
+    assert (shelf["size"]["x"], shelf["size"]["y"]) == pytest.approx((0.5, 0.2))
+    # Its centre: 15 cells along the map's x, 7 along its y, from the origin, turned by yaw.
+    lx, ly = 15 * 0.05, 7 * 0.05
+    want = (
+        1.0 + math.cos(yaw) * lx - math.sin(yaw) * ly,
+        -2.0 + math.sin(yaw) * lx + math.cos(yaw) * ly,
+    )
+    got = shelf["pose"]["position"]
+    assert (got["x"], got["y"]) == pytest.approx(want)
+    assert yaw_of(shelf["pose"]["orientation"]) == pytest.approx(yaw)
