@@ -53,7 +53,19 @@ def build_layout(robots: Sequence[str]) -> fl.Layout:
         items=[
             fl.SplitItem(content=_plot("press force [N]", robots, "press_force_n")),
             fl.SplitItem(content=_plot("measured push [N]", robots, "measured_push_n")),
+            fl.SplitItem(content=_plot("grasp stretch [m]", robots, "inter_grasp_m")),
             fl.SplitItem(content=_plot("MPC rate [Hz]", robots, "mpc_rate_hz")),
+            fl.SplitItem(
+                content=fl.StateTransitionsPanel(
+                    title="mode",
+                    config=fl.StateTransitionsConfig(
+                        paths=[
+                            fl.StateTransitionsSeries(value=f"/robots/{r}/state.mode", label=r)
+                            for r in robots
+                        ]
+                    ),
+                )
+            ),
             fl.SplitItem(content=_plot("localization sigma [m]", robots, "position_sigma_m")),
         ],
     )

@@ -418,6 +418,14 @@ class FleetScene:
             if cov.size == 9
             else 0.0,
         }
+        # The grip's inter-grasp stretch of the running task this robot carries in [m].
+        stretch = [
+            t.inter_grasp_m
+            for t in self.tasks.values()
+            if rid in t.robots and not t.status.terminal and t.inter_grasp_m is not None
+        ]
+        if stretch:
+            out["inter_grasp_m"] = stretch[-1]
         if st.ee_load_n.size == 3:
             out["measured_push_n"] = float(math.hypot(st.ee_load_n[0], st.ee_load_n[1]))
             out["measured_lift_n"] = float(st.ee_load_n[2])

@@ -89,6 +89,7 @@ ROBOT_SERIES_SCHEMA: dict[str, Any] = {
         "press_force_n": {"type": "number"},
         "measured_push_n": {"type": "number"},
         "measured_lift_n": {"type": "number"},
+        "inter_grasp_m": {"type": "number"},
         "mpc_rate_hz": {"type": "number"},
         "gripper_position_rad": {"type": "number"},
         "position_sigma_m": {"type": "number"},

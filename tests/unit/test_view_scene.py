@@ -205,6 +205,13 @@ def test_robot_series_has_what_a_plot_shows():
     assert row["press_force_n"] == 12.5
     assert row["position_sigma_m"] == pytest.approx(math.sqrt(5e-4))
     assert row["localization_error_m"] == pytest.approx(0.05)
+    assert "inter_grasp_m" not in row  # in no task
+    grasps = {"d1_grasp_x": 1.75, "d1_grasp_y": 1.0, "d2_grasp_x": 2.25, "d2_grasp_y": 1.0}
+    s.on_event(TaskEvent(stamp=2.0, task_id="t1", kind="assigned", phase="lift", data=grasps))
+    s.on_event(TaskEvent(stamp=3.0, task_id="t1", kind="progress", data={"inter_grasp_m": 0.502}))
+    assert s.robot_series("d1")["inter_grasp_m"] == 0.502  # the grip's stretch, for a plot
+    s.on_event(TaskEvent(stamp=4.0, task_id="t1", kind="done", phase="place"))
+    assert "inter_grasp_m" not in s.robot_series("d1")
 
 
 def test_carry_requests_are_checked_field_by_field():
