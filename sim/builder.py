@@ -23,7 +23,7 @@ from common.description import RobotDescription, build_description
 from common.errors import ComanipError
 from common.mjcf import RobotMjcf, attach_parts, floor_geom, model_header, robot_mjcf
 from sim.lidar import STATIC_GROUP
-from sim.world_config import WorldConfig, yaw_quat
+from sim.world_config import ObstacleShape, WorldConfig, yaw_quat
 
 # Pairs of geoms (by name, without the robot prefix) that touch by construction in some
 # postures and are not a collision a real arm would have: neighbouring links' shells and the
@@ -72,12 +72,14 @@ def world_mjcf(config: WorldConfig) -> tuple[str, dict[str, RobotDescription]]:
     if config.arena.walls:
         _walls(world, hx, hy, config.arena.wall_height_m, config.arena.wall_thickness_m)
     for ob in config.obstacles:
+        # MuJoCo's cylinder size is (radius, half height); a box's its half extents.
+        cylinder = ob.shape == ObstacleShape.CYLINDER
         ET.SubElement(
             world,
             "geom",
             name=f"obstacle/{ob.name}",
-            type="box",
-            size=_f([s / 2 for s in ob.size]),
+            type=str(ob.shape),
+            size=_f([ob.size[0] / 2, ob.size[2] / 2] if cylinder else [s / 2 for s in ob.size]),
             pos=_f([ob.pose.x, ob.pose.y, ob.size[2] / 2]),
             quat=_f(yaw_quat(ob.pose.yaw)),
             rgba=_f(ob.rgba),

@@ -11,7 +11,7 @@ import numpy as np
 
 from common.errors import InvalidInputError
 from common.site_map import Cell, SiteMap, save_site_map
-from sim.world_config import WorldConfig
+from sim.world_config import ObstacleShape, WorldConfig
 
 DEFAULT_RESOLUTION_M = 0.02
 MARGIN_CELLS = 3  # unknown cells round the outside of the walls
@@ -51,9 +51,12 @@ def world_site_map(config: WorldConfig, resolution_m: float = DEFAULT_RESOLUTION
         walls = (np.abs(X) < hx + t) & (np.abs(Y) < hy + t) & ~inside
         cells[walls] = Cell.OCCUPIED
     for ob in config.obstacles:
-        occ = _inside_box(
-            X, Y, (ob.pose.x, ob.pose.y), (ob.size[0] / 2, ob.size[1] / 2), ob.pose.yaw
-        )
+        if ob.shape == ObstacleShape.CYLINDER:
+            occ = np.hypot(X - ob.pose.x, Y - ob.pose.y) <= ob.size[0] / 2
+        else:
+            occ = _inside_box(
+                X, Y, (ob.pose.x, ob.pose.y), (ob.size[0] / 2, ob.size[1] / 2), ob.pose.yaw
+            )
         cells[occ] = Cell.OCCUPIED
     return SiteMap(cells, resolution_m, origin, source=f"world {config.name!r}")
 

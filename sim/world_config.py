@@ -15,6 +15,7 @@ centre height; left out, the box rests on the floor (``z = size_z / 2``).
 from __future__ import annotations
 
 import math
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -23,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from common.description import GEN3_LITE_VELOCITY_RAD_S, Mount
 from common.errors import ComanipError, UnknownNameError
+from common.footprint import FOOTPRINT_M
 from common.robot import HOME_ARM_RAD
 
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")]
@@ -32,6 +34,8 @@ NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 
 #: The worlds that ship with the package (package data), found by a bare name.
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
+# A robot starts at least its footprint's half-diagonal from an obstacle, whatever its yaw [m].
+ROBOT_CLEARANCE_M = round(math.hypot(*FOOTPRINT_M) / 2, 3)
 
 
 class WorldConfigError(ComanipError, ValueError):
@@ -198,14 +202,40 @@ class BoxConfig(_Model):
         return self.pose.z if self.pose.z is not None else self.size[2] / 2
 
 
+class ObstacleShape(StrEnum):
+    BOX = "box"
+    CYLINDER = "cylinder"
+
+
 class ObstacleConfig(_Model):
-    """A static box fixed to the floor (a pillar, a table block)."""
+    """A static solid fixed to the floor: a box (a shelf, a table block; ``size`` its x, y, z
+    extents in its own frame) or an upright cylinder (a pillar; ``size`` its diameter twice,
+    then its height)."""
 
     name: Name
+    shape: ObstacleShape = ObstacleShape.BOX
     size: tuple[Positive, Positive, Positive]
     pose: Pose2D = Pose2D()
     friction: Positive = 0.6
     rgba: tuple[float, float, float, float] = (0.45, 0.45, 0.5, 1.0)
+
+    @model_validator(mode="after")
+    def _round(self) -> ObstacleConfig:
+        if self.shape == ObstacleShape.CYLINDER and self.size[0] != self.size[1]:
+            raise ValueError(
+                f"obstacle {self.name!r}: a cylinder's size is [diameter, diameter, height], "
+                f"not {list(self.size)}"
+            )
+        return self
+
+    def footprint_distance(self, x: float, y: float) -> float:
+        """Distance from (x, y) to this obstacle's footprint on the floor [m] (0 inside)."""
+        dx, dy = x - self.pose.x, y - self.pose.y
+        if self.shape == ObstacleShape.CYLINDER:
+            return max(0.0, math.hypot(dx, dy) - self.size[0] / 2)
+        c, s = math.cos(self.pose.yaw), math.sin(self.pose.yaw)
+        u, v = abs(c * dx + s * dy) - self.size[0] / 2, abs(-s * dx + c * dy) - self.size[1] / 2
+        return math.hypot(max(u, 0.0), max(v, 0.0))
 
 
 class ArenaConfig(_Model):
@@ -278,6 +308,20 @@ class WorldConfig(_Model):
                         f"box {b.name!r} at ({b.pose.x}, {b.pose.y}) is outside the arena "
                         f"(|x| <= {hx:g}, |y| <= {hy:g} m)"
                     )
+        # Nothing starts inside a fixed obstacle: a robot's footprint, a box's centre.
+        for ob in self.obstacles:
+            for r in self.robots:
+                if ob.footprint_distance(r.start.x, r.start.y) < ROBOT_CLEARANCE_M:
+                    raise ValueError(
+                        f"robot {r.id!r} starts at ({r.start.x}, {r.start.y}), within "
+                        f"{ROBOT_CLEARANCE_M} m of obstacle {ob.name!r}: move one of them"
+                    )
+            for b in self.boxes:
+                if ob.footprint_distance(b.pose.x, b.pose.y) == 0.0:
+                    raise ValueError(
+                        f"box {b.name!r} at ({b.pose.x}, {b.pose.y}) is inside obstacle "
+                        f"{ob.name!r}: move one of them"
+                    )
         return self
 
     def with_ideal_sensors(self) -> WorldConfig:
@@ -342,7 +386,8 @@ def load_world(path: str | Path) -> WorldConfig:
     """Load and validate a world YAML. A bare name (``thesis`` or ``thesis.yaml``) that is not a
     file in the current directory is looked up in :data:`WORLDS_DIR`."""
     p = Path(path)
-    if not p.exists() and not p.is_absolute() and p.parent == Path("."):
+    # (is_file: a directory of the same name, such as the checkout's lab/, is not a world)
+    if not p.is_file() and not p.is_absolute() and p.parent == Path("."):
         candidate = WORLDS_DIR / (p.name if p.suffix else f"{p.name}.yaml")
         if candidate.exists():
             p = candidate

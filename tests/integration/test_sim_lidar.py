@@ -92,12 +92,15 @@ def test_lidar_matches_mj_ray_with_robots_arms_and_box_scattered(spacing_m: floa
 
 
 def test_lidar_matches_mj_ray_among_static_obstacles() -> None:
-    # Static obstacles on the world body, and one that is fully transparent (mj_ray does not
+    # Static obstacles on the world body (boxes, a cylinder), and one that is fully transparent (mj_ray does not
     # see it, so neither may the lidar).
     obstacles = [
         ObstacleConfig(name="pillar", size=(0.2, 0.2, 0.6), pose=Pose2D(x=1.0, y=-1.2)),
         ObstacleConfig(name="block", size=(0.5, 0.3, 0.15), pose=Pose2D(x=-1.1, y=1.3, yaw=0.4)),
         ObstacleConfig(name="glass", size=(0.4, 0.05, 0.4), pose=Pose2D(y=-2.0), rgba=(1, 1, 1, 0)),
+        ObstacleConfig(
+            name="column", shape="cylinder", size=(0.3, 0.3, 0.8), pose=Pose2D(x=-0.3, y=-1.4)
+        ),
     ]
     world = SimWorld(
         load_world("thesis").with_ideal_sensors().model_copy(update={"obstacles": obstacles})

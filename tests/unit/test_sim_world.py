@@ -479,3 +479,25 @@ def test_a_feed_forward_arm_torque_adds_to_the_servo_and_is_bounded() -> None:
                 arm_torque=np.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0]),
             ),
         )
+
+
+@pytest.mark.parametrize("site", ["lab", "warehouse"])
+def test_a_shipped_site_is_solid_where_its_map_is_occupied(site: str) -> None:
+    """Each obstacle of a shipped site is a geom of its shape at its place in the physics (the
+    map's side of it: tests/unit/test_site_map.py), and the robots' lidars return points."""
+    from sim.world_config import ObstacleShape, load_world
+
+    config = load_world(site).with_ideal_sensors()
+    w = SimWorld(config)
+    for ob in config.obstacles:
+        g = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle/{ob.name}")
+        assert g >= 0, ob.name
+        want = (
+            mujoco.mjtGeom.mjGEOM_CYLINDER
+            if ob.shape == ObstacleShape.CYLINDER
+            else (mujoco.mjtGeom.mjGEOM_BOX)
+        )
+        assert w.model.geom_type[g] == want
+        np.testing.assert_allclose(w.data.geom_xpos[g][:2], (ob.pose.x, ob.pose.y), atol=1e-9)
+    points = sum(len(w.scan(r.id).points) for r in config.robots)
+    assert points > 0

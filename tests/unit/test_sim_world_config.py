@@ -62,6 +62,26 @@ def test_world_built_in_python_round_trips_through_yaml(tmp_path: Path) -> None:
         ("robots: [{id: d1}]\ntimestep_s: 0.5", "timestep_s 0.5"),
         ("- just a list", "mapping"),
         ("robots: [{id: d1, lidar: {vertical_fov_deg: [20, -20]}}]", "vertical_fov_deg"),
+        (
+            "robots: [{id: d1}]\nobstacles: [{name: p, shape: cylinder, size: [0.3, 0.4, 1]}]",
+            "[diameter, diameter, height]",
+        ),
+        ("robots: [{id: d1}]\nobstacles: [{name: p, shape: cone, size: [1, 1, 1]}]", "shape"),
+        (
+            "robots: [{id: d1}]\nobstacles: [{name: p, size: [1, 1, 1], pose: {x: 0.9}}]",
+            "within 0.432 m of obstacle 'p'",
+        ),
+        (
+            "robots: [{id: d1, start: {x: -2}}]\n"
+            "obstacles: [{name: p, shape: cylinder, size: [1, 1, 1], pose: {x: -1.1}}]",
+            "within 0.432 m of obstacle 'p'",
+        ),
+        (
+            "robots: [{id: d1, start: {x: -2}}]\n"
+            "boxes: [{name: b, size: [0.5, 0.3, 0.2], mass_kg: 1, pose: {x: 1.05, y: 0.3}}]\n"
+            "obstacles: [{name: p, size: [1, 0.2, 1], pose: {x: 1, y: 0.5, yaw: 1.5708}}]",
+            "box 'b' at (1.05, 0.3) is inside obstacle 'p'",
+        ),
     ],
 )
 def test_bad_world_yaml_names_the_bad_value(tmp_path: Path, yaml_text: str, expected: str) -> None:
@@ -71,6 +91,14 @@ def test_bad_world_yaml_names_the_bad_value(tmp_path: Path, yaml_text: str, expe
         load_world(path)
     assert expected in str(exc.value)
     assert isinstance(exc.value, ComanipError)
+
+
+def test_a_bare_name_is_a_shipped_world_even_beside_a_directory_of_that_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "lab").mkdir()  # as the checkout's fault-lab package is
+    monkeypatch.chdir(tmp_path)
+    assert load_world("lab").name == "lab"
 
 
 def test_missing_world_lists_the_known_worlds() -> None:

@@ -45,9 +45,30 @@ def test_a_world_map_round_trips_through_its_files(tmp_path: Path) -> None:
     assert back.cells[ij(3.15, 0.0)] == Cell.UNKNOWN
 
 
-def test_the_shipped_site_map_is_the_thesis_world_s() -> None:
-    shipped = load_site_map(SHIPPED / "thesis" / "map.yaml")
-    np.testing.assert_array_equal(shipped.cells, world_site_map(load_world("thesis")).cells)
+@pytest.mark.parametrize("site", ["thesis", "lab", "warehouse"])
+def test_each_shipped_site_map_is_its_world_s(site: str) -> None:
+    shipped = load_site_map(SHIPPED / site / "map.yaml")
+    np.testing.assert_array_equal(shipped.cells, world_site_map(load_world(site)).cells)
+
+
+def test_a_cylinder_is_a_disc_on_the_map() -> None:
+    config = load_world("thesis").model_copy(
+        update={
+            "obstacles": [
+                ObstacleConfig(
+                    name="pillar",
+                    shape="cylinder",
+                    size=(0.4, 0.4, 2.0),
+                    pose=Pose2D(x=1.0, y=-1.0),
+                )
+            ]
+        }
+    )
+    m = world_site_map(config)
+    centres = m.to_site(np.argwhere(np.ones(m.shape, dtype=bool)) + 0.5)
+    r = np.hypot(centres[:, 0] - 1.0, centres[:, 1] + 1.0).reshape(m.shape)
+    assert (m.cells[r <= 0.2] == Cell.OCCUPIED).all()
+    assert (m.cells[(r > 0.2) & (r < 1.0)] == Cell.FREE).all()
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,10 @@
+image: map.pgm
+mode: trinary
+resolution: 0.02
+origin:
+- -4.22
+- -3.16
+- 0.0
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196

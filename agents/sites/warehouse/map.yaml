@@ -1,0 +1,10 @@
+image: map.pgm
+mode: trinary
+resolution: 0.02
+origin:
+- -6.16
+- -5.16
+- 0.0
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
