@@ -29,6 +29,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "coordinator.task_cli",
     "comanip.demo",
     "comanip.view",
+    "comanip.ros2_bridge",
     "bench.cli",
     "sim.cli",
     "comanip.schema",

@@ -5,6 +5,7 @@ comanip/<fleet>/sim/clock
 comanip/<fleet>/sim/robot/<id>/{joint_state,cmd,scan,snapshot}
 comanip/<fleet>/coordinator/{alive,tasks}
 comanip/<fleet>/task/<task_id>/events
+comanip/<fleet>/view/<name>/alive, comanip/<fleet>/ros2/<name>/alive
 """
 
 from __future__ import annotations
@@ -120,6 +121,11 @@ class Keys:
     def view_alive(self, name: str) -> str:
         """Liveliness token of a ``comanip view`` or ``comanip record`` process."""
         return f"{self.root}/view/{check_name(name, 'view name')}/alive"
+
+    def ros2_bridge_alive(self, name: str) -> str:
+        """Liveliness token of a ``comanip ros2-bridge`` process (its ROS 2 graph is in
+        rmw_zenoh's own key space, outside this fleet's)."""
+        return f"{self.root}/ros2/{check_name(name, 'bridge name')}/alive"
 
     # --- parsing ----------------------------------------------------------------------------
     def robot_id_of(self, key: str) -> str:

@@ -1,0 +1,416 @@
+"""``comanip ros2-bridge``: the fleet on ROS 2 topics, in rmw_zenoh's format (ROS 2 Jazzy), so
+that ``ros2 topic echo``, RViz and any ROS 2 node with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` see
+it, and RViz's "2D Goal Pose" starts a carry.
+
+A Zenoh session like the view's: it reads the robots' states (each one, as it arrives), plans
+(at most every :data:`comanip.ros2_bridge_core.PLAN_PERIOD_S`), detections, task events and, with
+``--scan``, the lidar sweeps; :class:`comanip.ros2_bridge_core.BridgeCore` turns them into ROS
+messages, which go out as CDR on rmw_zenoh keys with its attachment, under a ROS node whose
+publishers and subscriptions are liveliness tokens of the ROS graph. A goal pose on
+``/comanip/<object>/goal_pose`` is submitted to the coordinator as a carry of that object.
+
+Threads: Zenoh's callbacks only queue what arrives; one worker converts and publishes, so the
+core needs no lock; a submitter asks the coordinator (a query may take seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import re
+import threading
+import time
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+from comanip.ros2_bridge_core import (
+    Actions,
+    BridgeCore,
+    GoalReject,
+    GoalRejectedError,
+    Outgoing,
+    TopicSpec,
+)
+from comanip.ros2_wire import (
+    RMW_ZENOH_VERSION,
+    ROS_DISTRO,
+    Attachment,
+    Endpoint,
+    EntityKind,
+    Node,
+    TypeStore,
+    dds_type_name,
+)
+from common.errors import ComanipError, InvalidInputError
+from common.keys import Keys, check_name
+from common.messages import (
+    Clock,
+    ObjectDetection,
+    Plan,
+    RejectCounter,
+    RobotState,
+    Scan,
+    TaskEvent,
+    TaskRequest,
+)
+from common.zenoh_config import add_zenoh_args, settings_from_args
+
+log = logging.getLogger("comanip.ros2_bridge")
+
+DEFAULT_NODE = "comanip_ros2_bridge"
+DEFAULT_NAME = "ros2-bridge"
+MAX_DOMAIN_ID = 232  # ROS 2's domain ids are 0..232 (REP-2005's DDS port range)
+# The worker's longest sleep [s]: plans and the objects' markers wait at most this long.
+IDLE_WAIT_S = 0.02
+# Plans each robot keeps between two drains (the newest is the one that goes out).
+PLAN_RING = 4
+_NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+class Inbound(Enum):
+    """What the worker's queue carries."""
+
+    STATE = "state"
+    DETECTION = "detection"
+    EVENT = "event"
+    SCAN = "scan"
+    CLOCK = "clock"
+    GOAL = "goal"
+    GOAL_DONE = "goal_done"
+
+
+@dataclass
+class _Publisher:
+    endpoint: Endpoint
+    publisher: Any
+    seq: int = 1  # rmw_zenoh's sequence numbers start at 1
+
+
+class RosGraph:
+    """The bridge's ROS node on one Zenoh session: its liveliness tokens, publishers and their
+    sequence numbers."""
+
+    def __init__(self, session: Any, types: TypeStore, node: Node) -> None:
+        self.session, self.types, self.node = session, types, node
+        self._next_id = node.node_id + 1
+        self.tokens = [session.liveliness().declare_token(node.token)]
+        self.publishers: dict[str, _Publisher] = {}
+        self.subscriptions: dict[str, Endpoint] = {}
+
+    def declare(self, spec: TopicSpec) -> Endpoint:
+        ep = Endpoint(
+            self.node,
+            self._next_id,
+            spec.kind,
+            spec.topic,
+            spec.ros_type,
+            self.types.type_hash(spec.ros_type),
+            spec.qos,
+        )
+        self._next_id += 1
+        if spec.kind == EntityKind.PUBLISHER:
+            self.publishers[spec.topic] = _Publisher(ep, self.session.declare_publisher(ep.keyexpr))
+        else:
+            self.subscriptions[spec.topic] = ep
+        self.tokens.append(self.session.liveliness().declare_token(ep.token))
+        return ep
+
+    def publish(self, out: Outgoing) -> None:
+        pub = self.publishers.get(out.topic)
+        if pub is None:
+            return
+        payload = self.types.serialize(out.message, out.ros_type)
+        att = Attachment(pub.seq, time.time_ns(), pub.endpoint.gid).encode()
+        pub.seq += 1
+        pub.publisher.put(payload, attachment=att)
+
+    def close(self) -> None:
+        for t in reversed(self.tokens):
+            t.undeclare()
+        for p in self.publishers.values():
+            p.publisher.undeclare()
+
+
+class Bridge:
+    """The node: Zenoh in, the core in the middle, the ROS graph out."""
+
+    def __init__(
+        self,
+        session: Any,
+        keys: Keys,
+        core: BridgeCore,
+        graph: RosGraph,
+    ) -> None:
+        import zenoh
+
+        self.session, self.keys, self.core, self.graph = session, keys, core, graph
+        self.rejects = RejectCounter(log)
+        self.inbox: queue.SimpleQueue[tuple[Inbound, str, Any]] = queue.SimpleQueue()
+        self.goals: queue.SimpleQueue[tuple[str, TaskRequest] | None] = queue.SimpleQueue()
+        self.stop_event = threading.Event()
+        self.stamp = 0.0  # the fleet's latest time (sim time when a simulator runs)
+        self.published = 0
+        self.submitted = 0
+        for spec in core.endpoints():
+            graph.declare(spec)
+        robots = core.robots
+        subs: list[tuple[str, Inbound]] = [(keys.robot_state(r), Inbound.STATE) for r in robots]
+        subs.append((keys.sim_clock, Inbound.CLOCK))
+        if core.scan:
+            subs += [(keys.sim_scan(r), Inbound.SCAN) for r in robots]
+        if core.fleet:
+            subs += [
+                (keys.all_robots("detections"), Inbound.DETECTION),
+                (keys.all_task_events, Inbound.EVENT),
+            ]
+        self.subs = [
+            session.declare_subscriber(k, lambda s, kind=kind: self._queue(kind, s))
+            for k, kind in subs
+        ]
+        # Plans come 50 a second per robot, and only the newest is wanted: a ring on Zenoh's side.
+        self.plan_rings = [
+            session.declare_subscriber(keys.robot_plan(r), zenoh.handlers.RingChannel(PLAN_RING))
+            for r in robots
+        ]
+        self.pending_plans: dict[str, bytes] = {}
+        if core.fleet:
+            d = graph.node.domain_id
+            pose = "geometry_msgs/msg/PoseStamped"
+            goal_keys = (
+                f"{d}/comanip/*/goal_pose/{dds_type_name(pose)}/{graph.types.type_hash(pose)}"
+            )
+            self.subs.append(session.declare_subscriber(goal_keys, self._on_goal))
+        self.worker = threading.Thread(target=self._work, name="ros2-bridge", daemon=True)
+        self.submitter = threading.Thread(target=self._submit, name="ros2-goals", daemon=True)
+
+    def start(self) -> None:
+        self.worker.start()
+        self.submitter.start()
+
+    def close(self) -> None:
+        self.stop_event.set()
+        self.goals.put(None)
+        self.worker.join(timeout=5.0)
+        self.submitter.join(timeout=5.0)
+        for s in [*self.subs, *self.plan_rings]:
+            s.undeclare()
+        self.graph.close()
+
+    # --- Zenoh's threads: queue only ------------------------------------------------------
+    def _queue(self, kind: Inbound, sample: Any) -> None:
+        self.inbox.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_goal(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        # <domain>/<topic...>/<type>/<hash>: the topic is what lies between.
+        topic = "/" + "/".join(key.split("/")[1:-2])
+        self.inbox.put((Inbound.GOAL, topic, sample.payload.to_bytes()))
+
+    # --- the worker -----------------------------------------------------------------------
+    def _work(self) -> None:
+        while not self.stop_event.is_set():
+            try:
+                item: tuple[Inbound, str, Any] | None = self.inbox.get(timeout=IDLE_WAIT_S)
+            except queue.Empty:
+                item = None
+            try:
+                if item is not None:
+                    self._handle(*item)
+                now = time.monotonic()
+                self._plans(now)
+                self.dispatch(self.core.tick(now, self.stamp))
+            except ComanipError as exc:  # a message valid on the wire that the core cannot use
+                self.rejects.reject(item[1] if item else "tick", "unusable", str(exc))
+
+    def _handle(self, kind: Inbound, key: str, raw: Any) -> None:
+        if kind == Inbound.STATE:
+            st = self.rejects.decode(RobotState, key, raw)
+            if st is not None:
+                self.stamp = max(self.stamp, st.stamp)
+                self.dispatch(self.core.on_state(st))
+        elif kind == Inbound.CLOCK:
+            c = self.rejects.decode(Clock, key, raw)
+            if c is not None:
+                self.stamp = max(self.stamp, c.stamp)
+        elif kind == Inbound.DETECTION:
+            d = self.rejects.decode(ObjectDetection, key, raw)
+            if d is not None:
+                self.dispatch(self.core.on_detection(d))
+        elif kind == Inbound.EVENT:
+            ev = self.rejects.decode(TaskEvent, key, raw)
+            if ev is not None:
+                self.dispatch(self.core.on_event(ev))
+        elif kind == Inbound.SCAN:
+            sc = self.rejects.decode(Scan, key, raw)
+            if sc is not None:
+                self.dispatch(self.core.on_scan(sc))
+        elif kind == Inbound.GOAL:
+            try:
+                req = self.core.goal_request(key, raw)
+            except GoalRejectedError as exc:
+                self.rejects.reject(key, exc.reason.value, exc.detail)
+                self.dispatch(self.core.goal_outcome(self.stamp, key, False, exc.detail))
+                return
+            self.goals.put((key, req))
+        elif kind == Inbound.GOAL_DONE:
+            ok, detail = raw
+            if not ok:
+                self.rejects.reject(key, GoalReject.REFUSED.value, detail)
+            self.dispatch(self.core.goal_outcome(self.stamp, key, ok, detail))
+
+    def _plans(self, now: float) -> None:
+        for ring in self.plan_rings:
+            while (sample := ring.try_recv()) is not None:
+                self.pending_plans[str(sample.key_expr)] = sample.payload.to_bytes()
+        for key in list(self.pending_plans):
+            rid = self.keys.robot_id_of(key)
+            if self.core.plan_due(rid, now):
+                plan = self.rejects.decode(Plan, key, self.pending_plans.pop(key))
+                if plan is not None:
+                    self.dispatch(self.core.on_plan(plan, now))
+
+    def dispatch(self, actions: Actions) -> None:
+        for spec in actions.announce:
+            self.graph.declare(spec)
+        for out in actions.publish:
+            self.graph.publish(out)
+            self.published += 1
+
+    # --- the submitter --------------------------------------------------------------------
+    def _submit(self) -> None:
+        from coordinator.task_cli import query_tasks
+
+        while (item := self.goals.get()) is not None:
+            topic, req = item
+            try:
+                reply = query_tasks(self.session, self.keys, req)
+                ok = reply.ok
+                detail = f"task {reply.tasks[0].task_id}" if ok and reply.tasks else reply.reason
+            except ComanipError as exc:
+                ok, detail = False, str(exc)
+            if ok:
+                self.submitted += 1
+                log.info("goal_pose on %s: submitted %s", topic, detail)
+            self.inbox.put((Inbound.GOAL_DONE, topic, (ok, detail)))
+
+
+def _fleet_models(fleet: str, robots: list[str] | None) -> tuple[dict[str, Any], list[str]]:
+    from agents.settings import load_fleet
+    from comanip.view import fleet_models
+
+    models = fleet_models(fleet)
+    known = sorted(load_fleet(fleet).robots)
+    if not robots:
+        return models, known
+    for r in robots:
+        if r not in known:
+            raise InvalidInputError(f"--robot {r!r} is not in the fleet file: give one of {known}")
+    return models, robots
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    if not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+        raise InvalidInputError(
+            f"--domain-id {args.domain_id} is not valid: give 0..{MAX_DOMAIN_ID}"
+        )
+    robots = [check_name(r) for r in (args.robot or [])]
+    node_name = args.node_name or (
+        DEFAULT_NODE if not robots else f"{DEFAULT_NODE}_{'_'.join(robots)}".replace("-", "_")
+    )
+    if not _NODE_NAME.match(node_name):
+        raise InvalidInputError(
+            f"--node-name {node_name!r} is not valid: give letters, digits and '_', not starting "
+            "with a digit"
+        )
+    name = args.name or (DEFAULT_NAME if not robots else f"{DEFAULT_NAME}-{'-'.join(robots)}")
+    zs = settings_from_args(args)
+    alive_key = zs.keys.ros2_bridge_alive(name)
+    models, robots = _fleet_models(args.fleet, robots)
+    types = TypeStore()
+    core = BridgeCore(types, models, robots, scan=args.scan, fleet=not args.robot)
+    try:
+        session = zenoh.open(zs.to_config())
+    except zenoh.ZError as exc:
+        raise ComanipError(f"cannot open a Zenoh session with {zs.to_args()}: {exc}") from None
+    bridge = token = None
+    try:
+        node = Node(args.domain_id, str(session.info.zid()), 0, node_name)
+        bridge = Bridge(session, zs.keys, core, RosGraph(session, types, node))
+        bridge.start()
+        token = session.liveliness().declare_token(alive_key)
+        print(
+            f"comanip ros2-bridge: node /{node_name} on ROS 2 {ROS_DISTRO} domain {args.domain_id} "
+            f"(rmw_zenoh {RMW_ZENOH_VERSION} format), {len(bridge.graph.publishers)} topics of "
+            f"{', '.join(robots)}",
+            flush=True,
+        )
+        deadline = time.monotonic() + args.duration if args.duration else math.inf
+        while time.monotonic() < deadline and bridge.worker.is_alive():
+            time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if token is not None:
+            token.undeclare()
+        if bridge is not None:
+            bridge.close()
+            log.info(
+                "published %d messages, submitted %d carries", bridge.published, bridge.submitted
+            )
+            if bridge.rejects.total:
+                log.warning(
+                    "dropped %d malformed or refused inputs: %s",
+                    bridge.rejects.total,
+                    bridge.rejects.by_reason(),
+                )
+        session.close()
+    return 0
+
+
+def register(sub: Any) -> None:
+    from agents.cli import DEFAULT_FLEET_FILE
+
+    p = sub.add_parser(
+        "ros2-bridge",
+        help="mirror the fleet onto ROS 2 topics (rmw_zenoh, Jazzy)",
+        description="Join the fleet over Zenoh and publish it as ROS 2 Jazzy topics in "
+        f"rmw_zenoh's format ({RMW_ZENOH_VERSION}): /<id>/joint_states, /<id>/odom, /<id>/plan, "
+        "/<id>/tool_plan, /tf, /<id>/scan (--scan), /comanip/objects, /comanip/events; a "
+        "geometry_msgs/PoseStamped on /comanip/<object>/goal_pose submits a carry of that object. "
+        "Use with RMW_IMPLEMENTATION=rmw_zenoh_cpp (see docs/ros2.md).",
+    )
+    p.add_argument(
+        "--domain-id", type=int, default=0, help="ROS_DOMAIN_ID of the topics (default 0)"
+    )
+    p.add_argument(
+        "--robot",
+        action="append",
+        default=None,
+        metavar="ID",
+        help="mirror only this robot (repeatable; default: every robot of the fleet file, and the "
+        "fleet's objects, events and goal input)",
+    )
+    p.add_argument("--scan", action="store_true", help="also publish each robot's lidar sweeps")
+    p.add_argument(
+        "--fleet",
+        default=str(DEFAULT_FLEET_FILE),
+        help="fleet file with the robots' models (default: the packaged thesis fleet)",
+    )
+    p.add_argument(
+        "--node-name", default=None, help=f"the ROS node's name (default {DEFAULT_NODE})"
+    )
+    p.add_argument(
+        "--name",
+        default=None,
+        help=f"this process's name in the fleet (its token ros2/<name>/alive; default {DEFAULT_NAME})",
+    )
+    p.add_argument(
+        "--duration", type=float, default=0.0, help="stop after this many seconds (default: never)"
+    )
+    add_zenoh_args(p)
+    p.set_defaults(func=run)
