@@ -273,8 +273,6 @@ class Bridge:
                     self.dispatch(self.core.on_plan(plan, now))
 
     def dispatch(self, actions: Actions) -> None:
-        for spec in actions.announce:
-            self.graph.declare(spec)
         for out in actions.publish:
             self.graph.publish(out)
             self.published += 1
@@ -332,7 +330,8 @@ def run(args: argparse.Namespace) -> int:
     alive_key = zs.keys.ros2_bridge_alive(name)
     models, robots = _fleet_models(args.fleet, robots)
     types = TypeStore()
-    core = BridgeCore(types, models, robots, scan=args.scan, fleet=not args.robot)
+    objects = tuple(check_name(o, "object id") for o in args.object or ["box1"])
+    core = BridgeCore(types, models, robots, scan=args.scan, fleet=not args.robot, objects=objects)
     try:
         session = zenoh.open(zs.to_config())
     except zenoh.ZError as exc:
@@ -396,6 +395,14 @@ def register(sub: Any) -> None:
         "fleet's objects, events and goal input)",
     )
     p.add_argument("--scan", action="store_true", help="also publish each robot's lidar sweeps")
+    p.add_argument(
+        "--object",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="an object whose /comanip/NAME/goal_pose it takes (repeatable; default box1, the "
+        "coordinator's name of the first box it perceives)",
+    )
     p.add_argument(
         "--fleet",
         default=str(DEFAULT_FLEET_FILE),

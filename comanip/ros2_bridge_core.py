@@ -1,8 +1,8 @@
 """The fleet as ROS 2 sees it: comanip's messages turned into ROS 2 Jazzy messages (rosbags'
 classes), and a RViz goal pose turned into a carry request.
 
-A pure core: messages and the time in, typed actions out (what to publish, which inputs to
-announce in the graph, which task to submit), no transport. ``comanip ros2-bridge``
+A pure core: messages and the time in, typed results out (the messages to publish, the
+topics of the node, the carry a goal pose asks for), no transport. ``comanip ros2-bridge``
 (``comanip/ros2_bridge.py``) feeds it from Zenoh and sends what it returns in rmw_zenoh's
 format (``comanip/ros2_wire.py``).
 
@@ -122,14 +122,9 @@ class Outgoing:
 
 @dataclass
 class Actions:
-    """What the node does after an input: publish messages, announce new subscriptions."""
+    """What the node does after an input: publish these messages."""
 
     publish: list[Outgoing] = field(default_factory=list)
-    announce: list[TopicSpec] = field(default_factory=list)
-
-    def extend(self, other: Actions) -> None:
-        self.publish += other.publish
-        self.announce += other.announce
 
 
 def robot_topics(robot_id: str, scan: bool = False) -> list[TopicSpec]:
@@ -213,10 +208,13 @@ class BridgeCore:
         robots: list[str],
         scan: bool = False,
         fleet: bool = True,
+        objects: tuple[str, ...] = ("box1",),
     ) -> None:
         """``models``: each robot's kinematic model by id (its tool frame comes from it);
         ``robots``: the robots to mirror; ``scan``: mirror their lidar sweeps too; ``fleet``:
-        also the fleet's topics (objects, events) and the goal input (one bridge per fleet)."""
+        also the fleet's topics (objects, events) and the goal input (one bridge per fleet);
+        ``objects``: the objects whose goal poses it takes (the coordinator's names: it calls
+        the boxes it perceives box1, box2, ...)."""
         self.types = types
         self.models = models
         self.robots = sorted(check_name(r) for r in robots)
@@ -274,7 +272,7 @@ class BridgeCore:
             if scan and "lidar_link" in model._frame_ids:
                 self._lidar[rid] = model.frame_poses(np.zeros(model.nq), ["lidar_link"])[0]
         self.detections: dict[tuple[str, str], ObjectDetection] = {}
-        self.objects: set[str] = set()  # every object a robot perceived or a task named
+        self.objects = tuple(sorted({check_name(o, "object id") for o in objects}))
         self.tasks: dict[str, _TaskMarks] = {}
         self._objects_dirty = False
         self._objects_sent = -math.inf
@@ -285,7 +283,7 @@ class BridgeCore:
 
     # --- the graph ----------------------------------------------------------------------
     def endpoints(self) -> list[TopicSpec]:
-        """The node's publishers at start (goal-pose subscriptions come as objects appear)."""
+        """The node's publishers and subscriptions."""
         out = [TopicSpec("/tf", TF_MESSAGE, TF_QOS)]
         for rid in self.robots:
             out += robot_topics(rid, self.scan)
@@ -293,6 +291,10 @@ class BridgeCore:
             out += [
                 TopicSpec("/comanip/objects", MARKER_ARRAY, STATE_QOS),
                 TopicSpec("/comanip/events", LOG, EVENTS_QOS),
+            ]
+            out += [
+                TopicSpec(goal_topic(o), POSE_STAMPED, GOAL_QOS, EntityKind.SUBSCRIPTION)
+                for o in self.objects
             ]
         return out
 
@@ -470,9 +472,10 @@ class BridgeCore:
         return Actions(publish=[Outgoing(f"/{rid}/scan", POINT_CLOUD2, cloud)])
 
     def on_detection(self, d: ObjectDetection) -> Actions:
+        """A robot's box fit: drawn on /comanip/objects at the next :meth:`tick`."""
         self.detections[(d.robot_id, d.object_id)] = d
         self._objects_dirty = True
-        return self._note_object(d.object_id)
+        return Actions()
 
     def on_event(self, ev: TaskEvent) -> Actions:
         """A task's event: the goal and grasp markers it implies, and a Log line (none for
@@ -566,7 +569,8 @@ class BridgeCore:
         if object_id not in self.objects:
             raise GoalRejectedError(
                 GoalReject.UNKNOWN_OBJECT,
-                f"object {object_id!r} is not one the fleet perceives: known are {sorted(self.objects)}",
+                f"object {object_id!r} is not one this bridge takes goals for: give one of "
+                f"{list(self.objects)} (--object)",
             )
         try:
             msg = self.types.deserialize(raw, POSE_STAMPED)
@@ -604,16 +608,6 @@ class BridgeCore:
         )
 
     # --- parts ----------------------------------------------------------------------------
-    def _note_object(self, object_id: str) -> Actions:
-        if object_id in self.objects:
-            return Actions()
-        self.objects.add(object_id)
-        try:
-            topic = goal_topic(object_id)
-        except (WireError, ValueError):
-            return Actions()
-        return Actions(announce=[TopicSpec(topic, POSE_STAMPED, GOAL_QOS, EntityKind.SUBSCRIPTION)])
-
     def _marker_id(self, name: str) -> int:
         return self._marker_ids.setdefault(name, len(self._marker_ids) + 1)
 

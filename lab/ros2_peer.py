@@ -115,7 +115,7 @@ class Ros2Peer:
         """``ros2 topic info -v``: publishers and subscriptions with their QoS."""
         from zenoh_ros2_sdk.discovery import get_topic_info
 
-        return get_topic_info(topic, domain_id, router_port=self.port, timeout=1.0)
+        return get_topic_info(topic, domain_id, router_port=self.port, timeout=1.0, verbose=True)
 
     def tokens(self, domain_id: int = 0) -> list[str]:
         """Every liveliness token of the ROS graph (what ``ros2 node list`` reads)."""
