@@ -35,6 +35,7 @@ BENCHMARKS: tuple[str, ...] = (
     "faults",
     "localization",
     "view",
+    "ros2",
 )
 
 #: The packages a bench measures against, whose versions its result file records.
@@ -42,6 +43,7 @@ PEER_PACKAGES: dict[str, tuple[str, ...]] = {
     "mpc": ("crocoddyl", "casadi"),
     "sim": ("mujoco",),
     "agent": ("eclipse-zenoh",),
+    "ros2": ("zenoh-ros2-sdk", "rosbags", "xxhash"),
 }
 
 #: comanip's own stack, recorded in every result file.

@@ -16,6 +16,8 @@ core needs no lock; a submitter asks the coordinator (a query may take seconds).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import gc
 import logging
 import math
 import queue
@@ -27,6 +29,8 @@ from enum import Enum
 from typing import Any
 
 from comanip.ros2_bridge_core import (
+    OBJECTS_PERIOD_S,
+    PLAN_PERIOD_S,
     Actions,
     BridgeCore,
     GoalReject,
@@ -56,12 +60,16 @@ from common.messages import (
     TaskEvent,
     TaskRequest,
 )
-from common.zenoh_config import add_zenoh_args, settings_from_args
+from common.zenoh_config import add_zenoh_args, downsampling, settings_from_args
 
 log = logging.getLogger("comanip.ros2_bridge")
 
 DEFAULT_NODE = "comanip_ros2_bridge"
 DEFAULT_NAME = "ros2-bridge"
+# Each robot's states mirrored per second of wall time: RViz's rate, and within 0.1 core-second
+# per sim-second for the thesis fleet (each mirrored state is three messages, about 0.5 ms of
+# CPU; docs/ros2.md, `comanip bench ros2`). 0 mirrors every state.
+DEFAULT_STATE_HZ = 15.0
 MAX_DOMAIN_ID = 232  # ROS 2's domain ids are 0..232 (REP-2005's DDS port range)
 # The worker's longest sleep [s]: plans and the objects' markers wait at most this long.
 IDLE_WAIT_S = 0.02
@@ -309,6 +317,18 @@ def _fleet_models(fleet: str, robots: list[str] | None) -> tuple[dict[str, Any],
     return models, robots
 
 
+def ingress_rates(keys: Keys, robots: list[str], args: argparse.Namespace) -> dict[str, float]:
+    """What the bridge takes of each key [Hz of wall time], dropped beyond that in Zenoh (no
+    Python runs for a sample dropped there): plans at the rate they go out, the clock and the
+    detections at the markers' rate, and each robot's states at ``--state-hz`` (0: all)."""
+    rates = {keys.robot_plan(r): 1.0 / PLAN_PERIOD_S for r in robots}
+    rates[keys.sim_clock] = 1.0 / OBJECTS_PERIOD_S
+    rates[keys.all_robots("detections")] = 2.0 / OBJECTS_PERIOD_S
+    if args.state_hz > 0:
+        rates.update({keys.robot_state(r): args.state_hz for r in robots})
+    return rates
+
+
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -326,9 +346,16 @@ def run(args: argparse.Namespace) -> int:
             "with a digit"
         )
     name = args.name or (DEFAULT_NAME if not robots else f"{DEFAULT_NAME}-{'-'.join(robots)}")
+    if not (args.state_hz >= 0 and math.isfinite(args.state_hz)):
+        raise InvalidInputError(
+            f"--state-hz {args.state_hz} is not valid: give Hz >= 0 (0: every state)"
+        )
     zs = settings_from_args(args)
     alive_key = zs.keys.ros2_bridge_alive(name)
     models, robots = _fleet_models(args.fleet, robots)
+    zs = dataclasses.replace(
+        zs, extra={**zs.extra, "downsampling": downsampling(ingress_rates(zs.keys, robots, args))}
+    )
     types = TypeStore()
     objects = tuple(check_name(o, "object id") for o in args.object or ["box1"])
     core = BridgeCore(types, models, robots, scan=args.scan, fleet=not args.robot, objects=objects)
@@ -340,6 +367,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         node = Node(args.domain_id, str(session.info.zid()), 0, node_name)
         bridge = Bridge(session, zs.keys, core, RosGraph(session, types, node))
+        # What is built by now (models, type store, messages) lives as long as the process:
+        # out of the cyclic collector's sight, whose full passes over it otherwise cost more
+        # than the conversions that trigger them.
+        gc.freeze()
         bridge.start()
         token = session.liveliness().declare_token(alive_key)
         print(
@@ -395,6 +426,13 @@ def register(sub: Any) -> None:
         "fleet's objects, events and goal input)",
     )
     p.add_argument("--scan", action="store_true", help="also publish each robot's lidar sweeps")
+    p.add_argument(
+        "--state-hz",
+        type=float,
+        default=DEFAULT_STATE_HZ,
+        help="mirror at most this many states of each robot per second of wall time (joint "
+        f"states, odometry, /tf; default {DEFAULT_STATE_HZ:g}; 0: every state, 100 Hz of sim time)",
+    )
     p.add_argument(
         "--object",
         action="append",
