@@ -1,6 +1,6 @@
 # comanip in containers: a Zenoh router, the MuJoCo simulator, the coordinator, the four
-# agents of the thesis fleet (d1, d2 with arms; d3, d4 sensors only) and the Foxglove view, on
-# one Docker network.
+# agents of the thesis fleet (d1, d2 with arms; d3, d4 sensors only), the Foxglove view and the
+# ROS 2 bridge, on one Docker network.
 #
 #   cd deploy && docker-compose up -d        (the image: see Dockerfile; deploy/compose_test.sh)
 #   docker-compose run --rm cli task carry --object box1 --to 1.2,-1.0,0.0 -e tcp/router:7447
@@ -141,6 +141,23 @@ services:
     healthcheck:
       <<: *health
       test: [CMD, python, -m, comanip.router_cli, health, --key, comanip/default/view/view/alive,
+             -e, "tcp/router:7447", --no-multicast-scouting, --timeout-s, "5"]
+
+  # The fleet on ROS 2 topics in rmw_zenoh's format (Jazzy; docs/ros2.md): a ROS 2 host with
+  # RMW_IMPLEMENTATION=rmw_zenoh_cpp whose sessions reach this router (or whose rmw_zenohd this
+  # bridge also connects to: add `-e tcp/<ros host>:7447`) sees /tf, /<id>/joint_states, ... and
+  # RViz's goal pose on /comanip/box1/goal_pose starts a carry. It runs with the operator's
+  # identity in a secure deployment (-c /config/secure/operator.json5), as the view does.
+  ros2-bridge:
+    <<: *comanip
+    command: [ros2-bridge, --domain-id, "${ROS_DOMAIN_ID:-0}",
+              -m, peer, -e, "tcp/router:7447", --no-multicast-scouting]
+    depends_on:
+      router: {condition: service_healthy}
+    healthcheck:
+      <<: *health
+      test: [CMD, python, -m, comanip.router_cli, health, --key,
+             comanip/default/ros2/ros2-bridge/alive,
              -e, "tcp/router:7447", --no-multicast-scouting, --timeout-s, "5"]
 
   # The user CLI on the same network, started only on demand:

@@ -9,6 +9,8 @@ sequence numbers and GID against the publisher's token."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -226,3 +228,22 @@ def test_ros2_peer_sees_the_fleet_and_starts_a_carry(tmp_path):
         assert bridge.alive()
         bridge.stop(timeout_s=10.0)
         assert bridge.returncode == 0, bridge.output()[-2000:]
+
+
+def test_bad_arguments_are_refused_naming_them():
+    z = ["--no-multicast-scouting"]
+    cases = [
+        (["--domain-id", "300"], "--domain-id 300"),
+        (["--node-name", "bad-name"], "--node-name 'bad-name'"),
+        (["--robot", "d9"], "--robot 'd9'"),
+        (["--state-hz", "-1"], "--state-hz -1"),
+        (["--object", "a/b"], "object id 'a/b'"),
+    ]
+    for argv, named in cases:
+        p = subprocess.run(
+            [sys.executable, "-m", "comanip", "ros2-bridge", *argv, *z],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert p.returncode == 2 and named in p.stderr, (argv, p.returncode, p.stderr[-500:])
