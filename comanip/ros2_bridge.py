@@ -219,6 +219,7 @@ class Bridge:
 
     # --- the worker -----------------------------------------------------------------------
     def _work(self) -> None:
+        polled = -math.inf  # when the plans and the markers were last looked at
         while not self.stop_event.is_set():
             try:
                 item: tuple[Inbound, str, Any] | None = self.inbox.get(timeout=IDLE_WAIT_S)
@@ -228,8 +229,10 @@ class Bridge:
                 if item is not None:
                     self._handle(*item)
                 now = time.monotonic()
-                self._plans(now)
-                self.dispatch(self.core.tick(now, self.stamp))
+                if now - polled >= IDLE_WAIT_S:
+                    polled = now
+                    self._plans(now)
+                    self.dispatch(self.core.tick(now, self.stamp))
             except ComanipError as exc:  # a message valid on the wire that the core cannot use
                 self.rejects.reject(item[1] if item else "tick", "unusable", str(exc))
 
