@@ -36,6 +36,7 @@ from comanip.ros2_bridge_core import (
     GoalReject,
     GoalRejectedError,
     Outgoing,
+    Source,
     TopicSpec,
 )
 from comanip.ros2_wire import (
@@ -88,6 +89,7 @@ class Inbound(Enum):
     CLOCK = "clock"
     GOAL = "goal"
     GOAL_DONE = "goal_done"
+    MATCHING = "matching"  # a publisher's subscribers came or went
 
 
 @dataclass
@@ -101,12 +103,22 @@ class RosGraph:
     """The bridge's ROS node on one Zenoh session: its liveliness tokens, publishers and their
     sequence numbers."""
 
-    def __init__(self, session: Any, types: TypeStore, node: Node) -> None:
+    def __init__(
+        self,
+        session: Any,
+        types: TypeStore,
+        node: Node,
+        on_matching: Any = None,
+    ) -> None:
+        """``on_matching(topic)``: called (on a Zenoh thread) when a publisher's subscribers
+        come or go."""
         self.session, self.types, self.node = session, types, node
         self._next_id = node.node_id + 1
         self.tokens = [session.liveliness().declare_token(node.token)]
         self.publishers: dict[str, _Publisher] = {}
         self.subscriptions: dict[str, Endpoint] = {}
+        self.on_matching = on_matching
+        self._listeners: list[Any] = []
 
     def declare(self, spec: TopicSpec) -> Endpoint:
         ep = Endpoint(
@@ -120,7 +132,12 @@ class RosGraph:
         )
         self._next_id += 1
         if spec.kind == EntityKind.PUBLISHER:
-            self.publishers[spec.topic] = _Publisher(ep, self.session.declare_publisher(ep.keyexpr))
+            pub = self.session.declare_publisher(ep.keyexpr)
+            self.publishers[spec.topic] = _Publisher(ep, pub)
+            if self.on_matching is not None:
+                self._listeners.append(
+                    pub.declare_matching_listener(lambda _s, t=spec.topic: self.on_matching(t))
+                )
         else:
             self.subscriptions[spec.topic] = ep
         self.tokens.append(self.session.liveliness().declare_token(ep.token))
@@ -135,7 +152,13 @@ class RosGraph:
         pub.seq += 1
         pub.publisher.put(payload, attachment=att)
 
+    def subscribed(self) -> set[str]:
+        """The topics whose publisher has a subscriber now."""
+        return {t for t, p in self.publishers.items() if p.publisher.matching_status.matching}
+
     def close(self) -> None:
+        for listener in self._listeners:
+            listener.undeclare()
         for t in reversed(self.tokens):
             t.undeclare()
         for p in self.publishers.values():
@@ -151,12 +174,12 @@ class Bridge:
         keys: Keys,
         core: BridgeCore,
         graph: RosGraph,
+        inbox: queue.SimpleQueue[tuple[Inbound, str, Any]] | None = None,
     ) -> None:
-        import zenoh
-
+        """``inbox``: the worker's queue (the one ``graph`` reports matching changes to)."""
         self.session, self.keys, self.core, self.graph = session, keys, core, graph
         self.rejects = RejectCounter(log)
-        self.inbox: queue.SimpleQueue[tuple[Inbound, str, Any]] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[tuple[Inbound, str, Any]] = inbox or queue.SimpleQueue()
         self.goals: queue.SimpleQueue[tuple[str, TaskRequest] | None] = queue.SimpleQueue()
         self.stop_event = threading.Event()
         self.stamp = 0.0  # the fleet's latest time (sim time when a simulator runs)
@@ -164,11 +187,7 @@ class Bridge:
         self.submitted = 0
         for spec in core.endpoints():
             graph.declare(spec)
-        robots = core.robots
-        subs: list[tuple[str, Inbound]] = [(keys.robot_state(r), Inbound.STATE) for r in robots]
-        subs.append((keys.sim_clock, Inbound.CLOCK))
-        if core.scan:
-            subs += [(keys.sim_scan(r), Inbound.SCAN) for r in robots]
+        subs: list[tuple[str, Inbound]] = [(keys.sim_clock, Inbound.CLOCK)]
         if core.fleet:
             subs += [
                 (keys.all_robots("detections"), Inbound.DETECTION),
@@ -178,11 +197,9 @@ class Bridge:
             session.declare_subscriber(k, lambda s, kind=kind: self._queue(kind, s))
             for k, kind in subs
         ]
-        # Plans come 50 a second per robot, and only the newest is wanted: a ring on Zenoh's side.
-        self.plan_rings = [
-            session.declare_subscriber(keys.robot_plan(r), zenoh.handlers.RingChannel(PLAN_RING))
-            for r in robots
-        ]
+        # A robot's states, plans and scans are taken only while a ROS subscriber wants what is
+        # made of them (Source -> its Zenoh subscriber): an unwatched topic costs nothing.
+        self.upstream: dict[tuple[Source, str], Any] = {}
         self.pending_plans: dict[str, bytes] = {}
         if core.fleet:
             d = graph.node.domain_id
@@ -203,9 +220,36 @@ class Bridge:
         self.goals.put(None)
         self.worker.join(timeout=5.0)
         self.submitter.join(timeout=5.0)
-        for s in [*self.subs, *self.plan_rings]:
+        for s in [*self.subs, *self.upstream.values()]:
             s.undeclare()
+        self.upstream.clear()
         self.graph.close()
+
+    def _follow_demand(self) -> None:
+        """Take exactly the robots' inputs that the topics with subscribers need."""
+        import zenoh
+
+        want = self.core.demand(self.graph.subscribed())
+        for src in [s for s in self.upstream if s not in want]:
+            self.upstream.pop(src).undeclare()
+        for src in sorted(want - set(self.upstream)):
+            kind, rid = src
+            if kind == Source.PLAN:
+                # Plans come 50 a second and only the newest is wanted: a ring on Zenoh's side.
+                sub = self.session.declare_subscriber(
+                    self.keys.robot_plan(rid), zenoh.handlers.RingChannel(PLAN_RING)
+                )
+            else:
+                key, inbound = (
+                    (self.keys.robot_state(rid), Inbound.STATE)
+                    if kind == Source.STATE
+                    else (self.keys.sim_scan(rid), Inbound.SCAN)
+                )
+                sub = self.session.declare_subscriber(
+                    key, lambda s, inbound=inbound: self._queue(inbound, s)
+                )
+            self.upstream[src] = sub
+        log.debug("taking %s", sorted(f"{k}/{r}" for k, r in self.upstream))
 
     # --- Zenoh's threads: queue only ------------------------------------------------------
     def _queue(self, kind: Inbound, sample: Any) -> None:
@@ -219,6 +263,7 @@ class Bridge:
 
     # --- the worker -----------------------------------------------------------------------
     def _work(self) -> None:
+        self._follow_demand()
         polled = -math.inf  # when the plans and the markers were last looked at
         while not self.stop_event.is_set():
             try:
@@ -266,6 +311,8 @@ class Bridge:
                 self.dispatch(self.core.goal_outcome(self.stamp, key, False, exc.detail))
                 return
             self.goals.put((key, req))
+        elif kind == Inbound.MATCHING:
+            self._follow_demand()
         elif kind == Inbound.GOAL_DONE:
             ok, detail = raw
             if not ok:
@@ -273,7 +320,9 @@ class Bridge:
             self.dispatch(self.core.goal_outcome(self.stamp, key, ok, detail))
 
     def _plans(self, now: float) -> None:
-        for ring in self.plan_rings:
+        for (kind, _rid), ring in self.upstream.items():
+            if kind != Source.PLAN:
+                continue
             while (sample := ring.try_recv()) is not None:
                 self.pending_plans[str(sample.key_expr)] = sample.payload.to_bytes()
         for key in list(self.pending_plans):
@@ -369,7 +418,11 @@ def run(args: argparse.Namespace) -> int:
     bridge = token = None
     try:
         node = Node(args.domain_id, str(session.info.zid()), 0, node_name)
-        bridge = Bridge(session, zs.keys, core, RosGraph(session, types, node))
+        inbox: queue.SimpleQueue[tuple[Inbound, str, Any]] = queue.SimpleQueue()
+        graph = RosGraph(
+            session, types, node, on_matching=lambda t: inbox.put((Inbound.MATCHING, t, None))
+        )
+        bridge = Bridge(session, zs.keys, core, graph, inbox)
         # What is built by now (models, type store, messages) lives as long as the process:
         # out of the cyclic collector's sight, whose full passes over it otherwise cost more
         # than the conversions that trigger them.

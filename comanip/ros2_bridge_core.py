@@ -81,6 +81,15 @@ MARKER_ARROW, MARKER_CUBE, MARKER_SPHERE = 0, 1, 2
 MARKER_ADD, MARKER_DELETEALL = 0, 3
 
 
+class Source(StrEnum):
+    """A robot's comanip input that the bridge takes only while a ROS topic made of it has a
+    subscriber."""
+
+    STATE = "state"
+    PLAN = "plan"
+    SCAN = "scan"
+
+
 class GoalReject(StrEnum):
     """Why a goal pose was dropped (the reject counter's reason)."""
 
@@ -296,6 +305,21 @@ class BridgeCore:
                 TopicSpec(goal_topic(o), POSE_STAMPED, GOAL_QOS, EntityKind.SUBSCRIPTION)
                 for o in self.objects
             ]
+        return out
+
+    def demand(self, subscribed: set[str]) -> set[tuple[Source, str]]:
+        """The inputs to take, given the topics that have subscribers now: a robot's states
+        while ``/tf`` or its joint states or odometry have one, its plans while a plan topic
+        has one, its scans while its scan topic has one."""
+        out: set[tuple[Source, str]] = set()
+        for rid in self.robots:
+            r = f"/{rid}"
+            if {"/tf", f"{r}/joint_states", f"{r}/odom"} & subscribed:
+                out.add((Source.STATE, rid))
+            if {f"{r}/plan", f"{r}/tool_plan"} & subscribed:
+                out.add((Source.PLAN, rid))
+            if self.scan and f"{r}/scan" in subscribed:
+                out.add((Source.SCAN, rid))
         return out
 
     # --- comanip in, ROS out --------------------------------------------------------------

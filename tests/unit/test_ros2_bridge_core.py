@@ -23,6 +23,7 @@ from comanip.ros2_bridge_core import (
     BridgeCore,
     GoalReject,
     GoalRejectedError,
+    Source,
     yaw_of,
 )
 from comanip.ros2_wire import EntityKind, TypeStore
@@ -269,3 +270,15 @@ def test_a_robot_bridge_has_no_fleet_topics(types, models):
     assert {"/tf", "/d1/joint_states", "/d3/odom", "/comanip/objects", "/comanip/events"} <= fleet
     one = {s.topic for s in BridgeCore(types, models, ["d1"], fleet=False).endpoints()}
     assert one == {"/tf", "/d1/joint_states", "/d1/odom", "/d1/plan", "/d1/tool_plan"}
+
+
+def test_inputs_are_taken_while_their_topics_have_subscribers(types, models):
+    c = core(types, models, scan=True)
+    assert c.demand(set()) == set()
+    assert c.demand({"/tf"}) == {(Source.STATE, "d1"), (Source.STATE, "d3")}
+    assert c.demand({"/d3/odom", "/d1/tool_plan", "/d3/scan", "/comanip/events"}) == {
+        (Source.STATE, "d3"),
+        (Source.PLAN, "d1"),
+        (Source.SCAN, "d3"),
+    }
+    assert core(types, models).demand({"/d3/scan"}) == set()  # no scans without --scan
