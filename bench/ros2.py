@@ -5,7 +5,7 @@ loopback router; subscribes, as ROS 2 peers, to every state topic the bridge pub
 Zenoh subscribers on rmw_zenoh keys, counting) and to ``/d1/joint_states`` with zenoh-ros2-sdk
 (an rmw_zenoh implementation of its own, which decodes each message into its own ROS types);
 submits the default carry; and runs ``comanip ros2-bridge`` twice, ``--duration`` s of wall time
-each while the carry runs: with its defaults (``--state-hz`` 15 per robot) and mirroring every
+each while the carry runs: with its defaults (``--state-hz`` 10 per robot) and mirroring every
 state (``--state-hz 0``). Of each (the top-level figures are the default's):
 
 * ``bridge_cpu_fraction``: the bridge's core-seconds per sim-second (budget 0.1);

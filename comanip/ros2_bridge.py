@@ -52,7 +52,6 @@ from comanip.ros2_wire import (
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys, check_name
 from common.messages import (
-    Clock,
     ObjectDetection,
     Plan,
     RejectCounter,
@@ -67,10 +66,10 @@ log = logging.getLogger("comanip.ros2_bridge")
 
 DEFAULT_NODE = "comanip_ros2_bridge"
 DEFAULT_NAME = "ros2-bridge"
-# Each robot's states mirrored per second of wall time: RViz's rate, and within 0.1 core-second
-# per sim-second for the thesis fleet (each mirrored state is three messages, about 0.5 ms of
-# CPU; docs/ros2.md, `comanip bench ros2`). 0 mirrors every state.
-DEFAULT_STATE_HZ = 15.0
+# Each robot's states mirrored per second of wall time: within 0.1 core-second per sim-second
+# for the thesis fleet on 2 cores (each mirrored state is three messages, 0.5 to 1 ms of CPU;
+# docs/ros2.md, `comanip bench ros2`). 0 mirrors every state.
+DEFAULT_STATE_HZ = 10.0
 MAX_DOMAIN_ID = 232  # ROS 2's domain ids are 0..232 (REP-2005's DDS port range)
 # The worker's longest sleep [s]: plans and the objects' markers wait at most this long.
 IDLE_WAIT_S = 0.02
@@ -86,7 +85,6 @@ class Inbound(Enum):
     DETECTION = "detection"
     EVENT = "event"
     SCAN = "scan"
-    CLOCK = "clock"
     GOAL = "goal"
     GOAL_DONE = "goal_done"
     MATCHING = "matching"  # a publisher's subscribers came or went
@@ -187,7 +185,9 @@ class Bridge:
         self.submitted = 0
         for spec in core.endpoints():
             graph.declare(spec)
-        subs: list[tuple[str, Inbound]] = [(keys.sim_clock, Inbound.CLOCK)]
+        # No sim clock: the stamps of what is mirrored come with it (a state, a detection, an
+        # event), and 100 clock samples a second cost more to take in than they would add.
+        subs: list[tuple[str, Inbound]] = []
         if core.fleet:
             subs += [
                 (keys.all_robots("detections"), Inbound.DETECTION),
@@ -287,17 +287,15 @@ class Bridge:
             if st is not None:
                 self.stamp = max(self.stamp, st.stamp)
                 self.dispatch(self.core.on_state(st))
-        elif kind == Inbound.CLOCK:
-            c = self.rejects.decode(Clock, key, raw)
-            if c is not None:
-                self.stamp = max(self.stamp, c.stamp)
         elif kind == Inbound.DETECTION:
             d = self.rejects.decode(ObjectDetection, key, raw)
             if d is not None:
+                self.stamp = max(self.stamp, d.stamp)
                 self.dispatch(self.core.on_detection(d))
         elif kind == Inbound.EVENT:
             ev = self.rejects.decode(TaskEvent, key, raw)
             if ev is not None:
+                self.stamp = max(self.stamp, ev.stamp)
                 self.dispatch(self.core.on_event(ev))
         elif kind == Inbound.SCAN:
             sc = self.rejects.decode(Scan, key, raw)
@@ -371,10 +369,9 @@ def _fleet_models(fleet: str, robots: list[str] | None) -> tuple[dict[str, Any],
 
 def ingress_rates(keys: Keys, robots: list[str], args: argparse.Namespace) -> dict[str, float]:
     """What the bridge takes of each key [Hz of wall time], dropped beyond that in Zenoh (no
-    Python runs for a sample dropped there): plans at the rate they go out, the clock and the
-    detections at the markers' rate, and each robot's states at ``--state-hz`` (0: all)."""
+    Python runs for a sample dropped there): plans at the rate they go out, the detections at
+    twice the markers' rate, and each robot's states at ``--state-hz`` (0: all)."""
     rates = {keys.robot_plan(r): 1.0 / PLAN_PERIOD_S for r in robots}
-    rates[keys.sim_clock] = 1.0 / OBJECTS_PERIOD_S
     rates[keys.all_robots("detections")] = 2.0 / OBJECTS_PERIOD_S
     if args.state_hz > 0:
         rates.update({keys.robot_state(r): args.state_hz for r in robots})
