@@ -278,7 +278,8 @@ class Bridge:
                     polled = now
                     self._plans(now)
                     self.dispatch(self.core.tick(now, self.stamp))
-            except ComanipError as exc:  # a message valid on the wire that the core cannot use
+            except (ComanipError, ValueError, IndexError, TypeError) as exc:
+                # Valid on the wire but not mirrorable (e.g. a state of another model's size).
                 self.rejects.reject(item[1] if item else "tick", "unusable", str(exc))
 
     def _handle(self, kind: Inbound, key: str, raw: Any) -> None:
@@ -435,6 +436,8 @@ def run(args: argparse.Namespace) -> int:
         deadline = time.monotonic() + args.duration if args.duration else math.inf
         while time.monotonic() < deadline and bridge.worker.is_alive():
             time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))
+        if not bridge.worker.is_alive():
+            raise ComanipError("the bridge's worker stopped (see the log above)")
     except KeyboardInterrupt:
         pass
     finally:

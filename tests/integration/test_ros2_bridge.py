@@ -200,8 +200,13 @@ def test_ros2_peer_sees_the_fleet_and_starts_a_carry(tmp_path):
                 **goal(peer, 0.5, 0.5, 0.0)
             )
             box_goal.publish(**goal(peer, 0.5, 0.5, 0.0, frame="d1/base_link"))
+            # Garbage on a comanip key too (one it takes whole: the states are downsampled).
+            f.put(f.keys.task_events("t9"), b"\x93not msgpack")
             for reason in ("bad_cdr", "not_finite", "unknown_object", "wrong_frame"):
                 assert poll_until(lambda r=reason: f"({r}, #1)" in bridge.output(), 15), reason
+            assert poll_until(
+                lambda: f"dropped message on {f.keys.task_events('t9')}" in bridge.output(), 15
+            )
             assert bridge.alive()
             js_count = len(peer.received["/d1/joint_states"])
             assert poll_until(lambda: len(peer.received["/d1/joint_states"]) > js_count + 5, 10)
