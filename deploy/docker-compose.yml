@@ -143,10 +143,10 @@ services:
       test: [CMD, python, -m, comanip.router_cli, health, --key, comanip/default/view/view/alive,
              -e, "tcp/router:7447", --no-multicast-scouting, --timeout-s, "5"]
 
-  # The fleet on ROS 2 topics in rmw_zenoh's format (Jazzy; docs/ros2.md): a ROS 2 host with
-  # RMW_IMPLEMENTATION=rmw_zenoh_cpp whose sessions reach this router (or whose rmw_zenohd this
-  # bridge also connects to: add `-e tcp/<ros host>:7447`) sees /tf, /<id>/joint_states, ... and
-  # RViz's goal pose on /comanip/box1/goal_pose starts a carry. It runs with the operator's
+  # The fleet on ROS 2 topics in rmw_zenoh's format (Jazzy; docs/ros2.md): ROS 2 nodes with
+  # RMW_IMPLEMENTATION=rmw_zenoh_cpp whose Zenoh network reaches this router (e.g. the router
+  # linked to the ROS host's rmw_zenohd: `-e tcp/<ros host>:7447` on its command) see /tf,
+  # /<id>/joint_states, ... and RViz's goal pose on /comanip/box1/goal_pose starts a carry. It runs with the operator's
   # identity in a secure deployment (-c /config/secure/operator.json5), as the view does.
   ros2-bridge:
     <<: *comanip
