@@ -37,7 +37,7 @@ BASE_IMAGE=${COMANIP_BASE_IMAGE:-comanip-base:bookworm}
 IMAGE=${COMANIP_IMAGE:-comanip:compose-test}
 PROJECT=${COMPOSE_PROJECT_NAME:-comanip-test}
 STEP5=${COMPOSE_TEST_STEP5:-carry}
-ALL_SERVICES="router sim coordinator agent-d1 agent-d2 agent-d3 agent-d4 view"
+ALL_SERVICES="router sim coordinator agent-d1 agent-d2 agent-d3 agent-d4 view ros2-bridge"
 SERVICES=${COMPOSE_TEST_SERVICES:-$ALL_SERVICES}
 OBJECT=${COMPOSE_TEST_OBJECT:-box1}
 GOAL=${COMPOSE_TEST_GOAL:-1.2,-1.0,0.0}
@@ -458,6 +458,37 @@ with FoxgloveClient(f"ws://{host}:8765") as c:
 print(f"view: {sorted(want)} on /tf", file=sys.stderr)
 PYEOF
     log "the view serves every robot on ws://$view_ip:8765"
+fi
+
+if [[ " $SERVICES " == *" ros2-bridge "* ]]; then
+    stage "5c ros2-bridge"
+    # The ROS 2 graph as a ROS host would see it through the router: the bridge's node and a
+    # publisher per robot's joint states, from rmw_zenoh's liveliness tokens.
+    router_ip=$(docker inspect --format '{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}' "$(compose ps -q router)")
+    (cd "$ROOT" && "$PY" - "$router_ip" "${ROBOTS[@]}" <<'PYEOF') || die "the ROS 2 graph through $router_ip:7447 lacks the bridge's topics"
+import sys, time
+import zenoh
+from comanip.ros2_wire import EntityKind, GraphEntity
+host, robots = sys.argv[1], sys.argv[2:]
+want = {"/tf", *(f"/{r}/joint_states" for r in robots)}
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("connect/endpoints", f'["tcp/{host}:7447"]')
+conf.insert_json5("scouting/multicast/enabled", "false")
+with zenoh.open(conf) as s:
+    deadline = time.monotonic() + 60
+    while True:
+        graph = [GraphEntity.parse(str(r.ok.key_expr)) for r in s.liveliness().get("@ros2_lv/0/**", timeout=5) if r.ok is not None]
+        nodes = {e.node_name for e in graph if e.kind == EntityKind.NODE}
+        topics = {e.topic for e in graph if e.kind == EntityKind.PUBLISHER}
+        if nodes and want <= topics:
+            break
+        if time.monotonic() > deadline:
+            sys.exit(f"nodes {sorted(nodes)}, publishers {sorted(topics)}; want {sorted(want)}")
+        time.sleep(1)
+print(f"ros2: node {sorted(nodes)}, publishers of {sorted(want)}", file=sys.stderr)
+PYEOF
+    log "the ROS 2 graph has the bridge's node and every robot's joint states"
 fi
 
 # --- 6. a clean stop, then teardown (in cleanup, on every exit path) --------------------------

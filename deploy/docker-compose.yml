@@ -146,8 +146,8 @@ services:
   # The fleet on ROS 2 topics in rmw_zenoh's format (Jazzy; docs/ros2.md): ROS 2 nodes with
   # RMW_IMPLEMENTATION=rmw_zenoh_cpp whose Zenoh network reaches this router (e.g. the router
   # linked to the ROS host's rmw_zenohd: `-e tcp/<ros host>:7447` on its command) see /tf,
-  # /<id>/joint_states, ... and RViz's goal pose on /comanip/box1/goal_pose starts a carry. It runs with the operator's
-  # identity in a secure deployment (-c /config/secure/operator.json5), as the view does.
+  # /<id>/joint_states, ... and RViz's goal pose on /comanip/box1/goal_pose starts a carry.
+  # Not yet in a secure deployment: the router's ACL has no rule for the ROS keys (docs/ros2.md).
   ros2-bridge:
     <<: *comanip
     command: [ros2-bridge, --domain-id, "${ROS_DOMAIN_ID:-0}",
