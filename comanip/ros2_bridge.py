@@ -2,8 +2,9 @@
 that ``ros2 topic echo``, RViz and any ROS 2 node with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` see
 it, and RViz's "2D Goal Pose" starts a carry.
 
-A Zenoh session like the view's: it reads the robots' states (each one, as it arrives), plans
-(at most every :data:`comanip.ros2_bridge_core.PLAN_PERIOD_S`), detections, task events and, with
+A Zenoh session like the view's: it reads the robots' states (each one, as it arrives), asks the
+agents for their plans (at most every :data:`comanip.ros2_bridge_core.PLAN_PERIOD_S`), reads
+detections, task events and, with
 ``--scan``, the lidar sweeps; :class:`comanip.ros2_bridge_core.BridgeCore` turns them into ROS
 messages, which go out as CDR on rmw_zenoh keys with its attachment, under a ROS node whose
 publishers and subscriptions are liveliness tokens of the ROS graph. A goal pose on
@@ -73,8 +74,8 @@ DEFAULT_STATE_HZ = 10.0
 MAX_DOMAIN_ID = 232  # ROS 2's domain ids are 0..232 (REP-2005's DDS port range)
 # The worker's longest sleep [s]: plans and the objects' markers wait at most this long.
 IDLE_WAIT_S = 0.02
-# Plans each robot keeps between two drains (the newest is the one that goes out).
-PLAN_RING = 4
+# An agent that has not answered a plan query by then is asked again when the next is due [s].
+PLAN_QUERY_TIMEOUT_S = 1.0
 _NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -88,6 +89,7 @@ class Inbound(Enum):
     GOAL = "goal"
     GOAL_DONE = "goal_done"
     MATCHING = "matching"  # a publisher's subscribers came or went
+    PLAN = "plan"  # an agent's answer to a plan query
 
 
 @dataclass
@@ -200,7 +202,10 @@ class Bridge:
         # A robot's states, plans and scans are taken only while a ROS subscriber wants what is
         # made of them (Source -> its Zenoh subscriber): an unwatched topic costs nothing.
         self.upstream: dict[tuple[Source, str], Any] = {}
-        self.pending_plans: dict[str, bytes] = {}
+        # Plans are asked of their agents when one is due (an agent answers a get on its plan
+        # key with its latest), not taken in at the MPC's 50 a second.
+        self.plan_robots: set[str] = set()
+        self.plan_asked: dict[str, float] = {}
         if core.fleet:
             d = graph.node.domain_id
             pose = "geometry_msgs/msg/PoseStamped"
@@ -227,33 +232,31 @@ class Bridge:
 
     def _follow_demand(self) -> None:
         """Take exactly the robots' inputs that the topics with subscribers need."""
-        import zenoh
 
         want = self.core.demand(self.graph.subscribed())
+        self.plan_robots = {rid for kind, rid in want if kind == Source.PLAN}
+        want = {src for src in want if src[0] != Source.PLAN}
         for src in [s for s in self.upstream if s not in want]:
             self.upstream.pop(src).undeclare()
         for src in sorted(want - set(self.upstream)):
             kind, rid = src
-            if kind == Source.PLAN:
-                # Plans come 50 a second and only the newest is wanted: a ring on Zenoh's side.
-                sub = self.session.declare_subscriber(
-                    self.keys.robot_plan(rid), zenoh.handlers.RingChannel(PLAN_RING)
-                )
-            else:
-                key, inbound = (
-                    (self.keys.robot_state(rid), Inbound.STATE)
-                    if kind == Source.STATE
-                    else (self.keys.sim_scan(rid), Inbound.SCAN)
-                )
-                sub = self.session.declare_subscriber(
-                    key, lambda s, inbound=inbound: self._queue(inbound, s)
-                )
-            self.upstream[src] = sub
+            key, inbound = (
+                (self.keys.robot_state(rid), Inbound.STATE)
+                if kind == Source.STATE
+                else (self.keys.sim_scan(rid), Inbound.SCAN)
+            )
+            self.upstream[src] = self.session.declare_subscriber(
+                key, lambda s, inbound=inbound: self._queue(inbound, s)
+            )
         log.debug("taking %s", sorted(f"{k}/{r}" for k, r in self.upstream))
 
     # --- Zenoh's threads: queue only ------------------------------------------------------
     def _queue(self, kind: Inbound, sample: Any) -> None:
         self.inbox.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_plan(self, reply: Any) -> None:
+        if reply.ok is not None:  # an error reply has nothing to mirror
+            self._queue(Inbound.PLAN, reply.ok)
 
     def _on_goal(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -298,6 +301,10 @@ class Bridge:
             if ev is not None:
                 self.stamp = max(self.stamp, ev.stamp)
                 self.dispatch(self.core.on_event(ev))
+        elif kind == Inbound.PLAN:
+            plan = self.rejects.decode(Plan, key, raw)
+            if plan is not None:
+                self.dispatch(self.core.on_plan(plan, time.monotonic()))
         elif kind == Inbound.SCAN:
             sc = self.rejects.decode(Scan, key, raw)
             if sc is not None:
@@ -319,17 +326,14 @@ class Bridge:
             self.dispatch(self.core.goal_outcome(self.stamp, key, ok, detail))
 
     def _plans(self, now: float) -> None:
-        for (kind, _rid), ring in self.upstream.items():
-            if kind != Source.PLAN:
-                continue
-            while (sample := ring.try_recv()) is not None:
-                self.pending_plans[str(sample.key_expr)] = sample.payload.to_bytes()
-        for key in list(self.pending_plans):
-            rid = self.keys.robot_id_of(key)
-            if self.core.plan_due(rid, now):
-                plan = self.rejects.decode(Plan, key, self.pending_plans.pop(key))
-                if plan is not None:
-                    self.dispatch(self.core.on_plan(plan, now))
+        """Ask each watched robot's agent for its latest plan when one is due."""
+        for rid in sorted(self.plan_robots):
+            asked = self.plan_asked.get(rid, -math.inf)
+            if self.core.plan_due(rid, now) and now - asked >= PLAN_PERIOD_S:
+                self.plan_asked[rid] = now
+                self.session.get(
+                    self.keys.robot_plan(rid), handler=self._on_plan, timeout=PLAN_QUERY_TIMEOUT_S
+                )
 
     def dispatch(self, actions: Actions) -> None:
         for out in actions.publish:
@@ -370,10 +374,9 @@ def _fleet_models(fleet: str, robots: list[str] | None) -> tuple[dict[str, Any],
 
 def ingress_rates(keys: Keys, robots: list[str], args: argparse.Namespace) -> dict[str, float]:
     """What the bridge takes of each key [Hz of wall time], dropped beyond that in Zenoh (no
-    Python runs for a sample dropped there): plans at the rate they go out, the detections at
-    twice the markers' rate, and each robot's states at ``--state-hz`` (0: all)."""
-    rates = {keys.robot_plan(r): 1.0 / PLAN_PERIOD_S for r in robots}
-    rates[keys.all_robots("detections")] = 2.0 / OBJECTS_PERIOD_S
+    Python runs for a sample dropped there): the detections at twice the markers' rate, and each
+    robot's states at ``--state-hz`` (0: all). Plans are asked for, not subscribed to."""
+    rates = {keys.all_robots("detections"): 2.0 / OBJECTS_PERIOD_S}
     if args.state_hz > 0:
         rates.update({keys.robot_state(r): args.state_hz for r in robots})
     return rates
