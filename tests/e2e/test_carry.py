@@ -23,6 +23,7 @@ from comanip.report import MIN_LIFT_M
 from comanip.scenario import Scenario, world_for
 from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
 from coordinator.phases import PhaseConfig
+from coordinator.settings import CoordinatorSettings
 from lab.loopback import Fleet
 from tests.until import wait_until
 
@@ -144,10 +145,15 @@ def test_agent_killed_mid_approach_fails_with_a_reason(tmp_path):
         )
         assert held.kind == "held", held.detail
         # The thesis fleet has no spare robot with an arm: the partner holds while d1 has the
-        # coordinator's grace period (30 s) to come back; it does not, so the task fails, with the reason.
-        end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 45, after=t_kill)
+        # coordinator's grace period (30 s of its clock, the sim's) to come back; it does not, so
+        # the task fails, with the reason, when the grace is over (events carry the sim time; a
+        # loaded machine runs the sim slower than real time, so the wall-time bound only keeps a
+        # hang from lasting).
+        end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 120, after=t_kill)
         assert end.kind == "failed" and "d1" in end.detail and "spare" in end.detail
-        assert time.monotonic() - t_kill < 45
+        grace = CoordinatorSettings().lost_grace_s
+        # (Measured from the hold: one for a passing fault may have begun a little earlier.)
+        assert end.stamp - held.stamp <= grace + 5.0, (held.stamp, end.stamp)
         # Nothing hangs: the coordinator still answers and the partner holds.
         reply = f.query(f.keys.coordinator_tasks, TaskRequest(op="show", task_id=tid), TaskReply)
         assert isinstance(reply, TaskReply) and reply.tasks[0].status == "failed"
