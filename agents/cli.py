@@ -38,7 +38,7 @@ def _run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    return main(settings, zs, stop)
+    return main(settings, zs, stop, Path(args.stats_out) if args.stats_out else None)
 
 
 def register(sub: Any) -> None:
@@ -71,6 +71,12 @@ def register(sub: Any) -> None:
         default=None,
         metavar="X,Y,YAW",
         help="where the robot starts on the site map [m, m, rad] (default: its first odometry)",
+    )
+    p.add_argument(
+        "--stats-out",
+        default=None,
+        metavar="FILE",
+        help="write what the MPC cost (solves, their time, the driver time) to FILE at stop",
     )
     add_zenoh_args(p)
     p.set_defaults(func=_run)

@@ -14,10 +14,13 @@ states, liveliness).
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import sys
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
@@ -73,9 +76,44 @@ IDLE_PLAN_PERIOD_S = 0.1  # a robot without a goal to plan for republishes its s
 SCAN_MAX_AGE_S = 0.5  # a sweep older than this against the state it would be placed with is old
 
 
+@dataclass
+class AgentStats:
+    """What the agent's MPC cost, for ``--stats-out`` (the CPU bench's physical floor): solves,
+    their wall time and the CPU time of the thread that ran them, over the driver-clock span of
+    the solves."""
+
+    robot_id: str
+    mpc_solves: int = 0
+    mpc_solve_s: float = 0.0
+    mpc_solve_cpu_s: float = 0.0
+    first_stamp: float | None = None
+    last_stamp: float | None = None
+
+    def as_json(self) -> dict[str, Any]:
+        span = (
+            self.last_stamp - self.first_stamp
+            if self.first_stamp is not None and self.last_stamp is not None
+            else 0.0
+        )
+        return {
+            "robot_id": self.robot_id,
+            "mpc_solves": self.mpc_solves,
+            "mpc_solve_s": round(self.mpc_solve_s, 4),
+            "mpc_solve_cpu_s": round(self.mpc_solve_cpu_s, 4),
+            "driver_time_s": round(span, 3),
+        }
+
+
 class Agent:
-    def __init__(self, settings: AgentSettings, zenoh_settings: ZenohSettings) -> None:
+    def __init__(
+        self,
+        settings: AgentSettings,
+        zenoh_settings: ZenohSettings,
+        stats_out: Path | None = None,
+    ) -> None:
         self.s = settings
+        self.stats_out = stats_out
+        self.stats = AgentStats(settings.robot_id)
         self.keys: Keys = zenoh_settings.keys
         rates = {
             self.keys.robot_state(r): settings.peer_state_rate_hz
@@ -202,6 +240,8 @@ class Agent:
                 for e in entities:
                     e.undeclare()
                 self.driver.close()
+        if self.stats_out is not None:
+            self.stats_out.write_text(json.dumps(self.stats.as_json()) + "\n")
         log.info("agent %s stopped (rejected messages: %s)", rid, self.rejects.by_reason())
         return 0
 
@@ -324,7 +364,7 @@ class Agent:
                     idle_publish = st.stamp
                     self._publish_plan(st, None, job.goal, obstacles)
                 continue
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             if job.cold_start:
                 self.controller.reset()
             try:
@@ -335,6 +375,12 @@ class Agent:
                     self.sup.on_mpc_error(exc)
                 continue
             solve_s = time.perf_counter() - t0
+            self.stats.mpc_solves += 1
+            self.stats.mpc_solve_s += solve_s
+            self.stats.mpc_solve_cpu_s += time.thread_time() - c0
+            if self.stats.first_stamp is None:
+                self.stats.first_stamp = st.stamp
+            self.stats.last_stamp = st.stamp
             # On the driver clock (sim time in simulation): how far the clock ran on while this
             # plan was computed.
             latest = self.driver.latest()
@@ -514,6 +560,8 @@ def main(
     settings: AgentSettings,
     zenoh_settings: ZenohSettings,
     stop_event: threading.Event | None = None,
+    stats_out: Path | None = None,
 ) -> int:
-    """Run one agent until SIGINT/SIGTERM (or ``stop_event``)."""
-    return Agent(settings, zenoh_settings).run(stop_event)
+    """Run one agent until SIGINT/SIGTERM (or ``stop_event``); with ``stats_out``, write what its
+    MPC cost there (JSON) when it stops."""
+    return Agent(settings, zenoh_settings, stats_out).run(stop_event)

@@ -36,6 +36,7 @@ BENCHMARKS: tuple[str, ...] = (
     "localization",
     "view",
     "ros2",
+    "cpu",
 )
 
 #: The packages a bench measures against, whose versions its result file records.
