@@ -184,6 +184,9 @@ class Controller:
         )
         self.payload_n = robot.payload_kg * GRAVITY_M_S2
         self._progress: dict[int, deque[tuple[float, float]]] = {}
+        # The tool reference of the goal's own samples, built (and its poses checked) once per
+        # goal rather than every cycle: (times, poses, reference).
+        self._ee_reference: tuple[Array, Array, SampledPoses] | None = None
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -369,7 +372,16 @@ class Controller:
             poses = goal.ee_poses
             if goal.goal.ee_force_n > 0.0 and q is not None and self.pressing:
                 poses = self._press_along_tool_z(goal, t, q)
-            ee = poses[0] if len(goal.ee_times) == 1 else SampledPoses(goal.ee_times, poses)
+            if len(goal.ee_times) == 1:
+                ee = poses[0]
+            elif poses is goal.ee_poses:
+                cached = self._ee_reference
+                if cached is None or cached[0] is not goal.ee_times or cached[1] is not poses:
+                    cached = (goal.ee_times, poses, SampledPoses(goal.ee_times, poses))
+                    self._ee_reference = cached
+                ee = cached[2]
+            else:
+                ee = SampledPoses(goal.ee_times, poses)
         base = None
         if goal.base_times is not None and goal.base_poses is not None:
             # The MPC's base target is one pose. A timed base goal leads it along its profile;
