@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import tempfile
 import threading
 import time
@@ -35,9 +34,9 @@ from typing import Any
 
 import numpy as np
 
+from bench.live import cpu_s, sim_clock, submit_carry
 from comanip.demo import ROBOTS, resolve_rate
-from comanip.scenario import OBJECT_ID, Scenario, world_for
-from common.messages import Clock, TaskOp, TaskReply, TaskRequest, TaskSpec
+from comanip.scenario import Scenario, world_for
 from lab.loopback import Fleet
 
 BUDGET = {
@@ -49,7 +48,6 @@ BUDGET = {
 }
 ARM_AGENTS = ("d1", "d2")
 SENSOR_AGENTS = ("d3", "d4")
-TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,18 +55,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rate", default="1.0", help="the simulator's --rate (default 1.0; 'auto' as the demo)"
     )
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU of a process so far [s]."""
-    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS_PER_S
-
-
-def _clock(f: Fleet) -> Clock | None:
-    c = f.latest(f.keys.sim_clock)
-    return c if isinstance(c, Clock) else None
 
 
 class _Counter:
@@ -119,30 +105,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
         d1_state, d1_plan = f.keys.robot_state("d1"), f.keys.robot_plan("d1")
         counter = _Counter(f.session, [d1_state, d1_plan])
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            r = f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.FLEET), TaskReply)
-            if isinstance(r, TaskReply) and sum(
-                1 for e in r.fleet if e.alive and e.variant and e.mode != "fault"
-            ) >= len(ROBOTS):
-                break
-            time.sleep(0.5)
-        spec = TaskSpec(object_id=OBJECT_ID, goal=np.array(scenario.goal))
-        f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.SUBMIT, task=spec), TaskReply)
-        time.sleep(2.0)
+        submit_carry(f, scenario, len(ROBOTS))
         pids = {p.name: p.pid for p in f.procs.values()}
         c0 = {n: cpu_s(pid) for n, pid in pids.items()}
-        k0, w0, n0 = _clock(f), time.monotonic(), counter.snapshot()
+        k0, w0, n0 = sim_clock(f), time.monotonic(), counter.snapshot()
         assert k0 is not None, "no sim clock"
         # Until --sim-s of sim time, or three times its wall time at the rate asked.
         limit = w0 + 3.0 * args.sim_s / max(float(rate), 0.1)
         while time.monotonic() < limit:
-            k = _clock(f)
+            k = sim_clock(f)
             if k is not None and k.stamp - k0.stamp >= args.sim_s:
                 break
             time.sleep(0.2)
         c1 = {n: cpu_s(pid) for n, pid in pids.items()}
-        k1, w1, n1 = _clock(f), time.monotonic(), counter.snapshot()
+        k1, w1, n1 = sim_clock(f), time.monotonic(), counter.snapshot()
         assert k1 is not None
         counter.close()
     sim_s, wall_s = k1.stamp - k0.stamp, w1 - w0

@@ -33,13 +33,12 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from bench.view import _sim_time, cpu_s
+from bench.live import cpu_s, sim_time, submit_carry
 from comanip.demo import ROBOTS, resolve_rate
 from comanip.ros2_bridge import DEFAULT_STATE_HZ
 from comanip.ros2_bridge_core import JOINT_STATE, ODOMETRY, TF_MESSAGE
 from comanip.ros2_wire import TypeStore, topic_keyexpr
-from comanip.scenario import OBJECT_ID, Scenario, world_for
-from common.messages import TaskOp, TaskReply, TaskRequest, TaskSpec
+from comanip.scenario import Scenario, world_for
 from lab.loopback import Fleet
 from lab.ros2_peer import Ros2Peer, write_definitions
 
@@ -95,11 +94,11 @@ def _phase(
     time.sleep(1.0)
     pids = {p.name: p.pid for p in [*fleet_procs, bridge]}
     c0 = {n: cpu_s(pid) for n, pid in pids.items()}
-    s0, w0 = _sim_time(f), time.monotonic()
+    s0, w0 = sim_time(f), time.monotonic()
     n0, i0 = Counter(counts), len(probe.latencies_s)
     time.sleep(duration_s)
     c1 = {n: cpu_s(pid) for n, pid in pids.items()}
-    s1, w1 = _sim_time(f), time.monotonic()
+    s1, w1 = sim_time(f), time.monotonic()
     n1, lat = Counter(counts), probe.latencies_s[i0:]
     probe.on = False
     bridge.stop(timeout_s=10.0)
@@ -154,18 +153,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         peer = Ros2Peer(int(f.endpoint.rsplit(":", 1)[1]), msgs)
         try:
             peer.subscribe("/d1/joint_states", JOINT_STATE, probe.on_joint_state)
-            deadline = time.monotonic() + 60
-            while True:
-                r = f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.FLEET), TaskReply)
-                ready = isinstance(r, TaskReply) and sum(
-                    1 for e in r.fleet if e.alive and e.variant and e.mode != "fault"
-                ) >= len(ROBOTS)
-                if ready or time.monotonic() > deadline:
-                    break
-                time.sleep(0.5)
-            spec = TaskSpec(object_id=OBJECT_ID, goal=np.array(scenario.goal))
-            f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.SUBMIT, task=spec), TaskReply)
-            time.sleep(2.0)
+            submit_carry(f, scenario, len(ROBOTS))
             default = _phase(f, probe, counts, [], args.duration)
             every = _phase(f, probe, counts, ["--state-hz", "0"], args.duration)
         finally:

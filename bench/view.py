@@ -22,7 +22,6 @@ CPU is each process's user + system time from ``/proc/<pid>/stat``.
 from __future__ import annotations
 
 import argparse
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -30,33 +29,20 @@ from typing import Any
 
 import numpy as np
 
+from bench.live import cpu_s, sim_time, submit_carry
 from comanip.demo import ROBOTS, resolve_rate
-from comanip.scenario import OBJECT_ID, Scenario, world_for
-from common.messages import Clock, TaskOp, TaskReply, TaskRequest, TaskSpec
+from comanip.scenario import Scenario, world_for
 from common.zenoh_config import free_tcp_port
 from lab.foxglove_client import FoxgloveClient
 from lab.loopback import Fleet
 
 VIEW_CPU_BUDGET = 0.1
 RECORD_OVERHEAD_BUDGET = 0.05
-TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=40.0, help="measured wall time [s]")
     p.add_argument("--scene-hz", type=float, default=30.0, help="the view's scene rate [Hz]")
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU of a process so far [s]."""
-    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS_PER_S
-
-
-def _sim_time(f: Fleet) -> float:
-    clock = f.latest(f.keys.sim_clock)
-    return clock.stamp if isinstance(clock, Clock) else float("nan")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -84,27 +70,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         with FoxgloveClient(f"ws://127.0.0.1:{port}") as client:
             client.wait(lambda: "/robots/d4/state" in client.topics(), 60, "every robot's channel")
             client.subscribe(*sorted(client.topics()))
-            # The carry, once the coordinator sees every robot.
-            deadline = time.monotonic() + 60
-            while True:
-                r = f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.FLEET), TaskReply)
-                ready = isinstance(r, TaskReply) and sum(
-                    1 for e in r.fleet if e.alive and e.variant and e.mode != "fault"
-                ) >= len(ROBOTS)
-                if ready or time.monotonic() > deadline:
-                    break
-                time.sleep(0.5)
-            spec = TaskSpec(object_id=OBJECT_ID, goal=np.array(scenario.goal))
-            f.query(f.keys.coordinator_tasks, TaskRequest(op=TaskOp.SUBMIT, task=spec), TaskReply)
-            time.sleep(2.0)
+            submit_carry(f, scenario, len(ROBOTS))
             pids = {p.name: p.pid for p in [*fleet_procs, view, record]}
             c0 = {n: cpu_s(pid) for n, pid in pids.items()}
-            s0, w0 = _sim_time(f), time.monotonic()
+            s0, w0 = sim_time(f), time.monotonic()
             n0 = len(client.received("/scene"))
             size0 = mcap.stat().st_size if mcap.exists() else 0
             time.sleep(args.duration)
             c1 = {n: cpu_s(pid) for n, pid in pids.items()}
-            s1, w1 = _sim_time(f), time.monotonic()
+            s1, w1 = sim_time(f), time.monotonic()
             scenes = [t for t, _ in client.received("/scene")][n0:]
         size1 = mcap.stat().st_size
     sim_s = s1 - s0

@@ -63,6 +63,8 @@ MAP_PERIOD_S = 2.0
 # Plans and detections are drawn this often [s of the fleet's clock]: a plan changes little
 # between the MPC's 50 replans a second, and taking in each would be most of the view's work.
 SLOW_PERIOD_S = 0.2
+# What the rings hold that is taken only every SLOW_PERIOD_S (plans are asked for then too).
+SLOW_KINDS = (ObjectDetection,)
 # An agent that has not answered by then is asked again at the next period [s].
 PLAN_QUERY_TIMEOUT_S = 1.0
 # The rate of the numeric series (/robots/<id>/state, /truth) [Hz of the fleet's clock].
@@ -167,7 +169,6 @@ class FleetTap:
             (session.declare_subscriber(k, zenoh.handlers.RingChannel(n)), cls)
             for k, cls, n in kinds
         ]
-        self.slow = {ObjectDetection}
         self._events: list[tuple[str, bytes]] = []
         self._plans: dict[str, bytes] = {}
         self._lock = threading.Lock()
@@ -209,7 +210,7 @@ class FleetTap:
             self._ask_plans()
         latest: dict[str, tuple[type[Any], Any]] = {}
         for sub, cls in self.rings:
-            if cls in self.slow and not slow:
+            if cls in SLOW_KINDS and not slow:
                 continue
             while (sample := sub.try_recv()) is not None:
                 latest[str(sample.key_expr)] = (cls, sample)
@@ -245,10 +246,15 @@ class SceneLogger:
         self.tasks = Channel("/tasks", schema=TASKS_SCHEMA, context=context)
         self.truth_ch: Channel | None = None
         self.robot_ch: dict[str, Channel] = {}
-        self.map_ch = self.obstacles_ch = None
-        if scene.site_map is not None:
-            self.map_ch = GridChannel("/map", context=context)
-            self.obstacles_ch = SceneUpdateChannel("/map/obstacles", context=context)
+        # /map and /map/obstacles, when the scene has a site map.
+        self.map_channels = (
+            (
+                GridChannel("/map", context=context),
+                SceneUpdateChannel("/map/obstacles", context=context),
+            )
+            if scene.site_map is not None
+            else None
+        )
         self.map_logged = -math.inf  # wall time of the last /map
         self.sim_time: float | None = None
         self.sim_rate = 1.0  # the sim clock's achieved real-time factor (1 without a simulator)
@@ -306,12 +312,13 @@ class SceneLogger:
                 self.events.log(line, log_time=log_ns)
         if events:
             self.tasks.log(self.scene.task_table(), log_time=log_ns)
-        if self.map_ch is not None and time.monotonic() - self.map_logged >= MAP_PERIOD_S:
+        if self.map_channels is not None and time.monotonic() - self.map_logged >= MAP_PERIOD_S:
+            grid_ch, obstacles_ch = self.map_channels
             grid, obstacles = self.scene.map_grid(t), self.scene.map_obstacles(t)
-            if grid is not None and obstacles is not None and self.obstacles_ch is not None:
-                self.map_ch.log(grid, log_time=log_ns)
-                self.obstacles_ch.log(obstacles, log_time=log_ns)
-                self.map_logged = time.monotonic()
+            assert grid is not None and obstacles is not None  # the scene has a site map
+            grid_ch.log(grid, log_time=log_ns)
+            obstacles_ch.log(obstacles, log_time=log_ns)
+            self.map_logged = time.monotonic()
         self.tf.log(self.scene.transforms(t), log_time=log_ns)
         self.scene_ch.log(self.scene.scene(t), log_time=log_ns)
         # The numeric series at SERIES_HZ of the fleet's clock: a plot needs no more.
