@@ -204,20 +204,17 @@ class Controller:
             return self.contact_command(q, u, goal, t, gripper, decision.dt_s)
         return DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
 
-    def _press_along_tool_z(self, goal: ActiveGoal, t: float, q: Array) -> Array:
+    def _press_along_tool_z(self, goal: ActiveGoal, t: float, q: Array) -> float:
         """Hybrid force / position: along the tool z axis the force rules, so the reference
         moves to where the end effector is (within ``CONTACT_SLACK_M``) and the MPC does not
-        pull the pads back off the face they press on. The other directions track as usual."""
-        assert goal.ee_poses is not None
+        pull the pads back off the face they press on. The other directions track as usual.
+        The offset [m] along each sample's tool z."""
         ref = goal.ee_at(t)
         assert ref is not None
         z = ref[:3, 2]
-        off = float(
+        return float(
             np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -CONTACT_SLACK_M, CONTACT_SLACK_M)
         )
-        poses = goal.ee_poses.copy()
-        poses[:, :3, 3] += off * poses[:, :3, 2]
-        return poses
 
     def contact_command(
         self,
@@ -370,18 +367,18 @@ class Controller:
         ee = None
         if goal.ee_times is not None and goal.ee_poses is not None:
             poses = goal.ee_poses
+            off = 0.0
             if goal.goal.ee_force_n > 0.0 and q is not None and self.pressing:
-                poses = self._press_along_tool_z(goal, t, q)
+                off = self._press_along_tool_z(goal, t, q)
             if len(goal.ee_times) == 1:
-                ee = poses[0]
-            elif poses is goal.ee_poses:
+                ee = poses[0].copy()
+                ee[:3, 3] += off * ee[:3, 2]
+            else:
                 cached = self._ee_reference
                 if cached is None or cached[0] is not goal.ee_times or cached[1] is not poses:
                     cached = (goal.ee_times, poses, SampledPoses(goal.ee_times, poses))
                     self._ee_reference = cached
-                ee = cached[2]
-            else:
-                ee = SampledPoses(goal.ee_times, poses)
+                ee = cached[2].translated(off * poses[:, :3, 2]) if off else cached[2]
         base = None
         if goal.base_times is not None and goal.base_poses is not None:
             # The MPC's base target is one pose. A timed base goal leads it along its profile;

@@ -72,6 +72,7 @@ CONTROL_WAIT_S = 0.02  # the control loop's wait for a driver state (it runs at 
 STALLED_LOOP_S = 0.1
 STALL_GRACE_S = 0.01
 MPC_WAIT_S = 0.05  # the MPC loop's wait for a driver state
+REMOTE = zenoh.Locality.REMOTE
 IDLE_PLAN_PERIOD_S = 0.1  # a robot without a goal to plan for republishes its standing Plan
 SCAN_MAX_AGE_S = 0.5  # a sweep older than this against the state it would be placed with is old
 
@@ -209,8 +210,14 @@ class Agent:
                 # Observers (a view, a recorder) ask for the latest plan at their own rate
                 # rather than take in all 50 a second.
                 session.declare_queryable(self.keys.robot_plan(rid), self._on_plan_query),
-                session.declare_subscriber(self.keys.all_robots("plan"), self._on_peer_plan),
-                session.declare_subscriber(self.keys.all_robots("state"), self._on_peer_state),
+                # Peers' only: this robot's own plans and states would come back to it, 150 a
+                # second, to be dropped.
+                session.declare_subscriber(
+                    self.keys.all_robots("plan"), self._on_peer_plan, allowed_origin=REMOTE
+                ),
+                session.declare_subscriber(
+                    self.keys.all_robots("state"), self._on_peer_state, allowed_origin=REMOTE
+                ),
                 session.liveliness().declare_subscriber(
                     self.keys.all_robots("alive"), self._on_alive, history=True
                 ),
@@ -356,19 +363,21 @@ class Agent:
                 peers = self.peers.snapshot()
             if job.step is MpcStep.SKIP:
                 continue
+            goal = job.goal if job.step is not MpcStep.IDLE else None
+            if goal is None and st.stamp - idle_publish < IDLE_PLAN_PERIOD_S and not woken:
+                continue
             obstacles = peer_obstacles(
                 peers, st.stamp, self._mpc_models, self.s.stale_plan_age_s, self.s.peer_margin_m
             )
-            if job.step is MpcStep.IDLE or job.goal is None:
-                if st.stamp - idle_publish >= IDLE_PLAN_PERIOD_S or woken:
-                    idle_publish = st.stamp
-                    self._publish_plan(st, None, job.goal, obstacles)
+            if goal is None:
+                idle_publish = st.stamp
+                self._publish_plan(st, None, job.goal, obstacles)
                 continue
             t0, c0 = time.perf_counter(), time.thread_time()
             if job.cold_start:
                 self.controller.reset()
             try:
-                plan = self.controller.plan(st.stamp, st.q, job.goal, obstacles)
+                plan = self.controller.plan(st.stamp, st.q, goal, obstacles)
             except Exception as exc:  # the MPC must never take the agent down
                 log.exception("MPC failed")
                 with self.lock:
@@ -386,8 +395,8 @@ class Agent:
             latest = self.driver.latest()
             lag_s = (latest.stamp - st.stamp) if latest is not None else 0.0
             with self.lock:
-                self.sup.on_plan(job.goal, plan, st, lag_s, solve_s)
-            self._publish_plan(st, plan, job.goal, obstacles)
+                self.sup.on_plan(goal, plan, st, lag_s, solve_s)
+            self._publish_plan(st, plan, goal, obstacles)
 
     # --- peers -----------------------------------------------------------------------------
     def _on_alive(self, sample: Any) -> None:

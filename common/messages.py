@@ -674,17 +674,40 @@ def construct_trusted(cls: type[M], **values: Any) -> M:
 
 def encode(msg: Message) -> bytes:
     fields = _flat_fields(type(msg))
-    if fields is None:
-        body = msg.model_dump(by_alias=True)
-    else:
-        # The same map model_dump builds, without its machinery: the hot types are flat.
-        values = msg.__dict__
-        body = {
-            alias: (values[name] if ser is None else ser(values[name]))
-            for name, alias, ser in fields
-        }
+    body = msg.model_dump(by_alias=True) if fields is None else _flat_body(msg, fields)
     body["type"] = msg.TYPE
     return msgpack.packb(body, use_bin_type=True)
+
+
+def _flat_body(
+    msg: BaseModel, fields: list[tuple[str, str, Callable[[Any], Any] | None]]
+) -> dict[str, Any]:
+    """The same map model_dump builds, without its machinery: the hot types are flat."""
+    values = msg.__dict__
+    return {
+        alias: (values[name] if ser is None else ser(values[name])) for name, alias, ser in fields
+    }
+
+
+def _optional_model(ann: Any) -> type[BaseModel] | None:
+    """``M`` of a field annotated ``M | None`` with ``M`` a flat model, else None."""
+    args = get_args(ann)
+    if len(args) != 2 or type(None) not in args:
+        return None
+    (m,) = (a for a in args if a is not type(None))
+    if isinstance(m, type) and issubclass(m, BaseModel) and _flat_fields(m) is not None:
+        return m
+    return None
+
+
+def _nested_serializer(model: type[BaseModel]) -> Callable[[Any], Any]:
+    fields = _flat_fields(model)
+    assert fields is not None
+
+    def serialize(v: Any) -> Any:
+        return None if v is None else _flat_body(v, fields)
+
+    return serialize
 
 
 _FLAT: dict[type[BaseModel], list[tuple[str, str, Callable[[Any], Any] | None]] | None] = {}
@@ -722,8 +745,11 @@ def _flat_fields(
             next((m.func for m in info.metadata if isinstance(m, PlainSerializer)), None),
         )
         if ser is None and not _plain(info.annotation):
-            out = None
-            break
+            nested = _optional_model(info.annotation)
+            if nested is None:
+                out = None
+                break
+            ser = _nested_serializer(nested)
         assert out is not None
         out.append((name, info.alias or name, ser))
     _FLAT[cls] = out
@@ -868,6 +894,35 @@ def _f64(ndim: int) -> _Check:
     return check
 
 
+_STAMP = _float(0.0)
+_FINITE = _float()
+_VEC, _MAT, _TENSOR3 = _f64(1), _f64(2), _f64(3)
+
+
+def _literal(*values: str) -> _Check:
+    allowed = frozenset(values)
+
+    def check(v: Any) -> str:
+        if type(v) is not str or v not in allowed:
+            raise _NotCanonicalError
+        return v
+
+    return check
+
+
+_GRIPPER_MODE = _literal("position", "force")
+
+
+def _gripper(v: Any) -> GripperCommand | None:
+    if v is None:
+        return None
+    if type(v) is not dict or len(v) != 2:
+        raise _NotCanonicalError
+    return GripperCommand.model_construct(
+        mode=_GRIPPER_MODE(v.get("mode")), value=_FINITE(v.get("value"))
+    )
+
+
 def _peer_plans(v: Any) -> dict[str, int]:
     if type(v) is not dict or len(v) > 64:
         raise _NotCanonicalError
@@ -877,10 +932,6 @@ def _peer_plans(v: Any) -> dict[str, int]:
             raise _NotCanonicalError
     return v
 
-
-_STAMP = _float(0.0)
-_FINITE = _float()
-_VEC, _MAT, _TENSOR3 = _f64(1), _f64(2), _f64(3)
 
 # Per type: wire key -> (field name, check), and the keys that must be there.
 _FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset[str]]] = {
@@ -925,6 +976,21 @@ _FAST_FIELDS: dict[type[Message], tuple[dict[str, tuple[str, _Check]], frozenset
             "ee_load_n": ("ee_load_n", _VEC),
         },
         frozenset({"robot_id", "variant", "mode", "q", "dq", "base_twist"}),
+    ),
+    Command: (
+        {
+            "schema": ("schema_", _int(0)),
+            "stamp": ("stamp", _STAMP),
+            "robot_id": ("robot_id", _robot_id),
+            "seq": ("seq", _int(0)),
+            "base_twist": ("base_twist", _VEC),
+            "arm_mode": ("arm_mode", _literal("velocity", "position", "hold")),
+            "arm": ("arm", _VEC),
+            "arm_torque": ("arm_torque", _VEC),
+            "arm_compliance": ("arm_compliance", _VEC),
+            "gripper": ("gripper", _gripper),
+        },
+        frozenset({"robot_id", "base_twist"}),
     ),
     JointState: (
         {

@@ -32,6 +32,41 @@ def check_se3(T: ArrayLike, what: str = "target", tol: float = 1e-6) -> Array:
     return M
 
 
+def check_se3_batch(P: ArrayLike, what: str = "pose", tol: float = 1e-6) -> Array:
+    """:func:`check_se3` of every pose of ``P`` (K, 4, 4) at once: ``P`` as a float array, or
+    the error of the first pose that fails, named ``"<what> <k>"``."""
+    M = np.asarray(P, dtype=float)
+    if M.ndim != 3 or M.shape[1:] != (4, 4):
+        raise InvalidInputError(f"{what}s have shape {M.shape}; SE(3) poses are (K, 4, 4)")
+    finite = np.isfinite(M).all(axis=(1, 2))
+    R = np.where(finite[:, None, None], M[:, :3, :3], 0.0)
+    err = np.max(np.abs(np.einsum("kji,kjl->kil", R, R) - np.eye(3)), axis=(1, 2))
+    ok = (
+        finite
+        & (np.max(np.abs(M[:, 3] - (0.0, 0.0, 0.0, 1.0)), axis=1) <= tol)
+        & (err <= tol)
+        & (np.abs(np.linalg.det(R) - 1.0) <= tol)
+    )
+    if not ok.all():
+        k = int(np.flatnonzero(~ok)[0])
+        check_se3(M[k], f"{what} {k}", tol)
+    return M
+
+
+def batch_log3(R: Array) -> Array:
+    """(B, 3) rotation vectors of rotations (B, 3, 3), as :func:`log3` gives each."""
+    R = np.asarray(R, dtype=float)
+    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    w = np.stack((R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]), 1)
+    small = angle < 1e-6
+    scale = np.where(small, 0.5, angle / (2.0 * np.sin(np.where(small, 1.0, angle))))
+    out = w * scale[:, None]
+    for k in np.flatnonzero(math.pi - angle < 1e-4):  # near pi: log3's own axis recovery
+        out[k] = log3(R[k])
+    return out
+
+
 def skew(v: ArrayLike) -> Array:
     x, y, z = np.asarray(v, dtype=float)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])

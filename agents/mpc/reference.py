@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from common.errors import InvalidInputError
-from common.se3 import check_se3, log3
+from common.se3 import batch_log3, check_se3, check_se3_batch
 
 Array = NDArray[np.float64]
 PoseFunction = Callable[[float], ArrayLike]
@@ -78,12 +78,27 @@ class SampledPoses:
             )
         if np.any(np.diff(t) <= 0.0) or not np.all(np.isfinite(t)):
             raise InvalidInputError(f"sample times {t.tolist()} must be finite and increasing")
-        for k in range(t.size):
-            check_se3(P[k], f"pose sample {k}")
-        rel = np.array([log3(P[k, :3, :3].T @ P[k + 1, :3, :3]) for k in range(t.size - 1)])
+        check_se3_batch(P, "pose sample")
+        rel = batch_log3(np.einsum("kji,kjl->kil", P[:-1, :3, :3], P[1:, :3, :3]))
         object.__setattr__(self, "times", t)
         object.__setattr__(self, "poses", P)
         object.__setattr__(self, "_log", rel.reshape(-1, 3))
+
+    def translated(self, offsets: Array) -> SampledPoses:
+        """These samples with each position moved by ``offsets`` (K, 3), the rotations (and
+        their interpolation) as they are: no check or logarithm computed again."""
+        d = np.asarray(offsets, dtype=float)
+        if d.shape != (self.times.size, 3) or not np.all(np.isfinite(d)):
+            raise InvalidInputError(
+                f"offsets of shape {d.shape} for {self.times.size} samples: give finite (K, 3)"
+            )
+        P = self.poses.copy()
+        P[:, :3, 3] += d
+        out = object.__new__(SampledPoses)
+        object.__setattr__(out, "times", self.times)
+        object.__setattr__(out, "poses", P)
+        object.__setattr__(out, "_log", self._log)
+        return out
 
     def sample(self, times: Array) -> tuple[Array, Array]:
         t, P = self.times, self.poses

@@ -199,7 +199,7 @@ def test_reject_counter_counts_and_logs(caplog):
     assert counter.accepted == 1
 
 
-@pytest.mark.parametrize("cls", [Plan, RobotState, JointState], ids=lambda c: c.TYPE)
+@pytest.mark.parametrize("cls", [Plan, RobotState, JointState, Command], ids=lambda c: c.TYPE)
 def test_fast_path_builds_what_the_full_validation_builds(cls) -> None:
     body = valid_body(cls)
     body.pop("type")
@@ -273,3 +273,22 @@ def test_a_robot_state_load_of_the_wrong_shape_is_refused() -> None:
     wire["ee_load_n"] = four
     with pytest.raises(MessageError, match="ee_load_n"):
         decode(RobotState, msgpack.packb(wire, use_bin_type=True))
+
+
+def test_a_command_decodes_alike_on_either_path_with_or_without_a_gripper() -> None:
+    from common.messages import _FAST_FIELDS
+
+    for gripper in (None, GripperCommand(mode="position", value=0.3)):
+        cmd = Command(robot_id="d1", stamp=1.0, base_twist=np.zeros(3), gripper=gripper)
+        body = msgpack.unpackb(encode(cmd))
+        body.pop("type")
+        fast = _validate_fast(Command, dict(body))
+        assert fast is not None and encode(fast) == encode(cmd)
+        assert encode(Command.model_validate(body, context={"wire": True})) == encode(cmd)
+    assert Command in _FAST_FIELDS
+    wire = msgpack.unpackb(encode(valid_message(Command)))
+    for bad in ({"mode": "squeeze", "value": 0.5}, {"mode": "force", "value": float("inf")}):
+        with pytest.raises(MessageError, match="gripper"):
+            decode(Command, msgpack.packb({**wire, "gripper": bad}, use_bin_type=True))
+    with pytest.raises(MessageError, match="arm_mode"):
+        decode(Command, msgpack.packb({**wire, "arm_mode": "torque"}, use_bin_type=True))

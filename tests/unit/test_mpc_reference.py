@@ -7,7 +7,7 @@ import pytest
 
 from agents.mpc.reference import Reference, SampledPoses, batch_exp3
 from common.errors import InvalidInputError
-from common.se3 import exp3, planar_pose
+from common.se3 import exp3, log3, planar_pose
 
 
 def test_constant_callable_and_sampled_references_agree() -> None:
@@ -47,3 +47,61 @@ def test_batch_exp3_matches_exp3() -> None:
     w[0] = 0.0
     for k in range(10):
         np.testing.assert_allclose(batch_exp3(w)[k], exp3(w[k]), atol=1e-12)
+
+
+def _random_poses(rng: np.random.Generator, k: int) -> np.ndarray:
+    P = np.repeat(np.eye(4)[None], k, 0)
+    P[:, :3, :3] = batch_exp3(rng.normal(size=(k, 3)))
+    P[:, :3, 3] = rng.normal(size=(k, 3))
+    return P
+
+
+def test_sampled_poses_check_every_sample_and_name_the_first_bad_one() -> None:
+    rng = np.random.default_rng(1)
+    times = np.arange(6.0)
+    for k, bad in ((0, np.diag([1.0, 2.0, 1.0, 1.0])), (4, np.full((4, 4), np.nan))):
+        P = _random_poses(rng, 6)
+        P[k] = bad
+        P[5, 3, 0] = 0.5  # a later bad sample: the first one is named
+        with pytest.raises(InvalidInputError, match=f"pose sample {k} "):
+            SampledPoses(times, P)
+    P = _random_poses(rng, 6)
+    P[2, 3] = (0.0, 0.0, 0.1, 1.0)
+    with pytest.raises(InvalidInputError, match="pose sample 2 last row"):
+        SampledPoses(times, P)
+
+
+def test_sampled_poses_interpolate_as_the_pairwise_geodesic() -> None:
+    rng = np.random.default_rng(2)
+    P = _random_poses(rng, 5)
+    # Neighbours turned by nothing, by nearly pi and by little: every branch of the logarithm.
+    P[1, :3, :3] = P[0, :3, :3]
+    P[2, :3, :3] = P[1, :3, :3] @ exp3([0.0, 0.0, np.pi - 1e-6])
+    P[3, :3, :3] = P[2, :3, :3] @ exp3([1e-3, -2e-3, 0.0])
+    ref = SampledPoses(np.arange(5.0), P)
+    q = np.linspace(0.0, 4.0, 33)
+    p, R = ref.sample(q)
+    for j, t in enumerate(q):
+        i = min(int(t), 3)
+        a = t - i
+        w = log3(P[i, :3, :3].T @ P[i + 1, :3, :3])
+        np.testing.assert_allclose(R[j], P[i, :3, :3] @ exp3(a * w), atol=1e-9)
+        np.testing.assert_allclose(p[j], (1 - a) * P[i, :3, 3] + a * P[i + 1, :3, 3], atol=1e-12)
+
+
+def test_translated_samples_are_the_samples_of_the_moved_poses() -> None:
+    rng = np.random.default_rng(3)
+    P = _random_poses(rng, 7)
+    times = np.cumsum(rng.uniform(0.1, 1.0, 7))
+    d = 0.01 * P[:, :3, 2]
+    moved = P.copy()
+    moved[:, :3, 3] += d
+    q = np.linspace(times[0] - 1.0, times[-1] + 1.0, 50)
+    for got, want in zip(
+        SampledPoses(times, P).translated(d).sample(q),
+        SampledPoses(times, moved).sample(q),
+        strict=True,
+    ):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    with pytest.raises(InvalidInputError, match="offsets"):
+        SampledPoses(times, P).translated(np.full((7, 3), np.inf))
