@@ -21,7 +21,16 @@ import zenoh
 from numpy.typing import NDArray
 
 from common.keys import Keys
-from common.messages import Command, GripperCommand, JointState, RejectCounter, Scan, encode
+from common.messages import (
+    SCHEMA_VERSION,
+    Command,
+    GripperCommand,
+    JointState,
+    RejectCounter,
+    Scan,
+    construct_trusted,
+    encode,
+)
 
 Array = NDArray[np.float64]
 ArmMode = Literal["velocity", "position", "hold"]  # Command.arm_mode
@@ -193,9 +202,12 @@ class SimDriver(Driver):
         torque = (
             command.arm_torque if command.arm_torque is not None and not command.hold_arm else None
         )
-        msg = Command(
+        # Made here, checked by the driver that takes it: no validation on the way out.
+        msg = construct_trusted(
+            Command,
+            schema_=SCHEMA_VERSION,
             robot_id=self.robot_id,
-            stamp=max(stamp, 0.0),
+            stamp=max(float(stamp), 0.0),
             seq=self._seq,
             base_twist=command.base_twist,
             arm_mode=mode,

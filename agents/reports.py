@@ -12,9 +12,16 @@ from agents.goals import ActiveGoal, goal_error
 from agents.mpc import horizon_kinematics
 from agents.settings import AgentSettings
 from agents.supervisor import PLANNED_KINDS, AgentStatus
-from common.messages import Plan, RobotMode, RobotState, Variant
+from common.messages import (
+    SCHEMA_VERSION,
+    Plan,
+    RobotMode,
+    RobotState,
+    Variant,
+    construct_trusted,
+)
 from common.robot import RobotModel
-from common.se3 import matrix_to_quat
+from common.se3 import batch_matrix_to_quat
 
 # Progress counts a rotation error as this many metres per radian [m/rad].
 ROTATION_PROGRESS_M_PER_RAD = 0.2
@@ -32,7 +39,10 @@ def robot_state(
 ) -> RobotState:
     """The RobotState at driver state ``st``; ``mode`` overrides the supervisor's;
     ``ee_load_n``: the measured tool force (:mod:`agents.tool_load`)."""
-    return RobotState(
+    # Made here, checked by every receiver: no validation on the way out (100 a second).
+    return construct_trusted(
+        RobotState,
+        schema_=SCHEMA_VERSION,
         robot_id=robot_id,
         variant=variant,
         mode=mode or status.mode,
@@ -51,7 +61,7 @@ def robot_state(
         if st.pose_covariance is not None
         else np.zeros(0),
         ee_load_n=np.zeros(0) if ee_load_n is None else ee_load_n,
-        stamp=st.stamp,
+        stamp=float(st.stamp),
     )
 
 
@@ -78,7 +88,7 @@ def plan_message(
     kin_model = horizon_kinematics(robot)
     kin = kin_model.compute(states, jacobians=False)
     ee = (
-        np.concatenate([kin.ee_p, np.stack([matrix_to_quat(R) for R in kin.ee_rot])], axis=1)
+        np.concatenate([kin.ee_p, batch_matrix_to_quat(kin.ee_rot)], axis=1)
         if robot.has_arm
         else np.zeros((0, 7))
     )
@@ -88,7 +98,9 @@ def plan_message(
         err = err_m + ROTATION_PROGRESS_M_PER_RAD * err_rad
         progress = float(np.clip(1.0 - err / goal.initial_error, 0.0, 1.0))
         eta = 0.0 if goal.reached else (plan.eta_s if plan is not None else -1.0)
-    return Plan(
+    return construct_trusted(
+        Plan,
+        schema_=SCHEMA_VERSION,
         robot_id=settings.robot_id,
         plan_id=plan_id,
         goal_id=goal.goal.goal_id if goal else "",
@@ -101,5 +113,5 @@ def plan_message(
         progress=progress,
         goal_reached=bool(goal.reached) if goal else False,
         peer_plans={o.robot_id: o.plan_id for o in obstacles},
-        stamp=st.stamp,
+        stamp=float(st.stamp),
     )

@@ -164,6 +164,11 @@ BoolVec: TypeAlias = Annotated[np.ndarray, _B1_1[0], _B1_1[1], _B1_1[2]]
 
 RobotId = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")]
 Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+#: The largest push a goal may ask of an end effector [N] (a Gen3 Lite's continuous payload is
+#: 0.5 kg; a squeeze of a few tens of newtons is within its joints' effort limits).
+MAX_EE_FORCE_N = 40.0
+
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Short = Annotated[str, Field(max_length=512)]
 
@@ -406,11 +411,6 @@ class ObjectDetection(Message):
     covariance: Vec  # (4,) variances of x, y, z, yaw
     quality: Annotated[float, Field(ge=0.0, le=1.0)]
     n_points: int = Field(ge=0)
-
-
-#: The largest push a goal may ask of an end effector [N] (a Gen3 Lite's continuous payload is
-#: 0.5 kg; a squeeze of a few tens of newtons is within its joints' effort limits).
-MAX_EE_FORCE_N = 40.0
 
 
 class GoalKind(StrEnum):

@@ -195,6 +195,41 @@ def pose_to_xyzquat(T: Array) -> Array:
     return np.concatenate([T[:3, 3], matrix_to_quat(T[:3, :3])])
 
 
+def batch_matrix_to_quat(R: Array) -> Array:
+    """(B, 4) quaternions (w, x, y, z), w >= 0, of rotations (B, 3, 3), as
+    :func:`matrix_to_quat` gives each: from the largest of the four squared components (the
+    well-conditioned one)."""
+    R = np.asarray(R, dtype=float)
+    d0, d1, d2 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    # 4 * component^2 for w, x, y, z.
+    sq = np.stack((1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2), 1)
+    a = R[:, 2, 1] - R[:, 1, 2]  # 4 w x
+    b = R[:, 0, 2] - R[:, 2, 0]  # 4 w y
+    c = R[:, 1, 0] - R[:, 0, 1]  # 4 w z
+    xy = R[:, 1, 0] + R[:, 0, 1]  # 4 x y
+    xz = R[:, 0, 2] + R[:, 2, 0]  # 4 x z
+    yz = R[:, 2, 1] + R[:, 1, 2]  # 4 y z
+    # Row k: 4 * component_k times (w, x, y, z).
+    rows = np.stack(
+        (
+            np.stack((sq[:, 0], a, b, c), 1),
+            np.stack((a, sq[:, 1], xy, xz), 1),
+            np.stack((b, xy, sq[:, 2], yz), 1),
+            np.stack((c, xz, yz, sq[:, 3]), 1),
+        ),
+        1,
+    )
+    q = rows[np.arange(R.shape[0]), np.argmax(sq, axis=1)]
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    return np.where(q[:, :1] < 0, -q, q)
+
+
+def poses_to_xyzquat(T: Array) -> Array:
+    """(K, 7) rows x, y, z, qw, qx, qy, qz of poses (K, 4, 4), as :func:`pose_to_xyzquat`."""
+    T = np.asarray(T, dtype=float)
+    return np.concatenate([T[:, :3, 3], batch_matrix_to_quat(T[:, :3, :3])], axis=1)
+
+
 def planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> Array:
     c, s = math.cos(yaw), math.sin(yaw)
     T = np.eye(4)

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from common.errors import InvalidInputError
-from common.se3 import check_se3, planar_pose, pose_to_xyzquat, wrap_angle
+from common.se3 import check_se3, planar_pose, poses_to_xyzquat, wrap_angle
 
 Array = NDArray[np.float64]
 SEGMENTS = ("lift", "move", "place")
@@ -191,11 +191,11 @@ def ee_reference_window(
     times: Array = t0 + dt_s * np.arange(k, dtype=np.float64)
     end = traj.duration_s if tau_max is None else min(float(tau_max), traj.duration_s)
     taus = np.minimum(tau0 + rate * (times - t0), end)
-    objs = [traj.pose(float(tau)) for tau in taus]
+    objs = np.stack([traj.pose(float(tau)) for tau in taus])
     out: dict[str, Array] = {}
     for rid, G in grasps.items():
         Tg = check_se3(G, f"grasp pose of {rid}")
-        out[rid] = np.array([pose_to_xyzquat(T @ Tg) for T in objs], dtype=np.float64)
+        out[rid] = poses_to_xyzquat(objs @ Tg)
     return times, out
 
 

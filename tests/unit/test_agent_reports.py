@@ -12,7 +12,7 @@ from agents.goals import check_goal
 from agents.reports import plan_message, robot_state
 from agents.settings import AgentSettings
 from agents.supervisor import AgentStatus
-from common.messages import Goal, RobotMode, Variant
+from common.messages import Goal, RobotMode, Variant, decode, encode
 from common.robot import home_configuration, load_robot
 
 ROBOT = load_robot()
@@ -56,3 +56,27 @@ def test_a_plan_samples_the_prediction_and_reports_progress_and_eta() -> None:
     assert msg.progress == pytest.approx(0.0) and msg.eta_s == 3.5
     active.reached = True
     assert plan_message(ROBOT, SETTINGS, 7, state(2.0), plan, active, []).eta_s == 0.0
+
+
+def test_what_is_published_unvalidated_is_what_a_receiver_accepts_and_validation_builds() -> None:
+    goal = Goal(stamp=0.0, goal_id="g", kind="base", base_pose=np.array([1.0, 0.0, 0.0]))
+    active = check_goal(goal, ROBOT, Q0, 0.0)
+    n = SETTINGS.horizon_nodes + 1
+    plan = ControlPlan(
+        True,
+        np.linspace(2.0, 2.0 + SETTINGS.horizon_s, n),
+        np.repeat(Q0[None], n, axis=0),
+        None,
+        3.5,
+        1,
+        2.0,
+        np.ones(ROBOT.nq),
+    )
+    status = AgentStatus(RobotMode.MOVING, "g", False, "", 49.5)
+    for msg in (
+        robot_state("d1", Variant.ARM, status, state(3.0), 4.5, 7, ee_load_n=np.ones(3)),
+        plan_message(ROBOT, SETTINGS, 6, state(2.0), plan, active, []),
+    ):
+        cls = type(msg)
+        validated = cls.model_validate(msg.model_dump(), context={"wire": False})
+        assert encode(decode(cls, encode(msg))) == encode(msg) == encode(validated)
