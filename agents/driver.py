@@ -102,6 +102,15 @@ class Driver(abc.ABC):
     def latest_scan(self) -> ScanReading | None:
         """The newest lidar sweep, if the robot has a lidar."""
 
+    def wait_scan(self, newer_than: float, timeout_s: float) -> ScanReading | None:
+        """The newest sweep once one newer than ``newer_than`` has come, or after
+        ``timeout_s`` whatever :meth:`latest_scan` has (a driver without a scan event)."""
+        scan = self.latest_scan()
+        if not newer_scan(scan, newer_than):
+            time.sleep(timeout_s)
+            scan = self.latest_scan()
+        return scan
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the driver's resources."""
 
@@ -109,6 +118,11 @@ class Driver(abc.ABC):
         """Call ``listener`` with every reading as it arrives (an estimator that must see each
         one, not only the latest a loop asks for); False if this driver cannot."""
         return False
+
+
+def newer_scan(scan: ScanReading | None, than: float) -> bool:
+    # A restarted simulator starts its clock again: a jump back in time is new too.
+    return scan is not None and (scan.stamp > than or scan.stamp < than - 1.0)
 
 
 class SimDriver(Driver):
@@ -122,6 +136,7 @@ class SimDriver(Driver):
         self.keys = keys
         self.rejects = rejects
         self._cond = threading.Condition()
+        self._scan_cond = threading.Condition()  # apart: a sweep wakes no state waiter
         self._state: DriverState | None = None
         self._scan: ScanReading | None = None
         self._seq = 0
@@ -170,8 +185,9 @@ class SimDriver(Driver):
         msg = self.rejects.decode(Scan, str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        with self._cond:
+        with self._scan_cond:
             self._scan = ScanReading(msg.stamp, msg.frame, msg.points)
+            self._scan_cond.notify_all()
 
     def latest(self) -> DriverState | None:
         with self._cond:
@@ -190,7 +206,12 @@ class SimDriver(Driver):
                 self._cond.wait(left)
 
     def latest_scan(self) -> ScanReading | None:
-        with self._cond:
+        with self._scan_cond:
+            return self._scan
+
+    def wait_scan(self, newer_than: float, timeout_s: float) -> ScanReading | None:
+        with self._scan_cond:
+            self._scan_cond.wait_for(lambda: newer_scan(self._scan, newer_than), timeout_s)
             return self._scan
 
     def send(self, command: DriverCommand, stamp: float) -> None:

@@ -22,13 +22,13 @@ import time
 
 import numpy as np
 
-from agents.driver import Driver, DriverCommand, DriverState, ScanReading
+from agents.driver import Driver, DriverCommand, DriverState, ScanReading, newer_scan
 from agents.joint_filter import JointFilter
 from agents.localization import Localizer, Match, Pose
 
 log = logging.getLogger(__name__)
 
-SCAN_POLL_S = 0.02
+SCAN_WAIT_S = 0.2  # the longest a stop waits for the loop
 
 
 class EstimatingDriver(Driver):
@@ -105,9 +105,10 @@ class EstimatingDriver(Driver):
         return dataclasses.replace(st, q=q, dq=dq, pose_covariance=cov)
 
     def _scan_loop(self) -> None:
-        while not self._stop.wait(SCAN_POLL_S):
-            scan = self.inner.latest_scan()
-            if scan is None or scan.stamp <= self._matched_stamp:
+        while not self._stop.is_set():
+            # Woken by each new sweep (10 a second), not polling for one.
+            scan = self.inner.wait_scan(self._matched_stamp, SCAN_WAIT_S)
+            if scan is None or not newer_scan(scan, self._matched_stamp):
                 continue
             self._matched_stamp = scan.stamp
             try:
@@ -146,6 +147,9 @@ class EstimatingDriver(Driver):
 
     def latest_scan(self) -> ScanReading | None:
         return self.inner.latest_scan()
+
+    def wait_scan(self, newer_than: float, timeout_s: float) -> ScanReading | None:
+        return self.inner.wait_scan(newer_than, timeout_s)
 
     def close(self) -> None:
         self._stop.set()

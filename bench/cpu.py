@@ -13,10 +13,14 @@ demo's), submits the default carry, and over ``--sim-s`` seconds of sim time (60
   this process receives them (counted, not decoded);
 * ``sim_rate_achieved`` and ``sim_time_dropped_s``: the sim clock's advance per wall second and
   the sim time the paced simulator dropped (it could not keep ``--rate`` when that is not 0);
+* ``rss_mb_arm_agent``, ``rss_mb_sensor_agent``, ``rss_mb_sim``, ``rss_mb_coordinator``: the
+  peak resident memory of each process kind (the largest of its processes' VmHWM at the end)
+  [MB], against at most ``RSS_BUDGET_MB`` per agent;
 * ``mpc_solve_s_per_sim_s``: the floor, the CPU time of the arm agents' own MPC solves per
   second of their driver clock (``comanip agent --stats-out``), mean over d1 and d2: what an
   agent would cost with no overhead at all (its wall time, GIL waits and preemption included,
-  is ``mpc_solve_wall_s_per_sim_s``).
+  is ``mpc_solve_wall_s_per_sim_s``); ``mpc_solve_cpu_ms``, the CPU of one solve, which does
+  not grow with the rate the loop reached.
 
 The budgets of issue 22 are reported beside them.
 """
@@ -34,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.live import cpu_s, sim_clock, submit_carry
+from bench.live import cpu_s, rss_mb, sim_clock, submit_carry
 from comanip.demo import ROBOTS, resolve_rate
 from comanip.scenario import Scenario, world_for
 from lab.loopback import Fleet
@@ -46,6 +50,7 @@ BUDGET = {
     "cpu_coordinator": 0.05,
     "cpu_total": 0.6,
 }
+RSS_BUDGET_MB = 300.0  # per agent
 ARM_AGENTS = ("d1", "d2")
 SENSOR_AGENTS = ("d3", "d4")
 
@@ -118,6 +123,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 break
             time.sleep(0.2)
         c1 = {n: cpu_s(pid) for n, pid in pids.items()}
+        rss = {n: rss_mb(pid)[1] for n, pid in pids.items()}
         k1, w1, n1 = sim_clock(f), time.monotonic(), counter.snapshot()
         assert k1 is not None
         counter.close()
@@ -127,12 +133,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     def mean(names: tuple[str, ...]) -> float:
         return float(np.mean([per_sim[f"agent-{r}"] for r in names]))
 
-    floors, walls = [], []
+    def peak(names: list[str]) -> float:
+        return round(max(rss[n] for n in names), 1)
+
+    floors, walls, per_solve = [], [], []
     for rid in ARM_AGENTS:
         st = json.loads(stats[rid].read_text())
         span = st["driver_time_s"]
         floors.append(st["mpc_solve_cpu_s"] / span if span else 0.0)
         walls.append(st["mpc_solve_s"] / span if span else 0.0)
+        if st["mpc_solves"]:
+            per_solve.append(1e3 * st["mpc_solve_cpu_s"] / st["mpc_solves"])
     out: dict[str, Any] = {
         "cpu_arm_agent": round(mean(ARM_AGENTS), 4),
         "cpu_sensor_agent": round(mean(SENSOR_AGENTS), 4),
@@ -142,6 +153,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "cpu_per_process": {n: round(v, 4) for n, v in sorted(per_sim.items())},
         "mpc_solve_s_per_sim_s": round(float(np.mean(floors)), 4),
         "mpc_solve_wall_s_per_sim_s": round(float(np.mean(walls)), 4),
+        "mpc_solve_cpu_ms": round(float(np.mean(per_solve)), 3) if per_solve else None,
+        "rss_mb_arm_agent": peak([f"agent-{r}" for r in ARM_AGENTS]),
+        "rss_mb_sensor_agent": peak([f"agent-{r}" for r in SENSOR_AGENTS]),
+        "rss_mb_sim": peak(["sim"]),
+        "rss_mb_coordinator": peak(["coordinator"]),
+        "rss_mb_per_process": {n: round(v, 1) for n, v in sorted(rss.items())},
+        "rss_budget_mb_per_agent": RSS_BUDGET_MB,
         "mpc_rate_hz_wall": round((n1[d1_plan] - n0[d1_plan]) / wall_s, 1),
         "state_rate_hz_wall": round((n1[d1_state] - n0[d1_state]) / wall_s, 1),
         "sim_rate_asked": float(rate),
@@ -152,4 +170,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "budget": BUDGET,
     }
     out["within_budget"] = {k: bool(out[k] <= v) for k, v in BUDGET.items()}
+    out["within_budget"]["rss_mb_agent"] = bool(
+        max(out["rss_mb_arm_agent"], out["rss_mb_sensor_agent"]) <= RSS_BUDGET_MB
+    )
     return out

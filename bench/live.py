@@ -26,6 +26,17 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS_PER_S
 
 
+def rss_mb(pid: int) -> tuple[float, float]:
+    """A process's resident memory now and at its peak [MB] (VmRSS, VmHWM)."""
+    got: dict[str, float] = {}
+    with open(f"/proc/{pid}/status", encoding="ascii") as f:
+        for line in f:
+            key, _, rest = line.partition(":")
+            if key in ("VmRSS", "VmHWM"):
+                got[key] = int(rest.split()[0]) / 1024.0  # kB
+    return got.get("VmRSS", 0.0), got.get("VmHWM", 0.0)
+
+
 def sim_clock(f: Fleet) -> Clock | None:
     """The latest sim clock ``f`` observed (it must observe ``sim/clock``)."""
     clock = f.latest(f.keys.sim_clock)
