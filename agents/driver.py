@@ -102,21 +102,60 @@ class Driver(abc.ABC):
         return False
 
 
-class SimDriver(Driver):
+class StateFeedDriver(Driver):
+    """A driver whose readings arrive on network threads: the newest one, a wait for the next,
+    and listeners that see each (:meth:`_take`)."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._state: DriverState | None = None
+        self._listeners: list[Callable[[DriverState], None]] = []
+
+    def _take(self, st: DriverState) -> None:
+        """A new reading (a network thread's call)."""
+        with self._cond:
+            prev = self._state
+            # A restarted simulator or driver starts its clock again: accept a jump back.
+            self._state = st
+            if prev is None or st.stamp != prev.stamp:
+                self._cond.notify_all()
+        for listener in self._listeners:
+            listener(st)
+
+    def on_every_state(self, listener: Callable[[DriverState], None]) -> bool:
+        self._listeners.append(listener)
+        return True
+
+    def latest(self) -> DriverState | None:
+        with self._cond:
+            return self._state
+
+    def wait_state(self, newer_than: float, timeout_s: float) -> DriverState | None:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                st = self._state
+                if st is not None and (st.stamp > newer_than or st.stamp < newer_than - 1.0):
+                    return st
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+
+class SimDriver(StateFeedDriver):
     """The simulator's robot interface over an open Zenoh session."""
 
     def __init__(
         self, session: Any, keys: Keys, robot_id: str, rejects: RejectCounter, twist_dim: int = 3
     ) -> None:
+        super().__init__()
         self.robot_id = robot_id
         self.twist_dim = twist_dim
         self.keys = keys
         self.rejects = rejects
-        self._cond = threading.Condition()
-        self._state: DriverState | None = None
         self._scan: ScanReading | None = None
         self._seq = 0
-        self._listeners: list[Callable[[DriverState], None]] = []
         # Commands go ahead of bulk data on every link (the driver stops without them).
         self._pub = session.declare_publisher(
             keys.sim_cmd(robot_id), priority=zenoh.Priority.REAL_TIME, express=True
@@ -144,18 +183,7 @@ class SimDriver(Driver):
             gripper_effort=msg.gripper_effort,
             arm_effort=msg.arm_effort if msg.arm_effort.size else None,
         )
-        with self._cond:
-            prev = self._state
-            # A restarted simulator starts its clock again: accept a jump back in time.
-            self._state = st
-            if prev is None or st.stamp != prev.stamp:
-                self._cond.notify_all()
-        for listener in self._listeners:
-            listener(st)
-
-    def on_every_state(self, listener: Callable[[DriverState], None]) -> bool:
-        self._listeners.append(listener)
-        return True
+        self._take(st)
 
     def _on_scan(self, sample: Any) -> None:
         msg = self.rejects.decode(Scan, str(sample.key_expr), sample.payload.to_bytes())
@@ -163,22 +191,6 @@ class SimDriver(Driver):
             return
         with self._cond:
             self._scan = ScanReading(msg.stamp, msg.frame, msg.points)
-
-    def latest(self) -> DriverState | None:
-        with self._cond:
-            return self._state
-
-    def wait_state(self, newer_than: float, timeout_s: float) -> DriverState | None:
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                st = self._state
-                if st is not None and (st.stamp > newer_than or st.stamp < newer_than - 1.0):
-                    return st
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
 
     def latest_scan(self) -> ScanReading | None:
         with self._cond:

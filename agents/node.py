@@ -19,6 +19,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -63,6 +64,9 @@ from common.zenoh_config import ZenohSettings, downsampling
 
 log = logging.getLogger("comanip.agent")
 P = TypeVar("P", Plan, RobotState)
+# Builds the robot's driver on the agent's session: (session, keys, robot id, reject counter,
+# base twist dimension) -> Driver. SimDriver by default; agents/ros2_driver.py has another.
+DriverFactory = Callable[[Any, Keys, str, RejectCounter, int], Driver]
 
 AGENT_SWITCH_INTERVAL_S = 0.001
 CONTROL_WAIT_S = 0.02  # the control loop's wait for a driver state (it runs at least this often)
@@ -110,8 +114,10 @@ class Agent:
         settings: AgentSettings,
         zenoh_settings: ZenohSettings,
         stats_out: Path | None = None,
+        driver_factory: DriverFactory = SimDriver,
     ) -> None:
         self.s = settings
+        self.driver_factory = driver_factory
         self.stats_out = stats_out
         self.stats = AgentStats(settings.robot_id)
         self.keys: Keys = zenoh_settings.keys
@@ -189,8 +195,8 @@ class Agent:
         sys.setswitchinterval(AGENT_SWITCH_INTERVAL_S)
         rid = self.s.robot_id
         with zenoh.open(self.z.to_config()) as session:
-            driver: Driver = SimDriver(
-                session, self.keys, rid, self.rejects, twist_dim=self.robot.base.twist_dim
+            driver: Driver = self.driver_factory(
+                session, self.keys, rid, self.rejects, self.robot.base.twist_dim
             )
             joints = (
                 JointFilter(self.robot.nq - 3, JointFilterSettings())
@@ -561,7 +567,8 @@ def main(
     zenoh_settings: ZenohSettings,
     stop_event: threading.Event | None = None,
     stats_out: Path | None = None,
+    driver_factory: DriverFactory = SimDriver,
 ) -> int:
     """Run one agent until SIGINT/SIGTERM (or ``stop_event``); with ``stats_out``, write what its
     MPC cost there (JSON) when it stops."""
-    return Agent(settings, zenoh_settings, stats_out).run(stop_event)
+    return Agent(settings, zenoh_settings, stats_out, driver_factory).run(stop_event)
