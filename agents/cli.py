@@ -35,10 +35,19 @@ def _run(args: argparse.Namespace) -> int:
     if args.fleet_name is None:
         args.fleet_name = fleet.fleet
     zs = settings_from_args(args)
+    from agents.driver import SimDriver
+    from agents.node import DriverFactory
+
+    factory: DriverFactory = SimDriver
+    if args.driver == "ros2":
+        from agents.ros2_driver import ros2_driver_factory
+
+        factory = ros2_driver_factory(settings)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    return main(settings, zs, stop, Path(args.stats_out) if args.stats_out else None)
+    stats = Path(args.stats_out) if args.stats_out else None
+    return main(settings, zs, stop, stats, factory)
 
 
 def register(sub: Any) -> None:
@@ -50,6 +59,13 @@ def register(sub: Any) -> None:
         default=str(DEFAULT_FLEET_FILE),
         metavar="FILE",
         help="fleet YAML (robots, models, mounts, agent settings)",
+    )
+    p.add_argument(
+        "--driver",
+        choices=("sim", "ros2"),
+        default="sim",
+        help="'sim': the simulator's robot interface (default); 'ros2': the robot's ROS 2 "
+        "drivers over rmw_zenoh, on the fleet file's ros2 topics (docs/ros2.md)",
     )
     p.add_argument(
         "--base-speed-scale",

@@ -5,6 +5,18 @@ site_map: sites/thesis/map.yaml  # the site the robots localize on (comanip map 
 agent:            # settings for every agent (see agents/settings.py, units in the names)
   mpc_rate_hz: 50
   driver_timeout_s: 0.2
+  # `comanip agent --driver ros2`: the robot's ROS 2 drivers over rmw_zenoh (agents/ros2_settings.py;
+  # these are the defaults, topics relative to the namespace, "{robot}" the robot's id).
+  ros2:
+    domain_id: 0
+    namespace: "/{robot}"
+    joint_states: joint_states                      # sensor_msgs/msg/JointState (in)
+    odom: odom                                      # nav_msgs/msg/Odometry (in)
+    cmd_vel: cmd_vel                                # geometry_msgs/msg/Twist (base_interface: twist|twist_stamped)
+    arm_command: joint_velocity_controller/commands # arm_interface: velocity|position (Float64MultiArray)|trajectory (JointTrajectory)
+    arm_interface: velocity
+    gripper_command: gripper_controller/commands    # gripper_interface: position (Float64MultiArray [rad])|none
+    gripper_interface: position
 robots:
   d1:
     model: dingo_gen3lite

@@ -13,6 +13,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from agents.ros2_settings import Ros2DriverSettings
 from common.description import ROBOT_NAMES, Mount
 from common.errors import InvalidInputError
 from common.keys import check_name
@@ -80,6 +81,8 @@ class AgentSettings(BaseModel):
     max_queries_per_s: float = Field(default=200.0, gt=0.0)
     # Queries for the latest plan (observers: a view asks 5 times a second).
     max_plan_queries_per_s: float = Field(default=100.0, gt=0.0)
+    # The robot's ROS 2 topics, for `comanip agent --driver ros2` (agents/ros2_settings.py).
+    ros2: Ros2DriverSettings = Field(default_factory=Ros2DriverSettings)
 
     def __init__(self, **data: Any) -> None:
         super().__init__(**data)
@@ -121,6 +124,9 @@ class FleetConfig(BaseModel):
             )
         r = self.robots[robot_id]
         data: dict[str, Any] = {"site_map": self.site_map, **self.agent, **r.agent, **overrides}
+        if isinstance(self.agent.get("ros2"), dict) and isinstance(r.agent.get("ros2"), dict):
+            # A robot's ros2 settings add to the fleet's (its namespace, say), field by field.
+            data["ros2"] = {**self.agent["ros2"], **r.agent["ros2"]}
         data.update(
             robot_id=robot_id,
             robot_model=r.model,
