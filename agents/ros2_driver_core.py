@@ -54,6 +54,7 @@ from comanip.ros2_wire import (
     WireError,
     check_topic,
     dds_type_name,
+    split_time,
 )
 from common.description import GRIPPER_FINGER_RANGE_RAD, build_description
 from common.errors import ComanipError, InvalidInputError
@@ -491,13 +492,12 @@ class Ros2DriverCore:
         )
 
     def _time(self, t: float) -> Any:
-        t = max(0.0, float(t))
-        sec = math.floor(t)
-        return self._Time(sec=int(sec), nanosec=min(999_999_999, round((t - sec) * 1e9)))
+        sec, nanosec = split_time(t)
+        return self._Time(sec=sec, nanosec=nanosec)
 
     def _duration(self, t: float) -> Any:
-        sec = math.floor(t)
-        return self._Duration(sec=int(sec), nanosec=min(999_999_999, round((t - sec) * 1e9)))
+        sec, nanosec = split_time(t)
+        return self._Duration(sec=sec, nanosec=nanosec)
 
     def _header(self, t: float, frame: str) -> Any:
         return self._Header(stamp=self._time(t), frame_id=frame)

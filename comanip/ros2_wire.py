@@ -204,6 +204,13 @@ def topic_keyexpr(domain_id: int, topic: str, ros_type: str, type_hash: str) -> 
     return f"{int(domain_id)}/{check_topic(topic).strip('/')}/{dds_type_name(ros_type)}/{type_hash}"
 
 
+def split_time(t: float) -> tuple[int, int]:
+    """A time or duration [s] >= 0 as ROS 2 carries it: whole seconds and nanoseconds."""
+    t = max(0.0, float(t))
+    sec = int(t // 1.0)
+    return sec, min(999_999_999, round((t - sec) * 1e9))
+
+
 def gid_of(token: str) -> bytes:
     """An entity's GID: XXH3-128 (seed 0) of its liveliness token, its low 64 bits then its high
     64 bits, each little-endian (rmw_zenoh's ``Entity`` constructor)."""

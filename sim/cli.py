@@ -74,15 +74,29 @@ def main(
     duration_s: float | None = None,
     stop: threading.Event | None = None,
     sensors: str = "world",
+    ros2: list[str] | None = None,
+    fleet_file: str | None = None,
 ) -> int:
     """Run the simulator until SIGINT/SIGTERM (or ``stop``, or ``duration_s`` of sim time).
     ``sensors``: ``world`` (the world file's noise, datasheet figures by default) or ``ideal``
-    (exact sensors)."""
+    (exact sensors). ``ros2``: the robots (all for ``[]``) to publish as ROS 2 drivers too, on
+    the topics of ``fleet_file`` (the packaged fleet by default); None: none."""
     from sim.node import run_node
     from sim.world import SimWorld
     from sim.world_config import load_world
 
     config = load_world(world_path)
+    attach = None
+    if ros2 is not None:
+        from agents.cli import DEFAULT_FLEET_FILE
+        from sim.ros2_view import SimRos2View, view_topics
+
+        models = {rc.id: rc.model_name for rc in config.robots}
+        topics = view_topics(fleet_file or str(DEFAULT_FLEET_FILE), models, ros2)
+
+        def attach(node: Any) -> SimRos2View:
+            return SimRos2View(node, topics)
+
     world = SimWorld(config.with_ideal_sensors() if sensors == "ideal" else config)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -94,7 +108,9 @@ def main(
         world.robot_ids,
         "max" if rate is None else rate,
     )
-    stats = run_node(world, settings.to_config(), settings.keys, rate, stop, duration_s, viewer)
+    stats = run_node(
+        world, settings.to_config(), settings.keys, rate, stop, duration_s, viewer, attach
+    )
     log.warning(
         "sim: stopped at t = %.2f s after %.1f s wall (rtf %.2f; %.3f s of wall time behind the "
         "pace dropped, not caught up: %.3f s of sim time)",
@@ -158,6 +174,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         args.viewer,
         args.duration,
         sensors=args.sensors,
+        ros2=(args.ros2_robot or []) if args.ros2 or args.ros2_robot else None,
+        fleet_file=args.fleet_file,
     )
 
 
@@ -188,6 +206,27 @@ def register(sub: Any) -> None:
         default="world",
         help="'world': the world's sensor noise (datasheet figures unless it says otherwise); "
         "'ideal': exact sensors",
+    )
+    p.add_argument(
+        "--ros2",
+        action="store_true",
+        help="also publish every robot as ROS 2 drivers over rmw_zenoh (joint_states, odom out; "
+        "cmd_vel, arm and gripper commands in), for `comanip agent --driver ros2`",
+    )
+    p.add_argument(
+        "--ros2-robot",
+        action="append",
+        default=None,
+        metavar="ID",
+        help="publish only this robot as ROS 2 drivers (repeatable; implies --ros2)",
+    )
+    p.add_argument(
+        "--fleet",
+        dest="fleet_file",
+        default=None,
+        metavar="FILE",
+        help="the fleet file whose ros2 settings name the robots' topics (default: the packaged "
+        "fleet's)",
     )
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_run)

@@ -27,6 +27,7 @@ import struct
 import threading
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +39,7 @@ from common.keys import Keys
 from common.messages import (
     Clock,
     Command,
+    JointState,
     RejectCounter,
     SnapshotReply,
     SnapshotRequest,
@@ -154,6 +156,8 @@ class SimNode:
         self._every_clock = max(1, round(1.0 / (cfg.clock_rate_hz * dt)))
         self._every_truth = max(1, round(1.0 / (cfg.truth_rate_hz * dt)))
         self._scan_seen = {r: world.scan_seq(r) for r in ids}
+        # Called on the loop's thread with each joint state published (sim/ros2_view.py).
+        self.joint_state_listeners: list[Callable[[JointState], None]] = []
 
     # --- network callbacks (zenoh threads) ----------------------------------------------
     def _on_cmd(self, sample: Any) -> None:
@@ -169,8 +173,12 @@ class SimNode:
             )
             return
         cmd = self.rejects.decode(Command, key, sample.payload.to_bytes())
-        if cmd is None:
-            return
+        if cmd is not None:
+            self.submit(key, robot_id, cmd)
+
+    def submit(self, key: str, robot_id: str, cmd: Command) -> None:
+        """A command for ``robot_id`` that arrived on ``key``, applied at the next tick if it
+        fits the robot (else counted, logged and dropped)."""
         try:
             self.world.check_command(robot_id, cmd)
         except ComanipError as exc:
@@ -240,8 +248,11 @@ class SimNode:
         w = self.world
         if steps % self._every_js < w.control_every:
             for rid, pub in self._pub_js.items():
-                pub.put(encode(w.joint_state(rid)))
+                js = w.joint_state(rid)
+                pub.put(encode(js))
                 self.stats.joint_states += 1
+                for listener in self.joint_state_listeners:
+                    listener(js)
         for rid, pub in self._pub_scan.items():
             seq = w.scan_seq(rid)
             if seq != self._scan_seen[rid]:
@@ -286,12 +297,15 @@ def run_node(
     stop: threading.Event,
     duration_s: float | None = None,
     viewer: bool = False,
+    attach: Callable[[SimNode], Any] | None = None,
 ) -> NodeStats:
-    """Open a session with ``conf`` and run the node until ``stop`` (the CLI's and tests' entry)."""
+    """Open a session with ``conf`` and run the node until ``stop`` (the CLI's and tests' entry).
+    ``attach(node)``: something more to run on the node (the ROS 2 view), closed at the end."""
     import zenoh
 
     with zenoh.open(conf) as session:
         node = SimNode(world, session, keys, rate)
+        attached = attach(node) if attach is not None else None
         try:
             if viewer:
                 view = _open_viewer(world)
@@ -299,6 +313,8 @@ def run_node(
                     return node.run(stop, duration_s, view)
             return node.run(stop, duration_s)
         finally:
+            if attached is not None:
+                attached.close()
             node.close()
 
 

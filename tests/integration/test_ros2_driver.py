@@ -18,6 +18,7 @@ from comanip.ros2_wire import Attachment, TypeStore, gid_of
 from common.messages import Goal, GoalReply, RobotState
 from lab.loopback import Fleet
 from lab.ros2_peer import Ros2Peer, write_definitions
+from lab.ros2_robot import GRIPPER_JOINT as GRIPPER
 from lab.ros2_robot import STAND_IN_TYPES, Ros2RobotStandIn
 from tests.until import poll_until, wait_until
 
@@ -105,6 +106,18 @@ def test_agent_drives_a_ros2_robot_to_a_goal_and_faults_when_it_goes_quiet(tmp_p
             cmd_token = next(t for t in tokens if "/MP/" in t and "/%d1%cmd_vel/" in t)
             assert atts[-1].gid == gid_of(cmd_token)
 
+            # Malformed joint states are counted, logged and dropped; the agent goes on.
+            js_key = (
+                f"0/d1/joint_states/sensor_msgs::msg::dds_::JointState_/"
+                f"{types.type_hash('sensor_msgs/msg/JointState')}"
+            )
+            f.put(js_key, b"\x00\x01\x00\x00garbage")
+            wait_until(
+                lambda: f"dropped message on {js_key} (bad_cdr, #1)" in agent.output(),
+                10,
+                "the garbage's reject",
+            )
+
             # The stand-in goes quiet: the watchdog faults the robot and stops it.
             robot.publishing.clear()
             _, faulted = f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode == "fault", 10)
@@ -148,4 +161,79 @@ def test_agent_refuses_to_start_naming_the_missing_topics(tmp_path):
             assert "/d2/odom (" not in out, out
         finally:
             del odom_only
+            peer.close()
+
+
+@pytest.mark.timeout(120)
+def test_agent_drives_a_simulated_robot_through_the_sims_ros2_view(tmp_path):
+    """`comanip sim --ros2` (MuJoCo physics) and `comanip agent --driver ros2` on the packaged
+    fleet's topics: a short base goal, checked on the simulator's ground truth."""
+    from common.messages import Truth
+    from sim.world_config import Pose2D, RobotConfig, WorldConfig
+
+    wf = tmp_path / "world.yaml"
+    wf.write_text(
+        WorldConfig(
+            name="ros2_view",
+            robots=[RobotConfig(id="d1", variant="arm", start=Pose2D(x=0.5, y=-0.5, yaw=0.0))],
+        ).to_yaml()
+    )
+    types = TypeStore()
+    jazzy = get_typestore(Stores.ROS2_JAZZY)
+    msgs = write_definitions(types, STAND_IN_TYPES, tmp_path / "msgs")
+    with Fleet(tmp_path, observe=("robot/d1/state", "sim/truth")) as f:
+        raw: list[bytes] = []
+        js_key = (
+            f"0/d1/joint_states/sensor_msgs::msg::dds_::JointState_/"
+            f"{types.type_hash('sensor_msgs/msg/JointState')}"
+        )
+        raw_sub = f.session.declare_subscriber(js_key, lambda s: raw.append(s.payload.to_bytes()))
+        sim = f.start("sim", "sim", "--world", str(wf), "--rate", "1.0", "--ros2")
+        f.wait_alive({f.keys.sim_alive}, timeout_s=60)
+        port = int(f.endpoint.rsplit(":", 1)[1])
+        peer = Ros2Peer(port, msgs)
+        try:
+            # The simulated robot's drivers as a ROS 2 peer sees them.
+            peer.subscribe("/d1/odom", "nav_msgs/msg/Odometry")
+            odom = peer.wait("/d1/odom", 5, 20)[-1][1]
+            assert (odom.header.frame_id, odom.child_frame_id) == ("odom", "base_link")
+            assert odom.pose.pose.position.x == pytest.approx(0.5, abs=0.05)
+            topics = peer.topics()
+            assert topics.get("/d1/joint_states") == ["sensor_msgs/msg/JointState"]
+            assert poll_until(lambda: len(raw) >= 1, 10)
+            js = jazzy.deserialize_cdr(raw[-1], "sensor_msgs/msg/JointState")
+            assert list(js.name) == [*[f"joint_{i}" for i in range(1, 7)], GRIPPER]
+            assert len(js.position) == len(js.velocity) == len(js.effort) == 7
+
+            agent = f.start_agent("d1", "--driver", "ros2", "--map", "none")
+            f.wait_alive({f.keys.robot_alive("d1")}, timeout_s=60)
+            _, st = f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode != "fault", 30)
+            assert st.q[0] == pytest.approx(0.5, abs=0.05)
+            goal = np.array([0.9, -0.3, 0.3])
+            reply = f.query(
+                f.keys.robot_goal("d1"),
+                Goal(goal_id="sim1", kind="base", base_pose=goal, stamp=st.stamp),
+                GoalReply,
+            )
+            assert isinstance(reply, GoalReply) and reply.accepted, reply
+            _, done = f.wait_for(
+                f.keys.robot_state("d1"), lambda m: m.goal_id == "sim1" and m.goal_reached, 60
+            )
+            _, truth = f.wait_for(f.keys.sim_truth, lambda m: m.stamp >= done.stamp, 10)
+            assert isinstance(truth, Truth)
+            x, y, yaw = truth.robots["d1"]
+            assert np.hypot(x - goal[0], y - goal[1]) < 0.05, truth.robots
+            assert abs(math.remainder(yaw - goal[2], math.tau)) < 0.05, truth.robots
+
+            # Garbage on a command topic: counted, logged and dropped by the simulator.
+            cmd_key = f"0/d1/cmd_vel/geometry_msgs::msg::dds_::Twist_/{types.type_hash(TWIST)}"
+            f.put(cmd_key, b"\x00\x01\x00\x00garbage")
+            wait_until(
+                lambda: f"dropped message on {cmd_key} (bad_cdr, #1)" in sim.output(),
+                10,
+                "the simulator's reject",
+            )
+            assert agent.alive() and sim.alive()
+        finally:
+            raw_sub.undeclare()
             peer.close()

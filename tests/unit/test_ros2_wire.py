@@ -25,6 +25,7 @@ from comanip.ros2_wire import (
     dds_type_name,
     gid_of,
     mangle,
+    split_time,
     topic_keyexpr,
 )
 
@@ -234,3 +235,10 @@ def test_an_independent_implementation_hashes_the_definitions_alike(types, tmp_p
             assert get_type_hash(t, msg_definition=text, dependencies=deps) == types.type_hash(t)
     finally:
         message_registry._registry = saved
+
+
+def test_split_time_gives_whole_seconds_and_nanoseconds():
+    assert split_time(12.5) == (12, 500_000_000)
+    assert split_time(0.1) == (0, 100_000_000)
+    assert split_time(-3.0) == (0, 0)
+    assert split_time(1.9999999999) == (1, 999_999_999)
