@@ -98,6 +98,7 @@ class Ros2Driver(StateFeedDriver):
         self.core = Ros2DriverCore(topics, self.types)
         self.twist_dim = topics.twist_dim
         self._send_lock = threading.Lock()
+        self._scan: ScanReading | None = None
         zid = str(session.info.zid())
         s = topics.settings
         self._wait_for_graph(session, zid, s.startup_timeout_s)
@@ -149,6 +150,11 @@ class Ros2Driver(StateFeedDriver):
     def _on_sample(self, role: Role, sample: Any) -> None:
         key = str(sample.key_expr)
         try:
+            if role is Role.SCAN:
+                scan = self.core.on_scan(sample.payload.to_bytes())
+                with self._cond:
+                    self._scan = scan
+                return
             st = self._decode(role, sample.payload.to_bytes())
         except InputRejectedError as exc:
             self.rejects.reject(key, exc.reason.value, exc.detail)
@@ -161,7 +167,8 @@ class Ros2Driver(StateFeedDriver):
             return self.core.on_sample(role, raw, time.monotonic())
 
     def latest_scan(self) -> ScanReading | None:
-        return None  # no lidar topic yet (docs/ros2.md)
+        with self._cond:
+            return self._scan
 
     def send(self, command: DriverCommand, stamp: float) -> None:
         with self._send_lock:

@@ -37,15 +37,24 @@ from typing import Any
 
 import numpy as np
 
-from agents.driver import DriverCommand, DriverState
+from agents.driver import DriverCommand, DriverState, ScanReading
 from agents.ros2_settings import (
     ROBOT_PLACEHOLDER,
     ArmInterface,
     BaseInterface,
     GripperInterface,
     Ros2DriverSettings,
+    ScanInterface,
 )
-from comanip.ros2_bridge_core import JOINT_STATE, ODOMETRY, Outgoing, TopicSpec, yaw_of
+from comanip.ros2_bridge_core import (
+    JOINT_STATE,
+    ODOMETRY,
+    POINT_CLOUD2,
+    POINT_FIELD_FLOAT32,
+    Outgoing,
+    TopicSpec,
+    yaw_of,
+)
 from comanip.ros2_wire import (
     EntityKind,
     GraphEntity,
@@ -64,6 +73,8 @@ TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+LASER_SCAN = "sensor_msgs/msg/LaserScan"
+SCAN_TYPES = {ScanInterface.POINT_CLOUD2: POINT_CLOUD2, ScanInterface.LASER_SCAN: LASER_SCAN}
 # A robot driver's topics: keep last 10 (ros2_control's and Clearpath's publishers' depth).
 DRIVER_QOS = QosProfile(depth=10)
 
@@ -76,9 +87,10 @@ class Role(Enum):
     CMD_VEL = "cmd_vel"
     ARM = "arm"
     GRIPPER = "gripper"
+    SCAN = "scan"
 
 
-INPUTS = (Role.JOINT_STATES, Role.ODOM)
+INPUTS = (Role.JOINT_STATES, Role.ODOM, Role.SCAN)
 
 
 class InputReject(StrEnum):
@@ -88,6 +100,7 @@ class InputReject(StrEnum):
     MISSING_JOINT = "missing_joint"
     BAD_SIZE = "bad_size"
     NOT_FINITE = "not_finite"
+    UNSUPPORTED = "unsupported"  # e.g. a big-endian point cloud, one without float32 x, y, z
 
 
 class InputRejectedError(ComanipError):
@@ -200,6 +213,14 @@ def robot_topics(robot_id: str, robot_model: str, settings: Ros2DriverSettings) 
                     FLOAT64_MULTI_ARRAY,
                 )
             )
+    if settings.scan_interface is not ScanInterface.NONE:
+        topics.append(
+            DriverTopic(
+                Role.SCAN,
+                resolve_name(ns, settings.scan, "scan"),
+                SCAN_TYPES[settings.scan_interface],
+            )
+        )
     names = [t.topic for t in topics]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -275,6 +296,45 @@ def _finite(values: np.ndarray, what: str) -> np.ndarray:
     return values
 
 
+def cloud_points(msg: Any) -> np.ndarray:
+    """The finite (N, 3) float32 points of a PointCloud2 with float32 x, y, z fields."""
+    fields = {f.name: f for f in msg.fields}
+    bad = [
+        a
+        for a in "xyz"
+        if a not in fields or fields[a].datatype != POINT_FIELD_FLOAT32 or fields[a].count != 1
+    ]
+    if bad or msg.is_bigendian:
+        raise InputRejectedError(
+            InputReject.UNSUPPORTED,
+            f"point cloud with fields {sorted(fields)} (big-endian: {msg.is_bigendian}): give "
+            "little-endian float32 x, y, z",
+        )
+    n, step = int(msg.width) * int(msg.height), int(msg.point_step)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    offsets = [int(fields[a].offset) for a in "xyz"]
+    if step < 12 or max(offsets) + 4 > step or data.size < n * step:
+        raise InputRejectedError(
+            InputReject.BAD_SIZE,
+            f"{data.size} bytes for {n} points of {step} bytes (x, y, z at {offsets})",
+        )
+    rows = data[: n * step].reshape(n, step)
+    pts = np.stack(
+        [np.ascontiguousarray(rows[:, o : o + 4]).view("<f4").ravel() for o in offsets], axis=1
+    )
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+def laser_points(msg: Any) -> np.ndarray:
+    """The (N, 3) float32 points of a LaserScan's ranges within its range limits, in its
+    plane (z = 0)."""
+    r = np.asarray(msg.ranges, dtype=np.float64)
+    a = msg.angle_min + msg.angle_increment * np.arange(r.size)
+    ok = np.isfinite(r) & (r >= msg.range_min) & (r <= msg.range_max)
+    r, a = r[ok], a[ok]
+    return np.stack([r * np.cos(a), r * np.sin(a), np.zeros(r.size)], axis=1).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class _Odometry:
     stamp: float
@@ -327,7 +387,20 @@ class Ros2DriverCore:
             raise InputRejectedError(InputReject.BAD_CDR, exc.detail) from None
         if role is Role.ODOM:
             return self.on_odometry(msg, received_wall_s)
-        return self.on_joint_state(msg, received_wall_s)
+        if role is Role.JOINT_STATES:
+            return self.on_joint_state(msg, received_wall_s)
+        raise ValueError(f"{role} is not a state topic: give its samples to on_scan")
+
+    def on_scan(self, raw: bytes) -> ScanReading:
+        """A lidar sweep's CDR: its finite points in the sensor's frame."""
+        t = self.topics.topic(Role.SCAN)
+        assert t is not None
+        try:
+            msg = self.types.deserialize(raw, t.ros_type)
+        except WireError as exc:
+            raise InputRejectedError(InputReject.BAD_CDR, exc.detail) from None
+        pts = cloud_points(msg) if t.ros_type == POINT_CLOUD2 else laser_points(msg)
+        return ScanReading(stamp_of(msg.header.stamp), msg.header.frame_id, pts)
 
     def on_odometry(self, msg: Any, received_wall_s: float) -> DriverState | None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation

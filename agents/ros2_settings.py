@@ -36,6 +36,14 @@ class GripperInterface(StrEnum):
     NONE = "none"  # no gripper command topic
 
 
+class ScanInterface(StrEnum):
+    """What the lidar publishes (the agent localizes and perceives with it)."""
+
+    POINT_CLOUD2 = "point_cloud2"  # sensor_msgs/msg/PointCloud2 with float32 x, y, z
+    LASER_SCAN = "laser_scan"  # sensor_msgs/msg/LaserScan (a planar lidar)
+    NONE = "none"  # no lidar topic: no localization on a site map, no perception
+
+
 class Ros2DriverSettings(BaseModel):
     """The ROS 2 side of one robot (``agent: ros2:`` in the fleet file, fleet-wide or per
     robot). Topic names relative to ``namespace`` unless they start with ``/``."""
@@ -53,6 +61,8 @@ class Ros2DriverSettings(BaseModel):
     arm_interface: ArmInterface = ArmInterface.VELOCITY
     gripper_command: str = "gripper_controller/commands"
     gripper_interface: GripperInterface = GripperInterface.POSITION
+    scan: str = "scan"
+    scan_interface: ScanInterface = ScanInterface.POINT_CLOUD2
     # The arm's joint names in the JointState (None: the model's, joint_1..joint_6), and the
     # gripper's driven finger (None: the model's, right_finger_bottom_joint).
     arm_joints: tuple[str, ...] | None = None

@@ -62,6 +62,7 @@ POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 LOG = "rcl_interfaces/msg/Log"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POINT_FIELD_FLOAT32 = 7  # sensor_msgs/msg/PointField datatype
 
 STATE_QOS = QosProfile(depth=10)
 TF_QOS = QosProfile(depth=100)  # tf2's broadcaster default
@@ -184,6 +185,27 @@ def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
+def xyz_cloud(types: TypeStore, header: Any, points: np.ndarray) -> Any:
+    """A PointCloud2 of (N, 3) points: float32 x, y, z, 12 bytes a point, one row."""
+    pts = np.ascontiguousarray(points, dtype="<f4")
+    n = int(pts.shape[0])
+    field = types.message("sensor_msgs/msg/PointField")
+    return types.message(POINT_CLOUD2)(
+        header=header,
+        height=1,
+        width=n,
+        fields=[
+            field(name=axis, offset=4 * i, datatype=POINT_FIELD_FLOAT32, count=1)
+            for i, axis in enumerate("xyz")
+        ],
+        is_bigendian=False,
+        point_step=12,
+        row_step=12 * n,
+        data=np.frombuffer(pts.tobytes(), dtype=np.uint8),
+        is_dense=True,
+    )
+
+
 # Where comanip's (3, 3) covariance of x, y, yaw goes in ROS's row-major (6, 6) one of x, y, z,
 # roll, pitch, yaw.
 _COV_INDEX = np.array([6 * i + j for i in (0, 1, 5) for j in (0, 1, 5)])
@@ -256,7 +278,6 @@ class BridgeCore:
         self._TwistCov = m("geometry_msgs/msg/TwistWithCovariance")
         self._Transform = m("geometry_msgs/msg/Transform")
         self._TransformStamped = m("geometry_msgs/msg/TransformStamped")
-        self._PointField = m("sensor_msgs/msg/PointField")
         self._Marker = m("visualization_msgs/msg/Marker")
         self._Color = m("std_msgs/msg/ColorRGBA")
         self._UV = m("visualization_msgs/msg/UVCoordinate")
@@ -476,23 +497,7 @@ class BridgeCore:
         rid = scan.robot_id
         if not self.scan or rid not in self._joints:
             return Actions()
-        pts = np.ascontiguousarray(scan.points, dtype="<f4")
-        n = int(pts.shape[0])
-        fields = [
-            self._PointField(name=axis, offset=4 * i, datatype=7, count=1)  # 7: FLOAT32
-            for i, axis in enumerate("xyz")
-        ]
-        cloud = self._cls[POINT_CLOUD2](
-            header=self._header(scan.stamp, lidar_frame(rid)),
-            height=1,
-            width=n,
-            fields=fields,
-            is_bigendian=False,
-            point_step=12,
-            row_step=12 * n,
-            data=np.frombuffer(pts.tobytes(), dtype=np.uint8),
-            is_dense=True,
-        )
+        cloud = xyz_cloud(self.types, self._header(scan.stamp, lidar_frame(rid)), scan.points)
         return Actions(publish=[Outgoing(f"/{rid}/scan", POINT_CLOUD2, cloud)])
 
     def on_detection(self, d: ObjectDetection) -> Actions:

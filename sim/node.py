@@ -41,6 +41,7 @@ from common.messages import (
     Command,
     JointState,
     RejectCounter,
+    Scan,
     SnapshotReply,
     SnapshotRequest,
     encode,
@@ -156,8 +157,8 @@ class SimNode:
         self._every_clock = max(1, round(1.0 / (cfg.clock_rate_hz * dt)))
         self._every_truth = max(1, round(1.0 / (cfg.truth_rate_hz * dt)))
         self._scan_seen = {r: world.scan_seq(r) for r in ids}
-        # Called on the loop's thread with each joint state published (sim/ros2_view.py).
-        self.joint_state_listeners: list[Callable[[JointState], None]] = []
+        # Called on the loop's thread with each joint state and sweep published (sim/ros2_view.py).
+        self.sensor_listeners: list[Callable[[JointState | Scan], None]] = []
 
     # --- network callbacks (zenoh threads) ----------------------------------------------
     def _on_cmd(self, sample: Any) -> None:
@@ -251,14 +252,17 @@ class SimNode:
                 js = w.joint_state(rid)
                 pub.put(encode(js))
                 self.stats.joint_states += 1
-                for listener in self.joint_state_listeners:
+                for listener in self.sensor_listeners:
                     listener(js)
         for rid, pub in self._pub_scan.items():
             seq = w.scan_seq(rid)
             if seq != self._scan_seen[rid]:
                 self._scan_seen[rid] = seq
-                pub.put(encode(w.scan(rid)))
+                scan = w.scan(rid)
+                pub.put(encode(scan))
                 self.stats.scans += 1
+                for listener in self.sensor_listeners:
+                    listener(scan)
         if steps % self._every_clock < w.control_every:
             clock = Clock(
                 stamp=w.time, rate=self._achieved_rate, dropped_s=self.stats.sim_dropped_s

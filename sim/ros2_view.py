@@ -3,7 +3,7 @@ the fleet file names for ``--driver ros2``, beside the simulator's own robot int
 
 Each robot is a ROS node ``<namespace>/sim_driver`` on the simulator's Zenoh session: it
 publishes joint states and odometry with each joint state the simulator reports (100 Hz of sim
-time, stamped with sim time) and subscribes to the base, arm and gripper commands, which become
+time, stamped with sim time), its lidar sweeps as point clouds, and subscribes to the base, arm and gripper commands, which become
 the simulator's commands for that robot (:class:`sim.ros2_view_core.SimRobotRos2Core`). A command
 that does not decode or does not fit the robot is counted, logged and dropped (the simulator's
 reject counter).
@@ -24,7 +24,7 @@ from agents.settings import load_fleet
 from comanip.ros2_bridge import RosGraph
 from comanip.ros2_wire import EntityKind, Node, TypeStore
 from common.errors import InvalidInputError
-from common.messages import JointState
+from common.messages import JointState, Scan
 from sim.node import SimNode
 from sim.ros2_view_core import SimRobotRos2Core
 
@@ -91,20 +91,21 @@ class SimRos2View:
                             ),
                         )
                     )
-        node.joint_state_listeners.append(self._on_joint_state)
+        node.sensor_listeners.append(self._on_sensor)
         log.warning(
             "sim: ROS 2 view of %s (%s)",
             sorted(self.cores),
             ", ".join(x.topic for t in topics for x in t.topics),
         )
 
-    def _on_joint_state(self, js: JointState) -> None:
-        """The loop's thread: the robot's joint states and odometry out."""
-        core = self.cores.get(js.robot_id)
+    def _on_sensor(self, msg: JointState | Scan) -> None:
+        """The loop's thread: the robot's joint states and odometry, or its sweep, out."""
+        core = self.cores.get(msg.robot_id)
         if core is None:
             return
-        graph = self.graphs[js.robot_id]
-        for out in core.on_joint_state(js):
+        graph = self.graphs[msg.robot_id]
+        outs = core.on_joint_state(msg) if isinstance(msg, JointState) else core.on_scan(msg)
+        for out in outs:
             graph.publish(out)
             self.published += 1
 
@@ -122,8 +123,8 @@ class SimRos2View:
         self.node.submit(key, robot_id, cmd)
 
     def close(self) -> None:
-        if self._on_joint_state in self.node.joint_state_listeners:
-            self.node.joint_state_listeners.remove(self._on_joint_state)
+        if self._on_sensor in self.node.sensor_listeners:
+            self.node.sensor_listeners.remove(self._on_sensor)
         for s in self._subs:
             s.undeclare()
         for g in self.graphs.values():

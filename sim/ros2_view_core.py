@@ -3,7 +3,9 @@
 ``sensor_msgs/msg/JointState`` and ``nav_msgs/msg/Odometry``; what comes in on its base, arm and
 gripper command topics becomes the simulator's :class:`~common.messages.Command`.
 
-A pure core: the simulator's JointState and CDR bytes in, ROS messages and Commands out, no
+Its lidar sweeps go out as ``sensor_msgs/msg/PointCloud2``.
+
+A pure core: the simulator's JointState, Scan and CDR bytes in, ROS messages and Commands out, no
 transport (``sim/ros2_view.py`` is the node). Each command topic is a part of the Command: the
 latest of each that is younger than :data:`PART_TIMEOUT_S` (wall time) goes in, an older one is
 dropped (the base stops, the arm holds), as a ros2_control forward controller or the Dingo's
@@ -27,9 +29,17 @@ from agents.ros2_driver_core import (
     Ros2RobotTopics,
 )
 from agents.ros2_settings import ArmInterface
-from comanip.ros2_bridge_core import JOINT_STATE, ODOMETRY, Outgoing, TopicSpec
+from comanip.ros2_bridge_core import (
+    JOINT_STATE,
+    ODOMETRY,
+    POINT_CLOUD2,
+    Outgoing,
+    TopicSpec,
+    xyz_cloud,
+)
 from comanip.ros2_wire import EntityKind, TypeStore, WireError, split_time
-from common.messages import Command, GripperCommand, JointState
+from common.errors import InvalidInputError
+from common.messages import Command, GripperCommand, JointState, Scan
 
 # A command part older than this no longer drives the robot [s of wall time] (the Dingo's
 # cmd_vel timeout).
@@ -88,6 +98,15 @@ class SimRobotRos2Core:
             t = topics.topic(role)
             if t is not None:
                 self._out.append(Outgoing(t.topic, t.ros_type, msg))
+        self._header = header
+        scan = topics.topic(Role.SCAN)
+        if scan is not None and scan.ros_type != POINT_CLOUD2:
+            raise InvalidInputError(
+                f"ros2 scan_interface {topics.settings.scan_interface.value!r} of "
+                f"{self.robot_id}: the simulator's lidar gives point clouds; give "
+                "'point_cloud2' or 'none'"
+            )
+        self._scan_topic = scan
 
     def endpoints(self) -> list[TopicSpec]:
         """The robot's side: a publisher of each of the agent's inputs, a subscription of each
@@ -126,6 +145,15 @@ class SimRobotRos2Core:
             if self.topics.gripper_joint:
                 j.position[n], j.effort[n] = js.gripper_position_rad, js.gripper_effort
         return self._out
+
+    def on_scan(self, scan: Scan) -> list[Outgoing]:
+        """A lidar sweep as a PointCloud2 in its sensor's frame (none without a scan topic)."""
+        t = self._scan_topic
+        if t is None:
+            return []
+        sec, nanosec = split_time(scan.stamp)
+        header = self._header(stamp=self._Time(sec=sec, nanosec=nanosec), frame_id=scan.frame)
+        return [Outgoing(t.topic, t.ros_type, xyz_cloud(self.types, header, scan.points))]
 
     # --- commands in ----------------------------------------------------------------------
     def on_command(self, role: Role, raw: bytes, now_wall_s: float) -> Command:

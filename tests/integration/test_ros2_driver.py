@@ -29,7 +29,7 @@ fleet: test
 agent:
   mpc_rate_hz: 50
   driver_timeout_s: 0.2
-  ros2: {startup_timeout_s: 3}
+  ros2: {startup_timeout_s: 3, scan_interface: none}  # the stand-in has no lidar
 robots:
   d1: {model: dingo_gen3lite, mount: {xyz: [0.16, 0.0, 0.20], rpy: [0.0, 0.0, 0.0]}}
   d2: {model: dingo_gen3lite, mount: {xyz: [0.16, 0.0, 0.20], rpy: [0.0, 0.0, 0.0]}}
@@ -166,10 +166,12 @@ def test_agent_refuses_to_start_naming_the_missing_topics(tmp_path):
 
 @pytest.mark.timeout(120)
 def test_agent_drives_a_simulated_robot_through_the_sims_ros2_view(tmp_path):
-    """`comanip sim --ros2` (MuJoCo physics) and `comanip agent --driver ros2` on the packaged
-    fleet's topics: a short base goal, checked on the simulator's ground truth."""
+    """`comanip sim --ros2` (MuJoCo physics, its lidar) and `comanip agent --driver ros2` on the
+    packaged fleet's topics, localizing on the site map: a short base goal, checked on the
+    simulator's ground truth."""
     from common.messages import Truth
-    from sim.world_config import Pose2D, RobotConfig, WorldConfig
+    from sim.site_map import agent_map_args
+    from sim.world_config import Pose2D, RobotConfig, WorldConfig, load_world
 
     wf = tmp_path / "world.yaml"
     wf.write_text(
@@ -205,9 +207,16 @@ def test_agent_drives_a_simulated_robot_through_the_sims_ros2_view(tmp_path):
             assert list(js.name) == [*[f"joint_{i}" for i in range(1, 7)], GRIPPER]
             assert len(js.position) == len(js.velocity) == len(js.effort) == 7
 
-            agent = f.start_agent("d1", "--driver", "ros2", "--map", "none")
+            # The agent localizes on the world's site map with the sweeps of /d1/scan.
+            maps = agent_map_args(load_world(wf), tmp_path / "site")
+            assert maps[0] == "--map" and maps[1] != "none"
+            agent = f.start_agent("d1", "--driver", "ros2", *maps)
             f.wait_alive({f.keys.robot_alive("d1")}, timeout_s=60)
-            _, st = f.wait_for(f.keys.robot_state("d1"), lambda m: m.mode != "fault", 30)
+            _, st = f.wait_for(
+                f.keys.robot_state("d1"),
+                lambda m: m.mode != "fault" and m.pose_covariance.size == 9,
+                30,
+            )
             assert st.q[0] == pytest.approx(0.5, abs=0.05)
             goal = np.array([0.9, -0.3, 0.3])
             reply = f.query(

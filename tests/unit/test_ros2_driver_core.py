@@ -15,8 +15,10 @@ from agents.driver import DriverCommand
 from agents.ros2_driver_core import (
     FLOAT64_MULTI_ARRAY,
     JOINT_TRAJECTORY,
+    LASER_SCAN,
     TWIST,
     TWIST_STAMPED,
+    DriverTopic,
     GraphProblem,
     InputReject,
     InputRejectedError,
@@ -25,9 +27,15 @@ from agents.ros2_driver_core import (
     check_graph,
     robot_topics,
 )
-from agents.ros2_settings import ArmInterface, BaseInterface, GripperInterface, Ros2DriverSettings
+from agents.ros2_settings import (
+    ArmInterface,
+    BaseInterface,
+    GripperInterface,
+    Ros2DriverSettings,
+    ScanInterface,
+)
 from agents.settings import load_fleet
-from comanip.ros2_bridge_core import JOINT_STATE, ODOMETRY
+from comanip.ros2_bridge_core import JOINT_STATE, ODOMETRY, POINT_CLOUD2, xyz_cloud
 from comanip.ros2_wire import Endpoint, EntityKind, GraphEntity, Node, QosProfile, TypeStore
 from common.errors import InvalidInputError
 from common.messages import GripperCommand
@@ -99,6 +107,7 @@ def test_defaults_are_the_dingo_and_ros2_kortex_topics_under_the_robot_namespace
         Role.CMD_VEL: ("/d1/cmd_vel", TWIST),
         Role.ARM: ("/d1/joint_velocity_controller/commands", FLOAT64_MULTI_ARRAY),
         Role.GRIPPER: ("/d1/gripper_controller/commands", FLOAT64_MULTI_ARRAY),
+        Role.SCAN: ("/d1/scan", POINT_CLOUD2),
     }
     assert t.arm_joints == tuple(ARM) and t.gripper_joint == GRIP
     specs = {x.topic: x.spec.kind for x in t.topics}
@@ -123,7 +132,10 @@ def test_namespaces_and_absolute_names_resolve_as_ros_does():
     assert t.topic(Role.ARM).ros_type == JOINT_TRAJECTORY
     assert t.topic(Role.GRIPPER) is None
     sensors = robot_topics("d3", "dingo_sensors", Ros2DriverSettings())
-    assert [x.role for x in sensors.topics] == [Role.ODOM, Role.CMD_VEL]
+    assert [x.role for x in sensors.topics] == [Role.ODOM, Role.CMD_VEL, Role.SCAN]
+    planar = topics(scan_interface=ScanInterface.LASER_SCAN, scan="front_laser/scan")
+    assert planar.topic(Role.SCAN) == DriverTopic(Role.SCAN, "/d1/front_laser/scan", LASER_SCAN)
+    assert topics(scan_interface=ScanInterface.NONE).topic(Role.SCAN) is None
 
 
 @pytest.mark.parametrize(
@@ -310,10 +322,11 @@ def test_the_graph_check_names_what_is_missing_or_of_another_type(types):
         (sub, "/d1/cmd_vel", TWIST, None),
         (sub, "/d1/joint_velocity_controller/commands", FLOAT64_MULTI_ARRAY, None),
         (sub, "/d1/gripper_controller/commands", FLOAT64_MULTI_ARRAY, None),
+        (pub, "/d1/scan", POINT_CLOUD2, None),
     ]
     assert check_graph(t, robot_graph(types, "aa11", full), types, own_zid="bb22") == []
     # The agent's own endpoints do not count.
-    assert len(check_graph(t, robot_graph(types, "bb22", full), types, own_zid="bb22")) == 5
+    assert len(check_graph(t, robot_graph(types, "bb22", full), types, own_zid="bb22")) == 6
     partial = [
         (sub, "/d1/joint_states", JOINT_STATE, None),  # a subscriber, not a publisher
         (pub, "/d1/odom", ODOMETRY, "RIHS01_" + "0" * 64),  # another distribution's type
@@ -340,3 +353,43 @@ def test_a_robots_ros2_settings_add_to_the_fleets(tmp_path):
     d1, d2 = fleet.settings_for("d1").ros2, fleet.settings_for("d2").ros2
     assert (d1.namespace, d1.arm_interface) == ("", ArmInterface.POSITION)
     assert robot_topics("d2", "dingo_gen3lite", d2).topic(Role.ODOM).topic == "/fleet/d2/odom"
+
+
+# --- the lidar ------------------------------------------------------------------------------
+def test_point_clouds_and_laser_scans_become_finite_points_in_their_frame(types):
+    core = Ros2DriverCore(topics(), types)
+    pts = np.array([[1.0, 2.0, 0.5], [np.nan, 0.0, 0.0], [-1.0, 0.5, 0.1]], dtype=np.float32)
+    header = JAZZY.types["std_msgs/msg/Header"](stamp=time_msg(7.5), frame_id="d1/lidar_link")
+    cloud = xyz_cloud(types, header, pts)
+    scan = core.on_scan(types.serialize(cloud, POINT_CLOUD2))
+    assert (scan.stamp, scan.frame) == (7.5, "d1/lidar_link")
+    assert np.allclose(scan.points, pts[[0, 2]])
+    # A cloud with an intensity field between y and z, 16 bytes a point (as a Velodyne's).
+    F = JAZZY.types["sensor_msgs/msg/PointField"]
+    rows = np.zeros(2, dtype=[("x", "<f4"), ("y", "<f4"), ("i", "<f4"), ("z", "<f4")])
+    rows["x"], rows["y"], rows["i"], rows["z"] = [1, 2], [3, 4], [9, 9], [5, 6]
+    cloud.fields = [F(name=n, offset=4 * k, datatype=7, count=1) for k, n in enumerate("xyiz")]
+    cloud.point_step, cloud.width = 16, 2
+    cloud.data = np.frombuffer(rows.tobytes(), dtype=np.uint8)
+    scan = core.on_scan(types.serialize(cloud, POINT_CLOUD2))
+    assert np.allclose(scan.points, [[1, 3, 5], [2, 4, 6]])
+    cloud.fields = cloud.fields[:2]
+    with pytest.raises(InputRejectedError) as exc:
+        core.on_scan(types.serialize(cloud, POINT_CLOUD2))
+    assert exc.value.reason is InputReject.UNSUPPORTED
+
+    planar = Ros2DriverCore(topics(scan_interface=ScanInterface.LASER_SCAN), types)
+    laser = JAZZY.types[LASER_SCAN](
+        header=header,
+        angle_min=0.0,
+        angle_max=math.pi,
+        angle_increment=math.pi / 2,
+        time_increment=0.0,
+        scan_time=0.1,
+        range_min=0.1,
+        range_max=10.0,
+        ranges=np.array([1.0, 2.0, 20.0], dtype=np.float32),
+        intensities=np.zeros(0, dtype=np.float32),
+    )
+    scan = planar.on_scan(types.serialize(laser, LASER_SCAN))
+    assert np.allclose(scan.points, [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]], atol=1e-6)

@@ -175,3 +175,24 @@ def test_a_differential_base_takes_v_and_omega_and_a_sensors_base_no_arm():
     ] == ["/d3/odom"]
     cmd = sensors.on_command(Role.CMD_VEL, twist(0.1, 0.0, 0.0), 1.0)
     assert cmd.arm_mode == "hold" and cmd.arm.size == 0 and cmd.gripper is None
+
+
+def test_a_sweep_goes_out_as_a_point_cloud_and_a_laser_scan_interface_is_refused():
+    from common.errors import InvalidInputError
+    from common.messages import Scan
+
+    view = SimRobotRos2Core(topics(), STORE)
+    pts = np.array([[1.0, 2.0, 0.3], [0.5, -0.5, 0.2]], dtype=np.float32)
+    (out,) = view.on_scan(Scan(robot_id="d1", stamp=2.5, frame="lidar_link", points=pts))
+    assert out.topic == "/d1/scan"
+    cloud = JAZZY.deserialize_cdr(cdr(out.message, out.ros_type), "sensor_msgs/msg/PointCloud2")
+    assert cloud.header.frame_id == "lidar_link" and cloud.width == 2
+    assert np.allclose(np.frombuffer(cloud.data.tobytes(), "<f4").reshape(-1, 3), pts)
+    assert (
+        SimRobotRos2Core(topics(scan_interface="none"), STORE).on_scan(
+            Scan(robot_id="d1", stamp=2.5, frame="lidar_link", points=pts)
+        )
+        == []
+    )
+    with pytest.raises(InvalidInputError, match="scan_interface 'laser_scan'"):
+        SimRobotRos2Core(topics(scan_interface="laser_scan"), STORE)
