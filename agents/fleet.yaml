@@ -17,6 +17,8 @@ agent:            # settings for every agent (see agents/settings.py, units in t
     arm_interface: velocity
     gripper_command: gripper_controller/commands    # gripper_interface: position (Float64MultiArray [rad])|none
     gripper_interface: position
+    scan: scan                                      # scan_interface: point_cloud2|laser_scan|none
+    scan_interface: point_cloud2
 robots:
   d1:
     model: dingo_gen3lite

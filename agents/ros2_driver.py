@@ -33,6 +33,7 @@ from agents.ros2_driver_core import (
     Ros2RobotTopics,
     check_graph,
     robot_topics,
+    shared_inputs,
 )
 from agents.settings import AgentSettings
 from comanip.ros2_bridge import RosGraph
@@ -130,13 +131,22 @@ class Ros2Driver(StateFeedDriver):
         try:
             with watch.cond:
                 while True:
-                    missing = check_graph(self.topics, watch.entities(), self.types, zid)
+                    graph = watch.entities()
+                    missing = check_graph(self.topics, graph, self.types, zid)
                     left = deadline - time.monotonic()
                     if not missing or left <= 0:
                         break
                     watch.cond.wait(min(left, 0.5))
         finally:
             watch.close()
+        for topic, nodes in shared_inputs(self.topics, graph, zid).items():
+            log.warning(
+                "%s is published by %d nodes, %s: the driver takes every one's samples as the "
+                "robot's (a ros2-bridge belongs in another domain or namespace, docs/ros2.md)",
+                topic,
+                len(nodes),
+                nodes,
+            )
         if missing:
             raise Ros2DriverError(
                 f"robot {self.topics.robot_id!r}: the ROS 2 graph (domain "

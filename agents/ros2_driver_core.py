@@ -285,6 +285,31 @@ def check_graph(
     return out
 
 
+def shared_inputs(
+    topics: Ros2RobotTopics, graph: list[GraphEntity], own_zid: str = ""
+) -> dict[str, list[str]]:
+    """The input topics that more than one node publishes, with those nodes' names: samples of
+    each would be taken as the robot's (``comanip ros2-bridge`` in the same domain publishes
+    ``/<id>/joint_states`` and ``/<id>/odom`` of the agents' states)."""
+    out: dict[str, list[str]] = {}
+    for t in topics.topics:
+        if not t.is_input:
+            continue
+        nodes = sorted(
+            {
+                f"{e.namespace.rstrip('/')}/{e.node_name}"
+                for e in graph
+                if e.kind is EntityKind.PUBLISHER
+                and e.topic == t.topic
+                and e.domain_id == topics.domain_id
+                and e.zid != own_zid
+            }
+        )
+        if len(nodes) > 1:
+            out[t.topic] = nodes
+    return out
+
+
 def stamp_of(t: Any) -> float:
     """A builtin_interfaces/msg/Time in seconds."""
     return float(t.sec) + 1e-9 * float(t.nanosec)

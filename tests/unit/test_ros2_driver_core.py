@@ -26,6 +26,7 @@ from agents.ros2_driver_core import (
     Ros2DriverCore,
     check_graph,
     robot_topics,
+    shared_inputs,
 )
 from agents.ros2_settings import (
     ArmInterface,
@@ -393,3 +394,19 @@ def test_point_clouds_and_laser_scans_become_finite_points_in_their_frame(types)
     )
     scan = planar.on_scan(types.serialize(laser, LASER_SCAN))
     assert np.allclose(scan.points, [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]], atol=1e-6)
+
+
+def test_an_input_published_by_two_nodes_is_named_with_them(types):
+    t = topics()
+    pub = EntityKind.PUBLISHER
+    robot = robot_graph(types, "aa11", [(pub, "/d1/odom", ODOMETRY, None)])
+    bridge_node = Node(0, "cc33", 0, "comanip_ros2_bridge")
+    bridge = [
+        GraphEntity.parse(
+            Endpoint(bridge_node, 1, pub, "/d1/odom", ODOMETRY, types.type_hash(ODOMETRY)).token
+        )
+    ]
+    assert shared_inputs(t, robot) == {}
+    assert shared_inputs(t, robot + bridge) == {
+        "/d1/odom": ["/comanip_ros2_bridge", "/d1/robot_driver"]
+    }
