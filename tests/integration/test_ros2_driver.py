@@ -246,3 +246,26 @@ def test_agent_drives_a_simulated_robot_through_the_sims_ros2_view(tmp_path):
         finally:
             raw_sub.undeclare()
             peer.close()
+
+
+def test_bad_ros2_arguments_and_settings_are_refused_naming_them(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "fleet.yaml"
+    bad.write_text("robots:\n  d1:\n    agent: {ros2: {cmd_vel: 'cmd-vel'}}\n")
+    z = ["--no-multicast-scouting"]
+    cases = [
+        (
+            ["agent", "--robot", "d1", "--driver", "ros2", "--fleet", str(bad)],
+            "ros2 cmd_vel 'cmd-vel'",
+        ),
+        (["agent", "--robot", "d1", "--driver", "ros3"], "invalid choice: 'ros3'"),
+        (["sim", "--ros2-robot", "d9"], "--ros2-robot ['d9'] not in the world"),
+        (["sim", "--ros2", "--fleet", str(bad)], "ros2 cmd_vel 'cmd-vel'"),
+    ]
+    for argv, named in cases:
+        p = subprocess.run(
+            [sys.executable, "-m", "comanip", *argv, *z], capture_output=True, text=True, timeout=60
+        )
+        assert p.returncode == 2 and named in p.stderr, (argv, p.returncode, p.stderr[-500:])
