@@ -35,6 +35,7 @@ from common.messages import (
 Array = NDArray[np.float64]
 ArmMode = Literal["velocity", "position", "hold"]  # Command.arm_mode
 log = logging.getLogger(__name__)
+SCAN_POLL_S = 0.02  # Driver.wait_scan's poll, for drivers without a scan event
 
 
 @dataclass(frozen=True)
@@ -104,10 +105,12 @@ class Driver(abc.ABC):
 
     def wait_scan(self, newer_than: float, timeout_s: float) -> ScanReading | None:
         """The newest sweep once one newer than ``newer_than`` has come, or after
-        ``timeout_s`` whatever :meth:`latest_scan` has (a driver without a scan event)."""
+        ``timeout_s`` whatever :meth:`latest_scan` has. Polls (a driver without a scan event
+        overrides it if it can do better)."""
+        deadline = time.monotonic() + timeout_s
         scan = self.latest_scan()
-        if not newer_scan(scan, newer_than):
-            time.sleep(timeout_s)
+        while not newer_scan(scan, newer_than) and time.monotonic() < deadline:
+            time.sleep(SCAN_POLL_S)
             scan = self.latest_scan()
         return scan
 
@@ -125,22 +128,76 @@ def newer_scan(scan: ScanReading | None, than: float) -> bool:
     return scan is not None and (scan.stamp > than or scan.stamp < than - 1.0)
 
 
-class SimDriver(Driver):
+class StateFeedDriver(Driver):
+    """A driver whose readings arrive on network threads: the newest one, a wait for the next,
+    and listeners that see each (:meth:`_take`)."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._state: DriverState | None = None
+        self._listeners: list[Callable[[DriverState], None]] = []
+        self._scan_cond = threading.Condition()  # apart: a sweep wakes no state waiter
+        self._scan: ScanReading | None = None
+
+    def _take(self, st: DriverState) -> None:
+        """A new reading (a network thread's call)."""
+        with self._cond:
+            prev = self._state
+            # A restarted simulator or driver starts its clock again: accept a jump back.
+            self._state = st
+            if prev is None or st.stamp != prev.stamp:
+                self._cond.notify_all()
+        for listener in self._listeners:
+            listener(st)
+
+    def on_every_state(self, listener: Callable[[DriverState], None]) -> bool:
+        self._listeners.append(listener)
+        return True
+
+    def _take_scan(self, scan: ScanReading) -> None:
+        """A new sweep (a network thread's call)."""
+        with self._scan_cond:
+            self._scan = scan
+            self._scan_cond.notify_all()
+
+    def latest_scan(self) -> ScanReading | None:
+        with self._scan_cond:
+            return self._scan
+
+    def wait_scan(self, newer_than: float, timeout_s: float) -> ScanReading | None:
+        with self._scan_cond:
+            self._scan_cond.wait_for(lambda: newer_scan(self._scan, newer_than), timeout_s)
+            return self._scan
+
+    def latest(self) -> DriverState | None:
+        with self._cond:
+            return self._state
+
+    def wait_state(self, newer_than: float, timeout_s: float) -> DriverState | None:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                st = self._state
+                if st is not None and (st.stamp > newer_than or st.stamp < newer_than - 1.0):
+                    return st
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+
+class SimDriver(StateFeedDriver):
     """The simulator's robot interface over an open Zenoh session."""
 
     def __init__(
         self, session: Any, keys: Keys, robot_id: str, rejects: RejectCounter, twist_dim: int = 3
     ) -> None:
+        super().__init__()
         self.robot_id = robot_id
         self.twist_dim = twist_dim
         self.keys = keys
         self.rejects = rejects
-        self._cond = threading.Condition()
-        self._scan_cond = threading.Condition()  # apart: a sweep wakes no state waiter
-        self._state: DriverState | None = None
-        self._scan: ScanReading | None = None
         self._seq = 0
-        self._listeners: list[Callable[[DriverState], None]] = []
         # Commands go ahead of bulk data on every link (the driver stops without them).
         self._pub = session.declare_publisher(
             keys.sim_cmd(robot_id), priority=zenoh.Priority.REAL_TIME, express=True
@@ -168,51 +225,13 @@ class SimDriver(Driver):
             gripper_effort=msg.gripper_effort,
             arm_effort=msg.arm_effort if msg.arm_effort.size else None,
         )
-        with self._cond:
-            prev = self._state
-            # A restarted simulator starts its clock again: accept a jump back in time.
-            self._state = st
-            if prev is None or st.stamp != prev.stamp:
-                self._cond.notify_all()
-        for listener in self._listeners:
-            listener(st)
-
-    def on_every_state(self, listener: Callable[[DriverState], None]) -> bool:
-        self._listeners.append(listener)
-        return True
+        self._take(st)
 
     def _on_scan(self, sample: Any) -> None:
         msg = self.rejects.decode(Scan, str(sample.key_expr), sample.payload.to_bytes())
         if msg is None:
             return
-        with self._scan_cond:
-            self._scan = ScanReading(msg.stamp, msg.frame, msg.points)
-            self._scan_cond.notify_all()
-
-    def latest(self) -> DriverState | None:
-        with self._cond:
-            return self._state
-
-    def wait_state(self, newer_than: float, timeout_s: float) -> DriverState | None:
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                st = self._state
-                if st is not None and (st.stamp > newer_than or st.stamp < newer_than - 1.0):
-                    return st
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-
-    def latest_scan(self) -> ScanReading | None:
-        with self._scan_cond:
-            return self._scan
-
-    def wait_scan(self, newer_than: float, timeout_s: float) -> ScanReading | None:
-        with self._scan_cond:
-            self._scan_cond.wait_for(lambda: newer_scan(self._scan, newer_than), timeout_s)
-            return self._scan
+        self._take_scan(ScanReading(msg.stamp, msg.frame, msg.points))
 
     def send(self, command: DriverCommand, stamp: float) -> None:
         self._seq += 1
