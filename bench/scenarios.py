@@ -25,9 +25,12 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from bench.campaign import DemoJob, node_throughput, run_campaign
 
 # One demo's wall-time limit [s].
 DEMO_TIMEOUT_S = 400.0
@@ -83,6 +86,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
     p.add_argument("--rate", default="auto", help="the demos' --rate (default auto)")
+    p.add_argument(
+        "--ray",
+        metavar="auto|ADDRESS",
+        default=None,
+        help="run each demo as a Ray task on the cluster's nodes: 'auto' joins this machine's "
+        "cluster or starts a local one, else a cluster address (ray://head:10001); without "
+        "it the demos run here one after another",
+    )
+    p.add_argument(
+        "--cpus-per-scenario",
+        type=float,
+        default=2.0,
+        help="with --ray: the CPUs each demo's fleet is given by Ray's scheduler (default 2)",
+    )
+    p.add_argument(
+        "--runs-dir",
+        default="runs",
+        help="where the demos' report folders go (with --ray: on the node that ran each, "
+        "under campaign-<time>/<seed>)",
+    )
 
 
 def _demo(
@@ -92,17 +115,24 @@ def _demo(
     oracle: bool,
     timeout_s: float = DEMO_TIMEOUT_S,
     ideal: bool = False,
+    runs_dir: Path | None = None,
 ) -> dict[str, Any]:
     """One demo's JSON result, with its ``seed``; ``timed_out`` and ``wall_s`` (the limit) when
     it ran out of time, the bench's own wall time when the demo did not say."""
     t0 = time.monotonic()
-    out = _run_demo(seed, strategy, rate, oracle, timeout_s, ideal)
+    out = _run_demo(seed, strategy, rate, oracle, timeout_s, ideal, runs_dir)
     out.setdefault("wall_s", round(time.monotonic() - t0, 1))
     return {"seed": seed, **out}
 
 
 def _run_demo(
-    seed: int, strategy: str, rate: str, oracle: bool, timeout_s: float, ideal: bool = False
+    seed: int,
+    strategy: str,
+    rate: str,
+    oracle: bool,
+    timeout_s: float,
+    ideal: bool = False,
+    runs_dir: Path | None = None,
 ) -> dict[str, Any]:
     cmd = [
         sys.executable,
@@ -121,6 +151,8 @@ def _run_demo(
         cmd.append("--oracle")
     if ideal:
         cmd.append("--ideal-sensors")
+    if runs_dir is not None:
+        cmd += ["--runs-dir", str(runs_dir)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         out, err = proc.communicate(timeout=timeout_s)
@@ -206,7 +238,32 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         print(f"seeds {seeds[0]}..{seeds[-1]}, drawn at random", file=sys.stderr, flush=True)
     limit = args.timeout_s
     ideal = bool(args.ideal_sensors)
-    ours = [_demo(s, args.strategy, args.rate, False, limit, ideal) for s in seeds]
+    campaign = str(Path(args.runs_dir) / time.strftime("campaign-%Y%m%d-%H%M%S"))
+
+    def job(seed: int, oracle: bool, exact: bool) -> DemoJob:
+        return DemoJob(seed, args.strategy, args.rate, oracle, limit, exact, campaign)
+
+    jobs = [job(s, False, ideal) for s in seeds]
+    if args.ideal_n > 0 and not ideal:
+        jobs += [job(s, False, True) for s in seeds[: args.ideal_n]]
+    if args.peer_n > 0:
+        jobs += [job(s, True, False) for s in seeds[: args.peer_n]]
+    ray_nodes = None
+    if args.ray is not None:
+        t0 = time.monotonic()
+        results = run_campaign(jobs, args.ray, args.cpus_per_scenario)
+        ray_nodes = {
+            "address": args.ray,
+            "cpus_per_scenario": args.cpus_per_scenario,
+            "campaign_wall_s": round(time.monotonic() - t0, 1),
+            "nodes": node_throughput(results),
+        }
+    else:
+        here = Path(args.runs_dir)
+        results = [
+            _demo(j.seed, j.strategy, j.rate, j.oracle, j.timeout_s, j.ideal, here) for j in jobs
+        ]
+    ours = results[: len(seeds)]
     out: dict[str, Any] = {
         "n": len(ours),
         "seeds": seeds,
@@ -217,10 +274,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "demo_timeout_s": limit,
         **summarize(ours, limit),
     }
+    rest = results[len(seeds) :]
     if args.ideal_n > 0 and not ideal:
-        exact = [
-            _demo(s, args.strategy, args.rate, False, limit, True) for s in seeds[: args.ideal_n]
-        ]
+        exact, rest = rest[: min(args.ideal_n, len(seeds))], rest[min(args.ideal_n, len(seeds)) :]
         es = summarize(exact, limit)
         out["ideal_n"] = len(exact)
         out.update({f"ideal_{k}": v for k, v in es.items() if k != "failures"})
@@ -228,7 +284,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "success_rate"
         ]
     if args.peer_n > 0:
-        peer = [_demo(s, args.strategy, args.rate, True, limit) for s in seeds[: args.peer_n]]
+        peer = rest
         ps = summarize(peer, limit)
         out["oracle_n"] = len(peer)
         out["oracle_success_rate"] = ps["success_rate"]
@@ -236,4 +292,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         out["oracle_timed_out"] = ps["timed_out"]
         out["oracle_failed_seeds"] = ps["failed_seeds"]
         out["success_rate_same_seeds"] = summarize(ours[: args.peer_n], limit)["success_rate"]
+    if ray_nodes is not None:
+        out["ray"] = ray_nodes
     return out

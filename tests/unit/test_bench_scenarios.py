@@ -57,3 +57,26 @@ def test_seed0_takes_an_integer_or_random_and_refuses_the_rest():
     drawn = {draw_seed0() for _ in range(20)}
     assert len(drawn) > 1  # fresh each time
     assert all(RANDOM_SEED0_RANGE[0] <= s < RANDOM_SEED0_RANGE[1] for s in drawn)
+
+
+def test_ray_campaigns_report_each_nodes_throughput_over_its_span() -> None:
+    from bench.campaign import node_throughput
+
+    def on(node: str, started: float, finished: float, wall: float) -> dict:
+        n = {"node_id": node, "hostname": f"h-{node}", "started": started, "finished": finished}
+        return {"success": True, "wall_s": wall, "node": n}
+
+    results = [on("a", 0.0, 100.0, 100.0), on("a", 100.0, 180.0, 80.0), on("b", 5.0, 95.0, 90.0)]
+    out = node_throughput([*results, {"success": False}])  # a result without a node is skipped
+    assert out["a"] == {
+        "hostname": "h-a",
+        "scenarios": 2,
+        "span_s": 180.0,
+        "scenarios_per_hour": 40.0,
+        "median_wall_s": 90.0,
+    }
+    assert out["b"]["scenarios"] == 1 and out["b"]["scenarios_per_hour"] == 40.0
+    with pytest.raises(ValueError, match="cpus-per-scenario 0"):
+        from bench.campaign import run_campaign
+
+        run_campaign([], "auto", 0.0)
