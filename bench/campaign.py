@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 RAY_AUTO = "auto"
+CANCEL_WAIT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -76,7 +77,16 @@ def run_campaign(jobs: list[DemoJob], address: str, cpus: float) -> list[dict[st
         ray.init(**kwargs, include_dashboard=False, log_to_driver=False)
     try:
         task = ray.remote(num_cpus=cpus, max_retries=0)(_run_job)
-        return list(ray.get([task.remote(j) for j in jobs]))
+        refs = [task.remote(j) for j in jobs]
+        try:
+            return list(ray.get(refs))
+        except BaseException:
+            # Stopped: a running task gets a KeyboardInterrupt, on which its demo stops its
+            # processes (bench.scenarios._run_demo); give them that time before Ray goes.
+            for r in refs:
+                ray.cancel(r)
+            ray.wait(refs, num_returns=len(refs), timeout=CANCEL_WAIT_S)
+            raise
     finally:
         if started_here:
             ray.shutdown()

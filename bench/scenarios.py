@@ -18,7 +18,9 @@ reason. The seeds, the limit and the options are in the output.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import secrets
 import signal
 import subprocess
@@ -157,13 +159,14 @@ def _run_demo(
     try:
         out, err = proc.communicate(timeout=timeout_s)
     except BaseException as exc:
-        # Stopped (Ctrl-C, SIGTERM) or out of time: the demo stops its own processes on SIGINT;
-        # a SIGKILL would leave its simulator, agents and coordinator running.
+        # Stopped (Ctrl-C, SIGTERM) or out of time: the demo stops its own processes on SIGINT.
+        # One that does not within 30 s is killed with them: its simulator, agents and
+        # coordinator (each in a process group of its own) would otherwise run on for good.
         proc.send_signal(signal.SIGINT)
         try:
             out, err = proc.communicate(timeout=30.0)
         except subprocess.TimeoutExpired:
-            proc.kill()
+            kill_tree(proc.pid)
             out, err = proc.communicate()
         if not isinstance(exc, subprocess.TimeoutExpired):
             raise
@@ -180,6 +183,33 @@ def _run_demo(
             "failure_reason": f"demo printed no result (exit {proc.returncode}): {err[-300:]}",
         }
     return json.loads(lines[-1])
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (children, their children, ...), from /proc."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", encoding="ascii") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue  # gone meanwhile
+        children.setdefault(ppid, []).append(int(entry))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def kill_tree(pid: int) -> None:
+    """SIGKILL ``pid`` and every process below it."""
+    for p in [*descendants(pid), pid]:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(p, signal.SIGKILL)
 
 
 def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) -> dict[str, Any]:

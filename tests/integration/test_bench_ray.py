@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -25,8 +26,14 @@ def test_a_campaign_runs_its_demos_as_ray_tasks_and_reports_per_node(tmp_path: P
         "--peer-n", "0", "--ideal-n", "0", "--ray", "auto", "--timeout-s", "240",
         "--runs-dir", str(runs), "--json", "--out", str(out),
     ]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        _, err = proc.communicate(timeout=800)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)  # the bench stops its Ray tasks and their demos
+        proc.communicate(timeout=90)
+        raise
+    assert proc.returncode == 0, err[-2000:]
     result = json.loads(out.read_text())["result"]
     assert result["n"] == 2 and result["seeds"] == [1000, 1001]
     # Both demos ran on the node: each gave its own result or was stopped at the limit (how far

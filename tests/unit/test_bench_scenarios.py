@@ -80,3 +80,33 @@ def test_ray_campaigns_report_each_nodes_throughput_over_its_span() -> None:
         from bench.campaign import run_campaign
 
         run_campaign([], "auto", 0.0)
+
+
+def test_a_stuck_demo_is_killed_with_every_process_below_it() -> None:
+    import subprocess
+    import sys
+
+    from bench.scenarios import descendants, kill_tree
+
+    # A parent whose child starts a session of its own, as the demo's processes do.
+    code = (
+        "import subprocess, sys, time; "
+        "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'], "
+        "start_new_session=True); print('up', flush=True); time.sleep(60)"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert parent.stdout is not None and parent.stdout.readline().strip() == "up"
+    (child,) = descendants(parent.pid)
+    kill_tree(parent.pid)
+    parent.wait(timeout=10)
+    for _ in range(100):
+        try:
+            with open(f"/proc/{child}/stat", encoding="ascii") as f:
+                state = f.read().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            break
+        if state == "Z":  # killed, waiting for init to reap it
+            break
+        __import__("time").sleep(0.05)
+    else:
+        raise AssertionError(f"process {child} below the demo outlived it")
