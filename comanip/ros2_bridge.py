@@ -47,12 +47,14 @@ from comanip.ros2_wire import (
     Endpoint,
     EntityKind,
     Node,
+    Reliability,
     TypeStore,
     dds_type_name,
 )
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys, check_name
 from common.messages import (
+    Clock,
     ObjectDetection,
     Plan,
     RejectCounter,
@@ -71,6 +73,9 @@ DEFAULT_NAME = "ros2-bridge"
 # for the thesis fleet on 2 cores (each mirrored state is three messages, 0.5 to 1 ms of CPU;
 # docs/ros2.md, `comanip bench ros2`). 0 mirrors every state.
 DEFAULT_STATE_HZ = 10.0
+# The sim clock mirrored on /clock per second of wall time (the simulator sends 100 per second
+# of sim time); 0 mirrors every one.
+DEFAULT_CLOCK_HZ = 50.0
 MAX_DOMAIN_ID = 232  # ROS 2's domain ids are 0..232 (REP-2005's DDS port range)
 # The worker's longest sleep [s]: plans and the objects' markers wait at most this long.
 IDLE_WAIT_S = 0.02
@@ -86,6 +91,7 @@ class Inbound(Enum):
     DETECTION = "detection"
     EVENT = "event"
     SCAN = "scan"
+    CLOCK = "clock"
     GOAL = "goal"
     GOAL_DONE = "goal_done"
     MATCHING = "matching"  # a publisher's subscribers came or went
@@ -132,7 +138,15 @@ class RosGraph:
         )
         self._next_id += 1
         if spec.kind == EntityKind.PUBLISHER:
-            pub = self.session.declare_publisher(ep.keyexpr)
+            # A best-effort topic drops a sample rather than block (rmw_zenoh's mapping).
+            import zenoh
+
+            opts: dict[str, Any] = (
+                {"congestion_control": zenoh.CongestionControl.DROP}
+                if spec.qos.reliability is Reliability.BEST_EFFORT
+                else {}
+            )
+            pub = self.session.declare_publisher(ep.keyexpr, **opts)
             self.publishers[spec.topic] = _Publisher(ep, pub)
             if self.on_matching is not None:
                 self._listeners.append(
@@ -187,8 +201,8 @@ class Bridge:
         self.submitted = 0
         for spec in core.endpoints():
             graph.declare(spec)
-        # No sim clock: the stamps of what is mirrored come with it (a state, a detection, an
-        # event), and 100 clock samples a second cost more to take in than they would add.
+        # The stamps of what is mirrored come with it (a state, a detection, an event); the sim
+        # clock is taken only while /clock has a subscriber (see _follow_demand).
         subs: list[tuple[str, Inbound]] = []
         if core.fleet:
             subs += [
@@ -240,11 +254,12 @@ class Bridge:
             self.upstream.pop(src).undeclare()
         for src in sorted(want - set(self.upstream)):
             kind, rid = src
-            key, inbound = (
-                (self.keys.robot_state(rid), Inbound.STATE)
-                if kind == Source.STATE
-                else (self.keys.sim_scan(rid), Inbound.SCAN)
-            )
+            if kind == Source.STATE:
+                key, inbound = self.keys.robot_state(rid), Inbound.STATE
+            elif kind == Source.SCAN:
+                key, inbound = self.keys.sim_scan(rid), Inbound.SCAN
+            else:
+                key, inbound = self.keys.sim_clock, Inbound.CLOCK
             self.upstream[src] = self.session.declare_subscriber(
                 key, lambda s, inbound=inbound: self._queue(inbound, s)
             )
@@ -305,6 +320,11 @@ class Bridge:
             plan = self.rejects.decode(Plan, key, raw)
             if plan is not None:
                 self.dispatch(self.core.on_plan(plan, time.monotonic()))
+        elif kind == Inbound.CLOCK:
+            clock = self.rejects.decode(Clock, key, raw)
+            if clock is not None:
+                self.stamp = max(self.stamp, clock.stamp)
+                self.dispatch(self.core.on_clock(clock))
         elif kind == Inbound.SCAN:
             sc = self.rejects.decode(Scan, key, raw)
             if sc is not None:
@@ -374,9 +394,12 @@ def _fleet_models(fleet: str, robots: list[str] | None) -> tuple[dict[str, Any],
 
 def ingress_rates(keys: Keys, robots: list[str], args: argparse.Namespace) -> dict[str, float]:
     """What the bridge takes of each key [Hz of wall time], dropped beyond that in Zenoh (no
-    Python runs for a sample dropped there): the detections at twice the markers' rate, and each
-    robot's states at ``--state-hz`` (0: all). Plans are asked for, not subscribed to."""
+    Python runs for a sample dropped there): the detections at twice the markers' rate, each
+    robot's states at ``--state-hz`` and the sim clock at ``--clock-hz`` (0: all). Plans are
+    asked for, not subscribed to."""
     rates = {keys.all_robots("detections"): 2.0 / OBJECTS_PERIOD_S}
+    if args.clock_hz > 0:
+        rates[keys.sim_clock] = args.clock_hz
     if args.state_hz > 0:
         rates.update({keys.robot_state(r): args.state_hz for r in robots})
     return rates
@@ -402,6 +425,10 @@ def run(args: argparse.Namespace) -> int:
     if not (args.state_hz >= 0 and math.isfinite(args.state_hz)):
         raise InvalidInputError(
             f"--state-hz {args.state_hz} is not valid: give Hz >= 0 (0: every state)"
+        )
+    if not (args.clock_hz >= 0 and math.isfinite(args.clock_hz)):
+        raise InvalidInputError(
+            f"--clock-hz {args.clock_hz} is not valid: give Hz >= 0 (0: every sim clock)"
         )
     zs = settings_from_args(args)
     alive_key = zs.keys.ros2_bridge_alive(name)
@@ -469,7 +496,8 @@ def register(sub: Any) -> None:
         help="mirror the fleet onto ROS 2 topics (rmw_zenoh, Jazzy)",
         description="Join the fleet over Zenoh and publish it as ROS 2 Jazzy topics in "
         f"rmw_zenoh's format ({RMW_ZENOH_VERSION}): /<id>/joint_states, /<id>/odom, /<id>/plan, "
-        "/<id>/tool_plan, /tf, /<id>/scan (--scan), /comanip/objects, /comanip/events; a "
+        "/<id>/tool_plan, /tf, /<id>/scan (--scan), /comanip/objects, /comanip/events, /clock (the "
+        "sim clock); a "
         "geometry_msgs/PoseStamped on /comanip/<object>/goal_pose submits a carry of that object. "
         "Use with RMW_IMPLEMENTATION=rmw_zenoh_cpp (see docs/ros2.md).",
     )
@@ -491,6 +519,13 @@ def register(sub: Any) -> None:
         default=DEFAULT_STATE_HZ,
         help="mirror at most this many states of each robot per second of wall time (joint "
         f"states, odometry, /tf; default {DEFAULT_STATE_HZ:g}; 0: every state, 100 Hz of sim time)",
+    )
+    p.add_argument(
+        "--clock-hz",
+        type=float,
+        default=DEFAULT_CLOCK_HZ,
+        help="mirror at most this many sim clocks on /clock per second of wall time (default "
+        f"{DEFAULT_CLOCK_HZ:g}; 0: every one, 100 Hz of sim time), while /clock has a subscriber",
     )
     p.add_argument(
         "--object",

@@ -24,6 +24,7 @@ import numpy as np
 from comanip.ros2_wire import (
     EntityKind,
     QosProfile,
+    Reliability,
     TypeStore,
     WireError,
     check_topic,
@@ -31,6 +32,7 @@ from comanip.ros2_wire import (
 from common.errors import ComanipError
 from common.keys import check_name
 from common.messages import (
+    Clock,
     EventKind,
     ObjectDetection,
     Plan,
@@ -62,6 +64,8 @@ POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 LOG = "rcl_interfaces/msg/Log"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+CLOCK = "rosgraph_msgs/msg/Clock"
+CLOCK_TOPIC = "/clock"
 POINT_FIELD_FLOAT32 = 7  # sensor_msgs/msg/PointField datatype
 
 STATE_QOS = QosProfile(depth=10)
@@ -69,6 +73,8 @@ TF_QOS = QosProfile(depth=100)  # tf2's broadcaster default
 SCAN_QOS = QosProfile(depth=5)
 EVENTS_QOS = QosProfile(depth=100)
 GOAL_QOS = QosProfile(depth=10)
+# rclcpp's ClockQoS (what a node's time source subscribes with): best effort, keep last 1.
+CLOCK_QOS = QosProfile(reliability=Reliability.BEST_EFFORT, depth=1)
 
 # rcl_interfaces/msg/Log levels.
 LOG_INFO, LOG_WARN, LOG_ERROR = 20, 30, 40
@@ -89,6 +95,7 @@ class Source(StrEnum):
     STATE = "state"
     PLAN = "plan"
     SCAN = "scan"
+    CLOCK = "clock"  # the sim clock (the fleet's, not a robot's: its id is "")
 
 
 class GoalReject(StrEnum):
@@ -147,6 +154,27 @@ def robot_topics(robot_id: str, scan: bool = False) -> list[TopicSpec]:
     ]
     if scan:
         out.append(TopicSpec(f"{r}/scan", POINT_CLOUD2, SCAN_QOS))
+    return out
+
+
+def bridge_endpoints(
+    robots: list[str], scan: bool = False, fleet: bool = True, objects: tuple[str, ...] = ()
+) -> list[TopicSpec]:
+    """The bridge node's publishers and subscriptions: ``/tf`` and each robot's topics; with
+    ``fleet`` also ``/clock``, the fleet's topics and a goal-pose input per object."""
+    out = [TopicSpec("/tf", TF_MESSAGE, TF_QOS)]
+    for rid in sorted(robots):
+        out += robot_topics(rid, scan)
+    if fleet:
+        out += [
+            TopicSpec("/comanip/objects", MARKER_ARRAY, STATE_QOS),
+            TopicSpec("/comanip/events", LOG, EVENTS_QOS),
+            TopicSpec(CLOCK_TOPIC, CLOCK, CLOCK_QOS),
+        ]
+        out += [
+            TopicSpec(goal_topic(o), POSE_STAMPED, GOAL_QOS, EntityKind.SUBSCRIPTION)
+            for o in sorted(objects)
+        ]
     return out
 
 
@@ -262,6 +290,7 @@ class BridgeCore:
                 MARKER_ARRAY,
                 LOG,
                 POSE_STAMPED,
+                CLOCK,
             )
         }
         m = types.message
@@ -314,25 +343,16 @@ class BridgeCore:
     # --- the graph ----------------------------------------------------------------------
     def endpoints(self) -> list[TopicSpec]:
         """The node's publishers and subscriptions."""
-        out = [TopicSpec("/tf", TF_MESSAGE, TF_QOS)]
-        for rid in self.robots:
-            out += robot_topics(rid, self.scan)
-        if self.fleet:
-            out += [
-                TopicSpec("/comanip/objects", MARKER_ARRAY, STATE_QOS),
-                TopicSpec("/comanip/events", LOG, EVENTS_QOS),
-            ]
-            out += [
-                TopicSpec(goal_topic(o), POSE_STAMPED, GOAL_QOS, EntityKind.SUBSCRIPTION)
-                for o in self.objects
-            ]
-        return out
+        return bridge_endpoints(self.robots, self.scan, self.fleet, self.objects)
 
     def demand(self, subscribed: set[str]) -> set[tuple[Source, str]]:
         """The inputs to take, given the topics that have subscribers now: a robot's states
         while ``/tf`` or its joint states or odometry have one, its plans while a plan topic
-        has one, its scans while its scan topic has one."""
+        has one, its scans while its scan topic has one; the sim clock while ``/clock`` has
+        one (``(Source.CLOCK, "")``)."""
         out: set[tuple[Source, str]] = set()
+        if self.fleet and CLOCK_TOPIC in subscribed:
+            out.add((Source.CLOCK, ""))
         for rid in self.robots:
             r = f"/{rid}"
             if {"/tf", f"{r}/joint_states", f"{r}/odom"} & subscribed:
@@ -492,6 +512,13 @@ class BridgeCore:
                 Outgoing(f"/{rid}/tool_plan", PATH, self._cls[PATH](header=header, poses=tool))
             )
         return Actions(publish=out)
+
+    def on_clock(self, clock: Clock) -> Actions:
+        """The sim clock as ``/clock``: what a ROS node with ``use_sim_time`` runs on."""
+        if not self.fleet:
+            return Actions()
+        msg = self._cls[CLOCK](clock=self._time(clock.stamp))
+        return Actions([Outgoing(CLOCK_TOPIC, CLOCK, msg)])
 
     def on_scan(self, scan: Scan) -> Actions:
         rid = scan.robot_id

@@ -18,6 +18,7 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 from comanip.ros2_bridge_core import (
+    CLOCK,
     JOINT_STATE,
     LOG,
     MARKER_ARRAY,
@@ -38,7 +39,17 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 ROBOTS = ("d1", "d2", "d3")
 NODE = "comanip_ros2_bridge"
-TYPES = [JOINT_STATE, ODOMETRY, PATH, TF_MESSAGE, POINT_CLOUD2, MARKER_ARRAY, LOG, POSE_STAMPED]
+TYPES = [
+    JOINT_STATE,
+    ODOMETRY,
+    PATH,
+    TF_MESSAGE,
+    POINT_CLOUD2,
+    MARKER_ARRAY,
+    LOG,
+    POSE_STAMPED,
+    CLOCK,
+]
 
 
 def world() -> WorldConfig:
@@ -114,6 +125,7 @@ def test_ros2_peer_sees_the_fleet_and_starts_a_carry(tmp_path):
                 "/tf": TF_MESSAGE,
                 "/comanip/objects": MARKER_ARRAY,
                 "/comanip/events": LOG,
+                "/clock": CLOCK,
                 **{f"/{r}/joint_states": JOINT_STATE for r in ROBOTS},
                 **{f"/{r}/odom": ODOMETRY for r in ROBOTS},
                 **{f"/{r}/plan": PATH for r in ROBOTS},
@@ -138,6 +150,14 @@ def test_ros2_peer_sees_the_fleet_and_starts_a_carry(tmp_path):
             js = peer.wait("/d1/joint_states", 20, 30)[-1][1]
             assert list(js.name)[:6] == [f"joint_{i}" for i in range(1, 7)]
             assert len(js.position) == len(js.name) == len(js.velocity)
+            # /clock, the simulator's: sim time (as the joint states' stamps are, not wall time)
+            # going forward.
+            clock_info = peer.topic_info("/clock")
+            assert clock_info.publishers[0].qos == "2::,1:,:,:,,"  # best effort, keep last 1
+            t_js = js.header.stamp.sec + js.header.stamp.nanosec * 1e-9
+            clocks = [m.clock.sec + m.clock.nanosec * 1e-9 for _, m in peer.wait("/clock", 5, 20)]
+            assert clocks == sorted(clocks) and clocks[-1] > clocks[0], clocks
+            assert abs(clocks[-1] - t_js) < 5.0, (t_js, clocks)  # both [s of sim time]
             odom = peer.wait("/d3/odom", 5, 20)[-1][1]
             assert (odom.header.frame_id, odom.child_frame_id) == ("d3/odom", "d3/base_link")
             assert odom.pose.pose.position.x == pytest.approx(-0.5, abs=0.1)
@@ -242,6 +262,7 @@ def test_bad_arguments_are_refused_naming_them():
         (["--node-name", "bad-name"], "--node-name 'bad-name'"),
         (["--robot", "d9"], "--robot 'd9'"),
         (["--state-hz", "-1"], "--state-hz -1"),
+        (["--clock-hz", "nan"], "--clock-hz nan"),
         (["--object", "a/b"], "object id 'a/b'"),
     ]
     for argv, named in cases:

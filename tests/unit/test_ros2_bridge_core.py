@@ -11,6 +11,7 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 from comanip.ros2_bridge_core import (
+    CLOCK,
     LOG,
     LOG_ERROR,
     LOG_INFO,
@@ -27,7 +28,16 @@ from comanip.ros2_bridge_core import (
     yaw_of,
 )
 from comanip.ros2_wire import EntityKind, TypeStore
-from common.messages import EventKind, ObjectDetection, Plan, RobotState, Scan, TaskEvent, TaskOp
+from common.messages import (
+    Clock,
+    EventKind,
+    ObjectDetection,
+    Plan,
+    RobotState,
+    Scan,
+    TaskEvent,
+    TaskOp,
+)
 from common.robot import load_robot
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
@@ -282,3 +292,22 @@ def test_inputs_are_taken_while_their_topics_have_subscribers(types, models):
         (Source.SCAN, "d3"),
     }
     assert core(types, models).demand({"/d3/scan"}) == set()  # no scans without --scan
+
+
+def test_the_sim_clock_is_clock_on_its_topic_while_it_has_subscribers(types, models):
+    c = core(types, models)
+    out = c.on_clock(Clock(stamp=12.000000125, rate=0.5)).publish
+    assert [(o.topic, o.ros_type) for o in out] == [("/clock", CLOCK)]
+    msg = wire(types, out[0])
+    assert (msg.clock.sec, msg.clock.nanosec) == (12, 125)
+    assert [(s.topic, s.ros_type, s.kind) for s in c.endpoints() if s.topic == "/clock"] == [
+        ("/clock", CLOCK, EntityKind.PUBLISHER)
+    ]
+    # rclcpp's ClockQoS: best effort, keep last 1 (token chunk '2::,1:,:,:,,').
+    qos = next(s.qos for s in c.endpoints() if s.topic == "/clock")
+    assert qos.keyexpr() == "2::,1:,:,:,,"
+    assert c.demand({"/clock"}) == {(Source.CLOCK, "")}
+    robot_bridge = BridgeCore(types, models, ["d1"], fleet=False)
+    assert robot_bridge.demand({"/clock"}) == set()  # one /clock per fleet: its bridge's
+    assert robot_bridge.on_clock(Clock(stamp=1.0)).publish == []
+    assert "/clock" not in {s.topic for s in robot_bridge.endpoints()}
