@@ -4,7 +4,9 @@
     comanip security examples [--out deploy/config/secure]
 
 ``init`` writes a test CA, one certificate and one password per process identity, the router's
-user/password dictionary and access-control list, and one Zenoh JSON5 config per process.
+user/password dictionary and access-control list (with the ROS 2 processes' rules on rmw_zenoh's
+keys, from ``--fleet``'s ``ros2:`` settings and the bridge's ``--ros2-domain``), and one Zenoh
+JSON5 config per process.
 Run the router with ``comanip router -c <out>/router.json5`` and every other process as a
 client of it, e.g. ``comanip agent --robot d1 -c <out>/agent-d1.json5`` (the mode comes from
 the file). See ``deploy/config/secure/README.md``.
@@ -21,7 +23,9 @@ from common.security import (
     CERT_DAYS,
     DEFAULT_OUT,
     DEFAULT_ROBOTS,
+    DEFAULT_ROS2_DOMAIN,
     TRANSPORTS,
+    Ros2Grant,
     identities,
     init_security,
     parse_robots,
@@ -29,10 +33,23 @@ from common.security import (
 )
 
 
+def _default_fleet_file() -> str:
+    from agents.cli import DEFAULT_FLEET_FILE
+
+    return str(DEFAULT_FLEET_FILE)
+
+
+def _grants(robots: list[str], fleet_file: str, domain_id: int) -> list[Ros2Grant]:
+    from comanip.ros2_acl import ros2_grants
+
+    return ros2_grants(robots, fleet_file, domain_id)
+
+
 def _cmd_init(args: argparse.Namespace) -> int:
+    robots = parse_robots(args.robots)
     bundle = init_security(
         args.out,
-        parse_robots(args.robots),
+        robots,
         fleet=args.fleet_name,
         transport=args.transport,
         router_listen=args.router_listen,
@@ -41,6 +58,7 @@ def _cmd_init(args: argparse.Namespace) -> int:
         config_dir=args.config_dir,
         force=args.force,
         days=args.days,
+        ros2=_grants(robots, args.fleet or _default_fleet_file(), args.ros2_domain),
     )
     names = identities(bundle.robots)
     if args.json:
@@ -66,7 +84,8 @@ def _cmd_init(args: argparse.Namespace) -> int:
 
 
 def _cmd_examples(args: argparse.Namespace) -> int:
-    for p in write_examples(args.out):
+    grants = _grants(list(DEFAULT_ROBOTS), _default_fleet_file(), DEFAULT_ROS2_DOMAIN)
+    for p in write_examples(args.out, grants):
         print(f"wrote {p}")
     return 0
 
@@ -119,6 +138,21 @@ def register(sub: Any) -> None:
         "the configs point there",
     )
     init.add_argument("--days", type=int, default=CERT_DAYS, help="certificate lifetime [days]")
+    init.add_argument(
+        "--fleet",
+        default=None,
+        metavar="FILE",
+        help="fleet file whose ros2 settings (topics, namespaces, domains) the agents' and the "
+        "simulator's ROS 2 rules follow (default: the packaged thesis fleet)",
+    )
+    init.add_argument(
+        "--ros2-domain",
+        type=int,
+        default=DEFAULT_ROS2_DOMAIN,
+        metavar="ID",
+        help="ROS_DOMAIN_ID of `comanip ros2-bridge` and the ROS 2 users (default "
+        f"{DEFAULT_ROS2_DOMAIN}; the bridge's --domain-id)",
+    )
     init.add_argument("--json", action="store_true", help="print JSON")
     init.set_defaults(func=_cmd_init)
     ex = ssub.add_parser("examples", help="write the committed example configs (no secrets)")

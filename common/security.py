@@ -12,7 +12,8 @@ writes one Zenoh JSON5 config per process, loaded with ``-c FILE``:
   each other directly, so no message can go around the router's ACL).
 
 Identities: ``router``, ``sim``, ``coordinator``, ``operator`` (the user CLI: ``comanip task``,
-``comanip fleet``) and ``agent-<robot id>`` per robot. In the ACL a subject is a username; in
+``comanip fleet``), ``ros2-bridge`` (``comanip ros2-bridge``), ``ros2-user`` (ROS 2 nodes, or the
+``rmw_zenohd`` they use) and ``agent-<robot id>`` per robot. In the ACL a subject is a username; in
 the TLS setup it is the username *and* the certificate's common name, so a process needs both
 its password and its private key.
 
@@ -30,7 +31,11 @@ What the ACL allows (F = ``comanip/<fleet>``; everything else is denied):
 * ``operator``: query ``F/coordinator/tasks`` (submit, list, cancel, status) and
   ``F/sim/snapshot``; the coordinator may query ``F/coordinator/tasks`` too; nobody else;
 * ``sim``: put, serve and declare tokens on ``F/sim/**``, except ``F/sim/robot/*/cmd`` (an
-  explicit deny: only the robot's own agent commands its driver).
+  explicit deny: only the robot's own agent commands its driver);
+* ``ros2-bridge``: query ``F/coordinator/tasks`` (a goal pose's carry), the token
+  ``F/ros2/*/alive``; ``ros2-user``: nothing on ``F/**``, not even reading;
+* on the ROS 2 wire, each identity's :class:`Ros2Grant` (``comanip/ros2_acl.py``): the data keys
+  it puts and subscribes to, its endpoints' and nodes' liveliness tokens, its domains' graph.
 """
 
 from __future__ import annotations
@@ -54,12 +59,16 @@ TRANSPORTS: tuple[str, ...] = ("tls", "tcp")
 DEFAULT_OUT = "deploy/config/secure"
 DEFAULT_ROBOTS: tuple[str, ...] = ("d1", "d2", "d3", "d4")
 DEFAULT_PORT = 7447
+DEFAULT_ROS2_DOMAIN = 0  # the bridge's and the ROS 2 users' ROS_DOMAIN_ID
 CERT_DAYS = 365
 ROUTER = "router"
 SIM = "sim"
 COORDINATOR = "coordinator"
 OPERATOR = "operator"
+ROS2_BRIDGE = "ros2-bridge"
+ROS2_USER = "ros2-user"
 AGENT_PREFIX = "agent-"
+ROS2_ADMIN_SPACE = "@ros2_lv"  # rmw_zenoh's liveliness tokens (comanip.ros2_wire.ADMIN_SPACE)
 
 # Every message kind Zenoh 1.x's ACL knows.
 ALL_MESSAGES = (
@@ -88,7 +97,34 @@ def agent_identity(robot_id: str) -> str:
 
 def identities(robots: Sequence[str]) -> list[str]:
     """Every process identity of a fleet, the router first."""
-    return [ROUTER, SIM, COORDINATOR, OPERATOR, *(agent_identity(r) for r in robots)]
+    return [
+        ROUTER,
+        SIM,
+        COORDINATOR,
+        OPERATOR,
+        ROS2_BRIDGE,
+        ROS2_USER,
+        *(agent_identity(r) for r in robots),
+    ]
+
+
+def fleet_identities(robots: Sequence[str]) -> list[str]:
+    """The identities that read the fleet's keys: all but the ROS 2 users, who see only what
+    the bridge publishes."""
+    return [i for i in identities(robots) if i != ROS2_USER]
+
+
+@dataclass(frozen=True)
+class Ros2Grant:
+    """What one identity may do on the ROS 2 wire (rmw_zenoh's keys, ``comanip/ros2_acl.py``
+    builds them): key expressions of the data it puts and subscribes to, of the liveliness
+    tokens it declares, and the domains whose graph (``@ros2_lv/<domain>/**``) it reads."""
+
+    identity: str
+    domains: tuple[int, ...]
+    publish: tuple[str, ...] = ()
+    subscribe: tuple[str, ...] = ()
+    tokens: tuple[str, ...] = ()
 
 
 def parse_robots(text: str) -> list[str]:
@@ -122,13 +158,42 @@ def _rule(
     }
 
 
+def _ros2_rules(grant: Ros2Grant) -> list[dict[str, Any]]:
+    """One identity's rules on the ROS 2 wire: its puts, subscriptions and tokens (ingress);
+    reading its domains' graph; and what the router delivers to it (egress): samples of what
+    it subscribes to, the subscriptions of what it publishes (a publisher's matching status)
+    and its domains' tokens."""
+    a = grant.identity
+    graph = [f"{ROS2_ADMIN_SPACE}/{int(d)}/**" for d in sorted(set(grant.domains))]
+    rules = [
+        _rule(f"{a}-ros2-publish", PUBLISH_MESSAGES, grant.publish),
+        _rule(f"{a}-ros2-subscribe", ["declare_subscriber"], grant.subscribe),
+        _rule(f"{a}-ros2-tokens", ["liveliness_token"], grant.tokens),
+        _rule(f"{a}-ros2-graph", READ_MESSAGES[1:], graph),
+        _rule(f"{a}-ros2-receive", PUBLISH_MESSAGES, grant.subscribe, flows=("egress",)),
+        _rule(f"{a}-ros2-matching", ["declare_subscriber"], grant.publish, flows=("egress",)),
+        _rule(f"{a}-ros2-graph-receive", ["liveliness_token"], graph, flows=("egress",)),
+    ]
+    return [r for r in rules if r["key_exprs"]]
+
+
 def build_acl(
-    robots: Sequence[str], fleet: str = DEFAULT_FLEET, transport: Transport = "tls"
+    robots: Sequence[str],
+    fleet: str = DEFAULT_FLEET,
+    transport: Transport = "tls",
+    ros2: Sequence[Ros2Grant] = (),
 ) -> dict[str, Any]:
-    """The router's ``access_control`` section (default deny) for ``robots`` of ``fleet``.
+    """The router's ``access_control`` section (default deny) for ``robots`` of ``fleet``, with
+    the ROS 2 grants ``ros2`` (``comanip.ros2_acl.ros2_grants``; none: no ROS 2 keys at all).
 
     Subjects are usernames; with ``transport="tls"`` also the certificate common name (both must
     match) and the link protocol ``tls``."""
+    known = set(identities(robots))
+    for g in ros2:
+        if g.identity not in known:
+            raise InvalidInputError(
+                f"ROS 2 grant for {g.identity!r} is not valid: give one of {sorted(known)}"
+            )
     k = Keys(fleet)
     f = k.root
     rules: list[dict[str, Any]] = [
@@ -142,6 +207,7 @@ def build_acl(
         _rule("tasks-client", ["query"], [k.coordinator_tasks]),
         _rule("sim-query", ["query"], [k.sim_snapshot]),
         _rule("view-alive", ["liveliness_token"], [f"{f}/view/*/alive"]),
+        _rule("ros2-bridge-alive", ["liveliness_token"], [f"{f}/ros2/*/alive"]),
         _rule(
             "sim-publish", [*PUBLISH_MESSAGES, *SERVE_MESSAGES, "liveliness_token"], [f"{f}/sim/**"]
         ),
@@ -151,7 +217,7 @@ def build_acl(
         {
             "id": "everyone",
             "rules": ["fleet-read", "fleet-receive", "fleet-latest-plans"],
-            "subjects": identities(robots),
+            "subjects": fleet_identities(robots),
         },
         {
             "id": "coordinator",
@@ -172,6 +238,12 @@ def build_acl(
             "rules": ["tasks-client", "sim-query", "view-alive"],
         },
         {"id": "sim", "subjects": [SIM], "rules": ["sim-publish", "sim-no-driver-cmd"]},
+        # The bridge submits a goal pose's carry and declares its token ros2/<name>/alive.
+        {
+            "id": ROS2_BRIDGE,
+            "subjects": [ROS2_BRIDGE],
+            "rules": ["tasks-client", "ros2-bridge-alive"],
+        },
     ]
     for r in robots:
         a = agent_identity(r)
@@ -192,6 +264,16 @@ def build_acl(
         ]
         policies.append(
             {"id": a, "subjects": [a], "rules": [f"{a}-publish", f"{a}-serve", f"{a}-alive"]}
+        )
+    for g in ros2:
+        ros_rules = _ros2_rules(g)
+        rules += ros_rules
+        policies.append(
+            {
+                "id": f"{g.identity}-ros2",
+                "subjects": [g.identity],
+                "rules": [r["id"] for r in ros_rules],
+            }
         )
     subjects = []
     for name in identities(robots):
@@ -370,6 +452,7 @@ class SecurityBundle:
     router_listen: str
     router_connect: str
     passwords: dict[str, str] = field(repr=False, default_factory=dict)
+    ros2: tuple[Ros2Grant, ...] = ()
 
     def config(self, identity: str) -> Path:
         return self.layout.config(identity)
@@ -406,7 +489,9 @@ def process_config(bundle: SecurityBundle, identity: str) -> dict[str, Any]:
     }
     if is_router:
         usrpwd["dictionary_file"] = layout.seen(layout.dictionary)
-        conf["access_control"] = build_acl(bundle.robots, bundle.fleet, bundle.transport)
+        conf["access_control"] = build_acl(
+            bundle.robots, bundle.fleet, bundle.transport, bundle.ros2
+        )
     if bundle.transport == "tls":
         conf["transport"]["link"]["tls"] = _tls_section(layout, identity, listener=is_router)
     return conf
@@ -444,8 +529,10 @@ def init_security(
     config_dir: str | Path | None = None,
     force: bool = False,
     days: int = CERT_DAYS,
+    ros2: Sequence[Ros2Grant] = (),
 ) -> SecurityBundle:
-    """Generate the CA, certificates, passwords, ACL and per-process configs into ``out``.
+    """Generate the CA, certificates, passwords, ACL and per-process configs into ``out``;
+    ``ros2``: the identities' rules on the ROS 2 wire (``comanip.ros2_acl.ros2_grants``).
 
     ``router_listen`` defaults to ``<transport>/0.0.0.0:7447`` and ``router_connect`` to
     ``<transport>/localhost:7447``; ``router_hosts`` are extra names (or IPs) for the router's
@@ -482,6 +569,7 @@ def init_security(
         router_listen,
         router_connect,
         {n: secrets.token_urlsafe(24) for n in names},
+        tuple(ros2),
     )
     if transport == "tls":
         for d in ("ca", "certs", "keys"):
@@ -496,7 +584,7 @@ def init_security(
     _write_secret(layout.dictionary, "".join(f"{n}:{p}\n" for n, p in bundle.passwords.items()))
     layout.acl.write_text(
         _json5(
-            build_acl(robots, fleet, transport),
+            build_acl(robots, fleet, transport, bundle.ros2),
             f"access_control of fleet {fleet!r} (a copy of the router's; for review)",
         )
     )
@@ -538,10 +626,13 @@ EXAMPLE_DIR = Path("/etc/comanip/secure")
 EXAMPLE_PASSWORD = "<generated by comanip security init>"
 
 
-def example_configs(robots: Sequence[str] = DEFAULT_ROBOTS) -> dict[str, str]:
+def example_configs(
+    robots: Sequence[str] = DEFAULT_ROBOTS, ros2: Sequence[Ros2Grant] = ()
+) -> dict[str, str]:
     """File name -> text of the committed examples (secrets replaced by a placeholder): the ACL,
-    the router's config and one agent's, as generated for ``robots`` of the default fleet with
-    the files mounted at ``/etc/comanip/secure`` and the router reachable as ``router``."""
+    the router's config and one agent's, as generated for ``robots`` of the default fleet (and
+    their ROS 2 grants ``ros2``) with the files mounted at ``/etc/comanip/secure`` and the
+    router reachable as ``router``."""
     layout = SecurityLayout(EXAMPLE_DIR, EXAMPLE_DIR)
     bundle = SecurityBundle(
         layout,
@@ -551,11 +642,13 @@ def example_configs(robots: Sequence[str] = DEFAULT_ROBOTS) -> dict[str, str]:
         f"tls/0.0.0.0:{DEFAULT_PORT}",
         f"tls/router:{DEFAULT_PORT}",
         dict.fromkeys(identities(robots), EXAMPLE_PASSWORD),
+        tuple(ros2),
     )
     agent = agent_identity(robots[0])
     return {
         "acl.example.json5": _json5(
-            build_acl(robots, DEFAULT_FLEET, "tls"), "access_control of the default fleet (example)"
+            build_acl(robots, DEFAULT_FLEET, "tls", ros2),
+            "access_control of the default fleet (example)",
         ),
         "router.example.json5": _json5(
             process_config(bundle, ROUTER), "Zenoh config of router (example)"
@@ -566,11 +659,11 @@ def example_configs(robots: Sequence[str] = DEFAULT_ROBOTS) -> dict[str, str]:
     }
 
 
-def write_examples(out: str | Path = DEFAULT_OUT) -> list[Path]:
+def write_examples(out: str | Path = DEFAULT_OUT, ros2: Sequence[Ros2Grant] = ()) -> list[Path]:
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, text in example_configs().items():
+    for name, text in example_configs(DEFAULT_ROBOTS, ros2).items():
         (root / name).write_text(text)
         written.append(root / name)
     return written

@@ -147,7 +147,8 @@ services:
   # RMW_IMPLEMENTATION=rmw_zenoh_cpp whose Zenoh network reaches this router (e.g. the router
   # linked to the ROS host's rmw_zenohd: `-e tcp/<ros host>:7447` on its command) see /tf,
   # /<id>/joint_states, ... and RViz's goal pose on /comanip/box1/goal_pose starts a carry.
-  # Not yet in a secure deployment: the router's ACL has no rule for the ROS keys (docs/ros2.md).
+  # In a secure deployment it runs with its own identity (-c /config/secure/ros2-bridge.json5),
+  # whose ACL rules allow the ROS keys it uses and no others (docs/security.md).
   ros2-bridge:
     <<: *comanip
     command: [ros2-bridge, --domain-id, "${ROS_DOMAIN_ID:-0}",

@@ -10,6 +10,7 @@ computes its own RIHS01 hashes.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import defaultdict
@@ -34,17 +35,41 @@ class Ros2Peer:
     """zenoh-ros2-sdk's session (one per process) on ``tcp/127.0.0.1:<port>``, its subscribers
     and publishers, and what they received."""
 
-    def __init__(self, port: int, messages_dir: Path) -> None:
+    def __init__(
+        self, port: int, messages_dir: Path, config_file: Path | None = None, endpoint: str = ""
+    ) -> None:
+        """``config_file``: a Zenoh config for the SDK's session (an identity's of a secure
+        fleet, ``comanip security init``), connected to ``endpoint`` (e.g. ``tls/127.0.0.1:N``)
+        instead of ``tcp/127.0.0.1:<port>``."""
         from zenoh_ros2_sdk import message_registry
-        from zenoh_ros2_sdk.session import ZenohSession
+        from zenoh_ros2_sdk.session import (
+            ZENOH_SESSION_CONFIG_URI_ENV,
+            ZenohSession,
+        )
 
         # The SDK keeps one registry and one session per process: point both at ours.
         message_registry._registry = None
         message_registry.get_registry(str(messages_dir))
         if ZenohSession._instance is not None:
             ZenohSession._instance.close()
+            ZenohSession._instance = None
         self.port = port
-        self.sdk = ZenohSession.get_instance("127.0.0.1", port)
+        # The SDK reads its config file and overrides from the environment, once, here.
+        env = {}
+        if config_file is not None:
+            env[ZENOH_SESSION_CONFIG_URI_ENV] = str(config_file)
+        if endpoint:
+            env["ZENOH_CONFIG_OVERRIDE"] = f'connect/endpoints=["{endpoint}"]'
+        saved = {k: os.environ.get(k) for k in env}
+        os.environ.update(env)
+        try:
+            self.sdk = ZenohSession.get_instance("127.0.0.1", port)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         self.received: dict[str, list[tuple[float, Any]]] = defaultdict(list)
         self.cond = threading.Condition()
         self._endpoints: list[Any] = []

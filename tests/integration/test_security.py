@@ -27,6 +27,8 @@ import zenoh
 
 from common.keys import Keys
 from common.security import (
+    DEFAULT_ROBOTS,
+    DEFAULT_ROS2_DOMAIN,
     SecurityBundle,
     example_configs,
     init_security,
@@ -358,8 +360,12 @@ def test_each_setup_allows_only_its_own_link_protocol(fleet: Fleet) -> None:
 
 
 def test_committed_examples_match_the_generator() -> None:
+    from agents.cli import DEFAULT_FLEET_FILE
+    from comanip.ros2_acl import ros2_grants
+
     root = Path(__file__).resolve().parents[2] / "deploy" / "config" / "secure"
-    for name, text in example_configs().items():
+    grants = ros2_grants(DEFAULT_ROBOTS, DEFAULT_FLEET_FILE, DEFAULT_ROS2_DOMAIN)
+    for name, text in example_configs(DEFAULT_ROBOTS, grants).items():
         assert (root / name).read_text() == text, (
             f"regenerate with `comanip security examples`: {name}"
         )
