@@ -5,14 +5,14 @@ A pure module: the fleet file's ``ros2`` settings and the bridge's topics in, on
 :class:`~common.security.Ros2Grant` per identity out (key expressions), no transport.
 
 * ``ros2-bridge`` (``comanip ros2-bridge``, in ``bridge_domain``): publishes what it mirrors
-  (``/tf``, ``/clock``, each robot's joint states, odometry, plans and scan, the fleet's
+  (``/tf``, ``/tf_static`` and its cache, ``/clock``, each robot's joint states, odometry, plans and scan, the fleet's
   markers and events) and subscribes to ``/comanip/<object>/goal_pose``;
 * ``agent-<id>`` (``comanip agent --driver ros2``, in its robot's domain and namespace):
   subscribes to its robot's inputs (joint states, odometry, scan) and publishes its commands
   (``cmd_vel``, the arm's and the gripper's);
 * ``sim`` (``comanip sim --ros2``): the converse for every robot, as the robots' drivers;
 * ``ros2-user`` (RViz, ``ros2 topic``, rosbag, or the ``rmw_zenohd`` they share): subscribes
-  to what the bridge publishes and publishes goal poses, in ``bridge_domain`` only.
+  to what the bridge publishes (and queries ``/tf_static``'s cache) and publishes goal poses, in ``bridge_domain`` only.
 
 Each may declare the liveliness tokens of its endpoints only (``@ros2_lv/<domain>/<zid>/<node
 id>/<entity id>/MP|MS/<enclave>/<namespace>/<node>/<topic>/<type>/<hash>/<qos>``, with ``*``
@@ -39,6 +39,7 @@ from comanip.ros2_bridge_core import (
 )
 from comanip.ros2_wire import (
     ADMIN_SPACE,
+    Durability,
     EntityKind,
     TypeStore,
     dds_type_name,
@@ -65,6 +66,8 @@ class _Grant:
     publish: list[str] = field(default_factory=list)
     subscribe: list[str] = field(default_factory=list)
     tokens: list[str] = field(default_factory=list)
+    caches: list[str] = field(default_factory=list)
+    histories: list[str] = field(default_factory=list)
 
     @staticmethod
     def _add(into: list[str], key: str) -> None:
@@ -89,6 +92,8 @@ class _Grant:
             tuple(self.publish),
             tuple(self.subscribe),
             tuple(self.tokens),
+            tuple(self.caches),
+            tuple(self.histories),
         )
 
 
@@ -153,6 +158,8 @@ def bridge_grant(robots: Sequence[str], domain_id: int, types: TypeStore) -> Ros
     for s in specs:
         key = topic_keyexpr(domain_id, s.topic, s.ros_type, types.type_hash(s.ros_type))
         g.endpoint(domain_id, "/", s.kind, s.topic, key, _type_and_hash(types, s.ros_type))
+        if s.kind is EntityKind.PUBLISHER and s.qos.durability is Durability.TRANSIENT_LOCAL:
+            g.caches.append(key)
     pose = _type_and_hash(types, POSE_STAMPED)
     g.endpoint(
         domain_id,
@@ -174,6 +181,7 @@ def user_grant(bridge: Ros2Grant, domain_id: int, types: TypeStore) -> Ros2Grant
         parts = key.split("/")
         topic = "/" + "/".join(parts[1:-2])
         g.endpoint(domain_id, "*", EntityKind.SUBSCRIPTION, topic, key, "/".join(parts[-2:]))
+    g.histories += bridge.caches
     g.endpoint(
         domain_id,
         "*",

@@ -44,6 +44,7 @@ from comanip.ros2_wire import (
     RMW_ZENOH_VERSION,
     ROS_DISTRO,
     Attachment,
+    Durability,
     Endpoint,
     EntityKind,
     Node,
@@ -81,6 +82,7 @@ MAX_DOMAIN_ID = 232  # ROS 2's domain ids are 0..232 (REP-2005's DDS port range)
 IDLE_WAIT_S = 0.02
 # An agent that has not answered a plan query by then is asked again when the next is due [s].
 PLAN_QUERY_TIMEOUT_S = 1.0
+TIMESTAMPING = {"router": True, "peer": True, "client": True}
 _NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -103,6 +105,7 @@ class _Publisher:
     endpoint: Endpoint
     publisher: Any
     seq: int = 1  # rmw_zenoh's sequence numbers start at 1
+    matching: bool = True  # reports whether it has subscribers (an advanced publisher does not)
 
 
 class RosGraph:
@@ -137,7 +140,19 @@ class RosGraph:
             spec.qos,
         )
         self._next_id += 1
-        if spec.kind == EntityKind.PUBLISHER:
+        if spec.kind == EntityKind.PUBLISHER and spec.qos.durability is Durability.TRANSIENT_LOCAL:
+            # rmw_zenoh's transient local: zenoh-ext's advanced publisher, its cache of the last
+            # `depth` samples answering each late subscriber's history query, and detectable.
+            import zenoh.ext
+
+            pub = zenoh.ext.declare_advanced_publisher(
+                self.session,
+                ep.keyexpr,
+                cache=zenoh.ext.CacheConfig(max_samples=spec.qos.depth),
+                publisher_detection=True,
+            )
+            self.publishers[spec.topic] = _Publisher(ep, pub, matching=False)
+        elif spec.kind == EntityKind.PUBLISHER:
             # A best-effort topic drops a sample rather than block (rmw_zenoh's mapping).
             import zenoh
 
@@ -167,8 +182,12 @@ class RosGraph:
         pub.publisher.put(payload, attachment=att)
 
     def subscribed(self) -> set[str]:
-        """The topics whose publisher has a subscriber now."""
-        return {t for t, p in self.publishers.items() if p.publisher.matching_status.matching}
+        """The topics whose publisher has a subscriber now (of those that can tell)."""
+        return {
+            t
+            for t, p in self.publishers.items()
+            if p.matching and p.publisher.matching_status.matching
+        }
 
     def close(self) -> None:
         for listener in self._listeners:
@@ -231,6 +250,8 @@ class Bridge:
         self.submitter = threading.Thread(target=self._submit, name="ros2-goals", daemon=True)
 
     def start(self) -> None:
+        # The fixed frames, once: the publisher's cache gives them to each later subscriber.
+        self.dispatch(self.core.static_transforms())
         self.worker.start()
         self.submitter.start()
 
@@ -434,7 +455,14 @@ def run(args: argparse.Namespace) -> int:
     alive_key = zs.keys.ros2_bridge_alive(name)
     models, robots = _fleet_models(args.fleet, robots)
     zs = dataclasses.replace(
-        zs, extra={**zs.extra, "downsampling": downsampling(ingress_rates(zs.keys, robots, args))}
+        zs,
+        extra={
+            **zs.extra,
+            "downsampling": downsampling(ingress_rates(zs.keys, robots, args)),
+            # The advanced publisher of /tf_static (transient local) orders its cache by
+            # timestamps, as rmw_zenoh's session config has them.
+            "timestamping/enabled": TIMESTAMPING,
+        },
     )
     types = TypeStore()
     objects = tuple(check_name(o, "object id") for o in args.object or ["box1"])
@@ -496,7 +524,7 @@ def register(sub: Any) -> None:
         help="mirror the fleet onto ROS 2 topics (rmw_zenoh, Jazzy)",
         description="Join the fleet over Zenoh and publish it as ROS 2 Jazzy topics in "
         f"rmw_zenoh's format ({RMW_ZENOH_VERSION}): /<id>/joint_states, /<id>/odom, /<id>/plan, "
-        "/<id>/tool_plan, /tf, /<id>/scan (--scan), /comanip/objects, /comanip/events, /clock (the "
+        "/<id>/tool_plan, /tf, /tf_static, /<id>/scan (--scan), /comanip/objects, /comanip/events, /clock (the "
         "sim clock); a "
         "geometry_msgs/PoseStamped on /comanip/<object>/goal_pose submits a carry of that object. "
         "Use with RMW_IMPLEMENTATION=rmw_zenoh_cpp (see docs/ros2.md).",

@@ -7,7 +7,8 @@ topics of the node, the carry a goal pose asks for), no transport. ``comanip ros
 format (``comanip/ros2_wire.py``).
 
 Frames (REP-105, each robot's prefixed by its id): ``map`` -> ``<id>/odom`` -> ``<id>/base_link``
--> ``<id>/tool`` (and ``<id>/lidar_link`` with the scans). A RobotState carries the localized
+-> ``<id>/tool`` on ``/tf``; the fixed frames ``<id>/base_link`` -> ``<id>/lidar_link`` and
+``<id>/arm_base_link`` (the arm's mount) on ``/tf_static``. A RobotState carries the localized
 pose, so ``map`` -> ``<id>/odom`` is the identity and ``<id>/odom`` -> ``<id>/base_link`` is that
 pose. Stamps are comanip's (sim time when a simulator runs, like ``use_sim_time``).
 """
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from comanip.ros2_wire import (
+    Durability,
     EntityKind,
     QosProfile,
     Reliability,
@@ -66,10 +68,14 @@ LOG = "rcl_interfaces/msg/Log"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 CLOCK = "rosgraph_msgs/msg/Clock"
 CLOCK_TOPIC = "/clock"
+TF_STATIC_TOPIC = "/tf_static"
 POINT_FIELD_FLOAT32 = 7  # sensor_msgs/msg/PointField datatype
 
 STATE_QOS = QosProfile(depth=10)
 TF_QOS = QosProfile(depth=100)  # tf2's broadcaster default
+# tf2's StaticBroadcasterQoS: reliable, transient local, keep last 1 (a late subscriber gets the
+# latest message from the publisher's cache).
+TF_STATIC_QOS = QosProfile(durability=Durability.TRANSIENT_LOCAL, depth=1)
 SCAN_QOS = QosProfile(depth=5)
 EVENTS_QOS = QosProfile(depth=100)
 GOAL_QOS = QosProfile(depth=10)
@@ -160,8 +166,9 @@ def robot_topics(robot_id: str, scan: bool = False) -> list[TopicSpec]:
 def bridge_endpoints(
     robots: list[str], scan: bool = False, fleet: bool = True, objects: tuple[str, ...] = ()
 ) -> list[TopicSpec]:
-    """The bridge node's publishers and subscriptions: ``/tf`` and each robot's topics; with
-    ``fleet`` also ``/clock``, the fleet's topics and a goal-pose input per object."""
+    """The bridge node's publishers and subscriptions: ``/tf``, each robot's topics and
+    ``/tf_static``; with ``fleet`` also ``/clock``, the fleet's topics and a goal-pose input per
+    object."""
     out = [TopicSpec("/tf", TF_MESSAGE, TF_QOS)]
     for rid in sorted(robots):
         out += robot_topics(rid, scan)
@@ -175,6 +182,7 @@ def bridge_endpoints(
             TopicSpec(goal_topic(o), POSE_STAMPED, GOAL_QOS, EntityKind.SUBSCRIPTION)
             for o in sorted(objects)
         ]
+    out.append(TopicSpec(TF_STATIC_TOPIC, TF_MESSAGE, TF_STATIC_QOS))
     return out
 
 
@@ -206,6 +214,10 @@ def tool_frame(robot_id: str) -> str:
 
 def lidar_frame(robot_id: str) -> str:
     return f"{robot_id}/lidar_link"
+
+
+# A robot's fixed frames under its base_link, by the model's frame name: on /tf_static.
+STATIC_FRAMES = ("lidar_link", "arm_base_link")
 
 
 def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
@@ -316,9 +328,9 @@ class BridgeCore:
             translation=self._Vector3(x=0.0, y=0.0, z=0.0),
             rotation=self._Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
         )
-        # Robot id -> its arm joints' names (JointState) and whether it has a lidar frame.
+        # Robot id -> its arm joints' names (JointState); its fixed frames under base_link.
         self._joints: dict[str, list[str]] = {}
-        self._lidar: dict[str, np.ndarray] = {}
+        self._static: dict[str, list[tuple[str, np.ndarray]]] = {}
         for rid in self.robots:
             model = models.get(rid)
             if model is None:
@@ -328,8 +340,10 @@ class BridgeCore:
             if model.has_arm and model.description.gripper_joints:
                 names.append(model.description.gripper_joints[0].name)
             self._joints[rid] = names
-            if scan and "lidar_link" in model._frame_ids:
-                self._lidar[rid] = model.frame_poses(np.zeros(model.nq), ["lidar_link"])[0]
+            frames = [f for f in STATIC_FRAMES if f in model._frame_ids]
+            # At q = 0 the base is at the origin: each pose is the frame's under base_link.
+            poses = model.frame_poses(np.zeros(model.nq), frames) if frames else []
+            self._static[rid] = list(zip(frames, poses, strict=True))
         self.detections: dict[tuple[str, str], ObjectDetection] = {}
         self.objects = tuple(sorted({check_name(o, "object id") for o in objects}))
         self.tasks: dict[str, _TaskMarks] = {}
@@ -438,9 +452,6 @@ class BridgeCore:
         ]
         if has_tool:
             tfs.append(self._tf(0.0, base_frame(rid), tool_frame(rid), self._transform(np.eye(4))))
-        lidar = self._lidar.get(rid)
-        if lidar is not None:
-            tfs.append(self._tf(0.0, base_frame(rid), lidar_frame(rid), self._transform(lidar)))
         tf = self._cls[TF_MESSAGE](transforms=tfs)
         r = f"/{rid}"
         return _RobotMsgs(
@@ -512,6 +523,20 @@ class BridgeCore:
                 Outgoing(f"/{rid}/tool_plan", PATH, self._cls[PATH](header=header, poses=tool))
             )
         return Actions(publish=out)
+
+    def static_transforms(self) -> Actions:
+        """Every robot's fixed frames as one ``/tf_static`` message (stamp 0: a static
+        transform holds at any time), for the publisher's cache to give each late subscriber."""
+        tfs = [
+            self._tf(0.0, base_frame(rid), f"{rid}/{frame}", self._transform(pose))
+            for rid in self.robots
+            for frame, pose in self._static.get(rid, [])
+        ]
+        if not tfs:
+            return Actions()
+        return Actions(
+            [Outgoing(TF_STATIC_TOPIC, TF_MESSAGE, self._cls[TF_MESSAGE](transforms=tfs))]
+        )
 
     def on_clock(self, clock: Clock) -> Actions:
         """The sim clock as ``/clock``: what a ROS node with ``use_sim_time`` runs on."""

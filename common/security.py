@@ -118,13 +118,24 @@ def fleet_identities(robots: Sequence[str]) -> list[str]:
 class Ros2Grant:
     """What one identity may do on the ROS 2 wire (rmw_zenoh's keys, ``comanip/ros2_acl.py``
     builds them): key expressions of the data it puts and subscribes to, of the liveliness
-    tokens it declares, and the domains whose graph (``@ros2_lv/<domain>/**``) it reads."""
+    tokens it declares, and the domains whose graph (``@ros2_lv/<domain>/**``) it reads;
+    ``caches``: the data keys of its transient-local publishers, whose caches (zenoh-ext's
+    advanced publisher under ``<key>/@adv/pub/**``) it serves; ``histories``: those of its
+    transient-local subscriptions, whose publishers' caches it queries."""
 
     identity: str
     domains: tuple[int, ...]
     publish: tuple[str, ...] = ()
     subscribe: tuple[str, ...] = ()
     tokens: tuple[str, ...] = ()
+    caches: tuple[str, ...] = ()
+    histories: tuple[str, ...] = ()
+
+
+def advanced_keys(data_key: str) -> str:
+    """What zenoh-ext's advanced publisher of ``data_key`` declares its cache's queryable and
+    its detection token on (``@adv`` is a verbatim chunk: ``<key>/**`` does not include it)."""
+    return f"{data_key}/@adv/pub/**"
 
 
 def parse_robots(text: str) -> list[str]:
@@ -165,6 +176,8 @@ def _ros2_rules(grant: Ros2Grant) -> list[dict[str, Any]]:
     and its domains' tokens."""
     a = grant.identity
     graph = [f"{ROS2_ADMIN_SPACE}/{int(d)}/**" for d in sorted(set(grant.domains))]
+    caches = [advanced_keys(k) for k in grant.caches]
+    histories = [advanced_keys(k) for k in grant.histories]
     rules = [
         _rule(f"{a}-ros2-publish", PUBLISH_MESSAGES, grant.publish),
         _rule(f"{a}-ros2-subscribe", ["declare_subscriber"], grant.subscribe),
@@ -173,6 +186,24 @@ def _ros2_rules(grant: Ros2Grant) -> list[dict[str, Any]]:
         _rule(f"{a}-ros2-receive", PUBLISH_MESSAGES, grant.subscribe, flows=("egress",)),
         _rule(f"{a}-ros2-matching", ["declare_subscriber"], grant.publish, flows=("egress",)),
         _rule(f"{a}-ros2-graph-receive", ["liveliness_token"], graph, flows=("egress",)),
+        # A cache replies on the data key itself (the query asks for any key: _anyke).
+        _rule(
+            f"{a}-ros2-cache",
+            [*SERVE_MESSAGES, "liveliness_token"],
+            [*caches, *grant.caches],
+        ),
+        _rule(f"{a}-ros2-cache-queries", ["query"], caches, flows=("egress",)),
+        _rule(
+            f"{a}-ros2-history",
+            ["query", "declare_liveliness_subscriber", "liveliness_query"],
+            histories,
+        ),
+        _rule(
+            f"{a}-ros2-history-receive",
+            ["reply", "liveliness_token", "declare_queryable"],
+            [*histories, *grant.histories],
+            flows=("egress",),
+        ),
     ]
     return [r for r in rules if r["key_exprs"]]
 

@@ -75,8 +75,14 @@ class Ros2Peer:
         self._endpoints: list[Any] = []
 
     def subscribe(
-        self, topic: str, ros_type: str, on_message: Callable[[Any], None] | None = None
+        self,
+        topic: str,
+        ros_type: str,
+        on_message: Callable[[Any], None] | None = None,
+        qos: str | None = None,
     ) -> None:
+        """``qos``: the subscription's QoS chunk (e.g. ``:1:,1:,:,:,,``, transient local: the SDK
+        then asks the publishers' caches for their history, as rmw_zenoh does)."""
         from zenoh_ros2_sdk import ROS2Subscriber
 
         def callback(msg: Any) -> None:
@@ -97,6 +103,7 @@ class Ros2Peer:
                 callback=callback,
                 router_port=self.port,
                 node_name=f"peer_sub_{len(self._endpoints)}",
+                qos=qos,
             )
         )
 

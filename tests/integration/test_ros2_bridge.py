@@ -126,6 +126,7 @@ def test_ros2_peer_sees_the_fleet_and_starts_a_carry(tmp_path):
                 "/comanip/objects": MARKER_ARRAY,
                 "/comanip/events": LOG,
                 "/clock": CLOCK,
+                "/tf_static": TF_MESSAGE,
                 **{f"/{r}/joint_states": JOINT_STATE for r in ROBOTS},
                 **{f"/{r}/odom": ODOMETRY for r in ROBOTS},
                 **{f"/{r}/plan": PATH for r in ROBOTS},
@@ -144,7 +145,7 @@ def test_ros2_peer_sees_the_fleet_and_starts_a_carry(tmp_path):
             assert js_token.split("/")[11] == jazzy.hash_rihs01(JOINT_STATE)
 
             for topic, ros_type in expected.items():
-                if topic not in ("/comanip/events",):
+                if topic not in ("/comanip/events", "/tf_static"):
                     peer.subscribe(topic, ros_type)
             peer.subscribe("/comanip/events", LOG)
             js = peer.wait("/d1/joint_states", 20, 30)[-1][1]
@@ -170,8 +171,19 @@ def test_ros2_peer_sees_the_fleet_and_starts_a_carry(tmp_path):
                 ("map", "d1/odom"),
                 ("d1/odom", "d1/base_link"),
                 ("d1/base_link", "d1/tool"),
-                ("d3/base_link", "d3/lidar_link"),
             } <= tf_pairs, tf_pairs
+            # The fixed frames: /tf_static, from the publisher's cache to this late subscriber
+            # (transient local, as tf2's listener subscribes).
+            peer.subscribe("/tf_static", TF_MESSAGE, qos=":1:,1:,:,:,,")
+            (static,) = [m for _, m in peer.wait("/tf_static", 1, 10)]
+            static_pairs = {(t.header.frame_id, t.child_frame_id) for t in static.transforms}
+            assert {
+                ("d1/base_link", "d1/lidar_link"),
+                ("d1/base_link", "d1/arm_base_link"),
+                ("d3/base_link", "d3/lidar_link"),
+            } <= static_pairs, static_pairs
+            assert ("d3/base_link", "d3/arm_base_link") not in static_pairs  # no arm on d3
+            assert peer.topic_info("/tf_static").publishers[0].qos == ":1:,1:,:,:,,"
             plan = peer.wait("/d1/plan", 1, 30)[-1][1]
             assert plan.header.frame_id == "map" and len(plan.poses) >= 2
             tool_plan = peer.wait("/d1/tool_plan", 1, 30)[-1][1]

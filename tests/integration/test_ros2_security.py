@@ -1,8 +1,9 @@
 """The ROS 2 keys of a secure fleet through the router's ACL over TLS, as ``comanip security
 init`` generates it: a ``comanip router`` process enforces the ACL, a ``comanip ros2-bridge``
 process runs with the ``ros2-bridge`` identity, and zenoh-ros2-sdk, the ROS 2 peer, runs with
-the ``ros2-user`` identity. The peer discovers the bridge's node and topics and decodes the
-joint states of agent d1's states and ``/clock`` of the simulator's clock; its (malformed) goal
+the ``ros2-user`` identity. The peer discovers the bridge's node and topics, gets
+``/tf_static`` from the publisher's cache as a late subscriber, and decodes the joint states of
+agent d1's states and ``/clock`` of the simulator's clock; its (malformed) goal
 pose reaches the bridge. On the robots' domain, the simulator's ROS view and agent d1's driver
 see each other's endpoints in the graph and d1's ``cmd_vel`` reaches the view, while another
 agent's, the bridge's and a ROS user's publications on it, and their forged tokens, do not."""
@@ -24,7 +25,7 @@ from agents.ros2_driver_core import Role, Ros2DriverCore, check_graph
 from bench.fault_input import SecureFleet
 from comanip.ros2_acl import fleet_robot_topics
 from comanip.ros2_bridge import RosGraph
-from comanip.ros2_bridge_core import CLOCK, JOINT_STATE, POSE_STAMPED
+from comanip.ros2_bridge_core import CLOCK, JOINT_STATE, POSE_STAMPED, TF_MESSAGE
 from comanip.ros2_wire import Attachment, EntityKind, Node, TypeStore
 from common.messages import Clock, RobotState, encode
 from common.process import comanip_command
@@ -101,7 +102,9 @@ def test_ros2_keys_through_the_acl_over_tls(tmp_path: Path) -> None:
     endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     configs = security_init(tmp_path / "secure", endpoint)
     types = TypeStore()
-    msgs = write_definitions(types, [JOINT_STATE, CLOCK, POSE_STAMPED], tmp_path / "msgs")
+    msgs = write_definitions(
+        types, [JOINT_STATE, CLOCK, POSE_STAMPED, TF_MESSAGE], tmp_path / "msgs"
+    )
     with SecureFleet(tmp_path, configs, FLEET, observe=()) as f:
         k = f.keys
         bridge = f.start("ros2-bridge", "ros2-bridge")
@@ -118,6 +121,13 @@ def test_ros2_keys_through_the_acl_over_tls(tmp_path: Path) -> None:
             assert peer.topics().get("/d1/joint_states") == [JOINT_STATE]
             peer.subscribe("/d1/joint_states", JOINT_STATE)
             peer.subscribe("/clock", CLOCK)
+            # /tf_static, published once when the bridge started, from its publisher's cache
+            # (the subscription is transient local, as tf2's listener's is).
+            peer.subscribe("/tf_static", TF_MESSAGE, qos=":1:,1:,:,:,,")
+            (static,) = [m for _, m in peer.wait("/tf_static", 1, 10)]
+            assert ("d1/base_link", "d1/arm_base_link") in {
+                (t.header.frame_id, t.child_frame_id) for t in static.transforms
+            }
             # agent d1's states and the simulator's clock, each with its own identity.
             stamp = 40.0
 

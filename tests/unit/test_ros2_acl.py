@@ -71,6 +71,10 @@ def test_the_bridge_may_publish_what_it_mirrors_and_take_goal_poses(types, grant
 def test_a_ros_user_subscribes_to_the_bridge_and_sends_goal_poses_only(types, grants):
     user, bridge = grants[ROS2_USER], grants[ROS2_BRIDGE]
     assert set(user.subscribe) == set(bridge.publish)
+    # /tf_static is transient local: the bridge serves its cache, the user queries it.
+    (static,) = bridge.caches
+    assert static.startswith("1/tf_static/") and user.histories == bridge.caches
+    assert not any(g.caches for g in grants.values() if g.identity != ROS2_BRIDGE)
     assert len(user.publish) == 1 and "/comanip/*/goal_pose/" in user.publish[0]
     node = Node(1, ZID, 3, "rviz2", namespace="/ops")
     assert allowed(user.tokens, node.token)
@@ -155,3 +159,8 @@ def test_the_acl_gives_each_identity_its_grant_and_ros_users_nothing_of_the_flee
         assert rules[f"{ident}-ros2-receive"]["flows"] == ["egress"]
         assert rules[f"{ident}-ros2-graph"]["key_exprs"] == [f"@ros2_lv/{d}/**" for d in g.domains]
         assert all(r in rules for r in p["rules"])
+    cache = rules[f"{ROS2_BRIDGE}-ros2-cache"]["key_exprs"]
+    (static,) = grants[ROS2_BRIDGE].caches
+    assert cache == [f"{static}/@adv/pub/**", static]
+    assert rules[f"{ROS2_USER}-ros2-history"]["key_exprs"] == [f"{static}/@adv/pub/**"]
+    assert f"{ROS2_BRIDGE}-ros2-history" not in rules

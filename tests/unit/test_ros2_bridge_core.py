@@ -21,6 +21,7 @@ from comanip.ros2_bridge_core import (
     PLAN_PERIOD_S,
     PLAN_POINTS,
     POSE_STAMPED,
+    TF_MESSAGE,
     BridgeCore,
     GoalReject,
     GoalRejectedError,
@@ -167,8 +168,6 @@ def test_scans_only_on_request(types, models):
     assert [f.name for f in cloud.fields] == ["x", "y", "z"]
     pts = np.frombuffer(bytes(cloud.data), "<f4").reshape(-1, 3)
     assert pts[1, 1] == 2.0
-    tf = c.on_state(state("d3", 3)).publish[2].message
-    assert tf.transforms[-1].child_frame_id == "d3/lidar_link"
     assert "/d3/scan" in {s.topic for s in c.endpoints()}
 
 
@@ -279,7 +278,7 @@ def test_a_robot_bridge_has_no_fleet_topics(types, models):
     fleet = {s.topic for s in core(types, models).endpoints()}
     assert {"/tf", "/d1/joint_states", "/d3/odom", "/comanip/objects", "/comanip/events"} <= fleet
     one = {s.topic for s in BridgeCore(types, models, ["d1"], fleet=False).endpoints()}
-    assert one == {"/tf", "/d1/joint_states", "/d1/odom", "/d1/plan", "/d1/tool_plan"}
+    assert one == {"/tf", "/tf_static", "/d1/joint_states", "/d1/odom", "/d1/plan", "/d1/tool_plan"}
 
 
 def test_inputs_are_taken_while_their_topics_have_subscribers(types, models):
@@ -311,3 +310,28 @@ def test_the_sim_clock_is_clock_on_its_topic_while_it_has_subscribers(types, mod
     assert robot_bridge.demand({"/clock"}) == set()  # one /clock per fleet: its bridge's
     assert robot_bridge.on_clock(Clock(stamp=1.0)).publish == []
     assert "/clock" not in {s.topic for s in robot_bridge.endpoints()}
+
+
+def test_fixed_frames_are_tf_static_for_late_subscribers(types, models):
+    c = core(types, models)
+    (out,) = c.static_transforms().publish
+    assert (out.topic, out.ros_type) == ("/tf_static", TF_MESSAGE)
+    tfs = {(t.header.frame_id, t.child_frame_id): t for t in wire(types, out).transforms}
+    assert set(tfs) == {
+        ("d1/base_link", "d1/lidar_link"),
+        ("d1/base_link", "d1/arm_base_link"),
+        ("d3/base_link", "d3/lidar_link"),
+    }
+    arm = models["d1"]
+    mount = arm.frame_poses(np.zeros(arm.nq), ["arm_base_link"])[0]
+    t = tfs[("d1/base_link", "d1/arm_base_link")].transform.translation
+    assert (t.x, t.y, t.z) == pytest.approx(tuple(mount[:3, 3]))
+    assert t.z > 0.1  # the arm sits on the base's top
+    assert all(x.header.stamp.sec == 0 for x in tfs.values())
+    # Moving frames stay on /tf; fixed ones are on /tf_static only.
+    dyn = c.on_state(state("d3", 3)).publish[2].message
+    assert "d3/lidar_link" not in {x.child_frame_id for x in dyn.transforms}
+    # tf2's StaticBroadcasterQoS: reliable, transient local, keep last 1.
+    qos = next(s.qos for s in c.endpoints() if s.topic == "/tf_static")
+    assert qos.keyexpr() == ":1:,1:,:,:,,"
+    assert BridgeCore(types, {}, ["d9"]).static_transforms().publish == []
