@@ -228,3 +228,15 @@ def ros2_grants(
     agents, sim = driver_grants(fleet_robot_topics(fleet_file, robots), types)
     bridge = bridge_grant(robots, bridge_domain, types)
     return [bridge, user_grant(bridge, bridge_domain, types), sim, *agents]
+
+
+def bridge_driver_overlap(grants: Sequence[Ros2Grant]) -> list[str]:
+    """The data keys that the bridge may put and an agent takes as its robot's input: the same
+    topic in the same domain (the defaults put both in domain 0). The driver would take the
+    bridge's mirror of its own state as the robot's, so with ``--driver ros2`` the bridge
+    belongs in another domain."""
+    bridge = next((g for g in grants if g.identity == ROS2_BRIDGE), None)
+    if bridge is None:
+        return []
+    inputs = {k for g in grants if g.identity.startswith("agent-") for k in g.subscribe}
+    return [k for k in bridge.publish if k in inputs]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from common.keys import DEFAULT_FLEET
@@ -45,8 +46,25 @@ def _grants(robots: list[str], fleet_file: str, domain_id: int) -> list[Ros2Gran
     return ros2_grants(robots, fleet_file, domain_id)
 
 
+def _note_overlap(grants: list[Ros2Grant], domain_id: int) -> None:
+    from comanip.ros2_acl import bridge_driver_overlap
+
+    shared = bridge_driver_overlap(grants)
+    if shared:
+        topics = sorted({"/" + "/".join(k.split("/")[1:-2]) for k in shared})
+        other = 1 if domain_id == 0 else 0
+        print(
+            f"note: in ROS 2 domain {domain_id} the bridge's {', '.join(topics[:4])}"
+            f"{' ...' if len(topics) > 4 else ''} are also the robots' driver inputs; with "
+            "`comanip agent --driver ros2` give the bridge a domain of its own (e.g. "
+            f"--ros2-domain {other} and `comanip ros2-bridge --domain-id {other}`)",
+            file=sys.stderr,
+        )
+
+
 def _cmd_init(args: argparse.Namespace) -> int:
     robots = parse_robots(args.robots)
+    grants = _grants(robots, args.fleet or _default_fleet_file(), args.ros2_domain)
     bundle = init_security(
         args.out,
         robots,
@@ -58,8 +76,9 @@ def _cmd_init(args: argparse.Namespace) -> int:
         config_dir=args.config_dir,
         force=args.force,
         days=args.days,
-        ros2=_grants(robots, args.fleet or _default_fleet_file(), args.ros2_domain),
+        ros2=grants,
     )
+    _note_overlap(grants, args.ros2_domain)
     names = identities(bundle.robots)
     if args.json:
         print(

@@ -238,3 +238,19 @@ def test_ros2_keys_through_the_acl_over_tls(tmp_path: Path) -> None:
                 s.close()
         bridge.stop(timeout_s=10.0)
         assert bridge.returncode == 0, bridge.output()[-2000:]
+
+
+def test_security_init_refuses_bad_ros2_settings_naming_them(tmp_path: Path) -> None:
+    bad_fleet = tmp_path / "fleet.yaml"
+    bad_fleet.write_text("agent:\n  ros2: {cmd_vel: 'no good'}\nrobots:\n  d1: {}\n")
+    cases = [
+        (["--ros2-domain", "300"], "domain 300"),
+        (["--fleet", str(tmp_path / "missing.yaml")], "missing.yaml"),
+        (["--fleet", str(bad_fleet), "--robots", "d1"], "'no good'"),
+    ]
+    for extra, named in cases:
+        out = tmp_path / "out"
+        argv = comanip_command("security", "init", "--out", str(out), *extra)
+        p = subprocess.run(argv, capture_output=True, text=True, check=False, timeout=60)
+        assert p.returncode == 2 and named in p.stderr, (extra, p.returncode, p.stderr[-500:])
+        assert not out.exists()  # refused before anything is written

@@ -12,7 +12,7 @@ import zenoh
 
 from agents.cli import DEFAULT_FLEET_FILE
 from agents.ros2_driver_core import Ros2DriverCore
-from comanip.ros2_acl import fleet_robot_topics, ros2_grants
+from comanip.ros2_acl import bridge_driver_overlap, fleet_robot_topics, ros2_grants
 from comanip.ros2_bridge_core import bridge_endpoints
 from comanip.ros2_wire import Endpoint, EntityKind, Node, TypeStore
 from common.errors import InvalidInputError
@@ -164,3 +164,15 @@ def test_the_acl_gives_each_identity_its_grant_and_ros_users_nothing_of_the_flee
     assert cache == [f"{static}/@adv/pub/**", static]
     assert rules[f"{ROS2_USER}-ros2-history"]["key_exprs"] == [f"{static}/@adv/pub/**"]
     assert f"{ROS2_BRIDGE}-ros2-history" not in rules
+
+
+def test_the_bridge_on_the_robots_domain_overlaps_their_driver_inputs(types, grants):
+    assert bridge_driver_overlap(list(grants.values())) == []  # the bridge in domain 1
+    same = ros2_grants(ROBOTS, DEFAULT_FLEET_FILE, 0, types)
+    shared = bridge_driver_overlap(same)
+    assert "/d1/joint_states/" in shared[0] and all(k.startswith("0/") for k in shared)
+    topics = {k.split("/")[1] + "/" + k.split("/")[2] for k in shared}
+    assert topics == {f"{r}/{t}" for r in ROBOTS for t in ("odom", "scan")} | {
+        "d1/joint_states",
+        "d2/joint_states",
+    }
