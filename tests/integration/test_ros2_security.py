@@ -143,6 +143,13 @@ def test_ros2_keys_through_the_acl_over_tls(tmp_path: Path) -> None:
             assert list(js.name)[:6] == [f"joint_{i}" for i in range(1, 7)]
             clock = peer.received["/clock"][-1][1].clock
             assert 40.0 < clock.sec + clock.nanosec * 1e-9 <= stamp + 1e-6
+            # A malformed sim clock is counted, logged and dropped; the bridge goes on.
+            dropped = f"dropped message on {k.sim_clock}"
+            assert poll_until(
+                lambda: sim.put(k.sim_clock, b"\x93not msgpack") or dropped in bridge.output(), 15
+            ), bridge.output()[-2000:]
+            n_clock = len(peer.received["/clock"])
+            assert poll_until(lambda: feed() and len(peer.received["/clock"]) > n_clock, 15)
             # A ROS user's goal pose reaches the bridge (in a frame it refuses, so it is counted
             # and no carry is asked of a coordinator that this test does not run).
             goal = peer.publisher("/comanip/box1/goal_pose", POSE_STAMPED)
