@@ -277,7 +277,9 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                         run_dir / "logs" / f"agent-{rid}.log",
                     ).start()
                 )
-            coord_cmd = comanip_command("coordinator", "--db", str(run_dir / "tasks.db"), *zargs)
+            coord_cmd = comanip_command(
+                "coordinator", "--db", str(run_dir / "tasks.db"), *map_args, *zargs
+            )
             if args.oracle:
                 coord_cmd.append("--oracle")
             procs.append(

@@ -100,6 +100,13 @@ class SiteMap:
             return np.full(occupied.shape, np.inf)
         return np.asarray(distance_transform_edt(~occupied), dtype=np.float64) * self.resolution_m
 
+    @property
+    def distance_field_m(self) -> NDArray[np.float64]:
+        """Per cell (``cells``' indexing), the distance [m] from its centre to the nearest
+        occupied cell's centre (0 on occupied cells, infinite on a map without any); computed
+        once."""
+        return self._distance_field
+
     def distance_to_occupied(self, xy: NDArray[np.floating]) -> NDArray[np.float64]:
         """Distance [m] from each site point ``xy`` (N, 2) to the nearest occupied cell, to the
         cell: the distance from the centre of the cell the point lies in (infinite outside the

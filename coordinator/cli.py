@@ -6,6 +6,7 @@ import argparse
 import faulthandler
 import signal
 import threading
+from pathlib import Path
 from typing import Any
 
 from common.zenoh_config import add_zenoh_args, settings_from_args
@@ -25,7 +26,10 @@ def _run(args: argparse.Namespace) -> int:
         "oracle": args.oracle,
         "mounts": mounts,
         "fleet_robots": tuple(sorted(fleet.robots)),
+        "site_map": fleet.site_map,
     }
+    if args.site_map is not None:
+        kwargs["site_map"] = None if args.site_map == "none" else str(Path(args.site_map).resolve())
     if args.db:
         kwargs["db_path"] = args.db
     settings = CoordinatorSettings(**kwargs)
@@ -58,6 +62,14 @@ def register(sub: Any) -> None:
         default=None,
         metavar="FILE",
         help="fleet YAML (robot models and mounts)",
+    )
+    p.add_argument(
+        "--map",
+        dest="site_map",
+        default=None,
+        metavar="FILE",
+        help="the site map (map_server YAML) whose obstacles a carry must pass, instead of the "
+        "fleet file's; 'none': no map (goals are not checked against static obstacles)",
     )
     add_zenoh_args(p)
     p.set_defaults(func=_run)

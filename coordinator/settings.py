@@ -34,6 +34,11 @@ class CoordinatorSettings(BaseModel):
     # A carry's robots must end at least this far [m] from every robot outside the team (the
     # footprints' gap at their stances round the goal box), or the task fails at once.
     goal_clearance_m: float = Field(default=0.10, ge=0.0)
+    # The site map (map_server YAML) whose static obstacles a carry must pass: a task whose
+    # goal the team's footprint cannot reach on it fails before anything moves (None: no map,
+    # no such check). The clearance [m] the team's planned path keeps from them.
+    site_map: str | None = None
+    planning_margin_m: float = Field(default=0.05, ge=0.0, le=0.5)
     lost_grace_s: float = Field(default=30.0, ge=0.0)
     max_goal_rejections: int = Field(default=10, ge=1)
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)

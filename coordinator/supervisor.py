@@ -48,6 +48,7 @@ from common.messages import (
 )
 from common.robot import load_robot
 from common.se3 import matrix_to_quat, pose_from_xyzquat
+from common.site_map import SiteMap, load_site_map
 from coordinator import phases
 from coordinator.assignment import (
     InfeasibleAssignmentError,
@@ -66,6 +67,7 @@ from coordinator.phases import (
     PhaseConfig,
     RobotObservation,
 )
+from coordinator.planning import PlanningSettings, prepare, require_team_path
 from coordinator.schedule import (
     ScheduleConfig,
     SyncSchedule,
@@ -257,10 +259,18 @@ class TaskSupervisor:
         settings: CoordinatorSettings,
         store: TaskStoreLike,
         models: Mapping[str, ForwardKinematics] | None = None,
+        site_map: SiteMap | None = None,
     ) -> None:
         """``models``: the arm robots' kinematics by robot id; those not given are loaded
-        (``dingo_gen3lite`` with the robot's mount from ``settings.mounts``)."""
+        (``dingo_gen3lite`` with the robot's mount from ``settings.mounts``). ``site_map``: the
+        site's static obstacles (default: loaded from ``settings.site_map``, if any)."""
         self.s = settings
+        if site_map is None and settings.site_map is not None:
+            site_map = load_site_map(settings.site_map)
+        self.site_map = site_map
+        self.planning = PlanningSettings(margin_m=settings.planning_margin_m)
+        if site_map is not None:
+            prepare(site_map)
         self.store = store
         self.robots: dict[str, RobotView] = {}
         self.runners: dict[str, TaskRunner] = {}
@@ -856,6 +866,18 @@ class TaskSupervisor:
             others,
             self.s.goal_clearance_m,
         )
+        path = None
+        if self.site_map is not None:
+            # Refused before any goal leaves: the team's footprint must reach the goal.
+            box_start = (
+                float(T_obj[0, 3]),
+                float(T_obj[1, 3]),
+                math.atan2(T_obj[1, 0], T_obj[0, 0]),
+            )
+            bases = {r: runner.base_targets[r] for r in team.robots}
+            path = require_team_path(
+                self.site_map, box_start, spec.goal, size, bases, self.planning
+            )
         runner.candidate = team.candidate
         runner.size = (float(size[0]), float(size[1]), float(size[2]))
         runner.plan = CarryPlan(
@@ -874,6 +896,8 @@ class TaskSupervisor:
             "arrive_at": runner.schedule.arrive_at,
             "perception_quality": quality,
         }
+        if path is not None:
+            data.update(path_length_m=path.length_m, plan_ms=path.plan_ms)
         for rid, wg in zip(team.robots, cand.in_world(T_obj), strict=True):
             data[f"{rid}_grasp_x"] = float(wg.contact_world[0])
             data[f"{rid}_grasp_y"] = float(wg.contact_world[1])

@@ -30,6 +30,7 @@ from common.messages import (
     Truth,
 )
 from common.se3 import exp3, log3, planar_pose, pose_from_xyzquat, pose_to_xyzquat
+from common.site_map import Cell, SiteMap
 from coordinator.phases import Phase
 from coordinator.settings import CoordinatorSettings
 from coordinator.store import TaskStore
@@ -473,3 +474,60 @@ def test_fused_perception_names_the_box_from_the_robots_detections(tmp_path, sto
     est = sup.object_estimate("box1")
     assert est is not None and abs(est.T_world_obj[0, 3] - 1.0) < 0.01
     np.testing.assert_allclose(pose_to_xyzquat(est.T_world_obj)[:3], [1.0, 0.0, 0.15], atol=0.01)
+
+
+def _site(column_at: tuple[float, float] | None) -> SiteMap:
+    """A walled 10 x 10 m site round the origin, with a column 0.6 m across at ``column_at``."""
+    res = 0.05
+    n = round(10.0 / res)
+    cells = np.full((n, n), Cell.FREE, dtype=np.int8)
+    cells[:2, :] = cells[-2:, :] = cells[:, :2] = cells[:, -2:] = Cell.OCCUPIED
+    if column_at is not None:
+        c = -5.0 + (np.arange(n) + 0.5) * res
+        X, Y = np.meshgrid(c, c)
+        cells[np.hypot(X - column_at[0], Y - column_at[1]) < 0.3] = Cell.OCCUPIED
+    return SiteMap(cells, res, (-5.0, -5.0, 0.0), source="test site")
+
+
+def test_a_carry_whose_goal_the_team_cannot_reach_fails_before_any_goal(tmp_path, store) -> None:
+    sup = TaskSupervisor(
+        _settings(tmp_path),
+        store,
+        models=dict.fromkeys(ROBOTS, FakeArm()),
+        site_map=_site(GOAL[:2]),
+    )
+    fleet = FakeFleet(sup)
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(
+        60.0, stop=lambda: tid not in sup.runners or sup.runners[tid].stage == TaskStage.FINISHED
+    )
+    assert _status(store, tid) == TaskStatus.FAILED
+    reason = store.get(tid).reason
+    assert "goal [2.0, 1.0, 0.4] cannot be reached (goal_in_collision)" in reason, reason
+    assert "overlaps an obstacle on test site" in reason
+    assert fleet.goals == []  # nothing moved
+    assert fleet.kinds() == [EventKind.SUBMITTED, EventKind.FAILED]
+    assert reason in fleet.events[-1].detail
+
+
+def test_a_carry_on_a_clear_site_map_plans_the_teams_path_and_runs(tmp_path, store) -> None:
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=_site(None)
+    )
+    fleet = FakeFleet(sup)
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+    assigned = next(e for e in fleet.events if e.kind == EventKind.ASSIGNED)
+    straight = math.hypot(GOAL[0] - BOX_XYZ[0], GOAL[1] - BOX_XYZ[1])
+    assert assigned.data["path_length_m"] == pytest.approx(straight)  # nothing in the way
+    assert assigned.data["plan_ms"] > 0
+
+
+def test_the_site_map_comes_from_the_settings(tmp_path, store) -> None:
+    lab = Path(__file__).resolve().parents[2] / "agents" / "sites" / "lab" / "map.yaml"
+    sup = _supervisor(_settings(tmp_path, site_map=str(lab)), store)
+    assert sup.site_map is not None and sup.site_map.source == str(lab)
+    assert _supervisor(_settings(tmp_path), store).site_map is None

@@ -1,0 +1,530 @@
+"""Global planning in SE(2) with OMPL (pure: no transport): a single robot's transit and a team
+carrying a box, as one rigid body, around the static obstacles of the site map.
+
+A *footprint* is a set of rectangles fixed to a body frame. A robot's is its base
+(:data:`common.footprint.FOOTPRINT_HALF_M`); a carrying team's is the box, each carrier's base
+at its stance round the box and the arm's corridor from each base to the box
+(:func:`team_footprint`), so a long team turns to pass a narrow passage. A pose ``(x, y, yaw)``
+[m, m, rad] is that frame's in the site.
+
+Collision checking reads the site map's distance field
+(:meth:`common.site_map.SiteMap.distance_to_occupied`) at points on a grid over each rectangle.
+A pose is valid when every point's distance exceeds the margin plus a slack that makes the test
+conservative: the grid's covering radius (no point of a rectangle lies farther than it from a
+sample) and the field's own error (it measures between cell centres). Cells of unknown
+occupancy count as free, as they do for the MPC's barrier; a site's walls close it.
+
+The planner is OMPL's RRTConnect (bidirectional RRT) on ``SE2StateSpace``, followed by OMPL's
+path simplification (shortcutting, B-spline smoothing, vertex reduction). RRTConnect answers a
+feasible query fast without a cost objective to converge, and the simplifier takes out the
+detours its random trees leave; an asymptotically optimal planner (RRT*) would spend the whole
+time budget on every query. The yaw's weight in the state distance is the footprint's radius,
+so the distance bounds how far any point of the body moves and the motion check's step
+(``check_step_m``) is a step in metres at every point of it. Each query seeds OMPL's random
+number generator (``seed``) before it builds its planner, so the same query gives the same path.
+
+A goal the team cannot reach is answered at once when the map proves it: the body's origin
+must keep the radius of the disc its footprint always contains from every obstacle, so a goal
+in another connected part of the free space of that radius (behind a closed wall) has no path,
+whatever the planner samples. Otherwise the planner searches until ``time_budget_s``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+
+from common.errors import ComanipError, InvalidInputError
+from common.footprint import FOOTPRINT_HALF_M
+from common.site_map import SiteMap
+
+Array = NDArray[np.float64]
+
+#: Width [m] of the corridor kept clear from each carrier's base centre to the box's centre:
+#: the Gen3 Lite's links (about 9 cm across) and the gripper holding the box.
+ARM_CORRIDOR_M = 0.20
+PLANNER_NAME = "RRTConnect + PathSimplifier"
+
+
+class PlanFailureReason(enum.StrEnum):
+    """Why a query has no path."""
+
+    OUTSIDE_MAP = "outside_map"
+    START_IN_COLLISION = "start_in_collision"
+    GOAL_IN_COLLISION = "goal_in_collision"
+    NO_PATH = "no_path"
+
+
+class UnreachableGoalError(ComanipError):
+    """A goal the footprint cannot reach on the site map (the failure in :attr:`failure`)."""
+
+    def __init__(self, failure: PlanningFailure, what: str) -> None:
+        super().__init__(f"{what}: {failure.detail}")
+        self.failure = failure
+
+
+@dataclass(frozen=True)
+class PlanningSettings:
+    """One query's settings: the clearance kept from static obstacles ``margin_m`` [m], the
+    planner's ``time_budget_s`` [s], the ``seed`` of OMPL's random numbers, the spacing of the
+    footprint's check points ``sample_spacing_m`` [m], the motion check's ``check_step_m`` [m]
+    (the most any point of the body moves between two checked poses) and the spacing of the
+    returned path's poses ``path_step_m`` [m] (of the body's farthest point)."""
+
+    margin_m: float = 0.05
+    time_budget_s: float = 0.5
+    seed: int = 1
+    simplify_budget_s: float = 0.3
+    sample_spacing_m: float = 0.05
+    check_step_m: float = 0.02
+    path_step_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise InvalidInputError(f"margin_m = {self.margin_m} is not valid: use a value >= 0")
+        if not (0 < self.time_budget_s <= 1.0):
+            raise InvalidInputError(
+                f"time_budget_s = {self.time_budget_s} is not valid: use (0, 1] s (planning "
+                "answers within 1 s)"
+            )
+        if not (0 < self.simplify_budget_s <= 0.5):
+            raise InvalidInputError(
+                f"simplify_budget_s = {self.simplify_budget_s} is not valid: use (0, 0.5] s"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 1:
+            raise InvalidInputError(f"seed = {self.seed!r} is not valid: use an integer >= 1")
+        for name in ("sample_spacing_m", "check_step_m", "path_step_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.001 <= v <= 0.5):
+                raise InvalidInputError(f"{name} = {v} is not valid: use [0.001, 0.5] m")
+
+
+# --- footprints ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Rect:
+    """A rectangle of half extents ``half_m`` (along, across) centred at ``pose`` (x, y, yaw)
+    in a body frame [m, m, rad]."""
+
+    pose: tuple[float, float, float]
+    half_m: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(v) for v in self.pose) or not all(
+            math.isfinite(h) and h > 0 for h in self.half_m
+        ):
+            raise InvalidInputError(
+                f"rectangle at {self.pose} with half extents {self.half_m} is not valid: give "
+                "a finite pose and half extents > 0 [m]"
+            )
+
+    def corners(self) -> Array:
+        x, y, yaw = self.pose
+        hl, hw = self.half_m
+        c, s = math.cos(yaw), math.sin(yaw)
+        local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+        return local @ np.array([[c, s], [-s, c]]) + (x, y)
+
+    def grid(self, spacing_m: float) -> Array:
+        """Points (N, 2) in the body frame on a grid over the rectangle, edges included, no
+        two neighbours farther apart than ``spacing_m`` along either side."""
+        hl, hw = self.half_m
+        u = np.linspace(-hl, hl, max(2, math.ceil(2 * hl / spacing_m) + 1))
+        v = np.linspace(-hw, hw, max(2, math.ceil(2 * hw / spacing_m) + 1))
+        U, V = np.meshgrid(u, v)
+        x, y, yaw = self.pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.column_stack(
+            (x + c * U.ravel() - s * V.ravel(), y + s * U.ravel() + c * V.ravel())
+        )
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """Rectangles fixed to one body frame: what must keep clear of the static obstacles."""
+
+    rects: tuple[Rect, ...]
+
+    def __post_init__(self) -> None:
+        if not self.rects:
+            raise InvalidInputError("a footprint needs at least one rectangle")
+
+    @property
+    def radius_m(self) -> float:
+        """The farthest any point of the footprint lies from the body's origin [m]."""
+        return float(max(np.linalg.norm(r.corners(), axis=1).max() for r in self.rects))
+
+    @property
+    def inner_radius_m(self) -> float:
+        """The radius [m] of a disc round the body's origin inside the footprint, whatever its
+        pose (0 when no rectangle covers the origin)."""
+        best = 0.0
+        for r in self.rects:
+            x, y, yaw = r.pose
+            c, s = math.cos(yaw), math.sin(yaw)
+            u, v = c * x + s * y, -s * x + c * y  # the origin's offset in the rectangle's axes
+            du, dv = r.half_m[0] - abs(u), r.half_m[1] - abs(v)
+            best = max(best, min(du, dv))
+        return best
+
+    def points(self, spacing_m: float) -> Array:
+        return np.concatenate([r.grid(spacing_m) for r in self.rects])
+
+
+def robot_footprint(half_m: tuple[float, float] = FOOTPRINT_HALF_M) -> Footprint:
+    """A robot's base, in the base frame."""
+    return Footprint((Rect((0.0, 0.0, 0.0), half_m),))
+
+
+def _pose3(p: ArrayLike, what: str) -> tuple[float, float, float]:
+    a = np.asarray(p, dtype=float).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise InvalidInputError(
+            f"{what} {np.asarray(p).tolist()} is not valid: give x, y [m], yaw [rad]"
+        )
+    return float(a[0]), float(a[1]), float(a[2])
+
+
+def team_footprint(
+    box_pose: ArrayLike,
+    box_size_m: ArrayLike,
+    base_poses: Mapping[str, ArrayLike],
+    base_half_m: tuple[float, float] = FOOTPRINT_HALF_M,
+    arm_corridor_m: float = ARM_CORRIDOR_M,
+) -> Footprint:
+    """A carrying team as one rigid body in the box's frame: the box of ``box_size_m``
+    (length, width[, height]) at ``box_pose`` (x, y, yaw) in the site, each carrier's base at
+    its site pose ``base_poses[rid]`` (x, y, yaw; its stance at the grasp) and, from each base
+    centre to the box's centre, the arm's corridor ``arm_corridor_m`` wide."""
+    bx, by, byaw = _pose3(box_pose, "box pose")
+    size = np.asarray(box_size_m, dtype=float).reshape(-1)
+    if size.shape[0] not in (2, 3) or not np.all(np.isfinite(size[:2]) & (size[:2] > 0)):
+        raise InvalidInputError(
+            f"box size {np.asarray(box_size_m).tolist()} is not valid: give length, width > 0 [m]"
+        )
+    if not base_poses:
+        raise InvalidInputError("a team footprint needs the carriers' base poses; none given")
+    rects = [Rect((0.0, 0.0, 0.0), (float(size[0]) / 2, float(size[1]) / 2))]
+    c, s = math.cos(byaw), math.sin(byaw)
+    for rid in sorted(base_poses):
+        x, y, yaw = _pose3(base_poses[rid], f"base pose of {rid}")
+        dx, dy = x - bx, y - by
+        u, v = c * dx + s * dy, -s * dx + c * dy  # the base in the box's frame
+        rects.append(Rect((u, v, yaw - byaw), base_half_m))
+        reach = math.hypot(u, v)
+        if reach > 1e-6:
+            rects.append(Rect((u / 2, v / 2, math.atan2(v, u)), (reach / 2, arm_corridor_m / 2)))
+    return Footprint(tuple(rects))
+
+
+# --- collision checking ----------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def _min_field(
+    pts: Array, grid: Array, c: float, s: float, tu: float, tv: float
+) -> float:  # pragma: no cover - compiled
+    """The smallest of ``grid`` [row, col] over the body points ``pts`` (N, 2) [cells]
+    rotated by (c, s) and moved by (tu, tv) [cells]; points off the grid are skipped
+    (infinite when every point is)."""
+    rows, cols = grid.shape
+    best = np.inf
+    for k in range(pts.shape[0]):
+        u = c * pts[k, 0] - s * pts[k, 1] + tu
+        v = s * pts[k, 0] + c * pts[k, 1] + tv
+        col = math.floor(u)
+        row = math.floor(v)
+        if 0 <= row < rows and 0 <= col < cols:
+            d = grid[row, col]
+            if d < best:
+                best = d
+    return best
+
+
+class FootprintChecker:
+    """A footprint's clearance from the site map's static obstacles at a pose."""
+
+    def __init__(self, site_map: SiteMap, footprint: Footprint, spacing_m: float) -> None:
+        self.site_map = site_map
+        self.footprint = footprint
+        res = site_map.resolution_m
+        pts = footprint.points(spacing_m)
+        self._pts_cells = pts / res  # body-frame points in cells
+        # No point of a rectangle lies farther than half a grid step's diagonal from a sample;
+        # the field measures from the sample's cell centre to an occupied cell's centre, each
+        # up to half a cell's diagonal from the points they stand for.
+        self.slack_m = spacing_m / math.sqrt(2) + res * math.sqrt(2)
+        self._field = site_map.distance_field_m
+        self._shape = site_map.shape
+
+    def clearance_m(self, pose: Sequence[float]) -> float:
+        """The footprint's clearance [m] at ``pose`` (x, y, yaw), to the conservative side (a
+        negative value: it may touch an obstacle); infinite where no obstacle is known."""
+        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+        ox, oy, oyaw = self.site_map.origin
+        res = self.site_map.resolution_m
+        a = yaw - oyaw
+        c, s = math.cos(a), math.sin(a)
+        co, so = math.cos(oyaw), math.sin(oyaw)
+        tu = (co * (x - ox) + so * (y - oy)) / res
+        tv = (-so * (x - ox) + co * (y - oy)) / res
+        return _min_field(self._pts_cells, self._field, c, s, tu, tv) - self.slack_m
+
+    def _origin_region(self, min_distance_m: float) -> tuple[NDArray[np.int32], int]:
+        """Labels of the connected parts of the cells farther than ``min_distance_m`` from
+        every obstacle (0: not such a cell), and their count."""
+        labels, n = ndimage.label(self._field > min_distance_m)
+        return np.asarray(labels, dtype=np.int32), int(n)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
+        ox, oy, oyaw = self.site_map.origin
+        res = self.site_map.resolution_m
+        co, so = math.cos(oyaw), math.sin(oyaw)
+        col = math.floor((co * (x - ox) + so * (y - oy)) / res)
+        row = math.floor((-so * (x - ox) + co * (y - oy)) / res)
+        rows, cols = self._shape
+        return (row, col) if 0 <= row < rows and 0 <= col < cols else None
+
+    def disconnected(self, start: Sequence[float], goal: Sequence[float], margin_m: float) -> bool:
+        """Whether the map proves ``goal`` out of reach from ``start``: their origins lie in
+        different connected parts of the free space that the footprint's inner disc needs."""
+        need = self.footprint.inner_radius_m + margin_m - self.site_map.resolution_m * math.sqrt(2)
+        if need <= 0:
+            return False
+        a, b = self.cell_of(start[0], start[1]), self.cell_of(goal[0], goal[1])
+        if a is None or b is None:
+            return False
+        labels, _ = self._origin_region(need)
+        la, lb = int(labels[a]), int(labels[b])
+        return la != 0 and lb != 0 and la != lb
+
+
+# --- results ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SE2Path:
+    """A planned path: poses (K, 3) of the body frame (x, y [m], yaw [rad], the yaw unwrapped
+    from the start's), from the start to the goal exactly; its length in the plane
+    ``length_m`` [m], the clearance it keeps ``margin_m`` [m] and the planning time
+    ``plan_ms`` [ms]."""
+
+    poses: Array
+    length_m: float
+    margin_m: float
+    plan_ms: float
+    planner: str = PLANNER_NAME
+
+
+@dataclass(frozen=True)
+class PlanningFailure:
+    """A query without a path: the ``reason`` and a sentence with the values behind it."""
+
+    reason: PlanFailureReason
+    detail: str
+    plan_ms: float = 0.0
+
+
+PlanResult = SE2Path | PlanningFailure
+
+
+@dataclass
+class _Query:
+    checker: FootprintChecker
+    required_m: float
+    calls: int = field(default=0)
+
+    def valid(self, state: object) -> bool:
+        self.calls += 1
+        st = state  # an ompl.base.SE2StateType
+        pose = (st.getX(), st.getY(), st.getYaw())  # type: ignore[attr-defined]
+        return self.checker.clearance_m(pose) > self.required_m
+
+
+def _map_bounds(site_map: SiteMap) -> tuple[float, float, float, float]:
+    rows, cols = site_map.shape
+    corners = site_map.to_site(np.array([[0.0, 0.0], [0.0, cols], [rows, 0.0], [rows, cols]]))
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _fmt(p: Sequence[float]) -> str:
+    return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
+
+
+def plan_se2(
+    site_map: SiteMap,
+    footprint: Footprint,
+    start: ArrayLike,
+    goal: ArrayLike,
+    settings: PlanningSettings | None = None,
+    what: str = "the footprint",
+) -> PlanResult:
+    """A collision-free path of ``footprint`` on ``site_map`` from ``start`` to ``goal``
+    (x, y [m], yaw [rad]), or the failure and why. The clearance kept is ``margin_m``, or the
+    start's own where the start is closer than that (a robot parked by a wall leaves)."""
+    import ompl.base as ob
+    import ompl.geometric as og
+    import ompl.util as ou
+
+    cfg = settings or PlanningSettings()
+    s0, g0 = _pose3(start, "start pose"), _pose3(goal, "goal pose")
+    t0 = time.perf_counter()
+
+    def ms() -> float:
+        return (time.perf_counter() - t0) * 1e3
+
+    x_lo, y_lo, x_hi, y_hi = _map_bounds(site_map)
+    for name, p in (("start", s0), ("goal", g0)):
+        if not (x_lo <= p[0] <= x_hi and y_lo <= p[1] <= y_hi):
+            return PlanningFailure(
+                PlanFailureReason.OUTSIDE_MAP,
+                f"the {name} {_fmt(p)} is outside the site map {site_map.source} "
+                f"(x in [{x_lo:.2f}, {x_hi:.2f}], y in [{y_lo:.2f}, {y_hi:.2f}] m)",
+                ms(),
+            )
+    checker = FootprintChecker(site_map, footprint, cfg.sample_spacing_m)
+    c_start = checker.clearance_m(s0)
+    if c_start <= -checker.slack_m:
+        return PlanningFailure(
+            PlanFailureReason.START_IN_COLLISION,
+            f"{what} at the start {_fmt(s0)} overlaps an obstacle of {site_map.source}",
+            ms(),
+        )
+    required = min(cfg.margin_m, c_start - 1e-6)
+    c_goal = checker.clearance_m(g0)
+    if c_goal <= required:
+        why = (
+            "overlaps an obstacle"
+            if c_goal <= -checker.slack_m
+            else f"is {max(c_goal, 0.0):.2f} m from an obstacle, under the "
+            f"{max(required, 0.0):.2f} m clearance needed"
+        )
+        return PlanningFailure(
+            PlanFailureReason.GOAL_IN_COLLISION,
+            f"{what} at the goal {_fmt(g0)} {why} on {site_map.source}",
+            ms(),
+        )
+    if checker.disconnected(s0, g0, max(required, 0.0)):
+        return PlanningFailure(
+            PlanFailureReason.NO_PATH,
+            f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source}: the goal "
+            "lies in a part of the site closed off from the start (no gap wide enough)",
+            ms(),
+        )
+
+    space = ob.SE2StateSpace()
+    bounds = ob.RealVectorBounds(2)
+    bounds.setLow(0, x_lo)
+    bounds.setLow(1, y_lo)
+    bounds.setHigh(0, x_hi)
+    bounds.setHigh(1, y_hi)
+    space.setBounds(bounds)
+    radius = max(footprint.radius_m, 1e-3)
+    space.setSubspaceWeight(1, radius)  # yaw [rad] times radius: the farthest point's motion
+    query = _Query(checker, required)
+    # Seeding before anything of the query draws a number makes the query reproducible. OMPL
+    # reports the reseed of a started generator as an error; here it is what is wanted.
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    try:
+        ou.RNG.setSeed(cfg.seed)
+        ss = og.SimpleSetup(space)
+        ss.setStateValidityChecker(query.valid)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(cfg.check_step_m / space.getMaximumExtent())
+        a, b = space.allocState(), space.allocState()
+        a.setXY(s0[0], s0[1])
+        a.setYaw(s0[2])
+        b.setXY(g0[0], g0[1])
+        b.setYaw(g0[2])
+        ss.setStartAndGoalStates(a, b)
+        ss.setPlanner(og.RRTConnect(si))
+        status = ss.solve(cfg.time_budget_s)
+        exact = bool(status) and ss.haveExactSolutionPath()
+        if exact:
+            ss.simplifySolution(cfg.simplify_budget_s)
+            path = ss.getSolutionPath()
+            n = max(2, math.ceil(path.length() / cfg.path_step_m) + 1)
+            path.interpolate(n)
+            states = path.getStates()
+            poses = np.array([(st.getX(), st.getY(), st.getYaw()) for st in states])
+    finally:
+        ou.setLogLevel(level)
+    if not exact:
+        return PlanningFailure(
+            PlanFailureReason.NO_PATH,
+            f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
+            f"within {cfg.time_budget_s:.2f} s ({query.calls} poses checked)",
+            ms(),
+        )
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    poses[:, 2] += s0[2] - poses[0, 2]
+    length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
+    return SE2Path(poses, length, max(required, 0.0), ms())
+
+
+def prepare(site_map: SiteMap) -> None:
+    """Do once what the first query would otherwise spend its budget on: the map's distance
+    field, the checker's compilation (numba, cached on disk) and OMPL's import."""
+    import ompl.geometric  # noqa: F401
+
+    FootprintChecker(site_map, robot_footprint(), PlanningSettings().sample_spacing_m).clearance_m(
+        (0.0, 0.0, 0.0)
+    )
+
+
+# --- the two queries -------------------------------------------------------------------------
+
+
+def plan_transit(
+    site_map: SiteMap,
+    start: ArrayLike,
+    goal: ArrayLike,
+    settings: PlanningSettings | None = None,
+    half_m: tuple[float, float] = FOOTPRINT_HALF_M,
+) -> PlanResult:
+    """A single robot's transit in SE(2) from ``start`` to its staging pose ``goal`` (x, y
+    [m], yaw [rad]) for its base footprint of half extents ``half_m`` [m]."""
+    return plan_se2(site_map, robot_footprint(half_m), start, goal, settings, "the robot")
+
+
+def plan_team_carry(
+    site_map: SiteMap,
+    box_start: ArrayLike,
+    box_goal: ArrayLike,
+    box_size_m: ArrayLike,
+    base_poses: Mapping[str, ArrayLike],
+    settings: PlanningSettings | None = None,
+) -> PlanResult:
+    """The box's path in SE(2) from its lift pose ``box_start`` to its place pose ``box_goal``
+    (x, y [m], yaw [rad]) for the team carrying it: the box of ``box_size_m`` with each
+    carrier at its stance ``base_poses`` (site poses at the lift) held fixed to the box."""
+    fp = team_footprint(box_start, box_size_m, base_poses)
+    team = ", ".join(sorted(base_poses))
+    return plan_se2(site_map, fp, box_start, box_goal, settings, f"the team ({team}) with the box")
+
+
+def require_team_path(
+    site_map: SiteMap,
+    box_start: ArrayLike,
+    box_goal: ArrayLike,
+    box_size_m: ArrayLike,
+    base_poses: Mapping[str, ArrayLike],
+    settings: PlanningSettings | None = None,
+) -> SE2Path:
+    """:func:`plan_team_carry`, raising :class:`UnreachableGoalError` without a path."""
+    res = plan_team_carry(site_map, box_start, box_goal, box_size_m, base_poses, settings)
+    if isinstance(res, PlanningFailure):
+        goal = [round(float(v), 3) for v in np.asarray(box_goal, float).reshape(-1)]
+        raise UnreachableGoalError(res, f"goal {goal} cannot be reached ({res.reason})")
+    return res

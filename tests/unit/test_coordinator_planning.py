@@ -1,0 +1,224 @@
+"""The global planner (OMPL) over small synthetic occupancy grids and the lab's site map: a team
+that turns to pass a 1.2 m gap, a goal behind a closed wall and one inside an obstacle refused
+with their reasons, a robot's transit round a pillar, reproducible paths, bad input named."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.errors import InvalidInputError
+from common.footprint import FOOTPRINT_HALF_M
+from common.site_map import Cell, SiteMap, load_site_map
+from coordinator.planning import (
+    FootprintChecker,
+    PlanFailureReason,
+    PlanningFailure,
+    PlanningSettings,
+    SE2Path,
+    UnreachableGoalError,
+    plan_team_carry,
+    plan_transit,
+    require_team_path,
+    robot_footprint,
+    team_footprint,
+)
+
+RES = 0.05
+LAB = Path(__file__).resolve().parents[2] / "agents" / "sites" / "lab" / "map.yaml"
+BOX = (0.6, 0.4)
+
+
+def _room(size_m: tuple[float, float] = (8.0, 5.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A walled room centred on the origin: its free cells, and the cell centres' x, y."""
+    nx, ny = round(size_m[0] / RES), round(size_m[1] / RES)
+    cells = np.full((ny, nx), Cell.FREE, dtype=np.int8)
+    cells[:2, :] = cells[-2:, :] = cells[:, :2] = cells[:, -2:] = Cell.OCCUPIED
+    xs = -size_m[0] / 2 + (np.arange(nx) + 0.5) * RES
+    ys = -size_m[1] / 2 + (np.arange(ny) + 0.5) * RES
+    X, Y = np.meshgrid(xs, ys)
+    return cells, X, Y
+
+
+def _map(cells: np.ndarray, size_m: tuple[float, float] = (8.0, 5.0)) -> SiteMap:
+    return SiteMap(cells, RES, (-size_m[0] / 2, -size_m[1] / 2, 0.0), source="synthetic")
+
+
+def _partition(gap_m: float | None) -> SiteMap:
+    """A room split by a wall across x = 0, 0.2 m thick, with one opening ``gap_m`` wide
+    round y = 0 (None: closed)."""
+    cells, X, Y = _room()
+    wall = np.abs(X) < 0.1
+    if gap_m is not None:
+        wall &= np.abs(Y) > gap_m / 2
+    cells[wall] = Cell.OCCUPIED
+    return _map(cells)
+
+
+def _team(box: tuple[float, float, float]) -> dict[str, tuple[float, float, float]]:
+    """Two carriers at the box's short ends, 0.85 m from its centre, facing it."""
+    x, y, yaw = box
+    c, s = math.cos(yaw), math.sin(yaw)
+    return {
+        "d1": (x - 0.85 * c, y - 0.85 * s, yaw),
+        "d2": (x + 0.85 * c, y + 0.85 * s, yaw + math.pi),
+    }
+
+
+def _every_pose_clear(site_map: SiteMap, footprint, path: SE2Path, margin_m: float) -> None:
+    checker = FootprintChecker(site_map, footprint, PlanningSettings().sample_spacing_m)
+    worst = min(checker.clearance_m(p) for p in path.poses)
+    assert worst > margin_m - 1e-9, worst
+
+
+def test_a_long_team_turns_to_pass_a_narrow_gap() -> None:
+    site = _partition(1.2)
+    start = (-2.2, 0.0, math.pi / 2)  # the team lies across the passage: 2.2 m long, 0.52 wide
+    goal = (2.2, 0.0, math.pi / 2)
+    bases = _team(start)
+    res = plan_team_carry(site, start, goal, BOX, bases)
+    assert isinstance(res, SE2Path), res
+    np.testing.assert_allclose(res.poses[0], start, atol=1e-9)
+    np.testing.assert_allclose(res.poses[-1, :2], goal[:2], atol=1e-9)
+    assert math.isclose(math.sin(res.poses[-1, 2] - goal[2]), 0.0, abs_tol=1e-9)
+    # In the opening the team lies along the passage (x), not across it.
+    in_gap = res.poses[np.abs(res.poses[:, 0]) < 0.1]
+    assert len(in_gap) and np.all(np.abs(np.sin(in_gap[:, 2])) < 0.35), in_gap
+    _every_pose_clear(site, team_footprint(start, BOX, bases), res, 0.05)
+    assert res.margin_m == 0.05 and res.length_m >= 4.4
+
+
+def test_the_same_query_gives_the_same_path() -> None:
+    site = _partition(1.2)
+    start, goal = (-2.2, 0.0, math.pi / 2), (2.2, 0.5, 0.0)
+    a = plan_team_carry(site, start, goal, BOX, _team(start))
+    b = plan_team_carry(site, start, goal, BOX, _team(start))
+    assert isinstance(a, SE2Path) and isinstance(b, SE2Path)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    c = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(seed=2))
+    assert isinstance(c, SE2Path)
+
+
+def test_a_goal_behind_a_closed_wall_is_refused() -> None:
+    site = _partition(None)
+    start, goal = (-2.2, 0.0, 0.0), (2.2, 0.0, 0.0)
+    res = plan_team_carry(site, start, goal, BOX, _team(start))
+    assert isinstance(res, PlanningFailure)
+    assert res.reason == PlanFailureReason.NO_PATH
+    assert "closed off" in res.detail and "(2.20, 0.00, 0.00)" in res.detail
+    # A gap narrower than the team is as closed to it; a single robot still fits through it.
+    narrow = _partition(0.45)
+    res = plan_team_carry(narrow, start, goal, BOX, _team(start))
+    assert isinstance(res, PlanningFailure) and res.reason == PlanFailureReason.NO_PATH
+    assert isinstance(plan_transit(_partition(1.0), start, goal), SE2Path)
+
+
+def test_a_goal_inside_an_obstacle_is_refused() -> None:
+    cells, X, Y = _room()
+    cells[np.hypot(X - 2.0, Y) < 0.4] = Cell.OCCUPIED  # a column where the box should go
+    site = _map(cells)
+    start = (-2.0, 0.0, 0.0)
+    res = plan_team_carry(site, start, (2.0, 0.0, 0.0), BOX, _team(start))
+    assert isinstance(res, PlanningFailure)
+    assert res.reason == PlanFailureReason.GOAL_IN_COLLISION
+    assert "overlaps an obstacle" in res.detail and "the team (d1, d2) with the box" in res.detail
+    # Beside the column, close but clear of it by less than the margin: refused, with figures.
+    res = plan_team_carry(site, start, (2.0, 0.72, 0.0), BOX, _team(start))
+    assert isinstance(res, PlanningFailure)
+    assert res.reason == PlanFailureReason.GOAL_IN_COLLISION
+    assert "clearance needed" in res.detail
+    with pytest.raises(UnreachableGoalError, match=r"goal \[2.0, 0.0, 0.0\] cannot be reached"):
+        require_team_path(site, start, (2.0, 0.0, 0.0), BOX, _team(start))
+
+
+def test_a_robot_goes_round_a_pillar() -> None:
+    cells, X, Y = _room((6.0, 4.0))
+    cells[np.hypot(X, Y) < 0.3] = Cell.OCCUPIED
+    site = _map(cells, (6.0, 4.0))
+    start, goal = (-2.0, 0.0, 0.0), (2.0, 0.0, 0.0)
+    fp = robot_footprint()
+    checker = FootprintChecker(site, fp, PlanningSettings().sample_spacing_m)
+    assert checker.clearance_m((0.0, 0.0, 0.0)) < 0  # the straight line runs into it
+    res = plan_transit(site, start, goal)
+    assert isinstance(res, SE2Path), res
+    assert np.max(np.abs(res.poses[:, 1])) > 0.3 + FOOTPRINT_HALF_M[1]  # it went round
+    _every_pose_clear(site, fp, res, 0.05)
+    # Samples about path_step_m apart at the body's farthest point.
+    step = np.hypot(*np.diff(res.poses[:, :2], axis=0).T) + fp.radius_m * np.abs(
+        np.diff(res.poses[:, 2])
+    )
+    assert np.all(step <= 1.1 * PlanningSettings().path_step_m)
+
+
+def test_a_start_by_a_wall_keeps_its_own_clearance_and_one_in_a_wall_is_refused() -> None:
+    cells, _, _ = _room((6.0, 4.0))
+    site = _map(cells, (6.0, 4.0))
+    # 4 cm from the south wall's inner face (y = -1.9): under the margin, not touching.
+    tight = (-2.0, -1.9 + FOOTPRINT_HALF_M[1] + 0.12, 0.0)
+    res = plan_transit(site, tight, (2.0, 0.0, 0.0))
+    assert isinstance(res, SE2Path), res
+    assert 0.0 <= res.margin_m < 0.05
+    res = plan_transit(site, (-2.0, -1.95, 0.0), (2.0, 0.0, 0.0))
+    assert isinstance(res, PlanningFailure)
+    assert res.reason == PlanFailureReason.START_IN_COLLISION
+    res = plan_transit(site, (-2.0, 0.0, 0.0), (9.0, 0.0, 0.0))
+    assert isinstance(res, PlanningFailure) and res.reason == PlanFailureReason.OUTSIDE_MAP
+    assert "x in [-3.00, 3.00]" in res.detail
+
+
+def test_the_lab_team_carries_the_box_through_the_partitions_opening() -> None:
+    lab = load_site_map(LAB)
+    start = (-1.2, 0.3, math.pi / 2)  # box1, its carriers north and south of it
+    bases = _team(start)
+    res = plan_team_carry(lab, start, (2.0, 0.0, 0.0), (0.5, 0.35), bases)
+    assert isinstance(res, SE2Path), res
+    # The partition stands at x = 0.5; its one opening is |y| < 0.6.
+    crossing = res.poses[np.abs(res.poses[:, 0] - 0.5) < 0.05]
+    assert len(crossing) and np.all(np.abs(crossing[:, 1]) < 0.6)
+    _every_pose_clear(lab, team_footprint(start, (0.5, 0.35), bases), res, 0.05)
+    # The box set down on the partition's north half: refused.
+    res = plan_team_carry(lab, start, (0.5, 1.8, 0.0), (0.5, 0.35), bases)
+    assert isinstance(res, PlanningFailure) and res.reason == PlanFailureReason.GOAL_IN_COLLISION
+    # A robot's transit from the fleet's start west of the partition to the east.
+    assert isinstance(plan_transit(lab, (-3.0, -1.0, 0.0), (2.0, -1.0, 0.0)), SE2Path)
+
+
+def test_the_team_footprint_holds_the_box_the_bases_and_the_arms() -> None:
+    fp = team_footprint((1.0, 2.0, math.pi / 2), BOX, _team((1.0, 2.0, math.pi / 2)))
+    assert len(fp.rects) == 5  # the box, two bases, two arm corridors
+    # In the box's frame the bases stand 0.85 m along its length, whatever its site pose.
+    centres = sorted(r.pose[0] for r in fp.rects)
+    assert math.isclose(centres[0], -0.85, abs_tol=1e-9)
+    assert math.isclose(centres[-1], 0.85, abs_tol=1e-9)
+    assert math.isclose(fp.inner_radius_m, 0.2)  # the box's half width
+    assert fp.radius_m > 0.85 + FOOTPRINT_HALF_M[0]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"margin_m": -0.1}, "margin_m = -0.1 is not valid"),
+        ({"time_budget_s": 2.0}, r"time_budget_s = 2.0 is not valid: use \(0, 1\] s"),
+        ({"seed": 0}, "seed = 0 is not valid"),
+        ({"sample_spacing_m": 0.0}, "sample_spacing_m = 0.0 is not valid"),
+        ({"simplify_budget_s": 0.0}, "simplify_budget_s = 0.0 is not valid"),
+    ],
+)
+def test_bad_settings_are_refused_naming_the_value(kwargs, match) -> None:
+    with pytest.raises(InvalidInputError, match=match):
+        PlanningSettings(**kwargs)
+
+
+def test_bad_poses_and_sizes_are_refused_naming_the_value() -> None:
+    site = _partition(1.2)
+    with pytest.raises(InvalidInputError, match=r"start pose \[1.0, 2.0\] is not valid"):
+        plan_transit(site, (1.0, 2.0), (0.0, 0.0, 0.0))
+    with pytest.raises(InvalidInputError, match=r"goal pose \[0.0, nan, 0.0\] is not valid"):
+        plan_transit(site, (-2.0, 0.0, 0.0), (0.0, math.nan, 0.0))
+    with pytest.raises(InvalidInputError, match=r"box size \[0.6, -0.4\] is not valid"):
+        team_footprint((0, 0, 0), (0.6, -0.4), _team((0, 0, 0)))
+    with pytest.raises(InvalidInputError, match="needs the carriers' base poses"):
+        team_footprint((0, 0, 0), BOX, {})
