@@ -80,10 +80,15 @@ def _quintic(u: float) -> float:
 @dataclass(frozen=True)
 class CarryTrajectory:
     """Waypoints (x, y, z, yaw) of the object's centroid: start, lifted, lifted at goal, placed;
-    each segment takes ``durations_s[i]`` [s] with a quintic time scaling."""
+    each segment takes ``durations_s[i]`` [s] with a quintic time scaling. With a ``path``
+    (K, 3) of x, y, yaw (a planned path, :mod:`coordinator.planning`), the move follows it
+    instead of the straight line: the quintic runs along ``path_s`` (K,), each pose's share
+    of the move's nominal time."""
 
     waypoints: Array  # (4, 4): rows x, y, z, yaw
     durations_s: tuple[float, float, float]
+    path: Array | None = None
+    path_s: Array | None = None
 
     @property
     def duration_s(self) -> float:
@@ -103,6 +108,15 @@ class CarryTrajectory:
         i = SEGMENTS.index(name)
         a, b = self.waypoints[i], self.waypoints[i + 1]
         s = _quintic(u)
+        if name == "move" and self.path is not None and self.path_s is not None:
+            return np.array(
+                [
+                    np.interp(s, self.path_s, self.path[:, 0]),
+                    np.interp(s, self.path_s, self.path[:, 1]),
+                    a[2] + s * (b[2] - a[2]),
+                    np.interp(s, self.path_s, self.path[:, 2]),
+                ]
+            )
         out = a + s * (b - a)
         out[3] = a[3] + s * wrap_angle(float(b[3] - a[3]))
         return out
@@ -119,11 +133,17 @@ def plan_carry(
     limits: CarryLimits | None = None,
     place_z_m: float | None = None,
     carry_z_m: float | None = None,
+    path_xy_yaw: ArrayLike | None = None,
 ) -> CarryTrajectory:
     """Lift the object to ``carry_z_m`` (default: ``lift_height_m`` above the higher of its start
     and place heights), carry it to ``goal_xy_yaw`` (x, y [m], yaw [rad]) and lower it to
     ``place_z_m`` (default: its start height). Centroid heights [m]. A carry resumed in mid-air
-    passes the heights of the original plan."""
+    passes the heights of the original plan.
+
+    ``path_xy_yaw`` (K, 3): the object's planned path in the plane (x, y [m], yaw [rad],
+    unwrapped), from about its start to the goal; the move follows it at the carry's speed and
+    yaw rate limits. Where the path's ends differ from the object's start and the goal (the
+    box seen a few centimetres off at the grasp), the difference fades along it."""
     lim = limits or CarryLimits()
     T = check_se3(T_world_obj, "object pose")
     g = np.asarray(goal_xy_yaw, dtype=float)
@@ -150,15 +170,56 @@ def plan_carry(
         ]
     )
     lift_d = max(lim.min_segment_s, abs(z_up - z0) / lim.lift_speed_m_s)
+    place_d = max(lim.min_segment_s, (z_up - zp) / lim.lift_speed_m_s)
+    if path_xy_yaw is not None:
+        path, path_s, nominal_s = _fit_path(path_xy_yaw, (x0, y0, yaw0), g, lim)
+        wps[2, 3] = wps[3, 3] = path[-1, 2]
+        move_d = max(lim.min_segment_s, 1.875 * nominal_s)
+        return CarryTrajectory(wps, (lift_d * 1.875, move_d, place_d * 1.875), path, path_s)
     dist = math.hypot(g[0] - x0, g[1] - y0)
     move_d = max(
         lim.min_segment_s,
         1.875 * dist / lim.carry_speed_m_s,
         1.875 * abs(yaw_goal - yaw0) / lim.carry_yaw_rate_rad_s,
     )
-    place_d = max(lim.min_segment_s, (z_up - zp) / lim.lift_speed_m_s)
     # 1.875 = peak speed of the quintic over its mean: the peak stays within the limit.
     return CarryTrajectory(wps, (lift_d * 1.875, move_d, place_d * 1.875))
+
+
+def _fit_path(
+    path_xy_yaw: ArrayLike, start: tuple[float, float, float], goal: Array, lim: CarryLimits
+) -> tuple[Array, Array, float]:
+    """The path (K, 3) from its pose nearest to ``start``, moved to begin at ``start`` and end at
+    ``goal`` (the differences fading along it), each pose's share of the nominal time (K,) and that time [s]: per step, the
+    longer of its distance at ``carry_speed_m_s`` and its turn at ``carry_yaw_rate_rad_s``."""
+    p = np.array(path_xy_yaw, dtype=np.float64)
+    if p.ndim != 2 or p.shape[0] < 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+        raise InvalidInputError(
+            f"carry path of shape {np.shape(path_xy_yaw)} is not valid: give (K >= 2, 3) "
+            "finite x, y [m], yaw [rad]"
+        )
+    # A carry resumed on the way (a restarted coordinator) takes the path up where the object
+    # is nearest to it.
+    k = int(np.argmin(np.hypot(p[:, 0] - start[0], p[:, 1] - start[1])))
+    p = p[min(k, len(p) - 2) :].copy()
+    p[:, 2] = np.unwrap(p[:, 2])
+    p[:, 2] += 2 * math.pi * round((start[2] - p[0, 2]) / (2 * math.pi))  # the start's turn
+    d_start = np.array([start[0] - p[0, 0], start[1] - p[0, 1], wrap_angle(start[2] - p[0, 2])])
+    end_yaw = p[-1, 2] + wrap_angle(float(goal[2]) - p[-1, 2])
+    d_end = np.array([goal[0] - p[-1, 0], goal[1] - p[-1, 1], end_yaw - p[-1, 2]])
+    step = np.diff(p, axis=0)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(step[:, 0], step[:, 1]))])
+    f = along / along[-1] if along[-1] > 1e-9 else np.linspace(0.0, 1.0, len(p))
+    p += (1.0 - f)[:, None] * d_start + f[:, None] * d_end
+    step = np.diff(p, axis=0)
+    dt = np.maximum(
+        np.hypot(step[:, 0], step[:, 1]) / lim.carry_speed_m_s,
+        np.abs(step[:, 2]) / lim.carry_yaw_rate_rad_s,
+    )
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    if t[-1] <= 1e-12:
+        return p, np.linspace(0.0, 1.0, len(p)), 0.0
+    return p, t / t[-1], float(t[-1])
 
 
 # --- references ----------------------------------------------------------------------------

@@ -228,7 +228,9 @@ class CarryPlan:
     """What a task is: ``robots[g]`` takes ``grasps[g]`` (object frame) of a box seen at
     ``T_world_obj`` (4, 4), to carry to ``goal_xy_yaw`` (x, y [m], yaw [rad]); placed at the
     centroid height it started at. ``carry_z_m``: the centroid's height in transit (default:
-    start + ``CarryLimits.lift_height_m``)."""
+    start + ``CarryLimits.lift_height_m``). ``carry_path``: the box's planned path (K, 3) of
+    x, y, yaw round the site's obstacles (:mod:`coordinator.planning`), which the carry
+    follows; None: the straight line."""
 
     task_id: str
     strategy: Strategy
@@ -237,6 +239,7 @@ class CarryPlan:
     T_world_obj: Array
     goal_xy_yaw: Array
     carry_z_m: float | None = None
+    carry_path: Array | None = None
 
     def __post_init__(self) -> None:
         if len(self.robots) != len(self.grasps) or len(set(self.robots)) != len(self.robots):
@@ -889,7 +892,12 @@ def _enter(
             else plan.start_z_m + cfg.carry_limits.lift_height_m
         )
         traj = plan_carry(
-            T, plan.goal_xy_yaw, cfg.carry_limits, place_z_m=plan.start_z_m, carry_z_m=carry_z
+            T,
+            plan.goal_xy_yaw,
+            cfg.carry_limits,
+            place_z_m=plan.start_z_m,
+            carry_z_m=carry_z,
+            path_xy_yaw=plan.carry_path,
         )
         new = replace(new, carry=traj, tau=0.0, T_world_obj=T)
     if phase == Phase.RELEASE and state.carry is not None:

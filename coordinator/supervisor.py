@@ -565,6 +565,7 @@ class TaskSupervisor:
             tuple(cand.grasps),
             np.asarray(data["T_world_obj"], float),
             np.asarray(runner.spec.goal, float),
+            carry_path=np.asarray(data["carry_path"], float) if data.get("carry_path") else None,
         )
         runner.size = (size[0], size[1], size[2])
         runner.candidate = candidate
@@ -585,6 +586,8 @@ class TaskSupervisor:
             "strategy": runner.plan.strategy,
             "base_targets": runner.base_targets,
         }
+        if runner.plan.carry_path is not None:
+            data["carry_path"] = np.asarray(runner.plan.carry_path).round(4).tolist()
         runner.record = self.store.update_data(runner.task_id, data, now)
 
     # --- the tick --------------------------------------------------------------------------
@@ -887,6 +890,7 @@ class TaskSupervisor:
             tuple(cand.grasps),
             T_obj,
             np.asarray(spec.goal, float),
+            carry_path=path.poses if path is not None else None,
         )
         etas = dict(zip(team.robots, team.eta_s, strict=True))
         runner.schedule, ev = commit_schedule(tid, etas, t0, self.sched_cfg)

@@ -142,3 +142,62 @@ def test_stretch_counts_from_the_grasp_as_it_closed() -> None:
     assert grasp_stretch_m(ee, grasps, base) == pytest.approx(0.0, abs=1e-12)
     ee["d2"][:3, 3] -= 0.02 * ee["d2"][:3, 2]  # d2's pads slide 2 cm back off the face
     assert grasp_stretch_m(ee, grasps, base) == pytest.approx(0.02)
+
+
+def _l_path(start_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """North 1 m, then east to (2, 1), turning from 0.2 to -0.5 rad on the second leg."""
+    a = np.linspace(0, 1, 21)
+    north = np.column_stack((start_xy[0] + 0 * a, start_xy[1] + a * (1 - start_xy[1]), 0.2 + 0 * a))
+    east = np.column_stack((2 * a, 1 + 0 * a, 0.2 - 0.7 * a))
+    return np.concatenate([north, east[1:]])
+
+
+def _on_polyline(xy: np.ndarray, line: np.ndarray) -> float:
+    """Distance [m] from ``xy`` to the polyline ``line`` (K, 2)."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(((xy - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+    return float(np.min(np.hypot(*(a + t[:, None] * ab - xy).T)))
+
+
+def test_a_planned_path_is_followed_within_the_limits() -> None:
+    path = _l_path()
+    traj = plan_carry(object_pose((0.0, 0.0, 0.15), 0.2), (2.0, 1.0, -0.5), LIM, path_xy_yaw=path)
+    d = traj.durations_s
+    np.testing.assert_allclose(traj.pose(d[0])[:3, 3], [0, 0, 0.25], atol=1e-12)
+    np.testing.assert_allclose(traj.pose(d[0] + d[1])[:3, 3], [2, 1, 0.25], atol=1e-12)
+    end = traj.pose(traj.duration_s)
+    np.testing.assert_allclose(end[:3, 3], [2, 1, 0.15], atol=1e-12)
+    assert math.atan2(end[1, 0], end[0, 0]) == pytest.approx(-0.5)
+    ts = np.linspace(d[0], d[0] + d[1], 2001)
+    xyz = np.array([traj.xyz_yaw(float(t)) for t in ts])
+    assert max(_on_polyline(p[:2], path[:, :2]) for p in xyz) < 1e-9
+    assert d[1] > _traj().durations_s[1]  # 3 m along the path, not 2.24 m straight
+    ts = np.linspace(0, traj.duration_s, 6001)
+    xyz = np.array([traj.xyz_yaw(float(t)) for t in ts])
+    v = np.diff(xyz, axis=0) / np.diff(ts)[:, None]
+    assert np.max(np.hypot(v[:, 0], v[:, 1])) <= LIM.carry_speed_m_s * 1.01
+    assert np.max(np.abs(v[:, 3])) <= LIM.carry_yaw_rate_rad_s * 1.01
+    assert np.max(np.abs(np.diff(xyz[:, 3]))) < 0.01  # no 2 pi jump in yaw
+
+
+def test_a_path_off_the_start_joins_it_and_a_resumed_carry_goes_on_from_where_it_is() -> None:
+    path = _l_path()
+    path[:, 2] += 2 * math.pi  # the planner's unwrapped yaw: a turn ahead of the box's
+    traj = plan_carry(
+        object_pose((0.03, -0.02, 0.15), 0.2), (2.0, 1.0, -0.5), LIM, path_xy_yaw=path
+    )
+    d = traj.durations_s
+    np.testing.assert_allclose(traj.xyz_yaw(d[0]), traj.xyz_yaw(d[0] + 1e-9), atol=1e-6)
+    assert traj.xyz_yaw(d[0])[3] == pytest.approx(0.2)
+    # Resumed 0.8 m along: it goes on north and east, not back to the path's start.
+    traj = plan_carry(object_pose((0.0, 0.8, 0.25), 0.2), (2.0, 1.0, -0.5), LIM, path_xy_yaw=path)
+    ys = [traj.xyz_yaw(float(t))[1] for t in np.linspace(0, traj.duration_s, 200)]
+    assert min(ys) >= 0.8 - 1e-9
+
+
+def test_a_malformed_path_is_refused_naming_its_shape() -> None:
+    with pytest.raises(InvalidInputError, match=r"carry path of shape \(4, 2\) is not valid"):
+        plan_carry(
+            object_pose((0, 0, 0.15), 0.0), (1.0, 0.0, 0.0), LIM, path_xy_yaw=np.zeros((4, 2))
+        )

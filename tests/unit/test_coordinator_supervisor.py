@@ -5,6 +5,7 @@ detection bookkeeping."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -31,7 +32,9 @@ from common.messages import (
 )
 from common.se3 import exp3, log3, planar_pose, pose_from_xyzquat, pose_to_xyzquat
 from common.site_map import Cell, SiteMap
+from coordinator.carry import CarryLimits
 from coordinator.phases import Phase
+from coordinator.planning import FootprintChecker, team_footprint
 from coordinator.settings import CoordinatorSettings
 from coordinator.store import TaskStore
 from coordinator.supervisor import Actions, TaskStage, TaskSupervisor
@@ -531,3 +534,61 @@ def test_the_site_map_comes_from_the_settings(tmp_path, store) -> None:
     sup = _supervisor(_settings(tmp_path, site_map=str(lab)), store)
     assert sup.site_map is not None and sup.site_map.source == str(lab)
     assert _supervisor(_settings(tmp_path), store).site_map is None
+
+
+def test_the_carry_follows_the_teams_path_round_a_wall(tmp_path, store) -> None:
+    res, half = 0.05, 7.0
+    n = round(2 * half / res)
+    cells = np.full((n, n), Cell.FREE, dtype=np.int8)
+    cells[:2, :] = cells[-2:, :] = cells[:, :2] = cells[:, -2:] = Cell.OCCUPIED
+    c = -half + (np.arange(n) + 0.5) * res
+    X, Y = np.meshgrid(c, c)
+    cells[(np.abs(Y - 2.0) < 0.1) & (X > -0.5) & (X < 2.5)] = Cell.OCCUPIED  # across the way
+    site = SiteMap(cells, res, (-half, -half, 0.0), source="walled site")
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    # A brisk carry: the way round the wall is long.
+    sup.phase_cfg = dataclasses.replace(
+        sup.phase_cfg, carry_limits=CarryLimits(carry_speed_m_s=0.5, carry_yaw_rate_rad_s=0.5)
+    )
+    fleet = FakeFleet(sup)
+    fleet.run(0.5)
+    goal = (1.0, 4.0, 0.0)
+    req = TaskRequest(
+        op=TaskOp.SUBMIT, task=TaskSpec(object_id="box1", goal=np.array(goal)), stamp=fleet.now
+    )
+    reply, actions = sup.on_task_request(req, fleet.now)
+    assert reply.ok, reply.reason
+    fleet.handle(actions)
+    tid = reply.tasks[0].task_id
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.CARRY)
+    runner = sup.runners[tid]
+    assert runner.plan is not None and runner.plan.carry_path is not None
+    assert runner.state is not None and runner.state.carry is not None
+    traj = runner.state.carry
+    poses = np.array([traj.xyz_yaw(float(t)) for t in np.linspace(0, traj.duration_s, 400)])
+    assert np.max(np.abs(poses[:, 0] - 1.0)) > 1.5  # round the wall's end, not through it
+    fp = team_footprint(
+        (BOX_XYZ[0], BOX_XYZ[1], 0.0),
+        BOX_SIZE,
+        {r: runner.base_targets[r] for r in runner.plan.robots},
+    )
+    checker = FootprintChecker(site, fp, 0.05)
+    assert min(checker.clearance_m(p[[0, 1, 3]]) for p in poses) > 0.0
+    # The coordinator restarts mid-carry: the path comes back from the store, and the carry
+    # goes on along it from where the box is.
+    fleet.run(fleet.now + 5.0)
+    sup2 = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    sup2.phase_cfg = sup.phase_cfg
+    fleet.sup = sup2
+    fleet.handle(sup2.resume(fleet.now))
+    restored = sup2.runners[tid].plan
+    assert restored is not None and restored.carry_path is not None
+    np.testing.assert_allclose(restored.carry_path, runner.plan.carry_path, atol=1e-4)
+    for r in ROBOTS:
+        fleet.handle(sup2.on_liveliness(r, True, fleet.now))
+    fleet.run(900.0, stop=lambda: tid not in sup2.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
