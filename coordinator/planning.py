@@ -15,13 +15,15 @@ sample) and the field's own error (it measures between cell centres). Cells of u
 occupancy count as free, as they do for the MPC's barrier; a site's walls close it.
 
 The planner is OMPL's RRTConnect (bidirectional RRT) on ``SE2StateSpace``, followed by OMPL's
-path simplification (shortcutting, B-spline smoothing, vertex reduction). RRTConnect answers a
-feasible query fast without a cost objective to converge, and the simplifier takes out the
-detours its random trees leave; an asymptotically optimal planner (RRT*) would spend the whole
-time budget on every query. The yaw's weight in the state distance is the footprint's radius,
+path simplification (shortcutting, B-spline smoothing, vertex reduction), ``attempts`` times
+within the one ``time_budget_s``; the shortest path wins. RRTConnect answers a feasible query
+fast without a cost objective to converge, the simplifier takes out the detours its random
+trees leave, and a few attempts drop the rare path that went the long way round a row of
+shelves; an asymptotically optimal planner (RRT*) would spend the whole budget on every query. The yaw's weight in the state distance is the footprint's radius,
 so the distance bounds how far any point of the body moves and the motion check's step
 (``check_step_m``) is a step in metres at every point of it. Each query seeds OMPL's random
-number generator (``seed``) before it builds its planner, so the same query gives the same path.
+number generator (``seed``) before it builds its planner, so the same query gives the same path (as long as its attempts end within the budget: one cut short
+by the clock depends on the machine's speed).
 
 A goal the team cannot reach is answered at once when the map proves it: the body's origin
 must keep the radius of the disc its footprint always contains from every obstacle, so a goal
@@ -44,6 +46,7 @@ from scipy import ndimage
 
 from common.errors import ComanipError, InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M
+from common.se3 import wrap_angle
 from common.site_map import SiteMap
 
 Array = NDArray[np.float64]
@@ -74,15 +77,16 @@ class UnreachableGoalError(ComanipError):
 @dataclass(frozen=True)
 class PlanningSettings:
     """One query's settings: the clearance kept from static obstacles ``margin_m`` [m], the
-    planner's ``time_budget_s`` [s], the ``seed`` of OMPL's random numbers, the spacing of the
+    planner's ``time_budget_s`` [s] for all its ``attempts`` (planning and simplifying), the
+    ``seed`` of OMPL's random numbers, the spacing of the
     footprint's check points ``sample_spacing_m`` [m], the motion check's ``check_step_m`` [m]
     (the most any point of the body moves between two checked poses) and the spacing of the
     returned path's poses ``path_step_m`` [m] (of the body's farthest point)."""
 
     margin_m: float = 0.05
-    time_budget_s: float = 0.5
+    time_budget_s: float = 0.6
+    attempts: int = 3
     seed: int = 1
-    simplify_budget_s: float = 0.3
     sample_spacing_m: float = 0.05
     check_step_m: float = 0.02
     path_step_m: float = 0.05
@@ -95,10 +99,12 @@ class PlanningSettings:
                 f"time_budget_s = {self.time_budget_s} is not valid: use (0, 1] s (planning "
                 "answers within 1 s)"
             )
-        if not (0 < self.simplify_budget_s <= 0.5):
-            raise InvalidInputError(
-                f"simplify_budget_s = {self.simplify_budget_s} is not valid: use (0, 0.5] s"
-            )
+        if (
+            isinstance(self.attempts, bool)
+            or not isinstance(self.attempts, int)
+            or not (1 <= self.attempts <= 20)
+        ):
+            raise InvalidInputError(f"attempts = {self.attempts!r} is not valid: use 1-20")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 1:
             raise InvalidInputError(f"seed = {self.seed!r} is not valid: use an integer >= 1")
         for name in ("sample_spacing_m", "check_step_m", "path_step_m"):
@@ -444,29 +450,41 @@ def plan_se2(
         si.setStateValidityCheckingResolution(cfg.check_step_m / space.getMaximumExtent())
         a, b = space.allocState(), space.allocState()
         a.setXY(s0[0], s0[1])
-        a.setYaw(s0[2])
+        a.setYaw(wrap_angle(s0[2]))  # SO(2)'s bounds are [-pi, pi)
         b.setXY(g0[0], g0[1])
-        b.setYaw(g0[2])
+        b.setYaw(wrap_angle(g0[2]))
         ss.setStartAndGoalStates(a, b)
         ss.setPlanner(og.RRTConnect(si))
-        status = ss.solve(cfg.time_budget_s)
-        exact = bool(status) and ss.haveExactSolutionPath()
-        if exact:
-            ss.simplifySolution(cfg.simplify_budget_s)
+        best: tuple[float, Array] | None = None
+        status_text = "not run"
+        t_solve = time.perf_counter()
+        for _ in range(cfg.attempts):
+            left = cfg.time_budget_s - (time.perf_counter() - t_solve)
+            if left <= 0:
+                break
+            ss.clear()  # a new tree; the random numbers go on from the last attempt's
+            status = ss.solve(left)
+            status_text = status.asString()
+            if not (bool(status) and ss.haveExactSolutionPath()):
+                break
+            ss.simplifySolution(max(cfg.time_budget_s - (time.perf_counter() - t_solve), 0.01))
             path = ss.getSolutionPath()
-            n = max(2, math.ceil(path.length() / cfg.path_step_m) + 1)
-            path.interpolate(n)
-            states = path.getStates()
-            poses = np.array([(st.getX(), st.getY(), st.getYaw()) for st in states])
+            if best is None or path.length() < best[0]:
+                cost = path.length()
+                path.interpolate(max(2, math.ceil(cost / cfg.path_step_m) + 1))
+                states = path.getStates()
+                best = (cost, np.array([(st.getX(), st.getY(), st.getYaw()) for st in states]))
     finally:
         ou.setLogLevel(level)
-    if not exact:
+    if best is None:
         return PlanningFailure(
             PlanFailureReason.NO_PATH,
             f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
-            f"within {cfg.time_budget_s:.2f} s ({query.calls} poses checked)",
+            f"within {cfg.time_budget_s:.2f} s (OMPL: {status_text.lower()}; {query.calls} poses "
+            "checked)",
             ms(),
         )
+    poses = best[1]
     poses[:, 2] = np.unwrap(poses[:, 2])
     poses[:, 2] += s0[2] - poses[0, 2]
     length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))

@@ -102,6 +102,16 @@ def test_the_same_query_gives_the_same_path() -> None:
     assert isinstance(c, SE2Path)
 
 
+def test_a_goal_facing_west_at_yaw_pi_is_reached() -> None:
+    # OMPL's SO(2) takes [-pi, pi): pi itself, and a yaw a turn away, are wrapped into it.
+    site = _partition(1.2)
+    for yaw in (math.pi, 3 * math.pi):
+        res = plan_transit(site, (-2.2, 0.0, 0.0), (2.2, 0.0, yaw))
+        assert isinstance(res, SE2Path), res
+        assert math.cos(res.poses[-1, 2]) == pytest.approx(-1.0)
+        assert res.poses[0, 2] == 0.0
+
+
 def test_a_goal_behind_a_closed_wall_is_refused() -> None:
     site = _partition(None)
     start, goal = (-2.2, 0.0, 0.0), (2.2, 0.0, 0.0)
@@ -204,7 +214,7 @@ def test_the_team_footprint_holds_the_box_the_bases_and_the_arms() -> None:
         ({"time_budget_s": 2.0}, r"time_budget_s = 2.0 is not valid: use \(0, 1\] s"),
         ({"seed": 0}, "seed = 0 is not valid"),
         ({"sample_spacing_m": 0.0}, "sample_spacing_m = 0.0 is not valid"),
-        ({"simplify_budget_s": 0.0}, "simplify_budget_s = 0.0 is not valid"),
+        ({"attempts": 0}, "attempts = 0 is not valid: use 1-20"),
     ],
 )
 def test_bad_settings_are_refused_naming_the_value(kwargs, match) -> None:
