@@ -39,10 +39,8 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import ndimage
 
 from common.errors import ComanipError, InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M
@@ -235,31 +233,13 @@ def team_footprint(
 # --- collision checking ----------------------------------------------------------------------
 
 
-@numba.njit(cache=True, nogil=True)
-def _min_field(
-    pts: Array, grid: Array, c: float, s: float, tu: float, tv: float
-) -> float:  # pragma: no cover - compiled
-    """The smallest of ``grid`` [row, col] over the body points ``pts`` (N, 2) [cells]
-    rotated by (c, s) and moved by (tu, tv) [cells]; points off the grid are skipped
-    (infinite when every point is)."""
-    rows, cols = grid.shape
-    best = np.inf
-    for k in range(pts.shape[0]):
-        u = c * pts[k, 0] - s * pts[k, 1] + tu
-        v = s * pts[k, 0] + c * pts[k, 1] + tv
-        col = math.floor(u)
-        row = math.floor(v)
-        if 0 <= row < rows and 0 <= col < cols:
-            d = grid[row, col]
-            if d < best:
-                best = d
-    return best
-
-
 class FootprintChecker:
     """A footprint's clearance from the site map's static obstacles at a pose."""
 
     def __init__(self, site_map: SiteMap, footprint: Footprint, spacing_m: float) -> None:
+        from coordinator.planning_kernels import min_field
+
+        self._min_field = min_field
         self.site_map = site_map
         self.footprint = footprint
         res = site_map.resolution_m
@@ -283,11 +263,13 @@ class FootprintChecker:
         co, so = math.cos(oyaw), math.sin(oyaw)
         tu = (co * (x - ox) + so * (y - oy)) / res
         tv = (-so * (x - ox) + co * (y - oy)) / res
-        return _min_field(self._pts_cells, self._field, c, s, tu, tv) - self.slack_m
+        return self._min_field(self._pts_cells, self._field, c, s, tu, tv) - self.slack_m
 
     def _origin_region(self, min_distance_m: float) -> tuple[NDArray[np.int32], int]:
         """Labels of the connected parts of the cells farther than ``min_distance_m`` from
         every obstacle (0: not such a cell), and their count."""
+        from scipy import ndimage
+
         labels, n = ndimage.label(self._field > min_distance_m)
         return np.asarray(labels, dtype=np.int32), int(n)
 

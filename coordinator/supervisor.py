@@ -271,6 +271,7 @@ class TaskSupervisor:
         self.planning = PlanningSettings(margin_m=settings.planning_margin_m)
         if site_map is not None:
             prepare(site_map)
+            log.info("site map %s: a carry's team is planned round its obstacles", site_map.source)
         self.store = store
         self.robots: dict[str, RobotView] = {}
         self.runners: dict[str, TaskRunner] = {}
