@@ -270,7 +270,8 @@ class FootprintChecker:
         every obstacle (0: not such a cell), and their count."""
         from scipy import ndimage
 
-        labels, n = ndimage.label(self._field > min_distance_m)
+        # 8-connected: a path may pass between two cells that touch at a corner.
+        labels, n = ndimage.label(self._field > min_distance_m, structure=np.ones((3, 3)))
         return np.asarray(labels, dtype=np.int32), int(n)
 
     def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
