@@ -395,8 +395,8 @@ def plan_se2(
         why = (
             "overlaps an obstacle"
             if c_goal <= -checker.slack_m
-            else f"is {max(c_goal, 0.0):.2f} m from an obstacle, under the "
-            f"{max(required, 0.0):.2f} m clearance needed"
+            else f"comes closer to an obstacle than the {max(required, 0.0):.2f} m clearance "
+            f"needed (it keeps {max(c_goal, 0.0):.2f} m for certain)"
         )
         return PlanningFailure(
             PlanFailureReason.GOAL_IN_COLLISION,
