@@ -1,4 +1,4 @@
-"""``comanip coordinator [--db PATH] [--oracle] [--fleet FILE] [--map FILE|none]``: run the coordinator."""
+"""``comanip coordinator [--db PATH] [--oracle] [--fleet FILE] [--map FILE|none]``."""
 
 from __future__ import annotations
 
