@@ -312,6 +312,9 @@ class SE2Path:
     margin_m: float
     plan_ms: float
     planner: str = PLANNER_NAME
+    # The straight motion from start to goal (x, y linear, the yaw the short way round) is
+    # clear: no planner ran, and a follower may keep its own straight-line motion.
+    straight: bool = False
 
 
 @dataclass(frozen=True)
@@ -411,6 +414,13 @@ def plan_se2(
             ms(),
         )
 
+    radius = max(footprint.radius_m, 1e-3)
+    line = _straight(s0, g0, cfg.check_step_m, radius)
+    if all(checker.clearance_m(p) > required for p in line):
+        # The shortest path is clear: nothing to plan round.
+        length = float(math.hypot(g0[0] - s0[0], g0[1] - s0[1]))
+        return SE2Path(line, length, max(required, 0.0), ms(), straight=True)
+
     space = ob.SE2StateSpace()
     bounds = ob.RealVectorBounds(2)
     bounds.setLow(0, x_lo)
@@ -418,7 +428,6 @@ def plan_se2(
     bounds.setHigh(0, x_hi)
     bounds.setHigh(1, y_hi)
     space.setBounds(bounds)
-    radius = max(footprint.radius_m, 1e-3)
     space.setSubspaceWeight(1, radius)  # yaw [rad] times radius: the farthest point's motion
     query = _Query(checker, required)
     # Seeding before anything of the query draws a number makes the query reproducible. OMPL
@@ -472,6 +481,26 @@ def plan_se2(
     poses[:, 2] += s0[2] - poses[0, 2]
     length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
     return SE2Path(poses, length, max(required, 0.0), ms())
+
+
+def _straight(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    step_m: float,
+    radius_m: float,
+) -> Array:
+    """Poses (K, 3) of the straight motion from ``start`` to ``goal``: x, y linear, the yaw
+    the short way round, no body point moving more than ``step_m`` between two of them."""
+    dyaw = wrap_angle(goal[2] - start[2])
+    reach = max(math.hypot(goal[0] - start[0], goal[1] - start[1]), abs(dyaw) * radius_m)
+    s = np.linspace(0.0, 1.0, max(2, math.ceil(reach / step_m) + 1))
+    return np.column_stack(
+        (
+            start[0] + s * (goal[0] - start[0]),
+            start[1] + s * (goal[1] - start[1]),
+            start[2] + s * dyaw,
+        )
+    )
 
 
 def prepare(site_map: SiteMap) -> None:

@@ -891,7 +891,8 @@ class TaskSupervisor:
             tuple(cand.grasps),
             T_obj,
             np.asarray(spec.goal, float),
-            carry_path=path.poses if path is not None else None,
+            # A straight carry is clear of the site's obstacles: it keeps its own trajectory.
+            carry_path=path.poses if path is not None and not path.straight else None,
         )
         etas = dict(zip(team.robots, team.eta_s, strict=True))
         runner.schedule, ev = commit_schedule(tid, etas, t0, self.sched_cfg)

@@ -232,3 +232,19 @@ def test_bad_poses_and_sizes_are_refused_naming_the_value() -> None:
         team_footprint((0, 0, 0), (0.6, -0.4), _team((0, 0, 0)))
     with pytest.raises(InvalidInputError, match="needs the carriers' base poses"):
         team_footprint((0, 0, 0), BOX, {})
+
+
+def test_a_clear_straight_carry_is_taken_as_it_is_and_a_blocked_one_planned() -> None:
+    start, goal = (-2.0, 0.0, 0.0), (2.0, 0.5, 0.3)
+    open_room = _map(_room()[0])
+    res = plan_team_carry(open_room, start, goal, (*BOX, 0.3), _team(start))
+    assert isinstance(res, SE2Path) and res.straight
+    np.testing.assert_allclose(res.poses[0], start)
+    np.testing.assert_allclose(res.poses[-1], goal)
+    assert res.length_m == pytest.approx(math.hypot(4.0, 0.5))
+    # A wall across the straight line with a gap to one side: planned round it.
+    cells, X, Y = _room()
+    cells[(np.abs(X) < 0.1) & (Y < 0.6)] = Cell.OCCUPIED
+    res = plan_team_carry(_map(cells), start, goal, (*BOX, 0.3), _team(start))
+    assert isinstance(res, SE2Path) and not res.straight
+    assert res.length_m > math.hypot(4.0, 0.5)
