@@ -37,6 +37,7 @@ BENCHMARKS: tuple[str, ...] = (
     "view",
     "ros2",
     "cpu",
+    "planning",
 )
 
 #: The packages a bench measures against, whose versions its result file records.
@@ -45,6 +46,7 @@ PEER_PACKAGES: dict[str, tuple[str, ...]] = {
     "sim": ("mujoco",),
     "agent": ("eclipse-zenoh",),
     "ros2": ("zenoh-ros2-sdk", "rosbags", "xxhash"),
+    "planning": ("ompl",),
 }
 
 #: comanip's own stack, recorded in every result file.
