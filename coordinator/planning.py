@@ -237,14 +237,16 @@ class FootprintChecker:
     """A footprint's clearance from the site map's static obstacles at a pose."""
 
     def __init__(self, site_map: SiteMap, footprint: Footprint, spacing_m: float) -> None:
-        from coordinator.planning_kernels import min_field
+        from coordinator.planning_kernels import clear_of, min_field
 
         self._min_field = min_field
+        self._clear_of = clear_of
         self.site_map = site_map
         self.footprint = footprint
         res = site_map.resolution_m
         pts = footprint.points(spacing_m)
         self._pts_cells = pts / res  # body-frame points in cells
+        self._radius_m = float(np.max(np.hypot(pts[:, 0], pts[:, 1]))) if len(pts) else 0.0
         # No point of a rectangle lies farther than half a grid step's diagonal from a sample;
         # the field measures from the sample's cell centre to an occupied cell's centre, each
         # up to half a cell's diagonal from the points they stand for.
@@ -252,17 +254,28 @@ class FootprintChecker:
         self._field = site_map.distance_field_m
         self._shape = site_map.shape
 
-    def clearance_m(self, pose: Sequence[float]) -> float:
-        """The footprint's clearance [m] at ``pose`` (x, y, yaw), to the conservative side (a
-        negative value: it may touch an obstacle); infinite where no obstacle is known."""
+    def _placed(self, pose: Sequence[float]) -> tuple[float, float, float, float]:
+        """The body's rotation (cos, sin) and origin [cells] in the grid at ``pose``."""
         x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
         ox, oy, oyaw = self.site_map.origin
         res = self.site_map.resolution_m
-        a = yaw - oyaw
-        c, s = math.cos(a), math.sin(a)
         co, so = math.cos(oyaw), math.sin(oyaw)
         tu = (co * (x - ox) + so * (y - oy)) / res
         tv = (-so * (x - ox) + co * (y - oy)) / res
+        return math.cos(yaw - oyaw), math.sin(yaw - oyaw), tu, tv
+
+    def clear(self, pose: Sequence[float], required_m: float) -> bool:
+        """Whether :meth:`clearance_m` at ``pose`` exceeds ``required_m``, decided with the
+        shortcuts of :func:`coordinator.planning_kernels.clear_of`."""
+        c, s, tu, tv = self._placed(pose)
+        above = required_m + self.slack_m
+        sure = above + self._radius_m + self.site_map.resolution_m * math.sqrt(2)
+        return bool(self._clear_of(self._pts_cells, self._field, c, s, tu, tv, above, sure))
+
+    def clearance_m(self, pose: Sequence[float]) -> float:
+        """The footprint's clearance [m] at ``pose`` (x, y, yaw), to the conservative side (a
+        negative value: it may touch an obstacle); infinite where no obstacle is known."""
+        c, s, tu, tv = self._placed(pose)
         return self._min_field(self._pts_cells, self._field, c, s, tu, tv) - self.slack_m
 
     def _origin_region(self, min_distance_m: float) -> tuple[NDArray[np.int32], int]:
@@ -339,7 +352,7 @@ class _Query:
         self.calls += 1
         st = state  # an ompl.base.SE2StateType
         pose = (st.getX(), st.getY(), st.getYaw())  # type: ignore[attr-defined]
-        return self.checker.clearance_m(pose) > self.required_m
+        return self.checker.clear(pose, self.required_m)
 
 
 def _map_bounds(site_map: SiteMap) -> tuple[float, float, float, float]:

@@ -31,3 +31,26 @@ def min_field(
             if d < best:
                 best = d
     return best
+
+
+@numba.njit(cache=True, nogil=True)
+def clear_of(
+    pts: Array, grid: Array, c: float, s: float, tu: float, tv: float, above: float, sure: float
+) -> bool:  # pragma: no cover - compiled
+    """Whether ``min_field(pts, grid, c, s, tu, tv) > above``, with two shortcuts that give the
+    same answer: the first point at or below ``above`` ends the loop, and a body origin whose
+    own value exceeds ``sure`` (``above`` plus the body's radius and a cell's diagonal: the
+    field is a Euclidean distance, it changes by at most the distance moved) needs no point
+    checked."""
+    rows, cols = grid.shape
+    col0, row0 = math.floor(tu), math.floor(tv)
+    if 0 <= row0 < rows and 0 <= col0 < cols and grid[row0, col0] > sure:
+        return True
+    for k in range(pts.shape[0]):
+        u = c * pts[k, 0] - s * pts[k, 1] + tu
+        v = s * pts[k, 0] + c * pts[k, 1] + tv
+        col = math.floor(u)
+        row = math.floor(v)
+        if 0 <= row < rows and 0 <= col < cols and grid[row, col] <= above:
+            return False
+    return True

@@ -248,3 +248,14 @@ def test_a_clear_straight_carry_is_taken_as_it_is_and_a_blocked_one_planned() ->
     res = plan_team_carry(_map(cells), start, goal, (*BOX, 0.3), _team(start))
     assert isinstance(res, SE2Path) and not res.straight
     assert res.length_m > math.hypot(4.0, 0.5)
+
+
+def test_the_shortcut_check_decides_as_the_clearance_does() -> None:
+    site = load_site_map(LAB)
+    rng = np.random.default_rng(5)
+    for fp in (robot_footprint(), team_footprint((0.0, 0.0, 0.0), (*BOX, 0.3), _team((0, 0, 0)))):
+        checker = FootprintChecker(site, fp, 0.05)
+        for _ in range(400):
+            pose = (rng.uniform(-4.5, 4.5), rng.uniform(-3.5, 3.5), rng.uniform(-math.pi, math.pi))
+            for required in (0.0, 0.05, 0.4):
+                assert checker.clear(pose, required) == (checker.clearance_m(pose) > required)
