@@ -82,7 +82,7 @@ def _free_pose(
             float(rng.uniform(bounds[1], bounds[3])),
             float(rng.uniform(-math.pi, math.pi)),
         )
-        if checker.clearance_m(p) > margin:
+        if checker.clear(p, margin):
             return p
     raise RuntimeError("no free pose found on the site map: is it all occupied?")
 

@@ -306,7 +306,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     rest = results[len(seeds) :]
     if args.ideal_n > 0 and not ideal:
-        exact, rest = rest[: min(args.ideal_n, len(seeds))], rest[min(args.ideal_n, len(seeds)) :]
+        k = min(args.ideal_n, len(seeds))
+        exact, rest = rest[:k], rest[k:]
         es = summarize(exact, limit)
         out["ideal_n"] = len(exact)
         out.update({f"ideal_{k}": v for k, v in es.items() if k != "failures"})

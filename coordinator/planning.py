@@ -429,7 +429,7 @@ def plan_se2(
 
     radius = max(footprint.radius_m, 1e-3)
     line = _straight(s0, g0, cfg.check_step_m, radius)
-    if all(checker.clearance_m(p) > required for p in line):
+    if all(checker.clear(p, required) for p in line):
         # The shortest path is clear: nothing to plan round.
         length = float(math.hypot(g0[0] - s0[0], g0[1] - s0[1]))
         return SE2Path(line, length, max(required, 0.0), ms(), straight=True)
