@@ -27,6 +27,7 @@ from agents.mpc import (
     Reference,
     SampledPoses,
     SphereObstacles,
+    StaticField,
     TrackingWeights,
 )
 from agents.settings import AgentSettings
@@ -151,10 +152,15 @@ class DriveDecision:
 
 class Controller:
     def __init__(
-        self, robot: RobotModel, settings: AgentSettings, arm_stiffness: Array | None = None
+        self,
+        robot: RobotModel,
+        settings: AgentSettings,
+        arm_stiffness: Array | None = None,
+        static_field: StaticField | None = None,
     ) -> None:
         """``arm_stiffness``: the arm servos' position gains [N m/rad] (the hybrid force control
-        keeps them out of the pressing direction); the description's servos by default."""
+        keeps them out of the pressing direction); the description's servos by default.
+        ``static_field``: the site map's, for the MPC to keep clear of its obstacles."""
         self.robot = robot
         self.settings = settings
         self.mpc = Mpc(
@@ -166,7 +172,9 @@ class Controller:
                 goal_position_tol_m=settings.goal_tolerance_m,
                 goal_orientation_tol_rad=settings.goal_tolerance_rad,
                 posture_weight=settings.mpc_posture_weight,
+                use_static_obstacles=settings.mpc_static_obstacles,
             ),
+            static_field,
         )
         nb = robot.base.twist_dim
         scale = np.ones(self.mpc.nu)

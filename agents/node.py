@@ -35,6 +35,7 @@ from agents.estimating_driver import EstimatingDriver
 from agents.goals import ActiveGoal
 from agents.joint_filter import JointFilter, JointFilterSettings
 from agents.localization import LocalizationSettings, Localizer, MapMatcher
+from agents.mpc import StaticField
 from agents.peers import PeerModels, PeerTable, neighbours, peer_obstacles, perception_exclusions
 from agents.perception import sweep_detections
 from agents.rate_limit import RateLimiter
@@ -140,7 +141,15 @@ class Agent:
         self.tool_load = ToolLoad(self._load_model()) if self.robot.has_arm else None
         self.variant = Variant.ARM if self.robot.has_arm else Variant.SENSORS
         self.rejects = RejectCounter(log)
-        self.controller = Controller(self.robot, settings)
+        # The site map, when the site has one (a bad map fails here, at start): the base
+        # localizes on it and the MPC keeps clear of its obstacles.
+        self.site_map: SiteMap | None = None
+        if settings.site_map is not None:
+            self.site_map = load_site_map(settings.site_map)
+        static_field = None
+        if self.site_map is not None and settings.mpc_static_obstacles:
+            static_field = StaticField.from_site_map(self.site_map)
+        self.controller = Controller(self.robot, settings, static_field=static_field)
         self.safety = SafetyFilter(
             settings.safety_clearance_m,
             settings.safety_rate_per_s,
@@ -167,12 +176,9 @@ class Agent:
         # perception thread: detection never delays a command.
         self._scan_ready = threading.Event()
         self.driver: Driver | None = None
-        # Localization on the site map, when the site has one (a bad map fails here, at start).
         self.localizer: Localizer | None = None
-        self.site_map: SiteMap | None = None
-        if settings.site_map is not None:
+        if self.site_map is not None:
             loc = LocalizationSettings()
-            self.site_map = load_site_map(settings.site_map)
             self.localizer = Localizer(MapMatcher(self.site_map, loc), loc, settings.initial_pose)
         perception_kernels.compile_kernels()  # now, not at the first sweep
 

@@ -74,6 +74,9 @@ class AgentSettings(BaseModel):
     # Where the robot starts in the site frame (x, y, yaw) [m, m, rad]; None: where the driver's
     # first odometry reading says (the simulator's odometry starts at the robot's site pose).
     initial_pose: tuple[float, float, float] | None = None
+    # The MPC keeps the robot clear of the site map's obstacles (its distance field), with the
+    # peers' margin; off: only the lidar-free local plan and the peers constrain it.
+    mpc_static_obstacles: bool = True
     # Filter the arm's encoders (agents.joint_filter) before anything uses them.
     filter_joints: bool = True
     # Input limits for network input.

@@ -107,6 +107,24 @@ class SiteMap:
         once."""
         return self._distance_field
 
+    @cached_property
+    def signed_distance_m(self) -> NDArray[np.float64]:
+        """Per cell (``cells``' indexing), the signed distance [m] from its centre to the edge
+        of the occupied cells: positive in free and unknown cells, negative in occupied ones.
+        Each side is the distance between cell centres less half a cell, so the field passes
+        through zero on the edges between occupied and free cells (the surfaces) and is
+        continuous across them, which the MPC's barrier needs for its gradient. Infinite on a
+        map without occupied cells; computed once."""
+        occupied = self.cells == Cell.OCCUPIED
+        if not occupied.any():
+            return np.full(occupied.shape, np.inf)
+        half = 0.5 * self.resolution_m
+        outside = distance_transform_edt(~occupied) * self.resolution_m - half
+        if occupied.all():
+            return np.full(occupied.shape, -np.inf)
+        inside = distance_transform_edt(occupied) * self.resolution_m - half
+        return np.asarray(np.where(occupied, -inside, outside), dtype=np.float64)
+
     def distance_to_occupied(self, xy: NDArray[np.floating]) -> NDArray[np.float64]:
         """Distance [m] from each site point ``xy`` (N, 2) to the nearest occupied cell, to the
         cell: the distance from the centre of the cell the point lies in (infinite outside the

@@ -7,7 +7,7 @@
 
 from agents.mpc.kinematics import HorizonKinematics, horizon_kinematics, robot_spheres
 from agents.mpc.mpc import Mpc, MpcSolution, Policy
-from agents.mpc.obstacles import SphereObstacles
+from agents.mpc.obstacles import SphereObstacles, StaticField
 from agents.mpc.reference import Reference, SampledPoses, TrackingWeights
 from agents.mpc.settings import BarrierSettings, MpcSettings
 
@@ -21,6 +21,7 @@ __all__ = [
     "Reference",
     "SampledPoses",
     "SphereObstacles",
+    "StaticField",
     "TrackingWeights",
     "horizon_kinematics",
     "robot_spheres",

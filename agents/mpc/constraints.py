@@ -11,7 +11,8 @@ back. The Gauss-Newton Hessian is ``p''(h) grad h grad h'``.
 
 Terms: joint position limits, input limits (base twist from robots.md, arm joint speed),
 self-collision clearance between the arm's spheres and the base's boxes (and the arm's own base),
-and clearance from moving obstacles given as time-indexed spheres.
+clearance from moving obstacles given as time-indexed spheres, and clearance from the site's
+static obstacles on the site map's distance field.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ from numpy.typing import NDArray
 from agents.mpc import kernels
 from agents.mpc.costs import CostTerm, NodeContext, Quadratic, Variable
 from agents.mpc.kinematics import HorizonKinematics
+from agents.mpc.obstacles import StaticField
 from common.errors import InvalidInputError
+from common.footprint import FOOTPRINT_HALF_M
 from common.mecanum import WheelBase
 
 Array = NDArray[np.float64]
@@ -420,3 +423,121 @@ class ObstacleClearance(CostTerm):
         q = self._evaluate(ctx, quadratic=True)
         B, nx = ctx.x.shape
         return _zero_quadratic(B, nx) if q is None else q
+
+
+def footprint_points(half_m: tuple[float, float], spacing_m: float) -> tuple[Array, float]:
+    """Points (P, 2) [m] round a rectangle of half extents ``half_m`` (its corners and points
+    at most ``spacing_m`` apart along each side), and the radius each must keep clear as well:
+    half their spacing, so that (the distance field changing by at most the distance moved)
+    every point of the outline keeps the margin when every point does."""
+    hl, hw = half_m
+    n_l = max(1, math.ceil(2 * hl / spacing_m))
+    n_w = max(1, math.ceil(2 * hw / spacing_m))
+    corners = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    counts = (n_l, n_w, n_l, n_w)
+    pts = []
+    gap = 0.0
+    for k in range(4):
+        a, b = corners[k], corners[(k + 1) % 4]
+        n = counts[k]
+        for i in range(n):
+            pts.append(a + (b - a) * (i / n))
+        gap = max(gap, float(np.linalg.norm(b - a)) / n)
+    return np.asarray(pts, dtype=float), 0.5 * gap
+
+
+class StaticClearance(CostTerm):
+    """Clearance from the site's static obstacles (shelves, tables, pillars, walls) on the site
+    map's signed distance field (:class:`agents.mpc.obstacles.StaticField`), with the barrier
+    and margin of the moving obstacles:
+
+    * the base's outline, as points round its footprint rectangle, each with half their
+      spacing: ``d(p) - r - margin >= 0`` (the footprint itself, not the three spheres that
+      cover it for peers, which reach 17 cm past its front and back);
+    * every arm sphere, in the plane: ``d(c_xy) - r - margin >= 0`` (the map is a plan: a
+      table is a column to it).
+
+    The penalty is one compiled loop (:func:`agents.mpc.kernels.static_clearance_quadratic`)
+    that skips the points too far from everything to be within the barrier's reach.
+    """
+
+    def __init__(
+        self,
+        kinematics: HorizonKinematics,
+        field: StaticField,
+        margin_m: float,
+        barrier: RelaxedBarrier,
+        point_spacing_m: float = 0.05,
+    ) -> None:
+        self.kinematics = kinematics
+        self.field = field
+        self.margin = float(margin_m)
+        self.barrier = barrier
+        sph = kinematics.spheres
+        self.arm = np.flatnonzero(sph.frame >= 1).astype(np.int64)
+        self.radius = sph.radius_m
+        self.base_points, self.base_point_radius = footprint_points(
+            FOOTPRINT_HALF_M, point_spacing_m
+        )
+
+    def _evaluate(self, ctx: NodeContext, quadratic: bool) -> tuple[Quadratic, int]:
+        kin = ctx.kin
+        B, nx = ctx.x.shape
+        value, grad, hess = _kernel_outputs(B, nx, quadratic)
+        no_arm = np.empty((0, 6, 3))
+        b = self.barrier
+        f = self.field
+        active = kernels.static_clearance_quadratic(
+            np.ascontiguousarray(ctx.x),
+            kin.sphere_p,
+            kin.sphere_p_base,
+            no_arm if kin.joint_z is None else kin.joint_z,
+            no_arm if kin.joint_o is None else kin.joint_o,
+            self.kinematics.spheres.n_joints,
+            self.radius,
+            self.arm if kin.joint_z is not None else np.zeros(0, dtype=np.int64),
+            self.base_points,
+            self.base_point_radius,
+            f.grid,
+            *f.frame,
+            self.margin,
+            b.mu,
+            b.delta,
+            b.activation,
+            quadratic,
+            value,
+            grad,
+            hess,
+        )
+        return Quadratic(value, grad, hess), int(active)
+
+    def value(self, ctx: NodeContext) -> Array:
+        return self._evaluate(ctx, quadratic=False)[0].value
+
+    def quadratic(self, ctx: NodeContext) -> Quadratic:
+        q, active = self._evaluate(ctx, quadratic=True)
+        if active == 0:
+            B, nx = ctx.x.shape
+            return _zero_quadratic(B, nx)
+        return q
+
+    def constraint_values(self, ctx: NodeContext) -> Array:
+        """Every constraint value (B, P + A) [m]: the footprint points, then the arm spheres
+        (infinite off the map)."""
+        x = ctx.x
+        B = x.shape[0]
+        c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+        lx, ly = self.base_points[:, 0], self.base_points[:, 1]
+        px = x[:, :1] + c[:, None] * lx - s[:, None] * ly
+        py = x[:, 1:2] + s[:, None] * lx + c[:, None] * ly
+        d_base = self.field.distance(np.stack([px, py], axis=-1).reshape(-1, 2)).reshape(B, -1)
+        h = [d_base - self.base_point_radius - self.margin]
+        if ctx.kin.joint_z is not None and len(self.arm):
+            P = ctx.kin.sphere_p[:, self.arm, :2]
+            d_arm = self.field.distance(P.reshape(-1, 2)).reshape(B, -1)
+            h.append(d_arm - self.radius[self.arm] - self.margin)
+        return np.concatenate(h, axis=1)
+
+    def clearance(self, ctx: NodeContext) -> Array:
+        """Smallest constraint value per node (B,) [m]."""
+        return np.min(self.constraint_values(ctx), axis=1)

@@ -23,7 +23,10 @@ compiled with numba (cached on disk after the first compilation):
   obstacle) triple, the barrier of the active ones, its gradient ``n' J_sphere`` and
   Gauss-Newton Hessian accumulated per node;
 * :func:`self_collision_quadratic`, the self-collision clearance likewise (arm spheres against
-  the base's boxes, wrist and gripper against the arm's base).
+  the base's boxes, wrist and gripper against the arm's base);
+* :func:`static_clearance_quadratic`, the clearance from the site's static obstacles on the
+  site map's distance field (:func:`field_lookup`: bilinear distance and gradient), for the
+  base's footprint points and the arm's spheres.
 """
 
 from __future__ import annotations
@@ -470,6 +473,168 @@ def sphere_clearance_quadratic(
                 _accumulate(b, v, p1, p2, g, quadratic, value, grad, hess)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _field_at(
+    grid: Array,
+    x: float,
+    y: float,
+    ox: float,
+    oy: float,
+    c0: float,
+    s0: float,
+    inv_res: float,
+) -> tuple[float, float, float]:
+    """The static field (:class:`agents.mpc.obstacles.StaticField`, ``grid`` (rows, cols, 3):
+    distance, its derivatives along the map's y and x) at site point (x, y): its distance and
+    gradient (site axes), bilinear between cell centres; infinite distance and a zero gradient
+    off the map (or within half a cell of its edge)."""
+    dx = x - ox
+    dy = y - oy
+    u = (c0 * dx + s0 * dy) * inv_res - 0.5
+    v = (-s0 * dx + c0 * dy) * inv_res - 0.5
+    rows = grid.shape[0]
+    cols = grid.shape[1]
+    if not (0.0 <= u < cols - 1 and 0.0 <= v < rows - 1):
+        return math.inf, 0.0, 0.0
+    j = int(u)
+    i = int(v)
+    fu = u - j
+    fv = v - i
+    w00 = (1.0 - fu) * (1.0 - fv)
+    w01 = fu * (1.0 - fv)
+    w10 = (1.0 - fu) * fv
+    w11 = fu * fv
+    d = w00 * grid[i, j, 0] + w01 * grid[i, j + 1, 0] + w10 * grid[i + 1, j, 0]
+    d += w11 * grid[i + 1, j + 1, 0]
+    gv = w00 * grid[i, j, 1] + w01 * grid[i, j + 1, 1] + w10 * grid[i + 1, j, 1]
+    gv += w11 * grid[i + 1, j + 1, 1]
+    gu = w00 * grid[i, j, 2] + w01 * grid[i, j + 1, 2] + w10 * grid[i + 1, j, 2]
+    gu += w11 * grid[i + 1, j + 1, 2]
+    return d, c0 * gu - s0 * gv, s0 * gu + c0 * gv
+
+
+@numba.njit(cache=True, nogil=True)
+def field_lookup(
+    xy: Array,
+    grid: Array,
+    ox: float,
+    oy: float,
+    c0: float,
+    s0: float,
+    inv_res: float,
+    out: Array,
+    grad: Array,
+) -> None:
+    """:func:`_field_at` at every site point of ``xy`` (N, 2): distances into ``out`` (N,) and
+    gradients into ``grad`` (N, 2)."""
+    for k in range(xy.shape[0]):
+        d, gx, gy = _field_at(grid, xy[k, 0], xy[k, 1], ox, oy, c0, s0, inv_res)
+        out[k] = d
+        grad[k, 0] = gx
+        grad[k, 1] = gy
+
+
+@numba.njit(cache=True, nogil=True)
+def static_clearance_quadratic(
+    q: Array,
+    sphere_p: Array,
+    sphere_p_base: Array,
+    joint_z: Array,
+    joint_o: Array,
+    n_joints: NDArray[np.int64],
+    radius: Array,
+    arm: NDArray[np.int64],
+    base_points: Array,
+    base_point_radius: float,
+    grid: Array,
+    ox: float,
+    oy: float,
+    c0: float,
+    s0: float,
+    inv_res: float,
+    margin: float,
+    mu: float,
+    delta: float,
+    activation: float,
+    quadratic: bool,
+    value: Array,
+    grad: Array,
+    hess: Array,
+) -> int:
+    """Barrier of the static clearance ``d(p) - r - margin >= 0`` on the site's distance field
+    ``d`` (:func:`_field_at`) over every node b: for the base's footprint points
+    ``base_points`` (P, 2) in base_link, each with ``base_point_radius``, and for the arm
+    spheres ``arm`` (world centres ``sphere_p`` (B, S, 3), in the plane), summed per node into
+    ``value`` (B,), and with ``quadratic`` its gradient (B, nq) and Gauss-Newton Hessian
+    (B, nq, nq) with respect to q (zeroed here). The field changes by at most the distance
+    moved, so a point farther from the base centre's value than the activation distance needs
+    no lookup (the same answer, most points skipped away from obstacles). Returns how many
+    entries were active."""
+    B = q.shape[0]
+    nq = q.shape[1]
+    has_arm = joint_z.shape[0] > 0
+    g = np.zeros(nq)
+    nb = np.empty(3)
+    value[:] = 0.0
+    if quadratic:
+        grad[:] = 0.0
+        hess[:] = 0.0
+    reach = 0.0
+    for k in range(base_points.shape[0]):
+        reach = max(reach, math.hypot(base_points[k, 0], base_points[k, 1]))
+    skip_base = reach + base_point_radius + margin + activation
+    active = 0
+    for b in range(B):
+        bx = q[b, 0]
+        by = q[b, 1]
+        cy = math.cos(q[b, 2])
+        sy = math.sin(q[b, 2])
+        d0, _, _ = _field_at(grid, bx, by, ox, oy, c0, s0, inv_res)
+        if d0 <= skip_base:
+            for k in range(base_points.shape[0]):
+                lx = base_points[k, 0]
+                ly = base_points[k, 1]
+                rx = cy * lx - sy * ly
+                ry = sy * lx + cy * ly
+                d, gx, gy = _field_at(grid, bx + rx, by + ry, ox, oy, c0, s0, inv_res)
+                h = d - base_point_radius - margin
+                if h >= activation:
+                    continue
+                active += 1
+                v, p1, p2 = _barrier1(h, mu, delta, activation)
+                if quadratic:
+                    g[:] = 0.0
+                    g[0] = gx
+                    g[1] = gy
+                    g[2] = -gx * ry + gy * rx
+                _accumulate(b, v, p1, p2, g, quadratic, value, grad, hess)
+        if not has_arm:
+            continue
+        for ai in range(arm.shape[0]):
+            s = arm[ai]
+            px = sphere_p[b, s, 0]
+            py = sphere_p[b, s, 1]
+            if d0 - math.hypot(px - bx, py - by) - radius[s] - margin >= activation:
+                continue
+            d, gx, gy = _field_at(grid, px, py, ox, oy, c0, s0, inv_res)
+            h = d - radius[s] - margin
+            if h >= activation:
+                continue
+            active += 1
+            v, p1, p2 = _barrier1(h, mu, delta, activation)
+            if quadratic:
+                g[:] = 0.0
+                g[0] = gx
+                g[1] = gy
+                g[2] = -gx * (py - by) + gy * (px - bx)
+                nb[0] = cy * gx + sy * gy
+                nb[1] = -sy * gx + cy * gy
+                nb[2] = 0.0
+                _arm_row(joint_z, joint_o, b, sphere_p_base[b, s], nb, n_joints[s], 1.0, g)
+            _accumulate(b, v, p1, p2, g, quadratic, value, grad, hess)
+    return active
+
+
 @numba.njit(cache=True, nogil=True)
 def self_collision_quadratic(
     sphere_p_base: Array,
@@ -638,6 +803,34 @@ def compile_kernels() -> None:
         np.zeros(S),
         np.ones((1, 1, 3)),
         np.zeros(1),
+        0.0,
+        0.1,
+        1e-3,
+        1.0,
+        True,
+        np.empty(1),
+        np.empty((1, nx)),
+        np.empty((1, nx, nx)),
+    )
+    grid = np.ones((2, 2, 3))
+    field_lookup(np.zeros((1, 2)), grid, 0.0, 0.0, 1.0, 0.0, 1.0, np.empty(1), np.empty((1, 2)))
+    static_clearance_quadratic(
+        np.zeros((1, nx)),
+        np.zeros((1, S, 3)),
+        np.zeros((1, S, 3)),
+        np.zeros((1, 6, 3)),
+        np.zeros((1, 6, 3)),
+        np.zeros(S, dtype=i),
+        np.zeros(S),
+        np.zeros(S, dtype=i),
+        np.zeros((1, 2)),
+        0.0,
+        grid,
+        0.0,
+        0.0,
+        1.0,
+        0.0,
+        1.0,
         0.0,
         0.1,
         1e-3,

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.goals import Tolerance
-from agents.mpc.obstacles import SphereObstacles
+from agents.mpc.obstacles import SphereObstacles, StaticField
 from agents.mpc.problem import HorizonProblem, OcpModel
 from agents.mpc.reference import Reference, angle_between
 from agents.mpc.settings import MpcSettings
@@ -94,10 +94,15 @@ class MpcSolution:
 class Mpc:
     """Whole-body SLQ-MPC of one robot. Not thread-safe: one instance per control loop."""
 
-    def __init__(self, robot: RobotModel, settings: MpcSettings | None = None) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        settings: MpcSettings | None = None,
+        static_field: StaticField | None = None,
+    ) -> None:
         self.robot = robot
         self.settings = settings or MpcSettings()
-        self.model = OcpModel(robot, self.settings)
+        self.model = OcpModel(robot, self.settings, static_field)
         self.solver = SlqSolver(self.settings)
         self._last: MpcSolution | None = None
 

@@ -25,6 +25,7 @@ from agents.mpc.constraints import (
     ObstacleClearance,
     RelaxedBarrier,
     SelfCollision,
+    StaticClearance,
     input_limits,
     is_zero,
     joint_limits,
@@ -41,7 +42,7 @@ from agents.mpc.costs import (
 )
 from agents.mpc.dynamics import KinematicDynamics
 from agents.mpc.kinematics import HorizonKinematics, KinematicsData
-from agents.mpc.obstacles import SphereObstacles
+from agents.mpc.obstacles import SphereObstacles, StaticField
 from agents.mpc.reference import Reference
 from agents.mpc.settings import MpcSettings
 from common.errors import InvalidInputError
@@ -113,10 +114,14 @@ class LqApproximation(NamedTuple):
 
 
 class OcpModel:
-    """The OCP of one robot: dynamics, horizon kinematics and the named terms."""
+    """The OCP of one robot: dynamics, horizon kinematics and the named terms; with a
+    ``static_field`` (the site map's), the clearance from the site's static obstacles too."""
 
-    def __init__(self, robot: RobotModel, settings: MpcSettings) -> None:
+    def __init__(
+        self, robot: RobotModel, settings: MpcSettings, static_field: StaticField | None = None
+    ) -> None:
         self.robot = robot
+        self.static_field = static_field
         self.settings = settings
         self.N = settings.nodes
         self.dt = settings.dt_s
@@ -190,6 +195,12 @@ class OcpModel:
                 1.0,
                 nodes="after_first",
             )
+        self.static_clearance: StaticClearance | None = None
+        if s.use_static_obstacles and static_field is not None:
+            self.static_clearance = StaticClearance(
+                self.kinematics, static_field, s.obstacle_margin_m, col_b
+            )
+            self.costs.add("static_obstacles", self.static_clearance, 1.0, nodes="after_first")
 
     def node_times(self, t0: float) -> Array:
         return np.asarray(t0 + self.dt * np.arange(self.N + 1), dtype=np.float64)

@@ -66,6 +66,9 @@ class MpcSettings(BaseModel):
     use_input_limits: bool = True
     use_self_collision: bool = True
     use_obstacles: bool = True
+    use_static_obstacles: bool = Field(
+        default=True, description="the site map's static obstacles, when the MPC is given its field"
+    )
     # Levenberg-Marquardt regularisation of Quu in the Riccati pass.
     regularization_init: float = Field(default=1e-8, ge=0.0)
     regularization_max: float = Field(default=1e6, gt=0.0)
