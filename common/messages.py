@@ -298,12 +298,27 @@ class ObjectTruth(BaseModel):
     contact_forces_n: dict[RobotId, float] = Field(default_factory=dict, max_length=64)
 
 
+class StaticContact(BaseModel):
+    """A robot or a box that has touched a static obstacle (a shelf, a pillar, a wall) since the
+    simulation started: the first time, how many control ticks it was in contact, and the
+    deepest penetration the physics had."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    who: RobotId  # a robot id, or the box's name
+    obstacle: Short  # the obstacle's name in the world file, or wall/<side>
+    first_t: Finite
+    ticks: Annotated[int, Field(ge=1)]
+    max_depth_m: Annotated[float, Field(ge=0.0)]
+
+
 class Truth(Message):
     """Simulator ground truth (for ``--oracle`` and reports only)."""
 
     TYPE: ClassVar[str] = "truth"
     objects: list[ObjectTruth] = Field(default_factory=list, max_length=64)
     robots: dict[str, list[float]] = Field(default_factory=dict)  # id -> [x, y, yaw]
+    # Every contact with a static obstacle so far, one entry per (who, obstacle).
+    static_contacts: list[StaticContact] = Field(default_factory=list, max_length=256)
 
 
 # --- agent ---------------------------------------------------------------------------------

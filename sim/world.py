@@ -51,6 +51,7 @@ from common.messages import (
     JointState,
     ObjectTruth,
     Scan,
+    StaticContact,
     Truth,
     construct_trusted,
 )
@@ -181,6 +182,8 @@ class SimWorld:
             self._robots[rc.id] = self._index_robot(rc, k, root_of)
         for b in config.boxes:
             self._box_qadr[b.name] = int(self.model.joint(f"box/{b.name}").qposadr[0])
+        self._contact_who, self._contact_static = self._static_contact_index(root_of)
+        self._static_contacts: dict[tuple[str, str], StaticContact] = {}
         self.reset()
 
     # --- construction -------------------------------------------------------------------
@@ -198,6 +201,60 @@ class SimWorld:
             if rid in ids:
                 out[g] = ids.index(rid)
         return out
+
+    def _static_contact_index(
+        self, root_of: NDArray[np.int64]
+    ) -> tuple[list[str | None], list[str | None]]:
+        """For each geom, who it belongs to (a robot id or a box's name, else None), and the
+        static obstacle it is part of (an obstacle's name or ``wall/<side>``, else None)."""
+        m = self.model
+        ids = [r.id for r in self.config.robots]
+        boxes = {f"box/{b.name}": b.name for b in self.config.boxes}
+        who: list[str | None] = []
+        static: list[str | None] = []
+        for g in range(m.ngeom):
+            name = m.geom(g).name
+            body = m.body(int(m.geom_bodyid[g])).name
+            who.append(ids[root_of[g]] if root_of[g] >= 0 else boxes.get(body))
+            if name.startswith("obstacle/"):
+                static.append(name.split("/", 1)[1])
+            elif name.startswith("wall/"):
+                static.append("/".join(name.split("/")[:2]))
+            else:
+                static.append(None)
+        return who, static
+
+    def _record_static_contacts(self) -> None:
+        """Note every contact between a robot or a box and a static obstacle (once per control
+        tick: a touch that lasts less than a tick, 10 ms, can pass unseen)."""
+        d = self.data
+        n = int(d.ncon)
+        if n == 0:
+            return
+        pairs = d.contact.geom[:n]
+        depth = d.contact.dist[:n]
+        deepest: dict[tuple[str, str], float] = {}
+        for k in range(n):
+            a, b = int(pairs[k, 0]), int(pairs[k, 1])
+            for g_who, g_static in ((a, b), (b, a)):
+                who, obstacle = self._contact_who[g_who], self._contact_static[g_static]
+                if who is not None and obstacle is not None:
+                    pen = max(0.0, -float(depth[k]))
+                    deepest[(who, obstacle)] = max(deepest.get((who, obstacle), 0.0), pen)
+        for (who, obstacle), pen in deepest.items():
+            prev = self._static_contacts.get((who, obstacle))
+            if prev is None:
+                self._static_contacts[(who, obstacle)] = StaticContact(
+                    who=who, obstacle=obstacle, first_t=self.time, ticks=1, max_depth_m=pen
+                )
+            else:
+                prev.ticks += 1
+                prev.max_depth_m = max(prev.max_depth_m, pen)
+
+    @property
+    def static_contacts(self) -> list[StaticContact]:
+        """Every robot or box that has touched a static obstacle since the start (or reset)."""
+        return list(self._static_contacts.values())
 
     def _index_robot(self, rc: RobotConfig, k: int, root_of: NDArray[np.int64]) -> _Robot:
         m, p = self.model, self.built.prefixes[rc.id]
@@ -260,6 +317,7 @@ class SimWorld:
         mujoco.mj_resetData(m, d)
         m.actuator_forcerange[:] = self._forcerange0  # undo force-mode gripper limits
         self._steps = 0
+        self._static_contacts.clear()
         for k, r in enumerate(self._robots.values()):
             rc = r.config
             start = np.array([rc.start.x, rc.start.y, rc.start.yaw])
@@ -438,6 +496,7 @@ class SimWorld:
         self.step(max(0, round(seconds / self.timestep_s)))
 
     def _control_tick(self) -> None:
+        self._record_static_contacts()
         d, dt = self.data, self.control_dt_s
         now = self.time
         qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
@@ -716,7 +775,12 @@ class SimWorld:
             for b in self.config.boxes
         ]
         robots = {rid: self.base_pose(rid).tolist() for rid in self._robots}
-        return Truth(stamp=self.time, objects=objects, robots=robots)
+        return Truth(
+            stamp=self.time,
+            objects=objects,
+            robots=robots,
+            static_contacts=[c.model_copy() for c in self._static_contacts.values()],
+        )
 
     def _box_contacts(self, box: str) -> dict[str, float]:
         """Normal force on box ``box`` from each robot that touches it [N]."""

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from common.errors import ComanipError, InvalidInputError
-from common.messages import Command, GripperCommand
+from common.messages import Command, GripperCommand, Truth, decode, encode
 from common.robot import load_robot
 from sim.world import RenderUnavailableError, SimWorld
 from sim.world_config import (
@@ -501,3 +501,22 @@ def test_a_shipped_site_is_solid_where_its_map_is_occupied(site: str) -> None:
         np.testing.assert_allclose(w.data.geom_xpos[g][:2], (ob.pose.x, ob.pose.y), atol=1e-9)
     points = sum(len(w.scan(r.id).points) for r in config.robots)
     assert points > 0
+
+
+def test_contacts_with_static_obstacles_are_recorded() -> None:
+    # The lab: d1 starts at (-3, -1) facing +x, pillar_1 (0.3 m across) stands at (-1.5, -1.2).
+    w = SimWorld(load_world("lab"))
+    _drive(w, "d2", (0.3, 0.0, 0.0), 2.0)  # d2 along open floor
+    assert w.static_contacts == []
+    _drive(w, "d1", (0.5, 0.0, 0.0), 5.0)
+    hits = {(c.who, c.obstacle): c for c in w.static_contacts}
+    assert set(hits) == {("d1", "pillar_1")}, hits
+    c = hits[("d1", "pillar_1")]
+    # Pressed on it from first contact (about 4 s in: d2's 2 s, then 1 m) to the end, once a tick.
+    assert 3.0 < c.first_t < 6.0 and 0.5 * (7.0 - c.first_t) * 100 <= c.ticks <= 301
+    truth = decode(Truth, encode(w.truth()))
+    assert [(t.who, t.obstacle, t.ticks) for t in truth.static_contacts] == [
+        ("d1", "pillar_1", c.ticks)
+    ]
+    w.reset()
+    assert w.static_contacts == []
