@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 import zenoh
 
-from comanip.scenario import OBJECT_ID, Scenario, random_scenario, world_for
+from comanip.scenario import OBJECT_ID, SITES, Scenario, random_scenario, site_scenario, world_for
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
@@ -83,6 +83,8 @@ class Recorder:
     box: list[tuple[float, list[float]]] = field(default_factory=list)
     # Each robot's true base pose (the simulator's ground truth, x y yaw), per truth message.
     robot_truth: dict[str, list[tuple[float, list[float]]]] = field(default_factory=dict)
+    # Every robot or box that touched a static obstacle (the simulator's latest, cumulative).
+    static_contacts: list[dict[str, Any]] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     progress: list[dict[str, float]] = field(default_factory=list)
     mpc_rates: dict[str, list[float]] = field(default_factory=dict)
@@ -149,6 +151,8 @@ class DemoObserver:
         with self.rec.lock:
             for rid, pose in msg.robots.items():
                 self.rec.robot_truth.setdefault(rid, []).append((msg.stamp, list(pose)))
+            if msg.static_contacts:
+                self.rec.static_contacts = [c.model_dump() for c in msg.static_contacts]
         for obj in msg.objects:
             if obj.object_id == OBJECT_ID:
                 with self.rec.lock:
@@ -195,11 +199,15 @@ def _parse_triple(text: str | None, what: str) -> tuple[float, float, float] | N
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    base = (
-        random_scenario(args.seed, args.strategy)
-        if args.seed is not None
-        else Scenario(strategy=args.strategy)
-    )
+    site = getattr(args, "site", "thesis")
+    if args.seed is None:
+        base = site_scenario(site, args.strategy)
+    elif site == "thesis":
+        base = random_scenario(args.seed, args.strategy)
+    else:
+        from comanip.site_scenario import random_site_scenario
+
+        base = random_site_scenario(site, args.seed, args.strategy)
     size = _parse_triple(args.box_size, "--box-size")
     pose = _parse_triple(args.box_pose, "--box-pose")
     goal = _parse_triple(args.goal, "--goal")
@@ -211,7 +219,10 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         goal=goal or base.goal,
         strategy=args.strategy,
         seed=args.seed or 0,
-        starts={} if (changed and (pose or goal)) else base.starts,
+        # On the open arena a moved box or goal moves the robots' default starts with it; a
+        # site keeps its robots where they were.
+        starts={} if (changed and (pose or goal) and site == "thesis") else base.starts,
+        site=site,
     )
     return s.check()
 
@@ -408,7 +419,21 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--box-mass", type=float, help="[kg], 0.6-2.0")
     p.add_argument("--box-pose", help="X,Y,YAW of the box [m, m, rad]")
     p.add_argument("--goal", help="X,Y,YAW where the box goes [m, m, rad]")
-    p.add_argument("--seed", type=int, default=None, help="draw the box and start poses at random")
+    p.add_argument(
+        "--site",
+        choices=SITES,
+        default="thesis",
+        help="the world: the open thesis arena, or a cluttered site (lab: 8 x 6 m, a partition "
+        "with a 1.2 m opening; warehouse: 12 x 10 m, shelf rows with 1.6 m aisles) whose map the "
+        "agents and the coordinator load",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="draw the box, its goal and the start poses at random (on a site: anywhere free, "
+        "with obstacles between the box and its goal)",
+    )
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
     p.add_argument(
         "--rate",

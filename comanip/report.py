@@ -14,9 +14,11 @@ from numpy.typing import NDArray
 
 from agents.cli import DEFAULT_FLEET_FILE
 from agents.settings import load_fleet
+from common.footprint import footprint_corners, nearest_points, polygon_contains
 from common.robot import RobotModel, load_robot
 from common.se3 import quat_to_matrix, wrap_angle
 from coordinator.phases import PhaseConfig
+from sim.world_config import ObstacleShape, WorldConfig
 
 Array = NDArray[np.float64]
 
@@ -88,6 +90,53 @@ def min_clearance(
     return best
 
 
+def _disc_gap(poly: np.ndarray, centre: np.ndarray, radius: float) -> float:
+    """Gap [m] between a convex counter-clockwise polygon and a disc (0 when they overlap)."""
+    if polygon_contains(poly, centre):
+        return 0.0
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(((centre - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(centre - (a + t[:, None] * ab), axis=1)
+    return max(0.0, float(d.min()) - radius)
+
+
+def static_clearance(
+    world: WorldConfig,
+    poses: dict[str, list[tuple[float, float, float]]],
+    half: dict[str, tuple[float, float]],
+) -> tuple[float, str]:
+    """The closest any rectangle (``half[who]`` half extents at each of ``poses[who]``, x y yaw)
+    comes to a static obstacle of ``world`` (its obstacles, exact boxes and cylinders, and its
+    arena walls) [m], and what it was (``who`` and the obstacle)."""
+    best, what = math.inf, ""
+    hx, hy = world.arena.size_m[0] / 2, world.arena.size_m[1] / 2
+    obstacles = [
+        (
+            ob.name,
+            ob.shape == ObstacleShape.CYLINDER,
+            footprint_corners(
+                (ob.pose.x, ob.pose.y, ob.pose.yaw), (ob.size[0] / 2, ob.size[1] / 2)
+            ),
+            np.array([ob.pose.x, ob.pose.y]),
+            ob.size[0] / 2,
+        )
+        for ob in world.obstacles
+    ]
+    for who, series in poses.items():
+        for pose in series:
+            poly = footprint_corners(pose, half[who])
+            if world.arena.walls:
+                wall = float(min(hx - np.max(np.abs(poly[:, 0])), hy - np.max(np.abs(poly[:, 1]))))
+                if wall < best:
+                    best, what = wall, f"{who} and the wall"
+            for name, disc, corners, centre, radius in obstacles:
+                gap = _disc_gap(poly, centre, radius) if disc else nearest_points(poly, corners)[0]
+                if gap < best:
+                    best, what = gap, f"{who} and {name}"
+    return best, what
+
+
 def _box_yaw(pose7: list[float]) -> float:
     R = quat_to_matrix(pose7[3:7])
     return math.atan2(R[1, 0], R[0, 0])
@@ -131,11 +180,39 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
         )
     mc = min_clearance(rec.states)
     out["min_clearance_m"] = round(mc, 4) if math.isfinite(mc) else None
+    out.update(_static_metrics(scenario, rec))
     rates = [float(np.percentile(v[5:], 5)) for v in rec.mpc_rates.values() if len(v) > 10]
     out["mpc_rate_hz_min"] = round(min(rates), 1) if rates else None
     loc = localization_errors(rec.states, getattr(rec, "robot_truth", {}))
     out["localization_error_m_max"] = round(max(loc.values()), 4) if loc else None
     out["localization_error_m_by_robot"] = {r: round(e, 4) for r, e in sorted(loc.items())}
+    return out
+
+
+def _static_metrics(scenario: Any, rec: Any) -> dict[str, Any]:
+    """The site's static obstacles, from ground truth: the closest approach of any robot's
+    footprint or the box to one (``min_static_clearance_m``), the simulator's contacts with
+    them, and the team carry's planned path (``path_length_m``, ``plan_ms``, from the
+    assignment's event)."""
+    from comanip.scenario import world_for
+
+    out: dict[str, Any] = {}
+    world = world_for(scenario)
+    poses: dict[str, list[tuple[float, float, float]]] = {
+        r: [(float(p[0]), float(p[1]), float(p[2])) for _, p in series[::2]]
+        for r, series in getattr(rec, "robot_truth", {}).items()
+    }
+    half = {r: FOOTPRINT_HALF_M for r in poses}
+    if rec.box:
+        poses["box"] = [(p[0], p[1], _box_yaw(p)) for _, p in rec.box[::2]]
+        half["box"] = (scenario.box_size[0] / 2, scenario.box_size[1] / 2)
+    sc, what = static_clearance(world, poses, half)
+    out["min_static_clearance_m"] = round(sc, 4) if math.isfinite(sc) else None
+    out["min_static_clearance_between"] = what
+    out["static_contacts"] = list(getattr(rec, "static_contacts", []))
+    assigned: dict[str, Any] = next((e for e in rec.events if e["kind"] == "assigned"), {})
+    out["path_length_m"] = assigned.get("path_length_m")
+    out["plan_ms"] = assigned.get("plan_ms")
     return out
 
 
@@ -238,6 +315,16 @@ def write_report(run_dir: Path, scenario: Any, rec: Any, result: dict[str, Any])
         metrics["failure_reason"] = (
             f"the task finished but the box is {err:.3f} m from its goal (the simulator's ground truth; "
             f"the place tolerance is {tol:.2f} m)"
+        )
+    contacts = metrics.get("static_contacts") or []
+    if result.get("success") and metrics.get("success", True) and contacts:
+        first = min(contacts, key=lambda c: c["first_t"])
+        metrics["success"] = False
+        metrics["failure_reason"] = (
+            f"the task finished but {first['who']} touched {first['obstacle']} at "
+            f"{first['first_t']:.1f} s ({first['ticks']} control ticks, "
+            f"{first['max_depth_m'] * 1000:.0f} mm deep; the simulator's contacts): a collision "
+            "with a static obstacle"
         )
     full = {**result, **metrics}
     (run_dir / "metrics.json").write_text(json.dumps(full, indent=2, sort_keys=True))

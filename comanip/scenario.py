@@ -14,7 +14,7 @@ import numpy as np
 
 from common.errors import InvalidInputError
 from common.messages import GraspStrategy
-from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
+from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig, load_world
 
 ARENA_M = 6.0
 BOX_LENGTH_M = (0.30, 0.70)
@@ -26,6 +26,15 @@ MIN_GOAL_DISTANCE_M = 1.0
 BOX_MARGIN_M = 1.3
 ROBOT_MARGIN_M = 0.45
 OBJECT_ID = "box1"
+SITES = ("thesis", "lab", "warehouse")
+# A site's box and goal stay this far inside its walls [m].
+SITE_MARGIN_M = 0.5
+# Each site's own task (site_scenario): the box where its world file puts it, carried to here,
+# through the lab's partition opening / down the warehouse's cross-aisle.
+SITE_GOALS: dict[str, tuple[float, float, float]] = {
+    "lab": (2.0, -0.4, 0.0),
+    "warehouse": (0.5, 2.2, 1.5708),
+}
 
 
 @dataclass(frozen=True)
@@ -37,6 +46,9 @@ class Scenario:
     strategy: GraspStrategy = "flat"
     seed: int = 0
     starts: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    # The world: "thesis" (the open 6 x 6 m arena) or a site's world file (sim/worlds), whose
+    # walls and obstacles stay and whose robots start at ``starts`` (its own starts if empty).
+    site: str = "thesis"
 
     def check(self) -> Scenario:
         L, W, H = self.box_size
@@ -54,12 +66,24 @@ class Scenario:
             raise InvalidInputError(
                 f"box mass {self.box_mass_kg} kg is not valid: use {lo}-{hi} kg"
             )
-        lim = ARENA_M / 2 - BOX_MARGIN_M
-        for what, (x, y, _yaw) in (("box pose", self.box_pose), ("goal", self.goal)):
-            if abs(x) > lim or abs(y) > lim:
-                raise InvalidInputError(
-                    f"{what} ({x}, {y}) is not valid: keep |x|, |y| <= {lim:.1f} m in the 6 x 6 m arena"
-                )
+        if self.site not in SITES:
+            raise InvalidInputError(f"site {self.site!r} is not valid: use one of {SITES}")
+        if self.site == "thesis":
+            lim = ARENA_M / 2 - BOX_MARGIN_M
+            for what, (x, y, _yaw) in (("box pose", self.box_pose), ("goal", self.goal)):
+                if abs(x) > lim or abs(y) > lim:
+                    raise InvalidInputError(
+                        f"{what} ({x}, {y}) is not valid: keep |x|, |y| <= {lim:.1f} m in the 6 x 6 m arena"
+                    )
+        else:
+            arena = load_world(self.site).arena.size_m
+            hx, hy = arena[0] / 2 - SITE_MARGIN_M, arena[1] / 2 - SITE_MARGIN_M
+            for what, (x, y, _yaw) in (("box pose", self.box_pose), ("goal", self.goal)):
+                if abs(x) > hx or abs(y) > hy:
+                    raise InvalidInputError(
+                        f"{what} ({x}, {y}) is not valid: keep |x| <= {hx:.1f} m and |y| <= "
+                        f"{hy:.1f} m on the {arena[0]:g} x {arena[1]:g} m site {self.site!r}"
+                    )
         d = math.hypot(self.goal[0] - self.box_pose[0], self.goal[1] - self.box_pose[1])
         if d < MIN_GOAL_DISTANCE_M:
             raise InvalidInputError(
@@ -164,7 +188,28 @@ def random_scenario(seed: int, strategy: GraspStrategy = "flat") -> Scenario:
     ).check()
 
 
+def site_scenario(site: str, strategy: GraspStrategy = "flat") -> Scenario:
+    """A site's own task: its world file's box, robots where the file starts them, and the
+    site's goal (``SITE_GOALS``), across its obstacles."""
+    if site == "thesis":
+        return Scenario(strategy=strategy).check()
+    cfg = load_world(site)
+    box = next(b for b in cfg.boxes if b.name == OBJECT_ID)
+    L, W, H = box.size
+    return Scenario(
+        box_size=(L, W, H),
+        box_mass_kg=box.mass_kg,
+        box_pose=(box.pose.x, box.pose.y, box.pose.yaw),
+        goal=SITE_GOALS[site],
+        strategy=strategy,
+        starts={r.id: (r.start.x, r.start.y, r.start.yaw) for r in cfg.robots},
+        site=site,
+    ).check()
+
+
 def world_for(s: Scenario) -> WorldConfig:
+    if s.site != "thesis":
+        return _site_world_for(s)
     starts = s.starts or default_starts(s.box_pose, s.goal, s.box_size)
     robots = [
         RobotConfig(
@@ -174,11 +219,33 @@ def world_for(s: Scenario) -> WorldConfig:
         )
         for rid, (x, y, yaw) in sorted(starts.items())
     ]
-    box = BoxConfig(
+    return WorldConfig(name=f"demo-{s.seed}", robots=robots, boxes=[_box_config(s)], seed=s.seed)
+
+
+def _box_config(s: Scenario) -> BoxConfig:
+    return BoxConfig(
         name=OBJECT_ID,
         size=s.box_size,
         mass_kg=s.box_mass_kg,
         pose=BoxPose(x=s.box_pose[0], y=s.box_pose[1], yaw=s.box_pose[2]),
         friction=0.6,
     )
-    return WorldConfig(name=f"demo-{s.seed}", robots=robots, boxes=[box], seed=s.seed)
+
+
+def _site_world_for(s: Scenario) -> WorldConfig:
+    """The site's world with the scenario's box and the robots at its starts."""
+    cfg = load_world(s.site)
+    robots = [
+        r.model_copy(update={"start": Pose2D(x=p[0], y=p[1], yaw=p[2])})
+        if (p := s.starts.get(r.id)) is not None
+        else r
+        for r in cfg.robots
+    ]
+    return cfg.model_copy(
+        update={
+            "name": f"{s.site}-{s.seed}",
+            "robots": robots,
+            "boxes": [_box_config(s)],
+            "seed": s.seed,
+        }
+    )

@@ -28,6 +28,11 @@ def footprint_corners(pose: ArrayLike, half_m: tuple[float, float] = FOOTPRINT_H
     return local @ np.array([[c, s], [-s, c]]) + (x, y)
 
 
+def polygon_contains(poly: Array, p: Array) -> bool:
+    """Whether ``p`` lies in the convex counter-clockwise polygon ``poly``."""
+    return _inside(np.asarray(p, dtype=float), poly)
+
+
 def _inside(p: Array, poly: Array) -> bool:
     """Whether ``p`` lies in the convex counter-clockwise polygon ``poly``."""
     for i in range(len(poly)):
