@@ -37,11 +37,13 @@ class DemoJob:
     timeout_s: float
     ideal: bool
     runs_dir: str
+    site: str = "thesis"
 
     @property
     def name(self) -> str:
         return (
-            f"seed{self.seed}"
+            ("" if self.site == "thesis" else f"{self.site}-")
+            + f"seed{self.seed}"
             + ("-oracle" if self.oracle else "")
             + ("-ideal" if self.ideal else "")
         )
@@ -60,7 +62,9 @@ def _run_job(job: DemoJob) -> dict[str, Any]:
 
     t0 = time.time()
     runs = Path(job.runs_dir) / job.name
-    out = _demo(job.seed, job.strategy, job.rate, job.oracle, job.timeout_s, job.ideal, runs)
+    out = _demo(
+        job.seed, job.strategy, job.rate, job.oracle, job.timeout_s, job.ideal, runs, job.site
+    )
     return {**out, "node": {**_node(), "started": t0, "finished": time.time()}}
 
 

@@ -1,7 +1,8 @@
 """Success rate of the cooperative carry over random scenarios, beside ground-truth perception.
 
-Runs ``comanip demo --seed N --json`` for N = seed0 .. seed0 + n - 1 (random box size, mass,
-pose, goal and start poses), each a full set of processes, and reports the success rate, the
+Runs ``comanip demo --site S --seed N --json`` for N = seed0 .. seed0 + n - 1 (random box size,
+mass, pose, goal and start poses; on a cluttered site, robots anywhere free and obstacles between
+the box and its goal), each a full set of processes, and reports the success rate, the
 median sim duration and the failure reasons. The named peer is the same scenarios run with the
 simulator's ground truth instead of perception (``--oracle``), on the first ``--peer-n`` seeds:
 the gap between the two is what perception costs.
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from bench.campaign import DemoJob, node_throughput, run_campaign
+from comanip.scenario import SITES
 
 # One demo's wall-time limit [s].
 DEMO_TIMEOUT_S = 400.0
@@ -87,6 +89,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="run the main scenarios with exact sensors too (no noise anywhere)",
     )
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
+    p.add_argument(
+        "--site",
+        choices=SITES,
+        default="thesis",
+        help="the world the scenarios are drawn on (default thesis, the open arena); lab and "
+        "warehouse start the robots anywhere free with obstacles between the box and its goal",
+    )
     p.add_argument("--rate", default="auto", help="the demos' --rate (default auto)")
     p.add_argument(
         "--ray",
@@ -118,11 +127,12 @@ def _demo(
     timeout_s: float = DEMO_TIMEOUT_S,
     ideal: bool = False,
     runs_dir: Path | None = None,
+    site: str = "thesis",
 ) -> dict[str, Any]:
     """One demo's JSON result, with its ``seed``; ``timed_out`` and ``wall_s`` (the limit) when
     it ran out of time, the bench's own wall time when the demo did not say."""
     t0 = time.monotonic()
-    out = _run_demo(seed, strategy, rate, oracle, timeout_s, ideal, runs_dir)
+    out = _run_demo(seed, strategy, rate, oracle, timeout_s, ideal, runs_dir, site)
     out.setdefault("wall_s", round(time.monotonic() - t0, 1))
     return {"seed": seed, **out}
 
@@ -135,12 +145,15 @@ def _run_demo(
     timeout_s: float,
     ideal: bool = False,
     runs_dir: Path | None = None,
+    site: str = "thesis",
 ) -> dict[str, Any]:
     cmd = [
         sys.executable,
         "-m",
         "comanip",
         "demo",
+        "--site",
+        site,
         "--seed",
         str(seed),
         "--strategy",
@@ -240,6 +253,13 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
         if r.get("max_grasp_stretch_estimated_m") is not None
     ]
     errors = [float(r["box_final_error_m"]) for r in ok if r.get("box_final_error_m") is not None]
+    static = [
+        float(r["min_static_clearance_m"])
+        for r in ok
+        if r.get("min_static_clearance_m") is not None
+    ]
+    plans = [float(r["plan_ms"]) for r in results if r.get("plan_ms") is not None]
+    paths = [float(r["path_length_m"]) for r in ok if r.get("path_length_m") is not None]
     return {
         "success_rate": round(len(ok) / len(results), 3) if results else 0.0,
         "median_sim_duration_s": round(float(np.median(durations)), 2) if durations else None,
@@ -252,6 +272,12 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
         "max_grasp_stretch_estimated_m": round(max(seen_stretch), 4) if seen_stretch else None,
         "box_final_error_m_median": round(float(np.median(errors)), 4) if errors else None,
         "box_final_error_m_max": round(max(errors), 4) if errors else None,
+        # Static obstacles (the cluttered sites): the closest any success came to one, how
+        # many runs touched one (each a failure), the carries' planned path and planning time.
+        "min_static_clearance_m": round(min(static), 4) if static else None,
+        "static_contact_runs": sum(1 for r in results if r.get("static_contacts")),
+        "path_length_m_median": round(float(np.median(paths)), 2) if paths else None,
+        "plan_ms_p95": round(float(np.percentile(plans, 95)), 1) if plans else None,
         "failures": dict(reasons),
         "failed_seeds": [
             {"seed": r.get("seed"), "reason": str(r.get("failure_reason", ""))[:200]}
@@ -271,7 +297,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     campaign = str(Path(args.runs_dir) / time.strftime("campaign-%Y%m%d-%H%M%S"))
 
     def job(seed: int, oracle: bool, exact: bool) -> DemoJob:
-        return DemoJob(seed, args.strategy, args.rate, oracle, limit, exact, campaign)
+        return DemoJob(seed, args.strategy, args.rate, oracle, limit, exact, campaign, args.site)
 
     jobs = [job(s, False, ideal) for s in seeds]
     if args.ideal_n > 0 and not ideal:
@@ -291,11 +317,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     else:
         here = Path(args.runs_dir)
         results = [
-            _demo(j.seed, j.strategy, j.rate, j.oracle, j.timeout_s, j.ideal, here) for j in jobs
+            _demo(j.seed, j.strategy, j.rate, j.oracle, j.timeout_s, j.ideal, here, j.site)
+            for j in jobs
         ]
     ours = results[: len(seeds)]
     out: dict[str, Any] = {
         "n": len(ours),
+        "site": args.site,
         "seeds": seeds,
         "seed0_drawn": drawn,
         "strategy": args.strategy,
