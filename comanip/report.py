@@ -59,9 +59,11 @@ def footprint_distance(a: tuple[float, float, float], b: tuple[float, float, flo
 
 
 def min_clearance(
-    states: dict[str, list[tuple[float, list[float], str]]], arena_half_m: float = 3.0
+    states: dict[str, list[tuple[float, list[float], str]]],
+    arena_half_m: tuple[float, float] = (3.0, 3.0),
 ) -> float:
-    """Smallest robot-robot footprint distance and robot-wall distance over the run."""
+    """Smallest robot-robot footprint distance and robot-wall distance (walls at
+    ``arena_half_m`` x, y from the centre) over the run."""
     ids = sorted(states)
     best = math.inf
     if not ids:
@@ -83,7 +85,8 @@ def min_clearance(
             if a not in poses:
                 continue
             pts = _rect(*poses[a])
-            best = min(best, float(arena_half_m - np.max(np.abs(pts))))
+            wall = np.asarray(arena_half_m) - np.max(np.abs(pts), axis=0)
+            best = min(best, float(wall.min()))
             for b in ids[i + 1 :]:
                 if b in poses:
                     best = min(best, footprint_distance(poses[a], poses[b]))
@@ -178,7 +181,10 @@ def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str
         out["max_grasp_stretch_m"] = (
             round(true, 4) if true is not None else out["max_grasp_stretch_estimated_m"]
         )
-    mc = min_clearance(rec.states)
+    from comanip.scenario import world_for
+
+    arena = world_for(scenario).arena.size_m
+    mc = min_clearance(rec.states, (arena[0] / 2, arena[1] / 2))
     out["min_clearance_m"] = round(mc, 4) if math.isfinite(mc) else None
     out.update(_static_metrics(scenario, rec))
     rates = [float(np.percentile(v[5:], 5)) for v in rec.mpc_rates.values() if len(v) > 10]
