@@ -20,7 +20,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from comanip.demo import resolve_rate
 from comanip.report import MIN_LIFT_M
-from comanip.scenario import Scenario, world_for
+from comanip.scenario import Scenario, site_scenario, world_for
 from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
 from coordinator.phases import PhaseConfig
 from coordinator.settings import CoordinatorSettings
@@ -298,6 +298,25 @@ def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     check_run_mcap(report / "run.mcap", result["sim_duration_s"])
     left = subprocess.run(["pgrep", "-f", f"{report}/world.yaml"], capture_output=True, text=True)
     assert left.stdout.strip() == "", f"processes left behind: {left.stdout}"
+
+
+def test_the_lab_demo_carries_the_box_round_the_partition_without_touching_anything():
+    # The lab's own task: the box west of the partition, its goal east of it; the team with the
+    # box is wider than the partition's 1.2 m opening, so its planned path turns it through.
+    with demo("--site", "lab", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE) as p:
+        stdout, stderr = p.communicate(timeout=600)
+    result = json.loads(stdout.strip().splitlines()[-1])
+    assert result["success"], (result["failure_reason"], stderr[-3000:])
+    scenario = site_scenario("lab")
+    straight = float(np.hypot(*np.subtract(scenario.goal[:2], scenario.box_pose[:2])))
+    assert result["path_length_m"] > straight + 0.05, result
+    assert result["plan_ms"] > 0.0, result
+    # No robot and not the box ever touched an obstacle or a wall (the simulator's contacts),
+    # and each kept the planner's margin (ground truth against the world's exact shapes).
+    assert result["static_contacts"] == [], result["static_contacts"]
+    assert result["min_static_clearance_m"] >= 0.05, result
+    assert result["box_final_error_m"] <= PhaseConfig().goal_tolerance_m, result
+    assert result["min_clearance_m"] >= 0.05, result
 
 
 def check_run_mcap(path: Path, sim_duration_s: float) -> None:
