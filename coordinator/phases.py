@@ -636,6 +636,40 @@ def _segment_end(traj: CarryTrajectory, phase: Phase) -> float:
     return {Phase.LIFT: d[0], Phase.CARRY: d[0] + d[1]}.get(phase, traj.duration_s)
 
 
+def carry_segment_end(traj: CarryTrajectory) -> float:
+    """The nominal time [s] at which the carry's move ends (the place starts)."""
+    return _segment_end(traj, Phase.CARRY)
+
+
+def reroute(
+    plan: CarryPlan,
+    state: PhaseState,
+    obs: Observations,
+    now: float,
+    reason: str,
+    config: PhaseConfig | None = None,
+) -> StepResult:
+    """The carry taken up along ``plan.carry_path`` (planned again round something in the
+    way) from where the box is now: a new trajectory from the box in hand, still carrying."""
+    cfg = config or PhaseConfig()
+    if state.phase != Phase.CARRY:
+        return StepResult(state, {}, (), Criterion(False, f"no reroute in {state.phase.value}"))
+    return _enter(plan, replace(state, carry=None), Phase.CARRY, now, reason, obs, cfg)
+
+
+def hold_in_place(
+    plan: CarryPlan, state: PhaseState, now: float, config: PhaseConfig | None = None
+) -> StepResult:
+    """The carry stopped where it is, the box held: every robot's reference stays at the
+    trajectory's present pose (its time does not advance)."""
+    cfg = config or PhaseConfig()
+    if state.phase != Phase.CARRY or state.carry is None:
+        return StepResult(state, {}, (), Criterion(False, f"no hold in {state.phase.value}"))
+    new = replace(state, last_step_at=now, goal_seq=state.goal_seq + 1)
+    goals = _trajectory_goals(plan, new, now, 0.0, cfg)
+    return StepResult(new, goals, (), Criterion(False, "held where it is: the path is blocked"))
+
+
 def _carry_criterion(
     plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseConfig
 ) -> Criterion:

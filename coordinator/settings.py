@@ -40,6 +40,14 @@ class CoordinatorSettings(BaseModel):
     site_map: str | None = None
     planning_margin_m: float = Field(default=0.05, ge=0.0, le=0.5)
     lost_grace_s: float = Field(default=30.0, ge=0.0)
+    # A carry's path against what blocks it (robots of no team standing still, perceived
+    # objects no task carries): checked this often [s]; a robot slower than parked_speed_m_s
+    # [m/s] is parked; an object unseen for blocker_max_age_s [s] is gone; with no way round,
+    # the team holds the box for up to blocked_grace_s [s] before the task fails.
+    path_check_period_s: float = Field(default=0.2, gt=0.0, le=5.0)
+    parked_speed_m_s: float = Field(default=0.05, ge=0.0)
+    blocker_max_age_s: float = Field(default=2.0, gt=0.0)
+    blocked_grace_s: float = Field(default=60.0, ge=0.0)
     max_goal_rejections: int = Field(default=10, ge=1)
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
     mounts: dict[str, dict[str, Any]] = Field(default_factory=dict)

@@ -18,12 +18,13 @@ import enum
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, cast, get_args
 
 import numpy as np
 
 from common.errors import ComanipError, InvalidInputError
+from common.footprint import FOOTPRINT_HALF_M
 from common.messages import (
     BidReply,
     BidRequest,
@@ -56,6 +57,7 @@ from coordinator.assignment import (
     eta_from_bids,
     grasp_task_from_eta,
 )
+from coordinator.blockage import Blocker, blockers_near_path, first_blocked, with_blockers
 from coordinator.carry import CarryLimits, inter_grasp_distance
 from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
 from coordinator.objects import ObjectEstimate, ObjectTracker, estimate_from_truth
@@ -67,7 +69,15 @@ from coordinator.phases import (
     PhaseConfig,
     RobotObservation,
 )
-from coordinator.planning import PlanningSettings, prepare, require_team_path
+from coordinator.planning import (
+    Footprint,
+    PlanningSettings,
+    SE2Path,
+    plan_se2,
+    prepare,
+    require_team_path,
+    team_footprint,
+)
 from coordinator.schedule import (
     ScheduleConfig,
     SyncSchedule,
@@ -219,6 +229,12 @@ class TaskRunner:
     base_targets: dict[str, list[float]] = field(default_factory=dict)
     # Each base's pose in the box frame when the box was taken (the carry keeps it).
     base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
+    # The carry's path against what blocks it: when it was last checked, the blockers the last
+    # check saw (quantized) and the map with them, since when no way round was found.
+    path_checked_at: float = -math.inf
+    blockers_key: tuple[tuple[str, int, int, int], ...] = ()
+    blocked_map: SiteMap | None = None
+    blocked_since: float | None = None
 
     @property
     def task_id(self) -> str:
@@ -675,9 +691,136 @@ class TaskSupervisor:
                 return
             self._progress(out, runner, obs, {}, now)
             return
+        if st.phase == Phase.CARRY and self._carry_blocked(out, runner, obs, now):
+            return
         res = phases.step(runner.plan, st, obs, self.phase_cfg)
         self._apply(out, runner, res, now)
         self._progress(out, runner, obs, res.metrics, now)
+
+    # --- the carry's path against what blocks it -------------------------------------------
+    def _blockers(self, runner: TaskRunner, now: float) -> list[Blocker]:
+        """What stands on the site's free space and will not move out of the way by itself:
+        robots of no team that stand still, and perceived objects that no task carries."""
+        assert runner.plan is not None
+        teams = {
+            r
+            for x in self.runners.values()
+            if x.plan is not None and x.stage == TaskStage.RUN
+            for r in x.plan.robots
+        }
+        out = []
+        for rid, e in self.robots.items():
+            st = e.state
+            if rid in runner.plan.robots or not e.alive or st is None or rid in teams:
+                continue
+            if float(np.linalg.norm(st.base_twist[:2])) > self.s.parked_speed_m_s:
+                continue
+            x, y, yaw = (float(v) for v in st.q[:3])
+            out.append(Blocker(rid, (x, y, yaw), FOOTPRINT_HALF_M))
+        in_use = {x.spec.object_id for x in self.runners.values() if x.stage != TaskStage.FINISHED}
+        carried = self.object_estimate(runner.spec.object_id)
+        for name, obj in self.tracker.objects.items():
+            f = obj.fused
+            if name in in_use or now - f.stamp > self.s.blocker_max_age_s:
+                continue
+            if f.quality < self.s.perception_min_quality:
+                continue
+            xy = np.asarray(f.position[:2], float)
+            if carried is not None and float(np.linalg.norm(xy - carried.T_world_obj[:2, 3])) < (
+                self.s.association_radius_m
+            ):
+                continue  # a second view of the carried box, not something else
+            T = f.pose()
+            yaw = math.atan2(T[1, 0], T[0, 0])
+            out.append(
+                Blocker(
+                    name,
+                    (float(xy[0]), float(xy[1]), yaw),
+                    (float(f.size[0]) / 2, float(f.size[1]) / 2),
+                )
+            )
+        return out
+
+    def _team_footprint(self, runner: TaskRunner) -> Footprint:
+        assert runner.plan is not None
+        T = runner.plan.T_world_obj
+        box = (float(T[0, 3]), float(T[1, 3]), math.atan2(T[1, 0], T[0, 0]))
+        bases = {r: runner.base_targets[r] for r in runner.plan.robots}
+        return team_footprint(box, runner.size, bases)
+
+    def _carry_blocked(
+        self, out: Actions, runner: TaskRunner, obs: Observations, now: float
+    ) -> bool:
+        """Check the rest of the carry against the blockers (``path_check_period_s``): a path
+        that now runs into one is planned again round it from where the box is (``REPLAN``),
+        and without a way round the team holds the box where it is until the way clears or
+        ``blocked_grace_s`` runs out. True when this tick's goals are sent here."""
+        st, plan = runner.state, runner.plan
+        assert st is not None and plan is not None and st.carry is not None
+        if self.site_map is None or now - runner.path_checked_at < self.s.path_check_period_s:
+            return runner.blocked_since is not None
+        runner.path_checked_at = now
+        carry = st.carry
+        end = phases.carry_segment_end(carry)
+        taus = np.linspace(st.tau, end, max(2, math.ceil((end - st.tau) / 0.25)))
+        poses = np.array([carry.xyz_yaw(float(t))[[0, 1, 3]] for t in taus])
+        fp = self._team_footprint(runner)
+        near = blockers_near_path(
+            self._blockers(runner, now), poses, fp.radius_m + self.planning.margin_m
+        )
+        key = tuple(sorted(b.quantized() for b in near))
+        if key != runner.blockers_key:
+            runner.blockers_key = key
+            runner.blocked_map = with_blockers(self.site_map, near) if near else None
+        if runner.blocked_map is None:
+            return self._unblock(out, runner, now, "nothing in the way")
+        # Ahead of the box only: what the team stands beside now is no obstacle to its path.
+        ahead = poses[np.hypot(*(poses[:, :2] - poses[0, :2]).T) > 0.1]
+        k = first_blocked(runner.blocked_map, fp, ahead, self.planning.margin_m)
+        if k is None:
+            return self._unblock(out, runner, now, "the way is clear")
+        names = ", ".join(b.name for b in near)
+        start = tuple(float(v) for v in poses[0])
+        res = plan_se2(
+            runner.blocked_map, fp, start, plan.goal_xy_yaw, self.planning, "the team with the box"
+        )
+        if isinstance(res, SE2Path):
+            runner.plan = replace(plan, carry_path=res.poses)
+            runner.blocked_since = None
+            self._save_plan(runner, now)
+            detail = (
+                f"the path is blocked by {names} {math.hypot(*(ahead[k, :2] - poses[0, :2])):.1f} m "
+                f"ahead: planned again round it ({res.length_m:.1f} m, {res.plan_ms:.0f} ms)"
+            )
+            data = {"path_length_m": res.length_m, "plan_ms": res.plan_ms}
+            self._event(out, runner, EventKind.REPLAN, now, st.phase.value, detail, data)
+            self._apply(
+                out, runner, phases.reroute(runner.plan, st, obs, now, detail, self.phase_cfg), now
+            )
+            return True
+        if runner.blocked_since is None:
+            runner.blocked_since = now
+            detail = f"the path is blocked by {names} and there is no way round ({res.detail}): holding the box"
+            self._event(out, runner, EventKind.HELD, now, st.phase.value, detail)
+        elif now - runner.blocked_since > self.s.blocked_grace_s:
+            self._fail(
+                out,
+                runner,
+                f"the path stayed blocked by {names} for {self.s.blocked_grace_s:.0f} s with no "
+                "way round",
+                now,
+            )
+            return True
+        self._apply(out, runner, phases.hold_in_place(plan, st, now, self.phase_cfg), now)
+        return True
+
+    def _unblock(self, out: Actions, runner: TaskRunner, now: float, why: str) -> bool:
+        if runner.blocked_since is None:
+            return False
+        assert runner.state is not None
+        runner.blocked_since = None
+        self._event(out, runner, EventKind.RESUMED, now, runner.state.phase.value, why)
+        return False
 
     def _perceive(self, out: Actions, runner: TaskRunner, now: float) -> None:
         est = self.object_estimate(runner.spec.object_id)

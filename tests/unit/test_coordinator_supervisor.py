@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.footprint import FOOTPRINT_HALF_M
 from common.messages import (
     BidReply,
     BidRequest,
@@ -32,6 +33,7 @@ from common.messages import (
 )
 from common.se3 import exp3, log3, planar_pose, pose_from_xyzquat, pose_to_xyzquat
 from common.site_map import Cell, SiteMap
+from coordinator.blockage import Blocker, with_blockers
 from coordinator.carry import CarryLimits
 from coordinator.phases import Phase
 from coordinator.planning import FootprintChecker, team_footprint
@@ -591,4 +593,94 @@ def test_the_carry_follows_the_teams_path_round_a_wall(tmp_path, store) -> None:
     for r in ROBOTS:
         fleet.handle(sup2.on_liveliness(r, True, fleet.now))
     fleet.run(900.0, stop=lambda: tid not in sup2.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
+def _open_site(half: float = 7.0, door_at_y: float | None = None) -> SiteMap:
+    """A walled square site round the origin; with ``door_at_y``, a wall across it there with
+    a 1.6 m door round x = 1."""
+    res = 0.05
+    n = round(2 * half / res)
+    cells = np.full((n, n), Cell.FREE, dtype=np.int8)
+    cells[:2, :] = cells[-2:, :] = cells[:, :2] = cells[:, -2:] = Cell.OCCUPIED
+    if door_at_y is not None:
+        c = -half + (np.arange(n) + 0.5) * res
+        X, Y = np.meshgrid(c, c)
+        cells[(np.abs(Y - door_at_y) < 0.1) & (np.abs(X - 1.0) > 0.8)] = Cell.OCCUPIED
+    return SiteMap(cells, res, (-half, -half, 0.0), source="open site")
+
+
+def _carry_north(
+    tmp_path: Path, store: TaskStore, site: SiteMap, goal_y: float = 4.0
+) -> tuple[FakeFleet, str]:
+    """A carry of the box from (1, 0) to (1, ``goal_y``), run until it is on its way."""
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    sup.phase_cfg = dataclasses.replace(
+        sup.phase_cfg, carry_limits=CarryLimits(carry_speed_m_s=0.5, carry_yaw_rate_rad_s=0.5)
+    )
+    fleet = FakeFleet(sup)
+    fleet.run(0.5)
+    req = TaskRequest(
+        op=TaskOp.SUBMIT,
+        task=TaskSpec(object_id="box1", goal=np.array((1.0, goal_y, 0.0))),
+        stamp=fleet.now,
+    )
+    reply, actions = sup.on_task_request(req, fleet.now)
+    assert reply.ok, reply.reason
+    fleet.handle(actions)
+    tid = reply.tasks[0].task_id
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.CARRY)
+    return fleet, tid
+
+
+def test_a_robot_parked_on_the_carrys_path_is_planned_round(tmp_path, store) -> None:
+    site = _open_site()
+    fleet, tid = _carry_north(tmp_path, store, site)
+    sup = fleet.sup
+    assert sup.runners[tid].plan.carry_path is None  # the straight line, planned clear
+    fleet.base["d3"] = np.array([1.0, 2.6, 0.3])  # parks on the straight line, 2.6 m ahead
+    parked_at = fleet.now
+    fleet.run(fleet.now + 1.0)
+    replans = [
+        e for e in fleet.events if e.kind == EventKind.REPLAN and "blocked by d3" in e.detail
+    ]
+    assert replans, [e.detail for e in fleet.events[-5:]]
+    assert replans[0].stamp - parked_at <= 1.0  # within a second of parking
+    runner = sup.runners[tid]
+    assert runner.plan is not None and runner.plan.carry_path is not None
+    assert runner.state is not None and runner.state.phase == Phase.CARRY
+    traj = runner.state.carry
+    assert traj is not None
+    poses = np.array(
+        [traj.xyz_yaw(float(t))[[0, 1, 3]] for t in np.linspace(0, traj.duration_s, 300)]
+    )
+    blocked = with_blockers(site, [Blocker("d3", (1.0, 2.6, 0.3), FOOTPRINT_HALF_M)])
+    fp = sup._team_footprint(runner)
+    checker = FootprintChecker(blocked, fp, 0.05)
+    assert min(checker.clearance_m(p) for p in poses) > 0.0, "the new way keeps clear of d3"
+    fleet.run(900.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
+def test_a_carry_with_no_way_round_holds_the_box_until_the_way_clears(tmp_path, store) -> None:
+    # The team turns to pass a door; a robot parks in the door, too wide to pass beside.
+    site = _open_site(door_at_y=2.6)
+    fleet, tid = _carry_north(tmp_path, store, site, goal_y=4.5)
+    sup = fleet.sup
+    assert sup.runners[tid].plan.carry_path is not None
+    fleet.base["d3"] = np.array([1.0, 2.6, 0.0])
+    fleet.run(fleet.now + 3.0)
+    held = [e for e in fleet.events if e.kind == EventKind.HELD and "no way round" in e.detail]
+    assert held and "d3" in held[0].detail
+    runner = sup.runners[tid]
+    assert runner.state is not None and runner.state.phase == Phase.CARRY
+    tau = runner.state.tau
+    fleet.run(fleet.now + 2.0)
+    assert runner.state.tau == tau, "the box stays where it is"
+    fleet.base["d3"] = np.array([-4.0, -4.0, 0.0])  # drives off
+    fleet.run(fleet.now + 1.0)
+    assert any(e.kind == EventKind.RESUMED for e in fleet.events[-40:])
+    fleet.run(900.0, stop=lambda: tid not in sup.runners)
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
