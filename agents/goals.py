@@ -9,6 +9,13 @@ A goal with ``arrive_at`` in the future is time-parameterised: the reference mov
 the robot is to the target along a minimum-jerk profile that ends at ``arrive_at``, so robots
 told to arrive together do arrive together. A goal that corrects the target of the one in force
 (same kind, same ``arrive_at``, no press) continues its profile: same start, same clock, new end.
+
+An end-effector goal may carry its base's path (``traj_times``, ``traj_base``: the coordinator's
+planned transit round the site's obstacles, timed): the base follows it, and the end effector
+rides along with the base, held where it was relative to the base when the goal began, until
+the path's last ``TRANSIT_BLEND_M``, over which it blends to the goal's pose
+(:func:`transit_ee_poses`). So the arm does not reach for its target through an obstacle that
+the base goes round.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from common.robot import RobotModel
 from common.se3 import (
     exp3,
     log3,
+    planar_pose,
     pose_to_xyzquat,
     poses_from_xyzquat,
     wrap_angle,
@@ -35,6 +43,12 @@ Array = NDArray[np.float64]
 GRIPPER_RANGE_RAD = (-0.09, 0.96)
 GRIPPER_MAX_EFFORT = 2.0
 ARENA_LIMIT_M = 100.0
+MAX_SAMPLES = 2000
+#: Over the last this much of an end-effector goal's base path [m] (of the base's travel in the
+#: plane) the end effector goes from riding with the base to the goal's pose.
+TRANSIT_BLEND_M = 0.6
+#: An end-effector goal's base path must end this near its ``base_pose``, when it has one [m].
+BASE_PATH_END_TOLERANCE_M = 0.05
 
 
 class GoalRejectedError(ComanipError):
@@ -59,6 +73,9 @@ class ActiveGoal:
     reached: bool = False
     reached_at: float = -1.0
     extra: dict[str, float] = field(default_factory=dict)
+    # An end-effector goal along a base path: the end effector's pose in the base frame (4, 4)
+    # it rides with (kept by a correction of the goal's target).
+    ee_in_base: Array | None = None
 
     @property
     def final_ee(self) -> Array | None:
@@ -154,6 +171,8 @@ def continued_profile(goal: Goal, previous: ActiveGoal | None, now: float) -> Ac
         return None
     if goal.kind == GoalKind.EE and (previous.base_poses is None) != (goal.base_pose.shape == (0,)):
         return None  # one tracks a base pose and the other not: a different goal
+    if goal.kind == GoalKind.EE and (previous.ee_in_base is None) != (goal.traj_base.shape[0] == 0):
+        return None  # one follows a base path and the other not
     return previous
 
 
@@ -223,7 +242,31 @@ def check_goal(
             _reachable(robot, T, q_now)
         T_now = robot.fk(q_now)
         base = _optional_base(goal, q_now)
-        if (cont := continued_profile(goal, previous, now)) is not None:
+        path = _base_path(goal, q_now, now)
+        if path is not None:
+            times, base_path = path
+            if (
+                base is not None
+                and float(np.hypot(*(base_path[-1, :2] - base[:2]))) > BASE_PATH_END_TOLERANCE_M
+            ):
+                raise GoalRejectedError(
+                    f"traj_base ends at {base_path[-1, :2].round(3).tolist()}, "
+                    f"{float(np.hypot(*(base_path[-1, :2] - base[:2]))):.3f} m from base_pose "
+                    f"{base[:2].round(3).tolist()}: it must end within "
+                    f"{BASE_PATH_END_TOLERANCE_M} m of it"
+                )
+            cont = continued_profile(goal, previous, now)
+            M = np.asarray(
+                cont.ee_in_base
+                if cont is not None and cont.ee_in_base is not None
+                else np.linalg.solve(_planar(q_now[:3]), T_now),
+                dtype=np.float64,
+            )
+            active.ee_in_base = M
+            active.base_times, active.base_poses = times, base_path
+            active.ee_times = times
+            active.ee_poses = transit_ee_poses(base_path, M, T)
+        elif (cont := continued_profile(goal, previous, now)) is not None:
             assert cont.ee_times is not None and cont.ee_poses is not None
             times, s = _profile(float(cont.ee_times[0]), goal.arrive_at, 21)
             T0 = cont.ee_poses[0]
@@ -266,8 +309,8 @@ def check_goal(
             raise GoalRejectedError(
                 f"trajectory ends at {times[-1]:.2f} s, before now ({now:.2f} s)"
             )
-        if len(times) > 2000:
-            raise GoalRejectedError(f"trajectory has {len(times)} samples; at most 2000")
+        if len(times) > MAX_SAMPLES:
+            raise GoalRejectedError(f"trajectory has {len(times)} samples; at most {MAX_SAMPLES}")
         poses = _poses(poses7)
         if ik_check:
             _reachable(robot, poses[-1], q_now)
@@ -309,6 +352,62 @@ def _optional_base(goal: Goal, q_now: Array) -> Array | None:
     b = goal.base_pose.copy()
     b[2] = q_now[2] + wrap_angle(float(b[2] - q_now[2]))
     return b
+
+
+def _base_path(goal: Goal, q_now: Array, now: float) -> tuple[Array, Array] | None:
+    """An end-effector goal's base path, checked: times (K,) [s] and base poses (K, 3), the
+    yaw unwrapped from the robot's; None when the goal has none."""
+    times, base = goal.traj_times, goal.traj_base
+    if times.size == 0 and base.shape[0] == 0:
+        return None
+    if times.ndim != 1 or len(times) < 2 or base.shape != (len(times), 3):
+        raise GoalRejectedError(
+            f"ee goal's base path needs K >= 2 traj_times (K,) and traj_base (K, 3) together; "
+            f"got {times.shape} and {base.shape}"
+        )
+    if len(times) > MAX_SAMPLES:
+        raise GoalRejectedError(f"base path has {len(times)} samples; at most {MAX_SAMPLES}")
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(base))):
+        raise GoalRejectedError("base path times and poses must be finite")
+    if np.any(np.diff(times) <= 0):
+        raise GoalRejectedError("base path traj_times must increase")
+    if times[-1] < now:
+        raise GoalRejectedError(f"base path ends at {times[-1]:.2f} s, before now ({now:.2f} s)")
+    out = np.flatnonzero(np.any(np.abs(base[:, :2]) > ARENA_LIMIT_M, axis=1))
+    if out.size:
+        raise GoalRejectedError(
+            f"base path pose {base[out[0], :2].tolist()} is beyond {ARENA_LIMIT_M} m"
+        )
+    b = base.copy()
+    b[:, 2] = q_now[2] + np.unwrap(b[:, 2] - b[0, 2]) + wrap_angle(float(b[0, 2] - q_now[2]))
+    return times.copy(), b
+
+
+def _planar(b: Array) -> Array:
+    return planar_pose(float(b[0]), float(b[1]), float(b[2]))
+
+
+def transit_ee_poses(
+    base_path: Array, ee_in_base: Array, T_goal: Array, blend_m: float = TRANSIT_BLEND_M
+) -> Array:
+    """End-effector poses (K, 4, 4) for the base poses ``base_path`` (K, 3): the pose
+    ``ee_in_base`` (4, 4) carried with the base, blended (minimum jerk in the base's travel)
+    into ``T_goal`` (4, 4) over the path's last ``blend_m`` [m] of travel in the plane (the
+    whole path, by sample, when it is shorter; at the last pose, ``T_goal``)."""
+    steps = np.hypot(*np.diff(base_path[:, :2], axis=0).T)
+    along = np.concatenate([[0.0], np.cumsum(steps)])
+    total = float(along[-1])
+    if total > 1e-6:
+        blend = min(blend_m, total)
+        w = min_jerk((along - (total - blend)) / blend)
+    else:
+        w = min_jerk(np.linspace(0.0, 1.0, len(base_path)))
+    unit = np.array([0.0, 1.0])
+    out = np.empty((len(base_path), 4, 4))
+    for k, (b, a) in enumerate(zip(base_path, w, strict=True)):
+        carried = _planar(b) @ ee_in_base
+        out[k] = interpolate_pose(unit, np.stack([carried, T_goal]), float(a))
+    return out
 
 
 def _check_gripper(cmd: GripperCommand) -> GripperCommand:
@@ -420,4 +519,5 @@ __all__ = [
     "goal_error",
     "goal_reached",
     "pose_to_xyzquat",
+    "transit_ee_poses",
 ]

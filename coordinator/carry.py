@@ -31,6 +31,8 @@ from common.se3 import check_se3, planar_pose, poses_to_xyzquat, wrap_angle
 
 Array = NDArray[np.float64]
 SEGMENTS = ("lift", "move", "place")
+#: The quintic time scaling's peak speed over its mean.
+QUINTIC_PEAK_RATIO = 1.875
 
 
 @dataclass(frozen=True)
@@ -71,10 +73,15 @@ class TimeScaling:
             )
 
 
+def quintic(u: ArrayLike) -> Array:
+    """Smooth 0 -> 1 with zero velocity and acceleration at both ends, of ``u`` clipped to
+    [0, 1] (elementwise)."""
+    v = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
+    return np.asarray(v * v * v * (10 - 15 * v + 6 * v * v), dtype=np.float64)
+
+
 def _quintic(u: float) -> float:
-    """Smooth 0 -> 1 with zero velocity and acceleration at both ends."""
-    u = min(1.0, max(0.0, u))
-    return u * u * u * (10 - 15 * u + 6 * u * u)
+    return float(quintic(u))
 
 
 @dataclass(frozen=True)
@@ -174,7 +181,7 @@ def plan_carry(
     if path_xy_yaw is not None:
         path, path_s, nominal_s = _fit_path(path_xy_yaw, (x0, y0, yaw0), g, lim)
         wps[2, 3] = wps[3, 3] = path[-1, 2]
-        move_d = max(lim.min_segment_s, 1.875 * nominal_s)
+        move_d = max(lim.min_segment_s, QUINTIC_PEAK_RATIO * nominal_s)
         return CarryTrajectory(wps, (lift_d * 1.875, move_d, place_d * 1.875), path, path_s)
     dist = math.hypot(g[0] - x0, g[1] - y0)
     move_d = max(
@@ -189,37 +196,97 @@ def plan_carry(
 def _fit_path(
     path_xy_yaw: ArrayLike, start: tuple[float, float, float], goal: Array, lim: CarryLimits
 ) -> tuple[Array, Array, float]:
-    """The path (K, 3) from its pose nearest to ``start``, moved to begin at ``start`` and end at
-    ``goal`` (the differences fading along it), each pose's share of the nominal time (K,) and that time [s]: per step, the
-    longer of its distance at ``carry_speed_m_s`` and its turn at ``carry_yaw_rate_rad_s``."""
+    """:func:`fit_path`, each pose's share of the nominal time (K,) and that time [s] at the
+    carry's speed and yaw rate (:func:`path_timing`)."""
+    p = fit_path(path_xy_yaw, start, goal, "carry path")
+    shares, nominal_s = path_timing(p, lim.carry_speed_m_s, lim.carry_yaw_rate_rad_s)
+    return p, shares, nominal_s
+
+
+def fit_path(
+    path_xy_yaw: ArrayLike, start: ArrayLike, goal: ArrayLike, what: str = "path"
+) -> Array:
+    """A planned path (K, 3) of x, y [m], yaw [rad] taken up from its pose nearest to
+    ``start`` and moved to begin at ``start`` and end at ``goal`` (x, y, yaw), the differences
+    fading along it; the yaw unwrapped from the start's."""
     p = np.array(path_xy_yaw, dtype=np.float64)
     if p.ndim != 2 or p.shape[0] < 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
         raise InvalidInputError(
-            f"carry path of shape {np.shape(path_xy_yaw)} is not valid: give (K >= 2, 3) "
+            f"{what} of shape {np.shape(path_xy_yaw)} is not valid: give (K >= 2, 3) "
             "finite x, y [m], yaw [rad]"
         )
-    # A carry resumed on the way (a restarted coordinator) takes the path up where the object
-    # is nearest to it.
-    k = int(np.argmin(np.hypot(p[:, 0] - start[0], p[:, 1] - start[1])))
+    s0 = np.asarray(start, dtype=np.float64).reshape(-1)
+    g = np.asarray(goal, dtype=np.float64).reshape(-1)
+    # A motion resumed on the way (a restarted coordinator, a re-timed approach) takes the
+    # path up where the body is nearest to it.
+    k = int(np.argmin(np.hypot(p[:, 0] - s0[0], p[:, 1] - s0[1])))
     p = p[min(k, len(p) - 2) :].copy()
     p[:, 2] = np.unwrap(p[:, 2])
-    p[:, 2] += 2 * math.pi * round((start[2] - p[0, 2]) / (2 * math.pi))  # the start's turn
-    d_start = np.array([start[0] - p[0, 0], start[1] - p[0, 1], wrap_angle(start[2] - p[0, 2])])
-    end_yaw = p[-1, 2] + wrap_angle(float(goal[2]) - p[-1, 2])
-    d_end = np.array([goal[0] - p[-1, 0], goal[1] - p[-1, 1], end_yaw - p[-1, 2]])
+    p[:, 2] += 2 * math.pi * round((s0[2] - p[0, 2]) / (2 * math.pi))  # the start's turn
+    d_start = np.array([s0[0] - p[0, 0], s0[1] - p[0, 1], wrap_angle(float(s0[2] - p[0, 2]))])
+    end_yaw = p[-1, 2] + wrap_angle(float(g[2]) - p[-1, 2])
+    d_end = np.array([g[0] - p[-1, 0], g[1] - p[-1, 1], end_yaw - p[-1, 2]])
     step = np.diff(p, axis=0)
     along = np.concatenate([[0.0], np.cumsum(np.hypot(step[:, 0], step[:, 1]))])
     f = along / along[-1] if along[-1] > 1e-9 else np.linspace(0.0, 1.0, len(p))
     p += (1.0 - f)[:, None] * d_start + f[:, None] * d_end
-    step = np.diff(p, axis=0)
+    return p
+
+
+def path_timing(path: Array, speed_m_s: float, yaw_rate_rad_s: float) -> tuple[Array, float]:
+    """Each pose's share (K,) of the nominal time along ``path`` (K, 3) and that time [s]:
+    per step, the longer of its distance at ``speed_m_s`` and its turn at ``yaw_rate_rad_s``.
+    A quintic time scaling along the shares over ``1.875`` times the nominal time keeps both
+    limits at its peak."""
+    step = np.diff(path, axis=0)
     dt = np.maximum(
-        np.hypot(step[:, 0], step[:, 1]) / lim.carry_speed_m_s,
-        np.abs(step[:, 2]) / lim.carry_yaw_rate_rad_s,
+        np.hypot(step[:, 0], step[:, 1]) / speed_m_s, np.abs(step[:, 2]) / yaw_rate_rad_s
     )
     t = np.concatenate([[0.0], np.cumsum(dt)])
     if t[-1] <= 1e-12:
-        return p, np.linspace(0.0, 1.0, len(p)), 0.0
-    return p, t / t[-1], float(t[-1])
+        return np.linspace(0.0, 1.0, len(path)), 0.0
+    return t / t[-1], float(t[-1])
+
+
+def path_duration_s(
+    path_xy_yaw: ArrayLike, speed_m_s: float, yaw_rate_rad_s: float, min_s: float = 0.5
+) -> float:
+    """How long a quintic time scaling along ``path_xy_yaw`` (K, 3) takes at peak speed
+    ``speed_m_s`` [m/s] and yaw rate ``yaw_rate_rad_s`` [rad/s], at least ``min_s`` [s]."""
+    p = np.array(path_xy_yaw, dtype=np.float64)
+    p[:, 2] = np.unwrap(p[:, 2])
+    return max(min_s, QUINTIC_PEAK_RATIO * path_timing(p, speed_m_s, yaw_rate_rad_s)[1])
+
+
+def timed_path(
+    path_xy_yaw: ArrayLike,
+    start: ArrayLike,
+    goal: ArrayLike,
+    t0: float,
+    speed_m_s: float,
+    yaw_rate_rad_s: float,
+    end_t: float = 0.0,
+    dt_s: float = 0.1,
+    max_samples: int = 1000,
+) -> tuple[Array, Array]:
+    """A body's planned path followed in time: the path (:func:`fit_path` from ``start`` to
+    ``goal``) under the carry's quintic time scaling from ``t0`` [s], at peak speed
+    ``speed_m_s`` [m/s] and yaw rate ``yaw_rate_rad_s`` [rad/s], ending at ``end_t`` [s] if
+    that leaves more time (0: as soon as the limits allow). Absolute times (N,), about
+    ``dt_s`` [s] apart (at most ``max_samples``), and poses (N, 3) of x, y, yaw (unwrapped)."""
+    if not (speed_m_s > 0 and yaw_rate_rad_s > 0 and dt_s > 0 and max_samples >= 2):
+        raise InvalidInputError(
+            f"speed {speed_m_s} m/s, yaw rate {yaw_rate_rad_s} rad/s, dt {dt_s} s, "
+            f"{max_samples} samples are not valid: need positive limits and >= 2 samples"
+        )
+    p = fit_path(path_xy_yaw, start, goal)
+    shares, nominal_s = path_timing(p, speed_m_s, yaw_rate_rad_s)
+    t1 = max(t0 + max(0.5, QUINTIC_PEAK_RATIO * nominal_s), end_t)
+    n = int(np.clip(math.ceil((t1 - t0) / dt_s) + 1, 2, max_samples))
+    times: Array = np.linspace(t0, t1, n)
+    s = quintic((times - t0) / (t1 - t0))
+    poses = np.column_stack([np.interp(s, shares, p[:, i]) for i in range(3)])
+    return times, poses
 
 
 # --- references ----------------------------------------------------------------------------

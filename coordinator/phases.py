@@ -216,6 +216,12 @@ class PhaseConfig:
     held_box_observation_age_s: float = 0.3
     window_horizon_s: float = 2.0
     window_dt_s: float = 0.1
+    #: A robot's planned transit to its staging pose (round the site's obstacles) is timed at
+    #: this peak speed [m/s] and yaw rate [rad/s] of its base (the carry's quintic time
+    #: scaling along the path), its samples ``transit_dt_s`` [s] apart.
+    transit_speed_m_s: float = 0.4
+    transit_yaw_rate_rad_s: float = 0.6
+    transit_dt_s: float = 0.1
     carry_limits: CarryLimits = field(default_factory=CarryLimits)
     time_scaling: TimeScaling = field(default_factory=TimeScaling)
 
@@ -226,11 +232,13 @@ class PhaseConfig:
 @dataclass(frozen=True)
 class CarryPlan:
     """What a task is: ``robots[g]`` takes ``grasps[g]`` (object frame) of a box seen at
-    ``T_world_obj`` (4, 4), to carry to ``goal_xy_yaw`` (x, y [m], yaw [rad]); placed at the
-    centroid height it started at. ``carry_z_m``: the centroid's height in transit (default:
-    start + ``CarryLimits.lift_height_m``). ``carry_path``: the box's planned path (K, 3) of
-    x, y, yaw round the site's obstacles (:mod:`coordinator.planning`), which the carry
-    follows; None: the straight line."""
+        ``T_world_obj`` (4, 4), to carry to ``goal_xy_yaw`` (x, y [m], yaw [rad]); placed at the
+        centroid height it started at. ``carry_z_m``: the centroid's height in transit (default:
+        start + ``CarryLimits.lift_height_m``). ``carry_path``: the box's planned path (K, 3) of
+        x, y, yaw round the site's obstacles (:mod:`coordinator.planning`), which the carry
+        follows; None: the straight line. ``transit_paths``: robot id -> its base's planned path (K, 3)
+    from where it stood to its staging pose, for the robots whose straight approach is not clear
+    (the others go straight, as without a map)."""
 
     task_id: str
     strategy: Strategy
@@ -240,6 +248,7 @@ class CarryPlan:
     goal_xy_yaw: Array
     carry_z_m: float | None = None
     carry_path: Array | None = None
+    transit_paths: Mapping[str, Array] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if len(self.robots) != len(self.grasps) or len(set(self.robots)) != len(self.robots):
@@ -262,7 +271,13 @@ class CarryPlan:
             raise InvalidInputError(
                 f"robot {lost!r} is not in task {self.task_id!r} ({list(self.robots)})"
             )
-        return replace(self, robots=tuple(spare if r == lost else r for r in self.robots))
+        # The lost robot's transit goes with it: the spare has no stance of its own planned.
+        paths = {r: p for r, p in self.transit_paths.items() if r != lost}
+        return replace(
+            self,
+            robots=tuple(spare if r == lost else r for r in self.robots),
+            transit_paths=paths,
+        )
 
 
 @dataclass(frozen=True)

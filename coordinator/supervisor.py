@@ -18,7 +18,7 @@ import enum
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, cast, get_args
 
 import numpy as np
@@ -56,7 +56,7 @@ from coordinator.assignment import (
     eta_from_bids,
     grasp_task_from_eta,
 )
-from coordinator.carry import CarryLimits, inter_grasp_distance
+from coordinator.carry import CarryLimits, inter_grasp_distance, path_duration_s, timed_path
 from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
 from coordinator.objects import ObjectEstimate, ObjectTracker, estimate_from_truth
 from coordinator.phases import (
@@ -67,7 +67,15 @@ from coordinator.phases import (
     PhaseConfig,
     RobotObservation,
 )
-from coordinator.planning import PlanningSettings, prepare, require_team_path
+from coordinator.planning import (
+    PlanningFailure,
+    PlanningSettings,
+    SE2Path,
+    UnreachableGoalError,
+    plan_transit,
+    prepare,
+    require_team_path,
+)
 from coordinator.schedule import (
     ScheduleConfig,
     SyncSchedule,
@@ -95,6 +103,11 @@ AVOID_BOX_PHASES = frozenset({Phase.APPROACH, Phase.RETREAT, Phase.HELD})
 BASE_TARGET_PHASES = frozenset({Phase.APPROACH, Phase.PRE_GRASP, Phase.GRASP})
 # Phases from which a held task waits for its own robots: the box is in their hands.
 KEEP_TEAM_PHASES = phases.HOLDING | {Phase.RELEASE, Phase.RETREAT}
+# A robot re-timed or resumed on its approach farther than this from its planned transit [m]
+# (it gave way to a peer, it was pushed) has its transit planned again from where it is.
+TRANSIT_REPLAN_M = 0.3
+# Two approach goals whose schedule's arrival agrees within this [s] are one timing.
+SAME_ARRIVAL_S = 1e-3
 
 
 class TaskStage(enum.StrEnum):
@@ -191,6 +204,18 @@ class PendingBids:
     lost: str = ""  # the robot a spare replaces
 
 
+@dataclass(frozen=True)
+class TransitTiming:
+    """How a robot's approach along its planned transit was timed: for the schedule's arrival
+    ``arrive_at`` [s], from ``t0`` [s] at the base pose ``start`` (x, y, yaw). A goal re-sent
+    for the same arrival (the box's estimate moved the staging pose) keeps it, so the agent's
+    reference goes on where it was."""
+
+    arrive_at: float
+    t0: float
+    start: np.ndarray
+
+
 @dataclass
 class TaskRunner:
     record: TaskRecord
@@ -219,6 +244,8 @@ class TaskRunner:
     base_targets: dict[str, list[float]] = field(default_factory=dict)
     # Each base's pose in the box frame when the box was taken (the carry keeps it).
     base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
+    # The timing of each robot's approach along its transit path, as last sent.
+    transit_timing: dict[str, TransitTiming] = field(default_factory=dict)
 
     @property
     def task_id(self) -> str:
@@ -567,6 +594,11 @@ class TaskSupervisor:
             np.asarray(data["T_world_obj"], float),
             np.asarray(runner.spec.goal, float),
             carry_path=np.asarray(data["carry_path"], float) if data.get("carry_path") else None,
+            transit_paths={
+                str(r): np.asarray(p, float)
+                for r, p in dict(data.get("transit_paths") or {}).items()
+                if r in robots
+            },
         )
         runner.size = (size[0], size[1], size[2])
         runner.candidate = candidate
@@ -589,6 +621,10 @@ class TaskSupervisor:
         }
         if runner.plan.carry_path is not None:
             data["carry_path"] = np.asarray(runner.plan.carry_path).round(4).tolist()
+        if runner.plan.transit_paths:
+            data["transit_paths"] = {
+                r: np.asarray(p).round(4).tolist() for r, p in runner.plan.transit_paths.items()
+            }
         runner.record = self.store.update_data(runner.task_id, data, now)
 
     # --- the tick --------------------------------------------------------------------------
@@ -882,9 +918,7 @@ class TaskSupervisor:
             path = require_team_path(
                 self.site_map, box_start, spec.goal, size, bases, self.planning
             )
-        runner.candidate = team.candidate
-        runner.size = (float(size[0]), float(size[1]), float(size[2]))
-        runner.plan = CarryPlan(
+        plan = CarryPlan(
             tid,
             spec.strategy,
             tuple(team.robots),
@@ -894,7 +928,20 @@ class TaskSupervisor:
             # A straight carry is clear of the site's obstacles: it keeps its own trajectory.
             carry_path=path.poses if path is not None and not path.straight else None,
         )
+        # Refused before any goal leaves too: each robot's base must reach its staging pose.
+        transits = self._plan_transits(plan, runner.base_targets)
+        # A straight transit is clear: that robot's approach is the straight one it always was.
+        detours = {r: p for r, p in transits.items() if not p.straight}
+        runner.candidate = team.candidate
+        runner.size = (float(size[0]), float(size[1]), float(size[2]))
+        runner.plan = replace(plan, transit_paths={r: p.poses for r, p in detours.items()})
         etas = dict(zip(team.robots, team.eta_s, strict=True))
+        cfg = self.phase_cfg
+        for rid, tp in detours.items():
+            # The bid's ETA is for the straight way; the way round takes its own time, from
+            # when the goals leave.
+            along = path_duration_s(tp.poses, cfg.transit_speed_m_s, cfg.transit_yaw_rate_rad_s)
+            etas[rid] = max(float(etas[rid]), now - t0 + along)
         runner.schedule, ev = commit_schedule(tid, etas, t0, self.sched_cfg)
         self._save_plan(runner, t0)
         data: dict[str, float] = {
@@ -904,6 +951,9 @@ class TaskSupervisor:
         }
         if path is not None:
             data.update(path_length_m=path.length_m, plan_ms=path.plan_ms)
+        for rid, tp in transits.items():
+            data[f"{rid}_transit_m"] = tp.length_m
+            data[f"{rid}_transit_ms"] = tp.plan_ms
         for rid, wg in zip(team.robots, cand.in_world(T_obj), strict=True):
             data[f"{rid}_grasp_x"] = float(wg.contact_world[0])
             data[f"{rid}_grasp_y"] = float(wg.contact_world[1])
@@ -917,6 +967,45 @@ class TaskSupervisor:
         res = phases.start_task(runner.plan, t0, runner.schedule.arrive_at, self.phase_cfg)
         runner.stage = TaskStage.RUN
         self._apply(out, runner, res, now)
+
+    def _approach_base(
+        self, runner: TaskRunner, plan: CarryPlan, T_world_obj: np.ndarray, rid: str
+    ) -> np.ndarray | None:
+        """Where ``rid``'s base stands at the end of its approach: the stance of its bid to its
+        pre-grasp of the box at ``T_world_obj`` (None without a bid)."""
+        tool = T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
+        return stance(plan, runner.base_targets, rid, tool)
+
+    def _transit(self, rid: str, start: np.ndarray, goal: np.ndarray) -> SE2Path:
+        """``rid``'s base path from ``start`` to ``goal`` on the site map, its footprint kept
+        the planning margin from the static obstacles; UnreachableGoalError without one."""
+        assert self.site_map is not None
+        res = plan_transit(self.site_map, start, goal, self.planning)
+        if isinstance(res, PlanningFailure):
+            where = [round(float(v), 3) for v in goal]
+            raise UnreachableGoalError(
+                res,
+                f"robot {rid}'s staging pose (base at {where}) cannot be reached ({res.reason})",
+            )
+        return res
+
+    def _plan_transits(
+        self, plan: CarryPlan, base_targets: Mapping[str, list[float]]
+    ) -> dict[str, SE2Path]:
+        """Each robot's transit from where it stands to its base's pose at its staging pose
+        (without a map, or for a robot not in view or without a bid: none)."""
+        if self.site_map is None:
+            return {}
+        out: dict[str, SE2Path] = {}
+        for rid in plan.robots:
+            e = self.robots.get(rid)
+            goal = stance(
+                plan, base_targets, rid, plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
+            )
+            if e is None or e.state is None or goal is None:
+                continue
+            out[rid] = self._transit(rid, np.asarray(e.state.q[:3], float), goal)
+        return out
 
     def _restore(self, out: Actions, runner: TaskRunner, now: float) -> None:
         """A task resumed from the store once its robots are back in view."""
@@ -1149,33 +1238,43 @@ class TaskSupervisor:
             if holding and plan is not None:
                 # At the box together: each keeps clear of the other's base, not of its arm.
                 extra["partners"] = [r for r in plan.robots if r != rid]
-            if plan is not None and st is not None:
-                extra.update(self._base_extra(runner, plan, st, rid, goal))
             if 0.0 < goal.arrive_at < now:
                 # A goal sent again after its synchronized arrival has passed (the box's
                 # estimate moved the targets): as soon as possible, not at a time gone by.
                 extra["arrive_at"] = 0.0
+            if plan is not None and st is not None:
+                extra.update(self._base_extra(runner, plan, st, rid, goal, now))
             goal = goal.model_copy(update=extra)
             runner.last_goals[rid] = goal
             out.goals.append(SendGoal(runner.task_id, rid, goal))
 
     def _base_extra(
-        self, runner: TaskRunner, plan: CarryPlan, st: phases.PhaseState, rid: str, goal: Goal
+        self,
+        runner: TaskRunner,
+        plan: CarryPlan,
+        st: phases.PhaseState,
+        rid: str,
+        goal: Goal,
+        now: float,
     ) -> dict[str, Any]:
-        """Where the base stands for ``goal``: ``base_pose`` for the tool goals up to the grasp,
-        ``traj_base`` along a carry's trajectory."""
+        """Where the base stands for ``goal``: ``base_pose`` for the tool goals up to the grasp
+        (and, on an approach round the site's obstacles, ``traj_times``/``traj_base`` along
+        the robot's planned transit), ``traj_base`` along a carry's trajectory."""
         if st.phase in BASE_TARGET_PHASES and goal.kind == GoalKind.EE and goal.ee_pose.size == 7:
             # The base stands where the robot's own bid put it for its pre-grasp, clear of
             # the box and of its own arm, and comes along as the arm reaches in to grasp.
-            tool = pose_from_xyzquat(goal.ee_pose)
             if st.phase == Phase.APPROACH:
                 # Short of the pre-grasp the base already stands where it will for it: the
                 # last, synchronized stretch to the pre-grasp is the arm's alone, as quick
                 # for a robot whose base is slow as for its partners.
-                tool = st.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
-            base = stance(plan, runner.base_targets, rid, tool)
+                base = self._approach_base(runner, plan, st.T_world_obj, rid)
+            else:
+                base = stance(plan, runner.base_targets, rid, pose_from_xyzquat(goal.ee_pose))
             if base is not None:
-                return {"base_pose": base}
+                extra: dict[str, Any] = {"base_pose": base}
+                if st.phase == Phase.APPROACH:
+                    extra.update(self._transit_extra(runner, rid, goal, base, now))
+                return extra
         if goal.kind == GoalKind.TRAJECTORY and goal.traj_poses.shape[0]:
             e = self.robots.get(rid)
             state = e.state if e is not None else None
@@ -1191,6 +1290,96 @@ class TaskSupervisor:
             if base is not None:
                 return {"traj_base": base}
         return {}
+
+    def _transit_extra(
+        self, runner: TaskRunner, rid: str, goal: Goal, base: np.ndarray, now: float
+    ) -> dict[str, Any]:
+        """The approach goal's base path (``traj_times``, ``traj_base``, the ``arrive_at`` it
+        ends at) along ``rid``'s planned transit to ``base``, or nothing: no map, or a transit
+        whose straight motion is clear (the goal stays the straight one).
+
+        A goal re-sent for the same arrival keeps its timing (only the end moves with the
+        box's estimate). A new one (re-timed, resumed) starts from the robot's pose now, along
+        the path from its pose nearest to the robot; a robot farther than TRANSIT_REPLAN_M from
+        its path, or one that had none, is planned for again from where it is."""
+        assert runner.plan is not None
+        if self.site_map is None:
+            return {}
+        cfg = self.phase_cfg
+        path = runner.plan.transit_paths.get(rid)
+        timing = runner.transit_timing.get(rid)
+        e = self.robots.get(rid)
+        if timing is not None and abs(goal.arrive_at - timing.arrive_at) <= SAME_ARRIVAL_S:
+            # The same arrival: a straight approach stays straight, a path keeps its timing.
+            if path is None:
+                return {}
+            start, t0 = timing.start, timing.t0
+        else:
+            if e is None or e.state is None:
+                return {}
+            start = np.asarray(e.state.q[:3], float)
+            t0 = now
+            off = (
+                math.inf
+                if path is None
+                else float(np.min(np.hypot(path[:, 0] - start[0], path[:, 1] - start[1])))
+            )
+            # The first goals follow the transit planned at the assignment; later ones plan
+            # again when the robot has left its path (a straight one included).
+            if rid in runner.transit_timing and off > TRANSIT_REPLAN_M:
+                path = self._replan_transit(runner, rid, start, base, path, now)
+            runner.transit_timing[rid] = TransitTiming(goal.arrive_at, t0, start)
+            if path is None:
+                return {}
+        times, poses = timed_path(
+            path,
+            start,
+            base,
+            t0,
+            cfg.transit_speed_m_s,
+            cfg.transit_yaw_rate_rad_s,
+            end_t=goal.arrive_at,
+            dt_s=cfg.transit_dt_s,
+        )
+        if times[-1] <= now + 0.1:
+            # The path is behind the robot (it waits at its staging pose for a partner): a
+            # moved staging pose is a straight step.
+            return {}
+        return {"traj_times": times, "traj_base": poses, "arrive_at": float(times[-1])}
+
+    def _replan_transit(
+        self,
+        runner: TaskRunner,
+        rid: str,
+        start: np.ndarray,
+        base: np.ndarray,
+        old: np.ndarray | None,
+        now: float,
+    ) -> np.ndarray | None:
+        """A new transit for ``rid`` from ``start`` to ``base``, kept in the plan: its poses,
+        or None when the straight motion is clear. Without a path from there the robot keeps
+        ``old`` (its planned path, or the straight approach) and the failure is logged."""
+        assert runner.plan is not None
+        try:
+            tp = self._transit(rid, start, base)
+        except UnreachableGoalError as exc:
+            log.warning("task %s: %s; %s keeps its approach", runner.task_id, exc, rid)
+            return old
+        paths = {r: p for r, p in runner.plan.transit_paths.items() if r != rid}
+        if not tp.straight:
+            paths[rid] = tp.poses
+        runner.plan = replace(runner.plan, transit_paths=paths)
+        self._save_plan(runner, now)
+        log.info(
+            "task %s: %s's transit planned again from (%.2f, %.2f): %s, %.2f m",
+            runner.task_id,
+            rid,
+            start[0],
+            start[1],
+            "straight" if tp.straight else "round the obstacles",
+            tp.length_m,
+        )
+        return None if tp.straight else tp.poses
 
     def _note_arrivals(
         self,

@@ -21,6 +21,7 @@ from common.messages import (
     GoalReply,
     ObjectDetection,
     ObjectTruth,
+    Plan,
     RobotMode,
     RobotState,
     TaskEvent,
@@ -34,7 +35,7 @@ from common.se3 import exp3, log3, planar_pose, pose_from_xyzquat, pose_to_xyzqu
 from common.site_map import Cell, SiteMap
 from coordinator.carry import CarryLimits
 from coordinator.phases import Phase
-from coordinator.planning import FootprintChecker, team_footprint
+from coordinator.planning import FootprintChecker, robot_footprint, team_footprint
 from coordinator.settings import CoordinatorSettings
 from coordinator.store import TaskStore
 from coordinator.supervisor import Actions, TaskStage, TaskSupervisor
@@ -83,6 +84,8 @@ class FakeFleet:
         self.goals: list[tuple[str, Goal]] = []
         self.bid_requests: list[tuple[tuple[str, ...], BidRequest]] = []
         self.answer_bids = True
+        # Robots that take their goals but do not move (to see goals re-sent on the way).
+        self.still: set[str] = set()
         self.sup.on_truth(
             Truth(
                 objects=[
@@ -119,6 +122,8 @@ class FakeFleet:
             self.handle(self.sup.on_bids(b.request.request_id, replies, self.now))
 
     def _apply(self, rid: str, g: Goal) -> None:
+        if rid in self.still:
+            return
         self.force[rid] = g.ee_force_n
         if g.kind == GoalKind.EE:
             self.ee[rid] = pose_from_xyzquat(g.ee_pose)
@@ -592,3 +597,167 @@ def test_the_carry_follows_the_teams_path_round_a_wall(tmp_path, store) -> None:
         fleet.handle(sup2.on_liveliness(r, True, fleet.now))
     fleet.run(900.0, stop=lambda: tid not in sup2.runners)
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
+def _wall_site(wall: object, half: float = 7.0) -> SiteMap:
+    """A walled site of 2 ``half`` a side round the origin, occupied where ``wall(X, Y)``."""
+    res = 0.05
+    n = round(2 * half / res)
+    cells = np.full((n, n), Cell.FREE, dtype=np.int8)
+    cells[:2, :] = cells[-2:, :] = cells[:, :2] = cells[:, -2:] = Cell.OCCUPIED
+    c = -half + (np.arange(n) + 0.5) * res
+    X, Y = np.meshgrid(c, c)
+    assert callable(wall)
+    cells[wall(X, Y)] = Cell.OCCUPIED
+    return SiteMap(cells, res, (-half, -half, 0.0), source="walled site")
+
+
+def _approach_goals(fleet: FakeFleet, rid: str) -> list[Goal]:
+    return [g for r, g in fleet.goals if r == rid and "-approach-" in g.goal_id]
+
+
+def test_an_approach_behind_a_wall_follows_the_robots_planned_transit(tmp_path, store) -> None:
+    """d1 starts south of a wall that lies between it and its staging pose: its approach goal
+    carries its planned base path, timed; d2's way is clear and its goal is the straight one.
+    A goal re-sent for a moved box keeps the timing; a re-time after d1 has left its path plans
+    it again from where d1 is."""
+    site = _wall_site(lambda X, Y: (np.abs(Y + 2.0) < 0.1) & (X > -1.5) & (X < 3.0))
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    fleet = FakeFleet(sup)
+    start = np.array([1.0, -3.0, 0.0])
+    fleet.base["d1"], fleet.ee["d1"] = start.copy(), planar_pose(1.0, -3.0, 0.0, 0.6)
+    fleet.still = {"d1"}
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(2.0)
+    assert fleet.phase_of(tid) == Phase.APPROACH
+    (g1,) = _approach_goals(fleet, "d1")
+    (g2,) = _approach_goals(fleet, "d2")
+    # d2: the goal of a site without obstacles.
+    assert g2.traj_times.size == 0 and g2.traj_base.shape == (0, 3) and g2.base_pose.shape == (3,)
+    # d1: along its path from where it stands to its staging base, at the transit's limits.
+    times, path = g1.traj_times, g1.traj_base
+    assert times.ndim == 1 and len(times) >= 2 and path.shape == (len(times), 3)
+    assert np.all(np.diff(times) > 0) and g1.arrive_at == pytest.approx(times[-1])
+    np.testing.assert_allclose(path[0], start, atol=1e-9)
+    np.testing.assert_allclose(path[-1, :2], g1.base_pose[:2], atol=1e-6)
+    cfg = sup.phase_cfg
+    speed = np.hypot(*np.diff(path[:, :2], axis=0).T) / np.diff(times)
+    assert speed.max() <= cfg.transit_speed_m_s * 1.05
+    assert np.max(np.abs(np.diff(path[:, 2])) / np.diff(times)) <= cfg.transit_yaw_rate_rad_s * 1.05
+    checker = FootprintChecker(site, robot_footprint(), 0.05)
+    assert min(checker.clearance_m(p) for p in path) > 0.0
+    line = np.linspace(start, [*g1.base_pose[:2], start[2]], 100)
+    assert min(checker.clearance_m(p) for p in line) <= 0.0  # the straight way is blocked
+    # The schedule waits for the way round: both arrive at its end.
+    assert g2.arrive_at == pytest.approx(sup.runners[tid].schedule.arrive_at)
+    assert g2.arrive_at >= times[-1] - 1e-6
+    assigned = next(e for e in fleet.events if e.kind == EventKind.ASSIGNED)
+    assert assigned.data["d1_transit_m"] > float(np.hypot(*(path[-1, :2] - start[:2]))) + 1.0
+    stored = store.get(tid).data["transit_paths"]
+    assert list(stored) == ["d1"]
+    np.testing.assert_allclose(stored["d1"], sup.runners[tid].plan.transit_paths["d1"], atol=1e-4)
+
+    # The box is seen 3 cm off: the goals are re-sent for the same arrival, on the same clock.
+    sup.on_truth(
+        Truth(
+            objects=[
+                ObjectTruth(
+                    object_id="box1",
+                    pose=np.array([BOX_XYZ[0] + 0.03, BOX_XYZ[1], BOX_XYZ[2], 1.0, 0, 0, 0]),
+                    size=np.array(BOX_SIZE),
+                )
+            ],
+            stamp=fleet.now,
+        )
+    )
+    fleet.run(fleet.now + 0.5)
+    g1b = _approach_goals(fleet, "d1")[-1]
+    assert g1b.goal_id != g1.goal_id
+    np.testing.assert_allclose(g1b.traj_times, times)
+    np.testing.assert_allclose(g1b.traj_base[0], path[0], atol=1e-9)
+    np.testing.assert_allclose(g1b.traj_base[-1, :2], g1b.base_pose[:2], atol=1e-6)
+    assert abs(g1b.base_pose[0] - g1.base_pose[0]) == pytest.approx(0.03, abs=1e-6)
+
+    # d1 has been pushed west of the wall's end, off its path; its Plan says it is late: the
+    # re-timed approach goes from there, planned again.
+    fleet.base["d1"] = np.array([-2.0, -2.6, 0.0])
+    fleet.run(fleet.now + 0.2)
+    old = sup.runners[tid].plan.transit_paths["d1"]
+    late = Plan(
+        robot_id="d1",
+        plan_id=7,
+        goal_id=g1b.goal_id,
+        times=np.array([fleet.now]),
+        base=fleet.base["d1"][None, :],
+        ee=np.zeros((0, 7)),
+        sphere_centres=np.zeros((1, 0, 3)),
+        sphere_radii=np.zeros(0),
+        eta_s=times[-1] - fleet.now + 20.0,
+        stamp=fleet.now,
+    )
+    fleet.handle(sup.on_plan(late, fleet.now))
+    g1c = _approach_goals(fleet, "d1")[-1]
+    assert g1c.goal_id != g1b.goal_id and g1c.arrive_at > g1b.arrive_at
+    new = sup.runners[tid].plan.transit_paths.get("d1")
+    assert new is not None and not np.array_equal(new, old)
+    np.testing.assert_allclose(g1c.traj_base[0], fleet.base["d1"], atol=1e-9)
+    assert g1c.traj_times[0] == pytest.approx(fleet.now)
+    assert min(checker.clearance_m(p) for p in g1c.traj_base) > 0.0
+
+    # d1 gets there: the carry runs to the end.
+    fleet.still = set()
+    fleet._apply("d1", g1c)
+    fleet.run(fleet.now + 600.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
+def test_a_robot_whose_staging_pose_cannot_be_reached_fails_the_task_before_any_goal(
+    tmp_path, store
+) -> None:
+    # d1 stands in a closed pen.
+    site = _wall_site(
+        lambda X, Y: (
+            (((np.abs(Y + 2.0) < 0.1) | (np.abs(Y + 4.0) < 0.1)) & (X > -0.5) & (X < 2.5))
+            | (((np.abs(X + 0.5) < 0.1) | (np.abs(X - 2.5) < 0.1)) & (Y > -4.1) & (Y < -1.9))
+        )
+    )
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    fleet = FakeFleet(sup)
+    fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(
+        60.0, stop=lambda: tid not in sup.runners or sup.runners[tid].stage == TaskStage.FINISHED
+    )
+    assert _status(store, tid) == TaskStatus.FAILED
+    reason = store.get(tid).reason
+    assert "robot d1's staging pose (base at [" in reason, reason
+    assert "cannot be reached (no_path)" in reason and "closed off from the start" in reason
+    assert fleet.goals == []  # nothing moved
+    assert fleet.kinds() == [EventKind.SUBMITTED, EventKind.FAILED]
+
+
+def test_the_transit_paths_come_back_from_the_store(tmp_path, store) -> None:
+    site = _wall_site(lambda X, Y: (np.abs(Y + 2.0) < 0.1) & (X > -1.5) & (X < 3.0))
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    fleet = FakeFleet(sup)
+    fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(200.0, stop=lambda: fleet.phase_of(tid) == Phase.LIFT)
+    plan = sup.runners[tid].plan
+    assert plan is not None and "d1" in plan.transit_paths
+    sup2 = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    sup2.resume(fleet.now)
+    restored = sup2.runners[tid].plan
+    assert restored is not None and list(restored.transit_paths) == ["d1"]
+    np.testing.assert_allclose(restored.transit_paths["d1"], plan.transit_paths["d1"], atol=1e-4)
