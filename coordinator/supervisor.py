@@ -952,8 +952,12 @@ class TaskSupervisor:
         if path is not None:
             data.update(path_length_m=path.length_m, plan_ms=path.plan_ms)
         for rid, tp in transits.items():
+            # Each transit's length, planning time and end: the base's pose at its staging pose.
             data[f"{rid}_transit_m"] = tp.length_m
             data[f"{rid}_transit_ms"] = tp.plan_ms
+            data[f"{rid}_transit_straight"] = float(tp.straight)
+            for axis, v in zip(("x", "y", "yaw"), tp.poses[-1], strict=True):
+                data[f"{rid}_staging_base_{axis}"] = float(v)
         for rid, wg in zip(team.robots, cand.in_world(T_obj), strict=True):
             data[f"{rid}_grasp_x"] = float(wg.contact_world[0])
             data[f"{rid}_grasp_y"] = float(wg.contact_world[1])
