@@ -393,6 +393,16 @@ class Controller:
             # a base that follows a carried box takes its pose a little ahead.
             lead = 0.2 if goal.kind == GoalKind.TRAJECTORY else 0.5 * self.settings.horizon_s
             base = goal.base_at(t + lead)
+            if goal.ee_in_base is not None:
+                # A transit round obstacles: the base follows the path node by node, not one
+                # pose ahead (which cuts its corners by the chord of the lead).
+                path = (goal.base_times, goal.base_poses)
+                return Reference(
+                    ee_target=ee,
+                    base_target=goal.base_at(t),
+                    weights=SOFT_BASE_WEIGHTS,
+                    base_path=path,
+                )
         if ee is not None and base is not None:
             # With an end-effector target, the base target is a preference that keeps the base
             # clear of what the arm works on, not a constraint on the arm. Holding something

@@ -130,6 +130,9 @@ class Reference:
     ee_target: EeTarget | None = None
     base_target: ArrayLike | None = None
     weights: TrackingWeights = field(default_factory=lambda: TrackingWeights())
+    # A timed base path (times (K,) [s], poses (K, 3)): the base's target at each node is the
+    # path's pose at the node's time (held at its ends); ``base_target`` is then its pose now.
+    base_path: tuple[ArrayLike, ArrayLike] | None = None
 
     def __post_init__(self) -> None:
         if self.ee_target is None and self.base_target is None:
@@ -150,6 +153,27 @@ class Reference:
                     "give 3 finite numbers x [m], y [m], yaw [rad]"
                 )
             object.__setattr__(self, "base_target", b)
+        if self.base_path is not None:
+            if self.base_target is None:
+                raise InvalidInputError(
+                    "a base_path needs the base_target it starts from (its pose now)"
+                )
+            t = np.asarray(self.base_path[0], dtype=float)
+            p = np.asarray(self.base_path[1], dtype=float)
+            if (
+                t.ndim != 1
+                or t.size < 2
+                or p.shape != (t.size, 3)
+                or not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)))
+                or np.any(np.diff(t) <= 0.0)
+            ):
+                raise InvalidInputError(
+                    f"base_path needs K >= 2 increasing finite times (K,) and poses (K, 3); got "
+                    f"{t.shape} and {p.shape}"
+                )
+            p = p.copy()
+            p[:, 2] = np.unwrap(p[:, 2])
+            object.__setattr__(self, "base_path", (t, p))
 
     @property
     def has_ee(self) -> bool:
@@ -176,6 +200,11 @@ class Reference:
     def base_at(self, times: Array) -> Array | None:
         if self.base_target is None:
             return None
+        if self.base_path is not None:
+            t = np.asarray(self.base_path[0], dtype=float)
+            p = np.asarray(self.base_path[1], dtype=float)
+            tq = np.asarray(times, dtype=float)
+            return np.column_stack([np.interp(tq, t, p[:, k]) for k in range(3)])
         return np.broadcast_to(
             np.asarray(self.base_target, dtype=float), (times.shape[0], 3)
         ).copy()

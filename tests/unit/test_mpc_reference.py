@@ -105,3 +105,18 @@ def test_translated_samples_are_the_samples_of_the_moved_poses() -> None:
         np.testing.assert_allclose(got, want, atol=1e-12)
     with pytest.raises(InvalidInputError, match="offsets"):
         SampledPoses(times, P).translated(np.full((7, 3), np.inf))
+
+
+def test_a_base_path_is_the_base_target_node_by_node() -> None:
+    times = np.array([0.0, 1.0, 2.0])
+    poses = np.array([[0.0, 0.0, 3.0], [1.0, 0.0, -3.0], [1.0, 1.0, -3.0]])
+    ref = Reference(base_target=poses[0], base_path=(times, poses))
+    b = ref.base_at(np.array([-1.0, 0.5, 1.5, 3.0]))
+    assert b is not None
+    # The yaw goes the short way across pi; the path is held at its ends.
+    np.testing.assert_allclose(b[:, :2], [[0.0, 0.0], [0.5, 0.0], [1.0, 0.5], [1.0, 1.0]])
+    assert b[1, 2] == pytest.approx(3.0 + 0.5 * (2 * np.pi - 6.0))
+    with pytest.raises(InvalidInputError, match="base_path needs"):
+        Reference(base_target=poses[0], base_path=(times[::-1], poses))
+    with pytest.raises(InvalidInputError, match="needs the base_target"):
+        Reference(ee_target=np.eye(4), base_path=(times, poses))
