@@ -218,11 +218,10 @@ class PhaseConfig:
     window_dt_s: float = 0.1
     #: A robot's planned transit to its staging pose (round the site's obstacles) is timed at
     #: this peak speed [m/s] and yaw rate [rad/s] of its base (the carry's quintic time
-    #: scaling along the path), its samples ``transit_dt_s`` [s] apart. Slow: an EE goal's
-    #: base target is the path's pose 1 s ahead, and the base cuts the path's corners by about
-    #: the chord of that second (12 cm in the lab's opening at 0.4 m/s).
-    transit_speed_m_s: float = 0.25
-    transit_yaw_rate_rad_s: float = 0.4
+    #: scaling along the path), its samples ``transit_dt_s`` [s] apart. The MPC tracks the
+    #: path node by node (a base path reference), a few centimetres off it at this speed.
+    transit_speed_m_s: float = 0.4
+    transit_yaw_rate_rad_s: float = 0.5
     transit_dt_s: float = 0.1
     carry_limits: CarryLimits = field(default_factory=CarryLimits)
     time_scaling: TimeScaling = field(default_factory=TimeScaling)

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from comanip.demo import resolve_rate
-from common.footprint import footprint_corners, nearest_points
+from comanip.report import static_clearance
+from common.footprint import FOOTPRINT_HALF_M
 from common.messages import TaskEvent, TaskOp, TaskReply, TaskRequest, TaskSpec, Truth
 from common.site_map import load_site_map, save_site_map
 from coordinator.planning import FootprintChecker, robot_footprint
@@ -27,7 +28,6 @@ from sim.world_config import (
     WORLDS_DIR,
     BoxConfig,
     BoxPose,
-    ObstacleShape,
     Pose2D,
     RobotConfig,
     WorldConfig,
@@ -47,27 +47,16 @@ PARTITION_X = 0.5
 OPENING_HALF_M = 0.6
 
 
-def static_gap_m(world: WorldConfig, pose: np.ndarray, prefix: str = "") -> float:
-    """The gap [m] between a robot's footprint at ``pose`` (x, y, yaw) and the world's static
+def static_gap_m(world: WorldConfig, poses: np.ndarray, prefix: str = "") -> float:
+    """The least gap [m] between a robot's footprint at ``poses`` (K, 3) and the world's static
     obstacles whose names start with ``prefix`` (with no prefix, the arena's walls too): 0 when
-    they overlap. A cylinder counts as the 16-gon round it."""
-    robot = footprint_corners(pose)
-    gaps = []
-    for ob in world.obstacles:
-        if not ob.name.startswith(prefix):
-            continue
-        p = ob.pose
-        if ob.shape == ObstacleShape.CYLINDER:
-            r = ob.size[0] / 2 / math.cos(math.pi / 16)
-            a = np.arange(16) * 2 * math.pi / 16
-            poly = np.column_stack([p.x + r * np.cos(a), p.y + r * np.sin(a)])
-        else:
-            poly = footprint_corners((p.x, p.y, p.yaw), (ob.size[0] / 2, ob.size[1] / 2))
-        gaps.append(nearest_points(robot, poly)[0])
-    if not prefix and world.arena.walls:
-        hx, hy = (v / 2 for v in world.arena.size_m)
-        gaps.append(float(min(np.min(hx - np.abs(robot[:, 0])), np.min(hy - np.abs(robot[:, 1])))))
-    return max(0.0, min(gaps))
+    they overlap (the report's exact shapes)."""
+    if prefix:
+        arena = world.arena.model_copy(update={"walls": False})
+        obstacles = [ob for ob in world.obstacles if ob.name.startswith(prefix)]
+        world = world.model_copy(update={"arena": arena, "obstacles": obstacles})
+    series = [(float(p[0]), float(p[1]), float(p[2])) for p in poses]
+    return static_clearance(world, {"robot": series}, {"robot": FOOTPRINT_HALF_M})[0]
 
 
 def test_an_approach_behind_the_partition_goes_through_its_opening(tmp_path):
@@ -157,11 +146,8 @@ def test_an_approach_behind_the_partition_goes_through_its_opening(tmp_path):
         assert len(d1) > 50 and len(d2) > 50
         # No base ever touched the partition or any other static obstacle: the gap between its
         # footprint at its true pose and the world's obstacles (the simulator's geometry).
-        gaps = {
-            rid: [static_gap_m(world, p) for p in poses] for rid, poses in (("d1", d1), ("d2", d2))
-        }
-        worst = {r: (min(g), (d1 if r == "d1" else d2)[int(np.argmin(g))]) for r, g in gaps.items()}
-        assert min(gaps["d1"]) > 0.0 and min(gaps["d2"]) > 0.0, worst
+        gaps = {"d1": static_gap_m(world, d1), "d2": static_gap_m(world, d2)}
+        assert gaps["d1"] > 0.0 and gaps["d2"] > 0.0, gaps
         # d1 crossed the partition's line through its opening, and stands by its staging base.
         east = np.flatnonzero(d1[:, 0] > PARTITION_X)
         assert east.size and d1[0, 0] < PARTITION_X
@@ -170,7 +156,7 @@ def test_an_approach_behind_the_partition_goes_through_its_opening(tmp_path):
         # (The staging criterion is the end effector's; an EE goal's base target is a soft
         # preference, and the MPC settles the base within a few decimetres of it.)
         assert float(np.hypot(*(d1[-1, :2] - staging[:2]))) < 0.25, (d1[-1], staging)
-        partition = min(static_gap_m(world, p, "partition") for p in d1)
+        partition = static_gap_m(world, d1, "partition")
         # How far d1's base strayed from its planned path in the opening (the plan in the task
         # store).
         with sqlite3.connect(tmp_path / "tasks.db") as db:
@@ -183,8 +169,8 @@ def test_an_approach_behind_the_partition_goes_through_its_opening(tmp_path):
         )
         print(
             f"d1 transit {d['d1_transit_m']:.2f} m (straight {straight_m:.2f} m), least gap to a "
-            f"static obstacle d1 {min(gaps['d1']):.3f} m (to the partition {partition:.3f} m), "
-            f"d2 {min(gaps['d2']):.3f} m; d1 at most {stray:.3f} m off its path in the opening; "
+            f"static obstacle d1 {gaps['d1']:.3f} m (to the partition {partition:.3f} m), "
+            f"d2 {gaps['d2']:.3f} m; d1 at most {stray:.3f} m off its path in the opening; "
             f"approach "
             f"{t_staged - t_sub:.0f} s, whole test {time.monotonic() - t_start:.0f} s of wall time"
         )
