@@ -71,6 +71,7 @@ from coordinator.phases import (
 )
 from coordinator.planning import (
     Footprint,
+    FootprintChecker,
     PlanningFailure,
     PlanningSettings,
     SE2Path,
@@ -989,6 +990,44 @@ class TaskSupervisor:
         )
         self._ask_bids(out, runner, pending, poses, est.T_world_obj, est.size)
 
+    def _without_unplaceable(
+        self,
+        E: np.ndarray,
+        pending: PendingBids,
+        replies: dict[str, BidReply],
+        robots: list[str],
+        spec: TaskSpec,
+    ) -> np.ndarray:
+        """The ETA matrix without the grasp candidates whose team (the box and a base at each
+        grasp's bid stance) would not fit at the goal on the site map, when another candidate
+        would: a box the x faces' team cannot set down between two shelves may fit with the y
+        faces'. With no candidate that fits, the matrix is left as it is and the team's path
+        refuses the goal with its reason."""
+        assert pending.estimate is not None and self.site_map is not None
+        T_obj, size = pending.estimate[0], pending.estimate[1]
+        box = (float(T_obj[0, 3]), float(T_obj[1, 3]), math.atan2(T_obj[1, 0], T_obj[0, 0]))
+        fits: dict[int, bool] = {}
+        for c in {ci for ci, _ in pending.index}:
+            bases: dict[str, list[float]] = {}
+            for k, (ci, g) in enumerate(pending.index):
+                feasible = [r for r in range(len(robots)) if ci == c and np.isfinite(E[r, k])]
+                if feasible:
+                    bases[f"grasp{g}"] = [float(v) for v in replies[robots[feasible[0]]].q[k][:3]]
+            if len(bases) < len(pending.candidates[c].grasps):
+                continue  # not every grasp has a robot: the assignment leaves it out anyway
+            fp = team_footprint(box, size, bases)
+            checker = FootprintChecker(self.site_map, fp, self.planning.sample_spacing_m)
+            fits[c] = checker.clear([float(v) for v in spec.goal], self.planning.margin_m)
+        if not any(fits.values()) or all(fits.values()):
+            return E
+        out = E.copy()
+        for k, (ci, _g) in enumerate(pending.index):
+            if not fits.get(ci, True):
+                out[:, k] = np.inf
+        dropped = [pending.candidates[c].name for c, ok in sorted(fits.items()) if not ok]
+        log.info("%s left out for the goal %s: their team does not fit there", dropped, spec.goal)
+        return out
+
     def _assign(
         self,
         out: Actions,
@@ -1016,6 +1055,8 @@ class TaskSupervisor:
             runner.bid_retries += 1
             return
         E = eta_from_bids(robots, replies, len(pending.index))
+        if self.site_map is not None:
+            E = self._without_unplaceable(E, pending, replies, robots, spec)
         try:
             assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, pending.index))
         except InfeasibleAssignmentError as exc:

@@ -853,3 +853,39 @@ def test_a_carry_with_no_way_round_holds_the_box_until_the_way_clears(tmp_path, 
     assert any(e.kind == EventKind.RESUMED for e in fleet.events[-40:])
     fleet.run(900.0, stop=lambda: tid not in sup.runners)
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
+def test_the_grasp_pair_whose_team_fits_at_the_goal_is_chosen(tmp_path, store) -> None:
+    # The goal lies in a channel along y, 1.3 m wide: the team across the box's x faces
+    # (the quicker pair here) is 2.6 m long along x and cannot stand there; the y faces' can.
+    def channel(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        return (np.abs(np.abs(X - 2.0) - 0.75) < 0.1) & (Y > 1.5) & (Y < 3.8)
+
+    goal = (2.0, 2.7, 0.0)
+
+    def run(site: SiteMap) -> tuple[FakeFleet, str]:
+        sup = TaskSupervisor(
+            _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+        )
+        sup.phase_cfg = dataclasses.replace(
+            sup.phase_cfg, carry_limits=CarryLimits(carry_speed_m_s=0.5, carry_yaw_rate_rad_s=0.5)
+        )
+        fleet = FakeFleet(sup)
+        fleet.run(0.5)
+        req = TaskRequest(
+            op=TaskOp.SUBMIT, task=TaskSpec(object_id="box1", goal=np.array(goal)), stamp=fleet.now
+        )
+        reply, actions = sup.on_task_request(req, fleet.now)
+        assert reply.ok, reply.reason
+        fleet.handle(actions)
+        return fleet, reply.tasks[0].task_id
+
+    open_fleet, open_tid = run(_site(None))
+    open_fleet.run(5.0, stop=lambda: open_fleet.phase_of(open_tid) == Phase.APPROACH)
+    chosen = next(e for e in open_fleet.events if e.kind == EventKind.ASSIGNED).detail
+    assert chosen.startswith("x faces"), chosen
+    fleet, tid = run(_wall_site(channel))
+    fleet.run(900.0, stop=lambda: tid not in fleet.sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+    assigned = next(e for e in fleet.events if e.kind == EventKind.ASSIGNED)
+    assert assigned.detail.startswith("y faces"), assigned.detail
