@@ -34,10 +34,12 @@ whatever the planner samples. Otherwise the planner searches until ``time_budget
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -232,51 +234,109 @@ def team_footprint(
 
 # --- collision checking ----------------------------------------------------------------------
 
+#: Side [m] of the tiles the motion check groups a footprint's check points in: a tile far
+#: enough from every obstacle is passed on its centre's distance alone.
+TILE_M = 0.25
+
+
+def _tiled(
+    footprint: Footprint, spacing_m: float, tile_m: float
+) -> tuple[Array, Array, NDArray[np.int64]]:
+    """The footprint's check points (N, 2) in the body frame [m], tile by tile; each tile's
+    centre and the farthest of its points from it (T, 3) [m]; where each tile's points start
+    (T + 1). The tiles split each rectangle into parts no longer than ``tile_m`` a side."""
+    groups: list[Array] = []
+    for r in footprint.rects:
+        pts = r.grid(spacing_m)
+        x, y, yaw = r.pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        u = c * (pts[:, 0] - x) + s * (pts[:, 1] - y)  # along the rectangle
+        v = -s * (pts[:, 0] - x) + c * (pts[:, 1] - y)  # across it
+        hl, hw = r.half_m
+        nu, nv = max(1, math.ceil(2 * hl / tile_m)), max(1, math.ceil(2 * hw / tile_m))
+        iu = np.minimum((u + hl) / (2 * hl) * nu, nu - 1).astype(int)
+        iv = np.minimum((v + hw) / (2 * hw) * nv, nv - 1).astype(int)
+        for key in np.unique(iu * nv + iv):
+            groups.append(pts[iu * nv + iv == key])
+    tiles = np.empty((len(groups), 3))
+    for k, g in enumerate(groups):
+        centre = (g.min(axis=0) + g.max(axis=0)) / 2
+        tiles[k] = (*centre, np.max(np.hypot(*(g - centre).T)))
+    starts = np.concatenate(([0], np.cumsum([len(g) for g in groups]))).astype(np.int64)
+    return np.concatenate(groups), tiles, starts
+
 
 class FootprintChecker:
-    """A footprint's clearance from the site map's static obstacles at a pose."""
+    """A footprint's clearance from the site map's static obstacles at a pose, and along a
+    motion."""
 
     def __init__(self, site_map: SiteMap, footprint: Footprint, spacing_m: float) -> None:
-        from coordinator.planning_kernels import clear_of, min_field
+        from coordinator import planning_kernels
 
-        self._min_field = min_field
-        self._clear_of = clear_of
+        self._kernels = planning_kernels
         self.site_map = site_map
         self.footprint = footprint
         res = site_map.resolution_m
-        pts = footprint.points(spacing_m)
-        self._pts_cells = pts / res  # body-frame points in cells
-        self._radius_m = float(np.max(np.hypot(pts[:, 0], pts[:, 1]))) if len(pts) else 0.0
+        pts, tiles, starts = _tiled(footprint, spacing_m, TILE_M)
+        self._radius_m = float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
         # No point of a rectangle lies farther than half a grid step's diagonal from a sample;
         # the field measures from the sample's cell centre to an occupied cell's centre, each
         # up to half a cell's diagonal from the points they stand for.
         self.slack_m = spacing_m / math.sqrt(2) + res * math.sqrt(2)
         self._field = site_map.distance_field_m
         self._shape = site_map.shape
+        ox, oy, oyaw = site_map.origin
+        # The compiled checks' first arguments: the body's points and tiles in cells, the
+        # field, the grid's frame.
+        self._body = (
+            pts / res,
+            np.column_stack((tiles[:, :2] / res, tiles[:, 2])),
+            starts,
+            self._field,
+            np.array([ox, oy, oyaw, res]),
+        )
 
-    def _placed(self, pose: Sequence[float]) -> tuple[float, float, float, float]:
-        """The body's rotation (cos, sin) and origin [cells] in the grid at ``pose``."""
-        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
-        ox, oy, oyaw = self.site_map.origin
-        res = self.site_map.resolution_m
-        co, so = math.cos(oyaw), math.sin(oyaw)
-        tu = (co * (x - ox) + so * (y - oy)) / res
-        tv = (-so * (x - ox) + co * (y - oy)) / res
-        return math.cos(yaw - oyaw), math.sin(yaw - oyaw), tu, tv
+    def pose_test(self, required_m: float) -> Callable[[float, float, float], bool]:
+        """``test(x, y, yaw)``: whether :meth:`clearance_m` at that pose exceeds
+        ``required_m``, decided in one compiled call
+        (:func:`coordinator.planning_kernels.pose_clear`) with exact shortcuts."""
+        above = required_m + self.slack_m
+        return functools.partial(self._kernels.pose_clear, *self._body, above, self._radius_m)
+
+    def motion_test(
+        self, required_m: float, step_m: float
+    ) -> Callable[[float, float, float, float, float, float], bool]:
+        """``test(x0, y0, yaw0, x1, y1, yaw1)``: whether the motion between the two poses (x,
+        y linear, the yaw the short way round, as OMPL's SE(2) interpolates) keeps
+        :meth:`clearance_m` above ``required_m`` at both ends and at every pose it checks in
+        between, in one compiled call (:func:`coordinator.planning_kernels.motion_clear`).
+        From a pose with ``free`` [m] of clearance to spare it moves on by ``free`` of the
+        body's farthest point's travel, so the clearance holds all along; where less than
+        ``step_m`` [m] is to spare it moves on by ``step_m``, and between two checked poses the
+        clearance may dip by at most half of that."""
+        above = required_m + self.slack_m
+        return functools.partial(
+            self._kernels.motion_clear, *self._body, above, self._radius_m, step_m
+        )
 
     def clear(self, pose: Sequence[float], required_m: float) -> bool:
-        """Whether :meth:`clearance_m` at ``pose`` exceeds ``required_m``, decided with the
-        shortcuts of :func:`coordinator.planning_kernels.clear_of`."""
-        c, s, tu, tv = self._placed(pose)
-        above = required_m + self.slack_m
-        sure = above + self._radius_m + self.site_map.resolution_m * math.sqrt(2)
-        return bool(self._clear_of(self._pts_cells, self._field, c, s, tu, tv, above, sure))
+        """Whether :meth:`clearance_m` at ``pose`` exceeds ``required_m`` (:meth:`pose_test`)."""
+        return bool(self.pose_test(required_m)(float(pose[0]), float(pose[1]), float(pose[2])))
+
+    def motion_clear(
+        self, a: Sequence[float], b: Sequence[float], required_m: float, step_m: float
+    ) -> bool:
+        """Whether the motion from pose ``a`` to pose ``b`` keeps :meth:`clearance_m` above
+        ``required_m`` (:meth:`motion_test`)."""
+        test = self.motion_test(required_m, step_m)
+        return bool(test(*(float(v) for v in (*a[:3], *b[:3]))))
 
     def clearance_m(self, pose: Sequence[float]) -> float:
         """The footprint's clearance [m] at ``pose`` (x, y, yaw), to the conservative side (a
         negative value: it may touch an obstacle); infinite where no obstacle is known."""
-        c, s, tu, tv = self._placed(pose)
-        return self._min_field(self._pts_cells, self._field, c, s, tu, tv) - self.slack_m
+        pts, _, _, field, frame = self._body
+        c, s, tu, tv = self._kernels._placed(frame, float(pose[0]), float(pose[1]), float(pose[2]))
+        return float(self._kernels.min_field(pts, field, c, s, tu, tv)) - self.slack_m
 
     def _origin_region(self, min_distance_m: float) -> tuple[NDArray[np.int32], int]:
         """Labels of the connected parts of the cells farther than ``min_distance_m`` from
@@ -342,17 +402,40 @@ class PlanningFailure:
 PlanResult = SE2Path | PlanningFailure
 
 
-@dataclass
 class _Query:
-    checker: FootprintChecker
-    required_m: float
-    calls: int = field(default=0)
+    """One query's checks as OMPL calls them: a state's (:meth:`valid`) and a motion's
+    (:meth:`motion`), each one compiled call, with their counts."""
 
-    def valid(self, state: object) -> bool:
+    def __init__(self, checker: FootprintChecker, required_m: float, step_m: float) -> None:
+        self._pose = checker.pose_test(required_m)
+        self._motion = checker.motion_test(required_m, step_m)
+        self.calls = 0
+        self.motions = 0
+
+    def valid(self, st: Any) -> bool:  # an ompl.base.SE2StateType
         self.calls += 1
-        st = state  # an ompl.base.SE2StateType
-        pose = (st.getX(), st.getY(), st.getYaw())  # type: ignore[attr-defined]
-        return self.checker.clear(pose, self.required_m)
+        return bool(self._pose(st.getX(), st.getY(), st.getYaw()))
+
+    def motion(self, a: Any, b: Any) -> bool:
+        self.motions += 1
+        return bool(self._motion(a.getX(), a.getY(), a.getYaw(), b.getX(), b.getY(), b.getYaw()))
+
+
+@functools.cache
+def _motion_validator_class() -> type:
+    """An ``ompl.base.MotionValidator`` whose ``checkMotion`` is :meth:`_Query.motion` (defined
+    on first use: OMPL is imported only by a coordinator that plans)."""
+    import ompl.base as ob
+
+    class QueryMotionValidator(ob.MotionValidator):
+        def __init__(self, si: object, query: _Query) -> None:
+            super().__init__(si)
+            self.query = query
+
+        def checkMotion(self, a: object, b: object) -> bool:  # OMPL's name
+            return self.query.motion(a, b)
+
+    return QueryMotionValidator
 
 
 def _map_bounds(site_map: SiteMap) -> tuple[float, float, float, float]:
@@ -442,7 +525,7 @@ def plan_se2(
     bounds.setHigh(1, y_hi)
     space.setBounds(bounds)
     space.setSubspaceWeight(1, radius)  # yaw [rad] times radius: the farthest point's motion
-    query = _Query(checker, required)
+    query = _Query(checker, required, cfg.check_step_m)
     # Seeding before anything of the query draws a number makes the query reproducible. OMPL
     # reports the reseed of a started generator as an error; here it is what is wanted.
     level = ou.getLogLevel()
@@ -453,6 +536,8 @@ def plan_se2(
         ss.setStateValidityChecker(query.valid)
         si = ss.getSpaceInformation()
         si.setStateValidityCheckingResolution(cfg.check_step_m / space.getMaximumExtent())
+        validator = _motion_validator_class()(si, query)
+        si.setMotionValidator(validator)
         a, b = space.allocState(), space.allocState()
         a.setXY(s0[0], s0[1])
         a.setYaw(wrap_angle(s0[2]))  # SO(2)'s bounds are [-pi, pi)
@@ -486,7 +571,7 @@ def plan_se2(
             PlanFailureReason.NO_PATH,
             f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
             f"within {cfg.time_budget_s:.2f} s (OMPL: {status_text.lower()}; {query.calls} poses "
-            "checked)",
+            f"and {query.motions} motions checked)",
             ms(),
         )
     poses = best[1]
@@ -521,9 +606,12 @@ def prepare(site_map: SiteMap) -> None:
     field, the checker's compilation (numba, cached on disk) and OMPL's import."""
     import ompl.geometric  # noqa: F401
 
-    FootprintChecker(site_map, robot_footprint(), PlanningSettings().sample_spacing_m).clearance_m(
-        (0.0, 0.0, 0.0)
-    )
+    cfg = PlanningSettings()
+    checker = FootprintChecker(site_map, robot_footprint(), cfg.sample_spacing_m)
+    pose = (0.0, 0.0, 0.0)
+    checker.clearance_m(pose)
+    checker.clear(pose, cfg.margin_m)
+    checker.motion_clear(pose, (0.1, 0.0, 0.1), cfg.margin_m, cfg.check_step_m)
 
 
 # --- the two queries -------------------------------------------------------------------------

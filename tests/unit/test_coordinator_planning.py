@@ -259,3 +259,79 @@ def test_the_shortcut_check_decides_as_the_clearance_does() -> None:
             pose = (rng.uniform(-4.5, 4.5), rng.uniform(-3.5, 3.5), rng.uniform(-math.pi, math.pi))
             for required in (0.0, 0.05, 0.4):
                 assert checker.clear(pose, required) == (checker.clearance_m(pose) > required)
+
+
+def _motion_poses(a, b, step_m: float, radius_m: float) -> np.ndarray:
+    """Poses along OMPL's SE(2) interpolation from ``a`` to ``b`` (x, y linear, the yaw the
+    short way round), no more than ``step_m`` apart in x, y or the yaw times ``radius_m``."""
+    dyaw = math.remainder(b[2] - a[2], 2 * math.pi)
+    reach = max(math.hypot(b[0] - a[0], b[1] - a[1]), abs(dyaw) * radius_m)
+    s = np.linspace(0.0, 1.0, max(2, math.ceil(reach / step_m) + 1))
+    return np.column_stack((a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * dyaw))
+
+
+def _random_motions(site: SiteMap, checker: FootprintChecker, n: int, reach: float, seed: int):
+    """``n`` motions from a clear pose to another pose up to ``reach`` m and rad away."""
+    rng = np.random.default_rng(seed)
+    x_lo, y_lo = site.origin[0], site.origin[1]
+    x_hi = x_lo + site.shape[1] * site.resolution_m
+    y_hi = y_lo + site.shape[0] * site.resolution_m
+    out = []
+    while len(out) < n:
+        a = (rng.uniform(x_lo, x_hi), rng.uniform(y_lo, y_hi), rng.uniform(-math.pi, math.pi))
+        if not checker.clear(a, 0.05):
+            continue
+        d = rng.uniform(-reach, reach, 3)
+        out.append((a, (a[0] + d[0], a[1] + d[1], math.remainder(a[2] + d[2], 2 * math.pi))))
+    return out
+
+
+@pytest.mark.parametrize("which", ["robot", "team"])
+def test_the_motion_check_passes_no_motion_that_comes_closer_than_half_a_step(which) -> None:
+    """Against the distance field read at points 1 cm apart on poses 2 mm of travel apart: a
+    motion the check passes keeps the margin less half of ``check_step_m`` all along (it can
+    touch nothing), and one that keeps the margin with a cell's diagonal to spare everywhere
+    is passed."""
+    site = load_site_map(LAB)
+    fp = robot_footprint() if which == "robot" else team_footprint((0, 0, 0), BOX, _team((0, 0, 0)))
+    cfg = PlanningSettings()
+    checker = FootprintChecker(site, fp, cfg.sample_spacing_m)
+    fine = FootprintChecker(site, fp, 0.01)
+    cell_half_diag = site.resolution_m / math.sqrt(2)
+    passed = refused = 0
+    n, reach = (150, 1.5) if which == "robot" else (60, 0.8)
+    for a, b in _random_motions(site, checker, n, reach, seed=7):
+        ok = checker.motion_clear(a, b, cfg.margin_m, cfg.check_step_m)
+        poses = _motion_poses(a, b, 0.002, fp.radius_m)
+        # The field at each point's cell is at most a half cell's diagonal short of the point's
+        # distance to the nearest occupied cell's centre, itself at least its true distance.
+        upper = np.array([fine.clearance_m(p) + fine.slack_m for p in poses]) + cell_half_diag
+        if ok:
+            passed += 1
+            assert upper.min() >= cfg.margin_m - cfg.check_step_m / 2 - 1e-9, (a, b, upper.min())
+            assert checker.clear(a, cfg.margin_m) and checker.clear(b, cfg.margin_m)
+        else:
+            refused += 1
+            lower = np.array([checker.clearance_m(p) for p in poses])
+            assert lower.min() <= cfg.margin_m + site.resolution_m * math.sqrt(2), (a, b)
+    assert passed > 20 and refused > 20, (passed, refused)
+
+
+def test_the_motion_check_refuses_a_motion_through_a_wall_and_its_ends() -> None:
+    site = _partition(None)
+    checker = FootprintChecker(site, robot_footprint(), 0.05)
+    # Both ends clear, the wall at x = 0 in between: refused however coarse the step.
+    assert checker.clear((-1.0, 0.0, 0.0), 0.05) and checker.clear((1.0, 0.0, 0.0), 0.05)
+    for step in (0.02, 0.5):
+        assert not checker.motion_clear((-1.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.05, step)
+    # Turning half a turn on the spot by the wall, its long side along it at both ends: the
+    # corners swing into it on the way.
+    near = (-0.1 - FOOTPRINT_HALF_M[1] - 0.18, 0.0, math.pi / 2)
+    turned = (near[0], 0.0, -math.pi / 2 + 0.05)  # the short way round: through 0
+    assert checker.clear(near, 0.05) and checker.clear(turned, 0.05)
+    assert not checker.motion_clear(near, turned, 0.05, 0.02)
+    # An end in the wall, either end.
+    assert not checker.motion_clear((-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.05, 0.02)
+    assert not checker.motion_clear((0.0, 0.0, 0.0), (-1.0, 0.0, 0.0), 0.05, 0.02)
+    # Along the wall, clear of it: passed; the yaw the short way round across +-pi.
+    assert checker.motion_clear((-1.0, -1.5, 3.0), (-1.0, 1.5, -3.0), 0.05, 0.02)
