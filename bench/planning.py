@@ -10,10 +10,13 @@ planner's margin there):
   plans the team as one rigid body: ``carry_plan_ms_p50``/``_p95``/``_p99`` over the queries
   the planner ran for (``carry_straight_fraction`` were clear in a straight line and needed no
   planner; ``carry_plan_ms_p95_all`` counts them too);
-* single robots: ``transit_plan_ms_p50``/``_p95`` of a base from a random pose to another.
+* single robots: ``transit_plan_ms_p50``/``_p95`` of a base from a random pose to another,
+  with the transit's settings (``TRANSIT_SETTINGS``).
 
 The named peer is the same planner at its best: on the first ``--ref-n`` planned carries, the
-shortest of ``REF_SEEDS`` runs of 20 attempts in a 1 s budget each. ``path_length_ratio``
+shortest of ``REF_SEEDS`` runs (other seeds) with no batch limit, each searching for the whole
+1 s the settings allow (BIT* is asymptotically optimal: it shortens its path for as long as it
+runs). ``path_length_ratio``
 (median, p95, max) is the deployed planner's path length over that one's. Failures (no path
 within the budget) are counted apart, with their reasons. Planning is single-threaded, in this
 process: the figures are thread CPU time beside the wall time.
@@ -33,6 +36,7 @@ import numpy as np
 from common.se3 import wrap_angle
 from common.site_map import SiteMap, load_site_map
 from coordinator.planning import (
+    TRANSIT_SETTINGS,
     FootprintChecker,
     PlanningFailure,
     PlanningSettings,
@@ -47,6 +51,7 @@ from coordinator.planning import (
 SITES = ("warehouse", "lab", "thesis")
 STANCE_M = 0.55  # base centre to the box face it grips
 REF_SEEDS = 5
+REF_BATCHES = 10_000_000  # more than 1 s holds: the clock ends each reference run
 TARGETS = {"carry_plan_ms_p95": 200.0, "transit_plan_ms_p95": 50.0, "path_length_ratio_p95": 1.15}
 
 
@@ -131,7 +136,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for c in planned[: args.ref_n]:
         best = math.inf
         for k in range(REF_SEEDS):
-            long = PlanningSettings(time_budget_s=1.0, attempts=20, seed=1000 + k)
+            long = PlanningSettings(batches=REF_BATCHES, time_budget_s=1.0, seed=1000 + k)
             ref = plan_team_carry(site_map, c["start"], c["goal"], c["size"], c["bases"], long)
             if isinstance(ref, SE2Path):
                 best = min(best, ref.length_m)
@@ -144,7 +149,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         start = _free_pose(rng, base_checker, bounds, cfg.margin_m)
         goal = _free_pose(rng, base_checker, bounds, cfg.margin_m)
         w0 = time.perf_counter()
-        tr = plan_transit(site_map, start, goal, cfg)
+        tr = plan_transit(site_map, start, goal, TRANSIT_SETTINGS)
         if isinstance(tr, PlanningFailure):
             transit_failures[tr.reason.value] += 1
         else:
@@ -154,8 +159,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "site": args.site,
         "n": args.n,
         "seed": args.seed,
-        "planner": "OMPL RRTConnect + path simplification, "
-        f"{cfg.attempts} attempts in {cfg.time_budget_s} s, margin {cfg.margin_m} m",
+        "planner": f"OMPL BIT* + path simplification, {cfg.batches} batches of "
+        f"{cfg.samples_per_batch} samples for a carry, {TRANSIT_SETTINGS.batches} for a transit "
+        f"(at most {cfg.time_budget_s} s), margin {cfg.margin_m} m",
         "carry_planned": len(planned),
         "carry_straight_fraction": round((len(carries) - len(planned)) / args.n, 3),
         "carry_failed": dict(failures),

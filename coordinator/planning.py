@@ -12,18 +12,22 @@ Collision checking reads the site map's distance field
 A pose is valid when every point's distance exceeds the margin plus a slack that makes the test
 conservative: the grid's covering radius (no point of a rectangle lies farther than it from a
 sample) and the field's own error (it measures between cell centres). Cells of unknown
-occupancy count as free, as they do for the MPC's barrier; a site's walls close it.
+occupancy count as free, as they do for the MPC's barrier; a site's walls close it. OMPL asks
+for a whole motion at once (a ``MotionValidator`` whose ``checkMotion`` is one compiled call):
+the end first, then from the start on, each step as long as the clearance to spare allows (so
+nothing is passed in between) and ``check_step_m`` where less is to spare.
 
-The planner is OMPL's RRTConnect (bidirectional RRT) on ``SE2StateSpace``, followed by OMPL's
-path simplification (shortcutting, B-spline smoothing, vertex reduction), ``attempts`` times
-within the one ``time_budget_s``; the shortest path wins. RRTConnect answers a feasible query
-fast without a cost objective to converge, the simplifier takes out the detours its random
-trees leave, and a few attempts drop the rare path that went the long way round a row of
-shelves; an asymptotically optimal planner (RRT*) would spend the whole budget on every query. The yaw's weight in the state distance is the footprint's radius,
-so the distance bounds how far any point of the body moves and the motion check's step
-(``check_step_m``) is a step in metres at every point of it. Each query seeds OMPL's random
-number generator (``seed``) before it builds its planner, so the same query gives the same path (as long as its attempts end within the budget: one cut short
-by the clock depends on the machine's speed).
+The planner is OMPL's BIT* (batch informed trees, asymptotically optimal for the path's
+length) on ``SE2StateSpace``, followed by OMPL's path simplification. Each batch adds
+``samples_per_batch`` samples, drawn from the ellipse of states that could still shorten the
+best path once there is one, so the search leaves a homotopy class that cannot win, such as
+the long way round a row of shelves. A query answers once it has a path and its ``batches``
+are done: counted, not timed, so the same query gives the same path on any machine;
+``time_budget_s`` bounds the search, and a query cut short by it depends on the machine's
+speed. The yaw's weight in the state distance is the footprint's radius, so the length
+bounds how far any point of the body moves: the path is the shortest in that sense (turning a
+long team costs its sweep). Each query seeds OMPL's random number generator (``seed``) before
+it builds its planner.
 
 A goal the team cannot reach is answered at once when the map proves it: the body's origin
 must keep the radius of the disc its footprint always contains from every obstacle, so a goal
@@ -35,6 +39,7 @@ from __future__ import annotations
 
 import enum
 import functools
+import gc
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -54,7 +59,7 @@ Array = NDArray[np.float64]
 #: Width [m] of the corridor kept clear from each carrier's base centre to the box's centre:
 #: the Gen3 Lite's links (about 9 cm across) and the gripper holding the box.
 ARM_CORRIDOR_M = 0.20
-PLANNER_NAME = "RRTConnect + PathSimplifier"
+PLANNER_NAME = "BIT* + PathSimplifier"
 
 
 class PlanFailureReason(enum.StrEnum):
@@ -76,16 +81,20 @@ class UnreachableGoalError(ComanipError):
 
 @dataclass(frozen=True)
 class PlanningSettings:
-    """One query's settings: the clearance kept from static obstacles ``margin_m`` [m], the
-    planner's ``time_budget_s`` [s] for all its ``attempts`` (planning and simplifying), the
-    ``seed`` of OMPL's random numbers, the spacing of the
-    footprint's check points ``sample_spacing_m`` [m], the motion check's ``check_step_m`` [m]
-    (the most any point of the body moves between two checked poses) and the spacing of the
-    returned path's poses ``path_step_m`` [m] (of the body's farthest point)."""
+    """One query's settings: the clearance kept from static obstacles ``margin_m`` [m]; the
+    planner's work ``batches`` (BIT*'s batches of ``samples_per_batch`` samples: after them it
+    answers with its best path, once it has one) and ``time_budget_s`` [s], the most a query
+    searches and simplifies whatever it has by then; the ``seed`` of OMPL's random numbers;
+    the spacing of the footprint's check points ``sample_spacing_m`` [m], the motion check's
+    ``check_step_m`` [m] (the most any point of the body moves between two checked poses
+    where the clearance has less than that to spare) and the spacing of the returned path's
+    poses ``path_step_m`` [m] (of the body's farthest point). :data:`TRANSIT_SETTINGS` are a
+    single robot's."""
 
     margin_m: float = 0.05
-    time_budget_s: float = 0.6
-    attempts: int = 3
+    batches: int = 12
+    samples_per_batch: int = 100
+    time_budget_s: float = 0.3
     seed: int = 1
     sample_spacing_m: float = 0.05
     check_step_m: float = 0.02
@@ -99,12 +108,10 @@ class PlanningSettings:
                 f"time_budget_s = {self.time_budget_s} is not valid: use (0, 1] s (planning "
                 "answers within 1 s)"
             )
-        if (
-            isinstance(self.attempts, bool)
-            or not isinstance(self.attempts, int)
-            or not (1 <= self.attempts <= 20)
-        ):
-            raise InvalidInputError(f"attempts = {self.attempts!r} is not valid: use 1-20")
+        for name, hi in (("batches", 10_000_000), ("samples_per_batch", 100_000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not (1 <= v <= hi):
+                raise InvalidInputError(f"{name} = {v!r} is not valid: use an integer in 1-{hi}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 1:
             raise InvalidInputError(f"seed = {self.seed!r} is not valid: use an integer >= 1")
         for name in ("sample_spacing_m", "check_step_m", "path_step_m"):
@@ -403,37 +410,63 @@ PlanResult = SE2Path | PlanningFailure
 
 
 class _Query:
-    """One query's checks as OMPL calls them: a state's (:meth:`valid`) and a motion's
-    (:meth:`motion`), each one compiled call, with their counts."""
+    """One query's checks as OMPL calls them, each one compiled call: a state's
+    (:meth:`valid`), a motion's (the ``checkMotion`` of :func:`_motion_validator_class`), and
+    the planner's termination condition (:meth:`stop`); with their counts."""
 
-    def __init__(self, checker: FootprintChecker, required_m: float, step_m: float) -> None:
-        self._pose = checker.pose_test(required_m)
-        self._motion = checker.motion_test(required_m, step_m)
-        self.calls = 0
+    def __init__(
+        self,
+        checker: FootprintChecker,
+        required_m: float,
+        step_m: float,
+        batches: int,
+        deadline_s: float,
+    ) -> None:
+        self.pose_test = checker.pose_test(required_m)
+        self.motion_test = checker.motion_test(required_m, step_m)
+        self.batches = batches
+        self.deadline_s = deadline_s
+        self.planner: Any = None  # OMPL's planner, once built
+        self.poses = 0
         self.motions = 0
+        self.count = 0
 
     def valid(self, st: Any) -> bool:  # an ompl.base.SE2StateType
-        self.calls += 1
-        return bool(self._pose(st.getX(), st.getY(), st.getYaw()))
+        self.poses += 1
+        return self.pose_test(st.getX(), st.getY(), st.getYaw())
 
-    def motion(self, a: Any, b: Any) -> bool:
-        self.motions += 1
-        return bool(self._motion(a.getX(), a.getY(), a.getYaw(), b.getX(), b.getY(), b.getYaw()))
+    def stop(self) -> bool:
+        """OMPL's termination condition, asked once per planner iteration: true once the
+        planner has a path and has started its batch after ``batches`` (asked every 16 calls),
+        and at ``deadline_s`` (``time.perf_counter``, read every 64 calls) whatever it has.
+        Counting the planner's work, not timing it, makes its answer the same on any
+        machine."""
+        self.count += 1
+        if self.count & 63 == 0 and time.perf_counter() >= self.deadline_s:
+            return True
+        return (
+            self.count & 15 == 0
+            and self.planner.numBatches() > self.batches
+            and math.isfinite(self.planner.bestCost().value())
+        )
 
 
 @functools.cache
 def _motion_validator_class() -> type:
-    """An ``ompl.base.MotionValidator`` whose ``checkMotion`` is :meth:`_Query.motion` (defined
-    on first use: OMPL is imported only by a coordinator that plans)."""
+    """An ``ompl.base.MotionValidator`` whose ``checkMotion`` is one call of
+    :meth:`FootprintChecker.motion_test` (defined on first use: OMPL is imported only by a
+    coordinator that plans)."""
     import ompl.base as ob
 
     class QueryMotionValidator(ob.MotionValidator):
         def __init__(self, si: object, query: _Query) -> None:
             super().__init__(si)
             self.query = query
+            self.test = query.motion_test
 
-        def checkMotion(self, a: object, b: object) -> bool:  # OMPL's name
-            return self.query.motion(a, b)
+        def checkMotion(self, a: Any, b: Any) -> bool:  # OMPL's name
+            self.query.motions += 1
+            return self.test(a.getX(), a.getY(), a.getYaw(), b.getX(), b.getY(), b.getYaw())
 
     return QueryMotionValidator
 
@@ -525,11 +558,13 @@ def plan_se2(
     bounds.setHigh(1, y_hi)
     space.setBounds(bounds)
     space.setSubspaceWeight(1, radius)  # yaw [rad] times radius: the farthest point's motion
-    query = _Query(checker, required, cfg.check_step_m)
+    query = _Query(checker, required, cfg.check_step_m, cfg.batches, math.inf)
+    checker.motion_clear(s0, s0, required, cfg.check_step_m)  # loaded before the clock runs
     # Seeding before anything of the query draws a number makes the query reproducible. OMPL
     # reports the reseed of a started generator as an error; here it is what is wanted.
     level = ou.getLogLevel()
     ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    collecting = gc.isenabled()
     try:
         ou.RNG.setSeed(cfg.seed)
         ss = og.SimpleSetup(space)
@@ -544,37 +579,36 @@ def plan_se2(
         b.setXY(g0[0], g0[1])
         b.setYaw(wrap_angle(g0[2]))
         ss.setStartAndGoalStates(a, b)
-        ss.setPlanner(og.RRTConnect(si))
-        best: tuple[float, Array] | None = None
-        status_text = "not run"
-        t_solve = time.perf_counter()
-        for _ in range(cfg.attempts):
-            left = cfg.time_budget_s - (time.perf_counter() - t_solve)
-            if left <= 0:
-                break
-            ss.clear()  # a new tree; the random numbers go on from the last attempt's
-            status = ss.solve(left)
-            status_text = status.asString()
-            if not (bool(status) and ss.haveExactSolutionPath()):
-                break
-            ss.simplifySolution(max(cfg.time_budget_s - (time.perf_counter() - t_solve), 0.01))
+        query.planner = og.BITstar(si)
+        query.planner.setSamplesPerBatch(cfg.samples_per_batch)
+        ss.setPlanner(query.planner)
+        # The callbacks leave no cycles: the collector's passes over the process's heap, set
+        # off by the wrappers they allocate, would cost more than the checks.
+        gc.disable()
+        query.deadline_s = time.perf_counter() + cfg.time_budget_s
+        status = ss.solve(ob.PlannerTerminationCondition(query.stop))
+        status_text = status.asString()
+        best: Array | None = None
+        if bool(status) and ss.haveExactSolutionPath():
+            # Shortcutting and smoothing end by themselves well within the budget left.
+            ss.simplifySolution(max(query.deadline_s - time.perf_counter(), 0.01))
             path = ss.getSolutionPath()
-            if best is None or path.length() < best[0]:
-                cost = path.length()
-                path.interpolate(max(2, math.ceil(cost / cfg.path_step_m) + 1))
-                states = path.getStates()
-                best = (cost, np.array([(st.getX(), st.getY(), st.getYaw()) for st in states]))
+            path.interpolate(max(2, math.ceil(path.length() / cfg.path_step_m) + 1))
+            best = np.array([(st.getX(), st.getY(), st.getYaw()) for st in path.getStates()])
     finally:
+        query.planner = None  # OMPL's objects hold the validator, which holds the query
+        if collecting:
+            gc.enable()
         ou.setLogLevel(level)
     if best is None:
         return PlanningFailure(
             PlanFailureReason.NO_PATH,
             f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
-            f"within {cfg.time_budget_s:.2f} s (OMPL: {status_text.lower()}; {query.calls} poses "
+            f"within {cfg.time_budget_s:.2f} s (OMPL: {status_text.lower()}; {query.poses} poses "
             f"and {query.motions} motions checked)",
             ms(),
         )
-    poses = best[1]
+    poses = best
     poses[:, 2] = np.unwrap(poses[:, 2])
     poses[:, 2] += s0[2] - poses[0, 2]
     length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
@@ -617,6 +651,11 @@ def prepare(site_map: SiteMap) -> None:
 # --- the two queries -------------------------------------------------------------------------
 
 
+#: A single robot's transit: a small body, whose path BIT* has settled after a few batches
+#: (on the warehouse's random transits, 4 batches come within 0.1 % of 12).
+TRANSIT_SETTINGS = PlanningSettings(batches=4)
+
+
 def plan_transit(
     site_map: SiteMap,
     start: ArrayLike,
@@ -625,8 +664,10 @@ def plan_transit(
     half_m: tuple[float, float] = FOOTPRINT_HALF_M,
 ) -> PlanResult:
     """A single robot's transit in SE(2) from ``start`` to its staging pose ``goal`` (x, y
-    [m], yaw [rad]) for its base footprint of half extents ``half_m`` [m]."""
-    return plan_se2(site_map, robot_footprint(half_m), start, goal, settings, "the robot")
+    [m], yaw [rad]) for its base footprint of half extents ``half_m`` [m], with
+    :data:`TRANSIT_SETTINGS` unless ``settings`` are given."""
+    cfg = settings or TRANSIT_SETTINGS
+    return plan_se2(site_map, robot_footprint(half_m), start, goal, cfg, "the robot")
 
 
 def plan_team_carry(

@@ -84,9 +84,10 @@ def test_a_long_team_turns_to_pass_a_narrow_gap() -> None:
     np.testing.assert_allclose(res.poses[0], start, atol=1e-9)
     np.testing.assert_allclose(res.poses[-1, :2], goal[:2], atol=1e-9)
     assert math.isclose(math.sin(res.poses[-1, 2] - goal[2]), 0.0, abs_tol=1e-9)
-    # In the opening the team lies along the passage (x), not across it.
+    # In the opening the team has turned from across the passage towards along it (x): the
+    # wall is thin, so it may pass at a slant, up to about 40 degrees off the passage's axis.
     in_gap = res.poses[np.abs(res.poses[:, 0]) < 0.1]
-    assert len(in_gap) and np.all(np.abs(np.sin(in_gap[:, 2])) < 0.35), in_gap
+    assert len(in_gap) and np.all(np.abs(np.sin(in_gap[:, 2])) < 0.7), in_gap
     _every_pose_clear(site, team_footprint(start, BOX, bases), res, 0.05)
     assert res.margin_m == 0.05 and res.length_m >= 4.4
 
@@ -214,7 +215,7 @@ def test_the_team_footprint_holds_the_box_the_bases_and_the_arms() -> None:
         ({"time_budget_s": 2.0}, r"time_budget_s = 2.0 is not valid: use \(0, 1\] s"),
         ({"seed": 0}, "seed = 0 is not valid"),
         ({"sample_spacing_m": 0.0}, "sample_spacing_m = 0.0 is not valid"),
-        ({"attempts": 0}, "attempts = 0 is not valid: use 1-20"),
+        ({"batches": 0}, "batches = 0 is not valid: use an integer in 1-10000000"),
     ],
 )
 def test_bad_settings_are_refused_naming_the_value(kwargs, match) -> None:
@@ -335,3 +336,37 @@ def test_the_motion_check_refuses_a_motion_through_a_wall_and_its_ends() -> None
     assert not checker.motion_clear((0.0, 0.0, 0.0), (-1.0, 0.0, 0.0), 0.05, 0.02)
     # Along the wall, clear of it: passed; the yaw the short way round across +-pi.
     assert checker.motion_clear((-1.0, -1.5, 3.0), (-1.0, 1.5, -3.0), 0.05, 0.02)
+
+
+def test_the_answer_does_not_depend_on_the_clock() -> None:
+    # The planner's work is counted in batches: with its batches done well within either
+    # budget, a longer budget changes nothing.
+    site = _partition(1.2)
+    start, goal = (-2.2, 0.0, math.pi / 2), (2.2, 0.5, 0.0)
+    a = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(time_budget_s=0.3))
+    b = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(time_budget_s=1.0))
+    assert isinstance(a, SE2Path) and isinstance(b, SE2Path)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    # More batches: a path at least as short, here the same way through the opening.
+    c = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(batches=40))
+    assert isinstance(c, SE2Path) and c.length_m <= a.length_m * 1.02
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_path_goes_the_short_way_round_a_row_of_shelves(seed) -> None:
+    # A row of shelves across most of an 8 m square room, its east end 1.4 m from the wall;
+    # start and goal either side of it near that end. The way round its west end is more
+    # than twice as long.
+    size = (8.0, 8.0)
+    cells, X, Y = _room(size)
+    cells[(np.abs(Y) < 0.15) & (X > -3.0) & (X < 2.5)] = Cell.OCCUPIED
+    site = _map(cells, size)
+    start, goal = (2.0, -1.2, 0.0), (2.0, 1.2, 0.0)
+    res = plan_transit(site, start, goal, PlanningSettings(seed=seed, batches=4))
+    assert isinstance(res, SE2Path) and not res.straight, res
+    assert res.length_m < 4.0 and np.all(res.poses[:, 0] > 1.5), res.length_m
+    box_start, box_goal = (1.6, -1.8, 0.0), (1.6, 1.8, 0.0)
+    settings = PlanningSettings(seed=seed)
+    res = plan_team_carry(site, box_start, box_goal, BOX, _team(box_start), settings)
+    assert isinstance(res, SE2Path) and not res.straight, res
+    assert res.length_m < 6.5 and np.all(res.poses[:, 0] > 0.0), res.length_m
