@@ -159,8 +159,9 @@ def motion_clear(
     dx, dy = x1 - x0, y1 - y0
     travel = math.hypot(dx, dy) + radius * abs(dyaw)  # the farthest point's, at most [m]
     # The end first: most motions a planner tries that fail, fail there.
-    c, s, tu, tv = _placed(frame, x0 + dx, y0 + dy, yaw0 + dyaw)
-    if _lower_bound(pts, tiles, starts, grid, c, s, tu, tv, above, above, radius, diag) <= above:
+    if not pose_clear(
+        pts, tiles, starts, grid, frame, above, radius, x0 + dx, y0 + dy, yaw0 + dyaw
+    ):
         return False
     t = 0.0
     while True:
