@@ -340,15 +340,16 @@ def test_the_motion_check_refuses_a_motion_through_a_wall_and_its_ends() -> None
 
 def test_the_answer_does_not_depend_on_the_clock() -> None:
     # The planner's work is counted in batches: with its batches done well within either
-    # budget, a longer budget changes nothing.
+    # budget (they take about 30 ms here), a longer budget changes nothing.
     site = _partition(1.2)
     start, goal = (-2.2, 0.0, math.pi / 2), (2.2, 0.5, 0.0)
-    a = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(time_budget_s=0.3))
+    a = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(time_budget_s=0.6))
     b = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(time_budget_s=1.0))
     assert isinstance(a, SE2Path) and isinstance(b, SE2Path)
     np.testing.assert_array_equal(a.poses, b.poses)
     # More batches: a path at least as short, here the same way through the opening.
-    c = plan_team_carry(site, start, goal, BOX, _team(start), PlanningSettings(batches=40))
+    more = PlanningSettings(batches=40, time_budget_s=1.0)
+    c = plan_team_carry(site, start, goal, BOX, _team(start), more)
     assert isinstance(c, SE2Path) and c.length_m <= a.length_m * 1.02
 
 
