@@ -12,18 +12,22 @@ Collision checking reads the site map's distance field
 A pose is valid when every point's distance exceeds the margin plus a slack that makes the test
 conservative: the grid's covering radius (no point of a rectangle lies farther than it from a
 sample) and the field's own error (it measures between cell centres). Cells of unknown
-occupancy count as free, as they do for the MPC's barrier; a site's walls close it.
+occupancy count as free, as they do for the MPC's barrier; a site's walls close it. OMPL asks
+for a whole motion at once (a ``MotionValidator`` whose ``checkMotion`` is one compiled call):
+the end first, then from the start on, each step as long as the clearance to spare allows (so
+nothing is passed in between) and ``check_step_m`` where less is to spare.
 
-The planner is OMPL's RRTConnect (bidirectional RRT) on ``SE2StateSpace``, followed by OMPL's
-path simplification (shortcutting, B-spline smoothing, vertex reduction), ``attempts`` times
-within the one ``time_budget_s``; the shortest path wins. RRTConnect answers a feasible query
-fast without a cost objective to converge, the simplifier takes out the detours its random
-trees leave, and a few attempts drop the rare path that went the long way round a row of
-shelves; an asymptotically optimal planner (RRT*) would spend the whole budget on every query. The yaw's weight in the state distance is the footprint's radius,
-so the distance bounds how far any point of the body moves and the motion check's step
-(``check_step_m``) is a step in metres at every point of it. Each query seeds OMPL's random
-number generator (``seed``) before it builds its planner, so the same query gives the same path (as long as its attempts end within the budget: one cut short
-by the clock depends on the machine's speed).
+The planner is OMPL's BIT* (batch informed trees, asymptotically optimal for the path's
+length) on ``SE2StateSpace``, followed by OMPL's path simplification. Each batch adds
+``samples_per_batch`` samples, drawn from the ellipse of states that could still shorten the
+best path once there is one, so the search leaves a homotopy class that cannot win, such as
+the long way round a row of shelves. A query answers once it has a path and its ``batches``
+are done: counted, not timed, so the same query gives the same path on any machine;
+``time_budget_s`` bounds the search, and a query cut short by it depends on the machine's
+speed. The yaw's weight in the state distance is the footprint's radius, so the length
+bounds how far any point of the body moves: the path is the shortest in that sense (turning a
+long team costs its sweep). Each query seeds OMPL's random number generator (``seed``) before
+it builds its planner.
 
 A goal the team cannot reach is answered at once when the map proves it: the body's origin
 must keep the radius of the disc its footprint always contains from every obstacle, so a goal
@@ -34,10 +38,13 @@ whatever the planner samples. Otherwise the planner searches until ``time_budget
 from __future__ import annotations
 
 import enum
+import functools
+import gc
 import math
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -52,7 +59,7 @@ Array = NDArray[np.float64]
 #: Width [m] of the corridor kept clear from each carrier's base centre to the box's centre:
 #: the Gen3 Lite's links (about 9 cm across) and the gripper holding the box.
 ARM_CORRIDOR_M = 0.20
-PLANNER_NAME = "RRTConnect + PathSimplifier"
+PLANNER_NAME = "BIT* + PathSimplifier"
 
 
 class PlanFailureReason(enum.StrEnum):
@@ -74,16 +81,20 @@ class UnreachableGoalError(ComanipError):
 
 @dataclass(frozen=True)
 class PlanningSettings:
-    """One query's settings: the clearance kept from static obstacles ``margin_m`` [m], the
-    planner's ``time_budget_s`` [s] for all its ``attempts`` (planning and simplifying), the
-    ``seed`` of OMPL's random numbers, the spacing of the
-    footprint's check points ``sample_spacing_m`` [m], the motion check's ``check_step_m`` [m]
-    (the most any point of the body moves between two checked poses) and the spacing of the
-    returned path's poses ``path_step_m`` [m] (of the body's farthest point)."""
+    """One query's settings: the clearance kept from static obstacles ``margin_m`` [m]; the
+    planner's work ``batches`` (BIT*'s batches of ``samples_per_batch`` samples: after them it
+    answers with its best path, once it has one) and ``time_budget_s`` [s], the most a query
+    searches and simplifies whatever it has by then; the ``seed`` of OMPL's random numbers;
+    the spacing of the footprint's check points ``sample_spacing_m`` [m], the motion check's
+    ``check_step_m`` [m] (the most any point of the body moves between two checked poses
+    where the clearance has less than that to spare) and the spacing of the returned path's
+    poses ``path_step_m`` [m] (of the body's farthest point). :data:`TRANSIT_SETTINGS` are a
+    single robot's."""
 
     margin_m: float = 0.05
-    time_budget_s: float = 0.6
-    attempts: int = 3
+    batches: int = 12
+    samples_per_batch: int = 100
+    time_budget_s: float = 0.3
     seed: int = 1
     sample_spacing_m: float = 0.05
     check_step_m: float = 0.02
@@ -97,12 +108,10 @@ class PlanningSettings:
                 f"time_budget_s = {self.time_budget_s} is not valid: use (0, 1] s (planning "
                 "answers within 1 s)"
             )
-        if (
-            isinstance(self.attempts, bool)
-            or not isinstance(self.attempts, int)
-            or not (1 <= self.attempts <= 20)
-        ):
-            raise InvalidInputError(f"attempts = {self.attempts!r} is not valid: use 1-20")
+        for name, hi in (("batches", 10_000_000), ("samples_per_batch", 100_000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not (1 <= v <= hi):
+                raise InvalidInputError(f"{name} = {v!r} is not valid: use an integer in 1-{hi}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 1:
             raise InvalidInputError(f"seed = {self.seed!r} is not valid: use an integer >= 1")
         for name in ("sample_spacing_m", "check_step_m", "path_step_m"):
@@ -232,51 +241,109 @@ def team_footprint(
 
 # --- collision checking ----------------------------------------------------------------------
 
+#: Side [m] of the tiles the motion check groups a footprint's check points in: a tile far
+#: enough from every obstacle is passed on its centre's distance alone.
+TILE_M = 0.25
+
+
+def _tiled(
+    footprint: Footprint, spacing_m: float, tile_m: float
+) -> tuple[Array, Array, NDArray[np.int64]]:
+    """The footprint's check points (N, 2) in the body frame [m], tile by tile; each tile's
+    centre and the farthest of its points from it (T, 3) [m]; where each tile's points start
+    (T + 1). The tiles split each rectangle into parts no longer than ``tile_m`` a side."""
+    groups: list[Array] = []
+    for r in footprint.rects:
+        pts = r.grid(spacing_m)
+        x, y, yaw = r.pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        u = c * (pts[:, 0] - x) + s * (pts[:, 1] - y)  # along the rectangle
+        v = -s * (pts[:, 0] - x) + c * (pts[:, 1] - y)  # across it
+        hl, hw = r.half_m
+        nu, nv = max(1, math.ceil(2 * hl / tile_m)), max(1, math.ceil(2 * hw / tile_m))
+        iu = np.minimum((u + hl) / (2 * hl) * nu, nu - 1).astype(int)
+        iv = np.minimum((v + hw) / (2 * hw) * nv, nv - 1).astype(int)
+        for key in np.unique(iu * nv + iv):
+            groups.append(pts[iu * nv + iv == key])
+    tiles = np.empty((len(groups), 3))
+    for k, g in enumerate(groups):
+        centre = (g.min(axis=0) + g.max(axis=0)) / 2
+        tiles[k] = (*centre, np.max(np.hypot(*(g - centre).T)))
+    starts = np.concatenate(([0], np.cumsum([len(g) for g in groups]))).astype(np.int64)
+    return np.concatenate(groups), tiles, starts
+
 
 class FootprintChecker:
-    """A footprint's clearance from the site map's static obstacles at a pose."""
+    """A footprint's clearance from the site map's static obstacles at a pose, and along a
+    motion."""
 
     def __init__(self, site_map: SiteMap, footprint: Footprint, spacing_m: float) -> None:
-        from coordinator.planning_kernels import clear_of, min_field
+        from coordinator import planning_kernels
 
-        self._min_field = min_field
-        self._clear_of = clear_of
+        self._kernels = planning_kernels
         self.site_map = site_map
         self.footprint = footprint
         res = site_map.resolution_m
-        pts = footprint.points(spacing_m)
-        self._pts_cells = pts / res  # body-frame points in cells
-        self._radius_m = float(np.max(np.hypot(pts[:, 0], pts[:, 1]))) if len(pts) else 0.0
+        pts, tiles, starts = _tiled(footprint, spacing_m, TILE_M)
+        self._radius_m = float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
         # No point of a rectangle lies farther than half a grid step's diagonal from a sample;
         # the field measures from the sample's cell centre to an occupied cell's centre, each
         # up to half a cell's diagonal from the points they stand for.
         self.slack_m = spacing_m / math.sqrt(2) + res * math.sqrt(2)
         self._field = site_map.distance_field_m
         self._shape = site_map.shape
+        ox, oy, oyaw = site_map.origin
+        # The compiled checks' first arguments: the body's points and tiles in cells, the
+        # field, the grid's frame.
+        self._body = (
+            pts / res,
+            np.column_stack((tiles[:, :2] / res, tiles[:, 2])),
+            starts,
+            self._field,
+            np.array([ox, oy, oyaw, res]),
+        )
 
-    def _placed(self, pose: Sequence[float]) -> tuple[float, float, float, float]:
-        """The body's rotation (cos, sin) and origin [cells] in the grid at ``pose``."""
-        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
-        ox, oy, oyaw = self.site_map.origin
-        res = self.site_map.resolution_m
-        co, so = math.cos(oyaw), math.sin(oyaw)
-        tu = (co * (x - ox) + so * (y - oy)) / res
-        tv = (-so * (x - ox) + co * (y - oy)) / res
-        return math.cos(yaw - oyaw), math.sin(yaw - oyaw), tu, tv
+    def pose_test(self, required_m: float) -> Callable[[float, float, float], bool]:
+        """``test(x, y, yaw)``: whether :meth:`clearance_m` at that pose exceeds
+        ``required_m``, decided in one compiled call
+        (:func:`coordinator.planning_kernels.pose_clear`) with exact shortcuts."""
+        above = required_m + self.slack_m
+        return functools.partial(self._kernels.pose_clear, *self._body, above, self._radius_m)
+
+    def motion_test(
+        self, required_m: float, step_m: float
+    ) -> Callable[[float, float, float, float, float, float], bool]:
+        """``test(x0, y0, yaw0, x1, y1, yaw1)``: whether the motion between the two poses (x,
+        y linear, the yaw the short way round, as OMPL's SE(2) interpolates) keeps
+        :meth:`clearance_m` above ``required_m`` at both ends and at every pose it checks in
+        between, in one compiled call (:func:`coordinator.planning_kernels.motion_clear`).
+        From a pose with ``free`` [m] of clearance to spare it moves on by ``free`` of the
+        body's farthest point's travel, so the clearance holds all along; where less than
+        ``step_m`` [m] is to spare it moves on by ``step_m``, and between two checked poses the
+        clearance may dip by at most half of that."""
+        above = required_m + self.slack_m
+        return functools.partial(
+            self._kernels.motion_clear, *self._body, above, self._radius_m, step_m
+        )
 
     def clear(self, pose: Sequence[float], required_m: float) -> bool:
-        """Whether :meth:`clearance_m` at ``pose`` exceeds ``required_m``, decided with the
-        shortcuts of :func:`coordinator.planning_kernels.clear_of`."""
-        c, s, tu, tv = self._placed(pose)
-        above = required_m + self.slack_m
-        sure = above + self._radius_m + self.site_map.resolution_m * math.sqrt(2)
-        return bool(self._clear_of(self._pts_cells, self._field, c, s, tu, tv, above, sure))
+        """Whether :meth:`clearance_m` at ``pose`` exceeds ``required_m`` (:meth:`pose_test`)."""
+        return bool(self.pose_test(required_m)(float(pose[0]), float(pose[1]), float(pose[2])))
+
+    def motion_clear(
+        self, a: Sequence[float], b: Sequence[float], required_m: float, step_m: float
+    ) -> bool:
+        """Whether the motion from pose ``a`` to pose ``b`` keeps :meth:`clearance_m` above
+        ``required_m`` (:meth:`motion_test`)."""
+        test = self.motion_test(required_m, step_m)
+        return bool(test(*(float(v) for v in (*a[:3], *b[:3]))))
 
     def clearance_m(self, pose: Sequence[float]) -> float:
         """The footprint's clearance [m] at ``pose`` (x, y, yaw), to the conservative side (a
         negative value: it may touch an obstacle); infinite where no obstacle is known."""
-        c, s, tu, tv = self._placed(pose)
-        return self._min_field(self._pts_cells, self._field, c, s, tu, tv) - self.slack_m
+        pts, _, _, field, frame = self._body
+        c, s, tu, tv = self._kernels._placed(frame, float(pose[0]), float(pose[1]), float(pose[2]))
+        return float(self._kernels.min_field(pts, field, c, s, tu, tv)) - self.slack_m
 
     def _origin_region(self, min_distance_m: float) -> tuple[NDArray[np.int32], int]:
         """Labels of the connected parts of the cells farther than ``min_distance_m`` from
@@ -342,17 +409,66 @@ class PlanningFailure:
 PlanResult = SE2Path | PlanningFailure
 
 
-@dataclass
 class _Query:
-    checker: FootprintChecker
-    required_m: float
-    calls: int = field(default=0)
+    """One query's checks as OMPL calls them, each one compiled call: a state's
+    (:meth:`valid`), a motion's (the ``checkMotion`` of :func:`_motion_validator_class`), and
+    the planner's termination condition (:meth:`stop`); with their counts."""
 
-    def valid(self, state: object) -> bool:
-        self.calls += 1
-        st = state  # an ompl.base.SE2StateType
-        pose = (st.getX(), st.getY(), st.getYaw())  # type: ignore[attr-defined]
-        return self.checker.clear(pose, self.required_m)
+    def __init__(
+        self,
+        checker: FootprintChecker,
+        required_m: float,
+        step_m: float,
+        batches: int,
+        deadline_s: float,
+    ) -> None:
+        self.pose_test = checker.pose_test(required_m)
+        self.motion_test = checker.motion_test(required_m, step_m)
+        self.batches = batches
+        self.deadline_s = deadline_s
+        self.planner: Any = None  # OMPL's planner, once built
+        self.poses = 0
+        self.motions = 0
+        self.count = 0
+
+    def valid(self, st: Any) -> bool:  # an ompl.base.SE2StateType
+        self.poses += 1
+        return self.pose_test(st.getX(), st.getY(), st.getYaw())
+
+    def stop(self) -> bool:
+        """OMPL's termination condition, asked once per planner iteration: true once the
+        planner has a path and has started its batch after ``batches`` (asked every 16 calls),
+        and at ``deadline_s`` (``time.perf_counter``, read every 64 calls) whatever it has.
+        Counting the planner's work, not timing it, makes its answer the same on any
+        machine."""
+        self.count += 1
+        if self.count & 63 == 0 and time.perf_counter() >= self.deadline_s:
+            return True
+        return (
+            self.count & 15 == 0
+            and self.planner.numBatches() > self.batches
+            and math.isfinite(self.planner.bestCost().value())
+        )
+
+
+@functools.cache
+def _motion_validator_class() -> type:
+    """An ``ompl.base.MotionValidator`` whose ``checkMotion`` is one call of
+    :meth:`FootprintChecker.motion_test` (defined on first use: OMPL is imported only by a
+    coordinator that plans)."""
+    import ompl.base as ob
+
+    class QueryMotionValidator(ob.MotionValidator):
+        def __init__(self, si: object, query: _Query) -> None:
+            super().__init__(si)
+            self.query = query
+            self.test = query.motion_test
+
+        def checkMotion(self, a: Any, b: Any) -> bool:  # OMPL's name
+            self.query.motions += 1
+            return self.test(a.getX(), a.getY(), a.getYaw(), b.getX(), b.getY(), b.getYaw())
+
+    return QueryMotionValidator
 
 
 def _map_bounds(site_map: SiteMap) -> tuple[float, float, float, float]:
@@ -442,54 +558,57 @@ def plan_se2(
     bounds.setHigh(1, y_hi)
     space.setBounds(bounds)
     space.setSubspaceWeight(1, radius)  # yaw [rad] times radius: the farthest point's motion
-    query = _Query(checker, required)
+    query = _Query(checker, required, cfg.check_step_m, cfg.batches, math.inf)
+    checker.motion_clear(s0, s0, required, cfg.check_step_m)  # loaded before the clock runs
     # Seeding before anything of the query draws a number makes the query reproducible. OMPL
     # reports the reseed of a started generator as an error; here it is what is wanted.
     level = ou.getLogLevel()
     ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    collecting = gc.isenabled()
     try:
         ou.RNG.setSeed(cfg.seed)
         ss = og.SimpleSetup(space)
         ss.setStateValidityChecker(query.valid)
         si = ss.getSpaceInformation()
         si.setStateValidityCheckingResolution(cfg.check_step_m / space.getMaximumExtent())
+        validator = _motion_validator_class()(si, query)
+        si.setMotionValidator(validator)
         a, b = space.allocState(), space.allocState()
         a.setXY(s0[0], s0[1])
         a.setYaw(wrap_angle(s0[2]))  # SO(2)'s bounds are [-pi, pi)
         b.setXY(g0[0], g0[1])
         b.setYaw(wrap_angle(g0[2]))
         ss.setStartAndGoalStates(a, b)
-        ss.setPlanner(og.RRTConnect(si))
-        best: tuple[float, Array] | None = None
-        status_text = "not run"
-        t_solve = time.perf_counter()
-        for _ in range(cfg.attempts):
-            left = cfg.time_budget_s - (time.perf_counter() - t_solve)
-            if left <= 0:
-                break
-            ss.clear()  # a new tree; the random numbers go on from the last attempt's
-            status = ss.solve(left)
-            status_text = status.asString()
-            if not (bool(status) and ss.haveExactSolutionPath()):
-                break
-            ss.simplifySolution(max(cfg.time_budget_s - (time.perf_counter() - t_solve), 0.01))
+        query.planner = og.BITstar(si)
+        query.planner.setSamplesPerBatch(cfg.samples_per_batch)
+        ss.setPlanner(query.planner)
+        # The callbacks leave no cycles: the collector's passes over the process's heap, set
+        # off by the wrappers they allocate, would cost more than the checks.
+        gc.disable()
+        query.deadline_s = time.perf_counter() + cfg.time_budget_s
+        status = ss.solve(ob.PlannerTerminationCondition(query.stop))
+        status_text = status.asString()
+        best: Array | None = None
+        if bool(status) and ss.haveExactSolutionPath():
+            # Shortcutting and smoothing end by themselves well within the budget left.
+            ss.simplifySolution(max(query.deadline_s - time.perf_counter(), 0.01))
             path = ss.getSolutionPath()
-            if best is None or path.length() < best[0]:
-                cost = path.length()
-                path.interpolate(max(2, math.ceil(cost / cfg.path_step_m) + 1))
-                states = path.getStates()
-                best = (cost, np.array([(st.getX(), st.getY(), st.getYaw()) for st in states]))
+            path.interpolate(max(2, math.ceil(path.length() / cfg.path_step_m) + 1))
+            best = np.array([(st.getX(), st.getY(), st.getYaw()) for st in path.getStates()])
     finally:
+        query.planner = None  # OMPL's objects hold the validator, which holds the query
+        if collecting:
+            gc.enable()
         ou.setLogLevel(level)
     if best is None:
         return PlanningFailure(
             PlanFailureReason.NO_PATH,
             f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
-            f"within {cfg.time_budget_s:.2f} s (OMPL: {status_text.lower()}; {query.calls} poses "
-            "checked)",
+            f"within {cfg.time_budget_s:.2f} s (OMPL: {status_text.lower()}; {query.poses} poses "
+            f"and {query.motions} motions checked)",
             ms(),
         )
-    poses = best[1]
+    poses = best
     poses[:, 2] = np.unwrap(poses[:, 2])
     poses[:, 2] += s0[2] - poses[0, 2]
     length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
@@ -521,12 +640,20 @@ def prepare(site_map: SiteMap) -> None:
     field, the checker's compilation (numba, cached on disk) and OMPL's import."""
     import ompl.geometric  # noqa: F401
 
-    FootprintChecker(site_map, robot_footprint(), PlanningSettings().sample_spacing_m).clearance_m(
-        (0.0, 0.0, 0.0)
-    )
+    cfg = PlanningSettings()
+    checker = FootprintChecker(site_map, robot_footprint(), cfg.sample_spacing_m)
+    pose = (0.0, 0.0, 0.0)
+    checker.clearance_m(pose)
+    checker.clear(pose, cfg.margin_m)
+    checker.motion_clear(pose, (0.1, 0.0, 0.1), cfg.margin_m, cfg.check_step_m)
 
 
 # --- the two queries -------------------------------------------------------------------------
+
+
+#: A single robot's transit: a small body, whose path BIT* has settled after a few batches
+#: (on the warehouse's random transits, 4 batches come within 0.1 % of 12).
+TRANSIT_SETTINGS = PlanningSettings(batches=4)
 
 
 def plan_transit(
@@ -537,8 +664,10 @@ def plan_transit(
     half_m: tuple[float, float] = FOOTPRINT_HALF_M,
 ) -> PlanResult:
     """A single robot's transit in SE(2) from ``start`` to its staging pose ``goal`` (x, y
-    [m], yaw [rad]) for its base footprint of half extents ``half_m`` [m]."""
-    return plan_se2(site_map, robot_footprint(half_m), start, goal, settings, "the robot")
+    [m], yaw [rad]) for its base footprint of half extents ``half_m`` [m], with
+    :data:`TRANSIT_SETTINGS` unless ``settings`` are given."""
+    cfg = settings or TRANSIT_SETTINGS
+    return plan_se2(site_map, robot_footprint(half_m), start, goal, cfg, "the robot")
 
 
 def plan_team_carry(
