@@ -1,5 +1,6 @@
-"""Bids for candidate grasps (pure): is a pose reachable by whole-body IK within limits and clear
-of the object, and how long would it take to get there?
+"""Bids for candidate grasps (pure): is a pose reachable by whole-body IK within limits, clear
+of the object and (with the site's map) of the site's static obstacles, and how long would it
+take to get there?
 
 The time estimate is what a coordinator needs to compare robots: base travel at a fraction of
 the velocity limit (with the acceleration ramps), the base turn, and the arm's largest joint
@@ -15,8 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.mpc.constraints import footprint_points
 from agents.mpc.kinematics import horizon_kinematics, robot_spheres
+from agents.mpc.obstacles import StaticField
 from agents.posture import BaseClearance
+from common.footprint import FOOTPRINT_HALF_M
 from common.ik import BaseNearPoint, JointCentering, WeightedSum, solve_ik
 from common.messages import BidReply, BidRequest
 from common.robot import RobotModel
@@ -36,6 +40,12 @@ GRIPPER_SPHERES = 3
 # chassis' front edge: the nearest stance whose arm stays BID_SELF_CLEARANCE_M off the base wins.
 BASE_STANDOFFS_M = (0.45, 0.475, 0.50, 0.525, 0.55, 0.575, 0.60, 0.625, 0.65, 0.70)
 BID_SELF_CLEARANCE_M = 0.01
+# A stance keeps this from the site's static obstacles (the base's outline and the arm's
+# spheres, on the site map's distance field) [m]: the MPC's static margin (0.05 m) and room to
+# spare, so that the barrier does not hold the robot off the stance it bid with.
+BID_STATIC_CLEARANCE_M = 0.08
+# The static clearance of a configuration q [m]: its least distance to the site's obstacles.
+StaticClearanceFn = Callable[[RobotModel, Array], float]
 
 
 @dataclass(frozen=True)
@@ -107,12 +117,14 @@ def evaluate_bid(
     object_size: Array | None = None,
     clearance_m: float = 0.0,
     ignore_spheres: int = 0,
+    static_clearance: StaticClearanceFn | None = None,
 ) -> Bid:
     """Bid on one grasp pose (4, 4) in the world frame.
 
     ``spheres_fn(robot, q) -> (centres (S, 3), radii (S,))`` gives the robot's collision spheres;
     the last ``ignore_spheres`` of them (the gripper, which must touch the object) are not checked
-    against the object.
+    against the object. ``static_clearance(robot, q)``: the configuration's distance to the
+    site's static obstacles; a stance nearer than ``BID_STATIC_CLEARANCE_M`` is not taken.
     """
     if not robot.has_arm:
         return Bid(False, -1.0, q_now.copy(), "robot has no arm")
@@ -134,6 +146,7 @@ def evaluate_bid(
             object_size,
             clearance_m,
             ignore_spheres,
+            static_clearance,
         )
     approach /= n
     yaw = math.atan2(approach[1], approach[0])
@@ -157,6 +170,7 @@ def evaluate_bid(
             object_size,
             clearance_m,
             ignore_spheres,
+            static_clearance,
         )
         if not bid.feasible:
             fallback = fallback or bid
@@ -188,6 +202,7 @@ def _bid_at(
     object_size: Array | None,
     clearance_m: float,
     ignore_spheres: int,
+    static_clearance: StaticClearanceFn | None = None,
 ) -> Bid:
     # The base where it is put: joint centering would pull it back and stretch the arm out.
     cost = WeightedSum(((JointCentering(), 0.2), (base_cost, 10.0)))
@@ -204,12 +219,27 @@ def _bid_at(
             return Bid(
                 False, -1.0, res.q, f"collides with the object (clearance {float(np.min(d)):.3f} m)"
             )
+    if static_clearance is not None:
+        gap = static_clearance(robot, res.q)
+        if gap < BID_STATIC_CLEARANCE_M:
+            return Bid(
+                False,
+                -1.0,
+                res.q,
+                f"stance too near a static obstacle ({gap:.3f} m < {BID_STATIC_CLEARANCE_M} m)",
+            )
     return Bid(True, estimate_time_s(robot, q_now, res.q), res.q, "")
 
 
-def bid_for_pose(robot: RobotModel, q_now: Array, pose: Array, request: BidRequest) -> Bid:
+def bid_for_pose(
+    robot: RobotModel,
+    q_now: Array,
+    pose: Array,
+    request: BidRequest,
+    static_clearance: StaticClearanceFn | None = None,
+) -> Bid:
     """The bid on one of a request's poses (x, y, z, qw, qx, qy, qz), clear of its object except
-    for the gripper."""
+    for the gripper, and of the site's obstacles with ``static_clearance``."""
     try:
         target = pose_from_xyzquat(pose)
     except Exception as exc:  # a malformed pose is an infeasible bid, with the reason
@@ -224,6 +254,7 @@ def bid_for_pose(robot: RobotModel, q_now: Array, pose: Array, request: BidReque
         request.object_size,
         clearance_m=0.0,
         ignore_spheres=GRIPPER_SPHERES,
+        static_clearance=static_clearance,
     )
 
 
@@ -238,3 +269,23 @@ def bid_reply(request: BidRequest, robot_id: str, bids: list[Bid], stamp: float)
         reasons=[b.reason for b in bids],
         stamp=stamp,
     )
+
+
+def site_clearance(site_field: StaticField) -> StaticClearanceFn:
+    """The static clearance of a configuration on the site's distance field, as the MPC's
+    static barrier sees it: the base's outline (points 5 cm apart, less half their spacing) and
+    the arm's spheres in the plane."""
+    points, point_radius = footprint_points(FOOTPRINT_HALF_M, 0.05)
+
+    def clearance(robot: RobotModel, q: Array) -> float:
+        c, s = math.cos(float(q[2])), math.sin(float(q[2]))
+        outline = points @ np.array([[c, s], [-s, c]]) + np.asarray(q[:2], dtype=float)
+        gap = float(np.min(site_field.distance(outline))) - point_radius
+        if robot.has_arm:
+            centres, radii = robot_spheres(robot, q)
+            arm = horizon_kinematics(robot).spheres.frame >= 1
+            arm_gap = site_field.distance(centres[arm, :2]) - radii[arm]
+            gap = min(gap, float(np.min(arm_gap)))
+        return gap
+
+    return clearance

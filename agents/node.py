@@ -28,7 +28,7 @@ import numpy as np
 import zenoh
 
 from agents import perception_kernels
-from agents.bids import bid_for_pose, bid_reply
+from agents.bids import bid_for_pose, bid_reply, site_clearance
 from agents.control import Controller, ControlPlan, Drive, DriveDecision, PeerObstacle
 from agents.driver import Driver, DriverCommand, DriverState, SimDriver
 from agents.estimating_driver import EstimatingDriver
@@ -150,6 +150,8 @@ class Agent:
         if self.site_map is not None and settings.mpc_static_obstacles:
             static_field = StaticField.from_site_map(self.site_map)
         self.controller = Controller(self.robot, settings, static_field=static_field)
+        # Bids take no stance the MPC's static barrier would hold the robot off.
+        self._bid_static = site_clearance(static_field) if static_field is not None else None
         self.safety = SafetyFilter(
             settings.safety_clearance_m,
             settings.safety_rate_per_s,
@@ -539,7 +541,7 @@ class Agent:
         bids = []
         for pose in req.poses:
             with self._query_lock:
-                bids.append(bid_for_pose(self._query_robot, q_now, pose, req))
+                bids.append(bid_for_pose(self._query_robot, q_now, pose, req, self._bid_static))
         reply = bid_reply(req, self.s.robot_id, bids, st.stamp if st else 0.0)
         query.reply(query.key_expr, encode(reply))
 

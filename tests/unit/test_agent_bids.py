@@ -10,16 +10,20 @@ import pytest
 from agents.bids import (
     BASE_STANDOFFS_M,
     BID_SELF_CLEARANCE_M,
+    BID_STATIC_CLEARANCE_M,
     _bid_at,
     base_clearance,
     evaluate_bid,
+    site_clearance,
 )
 from agents.mpc.kinematics import horizon_kinematics, robot_spheres
+from agents.mpc.obstacles import StaticField
 from agents.posture import LoadedEffort
 from common.description import CHASSIS_TOP_M
 from common.ik import BaseNearPoint
 from common.robot import home_configuration, load_robot
 from common.se3 import planar_pose
+from common.site_map import Cell, SiteMap
 from coordinator.grasps import plan_grasps
 
 GRIPPER_SPHERES = 4
@@ -94,3 +98,42 @@ def test_the_bid_stands_near_enough_for_the_shoulder_and_clear_of_its_own_base(r
     assert load.ratio(robot, bid.q) <= most
     # The base faces the face it will grasp.
     assert abs(math.remainder(float(bid.q[2]), 2 * math.pi)) < 0.1
+
+
+def _wall_west_of(x_wall: float) -> StaticField:
+    """A 4 x 4 m map round the origin, occupied west of ``x_wall``."""
+    res = 0.02
+    n = round(4.0 / res)
+    cells = np.full((n, n), Cell.FREE, dtype=np.int8)
+    x = -2.0 + (np.arange(n) + 0.5) * res
+    cells[:, x < x_wall] = Cell.OCCUPIED
+    field = StaticField.from_site_map(SiteMap(cells, res, (-2.0, -2.0, 0.0)))
+    assert field is not None
+    return field
+
+
+# The wall far enough for the stance the bid takes anyway; near enough that a nearer stance is
+# taken; so near that no stance along the approach keeps clear.
+@pytest.mark.parametrize(("x_wall", "outcome"), [(-1.4, "same"), (-1.3, "nearer"), (-1.15, "none")])
+def test_a_stance_keeps_clear_of_the_sites_obstacles(robot, x_wall, outcome):
+    # The grasp on the box's -x face: the base stands west of it, its back towards the wall.
+    size = np.array([0.5, 0.35, 0.25])
+    T = _pregrasp(size)
+    q_now = home_configuration(robot)
+    q_now[:3] = (-0.9, 0.6, 0.0)
+    clearance = site_clearance(_wall_west_of(x_wall))
+    args = (robot, q_now, T, robot_spheres, np.array([0.0, 0.0, 0.125]), 0.0, size)
+    free = evaluate_bid(*args, ignore_spheres=GRIPPER_SPHERES)
+    bid = evaluate_bid(*args, ignore_spheres=GRIPPER_SPHERES, static_clearance=clearance)
+    assert free.feasible
+    if outcome == "none":
+        assert not bid.feasible and "stance too near a static obstacle" in bid.reason
+        return
+    assert bid.feasible, bid.reason
+    assert clearance(robot, bid.q) >= BID_STATIC_CLEARANCE_M
+    back = float(bid.q[0]) - 0.345  # the base's back edge (it faces +x)
+    assert back - x_wall >= BID_STATIC_CLEARANCE_M - 0.03
+    if outcome == "same":
+        np.testing.assert_allclose(bid.q, free.q)
+    else:
+        assert clearance(robot, free.q) < BID_STATIC_CLEARANCE_M and bid.q[0] > free.q[0] + 0.01
