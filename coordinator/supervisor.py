@@ -17,7 +17,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, cast, get_args
 
@@ -1108,7 +1108,7 @@ class TaskSupervisor:
             carry_path=path.poses if path is not None and not path.straight else None,
         )
         # Refused before any goal leaves too: each robot's base must reach its staging pose.
-        transits = self._plan_transits(plan, runner.base_targets)
+        transits = self._plan_transits(plan, runner.base_targets, [float(v) for v in size])
         # A straight transit is clear: that robot's approach is the straight one it always was.
         detours = {r: p for r, p in transits.items() if not p.straight}
         runner.candidate = team.candidate
@@ -1159,11 +1159,37 @@ class TaskSupervisor:
         tool = T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
         return stance(plan, runner.base_targets, rid, tool)
 
-    def _transit(self, rid: str, start: np.ndarray, goal: np.ndarray) -> SE2Path:
-        """``rid``'s base path from ``start`` to ``goal`` on the site map, its footprint kept
-        the planning margin from the static obstacles; UnreachableGoalError without one."""
+    def _transit_blockers(self, plan: CarryPlan, size: Sequence[float]) -> list[Blocker]:
+        """What a robot's transit goes round besides the site map's obstacles: the task's box
+        where it stands, the other tasks' robots and objects standing still, and the robots of
+        no team (the sensor robots watching) where they stand; not the robot's partners, which
+        move."""
+        T = plan.T_world_obj
+        box = Blocker(
+            "the box",
+            (float(T[0, 3]), float(T[1, 3]), math.atan2(T[1, 0], T[0, 0])),
+            (float(size[0]) / 2, float(size[1]) / 2),
+        )
+        out = [box]
+        for rid, e in self.robots.items():
+            st = e.state
+            if rid in plan.robots or not e.alive or st is None:
+                continue
+            if float(np.linalg.norm(st.base_twist[:2])) > self.s.parked_speed_m_s:
+                continue
+            x, y, yaw = (float(v) for v in st.q[:3])
+            out.append(Blocker(rid, (x, y, yaw), FOOTPRINT_HALF_M))
+        return out
+
+    def _transit(
+        self, rid: str, start: np.ndarray, goal: np.ndarray, blockers: Sequence[Blocker] = ()
+    ) -> SE2Path:
+        """``rid``'s base path from ``start`` to ``goal`` on the site map with ``blockers``
+        drawn in, its footprint kept the planning margin from them and the static obstacles;
+        UnreachableGoalError without one."""
         assert self.site_map is not None
-        res = plan_transit(self.site_map, start, goal, self.planning)
+        site = with_blockers(self.site_map, blockers) if blockers else self.site_map
+        res = plan_transit(site, start, goal, self.planning)
         if isinstance(res, PlanningFailure):
             where = [round(float(v), 3) for v in goal]
             raise UnreachableGoalError(
@@ -1173,12 +1199,14 @@ class TaskSupervisor:
         return res
 
     def _plan_transits(
-        self, plan: CarryPlan, base_targets: Mapping[str, list[float]]
+        self, plan: CarryPlan, base_targets: Mapping[str, list[float]], size: Sequence[float]
     ) -> dict[str, SE2Path]:
-        """Each robot's transit from where it stands to its base's pose at its staging pose
-        (without a map, or for a robot not in view or without a bid: none)."""
+        """Each robot's transit from where it stands to its base's pose at its staging pose,
+        round the box of ``size`` and the robots standing still (without a map, or for a robot
+        not in view or without a bid: none)."""
         if self.site_map is None:
             return {}
+        blockers = self._transit_blockers(plan, size)
         out: dict[str, SE2Path] = {}
         for rid in plan.robots:
             e = self.robots.get(rid)
@@ -1187,7 +1215,7 @@ class TaskSupervisor:
             )
             if e is None or e.state is None or goal is None:
                 continue
-            out[rid] = self._transit(rid, np.asarray(e.state.q[:3], float), goal)
+            out[rid] = self._transit(rid, np.asarray(e.state.q[:3], float), goal, blockers)
         return out
 
     def _restore(self, out: Actions, runner: TaskRunner, now: float) -> None:
@@ -1544,7 +1572,7 @@ class TaskSupervisor:
         ``old`` (its planned path, or the straight approach) and the failure is logged."""
         assert runner.plan is not None
         try:
-            tp = self._transit(rid, start, base)
+            tp = self._transit(rid, start, base, self._transit_blockers(runner.plan, runner.size))
         except UnreachableGoalError as exc:
             log.warning("task %s: %s; %s keeps its approach", runner.task_id, exc, rid)
             return old

@@ -630,6 +630,8 @@ def test_an_approach_behind_a_wall_follows_the_robots_planned_transit(tmp_path, 
     fleet = FakeFleet(sup)
     start = np.array([1.0, -3.0, 0.0])
     fleet.base["d1"], fleet.ee["d1"] = start.copy(), planar_pose(1.0, -3.0, 0.0, 0.6)
+    # d2 west of the box: its straight way to the -x face passes beside the box, not over it.
+    fleet.base["d2"], fleet.ee["d2"] = np.array([-1.0, 1.0, 0.0]), planar_pose(-1.0, 1.0, 0.0, 0.6)
     fleet.still = {"d1"}
     fleet.run(0.5)
     tid = _submit(fleet)
@@ -751,6 +753,7 @@ def test_the_transit_paths_come_back_from_the_store(tmp_path, store) -> None:
     )
     fleet = FakeFleet(sup)
     fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
+    fleet.base["d2"], fleet.ee["d2"] = np.array([-1.0, 1.0, 0.0]), planar_pose(-1.0, 1.0, 0.0, 0.6)
     fleet.run(0.5)
     tid = _submit(fleet)
     fleet.run(200.0, stop=lambda: fleet.phase_of(tid) == Phase.LIFT)
@@ -889,3 +892,26 @@ def test_the_grasp_pair_whose_team_fits_at_the_goal_is_chosen(tmp_path, store) -
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
     assigned = next(e for e in fleet.events if e.kind == EventKind.ASSIGNED)
     assert assigned.detail.startswith("y faces"), assigned.detail
+
+
+def test_a_transit_goes_round_the_box_and_a_parked_robot(tmp_path, store) -> None:
+    # d2 starts east of the box and grasps its west face: the straight way runs over the box.
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=_site(None)
+    )
+    fleet = FakeFleet(sup)
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(2.0)
+    runner = sup.runners[tid]
+    assert runner.plan is not None
+    west = min(runner.plan.robots, key=lambda r: runner.base_targets[r][0])
+    (goal,) = _approach_goals(fleet, west)
+    start = np.asarray(ROBOTS[west][0], float)
+    box = Blocker("box", (BOX_XYZ[0], BOX_XYZ[1], 0.0), (BOX_SIZE[0] / 2, BOX_SIZE[1] / 2))
+    d3 = Blocker("d3", ROBOTS["d3"][0], FOOTPRINT_HALF_M)
+    checker = FootprintChecker(with_blockers(_site(None), [box, d3]), robot_footprint(), 0.05)
+    line = np.linspace(start, [*runner.base_targets[west][:2], start[2]], 100)
+    assert min(checker.clearance_m(p) for p in line) <= 0.0, "the straight way crosses the box"
+    assert goal.traj_base.shape[0] >= 2, "the approach carries a path round the box"
+    assert min(checker.clearance_m(p) for p in goal.traj_base) > 0.0
