@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from common.footprint import footprint_gap_m
 from common.site_map import Cell, SiteMap
 from coordinator.planning import Footprint, FootprintChecker
 
@@ -94,3 +95,15 @@ def blockers_near_path(blockers: Sequence[Blocker], poses: Array, reach_m: float
         if d <= reach_m + math.hypot(*b.half_m):
             out.append(b)
     return out
+
+
+def gap_to_footprint(footprint: Footprint, pose: Sequence[float], blocker: Blocker) -> float:
+    """The gap [m] between ``blocker`` and ``footprint`` placed at ``pose`` (0: they overlap)."""
+    x, y, yaw = (float(v) for v in pose[:3])
+    c, s = math.cos(yaw), math.sin(yaw)
+    best = math.inf
+    for r in footprint.rects:
+        u, v, a = r.pose
+        centre = (x + c * u - s * v, y + s * u + c * v, yaw + a)
+        best = min(best, footprint_gap_m(centre, blocker.pose, r.half_m, blocker.half_m))
+    return best

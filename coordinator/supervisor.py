@@ -57,7 +57,13 @@ from coordinator.assignment import (
     eta_from_bids,
     grasp_task_from_eta,
 )
-from coordinator.blockage import Blocker, blockers_near_path, first_blocked, with_blockers
+from coordinator.blockage import (
+    Blocker,
+    blockers_near_path,
+    first_blocked,
+    gap_to_footprint,
+    with_blockers,
+)
 from coordinator.carry import CarryLimits, inter_grasp_distance, path_duration_s, timed_path
 from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
 from coordinator.objects import ObjectEstimate, ObjectTracker, estimate_from_truth
@@ -800,6 +806,9 @@ class TaskSupervisor:
         near = blockers_near_path(
             self._blockers(runner, now), poses, fp.radius_m + self.planning.margin_m
         )
+        # Something the team already touches is no obstacle ahead of it: a view of its own
+        # robots or of the box in their hands that perception took for an object.
+        near = [b for b in near if gap_to_footprint(fp, poses[0], b) > self.planning.margin_m]
         key = tuple(sorted(b.quantized() for b in near))
         if key != runner.blockers_key:
             runner.blockers_key = key

@@ -5,9 +5,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from common.site_map import Cell, SiteMap
-from coordinator.blockage import Blocker, blockers_near_path, first_blocked, with_blockers
+from coordinator.blockage import (
+    Blocker,
+    blockers_near_path,
+    first_blocked,
+    gap_to_footprint,
+    with_blockers,
+)
 from coordinator.planning import robot_footprint
 
 
@@ -42,3 +49,11 @@ def test_the_first_blocked_pose_of_a_path() -> None:
     far = Blocker("d4", (-1.0, 1.8, 0.0), (0.345, 0.26))
     near = Blocker("d3", (1.0, 0.6, 0.0), (0.345, 0.26))
     assert blockers_near_path([far, near], path, 0.5) == [near]
+
+
+def test_the_gap_between_a_blocker_and_a_placed_footprint() -> None:
+    fp = robot_footprint()
+    b = Blocker("cart", (1.0, 0.0, 0.0), (0.2, 0.2))
+    # The robot's front at x = 0.345 + 0.1: 0.455 m short of the cart's back face at 0.8.
+    assert gap_to_footprint(fp, (0.1, 0.0, 0.0), b) == pytest.approx(0.355)
+    assert gap_to_footprint(fp, (0.9, 0.0, 0.3), b) == 0.0
