@@ -1198,7 +1198,15 @@ class TaskSupervisor:
         UnreachableGoalError without one."""
         assert self.site_map is not None
         site = with_blockers(self.site_map, blockers) if blockers else self.site_map
-        res = plan_transit(site, start, goal, self.planning)
+        # Room to spare first: a path outside the reach of the MPC's static barrier, which
+        # would otherwise push the base off it (at a passage's end it held one still); where
+        # there is no such room (a stance by a shelf), the planning margin.
+        roomy = replace(
+            self.planning, margin_m=max(self.s.transit_margin_m, self.planning.margin_m)
+        )
+        res = plan_transit(site, start, goal, roomy)
+        if isinstance(res, PlanningFailure) and roomy.margin_m > self.planning.margin_m:
+            res = plan_transit(site, start, goal, self.planning)
         if isinstance(res, PlanningFailure):
             where = [round(float(v), 3) for v in goal]
             raise UnreachableGoalError(
