@@ -11,7 +11,8 @@ scenario is one the system should be able to do:
   ``MIN_SITE_GOAL_M`` to ``MAX_SITE_GOAL_M`` away in a straight line, and the team's carry is planned and is not the straight motion
   (something stands between them);
 * the carriers (d1, d2): free poses anywhere on the site, ``ROBOT_ROOM_M`` from everything and
-  ``MIN_START_FROM_BOX_M`` from the box, with a planned transit to their stance;
+  ``MIN_START_FROM_BOX_M`` from the box, with a planned transit to their stance round the box
+  and the sensor robots (as the coordinator plans it);
 * the sensor robots (d3, d4), which hold their place: poses from which the lidar sees the box
   (the line to it crosses no occupied cell) within ``SENSOR_RANGE_M``, out of the team's way
   along its planned carry (``SENSOR_ROOM_M``).
@@ -34,6 +35,7 @@ from common.footprint import FOOTPRINT_HALF_M, footprint_gap_m
 from common.messages import GraspStrategy
 from common.se3 import wrap_angle
 from common.site_map import SiteMap
+from coordinator.blockage import Blocker, with_blockers
 from sim.site_map import world_site_map
 from sim.world_config import WorldConfig, load_world
 
@@ -157,24 +159,10 @@ def _draw(site: str, seed: int, strategy: GraspStrategy, rng: np.random.Generato
     )
     starts: dict[str, tuple[float, float, float]] = {}
     box_xy = np.array(box[:2])
-    for rid in ("d1", "d2"):
-        for _ in range(MAX_DRAWS):
-            p = pose()
-            if not robot.clear(p, ROBOT_ROOM_M):
-                continue
-            if math.hypot(p[0] - box[0], p[1] - box[1]) < MIN_START_FROM_BOX_M:
-                continue
-            if any(footprint_gap_m(p, q) < 2 * ROBOT_ROOM_M for q in starts.values()):
-                continue
-            if isinstance(
-                planning.plan_transit(site_map, p, stances[rid], settings), planning.SE2Path
-            ):
-                starts[rid] = p
-                break
-        else:
-            raise _NoDrawError
     path = res.poses[:: max(1, len(res.poses) // 40)]
     team = planning.team_footprint(box, size, stances).rects
+    # The sensor robots first: they hold their place, so the carriers' transits go round them
+    # (and round the box), as the coordinator plans them.
     for rid in ("d3", "d4"):
         for _ in range(MAX_DRAWS):
             p = pose()
@@ -191,6 +179,27 @@ def _draw(site: str, seed: int, strategy: GraspStrategy, rng: np.random.Generato
                 continue
             starts[rid] = p
             break
+        else:
+            raise _NoDrawError
+    blocked = with_blockers(
+        site_map,
+        [Blocker("box", box, (size[0] / 2, size[1] / 2))]
+        + [Blocker(r, q, FOOTPRINT_HALF_M) for r, q in starts.items()],
+    )
+    for rid in ("d1", "d2"):
+        for _ in range(MAX_DRAWS):
+            p = pose()
+            if not robot.clear(p, ROBOT_ROOM_M):
+                continue
+            if math.hypot(p[0] - box[0], p[1] - box[1]) < MIN_START_FROM_BOX_M:
+                continue
+            if any(footprint_gap_m(p, q) < 2 * ROBOT_ROOM_M for q in starts.values()):
+                continue
+            if isinstance(
+                planning.plan_transit(blocked, p, stances[rid], settings), planning.SE2Path
+            ):
+                starts[rid] = p
+                break
         else:
             raise _NoDrawError
     return Scenario(
