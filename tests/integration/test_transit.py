@@ -126,7 +126,12 @@ def test_an_approach_behind_the_partition_goes_through_its_opening(tmp_path):
         assert min(checker.clearance_m(p) for p in line) <= 0.0, "the straight way is clear"
         straight_m = float(np.hypot(*(staging[:2] - start[:2])))
         assert d["d1_transit_m"] > straight_m + 0.2, d
-        assert d["d1_transit_straight"] == 0.0 and d["d2_transit_straight"] == 1.0, d
+        assert d["d1_transit_straight"] == 0.0, d
+        # d2's way is open: at most a swerve round the box and the pillar by its stance (its
+        # transit keeps 0.12 m from them where it can), not a detour.
+        d2_start = np.array([3.3, 0.6])
+        d2_staging = np.array([d["d2_staging_base_x"], d["d2_staging_base_y"]])
+        assert d["d2_transit_m"] < 1.3 * float(np.hypot(*(d2_staging - d2_start))) + 0.1, d
         _, staged = f.wait_for(
             key,
             lambda m: (
