@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from common.se3 import wrap_angle
+from comanip.site_scenario import team_bases as site_team_bases
 from common.site_map import SiteMap, load_site_map
 from coordinator.planning import (
     TRANSIT_SETTINGS,
@@ -49,7 +49,6 @@ from coordinator.planning import (
 )
 
 SITES = ("warehouse", "lab", "thesis")
-STANCE_M = 0.55  # base centre to the box face it grips
 REF_SEEDS = 5
 REF_BATCHES = 10_000_000  # more than 1 s holds: the clock ends each reference run
 TARGETS = {"carry_plan_ms_p95": 200.0, "transit_plan_ms_p95": 50.0, "path_length_ratio_p95": 1.15}
@@ -67,15 +66,11 @@ def site_map_of(site: str) -> SiteMap:
     return load_site_map(root)
 
 
-def team_bases(box: tuple[float, float, float], length_m: float) -> dict[str, tuple[float, ...]]:
+def team_bases(
+    box: tuple[float, float, float], length_m: float
+) -> dict[str, tuple[float, float, float]]:
     """The two carriers at the box's x faces, ``STANCE_M`` out, facing it."""
-    x, y, yaw = box
-    c, s = math.cos(yaw), math.sin(yaw)
-    r = length_m / 2 + STANCE_M
-    return {
-        "d1": (x - r * c, y - r * s, yaw),
-        "d2": (x + r * c, y + r * s, wrap_angle(yaw + math.pi)),
-    }
+    return site_team_bases(box, (length_m, 0.0, 0.0), 0)
 
 
 def _free_pose(

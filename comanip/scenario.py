@@ -156,11 +156,17 @@ def default_starts(
     }
 
 
-def random_scenario(seed: int, strategy: GraspStrategy = "flat") -> Scenario:
-    rng = np.random.default_rng(seed)
+def draw_box_size(rng: np.random.Generator) -> tuple[float, float, float]:
+    """A box's length, width (never above its length) and height [m], in the ranges."""
     L = float(rng.uniform(*BOX_LENGTH_M))
     W = float(rng.uniform(BOX_WIDTH_M[0], min(BOX_WIDTH_M[1], L)))
     H = float(rng.uniform(*BOX_HEIGHT_M))
+    return L, W, H
+
+
+def random_scenario(seed: int, strategy: GraspStrategy = "flat") -> Scenario:
+    rng = np.random.default_rng(seed)
+    L, W, H = draw_box_size(rng)
     lim = ARENA_M / 2 - BOX_MARGIN_M
     box = (
         float(rng.uniform(-lim, lim) * 0.5),

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from comanip.scenario import BOX_HEIGHT_M, BOX_LENGTH_M, BOX_MASS_KG, BOX_WIDTH_M, Scenario
+from comanip.scenario import BOX_MASS_KG, Scenario, draw_box_size
 from common.errors import InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M, footprint_gap_m
 from common.messages import GraspStrategy
@@ -115,9 +115,7 @@ def _draw(site: str, seed: int, strategy: GraspStrategy, rng: np.random.Generato
 
     cfg, site_map = site_world(site)
     planning.prepare(site_map)
-    L = float(rng.uniform(*BOX_LENGTH_M))
-    W = float(rng.uniform(BOX_WIDTH_M[0], min(BOX_WIDTH_M[1], L)))
-    H = float(rng.uniform(*BOX_HEIGHT_M))
+    L, W, H = draw_box_size(rng)
     size = (round(L, 3), round(W, 3), round(H, 3))
     hx, hy = _bounds(cfg, 0.4)
     settings = planning.PlanningSettings()

@@ -746,15 +746,7 @@ class TaskSupervisor:
             if x.plan is not None and x.stage == TaskStage.RUN
             for r in x.plan.robots
         }
-        out = []
-        for rid, e in self.robots.items():
-            st = e.state
-            if rid in runner.plan.robots or not e.alive or st is None or rid in teams:
-                continue
-            if float(np.linalg.norm(st.base_twist[:2])) > self.s.parked_speed_m_s:
-                continue
-            x, y, yaw = (float(v) for v in st.q[:3])
-            out.append(Blocker(rid, (x, y, yaw), FOOTPRINT_HALF_M))
+        out = self._parked_robots(teams | set(runner.plan.robots))
         in_use = {x.spec.object_id for x in self.runners.values() if x.stage != TaskStage.FINISHED}
         carried = self.object_estimate(runner.spec.object_id)
         for name, obj in self.tracker.objects.items():
@@ -1019,8 +1011,10 @@ class TaskSupervisor:
         for c in {ci for ci, _ in pending.index}:
             bases: dict[str, list[float]] = {}
             for k, (ci, g) in enumerate(pending.index):
-                feasible = [r for r in range(len(robots)) if ci == c and np.isfinite(E[r, k])]
-                if feasible:
+                if ci != c:
+                    continue
+                feasible = np.flatnonzero(np.isfinite(E[:, k]))
+                if len(feasible):
                     bases[f"grasp{g}"] = [float(v) for v in replies[robots[feasible[0]]].q[k][:3]]
             if len(bases) < len(pending.candidates[c].grasps):
                 continue  # not every grasp has a robot: the assignment leaves it out anyway
@@ -1179,10 +1173,15 @@ class TaskSupervisor:
             (float(T[0, 3]), float(T[1, 3]), math.atan2(T[1, 0], T[0, 0])),
             (float(size[0]) / 2, float(size[1]) / 2),
         )
-        out = [box]
+        return [box, *self._parked_robots(set(plan.robots))]
+
+    def _parked_robots(self, exclude: set[str]) -> list[Blocker]:
+        """Every robot in view but ``exclude`` whose base is slower than ``parked_speed_m_s``,
+        as its footprint where it stands."""
+        out = []
         for rid, e in self.robots.items():
             st = e.state
-            if rid in plan.robots or not e.alive or st is None:
+            if rid in exclude or not e.alive or st is None:
                 continue
             if float(np.linalg.norm(st.base_twist[:2])) > self.s.parked_speed_m_s:
                 continue

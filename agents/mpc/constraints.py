@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from agents.mpc import kernels
 from agents.mpc.costs import CostTerm, NodeContext, Quadratic, Variable
-from agents.mpc.kinematics import HorizonKinematics
+from agents.mpc.kinematics import HorizonKinematics, KinematicsData
 from agents.mpc.obstacles import StaticField
 from common.errors import InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M
@@ -234,6 +234,17 @@ def _box_distance(px: Array, py: Array, pz: Array, centre: Array, half: Array) -
     return np.where(qmax > 0.0, outside, qmax)
 
 
+_NO_ARM = np.empty((0, 6, 3))
+
+
+def _arm_frames(kin: KinematicsData) -> tuple[Array, Array]:
+    """The arm joints' axes and origins (B, 6, 3) as the compiled kernels take them: no rows for
+    a robot without an arm."""
+    z = _NO_ARM if kin.joint_z is None else kin.joint_z
+    o = _NO_ARM if kin.joint_o is None else kin.joint_o
+    return z, o
+
+
 def _kernel_outputs(B: int, nx: int, quadratic: bool) -> Quadratic:
     """Output buffers of a compiled barrier kernel (gradient and Hessian empty without
     ``quadratic``)."""
@@ -392,14 +403,12 @@ class ObstacleClearance(CostTerm):
         kin = ctx.kin
         B, nx = ctx.x.shape
         value, grad, hess = _kernel_outputs(B, nx, quadratic)
-        no_arm = np.empty((0, 6, 3))
         b = self.barrier
         kernels.sphere_clearance_quadratic(
             np.ascontiguousarray(ctx.x),
             kin.sphere_p,
             kin.sphere_p_base,
-            no_arm if kin.joint_z is None else kin.joint_z,
-            no_arm if kin.joint_o is None else kin.joint_o,
+            *_arm_frames(kin),
             self.kinematics.spheres.n_joints,
             self.radius,
             np.ascontiguousarray(ctx.obstacle_c, dtype=np.float64),
@@ -484,15 +493,13 @@ class StaticClearance(CostTerm):
         kin = ctx.kin
         B, nx = ctx.x.shape
         value, grad, hess = _kernel_outputs(B, nx, quadratic)
-        no_arm = np.empty((0, 6, 3))
         b = self.barrier
         f = self.field
         active = kernels.static_clearance_quadratic(
             np.ascontiguousarray(ctx.x),
             kin.sphere_p,
             kin.sphere_p_base,
-            no_arm if kin.joint_z is None else kin.joint_z,
-            no_arm if kin.joint_o is None else kin.joint_o,
+            *_arm_frames(kin),
             self.kinematics.spheres.n_joints,
             self.radius,
             self.arm if kin.joint_z is not None else np.zeros(0, dtype=np.int64),

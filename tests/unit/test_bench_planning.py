@@ -8,7 +8,8 @@ import math
 
 import pytest
 
-from bench.planning import STANCE_M, add_arguments, run, team_bases
+from bench.planning import add_arguments, run, team_bases
+from comanip.site_scenario import STANCE_M
 
 
 def test_the_carriers_face_the_box_from_its_x_faces() -> None:

@@ -782,10 +782,10 @@ def _open_site(half: float = 7.0, door_at_y: float | None = None) -> SiteMap:
     return SiteMap(cells, res, (-half, -half, 0.0), source="open site")
 
 
-def _carry_north(
-    tmp_path: Path, store: TaskStore, site: SiteMap, goal_y: float = 4.0
+def _brisk_carry(
+    tmp_path: Path, store: TaskStore, site: SiteMap, goal: tuple[float, float, float]
 ) -> tuple[FakeFleet, str]:
-    """A carry of the box from (1, 0) to (1, ``goal_y``), run until it is on its way."""
+    """A brisk carry of the box to ``goal`` on ``site``, submitted."""
     sup = TaskSupervisor(
         _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
     )
@@ -795,14 +795,19 @@ def _carry_north(
     fleet = FakeFleet(sup)
     fleet.run(0.5)
     req = TaskRequest(
-        op=TaskOp.SUBMIT,
-        task=TaskSpec(object_id="box1", goal=np.array((1.0, goal_y, 0.0))),
-        stamp=fleet.now,
+        op=TaskOp.SUBMIT, task=TaskSpec(object_id="box1", goal=np.array(goal)), stamp=fleet.now
     )
     reply, actions = sup.on_task_request(req, fleet.now)
     assert reply.ok, reply.reason
     fleet.handle(actions)
-    tid = reply.tasks[0].task_id
+    return fleet, reply.tasks[0].task_id
+
+
+def _carry_north(
+    tmp_path: Path, store: TaskStore, site: SiteMap, goal_y: float = 4.0
+) -> tuple[FakeFleet, str]:
+    """A carry of the box from (1, 0) to (1, ``goal_y``), run until it is on its way."""
+    fleet, tid = _brisk_carry(tmp_path, store, site, (1.0, goal_y, 0.0))
     fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.CARRY)
     return fleet, tid
 
@@ -866,28 +871,11 @@ def test_the_grasp_pair_whose_team_fits_at_the_goal_is_chosen(tmp_path, store) -
 
     goal = (2.0, 2.7, 0.0)
 
-    def run(site: SiteMap) -> tuple[FakeFleet, str]:
-        sup = TaskSupervisor(
-            _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
-        )
-        sup.phase_cfg = dataclasses.replace(
-            sup.phase_cfg, carry_limits=CarryLimits(carry_speed_m_s=0.5, carry_yaw_rate_rad_s=0.5)
-        )
-        fleet = FakeFleet(sup)
-        fleet.run(0.5)
-        req = TaskRequest(
-            op=TaskOp.SUBMIT, task=TaskSpec(object_id="box1", goal=np.array(goal)), stamp=fleet.now
-        )
-        reply, actions = sup.on_task_request(req, fleet.now)
-        assert reply.ok, reply.reason
-        fleet.handle(actions)
-        return fleet, reply.tasks[0].task_id
-
-    open_fleet, open_tid = run(_site(None))
+    open_fleet, open_tid = _brisk_carry(tmp_path, store, _site(None), goal)
     open_fleet.run(5.0, stop=lambda: open_fleet.phase_of(open_tid) == Phase.APPROACH)
     chosen = next(e for e in open_fleet.events if e.kind == EventKind.ASSIGNED).detail
     assert chosen.startswith("x faces"), chosen
-    fleet, tid = run(_wall_site(channel))
+    fleet, tid = _brisk_carry(tmp_path, store, _wall_site(channel), goal)
     fleet.run(900.0, stop=lambda: tid not in fleet.sup.runners)
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
     assigned = next(e for e in fleet.events if e.kind == EventKind.ASSIGNED)
