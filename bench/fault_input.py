@@ -103,7 +103,24 @@ def input_fleet(workdir: Path, fleet: str) -> Iterator[Fleet]:
             lambda m: isinstance(m, RobotState) and m.mode == RobotMode.IDLE,
             30,
         )
+        _wait_still(f, "d1")
         yield f
+
+
+def _wait_still(f: Fleet, robot: str, tol: float = 2e-4, window_s: float = 1.0) -> None:
+    """Wait until ``robot``'s base has settled (moved less than ``tol`` over ``window_s``): a
+    robot just spawned drops onto its wheels and its idle hold pulls it back for a moment, and the
+    tests that follow compare its pose before and after."""
+    deadline = time.monotonic() + 30.0
+    last = None
+    while time.monotonic() < deadline:
+        m = f.latest(f.keys.robot_state(robot))
+        q = np.asarray(m.q[:3]) if isinstance(m, RobotState) else None
+        if q is not None and last is not None and float(np.max(np.abs(q - last))) < tol:
+            return
+        last = q
+        time.sleep(window_s)
+    raise AssertionError(f"{robot} did not settle within 30 s (last base pose {last})")
 
 
 #: The agents rate-limit their queryables (``AgentSettings.max_queries_per_s``, 200/s): the
