@@ -248,6 +248,27 @@ def path_timing(path: Array, speed_m_s: float, yaw_rate_rad_s: float) -> tuple[A
     return t / t[-1], float(t[-1])
 
 
+def symmetric_goals(
+    goal_xy_yaw: ArrayLike, yaw: float, period_rad: float = math.pi
+) -> tuple[Array, Array]:
+    """The place pose ``goal_xy_yaw`` (x, y [m], yaw [rad]) as the two ways a box, the same
+    under a turn of ``period_rad``, can be set down there: first the one its present ``yaw``
+    [rad] turns the least to, then the other (yaws in [-pi, pi))."""
+    g = np.asarray(goal_xy_yaw, dtype=float).reshape(-1)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise InvalidInputError(
+            f"goal {np.asarray(goal_xy_yaw).tolist()} is not valid: give x, y [m], yaw [rad]"
+        )
+    k = round(wrap_angle(yaw - float(g[2])) / period_rad)
+    near = float(g[2]) + k * period_rad
+    d = wrap_angle(yaw - near)
+    far = near + (period_rad if d > 0 else -period_rad)
+    return (
+        np.array([g[0], g[1], wrap_angle(near)]),
+        np.array([g[0], g[1], wrap_angle(far)]),
+    )
+
+
 def path_duration_s(
     path_xy_yaw: ArrayLike, speed_m_s: float, yaw_rate_rad_s: float, min_s: float = 0.5
 ) -> float:

@@ -64,7 +64,13 @@ from coordinator.blockage import (
     gap_to_footprint,
     with_blockers,
 )
-from coordinator.carry import CarryLimits, inter_grasp_distance, path_duration_s, timed_path
+from coordinator.carry import (
+    CarryLimits,
+    inter_grasp_distance,
+    path_duration_s,
+    symmetric_goals,
+    timed_path,
+)
 from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
 from coordinator.objects import ObjectEstimate, ObjectTracker, estimate_from_truth
 from coordinator.phases import (
@@ -610,7 +616,7 @@ class TaskSupervisor:
             robots,
             tuple(cand.grasps),
             np.asarray(data["T_world_obj"], float),
-            np.asarray(runner.spec.goal, float),
+            np.asarray(data.get("goal", runner.spec.goal), float),
             carry_path=np.asarray(data["carry_path"], float) if data.get("carry_path") else None,
             transit_paths={
                 str(r): np.asarray(p, float)
@@ -636,6 +642,7 @@ class TaskSupervisor:
             "T_world_obj": np.asarray(runner.plan.T_world_obj).tolist(),
             "strategy": runner.plan.strategy,
             "base_targets": runner.base_targets,
+            "goal": np.asarray(runner.plan.goal_xy_yaw, float).tolist(),
         }
         if runner.plan.carry_path is not None:
             data["carry_path"] = np.asarray(runner.plan.carry_path).round(4).tolist()
@@ -997,7 +1004,7 @@ class TaskSupervisor:
         pending: PendingBids,
         replies: dict[str, BidReply],
         robots: list[str],
-        spec: TaskSpec,
+        goal: np.ndarray,
     ) -> np.ndarray:
         """The ETA matrix without the grasp candidates whose team (the box and a base at each
         grasp's bid stance) would not fit at the goal on the site map, when another candidate
@@ -1020,7 +1027,7 @@ class TaskSupervisor:
                 continue  # not every grasp has a robot: the assignment leaves it out anyway
             fp = team_footprint(box, size, bases)
             checker = FootprintChecker(self.site_map, fp, self.planning.sample_spacing_m)
-            fits[c] = checker.clear([float(v) for v in spec.goal], self.planning.margin_m)
+            fits[c] = checker.clear([float(v) for v in goal], self.planning.margin_m)
         if not any(fits.values()) or all(fits.values()):
             return E
         out = E.copy()
@@ -1028,7 +1035,7 @@ class TaskSupervisor:
             if not fits.get(ci, True):
                 out[:, k] = np.inf
         dropped = [pending.candidates[c].name for c, ok in sorted(fits.items()) if not ok]
-        log.info("%s left out for the goal %s: their team does not fit there", dropped, spec.goal)
+        log.info("%s left out for the goal %s: their team does not fit there", dropped, goal)
         return out
 
     def _assign(
@@ -1058,8 +1065,12 @@ class TaskSupervisor:
             runner.bid_retries += 1
             return
         E = eta_from_bids(robots, replies, len(pending.index))
+        box_yaw = math.atan2(T_obj[1, 0], T_obj[0, 0])
+        # A box set down turned by half a turn is the same box in the same place: of the two
+        # ways to set it down, the team turns the least (its path may want the other).
+        goals = symmetric_goals(spec.goal, box_yaw)
         if self.site_map is not None:
-            E = self._without_unplaceable(E, pending, replies, robots, spec)
+            E = self._without_unplaceable(E, pending, replies, robots, goals[0])
         try:
             assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, pending.index))
         except InfeasibleAssignmentError as exc:
@@ -1080,7 +1091,7 @@ class TaskSupervisor:
             if r not in team.robots and e.alive and e.state is not None
         }
         check_goal_clear(
-            spec.goal,
+            goals[0],
             team.robots,
             T_obj,
             size,
@@ -1097,16 +1108,16 @@ class TaskSupervisor:
                 math.atan2(T_obj[1, 0], T_obj[0, 0]),
             )
             bases = {r: runner.base_targets[r] for r in team.robots}
-            path = require_team_path(
-                self.site_map, box_start, spec.goal, size, bases, self.planning
-            )
+            path, goal = self._team_path(box_start, goals, size, bases)
+        else:
+            goal = goals[0]
         plan = CarryPlan(
             tid,
             spec.strategy,
             tuple(team.robots),
             tuple(cand.grasps),
             T_obj,
-            np.asarray(spec.goal, float),
+            goal,
             # A straight carry is clear of the site's obstacles: it keeps its own trajectory.
             carry_path=path.poses if path is not None and not path.straight else None,
         )
@@ -1153,6 +1164,33 @@ class TaskSupervisor:
         res = phases.start_task(runner.plan, t0, runner.schedule.arrive_at, self.phase_cfg)
         runner.stage = TaskStage.RUN
         self._apply(out, runner, res, now)
+
+    def _team_path(
+        self,
+        box_start: tuple[float, float, float],
+        goals: Sequence[np.ndarray],
+        size: np.ndarray,
+        bases: Mapping[str, Sequence[float]],
+    ) -> tuple[SE2Path, np.ndarray]:
+        """The team's path to the quicker of the ``goals`` it can reach (the box set down either
+        way round) and that goal; UnreachableGoalError, the first goal's reason, without one."""
+        assert self.site_map is not None
+        found: list[tuple[float, SE2Path, np.ndarray]] = []
+        first: UnreachableGoalError | None = None
+        lim = self.phase_cfg.carry_limits
+        for goal in goals:
+            try:
+                path = require_team_path(self.site_map, box_start, goal, size, bases, self.planning)
+            except UnreachableGoalError as exc:
+                first = first or exc
+                continue
+            took = path_duration_s(path.poses, lim.carry_speed_m_s, lim.carry_yaw_rate_rad_s)
+            found.append((took, path, goal))
+        if not found:
+            assert first is not None
+            raise first
+        _, path, goal = min(found, key=lambda f: f[0])
+        return path, goal
 
     def _approach_base(
         self, runner: TaskRunner, plan: CarryPlan, T_world_obj: np.ndarray, rid: str

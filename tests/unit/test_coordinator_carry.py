@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.errors import InvalidInputError
-from common.se3 import pose_from_xyzquat
+from common.se3 import pose_from_xyzquat, wrap_angle
 from coordinator.carry import (
     CarryLimits,
     TimeScaling,
@@ -20,6 +20,7 @@ from coordinator.carry import (
     inter_grasp_distance,
     object_from_grasps,
     plan_carry,
+    symmetric_goals,
 )
 from coordinator.grasps import object_pose, plan_grasps
 
@@ -201,3 +202,21 @@ def test_a_malformed_path_is_refused_naming_its_shape() -> None:
         plan_carry(
             object_pose((0, 0, 0.15), 0.0), (1.0, 0.0, 0.0), LIM, path_xy_yaw=np.zeros((4, 2))
         )
+
+
+@pytest.mark.parametrize("yaw", np.linspace(-math.pi, math.pi, 13))
+@pytest.mark.parametrize("goal_yaw", np.linspace(-3.1, 3.1, 9))
+def test_a_box_is_set_down_the_way_round_it_turns_the_least_to(yaw: float, goal_yaw: float) -> None:
+    near, far = symmetric_goals((1.0, 2.0, goal_yaw), yaw)
+    assert near[:2].tolist() == far[:2].tolist() == [1.0, 2.0]
+    for g in (near, far):  # the same box in the same place: the goal's yaw modulo half a turn
+        assert -math.pi <= g[2] < math.pi
+        assert abs(wrap_angle(2 * (g[2] - goal_yaw))) < 1e-9
+    assert abs(wrap_angle(near[2] - yaw)) <= math.pi / 2 + 1e-9
+    assert abs(wrap_angle(far[2] - yaw)) >= math.pi / 2 - 1e-9
+    assert abs(wrap_angle(far[2] - near[2])) == pytest.approx(math.pi)
+
+
+def test_a_goal_that_is_not_a_pose_is_refused_naming_it() -> None:
+    with pytest.raises(InvalidInputError, match=r"goal \[1.0, nan\] is not valid"):
+        symmetric_goals((1.0, float("nan")), 0.0)

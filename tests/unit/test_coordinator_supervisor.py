@@ -536,6 +536,38 @@ def test_a_carry_on_a_clear_site_map_plans_the_teams_path_and_runs(tmp_path, sto
     assert assigned.data["plan_ms"] > 0
 
 
+@pytest.mark.parametrize("site", [False, True], ids=["open", "site map"])
+def test_a_goal_given_half_a_turn_round_sets_the_box_down_the_near_way(
+    tmp_path, store, site: bool
+) -> None:
+    sup = TaskSupervisor(
+        _settings(tmp_path),
+        store,
+        models=dict.fromkeys(ROBOTS, FakeArm()),
+        site_map=_site(None) if site else None,
+    )
+    fleet = FakeFleet(sup)
+    fleet.run(0.5)
+    turned = (GOAL[0], GOAL[1], GOAL[2] - math.pi)
+    req = TaskRequest(
+        op=TaskOp.SUBMIT,
+        task=TaskSpec(object_id="box1", goal=np.array(turned), robots=[]),
+        stamp=fleet.now,
+    )
+    reply, actions = sup.on_task_request(req, fleet.now)
+    assert reply.ok, reply.reason
+    fleet.handle(actions)
+    tid = reply.tasks[0].task_id
+    fleet.run(600.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+    # The box (at yaw 0) is set down at yaw 0.4, the same box in the same place as at 0.4 - pi,
+    # rather than turned most of a half turn on the way.
+    assert store.get(tid).data["goal"] == pytest.approx(list(GOAL))
+    placed = planar_pose(GOAL[0], GOAL[1], GOAL[2], BOX_XYZ[2])
+    mid = np.mean([fleet.ee[r][:2, 3] for r in ("d1", "d2")], axis=0)
+    assert np.linalg.norm(mid - placed[:2, 3]) < 0.05
+
+
 def test_the_site_map_comes_from_the_settings(tmp_path, store) -> None:
     lab = Path(__file__).resolve().parents[2] / "agents" / "sites" / "lab" / "map.yaml"
     sup = _supervisor(_settings(tmp_path, site_map=str(lab)), store)
