@@ -635,6 +635,23 @@ def _straight(
     )
 
 
+def remaining_path(
+    path: ArrayLike | None, here: ArrayLike, goal: ArrayLike, step_m: float = 0.05
+) -> Array:
+    """The rest (K, 3) of a body's way to ``goal`` from ``here`` (x, y [m], yaw [rad]): ``path``
+    from its pose nearest to ``here`` on, or without one the straight motion (poses about
+    ``step_m`` apart)."""
+    h = np.asarray(here, dtype=float).reshape(-1)[:3]
+    if path is None:
+        g = np.asarray(goal, dtype=float).reshape(-1)[:3]
+        return _straight(
+            (h[0], h[1], h[2]), (g[0], g[1], g[2]), step_m, math.hypot(*FOOTPRINT_HALF_M)
+        )
+    p = np.asarray(path, dtype=float)
+    k = int(np.argmin(np.hypot(p[:, 0] - h[0], p[:, 1] - h[1])))
+    return p[k:]
+
+
 def prepare(site_map: SiteMap) -> None:
     """Do once what the first query would otherwise spend its budget on: the map's distance
     field, the checker's compilation (numba, cached on disk) and OMPL's import."""

@@ -91,7 +91,9 @@ from coordinator.planning import (
     plan_se2,
     plan_transit,
     prepare,
+    remaining_path,
     require_team_path,
+    robot_footprint,
     team_footprint,
 )
 from coordinator.schedule import (
@@ -99,6 +101,7 @@ from coordinator.schedule import (
     SyncSchedule,
     commit_schedule,
     replace_robot,
+    update_eta,
     update_from_plan,
 )
 from coordinator.settings import CoordinatorSettings
@@ -268,6 +271,10 @@ class TaskRunner:
     blockers_key: tuple[tuple[str, int, int, int], ...] = ()
     blocked_map: SiteMap | None = None
     blocked_since: float | None = None
+    # Each robot's blockers its transit was last planned again for (their quantized poses).
+    transit_blocked_keys: dict[str, tuple[tuple[str, int, int, int], ...]] = field(
+        default_factory=dict
+    )
     # The timing of each robot's approach along its transit path, as last sent.
     transit_timing: dict[str, TransitTiming] = field(default_factory=dict)
 
@@ -738,6 +745,8 @@ class TaskSupervisor:
             return
         if st.phase == Phase.CARRY and self._carry_blocked(out, runner, obs, now):
             return
+        if st.phase == Phase.APPROACH and self._transit_blocked(out, runner, now):
+            return
         res = phases.step(runner.plan, st, obs, self.phase_cfg)
         self._apply(out, runner, res, now)
         self._progress(out, runner, obs, res.metrics, now)
@@ -852,6 +861,97 @@ class TaskSupervisor:
             )
             return True
         self._apply(out, runner, phases.hold_in_place(plan, st, now, self.phase_cfg), now)
+        return True
+
+    def _transit_blocked(self, out: Actions, runner: TaskRunner, now: float) -> bool:
+        """Check the rest of each robot's transit against the blockers (``path_check_period_s``):
+        a way that now runs into one is planned again round it from where the robot is, and the
+        team's approach re-timed for the longer way (``REPLAN``). Without a way round the robot
+        keeps its approach (the MPC keeps it off what it meets) and the planner's reason is
+        logged once for those blockers. True when this tick's goals are sent here."""
+        st, plan = runner.state, runner.plan
+        assert st is not None and plan is not None
+        if self.site_map is None or now - runner.path_checked_at < self.s.path_check_period_s:
+            return False
+        runner.path_checked_at = now
+        blockers = self._blockers(runner, now)
+        if not blockers:
+            return False
+        fp = robot_footprint()
+        margin = self.planning.margin_m
+        for rid in plan.robots:
+            e = self.robots.get(rid)
+            goal = stance(
+                plan, runner.base_targets, rid, plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
+            )
+            if e is None or e.state is None or goal is None:
+                continue
+            here = np.asarray(e.state.q[:3], float)
+            ahead = remaining_path(plan.transit_paths.get(rid), here, goal)
+            near = blockers_near_path(blockers, ahead, fp.radius_m + margin)
+            near = [b for b in near if gap_to_footprint(fp, here.tolist(), b) > margin]
+            if not near:
+                continue
+            blocked = with_blockers(self.site_map, near)
+            k = first_blocked(blocked, fp, ahead, margin)
+            if k is None:
+                continue
+            key = tuple(sorted(b.quantized() for b in near))
+            if runner.transit_blocked_keys.get(rid) == key:
+                continue  # planned for these already (or no way round them)
+            runner.transit_blocked_keys[rid] = key
+            names = ", ".join(b.name for b in near)
+            try:
+                tp = self._transit(
+                    rid, here, goal, [*self._transit_blockers(plan, runner.size), *near]
+                )
+            except UnreachableGoalError as exc:
+                log.warning(
+                    "task %s: %s's transit is blocked by %s and %s; it keeps its approach",
+                    runner.task_id,
+                    rid,
+                    names,
+                    exc,
+                )
+                continue
+            return self._take_transit(out, runner, rid, tp, names, ahead, k, now)
+        return False
+
+    def _take_transit(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        rid: str,
+        tp: SE2Path,
+        names: str,
+        ahead: np.ndarray,
+        k: int,
+        now: float,
+    ) -> bool:
+        """``rid``'s new transit ``tp`` (round ``names``, which block its old way at ``ahead[k]``)
+        in the plan, the schedule re-timed for it and the approach goals sent again."""
+        assert runner.plan is not None and runner.state is not None
+        paths = {r: p for r, p in runner.plan.transit_paths.items() if r != rid}
+        paths[rid] = tp.poses
+        runner.plan = replace(runner.plan, transit_paths=paths)
+        runner.transit_timing.pop(rid, None)
+        self._save_plan(runner, now)
+        cfg = self.phase_cfg
+        along = path_duration_s(tp.poses, cfg.transit_speed_m_s, cfg.transit_yaw_rate_rad_s)
+        arrive = runner.state.arrive_at
+        if runner.schedule is not None:
+            runner.schedule, ev = update_eta(runner.schedule, rid, along, now, now, self.sched_cfg)
+            if ev is not None:
+                arrive = ev.new_arrive_at
+        dist = math.hypot(*(ahead[k, :2] - ahead[0, :2]))
+        detail = (
+            f"{rid}'s transit is blocked by {names} {dist:.1f} m ahead: planned again round it "
+            f"({tp.length_m:.1f} m, {tp.plan_ms:.0f} ms)"
+        )
+        data = {"path_length_m": tp.length_m, "plan_ms": tp.plan_ms, "arrive_at": arrive}
+        self._event(out, runner, EventKind.REPLAN, now, "approach", detail, data)
+        res = phases.retime(runner.plan, runner.state, arrive, now, self.phase_cfg)
+        self._apply(out, runner, res, now)
         return True
 
     def _unblock(self, out: Actions, runner: TaskRunner, now: float, why: str) -> bool:
