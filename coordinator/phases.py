@@ -674,13 +674,20 @@ def reroute(
 
 
 def hold_in_place(
-    plan: CarryPlan, state: PhaseState, now: float, config: PhaseConfig | None = None
+    plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None
 ) -> StepResult:
     """The carry stopped where it is, the box held: every robot's reference stays at the
-    trajectory's present pose (its time does not advance)."""
+    trajectory's present pose (its time does not advance). A robot lost or in fault holds the
+    task, and a grasp that stretches or loosens fails it, as on the move."""
     cfg = config or PhaseConfig()
+    now = obs.now
     if state.phase != Phase.CARRY or state.carry is None:
         return StepResult(state, {}, (), Criterion(False, f"no hold in {state.phase.value}"))
+    stopped = check_robots(plan, state, obs, cfg)
+    if stopped is None and all(r in obs.robots for r in plan.robots):
+        stopped = check_grasp(plan, state, obs, cfg)
+    if stopped is not None:
+        return stopped
     new = replace(state, last_step_at=now, goal_seq=state.goal_seq + 1)
     goals = _trajectory_goals(plan, new, now, 0.0, cfg)
     return StepResult(new, goals, (), Criterion(False, "held where it is: the path is blocked"))
@@ -1095,6 +1102,55 @@ def check_robots(
     return None
 
 
+def ee_poses(plan: CarryPlan, obs: Observations) -> dict[str, Array]:
+    return {r: obs.robots[r].ee_pose for r in plan.robots}
+
+
+def check_grasp(
+    plan: CarryPlan,
+    state: PhaseState,
+    obs: Observations,
+    cfg: PhaseConfig,
+    metrics: dict[str, float] | None = None,
+) -> StepResult | None:
+    """The held box's grasp checked (every robot observed): the task failed when it stretched
+    by more than its limit or a two-finger grip's effort dropped, else None (``stretch_m`` in
+    ``metrics``)."""
+    now = obs.now
+    ee = ee_poses(plan, obs)
+    grasp_map = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+    # Resumed without a baseline (a coordinator restart): the grasp as it is now.
+    base = state.grip_distances if state.grip_distances is not None else grasp_distances(ee)
+    stretch = grasp_stretch_m(ee, grasp_map, base)
+    if metrics is not None:
+        metrics["stretch_m"] = stretch
+    limit = stretch_limit_m(cfg, [obs.robots[r] for r in plan.robots])
+    if stretch > limit:
+        return _enter(
+            plan,
+            state,
+            Phase.FAILED,
+            now,
+            f"grasp lost: inter-grasp distance off by {stretch:.3f} m > {limit:.3f} m "
+            f"({cfg.max_stretch_m} m and {cfg.stretch_sigmas:g} sigma of localization)",
+            obs,
+            cfg,
+        )
+    if plan.strategy == "two-finger":
+        weak = [r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2]
+        if weak:
+            return _enter(
+                plan,
+                state,
+                Phase.FAILED,
+                now,
+                f"grasp lost: {weak[0]} finger effort {obs.robots[weak[0]].gripper_effort:.2f} N m",
+                obs,
+                cfg,
+            )
+    return None
+
+
 def step(
     plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None
 ) -> StepResult:
@@ -1110,40 +1166,12 @@ def step(
     metrics: dict[str, float] = {}
     if state.phase in (Phase.LIFT, Phase.CARRY, Phase.PLACE) and state.carry is not None:
         carry = state.carry
-        ee = {r: obs.robots[r].ee_pose for r in plan.robots}
-        grasp_map = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+        lost = check_grasp(plan, state, obs, cfg, metrics)
+        if lost is not None:
+            return lost
         if state.grip_distances is None:
-            # Resumed without a baseline (a coordinator restart): the grasp as it is now.
-            state = replace(state, grip_distances=grasp_distances(ee))
-        stretch = grasp_stretch_m(ee, grasp_map, state.grip_distances)
-        metrics["stretch_m"] = stretch
-        limit = stretch_limit_m(cfg, [obs.robots[r] for r in plan.robots])
-        if stretch > limit:
-            return _enter(
-                plan,
-                state,
-                Phase.FAILED,
-                now,
-                f"grasp lost: inter-grasp distance off by {stretch:.3f} m > {limit:.3f} m "
-                f"({cfg.max_stretch_m} m and {cfg.stretch_sigmas:g} sigma of localization)",
-                obs,
-                cfg,
-            )
-        if plan.strategy == "two-finger":
-            weak = [
-                r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2
-            ]
-            if weak:
-                return _enter(
-                    plan,
-                    state,
-                    Phase.FAILED,
-                    now,
-                    f"grasp lost: {weak[0]} finger effort "
-                    f"{obs.robots[weak[0]].gripper_effort:.2f} N m",
-                    obs,
-                    cfg,
-                )
+            state = replace(state, grip_distances=grasp_distances(ee_poses(plan, obs)))
+        ee = ee_poses(plan, obs)
         refs = {r: carry.pose(state.tau) @ plan.grasp_of(r).T_obj_grasp for r in plan.robots}
         errors = {
             r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots

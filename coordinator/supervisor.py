@@ -860,7 +860,7 @@ class TaskSupervisor:
                 now,
             )
             return True
-        self._apply(out, runner, phases.hold_in_place(plan, st, now, self.phase_cfg), now)
+        self._apply(out, runner, phases.hold_in_place(plan, st, obs, self.phase_cfg), now)
         return True
 
     def _transit_blocked(self, out: Actions, runner: TaskRunner, now: float) -> bool:

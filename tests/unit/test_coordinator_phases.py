@@ -22,6 +22,7 @@ from coordinator.phases import (
     check_robots,
     fail,
     hold,
+    hold_in_place,
     restore,
     resume_hold,
     resume_phase,
@@ -221,6 +222,23 @@ def test_a_stretching_grasp_fails_the_carry() -> None:
     robots.lag["d2"] = np.array([0.05, 0.0, 0.0])
     res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
     assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
+
+
+def test_a_carry_held_in_place_still_fails_a_stretching_grasp_and_holds_for_a_lost_robot() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    res = _run_to(plan, robots, res, Phase.CARRY)
+    now = res.state.entered_at + 0.5
+    held = hold_in_place(plan, res.state, robots.observe(now), CFG)
+    assert held.state.phase == Phase.CARRY and set(held.goals) == set(ROBOTS)
+    assert "held where it is" in held.criterion.detail
+    lost = hold_in_place(plan, held.state, robots.observe(now + 0.2, lost=frozenset({"d2"})), CFG)
+    assert lost.state.phase == Phase.HELD and "d2 lost" in lost.state.reason
+    # A pad sliding off its face while the team waits: the grasp is lost, as on the move.
+    robots.ee["d2"] = robots.ee["d2"] @ _offset(-0.05)
+    failed = hold_in_place(plan, held.state, robots.observe(now + 0.2), CFG)
+    assert failed.state.phase == Phase.FAILED and "grasp lost" in failed.state.reason
 
 
 def test_a_robot_unheard_with_the_box_lifted_holds_rather_than_fails() -> None:
