@@ -185,6 +185,11 @@ class PhaseConfig:
     #: the criterion would then measure against and the goals never follow).
     approach_correction_m: float = 0.01
     approach_correction_rad: float = 0.02
+    #: ... unless it is turned by more than this from the box the task was planned for [rad]:
+    #: nobody touches the box before the grasp, and a lidar fit that takes a robot beside it
+    #: for part of the box turns by up to a quarter turn. Aligned to the previous correction
+    #: instead, one such fit would turn every later one, and the goals, by half a turn.
+    approach_max_turn_rad: float = 0.35
     grip_force: float = 1.0
     gripper_closed_rad: float = 0.9
     gripper_open_rad: float = 0.0
@@ -1217,10 +1222,13 @@ def step(
         and now - obs.object_stamp <= cfg.max_observation_age_s
     ):
         seen = align_yaw(
-            np.asarray(obs.object_pose, dtype=float), state.T_world_obj, obs.object_yaw_period_rad
+            np.asarray(obs.object_pose, dtype=float), plan.T_world_obj, obs.object_yaw_period_rad
         )
         dp, dr = _pose_error(seen, state.T_world_obj)
-        if dp > cfg.approach_correction_m or dr > cfg.approach_correction_rad:
+        turned = _pose_error(seen, plan.T_world_obj)[1]
+        if turned <= cfg.approach_max_turn_rad and (
+            dp > cfg.approach_correction_m or dr > cfg.approach_correction_rad
+        ):
             state = replace(state, T_world_obj=seen, goal_seq=state.goal_seq + 1)
             goals = entry_goals(plan, state, cfg)
     crit = evaluate(plan, state, obs, cfg)

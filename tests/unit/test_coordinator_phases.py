@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -316,6 +317,29 @@ def test_a_perceived_box_turned_by_its_symmetry_keeps_each_robot_on_its_grasp() 
     np.testing.assert_allclose(r.state.T_world_obj[:3, :3], plan.T_world_obj[:3, :3], atol=1e-9)
     np.testing.assert_allclose(r.state.T_world_obj[:3, 3], seen[:3, 3], atol=1e-9)
     assert align_yaw(seen, plan.T_world_obj, np.pi / 2)[0, 0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("glitch", [np.pi / 2 - 0.1, np.pi / 2, np.pi / 2 + 0.1, 0.5])
+def test_a_fit_turned_far_from_the_planned_box_moves_no_goal_and_turns_no_later_one(
+    glitch: float,
+) -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=5.0, config=CFG)
+    # A fit that took a robot beside the box for part of it: turned most of a quarter turn.
+    turned = plan.T_world_obj @ object_pose((0.03, 0.0, 0.0), glitch)
+    r = step(plan, res.state, robots.observe(1.0, object_pose=turned, object_stamp=1.0), CFG)
+    assert r.goals == {}
+    np.testing.assert_allclose(r.state.T_world_obj, plan.T_world_obj, atol=1e-12)
+    # The next fits are the box as it is, a little off and seen either way round: the goals
+    # follow it on the planned box's side, never turned by half a turn.
+    for k, flip in enumerate((0.0, np.pi)):
+        seen = plan.T_world_obj @ object_pose((0.02, 0.0, 0.0), 0.05 + flip)
+        r = step(
+            plan, r.state, robots.observe(2.0 + k, object_pose=seen, object_stamp=2.0 + k), CFG
+        )
+        yaw = math.atan2(r.state.T_world_obj[1, 0], r.state.T_world_obj[0, 0])
+        assert yaw == pytest.approx(0.05, abs=1e-9)
 
 
 def test_an_approach_correction_moves_the_goals_and_a_small_one_does_not() -> None:
