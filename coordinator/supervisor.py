@@ -84,6 +84,7 @@ from coordinator.phases import (
 from coordinator.planning import (
     Footprint,
     FootprintChecker,
+    PlanFailureReason,
     PlanningFailure,
     PlanningSettings,
     SE2Path,
@@ -1138,6 +1139,56 @@ class TaskSupervisor:
         log.info("%s left out for the goal %s: their team does not fit there", dropped, goal)
         return out
 
+    def _with_detours(
+        self,
+        E: np.ndarray,
+        pending: PendingBids,
+        replies: dict[str, BidReply],
+        robots: list[str],
+    ) -> tuple[np.ndarray, dict[str, str]]:
+        """The ETA matrix with each robot's way to each stance it bid for planned on the site
+        map (round the box and the robots of no team standing still): a bid's ETA is for the
+        straight way, so the way round adds what it takes longer at the transit's speed, and a
+        stance the robot cannot get to is no bid (a robot whose footprint overlaps something
+        where it stands keeps its bids as they are: it may yet back out). A robot that must go round the box to the
+        far face then loses it to one already on that side. With it, for each robot that lost
+        a bid so, the first reason."""
+        assert pending.estimate is not None and self.site_map is not None
+        T_obj, size = pending.estimate[0], pending.estimate[1]
+        box = Blocker(
+            "the box",
+            (float(T_obj[0, 3]), float(T_obj[1, 3]), math.atan2(T_obj[1, 0], T_obj[0, 0])),
+            (float(size[0]) / 2, float(size[1]) / 2),
+        )
+        site = with_blockers(self.site_map, [box, *self._parked_robots(set(robots))])
+        cfg = self.phase_cfg
+        speed, turn = cfg.transit_speed_m_s, cfg.transit_yaw_rate_rad_s
+        out = E.copy()
+        unreachable: dict[str, str] = {}
+        for i, rid in enumerate(robots):
+            e = self.robots.get(rid)
+            if e is None or e.state is None:
+                continue
+            start = np.asarray(e.state.q[:3], float)
+            for k in np.flatnonzero(np.isfinite(E[i])):
+                goal = np.asarray(replies[rid].q[k][:3], float)
+                try:
+                    tp = self._transit(rid, start, goal, site_map=site)
+                except UnreachableGoalError as exc:
+                    if exc.failure.reason == PlanFailureReason.START_IN_COLLISION:
+                        break  # pressed against something where it stands: its bids as they are
+                    log.info("%s's bid on %s dropped: %s", rid, pending.index[k], exc)
+                    unreachable.setdefault(rid, str(exc))
+                    out[i, k] = np.inf
+                    continue
+                if not tp.straight:
+                    straight = np.array([start, goal])
+                    extra = path_duration_s(tp.poses, speed, turn) - path_duration_s(
+                        straight, speed, turn
+                    )
+                    out[i, k] += max(0.0, extra)
+        return out, unreachable
+
     def _assign(
         self,
         out: Actions,
@@ -1171,12 +1222,16 @@ class TaskSupervisor:
         goals = symmetric_goals(spec.goal, box_yaw)
         if self.site_map is not None:
             E = self._without_unplaceable(E, pending, replies, robots, goals[0])
+            E, unreachable = self._with_detours(E, pending, replies, robots)
+        else:
+            unreachable = {}
         try:
             assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, pending.index))
         except InfeasibleAssignmentError as exc:
             reasons = "; ".join(
                 f"{r}: {', '.join(sorted(set(replies[r].reasons)) or ['ok'])}" for r in replies
             )
+            reasons += "".join(f"; {why}" for why in unreachable.values())
             raise ComanipError(
                 f"no feasible assignment ({exc}); bids: {reasons or 'none answered'}"
             ) from None
@@ -1328,13 +1383,19 @@ class TaskSupervisor:
         return out
 
     def _transit(
-        self, rid: str, start: np.ndarray, goal: np.ndarray, blockers: Sequence[Blocker] = ()
+        self,
+        rid: str,
+        start: np.ndarray,
+        goal: np.ndarray,
+        blockers: Sequence[Blocker] = (),
+        site_map: SiteMap | None = None,
     ) -> SE2Path:
-        """``rid``'s base path from ``start`` to ``goal`` on the site map with ``blockers``
-        drawn in, its footprint kept the planning margin from them and the static obstacles;
-        UnreachableGoalError without one."""
+        """``rid``'s base path from ``start`` to ``goal`` on the site map (or ``site_map``, one
+        with its blockers drawn in already) with ``blockers`` drawn in, its footprint kept the
+        planning margin from them and the static obstacles; UnreachableGoalError without one."""
         assert self.site_map is not None
-        site = with_blockers(self.site_map, blockers) if blockers else self.site_map
+        site = site_map or self.site_map
+        site = with_blockers(site, blockers) if blockers else site
         # Room to spare first: a path outside the reach of the MPC's static barrier, which
         # would otherwise push the base off it (at a passage's end it held one still); where
         # there is no such room (a stance by a shelf), the planning margin.

@@ -666,7 +666,8 @@ def test_an_approach_behind_a_wall_follows_the_robots_planned_transit(tmp_path, 
     fleet.base["d2"], fleet.ee["d2"] = np.array([-1.0, 1.0, 0.0]), planar_pose(-1.0, 1.0, 0.0, 0.6)
     fleet.still = {"d1"}
     fleet.run(0.5)
-    tid = _submit(fleet)
+    # The team is asked for: the spare d3 would otherwise be quicker than d1's way round.
+    tid = _submit(fleet, robots=("d1", "d2"))
     fleet.run(2.0)
     assert fleet.phase_of(tid) == Phase.APPROACH
     (g1,) = _approach_goals(fleet, "d1")
@@ -766,16 +767,41 @@ def test_a_robot_whose_staging_pose_cannot_be_reached_fails_the_task_before_any_
     fleet = FakeFleet(sup)
     fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
     fleet.run(0.5)
-    tid = _submit(fleet)
+    tid = _submit(fleet, robots=("d1", "d2"))
     fleet.run(
         60.0, stop=lambda: tid not in sup.runners or sup.runners[tid].stage == TaskStage.FINISHED
     )
     assert _status(store, tid) == TaskStatus.FAILED
     reason = store.get(tid).reason
+    assert "no feasible assignment" in reason, reason
     assert "robot d1's staging pose (base at [" in reason, reason
     assert "cannot be reached (no_path)" in reason and "closed off from the start" in reason
     assert fleet.goals == []  # nothing moved
     assert fleet.kinds() == [EventKind.SUBMITTED, EventKind.FAILED]
+
+
+def test_a_robot_that_cannot_get_out_is_not_chosen_when_another_can_go(tmp_path, store) -> None:
+    # d1, the quickest by its bids, stands in a closed pen: the spare d3 goes instead.
+    site = _wall_site(
+        lambda X, Y: (
+            (((np.abs(Y + 2.0) < 0.1) | (np.abs(Y + 4.0) < 0.1)) & (X > -0.5) & (X < 2.5))
+            | (((np.abs(X + 0.5) < 0.1) | (np.abs(X - 2.5) < 0.1)) & (Y > -4.1) & (Y < -1.9))
+        )
+    )
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    fleet = FakeFleet(sup)
+    fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: tid not in sup.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+    assert store.get(tid).data["robots"] == ["d2", "d3"] or set(store.get(tid).data["robots"]) == {
+        "d2",
+        "d3",
+    }
+    assert not [r for r, _ in fleet.goals if r == "d1"]
 
 
 def test_the_transit_paths_come_back_from_the_store(tmp_path, store) -> None:
@@ -787,7 +813,7 @@ def test_the_transit_paths_come_back_from_the_store(tmp_path, store) -> None:
     fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
     fleet.base["d2"], fleet.ee["d2"] = np.array([-1.0, 1.0, 0.0]), planar_pose(-1.0, 1.0, 0.0, 0.6)
     fleet.run(0.5)
-    tid = _submit(fleet)
+    tid = _submit(fleet, robots=("d1", "d2"))
     fleet.run(200.0, stop=lambda: fleet.phase_of(tid) == Phase.LIFT)
     plan = sup.runners[tid].plan
     assert plan is not None and "d1" in plan.transit_paths
@@ -963,23 +989,53 @@ def test_the_grasp_pair_whose_team_fits_at_the_goal_is_chosen(tmp_path, store) -
 
 
 def test_a_transit_goes_round_the_box_and_a_parked_robot(tmp_path, store) -> None:
-    # d2 starts east of the box and grasps its west face: the straight way runs over the box.
+    # d1 and d2 both start east of the box, and posts stand where the y faces' stances would:
+    # one of them grasps the west face, and its straight way runs over the box.
+    site = _wall_site(lambda X, Y: np.hypot(X - BOX_XYZ[0], np.abs(Y) - 0.85) < 0.2)
     sup = TaskSupervisor(
-        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=_site(None)
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
     )
     fleet = FakeFleet(sup)
+    fleet.base["d1"], fleet.ee["d1"] = np.array([2.2, -1.0, math.pi]), planar_pose(2.2, -1, 3, 0.6)
     fleet.run(0.5)
-    tid = _submit(fleet)
+    task = TaskSpec(object_id="box1", goal=np.array([1.0, 3.0, 0.0]), robots=["d1", "d2"])
+    reply, actions = sup.on_task_request(
+        TaskRequest(op=TaskOp.SUBMIT, task=task, stamp=fleet.now), fleet.now
+    )
+    assert reply.ok, reply.reason
+    fleet.handle(actions)
+    tid = reply.tasks[0].task_id
     fleet.run(2.0)
     runner = sup.runners[tid]
     assert runner.plan is not None
     west = min(runner.plan.robots, key=lambda r: runner.base_targets[r][0])
     (goal,) = _approach_goals(fleet, west)
-    start = np.asarray(ROBOTS[west][0], float)
+    start = np.asarray(goal.traj_base[0], float)
     box = Blocker("box", (BOX_XYZ[0], BOX_XYZ[1], 0.0), (BOX_SIZE[0] / 2, BOX_SIZE[1] / 2))
     d3 = Blocker("d3", ROBOTS["d3"][0], FOOTPRINT_HALF_M)
-    checker = FootprintChecker(with_blockers(_site(None), [box, d3]), robot_footprint(), 0.05)
+    checker = FootprintChecker(with_blockers(site, [box, d3]), robot_footprint(), 0.05)
     line = np.linspace(start, [*runner.base_targets[west][:2], start[2]], 100)
     assert min(checker.clearance_m(p) for p in line) <= 0.0, "the straight way crosses the box"
     assert goal.traj_base.shape[0] >= 2, "the approach carries a path round the box"
     assert min(checker.clearance_m(p) for p in goal.traj_base) > 0.0
+
+
+def test_each_robot_takes_the_face_on_its_own_side_of_the_box(tmp_path, store) -> None:
+    # The bids' ETAs are the same for every face (the straight way): d2 starts east of the box,
+    # d1 west. The straight way to the far face runs over the box; the way round takes longer.
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=_site(None)
+    )
+    fleet = FakeFleet(sup)
+    for rid, (x, yaw) in {"d1": (-1.2, 0.0), "d2": (3.2, math.pi)}.items():
+        fleet.base[rid], fleet.ee[rid] = np.array([x, 0.0, yaw]), planar_pose(x, 0.0, yaw, 0.6)
+    fleet.still = {"d1", "d2"}
+    fleet.run(0.5)
+    tid = _submit(fleet)
+    fleet.run(2.0)
+    runner = sup.runners[tid]
+    assert runner.plan is not None and set(runner.plan.robots) == {"d1", "d2"}
+    assigned = next(e for e in fleet.events if e.kind == EventKind.ASSIGNED)
+    assert assigned.data["d1_transit_straight"] == 1.0, assigned.detail
+    assert assigned.data["d2_transit_straight"] == 1.0, assigned.detail
+    assert runner.base_targets["d2"][0] > BOX_XYZ[0] > runner.base_targets["d1"][0]
