@@ -359,6 +359,9 @@ class PhaseState:
     #: ``PhaseConfig.touchdown_m``), or None; and their heights then.
     touchdown_since: float | None = None
     touchdown_z: Mapping[str, float] | None = None
+    #: The arrival the approach was first scheduled for [s]: its timeout counts from there, so
+    #: a robot that stays a second late at every re-time cannot put the timeout off for ever.
+    first_arrive_at: float | None = None
 
 
 @dataclass(frozen=True)
@@ -918,6 +921,7 @@ def _enter(
         goal_seq=state.goal_seq + 1,
         gripper_closing=False,
         grip_distances=state.grip_distances if phase in CARRYING or phase == Phase.HELD else None,
+        first_arrive_at=state.arrive_at if phase == Phase.APPROACH else state.first_arrive_at,
     )
     if (
         phase == Phase.LIFT
@@ -1249,7 +1253,10 @@ def step(
         res = _enter(plan, state, nxt, now, crit.detail, obs, cfg)
         return replace(res, criterion=crit, metrics=metrics)
     start = (
-        max(state.entered_at, state.arrive_at)
+        max(
+            state.entered_at,
+            state.arrive_at if state.first_arrive_at is None else state.first_arrive_at,
+        )
         if state.phase == Phase.APPROACH
         else state.entered_at
     )

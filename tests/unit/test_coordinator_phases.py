@@ -174,6 +174,20 @@ def test_approach_waits_for_the_pose_and_times_out_after_the_scheduled_arrival()
     assert all(g.kind == "hold" for g in r.goals.values())
 
 
+def test_re_times_of_a_robot_that_stays_late_do_not_put_the_approach_timeout_off() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)  # never moves: a robot stuck a little short of its staging pose
+    res = start_task(plan, now=0.0, arrive_at=10.0, config=CFG)
+    state, now = res.state, 0.0
+    limit = 10.0 + CFG.timeout_s(Phase.APPROACH)
+    while now < limit + 1.0 and state.phase == Phase.APPROACH:
+        now += 4.0  # "predicted 1 s late" at every report: the arrival moves on by a second
+        state = retime(plan, state, state.arrive_at + 1.0, now, CFG).state
+        state = step(plan, state, robots.observe(now), CFG).state
+    assert state.phase == Phase.FAILED and "timeout in approach" in state.reason
+    assert now <= limit + 4.0
+
+
 def test_a_lost_robot_holds_the_task_then_a_spare_resumes_it() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
