@@ -250,23 +250,24 @@ def path_timing(path: Array, speed_m_s: float, yaw_rate_rad_s: float) -> tuple[A
 
 def symmetric_goals(
     goal_xy_yaw: ArrayLike, yaw: float, period_rad: float = math.pi
-) -> tuple[Array, Array]:
-    """The place pose ``goal_xy_yaw`` (x, y [m], yaw [rad]) as the two ways a box, the same
-    under a turn of ``period_rad``, can be set down there: first the one its present ``yaw``
-    [rad] turns the least to, then the other (yaws in [-pi, pi))."""
+) -> tuple[Array, ...]:
+    """The place pose ``goal_xy_yaw`` (x, y [m], yaw [rad]) as every way a box, the same under
+    a turn of ``period_rad`` (pi; pi / 2 for a square one), can be set down there: the yaws
+    the goal's turns by multiples of the period give in a full turn, first the one its present
+    ``yaw`` [rad] turns the least to, the others by how far it turns (yaws in [-pi, pi))."""
     g = np.asarray(goal_xy_yaw, dtype=float).reshape(-1)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
         raise InvalidInputError(
             f"goal {np.asarray(goal_xy_yaw).tolist()} is not valid: give x, y [m], yaw [rad]"
         )
-    k = round(wrap_angle(yaw - float(g[2])) / period_rad)
-    near = float(g[2]) + k * period_rad
-    d = wrap_angle(yaw - near)
-    far = near + (period_rad if d > 0 else -period_rad)
-    return (
-        np.array([g[0], g[1], wrap_angle(near)]),
-        np.array([g[0], g[1], wrap_angle(far)]),
-    )
+    n = round(2 * math.pi / period_rad)
+    if n < 1 or abs(n * period_rad - 2 * math.pi) > 1e-9:
+        raise InvalidInputError(
+            f"symmetry period {period_rad} rad is not valid: use 2 pi / n (pi, pi / 2)"
+        )
+    yaws = [wrap_angle(float(g[2]) + k * period_rad) for k in range(n)]
+    yaws.sort(key=lambda y: (abs(wrap_angle(y - yaw)), y))
+    return tuple(np.array([g[0], g[1], y]) for y in yaws)
 
 
 def path_duration_s(

@@ -72,7 +72,12 @@ from coordinator.carry import (
     timed_path,
 )
 from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
-from coordinator.objects import ObjectEstimate, ObjectTracker, estimate_from_truth
+from coordinator.objects import (
+    SQUARE_SIDES_M,
+    ObjectEstimate,
+    ObjectTracker,
+    estimate_from_truth,
+)
 from coordinator.phases import (
     CARRYING,
     CarryPlan,
@@ -1105,12 +1110,12 @@ class TaskSupervisor:
         pending: PendingBids,
         replies: dict[str, BidReply],
         robots: list[str],
-        goal: np.ndarray,
+        goals: Sequence[np.ndarray],
     ) -> np.ndarray:
         """The ETA matrix without the grasp candidates whose team (the box and a base at each
-        grasp's bid stance) would not fit at the goal on the site map, when another candidate
-        would: a box the x faces' team cannot set down between two shelves may fit with the y
-        faces'. With no candidate that fits, the matrix is left as it is and the team's path
+        grasp's bid stance) would not fit at the goal on the site map (set down any of the
+        ways ``goals`` that are the same box there), when another candidate would: a box the x
+        faces' team cannot set down between two shelves may fit with the y faces'. With no candidate that fits, the matrix is left as it is and the team's path
         refuses the goal with its reason."""
         assert pending.estimate is not None and self.site_map is not None
         T_obj, size = pending.estimate[0], pending.estimate[1]
@@ -1128,7 +1133,9 @@ class TaskSupervisor:
                 continue  # not every grasp has a robot: the assignment leaves it out anyway
             fp = team_footprint(box, size, bases)
             checker = FootprintChecker(self.site_map, fp, self.planning.sample_spacing_m)
-            fits[c] = checker.clear([float(v) for v in goal], self.planning.margin_m)
+            fits[c] = any(
+                checker.clear([float(v) for v in g], self.planning.margin_m) for g in goals
+            )
         if not any(fits.values()) or all(fits.values()):
             return E
         out = E.copy()
@@ -1136,7 +1143,7 @@ class TaskSupervisor:
             if not fits.get(ci, True):
                 out[:, k] = np.inf
         dropped = [pending.candidates[c].name for c, ok in sorted(fits.items()) if not ok]
-        log.info("%s left out for the goal %s: their team does not fit there", dropped, goal)
+        log.info("%s left out for the goal %s: their team does not fit there", dropped, goals[0])
         return out
 
     def _with_detours(
@@ -1217,12 +1224,14 @@ class TaskSupervisor:
             return
         E = eta_from_bids(robots, replies, len(pending.index))
         box_yaw = math.atan2(T_obj[1, 0], T_obj[0, 0])
-        # A box set down turned by half a turn is the same box in the same place: of the two
-        # ways to set it down, the team turns the least (its path may want the other).
-        goals = symmetric_goals(spec.goal, box_yaw)
+        # A box set down turned by half a turn (a square one: a quarter) is the same box in the
+        # same place: of the ways to set it down, the team turns the least (on a site, the one
+        # whose path is quickest, among those its team fits at).
+        square = abs(float(size[0]) - float(size[1])) < SQUARE_SIDES_M
+        goals = symmetric_goals(spec.goal, box_yaw, math.pi / 2 if square else math.pi)
         if self.site_map is not None:
-            E = self._without_unplaceable(E, pending, replies, robots, goals[0])
             E, unreachable = self._with_detours(E, pending, replies, robots)
+            E = self._without_unplaceable(E, pending, replies, robots, goals)
         else:
             unreachable = {}
         try:
@@ -1245,15 +1254,6 @@ class TaskSupervisor:
             for r, e in self.robots.items()
             if r not in team.robots and e.alive and e.state is not None
         }
-        check_goal_clear(
-            goals[0],
-            team.robots,
-            T_obj,
-            size,
-            runner.base_targets,
-            others,
-            self.s.goal_clearance_m,
-        )
         path = None
         if self.site_map is not None:
             # Refused before any goal leaves: the team's footprint must reach the goal.
@@ -1266,6 +1266,9 @@ class TaskSupervisor:
             path, goal = self._team_path(box_start, goals, size, bases)
         else:
             goal = goals[0]
+        check_goal_clear(
+            goal, team.robots, T_obj, size, runner.base_targets, others, self.s.goal_clearance_m
+        )
         plan = CarryPlan(
             tid,
             spec.strategy,

@@ -204,19 +204,26 @@ def test_a_malformed_path_is_refused_naming_its_shape() -> None:
         )
 
 
+@pytest.mark.parametrize("period", [math.pi, math.pi / 2])
 @pytest.mark.parametrize("yaw", np.linspace(-math.pi, math.pi, 13))
 @pytest.mark.parametrize("goal_yaw", np.linspace(-3.1, 3.1, 9))
-def test_a_box_is_set_down_the_way_round_it_turns_the_least_to(yaw: float, goal_yaw: float) -> None:
-    near, far = symmetric_goals((1.0, 2.0, goal_yaw), yaw)
-    assert near[:2].tolist() == far[:2].tolist() == [1.0, 2.0]
-    for g in (near, far):  # the same box in the same place: the goal's yaw modulo half a turn
+def test_a_box_is_set_down_the_way_round_it_turns_the_least_to(
+    yaw: float, goal_yaw: float, period: float
+) -> None:
+    goals = symmetric_goals((1.0, 2.0, goal_yaw), yaw, period)
+    assert len(goals) == round(2 * math.pi / period)
+    for g in goals:  # the same box in the same place: the goal's yaw modulo the period
+        assert g[:2].tolist() == [1.0, 2.0]
         assert -math.pi <= g[2] < math.pi
-        assert abs(wrap_angle(2 * (g[2] - goal_yaw))) < 1e-9
-    assert abs(wrap_angle(near[2] - yaw)) <= math.pi / 2 + 1e-9
-    assert abs(wrap_angle(far[2] - yaw)) >= math.pi / 2 - 1e-9
-    assert abs(wrap_angle(far[2] - near[2])) == pytest.approx(math.pi)
+        k = wrap_angle(g[2] - goal_yaw) / period
+        assert abs(k - round(k)) < 1e-9
+    turns = [abs(wrap_angle(g[2] - yaw)) for g in goals]
+    assert turns == sorted(turns) and turns[0] <= period / 2 + 1e-9
+    assert len({round(float(g[2]), 9) for g in goals}) == len(goals)
 
 
 def test_a_goal_that_is_not_a_pose_is_refused_naming_it() -> None:
     with pytest.raises(InvalidInputError, match=r"goal \[1.0, nan\] is not valid"):
         symmetric_goals((1.0, float("nan")), 0.0)
+    with pytest.raises(InvalidInputError, match=r"symmetry period 1.0 rad is not valid"):
+        symmetric_goals((1.0, 2.0, 0.0), 0.0, 1.0)

@@ -32,7 +32,7 @@ from common.messages import (
     TaskStatus,
     Truth,
 )
-from common.se3 import exp3, log3, planar_pose, pose_from_xyzquat, pose_to_xyzquat
+from common.se3 import exp3, log3, planar_pose, pose_from_xyzquat, pose_to_xyzquat, wrap_angle
 from common.site_map import Cell, SiteMap
 from coordinator.blockage import Blocker, with_blockers
 from coordinator.carry import CarryLimits
@@ -73,7 +73,9 @@ class FakeFleet:
     sample), press as hard as asked, close their grippers on the box, accept every goal and bid
     on every grasp as feasible."""
 
-    def __init__(self, sup: TaskSupervisor) -> None:
+    def __init__(
+        self, sup: TaskSupervisor, box_size: tuple[float, float, float] = BOX_SIZE
+    ) -> None:
         self.sup = sup
         self.now = 0.0
         self.base = {r: np.array(b, float) for r, (b, _) in ROBOTS.items()}
@@ -94,7 +96,7 @@ class FakeFleet:
                     ObjectTruth(
                         object_id="box1",
                         pose=np.array([*BOX_XYZ, 1.0, 0.0, 0.0, 0.0]),
-                        size=np.array(BOX_SIZE),
+                        size=np.array(box_size),
                     )
                 ],
                 stamp=0.0,
@@ -841,16 +843,20 @@ def _open_site(half: float = 7.0, door_at_y: float | None = None) -> SiteMap:
 
 
 def _brisk_carry(
-    tmp_path: Path, store: TaskStore, site: SiteMap, goal: tuple[float, float, float]
+    tmp_path: Path,
+    store: TaskStore,
+    site: SiteMap,
+    goal: tuple[float, float, float],
+    size: tuple[float, float, float] = BOX_SIZE,
 ) -> tuple[FakeFleet, str]:
-    """A brisk carry of the box to ``goal`` on ``site``, submitted."""
+    """A brisk carry of the box (of ``size``) to ``goal`` on ``site``, submitted."""
     sup = TaskSupervisor(
         _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
     )
     sup.phase_cfg = dataclasses.replace(
         sup.phase_cfg, carry_limits=CarryLimits(carry_speed_m_s=0.5, carry_yaw_rate_rad_s=0.5)
     )
-    fleet = FakeFleet(sup)
+    fleet = FakeFleet(sup, size)
     fleet.run(0.5)
     req = TaskRequest(
         op=TaskOp.SUBMIT, task=TaskSpec(object_id="box1", goal=np.array(goal)), stamp=fleet.now
@@ -1039,3 +1045,28 @@ def test_each_robot_takes_the_face_on_its_own_side_of_the_box(tmp_path, store) -
     assert assigned.data["d1_transit_straight"] == 1.0, assigned.detail
     assert assigned.data["d2_transit_straight"] == 1.0, assigned.detail
     assert runner.base_targets["d2"][0] > BOX_XYZ[0] > runner.base_targets["d1"][0]
+
+
+@pytest.mark.parametrize("square", [True, False], ids=["square box", "long box"])
+def test_a_square_box_may_be_set_down_a_quarter_turn_round(tmp_path, store, square: bool) -> None:
+    # Posts where the y faces' stances would be at the start: only the x faces can be taken.
+    # The goal lies in a channel along y with its yaw along x: the x faces' team is 2.6 m long
+    # there and cannot stand in it. A square box set down a quarter turn round is the same box
+    # in the same place, and its team then stands along the channel; a long one is refused.
+    def site_walls(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        posts = np.hypot(X - BOX_XYZ[0], np.abs(Y) - 0.85) < 0.2
+        channel = (np.abs(np.abs(X - 2.0) - 0.75) < 0.1) & (Y > 1.5) & (Y < 3.8)
+        return posts | channel
+
+    size = (0.42, 0.40, 0.3) if square else BOX_SIZE
+    fleet, tid = _brisk_carry(tmp_path, store, _wall_site(site_walls), (2.0, 2.7, 0.0), size)
+    fleet.run(900.0, stop=lambda: tid not in fleet.sup.runners)
+    rec = store.get(tid)
+    if not square:
+        assert rec.status == TaskStatus.FAILED and "cannot be reached" in rec.reason, rec.reason
+        return
+    assert rec.status == TaskStatus.DONE, rec.reason
+    assert next(e for e in fleet.events if e.kind == EventKind.ASSIGNED).detail.startswith(
+        "x faces"
+    )
+    assert abs(wrap_angle(rec.data["goal"][2])) == pytest.approx(math.pi / 2)
