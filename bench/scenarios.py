@@ -36,8 +36,9 @@ import numpy as np
 from bench.campaign import DemoJob, node_throughput, run_campaign
 from comanip.scenario import SITES
 
-# One demo's wall-time limit [s].
+# One demo's wall-time limit [s] (on a site, whose tasks may take twice the sim time).
 DEMO_TIMEOUT_S = 400.0
+SITE_DEMO_TIMEOUT_S = 720.0
 
 
 # `--seed0 random` draws the first seed from here (far from the development seeds 1000-1019).
@@ -74,8 +75,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--timeout-s",
         type=float,
-        default=DEMO_TIMEOUT_S,
-        help=f"one demo's wall-time limit [s]; a demo past it fails (default {DEMO_TIMEOUT_S:.0f})",
+        default=None,
+        help=f"one demo's wall-time limit [s]; a demo past it fails (default {DEMO_TIMEOUT_S:.0f}, "
+        f"on a site {SITE_DEMO_TIMEOUT_S:.0f})",
     )
     p.add_argument(
         "--peer-n", type=int, default=5, help="scenarios also run with --oracle (0: none)"
@@ -293,6 +295,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if drawn:
         print(f"seeds {seeds[0]}..{seeds[-1]}, drawn at random", file=sys.stderr, flush=True)
     limit = args.timeout_s
+    if limit is None:
+        limit = DEMO_TIMEOUT_S if args.site == "thesis" else SITE_DEMO_TIMEOUT_S
     ideal = bool(args.ideal_sensors)
     campaign = str(Path(args.runs_dir) / time.strftime("campaign-%Y%m%d-%H%M%S"))
 

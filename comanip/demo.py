@@ -51,19 +51,21 @@ log = logging.getLogger("comanip.demo")
 ROBOTS = ("d1", "d2", "d3", "d4")
 # Wall time the run goes on after its task ended, for the recording to have the end [s].
 RECORD_TAIL_S = 1.0
-# The wall-time limit of a task at real time [s]; a slowed sim clock (--rate below 1) gets the
-# same sim time: 20 s of start-up plus 150 s of sim time at the rate.
-DEFAULT_TIMEOUT_S = 170.0
+# The sim time a task may take [s]: 150 s in the open arena; a site's ways are two or three
+# times as long (transits round obstacles, carries of up to 4.5 m along a planned path).
+TASK_SIM_S = 150.0
+SITE_TASK_SIM_S = 300.0
 
 
-def task_timeout_s(rate: str, given: float | None) -> float:
+def task_timeout_s(rate: str, given: float | None, site: str = "thesis") -> float:
     if given is not None:
         return given
+    budget = TASK_SIM_S if site == "thesis" else SITE_TASK_SIM_S
     try:
         r = float(rate)
     except ValueError:  # 'max'
-        return DEFAULT_TIMEOUT_S
-    return 20.0 + 150.0 / min(max(r, 0.01), 1.0)
+        return 20.0 + budget
+    return 20.0 + budget / min(max(r, 0.01), 1.0)
 
 
 def resolve_rate(text: str) -> str:
@@ -348,7 +350,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
             if not reply.ok or not reply.tasks:
                 raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
             rec.task_id = reply.tasks[0].task_id
-            timeout = task_timeout_s(sim_rate, args.timeout)
+            timeout = task_timeout_s(sim_rate, args.timeout, scenario.site)
             deadline = time.monotonic() + timeout
             tty = sys.stdout.isatty()
             last_line = 0.0
@@ -456,7 +458,8 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
         "--timeout",
         type=float,
         default=None,
-        help="wall-time limit of the task [s] (default: 170 s at real time, 20 s + 150 s / rate slowed)",
+        help="wall-time limit of the task [s] (default: 20 s + 150 s of sim time at the rate; on "
+        "a site 300 s of sim time)",
     )
 
 

@@ -157,3 +157,13 @@ def test_the_true_stretch_takes_the_simulators_bases_and_the_reported_arms():
     assert true_grasp_stretch(states, truth, 10.0, 11.0, models) == pytest.approx(d1 - d0)
     # Only one robot with truth: nothing to compare.
     assert true_grasp_stretch(states, {"d1": truth["d1"]}, 10.0, 11.0, models) is None
+
+
+def test_a_site_task_gets_twice_the_sim_time_of_the_open_arena() -> None:
+    from comanip.demo import task_timeout_s
+
+    assert task_timeout_s("1.00", None) == pytest.approx(170.0)
+    assert task_timeout_s("0.50", None) == pytest.approx(320.0)
+    assert task_timeout_s("0.50", None, "lab") == pytest.approx(620.0)
+    assert task_timeout_s("max", None, "warehouse") == pytest.approx(320.0)
+    assert task_timeout_s("0.50", 42.0, "lab") == 42.0
