@@ -183,7 +183,7 @@ def _run(args: argparse.Namespace) -> int:
         type=Path,
         default=None,
         help=f"result file (default: bench/results/{args.bench_name}.json under the checkout, "
-        "else under the current directory)",
+        "else under the current directory; scenarios on a site: scenarios_<site>.json)",
     )
     mod.add_arguments(bp)
     bargs = bp.parse_args(args.bench_args)
@@ -192,7 +192,9 @@ def _run(args: argparse.Namespace) -> int:
     started = dt.datetime.now(dt.UTC)
     t0 = time.monotonic()
     result: dict[str, Any] = mod.run(bargs)
-    out = bargs.out or default_results_dir() / f"{args.bench_name}.json"
+    # A bench whose options pick another world names its own result file (scenarios_lab).
+    name = getattr(mod, "result_name", lambda _a: args.bench_name)(bargs)
+    out = bargs.out or default_results_dir() / f"{name}.json"
     write_result(
         out,
         {

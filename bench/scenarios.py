@@ -63,6 +63,11 @@ def draw_seed0() -> int:
     return lo + secrets.randbelow(hi - lo)
 
 
+def result_name(args: argparse.Namespace) -> str:
+    """The result file's name: ``scenarios``, or ``scenarios_<site>`` on a site."""
+    return "scenarios" if args.site == "thesis" else f"scenarios_{args.site}"
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n", type=int, default=20, help="number of random scenarios")
     p.add_argument(

@@ -110,3 +110,12 @@ def test_a_stuck_demo_is_killed_with_every_process_below_it() -> None:
         __import__("time").sleep(0.05)
     else:
         raise AssertionError(f"process {child} below the demo outlived it")
+
+
+def test_scenarios_on_a_site_have_their_own_result_file() -> None:
+    import argparse
+
+    from bench.scenarios import result_name
+
+    assert result_name(argparse.Namespace(site="thesis")) == "scenarios"
+    assert result_name(argparse.Namespace(site="lab")) == "scenarios_lab"
