@@ -880,7 +880,9 @@ class TaskSupervisor:
         if self.site_map is None or now - runner.path_checked_at < self.s.path_check_period_s:
             return False
         runner.path_checked_at = now
-        others = self._blockers(runner, now)
+        blockers = self._blockers(runner, now)
+        if not blockers:
+            return False
         fp = robot_footprint()
         margin = self.planning.margin_m
         for rid in plan.robots:
@@ -890,9 +892,7 @@ class TaskSupervisor:
             )
             if e is None or e.state is None or goal is None:
                 continue
-            # A partner standing still (at its stance, waiting) blocks as well as anyone.
             here = np.asarray(e.state.q[:3], float)
-            blockers = [*others, *self._parked_partners(plan, rid, here)]
             ahead = remaining_path(plan.transit_paths.get(rid), here, goal)
             near = blockers_near_path(blockers, ahead, fp.radius_m + margin)
             near = [b for b in near if gap_to_footprint(fp, here.tolist(), b) > margin]
@@ -1371,16 +1371,6 @@ class TaskSupervisor:
         )
         return [box, *self._parked_robots(set(plan.robots))]
 
-    def _parked_partners(self, plan: CarryPlan, rid: str, here: np.ndarray) -> list[Blocker]:
-        """``rid``'s partners in ``plan`` standing still, where they stand, but one it touches
-        at ``here`` (that one it backs away from; drawn in, it would wall it in)."""
-        fp, margin = robot_footprint(), self.planning.margin_m
-        return [
-            b
-            for b in self._parked_robots({rid})
-            if b.name in plan.robots and gap_to_footprint(fp, here.tolist(), b) > margin
-        ]
-
     def _parked_robots(self, exclude: set[str]) -> list[Blocker]:
         """Every robot in view but ``exclude`` whose base is slower than ``parked_speed_m_s``,
         as its footprint where it stands."""
@@ -1800,10 +1790,7 @@ class TaskSupervisor:
         ``old`` (its planned path, or the straight approach) and the failure is logged."""
         assert runner.plan is not None
         try:
-            # Planned again on the way: a partner already standing at its stance is in the way.
-            blockers = self._transit_blockers(runner.plan, runner.size)
-            blockers += self._parked_partners(runner.plan, rid, start)
-            tp = self._transit(rid, start, base, blockers)
+            tp = self._transit(rid, start, base, self._transit_blockers(runner.plan, runner.size))
         except UnreachableGoalError as exc:
             log.warning("task %s: %s; %s keeps its approach", runner.task_id, exc, rid)
             return old
