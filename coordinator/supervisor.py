@@ -1115,8 +1115,9 @@ class TaskSupervisor:
         """The ETA matrix without the grasp candidates whose team (the box and a base at each
         grasp's bid stance) would not fit at the goal on the site map (set down any of the
         ways ``goals`` that are the same box there), when another candidate would: a box the x
-        faces' team cannot set down between two shelves may fit with the y faces'. With no candidate that fits, the matrix is left as it is and the team's path
-        refuses the goal with its reason."""
+        faces' team cannot set down between two shelves may fit with the y faces'. With no
+        candidate that fits, the matrix is left as it is and the team's path refuses the goal
+        with its reason."""
         assert pending.estimate is not None and self.site_map is not None
         T_obj, size = pending.estimate[0], pending.estimate[1]
         box = (float(T_obj[0, 3]), float(T_obj[1, 3]), math.atan2(T_obj[1, 0], T_obj[0, 0]))
@@ -1157,9 +1158,9 @@ class TaskSupervisor:
         map (round the box and the robots of no team standing still): a bid's ETA is for the
         straight way, so the way round adds what it takes longer at the transit's speed, and a
         stance the robot cannot get to is no bid (a robot whose footprint overlaps something
-        where it stands keeps its bids as they are: it may yet back out). A robot that must go round the box to the
-        far face then loses it to one already on that side. With it, for each robot that lost
-        a bid so, the first reason."""
+        where it stands keeps its bids as they are: it may yet back out). A robot that must go
+        round the box to the far face then loses it to one already on that side. With it, for
+        each robot that lost a bid so, the first reason."""
         assert pending.estimate is not None and self.site_map is not None
         T_obj, size = pending.estimate[0], pending.estimate[1]
         box = Blocker(
@@ -1330,8 +1331,9 @@ class TaskSupervisor:
         size: np.ndarray,
         bases: Mapping[str, Sequence[float]],
     ) -> tuple[SE2Path, np.ndarray]:
-        """The team's path to the quicker of the ``goals`` it can reach (the box set down either
-        way round) and that goal; UnreachableGoalError, the first goal's reason, without one."""
+        """The team's path to the quickest of the ``goals`` it can reach (the ways the box can
+        be set down there) and that goal; UnreachableGoalError, the first goal's reason, without
+        one."""
         assert self.site_map is not None
         found: list[tuple[float, SE2Path, np.ndarray]] = []
         first: UnreachableGoalError | None = None
