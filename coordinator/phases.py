@@ -1178,9 +1178,9 @@ def step(
         lost = check_grasp(plan, state, obs, cfg, metrics)
         if lost is not None:
             return lost
-        if state.grip_distances is None:
-            state = replace(state, grip_distances=grasp_distances(ee_poses(plan, obs)))
         ee = ee_poses(plan, obs)
+        if state.grip_distances is None:
+            state = replace(state, grip_distances=grasp_distances(ee))
         refs = {r: carry.pose(state.tau) @ plan.grasp_of(r).T_obj_grasp for r in plan.robots}
         errors = {
             r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots

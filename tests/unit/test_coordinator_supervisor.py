@@ -753,10 +753,8 @@ def test_an_approach_behind_a_wall_follows_the_robots_planned_transit(tmp_path, 
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
 
 
-def test_a_robot_whose_staging_pose_cannot_be_reached_fails_the_task_before_any_goal(
-    tmp_path, store
-) -> None:
-    # d1 stands in a closed pen.
+def _d1_in_a_pen(tmp_path: Path, store: TaskStore) -> FakeFleet:
+    """A fleet on a walled site where d1 stands in a closed pen, running."""
     site = _wall_site(
         lambda X, Y: (
             (((np.abs(Y + 2.0) < 0.1) | (np.abs(Y + 4.0) < 0.1)) & (X > -0.5) & (X < 2.5))
@@ -769,6 +767,14 @@ def test_a_robot_whose_staging_pose_cannot_be_reached_fails_the_task_before_any_
     fleet = FakeFleet(sup)
     fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
     fleet.run(0.5)
+    return fleet
+
+
+def test_a_robot_whose_staging_pose_cannot_be_reached_fails_the_task_before_any_goal(
+    tmp_path, store
+) -> None:
+    fleet = _d1_in_a_pen(tmp_path, store)
+    sup = fleet.sup
     tid = _submit(fleet, robots=("d1", "d2"))
     fleet.run(
         60.0, stop=lambda: tid not in sup.runners or sup.runners[tid].stage == TaskStage.FINISHED
@@ -784,18 +790,8 @@ def test_a_robot_whose_staging_pose_cannot_be_reached_fails_the_task_before_any_
 
 def test_a_robot_that_cannot_get_out_is_not_chosen_when_another_can_go(tmp_path, store) -> None:
     # d1, the quickest by its bids, stands in a closed pen: the spare d3 goes instead.
-    site = _wall_site(
-        lambda X, Y: (
-            (((np.abs(Y + 2.0) < 0.1) | (np.abs(Y + 4.0) < 0.1)) & (X > -0.5) & (X < 2.5))
-            | (((np.abs(X + 0.5) < 0.1) | (np.abs(X - 2.5) < 0.1)) & (Y > -4.1) & (Y < -1.9))
-        )
-    )
-    sup = TaskSupervisor(
-        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
-    )
-    fleet = FakeFleet(sup)
-    fleet.base["d1"] = np.array([1.0, -3.0, 0.0])
-    fleet.run(0.5)
+    fleet = _d1_in_a_pen(tmp_path, store)
+    sup = fleet.sup
     tid = _submit(fleet)
     fleet.run(600.0, stop=lambda: tid not in sup.runners)
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
