@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.control import press_capacity_n
 from agents.mpc.constraints import footprint_points
 from agents.mpc.kinematics import horizon_kinematics, robot_spheres
 from agents.mpc.obstacles import StaticField
@@ -46,6 +47,16 @@ BID_SELF_CLEARANCE_M = 0.01
 BID_STATIC_CLEARANCE_M = 0.08
 # The static clearance of a configuration q [m]: its least distance to the site's obstacles.
 StaticClearanceFn = Callable[[RobotModel, Array], float]
+
+
+@dataclass(frozen=True)
+class PressNeed:
+    """The push [N] a grasp asks along the tool's z at its pose, the least it accepts, and the
+    share of each joint's effort limit the arm may press with (``contact_effort_fraction``)."""
+
+    force_n: float
+    min_force_n: float
+    effort_fraction: float
 
 
 @dataclass(frozen=True)
@@ -118,6 +129,7 @@ def evaluate_bid(
     clearance_m: float = 0.0,
     ignore_spheres: int = 0,
     static_clearance: StaticClearanceFn | None = None,
+    press: PressNeed | None = None,
 ) -> Bid:
     """Bid on one grasp pose (4, 4) in the world frame.
 
@@ -125,6 +137,8 @@ def evaluate_bid(
     the last ``ignore_spheres`` of them (the gripper, which must touch the object) are not checked
     against the object. ``static_clearance(robot, q)``: the configuration's distance to the
     site's static obstacles; a stance nearer than ``BID_STATIC_CLEARANCE_M`` is not taken.
+    ``press``: the push the grasp asks along the tool's z; the nearest stance that presses it
+    wins, else the one that presses most, and none that cannot press its least is a bid.
     """
     if not robot.has_arm:
         return Bid(False, -1.0, q_now.copy(), "robot has no arm")
@@ -152,6 +166,7 @@ def evaluate_bid(
     yaw = math.atan2(approach[1], approach[0])
     fallback: Bid | None = None
     best_clearance = -math.inf
+    strongest: tuple[float, Bid] | None = None  # the arm-clear stance that presses most
     for standoff in BASE_STANDOFFS_M:
         # Put the base behind the grasp along the approach (tool z), facing it; the arm does the rest.
         bx, by = target[0, 3] - standoff * approach[0], target[1, 3] - standoff * approach[1]
@@ -177,10 +192,34 @@ def evaluate_bid(
             continue
         own = float(np.min(base_clearance(robot, bid.q)))
         if own >= BID_SELF_CLEARANCE_M:
-            return bid
+            if press is None:
+                return bid
+            cap = press_capacity_n(robot, bid.q, press.effort_fraction)
+            if cap >= press.force_n:
+                return bid
+            if strongest is None or cap > strongest[0]:
+                strongest = (cap, bid)
+            continue
         if own > best_clearance:
             best_clearance, fallback = own, bid
+    if strongest is not None:
+        fallback = strongest[1]
     assert fallback is not None
+    if press is None or not fallback.feasible:
+        return fallback
+    cap = (
+        strongest[0]
+        if strongest is not None
+        else press_capacity_n(robot, fallback.q, press.effort_fraction)
+    )
+    if cap < press.min_force_n:
+        return Bid(
+            False,
+            -1.0,
+            fallback.q,
+            f"too weak to press: at most {cap:.1f} N along the tool at any stance, "
+            f"the grasp needs {press.min_force_n:.1f} N",
+        )
     return fallback
 
 
@@ -237,9 +276,11 @@ def bid_for_pose(
     pose: Array,
     request: BidRequest,
     static_clearance: StaticClearanceFn | None = None,
+    effort_fraction: float = 1.0,
 ) -> Bid:
     """The bid on one of a request's poses (x, y, z, qw, qx, qy, qz), clear of its object except
-    for the gripper, and of the site's obstacles with ``static_clearance``."""
+    for the gripper, and of the site's obstacles with ``static_clearance``; for a request that
+    presses, at a stance whose arm presses within ``effort_fraction`` of its joints' limits."""
     try:
         target = pose_from_xyzquat(pose)
     except Exception as exc:  # a malformed pose is an infeasible bid, with the reason
@@ -255,6 +296,9 @@ def bid_for_pose(
         clearance_m=0.0,
         ignore_spheres=GRIPPER_SPHERES,
         static_clearance=static_clearance,
+        press=PressNeed(request.press_force_n, request.press_min_force_n, effort_fraction)
+        if request.press_force_n > 0.0
+        else None,
     )
 
 

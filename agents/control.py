@@ -92,17 +92,41 @@ def box_spheres(row: Array, max_radius_m: float = 0.15) -> tuple[Array, Array]:
     return world, np.full(len(world), r)
 
 
-def press_scale(tau: Array, gravity: Array, limit: Array) -> float:
-    """The largest s in [0, 1] with ``|gravity + s tau| <= limit`` at every joint: how much of
-    a press ``tau`` the joints can add to holding the arm up (0 when gravity alone is past a
-    limit in the press's direction)."""
-    s = 1.0
+def press_headroom(tau: Array, gravity: Array, limit: Array) -> float:
+    """The largest s >= 0 with ``|gravity + s tau| <= limit`` at every joint: how many times a
+    press ``tau`` the joints can add to holding the arm up (0 when gravity alone is past a
+    limit in the press's direction; inf when no joint limits it)."""
+    s = math.inf
     for t, g, lim in zip(tau, gravity, limit, strict=True):
         if t > 1e-12:
             s = min(s, (lim - g) / t)
         elif t < -1e-12:
             s = min(s, (-lim - g) / t)
     return max(0.0, s)
+
+
+def press_scale(tau: Array, gravity: Array, limit: Array) -> float:
+    """The largest s in [0, 1] with ``|gravity + s tau| <= limit`` at every joint: how much of
+    a press ``tau`` the joints can add to holding the arm up."""
+    return min(1.0, press_headroom(tau, gravity, limit))
+
+
+def held_torques(robot: RobotModel, q: Array, Jl: Array) -> Array:
+    """What the arm's joints hold at ``q`` besides a press: the arm's own weight and the load
+    it is rated for hanging from the tool (the share of the box it will lift; pressed to the
+    limit before the lift, the shoulder would have nothing left for the box's weight and the
+    pads would slide up its faces). ``Jl``: the tool's linear Jacobian over the arm (3, n)."""
+    payload_n = robot.payload_kg * GRAVITY_M_S2
+    return robot.gravity_torques(q)[3:] + Jl.T @ np.array([0.0, 0.0, payload_n])
+
+
+def press_capacity_n(robot: RobotModel, q: Array, effort_fraction: float) -> float:
+    """The largest push [N] along the tool's z the arm can add at ``q`` to holding itself and
+    its rated load up, within ``effort_fraction`` of each joint's effort limit."""
+    T = robot.fk(q)
+    Jl = robot.jacobian(q)[:3, 3:]
+    limit = effort_fraction * np.array([j.effort for j in robot.description.actuated_joints[3:]])
+    return press_headroom(Jl.T @ T[:3, 2], held_torques(robot, q, Jl), limit)
 
 
 @dataclass(frozen=True)
@@ -190,7 +214,6 @@ class Controller:
         self.arm_stiffness = np.asarray(
             ARM_KP if arm_stiffness is None else arm_stiffness, dtype=float
         )
-        self.payload_n = robot.payload_kg * GRAVITY_M_S2
         self._progress: dict[int, deque[tuple[float, float]]] = {}
         # The tool reference of the goal's own samples, built (and its poses checked) once per
         # goal rather than every cycle: (times, poses, reference).
@@ -309,11 +332,7 @@ class Controller:
         Jl = J[:3, 3:]
         z = T[:3, 2]
         tau = Jl.T @ (force_n * z)
-        # What the joints hold besides the press: the arm's own weight and the load it is rated
-        # for hanging from the tool (the share of the box it will lift; pressed to the limit
-        # before the lift, the shoulder would have nothing left for the box's weight and the
-        # pads would slide up its faces).
-        held = robot.gravity_torques(q)[3:] + Jl.T @ np.array([0.0, 0.0, self.payload_n])
+        held = held_torques(robot, q, Jl)
         scale = press_scale(tau, held, s.contact_effort_fraction * self.arm_effort_nm)
         if scale < 1.0:
             tau = tau * scale  # the same direction, within every joint's limit

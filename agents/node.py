@@ -541,7 +541,16 @@ class Agent:
         bids = []
         for pose in req.poses:
             with self._query_lock:
-                bids.append(bid_for_pose(self._query_robot, q_now, pose, req, self._bid_static))
+                bids.append(
+                    bid_for_pose(
+                        self._query_robot,
+                        q_now,
+                        pose,
+                        req,
+                        self._bid_static,
+                        self.s.contact_effort_fraction,
+                    )
+                )
         reply = bid_reply(req, self.s.robot_id, bids, st.stamp if st else 0.0)
         query.reply(query.key_expr, encode(reply))
 

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from common.errors import InvalidInputError
 from common.robot import RobotModel
-from common.se3 import check_se3, pose_error
+from common.se3 import check_se3, pose_error, wrap_angle
 
 Array = NDArray[np.float64]
 Method = Literal["extended_jacobian", "dls"]
@@ -83,8 +83,10 @@ class JointCentering:
 
 @dataclass(frozen=True)
 class BaseNearPoint:
-    """``g = 1/2 ||(x, y) - point||^2 + 1/2 yaw_weight (yaw - yaw_ref)^2``: keep the base near
-    a point of the floor [m] and, if ``yaw_weight > 0``, near a heading [rad]."""
+    """``g = 1/2 ||(x, y) - point||^2 + 1/2 yaw_weight wrap(yaw - yaw_ref)^2``: keep the base
+    near a point of the floor [m] and, if ``yaw_weight > 0``, near a heading [rad]. The
+    heading's error is wrapped to (-pi, pi]: a base yaw a turn away from ``yaw_ref`` is at it
+    (unwrapped, the solver would turn the base a whole turn, winding the arm with it)."""
 
     point_xy: tuple[float, float] = (0.0, 0.0)
     yaw: float = 0.0
@@ -92,12 +94,12 @@ class BaseNearPoint:
 
     def value(self, robot: RobotModel, q: Array) -> float:
         d = q[:2] - np.asarray(self.point_xy)
-        return float(0.5 * d @ d + 0.5 * self.yaw_weight * (q[2] - self.yaw) ** 2)
+        return float(0.5 * d @ d + 0.5 * self.yaw_weight * wrap_angle(q[2] - self.yaw) ** 2)
 
     def gradient(self, robot: RobotModel, q: Array) -> Array:
         g = np.zeros_like(q)
         g[:2] = q[:2] - np.asarray(self.point_xy)
-        g[2] = self.yaw_weight * (q[2] - self.yaw)
+        g[2] = self.yaw_weight * wrap_angle(q[2] - self.yaw)
         return g
 
 

@@ -495,8 +495,18 @@ class BidRequest(Message):
     object_position: Vec = Field(default_factory=lambda: np.zeros(3))  # (3,)
     object_yaw: Finite = 0.0
     object_size: Vec = Field(default_factory=lambda: np.zeros(3))  # (3,)
+    # The push along the tool's z the grasp will ask at these poses and the least it accepts
+    # [N] (0: none, a pinch): a stance whose arm cannot add the least to holding itself up is
+    # no bid, and one that presses the whole push is preferred.
+    press_force_n: float = Field(default=0.0, ge=0.0, le=MAX_EE_FORCE_N)
+    press_min_force_n: float = Field(default=0.0, ge=0.0, le=MAX_EE_FORCE_N)
 
     def model_post_init(self, _ctx: Any) -> None:
+        if self.press_min_force_n > self.press_force_n:
+            raise ValueError(
+                f"press_min_force_n {self.press_min_force_n} N exceeds press_force_n "
+                f"{self.press_force_n} N; the least accepted push is at most the one asked"
+            )
         if self.poses.ndim != 2 or self.poses.shape[1] != 7 or not 1 <= self.poses.shape[0] <= 64:
             raise ValueError(f"poses have shape {self.poses.shape}; expected (C, 7), 1 <= C <= 64")
 

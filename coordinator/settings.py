@@ -52,6 +52,9 @@ class CoordinatorSettings(BaseModel):
     parked_speed_m_s: float = Field(default=0.05, ge=0.0)
     blocker_max_age_s: float = Field(default=2.0, gt=0.0)
     blocked_grace_s: float = Field(default=60.0, ge=0.0)
+    # A partner standing still this close to its staging stance [m] waits there: its
+    # teammates' transits go round it.
+    stance_reached_m: float = Field(default=0.15, gt=0.0)
     max_goal_rejections: int = Field(default=10, ge=1)
     max_payload_bytes: int = Field(default=1_048_576, ge=1024)
     mounts: dict[str, dict[str, Any]] = Field(default_factory=dict)

@@ -881,8 +881,6 @@ class TaskSupervisor:
             return False
         runner.path_checked_at = now
         blockers = self._blockers(runner, now)
-        if not blockers:
-            return False
         fp = robot_footprint()
         margin = self.planning.margin_m
         for rid in plan.robots:
@@ -894,7 +892,8 @@ class TaskSupervisor:
                 continue
             here = np.asarray(e.state.q[:3], float)
             ahead = remaining_path(plan.transit_paths.get(rid), here, goal)
-            near = blockers_near_path(blockers, ahead, fp.radius_m + margin)
+            waiting = [*blockers, *self._arrived_partners(runner, rid)]
+            near = blockers_near_path(waiting, ahead, fp.radius_m + margin)
             near = [b for b in near if gap_to_footprint(fp, here.tolist(), b) > margin]
             if not near:
                 continue
@@ -1080,6 +1079,7 @@ class TaskSupervisor:
         """Ask ``pending.robots`` for their bids on ``poses`` (C, 7) at the box ``T_obj``
         (4, 4) of ``size`` (3,) [m]; the runner waits for them."""
         runner.pending = pending
+        press, least = self._press_need(runner.spec.strategy)
         req = BidRequest(
             request_id=pending.request_id,
             poses=poses,
@@ -1087,8 +1087,17 @@ class TaskSupervisor:
             object_yaw=math.atan2(T_obj[1, 0], T_obj[0, 0]),
             object_size=size,
             stamp=max(pending.asked_at, 0.0),
+            press_force_n=press,
+            press_min_force_n=least,
         )
         out.bids.append(RequestBids(pending.robots, req))
+
+    def _press_need(self, strategy: str) -> tuple[float, float]:
+        """What a bid's stance must let its arm press with [N]: a flat grasp's squeeze and the
+        least the grasp accepts; a pinch presses nothing along the tool."""
+        if strategy != "flat":
+            return 0.0, 0.0
+        return self.phase_cfg.squeeze_force_n, self.phase_cfg.squeeze_min_force_n
 
     def _ask_team_bids(
         self, out: Actions, runner: TaskRunner, now: float, est: ObjectEstimate
@@ -1435,7 +1444,48 @@ class TaskSupervisor:
             )
             if e is None or e.state is None or goal is None:
                 continue
-            out[rid] = self._transit(rid, np.asarray(e.state.q[:3], float), goal, blockers)
+            start = np.asarray(e.state.q[:3], float)
+            waiting = self._partner_stances(plan, base_targets, rid)
+            try:
+                out[rid] = self._transit(rid, start, goal, [*blockers, *waiting])
+            except UnreachableGoalError:
+                # No way that keeps off where the partners will wait: the straight rule of
+                # the MPC's moving obstacles keeps them apart instead.
+                out[rid] = self._transit(rid, start, goal, blockers)
+        return out
+
+    def _partner_stances(
+        self, plan: CarryPlan, base_targets: Mapping[str, list[float]], rid: str
+    ) -> list[Blocker]:
+        """The footprints of ``rid``'s partners at their staging stances: where each stands
+        still waiting for the team, so ``rid``'s way round the box should not cross them."""
+        out = []
+        for r in plan.robots:
+            T_pre = plan.T_world_obj @ plan.grasp_of(r).T_obj_pregrasp
+            at = None if r == rid else stance(plan, base_targets, r, T_pre)
+            if at is not None:
+                pose = (float(at[0]), float(at[1]), float(at[2]))
+                out.append(Blocker(f"{r}'s stance", pose, FOOTPRINT_HALF_M))
+        return out
+
+    def _arrived_partners(self, runner: TaskRunner, rid: str) -> list[Blocker]:
+        """``rid``'s partners standing still within ``stance_reached_m`` of their staging
+        stances, as their footprints where they stand: they wait there for ``rid``, which must
+        go round them (a partner still on its way moves out of the way by itself)."""
+        plan = runner.plan
+        assert plan is not None
+        out = []
+        for r in plan.robots:
+            e = self.robots.get(r)
+            if r == rid or e is None or not e.alive or e.state is None:
+                continue
+            st = e.state
+            at = self._approach_base(runner, plan, plan.T_world_obj, r)
+            if at is None or float(np.linalg.norm(st.base_twist[:2])) > self.s.parked_speed_m_s:
+                continue
+            x, y, yaw = (float(v) for v in st.q[:3])
+            if math.hypot(x - float(at[0]), y - float(at[1])) <= self.s.stance_reached_m:
+                out.append(Blocker(r, (x, y, yaw), FOOTPRINT_HALF_M))
         return out
 
     def _restore(self, out: Actions, runner: TaskRunner, now: float) -> None:

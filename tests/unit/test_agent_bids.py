@@ -11,11 +11,13 @@ from agents.bids import (
     BASE_STANDOFFS_M,
     BID_SELF_CLEARANCE_M,
     BID_STATIC_CLEARANCE_M,
+    PressNeed,
     _bid_at,
     base_clearance,
     evaluate_bid,
     site_clearance,
 )
+from agents.control import held_torques, press_capacity_n, press_scale
 from agents.mpc.kinematics import horizon_kinematics, robot_spheres
 from agents.mpc.obstacles import StaticField
 from agents.posture import LoadedEffort
@@ -137,3 +139,80 @@ def test_a_stance_keeps_clear_of_the_sites_obstacles(robot, x_wall, outcome):
         np.testing.assert_allclose(bid.q, free.q)
     else:
         assert clearance(robot, free.q) < BID_STATIC_CLEARANCE_M and bid.q[0] > free.q[0] + 0.01
+
+
+@pytest.mark.parametrize("box_yaw", [-0.885, 0.4, 2.9])
+def test_every_face_of_a_box_gets_the_same_stance_whatever_the_robots_heading(robot, box_yaw):
+    # The box's faces alike, the robot's heading anywhere on the circle (and counted past a
+    # turn): each face's stance stands as far from its pre-grasp as any other's.
+    size = np.array([0.35, 0.345, 0.176])
+    T_obj = planar_pose(0.0, 0.0, box_yaw, size[2] / 2)
+    grasps = [g for c in plan_grasps(size, "flat") for g in c.grasps]
+    reach = []
+    for heading in (-3.1, -1.6, 0.0, 1.6, 3.1, 3.1 + 2 * math.pi):
+        q_now = home_configuration(robot)
+        q_now[:3] = (-1.5, 1.2, heading)
+        for g in grasps:
+            T = T_obj @ g.T_obj_pregrasp
+            bid = evaluate_bid(
+                robot,
+                q_now,
+                T,
+                robot_spheres,
+                T_obj[:3, 3],
+                box_yaw,
+                size,
+                ignore_spheres=GRIPPER_SPHERES,
+            )
+            assert bid.feasible, bid.reason
+            reach.append(math.hypot(bid.q[0] - T[0, 3], bid.q[1] - T[1, 3]))
+    assert max(reach) - min(reach) < 0.01, np.round(reach, 3)
+
+
+def _press_bid(robot, press):
+    size = np.array([0.5, 0.35, 0.15])
+    T = _pregrasp(size)
+    q_now = home_configuration(robot)
+    q_now[:3] = (-1.6, 0.3, 0.2)
+    return evaluate_bid(
+        robot,
+        q_now,
+        T,
+        robot_spheres,
+        np.array([0.0, 0.0, 0.075]),
+        0.0,
+        size,
+        ignore_spheres=GRIPPER_SPHERES,
+        press=press,
+    )
+
+
+def test_a_bid_that_presses_stands_where_its_arm_can_press(robot):
+    free = _press_bid(robot, None)
+    assert free.feasible
+    can = press_capacity_n(robot, free.q, 0.9)
+    # What the nearest arm-clear stance presses: the same stance, asked for that much or less.
+    same = _press_bid(robot, PressNeed(can, 0.5 * can, 0.9))
+    np.testing.assert_allclose(same.q, free.q)
+    # Asked for more than any stance presses, it takes the strongest one, if that presses the
+    # least the grasp accepts; no stance at all if none does, with both figures in the reason.
+    strongest = _press_bid(robot, PressNeed(2 * can, 0.5 * can, 0.9))
+    assert strongest.feasible and press_capacity_n(robot, strongest.q, 0.9) >= can - 1e-6
+    weak = _press_bid(robot, PressNeed(2 * can, 1.5 * can, 0.9))
+    assert not weak.feasible and "too weak to press" in weak.reason
+    assert f"{1.5 * can:.1f} N" in weak.reason
+
+
+def test_the_press_capacity_is_what_the_controller_scales_a_press_to(robot):
+    # A press within capacity is not scaled; one past it is scaled down to it.
+    q = home_configuration(robot)
+    T = robot.fk(q)
+    Jl = robot.jacobian(q)[:3, 3:]
+    limit = 0.9 * np.array([j.effort for j in robot.description.actuated_joints[3:]])
+    can = press_capacity_n(robot, q, 0.9)
+    held = held_torques(robot, q, Jl)
+    tau = Jl.T @ T[:3, 2]
+    assert 0.0 < can < math.inf
+    assert press_scale(tau * 0.9 * can, held, limit) == pytest.approx(1.0)
+    assert press_scale(tau * 2 * can, held, limit) == pytest.approx(0.5)
+    assert np.all(np.abs(held + can * tau) <= limit + 1e-9)

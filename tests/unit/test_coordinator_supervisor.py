@@ -1022,6 +1022,44 @@ def test_a_transit_goes_round_the_box_and_a_parked_robot(tmp_path, store) -> Non
     assert min(checker.clearance_m(p) for p in goal.traj_base) > 0.0
 
 
+def test_a_transit_round_the_box_keeps_off_where_the_partner_will_wait(tmp_path, store) -> None:
+    # A corridor 2.4 m wide along x with the box in it: both robots start east of the box, so
+    # one passes beside it to the west face, by where its partner will stand at the east face.
+    site = _wall_site(lambda X, Y: np.abs(Y) > 1.2)
+    sup = TaskSupervisor(
+        _settings(tmp_path), store, models=dict.fromkeys(ROBOTS, FakeArm()), site_map=site
+    )
+    fleet = FakeFleet(sup)
+    for rid, (x, y) in {"d1": (3.4, 0.0), "d2": (2.8, -0.5)}.items():
+        fleet.base[rid], fleet.ee[rid] = np.array([x, y, math.pi]), planar_pose(x, y, 3, 0.6)
+    fleet.run(0.5)
+    task = TaskSpec(object_id="box1", goal=np.array([-2.0, 0.0, 0.0]), robots=["d1", "d2"])
+    reply, actions = sup.on_task_request(
+        TaskRequest(op=TaskOp.SUBMIT, task=task, stamp=fleet.now), fleet.now
+    )
+    assert reply.ok, reply.reason
+    fleet.handle(actions)
+    fleet.run(2.0)
+    tid = reply.tasks[0].task_id
+    assert tid in sup.runners, (store.get(tid).reason, [e.detail for e in fleet.events])
+    runner = sup.runners[tid]
+    assert runner.plan is not None
+    west, east = sorted(runner.plan.robots, key=lambda r: runner.base_targets[r][0])
+    (goal,) = _approach_goals(fleet, west)
+    assert goal.traj_base.shape[0] >= 2, "the approach carries a path beside the box"
+    waits = Blocker("east", tuple(runner.base_targets[east][:3]), FOOTPRINT_HALF_M)
+    checker = FootprintChecker(with_blockers(site, [waits]), robot_footprint(), 0.05)
+    assert min(checker.clearance_m(p) for p in goal.traj_base) > 0.0
+    # On the way, a partner standing at its stance is a blocker of the transit; one that is
+    # not there yet is not.
+    fleet.base[east] = np.array(runner.base_targets[east][:3], float)
+    fleet.publish()
+    assert [b.name for b in sup._arrived_partners(runner, west)] == [east]
+    fleet.base[east][0] += 0.5
+    fleet.publish()
+    assert sup._arrived_partners(runner, west) == []
+
+
 def test_each_robot_takes_the_face_on_its_own_side_of_the_box(tmp_path, store) -> None:
     # The bids' ETAs are the same for every face (the straight way): d2 starts east of the box,
     # d1 west. The straight way to the far face runs over the box; the way round takes longer.
