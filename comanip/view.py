@@ -259,6 +259,9 @@ class SceneLogger:
         self.sim_time: float | None = None
         self.sim_rate = 1.0  # the sim clock's achieved real-time factor (1 without a simulator)
         self.series_t = -math.inf  # fleet time of the last series rows
+        # A truth taken in since the last /truth row: the simulator's 10 Hz and the series'
+        # ticks need not fall on the same tick.
+        self.truth_new = False
 
     def now(self) -> float:
         """The fleet's time: the sim clock when a simulator publishes one, else the robots'
@@ -280,7 +283,6 @@ class SceneLogger:
             if stamps:
                 self.sim_time = stamps[0]
             return False
-        truth = False
         for key, (cls, raw) in latest.items():
             msg = self.rejects.decode(cls, key, raw)
             if msg is None:
@@ -295,7 +297,7 @@ class SceneLogger:
                     self.scene.on_detection(msg)
                 elif isinstance(msg, Truth):
                     self.scene.on_truth(msg)
-                    truth = True
+                    self.truth_new = True
             except (ComanipError, ValueError, IndexError) as exc:
                 # Valid on the wire but not drawable (e.g. a state of another model's size).
                 self.rejects.reject(key, "unusable", str(exc))
@@ -332,7 +334,8 @@ class SceneLogger:
                     f"/robots/{rid}/state", schema=ROBOT_SERIES_SCHEMA, context=self.context
                 )
             ch.log(self.scene.robot_series(rid), log_time=log_ns)
-        if truth and series_due:
+        if self.truth_new and series_due:
+            self.truth_new = False
             if self.truth_ch is None:
                 self.truth_ch = Channel("/truth", schema=TRUTH_SCHEMA, context=self.context)
             self.truth_ch.log(self.scene.truth_series(), log_time=log_ns)

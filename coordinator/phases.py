@@ -162,6 +162,10 @@ class PhaseConfig:
     #: much short of the faces, for the box's width as perceived (lidar fits are good to about
     #: 2 cm a side) [m].
     grasp_width_tolerance_m: float = 0.04
+    #: Pads still short of the faces together once every press has settled, pressing, stand
+    #: on a box wider than it was seen (a lidar fit of a side seen obliquely comes out short):
+    #: up to this much together [m] (each agent engages at most 5 cm short of its face).
+    grasp_wider_max_m: float = 0.10
     #: From the pre-grasp to the faces in a flat grasp [s] (the pre-grasp offset, 0.05 m).
     grasp_motion_s: float = 2.0
     #: ... and after it, the time within which every press has settled (the agents ramp over
@@ -553,6 +557,7 @@ def _grasp_criterion(
     contact = _targets(plan, state.T_world_obj, "contact", cfg)
     pair = _opposite_pair(plan)
     alongs: dict[str, float] = {}
+    wider = 0.0  # how much wider than seen the pads found the box [m]
     for rid in plan.robots:
         g = plan.grasp_of(rid)
         a = state.T_world_obj[:3, :3] @ g.approach_obj
@@ -600,12 +605,17 @@ def _grasp_criterion(
             obs.robots[ra].position_sigma_m ** 2 + obs.robots[rb].position_sigma_m ** 2
         )
         if closed < -width_tol:
-            # Pads that stop short of the faces seen press on a box wider than it was seen.
-            return Criterion(
-                False,
-                f"{ra} and {rb} are {-closed:.3f} m short of their faces together "
-                f"(tolerance {width_tol:.3f} m)",
-            )
+            # Pads that stop short of the faces seen press on a box wider than it was seen:
+            # once every press has settled, a pad pressing on nothing would have moved on.
+            settled = obs.now - state.entered_at >= cfg.grasp_motion_s + cfg.squeeze_settle_s
+            if not settled or -closed > cfg.grasp_wider_max_m:
+                return Criterion(
+                    False,
+                    f"{ra} and {rb} are {-closed:.3f} m short of their faces together "
+                    f"(tolerance {width_tol:.3f} m"
+                    + (f", {cfg.grasp_wider_max_m} m once settled)" if settled else ")"),
+                )
+            wider = -closed
         if closed > depth + width_tol:
             return Criterion(
                 False,
@@ -635,7 +645,8 @@ def _grasp_criterion(
                     f"{cfg.squeeze_min_force_n:.0f} N: squeeze not confirmed",
                 )
         forces = ", ".join(f"{r} {obs.robots[r].ee_force_n:.1f} N" for r in plan.robots)
-        return Criterion(True, f"every ee pressing on its face ({forces})")
+        found = f"; the box is {wider:.3f} m wider than seen" if wider > 0.0 else ""
+        return Criterion(True, f"every ee pressing on its face ({forces}){found}")
     if not state.gripper_closing:
         return Criterion(False, "every ee at its edge; closing the grippers", close_grippers=True)
     for rid in plan.robots:

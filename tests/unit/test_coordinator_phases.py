@@ -505,6 +505,29 @@ def test_a_flat_pair_that_is_not_on_the_box_does_not_lift(
         assert r.state.phase == Phase.GRASP and needle in r.criterion.detail, r.criterion.detail
 
 
+@pytest.mark.parametrize(("short", "lifts"), [(0.03, True), (0.045, True), (0.06, False)])
+def test_pads_short_of_the_faces_once_settled_hold_a_box_wider_than_seen(
+    short: float, lifts: bool
+) -> None:
+    # Both pads press and stay short of the faces perception saw: once every press has
+    # settled (a pad pressing on nothing would have moved on), they stand on a box that many
+    # centimetres wider, within what the agents engage at.
+    plan, robots, res = _pressing_on_the_faces()
+    for rid in plan.robots:
+        robots.ee[rid][:3, 3] += _along(plan, rid, -short)
+    early = step(plan, res.state, robots.observe(res.state.entered_at + 0.5), CFG)
+    assert early.state.phase == Phase.GRASP
+    assert "short of their faces together" in early.criterion.detail
+    settled = res.state.entered_at + CFG.grasp_motion_s + CFG.squeeze_settle_s
+    r = step(plan, res.state, robots.observe(settled), CFG)
+    if lifts:
+        assert r.state.phase == Phase.LIFT, r.criterion.detail
+        assert f"{2 * short:.3f} m wider than seen" in r.criterion.detail
+    else:
+        assert r.state.phase == Phase.GRASP
+        assert "short of their faces together" in r.criterion.detail
+
+
 def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> None:
     # d1 presses with 8.1 N, d2 with 20 N: the net 12 N would push the box into d1 and the
     # grasp would give way as the lift begins.

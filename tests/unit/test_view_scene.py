@@ -342,3 +342,33 @@ def test_map_obstacles_are_blocks_where_the_map_is_occupied():
     got = shelf["pose"]["position"]
     assert (got["x"], got["y"]) == pytest.approx(want)
     assert yaw_of(shelf["pose"]["orientation"]) == pytest.approx(yaw)
+
+
+def test_every_truth_taken_in_is_logged_whatever_tick_the_series_fall_on(tmp_path) -> None:
+    # The simulator's truth (10 Hz) and the series' rows (10 Hz of the fleet's clock) alias:
+    # a truth that arrives on a tick between two series rows is logged with the next row.
+    import foxglove
+    from mcap.reader import make_reader
+
+    from comanip.view import Inbox, SceneLogger
+    from common.messages import encode
+
+    ctx = foxglove.Context()
+    out = tmp_path / "run.mcap"
+    writer = foxglove.open_mcap(str(out), context=ctx)
+    logger = SceneLogger(ctx, scene())
+    truths = 0
+    for k in range(40):  # ticks 50 ms apart
+        t = 3.0 + 0.05 * k
+        inbox = Inbox()
+        st = state("d1", 1.0, 2.0, 0.5).model_copy(update={"stamp": t})
+        inbox.latest["robot/d1/state"] = (RobotState, encode(st))
+        if k % 2 == 1:  # a truth on every other tick, the series due on the others
+            truth = Truth(stamp=t, robots={"d1": [1.0, 2.0, 0.5]})
+            inbox.latest["sim/truth"] = (Truth, encode(truth))
+            truths += 1
+        logger.tick(inbox)
+    writer.close()
+    topics = [ch.topic for _, ch, _ in make_reader(out.open("rb")).iter_messages()]
+    # With every series row after the first truth: as many as the robot's rows, less the first.
+    assert topics.count("/truth") >= topics.count("/robots/d1/state") - 1 > truths / 2, topics
