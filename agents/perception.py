@@ -29,7 +29,7 @@ from agents.perception_kernels import (
     rectangles_at,
 )
 from common.description import on_footprints
-from common.messages import ObjectDetection
+from common.messages import FACE_VIEW_QUALITY, ObjectDetection
 
 Array = NDArray[np.float64]
 
@@ -276,7 +276,7 @@ def fit_box(
     height = max(top - bottom, 0.01)
     length, width = float(ext[0]), float(ext[1])
     max_gap = max((g for g, n in gaps if n >= 3), default=0.05)
-    quality = min(1.0, len(cluster) / 40.0) * (0.25 if single else 1.0)
+    quality = min(1.0, len(cluster) / 40.0) * (FACE_VIEW_QUALITY if single else 1.0)
     sigma_xy = 0.005 + 0.5 * max_gap + (0.2 if single else 0.0)
     sigma_yaw = math.atan2(0.005 + max_gap, max(length, 0.05))
     return BoxFit(

@@ -77,16 +77,6 @@ def team_bases(
     }
 
 
-def _line_of_sight(site_map: SiteMap, a: np.ndarray, b: np.ndarray, stop_short_m: float) -> bool:
-    """Whether the segment from ``a`` to within ``stop_short_m`` of ``b`` crosses no occupied
-    cell."""
-    d = float(np.linalg.norm(b - a))
-    n = max(2, math.ceil(d / (0.5 * site_map.resolution_m)))
-    t = np.linspace(0.0, max(0.0, 1.0 - stop_short_m / max(d, 1e-9)), n)
-    pts = a[None] + t[:, None] * (b - a)[None]
-    return bool(np.all(site_map.distance_to_occupied(pts) > 0.0))
-
-
 def _bounds(cfg: WorldConfig, inset_m: float) -> tuple[float, float]:
     return cfg.arena.size_m[0] / 2 - inset_m, cfg.arena.size_m[1] / 2 - inset_m
 
@@ -171,7 +161,7 @@ def _draw(site: str, seed: int, strategy: GraspStrategy, rng: np.random.Generato
                 continue
             # Facing the box, with the line from the lidar to the box's near face clear.
             p = (p[0], p[1], math.atan2(box[1] - p[1], box[0] - p[0]))
-            if not _line_of_sight(site_map, np.array(p[:2]), box_xy, 0.5 * size[1]):
+            if not site_map.line_of_sight(np.array(p[:2]), box_xy, 0.5 * size[1]):
                 continue
             if _gap_to_team(p, path, team) < SENSOR_ROOM_M:
                 continue

@@ -195,6 +195,10 @@ def pose_matrix(xyz: tuple[float, ...], rpy: tuple[float, ...]) -> np.ndarray:
 
 # --- Dingo-O chassis (robots.md) -------------------------------------------------------------
 CHASSIS_TOP_M = 0.069  # accessory mount height above base_link
+#: Where the lidar sits on the base (base frame [m]): behind the arm's column on an arm robot,
+#: on a short mast at the centre of a sensor robot.
+LIDAR_XYZ_ARM = (-0.25, 0.0, 0.30)
+LIDAR_XYZ_SENSORS = (0.0, 0.0, 0.15)
 CHASSIS_MASS_KG = 14.0
 WHEEL_MASS_KG = 0.4
 FOOTPRINT_M = (0.69, 0.52)
@@ -376,9 +380,9 @@ def _base_links_and_joints(
                     group="base",
                 )
             )
-        lidar_xyz = (-0.25, 0.0, 0.30)
+        lidar_xyz = LIDAR_XYZ_ARM
     else:
-        lidar_xyz = (0.0, 0.0, 0.15)
+        lidar_xyz = LIDAR_XYZ_SENSORS
     mast_h = lidar_xyz[2] - CHASSIS_TOP_M - 0.035
     links.append(
         Link(

@@ -414,6 +414,11 @@ class Plan(Message):
             raise ValueError("sphere radii must be >= 0")
 
 
+#: A detection of a single face (no depth seen) carries this factor on its quality: alone it
+#: does not place the box behind the face.
+FACE_VIEW_QUALITY = 0.25
+
+
 class ObjectDetection(Message):
     """A box fitted to a robot's lidar points, in the world frame."""
 

@@ -125,6 +125,17 @@ class SiteMap:
         inside = distance_transform_edt(occupied) * self.resolution_m - half
         return np.asarray(np.where(occupied, -inside, outside), dtype=np.float64)
 
+    def line_of_sight(
+        self, a: NDArray[np.floating], b: NDArray[np.floating], stop_short_m: float = 0.0
+    ) -> bool:
+        """Whether the segment from site point ``a`` to within ``stop_short_m`` of ``b`` crosses
+        no occupied cell (sampled at half the resolution)."""
+        a, b = np.asarray(a, float)[:2], np.asarray(b, float)[:2]
+        d = float(np.linalg.norm(b - a))
+        n = max(2, math.ceil(d / (0.5 * self.resolution_m)))
+        t = np.linspace(0.0, max(0.0, 1.0 - stop_short_m / max(d, 1e-9)), n)
+        return bool(np.all(self.distance_to_occupied(a[None] + t[:, None] * (b - a)[None]) > 0.0))
+
     def distance_to_occupied(self, xy: NDArray[np.floating]) -> NDArray[np.float64]:
         """Distance [m] from each site point ``xy`` (N, 2) to the nearest occupied cell, to the
         cell: the distance from the centre of the cell the point lies in (infinite outside the

@@ -22,7 +22,13 @@ from filterpy.kalman import KalmanFilter
 from common.description import on_footprints
 from common.messages import ObjectDetection, Truth
 from common.se3 import planar_pose, pose_from_xyzquat
-from coordinator.fusion import FusedObject, NoDetectionError, fuse_detections
+from coordinator.fusion import (
+    FusedObject,
+    FusionConfig,
+    NoDetectionError,
+    Viewing,
+    fuse_detections,
+)
 
 log = logging.getLogger("comanip.coordinator")
 
@@ -212,12 +218,14 @@ class ObjectTracker:
         now: float,
         wall_s: float,
         moving: Collection[str] = (),
+        viewing: Viewing | None = None,
     ) -> None:
         """Fold in the fresh ``detections``. ``bases``: where the known robots stand (x, y,
         yaw); ``in_use``: objects that tasks carry (kept even on a robot's footprint);
         ``unplaced``: robots of the fleet whose states have not come yet; ``now``: the fusion
         time [s]; ``wall_s``: wall time for the fleet wait [s]; ``moving``: objects held by
-        robots, which are not at rest."""
+        robots, which are not at rest; ``viewing``: where each robot's lidar looked from, and
+        what the site map hides (see :func:`coordinator.fusion.fuse_detections`)."""
         # A robot that its observer did not know of yet (an agent's first sweeps, before the
         # peer's state came) is no box: its body fits as one, and the first such fit would take
         # a box's name. The fleet's robots all report where they stand.
@@ -250,7 +258,7 @@ class ObjectTracker:
         may_add = self.unplaced_since is None or wall_s - self.unplaced_since >= self.fleet_wait_s
         for g in self._groups(dets):
             try:
-                fused = fuse_detections(g, now, object_id=g[0].object_id)
+                fused = fuse_detections(g, now, object_id=g[0].object_id, viewing=viewing)
             except NoDetectionError:
                 continue
             self._track(fused, now, may_add, moving)
@@ -260,13 +268,24 @@ class ObjectTracker:
         groups: list[list[ObjectDetection]] = []
         for d in sorted(dets, key=lambda d: -d.quality):
             for g in groups:
-                if np.linalg.norm(g[0].position[:2] - d.position[:2]) < self.association_radius_m:
+                if np.linalg.norm(g[0].position[:2] - d.position[:2]) < self._radius(g[0], d):
                     if all(x.robot_id != d.robot_id for x in g):
                         g.append(d)
                     break
             else:
                 groups.append([d])
         return groups
+
+    def _radius(self, a: ObjectDetection, b: ObjectDetection) -> float:
+        """How near two detections are one object [m]: ``association_radius_m``, and for two
+        views of single faces, which lie half the box's other side off its centre (opposite
+        faces a whole side apart), half the shorter face more."""
+        face = FusionConfig().face_view_max_m
+        if min(a.size[:2]) < face and min(b.size[:2]) < face:
+            return self.association_radius_m + 0.5 * min(
+                float(max(a.size[:2])), float(max(b.size[:2]))
+            )
+        return self.association_radius_m
 
     def _track(
         self, fused: FusedObject, now: float, may_add: bool, moving: Collection[str] = ()

@@ -366,6 +366,21 @@ class PhaseState:
     #: The arrival the approach was first scheduled for [s]: its timeout counts from there, so
     #: a robot that stays a second late at every re-time cannot put the timeout off for ever.
     first_arrive_at: float | None = None
+    #: From the lift on: how far along its approach each robot's pads hold the box from its
+    #: planned grasp [m] (negative: short of the face, on a box wider than it was seen).
+    grasp_shift_m: Mapping[str, float] | None = None
+
+
+def held_grasp(plan: CarryPlan, state: PhaseState | None, rid: str) -> Array:
+    """``rid``'s tool in the box's frame (4, 4) where its pads hold the box: the planned grasp,
+    moved along its approach by ``state.grasp_shift_m`` once the box is held."""
+    g = plan.grasp_of(rid)
+    shift = (state.grasp_shift_m or {}).get(rid, 0.0) if state is not None else 0.0
+    if shift == 0.0:
+        return g.T_obj_grasp
+    T = g.T_obj_grasp.copy()
+    T[:3, 3] += shift * g.approach_obj
+    return T
 
 
 @dataclass(frozen=True)
@@ -442,8 +457,14 @@ Target = Literal["pregrasp", "staging", "grasp", "contact", "release"]
 
 
 def _targets(
-    plan: CarryPlan, T_world_obj: Array, which: Target, cfg: PhaseConfig
+    plan: CarryPlan,
+    T_world_obj: Array,
+    which: Target,
+    cfg: PhaseConfig,
+    state: PhaseState | None = None,
 ) -> dict[str, Array]:
+    """Each robot's ``which`` tool pose for the box at ``T_world_obj``; the contact and the
+    release where the pads hold the box (:func:`held_grasp`, with ``state``)."""
     out = {}
     for rid, g in zip(plan.robots, plan.grasps, strict=True):
         if which == "pregrasp":
@@ -455,9 +476,9 @@ def _targets(
             # Flat: the pads on the face; the squeeze is a force (the goals' ee_force_n).
             T = g.T_obj_grasp
         elif which == "contact":
-            T = g.T_obj_grasp
+            T = held_grasp(plan, state, rid)
         else:  # release
-            T = g.T_obj_grasp.copy()
+            T = held_grasp(plan, state, rid).copy()
             T[:3, 3] -= cfg.release_backoff_m * g.approach_obj
         out[rid] = T_world_obj @ T
     return out
@@ -475,7 +496,12 @@ def align_yaw(T: Array, T_ref: Array, period_rad: float = math.pi) -> Array:
 
 
 def _object_estimate(
-    plan: CarryPlan, obs: Observations, cfg: PhaseConfig, reference: Array, in_hand: bool = False
+    plan: CarryPlan,
+    obs: Observations,
+    cfg: PhaseConfig,
+    reference: Array,
+    in_hand: bool = False,
+    state: PhaseState | None = None,
 ) -> tuple[Array, str]:
     """Box pose from fresh perception (yaw aligned to ``reference``), else from the end
     effectors (contact), else ``reference`` when some robot is not observed.
@@ -485,7 +511,7 @@ def _object_estimate(
     turned; the end effectors put it exactly where the grasps are."""
     observed = all(r in obs.robots for r in plan.robots)
     if in_hand and observed:
-        return _from_contact(plan, obs), "contact"
+        return _from_contact(plan, obs, state), "contact"
     if obs.object_pose is not None and obs.now - obs.object_stamp <= cfg.max_observation_age_s:
         T = np.asarray(obs.object_pose, dtype=float)
         return align_yaw(T, reference, obs.object_yaw_period_rad), "perception"
@@ -494,9 +520,9 @@ def _object_estimate(
     return _from_contact(plan, obs), "contact"
 
 
-def _from_contact(plan: CarryPlan, obs: Observations) -> Array:
+def _from_contact(plan: CarryPlan, obs: Observations, state: PhaseState | None = None) -> Array:
     ee = {r: obs.robots[r].ee_pose for r in plan.robots}
-    grasps = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+    grasps = {r: held_grasp(plan, state, r) for r in plan.robots}
     return object_from_grasps(ee, grasps)
 
 
@@ -537,7 +563,7 @@ def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseCo
                     False, f"{closed[0]} gripper at {pos:.2f} rad, not open (<= {limit:.2f})"
                 )
             return Criterion(True, "every gripper open")
-        tgt = _targets(plan, state.T_world_obj, "release", cfg)
+        tgt = _targets(plan, state.T_world_obj, "release", cfg, state)
         errs = {r: _pose_error(ee[r], tgt[r]) for r in plan.robots}
         return _within(errs, cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad, "release pose")
     return Criterion(ph == Phase.DONE, f"phase {ph.value} has no criterion")
@@ -801,7 +827,7 @@ def _trajectory_goals(
     plan: CarryPlan, state: PhaseState, now: float, rate: float, cfg: PhaseConfig
 ) -> dict[str, Goal]:
     assert state.carry is not None
-    grasps = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+    grasps = {r: held_grasp(plan, state, r) for r in plan.robots}
     times, poses = ee_reference_window(
         state.carry,
         grasps,
@@ -894,7 +920,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
         return _ee_goals(
             plan,
             state,
-            _targets(plan, state.T_world_obj, "release", cfg),
+            _targets(plan, state.T_world_obj, "release", cfg, state),
             cfg.coarse_tolerance_m,
             cfg.coarse_tolerance_rad,
         )
@@ -959,10 +985,29 @@ def _enter(
         phase in CARRYING and state.carry is None
     ):
         T = (
-            _object_estimate(plan, obs, cfg, state.T_world_obj, in_hand=True)[0]
+            _object_estimate(plan, obs, cfg, state.T_world_obj, in_hand=True, state=new)[0]
             if obs is not None
             else state.T_world_obj
         )
+        if (
+            phase == Phase.LIFT
+            and state.phase == Phase.GRASP
+            and plan.strategy == "flat"
+            and obs is not None
+            and all(r in obs.robots for r in plan.robots)
+        ):
+            # The references from here on put the pads where they hold the box: on a box
+            # wider than seen they stop short of the planned faces, and a reference inside
+            # the box would read as a lag that the carry's pace waits for.
+            T = _from_contact(plan, obs)
+            shifts = {}
+            for r in plan.robots:
+                g = plan.grasp_of(r)
+                planned = T @ g.T_obj_grasp
+                a = T[:3, :3] @ g.approach_obj
+                ee_r = np.asarray(obs.robots[r].ee_pose, float)
+                shifts[r] = float((ee_r[:3, 3] - planned[:3, 3]) @ a)
+            new = replace(new, grasp_shift_m=shifts)
         carry_z = (
             plan.carry_z_m
             if plan.carry_z_m is not None
@@ -1138,7 +1183,7 @@ def check_grasp(
     ``metrics``)."""
     now = obs.now
     ee = ee_poses(plan, obs)
-    grasp_map = {r: plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+    grasp_map = {r: held_grasp(plan, state, r) for r in plan.robots}
     # Resumed without a baseline (a coordinator restart): the grasp as it is now.
     base = state.grip_distances if state.grip_distances is not None else grasp_distances(ee)
     stretch = grasp_stretch_m(ee, grasp_map, base)
@@ -1192,7 +1237,7 @@ def step(
         ee = ee_poses(plan, obs)
         if state.grip_distances is None:
             state = replace(state, grip_distances=grasp_distances(ee))
-        refs = {r: carry.pose(state.tau) @ plan.grasp_of(r).T_obj_grasp for r in plan.robots}
+        refs = {r: carry.pose(state.tau) @ held_grasp(plan, state, r) for r in plan.robots}
         errors = {
             r: float(np.linalg.norm(np.asarray(ee[r])[:3, 3] - refs[r][:3, 3])) for r in plan.robots
         }

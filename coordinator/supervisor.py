@@ -23,6 +23,7 @@ from typing import Any, cast, get_args
 
 import numpy as np
 
+from common.description import LIDAR_XYZ_ARM, LIDAR_XYZ_SENSORS
 from common.errors import ComanipError, InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M
 from common.messages import (
@@ -71,6 +72,7 @@ from coordinator.carry import (
     symmetric_goals,
     timed_path,
 )
+from coordinator.fusion import Viewing
 from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
 from coordinator.objects import (
     SQUARE_SIDES_M,
@@ -118,6 +120,18 @@ from coordinator.store import TaskRecord, TaskStoreLike
 SCHEDULE = ScheduleConfig(slip_threshold_s=1.0)
 
 log = logging.getLogger("comanip.coordinator")
+
+# A line of sight to a box's corner stops this short of it [m]: a corner against a wall is
+# seen, the wall's cells reach that far into the free space round it.
+LINE_OF_SIGHT_SHORT_M = 0.05
+
+
+def lidar_xy(base: np.ndarray, variant: str) -> np.ndarray:
+    """Where a robot's lidar stands on the site (x, y) [m] with its base at (x, y, yaw)."""
+    off = LIDAR_XYZ_ARM if variant == Variant.ARM else LIDAR_XYZ_SENSORS
+    c, s = math.cos(float(base[2])), math.sin(float(base[2]))
+    return np.array([base[0] + c * off[0] - s * off[1], base[1] + s * off[0] + c * off[1]])
+
 
 # Bids that no robot answered are asked again this many times before the task fails.
 MAX_BID_RETRIES = 2
@@ -700,7 +714,20 @@ class TaskSupervisor:
         unplaced = [
             r for r in self.s.fleet_robots if r not in self.robots or self.robots[r].state is None
         ]
-        self.tracker.update(dets, bases, in_use, unplaced, now, wall_s, moving)
+        viewing = Viewing(
+            {
+                e.robot_id: lidar_xy(e.state.q[:3], e.state.variant)
+                for e in alive
+                if e.state is not None
+            },
+            self._line_of_sight if self.site_map is not None else None,
+        )
+        self.tracker.update(dets, bases, in_use, unplaced, now, wall_s, moving, viewing)
+
+    def _line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Whether a lidar at ``a`` sees the site point ``b`` past the site map's obstacles."""
+        assert self.site_map is not None
+        return self.site_map.line_of_sight(a, b, LINE_OF_SIGHT_SHORT_M)
 
     def object_estimate(self, object_id: str) -> ObjectEstimate | None:
         if self.s.oracle:

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from common.messages import ObjectDetection
-from coordinator.fusion import FusionConfig, NoDetectionError, fuse_by_object, fuse_detections
+from coordinator.fusion import (
+    FusionConfig,
+    NoDetectionError,
+    Viewing,
+    fuse_by_object,
+    fuse_detections,
+)
 
 TRUTH_POS = np.array([2.0, -1.0, 0.15])
 TRUTH_SIZE = np.array([0.6, 0.4, 0.3])
@@ -284,3 +290,99 @@ def test_boxes_with_near_equal_sides_fuse_every_view_whatever_axis_it_called_lon
             assert _yaw_err(box.yaw, yaw + (math.pi / 2 if turned else 0.0)) < 0.06
             assert np.all(np.abs(sides - [L, W]) < 0.04)
         assert np.linalg.norm(box.position[:2] - TRUTH_POS[:2]) < 0.04
+
+
+def _face_view(
+    robot: str, centre, yaw: float, size, side: str, at
+) -> tuple[ObjectDetection, np.ndarray]:
+    """The single face on ``side`` (+u, -u, +v, -v) of a box at ``centre`` (x, y) with ``yaw``
+    and ``size``, as a lidar fit of it comes (its centre, its direction, its length; no
+    depth), and the robot's viewpoint ``at`` (x, y) in the box's frame, outside that face."""
+    L, W, H = size
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    v = np.array([-u[1], u[0]])
+    c = np.asarray(centre, float)
+    offset, along, length = {
+        "+u": (L / 2 * u, yaw + math.pi / 2, W),
+        "-u": (-L / 2 * u, yaw + math.pi / 2, W),
+        "+v": (W / 2 * v, yaw, L),
+        "-v": (-W / 2 * v, yaw, L),
+    }[side]
+    face = c + offset
+    d = det(
+        robot,
+        (face[0], face[1], H / 2),
+        along,
+        size=(length, 0.006, H),
+        sigma=(0.22, 0.22, 0.03, 0.1),
+        quality=0.25,
+        n_points=50,
+    )
+    return d, c + at[0] * u + at[1] * v
+
+
+@pytest.mark.parametrize("yaw", [-2.4, 0.0, 0.7])
+@pytest.mark.parametrize("size", [(0.33, 0.31, 0.3), (0.6, 0.4, 0.3), (0.7, 0.25, 0.2)])
+@pytest.mark.parametrize(
+    "faces",
+    [("+u", "-v"), ("+v", "-v"), ("+u", "-u", "+v"), ("-u", "+v")],
+    ids=["adjacent", "opposite", "three", "adjacent2"],
+)
+def test_single_face_views_from_different_sides_compose_the_box(yaw, size, faces) -> None:
+    # Each robot sees one face, squarely: fused alone they name no box (each face a line, the
+    # centroid behind it unknown). Where each robot looked from places each face on its side.
+    at = {"+u": (2.0, 0.1), "-u": (-1.8, -0.2), "+v": (0.3, 2.1), "-v": (-0.1, -1.9)}
+    views = [
+        _face_view(f"d{k + 1}", (1.0, -0.5), yaw, size, side, at[side])
+        for k, side in enumerate(faces)
+    ]
+    dets = [d for d, _ in views]
+    viewing = Viewing({d.robot_id: p for d, p in views})
+    box = fuse_detections(dets, now=10.0, viewing=viewing)
+    assert np.linalg.norm(box.position[:2] - (1.0, -0.5)) < 0.01
+    np.testing.assert_allclose(box.size[:2], sorted(size[:2], reverse=True), atol=0.01)
+    period = math.pi / 2 if abs(size[0] - size[1]) < 0.03 else math.pi
+    assert _yaw_err(box.yaw, yaw, period) < 0.02
+    assert box.quality >= 0.2  # the coordinator's threshold for a new object
+    blind = fuse_detections(dets, now=10.0)  # without the viewpoints: a face, not the box
+    assert blind.quality < 0.2
+
+
+def test_one_face_seen_twice_composes_nothing() -> None:
+    size = (0.6, 0.4, 0.3)
+    a, pa = _face_view("d1", (0.0, 0.0), 0.3, size, "+u", (2.0, 0.3))
+    b, pb = _face_view("d2", (0.0, 0.0), 0.3, size, "+u", (1.7, -0.4))
+    box = fuse_detections([a, b], now=10.0, viewing=Viewing({"d1": pa, "d2": pb}))
+    assert box.quality < 0.2
+
+
+def test_a_side_is_taken_from_the_views_that_saw_it_whole() -> None:
+    # A 0.45 x 0.32 box at the origin. d1 sees its -x face at a grazing 76 degrees (3 columns
+    # on it, 10 cm apart) and fits the width 8 cm short; d2 sees the +x face squarely and
+    # fits it within 5 mm; d3's view of the +x face is cut by a pillar's shadow.
+    views = {
+        "d1": (
+            det("d1", (0.0, 0.0, 0.15), 0.0, size=(0.44, 0.24, 0.3), n_points=140, quality=1.0),
+            (-0.57, -1.37),
+        ),
+        "d2": (
+            det("d2", (0.0, 0.0, 0.15), 0.0, size=(0.43, 0.315, 0.3), n_points=40, quality=0.8),
+            (2.2, 0.1),
+        ),
+        "d3": (
+            det("d3", (0.0, 0.0, 0.15), 0.0, size=(0.40, 0.17, 0.3), n_points=45, quality=1.0),
+            (2.0, 0.9),
+        ),
+    }
+    dets = [d for d, _ in views.values()]
+
+    def sight(a: np.ndarray, b: np.ndarray) -> bool:
+        return not (a[1] > 0.5 and b[1] > 0.0)  # d3's line to the +x face's far corner
+
+    viewing = Viewing({r: np.array(p) for r, (_, p) in views.items()}, sight)
+    seen = fuse_detections(dets, now=10.0, viewing=viewing)
+    averaged = fuse_detections(dets, now=10.0)
+    assert abs(seen.size[1] - 0.32) < 0.02, seen.size
+    assert abs(averaged.size[1] - 0.32) > 0.05, averaged.size  # what the views' average gave
+    # Every side lower-bounded only: the longest of the parts seen.
+    assert seen.size[0] >= 0.43

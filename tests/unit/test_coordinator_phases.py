@@ -526,6 +526,16 @@ def test_pads_short_of_the_faces_once_settled_hold_a_box_wider_than_seen(
     else:
         assert r.state.phase == Phase.GRASP
         assert "short of their faces together" in r.criterion.detail
+        return
+    # From the lift on, the references hold the pads where they are on the wider box: the
+    # first sample where each pad stands, every later one as far out along its approach.
+    assert r.state.grasp_shift_m == pytest.approx(dict.fromkeys(plan.robots, -short), abs=1e-9)
+    for rid in plan.robots:
+        traj = pose_from_xyzquat(r.goals[rid].traj_poses[0])
+        np.testing.assert_allclose(traj[:3, 3], robots.ee[rid][:3, 3], atol=1e-6)
+    robots.apply(r.goals)
+    r2, _ = _run(plan, robots, r, until=settled + 30.0)
+    assert r2.state.phase in (Phase.CARRY, Phase.PLACE, Phase.RELEASE, Phase.RETREAT, Phase.DONE)
 
 
 def test_from_the_lift_on_both_robots_press_with_what_the_weaker_one_has() -> None:
