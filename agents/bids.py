@@ -130,6 +130,7 @@ def evaluate_bid(
     ignore_spheres: int = 0,
     static_clearance: StaticClearanceFn | None = None,
     press: PressNeed | None = None,
+    staging_offset_m: float = 0.0,
 ) -> Bid:
     """Bid on one grasp pose (4, 4) in the world frame.
 
@@ -139,6 +140,8 @@ def evaluate_bid(
     site's static obstacles; a stance nearer than ``BID_STATIC_CLEARANCE_M`` is not taken.
     ``press``: the push the grasp asks along the tool's z; the nearest stance that presses it
     wins, else the one that presses most, and none that cannot press its least is a bid.
+    ``staging_offset_m``: the approach stops this far back along the approach, the base with
+    it; the stance keeps its static clearance there too.
     """
     if not robot.has_arm:
         return Bid(False, -1.0, q_now.copy(), "robot has no arm")
@@ -164,6 +167,8 @@ def evaluate_bid(
         )
     approach /= n
     yaw = math.atan2(approach[1], approach[0])
+    if static_clearance is not None and staging_offset_m > 0.0:
+        static_clearance = _with_staging(static_clearance, staging_offset_m * approach[:2])
     fallback: Bid | None = None
     best_clearance = -math.inf
     strongest: tuple[float, Bid] | None = None  # the arm-clear stance that presses most
@@ -221,6 +226,18 @@ def evaluate_bid(
             f"the grasp needs {press.min_force_n:.1f} N",
         )
     return fallback
+
+
+def _with_staging(clearance: StaticClearanceFn, back: Array) -> StaticClearanceFn:
+    """``clearance`` of a stance and of the same stance with the base moved by ``back`` (x, y)
+    [m], whichever is less: the robot waits at its staging pose before it moves in."""
+
+    def both(robot: RobotModel, q: Array) -> float:
+        staged = np.array(q, dtype=float)
+        staged[:2] -= back
+        return min(clearance(robot, q), clearance(robot, staged))
+
+    return both
 
 
 def base_clearance(robot: RobotModel, q: Array) -> Array:
@@ -299,6 +316,7 @@ def bid_for_pose(
         press=PressNeed(request.press_force_n, request.press_min_force_n, effort_fraction)
         if request.press_force_n > 0.0
         else None,
+        staging_offset_m=request.staging_offset_m,
     )
 
 

@@ -505,6 +505,9 @@ class BidRequest(Message):
     # no bid, and one that presses the whole push is preferred.
     press_force_n: float = Field(default=0.0, ge=0.0, le=MAX_EE_FORCE_N)
     press_min_force_n: float = Field(default=0.0, ge=0.0, le=MAX_EE_FORCE_N)
+    # The approach stops this far back along each pose's approach [m], the base with it: the
+    # stance keeps its clearance of the site's obstacles there too.
+    staging_offset_m: float = Field(default=0.0, ge=0.0, le=0.5)
 
     def model_post_init(self, _ctx: Any) -> None:
         if self.press_min_force_n > self.press_force_n:

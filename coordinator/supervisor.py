@@ -1116,6 +1116,7 @@ class TaskSupervisor:
             stamp=max(pending.asked_at, 0.0),
             press_force_n=press,
             press_min_force_n=least,
+            staging_offset_m=self.phase_cfg.staging_offset_m,
         )
         out.bids.append(RequestBids(pending.robots, req))
 

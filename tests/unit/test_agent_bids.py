@@ -216,3 +216,32 @@ def test_the_press_capacity_is_what_the_controller_scales_a_press_to(robot):
     assert press_scale(tau * 0.9 * can, held, limit) == pytest.approx(1.0)
     assert press_scale(tau * 2 * can, held, limit) == pytest.approx(0.5)
     assert np.all(np.abs(held + can * tau) <= limit + 1e-9)
+
+
+@pytest.mark.parametrize("x_wall", [-1.45, -1.4, -1.35, -1.3])
+def test_a_stance_keeps_clear_of_the_sites_obstacles_at_its_staging_pose_too(robot, x_wall):
+    # The approach waits 4 cm back along the approach before moving in, the base with it: a
+    # stance clear only where it grasps would leave the barrier pushing the waiting robot.
+    size = np.array([0.5, 0.35, 0.25])
+    T = _pregrasp(size)
+    q_now = home_configuration(robot)
+    q_now[:3] = (-0.9, 0.6, 0.0)
+    clearance = site_clearance(_wall_west_of(x_wall))
+    args = (robot, q_now, T, robot_spheres, np.array([0.0, 0.0, 0.125]), 0.0, size)
+    plain = evaluate_bid(*args, ignore_spheres=GRIPPER_SPHERES, static_clearance=clearance)
+    staged = evaluate_bid(
+        *args, ignore_spheres=GRIPPER_SPHERES, static_clearance=clearance, staging_offset_m=0.04
+    )
+
+    def back(q: np.ndarray) -> np.ndarray:
+        out = q.copy()
+        out[0] -= 0.04  # the approach is along +x
+        return out
+
+    if staged.feasible:
+        assert clearance(robot, staged.q) >= BID_STATIC_CLEARANCE_M
+        assert clearance(robot, back(staged.q)) >= BID_STATIC_CLEARANCE_M
+    if plain.feasible and clearance(robot, back(plain.q)) < BID_STATIC_CLEARANCE_M:
+        # Where the plain stance's staging pose is too near, the staged bid stands nearer
+        # the box or is no bid.
+        assert not staged.feasible or staged.q[0] > plain.q[0] + 0.01
