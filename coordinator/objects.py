@@ -261,7 +261,7 @@ class ObjectTracker:
                 fused = fuse_detections(g, now, object_id=g[0].object_id, viewing=viewing)
             except NoDetectionError:
                 continue
-            self._track(fused, now, may_add, moving)
+            self._track(fused, now, may_add, moving, in_use)
 
     def _groups(self, dets: Sequence[ObjectDetection]) -> list[list[ObjectDetection]]:
         """Detections near each other, the most confident first, one per robot in a group."""
@@ -288,7 +288,12 @@ class ObjectTracker:
         return self.association_radius_m
 
     def _track(
-        self, fused: FusedObject, now: float, may_add: bool, moving: Collection[str] = ()
+        self,
+        fused: FusedObject,
+        now: float,
+        may_add: bool,
+        moving: Collection[str] = (),
+        in_use: Collection[str] = (),
     ) -> None:
         match = None
         for name, obj in self.objects.items():
@@ -316,6 +321,14 @@ class ObjectTracker:
             or float(fused.size[0]) > self.max_length_m
         ):
             return
+        for name in in_use:
+            # A box a task holds or is about to grasp is half hidden by its robots: what is
+            # left of it in view fits as a smaller box centred on part of it, no new object.
+            obj = self.objects.get(name)
+            if obj is not None and np.linalg.norm(obj.fused.position[:2] - fused.position[:2]) < (
+                self.association_radius_m + 0.5 * float(max(obj.fused.size[:2]))
+            ):
+                return
         name = next(f"box{k}" for k in itertools.count(1) if f"box{k}" not in self.objects)
         self.objects[name] = TrackedObject(name, fused, now, StaticFilter(fused))
         log.info(

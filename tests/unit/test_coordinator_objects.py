@@ -219,3 +219,17 @@ def test_a_near_square_box_keeps_its_frame_when_views_swap_its_sides() -> None:
     assert steps.max() < 0.03, np.round(settled, 3)
     err = (settled - true_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
     assert np.abs(err).max() < 0.03
+
+
+def test_part_of_a_box_a_task_holds_is_no_new_object() -> None:
+    # The robots at the box hide most of it: what a lidar still sees fits as a box a fifth of
+    # its size, 0.45 m from its centre along its length. Free, that is another object; while a
+    # task holds the box, it is part of it.
+    size = (0.7, 0.4, 0.3)
+    for held, expect in ((set(), {"box1", "box2"}), ({"box1"}, {"box1"})):
+        tr = _tracker(0.0)
+        bases = [np.array(v) for v in ROBOTS.values()]
+        tr.update([_det("d3", BOX, size, 1.0)], bases, held, [], 1.0, 1.0)
+        part = (BOX[0] + 0.45, BOX[1] + 0.05, BOX[2])
+        tr.update([_det("d4", part, (0.18, 0.15, 0.3), 1.2)], bases, held, [], 1.2, 1.2)
+        assert set(tr.objects) == expect, (held, set(tr.objects))
