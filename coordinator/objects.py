@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -208,6 +208,7 @@ class ObjectTracker:
         self.max_length_m = max_length_m
         self.objects: dict[str, TrackedObject] = {}
         self.unplaced_since: float | None = None  # [s, wall]
+        self._held_at: dict[str, np.ndarray] = {}
 
     def update(
         self,
@@ -219,13 +220,17 @@ class ObjectTracker:
         wall_s: float,
         moving: Collection[str] = (),
         viewing: Viewing | None = None,
+        held_at: Mapping[str, np.ndarray] | None = None,
     ) -> None:
         """Fold in the fresh ``detections``. ``bases``: where the known robots stand (x, y,
         yaw); ``in_use``: objects that tasks carry (kept even on a robot's footprint);
         ``unplaced``: robots of the fleet whose states have not come yet; ``now``: the fusion
         time [s]; ``wall_s``: wall time for the fleet wait [s]; ``moving``: objects held by
         robots, which are not at rest; ``viewing``: where each robot's lidar looked from, and
-        what the site map hides (see :func:`coordinator.fusion.fuse_detections`)."""
+        what the site map hides (see :func:`coordinator.fusion.fuse_detections`); ``held_at``:
+        where the robots hold moving objects now (x, y) [m], which their views are taken
+        against (the last fit of a carried box lags it, partly hidden as it is)."""
+        self._held_at = dict(held_at or {})
         # A robot that its observer did not know of yet (an agent's first sweeps, before the
         # peer's state came) is no box: its body fits as one, and the first such fit would take
         # a box's name. The fleet's robots all report where they stand.
@@ -297,7 +302,7 @@ class ObjectTracker:
     ) -> None:
         match = None
         for name, obj in self.objects.items():
-            if np.linalg.norm(obj.fused.position[:2] - fused.position[:2]) < (
+            if np.linalg.norm(self._where(name, obj) - fused.position[:2]) < (
                 self.association_radius_m
             ):
                 match = name
@@ -325,7 +330,7 @@ class ObjectTracker:
             # A box a task holds or is about to grasp is half hidden by its robots: what is
             # left of it in view fits as a smaller box centred on part of it, no new object.
             obj = self.objects.get(name)
-            if obj is not None and np.linalg.norm(obj.fused.position[:2] - fused.position[:2]) < (
+            if obj is not None and np.linalg.norm(self._where(name, obj) - fused.position[:2]) < (
                 self.association_radius_m + 0.5 * float(max(obj.fused.size[:2]))
             ):
                 return
@@ -337,6 +342,11 @@ class ObjectTracker:
             np.round(fused.position, 3).tolist(),
             np.round(fused.size, 3).tolist(),
         )
+
+    def _where(self, name: str, obj: TrackedObject) -> np.ndarray:
+        """Where object ``name`` is now (x, y): held, where its robots hold it; else its fit."""
+        held = self._held_at.get(name)
+        return np.asarray(held, float)[:2] if held is not None else obj.fused.position[:2]
 
     def estimate(self, object_id: str) -> ObjectEstimate | None:
         obj = self.objects.get(object_id)

@@ -722,7 +722,14 @@ class TaskSupervisor:
             },
             self._line_of_sight if self.site_map is not None else None,
         )
-        self.tracker.update(dets, bases, in_use, unplaced, now, wall_s, moving, viewing)
+        held_at = {
+            r.spec.object_id: r.state.carry.pose(r.state.tau)[:2, 3]
+            for r in self.runners.values()
+            if r.spec.object_id in moving and r.state is not None and r.state.carry is not None
+        }
+        self.tracker.update(
+            dets, bases, in_use, unplaced, now, wall_s, moving, viewing, held_at=held_at
+        )
 
     def _line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether a lidar at ``a`` sees the site point ``b`` past the site map's obstacles."""

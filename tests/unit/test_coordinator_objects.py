@@ -233,3 +233,21 @@ def test_part_of_a_box_a_task_holds_is_no_new_object() -> None:
         part = (BOX[0] + 0.45, BOX[1] + 0.05, BOX[2])
         tr.update([_det("d4", part, (0.18, 0.15, 0.3), 1.2)], bases, held, [], 1.2, 1.2)
         assert set(tr.objects) == expect, (held, set(tr.objects))
+
+
+def test_views_of_a_carried_box_are_taken_where_its_robots_hold_it() -> None:
+    # The carried box's last fit lags it (its robots hide most of it): a view 0.55 m on from
+    # the last fit is of that box where the robots hold it; without knowing where they hold
+    # it, the box stays behind (and the view is no new object, a task holding the box).
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    tr.update([_det("d3", BOX, (0.6, 0.4, 0.3), 1.0)], bases, set(), [], 1.0, 1.0)
+    held = np.array([BOX[0] + 0.5, BOX[1]])
+    view = _det("d4", (held[0] + 0.05, held[1], 0.24), (0.6, 0.4, 0.3), 2.0)
+    for held_at, x in ((None, BOX[0]), ({"box1": held}, held[0] + 0.05)):
+        tr2 = _tracker(0.0)
+        tr2.objects = dict(tr.objects)
+        tr2.update([view], bases, {"box1"}, [], 2.0, 2.0, moving={"box1"}, held_at=held_at)
+        assert set(tr2.objects) == {"box1"}
+        est = tr2.estimate("box1")
+        assert est is not None and abs(est.T_world_obj[0, 3] - x) < 0.01, held_at
