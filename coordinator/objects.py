@@ -329,9 +329,9 @@ class ObjectTracker:
         for name in in_use:
             # A box a task holds or is about to grasp is half hidden by its robots: what is
             # left of it in view fits as a smaller box centred on part of it, no new object.
-            obj = self.objects.get(name)
-            if obj is not None and np.linalg.norm(self._where(name, obj) - fused.position[:2]) < (
-                self.association_radius_m + 0.5 * float(max(obj.fused.size[:2]))
+            held = self.objects.get(name)
+            if held is not None and np.linalg.norm(self._where(name, held) - fused.position[:2]) < (
+                self.association_radius_m + 0.5 * float(max(held.fused.size[:2]))
             ):
                 return
         name = next(f"box{k}" for k in itertools.count(1) if f"box{k}" not in self.objects)
