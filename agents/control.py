@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.driver import DriverCommand
-from agents.goals import MIN_JERK_PEAK_RATIO, ActiveGoal
+from agents.goals import MIN_JERK_PEAK_RATIO, ActiveGoal, path_remaining_m
 from agents.mpc import (
     Mpc,
     MpcSettings,
@@ -508,7 +508,7 @@ class Controller:
             # on the min-jerk profile a re-timed goal will give it, whose peak is that speed: a
             # schedule re-timed to the mean speed asks for more than the robot has at the
             # profile's middle, and slips again, re-time after re-time.
-            remaining = self._error(goal, states[0])
+            remaining = self._remaining(goal, states[0])
             speed = self._progress_speed(goal, remaining, t)
             return max(
                 to_end + lag / CATCH_UP_SPEED_M_S,
@@ -540,6 +540,13 @@ class Controller:
         if b is not None:
             return float(math.hypot(q[0] - b[0], q[1] - b[1]))
         return 0.0
+
+    def _remaining(self, goal: ActiveGoal, q: Array) -> float:
+        """How far the robot still has to go [m]: along its base's path when the goal has one
+        (a transit round the site's obstacles), else straight to the goal."""
+        if goal.base_poses is not None and len(goal.base_poses) >= 2:
+            return path_remaining_m(goal.base_poses, q[:2])
+        return self._error(goal, q)
 
     def _error(self, goal: ActiveGoal, q: Array) -> float:
         if goal.final_ee is not None:

@@ -354,6 +354,24 @@ def _optional_base(goal: Goal, q_now: Array) -> Array | None:
     return b
 
 
+def path_remaining_m(path: Array, xy: Array) -> float:
+    """How far along the base ``path`` (K, 3) the robot at ``xy`` still has to go [m]: from its
+    nearest point on the path to the path's end, plus its distance from that point. On a way
+    round an obstacle this shrinks as the robot goes, where its distance to the end may not."""
+    p = np.asarray(path, float)[:, :2]
+    q = np.asarray(xy, float)[:2]
+    if len(p) < 2:
+        return float(np.linalg.norm(q - p[-1]))
+    a, b = p[:-1], p[1:]
+    d = b - a
+    seg = np.hypot(d[:, 0], d[:, 1])
+    t = np.clip(np.einsum("ij,ij->i", q - a, d) / np.maximum(seg**2, 1e-12), 0.0, 1.0)
+    foot = a + t[:, None] * d
+    k = int(np.argmin(np.hypot(*(foot - q).T)))
+    after = float(np.sum(seg[k + 1 :]))
+    return float(np.linalg.norm(q - foot[k])) + (1.0 - float(t[k])) * float(seg[k]) + after
+
+
 def _base_path(goal: Goal, q_now: Array, now: float) -> tuple[Array, Array] | None:
     """An end-effector goal's base path, checked: times (K,) [s] and base poses (K, 3), the
     yaw unwrapped from the robot's; None when the goal has none."""

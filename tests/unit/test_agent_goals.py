@@ -4,6 +4,7 @@ target over the path's last part; malformed paths are rejected with their reason
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -13,6 +14,7 @@ from agents.goals import (
     TRANSIT_BLEND_M,
     GoalRejectedError,
     check_goal,
+    path_remaining_m,
     transit_ee_poses,
 )
 from common.messages import Goal, GoalKind
@@ -170,3 +172,17 @@ def test_an_ee_goal_without_a_path_is_todays_straight_profile() -> None:
     assert mid is not None
     a, b = path[-1, :2] - path[0, :2], mid[:2] - path[0, :2]
     assert abs(float(a[0] * b[1] - a[1] * b[0])) < 1e-9
+
+
+def test_the_way_left_along_a_path_shrinks_as_the_robot_goes_round() -> None:
+    # A U round a wall: start and end 1 m apart, the path 3 m long. Going down the first leg the
+    # robot's distance to the end grows while the way left along the path shrinks.
+    path = np.array([[0.0, 0.0, 0.0], [0.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+    along = [path_remaining_m(path, np.array([0.02, -y])) for y in np.linspace(0.0, 1.0, 11)]
+    straight = [float(np.hypot(1.0 - 0.02, y)) for y in np.linspace(0.0, 1.0, 11)]
+    assert all(b < a for a, b in itertools.pairwise(along))
+    assert straight[-1] > straight[0]  # what the distance to the end says
+    assert along[0] == pytest.approx(3.02, abs=1e-9)
+    assert along[-1] == pytest.approx(1.98, abs=1e-9)  # at the corner, past 0.02 m of the base
+    assert path_remaining_m(path, np.array([1.0, 0.0])) == pytest.approx(0.0)
+    assert path_remaining_m(path[:1], np.array([0.3, 0.4])) == pytest.approx(0.5)
