@@ -228,8 +228,8 @@ class ObjectTracker:
         time [s]; ``wall_s``: wall time for the fleet wait [s]; ``moving``: objects held by
         robots, which are not at rest; ``viewing``: where each robot's lidar looked from, and
         what the site map hides (see :func:`coordinator.fusion.fuse_detections`); ``held_at``:
-        where the robots hold moving objects now (x, y) [m], which their views are taken
-        against (the last fit of a carried box lags it, partly hidden as it is)."""
+        where the tasks have their objects now (x, y) [m], which views are taken against (a
+        fit of a box its robots hide drifts, and a carried box's last fit lags it)."""
         self._held_at = dict(held_at or {})
         # A robot that its observer did not know of yet (an agent's first sweeps, before the
         # peer's state came) is no box: its body fits as one, and the first such fit would take
@@ -344,7 +344,7 @@ class ObjectTracker:
         )
 
     def _where(self, name: str, obj: TrackedObject) -> np.ndarray:
-        """Where object ``name`` is now (x, y): held, where its robots hold it; else its fit."""
+        """Where object ``name`` is now (x, y): where its task has it, else its fit."""
         held = self._held_at.get(name)
         return np.asarray(held, float)[:2] if held is not None else obj.fused.position[:2]
 

@@ -722,10 +722,16 @@ class TaskSupervisor:
             },
             self._line_of_sight if self.site_map is not None else None,
         )
+        # Where each task has its box now: carried, on the carry's nominal pose; else where
+        # the task holds it to be (the tracker's fit of a box its robots hide drifts).
         held_at = {
-            r.spec.object_id: r.state.carry.pose(r.state.tau)[:2, 3]
+            r.spec.object_id: (
+                r.state.carry.pose(r.state.tau)[:2, 3]
+                if r.spec.object_id in moving and r.state.carry is not None
+                else np.asarray(r.state.T_world_obj, float)[:2, 3]
+            )
             for r in self.runners.values()
-            if r.spec.object_id in moving and r.state is not None and r.state.carry is not None
+            if r.stage != TaskStage.FINISHED and r.state is not None
         }
         self.tracker.update(
             dets, bases, in_use, unplaced, now, wall_s, moving, viewing, held_at=held_at

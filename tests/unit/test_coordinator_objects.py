@@ -251,3 +251,18 @@ def test_views_of_a_carried_box_are_taken_where_its_robots_hold_it() -> None:
         assert set(tr2.objects) == {"box1"}
         est = tr2.estimate("box1")
         assert est is not None and abs(est.T_world_obj[0, 3] - x) < 0.01, held_at
+
+
+def test_views_of_a_box_a_task_has_are_taken_where_the_task_has_it() -> None:
+    # The fit of a box its robots hide has drifted 0.9 m (its filter restarted on a fit of what
+    # was left in view); a clear view where the task has the box is of that box, no new object.
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    drifted = (BOX[0] + 0.9, BOX[1], BOX[2])
+    tr.update([_det("d3", drifted, (0.6, 0.4, 0.3), 1.0)], bases, set(), [], 1.0, 1.0)
+    view = _det("d4", BOX, (0.6, 0.4, 0.3), 2.0)
+    for held_at, expect in ((None, {"box1", "box2"}), ({"box1": np.array(BOX[:2])}, {"box1"})):
+        tr2 = _tracker(0.0)
+        tr2.objects = dict(tr.objects)
+        tr2.update([view], bases, {"box1"}, [], 2.0, 2.0, held_at=held_at)
+        assert set(tr2.objects) == expect, held_at
