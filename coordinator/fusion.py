@@ -78,10 +78,9 @@ class FusionConfig:
     lidar_column_rad: float = math.radians(1.0)
     #: What a side's measurement is good to beyond its sampling (range noise, the fit) [m].
     side_noise_m: float = 0.01
-    #: How well a face view places its face's plane, and its centre and length along it (a face
-    #: partly hidden comes out short) [m].
+    #: How well a face view places its face's plane [m] (its centre and length along it are
+    #: as good as its sampling, see ``lidar_column_rad``).
     face_plane_sigma_m: float = 0.02
-    face_along_sigma_m: float = 0.06
 
     def __post_init__(self) -> None:
         if not (self.max_age_s > 0 and self.outlier_chi2 > 0 and self.sigma_xy_ref_m > 0):
