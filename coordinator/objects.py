@@ -31,6 +31,8 @@ from coordinator.fusion import (
 )
 
 log = logging.getLogger("comanip.coordinator")
+# A detection narrower than this is a single face's view (fusion's own threshold).
+FACE_VIEW_MAX_M = FusionConfig().face_view_max_m
 
 # A detection centred within this of a robot's footprint is that robot, not a box [m].
 ROBOT_MARGIN_M = 0.05
@@ -285,7 +287,7 @@ class ObjectTracker:
         """How near two detections are one object [m]: ``association_radius_m``, and for two
         views of single faces, which lie half the box's other side off its centre (opposite
         faces a whole side apart), half the shorter face more."""
-        face = FusionConfig().face_view_max_m
+        face = FACE_VIEW_MAX_M
         if min(a.size[:2]) < face and min(b.size[:2]) < face:
             return self.association_radius_m + 0.5 * min(
                 float(max(a.size[:2])), float(max(b.size[:2]))

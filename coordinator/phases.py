@@ -998,8 +998,8 @@ def _enter(
         ):
             # The references from here on put the pads where they hold the box: on a box
             # wider than seen they stop short of the planned faces, and a reference inside
-            # the box would read as a lag that the carry's pace waits for.
-            T = _from_contact(plan, obs)
+            # the box would read as a lag that the carry's pace waits for. (T is the contact
+            # estimate here: every robot observed, no shift yet.)
             shifts = {}
             for r in plan.robots:
                 g = plan.grasp_of(r)

@@ -114,17 +114,23 @@ def _wall_west_of(x_wall: float) -> StaticField:
     return field
 
 
+def _west_face_by_a_wall(robot, x_wall: float):  # type: ignore[no-untyped-def]
+    """The bid's arguments for the -x face of a 0.5 x 0.35 x 0.25 box at the origin, the robot
+    west of it, and the static clearance of a wall west of ``x_wall``."""
+    size = np.array([0.5, 0.35, 0.25])
+    q_now = home_configuration(robot)
+    q_now[:3] = (-0.9, 0.6, 0.0)
+    clearance = site_clearance(_wall_west_of(x_wall))
+    args = (robot, q_now, _pregrasp(size), robot_spheres, np.array([0.0, 0.0, 0.125]), 0.0, size)
+    return clearance, args
+
+
 # The wall far enough for the stance the bid takes anyway; near enough that a nearer stance is
 # taken; so near that no stance along the approach keeps clear.
 @pytest.mark.parametrize(("x_wall", "outcome"), [(-1.4, "same"), (-1.3, "nearer"), (-1.15, "none")])
 def test_a_stance_keeps_clear_of_the_sites_obstacles(robot, x_wall, outcome):
     # The grasp on the box's -x face: the base stands west of it, its back towards the wall.
-    size = np.array([0.5, 0.35, 0.25])
-    T = _pregrasp(size)
-    q_now = home_configuration(robot)
-    q_now[:3] = (-0.9, 0.6, 0.0)
-    clearance = site_clearance(_wall_west_of(x_wall))
-    args = (robot, q_now, T, robot_spheres, np.array([0.0, 0.0, 0.125]), 0.0, size)
+    clearance, args = _west_face_by_a_wall(robot, x_wall)
     free = evaluate_bid(*args, ignore_spheres=GRIPPER_SPHERES)
     bid = evaluate_bid(*args, ignore_spheres=GRIPPER_SPHERES, static_clearance=clearance)
     assert free.feasible
@@ -222,12 +228,7 @@ def test_the_press_capacity_is_what_the_controller_scales_a_press_to(robot):
 def test_a_stance_keeps_clear_of_the_sites_obstacles_at_its_staging_pose_too(robot, x_wall):
     # The approach waits 4 cm back along the approach before moving in, the base with it: a
     # stance clear only where it grasps would leave the barrier pushing the waiting robot.
-    size = np.array([0.5, 0.35, 0.25])
-    T = _pregrasp(size)
-    q_now = home_configuration(robot)
-    q_now[:3] = (-0.9, 0.6, 0.0)
-    clearance = site_clearance(_wall_west_of(x_wall))
-    args = (robot, q_now, T, robot_spheres, np.array([0.0, 0.0, 0.125]), 0.0, size)
+    clearance, args = _west_face_by_a_wall(robot, x_wall)
     plain = evaluate_bid(*args, ignore_spheres=GRIPPER_SPHERES, static_clearance=clearance)
     staged = evaluate_bid(
         *args, ignore_spheres=GRIPPER_SPHERES, static_clearance=clearance, staging_offset_m=0.04
