@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,7 +69,7 @@ def _check(p: subprocess.CompletedProcess[str], what: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory: pytest.TempPathFactory) -> Installed:
+def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Installed]:
     tmp = tmp_path_factory.mktemp("wheel")
     src, wheels, venv, empty = tmp / "src", tmp / "wheels", tmp / "venv", tmp / "empty"
     # A copy, so the build leaves nothing in the checkout and no stale build/ gets into it.
@@ -107,7 +108,9 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Installed:
     )
     _check(install, "pip install of the wheel")
     empty.mkdir()
-    return Installed(venv=venv, cwd=empty, env=env)
+    yield Installed(venv=venv, cwd=empty, env=env)
+    # The venv holds a second copy of every dependency (gigabytes): gone once the module ends.
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 def test_every_package_and_data_file_comes_from_the_new_venv(installed: Installed) -> None:

@@ -217,15 +217,23 @@ def test_peer_plan_change_is_seen_within_two_cycles(fleet):
         t_a, plan_a = fleet.wait_for(
             fleet.keys.robot_plan("d1"), lambda m, g=gid: m.goal_id == g, 5, after=t_send
         )
-        # When A published it, on the one sim clock: the stamp of A's last state before it (A's
+        # When A published it, on the one sim clock: the stamp of A's first state after it (A's
         # states and plans leave on one session, in order; a plan is stamped with the state its
-        # cycle began from, which can be far older). B's plans are then taken by what they began
-        # from, not by when they reach this observer (its receive order across publishers is
-        # not theirs): of B's first two plans begun at or after A's publication, one must list
-        # A's plan (the first can be under way when it arrives).
+        # cycle began from, which on a loaded machine can be tens of ms older). B's plans are
+        # then taken by what they began from, not by when they reach this observer (its receive
+        # order across publishers is not theirs): of B's first two plans begun at or after A's
+        # publication, one must list A's plan (the first can be under way when it arrives).
+        d1_states = fleet.keys.robot_state("d1")
+
+        def d1_state_after(t_a: float = t_a, d1_states: str = d1_states) -> bool:
+            with fleet.cond:
+                return any(t > t_a for t, _ in fleet.samples[d1_states])
+
+        poll_until(d1_state_after, 2)
         with fleet.cond:
-            before = [m.stamp for t, m in fleet.samples[fleet.keys.robot_state("d1")] if t <= t_a]
-        s_pub = max([plan_a.stamp, *before[-1:]])
+            after = [m.stamp for t, m in fleet.samples[d1_states] if t > t_a]
+        assert after, "d1 published no state within 2 s of its plan"
+        s_pub = max(plan_a.stamp, after[0])
         seen: list[Plan] = []
 
         def four_seen(s_pub: float = s_pub) -> bool:
