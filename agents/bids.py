@@ -20,6 +20,7 @@ from agents.control import press_capacity_n
 from agents.mpc.constraints import footprint_points
 from agents.mpc.kinematics import horizon_kinematics, robot_spheres
 from agents.mpc.obstacles import StaticField
+from agents.mpc.settings import MpcSettings
 from agents.posture import BaseClearance
 from common.footprint import FOOTPRINT_HALF_M
 from common.ik import BaseNearPoint, JointCentering, WeightedSum, solve_ik
@@ -42,9 +43,11 @@ GRIPPER_SPHERES = 3
 BASE_STANDOFFS_M = (0.45, 0.475, 0.50, 0.525, 0.55, 0.575, 0.60, 0.625, 0.65, 0.70)
 BID_SELF_CLEARANCE_M = 0.01
 # A stance keeps this from the site's static obstacles (the base's outline and the arm's
-# spheres, on the site map's distance field) [m]: the MPC's static margin (0.05 m) and room to
-# spare, so that the barrier does not hold the robot off the stance it bid with.
-BID_STATIC_CLEARANCE_M = 0.08
+# spheres, on the site map's distance field) [m]: past the MPC's static margin and the reach
+# of its barrier beyond it, and 1 cm more, so that the barrier's push does not hold the robot
+# off the stance it bid with (at a stance within its reach the robot settles centimetres short).
+_MPC = MpcSettings()
+BID_STATIC_CLEARANCE_M = _MPC.obstacle_margin_m + _MPC.collision_barrier.activation + 0.01
 # The static clearance of a configuration q [m]: its least distance to the site's obstacles.
 StaticClearanceFn = Callable[[RobotModel, Array], float]
 
