@@ -60,6 +60,10 @@ CONTACT_RAMP_S = 0.5
 # along it [m], standing still (slower than CONTACT_STILL_M_S along the axis) for
 # CONTACT_STILL_S after the goal's profile has ended are on the face, and press.
 CONTACT_REACH_M = 0.05
+# ... and pads that push on something along the tool axis with this much [N] (measured from
+# the joints' efforts: above their noise, below any squeeze) are on the face, wherever its
+# reference is: the velocity command would otherwise drive them on into it, with tens of N.
+CONTACT_FORCE_N = 5.0
 CONTACT_STILL_M_S = 0.01
 CONTACT_STILL_S = 0.3
 GRAVITY_M_S2 = 9.81
@@ -222,8 +226,11 @@ class Controller:
     def reset(self) -> None:
         self.mpc.reset()
 
-    def command(self, decision: DriveDecision, t: float, q: Array) -> DriverCommand:
-        """The driver command for ``decision`` at time ``t`` [s] in configuration ``q``."""
+    def command(
+        self, decision: DriveDecision, t: float, q: Array, tool_force_n: Array | None = None
+    ) -> DriverCommand:
+        """The driver command for ``decision`` at time ``t`` [s] in configuration ``q``, with
+        the force the tool exerts as measured (world axes [N]; None: not measured)."""
         if decision.end_contact:
             self.end_contact()
         nb = self.robot.base.twist_dim
@@ -232,7 +239,7 @@ class Controller:
             return DriverCommand(np.zeros(nb), np.zeros(0), gripper, hold_arm=True)
         u = plan.input_at(t, q)
         if decision.drive is Drive.PRESS:
-            return self.contact_command(q, u, goal, t, gripper, decision.dt_s)
+            return self.contact_command(q, u, goal, t, gripper, decision.dt_s, tool_force_n)
         return DriverCommand(u[:nb], u[nb:] if self.robot.has_arm else np.zeros(0), gripper)
 
     def _press_along_tool_z(self, goal: ActiveGoal, t: float, q: Array) -> float:
@@ -255,9 +262,11 @@ class Controller:
         t: float,
         gripper: GripperCommand | None,
         dt: float,
+        tool_force_n: Array | None = None,
     ) -> DriverCommand:
         """The command for a goal that presses (``ee_force_n``): a plain velocity command until
-        the pads are in front of the face and within ``CONTACT_ENGAGE_M`` of it, then
+        the pads are in front of the face and within ``CONTACT_ENGAGE_M`` of it, or push on it
+        with ``CONTACT_FORCE_N`` along the tool axis (``tool_force_n``, measured), then
         :meth:`press` with the force ramped up over ``CONTACT_RAMP_S`` (latched for the goal)."""
         nb = self.robot.base.twist_dim
         if self._engaged_at is None:
@@ -270,15 +279,24 @@ class Controller:
                 along = float(e @ z)
                 lateral = float(np.linalg.norm(e - along * z))
                 blocked = self._blocked(t, along, lateral, goal)
-                if lateral <= CONTACT_ENGAGE_LATERAL_M and (along >= -CONTACT_ENGAGE_M or blocked):
+                pushing = (
+                    tool_force_n is not None
+                    and along >= -CONTACT_REACH_M
+                    and float(np.asarray(tool_force_n) @ z) >= CONTACT_FORCE_N
+                )
+                if pushing or (
+                    lateral <= CONTACT_ENGAGE_LATERAL_M and (along >= -CONTACT_ENGAGE_M or blocked)
+                ):
                     self._engaged_at = t
                     share = np.abs(self.robot.gravity_torques(q)[3:]) / self.arm_effort_nm
                     reach = float(np.hypot(*(ref[:2, 3] - q[:2])))
                     log.info(
-                        "pressing with %.1f N at %.2f s (%.3f m along, %.3f m across the face's reference; "
-                        "base %.3f m from it; the arm's weight takes %.0f %% of joint %d's effort)",
+                        "pressing with %.1f N at %.2f s%s (%.3f m along, %.3f m across the face's "
+                        "reference; base %.3f m from it; the arm's weight takes %.0f %% of joint "
+                        "%d's effort)",
                         goal.goal.ee_force_n,
                         t,
+                        ", the pads pushing on the face" if pushing else "",
                         along,
                         lateral,
                         reach,

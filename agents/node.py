@@ -315,7 +315,8 @@ class Agent:
     def _command(self, st: DriverState, decision: DriveDecision) -> DriverCommand:
         """The supervisor's decision as a command; a moving one's base twist through the safety
         filter (:mod:`agents.safety`): every peer's footprint stays ``safety_clearance_m`` away."""
-        cmd = self.controller.command(decision, st.stamp, st.q)
+        force = self.tool_load.force_n if self.tool_load is not None else None
+        cmd = self.controller.command(decision, st.stamp, st.q, force)
         if decision.drive is Drive.HOLD:
             return cmd
         with self.lock:
