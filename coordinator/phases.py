@@ -26,7 +26,8 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 While the box is held (lift, carry, place) the nominal time ``tau`` advances by the time-scaling
 law of :func:`coordinator.carry.advance_tau`, so the slowest robot holds the box back, and each
 step sends a fresh trajectory window. A grasp that stretches by more than ``max_stretch_m``, or a
-two-finger grip whose effort drops, fails the task ("grasp lost").
+two-finger grip whose effort drops, fails the task ("grasp lost"); so does a box the pads do
+not bear once it should be off the floor ("box not held": the robots' measured lift loads).
 """
 
 from __future__ import annotations
@@ -218,6 +219,13 @@ class PhaseConfig:
     goal_tolerance_rad: float = 0.1
     max_stretch_m: float = 0.03
     stretch_sigmas: float = 3.0
+    #: Held up (the lift's rise done, and the carry), the team's pads bear the box's weight:
+    #: the robots' measured lift loads (from their joint efforts) summing to less than this [N]
+    #: for ``unheld_s`` [s] say the box is not in the pads (it stayed on the floor or slipped
+    #: out), and the task fails ("box not held") instead of carrying nothing. 3 N is about four
+    #: sigma of two robots' load noise; a box under 0.3 kg is not told from none (0: off).
+    held_load_min_n: float = 3.0
+    unheld_s: float = 1.0
     max_observation_age_s: float = 0.5
     #: While the box is lifted, carried or placed, a robot unheard for this long holds the task:
     #: its partner must not go on moving the box alone, and a stretch measured against its last,
@@ -307,6 +315,9 @@ class RobotObservation:
     # 1 sigma of the ee's site position from the robot's localization (its pose covariance
     # carried out to the tool); 0 for an exact pose.
     position_sigma_m: float = 0.0
+    # The upward force the tool exerts [N] (the weight it bears), measured from the joint
+    # efforts; None: not measured.
+    lift_load_n: float | None = None
 
 
 def stretch_limit_m(cfg: PhaseConfig, robots: list[RobotObservation]) -> float:
@@ -369,6 +380,9 @@ class PhaseState:
     #: From the lift on: how far along its approach each robot's pads hold the box from its
     #: planned grasp [m] (negative: short of the face, on a box wider than it was seen).
     grasp_shift_m: Mapping[str, float] | None = None
+    #: Held up: since when the team's measured lift load has been under
+    #: ``PhaseConfig.held_load_min_n``, or None.
+    unheld_since: float | None = None
 
 
 def held_grasp(plan: CarryPlan, state: PhaseState | None, rid: str) -> Array:
@@ -723,7 +737,8 @@ def hold_in_place(
 ) -> StepResult:
     """The carry stopped where it is, the box held: every robot's reference stays at the
     trajectory's present pose (its time does not advance). A robot lost or in fault holds the
-    task, and a grasp that stretches or loosens fails it, as on the move."""
+    task, and a grasp that stretches or loosens, or a box the pads no longer bear, fails it, as
+    on the move."""
     cfg = config or PhaseConfig()
     now = obs.now
     if state.phase != Phase.CARRY or state.carry is None:
@@ -731,6 +746,8 @@ def hold_in_place(
     stopped = check_robots(plan, state, obs, cfg)
     if stopped is None and all(r in obs.robots for r in plan.robots):
         stopped = check_grasp(plan, state, obs, cfg)
+        if stopped is None:
+            state, stopped = _check_held(plan, state, obs, cfg, {})
     if stopped is not None:
         return stopped
     new = replace(state, last_step_at=now, goal_seq=state.goal_seq + 1)
@@ -1216,6 +1233,45 @@ def check_grasp(
     return None
 
 
+def _check_held(
+    plan: CarryPlan,
+    state: PhaseState,
+    obs: Observations,
+    cfg: PhaseConfig,
+    metrics: dict[str, float],
+) -> tuple[PhaseState, StepResult | None]:
+    """Whether the team bears the box's weight once it should be off the floor (the lift's rise
+    done, and the carry): ``state`` with ``unheld_since`` updated, and the failed task when the
+    team has borne less than ``held_load_min_n`` for ``unheld_s``."""
+    loads = [obs.robots[r].lift_load_n for r in plan.robots]
+    up = state.phase == Phase.CARRY or (
+        state.phase == Phase.LIFT
+        and state.carry is not None
+        and state.tau >= _segment_end(state.carry, Phase.LIFT) - 1e-9
+    )
+    if cfg.held_load_min_n <= 0.0 or not up or any(x is None for x in loads):
+        return (state if state.unheld_since is None else replace(state, unheld_since=None)), None
+    borne = float(sum(x for x in loads if x is not None))
+    metrics["borne_n"] = borne
+    if borne >= cfg.held_load_min_n:
+        return (state if state.unheld_since is None else replace(state, unheld_since=None)), None
+    since = state.unheld_since if state.unheld_since is not None else obs.now
+    state = replace(state, unheld_since=since)
+    if obs.now - since < cfg.unheld_s:
+        return state, None
+    each = ", ".join(f"{r} {x:.1f} N" for r, x in zip(plan.robots, loads, strict=True))
+    return state, _enter(
+        plan,
+        state,
+        Phase.FAILED,
+        obs.now,
+        f"box not held: the pads bear {borne:.1f} N of it ({each}) for {obs.now - since:.1f} s, "
+        f"under the {cfg.held_load_min_n:g} N a box in them weighs at least",
+        obs,
+        cfg,
+    )
+
+
 def step(
     plan: CarryPlan, state: PhaseState, obs: Observations, config: PhaseConfig | None = None
 ) -> StepResult:
@@ -1234,6 +1290,9 @@ def step(
         lost = check_grasp(plan, state, obs, cfg, metrics)
         if lost is not None:
             return lost
+        state, dropped = _check_held(plan, state, obs, cfg, metrics)
+        if dropped is not None:
+            return dropped
         ee = ee_poses(plan, obs)
         if state.grip_distances is None:
             state = replace(state, grip_distances=grasp_distances(ee))

@@ -1066,6 +1066,7 @@ class TaskSupervisor:
                 ee_force_n=st.ee_force_n,
                 reached_tau=None,
                 position_sigma_m=ee_position_sigma_m(st, model),
+                lift_load_n=float(st.ee_load_n[2]) if st.ee_load_n.size == 3 else None,
             )
         est = self.object_estimate(runner.spec.object_id)
         phase = runner.state.phase if runner.state is not None else None

@@ -62,6 +62,9 @@ class FakeRobots:
         self.effort = dict.fromkeys(plan.robots, 0.0)
         self.lag = dict.fromkeys(plan.robots, np.zeros(3))
         self.force = dict.fromkeys(plan.robots, 0.0)
+        # The weight each robot's pads bear, as its joint efforts measure it [N]; None: not
+        # measured.
+        self.load: dict[str, float | None] = dict.fromkeys(plan.robots, None)
 
     def apply(self, goals: dict[str, Goal]) -> None:
         for rid, g in goals.items():
@@ -79,7 +82,13 @@ class FakeRobots:
     def observe(self, now: float, **kw: object) -> Observations:
         robots = {
             r: RobotObservation(
-                r, now, self.ee[r], self.grip[r], self.effort[r], ee_force_n=self.force[r]
+                r,
+                now,
+                self.ee[r],
+                self.grip[r],
+                self.effort[r],
+                ee_force_n=self.force[r],
+                lift_load_n=self.load[r],
             )
             for r in self.ee
         }
@@ -239,6 +248,57 @@ def test_a_stretching_grasp_fails_the_carry() -> None:
     assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
 
 
+def _lift_end(res: StepResult) -> float:
+    assert res.state.carry is not None
+    return float(res.state.carry.durations_s[0])
+
+
+def test_a_box_the_pads_do_not_bear_once_lifted_fails_the_task_within_the_unheld_time() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    res = _run_to(plan, robots, res, Phase.LIFT)
+    robots.load = {"d1": 0.4, "d2": 0.9}  # the box stayed on the floor: the efforts' noise
+    # Rising, the pads may not bear it yet (the box leaves the floor on the way up).
+    rising, _ = _run(plan, robots, res, until=res.state.entered_at + 0.8 * _lift_end(res))
+    assert rising.state.phase == Phase.LIFT, rising.state.reason
+    failed, _ = _run(plan, robots, rising, until=res.state.entered_at + _lift_end(res) + 5.0)
+    assert failed.state.phase == Phase.FAILED and "box not held" in failed.state.reason
+    assert "d1 0.4 N" in failed.state.reason and "1.3 N" in failed.state.reason
+    assert failed.state.entered_at <= res.state.entered_at + _lift_end(res) + CFG.unheld_s + 0.2
+    assert {g.kind for g in failed.goals.values()} == {"hold"}
+
+
+def test_a_box_borne_by_the_pads_is_carried_and_a_short_dip_of_the_load_is_not_a_drop() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    robots.load = {"d1": 6.0, "d2": 5.5}
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    res = _run_to(plan, robots, res, Phase.CARRY)
+    robots.load = {"d1": 1.0, "d2": 1.0}  # a jolt, shorter than unheld_s
+    res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.6 * CFG.unheld_s)
+    assert res.state.phase == Phase.CARRY and res.state.unheld_since is not None
+    robots.load = {"d1": 6.0, "d2": 5.5}
+    res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.2)
+    assert res.state.unheld_since is None
+    done, _ = _run(plan, robots, res, until=200.0)
+    assert done.state.phase == Phase.DONE, done.state.reason
+    # Without a measurement (a driver that reports no efforts) the check stands aside.
+    robots = FakeRobots(plan)
+    res = _run_to(plan, robots, start_task(plan, now=0.0, arrive_at=0.0, config=CFG), Phase.DONE)
+    # And switched off it does too.
+    off = replace(CFG, held_load_min_n=0.0)
+    robots = FakeRobots(plan)
+    robots.load = dict.fromkeys(ROBOTS, 0.0)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=off)
+    now = 0.0
+    while res.state.phase not in (Phase.DONE, Phase.FAILED) and now < 200.0:
+        now += 0.05
+        robots.apply(res.goals)
+        res = step(plan, res.state, robots.observe(now), off)
+    assert res.state.phase == Phase.DONE, res.state.reason
+
+
 def test_a_carry_held_in_place_still_fails_a_stretching_grasp_and_holds_for_a_lost_robot() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
@@ -250,6 +310,13 @@ def test_a_carry_held_in_place_still_fails_a_stretching_grasp_and_holds_for_a_lo
     assert "held where it is" in held.criterion.detail
     lost = hold_in_place(plan, held.state, robots.observe(now + 0.2, lost=frozenset({"d2"})), CFG)
     assert lost.state.phase == Phase.HELD and "d2 lost" in lost.state.reason
+    # The box slipping out while the team waits: not held, as on the move.
+    robots.load = {"d1": 0.2, "d2": 0.3}
+    waiting = hold_in_place(plan, held.state, robots.observe(now + 0.2), CFG)
+    assert waiting.state.phase == Phase.CARRY and waiting.state.unheld_since is not None
+    dropped = hold_in_place(plan, waiting.state, robots.observe(now + 0.3 + CFG.unheld_s), CFG)
+    assert dropped.state.phase == Phase.FAILED and "box not held" in dropped.state.reason
+    robots.load = dict.fromkeys(ROBOTS, None)
     # A pad sliding off its face while the team waits: the grasp is lost, as on the move.
     robots.ee["d2"] = robots.ee["d2"] @ _offset(-0.05)
     failed = hold_in_place(plan, held.state, robots.observe(now + 0.2), CFG)
