@@ -171,9 +171,37 @@ def continued_profile(goal: Goal, previous: ActiveGoal | None, now: float) -> Ac
         return None
     if goal.kind == GoalKind.EE and (previous.base_poses is None) != (goal.base_pose.shape == (0,)):
         return None  # one tracks a base pose and the other not: a different goal
-    if goal.kind == GoalKind.EE and (previous.ee_in_base is None) != (goal.traj_base.shape[0] == 0):
-        return None  # one follows a base path and the other not
+    if goal.kind == GoalKind.EE and (previous.goal.traj_base.shape[0] == 0) != (
+        goal.traj_base.shape[0] == 0
+    ):
+        return None  # one follows a planned base path and the other goes straight
     return previous
+
+
+def _straight_base_path(
+    base: Array,
+    q_now: Array,
+    now: float,
+    arrive_at: float,
+    previous: ActiveGoal | None,
+    goal: Goal,
+) -> tuple[Array, Array]:
+    """A timed end-effector goal with a base pose and no planned path: the base's straight line
+    to that pose on the min-jerk profile (from where a continued profile began), as times (K,)
+    and poses (K, 3). Its tool then goes with the base (:func:`transit_ee_poses`) instead of on
+    a line of its own: from a start turned away from the stance, that line and the base's
+    part ways, and the whole-body MPC swings the base round (full turns) to keep the tool on
+    it."""
+    cont = continued_profile(goal, previous, now)
+    if cont is not None and cont.ee_in_base is not None and cont.base_times is not None:
+        assert cont.base_poses is not None
+        t0, b0 = float(cont.base_times[0]), cont.base_poses[0]
+    else:
+        t0, b0 = now, np.asarray(q_now[:3], dtype=float)
+    target = base.copy()
+    target[2] = b0[2] + wrap_angle(float(target[2] - b0[2]))
+    times, s = _profile(t0, arrive_at, 21)
+    return times, b0[None, :] + s[:, None] * (target - b0)[None, :]
 
 
 def check_goal(
@@ -233,6 +261,7 @@ def check_goal(
             np.linalg.norm(target[:2] - start[:2]) + 0.3 * abs(target[2] - start[2])
         )
     elif kind == GoalKind.EE:
+        pressing = goal.ee_force_n > 0.0
         if goal.ee_pose.shape != (7,):
             raise GoalRejectedError(
                 f"ee goal needs ee_pose (x, y, z, qw, qx, qy, qz), got shape {goal.ee_pose.shape}"
@@ -243,6 +272,8 @@ def check_goal(
         T_now = robot.fk(q_now)
         base = _optional_base(goal, q_now)
         path = _base_path(goal, q_now, now)
+        if path is None and base is not None and goal.arrive_at > now + 0.1 and not pressing:
+            path = _straight_base_path(base, q_now, now, goal.arrive_at, previous, goal)
         if path is not None:
             times, base_path = path
             if (

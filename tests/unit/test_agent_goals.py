@@ -19,7 +19,7 @@ from agents.goals import (
 )
 from common.messages import Goal, GoalKind
 from common.robot import home_configuration, load_robot
-from common.se3 import log3, planar_pose, pose_to_xyzquat
+from common.se3 import log3, planar_pose, pose_from_xyzquat, pose_to_xyzquat
 
 ROBOT = load_robot()
 NOW = 10.0
@@ -160,18 +160,37 @@ def test_a_malformed_base_path_is_rejected_with_its_reason(
     assert reason in str(err.value), str(err.value)
 
 
-def test_an_ee_goal_without_a_path_is_todays_straight_profile() -> None:
+def test_an_ee_goal_without_a_path_goes_straight_with_the_tool_carried_by_the_base() -> None:
     times, path = _path()
     g = _goal(times, path, traj_times=np.zeros(0), traj_base=np.zeros((0, 3)))
-    active = check_goal(g, ROBOT, _q(*path[0]), NOW, ik_check=False)
-    assert active.ee_in_base is None
+    q0 = _q(*path[0])
+    active = check_goal(g, ROBOT, q0, NOW, ik_check=False)
     assert active.ee_times is not None and len(active.ee_times) == 21
-    assert active.base_poses is not None
-    # The base goes straight at its target.
-    mid = active.base_at(float(active.ee_times[10]))
+    assert active.base_poses is not None and active.ee_in_base is not None
+    # The base goes straight at its target, on the min-jerk profile to arrive_at.
+    mid_t = float(active.ee_times[10])
+    mid = active.base_at(mid_t)
     assert mid is not None
     a, b = path[-1, :2] - path[0, :2], mid[:2] - path[0, :2]
     assert abs(float(a[0] * b[1] - a[1] * b[0])) < 1e-9
+    # The tool rides where the base reference carries it (the arm as it was), not on a line of
+    # its own, until it blends into its target over the last TRANSIT_BLEND_M of the way.
+    np.testing.assert_allclose(active.ee_in_base, np.linalg.solve(planar_pose(*q0[:3]), ROBOT.fk(q0)))
+    ee_mid = active.ee_at(mid_t)
+    assert ee_mid is not None
+    np.testing.assert_allclose(ee_mid, planar_pose(*mid) @ active.ee_in_base, atol=1e-9)
+    end = active.ee_at(float(active.ee_times[-1]))
+    assert end is not None
+    np.testing.assert_allclose(end, pose_from_xyzquat(g.ee_pose), atol=1e-9)
+    # A correction of the target continues the profile: same start, same clock, same arm pose.
+    moved = g.model_copy(update={"ee_pose": g.ee_pose + np.r_[0.03, 0.0, 0.0, np.zeros(4)]})
+    later = check_goal(moved, ROBOT, _q(*mid), mid_t, ik_check=False, previous=active)
+    assert later.ee_times is not None and later.ee_times[0] == active.ee_times[0]
+    assert later.ee_in_base is not None
+    np.testing.assert_allclose(later.ee_in_base, active.ee_in_base)
+    # Pressing goals keep their straight tool line (the pads' way onto the face).
+    press = g.model_copy(update={"ee_force_n": 10.0})
+    assert check_goal(press, ROBOT, q0, NOW, ik_check=False).ee_in_base is None
 
 
 def test_the_way_left_along_a_path_shrinks_as_the_robot_goes_round() -> None:
