@@ -175,7 +175,9 @@ def test_an_ee_goal_without_a_path_goes_straight_with_the_tool_carried_by_the_ba
     assert abs(float(a[0] * b[1] - a[1] * b[0])) < 1e-9
     # The tool rides where the base reference carries it (the arm as it was), not on a line of
     # its own, until it blends into its target over the last TRANSIT_BLEND_M of the way.
-    np.testing.assert_allclose(active.ee_in_base, np.linalg.solve(planar_pose(*q0[:3]), ROBOT.fk(q0)))
+    np.testing.assert_allclose(
+        active.ee_in_base, np.linalg.solve(planar_pose(*q0[:3]), ROBOT.fk(q0))
+    )
     ee_mid = active.ee_at(mid_t)
     assert ee_mid is not None
     np.testing.assert_allclose(ee_mid, planar_pose(*mid) @ active.ee_in_base, atol=1e-9)
