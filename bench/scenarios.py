@@ -279,6 +279,7 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
         "max_grasp_stretch_estimated_m": round(max(seen_stretch), 4) if seen_stretch else None,
         "box_final_error_m_median": round(float(np.median(errors)), 4) if errors else None,
         "box_final_error_m_max": round(max(errors), 4) if errors else None,
+        "regrasps": sum(int(r.get("regrasps") or 0) for r in results),
         # Static obstacles (the cluttered sites): the closest any success came to one, how
         # many runs touched one (each a failure), the carries' planned path and planning time.
         "min_static_clearance_m": round(min(static), 4) if static else None,

@@ -17,7 +17,7 @@ from agents.settings import load_fleet
 from common.footprint import footprint_corners, nearest_points, polygon_contains
 from common.robot import RobotModel, load_robot
 from common.se3 import quat_to_matrix, wrap_angle
-from coordinator.phases import PhaseConfig
+from coordinator.phases import Phase, PhaseConfig
 from sim.world_config import ObstacleShape, WorldConfig
 
 Array = NDArray[np.float64]
@@ -145,11 +145,23 @@ def _box_yaw(pose7: list[float]) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
+def regrasps(events: list[dict[str, Any]]) -> int:
+    """How many times the task went back to the pre-grasp after a lift (a box not held,
+    grasped again): from its phase events."""
+    lifted, n = False, 0
+    for e in events:
+        if e.get("phase") == Phase.LIFT.value:
+            lifted = True
+        elif e.get("phase") == Phase.PRE_GRASP.value and lifted:
+            n += 1
+    return n
+
+
 def compute_metrics(scenario: Any, rec: Any, result: dict[str, Any]) -> dict[str, Any]:
     events = rec.events
     t_start = next((e["t"] for e in events if e["kind"] in ("submitted", "assigned")), None)
     t_end = next((e["t"] for e in events if e["kind"] in ("done", "failed", "cancelled")), None)
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {"regrasps": regrasps(events)}
     out["sim_duration_s"] = (
         round(float(t_end - t_start), 2) if t_start is not None and t_end is not None else None
     )

@@ -26,8 +26,10 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 While the box is held (lift, carry, place) the nominal time ``tau`` advances by the time-scaling
 law of :func:`coordinator.carry.advance_tau`, so the slowest robot holds the box back, and each
 step sends a fresh trajectory window. A grasp that stretches by more than ``max_stretch_m``, or a
-two-finger grip whose effort drops, fails the task ("grasp lost"); so does a box the pads do
-not bear once it should be off the floor ("box not held": the robots' measured lift loads).
+two-finger grip whose effort drops, fails the task ("grasp lost"). A box the pads do not bear
+once it should be off the floor ("box not held": the robots' measured lift loads) is grasped
+again from the pre-grasp while it is where it was grasped (at most ``max_regrasps`` times),
+else the task fails.
 """
 
 from __future__ import annotations
@@ -226,6 +228,11 @@ class PhaseConfig:
     #: sigma of two robots' load noise; a box under 0.3 kg is not told from none (0: off).
     held_load_min_n: float = 3.0
     unheld_s: float = 1.0
+    #: A box not held before it has gone anywhere (the box's nominal way so far within
+    #: ``regrasp_travel_m`` [m] of where it was grasped: the robots still stand at it) is
+    #: grasped again from the pre-grasp, at most ``max_regrasps`` times; else the task fails.
+    max_regrasps: int = 2
+    regrasp_travel_m: float = 0.05
     max_observation_age_s: float = 0.5
     #: While the box is lifted, carried or placed, a robot unheard for this long holds the task:
     #: its partner must not go on moving the box alone, and a stretch measured against its last,
@@ -383,6 +390,8 @@ class PhaseState:
     #: Held up: since when the team's measured lift load has been under
     #: ``PhaseConfig.held_load_min_n``, or None.
     unheld_since: float | None = None
+    #: How many times the box, not held, has been grasped again.
+    regrasps: int = 0
 
 
 def held_grasp(plan: CarryPlan, state: PhaseState | None, rid: str) -> Array:
@@ -891,7 +900,8 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             state.arrive_at,
         )
     if ph == Phase.PRE_GRASP:
-        # Every robot from its staging pose to its pre-grasp on one profile: together.
+        # Every robot from its staging pose to its pre-grasp on one profile: together. Open
+        # grippers: a regrasp comes here from a closed pinch.
         return _ee_goals(
             plan,
             state,
@@ -899,6 +909,9 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_m,
             cfg.fine_tolerance_rad,
             state.entered_at + cfg.staging_motion_s,
+            gripper=GripperCommand(mode="position", value=cfg.gripper_open_rad)
+            if plan.strategy == "two-finger"
+            else None,
         )
     if ph == Phase.GRASP:
         grip = (
@@ -1241,8 +1254,9 @@ def _check_held(
     metrics: dict[str, float],
 ) -> tuple[PhaseState, StepResult | None]:
     """Whether the team bears the box's weight once it should be off the floor (the lift's rise
-    done, and the carry): ``state`` with ``unheld_since`` updated, and the failed task when the
-    team has borne less than ``held_load_min_n`` for ``unheld_s``."""
+    done, and the carry): ``state`` with ``unheld_since`` updated, and, when the team has borne
+    less than ``held_load_min_n`` for ``unheld_s``, the task back at the pre-grasp to grasp the
+    box again (``max_regrasps``, while it is where it was grasped) or failed."""
     loads = [obs.robots[r].lift_load_n for r in plan.robots]
     up = state.phase == Phase.CARRY or (
         state.phase == Phase.LIFT
@@ -1260,16 +1274,45 @@ def _check_held(
     if obs.now - since < cfg.unheld_s:
         return state, None
     each = ", ".join(f"{r} {x:.1f} N" for r, x in zip(plan.robots, loads, strict=True))
-    return state, _enter(
-        plan,
-        state,
-        Phase.FAILED,
-        obs.now,
+    why = (
         f"box not held: the pads bear {borne:.1f} N of it ({each}) for {obs.now - since:.1f} s, "
-        f"under the {cfg.held_load_min_n:g} N a box in them weighs at least",
-        obs,
-        cfg,
+        f"under the {cfg.held_load_min_n:g} N a box in them weighs at least"
     )
+    traj = state.carry
+    assert traj is not None
+    start = traj.pose(0.0)
+    travel = float(np.linalg.norm(traj.pose(state.tau)[:2, 3] - start[:2, 3]))
+    if state.regrasps < cfg.max_regrasps and travel <= cfg.regrasp_travel_m:
+        # Where the pads closed on it (the contact estimate the lift started from): a box
+        # that did not rise with them is still there, and the lidars' view of it with the arms
+        # at its faces is off by centimetres. The pre-grasp takes the pads off it and back.
+        again = replace(
+            state,
+            T_world_obj=start,
+            carry=None,
+            tau=0.0,
+            grasp_shift_m=None,
+            squeeze_n=0.0,
+            unheld_since=None,
+            touchdown_since=None,
+            touchdown_z=None,
+            regrasps=state.regrasps + 1,
+        )
+        n = again.regrasps
+        return again, _enter(
+            plan,
+            again,
+            Phase.PRE_GRASP,
+            obs.now,
+            f"{why}; grasping it again ({n} of {cfg.max_regrasps})",
+            obs,
+            cfg,
+        )
+    if state.regrasps:
+        why += f" (after {state.regrasps} regrasps)"
+    elif travel > cfg.regrasp_travel_m:
+        why += f" ({travel:.2f} m on its way: not where it was grasped)"
+    return state, _enter(plan, state, Phase.FAILED, obs.now, why, obs, cfg)
 
 
 def step(

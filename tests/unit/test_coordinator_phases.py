@@ -248,25 +248,78 @@ def test_a_stretching_grasp_fails_the_carry() -> None:
     assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
 
 
+def _step_until(
+    plan: CarryPlan, robots: FakeRobots, res: StepResult, phase: Phase, dt: float = 0.05
+) -> StepResult:
+    """Step on one clock from the last step until the task enters ``phase`` (at most 300 s)."""
+    now = res.state.last_step_at
+    robots.apply(res.goals)
+    for _ in range(int(300.0 / dt)):
+        now += dt
+        res = step(plan, res.state, robots.observe(now), CFG)
+        robots.apply(res.goals)
+        if any(tr.to_phase == phase for tr in res.transitions):
+            return res
+        assert res.state.phase not in (Phase.DONE, Phase.FAILED), res.state.reason
+    raise AssertionError(f"{phase.value} not entered; last {res.state.phase}: {res.state.reason}")
+
+
 def _lift_end(res: StepResult) -> float:
     assert res.state.carry is not None
     return float(res.state.carry.durations_s[0])
 
 
-def test_a_box_the_pads_do_not_bear_once_lifted_fails_the_task_within_the_unheld_time() -> None:
+def test_a_box_the_pads_do_not_bear_once_lifted_is_grasped_again_twice_then_fails() -> None:
     plan = _plan()
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     res = _run_to(plan, robots, res, Phase.LIFT)
+    grasped_at = res.state.T_world_obj.copy()
     robots.load = {"d1": 0.4, "d2": 0.9}  # the box stayed on the floor: the efforts' noise
     # Rising, the pads may not bear it yet (the box leaves the floor on the way up).
     rising, _ = _run(plan, robots, res, until=res.state.entered_at + 0.8 * _lift_end(res))
     assert rising.state.phase == Phase.LIFT, rising.state.reason
-    failed, _ = _run(plan, robots, rising, until=res.state.entered_at + _lift_end(res) + 5.0)
-    assert failed.state.phase == Phase.FAILED and "box not held" in failed.state.reason
-    assert "d1 0.4 N" in failed.state.reason and "1.3 N" in failed.state.reason
-    assert failed.state.entered_at <= res.state.entered_at + _lift_end(res) + CFG.unheld_s + 0.2
+    again = _step_until(plan, robots, rising, Phase.PRE_GRASP)
+    # Within the unheld time of the rise's end: back to the pre-grasp, pads off the box.
+    assert again.state.regrasps == 1
+    assert "box not held" in again.state.reason and "d1 0.4 N" in again.state.reason
+    assert "grasping it again (1 of 2)" in again.state.reason
+    assert again.state.entered_at <= res.state.entered_at + _lift_end(res) + CFG.unheld_s + 0.2
+    # Where the pads closed on it, and the pre-grasps of that pose.
+    np.testing.assert_allclose(again.state.T_world_obj, grasped_at, atol=1e-9)
+    assert again.state.carry is None and again.state.grasp_shift_m is None
+    for rid, g in again.goals.items():
+        want = grasped_at @ plan.grasp_of(rid).T_obj_pregrasp
+        np.testing.assert_allclose(pose_from_xyzquat(g.ee_pose), want, atol=1e-9)
+    # Still not borne after the second grasp: the task fails, saying so.
+    failed, phases = _run(plan, robots, again, until=again.state.entered_at + 120.0)
+    assert failed.state.phase == Phase.FAILED, failed.state.reason
+    assert phases.count(Phase.PRE_GRASP) == 2, phases
+    assert "box not held" in failed.state.reason and "after 2 regrasps" in failed.state.reason
     assert {g.kind for g in failed.goals.values()} == {"hold"}
+
+
+def test_a_regrasp_that_holds_carries_the_box_and_a_box_lost_on_its_way_fails_at_once() -> None:
+    plan = _plan()
+    robots = FakeRobots(plan)
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    res = _run_to(plan, robots, res, Phase.LIFT)
+    robots.load = dict.fromkeys(ROBOTS, 0.0)
+    res = _step_until(plan, robots, res, Phase.PRE_GRASP)
+    robots.load = {"d1": 6.0, "d2": 5.5}  # the second grasp holds
+    done = _step_until(plan, robots, res, Phase.DONE)
+    assert done.state.regrasps == 1
+    # Dropped half way: the robots are not where it fell; no grasp from where they stand.
+    robots = FakeRobots(plan)
+    robots.load = {"d1": 6.0, "d2": 5.5}
+    res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
+    res = _run_to(plan, robots, res, Phase.CARRY)
+    res, _ = _run(plan, robots, res, until=res.state.entered_at + 4.0)
+    assert res.state.phase == Phase.CARRY
+    robots.load = dict.fromkeys(ROBOTS, 0.0)
+    failed, _ = _run(plan, robots, res, until=res.state.entered_at + 10.0)
+    assert failed.state.phase == Phase.FAILED and failed.state.regrasps == 0
+    assert "box not held" in failed.state.reason and "on its way" in failed.state.reason
 
 
 def test_a_box_borne_by_the_pads_is_carried_and_a_short_dip_of_the_load_is_not_a_drop() -> None:
@@ -310,12 +363,13 @@ def test_a_carry_held_in_place_still_fails_a_stretching_grasp_and_holds_for_a_lo
     assert "held where it is" in held.criterion.detail
     lost = hold_in_place(plan, held.state, robots.observe(now + 0.2, lost=frozenset({"d2"})), CFG)
     assert lost.state.phase == Phase.HELD and "d2 lost" in lost.state.reason
-    # The box slipping out while the team waits: not held, as on the move.
+    # The box slipping out while the team waits, where it was grasped: not held, as on the
+    # move, and grasped again.
     robots.load = {"d1": 0.2, "d2": 0.3}
     waiting = hold_in_place(plan, held.state, robots.observe(now + 0.2), CFG)
     assert waiting.state.phase == Phase.CARRY and waiting.state.unheld_since is not None
     dropped = hold_in_place(plan, waiting.state, robots.observe(now + 0.3 + CFG.unheld_s), CFG)
-    assert dropped.state.phase == Phase.FAILED and "box not held" in dropped.state.reason
+    assert dropped.state.phase == Phase.PRE_GRASP and "box not held" in dropped.state.reason
     robots.load = dict.fromkeys(ROBOTS, None)
     # A pad sliding off its face while the team waits: the grasp is lost, as on the move.
     robots.ee["d2"] = robots.ee["d2"] @ _offset(-0.05)

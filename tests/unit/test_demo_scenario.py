@@ -74,6 +74,17 @@ def test_metrics():
     assert m["box_final_yaw_error_rad"] == pytest.approx(0.0, abs=1e-3)
     assert m["max_grasp_stretch_m"] == pytest.approx(0.015, abs=1e-6)
     assert m["mpc_rate_hz_min"] == 55.0
+    assert m["regrasps"] == 0
+
+
+def test_regrasps_are_the_returns_to_the_pre_grasp_after_a_lift():
+    from comanip.report import regrasps
+
+    phases = ["approach", "pre_grasp", "grasp", "lift", "carry", "pre_grasp", "grasp", "lift"]
+    events = [{"t": float(i), "kind": "phase", "phase": p} for i, p in enumerate(phases)]
+    assert regrasps(events) == 1
+    assert regrasps(events[:5]) == 0
+    assert regrasps([*events, {"t": 9.0, "kind": "phase", "phase": "pre_grasp"}]) == 2
 
 
 def test_a_done_task_that_never_lifted_the_box_is_no_success(tmp_path):
