@@ -9,6 +9,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from common.errors import InvalidInputError
+from common.messages import MAX_EE_FORCE_N
 from common.zenoh_config import add_zenoh_args, settings_from_args
 
 #: Seconds after SIGINT / SIGTERM before the threads' stacks are written to stderr.
@@ -32,6 +34,13 @@ def _run(args: argparse.Namespace) -> int:
         kwargs["site_map"] = None if args.site_map == "none" else str(Path(args.site_map).resolve())
     if args.db:
         kwargs["db_path"] = args.db
+    if args.squeeze_n is not None:
+        if not 0.0 < args.squeeze_n <= MAX_EE_FORCE_N:
+            raise InvalidInputError(
+                f"--squeeze-n {args.squeeze_n:g} is not valid: give a force in "
+                f"(0, {MAX_EE_FORCE_N:g}] N"
+            )
+        kwargs["squeeze_force_n"] = args.squeeze_n
     settings = CoordinatorSettings(**kwargs)
     if args.fleet_name is None:
         args.fleet_name = fleet.fleet
@@ -70,6 +79,14 @@ def register(sub: Any) -> None:
         metavar="FILE",
         help="the site map (map_server YAML) whose obstacles a carry must pass, instead of the "
         "fleet file's; 'none': no map (goals are not checked against static obstacles)",
+    )
+    p.add_argument(
+        "--squeeze-n",
+        type=float,
+        default=None,
+        metavar="N",
+        help=f"a flat grasp's squeeze [N], in (0, {MAX_EE_FORCE_N:g}] (default 20): less for a "
+        "fragile box; two pads of friction 1.5 squeezing N hold up to 3 N / 9.81 kg",
     )
     add_zenoh_args(p)
     p.set_defaults(func=_run)

@@ -6,6 +6,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.messages import MAX_EE_FORCE_N
 from coordinator.store import default_db_path
 
 
@@ -25,6 +26,10 @@ class CoordinatorSettings(BaseModel):
     association_radius_m: float = Field(default=0.4, gt=0.0)
     approach_max_correction_m: float = Field(default=0.05, gt=0.0)
     squeeze_dwell_s: float = Field(default=2.0, ge=0.0)
+    # A flat grasp's squeeze [N] (None: the phase machine's, 20 N); the least it accepts is
+    # then at most this. A softer one for a fragile box: friction 1.5 on two pads holds
+    # 3 x F / 9.81 kg, and a box heavier than that slides out ("box not held").
+    squeeze_force_n: float | None = Field(default=None, gt=0.0, le=MAX_EE_FORCE_N)
     # Perception names no new object until every robot of ``fleet_robots`` has sent its state
     # (a robot's body fits as a box), or for this long after the first detection [s, wall].
     fleet_wait_s: float = Field(default=20.0, ge=0.0)

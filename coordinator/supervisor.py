@@ -316,16 +316,24 @@ def hold_cause(robots: tuple[str, ...], obs: Observations) -> str:
     return "; ".join(parts)
 
 
-def default_phase_config() -> PhaseConfig:
+def default_phase_config(squeeze_force_n: float | None = None) -> PhaseConfig:
     """The coordinator's phase configuration. Robots publish their state at 100 Hz: a second of
     silence is a lost link, not jitter. The carry turns the box slowly: the robots orbit it,
-    their bases moving about 0.8 m from its centre."""
-    return PhaseConfig(
+    their bases moving about 0.8 m from its centre. ``squeeze_force_n``: a flat grasp's squeeze
+    [N] (None: the phase machine's); the least the grasp accepts is then at most that."""
+    cfg = PhaseConfig(
         max_observation_age_s=1.0,
         fine_tolerance_m=0.015,
         max_stretch_m=0.04,
         height_tolerance_m=0.03,
         carry_limits=CarryLimits(carry_yaw_rate_rad_s=0.12, carry_speed_m_s=0.12),
+    )
+    if squeeze_force_n is None:
+        return cfg
+    return replace(
+        cfg,
+        squeeze_force_n=squeeze_force_n,
+        squeeze_min_force_n=min(cfg.squeeze_min_force_n, squeeze_force_n),
     )
 
 
@@ -362,7 +370,7 @@ class TaskSupervisor:
         )
         self.truth: Truth | None = None
         self.sim_time: float | None = None
-        self.phase_cfg = default_phase_config()
+        self.phase_cfg = default_phase_config(settings.squeeze_force_n)
         self.sched_cfg = SCHEDULE
         self._bid_seq = 0
 

@@ -21,7 +21,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from comanip.demo import resolve_rate
 from comanip.report import MIN_LIFT_M
 from comanip.scenario import Scenario, site_scenario, world_for
-from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec
+from common.messages import TaskEvent, TaskReply, TaskRequest, TaskSpec, Truth
 from coordinator.phases import PhaseConfig
 from coordinator.settings import CoordinatorSettings
 from lab.loopback import Fleet
@@ -46,6 +46,7 @@ def start_fleet(
     oracle: bool = False,
     scenario: Scenario = SCENARIO,
     rate: str = "1.0",
+    coordinator_args: tuple[str, ...] = (),
 ) -> Path:
     """Simulator, the four agents (``slow``: base speed scale per robot, a fault flag) and the
     coordinator, all up and seen by the coordinator."""
@@ -55,7 +56,7 @@ def start_fleet(
     for rid in ROBOTS:
         extra = ["--base-speed-scale", str(slow[rid])] if slow and rid in slow else []
         f.start_agent(rid, *extra)
-    start_coordinator(f, tmp, oracle)
+    start_coordinator(f, tmp, oracle, coordinator_args)
     f.wait_alive(
         {f.keys.robot_alive(r) for r in ROBOTS} | {f.keys.sim_alive, f.keys.coordinator_alive}, 120
     )
@@ -78,8 +79,10 @@ def start_fleet(
     return wf
 
 
-def start_coordinator(f: Fleet, tmp: Path, oracle: bool = False) -> None:
-    args = ["coordinator", "--db", str(tmp / "tasks.db")]
+def start_coordinator(
+    f: Fleet, tmp: Path, oracle: bool = False, extra: tuple[str, ...] = ()
+) -> None:
+    args = ["coordinator", "--db", str(tmp / "tasks.db"), *extra]
     if oracle:
         args.append("--oracle")
     f.start("coordinator", *args)
@@ -175,6 +178,34 @@ def test_a_slowed_robot_is_waited_for_and_both_reach_pre_grasp_together(tmp_path
         # The synchronized stretch: every robot waited at its staging pose for the others.
         staged = [e for e in events(f, tid) if e.kind == "phase" and e.phase == "pre_grasp"]
         assert staged and "staging pose" in staged[0].detail, [e.detail for e in events(f, tid)]
+
+
+def test_a_box_sliding_out_of_a_soft_squeeze_is_not_held_grasped_again_twice_then_fails(
+    tmp_path,
+):
+    """Pads squeezing 0.5 N (friction 1.5: 1.5 N of hold) on a 1.2 kg box: it stays on the
+    floor as they rise. The coordinator sees the pads bear none of it (the agents' measured
+    loads), grasps it again from the pre-grasp twice, then fails with the reason; the box never
+    left the floor (the simulator's truth)."""
+    with Fleet(tmp_path) as f:
+        start_fleet(f, tmp_path, coordinator_args=("--squeeze-n", "0.5"))
+        tid = submit(f)
+        end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 400)
+        assert end.kind == "failed", end.detail
+        assert "box not held" in end.detail and "after 2 regrasps" in end.detail, end.detail
+        evs = events(f, tid)
+        again = [e for e in evs if e.kind == "phase" and e.phase == "pre_grasp"][1:]
+        assert len(again) == 2 and all("grasping it again" in e.detail for e in again), [
+            (e.kind, e.phase, e.detail) for e in evs
+        ]
+        # Each time within 2 s of the lift's rise: the lift takes CarryLimits' rise, at most 4 s.
+        lifts = [e for e in evs if e.kind == "phase" and e.phase == "lift"]
+        for lift, back in zip(lifts, [*again, end], strict=True):
+            assert back.stamp - lift.stamp <= 4.0 + 2.0, (lift.stamp, back.stamp, back.detail)
+        with f.cond:
+            truth = [m for _, m in f.samples.get(f.keys.sim_truth, []) if isinstance(m, Truth)]
+        z = [float(o.pose[2]) for m in truth for o in m.objects if o.object_id == "box1"]
+        assert z and max(z) - min(z) < MIN_LIFT_M, (min(z), max(z))
 
 
 def test_coordinator_killed_and_restarted_resumes_the_task(tmp_path):

@@ -1104,3 +1104,18 @@ def test_a_square_box_may_be_set_down_a_quarter_turn_round(tmp_path, store, squa
         "x faces"
     )
     assert abs(wrap_angle(rec.data["goal"][2])) == pytest.approx(math.pi / 2)
+
+
+def test_a_squeeze_setting_is_the_grasps_squeeze_and_caps_the_least_it_accepts(
+    tmp_path, store
+) -> None:
+    default = _supervisor(_settings(tmp_path), store)
+    assert default._press_need("flat") == (20.0, 8.0)
+    soft = _supervisor(_settings(tmp_path, squeeze_force_n=5.0), store)
+    assert soft._press_need("flat") == (5.0, 5.0)
+    firm = _supervisor(_settings(tmp_path, squeeze_force_n=30.0), store)
+    assert firm._press_need("flat") == (30.0, 8.0)
+    assert firm._press_need("two-finger") == (0.0, 0.0)
+    for bad in (0.0, -1.0, 41.0):
+        with pytest.raises(ValueError, match="squeeze_force_n"):
+            _settings(tmp_path, squeeze_force_n=bad)
