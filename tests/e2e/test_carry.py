@@ -4,6 +4,7 @@ processes on a loopback router (multicast off), the task submitted through the u
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import signal
 import subprocess
@@ -184,11 +185,12 @@ def test_a_box_sliding_out_of_a_soft_squeeze_is_not_held_grasped_again_twice_the
     tmp_path,
 ):
     """Pads squeezing 0.5 N (friction 1.5: 1.5 N of hold) on a 1.2 kg box: it stays on the
-    floor as they rise. The coordinator sees the pads bear none of it (the agents' measured
-    loads), grasps it again from the pre-grasp twice, then fails with the reason; the box never
-    left the floor (the simulator's truth)."""
+    floor as they rise along its faces (a tall box: they stay on them). The coordinator sees
+    the pads bear none of it (the agents' measured loads), grasps it again from the pre-grasp
+    twice, then fails with the reason; the box never left the floor (the simulator's truth)."""
+    tall = dataclasses.replace(SCENARIO, box_size=(0.5, 0.35, 0.4))
     with Fleet(tmp_path) as f:
-        start_fleet(f, tmp_path, coordinator_args=("--squeeze-n", "0.5"))
+        start_fleet(f, tmp_path, scenario=tall, coordinator_args=("--squeeze-n", "0.5"))
         tid = submit(f)
         end = wait_event(f, tid, lambda m: m.kind in ("failed", "done"), 400)
         assert end.kind == "failed", end.detail
