@@ -459,13 +459,7 @@ class Controller:
             # more firmly: a base that drifts back stretches the arm, and the shoulder that
             # holds the stretched arm up has less left for the squeeze.
             held = goal.goal.ee_force_n > 0.0
-            # (A carry's base path is the coordinator's, from where the pads hold the box.)
-            if (
-                held
-                and goal.kind == GoalKind.EE
-                and self.pressing
-                and self._press_base_shift is not None
-            ):
+            if held and self.pressing and self._press_base_shift is not None:
                 base = base.copy()
                 base[:2] += self._press_base_shift
             return Reference(

@@ -267,23 +267,6 @@ def test_pressing_on_a_nearer_face_keeps_the_base_as_far_from_the_pads(controlle
     assert after is not None
     np.testing.assert_allclose(after[:2], q[:2], atol=1e-9)
     assert after[2] == pytest.approx(before[2])
-    # The carry that follows, pressing on: its base path is the coordinator's (from where the
-    # pads hold the box), taken as it is.
-    times = np.array([0.0, 5.0])
-    carry = Goal(
-        stamp=0.0,
-        goal_id="lift",
-        kind="trajectory",
-        traj_times=times,
-        traj_poses=np.stack([pose_to_xyzquat(T)] * 2),
-        traj_base=np.stack([base, base]),
-        ee_force_n=10.0,
-    )
-    lift = check_goal(carry, ROBOT, q, 0.0, ik_check=False)
-    assert controller.pressing
-    held = controller.reference(lift, 1.0, q).base_target
-    assert held is not None
-    np.testing.assert_allclose(held[:2], base[:2], atol=1e-9)
     controller.end_contact()
     again = controller.reference(active, 3.0, q).base_target
     assert again is not None
