@@ -212,9 +212,6 @@ class Controller:
         self._engaged_at: float | None = None
         self._still_since: float | None = None
         self._last_along: tuple[float, float] | None = None  # (t, along) of the last command
-        # Pressing on a face nearer than its reference: the base's target moved back by as
-        # much (x, y) [m], latched at the engagement; None when not pressing short.
-        self._press_base_shift: Array | None = None
         self.press_force_n = 0.0
         self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
@@ -291,14 +288,6 @@ class Controller:
                     lateral <= CONTACT_ENGAGE_LATERAL_M and (along >= -CONTACT_ENGAGE_M or blocked)
                 ):
                     self._engaged_at = t
-                    # The base's stance was put for the face where it was seen: on a nearer
-                    # face it keeps its distance to the pads, or it drives them into the box
-                    # through the arm (60-80 N on a 20 N press).
-                    self._press_base_shift = (
-                        min(along, 0.0) * np.asarray(z[:2], dtype=float)
-                        if goal.kind == GoalKind.EE
-                        else None
-                    )
                     share = np.abs(self.robot.gravity_torques(q)[3:]) / self.arm_effort_nm
                     reach = float(np.hypot(*(ref[:2, 3] - q[:2])))
                     log.info(
@@ -417,7 +406,6 @@ class Controller:
         self._engaged_at = None
         self._still_since = None
         self._last_along = None
-        self._press_base_shift = None
         self.press_force_n = 0.0
 
     def reference(self, goal: ActiveGoal, t: float, q: Array | None = None) -> Reference:
@@ -459,9 +447,6 @@ class Controller:
             # more firmly: a base that drifts back stretches the arm, and the shoulder that
             # holds the stretched arm up has less left for the squeeze.
             held = goal.goal.ee_force_n > 0.0
-            if held and self.pressing and self._press_base_shift is not None:
-                base = base.copy()
-                base[:2] += self._press_base_shift
             return Reference(
                 ee_target=ee,
                 base_target=base,

@@ -238,41 +238,6 @@ def test_pads_pushing_on_a_nearer_face_press_at_once(controller: Controller) -> 
     controller.end_contact()
 
 
-def test_pressing_on_a_nearer_face_keeps_the_base_as_far_from_the_pads(controller) -> None:
-    # The grasp's base stance was put for the face where it was seen, 4 cm beyond where the
-    # pads meet it: the base's target moves back those 4 cm, along the tool, once pressing.
-    q = home_configuration(ROBOT)
-    u = np.zeros(ROBOT.nv)
-    T = ROBOT.fk(q)
-    z = T[:3, 2]
-    T[:3, 3] += 0.04 * z
-    base = q[:3] + np.r_[0.04 * z[:2], 0.0]  # the stance for the face 4 cm on
-    goal = Goal(
-        stamp=0.0,
-        goal_id="g",
-        kind="ee",
-        ee_pose=pose_to_xyzquat(T),
-        base_pose=base,
-        ee_force_n=10.0,
-        arrive_at=2.0,
-    )
-    active = check_goal(goal, ROBOT, q, 0.0, ik_check=False)
-    controller.end_contact()
-    before = controller.reference(active, 3.0, q).base_target
-    assert before is not None
-    np.testing.assert_allclose(before[:2], base[:2], atol=1e-9)
-    controller.contact_command(q, u, active, 1.0, None, 0.01, 2.0 * CONTACT_FORCE_N * z)
-    assert controller.pressing
-    after = controller.reference(active, 3.0, q).base_target
-    assert after is not None
-    np.testing.assert_allclose(after[:2], q[:2], atol=1e-9)
-    assert after[2] == pytest.approx(before[2])
-    controller.end_contact()
-    again = controller.reference(active, 3.0, q).base_target
-    assert again is not None
-    np.testing.assert_allclose(again[:2], base[:2], atol=1e-9)
-
-
 def test_the_press_fits_in_what_the_arm_weight_leaves_of_each_joint() -> None:
     limit = np.array([8.0, 11.2, 8.0])
     # Joint 2 holds 9.2 N m of arm: 2 N m are left for the press's 4 N m there, half of it.
