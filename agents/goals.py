@@ -179,20 +179,14 @@ def continued_profile(goal: Goal, previous: ActiveGoal | None, now: float) -> Ac
 
 
 def _straight_base_path(
-    base: Array,
-    q_now: Array,
-    now: float,
-    arrive_at: float,
-    previous: ActiveGoal | None,
-    goal: Goal,
+    base: Array, q_now: Array, now: float, arrive_at: float, cont: ActiveGoal | None
 ) -> tuple[Array, Array]:
     """A timed end-effector goal with a base pose and no planned path: the base's straight line
-    to that pose on the min-jerk profile (from where a continued profile began), as times (K,)
-    and poses (K, 3). Its tool then goes with the base (:func:`transit_ee_poses`) instead of on
-    a line of its own: from a start turned away from the stance, that line and the base's
-    part ways, and the whole-body MPC swings the base round (full turns) to keep the tool on
-    it."""
-    cont = continued_profile(goal, previous, now)
+    to that pose on the min-jerk profile (from where ``cont``, the profile it continues, began),
+    as times (K,) and poses (K, 3). Its tool then goes with the base (:func:`transit_ee_poses`)
+    instead of on a line of its own: from a start turned away from the stance, that line and
+    the base's part ways, and the whole-body MPC swings the base round (full turns) to keep
+    the tool on it."""
     if cont is not None and cont.ee_in_base is not None and cont.base_times is not None:
         assert cont.base_poses is not None
         t0, b0 = float(cont.base_times[0]), cont.base_poses[0]
@@ -272,8 +266,9 @@ def check_goal(
         T_now = robot.fk(q_now)
         base = _optional_base(goal, q_now)
         path = _base_path(goal, q_now, now)
+        cont = continued_profile(goal, previous, now)
         if path is None and base is not None and goal.arrive_at > now + 0.1 and not pressing:
-            path = _straight_base_path(base, q_now, now, goal.arrive_at, previous, goal)
+            path = _straight_base_path(base, q_now, now, goal.arrive_at, cont)
         if path is not None:
             times, base_path = path
             if (
@@ -286,7 +281,6 @@ def check_goal(
                     f"{base[:2].round(3).tolist()}: it must end within "
                     f"{BASE_PATH_END_TOLERANCE_M} m of it"
                 )
-            cont = continued_profile(goal, previous, now)
             M = np.asarray(
                 cont.ee_in_base
                 if cont is not None and cont.ee_in_base is not None
@@ -297,7 +291,8 @@ def check_goal(
             active.base_times, active.base_poses = times, base_path
             active.ee_times = times
             active.ee_poses = transit_ee_poses(base_path, M, T)
-        elif (cont := continued_profile(goal, previous, now)) is not None:
+        elif cont is not None:
+            # A tool goal alone (a base pose on this timed profile goes straight, above).
             assert cont.ee_times is not None and cont.ee_poses is not None
             times, s = _profile(float(cont.ee_times[0]), goal.arrive_at, 21)
             T0 = cont.ee_poses[0]
@@ -305,12 +300,6 @@ def check_goal(
             active.ee_poses = np.stack(
                 [interpolate_pose(np.array([0.0, 1.0]), np.stack([T0, T]), float(a)) for a in s]
             )
-            if base is not None:
-                assert cont.base_poses is not None
-                base0 = cont.base_poses[0]
-                base[2] = base0[2] + wrap_angle(float(base[2] - base0[2]))
-                active.base_times = times
-                active.base_poses = base0[None, :] + s[:, None] * (base - base0)[None, :]
         elif goal.arrive_at > now + 0.1:
             times, s = _profile(now, goal.arrive_at, 21)
             poses = np.stack(

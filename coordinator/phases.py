@@ -1263,12 +1263,13 @@ def _check_held(
         and state.carry is not None
         and state.tau >= _segment_end(state.carry, Phase.LIFT) - 1e-9
     )
+    held = state if state.unheld_since is None else replace(state, unheld_since=None)
     if cfg.held_load_min_n <= 0.0 or not up or any(x is None for x in loads):
-        return (state if state.unheld_since is None else replace(state, unheld_since=None)), None
+        return held, None
     borne = float(sum(x for x in loads if x is not None))
     metrics["borne_n"] = borne
     if borne >= cfg.held_load_min_n:
-        return (state if state.unheld_since is None else replace(state, unheld_since=None)), None
+        return held, None
     since = state.unheld_since if state.unheld_since is not None else obs.now
     state = replace(state, unheld_since=since)
     if obs.now - since < cfg.unheld_s:
