@@ -37,6 +37,7 @@ from common.se3 import (
     poses_from_xyzquat,
     wrap_angle,
 )
+from common.steering import differential_headings
 
 Array = NDArray[np.float64]
 
@@ -251,6 +252,7 @@ def check_goal(
             active.base_poses = start[None, :] + s[:, None] * (target - start)[None, :]
         else:
             active.base_times, active.base_poses = np.array([now]), target[None, :]
+        active.base_poses = _steerable(robot, active.base_poses)
         active.initial_error = float(
             np.linalg.norm(target[:2] - start[:2]) + 0.3 * abs(target[2] - start[2])
         )
@@ -271,6 +273,7 @@ def check_goal(
             path = _straight_base_path(base, q_now, now, goal.arrive_at, cont)
         if path is not None:
             times, base_path = path
+            base_path = _steerable(robot, base_path)
             if (
                 base is not None
                 and float(np.hypot(*(base_path[-1, :2] - base[:2]))) > BASE_PATH_END_TOLERANCE_M
@@ -358,6 +361,14 @@ def check_goal(
         raise GoalRejectedError(f"unknown goal kind {kind!r}")
     active.initial_error = max(active.initial_error, 1e-6)
     return active
+
+
+def _steerable(robot: RobotModel, poses: Array) -> Array:
+    """``poses`` (K, 3) of a path from rest to rest as the robot's base can follow them: a
+    differential base heads along its travel (:func:`common.steering.differential_headings`);
+    an omnidirectional one takes them as they are. A carry's windows are not from rest to rest:
+    the coordinator steers them along the whole carry."""
+    return differential_headings(poses) if robot.base.kind == "differential" else poses
 
 
 def _optional_base(goal: Goal, q_now: Array) -> Array | None:

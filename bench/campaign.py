@@ -38,6 +38,7 @@ class DemoJob:
     ideal: bool
     runs_dir: str
     site: str = "thesis"
+    base: str = "omni"
 
     @property
     def name(self) -> str:
@@ -46,6 +47,7 @@ class DemoJob:
             + f"seed{self.seed}"
             + ("-oracle" if self.oracle else "")
             + ("-ideal" if self.ideal else "")
+            + ("" if self.base == "omni" else f"-{self.base}")
         )
 
 
@@ -62,9 +64,7 @@ def _run_job(job: DemoJob) -> dict[str, Any]:
 
     t0 = time.time()
     runs = Path(job.runs_dir) / job.name
-    out = _demo(
-        job.seed, job.strategy, job.rate, job.oracle, job.timeout_s, job.ideal, runs, job.site
-    )
+    out = _demo(job, runs)
     return {**out, "node": {**_node(), "started": t0, "finished": time.time()}}
 
 

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from bench.campaign import DemoJob, node_throughput, run_campaign
-from comanip.scenario import SITES
+from comanip.scenario import BASE_CHOICES, SITES
 
 # One demo's wall-time limit [s] (on a site, whose tasks may take twice the sim time).
 DEMO_TIMEOUT_S = 400.0
@@ -97,6 +97,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
     p.add_argument(
+        "--base",
+        choices=BASE_CHOICES,
+        default="omni",
+        help="the carriers' bases: omni, differential, or mixed (d1 omni, d2 differential)",
+    )
+    p.add_argument(
         "--site",
         choices=SITES,
         default="thesis",
@@ -126,52 +132,37 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _demo(
-    seed: int,
-    strategy: str,
-    rate: str,
-    oracle: bool,
-    timeout_s: float = DEMO_TIMEOUT_S,
-    ideal: bool = False,
-    runs_dir: Path | None = None,
-    site: str = "thesis",
-) -> dict[str, Any]:
+def _demo(job: DemoJob, runs_dir: Path | None = None) -> dict[str, Any]:
     """One demo's JSON result, with its ``seed``; ``timed_out`` and ``wall_s`` (the limit) when
     it ran out of time, the bench's own wall time when the demo did not say."""
     t0 = time.monotonic()
-    out = _run_demo(seed, strategy, rate, oracle, timeout_s, ideal, runs_dir, site)
+    out = _run_demo(job, runs_dir)
     out.setdefault("wall_s", round(time.monotonic() - t0, 1))
-    return {"seed": seed, **out}
+    return {"seed": job.seed, **out}
 
 
-def _run_demo(
-    seed: int,
-    strategy: str,
-    rate: str,
-    oracle: bool,
-    timeout_s: float,
-    ideal: bool = False,
-    runs_dir: Path | None = None,
-    site: str = "thesis",
-) -> dict[str, Any]:
+def _run_demo(job: DemoJob, runs_dir: Path | None = None) -> dict[str, Any]:
+    timeout_s = job.timeout_s
     cmd = [
         sys.executable,
         "-m",
         "comanip",
         "demo",
         "--site",
-        site,
+        job.site,
         "--seed",
-        str(seed),
+        str(job.seed),
         "--strategy",
-        strategy,
+        job.strategy,
+        "--base",
+        job.base,
         "--rate",
-        rate,
+        job.rate,
         "--json",
     ]
-    if oracle:
+    if job.oracle:
         cmd.append("--oracle")
-    if ideal:
+    if job.ideal:
         cmd.append("--ideal-sensors")
     if runs_dir is not None:
         cmd += ["--runs-dir", str(runs_dir)]
@@ -307,7 +298,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     campaign = str(Path(args.runs_dir) / time.strftime("campaign-%Y%m%d-%H%M%S"))
 
     def job(seed: int, oracle: bool, exact: bool) -> DemoJob:
-        return DemoJob(seed, args.strategy, args.rate, oracle, limit, exact, campaign, args.site)
+        return DemoJob(
+            seed, args.strategy, args.rate, oracle, limit, exact, campaign, args.site, args.base
+        )
 
     jobs = [job(s, False, ideal) for s in seeds]
     if args.ideal_n > 0 and not ideal:
@@ -326,10 +319,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         }
     else:
         here = Path(args.runs_dir)
-        results = [
-            _demo(j.seed, j.strategy, j.rate, j.oracle, j.timeout_s, j.ideal, here, j.site)
-            for j in jobs
-        ]
+        results = [_demo(j, here) for j in jobs]
     ours = results[: len(seeds)]
     out: dict[str, Any] = {
         "n": len(ours),
@@ -337,6 +327,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "seeds": seeds,
         "seed0_drawn": drawn,
         "strategy": args.strategy,
+        "base": args.base,
         "rate": args.rate,
         "sensors": "ideal" if ideal else "noisy (datasheet figures), localizing on the site map",
         "demo_timeout_s": limit,

@@ -26,7 +26,15 @@ import numpy as np
 import yaml
 import zenoh
 
-from comanip.scenario import OBJECT_ID, SITES, Scenario, random_scenario, site_scenario, world_for
+from comanip.scenario import (
+    BASE_CHOICES,
+    OBJECT_ID,
+    SITES,
+    Scenario,
+    random_scenario,
+    site_scenario,
+    world_for,
+)
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
@@ -45,7 +53,7 @@ from common.messages import (
 from common.process import ManagedProcess, comanip_command, stop_all
 from common.zenoh_config import ZenohSettings, free_tcp_port
 from sim.cli import auto_rate
-from sim.site_map import agent_map_args
+from sim.site_map import agent_world_args
 
 log = logging.getLogger("comanip.demo")
 ROBOTS = ("d1", "d2", "d3", "d4")
@@ -225,6 +233,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         # site keeps its robots where they were.
         starts={} if (changed and (pose or goal) and site == "thesis") else base.starts,
         site=site,
+        base=getattr(args, "base", "omni"),
     )
     return s.check()
 
@@ -246,7 +255,7 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     world_file = run_dir / "world.yaml"
     world_file.write_text(world.to_yaml())
     # The site map the agents localize on: the survey of this world's walls and fixed objects.
-    map_args = agent_map_args(world, run_dir / "site")
+    map_args = agent_world_args(world, run_dir / "site")
     (run_dir / "scenario.json").write_text(json.dumps(scenario.__dict__, default=list, indent=2))
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -437,6 +446,13 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
         "with obstacles between the box and its goal)",
     )
     p.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
+    p.add_argument(
+        "--base",
+        choices=BASE_CHOICES,
+        default="omni",
+        help="the carriers' bases: omnidirectional (Dingo-O), differential (Dingo-D: no sideways "
+        "motion), or mixed (d1 omni, d2 differential)",
+    )
     p.add_argument(
         "--rate",
         default="auto",

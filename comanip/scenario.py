@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -27,6 +28,10 @@ BOX_MARGIN_M = 1.3
 ROBOT_MARGIN_M = 0.45
 OBJECT_ID = "box1"
 SITES = ("thesis", "lab", "warehouse")
+# The carriers' bases: both omnidirectional (Dingo-O), both differential (Dingo-D), or one of each
+# (d1 omni, d2 differential).
+BaseChoice = Literal["omni", "differential", "mixed"]
+BASE_CHOICES: tuple[str, ...] = get_args(BaseChoice)
 # A site's box and goal stay this far inside its walls [m].
 SITE_MARGIN_M = 0.5
 # Each site's own task (site_scenario): the box where its world file puts it, carried to here,
@@ -49,6 +54,7 @@ class Scenario:
     # The world: "thesis" (the open 6 x 6 m arena) or a site's world file (sim/worlds), whose
     # walls and obstacles stay and whose robots start at ``starts`` (its own starts if empty).
     site: str = "thesis"
+    base: BaseChoice = "omni"
 
     def check(self) -> Scenario:
         L, W, H = self.box_size
@@ -89,6 +95,8 @@ class Scenario:
             raise InvalidInputError(
                 f"goal is {d:.2f} m from the box; it must be at least {MIN_GOAL_DISTANCE_M} m away"
             )
+        if self.base not in BASE_CHOICES:
+            raise InvalidInputError(f"base {self.base!r} is not valid: use one of {BASE_CHOICES}")
         if self.strategy not in ("flat", "two-finger"):
             raise InvalidInputError(
                 f"strategy {self.strategy!r} is not valid: use flat or two-finger"
@@ -213,6 +221,23 @@ def site_scenario(site: str, strategy: GraspStrategy = "flat") -> Scenario:
     ).check()
 
 
+def carrier_base(choice: BaseChoice, index: int) -> Literal["omni", "differential"]:
+    """The base kind of the ``index``-th arm robot (0 for d1) under a scenario's base choice."""
+    if choice == "mixed":
+        return "omni" if index % 2 == 0 else "differential"
+    return choice
+
+
+def _with_bases(robots: list[RobotConfig], choice: BaseChoice) -> list[RobotConfig]:
+    arms = [r.id for r in robots if r.variant == "arm"]
+    return [
+        r.model_copy(update={"base": carrier_base(choice, arms.index(r.id))})
+        if r.variant == "arm"
+        else r
+        for r in robots
+    ]
+
+
 def world_for(s: Scenario) -> WorldConfig:
     if s.site != "thesis":
         return _site_world_for(s)
@@ -225,7 +250,12 @@ def world_for(s: Scenario) -> WorldConfig:
         )
         for rid, (x, y, yaw) in sorted(starts.items())
     ]
-    return WorldConfig(name=f"demo-{s.seed}", robots=robots, boxes=[_box_config(s)], seed=s.seed)
+    return WorldConfig(
+        name=f"demo-{s.seed}",
+        robots=_with_bases(robots, s.base),
+        boxes=[_box_config(s)],
+        seed=s.seed,
+    )
 
 
 def _box_config(s: Scenario) -> BoxConfig:
@@ -250,7 +280,7 @@ def _site_world_for(s: Scenario) -> WorldConfig:
     return cfg.model_copy(
         update={
             "name": f"{s.site}-{s.seed}",
-            "robots": robots,
+            "robots": _with_bases(robots, s.base),
             "boxes": [_box_config(s)],
             "seed": s.seed,
         }

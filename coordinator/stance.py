@@ -15,6 +15,7 @@ from common.errors import InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M, footprint_gap_m
 from common.messages import Goal, RobotState
 from common.se3 import planar_pose, poses_from_xyzquat
+from coordinator.carry import CarryTrajectory
 from coordinator.phases import CarryPlan
 
 
@@ -30,6 +31,12 @@ class ForwardKinematics(Protocol):
 def _planar(T: np.ndarray) -> np.ndarray:
     """(x, y, yaw) of pose(s) ``T`` (4, 4) or (K, 4, 4)."""
     return np.stack([T[..., 0, 3], T[..., 1, 3], np.arctan2(T[..., 1, 0], T[..., 0, 0])], axis=-1)
+
+
+def is_differential(state: RobotState) -> bool:
+    """Whether the robot's base is differential: its twist is (v, omega), not (v_x, v_y,
+    omega) (docs/wire.md)."""
+    return state.base_twist.shape == (2,)
 
 
 def stance_offset(
@@ -56,22 +63,21 @@ def stance(
     return _planar(T_tool @ M)
 
 
-def carried_base(
+def carried_offset(
     plan: CarryPlan,
     base_targets: Mapping[str, Sequence[float]],
     base_in_obj: dict[str, np.ndarray],
     rid: str,
-    goal: Goal,
     state: RobotState | None,
     model: ForwardKinematics | None,
 ) -> np.ndarray | None:
     """While the box is carried, each base keeps its bid's stance to its end effector's
     reference (:func:`stance`), or, without one (a task restored from the store), the pose
     relative to the box it had when the carry began (kept in ``base_in_obj``, taken from
-    ``state`` the first time): (K, 3) base poses for the goal's samples."""
+    ``state`` the first time): the base's pose in the tool's frame (4, 4)."""
     M = stance_offset(plan, base_targets, rid)
     if M is not None:
-        return _planar(poses_from_xyzquat(goal.traj_poses) @ M)
+        return M
     G_inv = np.linalg.inv(plan.grasp_of(rid).T_obj_grasp)
     if rid not in base_in_obj:
         if state is None or model is None:
@@ -79,7 +85,24 @@ def carried_base(
         T_obj = model.fk(state.q) @ G_inv
         T_base = planar_pose(float(state.q[0]), float(state.q[1]), float(state.q[2]))
         base_in_obj[rid] = np.linalg.inv(T_obj) @ T_base
-    return _planar(poses_from_xyzquat(goal.traj_poses) @ (G_inv @ base_in_obj[rid]))
+    return G_inv @ base_in_obj[rid]
+
+
+def carried_base(goal: Goal, M: np.ndarray) -> np.ndarray:
+    """The base poses (K, 3) for a carry goal's samples, the base at ``M`` (4, 4) in the tool's
+    frame (:func:`carried_offset`)."""
+    return _planar(poses_from_xyzquat(goal.traj_poses) @ M)
+
+
+def carried_base_path(
+    carry: CarryTrajectory, T_obj_tool: np.ndarray, M: np.ndarray, samples: int = 150
+) -> np.ndarray:
+    """A base's whole path (N, 3) over the carry, its tool at ``T_obj_tool`` (4, 4) in the box's
+    frame and the base at ``M`` (4, 4) in the tool's: what a differential base steers its
+    carry's windows along (:func:`common.steering.steer_along`)."""
+    taus = np.linspace(0.0, carry.duration_s, samples)
+    X = T_obj_tool @ M
+    return _planar(np.stack([carry.pose(float(t)) @ X for t in taus]))
 
 
 def check_goal_clear(

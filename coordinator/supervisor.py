@@ -51,6 +51,7 @@ from common.messages import (
 from common.robot import load_robot
 from common.se3 import matrix_to_quat, pose_from_xyzquat
 from common.site_map import SiteMap, load_site_map
+from common.steering import steer_along
 from coordinator import phases
 from coordinator.assignment import (
     InfeasibleAssignmentError,
@@ -113,7 +114,15 @@ from coordinator.schedule import (
     update_from_plan,
 )
 from coordinator.settings import CoordinatorSettings
-from coordinator.stance import ForwardKinematics, carried_base, check_goal_clear, stance
+from coordinator.stance import (
+    ForwardKinematics,
+    carried_base,
+    carried_base_path,
+    carried_offset,
+    check_goal_clear,
+    is_differential,
+    stance,
+)
 from coordinator.store import TaskRecord, TaskStoreLike
 
 #: The synchronized schedule's settings: a robot predicted over 1 s late re-times its team.
@@ -285,6 +294,8 @@ class TaskRunner:
     base_targets: dict[str, list[float]] = field(default_factory=dict)
     # Each base's pose in the box frame when the box was taken (the carry keeps it).
     base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
+    # Per differential carrier: the carry it steers along and its base's whole path on it.
+    steer_paths: dict[str, tuple[Any, np.ndarray]] = field(default_factory=dict)
     # The carry's path against what blocks it: when it was last checked, the blockers the last
     # check saw (quantized) and the map with them, since when no way round was found.
     path_checked_at: float = -math.inf
@@ -1809,16 +1820,24 @@ class TaskSupervisor:
         if goal.kind == GoalKind.TRAJECTORY and goal.traj_poses.shape[0]:
             e = self.robots.get(rid)
             state = e.state if e is not None else None
-            base = carried_base(
+            M = carried_offset(
                 plan,
                 runner.base_targets,
                 runner.base_in_obj,
                 rid,
-                goal,
                 state,
                 self._model(rid, Variant.ARM),
             )
-            if base is not None:
+            if M is not None:
+                base = carried_base(goal, M)
+                if state is not None and is_differential(state) and st.carry is not None:
+                    # A base that cannot move sideways heads along its travel over the whole
+                    # carry, which a window alone cannot tell.
+                    cached = runner.steer_paths.get(rid)
+                    if cached is None or cached[0] is not st.carry:
+                        path = carried_base_path(st.carry, phases.held_grasp(plan, st, rid), M)
+                        cached = runner.steer_paths[rid] = (st.carry, path)
+                    base = steer_along(cached[1], base)
                 return {"traj_base": base}
         return {}
 

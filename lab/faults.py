@@ -57,7 +57,7 @@ from common.keys import Keys
 from common.process import ManagedProcess, comanip_command
 from coordinator.phases import PhaseConfig
 from lab.netns import NetLab
-from sim.site_map import agent_map_args
+from sim.site_map import agent_world_args
 
 log = logging.getLogger("comanip.lab.faults")
 
@@ -172,7 +172,7 @@ class FaultLab:
     def _start(self) -> None:
         world = world_for(self.scenario)
         self.world.write_text(world.to_yaml())
-        self.map_args = agent_map_args(world, self.workdir / "site")
+        self.map_args = agent_world_args(world, self.workdir / "site")
         for name in ("obs", "sim", "coord", *self.robots):
             self.net.add_host(name)
         self._start_probe()

@@ -18,7 +18,7 @@ from common.keys import Keys
 from common.messages import Message, decode, decode_any, encode
 from common.process import ManagedProcess, comanip_command
 from common.zenoh_config import ZenohSettings, free_tcp_port
-from sim.site_map import agent_map_args
+from sim.site_map import agent_world_args
 from sim.world_config import load_world
 
 
@@ -118,7 +118,7 @@ class Fleet:
 
     def start_sim(self, world_file: Path, rate: str = "1.0", name: str = "sim") -> ManagedProcess:
         # The agents started after it localize on this world's site map.
-        self._map_args = agent_map_args(load_world(world_file), self.tmp / "site")
+        self._map_args = agent_world_args(load_world(world_file), self.tmp / "site")
         return self.start(name, "sim", "--world", str(world_file), "--rate", rate)
 
     def start_agent(self, robot: str, *extra: str) -> ManagedProcess:

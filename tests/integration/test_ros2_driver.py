@@ -170,7 +170,7 @@ def test_agent_drives_a_simulated_robot_through_the_sims_ros2_view(tmp_path):
     packaged fleet's topics, localizing on the site map: a short base goal, checked on the
     simulator's ground truth."""
     from common.messages import Truth
-    from sim.site_map import agent_map_args
+    from sim.site_map import agent_world_args
     from sim.world_config import Pose2D, RobotConfig, WorldConfig, load_world
 
     wf = tmp_path / "world.yaml"
@@ -208,7 +208,7 @@ def test_agent_drives_a_simulated_robot_through_the_sims_ros2_view(tmp_path):
             assert len(js.position) == len(js.velocity) == len(js.effort) == 7
 
             # The agent localizes on the world's site map with the sweeps of /d1/scan.
-            maps = agent_map_args(load_world(wf), tmp_path / "site")
+            maps = agent_world_args(load_world(wf), tmp_path / "site")
             assert maps[0] == "--map" and maps[1] != "none"
             agent = f.start_agent("d1", "--driver", "ros2", *maps)
             f.wait_alive({f.keys.robot_alive("d1")}, timeout_s=60)

@@ -20,7 +20,7 @@ from common.messages import Goal, GoalReply, RobotState, TaskOp, TaskReply, Task
 from common.zenoh_config import free_tcp_port
 from lab.foxglove_client import FoxgloveClient
 from lab.loopback import Fleet
-from sim.site_map import agent_map_args
+from sim.site_map import agent_world_args
 from sim.world_config import BoxConfig, BoxPose, Pose2D, RobotConfig, WorldConfig
 from tests.until import poll_until
 
@@ -76,7 +76,7 @@ def test_view_and_record_follow_the_fleet(tmp_path):
             f.start_agent(rid)
         f.start("coordinator", "coordinator", "--db", str(tmp_path / "tasks.db"))
         # The site map the agents localize on, which the view shows.
-        hz = ("--scene-hz", str(SCENE_HZ), *agent_map_args(world(), tmp_path / "site"))
+        hz = ("--scene-hz", str(SCENE_HZ), *agent_world_args(world(), tmp_path / "site"))
         view = f.start("view", "view", "--port", str(port), *hz)
         f.wait_alive(
             {f.keys.robot_alive(r) for r in ROBOTS} | {f.keys.sim_alive, f.keys.coordinator_alive},

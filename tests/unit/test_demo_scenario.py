@@ -178,3 +178,40 @@ def test_a_site_task_gets_twice_the_sim_time_of_the_open_arena() -> None:
     assert task_timeout_s("0.50", None, "lab") == pytest.approx(620.0)
     assert task_timeout_s("max", None, "warehouse") == pytest.approx(320.0)
     assert task_timeout_s("0.50", 42.0, "lab") == 42.0
+
+
+@pytest.mark.parametrize(
+    ("choice", "bases"),
+    [
+        ("omni", ("omni", "omni")),
+        ("differential", ("differential", "differential")),
+        ("mixed", ("omni", "differential")),
+    ],
+)
+@pytest.mark.parametrize("site", ["thesis", "lab"])
+def test_the_carriers_bases_go_to_the_world_and_the_agents_fleet_file(
+    tmp_path, choice, bases, site
+):
+    from agents.settings import load_fleet
+    from sim.site_map import agent_world_args
+
+    s = Scenario(base=choice, site=site).check()
+    world = world_for(s)
+    arms = {r.id: r for r in world.robots if r.variant == "arm"}
+    assert tuple(arms[r].base for r in ("d1", "d2")) == bases
+    assert all(r.base == "omni" for r in world.robots if r.variant == "sensors")
+    args = agent_world_args(world, tmp_path)
+    if choice == "omni":
+        assert "--fleet" not in args  # the packaged fleet file's models are the world's
+        return
+    fleet = load_fleet(args[args.index("--fleet") + 1])
+    for rid, r in arms.items():
+        settings = fleet.settings_for(rid)
+        assert settings.robot_model == r.model_name
+        assert settings.mount is not None  # the packaged fleet's mounts and settings stay
+    assert fleet.settings_for("d3").robot_model == "dingo_sensors"
+
+
+def test_a_base_choice_that_is_not_one_is_refused_with_the_choices():
+    with pytest.raises(InvalidInputError, match=r"base 'tracked' is not valid: use one of"):
+        Scenario(base="tracked").check()  # type: ignore[arg-type]
