@@ -44,6 +44,10 @@ NOMINAL_SPEED_M_S = 0.25
 CATCH_UP_SPEED_M_S = 0.3
 SOFT_BASE_WEIGHTS = TrackingWeights(base_position=2.0, base_yaw=0.5)
 HELD_BASE_WEIGHTS = TrackingWeights(base_position=10.0, base_yaw=2.0)
+# A differential base's transit is steered to be drivable (common.steering): it keeps to it as
+# firmly as a held box's base does. On the soft weights the tool's pull swung it round in arcs
+# (it cannot step sideways), 0.4 m off its way and into the box it was reaching for.
+STEERED_BASE_WEIGHTS = HELD_BASE_WEIGHTS
 PROGRESS_WINDOW_S = 1.5
 # Pressing on a face, the end effector may sit this far from its reference along the tool z
 # axis [m] without the MPC pulling it back (a lost contact is caught beyond it).
@@ -434,10 +438,11 @@ class Controller:
                 # A transit round obstacles: the base follows the path node by node, not one
                 # pose ahead (which cuts its corners by the chord of the lead).
                 path = (goal.base_times, goal.base_poses)
+                differential = self.robot.base.kind == "differential"
                 return Reference(
                     ee_target=ee,
                     base_target=goal.base_at(t),
-                    weights=SOFT_BASE_WEIGHTS,
+                    weights=STEERED_BASE_WEIGHTS if differential else SOFT_BASE_WEIGHTS,
                     base_path=path,
                 )
         if ee is not None and base is not None:

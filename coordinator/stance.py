@@ -39,6 +39,54 @@ def is_differential(state: RobotState) -> bool:
     return state.base_twist.shape == (2,)
 
 
+#: A stance turned for a differential carrier keeps its first arm joint this far inside its
+#: limits [rad].
+J1_MARGIN_RAD = 0.2
+
+
+def differential_stance(
+    base: Sequence[float],
+    j1_rad: float,
+    j1_limits: tuple[float, float],
+    mount_xy: Sequence[float],
+    box_start: Sequence[float],
+    box_toward: Sequence[float],
+) -> tuple[list[float], float]:
+    """A differential carrier's stance turned to head along its carry: ``base`` (x, y, yaw),
+    the bid's stance, turned about the arm's first joint axis (at ``mount_xy`` in the base
+    frame) by the angle that points it, forwards or backwards, along the way its base starts
+    to move when the box goes from ``box_start`` towards ``box_toward`` (x, y, yaw: its goal,
+    or its pose a little way along a planned path). Turned about that axis, the arm reaches
+    the same pre-grasp with its first joint turned back by as much, so the carrier need not
+    turn on the spot with the box in its pads (which swings the arm against its squeeze).
+    Returns the stance and the turn [rad]; the bid's stance and 0 when the first joint
+    (``j1_rad`` at the bid, within ``j1_limits``) cannot take the turn either way, or the base
+    barely moves."""
+    bx, by, byaw = (float(v) for v in base)
+    x0, y0, yaw0 = (float(v) for v in box_start)
+    gx, gy, gyaw = (float(v) for v in box_toward)
+    dyaw = gyaw - yaw0  # unwrapped: a path's yaw goes the way it turns
+    # The base point's velocity at the move's start, rigid with the box: the box's translation
+    # plus its turn about its centre (both start on the same time scaling).
+    rx, ry = bx - x0, by - y0
+    vx, vy = (gx - x0) - dyaw * ry, (gy - y0) + dyaw * rx
+    if math.hypot(vx, vy) < 1e-3:
+        return [bx, by, byaw], 0.0
+    heading = math.atan2(vy, vx)
+    lo, hi = j1_limits[0] + J1_MARGIN_RAD, j1_limits[1] - J1_MARGIN_RAD
+    turns = [(heading - byaw + math.pi) % (2 * math.pi) - math.pi]
+    turns.append(turns[0] - math.copysign(math.pi, turns[0]))  # the other way along
+    for turn in sorted(turns, key=abs):
+        if lo <= j1_rad - turn <= hi:
+            mx, my = (float(v) for v in mount_xy[:2])
+            c, s_ = math.cos(byaw), math.sin(byaw)
+            ax, ay = bx + c * mx - s_ * my, by + s_ * mx + c * my  # the first joint's axis
+            yaw = byaw + turn
+            c, s_ = math.cos(yaw), math.sin(yaw)
+            return [ax - (c * mx - s_ * my), ay - (s_ * mx + c * my), yaw], turn
+    return [bx, by, byaw], 0.0
+
+
 def stance_offset(
     plan: CarryPlan, base_targets: Mapping[str, Sequence[float]], rid: str
 ) -> np.ndarray | None:

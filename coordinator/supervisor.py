@@ -48,13 +48,14 @@ from common.messages import (
     Truth,
     Variant,
 )
-from common.robot import load_robot
-from common.se3 import matrix_to_quat, pose_from_xyzquat
+from common.robot import RobotModel, load_robot
+from common.se3 import matrix_to_quat, pose_from_xyzquat, wrap_angle
 from common.site_map import SiteMap, load_site_map
 from common.steering import steer_along
 from coordinator import phases
 from coordinator.assignment import (
     InfeasibleAssignmentError,
+    TeamAssignment,
     assign_makespan,
     eta_from_bids,
     grasp_task_from_eta,
@@ -120,6 +121,7 @@ from coordinator.stance import (
     carried_base_path,
     carried_offset,
     check_goal_clear,
+    differential_stance,
     is_differential,
     stance,
 )
@@ -129,6 +131,8 @@ from coordinator.store import TaskRecord, TaskStoreLike
 SCHEDULE = ScheduleConfig(slip_threshold_s=1.0)
 
 log = logging.getLogger("comanip.coordinator")
+# A differential carrier's stance heads along the box's way this far along its planned path [m].
+FIRST_LEG_M = 0.3
 
 # A line of sight to a box's corner stops this short of it [m]: a corner against a wall is
 # seen, the wall's cells reach that far into the free space round it.
@@ -1119,6 +1123,50 @@ class TaskSupervisor:
             heard_s=heard if math.isfinite(heard) else None,
         )
 
+    def _turn_differential_stances(
+        self,
+        runner: TaskRunner,
+        replies: Mapping[str, BidReply],
+        pending: PendingBids,
+        team: TeamAssignment,
+        T_obj: np.ndarray,
+        goal: np.ndarray,
+        path: SE2Path | None,
+    ) -> None:
+        """A differential carrier's stance heads along its carry (:func:`differential_stance`)."""
+        box_start = (float(T_obj[0, 3]), float(T_obj[1, 3]), math.atan2(T_obj[1, 0], T_obj[0, 0]))
+        # The box's way at the start: towards its goal, or along its planned path (whose yaw,
+        # unwrapped from the start's, turns the way the box does).
+        toward = [float(v) for v in goal]
+        toward[2] = box_start[2] + wrap_angle(toward[2] - box_start[2])
+        if path is not None and len(path.poses) > 1:
+            p = path.poses
+            along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
+            k = min(int(np.searchsorted(along, FIRST_LEG_M)), len(p) - 1)
+            toward = [float(p[k, 0]), float(p[k, 1]), box_start[2] + float(p[k, 2] - p[0, 2])]
+        for g, rid in enumerate(team.robots):
+            e = self.robots.get(rid)
+            model = self._model(rid, Variant.ARM)
+            if e is None or e.state is None or not is_differential(e.state) or model is None:
+                continue
+            assert isinstance(model, RobotModel)
+            q = replies[rid].q[pending.index.index((team.candidate, g))]
+            limits = (float(model.limits.lower[3]), float(model.limits.upper[3]))
+            mount = model.description.mount.xyz
+            runner.base_targets[rid], turn = differential_stance(
+                runner.base_targets[rid], float(q[3]), limits, mount, box_start, toward
+            )
+            if turn:
+                log.info(
+                    "task %s: %s's stance turned %.2f rad to head along the carry (differential; "
+                    "the box from %s towards %s)",
+                    runner.task_id,
+                    rid,
+                    turn,
+                    [round(v, 2) for v in box_start],
+                    [round(v, 2) for v in toward],
+                )
+
     def _model(self, rid: str, variant: str) -> ForwardKinematics | None:
         if variant != Variant.ARM:
             return None
@@ -1337,6 +1385,7 @@ class TaskSupervisor:
             path, goal = self._team_path(box_start, goals, size, bases)
         else:
             goal = goals[0]
+        self._turn_differential_stances(runner, replies, pending, team, T_obj, goal, path)
         check_goal_clear(
             goal, team.robots, T_obj, size, runner.base_targets, others, self.s.goal_clearance_m
         )

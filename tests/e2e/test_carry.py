@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -352,6 +353,35 @@ def test_the_lab_demo_carries_the_box_round_the_partition_without_touching_anyth
     assert result["min_static_clearance_m"] >= 0.05, result
     assert result["box_final_error_m"] <= PhaseConfig().goal_tolerance_m, result
     assert result["min_clearance_m"] >= 0.05, result
+
+
+@pytest.mark.timeout(DEMO_TIMEOUT_S)
+@pytest.mark.parametrize("base", ["differential", "mixed"])
+def test_a_team_with_differential_carriers_carries_the_default_box(base):
+    # The default scenario with both carriers on differential bases (no sideways motion), or
+    # one of each: the box goes at an angle to their stances, across d2's heading.
+    with demo("--base", base, "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE) as p:
+        stdout, stderr = p.communicate(timeout=400)
+    result = json.loads(stdout.strip().splitlines()[-1])
+    assert result["success"], (result["failure_reason"], stderr[-3000:])
+    cfg = PhaseConfig()
+    assert result["box_final_error_m"] <= cfg.goal_tolerance_m, result
+    assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
+    assert result["box_max_lift_m"] >= MIN_LIFT_M, result
+    assert result["min_clearance_m"] >= 0.05, result
+    report = Path(result["report_dir"])
+    world = yaml.safe_load((report / "world.yaml").read_text())
+    kinds = {r["id"]: r.get("base", "omni") for r in world["robots"]}
+    assert kinds["d2"] == "differential" and kinds["d1"] == ("omni" if base == "mixed" else base)
+    # A differential carrier drove along its travel: carrying the box across its heading it
+    # turned on the spot first (the simulator's ground truth of its base).
+    with (report / "run.mcap").open("rb") as fh:
+        yaws = [
+            json.loads(m.data)["robots"]["d2"][2]
+            for _s, _c, m in make_reader(fh).iter_messages(topics=["/truth"])
+        ]
+    turned = np.abs(np.unwrap(np.asarray(yaws)) - yaws[0])
+    assert float(np.max(turned)) > 0.6, float(np.max(turned))
 
 
 def check_run_mcap(path: Path, sim_duration_s: float) -> None:

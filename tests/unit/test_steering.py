@@ -149,3 +149,35 @@ def test_the_agent_of_a_differential_base_steers_its_own_profiles_and_an_omni_on
     mid = steered.base_poses[len(steered.base_poses) // 2]
     assert abs(math.sin(mid[2])) < 1e-9  # heading along x
     assert steered.base_poses[-1, 2] == pytest.approx(math.pi / 2)
+
+
+def test_a_differential_carriers_stance_turns_about_its_first_joint_to_head_along_the_carry():
+    from coordinator.stance import J1_MARGIN_RAD, differential_stance
+
+    robot = load_robot("dingo_gen3lite_diff")
+    q = home_configuration(robot)
+    q[:3] = (0.0, 0.75, -math.pi / 2)  # on the box's +y side, facing it
+    mount = robot.description.mount.xyz
+    lo, hi = float(robot.limits.lower[3]), float(robot.limits.upper[3])
+    box, goal = (0.0, 0.0, 0.0), (1.2, 0.6, 0.5)
+    base, turn = differential_stance(q[:3], float(q[3]), (lo, hi), mount, box, goal)
+    # It heads, forwards or backwards, along where its base point starts to go with the box:
+    # the box's translation plus its turn about its centre.
+    v = np.array([1.2 - 0.5 * 0.75, 0.6 + 0.5 * 0.0])
+    assert abs(math.sin(base[2] - math.atan2(v[1], v[0]))) < 1e-9
+    assert abs(turn) <= math.pi / 2 and base[2] == pytest.approx(q[2] + turn)
+    # The arm, its first joint turned back by as much, has the tool exactly where it was.
+    q2 = q.copy()
+    q2[:3] = base
+    q2[3] -= turn
+    np.testing.assert_allclose(robot.fk(q2), robot.fk(q), atol=1e-9)
+    # A first joint that cannot turn that way takes the other way along (backwards).
+    near_limit = lo + J1_MARGIN_RAD + 0.1 if turn > 0 else hi - J1_MARGIN_RAD - 0.1
+    other, turn2 = differential_stance(q[:3], near_limit, (lo, hi), mount, box, goal)
+    assert turn2 == pytest.approx(turn - math.copysign(math.pi, turn))
+    assert other[2] == pytest.approx(q[2] + turn2)
+    assert lo + J1_MARGIN_RAD <= near_limit - turn2 <= hi - J1_MARGIN_RAD
+    # Neither way: the bid's stance. A box turned on the spot about the base: no travel.
+    assert differential_stance(q[:3], 0.0, (-0.5, 0.5), mount, box, goal) == (list(q[:3]), 0.0)
+    still = differential_stance(q[:3], 0.0, (lo, hi), mount, box, (0.0, 0.0, 0.0))
+    assert still == (list(q[:3]), 0.0)
