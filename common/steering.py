@@ -75,8 +75,21 @@ def differential_headings(poses: ArrayLike, blend_m: float = HEADING_BLEND_M) ->
     return out
 
 
+def _pivots(poses: Array, pivot: Array) -> Array:
+    """The points at ``pivot`` (2,) in each pose's frame, as poses (K, 3)."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    out = poses.copy()
+    out[:, 0] += c * pivot[0] - s * pivot[1]
+    out[:, 1] += s * pivot[0] + c * pivot[1]
+    return out
+
+
 def steer_along(
-    path: ArrayLike, poses: ArrayLike, blend_m: float = HEADING_BLEND_M, turn_back: bool = False
+    path: ArrayLike,
+    poses: ArrayLike,
+    blend_m: float = HEADING_BLEND_M,
+    turn_back: bool = False,
+    pivot_xy: ArrayLike = (0.0, 0.0),
 ) -> Array:
     """``poses`` (K, 3), part of a longer ``path`` (N, 3) a differential base drives from rest to
     rest, with the headings it drives them with along the whole path: each pose takes the
@@ -84,13 +97,21 @@ def steer_along(
     where the travel starts and ends, so steers as the whole carry does. A carrier does not
     turn back at the carry's end (``turn_back`` False): holding the box, a turn on the spot
     asks the arm to swing round against its squeeze, and where the box is set down its base
-    may head any way."""
+    may head any way.
+
+    ``pivot_xy`` (in the base frame): the point that keeps to the path as the heading turns,
+    the arm's first joint axis for a carrier, so the arm reaches its tool as it did (turning
+    that joint back) instead of by as much further as the base's turn swings the mount."""
     full = np.asarray(path, dtype=float)
     out = np.array(poses, dtype=float)
     if len(full) < 2 or len(out) == 0:
         return out
-    offsets = heading_offsets(full, blend_m, turn_back)
-    d = out[:, None, :2] - full[None, :, :2]
+    pivot = np.asarray(pivot_xy, dtype=float)[:2]
+    full_p, out_p = _pivots(full, pivot), _pivots(out, pivot)
+    offsets = heading_offsets(full_p, blend_m, turn_back)
+    d = out_p[:, None, :2] - full_p[None, :, :2]
     j = np.argmin(np.einsum("knd,knd->kn", d, d), axis=1)
     out[:, 2] += offsets[j]
+    back = _pivots(out, -pivot) - out  # minus the pivot's offset at the new heading
+    out[:, :2] = out_p[:, :2] + back[:, :2]
     return out

@@ -1132,8 +1132,9 @@ class TaskSupervisor:
         T_obj: np.ndarray,
         goal: np.ndarray,
         path: SE2Path | None,
-    ) -> None:
-        """A differential carrier's stance heads along its carry (:func:`differential_stance`)."""
+    ) -> dict[str, list[float]]:
+        """A differential carrier's stance heads along its carry (:func:`differential_stance`):
+        the stances it turned, as they were."""
         box_start = (float(T_obj[0, 3]), float(T_obj[1, 3]), math.atan2(T_obj[1, 0], T_obj[0, 0]))
         # The box's way at the start: towards its goal, or along its planned path (whose yaw,
         # unwrapped from the start's, turns the way the box does).
@@ -1144,6 +1145,7 @@ class TaskSupervisor:
             along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p[:, :2], axis=0).T))])
             k = min(int(np.searchsorted(along, FIRST_LEG_M)), len(p) - 1)
             toward = [float(p[k, 0]), float(p[k, 1]), box_start[2] + float(p[k, 2] - p[0, 2])]
+        unturned: dict[str, list[float]] = {}
         for g, rid in enumerate(team.robots):
             e = self.robots.get(rid)
             model = self._model(rid, Variant.ARM)
@@ -1153,10 +1155,12 @@ class TaskSupervisor:
             q = replies[rid].q[pending.index.index((team.candidate, g))]
             limits = (float(model.limits.lower[3]), float(model.limits.upper[3]))
             mount = model.description.mount.xyz
+            bid = runner.base_targets[rid]
             runner.base_targets[rid], turn = differential_stance(
-                runner.base_targets[rid], float(q[3]), limits, mount, box_start, toward
+                bid, float(q[3]), limits, mount, box_start, toward
             )
             if turn:
+                unturned[rid] = bid
                 log.info(
                     "task %s: %s's stance turned %.2f rad to head along the carry (differential; "
                     "the box from %s towards %s)",
@@ -1166,6 +1170,7 @@ class TaskSupervisor:
                     [round(v, 2) for v in box_start],
                     [round(v, 2) for v in toward],
                 )
+        return unturned
 
     def _model(self, rid: str, variant: str) -> ForwardKinematics | None:
         if variant != Variant.ARM:
@@ -1385,7 +1390,9 @@ class TaskSupervisor:
             path, goal = self._team_path(box_start, goals, size, bases)
         else:
             goal = goals[0]
-        self._turn_differential_stances(runner, replies, pending, team, T_obj, goal, path)
+        unturned = self._turn_differential_stances(
+            runner, replies, pending, team, T_obj, goal, path
+        )
         check_goal_clear(
             goal, team.robots, T_obj, size, runner.base_targets, others, self.s.goal_clearance_m
         )
@@ -1400,7 +1407,9 @@ class TaskSupervisor:
             carry_path=path.poses if path is not None and not path.straight else None,
         )
         # Refused before any goal leaves too: each robot's base must reach its staging pose.
-        transits = self._plan_transits(plan, runner.base_targets, [float(v) for v in size])
+        transits = self._plan_transits(
+            plan, runner.base_targets, [float(v) for v in size], unturned
+        )
         # A straight transit is clear: that robot's approach is the straight one it always was.
         detours = {r: p for r, p in transits.items() if not p.straight}
         runner.candidate = team.candidate
@@ -1538,11 +1547,16 @@ class TaskSupervisor:
         return res
 
     def _plan_transits(
-        self, plan: CarryPlan, base_targets: Mapping[str, list[float]], size: Sequence[float]
+        self,
+        plan: CarryPlan,
+        base_targets: dict[str, list[float]],
+        size: Sequence[float],
+        unturned: Mapping[str, list[float]] | None = None,
     ) -> dict[str, SE2Path]:
         """Each robot's transit from where it stands to its base's pose at its staging pose,
         round the box of ``size`` and the robots standing still (without a map, or for a robot
-        not in view or without a bid: none)."""
+        not in view or without a bid: none). A differential carrier whose turned stance
+        (``unturned``: its stance before the turn) cannot be reached goes back to its bid's."""
         if self.site_map is None:
             return {}
         blockers = self._transit_blockers(plan, size)
@@ -1556,6 +1570,15 @@ class TaskSupervisor:
                 continue
             start = np.asarray(e.state.q[:3], float)
             waiting = self._partner_stances(plan, base_targets, rid)
+            if unturned and rid in unturned:
+                try:
+                    self._transit(rid, start, goal, blockers)
+                except UnreachableGoalError as exc:
+                    log.info("task %s: %s; its stance turned back", plan.task_id, exc)
+                    base_targets[rid] = unturned[rid]
+                    T_pre = plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
+                    goal = stance(plan, base_targets, rid, T_pre)
+                    assert goal is not None
             try:
                 out[rid] = self._transit(rid, start, goal, [*blockers, *waiting])
             except UnreachableGoalError:
@@ -1886,7 +1909,12 @@ class TaskSupervisor:
                     if cached is None or cached[0] is not st.carry:
                         path = carried_base_path(st.carry, phases.held_grasp(plan, st, rid), M)
                         cached = runner.steer_paths[rid] = (st.carry, path)
-                    base = steer_along(cached[1], base)
+                    # The arm's first joint axis keeps to the stance's way as the base turns.
+                    arm = self._model(rid, Variant.ARM)
+                    pivot = (
+                        arm.description.mount.xyz[:2] if isinstance(arm, RobotModel) else (0.0, 0.0)
+                    )
+                    base = steer_along(cached[1], base, pivot_xy=pivot)
                 return {"traj_base": base}
         return {}
 

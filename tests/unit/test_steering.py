@@ -181,3 +181,22 @@ def test_a_differential_carriers_stance_turns_about_its_first_joint_to_head_alon
     assert differential_stance(q[:3], 0.0, (-0.5, 0.5), mount, box, goal) == (list(q[:3]), 0.0)
     still = differential_stance(q[:3], 0.0, (lo, hi), mount, box, (0.0, 0.0, 0.0))
     assert still == (list(q[:3]), 0.0)
+
+
+def test_a_carrier_steers_about_its_arms_first_joint_which_keeps_to_the_stances_way():
+    # A stance carried round a quarter turn of the box: the base heads along its travel, and
+    # the point 0.16 m ahead of its centre (the arm's first joint axis) stays where the rigid
+    # stance put it, so the arm reaches its tool as it did at the grasp.
+    a = 0.5 * math.pi * _min_jerk(201)
+    r = 0.8
+    path = np.column_stack([r * np.cos(a), r * np.sin(a), a + math.pi])  # facing the centre
+    pivot = np.array([0.16, 0.0])
+    out = steer_along(path, path[50:150], pivot_xy=pivot)
+
+    def axis(p):
+        return p[:, :2] + np.column_stack([np.cos(p[:, 2]) * pivot[0], np.sin(p[:, 2]) * pivot[0]])
+
+    np.testing.assert_allclose(axis(out), axis(path[50:150]), atol=1e-9)
+    # Mid-way it heads along the circle (tangent), a quarter turn from facing the centre.
+    mid = out[50]
+    assert abs(math.cos(mid[2] - (a[100] + math.pi))) < 0.2
