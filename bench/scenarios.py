@@ -64,8 +64,14 @@ def draw_seed0() -> int:
 
 
 def result_name(args: argparse.Namespace) -> str:
-    """The result file's name: ``scenarios``, or ``scenarios_<site>`` on a site."""
-    return "scenarios" if args.site == "thesis" else f"scenarios_{args.site}"
+    """The result file's name: ``scenarios``, with ``_<site>`` on a site and ``_<base>`` for
+    carriers that are not omnidirectional (``scenarios_lab_differential``)."""
+    parts = ["scenarios"]
+    if args.site != "thesis":
+        parts.append(args.site)
+    if getattr(args, "base", "omni") != "omni":
+        parts.append(args.base)
+    return "_".join(parts)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

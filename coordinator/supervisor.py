@@ -69,6 +69,7 @@ from coordinator.blockage import (
 )
 from coordinator.carry import (
     CarryLimits,
+    CarryTrajectory,
     inter_grasp_distance,
     path_duration_s,
     symmetric_goals,
@@ -299,7 +300,7 @@ class TaskRunner:
     # Each base's pose in the box frame when the box was taken (the carry keeps it).
     base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
     # Per differential carrier: the carry it steers along and its base's whole path on it.
-    steer_paths: dict[str, tuple[Any, np.ndarray]] = field(default_factory=dict)
+    steer_paths: dict[str, tuple[CarryTrajectory, np.ndarray]] = field(default_factory=dict)
     # The carry's path against what blocks it: when it was last checked, the blockers the last
     # check saw (quantized) and the map with them, since when no way round was found.
     path_checked_at: float = -math.inf

@@ -119,3 +119,9 @@ def test_scenarios_on_a_site_have_their_own_result_file() -> None:
 
     assert result_name(argparse.Namespace(site="thesis")) == "scenarios"
     assert result_name(argparse.Namespace(site="lab")) == "scenarios_lab"
+    for site, base, name in (
+        ("thesis", "omni", "scenarios"),
+        ("thesis", "differential", "scenarios_differential"),
+        ("lab", "mixed", "scenarios_lab_mixed"),
+    ):
+        assert result_name(argparse.Namespace(site=site, base=base)) == name
