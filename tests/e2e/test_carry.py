@@ -201,10 +201,11 @@ def test_a_box_sliding_out_of_a_soft_squeeze_is_not_held_grasped_again_twice_the
         assert len(again) == 2 and all("grasping it again" in e.detail for e in again), [
             (e.kind, e.phase, e.detail) for e in evs
         ]
-        # Each time within 2 s of the lift's rise: the lift takes CarryLimits' rise, at most 4 s.
-        lifts = [e for e in evs if e.kind == "phase" and e.phase == "lift"]
-        for lift, back in zip(lifts, [*again, end], strict=True):
-            assert back.stamp - lift.stamp <= 4.0 + 2.0, (lift.stamp, back.stamp, back.detail)
+        # Each time within 2 s of the end of the lift's rise (the carry phase's start; the rise
+        # itself slows with the time scaling, as a loaded machine's robots lag).
+        rises = [e for e in evs if e.kind == "phase" and e.phase == "carry"]
+        for rise, back in zip(rises, [*again, end], strict=True):
+            assert 0.0 <= back.stamp - rise.stamp <= 2.0, (rise.stamp, back.stamp, back.detail)
         with f.cond:
             truth = [m for _, m in f.samples.get(f.keys.sim_truth, []) if isinstance(m, Truth)]
         z = [float(o.pose[2]) for m in truth for o in m.objects if o.object_id == "box1"]
