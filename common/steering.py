@@ -10,6 +10,8 @@ The arm, which holds the tool where the path wants it, takes up the difference.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -84,6 +86,54 @@ def _pivots(poses: Array, pivot: Array) -> Array:
     return out
 
 
+@dataclass(frozen=True)
+class PathSteering:
+    """A differential base's headings along a whole ``path`` it drives from rest to rest,
+    worked out once (:meth:`along`), for the windows of it that go out one at a time
+    (:meth:`steer`)."""
+
+    pivot: Array  # (2,) in the base frame
+    pivots: Array  # (N, 3): the pivot point on each pose of the path, with its yaw
+    offsets: Array  # (N,): what each pose's yaw turns by
+
+    @classmethod
+    def along(
+        cls,
+        path: ArrayLike,
+        blend_m: float = HEADING_BLEND_M,
+        turn_back: bool = False,
+        pivot_xy: ArrayLike = (0.0, 0.0),
+    ) -> PathSteering:
+        """A carrier does not turn back at the carry's end (``turn_back`` False): holding the
+        box, a turn on the spot asks the arm to swing round against its squeeze, and where the
+        box is set down its base may head any way.
+
+        ``pivot_xy`` (in the base frame): the point that keeps to the path as the heading
+        turns, the arm's first joint axis for a carrier, so the arm reaches its tool as it did
+        (turning that joint back) instead of by as much further as the base's turn swings the
+        mount."""
+        full = np.asarray(path, dtype=float)
+        pivot = np.asarray(pivot_xy, dtype=float)[:2]
+        pivots = _pivots(full, pivot)
+        offsets = heading_offsets(pivots, blend_m, turn_back) if len(full) >= 2 else np.zeros(0)
+        return cls(pivot, pivots, offsets)
+
+    def steer(self, poses: ArrayLike) -> Array:
+        """``poses`` (K, 3), part of the path, with the headings it drives them with along the
+        whole path: each pose takes the heading offset of the path's sample nearest it. A
+        window of a carry is too short to tell where the travel starts and ends."""
+        out = np.array(poses, dtype=float)
+        if len(self.offsets) < 2 or len(out) == 0:
+            return out
+        out_p = _pivots(out, self.pivot)
+        d = out_p[:, None, :2] - self.pivots[None, :, :2]
+        j = np.argmin(np.einsum("knd,knd->kn", d, d), axis=1)
+        out[:, 2] += self.offsets[j]
+        back = _pivots(out, -self.pivot) - out  # minus the pivot's offset at the new heading
+        out[:, :2] = out_p[:, :2] + back[:, :2]
+        return out
+
+
 def steer_along(
     path: ArrayLike,
     poses: ArrayLike,
@@ -91,27 +141,6 @@ def steer_along(
     turn_back: bool = False,
     pivot_xy: ArrayLike = (0.0, 0.0),
 ) -> Array:
-    """``poses`` (K, 3), part of a longer ``path`` (N, 3) a differential base drives from rest to
-    rest, with the headings it drives them with along the whole path: each pose takes the
-    heading offset of the path's sample nearest it. A window of a carry, too short to tell
-    where the travel starts and ends, so steers as the whole carry does. A carrier does not
-    turn back at the carry's end (``turn_back`` False): holding the box, a turn on the spot
-    asks the arm to swing round against its squeeze, and where the box is set down its base
-    may head any way.
-
-    ``pivot_xy`` (in the base frame): the point that keeps to the path as the heading turns,
-    the arm's first joint axis for a carrier, so the arm reaches its tool as it did (turning
-    that joint back) instead of by as much further as the base's turn swings the mount."""
-    full = np.asarray(path, dtype=float)
-    out = np.array(poses, dtype=float)
-    if len(full) < 2 or len(out) == 0:
-        return out
-    pivot = np.asarray(pivot_xy, dtype=float)[:2]
-    full_p, out_p = _pivots(full, pivot), _pivots(out, pivot)
-    offsets = heading_offsets(full_p, blend_m, turn_back)
-    d = out_p[:, None, :2] - full_p[None, :, :2]
-    j = np.argmin(np.einsum("knd,knd->kn", d, d), axis=1)
-    out[:, 2] += offsets[j]
-    back = _pivots(out, -pivot) - out  # minus the pivot's offset at the new heading
-    out[:, :2] = out_p[:, :2] + back[:, :2]
-    return out
+    """``poses`` (K, 3), part of ``path`` (N, 3), steered along the whole path
+    (:class:`PathSteering`)."""
+    return PathSteering.along(path, blend_m, turn_back, pivot_xy).steer(poses)

@@ -51,7 +51,7 @@ from common.messages import (
 from common.robot import RobotModel, load_robot
 from common.se3 import matrix_to_quat, pose_from_xyzquat, wrap_angle
 from common.site_map import SiteMap, load_site_map
-from common.steering import steer_along
+from common.steering import PathSteering
 from coordinator import phases
 from coordinator.assignment import (
     InfeasibleAssignmentError,
@@ -299,8 +299,8 @@ class TaskRunner:
     base_targets: dict[str, list[float]] = field(default_factory=dict)
     # Each base's pose in the box frame when the box was taken (the carry keeps it).
     base_in_obj: dict[str, np.ndarray] = field(default_factory=dict)
-    # Per differential carrier: the carry it steers along and its base's whole path on it.
-    steer_paths: dict[str, tuple[CarryTrajectory, np.ndarray]] = field(default_factory=dict)
+    # Per differential carrier: the carry it steers along and its headings over it.
+    steer_paths: dict[str, tuple[CarryTrajectory, PathSteering]] = field(default_factory=dict)
     # The carry's path against what blocks it: when it was last checked, the blockers the last
     # check saw (quantized) and the map with them, since when no way round was found.
     path_checked_at: float = -math.inf
@@ -1571,22 +1571,34 @@ class TaskSupervisor:
                 continue
             start = np.asarray(e.state.q[:3], float)
             waiting = self._partner_stances(plan, base_targets, rid)
-            if unturned and rid in unturned:
-                try:
-                    self._transit(rid, start, goal, blockers)
-                except UnreachableGoalError as exc:
-                    log.info("task %s: %s; its stance turned back", plan.task_id, exc)
-                    base_targets[rid] = unturned[rid]
-                    T_pre = plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
-                    goal = stance(plan, base_targets, rid, T_pre)
-                    assert goal is not None
             try:
-                out[rid] = self._transit(rid, start, goal, [*blockers, *waiting])
-            except UnreachableGoalError:
-                # No way that keeps off where the partners will wait: the straight rule of
-                # the MPC's moving obstacles keeps them apart instead.
-                out[rid] = self._transit(rid, start, goal, blockers)
+                out[rid] = self._staging_transit(rid, start, goal, blockers, waiting)
+            except UnreachableGoalError as exc:
+                if not unturned or rid not in unturned:
+                    raise
+                log.info("task %s: %s; its stance turned back", plan.task_id, exc)
+                base_targets[rid] = unturned[rid]
+                T_pre = plan.T_world_obj @ plan.grasp_of(rid).T_obj_pregrasp
+                goal = stance(plan, base_targets, rid, T_pre)
+                assert goal is not None
+                out[rid] = self._staging_transit(rid, start, goal, blockers, waiting)
         return out
+
+    def _staging_transit(
+        self,
+        rid: str,
+        start: np.ndarray,
+        goal: np.ndarray,
+        blockers: Sequence[Blocker],
+        waiting: Sequence[Blocker],
+    ) -> SE2Path:
+        """``rid``'s transit to its staging pose, off where its partners will wait if it can."""
+        try:
+            return self._transit(rid, start, goal, [*blockers, *waiting])
+        except UnreachableGoalError:
+            # No way that keeps off where the partners will wait: the straight rule of the
+            # MPC's moving obstacles keeps them apart instead.
+            return self._transit(rid, start, goal, blockers)
 
     def _partner_stances(
         self, plan: CarryPlan, base_targets: Mapping[str, list[float]], rid: str
@@ -1909,13 +1921,16 @@ class TaskSupervisor:
                     cached = runner.steer_paths.get(rid)
                     if cached is None or cached[0] is not st.carry:
                         path = carried_base_path(st.carry, phases.held_grasp(plan, st, rid), M)
-                        cached = runner.steer_paths[rid] = (st.carry, path)
-                    # The arm's first joint axis keeps to the stance's way as the base turns.
-                    arm = self._model(rid, Variant.ARM)
-                    pivot = (
-                        arm.description.mount.xyz[:2] if isinstance(arm, RobotModel) else (0.0, 0.0)
-                    )
-                    base = steer_along(cached[1], base, pivot_xy=pivot)
+                        # The arm's first joint axis keeps to the stance's way as it turns.
+                        arm = self._model(rid, Variant.ARM)
+                        pivot = (
+                            arm.description.mount.xyz[:2]
+                            if isinstance(arm, RobotModel)
+                            else (0.0, 0.0)
+                        )
+                        steering = PathSteering.along(path, pivot_xy=pivot)
+                        cached = runner.steer_paths[rid] = (st.carry, steering)
+                    base = cached[1].steer(base)
                 return {"traj_base": base}
         return {}
 
