@@ -256,6 +256,9 @@ GEN3_LITE_LINKS: dict[str, tuple[float, float, tuple[float, ...], tuple[float, .
 GRIPPER_MASS_KG = 0.14
 GRIPPER_FINGER_RANGE_RAD = (-0.09, 0.96)
 GRIPPER_FINGER_SPEED_RAD_S = 0.6
+#: With nothing between them the pads meet at this driven-finger angle [rad], short of the
+#: joint's 0.96: the fingers here are straight links, not Kinova's curved ones.
+GRIPPER_PADS_MEET_RAD = 0.27
 PROXIMAL_LENGTH_M = 0.05
 DISTAL_LENGTH_M = 0.045
 

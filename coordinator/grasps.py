@@ -23,7 +23,8 @@ Strategies.
   * ``two-finger``: two vertical corner edges on a line through the centroid (within
     ``centroid_tolerance_m``); the gripper pinches the edge, approaching along the corner's
     bisector (or along the line to the centroid, ``corner_approach="centroid"``), with the
-    edge ``pinch_depth_m`` inside the tool frame's origin. Squeezing closes the gripper.
+    pads' centres ``pinch_depth_m`` past the edge: the open fingers straddle the corner without
+    touching it, and closing them presses a pad on each face. Squeezing closes the gripper.
 
 Both grasp at ``height_m`` above the box's bottom, since the arms come from the side. By default
 that is ``GRASP_HEIGHT_FRACTION`` of the box's height, above its centre of mass, and at least
@@ -55,7 +56,17 @@ CornerApproach = Literal["bisector", "centroid"]
 #: Fingertip pad beyond tool_frame with the fingers straight: joints at z = 0.070 of
 #: end_effector_link, links 0.050 + 0.045 m, tool_frame at z = 0.130.
 FLAT_CONTACT_OFFSET_M = 0.035
-PINCH_DEPTH_M = 0.015
+#: The pads' centres lie this far beyond tool_frame with the fingers open (the distal links
+#: bent in by their mimic, the pad's centre 0.039 m along them), 0.0226 m off the tool axis on
+#: their inner faces, with 0.006 m of pad ahead of the centre.
+PAD_CENTRE_REACH_M = 0.0286
+PAD_INNER_HALF_GAP_M = 0.0226
+PAD_HALF_DEPTH_M = 0.006
+#: A two-finger grasp puts the pads' centres this far past the edge. A 90° corner is twice as
+#: wide as it is deep, so here the open pads clear its faces by 8.6 mm at their front and 14.6 mm
+#: at their centre: the edge may be that far to one side of where it was seen. Deeper, they would
+#: run into the faces and push the box instead of closing on it.
+PINCH_DEPTH_M = 0.008
 PREGRASP_OFFSET_M = 0.10
 #: A flat pad needs no room to open around anything: it stops this far in front of its face
 #: (perception is good to about 2 cm a side). The nearer the pre-grasp, the nearer the base can
@@ -338,7 +349,7 @@ def _two_finger(
             else:
                 approach = -points[c] * np.array([1.0, 1.0, 0.0])
             name = f"{'+' if c[0] > 0 else '-'}x{'+' if c[1] > 0 else '-'}y edge"
-            grasps.append(_grasp(name, points[c], approach, pinch, pre, 0.0))
+            grasps.append(_grasp(name, points[c], approach, pinch - PAD_CENTRE_REACH_M, pre, 0.0))
         out.append(
             GraspCandidate(
                 "two-finger", f"{grasps[0].name} / {grasps[1].name}", tuple(grasps), offset

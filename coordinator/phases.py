@@ -16,7 +16,7 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 |---|---|---|
 | approach | ee -> staging (``staging_offset_m`` short of the pre-grasp), ``arrive_at`` = the schedule | every ee within the coarse tolerance of its staging pose |
 | pre_grasp | ee -> pre-grasp, fine, every robot on one timed profile (``staging_motion_s``) | every ee within the fine tolerance (all aligned together) |
-| grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: then the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge, with finger effort >= ``squeeze_effort_min`` and the fingers not fully closed |
+| grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: the open fingers reach round the edge pressing lightly (``pinch_reach_n``), then the arm holds and the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge (or stopped, pressing, on one of its faces), then finger effort >= 0.9 ``grip_force`` with the fingers not closed on themselves (``gripper_closed_rad``) |
 | lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
 | carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
 | place | trajectory | ``tau`` at the end and the box height at the place height |
@@ -43,6 +43,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from common.description import GRIPPER_FINGER_RANGE_RAD, GRIPPER_PADS_MEET_RAD
 from common.errors import InvalidInputError
 from common.messages import Goal, GoalKind, GripperCommand, RobotMode
 from common.se3 import check_se3, log3, planar_pose, pose_to_xyzquat, wrap_angle
@@ -198,8 +199,16 @@ class PhaseConfig:
     #: instead, one such fit would turn every later one, and the goals, by half a turn.
     approach_max_turn_rad: float = 0.35
     grip_force: float = 1.0
-    gripper_closed_rad: float = 0.9
-    gripper_open_rad: float = 0.0
+    #: A two-finger grasp's open fingers reach round the edge pressing this lightly along the
+    #: approach [N]: pads that meet a face (the edge nearer, or to one side of, where it was
+    #: seen) stop on it rather than push the box with the arm's stiffness (30-120 N), and the
+    #: closing fingers push the gripper back to where both pads bear on the corner's faces.
+    pinch_reach_n: float = 3.0
+    #: A gripper this far closed has nothing between its fingers: the pads meet just beyond.
+    gripper_closed_rad: float = GRIPPER_PADS_MEET_RAD - 0.03
+    #: Wide open around an edge: the pads' inner faces 0.0226 m off the tool axis
+    #: (coordinator.grasps.PAD_INNER_HALF_GAP_M).
+    gripper_open_rad: float = GRIPPER_FINGER_RANGE_RAD[0]
     gripper_open_tolerance_rad: float = 0.05
     release_backoff_m: float = 0.04
     height_tolerance_m: float = 0.02
@@ -618,8 +627,10 @@ def _grasp_criterion(
         # wrist, keeps the pads flat on it.
         # The same for where on the face the pads sit: a few centimetres off its centre hold
         # just as well (friction keeps them from sliding there once they press).
+        # A pinch closes on the edge wherever the pads straddle it: a wrist turned a few degrees by
+        # a pad resting on a face holds as well, but pads beside the edge close on one face.
         flat = plan.strategy == "flat"
-        tol_rad = cfg.contact_tolerance_rad if flat else cfg.fine_tolerance_rad
+        tol_rad = cfg.contact_tolerance_rad
         tol_m = cfg.contact_tolerance_m if flat else cfg.fine_tolerance_m
         if lateral > tol_m or rot > tol_rad:
             return Criterion(
@@ -630,7 +641,10 @@ def _grasp_criterion(
         alongs[rid] = along
         if pair:
             continue  # judged below, by the pair
-        if along < -cfg.fine_tolerance_m:
+        # Open pads that reached for the edge and stopped, pressing, on a face are at it: the
+        # edge is nearer than seen, and closing brings the other pad onto its face.
+        on_face = plan.strategy == "two-finger" and obs.robots[rid].ee_force_n > 0.0
+        if along < -cfg.fine_tolerance_m and not on_face:
             return Criterion(
                 False,
                 f"{rid} is {-along:.3f} m short of its "
@@ -704,13 +718,16 @@ def _grasp_criterion(
             return Criterion(
                 False,
                 f"{rid} gripper closed to {o.gripper_position_rad:.2f} rad "
-                f">= {cfg.gripper_closed_rad}: nothing between the fingers",
+                f">= {cfg.gripper_closed_rad:.2f}: nothing between the fingers",
             )
-        if o.gripper_effort < cfg.squeeze_effort_min:
+        # The gripper's effort builds as its target closes past the pads: lifting before it has
+        # built up would take the box's weight with part of the squeeze.
+        need = max(cfg.squeeze_effort_min, 0.9 * cfg.grip_force)
+        if o.gripper_effort < need:
             return Criterion(
                 False,
                 f"{rid} finger effort {o.gripper_effort:.2f} N m < "
-                f"{cfg.squeeze_effort_min}: squeeze not confirmed",
+                f"{need:.2f}: squeeze not confirmed",
             )
     return Criterion(True, "every gripper squeezing its edge")
 
@@ -840,10 +857,18 @@ def _ee_goals(
     }
 
 
-def _hold_goals(plan: CarryPlan, state: PhaseState, robots: tuple[str, ...]) -> dict[str, Goal]:
+def _hold_goals(
+    plan: CarryPlan,
+    state: PhaseState,
+    robots: tuple[str, ...],
+    gripper: GripperCommand | None = None,
+) -> dict[str, Goal]:
     return {
         r: Goal(
-            stamp=max(0.0, state.entered_at), goal_id=_goal_id(plan, state, r), kind=GoalKind.HOLD
+            stamp=max(0.0, state.entered_at),
+            goal_id=_goal_id(plan, state, r),
+            kind=GoalKind.HOLD,
+            gripper=gripper,
         )
         for r in robots
     }
@@ -914,11 +939,11 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             else None,
         )
     if ph == Phase.GRASP:
-        grip = (
-            GripperCommand(mode="force", value=cfg.grip_force)
-            if plan.strategy == "two-finger" and state.gripper_closing
-            else None
-        )
+        if plan.strategy == "two-finger" and state.gripper_closing:
+            # The arm holds where the pads reached, stiff: reaching on as they close, the
+            # corner's faces would squeeze the pads out towards its edge.
+            grip = GripperCommand(mode="force", value=cfg.grip_force)
+            return _hold_goals(plan, state, plan.robots, grip)
         # Flat: the pads reach their faces together, on one timed profile, and press from then
         # on: a robot at its face early would push the box alone (away from its partner, or
         # off its pads).
@@ -930,8 +955,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_m,
             cfg.fine_tolerance_rad,
             arrive,
-            gripper=grip,
-            force_n=_squeeze_force(plan, cfg),
+            force_n=_squeeze_force(plan, cfg) if plan.strategy == "flat" else cfg.pinch_reach_n,
         )
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)
@@ -1022,12 +1046,12 @@ def _enter(
         if (
             phase == Phase.LIFT
             and state.phase == Phase.GRASP
-            and plan.strategy == "flat"
             and obs is not None
             and all(r in obs.robots for r in plan.robots)
         ):
             # The references from here on put the pads where they hold the box: on a box
-            # wider than seen they stop short of the planned faces, and a reference inside
+            # wider than seen they stop short of the planned faces (open fingers, of an edge
+            # nearer than seen), and a reference inside
             # the box would read as a lag that the carry's pace waits for. (T is the contact
             # estimate here: every robot observed, no shift yet.)
             shifts = {}

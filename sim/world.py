@@ -20,7 +20,8 @@ The driver loop runs at ``control_rate_hz`` of sim time (100 Hz by default), the
   Gen3 Lite's efforts (see :mod:`common.mjcf`).
 * **Gripper.** ``position``: the driven finger's target moves to the value at 0.6 rad/s, at
   most 2 N m. ``force``: the target closes at 0.6 rad/s with the effort capped at the value, so
-  the fingers stop on the object and squeeze it with that effort.
+  the fingers stop on the object and squeeze it with that effort. The gripper keeps its last
+  command until another comes, through commands without one and through a timeout.
 * **Timeout.** A robot whose last command would be older than ``command_timeout_s`` of sim
   time (0.25 s) at the next control tick gets a zero twist (the base ramps down at its deceleration limit) and its arm holds
   its current targets, as the Dingo's ``cmd_vel_timeout`` does.
@@ -48,6 +49,7 @@ from common.errors import ComanipError, InvalidInputError, UnknownNameError
 from common.messages import (
     SCHEMA_VERSION,
     Command,
+    GripperCommand,
     JointState,
     ObjectTruth,
     Scan,
@@ -141,6 +143,9 @@ class _Robot:
     arm_compliance: Array | None = None
     arm_rate: Array = field(default_factory=lambda: np.zeros(0))
     grip_target: float = 0.0
+    # The last gripper command: the gripper's own controller keeps it (a force-mode squeeze
+    # goes on squeezing) through commands without one and through a command timeout.
+    grip_cmd: GripperCommand | None = None
     odom: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y, yaw
     last_true: tuple[float, float, float] = (0.0, 0.0, 0.0)
     scan: Scan | None = None
@@ -347,7 +352,7 @@ class SimWorld:
                 r.arm_target, r.arm_rate, r.arm_ff_rad = q0.copy(), np.zeros(6), np.zeros(6)
                 r.arm_compliance = None
                 d.ctrl[r.act_arm_pos] = q0
-                r.grip_target = rc.gripper_start_rad
+                r.grip_target, r.grip_cmd = rc.gripper_start_rad, None
                 self._set_gripper_qpos(r, rc.gripper_start_rad)
                 d.ctrl[r.act_grip] = rc.gripper_start_rad
         mujoco.mj_forward(m, d)
@@ -605,7 +610,9 @@ class SimWorld:
                 r.arm_rate = rate + (lead_c - float(u @ rate)) * u
         if r.arm_compliance is not None:
             d.ctrl[r.act_arm_pos] = servo + r.arm_lead_s * r.arm_rate + r.arm_ff_rad
-        g = cmd.gripper if cmd is not None else None
+        if cmd is not None and cmd.gripper is not None:
+            r.grip_cmd = cmd.gripper
+        g = r.grip_cmd
         lo_g, hi_g = GRIPPER_FINGER_RANGE_RAD
         if g is not None:
             goal = g.value if g.mode == "position" else hi_g

@@ -1,5 +1,6 @@
-"""The contact grasp is physically viable: two Gen3 Lites squeeze the thesis box on opposite
-faces, lift it 10 cm and hold it 5 s, by friction and squeeze only (no weld, no attach).
+"""The contact grasps are physically viable: two Gen3 Lites squeeze the thesis box on opposite
+faces, or pinch two diagonally opposite vertical edges, lift it 10 cm and hold it, by friction
+and squeeze only (no weld, no attach).
 
 The joint targets are scripted: arm-only inverse kinematics (damped least squares on the
 Pinocchio model) for tool poses on the box's end faces, interpolated with a minimum-jerk profile
@@ -11,9 +12,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.description import GRIPPER_PADS_MEET_RAD
 from common.messages import Command, GripperCommand
 from common.robot import RobotModel, load_robot
 from common.se3 import pose_error
+from coordinator.grasps import (
+    PAD_CENTRE_REACH_M,
+    PAD_HALF_DEPTH_M,
+    PAD_INNER_HALF_GAP_M,
+    object_pose,
+    plan_grasps,
+)
+from coordinator.phases import PhaseConfig
 from sim.world import SimWorld
 from sim.world_config import BoxConfig, LidarConfig, Pose2D, RobotConfig, WorldConfig
 
@@ -43,6 +53,42 @@ def arm_ik(robot: RobotModel, q: np.ndarray, target: np.ndarray) -> np.ndarray:
         q[3:] = np.clip(q[3:] + dq, lo * 0.98, hi * 0.98)
     assert np.linalg.norm(pose_error(robot.fk(q), target)) < 1e-6
     return q[3:].copy()
+
+
+def move_arms(
+    world: SimWorld,
+    robot: RobotModel,
+    q_arm: dict[str, np.ndarray],
+    targets: dict[str, np.ndarray],
+    seconds: float,
+    gripper: GripperCommand,
+) -> list[np.ndarray]:
+    """Each robot's tool to its target on a minimum-jerk profile of joint position commands
+    every 10 ms (``q_arm``: the arms' targets so far, updated); the arm efforts read on the way."""
+    start = dict(q_arm)
+    for rid, T in targets.items():
+        q = world.q(rid)
+        q[3:] = q_arm[rid]
+        q_arm[rid] = arm_ik(robot, q, T)
+    efforts = []
+    n = round(seconds / 0.01)
+    for i in range(n):
+        s = (i + 1) / n
+        s = 10 * s**3 - 15 * s**4 + 6 * s**5
+        for rid in targets:
+            world.set_command(
+                rid,
+                Command(
+                    robot_id=rid,
+                    base_twist=np.zeros(3),
+                    arm_mode="position",
+                    arm=start[rid] + s * (q_arm[rid] - start[rid]),
+                    gripper=gripper,
+                ),
+            )
+        world.step_for(0.01)
+        efforts.extend(world.joint_state(rid).arm_effort for rid in targets)
+    return efforts
 
 
 def tool_target(side: int, into_face_m: float, z: float) -> np.ndarray:
@@ -85,28 +131,9 @@ def test_two_arms_squeeze_lift_and_hold_the_thesis_box() -> None:
     efforts: list[np.ndarray] = []
 
     def move(into_face_m: float, z: float, seconds: float) -> None:
-        start = dict(q_arm)
-        for rid, side in sides.items():
-            q = world.q(rid)
-            q[3:] = q_arm[rid]
-            q_arm[rid] = arm_ik(robot, q, tool_target(side, into_face_m, z))
-        n = round(seconds / 0.01)
-        for i in range(n):
-            s = (i + 1) / n
-            s = 10 * s**3 - 15 * s**4 + 6 * s**5
-            for rid in sides:
-                world.set_command(
-                    rid,
-                    Command(
-                        robot_id=rid,
-                        base_twist=np.zeros(3),
-                        arm_mode="position",
-                        arm=start[rid] + s * (q_arm[rid] - start[rid]),
-                        gripper=GripperCommand(mode="position", value=0.0),
-                    ),
-                )
-            world.step_for(0.01)
-            efforts.extend(world.joint_state(rid).arm_effort for rid in sides)
+        targets = {rid: tool_target(side, into_face_m, z) for rid, side in sides.items()}
+        grip = GripperCommand(mode="position", value=0.0)
+        efforts.extend(move_arms(world, robot, q_arm, targets, seconds, grip))
 
     z0 = BOX[2] / 2
     move(-0.04, z0, 1.5)  # pre-grasp: pads 4 cm off the faces
@@ -145,3 +172,126 @@ def test_two_arms_squeeze_lift_and_hold_the_thesis_box() -> None:
     }
     assert touching == {"d1/right_pad", "d1/left_pad", "d2/right_pad", "d2/left_pad"}
     assert m.neq == 6  # the gripper mimic joints only: no weld
+
+
+def _touching(world: SimWorld, geom: str) -> set[str]:
+    m, d = world.model, world.data
+    return {
+        m.geom(int(c.geom2 if m.geom(int(c.geom1)).name == geom else c.geom1)).name
+        for c in d.contact[: d.ncon]
+        if geom in (m.geom(int(c.geom1)).name, m.geom(int(c.geom2)).name)
+    }
+
+
+def _lone_arm() -> SimWorld:
+    config = WorldConfig(
+        name="gripper", robots=[RobotConfig(id="d1", lidar=LidarConfig(enabled=False))]
+    )
+    return SimWorld(config.with_ideal_sensors())
+
+
+def _hold(world: SimWorld, grip: GripperCommand, seconds: float) -> None:
+    for _ in range(round(seconds / 0.01)):
+        world.set_command(
+            "d1",
+            Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="hold", gripper=grip),
+        )
+        world.step_for(0.01)
+
+
+def test_the_pads_are_where_the_two_finger_grasp_plans_them() -> None:
+    """Wide open, the pads lie where coordinator.grasps assumes they do; closed on nothing,
+    they meet where the coordinator tells an empty pinch from a held edge."""
+    world = _lone_arm()
+    _hold(world, GripperCommand(mode="position", value=PhaseConfig().gripper_open_rad), 1.5)
+    m, d = world.model, world.data
+    T_inv = np.linalg.inv(world.tool_pose("d1"))
+    for side in ("right", "left"):
+        g = m.geom(f"d1/{side}_pad").id
+        centre = (T_inv @ np.r_[d.geom_xpos[g], 1.0])[:3]
+        half = m.geom_size[g]  # box half sizes: along the edge, closing, approach
+        assert centre[2] == pytest.approx(PAD_CENTRE_REACH_M, abs=1e-3)
+        assert abs(centre[0]) - half[1] == pytest.approx(PAD_INNER_HALF_GAP_M, abs=1.5e-3)
+        assert half[2] == pytest.approx(PAD_HALF_DEPTH_M, abs=1e-6)
+    _hold(world, GripperCommand(mode="force", value=1.0), 2.0)
+    closed = world.joint_state("d1").gripper_position_rad
+    assert closed == pytest.approx(GRIPPER_PADS_MEET_RAD, abs=0.01)
+    assert closed > PhaseConfig().gripper_closed_rad
+    assert _touching(world, "d1/right_pad") == {"d1/left_pad"}
+
+
+@pytest.mark.parametrize(
+    "seen_off",
+    [(0.0, 0.0, 0.0), (0.006, -0.006, 0.0), (-0.008, 0.0, 0.0), (0.005, 0.005, 0.03)],
+    ids=["exact", "across-the-edge", "along-the-length", "turned"],
+)
+def test_two_arms_pinch_diagonal_edges_lift_and_hold_the_thesis_box(
+    seen_off: tuple[float, float, float],
+) -> None:
+    """The coordinator's two-finger grasps of the thesis box, planned for a box seen a few
+    millimetres (and degrees) from where it is: the open fingers straddle each edge, close on
+    it with 1 N m, and hold the box 10 cm up for 10 s."""
+    dx, dy, dyaw = seen_off
+    cand = plan_grasps(BOX, "two-finger")[0]
+    grasps = cand.in_world(object_pose((dx, dy, BOX[2] / 2), dyaw))
+    robots = []
+    for i, g in enumerate(grasps):
+        a = g.T_world_grasp[:3, 2]
+        base = g.contact_world[:2] - np.array([dx, dy]) - 0.8 * a[:2]
+        robots.append(
+            RobotConfig(
+                id=f"d{i + 1}",
+                start=Pose2D(x=base[0], y=base[1], yaw=float(np.arctan2(a[1], a[0]))),
+                arm_start_rad=READY_ARM_RAD,
+                lidar=LidarConfig(enabled=False),
+            )
+        )
+    config = WorldConfig(
+        name="pinch", robots=robots, boxes=[BoxConfig(name="box", size=BOX, mass_kg=1.2)]
+    )
+    world = SimWorld(config.with_ideal_sensors())
+    robot = load_robot()
+    ids = [r.id for r in robots]
+    q_arm = {rid: np.array(READY_ARM_RAD) for rid in ids}
+    open_rad = PhaseConfig().gripper_open_rad
+    grip = GripperCommand(mode="position", value=open_rad)
+
+    def move(targets: list[np.ndarray], seconds: float) -> None:
+        move_arms(world, robot, q_arm, dict(zip(ids, targets, strict=True)), seconds, grip)
+
+    def raised(T: np.ndarray) -> np.ndarray:
+        T = T.copy()
+        T[2, 3] += LIFT_M
+        return T
+
+    z0 = BOX[2] / 2
+    move([g.T_world_pregrasp for g in grasps], 2.0)
+    move([g.T_world_grasp for g in grasps], 1.5)
+    # Open around the edges, the pads have not pushed the box.
+    assert np.linalg.norm(world.box_pose("box")[:2]) < 0.005
+    grip = GripperCommand(mode="force", value=PhaseConfig().grip_force)
+    move([g.T_world_grasp for g in grasps], 1.5)
+    closed = [world.joint_state(r).gripper_position_rad for r in ids]
+    assert all(open_rad < c < PhaseConfig().gripper_closed_rad for c in closed), closed
+    move([raised(g.T_world_grasp) for g in grasps], 2.5)
+    lifted = world.box_pose("box")[2] - z0
+    lowest, pinch_n = lifted, []
+    for _ in range(50):  # hold 10 s
+        move([raised(g.T_world_grasp) for g in grasps], 0.2)
+        lowest = min(lowest, world.box_pose("box")[2] - z0)
+        pinch_n.append([world.contact_force("box/box", f"{r}/") for r in ids])
+    print(
+        f"closed {np.round(closed, 3)} rad, lifted {lifted * 100:.1f} cm, lowest "
+        f"{lowest * 100:.1f} cm, pinch {np.round(np.min(pinch_n, axis=0), 1)} N"
+    )
+    assert lifted > 0.085 and lowest > 0.085
+    assert world.contact_force("box/box", "floor") == 0.0
+    assert np.min(pinch_n) > 5.0
+    # The four pads alone hold it: two on each of two diagonally opposite edges.
+    assert _touching(world, "box/box") == {
+        "d1/right_pad",
+        "d1/left_pad",
+        "d2/right_pad",
+        "d2/left_pad",
+    }
+    assert world.model.neq == 6

@@ -76,8 +76,9 @@ class FakeRobots:
                 self.ee[rid][:3, 3] += self.lag[rid]
             if g.gripper is not None:
                 closing = g.gripper.mode == "force"
-                self.grip[rid] = 0.5 if closing else 0.0
-                self.effort[rid] = 0.8 if closing else 0.0
+                # Pads on the two faces of an edge stop 0.08-0.17 rad closed (sim).
+                self.grip[rid] = 0.1 if closing else CFG.gripper_open_rad
+                self.effort[rid] = CFG.grip_force if closing else 0.0
 
     def observe(self, now: float, **kw: object) -> Observations:
         robots = {
@@ -159,15 +160,15 @@ def test_two_finger_grasp_needs_the_squeeze_confirmed() -> None:
         assert now < 10.0, f"grippers not closing; last {res.state.phase}: {res.criterion.detail}"
     grip = res.goals["d1"].gripper
     assert grip is not None and grip.mode == "force" and grip.value == CFG.grip_force
-    # The fingers closed on nothing (fully closed, no effort): the squeeze is not confirmed.
+    # The fingers closed on nothing (the pads met, pressing on each other): not a pinch.
     robots.apply(res.goals)
-    robots.grip["d1"], robots.effort["d1"] = 0.95, 0.0
+    robots.grip["d1"], robots.effort["d1"] = 0.27, 1.0
     crit = step(plan, res.state, robots.observe(now + 0.05), CFG).criterion
     assert not crit.met and "nothing between the fingers" in crit.detail
-    robots.grip["d1"], robots.effort["d1"] = 0.5, 0.1
+    robots.grip["d1"], robots.effort["d1"] = 0.1, 0.1
     crit = step(plan, res.state, robots.observe(now + 0.05), CFG).criterion
     assert not crit.met and "squeeze not confirmed" in crit.detail
-    robots.effort["d1"] = 0.8
+    robots.effort["d1"] = CFG.grip_force
     res = step(plan, res.state, robots.observe(now + 0.05), CFG)
     assert res.criterion.met and res.state.phase == Phase.LIFT
 

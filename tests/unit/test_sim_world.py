@@ -291,6 +291,29 @@ def test_gripper_force_mode_closes_on_a_thin_post_and_squeezes() -> None:
     assert w.joint_state("d1").gripper_position_rad == pytest.approx(-0.05, abs=0.01)
 
 
+def test_the_gripper_keeps_its_last_command_through_silence_and_commands_without_one() -> None:
+    """A squeeze, once commanded, goes on: commands that leave the gripper out, and a command
+    timeout (which stops the base and holds the arm), do not stop it closing."""
+    w = _world(RobotConfig(id="d1", start=Pose2D(x=-1.0), lidar=NO_LIDAR))
+
+    def send(gripper: GripperCommand | None) -> None:
+        w.set_command(
+            "d1",
+            Command(robot_id="d1", base_twist=np.zeros(3), arm_mode="hold", gripper=gripper),
+        )
+
+    send(GripperCommand(mode="force", value=1.0))
+    w.step_for(0.05)
+    closing = w.joint_state("d1").gripper_position_rad
+    for _ in range(10):  # 0.5 s of commands without a gripper command
+        send(None)
+        w.step_for(0.05)
+    w.step_for(1.0)  # then nothing: the command times out
+    js = w.joint_state("d1")
+    assert js.gripper_position_rad > closing + 0.2  # closed on until the pads met
+    assert js.gripper_effort == pytest.approx(1.0, abs=0.05)
+
+
 def test_joint_state_noise_and_odometry_drift() -> None:
     noise = NoiseConfig(encoder_rad=0.01, odom_linear_frac=0.05, odom_yaw_frac=0.05)
     w = _world(RobotConfig(id="d1", start=Pose2D(x=-1.0), noise=noise, lidar=NO_LIDAR))
