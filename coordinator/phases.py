@@ -17,7 +17,7 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 | approach | ee -> staging (``staging_offset_m`` short of the pre-grasp), ``arrive_at`` = the schedule | every ee within the coarse tolerance of its staging pose |
 | pre_grasp | ee -> pre-grasp, fine, every robot on one timed profile (``staging_motion_s``) | every ee within the fine tolerance (all aligned together) |
 | grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: the open fingers reach round the edge pressing lightly (``pinch_reach_n``), then the arm holds and the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge (or stopped, pressing, on one of its faces), then finger effort >= 0.9 ``grip_force`` with the fingers not closed on themselves (``gripper_closed_rad``) |
-| lift | trajectory ``T_obj(tau) T_grasp`` | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
+| lift | trajectory ``T_obj(tau) T_grasp`` (two-finger: each arm pressing ``pinch_hold_n`` along its approach) | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
 | carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
 | place | trajectory | ``tau`` at the end and the box height at the place height |
 | release | two-finger: gripper opens; flat: ee backs off ``release_backoff_m`` | gripper open / ee backed off |
@@ -204,6 +204,12 @@ class PhaseConfig:
     #: seen) stop on it rather than push the box with the arm's stiffness (30-120 N), and the
     #: closing fingers push the gripper back to where both pads bear on the corner's faces.
     pinch_reach_n: float = 3.0
+    #: What a pinching arm presses along its approach from the lift on [N], force, not
+    #: position, ruling along it. Squeezed, the corner's faces push the pads back out along the
+    #: approach (a 90 degree wedge: about the squeeze itself); pressed less, friction alone
+    #: holds them and the pads creep off the edge. Position-stiff instead, two arms whose
+    #: localizations disagree by a centimetre fight over the rigid box.
+    pinch_hold_n: float = 10.0
     #: A gripper this far closed has nothing between its fingers: the pads meet just beyond.
     gripper_closed_rad: float = GRIPPER_PADS_MEET_RAD - 0.03
     #: Wide open around an edge: the pads' inner faces 0.0226 m off the tool axis
@@ -906,9 +912,10 @@ def _trajectory_goals(
 
 def _squeeze_force(plan: CarryPlan, cfg: PhaseConfig, state: PhaseState | None = None) -> float:
     """What each end effector presses on the box with [N]: the squeeze asked in the grasp, and
-    from the lift on the one every robot settled at (``PhaseState.squeeze_n``)."""
+    from the lift on the one every robot settled at (``PhaseState.squeeze_n``); a pinch's press
+    against the corner's wedge (``pinch_hold_n``)."""
     if plan.strategy != "flat":
-        return 0.0
+        return cfg.pinch_hold_n
     return state.squeeze_n if state is not None and state.squeeze_n > 0.0 else cfg.squeeze_force_n
 
 

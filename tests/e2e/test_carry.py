@@ -387,6 +387,36 @@ def test_a_team_with_differential_carriers_carries_the_default_box(base):
     assert float(np.max(turned)) > 0.6, float(np.max(turned))
 
 
+@pytest.mark.timeout(DEMO_TIMEOUT_S)
+def test_the_default_box_carried_by_two_finger_pinches_of_its_corner_edges():
+    # The thesis's second grasp: each robot pinches one of two diagonally opposite vertical
+    # edges between its fingers' pads, under the default sensor noise.
+    with demo(
+        "--strategy", "two-finger", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    ) as p:
+        stdout, stderr = p.communicate(timeout=500)
+    result = json.loads(stdout.strip().splitlines()[-1])
+    assert result["success"], (result["failure_reason"], stderr[-3000:])
+    cfg = PhaseConfig()
+    assert result["box_final_error_m"] <= cfg.goal_tolerance_m, result
+    assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
+    assert result["box_max_lift_m"] >= MIN_LIFT_M, result
+    assert result["regrasps"] == 0, result
+    # Held up, the box was in both robots' hands all along, each pinch pressing with newtons
+    # (the simulator's contacts, as the run's record has them).
+    report = Path(result["report_dir"])
+    with (report / "run.mcap").open("rb") as fh:
+        truth = [
+            json.loads(m.data) for _s, _c, m in make_reader(fh).iter_messages(topics=["/truth"])
+        ]
+    z0 = truth[0]["objects"][0]["z"]
+    up = [t["objects"][0] for t in truth if t["objects"][0]["z"] > z0 + 0.05]
+    assert len(up) > 50, len(up)
+    for o in up:
+        assert set(o["contact_forces_n"]) == {"d1", "d2"}, o
+        assert min(o["contact_forces_n"].values()) > 2.0, o
+
+
 def check_run_mcap(path: Path, sim_duration_s: float) -> None:
     """The run's MCAP, read with the ``mcap`` reader and its protobuf decoder: every channel
     with Foxglove's schema, the whole run in sim time, and the task's end in its log."""
