@@ -233,10 +233,14 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
     """The figures of a list of demo results (pure). A demo that timed out counts at the limit
     ``timeout_s`` in ``median_wall_s`` (its own ``wall_s`` if it has one, else the limit), never
     as 0; ``timed_out`` counts them; ``failed_seeds`` is every failure, in order, as
-    ``{"seed", "reason"}``."""
-    ok = [r for r in results if r.get("success")]
+    ``{"seed", "reason"}``. A task the coordinator refused before anything moved (a box its
+    grasp cannot hold) is no failure: ``success_rate`` counts the tasks tried,
+    ``success_rate_drawn`` every scenario drawn, and ``refused_seeds`` says why each was not."""
+    refused = [r for r in results if r.get("refused")]
+    tried = [r for r in results if not r.get("refused")]
+    ok = [r for r in tried if r.get("success")]
     durations = [r["sim_duration_s"] for r in ok if r.get("sim_duration_s") is not None]
-    failed = [r for r in results if not r.get("success")]
+    failed = [r for r in tried if not r.get("success")]
     reasons = Counter(str(r.get("failure_reason", ""))[:80] for r in failed)
     walls = [
         max(float(r.get("wall_s") or 0.0), timeout_s) if r.get("timed_out") else r.get("wall_s")
@@ -265,7 +269,9 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
     plans = [float(r["plan_ms"]) for r in results if r.get("plan_ms") is not None]
     paths = [float(r["path_length_m"]) for r in ok if r.get("path_length_m") is not None]
     return {
-        "success_rate": round(len(ok) / len(results), 3) if results else 0.0,
+        "success_rate": round(len(ok) / len(tried), 3) if tried else 0.0,
+        "success_rate_drawn": round(len(ok) / len(results), 3) if results else 0.0,
+        "refused": len(refused),
         "median_sim_duration_s": round(float(np.median(durations)), 2) if durations else None,
         "median_wall_s": round(float(np.median(known)), 1) if known else None,
         "max_wall_s": round(max(known), 1) if known else None,
@@ -287,6 +293,10 @@ def summarize(results: list[dict[str, Any]], timeout_s: float = DEMO_TIMEOUT_S) 
         "failed_seeds": [
             {"seed": r.get("seed"), "reason": str(r.get("failure_reason", ""))[:200]}
             for r in failed
+        ],
+        "refused_seeds": [
+            {"seed": r.get("seed"), "reason": str(r.get("failure_reason", ""))[:200]}
+            for r in refused
         ],
     }
 

@@ -267,7 +267,12 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
     procs: list[ManagedProcess] = []
     wall0 = time.monotonic()
     sim_rate = resolve_rate(str(args.rate))
-    result: dict[str, Any] = {"success": False, "failure_reason": "", "report_dir": str(run_dir)}
+    result: dict[str, Any] = {
+        "success": False,
+        "refused": False,
+        "failure_reason": "",
+        "report_dir": str(run_dir),
+    }
     with zenoh.open(router.to_config()) as session:
         # Robot states at 25 Hz of sim time (none skipped at --rate max).
         try:
@@ -352,12 +357,17 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                     f"comanip demo: fleet up in {time.monotonic() - wall0:.1f} s; report in {run_dir}",
                     flush=True,
                 )
+            # The world file declares the box's mass, and so does the demo's task.
             spec = TaskSpec(
-                object_id=OBJECT_ID, goal=np.array(scenario.goal), strategy=scenario.strategy
+                object_id=OBJECT_ID,
+                goal=np.array(scenario.goal),
+                strategy=scenario.strategy,
+                mass_kg=scenario.box_mass_kg,
             )
             reply = _query_tasks(session, keys, TaskRequest(op=TaskOp.SUBMIT, task=spec))
             if not reply.ok or not reply.tasks:
-                raise ComanipError(f"the coordinator rejected the task: {reply.reason}")
+                result["refused"] = True
+                raise ComanipError(f"the coordinator refused the task: {reply.reason}")
             rec.task_id = reply.tasks[0].task_id
             timeout = task_timeout_s(sim_rate, args.timeout, scenario.site)
             deadline = time.monotonic() + timeout

@@ -583,6 +583,9 @@ class TaskSpec(BaseModel):
     robots: list[RobotId] = Field(
         default_factory=list, max_length=32
     )  # empty: the coordinator picks
+    # The object's mass as the user declares it [kg] (None: not known); a grasp that cannot
+    # hold it is refused at submission.
+    mass_kg: float | None = Field(default=None, gt=0.0, le=100.0)
 
     def model_post_init(self, _ctx: Any) -> None:
         if self.goal.shape != (3,):
@@ -595,6 +598,7 @@ class TaskSpec(BaseModel):
             "goal": [float(v) for v in self.goal],
             "strategy": self.strategy,
             "robots": list(self.robots),
+            **({} if self.mass_kg is None else {"mass_kg": self.mass_kg}),
         }
 
 

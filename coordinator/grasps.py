@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from common.errors import InvalidInputError
+from common.mjcf import GRAVITY_M_S2, PAD_FRICTION
 from common.se3 import check_se3, planar_pose, pose_to_xyzquat
 
 Array = NDArray[np.float64]
@@ -94,6 +95,13 @@ GRASP_HEIGHT_FRACTION = 0.75
 SQUEEZE_DEPTH_M = 0.01
 CENTROID_TOLERANCE_M = 0.01
 UP = np.array([0.0, 0.0, 1.0])
+#: The heaviest box two two-finger pinches of opposite corner edges hold [kg], measured in the
+#: physics (the integration test holds it 10 s up at this mass, the pads sliding down the edges
+#: by at most 1.4 cm at the rise; 1.5 kg slid 1.7 cm, 2.0 kg slid out).
+#: Friction alone would hold 6 kg with the pads' 20 N: but each pad bears on a face at 45° to
+#: its closing and touches it along the pad's edge, and the wedge pushes the pads out along the
+#: approach, so a pinch holds a fraction of a flat press's weight.
+PINCH_PAIR_MAX_MASS_KG = 1.4
 
 
 @dataclass(frozen=True)
@@ -252,6 +260,17 @@ def default_grasp_height(h: float) -> float:
     return max(
         h / 2, min(max(GRASP_HEIGHT_FRACTION * h, GRASP_MIN_HEIGHT_M), h - GRASP_TOP_MARGIN_M)
     )
+
+
+def hold_capacity_kg(strategy: str, squeeze_min_n: float) -> float:
+    """The heaviest box a team of two holds with ``strategy`` [kg]: a flat pair's two faces,
+    each pressed with at least ``squeeze_min_n`` (what the lift waits for), by friction; a
+    two-finger pair, what its pinches were measured to hold."""
+    if strategy == "flat":
+        return 2.0 * PAD_FRICTION[0] * squeeze_min_n / GRAVITY_M_S2
+    if strategy == "two-finger":
+        return PINCH_PAIR_MAX_MASS_KG
+    raise InvalidInputError(f"grasp strategy {strategy!r} is not valid: use one of {STRATEGIES}")
 
 
 def plan_grasps(

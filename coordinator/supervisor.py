@@ -76,7 +76,13 @@ from coordinator.carry import (
     timed_path,
 )
 from coordinator.fusion import Viewing
-from coordinator.grasps import GraspCandidate, Strategy, bid_poses, plan_grasps
+from coordinator.grasps import (
+    GraspCandidate,
+    Strategy,
+    bid_poses,
+    hold_capacity_kg,
+    plan_grasps,
+)
 from coordinator.objects import (
     SQUARE_SIDES_M,
     ObjectEstimate,
@@ -565,6 +571,15 @@ class TaskSupervisor:
         gx, gy, _ = (float(v) for v in spec.goal)
         if max(abs(gx), abs(gy)) > 50.0:
             return f"unreachable goal ({gx}, {gy}): beyond 50 m from the origin"
+        if spec.mass_kg is not None:
+            cap = hold_capacity_kg(spec.strategy, self.phase_cfg.squeeze_min_force_n)
+            if spec.mass_kg > cap:
+                flat = hold_capacity_kg("flat", self.phase_cfg.squeeze_min_force_n)
+                hint = f"; a flat grasp holds {flat:.2f} kg" if spec.mass_kg <= flat else ""
+                return (
+                    f"{spec.object_id!r} of {spec.mass_kg:g} kg is too heavy for a "
+                    f"{spec.strategy} grasp by two robots: it holds at most {cap:.2f} kg{hint}"
+                )
         return ""
 
     def _info(self, record: TaskRecord, history: bool = True) -> TaskInfo:

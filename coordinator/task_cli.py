@@ -58,6 +58,18 @@ def _parse_goal(text: str) -> np.ndarray:
     return np.array(vals)
 
 
+def _parse_mass(text: str) -> float:
+    try:
+        m = float(text)
+    except ValueError:
+        m = math.nan
+    if not math.isfinite(m) or not 0.0 < m <= 100.0:
+        raise argparse.ArgumentTypeError(
+            f"--mass {text!r} is not valid: give kg, above 0, at most 100"
+        )
+    return m
+
+
 def _describe(t: TaskInfo) -> str:
     g = t.spec.goal
     line = (
@@ -98,7 +110,11 @@ def _wait_for_coordinator(session: Any, keys: Keys, timeout_s: float) -> None:
 def _cmd_carry(args: argparse.Namespace) -> int:
     robots = [r for r in (args.robots or "").split(",") if r]
     spec = TaskSpec(
-        object_id=args.object, goal=_parse_goal(args.to), strategy=args.strategy, robots=robots
+        object_id=args.object,
+        goal=_parse_goal(args.to),
+        strategy=args.strategy,
+        robots=robots,
+        mass_kg=args.mass,
     )
     session, keys = _open(args)
     with session:
@@ -269,6 +285,11 @@ def register(sub: Any) -> None:
     carry.add_argument("--object", default="box1")
     carry.add_argument("--to", required=True, help="x,y,yaw [m, m, rad]")
     carry.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
+    carry.add_argument(
+        "--mass",
+        type=_parse_mass,
+        help="the object's mass [kg], if known: a grasp that cannot hold it is refused",
+    )
     carry.add_argument(
         "--robots", help="comma-separated robot ids (default: the coordinator picks)"
     )

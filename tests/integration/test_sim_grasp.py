@@ -20,6 +20,7 @@ from coordinator.grasps import (
     PAD_CENTRE_REACH_M,
     PAD_HALF_DEPTH_M,
     PAD_INNER_HALF_GAP_M,
+    PINCH_PAIR_MAX_MASS_KG,
     object_pose,
     plan_grasps,
 )
@@ -247,7 +248,10 @@ def test_two_arms_pinch_diagonal_edges_lift_and_hold_the_thesis_box(
             )
         )
     config = WorldConfig(
-        name="pinch", robots=robots, boxes=[BoxConfig(name="box", size=BOX, mass_kg=1.2)]
+        name="pinch",
+        robots=robots,
+        # As heavy as the coordinator lets two pinches carry.
+        boxes=[BoxConfig(name="box", size=BOX, mass_kg=PINCH_PAIR_MAX_MASS_KG)],
     )
     world = SimWorld(config.with_ideal_sensors())
     robot = load_robot()

@@ -39,6 +39,21 @@ def test_every_failed_seed_is_listed_with_its_reason():
     assert out["median_wall_s"] == 90.0
 
 
+def test_a_refused_task_is_counted_apart_from_the_tried_ones_with_its_reason():
+    reason = "the coordinator refused the task: 'box1' of 1.9 kg is too heavy"
+    results = [
+        {"seed": 1, "success": True, "sim_duration_s": 50.0, "wall_s": 100.0},
+        {"seed": 2, "success": False, "refused": True, "failure_reason": reason, "wall_s": 9.0},
+        {"seed": 3, "success": False, "failure_reason": "grasp lost", "wall_s": 90.0},
+    ]
+    out = summarize(results, timeout_s=400.0)
+    assert out["success_rate"] == 0.5  # of the two tried
+    assert out["success_rate_drawn"] == round(1 / 3, 3)
+    assert out["refused"] == 1
+    assert out["refused_seeds"] == [{"seed": 2, "reason": reason}]
+    assert out["failed_seeds"] == [{"seed": 3, "reason": "grasp lost"}]
+
+
 def test_no_results():
     out = summarize([], timeout_s=400.0)
     assert out["success_rate"] == 0.0

@@ -13,9 +13,11 @@ from coordinator.grasps import (
     FLAT_CONTACT_OFFSET_M,
     FLAT_PREGRASP_OFFSET_M,
     GRASP_TOP_MARGIN_M,
+    PINCH_PAIR_MAX_MASS_KG,
     PREGRASP_OFFSET_M,
     bid_poses,
     default_grasp_height,
+    hold_capacity_kg,
     line_centroid_distance,
     object_pose,
     plan_grasps,
@@ -214,3 +216,12 @@ def test_grasps_of_low_and_tall_boxes_are_reachable_by_whole_body_ik(height: flo
                 q0[3:] = [0.0, 0.5, 1.5, 0.0, 1.0, 0.0]
                 res = solve_ik(robot, T, q0)
                 assert res.converged, (strategy, g.name, res.position_error_m)
+
+
+def test_a_flat_pair_holds_what_friction_on_two_pressed_faces_bears() -> None:
+    # Two faces, each pressed with 8 N, pads of friction 1.5: 24 N of friction, 2.45 kg.
+    assert hold_capacity_kg("flat", 8.0) == pytest.approx(2 * 1.5 * 8.0 / 9.81)
+    assert hold_capacity_kg("flat", 4.0) == pytest.approx(hold_capacity_kg("flat", 8.0) / 2)
+    assert hold_capacity_kg("two-finger", 8.0) == PINCH_PAIR_MAX_MASS_KG
+    with pytest.raises(InvalidInputError, match="'suction' is not valid: use one of"):
+        hold_capacity_kg("suction", 8.0)

@@ -432,6 +432,35 @@ def test_a_submit_needs_two_free_arm_robots(tmp_path, store) -> None:
     assert not reply.ok and "too few capable robots" in reply.reason
 
 
+@pytest.mark.parametrize(
+    ("strategy", "mass_kg", "squeeze_n", "ok"),
+    [
+        ("two-finger", 1.3, None, True),
+        ("two-finger", 1.8, None, False),
+        ("two-finger", None, None, True),  # not declared: the loads tell once it is lifted
+        ("flat", 2.0, None, True),
+        ("flat", 2.0, 4.0, False),  # two pads pressed with 4 N hold 1.22 kg
+    ],
+)
+def test_a_box_its_grasp_cannot_hold_is_refused_with_the_figures(
+    tmp_path, store, strategy, mass_kg, squeeze_n, ok
+) -> None:
+    sup = _supervisor(_settings(tmp_path, squeeze_force_n=squeeze_n), store)
+    fleet = FakeFleet(sup)
+    fleet.run(0.2)
+    spec = TaskSpec(goal=np.array(GOAL), strategy=strategy, mass_kg=mass_kg)
+    reply, _ = sup.on_task_request(TaskRequest(op=TaskOp.SUBMIT, task=spec, stamp=1.0), fleet.now)
+    assert reply.ok == ok, reply.reason
+    if ok:
+        assert reply.tasks[0].spec.mass_kg == mass_kg  # kept in the store
+    else:
+        assert f"of {mass_kg:g} kg is too heavy for a {strategy} grasp" in reply.reason
+        assert "holds at most" in reply.reason
+        assert store.list_tasks() == []  # nothing created, nothing moved
+    if strategy == "two-finger" and not ok:
+        assert "a flat grasp holds 2.45 kg" in reply.reason
+
+
 def _det(rid: str, x: float, stamp: float) -> ObjectDetection:
     return ObjectDetection(
         stamp=stamp,

@@ -20,6 +20,9 @@ from common.messages import (
     RejectCounter,
     RobotState,
     Scan,
+    TaskOp,
+    TaskRequest,
+    TaskSpec,
     _validate_fast,
     check_stamp,
     decode,
@@ -292,3 +295,16 @@ def test_a_command_decodes_alike_on_either_path_with_or_without_a_gripper() -> N
             decode(Command, msgpack.packb({**wire, "gripper": bad}, use_bin_type=True))
     with pytest.raises(MessageError, match="arm_mode"):
         decode(Command, msgpack.packb({**wire, "arm_mode": "torque"}, use_bin_type=True))
+
+
+def test_a_task_carries_its_declared_mass_and_refuses_an_impossible_one() -> None:
+    spec = TaskSpec(goal=np.array([1.0, 0.5, 0.0]), strategy="two-finger", mass_kg=1.3)
+    got = decode(TaskRequest, encode(TaskRequest(op=TaskOp.SUBMIT, task=spec, stamp=1.0)))
+    assert got.task is not None and got.task.mass_kg == 1.3
+    assert spec.as_json()["mass_kg"] == 1.3
+    assert "mass_kg" not in TaskSpec(goal=np.zeros(3)).as_json()  # unknown: not stored
+    for bad in (0.0, -1.0, 250.0):
+        body = valid_body(TaskRequest, TaskRequest(op=TaskOp.SUBMIT, task=spec))
+        body["task"]["mass_kg"] = bad
+        with pytest.raises(MessageError, match="mass_kg"):
+            decode(TaskRequest, msgpack.packb(body))
