@@ -184,7 +184,7 @@ def _run(args: argparse.Namespace) -> int:
         default=None,
         help=f"result file (default: bench/results/{args.bench_name}.json under the checkout, "
         "else under the current directory; scenarios on a site: scenarios_<site>.json, with "
-        "--base B: scenarios[_<site>]_<B>.json)",
+        "--base B: scenarios[_<site>]_<B>.json, --strategy two-finger: ..._two_finger.json)",
     )
     mod.add_arguments(bp)
     bargs = bp.parse_args(args.bench_args)

@@ -64,13 +64,16 @@ def draw_seed0() -> int:
 
 
 def result_name(args: argparse.Namespace) -> str:
-    """The result file's name: ``scenarios``, with ``_<site>`` on a site and ``_<base>`` for
-    carriers that are not omnidirectional (``scenarios_lab_differential``)."""
+    """The result file's name: ``scenarios``, with ``_<site>`` on a site, ``_<base>`` for
+    carriers that are not omnidirectional and ``_two_finger`` for pinches
+    (``scenarios_lab_differential``)."""
     parts = ["scenarios"]
     if args.site != "thesis":
         parts.append(args.site)
     if getattr(args, "base", "omni") != "omni":
         parts.append(args.base)
+    if getattr(args, "strategy", "flat") != "flat":
+        parts.append(args.strategy.replace("-", "_"))
     return "_".join(parts)
 
 

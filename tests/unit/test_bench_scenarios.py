@@ -140,3 +140,5 @@ def test_scenarios_on_a_site_have_their_own_result_file() -> None:
         ("lab", "mixed", "scenarios_lab_mixed"),
     ):
         assert result_name(argparse.Namespace(site=site, base=base)) == name
+    two = argparse.Namespace(site="thesis", base="omni", strategy="two-finger")
+    assert result_name(two) == "scenarios_two_finger"
