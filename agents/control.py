@@ -49,9 +49,6 @@ HELD_BASE_WEIGHTS = TrackingWeights(base_position=10.0, base_yaw=2.0)
 # (it cannot step sideways), 0.4 m off its way and into the box it was reaching for.
 STEERED_BASE_WEIGHTS = HELD_BASE_WEIGHTS
 PROGRESS_WINDOW_S = 1.5
-# Pressing on a face, the end effector may sit this far from its reference along the tool z
-# axis [m] without the MPC pulling it back (a lost contact is caught beyond it).
-CONTACT_SLACK_M = 0.01
 # A press engages once the pads are this close to the face's reference, along and across the
 # tool axis [m], and ramps its force up over this time [s], so a robot neither pushes with its
 # pads still off target (friction would then hold them there) nor kicks the box.
@@ -248,15 +245,14 @@ class Controller:
 
     def _press_along_tool_z(self, goal: ActiveGoal, t: float, q: Array) -> float:
         """Hybrid force / position: along the tool z axis the force rules, so the reference
-        moves to where the end effector is (within ``CONTACT_SLACK_M``) and the MPC does not
-        pull the pads back off the face they press on. The other directions track as usual.
-        The offset [m] along each sample's tool z."""
+        moves to where the end effector is (within the goal's ``press_slack_m``; beyond it a
+        lost contact is caught) and the MPC does not pull the pads back off the face they press
+        on. The other directions track as usual. The offset [m] along each sample's tool z."""
         ref = goal.ee_at(t)
         assert ref is not None
         z = ref[:3, 2]
-        return float(
-            np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -CONTACT_SLACK_M, CONTACT_SLACK_M)
-        )
+        slack = goal.goal.press_slack_m
+        return float(np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -slack, slack))
 
     def contact_command(
         self,

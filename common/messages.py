@@ -463,6 +463,10 @@ class Goal(Message):
     # Press along the tool's z axis with this force [N] while tracking (a squeeze on a box face):
     # the agent holds the arm compliantly on the ee reference and adds J' F.
     ee_force_n: Annotated[float, Field(ge=0.0, le=MAX_EE_FORCE_N)] = 0.0
+    # ... and let the force rule along that axis this far either side of the reference [m]:
+    # the pads may stop short of it on a nearer face, or go on past it, without the arm's
+    # position stiffness pressing them on or pulling them back.
+    press_slack_m: Annotated[float, Field(gt=0.0, le=0.1)] = 0.01
     # Objects to keep clear of while getting there: rows (x, y, z, yaw, length, width, height),
     # e.g. the box a robot approaches but must not push.
     avoid_boxes: Mat = Field(default_factory=lambda: np.zeros((0, 7)))

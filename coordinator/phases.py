@@ -204,6 +204,14 @@ class PhaseConfig:
     #: seen) stop on it rather than push the box with the arm's stiffness (30-120 N), and the
     #: closing fingers push the gripper back to where both pads bear on the corner's faces.
     pinch_reach_n: float = 3.0
+    #: ... with the force ruling along the approach this far either side of the grasp [m]: an
+    #: edge nearer than seen stops the pads on a face without the arm's stiffness shoving the
+    #: box (40-80 N when it ruled 1 cm short), and past one farther than seen the light press
+    #: takes them on until the corner's faces wedge between the open pads (their inner faces
+    #: touch them 8.6 mm deeper than the grasp). Perception's edges are good to about 2 cm.
+    pinch_reach_slack_m: float = 0.03
+    #: A flat press's: the face stops the pads, within a centimetre of their reference.
+    flat_press_slack_m: float = 0.01
     #: What a pinching arm presses along its approach from the lift on [N], force, not
     #: position, ruling along it. Squeezed, the corner's faces push the pads back out along the
     #: approach (a 90 degree wedge: about the squeeze itself); pressed less, friction alone
@@ -846,6 +854,7 @@ def _ee_goals(
     arrive_at: float = 0.0,
     gripper: GripperCommand | None = None,
     force_n: float = 0.0,
+    slack_m: float = 0.01,
 ) -> dict[str, Goal]:
     return {
         r: Goal(
@@ -858,6 +867,7 @@ def _ee_goals(
             tolerance_rad=tol_rad,
             gripper=gripper,
             ee_force_n=force_n,
+            press_slack_m=slack_m,
         )
         for r in plan.robots
     }
@@ -963,6 +973,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_rad,
             arrive,
             force_n=_squeeze_force(plan, cfg) if plan.strategy == "flat" else cfg.pinch_reach_n,
+            slack_m=cfg.flat_press_slack_m if plan.strategy == "flat" else cfg.pinch_reach_slack_m,
         )
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)

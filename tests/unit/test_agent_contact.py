@@ -8,7 +8,6 @@ import pytest
 from agents.control import (
     CONTACT_FORCE_N,
     CONTACT_REACH_M,
-    CONTACT_SLACK_M,
     CONTACT_STILL_S,
     Controller,
     press_scale,
@@ -28,11 +27,18 @@ def controller() -> Controller:
     return Controller(ROBOT, SETTINGS)
 
 
-def _press_goal(q: np.ndarray, force_n: float, offset_m: float = 0.0):
+def _press_goal(q: np.ndarray, force_n: float, offset_m: float = 0.0, slack_m: float = 0.01):
     """An ee goal at the current tool pose moved ``offset_m`` along the tool z axis."""
     T = ROBOT.fk(q)
     T[:3, 3] += offset_m * T[:3, 2]
-    goal = Goal(stamp=0.0, goal_id="g", kind="ee", ee_pose=pose_to_xyzquat(T), ee_force_n=force_n)
+    goal = Goal(
+        stamp=0.0,
+        goal_id="g",
+        kind="ee",
+        ee_pose=pose_to_xyzquat(T),
+        ee_force_n=force_n,
+        press_slack_m=slack_m,
+    )
     return check_goal(goal, ROBOT, q, 0.0, ik_check=False), T
 
 
@@ -111,13 +117,19 @@ def test_motion_is_integrated_except_along_the_force_axis(controller: Controller
     np.testing.assert_allclose(cmd.arm_position, q[3:], atol=1e-12)
 
 
-@pytest.mark.parametrize("pressed_in", [0.004, -0.01, 0.2])
-def test_the_reference_follows_the_pads_along_the_tool_axis_only(controller, pressed_in) -> None:
+@pytest.mark.parametrize(
+    ("pressed_in", "slack_m"),
+    [(0.004, 0.01), (-0.01, 0.01), (0.2, 0.01), (-0.03, 0.01), (-0.03, 0.04), (0.025, 0.04)],
+)
+def test_the_reference_follows_the_pads_along_the_tool_axis_only(
+    controller, pressed_in, slack_m
+) -> None:
     q = home_configuration(ROBOT)
     # The reference lies ``pressed_in`` behind where the tool is, along the tool z axis, and
-    # 2 cm to the side: the MPC keeps the sideways error and gives up the one along z.
+    # 2 cm to the side: the MPC keeps the sideways error and gives up the one along z, as far
+    # as the goal's slack (a pinch's reach lets the pads stop on a nearer face or go deeper).
     T_now = ROBOT.fk(q)
-    active, T_ref = _press_goal(q, 10.0, -pressed_in)
+    active, T_ref = _press_goal(q, 10.0, -pressed_in, slack_m)
     controller.end_contact()
     controller.contact_command(q, np.zeros(ROBOT.nv), _press_goal(q, 10.0)[0], 0.0, None, 0.01)
     assert controller.pressing
@@ -127,7 +139,7 @@ def test_the_reference_follows_the_pads_along_the_tool_axis_only(controller, pre
     ref = controller.reference(active, 0.0, q).ee_target
     assert isinstance(ref, np.ndarray)
     shift = ref[:3, 3] - (T_ref[:3, 3] + side)
-    along = min(pressed_in, CONTACT_SLACK_M)
+    along = float(np.clip(pressed_in, -slack_m, slack_m))
     np.testing.assert_allclose(shift, along * T_now[:3, 2], atol=1e-9)
     # Without a force, the reference is the goal's.
     plain, _ = _press_goal(q, 0.0, -pressed_in)

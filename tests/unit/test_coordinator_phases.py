@@ -152,12 +152,20 @@ def test_two_finger_grasp_needs_the_squeeze_confirmed() -> None:
     plan = _plan("two-finger")
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
-    now = 0.0
+    now, reached = 0.0, False
     while not (res.state.phase == Phase.GRASP and res.state.gripper_closing):
+        if res.state.phase == Phase.GRASP:
+            reached = True
+            # The open pads reach for the edge pressing lightly, the force ruling along the
+            # approach over centimetres: perception's edge may be that far off.
+            reach = res.goals["d1"]
+            assert reach.ee_force_n == CFG.pinch_reach_n
+            assert reach.press_slack_m == CFG.pinch_reach_slack_m >= 0.02
         robots.apply(res.goals)
         now += 0.05
         res = step(plan, res.state, robots.observe(now), CFG)
         assert now < 10.0, f"grippers not closing; last {res.state.phase}: {res.criterion.detail}"
+    assert reached
     grip = res.goals["d1"].gripper
     assert grip is not None and grip.mode == "force" and grip.value == CFG.grip_force
     # The fingers closed on nothing (the pads met, pressing on each other): not a pinch.
