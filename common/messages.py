@@ -167,6 +167,9 @@ Stamp = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 #: The largest push a goal may ask of an end effector [N] (a Gen3 Lite's continuous payload is
 #: 0.5 kg; a squeeze of a few tens of newtons is within its joints' effort limits).
 MAX_EE_FORCE_N = 40.0
+# A press's reach either side of its reference along the tool axis [m]: a face stops the pads
+# within it (``Goal.press_slack_m``).
+PRESS_SLACK_M = 0.01
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -466,7 +469,7 @@ class Goal(Message):
     # ... and let the force rule along that axis this far either side of the reference [m]:
     # the pads may stop short of it on a nearer face, or go on past it, without the arm's
     # position stiffness pressing them on or pulling them back.
-    press_slack_m: Annotated[float, Field(gt=0.0, le=0.1)] = 0.01
+    press_slack_m: Annotated[float, Field(gt=0.0, le=0.1)] = PRESS_SLACK_M
     # Objects to keep clear of while getting there: rows (x, y, z, yaw, length, width, height),
     # e.g. the box a robot approaches but must not push.
     avoid_boxes: Mat = Field(default_factory=lambda: np.zeros((0, 7)))

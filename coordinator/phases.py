@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from common.description import GRIPPER_FINGER_RANGE_RAD, GRIPPER_PADS_MEET_RAD
 from common.errors import InvalidInputError
-from common.messages import Goal, GoalKind, GripperCommand, RobotMode
+from common.messages import PRESS_SLACK_M, Goal, GoalKind, GripperCommand, RobotMode
 from common.se3 import check_se3, log3, planar_pose, pose_to_xyzquat, wrap_angle
 from coordinator.carry import (
     CarryLimits,
@@ -210,8 +210,6 @@ class PhaseConfig:
     #: takes them on until the corner's faces wedge between the open pads (their inner faces
     #: touch them 8.6 mm deeper than the grasp). Perception's edges are good to about 2 cm.
     pinch_reach_slack_m: float = 0.03
-    #: A flat press's: the face stops the pads, within a centimetre of their reference.
-    flat_press_slack_m: float = 0.01
     #: What a pinching arm presses along its approach from the lift on [N], force, not
     #: position, ruling along it. Squeezed, the corner's faces push the pads back out along the
     #: approach (a 90 degree wedge: about the squeeze itself); pressed less, friction alone
@@ -854,7 +852,7 @@ def _ee_goals(
     arrive_at: float = 0.0,
     gripper: GripperCommand | None = None,
     force_n: float = 0.0,
-    slack_m: float = 0.01,
+    slack_m: float = PRESS_SLACK_M,
 ) -> dict[str, Goal]:
     return {
         r: Goal(
@@ -964,7 +962,14 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
         # Flat: the pads reach their faces together, on one timed profile, and press from then
         # on: a robot at its face early would push the box alone (away from its partner, or
         # off its pads).
-        arrive = state.entered_at + cfg.grasp_motion_s if plan.strategy == "flat" else 0.0
+        if plan.strategy == "flat":
+            arrive, force_n, slack_m = (
+                state.entered_at + cfg.grasp_motion_s,
+                _squeeze_force(plan, cfg),
+                PRESS_SLACK_M,
+            )
+        else:
+            arrive, force_n, slack_m = 0.0, cfg.pinch_reach_n, cfg.pinch_reach_slack_m
         return _ee_goals(
             plan,
             state,
@@ -972,8 +977,8 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_m,
             cfg.fine_tolerance_rad,
             arrive,
-            force_n=_squeeze_force(plan, cfg) if plan.strategy == "flat" else cfg.pinch_reach_n,
-            slack_m=cfg.flat_press_slack_m if plan.strategy == "flat" else cfg.pinch_reach_slack_m,
+            force_n=force_n,
+            slack_m=slack_m,
         )
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)

@@ -288,6 +288,16 @@ def demo(*args: str, **popen: Any) -> Iterator[subprocess.Popen[str]]:
                 proc.communicate()
 
 
+def assert_carried(result: dict[str, Any], stderr: str) -> None:
+    """A demo's carry succeeded by the simulator's ground truth: the box placed within the
+    coordinator's tolerances and lifted on the way."""
+    assert result["success"], (result["failure_reason"], stderr[-3000:])
+    cfg = PhaseConfig()
+    assert result["box_final_error_m"] <= cfg.goal_tolerance_m, result
+    assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
+    assert result["box_max_lift_m"] >= MIN_LIFT_M, result
+
+
 @pytest.mark.timeout(DEMO_TIMEOUT_S)
 def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     # The default demo: datasheet sensor noise, every agent localizing on the site map.
@@ -311,12 +321,8 @@ def test_demo_runs_end_to_end_reports_and_leaves_nothing_behind():
     assert (p.returncode == 0) == bool(result["success"])
     # The default carry succeeds, with the box placed within the coordinator's tolerances (the
     # simulator's ground truth), lifted on the way and the grasp held.
-    assert result["success"], (result["failure_reason"], stderr[-3000:])
-    cfg = PhaseConfig()
-    assert result["box_final_error_m"] <= cfg.goal_tolerance_m, result
-    assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
-    assert result["box_max_lift_m"] >= MIN_LIFT_M, result
-    assert result["max_grasp_stretch_m"] <= cfg.max_stretch_m, result
+    assert_carried(result, stderr)
+    assert result["max_grasp_stretch_m"] <= PhaseConfig().max_stretch_m, result
     # Every agent localized on the site map all along (no ground truth in the loop): the worst
     # moment of four robots over the run, where odometry alone drifts by tens of centimetres
     # (`bench localization` has the distribution: p95 about 1 cm).
@@ -366,11 +372,7 @@ def test_a_team_with_differential_carriers_carries_the_default_box(base):
     with demo("--base", base, "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE) as p:
         stdout, stderr = p.communicate(timeout=400)
     result = json.loads(stdout.strip().splitlines()[-1])
-    assert result["success"], (result["failure_reason"], stderr[-3000:])
-    cfg = PhaseConfig()
-    assert result["box_final_error_m"] <= cfg.goal_tolerance_m, result
-    assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
-    assert result["box_max_lift_m"] >= MIN_LIFT_M, result
+    assert_carried(result, stderr)
     assert result["min_clearance_m"] >= 0.05, result
     report = Path(result["report_dir"])
     world = yaml.safe_load((report / "world.yaml").read_text())
@@ -396,11 +398,7 @@ def test_the_default_box_carried_by_two_finger_pinches_of_its_corner_edges():
     ) as p:
         stdout, stderr = p.communicate(timeout=500)
     result = json.loads(stdout.strip().splitlines()[-1])
-    assert result["success"], (result["failure_reason"], stderr[-3000:])
-    cfg = PhaseConfig()
-    assert result["box_final_error_m"] <= cfg.goal_tolerance_m, result
-    assert result["box_final_yaw_error_rad"] <= cfg.goal_tolerance_rad, result
-    assert result["box_max_lift_m"] >= MIN_LIFT_M, result
+    assert_carried(result, stderr)
     assert result["regrasps"] == 0, result
     # Held up, the box was in both robots' hands all along, each pinch pressing with newtons
     # (the simulator's contacts, as the run's record has them).
