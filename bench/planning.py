@@ -10,8 +10,10 @@ planner's margin there):
   plans the team as one rigid body: ``carry_plan_ms_p50``/``_p95``/``_p99`` over the queries
   the planner ran for (``carry_straight_fraction`` were clear in a straight line and needed no
   planner; ``carry_plan_ms_p95_all`` counts them too);
-* single robots: ``transit_plan_ms_p50``/``_p95`` of a base from a random pose to another,
-  with the transit's settings (``TRANSIT_SETTINGS``).
+* single robots: ``transit_plan_ms_p50``/``_p95`` of a base from a random pose to another.
+
+Both with the settings the coordinator plans with (``coordinator.supervisor.planning_settings``:
+its margin, its room to spare where there is, a transit's fewer batches).
 
 The named peer is the same planner at its best: on the first ``--ref-n`` planned carries, the
 shortest of ``REF_SEEDS`` runs (other seeds) with no batch limit, each searching for the whole
@@ -28,6 +30,7 @@ import argparse
 import math
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -36,10 +39,8 @@ import numpy as np
 from comanip.site_scenario import team_bases as site_team_bases
 from common.site_map import SiteMap, load_site_map
 from coordinator.planning import (
-    TRANSIT_SETTINGS,
     FootprintChecker,
     PlanningFailure,
-    PlanningSettings,
     SE2Path,
     plan_team_carry,
     plan_transit,
@@ -47,6 +48,8 @@ from coordinator.planning import (
     robot_footprint,
     team_footprint,
 )
+from coordinator.settings import CoordinatorSettings
+from coordinator.supervisor import planning_settings
 
 SITES = ("warehouse", "lab", "thesis")
 REF_SEEDS = 5
@@ -104,7 +107,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
     site_map = site_map_of(args.site)
     prepare(site_map)
-    cfg = PlanningSettings()
+    # What the coordinator plans with (a carry's room to spare, a transit's batches).
+    cfg, transit_cfg = planning_settings(CoordinatorSettings())
     rng = np.random.default_rng(args.seed)
     bounds = _bounds(site_map)
     carries: list[dict[str, Any]] = []
@@ -131,7 +135,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for c in planned[: args.ref_n]:
         best = math.inf
         for k in range(REF_SEEDS):
-            long = PlanningSettings(batches=REF_BATCHES, time_budget_s=1.0, seed=1000 + k)
+            long = replace(cfg, batches=REF_BATCHES, time_budget_s=1.0, seed=1000 + k)
             ref = plan_team_carry(site_map, c["start"], c["goal"], c["size"], c["bases"], long)
             if isinstance(ref, SE2Path):
                 best = min(best, ref.length_m)
@@ -144,7 +148,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         start = _free_pose(rng, base_checker, bounds, cfg.margin_m)
         goal = _free_pose(rng, base_checker, bounds, cfg.margin_m)
         w0 = time.perf_counter()
-        tr = plan_transit(site_map, start, goal, TRANSIT_SETTINGS)
+        tr = plan_transit(site_map, start, goal, transit_cfg)
         if isinstance(tr, PlanningFailure):
             transit_failures[tr.reason.value] += 1
         else:
@@ -155,8 +159,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "n": args.n,
         "seed": args.seed,
         "planner": f"OMPL BIT* + path simplification, {cfg.batches} batches of "
-        f"{cfg.samples_per_batch} samples for a carry, {TRANSIT_SETTINGS.batches} for a transit "
-        f"(at most {cfg.time_budget_s} s), margin {cfg.margin_m} m",
+        f"{cfg.samples_per_batch} samples for a carry, {transit_cfg.batches} for a transit "
+        f"(at most {cfg.time_budget_s} s), margin {cfg.margin_m} m, room {cfg.room_m} m where "
+        f"there is, corners rounded over {cfg.corner_m} m",
         "carry_planned": len(planned),
         "carry_straight_fraction": round((len(carries) - len(planned)) / args.n, 3),
         "carry_failed": dict(failures),

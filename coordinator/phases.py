@@ -249,6 +249,13 @@ class PhaseConfig:
     #: sigma of two robots' load noise; a box under 0.3 kg is not told from none (0: off).
     held_load_min_n: float = 3.0
     unheld_s: float = 1.0
+    #: A robot whose pads press on the box far harder than asked (its measured push above
+    #: ``overpress_ratio`` times its goal's force and ``overpress_margin_n`` [N] over it) has the
+    #: box between its pads, and its efforts' vertical reading is not the box's weight then
+    #: (the arm fights a jolt of the formation and sags with it: 57 N where 20 N were asked read
+    #: -22 N): the check waits for the press to settle.
+    overpress_ratio: float = 1.5
+    overpress_margin_n: float = 10.0
     #: A box not held before it has gone anywhere (the box's nominal way so far within
     #: ``regrasp_travel_m`` [m] of where it was grasped: the robots still stand at it) is
     #: grasped again from the pre-grasp, at most ``max_regrasps`` times; else the task fails.
@@ -346,6 +353,8 @@ class RobotObservation:
     # The upward force the tool exerts [N] (the weight it bears), measured from the joint
     # efforts; None: not measured.
     lift_load_n: float | None = None
+    # The horizontal force the tool exerts [N] (a press's squeeze), measured likewise.
+    push_load_n: float | None = None
 
 
 def stretch_limit_m(cfg: PhaseConfig, robots: list[RobotObservation]) -> float:
@@ -1293,6 +1302,16 @@ def check_grasp(
     return None
 
 
+def _overpressed(o: RobotObservation, cfg: PhaseConfig) -> bool:
+    """Whether ``o``'s pads press far harder than its goal asks (``overpress_ratio``)."""
+    asked = o.ee_force_n
+    return (
+        o.push_load_n is not None
+        and asked > 0.0
+        and o.push_load_n > max(cfg.overpress_ratio * asked, asked + cfg.overpress_margin_n)
+    )
+
+
 def _check_held(
     plan: CarryPlan,
     state: PhaseState,
@@ -1312,6 +1331,8 @@ def _check_held(
     )
     held = state if state.unheld_since is None else replace(state, unheld_since=None)
     if cfg.held_load_min_n <= 0.0 or not up or any(x is None for x in loads):
+        return held, None
+    if any(_overpressed(obs.robots[r], cfg) for r in plan.robots):
         return held, None
     borne = float(sum(x for x in loads if x is not None))
     metrics["borne_n"] = borne

@@ -92,6 +92,14 @@ class PlanningSettings:
     single robot's."""
 
     margin_m: float = 0.05
+    #: The clearance kept where there is room for it [m] (no more than the start and the goal
+    #: have): out of the reach of the MPC's static barrier, which pushes a base off a path
+    #: nearer than that; a path through narrower gaps keeps ``margin_m``.
+    room_m: float = 0.0
+    #: A planned path's corners rounded over about this much of the body's travel [m]: a
+    #: follower's velocity turns over that distance, not all at once at a vertex (a team's
+    #: bases would jolt the box in their pads).
+    corner_m: float = 0.4
     batches: int = 12
     samples_per_batch: int = 100
     time_budget_s: float = 0.3
@@ -101,8 +109,10 @@ class PlanningSettings:
     path_step_m: float = 0.05
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
-            raise InvalidInputError(f"margin_m = {self.margin_m} is not valid: use a value >= 0")
+        for name in ("margin_m", "room_m", "corner_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 2.0):
+                raise InvalidInputError(f"{name} = {v} is not valid: use [0, 2] m")
         if not (0 < self.time_budget_s <= 1.0):
             raise InvalidInputError(
                 f"time_budget_s = {self.time_budget_s} is not valid: use (0, 1] s (planning "
@@ -482,6 +492,11 @@ def _fmt(p: Sequence[float]) -> str:
     return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
 
 
+#: How much closer to the obstacles than its planned clearance a path's rounded corners may
+#: come [m] (a corner cut short, as the planner's shortcuts leave them tangent to it).
+ROUNDING_ALLOWANCE_M = 0.02
+
+
 def plan_se2(
     site_map: SiteMap,
     footprint: Footprint,
@@ -491,12 +506,9 @@ def plan_se2(
     what: str = "the footprint",
 ) -> PlanResult:
     """A collision-free path of ``footprint`` on ``site_map`` from ``start`` to ``goal``
-    (x, y [m], yaw [rad]), or the failure and why. The clearance kept is ``margin_m``, or the
-    start's own where the start is closer than that (a robot parked by a wall leaves)."""
-    import ompl.base as ob
-    import ompl.geometric as og
-    import ompl.util as ou
-
+    (x, y [m], yaw [rad]), or the failure and why. The clearance kept is ``room_m`` where
+    there is room for it, else ``margin_m``, or the start's own where the start is closer
+    than that (a robot parked by a wall leaves); the path's corners rounded (``corner_m``)."""
     cfg = settings or PlanningSettings()
     s0, g0 = _pose3(start, "start pose"), _pose3(goal, "goal pose")
     t0 = time.perf_counter()
@@ -542,14 +554,52 @@ def plan_se2(
             "lies in a part of the site closed off from the start (no gap wide enough)",
             ms(),
         )
-
+    # Room to spare first, where the start, the goal and the gaps between have it.
+    roomy = min(cfg.room_m, c_start - 1e-6, c_goal - 1e-6)
+    levels = [required]
+    if roomy > required + 1e-3 and not checker.disconnected(s0, g0, roomy):
+        levels.insert(0, roomy)
     radius = max(footprint.radius_m, 1e-3)
-    line = _straight(s0, g0, cfg.check_step_m, radius)
-    if all(checker.clear(p, required) for p in line):
-        # The shortest path is clear: nothing to plan round.
-        length = float(math.hypot(g0[0] - s0[0], g0[1] - s0[1]))
-        return SE2Path(line, length, max(required, 0.0), ms(), straight=True)
+    why = ""
+    for level in levels:
+        line = _straight(s0, g0, cfg.check_step_m, radius)
+        if all(checker.clear(p, level) for p in line):
+            # The shortest path is clear: nothing to plan round.
+            length = float(math.hypot(g0[0] - s0[0], g0[1] - s0[1]))
+            return SE2Path(line, length, max(level, 0.0), ms(), straight=True)
+        best, why = _bitstar(site_map, checker, s0, g0, level, cfg, radius)
+        if best is not None:
+            # Rounded within ROUNDING_ALLOWANCE_M of the level kept, never into the margin.
+            floor = max(required, level - ROUNDING_ALLOWANCE_M)
+            poses = _round_corners(best, checker, floor, cfg, radius)
+            poses[:, 2] = np.unwrap(poses[:, 2])
+            poses[:, 2] += s0[2] - poses[0, 2]
+            length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
+            kept = min(level, min(checker.clearance_m(p) for p in poses))
+            return SE2Path(poses, length, max(kept, required, 0.0), ms())
+    return PlanningFailure(
+        PlanFailureReason.NO_PATH,
+        f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
+        f"within {cfg.time_budget_s:.2f} s ({why})",
+        ms(),
+    )
 
+
+def _bitstar(
+    site_map: SiteMap,
+    checker: FootprintChecker,
+    s0: tuple[float, float, float],
+    g0: tuple[float, float, float],
+    required: float,
+    cfg: PlanningSettings,
+    radius: float,
+) -> tuple[Array | None, str]:
+    """BIT*'s simplified path (K, 3) keeping ``required`` [m], or None, and what OMPL said."""
+    import ompl.base as ob
+    import ompl.geometric as og
+    import ompl.util as ou
+
+    x_lo, y_lo, x_hi, y_hi = _map_bounds(site_map)
     space = ob.SE2StateSpace()
     bounds = ob.RealVectorBounds(2)
     bounds.setLow(0, x_lo)
@@ -600,19 +650,48 @@ def plan_se2(
         if collecting:
             gc.enable()
         ou.setLogLevel(level)
-    if best is None:
-        return PlanningFailure(
-            PlanFailureReason.NO_PATH,
-            f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
-            f"within {cfg.time_budget_s:.2f} s (OMPL: {status_text.lower()}; {query.poses} poses "
-            f"and {query.motions} motions checked)",
-            ms(),
+    why = (
+        f"OMPL at {required:.2f} m: {status_text.lower()}; {query.poses} poses and "
+        f"{query.motions} motions checked"
+    )
+    return best, why
+
+
+def _round_corners(
+    poses: Array, checker: FootprintChecker, required: float, cfg: PlanningSettings, radius: float
+) -> Array:
+    """``poses`` (K, 3) with their corners rounded: resampled every ``path_step_m`` of the
+    farthest body point's travel and smoothed by a Gaussian of about a quarter of
+    ``corner_m``, the ends reflected through themselves so that they stay where they are;
+    narrower where the rounded path would come closer than ``required`` [m] to an obstacle,
+    and as planned where even a tenth of it would."""
+    from scipy.ndimage import gaussian_filter1d
+
+    p = poses.copy()
+    p[:, 2] = np.unwrap(p[:, 2])
+    step = np.diff(p, axis=0)
+    travel = np.concatenate(
+        [[0.0], np.cumsum(np.hypot(step[:, 0], step[:, 1]) + radius * np.abs(step[:, 2]))]
+    )
+    if cfg.corner_m <= 0.0 or travel[-1] <= 2 * cfg.path_step_m:
+        return p
+    n = max(3, math.ceil(travel[-1] / cfg.path_step_m) + 1)
+    u = np.linspace(0.0, travel[-1], n)
+    even = np.column_stack([np.interp(u, travel, p[:, i]) for i in range(3)])
+    test = checker.motion_test(required, cfg.check_step_m)
+    corner = cfg.corner_m
+    while corner >= cfg.corner_m / 10:
+        sigma = corner / 4 / (u[1] - u[0])
+        pad = min(n - 1, math.ceil(4 * sigma))
+        ext = np.vstack(
+            [2 * even[0] - even[pad:0:-1], even, 2 * even[-1] - even[-2 : -pad - 2 : -1]]
         )
-    poses = best
-    poses[:, 2] = np.unwrap(poses[:, 2])
-    poses[:, 2] += s0[2] - poses[0, 2]
-    length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
-    return SE2Path(poses, length, max(required, 0.0), ms())
+        smooth = gaussian_filter1d(ext, sigma, axis=0, mode="nearest")[pad : pad + n]
+        smooth[0], smooth[-1] = even[0], even[-1]
+        if all(test(*(float(v) for v in (*smooth[k], *smooth[k + 1]))) for k in range(n - 1)):
+            return smooth
+        corner /= 2
+    return p
 
 
 def _straight(

@@ -44,10 +44,12 @@ class CoordinatorSettings(BaseModel):
     # no such check). The clearance [m] the team's planned path keeps from them.
     site_map: str | None = None
     planning_margin_m: float = Field(default=0.05, ge=0.0, le=0.5)
-    # A robot's transit keeps this from the site's obstacles where it can [m]: beyond the reach
-    # of the MPC's static barrier (its 0.05 m margin, the footprint points' 0.025 m, the 0.04 m
-    # activation), else planning_margin_m.
-    transit_margin_m: float = Field(default=0.12, ge=0.0, le=0.5)
+    # A robot's transit and a team's carry keep this from the site's obstacles where they can
+    # [m], less the 0.02 m a rounded corner may cut: beyond the reach of the MPC's static
+    # barrier (its 0.05 m margin, the footprint points' 0.025 m, the 0.04 m activation), which
+    # would push a base off its path (a carrier off its stance, squeezing the box), else
+    # planning_margin_m.
+    planning_room_m: float = Field(default=0.14, ge=0.0, le=0.5)
     lost_grace_s: float = Field(default=30.0, ge=0.0)
     # A carry's path against what blocks it (robots of no team standing still, perceived
     # objects no task carries): checked this often [s]; a robot slower than parked_speed_m_s

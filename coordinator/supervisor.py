@@ -98,6 +98,7 @@ from coordinator.phases import (
     RobotObservation,
 )
 from coordinator.planning import (
+    TRANSIT_SETTINGS,
     Footprint,
     FootprintChecker,
     PlanFailureReason,
@@ -359,6 +360,12 @@ def default_phase_config(squeeze_force_n: float | None = None) -> PhaseConfig:
     )
 
 
+def planning_settings(s: CoordinatorSettings) -> tuple[PlanningSettings, PlanningSettings]:
+    """The coordinator's planning settings: a team's carry's, and a robot's transit's."""
+    carry = PlanningSettings(margin_m=s.planning_margin_m, room_m=s.planning_room_m)
+    return carry, replace(TRANSIT_SETTINGS, margin_m=carry.margin_m, room_m=carry.room_m)
+
+
 class TaskSupervisor:
     """The coordinator's tasks, fleet view and objects; see the module's docstring."""
 
@@ -376,7 +383,10 @@ class TaskSupervisor:
         if site_map is None and settings.site_map is not None:
             site_map = load_site_map(settings.site_map)
         self.site_map = site_map
-        self.planning = PlanningSettings(margin_m=settings.planning_margin_m)
+        # Room to spare where there is (out of the reach of the MPC's static barrier: at a
+        # passage's end it held a robot still; along a carry it squeezed the box and let it slip
+        # in the pads); where there is no such room (a stance by a shelf), the planning margin.
+        self.planning, self.transit_planning = planning_settings(settings)
         if site_map is not None:
             prepare(site_map)
             log.info("site map %s: a carry's team is planned round its obstacles", site_map.source)
@@ -1106,6 +1116,11 @@ class TaskSupervisor:
                 reached_tau=None,
                 position_sigma_m=ee_position_sigma_m(st, model),
                 lift_load_n=float(st.ee_load_n[2]) if st.ee_load_n.size == 3 else None,
+                push_load_n=(
+                    float(np.hypot(st.ee_load_n[0], st.ee_load_n[1]))
+                    if st.ee_load_n.size == 3
+                    else None
+                ),
             )
         est = self.object_estimate(runner.spec.object_id)
         phase = runner.state.phase if runner.state is not None else None
@@ -1545,15 +1560,7 @@ class TaskSupervisor:
         assert self.site_map is not None
         site = site_map or self.site_map
         site = with_blockers(site, blockers) if blockers else site
-        # Room to spare first: a path outside the reach of the MPC's static barrier, which
-        # would otherwise push the base off it (at a passage's end it held one still); where
-        # there is no such room (a stance by a shelf), the planning margin.
-        roomy = replace(
-            self.planning, margin_m=max(self.s.transit_margin_m, self.planning.margin_m)
-        )
-        res = plan_transit(site, start, goal, roomy)
-        if isinstance(res, PlanningFailure) and roomy.margin_m > self.planning.margin_m:
-            res = plan_transit(site, start, goal, self.planning)
+        res = plan_transit(site, start, goal, self.transit_planning)
         if isinstance(res, PlanningFailure):
             where = [round(float(v), 3) for v in goal]
             raise UnreachableGoalError(

@@ -65,6 +65,7 @@ class FakeRobots:
         # The weight each robot's pads bear, as its joint efforts measure it [N]; None: not
         # measured.
         self.load: dict[str, float | None] = dict.fromkeys(plan.robots, None)
+        self.push: dict[str, float | None] = dict.fromkeys(plan.robots, None)
 
     def apply(self, goals: dict[str, Goal]) -> None:
         for rid, g in goals.items():
@@ -90,6 +91,7 @@ class FakeRobots:
                 self.effort[r],
                 ee_force_n=self.force[r],
                 lift_load_n=self.load[r],
+                push_load_n=self.push[r],
             )
             for r in self.ee
         }
@@ -343,6 +345,18 @@ def test_a_box_borne_by_the_pads_is_carried_and_a_short_dip_of_the_load_is_not_a
     robots.load = {"d1": 6.0, "d2": 5.5}
     res, _ = _run(plan, robots, res, until=res.state.entered_at + 0.2)
     assert res.state.unheld_since is None
+    # Pressed far harder than asked (the formation jolted), the pads read the weight wrong for
+    # as long as that lasts: no verdict then, however long; settled, the check goes on.
+    squeeze = res.goals["d1"].ee_force_n
+    assert squeeze > 0.0
+    robots.load = {"d1": -9.0, "d2": -12.0}
+    robots.push = {"d1": 2.5 * squeeze, "d2": 2.3 * squeeze}
+    res, _ = _run(plan, robots, res, until=res.state.entered_at + 3 * CFG.unheld_s)
+    assert res.state.phase == Phase.CARRY and res.state.unheld_since is None
+    robots.push = {"d1": 1.1 * squeeze, "d2": squeeze}  # settled, and still borne wrong: a drop
+    dropped, _ = _run(plan, robots, res, until=res.state.entered_at + 2 * CFG.unheld_s)
+    assert dropped.state.phase == Phase.FAILED and "box not held" in dropped.state.reason
+    robots.load = {"d1": 6.0, "d2": 5.5}
     done, _ = _run(plan, robots, res, until=200.0)
     assert done.state.phase == Phase.DONE, done.state.reason
     # Without a measurement (a driver that reports no efforts) the check stands aside.

@@ -5,6 +5,7 @@ with their reasons, a robot's transit round a pillar, reproducible paths, bad in
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from common.errors import InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M
 from common.site_map import Cell, SiteMap, load_site_map
 from coordinator.planning import (
+    ROUNDING_ALLOWANCE_M,
     FootprintChecker,
     PlanFailureReason,
     PlanningFailure,
@@ -195,6 +197,61 @@ def test_the_lab_team_carries_the_box_through_the_partitions_opening() -> None:
     assert isinstance(res, PlanningFailure) and res.reason == PlanFailureReason.GOAL_IN_COLLISION
     # A robot's transit from the fleet's start west of the partition to the east.
     assert isinstance(plan_transit(lab, (-3.0, -1.0, 0.0), (2.0, -1.0, 0.0)), SE2Path)
+
+
+def test_a_path_keeps_room_from_the_obstacles_where_there_is_room_and_less_where_not() -> None:
+    lab = load_site_map(LAB)
+    start = (-1.2, 0.3, math.pi / 2)
+    bases = _team(start)
+    roomy = PlanningSettings(room_m=0.14)
+    fp = team_footprint(start, (0.5, 0.35), bases)
+    # Through the partition's opening: the start's own 0.116 m all the way, less what a rounded
+    # corner cuts; without room to keep, the margin.
+    tight = require_team_path(lab, start, (2.0, 0.0, 0.0), (0.5, 0.35), bases)
+    assert tight.margin_m == 0.05
+    res = require_team_path(lab, start, (2.0, 0.0, 0.0), (0.5, 0.35), bases, roomy)
+    assert 0.116 - ROUNDING_ALLOWANCE_M <= res.margin_m <= 0.117
+    _every_pose_clear(lab, fp, res, res.margin_m)
+    # A gap 0.5 m wider than the robot: 0.25 m a side, 0.11 m to spare at 0.14 m, which BIT*
+    # does not find in its time; the planning margin then.
+    site = _partition(2 * FOOTPRINT_HALF_M[1] + 0.5)
+    res = plan_transit(site, (-2.0, 0.0, 0.0), (2.0, 1.0, 0.0), roomy)
+    assert isinstance(res, SE2Path), res
+    assert res.margin_m == 0.05
+    _every_pose_clear(site, robot_footprint(), res, 0.05)
+    # A gap with room to spare: kept.
+    site = _partition(2 * FOOTPRINT_HALF_M[1] + 1.0)
+    res = plan_transit(site, (-2.0, 0.0, 0.0), (2.0, 1.0, 0.0), roomy)
+    assert isinstance(res, SE2Path) and 0.14 - ROUNDING_ALLOWANCE_M <= res.margin_m <= 0.14
+    _every_pose_clear(site, robot_footprint(), res, res.margin_m)
+
+
+def _turns(poses: np.ndarray, radius_m: float) -> np.ndarray:
+    """The angle [rad] between each two successive steps of ``poses`` in (x, y, radius * yaw)."""
+    d = np.diff(poses, axis=0) * np.array([1.0, 1.0, radius_m])
+    d = d[np.linalg.norm(d, axis=1) > 1e-9]
+    u = d / np.linalg.norm(d, axis=1)[:, None]
+    return np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1.0, 1.0))
+
+
+def test_a_planned_path_turns_gradually_not_at_its_vertices() -> None:
+    # A team's bases would jolt the box in their pads where its path's velocity turned at once.
+    lab = load_site_map(LAB)
+    start = (-1.2, 0.3, 0.0)
+    bases = {"d1": (-1.2, -0.45, math.pi / 2), "d2": (-1.2, 1.05, -math.pi / 2)}
+    fp = team_footprint(start, (0.45, 0.36), bases)
+    roomy = PlanningSettings(room_m=0.14)
+    sharp = require_team_path(
+        lab, start, (2.0, -0.4, 0.0), (0.45, 0.36), bases, replace(roomy, corner_m=0.0)
+    )
+    smooth = require_team_path(lab, start, (2.0, -0.4, 0.0), (0.45, 0.36), bases, roomy)
+    # The planner's straight pieces meet at up to a right angle; rounded over 0.4 m of travel,
+    # a 0.05 m step turns by a quarter of a radian at most.
+    assert np.max(_turns(sharp.poses, fp.radius_m)) > 0.8
+    assert np.max(_turns(smooth.poses, fp.radius_m)) < 0.3
+    np.testing.assert_allclose(smooth.poses[[0, -1]], sharp.poses[[0, -1]], atol=1e-9)
+    _every_pose_clear(lab, fp, smooth, smooth.margin_m)
+    assert smooth.length_m <= sharp.length_m * 1.02
 
 
 def test_the_team_footprint_holds_the_box_the_bases_and_the_arms() -> None:
