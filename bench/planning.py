@@ -171,6 +171,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "carry_plan_cpu_ms_p95": _pct([c["cpu_ms"] for c in planned], 95),
         "carry_plan_ms_p95_all": _pct([c["wall_ms"] for c in carries], 95),
         "carry_path_length_m_median": _pct([c["path"].length_m for c in planned], 50),
+        # The planned carries keeping more than the margin (room to spare) and what they keep.
+        "carry_roomy_fraction": round(
+            sum(c["path"].margin_m > cfg.margin_m + 1e-3 for c in planned) / max(1, len(planned)), 3
+        ),
+        "carry_clearance_m_median": _pct([c["path"].margin_m for c in planned], 50),
         "transit_planned": len(transits),
         "transit_failed": dict(transit_failures),
         "transit_plan_ms_p50": _pct(transits, 50),

@@ -43,7 +43,7 @@ import gc
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -431,10 +431,12 @@ class _Query:
         step_m: float,
         batches: int,
         deadline_s: float,
+        give_up: float = math.inf,
     ) -> None:
         self.pose_test = checker.pose_test(required_m)
         self.motion_test = checker.motion_test(required_m, step_m)
         self.batches = batches
+        self.give_up = give_up
         self.deadline_s = deadline_s
         self.planner: Any = None  # OMPL's planner, once built
         self.poses = 0
@@ -447,17 +449,17 @@ class _Query:
 
     def stop(self) -> bool:
         """OMPL's termination condition, asked once per planner iteration: true once the
-        planner has a path and has started its batch after ``batches`` (asked every 16 calls),
-        and at ``deadline_s`` (``time.perf_counter``, read every 64 calls) whatever it has.
-        Counting the planner's work, not timing it, makes its answer the same on any
-        machine."""
+        planner has started its batch after ``batches`` (asked every 16 calls) with a path, or
+        after ``give_up`` without one, and at ``deadline_s`` (``time.perf_counter``, read every
+        64 calls) whatever it has. Counting the planner's work, not timing it, makes its answer
+        the same on any machine."""
         self.count += 1
         if self.count & 63 == 0 and time.perf_counter() >= self.deadline_s:
             return True
-        return (
-            self.count & 15 == 0
-            and self.planner.numBatches() > self.batches
-            and math.isfinite(self.planner.bestCost().value())
+        if self.count & 15 or self.planner.numBatches() <= self.batches:
+            return False
+        return math.isfinite(self.planner.bestCost().value()) or (
+            self.planner.numBatches() > self.give_up
         )
 
 
@@ -495,6 +497,8 @@ def _fmt(p: Sequence[float]) -> str:
 #: How much closer to the obstacles than its planned clearance a path's rounded corners may
 #: come [m] (a corner cut short, as the planner's shortcuts leave them tangent to it).
 ROUNDING_ALLOWANCE_M = 0.02
+#: A path with room to spare is taken over the margin's when it is at most this much longer.
+ROOM_DETOUR = 0.05
 
 
 def plan_se2(
@@ -554,35 +558,61 @@ def plan_se2(
             "lies in a part of the site closed off from the start (no gap wide enough)",
             ms(),
         )
-    # Room to spare first, where the start, the goal and the gaps between have it.
-    roomy = min(cfg.room_m, c_start - 1e-6, c_goal - 1e-6)
-    levels = [required]
-    if roomy > required + 1e-3 and not checker.disconnected(s0, g0, roomy):
-        levels.insert(0, roomy)
     radius = max(footprint.radius_m, 1e-3)
-    why = ""
-    for level in levels:
-        line = _straight(s0, g0, cfg.check_step_m, radius)
-        if all(checker.clear(p, level) for p in line):
-            # The shortest path is clear: nothing to plan round.
-            length = float(math.hypot(g0[0] - s0[0], g0[1] - s0[1]))
-            return SE2Path(line, length, max(level, 0.0), ms(), straight=True)
-        best, why = _bitstar(site_map, checker, s0, g0, level, cfg, radius)
-        if best is not None:
-            # Rounded within ROUNDING_ALLOWANCE_M of the level kept, never into the margin.
-            floor = max(required, level - ROUNDING_ALLOWANCE_M)
-            poses = _round_corners(best, checker, floor, cfg, radius)
-            poses[:, 2] = np.unwrap(poses[:, 2])
-            poses[:, 2] += s0[2] - poses[0, 2]
-            length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
-            kept = min(level, min(checker.clearance_m(p) for p in poses))
-            return SE2Path(poses, length, max(kept, required, 0.0), ms())
-    return PlanningFailure(
-        PlanFailureReason.NO_PATH,
-        f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
-        f"within {cfg.time_budget_s:.2f} s ({why})",
-        ms(),
-    )
+    # One time budget for the query, both searches in it, from when the checks are loaded.
+    checker.motion_clear(s0, s0, required, cfg.check_step_m)
+    deadline = time.perf_counter() + cfg.time_budget_s
+    tight, why = _search(site_map, checker, s0, g0, required, required, cfg, radius, deadline)
+    if tight is None:
+        return PlanningFailure(
+            PlanFailureReason.NO_PATH,
+            f"no path for {what} from {_fmt(s0)} to {_fmt(g0)} on {site_map.source} found "
+            f"within {cfg.time_budget_s:.2f} s ({why})",
+            ms(),
+        )
+    # Room to spare where the start, the goal and the gaps between have it, on a path about as
+    # short: a second search, only for a path that comes nearer than that.
+    roomy = min(cfg.room_m, c_start - 1e-6, c_goal - 1e-6)
+    if roomy > tight.margin_m + ROUNDING_ALLOWANCE_M and not checker.disconnected(s0, g0, roomy):
+        # A search for room to spare that has no path within its batches gives up: its
+        # batches grow ever dearer where the room is scarce (one of 1.3 s in the warehouse).
+        spare, _ = _search(
+            site_map, checker, s0, g0, roomy, required, cfg, radius, deadline, cfg.batches
+        )
+        if spare is not None and spare.length_m <= (1.0 + ROOM_DETOUR) * tight.length_m + 1e-6:
+            tight = spare
+    return replace(tight, plan_ms=ms())
+
+
+def _search(
+    site_map: SiteMap,
+    checker: FootprintChecker,
+    s0: tuple[float, float, float],
+    g0: tuple[float, float, float],
+    level: float,
+    required: float,
+    cfg: PlanningSettings,
+    radius: float,
+    deadline_s: float,
+    give_up: float = math.inf,
+) -> tuple[SE2Path | None, str]:
+    """A path keeping ``level`` [m] (its rounded corners ``ROUNDING_ALLOWANCE_M`` less, never
+    less than ``required``): the straight motion if it keeps it, else BIT*'s; None and what
+    OMPL said without one."""
+    line = _straight(s0, g0, cfg.check_step_m, radius)
+    if all(checker.clear(p, level) for p in line):
+        # The shortest path is clear: nothing to plan round.
+        length = float(math.hypot(g0[0] - s0[0], g0[1] - s0[1]))
+        return SE2Path(line, length, max(level, 0.0), 0.0, straight=True), ""
+    best, why = _bitstar(site_map, checker, s0, g0, level, cfg, radius, deadline_s, give_up)
+    if best is None:
+        return None, why
+    poses = _round_corners(best, checker, max(required, level - ROUNDING_ALLOWANCE_M), cfg, radius)
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    poses[:, 2] += s0[2] - poses[0, 2]
+    length = float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
+    kept = min(level, min(checker.clearance_m(p) for p in poses))
+    return SE2Path(poses, length, max(kept, required, 0.0), 0.0), why
 
 
 def _bitstar(
@@ -593,8 +623,11 @@ def _bitstar(
     required: float,
     cfg: PlanningSettings,
     radius: float,
+    deadline_s: float,
+    give_up: float,
 ) -> tuple[Array | None, str]:
-    """BIT*'s simplified path (K, 3) keeping ``required`` [m], or None, and what OMPL said."""
+    """BIT*'s simplified path (K, 3) keeping ``required`` [m], or None, and what OMPL said
+    (it gives up past ``give_up`` batches without a path)."""
     import ompl.base as ob
     import ompl.geometric as og
     import ompl.util as ou
@@ -608,8 +641,7 @@ def _bitstar(
     bounds.setHigh(1, y_hi)
     space.setBounds(bounds)
     space.setSubspaceWeight(1, radius)  # yaw [rad] times radius: the farthest point's motion
-    query = _Query(checker, required, cfg.check_step_m, cfg.batches, math.inf)
-    checker.motion_clear(s0, s0, required, cfg.check_step_m)  # loaded before the clock runs
+    query = _Query(checker, required, cfg.check_step_m, cfg.batches, math.inf, give_up)
     # Seeding before anything of the query draws a number makes the query reproducible. OMPL
     # reports the reseed of a started generator as an error; here it is what is wanted.
     level = ou.getLogLevel()
@@ -635,7 +667,7 @@ def _bitstar(
         # The callbacks leave no cycles: the collector's passes over the process's heap, set
         # off by the wrappers they allocate, would cost more than the checks.
         gc.disable()
-        query.deadline_s = time.perf_counter() + cfg.time_budget_s
+        query.deadline_s = deadline_s
         status = ss.solve(ob.PlannerTerminationCondition(query.stop))
         status_text = status.asString()
         best: Array | None = None

@@ -226,6 +226,22 @@ def test_a_path_keeps_room_from_the_obstacles_where_there_is_room_and_less_where
     _every_pose_clear(site, robot_footprint(), res, res.margin_m)
 
 
+def test_room_to_spare_is_not_worth_a_detour(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A wall with a gap the robot passes with 0.2 m a side on the straight way and a wide one
+    # 1.7 m off it: the room the wide gap gives is a detour of more than ROOM_DETOUR.
+    cells, X, Y = _room()
+    wall = (np.abs(X) < 0.1) & (np.abs(Y) > FOOTPRINT_HALF_M[1] + 0.2) & (np.abs(Y - 1.7) > 0.6)
+    cells[wall] = Cell.OCCUPIED
+    site = _map(cells)
+    res = plan_transit(site, (-2.0, 0.0, 0.0), (2.0, 0.0, 0.0), PlanningSettings(room_m=0.14))
+    assert isinstance(res, SE2Path), res
+    assert res.margin_m == 0.05 and np.max(np.abs(res.poses[:, 1])) < 0.3, res.margin_m
+    # Worth any detour, the way through the wide gap.
+    monkeypatch.setattr("coordinator.planning.ROOM_DETOUR", 10.0)
+    res = plan_transit(site, (-2.0, 0.0, 0.0), (2.0, 0.0, 0.0), PlanningSettings(room_m=0.14))
+    assert isinstance(res, SE2Path) and res.margin_m > 0.1 and np.max(res.poses[:, 1]) > 1.0
+
+
 def _turns(poses: np.ndarray, radius_m: float) -> np.ndarray:
     """The angle [rad] between each two successive steps of ``poses`` in (x, y, radius * yaw)."""
     d = np.diff(poses, axis=0) * np.array([1.0, 1.0, radius_m])
