@@ -497,8 +497,9 @@ def _fmt(p: Sequence[float]) -> str:
 #: How much closer to the obstacles than its planned clearance a path's rounded corners may
 #: come [m] (a corner cut short, as the planner's shortcuts leave them tangent to it).
 ROUNDING_ALLOWANCE_M = 0.02
-#: A path with room to spare is taken over the margin's when it is at most this much longer.
-ROOM_DETOUR = 0.05
+#: A path with room to spare is taken over the margin's when it is at most this much longer
+#: (in the planner's metric, its turns counted).
+ROOM_DETOUR = 0.10
 
 
 def plan_se2(
@@ -579,9 +580,20 @@ def plan_se2(
         spare, _ = _search(
             site_map, checker, s0, g0, roomy, required, cfg, radius, deadline, cfg.batches
         )
-        if spare is not None and spare.length_m <= (1.0 + ROOM_DETOUR) * tight.length_m + 1e-6:
+        if (
+            spare is not None
+            and _travel_m(spare.poses, radius)
+            <= (1.0 + ROOM_DETOUR) * _travel_m(tight.poses, radius) + 1e-6
+        ):
             tight = spare
     return replace(tight, plan_ms=ms())
+
+
+def _travel_m(poses: Array, radius: float) -> float:
+    """The length of ``poses`` (K, 3) in the planner's metric: the yaw weighed by the body's
+    ``radius`` [m] (a path that spins its body round is not short for being short in x, y)."""
+    d = np.diff(poses, axis=0)
+    return float(np.sum(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + (radius * d[:, 2]) ** 2)))
 
 
 def _search(

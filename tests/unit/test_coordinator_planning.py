@@ -14,8 +14,10 @@ import pytest
 from common.errors import InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M
 from common.site_map import Cell, SiteMap, load_site_map
+from coordinator.blockage import Blocker, with_blockers
 from coordinator.planning import (
     ROUNDING_ALLOWANCE_M,
+    TRANSIT_SETTINGS,
     FootprintChecker,
     PlanFailureReason,
     PlanningFailure,
@@ -240,6 +242,24 @@ def test_room_to_spare_is_not_worth_a_detour(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr("coordinator.planning.ROOM_DETOUR", 10.0)
     res = plan_transit(site, (-2.0, 0.0, 0.0), (2.0, 0.0, 0.0), PlanningSettings(room_m=0.14))
     assert isinstance(res, SE2Path) and res.margin_m > 0.1 and np.max(res.poses[:, 1]) > 1.0
+
+
+def test_room_to_spare_is_not_worth_a_spin() -> None:
+    # Round a box beside the lab's partition: the search for room found a path 4 % longer in
+    # the plane that turned the robot 5.6 rad on the way (one robot spun into the partition).
+    site = with_blockers(
+        load_site_map(LAB),
+        [
+            Blocker("box1", (-0.577, 1.235, -0.249), (0.226, 0.09)),
+            Blocker("d3", (-0.535, -1.019, 1.592), FOOTPRINT_HALF_M),
+            Blocker("d4", (1.126, -0.048, 2.474), FOOTPRINT_HALF_M),
+        ],
+    )
+    start, goal = (-1.663, -0.063, -2.375), (-0.479, 1.980, -1.782)
+    res = plan_transit(site, start, goal, replace(TRANSIT_SETTINGS, room_m=0.14))
+    assert isinstance(res, SE2Path), res
+    turned = float(np.sum(np.abs(np.diff(res.poses[:, 2]))))
+    assert turned < 1.0, turned
 
 
 def _turns(poses: np.ndarray, radius_m: float) -> np.ndarray:
