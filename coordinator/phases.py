@@ -256,6 +256,10 @@ class PhaseConfig:
     #: -22 N): the check waits for the press to settle.
     overpress_ratio: float = 1.5
     overpress_margin_n: float = 10.0
+    #: A flat grasp's stretch beyond its limit is a lost grasp only when a pad's measured push
+    #: has fallen under this share of its goal's force (a pad off its face presses nothing);
+    #: with every pad pressing, the stretch is in the robots' localization.
+    pressing_min_ratio: float = 0.5
     #: A box not held before it has gone anywhere (the box's nominal way so far within
     #: ``regrasp_travel_m`` [m] of where it was grasped: the robots still stand at it) is
     #: grasped again from the pre-grasp, at most ``max_regrasps`` times; else the task fails.
@@ -1276,7 +1280,7 @@ def check_grasp(
     if metrics is not None:
         metrics["stretch_m"] = stretch
     limit = stretch_limit_m(cfg, [obs.robots[r] for r in plan.robots])
-    if stretch > limit:
+    if stretch > limit and not _pads_press(plan, obs, cfg):
         return _enter(
             plan,
             state,
@@ -1300,6 +1304,23 @@ def check_grasp(
                 cfg,
             )
     return None
+
+
+def _pads_press(plan: CarryPlan, obs: Observations, cfg: PhaseConfig) -> bool:
+    """Whether every flat pad still presses on its face (measured push at least
+    ``pressing_min_ratio`` of its goal's force): then the box is rigid between them and their
+    distance has not stretched, whatever the robots' localization says (a scan match's jump of
+    a few centimetres moves one robot's estimate, not its pads). False for a pinch, or
+    without a measurement."""
+    if plan.strategy != "flat":
+        return False
+    for r in plan.robots:
+        o = obs.robots[r]
+        if o.push_load_n is None or o.ee_force_n <= 0.0:
+            return False
+        if o.push_load_n < cfg.pressing_min_ratio * o.ee_force_n:
+            return False
+    return True
 
 
 def _overpressed(o: RobotObservation, cfg: PhaseConfig) -> bool:

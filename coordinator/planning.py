@@ -792,8 +792,11 @@ def prepare(site_map: SiteMap) -> None:
 
 
 #: A single robot's transit: a small body, whose path BIT* has settled after a few batches
-#: (on the warehouse's random transits, 4 batches come within 0.1 % of 12).
-TRANSIT_SETTINGS = PlanningSettings(batches=4)
+#: (on the warehouse's random transits, 4 batches come within 0.1 % of 12). Its corners are
+#: not rounded: it carries nothing, and its last piece is the straight way into the stance its
+#: bid chose, which the agent blends the arm's reach into (rounded, the base came in turning and
+#: an arm carried ahead of it pressed down on the box twice in ten lab scenarios).
+TRANSIT_SETTINGS = PlanningSettings(batches=4, corner_m=0.0)
 
 
 def plan_transit(

@@ -255,8 +255,17 @@ def test_a_stretching_grasp_fails_the_carry() -> None:
     assert res.state.phase not in (Phase.FAILED, Phase.HELD)
     res = _run_to(plan, robots, res, Phase.CARRY)
     robots.lag["d2"] = np.array([0.05, 0.0, 0.0])
-    res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
-    assert res.state.phase == Phase.FAILED and "grasp lost" in res.state.reason
+    failed, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
+    assert failed.state.phase == Phase.FAILED and "grasp lost" in failed.state.reason
+    # Both pads still pressing with their squeeze as measured: the 5 cm are the robots'
+    # localization, not the grasp; carried on. A pad that presses no more: lost.
+    squeeze = res.goals["d1"].ee_force_n
+    robots.push = dict.fromkeys(ROBOTS, squeeze)
+    kept, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
+    assert kept.state.phase == Phase.CARRY, kept.state.reason
+    robots.push = {"d1": squeeze, "d2": 0.3 * squeeze}
+    failed, _ = _run(plan, robots, kept, until=kept.state.entered_at + 1.0)
+    assert failed.state.phase == Phase.FAILED and "grasp lost" in failed.state.reason
 
 
 def _step_until(
