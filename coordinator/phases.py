@@ -216,6 +216,12 @@ class PhaseConfig:
     #: holds them and the pads creep off the edge. Position-stiff instead, two arms whose
     #: localizations disagree by a centimetre fight over the rigid box.
     pinch_hold_n: float = 10.0
+    #: A flat press's reach along the tool axis while the team holds the box (lift, carry,
+    #: place) [m]: the squeeze, not the arm's position stiffness, rules that far either side of
+    #: the reference. The bases do not hold their formation to a centimetre where the MPC's
+    #: static barrier pushes one or the team turns: with 1 cm, bases 4-10 cm closer than
+    #: planned raised the squeeze from 20 N to 47-78 N and the pads wedged the box out.
+    held_press_slack_m: float = 0.03
     #: A gripper this far closed has nothing between its fingers: the pads meet just beyond.
     gripper_closed_rad: float = GRIPPER_PADS_MEET_RAD - 0.03
     #: Wide open around an edge: the pads' inner faces 0.0226 m off the tool axis
@@ -926,6 +932,7 @@ def _trajectory_goals(
             tolerance_m=cfg.coarse_tolerance_m,
             tolerance_rad=cfg.coarse_tolerance_rad,
             ee_force_n=_squeeze_force(plan, cfg, state),
+            press_slack_m=cfg.held_press_slack_m if plan.strategy == "flat" else PRESS_SLACK_M,
         )
         for r in plan.robots
     }

@@ -554,8 +554,10 @@ def test_a_hold_during_the_lift_resumes_along_the_same_trajectory() -> None:
     robots = FakeRobots(plan)
     res = start_task(plan, now=0.0, arrive_at=0.0, config=CFG)
     res = _run_to(plan, robots, res, Phase.LIFT)
-    # Pressing on the faces, with the squeeze the robots settled at.
+    # Pressing on the faces, with the squeeze the robots settled at, the squeeze ruling along
+    # the tool axis centimetres either side (the bases do not hold the formation to 1 cm).
     assert res.goals["d1"].ee_force_n == res.state.squeeze_n == CFG.squeeze_force_n
+    assert res.goals["d1"].press_slack_m == CFG.held_press_slack_m >= 0.02
     res, _ = _run(plan, robots, res, until=res.state.entered_at + 1.0)
     carry, tau = res.state.carry, res.state.tau
     assert res.state.phase == Phase.LIFT and tau > 0.5
