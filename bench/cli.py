@@ -38,6 +38,7 @@ BENCHMARKS: tuple[str, ...] = (
     "ros2",
     "cpu",
     "planning",
+    "fleet",
 )
 
 #: The packages a bench measures against, whose versions its result file records.

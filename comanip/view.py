@@ -118,6 +118,8 @@ CARRY_REQUEST_SCHEMA: dict[str, Any] = {
         "y": {"type": "number"},
         "yaw": {"type": "number"},
         "strategy": {"type": "string", "enum": list(STRATEGIES)},
+        "priority": {"type": "integer", "minimum": -1000, "maximum": 1000},
+        "deadline_s": {"type": "number", "exclusiveMinimum": 0, "maximum": 86400},
     },
     "required": ["object", "x", "y", "yaw"],
 }
@@ -399,15 +401,35 @@ def carry_request(req: dict[str, Any]) -> TaskRequest:
     unknown = sorted(set(req) - set(CARRY_REQUEST_SCHEMA["properties"]))
     if unknown:
         raise InvalidInputError(
-            f"fields {unknown} are not valid: give object, x, y, yaw and optionally strategy"
+            f"fields {unknown} are not valid: give object, x, y, yaw and optionally strategy, "
+            "priority, deadline_s"
         )
     obj = _field(req, "object", str, "the object's name, e.g. 'box1'")
     goal = [_field(req, k, float, f"a finite number, the goal's {k}") for k in ("x", "y", "yaw")]
     strategy = req.get("strategy", "flat")
     if strategy not in STRATEGIES:
         raise InvalidInputError(f"field 'strategy' is {strategy!r}: give one of {list(STRATEGIES)}")
+    priority = req.get("priority", 0)
+    if isinstance(priority, bool) or not isinstance(priority, int) or abs(priority) > 1000:
+        raise InvalidInputError(
+            f"field 'priority' is {priority!r}: give an integer from -1000 to 1000"
+        )
+    deadline = None
+    if "deadline_s" in req:
+        deadline = _field(req, "deadline_s", float, "seconds after submission, above 0")
+        if not 0.0 < deadline <= 86400.0:
+            raise InvalidInputError(
+                f"field 'deadline_s' is {deadline!r}: give seconds after submission, above 0, "
+                "at most 86400"
+            )
     try:
-        spec = TaskSpec(object_id=obj, goal=np.array(goal), strategy=strategy)
+        spec = TaskSpec(
+            object_id=obj,
+            goal=np.array(goal),
+            strategy=strategy,
+            priority=priority,
+            deadline_s=deadline,
+        )
     except ValueError as exc:
         raise InvalidInputError(f"the carry is not valid: {exc}") from None
     return TaskRequest(op=TaskOp.SUBMIT, task=spec)

@@ -45,7 +45,8 @@ from pydantic import (
 
 from common.errors import ComanipError
 
-SCHEMA_VERSION = 4  # 2: Clock.dropped_s; 3: RobotState.pose_covariance; 4: RobotState.ee_load_n
+SCHEMA_VERSION = 5  # 2: Clock.dropped_s; 3: RobotState.pose_covariance; 4: RobotState.ee_load_n;
+# 5: TaskSpec.priority, deadline_s and object_at, TaskInfo.eta and waiting, EventKind waiting and preempted
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_ARRAY_ELEMENTS = 200_000
 
@@ -574,10 +575,16 @@ class EventKind(StrEnum):
     CANCELLED = "cancelled"
     PROGRESS = "progress"
     ARRIVED = "arrived"
+    WAITING = "waiting"  # perceived, waiting for free robots
+    PREEMPTED = "preempted"  # its robots went to a more urgent task: pending again
 
 
 # How the robots hold the box: flat palms on two opposite faces, or two-finger grasps.
 GraspStrategy: TypeAlias = Literal["flat", "two-finger"]
+
+
+#: How near a task's ``object_at`` point a perceived object must be [m].
+OBJECT_AT_RADIUS_M = 0.5
 
 
 class TaskSpec(BaseModel):
@@ -586,6 +593,9 @@ class TaskSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False)
     object_id: RobotId = "box1"
     goal: Vec  # (3,) x, y, yaw of the object at the end [m, m, rad]
+    # Instead of a name: the perceived object nearest this site point (x, y) [m], within
+    # OBJECT_AT_RADIUS_M, that no other task has (perception names objects as it finds them).
+    object_at: tuple[Finite, Finite] | None = None
     strategy: GraspStrategy = "flat"
     robots: list[RobotId] = Field(
         default_factory=list, max_length=32
@@ -593,6 +603,13 @@ class TaskSpec(BaseModel):
     # The object's mass as the user declares it [kg] (None: not known); a grasp that cannot
     # hold it is refused at submission.
     mass_kg: float | None = Field(default=None, gt=0.0, le=100.0)
+    # A more urgent task gets robots first and may take them from a lower priority's task
+    # that does not hold its box (coordinator.partition).
+    priority: int = Field(default=0, ge=-1000, le=1000)
+    # Seconds after submission by which the task should be done (None: none); an earlier
+    # deadline goes first among equal priorities, and a task still waiting for robots at its
+    # deadline fails.
+    deadline_s: float | None = Field(default=None, gt=0.0, le=86400.0)
 
     def model_post_init(self, _ctx: Any) -> None:
         if self.goal.shape != (3,):
@@ -602,10 +619,13 @@ class TaskSpec(BaseModel):
         """Plain JSON types (the goal as a list), for the store and for ``--json`` output."""
         return {
             "object_id": self.object_id,
+            **({} if self.object_at is None else {"object_at": list(self.object_at)}),
             "goal": [float(v) for v in self.goal],
             "strategy": self.strategy,
             "robots": list(self.robots),
             **({} if self.mass_kg is None else {"mass_kg": self.mass_kg}),
+            **({} if self.priority == 0 else {"priority": self.priority}),
+            **({} if self.deadline_s is None else {"deadline_s": self.deadline_s}),
         }
 
 
@@ -620,6 +640,12 @@ class TaskInfo(BaseModel):
     created: Finite = 0.0
     updated: Finite = 0.0
     history: list[dict[str, Any]] = Field(default_factory=list, max_length=1000)
+    # When the task's current leg should end [s, sim time]: the synchronized arrival at the
+    # pre-grasps while approaching, the carry trajectory's end while lifting, carrying or
+    # placing; None otherwise.
+    eta: Finite | None = None
+    # Why a pending task has no team yet (waiting for robots in other tasks), or "".
+    waiting: Short = ""
 
     def as_json(self) -> dict[str, Any]:
         out = self.model_dump(exclude={"spec"})

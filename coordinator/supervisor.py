@@ -27,6 +27,7 @@ from common.description import LIDAR_XYZ_ARM, LIDAR_XYZ_SENSORS
 from common.errors import ComanipError, InvalidInputError
 from common.footprint import FOOTPRINT_HALF_M
 from common.messages import (
+    OBJECT_AT_RADIUS_M,
     BidReply,
     BidRequest,
     EventKind,
@@ -52,11 +53,9 @@ from common.robot import RobotModel, load_robot
 from common.se3 import matrix_to_quat, pose_from_xyzquat, wrap_angle
 from common.site_map import SiteMap, load_site_map
 from common.steering import PathSteering
-from coordinator import phases
+from coordinator import partition, phases
 from coordinator.assignment import (
-    InfeasibleAssignmentError,
     TeamAssignment,
-    assign_makespan,
     eta_from_bids,
     grasp_task_from_eta,
 )
@@ -254,6 +253,17 @@ class RobotView:
     detections: list[ObjectDetection] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class TeamBids:
+    """A task's team bids as the assignment takes them (:meth:`TaskSupervisor._team_bids`):
+    ``eta`` (R, C) [s] over the asked robots, the ways to set the box down at the goal, and
+    each robot's reasons (for a refusal)."""
+
+    eta: np.ndarray
+    goals: list[np.ndarray]
+    reasons: str
+
+
 @dataclass
 class PendingBids:
     request_id: str
@@ -264,6 +274,10 @@ class PendingBids:
     candidates: list[GraspCandidate] = field(default_factory=list)
     index: list[tuple[int, int]] = field(default_factory=list)
     lost: str = ""  # the robot a spare replaces
+    # The negotiation round: the tasks that asked for team bids in one tick are assigned
+    # jointly once every one of them has its replies.
+    round_id: str = ""
+    replies: dict[str, BidReply] | None = None
 
 
 @dataclass(frozen=True)
@@ -320,10 +334,23 @@ class TaskRunner:
     )
     # The timing of each robot's approach along its transit path, as last sent.
     transit_timing: dict[str, TransitTiming] = field(default_factory=dict)
+    # Perceived, but waiting for free robots: why (as last reported), and when the box was
+    # last perceived meanwhile; "" when not waiting.
+    waiting: str = ""
+    seen_at: float = 0.0
+    # Whether spec.object_id names the task's object: False while a task that names it by a
+    # site point (TaskSpec.object_at) has not found it.
+    object_found: bool = True
+    preempted: bool = False  # pending again after a more urgent task took its robots
 
     @property
     def task_id(self) -> str:
         return self.record.task_id
+
+    @property
+    def deadline_at(self) -> float | None:
+        d = self.spec.deadline_s
+        return None if d is None else self.record.created_at + d
 
 
 def hold_cause(robots: tuple[str, ...], obs: Observations) -> str:
@@ -482,15 +509,76 @@ class TaskSupervisor:
         )
         if runner is None or runner.pending is None:
             return out  # the task finished, or stopped waiting for them
+        if runner.pending.purpose == BidPurpose.TEAM:
+            runner.pending.replies = dict(replies)
+            self._close_round(out, runner.pending.round_id, now)
+            return out
         pending, runner.pending = runner.pending, None
         try:
-            if pending.purpose == BidPurpose.TEAM:
-                self._assign(out, runner, pending, dict(replies), now)
-            else:
-                self._replace(out, runner, pending, dict(replies), now)
+            self._replace(out, runner, pending, dict(replies), now)
         except ComanipError as exc:
             self._abort(out, runner, str(exc), now)
         return out
+
+    def _close_round(self, out: Actions, round_id: str, now: float) -> None:
+        """Once every task of the round has its bids: assign them jointly (by priority class,
+        coordinator.partition), start the teams, and put the tasks that got none back to wait."""
+        members = [
+            r
+            for r in self.runners.values()
+            if r.pending is not None
+            and r.pending.purpose == BidPurpose.TEAM
+            and r.pending.round_id == round_id
+        ]
+        if any(r.pending is not None and r.pending.replies is None for r in members):
+            return
+        entries: list[tuple[TaskRunner, PendingBids, dict[str, BidReply]]] = []
+        for r in members:
+            assert r.pending is not None and r.pending.replies is not None
+            entries.append((r, r.pending, r.pending.replies))
+            r.pending = None
+        ids = sorted({rid for _, p, _ in entries for rid in p.robots})
+        bids: list[partition.Bids] = []
+        matrices: dict[str, TeamBids] = {}
+        for runner, pending, replies in entries:
+            if not replies and runner.bid_retries < MAX_BID_RETRIES:
+                # Nobody answered at all: no evidence that the grasps are out of reach (agents
+                # just started, a loaded machine). Ask again from the next tick,
+                # MAX_BID_RETRIES times; then the task fails as infeasible.
+                log.warning(
+                    "task %s: no robot answered the bids within %.0f s; asking again",
+                    runner.task_id,
+                    self.s.bid_timeout_s,
+                )
+                runner.stage = TaskStage.PERCEIVE
+                runner.bid_retries += 1
+                continue
+            try:
+                tb = self._team_bids(runner, pending, replies)
+            except ComanipError as exc:
+                self._abort(out, runner, str(exc), now)
+                continue
+            rows = [ids.index(r) for r in pending.robots]
+            E = np.full((len(ids), tb.eta.shape[1]), np.inf)
+            E[rows] = tb.eta
+            matrices[runner.task_id] = tb
+            grasps = grasp_task_from_eta(runner.task_id, E, pending.index)
+            bids.append(partition.Bids(self._claim(runner), grasps))
+        result = partition.assign_jointly(ids, bids)
+        for runner, pending, replies in entries:
+            tid = runner.task_id
+            if tid not in matrices or runner.stage == TaskStage.FINISHED:
+                continue
+            try:
+                if tid in result.infeasible:
+                    raise ComanipError(self._why_no_team(result.infeasible[tid], matrices[tid]))
+                if tid in result.waiting:
+                    runner.stage, runner.stage_since = TaskStage.PERCEIVE, now
+                    self._wait(out, runner, result.waiting[tid], now)
+                    continue
+                self._assign(out, runner, pending, replies, matrices[tid], result.teams[tid], now)
+            except ComanipError as exc:
+                self._abort(out, runner, str(exc), now)
 
     # --- task requests ---------------------------------------------------------------------
     def on_task_request(
@@ -506,7 +594,7 @@ class TaskSupervisor:
             if reason:
                 return TaskReply(ok=False, reason=reason, stamp=now), out
             record = self.store.create_task(req.task.as_json(), now)
-            runner = TaskRunner(record, req.task, stage_since=now)
+            runner = self._runner(record, req.task, now)
             self.runners[record.task_id] = runner
             self._event(
                 out,
@@ -542,6 +630,18 @@ class TaskSupervisor:
             self.store.cancel(req.task_id, now)
         return TaskReply(ok=True, tasks=[self._info(self.store.get(req.task_id))], stamp=now), out
 
+    @staticmethod
+    def _runner(
+        record: TaskRecord, spec: TaskSpec, now: float, resume_phase: Phase | None = None
+    ) -> TaskRunner:
+        return TaskRunner(
+            record,
+            spec,
+            stage_since=now,
+            resume_phase=resume_phase,
+            object_found=spec.object_at is None,
+        )
+
     def _busy(self) -> set[str]:
         """Robots in a task's team, or asked to bid for one."""
         busy = {r for run in self.runners.values() if run.plan is not None for r in run.plan.robots}
@@ -549,7 +649,7 @@ class TaskSupervisor:
         return busy
 
     def _check_spec(self, spec: TaskSpec) -> str:
-        entries, busy = self.robots, self._busy()
+        entries = self.robots
         for rid in spec.robots:
             e = entries.get(rid)
             if e is None or not e.alive:
@@ -565,16 +665,19 @@ class TaskSupervisor:
             and e.state.variant == Variant.ARM
             and (not spec.robots or r in spec.robots)
         ]
-        free = [r for r in capable if r not in busy]
-        if len(free) < 2:
+        # Robots in other tasks' teams count: the task waits for them (or, more urgent, takes
+        # them from a less urgent task that does not hold its box).
+        if len(capable) < 2:
             return (
-                f"too few capable robots: a carry needs 2 free robots with arms, found {len(free)} "
-                f"({sorted(free)}; busy: {sorted(busy)})"
+                f"too few capable robots: a carry needs 2 robots with arms, the fleet has "
+                f"{len(capable)} ({sorted(capable)})"
             )
         objects = self.tracker.objects
-        if not self.s.oracle and spec.object_id not in objects and objects:
+        if spec.object_at is not None:
+            pass  # found by where it is once perceived (TaskSpec.object_at)
+        elif not self.s.oracle and spec.object_id not in objects and objects:
             return f"unknown object {spec.object_id!r}: objects seen are {sorted(objects)}"
-        if self.s.oracle and self.truth is not None:
+        elif self.s.oracle and self.truth is not None:
             names = [o.object_id for o in self.truth.objects]
             if spec.object_id not in names:
                 return f"unknown object {spec.object_id!r}: objects are {names}"
@@ -602,19 +705,37 @@ class TaskSupervisor:
                 {"stamp": h.stamp, "phase": h.phase.value, "status": h.status, "reason": h.reason}
                 for h in self.store.history(record.task_id)
             ][-200:]
+        runner = self.runners.get(record.task_id)
+        pending = record.status == TaskStatus.PENDING
         return TaskInfo(
             task_id=record.task_id,
-            spec=spec,
+            # With the object it found, for a task that named it by a site point.
+            spec=runner.spec if runner is not None else spec,
             status=TaskStatus(record.status),
             phase=record.phase.value,
-            robots=list(record.data.get("robots", [])),
+            # A pending task (preempted, say) has no team, whatever its last one was.
+            robots=[] if pending else list(record.data.get("robots", [])),
             failure_reason=record.reason
             if record.status in (TaskStatus.FAILED, TaskStatus.CANCELLED)
             else "",
             created=record.created_at,
             updated=record.updated_at,
             history=hist,
+            eta=self._eta(runner),
+            waiting=runner.waiting if runner is not None else "",
         )
+
+    @staticmethod
+    def _eta(runner: TaskRunner | None) -> float | None:
+        """When the task's current leg should end [s] (see TaskInfo.eta)."""
+        st = runner.state if runner is not None else None
+        if st is None:
+            return None
+        if st.phase in (Phase.APPROACH, Phase.PRE_GRASP):
+            return float(st.arrive_at)
+        if st.phase in CARRYING and st.carry is not None:
+            return float(st.last_step_at + max(0.0, st.carry.duration_s - st.tau))
+        return None
 
     def fleet(self) -> list[FleetEntry]:
         owners = {
@@ -659,7 +780,12 @@ class TaskSupervisor:
                     record.task_id, Phase.FAILED, now, f"unreadable spec: {exc}"
                 )
                 continue
-            runner = TaskRunner(record, spec, stage_since=now, resume_phase=phase)
+            runner = self._runner(record, spec, now, resume_phase=phase)
+            stored = record.data.get("object_id")
+            if spec.object_at is not None and isinstance(stored, str):
+                # The object it had found before the restart.
+                runner.spec = spec.model_copy(update={"object_id": stored})
+                runner.object_found = True
             if phase in KEEP_TEAM_PHASES:
                 try:
                     self._restore_plan(runner)
@@ -713,6 +839,7 @@ class TaskSupervisor:
         assert runner.plan is not None
         data = {
             "robots": list(runner.plan.robots),
+            "object_id": runner.spec.object_id,
             "candidate": runner.candidate,
             "size": list(runner.size),
             "T_world_obj": np.asarray(runner.plan.T_world_obj).tolist(),
@@ -735,12 +862,60 @@ class TaskSupervisor:
         out = Actions()
         if not self.s.oracle:
             self._update_objects(now, wall_s)
+        ready: list[TaskRunner] = []
         for runner in [r for r in self.runners.values() if r.stage != TaskStage.FINISHED]:
+            if self.runners.get(runner.task_id) is not runner:
+                continue  # preempted by a task before it in this tick: its fresh runner waits
+            if now < runner.stage_since:
+                # The clock went back: a restarted simulator, or a restarted coordinator that
+                # took its tasks up on wall time before the sim clock came. The stage's timer
+                # starts again.
+                runner.stage_since = now
             try:
-                self._advance(out, runner, now)
+                if runner.stage == TaskStage.PERCEIVE:
+                    if self._perceive(out, runner, now):
+                        ready.append(runner)
+                else:
+                    self._advance(out, runner, now)
             except ComanipError as exc:
                 self._abort(out, runner, str(exc), now)
+        if ready and not any(self._settling(r, now) for r in self.runners.values()):
+            # (A task whose box is seen but not yet settled joins the round a tick or so later:
+            # the tasks submitted together are assigned together.)
+            self._open_round(out, ready, now)
         return out
+
+    def _settling(self, runner: TaskRunner, now: float) -> bool:
+        """Whether the task's box is perceived and it waits only for perception to settle."""
+        if (
+            runner.stage != TaskStage.PERCEIVE
+            or runner.waiting
+            or runner.preempted
+            or not runner.object_found
+        ):
+            return False
+        if now - runner.stage_since >= self.s.perception_settle_s:
+            return False
+        est = self.object_estimate(runner.spec.object_id)
+        return est is not None and est.quality >= self.s.perception_min_quality
+
+    def _open_round(self, out: Actions, ready: list[TaskRunner], now: float) -> None:
+        """Ask for the team bids of every task ready to negotiate, as one round: each asks the
+        free robots it may use, and the round is assigned jointly when all have answered."""
+        self._bid_seq += 1
+        round_id = f"round-{self._bid_seq}"
+        capable = {r.task_id: self._capable(r.spec, set()) for r in ready}
+        for runner in ready:
+            if self.runners.get(runner.task_id) is not runner:
+                continue  # preempted meanwhile
+            est = self.object_estimate(runner.spec.object_id)
+            if est is None:
+                continue
+            runner.stage, runner.stage_since = TaskStage.NEGOTIATE, now
+            try:
+                self._ask_team_bids(out, runner, now, est, capable[runner.task_id], round_id)
+            except ComanipError as exc:
+                self._abort(out, runner, str(exc), now)
 
     def _abort(self, out: Actions, runner: TaskRunner, reason: str, now: float) -> None:
         self._stop_robots(out, runner, now)
@@ -752,7 +927,7 @@ class TaskSupervisor:
             d for e in alive for d in e.detections if now - d.stamp <= self.s.detection_max_age_s
         ]
         bases = [e.state.q[:3] for e in alive if e.state is not None]
-        in_use = {r.spec.object_id for r in self.runners.values() if r.stage != TaskStage.FINISHED}
+        in_use = self._objects_in_use()
         moving = {
             r.spec.object_id
             for r in self.runners.values()
@@ -786,6 +961,14 @@ class TaskSupervisor:
             dets, bases, in_use, unplaced, now, wall_s, moving, viewing, held_at=held_at
         )
 
+    def _objects_in_use(self) -> set[str]:
+        """The objects the unfinished tasks have (found, for one named by a site point)."""
+        return {
+            r.spec.object_id
+            for r in self.runners.values()
+            if r.stage != TaskStage.FINISHED and r.object_found
+        }
+
     def _line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether a lidar at ``a`` sees the site point ``b`` past the site map's obstacles."""
         assert self.site_map is not None
@@ -808,13 +991,6 @@ class TaskSupervisor:
         return self.tracker.summary(object_id, now, up)
 
     def _advance(self, out: Actions, runner: TaskRunner, now: float) -> None:
-        if now < runner.stage_since:
-            # The clock went back: a restarted simulator, or a restarted coordinator that took
-            # its tasks up on wall time before the sim clock came. The stage's timer starts again.
-            runner.stage_since = now
-        if runner.stage == TaskStage.PERCEIVE:
-            self._perceive(out, runner, now)
-            return
         if runner.stage == TaskStage.RESTORE:
             self._restore(out, runner, now)
             return
@@ -858,7 +1034,7 @@ class TaskSupervisor:
             for r in x.plan.robots
         }
         out = self._parked_robots(teams | set(runner.plan.robots))
-        in_use = {x.spec.object_id for x in self.runners.values() if x.stage != TaskStage.FINISHED}
+        in_use = self._objects_in_use()
         carried = self.object_estimate(runner.spec.object_id)
         for name, obj in self.tracker.objects.items():
             f = obj.fused
@@ -1056,27 +1232,171 @@ class TaskSupervisor:
         self._event(out, runner, EventKind.RESUMED, now, runner.state.phase.value, why)
         return False
 
-    def _perceive(self, out: Actions, runner: TaskRunner, now: float) -> None:
-        est = self.object_estimate(runner.spec.object_id)
-        ready = len(self._capable(runner.spec, set())) >= 2
-        if not ready and now - runner.stage_since <= self.s.perception_timeout_s:
-            return  # a robot in a passing fault (a late driver state): wait for it
-        if (
-            est is not None
-            and est.quality >= self.s.perception_min_quality
-            and now - runner.stage_since >= self.s.perception_settle_s
-        ):
-            runner.stage, runner.stage_since = TaskStage.NEGOTIATE, now
-            self._ask_team_bids(out, runner, now, est)
-        elif now - runner.stage_since > self.s.perception_timeout_s:
-            summary = self._perception_summary(runner.spec.object_id, now)
+    def _perceive(self, out: Actions, runner: TaskRunner, now: float) -> bool:
+        """Whether the task is ready to negotiate: its box perceived (for perception_settle_s)
+        and two free capable robots, taken from less urgent tasks if need be. A task perceived
+        but short of free robots waits for them; its deadline, if any, ends the wait."""
+        deadline = runner.deadline_at
+        if deadline is not None and now > deadline:
+            why = f" ({runner.waiting})" if runner.waiting else ""
             raise ComanipError(
-                f"object {runner.spec.object_id!r} not perceived within "
-                f"{self.s.perception_timeout_s:.0f} s ({summary})"
+                f"deadline passed: the task was to be done by t = {deadline:.1f} s and had no "
+                f"team yet{why}"
             )
+        if runner.spec.object_at is not None and not runner.object_found:
+            self._find_object(runner)
+        est = self.object_estimate(runner.spec.object_id) if runner.object_found else None
+        seen = est is not None and est.quality >= self.s.perception_min_quality
+        if runner.waiting:
+            if seen:
+                runner.seen_at = now
+                return self._enough_robots(out, runner, now)
+            if now - runner.seen_at > self.s.perception_timeout_s:
+                self._not_perceived(runner, now)
+            return False
+        able = self._capable(runner.spec, set(), busy_too=True)
+        if len(able) < 2 and now - runner.stage_since <= self.s.perception_timeout_s:
+            return False  # a robot in a passing fault (a late driver state): wait for it
+        if seen and now - runner.stage_since >= self.s.perception_settle_s:
+            if len(able) < 2:
+                raise ComanipError(
+                    f"too few capable robots: a carry needs 2 robots with arms, the fleet has "
+                    f"{able} up"
+                )
+            runner.seen_at = now
+            return self._enough_robots(out, runner, now)
+        if now - runner.stage_since > self.s.perception_timeout_s:
+            self._not_perceived(runner, now)
+        return False
 
-    def _capable(self, spec: TaskSpec, exclude: set[str]) -> list[str]:
-        busy = self._busy()
+    def _find_object(self, runner: TaskRunner) -> None:
+        """The task names its object by a site point: the nearest object perceived (or, with
+        ``--oracle``, in the truth) within OBJECT_AT_RADIUS_M of it that no other task has."""
+        assert runner.spec.object_at is not None
+        at = np.asarray(runner.spec.object_at, float)
+        taken = {
+            r.spec.object_id
+            for r in self.runners.values()
+            if r is not runner and r.stage != TaskStage.FINISHED and r.object_found
+        }
+        if self.s.oracle:
+            where = {
+                o.object_id: np.asarray(o.pose[:2], float)
+                for o in (self.truth.objects if self.truth is not None else [])
+            }
+        else:
+            where = {
+                n: np.asarray(o.fused.position[:2], float) for n, o in self.tracker.objects.items()
+            }
+        near = sorted(
+            (float(np.linalg.norm(p - at)), n)
+            for n, p in where.items()
+            if n not in taken and float(np.linalg.norm(p - at)) <= OBJECT_AT_RADIUS_M
+        )
+        if not near:
+            return
+        name = near[0][1]
+        runner.spec = runner.spec.model_copy(update={"object_id": name})
+        runner.object_found = True
+        log.info("task %s: the object at %s is %s", runner.task_id, at.tolist(), name)
+
+    def _not_perceived(self, runner: TaskRunner, now: float) -> None:
+        if not runner.object_found:
+            assert runner.spec.object_at is not None
+            x, y = runner.spec.object_at
+            seen = sorted(self.tracker.objects) if not self.s.oracle else "in the truth"
+            raise ComanipError(
+                f"no object perceived within {OBJECT_AT_RADIUS_M} m of ({x:.2f}, {y:.2f}) in "
+                f"{self.s.perception_timeout_s:.0f} s (objects: {seen})"
+            )
+        summary = self._perception_summary(runner.spec.object_id, now)
+        raise ComanipError(
+            f"object {runner.spec.object_id!r} not perceived within "
+            f"{self.s.perception_timeout_s:.0f} s ({summary})"
+        )
+
+    def _enough_robots(self, out: Actions, runner: TaskRunner, now: float) -> bool:
+        """Whether two free capable robots are there for the task, once the less urgent tasks
+        it may take robots from (coordinator.partition) have given them back."""
+        free = self._capable(runner.spec, set())
+        if len(free) >= 2:
+            return True
+        if self._take_robots(out, runner, 2, free, now):
+            return len(self._capable(runner.spec, set())) >= 2
+        busy = sorted(set(self._capable(runner.spec, set(), busy_too=True)) - set(free))
+        self._wait(out, runner, f"waiting for robots: {busy} are in other tasks", now)
+        return False
+
+    def _take_robots(
+        self, out: Actions, runner: TaskRunner, need: int, free: Sequence[str], now: float
+    ) -> bool:
+        """Preempt the least urgent tasks of a lower priority that do not hold their box, so
+        that ``runner`` has ``need`` robots it may use; False (nothing taken) if they would not
+        be enough."""
+        usable = set(self._capable(runner.spec, set(), busy_too=True))
+        claims = []
+        for other in self.runners.values():
+            if other is runner or other.stage == TaskStage.FINISHED:
+                continue
+            c = self._claim(other)
+            claims.append(replace(c, robots=tuple(r for r in c.robots if r in usable)))
+        taken = partition.preemptions(claims, self._claim(runner), need, free)
+        if not taken:
+            return False
+        for p in taken:
+            self._preempt(out, self.runners[p.victim], p.reason, now)
+        return True
+
+    def _claim(self, runner: TaskRunner) -> partition.TaskClaim:
+        """The task as partitioning sees it (coordinator.partition.TaskClaim)."""
+        stage = partition.ClaimStage.PENDING
+        robots: tuple[str, ...] = ()
+        st = runner.state
+        if runner.plan is not None and (runner.stage != TaskStage.RUN or st is None):
+            stage, robots = partition.ClaimStage.HOLDING, runner.plan.robots  # restoring
+        elif runner.plan is not None and st is not None:
+            phase = (st.held_from or Phase.APPROACH) if st.phase == Phase.HELD else st.phase
+            before_grasp = phase in (Phase.APPROACH, Phase.PRE_GRASP)
+            stage = (
+                partition.ClaimStage.APPROACHING if before_grasp else partition.ClaimStage.HOLDING
+            )
+            robots = runner.plan.robots
+        elif runner.pending is not None:
+            stage, robots = partition.ClaimStage.NEGOTIATING, runner.pending.robots
+        return partition.TaskClaim(
+            runner.task_id,
+            runner.spec.priority,
+            runner.record.created_at,
+            runner.deadline_at,
+            stage,
+            tuple(robots),
+        )
+
+    def _preempt(self, out: Actions, victim: TaskRunner, reason: str, now: float) -> None:
+        """``victim`` gives its robots back (they hold where they are) and is pending again,
+        as if just submitted; its event says for whom."""
+        tid = victim.task_id
+        log.info("task %s: %s", tid, reason)
+        self._stop_robots(out, victim, now)
+        victim.pending = None
+        victim.stage = TaskStage.FINISHED  # this runner is done with; a fresh one waits
+        self.store.record_phase(tid, Phase.PENDING, now, reason)
+        self._event(out, victim, EventKind.PREEMPTED, now, Phase.PENDING.value, reason)
+        self.runners[tid] = fresh = self._runner(self.store.get(tid), victim.spec, now)
+        fresh.preempted = True
+
+    def _wait(self, out: Actions, runner: TaskRunner, why: str, now: float) -> None:
+        """The task waits for free robots; a change of why is an event."""
+        if why != runner.waiting:
+            self._event(out, runner, EventKind.WAITING, now, Phase.PENDING.value, why)
+        if not runner.waiting:
+            runner.seen_at = now
+        runner.waiting = why
+
+    def _capable(self, spec: TaskSpec, exclude: set[str], busy_too: bool = False) -> list[str]:
+        """The arm robots up that ``spec`` may use, not in ``exclude`` nor (unless
+        ``busy_too``) in a task's team."""
+        busy = set() if busy_too else self._busy()
         return sorted(
             r
             for r, e in self.robots.items()
@@ -1245,16 +1565,28 @@ class TaskSupervisor:
         return self.phase_cfg.squeeze_force_n, self.phase_cfg.squeeze_min_force_n
 
     def _ask_team_bids(
-        self, out: Actions, runner: TaskRunner, now: float, est: ObjectEstimate
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        now: float,
+        est: ObjectEstimate,
+        robots: Sequence[str],
+        round_id: str,
     ) -> None:
-        robots = self._capable(runner.spec, set())
         if len(robots) < 2:
             raise ComanipError(f"too few capable robots: need 2 free arm robots, have {robots}")
         candidates = plan_grasps(est.size, runner.spec.strategy)
         poses, index = bid_poses(candidates, est.T_world_obj, "pregrasp")
         req_id = f"{runner.task_id}-{int(now * 1000) % 10**9}"
         pending = PendingBids(
-            req_id, BidPurpose.TEAM, tuple(robots), now, est, list(candidates), list(index)
+            req_id,
+            BidPurpose.TEAM,
+            tuple(robots),
+            now,
+            est,
+            list(candidates),
+            list(index),
+            round_id=round_id,
         )
         self._ask_bids(out, runner, pending, poses, est.T_world_obj, est.size)
 
@@ -1351,55 +1683,54 @@ class TaskSupervisor:
                     out[i, k] += max(0.0, extra)
         return out, unreachable
 
-    def _assign(
-        self,
-        out: Actions,
-        runner: TaskRunner,
-        pending: PendingBids,
-        replies: dict[str, BidReply],
-        now: float,
-    ) -> None:
-        """Assign the team from its bids and start the phase machine. The schedule starts when
-        the bids were asked for (``pending.asked_at``), as the robots' ETAs do."""
+    def _team_bids(
+        self, runner: TaskRunner, pending: PendingBids, replies: dict[str, BidReply]
+    ) -> TeamBids:
+        """A task's bids as the assignment takes them: the ETA matrix with each robot's way
+        round the site's obstacles, without the candidates whose team would not fit at the
+        goal, and the ways to set the box down there."""
         assert pending.estimate is not None
-        t0 = pending.asked_at
-        T_obj, size, quality, _ = pending.estimate
-        spec, tid, robots = runner.spec, runner.task_id, list(pending.robots)
-        if not replies and runner.bid_retries < MAX_BID_RETRIES:
-            # Nobody answered at all: no evidence that the grasps are out of reach (agents just
-            # started, a loaded machine). Ask again from the next tick, MAX_BID_RETRIES times;
-            # then the task fails as infeasible.
-            log.warning(
-                "task %s: no robot answered the bids within %.0f s; asking again",
-                tid,
-                self.s.bid_timeout_s,
-            )
-            runner.stage = TaskStage.PERCEIVE
-            runner.bid_retries += 1
-            return
+        T_obj, size, _, _ = pending.estimate
+        robots = list(pending.robots)
         E = eta_from_bids(robots, replies, len(pending.index))
         box_yaw = math.atan2(T_obj[1, 0], T_obj[0, 0])
         # A box set down turned by half a turn (a square one: a quarter) is the same box in the
         # same place: of the ways to set it down, the team turns the least (on a site, the one
         # whose path is quickest, among those its team fits at).
         square = abs(float(size[0]) - float(size[1])) < SQUARE_SIDES_M
-        goals = symmetric_goals(spec.goal, box_yaw, math.pi / 2 if square else math.pi)
+        goals = symmetric_goals(runner.spec.goal, box_yaw, math.pi / 2 if square else math.pi)
         if self.site_map is not None:
             E, unreachable = self._with_detours(E, pending, replies, robots)
             E = self._without_unplaceable(E, pending, replies, robots, goals)
         else:
             unreachable = {}
-        try:
-            assignment = assign_makespan(robots, grasp_task_from_eta(tid, E, pending.index))
-        except InfeasibleAssignmentError as exc:
-            reasons = "; ".join(
-                f"{r}: {', '.join(sorted(set(replies[r].reasons)) or ['ok'])}" for r in replies
-            )
-            reasons += "".join(f"; {why}" for why in unreachable.values())
-            raise ComanipError(
-                f"no feasible assignment ({exc}); bids: {reasons or 'none answered'}"
-            ) from None
-        team = assignment.team(tid)
+        reasons = "; ".join(
+            f"{r}: {', '.join(sorted(set(replies[r].reasons)) or ['ok'])}" for r in replies
+        )
+        reasons += "".join(f"; {why}" for why in unreachable.values())
+        return TeamBids(E, list(goals), reasons)
+
+    @staticmethod
+    def _why_no_team(why: str, tb: TeamBids) -> str:
+        return f"no feasible assignment ({why}); bids: {tb.reasons or 'none answered'}"
+
+    def _assign(
+        self,
+        out: Actions,
+        runner: TaskRunner,
+        pending: PendingBids,
+        replies: dict[str, BidReply],
+        tb: TeamBids,
+        team: TeamAssignment,
+        now: float,
+    ) -> None:
+        """Start the phase machine with the team the round gave the task. The schedule starts
+        when the bids were asked for (``pending.asked_at``), as the robots' ETAs do."""
+        assert pending.estimate is not None
+        t0 = pending.asked_at
+        T_obj, size, quality, _ = pending.estimate
+        spec, tid, goals = runner.spec, runner.task_id, tb.goals
+        runner.waiting = ""
         cand = pending.candidates[team.candidate]
         for g, rid in enumerate(team.robots):
             col = pending.index.index((team.candidate, g))
@@ -1456,7 +1787,7 @@ class TaskSupervisor:
         runner.schedule, ev = commit_schedule(tid, etas, t0, self.sched_cfg)
         self._save_plan(runner, t0)
         data: dict[str, float] = {
-            "makespan_s": assignment.makespan_s,
+            "makespan_s": max(team.eta_s),
             "arrive_at": runner.schedule.arrive_at,
             "perception_quality": quality,
         }
@@ -1725,6 +2056,9 @@ class TaskSupervisor:
             return  # the spares' bids are on their way
         lost = lost_ids[0]
         spares = self._capable(runner.spec, set(runner.plan.robots))
+        if not spares and self._take_robots(out, runner, 1, [], now):
+            # A less urgent task that had not grasped its box gave its robots back.
+            spares = self._capable(runner.spec, set(runner.plan.robots))
         if not spares:
             # Nobody can take over: the partners hold and the lost robot has lost_grace_s to
             # come back (a partition heals, a crashed agent is restarted), as when the box is held.

@@ -16,6 +16,7 @@ import numpy as np
 from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
+    OBJECT_AT_RADIUS_M,
     MessageError,
     TaskEvent,
     TaskInfo,
@@ -58,24 +59,65 @@ def _parse_goal(text: str) -> np.ndarray:
     return np.array(vals)
 
 
-def _parse_mass(text: str) -> float:
+def _positive_float(text: str, flag: str, most: float, what: str) -> float:
+    """``text`` as a finite float in (0, ``most``], else an error naming ``flag`` and ``what``."""
     try:
-        m = float(text)
+        v = float(text)
     except ValueError:
-        m = math.nan
-    if not math.isfinite(m) or not 0.0 < m <= 100.0:
+        v = math.nan
+    if not math.isfinite(v) or not 0.0 < v <= most:
+        raise argparse.ArgumentTypeError(f"{flag} {text!r} is not valid: give {what}")
+    return v
+
+
+def _parse_mass(text: str) -> float:
+    return _positive_float(text, "--mass", 100.0, "kg, above 0, at most 100")
+
+
+def _parse_point(text: str) -> tuple[float, float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 2 or not all(math.isfinite(v) for v in vals):
         raise argparse.ArgumentTypeError(
-            f"--mass {text!r} is not valid: give kg, above 0, at most 100"
+            f"--object-at {text!r} is not valid: give x,y [m], two finite numbers"
         )
-    return m
+    return vals[0], vals[1]
+
+
+def _parse_priority(text: str) -> int:
+    try:
+        p = int(text)
+    except ValueError:
+        p = 10**9
+    if not -1000 <= p <= 1000:
+        raise argparse.ArgumentTypeError(
+            f"--priority {text!r} is not valid: give an integer from -1000 to 1000 (higher: more "
+            "urgent; 0 by default)"
+        )
+    return p
+
+
+def _parse_deadline(text: str) -> float:
+    return _positive_float(
+        text, "--deadline", 86400.0, "seconds after submission, above 0, at most 86400"
+    )
 
 
 def _describe(t: TaskInfo) -> str:
     g = t.spec.goal
+    urgency = f"  priority {t.spec.priority}" if t.spec.priority else ""
+    if t.spec.deadline_s is not None:
+        urgency += f"  due t = {t.created + t.spec.deadline_s:.1f} s"
+    eta = f"  ETA t = {t.eta:.1f} s" if t.eta is not None else ""
     line = (
         f"{t.task_id}  {t.status:<9} phase {t.phase or '-':<10} object {t.spec.object_id} -> "
-        f"({g[0]:.2f}, {g[1]:.2f}, {g[2]:.2f})  {t.spec.strategy}  robots {','.join(t.robots) or '-'}"
+        f"({g[0]:.2f}, {g[1]:.2f}, {g[2]:.2f})  {t.spec.strategy}  team {','.join(t.robots) or '-'}"
+        f"{eta}{urgency}"
     )
+    if t.waiting:
+        line += f"\n    {t.waiting}"
     if t.failure_reason:
         line += f"\n    reason: {t.failure_reason}"
     return line
@@ -110,11 +152,14 @@ def _wait_for_coordinator(session: Any, keys: Keys, timeout_s: float) -> None:
 def _cmd_carry(args: argparse.Namespace) -> int:
     robots = [r for r in (args.robots or "").split(",") if r]
     spec = TaskSpec(
-        object_id=args.object,
+        object_id=args.object or "box1",
+        object_at=args.object_at,
         goal=_parse_goal(args.to),
         strategy=args.strategy,
         robots=robots,
         mass_kg=args.mass,
+        priority=args.priority,
+        deadline_s=args.deadline,
     )
     session, keys = _open(args)
     with session:
@@ -282,7 +327,15 @@ def register(sub: Any) -> None:
     tsub = task.add_subparsers(dest="task_command", metavar="ACTION")
     tsub.required = True
     carry = tsub.add_parser("carry", help="carry an object to a pose with two or more robots")
-    carry.add_argument("--object", default="box1")
+    which = carry.add_mutually_exclusive_group()
+    which.add_argument("--object", help="the object's name as perception gave it (box1)")
+    which.add_argument(
+        "--object-at",
+        type=_parse_point,
+        metavar="X,Y",
+        help=f"the perceived object nearest this site point (within {OBJECT_AT_RADIUS_M} m) "
+        "that no other task has",
+    )
     carry.add_argument("--to", required=True, help="x,y,yaw [m, m, rad]")
     carry.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
     carry.add_argument(
@@ -292,6 +345,19 @@ def register(sub: Any) -> None:
     )
     carry.add_argument(
         "--robots", help="comma-separated robot ids (default: the coordinator picks)"
+    )
+    carry.add_argument(
+        "--priority",
+        type=_parse_priority,
+        default=0,
+        help="higher goes first and may take robots from a lower priority's task that does "
+        "not hold its box (default 0)",
+    )
+    carry.add_argument(
+        "--deadline",
+        type=_parse_deadline,
+        help="seconds after submission to be done by: earlier goes first among equal "
+        "priorities; still waiting for robots then, the task fails",
     )
     carry.add_argument("--wait", action="store_true", help="watch the task until it ends")
     carry.add_argument("--watch-timeout", type=float, default=600.0)

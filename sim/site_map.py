@@ -11,7 +11,7 @@ import numpy as np
 import yaml
 
 from agents.cli import DEFAULT_FLEET_FILE
-from agents.settings import load_fleet
+from agents.settings import FleetRobot, load_fleet
 from common.errors import InvalidInputError
 from common.site_map import Cell, SiteMap, save_site_map
 from sim.world_config import ObstacleShape, WorldConfig
@@ -68,22 +68,27 @@ def agent_world_args(config: WorldConfig, out_dir: Path) -> list[str]:
     """``comanip agent`` flags for a fleet in ``config``'s world: ``--map`` with the world's site
     map (written to ``out_dir/map.yaml``) where it has walls or fixed objects to localize on,
     else ``--map none`` (the agents keep odometry: an open floor offers nothing to match); and
-    ``--fleet`` with a fleet file (``out_dir/fleet.yaml``) when a robot's model in the world
-    (a differential base, say) is not the packaged fleet file's."""
+    ``--fleet`` with a fleet file (``out_dir/fleet.yaml``) of the world's robots when they are
+    not the packaged fleet file's (other robots, or a model such as a differential base): a
+    robot the packaged file has keeps its mount and settings, another one gets its model's
+    defaults."""
     if not config.arena.walls and not config.obstacles:
         args = ["--map", "none"]
     else:
         args = ["--map", str(save_site_map(world_site_map(config), out_dir / "map.yaml"))]
     fleet = load_fleet(DEFAULT_FLEET_FILE)
-    changed = {
-        r.id: fleet.robots[r.id].model_copy(update={"model": r.model_name})
+    robots = {
+        r.id: (
+            fleet.robots[r.id].model_copy(update={"model": r.model_name})
+            if r.id in fleet.robots
+            else FleetRobot(model=r.model_name)
+        )
         for r in config.robots
-        if r.id in fleet.robots and fleet.robots[r.id].model != r.model_name
     }
-    if changed:
+    if robots != fleet.robots:
         path = out_dir / "fleet.yaml"
         path.parent.mkdir(parents=True, exist_ok=True)
-        data = fleet.model_copy(update={"robots": {**fleet.robots, **changed}}).model_dump(
+        data = fleet.model_copy(update={"robots": robots}).model_dump(
             mode="json", exclude_none=True
         )
         path.write_text(yaml.safe_dump(data, sort_keys=False))

@@ -74,35 +74,45 @@ class FakeFleet:
     on every grasp as feasible."""
 
     def __init__(
-        self, sup: TaskSupervisor, box_size: tuple[float, float, float] = BOX_SIZE
+        self,
+        sup: TaskSupervisor,
+        box_size: tuple[float, float, float] = BOX_SIZE,
+        robots: dict[str, tuple[tuple[float, float, float], float]] = ROBOTS,
+        boxes: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]
+        | None = None,
+        eta: object = None,
     ) -> None:
+        """``robots``: each robot's base pose and ETA; ``boxes``: each object's position and
+        size (default box1 at BOX_XYZ); ``eta(robot, request)``, if given, each bid's ETA."""
         self.sup = sup
         self.now = 0.0
-        self.base = {r: np.array(b, float) for r, (b, _) in ROBOTS.items()}
-        self.ee = {r: planar_pose(b[0], b[1], b[2], 0.6) for r, (b, _) in ROBOTS.items()}
-        self.force = dict.fromkeys(ROBOTS, 0.0)
-        self.grip = dict.fromkeys(ROBOTS, 0.0)
-        self.effort = dict.fromkeys(ROBOTS, 0.0)
-        self.alive = set(ROBOTS)
+        self.robots = robots
+        self.eta = eta
+        self.base = {r: np.array(b, float) for r, (b, _) in robots.items()}
+        self.ee = {r: planar_pose(b[0], b[1], b[2], 0.6) for r, (b, _) in robots.items()}
+        self.force = dict.fromkeys(robots, 0.0)
+        self.grip = dict.fromkeys(robots, 0.0)
+        self.effort = dict.fromkeys(robots, 0.0)
+        self.alive = set(robots)
         self.events: list[TaskEvent] = []
         self.goals: list[tuple[str, Goal]] = []
         self.bid_requests: list[tuple[tuple[str, ...], BidRequest]] = []
         self.answer_bids = True
         # Robots that take their goals but do not move (to see goals re-sent on the way).
         self.still: set[str] = set()
+        boxes = boxes or {"box1": (BOX_XYZ, box_size)}
         self.sup.on_truth(
             Truth(
                 objects=[
                     ObjectTruth(
-                        object_id="box1",
-                        pose=np.array([*BOX_XYZ, 1.0, 0.0, 0.0, 0.0]),
-                        size=np.array(box_size),
+                        object_id=oid, pose=np.array([*xyz, 1.0, 0.0, 0.0, 0.0]), size=np.array(sz)
                     )
+                    for oid, (xyz, sz) in boxes.items()
                 ],
                 stamp=0.0,
             )
         )
-        for r in ROBOTS:
+        for r in robots:
             self.handle(sup.on_liveliness(r, True, 0.0))
         self.publish()
 
@@ -154,7 +164,10 @@ class FakeFleet:
             request_id=req.request_id,
             robot_id=rid,
             feasible=np.ones(n, bool),
-            eta_s=np.full(n, ROBOTS[rid][1]),
+            eta_s=np.full(
+                n,
+                self.robots[rid][1] if self.eta is None else self.eta(rid, req),  # type: ignore[operator]
+            ),
             q=q,
             stamp=self.now,
         )
@@ -378,6 +391,29 @@ def test_a_restarted_supervisor_restores_a_carry_from_the_store(tmp_path, store)
     assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
 
 
+def test_a_task_resumed_on_wall_time_before_its_grasp_negotiates_again_on_sim_time(
+    tmp_path, store
+) -> None:
+    settings = _settings(tmp_path)
+    fleet = FakeFleet(_supervisor(settings, store))
+    tid = _submit(fleet)
+    fleet.run(600.0, stop=lambda: fleet.phase_of(tid) == Phase.APPROACH)
+    # The coordinator restarts and takes its tasks up on wall time, before the sim clock comes.
+    truth = fleet.sup.truth
+    assert truth is not None
+    sup2 = _supervisor(settings, store)
+    fleet.sup = sup2
+    sup2.on_truth(truth)
+    fleet.handle(sup2.resume(1.7e9))
+    assert sup2.runners[tid].stage == TaskStage.PERCEIVE
+    for r in ROBOTS:
+        fleet.handle(sup2.on_liveliness(r, True, fleet.now))
+    fleet.run(fleet.now + 5.0)
+    assert sup2.runners[tid].stage == TaskStage.RUN, store.get(tid).reason
+    fleet.run(600.0, stop=lambda: tid not in sup2.runners)
+    assert _status(store, tid) == TaskStatus.DONE, store.get(tid).reason
+
+
 def test_a_restored_task_whose_robots_never_come_fails(tmp_path, store) -> None:
     settings = _settings(tmp_path, lost_grace_s=3.0)
     sup = _supervisor(settings, store)
@@ -419,17 +455,31 @@ def test_a_cancel_holds_the_robots_and_finishes_the_task(tmp_path, store) -> Non
     assert fleet.kinds()[-1] == EventKind.CANCELLED
 
 
-def test_a_submit_needs_two_free_arm_robots(tmp_path, store) -> None:
+def test_a_submit_needs_two_arm_robots_up(tmp_path, store) -> None:
     sup = _supervisor(_settings(tmp_path), store)
     fleet = FakeFleet(sup)
     fleet.run(0.2)
-    _submit(fleet, robots=("d1", "d2"))
-    req = TaskRequest(
-        op=TaskOp.SUBMIT, task=TaskSpec(goal=np.array(GOAL), robots=["d1", "d3"]), stamp=1.0
-    )
-    fleet.run(1.5)  # d1 and d2 are the first task's
+    fleet.lose("d2")
+    fleet.lose("d3")
+    req = TaskRequest(op=TaskOp.SUBMIT, task=TaskSpec(goal=np.array(GOAL)), stamp=fleet.now)
     reply, _ = sup.on_task_request(req, fleet.now)
-    assert not reply.ok and "too few capable robots" in reply.reason
+    assert not reply.ok and "too few capable robots" in reply.reason and "['d1']" in reply.reason
+
+
+def test_a_task_whose_robots_are_busy_waits_for_them(tmp_path, store) -> None:
+    sup = _supervisor(_settings(tmp_path), store)
+    fleet = FakeFleet(sup)
+    fleet.run(0.2)
+    first = _submit(fleet, robots=("d1", "d2"))
+    fleet.run(1.5)  # d1 and d2 are the first task's
+    second = _submit(fleet, robots=("d1", "d3"))
+    fleet.run(5.0)
+    waits = [e for e in fleet.events if e.task_id == second and e.kind == EventKind.WAITING]
+    assert len(waits) == 1 and "d1" in waits[0].detail, waits
+    assert _status(store, second) == "pending" and _status(store, first) == "active"
+    fleet.run(600.0, stop=lambda: _status(store, second) in ("done", "failed"))
+    assert _status(store, first) == "done" and _status(store, second) == "done"
+    assert set(store.get(second).data["robots"]) == {"d1", "d3"}
 
 
 @pytest.mark.parametrize(

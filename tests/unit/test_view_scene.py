@@ -224,7 +224,15 @@ def test_carry_requests_are_checked_field_by_field():
         ).task.strategy
         == "two-finger"
     )  # type: ignore[union-attr]
+    urgent = carry_request(
+        {"object": "box1", "x": 1, "y": 0, "yaw": 0, "priority": 5, "deadline_s": 90}
+    ).task
+    assert urgent is not None and (urgent.priority, urgent.deadline_s) == (5, 90.0)
     bad = [
+        ({"object": "box1", "x": 1, "y": 0, "yaw": 0, "priority": 2.5}, "'priority'"),
+        ({"object": "box1", "x": 1, "y": 0, "yaw": 0, "priority": 5000}, "'priority'"),
+        ({"object": "box1", "x": 1, "y": 0, "yaw": 0, "deadline_s": 0}, "'deadline_s'"),
+        ({"object": "box1", "x": 1, "y": 0, "yaw": 0, "deadline_s": "soon"}, "'deadline_s'"),
         ({"x": 1, "y": 0, "yaw": 0}, "'object' is missing"),
         ({"object": "", "x": 1, "y": 0, "yaw": 0}, "'object'"),
         ({"object": "box1", "x": "1", "y": 0, "yaw": 0}, "'x'"),
