@@ -306,7 +306,18 @@ class Controller:
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
-        return self.press(q, u, min(ramp * goal.goal.ee_force_n, MAX_EE_FORCE_N), gripper, dt)
+        return self.press(q, u, self._centred(goal, t, q, ramp * goal.goal.ee_force_n), gripper, dt)
+
+    def _centred(self, goal: ActiveGoal, t: float, q: Array, force_n: float) -> float:
+        """The press [N] with the centring spring about the pads' reference along the tool
+        axis (``contact_centring_n_per_m``): less past it, more short of it."""
+        ref = goal.ee_at(t)
+        if ref is None or force_n <= 0.0:
+            return min(force_n, MAX_EE_FORCE_N)
+        along = float((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ ref[:3, 2])
+        k = self.settings.contact_centring_n_per_m
+        lo, hi = 0.5 * force_n, min(1.5 * force_n, MAX_EE_FORCE_N)
+        return float(np.clip(force_n - k * along, min(lo, hi), hi))
 
     def _blocked(self, t: float, along: float, lateral: float, goal: ActiveGoal) -> bool:
         """Whether the pads stand still short of the face's reference, at its end (see

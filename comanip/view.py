@@ -21,7 +21,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import foxglove
 import numpy as np
@@ -39,6 +39,7 @@ from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
     Clock,
+    GraspStrategy,
     ObjectDetection,
     Plan,
     RejectCounter,
@@ -57,7 +58,7 @@ log = logging.getLogger("comanip.view")
 
 DEFAULT_PORT = 8765
 DEFAULT_SCENE_HZ = 30.0
-STRATEGIES = ("flat", "two-finger")
+STRATEGIES: tuple[str, ...] = get_args(GraspStrategy)
 # The static map goes out again this often [s of wall time]: a client that joins later gets it.
 MAP_PERIOD_S = 2.0
 # Plans and detections are drawn this often [s of the fleet's clock]: a plan changes little
@@ -406,7 +407,7 @@ def carry_request(req: dict[str, Any]) -> TaskRequest:
         )
     obj = _field(req, "object", str, "the object's name, e.g. 'box1'")
     goal = [_field(req, k, float, f"a finite number, the goal's {k}") for k in ("x", "y", "yaw")]
-    strategy = req.get("strategy", "flat")
+    strategy = req.get("strategy", "auto")
     if strategy not in STRATEGIES:
         raise InvalidInputError(f"field 'strategy' is {strategy!r}: give one of {list(STRATEGIES)}")
     priority = req.get("priority", 0)

@@ -46,7 +46,8 @@ from pydantic import (
 from common.errors import ComanipError
 
 SCHEMA_VERSION = 5  # 2: Clock.dropped_s; 3: RobotState.pose_covariance; 4: RobotState.ee_load_n;
-# 5: TaskSpec.priority, deadline_s and object_at, TaskInfo.eta and waiting, EventKind waiting and preempted
+# 5: TaskSpec.priority, deadline_s and object_at, strategy auto and pinch, TaskInfo.eta and
+# waiting, EventKind waiting and preempted
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_ARRAY_ELEMENTS = 200_000
 
@@ -580,7 +581,9 @@ class EventKind(StrEnum):
 
 
 # How the robots hold the box: flat palms on two opposite faces, or two-finger grasps.
-GraspStrategy: TypeAlias = Literal["flat", "two-finger"]
+# auto: the coordinator picks the team and grasp from the object (coordinator.teams); pinch:
+# one robot closes its fingers across a narrow object.
+GraspStrategy: TypeAlias = Literal["auto", "flat", "two-finger", "pinch"]
 
 
 #: How near a task's ``object_at`` point a perceived object must be [m].
@@ -596,7 +599,7 @@ class TaskSpec(BaseModel):
     # Instead of a name: the perceived object nearest this site point (x, y) [m], within
     # OBJECT_AT_RADIUS_M, that no other task has (perception names objects as it finds them).
     object_at: tuple[Finite, Finite] | None = None
-    strategy: GraspStrategy = "flat"
+    strategy: GraspStrategy = "auto"
     robots: list[RobotId] = Field(
         default_factory=list, max_length=32
     )  # empty: the coordinator picks

@@ -16,7 +16,7 @@ Frames.
     Every grasp here has tool z horizontal, pointing into the box, and tool y = object up, so the
     fingers close horizontally, across a vertical edge or side by side on a face.
 
-Strategies.
+Strategies (the first two for a team of two, the last for one robot).
   * ``flat``: the centres of two opposite vertical faces; the approach is the face's inward
     normal. The finger pads press on the face: the tool frame sits ``flat_contact_offset_m``
     in front of it. Squeezing moves the tool a further ``squeeze_depth_m`` along the approach.
@@ -26,7 +26,12 @@ Strategies.
     pads' centres ``pinch_depth_m`` past the edge: the open fingers straddle the corner without
     touching it, and closing them presses a pad on each face. Squeezing closes the gripper.
 
-Both grasp at ``height_m`` above the box's bottom, since the arms come from the side. By default
+  * ``pinch``: one robot closes its fingers across an object narrow enough to pass between
+    them (``PINCH_MAX_SIDE_M``), approaching along its other horizontal side (at most
+    ``PINCH_MAX_DEPTH_M``) from either end, with the pads' centres over the object's centre:
+    the object hangs from a line through its centre of mass, and nothing turns it in the pads.
+
+All grasp at ``height_m`` above the box's bottom, since the arms come from the side. By default
 that is ``GRASP_HEIGHT_FRACTION`` of the box's height, above its centre of mass, and at least
 ``GRASP_MIN_HEIGHT_M``, but never within ``GRASP_TOP_MARGIN_M`` of its top: see
 :func:`default_grasp_height`. A pre-grasp is the grasp backed off by
@@ -50,7 +55,7 @@ from common.mjcf import GRAVITY_M_S2, PAD_FRICTION
 from common.se3 import check_se3, planar_pose, pose_to_xyzquat
 
 Array = NDArray[np.float64]
-Strategy = Literal["flat", "two-finger"]
+Strategy = Literal["flat", "two-finger", "pinch"]
 STRATEGIES: tuple[str, ...] = get_args(Strategy)
 CornerApproach = Literal["bisector", "centroid"]
 
@@ -102,6 +107,20 @@ UP = np.array([0.0, 0.0, 1.0])
 #: its closing and touches it along the pad's edge, and the wedge pushes the pads out along the
 #: approach, so a pinch holds a fraction of a flat press's weight.
 PINCH_PAIR_MAX_MASS_KG = 1.4
+#: The widest side one gripper closes across [m]: wide open, the pads' inner faces are
+#: 2 x PAD_INNER_HALF_GAP_M (4.5 cm) apart, and the open fingers must pass either side of it
+#: with the robot's pose known to a centimetre or so (its localization against the object's
+#: pose) and its wrist turned up to the pre-grasp's tolerance: 1.25 cm to spare a side. A
+#: finger tip that meets the object's end instead pushes it over.
+PINCH_MAX_SIDE_M = 2 * (PAD_INNER_HALF_GAP_M - 0.0125)
+#: ... and the longest side along the approach [m]: with the pads' centres over the object's
+#: centre, its near end must stay 2 cm in front of the fingers' joints (0.060 m behind
+#: tool_frame), which the open fingers straddle it from.
+PINCH_MAX_DEPTH_M = 2 * (PAD_CENTRE_REACH_M + 0.060 - 0.02)
+#: The heaviest object one robot carries alone [kg]: 80 % of a Gen3 Lite's rated 0.5 kg
+#: payload (shared/reference/robots.md), for the carry's accelerations. The pinch's friction
+#: would hold several kilograms (two pads at 15 N, friction 1.5): the arm, not the grip, limits.
+ONE_ROBOT_MAX_MASS_KG = 0.4
 
 
 @dataclass(frozen=True)
@@ -243,6 +262,18 @@ def _grasp(
     )
 
 
+def closes_gripper(strategy: str) -> bool:
+    """Whether a grasp of ``strategy`` holds by closing the fingers on the object (a pinch of
+    edges or across it) rather than by the arms pressing pads on its faces."""
+    return strategy in ("two-finger", "pinch")
+
+
+def team_size(strategy: str) -> int:
+    """How many robots a grasp of ``strategy`` takes: one for a pinch across the object, two for
+    the others (opposite faces or edges)."""
+    return 1 if strategy == "pinch" else 2
+
+
 def check_size(size_lwh: ArrayLike) -> Array:
     s = np.asarray(size_lwh, dtype=float)
     if s.shape != (3,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
@@ -263,13 +294,16 @@ def default_grasp_height(h: float) -> float:
 
 
 def hold_capacity_kg(strategy: str, squeeze_min_n: float) -> float:
-    """The heaviest box a team of two holds with ``strategy`` [kg]: a flat pair's two faces,
-    each pressed with at least ``squeeze_min_n`` (what the lift waits for), by friction; a
-    two-finger pair, what its pinches were measured to hold."""
+    """The heaviest box a team holds with ``strategy`` [kg]: a flat pair's two faces, each
+    pressed with at least ``squeeze_min_n`` (what the lift waits for), by friction; a
+    two-finger pair, what its pinches were measured to hold; one robot's pinch, its arm's
+    payload."""
     if strategy == "flat":
         return 2.0 * PAD_FRICTION[0] * squeeze_min_n / GRAVITY_M_S2
     if strategy == "two-finger":
         return PINCH_PAIR_MAX_MASS_KG
+    if strategy == "pinch":
+        return ONE_ROBOT_MAX_MASS_KG
     raise InvalidInputError(f"grasp strategy {strategy!r} is not valid: use one of {STRATEGIES}")
 
 
@@ -288,7 +322,9 @@ def plan_grasps(
     """Candidate grasp pairs for a box of size (l, w, h) [m], in the object frame.
 
     ``flat`` gives the +x/-x face pair and the +y/-y face pair (longer span first);
-    ``two-finger`` gives the two pairs of diagonally opposite vertical edges. ``height_m`` is the
+    ``two-finger`` gives the two pairs of diagonally opposite vertical edges; ``pinch`` one
+    robot's grasp across each side that fits between its fingers, from either end (none when
+    no side fits: see :func:`pinch_fits`). ``height_m`` is the
     grasp height above the box's bottom (default: :func:`default_grasp_height`);
     ``pregrasp_offset_m`` the pre-grasp's back-off (default: ``FLAT_PREGRASP_OFFSET_M`` for
     ``flat``, ``PREGRASP_OFFSET_M`` for ``two-finger``).
@@ -322,6 +358,8 @@ def plan_grasps(
     z = hz - h / 2  # object-frame height of the grasp
     if strategy == "flat":
         return _flat(l, w, z, pregrasp_offset_m, flat_contact_offset_m, squeeze_depth_m)
+    if strategy == "pinch":
+        return _pinch(l, w, z, pregrasp_offset_m)
     return _two_finger(
         l, w, z, pregrasp_offset_m, pinch_depth_m, centroid_tolerance_m, corner_approach
     )
@@ -374,6 +412,32 @@ def _two_finger(
                 "two-finger", f"{grasps[0].name} / {grasps[1].name}", tuple(grasps), offset
             )
         )
+    return out
+
+
+def pinch_fits(size_lwh: ArrayLike) -> bool:
+    """Whether one gripper closes across a side of the object ``size_lwh`` (l, w, h) [m] with
+    the other horizontal side short enough for the open fingers to reach its centre."""
+    l, w, _h = (float(v) for v in check_size(size_lwh))
+    return any(
+        side <= PINCH_MAX_SIDE_M and depth <= PINCH_MAX_DEPTH_M for side, depth in ((l, w), (w, l))
+    )
+
+
+def _pinch(l: float, w: float, z: float, pre: float) -> list[GraspCandidate]:
+    out = []
+    # Closing across y (the width) approaches along x, and the other way round.
+    for close_axis, side, depth in ((1, w, l), (0, l, w)):
+        if side > PINCH_MAX_SIDE_M or depth > PINCH_MAX_DEPTH_M:
+            continue
+        along = 1 - close_axis
+        for sign in (1.0, -1.0):
+            approach = np.zeros(3)
+            approach[along] = -sign  # from the +/- end towards the centre
+            centre = np.array([0.0, 0.0, z])
+            name = f"{'+' if sign > 0 else '-'}{'xy'[along]} end"
+            g = _grasp(name, centre, approach, -PAD_CENTRE_REACH_M, pre, 0.0)
+            out.append(GraspCandidate("pinch", f"pinch from the {name}", (g,), 0.0))
     return out
 
 

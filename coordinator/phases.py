@@ -16,18 +16,19 @@ Each phase has a measured success criterion (:func:`evaluate`, a function of the
 |---|---|---|
 | approach | ee -> staging (``staging_offset_m`` short of the pre-grasp), ``arrive_at`` = the schedule | every ee within the coarse tolerance of its staging pose |
 | pre_grasp | ee -> pre-grasp, fine, every robot on one timed profile (``staging_motion_s``) | every ee within the fine tolerance (all aligned together) |
-| grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: the open fingers reach round the edge pressing lightly (``pinch_reach_n``), then the arm holds and the gripper closes in force mode | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge (or stopped, pressing, on one of its faces), then finger effort >= 0.9 ``grip_force`` with the fingers not closed on themselves (``gripper_closed_rad``) |
+| grasp | ee -> grasp (flat: -> the face, pressing on it with ``squeeze_force_n``); two-finger: the open fingers reach round the edge pressing lightly (``pinch_reach_n``), then the arm holds and the gripper closes in force mode; pinch (one robot): the open fingers reach round the object, position only, then the same | flat: every ee laterally aligned on its face, pressing with at least ``squeeze_min_force_n``, at or past its face (a pair on opposite faces: together, the box between them within ``grasp_shift_tolerance_m`` of where it was seen); two-finger: at the edge (or stopped, pressing, on one of its faces), then finger effort >= 0.9 ``grip_force`` with the fingers not closed on themselves (``gripper_closed_rad``); pinch: the same, within the fine tolerance of its grasp |
 | lift | trajectory ``T_obj(tau) T_grasp`` (two-finger: each arm pressing ``pinch_hold_n`` along its approach) | ``tau`` at the end of the lift and the box height confirmed (perception, else contact) |
 | carry | trajectory | ``tau`` at the end of the move and the box at the goal (x, y, yaw) |
 | place | trajectory | ``tau`` at the end and the box height at the place height |
-| release | two-finger: gripper opens; flat: ee backs off ``release_backoff_m`` | gripper open / ee backed off |
-| retreat | ee -> pre-grasp of the placed box | every ee within the coarse tolerance |
+| release | two-finger, pinch: gripper opens; flat: ee backs off ``release_backoff_m`` | gripper open / ee backed off |
+| retreat | ee -> pre-grasp of the placed box | every ee within the coarse tolerance (pinch: the fine one, the fingers out) |
 
 While the box is held (lift, carry, place) the nominal time ``tau`` advances by the time-scaling
 law of :func:`coordinator.carry.advance_tau`, so the slowest robot holds the box back, and each
 step sends a fresh trajectory window. A grasp that stretches by more than ``max_stretch_m``, or a
 two-finger grip whose effort drops, fails the task ("grasp lost"). A box the pads do not bear
-once it should be off the floor ("box not held": the robots' measured lift loads) is grasped
+once it should be off the floor ("box not held": the robots' measured lift loads; a one-robot
+pinch's fingers closed on themselves) is grasped
 again from the pre-grasp while it is where it was grasped (at most ``max_regrasps`` times),
 else the task fails.
 """
@@ -58,7 +59,7 @@ from coordinator.carry import (
     object_from_grasps,
     plan_carry,
 )
-from coordinator.grasps import GraspPose, Strategy
+from coordinator.grasps import GraspPose, Strategy, closes_gripper
 
 Array = NDArray[np.float64]
 
@@ -611,13 +612,16 @@ def evaluate(plan: CarryPlan, state: PhaseState, obs: Observations, cfg: PhaseCo
             return _within(errs, cfg.fine_tolerance_m, cfg.fine_tolerance_rad, "pre-grasp")
         if ph == Phase.APPROACH:
             return _within(errs, cfg.staging_tolerance_m, cfg.coarse_tolerance_rad, "staging pose")
+        if plan.strategy == "pinch":
+            # Backed out all the way: the open fingers straddled the object a moment ago.
+            return _within(errs, cfg.fine_tolerance_m, cfg.coarse_tolerance_rad, "pre-grasp")
         return _within(errs, cfg.coarse_tolerance_m, cfg.coarse_tolerance_rad, "pre-grasp")
     if ph == Phase.GRASP:
         return _grasp_criterion(plan, state, obs, ee, cfg)
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _carry_criterion(plan, state, obs, cfg)
     if ph == Phase.RELEASE:
-        if plan.strategy == "two-finger":
+        if closes_gripper(plan.strategy):
             limit = cfg.gripper_open_rad + cfg.gripper_open_tolerance_rad
             closed = [r for r in plan.robots if obs.robots[r].gripper_position_rad > limit]
             if closed:
@@ -941,7 +945,9 @@ def _trajectory_goals(
 def _squeeze_force(plan: CarryPlan, cfg: PhaseConfig, state: PhaseState | None = None) -> float:
     """What each end effector presses on the box with [N]: the squeeze asked in the grasp, and
     from the lift on the one every robot settled at (``PhaseState.squeeze_n``); a pinch's press
-    against the corner's wedge (``pinch_hold_n``)."""
+    against the corner's wedge (``pinch_hold_n``); nothing across an object pinched alone."""
+    if plan.strategy == "pinch":
+        return 0.0
     if plan.strategy != "flat":
         return cfg.pinch_hold_n
     return state.squeeze_n if state is not None and state.squeeze_n > 0.0 else cfg.squeeze_force_n
@@ -970,11 +976,11 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
             cfg.fine_tolerance_rad,
             state.entered_at + cfg.staging_motion_s,
             gripper=GripperCommand(mode="position", value=cfg.gripper_open_rad)
-            if plan.strategy == "two-finger"
+            if closes_gripper(plan.strategy)
             else None,
         )
     if ph == Phase.GRASP:
-        if plan.strategy == "two-finger" and state.gripper_closing:
+        if closes_gripper(plan.strategy) and state.gripper_closing:
             # The arm holds where the pads reached, stiff: reaching on as they close, the
             # corner's faces would squeeze the pads out towards its edge.
             grip = GripperCommand(mode="force", value=cfg.grip_force)
@@ -988,8 +994,12 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
                 _squeeze_force(plan, cfg),
                 PRESS_SLACK_M,
             )
-        else:
+        elif plan.strategy == "two-finger":
             arrive, force_n, slack_m = 0.0, cfg.pinch_reach_n, cfg.pinch_reach_slack_m
+        else:
+            # Across the object the open fingers straddle it: nothing to reach round, and a
+            # light object pressed along the approach would slide away.
+            arrive, force_n, slack_m = 0.0, 0.0, PRESS_SLACK_M
         return _ee_goals(
             plan,
             state,
@@ -1003,7 +1013,7 @@ def entry_goals(plan: CarryPlan, state: PhaseState, cfg: PhaseConfig) -> dict[st
     if ph in (Phase.LIFT, Phase.CARRY, Phase.PLACE):
         return _trajectory_goals(plan, state, state.entered_at, 1.0, cfg)
     if ph == Phase.RELEASE:
-        if plan.strategy == "two-finger":
+        if closes_gripper(plan.strategy):
             cmd = GripperCommand(mode="position", value=cfg.gripper_open_rad)
             return {
                 r: Goal(
@@ -1298,7 +1308,7 @@ def check_grasp(
             obs,
             cfg,
         )
-    if plan.strategy == "two-finger":
+    if closes_gripper(plan.strategy):
         weak = [r for r in plan.robots if obs.robots[r].gripper_effort < cfg.squeeze_effort_min / 2]
         if weak:
             return _enter(
@@ -1364,7 +1374,16 @@ def _check_held(
         return held, None
     borne = float(sum(x for x in loads if x is not None))
     metrics["borne_n"] = borne
-    if borne >= cfg.held_load_min_n:
+    empty: list[str] = []
+    if plan.strategy == "pinch":
+        # One light object's weight is within the load's noise: the fingers tell instead,
+        # closed on themselves with nothing between them.
+        empty = [
+            r for r in plan.robots if obs.robots[r].gripper_position_rad >= cfg.gripper_closed_rad
+        ]
+        if not empty:
+            return held, None
+    elif borne >= cfg.held_load_min_n:
         return held, None
     since = state.unheld_since if state.unheld_since is not None else obs.now
     state = replace(state, unheld_since=since)
@@ -1372,8 +1391,13 @@ def _check_held(
         return state, None
     each = ", ".join(f"{r} {x:.1f} N" for r, x in zip(plan.robots, loads, strict=True))
     why = (
-        f"box not held: the pads bear {borne:.1f} N of it ({each}) for {obs.now - since:.1f} s, "
-        f"under the {cfg.held_load_min_n:g} N a box in them weighs at least"
+        f"box not held: {empty[0]}'s fingers closed to "
+        f"{obs.robots[empty[0]].gripper_position_rad:.2f} rad on nothing for "
+        f"{obs.now - since:.1f} s"
+        if plan.strategy == "pinch"
+        else f"box not held: the pads bear {borne:.1f} N of it ({each}) for "
+        f"{obs.now - since:.1f} s, under the {cfg.held_load_min_n:g} N a box in them weighs "
+        "at least"
     )
     traj = state.carry
     assert traj is not None
@@ -1493,7 +1517,7 @@ def step(
     crit = evaluate(plan, state, obs, cfg)
     if (
         state.phase == Phase.GRASP
-        and plan.strategy == "two-finger"
+        and closes_gripper(plan.strategy)
         and not state.gripper_closing
         and crit.close_grippers
     ):

@@ -81,6 +81,7 @@ from coordinator.grasps import (
     bid_poses,
     hold_capacity_kg,
     plan_grasps,
+    team_size,
 )
 from coordinator.objects import (
     SQUARE_SIDES_M,
@@ -133,6 +134,7 @@ from coordinator.stance import (
     stance,
 )
 from coordinator.store import TaskRecord, TaskStoreLike
+from coordinator.teams import TeamRefusedError, choose_team, heaviest_kg, min_team_size
 
 #: The synchronized schedule's settings: a robot predicted over 1 s late re-times its team.
 SCHEDULE = ScheduleConfig(slip_threshold_s=1.0)
@@ -667,10 +669,23 @@ class TaskSupervisor:
         ]
         # Robots in other tasks' teams count: the task waits for them (or, more urgent, takes
         # them from a less urgent task that does not hold its box).
-        if len(capable) < 2:
+        need = min_team_size(spec.strategy)
+        est = self.object_estimate(spec.object_id) if spec.object_at is None else None
+        if est is not None and est.quality >= self.s.perception_min_quality:
+            # Seen already: its team is known (and refused now if it cannot be had).
+            try:
+                need = choose_team(
+                    spec.strategy,
+                    est.size,
+                    spec.mass_kg,
+                    squeeze_min_n=self.phase_cfg.squeeze_min_force_n,
+                ).n_robots
+            except TeamRefusedError as exc:
+                return str(exc)
+        if len(capable) < need:
             return (
-                f"too few capable robots: a carry needs 2 robots with arms, the fleet has "
-                f"{len(capable)} ({sorted(capable)})"
+                f"too few capable robots: a carry needs {need} robot{'s' if need > 1 else ''} "
+                f"with arms, the fleet has {len(capable)} ({sorted(capable)})"
             )
         objects = self.tracker.objects
         if spec.object_at is not None:
@@ -685,13 +700,15 @@ class TaskSupervisor:
         if max(abs(gx), abs(gy)) > 50.0:
             return f"unreachable goal ({gx}, {gy}): beyond 50 m from the origin"
         if spec.mass_kg is not None:
-            cap = hold_capacity_kg(spec.strategy, self.phase_cfg.squeeze_min_force_n)
+            cap = heaviest_kg(spec.strategy, self.phase_cfg.squeeze_min_force_n)
             if spec.mass_kg > cap:
                 flat = hold_capacity_kg("flat", self.phase_cfg.squeeze_min_force_n)
                 hint = f"; a flat grasp holds {flat:.2f} kg" if spec.mass_kg <= flat else ""
+                team = "one robot" if spec.strategy == "pinch" else "two robots"
+                grasp = "any grasp" if spec.strategy == "auto" else f"a {spec.strategy} grasp"
                 return (
-                    f"{spec.object_id!r} of {spec.mass_kg:g} kg is too heavy for a "
-                    f"{spec.strategy} grasp by two robots: it holds at most {cap:.2f} kg{hint}"
+                    f"{spec.object_id!r} of {spec.mass_kg:g} kg is too heavy for {grasp} by "
+                    f"{team}: it holds at most {cap:.2f} kg{hint}"
                 )
         return ""
 
@@ -707,10 +724,15 @@ class TaskSupervisor:
             ][-200:]
         runner = self.runners.get(record.task_id)
         pending = record.status == TaskStatus.PENDING
+        if runner is not None:
+            # With the object it found (a task that named it by a site point) and the grasp
+            # chosen for it (auto).
+            spec = runner.spec
+        elif spec.strategy == "auto" and record.data.get("strategy") in get_args(Strategy):
+            spec = spec.model_copy(update={"strategy": record.data["strategy"]})
         return TaskInfo(
             task_id=record.task_id,
-            # With the object it found, for a task that named it by a site point.
-            spec=runner.spec if runner is not None else spec,
+            spec=spec,
             status=TaskStatus(record.status),
             phase=record.phase.value,
             # A pending task (preempted, say) has no team, whatever its last one was.
@@ -1255,13 +1277,16 @@ class TaskSupervisor:
                 self._not_perceived(runner, now)
             return False
         able = self._capable(runner.spec, set(), busy_too=True)
-        if len(able) < 2 and now - runner.stage_since <= self.s.perception_timeout_s:
+        need = min_team_size(runner.spec.strategy)
+        if len(able) < need and now - runner.stage_since <= self.s.perception_timeout_s:
             return False  # a robot in a passing fault (a late driver state): wait for it
         if seen and now - runner.stage_since >= self.s.perception_settle_s:
-            if len(able) < 2:
+            assert est is not None
+            need = self._choose_team(runner, est)
+            if len(able) < need:
                 raise ComanipError(
-                    f"too few capable robots: a carry needs 2 robots with arms, the fleet has "
-                    f"{able} up"
+                    f"too few capable robots: a carry needs {need} robot"
+                    f"{'s' if need > 1 else ''} with arms, the fleet has {able} up"
                 )
             runner.seen_at = now
             return self._enough_robots(out, runner, now)
@@ -1315,14 +1340,30 @@ class TaskSupervisor:
             f"{self.s.perception_timeout_s:.0f} s ({summary})"
         )
 
+    def _choose_team(self, runner: TaskRunner, est: ObjectEstimate) -> int:
+        """The task's grasp and team size from its object as perceived (coordinator.teams;
+        ``TeamRefusedError`` fails the task with the reason), fixed once: a task asking for ``auto``
+        takes the strategy chosen. The team's size."""
+        choice = choose_team(
+            runner.spec.strategy,
+            est.size,
+            runner.spec.mass_kg,
+            squeeze_min_n=self.phase_cfg.squeeze_min_force_n,
+        )
+        if runner.spec.strategy == "auto":
+            log.info("task %s: %s", runner.task_id, choice.why)
+            runner.spec = runner.spec.model_copy(update={"strategy": choice.strategy})
+        return choice.n_robots
+
     def _enough_robots(self, out: Actions, runner: TaskRunner, now: float) -> bool:
-        """Whether two free capable robots are there for the task, once the less urgent tasks
-        it may take robots from (coordinator.partition) have given them back."""
+        """Whether free capable robots for the task's team are there, once the less urgent
+        tasks it may take robots from (coordinator.partition) have given them back."""
+        need = team_size(runner.spec.strategy)
         free = self._capable(runner.spec, set())
-        if len(free) >= 2:
+        if len(free) >= need:
             return True
-        if self._take_robots(out, runner, 2, free, now):
-            return len(self._capable(runner.spec, set())) >= 2
+        if self._take_robots(out, runner, need, free, now):
+            return len(self._capable(runner.spec, set())) >= need
         busy = sorted(set(self._capable(runner.spec, set(), busy_too=True)) - set(free))
         self._wait(out, runner, f"waiting for robots: {busy} are in other tasks", now)
         return False
@@ -1573,8 +1614,12 @@ class TaskSupervisor:
         robots: Sequence[str],
         round_id: str,
     ) -> None:
-        if len(robots) < 2:
-            raise ComanipError(f"too few capable robots: need 2 free arm robots, have {robots}")
+        need = team_size(runner.spec.strategy)
+        if len(robots) < need:
+            raise ComanipError(
+                f"too few capable robots: need {need} free arm robot{'s' if need > 1 else ''}, "
+                f"have {robots}"
+            )
         candidates = plan_grasps(est.size, runner.spec.strategy)
         poses, index = bid_poses(candidates, est.T_world_obj, "pregrasp")
         req_id = f"{runner.task_id}-{int(now * 1000) % 10**9}"
@@ -1758,9 +1803,11 @@ class TaskSupervisor:
         check_goal_clear(
             goal, team.robots, T_obj, size, runner.base_targets, others, self.s.goal_clearance_m
         )
+        # Chosen when the object was perceived (_choose_team).
+        assert spec.strategy != "auto"
         plan = CarryPlan(
             tid,
-            spec.strategy,
+            cast(Strategy, spec.strategy),
             tuple(team.robots),
             tuple(cand.grasps),
             T_obj,
@@ -2202,7 +2249,20 @@ class TaskSupervisor:
         clear of, the partners at the box, and where the base stands."""
         update: dict[str, Any] = {"stamp": max(now, 0.0)}
         st, plan = runner.state, runner.plan
-        if st is not None and st.phase in AVOID_BOX_PHASES and runner.size[0] > 0:
+        # (A pinch's retreat starts with the fingers round the object: kept off it, they would
+        # swing sideways rather than back out, and knock a small object over.)
+        fingers_round = (
+            st is not None
+            and plan is not None
+            and st.phase == Phase.RETREAT
+            and plan.strategy == "pinch"
+        )
+        if (
+            st is not None
+            and st.phase in AVOID_BOX_PHASES
+            and runner.size[0] > 0
+            and not fingers_round
+        ):
             # Getting to and away from the box: the agents' MPCs keep their bodies and arms off
             # it (the grasp itself and the held phases touch it on purpose).
             T = st.T_world_obj

@@ -9,7 +9,7 @@ import math
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from common.errors import ComanipError, InvalidInputError
 from common.keys import Keys
 from common.messages import (
     OBJECT_AT_RADIUS_M,
+    GraspStrategy,
     MessageError,
     TaskEvent,
     TaskInfo,
@@ -337,11 +338,19 @@ def register(sub: Any) -> None:
         "that no other task has",
     )
     carry.add_argument("--to", required=True, help="x,y,yaw [m, m, rad]")
-    carry.add_argument("--strategy", choices=("flat", "two-finger"), default="flat")
+    carry.add_argument(
+        "--strategy",
+        choices=get_args(GraspStrategy),
+        default="auto",
+        help="the grasp: auto (the coordinator picks from the object: one robot pinches one "
+        "narrow and light enough, two press the faces of anything else), flat, two-finger, or "
+        "pinch (one robot)",
+    )
     carry.add_argument(
         "--mass",
         type=_parse_mass,
-        help="the object's mass [kg], if known: a grasp that cannot hold it is refused",
+        help="the object's mass [kg], if known: a grasp that cannot hold it is refused, and "
+        "auto gives an object heavier than one arm's payload to two robots",
     )
     carry.add_argument(
         "--robots", help="comma-separated robot ids (default: the coordinator picks)"

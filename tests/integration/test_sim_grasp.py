@@ -1,6 +1,7 @@
 """The contact grasps are physically viable: two Gen3 Lites squeeze the thesis box on opposite
-faces, or pinch two diagonally opposite vertical edges, lift it 10 cm and hold it, by friction
-and squeeze only (no weld, no attach).
+faces, or pinch two diagonally opposite vertical edges, and one Gen3 Lite pinches an object
+narrow enough for its fingers; each lifts it 10 cm and holds it, by friction and squeeze only
+(no weld, no attach).
 
 The joint targets are scripted: arm-only inverse kinematics (damped least squares on the
 Pinocchio model) for tool poses on the box's end faces, interpolated with a minimum-jerk profile
@@ -17,9 +18,11 @@ from common.messages import Command, GripperCommand
 from common.robot import RobotModel, load_robot
 from common.se3 import pose_error
 from coordinator.grasps import (
+    ONE_ROBOT_MAX_MASS_KG,
     PAD_CENTRE_REACH_M,
     PAD_HALF_DEPTH_M,
     PAD_INNER_HALF_GAP_M,
+    PINCH_MAX_SIDE_M,
     PINCH_PAIR_MAX_MASS_KG,
     object_pose,
     plan_grasps,
@@ -299,3 +302,68 @@ def test_two_arms_pinch_diagonal_edges_lift_and_hold_the_thesis_box(
         "d2/left_pad",
     }
     assert world.model.neq == 6
+
+
+@pytest.mark.parametrize(
+    ("size", "mass_kg", "seen_off"),
+    [
+        ((0.08, 0.02, 0.18), 0.3, (0.0, 0.0, 0.0)),
+        ((0.08, 0.02, 0.18), 0.3, (0.01, -0.008, 0.05)),
+        ((0.13, PINCH_MAX_SIDE_M, 0.2), ONE_ROBOT_MAX_MASS_KG, (0.0, 0.01, -0.03)),
+    ],
+    ids=["exact", "seen-off", "largest-heaviest"],
+)
+def test_one_arm_pinches_a_small_object_lifts_and_holds_it(
+    size: tuple[float, float, float], mass_kg: float, seen_off: tuple[float, float, float]
+) -> None:
+    """The coordinator's one-robot pinch of an object narrow enough for the open fingers,
+    planned for it seen a few millimetres (and degrees) from where it is: the fingers close
+    across it with 1 N m and hold it 10 cm up for 10 s, its centre of mass between the pads."""
+    dx, dy, dyaw = seen_off
+    (cand, *_rest) = plan_grasps(size, "pinch")
+    (g,) = cand.in_world(object_pose((dx, dy, size[2] / 2), dyaw))
+    a = g.T_world_grasp[:3, 2]
+    base = g.contact_world[:2] - 0.6 * a[:2]
+    config = WorldConfig(
+        name="one-pinch",
+        robots=[
+            RobotConfig(
+                id="d1",
+                start=Pose2D(x=base[0], y=base[1], yaw=float(np.arctan2(a[1], a[0]))),
+                arm_start_rad=READY_ARM_RAD,
+                lidar=LidarConfig(enabled=False),
+            )
+        ],
+        boxes=[BoxConfig(name="box", size=size, mass_kg=mass_kg)],
+    )
+    world = SimWorld(config.with_ideal_sensors())
+    robot = load_robot()
+    q_arm = {"d1": np.array(READY_ARM_RAD)}
+    grip = GripperCommand(mode="position", value=PhaseConfig().gripper_open_rad)
+
+    def move(T: np.ndarray, seconds: float) -> None:
+        move_arms(world, robot, q_arm, {"d1": T}, seconds, grip)
+
+    raised = g.T_world_grasp.copy()
+    raised[2, 3] += LIFT_M
+    move(g.T_world_pregrasp, 2.0)
+    move(g.T_world_grasp, 1.5)
+    # The open fingers straddle it without pushing it.
+    assert np.linalg.norm(world.box_pose("box")[:2]) < 0.004
+    assert _touching(world, "box/box") == {"floor"}
+    grip = GripperCommand(mode="force", value=PhaseConfig().grip_force)
+    move(g.T_world_grasp, 1.5)
+    closed = world.joint_state("d1").gripper_position_rad
+    assert PhaseConfig().gripper_open_rad < closed < PhaseConfig().gripper_closed_rad
+    move(raised, 2.5)
+    z0 = size[2] / 2
+    lifted = world.box_pose("box")[2] - z0
+    lowest, pinch_n = lifted, []
+    for _ in range(50):  # hold 10 s
+        move(raised, 0.2)
+        lowest = min(lowest, world.box_pose("box")[2] - z0)
+        pinch_n.append(world.contact_force("box/box", "d1/"))
+    print(f"closed {closed:.3f} rad, lifted {lifted * 100:.1f} cm, lowest {lowest * 100:.1f} cm")
+    assert lifted > 0.09 and lowest > 0.09
+    assert min(pinch_n) > 5.0
+    assert _touching(world, "box/box") == {"d1/right_pad", "d1/left_pad"}

@@ -146,6 +146,24 @@ def test_the_reference_follows_the_pads_along_the_tool_axis_only(
     np.testing.assert_allclose(controller.reference(plain, 0.0, q).ee_target, plain.ee_poses[0])
 
 
+@pytest.mark.parametrize("past_m", [-0.01, -0.004, 0.0, 0.006, 0.02, 0.08])
+def test_pads_past_their_reference_press_less_and_short_of_it_more(
+    controller: Controller, past_m: float
+) -> None:
+    """Two robots squeezing a box each press their goal's force less the centring spring's
+    pull back to their reference: a box drifted towards one of them is pushed back between
+    the references (equal pushes alone would hold it anywhere). Within half and one and a half
+    times the goal's force."""
+    q = home_configuration(ROBOT)
+    controller.end_contact()
+    goal, _ = _press_goal(q, 10.0, -past_m, slack_m=0.1)  # the pads ``past_m`` past it
+    controller.contact_command(q, np.zeros(ROBOT.nv), goal, 0.0, None, 0.01)
+    assert controller.pressing
+    controller.contact_command(q, np.zeros(ROBOT.nv), goal, 2.0, None, 0.01)
+    k = SETTINGS.contact_centring_n_per_m
+    assert controller.press_force_n == pytest.approx(float(np.clip(10.0 - k * past_m, 5.0, 15.0)))
+
+
 def test_a_push_needs_an_end_effector_goal() -> None:
     q = home_configuration(ROBOT)
     with pytest.raises(GoalRejectedError, match="ee_force_n"):
@@ -170,7 +188,15 @@ def test_a_press_engages_only_in_front_of_the_face_and_ramps_up(controller: Cont
         half.arm_torque is not None and later.arm_torque is not None and full.arm_torque is not None
     )
     assert np.linalg.norm(half.arm_torque) == pytest.approx(0.0, abs=1e-12)
-    np.testing.assert_allclose(later.arm_torque, 0.5 * full.arm_torque, rtol=1e-6)
+    # Half the force half-way up the ramp, with the centring spring's push for pads 5 mm short
+    # of the face's reference on top.
+    short_n = 0.005 * SETTINGS.contact_centring_n_per_m
+    np.testing.assert_allclose(
+        later.arm_torque,
+        (5.0 + short_n) / (10.0 + short_n) * full.arm_torque,
+        rtol=1e-6,
+        atol=1e-9,
+    )
     # Latched: once pressing, a target that moves on (the lift) keeps the press.
     assert controller.contact_command(q, u, far, 3.1, None, 0.01).arm_torque is not None
     controller.end_contact()

@@ -45,12 +45,12 @@ def _release(fleet: FakeFleet, *rids: str) -> None:
             fleet._apply(rid, last[-1])
 
 
-def _fleet(tmp_path: Path, store: TaskStore, robots=ROBOTS) -> FakeFleet:
+def _fleet(tmp_path: Path, store: TaskStore, robots=ROBOTS, boxes=BOXES) -> FakeFleet:
     settings = CoordinatorSettings(
         db_path=str(tmp_path / "tasks.db"), oracle=True, fleet_robots=tuple(robots)
     )
     sup = TaskSupervisor(settings, store, models=dict.fromkeys(robots, FakeArm()))
-    fleet = FakeFleet(sup, robots=robots, boxes=BOXES)
+    fleet = FakeFleet(sup, robots=robots, boxes=boxes)
     fleet.eta = _eta(fleet)
     fleet.run(0.2)
     return fleet
@@ -93,6 +93,34 @@ def test_tasks_submitted_together_are_assigned_jointly_and_run_at_once(tmp_path,
     assert _team(store, t1) == {"d1", "d2"} and _team(store, t2) == {"d3", "d4"}
     fleet.run(900.0, stop=_finished(store, t1, t2))
     assert store.get(t1).status == "done" and store.get(t2).status == "done"
+
+
+def test_a_small_object_goes_to_one_robot_and_a_box_to_two_in_one_round(tmp_path, store) -> None:
+    """The coordinator sizes each team from its object: a part narrow and light enough for one
+    gripper to the one robot by it, the box to the pair by it, assigned together."""
+    robots = {r: ROBOTS[r] for r in ("d1", "d2", "d3")}
+    boxes = {"box1": BOXES["box1"], "part1": ((1.0, -4.0, 0.09), (0.08, 0.02, 0.18))}
+    fleet = _fleet(tmp_path, store, robots, boxes)
+    sup = fleet.sup
+    tids = {}
+    for obj, goal in (("box1", GOALS["box1"]), ("part1", (2.0, -5.0, 0.0))):
+        spec = TaskSpec(object_id=obj, goal=np.array(goal))
+        reply, actions = sup.on_task_request(
+            TaskRequest(op=TaskOp.SUBMIT, task=spec, stamp=fleet.now), fleet.now
+        )
+        assert reply.ok, reply.reason
+        fleet.handle(actions)
+        tids[obj] = reply.tasks[0].task_id
+    fleet.run(fleet.now + 2.0)
+    (a1,), (a2,) = (_events(fleet, tids[o], EventKind.ASSIGNED) for o in ("box1", "part1"))
+    assert a1.stamp == a2.stamp, "one negotiation round for both"
+    assert _team(store, tids["box1"]) == {"d1", "d2"} and _team(store, tids["part1"]) == {"d3"}
+    fleet.run(900.0, stop=_finished(store, *tids.values()))
+    assert all(store.get(t).status == "done" for t in tids.values()), [
+        store.get(t).reason for t in tids.values()
+    ]
+    shown = {o: sup._info(store.get(t)).spec.strategy for o, t in tids.items()}
+    assert shown == {"box1": "flat", "part1": "pinch"}
 
 
 def test_a_more_urgent_task_preempts_an_approaching_one_and_it_runs_afterwards(

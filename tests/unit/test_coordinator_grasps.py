@@ -13,6 +13,11 @@ from coordinator.grasps import (
     FLAT_CONTACT_OFFSET_M,
     FLAT_PREGRASP_OFFSET_M,
     GRASP_TOP_MARGIN_M,
+    ONE_ROBOT_MAX_MASS_KG,
+    PAD_CENTRE_REACH_M,
+    PAD_INNER_HALF_GAP_M,
+    PINCH_MAX_DEPTH_M,
+    PINCH_MAX_SIDE_M,
     PINCH_PAIR_MAX_MASS_KG,
     PREGRASP_OFFSET_M,
     bid_poses,
@@ -20,6 +25,7 @@ from coordinator.grasps import (
     hold_capacity_kg,
     line_centroid_distance,
     object_pose,
+    pinch_fits,
     plan_grasps,
 )
 
@@ -225,3 +231,62 @@ def test_a_flat_pair_holds_what_friction_on_two_pressed_faces_bears() -> None:
     assert hold_capacity_kg("two-finger", 8.0) == PINCH_PAIR_MAX_MASS_KG
     with pytest.raises(InvalidInputError, match="'suction' is not valid: use one of"):
         hold_capacity_kg("suction", 8.0)
+
+
+@pytest.mark.parametrize("side", np.linspace(0.01, PINCH_MAX_SIDE_M, 5))
+@pytest.mark.parametrize("depth", np.linspace(0.03, PINCH_MAX_DEPTH_M, 4))
+@pytest.mark.parametrize("yaw", [0.0, 1.1, -2.6])
+def test_one_robot_pinches_across_a_narrow_side_with_the_pads_over_the_centre(
+    side: float, depth: float, yaw: float
+) -> None:
+    """Every object narrow and short enough: one grasp per candidate, approaching horizontally
+    along the side it does not close across, the pads' centres over the object's centre (its
+    centre of mass under the pinch), the open pads clear of the closing side."""
+    l, w = max(side, depth), min(side, depth)
+    size = (l, w, 0.18)
+    assert pinch_fits(size)
+    T_world = object_pose((1.0, -2.0, 0.09), yaw)
+    cands = plan_grasps(size, "pinch")
+    assert cands and all(c.n_robots == 1 and c.strategy == "pinch" for c in cands)
+    for c in cands:
+        (g,) = c.grasps
+        (wg,) = c.in_world(T_world)
+        a = g.approach_obj
+        assert a[2] == 0.0 and float(np.linalg.norm(a)) == pytest.approx(1.0)
+        closing = g.T_obj_grasp[:3, 0]
+        closed_side = l if abs(closing[0]) > 0.5 else w
+        along_side = w if abs(closing[0]) > 0.5 else l
+        assert closed_side <= PINCH_MAX_SIDE_M < 2 * PAD_INNER_HALF_GAP_M
+        assert along_side <= PINCH_MAX_DEPTH_M
+        pads = g.T_obj_grasp[:3, 3] + PAD_CENTRE_REACH_M * a
+        np.testing.assert_allclose(pads[:2], [0.0, 0.0], atol=1e-12)
+        np.testing.assert_allclose(g.T_obj_grasp[:3, 1], [0, 0, 1], atol=1e-12)
+        # The pre-grasp backs off along the approach, the fingertips clear of the near end.
+        tips = g.T_obj_pregrasp[:3, 3] + (PAD_CENTRE_REACH_M + 0.006) * a
+        assert float(tips @ a) < -along_side / 2
+        np.testing.assert_allclose(wg.T_world_grasp, T_world @ g.T_obj_grasp, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "size",
+    [
+        (0.3, 0.2, 0.25),
+        (0.08, PINCH_MAX_SIDE_M + 0.002, 0.2),
+        (PINCH_MAX_DEPTH_M + 0.01, 0.03, 0.2),
+    ],
+    ids=["box", "too-wide", "too-deep"],
+)
+def test_no_pinch_for_an_object_the_fingers_do_not_close_round(
+    size: tuple[float, float, float],
+) -> None:
+    assert not pinch_fits(size)
+    assert plan_grasps(size, "pinch") == []
+
+
+def test_a_square_small_object_is_pinched_from_four_ends() -> None:
+    assert len(plan_grasps((0.02, 0.02, 0.15), "pinch")) == 4
+    assert len(plan_grasps((0.08, 0.02, 0.15), "pinch")) == 2
+
+
+def test_one_robot_holds_its_arm_s_payload() -> None:
+    assert hold_capacity_kg("pinch", 8.0) == ONE_ROBOT_MAX_MASS_KG < 0.5

@@ -146,9 +146,10 @@ class FakeFleet:
         if g.base_pose.size == 3:
             self.base[rid] = np.array(g.base_pose, float)
         if g.gripper is not None:
+            # Closing, the fingers stop on the object (short of meeting) with the effort asked.
             closing = g.gripper.mode == "force"
-            self.grip[rid] = 0.5 if closing else 0.0
-            self.effort[rid] = 0.8 if closing else 0.0
+            self.grip[rid] = 0.1 if closing else g.gripper.value
+            self.effort[rid] = g.gripper.value if closing else 0.0
 
     def _bid(self, rid: str, req: BidRequest) -> BidReply:
         n = req.poses.shape[0]

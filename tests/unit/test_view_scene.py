@@ -217,7 +217,7 @@ def test_robot_series_has_what_a_plot_shows():
 def test_carry_requests_are_checked_field_by_field():
     req = carry_request({"object": "box1", "x": 1.0, "y": -1, "yaw": 0.5})
     assert req.op == TaskOp.SUBMIT and req.task is not None
-    assert req.task.goal.tolist() == [1.0, -1.0, 0.5] and req.task.strategy == "flat"
+    assert req.task.goal.tolist() == [1.0, -1.0, 0.5] and req.task.strategy == "auto"
     assert (
         carry_request(
             {"object": "box1", "x": 1, "y": 0, "yaw": 0, "strategy": "two-finger"}
