@@ -56,14 +56,16 @@ CONTACT_ENGAGE_M = 0.012
 # ... and this close across it [m]: once pressing, friction holds the pads where they are.
 CONTACT_ENGAGE_LATERAL_M = 0.015
 CONTACT_RAMP_S = 0.5
-# A face nearer than its reference stops the pads short of it (a box estimate a centimetre or
-# so too wide on one side): pads aligned across the tool axis, within this of the reference
-# along it [m], standing still (slower than CONTACT_STILL_M_S along the axis) for
-# CONTACT_STILL_S after the goal's profile has ended are on the face, and press.
-CONTACT_REACH_M = 0.05
-# ... and pads that push on something along the tool axis with this much [N] (measured from
-# the joints' efforts: above their noise, below any squeeze) are on the face, wherever its
-# reference is: the velocity command would otherwise drive them on into it, with tens of N.
+# A face nearer than its reference stops the pads short of it (a box estimate a few centimetres
+# off, or a box the partner's press has pushed towards this robot before its own engaged):
+# pads aligned across the tool axis, within this of the reference along it [m], standing still
+# (slower than CONTACT_STILL_M_S along the axis) for CONTACT_STILL_S after the goal's profile
+# has ended are on the face, and press.
+CONTACT_REACH_M = 0.08
+# ... and pads that push on something along the tool axis with this much more [N] than when
+# the press's goal began (measured from the joints' efforts, whose bias with the arm's posture
+# reached 75 N in free air: above their noise, below any squeeze) are on the face, wherever
+# its reference is: the velocity command would otherwise drive them on into it, with tens of N.
 CONTACT_FORCE_N = 5.0
 CONTACT_STILL_M_S = 0.01
 CONTACT_STILL_S = 0.3
@@ -213,6 +215,7 @@ class Controller:
         self._engaged_at: float | None = None
         self._still_since: float | None = None
         self._last_along: tuple[float, float] | None = None  # (t, along) of the last command
+        self._push_baseline: float | None = None  # measured push when the press's goal began
         self.press_force_n = 0.0
         self._scaled_logged = False
         self.arm_effort_nm = np.array([j.effort for j in robot.description.actuated_joints[3:]])
@@ -279,10 +282,14 @@ class Controller:
                 along = float(e @ z)
                 lateral = float(np.linalg.norm(e - along * z))
                 blocked = self._blocked(t, along, lateral, goal)
+                push = None if tool_force_n is None else float(np.asarray(tool_force_n) @ z)
+                if self._push_baseline is None:
+                    self._push_baseline = push
                 pushing = (
-                    tool_force_n is not None
+                    push is not None
+                    and self._push_baseline is not None
                     and along >= -CONTACT_REACH_M
-                    and float(np.asarray(tool_force_n) @ z) >= CONTACT_FORCE_N
+                    and push - self._push_baseline >= CONTACT_FORCE_N
                 )
                 if pushing or (
                     lateral <= CONTACT_ENGAGE_LATERAL_M and (along >= -CONTACT_ENGAGE_M or blocked)
@@ -417,6 +424,7 @@ class Controller:
         self._engaged_at = None
         self._still_since = None
         self._last_along = None
+        self._push_baseline = None
         self.press_force_n = 0.0
 
     def reference(self, goal: ActiveGoal, t: float, q: Array | None = None) -> Reference:

@@ -251,27 +251,35 @@ def test_pads_stopped_short_by_a_nearer_face_press_once_the_profile_has_ended(
 
 def test_pads_pushing_on_a_nearer_face_press_at_once(controller: Controller) -> None:
     # A box wider than seen: its face is 2 cm before the reference, on the profile's way there.
-    # The pads that push on it press then, not after the profile has ended with tens of N.
+    # The pads that push on it press then, not after the profile has ended with tens of N. A
+    # push is what the measurement rises by from when the goal began: its bias with the arm's
+    # posture (here 70 N along the axis in free air) is not one.
     q = home_configuration(ROBOT)
     u = np.zeros(ROBOT.nv)
     z = ROBOT.fk(q)[:3, 2]
     across = np.cross(z, [0.0, 0.0, 1.0])
     across /= np.linalg.norm(across)
+    bias = 70.0 * z + 3.0 * across
     goal = _timed_goal(q, 0.02)
     for force, presses in (
         (None, False),
+        (np.zeros(3), False),  # the bias alone
         (0.8 * CONTACT_FORCE_N * z, False),  # the efforts' noise
         (3.0 * CONTACT_FORCE_N * across, False),  # rubbing along the face is not on it
         (-3.0 * CONTACT_FORCE_N * z, False),  # pulled back
         (1.2 * CONTACT_FORCE_N * z, True),
     ):
         controller.end_contact()
-        controller.contact_command(q, u, goal, 1.0, None, 0.01, force)
+        controller.contact_command(q, u, goal, 0.9, None, 0.01, bias)
+        assert not controller.pressing
+        measured = None if force is None else bias + force
+        controller.contact_command(q, u, goal, 1.0, None, 0.01, measured)
         assert controller.pressing == presses, force
     controller.end_contact()
     # Pushing on something farther off than a face could be is not a press on it.
     far = _timed_goal(q, CONTACT_REACH_M + 0.01)
-    controller.contact_command(q, u, far, 1.0, None, 0.01, 3.0 * CONTACT_FORCE_N * z)
+    controller.contact_command(q, u, far, 0.9, None, 0.01, bias)
+    controller.contact_command(q, u, far, 1.0, None, 0.01, bias + 3.0 * CONTACT_FORCE_N * z)
     assert not controller.pressing
     controller.end_contact()
 
