@@ -831,6 +831,8 @@ class TaskSupervisor:
                 f"stored strategy {data['strategy']!r} is not one of {get_args(Strategy)}"
             )
         strategy = cast(Strategy, data["strategy"])
+        # The grasp chosen for an auto task is its own from then on (bids for a spare ask for it).
+        runner.spec = runner.spec.model_copy(update={"strategy": strategy})
         candidate = int(data["candidate"])
         cand = plan_grasps(np.array(size), strategy)[candidate]
         robots = tuple(str(r) for r in data["robots"])
