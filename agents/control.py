@@ -317,14 +317,14 @@ class Controller:
 
     def _centred(self, goal: ActiveGoal, t: float, q: Array, force_n: float) -> float:
         """The press [N] with the centring spring about the pads' reference along the tool
-        axis (``contact_centring_n_per_m``): less past it, more short of it."""
+        axis (``contact_centring_n_per_m``): more the farther short of it they are."""
         ref = goal.ee_at(t)
         if ref is None or force_n <= 0.0:
             return min(force_n, MAX_EE_FORCE_N)
-        along = float((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ ref[:3, 2])
+        short = float((ref[:3, 3] - self.robot.fk(q)[:3, 3]) @ ref[:3, 2])
         k = self.settings.contact_centring_n_per_m
-        lo, hi = 0.5 * force_n, min(1.5 * force_n, MAX_EE_FORCE_N)
-        return float(np.clip(force_n - k * along, min(lo, hi), hi))
+        hi = min(1.5 * force_n, MAX_EE_FORCE_N)
+        return float(min(force_n + k * max(short, 0.0), hi))
 
     def _blocked(self, t: float, along: float, lateral: float, goal: ActiveGoal) -> bool:
         """Whether the pads stand still short of the face's reference, at its end (see

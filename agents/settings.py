@@ -44,10 +44,10 @@ class AgentSettings(BaseModel):
     # together within this fraction of every joint's effort limit (the rest for the motion).
     contact_max_lead_rad: float = Field(default=0.01, gt=0.0, le=0.2)
     contact_effort_fraction: float = Field(default=0.9, gt=0.0, le=1.0)
-    # ... and presses less the deeper past its reference the pads are, more short of it [N/m],
-    # within half and one and a half times the goal's force: force alone along the axis leaves a
-    # box squeezed between two robots free to drift along it (equal pushes balance anywhere),
-    # which a spring about each pad's reference holds centred between them.
+    # ... and presses more the farther short of its reference the pads are [N/m], up to one and a
+    # half times the goal's force (never less than it: the coordinator waits for that squeeze):
+    # force alone along the axis leaves a box squeezed between two robots free to drift along it
+    # (equal pushes balance anywhere); the robot it drifts towards pushes it back.
     contact_centring_n_per_m: float = Field(default=250.0, ge=0.0, le=5000.0)
     # Watchdog: below the Dingo's own 0.25 s command timeout, so the agent stops first.
     driver_timeout_s: float = Field(default=0.2, gt=0.0, le=5.0)

@@ -147,13 +147,11 @@ def test_the_reference_follows_the_pads_along_the_tool_axis_only(
 
 
 @pytest.mark.parametrize("past_m", [-0.01, -0.004, 0.0, 0.006, 0.02, 0.08])
-def test_pads_past_their_reference_press_less_and_short_of_it_more(
-    controller: Controller, past_m: float
-) -> None:
-    """Two robots squeezing a box each press their goal's force less the centring spring's
-    pull back to their reference: a box drifted towards one of them is pushed back between
-    the references (equal pushes alone would hold it anywhere). Within half and one and a half
-    times the goal's force."""
+def test_pads_short_of_their_reference_press_more(controller: Controller, past_m: float) -> None:
+    """Two robots squeezing a box each press their goal's force, more by the centring spring
+    the farther short of their reference their pads are: a box drifted towards one of them is
+    pushed back between the references (equal pushes alone would hold it anywhere). Never less
+    than the goal's force, at most one and a half times it."""
     q = home_configuration(ROBOT)
     controller.end_contact()
     goal, _ = _press_goal(q, 10.0, -past_m, slack_m=0.1)  # the pads ``past_m`` past it
@@ -161,7 +159,7 @@ def test_pads_past_their_reference_press_less_and_short_of_it_more(
     assert controller.pressing
     controller.contact_command(q, np.zeros(ROBOT.nv), goal, 2.0, None, 0.01)
     k = SETTINGS.contact_centring_n_per_m
-    assert controller.press_force_n == pytest.approx(float(np.clip(10.0 - k * past_m, 5.0, 15.0)))
+    assert controller.press_force_n == pytest.approx(min(10.0 + k * max(-past_m, 0.0), 15.0))
 
 
 def test_a_push_needs_an_end_effector_goal() -> None:
