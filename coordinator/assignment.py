@@ -26,8 +26,9 @@ sets, a branch and bound over the choice of one candidate per task finds the exa
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -446,3 +447,51 @@ def grasp_task_from_eta(
         cols = sorted((g, k) for k, (ci, g) in enumerate(index) if ci == c)
         blocks.append(E[:, [k for _g, k in cols]])
     return GraspTask(task_id, tuple(blocks))
+
+
+#: What two robots whose ways to their stances cross lose passing each other [s]: one gives
+#: way at least while the other drives its footprint's length past (0.7 m at 0.4 m/s), and the
+#: way back; their ETAs, each robot's own, do not know it.
+CROSSING_PENALTY_S = 3.5
+
+
+def _segments_cross(a0: ArrayLike, a1: ArrayLike, b0: ArrayLike, b1: ArrayLike) -> bool:
+    """Whether the plane segments a0-a1 and b0-b1 properly intersect."""
+    p, r = np.asarray(a0, float)[:2], np.asarray(a1, float)[:2] - np.asarray(a0, float)[:2]
+    q, s = np.asarray(b0, float)[:2], np.asarray(b1, float)[:2] - np.asarray(b0, float)[:2]
+    den = float(r[0] * s[1] - r[1] * s[0])
+    if abs(den) < 1e-12:
+        return False  # parallel: they pass side by side, not across
+    d = q - p
+    t = float(d[0] * s[1] - d[1] * s[0]) / den
+    u = float(d[0] * r[1] - d[1] * r[0]) / den
+    return 0.0 < t < 1.0 and 0.0 < u < 1.0
+
+
+def uncrossed(
+    team: TeamAssignment,
+    eta_s: Mapping[tuple[str, int], float],
+    starts: Mapping[str, ArrayLike],
+    stances: Mapping[tuple[str, int], ArrayLike],
+    penalty_s: float = CROSSING_PENALTY_S,
+) -> TeamAssignment:
+    """A two-robot team with its robots swapped between the two grasps when their ways there
+    (straight, from ``starts[rid]`` to ``stances[(rid, grasp)]``, x y) cross and the swap's
+    makespan (``eta_s[(rid, grasp)]``; inf: infeasible), with ``penalty_s`` for each way that
+    crosses, is shorter; else ``team`` as it is."""
+    if len(team.robots) != 2:
+        return team
+    a, b = team.robots
+
+    def cost(ra: str, rb: str) -> tuple[float, bool]:
+        e = max(eta_s.get((ra, 0), math.inf), eta_s.get((rb, 1), math.inf))
+        cross = _segments_cross(starts[ra], stances[(ra, 0)], starts[rb], stances[(rb, 1)])
+        return e + (penalty_s if cross else 0.0), cross
+
+    kept, crossing = cost(a, b)
+    if not crossing or not all(k in stances for k in ((b, 0), (a, 1))):
+        return team
+    swapped, _ = cost(b, a)
+    if not swapped < kept:
+        return team
+    return replace(team, robots=(b, a), eta_s=(eta_s[(b, 0)], eta_s[(a, 1)]))

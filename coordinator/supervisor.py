@@ -58,6 +58,7 @@ from coordinator.assignment import (
     TeamAssignment,
     eta_from_bids,
     grasp_task_from_eta,
+    uncrossed,
 )
 from coordinator.blockage import (
     Blocker,
@@ -578,7 +579,8 @@ class TaskSupervisor:
                     runner.stage, runner.stage_since = TaskStage.PERCEIVE, now
                     self._wait(out, runner, result.waiting[tid], now)
                     continue
-                self._assign(out, runner, pending, replies, matrices[tid], result.teams[tid], now)
+                team = self._uncrossed(result.teams[tid], pending, replies, matrices[tid])
+                self._assign(out, runner, pending, replies, matrices[tid], team, now)
             except ComanipError as exc:
                 self._abort(out, runner, str(exc), now)
 
@@ -1760,6 +1762,44 @@ class TaskSupervisor:
     @staticmethod
     def _why_no_team(why: str, tb: TeamBids) -> str:
         return f"no feasible assignment ({why}); bids: {tb.reasons or 'none answered'}"
+
+    def _uncrossed(
+        self,
+        team: TeamAssignment,
+        pending: PendingBids,
+        replies: dict[str, BidReply],
+        tb: TeamBids,
+    ) -> TeamAssignment:
+        """The team with its two robots swapped between the grasps when their ways to their
+        stances cross (coordinator.assignment.uncrossed): the same robots, the same task."""
+        if len(team.robots) != 2:
+            return team
+        starts = {
+            r: e.state.q[:2]
+            for r in team.robots
+            if (e := self.robots.get(r)) is not None and e.state is not None
+        }
+        if len(starts) != 2:
+            return team
+        eta: dict[tuple[str, int], float] = {}
+        stances: dict[tuple[str, int], np.ndarray] = {}
+        for rid in team.robots:
+            row = pending.robots.index(rid)
+            for g in (0, 1):
+                col = pending.index.index((team.candidate, g))
+                eta[(rid, g)] = float(tb.eta[row, col])
+                if np.isfinite(eta[(rid, g)]):
+                    stances[(rid, g)] = np.asarray(replies[rid].q[col][:2], float)
+        if len(stances) < 4:
+            return team
+        out = uncrossed(team, eta, starts, stances)
+        if out is not team:
+            log.info(
+                "task %s: %s and %s take each other's grasps: their ways there crossed",
+                team.task_id,
+                *team.robots,
+            )
+        return out
 
     def _assign(
         self,

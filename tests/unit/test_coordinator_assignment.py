@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -10,14 +11,17 @@ import pytest
 from common.errors import InvalidInputError
 from common.messages import BidReply
 from coordinator.assignment import (
+    CROSSING_PENALTY_S,
     GraspTask,
     InfeasibleAssignmentError,
+    TeamAssignment,
     assign_brute_force,
     assign_makespan,
     eta_from_bids,
     grasp_task_from_eta,
     min_cost_assignment,
     min_makespan_assignment,
+    uncrossed,
 )
 
 INF = np.inf
@@ -186,3 +190,32 @@ def test_eta_from_bids_and_split_by_candidate() -> None:
     task = grasp_task_from_eta("box", E, [(0, 0), (0, 1), (1, 1), (1, 0)])
     np.testing.assert_array_equal(task.candidate_eta_s[0][0], [3.0, INF])
     np.testing.assert_array_equal(task.candidate_eta_s[1][0], [5.0, 4.0])
+
+
+def test_a_pair_whose_ways_cross_swaps_its_grasps_when_that_is_quicker() -> None:
+    """The lab's start: d1 south-west, d2 north-west of the box; the makespan's pick sent d1
+    round to the north face and d2 to the south one, across each other's way (they blocked
+    each other until the approach timed out). Passing costs CROSSING_PENALTY_S the ETAs do
+    not know: the swap, each to its own side, is quicker."""
+    starts = {"d1": (-3.0, -1.0), "d2": (-3.0, 0.6)}
+    stances = {
+        ("d1", 0): (-1.24, 1.07),
+        ("d2", 0): (-1.24, 1.07),
+        ("d1", 1): (-1.22, -0.47),
+        ("d2", 1): (-1.22, -0.47),
+    }
+    team = TeamAssignment("t", 1, ("d1", "d2"), (10.6, 9.5))
+    eta = {("d1", 0): 10.6, ("d2", 1): 9.5, ("d1", 1): 9.0, ("d2", 0): 11.0}
+    out = uncrossed(team, eta, starts, stances)
+    assert out.robots == ("d2", "d1") and out.eta_s == (11.0, 9.0)
+    assert out.task_id == "t" and out.candidate == 1
+    # Unless the swap is slower still, penalty and all, or infeasible.
+    slow = {**eta, ("d2", 0): 10.6 + CROSSING_PENALTY_S + 0.1}
+    assert uncrossed(team, slow, starts, stances) is team
+    assert uncrossed(team, {**eta, ("d1", 1): math.inf}, starts, stances) is team
+    # Ways that do not cross are left as the makespan chose them.
+    kept = TeamAssignment("t", 1, ("d2", "d1"), (11.0, 9.0))
+    assert uncrossed(kept, eta, starts, stances) is kept
+    assert uncrossed(TeamAssignment("t", 0, ("d1",), (3.0,)), eta, starts, stances).robots == (
+        "d1",
+    )
