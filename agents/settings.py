@@ -47,8 +47,10 @@ class AgentSettings(BaseModel):
     # ... and presses more the farther short of its reference the pads are [N/m], up to one and a
     # half times the goal's force (never less than it: the coordinator waits for that squeeze):
     # force alone along the axis leaves a box squeezed between two robots free to drift along it
-    # (equal pushes balance anywhere); the robot it drifts towards pushes it back.
-    contact_centring_n_per_m: float = Field(default=250.0, ge=0.0, le=5000.0)
+    # (equal pushes balance anywhere); the robot it drifts towards pushes it back. Mild: held,
+    # nothing else resists the box along the axis, and the same spring turns a formation that
+    # closes in on the box (bases a few centimetres nearer than planned) into more squeeze.
+    contact_centring_n_per_m: float = Field(default=60.0, ge=0.0, le=5000.0)
     # Watchdog: below the Dingo's own 0.25 s command timeout, so the agent stops first.
     driver_timeout_s: float = Field(default=0.2, gt=0.0, le=5.0)
     mpc_deadline_factor: float = Field(default=5.0, ge=1.0, le=50.0)
