@@ -313,15 +313,17 @@ class Controller:
         if self._engaged_at is None:
             return DriverCommand(u[:nb], u[nb:], gripper)
         ramp = float(np.clip((t - self._engaged_at) / CONTACT_RAMP_S, 0.0, 1.0))
-        return self.press(q, u, self._centred(goal, t, q, ramp * goal.goal.ee_force_n), gripper, dt)
+        T = self.robot.fk(q)
+        force = self._centred(goal, t, T, ramp * goal.goal.ee_force_n)
+        return self.press(q, u, force, gripper, dt, T)
 
-    def _centred(self, goal: ActiveGoal, t: float, q: Array, force_n: float) -> float:
+    def _centred(self, goal: ActiveGoal, t: float, T_tool: Array, force_n: float) -> float:
         """The press [N] with the centring spring about the pads' reference along the tool
         axis (``contact_centring_n_per_m``): more the farther short of it they are."""
         ref = goal.ee_at(t)
         if ref is None or force_n <= 0.0:
             return min(force_n, MAX_EE_FORCE_N)
-        short = float((ref[:3, 3] - self.robot.fk(q)[:3, 3]) @ ref[:3, 2])
+        short = float((ref[:3, 3] - T_tool[:3, 3]) @ ref[:3, 2])
         k = self.settings.contact_centring_n_per_m
         hi = min(1.5 * force_n, MAX_EE_FORCE_N)
         return float(min(force_n + k * max(short, 0.0), hi))
@@ -350,7 +352,13 @@ class Controller:
         return self._engaged_at is not None
 
     def press(
-        self, q: Array, u: Array, force_n: float, gripper: GripperCommand | None, dt: float
+        self,
+        q: Array,
+        u: Array,
+        force_n: float,
+        gripper: GripperCommand | None,
+        dt: float,
+        T_tool: Array | None = None,
     ) -> DriverCommand:
         """Hybrid force / position control of the arm: press the end effector along its tool z
         axis with ``force_n`` and follow the MPC's input ``u`` in every other direction.
@@ -359,11 +367,12 @@ class Controller:
         tracking, as a velocity servo would), except along the force axis: there the targets
         stay level with the joints, and the feed-forward torques J' F push. So a face that
         stops the pads neither winds the servos up nor takes the squeeze away, and a base that
-        moves under the arm is followed. ``dt``: the time since the last command [s]."""
+        moves under the arm is followed. ``dt``: the time since the last command [s];
+        ``T_tool``: the tool pose at ``q``, if the caller has it."""
         robot, s = self.robot, self.settings
         nb = robot.base.twist_dim
         qa = q[3:]
-        T = robot.fk(q)
+        T = robot.fk(q) if T_tool is None else T_tool
         J = robot.jacobian(q)
         Jl = J[:3, 3:]
         z = T[:3, 2]

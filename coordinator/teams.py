@@ -1,6 +1,6 @@
 """Object classes: which team carries an object, from its perceived size and declared mass (pure).
 
-    >>> choose_team("auto", (0.08, 0.03, 0.18), 0.3, squeeze_min_n=8.0).n_robots
+    >>> choose_team("auto", (0.08, 0.02, 0.18), 0.3, squeeze_min_n=8.0).n_robots
     1
     >>> choose_team("auto", (0.5, 0.35, 0.25), 1.2, squeeze_min_n=8.0).strategy
     'flat'

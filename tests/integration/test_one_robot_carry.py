@@ -92,20 +92,19 @@ def test_one_robot_pinches_a_small_object_and_carries_it_to_its_goal(tmp_path: P
         )
         end = ended()
         with f.cond:
-            _tr = [m for _, m in f.samples.get(f.keys.sim_truth, []) if isinstance(m, Truth)]
+            truths = [m for _, m in f.samples.get(f.keys.sim_truth, []) if isinstance(m, Truth)]
+        # The object's and d1's truth every half second, for a failure's post-mortem.
         (tmp_path / "truth.txt").write_text(
             "\n".join(
                 f"{t.stamp:.2f} {np.round(t.objects[0].pose[:3], 3).tolist()} "
                 f"{t.objects[0].contact_forces_n} {np.round(t.robots['d1'], 3).tolist()}"
-                for t in _tr[::5]
+                for t in truths[::5]
             )
         )
         assert end is not None and end.kind == "done", [(e.kind, e.detail) for e in events()]
         info = f.query(f.keys.coordinator_tasks, TaskRequest(op="show", task_id=tid), TaskReply)
         assert isinstance(info, TaskReply)
         assert info.tasks[0].robots == ["d1"] and info.tasks[0].spec.strategy == "pinch"
-        with f.cond:
-            truths = [m for _, m in f.samples.get(f.keys.sim_truth, []) if isinstance(m, Truth)]
         assert truths
         z = [float(t.objects[0].pose[2]) for t in truths]
         # Lifted clear of the floor, then set down on it at the goal.
