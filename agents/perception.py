@@ -221,6 +221,39 @@ def _recentred(
     return new_centre, hi - lo, local - mid
 
 
+def _face_along_rays(xy: Array, sensor_xy: Array) -> tuple[Array, float, float, float] | None:
+    """A single face's line fitted with its noise where it is: along the rays. Over a face a
+    few degrees wide the rays are nearly parallel, so a return's offset across the line of
+    sight is its column's (exact) and only its distance along it is noisy; regressing the one
+    on the other is unbiased, where an enclosing rectangle or a principal axis of the points
+    turns a short face towards the line of sight (3 cm of range noise on an 11 cm face).
+    Returns (centre (2,), yaw of the face, its length, sigma of the yaw) or None."""
+    rel = xy - sensor_xy
+    view = rel.mean(axis=0)
+    dist = float(np.linalg.norm(view))
+    if dist < 1e-6 or len(xy) < 3:
+        return None
+    v = view / dist
+    w = np.array([-v[1], v[0]])
+    a, b = rel @ w, rel @ v
+    a0 = float(a.mean())
+    sxx = float(np.sum((a - a0) ** 2))
+    if sxx < 1e-8:
+        return None
+    beta = float(np.sum((a - a0) * (b - b.mean())) / sxx)
+    alpha = float(b.mean())
+    resid = b - (alpha + beta * (a - a0))
+    s2 = float(np.sum(resid**2)) / max(len(xy) - 2, 1)
+    sigma_beta = math.sqrt(s2 / sxx)
+    d = w + beta * v
+    norm = float(np.linalg.norm(d))
+    d /= norm
+    a_mid = 0.5 * (float(a.min()) + float(a.max()))
+    centre = sensor_xy + a_mid * w + (alpha + beta * (a_mid - a0)) * v
+    length = float(np.ptp(a)) * norm
+    return centre, math.atan2(float(d[1]), float(d[0])), length, sigma_beta / (1.0 + beta**2)
+
+
 def fit_box(
     cluster: Array,
     sensor_xyz: tuple[float, float, float] | None = None,
@@ -244,12 +277,20 @@ def fit_box(
         gap, n_face = _face_gap(local, axis, -half[1 - axis], half[1 - axis], tol=0.02)
         gaps.append((gap, n_face))
     single = min(ext) < 0.05
+    face_sigma_yaw: float | None = None
+    if single and sensor_xyz is not None:
+        face = _face_along_rays(xy, np.asarray(sensor_xyz[:2], dtype=float))
+        if face is not None:
+            centre, yaw, length, face_sigma_yaw = face
+            c0, s0 = math.cos(yaw), math.sin(yaw)
+            local = (xy - centre) @ np.array([[c0, -s0], [s0, c0]])
+            ext = np.array([length, 0.0])
     ext = ext.copy()
     axes = (np.array([c0, s0]), np.array([-s0, c0]))
     for axis in (0, 1):
         gap, n_face = gaps[axis]
-        if n_face < 3:
-            continue
+        if n_face < 3 or (axis == 1 and face_sigma_yaw is not None):
+            continue  # a single face has no thickness seen: nothing across it to grow
         grow = gap * (1.0 if single else 0.5)
         ext[axis] += grow
         if sensor_xyz is not None and not single:
@@ -279,6 +320,8 @@ def fit_box(
     quality = min(1.0, len(cluster) / 40.0) * (FACE_VIEW_QUALITY if single else 1.0)
     sigma_xy = 0.005 + 0.5 * max_gap + (0.2 if single else 0.0)
     sigma_yaw = math.atan2(0.005 + max_gap, max(length, 0.05))
+    if face_sigma_yaw is not None:
+        sigma_yaw = max(sigma_yaw, face_sigma_yaw)
     return BoxFit(
         position=np.array([centre[0], centre[1], bottom + height / 2]),
         yaw=float(yaw),

@@ -21,8 +21,18 @@ Keys:
   * ``priority_inversions``: rounds where a task got a team while a more urgent one that either
     assignment could serve waited (must be 0).
 
-The live fleet runs (every task at once in the physics, a carrier killed, a high-priority task
-mid-run) are not part of this bench yet: they need a fleet world with single-robot carries.
+With ``--live`` the fleet also works in the physics (:mod:`comanip.fleet_demo`: the fleet world,
+six arm robots and two sensor robots, three boxes and two parts, every process as in a real
+fleet): ``plain`` (every task at once), ``kill`` (a carrier's agent killed during its team's
+approach: its team is repaired from a less urgent task's robots) and ``urgent`` (a task of a
+higher priority submitted mid-run, taking robots from tasks that have not grasped). Each run's
+``success_rate``, ``makespan_ratio`` (makespan / the tasks' own best times alone),
+``min_clearance_m`` (robots' footprints, ground truth), ``repartitions``, ``repartition_ms``
+(the loss seen at the network to the new member's first goal) and ``coordinator_cpu_fraction``
+(core-seconds per sim-second) go under ``live.<run>``; ``repartition_ms_p50`` over the runs
+that had one. Targets: every task done in ``plain``, ``makespan_ratio`` <= 1.5,
+``min_clearance_m`` >= 0.12, ``repartition_ms_p50`` <= 100. A run takes about 25 minutes on two
+cores (the sim clock at a quarter of real time).
 """
 
 from __future__ import annotations
@@ -47,6 +57,59 @@ from coordinator.partition import (
 )
 
 ASSIGN_TARGET_MS = 50.0
+LIVE_RUNS = ("plain", "kill", "urgent")
+LIVE_KEYS = (
+    "success",
+    "tasks_submitted",
+    "tasks_done",
+    "tasks_failed",
+    "makespan_s",
+    "makespan_lower_bound_s",
+    "makespan_ratio",
+    "min_clearance_m",
+    "min_clearance_pair",
+    "box_final_error_m_max",
+    "repartitions",
+    "repartition_ms",
+    "coordinator_cpu_fraction",
+    "failure_reason",
+    "killed",
+    "wall_s",
+    "sim_s",
+    "sim_rate",
+    "report_dir",
+)
+
+
+def live(args: argparse.Namespace) -> dict[str, Any]:
+    """The fleet world's runs in the physics, one after the other."""
+    from comanip.fleet_demo import KILL_CARRIER, URGENT_TASK, Disturbance, run_fleet
+
+    disturbances = {"plain": Disturbance(), "kill": KILL_CARRIER, "urgent": URGENT_TASK}
+    ns = argparse.Namespace(
+        rate=args.rate, runs_dir=args.runs_dir, json=True, timeout=None, ideal_sensors=False
+    )
+    runs: dict[str, Any] = {}
+    for name in args.live or LIVE_RUNS:
+        res = run_fleet(ns, disturbances[name])
+        runs[name] = {k: res.get(k) for k in LIVE_KEYS}
+        runs[name]["tasks"] = {
+            o: {k: t.get(k) for k in ("status", "reason", "final_error_m", "bound_s")}
+            for o, t in res.get("tasks", {}).items()
+        }
+    tasks = [r["tasks_submitted"] or 0 for r in runs.values()]
+    done = [r["tasks_done"] or 0 for r in runs.values()]
+    reparts = [r["repartition_ms"] for r in runs.values() if r.get("repartition_ms") is not None]
+    return {
+        "runs": runs,
+        "success_rate": round(sum(done) / sum(tasks), 3) if sum(tasks) else None,
+        "repartition_ms_p50": statistics.median(reparts) if reparts else None,
+        "targets": {
+            "makespan_ratio": 1.5,
+            "min_clearance_m": 0.12,
+            "repartition_ms_p50": 100.0,
+        },
+    }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,6 +118,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--classes", type=int, default=3, help="priority classes (default 3)")
     parser.add_argument("--repeats", type=int, default=40, help="random rounds (default 40)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--live",
+        nargs="*",
+        choices=LIVE_RUNS,
+        default=None,
+        help="also run the fleet world in the physics: these runs (no name: all of them)",
+    )
+    parser.add_argument("--rate", default="auto", help="the live runs' sim clock (as demo's)")
+    parser.add_argument("--runs-dir", default="runs", help="where the live runs' reports go")
 
 
 def _round(
@@ -157,6 +229,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "tasks_served_joint": statistics.median(served_joint),
         "tasks_served_sequential": statistics.median(served_seq),
         "priority_inversions": inversions,
+        **({"live": live(args)} if args.live is not None else {}),
     }
 
 

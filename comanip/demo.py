@@ -427,7 +427,12 @@ def _query_tasks(session: Any, keys: Keys, req: TaskRequest, timeout_s: float = 
 
 
 def _run(args: argparse.Namespace) -> int:
-    result = run_demo(args)
+    if args.world == "fleet":
+        from comanip.fleet_demo import run_fleet
+
+        result = run_fleet(args)
+    else:
+        result = run_demo(args)
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
@@ -447,6 +452,14 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
         help="the world: the open thesis arena, or a cluttered site (lab: 8 x 6 m, a partition "
         "with a 1.2 m opening; warehouse: 12 x 10 m, shelf rows with 1.6 m aisles) whose map the "
         "agents and the coordinator load",
+    )
+    p.add_argument(
+        "--world",
+        choices=("fleet",),
+        default=None,
+        help="a fleet at work instead of one carry: the fleet world (six arm robots, two sensor "
+        "robots, three boxes and two small parts; sim/worlds/fleet.yaml), every task submitted "
+        "at once; heavy on two cores (the sim clock at a quarter of real time, about 20 min)",
     )
     p.add_argument(
         "--seed",

@@ -445,7 +445,10 @@ def _box_from_faces(
     N = A.T @ (W[:, None] * A)
     cov = np.linalg.inv(N)
     cu, cv, hu, hv = (float(t) for t in x)
-    if min(hu, hv) < cfg.face_view_max_m / 2:
+    if min(hu, hv) <= 0.0:
+        # Opposite faces crossed over: not one object. Close together they are a thin part's
+        # two sides (a side can only be short when opposite faces fix it: an extent along a
+        # face is that face's length).
         return None
     resid = (A @ x - b) * np.sqrt(W)
     if float(np.mean(resid**2)) > cfg.outlier_chi2 / 4:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Collection, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -125,6 +125,9 @@ class JointResult:
     teams: dict[str, TeamAssignment]
     waiting: dict[str, str]
     infeasible: dict[str, str]
+    #: Each feasible task's makespan [s] with its best team of this round's robots, alone: the
+    #: bound no joint assignment beats for it.
+    alone_s: dict[str, float] = field(default_factory=dict)
 
 
 def assign_jointly(robot_ids: Sequence[str], bids: Sequence[Bids]) -> JointResult:
@@ -133,9 +136,10 @@ def assign_jointly(robot_ids: Sequence[str], bids: Sequence[Bids]) -> JointResul
     waiting: dict[str, str] = {}
     infeasible: dict[str, str] = {}
     ids = list(robot_ids)
+    alone: dict[str, float] = {}
     for b in bids:
         try:
-            assign_makespan(ids, b.grasps)
+            alone[b.claim.task_id] = assign_makespan(ids, b.grasps).makespan_s
         except InfeasibleAssignmentError as exc:
             infeasible[b.claim.task_id] = str(exc)
     left = [b for b in bids if b.claim.task_id not in infeasible]
@@ -172,7 +176,7 @@ def assign_jointly(robot_ids: Sequence[str], bids: Sequence[Bids]) -> JointResul
             for t in best.teams:
                 teams[t.task_id] = t
                 taken.update(t.robots)
-    return JointResult(teams, waiting, infeasible)
+    return JointResult(teams, waiting, infeasible, alone)
 
 
 def without_robots(g: GraspTask, ids: Sequence[str], taken: Collection[str]) -> GraspTask:

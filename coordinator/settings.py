@@ -22,6 +22,9 @@ class CoordinatorSettings(BaseModel):
     perception_timeout_s: float = Field(default=30.0, gt=0.0)
     perception_min_quality: float = Field(default=0.2, ge=0.0, le=1.0)
     perception_settle_s: float = Field(default=1.0, ge=0.0)
+    #: How long a bid round waits for the tasks submitted with the ready ones whose objects are
+    #: still being perceived [s]: tasks submitted together are assigned together.
+    round_gather_s: float = Field(default=5.0, ge=0.0)
     detection_max_age_s: float = Field(default=1.0, gt=0.0)
     association_radius_m: float = Field(default=0.4, gt=0.0)
     approach_max_correction_m: float = Field(default=0.05, gt=0.0)

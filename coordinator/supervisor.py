@@ -345,6 +345,9 @@ class TaskRunner:
     # site point (TaskSpec.object_at) has not found it.
     object_found: bool = True
     preempted: bool = False  # pending again after a more urgent task took its robots
+    # The makespan of its approach with its best team, alone, in the first round it was in
+    # (every robot free as it stood then): its part of a schedule's lower bound [s].
+    alone_s: float | None = None
 
     @property
     def task_id(self) -> str:
@@ -570,6 +573,8 @@ class TaskSupervisor:
         result = partition.assign_jointly(ids, bids)
         for runner, pending, replies in entries:
             tid = runner.task_id
+            if runner.alone_s is None and tid in result.alone_s:
+                runner.alone_s = result.alone_s[tid]
             if tid not in matrices or runner.stage == TaskStage.FINISHED:
                 continue
             try:
@@ -905,11 +910,25 @@ class TaskSupervisor:
                     self._advance(out, runner, now)
             except ComanipError as exc:
                 self._abort(out, runner, str(exc), now)
-        if ready and not any(self._settling(r, now) for r in self.runners.values()):
-            # (A task whose box is seen but not yet settled joins the round a tick or so later:
-            # the tasks submitted together are assigned together.)
+        if ready and not any(
+            self._settling(r, now) or self._gathering(r, now, ready) for r in self.runners.values()
+        ):
+            # (A task whose box is seen but not yet settled joins the round a tick or so later,
+            # and one still looking for its box a few seconds later: the tasks submitted
+            # together are assigned together.)
             self._open_round(out, ready, now)
         return out
+
+    def _gathering(self, runner: TaskRunner, now: float, ready: list[TaskRunner]) -> bool:
+        """Whether the task is new and not yet ready (its object not found or not yet seen
+        well): a round waits for it up to ``round_gather_s`` after its submission."""
+        return (
+            runner.stage == TaskStage.PERCEIVE
+            and runner not in ready
+            and not runner.waiting
+            and not runner.preempted
+            and now - runner.stage_since < self.s.round_gather_s
+        )
 
     def _settling(self, runner: TaskRunner, now: float) -> bool:
         """Whether the task's box is perceived and it waits only for perception to settle."""
@@ -1426,14 +1445,17 @@ class TaskSupervisor:
         victim.pending = None
         victim.stage = TaskStage.FINISHED  # this runner is done with; a fresh one waits
         self.store.record_phase(tid, Phase.PENDING, now, reason)
-        self._event(out, victim, EventKind.PREEMPTED, now, Phase.PENDING.value, reason)
+        # A team changed: counted by the fleet's figures (comanip demo --world fleet).
+        data = {"repartition": 1.0}
+        self._event(out, victim, EventKind.PREEMPTED, now, Phase.PENDING.value, reason, data)
         self.runners[tid] = fresh = self._runner(self.store.get(tid), victim.spec, now)
         fresh.preempted = True
 
     def _wait(self, out: Actions, runner: TaskRunner, why: str, now: float) -> None:
         """The task waits for free robots; a change of why is an event."""
         if why != runner.waiting:
-            self._event(out, runner, EventKind.WAITING, now, Phase.PENDING.value, why)
+            data = {} if runner.alone_s is None else {"alone_makespan_s": runner.alone_s}
+            self._event(out, runner, EventKind.WAITING, now, Phase.PENDING.value, why, data)
         if not runner.waiting:
             runner.seen_at = now
         runner.waiting = why
@@ -1880,6 +1902,8 @@ class TaskSupervisor:
             "arrive_at": runner.schedule.arrive_at,
             "perception_quality": quality,
         }
+        if runner.alone_s is not None:
+            data["alone_makespan_s"] = runner.alone_s
         if path is not None:
             data.update(path_length_m=path.length_m, plan_ms=path.plan_ms)
         for rid, tp in transits.items():
@@ -2199,7 +2223,7 @@ class TaskSupervisor:
         runner.schedule, ev = replace_robot(runner.schedule, lost, spare, eta, t0, self.sched_cfg)
         runner.plan = runner.plan.with_robot(lost, spare)
         self._save_plan(runner, t0)
-        data = {"arrive_at": ev.new_arrive_at}
+        data = {"arrive_at": ev.new_arrive_at, "repartition": 1.0}
         self._event(out, runner, EventKind.REPLAN, now, "held", ev.reason, data)
         why = f"{spare} replaces {lost}"
         res = phases.resume_hold(

@@ -163,3 +163,45 @@ def test_the_yaw_of_a_box_seen_as_an_l_holds_under_range_noise():
         errs.append(yaw_err(f.yaw, yaw))
     assert np.median(errs) < 0.03, np.round(sorted(errs), 3)
     assert np.percentile(errs, 90) < 0.07, np.round(sorted(errs), 3)
+
+
+def test_a_thin_part_s_face_keeps_its_direction_under_range_noise():
+    """A part a few centimetres thick shows one face of 8-13 cm at a few columns: 3 cm of range
+    noise along the rays would turn an enclosing rectangle towards the line of sight (median
+    0.9 rad off before). Fitted along the rays, each sweep's yaw is unbiased, and a second's
+    sweeps (what fusion averages) place it to a few degrees; its length is the face's."""
+    rng = np.random.default_rng(7)
+    errs, mean_errs, lengths = [], [], []
+    for _ in range(30):
+        yaw = rng.uniform(-math.pi, math.pi)
+        L = rng.uniform(0.10, 0.13)
+        # Seen from 1-1.4 m, up to 50 degrees off its broad face's normal.
+        bearing = yaw + math.pi / 2 * rng.choice([-1, 1]) + rng.uniform(-0.87, 0.87)
+        rho = rng.uniform(1.0, 1.4)
+        sensor = rho * np.array([math.cos(bearing), math.sin(bearing)])
+        # The beams 2 degrees apart that hit the part's 18 cm, from a sensor robot's lidar
+        # (0.15 m up) or an arm robot's (0.3 m).
+        h = float(rng.choice([0.15, 0.3]))
+        z = h + rho * np.tan(np.radians(np.arange(-15.0, 15.1, 2.0)))
+        beams = int(np.sum((z > 0.03) & (z < 0.17)))
+        yaws = []
+        for _ in range(10):
+            cloud = lidar_sweep((0.0, 0.0), yaw, (L, 0.02, 0.18), sensor, rng, beams=beams)
+            fits = detect_boxes(cloud, exclude_robots=[(*sensor, 0.0)], sensor_xyz=(*sensor, h))
+            if not fits:
+                continue
+            f = fits[0]
+            yaws.append(f.yaw)
+            errs.append(yaw_err(f.yaw, yaw))
+            lengths.append(f.size[0] - L)
+            assert f.size[1] < 0.02
+        if len(yaws) < 3:
+            continue  # too few columns on it from there: perception's reach, counted below
+        mean = math.atan2(np.mean(np.sin(2 * np.array(yaws))), np.mean(np.cos(2 * np.array(yaws))))
+        mean_errs.append(yaw_err(mean / 2, yaw))
+    assert len(mean_errs) >= 20, len(mean_errs)
+    assert np.median(errs) < 0.2, np.round(sorted(errs), 2)
+    assert np.median(mean_errs) < 0.08 and np.percentile(mean_errs, 90) < 0.2, np.round(
+        sorted(mean_errs), 3
+    )
+    assert abs(np.median(lengths)) < 0.03, np.round(sorted(lengths), 3)

@@ -10,7 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.messages import BidRequest, EventKind, TaskOp, TaskRequest, TaskSpec
+from common.messages import (
+    BidRequest,
+    EventKind,
+    ObjectTruth,
+    TaskOp,
+    TaskRequest,
+    TaskSpec,
+    Truth,
+)
 from coordinator.phases import Phase
 from coordinator.settings import CoordinatorSettings
 from coordinator.store import TaskStore
@@ -93,6 +101,45 @@ def test_tasks_submitted_together_are_assigned_jointly_and_run_at_once(tmp_path,
     assert _team(store, t1) == {"d1", "d2"} and _team(store, t2) == {"d3", "d4"}
     fleet.run(900.0, stop=_finished(store, t1, t2))
     assert store.get(t1).status == "done" and store.get(t2).status == "done"
+
+
+def test_a_round_waits_a_little_for_a_task_submitted_with_it_whose_box_is_not_yet_seen(
+    tmp_path, store
+) -> None:
+    """box2 is not in sight when both tasks are submitted and comes into sight 2 s later (a
+    sensor's view of it clears): the round waits for it, and the two are assigned together,
+    each to the pair by it, not box1 to whichever two robots were nearest and box2 to the rest."""
+    fleet = _fleet(tmp_path, store, boxes={"box1": BOXES["box1"]})
+    t1, t2 = _submit(fleet, "box1"), _submit_at(fleet, BOXES["box2"][0][:2], GOALS["box2"])
+    fleet.run(fleet.now + 2.0)
+    assert not _events(fleet, t1, EventKind.ASSIGNED), "box1 waited for box2's task"
+    fleet.sup.on_truth(
+        Truth(
+            objects=[
+                ObjectTruth(object_id=o, pose=np.array([*xyz, 1.0, 0, 0, 0]), size=np.array(sz))
+                for o, (xyz, sz) in BOXES.items()
+            ],
+            stamp=fleet.now,
+        )
+    )
+    fleet.run(fleet.now + 2.0)
+    (a1,), (a2,) = _events(fleet, t1, EventKind.ASSIGNED), _events(fleet, t2, EventKind.ASSIGNED)
+    assert a1.stamp == a2.stamp, "one negotiation round for both"
+    assert _team(store, t1) == {"d1", "d2"} and _team(store, t2) == {"d3", "d4"}
+    # Each task's own best approach alone, for the fleet's lower bound.
+    assert a1.data["alone_makespan_s"] > 0.0 and a2.data["alone_makespan_s"] > 0.0
+
+
+def test_a_task_whose_box_stays_unseen_holds_a_round_up_no_longer_than_round_gather_s(
+    tmp_path, store
+) -> None:
+    fleet = _fleet(tmp_path, store, boxes={"box1": BOXES["box1"]})
+    t1 = _submit(fleet, "box1")
+    _submit_at(fleet, BOXES["box2"][0][:2], GOALS["box2"])
+    gather = fleet.sup.s.round_gather_s
+    fleet.run(fleet.now + gather + 2.0)
+    (a1,) = _events(fleet, t1, EventKind.ASSIGNED)
+    assert gather <= a1.stamp <= gather + 1.5
 
 
 def test_a_small_object_goes_to_one_robot_and_a_box_to_two_in_one_round(tmp_path, store) -> None:
@@ -202,7 +249,8 @@ def test_a_task_names_its_object_by_where_it_is(tmp_path, store) -> None:
     tid = _submit_at(fleet, near_box2, GOALS["box2"])
     # Another task for the same spot finds no object there that is not taken.
     again = _submit_at(fleet, near_box2, GOALS["box2"])
-    fleet.run(fleet.now + 3.0)
+    # (The round waits round_gather_s for the other task, still looking for its object.)
+    fleet.run(fleet.now + fleet.sup.s.round_gather_s + 3.0)
     assert fleet.sup.runners[tid].spec.object_id == "box2"
     assert _team(store, tid) == {"d3", "d4"}  # the pair by box2
     fleet.run(fleet.now + 40.0, stop=_finished(store, again))

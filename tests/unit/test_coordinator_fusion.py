@@ -386,3 +386,23 @@ def test_a_side_is_taken_from_the_views_that_saw_it_whole() -> None:
     assert abs(averaged.size[1] - 0.32) > 0.05, averaged.size  # what the views' average gave
     # Every side lower-bounded only: the longest of the parts seen.
     assert seen.size[0] >= 0.43
+
+
+@pytest.mark.parametrize("yaw", [-1.0, 0.0, 2.0])
+def test_a_thin_part_seen_from_both_sides_is_thin(yaw) -> None:
+    # A part 11 cm long and 1.5 cm thick: each side's view is a face; from opposite sides the
+    # two faces' planes are its thickness apart, and that is what the gripper has to span.
+    size = (0.11, 0.015, 0.18)
+    views = [
+        _face_view("d1", (2.0, 1.0), yaw, size, "+v", (0.2, 1.2)),
+        _face_view("d2", (2.0, 1.0), yaw, size, "-v", (-0.1, -1.1)),
+    ]
+    viewing = Viewing({d.robot_id: p for d, p in views})
+    part = fuse_detections([d for d, _ in views], now=10.0, viewing=viewing)
+    assert part.quality >= 0.2
+    assert np.linalg.norm(part.position[:2] - (2.0, 1.0)) < 0.01
+    np.testing.assert_allclose(part.size[:2], size[:2], atol=0.005)
+    assert _yaw_err(part.yaw, yaw) < 0.02
+    # One side seen only: a face, whatever lies behind it.
+    alone = fuse_detections([views[0][0]], now=10.0, viewing=Viewing({"d1": views[0][1]}))
+    assert alone.quality < 0.2
