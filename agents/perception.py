@@ -254,6 +254,43 @@ def _face_along_rays(xy: Array, sensor_xy: Array) -> tuple[Array, float, float, 
     return centre, math.atan2(float(d[1]), float(d[0])), length, sigma_beta / (1.0 + beta**2)
 
 
+# The highest beam's returns lie this much farther than the next beam down's when they are on
+# the top face behind the side face, not on the side face [m]: range noise's 3 cm at a few
+# points each, twice over.
+TOP_FACE_DEPTH_M = 0.06
+
+
+def _top_face_seen(
+    cluster: Array, sensor_xyz: tuple[float, float, float], top: float, step_deg: float
+) -> bool:
+    """Whether the highest returns are on the box's top face: a lidar above the top looks down
+    on it, and its highest beam there lands behind the face the beam below lands on. Then the
+    highest return is the top itself; on a side face the top is somewhere up to the next beam
+    up, which passed over."""
+    if sensor_xyz[2] <= top:
+        return False
+    rho = np.linalg.norm(cluster[:, :2] - np.asarray(sensor_xyz[:2]), axis=1)
+    elev = np.degrees(np.arctan2(cluster[:, 2] - sensor_xyz[2], np.maximum(rho, 1e-6)))
+    top_sel = cluster[:, 2] >= top - 0.01
+    e_top = float(np.median(elev[top_sel]))
+    below = (elev < e_top - 0.5 * step_deg) & (elev > e_top - 1.5 * step_deg)
+    if not below.any():
+        return False
+    return float(np.median(rho[top_sel]) - np.median(rho[below])) > TOP_FACE_DEPTH_M
+
+
+def _floor_seen_below(
+    cluster: Array, sensor_xyz: tuple[float, float, float], step_deg: float
+) -> bool:
+    """Whether the beam below the lowest one on the cluster would have met its face above the
+    floor (``LIFTED_BOTTOM_M``): then it passed under the box, which does not reach the floor."""
+    low = cluster[cluster[:, 2] <= float(np.min(cluster[:, 2])) + 0.01]
+    rho = float(np.median(np.linalg.norm(low[:, :2] - np.asarray(sensor_xyz[:2]), axis=1)))
+    phi = math.atan2(float(np.min(cluster[:, 2])) - sensor_xyz[2], max(rho, 1e-6))
+    below = sensor_xyz[2] + rho * math.tan(phi - math.radians(step_deg))
+    return below > LIFTED_BOTTOM_M
+
+
 def fit_box(
     cluster: Array,
     sensor_xyz: tuple[float, float, float] | None = None,
@@ -304,16 +341,21 @@ def fit_box(
         yaw += math.pi / 2
     yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
     top = float(np.max(cluster[:, 2]))
-    if sensor_xyz is not None:
+    if sensor_xyz is not None and not _top_face_seen(cluster, sensor_xyz, top, vertical_step_deg):
         top_pts = cluster[cluster[:, 2] >= top - 0.01]
         rho = float(np.median(np.linalg.norm(top_pts[:, :2] - np.asarray(sensor_xyz[:2]), axis=1)))
         phi = math.atan2(top - sensor_xyz[2], rho)
         next_beam = sensor_xyz[2] + rho * math.tan(phi + math.radians(vertical_step_deg))
         top = 0.5 * (top + next_beam)
     # A lifted box shows its bottom edge above the floor; one on the floor does not (the
-    # floor filter cuts its lowest returns).
+    # floor filter cuts its lowest returns). From afar the lowest beam on a box standing on the
+    # floor is itself well above it: only when the beam below would have met the box's face
+    # above the floor, and passed under it instead, is the box seen to be lifted.
     bottom = float(np.min(cluster[:, 2]))
-    bottom = bottom if bottom > LIFTED_BOTTOM_M else 0.0
+    if bottom <= LIFTED_BOTTOM_M or (
+        sensor_xyz is not None and not _floor_seen_below(cluster, sensor_xyz, vertical_step_deg)
+    ):
+        bottom = 0.0
     height = max(top - bottom, 0.01)
     length, width = float(ext[0]), float(ext[1])
     max_gap = max((g for g, n in gaps if n >= 3), default=0.05)

@@ -205,3 +205,53 @@ def test_a_thin_part_s_face_keeps_its_direction_under_range_noise():
         sorted(mean_errs), 3
     )
     assert abs(np.median(lengths)) < 0.03, np.round(sorted(lengths), 3)
+
+
+def lidar_3d(centre, size, sensor, rng, sigma_m=0.03):
+    """A VLP-16's returns (16 beams 2 degrees apart over +-15, 1 degree columns) from
+    ``sensor`` (x, y, z) on an axis-aligned box (``centre`` x, y, z of its middle, ``size``)
+    and on the floor round it."""
+    c, half = np.asarray(centre, float), np.asarray(size, float) / 2
+    o = np.asarray(sensor, float)
+    pts = []
+    for el in np.radians(np.arange(-15.0, 15.1, 2.0)):
+        for az in np.radians(np.arange(0.0, 360.0, 1.0)):
+            d = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+            t0, t1 = 0.0, math.inf
+            for k in range(3):
+                if abs(d[k]) < 1e-12:
+                    if abs(o[k] - c[k]) > half[k]:
+                        t0 = math.inf
+                    continue
+                a, b = (c[k] - half[k] - o[k]) / d[k], (c[k] + half[k] - o[k]) / d[k]
+                t0, t1 = max(t0, min(a, b)), min(t1, max(a, b))
+            if t0 <= t1 and t0 > 0:
+                t = t0
+            elif d[2] < 0:
+                t = -o[2] / d[2]  # the floor
+            else:
+                continue
+            if t < 8.0:
+                pts.append(o + (t + rng.normal(0.0, sigma_m)) * d)
+    return np.array(pts)
+
+
+@pytest.mark.parametrize("distance", [1.5, 2.5, 3.5])
+def test_a_box_on_the_floor_seen_from_afar_is_on_the_floor_and_a_lifted_one_lifted(distance):
+    """From 3.5 m the lowest beam on a box standing on the floor is 10 cm up (the one below hits
+    the floor before the box): that is no lifted box. Held 12 cm up, the floor shows under it."""
+    rng = np.random.default_rng(int(distance * 10))
+    sensor = (-distance, 0.3, 0.3)  # an arm robot's lidar, 0.3 m up
+    for lift in (0.0, 0.12):
+        centre = (0.0, 0.0, lift + 0.125)
+        cloud = lidar_3d(centre, (0.35, 0.5, 0.25), sensor, rng)
+        (f,) = detect_boxes(cloud, exclude_robots=[(sensor[0], sensor[1], 0.0)], sensor_xyz=sensor)
+        bottom = f.position[2] - f.size[2] / 2
+        if lift == 0.0:
+            assert bottom == pytest.approx(0.0, abs=1e-9), f
+        elif distance <= 2.5:
+            assert bottom == pytest.approx(lift, abs=0.06), f
+        # The top is the side face's highest beam or the next one up, half way: within half a
+        # beam's spacing there.
+        spacing = distance * math.tan(math.radians(2.0))
+        assert abs(f.position[2] + f.size[2] / 2 - (lift + 0.25)) <= spacing / 2 + 0.01, f
