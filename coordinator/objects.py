@@ -90,6 +90,7 @@ class StaticFilter:
         self.outliers = 0
         self.stamp = fused.stamp
         self.last = fused
+        self.quality = float(fused.quality)
 
     @property
     def square(self) -> bool:
@@ -132,6 +133,9 @@ class StaticFilter:
         self.size = (1.0 - w) * self.size + w * size
         self.stamp = fused.stamp
         self.last = fused
+        # A box at rest stays as well known as it ever was while the views agree with it: a
+        # robot that drove off leaves one side in sight, which says it has not moved.
+        self.quality = max(self.quality, float(fused.quality))
 
     def estimate(self) -> FusedObject:
         """The filtered box in the filter's own frame, its yaw modulo pi: the grasps of a task
@@ -145,6 +149,7 @@ class StaticFilter:
             yaw += math.pi / 2
         return replace(
             self.last,
+            quality=self.quality,
             position=x[:3].copy(),
             yaw=(yaw + math.pi / 2) % math.pi - math.pi / 2,
             size=size,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from common.messages import ObjectDetection, RobotState
 from coordinator.objects import ObjectTracker
@@ -266,3 +267,32 @@ def test_views_of_a_box_a_task_has_are_taken_where_the_task_has_it() -> None:
         tr2.objects = dict(tr.objects)
         tr2.update([view], bases, {"box1"}, [], 2.0, 2.0, held_at=held_at)
         assert set(tr2.objects) == expect, held_at
+
+
+def test_a_box_at_rest_stays_known_when_fewer_robots_see_it() -> None:
+    """Seen well by d3 and d4, then by d3 alone and only its one face (d4 drove off): the box has
+    not moved, and is as well known as it was; pushed away, it is known as the new views say."""
+    tr = _tracker(0.0)
+    bases = [np.array(v) for v in ROBOTS.values()]
+    for k in range(5):
+        t = 1.0 + 0.1 * k
+        dets = [_det(r, BOX, (0.47, 0.36, 0.28), t) for r in ("d3", "d4")]
+        tr.update(dets, bases, set(), [], t, t)
+    good = tr.estimate("box1")
+    assert good is not None and good.quality >= 0.2
+    for k in range(20):
+        t = 2.0 + 0.1 * k
+        # A face view places its face, not the centre behind it (fusion's sigma of 0.2 m).
+        face = _det("d3", (0.0, -0.18, 0.141), (0.47, 0.0, 0.28), t, quality=0.1)
+        face = face.model_copy(update={"covariance": np.array([0.22**2, 0.22**2, 0.03**2, 0.1**2])})
+        tr.update([face], bases, set(), [], t, t)
+    est = tr.estimate("box1")
+    assert est is not None and est.quality == pytest.approx(good.quality)
+    assert np.linalg.norm(est.T_world_obj[:2, 3] - np.array(BOX[:2])) < 0.05
+    moved = np.array([0.3, 0.0, 0.141])
+    for k in range(10):
+        t = 5.0 + 0.1 * k
+        face = _det("d3", moved, (0.47, 0.36, 0.28), t, quality=0.1)
+        tr.update([face], bases, set(), [], t, t)
+    est = tr.estimate("box1")
+    assert est is not None and est.quality < 0.2
