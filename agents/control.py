@@ -248,14 +248,18 @@ class Controller:
 
     def _press_along_tool_z(self, goal: ActiveGoal, t: float, q: Array) -> float:
         """Hybrid force / position: along the tool z axis the force rules, so the reference
-        moves to where the end effector is (within the goal's ``press_slack_m``; beyond it a
-        lost contact is caught) and the MPC does not pull the pads back off the face they press
-        on. The other directions track as usual. The offset [m] along each sample's tool z."""
+        moves to where the end effector is and the MPC does not pull the pads back off the face
+        they press on, nor drive them (and the base behind them) on into it. Past the reference
+        as far as the goal's ``press_slack_m`` (beyond it a lost contact is caught); short of it
+        as far as a press engages (``CONTACT_REACH_M``: a face nearer than seen, a box longer
+        than perceived). The other directions track as usual. The offset [m] along each
+        sample's tool z."""
         ref = goal.ee_at(t)
         assert ref is not None
         z = ref[:3, 2]
         slack = goal.goal.press_slack_m
-        return float(np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -slack, slack))
+        short = max(slack, CONTACT_REACH_M)
+        return float(np.clip((self.robot.fk(q)[:3, 3] - ref[:3, 3]) @ z, -short, slack))
 
     def contact_command(
         self,

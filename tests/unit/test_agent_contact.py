@@ -119,15 +119,24 @@ def test_motion_is_integrated_except_along_the_force_axis(controller: Controller
 
 @pytest.mark.parametrize(
     ("pressed_in", "slack_m"),
-    [(0.004, 0.01), (-0.01, 0.01), (0.2, 0.01), (-0.03, 0.01), (-0.03, 0.04), (0.025, 0.04)],
+    [
+        (0.004, 0.01),
+        (-0.01, 0.01),
+        (0.2, 0.01),
+        (-0.03, 0.01),
+        (-0.03, 0.04),
+        (0.025, 0.04),
+        (-0.12, 0.01),
+    ],
 )
 def test_the_reference_follows_the_pads_along_the_tool_axis_only(
     controller, pressed_in, slack_m
 ) -> None:
     q = home_configuration(ROBOT)
     # The reference lies ``pressed_in`` behind where the tool is, along the tool z axis, and
-    # 2 cm to the side: the MPC keeps the sideways error and gives up the one along z, as far
-    # as the goal's slack (a pinch's reach lets the pads stop on a nearer face or go deeper).
+    # 2 cm to the side: the MPC keeps the sideways error and gives up the one along z, past the
+    # reference as far as the goal's slack, short of it as far as a press engages (a face
+    # nearer than seen: pulled on, the pads drove the base into the box with 80 N).
     T_now = ROBOT.fk(q)
     active, T_ref = _press_goal(q, 10.0, -pressed_in, slack_m)
     controller.end_contact()
@@ -139,7 +148,7 @@ def test_the_reference_follows_the_pads_along_the_tool_axis_only(
     ref = controller.reference(active, 0.0, q).ee_target
     assert isinstance(ref, np.ndarray)
     shift = ref[:3, 3] - (T_ref[:3, 3] + side)
-    along = float(np.clip(pressed_in, -slack_m, slack_m))
+    along = float(np.clip(pressed_in, -max(slack_m, CONTACT_REACH_M), slack_m))
     np.testing.assert_allclose(shift, along * T_now[:3, 2], atol=1e-9)
     # Without a force, the reference is the goal's.
     plain, _ = _press_goal(q, 0.0, -pressed_in)
