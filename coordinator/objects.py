@@ -59,6 +59,8 @@ MEASUREMENT_FLOOR = (0.005, 0.005, 0.005, 0.01)
 # this many such in a row say the box moved (pushed, or set down elsewhere): start over there.
 GATE_CHI2 = 16.0
 MOVED_AFTER = 3
+# ... counting only views at least this fraction as good as the best the filter has had.
+WEAK_VIEW_FRACTION = 0.25
 
 
 # A box whose sides differ by less than this [m] has no long axis a view can tell (range noise
@@ -122,9 +124,12 @@ class StaticFilter:
         idx = [0, 1, 3]
         chi2 = float(r[idx] @ np.linalg.solve(S[np.ix_(idx, idx)], r[idx]))
         if chi2 > GATE_CHI2:
-            self.outliers += 1
-            if self.outliers >= MOVED_AFTER:
-                self._reset(fused)
+            # Views far weaker than what placed the box (a single face, where both sides were
+            # seen) do not move it: the next view as good as those does, if it moved.
+            if fused.quality >= WEAK_VIEW_FRACTION * self.quality:
+                self.outliers += 1
+                if self.outliers >= MOVED_AFTER:
+                    self._reset(fused)
             return
         self.outliers = 0
         self.kf.update(z, R=R)

@@ -271,7 +271,8 @@ def test_views_of_a_box_a_task_has_are_taken_where_the_task_has_it() -> None:
 
 def test_a_box_at_rest_stays_known_when_fewer_robots_see_it() -> None:
     """Seen well by d3 and d4, then by d3 alone and only its one face (d4 drove off): the box has
-    not moved, and is as well known as it was; pushed away, it is known as the new views say."""
+    not moved, and is as well known as it was; pushed away and seen as well as before, it is
+    where the new views say."""
     tr = _tracker(0.0)
     bases = [np.array(v) for v in ROBOTS.values()]
     for k in range(5):
@@ -289,10 +290,22 @@ def test_a_box_at_rest_stays_known_when_fewer_robots_see_it() -> None:
     est = tr.estimate("box1")
     assert est is not None and est.quality == pytest.approx(good.quality)
     assert np.linalg.norm(est.T_world_obj[:2, 3] - np.array(BOX[:2])) < 0.05
+    # Nor do a single face's views that disagree with it move it (a face's direction a few
+    # degrees wide of the truth, seen at a few columns): views as good as those that placed it
+    # would.
+    for k in range(10):
+        t = 4.0 + 0.1 * k
+        face = _det("d3", (0.0, -0.18, 0.141), (0.47, 0.0, 0.28), t, quality=0.05)
+        face = face.model_copy(
+            update={"yaw": 0.6, "covariance": np.array([0.22**2, 0.22**2, 0.03**2, 0.01**2])}
+        )
+        tr.update([face], bases, set(), [], t, t)
+    est = tr.estimate("box1")
+    assert est is not None and est.quality == pytest.approx(good.quality)
     moved = np.array([0.3, 0.0, 0.141])
     for k in range(10):
         t = 5.0 + 0.1 * k
-        face = _det("d3", moved, (0.47, 0.36, 0.28), t, quality=0.1)
-        tr.update([face], bases, set(), [], t, t)
+        dets = [_det(r, moved, (0.47, 0.36, 0.28), t) for r in ("d3", "d4")]
+        tr.update(dets, bases, set(), [], t, t)
     est = tr.estimate("box1")
-    assert est is not None and est.quality < 0.2
+    assert est is not None and np.linalg.norm(est.T_world_obj[:2, 3] - moved[:2]) < 0.01
