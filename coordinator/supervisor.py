@@ -141,6 +141,12 @@ from coordinator.teams import TeamRefusedError, choose_team, heaviest_kg, min_te
 SCHEDULE = ScheduleConfig(slip_threshold_s=1.0)
 
 log = logging.getLogger("comanip.coordinator")
+
+
+class NoGraspFitsError(ComanipError):
+    """The task's object, as perceived now, fits no grasp of the task's strategy."""
+
+
 # A differential carrier's stance heads along the box's way this far along its planned path [m].
 FIRST_LEG_M = 0.3
 
@@ -348,6 +354,8 @@ class TaskRunner:
     # The makespan of its approach with its best team, alone, in the first round it was in
     # (every robot free as it stood then): its part of a schedule's lower bound [s].
     alone_s: float | None = None
+    # Since when its object as perceived fits no grasp of its strategy (None: it fits).
+    unfit_since: float | None = None
 
     @property
     def task_id(self) -> str:
@@ -959,6 +967,17 @@ class TaskSupervisor:
             runner.stage, runner.stage_since = TaskStage.NEGOTIATE, now
             try:
                 self._ask_team_bids(out, runner, now, est, capable[runner.task_id], round_id)
+                runner.unfit_since = None
+            except NoGraspFitsError as exc:
+                # Perception's estimate of a small object wavers: wait for it to settle again,
+                # for as long as a task waits to perceive its object.
+                if runner.unfit_since is None:
+                    runner.unfit_since = now
+                if now - runner.unfit_since > self.s.perception_timeout_s:
+                    self._abort(out, runner, f"{exc} for {self.s.perception_timeout_s:.0f} s", now)
+                    continue
+                runner.stage, runner.stage_since = TaskStage.PERCEIVE, now
+                self._wait(out, runner, f"waiting: {exc}", now)
             except ComanipError as exc:
                 self._abort(out, runner, str(exc), now)
 
@@ -1647,6 +1666,11 @@ class TaskSupervisor:
                 f"have {robots}"
             )
         candidates = plan_grasps(est.size, runner.spec.strategy)
+        if not candidates:
+            raise NoGraspFitsError(
+                f"its object as perceived now ({np.round(est.size, 3).tolist()} m) fits no "
+                f"{runner.spec.strategy} grasp"
+            )
         poses, index = bid_poses(candidates, est.T_world_obj, "pregrasp")
         req_id = f"{runner.task_id}-{int(now * 1000) % 10**9}"
         pending = PendingBids(

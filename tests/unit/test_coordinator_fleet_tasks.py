@@ -268,3 +268,50 @@ def _submit_at(fleet: FakeFleet, at: tuple[float, float], goal) -> str:
     assert reply.ok, reply.reason
     fleet.handle(actions)
     return reply.tasks[0].task_id
+
+
+def test_a_task_whose_object_fits_no_grasp_as_perceived_now_waits_then_fails(
+    tmp_path, store, monkeypatch
+) -> None:
+    """Perception's estimate of a small part wavers while its task waits for robots: at the
+    round it may fit no pinch for a moment. The task waits for it to fit again (and is assigned
+    when it does), or fails with the reason after perception_timeout_s: it never takes the
+    round, or the coordinator's tick, down."""
+    import coordinator.supervisor as supervisor
+
+    robots = {r: ROBOTS[r] for r in ("d1",)}
+    boxes = {"part1": ((1.0, 0.0, 0.09), (0.08, 0.02, 0.18))}
+    fits = {"now": False}
+    real = supervisor.plan_grasps
+    monkeypatch.setattr(
+        supervisor,
+        "plan_grasps",
+        lambda size, strategy: real(size, strategy) if fits["now"] else [],
+    )
+    fleet = _fleet(tmp_path, store, robots, boxes)
+    spec = TaskSpec(object_id="part1", goal=np.array((2.0, -1.0, 0.0)))
+    reply, actions = fleet.sup.on_task_request(
+        TaskRequest(op=TaskOp.SUBMIT, task=spec, stamp=fleet.now), fleet.now
+    )
+    fleet.handle(actions)
+    tid = reply.tasks[0].task_id
+    fleet.run(fleet.now + 3.0)
+    assert not _events(fleet, tid, EventKind.ASSIGNED)
+    (wait,) = _events(fleet, tid, EventKind.WAITING)
+    assert "fits no pinch grasp" in wait.detail, wait.detail
+    fits["now"] = True
+    fleet.run(fleet.now + 3.0)
+    assert _events(fleet, tid, EventKind.ASSIGNED)
+    # A second part that never fits: failed with why, once perception's patience is out.
+    fits["now"] = False
+    boxes2 = {"part2": ((1.0, -2.0, 0.09), (0.08, 0.02, 0.18))}
+    fleet2 = _fleet(tmp_path / "b", TaskStore(tmp_path / "b.db"), {"d3": ROBOTS["d3"]}, boxes2)
+    spec = TaskSpec(object_id="part2", goal=np.array((2.0, -3.0, 0.0)))
+    reply, actions = fleet2.sup.on_task_request(
+        TaskRequest(op=TaskOp.SUBMIT, task=spec, stamp=fleet2.now), fleet2.now
+    )
+    fleet2.handle(actions)
+    tid2 = reply.tasks[0].task_id
+    fleet2.run(fleet2.now + fleet2.sup.s.perception_timeout_s + 5.0)
+    (failed,) = _events(fleet2, tid2, EventKind.FAILED)
+    assert "fits no pinch grasp" in failed.detail, failed.detail
