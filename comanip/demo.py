@@ -330,28 +330,9 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
                 keys.view_alive("record"),
             }
             deadline = time.monotonic() + 60.0
-            with alive_ev:
-                while not want <= alive:
-                    dead = [p.name for p in procs if not p.alive()]
-                    if dead:
-                        raise ComanipError(
-                            f"{', '.join(dead)} exited during start-up; see {run_dir / 'logs'}"
-                        )
-                    if time.monotonic() > deadline:
-                        raise ComanipError(f"start-up timed out; missing {sorted(want - alive)}")
-                    alive_ev.wait(0.5)
-            # The coordinator needs the robots' states before it can judge a task feasible.
-            while True:
-                fleet = _query_tasks(session, keys, TaskRequest(op=TaskOp.FLEET)).fleet
-                if sum(1 for f in fleet if f.alive and f.variant and f.mode != "fault") >= len(
-                    ROBOTS
-                ):
-                    break
-                if time.monotonic() > deadline:
-                    raise ComanipError(
-                        f"the coordinator does not see the fleet: {[(f.robot_id, f.mode) for f in fleet]}"
-                    )
-                time.sleep(0.2)
+            wait_for_fleet(
+                session, keys, procs, want, alive, alive_ev, len(ROBOTS), deadline, run_dir / "logs"
+            )
             if not args.json:
                 print(
                     f"comanip demo: fleet up in {time.monotonic() - wall0:.1f} s; report in {run_dir}",
@@ -416,6 +397,39 @@ def run_demo(args: argparse.Namespace) -> dict[str, Any]:
 
     result.update(write_report(run_dir, scenario, rec, result))
     return result
+
+
+def wait_for_fleet(
+    session: Any,
+    keys: Keys,
+    procs: Any,
+    want: set[str],
+    alive: set[str],
+    cond: threading.Condition,
+    n_robots: int,
+    deadline: float,
+    logs: Path,
+) -> None:
+    """Wait until every liveliness token in ``want`` is in ``alive`` (kept under ``cond``) and
+    the coordinator sees ``n_robots`` robots up (it needs their states before it can judge a
+    task feasible); a process of ``procs`` that exits, or ``deadline`` [monotonic s], ends it."""
+    with cond:
+        while not want <= alive:
+            dead = [p.name for p in procs if not p.alive()]
+            if dead:
+                raise ComanipError(f"{', '.join(dead)} exited during start-up; see {logs}")
+            if time.monotonic() > deadline:
+                raise ComanipError(f"start-up timed out; missing {sorted(want - alive)}")
+            cond.wait(0.5)
+    while True:
+        fleet = _query_tasks(session, keys, TaskRequest(op=TaskOp.FLEET)).fleet
+        if sum(1 for f in fleet if f.alive and f.variant and f.mode != "fault") >= n_robots:
+            return
+        if time.monotonic() > deadline:
+            raise ComanipError(
+                f"the coordinator does not see the fleet: {[(f.robot_id, f.mode) for f in fleet]}"
+            )
+        time.sleep(0.2)
 
 
 def _query_tasks(session: Any, keys: Keys, req: TaskRequest, timeout_s: float = 30.0) -> TaskReply:

@@ -42,6 +42,7 @@ import numpy as np
 import zenoh
 
 from bench.live import cpu_s
+from comanip.demo import _query_tasks, wait_for_fleet
 from common.errors import ComanipError
 from common.footprint import footprint_gap_m
 from common.keys import Keys
@@ -295,12 +296,6 @@ def fleet_figures(
     }
 
 
-def _query(session: Any, keys: Keys, req: TaskRequest, timeout_s: float = 30.0) -> Any:
-    from comanip.demo import _query_tasks
-
-    return _query_tasks(session, keys, req, timeout_s)
-
-
 def run_fleet(args: argparse.Namespace, disturbance: Disturbance | None = None) -> dict[str, Any]:
     """Run the fleet world with every task at once (and ``disturbance``); the figures."""
     dist = disturbance or Disturbance()
@@ -344,7 +339,7 @@ def run_fleet(args: argparse.Namespace, disturbance: Disturbance | None = None) 
         spec = TaskSpec(
             object_at=at[obj], goal=np.array(GOALS[obj]), mass_kg=masses[obj], priority=priority
         )
-        reply = _query(session, keys, TaskRequest(op=TaskOp.SUBMIT, task=spec))
+        reply = _query_tasks(session, keys, TaskRequest(op=TaskOp.SUBMIT, task=spec))
         if not reply.ok or not reply.tasks:
             raise ComanipError(f"the coordinator refused the task for {obj}: {reply.reason}")
         tasks[obj] = reply.tasks[0].task_id
@@ -400,26 +395,9 @@ def run_fleet(args: argparse.Namespace, disturbance: Disturbance | None = None) 
                 keys.view_alive("record"),
             }
             deadline = time.monotonic() + 180.0
-            with cond:
-                while not want <= alive:
-                    dead = [p.name for p in procs.values() if not p.alive()]
-                    if dead:
-                        raise ComanipError(f"{', '.join(dead)} exited during start-up; see {logs}")
-                    if time.monotonic() > deadline:
-                        raise ComanipError(f"start-up timed out; missing {sorted(want - alive)}")
-                    cond.wait(0.5)
-            while True:
-                fleet = _query(session, keys, TaskRequest(op=TaskOp.FLEET)).fleet
-                if sum(1 for f in fleet if f.alive and f.variant and f.mode != "fault") >= len(
-                    robots
-                ):
-                    break
-                if time.monotonic() > deadline:
-                    raise ComanipError(
-                        "the coordinator does not see the fleet: "
-                        f"{[(f.robot_id, f.mode) for f in fleet]}"
-                    )
-                time.sleep(0.5)
+            wait_for_fleet(
+                session, keys, procs.values(), want, alive, cond, len(robots), deadline, logs
+            )
             result["startup_wall_s"] = round(time.monotonic() - wall0, 1)
             if not args.json:
                 print(f"comanip demo: fleet of {len(robots)} up; report in {run_dir}", flush=True)
